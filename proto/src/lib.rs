@@ -1,0 +1,9 @@
+//! skillspring-proto: the types every part of skillspring shares.
+//!
+//! `files` holds the JSON forms of `../shared/docs/FORMATS.md` (demonstrations, frames, models,
+//! reproductions, training settings). They are plain data with serde: validation and the maths
+//! live in `skillspring-model`, which converts these into nalgebra types.
+
+pub mod files;
+
+pub use files::*;

@@ -1,0 +1,300 @@
+//! Small dense linear algebra that never allocates: Cholesky factors, solves, log-determinants,
+//! SPD inverses and a symmetric eigen-decomposition, all written into buffers the caller owns.
+//!
+//! nalgebra's own decompositions take their input by value or clone it, which allocates for
+//! dynamically sized matrices; the real-time tick (see `reproducer`) cannot afford that, and
+//! the EM uses the same functions so that there is one home for each operation.
+
+use nalgebra::{DMatrix, DVector};
+
+/// A matrix that should have been symmetric positive definite was not (a pivot `<= 0` or NaN).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("matrix is not positive definite (pivot {pivot} of {dim} is {value:e})")]
+pub struct NotPositiveDefinite {
+    pub pivot: usize,
+    pub dim: usize,
+    pub value: f64,
+}
+
+/// Overwrites `m` (symmetric, only its lower triangle is read) with its lower Cholesky factor L,
+/// `m = L L^T`, and zeroes the strict upper triangle.
+pub fn cholesky_in_place(m: &mut DMatrix<f64>) -> Result<(), NotPositiveDefinite> {
+    let n = m.nrows();
+    debug_assert_eq!(n, m.ncols());
+    for j in 0..n {
+        let mut d = m[(j, j)];
+        for k in 0..j {
+            d -= m[(j, k)] * m[(j, k)];
+        }
+        // `!(d > 0)` also catches NaN.
+        if !(d > 0.0) || !d.is_finite() {
+            return Err(NotPositiveDefinite {
+                pivot: j,
+                dim: n,
+                value: d,
+            });
+        }
+        let d = d.sqrt();
+        m[(j, j)] = d;
+        for i in (j + 1)..n {
+            let mut s = m[(i, j)];
+            for k in 0..j {
+                s -= m[(i, k)] * m[(j, k)];
+            }
+            m[(i, j)] = s / d;
+        }
+        for i in 0..j {
+            m[(i, j)] = 0.0;
+        }
+    }
+    Ok(())
+}
+
+/// Copies `src` into `dst` and factors it in place (see [`cholesky_in_place`]).
+pub fn cholesky_into(
+    src: &DMatrix<f64>,
+    dst: &mut DMatrix<f64>,
+) -> Result<(), NotPositiveDefinite> {
+    dst.copy_from(src);
+    cholesky_in_place(dst)
+}
+
+/// Solves `L z = v` in place (`v` becomes z), L lower triangular.
+pub fn solve_lower_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
+    let n = l.nrows();
+    for i in 0..n {
+        let mut s = v[i];
+        for k in 0..i {
+            s -= l[(i, k)] * v[k];
+        }
+        v[i] = s / l[(i, i)];
+    }
+}
+
+/// Solves `L^T z = v` in place, L lower triangular.
+pub fn solve_lower_transpose_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
+    let n = l.nrows();
+    for i in (0..n).rev() {
+        let mut s = v[i];
+        for k in (i + 1)..n {
+            s -= l[(k, i)] * v[k];
+        }
+        v[i] = s / l[(i, i)];
+    }
+}
+
+/// Solves `(L L^T) z = v` in place.
+pub fn cholesky_solve_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
+    solve_lower_in_place(l, v);
+    solve_lower_transpose_in_place(l, v);
+}
+
+/// `log |L L^T| = 2 sum log L_ii`.
+pub fn log_det_from_cholesky(l: &DMatrix<f64>) -> f64 {
+    2.0 * (0..l.nrows()).map(|i| l[(i, i)].ln()).sum::<f64>()
+}
+
+/// Squared Mahalanobis norm `v^T (L L^T)^-1 v`, using `work` (len >= dim) as scratch.
+pub fn mahalanobis_sq(l: &DMatrix<f64>, v: &[f64], work: &mut [f64]) -> f64 {
+    let n = l.nrows();
+    let work = &mut work[..n];
+    work.copy_from_slice(&v[..n]);
+    solve_lower_in_place(l, work);
+    work.iter().map(|z| z * z).sum()
+}
+
+/// Writes `(L L^T)^-1` into `out`, column by column through the unit vectors.
+pub fn inverse_from_cholesky(l: &DMatrix<f64>, out: &mut DMatrix<f64>) {
+    let n = l.nrows();
+    for c in 0..n {
+        let col = out.column_mut(c);
+        let col = col.data.into_slice_mut();
+        col.fill(0.0);
+        col[c] = 1.0;
+        cholesky_solve_in_place(l, col);
+    }
+    symmetrize(out);
+}
+
+/// Replaces `m` by `(m + m^T) / 2`: rounding makes computed covariances drift from symmetric.
+pub fn symmetrize(m: &mut DMatrix<f64>) {
+    let n = m.nrows();
+    for c in 0..n {
+        for r in (c + 1)..n {
+            let v = 0.5 * (m[(r, c)] + m[(c, r)]);
+            m[(r, c)] = v;
+            m[(c, r)] = v;
+        }
+    }
+}
+
+/// `dst += alpha * src`, in place (nalgebra's `&m * alpha` would allocate a new matrix).
+pub fn add_scaled(dst: &mut DMatrix<f64>, src: &DMatrix<f64>, alpha: f64) {
+    for (d, s) in dst.as_mut_slice().iter_mut().zip(src.as_slice()) {
+        *d += alpha * s;
+    }
+}
+
+/// Adds `value` to the diagonal.
+pub fn add_to_diagonal(m: &mut DMatrix<f64>, value: f64) {
+    for i in 0..m.nrows().min(m.ncols()) {
+        m[(i, i)] += value;
+    }
+}
+
+/// Symmetric eigen-decomposition by cyclic Jacobi rotations: on return `values` holds the
+/// eigenvalues and the columns of `vectors` the eigenvectors, `m = V diag(values) V^T`. `m` is
+/// destroyed. Jacobi is exact to rounding for the small (D <= 7) matrices used here and needs
+/// no allocation.
+pub fn symmetric_eigen_in_place(
+    m: &mut DMatrix<f64>,
+    values: &mut DVector<f64>,
+    vectors: &mut DMatrix<f64>,
+) {
+    let n = m.nrows();
+    vectors.fill(0.0);
+    add_to_diagonal(vectors, 1.0);
+    for _sweep in 0..64 {
+        let mut off = 0.0;
+        for p in 0..n {
+            for q in (p + 1)..n {
+                off += m[(p, q)] * m[(p, q)];
+            }
+        }
+        let scale: f64 = (0..n).map(|i| m[(i, i)] * m[(i, i)]).sum::<f64>();
+        if off <= f64::EPSILON * f64::EPSILON * scale || off == 0.0 {
+            break;
+        }
+        for p in 0..n {
+            for q in (p + 1)..n {
+                let apq = m[(p, q)];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (m[(q, q)] - m[(p, p)]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..n {
+                    let mkp = m[(k, p)];
+                    let mkq = m[(k, q)];
+                    m[(k, p)] = c * mkp - s * mkq;
+                    m[(k, q)] = s * mkp + c * mkq;
+                }
+                for k in 0..n {
+                    let mpk = m[(p, k)];
+                    let mqk = m[(q, k)];
+                    m[(p, k)] = c * mpk - s * mqk;
+                    m[(q, k)] = s * mpk + c * mqk;
+                }
+                for k in 0..n {
+                    let vkp = vectors[(k, p)];
+                    let vkq = vectors[(k, q)];
+                    vectors[(k, p)] = c * vkp - s * vkq;
+                    vectors[(k, q)] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    for i in 0..n {
+        values[i] = m[(i, i)];
+    }
+}
+
+/// Writes `V diag(f(values)) V^T` into `out`: a spectral function of a symmetric matrix.
+pub fn spectral_into(
+    values: &DVector<f64>,
+    vectors: &DMatrix<f64>,
+    f: impl Fn(f64) -> f64,
+    out: &mut DMatrix<f64>,
+) {
+    let n = vectors.nrows();
+    out.fill(0.0);
+    for k in 0..n {
+        let fk = f(values[k]);
+        for c in 0..n {
+            let vc = vectors[(c, k)] * fk;
+            for r in 0..n {
+                out[(r, c)] += vectors[(r, k)] * vc;
+            }
+        }
+    }
+}
+
+/// `log sum exp(v)`, stable for very negative entries; `-inf` for an empty or all `-inf` input.
+pub fn log_sum_exp(v: &[f64]) -> f64 {
+    let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if max == f64::NEG_INFINITY {
+        return max;
+    }
+    max + v.iter().map(|x| (x - max).exp()).sum::<f64>().ln()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spd(n: usize) -> DMatrix<f64> {
+        let a = DMatrix::from_fn(n, n, |r, c| {
+            ((r * 7 + c * 3) % 5) as f64 - 2.0 + if r == c { 3.0 } else { 0.0 }
+        });
+        &a * a.transpose() + DMatrix::identity(n, n) * 0.1
+    }
+
+    #[test]
+    fn cholesky_inverse_and_log_det_match_nalgebra() {
+        for n in 1..=7 {
+            let m = spd(n);
+            let mut l = DMatrix::zeros(n, n);
+            cholesky_into(&m, &mut l).unwrap();
+            assert!((&l * l.transpose() - &m).norm() < 1e-10 * m.norm());
+            let mut inv = DMatrix::zeros(n, n);
+            inverse_from_cholesky(&l, &mut inv);
+            assert!((&inv * &m - DMatrix::identity(n, n)).norm() < 1e-9);
+            assert!((log_det_from_cholesky(&l) - m.determinant().ln()).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn cholesky_rejects_indefinite_and_nan() {
+        let mut m = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        assert_eq!(cholesky_in_place(&mut m).unwrap_err().pivot, 1);
+        let mut m = DMatrix::from_row_slice(1, 1, &[f64::NAN]);
+        assert!(cholesky_in_place(&mut m).is_err());
+    }
+
+    #[test]
+    fn jacobi_eigen_reconstructs() {
+        for n in 1..=7 {
+            let m = spd(n);
+            let mut work = m.clone();
+            let mut values = DVector::zeros(n);
+            let mut vectors = DMatrix::zeros(n, n);
+            symmetric_eigen_in_place(&mut work, &mut values, &mut vectors);
+            let mut back = DMatrix::zeros(n, n);
+            spectral_into(&values, &vectors, |l| l, &mut back);
+            assert!((&back - &m).norm() < 1e-10 * m.norm(), "n = {n}");
+            let mut expected: Vec<f64> = m
+                .clone()
+                .symmetric_eigen()
+                .eigenvalues
+                .iter()
+                .copied()
+                .collect();
+            let mut got: Vec<f64> = values.iter().copied().collect();
+            expected.sort_by(f64::total_cmp);
+            got.sort_by(f64::total_cmp);
+            for (e, g) in expected.iter().zip(&got) {
+                assert!((e - g).abs() < 1e-10 * m.norm());
+            }
+        }
+    }
+
+    #[test]
+    fn log_sum_exp_survives_underflow() {
+        let v = [-1000.0, -1001.0];
+        assert!((log_sum_exp(&v) - (-1000.0 + (1.0 + (-1.0f64).exp()).ln())).abs() < 1e-12);
+        assert_eq!(log_sum_exp(&[f64::NEG_INFINITY]), f64::NEG_INFINITY);
+    }
+}

@@ -1,0 +1,225 @@
+//! A trained skill: the TP-GMM plus what reproduction needs (gains, input, dt), and its file form.
+
+use nalgebra::{DMatrix, DVector};
+use skillspring_proto::{InputKind, InputSpec, ModelFile, TrainingSettings};
+
+use crate::gmm::TpGmm;
+use crate::linalg::{cholesky_into, NotPositiveDefinite};
+
+/// A model as trained, ready to reproduce.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainedModel {
+    pub gmm: TpGmm,
+    pub frame_names: Vec<String>,
+    pub kp: f64,
+    pub kv: f64,
+    pub input: InputSpec,
+    pub dt: f64,
+    pub steps: usize,
+    pub log_likelihood: f64,
+    pub iterations: usize,
+    pub history: Vec<f64>,
+    pub settings: TrainingSettings,
+}
+
+/// What is wrong with a model file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    #[error("priors is empty")]
+    NoComponents,
+    #[error("{field} has {got} entries where {expected} are expected (K = {k}, P = {p}, V = {v})")]
+    Shape {
+        field: &'static str,
+        got: usize,
+        expected: usize,
+        k: usize,
+        p: usize,
+        v: usize,
+    },
+    #[error("{field} holds a non-finite number")]
+    NonFinite { field: &'static str },
+    #[error("priors must be > 0 and sum to 1, got sum {sum}")]
+    Priors { sum: f64 },
+    #[error("sigma of component {component}, frame {frame} is not symmetric positive definite ({source})")]
+    NotPositiveDefinite {
+        component: usize,
+        frame: usize,
+        source: NotPositiveDefinite,
+    },
+    #[error("sigma of component {component}, frame {frame} is not symmetric")]
+    NotSymmetric { component: usize, frame: usize },
+    #[error("input.dim is {dim} but the model's Gaussians are {v}-D; need 1 <= dim < {v}")]
+    InputDim { dim: usize, v: usize },
+    #[error("input.dim must be 1 for {kind:?} input, got {dim}")]
+    ScalarInput { kind: InputKind, dim: usize },
+    #[error("frames names {names} frames but the Gaussians have {p}")]
+    FrameNames { names: usize, p: usize },
+    #[error("{name} must be a positive finite number, got {value}")]
+    NotPositive { name: &'static str, value: f64 },
+}
+
+impl TrainedModel {
+    /// The file form (FORMATS.md).
+    pub fn to_file(&self) -> ModelFile {
+        let g = &self.gmm;
+        ModelFile {
+            priors: g.priors.clone(),
+            mu: g
+                .mu
+                .iter()
+                .map(|c| c.iter().map(|m| m.iter().copied().collect()).collect())
+                .collect(),
+            sigma: g
+                .sigma
+                .iter()
+                .map(|c| {
+                    c.iter()
+                        .map(|s| {
+                            (0..s.nrows())
+                                .map(|r| s.row(r).iter().copied().collect())
+                                .collect()
+                        })
+                        .collect()
+                })
+                .collect(),
+            frames: self.frame_names.clone(),
+            kp: self.kp,
+            kv: self.kv,
+            input: self.input.clone(),
+            dt: self.dt,
+            steps: self.steps,
+            log_likelihood: self.log_likelihood,
+            iterations: self.iterations,
+            log_likelihood_history: self.history.clone(),
+            settings: self.settings.clone(),
+        }
+    }
+
+    /// Reads and checks a model file: shapes, finite numbers, priors, positive definite
+    /// covariances.
+    pub fn from_file(f: &ModelFile) -> Result<Self, ModelError> {
+        let k = f.priors.len();
+        if k == 0 {
+            return Err(ModelError::NoComponents);
+        }
+        let p = f.mu.first().map_or(0, Vec::len);
+        let v = f.mu.first().and_then(|m| m.first()).map_or(0, Vec::len);
+        let shape = |field, got, expected| {
+            if got == expected {
+                Ok(())
+            } else {
+                Err(ModelError::Shape {
+                    field,
+                    got,
+                    expected,
+                    k,
+                    p,
+                    v,
+                })
+            }
+        };
+        shape("mu", f.mu.len(), k)?;
+        shape("sigma", f.sigma.len(), k)?;
+        if p == 0 {
+            return Err(ModelError::Shape {
+                field: "mu[0]",
+                got: 0,
+                expected: 1,
+                k,
+                p,
+                v,
+            });
+        }
+        shape("frames", f.frames.len(), p)?;
+        if !(f.input.dim >= 1 && f.input.dim < v) {
+            return Err(ModelError::InputDim {
+                dim: f.input.dim,
+                v,
+            });
+        }
+        if f.input.kind != InputKind::Task && f.input.dim != 1 {
+            return Err(ModelError::ScalarInput {
+                kind: f.input.kind,
+                dim: f.input.dim,
+            });
+        }
+        for (name, value) in [
+            ("kp", f.kp),
+            ("dt", f.dt),
+            ("input.phase_tau", f.input.phase_tau),
+            ("input.phase_alpha", f.input.phase_alpha),
+        ] {
+            if !(value > 0.0 && value.is_finite()) {
+                return Err(ModelError::NotPositive { name, value });
+            }
+        }
+        if !(f.kv >= 0.0 && f.kv.is_finite()) {
+            return Err(ModelError::NonFinite { field: "kv" });
+        }
+        if f.priors.iter().any(|x| !x.is_finite()) {
+            return Err(ModelError::NonFinite { field: "priors" });
+        }
+        let sum: f64 = f.priors.iter().sum();
+        if f.priors.iter().any(|&x| x <= 0.0) || (sum - 1.0).abs() > 1e-9 {
+            return Err(ModelError::Priors { sum });
+        }
+        let mut gmm = TpGmm {
+            priors: f.priors.clone(),
+            mu: vec![],
+            sigma: vec![],
+            input_dim: f.input.dim,
+        };
+        for i in 0..k {
+            shape("mu[i]", f.mu[i].len(), p)?;
+            shape("sigma[i]", f.sigma[i].len(), p)?;
+            let (mut mus, mut sigmas) = (vec![], vec![]);
+            for j in 0..p {
+                shape("mu[i][j]", f.mu[i][j].len(), v)?;
+                shape("sigma[i][j]", f.sigma[i][j].len(), v)?;
+                for row in &f.sigma[i][j] {
+                    shape("sigma[i][j][r]", row.len(), v)?;
+                }
+                let mu = DVector::from_column_slice(&f.mu[i][j]);
+                let sigma = DMatrix::from_fn(v, v, |r, c| f.sigma[i][j][r][c]);
+                if mu.iter().any(|x| !x.is_finite()) {
+                    return Err(ModelError::NonFinite { field: "mu" });
+                }
+                if sigma.iter().any(|x| !x.is_finite()) {
+                    return Err(ModelError::NonFinite { field: "sigma" });
+                }
+                let scale = sigma.amax();
+                if (&sigma - sigma.transpose()).amax() > 1e-9 * scale {
+                    return Err(ModelError::NotSymmetric {
+                        component: i,
+                        frame: j,
+                    });
+                }
+                let mut l = DMatrix::zeros(v, v);
+                cholesky_into(&sigma, &mut l).map_err(|source| {
+                    ModelError::NotPositiveDefinite {
+                        component: i,
+                        frame: j,
+                        source,
+                    }
+                })?;
+                mus.push(mu);
+                sigmas.push(sigma);
+            }
+            gmm.mu.push(mus);
+            gmm.sigma.push(sigmas);
+        }
+        Ok(TrainedModel {
+            gmm,
+            frame_names: f.frames.clone(),
+            kp: f.kp,
+            kv: f.kv,
+            input: f.input.clone(),
+            dt: f.dt,
+            steps: f.steps,
+            log_likelihood: f.log_likelihood,
+            iterations: f.iterations,
+            history: f.log_likelihood_history.clone(),
+            settings: f.settings.clone(),
+        })
+    }
+}

@@ -1,0 +1,341 @@
+//! Offline reproduction in a situation: the [`Reproducer`] ticked along a time grid from `x0`,
+//! integrating eq. (1) as pbdlib's `reproduction_DS`, optionally with stochastic attractor
+//! paths (Fig. 1 right).
+
+use nalgebra::{DMatrix, DVector};
+use skillspring_proto::{FramesFile, InputKind, ReproFile, SampledPath};
+
+use crate::ds::{acceleration, integrate};
+use crate::frame::{frame_poses, Frame, FrameError};
+use crate::gmr::CovarianceForm;
+use crate::input::scalar_input;
+use crate::linalg::cholesky_into;
+use crate::model::TrainedModel;
+use crate::reproducer::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
+use crate::rng::Rng;
+use crate::stiffness::Stiffness;
+
+/// The frames (and task variables) to reproduce in, per step or held constant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Situation {
+    /// `frames[j][n]`: pose of frame j at step n (one pose when constant).
+    pub frames: Vec<Vec<Frame>>,
+    /// Task variables per step (one row when constant); `None` for time and phase.
+    pub input: Option<Vec<DVector<f64>>>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReproduceError {
+    #[error("the situation gives {got} frames but the model has {expected} ({names})")]
+    FrameCount {
+        got: usize,
+        expected: usize,
+        names: String,
+    },
+    #[error("frame {frame} ({name}): {error}")]
+    Frame {
+        frame: usize,
+        name: String,
+        error: FrameError,
+    },
+    #[error("x0 has {got} entries but the model is {expected}-D")]
+    X0 { got: usize, expected: usize },
+    #[error("x0 holds a non-finite number")]
+    X0NotFinite,
+    #[error(
+        "the model is driven by task variables: the frames file needs `input` ({dim} per row)"
+    )]
+    MissingInput { dim: usize },
+    #[error("input row {row} has {got} entries, the model's input is {dim}-D")]
+    InputWidth { row: usize, got: usize, dim: usize },
+    #[error("input row {row} holds a non-finite number")]
+    InputNotFinite { row: usize },
+    #[error("input has {got} rows: give 1 (held) or one per step ({steps})")]
+    InputRows { got: usize, steps: usize },
+    #[error("`input` is only for task-variable models; this one is driven by {0:?}")]
+    UnexpectedInput(InputKind),
+    #[error("dt must be a positive finite number, got {0}")]
+    Dt(f64),
+    #[error("steps must be at least 1")]
+    Steps,
+    #[error("step {step}: {error}")]
+    Tick { step: usize, error: ReproducerError },
+    #[error(transparent)]
+    Reproducer(#[from] ReproducerError),
+}
+
+/// How to reproduce.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReproduceSettings {
+    pub dt: f64,
+    pub steps: usize,
+    pub stiffness: Stiffness,
+    pub covariance: CovarianceForm,
+    /// Stochastic reproductions to draw besides the mean one.
+    pub samples: usize,
+    pub seed: u64,
+    /// Correlation time (s) of the attractor noise of stochastic reproductions.
+    pub noise_correlation: f64,
+}
+
+impl ReproduceSettings {
+    /// pbdlib's recipe for a model: its dt and length, constant gains, moment-matched covariance.
+    pub fn for_model(model: &TrainedModel) -> Self {
+        ReproduceSettings {
+            dt: model.dt,
+            steps: model.steps,
+            stiffness: Stiffness::Constant {
+                kp: model.kp,
+                kv: model.kv,
+            },
+            covariance: CovarianceForm::MomentMatched,
+            samples: 0,
+            seed: 0,
+            noise_correlation: 0.1 * model.steps as f64 * model.dt,
+        }
+    }
+}
+
+/// Reads a frames file against a model: one entry per frame of the model, constant or one pose
+/// per step.
+pub fn situation_from_file(
+    file: &FramesFile,
+    model: &TrainedModel,
+    steps: usize,
+) -> Result<Situation, ReproduceError> {
+    let p = model.gmm.frames();
+    let d = model.gmm.out_dim();
+    if file.frames.len() != p {
+        return Err(ReproduceError::FrameCount {
+            got: file.frames.len(),
+            expected: p,
+            names: model.frame_names.join(", "),
+        });
+    }
+    let mut frames = Vec::with_capacity(p);
+    for (j, spec) in file.frames.iter().enumerate() {
+        let moving = matches!(spec.a, skillspring_proto::FrameMatrix::Moving(_))
+            || matches!(spec.b, skillspring_proto::FrameOffset::Moving(_));
+        let poses = frame_poses(spec, d, if moving { steps } else { 1 }).map_err(|error| {
+            ReproduceError::Frame {
+                frame: j,
+                name: model.frame_names[j].clone(),
+                error,
+            }
+        })?;
+        frames.push(poses);
+    }
+    let input = match (&file.input, model.input.kind) {
+        (None, InputKind::Task) => {
+            return Err(ReproduceError::MissingInput {
+                dim: model.input.dim,
+            })
+        }
+        (Some(_), kind @ (InputKind::Time | InputKind::Phase)) => {
+            return Err(ReproduceError::UnexpectedInput(kind))
+        }
+        (None, _) => None,
+        (Some(rows), InputKind::Task) => {
+            if rows.len() != 1 && rows.len() != steps {
+                return Err(ReproduceError::InputRows {
+                    got: rows.len(),
+                    steps,
+                });
+            }
+            let mut out = Vec::with_capacity(rows.len());
+            for (row, r) in rows.iter().enumerate() {
+                if r.len() != model.input.dim {
+                    return Err(ReproduceError::InputWidth {
+                        row,
+                        got: r.len(),
+                        dim: model.input.dim,
+                    });
+                }
+                if r.iter().any(|v| !v.is_finite()) {
+                    return Err(ReproduceError::InputNotFinite { row });
+                }
+                out.push(DVector::from_column_slice(r));
+            }
+            Some(out)
+        }
+    };
+    Ok(Situation { frames, input })
+}
+
+fn rows(v: &DVector<f64>) -> Vec<f64> {
+    v.iter().copied().collect()
+}
+
+fn matrix_rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+    (0..m.nrows())
+        .map(|r| m.row(r).iter().copied().collect())
+        .collect()
+}
+
+/// One stochastic reproduction being integrated alongside the mean one.
+struct Sample {
+    noise: DVector<f64>,
+    offset: DVector<f64>,
+    attractor: DVector<f64>,
+    ddx: DVector<f64>,
+    x: Vec<f64>,
+    dx: Vec<f64>,
+    path: SampledPath,
+}
+
+/// Reproduces `model` in `situation` from `x0` at rest: at step n = 1..steps the input is
+/// `t_n = n dt` (or its phase, or the task variables), the reproducer gives y_hat and eq. (1)'s
+/// acceleration from the current state, then `dx += ddx dt; x += dx dt` (pbdlib's recipe).
+///
+/// Each stochastic sample draws the attractor as `y_hat_n + L_n z_n`, `L_n L_n^T = Sigma_hat_n`,
+/// with `z` a unit-variance first-order autoregressive process (correlation time
+/// `noise_correlation`): the motion keeps the demonstrations' variability and stays smooth.
+pub fn reproduce(
+    model: &TrainedModel,
+    situation: &Situation,
+    x0: &[f64],
+    settings: &ReproduceSettings,
+) -> Result<ReproFile, ReproduceError> {
+    let d = model.gmm.out_dim();
+    let p = model.gmm.frames();
+    if x0.len() != d {
+        return Err(ReproduceError::X0 {
+            got: x0.len(),
+            expected: d,
+        });
+    }
+    if x0.iter().any(|v| !v.is_finite()) {
+        return Err(ReproduceError::X0NotFinite);
+    }
+    if !(settings.dt > 0.0 && settings.dt.is_finite()) {
+        return Err(ReproduceError::Dt(settings.dt));
+    }
+    if settings.steps == 0 {
+        return Err(ReproduceError::Steps);
+    }
+    if situation.frames.len() != p {
+        return Err(ReproduceError::FrameCount {
+            got: situation.frames.len(),
+            expected: p,
+            names: model.frame_names.join(", "),
+        });
+    }
+    let options = ReproducerOptions {
+        stiffness: settings.stiffness,
+        covariance: settings.covariance,
+        gmr_reg: GMR_REG,
+        relevance: true,
+    };
+    let mut reproducer = Reproducer::new(&model.gmm, options)?;
+    let mut x = x0.to_vec();
+    let mut dx = vec![0.0; d];
+    let mut out = ReproFile {
+        t: vec![],
+        input: vec![],
+        attractor: vec![],
+        attractor_cov: vec![],
+        x: vec![],
+        dx: vec![],
+        ddx: vec![],
+        relevance: vec![],
+        stiffness_mode: match settings.stiffness {
+            Stiffness::Constant { .. } => "constant".into(),
+            Stiffness::Variable { .. } => "variable".into(),
+        },
+        stiffness: match settings.stiffness {
+            Stiffness::Constant { .. } => None,
+            Stiffness::Variable { .. } => Some(vec![]),
+        },
+        samples: vec![],
+    };
+    let mut rng = Rng::seed(settings.seed);
+    let ar = if settings.noise_correlation > 0.0 {
+        (-settings.dt / settings.noise_correlation).exp()
+    } else {
+        0.0
+    };
+    let innovation = (1.0 - ar * ar).sqrt();
+    let mut samples: Vec<Sample> = (0..settings.samples)
+        .map(|_| Sample {
+            noise: DVector::from_fn(d, |_, _| rng.normal()),
+            offset: DVector::zeros(d),
+            attractor: DVector::zeros(d),
+            ddx: DVector::zeros(d),
+            x: x0.to_vec(),
+            dx: vec![0.0; d],
+            path: SampledPath {
+                attractor: vec![],
+                x: vec![],
+            },
+        })
+        .collect();
+    let mut chol = DMatrix::zeros(d, d);
+    let mut u = vec![0.0; model.gmm.input_dim];
+    for n in 0..settings.steps {
+        let t = (n + 1) as f64 * settings.dt;
+        for (j, poses) in situation.frames.iter().enumerate() {
+            let pose = &poses[if poses.len() == 1 { 0 } else { n }];
+            // Only moving frames need the product redone at every step.
+            if n == 0 || poses.len() > 1 {
+                reproducer
+                    .set_frame(j, pose)
+                    .map_err(|error| ReproduceError::Tick { step: n, error })?;
+            }
+        }
+        match scalar_input(
+            model.input.kind,
+            t,
+            model.input.phase_alpha,
+            model.input.phase_tau,
+        ) {
+            Some(s) => u[0] = s,
+            None => {
+                let rows = situation
+                    .input
+                    .as_ref()
+                    .ok_or(ReproduceError::MissingInput {
+                        dim: model.input.dim,
+                    })?;
+                u.copy_from_slice(rows[if rows.len() == 1 { 0 } else { n }].as_slice());
+            }
+        }
+        let c = reproducer
+            .tick(&u, &x, &dx)
+            .map_err(|error| ReproduceError::Tick { step: n, error })?;
+        integrate(&mut x, &mut dx, &c.ddx, settings.dt);
+        if !samples.is_empty() {
+            cholesky_into(&c.attractor_cov, &mut chol).map_err(|source| ReproduceError::Tick {
+                step: n,
+                error: ReproducerError::DegenerateProduct {
+                    component: 0,
+                    source,
+                },
+            })?;
+        }
+        for s in &mut samples {
+            for r in 0..d {
+                s.noise[r] = ar * s.noise[r] + innovation * rng.normal();
+            }
+            s.offset.gemv(1.0, &chol, &s.noise, 0.0);
+            s.attractor.copy_from(&c.attractor);
+            s.attractor += &s.offset;
+            acceleration(&c.kp, &c.kv, &s.attractor, &s.x, &s.dx, &mut s.ddx);
+            integrate(&mut s.x, &mut s.dx, &s.ddx, settings.dt);
+            s.path.attractor.push(rows(&s.attractor));
+            s.path.x.push(s.x.clone());
+        }
+        out.t.push(t);
+        out.input.push(u.clone());
+        out.attractor.push(rows(&c.attractor));
+        out.attractor_cov.push(matrix_rows(&c.attractor_cov));
+        out.x.push(x.clone());
+        out.dx.push(dx.clone());
+        out.ddx.push(rows(&c.ddx));
+        out.relevance.push(rows(&c.relevance));
+        if let Some(k) = out.stiffness.as_mut() {
+            k.push(matrix_rows(&c.kp));
+        }
+    }
+    out.samples = samples.into_iter().map(|s| s.path).collect();
+    Ok(out)
+}

@@ -1,0 +1,186 @@
+//! Synthetic demonstrations of "reach the goal frame along its x axis", for examples, tests
+//! and benchmarks that must not depend on external data.
+//!
+//! Each demo moves from a start pose to a goal pose along a cubic Bezier curve whose last
+//! segment lies on the goal's x axis, timed by a minimum-jerk profile (so it starts and ends at
+//! rest). Frames: `start` (at the start position), `goal` (the goal pose) and, optionally,
+//! `distractor`, a pose drawn at random in every demo that the motion ignores.
+
+use nalgebra::{DMatrix, DVector, Rotation3, Unit, Vector3};
+use skillspring_proto::{Demo, DemosFile, FramesFile};
+
+use crate::frame::{frame_spec, Frame};
+use crate::rng::Rng;
+
+/// What to generate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReachTask {
+    /// D: 2 or 3.
+    pub dim: usize,
+    pub demos: usize,
+    /// Samples per demo.
+    pub samples: usize,
+    pub dt: f64,
+    /// Add the irrelevant third frame.
+    pub distractor: bool,
+    pub seed: u64,
+}
+
+impl Default for ReachTask {
+    fn default() -> Self {
+        ReachTask {
+            dim: 3,
+            demos: 6,
+            samples: 200,
+            dt: 0.01,
+            distractor: true,
+            seed: 1,
+        }
+    }
+}
+
+/// A situation of the task: where the start and the goal (and the distractor) are.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReachSituation {
+    pub start: Frame,
+    pub goal: Frame,
+    pub distractor: Option<Frame>,
+}
+
+impl ReachSituation {
+    pub fn frames(&self) -> Vec<Frame> {
+        let mut f = vec![self.start.clone(), self.goal.clone()];
+        f.extend(self.distractor.clone());
+        f
+    }
+
+    /// The frames file of this situation.
+    pub fn frames_file(&self) -> FramesFile {
+        FramesFile {
+            frames: self.frames().iter().map(frame_spec).collect(),
+            input: None,
+        }
+    }
+}
+
+/// A rotation in D = 2 or 3 dimensions: angle `yaw` about z, plus small tilts in 3-D.
+pub fn rotation(dim: usize, yaw: f64, tilt: (f64, f64)) -> DMatrix<f64> {
+    if dim == 2 {
+        let (s, c) = yaw.sin_cos();
+        DMatrix::from_row_slice(2, 2, &[c, -s, s, c])
+    } else {
+        let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw)
+            * Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::new(1.0, 0.0, 0.0)), tilt.0)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), tilt.1);
+        DMatrix::from_fn(3, 3, |i, j| r[(i, j)])
+    }
+}
+
+fn uniform(rng: &mut Rng, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.uniform()
+}
+
+/// A random situation: start near the origin, goal 0.6-1 m away, facing roughly back to the start.
+pub fn random_situation(dim: usize, distractor: bool, rng: &mut Rng) -> ReachSituation {
+    let start_b = DVector::from_fn(dim, |_, _| uniform(rng, -0.1, 0.1));
+    let heading = uniform(rng, -0.6, 0.6);
+    let dist = uniform(rng, 0.6, 1.0);
+    let mut goal_b = start_b.clone();
+    goal_b[0] += dist * heading.cos();
+    goal_b[1] += dist * heading.sin();
+    if dim == 3 {
+        goal_b[2] += uniform(rng, -0.2, 0.2);
+    }
+    let yaw = heading + uniform(rng, -0.8, 0.8);
+    let tilt = (uniform(rng, -0.2, 0.2), uniform(rng, -0.2, 0.2));
+    ReachSituation {
+        start: Frame {
+            a: rotation(dim, uniform(rng, -0.5, 0.5), (0.0, 0.0)),
+            b: start_b,
+        },
+        goal: Frame {
+            a: rotation(dim, yaw, tilt),
+            b: goal_b,
+        },
+        distractor: distractor.then(|| Frame {
+            a: rotation(
+                dim,
+                uniform(rng, -3.0, 3.0),
+                (uniform(rng, -1.0, 1.0), uniform(rng, -1.0, 1.0)),
+            ),
+            b: DVector::from_fn(dim, |_, _| uniform(rng, -1.0, 1.0)),
+        }),
+    }
+}
+
+/// Minimum-jerk timing `s(r) = 10 r^3 - 15 r^4 + 6 r^5` and its first two derivatives.
+fn min_jerk(r: f64) -> (f64, f64, f64) {
+    let (r2, r3) = (r * r, r * r * r);
+    (
+        10.0 * r3 - 15.0 * r2 * r2 + 6.0 * r3 * r2,
+        30.0 * r2 - 60.0 * r3 + 30.0 * r2 * r2,
+        60.0 * r - 180.0 * r2 + 120.0 * r3,
+    )
+}
+
+/// The demonstration of one situation: positions, velocities and accelerations, analytically.
+pub fn reach_motion(
+    situation: &ReachSituation,
+    samples: usize,
+    dt: f64,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let p0 = situation.start.b.clone();
+    let p3 = situation.goal.b.clone();
+    let approach = situation.goal.a.column(0).into_owned();
+    let p2 = &p3 - &approach * 0.3;
+    let p1 = &p0 + (&p2 - &p0) * 0.3;
+    let duration = samples as f64 * dt;
+    let (mut x, mut dx, mut ddx) = (vec![], vec![], vec![]);
+    for n in 1..=samples {
+        let r = n as f64 / samples as f64;
+        let (s, ds, dds) = min_jerk(r);
+        let (ds, dds) = (ds / duration, dds / (duration * duration));
+        let q = 1.0 - s;
+        let b = &p0 * (q * q * q)
+            + &p1 * (3.0 * q * q * s)
+            + &p2 * (3.0 * q * s * s)
+            + &p3 * (s * s * s);
+        let db =
+            (&p1 - &p0) * (3.0 * q * q) + (&p2 - &p1) * (6.0 * q * s) + (&p3 - &p2) * (3.0 * s * s);
+        let ddb = (&p2 - &p1 * 2.0 + &p0) * (6.0 * q) + (&p3 - &p2 * 2.0 + &p1) * (6.0 * s);
+        let v = &db * ds;
+        let a = &ddb * (ds * ds) + &db * dds;
+        x.push(b.iter().copied().collect());
+        dx.push(v.iter().copied().collect());
+        ddx.push(a.iter().copied().collect());
+    }
+    (x, dx, ddx)
+}
+
+/// Demonstrations of the reaching task in random situations.
+pub fn reach_demos(task: &ReachTask) -> DemosFile {
+    let mut rng = Rng::seed(task.seed);
+    let mut names = vec!["start".to_string(), "goal".to_string()];
+    if task.distractor {
+        names.push("distractor".into());
+    }
+    let demos = (0..task.demos)
+        .map(|_| {
+            let situation = random_situation(task.dim, task.distractor, &mut rng);
+            let (x, dx, ddx) = reach_motion(&situation, task.samples, task.dt);
+            Demo {
+                t: None,
+                x,
+                dx: Some(dx),
+                ddx: Some(ddx),
+                input: None,
+                frames: situation.frames().iter().map(frame_spec).collect(),
+            }
+        })
+        .collect();
+    DemosFile {
+        dt: task.dt,
+        frames: names,
+        demos,
+    }
+}

@@ -1,0 +1,99 @@
+//! From a demos file and settings to a trained model: check, transform, initialise, EM.
+
+use std::ops::ControlFlow;
+
+use skillspring_proto::{DemosFile, InitKind, InputSpec, TrainingSettings};
+
+use crate::demos::{check_demos, CheckedDemos, DemosError, Preparation, TrainingData};
+use crate::em::{fit, init_kmeans, init_time_based, EmError, EmFit, EmParams, EmProgress};
+use crate::model::TrainedModel;
+use crate::settings::{check, SettingsError, ValidSettings};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TrainError {
+    #[error("settings: {0}")]
+    Settings(#[from] SettingsError),
+    #[error(transparent)]
+    Demos(#[from] DemosError),
+    #[error("EM: {0}")]
+    Em(#[from] EmError),
+}
+
+/// Demonstrations checked and projected, ready for EM.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub demos: CheckedDemos,
+    pub data: TrainingData,
+    pub settings: ValidSettings,
+}
+
+/// Checks settings and demos, and builds the training data (eq. 1 then eq. 4's projection).
+pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared, TrainError> {
+    let settings = check(settings)?;
+    let demos = check_demos(file, settings.input())?;
+    let prep = Preparation {
+        kp: settings.kp(),
+        kv: settings.kv(),
+        input: settings.input(),
+        phase_alpha: settings.phase_alpha(),
+    };
+    let data = demos.training_data(&prep)?;
+    Ok(Prepared {
+        demos,
+        data,
+        settings,
+    })
+}
+
+/// Initialisation and EM on prepared data (what `skill bench` times).
+pub fn fit_prepared(
+    prepared: &Prepared,
+    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<EmFit, EmError> {
+    let s = &prepared.settings;
+    let init = match s.init() {
+        InitKind::Time => init_time_based(&prepared.data, s.components(), s.init_reg())?,
+        InitKind::Kmeans => init_kmeans(&prepared.data, s.components(), s.init_reg(), s.seed())?,
+    };
+    let params = EmParams {
+        reg: s.reg(),
+        tol: s.tol(),
+        min_iter: s.min_iter(),
+        max_iter: s.max_iter(),
+    };
+    fit(&prepared.data, init, &params, progress)
+}
+
+/// The model of a fit, with the metadata reproduction needs.
+pub fn trained_model(prepared: &Prepared, fit: EmFit) -> TrainedModel {
+    let s = &prepared.settings;
+    TrainedModel {
+        gmm: fit.gmm,
+        frame_names: prepared.demos.frame_names.clone(),
+        kp: s.kp(),
+        kv: s.kv(),
+        input: InputSpec {
+            kind: s.input(),
+            dim: prepared.data.input_dim,
+            phase_alpha: s.phase_alpha(),
+            phase_tau: prepared.demos.mean_duration(),
+        },
+        dt: prepared.demos.dt,
+        steps: prepared.demos.longest(),
+        log_likelihood: fit.log_likelihood,
+        iterations: fit.iterations,
+        history: fit.history,
+        settings: s.as_settings().clone(),
+    }
+}
+
+/// Trains a model on a demos file; `progress` sees every EM iteration and may cancel.
+pub fn train(
+    file: &DemosFile,
+    settings: &TrainingSettings,
+    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<TrainedModel, TrainError> {
+    let prepared = prepare(file, settings)?;
+    let fit = fit_prepared(&prepared, progress)?;
+    Ok(trained_model(&prepared, fit))
+}

@@ -1,0 +1,116 @@
+//! Conformance with pbdlib-matlab on its own data (`../shared/data/pbdlib`, GPLv3, read in
+//! place, never copied). Skipped, with a message, when that folder is absent.
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+
+use serde_json::Value;
+use skillspring_model::reproduce::{reproduce, situation_from_file, ReproduceSettings};
+use skillspring_model::train::train;
+use skillspring_proto::{DemosFile, FramesFile, TrainingSettings};
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
+    if dir.join("lqr01.expected.json").exists() {
+        Some(dir)
+    } else {
+        println!("skipped: pbdlib reference data not found at {} (it lives in ../shared beside the project)", dir.display());
+        None
+    }
+}
+
+fn read<T: serde::de::DeserializeOwned>(path: PathBuf) -> T {
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    match v {
+        Value::Array(a) => a.iter().flat_map(floats).collect(),
+        Value::Number(n) => vec![n.as_f64().unwrap()],
+        other => panic!("not a number: {other}"),
+    }
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn lqr01_training_and_reproduction_match_pbdlib() {
+    let Some(dir) = data_dir() else { return };
+    let demos: DemosFile = read(dir.join("lqr01.demos.json"));
+    let expected: Value = read(dir.join("lqr01.expected.json"));
+    let settings = TrainingSettings::with_components(3);
+    let model = train(&demos, &settings, |_| ControlFlow::Continue(())).unwrap();
+    let file = serde_json::to_value(model.to_file()).unwrap();
+    for key in ["priors", "mu", "sigma"] {
+        let diff = max_abs_diff(&floats(&file[key]), &floats(&expected[key]));
+        println!("{key}: max |ours - pbdlib| = {diff:.2e}");
+        assert!(diff < 1e-6, "{key} differs by {diff}");
+    }
+    assert_eq!(
+        model.iterations as u64,
+        expected["iterations"].as_u64().unwrap()
+    );
+    assert!((model.log_likelihood - expected["log_likelihood"].as_f64().unwrap()).abs() < 1e-9);
+
+    let mut repro_settings = ReproduceSettings::for_model(&model);
+    repro_settings.steps = expected["config"]["steps"].as_u64().unwrap() as usize;
+    repro_settings.dt = expected["config"]["dt"].as_f64().unwrap();
+    for (k, case) in expected["new_repro"].as_array().unwrap().iter().enumerate() {
+        let frames: FramesFile = read(dir.join(format!("lqr01.new{}.frames.json", k + 1)));
+        let situation = situation_from_file(&frames, &model, repro_settings.steps).unwrap();
+        let x0 = floats(&case["x0"]);
+        let repro = reproduce(&model, &situation, &x0, &repro_settings).unwrap();
+        let repro = serde_json::to_value(repro).unwrap();
+        for key in ["attractor", "attractor_cov", "x"] {
+            let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
+            println!(
+                "new situation {}: {key}: max |ours - pbdlib| = {diff:.2e}",
+                k + 1
+            );
+            assert!(diff < 1e-6, "new_repro[{k}].{key} differs by {diff}");
+        }
+    }
+    for (k, case) in expected["train_repro"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        let frames = FramesFile {
+            frames: demos.demos[k].frames.clone(),
+            input: None,
+        };
+        let situation = situation_from_file(&frames, &model, repro_settings.steps).unwrap();
+        let repro = reproduce(&model, &situation, &floats(&case["x0"]), &repro_settings).unwrap();
+        let repro = serde_json::to_value(repro).unwrap();
+        for key in ["attractor", "x"] {
+            let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
+            assert!(diff < 1e-6, "train_repro[{k}].{key} differs by {diff}");
+        }
+    }
+}
+
+#[test]
+fn derivatives_estimated_from_x_are_pbdlibs() {
+    let Some(dir) = data_dir() else { return };
+    let full: DemosFile = read(dir.join("lqr01.demos.json"));
+    let mut bare = full.clone();
+    for d in &mut bare.demos {
+        d.dx = None;
+        d.ddx = None;
+    }
+    let settings = TrainingSettings::with_components(3);
+    let a = train(&full, &settings, |_| ControlFlow::Continue(())).unwrap();
+    let b = train(&bare, &settings, |_| ControlFlow::Continue(())).unwrap();
+    let diff = max_abs_diff(&a.gmm.priors, &b.gmm.priors);
+    assert!(
+        diff < 1e-9,
+        "priors differ by {diff} when dx, ddx are derived from x"
+    );
+}
