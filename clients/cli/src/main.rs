@@ -1,1 +1,523 @@
-fn main() {}
+//! `skill`: learn a skill from demonstrations and reproduce it in new situations, on files
+//! (FORMATS.md), plus the benchmark and model selection.
+
+mod bench;
+mod example;
+mod io;
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use skillspring_model::gmr::CovarianceForm;
+use skillspring_model::reproduce::{
+    reproduce, situation_from_file, ReproduceError, ReproduceSettings,
+};
+use skillspring_model::select::select;
+use skillspring_model::stiffness::Stiffness;
+use skillspring_model::train::{train, TrainError};
+use skillspring_model::{model::ModelError, TrainedModel};
+use skillspring_proto::{DemosFile, FramesFile, InitKind, InputKind, ModelFile, TrainingSettings};
+
+use crate::io::{read_json, write_json};
+
+/// Errors of the CLI: each is one line for the user, exit code 2.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Parse {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("{}: cannot write: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Train { path: PathBuf, source: TrainError },
+    #[error("{}: {source}", path.display())]
+    Model { path: PathBuf, source: ModelError },
+    #[error("{}: {source}", path.display())]
+    Reproduce {
+        path: PathBuf,
+        source: ReproduceError,
+    },
+    #[error("{0}")]
+    Usage(String),
+}
+
+#[derive(Parser)]
+#[command(name = "skill", version, about = "Learn a robot skill from a few demonstrations and reproduce it in new situations (DS-GMR with a task-parameterized GMM, Calinon et al. 2012).", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a TP-GMM on a demos file (EM, pbdlib-compatible defaults) and write the model file.
+    Train {
+        /// Demonstrations (`*.demos.json`, see FORMATS.md).
+        demos: PathBuf,
+        /// K, the number of Gaussians.
+        #[arg(long)]
+        components: usize,
+        #[command(flatten)]
+        training: TrainingArgs,
+        /// Where to write the model (`*.model.json`).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+        /// Print the log-likelihood of every EM iteration to stderr.
+        #[arg(long)]
+        verbose: bool,
+    },
+    /// Reproduce a model in a situation (frames file) from a start position, writing the motion.
+    Reproduce {
+        /// A model written by `skill train`.
+        model: PathBuf,
+        /// The situation: one pose per candidate frame (`*.frames.json`).
+        #[arg(long)]
+        frames: PathBuf,
+        /// Start position, comma-separated (D numbers), at rest.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            num_args = 1,
+            required = true
+        )]
+        x0: Vec<f64>,
+        /// Time step (s); default: the demonstrations' dt.
+        #[arg(long)]
+        dt: Option<f64>,
+        /// Number of steps; default: the length of the longest demonstration.
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Constant gains (kp, kv of the model) or stiffness from the attractor's variability.
+        #[arg(long, value_enum, default_value_t = StiffnessArg::Constant)]
+        stiffness: StiffnessArg,
+        /// Variable stiffness range, lower bound (default kp / 2).
+        #[arg(long)]
+        kp_min: Option<f64>,
+        /// Variable stiffness range, upper bound (default 2 kp).
+        #[arg(long)]
+        kp_max: Option<f64>,
+        /// Covariance of the GMR estimate: moment-matched (pbdlib) or the paper's sum h_i^2 S_i.
+        #[arg(long, value_enum, default_value_t = CovarianceArg::Moment)]
+        covariance: CovarianceArg,
+        /// Stochastic reproductions to add (attractor sampled with temporal smoothness).
+        #[arg(long, default_value_t = 0)]
+        samples: usize,
+        /// Seed of the stochastic reproductions.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Correlation time (s) of the sampled attractor noise; default a tenth of the motion.
+        #[arg(long)]
+        noise_correlation: Option<f64>,
+        /// Where to write the reproduction (`*.repro.json`).
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+    },
+    /// Time EM and the real-time tick on a demos file; prints one JSON object.
+    Bench {
+        demos: PathBuf,
+        #[arg(long)]
+        components: usize,
+        #[arg(long, default_value_t = 100.0)]
+        kp: f64,
+        /// Full EM fits to time (the median is reported).
+        #[arg(long, default_value_t = 20)]
+        repeat: usize,
+        /// Real-time ticks to time, every frame changed before each.
+        #[arg(long, default_value_t = 20_000)]
+        ticks: usize,
+    },
+    /// Train for a range of K and print the BIC table (lower is better).
+    Select {
+        demos: PathBuf,
+        /// Range of K, `FROM..TO` (inclusive) or a single K.
+        #[arg(long, value_parser = parse_range)]
+        components: (usize, usize),
+        #[command(flatten)]
+        training: TrainingArgs,
+        /// Print JSON rows instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write synthetic demonstrations of "reach the goal frame along its x axis".
+    Synth {
+        #[arg(long, default_value_t = 3)]
+        dim: usize,
+        #[arg(long, default_value_t = 6)]
+        demos: usize,
+        #[arg(long, default_value_t = 200)]
+        samples: usize,
+        /// Leave out the third, irrelevant frame.
+        #[arg(long)]
+        no_distractor: bool,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(short = 'o', long = "output")]
+        output: PathBuf,
+    },
+    /// The whole job on generated data: demonstrations, training, reproduction in a new
+    /// situation; prints what happened and writes every file into a folder.
+    Example {
+        #[arg(long, default_value = "example-out")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 3)]
+        dim: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+#[derive(Args, Clone)]
+struct TrainingArgs {
+    /// Stiffness used to turn demonstrations into attractor samples.
+    #[arg(long, default_value_t = 100.0)]
+    kp: f64,
+    /// Damping; default sqrt(2 kp).
+    #[arg(long)]
+    kv: Option<f64>,
+    /// What drives the skill: time, the decaying phase s, or task variables in the demos.
+    #[arg(long, value_enum, default_value_t = InputArg::Time)]
+    input: InputArg,
+    /// EM start: equal time bins (pbdlib) or seeded k-means++.
+    #[arg(long, value_enum, default_value_t = InitArg::Time)]
+    init: InitArg,
+    /// Added to every covariance in the M-step.
+    #[arg(long, default_value_t = 1e-8)]
+    reg: f64,
+    /// Added to every covariance of the initial model.
+    #[arg(long, default_value_t = 1e-4)]
+    init_reg: f64,
+    /// Stop when the mean log-likelihood gains less than this.
+    #[arg(long, default_value_t = 1e-5)]
+    tol: f64,
+    #[arg(long, default_value_t = 5)]
+    min_iter: usize,
+    #[arg(long, default_value_t = 100)]
+    max_iter: usize,
+    /// Seed of the k-means++ start.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// alpha of the phase system tau ds/dt = -alpha s (default ln 100: s = 0.01 at the end).
+    #[arg(long)]
+    phase_alpha: Option<f64>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InputArg {
+    Time,
+    Phase,
+    Task,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InitArg {
+    Time,
+    Kmeans,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum StiffnessArg {
+    Constant,
+    Variable,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CovarianceArg {
+    Moment,
+    Paper,
+}
+
+fn parse_range(s: &str) -> Result<(usize, usize), String> {
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("`{s}` is not a range FROM..TO of integers"))
+    };
+    let (lo, hi) = match s.split_once("..") {
+        Some((a, b)) => (parse(a)?, parse(b.trim_start_matches('='))?),
+        None => {
+            let k = parse(s)?;
+            (k, k)
+        }
+    };
+    if lo == 0 || lo > hi {
+        return Err(format!("`{s}`: need 1 <= FROM <= TO"));
+    }
+    Ok((lo, hi))
+}
+
+impl TrainingArgs {
+    fn settings(&self, components: usize) -> TrainingSettings {
+        let mut s = TrainingSettings::with_components(components);
+        s.kp = self.kp;
+        s.kv = self.kv;
+        s.input = match self.input {
+            InputArg::Time => InputKind::Time,
+            InputArg::Phase => InputKind::Phase,
+            InputArg::Task => InputKind::Task,
+        };
+        s.init = match self.init {
+            InitArg::Time => InitKind::Time,
+            InitArg::Kmeans => InitKind::Kmeans,
+        };
+        s.reg = self.reg;
+        s.init_reg = self.init_reg;
+        s.tol = self.tol;
+        s.min_iter = self.min_iter;
+        s.max_iter = self.max_iter;
+        s.seed = self.seed;
+        if let Some(a) = self.phase_alpha {
+            s.phase_alpha = a;
+        }
+        s
+    }
+}
+
+/// Reads and checks a model file.
+pub fn read_model(path: &Path) -> Result<TrainedModel, CliError> {
+    let file: ModelFile = read_json(path)?;
+    TrainedModel::from_file(&file).map_err(|source| CliError::Model {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Train {
+            demos,
+            components,
+            training,
+            output,
+            verbose,
+        } => {
+            let file: DemosFile = read_json(&demos)?;
+            let settings = training.settings(components);
+            let model = train(&file, &settings, |p| {
+                if verbose {
+                    eprintln!(
+                        "iteration {:>3}: mean log-likelihood {:.9}",
+                        p.iteration, p.log_likelihood
+                    );
+                }
+                ControlFlow::Continue(())
+            })
+            .map_err(|source| CliError::Train {
+                path: demos.clone(),
+                source,
+            })?;
+            write_json(&output, &model.to_file())?;
+            eprintln!(
+                "trained K={} on {} demos ({} frames, {}-D): {} EM iterations, mean log-likelihood {:.6}; wrote {}",
+                model.gmm.components(),
+                file.demos.len(),
+                model.gmm.frames(),
+                model.gmm.out_dim(),
+                model.iterations,
+                model.log_likelihood,
+                output.display()
+            );
+            Ok(())
+        }
+        Command::Reproduce {
+            model,
+            frames,
+            x0,
+            dt,
+            steps,
+            stiffness,
+            kp_min,
+            kp_max,
+            covariance,
+            samples,
+            seed,
+            noise_correlation,
+            output,
+        } => {
+            let trained = read_model(&model)?;
+            let frames_file: FramesFile = read_json(&frames)?;
+            let mut settings = ReproduceSettings::for_model(&trained);
+            if let Some(dt) = dt {
+                settings.dt = dt;
+            }
+            if let Some(steps) = steps {
+                settings.steps = steps;
+            }
+            if stiffness == StiffnessArg::Variable {
+                settings.stiffness = Stiffness::Variable {
+                    kp_min: kp_min.unwrap_or(trained.kp / 2.0),
+                    kp_max: kp_max.unwrap_or(trained.kp * 2.0),
+                };
+            } else if kp_min.is_some() || kp_max.is_some() {
+                return Err(CliError::Usage(
+                    "--kp-min/--kp-max need --stiffness variable".into(),
+                ));
+            }
+            settings.covariance = match covariance {
+                CovarianceArg::Moment => CovarianceForm::MomentMatched,
+                CovarianceArg::Paper => CovarianceForm::Paper,
+            };
+            settings.samples = samples;
+            settings.seed = seed;
+            if let Some(c) = noise_correlation {
+                if !(c >= 0.0 && c.is_finite()) {
+                    return Err(CliError::Usage(format!(
+                        "--noise-correlation must be >= 0, got {c}"
+                    )));
+                }
+                settings.noise_correlation = c;
+            }
+            let situation =
+                situation_from_file(&frames_file, &trained, settings.steps).map_err(|source| {
+                    CliError::Reproduce {
+                        path: frames.clone(),
+                        source,
+                    }
+                })?;
+            let repro = reproduce(&trained, &situation, &x0, &settings).map_err(|source| {
+                CliError::Reproduce {
+                    path: frames.clone(),
+                    source,
+                }
+            })?;
+            write_json(&output, &repro)?;
+            let last = repro.x.last().expect("steps >= 1");
+            let goal = repro.attractor.last().expect("steps >= 1");
+            let gap: f64 = last
+                .iter()
+                .zip(goal)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
+            eprintln!(
+                "reproduced {} steps of {} s from x0 = {:?}: ends at {:?}, {:.4} from the attractor's end; wrote {}",
+                settings.steps,
+                settings.dt,
+                x0,
+                last.iter().map(|v| (v * 1e4).round() / 1e4).collect::<Vec<_>>(),
+                gap,
+                output.display()
+            );
+            Ok(())
+        }
+        Command::Bench {
+            demos,
+            components,
+            kp,
+            repeat,
+            ticks,
+        } => bench::run(&demos, components, kp, repeat, ticks),
+        Command::Select {
+            demos,
+            components,
+            training,
+            json,
+        } => {
+            let file: DemosFile = read_json(&demos)?;
+            let rows = select(
+                &file,
+                &training.settings(components.0),
+                components.0..=components.1,
+            );
+            let best = rows
+                .iter()
+                .filter_map(|r| r.result.as_ref().ok().map(|f| (r.components, f.bic)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if json {
+                for r in &rows {
+                    let line = match &r.result {
+                        Ok(f) => {
+                            serde_json::json!({"components": r.components, "log_likelihood": f.log_likelihood, "iterations": f.iterations, "parameters": f.parameters, "bic": f.bic})
+                        }
+                        Err(e) => {
+                            serde_json::json!({"components": r.components, "error": e.to_string()})
+                        }
+                    };
+                    println!("{line}");
+                }
+            } else {
+                println!(
+                    "{:>3}  {:>14}  {:>6}  {:>10}  {:>14}",
+                    "K", "mean LL", "iters", "params", "BIC"
+                );
+                for r in &rows {
+                    match &r.result {
+                        Ok(f) => println!(
+                            "{:>3}  {:>14.6}  {:>6}  {:>10}  {:>14.3}{}",
+                            r.components,
+                            f.log_likelihood,
+                            f.iterations,
+                            f.parameters,
+                            f.bic,
+                            if best.map(|b| b.0) == Some(r.components) {
+                                "  <- lowest"
+                            } else {
+                                ""
+                            }
+                        ),
+                        Err(e) => println!("{:>3}  {e}", r.components),
+                    }
+                }
+            }
+            if best.is_none() {
+                return Err(CliError::Usage(format!(
+                    "{}: no K in the range could be trained",
+                    demos.display()
+                )));
+            }
+            Ok(())
+        }
+        Command::Synth {
+            dim,
+            demos,
+            samples,
+            no_distractor,
+            seed,
+            output,
+        } => {
+            if !(2..=3).contains(&dim) || demos == 0 || samples < 2 {
+                return Err(CliError::Usage(
+                    "synth needs --dim 2 or 3, --demos >= 1 and --samples >= 2".into(),
+                ));
+            }
+            let task = skillspring_model::synthetic::ReachTask {
+                dim,
+                demos,
+                samples,
+                dt: 0.01,
+                distractor: !no_distractor,
+                seed,
+            };
+            write_json(&output, &skillspring_model::synthetic::reach_demos(&task))?;
+            eprintln!(
+                "wrote {demos} synthetic {dim}-D demonstrations of {samples} samples to {}",
+                output.display()
+            );
+            Ok(())
+        }
+        Command::Example { out, dim, seed } => example::run(&out, dim, seed),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

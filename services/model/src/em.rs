@@ -7,8 +7,26 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::demos::TrainingData;
 use crate::gmm::{PreparedGaussian, TpGmm};
-use crate::linalg::{add_to_diagonal, log_sum_exp, symmetrize, NotPositiveDefinite};
+use crate::linalg::{add_to_diagonal, NotPositiveDefinite};
 use crate::rng::Rng;
+
+/// Calls `$f` with `v` as a literal for the common sizes, so that the kernels' small loops are
+/// unrolled for them.
+macro_rules! with_const_dim {
+    ($v:expr, $f:ident ( $($arg:expr),* )) => {
+        match $v {
+            1 => $f(1, $($arg),*),
+            2 => $f(2, $($arg),*),
+            3 => $f(3, $($arg),*),
+            4 => $f(4, $($arg),*),
+            5 => $f(5, $($arg),*),
+            6 => $f(6, $($arg),*),
+            7 => $f(7, $($arg),*),
+            8 => $f(8, $($arg),*),
+            v => $f(v, $($arg),*),
+        }
+    };
+}
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EmError {
@@ -70,37 +88,10 @@ pub struct EmFit {
     pub history: Vec<f64>,
 }
 
-/// Weighted mean and covariance (`sum w (x - mu)(x - mu)^T`, weights summing to 1) of the
-/// columns `cols` of `x`, or with `unbiased` the sample covariance (N - 1) of equal weights.
-fn moments(
-    x: &DMatrix<f64>,
-    cols: &[usize],
-    weights: Option<&[f64]>,
-    unbiased: bool,
-) -> (DVector<f64>, DMatrix<f64>) {
-    let v = x.nrows();
-    let mut mean = DVector::zeros(v);
-    let n = cols.len() as f64;
-    for (k, &c) in cols.iter().enumerate() {
-        let w = weights.map_or(1.0 / n, |w| w[k]);
-        mean.axpy(w, &x.column(c), 1.0);
-    }
-    let mut cov = DMatrix::zeros(v, v);
-    let mut d = DVector::zeros(v);
-    for (k, &c) in cols.iter().enumerate() {
-        let w = weights.map_or(1.0 / n, |w| w[k]);
-        d.copy_from(&x.column(c));
-        d -= &mean;
-        cov.ger(w, &d, &d, 1.0);
-    }
-    if unbiased {
-        cov *= n / (n - 1.0);
-    }
-    symmetrize(&mut cov);
-    (mean, cov)
-}
-
+/// The initial model of a partition of the samples: each group's sample mean and covariance
+/// (N - 1) per frame, plus `init_reg I`; priors proportional to the group sizes.
 fn model_from_groups(data: &TrainingData, groups: &[Vec<usize>], init_reg: f64) -> TpGmm {
+    let (n, v) = (data.samples(), data.dim());
     let total: usize = groups.iter().map(Vec::len).sum();
     let mut gmm = TpGmm {
         priors: vec![],
@@ -108,11 +99,24 @@ fn model_from_groups(data: &TrainingData, groups: &[Vec<usize>], init_reg: f64) 
         sigma: vec![],
         input_dim: data.input_dim,
     };
+    let mut w = vec![0.0; n];
+    let (mut s1, mut s2) = ([0.0; MAX_DIM], [0.0; MAX_DIM * MAX_DIM]);
     for cols in groups {
-        gmm.priors.push(cols.len() as f64 / total as f64);
+        let m = cols.len() as f64;
+        gmm.priors.push(m / total as f64);
+        w.fill(0.0);
+        cols.iter().for_each(|&c| w[c] = 1.0 / m);
         let (mut mus, mut sigmas) = (vec![], vec![]);
         for x in &data.local {
-            let (mean, mut cov) = moments(x, cols, None, true);
+            // Moments about the group's first sample: close enough to avoid cancellation.
+            let mut c = [0.0; MAX_DIM];
+            c[..v].copy_from_slice(x.column(cols[0]).as_slice());
+            with_const_dim!(v, weighted_moments(x.as_slice(), &w, &c, &mut s1, &mut s2));
+            let mean = DVector::from_fn(v, |a, _| c[a] + s1[a]);
+            let mut cov = DMatrix::from_fn(v, v, |a, b| {
+                let (a, b) = if b <= a { (a, b) } else { (b, a) };
+                (s2[a * MAX_DIM + b] - s1[a] * s1[b]) * m / (m - 1.0)
+            });
             add_to_diagonal(&mut cov, init_reg);
             mus.push(mean);
             sigmas.push(cov);
@@ -263,94 +267,385 @@ pub fn init_kmeans(
     Ok(model_from_groups(data, &groups, init_reg))
 }
 
-/// The E-step in log space: fills `log_gamma` (K x N) with
-/// `log pi_i + sum_j log N(X_nj | Z^mu_ij, Z^Sigma_ij) - logsumexp_k(...)` and returns the mean
-/// log-likelihood per datapoint `(1/N) sum_n logsumexp_i(...)`. Working with logs keeps 3
-/// frames of 7-D data from underflowing to 0/0, where a linear-space E-step fails.
+/// Largest V = U + D the EM kernels take: they keep one sample in stack arrays of this size.
+pub const MAX_DIM: usize = 16;
+
+/// A Gaussian as the E-step kernel reads it: mean, lower Cholesky factor (row-major, V x V),
+/// reciprocal diagonal, and `log pi_i`-free normaliser.
+struct KernelGaussian {
+    mean: [f64; MAX_DIM],
+    chol: [f64; MAX_DIM * MAX_DIM],
+    inv_diag: [f64; MAX_DIM],
+    log_norm: f64,
+}
+
+impl KernelGaussian {
+    fn new(g: &PreparedGaussian) -> Self {
+        let v = g.mean.len();
+        let mut k = KernelGaussian {
+            mean: [0.0; MAX_DIM],
+            chol: [0.0; MAX_DIM * MAX_DIM],
+            inv_diag: [0.0; MAX_DIM],
+            log_norm: g.log_norm,
+        };
+        for a in 0..v {
+            k.mean[a] = g.mean[a];
+            k.inv_diag[a] = 1.0 / g.chol[(a, a)];
+            for b in 0..a {
+                k.chol[a * MAX_DIM + b] = g.chol[(a, b)];
+            }
+        }
+        k
+    }
+
+    /// `log N(x)` without the prior: forward substitution `L z = x - mu`, then `-|z|^2 / 2`.
+    #[inline(always)]
+    fn log_pdf(&self, v: usize, x: &[f64]) -> f64 {
+        let mut z = [0.0; MAX_DIM];
+        let mut q = 0.0;
+        for a in 0..v {
+            let mut r = x[a] - self.mean[a];
+            for b in 0..a {
+                r -= self.chol[a * MAX_DIM + b] * z[b];
+            }
+            let za = r * self.inv_diag[a];
+            z[a] = za;
+            q += za * za;
+        }
+        self.log_norm - 0.5 * q
+    }
+}
+
+/// `exp(x)` for `x <= 0`, branch-free so that loops over it vectorise: `x = k ln 2 + r` with
+/// `|r| <= ln 2 / 2` (k rounded by the 1.5 * 2^52 shifter, which also leaves k in the low
+/// bits), a degree-13 Taylor polynomial for `exp(r)` in Estrin's form (truncation below 1e-17
+/// relative) and `2^k` built from its bits. Results below the smallest normal number
+/// (`x < -708`) are returned as 0.
+#[inline(always)]
+pub fn exp_non_positive(x: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const SHIFTER: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
+    let xc = x.max(-708.0);
+    let t = xc * std::f64::consts::LOG2_E + SHIFTER;
+    let k = t - SHIFTER;
+    let r = (xc - k * LN2_HI) - k * LN2_LO;
+    let r2 = r * r;
+    let r4 = r2 * r2;
+    let r8 = r4 * r4;
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let p01 = C[0] + C[1] * r;
+    let p23 = C[2] + C[3] * r;
+    let p45 = C[4] + C[5] * r;
+    let p67 = C[6] + C[7] * r;
+    let p89 = C[8] + C[9] * r;
+    let p1011 = C[10] + C[11] * r;
+    let p1213 = C[12] + C[13] * r;
+    let p0_3 = p01 + p23 * r2;
+    let p4_7 = p45 + p67 * r2;
+    let p8_11 = p89 + p1011 * r2;
+    let p0_7 = p0_3 + p4_7 * r4;
+    let p8_13 = p8_11 + p1213 * r4;
+    let p = p0_7 + p8_13 * r8;
+    // t's bits are those of 1.5 * 2^52 plus k: subtract them, add the exponent bias, shift.
+    let k_bits = t
+        .to_bits()
+        .wrapping_sub(SHIFTER.to_bits())
+        .wrapping_add(1023)
+        << 52;
+    let value = p * f64::from_bits(k_bits);
+    if x < -708.0 {
+        0.0
+    } else {
+        value
+    }
+}
+
+/// Samples processed together by the kernels: independent chains the CPU overlaps and the
+/// compiler turns into SIMD lanes.
+const LANES: usize = 4;
+
+/// `log_joint[s] += log N(X_sj)` for every sample s of one frame.
+#[inline(always)]
+fn accumulate_log_pdf(v: usize, g: &KernelGaussian, x: &[f64], log_joint: &mut [f64]) {
+    let mut lj = log_joint.chunks_exact_mut(LANES);
+    let mut xs = x.chunks_exact(v * LANES);
+    for (l4, x4) in (&mut lj).zip(&mut xs) {
+        let mut z = [[0.0; LANES]; MAX_DIM];
+        let mut q = [0.0; LANES];
+        for a in 0..v {
+            let mut r = [0.0; LANES];
+            for l in 0..LANES {
+                r[l] = x4[l * v + a] - g.mean[a];
+            }
+            for b in 0..a {
+                let c = g.chol[a * MAX_DIM + b];
+                for l in 0..LANES {
+                    r[l] -= c * z[b][l];
+                }
+            }
+            for l in 0..LANES {
+                z[a][l] = r[l] * g.inv_diag[a];
+                q[l] += z[a][l] * z[a][l];
+            }
+        }
+        for l in 0..LANES {
+            l4[l] += g.log_norm - 0.5 * q[l];
+        }
+    }
+    for (l, xs) in lj
+        .into_remainder()
+        .iter_mut()
+        .zip(xs.remainder().chunks_exact(v))
+    {
+        *l += g.log_pdf(v, xs);
+    }
+}
+
+/// Weighted first and second moments about `c` of one frame's samples:
+/// `s1 = sum_s w_s (x_s - c)`, `s2 = sum_s w_s (x_s - c)(x_s - c)^T` (lower triangle, row-major).
+#[inline(always)]
+fn weighted_moments(
+    v: usize,
+    x: &[f64],
+    w: &[f64],
+    c: &[f64; MAX_DIM],
+    s1: &mut [f64; MAX_DIM],
+    s2: &mut [f64; MAX_DIM * MAX_DIM],
+) {
+    let mut l1 = [[0.0; LANES]; MAX_DIM];
+    let mut l2 = [[0.0; LANES]; MAX_DIM * (MAX_DIM + 1) / 2];
+    let mut xs = x.chunks_exact(v * LANES);
+    let mut ws = w.chunks_exact(LANES);
+    for (x4, w4) in (&mut xs).zip(&mut ws) {
+        let mut d = [[0.0; LANES]; MAX_DIM];
+        for a in 0..v {
+            for l in 0..LANES {
+                d[a][l] = x4[l * v + a] - c[a];
+                l1[a][l] += w4[l] * d[a][l];
+            }
+        }
+        let mut e = 0;
+        for a in 0..v {
+            let mut wd = [0.0; LANES];
+            for l in 0..LANES {
+                wd[l] = w4[l] * d[a][l];
+            }
+            for b in 0..=a {
+                for l in 0..LANES {
+                    l2[e][l] += wd[l] * d[b][l];
+                }
+                e += 1;
+            }
+        }
+    }
+    let mut e = 0;
+    for a in 0..v {
+        s1[a] = l1[a].iter().sum();
+        for b in 0..=a {
+            s2[a * MAX_DIM + b] = l2[e].iter().sum();
+            e += 1;
+        }
+    }
+    for (xs, &ws) in xs.remainder().chunks_exact(v).zip(ws.remainder()) {
+        for a in 0..v {
+            let da = xs[a] - c[a];
+            s1[a] += ws * da;
+            for b in 0..=a {
+                s2[a * MAX_DIM + b] += ws * da * (xs[b] - c[b]);
+            }
+        }
+    }
+}
+
+/// The data and scratch of the EM iterations.
+#[derive(Debug, Clone)]
+pub struct EmWorkspace {
+    samples: usize,
+    dim: usize,
+    /// `local[j]`: frame j's local data, sample after sample (V contiguous values each).
+    local: Vec<Vec<f64>>,
+    /// `log pi_i + sum_j log N(X_nj | ...)`, K x N row-major.
+    log_joint: Vec<f64>,
+    /// gamma_ni, K x N row-major.
+    gamma: Vec<f64>,
+    /// Per sample: `max_i log_joint` and `sum_i exp(log_joint - max)`; their log-sum-exp is
+    /// the sample's log-likelihood.
+    max: Vec<f64>,
+    sum: Vec<f64>,
+    inv_sum: Vec<f64>,
+}
+
+impl EmWorkspace {
+    pub fn new(data: &TrainingData, components: usize) -> Self {
+        let n = data.samples();
+        assert!(
+            data.dim() <= MAX_DIM,
+            "EmWorkspace: V = {} > MAX_DIM; prepare() refuses such data",
+            data.dim()
+        );
+        EmWorkspace {
+            samples: n,
+            dim: data.dim(),
+            local: data.local.iter().map(|x| x.as_slice().to_vec()).collect(),
+            log_joint: vec![0.0; components * n],
+            gamma: vec![0.0; components * n],
+            max: vec![0.0; n],
+            sum: vec![0.0; n],
+            inv_sum: vec![0.0; n],
+        }
+    }
+
+    /// The E-step in log space: `log pi_i + sum_j log N(X_nj | Z^mu_ij, Z^Sigma_ij)` for every
+    /// component and sample, then per sample `gamma_ni = exp(. - logsumexp_k(.))`. Returns the
+    /// mean log-likelihood per datapoint `(1/N) sum_n logsumexp_i(...)`. Working with logs
+    /// keeps 3 frames of 7-D data from underflowing to 0/0, where a linear-space E-step fails.
+    pub fn e_step(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
+        let (n, v, k) = (self.samples, self.dim, gmm.components());
+        for i in 0..k {
+            let lj = &mut self.log_joint[i * n..(i + 1) * n];
+            lj.fill(gmm.priors[i].ln());
+            for (j, x) in self.local.iter().enumerate() {
+                let g =
+                    PreparedGaussian::new(&gmm.mu[i][j], &gmm.sigma[i][j]).map_err(|source| {
+                        EmError::NotPositiveDefinite {
+                            component: i,
+                            frame: j,
+                            iteration,
+                            source,
+                        }
+                    })?;
+                let g = KernelGaussian::new(&g);
+                with_const_dim!(v, accumulate_log_pdf(&g, x, lj));
+            }
+        }
+        // Per sample: max over components, then gamma = exp(log_joint - max) / sum, where
+        // sum is in [1, K] since the max term contributes 1.
+        let (max, sum) = (&mut self.max, &mut self.sum);
+        max.fill(f64::NEG_INFINITY);
+        for i in 0..k {
+            max.iter_mut()
+                .zip(&self.log_joint[i * n..(i + 1) * n])
+                .for_each(|(m, l)| *m = m.max(*l));
+        }
+        if max.iter().any(|m| !m.is_finite()) {
+            return Err(EmError::NonFinite { iteration });
+        }
+        sum.fill(0.0);
+        for i in 0..k {
+            let g = &mut self.gamma[i * n..(i + 1) * n];
+            let lj = &self.log_joint[i * n..(i + 1) * n];
+            for ((g, l), (m, s)) in g.iter_mut().zip(lj).zip(max.iter().zip(sum.iter_mut())) {
+                *g = exp_non_positive(l - m);
+                *s += *g;
+            }
+        }
+        // sum_n log(sum_n) through products of 64 sums (each <= K <= 256, so no overflow).
+        let mut total: f64 = max.iter().sum();
+        for chunk in sum.chunks(64) {
+            total += chunk.iter().product::<f64>().ln();
+        }
+        let inv = &mut self.inv_sum;
+        inv.iter_mut()
+            .zip(sum.iter())
+            .for_each(|(r, s)| *r = 1.0 / s);
+        for i in 0..k {
+            let g = &mut self.gamma[i * n..(i + 1) * n];
+            g.iter_mut().zip(inv.iter()).for_each(|(g, r)| *g *= r);
+        }
+        if !total.is_finite() {
+            return Err(EmError::NonFinite { iteration });
+        }
+        Ok(total / n as f64)
+    }
+
+    /// The M-step (eq. 4): `pi_i = sum_n gamma_ni / N`, and with `w_ni = gamma_ni / sum_n gamma_ni`,
+    /// `Z^mu_ij = sum_n w_ni X_nj`, `Z^Sigma_ij = sum_n w_ni (X_nj - Z^mu_ij)(..)^T + reg I`.
+    /// The moments are taken about the previous mean, which is close to the new one, so the
+    /// one-pass covariance does not lose digits to cancellation.
+    pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm, iteration: usize) -> Result<(), EmError> {
+        let (n, v, k) = (self.samples, self.dim, gmm.components());
+        let mut s1 = [0.0; MAX_DIM];
+        let mut s2 = [0.0; MAX_DIM * MAX_DIM];
+        for i in 0..k {
+            let w = &mut self.gamma[i * n..(i + 1) * n];
+            let sum: f64 = w.iter().sum();
+            if !(sum > f64::MIN_POSITIVE) {
+                return Err(EmError::EmptyComponent {
+                    component: i,
+                    iteration,
+                });
+            }
+            gmm.priors[i] = sum / n as f64;
+            let inv = 1.0 / sum;
+            w.iter_mut().for_each(|x| *x *= inv);
+            let w = &self.gamma[i * n..(i + 1) * n];
+            for (j, x) in self.local.iter().enumerate() {
+                let mut c = [0.0; MAX_DIM];
+                c[..v].copy_from_slice(gmm.mu[i][j].as_slice());
+                with_const_dim!(v, weighted_moments(x, w, &c, &mut s1, &mut s2));
+                let mu = &mut gmm.mu[i][j];
+                for a in 0..v {
+                    mu[a] = c[a] + s1[a];
+                }
+                let sigma = &mut gmm.sigma[i][j];
+                for a in 0..v {
+                    for b in 0..=a {
+                        let e = s2[a * MAX_DIM + b] - s1[a] * s1[b];
+                        sigma[(a, b)] = e;
+                        sigma[(b, a)] = e;
+                    }
+                }
+                add_to_diagonal(sigma, reg);
+            }
+        }
+        Ok(())
+    }
+
+    /// Log-responsibilities `log gamma_ni` (K x N) of the last E-step, exactly: the log joint
+    /// minus the sample's log-likelihood, finite even where gamma underflows to 0.
+    pub fn log_responsibilities(&self, out: &mut DMatrix<f64>) {
+        let (n, k) = (self.samples, out.nrows());
+        for i in 0..k {
+            for s in 0..n {
+                out[(i, s)] = self.log_joint[i * n + s] - self.max[s] - self.sum[s].ln();
+            }
+        }
+    }
+
+    /// Responsibilities gamma_ni of the last E-step (K x N, row-major).
+    pub fn responsibilities(&self) -> &[f64] {
+        &self.gamma
+    }
+}
+
+/// One E-step on `data` (see [`EmWorkspace::e_step`]): fills `log_gamma` (K x N) with the
+/// log-responsibilities and returns the mean log-likelihood per datapoint.
 pub fn e_step(
     data: &TrainingData,
     gmm: &TpGmm,
     log_gamma: &mut DMatrix<f64>,
     iteration: usize,
 ) -> Result<f64, EmError> {
-    let (k, p, n, v) = (gmm.components(), data.frames(), data.samples(), data.dim());
-    let mut prepared = Vec::with_capacity(k * p);
-    for i in 0..k {
-        for j in 0..p {
-            let g = PreparedGaussian::new(&gmm.mu[i][j], &gmm.sigma[i][j]).map_err(|source| {
-                EmError::NotPositiveDefinite {
-                    component: i,
-                    frame: j,
-                    iteration,
-                    source,
-                }
-            })?;
-            prepared.push(g);
-        }
-    }
-    let log_priors: Vec<f64> = gmm.priors.iter().map(|p| p.ln()).collect();
-    let mut diff = vec![0.0; v];
-    let mut work = vec![0.0; v];
-    let mut column = vec![0.0; k];
-    let mut total = 0.0;
-    for c in 0..n {
-        for i in 0..k {
-            let mut lg = log_priors[i];
-            for j in 0..p {
-                lg += prepared[i * p + j].log_pdf(
-                    data.local[j].column(c).as_slice(),
-                    &mut diff,
-                    &mut work,
-                );
-            }
-            column[i] = lg;
-        }
-        let lse = log_sum_exp(&column);
-        if !lse.is_finite() {
-            return Err(EmError::NonFinite { iteration });
-        }
-        total += lse;
-        for i in 0..k {
-            log_gamma[(i, c)] = column[i] - lse;
-        }
-    }
-    Ok(total / n as f64)
-}
-
-/// The M-step (eq. 4): `pi_i = sum_n gamma_ni / N`, and with `w_ni = gamma_ni / sum_n gamma_ni`,
-/// `Z^mu_ij = sum_n w_ni X_nj`, `Z^Sigma_ij = sum_n w_ni (X_nj - Z^mu_ij)(..)^T + reg I`.
-pub fn m_step(
-    data: &TrainingData,
-    log_gamma: &DMatrix<f64>,
-    reg: f64,
-    gmm: &mut TpGmm,
-    iteration: usize,
-) -> Result<(), EmError> {
-    let (k, n) = (gmm.components(), data.samples());
-    let all: Vec<usize> = (0..n).collect();
-    let mut w = vec![0.0; n];
-    for i in 0..k {
-        let mut sum = 0.0;
-        for c in 0..n {
-            w[c] = log_gamma[(i, c)].exp();
-            sum += w[c];
-        }
-        if !(sum > f64::MIN_POSITIVE) {
-            return Err(EmError::EmptyComponent {
-                component: i,
-                iteration,
-            });
-        }
-        gmm.priors[i] = sum / n as f64;
-        w.iter_mut().for_each(|x| *x /= sum);
-        for (j, x) in data.local.iter().enumerate() {
-            let (mean, mut cov) = moments(x, &all, Some(&w), false);
-            add_to_diagonal(&mut cov, reg);
-            gmm.mu[i][j] = mean;
-            gmm.sigma[i][j] = cov;
-        }
-    }
-    Ok(())
+    let mut ws = EmWorkspace::new(data, gmm.components());
+    let ll = ws.e_step(gmm, iteration)?;
+    ws.log_responsibilities(log_gamma);
+    Ok(ll)
 }
 
 /// EM for the TP-GMM from `init`. Stops at iteration `n` when `n > min_iter` and
@@ -363,11 +658,11 @@ pub fn fit(
     mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, EmError> {
     let mut gmm = init;
-    let mut log_gamma = DMatrix::zeros(gmm.components(), data.samples());
+    let mut ws = EmWorkspace::new(data, gmm.components());
     let mut history: Vec<f64> = Vec::new();
     for iteration in 1..=params.max_iter {
-        let ll = e_step(data, &gmm, &mut log_gamma, iteration)?;
-        m_step(data, &log_gamma, params.reg, &mut gmm, iteration)?;
+        let ll = ws.e_step(&gmm, iteration)?;
+        ws.m_step(params.reg, &mut gmm, iteration)?;
         history.push(ll);
         if progress(&EmProgress {
             iteration,

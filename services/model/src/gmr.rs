@@ -26,6 +26,7 @@ pub struct Gmr {
     input: Vec<usize>,
     output: Vec<usize>,
     log_priors: Vec<f64>,
+    priors_seen: Vec<f64>,
     mu_in: Vec<DVector<f64>>,
     mu_out: Vec<DVector<f64>>,
     chol_in: Vec<DMatrix<f64>>,
@@ -51,6 +52,7 @@ impl Gmr {
             input: input.to_vec(),
             output: output.to_vec(),
             log_priors: vec![0.0; k],
+            priors_seen: vec![f64::NAN; k],
             mu_in: vec![DVector::zeros(ni); k],
             mu_out: vec![DVector::zeros(no); k],
             chol_in: vec![DMatrix::zeros(ni, ni); k],
@@ -83,7 +85,11 @@ impl Gmr {
     ) -> Result<(), (usize, NotPositiveDefinite)> {
         let ni = self.input.len();
         for i in 0..priors.len() {
-            self.log_priors[i] = priors[i].ln();
+            // The log is taken only when a prior changes: set_components runs at every frame update.
+            if self.priors_seen[i] != priors[i] {
+                self.priors_seen[i] = priors[i];
+                self.log_priors[i] = priors[i].ln();
+            }
             for (a, &r) in self.input.iter().enumerate() {
                 self.mu_in[i][a] = mu[i][r];
                 for (b, &c) in self.input.iter().enumerate() {

@@ -21,10 +21,12 @@ pub struct NotPositiveDefinite {
 pub fn cholesky_in_place(m: &mut DMatrix<f64>) -> Result<(), NotPositiveDefinite> {
     let n = m.nrows();
     debug_assert_eq!(n, m.ncols());
+    // Column-major storage: entry (r, c) is at c * n + r.
+    let a = m.as_mut_slice();
     for j in 0..n {
-        let mut d = m[(j, j)];
+        let mut d = a[j * n + j];
         for k in 0..j {
-            d -= m[(j, k)] * m[(j, k)];
+            d -= a[k * n + j] * a[k * n + j];
         }
         // `!(d > 0)` also catches NaN.
         if !(d > 0.0) || !d.is_finite() {
@@ -35,16 +37,17 @@ pub fn cholesky_in_place(m: &mut DMatrix<f64>) -> Result<(), NotPositiveDefinite
             });
         }
         let d = d.sqrt();
-        m[(j, j)] = d;
+        a[j * n + j] = d;
+        let inv = 1.0 / d;
         for i in (j + 1)..n {
-            let mut s = m[(i, j)];
+            let mut s = a[j * n + i];
             for k in 0..j {
-                s -= m[(i, k)] * m[(j, k)];
+                s -= a[k * n + i] * a[k * n + j];
             }
-            m[(i, j)] = s / d;
+            a[j * n + i] = s * inv;
         }
         for i in 0..j {
-            m[(i, j)] = 0.0;
+            a[j * n + i] = 0.0;
         }
     }
     Ok(())
@@ -62,24 +65,29 @@ pub fn cholesky_into(
 /// Solves `L z = v` in place (`v` becomes z), L lower triangular.
 pub fn solve_lower_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
     let n = l.nrows();
+    let l = l.as_slice();
+    let v = &mut v[..n];
     for i in 0..n {
         let mut s = v[i];
         for k in 0..i {
-            s -= l[(i, k)] * v[k];
+            s -= l[k * n + i] * v[k];
         }
-        v[i] = s / l[(i, i)];
+        v[i] = s / l[i * n + i];
     }
 }
 
 /// Solves `L^T z = v` in place, L lower triangular.
 pub fn solve_lower_transpose_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
     let n = l.nrows();
+    let l = l.as_slice();
+    let v = &mut v[..n];
     for i in (0..n).rev() {
+        let col = &l[i * n..(i + 1) * n];
         let mut s = v[i];
         for k in (i + 1)..n {
-            s -= l[(k, i)] * v[k];
+            s -= col[k] * v[k];
         }
-        v[i] = s / l[(i, i)];
+        v[i] = s / col[i];
     }
 }
 
@@ -91,7 +99,79 @@ pub fn cholesky_solve_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
 
 /// `log |L L^T| = 2 sum log L_ii`.
 pub fn log_det_from_cholesky(l: &DMatrix<f64>) -> f64 {
-    2.0 * (0..l.nrows()).map(|i| l[(i, i)].ln()).sum::<f64>()
+    let n = l.nrows();
+    let s = l.as_slice();
+    // One log of the product where it neither overflows nor underflows, else a sum of logs.
+    let product: f64 = (0..n).map(|i| s[i * n + i]).product();
+    if product.is_normal() {
+        2.0 * product.ln()
+    } else {
+        2.0 * (0..n).map(|i| s[i * n + i].ln()).sum::<f64>()
+    }
+}
+
+/// A square matrix that should have been invertible was not (or is too ill-conditioned).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("matrix is singular (pivot {pivot} of {dim} is {value:e})")]
+pub struct Singular {
+    pub pivot: usize,
+    pub dim: usize,
+    pub value: f64,
+}
+
+/// Writes `a^-1` into `out` by Gauss-Jordan elimination with partial pivoting, using `work` as
+/// scratch (same size as `a`); returns `log |det a|`. A pivot below `1e-12` times the largest
+/// entry counts as singular.
+pub fn invert_into(
+    a: &DMatrix<f64>,
+    out: &mut DMatrix<f64>,
+    work: &mut DMatrix<f64>,
+) -> Result<f64, Singular> {
+    let n = a.nrows();
+    work.copy_from(a);
+    out.fill(0.0);
+    add_to_diagonal(out, 1.0);
+    let scale = a.amax();
+    let mut log_det = 0.0;
+    for c in 0..n {
+        let mut pivot = c;
+        for r in (c + 1)..n {
+            if work[(r, c)].abs() > work[(pivot, c)].abs() {
+                pivot = r;
+            }
+        }
+        let value = work[(pivot, c)];
+        if !(value.abs() > 1e-12 * scale) {
+            return Err(Singular {
+                pivot: c,
+                dim: n,
+                value,
+            });
+        }
+        if pivot != c {
+            work.swap_rows(pivot, c);
+            out.swap_rows(pivot, c);
+        }
+        log_det += value.abs().ln();
+        let inv = 1.0 / value;
+        for k in 0..n {
+            work[(c, k)] *= inv;
+            out[(c, k)] *= inv;
+        }
+        for r in 0..n {
+            if r == c {
+                continue;
+            }
+            let f = work[(r, c)];
+            if f != 0.0 {
+                for k in 0..n {
+                    work[(r, k)] -= f * work[(c, k)];
+                    out[(r, k)] -= f * out[(c, k)];
+                }
+            }
+        }
+    }
+    Ok(log_det)
 }
 
 /// Squared Mahalanobis norm `v^T (L L^T)^-1 v`, using `work` (len >= dim) as scratch.
@@ -103,17 +183,52 @@ pub fn mahalanobis_sq(l: &DMatrix<f64>, v: &[f64], work: &mut [f64]) -> f64 {
     work.iter().map(|z| z * z).sum()
 }
 
-/// Writes `(L L^T)^-1` into `out`, column by column through the unit vectors.
+/// Writes `(L L^T)^-1 = L^-T L^-1` into `out`: first `W = L^-1` into the lower triangle, then
+/// `W^T W` (upper triangle from lower entries only, diagonal on the stack), then mirrored.
 pub fn inverse_from_cholesky(l: &DMatrix<f64>, out: &mut DMatrix<f64>) {
     let n = l.nrows();
-    for c in 0..n {
-        let col = out.column_mut(c);
-        let col = col.data.into_slice_mut();
-        col.fill(0.0);
-        col[c] = 1.0;
-        cholesky_solve_in_place(l, col);
+    if n > 16 {
+        // Larger than the stack buffer: column by column through the unit vectors.
+        for c in 0..n {
+            let col = out.column_mut(c);
+            let col = col.data.into_slice_mut();
+            col.fill(0.0);
+            col[c] = 1.0;
+            cholesky_solve_in_place(l, col);
+        }
+        symmetrize(out);
+        return;
     }
-    symmetrize(out);
+    let ls = l.as_slice();
+    let o = out.as_mut_slice();
+    // Column-major: (r, c) at c * n + r.
+    for j in 0..n {
+        o[j * n + j] = 1.0 / ls[j * n + j];
+        for i in (j + 1)..n {
+            let mut acc = 0.0;
+            for k in j..i {
+                acc += ls[k * n + i] * o[j * n + k];
+            }
+            o[j * n + i] = -acc / ls[i * n + i];
+        }
+    }
+    let mut diag = [0.0; 16];
+    for r in 0..n {
+        diag[r] = (r..n).map(|k| o[r * n + k] * o[r * n + k]).sum();
+        for c in (r + 1)..n {
+            let mut acc = 0.0;
+            for k in c..n {
+                acc += o[r * n + k] * o[c * n + k];
+            }
+            o[c * n + r] = acc;
+        }
+    }
+    for r in 0..n {
+        o[r * n + r] = diag[r];
+        for c in (r + 1)..n {
+            o[r * n + c] = o[c * n + r];
+        }
+    }
 }
 
 /// Replaces `m` by `(m + m^T) / 2`: rounding makes computed covariances drift from symmetric.
@@ -254,6 +369,25 @@ mod tests {
             assert!((&inv * &m - DMatrix::identity(n, n)).norm() < 1e-9);
             assert!((log_det_from_cholesky(&l) - m.determinant().ln()).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn gauss_jordan_inverse_and_log_det() {
+        for n in 1..=6 {
+            let a = DMatrix::from_fn(n, n, |r, c| {
+                ((r * 5 + c * 3) % 7) as f64 - 3.0 + if r == c { 0.5 } else { 0.0 }
+            });
+            let (mut inv, mut work) = (DMatrix::zeros(n, n), DMatrix::zeros(n, n));
+            let log_det = invert_into(&a, &mut inv, &mut work).unwrap();
+            assert!(
+                (&inv * &a - DMatrix::identity(n, n)).norm() < 1e-9,
+                "n = {n}"
+            );
+            assert!((log_det - a.determinant().abs().ln()).abs() < 1e-9);
+        }
+        let singular = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 4.0]);
+        let (mut inv, mut work) = (DMatrix::zeros(2, 2), DMatrix::zeros(2, 2));
+        assert!(invert_into(&singular, &mut inv, &mut work).is_err());
     }
 
     #[test]

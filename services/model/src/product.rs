@@ -46,6 +46,63 @@ impl FullFrame {
     }
 }
 
+/// A frame prepared for the information form of eq. 3: `(A_full^-1)^T`, `b_full` and
+/// `log |det A|`, computed once per pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameInverse {
+    pub a_inv_t: DMatrix<f64>,
+    pub b: DVector<f64>,
+    pub log_abs_det: f64,
+    work: DMatrix<f64>,
+    inverse: DMatrix<f64>,
+}
+
+impl FrameInverse {
+    pub fn new(v: usize) -> Self {
+        FrameInverse {
+            a_inv_t: DMatrix::identity(v, v),
+            b: DVector::zeros(v),
+            log_abs_det: 0.0,
+            work: DMatrix::zeros(v, v),
+            inverse: DMatrix::zeros(v, v),
+        }
+    }
+
+    /// Prepares `frame`; fails when `A` is singular. Allocation-free.
+    pub fn set(&mut self, frame: &FullFrame) -> Result<(), crate::linalg::Singular> {
+        self.log_abs_det = crate::linalg::invert_into(&frame.a, &mut self.inverse, &mut self.work)?;
+        self.a_inv_t.tr_copy_from(&self.inverse);
+        self.b.copy_from(&frame.b);
+        Ok(())
+    }
+}
+
+/// A component's local Gaussians in information form: `Z^Sigma_ij^-1` and `Z^Sigma_ij^-1 Z^mu_ij`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalInformation {
+    pub precision: Vec<DMatrix<f64>>,
+    pub info: Vec<DVector<f64>>,
+}
+
+impl LocalInformation {
+    pub fn new(
+        mu: &[DVector<f64>],
+        sigma: &[DMatrix<f64>],
+    ) -> Result<Self, (usize, NotPositiveDefinite)> {
+        let v = mu[0].len();
+        let mut chol = DMatrix::zeros(v, v);
+        let (mut precision, mut info) = (vec![], vec![]);
+        for (j, (m, s)) in mu.iter().zip(sigma).enumerate() {
+            cholesky_into(s, &mut chol).map_err(|e| (j, e))?;
+            let mut p = DMatrix::zeros(v, v);
+            inverse_from_cholesky(&chol, &mut p);
+            info.push(&p * m);
+            precision.push(p);
+        }
+        Ok(LocalInformation { precision, info })
+    }
+}
+
 /// Buffers for eq. 3 on V-dimensional Gaussians.
 #[derive(Debug, Clone)]
 pub struct Product {
@@ -81,6 +138,34 @@ impl Product {
         mu_out.gemv(1.0, &frame.a, mu, 1.0);
         sigma_out.quadform_tr_with_workspace(&mut self.work, 1.0, &frame.a, sigma, 0.0);
         symmetrize(sigma_out);
+    }
+
+    /// Eq. (3) in information form, from local precisions and prepared frames:
+    /// `Lambda_j = A_j^-T Z_j^-1 A_j^-1`, `eta_j = Lambda_j (A_j Z^mu_j + b_j) = A_j^-T Z_j^-1 Z^mu_j
+    /// + Lambda_j b_j`, then `Sigma = (sum_j Lambda_j)^-1`, `mu = Sigma sum_j eta_j`. One Cholesky
+    /// per component instead of one per component and frame. Allocation-free.
+    pub fn multiply_local(
+        &mut self,
+        local: &LocalInformation,
+        frames: &[FrameInverse],
+        mu_out: &mut DVector<f64>,
+        sigma_out: &mut DMatrix<f64>,
+    ) -> Result<(), NotPositiveDefinite> {
+        self.precision.fill(0.0);
+        self.info.fill(0.0);
+        for ((p, eta), f) in local.precision.iter().zip(&local.info).zip(frames) {
+            self.inverse
+                .quadform_tr_with_workspace(&mut self.work, 1.0, &f.a_inv_t, p, 0.0);
+            self.precision += &self.inverse;
+            self.info.gemv(1.0, &f.a_inv_t, eta, 1.0);
+            self.info.gemv(1.0, &self.inverse, &f.b, 1.0);
+        }
+        symmetrize(&mut self.precision);
+        cholesky_into(&self.precision, &mut self.chol)?;
+        inverse_from_cholesky(&self.chol, sigma_out);
+        mu_out.copy_from(&self.info);
+        cholesky_solve_in_place(&self.chol, mu_out.as_mut_slice());
+        Ok(())
     }
 
     /// Eq. (3): `Sigma = (sum_j Sigma_j^-1)^-1`, `mu = Sigma sum_j Sigma_j^-1 mu_j`, for

@@ -11,8 +11,11 @@ use crate::ds::acceleration;
 use crate::frame::Frame;
 use crate::gmm::TpGmm;
 use crate::gmr::{CovarianceForm, Gmr};
-use crate::linalg::{cholesky_in_place, log_det_from_cholesky, NotPositiveDefinite};
-use crate::product::{FullFrame, Product};
+use crate::linalg::{
+    add_scaled, cholesky_in_place, log_det_from_cholesky, log_sum_exp, NotPositiveDefinite,
+    Singular,
+};
+use crate::product::{FrameInverse, FullFrame, LocalInformation, Product};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
 
 /// Regularisation added to the GMR covariance (FORMATS.md: `+ 1e-8 I`).
@@ -32,6 +35,8 @@ pub enum ReproducerError {
     },
     #[error("frame {frame} holds a non-finite number")]
     FrameNotFinite { frame: usize },
+    #[error("A of frame {frame} is not invertible ({source})")]
+    FrameSingular { frame: usize, source: Singular },
     #[error("component {component} in frame {frame} is degenerate in this situation ({source}); is A of frame {frame} invertible?")]
     Degenerate {
         component: usize,
@@ -102,19 +107,20 @@ pub struct Command {
 pub struct Reproducer {
     gmm: TpGmm,
     options: ReproducerOptions,
+    /// Each component's local Gaussians in information form (fixed per model).
+    local: Vec<LocalInformation>,
     frames: Vec<FullFrame>,
-    frames_changed: bool,
+    frame_inverse: Vec<FrameInverse>,
+    frame_changed: Vec<bool>,
+    situation_stale: bool,
     product: Product,
-    /// `projected_mu[i][j]`: component i's Gaussian of frame j in the world.
-    projected_mu: Vec<Vec<DVector<f64>>>,
-    projected_sigma: Vec<Vec<DMatrix<f64>>>,
     world_mu: Vec<DVector<f64>>,
     world_sigma: Vec<DMatrix<f64>>,
     gmr: Gmr,
-    /// One GMR per frame over that frame's projected Gaussians alone, for the relevance.
+    /// One GMR per frame over that frame's local Gaussians, for the relevance: with the input
+    /// block of every frame the identity, the activations do not depend on the frame's pose and
+    /// the world conditional covariance is `A S_ij A^T`, so only `log |det A_j|` changes.
     frame_gmr: Vec<Gmr>,
-    frame_mu: Vec<DVector<f64>>,
-    frame_sigma: Vec<DMatrix<f64>>,
     frame_cov: DMatrix<f64>,
     frame_log_precision: Vec<f64>,
     stiffness: StiffnessWorkspace,
@@ -138,20 +144,41 @@ impl Reproducer {
         }
         let (k, p, v, u) = (gmm.components(), gmm.frames(), gmm.dim(), gmm.input_dim);
         let d = v - u;
+        let local = (0..k)
+            .map(|i| {
+                LocalInformation::new(&gmm.mu[i], &gmm.sigma[i]).map_err(|(frame, source)| {
+                    ReproducerError::Degenerate {
+                        component: i,
+                        frame,
+                        source,
+                    }
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut frame_gmr = vec![Gmr::with_leading_input(k, u, v); p];
+        for (j, g) in frame_gmr.iter_mut().enumerate() {
+            let mu: Vec<DVector<f64>> = gmm.mu.iter().map(|c| c[j].clone()).collect();
+            let sigma: Vec<DMatrix<f64>> = gmm.sigma.iter().map(|c| c[j].clone()).collect();
+            g.set_components(&gmm.priors, &mu, &sigma)
+                .map_err(|(component, source)| ReproducerError::Degenerate {
+                    component,
+                    frame: j,
+                    source,
+                })?;
+        }
         Ok(Reproducer {
             gmm: gmm.clone(),
             options,
+            local,
             frames: vec![FullFrame::identity(u, d); p],
-            frames_changed: true,
+            frame_inverse: vec![FrameInverse::new(v); p],
+            frame_changed: vec![true; p],
+            situation_stale: true,
             product: Product::new(v),
-            projected_mu: vec![vec![DVector::zeros(v); p]; k],
-            projected_sigma: vec![vec![DMatrix::zeros(v, v); p]; k],
             world_mu: vec![DVector::zeros(v); k],
             world_sigma: vec![DMatrix::zeros(v, v); k],
             gmr: Gmr::with_leading_input(k, u, v),
-            frame_gmr: vec![Gmr::with_leading_input(k, u, v); p],
-            frame_mu: vec![DVector::zeros(v); k],
-            frame_sigma: vec![DMatrix::zeros(v, v); k],
+            frame_gmr,
             frame_cov: DMatrix::zeros(d, d),
             frame_log_precision: vec![0.0; p],
             stiffness: StiffnessWorkspace::new(d),
@@ -197,7 +224,8 @@ impl Reproducer {
             return Err(ReproducerError::FrameNotFinite { frame: j });
         }
         self.frames[j].set(frame);
-        self.frames_changed = true;
+        self.frame_changed[j] = true;
+        self.situation_stale = true;
         Ok(())
     }
 
@@ -230,46 +258,35 @@ impl Reproducer {
             return Err(ReproducerError::FrameNotFinite { frame: j });
         }
         self.frames[j].set_rows(a_row_major, b);
-        self.frames_changed = true;
+        self.frame_changed[j] = true;
+        self.situation_stale = true;
         Ok(())
     }
 
     /// Redoes eq. (3) and the GMR constants for the current frames, if any changed.
     pub fn update_situation(&mut self) -> Result<(), ReproducerError> {
-        if !self.frames_changed {
+        if !self.situation_stale {
             return Ok(());
         }
-        let (k, p) = (self.gmm.components(), self.gmm.frames());
-        for i in 0..k {
-            for j in 0..p {
-                self.product.project(
-                    &self.frames[j],
-                    &self.gmm.mu[i][j],
-                    &self.gmm.sigma[i][j],
-                    &mut self.projected_mu[i][j],
-                    &mut self.projected_sigma[i][j],
-                );
+        for j in 0..self.frames.len() {
+            if self.frame_changed[j] {
+                self.frame_inverse[j]
+                    .set(&self.frames[j])
+                    .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
+                self.frame_changed[j] = false;
             }
+        }
+        for i in 0..self.gmm.components() {
             self.product
-                .multiply(
-                    &self.projected_mu[i],
-                    &self.projected_sigma[i],
+                .multiply_local(
+                    &self.local[i],
+                    &self.frame_inverse,
                     &mut self.world_mu[i],
                     &mut self.world_sigma[i],
                 )
-                .map_err(|(j, source)| {
-                    if j < p {
-                        ReproducerError::Degenerate {
-                            component: i,
-                            frame: j,
-                            source,
-                        }
-                    } else {
-                        ReproducerError::DegenerateProduct {
-                            component: i,
-                            source,
-                        }
-                    }
+                .map_err(|source| ReproducerError::DegenerateProduct {
+                    component: i,
+                    source,
                 })?;
         }
         self.gmr
@@ -278,31 +295,17 @@ impl Reproducer {
                 component,
                 source,
             })?;
-        if self.options.relevance {
-            for j in 0..p {
-                for i in 0..k {
-                    self.frame_mu[i].copy_from(&self.projected_mu[i][j]);
-                    self.frame_sigma[i].copy_from(&self.projected_sigma[i][j]);
-                }
-                self.frame_gmr[j]
-                    .set_components(&self.gmm.priors, &self.frame_mu, &self.frame_sigma)
-                    .map_err(|(component, source)| ReproducerError::Degenerate {
-                        component,
-                        frame: j,
-                        source,
-                    })?;
-            }
-        }
         if let Stiffness::Variable { .. } = self.options.stiffness {
             self.stiffness
                 .update_bounds(self.gmr.conditional_covariances());
         }
-        self.frames_changed = false;
+        self.situation_stale = false;
         Ok(())
     }
 
     /// Frame relevance (Fig. 5, METHOD.md item 8) at input `u`: per frame j,
-    /// `C_j = sum_i h_ij S_ij` from that frame's Gaussians alone, `r_j = |C_j^-1| / sum_k |C_k^-1|`.
+    /// `C_j = sum_i h_ij S_ij` from that frame's world-projected Gaussians alone,
+    /// `r_j = |C_j^-1| / sum_k |C_k^-1|`, with `|C_j| = |A_j|^2 |sum_i h_ij S^local_ij|`.
     fn relevance(&mut self, u: &[f64]) {
         let p = self.frame_gmr.len();
         for j in 0..p {
@@ -310,14 +313,17 @@ impl Reproducer {
             self.frame_cov.fill(0.0);
             let gmr = &self.frame_gmr[j];
             for (h, s) in gmr.activations().iter().zip(gmr.conditional_covariances()) {
-                crate::linalg::add_scaled(&mut self.frame_cov, s, *h);
+                add_scaled(&mut self.frame_cov, s, *h);
             }
             self.frame_log_precision[j] = match cholesky_in_place(&mut self.frame_cov) {
-                Ok(()) => -log_det_from_cholesky(&self.frame_cov),
+                Ok(()) => {
+                    -log_det_from_cholesky(&self.frame_cov)
+                        - 2.0 * self.frame_inverse[j].log_abs_det
+                }
                 Err(_) => f64::NEG_INFINITY,
             };
         }
-        let lse = crate::linalg::log_sum_exp(&self.frame_log_precision);
+        let lse = log_sum_exp(&self.frame_log_precision);
         for j in 0..p {
             self.command.relevance[j] = if lse.is_finite() {
                 (self.frame_log_precision[j] - lse).exp()

@@ -1,0 +1,112 @@
+//! `skill bench`: wall time of a full EM fit and of one real-time tick, as one JSON object.
+//!
+//! EM: median over `repeat` fits of initialisation + EM on data already loaded and projected
+//! (the quantity `np_tpgmm.py` reports as `median_s`). Tick: every frame is set to a slightly
+//! different pose before each tick, so the product of Gaussians is redone every time (the
+//! worst case, as with a live hand frame), then GMR, gains and eq. (1).
+
+use std::hint::black_box;
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::time::Instant;
+
+use skillspring_model::reproducer::{Reproducer, ReproducerOptions};
+use skillspring_model::train::{fit_prepared, prepare, trained_model};
+use skillspring_proto::{DemosFile, TrainingSettings};
+
+use crate::io::read_json;
+use crate::CliError;
+
+fn percentile(sorted: &[u64], q: f64) -> u64 {
+    let idx = ((sorted.len() as f64 - 1.0) * q).round() as usize;
+    sorted[idx]
+}
+
+pub fn run(
+    demos: &Path,
+    components: usize,
+    kp: f64,
+    repeat: usize,
+    ticks: usize,
+) -> Result<(), CliError> {
+    if repeat == 0 || ticks == 0 {
+        return Err(CliError::Usage(
+            "--repeat and --ticks must be at least 1".into(),
+        ));
+    }
+    let file: DemosFile = read_json(demos)?;
+    let mut settings = TrainingSettings::with_components(components);
+    settings.kp = kp;
+    let train_err = |source| CliError::Train {
+        path: demos.to_path_buf(),
+        source,
+    };
+    let prepared = prepare(&file, &settings).map_err(train_err)?;
+
+    let mut times = Vec::with_capacity(repeat);
+    let mut fit = None;
+    for _ in 0..repeat {
+        let start = Instant::now();
+        let f = fit_prepared(&prepared, |_| ControlFlow::Continue(()))
+            .map_err(|e| train_err(e.into()))?;
+        times.push(start.elapsed().as_secs_f64());
+        fit = Some(black_box(f));
+    }
+    times.sort_by(f64::total_cmp);
+    let em_median_s = times[times.len() / 2];
+    let model = trained_model(&prepared, fit.expect("repeat >= 1"));
+
+    let mut reproducer =
+        Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+    let demo = &prepared.demos.demos[0];
+    let poses: Vec<_> = demo.frames.iter().map(|f| f[0].clone()).collect();
+    let d = model.gmm.out_dim();
+    let (x, dx) = (demo.x[0].as_slice().to_vec(), vec![0.0; d]);
+    let mut u = vec![0.0; model.gmm.input_dim];
+    let mut moved: Vec<_> = poses.clone();
+    let mut tick_ns = Vec::with_capacity(ticks);
+    let steps = demo.t.len();
+    for n in 0..ticks + 100 {
+        // The frames drift by a micrometre a tick: a new situation every time.
+        let wobble = 1e-6 * ((n % 97) as f64);
+        for (m, p) in moved.iter_mut().zip(&poses) {
+            m.b.copy_from(&p.b);
+            m.b[0] += wobble;
+        }
+        u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
+        let start = Instant::now();
+        for (j, m) in moved.iter().enumerate() {
+            reproducer
+                .set_frame(j, m)
+                .map_err(|e| CliError::Usage(e.to_string()))?;
+        }
+        let c = reproducer
+            .tick(&u, &x, &dx)
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+        black_box(c);
+        let elapsed = start.elapsed().as_nanos() as u64;
+        if n >= 100 {
+            tick_ns.push(elapsed); // the first 100 warm caches up
+        }
+    }
+    tick_ns.sort_unstable();
+    let out = serde_json::json!({
+        "em_median_s": em_median_s,
+        "em_min_s": times[0],
+        "iterations": model.iterations,
+        "log_likelihood": model.log_likelihood,
+        "tick_median_ns": percentile(&tick_ns, 0.5),
+        "tick_p99_ns": percentile(&tick_ns, 0.99),
+        "tick_max_ns": tick_ns[tick_ns.len() - 1],
+        "points": prepared.data.samples(),
+        "components": components,
+        "frames": model.gmm.frames(),
+        "dim": d,
+        "input_dim": model.gmm.input_dim,
+        "repeat": repeat,
+        "ticks": ticks,
+    });
+    println!("{out}");
+    Ok(())
+}
