@@ -49,7 +49,7 @@ pub struct FrameSpec {
 }
 
 /// `A` of a frame: D x D when constant, N x D x D when it moves.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum FrameMatrix {
     Constant(Rows),
@@ -57,11 +57,49 @@ pub enum FrameMatrix {
 }
 
 /// `b` of a frame: D when constant, N x D when it moves.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum FrameOffset {
     Constant(Vec<f64>),
     Moving(Rows),
+}
+
+// Deserialised through untagged helpers, but with an error that says what is expected instead
+// of serde's "data did not match any variant".
+impl<'de> Deserialize<'de> for FrameMatrix {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Constant(Rows),
+            Moving(Vec<Rows>),
+        }
+        match Either::deserialize(d) {
+            Ok(Either::Constant(a)) => Ok(FrameMatrix::Constant(a)),
+            Ok(Either::Moving(a)) => Ok(FrameMatrix::Moving(a)),
+            Err(_) => Err(serde::de::Error::custom(
+                "`A` must be a D x D matrix (a constant frame) or N x D x D (one per sample), as nested arrays of numbers",
+            )),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for FrameOffset {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Either {
+            Constant(Vec<f64>),
+            Moving(Rows),
+        }
+        match Either::deserialize(d) {
+            Ok(Either::Constant(b)) => Ok(FrameOffset::Constant(b)),
+            Ok(Either::Moving(b)) => Ok(FrameOffset::Moving(b)),
+            Err(_) => Err(serde::de::Error::custom(
+                "`b` must be D numbers (a constant frame) or N x D (one per sample)",
+            )),
+        }
+    }
 }
 
 /// `*.frames.json`: a situation to reproduce in.

@@ -91,6 +91,21 @@ pub fn run(
         }
     }
     tick_ns.sort_unstable();
+    // The same ticks with the situation unchanged: GMR, gains and eq. (1) only.
+    let mut static_ns = Vec::with_capacity(ticks);
+    for n in 0..ticks + 100 {
+        u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
+        let start = Instant::now();
+        let c = reproducer
+            .tick(&u, &x, &dx)
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+        black_box(c);
+        let elapsed = start.elapsed().as_nanos() as u64;
+        if n >= 100 {
+            static_ns.push(elapsed);
+        }
+    }
+    static_ns.sort_unstable();
     let out = serde_json::json!({
         "em_median_s": em_median_s,
         "em_min_s": times[0],
@@ -98,7 +113,9 @@ pub fn run(
         "log_likelihood": model.log_likelihood,
         "tick_median_ns": percentile(&tick_ns, 0.5),
         "tick_p99_ns": percentile(&tick_ns, 0.99),
-        "tick_max_ns": tick_ns[tick_ns.len() - 1],
+                "tick_max_ns": tick_ns[tick_ns.len() - 1],
+        "tick_static_median_ns": percentile(&static_ns, 0.5),
+        "tick_static_p99_ns": percentile(&static_ns, 0.99),
         "points": prepared.data.samples(),
         "components": components,
         "frames": model.gmm.frames(),

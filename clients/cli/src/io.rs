@@ -14,9 +14,29 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, CliError> {
         path: path.to_path_buf(),
         source,
     })?;
-    serde_json::from_str(&text).map_err(|source| CliError::Parse {
-        path: path.to_path_buf(),
-        source,
+    serde_json::from_str(&text).map_err(|source| {
+        // JSON has no NaN or Infinity; say so rather than "expected value".
+        let at = text
+            .lines()
+            .nth(source.line().saturating_sub(1))
+            .and_then(|l| l.get(source.column().saturating_sub(1)..));
+        let non_finite = at.is_some_and(|rest| {
+            ["NaN", "Infinity", "-Infinity", "inf", "-inf"]
+                .iter()
+                .any(|w| rest.starts_with(w))
+        });
+        if non_finite || source.to_string().starts_with("number out of range") {
+            CliError::NonFinite {
+                path: path.to_path_buf(),
+                line: source.line(),
+                column: source.column(),
+            }
+        } else {
+            CliError::Parse {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
     })
 }
 

@@ -35,6 +35,12 @@ pub enum CliError {
         path: PathBuf,
         source: serde_json::Error,
     },
+    #[error("{}: non-finite number at line {line} column {column}: every number must be finite (JSON has no NaN or Infinity)", path.display())]
+    NonFinite {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+    },
     #[error("{}: cannot write: {source}", path.display())]
     Write {
         path: PathBuf,
@@ -378,6 +384,13 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     )));
                 }
                 settings.noise_correlation = c;
+            }
+            let d = trained.gmm.out_dim();
+            if x0.len() != d {
+                return Err(CliError::Usage(format!(
+                    "--x0 has {} numbers but the model is {d}-D",
+                    x0.len()
+                )));
             }
             let situation =
                 situation_from_file(&frames_file, &trained, settings.steps).map_err(|source| {

@@ -30,21 +30,26 @@ macro_rules! with_const_dim {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EmError {
-    #[error("{components} components need at least {needed} samples, the data has {samples}")]
+    #[error("{components} components need at least {needed} samples (V + 1 per component), the data has {samples}: use fewer components")]
     TooFewSamples {
         components: usize,
         needed: usize,
         samples: usize,
     },
-    #[error("component {component} starts with {count} samples (input between {from} and {to}); at least 2 are needed: use fewer components")]
+    #[error("component {component} starts with {count} samples (input between {from} and {to}); at least {needed} are needed: use fewer components")]
     SparseInitBin {
+        needed: usize,
         component: usize,
         count: usize,
         from: f64,
         to: f64,
     },
-    #[error("k-means left cluster {component} with {count} samples; at least 2 are needed: use fewer components or another seed")]
-    SparseCluster { component: usize, count: usize },
+    #[error("k-means left cluster {component} with {count} samples; at least {needed} are needed: use fewer components or another seed")]
+    SparseCluster {
+        needed: usize,
+        component: usize,
+        count: usize,
+    },
     #[error(
         "component {component} lost all its samples at iteration {iteration}: use fewer components"
     )]
@@ -127,8 +132,9 @@ fn model_from_groups(data: &TrainingData, groups: &[Vec<usize>], init_reg: f64) 
     gmm
 }
 
+/// Each component needs V + 1 samples for a full-rank covariance estimate.
 fn check_sample_count(data: &TrainingData, k: usize) -> Result<(), EmError> {
-    let needed = 2 * k;
+    let needed = (data.dim() + 1) * k;
     if data.samples() < needed {
         return Err(EmError::TooFewSamples {
             components: k,
@@ -163,8 +169,9 @@ pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<T
         }
     }
     for (i, g) in groups.iter().enumerate() {
-        if g.len() < 2 {
+        if g.len() < data.dim() + 1 {
             return Err(EmError::SparseInitBin {
+                needed: data.dim() + 1,
                 component: i,
                 count: g.len(),
                 from: sep[i],
@@ -257,8 +264,9 @@ pub fn init_kmeans(
         .map(|i| (0..n).filter(|&c| assignment[c] == i).collect())
         .collect();
     for (i, g) in groups.iter().enumerate() {
-        if g.len() < 2 {
+        if g.len() < data.dim() + 1 {
             return Err(EmError::SparseCluster {
+                needed: data.dim() + 1,
                 component: i,
                 count: g.len(),
             });

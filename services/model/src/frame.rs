@@ -18,12 +18,10 @@ pub const MIN_RECIPROCAL_CONDITION: f64 = 1e-12;
 /// Why a frame was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FrameError {
-    #[error("A has {rows} x {cols} entries but the data is {dim}-D (A must be {dim} x {dim})")]
-    AShape {
-        rows: usize,
-        cols: usize,
-        dim: usize,
-    },
+    #[error("A has {rows} rows but the data is {dim}-D (A must be {dim} x {dim})")]
+    ARows { rows: usize, dim: usize },
+    #[error("A row {row} has {len} entries but the data is {dim}-D (A must be {dim} x {dim})")]
+    ARow { row: usize, len: usize, dim: usize },
     #[error("b has {len} entries but the data is {dim}-D")]
     BShape { len: usize, dim: usize },
     #[error("A or b holds a non-finite number")]
@@ -47,11 +45,13 @@ impl Frame {
 
     /// Builds a frame from row-major `A` rows and `b`, checking shape and finiteness.
     pub fn from_rows(a: &[Vec<f64>], b: &[f64], dim: usize) -> Result<Self, FrameError> {
-        let cols = a.first().map_or(0, Vec::len);
-        if a.len() != dim || a.iter().any(|r| r.len() != dim) {
-            return Err(FrameError::AShape {
-                rows: a.len(),
-                cols,
+        if a.len() != dim {
+            return Err(FrameError::ARows { rows: a.len(), dim });
+        }
+        if let Some((row, r)) = a.iter().enumerate().find(|(_, r)| r.len() != dim) {
+            return Err(FrameError::ARow {
+                row,
+                len: r.len(),
                 dim,
             });
         }

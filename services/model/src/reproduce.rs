@@ -116,13 +116,15 @@ pub fn situation_from_file(
     for (j, spec) in file.frames.iter().enumerate() {
         let moving = matches!(spec.a, skillspring_proto::FrameMatrix::Moving(_))
             || matches!(spec.b, skillspring_proto::FrameOffset::Moving(_));
-        let poses = frame_poses(spec, d, if moving { steps } else { 1 }).map_err(|error| {
-            ReproduceError::Frame {
-                frame: j,
-                name: model.frame_names[j].clone(),
-                error,
-            }
-        })?;
+        let frame_error = |error| ReproduceError::Frame {
+            frame: j,
+            name: model.frame_names[j].clone(),
+            error,
+        };
+        let poses = frame_poses(spec, d, if moving { steps } else { 1 }).map_err(frame_error)?;
+        for pose in &poses {
+            pose.inverse_a().map_err(frame_error)?;
+        }
         frames.push(poses);
     }
     let input = match (&file.input, model.input.kind) {

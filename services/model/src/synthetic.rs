@@ -169,7 +169,7 @@ pub fn reach_demos(task: &ReachTask) -> DemosFile {
             let situation = random_situation(task.dim, task.distractor, &mut rng);
             let (x, dx, ddx) = reach_motion(&situation, task.samples, task.dt);
             Demo {
-                t: None,
+                t: Some((1..=task.samples).map(|n| n as f64 * task.dt).collect()),
                 x,
                 dx: Some(dx),
                 ddx: Some(ddx),

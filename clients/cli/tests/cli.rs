@@ -1,0 +1,436 @@
+//! The `skill` binary end to end: pbdlib agreement through files, clear one-line errors for bad
+//! input (exit code 2, never a panic), and the example, select and bench commands.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn skill(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_skill"))
+        .args(args)
+        .output()
+        .expect("run skill")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("skill-cli-test-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn read(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    match v {
+        Value::Array(a) => a.iter().flat_map(floats).collect(),
+        Value::Number(n) => vec![n.as_f64().unwrap()],
+        other => panic!("not a number: {other}"),
+    }
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn train_and_reproduce_files_match_pbdlib() {
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
+    if !data.join("lqr01.expected.json").exists() {
+        println!(
+            "skipped: pbdlib reference data not found at {}",
+            data.display()
+        );
+        return;
+    }
+    let dir = scratch("pbdlib");
+    let model = dir.join("lqr01.model.json");
+    let out = skill(&[
+        "train",
+        s(&data.join("lqr01.demos.json")),
+        "--components",
+        "3",
+        "-o",
+        s(&model),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let expected = read(&data.join("lqr01.expected.json"));
+    let ours = read(&model);
+    for key in ["priors", "mu", "sigma"] {
+        let diff = max_abs_diff(&floats(&ours[key]), &floats(&expected[key]));
+        assert!(diff < 1e-6, "{key} differs from pbdlib by {diff}");
+    }
+    for (k, case) in expected["new_repro"].as_array().unwrap().iter().enumerate() {
+        let frames = data.join(format!("lqr01.new{}.frames.json", k + 1));
+        let x0: Vec<String> = floats(&case["x0"]).iter().map(|v| v.to_string()).collect();
+        let repro = dir.join(format!("new{}.repro.json", k + 1));
+        let out = skill(&[
+            "reproduce",
+            s(&model),
+            "--frames",
+            s(&frames),
+            "--x0",
+            &x0.join(","),
+            "-o",
+            s(&repro),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let ours = read(&repro);
+        for key in ["attractor", "x"] {
+            let diff = max_abs_diff(&floats(&ours[key]), &floats(&case[key]));
+            println!(
+                "new situation {}: {key} max |skill - pbdlib| = {diff:.1e}",
+                k + 1
+            );
+            assert!(diff < 1e-6, "new_repro[{k}].{key} differs by {diff}");
+        }
+    }
+}
+
+/// Writes `text` to a file and runs `skill train` on it; returns the one line of stderr.
+fn train_error(name: &str, text: &str, components: &str) -> String {
+    let dir = scratch("errors");
+    let path = dir.join(format!("{name}.demos.json"));
+    std::fs::write(&path, text).unwrap();
+    let out = skill(&[
+        "train",
+        s(&path),
+        "--components",
+        components,
+        "-o",
+        s(&dir.join("m.json")),
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{name}: expected exit code 2");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
+        "{name}: {err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{name}: not one line: {err}");
+    assert!(
+        err.contains(&format!("{name}.demos.json")),
+        "{name}: the message does not name the file: {err}"
+    );
+    err
+}
+
+const FRAME: &str = r#"{"A": [[1, 0], [0, 1]], "b": [0, 0]}"#;
+
+#[test]
+fn bad_demos_get_one_clear_line_each() {
+    let demo = |x: &str, extra: &str| {
+        format!(
+            r#"{{"dt": 0.01, "frames": ["a"], "demos": [{{"x": {x}{extra}, "frames": [{FRAME}]}}, {{"x": {x}{extra}, "frames": [{FRAME}]}}]}}"#
+        )
+    };
+    let rows = "[[0, 0], [1, 1], [2, 1], [3, 2], [4, 2], [5, 5]]";
+    let cases: Vec<(&str, String, &str, &str)> = vec![
+        (
+            "rows",
+            format!(
+                r#"{{"dt": 0.01, "frames": ["a"], "demos": [{{"x": {rows}, "frames": [{FRAME}]}}, {{"x": {rows}, "t": [1, 2, 3], "frames": [{FRAME}]}}]}}"#
+            ),
+            "1",
+            "demo 1: x has 6 rows but t has 3",
+        ),
+        (
+            "nan",
+            demo("[[0, NaN], [1, 1]]", ""),
+            "1",
+            "non-finite number",
+        ),
+        (
+            "inf",
+            demo("[[0, 1e999], [1, 1]]", ""),
+            "1",
+            "non-finite number",
+        ),
+        ("empty", demo("[]", ""), "1", "demo 0: x is empty"),
+        (
+            "singular",
+            format!(
+                r#"{{"dt": 0.01, "frames": ["a"], "demos": [{{"x": {rows}, "frames": [{{"A": [[1, 2], [2, 4]], "b": [0, 0]}}]}}]}}"#
+            ),
+            "1",
+            "not invertible",
+        ),
+        (
+            "too_many",
+            demo(rows, ""),
+            "5",
+            "5 components need at least 20 samples",
+        ),
+        (
+            "width",
+            demo("[[0, 0], [1]]", ""),
+            "1",
+            "demo 0: x row 1 has 1 columns but 2 are needed",
+        ),
+        (
+            "unknown",
+            demo(rows, r#", "dxx": []"#),
+            "1",
+            "unknown field `dxx`",
+        ),
+        (
+            "frames",
+            format!(
+                r#"{{"dt": 0.01, "frames": ["a", "b"], "demos": [{{"x": {rows}, "frames": [{FRAME}]}}]}}"#
+            ),
+            "1",
+            "demo 0: 1 frames given but the file names 2",
+        ),
+        (
+            "zero_k",
+            demo(rows, ""),
+            "0",
+            "components must be between 1 and",
+        ),
+        (
+            "time",
+            demo(rows, r#", "t": [1, 2, 2, 3, 4, 5]"#),
+            "1",
+            "demo 0: t is not increasing at row 2",
+        ),
+    ];
+    for (name, text, k, expected) in cases {
+        let err = train_error(name, &text, k);
+        assert!(
+            err.contains(expected),
+            "{name}: expected `{expected}` in: {err}"
+        );
+    }
+}
+
+#[test]
+fn bad_reproduce_inputs_are_refused() {
+    let dir = scratch("repro-errors");
+    let demos = dir.join("d.json");
+    assert!(skill(&[
+        "synth",
+        "--dim",
+        "2",
+        "--demos",
+        "3",
+        "--no-distractor",
+        "-o",
+        s(&demos)
+    ])
+    .status
+    .success());
+    let model = dir.join("m.json");
+    assert!(
+        skill(&["train", s(&demos), "--components", "3", "-o", s(&model)])
+            .status
+            .success()
+    );
+    let frames = dir.join("f.json");
+    std::fs::write(&frames, format!(r#"{{"frames": [{FRAME}, {FRAME}]}}"#)).unwrap();
+    let singular = dir.join("singular.json");
+    std::fs::write(
+        &singular,
+        format!(r#"{{"frames": [{FRAME}, {{"A": [[0, 0], [0, 0]], "b": [0, 0]}}]}}"#),
+    )
+    .unwrap();
+    let one = dir.join("one.json");
+    std::fs::write(&one, format!(r#"{{"frames": [{FRAME}]}}"#)).unwrap();
+    let broken = dir.join("broken.model.json");
+    let mut m = read(&model);
+    m["sigma"][0][0][0][0] = serde_json::json!(-1.0);
+    std::fs::write(&broken, m.to_string()).unwrap();
+    let out = dir.join("r.json");
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "reproduce",
+                s(&model),
+                "--frames",
+                s(&frames),
+                "--x0",
+                "1",
+                "-o",
+                s(&out),
+            ],
+            "--x0 has 1 numbers but the model is 2-D",
+        ),
+        (
+            vec![
+                "reproduce",
+                s(&model),
+                "--frames",
+                s(&singular),
+                "--x0",
+                "0,0",
+                "-o",
+                s(&out),
+            ],
+            "frame 1 (goal): A is not invertible",
+        ),
+        (
+            vec![
+                "reproduce",
+                s(&model),
+                "--frames",
+                s(&one),
+                "--x0",
+                "0,0",
+                "-o",
+                s(&out),
+            ],
+            "the situation gives 1 frames but the model has 2",
+        ),
+        (
+            vec![
+                "reproduce",
+                s(&broken),
+                "--frames",
+                s(&frames),
+                "--x0",
+                "0,0",
+                "-o",
+                s(&out),
+            ],
+            "not symmetric positive definite",
+        ),
+        (
+            vec![
+                "reproduce",
+                s(&model),
+                "--frames",
+                s(&frames),
+                "--x0",
+                "0,0",
+                "--dt=-1",
+                "-o",
+                s(&out),
+            ],
+            "dt must be a positive",
+        ),
+    ];
+    for (args, expected) in cases {
+        let o = skill(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(expected), "expected `{expected}` in: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn example_learns_and_reaches_a_new_goal() {
+    let dir = scratch("example");
+    let out = skill(&["example", "--out", s(&dir), "--dim", "2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("mm from the new goal"), "{text}");
+    for f in [
+        "reach.demos.json",
+        "reach.model.json",
+        "new.frames.json",
+        "new.repro.json",
+    ] {
+        assert!(dir.join(f).exists(), "{f} not written");
+    }
+    let frames = read(&dir.join("new.frames.json"));
+    let goal = floats(&frames["frames"][1]["b"]);
+    let repro = read(&dir.join("new.repro.json"));
+    let end = floats(repro["x"].as_array().unwrap().last().unwrap());
+    let miss = end
+        .iter()
+        .zip(&goal)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(miss < 0.03, "ends {miss} m from the new goal");
+}
+
+#[test]
+fn select_prints_a_bic_table_and_bench_prints_json() {
+    let dir = scratch("select");
+    let demos = dir.join("d.json");
+    assert!(skill(&[
+        "synth",
+        "--dim",
+        "2",
+        "--demos",
+        "4",
+        "--samples",
+        "100",
+        "-o",
+        s(&demos)
+    ])
+    .status
+    .success());
+    let out = skill(&["select", s(&demos), "--components", "2..4"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(table.lines().count(), 4, "{table}");
+    assert_eq!(table.matches("<- lowest").count(), 1, "{table}");
+    let out = skill(&[
+        "bench",
+        s(&demos),
+        "--components",
+        "3",
+        "--repeat",
+        "2",
+        "--ticks",
+        "200",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "em_median_s",
+        "iterations",
+        "tick_median_ns",
+        "tick_p99_ns",
+        "points",
+        "components",
+        "frames",
+        "dim",
+    ] {
+        assert!(v.get(key).is_some(), "bench output lacks {key}: {v}");
+    }
+    assert_eq!(v["points"], 400);
+    assert_eq!(v["frames"], 3);
+}
+
+#[test]
+fn help_explains_every_command() {
+    let out = skill(&["--help"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for cmd in ["train", "reproduce", "bench", "select", "synth", "example"] {
+        assert!(text.contains(cmd), "--help does not mention {cmd}: {text}");
+    }
+    let out = skill(&["reproduce", "--help"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("--stiffness"));
+}

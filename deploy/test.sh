@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Every test of the project, on a fresh machine: builds the workspace, runs the Rust tests
+# (unit, property, conformance, CLI end to end), then creates the Python virtualenv (.venv)
+# with pinned packages and runs the Python tests against the built binaries.
+# Reference data in ../shared is used when present; tests that need it say so when it is not.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! command -v cargo >/dev/null; then
+    echo "cargo not found: install the Rust toolchain (rustup) first" >&2
+    exit 1
+fi
+
+echo "== building (release)"
+cargo build --release --workspace --locked
+
+echo "== Rust tests"
+cargo test --release --workspace --locked
+
+echo "== Python tests"
+if [ ! -x .venv/bin/python ]; then
+    python3 -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python
