@@ -233,6 +233,13 @@ pub struct InputSpec {
     pub phase_alpha: f64,
     #[serde(default = "default_phase_tau")]
     pub phase_tau: f64,
+    /// Smallest and largest input seen in training, per input dimension: reproduction clamps
+    /// the input into this range, so a motion longer than the demonstrations holds its final
+    /// attractor instead of extrapolating the last component's regression. Empty: no clamp.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub min: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub max: Vec<f64>,
 }
 
 fn default_phase_tau() -> f64 {
@@ -284,6 +291,9 @@ pub struct ReproFile {
     pub ddx: Rows,
     /// Importance of each frame (N x P), summing to 1 at every step.
     pub relevance: Rows,
+    /// GMR activation weights h_i (N x K), summing to 1 at every step.
+    #[serde(default)]
+    pub activations: Rows,
     /// "constant" or "variable".
     pub stiffness_mode: String,
     /// K^P at every step (N x D x D); only with variable stiffness.

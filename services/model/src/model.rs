@@ -137,6 +137,21 @@ impl TrainedModel {
                 v,
             });
         }
+        for (name, range) in [("input.min", &f.input.min), ("input.max", &f.input.max)] {
+            if !range.is_empty() && range.len() != f.input.dim {
+                return Err(ModelError::Shape {
+                    field: name,
+                    got: range.len(),
+                    expected: f.input.dim,
+                    k,
+                    p,
+                    v,
+                });
+            }
+            if range.iter().any(|x| !x.is_finite()) {
+                return Err(ModelError::NonFinite { field: name });
+            }
+        }
         if f.input.kind != InputKind::Task && f.input.dim != 1 {
             return Err(ModelError::ScalarInput {
                 kind: f.input.kind,

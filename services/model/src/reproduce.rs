@@ -8,7 +8,7 @@ use skillspring_proto::{FramesFile, InputKind, ReproFile, SampledPath};
 use crate::ds::{acceleration, integrate};
 use crate::frame::{frame_poses, Frame, FrameError};
 use crate::gmr::CovarianceForm;
-use crate::input::scalar_input;
+use crate::input::{clamp_to_training_range, scalar_input};
 use crate::linalg::cholesky_into;
 use crate::model::TrainedModel;
 use crate::reproducer::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
@@ -174,9 +174,44 @@ fn matrix_rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// A smooth stationary process with unit variance in every dimension, `steps` long: white
+/// noise convolved with a Gaussian kernel of standard deviation `width` steps (cut at 4 widths)
+/// and divided by the kernel's norm. Its step-to-step change has a standard deviation of about
+/// `1 / (sqrt(2) width)`. `width` 0 gives white noise.
+pub fn smooth_noise(rng: &mut Rng, steps: usize, dims: usize, width: f64) -> Vec<DVector<f64>> {
+    let half = (4.0 * width).ceil() as usize;
+    let kernel: Vec<f64> = (0..=2 * half)
+        .map(|k| {
+            let x = k as f64 - half as f64;
+            if width > 0.0 {
+                (-0.5 * (x / width).powi(2)).exp()
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let norm = kernel.iter().map(|w| w * w).sum::<f64>().sqrt();
+    let white: Vec<Vec<f64>> = (0..steps + 2 * half)
+        .map(|_| (0..dims).map(|_| rng.normal()).collect())
+        .collect();
+    (0..steps)
+        .map(|n| {
+            DVector::from_fn(dims, |r, _| {
+                kernel
+                    .iter()
+                    .enumerate()
+                    .map(|(k, w)| w * white[n + k][r])
+                    .sum::<f64>()
+                    / norm
+            })
+        })
+        .collect()
+}
+
 /// One stochastic reproduction being integrated alongside the mean one.
 struct Sample {
-    noise: DVector<f64>,
+    /// z_n for every step.
+    noise: Vec<DVector<f64>>,
     offset: DVector<f64>,
     attractor: DVector<f64>,
     ddx: DVector<f64>,
@@ -190,8 +225,9 @@ struct Sample {
 /// acceleration from the current state, then `dx += ddx dt; x += dx dt` (pbdlib's recipe).
 ///
 /// Each stochastic sample draws the attractor as `y_hat_n + L_n z_n`, `L_n L_n^T = Sigma_hat_n`,
-/// with `z` a unit-variance first-order autoregressive process (correlation time
-/// `noise_correlation`): the motion keeps the demonstrations' variability and stays smooth.
+/// with `z` white noise smoothed by a Gaussian kernel of width `noise_correlation` and scaled
+/// back to unit variance (see [`smooth_noise`]): the motion keeps the demonstrations'
+/// variability and stays smooth.
 pub fn reproduce(
     model: &TrainedModel,
     situation: &Situation,
@@ -240,6 +276,7 @@ pub fn reproduce(
         dx: vec![],
         ddx: vec![],
         relevance: vec![],
+        activations: vec![],
         stiffness_mode: match settings.stiffness {
             Stiffness::Constant { .. } => "constant".into(),
             Stiffness::Variable { .. } => "variable".into(),
@@ -251,15 +288,10 @@ pub fn reproduce(
         samples: vec![],
     };
     let mut rng = Rng::seed(settings.seed);
-    let ar = if settings.noise_correlation > 0.0 {
-        (-settings.dt / settings.noise_correlation).exp()
-    } else {
-        0.0
-    };
-    let innovation = (1.0 - ar * ar).sqrt();
+    let width = settings.noise_correlation / settings.dt;
     let mut samples: Vec<Sample> = (0..settings.samples)
         .map(|_| Sample {
-            noise: DVector::from_fn(d, |_, _| rng.normal()),
+            noise: smooth_noise(&mut rng, settings.steps, d, width),
             offset: DVector::zeros(d),
             attractor: DVector::zeros(d),
             ddx: DVector::zeros(d),
@@ -301,6 +333,7 @@ pub fn reproduce(
                 u.copy_from_slice(rows[if rows.len() == 1 { 0 } else { n }].as_slice());
             }
         }
+        clamp_to_training_range(&model.input, &mut u);
         let c = reproducer
             .tick(&u, &x, &dx)
             .map_err(|error| ReproduceError::Tick { step: n, error })?;
@@ -315,10 +348,7 @@ pub fn reproduce(
             })?;
         }
         for s in &mut samples {
-            for r in 0..d {
-                s.noise[r] = ar * s.noise[r] + innovation * rng.normal();
-            }
-            s.offset.gemv(1.0, &chol, &s.noise, 0.0);
+            s.offset.gemv(1.0, &chol, &s.noise[n], 0.0);
             s.attractor.copy_from(&c.attractor);
             s.attractor += &s.offset;
             acceleration(&c.kp, &c.kv, &s.attractor, &s.x, &s.dx, &mut s.ddx);
@@ -334,6 +364,7 @@ pub fn reproduce(
         out.dx.push(dx.clone());
         out.ddx.push(rows(&c.ddx));
         out.relevance.push(rows(&c.relevance));
+        out.activations.push(rows(&c.activations));
         if let Some(k) = out.stiffness.as_mut() {
             k.push(matrix_rows(&c.kp));
         }

@@ -100,6 +100,8 @@ pub struct Command {
     pub ddx: DVector<f64>,
     /// r_j, summing to 1 (zeros when relevance is off).
     pub relevance: DVector<f64>,
+    /// GMR activation weights h_i, summing to 1.
+    pub activations: DVector<f64>,
 }
 
 /// DS-GMR reproduction with every buffer allocated up front.
@@ -189,6 +191,7 @@ impl Reproducer {
                 kv: DMatrix::zeros(d, d),
                 ddx: DVector::zeros(d),
                 relevance: DVector::zeros(p),
+                activations: DVector::zeros(k),
             },
         })
     }
@@ -349,6 +352,9 @@ impl Reproducer {
             &mut c.attractor,
             &mut c.attractor_cov,
         );
+        c.activations
+            .as_mut_slice()
+            .copy_from_slice(self.gmr.activations());
         self.stiffness.gains(
             self.options.stiffness,
             &c.attractor_cov,

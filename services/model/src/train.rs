@@ -77,6 +77,12 @@ pub fn trained_model(prepared: &Prepared, fit: EmFit) -> TrainedModel {
             dim: prepared.data.input_dim,
             phase_alpha: s.phase_alpha(),
             phase_tau: prepared.demos.mean_duration(),
+            min: (0..prepared.data.input_dim)
+                .map(|k| prepared.data.local[0].row(k).min())
+                .collect(),
+            max: (0..prepared.data.input_dim)
+                .map(|k| prepared.data.local[0].row(k).max())
+                .collect(),
         },
         dt: prepared.demos.dt,
         steps: prepared.demos.longest(),
