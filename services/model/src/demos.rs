@@ -349,19 +349,26 @@ impl CheckedDemos {
         let mut col = 0;
         for (i, demo) in self.demos.iter().enumerate() {
             let inputs = self.inputs(demo, prep);
+            // A^-1 of the previous pose of each frame: constant frames are inverted once.
+            let mut inverses: Vec<Option<(usize, DMatrix<f64>)>> = vec![None; demo.frames.len()];
             for n in 0..demo.t.len() {
                 let y = attractor_sample(&demo.x[n], &demo.dx[n], &demo.ddx[n], prep.kp, prep.kv);
                 for (j, poses) in demo.frames.iter().enumerate() {
                     let pose = &poses[n];
-                    let a_inv = pose.inverse_a().map_err(|error| DemosError::Demo {
-                        demo: i,
-                        problem: DemoProblem::FramePose {
-                            frame: j,
-                            name: self.frame_names[j].clone(),
-                            sample: n,
-                            error,
-                        },
-                    })?;
+                    let reuse = matches!(&inverses[j], Some((m, _)) if poses[*m].a == pose.a);
+                    if !reuse {
+                        let a_inv = pose.inverse_a().map_err(|error| DemosError::Demo {
+                            demo: i,
+                            problem: DemoProblem::FramePose {
+                                frame: j,
+                                name: self.frame_names[j].clone(),
+                                sample: n,
+                                error,
+                            },
+                        })?;
+                        inverses[j] = Some((n, a_inv));
+                    }
+                    let (_, a_inv) = inverses[j].as_ref().expect("set just above");
                     let y_local = a_inv * (&y - &pose.b);
                     let mut c = local[j].column_mut(col);
                     c.rows_mut(0, u_dim).copy_from(&inputs[n]);
