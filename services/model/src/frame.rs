@@ -77,8 +77,11 @@ impl Frame {
         if !(rcond >= MIN_RECIPROCAL_CONDITION) {
             return Err(FrameError::Singular { rcond });
         }
+        // LU with partial pivoting: backward stable, where nalgebra's closed-form inverse for
+        // n <= 4 loses digits on ill-conditioned A.
         self.a
             .clone()
+            .lu()
             .try_inverse()
             .ok_or(FrameError::Singular { rcond })
     }

@@ -279,7 +279,20 @@ impl Reproducer {
                 self.frame_changed[j] = false;
             }
         }
+        let single_frame = self.frames.len() == 1;
         for i in 0..self.gmm.components() {
+            if single_frame {
+                // One frame: the projected Gaussian itself, without the round trip through
+                // precisions (exact to rounding, as pbdlib).
+                self.product.project(
+                    &self.frames[0],
+                    &self.gmm.mu[i][0],
+                    &self.gmm.sigma[i][0],
+                    &mut self.world_mu[i],
+                    &mut self.world_sigma[i],
+                );
+                continue;
+            }
             self.product
                 .multiply_local(
                     &self.local[i],
