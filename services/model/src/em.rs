@@ -387,6 +387,8 @@ pub fn exp_non_positive(x: f64) -> f64 {
 /// Samples processed together by the kernels: independent chains the CPU overlaps and the
 /// compiler turns into SIMD lanes.
 const LANES: usize = 4;
+/// Lanes of the M-step kernel, whose V (V + 3) / 2 accumulators per lane must fit in registers.
+const M_LANES: usize = 2;
 
 /// `log_joint[s] += log N(X_sj)` for every sample s of one frame.
 #[inline(always)]
@@ -436,26 +438,26 @@ fn weighted_moments(
     s1: &mut [f64; MAX_DIM],
     s2: &mut [f64; MAX_DIM * MAX_DIM],
 ) {
-    let mut l1 = [[0.0; LANES]; MAX_DIM];
-    let mut l2 = [[0.0; LANES]; MAX_DIM * (MAX_DIM + 1) / 2];
-    let mut xs = x.chunks_exact(v * LANES);
-    let mut ws = w.chunks_exact(LANES);
+    let mut l1 = [[0.0; M_LANES]; MAX_DIM];
+    let mut l2 = [[0.0; M_LANES]; MAX_DIM * (MAX_DIM + 1) / 2];
+    let mut xs = x.chunks_exact(v * M_LANES);
+    let mut ws = w.chunks_exact(M_LANES);
     for (x4, w4) in (&mut xs).zip(&mut ws) {
-        let mut d = [[0.0; LANES]; MAX_DIM];
+        let mut d = [[0.0; M_LANES]; MAX_DIM];
         for a in 0..v {
-            for l in 0..LANES {
+            for l in 0..M_LANES {
                 d[a][l] = x4[l * v + a] - c[a];
                 l1[a][l] += w4[l] * d[a][l];
             }
         }
         let mut e = 0;
         for a in 0..v {
-            let mut wd = [0.0; LANES];
-            for l in 0..LANES {
+            let mut wd = [0.0; M_LANES];
+            for l in 0..M_LANES {
                 wd[l] = w4[l] * d[a][l];
             }
             for b in 0..=a {
-                for l in 0..LANES {
+                for l in 0..M_LANES {
                     l2[e][l] += wd[l] * d[b][l];
                 }
                 e += 1;
@@ -479,6 +481,13 @@ fn weighted_moments(
             }
         }
     }
+}
+
+/// Whether this CPU runs the AVX2 + FMA builds of the EM kernels (checked once, then cached by
+/// std). The portable build runs everywhere else.
+#[cfg(target_arch = "x86_64")]
+fn wide_simd() -> bool {
+    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
 
 /// The data and scratch of the EM iterations.
@@ -524,6 +533,23 @@ impl EmWorkspace {
     /// mean log-likelihood per datapoint `(1/N) sum_n logsumexp_i(...)`. Working with logs
     /// keeps 3 frames of 7-D data from underflowing to 0/0, where a linear-space E-step fails.
     pub fn e_step(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
+        #[cfg(target_arch = "x86_64")]
+        if wide_simd() {
+            // SAFETY: the CPU was just checked to have AVX2 and FMA.
+            return unsafe { self.e_step_avx2(gmm, iteration) };
+        }
+        self.e_step_portable(gmm, iteration)
+    }
+
+    /// [`EmWorkspace::e_step`] compiled for AVX2 and FMA (same code, twice the SIMD width).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn e_step_avx2(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
+        self.e_step_portable(gmm, iteration)
+    }
+
+    #[inline(always)]
+    fn e_step_portable(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
         let (n, v, k) = (self.samples, self.dim, gmm.components());
         for i in 0..k {
             let lj = &mut self.log_joint[i * n..(i + 1) * n];
@@ -587,6 +613,33 @@ impl EmWorkspace {
     /// The moments are taken about the previous mean, which is close to the new one, so the
     /// one-pass covariance does not lose digits to cancellation.
     pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm, iteration: usize) -> Result<(), EmError> {
+        #[cfg(target_arch = "x86_64")]
+        if wide_simd() {
+            // SAFETY: the CPU was just checked to have AVX2 and FMA.
+            return unsafe { self.m_step_avx2(reg, gmm, iteration) };
+        }
+        self.m_step_portable(reg, gmm, iteration)
+    }
+
+    /// [`EmWorkspace::m_step`] compiled for AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn m_step_avx2(
+        &mut self,
+        reg: f64,
+        gmm: &mut TpGmm,
+        iteration: usize,
+    ) -> Result<(), EmError> {
+        self.m_step_portable(reg, gmm, iteration)
+    }
+
+    #[inline(always)]
+    fn m_step_portable(
+        &mut self,
+        reg: f64,
+        gmm: &mut TpGmm,
+        iteration: usize,
+    ) -> Result<(), EmError> {
         let (n, v, k) = (self.samples, self.dim, gmm.components());
         let mut s1 = [0.0; MAX_DIM];
         let mut s2 = [0.0; MAX_DIM * MAX_DIM];
@@ -694,4 +747,67 @@ pub fn fit(
         iterations: history.len(),
         history,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    fn sample_data() -> (TrainingData, TpGmm) {
+        let mut rng = Rng::seed(3);
+        let n = 203; // not a multiple of the lanes: the remainder loops run too
+        let local = (0..2)
+            .map(|j| {
+                DMatrix::from_fn(3, n, |r, c| {
+                    if r == 0 {
+                        c as f64 / n as f64
+                    } else {
+                        (j + 1) as f64 * rng.normal()
+                    }
+                })
+            })
+            .collect();
+        let data = TrainingData {
+            input_dim: 1,
+            out_dim: 2,
+            local,
+            demo_lengths: vec![n],
+        };
+        let gmm = init_time_based(&data, 3, 1e-4).unwrap();
+        (data, gmm)
+    }
+
+    #[test]
+    fn wide_and_portable_kernels_agree() {
+        let (data, gmm) = sample_data();
+        let mut a = EmWorkspace::new(&data, 3);
+        let mut b = EmWorkspace::new(&data, 3);
+        let la = a.e_step(&gmm, 1).unwrap();
+        let lb = b.e_step_portable(&gmm, 1).unwrap();
+        assert!((la - lb).abs() < 1e-12, "{la} vs {lb}");
+        let (mut ga, mut gb) = (gmm.clone(), gmm.clone());
+        a.m_step(1e-8, &mut ga, 1).unwrap();
+        b.m_step_portable(1e-8, &mut gb, 1).unwrap();
+        for i in 0..3 {
+            for j in 0..2 {
+                assert!((&ga.mu[i][j] - &gb.mu[i][j]).amax() < 1e-12);
+                assert!((&ga.sigma[i][j] - &gb.sigma[i][j]).amax() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn branch_free_exp_is_accurate() {
+        let mut worst = 0.0f64;
+        for k in 0..=200_000 {
+            let x = -708.0 * k as f64 / 200_000.0;
+            let (ours, std) = (exp_non_positive(x), x.exp());
+            worst = worst.max(((ours - std) / std).abs());
+        }
+        assert!(worst < 4.0 * f64::EPSILON, "relative error {worst:e}");
+        assert_eq!(exp_non_positive(-709.0), 0.0);
+        assert_eq!(exp_non_positive(f64::NEG_INFINITY), 0.0);
+        assert_eq!(exp_non_positive(0.0), 1.0);
+    }
 }
