@@ -399,12 +399,17 @@ fn run(cli: Cli) -> Result<(), CliError> {
                         source,
                     }
                 })?;
-            let repro = reproduce(&trained, &situation, &x0, &settings).map_err(|source| {
-                CliError::Reproduce {
-                    path: frames.clone(),
-                    source,
-                }
-            })?;
+            let repro =
+                reproduce(&trained, &situation, &x0, &settings).map_err(|source| match source {
+                    // Settings from the command line, not the frames file.
+                    ReproduceError::Steps | ReproduceError::Samples | ReproduceError::Dt(_) => {
+                        CliError::Usage(source.to_string())
+                    }
+                    source => CliError::Reproduce {
+                        path: frames.clone(),
+                        source,
+                    },
+                })?;
             write_json(&output, &repro)?;
             let last = repro.x.last().expect("steps >= 1");
             let goal = repro.attractor.last().expect("steps >= 1");

@@ -15,6 +15,11 @@ use crate::reproducer::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG}
 use crate::rng::Rng;
 use crate::stiffness::Stiffness;
 
+/// Longest offline reproduction: 1000 s at 1 kHz (its file is already about a gigabyte).
+pub const MAX_STEPS: usize = 1_000_000;
+/// Most stochastic reproductions in one file.
+pub const MAX_SAMPLES: usize = 1000;
+
 /// The frames (and task variables) to reproduce in, per step or held constant.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Situation {
@@ -56,8 +61,10 @@ pub enum ReproduceError {
     UnexpectedInput(InputKind),
     #[error("dt must be a positive finite number, got {0}")]
     Dt(f64),
-    #[error("steps must be at least 1")]
+    #[error("steps must be between 1 and {MAX_STEPS}")]
     Steps,
+    #[error("at most {MAX_SAMPLES} stochastic samples")]
+    Samples,
     #[error("step {step}: {error}")]
     Tick { step: usize, error: ReproducerError },
     #[error(transparent)]
@@ -248,8 +255,11 @@ pub fn reproduce(
     if !(settings.dt > 0.0 && settings.dt.is_finite()) {
         return Err(ReproduceError::Dt(settings.dt));
     }
-    if settings.steps == 0 {
+    if settings.steps == 0 || settings.steps > MAX_STEPS {
         return Err(ReproduceError::Steps);
+    }
+    if settings.samples > MAX_SAMPLES {
+        return Err(ReproduceError::Samples);
     }
     if situation.frames.len() != p {
         return Err(ReproduceError::FrameCount {
