@@ -145,8 +145,9 @@ pub struct TrainingSettings {
     pub components: usize,
     #[serde(default = "default_kp")]
     pub kp: f64,
-    /// Damping; `None` means `sqrt(2 kp)`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+        /// Damping; `None` (null) means `sqrt(2 kp)`. Always written: the wire codec is not
+    /// self-describing, so no field may be skipped.
+    #[serde(default)]
     pub kv: Option<f64>,
     #[serde(default)]
     pub input: InputKind,

@@ -2,8 +2,11 @@
 //!
 //! `files` holds the JSON forms of `../shared/docs/FORMATS.md` (demonstrations, frames, models,
 //! reproductions, training settings). They are plain data with serde: validation and the maths
-//! live in `skillspring-model`, which converts these into nalgebra types.
+//! live in `skillspring-model`, which converts these into nalgebra types. `keys` names every zenoh
+//! key expression; `wire` holds the messages and their codec (see `WIRE.md`).
 
 pub mod files;
+pub mod keys;
+pub mod wire;
 
 pub use files::*;

@@ -1,0 +1,156 @@
+//! Every zenoh key expression of skillspring, under a configurable prefix (default `skill`).
+//! `WIRE.md` says who publishes, subscribes to and answers each; nothing else in the code
+//! spells a key.
+
+/// The default prefix.
+pub const DEFAULT_PREFIX: &str = "skill";
+
+/// Key expressions under one prefix.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    prefix: String,
+}
+
+/// A skill, frame, robot or job name that is unsafe in a key expression or a file name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{name}` is not a valid {what} name: use 1-64 characters from A-Z a-z 0-9 - _ .")]
+pub struct BadName {
+    pub what: &'static str,
+    pub name: String,
+}
+
+/// Checks a name used as one chunk of a key (and as a directory name on the trainer).
+pub fn check_name(what: &'static str, name: &str) -> Result<(), BadName> {
+    let ok = !name.is_empty()
+        && name.len() <= 64
+        && name != "."
+        && name != ".."
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(BadName { what, name: name.to_string() })
+    }
+}
+
+impl Keys {
+    /// Keys under `prefix` (one or more chunks, e.g. `skill` or `lab/robot1`).
+    pub fn new(prefix: &str) -> Result<Self, BadName> {
+        let prefix = prefix.trim_matches('/');
+        if prefix.is_empty() || prefix.split('/').any(|c| check_name("prefix", c).is_err()) {
+            return Err(BadName { what: "prefix", name: prefix.to_string() });
+        }
+        Ok(Keys { prefix: prefix.to_string() })
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Query: add one demonstration to a skill (payload `DemoUpload`, reply `DemoAdded`).
+    pub fn demo_add(&self, skill: &str) -> String {
+        format!("{}/demos/{skill}/add", self.prefix)
+    }
+    /// Query: list a skill's demonstrations (reply `DemoList`).
+    pub fn demo_list(&self, skill: &str) -> String {
+        format!("{}/demos/{skill}/list", self.prefix)
+    }
+    /// Query: one demonstration (reply `DemoUpload`).
+    pub fn demo_get(&self, skill: &str, id: u64) -> String {
+        format!("{}/demos/{skill}/get/{id}", self.prefix)
+    }
+    /// Query: delete one demonstration (reply `DemoDeleted`).
+    pub fn demo_delete(&self, skill: &str, id: u64) -> String {
+        format!("{}/demos/{skill}/delete/{id}", self.prefix)
+    }
+    /// What the trainer's demo queryable declares.
+    pub fn demos_all(&self) -> String {
+        format!("{}/demos/**", self.prefix)
+    }
+
+    /// Query: start a training job (payload `TrainRequest`, reply `TrainAccepted`).
+    pub fn train(&self, skill: &str) -> String {
+        format!("{}/train/{skill}/start", self.prefix)
+    }
+    /// Query: cancel a job (payload `CancelRequest`, reply `JobStatus`).
+    pub fn train_cancel(&self, skill: &str) -> String {
+        format!("{}/train/{skill}/cancel", self.prefix)
+    }
+    /// Query: the status of a skill's jobs (reply `JobList`).
+    pub fn train_jobs(&self, skill: &str) -> String {
+        format!("{}/train/{skill}/jobs", self.prefix)
+    }
+    /// What the trainer's training queryable declares.
+    pub fn train_all(&self) -> String {
+        format!("{}/train/**", self.prefix)
+    }
+    /// Publication: training progress of a skill (`JobStatus`, every EM iteration).
+    pub fn progress(&self, skill: &str) -> String {
+        format!("{}/progress/{skill}", self.prefix)
+    }
+
+    /// Publication of every new model, and query for the latest (or `?version=N`): `ModelMessage`.
+    pub fn model(&self, skill: &str) -> String {
+        format!("{}/model/{skill}", self.prefix)
+    }
+    /// What the trainer's model queryable declares; also what a reproducer following every
+    /// skill subscribes to.
+    pub fn models_all(&self) -> String {
+        format!("{}/model/*", self.prefix)
+    }
+
+    /// Publication: poses of one candidate frame of a skill (`FramePose`, 30-120 Hz).
+    pub fn frame(&self, skill: &str, frame: &str) -> String {
+        format!("{}/frames/{skill}/{frame}", self.prefix)
+    }
+    /// Query: control of a robot's reproducer.
+    pub fn reproducer_control(&self, robot: &str) -> String {
+        format!("{}/reproducer/{robot}/control", self.prefix)
+    }
+    /// Publication: a robot's reproducer telemetry.
+    pub fn telemetry(&self, robot: &str) -> String {
+        format!("{}/reproducer/{robot}/telemetry", self.prefix)
+    }
+
+    /// Liveliness token of a service instance (`service` is `trainer`, `reproducer`, ...).
+    pub fn alive(&self, service: &str, instance: &str) -> String {
+        format!("{}/alive/{service}/{instance}", self.prefix)
+    }
+    /// Every liveliness token of a service.
+    pub fn alive_all(&self, service: &str) -> String {
+        format!("{}/alive/{service}/*", self.prefix)
+    }
+}
+
+/// The chunks of a key after the prefix, for routing a query inside a service.
+pub fn chunks_after<'a>(keys: &Keys, key: &'a str) -> Option<Vec<&'a str>> {
+    let rest = key.strip_prefix(keys.prefix())?.strip_prefix('/')?;
+    Some(rest.split('/').collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_live_under_the_prefix() {
+        let k = Keys::new("lab/robot1").unwrap();
+        assert_eq!(k.demo_add("pour"), "lab/robot1/demos/pour/add");
+        assert_eq!(k.demo_get("pour", 7), "lab/robot1/demos/pour/get/7");
+        assert_eq!(k.model("pour"), "lab/robot1/model/pour");
+        assert_eq!(chunks_after(&k, "lab/robot1/demos/pour/add"), Some(vec!["demos", "pour", "add"]));
+        assert_eq!(chunks_after(&k, "other/demos/pour/add"), None);
+    }
+
+    #[test]
+    fn names_that_would_escape_a_key_or_a_directory_are_refused() {
+        for bad in ["", "a/b", "..", ".", "a*", "x y", "$*", &"a".repeat(65)] {
+            assert!(check_name("skill", bad).is_err(), "{bad}");
+        }
+        for good in ["pour", "reach-2", "box_v1.3"] {
+            assert!(check_name("skill", good).is_ok(), "{good}");
+        }
+        assert!(Keys::new("").is_err());
+        assert!(Keys::new("a/**").is_err());
+    }
+}

@@ -1,0 +1,476 @@
+//! Messages on zenoh and their codec: bincode 2 over serde, fixed-width little-endian integers,
+//! so that every `Vec<f64>` is a u64 length followed by the numbers, which a Python client reads
+//! with one `numpy.frombuffer`. Matrices travel flat and row-major with their sizes beside
+//! them. Every payload carries a schema name with a version (`Message::SCHEMA`), sent as the
+//! zenoh encoding's schema; decoding checks it. `proto/WIRE.md` documents the bytes.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::files::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, TrainingSettings};
+
+/// The zenoh encoding every payload is sent with; its schema is the message's `SCHEMA`.
+pub const ENCODING: &str = "application/octet-stream";
+
+/// A message type of the wire protocol.
+pub trait Message: Serialize + DeserializeOwned {
+    /// `skillspring/<Name>/<version>`: a receiver refuses any other.
+    const SCHEMA: &'static str;
+}
+
+/// The full encoding string of a message, as zenoh prints it: `application/octet-stream;<schema>`.
+pub fn encoding_of<M: Message>() -> String {
+    format!("{ENCODING};{}", M::SCHEMA)
+}
+
+fn config() -> impl bincode::config::Config {
+    bincode::config::standard().with_little_endian().with_fixed_int_encoding()
+}
+
+/// Encodes a message.
+pub fn encode<M: Message>(message: &M) -> Vec<u8> {
+    // Serialising plain data into a Vec cannot fail.
+    bincode::serde::encode_to_vec(message, config()).expect("bincode encoding of plain data")
+}
+
+/// Why a payload was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("expected a {expected} payload (encoding `{ENCODING};{expected}`), got encoding `{got}`")]
+    WrongSchema { expected: &'static str, got: String },
+    #[error("malformed {schema} payload: {detail}")]
+    Malformed { schema: &'static str, detail: String },
+    #[error("malformed {schema} payload: {extra} bytes after the message")]
+    TrailingBytes { schema: &'static str, extra: usize },
+}
+
+/// Decodes a message after checking the encoding it came with (`encoding_of::<M>()`).
+pub fn decode<M: Message>(encoding: &str, bytes: &[u8]) -> Result<M, DecodeError> {
+    if encoding != encoding_of::<M>() {
+        return Err(DecodeError::WrongSchema { expected: M::SCHEMA, got: encoding.to_string() });
+    }
+    decode_bytes(bytes)
+}
+
+/// Decodes the bytes of a message whose schema is already known.
+pub fn decode_bytes<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (m, used) = bincode::serde::decode_from_slice::<M, _>(bytes, config())
+        .map_err(|e| DecodeError::Malformed { schema: M::SCHEMA, detail: e.to_string() })?;
+    if used != bytes.len() {
+        return Err(DecodeError::TrailingBytes { schema: M::SCHEMA, extra: bytes.len() - used });
+    }
+    Ok(m)
+}
+
+/// One candidate frame: `A` (D*D numbers, or N*D*D when `moving`) and `b` (D, or N*D), row-major.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WireFrame {
+    pub moving: bool,
+    pub a: Vec<f64>,
+    pub b: Vec<f64>,
+}
+
+/// One demonstration, flat: N samples of D dimensions; empty `dx`/`ddx` mean "derive them",
+/// empty `t` means `n * dt`, `input_dim` 0 means no task variables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WireDemo {
+    pub samples: u64,
+    pub dim: u64,
+    pub t: Vec<f64>,
+    pub x: Vec<f64>,
+    pub dx: Vec<f64>,
+    pub ddx: Vec<f64>,
+    pub input_dim: u64,
+    pub input: Vec<f64>,
+    pub frames: Vec<WireFrame>,
+}
+
+/// A demonstration of a skill with the context it needs: `dt` and the frame names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoUpload {
+    pub dt: f64,
+    pub frame_names: Vec<String>,
+    pub demo: WireDemo,
+}
+impl Message for DemoUpload {
+    const SCHEMA: &'static str = "skillspring/DemoUpload/1";
+}
+
+/// Reply to an add: the demo was durably stored under `id`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DemoAdded {
+    pub id: u64,
+    pub samples: u64,
+}
+impl Message for DemoAdded {
+    const SCHEMA: &'static str = "skillspring/DemoAdded/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DemoInfo {
+    pub id: u64,
+    pub samples: u64,
+    pub dim: u64,
+}
+
+/// Reply to a list: a skill's demonstrations, oldest first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoList {
+    pub skill: String,
+    pub dt: f64,
+    pub frame_names: Vec<String>,
+    pub demos: Vec<DemoInfo>,
+}
+impl Message for DemoList {
+    const SCHEMA: &'static str = "skillspring/DemoList/1";
+}
+
+/// Reply to a delete.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DemoDeleted {
+    pub id: u64,
+}
+impl Message for DemoDeleted {
+    const SCHEMA: &'static str = "skillspring/DemoDeleted/1";
+}
+
+/// Train a model of the skill on all its demonstrations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainRequest {
+    pub settings: TrainingSettings,
+}
+impl Message for TrainRequest {
+    const SCHEMA: &'static str = "skillspring/TrainRequest/1";
+}
+
+/// Reply to a train request: the job's id (progress follows on the progress key).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrainAccepted {
+    pub job: u64,
+}
+impl Message for TrainAccepted {
+    const SCHEMA: &'static str = "skillspring/TrainAccepted/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CancelRequest {
+    pub job: u64,
+}
+impl Message for CancelRequest {
+    const SCHEMA: &'static str = "skillspring/CancelRequest/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum JobState {
+    Queued,
+    Running,
+    Done,
+    Failed,
+    Cancelled,
+}
+
+impl JobState {
+    pub fn is_final(self) -> bool {
+        matches!(self, JobState::Done | JobState::Failed | JobState::Cancelled)
+    }
+}
+
+/// A training job's state: published on the progress key at every EM iteration and at the end,
+/// and the reply to cancel and jobs queries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobStatus {
+    pub skill: String,
+    pub job: u64,
+    pub state: JobState,
+    pub iteration: u64,
+    pub max_iter: u64,
+    pub log_likelihood: f64,
+    pub elapsed_s: f64,
+    /// The stored model's version when `Done`, else 0.
+    pub model_version: u64,
+    /// Why it failed (empty otherwise).
+    pub message: String,
+}
+impl Message for JobStatus {
+    const SCHEMA: &'static str = "skillspring/JobStatus/1";
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobList {
+    pub jobs: Vec<JobStatus>,
+}
+impl Message for JobList {
+    const SCHEMA: &'static str = "skillspring/JobList/1";
+}
+
+/// A trained model, flat: `mu` is K*P*V numbers (`mu[i][j][v]` at `(i*P + j)*V + v`), `sigma`
+/// K*P*V*V (row-major per matrix).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WireModel {
+    pub components: u64,
+    pub frames: u64,
+    pub dim: u64,
+    pub priors: Vec<f64>,
+    pub mu: Vec<f64>,
+    pub sigma: Vec<f64>,
+    pub frame_names: Vec<String>,
+    pub kp: f64,
+    pub kv: f64,
+    pub input_kind: InputKind,
+    pub input_dim: u64,
+    pub phase_alpha: f64,
+    pub phase_tau: f64,
+    pub input_min: Vec<f64>,
+    pub input_max: Vec<f64>,
+    pub dt: f64,
+    pub steps: u64,
+    pub log_likelihood: f64,
+    pub iterations: u64,
+    pub log_likelihood_history: Vec<f64>,
+    pub settings: TrainingSettings,
+}
+
+/// A model of a skill with its version (1, 2, ... per skill).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelMessage {
+    pub skill: String,
+    pub version: u64,
+    pub model: WireModel,
+}
+impl Message for ModelMessage {
+    const SCHEMA: &'static str = "skillspring/ModelMessage/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ErrorCode {
+    /// The request is malformed or invalid (the message says what and where).
+    BadRequest,
+    NotFound,
+    /// It conflicts with the current state (e.g. a training already running).
+    Conflict,
+    TooLarge,
+    /// The service cannot do it now (e.g. shutting down, disk full).
+    Unavailable,
+    Internal,
+}
+
+/// Every error reply.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorReply {
+    pub code: ErrorCode,
+    pub message: String,
+}
+impl Message for ErrorReply {
+    const SCHEMA: &'static str = "skillspring/ErrorReply/1";
+}
+
+/// A flat array whose length does not match the sizes that come with it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ShapeError {
+    #[error("{field} has {got} numbers but {expected} were expected")]
+    Length { field: String, got: usize, expected: usize },
+    #[error("{field} row {row} has {got} entries but {expected} were expected")]
+    Ragged { field: String, row: usize, got: usize, expected: usize },
+    #[error("{field}: {got} is too large")]
+    TooLarge { field: &'static str, got: u64 },
+}
+
+fn flatten(field: &str, rows: &[Vec<f64>], width: usize) -> Result<Vec<f64>, ShapeError> {
+    let mut out = Vec::with_capacity(rows.len() * width);
+    for (row, r) in rows.iter().enumerate() {
+        if r.len() != width {
+            return Err(ShapeError::Ragged { field: field.to_string(), row, got: r.len(), expected: width });
+        }
+        out.extend_from_slice(r);
+    }
+    Ok(out)
+}
+
+fn unflatten(field: &str, flat: &[f64], rows: usize, width: usize) -> Result<Vec<Vec<f64>>, ShapeError> {
+    if flat.len() != rows * width || (width == 0 && rows != 0) {
+        return Err(ShapeError::Length { field: field.to_string(), got: flat.len(), expected: rows * width });
+    }
+    Ok(flat.chunks(width.max(1)).map(<[f64]>::to_vec).collect())
+}
+
+/// Sizes from the wire that must fit in memory before anything is allocated from them.
+fn size(field: &'static str, v: u64) -> Result<usize, ShapeError> {
+    if v > u32::MAX as u64 {
+        return Err(ShapeError::TooLarge { field, got: v });
+    }
+    Ok(v as usize)
+}
+
+impl WireDemo {
+    /// The flat form of a file demo; `dim` from its first row.
+    pub fn from_demo(demo: &Demo) -> Result<Self, ShapeError> {
+        let n = demo.x.len();
+        let d = demo.x.first().map_or(0, Vec::len);
+        let opt = |field: &str, rows: &Option<Vec<Vec<f64>>>, width: usize| match rows {
+            Some(r) => flatten(field, r, width),
+            None => Ok(vec![]),
+        };
+        let input_dim = demo.input.as_ref().and_then(|u| u.first()).map_or(0, Vec::len);
+        let mut frames = Vec::with_capacity(demo.frames.len());
+        for (j, f) in demo.frames.iter().enumerate() {
+            let (moving_a, a) = match &f.a {
+                FrameMatrix::Constant(a) => (false, flatten(&format!("frame {j} A"), a, d)?),
+                FrameMatrix::Moving(a) => {
+                    let mut flat = Vec::new();
+                    for m in a {
+                        flat.extend(flatten(&format!("frame {j} A"), m, d)?);
+                    }
+                    (true, flat)
+                }
+            };
+            let (moving_b, b) = match &f.b {
+                FrameOffset::Constant(b) => (false, b.clone()),
+                FrameOffset::Moving(b) => (true, flatten(&format!("frame {j} b"), b, d)?),
+            };
+            // A frame moves if either part does; the constant part is repeated per sample.
+            let moving = moving_a || moving_b;
+            let a = if moving && !moving_a { a.repeat(n) } else { a };
+            let b = if moving && !moving_b { b.repeat(n) } else { b };
+            frames.push(WireFrame { moving, a, b });
+        }
+        Ok(WireDemo {
+            samples: n as u64,
+            dim: d as u64,
+            t: demo.t.clone().unwrap_or_default(),
+            x: flatten("x", &demo.x, d)?,
+            dx: opt("dx", &demo.dx, d)?,
+            ddx: opt("ddx", &demo.ddx, d)?,
+            input_dim: input_dim as u64,
+            input: opt("input", &demo.input, input_dim)?,
+            frames,
+        })
+    }
+
+    /// The file form, checking every length against `samples` and `dim`.
+    pub fn to_demo(&self) -> Result<Demo, ShapeError> {
+        let n = size("samples", self.samples)?;
+        let d = size("dim", self.dim)?;
+        let u = size("input_dim", self.input_dim)?;
+        let opt = |field: &str, flat: &[f64], width: usize| {
+            if flat.is_empty() {
+                Ok(None)
+            } else {
+                unflatten(field, flat, n, width).map(Some)
+            }
+        };
+        let t = if self.t.is_empty() {
+            None
+        } else if self.t.len() != n {
+            return Err(ShapeError::Length { field: "t".into(), got: self.t.len(), expected: n });
+        } else {
+            Some(self.t.clone())
+        };
+        let mut frames = Vec::with_capacity(self.frames.len());
+        for (j, f) in self.frames.iter().enumerate() {
+            let (a_field, b_field) = (format!("frame {j} A"), format!("frame {j} b"));
+            frames.push(if f.moving {
+                let a = unflatten(&a_field, &f.a, n, d * d)?;
+                FrameSpec {
+                    a: FrameMatrix::Moving(a.iter().map(|m| unflatten(&a_field, m, d, d)).collect::<Result<_, _>>()?),
+                    b: FrameOffset::Moving(unflatten(&b_field, &f.b, n, d)?),
+                }
+            } else {
+                if f.b.len() != d {
+                    return Err(ShapeError::Length { field: b_field, got: f.b.len(), expected: d });
+                }
+                FrameSpec { a: FrameMatrix::Constant(unflatten(&a_field, &f.a, d, d)?), b: FrameOffset::Constant(f.b.clone()) }
+            });
+        }
+        Ok(Demo {
+            t,
+            x: unflatten("x", &self.x, n, d)?,
+            dx: opt("dx", &self.dx, d)?,
+            ddx: opt("ddx", &self.ddx, d)?,
+            input: if u == 0 { None } else { opt("input", &self.input, u)? },
+            frames,
+        })
+    }
+}
+
+impl WireModel {
+    /// The flat form of a model file.
+    pub fn from_model_file(m: &ModelFile) -> Result<Self, ShapeError> {
+        let k = m.priors.len();
+        let p = m.mu.first().map_or(0, Vec::len);
+        let v = m.mu.first().and_then(|c| c.first()).map_or(0, Vec::len);
+        let mut mu = Vec::with_capacity(k * p * v);
+        let mut sigma = Vec::with_capacity(k * p * v * v);
+        for i in 0..k {
+            for j in 0..p {
+                let (m_ij, s_ij) = (m.mu.get(i).and_then(|c| c.get(j)), m.sigma.get(i).and_then(|c| c.get(j)));
+                let (m_ij, s_ij) = match (m_ij, s_ij) {
+                    (Some(a), Some(b)) => (a, b),
+                    _ => return Err(ShapeError::Length { field: format!("mu/sigma[{i}]"), got: 0, expected: p }),
+                };
+                if m_ij.len() != v {
+                    return Err(ShapeError::Length { field: format!("mu[{i}][{j}]"), got: m_ij.len(), expected: v });
+                }
+                mu.extend_from_slice(m_ij);
+                sigma.extend(flatten(&format!("sigma[{i}][{j}]"), s_ij, v)?);
+                if s_ij.len() != v {
+                    return Err(ShapeError::Length { field: format!("sigma[{i}][{j}]"), got: s_ij.len(), expected: v });
+                }
+            }
+        }
+        Ok(WireModel {
+            components: k as u64,
+            frames: p as u64,
+            dim: v as u64,
+            priors: m.priors.clone(),
+            mu,
+            sigma,
+            frame_names: m.frames.clone(),
+            kp: m.kp,
+            kv: m.kv,
+            input_kind: m.input.kind,
+            input_dim: m.input.dim as u64,
+            phase_alpha: m.input.phase_alpha,
+            phase_tau: m.input.phase_tau,
+            input_min: m.input.min.clone(),
+            input_max: m.input.max.clone(),
+            dt: m.dt,
+            steps: m.steps as u64,
+            log_likelihood: m.log_likelihood,
+            iterations: m.iterations as u64,
+            log_likelihood_history: m.log_likelihood_history.clone(),
+            settings: m.settings.clone(),
+        })
+    }
+
+    /// The file form, checking every length against the sizes.
+    pub fn to_model_file(&self) -> Result<ModelFile, ShapeError> {
+        let (k, p, v) = (size("components", self.components)?, size("frames", self.frames)?, size("dim", self.dim)?);
+        if self.priors.len() != k {
+            return Err(ShapeError::Length { field: "priors".into(), got: self.priors.len(), expected: k });
+        }
+        let mu = unflatten("mu", &self.mu, k * p, v)?;
+        let sigma = unflatten("sigma", &self.sigma, k * p * v, v)?;
+        Ok(ModelFile {
+            priors: self.priors.clone(),
+            mu: (0..k).map(|i| mu[i * p..(i + 1) * p].to_vec()).collect(),
+            sigma: (0..k).map(|i| (0..p).map(|j| sigma[(i * p + j) * v..(i * p + j + 1) * v].to_vec()).collect()).collect(),
+            frames: self.frame_names.clone(),
+            kp: self.kp,
+            kv: self.kv,
+            input: InputSpec {
+                kind: self.input_kind,
+                dim: size("input_dim", self.input_dim)?,
+                phase_alpha: self.phase_alpha,
+                phase_tau: self.phase_tau,
+                min: self.input_min.clone(),
+                max: self.input_max.clone(),
+            },
+            dt: self.dt,
+            steps: size("steps", self.steps)?,
+            log_likelihood: self.log_likelihood,
+            iterations: size("iterations", self.iterations)?,
+            log_likelihood_history: self.log_likelihood_history.clone(),
+            settings: self.settings.clone(),
+        })
+    }
+}

@@ -1,0 +1,195 @@
+//! Golden byte files of every message (`proto/golden/*.bin`): the wire format may not change by
+//! accident, and the Python client is tested against the same files. A missing or different
+//! file fails; `SKILLSPRING_UPDATE_GOLDEN=1 cargo test -p skillspring-proto` rewrites them (do
+//! that only with a schema version bump). A second test decodes some of them by hand, byte by
+//! byte as WIRE.md describes, without the codec.
+
+use std::path::PathBuf;
+
+use skillspring_proto::wire::*;
+use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, TrainingSettings};
+
+fn demo_upload() -> DemoUpload {
+    let demo = Demo {
+        t: Some(vec![0.5, 1.0]),
+        x: vec![vec![1.0, 2.0], vec![3.0, 4.0]],
+        dx: None,
+        ddx: None,
+        input: None,
+        frames: vec![
+            FrameSpec { a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]), b: FrameOffset::Constant(vec![0.0, 0.0]) },
+            FrameSpec { a: FrameMatrix::Constant(vec![vec![0.0, -1.0], vec![1.0, 0.0]]), b: FrameOffset::Moving(vec![vec![1.0, 1.0], vec![2.0, 2.0]]) },
+        ],
+    };
+    DemoUpload { dt: 0.5, frame_names: vec!["start".into(), "goal".into()], demo: WireDemo::from_demo(&demo).unwrap() }
+}
+
+fn settings() -> TrainingSettings {
+    TrainingSettings { kv: Some(14.0), ..TrainingSettings::with_components(3) }
+}
+
+fn model_message() -> ModelMessage {
+    ModelMessage {
+        skill: "reach".into(),
+        version: 2,
+        model: WireModel {
+            components: 1,
+            frames: 1,
+            dim: 2,
+            priors: vec![1.0],
+            mu: vec![0.5, 1.5],
+            sigma: vec![1.0, 0.25, 0.25, 2.0],
+            frame_names: vec!["goal".into()],
+            kp: 100.0,
+            kv: 200f64.sqrt(),
+            input_kind: InputKind::Time,
+            input_dim: 1,
+            phase_alpha: 100f64.ln(),
+            phase_tau: 2.0,
+            input_min: vec![0.01],
+            input_max: vec![2.0],
+            dt: 0.01,
+            steps: 200,
+            log_likelihood: -1.25,
+            iterations: 7,
+            log_likelihood_history: vec![-3.0, -1.25],
+            settings: TrainingSettings::with_components(1),
+        },
+    }
+}
+
+fn job_status() -> JobStatus {
+    JobStatus {
+        skill: "reach".into(),
+        job: 4,
+        state: JobState::Running,
+        iteration: 3,
+        max_iter: 100,
+        log_likelihood: -2.5,
+        elapsed_s: 0.125,
+        model_version: 0,
+        message: String::new(),
+    }
+}
+
+fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
+    let bytes = encode(message);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden").join(format!("{name}.bin"));
+    if std::env::var_os("SKILLSPRING_UPDATE_GOLDEN").is_some() {
+        std::fs::write(&path, &bytes).unwrap();
+    }
+    let golden = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (create it with SKILLSPRING_UPDATE_GOLDEN=1)", path.display()));
+    assert_eq!(bytes, golden, "{name}: the encoding differs from {}", path.display());
+    let back: M = decode(&encoding_of::<M>(), &golden).unwrap();
+    assert_eq!(&back, message, "{name}: decoding the golden bytes");
+}
+
+#[test]
+fn every_message_matches_its_golden_bytes() {
+    check("DemoUpload", &demo_upload());
+    check("DemoAdded", &DemoAdded { id: 7, samples: 200 });
+    check("DemoList", &DemoList { skill: "reach".into(), dt: 0.01, frame_names: vec!["start".into(), "goal".into()], demos: vec![DemoInfo { id: 1, samples: 200, dim: 2 }, DemoInfo { id: 2, samples: 180, dim: 2 }] });
+    check("DemoDeleted", &DemoDeleted { id: 3 });
+    check("TrainRequest", &TrainRequest { settings: settings() });
+    check("TrainAccepted", &TrainAccepted { job: 4 });
+    check("CancelRequest", &CancelRequest { job: 4 });
+    check("JobStatus", &job_status());
+    check("JobList", &JobList { jobs: vec![job_status()] });
+    check("ModelMessage", &model_message());
+    check("ErrorReply", &ErrorReply { code: ErrorCode::TooLarge, message: "demo of 104857600 bytes exceeds the limit".into() });
+}
+
+fn u64_at(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(b[at..at + 8].try_into().unwrap())
+}
+fn f64_at(b: &[u8], at: usize) -> f64 {
+    f64::from_le_bytes(b[at..at + 8].try_into().unwrap())
+}
+
+#[test]
+fn golden_bytes_read_by_hand_as_wire_md_says() {
+    // DemoAdded: id u64, samples u64.
+    let b = encode(&DemoAdded { id: 7, samples: 200 });
+    assert_eq!(b.len(), 16);
+    assert_eq!((u64_at(&b, 0), u64_at(&b, 8)), (7, 200));
+
+    // ErrorReply: code u32 (variant index), message: u64 length + UTF-8.
+    let b = encode(&ErrorReply { code: ErrorCode::Conflict, message: "busy".into() });
+    assert_eq!(u32::from_le_bytes(b[0..4].try_into().unwrap()), 2);
+    assert_eq!(u64_at(&b, 4), 4);
+    assert_eq!(&b[12..], b"busy");
+
+    // DemoUpload: dt f64, frame_names (u64 count, then u64 length + bytes each), then the demo:
+    // samples u64, dim u64, t (u64 length + f64s), x (u64 length + f64s), ...
+    let b = encode(&demo_upload());
+    assert_eq!(f64_at(&b, 0), 0.5);
+    assert_eq!(u64_at(&b, 8), 2);
+    assert_eq!(u64_at(&b, 16), 5);
+    assert_eq!(&b[24..29], b"start");
+    assert_eq!(u64_at(&b, 29), 4);
+    assert_eq!(&b[37..41], b"goal");
+    let mut at = 41;
+    assert_eq!((u64_at(&b, at), u64_at(&b, at + 8)), (2, 2)); // samples, dim
+    at += 16;
+    assert_eq!(u64_at(&b, at), 2); // t
+    assert_eq!((f64_at(&b, at + 8), f64_at(&b, at + 16)), (0.5, 1.0));
+    at += 24;
+    assert_eq!(u64_at(&b, at), 4); // x, row-major
+    let x: Vec<f64> = (0..4).map(|k| f64_at(&b, at + 8 + 8 * k)).collect();
+    assert_eq!(x, [1.0, 2.0, 3.0, 4.0]);
+    at += 40;
+    assert_eq!((u64_at(&b, at), u64_at(&b, at + 8)), (0, 0)); // dx, ddx absent
+    at += 16;
+    assert_eq!((u64_at(&b, at), u64_at(&b, at + 8)), (0, 0)); // input_dim, input
+    at += 16;
+    assert_eq!(u64_at(&b, at), 2); // two frames
+    at += 8;
+    assert_eq!(b[at], 0); // frame 0 constant
+    assert_eq!(u64_at(&b, at + 1), 4);
+    at += 1 + 8 + 32;
+    assert_eq!(u64_at(&b, at), 2);
+    at += 8 + 16;
+    assert_eq!(b[at], 1); // frame 1 moves (its b does): A repeated per sample
+    assert_eq!(u64_at(&b, at + 1), 8);
+    at += 1 + 8 + 64;
+    assert_eq!(u64_at(&b, at), 4);
+    at += 8 + 32;
+    assert_eq!(at, b.len());
+}
+
+#[test]
+fn wrong_schema_truncation_and_trailing_bytes_are_refused() {
+    let bytes = encode(&DemoAdded { id: 1, samples: 2 });
+    let wrong = decode::<DemoAdded>(&encoding_of::<DemoDeleted>(), &bytes).unwrap_err();
+    assert!(matches!(wrong, DecodeError::WrongSchema { .. }), "{wrong}");
+    assert!(decode::<DemoAdded>("application/json", &bytes).is_err());
+    let short = decode::<DemoAdded>(&encoding_of::<DemoAdded>(), &bytes[..9]).unwrap_err();
+    assert!(matches!(short, DecodeError::Malformed { .. }), "{short}");
+    let mut long = bytes.clone();
+    long.push(0);
+    assert!(matches!(decode::<DemoAdded>(&encoding_of::<DemoAdded>(), &long), Err(DecodeError::TrailingBytes { extra: 1, .. })));
+    // A length prefix far beyond the payload must not allocate or panic.
+    let mut huge = encode(&DemoDeleted { id: 0 });
+    huge.clear();
+    huge.extend_from_slice(&u64::MAX.to_le_bytes());
+    assert!(decode_bytes::<JobList>(&huge).is_err());
+}
+
+#[test]
+fn flat_forms_round_trip_and_check_their_lengths() {
+    let up = demo_upload();
+    let demo = up.demo.to_demo().unwrap();
+    assert_eq!(WireDemo::from_demo(&demo).unwrap(), up.demo);
+    let mut bad = up.demo.clone();
+    bad.x.pop();
+    assert!(bad.to_demo().unwrap_err().to_string().contains("x has 3 numbers but 4 were expected"));
+    let mut bad = up.demo.clone();
+    bad.samples = u64::MAX;
+    assert!(bad.to_demo().is_err());
+    let m = model_message().model;
+    let file = m.to_model_file().unwrap();
+    assert_eq!(WireModel::from_model_file(&file).unwrap(), m);
+    let mut bad = m.clone();
+    bad.sigma.push(0.0);
+    assert!(bad.to_model_file().is_err());
+}
