@@ -242,6 +242,19 @@ fn check_demo(
             name: names[j].clone(),
             error,
         })?;
+        // Every pose must be invertible (data is projected through A^-1); a constant frame's
+        // poses are one pose repeated, checked once.
+        for (sample, pose) in poses.iter().enumerate() {
+            if sample > 0 && poses[sample - 1].a == pose.a {
+                continue;
+            }
+            pose.inverse_a().map_err(|error| DemoProblem::FramePose {
+                frame: j,
+                name: names[j].clone(),
+                sample,
+                error,
+            })?;
+        }
         frames.push(poses);
     }
     Ok(CheckedDemo {

@@ -1,0 +1,321 @@
+//! Answers to queries: every request is decoded and checked at the edge, and gets exactly one
+//! reply, an error reply (`ErrorReply`) saying what was wrong when it fails.
+
+use std::sync::{Arc, Mutex};
+
+use skillspring_model::demos::check_demos;
+use skillspring_model::settings::check;
+use skillspring_proto::keys::{check_name, chunks_after, Keys};
+use skillspring_proto::link::{decode_payload, encoding, error_reply, payload};
+use skillspring_proto::wire::*;
+use skillspring_proto::{DemosFile, InputKind};
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::query::Query;
+
+use crate::jobs::{Jobs, SubmitError};
+use crate::store::{SkillMeta, Store};
+
+/// What every handler needs.
+pub struct Context {
+    pub keys: Keys,
+    pub store: Arc<Mutex<Store>>,
+    pub jobs: Arc<Jobs>,
+    pub max_demo_bytes: usize,
+    pub max_components: usize,
+}
+
+type Reply = Result<(ZBytes, Encoding), ErrorReply>;
+
+fn ok<M: Message>(m: &M) -> Reply {
+    Ok((payload(m), encoding::<M>()))
+}
+
+fn bad(message: impl Into<String>) -> ErrorReply {
+    error_reply(ErrorCode::BadRequest, message)
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn decode<M: Message>(query: &Query) -> Result<M, ErrorReply> {
+    decode_payload(query.encoding(), query.payload()).map_err(|e| bad(e.to_string()))
+}
+
+fn parse_id(s: &str) -> Result<u64, ErrorReply> {
+    s.parse()
+        .map_err(|_| bad(format!("`{s}` is not a demo id")))
+}
+
+/// Routes one query and sends its reply.
+pub async fn handle(ctx: Arc<Context>, query: Query) {
+    let key = query.key_expr().as_str().to_string();
+    let reply = route(&ctx, &query, &key).await;
+    let sent = match reply {
+        Ok((bytes, enc)) => {
+            query
+                .reply(query.key_expr().clone(), bytes)
+                .encoding(enc)
+                .await
+        }
+        Err(e) => {
+            tracing::info!(%key, code = ?e.code, message = %e.message, "refused");
+            query
+                .reply_err(payload(&e))
+                .encoding(encoding::<ErrorReply>())
+                .await
+        }
+    };
+    if let Err(e) = sent {
+        tracing::warn!(%key, error = %e, "cannot send the reply");
+    }
+}
+
+async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
+    let chunks = chunks_after(&ctx.keys, key)
+        .ok_or_else(|| error_reply(ErrorCode::NotFound, format!("no such key: {key}")))?;
+    let skill = chunks.get(1).copied().unwrap_or_default();
+    check_name("skill", skill).map_err(|e| bad(e.to_string()))?;
+    let ctx2 = Arc::clone(ctx);
+    let skill = skill.to_string();
+    // Storage and validation are blocking work: off the async threads.
+    let run = |f: Box<dyn FnOnce(&Context) -> Reply + Send>| async move {
+        tokio::task::spawn_blocking(move || f(&ctx2))
+            .await
+            .unwrap_or_else(|e| {
+                Err(error_reply(
+                    ErrorCode::Internal,
+                    format!("handler failed: {e}"),
+                ))
+            })
+    };
+    match chunks.as_slice() {
+        ["demos", _, "add"] => {
+            let size = query.payload().map_or(0, |p| p.len());
+            if size > ctx.max_demo_bytes {
+                return Err(error_reply(
+                    ErrorCode::TooLarge,
+                    format!(
+                        "demo of {size} bytes exceeds the limit of {} bytes (max_demo_bytes)",
+                        ctx.max_demo_bytes
+                    ),
+                ));
+            }
+            let upload: DemoUpload = decode(query)?;
+            run(Box::new(move |c| add_demo(c, &skill, upload))).await
+        }
+        ["demos", _, "list"] => run(Box::new(move |c| list_demos(c, &skill))).await,
+        ["demos", _, "get", id] => {
+            let id = parse_id(id)?;
+            run(Box::new(move |c| get_demo(c, &skill, id))).await
+        }
+        ["demos", _, "delete", id] => {
+            let id = parse_id(id)?;
+            run(Box::new(move |c| {
+                let deleted = lock(&c.store)
+                    .delete_demo(&skill, id)
+                    .map_err(|e| error_reply(ErrorCode::Unavailable, e.to_string()))?;
+                if deleted {
+                    tracing::info!(skill = %skill, id, "demo deleted");
+                    ok(&DemoDeleted { id })
+                } else {
+                    Err(error_reply(
+                        ErrorCode::NotFound,
+                        format!("skill `{skill}` has no demo {id}"),
+                    ))
+                }
+            }))
+            .await
+        }
+        ["train", _, "start"] => {
+            let request: TrainRequest = decode(query)?;
+            run(Box::new(move |c| start_training(c, &skill, request))).await
+        }
+        ["train", _, "cancel"] => {
+            let request: CancelRequest = decode(query)?;
+            match ctx.jobs.cancel(&skill, request.job) {
+                Some(status) => ok(&status),
+                None => Err(error_reply(
+                    ErrorCode::NotFound,
+                    format!("skill `{skill}` has no job {}", request.job),
+                )),
+            }
+        }
+        ["train", _, "jobs"] => ok(&JobList {
+            jobs: ctx.jobs.list(&skill),
+        }),
+        ["model", _] => {
+            let version = match query.parameters().get("version") {
+                Some(v) => Some(
+                    v.parse::<u64>()
+                        .map_err(|_| bad(format!("version `{v}` is not a number")))?,
+                ),
+                None => None,
+            };
+            run(Box::new(move |c| get_model(c, &skill, version))).await
+        }
+        _ => Err(error_reply(
+            ErrorCode::NotFound,
+            format!("no such key: {key}"),
+        )),
+    }
+}
+
+fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
+    let demo = upload
+        .demo
+        .to_demo()
+        .map_err(|e| bad(format!("demo: {e}")))?;
+    let file = DemosFile {
+        dt: upload.dt,
+        frames: upload.frame_names.clone(),
+        demos: vec![demo],
+    };
+    let input = if file.demos[0].input.is_some() {
+        InputKind::Task
+    } else {
+        InputKind::Time
+    };
+    // The same checks as `skill train` on a file.
+    let checked = check_demos(&file, input).map_err(|e| bad(e.to_string()))?;
+    let meta = SkillMeta {
+        dt: upload.dt,
+        frame_names: upload.frame_names,
+        dim: checked.out_dim,
+        input_dim: upload.demo.input_dim as usize,
+    };
+    let mut store = lock(&ctx.store);
+    if let Some(existing) = store.skills.get(skill).and_then(|s| s.meta.as_ref()) {
+        if existing.frame_names != meta.frame_names
+            || existing.dim != meta.dim
+            || existing.input_dim != meta.input_dim
+            || (existing.dt - meta.dt).abs() > 1e-12 * existing.dt.abs()
+        {
+            return Err(error_reply(
+                ErrorCode::Conflict,
+                format!(
+                    "skill `{skill}` has {}-D demos with frames [{}], input dim {} and dt {}; this one is {}-D with frames [{}], input dim {} and dt {}",
+                    existing.dim,
+                    existing.frame_names.join(", "),
+                    existing.input_dim,
+                    existing.dt,
+                    meta.dim,
+                    meta.frame_names.join(", "),
+                    meta.input_dim,
+                    meta.dt
+                ),
+            ));
+        }
+    }
+    let samples = file.demos[0].x.len() as u64;
+    let demo = file.demos.into_iter().next().expect("one demo");
+    let id = store.add_demo(skill, &meta, demo).map_err(|e| {
+        error_reply(
+            ErrorCode::Unavailable,
+            format!("cannot store the demo: {e}"),
+        )
+    })?;
+    tracing::info!(skill = %skill, id, samples, "demo stored");
+    ok(&DemoAdded { id, samples })
+}
+
+fn list_demos(ctx: &Context, skill: &str) -> Reply {
+    let store = lock(&ctx.store);
+    let s = store
+        .skills
+        .get(skill)
+        .filter(|s| s.meta.is_some())
+        .ok_or_else(|| error_reply(ErrorCode::NotFound, format!("no skill `{skill}`")))?;
+    let meta = s.meta.as_ref().expect("filtered above");
+    let demos = s
+        .demos
+        .iter()
+        .map(|(&id, d)| DemoInfo {
+            id,
+            samples: d.x.len() as u64,
+            dim: meta.dim as u64,
+        })
+        .collect();
+    ok(&DemoList {
+        skill: skill.to_string(),
+        dt: meta.dt,
+        frame_names: meta.frame_names.clone(),
+        demos,
+    })
+}
+
+fn get_demo(ctx: &Context, skill: &str, id: u64) -> Reply {
+    let store = lock(&ctx.store);
+    let s = store
+        .skills
+        .get(skill)
+        .ok_or_else(|| error_reply(ErrorCode::NotFound, format!("no skill `{skill}`")))?;
+    let (meta, demo) = match (&s.meta, s.demos.get(&id)) {
+        (Some(m), Some(d)) => (m, d),
+        _ => {
+            return Err(error_reply(
+                ErrorCode::NotFound,
+                format!("skill `{skill}` has no demo {id}"),
+            ))
+        }
+    };
+    let wire =
+        WireDemo::from_demo(demo).map_err(|e| error_reply(ErrorCode::Internal, e.to_string()))?;
+    ok(&DemoUpload {
+        dt: meta.dt,
+        frame_names: meta.frame_names.clone(),
+        demo: wire,
+    })
+}
+
+fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
+    check(&request.settings).map_err(|e| bad(format!("settings: {e}")))?;
+    if request.settings.components > ctx.max_components {
+        return Err(bad(format!(
+            "components must be at most {} on this trainer (max_components), got {}",
+            ctx.max_components, request.settings.components
+        )));
+    }
+    let has_demos = lock(&ctx.store)
+        .skills
+        .get(skill)
+        .is_some_and(|s| !s.demos.is_empty());
+    if !has_demos {
+        return Err(error_reply(
+            ErrorCode::NotFound,
+            format!("skill `{skill}` has no demonstrations: add some first"),
+        ));
+    }
+    match ctx.jobs.submit(skill, request.settings) {
+        Ok(status) => {
+            tracing::info!(skill = %skill, job = status.job, "training queued");
+            ok(&TrainAccepted { job: status.job })
+        }
+        Err(e @ SubmitError::Busy { .. }) => Err(error_reply(ErrorCode::Conflict, e.to_string())),
+        Err(e @ SubmitError::Stopping) => Err(error_reply(ErrorCode::Unavailable, e.to_string())),
+    }
+}
+
+fn get_model(ctx: &Context, skill: &str, version: Option<u64>) -> Reply {
+    let store = lock(&ctx.store);
+    let models = store.skills.get(skill).map(|s| &s.models);
+    let found = match (models, version) {
+        (Some(m), Some(v)) => m.get(&v).map(|f| (v, f)),
+        (Some(m), None) => m.iter().next_back().map(|(v, f)| (*v, f)),
+        (None, _) => None,
+    };
+    let (version, file) = found.ok_or_else(|| {
+        let what = version.map_or("a model".to_string(), |v| format!("model version {v}"));
+        error_reply(
+            ErrorCode::NotFound,
+            format!("skill `{skill}` has no {what}"),
+        )
+    })?;
+    let model = WireModel::from_model_file(file)
+        .map_err(|e| error_reply(ErrorCode::Internal, e.to_string()))?;
+    ok(&ModelMessage {
+        skill: skill.to_string(),
+        version,
+        model,
+    })
+}

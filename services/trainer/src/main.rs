@@ -1,0 +1,188 @@
+//! `skillspring-trainer`: the service robot users and tools talk to over zenoh. It takes
+//! demonstrations (stored durably before they are acknowledged), trains models on a worker pool
+//! and publishes them to reproducers. Layout: `config` (file + flags) -> session -> `handlers`
+//! (queries) -> `store` (disk) and `jobs` (EM workers).
+
+mod config;
+mod handlers;
+mod jobs;
+mod store;
+
+use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
+
+use clap::Parser;
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::wire::{JobStatus, ModelMessage};
+use tokio::sync::mpsc::UnboundedReceiver;
+
+use crate::config::{Args, Config};
+use crate::handlers::Context;
+use crate::jobs::{Jobs, Outgoing};
+use crate::store::{Anomaly, Store};
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let config = match Config::from_args(args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    // zenoh needs a multi-threaded runtime (`wait()` panics on a current-thread one).
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a tokio runtime");
+    match runtime.block_on(run(config)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+enum RunError {
+    #[error("{0}")]
+    Prefix(#[from] skillspring_proto::keys::BadName),
+    #[error("data directory: {0}")]
+    Store(#[from] store::StoreError),
+    #[error("{0}")]
+    Link(#[from] skillspring_proto::link::LinkError),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zenoh_err(e: zenoh::Error) -> RunError {
+    RunError::Zenoh(e.to_string())
+}
+
+async fn run(config: Config) -> Result<(), RunError> {
+    let keys = Keys::new(&config.prefix)?;
+    let (store, anomalies) = Store::open(&config.data_dir)?;
+    for a in &anomalies {
+        match a {
+            Anomaly::PartialWrite(p) => {
+                tracing::warn!(path = %p.display(), "partial write from an earlier crash: removed, not served")
+            }
+            Anomaly::Corrupt { path, reason } => {
+                tracing::warn!(path = %path.display(), %reason, "unreadable file: set aside, not served")
+            }
+        }
+    }
+    let demos: usize = store.skills.values().map(|s| s.demos.len()).sum();
+    let models: usize = store.skills.values().map(|s| s.models.len()).sum();
+    tracing::info!(data_dir = %config.data_dir.display(), skills = store.skills.len(), demos, models, "data loaded");
+    let store = Arc::new(Mutex::new(store));
+
+    let session = config.endpoints.open().await?;
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    let jobs = Jobs::new(Arc::clone(&store), tx);
+    let workers = jobs.spawn_workers(config.max_concurrent_trainings);
+    let ctx = Arc::new(Context {
+        keys: keys.clone(),
+        store,
+        jobs: Arc::clone(&jobs),
+        max_demo_bytes: config.max_demo_bytes,
+        max_components: config.max_components,
+    });
+
+    let handle = tokio::runtime::Handle::current();
+    let mut queryables = Vec::new();
+    for key in [keys.demos_all(), keys.train_all(), keys.models_all()] {
+        let (ctx, handle) = (Arc::clone(&ctx), handle.clone());
+        // The callback only hands the query to a task: zenoh's receive thread never waits.
+        let q = session
+            .declare_queryable(&key)
+            .callback(move |query| {
+                handle.spawn(handlers::handle(Arc::clone(&ctx), query));
+            })
+            .await
+            .map_err(zenoh_err)?;
+        queryables.push(q);
+    }
+    let instance = session.zid().to_string();
+    let token = session
+        .liveliness()
+        .declare_token(keys.alive("trainer", &instance))
+        .await
+        .map_err(zenoh_err)?;
+    let publisher = tokio::spawn(publish(session.clone(), keys.clone(), rx));
+    tracing::info!(prefix = %keys.prefix(), listen = ?config.endpoints.listen, connect = ?config.endpoints.connect, zid = %instance, "trainer ready");
+
+    shutdown_signal().await;
+    tracing::info!("shutting down");
+    jobs.stop();
+    for w in workers {
+        let _ = tokio::task::spawn_blocking(move || w.join()).await;
+    }
+    for q in queryables {
+        let _ = q.undeclare().await;
+    }
+    let _ = token.undeclare().await;
+    drop(ctx);
+    drop(jobs);
+    // The last statuses are flushed; the publisher ends when the workers' sender is gone.
+    if tokio::time::timeout(std::time::Duration::from_secs(2), publisher)
+        .await
+        .is_err()
+    {
+        tracing::warn!("gave up flushing publications");
+    }
+    session.close().await.map_err(zenoh_err)?;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Publishes what the workers produce until every sender is gone.
+async fn publish(session: zenoh::Session, keys: Keys, mut rx: UnboundedReceiver<Outgoing>) {
+    while let Some(out) = rx.recv().await {
+        let sent = match &out {
+            Outgoing::Status(s) => {
+                session
+                    .put(keys.progress(&s.skill), payload(s))
+                    .encoding(encoding::<JobStatus>())
+                    .await
+            }
+            Outgoing::Model(m) => {
+                session
+                    .put(keys.model(&m.skill), payload(m))
+                    .encoding(encoding::<ModelMessage>())
+                    .await
+            }
+        };
+        if let Err(e) = sent {
+            tracing::warn!(error = %e, "cannot publish");
+        }
+    }
+}
+
+async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    match (
+        signal(SignalKind::interrupt()),
+        signal(SignalKind::terminate()),
+    ) {
+        (Ok(mut int), Ok(mut term)) => {
+            tokio::select! {
+                _ = int.recv() => {}
+                _ = term.recv() => {}
+            }
+        }
+        _ => {
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
+}

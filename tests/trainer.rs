@@ -1,0 +1,692 @@
+//! The trainer as a separate process on loopback: demos in, training, the model out equal to the
+//! offline result; durability across SIGKILL; malformed payloads answered with errors while it
+//! keeps serving.
+
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use skillspring_integration_tests::*;
+use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{ask, encoding, LinkError};
+use skillspring_proto::wire::*;
+use skillspring_proto::{DemosFile, TrainingSettings};
+use zenoh::bytes::{Encoding, ZBytes};
+
+const T: Duration = Duration::from_secs(10);
+
+fn keys() -> Keys {
+    Keys::new("skill").unwrap()
+}
+
+async fn add_all(session: &zenoh::Session, skill: &str, file: &DemosFile) -> Vec<u64> {
+    let mut ids = vec![];
+    for d in &file.demos {
+        let up = DemoUpload {
+            dt: file.dt,
+            frame_names: file.frames.clone(),
+            demo: WireDemo::from_demo(d).unwrap(),
+        };
+        let added: DemoAdded = ask(session, &keys().demo_add(skill), "", Some(&up), T)
+            .await
+            .unwrap();
+        assert_eq!(added.samples as usize, d.x.len());
+        ids.push(added.id);
+    }
+    ids
+}
+
+/// Starts a job and waits for its final status through the progress publications (with a
+/// fallback poll of the jobs query so a missed publication cannot hang the test).
+async fn train_and_wait(
+    session: &zenoh::Session,
+    skill: &str,
+    settings: TrainingSettings,
+    timeout: Duration,
+) -> JobStatus {
+    let sub = session
+        .declare_subscriber(keys().progress(skill))
+        .with(zenoh::handlers::RingChannel::new(256))
+        .await
+        .unwrap();
+    let accepted: TrainAccepted = ask(
+        session,
+        &keys().train(skill),
+        "",
+        Some(&TrainRequest { settings }),
+        T,
+    )
+    .await
+    .unwrap();
+    let deadline = Instant::now() + timeout;
+    loop {
+        assert!(
+            Instant::now() < deadline,
+            "job {} did not finish within {timeout:?}",
+            accepted.job
+        );
+        if let Ok(Some(sample)) = tokio::time::timeout(Duration::from_millis(500), sub.recv_async())
+            .await
+            .map(|r| r.ok())
+        {
+            let s: JobStatus = skillspring_proto::link::decode_payload(
+                Some(sample.encoding()),
+                Some(sample.payload()),
+            )
+            .unwrap();
+            if s.job == accepted.job && s.state.is_final() {
+                return s;
+            }
+        } else {
+            let jobs: JobList = ask_empty(session, &keys().train_jobs(skill), "")
+                .await
+                .unwrap();
+            if let Some(s) = jobs
+                .jobs
+                .into_iter()
+                .find(|s| s.job == accepted.job && s.state.is_final())
+            {
+                return s;
+            }
+        }
+    }
+}
+
+fn offline(file: &DemosFile, settings: &TrainingSettings) -> skillspring_proto::ModelFile {
+    skillspring_model::train::train(file, settings, |_| ControlFlow::Continue(()))
+        .unwrap()
+        .to_file()
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+fn flat(m: &skillspring_proto::ModelFile) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let w = WireModel::from_model_file(m).unwrap();
+    (w.priors, w.mu, w.sigma)
+}
+
+async fn check_remote_equals_offline(
+    session: &zenoh::Session,
+    skill: &str,
+    file: &DemosFile,
+    k: usize,
+) {
+    add_all(session, skill, file).await;
+    let settings = TrainingSettings::with_components(k);
+    let done = train_and_wait(session, skill, settings.clone(), Duration::from_secs(60)).await;
+    assert_eq!(done.state, JobState::Done, "{}", done.message);
+    let got: ModelMessage = ask_empty(session, &keys().model(skill), "").await.unwrap();
+    assert_eq!(
+        (got.skill.as_str(), got.version),
+        (skill, done.model_version)
+    );
+    let remote = got.model.to_model_file().unwrap();
+    let local = offline(file, &settings);
+    let (a, b) = (flat(&remote), flat(&local));
+    let diff = max_diff(&a.0, &b.0)
+        .max(max_diff(&a.1, &b.1))
+        .max(max_diff(&a.2, &b.2));
+    println!(
+        "{skill}: trainer model vs offline `skill train`: max |diff| = {diff:e}, {} iterations",
+        remote.iterations
+    );
+    assert_eq!(
+        diff, 0.0,
+        "the trainer's model differs from the offline one"
+    );
+    assert_eq!(
+        (remote.iterations, remote.log_likelihood),
+        (local.iterations, local.log_likelihood)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
+    let dir = temp_dir("equal");
+    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+
+    // The trainer announces itself.
+    let alive: Vec<_> = session
+        .liveliness()
+        .get(keys().alive_all("trainer"))
+        .await
+        .unwrap()
+        .into_iter()
+        .collect();
+    assert_eq!(alive.len(), 1, "one trainer liveliness token");
+
+    let synth = reach_demos(&ReachTask {
+        dim: 3,
+        demos: 5,
+        ..ReachTask::default()
+    });
+    check_remote_equals_offline(&session, "reach", &synth, 4).await;
+    match pbdlib_dir() {
+        Some(dir) => {
+            let lqr: DemosFile = serde_json::from_str(
+                &std::fs::read_to_string(dir.join("lqr01.demos.json")).unwrap(),
+            )
+            .unwrap();
+            check_remote_equals_offline(&session, "lqr01", &lqr, 3).await;
+        }
+        None => println!("skipped the lqr01 part: ../shared/data/pbdlib not found"),
+    }
+
+    // A second training makes version 2; version 1 stays available.
+    let done = train_and_wait(
+        &session,
+        "reach",
+        TrainingSettings::with_components(3),
+        Duration::from_secs(60),
+    )
+    .await;
+    assert_eq!((done.state, done.model_version), (JobState::Done, 2));
+    let v1: ModelMessage = ask_empty(&session, &keys().model("reach"), "version=1")
+        .await
+        .unwrap();
+    let latest: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(
+        (
+            v1.version,
+            v1.model.components,
+            latest.version,
+            latest.model.components
+        ),
+        (1, 4, 2, 3)
+    );
+    let missing = ask_empty::<ModelMessage>(&session, &keys().model("reach"), "version=9")
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(missing, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
+        "{missing}"
+    );
+
+    // Listing and deleting.
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(
+        list.demos.iter().map(|d| d.id).collect::<Vec<_>>(),
+        vec![1, 2, 3, 4, 5]
+    );
+    let deleted: DemoDeleted = ask_empty(&session, &keys().demo_delete("reach", 2), "")
+        .await
+        .unwrap();
+    assert_eq!(deleted.id, 2);
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(
+        list.demos.iter().map(|d| d.id).collect::<Vec<_>>(),
+        vec![1, 3, 4, 5]
+    );
+    let got: DemoUpload = ask_empty(&session, &keys().demo_get("reach", 3), "")
+        .await
+        .unwrap();
+    assert!(
+        got.demo.to_demo().unwrap() == synth.demos[2],
+        "demo 3 came back different"
+    );
+    drop(session);
+    let mut trainer = trainer;
+    let status = trainer
+        .terminate(Duration::from_secs(10))
+        .expect("the trainer stops on SIGTERM");
+    assert!(status.success(), "exit status {status}");
+}
+
+/// Settings that keep EM busy for many seconds: no stopping before 50 000 iterations.
+fn long_settings() -> TrainingSettings {
+    TrainingSettings {
+        min_iter: 50_000,
+        max_iter: 100_000,
+        ..TrainingSettings::with_components(12)
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_loses_no_acknowledged_demo_or_model() {
+    let dir = temp_dir("crash");
+    let data = dir.join("data");
+    let port = free_port();
+    let mut trainer = Trainer::start(port, &data, &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+
+    let file = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 6,
+        samples: 300,
+        distractor: false,
+        seed: 4,
+        ..ReachTask::default()
+    });
+    let ids = add_all(&session, "reach", &file).await;
+    let done = train_and_wait(
+        &session,
+        "reach",
+        TrainingSettings::with_components(3),
+        Duration::from_secs(60),
+    )
+    .await;
+    assert_eq!(done.state, JobState::Done);
+    let model_before: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
+        .await
+        .unwrap();
+
+    // A long training, then a crash in the middle of it.
+    let sub = session
+        .declare_subscriber(keys().progress("reach"))
+        .with(zenoh::handlers::RingChannel::new(64))
+        .await
+        .unwrap();
+    let accepted: TrainAccepted = ask(
+        &session,
+        &keys().train("reach"),
+        "",
+        Some(&TrainRequest {
+            settings: long_settings(),
+        }),
+        T,
+    )
+    .await
+    .unwrap();
+    // Only one job per skill at a time.
+    let busy = ask::<TrainRequest, TrainAccepted>(
+        &session,
+        &keys().train("reach"),
+        "",
+        Some(&TrainRequest {
+            settings: TrainingSettings::with_components(2),
+        }),
+        T,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(busy, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::Conflict),
+        "{busy}"
+    );
+    let deadline = Instant::now() + T;
+    loop {
+        let sample = tokio::time::timeout(T, sub.recv_async())
+            .await
+            .expect("progress is published")
+            .unwrap();
+        let s: JobStatus = skillspring_proto::link::decode_payload(
+            Some(sample.encoding()),
+            Some(sample.payload()),
+        )
+        .unwrap();
+        if s.job == accepted.job && s.state == JobState::Running && s.iteration >= 5 {
+            break;
+        }
+        assert!(Instant::now() < deadline);
+    }
+    trainer.kill();
+    drop(sub);
+    drop(session);
+
+    // A partial write as a crash would leave it.
+    std::fs::write(
+        data.join("skills/reach/demos/.99.json.tmp"),
+        b"{\"x\": [[1, 2",
+    )
+    .unwrap();
+
+    let trainer = Trainer::start(port, &data, &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(
+        list.demos.iter().map(|d| d.id).collect::<Vec<_>>(),
+        ids,
+        "every acknowledged demo is back, and nothing else"
+    );
+    for (id, demo) in ids.iter().zip(&file.demos) {
+        let got: DemoUpload = ask_empty(&session, &keys().demo_get("reach", *id), "")
+            .await
+            .unwrap();
+        assert!(&got.demo.to_demo().unwrap() == demo, "demo {id} changed");
+    }
+    let model_after: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
+        .await
+        .unwrap();
+    assert!(
+        model_after == model_before,
+        "the stored model changed (or the killed job stored one)"
+    );
+    assert!(
+        !data.join("skills/reach/demos/.99.json.tmp").exists(),
+        "the partial write is removed"
+    );
+    assert!(
+        trainer.log_text().contains("partial write"),
+        "the partial write is reported: {}",
+        trainer.log_text()
+    );
+    // The killed job is gone; a new one can start.
+    let done = train_and_wait(
+        &session,
+        "reach",
+        TrainingSettings::with_components(2),
+        Duration::from_secs(60),
+    )
+    .await;
+    assert_eq!((done.state, done.model_version), (JobState::Done, 2));
+}
+
+async fn raw_query(
+    session: &zenoh::Session,
+    key: &str,
+    bytes: Vec<u8>,
+    enc: Encoding,
+) -> Result<Vec<u8>, ErrorReply> {
+    let replies = session
+        .get(key)
+        .payload(ZBytes::from(bytes))
+        .encoding(enc)
+        .timeout(Duration::from_secs(30))
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("a reply");
+    match reply.result() {
+        Ok(s) => Ok(s.payload().to_bytes().to_vec()),
+        Err(e) => Err(skillspring_proto::link::decode_payload::<ErrorReply>(
+            Some(e.encoding()),
+            Some(e.payload()),
+        )
+        .expect("an ErrorReply")),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
+    let dir = temp_dir("malformed");
+    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    let file = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 2,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    let good = DemoUpload {
+        dt: file.dt,
+        frame_names: file.frames.clone(),
+        demo: WireDemo::from_demo(&file.demos[0]).unwrap(),
+    };
+    let key = keys().demo_add("pour");
+    let enc = encoding::<DemoUpload>();
+
+    let mut nan = good.clone();
+    nan.demo.x[7] = f64::NAN;
+    let mut dims = good.clone();
+    dims.demo.dim = 3;
+    let mut frames = good.clone();
+    frames.frame_names.push("extra".into());
+    let mut singular = good.clone();
+    singular.demo.frames[1].a = vec![1.0, 2.0, 2.0, 4.0];
+    let good_bytes = encode(&good);
+    let cases: Vec<(&str, Vec<u8>, Encoding, ErrorCode, &str)> = vec![
+        (
+            "wrong schema",
+            encode(&DemoAdded { id: 1, samples: 2 }),
+            encoding::<DemoAdded>(),
+            ErrorCode::BadRequest,
+            "expected a skillspring/DemoUpload/1 payload",
+        ),
+        (
+            "no encoding",
+            good_bytes.clone(),
+            Encoding::APPLICATION_JSON,
+            ErrorCode::BadRequest,
+            "expected a skillspring/DemoUpload/1 payload",
+        ),
+        (
+            "truncated",
+            good_bytes[..good_bytes.len() / 2].to_vec(),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "malformed",
+        ),
+        (
+            "trailing",
+            [good_bytes.clone(), vec![0, 1]].concat(),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "2 bytes after the message",
+        ),
+        (
+            "NaN",
+            encode(&nan),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "non-finite",
+        ),
+        (
+            "wrong dims",
+            encode(&dims),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "numbers but",
+        ),
+        (
+            "frame count",
+            encode(&frames),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "frames given but",
+        ),
+        (
+            "singular frame",
+            encode(&singular),
+            enc.clone(),
+            ErrorCode::BadRequest,
+            "not invertible",
+        ),
+        (
+            "100 MB",
+            vec![0u8; 100 << 20],
+            enc.clone(),
+            ErrorCode::TooLarge,
+            "exceeds the limit",
+        ),
+    ];
+    for (name, bytes, enc, code, text) in cases {
+        let err = raw_query(&session, &key, bytes, enc).await.expect_err(name);
+        println!("{name}: {:?}: {}", err.code, err.message);
+        assert_eq!(err.code, code, "{name}: {}", err.message);
+        assert!(
+            err.message.contains(text),
+            "{name}: expected `{text}` in `{}`",
+            err.message
+        );
+    }
+    // Nothing was stored, and a valid demo still goes in.
+    let none = ask_empty::<DemoList>(&session, &keys().demo_list("pour"), "")
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(none, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound)
+    );
+    let added: DemoAdded = ask(&session, &key, "", Some(&good), T).await.unwrap();
+    assert_eq!(added.id, 1);
+    // A demo that does not fit the skill's earlier ones.
+    let other = reach_demos(&ReachTask {
+        dim: 3,
+        demos: 1,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    let other = DemoUpload {
+        dt: other.dt,
+        frame_names: other.frames.clone(),
+        demo: WireDemo::from_demo(&other.demos[0]).unwrap(),
+    };
+    let err = ask::<DemoUpload, DemoAdded>(&session, &key, "", Some(&other), T)
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::Conflict && reply.message.contains("2-D")),
+        "{err}"
+    );
+
+    // Bad training requests.
+    let bad_k = TrainRequest {
+        settings: TrainingSettings::with_components(0),
+    };
+    let err =
+        ask::<TrainRequest, TrainAccepted>(&session, &keys().train("pour"), "", Some(&bad_k), T)
+            .await
+            .unwrap_err();
+    assert!(
+        err.to_string().contains("components must be between"),
+        "{err}"
+    );
+    let big_k = TrainRequest {
+        settings: TrainingSettings::with_components(65),
+    };
+    let err =
+        ask::<TrainRequest, TrainAccepted>(&session, &keys().train("pour"), "", Some(&big_k), T)
+            .await
+            .unwrap_err();
+    assert!(err.to_string().contains("at most 64"), "{err}");
+    let err = ask::<TrainRequest, TrainAccepted>(
+        &session,
+        &keys().train("nothing"),
+        "",
+        Some(&TrainRequest {
+            settings: TrainingSettings::with_components(2),
+        }),
+        T,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
+        "{err}"
+    );
+    // Too many components for the data: the job fails with EM's message.
+    let done = train_and_wait(
+        &session,
+        "pour",
+        TrainingSettings::with_components(60),
+        Duration::from_secs(30),
+    )
+    .await;
+    assert_eq!(done.state, JobState::Failed);
+    assert!(
+        done.message.contains("use fewer components"),
+        "{}",
+        done.message
+    );
+    // Names that would escape a key or a directory.
+    let err = ask_empty::<DemoList>(&session, "skill/demos/../list", "").await;
+    assert!(err.is_err());
+    let err = ask_empty::<DemoUpload>(
+        &session,
+        &keys().demo_get("pour", 1).replace("/1", "/x"),
+        "",
+    )
+    .await
+    .unwrap_err();
+    assert!(err.to_string().contains("not a demo id"), "{err}");
+
+    // Still serving.
+    let list: DemoList = ask_empty(&session, &keys().demo_list("pour"), "")
+        .await
+        .unwrap();
+    assert_eq!(list.demos.len(), 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_running_training_can_be_cancelled() {
+    let dir = temp_dir("cancel");
+    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    let file = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 4,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    add_all(&session, "reach", &file).await;
+    let accepted: TrainAccepted = ask(
+        &session,
+        &keys().train("reach"),
+        "",
+        Some(&TrainRequest {
+            settings: long_settings(),
+        }),
+        T,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let _: JobStatus = ask(
+        &session,
+        &keys().train_cancel("reach"),
+        "",
+        Some(&CancelRequest { job: accepted.job }),
+        T,
+    )
+    .await
+    .unwrap();
+    let deadline = Instant::now() + T;
+    loop {
+        let jobs: JobList = ask_empty(&session, &keys().train_jobs("reach"), "")
+            .await
+            .unwrap();
+        let job = jobs
+            .jobs
+            .iter()
+            .find(|j| j.job == accepted.job)
+            .expect("the job is listed");
+        if job.state == JobState::Cancelled {
+            assert!(
+                job.iteration > 0 && job.iteration < 50_000,
+                "cancelled mid-way at {}",
+                job.iteration
+            );
+            break;
+        }
+        assert!(Instant::now() < deadline, "not cancelled: {job:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let none = ask_empty::<ModelMessage>(&session, &keys().model("reach"), "")
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(none, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
+        "a cancelled job stores no model"
+    );
+    let err = ask::<CancelRequest, JobStatus>(
+        &session,
+        &keys().train_cancel("reach"),
+        "",
+        Some(&CancelRequest { job: 999 }),
+        T,
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
+        "{err}"
+    );
+}
