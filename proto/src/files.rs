@@ -145,7 +145,7 @@ pub struct TrainingSettings {
     pub components: usize,
     #[serde(default = "default_kp")]
     pub kp: f64,
-        /// Damping; `None` (null) means `sqrt(2 kp)`. Always written: the wire codec is not
+    /// Damping; `None` (null) means `sqrt(2 kp)`. Always written: the wire codec is not
     /// self-describing, so no field may be skipped.
     #[serde(default)]
     pub kv: Option<f64>,

@@ -25,11 +25,16 @@ pub fn check_name(what: &'static str, name: &str) -> Result<(), BadName> {
         && name.len() <= 64
         && name != "."
         && name != ".."
-        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
     if ok {
         Ok(())
     } else {
-        Err(BadName { what, name: name.to_string() })
+        Err(BadName {
+            what,
+            name: name.to_string(),
+        })
     }
 }
 
@@ -38,9 +43,14 @@ impl Keys {
     pub fn new(prefix: &str) -> Result<Self, BadName> {
         let prefix = prefix.trim_matches('/');
         if prefix.is_empty() || prefix.split('/').any(|c| check_name("prefix", c).is_err()) {
-            return Err(BadName { what: "prefix", name: prefix.to_string() });
+            return Err(BadName {
+                what: "prefix",
+                name: prefix.to_string(),
+            });
         }
-        Ok(Keys { prefix: prefix.to_string() })
+        Ok(Keys {
+            prefix: prefix.to_string(),
+        })
     }
 
     pub fn prefix(&self) -> &str {
@@ -138,7 +148,10 @@ mod tests {
         assert_eq!(k.demo_add("pour"), "lab/robot1/demos/pour/add");
         assert_eq!(k.demo_get("pour", 7), "lab/robot1/demos/pour/get/7");
         assert_eq!(k.model("pour"), "lab/robot1/model/pour");
-        assert_eq!(chunks_after(&k, "lab/robot1/demos/pour/add"), Some(vec!["demos", "pour", "add"]));
+        assert_eq!(
+            chunks_after(&k, "lab/robot1/demos/pour/add"),
+            Some(vec!["demos", "pour", "add"])
+        );
         assert_eq!(chunks_after(&k, "other/demos/pour/add"), None);
     }
 

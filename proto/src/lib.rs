@@ -7,6 +7,8 @@
 
 pub mod files;
 pub mod keys;
+#[cfg(feature = "zenoh")]
+pub mod link;
 pub mod wire;
 
 pub use files::*;

@@ -7,7 +7,9 @@
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::files::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, TrainingSettings};
+use crate::files::{
+    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, TrainingSettings,
+};
 
 /// The zenoh encoding every payload is sent with; its schema is the message's `SCHEMA`.
 pub const ENCODING: &str = "application/octet-stream";
@@ -24,7 +26,9 @@ pub fn encoding_of<M: Message>() -> String {
 }
 
 fn config() -> impl bincode::config::Config {
-    bincode::config::standard().with_little_endian().with_fixed_int_encoding()
+    bincode::config::standard()
+        .with_little_endian()
+        .with_fixed_int_encoding()
 }
 
 /// Encodes a message.
@@ -36,10 +40,15 @@ pub fn encode<M: Message>(message: &M) -> Vec<u8> {
 /// Why a payload was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
-    #[error("expected a {expected} payload (encoding `{ENCODING};{expected}`), got encoding `{got}`")]
+    #[error(
+        "expected a {expected} payload (encoding `{ENCODING};{expected}`), got encoding `{got}`"
+    )]
     WrongSchema { expected: &'static str, got: String },
     #[error("malformed {schema} payload: {detail}")]
-    Malformed { schema: &'static str, detail: String },
+    Malformed {
+        schema: &'static str,
+        detail: String,
+    },
     #[error("malformed {schema} payload: {extra} bytes after the message")]
     TrailingBytes { schema: &'static str, extra: usize },
 }
@@ -47,17 +56,27 @@ pub enum DecodeError {
 /// Decodes a message after checking the encoding it came with (`encoding_of::<M>()`).
 pub fn decode<M: Message>(encoding: &str, bytes: &[u8]) -> Result<M, DecodeError> {
     if encoding != encoding_of::<M>() {
-        return Err(DecodeError::WrongSchema { expected: M::SCHEMA, got: encoding.to_string() });
+        return Err(DecodeError::WrongSchema {
+            expected: M::SCHEMA,
+            got: encoding.to_string(),
+        });
     }
     decode_bytes(bytes)
 }
 
 /// Decodes the bytes of a message whose schema is already known.
 pub fn decode_bytes<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
-    let (m, used) = bincode::serde::decode_from_slice::<M, _>(bytes, config())
-        .map_err(|e| DecodeError::Malformed { schema: M::SCHEMA, detail: e.to_string() })?;
+    let (m, used) = bincode::serde::decode_from_slice::<M, _>(bytes, config()).map_err(|e| {
+        DecodeError::Malformed {
+            schema: M::SCHEMA,
+            detail: e.to_string(),
+        }
+    })?;
     if used != bytes.len() {
-        return Err(DecodeError::TrailingBytes { schema: M::SCHEMA, extra: bytes.len() - used });
+        return Err(DecodeError::TrailingBytes {
+            schema: M::SCHEMA,
+            extra: bytes.len() - used,
+        });
     }
     Ok(m)
 }
@@ -171,7 +190,10 @@ pub enum JobState {
 
 impl JobState {
     pub fn is_final(self) -> bool {
-        matches!(self, JobState::Done | JobState::Failed | JobState::Cancelled)
+        matches!(
+            self,
+            JobState::Done | JobState::Failed | JobState::Cancelled
+        )
     }
 }
 
@@ -268,9 +290,18 @@ impl Message for ErrorReply {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ShapeError {
     #[error("{field} has {got} numbers but {expected} were expected")]
-    Length { field: String, got: usize, expected: usize },
+    Length {
+        field: String,
+        got: usize,
+        expected: usize,
+    },
     #[error("{field} row {row} has {got} entries but {expected} were expected")]
-    Ragged { field: String, row: usize, got: usize, expected: usize },
+    Ragged {
+        field: String,
+        row: usize,
+        got: usize,
+        expected: usize,
+    },
     #[error("{field}: {got} is too large")]
     TooLarge { field: &'static str, got: u64 },
 }
@@ -279,16 +310,30 @@ fn flatten(field: &str, rows: &[Vec<f64>], width: usize) -> Result<Vec<f64>, Sha
     let mut out = Vec::with_capacity(rows.len() * width);
     for (row, r) in rows.iter().enumerate() {
         if r.len() != width {
-            return Err(ShapeError::Ragged { field: field.to_string(), row, got: r.len(), expected: width });
+            return Err(ShapeError::Ragged {
+                field: field.to_string(),
+                row,
+                got: r.len(),
+                expected: width,
+            });
         }
         out.extend_from_slice(r);
     }
     Ok(out)
 }
 
-fn unflatten(field: &str, flat: &[f64], rows: usize, width: usize) -> Result<Vec<Vec<f64>>, ShapeError> {
+fn unflatten(
+    field: &str,
+    flat: &[f64],
+    rows: usize,
+    width: usize,
+) -> Result<Vec<Vec<f64>>, ShapeError> {
     if flat.len() != rows * width || (width == 0 && rows != 0) {
-        return Err(ShapeError::Length { field: field.to_string(), got: flat.len(), expected: rows * width });
+        return Err(ShapeError::Length {
+            field: field.to_string(),
+            got: flat.len(),
+            expected: rows * width,
+        });
     }
     Ok(flat.chunks(width.max(1)).map(<[f64]>::to_vec).collect())
 }
@@ -310,7 +355,11 @@ impl WireDemo {
             Some(r) => flatten(field, r, width),
             None => Ok(vec![]),
         };
-        let input_dim = demo.input.as_ref().and_then(|u| u.first()).map_or(0, Vec::len);
+        let input_dim = demo
+            .input
+            .as_ref()
+            .and_then(|u| u.first())
+            .map_or(0, Vec::len);
         let mut frames = Vec::with_capacity(demo.frames.len());
         for (j, f) in demo.frames.iter().enumerate() {
             let (moving_a, a) = match &f.a {
@@ -361,7 +410,11 @@ impl WireDemo {
         let t = if self.t.is_empty() {
             None
         } else if self.t.len() != n {
-            return Err(ShapeError::Length { field: "t".into(), got: self.t.len(), expected: n });
+            return Err(ShapeError::Length {
+                field: "t".into(),
+                got: self.t.len(),
+                expected: n,
+            });
         } else {
             Some(self.t.clone())
         };
@@ -371,14 +424,25 @@ impl WireDemo {
             frames.push(if f.moving {
                 let a = unflatten(&a_field, &f.a, n, d * d)?;
                 FrameSpec {
-                    a: FrameMatrix::Moving(a.iter().map(|m| unflatten(&a_field, m, d, d)).collect::<Result<_, _>>()?),
+                    a: FrameMatrix::Moving(
+                        a.iter()
+                            .map(|m| unflatten(&a_field, m, d, d))
+                            .collect::<Result<_, _>>()?,
+                    ),
                     b: FrameOffset::Moving(unflatten(&b_field, &f.b, n, d)?),
                 }
             } else {
                 if f.b.len() != d {
-                    return Err(ShapeError::Length { field: b_field, got: f.b.len(), expected: d });
+                    return Err(ShapeError::Length {
+                        field: b_field,
+                        got: f.b.len(),
+                        expected: d,
+                    });
                 }
-                FrameSpec { a: FrameMatrix::Constant(unflatten(&a_field, &f.a, d, d)?), b: FrameOffset::Constant(f.b.clone()) }
+                FrameSpec {
+                    a: FrameMatrix::Constant(unflatten(&a_field, &f.a, d, d)?),
+                    b: FrameOffset::Constant(f.b.clone()),
+                }
             });
         }
         Ok(Demo {
@@ -386,7 +450,11 @@ impl WireDemo {
             x: unflatten("x", &self.x, n, d)?,
             dx: opt("dx", &self.dx, d)?,
             ddx: opt("ddx", &self.ddx, d)?,
-            input: if u == 0 { None } else { opt("input", &self.input, u)? },
+            input: if u == 0 {
+                None
+            } else {
+                opt("input", &self.input, u)?
+            },
             frames,
         })
     }
@@ -402,18 +470,35 @@ impl WireModel {
         let mut sigma = Vec::with_capacity(k * p * v * v);
         for i in 0..k {
             for j in 0..p {
-                let (m_ij, s_ij) = (m.mu.get(i).and_then(|c| c.get(j)), m.sigma.get(i).and_then(|c| c.get(j)));
+                let (m_ij, s_ij) = (
+                    m.mu.get(i).and_then(|c| c.get(j)),
+                    m.sigma.get(i).and_then(|c| c.get(j)),
+                );
                 let (m_ij, s_ij) = match (m_ij, s_ij) {
                     (Some(a), Some(b)) => (a, b),
-                    _ => return Err(ShapeError::Length { field: format!("mu/sigma[{i}]"), got: 0, expected: p }),
+                    _ => {
+                        return Err(ShapeError::Length {
+                            field: format!("mu/sigma[{i}]"),
+                            got: 0,
+                            expected: p,
+                        })
+                    }
                 };
                 if m_ij.len() != v {
-                    return Err(ShapeError::Length { field: format!("mu[{i}][{j}]"), got: m_ij.len(), expected: v });
+                    return Err(ShapeError::Length {
+                        field: format!("mu[{i}][{j}]"),
+                        got: m_ij.len(),
+                        expected: v,
+                    });
                 }
                 mu.extend_from_slice(m_ij);
                 sigma.extend(flatten(&format!("sigma[{i}][{j}]"), s_ij, v)?);
                 if s_ij.len() != v {
-                    return Err(ShapeError::Length { field: format!("sigma[{i}][{j}]"), got: s_ij.len(), expected: v });
+                    return Err(ShapeError::Length {
+                        field: format!("sigma[{i}][{j}]"),
+                        got: s_ij.len(),
+                        expected: v,
+                    });
                 }
             }
         }
@@ -444,16 +529,30 @@ impl WireModel {
 
     /// The file form, checking every length against the sizes.
     pub fn to_model_file(&self) -> Result<ModelFile, ShapeError> {
-        let (k, p, v) = (size("components", self.components)?, size("frames", self.frames)?, size("dim", self.dim)?);
+        let (k, p, v) = (
+            size("components", self.components)?,
+            size("frames", self.frames)?,
+            size("dim", self.dim)?,
+        );
         if self.priors.len() != k {
-            return Err(ShapeError::Length { field: "priors".into(), got: self.priors.len(), expected: k });
+            return Err(ShapeError::Length {
+                field: "priors".into(),
+                got: self.priors.len(),
+                expected: k,
+            });
         }
         let mu = unflatten("mu", &self.mu, k * p, v)?;
         let sigma = unflatten("sigma", &self.sigma, k * p * v, v)?;
         Ok(ModelFile {
             priors: self.priors.clone(),
             mu: (0..k).map(|i| mu[i * p..(i + 1) * p].to_vec()).collect(),
-            sigma: (0..k).map(|i| (0..p).map(|j| sigma[(i * p + j) * v..(i * p + j + 1) * v].to_vec()).collect()).collect(),
+            sigma: (0..k)
+                .map(|i| {
+                    (0..p)
+                        .map(|j| sigma[(i * p + j) * v..(i * p + j + 1) * v].to_vec())
+                        .collect()
+                })
+                .collect(),
             frames: self.frame_names.clone(),
             kp: self.kp,
             kv: self.kv,

@@ -17,15 +17,28 @@ fn demo_upload() -> DemoUpload {
         ddx: None,
         input: None,
         frames: vec![
-            FrameSpec { a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]), b: FrameOffset::Constant(vec![0.0, 0.0]) },
-            FrameSpec { a: FrameMatrix::Constant(vec![vec![0.0, -1.0], vec![1.0, 0.0]]), b: FrameOffset::Moving(vec![vec![1.0, 1.0], vec![2.0, 2.0]]) },
+            FrameSpec {
+                a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
+                b: FrameOffset::Constant(vec![0.0, 0.0]),
+            },
+            FrameSpec {
+                a: FrameMatrix::Constant(vec![vec![0.0, -1.0], vec![1.0, 0.0]]),
+                b: FrameOffset::Moving(vec![vec![1.0, 1.0], vec![2.0, 2.0]]),
+            },
         ],
     };
-    DemoUpload { dt: 0.5, frame_names: vec!["start".into(), "goal".into()], demo: WireDemo::from_demo(&demo).unwrap() }
+    DemoUpload {
+        dt: 0.5,
+        frame_names: vec!["start".into(), "goal".into()],
+        demo: WireDemo::from_demo(&demo).unwrap(),
+    }
 }
 
 fn settings() -> TrainingSettings {
-    TrainingSettings { kv: Some(14.0), ..TrainingSettings::with_components(3) }
+    TrainingSettings {
+        kv: Some(14.0),
+        ..TrainingSettings::with_components(3)
+    }
 }
 
 fn model_message() -> ModelMessage {
@@ -74,12 +87,24 @@ fn job_status() -> JobStatus {
 
 fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
     let bytes = encode(message);
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("golden").join(format!("{name}.bin"));
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden")
+        .join(format!("{name}.bin"));
     if std::env::var_os("SKILLSPRING_UPDATE_GOLDEN").is_some() {
         std::fs::write(&path, &bytes).unwrap();
     }
-    let golden = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (create it with SKILLSPRING_UPDATE_GOLDEN=1)", path.display()));
-    assert_eq!(bytes, golden, "{name}: the encoding differs from {}", path.display());
+    let golden = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (create it with SKILLSPRING_UPDATE_GOLDEN=1)",
+            path.display()
+        )
+    });
+    assert_eq!(
+        bytes,
+        golden,
+        "{name}: the encoding differs from {}",
+        path.display()
+    );
     let back: M = decode(&encoding_of::<M>(), &golden).unwrap();
     assert_eq!(&back, message, "{name}: decoding the golden bytes");
 }
@@ -87,16 +112,57 @@ fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
 #[test]
 fn every_message_matches_its_golden_bytes() {
     check("DemoUpload", &demo_upload());
-    check("DemoAdded", &DemoAdded { id: 7, samples: 200 });
-    check("DemoList", &DemoList { skill: "reach".into(), dt: 0.01, frame_names: vec!["start".into(), "goal".into()], demos: vec![DemoInfo { id: 1, samples: 200, dim: 2 }, DemoInfo { id: 2, samples: 180, dim: 2 }] });
+    check(
+        "DemoAdded",
+        &DemoAdded {
+            id: 7,
+            samples: 200,
+        },
+    );
+    check(
+        "DemoList",
+        &DemoList {
+            skill: "reach".into(),
+            dt: 0.01,
+            frame_names: vec!["start".into(), "goal".into()],
+            demos: vec![
+                DemoInfo {
+                    id: 1,
+                    samples: 200,
+                    dim: 2,
+                },
+                DemoInfo {
+                    id: 2,
+                    samples: 180,
+                    dim: 2,
+                },
+            ],
+        },
+    );
     check("DemoDeleted", &DemoDeleted { id: 3 });
-    check("TrainRequest", &TrainRequest { settings: settings() });
+    check(
+        "TrainRequest",
+        &TrainRequest {
+            settings: settings(),
+        },
+    );
     check("TrainAccepted", &TrainAccepted { job: 4 });
     check("CancelRequest", &CancelRequest { job: 4 });
     check("JobStatus", &job_status());
-    check("JobList", &JobList { jobs: vec![job_status()] });
+    check(
+        "JobList",
+        &JobList {
+            jobs: vec![job_status()],
+        },
+    );
     check("ModelMessage", &model_message());
-    check("ErrorReply", &ErrorReply { code: ErrorCode::TooLarge, message: "demo of 104857600 bytes exceeds the limit".into() });
+    check(
+        "ErrorReply",
+        &ErrorReply {
+            code: ErrorCode::TooLarge,
+            message: "demo of 104857600 bytes exceeds the limit".into(),
+        },
+    );
 }
 
 fn u64_at(b: &[u8], at: usize) -> u64 {
@@ -109,12 +175,18 @@ fn f64_at(b: &[u8], at: usize) -> f64 {
 #[test]
 fn golden_bytes_read_by_hand_as_wire_md_says() {
     // DemoAdded: id u64, samples u64.
-    let b = encode(&DemoAdded { id: 7, samples: 200 });
+    let b = encode(&DemoAdded {
+        id: 7,
+        samples: 200,
+    });
     assert_eq!(b.len(), 16);
     assert_eq!((u64_at(&b, 0), u64_at(&b, 8)), (7, 200));
 
     // ErrorReply: code u32 (variant index), message: u64 length + UTF-8.
-    let b = encode(&ErrorReply { code: ErrorCode::Conflict, message: "busy".into() });
+    let b = encode(&ErrorReply {
+        code: ErrorCode::Conflict,
+        message: "busy".into(),
+    });
     assert_eq!(u32::from_le_bytes(b[0..4].try_into().unwrap()), 2);
     assert_eq!(u64_at(&b, 4), 4);
     assert_eq!(&b[12..], b"busy");
@@ -167,7 +239,10 @@ fn wrong_schema_truncation_and_trailing_bytes_are_refused() {
     assert!(matches!(short, DecodeError::Malformed { .. }), "{short}");
     let mut long = bytes.clone();
     long.push(0);
-    assert!(matches!(decode::<DemoAdded>(&encoding_of::<DemoAdded>(), &long), Err(DecodeError::TrailingBytes { extra: 1, .. })));
+    assert!(matches!(
+        decode::<DemoAdded>(&encoding_of::<DemoAdded>(), &long),
+        Err(DecodeError::TrailingBytes { extra: 1, .. })
+    ));
     // A length prefix far beyond the payload must not allocate or panic.
     let mut huge = encode(&DemoDeleted { id: 0 });
     huge.clear();
@@ -182,7 +257,11 @@ fn flat_forms_round_trip_and_check_their_lengths() {
     assert_eq!(WireDemo::from_demo(&demo).unwrap(), up.demo);
     let mut bad = up.demo.clone();
     bad.x.pop();
-    assert!(bad.to_demo().unwrap_err().to_string().contains("x has 3 numbers but 4 were expected"));
+    assert!(bad
+        .to_demo()
+        .unwrap_err()
+        .to_string()
+        .contains("x has 3 numbers but 4 were expected"));
     let mut bad = up.demo.clone();
     bad.samples = u64::MAX;
     assert!(bad.to_demo().is_err());

@@ -1,0 +1,213 @@
+//! The zenoh side of the protocol, shared by every service and client (feature `zenoh`):
+//! session configuration (multicast scouting off unless a config file says otherwise), payload
+//! encodings, decoding of samples and queries, and request/reply with a timeout.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::Session;
+
+use crate::wire::{decode, encode, encoding_of, DecodeError, ErrorCode, ErrorReply, Message};
+
+/// Where a session listens and connects.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Endpoints {
+    /// `peer` (default) or `client`.
+    pub mode: Option<String>,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// A zenoh configuration file (json5); flags given above still override its endpoints.
+    pub config_file: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+    #[error("cannot open the zenoh session: {0}")]
+    Open(String),
+    #[error(
+        "no reply on {key} within {timeout:?}: is the service running and reachable (--connect)?"
+    )]
+    NoReply { key: String, timeout: Duration },
+    #[error("{key}: {}", .reply.message)]
+    Service { key: String, reply: ErrorReply },
+    #[error("{key}: {source}")]
+    Decode { key: String, source: DecodeError },
+    #[error("{key}: zenoh: {message}")]
+    Zenoh { key: String, message: String },
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+impl Endpoints {
+    /// The zenoh configuration: the file if given, else zenoh's defaults with multicast
+    /// scouting off (peers find each other through the endpoints they are given); then mode,
+    /// listen and connect from the flags.
+    pub fn config(&self) -> Result<zenoh::Config, LinkError> {
+        let err = |e: Box<dyn std::error::Error + Send + Sync>| LinkError::Config(e.to_string());
+        let mut c = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?,
+            None => {
+                let mut c = zenoh::Config::default();
+                c.insert_json5("scouting/multicast/enabled", "false")
+                    .map_err(err)?;
+                c
+            }
+        };
+        if let Some(mode) = &self.mode {
+            if mode != "peer" && mode != "client" {
+                return Err(LinkError::Config(format!(
+                    "mode must be peer or client, got `{mode}`"
+                )));
+            }
+            c.insert_json5("mode", &format!("{mode:?}")).map_err(err)?;
+        }
+        if !self.listen.is_empty() || self.config_file.is_none() {
+            // Without a file, a session listens only where told (nothing for a client).
+            c.insert_json5("listen/endpoints", &json_list(&self.listen))
+                .map_err(err)?;
+        }
+        if !self.connect.is_empty() {
+            c.insert_json5("connect/endpoints", &json_list(&self.connect))
+                .map_err(err)?;
+        }
+        Ok(c)
+    }
+
+    /// Opens a session.
+    pub async fn open(&self) -> Result<Session, LinkError> {
+        let config = self.config()?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| LinkError::Open(e.to_string()))
+    }
+}
+
+/// The zenoh encoding of a message type.
+pub fn encoding<M: Message>() -> Encoding {
+    Encoding::from(encoding_of::<M>())
+}
+
+/// Encodes a message as a zenoh payload.
+pub fn payload<M: Message>(message: &M) -> ZBytes {
+    ZBytes::from(encode(message))
+}
+
+/// Decodes a payload received with `encoding`, checking the schema.
+pub fn decode_payload<M: Message>(
+    encoding: Option<&Encoding>,
+    payload: Option<&ZBytes>,
+) -> Result<M, DecodeError> {
+    let encoding = encoding.map(|e| e.to_string()).unwrap_or_default();
+    let bytes = payload.map(|p| p.to_bytes()).unwrap_or_default();
+    decode(&encoding, &bytes)
+}
+
+/// An error reply for a query.
+pub fn error_reply(code: ErrorCode, message: impl Into<String>) -> ErrorReply {
+    ErrorReply {
+        code,
+        message: message.into(),
+    }
+}
+
+/// Sends a query to `key` (with `parameters`, e.g. `version=3`, and an optional request
+/// message) and decodes the first reply as `Resp`; an error reply becomes
+/// [`LinkError::Service`] with the service's message.
+pub async fn ask<Req: Message, Resp: Message>(
+    session: &Session,
+    key: &str,
+    parameters: &str,
+    request: Option<&Req>,
+    timeout: Duration,
+) -> Result<Resp, LinkError> {
+    let selector = if parameters.is_empty() {
+        key.to_string()
+    } else {
+        format!("{key}?{parameters}")
+    };
+    let zerr = |e: zenoh::Error| LinkError::Zenoh {
+        key: key.to_string(),
+        message: e.to_string(),
+    };
+    let mut get = session.get(&selector).timeout(timeout);
+    if let Some(r) = request {
+        get = get.payload(payload(r)).encoding(encoding::<Req>());
+    }
+    let replies = get.await.map_err(zerr)?;
+    let reply = match replies.recv_async().await {
+        Ok(reply) => reply,
+        Err(_) => {
+            return Err(LinkError::NoReply {
+                key: key.to_string(),
+                timeout,
+            })
+        }
+    };
+    match reply.result() {
+        Ok(sample) => {
+            decode_payload(Some(sample.encoding()), Some(sample.payload())).map_err(|source| {
+                LinkError::Decode {
+                    key: key.to_string(),
+                    source,
+                }
+            })
+        }
+        Err(err) => {
+            let reply = decode_payload::<ErrorReply>(Some(err.encoding()), Some(err.payload()))
+                .unwrap_or_else(|_| ErrorReply {
+                    code: ErrorCode::Internal,
+                    message: format!(
+                        "error reply: {}",
+                        String::from_utf8_lossy(&err.payload().to_bytes())
+                    ),
+                });
+            Err(LinkError::Service {
+                key: key.to_string(),
+                reply,
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::DemoAdded;
+
+    #[test]
+    fn encodings_print_as_the_codec_expects() {
+        assert_eq!(
+            encoding::<DemoAdded>().to_string(),
+            encoding_of::<DemoAdded>()
+        );
+    }
+
+    #[test]
+    fn default_config_turns_multicast_scouting_off() {
+        let e = Endpoints {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..Default::default()
+        };
+        let c = e.config().unwrap();
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(
+            c.get_json("listen/endpoints").unwrap(),
+            r#"["tcp/127.0.0.1:0"]"#
+        );
+        assert!(Endpoints {
+            mode: Some("router".into()),
+            ..Default::default()
+        }
+        .config()
+        .is_err());
+    }
+}
