@@ -1,13 +1,16 @@
 //! `skill`: learn a skill from demonstrations and reproduce it in new situations, on files
-//! (FORMATS.md), plus the benchmark and model selection.
+//! (FORMATS.md), plus the benchmark and model selection; and the same skills kept by a
+//! skillspring-trainer over zenoh (`remote`).
 
 mod bench;
 mod example;
 mod io;
+mod remote;
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use skillspring_model::gmr::CovarianceForm;
@@ -21,6 +24,7 @@ use skillspring_model::{model::ModelError, TrainedModel};
 use skillspring_proto::{DemosFile, FramesFile, InitKind, InputKind, ModelFile, TrainingSettings};
 
 use crate::io::{read_json, write_json};
+use crate::remote::{DemoCommand, JobCommand, LinkArgs, ModelCommand, RemoteError, Target, Wait};
 
 /// Errors of the CLI: each is one line for the user, exit code 2.
 #[derive(Debug, thiserror::Error)]
@@ -55,12 +59,28 @@ pub enum CliError {
         path: PathBuf,
         source: ReproduceError,
     },
+    /// Boxed: a remote error carries the service's reply and would make every `Result` large.
+    #[error(transparent)]
+    Remote(Box<RemoteError>),
     #[error("{0}")]
     Usage(String),
 }
 
+impl From<RemoteError> for CliError {
+    fn from(e: RemoteError) -> Self {
+        CliError::Remote(Box::new(e))
+    }
+}
+
+impl From<skillspring_proto::link::LinkError> for CliError {
+    fn from(e: skillspring_proto::link::LinkError) -> Self {
+        RemoteError::from(e).into()
+    }
+}
+
 #[derive(Parser)]
-#[command(name = "skill", version, about = "Learn a robot skill from a few demonstrations and reproduce it in new situations (DS-GMR with a task-parameterized GMM, Calinon et al. 2012).", long_about = None)]
+#[command(name = "skill", version, about = "Learn a robot skill from a few demonstrations and reproduce it in new situations (DS-GMR with a task-parameterized GMM, Calinon et al. 2012).", long_about = None,
+    after_help = "Remote commands (demo, job, model, train --skill) talk to skillspring-trainer over zenoh: --connect tcp/HOST:7447 (default tcp/127.0.0.1:7447), --zenoh-config FILE, --prefix (default skill), --timeout SECONDS (default 10).")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -68,21 +88,54 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Train a TP-GMM on a demos file (EM, pbdlib-compatible defaults) and write the model file.
+    /// Train a TP-GMM (EM, pbdlib-compatible defaults) on a demos file here, or on the trainer
+    /// on a skill's stored demos (--skill).
+    ///
+    /// Here: `skill train DEMOS.json --components K -o MODEL.json`.
+    /// On the trainer: `skill train --skill S --components K [--wait [-o MODEL.json]]` prints
+    /// the job's id; --wait shows its progress on stderr and ends with the model version (exit
+    /// code 2 if the job fails or is cancelled), -o then writes the new model. `skill job ls`
+    /// lists jobs, `skill job cancel --skill S JOB` stops one.
     Train {
-        /// Demonstrations (`*.demos.json`, see FORMATS.md).
-        demos: PathBuf,
+        /// Demonstrations (`*.demos.json`, see FORMATS.md) to train on here.
+        demos: Option<PathBuf>,
+        /// Train on the trainer, on the stored demonstrations of this skill.
+        #[arg(long)]
+        skill: Option<String>,
         /// K, the number of Gaussians.
         #[arg(long)]
         components: usize,
         #[command(flatten)]
         training: TrainingArgs,
-        /// Where to write the model (`*.model.json`).
+        /// Where to write the model (`*.model.json`); with --skill, needs --wait.
         #[arg(short = 'o', long = "output")]
-        output: PathBuf,
-        /// Print the log-likelihood of every EM iteration to stderr.
+        output: Option<PathBuf>,
+        /// Print the log-likelihood of every EM iteration to stderr (training here).
         #[arg(long)]
         verbose: bool,
+        /// With --skill: follow the job until it ends (progress on stderr).
+        #[arg(long)]
+        wait: bool,
+        /// With --wait: give up waiting after this many seconds [default: 600].
+        #[arg(long, value_name = "SECONDS", value_parser = remote::parse_seconds)]
+        wait_timeout: Option<Duration>,
+        #[command(flatten)]
+        link: LinkArgs,
+    },
+    /// Demonstrations stored by the trainer: add, ls, get, rm.
+    Demo {
+        #[command(subcommand)]
+        command: DemoCommand,
+    },
+    /// Training jobs on the trainer: ls, cancel (start one with `skill train --skill`).
+    Job {
+        #[command(subcommand)]
+        command: JobCommand,
+    },
+    /// Models trained by the trainer: get.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
     },
     /// Reproduce a model in a situation (frames file) from a start position, writing the motion.
     Reproduce {
@@ -291,6 +344,62 @@ impl TrainingArgs {
     }
 }
 
+/// Where `skill train` trains, from its arguments.
+#[derive(Debug, PartialEq)]
+enum TrainPlace {
+    Here { demos: PathBuf, output: PathBuf },
+    Trainer { target: Target, wait: Option<Wait> },
+}
+
+/// Exactly one of DEMOS (here) or --skill (on the trainer), each with the flags that apply.
+fn train_place(
+    demos: Option<PathBuf>,
+    skill: Option<String>,
+    output: Option<PathBuf>,
+    verbose: bool,
+    wait: bool,
+    wait_timeout: Option<Duration>,
+    link: LinkArgs,
+) -> Result<TrainPlace, CliError> {
+    let usage = |m: &str| Err(CliError::Usage(m.to_string()));
+    if wait_timeout.is_some() && !wait {
+        return usage("--wait-timeout needs --wait");
+    }
+    match (demos, skill) {
+        (None, None) => usage("train needs a demos file (`skill train DEMOS.json --components K -o MODEL.json`) or a skill on the trainer (`skill train --skill S --components K`)"),
+        (Some(_), Some(_)) => usage("give either DEMOS.json (train here) or --skill S (train on the trainer), not both"),
+        (Some(demos), None) => {
+            let mut remote_only = link.given();
+            if wait {
+                remote_only.push("--wait");
+            }
+            if !remote_only.is_empty() {
+                return Err(CliError::Usage(format!(
+                    "{} only apply with --skill (training on the trainer)",
+                    remote_only.join(", ")
+                )));
+            }
+            match output {
+                Some(output) => Ok(TrainPlace::Here { demos, output }),
+                None => usage("training on a demos file needs -o MODEL.json"),
+            }
+        }
+        (None, Some(skill)) => {
+            if verbose {
+                return usage("--verbose applies to training on a demos file; with --skill, --wait shows the progress");
+            }
+            if output.is_some() && !wait {
+                return usage("-o with --skill needs --wait (the model is written when the job is done), or fetch it later with `skill model get`");
+            }
+            let wait = wait.then(|| Wait {
+                timeout: wait_timeout.unwrap_or(remote::DEFAULT_WAIT_TIMEOUT),
+                output,
+            });
+            Ok(TrainPlace::Trainer { target: Target { skill, link }, wait })
+        }
+    }
+}
+
 /// Reads and checks a model file.
 pub fn read_model(path: &Path) -> Result<TrainedModel, CliError> {
     let file: ModelFile = read_json(path)?;
@@ -304,13 +413,24 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Train {
             demos,
+            skill,
             components,
             training,
             output,
             verbose,
+            wait,
+            wait_timeout,
+            link,
         } => {
-            let file: DemosFile = read_json(&demos)?;
             let settings = training.settings(components);
+            let (demos, output) =
+                match train_place(demos, skill, output, verbose, wait, wait_timeout, link)? {
+                    TrainPlace::Here { demos, output } => (demos, output),
+                    TrainPlace::Trainer { target, wait } => {
+                        return remote::run(&target, remote::Action::Train { settings, wait })
+                    }
+                };
+            let file: DemosFile = read_json(&demos)?;
             let model = train(&file, &settings, |p| {
                 if verbose {
                     eprintln!(
@@ -526,6 +646,9 @@ fn run(cli: Cli) -> Result<(), CliError> {
             Ok(())
         }
         Command::Example { out, dim, seed } => example::run(&out, dim, seed),
+        Command::Demo { command } => command.run(),
+        Command::Job { command } => command.run(),
+        Command::Model { command } => command.run(),
     }
 }
 
@@ -534,8 +657,167 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e}");
+            // One line, whatever a library's message holds.
+            let message = e.to_string();
+            let lines: Vec<&str> = message
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            eprintln!("error: {}", lines.join(" "));
             ExitCode::from(2)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Parses a `skill train ...` line and decides where it trains.
+    fn place(args: &[&str]) -> Result<TrainPlace, String> {
+        let cli = Cli::try_parse_from(["skill", "train"].iter().chain(args))
+            .map_err(|e| e.to_string())?;
+        match cli.command {
+            Command::Train {
+                demos,
+                skill,
+                output,
+                verbose,
+                wait,
+                wait_timeout,
+                link,
+                ..
+            } => train_place(demos, skill, output, verbose, wait, wait_timeout, link)
+                .map_err(|e| e.to_string()),
+            _ => unreachable!("parsed a train command"),
+        }
+    }
+
+    #[test]
+    fn train_here_needs_demos_and_output_and_no_remote_flags() {
+        assert_eq!(
+            place(&["d.json", "--components", "3", "-o", "m.json"]),
+            Ok(TrainPlace::Here {
+                demos: "d.json".into(),
+                output: "m.json".into()
+            })
+        );
+        let err = place(&["d.json", "--components", "3"]).unwrap_err();
+        assert!(err.contains("needs -o MODEL.json"), "{err}");
+        let err = place(&[
+            "d.json",
+            "--components",
+            "3",
+            "-o",
+            "m.json",
+            "--connect",
+            "tcp/1.2.3.4:7447",
+            "--wait",
+        ])
+        .unwrap_err();
+        assert!(
+            err.contains("--connect, --wait only apply with --skill"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn train_on_the_trainer_takes_a_skill_and_link_flags() {
+        let got = place(&[
+            "--skill",
+            "pour",
+            "--components",
+            "4",
+            "--connect",
+            "tcp/10.0.0.1:7447",
+            "--connect",
+            "tcp/10.0.0.2:7447",
+            "--prefix",
+            "lab",
+            "--timeout",
+            "2.5",
+            "--wait",
+            "-o",
+            "m.json",
+        ])
+        .unwrap();
+        let TrainPlace::Trainer { target, wait } = got else {
+            panic!("not remote: {got:?}")
+        };
+        assert_eq!(target.skill, "pour");
+        assert_eq!(target.link.connect.len(), 2);
+        assert_eq!(target.link.prefix.as_deref(), Some("lab"));
+        assert_eq!(target.link.timeout, Some(Duration::from_millis(2500)));
+        assert_eq!(
+            wait,
+            Some(Wait {
+                timeout: Duration::from_secs(600),
+                output: Some("m.json".into())
+            })
+        );
+        let TrainPlace::Trainer { wait, .. } =
+            place(&["--skill", "pour", "--components", "4"]).unwrap()
+        else {
+            panic!()
+        };
+        assert_eq!(wait, None);
+    }
+
+    #[test]
+    fn train_refuses_ambiguous_or_incomplete_requests() {
+        for (args, expected) in [
+            (&["--components", "3"][..], "train needs a demos file"),
+            (
+                &["d.json", "--skill", "pour", "--components", "3"][..],
+                "not both",
+            ),
+            (
+                &["--skill", "pour", "--components", "3", "-o", "m.json"][..],
+                "-o with --skill needs --wait",
+            ),
+            (
+                &["--skill", "pour", "--components", "3", "--verbose"][..],
+                "--verbose applies to training on a demos file",
+            ),
+            (
+                &[
+                    "--skill",
+                    "pour",
+                    "--components",
+                    "3",
+                    "--wait-timeout",
+                    "5",
+                ][..],
+                "--wait-timeout needs --wait",
+            ),
+            (
+                &["--skill", "pour", "--components", "3", "--timeout", "0"][..],
+                "need a number of seconds above 0",
+            ),
+        ] {
+            let err = place(args).unwrap_err();
+            assert!(err.contains(expected), "{args:?}: {err}");
+        }
+    }
+
+    #[test]
+    fn every_remote_command_parses() {
+        for line in [
+            "skill demo add --skill pour d.json",
+            "skill demo ls --skill pour --connect tcp/10.0.0.1:7447",
+            "skill demo list --skill pour",
+            "skill demo get --skill pour 3 -o d3.json",
+            "skill demo rm --skill pour 3",
+            "skill job ls --skill pour",
+            "skill job cancel --skill pour 7 --timeout 1",
+            "skill model get --skill pour -o m.json",
+            "skill model get --skill pour --version 2 -o m.json --zenoh-config z.json5",
+        ] {
+            let args: Vec<&str> = line.split(' ').collect();
+            assert!(Cli::try_parse_from(&args).is_ok(), "{line}");
+        }
+        assert!(Cli::try_parse_from(["skill", "demo", "ls"]).is_err());
+        assert!(Cli::try_parse_from(["skill", "demo", "rm", "--skill", "pour", "x"]).is_err());
     }
 }
