@@ -180,7 +180,13 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
         None => println!("skipped the lqr01 part: ../shared/data/pbdlib not found"),
     }
 
-    // A second training makes version 2; version 1 stays available.
+    // A second training makes version 2, published to subscribers of the model key (as a
+    // reproducer is); version 1 stays available.
+    let models = session
+        .declare_subscriber(keys().model("reach"))
+        .with(zenoh::handlers::RingChannel::new(8))
+        .await
+        .unwrap();
     let done = train_and_wait(
         &session,
         "reach",
@@ -189,6 +195,21 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
     )
     .await;
     assert_eq!((done.state, done.model_version), (JobState::Done, 2));
+    let sample = tokio::time::timeout(T, models.recv_async())
+        .await
+        .expect("the new model is published")
+        .unwrap();
+    let published: ModelMessage =
+        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
+            .unwrap();
+    assert_eq!(
+        (
+            published.skill.as_str(),
+            published.version,
+            published.model.components
+        ),
+        ("reach", 2, 3)
+    );
     let v1: ModelMessage = ask_empty(&session, &keys().model("reach"), "version=1")
         .await
         .unwrap();

@@ -9,6 +9,8 @@ pub mod files;
 pub mod keys;
 #[cfg(feature = "zenoh")]
 pub mod link;
+#[cfg(feature = "shm")]
+pub mod shm;
 pub mod wire;
 
 pub use files::*;
