@@ -122,6 +122,15 @@ impl Keys {
         format!("{}/reproducer/{robot}/telemetry", self.prefix)
     }
 
+    /// Publication: a robot's reproducer loop statistics (`LoopStats`, every second).
+    pub fn loop_stats(&self, robot: &str) -> String {
+        format!("{}/reproducer/{robot}/stats", self.prefix)
+    }
+    /// Query: push an effector of a simulated robot (joint-sim; JSON `{"effector", "force", "duration"}`).
+    pub fn joint_push(&self, robot: &str) -> String {
+        format!("{}/joint/{robot}/push", self.prefix)
+    }
+
     /// Liveliness token of a service instance (`service` is `trainer`, `reproducer`, ...).
     pub fn alive(&self, service: &str, instance: &str) -> String {
         format!("{}/alive/{service}/{instance}", self.prefix)

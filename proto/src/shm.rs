@@ -5,7 +5,8 @@
 //!
 //! Per robot id: the joint side publishes `RobotState` on `skillspring/<robot>/state` every
 //! period and notifies `skillspring/<robot>/state-ready`; the reproducer answers with a
-//! `Command` on `skillspring/<robot>/command` that echoes the state's sequence number.
+//! `Command`, written to the blackboard `skillspring/<robot>/command` (key 0, see
+//! [`command_board`]), that echoes the state's sequence number.
 //! Positions are 3-D; a 2-D skill uses the first two components.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -122,4 +123,113 @@ const CLOCK_MONOTONIC: i32 = 1;
 
 extern "C" {
     fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+}
+
+/// Command entries of the blackboard (keys `0..COMMAND_SLOTS`). A writer takes the first free
+/// one; readers take the newest command of all (greatest `sent_ns`). Several slots because
+/// iceoryx2 0.10 keeps an entry's writer claim after its process is SIGKILLed: a restarted
+/// reproducer moves on to the next slot. After that many crashes without the joint side
+/// restarting, restart it (the blackboard is then created anew).
+pub const COMMAND_SLOTS: u64 = 16;
+/// The first command slot.
+pub const COMMAND_KEY: u64 = 0;
+
+/// The robot's command blackboard (one `Command` entry, latest value wins): opened if it
+/// exists, else created; either side may come first, and a restarted side finds it again.
+/// Commands travel on a blackboard rather than publish-subscribe because iceoryx2 0.10's
+/// publisher allocates a small shared-state object per loaned sample, which the real-time loop
+/// must not do; a blackboard update is a lock-free copy into shared memory.
+pub fn command_board(
+    node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+    robot: &str,
+) -> Result<
+    iceoryx2::service::port_factory::blackboard::PortFactory<iceoryx2::service::ipc::Service, u64>,
+    String,
+> {
+    use iceoryx2::prelude::ServiceName;
+    let name = ServiceName::new(&ShmServices::for_robot(robot).command)
+        .map_err(|e| format!("service name: {e:?}"))?;
+    let mut last = String::new();
+    for _ in 0..50 {
+        let opened = match node
+            .service_builder(&name)
+            .blackboard_opener::<u64>()
+            .open()
+        {
+            Ok(board) => return Ok(board),
+            Err(e) => e,
+        };
+        let mut creator = node.service_builder(&name).blackboard_creator::<u64>();
+        for key in 0..COMMAND_SLOTS {
+            creator = creator.add::<Command>(key, Command::default());
+        }
+        match creator.create() {
+            Ok(board) => return Ok(board),
+            Err(created) => last = format!("open: {opened:?}, create: {created:?}"),
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    Err(format!(
+        "cannot open or create the command blackboard {}: {last}",
+        ShmServices::for_robot(robot).command
+    ))
+}
+
+type Ipc = iceoryx2::service::ipc::Service;
+
+/// The writer's command entry: the first slot no other (live or killed) writer holds.
+pub fn acquire_command_entry(
+    writer: &iceoryx2::port::writer::Writer<Ipc, u64>,
+) -> Result<iceoryx2::port::writer::EntryHandleMut<Ipc, u64, Command>, String> {
+    let mut last = String::new();
+    for key in 0..COMMAND_SLOTS {
+        match writer.entry::<Command>(&key) {
+            Ok(entry) => return Ok(entry),
+            Err(e) => last = format!("{e:?}"),
+        }
+    }
+    Err(format!("every one of the {COMMAND_SLOTS} command slots is held (last: {last}): restart the joint-control process"))
+}
+
+/// Every command entry of the blackboard, for a reader.
+pub fn command_entries(
+    reader: &iceoryx2::port::reader::Reader<Ipc, u64>,
+) -> Result<Vec<iceoryx2::port::reader::EntryHandle<Ipc, u64, Command>>, String> {
+    (0..COMMAND_SLOTS)
+        .map(|key| {
+            reader
+                .entry::<Command>(&key)
+                .map_err(|e| format!("command entry {key}: {e:?}"))
+        })
+        .collect()
+}
+
+/// The newest command of all entries (greatest `sent_ns`); allocation-free.
+pub fn newest_command(
+    entries: &[iceoryx2::port::reader::EntryHandle<Ipc, u64, Command>],
+) -> Command {
+    let mut newest = Command::default();
+    for e in entries {
+        let c = *e.get();
+        if c.sent_ns > newest.sent_ns {
+            newest = c;
+        }
+    }
+    newest
+}
+
+/// Removes what dead nodes (processes killed without cleanup) left in shared memory, so that a
+/// restarted process can take its ports again. Returns how many dead nodes were cleaned.
+pub fn remove_dead_nodes(config: &iceoryx2::config::Config) -> usize {
+    use iceoryx2::prelude::{CallbackProgression, Node, NodeState};
+    let mut cleaned = 0;
+    let _ = Node::<iceoryx2::service::ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                cleaned += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
 }

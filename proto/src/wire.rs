@@ -573,3 +573,105 @@ impl WireModel {
         })
     }
 }
+
+/// A pose of one candidate frame (`<prefix>/frames/<skill>/<frame>`): `world = A local + b`,
+/// `a` D*D row-major, `b` D.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FramePose {
+    pub a: Vec<f64>,
+    pub b: Vec<f64>,
+}
+impl Message for FramePose {
+    const SCHEMA: &'static str = "skillspring/FramePose/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControlCommand {
+    /// Start (or resume) the skill's clock.
+    Start,
+    /// Pause it (commands keep the attractor where it is).
+    Stop,
+    /// Back to the start of the skill (t = 0, phase 1), paused.
+    Reset,
+    /// Time scaling: the skill's clock runs `time_scale` times as fast as the wall clock.
+    SetTimeScale,
+    /// Follow another skill (its latest model).
+    SelectSkill,
+    /// Only the status.
+    Status,
+}
+
+/// A control request to a reproducer (`<prefix>/reproducer/<robot>/control`); replied with
+/// `ReproducerStatus`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproducerControl {
+    pub command: ControlCommand,
+    /// For `SetTimeScale`.
+    pub time_scale: f64,
+    /// For `SelectSkill`.
+    pub skill: String,
+}
+impl Message for ReproducerControl {
+    const SCHEMA: &'static str = "skillspring/ReproducerControl/1";
+}
+
+/// Where a reproducer is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproducerStatus {
+    pub robot: String,
+    pub skill: String,
+    /// 0 while it has no model.
+    pub model_version: u64,
+    pub running: bool,
+    /// The skill's clock (s).
+    pub t: f64,
+    pub time_scale: f64,
+    pub ticks: u64,
+    /// Bit j set: frame j is older than the configured age.
+    pub stale_frames: u64,
+}
+impl Message for ReproducerStatus {
+    const SCHEMA: &'static str = "skillspring/ReproducerStatus/1";
+}
+
+/// Downsampled state of the loop (`<prefix>/reproducer/<robot>/telemetry`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproducerTelemetry {
+    pub robot: String,
+    pub model_version: u64,
+    pub state_seq: u64,
+    /// The skill's clock (s).
+    pub t: f64,
+    /// The driving input u (U).
+    pub input: Vec<f64>,
+    /// y_hat (D), its covariance (D*D), K^P (D*D), the measured x (D).
+    pub attractor: Vec<f64>,
+    pub attractor_cov: Vec<f64>,
+    pub stiffness: Vec<f64>,
+    pub x: Vec<f64>,
+    /// r_j (P).
+    pub relevance: Vec<f64>,
+    pub stale_frames: u64,
+}
+impl Message for ReproducerTelemetry {
+    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/1";
+}
+
+/// Loop statistics (published every second on the telemetry key's `/stats` sibling, and
+/// printed at exit): state-to-command latency and tick compute time percentiles.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LoopStats {
+    pub ticks: u64,
+    /// Ticks whose command left more than one period after the state's timestamp.
+    pub late_ticks: u64,
+    pub latency_p50_us: f64,
+    pub latency_p99_us: f64,
+    pub latency_p999_us: f64,
+    pub latency_max_us: f64,
+    pub tick_p50_us: f64,
+    pub tick_p99_us: f64,
+    pub tick_max_us: f64,
+}
+impl Message for LoopStats {
+    const SCHEMA: &'static str = "skillspring/LoopStats/1";
+}

@@ -157,6 +157,64 @@ fn every_message_matches_its_golden_bytes() {
     );
     check("ModelMessage", &model_message());
     check(
+        "FramePose",
+        &FramePose {
+            a: vec![0.0, -1.0, 1.0, 0.0],
+            b: vec![0.5, 0.25],
+        },
+    );
+    check(
+        "ReproducerControl",
+        &ReproducerControl {
+            command: ControlCommand::SetTimeScale,
+            time_scale: 0.5,
+            skill: String::new(),
+        },
+    );
+    check(
+        "ReproducerStatus",
+        &ReproducerStatus {
+            robot: "arm".into(),
+            skill: "reach".into(),
+            model_version: 2,
+            running: true,
+            t: 0.75,
+            time_scale: 1.0,
+            ticks: 750,
+            stale_frames: 2,
+        },
+    );
+    check(
+        "ReproducerTelemetry",
+        &ReproducerTelemetry {
+            robot: "arm".into(),
+            model_version: 2,
+            state_seq: 9,
+            t: 0.01,
+            input: vec![0.01],
+            attractor: vec![1.0, 2.0],
+            attractor_cov: vec![1.0, 0.0, 0.0, 1.0],
+            stiffness: vec![100.0, 0.0, 0.0, 100.0],
+            x: vec![0.5, 0.5],
+            relevance: vec![0.25, 0.75],
+            stale_frames: 0,
+        },
+    );
+    check(
+        "LoopStats",
+        &LoopStats {
+            ticks: 1000,
+            late_ticks: 1,
+            latency_p50_us: 40.0,
+            latency_p99_us: 80.0,
+            latency_p999_us: 120.0,
+            latency_max_us: 300.0,
+            tick_p50_us: 4.0,
+            tick_p99_us: 6.0,
+            tick_max_us: 20.0,
+        },
+    );
+    check(
         "ErrorReply",
         &ErrorReply {
             code: ErrorCode::TooLarge,

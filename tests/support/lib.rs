@@ -118,11 +118,12 @@ impl Drop for Trainer {
     }
 }
 
-/// A client session connected to `endpoint` (peer mode, not listening, no multicast).
+/// A client session connected to `endpoint` (peer mode, no multicast), listening on an
+/// ephemeral loopback port so that the peers it learns of through gossip can reach it.
 pub async fn client(endpoint: &str) -> zenoh::Session {
     Endpoints {
         mode: Some("peer".into()),
-        listen: vec![],
+        listen: vec!["tcp/127.0.0.1:0".into()],
         connect: vec![endpoint.to_string()],
         config_file: None,
     }

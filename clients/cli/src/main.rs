@@ -5,6 +5,7 @@
 mod bench;
 mod example;
 mod io;
+mod loop_bench;
 mod remote;
 
 use std::ops::ControlFlow;
@@ -225,6 +226,15 @@ enum Command {
         seed: u64,
         #[arg(short = 'o', long = "output")]
         output: PathBuf,
+    },
+    /// Run trainer, reproducer and joint-sim (spawned here, on loopback) for S seconds at 1 kHz and
+    /// print the loop's latency and miss figures as one JSON object.
+    LoopBench {
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Keep the processes' logs and statistics in this folder.
+        #[arg(long)]
+        keep: Option<PathBuf>,
     },
     /// The whole job on generated data: demonstrations, training, reproduction in a new
     /// situation; prints what happened and writes every file into a folder.
@@ -646,6 +656,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             Ok(())
         }
         Command::Example { out, dim, seed } => example::run(&out, dim, seed),
+        Command::LoopBench { seconds, keep } => loop_bench::run(seconds, keep.as_deref()),
         Command::Demo { command } => command.run(),
         Command::Job { command } => command.run(),
         Command::Model { command } => command.run(),

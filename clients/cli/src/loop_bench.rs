@@ -1,0 +1,305 @@
+//! `skill loop-bench --seconds S`: the three robot-side processes (trainer, reproducer,
+//! joint-sim) started here on loopback with a private iceoryx2 prefix, a model trained on
+//! generated demos (3-D, 3 frames), the goal frame streamed at 100 Hz, the skill restarted
+//! every 2.5 s, for S seconds at 1 kHz; then one JSON object with the loop's figures.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use skillspring_model::rng::Rng;
+use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{ask, encoding, payload, Endpoints};
+use skillspring_proto::wire::{ControlCommand, FramePose, ReproducerControl, ReproducerStatus};
+
+use crate::io::write_json;
+use crate::CliError;
+
+struct Proc(Child);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn sibling(name: &str) -> Result<PathBuf, CliError> {
+    let exe =
+        std::env::current_exe().map_err(|e| CliError::Usage(format!("cannot find myself: {e}")))?;
+    let path = exe.with_file_name(name);
+    if path.exists() {
+        Ok(path)
+    } else {
+        Err(CliError::Usage(format!(
+            "{} not found beside skill: build the workspace (cargo build --release --workspace)",
+            path.display()
+        )))
+    }
+}
+
+fn spawn(name: &str, args: &[&str], log: &Path) -> Result<Proc, CliError> {
+    let log_file = std::fs::File::create(log).map_err(|source| CliError::Write {
+        path: log.to_path_buf(),
+        source,
+    })?;
+    Command::new(sibling(name)?)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(log_file)
+        .spawn()
+        .map(Proc)
+        .map_err(|e| CliError::Usage(format!("cannot start {name}: {e}")))
+}
+
+fn terminate(p: &Proc) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &p.0.id().to_string()])
+        .status();
+}
+
+fn wait_exit(p: &mut Proc, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = p.0.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn free_port() -> Result<u16, CliError> {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .map_err(|e| CliError::Usage(format!("no free loopback port: {e}")))
+}
+
+pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
+    if !(seconds > 0.0 && seconds <= 3600.0) {
+        return Err(CliError::Usage("--seconds must be in (0, 3600]".into()));
+    }
+    let dir = match keep {
+        Some(d) => d.to_path_buf(),
+        None => std::env::temp_dir().join(format!("skill-loop-bench-{}", std::process::id())),
+    };
+    std::fs::create_dir_all(&dir).map_err(|source| CliError::Write {
+        path: dir.clone(),
+        source,
+    })?;
+    let port = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let data = dir.join("trainer-data");
+    let _ = std::fs::remove_dir_all(&data);
+    let _trainer = spawn(
+        "skillspring-trainer",
+        &[
+            "--listen",
+            &endpoint,
+            "--data-dir",
+            data.to_str().unwrap_or("data"),
+        ],
+        &dir.join("trainer.log"),
+    )?;
+    let me = std::env::current_exe().map_err(|e| CliError::Usage(e.to_string()))?;
+    let demos = dir.join("reach.demos.json");
+    write_json(
+        &demos,
+        &reach_demos(&ReachTask {
+            dim: 3,
+            demos: 6,
+            ..ReachTask::default()
+        }),
+    )?;
+    let skill = |args: &[&str]| {
+        Command::new(&me)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false)
+    };
+    let mut added = false;
+    for _ in 0..50 {
+        if skill(&[
+            "demo",
+            "add",
+            "--skill",
+            "reach",
+            demos.to_str().unwrap_or_default(),
+            "--connect",
+            &endpoint,
+            "--timeout",
+            "1",
+        ]) {
+            added = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    if !added
+        || !skill(&[
+            "train",
+            "--skill",
+            "reach",
+            "--components",
+            "6",
+            "--wait",
+            "--connect",
+            &endpoint,
+        ])
+    {
+        return Err(CliError::Usage(format!(
+            "training through the trainer failed; see {}",
+            dir.join("trainer.log").display()
+        )));
+    }
+
+    let situation = random_situation(3, true, &mut Rng::seed(5));
+    let start = format!(
+        "{},{},{}",
+        situation.start.b[0], situation.start.b[1], situation.start.b[2]
+    );
+    let prefix = format!("sklbench{}_", std::process::id());
+    let (joint_stats, repro_stats) = (
+        dir.join("joint-sim.stats.json"),
+        dir.join("reproducer.stats.json"),
+    );
+    let mut joint = spawn(
+        "skillspring-joint-sim",
+        &[
+            "--robot",
+            "bench",
+            "--iox-prefix",
+            &prefix,
+            "--start",
+            &start,
+            "--stats",
+            joint_stats.to_str().unwrap_or_default(),
+        ],
+        &dir.join("joint-sim.log"),
+    )?;
+    let mut repro = spawn(
+        "skillspring-reproducer",
+        &[
+            "--robot",
+            "bench",
+            "--skill",
+            "reach",
+            "--iox-prefix",
+            &prefix,
+            "--connect",
+            &endpoint,
+            "--autostart",
+            "--stats",
+            repro_stats.to_str().unwrap_or_default(),
+        ],
+        &dir.join("reproducer.log"),
+    )?;
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let keys = Keys::new("skill").expect("the default prefix is valid");
+    runtime.block_on(async {
+        let session = Endpoints {
+            mode: Some("peer".into()),
+            listen: vec![],
+            connect: vec![endpoint.clone()],
+            config_file: None,
+        }
+        .open()
+        .await
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+        let begun = Instant::now();
+        let mut last_reset = Instant::now();
+        let frames = [
+            ("start", &situation.start),
+            ("goal", &situation.goal),
+            (
+                "distractor",
+                situation
+                    .distractor
+                    .as_ref()
+                    .expect("generated with a distractor"),
+            ),
+        ];
+        while begun.elapsed().as_secs_f64() < seconds {
+            let wobble = 0.02 * (begun.elapsed().as_secs_f64() * 2.0).sin();
+            for (name, f) in frames {
+                let mut pose = FramePose {
+                    a: f.a.transpose().as_slice().to_vec(),
+                    b: f.b.as_slice().to_vec(),
+                };
+                if name == "goal" {
+                    pose.b[1] += wobble; // a live goal, as from motion capture
+                }
+                let _ = session
+                    .put(keys.frame("reach", name), payload(&pose))
+                    .encoding(encoding::<FramePose>())
+                    .await;
+            }
+            if last_reset.elapsed() > Duration::from_millis(2500) {
+                last_reset = Instant::now();
+                for command in [ControlCommand::Reset, ControlCommand::Start] {
+                    let c = ReproducerControl {
+                        command,
+                        time_scale: 1.0,
+                        skill: String::new(),
+                    };
+                    let _ = ask::<ReproducerControl, ReproducerStatus>(
+                        &session,
+                        &keys.reproducer_control("bench"),
+                        "",
+                        Some(&c),
+                        Duration::from_secs(1),
+                    )
+                    .await;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        let _ = session.close().await;
+        Ok::<(), CliError>(())
+    })?;
+    terminate(&repro);
+    wait_exit(&mut repro, Duration::from_secs(5));
+    terminate(&joint);
+    wait_exit(&mut joint, Duration::from_secs(5));
+    let read = |p: &Path| -> Result<serde_json::Value, CliError> {
+        let text = std::fs::read_to_string(p).map_err(|source| CliError::Read {
+            path: p.to_path_buf(),
+            source,
+        })?;
+        serde_json::from_str(&text).map_err(|source| CliError::Parse {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let (r, j) = (read(&repro_stats)?, read(&joint_stats)?);
+    let out = serde_json::json!({
+        "seconds": seconds,
+        "ticks": r["ticks"],
+        "late_ticks": r["late_ticks"],
+        "missed_commands": j["missed_commands"],
+        "joint_periods": j["periods"],
+        "joint_late_wakeups": j["late_wakeups"],
+        "joint_worst_lateness_us": j["worst_lateness_us"],
+        "latency_p50_us": r["latency_p50_us"],
+        "latency_p99_us": r["latency_p99_us"],
+        "latency_p999_us": r["latency_p999_us"],
+        "latency_max_us": r["latency_max_us"],
+        "tick_p50_us": r["tick_p50_us"],
+        "tick_p99_us": r["tick_p99_us"],
+        "reproducer": r,
+        "joint_sim": j,
+    });
+    println!("{out}");
+    if keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}

@@ -1,0 +1,323 @@
+//! The joint simulator's settings: flags (`Args`), checked once into `Settings`, which the loop
+//! can trust (a period the clock can keep, a stable hold, effectors that exist).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Parser;
+use skillspring_proto::keys::{check_name, BadName, Keys, DEFAULT_PREFIX};
+use skillspring_proto::link::Endpoints;
+use skillspring_proto::shm::MAX_EFFECTORS;
+
+use crate::push::{read_script, ScriptError, ScriptedPush};
+
+/// Where the zenoh session listens when it only connects: a free loopback port.
+pub const EPHEMERAL_LISTEN: &str = "tcp/127.0.0.1:0";
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "skillspring-joint-sim",
+    version,
+    about = "The reference joint-control process of skillspring: owns the control clock (1 kHz by default), publishes the robot state over iceoryx2 every period, applies the reproducer's newest command to one simulated point mass per effector and holds the robot (decelerates it to rest) when commands stop.",
+    after_help = "Shared memory: proto/src/shm.rs (services skillspring/<robot>/state, state-ready, command). \
+Pushes over zenoh: a query on <prefix>/joint/<robot>/push with a JSON payload \
+{\"effector\": 0, \"force\": [fx, fy, fz], \"duration\": s}. \
+Statistics: one JSON object on stdout at exit (and in --stats). Logs: RUST_LOG (default info), on stderr. \
+Stops cleanly on SIGINT or SIGTERM."
+)]
+pub struct Args {
+    /// Robot id: names the iceoryx2 services skillspring/<robot>/... and the zenoh push key.
+    #[arg(long, default_value = "robot")]
+    pub robot: String,
+    /// Effectors (hands) to simulate, 1 or 2.
+    #[arg(long, default_value_t = 1)]
+    pub effectors: usize,
+    /// Initial position X,Y,Z of an effector (m); give it once per effector, in order. Effectors
+    /// without one start at the origin.
+    #[arg(long = "start", value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true)]
+    pub start: Vec<[f64; 3]>,
+    /// Control period in microseconds.
+    #[arg(long, default_value_t = 1000)]
+    pub period_us: u64,
+    /// Watchdog: hold once this many states in a row went unanswered.
+    #[arg(long, default_value_t = 3)]
+    pub watchdog: u64,
+    /// Wake this many microseconds before each deadline and spin to it (less wake-up jitter,
+    /// one core busy for that long each period); 0 sleeps to the deadline.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
+    /// iceoryx2 global prefix (its resources' name prefix), so that parallel instances do not
+    /// see each other; default iceoryx2's own (`iox2_`). The reproducer must use the same one.
+    #[arg(long)]
+    pub iox_prefix: Option<String>,
+    /// Deceleration gain D (1/s) while holding: the effector follows a = -D v to rest.
+    #[arg(long, default_value_t = 20.0)]
+    pub hold_damping: f64,
+    /// Mass of each effector (kg): a push of force F accelerates it by F / mass.
+    #[arg(long, default_value_t = 1.0)]
+    pub mass: f64,
+    /// Run the loop thread with SCHED_FIFO at this priority (1-99) and lock memory; 0 (default)
+    /// leaves the scheduler alone. Failing to get it (no CAP_SYS_NICE) is only a warning.
+    #[arg(long, default_value_t = 0)]
+    pub rt_priority: i32,
+    /// zenoh endpoint to connect to (repeatable), e.g. the trainer's. Without --connect,
+    /// --listen or --zenoh-config no zenoh session is opened (no pushes by query).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7448. With --connect and
+    /// no --listen (nor --zenoh-config) it listens on tcp/127.0.0.1:0, a free loopback port:
+    /// peers do not forward queries for each other, so a peer that asks for a push must be
+    /// able to connect to this one (it learns the address by gossip).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// A zenoh configuration file (json5).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Prefix of the zenoh key expressions.
+    #[arg(long, default_value = DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Scripted pushes: a JSON list of {"t": seconds since start, "effector": 0,
+    /// "force": [fx, fy, fz], "duration": seconds}, applied by the loop at those times.
+    #[arg(long, value_name = "FILE")]
+    pub script: Option<PathBuf>,
+    /// Also write the final statistics (JSON) to this file at exit.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<PathBuf>,
+    /// Stop by itself after this many seconds; default: run until SIGINT or SIGTERM.
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+fn parse_vector(text: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("expected X,Y,Z (three numbers), got `{text}`"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, part) in v.iter_mut().zip(&parts) {
+        *slot = part
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("`{part}` is not a finite number"))?;
+    }
+    Ok(v)
+}
+
+/// Settings checked by [`Settings::from_args`].
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub robot: String,
+    pub effectors: usize,
+    pub start: [[f64; 3]; MAX_EFFECTORS],
+    pub period: Duration,
+    pub watchdog: u64,
+    pub spin: Duration,
+    pub iox_prefix: Option<String>,
+    pub hold_damping: f64,
+    pub mass: f64,
+    pub rt_priority: i32,
+    /// `None`: no zenoh session.
+    pub endpoints: Option<Endpoints>,
+    pub keys: Keys,
+    pub script: Vec<ScriptedPush>,
+    pub stats: Option<PathBuf>,
+    pub seconds: Option<Duration>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{0}")]
+    Name(#[from] BadName),
+    #[error("--effectors must be 1..={MAX_EFFECTORS}, got {0}")]
+    Effectors(usize),
+    #[error("--start was given {given} times for {effectors} effector(s)")]
+    TooManyStarts { given: usize, effectors: usize },
+    #[error("--period-us must be 100..=1000000, got {0}")]
+    Period(u64),
+    #[error("--watchdog must be at least 1 period, got 0")]
+    Watchdog,
+    #[error("--spin-us ({spin}) must be shorter than the period ({period})")]
+    Spin { spin: u64, period: u64 },
+    #[error(
+        "--hold-damping must be positive and at most 1/period ({max} 1/s) so that holding \
+         decelerates without overshoot, got {got}"
+    )]
+    HoldDamping { got: f64, max: f64 },
+    #[error("--mass must be a positive finite number of kg, got {0}")]
+    Mass(f64),
+    #[error("--rt-priority must be 0 (off) or 1..=99, got {0}")]
+    RtPriority(i32),
+    #[error("--iox-prefix `{0}` is not usable as a file name prefix: use 1-32 characters from A-Z a-z 0-9 - _ .")]
+    IoxPrefix(String),
+    #[error("--seconds must be a positive number, got {0}")]
+    Seconds(f64),
+    #[error("{0}")]
+    Script(#[from] ScriptError),
+}
+
+impl Settings {
+    pub fn from_args(args: Args) -> Result<Settings, ConfigError> {
+        check_name("robot", &args.robot)?;
+        let keys = Keys::new(&args.prefix)?;
+        if args.effectors == 0 || args.effectors > MAX_EFFECTORS {
+            return Err(ConfigError::Effectors(args.effectors));
+        }
+        if args.start.len() > args.effectors {
+            return Err(ConfigError::TooManyStarts {
+                given: args.start.len(),
+                effectors: args.effectors,
+            });
+        }
+        let mut start = [[0.0; 3]; MAX_EFFECTORS];
+        start[..args.start.len()].copy_from_slice(&args.start);
+        if !(100..=1_000_000).contains(&args.period_us) {
+            return Err(ConfigError::Period(args.period_us));
+        }
+        if args.watchdog == 0 {
+            return Err(ConfigError::Watchdog);
+        }
+        if args.spin_us >= args.period_us {
+            return Err(ConfigError::Spin {
+                spin: args.spin_us,
+                period: args.period_us,
+            });
+        }
+        let dt = args.period_us as f64 * 1e-6;
+        // Semi-implicit Euler of dv = -D v dt keeps v's sign while D dt <= 1.
+        if !(args.hold_damping > 0.0 && args.hold_damping * dt <= 1.0) {
+            return Err(ConfigError::HoldDamping {
+                got: args.hold_damping,
+                max: 1.0 / dt,
+            });
+        }
+        if !(args.mass > 0.0 && args.mass.is_finite()) {
+            return Err(ConfigError::Mass(args.mass));
+        }
+        if !(0..=99).contains(&args.rt_priority) {
+            return Err(ConfigError::RtPriority(args.rt_priority));
+        }
+        if let Some(p) = &args.iox_prefix {
+            let ok = !p.is_empty()
+                && p.len() <= 32
+                && p.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+            if !ok {
+                return Err(ConfigError::IoxPrefix(p.clone()));
+            }
+        }
+        let seconds = match args.seconds {
+            None => None,
+            Some(s) if s > 0.0 && s.is_finite() => Some(Duration::from_secs_f64(s)),
+            Some(s) => return Err(ConfigError::Seconds(s)),
+        };
+        let script = match &args.script {
+            Some(path) => read_script(path, args.effectors)?,
+            None => Vec::new(),
+        };
+        let endpoints =
+            if args.connect.is_empty() && args.listen.is_empty() && args.zenoh_config.is_none() {
+                None
+            } else {
+                let listen = if args.listen.is_empty() && args.zenoh_config.is_none() {
+                    vec![EPHEMERAL_LISTEN.to_string()]
+                } else {
+                    args.listen
+                };
+                Some(Endpoints {
+                    mode: Some("peer".into()),
+                    listen,
+                    connect: args.connect,
+                    config_file: args.zenoh_config,
+                })
+            };
+        Ok(Settings {
+            robot: args.robot,
+            effectors: args.effectors,
+            start,
+            period: Duration::from_micros(args.period_us),
+            watchdog: args.watchdog,
+            spin: Duration::from_micros(args.spin_us),
+            iox_prefix: args.iox_prefix,
+            hold_damping: args.hold_damping,
+            mass: args.mass,
+            rt_priority: args.rt_priority,
+            endpoints,
+            keys,
+            script,
+            stats: args.stats,
+            seconds,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(extra: &[&str]) -> Args {
+        let mut argv = vec!["skillspring-joint-sim"];
+        argv.extend_from_slice(extra);
+        Args::try_parse_from(argv).expect("flags parse")
+    }
+
+    #[test]
+    fn defaults_are_one_effector_at_the_origin_at_1_khz() {
+        let s = Settings::from_args(args(&[])).unwrap();
+        assert_eq!(s.robot, "robot");
+        assert_eq!(s.effectors, 1);
+        assert_eq!(s.period, Duration::from_millis(1));
+        assert_eq!(s.watchdog, 3);
+        assert_eq!(s.hold_damping, 20.0);
+        assert_eq!(s.start, [[0.0; 3]; MAX_EFFECTORS]);
+        assert!(s.endpoints.is_none());
+        assert_eq!(s.keys.prefix(), "skill");
+    }
+
+    #[test]
+    fn a_session_that_only_connects_also_listens_on_loopback() {
+        let s = Settings::from_args(args(&["--connect", "tcp/127.0.0.1:7447"])).unwrap();
+        let e = s.endpoints.unwrap();
+        assert_eq!(e.connect, ["tcp/127.0.0.1:7447"]);
+        assert_eq!(e.listen, [EPHEMERAL_LISTEN]);
+        let s = Settings::from_args(args(&["--listen", "tcp/127.0.0.1:7500"])).unwrap();
+        assert_eq!(s.endpoints.unwrap().listen, ["tcp/127.0.0.1:7500"]);
+    }
+
+    #[test]
+    fn start_positions_are_given_per_effector() {
+        let s = Settings::from_args(args(&[
+            "--effectors",
+            "2",
+            "--start",
+            "0.1,0.2,0.3",
+            "--start",
+            "-1,0,2.5",
+        ]))
+        .unwrap();
+        assert_eq!(s.start, [[0.1, 0.2, 0.3], [-1.0, 0.0, 2.5]]);
+        assert!(Settings::from_args(args(&["--start", "0,0,0", "--start", "1,1,1"])).is_err());
+        assert!(Args::try_parse_from(["x", "--start", "1,2"]).is_err());
+        assert!(Args::try_parse_from(["x", "--start", "1,2,nan"]).is_err());
+    }
+
+    #[test]
+    fn settings_the_loop_cannot_keep_are_refused() {
+        for bad in [
+            &["--effectors", "3"][..],
+            &["--period-us", "10"],
+            &["--watchdog", "0"],
+            &["--spin-us", "1000"],
+            &["--hold-damping", "0"],
+            // D dt = 2: the hold would overshoot and oscillate.
+            &["--hold-damping", "2000"],
+            &["--mass=-1"],
+            &["--robot", "a/b"],
+            &["--iox-prefix", "a/b"],
+            &["--seconds", "0"],
+            &["--rt-priority", "100"],
+        ] {
+            assert!(Settings::from_args(args(bad)).is_err(), "{bad:?}");
+        }
+    }
+}

@@ -1,0 +1,328 @@
+//! The control loop: one thread, absolute deadlines `t_k = t_0 + k * period`, and per period a
+//! fixed sequence. Budget: about 5 us of work per period (p99 about 10 us on the 2-core dev
+//! machine; `work_us` in the statistics). No lock, log or await, and no allocation of its own:
+//! the one allocation per period is iceoryx2 0.10's bookkeeping object for the loaned state
+//! sample (`tests/loop_alloc.rs` pins that count). The sequence:
+//!
+//! 1. wake at the deadline (record the lateness; a whole period late or more skips the missed
+//!    deadlines and integrates over them, so simulated time keeps to the wall clock);
+//! 2. read the command blackboard (a copy of the newest command; a new one is checked once);
+//!    after a reproducer crash, re-attach to a replaced board (while holding only);
+//! 3. decide the drive: a command is *fresh* while it answers one of the last `watchdog` states
+//!    published; a fresh ACTIVE command drives the effectors, anything else holds them
+//!    (decelerate to rest); no fresh command at all is a watchdog hold (`STATE_HOLDING`);
+//! 4. start the pushes that are due (zenoh queue, script);
+//! 5. integrate the plant over the period;
+//! 6. publish the state (sequence = states published so far) and notify `state-ready`.
+//!
+//! So the state published at deadline k is the plant after the period driven by the command
+//! answering state k-1: the one-step closed loop a reproducer integrating eq. 1 expects.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use skillspring_proto::shm::{
+    monotonic_ns, Command, EffectorState, RobotState, COMMAND_ACTIVE, MAX_EFFECTORS, STATE_HOLDING,
+};
+
+use crate::clock::wait_until;
+use crate::config::Settings;
+use crate::plant::{Drive, PointMass};
+use crate::ports::RobotPorts;
+use crate::push::{ActivePushes, PushQueue, ScriptedPush};
+use crate::stats::{Counters, FinalEffector, LoopStatus, Statistics, LATE_WAKEUP_US};
+
+/// What the loop reads from other threads.
+pub struct Inputs<'a> {
+    /// Set by the signal handler (or `--seconds`); checked once per period.
+    pub stop: &'a AtomicBool,
+    pub pushes: &'a PushQueue,
+    pub status: &'a LoopStatus,
+    /// Set by the monitor when the command board this loop reads was replaced.
+    pub reattach: &'a AtomicBool,
+}
+
+/// The watchdog's view of the newest command.
+#[derive(Debug, Clone, Copy)]
+pub struct Watchdog {
+    periods: u64,
+    /// Commands answering states stamped before this are from another run of the joint side.
+    run_start_ns: u64,
+    newest: Option<Command>,
+}
+
+/// Why a command was not taken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refused {
+    EffectorCount,
+    NotFinite,
+    /// It answers a state not published yet.
+    FutureState,
+    /// It answers a state of an earlier run of the joint side (left on the blackboard).
+    EarlierRun,
+}
+
+impl Watchdog {
+    pub fn new(periods: u64, run_start_ns: u64) -> Self {
+        Watchdog {
+            periods,
+            run_start_ns,
+            newest: None,
+        }
+    }
+
+    /// Takes a received command if it answers a state of this run (`next_seq`: the sequence the
+    /// next state will get) for `effectors` effectors with finite accelerations; the one with
+    /// the newest state wins.
+    pub fn offer(
+        &mut self,
+        command: Command,
+        next_seq: u64,
+        effectors: usize,
+    ) -> Result<(), Refused> {
+        if command.effector_count as usize != effectors {
+            return Err(Refused::EffectorCount);
+        }
+        if !command.effectors[..effectors]
+            .iter()
+            .all(|e| e.acceleration.iter().all(|a| a.is_finite()))
+        {
+            return Err(Refused::NotFinite);
+        }
+        if command.state_timestamp_ns < self.run_start_ns {
+            return Err(Refused::EarlierRun);
+        }
+        if command.state_seq >= next_seq {
+            return Err(Refused::FutureState);
+        }
+        if self.newest.is_none_or(|n| command.state_seq >= n.state_seq) {
+            self.newest = Some(command);
+        }
+        Ok(())
+    }
+
+    /// The newest command if it answers one of the last `periods` states before `next_seq`.
+    pub fn fresh(&self, next_seq: u64) -> Option<&Command> {
+        self.newest
+            .as_ref()
+            .filter(|c| c.state_seq + self.periods >= next_seq)
+    }
+}
+
+/// Runs the loop until `inputs.stop` is set and returns its statistics.
+pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> Statistics {
+    let period_ns = settings.period.as_nanos() as u64;
+    let dt = settings.period.as_secs_f64();
+    let effectors = settings.effectors;
+    let script: &[ScriptedPush] = &settings.script;
+    let mut plant = [PointMass::default(); MAX_EFFECTORS];
+    for (mass, start) in plant.iter_mut().zip(settings.start) {
+        *mass = PointMass::at_rest(start);
+    }
+    let mut counters = Counters::new();
+    let mut pulses = ActivePushes::default();
+    let mut next_scripted = 0;
+    // The robot is held (at rest) until the first command.
+    let mut holding = true;
+    let mut seq: u64 = 0;
+    let mut slot: u64 = 0;
+    let t0 = monotonic_ns() + period_ns;
+    let mut watchdog = Watchdog::new(settings.watchdog, t0);
+    let mut woke = t0;
+    let mut last_command = (0, 0);
+    inputs.status.holding.store(true, Ordering::Relaxed);
+    inputs.status.running.store(true, Ordering::Release);
+
+    while !inputs.stop.load(Ordering::Relaxed) {
+        // 1. Wake.
+        let deadline = t0 + slot * period_ns;
+        woke = wait_until(deadline, settings.spin);
+        let late_ns = woke.saturating_sub(deadline);
+        counters.lateness_ns.saturating_record(late_ns);
+        if late_ns > LATE_WAKEUP_US * 1000 {
+            counters.late_wakeups += 1;
+        }
+        let skipped = late_ns / period_ns;
+        counters.skipped_periods += skipped;
+        slot += skipped;
+        let grid_s = (slot * period_ns) as f64 * 1e-9;
+
+        // 2. The newest command, checked once when it changes. Re-attaching to a replaced
+        // command board (after a reproducer crashed) is the one step here that does file-system
+        // work and allocates: it happens only while holding, on the monitor's word.
+        if holding && inputs.reattach.swap(false, Ordering::Relaxed) {
+            match ports.reattach_commands() {
+                Ok(()) => counters.command_reattaches += 1,
+                Err(_) => counters.reattach_errors += 1,
+            }
+        }
+        let command = ports.command();
+        // `sent_ns` 0 is `Command::default()`, what a fresh board holds: not a command.
+        if command.sent_ns != 0 && (command.seq, command.sent_ns) != last_command {
+            last_command = (command.seq, command.sent_ns);
+            counters.commands_received += 1;
+            match watchdog.offer(command, seq, effectors) {
+                Ok(()) => counters
+                    .answer_ns
+                    .saturating_record(command.sent_ns.saturating_sub(command.state_timestamp_ns)),
+                // A previous run's last answer, not a fault of the reproducer.
+                Err(Refused::EarlierRun) => {}
+                Err(_) => counters.rejected_commands += 1,
+            }
+        }
+
+        // 3. Drive.
+        let fresh = watchdog.fresh(seq);
+        let commanded = fresh.filter(|c| c.flags & COMMAND_ACTIVE != 0);
+        if fresh.is_none() {
+            counters.missed_commands += 1;
+            if !holding {
+                counters.hold_entries += 1;
+            }
+        }
+        holding = fresh.is_none();
+
+        // 4. Pushes due now.
+        while let Some(push) = inputs.pushes.take() {
+            pulses.start(push, dt);
+            counters.pushes += 1;
+        }
+        while let Some(s) = script.get(next_scripted).filter(|s| s.t <= grid_s) {
+            pulses.start(s.push, dt);
+            counters.pushes += 1;
+            next_scripted += 1;
+        }
+
+        // 5. Integrate (over the skipped periods too).
+        for _ in 0..=skipped {
+            let forces = pulses.forces_this_period();
+            for e in 0..effectors {
+                let drive = match commanded {
+                    Some(c) => Drive::Commanded(c.effectors[e].acceleration),
+                    None => Drive::Hold {
+                        damping: settings.hold_damping,
+                    },
+                };
+                plant[e].step(drive, forces[e], settings.mass, dt);
+            }
+        }
+
+        // 6. Publish and wake the reproducer.
+        let mut state = RobotState {
+            seq,
+            timestamp_ns: monotonic_ns(),
+            effector_count: effectors as u32,
+            flags: if holding { STATE_HOLDING } else { 0 },
+            effectors: [EffectorState::default(); MAX_EFFECTORS],
+        };
+        for (out, mass) in state.effectors[..effectors].iter_mut().zip(&plant) {
+            *out = EffectorState {
+                position: mass.position,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                velocity: mass.velocity,
+            };
+        }
+        let sent = match ports.state.loan_uninit() {
+            Ok(sample) => sample.write_payload(state).send().is_ok(),
+            Err(_) => false,
+        };
+        if !sent {
+            counters.publish_errors += 1;
+        }
+        if ports.state_ready.notify().is_err() {
+            counters.notify_errors += 1;
+        }
+        counters
+            .work_ns
+            .saturating_record(monotonic_ns().saturating_sub(woke));
+        seq += 1;
+        counters.periods = seq;
+        if holding {
+            counters.held_periods += 1;
+        }
+        slot += 1;
+        publish_status(inputs.status, &counters, holding);
+    }
+
+    inputs.status.running.store(false, Ordering::Release);
+    let finals = plant[..effectors]
+        .iter()
+        .map(|m| FinalEffector {
+            position: m.position,
+            velocity: m.velocity,
+        })
+        .collect();
+    Statistics::new(
+        &settings.robot,
+        period_ns / 1000,
+        settings.watchdog,
+        woke.saturating_sub(t0) as f64 * 1e-9,
+        &counters,
+        finals,
+    )
+}
+
+/// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period).
+fn publish_status(status: &LoopStatus, c: &Counters, holding: bool) {
+    let relaxed = Ordering::Relaxed;
+    status.holding.store(holding, relaxed);
+    status.hold_entries.store(c.hold_entries, relaxed);
+    status.periods.store(c.periods, relaxed);
+    status.rejected_commands.store(c.rejected_commands, relaxed);
+    status.publish_errors.store(c.publish_errors, relaxed);
+    status.notify_errors.store(c.notify_errors, relaxed);
+    status
+        .command_reattaches
+        .store(c.command_reattaches, relaxed);
+    status.reattach_errors.store(c.reattach_errors, relaxed);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answer(state_seq: u64, stamp: u64) -> Command {
+        Command {
+            seq: state_seq,
+            state_seq,
+            state_timestamp_ns: stamp,
+            sent_ns: stamp + 50_000,
+            effector_count: 1,
+            flags: COMMAND_ACTIVE,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_command_stays_fresh_for_the_watchdogs_periods() {
+        let mut w = Watchdog::new(3, 1_000);
+        assert!(w.fresh(0).is_none());
+        // The answer to state 9 arrives before state 10 is published.
+        w.offer(answer(9, 5_000), 10, 1).unwrap();
+        for next in 10..=12 {
+            assert_eq!(w.fresh(next).map(|c| c.state_seq), Some(9), "{next}");
+        }
+        // States 10, 11 and 12 went unanswered: hold from state 13 on.
+        assert!(w.fresh(13).is_none());
+        // A late answer to an older state does not replace a newer one.
+        w.offer(answer(8, 4_000), 13, 1).unwrap();
+        assert!(w.fresh(13).is_none());
+        w.offer(answer(12, 8_000), 13, 1).unwrap();
+        assert_eq!(w.fresh(13).map(|c| c.state_seq), Some(12));
+    }
+
+    #[test]
+    fn commands_this_run_could_not_have_caused_are_refused() {
+        let mut w = Watchdog::new(3, 1_000);
+        // A state not published yet.
+        assert_eq!(w.offer(answer(10, 5_000), 10, 1), Err(Refused::FutureState));
+        // A state of an earlier run (stamped before this one started).
+        assert_eq!(w.offer(answer(2, 500), 10, 1), Err(Refused::EarlierRun));
+        let mut two = answer(9, 5_000);
+        two.effector_count = 2;
+        assert_eq!(w.offer(two, 10, 1), Err(Refused::EffectorCount));
+        let mut nan = answer(9, 5_000);
+        nan.effectors[0].acceleration[1] = f64::NAN;
+        assert_eq!(w.offer(nan, 10, 1), Err(Refused::NotFinite));
+        assert!(w.fresh(10).is_none());
+    }
+}

@@ -1,0 +1,410 @@
+//! `skillspring-joint-sim`: the reference joint-control process. It owns the control clock: every
+//! period it publishes the robot state on iceoryx2, wakes the reproducer, and applies the newest
+//! command to a simulated plant (one point mass per effector); without a fresh command for a few
+//! periods it holds the robot. Pushes (a hand grabbed) come from a script or a zenoh query.
+//!
+//! Threads (the parts are in the library, `lib.rs`): the loop; a monitor that logs what the
+//! loop only counts (hold transitions, errors), sweeps dead iceoryx2 nodes and repairs the
+//! command board; the tokio runtime for zenoh and signals.
+
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use iceoryx2::identifiers::UniqueNodeId;
+
+use skillspring_joint_sim::config::{Args, Settings};
+use skillspring_joint_sim::push::PushQueue;
+use skillspring_joint_sim::stats::{LoopStatus, Statistics};
+use skillspring_joint_sim::{clock, control, ports, remote};
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    // iceoryx2 logs on its own console logger; keep it to warnings unless IOX2_LOG_LEVEL says.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    let settings = match Settings::from_args(args) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    // zenoh needs a multi-threaded runtime (`wait()` panics on a current-thread one).
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a tokio runtime");
+    let stats_path = settings.stats.clone();
+    match runtime.block_on(run(settings)) {
+        Ok(stats) => {
+            let json = serde_json::to_string(&stats).expect("statistics serialise to JSON");
+            println!("{json}");
+            if let Some(path) = stats_path {
+                if let Err(e) = write_atomically(&path, &json) {
+                    eprintln!(
+                        "error: cannot write the statistics to {}: {e}",
+                        path.display()
+                    );
+                    return ExitCode::from(1);
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("error: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+enum RunError {
+    #[error("{0}")]
+    Ports(#[from] ports::PortError),
+    #[error("{0}")]
+    Link(#[from] skillspring_proto::link::LinkError),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("the control loop thread: {0}")]
+    Thread(String),
+}
+
+fn zenoh_err(e: zenoh::Error) -> RunError {
+    RunError::Zenoh(e.to_string())
+}
+
+/// What the loop shares with the other threads.
+#[derive(Default)]
+struct Shared {
+    stop: AtomicBool,
+    status: LoopStatus,
+    pushes: Arc<PushQueue>,
+    /// The loop's iceoryx2 node, set once its ports are open.
+    loop_node: OnceLock<UniqueNodeId>,
+    /// The monitor asks the loop to re-attach its command reader.
+    reattach: AtomicBool,
+}
+
+async fn run(settings: Settings) -> Result<Statistics, RunError> {
+    // Taken first, so that a signal during start-up also ends with the statistics.
+    let mut shutdown = Shutdown::new();
+    let iox_config = ports::config(settings.iox_prefix.as_deref())?;
+    // A joint-sim or reproducer that was SIGKILLed left its node behind: remove it before
+    // opening the services, so its ports do not occupy the slots the new peers need.
+    let cleanup = ports::cleanup_dead_nodes(&iox_config);
+    if cleanup.removed > 0 {
+        tracing::info!(
+            removed = cleanup.removed,
+            "removed the resources of dead iceoryx2 nodes"
+        );
+    }
+    if let Some(reason) = &cleanup.first_failure {
+        tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left");
+    }
+
+    let shared = Arc::new(Shared::default());
+    let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
+    let loop_thread = {
+        let (shared, settings, iox_config) =
+            (Arc::clone(&shared), settings.clone(), iox_config.clone());
+        std::thread::Builder::new()
+            .name("joint-loop".into())
+            .spawn(move || {
+                let result = run_loop_thread(&settings, &iox_config, &shared);
+                let _ = done_tx.send(result);
+            })
+            .map_err(|e| RunError::Thread(e.to_string()))?
+    };
+
+    let remote = match &settings.endpoints {
+        Some(endpoints) => match open_remote(&settings, endpoints, &shared).await {
+            Ok(remote) => Some(remote),
+            Err(e) => {
+                shared.stop.store(true, Ordering::Relaxed);
+                let _ = tokio::task::spawn_blocking(move || loop_thread.join()).await;
+                return Err(e);
+            }
+        },
+        None => None,
+    };
+    let monitor = {
+        let (shared, iox_config, watchdog, robot) = (
+            Arc::clone(&shared),
+            iox_config.clone(),
+            settings.watchdog,
+            settings.robot.clone(),
+        );
+        std::thread::Builder::new()
+            .name("joint-monitor".into())
+            .spawn(move || monitor(&shared, &iox_config, &robot, watchdog))
+            .map_err(|e| RunError::Thread(e.to_string()))?
+    };
+
+    let run_for = async {
+        match settings.seconds {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    let early = tokio::select! {
+        _ = shutdown.signalled() => { tracing::info!("shutting down"); None }
+        _ = run_for => None,
+        result = &mut done_rx => Some(result),
+    };
+    shared.stop.store(true, Ordering::Relaxed);
+    let result = match early {
+        Some(result) => result,
+        None => done_rx.await,
+    };
+    let _ = tokio::task::spawn_blocking(move || {
+        let _ = loop_thread.join();
+        let _ = monitor.join();
+    })
+    .await;
+    if let Some((session, queryable, token)) = remote {
+        let _ = queryable.undeclare().await;
+        let _ = token.undeclare().await;
+        session.close().await.map_err(zenoh_err)?;
+    }
+    let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
+    tracing::info!(
+        periods = stats.periods,
+        late_wakeups = stats.late_wakeups,
+        worst_lateness_us = stats.worst_lateness_us,
+        "stopped"
+    );
+    Ok(stats)
+}
+
+/// The loop thread: its real-time setup, its ports (iceoryx2 ports stay on the thread that
+/// made them), then the loop.
+fn run_loop_thread(
+    settings: &Settings,
+    iox_config: &iceoryx2::config::Config,
+    shared: &Shared,
+) -> Result<Statistics, RunError> {
+    let setup = clock::prepare_thread(settings.rt_priority);
+    if !setup.timer_slack {
+        tracing::warn!(
+            "cannot lower the loop thread's timer slack: wake-ups may be up to 50 us later"
+        );
+    }
+    if let Some(Err(e)) = &setup.fifo {
+        tracing::warn!(priority = settings.rt_priority, error = %e, "no SCHED_FIFO for the loop (needs CAP_SYS_NICE): running with the normal scheduler");
+    }
+    if let Some(Err(e)) = &setup.locked {
+        tracing::warn!(error = %e, "cannot lock memory (mlockall): page faults may delay the loop");
+    }
+    let mut ports = ports::RobotPorts::open(iox_config, &settings.robot)?;
+    let _ = shared.loop_node.set(ports.node_id());
+    tracing::info!(
+        robot = %settings.robot,
+        effectors = settings.effectors,
+        period_us = settings.period.as_micros() as u64,
+        watchdog = settings.watchdog,
+        spin_us = settings.spin.as_micros() as u64,
+        iox_prefix = settings.iox_prefix.as_deref().unwrap_or("(iceoryx2 default)"),
+        scripted_pushes = settings.script.len(),
+        "joint-sim ready"
+    );
+    let inputs = control::Inputs {
+        stop: &shared.stop,
+        pushes: &shared.pushes,
+        status: &shared.status,
+        reattach: &shared.reattach,
+    };
+    Ok(control::run(settings, &mut ports, inputs))
+}
+
+type Remote = (
+    zenoh::Session,
+    zenoh::query::Queryable<()>,
+    zenoh::liveliness::LivelinessToken,
+);
+
+async fn open_remote(
+    settings: &Settings,
+    endpoints: &skillspring_proto::link::Endpoints,
+    shared: &Arc<Shared>,
+) -> Result<Remote, RunError> {
+    let session = endpoints.open().await?;
+    let key = settings.keys.joint_push(&settings.robot);
+    let handle = tokio::runtime::Handle::current();
+    let (pushes, effectors) = (Arc::clone(&shared.pushes), settings.effectors);
+    // The callback only hands the query to a task: zenoh's receive thread never waits.
+    let queryable = session
+        .declare_queryable(&key)
+        .callback(move |query| {
+            handle.spawn(remote::handle_push(query, Arc::clone(&pushes), effectors));
+        })
+        .await
+        .map_err(zenoh_err)?;
+    let token = session
+        .liveliness()
+        .declare_token(settings.keys.alive("joint-sim", &settings.robot))
+        .await
+        .map_err(zenoh_err)?;
+    tracing::info!(push = %key, listen = ?endpoints.listen, connect = ?endpoints.connect, zid = %session.zid(), "zenoh ready");
+    Ok((session, queryable, token))
+}
+
+/// Off the loop: logs hold transitions and error counts the loop only counts; once a second
+/// sweeps dead iceoryx2 nodes (so that a killed peer's ports leave the services), repairs a
+/// command board a killed reproducer left claimed, and has the loop re-attach to a replaced
+/// board.
+fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, watchdog: u64) {
+    let status = &shared.status;
+    let doctor = match ports::BoardDoctor::new(iox_config, robot) {
+        Ok(d) => Some(d),
+        Err(e) => {
+            tracing::warn!(
+                "{e}: a reproducer killed while holding the command board may not re-attach"
+            );
+            None
+        }
+    };
+    // Set when a dead node was removed (and at start): its writer may have left the command
+    // entry claimed.
+    let mut probe_board = true;
+    let mut reattaches = 0;
+    // The loop starts holding, until the first command.
+    let (mut announced, mut was_holding, mut seen_entries) = (false, true, 0);
+    let mut errors = [0u64; 3];
+    let mut last_sweep = Instant::now();
+    let mut reported_failure = false;
+    while !shared.stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+        if status.running.load(Ordering::Acquire) {
+            if !announced {
+                tracing::info!("holding until the first command");
+                announced = true;
+            }
+            let holding = status.holding.load(Ordering::Relaxed);
+            let entries = LoopStatus::load(&status.hold_entries);
+            // Counting entries also reports holds shorter than the 50 ms between two looks.
+            if entries > seen_entries {
+                tracing::warn!(
+                    "holding: no fresh command for {watchdog} periods ({entries} hold(s) so far)"
+                );
+            }
+            if !holding && (was_holding || entries > seen_entries) {
+                tracing::info!("resumed");
+            }
+            was_holding = holding;
+            seen_entries = entries;
+            let now = [
+                LoopStatus::load(&status.rejected_commands),
+                LoopStatus::load(&status.publish_errors),
+                LoopStatus::load(&status.notify_errors),
+            ];
+            let what = [
+                "commands refused (wrong effector count, non-finite acceleration, or answering a state not published yet)",
+                "state publications failed",
+                "state-ready notifications failed",
+            ];
+            for i in 0..3 {
+                if now[i] > errors[i] {
+                    tracing::warn!(total = now[i], "{} {}", now[i] - errors[i], what[i]);
+                }
+            }
+            errors = now;
+            let now_reattaches = LoopStatus::load(&status.command_reattaches);
+            if now_reattaches > reattaches {
+                tracing::info!("the command reader re-attached to the current command blackboard");
+            }
+            reattaches = now_reattaches;
+        }
+        if last_sweep.elapsed() >= Duration::from_secs(1) {
+            last_sweep = Instant::now();
+            let cleanup = ports::cleanup_dead_nodes(iox_config);
+            if cleanup.removed > 0 {
+                tracing::info!(
+                    removed = cleanup.removed,
+                    "removed the resources of dead iceoryx2 nodes (a peer died)"
+                );
+                probe_board = true;
+            }
+            if let Some(doctor) = &doctor {
+                if probe_board {
+                    match doctor.repair_stale_claim() {
+                        Ok(ports::Repair::Replaced) => {
+                            tracing::warn!("removed the command blackboard: a killed reproducer still claimed its entry (the loop re-attaches to a new one; a reproducer retrying its attach gets it)");
+                            probe_board = false;
+                        }
+                        Ok(ports::Repair::Healthy | ports::Repair::WriterAttached) => {
+                            probe_board = false
+                        }
+                        Ok(ports::Repair::Busy) => {}
+                        Err(e) => tracing::warn!("{e}"),
+                    }
+                }
+                let holding = status.holding.load(Ordering::Relaxed);
+                if let Some(loop_node) = shared.loop_node.get() {
+                    if holding && doctor.check(loop_node) != ports::BoardCheck::Attached {
+                        shared.reattach.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
+            // Once per failing streak, not every second.
+            match (&cleanup.first_failure, reported_failure) {
+                (Some(reason), false) => {
+                    tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left (will retry)");
+                    reported_failure = true;
+                }
+                (None, true) => reported_failure = false,
+                _ => {}
+            }
+        }
+    }
+}
+
+/// Writes `text` to `path` through a temporary file and a rename, so a reader sees all or
+/// nothing.
+fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, format!("{text}\n"))?;
+    std::fs::rename(&tmp, path)
+}
+
+/// SIGINT and SIGTERM, caught from the moment it is made.
+struct Shutdown {
+    interrupt: Option<tokio::signal::unix::Signal>,
+    terminate: Option<tokio::signal::unix::Signal>,
+}
+
+impl Shutdown {
+    fn new() -> Self {
+        use tokio::signal::unix::{signal, SignalKind};
+        Shutdown {
+            interrupt: signal(SignalKind::interrupt()).ok(),
+            terminate: signal(SignalKind::terminate()).ok(),
+        }
+    }
+
+    async fn signalled(&mut self) {
+        match (&mut self.interrupt, &mut self.terminate) {
+            (Some(int), Some(term)) => {
+                tokio::select! {
+                    _ = int.recv() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            _ => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+}

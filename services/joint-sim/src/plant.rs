@@ -1,0 +1,96 @@
+//! The simulated plant: one point mass per effector, integrated with semi-implicit Euler (the
+//! same scheme as the model crate's `ds::integrate`, so a reproducer predicting the plant with it
+//! matches the simulation step for step).
+
+/// What drives an effector during one period.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Drive {
+    /// A fresh, active command: follow its acceleration (m/s^2).
+    Commanded([f64; 3]),
+    /// No usable command: decelerate to rest, `a = -D v` with D the hold damping (1/s).
+    Hold { damping: f64 },
+}
+
+/// One effector as a point mass.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PointMass {
+    pub position: [f64; 3],
+    pub velocity: [f64; 3],
+}
+
+impl PointMass {
+    pub fn at_rest(position: [f64; 3]) -> Self {
+        PointMass {
+            position,
+            velocity: [0.0; 3],
+        }
+    }
+
+    /// Integrates one step of `dt` seconds: `a = drive + force / mass`, then `v += a dt`,
+    /// `x += v dt` (semi-implicit Euler: the new velocity moves the position).
+    pub fn step(&mut self, drive: Drive, force: [f64; 3], mass: f64, dt: f64) {
+        for r in 0..3 {
+            let driven = match drive {
+                Drive::Commanded(acceleration) => acceleration[r],
+                Drive::Hold { damping } => -damping * self.velocity[r],
+            };
+            let a = driven + force[r] / mass;
+            self.velocity[r] += a * dt;
+            self.position[r] += self.velocity[r] * dt;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 1e-3;
+
+    #[test]
+    fn a_constant_acceleration_integrates_to_v_equals_a_t() {
+        let mut m = PointMass::at_rest([0.0, 1.0, 0.0]);
+        let a = [2.0, -1.0, 0.5];
+        for _ in 0..1000 {
+            m.step(Drive::Commanded(a), [0.0; 3], 1.0, DT);
+        }
+        for (v, a) in m.velocity.iter().zip(a) {
+            assert!((v - a).abs() < 1e-9, "{m:?}");
+        }
+        // Semi-implicit Euler: x = a dt^2 n (n + 1) / 2, 0.5005 a after one second.
+        assert!((m.position[0] - 2.0 * 0.5005).abs() < 1e-9, "{m:?}");
+        assert!((m.position[1] - (1.0 - 0.5005)).abs() < 1e-9, "{m:?}");
+    }
+
+    #[test]
+    fn holding_decays_the_velocity_geometrically_and_never_reverses_it() {
+        let mut m = PointMass {
+            position: [0.0; 3],
+            velocity: [1.0, -2.0, 0.0],
+        };
+        let damping = 20.0;
+        let mut previous = m;
+        for _ in 0..300 {
+            m.step(Drive::Hold { damping }, [0.0; 3], 1.0, DT);
+            assert!(m.velocity[0] > 0.0 && m.velocity[0] < previous.velocity[0]);
+            assert!(m.velocity[1] < 0.0 && m.velocity[1] > previous.velocity[1]);
+            previous = m;
+        }
+        // (1 - D dt)^300 = 0.98^300 = 0.00233.
+        let expected = 0.98f64.powi(300);
+        assert!((m.velocity[0] - expected).abs() < 1e-12);
+        // The distance it coasts is bounded by v0 / D = 5 cm.
+        assert!(m.position[0] > 0.0 && m.position[0] < 1.0 / damping);
+    }
+
+    #[test]
+    fn a_push_adds_its_impulse_over_the_mass() {
+        // 10 N for 50 ms on 2 kg: dv = F T / m = 0.25 m/s.
+        let mut m = PointMass::at_rest([0.0; 3]);
+        for _ in 0..50 {
+            m.step(Drive::Commanded([0.0; 3]), [10.0, 0.0, 0.0], 2.0, DT);
+        }
+        assert!((m.velocity[0] - 0.25).abs() < 1e-12);
+        assert_eq!(m.velocity[1], 0.0);
+    }
+}

@@ -1,0 +1,315 @@
+//! The iceoryx2 side of the joint simulator: the node, the robot's services
+//! (`ShmServices::for_robot`), each opened if it exists or else created so that either side
+//! may start first, and the removal of what dead nodes left (a SIGKILLed reproducer, or an
+//! earlier joint-sim).
+//!
+//! States go out on publish-subscribe (`state`) with a notification on `state-ready`, with
+//! iceoryx2's default service settings (nothing is required on open, so a reproducer that
+//! created them first is accepted). Commands come in through the blackboard `command` (one
+//! `Command` entry, latest value wins), opened or created by `proto::shm::command_board`.
+//!
+//! A blackboard entry has a single producer, and iceoryx2 0.10 keeps that claim in shared
+//! memory: a writer killed while holding it leaves the entry claimed, and removing the dead
+//! node does not release it, so no restarted reproducer could write the command while the
+//! board lives (`EntryHandleMutError::HandleAlreadyExists`). [`BoardDoctor`] (off the loop)
+//! proves that case (it gets the only writer port yet cannot claim the entry), replaces the
+//! board, and has the loop re-attach its reader; it also has the loop re-attach when someone
+//! else replaced the board.
+
+use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::reader::{EntryHandle, Reader};
+use iceoryx2::port::writer::EntryHandleMutError;
+use iceoryx2::prelude::*;
+use skillspring_proto::shm::{
+    command_board, command_entries, newest_command, Command, RobotState, ShmServices, COMMAND_KEY,
+};
+
+/// An iceoryx2 setup step that failed, with iceoryx2's reason.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: cannot {what}: {reason}")]
+pub struct PortError {
+    what: String,
+    reason: String,
+}
+
+fn port_error(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> PortError {
+    let what = what.into();
+    move |e| PortError {
+        what,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// iceoryx2's default configuration with `prefix` as the resources' name prefix when given
+/// (tests and parallel robots keep apart with it; the reproducer must use the same prefix).
+pub fn config(prefix: Option<&str>) -> Result<Config, PortError> {
+    let mut config = Config::default();
+    if let Some(prefix) = prefix {
+        config.global.prefix = FileName::new(prefix.as_bytes())
+            .map_err(|e| port_error(format!("use the prefix `{prefix}`"))(&e))?;
+    }
+    Ok(config)
+}
+
+/// The ports of one robot, owned by the loop thread (iceoryx2's ipc ports are not `Send`).
+pub struct RobotPorts {
+    pub state: Publisher<ipc::Service, RobotState, ()>,
+    pub state_ready: Notifier<ipc::Service>,
+    /// The command entry and its reader; `None` only after a failed re-attach.
+    command: Option<CommandReader>,
+    node: Node<ipc::Service>,
+    robot: String,
+}
+
+impl RobotPorts {
+    /// Creates the node and opens (or creates) the robot's services and ports.
+    pub fn open(config: &Config, robot: &str) -> Result<RobotPorts, PortError> {
+        let names = ShmServices::for_robot(robot);
+        let node_name = NodeName::new(&format!("joint-sim/{robot}"))
+            .map_err(|e| port_error("name the node")(&e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(config)
+            // Signals are the service's own business (tokio); iceoryx2 must not take them.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| port_error("create the node")(&e))?;
+        let service_name = |name: &str| {
+            ServiceName::new(name).map_err(|e| port_error(format!("name the service {name}"))(&e))
+        };
+
+        let state_service = node
+            .service_builder(&service_name(&names.state)?)
+            .publish_subscribe::<RobotState>()
+            .open_or_create()
+            .map_err(|e| port_error(format!("open or create {}", names.state))(&e))?;
+        let state = state_service
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error(format!("publish on {}", names.state))(&e))?;
+
+        let ready_service = node
+            .service_builder(&service_name(&names.state_ready)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| port_error(format!("open or create {}", names.state_ready))(&e))?;
+        let state_ready = ready_service
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error(format!("notify on {}", names.state_ready))(&e))?;
+
+        let command = Some(open_command_reader(&node, robot)?);
+        Ok(RobotPorts {
+            state,
+            state_ready,
+            command,
+            node,
+            robot: robot.to_string(),
+        })
+    }
+
+    /// The loop's node (the monitor checks that the command board lists its reader).
+    pub fn node_id(&self) -> UniqueNodeId {
+        *self.node.id()
+    }
+
+    /// A copy of the newest command on the board (`Command::default()` until one is written,
+    /// or without a board after a failed re-attach).
+    pub fn command(&self) -> Command {
+        match &self.command {
+            Some((entries, _)) => newest_command(entries),
+            None => Command::default(),
+        }
+    }
+
+    /// Drops the command reader and attaches to the board that has the name now (opening or
+    /// creating it). A recovery step after a peer crashed, not a per-period one: it does
+    /// file-system work and allocates.
+    pub fn reattach_commands(&mut self) -> Result<(), PortError> {
+        // The node must leave the old service before it opens one of the same name. Leaving a
+        // board that was removed under it makes iceoryx2 warn about a corrupted system, which
+        // is expected here.
+        set_log_level(LogLevel::Error);
+        self.command = None;
+        set_log_level_from_env_or(LogLevel::Warn);
+        self.command = Some(open_command_reader(&self.node, &self.robot)?);
+        Ok(())
+    }
+}
+
+// The entries first: fields drop in order, and the entries must go before their reader.
+// Every slot is read: a restarted reproducer writes to the next free one (see
+// `proto::shm::COMMAND_SLOTS`), the newest command wins.
+type CommandReader = (
+    Vec<EntryHandle<ipc::Service, u64, Command>>,
+    Reader<ipc::Service, u64>,
+);
+
+fn open_command_reader(node: &Node<ipc::Service>, robot: &str) -> Result<CommandReader, PortError> {
+    let name = ShmServices::for_robot(robot).command;
+    let board = command_board(node, robot).map_err(|reason| PortError {
+        what: format!("open or create {name}"),
+        reason,
+    })?;
+    let reader = board
+        .reader_builder()
+        .create()
+        .map_err(|e| port_error(format!("read {name}"))(&e))?;
+    let entries = command_entries(&reader).map_err(|reason| PortError {
+        what: format!("read the command entries of {name}"),
+        reason,
+    })?;
+    Ok((entries, reader))
+}
+
+/// What [`BoardDoctor::check`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BoardCheck {
+    /// The board with the command name lists the loop's reader.
+    Attached,
+    /// A board has the name but not the loop's reader (it was replaced): re-attach.
+    Detached,
+    /// No board has the name now.
+    Missing,
+}
+
+/// Checks the command board from outside the loop, with a node of its own (on the monitor
+/// thread).
+pub struct BoardDoctor {
+    node: Node<ipc::Service>,
+    name: ServiceName,
+}
+
+impl BoardDoctor {
+    pub fn new(config: &Config, robot: &str) -> Result<BoardDoctor, PortError> {
+        let node = NodeBuilder::new()
+            .name(
+                &NodeName::new(&format!("joint-sim/{robot}/monitor"))
+                    .map_err(|e| port_error("name the node")(&e))?,
+            )
+            .config(config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| port_error("create the monitor node")(&e))?;
+        let command = ShmServices::for_robot(robot).command;
+        let name = ServiceName::new(&command)
+            .map_err(|e| port_error(format!("name the service {command}"))(&e))?;
+        Ok(BoardDoctor { node, name })
+    }
+
+    /// Whether the loop (node `loop_node`) reads the board that has the name now.
+    pub fn check(&self, loop_node: &UniqueNodeId) -> BoardCheck {
+        let Ok(board) = self
+            .node
+            .service_builder(&self.name)
+            .blackboard_opener::<u64>()
+            .open()
+        else {
+            return BoardCheck::Missing;
+        };
+        let mut attached = false;
+        board.dynamic_config().list_readers(|reader| {
+            attached = reader.node_id == *loop_node;
+            if attached {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        if attached {
+            BoardCheck::Attached
+        } else {
+            BoardCheck::Detached
+        }
+    }
+
+    /// After a dead node was removed: if the board has no writer, takes the writer port
+    /// itself and tries to claim the command entry. Getting the only writer port yet failing
+    /// the claim proves that a dead writer still holds it: the board is then removed, and the
+    /// loop re-attaches (creating it afresh); a reproducer that had opened the old one fails
+    /// to claim the entry and must retry.
+    pub fn repair_stale_claim(&self) -> Result<Repair, PortError> {
+        let stale = {
+            let Ok(board) = self
+                .node
+                .service_builder(&self.name)
+                .blackboard_opener::<u64>()
+                .open()
+            else {
+                return Ok(Repair::Healthy);
+            };
+            if board.dynamic_config().number_of_writers() > 0 {
+                return Ok(Repair::WriterAttached);
+            }
+            let Ok(writer) = board.writer_builder().create() else {
+                return Ok(Repair::Busy);
+            };
+            // Claiming and at once dropping the entry leaves a healthy board as it was.
+            let claim = writer.entry::<Command>(&COMMAND_KEY);
+            matches!(claim, Err(EntryHandleMutError::HandleAlreadyExists))
+        };
+        if !stale {
+            return Ok(Repair::Healthy);
+        }
+        // SAFETY: no live process can use the board's command entry (its producer is dead and
+        // we held the only writer port); the loop's reader re-attaches to a new board, and a
+        // reproducer that opened this one fails to claim the entry and retries.
+        unsafe {
+            self.node
+                .force_remove_service(&self.name, MessagingPattern::Blackboard)
+                .map_err(|e| port_error("remove the stale command blackboard")(&e))?;
+        }
+        Ok(Repair::Replaced)
+    }
+}
+
+/// What [`BoardDoctor::repair_stale_claim`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Repair {
+    /// The entry can be claimed (or there is no board): nothing to repair.
+    Healthy,
+    /// A live writer is attached (it holds the claim): nothing to repair.
+    WriterAttached,
+    /// The writer port was taken meanwhile: try again later.
+    Busy,
+    /// The board was stale and is removed.
+    Replaced,
+}
+
+/// What one sweep over the nodes did.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Cleanup {
+    /// Dead nodes whose resources were removed.
+    pub removed: u64,
+    /// Dead nodes that could not be removed now, with iceoryx2's reason for the first one.
+    pub failed: u64,
+    pub first_failure: Option<String>,
+}
+
+/// Removes the resources of every dead node under `config` (its ports leave the services, the
+/// samples it held return to their publishers, the blackboard's writer port is free again), so
+/// that a restarted peer can attach. Blocking file-system work: run it off the loop.
+pub fn cleanup_dead_nodes(config: &Config) -> Cleanup {
+    let mut cleanup = Cleanup::default();
+    let listed = Node::<ipc::Service>::list(config, |node| {
+        if let iceoryx2::node::NodeState::Dead(dead) = node {
+            match dead.try_remove_stale_resources() {
+                Ok(()) => cleanup.removed += 1,
+                Err(e) => {
+                    cleanup.failed += 1;
+                    cleanup
+                        .first_failure
+                        .get_or_insert_with(|| format!("{e:?}"));
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        cleanup.first_failure = Some(format!("cannot list the nodes: {e:?}"));
+    }
+    cleanup
+}

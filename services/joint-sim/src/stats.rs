@@ -1,0 +1,205 @@
+//! What the loop measures: plain counters and preallocated histograms it updates every period
+//! (no allocation, no lock), a few atomics mirrored for the monitor thread, and the final
+//! [`Statistics`] report (one JSON object on stdout and in `--stats`).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+/// A wake-up later than this after its deadline counts as late (us).
+pub const LATE_WAKEUP_US: u64 = 100;
+
+/// What the loop shares with the monitor thread while it runs (read to log transitions and
+/// errors off the loop).
+#[derive(Debug, Default)]
+pub struct LoopStatus {
+    /// The loop has set up its ports and is running.
+    pub running: AtomicBool,
+    /// The watchdog is holding the robot.
+    pub holding: AtomicBool,
+    /// Transitions from commanded to holding.
+    pub hold_entries: AtomicU64,
+    pub periods: AtomicU64,
+    /// Commands refused (wrong effector count, non-finite numbers, a state not published yet),
+    /// failed publications and notifications: logged by the monitor when they change.
+    pub rejected_commands: AtomicU64,
+    pub publish_errors: AtomicU64,
+    pub notify_errors: AtomicU64,
+    pub command_reattaches: AtomicU64,
+    pub reattach_errors: AtomicU64,
+}
+
+impl LoopStatus {
+    pub fn load(counter: &AtomicU64) -> u64 {
+        counter.load(Ordering::Relaxed)
+    }
+}
+
+/// The loop's own counters (plain integers: one thread writes them).
+#[derive(Debug)]
+pub struct Counters {
+    pub periods: u64,
+    pub late_wakeups: u64,
+    /// Deadlines skipped because the loop woke a whole period or more late.
+    pub skipped_periods: u64,
+    pub missed_commands: u64,
+    pub commands_received: u64,
+    pub rejected_commands: u64,
+    pub hold_entries: u64,
+    pub held_periods: u64,
+    pub pushes: u64,
+    pub publish_errors: u64,
+    pub notify_errors: u64,
+    pub command_reattaches: u64,
+    pub reattach_errors: u64,
+    /// Wake-up lateness after each deadline (ns).
+    pub lateness_ns: Histogram<u64>,
+    /// `Command::sent_ns - Command::state_timestamp_ns`: how long the reproducer took to answer
+    /// a state (ns), for every command received.
+    pub answer_ns: Histogram<u64>,
+    /// The loop's work per period, from waking to the notification sent (ns).
+    pub work_ns: Histogram<u64>,
+}
+
+impl Default for Counters {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Counters {
+    pub fn new() -> Self {
+        // 1 ns .. 10 s at 3 significant digits: fixed size (no auto-resize), so recording never
+        // allocates; larger values saturate.
+        let histogram =
+            || Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid histogram bounds");
+        Counters {
+            periods: 0,
+            late_wakeups: 0,
+            skipped_periods: 0,
+            missed_commands: 0,
+            commands_received: 0,
+            rejected_commands: 0,
+            hold_entries: 0,
+            held_periods: 0,
+            pushes: 0,
+            publish_errors: 0,
+            notify_errors: 0,
+            command_reattaches: 0,
+            reattach_errors: 0,
+            lateness_ns: histogram(),
+            answer_ns: histogram(),
+            work_ns: histogram(),
+        }
+    }
+}
+
+/// Percentiles of a histogram in microseconds.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl Percentiles {
+    fn of(h: &Histogram<u64>) -> Option<Percentiles> {
+        if h.is_empty() {
+            return None;
+        }
+        let us = |ns: u64| ns as f64 / 1000.0;
+        Some(Percentiles {
+            count: h.len(),
+            p50: us(h.value_at_quantile(0.5)),
+            p99: us(h.value_at_quantile(0.99)),
+            p999: us(h.value_at_quantile(0.999)),
+            max: us(h.max()),
+        })
+    }
+}
+
+/// One effector at the end of the run.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FinalEffector {
+    pub position: [f64; 3],
+    pub velocity: [f64; 3],
+}
+
+/// The report printed at exit.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Statistics {
+    pub robot: String,
+    pub period_us: u64,
+    pub watchdog: u64,
+    /// Wall time from the first deadline to the last wake-up (s).
+    pub seconds: f64,
+    /// States published (one per period run).
+    pub periods: u64,
+    /// Wake-ups more than `late_threshold_us` after their deadline.
+    pub late_wakeups: u64,
+    pub late_threshold_us: u64,
+    pub worst_lateness_us: f64,
+    pub lateness_us: Option<Percentiles>,
+    /// The loop's work per period (wake-up to notification).
+    pub work_us: Option<Percentiles>,
+    pub skipped_periods: u64,
+    /// Periods without a fresh command (each one held by the watchdog).
+    pub missed_commands: u64,
+    /// Distinct commands seen on the blackboard (several written within one period count once).
+    pub commands_received: u64,
+    pub rejected_commands: u64,
+    /// Reproducer's answer time (state timestamp to command sent).
+    pub answer_us: Option<Percentiles>,
+    /// Watchdog trips: commanded -> holding.
+    pub hold_entries: u64,
+    /// Periods published with `STATE_HOLDING`.
+    pub held_periods: u64,
+    pub pushes: u64,
+    pub publish_errors: u64,
+    pub notify_errors: u64,
+    /// Times the command reader moved to a replaced command board (after a reproducer crash).
+    pub command_reattaches: u64,
+    pub reattach_errors: u64,
+    pub effectors: Vec<FinalEffector>,
+}
+
+impl Statistics {
+    pub fn new(
+        robot: &str,
+        period_us: u64,
+        watchdog: u64,
+        seconds: f64,
+        c: &Counters,
+        effectors: Vec<FinalEffector>,
+    ) -> Self {
+        let lateness_us = Percentiles::of(&c.lateness_ns);
+        Statistics {
+            robot: robot.to_string(),
+            period_us,
+            watchdog,
+            seconds,
+            periods: c.periods,
+            late_wakeups: c.late_wakeups,
+            late_threshold_us: LATE_WAKEUP_US,
+            worst_lateness_us: lateness_us.as_ref().map_or(0.0, |p| p.max),
+            lateness_us,
+            work_us: Percentiles::of(&c.work_ns),
+            skipped_periods: c.skipped_periods,
+            missed_commands: c.missed_commands,
+            commands_received: c.commands_received,
+            rejected_commands: c.rejected_commands,
+            answer_us: Percentiles::of(&c.answer_ns),
+            hold_entries: c.hold_entries,
+            held_periods: c.held_periods,
+            pushes: c.pushes,
+            publish_errors: c.publish_errors,
+            notify_errors: c.notify_errors,
+            command_reattaches: c.command_reattaches,
+            reattach_errors: c.reattach_errors,
+            effectors,
+        }
+    }
+}

@@ -1,0 +1,410 @@
+//! The joint simulator as a separate process, driven over iceoryx2 by the test acting as the
+//! reproducer (and over zenoh for pushes). Timing is never asserted: bounds are in states
+//! (sequence numbers) or generous; measured timings are in the statistics.
+
+mod support;
+
+use std::time::{Duration, Instant};
+
+use skillspring_proto::shm::{RobotState, STATE_HOLDING};
+use support::*;
+
+const WAIT: Duration = Duration::from_secs(10);
+
+fn holding(s: &RobotState) -> bool {
+    s.flags & STATE_HOLDING != 0
+}
+
+#[test]
+fn without_commands_it_publishes_at_about_1_khz_and_holds() {
+    let (prefix, robot) = names("rate");
+    let dir = temp_dir("rate");
+    let peer = Peer::new(&prefix, &robot, true);
+    let _sim = JointSim::start(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &["--start", "0.1,-0.2,0.3"],
+    );
+    let first = peer
+        .wait_for(WAIT, |_| true)
+        .expect("a first state within 10 s");
+    let started = Instant::now();
+    std::thread::sleep(Duration::from_millis(300));
+    let last = peer.latest().expect("states keep coming");
+    let published = last.seq - first.seq;
+    let elapsed = started.elapsed();
+    // 300 expected; half the rate still passes on a busy two-core machine.
+    assert!(
+        published > 150,
+        "{published} states in {elapsed:?} (first {}, last {})",
+        first.seq,
+        last.seq
+    );
+    assert!(last.seq >= 3 && holding(&last), "{last:?}");
+    assert_eq!(last.effector_count, 1);
+    let e = last.effectors[0];
+    assert_eq!(e.position, [0.1, -0.2, 0.3]);
+    assert_eq!(e.velocity, [0.0; 3]);
+    assert_eq!(e.orientation, [0.0, 0.0, 0.0, 1.0]);
+}
+
+#[test]
+fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
+    let (prefix, robot) = names("follow");
+    let dir = temp_dir("follow");
+    let mut peer = Peer::new(&prefix, &robot, true);
+    peer.open_commands(WAIT).expect("a command publisher");
+    peer.listen();
+    // A watchdog of 100 periods: a stall of the test process (a busy two-core machine) must
+    // not make the joint side hold while the test checks the integration.
+    let watchdog = 100;
+    let mut sim = JointSim::start(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &["--watchdog", &watchdog.to_string()],
+    );
+    peer.wait_for(WAIT, |_| true).expect("a first state");
+
+    let a = 2.0;
+    let seen = peer.reproduce_for(Duration::from_millis(600), [a, 0.0, 0.0]);
+    let commanded: Vec<&RobotState> = seen.iter().filter(|s| !holding(s)).collect();
+    // Every period integrates v += a dt: between two commanded states close together the
+    // velocity grew by a whole number of periods' worth (more than their sequence gap only if
+    // the joint side skipped deadlines, which it integrates over).
+    let (mut checked, mut dv, mut dt_wall) = (0, 0.0, 0.0);
+    for pair in commanded.windows(2) {
+        let (s1, s2) = (pair[0], pair[1]);
+        if s2.seq - s1.seq > watchdog / 2 {
+            continue;
+        }
+        let periods = (s2.effectors[0].velocity[0] - s1.effectors[0].velocity[0]) / (a * DT);
+        assert!(
+            (periods - periods.round()).abs() < 1e-6 && periods.round() >= (s2.seq - s1.seq) as f64,
+            "{periods} periods of acceleration between states {} and {}",
+            s1.seq,
+            s2.seq
+        );
+        assert_eq!(s2.effectors[0].velocity[1], 0.0);
+        checked += s2.seq - s1.seq;
+        dv += s2.effectors[0].velocity[0] - s1.effectors[0].velocity[0];
+        dt_wall += (s2.timestamp_ns - s1.timestamp_ns) as f64 * 1e-9;
+    }
+    assert!(
+        checked > 100,
+        "only {checked} periods checked ({} commanded states of {} seen)",
+        commanded.len(),
+        seen.len()
+    );
+    // Against the wall clock: dv = a t over the checked stretches, within 10 % + 10 ms.
+    assert!(
+        (dv - a * dt_wall).abs() < 0.1 * a * dt_wall + a * 0.01,
+        "dv {dv} over {dt_wall} s at {a} m/s^2"
+    );
+
+    // Stop answering: the watchdog holds after `watchdog` unanswered states...
+    let last_answered = seen.last().expect("states were seen").seq;
+    let held = peer
+        .wait_for(WAIT, holding)
+        .expect("holding after the commands stopped");
+    assert!(
+        held.seq <= last_answered + watchdog + 1,
+        "held only at state {} after the last answer to state {last_answered}",
+        held.seq
+    );
+    // ...and decelerates: a = -D v, so v shrinks by at least (1 - D dt) every period.
+    let v_hold = held.effectors[0].velocity[0];
+    assert!(v_hold > 0.1, "{held:?}");
+    let later = peer
+        .wait_for(WAIT, |s| s.seq >= held.seq + 300)
+        .expect("states after the hold");
+    let bound = v_hold * (1.0 - 20.0 * DT).powi((later.seq - held.seq) as i32);
+    let v_later = later.effectors[0].velocity[0];
+    assert!(
+        v_later >= 0.0 && v_later <= bound * (1.0 + 1e-9),
+        "v {v_later} after {} held periods from {v_hold}",
+        later.seq - held.seq
+    );
+    assert!(holding(&later));
+
+    let (status, stdout) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    assert!(stats["hold_entries"].as_u64() >= Some(1), "{stats}");
+    assert!(stats["commands_received"].as_u64() > Some(50), "{stats}");
+    assert_eq!(stats["rejected_commands"], 0, "{stats}");
+}
+
+#[test]
+fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
+    let (prefix, robot) = names("script");
+    let dir = temp_dir("script");
+    let script = dir.join("pushes.json");
+    std::fs::write(
+        &script,
+        r#"[{"t": 0.2, "effector": 1, "force": [0, 4, 0], "duration": 0.05}]"#,
+    )
+    .unwrap();
+    let stats_path = dir.join("stats.json");
+    let peer = Peer::new(&prefix, &robot, true);
+    let mut sim = JointSim::start(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &[
+            "--effectors",
+            "2",
+            "--start",
+            "0,0,0",
+            "--start",
+            "1,0,0",
+            "--mass",
+            "2",
+            "--script",
+            script.to_str().unwrap(),
+            "--stats",
+            stats_path.to_str().unwrap(),
+        ],
+    );
+    // While holding, the pulse drives v towards F / (m D) = 0.1 m/s (50 ms time constant).
+    let pushed = peer
+        .wait_for(WAIT, |s| s.effectors[1].velocity[1] > 0.03)
+        .expect("the scripted push moves effector 1");
+    assert!(holding(&pushed));
+    assert_eq!(pushed.effectors[0].velocity, [0.0; 3]);
+    // The impulse 0.2 N s on 2 kg gives 0.1 m/s, of which holding takes some back on the way.
+    let moved = peer
+        .wait_for(WAIT, |s| s.effectors[1].position[1] > 0.002)
+        .expect("effector 1 moves");
+    assert_eq!(moved.effectors[1].position[0], 1.0);
+    assert!(moved.effectors[1].velocity[1] < 0.1);
+
+    let (status, stdout) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let text = std::fs::read_to_string(&stats_path).expect("the stats file");
+    let stats: serde_json::Value = serde_json::from_str(&text).expect("stats JSON");
+    assert_eq!(
+        stats,
+        serde_json::from_str::<serde_json::Value>(stdout.trim()).expect("stats on stdout")
+    );
+    assert_eq!(stats["pushes"], 1);
+    assert_eq!(stats["hold_entries"], 0);
+    assert_eq!(stats["held_periods"], stats["periods"]);
+    assert_eq!(stats["missed_commands"], stats["periods"]);
+    assert!(stats["periods"].as_u64() > Some(200), "{stats}");
+    let y = stats["effectors"][1]["position"][1].as_f64().unwrap();
+    // It coasts at most F T / (m D) + the displacement during the pulse: 5 mm + 2.5 mm.
+    assert!(y > 0.002 && y < 0.0075, "{stats}");
+    assert_eq!(
+        stats["effectors"][0]["position"],
+        serde_json::json!([0.0, 0.0, 0.0])
+    );
+    for key in ["late_wakeups", "worst_lateness_us", "skipped_periods"] {
+        assert!(stats.get(key).is_some(), "{key} missing: {stats}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
+    // As on a robot host: a hub peer (the trainer's role, here a session of the test's own)
+    // that the joint side only connects to, and the asking peer, also connected to the hub
+    // only. Peers do not forward queries, so this works because the joint side listens too.
+    let (prefix, robot) = names("zpush");
+    let dir = temp_dir("zpush");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
+    let hub = skillspring_proto::link::Endpoints {
+        mode: Some("peer".into()),
+        listen: vec![hub_endpoint.clone()],
+        ..Default::default()
+    }
+    .open()
+    .await
+    .expect("the hub session");
+    let peer = Peer::new(&prefix, &robot, true);
+    let _sim = JointSim::start(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &["--connect", &hub_endpoint, "--prefix", "zt"],
+    );
+    peer.wait_for(WAIT, |_| true).expect("a first state");
+    let session = skillspring_proto::link::Endpoints {
+        mode: Some("peer".into()),
+        connect: vec![hub_endpoint.clone()],
+        ..Default::default()
+    }
+    .open()
+    .await
+    .expect("a zenoh session");
+    let key = format!("zt/joint/{robot}/push");
+
+    let ask = |body: &'static str| {
+        let (session, key) = (session.clone(), key.clone());
+        async move {
+            let deadline = Instant::now() + WAIT;
+            loop {
+                let replies = session
+                    .get(&key)
+                    .payload(body)
+                    .timeout(Duration::from_secs(2))
+                    .await
+                    .expect("a query");
+                if let Ok(reply) = replies.recv_async().await {
+                    let (ok, bytes) = match reply.result() {
+                        Ok(sample) => (true, sample.payload().to_bytes().to_vec()),
+                        Err(err) => (false, err.payload().to_bytes().to_vec()),
+                    };
+                    let json: serde_json::Value = serde_json::from_slice(&bytes).expect("JSON");
+                    return (ok, json);
+                }
+                // The session may still be connecting.
+                assert!(Instant::now() < deadline, "no reply on {key}");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+
+    let (ok, reply) = ask(r#"{"effector": 3, "force": [1, 0, 0], "duration": 0.1}"#).await;
+    assert!(!ok, "{reply}");
+    assert_eq!(reply["ok"], false);
+    assert!(
+        reply["error"].as_str().unwrap().contains("effector 3"),
+        "{reply}"
+    );
+    let (ok, reply) = ask(r#"not json"#).await;
+    assert!(!ok && reply["error"].as_str().is_some(), "{reply}");
+
+    let (ok, reply) = ask(r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#).await;
+    assert!(ok, "{reply}");
+    assert_eq!(reply["ok"], true);
+    let pushed = peer
+        .wait_for(WAIT, |s| s.effectors[0].position[2] < -0.001)
+        .expect("the push moves the effector down");
+    assert!(holding(&pushed));
+    session.close().await.unwrap();
+    hub.close().await.unwrap();
+}
+
+#[test]
+fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
+    // A reproducer killed while writing leaves the command blackboard's writer port taken and
+    // its entry claimed. The peers here do no dead-node cleanup of their own: the joint side's
+    // sweep frees the port, its monitor replaces the board whose entry stays claimed, and its
+    // loop re-attaches, once per killed reproducer.
+    let (prefix, robot) = names("reattach");
+    let dir = temp_dir("reattach");
+    let watcher = Peer::new(&prefix, &robot, false);
+    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim.log"), &[]);
+    watcher.wait_for(WAIT, |_| true).expect("a first state");
+
+    for round in 0..3 {
+        let mut reproducer = spawn_reproducer(&prefix, &robot);
+        watcher
+            .wait_for(Duration::from_secs(20), |s| !holding(s))
+            .unwrap_or_else(|| {
+                panic!(
+                    "round {round}: the joint side never followed the reproducer\n{}",
+                    sim.log_text()
+                )
+            });
+        reproducer.kill();
+        watcher
+            .wait_for(WAIT, holding)
+            .unwrap_or_else(|| panic!("round {round}: no hold after the reproducer died"));
+    }
+    let log = sim.log_text();
+    assert!(
+        log.contains("removed the resources of dead iceoryx2 nodes (a peer died)"),
+        "{log}"
+    );
+    // Dead subscribers and listeners did not disturb publishing.
+    let (status, stdout) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    assert_eq!(stats["hold_entries"], 3, "{stats}");
+    assert!(stats["command_reattaches"].as_u64() >= Some(2), "{stats}");
+    for key in ["publish_errors", "notify_errors", "rejected_commands"] {
+        assert_eq!(stats[key], 0, "{key}: {stats}");
+    }
+    watcher.remove_dead_nodes();
+}
+
+#[test]
+fn a_killed_joint_side_restarts_and_its_states_reach_the_same_subscriber() {
+    let (prefix, robot) = names("restart");
+    let dir = temp_dir("restart");
+    let watcher = Peer::new(&prefix, &robot, true);
+    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim1.log"), &[]);
+    watcher
+        .wait_for(WAIT, |s| s.seq > 100)
+        .expect("states from the first joint-sim");
+    sim.kill();
+    let sim2 = JointSim::start(&prefix, &robot, dir.join("sim2.log"), &[]);
+    // The sequence starts again from 0 with the new process.
+    watcher
+        .wait_for(Duration::from_secs(20), |s| s.seq < 50)
+        .unwrap_or_else(|| {
+            panic!(
+                "no states from the restarted joint-sim\n{}",
+                sim2.log_text()
+            )
+        });
+    drop(sim2);
+    watcher.remove_dead_nodes();
+}
+
+/// A reproducer process, SIGKILLed when dropped (also when a test fails).
+struct Reproducer(std::process::Child);
+
+impl Reproducer {
+    fn kill(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Drop for Reproducer {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Runs this test binary again as a reproducer process (see `reproducer_process`).
+fn spawn_reproducer(prefix: &str, robot: &str) -> Reproducer {
+    let child = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "reproducer_process", "--ignored", "--nocapture"])
+        .env("JOINT_SIM_TEST_REPRODUCER", format!("{prefix} {robot}"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start a reproducer process");
+    Reproducer(child)
+}
+
+/// Not a test by itself: the reproducer process of `a_reproducer_killed_twice...`, answering
+/// every state until it is killed. Its node does no dead-node cleanup; it retries its attach to
+/// the command blackboard (as a real reproducer must) until the joint side has repaired it.
+#[test]
+#[ignore = "run by a_reproducer_killed_twice_is_replaced_by_a_third_one"]
+fn reproducer_process() {
+    let Ok(spec) = std::env::var("JOINT_SIM_TEST_REPRODUCER") else {
+        return;
+    };
+    let (prefix, robot) = spec.split_once(' ').expect("prefix robot");
+    let mut peer = Peer::new(prefix, robot, false);
+    peer.listen();
+    peer.open_commands(Duration::from_secs(60))
+        .expect("the command blackboard's writer");
+    // Until killed; an orphan (its test gone) stops by itself, and none outlives two minutes.
+    // SAFETY: getppid(2) cannot fail.
+    let parent = unsafe { libc::getppid() };
+    let begun = Instant::now();
+    while unsafe { libc::getppid() } == parent && begun.elapsed() < Duration::from_secs(120) {
+        peer.reproduce_for(Duration::from_millis(100), [0.0; 3]);
+    }
+}

@@ -1,0 +1,161 @@
+//! What the control loop allocates per period: the real `control::run` on its own thread with
+//! iceoryx2, commanded by this test through the blackboard and pushed through the queue and a
+//! script, under a global allocator that counts on the loop thread only once armed.
+//!
+//! The loop's own code allocates nothing; iceoryx2 0.10's publisher allocates (and frees) one
+//! small shared-state object per loaned sample, i.e. per published state. The test pins that
+//! number, so that any allocation the loop adds shows up.
+
+mod support;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use skillspring_joint_sim::config::{Args, Settings};
+use skillspring_joint_sim::control::{self, Inputs};
+use skillspring_joint_sim::ports::{self, RobotPorts};
+use skillspring_joint_sim::push::{Push, PushQueue};
+use skillspring_joint_sim::stats::LoopStatus;
+use support::{names, temp_dir, Peer};
+
+struct Counting;
+static ARMED: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+static FREES: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static LOOP_THREAD: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counted() -> bool {
+    ARMED.load(Ordering::Relaxed) && LOOP_THREAD.try_with(Cell::get).unwrap_or(false)
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if counted() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if counted() {
+            FREES.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
+        if counted() {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
+    let (prefix, robot) = names("alloc");
+    let dir = temp_dir("alloc");
+    let script = dir.join("pushes.json");
+    // Scripted pushes inside the counted window.
+    let entries: Vec<String> = (0..20)
+        .map(|i| {
+            format!(
+                r#"{{"t": {}, "effector": {}, "force": [1, 0, 0], "duration": 0.02}}"#,
+                0.5 + 0.02 * i as f64,
+                i % 2
+            )
+        })
+        .collect();
+    std::fs::write(&script, format!("[{}]", entries.join(","))).unwrap();
+    let settings = Settings::from_args(
+        Args::try_parse_from([
+            "skillspring-joint-sim",
+            "--robot",
+            &robot,
+            "--iox-prefix",
+            &prefix,
+            "--effectors",
+            "2",
+            "--watchdog",
+            "50",
+            "--script",
+            script.to_str().unwrap(),
+        ])
+        .unwrap(),
+    )
+    .unwrap();
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let pushes = Arc::new(PushQueue::default());
+    let status = Arc::new(LoopStatus::default());
+    let loop_thread = {
+        let (stop, pushes, status) = (Arc::clone(&stop), Arc::clone(&pushes), Arc::clone(&status));
+        let settings = settings.clone();
+        std::thread::spawn(move || {
+            let config = ports::config(settings.iox_prefix.as_deref()).unwrap();
+            let mut ports = RobotPorts::open(&config, &settings.robot).unwrap();
+            let reattach = AtomicBool::new(false);
+            LOOP_THREAD.with(|f| f.set(true));
+            let inputs = Inputs {
+                stop: &stop,
+                pushes: &pushes,
+                status: &status,
+                reattach: &reattach,
+            };
+            control::run(&settings, &mut ports, inputs)
+        })
+    };
+
+    // The reproducer: answers every state with an acceleration.
+    let mut peer = Peer::new(&prefix, &robot, true);
+    peer.open_commands(Duration::from_secs(10)).unwrap();
+    peer.wait_for(Duration::from_secs(10), |_| true)
+        .expect("a first state");
+    peer.reproduce_for(Duration::from_millis(300), [0.1, 0.0, -0.1]);
+
+    let periods_before = LoopStatus::load(&status.periods);
+    ARMED.store(true, Ordering::Relaxed);
+    let armed_at = Instant::now();
+    let mut queued = 0;
+    while armed_at.elapsed() < Duration::from_millis(800) {
+        // A push from "zenoh" every 50 ms, the script's pushes meanwhile.
+        if armed_at.elapsed() > Duration::from_millis(50 * queued) {
+            let _ = pushes.offer(Push {
+                effector: 1,
+                force: [0.0, 2.0, 0.0],
+                duration: 0.01,
+            });
+            queued += 1;
+        }
+        peer.reproduce_for(Duration::from_millis(10), [0.1, 0.0, -0.1]);
+    }
+    ARMED.store(false, Ordering::Relaxed);
+    let periods = LoopStatus::load(&status.periods) - periods_before;
+    stop.store(true, Ordering::Relaxed);
+    let stats = loop_thread.join().unwrap();
+
+    let (allocations, frees) = (
+        ALLOCATIONS.load(Ordering::Relaxed),
+        FREES.load(Ordering::Relaxed),
+    );
+    println!(
+        "{periods} counted periods: {allocations} allocations, {frees} frees; {} commands, {} pushes",
+        stats.commands_received, stats.pushes
+    );
+    assert!(periods > 200, "only {periods} periods while counting");
+    assert!(stats.pushes >= 30, "{stats:?}");
+    assert!(stats.commands_received > 200, "{stats:?}");
+    // One allocation per published state (iceoryx2's sample bookkeeping), give or take the
+    // state being published when counting started or stopped.
+    assert!(
+        allocations.abs_diff(periods) <= 2 && frees.abs_diff(periods) <= 2,
+        "{allocations} allocations and {frees} frees in {periods} periods"
+    );
+}

@@ -1,0 +1,282 @@
+//! Test helpers: the joint simulator as a separate process (its own iceoryx2 prefix and robot
+//! id per test, so parallel tests never meet), and a test-side iceoryx2 node that reads its
+//! states and, acting as a reproducer, answers them.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Child, Command as Process, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::config::Config;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::writer::{EntryHandleMut, Writer};
+use iceoryx2::prelude::*;
+use skillspring_proto::shm::{
+    command_board, monotonic_ns, Command, EffectorCommand, RobotState, ShmServices, COMMAND_ACTIVE,
+    COMMAND_KEY,
+};
+
+pub const DT: f64 = 1e-3;
+
+/// A per-test iceoryx2 prefix and robot id.
+pub fn names(test: &str) -> (String, String) {
+    (
+        format!("js{}{test}_", std::process::id()),
+        format!("robot-{test}"),
+    )
+}
+
+pub fn temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("joint-sim-it-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a temp dir");
+    dir
+}
+
+/// A running `skillspring-joint-sim`.
+pub struct JointSim {
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl JointSim {
+    /// Starts the binary with `--iox-prefix`, `--robot` and `extra`; stderr goes to `log`,
+    /// stdout (the statistics) is piped.
+    pub fn start(prefix: &str, robot: &str, log: PathBuf, extra: &[&str]) -> JointSim {
+        let log_file = std::fs::File::create(&log).expect("a log file");
+        let child = Process::new(env!("CARGO_BIN_EXE_skillspring-joint-sim"))
+            .args(["--iox-prefix", prefix, "--robot", robot])
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(log_file)
+            .spawn()
+            .expect("start skillspring-joint-sim");
+        JointSim { child, log }
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// SIGTERM; the exit status and stdout within `timeout`.
+    pub fn terminate(&mut self, timeout: Duration) -> (Option<ExitStatus>, String) {
+        // SAFETY: plain kill(2) of our own child.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                let mut out = String::new();
+                if let Some(mut stdout) = self.child.stdout.take() {
+                    use std::io::Read;
+                    let _ = stdout.read_to_string(&mut out);
+                }
+                return (Some(status), out);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        (None, String::new())
+    }
+
+    /// SIGKILL, as a crash.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for JointSim {
+    /// SIGTERM first, so the process removes its shared memory; SIGKILL if it does not stop.
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.terminate(Duration::from_secs(5));
+        }
+        self.kill();
+    }
+}
+
+/// The iceoryx2 config of a test prefix (iceoryx2's defaults, as the joint side's); `cleanup`
+/// false turns off the dead-node cleanup a node does on creation and on opening a service (to
+/// see the joint side's own sweep work).
+pub fn iox_config(prefix: &str, cleanup: bool) -> Config {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes()).expect("a valid prefix");
+    config.global.node.cleanup_dead_nodes_on_creation = cleanup;
+    config.global.service.cleanup_dead_nodes_on_open = cleanup;
+    config
+}
+
+/// The command entry first: it must be dropped before its writer.
+type CommandWriter = (
+    EntryHandleMut<ipc::Service, u64, Command>,
+    Writer<ipc::Service, u64>,
+);
+
+/// The test's side of the shared memory: reads states, may answer with commands.
+pub struct Peer {
+    pub states: Subscriber<ipc::Service, RobotState, ()>,
+    /// The command blackboard's entry (and its writer, the single one a board has).
+    pub commands: Option<CommandWriter>,
+    /// Woken by the joint side after each state, as a reproducer is.
+    pub state_ready: Option<Listener<ipc::Service>>,
+    config: Config,
+    names: ShmServices,
+    robot: String,
+    pub node: Node<ipc::Service>,
+}
+
+impl Peer {
+    pub fn new(prefix: &str, robot: &str, cleanup: bool) -> Peer {
+        let config = iox_config(prefix, cleanup);
+        let node = NodeBuilder::new()
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .expect("a test node");
+        let names = ShmServices::for_robot(robot);
+        let states = node
+            .service_builder(&ServiceName::new(&names.state).unwrap())
+            .publish_subscribe::<RobotState>()
+            .open_or_create()
+            .expect("the state service")
+            .subscriber_builder()
+            .create()
+            .expect("a state subscriber");
+        Peer {
+            states,
+            commands: None,
+            state_ready: None,
+            config,
+            names,
+            robot: robot.to_string(),
+            node,
+        }
+    }
+
+    /// Takes the command blackboard's writer, retrying until `timeout` (a dead node may hold
+    /// the single writer slot until someone removes it).
+    pub fn open_commands(&mut self, timeout: Duration) -> Result<(), String> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let attempt = command_board(&self.node, &self.robot).and_then(|board| {
+                let writer = board
+                    .writer_builder()
+                    .create()
+                    .map_err(|e| format!("{e:?}"))?;
+                let entry = writer
+                    .entry::<Command>(&COMMAND_KEY)
+                    .map_err(|e| format!("{e:?}"))?;
+                Ok((entry, writer))
+            });
+            match attempt {
+                Ok(ports) => {
+                    self.commands = Some(ports);
+                    return Ok(());
+                }
+                Err(e) if Instant::now() > deadline => return Err(e),
+                Err(_) => std::thread::sleep(Duration::from_millis(50)),
+            }
+        }
+    }
+
+    /// Opens a listener on `state-ready`: `reproduce_for` then waits on it instead of polling.
+    pub fn listen(&mut self) {
+        let listener = self
+            .node
+            .service_builder(&ServiceName::new(&self.names.state_ready).unwrap())
+            .event()
+            .open_or_create()
+            .expect("the state-ready service")
+            .listener_builder()
+            .create()
+            .expect("a state-ready listener");
+        self.state_ready = Some(listener);
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Removes what killed processes left under this test's prefix (call once they are gone).
+    pub fn remove_dead_nodes(&self) {
+        let _ = self.node.try_cleanup_dead_nodes();
+    }
+
+    /// The newest state waiting, if any.
+    pub fn latest(&self) -> Option<RobotState> {
+        let mut newest = None;
+        while let Some(sample) = self.states.receive().expect("receive a state") {
+            newest = Some(*sample.payload());
+        }
+        newest
+    }
+
+    /// Every state waiting, oldest first.
+    pub fn drain(&self, out: &mut Vec<RobotState>) {
+        while let Some(sample) = self.states.receive().expect("receive a state") {
+            out.push(*sample.payload());
+        }
+    }
+
+    /// Polls until a state satisfies `pred` (or `timeout`), returning it.
+    pub fn wait_for(
+        &self,
+        timeout: Duration,
+        mut pred: impl FnMut(&RobotState) -> bool,
+    ) -> Option<RobotState> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            while let Some(sample) = self.states.receive().expect("receive a state") {
+                let s = *sample.payload();
+                if pred(&s) {
+                    return Some(s);
+                }
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        None
+    }
+
+    /// Answers `state` with a constant acceleration on every effector.
+    pub fn answer(&self, state: &RobotState, acceleration: [f64; 3], seq: u64) {
+        let effector = EffectorCommand {
+            acceleration,
+            ..Default::default()
+        };
+        let command = Command {
+            seq,
+            state_seq: state.seq,
+            state_timestamp_ns: state.timestamp_ns,
+            sent_ns: monotonic_ns(),
+            effector_count: state.effector_count,
+            flags: COMMAND_ACTIVE,
+            effectors: [effector; 2],
+        };
+        let (entry, _) = self.commands.as_ref().expect("open_commands first");
+        entry.update_with_copy(command);
+    }
+
+    /// Acts as a reproducer for `period`: answers every state it sees with `acceleration`,
+    /// recording them all (oldest first).
+    pub fn reproduce_for(&self, period: Duration, acceleration: [f64; 3]) -> Vec<RobotState> {
+        let end = Instant::now() + period;
+        let mut seen = Vec::new();
+        let mut sent = 0;
+        while Instant::now() < end {
+            let before = seen.len();
+            self.drain(&mut seen);
+            if let Some(newest) = seen[before..].last() {
+                sent += 1;
+                self.answer(newest, acceleration, sent);
+            } else if let Some(listener) = &self.state_ready {
+                listener
+                    .timed_wait(|_| {}, Duration::from_millis(10))
+                    .expect("wait for state-ready");
+            } else {
+                std::thread::sleep(Duration::from_micros(100));
+            }
+        }
+        seen
+    }
+}

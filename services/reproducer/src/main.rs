@@ -1,0 +1,489 @@
+//! `skillspring-reproducer`: follows a skill's model and frames over zenoh and runs the 1 kHz
+//! command loop for a robot over iceoryx2. Layout: flags -> zenoh session (model, frames,
+//! control, telemetry) -> the real-time thread (`rt`), joined through `handover`.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use clap::Parser;
+use skillspring_proto::keys::{check_name, Keys};
+use skillspring_proto::link::{ask, decode_payload, encoding, error_reply, payload, Endpoints};
+use skillspring_proto::shm::monotonic_ns;
+use skillspring_proto::wire::*;
+use skillspring_reproducer::core::{CoreConfig, Shared};
+use skillspring_reproducer::handover::Ring;
+use skillspring_reproducer::prepare::{pose_words, prepare, Binding, Slots};
+use skillspring_reproducer::rt::{self, LoopConfig};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "skillspring-reproducer",
+    version,
+    about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
+    after_help = "Frame bindings (--frame NAME=SOURCE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z).\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+)]
+struct Args {
+    /// Robot id: names the iceoryx2 services and the control and telemetry keys.
+    #[arg(long, default_value = "robot")]
+    robot: String,
+    /// The skill to follow (its latest model, then every new version).
+    #[arg(long)]
+    skill: String,
+    /// The effector this skill drives.
+    #[arg(long, default_value_t = 0)]
+    effector: usize,
+    /// Where each of the model's frames comes from (repeatable), e.g. `goal=stream`, `other=effector:1`, `torso=fixed:0,0,0.4`.
+    #[arg(long = "frame")]
+    frames: Vec<String>,
+    /// For task-variable models: the frame whose position is the input.
+    #[arg(long)]
+    input_frame: Option<String>,
+    /// Start the skill as soon as a model is there (otherwise wait for a Start control).
+    #[arg(long)]
+    autostart: bool,
+    /// Variable stiffness in [KP_MIN, KP_MAX] instead of the model's constant gains.
+    #[arg(long, num_args = 2, value_names = ["KP_MIN", "KP_MAX"])]
+    variable_stiffness: Option<Vec<f64>>,
+    /// A streamed frame older than this is flagged stale (ms).
+    #[arg(long, default_value_t = 200.0)]
+    max_frame_age_ms: f64,
+    /// Telemetry rate (Hz), downsampled from the loop.
+    #[arg(long, default_value_t = 100.0)]
+    telemetry_hz: f64,
+    /// The joint side's period (us): later commands count as late.
+    #[arg(long, default_value_t = 1000)]
+    period_us: u64,
+    /// Poll for states instead of sleeping on the iceoryx2 event (burns a core).
+    #[arg(long)]
+    spin: bool,
+    /// iceoryx2 global prefix (tests isolate themselves with it).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// zenoh endpoint to connect to (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// zenoh endpoint to listen on (repeatable); default an ephemeral loopback port, so that
+    /// peers that learn of it through gossip (frame publishers, clients) connect directly.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// zenoh mode: peer (default) or client.
+    #[arg(long)]
+    mode: Option<String>,
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    #[arg(long, default_value = "skill")]
+    prefix: String,
+    /// Write the final loop statistics (JSON) here at exit.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+}
+
+fn parse_binding(s: &str) -> Result<(String, Binding), String> {
+    let (name, source) = s
+        .split_once('=')
+        .ok_or_else(|| format!("--frame {s}: expected NAME=SOURCE"))?;
+    let binding = if source == "stream" {
+        Binding::Stream
+    } else if let Some(e) = source.strip_prefix("effector:") {
+        Binding::Effector(
+            e.parse()
+                .map_err(|_| format!("--frame {s}: effector index"))?,
+        )
+    } else if let Some(xyz) = source.strip_prefix("fixed:") {
+        let v: Vec<f64> = xyz
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| format!("--frame {s}: fixed:X,Y,Z"))?;
+        let mut b = [0.0; 3];
+        if v.is_empty() || v.len() > 3 {
+            return Err(format!("--frame {s}: fixed:X,Y,Z"));
+        }
+        b[..v.len()].copy_from_slice(&v);
+        Binding::Fixed {
+            a: skillspring_reproducer::prepare::identity(),
+            b,
+        }
+    } else {
+        return Err(format!(
+            "--frame {s}: source must be stream, effector:N or fixed:X,Y,Z"
+        ));
+    };
+    Ok((name.to_string(), binding))
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("a tokio runtime");
+    match runtime.block_on(run(args)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+struct Follow {
+    bindings: HashMap<String, Binding>,
+    slots: Mutex<Slots>,
+    stiffness: Option<(f64, f64)>,
+    input_frame: Option<String>,
+    skill: Mutex<String>,
+    version: std::sync::atomic::AtomicU64,
+    autostart: bool,
+}
+
+impl Follow {
+    /// Prepares a model off the loop and hands it over (unless it is not newer).
+    fn offer(&self, shared: &Shared, msg: &ModelMessage) {
+        if msg.skill != *self.skill.lock().unwrap_or_else(|p| p.into_inner())
+            || msg.version <= self.version.load(Ordering::Relaxed)
+        {
+            return;
+        }
+        let prepared = {
+            let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
+            prepare(
+                msg,
+                &self.bindings,
+                &mut slots,
+                self.stiffness,
+                self.input_frame.as_deref(),
+            )
+        };
+        match prepared {
+            Ok(p) => {
+                self.version.store(msg.version, Ordering::Relaxed);
+                drop(shared.models.put(Box::new(p)));
+                tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
+                if self.autostart {
+                    shared.running.store(true, Ordering::Relaxed);
+                }
+            }
+            Err(e) => tracing::warn!(skill = %msg.skill, "refused: {e}"),
+        }
+    }
+}
+
+async fn run(args: Args) -> Result<(), String> {
+    check_name("robot", &args.robot).map_err(|e| e.to_string())?;
+    check_name("skill", &args.skill).map_err(|e| e.to_string())?;
+    let keys = Keys::new(&args.prefix).map_err(|e| e.to_string())?;
+    let bindings: HashMap<String, Binding> = args
+        .frames
+        .iter()
+        .map(|s| parse_binding(s))
+        .collect::<Result<_, _>>()?;
+    let stiffness = match args.variable_stiffness.as_deref() {
+        Some([lo, hi]) if *lo > 0.0 && lo <= hi => Some((*lo, *hi)),
+        Some(_) => return Err("--variable-stiffness needs 0 < KP_MIN <= KP_MAX".into()),
+        None => None,
+    };
+    let connect = if args.connect.is_empty() && args.zenoh_config.is_none() {
+        vec!["tcp/127.0.0.1:7447".to_string()]
+    } else {
+        args.connect.clone()
+    };
+    let listen = if args.listen.is_empty() && args.zenoh_config.is_none() {
+        vec!["tcp/127.0.0.1:0".to_string()]
+    } else {
+        args.listen.clone()
+    };
+    let session = Endpoints {
+        mode: Some(args.mode.clone().unwrap_or_else(|| "peer".into())),
+        listen,
+        connect,
+        config_file: args.zenoh_config.clone(),
+    }
+    .open()
+    .await
+    .map_err(|e| e.to_string())?;
+
+    let shared = Arc::new(Shared::default());
+    let follow = Arc::new(Follow {
+        bindings,
+        slots: Mutex::new(Slots::default()),
+        stiffness,
+        input_frame: args.input_frame.clone(),
+        skill: Mutex::new(args.skill.clone()),
+        version: 0.into(),
+        autostart: args.autostart,
+    });
+
+    // Every new model of the skill, then the latest one now (retried until the trainer answers).
+    let (s2, f2) = (Arc::clone(&shared), Arc::clone(&follow));
+    let _models = session
+        .declare_subscriber(keys.models_all())
+        .callback(move |sample| {
+            match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
+                Ok(msg) => f2.offer(&s2, &msg),
+                Err(e) => tracing::warn!("model publication refused: {e}"),
+            }
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    {
+        let (session, keys, shared, follow) = (
+            session.clone(),
+            keys.clone(),
+            Arc::clone(&shared),
+            Arc::clone(&follow),
+        );
+        tokio::spawn(async move {
+            while follow.version.load(Ordering::Relaxed) == 0
+                && !shared.stop.load(Ordering::Relaxed)
+            {
+                let skill = follow
+                    .skill
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .clone();
+                match ask::<ModelMessage, ModelMessage>(
+                    &session,
+                    &keys.model(&skill),
+                    "",
+                    None,
+                    Duration::from_secs(2),
+                )
+                .await
+                {
+                    Ok(msg) => follow.offer(&shared, &msg),
+                    Err(e) => tracing::debug!("no model yet: {e}"),
+                }
+                tokio::time::sleep(Duration::from_millis(500)).await;
+            }
+        });
+    }
+    // Frame streams: latest pose wins, into the frame's slot.
+    let (s3, f3, skill_prefix) = (
+        Arc::clone(&shared),
+        Arc::clone(&follow),
+        format!("{}/frames/", keys.prefix()),
+    );
+    let _frames = session
+        .declare_subscriber(format!("{}/frames/{}/*", keys.prefix(), args.skill))
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let Some(name) = key
+                .strip_prefix(&skill_prefix)
+                .and_then(|r| r.split('/').nth(1))
+            else {
+                return;
+            };
+            let pose = match decode_payload::<FramePose>(
+                Some(sample.encoding()),
+                Some(sample.payload()),
+            ) {
+                Ok(p) => p,
+                Err(e) => return tracing::warn!(%key, "frame refused: {e}"),
+            };
+            let words = match pose_words(&pose, monotonic_ns()) {
+                Ok(w) => w,
+                Err(e) => return tracing::warn!(%key, "frame refused: {e}"),
+            };
+            let d = pose.b.len();
+            let frame = skillspring_model::frame::Frame::from_rows(
+                &pose.a.chunks(d).map(<[f64]>::to_vec).collect::<Vec<_>>(),
+                &pose.b,
+                d,
+            );
+            if let Err(e) = frame.and_then(|f| f.inverse_a()) {
+                return tracing::warn!(%key, "frame refused: {e}");
+            }
+            if let Some(slot) = f3
+                .slots
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .slot(name)
+            {
+                s3.poses[slot].write(&words);
+            }
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+
+    // Control queries.
+    let (s4, f4, robot) = (Arc::clone(&shared), Arc::clone(&follow), args.robot.clone());
+    let status = move |s: &Shared, f: &Follow| ReproducerStatus {
+        robot: robot.clone(),
+        skill: f.skill.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+        model_version: s.status_version.load(Ordering::Relaxed),
+        running: s.running.load(Ordering::Relaxed),
+        t: f64::from_bits(s.status_t.load(Ordering::Relaxed)),
+        time_scale: f64::from_bits(s.time_scale.load(Ordering::Relaxed)),
+        ticks: s.status_ticks.load(Ordering::Relaxed),
+        stale_frames: s.status_stale.load(Ordering::Relaxed),
+    };
+    let _control = session
+        .declare_queryable(keys.reproducer_control(&args.robot))
+        .callback(move |query| {
+            let reply = match decode_payload::<ReproducerControl>(query.encoding(), query.payload())
+            {
+                Err(e) => Err(error_reply(ErrorCode::BadRequest, e.to_string())),
+                Ok(c) => match c.command {
+                    ControlCommand::Start => Ok(s4.running.store(true, Ordering::Relaxed)),
+                    ControlCommand::Stop => Ok(s4.running.store(false, Ordering::Relaxed)),
+                    ControlCommand::Reset => {
+                        s4.running.store(false, Ordering::Relaxed);
+                        s4.reset.fetch_add(1, Ordering::Relaxed);
+                        Ok(())
+                    }
+                    ControlCommand::SetTimeScale
+                        if c.time_scale.is_finite()
+                            && c.time_scale >= 0.0
+                            && c.time_scale <= 100.0 =>
+                    {
+                        Ok(s4
+                            .time_scale
+                            .store(c.time_scale.to_bits(), Ordering::Relaxed))
+                    }
+                    ControlCommand::SetTimeScale => Err(error_reply(
+                        ErrorCode::BadRequest,
+                        format!("time_scale must be in [0, 100], got {}", c.time_scale),
+                    )),
+                    ControlCommand::SelectSkill => match check_name("skill", &c.skill) {
+                        Ok(()) => {
+                            *f4.skill.lock().unwrap_or_else(|p| p.into_inner()) = c.skill.clone();
+                            f4.version.store(0, Ordering::Relaxed);
+                            Ok(())
+                        }
+                        Err(e) => Err(error_reply(ErrorCode::BadRequest, e.to_string())),
+                    },
+                    ControlCommand::Status => Ok(()),
+                },
+            };
+            let st = status(&s4, &f4);
+            tokio::spawn(async move {
+                let _ = match reply {
+                    Ok(()) => {
+                        query
+                            .reply(query.key_expr().clone(), payload(&st))
+                            .encoding(encoding::<ReproducerStatus>())
+                            .await
+                    }
+                    Err(e) => {
+                        query
+                            .reply_err(payload(&e))
+                            .encoding(encoding::<ErrorReply>())
+                            .await
+                    }
+                };
+            });
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive("reproducer", &args.robot))
+        .await
+        .map_err(|e| e.to_string())?;
+
+    // The real-time thread.
+    let stats_ring: Arc<Ring<LoopStats, 8>> = Arc::new(Ring::new(LoopStats::default()));
+    let every = (1000.0 / args.telemetry_hz.clamp(0.1, 1000.0))
+        .round()
+        .max(1.0) as u64;
+    let config = LoopConfig {
+        robot: args.robot.clone(),
+        iox_prefix: args.iox_prefix.clone(),
+        spin: args.spin,
+        period_ns: args.period_us * 1000,
+        core: CoreConfig {
+            effector: args.effector,
+            max_frame_age_ns: (args.max_frame_age_ms * 1e6) as u64,
+            telemetry_every: every,
+        },
+    };
+    let (s5, r5) = (Arc::clone(&shared), Arc::clone(&stats_ring));
+    let rt = std::thread::Builder::new()
+        .name("rt-loop".into())
+        .spawn(move || {
+            rt::run(
+                s5,
+                config,
+                || {},
+                |s| {
+                    r5.push(s);
+                },
+            )
+        })
+        .map_err(|e| e.to_string())?;
+    tracing::info!(robot = %args.robot, skill = %args.skill, "reproducer running");
+
+    // Telemetry and statistics out, retired models freed, until a signal.
+    let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        .map_err(|e| e.to_string())?;
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .map_err(|e| e.to_string())?;
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    loop {
+        tokio::select! {
+            _ = sigint.recv() => break,
+            _ = sigterm.recv() => break,
+            _ = tick.tick() => {}
+        }
+        if rt.is_finished() {
+            break;
+        }
+        drop(shared.retired.take());
+        while let Some(r) = shared.telemetry.pop() {
+            let t = ReproducerTelemetry {
+                robot: args.robot.clone(),
+                model_version: r.model_version,
+                state_seq: r.state_seq,
+                t: r.t,
+                input: r.input[..r.u_dim].to_vec(),
+                attractor: r.attractor[..r.d].to_vec(),
+                attractor_cov: r.attractor_cov[..r.d * r.d].to_vec(),
+                stiffness: r.stiffness[..r.d * r.d].to_vec(),
+                x: r.x[..r.d].to_vec(),
+                relevance: r.relevance[..r.p].to_vec(),
+                stale_frames: r.stale,
+            };
+            let _ = session
+                .put(keys.telemetry(&args.robot), payload(&t))
+                .encoding(encoding::<ReproducerTelemetry>())
+                .await;
+        }
+        while let Some(s) = stats_ring.pop() {
+            let _ = session
+                .put(keys.loop_stats(&args.robot), payload(&s))
+                .encoding(encoding::<LoopStats>())
+                .await;
+        }
+    }
+    shared.stop.store(true, Ordering::Relaxed);
+    let result = rt
+        .join()
+        .map_err(|_| "the loop thread panicked".to_string())?;
+    let stats = result.map_err(|e| e.to_string())?;
+    let json = serde_json::to_string(&stats).expect("plain data");
+    println!("{json}");
+    if let Some(path) = &args.stats {
+        std::fs::write(path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    tracing::info!(
+        ticks = stats.ticks,
+        late = stats.late_ticks,
+        p99_us = stats.latency_p99_us,
+        "stopped"
+    );
+    let _ = session.close().await;
+    Ok(())
+}

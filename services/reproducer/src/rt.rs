@@ -1,0 +1,162 @@
+//! The real-time thread: wait for a state (iceoryx2 event, or spinning if configured), take
+//! the newest, run one `Core::step`, send the command, record the latency. Statistics live in
+//! preallocated histograms.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use skillspring_proto::shm::{
+    acquire_command_entry, command_board, monotonic_ns, remove_dead_nodes, Command, RobotState,
+    ShmServices,
+};
+use skillspring_proto::wire::LoopStats;
+
+use crate::core::{Core, CoreConfig, Shared};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoopError {
+    #[error("iceoryx2: {0}")]
+    Iceoryx(String),
+}
+
+fn iox<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> LoopError {
+    move |e| LoopError::Iceoryx(format!("{what}: {e:?}"))
+}
+
+/// Settings of the real-time thread.
+#[derive(Debug, Clone)]
+pub struct LoopConfig {
+    pub robot: String,
+    /// iceoryx2's global prefix (tests give each a distinct one).
+    pub iox_prefix: Option<String>,
+    /// Poll for states instead of sleeping on the event.
+    pub spin: bool,
+    /// The joint side's period: a command later than this after its state counts as late.
+    pub period_ns: u64,
+    pub core: CoreConfig,
+}
+
+/// The iceoryx2 configuration with the prefix, if any.
+pub fn iox_config(prefix: Option<&str>) -> Result<Config, LoopError> {
+    let mut config = Config::default();
+    if let Some(p) = prefix {
+        config.global.prefix = FileName::new(p.as_bytes()).map_err(iox("prefix"))?;
+    }
+    Ok(config)
+}
+
+/// Percentiles of the histograms (microseconds).
+pub fn summarize(
+    ticks: u64,
+    late: u64,
+    latency: &Histogram<u64>,
+    compute: &Histogram<u64>,
+) -> LoopStats {
+    let us = |v: u64| v as f64 / 1000.0;
+    LoopStats {
+        ticks,
+        late_ticks: late,
+        latency_p50_us: us(latency.value_at_quantile(0.5)),
+        latency_p99_us: us(latency.value_at_quantile(0.99)),
+        latency_p999_us: us(latency.value_at_quantile(0.999)),
+        latency_max_us: us(latency.max()),
+        tick_p50_us: us(compute.value_at_quantile(0.5)),
+        tick_p99_us: us(compute.value_at_quantile(0.99)),
+        tick_max_us: us(compute.max()),
+    }
+}
+
+/// Runs the loop until `shared.stop`; `on_start` runs on the loop thread once it is set up
+/// (tests use it to start counting allocations). `publish_stats` is called about once a second
+/// from the loop with a copy of the statistics (it must not block: a ring push).
+pub fn run(
+    shared: Arc<Shared>,
+    config: LoopConfig,
+    on_start: impl FnOnce(),
+    mut publish_stats: impl FnMut(LoopStats),
+) -> Result<LoopStats, LoopError> {
+    let iox_cfg = iox_config(config.iox_prefix.as_deref())?;
+    // Signals belong to the service (tokio), not to iceoryx2.
+    let node = NodeBuilder::new()
+        .config(&iox_cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(iox("node"))?;
+    let names = ShmServices::for_robot(&config.robot);
+    let name = |s: &str| ServiceName::new(s).map_err(iox("service name"));
+    let state_service = node
+        .service_builder(&name(&names.state)?)
+        .publish_subscribe::<RobotState>()
+        .open_or_create()
+        .map_err(iox("state service"))?;
+    let event_service = node
+        .service_builder(&name(&names.state_ready)?)
+        .event()
+        .open_or_create()
+        .map_err(iox("event service"))?;
+    let subscriber = state_service
+        .subscriber_builder()
+        .create()
+        .map_err(iox("state subscriber"))?;
+    // A killed earlier reproducer may still hold the blackboard's single writer port.
+    remove_dead_nodes(&iox_cfg);
+    let board = command_board(&node, &config.robot).map_err(LoopError::Iceoryx)?;
+    let writer = board
+        .writer_builder()
+        .create()
+        .map_err(iox("command writer"))?;
+    let entry = acquire_command_entry(&writer).map_err(LoopError::Iceoryx)?;
+    let listener = event_service
+        .listener_builder()
+        .create()
+        .map_err(iox("state listener"))?;
+
+    // 1 ns .. 10 s, 3 significant digits: preallocated, recording never allocates.
+    let mut latency =
+        Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
+    let mut compute = latency.clone();
+    let (mut late, mut ticks) = (0u64, 0u64);
+    let mut core = Core::new(config.core);
+    let mut command = Command::default();
+    let mut last_seq = u64::MAX;
+    on_start();
+    while !shared.stop.load(Ordering::Relaxed) {
+        if !config.spin {
+            // Sleeps until the joint side notifies (or 20 ms pass, to see `stop`).
+            let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+        }
+        let mut newest: Option<RobotState> = None;
+        while let Ok(Some(sample)) = subscriber.receive() {
+            newest = Some(*sample);
+        }
+        let Some(state) = newest else {
+            if config.spin {
+                std::hint::spin_loop();
+            }
+            continue;
+        };
+        if state.seq == last_seq {
+            continue;
+        }
+        last_seq = state.seq;
+        let t0 = monotonic_ns();
+        core.step(&shared, &state, t0, &mut command);
+        let t1 = monotonic_ns();
+        command.sent_ns = t1;
+        entry.update_with_copy(command);
+        let lat = t1.saturating_sub(state.timestamp_ns);
+        latency.saturating_record(lat.max(1));
+        compute.saturating_record((t1 - t0).max(1));
+        ticks += 1;
+        if lat > config.period_ns {
+            late += 1;
+        }
+        if ticks % 1000 == 0 {
+            publish_stats(summarize(ticks, late, &latency, &compute));
+        }
+    }
+    Ok(summarize(ticks, late, &latency, &compute))
+}

@@ -1,0 +1,314 @@
+//! Trainer, reproducer and joint-sim as three processes on loopback (an iceoryx2 prefix of this
+//! test's own): train, run the skill while the goal frame moves, push the hand, kill and restart
+//! each robot-side process.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use skillspring_integration_tests::*;
+use skillspring_model::rng::Rng;
+use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{ask, encoding, payload};
+use skillspring_proto::shm::*;
+use skillspring_proto::wire::*;
+use skillspring_proto::TrainingSettings;
+
+const T: Duration = Duration::from_secs(10);
+
+struct Proc(Child);
+impl Proc {
+    fn kill(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn spawn(name: &str, args: &[String], log: &Path) -> Proc {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
+    Proc(
+        Command::new(binary(name))
+            .args(args)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn s(v: &[&str]) -> Vec<String> {
+    v.iter().map(|x| x.to_string()).collect()
+}
+
+fn pose(frame: &skillspring_model::frame::Frame) -> FramePose {
+    FramePose {
+        a: frame.a.transpose().as_slice().to_vec(),
+        b: frame.b.as_slice().to_vec(),
+    }
+}
+
+/// The newest state the joint side published (a subscriber of the test's own).
+struct Watch {
+    sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>,
+    last: Option<RobotState>,
+}
+impl Watch {
+    fn newest(&mut self) -> Option<RobotState> {
+        while let Ok(Some(s)) = self.sub.receive() {
+            self.last = Some(*s);
+        }
+        self.last
+    }
+    /// Waits until `pred` holds for a fresh state, or panics after `timeout`.
+    fn until(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&RobotState) -> bool,
+    ) -> RobotState {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(st) = self.newest() {
+                if pred(&st) {
+                    return st;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{what}: not within {timeout:?}; last state {:?}",
+                self.last.map(|s| (s.seq, s.flags, s.effectors[0].position))
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+fn dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
+    let dir = temp_dir("robot");
+    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
+    let session = client(&trainer.endpoint).await;
+    let keys = Keys::new("skill").unwrap();
+    wait_until_serving(&session, &keys, T).await;
+
+    // Train on demos of reaching a goal frame along its x axis (3-D, 3 frames).
+    let demos = reach_demos(&ReachTask {
+        dim: 3,
+        demos: 6,
+        ..ReachTask::default()
+    });
+    for d in &demos.demos {
+        let up = DemoUpload {
+            dt: demos.dt,
+            frame_names: demos.frames.clone(),
+            demo: WireDemo::from_demo(d).unwrap(),
+        };
+        let _: DemoAdded = ask(&session, &keys.demo_add("reach"), "", Some(&up), T)
+            .await
+            .unwrap();
+    }
+    let _: TrainAccepted = ask(
+        &session,
+        &keys.train("reach"),
+        "",
+        Some(&TrainRequest {
+            settings: TrainingSettings::with_components(5),
+        }),
+        T,
+    )
+    .await
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while ask_empty::<ModelMessage>(&session, &keys.model("reach"), "")
+        .await
+        .is_err()
+    {
+        assert!(Instant::now() < deadline, "no model");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // A situation, and the goal it moves to mid-motion.
+    let mut rng = Rng::seed(77);
+    let situation = random_situation(3, true, &mut rng);
+    let moved = ReachSituation {
+        goal: random_situation(3, true, &mut rng).goal,
+        ..situation.clone()
+    };
+    let start = situation.start.b.as_slice().to_vec();
+    let frames_task = {
+        let (session, keys) = (session.clone(), keys.clone());
+        let (first, second) = (situation.clone(), moved.clone());
+        tokio::spawn(async move {
+            let begun = Instant::now();
+            // 50 Hz frame stream, bounded: at most 40 s.
+            while begun.elapsed() < Duration::from_secs(40) {
+                let sit = if begun.elapsed() < Duration::from_millis(1200) {
+                    &first
+                } else {
+                    &second
+                };
+                for (name, f) in [
+                    ("start", &sit.start),
+                    ("goal", &sit.goal),
+                    ("distractor", sit.distractor.as_ref().unwrap()),
+                ] {
+                    let _ = session
+                        .put(keys.frame("reach", name), payload(&pose(f)))
+                        .encoding(encoding::<FramePose>())
+                        .await;
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        })
+    };
+
+    let prefix = format!("skl{}r_", std::process::id());
+    let robot = "arm1";
+    let start_arg = format!("{},{},{}", start[0], start[1], start[2]);
+    let joint_args = s(&[
+        "--robot",
+        robot,
+        "--iox-prefix",
+        &prefix,
+        "--start",
+        &start_arg,
+        "--connect",
+        &trainer.endpoint,
+        "--listen",
+        "tcp/127.0.0.1:0",
+    ]);
+    let repro_args = s(&[
+        "--robot",
+        robot,
+        "--skill",
+        "reach",
+        "--iox-prefix",
+        &prefix,
+        "--connect",
+        &trainer.endpoint,
+        "--autostart",
+    ]);
+    let mut joint = spawn("skillspring-joint-sim", &joint_args, &dir.join("joint.log"));
+    let mut repro = spawn(
+        "skillspring-reproducer",
+        &repro_args,
+        &dir.join("reproducer.log"),
+    );
+
+    let node = NodeBuilder::new()
+        .config(&skillspring_reproducer_config(&prefix))
+        .create::<ipc::Service>()
+        .unwrap();
+    let service = node
+        .service_builder(&ServiceName::new(&ShmServices::for_robot(robot).state).unwrap())
+        .publish_subscribe::<RobotState>()
+        .open_or_create()
+        .unwrap();
+    let mut watch = Watch {
+        sub: service.subscriber_builder().create().unwrap(),
+        last: None,
+    };
+
+    // It moves (commands arrive: the joint side is not holding), then a push mid-motion.
+    watch.until("commands arrive", T, |s| {
+        s.flags & STATE_HOLDING == 0 && s.seq > 10
+    });
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let push =
+        serde_json::json!({"effector": 0, "force": [0.0, 8.0, 0.0], "duration": 0.1}).to_string();
+    let replies = session
+        .get(keys.joint_push(robot))
+        .payload(push)
+        .timeout(T)
+        .await
+        .unwrap();
+    assert!(
+        replies.recv_async().await.unwrap().result().is_ok(),
+        "the push is accepted"
+    );
+
+    // It ends at the moved goal's attractor end.
+    let end = moved.goal.b.as_slice().to_vec();
+    let settled = watch.until("reaches the moved goal", Duration::from_secs(15), |s| {
+        dist(&s.effectors[0].position, &end) < 0.01
+            && dist(&s.effectors[0].velocity, &[0.0; 3]) < 0.01
+    });
+    println!(
+        "settled {:.1} mm from the moved goal",
+        1e3 * dist(&settled.effectors[0].position, &end)
+    );
+
+    // Kill the reproducer: the joint side holds within its watchdog.
+    repro.kill();
+    let killed = Instant::now();
+    let held = watch.until("holds after the reproducer dies", T, |s| {
+        s.flags & STATE_HOLDING != 0
+    });
+    println!(
+        "holding {:?} after the kill (state {})",
+        killed.elapsed(),
+        held.seq
+    );
+    // Restart it: commands return.
+    let mut repro = spawn(
+        "skillspring-reproducer",
+        &repro_args,
+        &dir.join("reproducer.log"),
+    );
+    watch.until("resumes after the reproducer restarts", T, |s| {
+        s.flags & STATE_HOLDING == 0
+    });
+
+    // Kill and restart the joint side: the reproducer re-attaches.
+    joint.kill();
+    let mut joint = spawn("skillspring-joint-sim", &joint_args, &dir.join("joint.log"));
+    let before = watch.newest().map_or(0, |s| s.seq);
+    let resumed = watch.until("the new joint side publishes", T, |s| s.seq < before);
+    let resumed = watch.until("and keeps getting them", T, |s| {
+        s.seq > resumed.seq + 200 && s.flags & STATE_HOLDING == 0
+    });
+    println!("re-attached: state {} not holding", resumed.seq);
+    let status: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&ReproducerControl {
+            command: ControlCommand::Status,
+            time_scale: 1.0,
+            skill: String::new(),
+        }),
+        T,
+    )
+    .await
+    .unwrap();
+    assert_eq!((status.skill.as_str(), status.model_version), ("reach", 1));
+    frames_task.abort();
+    repro.kill();
+    joint.kill();
+}
+
+fn skillspring_reproducer_config(prefix: &str) -> Config {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
+    config
+}
