@@ -302,6 +302,138 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
     .await
     .unwrap();
     assert_eq!((status.skill.as_str(), status.model_version), ("reach", 1));
+    assert!(status.running && status.ticks > 0, "{status:?}");
+
+    // Control: time scaling, pause (the skill's clock stops), reset (back to 0, paused).
+    let control = |command, time_scale| ReproducerControl {
+        command,
+        time_scale,
+        skill: String::new(),
+    };
+    let st: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::SetTimeScale, 0.5)),
+        T,
+    )
+    .await
+    .unwrap();
+    assert_eq!(st.time_scale, 0.5);
+    let bad = ask::<ReproducerControl, ReproducerStatus>(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::SetTimeScale, -1.0)),
+        T,
+    )
+    .await;
+    assert!(bad.is_err(), "a negative time scale is refused");
+    let _: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Stop, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let a: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Status, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let b: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Status, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(
+        !b.running && a.t == b.t && b.ticks > a.ticks,
+        "paused: the clock holds while ticks go on ({a:?} then {b:?})"
+    );
+    let _: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Reset, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let r: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Status, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    assert_eq!((r.running, r.t), (false, 0.0));
+    let _: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Start, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let g: ReproducerStatus = ask(
+        &session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&control(ControlCommand::Status, 1.0)),
+        T,
+    )
+    .await
+    .unwrap();
+    assert!(
+        g.running && g.t > 0.05 && g.t < 0.3,
+        "restarted at half speed: t = {} after 0.3 s",
+        g.t
+    );
+
+    // Telemetry: downsampled records with the model's sizes.
+    let telemetry = session
+        .declare_subscriber(keys.telemetry(robot))
+        .with(zenoh::handlers::RingChannel::new(16))
+        .await
+        .unwrap();
+    let sample = tokio::time::timeout(T, telemetry.recv_async())
+        .await
+        .expect("telemetry flows")
+        .unwrap();
+    let t: ReproducerTelemetry =
+        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
+            .unwrap();
+    assert_eq!(
+        (
+            t.attractor.len(),
+            t.attractor_cov.len(),
+            t.stiffness.len(),
+            t.relevance.len(),
+            t.input.len()
+        ),
+        (3, 9, 9, 3, 1)
+    );
+    assert!(
+        (t.relevance.iter().sum::<f64>() - 1.0).abs() < 1e-9 && t.stale_frames == 0,
+        "{t:?}"
+    );
     frames_task.abort();
     repro.kill();
     joint.kill();
