@@ -151,6 +151,8 @@ pub struct Core {
     ticks: u64,
     record: TelemetryRecord,
     u: [f64; 3],
+    /// Position of the task-variable input frame, as last seen.
+    task_input: [f64; 3],
     row_major: [f64; 9],
 }
 
@@ -191,6 +193,7 @@ impl Core {
             ticks: 0,
             record: TelemetryRecord::default(),
             u: [0.0; 3],
+            task_input: [0.0; 3],
             row_major: [0.0; 9],
         }
     }
@@ -222,6 +225,9 @@ impl Core {
                     for j in 0..p.frames {
                         if let FrameSource::Fixed { a, b } = p.sources[j] {
                             Self::set_frame(p, &mut self.row_major, j, &a, &b);
+                            if p.input_frame == Some(j) {
+                                self.task_input = b;
+                            }
                         }
                     }
                 }
@@ -276,6 +282,9 @@ impl Core {
                         self.pose_received_ns[slot] = self.pose[12] as u64;
                         let (a, b) = self.pose.split_at(9);
                         Self::set_frame(p, &mut self.row_major, j, a, &b[..3]);
+                        if p.input_frame == Some(j) {
+                            self.task_input.copy_from_slice(&b[..3]);
+                        }
                     }
                     if self.pose_seen[slot] == 0
                         || now_ns.saturating_sub(self.pose_received_ns[slot])
@@ -288,6 +297,9 @@ impl Core {
                     let s = &state.effectors[effector.min(MAX_EFFECTORS - 1)];
                     let a = rotation_of(&s.orientation);
                     Self::set_frame(p, &mut self.row_major, j, &a, &s.position);
+                    if p.input_frame == Some(j) {
+                        self.task_input = s.position;
+                    }
                 }
                 FrameSource::Fixed { .. } => {}
             }
@@ -298,14 +310,8 @@ impl Core {
         match p.input {
             InputKind::Time => self.u[0] = self.t,
             InputKind::Phase => self.u[0] = (-p.phase_alpha * self.t / p.phase_tau).exp(),
-            InputKind::Task => {
-                if let Some(j) = p.input_frame {
-                    if let FrameSource::Stream { slot } = p.sources[j] {
-                        let _ = shared.poses[slot].read_if_newer(0, &mut self.pose);
-                        self.u[..ud].copy_from_slice(&self.pose[9..9 + ud]);
-                    }
-                }
-            }
+            // The input frame's position, taken when the frame was refreshed above.
+            InputKind::Task => self.u[..ud].copy_from_slice(&self.task_input[..ud]),
         }
         for k in 0..ud {
             self.u[k] = self.u[k].clamp(p.input_min[k], p.input_max[k]);
