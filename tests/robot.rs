@@ -288,119 +288,39 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         s.seq > resumed.seq + 200 && s.flags & STATE_HOLDING == 0
     });
     println!("re-attached: state {} not holding", resumed.seq);
-    let status: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&ReproducerControl {
-            command: ControlCommand::Status,
-            time_scale: 1.0,
-            skill: String::new(),
-        }),
-        T,
-    )
-    .await
-    .unwrap();
+    let c = |command, time_scale| control(&session, &keys, robot, command, time_scale);
+    let status = c(ControlCommand::Status, 1.0).await.unwrap();
     assert_eq!((status.skill.as_str(), status.model_version), ("reach", 1));
     assert!(status.running && status.ticks > 0, "{status:?}");
 
     // Control: time scaling, pause (the skill's clock stops), reset (back to 0, paused).
-    let control = |command, time_scale| ReproducerControl {
-        command,
-        time_scale,
-        skill: String::new(),
-    };
-    let st: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::SetTimeScale, 0.5)),
-        T,
-    )
-    .await
-    .unwrap();
-    assert_eq!(st.time_scale, 0.5);
-    let bad = ask::<ReproducerControl, ReproducerStatus>(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::SetTimeScale, -1.0)),
-        T,
-    )
-    .await;
-    assert!(bad.is_err(), "a negative time scale is refused");
-    let _: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Stop, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    assert_eq!(
+        c(ControlCommand::SetTimeScale, 0.5)
+            .await
+            .unwrap()
+            .time_scale,
+        0.5
+    );
+    assert!(
+        c(ControlCommand::SetTimeScale, -1.0).await.is_err(),
+        "a negative time scale is refused"
+    );
+    c(ControlCommand::Stop, 1.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(100)).await;
-    let a: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Status, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    let a = c(ControlCommand::Status, 1.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(200)).await;
-    let b: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Status, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    let b = c(ControlCommand::Status, 1.0).await.unwrap();
     assert!(
         !b.running && a.t == b.t && b.ticks > a.ticks,
         "paused: the clock holds while ticks go on ({a:?} then {b:?})"
     );
-    let _: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Reset, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    c(ControlCommand::Reset, 1.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(50)).await;
-    let r: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Status, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    let r = c(ControlCommand::Status, 1.0).await.unwrap();
     assert_eq!((r.running, r.t), (false, 0.0));
-    let _: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Start, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    c(ControlCommand::Start, 1.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
-    let g: ReproducerStatus = ask(
-        &session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&control(ControlCommand::Status, 1.0)),
-        T,
-    )
-    .await
-    .unwrap();
+    let g = c(ControlCommand::Status, 1.0).await.unwrap();
     assert!(
         g.running && g.t > 0.05 && g.t < 0.3,
         "restarted at half speed: t = {} after 0.3 s",
@@ -437,6 +357,29 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
     frames_task.abort();
     repro.kill();
     joint.kill();
+}
+
+/// One control query to the reproducer of `robot`.
+async fn control(
+    session: &zenoh::Session,
+    keys: &Keys,
+    robot: &str,
+    command: ControlCommand,
+    time_scale: f64,
+) -> Result<ReproducerStatus, skillspring_proto::link::LinkError> {
+    let request = ReproducerControl {
+        command,
+        time_scale,
+        skill: String::new(),
+    };
+    ask(
+        session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(&request),
+        T,
+    )
+    .await
 }
 
 fn skillspring_reproducer_config(prefix: &str) -> Config {
