@@ -5,13 +5,6 @@ use std::process::Command;
 
 use skillspring_integration_tests::*;
 
-fn skill(args: &[&str]) -> std::process::Output {
-    Command::new(binary("skill"))
-        .args(args)
-        .output()
-        .expect("run skill")
-}
-
 fn floats(v: &serde_json::Value) -> Vec<f64> {
     match v {
         serde_json::Value::Array(a) => a.iter().flat_map(floats).collect(),

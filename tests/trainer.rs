@@ -711,3 +711,197 @@ async fn a_running_training_can_be_cancelled() {
         "{err}"
     );
 }
+
+/// The trainer's reproduce query gives exactly what `skill reproduce` writes for the same model
+/// and situation (moving frame, variable stiffness, stochastic samples), and refuses bad plans.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reproduce_query_equals_skill_reproduce() {
+    let dir = temp_dir("plan");
+    let trainer = Trainer::start(
+        free_port(),
+        &dir.join("data"),
+        &["--max-reproduce-bytes", "50000000"],
+    );
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    let synth = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 4,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    add_all(&session, "reach", &synth).await;
+    let done = train_and_wait(
+        &session,
+        "reach",
+        TrainingSettings::with_components(3),
+        Duration::from_secs(60),
+    )
+    .await;
+    assert_eq!(done.state, JobState::Done, "{}", done.message);
+    let model: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
+        .await
+        .unwrap();
+
+    // A situation: start fixed, goal moving along x over the 150 steps.
+    let steps = 150usize;
+    let goal_b: Vec<f64> = (0..steps)
+        .flat_map(|n| [0.6 + 0.001 * n as f64, 0.4])
+        .collect();
+    let goal_a: Vec<f64> = (0..steps).flat_map(|_| [0.0, -1.0, 1.0, 0.0]).collect();
+    let request = ReproduceRequest {
+        version: 0,
+        frames: vec![
+            WireFrame {
+                moving: false,
+                a: vec![1.0, 0.0, 0.0, 1.0],
+                b: vec![0.0, 0.0],
+            },
+            WireFrame {
+                moving: true,
+                a: goal_a,
+                b: goal_b,
+            },
+        ],
+        input_dim: 0,
+        input: vec![],
+        x0: vec![0.05, -0.02],
+        dt: None,
+        steps: Some(steps as u64),
+        stiffness: StiffnessKind::Variable,
+        kp_min: Some(40.0),
+        kp_max: None,
+        covariance: CovarianceKind::MomentMatched,
+        samples: 2,
+        seed: 5,
+        noise_correlation: Some(0.2),
+    };
+    let plan: Reproduction = ask(&session, &keys().reproduce("reach"), "", Some(&request), T)
+        .await
+        .unwrap();
+    assert_eq!(
+        (plan.skill.as_str(), plan.model_version, plan.steps),
+        ("reach", done.model_version, steps as u64)
+    );
+
+    // The same with the CLI on the fetched model.
+    let model_path = dir.join("reach.model.json");
+    let frames_path = dir.join("moving.frames.json");
+    let out_path = dir.join("offline.repro.json");
+    std::fs::write(
+        &model_path,
+        serde_json::to_string(&model.model.to_model_file().unwrap()).unwrap(),
+    )
+    .unwrap();
+    let frames = skillspring_proto::FramesFile {
+        frames: request
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(j, f)| f.to_spec(j, f.poses(2), 2).unwrap())
+            .collect(),
+        input: None,
+    };
+    std::fs::write(&frames_path, serde_json::to_string(&frames).unwrap()).unwrap();
+    let out = skill(&[
+        "reproduce",
+        model_path.to_str().unwrap(),
+        "--frames",
+        frames_path.to_str().unwrap(),
+        "--x0=0.05,-0.02",
+        "--steps",
+        "150",
+        "--stiffness",
+        "variable",
+        "--kp-min",
+        "40",
+        "--samples",
+        "2",
+        "--seed",
+        "5",
+        "--noise-correlation",
+        "0.2",
+        "-o",
+        out_path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let offline: skillspring_proto::ReproFile =
+        serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    let remote = plan.to_repro_file().unwrap();
+    assert_eq!(remote.samples.len(), 2);
+    assert!(remote.stiffness.is_some());
+    assert!(
+        remote == offline,
+        "the trainer's reproduction differs from `skill reproduce`'s"
+    );
+    println!("reproduce query == `skill reproduce` (150 steps, moving goal, variable stiffness, 2 samples)");
+    let (k, v) = (
+        plan.components as usize,
+        (plan.input_dim + plan.dim) as usize,
+    );
+    assert_eq!(
+        (plan.world_mu.len(), plan.world_sigma.len()),
+        (k * v, k * v * v)
+    );
+
+    // Refusals: unknown skill, wrong frame count, NaN, wrong x0, too large, bad version.
+    let refused = |r: Result<Reproduction, LinkError>| match r {
+        Err(LinkError::Service { reply, .. }) => reply,
+        other => panic!("expected an error reply, got {other:?}"),
+    };
+    let e = refused(ask(&session, &keys().reproduce("nope"), "", Some(&request), T).await);
+    assert_eq!(e.code, ErrorCode::NotFound, "{}", e.message);
+    let mut one_frame = request.clone();
+    one_frame.frames.pop();
+    let e = refused(
+        ask(
+            &session,
+            &keys().reproduce("reach"),
+            "",
+            Some(&one_frame),
+            T,
+        )
+        .await,
+    );
+    assert!(
+        e.code == ErrorCode::BadRequest && e.message.contains("frames"),
+        "{}",
+        e.message
+    );
+    let mut nan = request.clone();
+    nan.frames[0].b[1] = f64::NAN;
+    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&nan), T).await);
+    assert_eq!(e.code, ErrorCode::BadRequest, "{}", e.message);
+    let mut x0 = request.clone();
+    x0.x0 = vec![0.0; 3];
+    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&x0), T).await);
+    assert!(
+        e.code == ErrorCode::BadRequest && e.message.contains("x0"),
+        "{}",
+        e.message
+    );
+    let mut large = request.clone();
+    large.frames[1] = WireFrame {
+        moving: false,
+        a: vec![1.0, 0.0, 0.0, 1.0],
+        b: vec![0.5, 0.5],
+    };
+    large.steps = Some(1_000_000);
+    large.samples = 10;
+    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&large), T).await);
+    assert_eq!(e.code, ErrorCode::TooLarge, "{}", e.message);
+    let mut version = request.clone();
+    version.version = 7;
+    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&version), T).await);
+    assert_eq!(e.code, ErrorCode::NotFound, "{}", e.message);
+    println!("refused: {}", e.message);
+    drop(session);
+    let mut trainer = trainer;
+    assert!(trainer
+        .terminate(Duration::from_secs(10))
+        .is_some_and(|s| s.success()));
+}

@@ -109,6 +109,16 @@ impl Keys {
         format!("{}/model/*", self.prefix)
     }
 
+    /// Query: plan a reproduction with a stored model (payload `ReproduceRequest`, reply
+    /// `Reproduction`).
+    pub fn reproduce(&self, skill: &str) -> String {
+        format!("{}/reproduce/{skill}", self.prefix)
+    }
+    /// What the trainer's reproduce queryable declares.
+    pub fn reproduce_all(&self) -> String {
+        format!("{}/reproduce/*", self.prefix)
+    }
+
     /// Publication: poses of one candidate frame of a skill (`FramePose`, 30-120 Hz).
     pub fn frame(&self, skill: &str, frame: &str) -> String {
         format!("{}/frames/{skill}/{frame}", self.prefix)

@@ -8,7 +8,8 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::files::{
-    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, TrainingSettings,
+    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, ReproFile,
+    SampledPath, TrainingSettings,
 };
 
 /// The zenoh encoding every payload is sent with; its schema is the message's `SCHEMA`.
@@ -87,6 +88,44 @@ pub struct WireFrame {
     pub moving: bool,
     pub a: Vec<f64>,
     pub b: Vec<f64>,
+}
+
+impl WireFrame {
+    /// The file form of frame `j` of D dimensions; a moving frame has `poses` poses.
+    pub fn to_spec(&self, j: usize, poses: usize, d: usize) -> Result<FrameSpec, ShapeError> {
+        let (a_field, b_field) = (format!("frame {j} A"), format!("frame {j} b"));
+        if self.moving {
+            let a = unflatten(&a_field, &self.a, poses, d * d)?;
+            return Ok(FrameSpec {
+                a: FrameMatrix::Moving(
+                    a.iter()
+                        .map(|m| unflatten(&a_field, m, d, d))
+                        .collect::<Result<_, _>>()?,
+                ),
+                b: FrameOffset::Moving(unflatten(&b_field, &self.b, poses, d)?),
+            });
+        }
+        if self.b.len() != d {
+            return Err(ShapeError::Length {
+                field: b_field,
+                got: self.b.len(),
+                expected: d,
+            });
+        }
+        Ok(FrameSpec {
+            a: FrameMatrix::Constant(unflatten(&a_field, &self.a, d, d)?),
+            b: FrameOffset::Constant(self.b.clone()),
+        })
+    }
+
+    /// The number of poses: 1 when constant, else as many as `b` holds for D dimensions.
+    pub fn poses(&self, d: usize) -> usize {
+        if self.moving {
+            self.b.len() / d.max(1)
+        } else {
+            1
+        }
+    }
 }
 
 /// One demonstration, flat: N samples of D dimensions; empty `dx`/`ddx` mean "derive them",
@@ -418,33 +457,12 @@ impl WireDemo {
         } else {
             Some(self.t.clone())
         };
-        let mut frames = Vec::with_capacity(self.frames.len());
-        for (j, f) in self.frames.iter().enumerate() {
-            let (a_field, b_field) = (format!("frame {j} A"), format!("frame {j} b"));
-            frames.push(if f.moving {
-                let a = unflatten(&a_field, &f.a, n, d * d)?;
-                FrameSpec {
-                    a: FrameMatrix::Moving(
-                        a.iter()
-                            .map(|m| unflatten(&a_field, m, d, d))
-                            .collect::<Result<_, _>>()?,
-                    ),
-                    b: FrameOffset::Moving(unflatten(&b_field, &f.b, n, d)?),
-                }
-            } else {
-                if f.b.len() != d {
-                    return Err(ShapeError::Length {
-                        field: b_field,
-                        got: f.b.len(),
-                        expected: d,
-                    });
-                }
-                FrameSpec {
-                    a: FrameMatrix::Constant(unflatten(&a_field, &f.a, d, d)?),
-                    b: FrameOffset::Constant(f.b.clone()),
-                }
-            });
-        }
+        let frames = self
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(j, f)| f.to_spec(j, n, d))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Demo {
             t,
             x: unflatten("x", &self.x, n, d)?,
@@ -674,4 +692,209 @@ pub struct LoopStats {
 }
 impl Message for LoopStats {
     const SCHEMA: &'static str = "skillspring/LoopStats/1";
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StiffnessKind {
+    /// The model's kp, kv.
+    Constant,
+    /// K^P from the attractor's variability, in `[kp_min, kp_max]`.
+    Variable,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CovarianceKind {
+    /// Moment-matched GMR covariance (pbdlib).
+    MomentMatched,
+    /// The paper's `sum h_i^2 Sigma_i`.
+    Paper,
+}
+
+/// Plan a motion without a robot (`<prefix>/reproduce/<skill>`): what `skill reproduce` does
+/// with a model of the trainer's, replied with `Reproduction`. `None` takes `skill
+/// reproduce`'s default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproduceRequest {
+    /// The model version; 0 for the latest.
+    pub version: u64,
+    /// One per frame of the model: constant, or moving with one pose per step.
+    pub frames: Vec<WireFrame>,
+    /// Task variables (U per row, 1 row held or one per step); empty for time and phase.
+    pub input_dim: u64,
+    pub input: Vec<f64>,
+    /// Start position (D), at rest.
+    pub x0: Vec<f64>,
+    pub dt: Option<f64>,
+    pub steps: Option<u64>,
+    pub stiffness: StiffnessKind,
+    pub kp_min: Option<f64>,
+    pub kp_max: Option<f64>,
+    pub covariance: CovarianceKind,
+    /// Stochastic reproductions besides the mean one.
+    pub samples: u64,
+    pub seed: u64,
+    pub noise_correlation: Option<f64>,
+}
+impl Message for ReproduceRequest {
+    const SCHEMA: &'static str = "skillspring/ReproduceRequest/1";
+}
+
+/// The content of a reproduction file (`*.repro.json`), flat, with the model's components in
+/// the world frame of the situation's first step (for drawing the GMM).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reproduction {
+    pub skill: String,
+    pub model_version: u64,
+    /// N, D, U, P, K, S.
+    pub steps: u64,
+    pub dim: u64,
+    pub input_dim: u64,
+    pub frames: u64,
+    pub components: u64,
+    pub sample_count: u64,
+    /// N; N*U; N*D; N*D*D; N*D; N*D; N*D; N*P; N*K.
+    pub t: Vec<f64>,
+    pub input: Vec<f64>,
+    pub attractor: Vec<f64>,
+    pub attractor_cov: Vec<f64>,
+    pub x: Vec<f64>,
+    pub dx: Vec<f64>,
+    pub ddx: Vec<f64>,
+    pub relevance: Vec<f64>,
+    pub activations: Vec<f64>,
+    pub stiffness_mode: StiffnessKind,
+    /// N*D*D with variable stiffness, else empty.
+    pub stiffness: Vec<f64>,
+    /// S*N*D each.
+    pub sample_attractor: Vec<f64>,
+    pub sample_x: Vec<f64>,
+    /// K*V and K*V*V (V = U + D): eq. (3) at the first step.
+    pub world_mu: Vec<f64>,
+    pub world_sigma: Vec<f64>,
+}
+impl Message for Reproduction {
+    const SCHEMA: &'static str = "skillspring/Reproduction/1";
+}
+
+fn flatten_all<'a>(
+    field: &str,
+    rows: impl IntoIterator<Item = &'a Vec<Vec<f64>>>,
+    width: usize,
+) -> Result<Vec<f64>, ShapeError> {
+    let mut out = Vec::new();
+    for r in rows {
+        out.extend(flatten(field, r, width)?);
+    }
+    Ok(out)
+}
+
+fn matrices(
+    field: &str,
+    flat: &[f64],
+    n: usize,
+    d: usize,
+) -> Result<Vec<Vec<Vec<f64>>>, ShapeError> {
+    unflatten(field, flat, n * d, d).map(|rows| rows.chunks(d.max(1)).map(<[_]>::to_vec).collect())
+}
+
+impl Reproduction {
+    /// The flat form of a reproduction file; `world_mu`/`world_sigma` are set by the caller.
+    pub fn from_repro_file(
+        skill: &str,
+        model_version: u64,
+        r: &ReproFile,
+    ) -> Result<Self, ShapeError> {
+        let n = r.t.len();
+        let width = |rows: &Vec<Vec<f64>>| rows.first().map_or(0, Vec::len);
+        let (d, u, p, k) = (
+            width(&r.x),
+            width(&r.input),
+            width(&r.relevance),
+            width(&r.activations),
+        );
+        let variable = r.stiffness_mode == "variable";
+        Ok(Reproduction {
+            skill: skill.to_string(),
+            model_version,
+            steps: n as u64,
+            dim: d as u64,
+            input_dim: u as u64,
+            frames: p as u64,
+            components: k as u64,
+            sample_count: r.samples.len() as u64,
+            t: r.t.clone(),
+            input: flatten("input", &r.input, u)?,
+            attractor: flatten("attractor", &r.attractor, d)?,
+            attractor_cov: flatten_all("attractor_cov", &r.attractor_cov, d)?,
+            x: flatten("x", &r.x, d)?,
+            dx: flatten("dx", &r.dx, d)?,
+            ddx: flatten("ddx", &r.ddx, d)?,
+            relevance: flatten("relevance", &r.relevance, p)?,
+            activations: flatten("activations", &r.activations, k)?,
+            stiffness_mode: if variable {
+                StiffnessKind::Variable
+            } else {
+                StiffnessKind::Constant
+            },
+            stiffness: match &r.stiffness {
+                Some(m) => flatten_all("stiffness", m, d)?,
+                None => vec![],
+            },
+            sample_attractor: flatten_all(
+                "samples.attractor",
+                r.samples.iter().map(|s| &s.attractor),
+                d,
+            )?,
+            sample_x: flatten_all("samples.x", r.samples.iter().map(|s| &s.x), d)?,
+            world_mu: vec![],
+            world_sigma: vec![],
+        })
+    }
+
+    /// The file form (what `skill reproduce -o` writes), checking every length.
+    pub fn to_repro_file(&self) -> Result<ReproFile, ShapeError> {
+        let (n, d, u, p, k, s) = (
+            size("steps", self.steps)?,
+            size("dim", self.dim)?,
+            size("input_dim", self.input_dim)?,
+            size("frames", self.frames)?,
+            size("components", self.components)?,
+            size("sample_count", self.sample_count)?,
+        );
+        if self.t.len() != n {
+            return Err(ShapeError::Length {
+                field: "t".into(),
+                got: self.t.len(),
+                expected: n,
+            });
+        }
+        let sample_attractor = unflatten("sample_attractor", &self.sample_attractor, s * n, d)?;
+        let sample_x = unflatten("sample_x", &self.sample_x, s * n, d)?;
+        let samples = (0..s)
+            .map(|i| SampledPath {
+                attractor: sample_attractor[i * n..(i + 1) * n].to_vec(),
+                x: sample_x[i * n..(i + 1) * n].to_vec(),
+            })
+            .collect();
+        Ok(ReproFile {
+            t: self.t.clone(),
+            input: unflatten("input", &self.input, n, u)?,
+            attractor: unflatten("attractor", &self.attractor, n, d)?,
+            attractor_cov: matrices("attractor_cov", &self.attractor_cov, n, d)?,
+            x: unflatten("x", &self.x, n, d)?,
+            dx: unflatten("dx", &self.dx, n, d)?,
+            ddx: unflatten("ddx", &self.ddx, n, d)?,
+            relevance: unflatten("relevance", &self.relevance, n, p)?,
+            activations: unflatten("activations", &self.activations, n, k)?,
+            stiffness_mode: match self.stiffness_mode {
+                StiffnessKind::Constant => "constant".into(),
+                StiffnessKind::Variable => "variable".into(),
+            },
+            stiffness: match self.stiffness_mode {
+                StiffnessKind::Constant => None,
+                StiffnessKind::Variable => Some(matrices("stiffness", &self.stiffness, n, d)?),
+            },
+            samples,
+        })
+    }
 }

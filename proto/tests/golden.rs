@@ -215,6 +215,64 @@ fn every_message_matches_its_golden_bytes() {
         },
     );
     check(
+        "ReproduceRequest",
+        &ReproduceRequest {
+            version: 0,
+            frames: vec![
+                WireFrame {
+                    moving: false,
+                    a: vec![1.0, 0.0, 0.0, 1.0],
+                    b: vec![0.0, 0.0],
+                },
+                WireFrame {
+                    moving: true,
+                    a: vec![1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 1.0, 0.0],
+                    b: vec![1.0, 1.0, 2.0, 2.0],
+                },
+            ],
+            input_dim: 0,
+            input: vec![],
+            x0: vec![0.5, -0.5],
+            dt: None,
+            steps: Some(2),
+            stiffness: StiffnessKind::Variable,
+            kp_min: Some(50.0),
+            kp_max: None,
+            covariance: CovarianceKind::Paper,
+            samples: 1,
+            seed: 3,
+            noise_correlation: Some(0.25),
+        },
+    );
+    check(
+        "Reproduction",
+        &Reproduction {
+            skill: "reach".into(),
+            model_version: 2,
+            steps: 2,
+            dim: 1,
+            input_dim: 1,
+            frames: 2,
+            components: 1,
+            sample_count: 1,
+            t: vec![0.01, 0.02],
+            input: vec![0.01, 0.02],
+            attractor: vec![1.0, 1.5],
+            attractor_cov: vec![0.25, 0.5],
+            x: vec![0.0, 0.125],
+            dx: vec![0.5, 1.0],
+            ddx: vec![50.0, 25.0],
+            relevance: vec![0.75, 0.25, 0.5, 0.5],
+            activations: vec![1.0, 1.0],
+            stiffness_mode: StiffnessKind::Constant,
+            stiffness: vec![],
+            sample_attractor: vec![1.25, 1.75],
+            sample_x: vec![0.0, 0.25],
+            world_mu: vec![0.5, 1.0],
+            world_sigma: vec![1.0, 0.5, 0.5, 2.0],
+        },
+    );
+    check(
         "ErrorReply",
         &ErrorReply {
             code: ErrorCode::TooLarge,

@@ -28,6 +28,14 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
+/// Runs the `skill` CLI to the end.
+pub fn skill(args: &[&str]) -> std::process::Output {
+    Command::new(binary("skill"))
+        .args(args)
+        .output()
+        .expect("run skill")
+}
+
 /// A loopback port nothing listens on right now.
 pub fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0")

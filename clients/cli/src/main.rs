@@ -16,10 +16,9 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::reproduce::{
-    reproduce, situation_from_file, ReproduceError, ReproduceSettings,
+    reproduce, situation_from_file, ChoiceError, ReproduceChoices, ReproduceError,
 };
 use skillspring_model::select::select;
-use skillspring_model::stiffness::Stiffness;
 use skillspring_model::train::{train, TrainError};
 use skillspring_model::{model::ModelError, TrainedModel};
 use skillspring_proto::{DemosFile, FramesFile, InitKind, InputKind, ModelFile, TrainingSettings};
@@ -484,37 +483,30 @@ fn run(cli: Cli) -> Result<(), CliError> {
         } => {
             let trained = read_model(&model)?;
             let frames_file: FramesFile = read_json(&frames)?;
-            let mut settings = ReproduceSettings::for_model(&trained);
-            if let Some(dt) = dt {
-                settings.dt = dt;
-            }
-            if let Some(steps) = steps {
-                settings.steps = steps;
-            }
-            if stiffness == StiffnessArg::Variable {
-                settings.stiffness = Stiffness::Variable {
-                    kp_min: kp_min.unwrap_or(trained.kp / 2.0),
-                    kp_max: kp_max.unwrap_or(trained.kp * 2.0),
-                };
-            } else if kp_min.is_some() || kp_max.is_some() {
-                return Err(CliError::Usage(
-                    "--kp-min/--kp-max need --stiffness variable".into(),
-                ));
-            }
-            settings.covariance = match covariance {
-                CovarianceArg::Moment => CovarianceForm::MomentMatched,
-                CovarianceArg::Paper => CovarianceForm::Paper,
+            let choices = ReproduceChoices {
+                dt,
+                steps,
+                variable_stiffness: stiffness == StiffnessArg::Variable,
+                kp_min,
+                kp_max,
+                covariance: match covariance {
+                    CovarianceArg::Moment => CovarianceForm::MomentMatched,
+                    CovarianceArg::Paper => CovarianceForm::Paper,
+                },
+                samples,
+                seed,
+                noise_correlation,
             };
-            settings.samples = samples;
-            settings.seed = seed;
-            if let Some(c) = noise_correlation {
-                if !(c >= 0.0 && c.is_finite()) {
-                    return Err(CliError::Usage(format!(
-                        "--noise-correlation must be >= 0, got {c}"
-                    )));
-                }
-                settings.noise_correlation = c;
-            }
+            let settings = choices.settings(&trained).map_err(|e| {
+                CliError::Usage(match e {
+                    ChoiceError::RangeWithoutVariable => {
+                        "--kp-min/--kp-max need --stiffness variable".into()
+                    }
+                    ChoiceError::NoiseCorrelation(c) => {
+                        format!("--noise-correlation must be >= 0, got {c}")
+                    }
+                })
+            })?;
             let d = trained.gmm.out_dim();
             if x0.len() != d {
                 return Err(CliError::Usage(format!(

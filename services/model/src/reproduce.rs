@@ -103,6 +103,84 @@ impl ReproduceSettings {
     }
 }
 
+/// What a user may change of [`ReproduceSettings::for_model`] (`skill reproduce`'s flags and
+/// the trainer's reproduce query): `None` keeps the model's value.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReproduceChoices {
+    pub dt: Option<f64>,
+    pub steps: Option<usize>,
+    /// Variable stiffness (default range `[kp / 2, 2 kp]`), else the model's kp, kv.
+    pub variable_stiffness: bool,
+    pub kp_min: Option<f64>,
+    pub kp_max: Option<f64>,
+    pub covariance: CovarianceForm,
+    pub samples: usize,
+    pub seed: u64,
+    pub noise_correlation: Option<f64>,
+}
+
+/// A choice that makes no sense.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ChoiceError {
+    #[error("kp_min/kp_max need variable stiffness")]
+    RangeWithoutVariable,
+    #[error("noise correlation must be >= 0, got {0}")]
+    NoiseCorrelation(f64),
+}
+
+impl ReproduceChoices {
+    /// The settings for `model`; `reproduce` checks dt, steps and samples.
+    pub fn settings(&self, model: &TrainedModel) -> Result<ReproduceSettings, ChoiceError> {
+        let mut settings = ReproduceSettings::for_model(model);
+        if let Some(dt) = self.dt {
+            settings.dt = dt;
+        }
+        if let Some(steps) = self.steps {
+            settings.steps = steps;
+        }
+        if self.variable_stiffness {
+            settings.stiffness = Stiffness::Variable {
+                kp_min: self.kp_min.unwrap_or(model.kp / 2.0),
+                kp_max: self.kp_max.unwrap_or(model.kp * 2.0),
+            };
+        } else if self.kp_min.is_some() || self.kp_max.is_some() {
+            return Err(ChoiceError::RangeWithoutVariable);
+        }
+        settings.covariance = self.covariance;
+        settings.samples = self.samples;
+        settings.seed = self.seed;
+        if let Some(c) = self.noise_correlation {
+            if !(c >= 0.0 && c.is_finite()) {
+                return Err(ChoiceError::NoiseCorrelation(c));
+            }
+            settings.noise_correlation = c;
+        }
+        Ok(settings)
+    }
+}
+
+/// The model's components in the world frame at the situation's first step (eq. 3): the
+/// Gaussians a plot draws. V-dimensional, input first.
+pub fn world_components(
+    model: &TrainedModel,
+    situation: &Situation,
+) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>), ReproduceError> {
+    let mut reproducer =
+        Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))?;
+    if situation.frames.len() != model.gmm.frames() {
+        return Err(ReproduceError::FrameCount {
+            got: situation.frames.len(),
+            expected: model.gmm.frames(),
+            names: model.frame_names.join(", "),
+        });
+    }
+    for (j, poses) in situation.frames.iter().enumerate() {
+        reproducer.set_frame(j, &poses[0])?;
+    }
+    let (mu, sigma) = reproducer.world_gaussians()?;
+    Ok((mu.to_vec(), sigma.to_vec()))
+}
+
 /// Reads a frames file against a model: one entry per frame of the model, constant or one pose
 /// per step.
 pub fn situation_from_file(

@@ -47,6 +47,10 @@ pub struct Args {
     /// Trainings that run at once (default 1); more queue.
     #[arg(long)]
     pub max_concurrent_trainings: Option<usize>,
+    /// Largest reply to a reproduce query in bytes (default 256 MiB); larger plans are refused
+    /// (TooLarge) before they are computed.
+    #[arg(long)]
+    pub max_reproduce_bytes: Option<usize>,
 }
 
 #[derive(Deserialize, Debug, Default)]
@@ -63,6 +67,7 @@ struct FileConfig {
     max_demo_bytes: Option<usize>,
     max_components: Option<usize>,
     max_concurrent_trainings: Option<usize>,
+    max_reproduce_bytes: Option<usize>,
 }
 
 /// The settings in force.
@@ -74,6 +79,7 @@ pub struct Config {
     pub max_demo_bytes: usize,
     pub max_components: usize,
     pub max_concurrent_trainings: usize,
+    pub max_reproduce_bytes: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -129,11 +135,16 @@ impl Config {
                 .max_concurrent_trainings
                 .or(file.max_concurrent_trainings)
                 .unwrap_or(1),
+            max_reproduce_bytes: args
+                .max_reproduce_bytes
+                .or(file.max_reproduce_bytes)
+                .unwrap_or(256 << 20),
         };
         for (name, v) in [
             ("max_demo_bytes", config.max_demo_bytes),
             ("max_components", config.max_components),
             ("max_concurrent_trainings", config.max_concurrent_trainings),
+            ("max_reproduce_bytes", config.max_reproduce_bytes),
         ] {
             if v == 0 {
                 return Err(ConfigError::Zero(name));

@@ -4,11 +4,16 @@
 use std::sync::{Arc, Mutex};
 
 use skillspring_model::demos::check_demos;
+use skillspring_model::gmr::CovarianceForm;
+use skillspring_model::reproduce::{
+    reproduce, situation_from_file, world_components, ReproduceChoices,
+};
 use skillspring_model::settings::check;
+use skillspring_model::TrainedModel;
 use skillspring_proto::keys::{check_name, chunks_after, Keys};
 use skillspring_proto::link::{decode_payload, encoding, error_reply, payload};
 use skillspring_proto::wire::*;
-use skillspring_proto::{DemosFile, InputKind};
+use skillspring_proto::{DemosFile, FramesFile, InputKind, ModelFile};
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::query::Query;
 
@@ -22,6 +27,7 @@ pub struct Context {
     pub jobs: Arc<Jobs>,
     pub max_demo_bytes: usize,
     pub max_components: usize,
+    pub max_reproduce_bytes: usize,
 }
 
 type Reply = Result<(ZBytes, Encoding), ErrorReply>;
@@ -153,6 +159,10 @@ async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
                 None => None,
             };
             run(Box::new(move |c| get_model(c, &skill, version))).await
+        }
+        ["reproduce", _] => {
+            let request: ReproduceRequest = decode(query)?;
+            run(Box::new(move |c| plan(c, &skill, request))).await
         }
         _ => Err(error_reply(
             ErrorCode::NotFound,
@@ -296,7 +306,12 @@ fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
     }
 }
 
-fn get_model(ctx: &Context, skill: &str, version: Option<u64>) -> Reply {
+/// A stored model: `version`, or the latest.
+fn find_model(
+    ctx: &Context,
+    skill: &str,
+    version: Option<u64>,
+) -> Result<(u64, ModelFile), ErrorReply> {
     let store = lock(&ctx.store);
     let models = store.skills.get(skill).map(|s| &s.models);
     let found = match (models, version) {
@@ -311,11 +326,104 @@ fn get_model(ctx: &Context, skill: &str, version: Option<u64>) -> Reply {
             format!("skill `{skill}` has no {what}"),
         )
     })?;
-    let model = WireModel::from_model_file(file)
+    Ok((version, file.clone()))
+}
+
+fn get_model(ctx: &Context, skill: &str, version: Option<u64>) -> Reply {
+    let (version, file) = find_model(ctx, skill, version)?;
+    let model = WireModel::from_model_file(&file)
         .map_err(|e| error_reply(ErrorCode::Internal, e.to_string()))?;
     ok(&ModelMessage {
         skill: skill.to_string(),
         version,
         model,
     })
+}
+
+fn internal(e: impl std::fmt::Display) -> ErrorReply {
+    error_reply(ErrorCode::Internal, e.to_string())
+}
+
+/// A reproduction with a stored model, as `skill reproduce` computes it.
+fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
+    let (version, file) = find_model(ctx, skill, (r.version != 0).then_some(r.version))?;
+    let model = TrainedModel::from_file(&file).map_err(internal)?;
+    let (d, u) = (model.gmm.out_dim(), model.gmm.input_dim);
+    let (k, p, v) = (model.gmm.components(), model.gmm.frames(), model.gmm.dim());
+    let count = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
+    let choices = ReproduceChoices {
+        dt: r.dt,
+        steps: r.steps.map(count),
+        variable_stiffness: r.stiffness == StiffnessKind::Variable,
+        kp_min: r.kp_min,
+        kp_max: r.kp_max,
+        covariance: match r.covariance {
+            CovarianceKind::MomentMatched => CovarianceForm::MomentMatched,
+            CovarianceKind::Paper => CovarianceForm::Paper,
+        },
+        samples: count(r.samples),
+        seed: r.seed,
+        noise_correlation: r.noise_correlation,
+    };
+    let settings = choices.settings(&model).map_err(|e| bad(e.to_string()))?;
+    // The reply's size, known before anything is computed.
+    let per_step = 1
+        + u
+        + 4 * d
+        + d * d
+        + p
+        + k
+        + 2 * d * settings.samples.min(1 << 20)
+        + if r.stiffness == StiffnessKind::Variable {
+            d * d
+        } else {
+            0
+        };
+    let bytes = settings
+        .steps
+        .saturating_mul(per_step)
+        .saturating_mul(8)
+        .saturating_add(8 * k * v * (v + 1));
+    if bytes > ctx.max_reproduce_bytes {
+        return Err(error_reply(
+            ErrorCode::TooLarge,
+            format!(
+                "a reproduction of {} steps ({} samples) would be about {bytes} bytes, over the limit of {} bytes (max_reproduce_bytes)",
+                settings.steps, settings.samples, ctx.max_reproduce_bytes
+            ),
+        ));
+    }
+    let frames = r
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(j, f)| f.to_spec(j, f.poses(d), d))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| bad(e.to_string()))?;
+    let ru = count(r.input_dim);
+    let input = match (ru, r.input.len()) {
+        (0, 0) => None,
+        (0, _) => return Err(bad("input holds numbers but input_dim is 0")),
+        (ru, len) if len % ru != 0 || len == 0 => {
+            return Err(bad(format!(
+                "input has {len} numbers, not a whole number of rows of {ru}"
+            )))
+        }
+        (ru, _) => Some(r.input.chunks(ru).map(<[f64]>::to_vec).collect()),
+    };
+    let frames_file = FramesFile { frames, input };
+    let situation = situation_from_file(&frames_file, &model, settings.steps)
+        .map_err(|e| bad(e.to_string()))?;
+    let repro = reproduce(&model, &situation, &r.x0, &settings).map_err(|e| bad(e.to_string()))?;
+    let (world_mu, world_sigma) =
+        world_components(&model, &situation).map_err(|e| bad(e.to_string()))?;
+    let mut reply = Reproduction::from_repro_file(skill, version, &repro).map_err(internal)?;
+    reply.world_mu = world_mu.iter().flat_map(|m| m.iter().copied()).collect();
+    // nalgebra stores column-major; the wire is row-major (symmetric anyway, but say so).
+    reply.world_sigma = world_sigma
+        .iter()
+        .flat_map(|s| s.transpose().iter().copied().collect::<Vec<_>>())
+        .collect();
+    tracing::info!(skill = %skill, version, steps = settings.steps, "reproduction planned");
+    ok(&reply)
 }

@@ -98,11 +98,17 @@ async fn run(config: Config) -> Result<(), RunError> {
         jobs: Arc::clone(&jobs),
         max_demo_bytes: config.max_demo_bytes,
         max_components: config.max_components,
+        max_reproduce_bytes: config.max_reproduce_bytes,
     });
 
     let handle = tokio::runtime::Handle::current();
     let mut queryables = Vec::new();
-    for key in [keys.demos_all(), keys.train_all(), keys.models_all()] {
+    for key in [
+        keys.demos_all(),
+        keys.train_all(),
+        keys.models_all(),
+        keys.reproduce_all(),
+    ] {
         let (ctx, handle) = (Arc::clone(&ctx), handle.clone());
         // The callback only hands the query to a task: zenoh's receive thread never waits.
         let q = session
