@@ -114,6 +114,7 @@ fn deploy_trainer_toml_uses_the_trainers_keys() {
         "max_demo_bytes",
         "max_components",
         "max_concurrent_trainings",
+        "max_reproduce_bytes",
     ];
     for key in table.keys() {
         assert!(known.contains(&key.as_str()), "unknown key {key}");
