@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Every test of the project, on a fresh machine: builds the workspace, runs the Rust tests
 # (unit, property, conformance, CLI end to end), then creates the Python virtualenv (.venv)
-# with pinned packages and runs the Python tests against the built binaries.
+# with pinned packages, installs the Python client (clients/python) and runs the Python tests
+# against the built binaries (the client's start the real services on loopback).
 # Reference data in ../shared is used when present; tests that need it say so when it is not.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,4 +23,6 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
-SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python
+# The Python client as a user installs it (not editable: the tests use the installed copy).
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
+SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python clients/python/tests

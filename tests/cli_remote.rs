@@ -1,8 +1,6 @@
 //! `skill` against a real trainer on loopback: demos added from a file, a training waited for,
 //! the model fetched, equal to what `skill train` computes offline on the same file.
 
-use std::process::Command;
-
 use skillspring_integration_tests::*;
 
 fn floats(v: &serde_json::Value) -> Vec<f64> {

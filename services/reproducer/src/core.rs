@@ -96,6 +96,8 @@ pub struct Shared {
     pub running: AtomicBool,
     /// Bumped to ask for a reset.
     pub reset: AtomicU64,
+    /// The last reset the loop has applied (and published the status of).
+    pub reset_applied: AtomicU64,
     /// f64 bits.
     pub time_scale: AtomicU64,
     pub stop: AtomicBool,
@@ -115,6 +117,7 @@ impl Default for Shared {
             poses: std::array::from_fn(|_| PoseSlot::default()),
             running: AtomicBool::new(false),
             reset: AtomicU64::new(0),
+            reset_applied: AtomicU64::new(0),
             time_scale: AtomicU64::new(1f64.to_bits()),
             stop: AtomicBool::new(false),
             status_t: AtomicU64::new(0),
@@ -253,6 +256,10 @@ impl Core {
                 dt_ns as f64 * 1e-9 * f64::from_bits(shared.time_scale.load(Ordering::Relaxed));
         }
         shared.status_t.store(self.t.to_bits(), Ordering::Relaxed);
+        // Release: a control reply that sees the reset applied also sees its clock.
+        shared
+            .reset_applied
+            .store(self.reset_seen, Ordering::Release);
 
         *cmd = Command {
             seq: self.cmd_seq,

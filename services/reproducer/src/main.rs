@@ -320,7 +320,7 @@ async fn run(args: Args) -> Result<(), String> {
 
     // Control queries.
     let (s4, f4, robot) = (Arc::clone(&shared), Arc::clone(&follow), args.robot.clone());
-    let status = move |s: &Shared, f: &Follow| ReproducerStatus {
+    let status = Arc::new(move |s: &Shared, f: &Follow| ReproducerStatus {
         robot: robot.clone(),
         skill: f.skill.lock().unwrap_or_else(|p| p.into_inner()).clone(),
         model_version: s.status_version.load(Ordering::Relaxed),
@@ -329,10 +329,11 @@ async fn run(args: Args) -> Result<(), String> {
         time_scale: f64::from_bits(s.time_scale.load(Ordering::Relaxed)),
         ticks: s.status_ticks.load(Ordering::Relaxed),
         stale_frames: s.status_stale.load(Ordering::Relaxed),
-    };
+    });
     let _control = session
         .declare_queryable(keys.reproducer_control(&args.robot))
         .callback(move |query| {
+            let mut reset_wanted = None;
             let reply = match decode_payload::<ReproducerControl>(query.encoding(), query.payload())
             {
                 Err(e) => Err(error_reply(ErrorCode::BadRequest, e.to_string())),
@@ -341,7 +342,8 @@ async fn run(args: Args) -> Result<(), String> {
                     ControlCommand::Stop => Ok(s4.running.store(false, Ordering::Relaxed)),
                     ControlCommand::Reset => {
                         s4.running.store(false, Ordering::Relaxed);
-                        s4.reset.fetch_add(1, Ordering::Relaxed);
+                        let want = s4.reset.fetch_add(1, Ordering::Relaxed) + 1;
+                        reset_wanted = Some(want);
                         Ok(())
                     }
                     ControlCommand::SetTimeScale
@@ -368,8 +370,19 @@ async fn run(args: Args) -> Result<(), String> {
                     ControlCommand::Status => Ok(()),
                 },
             };
-            let st = status(&s4, &f4);
+            let (s, f, status) = (Arc::clone(&s4), Arc::clone(&f4), Arc::clone(&status));
             tokio::spawn(async move {
+                if let Some(want) = reset_wanted {
+                    // Reply with the status after the reset: the loop applies it at its next
+                    // tick (bounded wait: without a joint side there are no ticks).
+                    let deadline = std::time::Instant::now() + Duration::from_millis(100);
+                    while s.reset_applied.load(Ordering::Acquire) < want
+                        && std::time::Instant::now() < deadline
+                    {
+                        tokio::time::sleep(Duration::from_millis(1)).await;
+                    }
+                }
+                let st = status(&s, &f);
                 let _ = match reply {
                     Ok(()) => {
                         query

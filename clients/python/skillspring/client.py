@@ -1,0 +1,616 @@
+"""The client: one zenoh session to the trainer and reproducers (``proto/WIRE.md``).
+
+Every call has a timeout (the client's ``timeout``, or the call's) and raises a typed
+exception (``errors.py``): :class:`~skillspring.errors.NoReply` when no service answered, a
+:class:`~skillspring.errors.ServiceError` subclass carrying the service's message when it
+refused, :class:`~skillspring.errors.InvalidInput` when an argument is refused before sending.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import sys
+import threading
+import time
+from typing import Callable, Iterator, Mapping, Sequence, Type, TypeVar
+
+import numpy as np
+import zenoh
+
+from . import wire
+from .data import Demo, Demos, Frame, Model, Reproduction, Telemetry, _array
+from .errors import ConnectionFailed, InvalidInput, NoReply, ProtocolError, TrainingFailed, service_error
+from .keys import DEFAULT_PREFIX, Keys, check_name
+
+R = TypeVar("R", bound=wire.Message)
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def _enum(kind, value, what: str):
+    if isinstance(value, kind):
+        return value
+    try:
+        return kind[str(value).upper().replace("-", "_")]
+    except KeyError:
+        names = ", ".join(k.name.lower() for k in kind)
+        raise InvalidInput(f"{what} must be one of {names}, got `{value}`") from None
+
+
+class Client:
+    """A connection to skillspring services.
+
+    ``Client()`` connects to a trainer on this machine (``tcp/127.0.0.1:7447``);
+    ``Client(connect="tcp/HOST:7447")`` to another; ``Client(zenoh_config="peer.json5")`` uses a
+    zenoh configuration file as it is. Without a file, multicast scouting is off. The session
+    also listens on an ephemeral loopback port (``listen``) so that peers such as a
+    reproducer, which the trainer tells us about, can reach us directly.
+    """
+
+    def __init__(
+        self,
+        connect: str | Sequence[str] | None = DEFAULT_ENDPOINT,
+        prefix: str = DEFAULT_PREFIX,
+        *,
+        zenoh_config: str | None = None,
+        mode: str = "peer",
+        listen: Sequence[str] | None = ("tcp/127.0.0.1:0",),
+        timeout: float = 10.0,
+    ):
+        self.keys = Keys(prefix)
+        if not (timeout > 0 and math.isfinite(timeout)):
+            raise InvalidInput(f"timeout must be a positive number of seconds, got {timeout}")
+        self.timeout = float(timeout)
+        if mode not in ("peer", "client"):
+            raise InvalidInput(f"mode must be peer or client, got `{mode}`")
+        if zenoh_config is not None:
+            try:
+                config = zenoh.Config.from_file(str(zenoh_config))
+            except Exception as e:  # zenoh raises its own ZError
+                raise InvalidInput(f"{zenoh_config}: {e}") from None
+            self.endpoints = [] if connect in (None, DEFAULT_ENDPOINT) else _list(connect)
+        else:
+            config = zenoh.Config()
+            config.insert_json5("scouting/multicast/enabled", "false")
+            config.insert_json5("mode", json.dumps(mode))
+            self.endpoints = _list(connect)
+            listen = list(listen or []) if mode == "peer" else []
+            _insert_endpoints(config, "listen/endpoints", listen)
+        if self.endpoints:
+            _insert_endpoints(config, "connect/endpoints", self.endpoints)
+        try:
+            self.session = zenoh.open(config)
+        except Exception as e:  # zenoh raises its own ZError
+            raise ConnectionFailed(
+                f"cannot open the zenoh session ({', '.join(self.endpoints) or zenoh_config}): {e}"
+            ) from None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+
+    # ---- lifetime ----
+
+    def close(self) -> None:
+        """Closes the session (also on leaving a ``with`` block)."""
+        if not self._closed:
+            self._closed = True
+            for p in self._publishers.values():
+                p.undeclare()
+            self.session.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- request / reply ----
+
+    def _ask(
+        self,
+        key: str,
+        reply: Type[R],
+        request: wire.Message | None = None,
+        parameters: str = "",
+        timeout: float | None = None,
+    ) -> R:
+        timeout = self.timeout if timeout is None else float(timeout)
+        selector = f"{key}?{parameters}" if parameters else key
+        kwargs = {}
+        if request is not None:
+            kwargs = {"payload": wire.encode(request), "encoding": zenoh.Encoding(request.encoding())}
+        replies = self.session.get(selector, timeout=timeout, **kwargs)
+        for r in replies:
+            if r.ok is not None:
+                s = r.ok
+                return wire.decode(reply, str(s.encoding), s.payload.to_bytes())
+            e = r.err
+            try:
+                er = wire.decode(wire.ErrorReply, str(e.encoding), e.payload.to_bytes())
+            except ProtocolError:
+                raise ProtocolError(f"{key}: an error reply that is not an ErrorReply: {e.payload.to_bytes()[:200]!r}") from None
+            raise service_error(key, er.code, er.message)
+        raise NoReply(key, timeout, self.endpoints)
+
+    # ---- demonstrations ----
+
+    def add_demo(
+        self,
+        skill: str,
+        x,
+        dx=None,
+        ddx=None,
+        t=None,
+        frames: Sequence | Mapping = (),
+        input=None,
+        *,
+        dt: float | None = None,
+        frame_names: Sequence[str] | None = None,
+        timeout: float | None = None,
+    ) -> int:
+        """Adds one demonstration to ``skill`` and returns its id once the trainer has it on disk.
+
+        ``x`` (N, D) positions; ``dx``, ``ddx`` (N, D) if measured (else derived); ``t`` (N,)
+        time stamps (default ``n * dt``); ``input`` (N, U) task variables for task-input skills.
+        ``frames``: one ``(A, b)`` or :class:`Frame` per candidate frame, ``A`` (D, D) or
+        (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them.
+        ``dt`` and ``frame_names`` default to the skill's; the first demo of a skill needs them.
+        """
+        if isinstance(frames, Mapping):
+            if frame_names is not None and list(frame_names) != list(frames):
+                raise InvalidInput("frame_names differ from the names of the frames dict")
+            frame_names, frames = list(frames), list(frames.values())
+        demo = Demo.checked(x, list(frames), dx, ddx, t, input)
+        if dt is None or frame_names is None:
+            try:
+                known = self.demos(skill, timeout=timeout)
+            except LookupError:
+                raise InvalidInput(
+                    f"skill `{skill}` has no demos yet: give dt and frame names (frame_names=, "
+                    "or frames as a dict) with its first demo"
+                ) from None
+            dt = known.dt if dt is None else dt
+            frame_names = known.frame_names if frame_names is None else frame_names
+        return self._upload(skill, demo, float(dt), list(frame_names), timeout)
+
+    def _upload(self, skill: str, demo: Demo, dt: float, frame_names: list, timeout) -> int:
+        for name in frame_names:
+            check_name("frame", name)
+        if len(frame_names) != len(demo.frames):
+            raise InvalidInput(f"{len(demo.frames)} frames given but {len(frame_names)} names ({', '.join(frame_names)})")
+        if not (dt > 0 and math.isfinite(dt)):
+            raise InvalidInput(f"dt must be a positive number of seconds, got {dt}")
+        upload = wire.DemoUpload(dt, frame_names, demo.to_wire())
+        added = self._ask(self.keys.demo_add(skill), wire.DemoAdded, upload, timeout=timeout)
+        return added.id
+
+    def add_demos(self, skill: str, demos: Demos, timeout: float | None = None) -> list[int]:
+        """Adds every demo of a :class:`Demos` (e.g. from :func:`skillspring.load_demos`)."""
+        return [self._upload(skill, d, demos.dt, demos.frame_names, timeout) for d in demos.demos]
+
+    def demos(self, skill: str, timeout: float | None = None) -> wire.DemoList:
+        """The skill's demos: ``.dt``, ``.frame_names`` and ``.demos`` (``id``, ``samples``,
+        ``dim`` each), oldest first. Raises NotFound for a skill without demos."""
+        return self._ask(self.keys.demo_list(skill), wire.DemoList, timeout=timeout)
+
+    def demo(self, skill: str, id: int, timeout: float | None = None) -> Demo:
+        """One stored demonstration."""
+        up = self._ask(self.keys.demo_get(skill, id), wire.DemoUpload, timeout=timeout)
+        return Demo.from_wire(up.demo)
+
+    def download_demos(self, skill: str, timeout: float | None = None) -> Demos:
+        """All of a skill's demos, to save with :func:`skillspring.save_demos`."""
+        info = self.demos(skill, timeout)
+        return Demos(info.dt, list(info.frame_names), [self.demo(skill, d.id, timeout) for d in info.demos])
+
+    def delete_demo(self, skill: str, id: int, timeout: float | None = None) -> None:
+        """Deletes a demo (its id is not reused)."""
+        self._ask(self.keys.demo_delete(skill, id), wire.DemoDeleted, timeout=timeout)
+
+    # ---- training ----
+
+    def train(
+        self,
+        skill: str,
+        components: int,
+        kp: float = 100.0,
+        kv: float | None = None,
+        input: str = "time",
+        init: str = "time",
+        reg: float = 1e-8,
+        init_reg: float = 1e-4,
+        tol: float = 1e-5,
+        min_iter: int = 5,
+        max_iter: int = 100,
+        seed: int = 0,
+        phase_alpha: float = math.log(100.0),
+        *,
+        wait: bool = True,
+        progress: bool = True,
+        timeout: float | None = None,
+        wait_timeout: float = 3600.0,
+    ) -> "Model | Job":
+        """Trains a TP-GMM of K = ``components`` on all of the skill's demos (defaults as
+        pbdlib's, FORMATS.md). With ``wait`` (default) it blocks until the model is stored,
+        showing a progress bar of EM iterations on stderr (``progress=False`` for none), and
+        returns the :class:`Model`; raises TrainingFailed if the job fails or is cancelled.
+        With ``wait=False`` it returns the :class:`Job` at once."""
+        settings = wire.TrainingSettings(
+            components=int(components), kp=float(kp), kv=None if kv is None else float(kv),
+            input=_enum(wire.InputKind, input, "input"), init=_enum(wire.InitKind, init, "init"),
+            reg=float(reg), init_reg=float(init_reg), tol=float(tol), min_iter=int(min_iter),
+            max_iter=int(max_iter), seed=int(seed), phase_alpha=float(phase_alpha),
+        )  # fmt: skip
+        for name in ("kp", "reg", "init_reg", "tol", "phase_alpha"):
+            if not math.isfinite(getattr(settings, name)):
+                raise InvalidInput(f"{name} must be a finite number")
+        if settings.components < 1 or settings.min_iter < 0 or settings.max_iter < 0 or settings.seed < 0:
+            raise InvalidInput("components must be >= 1; min_iter, max_iter and seed >= 0")
+        # Subscribe before starting so that no progress publication is missed.
+        watch = _Updates(self.session, self.keys.progress(skill), wire.JobStatus) if wait else None
+        try:
+            accepted = self._ask(self.keys.train(skill), wire.TrainAccepted, wire.TrainRequest(settings), timeout=timeout)
+            job = Job(self, skill, accepted.job, settings.max_iter)
+            if not wait:
+                return job
+            status = job._wait(watch, progress, wait_timeout)
+        finally:
+            if watch is not None:
+                watch.close()
+        return self.model(skill, status.model_version, timeout=timeout)
+
+    def jobs(self, skill: str, timeout: float | None = None) -> list[wire.JobStatus]:
+        """The skill's training jobs the trainer knows about."""
+        return self._ask(self.keys.train_jobs(skill), wire.JobList, timeout=timeout).jobs
+
+    def model(self, skill: str, version: int | None = None, timeout: float | None = None) -> Model:
+        """The skill's latest model, or ``version``."""
+        params = "" if version is None else f"version={int(version)}"
+        return Model.from_wire(self._ask(self.keys.model(skill), wire.ModelMessage, parameters=params, timeout=timeout))
+
+    # ---- planning without a robot ----
+
+    def reproduce(
+        self,
+        skill: str,
+        frames: Sequence | Mapping,
+        x0,
+        *,
+        version: int | None = None,
+        input=None,
+        steps: int | None = None,
+        dt: float | None = None,
+        stiffness: str = "constant",
+        kp_min: float | None = None,
+        kp_max: float | None = None,
+        covariance: str = "moment_matched",
+        samples: int = 0,
+        seed: int = 0,
+        noise_correlation: float | None = None,
+        timeout: float | None = None,
+    ) -> Reproduction:
+        """Reproduces the skill in a situation, computed by the trainer as ``skill reproduce``
+        does: ``frames`` one ``(A, b)`` or :class:`Frame` per frame of the model (constant, or
+        moving with one pose per step), or a dict by frame name; ``x0`` (D,) the start, at rest;
+        ``input`` task variables, (U,) held or (steps, U). ``steps``/``dt`` default to the
+        model's. ``stiffness="variable"`` takes K^P from the attractor's variability in
+        ``[kp_min, kp_max]`` (default kp/2, 2 kp); ``covariance="paper"`` uses sum h_i^2 S_i;
+        ``samples`` stochastic reproductions. Returns a :class:`Reproduction`."""
+        x0 = _array("x0", x0, 1)
+        d = x0.size
+        if isinstance(frames, Mapping):
+            names = self.model(skill, version, timeout).frame_names
+            missing = [n for n in names if n not in frames]
+            extra = [n for n in frames if n not in names]
+            if missing or extra:
+                raise InvalidInput(f"frames must be named {', '.join(names)}" + (f"; missing {', '.join(missing)}" if missing else "") + (f"; unknown {', '.join(extra)}" if extra else ""))
+            frames = [frames[n] for n in names]
+        wire_frames = [Frame.of(f, d, f"frame {j}").to_wire() for j, f in enumerate(frames)]
+        if input is None:
+            u, flat = 0, np.zeros(0)
+        else:
+            rows = np.atleast_2d(_array("input", input, (1, 2)))
+            u, flat = rows.shape[1], rows.reshape(-1)
+        for name, v in (("dt", dt), ("kp_min", kp_min), ("kp_max", kp_max), ("noise_correlation", noise_correlation)):
+            if v is not None and not math.isfinite(v):
+                raise InvalidInput(f"{name} must be a finite number")
+        request = wire.ReproduceRequest(
+            version=0 if version is None else int(version), frames=wire_frames, input_dim=u,
+            input=flat, x0=x0, dt=None if dt is None else float(dt),
+            steps=None if steps is None else int(steps),
+            stiffness=_enum(wire.StiffnessKind, stiffness, "stiffness"),
+            kp_min=None if kp_min is None else float(kp_min),
+            kp_max=None if kp_max is None else float(kp_max),
+            covariance=_enum(wire.CovarianceKind, "moment_matched" if covariance == "moment" else covariance, "covariance"),
+            samples=int(samples), seed=int(seed),
+            noise_correlation=None if noise_correlation is None else float(noise_correlation),
+        )  # fmt: skip
+        if request.samples < 0 or request.seed < 0 or (request.steps is not None and request.steps < 1):
+            raise InvalidInput("samples and seed must be >= 0, steps >= 1")
+        return Reproduction.from_wire(self._ask(self.keys.reproduce(skill), wire.WireReproduction, request, timeout=timeout))
+
+    # ---- live: frames, reproducers, telemetry ----
+
+    def publish_frame(
+        self,
+        skill: str,
+        name: str,
+        A=None,
+        b=None,
+        *,
+        position=None,
+        quaternion=None,
+    ) -> None:
+        """Publishes the current pose of a candidate frame to the skill's reproducers:
+        ``world = A @ local + b`` with ``A`` (D, D) (default identity) and ``b`` (D,), or a 3-D
+        ``position`` with a unit ``quaternion`` ``(x, y, z, w)``. Latest wins; stream it at
+        30-120 Hz as poses change."""
+        if position is not None:
+            if A is not None or b is not None:
+                raise InvalidInput("give either A and b, or position and quaternion")
+            frame = Frame.from_pose(position, quaternion)
+        else:
+            if quaternion is not None:
+                raise InvalidInput("a quaternion needs position=")
+            if b is None:
+                raise InvalidInput("publish_frame needs b (or position)")
+            bb = _array("b", b, 1)
+            frame = Frame.of((np.eye(bb.size) if A is None else A, bb), bb.size, f"frame `{name}`")
+        if frame.moving:
+            raise InvalidInput("publish_frame takes one pose: A (D, D) and b (D,)")
+        key = self.keys.frame(skill, name)
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(wire.FramePose.encoding()))
+                self._publishers[key] = pub
+        pub.put(wire.encode(wire.FramePose(frame.A.reshape(-1), frame.b)))
+
+    def reproducer(self, robot: str) -> "ReproducerControl":
+        """The control of the robot's reproducer (start, stop, reset, time scaling)."""
+        check_name("robot", robot)
+        return ReproducerControl(self, robot)
+
+    def telemetry(
+        self,
+        robot: str,
+        callback: Callable[[Telemetry], None] | None = None,
+        buffer: int = 1000,
+    ) -> "Subscription":
+        """The reproducer's telemetry (downsampled loop state, :class:`Telemetry`): iterate over
+        the returned :class:`Subscription` (``next(sub)``, ``sub.get(timeout)``, ``sub.take(n)``),
+        or give ``callback`` to be called on zenoh's thread. Telemetry is per robot: the
+        reproducer of a robot follows one skill. Close it (or use ``with``) when done."""
+        return Subscription(self, self.keys.telemetry(robot), wire.ReproducerTelemetry, Telemetry.from_wire, callback, buffer)
+
+    def loop_stats(self, robot: str, callback=None, buffer: int = 100) -> "Subscription":
+        """The reproducer's loop statistics (:class:`~skillspring.wire.LoopStats`, every second)."""
+        return Subscription(self, self.keys.loop_stats(robot), wire.LoopStats, lambda m: m, callback, buffer)
+
+    def push(self, robot: str, force, duration: float, effector: int = 0, timeout: float | None = None) -> None:
+        """Pushes an effector of a simulated robot (skillspring-joint-sim) with ``force`` (3,) N
+        for ``duration`` s: a perturbation to watch the reproduction react to."""
+        f = _array("force", force, 1)
+        body = json.dumps({"effector": int(effector), "force": f.tolist(), "duration": float(duration)})
+        timeout = self.timeout if timeout is None else timeout
+        key = self.keys.joint_push(robot)
+        for r in self.session.get(key, payload=body, encoding=zenoh.Encoding("application/json"), timeout=timeout):
+            if r.ok is not None:
+                return
+            raise service_error(key, wire.ErrorCode.BAD_REQUEST, r.err.payload.to_bytes().decode("utf-8", "replace"))
+        raise NoReply(key, timeout, self.endpoints)
+
+
+def _insert_endpoints(config, key: str, endpoints: list[str]) -> None:
+    try:
+        config.insert_json5(key, json.dumps(endpoints))
+    except Exception:  # zenoh's ZError carries its source location, not a user's message
+        raise InvalidInput(
+            f"bad zenoh endpoint in {endpoints}: use <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
+        ) from None
+
+
+def _list(endpoints) -> list[str]:
+    if endpoints is None:
+        return []
+    return [endpoints] if isinstance(endpoints, str) else list(endpoints)
+
+
+class Job:
+    """A training job on the trainer."""
+
+    def __init__(self, client: Client, skill: str, id: int, max_iter: int):
+        self.client, self.skill, self.id, self.max_iter = client, skill, id, max_iter
+
+    def __repr__(self) -> str:
+        return f"Job(skill={self.skill!r}, id={self.id})"
+
+    def status(self, timeout: float | None = None) -> wire.JobStatus:
+        """The job's state now (``.state``, ``.iteration``, ``.log_likelihood``, ...)."""
+        for s in self.client.jobs(self.skill, timeout):
+            if s.job == self.id:
+                return s
+        raise ProtocolError(f"the trainer does not list job {self.id} of `{self.skill}`")
+
+    def cancel(self, timeout: float | None = None) -> wire.JobStatus:
+        """Stops the job (its status says where it was)."""
+        return self.client._ask(self.client.keys.train_cancel(self.skill), wire.JobStatus, wire.CancelRequest(self.id), timeout=timeout)
+
+    def wait(self, progress: bool = True, timeout: float = 3600.0) -> Model:
+        """Blocks until the job ends; returns the new model (TrainingFailed if it did not)."""
+        watch = _Updates(self.client.session, self.client.keys.progress(self.skill), wire.JobStatus)
+        try:
+            status = self._wait(watch, progress, timeout)
+        finally:
+            watch.close()
+        return self.client.model(self.skill, status.model_version)
+
+    def _wait(self, watch: "_Updates", progress: bool, timeout: float) -> wire.JobStatus:
+        deadline = time.monotonic() + timeout
+        bar = _progress_bar(self.skill, self.id, self.max_iter) if progress else None
+        try:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise NoReply(f"training job {self.id} of `{self.skill}` (not finished)", timeout, self.client.endpoints)
+                status = watch.get(min(0.5, left))
+                if status is None or status.job != self.id:
+                    # Quiet for a while: ask (also tells if the trainer went away).
+                    status = self.status()
+                if bar is not None:
+                    bar(status)
+                if status.state.is_final:
+                    break
+        finally:
+            if bar is not None:
+                bar(None)
+        if status.state != wire.JobState.DONE:
+            raise TrainingFailed(status)
+        return status
+
+
+def _progress_bar(skill: str, job: int, max_iter: int):
+    """A function updating a tqdm bar of EM iterations (a plain stderr line without tqdm)."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        tqdm = None
+    if tqdm is None:
+        last = [-1]
+
+        def plain(s):
+            if s is not None and (s.iteration // 10 != last[0] // 10 or s.state.is_final):
+                last[0] = s.iteration
+                print(f"train {skill} job {job}: iteration {s.iteration}/{s.max_iter} log-likelihood {s.log_likelihood:.6g} {s.state.name.lower()}", file=sys.stderr)
+
+        return plain
+    bar = tqdm(total=max_iter, desc=f"train {skill}", unit="it", file=sys.stderr, leave=True)
+
+    def update(s):
+        if s is None:
+            bar.close()
+            return
+        if s.iteration > bar.n:
+            bar.update(s.iteration - bar.n)
+        bar.set_postfix(loglik=f"{s.log_likelihood:.5g}", state=s.state.name.lower(), refresh=False)
+        if s.state.is_final and s.state == wire.JobState.DONE:
+            bar.total = max(bar.n, 1)
+            bar.refresh()
+
+    return update
+
+
+class _Updates:
+    """Decoded publications on a key, queued (oldest dropped when full) for a waiting reader."""
+
+    def __init__(self, session, key: str, cls, convert=lambda m: m, callback=None, buffer: int = 1000):
+        self.queue: queue.Queue = queue.Queue(maxsize=max(1, buffer))
+        self.errors = 0
+        self.cls, self.convert, self.callback = cls, convert, callback
+        self.sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        try:
+            value = self.convert(wire.decode(self.cls, str(sample.encoding), sample.payload.to_bytes()))
+        except ProtocolError:
+            self.errors += 1
+            return
+        if self.callback is not None:
+            self.callback(value)
+            return
+        while True:
+            try:
+                self.queue.put_nowait(value)
+                return
+            except queue.Full:
+                try:
+                    self.queue.get_nowait()
+                except queue.Empty:
+                    pass
+
+    def get(self, timeout: float):
+        try:
+            return self.queue.get(timeout=max(0.0, timeout))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+class Subscription:
+    """Publications of a reproducer as they arrive: an iterator (``for x in sub``), with
+    ``get(timeout)`` and ``take(n, timeout)``; a context manager."""
+
+    def __init__(self, client: Client, key: str, cls, convert, callback, buffer: int):
+        self.key = key
+        self.timeout = client.timeout
+        self._endpoints = client.endpoints
+        self._updates = _Updates(client.session, key, cls, convert, callback, buffer)
+
+    def get(self, timeout: float | None = None):
+        """The next one; NoReply if none arrives within ``timeout`` (the client's by default)."""
+        timeout = self.timeout if timeout is None else timeout
+        v = self._updates.get(timeout)
+        if v is None:
+            raise NoReply(self.key, timeout, self._endpoints)
+        return v
+
+    def take(self, n: int, timeout: float | None = None) -> list:
+        """The next ``n``, each within ``timeout``."""
+        return [self.get(timeout) for _ in range(n)]
+
+    def __iter__(self) -> Iterator:
+        return self
+
+    def __next__(self):
+        return self.get()
+
+    def close(self) -> None:
+        self._updates.close()
+
+    def __enter__(self) -> "Subscription":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ReproducerControl:
+    """Control of one robot's reproducer; every call returns its
+    :class:`~skillspring.wire.ReproducerStatus` after the change."""
+
+    def __init__(self, client: Client, robot: str):
+        self.client, self.robot = client, robot
+
+    def _send(self, command, time_scale: float = 1.0, skill: str = "", timeout=None) -> wire.ReproducerStatus:
+        return self.client._ask(
+            self.client.keys.reproducer_control(self.robot), wire.ReproducerStatus,
+            wire.ReproducerControl(command, time_scale, skill), timeout=timeout,
+        )  # fmt: skip
+
+    def status(self, timeout: float | None = None) -> wire.ReproducerStatus:
+        return self._send(wire.ControlCommand.STATUS, timeout=timeout)
+
+    def start(self, timeout: float | None = None) -> wire.ReproducerStatus:
+        """Starts (or resumes) the skill's clock."""
+        return self._send(wire.ControlCommand.START, timeout=timeout)
+
+    def stop(self, timeout: float | None = None) -> wire.ReproducerStatus:
+        """Pauses the clock: the attractor holds where it is."""
+        return self._send(wire.ControlCommand.STOP, timeout=timeout)
+
+    def reset(self, timeout: float | None = None) -> wire.ReproducerStatus:
+        """Back to the start of the skill (t = 0), paused."""
+        return self._send(wire.ControlCommand.RESET, timeout=timeout)
+
+    def set_time_scale(self, scale: float, timeout: float | None = None) -> wire.ReproducerStatus:
+        """The skill's clock runs ``scale`` times as fast as the wall clock (0 < scale <= 100)."""
+        if not math.isfinite(scale):
+            raise InvalidInput("time scale must be a finite number")
+        return self._send(wire.ControlCommand.SET_TIME_SCALE, time_scale=float(scale), timeout=timeout)
+
+    def select_skill(self, skill: str, timeout: float | None = None) -> wire.ReproducerStatus:
+        """Follows another skill (its latest model)."""
+        return self._send(wire.ControlCommand.SELECT_SKILL, skill=check_name("skill", skill), timeout=timeout)

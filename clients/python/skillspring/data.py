@@ -1,0 +1,498 @@
+"""What a user holds: demonstrations, frames, models and reproductions as numpy arrays, with
+their JSON file forms (FORMATS.md: ``*.demos.json``, ``*.frames.json``, ``*.model.json``,
+``*.repro.json``) and their wire forms (``wire.py``). Shapes: N samples, D dimensions of the
+end-effector, U of the input, P frames, K components, V = U + D."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from . import wire
+from .errors import InvalidInput
+
+def _array(name: str, value, ndim: int | Sequence[int], width: int | None = None) -> np.ndarray:
+    """A finite float64 array of the given rank(s), or InvalidInput saying what is wrong."""
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise InvalidInput(f"{name}: not an array of numbers ({e})") from None
+    ranks = (ndim,) if isinstance(ndim, int) else tuple(ndim)
+    if a.ndim not in ranks:
+        raise InvalidInput(f"{name} must have {' or '.join(map(str, ranks))} dimensions, got shape {a.shape}")
+    if width is not None and a.shape[-1] != width:
+        raise InvalidInput(f"{name} must have {width} columns, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInput(f"{name} holds NaN or infinite numbers")
+    return a
+
+
+@dataclasses.dataclass
+class Frame:
+    """A candidate frame: ``world = A @ local + b``. Constant: ``A`` (D, D), ``b`` (D,); moving:
+    ``A`` (N, D, D) and/or ``b`` (N, D)."""
+
+    A: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def of(cls, value, dim: int, name: str = "frame") -> "Frame":
+        """A Frame from a Frame or an ``(A, b)`` pair, checked against D."""
+        if isinstance(value, Frame):
+            A, b = value.A, value.b
+        else:
+            try:
+                A, b = value
+            except (TypeError, ValueError):
+                raise InvalidInput(f"{name} must be a Frame or an (A, b) pair") from None
+        A = _array(f"{name} A", A, (2, 3), dim)
+        b = _array(f"{name} b", b, (1, 2), dim)
+        if A.shape[-2] != dim:
+            raise InvalidInput(f"{name} A must be {dim} x {dim}, got shape {A.shape}")
+        if A.ndim == 3 and b.ndim == 2 and A.shape[0] != b.shape[0]:
+            raise InvalidInput(f"{name}: A has {A.shape[0]} poses but b has {b.shape[0]}")
+        return cls(A, b)
+
+    @classmethod
+    def from_pose(cls, position, quaternion=None) -> "Frame":
+        """A 3-D frame from a position (3,) and a unit quaternion ``(x, y, z, w)`` (ROS order;
+        normalised here); no quaternion means no rotation."""
+        b = _array("position", position, 1)
+        if quaternion is None:
+            return cls(np.eye(b.size), b)
+        if b.size != 3:
+            raise InvalidInput(f"a quaternion needs a 3-D position, got {b.size}-D")
+        return cls(rotation_from_quaternion(quaternion), b)
+
+    @property
+    def moving(self) -> bool:
+        return self.A.ndim == 3 or self.b.ndim == 2
+
+    def poses(self) -> int:
+        """1 when constant, else the number of poses."""
+        if self.A.ndim == 3:
+            return self.A.shape[0]
+        return self.b.shape[0] if self.b.ndim == 2 else 1
+
+    def to_wire(self, samples: int | None = None) -> wire.WireFrame:
+        """The flat form; the constant part of a moving frame is repeated per pose."""
+        if not self.moving:
+            return wire.WireFrame(False, self.A.reshape(-1), self.b.reshape(-1))
+        n = self.poses() if samples is None else samples
+        A = self.A if self.A.ndim == 3 else np.broadcast_to(self.A, (n,) + self.A.shape)
+        b = self.b if self.b.ndim == 2 else np.broadcast_to(self.b, (n,) + self.b.shape)
+        return wire.WireFrame(True, A.reshape(-1), b.reshape(-1))
+
+    @classmethod
+    def from_wire(cls, f: wire.WireFrame, dim: int) -> "Frame":
+        if f.moving:
+            return cls(f.a.reshape(-1, dim, dim), f.b.reshape(-1, dim))
+        return cls(f.a.reshape(dim, dim), f.b.reshape(dim))
+
+    def to_json(self) -> dict:
+        return {"A": self.A.tolist(), "b": self.b.tolist()}
+
+
+def rotation_from_quaternion(quaternion) -> np.ndarray:
+    """The rotation matrix of ``(x, y, z, w)``."""
+    q = _array("quaternion", quaternion, 1)
+    if q.size != 4:
+        raise InvalidInput(f"quaternion must have 4 numbers (x, y, z, w), got {q.size}")
+    norm = float(np.linalg.norm(q))
+    if norm < 1e-9:
+        raise InvalidInput("quaternion has zero length")
+    x, y, z, w = q / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+@dataclasses.dataclass
+class Demo:
+    """One demonstration: positions ``x`` (N, D); optional ``dx``, ``ddx`` (N, D) (derived by
+    the trainer when absent), time stamps ``t`` (N,) (default ``n * dt``), task variables
+    ``input`` (N, U); one :class:`Frame` per candidate frame."""
+
+    x: np.ndarray
+    frames: list
+    dx: np.ndarray | None = None
+    ddx: np.ndarray | None = None
+    t: np.ndarray | None = None
+    input: np.ndarray | None = None
+
+    @classmethod
+    def checked(cls, x, frames, dx=None, ddx=None, t=None, input=None) -> "Demo":
+        """A Demo with every shape and number checked (InvalidInput names the culprit)."""
+        x = _array("x", x, 2)
+        n, d = x.shape
+        if n < 2 or d < 1:
+            raise InvalidInput(f"x must be N x D with N >= 2 samples, got shape {x.shape}")
+
+        def rows(name, v, width=d):
+            if v is None:
+                return None
+            a = _array(name, v, 2, width)
+            if a.shape[0] != n:
+                raise InvalidInput(f"{name} has {a.shape[0]} rows but x has {n}")
+            return a
+
+        if t is not None:
+            t = _array("t", t, 1)
+            if t.size != n:
+                raise InvalidInput(f"t has {t.size} time stamps but x has {n} samples")
+        if input is not None:
+            input = np.asarray(input, dtype=np.float64)
+            if input.ndim == 1:
+                input = input.reshape(n, -1) if input.size == n else input
+            input = rows("input", input, None)
+        if frames is None or len(frames) == 0:
+            raise InvalidInput("a demo needs at least one frame")
+        checked = [Frame.of(f, d, f"frame {j}") for j, f in enumerate(frames)]
+        for j, f in enumerate(checked):
+            if f.moving and f.poses() != n:
+                raise InvalidInput(f"frame {j} moves with {f.poses()} poses but x has {n} samples")
+        return cls(x, checked, rows("dx", dx), rows("ddx", ddx), t, input)
+
+    def to_wire(self) -> wire.WireDemo:
+        n, d = self.x.shape
+        empty = np.zeros(0)
+        flat = lambda a: empty if a is None else a.reshape(-1)  # noqa: E731
+        return wire.WireDemo(
+            samples=n,
+            dim=d,
+            t=flat(self.t),
+            x=self.x.reshape(-1),
+            dx=flat(self.dx),
+            ddx=flat(self.ddx),
+            input_dim=0 if self.input is None else self.input.shape[1],
+            input=flat(self.input),
+            frames=[f.to_wire(n) for f in self.frames],
+        )
+
+    @classmethod
+    def from_wire(cls, w: wire.WireDemo) -> "Demo":
+        n, d, u = w.samples, w.dim, w.input_dim
+        rows = lambda a, width: None if a.size == 0 else a.reshape(n, width)  # noqa: E731
+        return cls(
+            x=w.x.reshape(n, d),
+            frames=[Frame.from_wire(f, d) for f in w.frames],
+            dx=rows(w.dx, d),
+            ddx=rows(w.ddx, d),
+            t=None if w.t.size == 0 else w.t.copy(),
+            input=None if u == 0 else rows(w.input, u),
+        )
+
+    def to_json(self) -> dict:
+        out = {}
+        if self.t is not None:
+            out["t"] = self.t.tolist()
+        out["x"] = self.x.tolist()
+        for name in ("dx", "ddx", "input"):
+            v = getattr(self, name)
+            if v is not None:
+                out[name] = v.tolist()
+        out["frames"] = [f.to_json() for f in self.frames]
+        return out
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Demo":
+        unknown = set(d) - {"t", "x", "dx", "ddx", "input", "frames"}
+        if unknown:
+            raise InvalidInput(f"unknown key(s) in a demo: {', '.join(sorted(unknown))}")
+        frames = []
+        for j, f in enumerate(d.get("frames", [])):
+            if not isinstance(f, dict) or set(f) != {"A", "b"}:
+                raise InvalidInput(f"frame {j} must be an object with exactly `A` and `b`")
+            frames.append((f["A"], f["b"]))
+        if "x" not in d:
+            raise InvalidInput("a demo needs `x`")
+        return cls.checked(d["x"], frames, d.get("dx"), d.get("ddx"), d.get("t"), d.get("input"))
+
+
+@dataclasses.dataclass
+class Demos:
+    """A demos file: the sampling period ``dt``, the frame names, the demonstrations."""
+
+    dt: float
+    frame_names: list
+    demos: list
+
+
+def load_demos(path) -> Demos:
+    """Reads a ``*.demos.json`` file (FORMATS.md)."""
+    with open(path, encoding="utf-8") as f:
+        try:
+            d = json.load(f)
+        except json.JSONDecodeError as e:
+            raise InvalidInput(f"{path}: {e}") from None
+    if not isinstance(d, dict) or set(d) != {"dt", "frames", "demos"}:
+        raise InvalidInput(f"{path}: a demos file is an object with `dt`, `frames` and `demos`")
+    try:
+        demos = [Demo.from_json(x) for x in d["demos"]]
+    except InvalidInput as e:
+        raise InvalidInput(f"{path}: {e}") from None
+    return Demos(float(d["dt"]), list(d["frames"]), demos)
+
+
+def save_demos(path, demos: Demos | Iterable[Demo], dt: float | None = None, frame_names=None) -> None:
+    """Writes a ``*.demos.json`` file: a :class:`Demos`, or demos with ``dt`` and frame names."""
+    if not isinstance(demos, Demos):
+        if dt is None or frame_names is None:
+            raise InvalidInput("save_demos needs dt and frame_names with a list of demos")
+        demos = Demos(float(dt), list(frame_names), list(demos))
+    doc = {"dt": demos.dt, "frames": demos.frame_names, "demos": [d.to_json() for d in demos.demos]}
+    _write_json(path, doc)
+
+
+def _write_json(path, doc) -> None:
+    # Python writes the shortest repr that reads back as the same float: files round-trip.
+    tmp = f"{os.fspath(path)}.tmp"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(doc, f, allow_nan=False)
+    os.replace(tmp, path)
+
+
+def save_frames(path, frames: Sequence, input=None) -> None:
+    """Writes a ``*.frames.json`` situation (for ``skill reproduce``): one Frame or ``(A, b)``
+    per frame of the model, and the task variables for task-input models."""
+    checked = []
+    for j, f in enumerate(frames):
+        a = f.A if isinstance(f, Frame) else np.asarray(f[0])
+        checked.append(Frame.of(f, a.shape[-1], f"frame {j}").to_json())
+    doc = {"frames": checked}
+    if input is not None:
+        doc["input"] = np.atleast_2d(_array("input", input, (1, 2))).tolist()
+    _write_json(path, doc)
+
+
+_INPUT_NAMES = {wire.InputKind.TIME: "time", wire.InputKind.PHASE: "phase", wire.InputKind.TASK: "task"}
+_INIT_NAMES = {wire.InitKind.TIME: "time", wire.InitKind.KMEANS: "kmeans"}
+
+
+def settings_to_json(s: wire.TrainingSettings) -> dict:
+    d = dataclasses.asdict(s)
+    d["input"] = _INPUT_NAMES[s.input]
+    d["init"] = _INIT_NAMES[s.init]
+    return d
+
+
+def settings_from_json(d: dict) -> wire.TrainingSettings:
+    d = dict(d)
+    d["input"] = {v: k for k, v in _INPUT_NAMES.items()}[d.get("input", "time")]
+    d["init"] = {v: k for k, v in _INIT_NAMES.items()}[d.get("init", "time")]
+    return wire.TrainingSettings(**d)
+
+
+@dataclasses.dataclass
+class Model:
+    """A trained TP-GMM over ``[input; attractor]``: ``priors`` (K,), ``mu`` (K, P, V),
+    ``sigma`` (K, P, V, V) in each frame's coordinates, with what reproduction needs."""
+
+    skill: str
+    version: int
+    priors: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    frame_names: list
+    kp: float
+    kv: float
+    input_kind: wire.InputKind
+    input_dim: int
+    phase_alpha: float
+    phase_tau: float
+    input_min: np.ndarray
+    input_max: np.ndarray
+    dt: float
+    steps: int
+    log_likelihood: float
+    iterations: int
+    log_likelihood_history: np.ndarray
+    settings: wire.TrainingSettings
+
+    @property
+    def components(self) -> int:
+        return self.priors.size
+
+    @property
+    def dim(self) -> int:
+        """D, the end-effector's dimension."""
+        return self.mu.shape[2] - self.input_dim
+
+    @classmethod
+    def from_wire(cls, m: wire.ModelMessage) -> "Model":
+        w = m.model
+        k, p, v = w.components, w.frames, w.dim
+        return cls(
+            skill=m.skill, version=m.version, priors=w.priors, mu=w.mu.reshape(k, p, v),
+            sigma=w.sigma.reshape(k, p, v, v), frame_names=list(w.frame_names), kp=w.kp,
+            kv=w.kv, input_kind=w.input_kind, input_dim=w.input_dim, phase_alpha=w.phase_alpha,
+            phase_tau=w.phase_tau, input_min=w.input_min, input_max=w.input_max, dt=w.dt,
+            steps=w.steps, log_likelihood=w.log_likelihood, iterations=w.iterations,
+            log_likelihood_history=w.log_likelihood_history, settings=w.settings,
+        )  # fmt: skip
+
+    def to_json(self) -> dict:
+        """The ``*.model.json`` form (what ``skill train -o`` writes)."""
+        inp = {"kind": _INPUT_NAMES[self.input_kind], "dim": self.input_dim,
+               "phase_alpha": self.phase_alpha, "phase_tau": self.phase_tau}  # fmt: skip
+        if self.input_min.size:
+            inp["min"] = self.input_min.tolist()
+            inp["max"] = self.input_max.tolist()
+        return {
+            "priors": self.priors.tolist(), "mu": self.mu.tolist(), "sigma": self.sigma.tolist(),
+            "frames": self.frame_names, "kp": self.kp, "kv": self.kv, "input": inp,
+            "dt": self.dt, "steps": self.steps, "log_likelihood": self.log_likelihood,
+            "iterations": self.iterations,
+            "log_likelihood_history": self.log_likelihood_history.tolist(),
+            "settings": settings_to_json(self.settings),
+        }  # fmt: skip
+
+    def save(self, path) -> None:
+        _write_json(path, self.to_json())
+
+    @classmethod
+    def load(cls, path, skill: str = "", version: int = 0) -> "Model":
+        """Reads a ``*.model.json`` file."""
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+        inp = d["input"]
+        return cls(
+            skill=skill, version=version, priors=np.array(d["priors"], dtype=float),
+            mu=np.array(d["mu"], dtype=float), sigma=np.array(d["sigma"], dtype=float),
+            frame_names=list(d["frames"]), kp=float(d["kp"]), kv=float(d["kv"]),
+            input_kind={v: k for k, v in _INPUT_NAMES.items()}[inp["kind"]],
+            input_dim=int(inp["dim"]), phase_alpha=float(inp.get("phase_alpha", math.log(100))),
+            phase_tau=float(inp.get("phase_tau", 1.0)),
+            input_min=np.array(inp.get("min", []), dtype=float),
+            input_max=np.array(inp.get("max", []), dtype=float), dt=float(d["dt"]),
+            steps=int(d["steps"]), log_likelihood=float(d["log_likelihood"]),
+            iterations=int(d["iterations"]),
+            log_likelihood_history=np.array(d.get("log_likelihood_history", []), dtype=float),
+            settings=settings_from_json(d["settings"]),
+        )  # fmt: skip
+
+
+@dataclasses.dataclass
+class Reproduction:
+    """A reproduction (``*.repro.json``): ``t`` (N,), ``input`` (N, U), ``attractor`` (N, D) and
+    its covariance ``attractor_cov`` (N, D, D), the motion ``x``, ``dx``, ``ddx`` (N, D), frame
+    relevance ``relevance`` (N, P), GMR weights ``activations`` (N, K), ``stiffness`` (N, D, D)
+    when variable, stochastic ``sample_attractor`` and ``sample_x`` (S, N, D), and the model's
+    components in the world frame of the first step, ``world_mu`` (K, V) and ``world_sigma``
+    (K, V, V), input first (from the trainer; None when read from a file)."""
+
+    skill: str
+    model_version: int
+    t: np.ndarray
+    input: np.ndarray
+    attractor: np.ndarray
+    attractor_cov: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+    ddx: np.ndarray
+    relevance: np.ndarray
+    activations: np.ndarray
+    stiffness_mode: str
+    stiffness: np.ndarray | None
+    sample_attractor: np.ndarray
+    sample_x: np.ndarray
+    world_mu: np.ndarray | None = None
+    world_sigma: np.ndarray | None = None
+
+    @classmethod
+    def from_wire(cls, r: wire.WireReproduction) -> "Reproduction":
+        n, d, u, p, k, s = r.steps, r.dim, r.input_dim, r.frames, r.components, r.sample_count
+        v = u + d
+        variable = r.stiffness_mode == wire.StiffnessKind.VARIABLE
+        return cls(
+            skill=r.skill, model_version=r.model_version, t=r.t, input=r.input.reshape(n, u),
+            attractor=r.attractor.reshape(n, d), attractor_cov=r.attractor_cov.reshape(n, d, d),
+            x=r.x.reshape(n, d), dx=r.dx.reshape(n, d), ddx=r.ddx.reshape(n, d),
+            relevance=r.relevance.reshape(n, p), activations=r.activations.reshape(n, k),
+            stiffness_mode="variable" if variable else "constant",
+            stiffness=r.stiffness.reshape(n, d, d) if variable else None,
+            sample_attractor=r.sample_attractor.reshape(s, n, d),
+            sample_x=r.sample_x.reshape(s, n, d),
+            world_mu=r.world_mu.reshape(k, v), world_sigma=r.world_sigma.reshape(k, v, v),
+        )  # fmt: skip
+
+    def save_npz(self, path) -> None:
+        """Writes every array (world components included) to a numpy ``.npz`` file."""
+        arrays = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        arrays = {k: (np.zeros(0) if v is None else np.asarray(v)) for k, v in arrays.items()}
+        np.savez(path, **arrays)
+
+    @classmethod
+    def load_npz(cls, path) -> "Reproduction":
+        """Reads a file written by :meth:`save_npz`."""
+        with np.load(path, allow_pickle=False) as z:
+            get = {k: z[k] for k in z.files}
+        out = {}
+        for f in dataclasses.fields(cls):
+            v = get[f.name]
+            if f.name in ("skill", "stiffness_mode"):
+                v = str(v)
+            elif f.name == "model_version":
+                v = int(v)
+            elif f.name in ("stiffness", "world_mu", "world_sigma") and v.size == 0:
+                v = None
+            out[f.name] = v
+        return cls(**out)
+
+    @classmethod
+    def load(cls, path) -> "Reproduction":
+        """Reads a ``*.repro.json`` file (``skill reproduce -o``), or a ``.npz`` file of
+        :meth:`save_npz`."""
+        if str(path).endswith(".npz"):
+            return cls.load_npz(path)
+        with open(path, encoding="utf-8") as f:
+            d = json.load(f)
+        arr = lambda key: np.array(d[key], dtype=float)  # noqa: E731
+        n, dim = len(d["t"]), len(d["x"][0])
+        samples = d.get("samples", [])
+        stack = lambda key: (np.array([s[key] for s in samples], dtype=float)  # noqa: E731
+                             if samples else np.zeros((0, n, dim)))
+        return cls(
+            skill="", model_version=0, t=arr("t"), input=arr("input"), attractor=arr("attractor"),
+            attractor_cov=arr("attractor_cov"), x=arr("x"), dx=arr("dx"), ddx=arr("ddx"),
+            relevance=arr("relevance"), activations=arr("activations"),
+            stiffness_mode=d["stiffness_mode"],
+            stiffness=arr("stiffness") if "stiffness" in d else None,
+            sample_attractor=stack("attractor"), sample_x=stack("x"),
+        )  # fmt: skip
+
+
+@dataclasses.dataclass
+class Telemetry:
+    """One downsampled state of a reproducer's loop: the skill's clock ``t``, the input (U,),
+    the attractor (D,) and its covariance (D, D), the stiffness K^P (D, D), the measured
+    position ``x`` (D,), frame relevance (P,), and a bit per stale frame."""
+
+    robot: str
+    model_version: int
+    state_seq: int
+    t: float
+    input: np.ndarray
+    attractor: np.ndarray
+    attractor_cov: np.ndarray
+    stiffness: np.ndarray
+    x: np.ndarray
+    relevance: np.ndarray
+    stale_frames: int
+
+    @classmethod
+    def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
+        d = m.x.size
+        return cls(
+            robot=m.robot, model_version=m.model_version, state_seq=m.state_seq, t=m.t,
+            input=m.input, attractor=m.attractor, attractor_cov=m.attractor_cov.reshape(d, d),
+            stiffness=m.stiffness.reshape(d, d), x=m.x, relevance=m.relevance,
+            stale_frames=m.stale_frames,
+        )  # fmt: skip

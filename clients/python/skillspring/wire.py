@@ -1,0 +1,587 @@
+"""The wire codec of ``proto/WIRE.md``: bincode 2 with fixed-width little-endian integers.
+
+Every message is a dataclass with a ``SCHEMA`` (``skillspring/<Name>/<version>``) and a
+``FIELDS`` list of ``(name, type)`` in wire order. Types are ``U64``, ``F64``, ``BOOL``,
+``STR``, an :class:`enum.IntEnum` subclass (a u32 variant index), another message class
+(a nested struct), ``Vec(t)`` and ``Opt(t)``. A ``Vec(F64)`` is a 1-D float64 numpy array, read
+with one ``numpy.frombuffer``; matrices travel flat and row-major with their sizes beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import struct
+from typing import Any, ClassVar, Type, TypeVar
+
+import numpy as np
+
+from .errors import ProtocolError
+
+ENCODING = "application/octet-stream"
+
+U64 = "u64"
+F64 = "f64"
+BOOL = "bool"
+STR = "str"
+
+
+@dataclasses.dataclass(frozen=True)
+class Vec:
+    item: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Opt:
+    item: Any
+
+
+F64S = Vec(F64)
+
+
+class Message:
+    """Base of every wire message (a dataclass with ``SCHEMA`` and ``FIELDS``)."""
+
+    SCHEMA: ClassVar[str] = ""
+    FIELDS: ClassVar[list] = []
+
+    @classmethod
+    def encoding(cls) -> str:
+        """The zenoh encoding the message travels with."""
+        return f"{ENCODING};{cls.SCHEMA}"
+
+
+M = TypeVar("M", bound=Message)
+
+
+def _is_struct(t: Any) -> bool:
+    return isinstance(t, type) and issubclass(t, Message)
+
+
+def _is_enum(t: Any) -> bool:
+    return isinstance(t, type) and issubclass(t, enum.IntEnum)
+
+
+_U64_MAX = (1 << 64) - 1
+
+
+def _write(out: bytearray, t: Any, v: Any, field: str) -> None:
+    if t == U64:
+        v = int(v)
+        if not 0 <= v <= _U64_MAX:
+            raise ValueError(f"{field}: {v} does not fit in a u64")
+        out += struct.pack("<Q", v)
+    elif t == F64:
+        out += struct.pack("<d", float(v))
+    elif t == BOOL:
+        out += b"\x01" if v else b"\x00"
+    elif t == STR:
+        b = str(v).encode("utf-8")
+        out += struct.pack("<Q", len(b)) + b
+    elif _is_enum(t):
+        out += struct.pack("<I", int(t(v)))
+    elif _is_struct(t):
+        for name, ft in t.FIELDS:
+            _write(out, ft, getattr(v, name), f"{field}.{name}" if field else name)
+    elif isinstance(t, Opt):
+        if v is None:
+            out += b"\x00"
+        else:
+            out += b"\x01"
+            _write(out, t.item, v, field)
+    elif isinstance(t, Vec):
+        if t.item == F64:
+            a = np.ascontiguousarray(np.asarray(v, dtype="<f8").reshape(-1))
+            out += struct.pack("<Q", a.size) + a.tobytes()
+        else:
+            items = list(v)
+            out += struct.pack("<Q", len(items))
+            for i, x in enumerate(items):
+                _write(out, t.item, x, f"{field}[{i}]")
+    else:  # pragma: no cover - a bug in a FIELDS table
+        raise TypeError(f"unknown wire type {t!r}")
+
+
+def encode(message: Message) -> bytes:
+    """The bytes of a message."""
+    out = bytearray()
+    _write(out, type(message), message, "")
+    return bytes(out)
+
+
+class _Reader:
+    def __init__(self, data: bytes, schema: str):
+        self.data = memoryview(data)
+        self.at = 0
+        self.schema = schema
+
+    def take(self, n: int, what: str) -> memoryview:
+        if n > len(self.data) - self.at:
+            raise ProtocolError(
+                f"malformed {self.schema} payload: {what} needs {n} bytes at offset "
+                f"{self.at}, only {len(self.data) - self.at} left"
+            )
+        b = self.data[self.at : self.at + n]
+        self.at += n
+        return b
+
+    def read(self, t: Any, field: str) -> Any:
+        if t == U64:
+            return struct.unpack("<Q", self.take(8, field))[0]
+        if t == F64:
+            return struct.unpack("<d", self.take(8, field))[0]
+        if t == BOOL:
+            b = self.take(1, field)[0]
+            if b > 1:
+                raise ProtocolError(f"malformed {self.schema} payload: {field}: bool byte {b}")
+            return b == 1
+        if t == STR:
+            n = self.read(U64, field)
+            try:
+                return bytes(self.take(n, field)).decode("utf-8")
+            except UnicodeDecodeError as e:
+                raise ProtocolError(f"malformed {self.schema} payload: {field}: {e}") from None
+        if _is_enum(t):
+            i = struct.unpack("<I", self.take(4, field))[0]
+            try:
+                return t(i)
+            except ValueError:
+                raise ProtocolError(
+                    f"malformed {self.schema} payload: {field}: no {t.__name__} variant {i}"
+                ) from None
+        if _is_struct(t):
+            values = {
+                name: self.read(ft, f"{field}.{name}" if field else name)
+                for name, ft in t.FIELDS
+            }
+            return t(**values)
+        if isinstance(t, Opt):
+            tag = self.take(1, field)[0]
+            if tag > 1:
+                raise ProtocolError(f"malformed {self.schema} payload: {field}: option tag {tag}")
+            return self.read(t.item, field) if tag == 1 else None
+        if isinstance(t, Vec):
+            n = self.read(U64, field)
+            if t.item == F64:
+                raw = self.take(8 * n, field)
+                return np.frombuffer(raw, dtype="<f8", count=n).astype(np.float64)
+            if n > len(self.data) - self.at:
+                raise ProtocolError(f"malformed {self.schema} payload: {field}: {n} items")
+            return [self.read(t.item, f"{field}[{i}]") for i in range(n)]
+        raise TypeError(f"unknown wire type {t!r}")  # pragma: no cover
+
+
+def decode_bytes(cls: Type[M], data: bytes) -> M:
+    """Decodes the bytes of a message whose schema is known; trailing bytes are an error."""
+    r = _Reader(data, cls.SCHEMA)
+    m = r.read(cls, "")
+    if r.at != len(r.data):
+        raise ProtocolError(
+            f"malformed {cls.SCHEMA} payload: {len(r.data) - r.at} bytes after the message"
+        )
+    return m
+
+
+def decode(cls: Type[M], encoding: str, data: bytes) -> M:
+    """Decodes a payload after checking the encoding it came with."""
+    if encoding != cls.encoding():
+        raise ProtocolError(
+            f"expected a {cls.SCHEMA} payload (encoding `{cls.encoding()}`), got encoding "
+            f"`{encoding}`"
+        )
+    return decode_bytes(cls, data)
+
+
+def _message(schema: str, fields: list):
+    """Class decorator: a dataclass message with its wire schema and fields."""
+
+    def wrap(cls):
+        cls.SCHEMA = schema
+        cls.FIELDS = fields
+        return cls
+
+    return wrap
+
+
+# ---- enums (variant order is the wire index) ----
+
+
+class InputKind(enum.IntEnum):
+    TIME = 0
+    PHASE = 1
+    TASK = 2
+
+
+class InitKind(enum.IntEnum):
+    TIME = 0
+    KMEANS = 1
+
+
+class JobState(enum.IntEnum):
+    QUEUED = 0
+    RUNNING = 1
+    DONE = 2
+    FAILED = 3
+    CANCELLED = 4
+
+    @property
+    def is_final(self) -> bool:
+        return self in (JobState.DONE, JobState.FAILED, JobState.CANCELLED)
+
+
+class ErrorCode(enum.IntEnum):
+    BAD_REQUEST = 0
+    NOT_FOUND = 1
+    CONFLICT = 2
+    TOO_LARGE = 3
+    UNAVAILABLE = 4
+    INTERNAL = 5
+
+
+class ControlCommand(enum.IntEnum):
+    START = 0
+    STOP = 1
+    RESET = 2
+    SET_TIME_SCALE = 3
+    SELECT_SKILL = 4
+    STATUS = 5
+
+
+class StiffnessKind(enum.IntEnum):
+    CONSTANT = 0
+    VARIABLE = 1
+
+
+class CovarianceKind(enum.IntEnum):
+    MOMENT_MATCHED = 0
+    PAPER = 1
+
+
+# ---- messages (field order is the wire order; see WIRE.md) ----
+
+
+@dataclasses.dataclass
+class TrainingSettings(Message):
+    """Training settings with the pbdlib-compatible defaults of FORMATS.md."""
+
+    components: int
+    kp: float = 100.0
+    kv: float | None = None
+    input: InputKind = InputKind.TIME
+    init: InitKind = InitKind.TIME
+    reg: float = 1e-8
+    init_reg: float = 1e-4
+    tol: float = 1e-5
+    min_iter: int = 5
+    max_iter: int = 100
+    seed: int = 0
+    phase_alpha: float = float(np.log(100.0))
+
+
+TrainingSettings.FIELDS = [
+    ("components", U64), ("kp", F64), ("kv", Opt(F64)), ("input", InputKind),
+    ("init", InitKind), ("reg", F64), ("init_reg", F64), ("tol", F64), ("min_iter", U64),
+    ("max_iter", U64), ("seed", U64), ("phase_alpha", F64),
+]  # fmt: skip
+
+
+@_message("", [("moving", BOOL), ("a", F64S), ("b", F64S)])
+@dataclasses.dataclass
+class WireFrame(Message):
+    moving: bool
+    a: np.ndarray
+    b: np.ndarray
+
+
+@_message("", [
+    ("samples", U64), ("dim", U64), ("t", F64S), ("x", F64S), ("dx", F64S), ("ddx", F64S),
+    ("input_dim", U64), ("input", F64S), ("frames", Vec(WireFrame)),
+])  # fmt: skip
+@dataclasses.dataclass
+class WireDemo(Message):
+    samples: int
+    dim: int
+    t: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+    ddx: np.ndarray
+    input_dim: int
+    input: np.ndarray
+    frames: list
+
+
+@_message("skillspring/DemoUpload/1", [("dt", F64), ("frame_names", Vec(STR)), ("demo", WireDemo)])
+@dataclasses.dataclass
+class DemoUpload(Message):
+    dt: float
+    frame_names: list
+    demo: WireDemo
+
+
+@_message("skillspring/DemoAdded/1", [("id", U64), ("samples", U64)])
+@dataclasses.dataclass
+class DemoAdded(Message):
+    id: int
+    samples: int
+
+
+@_message("", [("id", U64), ("samples", U64), ("dim", U64)])
+@dataclasses.dataclass
+class DemoInfo(Message):
+    id: int
+    samples: int
+    dim: int
+
+
+@_message("skillspring/DemoList/1", [
+    ("skill", STR), ("dt", F64), ("frame_names", Vec(STR)), ("demos", Vec(DemoInfo)),
+])  # fmt: skip
+@dataclasses.dataclass
+class DemoList(Message):
+    skill: str
+    dt: float
+    frame_names: list
+    demos: list
+
+
+@_message("skillspring/DemoDeleted/1", [("id", U64)])
+@dataclasses.dataclass
+class DemoDeleted(Message):
+    id: int
+
+
+@_message("skillspring/TrainRequest/1", [("settings", TrainingSettings)])
+@dataclasses.dataclass
+class TrainRequest(Message):
+    settings: TrainingSettings
+
+
+@_message("skillspring/TrainAccepted/1", [("job", U64)])
+@dataclasses.dataclass
+class TrainAccepted(Message):
+    job: int
+
+
+@_message("skillspring/CancelRequest/1", [("job", U64)])
+@dataclasses.dataclass
+class CancelRequest(Message):
+    job: int
+
+
+@_message("skillspring/JobStatus/1", [
+    ("skill", STR), ("job", U64), ("state", JobState), ("iteration", U64), ("max_iter", U64),
+    ("log_likelihood", F64), ("elapsed_s", F64), ("model_version", U64), ("message", STR),
+])  # fmt: skip
+@dataclasses.dataclass
+class JobStatus(Message):
+    """A training job's state (the progress publications and the jobs query)."""
+
+    skill: str
+    job: int
+    state: JobState
+    iteration: int
+    max_iter: int
+    log_likelihood: float
+    elapsed_s: float
+    model_version: int
+    message: str
+
+
+@_message("skillspring/JobList/1", [("jobs", Vec(JobStatus))])
+@dataclasses.dataclass
+class JobList(Message):
+    jobs: list
+
+
+@_message("", [
+    ("components", U64), ("frames", U64), ("dim", U64), ("priors", F64S), ("mu", F64S),
+    ("sigma", F64S), ("frame_names", Vec(STR)), ("kp", F64), ("kv", F64),
+    ("input_kind", InputKind), ("input_dim", U64), ("phase_alpha", F64), ("phase_tau", F64),
+    ("input_min", F64S), ("input_max", F64S), ("dt", F64), ("steps", U64),
+    ("log_likelihood", F64), ("iterations", U64), ("log_likelihood_history", F64S),
+    ("settings", TrainingSettings),
+])  # fmt: skip
+@dataclasses.dataclass
+class WireModel(Message):
+    components: int
+    frames: int
+    dim: int
+    priors: np.ndarray
+    mu: np.ndarray
+    sigma: np.ndarray
+    frame_names: list
+    kp: float
+    kv: float
+    input_kind: InputKind
+    input_dim: int
+    phase_alpha: float
+    phase_tau: float
+    input_min: np.ndarray
+    input_max: np.ndarray
+    dt: float
+    steps: int
+    log_likelihood: float
+    iterations: int
+    log_likelihood_history: np.ndarray
+    settings: TrainingSettings
+
+
+@_message("skillspring/ModelMessage/1", [("skill", STR), ("version", U64), ("model", WireModel)])
+@dataclasses.dataclass
+class ModelMessage(Message):
+    skill: str
+    version: int
+    model: WireModel
+
+
+@_message("skillspring/ErrorReply/1", [("code", ErrorCode), ("message", STR)])
+@dataclasses.dataclass
+class ErrorReply(Message):
+    code: ErrorCode
+    message: str
+
+
+@_message("skillspring/FramePose/1", [("a", F64S), ("b", F64S)])
+@dataclasses.dataclass
+class FramePose(Message):
+    a: np.ndarray
+    b: np.ndarray
+
+
+@_message("skillspring/ReproducerControl/1", [
+    ("command", ControlCommand), ("time_scale", F64), ("skill", STR),
+])  # fmt: skip
+@dataclasses.dataclass
+class ReproducerControl(Message):
+    command: ControlCommand
+    time_scale: float = 1.0
+    skill: str = ""
+
+
+@_message("skillspring/ReproducerStatus/1", [
+    ("robot", STR), ("skill", STR), ("model_version", U64), ("running", BOOL), ("t", F64),
+    ("time_scale", F64), ("ticks", U64), ("stale_frames", U64),
+])  # fmt: skip
+@dataclasses.dataclass
+class ReproducerStatus(Message):
+    """Where a reproducer is: its skill and model, whether its clock runs, the clock ``t``."""
+
+    robot: str
+    skill: str
+    model_version: int
+    running: bool
+    t: float
+    time_scale: float
+    ticks: int
+    stale_frames: int
+
+
+@_message("skillspring/ReproducerTelemetry/1", [
+    ("robot", STR), ("model_version", U64), ("state_seq", U64), ("t", F64), ("input", F64S),
+    ("attractor", F64S), ("attractor_cov", F64S), ("stiffness", F64S), ("x", F64S),
+    ("relevance", F64S), ("stale_frames", U64),
+])  # fmt: skip
+@dataclasses.dataclass
+class ReproducerTelemetry(Message):
+    robot: str
+    model_version: int
+    state_seq: int
+    t: float
+    input: np.ndarray
+    attractor: np.ndarray
+    attractor_cov: np.ndarray
+    stiffness: np.ndarray
+    x: np.ndarray
+    relevance: np.ndarray
+    stale_frames: int
+
+
+@_message("skillspring/LoopStats/1", [
+    ("ticks", U64), ("late_ticks", U64), ("latency_p50_us", F64), ("latency_p99_us", F64),
+    ("latency_p999_us", F64), ("latency_max_us", F64), ("tick_p50_us", F64),
+    ("tick_p99_us", F64), ("tick_max_us", F64),
+])  # fmt: skip
+@dataclasses.dataclass
+class LoopStats(Message):
+    """1 kHz loop statistics of a reproducer (published every second)."""
+
+    ticks: int
+    late_ticks: int
+    latency_p50_us: float
+    latency_p99_us: float
+    latency_p999_us: float
+    latency_max_us: float
+    tick_p50_us: float
+    tick_p99_us: float
+    tick_max_us: float
+
+
+@_message("skillspring/ReproduceRequest/1", [
+    ("version", U64), ("frames", Vec(WireFrame)), ("input_dim", U64), ("input", F64S),
+    ("x0", F64S), ("dt", Opt(F64)), ("steps", Opt(U64)), ("stiffness", StiffnessKind),
+    ("kp_min", Opt(F64)), ("kp_max", Opt(F64)), ("covariance", CovarianceKind),
+    ("samples", U64), ("seed", U64), ("noise_correlation", Opt(F64)),
+])  # fmt: skip
+@dataclasses.dataclass
+class ReproduceRequest(Message):
+    version: int
+    frames: list
+    input_dim: int
+    input: np.ndarray
+    x0: np.ndarray
+    dt: float | None
+    steps: int | None
+    stiffness: StiffnessKind
+    kp_min: float | None
+    kp_max: float | None
+    covariance: CovarianceKind
+    samples: int
+    seed: int
+    noise_correlation: float | None
+
+
+@_message("skillspring/Reproduction/1", [
+    ("skill", STR), ("model_version", U64), ("steps", U64), ("dim", U64), ("input_dim", U64),
+    ("frames", U64), ("components", U64), ("sample_count", U64), ("t", F64S), ("input", F64S),
+    ("attractor", F64S), ("attractor_cov", F64S), ("x", F64S), ("dx", F64S), ("ddx", F64S),
+    ("relevance", F64S), ("activations", F64S), ("stiffness_mode", StiffnessKind),
+    ("stiffness", F64S), ("sample_attractor", F64S), ("sample_x", F64S), ("world_mu", F64S),
+    ("world_sigma", F64S),
+])  # fmt: skip
+@dataclasses.dataclass
+class WireReproduction(Message):
+    skill: str
+    model_version: int
+    steps: int
+    dim: int
+    input_dim: int
+    frames: int
+    components: int
+    sample_count: int
+    t: np.ndarray
+    input: np.ndarray
+    attractor: np.ndarray
+    attractor_cov: np.ndarray
+    x: np.ndarray
+    dx: np.ndarray
+    ddx: np.ndarray
+    relevance: np.ndarray
+    activations: np.ndarray
+    stiffness_mode: StiffnessKind
+    stiffness: np.ndarray
+    sample_attractor: np.ndarray
+    sample_x: np.ndarray
+    world_mu: np.ndarray
+    world_sigma: np.ndarray
+
+
+#: Every message with a schema, by the name of its golden file.
+MESSAGES = {
+    cls.SCHEMA.split("/")[1]: cls
+    for cls in [
+        DemoUpload, DemoAdded, DemoList, DemoDeleted, TrainRequest, TrainAccepted,
+        CancelRequest, JobStatus, JobList, ModelMessage, ErrorReply, FramePose,
+        ReproducerControl, ReproducerStatus, ReproducerTelemetry, LoopStats, ReproduceRequest,
+        WireReproduction,
+    ]
+}  # fmt: skip

@@ -1,0 +1,109 @@
+"""The real services for the client's tests: skillspring-trainer, -reproducer and -joint-sim,
+built by the README's test command (``deploy/test.sh``), started as separate processes on free
+loopback ports, each test module with its own data directory and iceoryx2 prefix."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+import skillspring as ss
+
+REPO = Path(__file__).resolve().parents[3]
+BIN = Path(os.environ.get("SKILLSPRING_BIN_DIR", REPO / "target" / "release"))
+GOLDEN = REPO / "proto" / "golden"
+
+
+def binary(name: str) -> Path:
+    path = BIN / name
+    if not path.exists():
+        pytest.fail(f"{path} is not built: run `cargo build --release --workspace` (deploy/test.sh does)")
+    return path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Service:
+    """A running service process; its stderr goes to a log file shown when a test fails."""
+
+    def __init__(self, name: str, args: list[str], log: Path):
+        self.name, self.log = name, log
+        self.file = open(log, "ab")
+        self.proc = subprocess.Popen(
+            [str(binary(name)), *args],
+            stdout=subprocess.DEVNULL,
+            stderr=self.file,
+            env={**os.environ, "RUST_LOG": os.environ.get("RUST_LOG", "info")},
+        )
+
+    def log_text(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.file.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def wait_until(check, timeout: float, what: str):
+    """Polls ``check`` (bounded: at most ``timeout`` seconds) until it returns a truthy value."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        try:
+            v = check()
+            if v:
+                return v
+        except ss.SkillspringError as e:
+            last = e
+        time.sleep(0.05)
+    pytest.fail(f"{what} within {timeout} s (last error: {last})")
+
+
+@pytest.fixture(scope="session")
+def trainer(tmp_path_factory):
+    """A trainer on a free loopback port; yields (service, endpoint)."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    dir = tmp_path_factory.mktemp("trainer")
+    svc = Service("skillspring-trainer", ["--listen", endpoint, "--data-dir", str(dir / "data")], dir / "trainer.log")
+    with ss.Client(endpoint, timeout=1.0) as c:
+
+        def serving():
+            try:
+                c.demos("none-yet")
+            except ss.NotFound:
+                return True
+
+        wait_until(serving, 20, "the trainer did not answer")
+    svc.endpoint = endpoint
+    yield svc
+    code = svc.stop()
+    assert code == 0, f"the trainer exited with {code}:\n{svc.log_text()[-3000:]}"
+
+
+@pytest.fixture
+def client(trainer):
+    with ss.Client(trainer.endpoint, timeout=10.0) as c:
+        yield c

@@ -1,0 +1,250 @@
+"""Every call of the client against the real trainer (and, in test_live.py, reproducer and
+joint-sim) on loopback: the numbers must equal what the `skill` CLI computes offline from the
+same data, and every refusal must arrive as the right typed exception."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from conftest import BIN, free_port
+
+import skillspring as ss
+
+SKILL = BIN / "skill"
+
+
+def skill(*args) -> subprocess.CompletedProcess:
+    return subprocess.run([str(SKILL), *map(str, args)], capture_output=True, text=True, check=True)
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    """A synthetic 2-D reaching data set (start and goal frames) written by `skill synth`."""
+    path = tmp_path_factory.mktemp("synth") / "reach.demos.json"
+    skill("synth", "--dim", 2, "--demos", 4, "--samples", 120, "--no-distractor", "--seed", 3, "-o", path)
+    return path
+
+
+def test_demos_are_added_listed_fetched_and_deleted(client, synth, tmp_path):
+    demos = ss.load_demos(synth)
+    first = demos.demos[0]
+    frames = dict(zip(demos.frame_names, first.frames))
+    id1 = client.add_demo("crud", first.x, frames=frames, dt=demos.dt)
+    ids = client.add_demos("crud", ss.Demos(demos.dt, demos.frame_names, demos.demos[1:]))
+    assert [id1, *ids] == [1, 2, 3, 4]
+    # Later demos take dt and the frame names from the skill.
+    id5 = client.add_demo("crud", first.x, dx=np.gradient(first.x, demos.dt, axis=0), frames=first.frames)
+    info = client.demos("crud")
+    assert (info.dt, info.frame_names) == (demos.dt, demos.frame_names)
+    assert [(d.id, d.samples, d.dim) for d in info.demos] == [(i, 120, 2) for i in range(1, 6)]
+    back = client.demo("crud", 2)
+    assert np.array_equal(back.x, demos.demos[1].x)
+    assert all(np.array_equal(f.A, g.A) and np.array_equal(f.b, g.b) for f, g in zip(back.frames, demos.demos[1].frames))
+    assert client.demo("crud", id5).dx is not None
+    client.delete_demo("crud", id5)
+    assert [d.id for d in client.demos("crud").demos] == [1, 2, 3, 4]
+    with pytest.raises(ss.NotFound, match="no demo 5"):
+        client.demo("crud", id5)
+    with pytest.raises(ss.NotFound):
+        client.delete_demo("crud", 99)
+    # Download, save, load: the file reads back as what was stored (exact floats).
+    path = tmp_path / "back.demos.json"
+    ss.save_demos(path, client.download_demos("crud"))
+    again = ss.load_demos(path)
+    assert all(np.array_equal(a.x, b.x) for a, b in zip(again.demos, demos.demos))
+    assert json.loads(path.read_text())["frames"] == demos.frame_names
+
+
+def test_bad_demos_are_refused_with_clear_errors(client, synth):
+    demos = ss.load_demos(synth)
+    d = demos.demos[0]
+    frames = dict(zip(demos.frame_names, d.frames))
+    with pytest.raises(ss.InvalidInput, match="x must have 2 dimensions"):
+        client.add_demo("bad", d.x[:, 0], frames=frames, dt=0.01)
+    nan = d.x.copy()
+    nan[5, 1] = np.nan
+    with pytest.raises(ss.InvalidInput, match="x holds NaN"):
+        client.add_demo("bad", nan, frames=frames, dt=0.01)
+    with pytest.raises(ss.InvalidInput, match="frame 1 A must have 2 columns"):
+        client.add_demo("bad", d.x, frames={"start": d.frames[0], "goal": (np.eye(3), [0, 0])}, dt=0.01)
+    with pytest.raises(ss.InvalidInput, match="dx has 3 rows but x has 120"):
+        client.add_demo("bad", d.x, dx=d.x[:3], frames=frames, dt=0.01)
+    with pytest.raises(ss.InvalidInput, match="has no demos yet"):
+        client.add_demo("bad", d.x, frames=d.frames)
+    with pytest.raises(ss.InvalidInput, match="not a valid skill name"):
+        client.add_demo("no/slash", d.x, frames=frames, dt=0.01)
+    # What only the trainer can know: a demo unlike the skill's others, and checks at its edge.
+    client.add_demo("bad", d.x, frames=frames, dt=0.01)
+    with pytest.raises(ss.Conflict, match="2-D demos"):
+        client.add_demo("bad", np.c_[d.x, d.x[:, :1]], frames=[(np.eye(3), np.zeros(3))] * 2)
+    singular = {"start": (np.zeros((2, 2)), [0, 0]), "goal": d.frames[1]}
+    with pytest.raises(ss.BadRequest) as e:
+        client.add_demo("bad", d.x, frames=singular)
+    assert "singular" in e.value.message or "invertible" in e.value.message, e.value.message
+    # NaN that slipped past the client (a hand-made upload) is refused by the trainer too.
+    upload = ss.wire.DemoUpload(0.01, demos.frame_names, ss.Demo(nan, d.frames).to_wire())
+    with pytest.raises(ss.BadRequest) as e:
+        client._ask(client.keys.demo_add("bad"), ss.wire.DemoAdded, upload)
+    print("trainer on a NaN demo:", e.value.message)
+    assert [x.id for x in client.demos("bad").demos] == [1]
+
+
+def test_train_equals_offline_skill_train_and_versions_are_kept(client, synth, tmp_path, capfd):
+    client.add_demos("fit", ss.load_demos(synth))
+    model = client.train("fit", components=3)
+    bar = capfd.readouterr().err
+    assert "train fit" in bar and "it" in bar, f"no progress bar on stderr: {bar!r}"
+    offline = tmp_path / "fit.model.json"
+    skill("train", synth, "--components", 3, "-o", offline)
+    ref = ss.Model.load(offline)
+    assert (model.skill, model.version, model.components, model.dim) == ("fit", 1, 3, 2)
+    assert model.mu.shape == (3, 2, 3) and model.sigma.shape == (3, 2, 3, 3)
+    for name in ("priors", "mu", "sigma", "log_likelihood_history"):
+        assert np.array_equal(getattr(model, name), getattr(ref, name)), name
+    assert model.iterations == ref.iterations and model.log_likelihood == ref.log_likelihood
+    # A model saved by the client reads back in `skill reproduce`'s format.
+    model.save(tmp_path / "saved.model.json")
+    assert ss.Model.load(tmp_path / "saved.model.json").priors.tolist() == model.priors.tolist()
+
+    job = client.train("fit", components=4, kp=150.0, init="kmeans", seed=2, wait=False)
+    assert isinstance(job, ss.Job)
+    v2 = job.wait(progress=False)
+    assert (v2.version, v2.components, v2.kp, v2.settings.init) == (2, 4, 150.0, ss.wire.InitKind.KMEANS)
+    assert job.status().state == ss.JobState.DONE
+    assert client.model("fit", version=1).components == 3
+    assert client.model("fit").version == 2
+    with pytest.raises(ss.NotFound, match="no model version 9"):
+        client.model("fit", version=9)
+    with pytest.raises(ss.NotFound):
+        client.model("never-trained")
+    with pytest.raises(ss.NotFound, match="no demonstrations"):
+        client.train("never-trained", components=2, progress=False)
+    with pytest.raises(ss.BadRequest, match="components"):
+        client.train("fit", components=500, progress=False)
+    with pytest.raises(ss.InvalidInput, match="input must be one of"):
+        client.train("fit", components=2, input="speed")
+
+
+def test_a_running_job_can_be_cancelled_and_a_second_one_conflicts(client, synth):
+    client.add_demos("long", ss.load_demos(synth))
+    # min_iter keeps EM going for 200 000 iterations (minutes) unless cancelled.
+    job = client.train("long", components=3, tol=0.0, min_iter=200_000, max_iter=300_000, wait=False)
+    with pytest.raises(ss.Conflict):
+        client.train("long", components=3, wait=False)
+    status = job.cancel()
+    assert status.job == job.id
+    with pytest.raises(ss.TrainingFailed, match="cancelled"):
+        job.wait(progress=False, timeout=30)
+    assert job.status().state == ss.JobState.CANCELLED
+
+
+def product_of_gaussians(model: ss.Model, frames):
+    """Eq. (3) written out in the test, to check the trainer's world-frame components."""
+    u = model.input_dim
+    mus, sigmas = [], []
+    for i in range(model.components):
+        lam_sum, eta_sum = 0, 0
+        for j, (A, b) in enumerate(frames):
+            Af = np.eye(model.mu.shape[2])
+            Af[u:, u:] = A
+            bf = np.r_[np.zeros(u), b]
+            mu = Af @ model.mu[i, j] + bf
+            lam = np.linalg.inv(Af @ model.sigma[i, j] @ Af.T)
+            lam_sum, eta_sum = lam_sum + lam, eta_sum + lam @ mu
+        s = np.linalg.inv(lam_sum)
+        mus.append(s @ eta_sum)
+        sigmas.append(s)
+    return np.array(mus), np.array(sigmas)
+
+
+def test_reproduce_equals_skill_reproduce(client, synth, tmp_path):
+    client.add_demos("plan", ss.load_demos(synth))
+    model = client.train("plan", components=3, progress=False)
+    theta = 0.6
+    rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+    frames = [(np.eye(2), np.array([0.05, -0.1])), (rot, np.array([0.7, 0.45]))]
+    x0 = [0.05, -0.1]
+    plan = client.reproduce("plan", frames, x0, samples=2, seed=4, stiffness="variable")
+    n, d = model.steps, 2
+    assert plan.x.shape == (n, d) and plan.attractor_cov.shape == (n, d, d)
+    assert plan.relevance.shape == (n, 2) and plan.activations.shape == (n, 3)
+    assert plan.sample_x.shape == (2, n, d) and plan.stiffness.shape == (n, d, d)
+    assert np.allclose(plan.relevance.sum(axis=1), 1.0)
+
+    model.save(tmp_path / "m.model.json")
+    ss.save_frames(tmp_path / "s.frames.json", frames)
+    skill("reproduce", tmp_path / "m.model.json", "--frames", tmp_path / "s.frames.json", "--x0=0.05,-0.1",
+          "--samples", 2, "--seed", 4, "--stiffness", "variable", "-o", tmp_path / "r.repro.json")  # fmt: skip
+    ref = ss.Reproduction.load(tmp_path / "r.repro.json")
+    for name in ("t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "activations", "stiffness", "sample_x", "sample_attractor"):
+        assert np.array_equal(getattr(plan, name), getattr(ref, name)), name
+    # Given time to settle (the demos last 1.2 s), the motion ends at the new goal.
+    settled = client.reproduce("plan", frames, x0, steps=250)
+    gap = np.linalg.norm(settled.x[-1] - frames[1][1])
+    print(f"reproduce: ends {gap * 1000:.2f} mm from the new goal")
+    assert gap < 0.02
+
+    mu, sigma = product_of_gaussians(model, frames)
+    assert np.allclose(plan.world_mu, mu, atol=1e-9) and np.allclose(plan.world_sigma, sigma, atol=1e-9)
+
+    # Frames by name, a moving goal, an older version, the paper's covariance.
+    moving = (np.broadcast_to(rot, (n, 2, 2)), np.linspace([0.7, 0.45], [0.8, 0.3], n))
+    by_name = client.reproduce("plan", {"goal": moving, "start": frames[0]}, x0, covariance="paper", version=1)
+    assert by_name.attractor_cov.shape == (n, d, d)
+    assert np.linalg.norm(by_name.attractor[-1] - [0.8, 0.3]) < 0.02
+
+    with pytest.raises(ss.BadRequest, match="frames"):
+        client.reproduce("plan", frames[:1], x0)
+    # A 3-D situation for a 2-D model.
+    with pytest.raises(ss.BadRequest, match="3 numbers but 2 were expected"):
+        client.reproduce("plan", [(np.eye(3), np.zeros(3))] * 2, [0, 0, 0])
+    with pytest.raises(ss.InvalidInput, match="frame 0 A must have 3 columns"):
+        client.reproduce("plan", frames, [0, 0, 0])
+    with pytest.raises(ss.InvalidInput, match="x0 holds NaN"):
+        client.reproduce("plan", frames, [np.nan, 0])
+    with pytest.raises(ss.InvalidInput, match="must be named goal, start|must be named start, goal"):
+        client.reproduce("plan", {"goal": frames[1]}, x0)
+    with pytest.raises(ss.BadRequest, match="singular|invertible"):
+        client.reproduce("plan", [frames[0], (np.zeros((2, 2)), [1, 1])], x0)
+    with pytest.raises(ss.NotFound):
+        client.reproduce("no-such-skill", frames, x0)
+    with pytest.raises(ss.TooLarge, match="max_reproduce_bytes"):
+        client.reproduce("plan", frames, x0, steps=1_000_000, samples=100)
+
+
+def test_service_not_running_gives_a_clear_error_within_the_timeout():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with ss.Client(endpoint, timeout=1.5) as c:
+        for call in (lambda: c.demos("reach"), lambda: c.model("reach"),
+                     lambda: c.reproducer("arm").status(), lambda: c.train("reach", 3)):  # fmt: skip
+            begun = time.monotonic()
+            with pytest.raises(ss.NoReply, match=f"no reply on .* within 1.5 s: is the service running and reachable at {endpoint}"):
+                call()
+            # Bounded by the timeout (plus slack for a loaded machine), not hanging.
+            assert time.monotonic() - begun < 1.5 + 5.0
+    with pytest.raises(ss.InvalidInput, match="timeout"):
+        ss.Client(endpoint, timeout=0)
+
+
+def test_a_zenoh_config_file_is_used(trainer, tmp_path):
+    config = tmp_path / "peer.json5"
+    config.write_text(
+        '{ mode: "peer", connect: { endpoints: ["%s"] }, listen: { endpoints: [] },'
+        " scouting: { multicast: { enabled: false } } }" % trainer.endpoint
+    )
+    with ss.Client(zenoh_config=config, timeout=5) as c:
+        with pytest.raises(ss.NotFound, match="no skill `absent`"):
+            c.demos("absent")
+    with pytest.raises(ss.InvalidInput, match="missing.json5"):
+        ss.Client(zenoh_config=tmp_path / "missing.json5")
+    with pytest.raises(ss.InvalidInput, match="bad zenoh endpoint"):
+        ss.Client("localhost:7447")
+    # A client-mode session needs its router at once.
+    router = f"tcp/127.0.0.1:{free_port()}"
+    with pytest.raises(ss.ConnectionFailed, match=router):
+        ss.Client(router, mode="client")
