@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import BIN, free_port
+from conftest import BIN, Service, free_port, wait_until
 
 import skillspring as ss
 
@@ -248,3 +248,27 @@ def test_a_zenoh_config_file_is_used(trainer, tmp_path):
     router = f"tcp/127.0.0.1:{free_port()}"
     with pytest.raises(ss.ConnectionFailed, match=router):
         ss.Client(router, mode="client")
+
+
+def test_the_key_prefix_separates_deployments(tmp_path):
+    """A trainer under `lab/cell2` answers a client with that prefix, and only that one."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    svc = Service("skillspring-trainer", ["--listen", endpoint, "--data-dir", str(tmp_path / "d"), "--prefix", "lab/cell2"],
+                  tmp_path / "t.log")  # fmt: skip
+    try:
+        with ss.Client(endpoint, prefix="lab/cell2", timeout=1.0) as lab:
+
+            def answered():
+                try:
+                    lab.demos("reach")
+                except ss.NotFound as e:
+                    return e.key == "lab/cell2/demos/reach/list"
+
+            wait_until(answered, 20, "the lab/cell2 trainer did not answer")
+        with ss.Client(endpoint, timeout=1.0) as default:
+            with pytest.raises(ss.NoReply, match="skill/demos/reach/list"):
+                default.demos("reach")
+        with pytest.raises(ss.InvalidInput, match="prefix"):
+            ss.Client(endpoint, prefix="lab/*")
+    finally:
+        assert svc.stop() == 0
