@@ -120,7 +120,7 @@ def test_train_equals_offline_skill_train_and_versions_are_kept(client, synth, t
     assert client.model("fit").version == 2
     with pytest.raises(ss.NotFound, match="no model version 9"):
         client.model("fit", version=9)
-    with pytest.raises(ss.NotFound):
+    with pytest.raises(ss.NotFound, match="skill `never-trained` has no model$"):
         client.model("never-trained")
     with pytest.raises(ss.NotFound, match="no demonstrations"):
         client.train("never-trained", components=2, progress=False)
@@ -272,3 +272,36 @@ def test_the_key_prefix_separates_deployments(tmp_path):
             ss.Client(endpoint, prefix="lab/*")
     finally:
         assert svc.stop() == 0
+
+
+def test_task_variable_input_goes_through_demos_training_and_plans(client, synth, tmp_path):
+    """A task-input skill: every demo carries u (N, U) and plans take u per step, as in
+    `skill reproduce` with a frames file's `input`."""
+    demos = ss.load_demos(synth)
+    for d in demos.demos:
+        n = d.x.shape[0]
+        # The task variable: a progress signal the robot would read from the world.
+        u = np.linspace(0.0, 1.0, n)[:, None]
+        client.add_demo("task", d.x, frames=dict(zip(demos.frame_names, d.frames)), input=u, dt=demos.dt)
+    back = client.demo("task", 1)
+    assert back.input.shape == (120, 1)
+    model = client.train("task", components=3, input="task", progress=False)
+    assert (model.input_kind, model.input_dim) == (ss.wire.InputKind.TASK, 1)
+    frames = [(np.eye(2), np.array([0.0, 0.0])), (np.eye(2), np.array([0.7, 0.3]))]
+    u = np.linspace(0.0, 1.0, 150)[:, None]
+    plan = client.reproduce("task", frames, [0.0, 0.0], input=u, steps=150)
+    assert np.array_equal(plan.input, u)
+    model.save(tmp_path / "task.model.json")
+    ss.save_frames(tmp_path / "task.frames.json", frames, input=u)
+    skill("reproduce", tmp_path / "task.model.json", "--frames", tmp_path / "task.frames.json", "--x0=0,0",
+          "--steps", 150, "-o", tmp_path / "task.repro.json")  # fmt: skip
+    ref = ss.Reproduction.load(tmp_path / "task.repro.json")
+    assert np.array_equal(plan.x, ref.x) and np.array_equal(plan.attractor, ref.attractor)
+    with pytest.raises(ss.BadRequest, match="input"):
+        client.reproduce("task", frames, [0.0, 0.0], steps=150)
+    with pytest.raises(ss.BadRequest, match="input has 7 rows"):
+        client.reproduce("task", frames, [0.0, 0.0], input=np.zeros((7, 1)), steps=150)
+    client.add_demos("time-driven", demos)
+    client.train("time-driven", components=3, progress=False)
+    with pytest.raises(ss.BadRequest, match="only for task-variable models"):
+        client.reproduce("time-driven", frames, [0.0, 0.0], input=u)

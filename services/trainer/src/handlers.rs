@@ -320,7 +320,7 @@ fn find_model(
         (None, _) => None,
     };
     let (version, file) = found.ok_or_else(|| {
-        let what = version.map_or("a model".to_string(), |v| format!("model version {v}"));
+        let what = version.map_or("model".to_string(), |v| format!("model version {v}"));
         error_reply(
             ErrorCode::NotFound,
             format!("skill `{skill}` has no {what}"),
