@@ -485,7 +485,9 @@ def _progress_bar(skill: str, job: int, max_iter: int):
                 print(f"train {skill} job {job}: iteration {s.iteration}/{s.max_iter} log-likelihood {s.log_likelihood:.6g} {s.state.name.lower()}", file=sys.stderr)
 
         return plain
-    bar = tqdm(total=max_iter, desc=f"train {skill}", unit="it", file=sys.stderr, leave=True)
+    # No rate: EM iterations take microseconds to milliseconds, an it/s figure says nothing.
+    bar = tqdm(total=max_iter, desc=f"train {skill}", unit="it", file=sys.stderr, leave=True,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} EM iterations [{elapsed}{postfix}]")  # fmt: skip
 
     def update(s):
         if s is None:
