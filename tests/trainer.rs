@@ -19,6 +19,24 @@ fn keys() -> Keys {
     Keys::new("skill").unwrap()
 }
 
+/// A trainer on a free port with its own data directory, and a client session it answers.
+async fn serving_trainer(dir: &std::path::Path, extra: &[&str]) -> (Trainer, zenoh::Session) {
+    let trainer = Trainer::start(free_port(), &dir.join("data"), extra);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    (trainer, session)
+}
+
+/// `demos` synthetic 2-D reaches with a start and a goal frame.
+fn reach_2d(demos: usize) -> DemosFile {
+    reach_demos(&ReachTask {
+        dim: 2,
+        demos,
+        distractor: false,
+        ..ReachTask::default()
+    })
+}
+
 async fn add_all(session: &zenoh::Session, skill: &str, file: &DemosFile) -> Vec<u64> {
     let mut ids = vec![];
     for d in &file.demos {
@@ -149,9 +167,7 @@ async fn check_remote_equals_offline(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
     let dir = temp_dir("equal");
-    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
+    let (trainer, session) = serving_trainer(&dir, &[]).await;
 
     // The trainer announces itself.
     let alive: Vec<_> = session
@@ -437,15 +453,8 @@ async fn raw_query(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
     let dir = temp_dir("malformed");
-    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
-    let file = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 2,
-        distractor: false,
-        ..ReachTask::default()
-    });
+    let (_trainer, session) = serving_trainer(&dir, &[]).await;
+    let file = reach_2d(2);
     let good = DemoUpload {
         dt: file.dt,
         frame_names: file.frames.clone(),
@@ -638,15 +647,8 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_running_training_can_be_cancelled() {
     let dir = temp_dir("cancel");
-    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
-    let file = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 4,
-        distractor: false,
-        ..ReachTask::default()
-    });
+    let (_trainer, session) = serving_trainer(&dir, &[]).await;
+    let file = reach_2d(4);
     add_all(&session, "reach", &file).await;
     let accepted: TrainAccepted = ask(
         &session,
@@ -717,19 +719,8 @@ async fn a_running_training_can_be_cancelled() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reproduce_query_equals_skill_reproduce() {
     let dir = temp_dir("plan");
-    let trainer = Trainer::start(
-        free_port(),
-        &dir.join("data"),
-        &["--max-reproduce-bytes", "50000000"],
-    );
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
-    let synth = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 4,
-        distractor: false,
-        ..ReachTask::default()
-    });
+    let (trainer, session) = serving_trainer(&dir, &["--max-reproduce-bytes", "50000000"]).await;
+    let synth = reach_2d(4);
     add_all(&session, "reach", &synth).await;
     let done = train_and_wait(
         &session,

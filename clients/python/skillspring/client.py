@@ -107,6 +107,15 @@ class Client:
 
     # ---- request / reply ----
 
+    def _get(self, key: str, payload: bytes | None, encoding: str | None, parameters: str, timeout: float | None):
+        """One query: the first reply (``ok`` sample or ``err``), or NoReply after ``timeout``."""
+        timeout = self.timeout if timeout is None else float(timeout)
+        selector = f"{key}?{parameters}" if parameters else key
+        kwargs = {} if payload is None else {"payload": payload, "encoding": zenoh.Encoding(encoding)}
+        for r in self.session.get(selector, timeout=timeout, **kwargs):
+            return r
+        raise NoReply(key, timeout, self.endpoints)
+
     def _ask(
         self,
         key: str,
@@ -115,23 +124,17 @@ class Client:
         parameters: str = "",
         timeout: float | None = None,
     ) -> R:
-        timeout = self.timeout if timeout is None else float(timeout)
-        selector = f"{key}?{parameters}" if parameters else key
-        kwargs = {}
-        if request is not None:
-            kwargs = {"payload": wire.encode(request), "encoding": zenoh.Encoding(request.encoding())}
-        replies = self.session.get(selector, timeout=timeout, **kwargs)
-        for r in replies:
-            if r.ok is not None:
-                s = r.ok
-                return wire.decode(reply, str(s.encoding), s.payload.to_bytes())
-            e = r.err
-            try:
-                er = wire.decode(wire.ErrorReply, str(e.encoding), e.payload.to_bytes())
-            except ProtocolError:
-                raise ProtocolError(f"{key}: an error reply that is not an ErrorReply: {e.payload.to_bytes()[:200]!r}") from None
-            raise service_error(key, er.code, er.message)
-        raise NoReply(key, timeout, self.endpoints)
+        payload = None if request is None else wire.encode(request)
+        encoding = None if request is None else request.encoding()
+        r = self._get(key, payload, encoding, parameters, timeout)
+        if r.ok is not None:
+            return wire.decode(reply, str(r.ok.encoding), r.ok.payload.to_bytes())
+        e = r.err
+        try:
+            er = wire.decode(wire.ErrorReply, str(e.encoding), e.payload.to_bytes())
+        except ProtocolError:
+            raise ProtocolError(f"{key}: an error reply that is not an ErrorReply: {e.payload.to_bytes()[:200]!r}") from None
+        raise service_error(key, er.code, er.message)
 
     # ---- demonstrations ----
 
@@ -393,13 +396,10 @@ class Client:
         for ``duration`` s: a perturbation to watch the reproduction react to."""
         f = _array("force", force, 1)
         body = json.dumps({"effector": int(effector), "force": f.tolist(), "duration": float(duration)})
-        timeout = self.timeout if timeout is None else timeout
         key = self.keys.joint_push(robot)
-        for r in self.session.get(key, payload=body, encoding=zenoh.Encoding("application/json"), timeout=timeout):
-            if r.ok is not None:
-                return
+        r = self._get(key, body.encode(), "application/json", "", timeout)
+        if r.err is not None:
             raise service_error(key, wire.ErrorCode.BAD_REQUEST, r.err.payload.to_bytes().decode("utf-8", "replace"))
-        raise NoReply(key, timeout, self.endpoints)
 
 
 def _insert_endpoints(config, key: str, endpoints: list[str]) -> None:

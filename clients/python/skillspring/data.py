@@ -470,29 +470,16 @@ class Reproduction:
 
 
 @dataclasses.dataclass
-class Telemetry:
-    """One downsampled state of a reproducer's loop: the skill's clock ``t``, the input (U,),
-    the attractor (D,) and its covariance (D, D), the stiffness K^P (D, D), the measured
-    position ``x`` (D,), frame relevance (P,), and a bit per stale frame."""
-
-    robot: str
-    model_version: int
-    state_seq: int
-    t: float
-    input: np.ndarray
-    attractor: np.ndarray
-    attractor_cov: np.ndarray
-    stiffness: np.ndarray
-    x: np.ndarray
-    relevance: np.ndarray
-    stale_frames: int
+class Telemetry(wire.ReproducerTelemetry):
+    """One downsampled state of a reproducer's loop: the wire message's fields, with the
+    matrices shaped. The skill's clock ``t``, the input (U,), the attractor (D,) and its
+    covariance ``attractor_cov`` (D, D), the stiffness K^P (D, D), the measured position ``x``
+    (D,), frame relevance (P,), and a bit per stale frame in ``stale_frames``."""
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
+        fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
         d = m.x.size
-        return cls(
-            robot=m.robot, model_version=m.model_version, state_seq=m.state_seq, t=m.t,
-            input=m.input, attractor=m.attractor, attractor_cov=m.attractor_cov.reshape(d, d),
-            stiffness=m.stiffness.reshape(d, d), x=m.x, relevance=m.relevance,
-            stale_frames=m.stale_frames,
-        )  # fmt: skip
+        fields["attractor_cov"] = m.attractor_cov.reshape(d, d)
+        fields["stiffness"] = m.stiffness.reshape(d, d)
+        return cls(**fields)

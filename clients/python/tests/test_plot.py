@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-matplotlib = pytest.importorskip("matplotlib")
+matplotlib = pytest.importorskip("matplotlib", reason="the plots need the [plot] extra (matplotlib)")
 import matplotlib.image  # noqa: E402
 import matplotlib.text  # noqa: E402
 
@@ -76,9 +76,7 @@ def with_world(rep: Reproduction, k: int = K, spread: float = 0.04) -> Reproduct
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     if not SKILL.is_file():
-        reason = f"the skill binary is not built at {SKILL} (cargo build --release, or set SKILL_BIN)"
-        print(reason)
-        pytest.skip(reason)
+        pytest.fail(f"the skill binary is not built at {SKILL}: run `cargo build --release --workspace` (deploy/test.sh does), or set SKILL_BIN")
     tmp = tmp_path_factory.mktemp("plotdata")
     return {2: _make(tmp, 2), 3: _make(tmp, 3)}
 

@@ -238,7 +238,8 @@ impl Core {
         }
         // The skill's clock follows the joint side's timestamps, scaled.
         let reset = shared.reset.load(Ordering::Relaxed);
-        if reset != self.reset_seen {
+        let reset_now = reset != self.reset_seen;
+        if reset_now {
             self.reset_seen = reset;
             self.t = 0.0;
         }
@@ -256,10 +257,12 @@ impl Core {
                 dt_ns as f64 * 1e-9 * f64::from_bits(shared.time_scale.load(Ordering::Relaxed));
         }
         shared.status_t.store(self.t.to_bits(), Ordering::Relaxed);
-        // Release: a control reply that sees the reset applied also sees its clock.
-        shared
-            .reset_applied
-            .store(self.reset_seen, Ordering::Release);
+        if reset_now {
+            // Release: a control reply that sees the reset applied also sees its clock.
+            shared
+                .reset_applied
+                .store(self.reset_seen, Ordering::Release);
+        }
 
         *cmd = Command {
             seq: self.cmd_seq,
