@@ -6,6 +6,7 @@ use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 use skillspring_integration_tests::*;
+use skillspring_model::settings::MAX_ITERATIONS;
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, encoding, LinkError};
@@ -283,12 +284,13 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
     assert!(status.success(), "exit status {status}");
 }
 
-/// Settings that keep EM busy for many seconds: no stopping before 50 000 iterations.
+/// Settings that keep EM busy for seconds: the most iterations a trainer allows
+/// (`MAX_ITERATIONS`), all of them run, with many components.
 fn long_settings() -> TrainingSettings {
     TrainingSettings {
-        min_iter: 50_000,
-        max_iter: 100_000,
-        ..TrainingSettings::with_components(12)
+        min_iter: MAX_ITERATIONS - 2,
+        max_iter: MAX_ITERATIONS,
+        ..TrainingSettings::with_components(40)
     }
 }
 

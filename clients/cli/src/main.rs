@@ -502,9 +502,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     ChoiceError::RangeWithoutVariable => {
                         "--kp-min/--kp-max need --stiffness variable".into()
                     }
-                    ChoiceError::NoiseCorrelation(c) => {
-                        format!("--noise-correlation must be >= 0, got {c}")
-                    }
+                    ChoiceError::Invalid(e) => e.to_string(),
                 })
             })?;
             let d = trained.gmm.out_dim();

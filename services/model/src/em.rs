@@ -733,7 +733,7 @@ pub fn fit(
         {
             return Err(EmError::Cancelled { iteration });
         }
-        if iteration > params.min_iter {
+        if iteration > params.min_iter && history.len() >= 2 {
             let gain = ll - history[history.len() - 2];
             if gain < params.tol || iteration == params.max_iter - 1 {
                 break;

@@ -65,6 +65,10 @@ pub enum ReproduceError {
     Steps,
     #[error("at most {MAX_SAMPLES} stochastic samples")]
     Samples,
+    #[error("stiffness: {0}")]
+    Stiffness(String),
+    #[error("noise correlation must be a finite number >= 0, got {0}")]
+    NoiseCorrelation(f64),
     #[error("step {step}: {error}")]
     Tick { step: usize, error: ReproducerError },
     #[error(transparent)]
@@ -86,6 +90,40 @@ pub struct ReproduceSettings {
 }
 
 impl ReproduceSettings {
+    /// The one check of a reproduction's numbers, before any work: `reproduce` runs it, and so
+    /// does [`ReproduceChoices::settings`] so that a service can size the reply from them.
+    pub fn check(&self) -> Result<(), ReproduceError> {
+        if !(self.dt > 0.0 && self.dt.is_finite()) {
+            return Err(ReproduceError::Dt(self.dt));
+        }
+        if self.steps == 0 || self.steps > MAX_STEPS {
+            return Err(ReproduceError::Steps);
+        }
+        if self.samples > MAX_SAMPLES {
+            return Err(ReproduceError::Samples);
+        }
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        match self.stiffness {
+            Stiffness::Constant { kp, kv } if !(positive(kp) && positive(kv)) => {
+                return Err(ReproduceError::Stiffness(format!(
+                    "kp and kv must be positive finite numbers, got kp = {kp}, kv = {kv}"
+                )))
+            }
+            Stiffness::Variable { kp_min, kp_max }
+                if !(positive(kp_min) && positive(kp_max) && kp_min <= kp_max) =>
+            {
+                return Err(ReproduceError::Stiffness(format!(
+                    "needs 0 < kp_min <= kp_max, both finite, got kp_min = {kp_min}, kp_max = {kp_max}"
+                )))
+            }
+            _ => {}
+        }
+        if !(self.noise_correlation >= 0.0 && self.noise_correlation.is_finite()) {
+            return Err(ReproduceError::NoiseCorrelation(self.noise_correlation));
+        }
+        Ok(())
+    }
+
     /// pbdlib's recipe for a model: its dt and length, constant gains, moment-matched covariance.
     pub fn for_model(model: &TrainedModel) -> Self {
         ReproduceSettings {
@@ -124,8 +162,8 @@ pub struct ReproduceChoices {
 pub enum ChoiceError {
     #[error("kp_min/kp_max need variable stiffness")]
     RangeWithoutVariable,
-    #[error("noise correlation must be >= 0, got {0}")]
-    NoiseCorrelation(f64),
+    #[error(transparent)]
+    Invalid(#[from] ReproduceError),
 }
 
 impl ReproduceChoices {
@@ -150,11 +188,9 @@ impl ReproduceChoices {
         settings.samples = self.samples;
         settings.seed = self.seed;
         if let Some(c) = self.noise_correlation {
-            if !(c >= 0.0 && c.is_finite()) {
-                return Err(ChoiceError::NoiseCorrelation(c));
-            }
             settings.noise_correlation = c;
         }
+        settings.check()?;
         Ok(settings)
     }
 }
@@ -330,15 +366,7 @@ pub fn reproduce(
     if x0.iter().any(|v| !v.is_finite()) {
         return Err(ReproduceError::X0NotFinite);
     }
-    if !(settings.dt > 0.0 && settings.dt.is_finite()) {
-        return Err(ReproduceError::Dt(settings.dt));
-    }
-    if settings.steps == 0 || settings.steps > MAX_STEPS {
-        return Err(ReproduceError::Steps);
-    }
-    if settings.samples > MAX_SAMPLES {
-        return Err(ReproduceError::Samples);
-    }
+    settings.check()?;
     if situation.frames.len() != p {
         return Err(ReproduceError::FrameCount {
             got: situation.frames.len(),

@@ -5,6 +5,9 @@ use skillspring_proto::{InitKind, InputKind, TrainingSettings};
 
 /// Largest K accepted; beyond it the EM is slow and the model meaningless for a few demos.
 pub const MAX_COMPONENTS: usize = 256;
+/// Largest max_iter accepted: pbdlib's default is 100 and EM on demos converges in tens of
+/// iterations; a larger bound only lets one request hold a worker for hours.
+pub const MAX_ITERATIONS: usize = 10_000;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SettingsError {
@@ -16,6 +19,10 @@ pub enum SettingsError {
     Negative { name: &'static str, value: f64 },
     #[error("max_iter ({max_iter}) must exceed min_iter ({min_iter}) + 1 so that EM can stop by its rule")]
     Iterations { min_iter: usize, max_iter: usize },
+    #[error("min_iter must be at least 1 (EM compares each iteration with the one before), got 0")]
+    MinIterations,
+    #[error("max_iter must be at most {MAX_ITERATIONS}, got {0}")]
+    MaxIterations(usize),
 }
 
 /// Settings that passed [`check`].
@@ -48,12 +55,19 @@ pub fn check(settings: &TrainingSettings) -> Result<ValidSettings, SettingsError
     }
     positive("kp", settings.kp)?;
     let kv = settings.kv_or_default();
-    non_negative("kv", kv)?;
+    // kv = 0 would leave the spring undamped: the robot would oscillate about the attractor.
+    positive("kv", kv)?;
     non_negative("reg", settings.reg)?;
     non_negative("init_reg", settings.init_reg)?;
     non_negative("tol", settings.tol)?;
     positive("phase_alpha", settings.phase_alpha)?;
-    if settings.max_iter < settings.min_iter + 2 {
+    if settings.min_iter == 0 {
+        return Err(SettingsError::MinIterations);
+    }
+    if settings.max_iter > MAX_ITERATIONS {
+        return Err(SettingsError::MaxIterations(settings.max_iter));
+    }
+    if settings.max_iter < settings.min_iter.saturating_add(2) {
         return Err(SettingsError::Iterations {
             min_iter: settings.min_iter,
             max_iter: settings.max_iter,
@@ -105,5 +119,48 @@ impl ValidSettings {
     /// The settings as given (for the model file).
     pub fn as_settings(&self) -> &TrainingSettings {
         &self.settings
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(f: impl FnOnce(&mut TrainingSettings)) -> Result<ValidSettings, SettingsError> {
+        let mut s = TrainingSettings::with_components(3);
+        f(&mut s);
+        check(&s)
+    }
+
+    #[test]
+    fn the_defaults_pass_and_every_bad_number_is_named() {
+        assert!(with(|_| ()).is_ok());
+        let cases: [(&str, Box<dyn Fn(&mut TrainingSettings)>); 12] = [
+            ("components must be between 1 and 256, got 0", Box::new(|s| s.components = 0)),
+            ("components must be between 1 and 256, got 257", Box::new(|s| s.components = 257)),
+            ("kp must be a positive finite number, got NaN", Box::new(|s| s.kp = f64::NAN)),
+            ("kp must be a positive finite number, got 0", Box::new(|s| s.kp = 0.0)),
+            ("kv must be a positive finite number, got 0", Box::new(|s| s.kv = Some(0.0))),
+            ("kv must be a positive finite number, got inf", Box::new(|s| s.kv = Some(f64::INFINITY))),
+            ("reg must be a finite number >= 0, got -1", Box::new(|s| s.reg = -1.0)),
+            ("tol must be a finite number >= 0, got NaN", Box::new(|s| s.tol = f64::NAN)),
+            ("phase_alpha must be a positive finite number, got -0.5", Box::new(|s| s.phase_alpha = -0.5)),
+            (
+                "min_iter must be at least 1 (EM compares each iteration with the one before), got 0",
+                Box::new(|s| s.min_iter = 0),
+            ),
+            ("max_iter must be at most 10000, got 10001", Box::new(|s| s.max_iter = 10_001)),
+            (
+                "max_iter (10000) must exceed min_iter (18446744073709551615) + 1 so that EM can stop by its rule",
+                Box::new(|s| {
+                    s.min_iter = usize::MAX;
+                    s.max_iter = 10_000
+                }),
+            ),
+        ];
+        for (message, change) in cases {
+            let e = with(|s| change(s)).unwrap_err();
+            assert_eq!(e.to_string(), message);
+        }
     }
 }

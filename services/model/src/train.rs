@@ -19,6 +19,25 @@ pub enum TrainError {
     Em(#[from] EmError),
 }
 
+/// Bytes one training takes besides the demos: the data projected into every frame (eq. 4),
+/// held by the training data and again by EM's workspace, and EM's per-sample work per
+/// component (log-joint and responsibilities) plus three per-sample sums. `samples` is over
+/// all demos, `dim` is V (input and output). `None` when the product overflows.
+pub fn training_bytes(
+    samples: usize,
+    frames: usize,
+    dim: usize,
+    components: usize,
+) -> Option<usize> {
+    let projected = frames.checked_mul(dim)?.checked_mul(2)?;
+    let per_sample = projected
+        .checked_add(components.checked_mul(2)?)?
+        .checked_add(3)?;
+    samples
+        .checked_mul(per_sample)?
+        .checked_mul(std::mem::size_of::<f64>())
+}
+
 /// Demonstrations checked and projected, ready for EM.
 #[derive(Debug, Clone)]
 pub struct Prepared {
