@@ -122,6 +122,7 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
             dt: demos.dt,
             frame_names: demos.frames.clone(),
             demo: WireDemo::from_demo(d).unwrap(),
+            request_id: 0,
         };
         let _: DemoAdded = ask(&session, &keys.demo_add("reach"), "", Some(&up), T)
             .await

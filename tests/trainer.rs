@@ -45,6 +45,7 @@ async fn add_all(session: &zenoh::Session, skill: &str, file: &DemosFile) -> Vec
             dt: file.dt,
             frame_names: file.frames.clone(),
             demo: WireDemo::from_demo(d).unwrap(),
+            request_id: 0,
         };
         let added: DemoAdded = ask(session, &keys().demo_add(skill), "", Some(&up), T)
             .await
@@ -461,6 +462,7 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
         dt: file.dt,
         frame_names: file.frames.clone(),
         demo: WireDemo::from_demo(&file.demos[0]).unwrap(),
+        request_id: 0,
     };
     let key = keys().demo_add("pour");
     let enc = encoding::<DemoUpload>();
@@ -480,14 +482,14 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
             encode(&DemoAdded { id: 1, samples: 2 }),
             encoding::<DemoAdded>(),
             ErrorCode::BadRequest,
-            "expected a skillspring/DemoUpload/1 payload",
+            "expected a skillspring/DemoUpload/2 payload",
         ),
         (
             "no encoding",
             good_bytes.clone(),
             Encoding::APPLICATION_JSON,
             ErrorCode::BadRequest,
-            "expected a skillspring/DemoUpload/1 payload",
+            "expected a skillspring/DemoUpload/2 payload",
         ),
         (
             "truncated",
@@ -569,6 +571,7 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
         dt: other.dt,
         frame_names: other.frames.clone(),
         demo: WireDemo::from_demo(&other.demos[0]).unwrap(),
+        request_id: 0,
     };
     let err = ask::<DemoUpload, DemoAdded>(&session, &key, "", Some(&other), T)
         .await

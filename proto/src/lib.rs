@@ -3,8 +3,10 @@
 //! `files` holds the JSON forms of `../shared/docs/FORMATS.md` (demonstrations, frames, models,
 //! reproductions, training settings). They are plain data with serde: validation and the maths
 //! live in `skillspring-model`, which converts these into nalgebra types. `keys` names every zenoh
-//! key expression; `wire` holds the messages and their codec (see `WIRE.md`).
+//! key expression; `wire` holds the messages and their codec (see `WIRE.md`), decoded by `decoder`, which
+//! checks every length a sender claims against the bytes it sent.
 
+mod decoder;
 pub mod files;
 pub mod keys;
 #[cfg(feature = "zenoh")]

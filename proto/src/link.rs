@@ -111,6 +111,15 @@ pub fn decode_payload<M: Message>(
     decode(&encoding, &bytes)
 }
 
+/// The text a caught panic carried (`panic!` with a literal or a format string).
+pub fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
 /// An error reply for a query.
 pub fn error_reply(code: ErrorCode, message: impl Into<String>) -> ErrorReply {
     ErrorReply {

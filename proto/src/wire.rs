@@ -65,14 +65,14 @@ pub fn decode<M: Message>(encoding: &str, bytes: &[u8]) -> Result<M, DecodeError
     decode_bytes(bytes)
 }
 
-/// Decodes the bytes of a message whose schema is already known.
+/// Decodes the bytes of a message whose schema is already known. Bounded by the payload:
+/// no claimed length is believed before its bytes are there (`decoder`).
 pub fn decode_bytes<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
-    let (m, used) = bincode::serde::decode_from_slice::<M, _>(bytes, config()).map_err(|e| {
-        DecodeError::Malformed {
+    let (m, used) =
+        crate::decoder::decode_prefix::<M>(bytes).map_err(|e| DecodeError::Malformed {
             schema: M::SCHEMA,
             detail: e.to_string(),
-        }
-    })?;
+        })?;
     if used != bytes.len() {
         return Err(DecodeError::TrailingBytes {
             schema: M::SCHEMA,
@@ -95,7 +95,7 @@ impl WireFrame {
     pub fn to_spec(&self, j: usize, poses: usize, d: usize) -> Result<FrameSpec, ShapeError> {
         let (a_field, b_field) = (format!("frame {j} A"), format!("frame {j} b"));
         if self.moving {
-            let a = unflatten(&a_field, &self.a, poses, d * d)?;
+            let a = unflatten(&a_field, &self.a, poses, product(&a_field, &[d, d])?)?;
             return Ok(FrameSpec {
                 a: FrameMatrix::Moving(
                     a.iter()
@@ -144,14 +144,31 @@ pub struct WireDemo {
 }
 
 /// A demonstration of a skill with the context it needs: `dt` and the frame names.
+/// `request_id` (0: none) makes an add idempotent: the trainer answers a repeated id of the
+/// same skill with the first answer instead of storing the demo twice, so a client may retry
+/// after a timeout.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DemoUpload {
     pub dt: f64,
     pub frame_names: Vec<String>,
     pub demo: WireDemo,
+    pub request_id: u64,
 }
 impl Message for DemoUpload {
-    const SCHEMA: &'static str = "skillspring/DemoUpload/1";
+    const SCHEMA: &'static str = "skillspring/DemoUpload/2";
+}
+
+/// A fresh, non-zero `DemoUpload::request_id`, from the standard library's per-process random
+/// hash keys mixed with the clock and the process id.
+pub fn new_request_id() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    h.write_u128(now);
+    h.write_u32(std::process::id());
+    h.finish().max(1)
 }
 
 /// Reply to an add: the demo was durably stored under `id`.
@@ -343,6 +360,19 @@ pub enum ShapeError {
     },
     #[error("{field}: {got} is too large")]
     TooLarge { field: &'static str, got: u64 },
+    #[error("{field}: the sizes {sizes:?} multiply past the addressable range")]
+    Overflow { field: String, sizes: Vec<usize> },
+}
+
+/// The product of sizes that came from the wire, checked (K*P*V*V can overflow).
+fn product(field: &str, sizes: &[usize]) -> Result<usize, ShapeError> {
+    sizes
+        .iter()
+        .try_fold(1usize, |acc, &s| acc.checked_mul(s))
+        .ok_or_else(|| ShapeError::Overflow {
+            field: field.to_string(),
+            sizes: sizes.to_vec(),
+        })
 }
 
 fn flatten(field: &str, rows: &[Vec<f64>], width: usize) -> Result<Vec<f64>, ShapeError> {
@@ -367,11 +397,12 @@ fn unflatten(
     rows: usize,
     width: usize,
 ) -> Result<Vec<Vec<f64>>, ShapeError> {
-    if flat.len() != rows * width || (width == 0 && rows != 0) {
+    let expected = product(field, &[rows, width])?;
+    if flat.len() != expected || (width == 0 && rows != 0) {
         return Err(ShapeError::Length {
             field: field.to_string(),
             got: flat.len(),
-            expected: rows * width,
+            expected,
         });
     }
     Ok(flat.chunks(width.max(1)).map(<[f64]>::to_vec).collect())
@@ -559,8 +590,8 @@ impl WireModel {
                 expected: k,
             });
         }
-        let mu = unflatten("mu", &self.mu, k * p, v)?;
-        let sigma = unflatten("sigma", &self.sigma, k * p * v, v)?;
+        let mu = unflatten("mu", &self.mu, product("mu", &[k, p])?, v)?;
+        let sigma = unflatten("sigma", &self.sigma, product("sigma", &[k, p, v])?, v)?;
         Ok(ModelFile {
             priors: self.priors.clone(),
             mu: (0..k).map(|i| mu[i * p..(i + 1) * p].to_vec()).collect(),
@@ -794,7 +825,8 @@ fn matrices(
     n: usize,
     d: usize,
 ) -> Result<Vec<Vec<Vec<f64>>>, ShapeError> {
-    unflatten(field, flat, n * d, d).map(|rows| rows.chunks(d.max(1)).map(<[_]>::to_vec).collect())
+    unflatten(field, flat, product(field, &[n, d])?, d)
+        .map(|rows| rows.chunks(d.max(1)).map(<[_]>::to_vec).collect())
 }
 
 impl Reproduction {
@@ -868,8 +900,9 @@ impl Reproduction {
                 expected: n,
             });
         }
-        let sample_attractor = unflatten("sample_attractor", &self.sample_attractor, s * n, d)?;
-        let sample_x = unflatten("sample_x", &self.sample_x, s * n, d)?;
+        let sn = product("sample_count * steps", &[s, n])?;
+        let sample_attractor = unflatten("sample_attractor", &self.sample_attractor, sn, d)?;
+        let sample_x = unflatten("sample_x", &self.sample_x, sn, d)?;
         let samples = (0..s)
             .map(|i| SampledPath {
                 attractor: sample_attractor[i * n..(i + 1) * n].to_vec(),

@@ -31,6 +31,7 @@ fn demo_upload() -> DemoUpload {
         dt: 0.5,
         frame_names: vec!["start".into(), "goal".into()],
         demo: WireDemo::from_demo(&demo).unwrap(),
+        request_id: 0x0102_0304_0506_0708,
     }
 }
 
@@ -342,6 +343,8 @@ fn golden_bytes_read_by_hand_as_wire_md_says() {
     at += 1 + 8 + 64;
     assert_eq!(u64_at(&b, at), 4);
     at += 8 + 32;
+    assert_eq!(u64_at(&b, at), 0x0102_0304_0506_0708); // request_id
+    at += 8;
     assert_eq!(at, b.len());
 }
 
@@ -364,6 +367,33 @@ fn wrong_schema_truncation_and_trailing_bytes_are_refused() {
     huge.clear();
     huge.extend_from_slice(&u64::MAX.to_le_bytes());
     assert!(decode_bytes::<JobList>(&huge).is_err());
+}
+
+#[test]
+fn a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field() {
+    // The 24-byte query that aborted the trainer: dt, one frame name, a name of 2^44 bytes.
+    let mut bytes = 1.0f64.to_le_bytes().to_vec();
+    bytes.extend(1u64.to_le_bytes());
+    bytes.extend((1u64 << 44).to_le_bytes());
+    let e = decode::<DemoUpload>(&encoding_of::<DemoUpload>(), &bytes).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "malformed skillspring/DemoUpload/2 payload: at frame_names[0]: claims a length of 17592186044416 but only 0 bytes remain"
+    );
+    // The same inside a nested struct: the path goes down to it.
+    let mut model = encode(&ReproducerControl {
+        command: ControlCommand::SelectSkill,
+        time_scale: 1.0,
+        skill: "reach".into(),
+    });
+    model.truncate(12);
+    model.extend(u64::MAX.to_le_bytes());
+    let e = decode_bytes::<ReproducerControl>(&model).unwrap_err();
+    assert!(
+        e.to_string()
+            .ends_with("at skill: claims a length of 18446744073709551615 but only 0 bytes remain"),
+        "{e}"
+    );
 }
 
 #[test]

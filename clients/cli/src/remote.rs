@@ -13,8 +13,9 @@ use skillspring_model::TrainedModel;
 use skillspring_proto::keys::{check_name, BadName, Keys, DEFAULT_PREFIX};
 use skillspring_proto::link::{self, decode_payload, Endpoints, LinkError};
 use skillspring_proto::wire::{
-    CancelRequest, DemoAdded, DemoDeleted, DemoList, DemoUpload, ErrorReply, JobList, JobState,
-    JobStatus, Message, ModelMessage, ShapeError, TrainAccepted, TrainRequest, WireDemo,
+    new_request_id, CancelRequest, DemoAdded, DemoDeleted, DemoList, DemoUpload, ErrorReply,
+    JobList, JobState, JobStatus, Message, ModelMessage, ShapeError, TrainAccepted, TrainRequest,
+    WireDemo,
 };
 use skillspring_proto::{DemosFile, TrainingSettings};
 use zenoh::handlers::{RingChannel, RingChannelHandler};
@@ -324,6 +325,7 @@ pub fn uploads(file: &DemosFile) -> Result<Vec<DemoUpload>, (usize, ShapeError)>
                 dt: file.dt,
                 frame_names: file.frames.clone(),
                 demo: WireDemo::from_demo(demo).map_err(|e| (index, e))?,
+                request_id: 0,
             })
         })
         .collect()
@@ -533,7 +535,18 @@ impl Remote {
         let key = self.keys.demo_add(&self.skill);
         let mut added = Vec::with_capacity(uploads.len());
         for (index, upload) in uploads.iter().enumerate() {
-            match self.ask::<_, DemoAdded>(&key, "", Some(upload)).await {
+            // One request id per demo, kept across the retry: a demo whose reply was lost
+            // (timeout) is answered again, not stored twice.
+            let upload = DemoUpload {
+                request_id: new_request_id(),
+                ..upload.clone()
+            };
+            let mut reply = self.ask::<_, DemoAdded>(&key, "", Some(&upload)).await;
+            if let Err(LinkError::NoReply { .. }) = reply {
+                eprintln!("demo {index}: no reply in time, sending it again");
+                reply = self.ask::<_, DemoAdded>(&key, "", Some(&upload)).await;
+            }
+            match reply {
                 Ok(reply) => {
                     println!("demo {index}: id {} ({} samples)", reply.id, reply.samples);
                     added.push(reply.id);

@@ -150,6 +150,7 @@ class Client:
         *,
         dt: float | None = None,
         frame_names: Sequence[str] | None = None,
+        request_id: int | None = None,
         timeout: float | None = None,
     ) -> int:
         """Adds one demonstration to ``skill`` and returns its id once the trainer has it on disk.
@@ -159,6 +160,11 @@ class Client:
         ``frames``: one ``(A, b)`` or :class:`Frame` per candidate frame, ``A`` (D, D) or
         (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them.
         ``dt`` and ``frame_names`` default to the skill's; the first demo of a skill needs them.
+
+        The upload carries ``request_id`` (1 to 2**64-1; a random one by default): the trainer
+        answers a repeated id of the skill with the first demo's id instead of storing it
+        twice. So after a timeout the upload is retried once with the same id (the wait can
+        reach twice ``timeout``) before NoReply; pass your own id to retry safely later too.
         """
         if isinstance(frames, Mapping):
             if frame_names is not None and list(frame_names) != list(frames):
@@ -175,22 +181,32 @@ class Client:
                 ) from None
             dt = known.dt if dt is None else dt
             frame_names = known.frame_names if frame_names is None else frame_names
-        return self._upload(skill, demo, float(dt), list(frame_names), timeout)
+        return self._upload(skill, demo, float(dt), list(frame_names), request_id, timeout)
 
-    def _upload(self, skill: str, demo: Demo, dt: float, frame_names: list, timeout) -> int:
+    def _upload(self, skill: str, demo: Demo, dt: float, frame_names: list, request_id: int | None, timeout) -> int:
         for name in frame_names:
             check_name("frame", name)
         if len(frame_names) != len(demo.frames):
             raise InvalidInput(f"{len(demo.frames)} frames given but {len(frame_names)} names ({', '.join(frame_names)})")
         if not (dt > 0 and math.isfinite(dt)):
             raise InvalidInput(f"dt must be a positive number of seconds, got {dt}")
-        upload = wire.DemoUpload(dt, frame_names, demo.to_wire())
-        added = self._ask(self.keys.demo_add(skill), wire.DemoAdded, upload, timeout=timeout)
-        return added.id
+        if request_id is None:
+            request_id = wire.new_request_id()
+        if not (isinstance(request_id, (int, np.integer)) and 0 < int(request_id) < 1 << 64):
+            raise InvalidInput(f"request_id must be an integer from 1 to 2**64-1 (0 means none), got {request_id!r}")
+        upload = wire.DemoUpload(dt, frame_names, demo.to_wire(), int(request_id))
+        key = self.keys.demo_add(skill)
+        try:
+            return self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
+        except NoReply:
+            # The demo may be stored and only its reply lost: the same request_id makes the
+            # trainer answer with that demo's id rather than store it again.
+            return self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
 
     def add_demos(self, skill: str, demos: Demos, timeout: float | None = None) -> list[int]:
-        """Adds every demo of a :class:`Demos` (e.g. from :func:`skillspring.load_demos`)."""
-        return [self._upload(skill, d, demos.dt, demos.frame_names, timeout) for d in demos.demos]
+        """Adds every demo of a :class:`Demos` (e.g. from :func:`skillspring.load_demos`), each
+        as :meth:`add_demo` does (its own random request id, one retry after a timeout)."""
+        return [self._upload(skill, d, demos.dt, demos.frame_names, None, timeout) for d in demos.demos]
 
     def demos(self, skill: str, timeout: float | None = None) -> wire.DemoList:
         """The skill's demos: ``.dt``, ``.frame_names`` and ``.demos`` (``id``, ``samples``,
@@ -198,7 +214,7 @@ class Client:
         return self._ask(self.keys.demo_list(skill), wire.DemoList, timeout=timeout)
 
     def demo(self, skill: str, id: int, timeout: float | None = None) -> Demo:
-        """One stored demonstration."""
+        """One stored demonstration (the trainer replies with a ``DemoUpload``, request id 0)."""
         up = self._ask(self.keys.demo_get(skill, id), wire.DemoUpload, timeout=timeout)
         return Demo.from_wire(up.demo)
 
@@ -513,9 +529,13 @@ class _Updates:
         self.sub = session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, sample) -> None:
+        # On zenoh's thread, where nobody can catch: a sample that does not decode or convert
+        # (a hostile payload, or a bug in a conversion) is counted in `errors` and dropped, and
+        # the next one is read, rather than a traceback printed per sample at telemetry rate.
+        # The user's callback is outside: zenoh reports its exceptions and keeps delivering.
         try:
             value = self.convert(wire.decode(self.cls, str(sample.encoding), sample.payload.to_bytes()))
-        except ProtocolError:
+        except Exception:
             self.errors += 1
             return
         if self.callback is not None:

@@ -14,7 +14,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from . import wire
-from .errors import InvalidInput
+from .errors import InvalidInput, ProtocolError
 
 def _array(name: str, value, ndim: int | Sequence[int], width: int | None = None) -> np.ndarray:
     """A finite float64 array of the given rank(s), or InvalidInput saying what is wrong."""
@@ -30,6 +30,57 @@ def _array(name: str, value, ndim: int | Sequence[int], width: int | None = None
     if not np.all(np.isfinite(a)):
         raise InvalidInput(f"{name} holds NaN or infinite numbers")
     return a
+
+
+# More numbers than any payload holds (32 GiB of f64). Sizes whose product is an array's length
+# are bounded by the payload, unless one of them is 0: then the others can be anything, and
+# numpy cannot make even an empty (0, 2**40, 2**40) array. Such a shape (zeros aside) is refused.
+_MAX_NUMBERS = 1 << 32
+
+
+def _numbers(n: int) -> str:
+    return "1 number" if n == 1 else f"{n} numbers"
+
+
+class _WireSizes:
+    """The sizes that travel beside a message's flat arrays (WIRE.md), and the arrays shaped by
+    them. The sizes come from the network: each length is checked against their product, in
+    Python ints (no overflow), before numpy sees the shape, and a mismatch is a ProtocolError
+    naming the message and the field, e.g. ``malformed skillspring/Reproduction/1 payload: x
+    has 5 numbers but steps * dim = 6``."""
+
+    def __init__(self, schema: str, sizes: dict, prefix: str = ""):
+        self.schema, self.sizes, self.prefix = schema, sizes, prefix
+
+    def fail(self, detail: str) -> ProtocolError:
+        return ProtocolError(f"malformed {self.schema} payload: {self.prefix}{detail}")
+
+    def shape(self, field: str, flat: np.ndarray, *names: str) -> np.ndarray:
+        """``flat`` as an array of the named sizes, row-major."""
+        shape = tuple(int(self.sizes[n]) for n in names)
+        product = " * ".join(names)
+        expected = math.prod(shape)
+        if flat.size != expected:
+            raise self.fail(f"{field} has {_numbers(flat.size)} but {product} = {expected}")
+        if math.prod(max(n, 1) for n in shape) > _MAX_NUMBERS:
+            dims = " * ".join(map(str, shape))
+            raise self.fail(f"{field}: {product} = {dims} is too large a shape, even for no numbers")
+        return flat.reshape(shape)
+
+    def optional(self, field: str, flat: np.ndarray, *names: str) -> np.ndarray | None:
+        """None for an empty array (the sender has none), else :meth:`shape`."""
+        return None if flat.size == 0 else self.shape(field, flat, *names)
+
+    def empty(self, field: str, flat: np.ndarray, why: str) -> None:
+        """None, for an array the sender leaves empty (``why``)."""
+        if flat.size:
+            raise self.fail(f"{field} has {_numbers(flat.size)} but {why} sends none")
+        return None
+
+    def count(self, field: str, items: list, what: str, name: str) -> None:
+        """A list of one item per ``name``."""
+        if len(items) != self.sizes[name]:
+            raise self.fail(f"{field} has {len(items)} {what} but {name} = {self.sizes[name]}")
 
 
 @dataclasses.dataclass
@@ -89,10 +140,13 @@ class Frame:
         return wire.WireFrame(True, A.reshape(-1), b.reshape(-1))
 
     @classmethod
-    def from_wire(cls, f: wire.WireFrame, dim: int) -> "Frame":
+    def from_wire(cls, f: wire.WireFrame, sizes: _WireSizes, field: str) -> "Frame":
+        """A demo's frame from its flat form: D = ``dim`` and, when moving, one pose per sample
+        (``samples``), as ``to_wire`` sends it."""
         if f.moving:
-            return cls(f.a.reshape(-1, dim, dim), f.b.reshape(-1, dim))
-        return cls(f.a.reshape(dim, dim), f.b.reshape(dim))
+            return cls(sizes.shape(f"{field}.a", f.a, "samples", "dim", "dim"),
+                       sizes.shape(f"{field}.b", f.b, "samples", "dim"))  # fmt: skip
+        return cls(sizes.shape(f"{field}.a", f.a, "dim", "dim"), sizes.shape(f"{field}.b", f.b, "dim"))
 
     def to_json(self) -> dict:
         return {"A": self.A.tolist(), "b": self.b.tolist()}
@@ -178,16 +232,18 @@ class Demo:
 
     @classmethod
     def from_wire(cls, w: wire.WireDemo) -> "Demo":
-        n, d, u = w.samples, w.dim, w.input_dim
-        rows = lambda a, width: None if a.size == 0 else a.reshape(n, width)  # noqa: E731
-        return cls(
-            x=w.x.reshape(n, d),
-            frames=[Frame.from_wire(f, d) for f in w.frames],
-            dx=rows(w.dx, d),
-            ddx=rows(w.ddx, d),
-            t=None if w.t.size == 0 else w.t.copy(),
-            input=None if u == 0 else rows(w.input, u),
-        )
+        """The demo of a ``DemoUpload`` (the reply to a demo get); empty ``t``, ``dx``, ``ddx``
+        and ``input`` are absent. ProtocolError when a length does not fit the sizes."""
+        sizes = _WireSizes(wire.DemoUpload.SCHEMA,
+                           {"samples": w.samples, "dim": w.dim, "input_dim": w.input_dim}, "demo.")  # fmt: skip
+        # In wire order, so that the first field that does not fit is the one named.
+        t = sizes.optional("t", w.t, "samples")
+        x = sizes.shape("x", w.x, "samples", "dim")
+        dx = sizes.optional("dx", w.dx, "samples", "dim")
+        ddx = sizes.optional("ddx", w.ddx, "samples", "dim")
+        input = sizes.optional("input", w.input, "samples", "input_dim")
+        frames = [Frame.from_wire(f, sizes, f"frames[{j}]") for j, f in enumerate(w.frames)]
+        return cls(x=x, frames=frames, dx=dx, ddx=ddx, t=t, input=input)
 
     def to_json(self) -> dict:
         out = {}
@@ -327,13 +383,26 @@ class Model:
 
     @classmethod
     def from_wire(cls, m: wire.ModelMessage) -> "Model":
+        """A ``ModelMessage``'s model; ProtocolError when a length does not fit the sizes K
+        (``components``), P (``frames``), V (``dim``) and U (``input_dim``)."""
         w = m.model
-        k, p, v = w.components, w.frames, w.dim
+        sizes = _WireSizes(m.SCHEMA, {"components": w.components, "frames": w.frames, "dim": w.dim,
+                                      "input_dim": w.input_dim}, "model.")  # fmt: skip
+        priors = sizes.shape("priors", w.priors, "components")
+        mu = sizes.shape("mu", w.mu, "components", "frames", "dim")
+        sigma = sizes.shape("sigma", w.sigma, "components", "frames", "dim", "dim")
+        sizes.count("frame_names", w.frame_names, "names", "frames")
+        if w.input_dim > w.dim:  # V = U + D: the end-effector's D = V - U would be negative
+            raise sizes.fail(f"input_dim = {w.input_dim} is more than dim = {w.dim} (V = U + D)")
+        # The range seen in training, per input dimension, or none (no clamp).
+        input_min = sizes.optional("input_min", w.input_min, "input_dim")
+        input_max = sizes.optional("input_max", w.input_max, "input_dim")
         return cls(
-            skill=m.skill, version=m.version, priors=w.priors, mu=w.mu.reshape(k, p, v),
-            sigma=w.sigma.reshape(k, p, v, v), frame_names=list(w.frame_names), kp=w.kp,
+            skill=m.skill, version=m.version, priors=priors, mu=mu, sigma=sigma,
+            frame_names=list(w.frame_names), kp=w.kp,
             kv=w.kv, input_kind=w.input_kind, input_dim=w.input_dim, phase_alpha=w.phase_alpha,
-            phase_tau=w.phase_tau, input_min=w.input_min, input_max=w.input_max, dt=w.dt,
+            phase_tau=w.phase_tau, input_min=np.zeros(0) if input_min is None else input_min,
+            input_max=np.zeros(0) if input_max is None else input_max, dt=w.dt,
             steps=w.steps, log_likelihood=w.log_likelihood, iterations=w.iterations,
             log_likelihood_history=w.log_likelihood_history, settings=w.settings,
         )  # fmt: skip
@@ -408,20 +477,35 @@ class Reproduction:
 
     @classmethod
     def from_wire(cls, r: wire.WireReproduction) -> "Reproduction":
-        n, d, u, p, k, s = r.steps, r.dim, r.input_dim, r.frames, r.components, r.sample_count
-        v = u + d
+        """A ``Reproduction`` reply; ProtocolError when a length does not fit the sizes N
+        (``steps``), D (``dim``), U (``input_dim``), P (``frames``), K (``components``) and S
+        (``sample_count``)."""
+        sizes = _WireSizes(r.SCHEMA, {
+            "steps": r.steps, "dim": r.dim, "input_dim": r.input_dim, "frames": r.frames,
+            "components": r.components, "sample_count": r.sample_count,
+            "(input_dim + dim)": r.input_dim + r.dim,
+        })  # fmt: skip
         variable = r.stiffness_mode == wire.StiffnessKind.VARIABLE
-        return cls(
-            skill=r.skill, model_version=r.model_version, t=r.t, input=r.input.reshape(n, u),
-            attractor=r.attractor.reshape(n, d), attractor_cov=r.attractor_cov.reshape(n, d, d),
-            x=r.x.reshape(n, d), dx=r.dx.reshape(n, d), ddx=r.ddx.reshape(n, d),
-            relevance=r.relevance.reshape(n, p), activations=r.activations.reshape(n, k),
-            stiffness_mode="variable" if variable else "constant",
-            stiffness=r.stiffness.reshape(n, d, d) if variable else None,
-            sample_attractor=r.sample_attractor.reshape(s, n, d),
-            sample_x=r.sample_x.reshape(s, n, d),
-            world_mu=r.world_mu.reshape(k, v), world_sigma=r.world_sigma.reshape(k, v, v),
-        )  # fmt: skip
+        v = "(input_dim + dim)"  # V
+        shaped = {  # in wire order, so that the first field that does not fit is the one named
+            "t": sizes.shape("t", r.t, "steps"),
+            "input": sizes.shape("input", r.input, "steps", "input_dim"),
+            "attractor": sizes.shape("attractor", r.attractor, "steps", "dim"),
+            "attractor_cov": sizes.shape("attractor_cov", r.attractor_cov, "steps", "dim", "dim"),
+            "x": sizes.shape("x", r.x, "steps", "dim"),
+            "dx": sizes.shape("dx", r.dx, "steps", "dim"),
+            "ddx": sizes.shape("ddx", r.ddx, "steps", "dim"),
+            "relevance": sizes.shape("relevance", r.relevance, "steps", "frames"),
+            "activations": sizes.shape("activations", r.activations, "steps", "components"),
+            "stiffness": (sizes.shape("stiffness", r.stiffness, "steps", "dim", "dim") if variable
+                          else sizes.empty("stiffness", r.stiffness, "constant stiffness")),
+            "sample_attractor": sizes.shape("sample_attractor", r.sample_attractor, "sample_count", "steps", "dim"),
+            "sample_x": sizes.shape("sample_x", r.sample_x, "sample_count", "steps", "dim"),
+            "world_mu": sizes.shape("world_mu", r.world_mu, "components", v),
+            "world_sigma": sizes.shape("world_sigma", r.world_sigma, "components", v, v),
+        }  # fmt: skip
+        return cls(skill=r.skill, model_version=r.model_version,
+                   stiffness_mode="variable" if variable else "constant", **shaped)  # fmt: skip
 
     def save_npz(self, path) -> None:
         """Writes every array (world components included) to a numpy ``.npz`` file."""
@@ -478,8 +562,11 @@ class Telemetry(wire.ReproducerTelemetry):
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
+        """The matrices shaped by D, the length of ``x`` (no size travels beside them);
+        ProtocolError when ``attractor``, ``attractor_cov`` or ``stiffness`` does not fit."""
         fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
-        d = m.x.size
-        fields["attractor_cov"] = m.attractor_cov.reshape(d, d)
-        fields["stiffness"] = m.stiffness.reshape(d, d)
+        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size})
+        sizes.shape("attractor", m.attractor, "len(x)")
+        fields["attractor_cov"] = sizes.shape("attractor_cov", m.attractor_cov, "len(x)", "len(x)")
+        fields["stiffness"] = sizes.shape("stiffness", m.stiffness, "len(x)", "len(x)")
         return cls(**fields)

@@ -1,18 +1,23 @@
 """The codec against the golden bytes the Rust tests write (proto/golden/*.bin), both ways:
 the messages below are built here with the values of proto/tests/golden.rs, encoded and
-compared byte for byte; the golden bytes are decoded and compared field by field."""
+compared byte for byte; the golden bytes are decoded and compared field by field. Then hostile
+bytes: truncated and mutated goldens either decode or raise ProtocolError, in the Rust
+codec's words, without allocating what a length prefix claims."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import random
+import struct
+import tracemalloc
 
 import numpy as np
 import pytest
 from conftest import GOLDEN
 
 from skillspring import wire
-from skillspring.errors import ProtocolError
+from skillspring.errors import InvalidInput, ProtocolError
 
 W = wire
 
@@ -43,6 +48,7 @@ EXPECTED = {
                 W.WireFrame(True, a(0, -1, 1, 0, 0, -1, 1, 0), a(1, 1, 2, 2)),
             ],
         ),
+        request_id=0x0102_0304_0506_0708,
     ),  # fmt: skip
     "DemoAdded": W.DemoAdded(7, 200),
     "DemoList": W.DemoList("reach", 0.01, ["start", "goal"], [W.DemoInfo(1, 200, 2), W.DemoInfo(2, 180, 2)]),
@@ -130,21 +136,192 @@ def test_decoding_the_golden_bytes(name):
     same(wire.decode(cls, cls.encoding(), golden), EXPECTED[name], name)
 
 
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_the_golden_bytes_round_trip_byte_for_byte(name):
+    cls = wire.MESSAGES[name]
+    golden = (GOLDEN / f"{name}.bin").read_bytes()
+    assert wire.encode(wire.decode_bytes(cls, golden)) == golden
+
+
+def golden(name: str) -> bytearray:
+    return bytearray((GOLDEN / f"{name}.bin").read_bytes())
+
+
+def refusal(cls, data) -> str:
+    with pytest.raises(ProtocolError) as e:
+        wire.decode_bytes(cls, bytes(data))
+    return str(e.value)
+
+
 def test_a_wrong_schema_truncation_or_trailing_bytes_are_refused():
-    golden = (GOLDEN / "DemoUpload.bin").read_bytes()
-    with pytest.raises(ProtocolError, match="expected a skillspring/DemoUpload/1 payload"):
-        wire.decode(W.DemoUpload, "application/octet-stream;skillspring/DemoAdded/1", golden)
-    for cut in (1, 9, len(golden) - 1):
+    up = golden("DemoUpload")
+    with pytest.raises(ProtocolError, match="expected a skillspring/DemoUpload/2 payload"):
+        wire.decode(W.DemoUpload, "application/octet-stream;skillspring/DemoAdded/1", bytes(up))
+    for cut in (1, 9, len(up) - 1):
         with pytest.raises(ProtocolError, match="malformed"):
-            wire.decode_bytes(W.DemoUpload, golden[:cut])
-    with pytest.raises(ProtocolError, match="1 bytes after the message"):
-        wire.decode_bytes(W.DemoUpload, golden + b"\0")
-    bad_enum = bytearray((GOLDEN / "ErrorReply.bin").read_bytes())
-    bad_enum[0] = 9
-    with pytest.raises(ProtocolError, match="no ErrorCode variant 9"):
-        wire.decode_bytes(W.ErrorReply, bytes(bad_enum))
-    # A length that claims more than the payload holds is refused, not allocated.
-    huge = bytearray((GOLDEN / "FramePose.bin").read_bytes())
-    huge[0:8] = (1 << 60).to_bytes(8, "little")
-    with pytest.raises(ProtocolError):
-        wire.decode_bytes(W.FramePose, bytes(huge))
+            wire.decode_bytes(W.DemoUpload, up[:cut])
+    assert refusal(W.DemoUpload, up + b"\0") == "malformed skillspring/DemoUpload/2 payload: 1 bytes after the message"
+
+
+def u64(n: int) -> bytes:
+    return n.to_bytes(8, "little")
+
+
+def test_a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field():
+    # The 24-byte query that aborted the trainer: dt, one frame name, a name of 2^44 bytes.
+    attack = struct.pack("<d", 1.0) + u64(1) + u64(1 << 44)
+    assert len(attack) == 24
+    tracemalloc.start()
+    try:
+        message = refusal(W.DemoUpload, attack)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert message == (
+        "malformed skillspring/DemoUpload/2 payload: at frame_names[0]: claims a length of "
+        "17592186044416 but only 0 bytes remain"
+    )
+    assert peak < 1 << 20, f"{peak} bytes allocated to refuse a 24-byte payload"
+    # The same inside a message's string field (the Rust test's second case).
+    control = wire.encode(W.ReproducerControl(W.ControlCommand.SELECT_SKILL, 1.0, "reach"))
+    assert refusal(W.ReproducerControl, control[:12] + u64((1 << 64) - 1)).endswith(
+        "at skill: claims a length of 18446744073709551615 but only 0 bytes remain"
+    )
+
+
+def test_a_count_needs_its_items_minimum_bytes():
+    # A Vec(F64) of n needs 8n bytes: 8 floats do not fit in the 56 bytes after a's count.
+    pose = golden("FramePose")
+    assert pose[0:8] == u64(4)
+    pose[0:8] = u64(8)
+    assert refusal(W.FramePose, pose) == (
+        "malformed skillspring/FramePose/1 payload: at a: claims a length of 8 but only 56 bytes remain"
+    )
+    # A JobStatus takes at least 68 bytes (two empty strings): two do not fit in 73.
+    jobs = golden("JobList")
+    assert jobs[0:8] == u64(1) and len(jobs) == 81
+    jobs[0:8] = u64(2)
+    assert refusal(W.JobList, jobs).endswith("at jobs: claims a length of 2 but only 73 bytes remain")
+    # Of 2^60 floats, nothing is allocated before the refusal.
+    pose[0:8] = u64(1 << 60)
+    tracemalloc.start()
+    try:
+        refusal(W.FramePose, pose)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20
+
+
+# Offsets in DemoUpload.bin: dt (8), frame_names (8 + 8+5 + 8+4), then the demo's samples, dim,
+# t (8 + 16), x (8 + 32), dx, ddx, input_dim, input (8 each) and the frames' count.
+FRAME_NAME_1 = 8 + 8 + 13 + 8  # the bytes of "goal"
+FRAME_0 = 41 + 8 + 8 + 24 + 40 + 8 + 8 + 8 + 8 + 8  # frames[0].moving
+
+
+def test_every_refusal_names_the_field_and_what_is_wrong():
+    up = golden("DemoUpload")
+    assert up[FRAME_NAME_1 : FRAME_NAME_1 + 4] == b"goal" and up[FRAME_0 : FRAME_0 + 9] == b"\0" + u64(4)
+    bad = up.copy()
+    bad[FRAME_NAME_1] = 0xFF
+    assert refusal(W.DemoUpload, bad) == "malformed skillspring/DemoUpload/2 payload: at frame_names[1]: is not valid UTF-8"
+    bad = up.copy()
+    bad[FRAME_0] = 2
+    assert refusal(W.DemoUpload, bad).endswith("at demo.frames[0].moving: 2 is not a bool (0 or 1)")
+    bad = up.copy()
+    bad[FRAME_0 + 1 : FRAME_0 + 9] = u64(1 << 44)
+    after_count = len(up) - (FRAME_0 + 9)
+    assert refusal(W.DemoUpload, bad).endswith(
+        f"at demo.frames[0].a: claims a length of 17592186044416 but only {after_count} bytes remain"
+    )
+
+    train = golden("TrainRequest")  # components, kp, then kv's option tag
+    assert refusal(W.TrainRequest, train[:12]) == (
+        "malformed skillspring/TrainRequest/1 payload: at settings.kp: needs 8 bytes but only 4 remain"
+    )
+    train[16] = 7
+    assert refusal(W.TrainRequest, train).endswith("at settings.kv: 7 is not an option tag (0 or 1)")
+
+    control = golden("ReproducerControl")
+    control[0] = 9
+    assert refusal(W.ReproducerControl, control) == (
+        "malformed skillspring/ReproducerControl/1 payload: at command: 9 is not a variant of ControlCommand"
+    )
+    error = golden("ErrorReply")
+    error[0:4] = b"\xff" * 4
+    assert refusal(W.ErrorReply, error).endswith("at code: 4294967295 is not a variant of ErrorCode")
+
+
+def mutations(data: bytes, rng: random.Random, count: int):
+    """``count`` hostile variants of ``data``: bytes overwritten, 8-byte fields (lengths,
+    counts) made huge or as long as the payload, bytes inserted and deleted."""
+    huge = [(1 << 64) - 1, 1 << 63, 1 << 44, 1 << 32, len(data), len(data) + 1]
+    for _ in range(count):
+        b = bytearray(data)
+        kind = rng.randrange(4)
+        if kind == 0:
+            for _ in range(rng.randint(1, 3)):
+                b[rng.randrange(len(b))] = rng.randrange(256)
+        elif kind == 1 and len(b) >= 8:
+            at = rng.randrange(len(b) - 7)
+            b[at : at + 8] = u64(rng.choice(huge) if rng.random() < 0.7 else rng.getrandbits(64))
+        elif kind == 2:
+            at = rng.randrange(len(b) + 1)
+            b[at:at] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+        else:
+            at = rng.randrange(len(b))
+            del b[at : at + rng.randint(1, 8)]
+        yield bytes(b)
+
+
+def decodes(cls, payload: bytes) -> bool:
+    """Whether hostile bytes decode; refused is a ProtocolError in the codec's words, and
+    anything else (MemoryError, struct.error, UnicodeDecodeError...) fails the test."""
+    try:
+        m = wire.decode_bytes(cls, payload)
+    except ProtocolError as e:
+        assert str(e).startswith(f"malformed {cls.SCHEMA} payload: "), e
+        return False
+    # What decodes accounts for every byte: it encodes back to the same payload.
+    assert wire.encode(m) == payload
+    return True
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_hostile_bytes_decode_or_raise_protocol_error(name, capsys):
+    cls = wire.MESSAGES[name]
+    data = (GOLDEN / f"{name}.bin").read_bytes()
+    truncated = [data[:cut] for cut in range(len(data))]
+    assert not any(decodes(cls, p) for p in truncated)
+    mutated = list(mutations(data, random.Random(name), 2000))
+    refused = sum(not decodes(cls, p) for p in mutated)
+    with capsys.disabled():
+        print(
+            f"\n{name}: {len(truncated) + len(mutated)} hostile payloads tried, "
+            f"{len(truncated) + refused} refused (all {len(truncated)} truncations, "
+            f"{refused} of {len(mutated)} mutations)",
+            end="",
+        )
+
+
+def test_a_value_that_does_not_fit_its_wire_type_is_refused_naming_the_field():
+    def encoding_error(message) -> str:
+        with pytest.raises(InvalidInput) as e:  # an InvalidInput is a ValueError
+            wire.encode(message)
+        return str(e.value)
+
+    assert encoding_error(W.DemoAdded(-1, 200)) == (
+        "cannot encode skillspring/DemoAdded/1: at id: -1 does not fit in a u64 (0 to 2**64-1)"
+    )
+    assert encoding_error(W.DemoAdded(7, 1 << 64)).endswith("at samples: 18446744073709551616 does not fit in a u64 (0 to 2**64-1)")
+    assert encoding_error(W.TrainAccepted(2.5)).endswith("at job: 2.5 is not an integer")
+    settings = W.TrainingSettings(components=3, init=W.InputKind.TASK)
+    assert encoding_error(W.TrainRequest(settings)).endswith("at settings.init: <InputKind.TASK: 2> is not a variant of InitKind")
+    demo = dataclasses.replace(EXPECTED["DemoUpload"].demo, samples=-2)
+    assert encoding_error(dataclasses.replace(EXPECTED["DemoUpload"], demo=demo)).endswith("at demo.samples: -2 does not fit in a u64 (0 to 2**64-1)")
+    assert encoding_error(W.DemoUpload(0.5, "goal", demo)).endswith("at frame_names: 'goal' is not a sequence")
+    assert encoding_error(W.FramePose(None, a())).endswith("at a: None is not a sequence")
+    assert encoding_error(W.ErrorReply(W.ErrorCode.INTERNAL, None)).endswith("at message: None is not a string")
+    # Non-finite numbers are valid f64s: refusing them is the services' business.
+    nan = W.LoopStats(1, 0, math.nan, math.inf, -math.inf, 0.0, 0.0, 0.0, 0.0)
+    assert wire.decode_bytes(W.LoopStats, wire.encode(nan)).latency_p99_us == math.inf

@@ -275,6 +275,7 @@ fn get_demo(ctx: &Context, skill: &str, id: u64) -> Reply {
         dt: meta.dt,
         frame_names: meta.frame_names.clone(),
         demo: wire,
+        request_id: 0,
     })
 }
 

@@ -1,0 +1,196 @@
+"""From wire messages to what a user holds (data.py's ``from_wire``), against messages that
+encode well but lie about their sizes: each golden message (proto/golden/*.bin) with one size or
+array changed, encoded and decoded again as a reply would be, must be refused with a
+ProtocolError naming the message and the field, before numpy reshapes or allocates anything.
+Then the subscription callback on zenoh's thread, which must drop such samples and go on."""
+
+from __future__ import annotations
+
+import re
+import tracemalloc
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import GOLDEN
+
+from skillspring import wire
+from skillspring.client import _Updates
+from skillspring.data import Demo, Model, Reproduction, Telemetry
+from skillspring.errors import ProtocolError
+
+W = wire
+HUGE = 1 << 40
+
+# What a user gets from each message that carries flat arrays.
+CONVERT = {
+    "DemoUpload": lambda m: Demo.from_wire(m.demo),
+    "ModelMessage": Model.from_wire,
+    "Reproduction": Reproduction.from_wire,
+    "ReproducerTelemetry": Telemetry.from_wire,
+}
+
+
+def golden(name: str) -> wire.Message:
+    return wire.decode_bytes(wire.MESSAGES[name], (GOLDEN / f"{name}.bin").read_bytes())
+
+
+def altered(name: str, path: str, value) -> wire.Message:
+    """The golden message with the field at ``path`` (``demo.frames[1].a``) set to ``value``,
+    encoded and decoded: well-formed bytes, as the client would receive them."""
+    m = golden(name)
+    *parents, leaf = re.findall(r"\w+|\[\d+\]", path)
+    at = m
+    for p in parents:
+        at = at[int(p[1:-1])] if p.startswith("[") else getattr(at, p)
+    setattr(at, leaf, value)
+    return wire.decode_bytes(type(m), wire.encode(m))
+
+
+def test_the_golden_messages_convert_to_their_shapes():
+    demo = CONVERT["DemoUpload"](golden("DemoUpload"))
+    assert demo.x.shape == (2, 2) and demo.t.shape == (2,) and demo.dx is None and demo.input is None
+    assert [(f.A.shape, f.b.shape) for f in demo.frames] == [((2, 2), (2,)), ((2, 2, 2), (2, 2))]
+    model = CONVERT["ModelMessage"](golden("ModelMessage"))
+    assert (model.priors.shape, model.mu.shape, model.sigma.shape) == ((1,), (1, 1, 2), (1, 1, 2, 2))
+    assert (model.components, model.dim, model.input_min.shape) == (1, 1, (1,))
+    r = CONVERT["Reproduction"](golden("Reproduction"))
+    assert (r.t.shape, r.input.shape, r.attractor_cov.shape, r.relevance.shape) == ((2,), (2, 1), (2, 1, 1), (2, 2))
+    assert (r.sample_x.shape, r.world_mu.shape, r.world_sigma.shape) == ((1, 2, 1), (1, 2), (1, 2, 2))
+    assert r.stiffness_mode == "constant" and r.stiffness is None
+    telemetry = CONVERT["ReproducerTelemetry"](golden("ReproducerTelemetry"))
+    assert telemetry.attractor_cov.shape == telemetry.stiffness.shape == (2, 2)
+
+
+# (message, field changed, its new value, the refusal after `malformed <schema> payload: `).
+# Golden sizes: the demo N=2, D=2, U=0; the model K=1, P=1, V=2, U=1; the reproduction N=2,
+# D=1, U=1, P=2, K=1, S=1; the telemetry D=2 (len(x)).
+CASES = [
+    ("DemoUpload", "demo.samples", 0, "demo.t has 2 numbers but samples = 0"),
+    ("DemoUpload", "demo.samples", 3, "demo.t has 2 numbers but samples = 3"),
+    ("DemoUpload", "demo.samples", HUGE, "demo.t has 2 numbers but samples = 1099511627776"),
+    ("DemoUpload", "demo.dim", 0, "demo.x has 4 numbers but samples * dim = 0"),
+    ("DemoUpload", "demo.dim", 3, "demo.x has 4 numbers but samples * dim = 6"),
+    ("DemoUpload", "demo.dim", HUGE, "demo.x has 4 numbers but samples * dim = 2199023255552"),
+    ("DemoUpload", "demo.input_dim", HUGE, None),  # no input sent: none, whatever its width
+    ("DemoUpload", "demo.input", np.ones(2), "demo.input has 2 numbers but samples * input_dim = 0"),
+    ("DemoUpload", "demo.dx", np.ones(3), "demo.dx has 3 numbers but samples * dim = 4"),
+    ("DemoUpload", "demo.frames[0].b", np.ones(3), "demo.frames[0].b has 3 numbers but dim = 2"),
+    # A moving frame has one pose per sample, not any number of them.
+    ("DemoUpload", "demo.frames[1].a", np.ones(4), "demo.frames[1].a has 4 numbers but samples * dim * dim = 8"),
+    ("ModelMessage", "model.components", 0, "model.priors has 1 number but components = 0"),
+    ("ModelMessage", "model.components", 2, "model.priors has 1 number but components = 2"),
+    ("ModelMessage", "model.components", HUGE, "model.priors has 1 number but components = 1099511627776"),
+    ("ModelMessage", "model.frames", 0, "model.mu has 2 numbers but components * frames * dim = 0"),
+    ("ModelMessage", "model.frames", 3, "model.mu has 2 numbers but components * frames * dim = 6"),
+    ("ModelMessage", "model.frames", HUGE, "model.mu has 2 numbers but components * frames * dim = 2199023255552"),
+    ("ModelMessage", "model.dim", 0, "model.mu has 2 numbers but components * frames * dim = 0"),
+    ("ModelMessage", "model.dim", 3, "model.mu has 2 numbers but components * frames * dim = 3"),
+    ("ModelMessage", "model.dim", HUGE, "model.mu has 2 numbers but components * frames * dim = 1099511627776"),
+    ("ModelMessage", "model.sigma", np.ones(3), "model.sigma has 3 numbers but components * frames * dim * dim = 4"),
+    ("ModelMessage", "model.frame_names", ["goal", "start"], "model.frame_names has 2 names but frames = 1"),
+    ("ModelMessage", "model.input_dim", 0, "model.input_min has 1 number but input_dim = 0"),
+    ("ModelMessage", "model.input_dim", 2, "model.input_min has 1 number but input_dim = 2"),
+    ("ModelMessage", "model.input_dim", HUGE, "model.input_dim = 1099511627776 is more than dim = 2 (V = U + D)"),
+    ("ModelMessage", "model.input_max", np.ones(2), "model.input_max has 2 numbers but input_dim = 1"),
+    ("Reproduction", "steps", 0, "t has 2 numbers but steps = 0"),
+    ("Reproduction", "steps", 3, "t has 2 numbers but steps = 3"),
+    ("Reproduction", "steps", HUGE, "t has 2 numbers but steps = 1099511627776"),
+    ("Reproduction", "dim", 0, "attractor has 2 numbers but steps * dim = 0"),
+    ("Reproduction", "dim", 3, "attractor has 2 numbers but steps * dim = 6"),
+    ("Reproduction", "dim", HUGE, "attractor has 2 numbers but steps * dim = 2199023255552"),
+    ("Reproduction", "input_dim", 0, "input has 2 numbers but steps * input_dim = 0"),
+    ("Reproduction", "input_dim", 3, "input has 2 numbers but steps * input_dim = 6"),
+    ("Reproduction", "input_dim", HUGE, "input has 2 numbers but steps * input_dim = 2199023255552"),
+    ("Reproduction", "frames", 0, "relevance has 4 numbers but steps * frames = 0"),
+    ("Reproduction", "frames", 3, "relevance has 4 numbers but steps * frames = 6"),
+    ("Reproduction", "frames", HUGE, "relevance has 4 numbers but steps * frames = 2199023255552"),
+    ("Reproduction", "components", 0, "activations has 2 numbers but steps * components = 0"),
+    ("Reproduction", "components", 3, "activations has 2 numbers but steps * components = 6"),
+    ("Reproduction", "components", HUGE, "activations has 2 numbers but steps * components = 2199023255552"),
+    ("Reproduction", "sample_count", 0, "sample_attractor has 2 numbers but sample_count * steps * dim = 0"),
+    ("Reproduction", "sample_count", 3, "sample_attractor has 2 numbers but sample_count * steps * dim = 6"),
+    ("Reproduction", "sample_count", HUGE, "sample_attractor has 2 numbers but sample_count * steps * dim = 2199023255552"),
+    ("Reproduction", "x", np.ones(5), "x has 5 numbers but steps * dim = 2"),
+    ("Reproduction", "stiffness_mode", W.StiffnessKind.VARIABLE, "stiffness has 0 numbers but steps * dim * dim = 2"),
+    ("Reproduction", "stiffness", np.ones(2), "stiffness has 2 numbers but constant stiffness sends none"),
+    ("Reproduction", "world_sigma", np.ones(3), "world_sigma has 3 numbers but components * (input_dim + dim) * (input_dim + dim) = 4"),
+    ("ReproducerTelemetry", "x", np.ones(3), "attractor has 2 numbers but len(x) = 3"),
+    ("ReproducerTelemetry", "attractor_cov", np.ones(3), "attractor_cov has 3 numbers but len(x) * len(x) = 4"),
+    ("ReproducerTelemetry", "stiffness", np.ones(0), "stiffness has 0 numbers but len(x) * len(x) = 4"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("name, path, value, refusal", CASES, ids=lambda v: f"{v}"[:40])
+def test_sizes_that_do_not_fit_the_arrays_are_refused_naming_the_field(name, path, value, refusal):
+    m = altered(name, path, value)
+    if refusal is None:
+        CONVERT[name](m)
+        return
+    tracemalloc.start()
+    try:
+        with pytest.raises(ProtocolError) as e:
+            CONVERT[name](m)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert str(e.value) == f"malformed {type(m).SCHEMA} payload: {refusal}"
+    assert peak < 1 << 20, f"{peak} bytes allocated to refuse a {len(wire.encode(m))}-byte message"
+
+
+def empty_reproduction(**sizes) -> W.WireReproduction:
+    """The golden reproduction with no steps and no samples: every per-step array empty."""
+    r = golden("Reproduction")
+    per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "activations"]
+    for name in per_step + ["sample_attractor", "sample_x"]:
+        setattr(r, name, np.zeros(0))
+    for name, value in {"steps": 0, "sample_count": 0, **sizes}.items():
+        setattr(r, name, value)
+    return wire.decode_bytes(W.WireReproduction, wire.encode(r))
+
+
+def test_empty_arrays_take_their_shape_but_not_a_shape_numpy_cannot_make():
+    r = Reproduction.from_wire(empty_reproduction())
+    shapes = (r.x.shape, r.attractor_cov.shape, r.sample_x.shape, r.world_mu.shape)
+    assert shapes == ((0, 1), (0, 1, 1), (0, 0, 1), (1, 2))
+    # 0 steps times any dim is 0 numbers, yet numpy refuses a (0, 2**40, 2**40) array.
+    huge = empty_reproduction(dim=HUGE, components=0, world_mu=np.zeros(0), world_sigma=np.zeros(0))
+    with pytest.raises(ProtocolError) as e:
+        Reproduction.from_wire(huge)
+    assert str(e.value) == (
+        "malformed skillspring/Reproduction/1 payload: attractor: steps * dim = 0 * 1099511627776 "
+        "is too large a shape, even for no numbers"
+    )
+
+
+class FakeSession:
+    """Just enough of a zenoh session for a subscription: the callback, to deliver samples."""
+
+    def declare_subscriber(self, key, callback):
+        self.deliver = callback
+        return SimpleNamespace(undeclare=lambda: None)
+
+
+def sample(payload: bytes, encoding: str = W.ReproducerTelemetry.encoding()):
+    return SimpleNamespace(encoding=encoding, payload=SimpleNamespace(to_bytes=lambda: payload))
+
+
+def test_a_subscription_drops_and_counts_what_does_not_decode_or_convert():
+    good = (GOLDEN / "ReproducerTelemetry.bin").read_bytes()
+    misshaped = wire.encode(altered("ReproducerTelemetry", "attractor_cov", np.ones(3)))
+    seen = []
+    session = FakeSession()
+    updates = _Updates(session, "telemetry", W.ReproducerTelemetry, Telemetry.from_wire, callback=seen.append)
+    for s in (sample(good), sample(good[:-1]), sample(misshaped), sample(good, "text/plain"), sample(good)):
+        session.deliver(s)  # raises nothing: it runs on zenoh's thread
+    assert updates.errors == 3 and len(seen) == 2
+    assert all(t.attractor_cov.shape == (2, 2) for t in seen)
+
+    # Not only ProtocolError: whatever a conversion raises (here a bug, or memory running out).
+    def convert(m):
+        raise {0.01: MemoryError, 0.02: ZeroDivisionError}.get(m.t, KeyError)()
+
+    updates = _Updates(session, "telemetry", W.ReproducerTelemetry, convert)
+    for t in (0.01, 0.02, 0.03):
+        session.deliver(sample(wire.encode(altered("ReproducerTelemetry", "t", t))))
+    assert updates.errors == 3 and updates.get(0.0) is None
