@@ -1,11 +1,13 @@
 //! skillspring-joint-sim: the reference joint-control process, as a library so that its loop
 //! can be tested in-process (allocation counting) and its parts read on their own. The binary
 //! (`main.rs`) wires them: `config` (flags -> checked settings) -> `ports` (iceoryx2) and
-//! `remote` (zenoh) -> `control` (the loop, with `clock`, `plant`, `push`) -> `stats`.
+//! `remote` (zenoh, its queries checked by `guard`) -> `control` (the loop, with `clock`,
+//! `plant`, `push`) -> `stats`.
 
 pub mod clock;
 pub mod config;
 pub mod control;
+pub mod guard;
 pub mod plant;
 pub mod ports;
 pub mod push;

@@ -17,6 +17,7 @@ use clap::Parser;
 use iceoryx2::identifiers::UniqueNodeId;
 
 use skillspring_joint_sim::config::{Args, Settings};
+use skillspring_joint_sim::guard::{DropCounters, DropCounts};
 use skillspring_joint_sim::push::PushQueue;
 use skillspring_joint_sim::stats::{LoopStatus, Statistics};
 use skillspring_joint_sim::{clock, control, ports, remote};
@@ -30,6 +31,7 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    skillspring_joint_sim::guard::quiet_caught_panics();
     // iceoryx2 logs on its own console logger; keep it to warnings unless IOX2_LOG_LEVEL says.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     let settings = match Settings::from_args(args) {
@@ -95,6 +97,8 @@ struct Shared {
     loop_node: OnceLock<UniqueNodeId>,
     /// The monitor asks the loop to re-attach its command reader.
     reattach: AtomicBool,
+    /// Push queries refused (oversized, not a push, queue full, a panic).
+    drops: Arc<DropCounters>,
 }
 
 async fn run(settings: Settings) -> Result<Statistics, RunError> {
@@ -179,10 +183,15 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         session.close().await.map_err(zenoh_err)?;
     }
     let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
+    let drops = shared.drops.snapshot();
     tracing::info!(
         periods = stats.periods,
         late_wakeups = stats.late_wakeups,
         worst_lateness_us = stats.worst_lateness_us,
+        refused_oversized = drops.oversized,
+        refused_undecodable = drops.undecodable,
+        refused_queue_full = drops.queue_full,
+        refused_panics = drops.panics,
         "stopped"
     );
     Ok(stats)
@@ -242,12 +251,18 @@ async fn open_remote(
     let session = endpoints.open().await?;
     let key = settings.keys.joint_push(&settings.robot);
     let handle = tokio::runtime::Handle::current();
-    let (pushes, effectors) = (Arc::clone(&shared.pushes), settings.effectors);
-    // The callback only hands the query to a task: zenoh's receive thread never waits.
+    let (pushes, effectors, drops) = (
+        Arc::clone(&shared.pushes),
+        settings.effectors,
+        Arc::clone(&shared.drops),
+    );
+    // The callback checks the query (bounded work, a panic becomes an error reply) and leaves
+    // the reply to a task: zenoh's receive thread never waits on the network.
     let queryable = session
         .declare_queryable(&key)
         .callback(move |query| {
-            handle.spawn(remote::handle_push(query, Arc::clone(&pushes), effectors));
+            let outcome = remote::take_push_query(&query, &pushes, effectors, &drops);
+            handle.spawn(remote::reply(query, outcome));
         })
         .await
         .map_err(zenoh_err)?;
@@ -263,7 +278,7 @@ async fn open_remote(
 /// Off the loop: logs hold transitions and error counts the loop only counts; once a second
 /// sweeps dead iceoryx2 nodes (so that a killed peer's ports leave the services), repairs a
 /// command board a killed reproducer left claimed, and has the loop re-attach to a replaced
-/// board.
+/// board; once a minute sums up the push queries refused, if there were new ones.
 fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, watchdog: u64) {
     let status = &shared.status;
     let doctor = match ports::BoardDoctor::new(iox_config, robot) {
@@ -284,6 +299,9 @@ fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, 
     let mut errors = [0u64; 3];
     let mut last_sweep = Instant::now();
     let mut reported_failure = false;
+    // Refused queries are summed up once a minute when they grew (each reason also logs at
+    // most once a second as it happens).
+    let (mut reported_drops, mut last_drop_report) = (DropCounts::default(), Instant::now());
     while !shared.stop.load(Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(50));
         if status.running.load(Ordering::Acquire) {
@@ -325,6 +343,14 @@ fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, 
                 tracing::info!("the command reader re-attached to the current command blackboard");
             }
             reattaches = now_reattaches;
+        }
+        if last_drop_report.elapsed() >= Duration::from_secs(60) {
+            last_drop_report = Instant::now();
+            let now = shared.drops.snapshot();
+            if now != reported_drops {
+                now.log("push queries refused so far");
+                reported_drops = now;
+            }
         }
         if last_sweep.elapsed() >= Duration::from_secs(1) {
             last_sweep = Instant::now();

@@ -226,7 +226,7 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     .await
     .expect("the hub session");
     let peer = Peer::new(&prefix, &robot, true);
-    let _sim = JointSim::start(
+    let mut sim = JointSim::start(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -243,14 +243,14 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     .expect("a zenoh session");
     let key = format!("zt/joint/{robot}/push");
 
-    let ask = |body: &'static str| {
+    let ask = |body: String| {
         let (session, key) = (session.clone(), key.clone());
         async move {
             let deadline = Instant::now() + WAIT;
             loop {
                 let replies = session
                     .get(&key)
-                    .payload(body)
+                    .payload(body.clone())
                     .timeout(Duration::from_secs(2))
                     .await
                     .expect("a query");
@@ -269,23 +269,46 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
         }
     };
 
-    let (ok, reply) = ask(r#"{"effector": 3, "force": [1, 0, 0], "duration": 0.1}"#).await;
+    let (ok, reply) = ask(r#"{"effector": 3, "force": [1, 0, 0], "duration": 0.1}"#.into()).await;
     assert!(!ok, "{reply}");
     assert_eq!(reply["ok"], false);
+    assert_eq!(reply["code"], "BadRequest");
     assert!(
         reply["error"].as_str().unwrap().contains("effector 3"),
         "{reply}"
     );
-    let (ok, reply) = ask(r#"not json"#).await;
+    let (ok, reply) = ask(r#"not json"#.into()).await;
     assert!(!ok && reply["error"].as_str().is_some(), "{reply}");
+    // A valid push padded past 4 KiB is refused on its size, unread.
+    let oversized = format!(
+        "{}{}",
+        r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#,
+        " ".repeat(5000)
+    );
+    let (ok, reply) = ask(oversized).await;
+    assert!(!ok, "{reply}");
+    assert_eq!(reply["code"], "TooLarge", "{reply}");
+    assert!(
+        reply["error"]
+            .as_str()
+            .unwrap()
+            .contains("limit of 4096 bytes"),
+        "{reply}"
+    );
 
-    let (ok, reply) = ask(r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#).await;
+    // The queryable still answers.
+    let (ok, reply) = ask(r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#.into()).await;
     assert!(ok, "{reply}");
     assert_eq!(reply["ok"], true);
     let pushed = peer
         .wait_for(WAIT, |s| s.effectors[0].position[2] < -0.001)
         .expect("the push moves the effector down");
     assert!(holding(&pushed));
+    // The refusals are summed up at exit.
+    let (status, _) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let log = sim.log_text();
+    assert!(log.contains("refused_oversized=1"), "{log}");
     session.close().await.unwrap();
     hub.close().await.unwrap();
 }

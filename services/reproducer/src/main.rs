@@ -1,30 +1,38 @@
 //! `skillspring-reproducer`: follows a skill's model and frames over zenoh and runs the 1 kHz
 //! command loop for a robot over iceoryx2. Layout: flags -> zenoh session (model, frames,
-//! control, telemetry) -> the real-time thread (`rt`), joined through `handover`.
+//! control, telemetry) -> the real-time thread (`rt`), joined through `handover`. Every zenoh
+//! callback runs under `guard` (size limits before decoding, panics caught, drops counted).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use clap::Parser;
 use skillspring_proto::keys::{check_name, Keys};
-use skillspring_proto::link::{ask, decode_payload, encoding, error_reply, payload, Endpoints};
+use skillspring_proto::link::{decode_payload, encoding, error_reply, payload, Endpoints};
 use skillspring_proto::shm::monotonic_ns;
 use skillspring_proto::wire::*;
 use skillspring_reproducer::core::{CoreConfig, Shared};
+use skillspring_reproducer::guard::{
+    model_limit, DropCounters, DropCounts, DropReason, Limit, CONTROL_LIMIT,
+    DEFAULT_MAX_MODEL_BYTES, ERROR_REPLY_LIMIT, FRAME_LIMIT,
+};
 use skillspring_reproducer::handover::Ring;
 use skillspring_reproducer::prepare::{pose_words, prepare, Binding, Slots};
 use skillspring_reproducer::rt::{self, LoopConfig};
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+use zenoh::Session;
 
 #[derive(Parser, Debug)]
 #[command(
     name = "skillspring-reproducer",
     version,
     about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
-    after_help = "Frame bindings (--frame NAME=SOURCE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z).\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+    after_help = "Frame bindings (--frame NAME=SOURCE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped.\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
 )]
 struct Args {
     /// Robot id: names the iceoryx2 services and the control and telemetry keys.
@@ -80,6 +88,10 @@ struct Args {
     /// Write the final loop statistics (JSON) here at exit.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// Largest model (bytes) decoded from a publication or a reply; a larger one is dropped
+    /// unread.
+    #[arg(long, default_value_t = DEFAULT_MAX_MODEL_BYTES)]
+    max_model_bytes: usize,
 }
 
 fn parse_binding(s: &str) -> Result<(String, Binding), String> {
@@ -125,6 +137,7 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    skillspring_reproducer::guard::quiet_caught_panics();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -139,6 +152,7 @@ fn main() -> ExitCode {
     }
 }
 
+/// What the zenoh side keeps to follow a skill, and what it dropped.
 struct Follow {
     bindings: HashMap<String, Binding>,
     slots: Mutex<Slots>,
@@ -147,39 +161,181 @@ struct Follow {
     skill: Mutex<String>,
     version: std::sync::atomic::AtomicU64,
     autostart: bool,
+    model_limit: Limit,
+    drops: DropCounters,
 }
 
 impl Follow {
-    /// Prepares a model off the loop and hands it over (unless it is not newer).
-    fn offer(&self, shared: &Shared, msg: &ModelMessage) {
+    /// Prepares a model off the loop and hands it over (unless it is for another skill or not
+    /// newer); `key` is where it came from.
+    fn offer(&self, shared: &Shared, msg: &ModelMessage, key: &str) {
+        // Checked and prepared under the slots lock, so that the subscriber and the fetch task
+        // never interleave: an older version cannot replace a newer one.
+        let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
         if msg.skill != *self.skill.lock().unwrap_or_else(|p| p.into_inner())
             || msg.version <= self.version.load(Ordering::Relaxed)
         {
             return;
         }
-        let prepared = {
-            let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
-            prepare(
-                msg,
-                &self.bindings,
-                &mut slots,
-                self.stiffness,
-                self.input_frame.as_deref(),
-            )
-        };
+        let prepared = prepare(
+            msg,
+            &self.bindings,
+            &mut slots,
+            self.stiffness,
+            self.input_frame.as_deref(),
+        );
         match prepared {
             Ok(p) => {
                 self.version.store(msg.version, Ordering::Relaxed);
                 drop(shared.models.put(Box::new(p)));
+                drop(slots);
                 tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
                 if self.autostart {
                     shared.running.store(true, Ordering::Relaxed);
                 }
             }
-            Err(e) => tracing::warn!(skill = %msg.skill, "refused: {e}"),
+            Err(e) => self.drops.count(
+                DropReason::Invalid,
+                key,
+                format_args!("model of {} refused: {e}", msg.skill),
+            ),
+        }
+    }
+
+    /// A model publication: only the followed skill's is read, and only within the limit.
+    fn receive_model(&self, shared: &Shared, keys: &Keys, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let skill = self.skill.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        if key != keys.model(&skill) {
+            return;
+        }
+        if let Err(e) = self.model_limit.check_payload(Some(sample.payload())) {
+            return self.drops.count(DropReason::Oversized, key, e);
+        }
+        match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
+            Ok(msg) => self.offer(shared, &msg, key),
+            Err(e) => self.drops.count(DropReason::Undecodable, key, e),
+        }
+    }
+
+    /// A pose publication on `<prefix>/frames/<skill>/<name>`: within the limit, decoded,
+    /// checked, then into the slot of frame `name` if this reproducer follows that frame.
+    fn receive_frame(&self, shared: &Shared, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        // The subscription's last chunk (`*`) is the frame's name.
+        let Some((_, name)) = key.rsplit_once('/') else {
+            return;
+        };
+        if let Err(e) = FRAME_LIMIT.check_payload(Some(sample.payload())) {
+            return self.drops.count(DropReason::Oversized, key, e);
+        }
+        let pose =
+            match decode_payload::<FramePose>(Some(sample.encoding()), Some(sample.payload())) {
+                Ok(p) => p,
+                Err(e) => return self.drops.count(DropReason::Undecodable, key, e),
+            };
+        let words = match pose_words(&pose, monotonic_ns()) {
+            Ok(w) => w,
+            Err(e) => return self.drops.count(DropReason::Invalid, key, e),
+        };
+        let slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(slot) = slots.accept(name) {
+            // Under the lock: a pose slot takes one writer at a time.
+            return shared.poses[slot].write(&words);
+        }
+        drop(slots);
+        self.drops.count(
+            DropReason::UnknownFrame,
+            key,
+            format_args!("`{name}` is not a frame this reproducer follows (a --frame NAME=stream binding or a streamed frame of the current model)"),
+        );
+    }
+
+    /// Applies one control query; `Ok(Some(n))` when its reply must wait for the loop to apply
+    /// reset `n`.
+    fn control(&self, shared: &Shared, query: &Query) -> Result<Option<u64>, ErrorReply> {
+        let key = query.key_expr().as_str();
+        if let Err(e) = CONTROL_LIMIT.check_payload(query.payload()) {
+            self.drops.count(DropReason::Oversized, key, &e);
+            return Err(e.into());
+        }
+        let c = decode_payload::<ReproducerControl>(query.encoding(), query.payload()).map_err(
+            |e| {
+                self.drops.count(DropReason::Undecodable, key, &e);
+                error_reply(ErrorCode::BadRequest, e.to_string())
+            },
+        )?;
+        match c.command {
+            ControlCommand::Start => shared.running.store(true, Ordering::Relaxed),
+            ControlCommand::Stop => shared.running.store(false, Ordering::Relaxed),
+            ControlCommand::Reset => {
+                shared.running.store(false, Ordering::Relaxed);
+                return Ok(Some(shared.reset.fetch_add(1, Ordering::Relaxed) + 1));
+            }
+            ControlCommand::SetTimeScale
+                if c.time_scale.is_finite() && c.time_scale >= 0.0 && c.time_scale <= 100.0 =>
+            {
+                shared
+                    .time_scale
+                    .store(c.time_scale.to_bits(), Ordering::Relaxed)
+            }
+            ControlCommand::SetTimeScale => {
+                return Err(error_reply(
+                    ErrorCode::BadRequest,
+                    format!("time_scale must be in [0, 100], got {}", c.time_scale),
+                ))
+            }
+            ControlCommand::SelectSkill => {
+                check_name("skill", &c.skill)
+                    .map_err(|e| error_reply(ErrorCode::BadRequest, e.to_string()))?;
+                *self.skill.lock().unwrap_or_else(|p| p.into_inner()) = c.skill.clone();
+                self.version.store(0, Ordering::Relaxed);
+            }
+            ControlCommand::Status => {}
+        }
+        Ok(None)
+    }
+}
+
+/// Asks for the latest model once; the first reply is read only within the limit.
+async fn fetch_model(session: &Session, key: &str, follow: &Follow) -> Option<ModelMessage> {
+    let replies = match session.get(key).timeout(Duration::from_secs(2)).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::debug!("no model yet: {e}");
+            return None;
+        }
+    };
+    let Ok(reply) = replies.recv_async().await else {
+        tracing::debug!("no model yet: no reply on {key}");
+        return None;
+    };
+    match reply.result() {
+        Ok(sample) => {
+            if let Err(e) = follow.model_limit.check_payload(Some(sample.payload())) {
+                follow.drops.count(DropReason::Oversized, key, e);
+                return None;
+            }
+            decode_payload(Some(sample.encoding()), Some(sample.payload()))
+                .map_err(|e| follow.drops.count(DropReason::Undecodable, key, e))
+                .ok()
+        }
+        Err(err) => {
+            let why = ERROR_REPLY_LIMIT
+                .check_payload(Some(err.payload()))
+                .map_err(|e| e.to_string())
+                .and_then(|()| {
+                    decode_payload::<ErrorReply>(Some(err.encoding()), Some(err.payload()))
+                        .map(|r| r.message)
+                        .map_err(|e| e.to_string())
+                });
+            tracing::debug!("no model yet: {}", why.unwrap_or_else(|e| e));
+            None
         }
     }
 }
+
+const MINUTE: Duration = Duration::from_secs(60);
 
 async fn run(args: Args) -> Result<(), String> {
     check_name("robot", &args.robot).map_err(|e| e.to_string())?;
@@ -190,6 +346,10 @@ async fn run(args: Args) -> Result<(), String> {
         .iter()
         .map(|s| parse_binding(s))
         .collect::<Result<_, _>>()?;
+    let slots = Slots::for_bindings(&bindings).map_err(|e| format!("--frame: {e}"))?;
+    if args.max_model_bytes == 0 {
+        return Err("--max-model-bytes must be at least 1".into());
+    }
     let stiffness = match args.variable_stiffness.as_deref() {
         Some([lo, hi]) if *lo > 0.0 && lo <= hi => Some((*lo, *hi)),
         Some(_) => return Err("--variable-stiffness needs 0 < KP_MIN <= KP_MAX".into()),
@@ -218,23 +378,26 @@ async fn run(args: Args) -> Result<(), String> {
     let shared = Arc::new(Shared::default());
     let follow = Arc::new(Follow {
         bindings,
-        slots: Mutex::new(Slots::default()),
+        slots: Mutex::new(slots),
         stiffness,
         input_frame: args.input_frame.clone(),
         skill: Mutex::new(args.skill.clone()),
         version: 0.into(),
         autostart: args.autostart,
+        model_limit: model_limit(args.max_model_bytes),
+        drops: DropCounters::default(),
     });
+    // Replies are sent from tasks, so that zenoh's receive thread never waits.
+    let handle = tokio::runtime::Handle::current();
 
     // Every new model of the skill, then the latest one now (retried until the trainer answers).
-    let (s2, f2) = (Arc::clone(&shared), Arc::clone(&follow));
+    let (s2, f2, k2) = (Arc::clone(&shared), Arc::clone(&follow), keys.clone());
     let _models = session
         .declare_subscriber(keys.models_all())
         .callback(move |sample| {
-            match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
-                Ok(msg) => f2.offer(&s2, &msg),
-                Err(e) => tracing::warn!("model publication refused: {e}"),
-            }
+            f2.drops.receive(sample.key_expr().as_str(), || {
+                f2.receive_model(&s2, &k2, &sample)
+            })
         })
         .await
         .map_err(|e| e.to_string())?;
@@ -254,66 +417,24 @@ async fn run(args: Args) -> Result<(), String> {
                     .lock()
                     .unwrap_or_else(|p| p.into_inner())
                     .clone();
-                match ask::<ModelMessage, ModelMessage>(
-                    &session,
-                    &keys.model(&skill),
-                    "",
-                    None,
-                    Duration::from_secs(2),
-                )
-                .await
-                {
-                    Ok(msg) => follow.offer(&shared, &msg),
-                    Err(e) => tracing::debug!("no model yet: {e}"),
+                let key = keys.model(&skill);
+                if let Some(msg) = fetch_model(&session, &key, &follow).await {
+                    follow
+                        .drops
+                        .receive(&key, || follow.offer(&shared, &msg, &key));
                 }
                 tokio::time::sleep(Duration::from_millis(500)).await;
             }
         });
     }
     // Frame streams: latest pose wins, into the frame's slot.
-    let (s3, f3, skill_prefix) = (
-        Arc::clone(&shared),
-        Arc::clone(&follow),
-        format!("{}/frames/", keys.prefix()),
-    );
+    let (s3, f3) = (Arc::clone(&shared), Arc::clone(&follow));
     let _frames = session
         .declare_subscriber(format!("{}/frames/{}/*", keys.prefix(), args.skill))
         .callback(move |sample| {
-            let key = sample.key_expr().as_str();
-            let Some(name) = key
-                .strip_prefix(&skill_prefix)
-                .and_then(|r| r.split('/').nth(1))
-            else {
-                return;
-            };
-            let pose = match decode_payload::<FramePose>(
-                Some(sample.encoding()),
-                Some(sample.payload()),
-            ) {
-                Ok(p) => p,
-                Err(e) => return tracing::warn!(%key, "frame refused: {e}"),
-            };
-            let words = match pose_words(&pose, monotonic_ns()) {
-                Ok(w) => w,
-                Err(e) => return tracing::warn!(%key, "frame refused: {e}"),
-            };
-            let d = pose.b.len();
-            let frame = skillspring_model::frame::Frame::from_rows(
-                &pose.a.chunks(d).map(<[f64]>::to_vec).collect::<Vec<_>>(),
-                &pose.b,
-                d,
-            );
-            if let Err(e) = frame.and_then(|f| f.inverse_a()) {
-                return tracing::warn!(%key, "frame refused: {e}");
-            }
-            if let Some(slot) = f3
-                .slots
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .slot(name)
-            {
-                s3.poses[slot].write(&words);
-            }
+            f3.drops.receive(sample.key_expr().as_str(), || {
+                f3.receive_frame(&s3, &sample)
+            })
         })
         .await
         .map_err(|e| e.to_string())?;
@@ -333,58 +454,28 @@ async fn run(args: Args) -> Result<(), String> {
     let _control = session
         .declare_queryable(keys.reproducer_control(&args.robot))
         .callback(move |query| {
-            let mut reset_wanted = None;
-            let reply = match decode_payload::<ReproducerControl>(query.encoding(), query.payload())
-            {
-                Err(e) => Err(error_reply(ErrorCode::BadRequest, e.to_string())),
-                Ok(c) => match c.command {
-                    ControlCommand::Start => Ok(s4.running.store(true, Ordering::Relaxed)),
-                    ControlCommand::Stop => Ok(s4.running.store(false, Ordering::Relaxed)),
-                    ControlCommand::Reset => {
-                        s4.running.store(false, Ordering::Relaxed);
-                        let want = s4.reset.fetch_add(1, Ordering::Relaxed) + 1;
-                        reset_wanted = Some(want);
-                        Ok(())
-                    }
-                    ControlCommand::SetTimeScale
-                        if c.time_scale.is_finite()
-                            && c.time_scale >= 0.0
-                            && c.time_scale <= 100.0 =>
-                    {
-                        Ok(s4
-                            .time_scale
-                            .store(c.time_scale.to_bits(), Ordering::Relaxed))
-                    }
-                    ControlCommand::SetTimeScale => Err(error_reply(
-                        ErrorCode::BadRequest,
-                        format!("time_scale must be in [0, 100], got {}", c.time_scale),
-                    )),
-                    ControlCommand::SelectSkill => match check_name("skill", &c.skill) {
-                        Ok(()) => {
-                            *f4.skill.lock().unwrap_or_else(|p| p.into_inner()) = c.skill.clone();
-                            f4.version.store(0, Ordering::Relaxed);
-                            Ok(())
-                        }
-                        Err(e) => Err(error_reply(ErrorCode::BadRequest, e.to_string())),
-                    },
-                    ControlCommand::Status => Ok(()),
-                },
-            };
+            let key = query.key_expr().as_str().to_string();
+            let applied = f4.drops.answer(&key, || f4.control(&s4, &query));
             let (s, f, status) = (Arc::clone(&s4), Arc::clone(&f4), Arc::clone(&status));
-            tokio::spawn(async move {
-                if let Some(want) = reset_wanted {
-                    // Reply with the status after the reset: the loop applies it at its next
-                    // tick (bounded wait: without a joint side there are no ticks).
-                    let deadline = std::time::Instant::now() + Duration::from_millis(100);
-                    while s.reset_applied.load(Ordering::Acquire) < want
-                        && std::time::Instant::now() < deadline
-                    {
-                        tokio::time::sleep(Duration::from_millis(1)).await;
+            handle.spawn(async move {
+                let reply = match applied {
+                    Ok(reset_wanted) => {
+                        if let Some(want) = reset_wanted {
+                            // Reply with the status after the reset: the loop applies it at its
+                            // next tick (bounded wait: without a joint side there are no ticks).
+                            let deadline = Instant::now() + Duration::from_millis(100);
+                            while s.reset_applied.load(Ordering::Acquire) < want
+                                && Instant::now() < deadline
+                            {
+                                tokio::time::sleep(Duration::from_millis(1)).await;
+                            }
+                        }
+                        f.drops.answer(&key, || Ok(status(&s, &f)))
                     }
-                }
-                let st = status(&s, &f);
+                    Err(e) => Err(e),
+                };
                 let _ = match reply {
-                    Ok(()) => {
+                    Ok(st) => {
                         query
                             .reply(query.key_expr().clone(), payload(&st))
                             .encoding(encoding::<ReproducerStatus>())
@@ -445,6 +536,9 @@ async fn run(args: Args) -> Result<(), String> {
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .map_err(|e| e.to_string())?;
     let mut tick = tokio::time::interval(Duration::from_millis(10));
+    // Drops are summed up once a minute when they grew (each reason also logs at most once a
+    // second as it happens).
+    let (mut reported, mut next_report) = (DropCounts::default(), Instant::now() + MINUTE);
     loop {
         tokio::select! {
             _ = sigint.recv() => break,
@@ -455,6 +549,14 @@ async fn run(args: Args) -> Result<(), String> {
             break;
         }
         drop(shared.retired.take());
+        if Instant::now() >= next_report {
+            next_report += MINUTE;
+            let now = follow.drops.snapshot();
+            if now != reported {
+                now.log("inputs dropped so far");
+                reported = now;
+            }
+        }
         while let Some(r) = shared.telemetry.pop() {
             let t = ReproducerTelemetry {
                 robot: args.robot.clone(),
@@ -491,10 +593,16 @@ async fn run(args: Args) -> Result<(), String> {
     if let Some(path) = &args.stats {
         std::fs::write(path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
     }
+    let drops = follow.drops.snapshot();
     tracing::info!(
         ticks = stats.ticks,
         late = stats.late_ticks,
         p99_us = stats.latency_p99_us,
+        dropped_oversized = drops.oversized,
+        dropped_undecodable = drops.undecodable,
+        dropped_invalid = drops.invalid,
+        dropped_unknown_frames = drops.unknown_frames,
+        dropped_panics = drops.panics,
         "stopped"
     );
     let _ = session.close().await;

@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 
+use skillspring_model::frame::Frame;
 use skillspring_model::reproducer::{ReproducerOptions, GMR_REG};
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::{Reproducer, TrainedModel};
@@ -20,22 +21,80 @@ pub enum Binding {
     Fixed { a: [f64; 9], b: [f64; 3] },
 }
 
-/// Names of streamed frames and their pose slots, assigned on first use.
-#[derive(Debug, Default)]
+/// The pose slots of streamed frames, and the names whose poses are taken. A name gets a slot
+/// only when the reproducer can use its poses: it is bound `NAME=stream` (reserved at start,
+/// [`Slots::for_bindings`]) or it is a streamed frame of a model that was prepared. Poses are
+/// taken for the bound names and the current model's streamed frames ([`Slots::accept`]);
+/// any other name is refused and takes nothing, so publishing on made-up frame names cannot
+/// use up the [`MAX_FRAMES`] slots.
+///
+/// A slot keeps its name for the life of the process: the loop may still be running the
+/// previous model, reading its slots, and a pose left in a reused slot would pass for the new
+/// frame's until that frame's first pose.
+#[derive(Debug, Clone, Default)]
 pub struct Slots {
     by_name: HashMap<String, usize>,
+    /// Bound `NAME=stream`: always taken.
+    bound: Vec<String>,
+    /// The streamed frames of the current model.
+    current: Vec<String>,
 }
 
+/// More streamed frames than the loop has pose slots.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("more than {MAX_FRAMES} streamed frames (the loop has {MAX_FRAMES} pose slots)")]
+pub struct TooManyFrames;
+
 impl Slots {
-    pub fn slot(&mut self, name: &str) -> Option<usize> {
+    /// Reserves a slot for every frame bound `NAME=stream`, in name order.
+    pub fn for_bindings(bindings: &HashMap<String, Binding>) -> Result<Slots, TooManyFrames> {
+        let mut bound: Vec<String> = bindings
+            .iter()
+            .filter(|(_, b)| **b == Binding::Stream)
+            .map(|(name, _)| name.clone())
+            .collect();
+        bound.sort();
+        let mut slots = Slots::default();
+        for name in &bound {
+            slots.assign(name)?;
+        }
+        slots.bound = bound;
+        Ok(slots)
+    }
+
+    /// The slot a pose for frame `name` goes to, if the reproducer follows that frame now.
+    pub fn accept(&self, name: &str) -> Option<usize> {
+        let followed = self.bound.iter().chain(&self.current).any(|n| n == name);
+        followed.then(|| self.by_name.get(name).copied()).flatten()
+    }
+
+    /// Names holding a slot.
+    pub fn taken(&self) -> usize {
+        self.by_name.len()
+    }
+
+    /// What the slots become for a model whose streamed frames are `names` (in order), with
+    /// each one's slot; `self` is left as it is until the model is accepted.
+    fn with_model(&self, names: &[&str]) -> Result<(Slots, Vec<usize>), TooManyFrames> {
+        let mut next = self.clone();
+        let slots = names
+            .iter()
+            .map(|name| next.assign(name))
+            .collect::<Result<_, _>>()?;
+        next.current = names.iter().map(|n| n.to_string()).collect();
+        Ok((next, slots))
+    }
+
+    fn assign(&mut self, name: &str) -> Result<usize, TooManyFrames> {
         if let Some(&s) = self.by_name.get(name) {
-            return Some(s);
+            return Ok(s);
         }
         let next = self.by_name.len();
-        (next < MAX_FRAMES).then(|| {
-            self.by_name.insert(name.to_string(), next);
-            next
-        })
+        if next >= MAX_FRAMES {
+            return Err(TooManyFrames);
+        }
+        self.by_name.insert(name.to_string(), next);
+        Ok(next)
     }
 }
 
@@ -80,16 +139,27 @@ pub fn prepare(
         relevance: true,
     };
     let reproducer = Reproducer::new(&model.gmm, options).map_err(|e| invalid(e.to_string()))?;
+    let binding = |name: &str| bindings.get(name).unwrap_or(&Binding::Stream);
+    let streamed: Vec<&str> = model
+        .frame_names
+        .iter()
+        .map(String::as_str)
+        .filter(|name| matches!(binding(name), Binding::Stream))
+        .collect();
+    // Committed to `slots` only once the whole model is accepted.
+    let (next_slots, stream_slots) = slots
+        .with_model(&streamed)
+        .map_err(|e| invalid(e.to_string()))?;
+    let mut stream_slots = stream_slots.into_iter();
     let mut sources = [FrameSource::Fixed {
         a: identity(),
         b: [0.0; 3],
     }; MAX_FRAMES];
     for (j, name) in model.frame_names.iter().enumerate() {
-        sources[j] = match bindings.get(name).unwrap_or(&Binding::Stream) {
+        sources[j] = match binding(name) {
             Binding::Stream => FrameSource::Stream {
-                slot: slots
-                    .slot(name)
-                    .ok_or_else(|| invalid(format!("more than {MAX_FRAMES} streamed frames")))?,
+                // `streamed` holds exactly these names, in this order.
+                slot: stream_slots.next().expect("one slot per streamed frame"),
             },
             Binding::Effector(e) => FrameSource::Effector { effector: *e },
             Binding::Fixed { a, b } => FrameSource::Fixed { a: *a, b: *b },
@@ -121,6 +191,7 @@ pub fn prepare(
             (input_min[k], input_max[k]) = (lo, hi);
         }
     }
+    *slots = next_slots;
     Ok(Prepared {
         reproducer,
         version: msg.version,
@@ -141,7 +212,8 @@ pub fn identity() -> [f64; 9] {
     [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 }
 
-/// A pose message as slot words (A padded to 3 x 3, b to 3, then the receive time), checked.
+/// A pose message as slot words (A padded to 3 x 3, b to 3, then the receive time), checked:
+/// sizes, finite numbers, an invertible A (the loop's frames are used through A's inverse).
 pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS], String> {
     let d = pose.b.len();
     if !(1..=3).contains(&d) || pose.a.len() != d * d {
@@ -154,6 +226,10 @@ pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS
     if pose.a.iter().chain(&pose.b).any(|v| !v.is_finite()) {
         return Err("a frame pose holds a non-finite number".into());
     }
+    let rows: Vec<Vec<f64>> = pose.a.chunks(d).map(<[f64]>::to_vec).collect();
+    Frame::from_rows(&rows, &pose.b, d)
+        .and_then(|f| f.inverse_a())
+        .map_err(|e| e.to_string())?;
     let mut w = [0.0; POSE_WORDS];
     w[..9].copy_from_slice(&identity());
     for r in 0..d {
@@ -164,4 +240,125 @@ pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS
     }
     w[12] = received_ns as f64;
     Ok(w)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::ops::ControlFlow;
+
+    use skillspring_model::synthetic::{reach_demos, ReachTask};
+    use skillspring_proto::wire::WireModel;
+
+    use super::*;
+
+    fn bindings(pairs: &[(&str, Binding)]) -> HashMap<String, Binding> {
+        pairs
+            .iter()
+            .map(|(n, b)| (n.to_string(), b.clone()))
+            .collect()
+    }
+
+    #[test]
+    fn streamed_bindings_are_reserved_at_start_in_name_order() {
+        let slots = Slots::for_bindings(&bindings(&[
+            ("goal", Binding::Stream),
+            ("other", Binding::Effector(1)),
+            ("box", Binding::Stream),
+        ]))
+        .unwrap();
+        assert_eq!(
+            (slots.accept("box"), slots.accept("goal")),
+            (Some(0), Some(1))
+        );
+        // An effector-bound frame is not streamed: its poses are not taken.
+        assert_eq!(slots.accept("other"), None);
+        assert_eq!(slots.taken(), 2);
+        let nine: Vec<(String, Binding)> = (0..=MAX_FRAMES)
+            .map(|k| (format!("f{k}"), Binding::Stream))
+            .collect();
+        assert_eq!(
+            Slots::for_bindings(&nine.into_iter().collect()).unwrap_err(),
+            TooManyFrames
+        );
+    }
+
+    #[test]
+    fn a_flood_of_unknown_frame_names_takes_no_slot() {
+        let slots = Slots::for_bindings(&bindings(&[("goal", Binding::Stream)])).unwrap();
+        let (slots, model_slots) = slots.with_model(&["start", "goal"]).unwrap();
+        assert_eq!(model_slots, [1, 0]);
+        for k in 0..1000 {
+            assert_eq!(slots.accept(&format!("random-{k}")), None);
+        }
+        assert_eq!(slots.taken(), 2);
+        assert_eq!(
+            (slots.accept("goal"), slots.accept("start")),
+            (Some(0), Some(1))
+        );
+        // Six slots are still free for the next model's frames.
+        let names: Vec<String> = (0..MAX_FRAMES - 2).map(|k| format!("new{k}")).collect();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        let (slots, model_slots) = slots.with_model(&names).unwrap();
+        assert_eq!(model_slots, [2, 3, 4, 5, 6, 7]);
+        assert_eq!(slots.accept("new5"), Some(7));
+    }
+
+    #[test]
+    fn a_new_model_moves_the_accepted_names_but_no_slot_changes_hands() {
+        let (slots, _) = Slots::default().with_model(&["start", "goal"]).unwrap();
+        let (slots, model_slots) = slots.with_model(&["goal", "box"]).unwrap();
+        assert_eq!(model_slots, [1, 2]);
+        // The previous model's `start` keeps its slot but its poses are no longer taken.
+        assert_eq!(slots.accept("start"), None);
+        assert_eq!(
+            (slots.accept("goal"), slots.accept("box")),
+            (Some(1), Some(2))
+        );
+        assert_eq!(slots.taken(), 3);
+        // A model that needs more slots than are left is refused, and changes nothing.
+        let names: Vec<String> = (0..MAX_FRAMES).map(|k| format!("n{k}")).collect();
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        assert_eq!(slots.with_model(&names).unwrap_err(), TooManyFrames);
+        assert_eq!(slots.taken(), 3);
+        assert_eq!(slots.accept("goal"), Some(1));
+    }
+
+    #[test]
+    fn a_prepared_model_opens_its_streamed_frames_and_only_those() {
+        let demos = reach_demos(&ReachTask {
+            dim: 2,
+            demos: 4,
+            samples: 100,
+            ..ReachTask::default()
+        });
+        let model = skillspring_model::train::train(
+            &demos,
+            &skillspring_proto::TrainingSettings::with_components(3),
+            |_| ControlFlow::Continue(()),
+        )
+        .unwrap();
+        let msg = ModelMessage {
+            skill: "reach".into(),
+            version: 1,
+            model: WireModel::from_model_file(&model.to_file()).unwrap(),
+        };
+        let bound = bindings(&[("distractor", Binding::Effector(0))]);
+        let mut slots = Slots::for_bindings(&bound).unwrap();
+        assert_eq!(slots.accept("goal"), None, "no model yet");
+        let prepared = prepare(&msg, &bound, &mut slots, None, None).unwrap();
+        assert_eq!(
+            prepared.sources[..3],
+            [
+                FrameSource::Stream { slot: 0 },
+                FrameSource::Stream { slot: 1 },
+                FrameSource::Effector { effector: 0 },
+            ]
+        );
+        assert_eq!(
+            (slots.accept("start"), slots.accept("goal")),
+            (Some(0), Some(1))
+        );
+        assert_eq!(slots.accept("distractor"), None);
+        assert_eq!(slots.taken(), 2);
+    }
 }

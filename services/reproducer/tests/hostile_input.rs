@@ -1,0 +1,229 @@
+//! The reproducer as a process on loopback (its own zenoh key prefix, iceoryx2 prefix and robot
+//! id), fed hostile input: an oversized and a garbage control query get typed error replies;
+//! oversized, garbage and unknown-frame publications are dropped and counted; afterwards it
+//! still answers a valid Status query, and it sums the drops up at exit. No joint side runs:
+//! the control queryable does not need the loop to tick.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{decode_payload, encoding, Endpoints};
+use skillspring_proto::wire::*;
+use zenoh::Session;
+
+const WAIT: Duration = Duration::from_secs(20);
+
+/// A reproducer process: SIGTERM (clean exit, its shared memory removed) or SIGKILL on drop.
+struct Reproducer {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Reproducer {
+    fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// SIGTERM, then waits (bounded) for the exit; `true` if it exited successfully.
+    fn terminate(&mut self) -> bool {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + WAIT;
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+}
+
+impl Drop for Reproducer {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.terminate();
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// One control query with a raw payload: `None` if no reply came within 2 s.
+async fn control(
+    session: &Session,
+    key: &str,
+    body: Vec<u8>,
+) -> Option<Result<ReproducerStatus, ErrorReply>> {
+    let replies = session
+        .get(key)
+        .payload(body)
+        .encoding(encoding::<ReproducerControl>())
+        .timeout(Duration::from_secs(2))
+        .await
+        .expect("a query");
+    let reply = replies.recv_async().await.ok()?;
+    Some(match reply.result() {
+        Ok(sample) => Ok(
+            decode_payload(Some(sample.encoding()), Some(sample.payload()))
+                .expect("a ReproducerStatus"),
+        ),
+        Err(err) => {
+            Err(decode_payload(Some(err.encoding()), Some(err.payload())).expect("an ErrorReply"))
+        }
+    })
+}
+
+fn status_query() -> Vec<u8> {
+    encode(&ReproducerControl {
+        command: ControlCommand::Status,
+        time_scale: 1.0,
+        skill: String::new(),
+    })
+}
+
+async fn put(session: &Session, key: &str, body: Vec<u8>, encoding: zenoh::bytes::Encoding) {
+    session
+        .put(key, body)
+        .encoding(encoding)
+        .await
+        .expect("a publication");
+}
+
+/// The value of `name=N` in the reproducer's "stopped" log line.
+fn logged_count(log: &str, name: &str) -> Option<u64> {
+    let line = log.lines().find(|l| l.contains("stopped"))?;
+    let rest = &line[line.find(&format!("{name}="))? + name.len() + 1..];
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
+    let tag = format!("rh{}", std::process::id());
+    let (robot, zenoh_prefix, iox_prefix) = ("hostile", format!("{tag}z"), format!("{tag}_"));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // Multicast scouting is off in `Endpoints`' configuration: only this loopback link.
+    let session = Endpoints {
+        mode: Some("peer".into()),
+        listen: vec![endpoint.clone()],
+        ..Default::default()
+    }
+    .open()
+    .await
+    .expect("the test's zenoh session");
+    let log = std::env::temp_dir().join(format!("{tag}-reproducer.log"));
+    let child = Command::new(env!("CARGO_BIN_EXE_skillspring-reproducer"))
+        .args([
+            "--robot",
+            robot,
+            "--skill",
+            "reach",
+            "--frame",
+            "goal=stream",
+        ])
+        .args(["--prefix", &zenoh_prefix, "--iox-prefix", &iox_prefix])
+        .args(["--connect", &endpoint, "--max-model-bytes", "2048"])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&log).expect("a log file"))
+        .spawn()
+        .expect("start skillspring-reproducer");
+    let mut reproducer = Reproducer { child, log };
+    let keys = Keys::new(&zenoh_prefix).unwrap();
+    let key = keys.reproducer_control(robot);
+
+    // Answering (bounded: the session may still be connecting).
+    let deadline = Instant::now() + WAIT;
+    let first = loop {
+        if let Some(reply) = control(&session, &key, status_query()).await {
+            break reply.expect("a status");
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no status from the reproducer\n{}",
+            reproducer.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!((first.robot.as_str(), first.model_version), (robot, 0));
+
+    // An oversized control query: refused on its size, unread.
+    let e = control(&session, &key, vec![0xAB; 5000])
+        .await
+        .expect("a reply")
+        .unwrap_err();
+    assert_eq!(e.code, ErrorCode::TooLarge, "{e:?}");
+    assert!(e.message.contains("limit of 4096 bytes"), "{e:?}");
+    // Garbage with the right encoding.
+    let e = control(&session, &key, vec![0xFF; 64])
+        .await
+        .expect("a reply")
+        .unwrap_err();
+    assert_eq!(e.code, ErrorCode::BadRequest, "{e:?}");
+
+    // Publications: an oversized and a garbage model, an oversized and a garbage pose, and
+    // poses for 20 frames nobody follows; then one for the bound frame, which is taken.
+    let model_key = keys.model("reach");
+    put(
+        &session,
+        &model_key,
+        vec![0; 3000],
+        encoding::<ModelMessage>(),
+    )
+    .await;
+    put(
+        &session,
+        &model_key,
+        vec![0xFF; 100],
+        encoding::<ModelMessage>(),
+    )
+    .await;
+    let goal = keys.frame("reach", "goal");
+    put(&session, &goal, vec![0; 2000], encoding::<FramePose>()).await;
+    put(&session, &goal, vec![0xFF; 50], encoding::<FramePose>()).await;
+    let pose = encode(&FramePose {
+        a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        b: vec![0.1, 0.2, 0.3],
+    });
+    for k in 0..20 {
+        let frame = keys.frame("reach", &format!("made-up-{k}"));
+        put(&session, &frame, pose.clone(), encoding::<FramePose>()).await;
+    }
+    put(&session, &goal, pose, encoding::<FramePose>()).await;
+
+    // Still answering, after all of it (queries and publications share the one link, in
+    // order).
+    let after = control(&session, &key, status_query())
+        .await
+        .expect("a status after the hostile input")
+        .expect("a status");
+    assert_eq!(after.robot, robot);
+
+    assert!(reproducer.terminate(), "{}", reproducer.log_text());
+    let log = reproducer.log_text();
+    // Oversized: the control query, the model and the pose; the made-up frames.
+    for (name, expected) in [
+        ("dropped_oversized", 3),
+        ("dropped_unknown_frames", 20),
+        ("dropped_invalid", 0),
+    ] {
+        assert_eq!(logged_count(&log, name), Some(expected), "{name}\n{log}");
+    }
+    // The garbage control query, model and pose: refused by the decoder, or (a decoder that
+    // believes a claimed length) a caught panic, a counted drop all the same.
+    let garbage = ["dropped_undecodable", "dropped_panics"]
+        .map(|name| logged_count(&log, name).unwrap_or_else(|| panic!("{name}\n{log}")));
+    assert_eq!(garbage.iter().sum::<u64>(), 3, "{log}");
+    let _ = std::fs::remove_file(&reproducer.log);
+    session.close().await.unwrap();
+}
