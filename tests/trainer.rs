@@ -901,3 +901,156 @@ async fn reproduce_query_equals_skill_reproduce() {
         .terminate(Duration::from_secs(10))
         .is_some_and(|s| s.success()));
 }
+
+fn upload(file: &DemosFile, index: usize, request_id: u64) -> DemoUpload {
+    DemoUpload {
+        dt: file.dt,
+        frame_names: file.frames.clone(),
+        demo: WireDemo::from_demo(&file.demos[index]).unwrap(),
+        request_id,
+    }
+}
+
+/// The refusal of a request, as `(code, message)`.
+async fn refusal<Req: Message, Resp: Message + std::fmt::Debug>(
+    session: &zenoh::Session,
+    key: &str,
+    request: &Req,
+) -> (ErrorCode, String) {
+    match ask::<Req, Resp>(session, key, "", Some(request), T).await {
+        Err(LinkError::Service { reply, .. }) => (reply.code, reply.message),
+        other => panic!("{key}: expected a refusal, got {other:?}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once() {
+    let dir = temp_dir("limits");
+    let (_trainer, session) = serving_trainer(
+        &dir,
+        &[
+            "--max-frames",
+            "1",
+            "--max-samples-per-demo",
+            "150",
+            "--max-demos-per-skill",
+            "2",
+            "--max-skills",
+            "2",
+            "--max-request-bytes",
+            "256",
+            "--max-training-bytes",
+            "250000",
+        ],
+    )
+    .await;
+    let short = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 4,
+        samples: 100,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    let one_frame = |i| {
+        let mut up = upload(&short, i, 0);
+        up.frame_names.truncate(1);
+        up.demo.frames.truncate(1);
+        up
+    };
+    // Two frames where one is allowed; 200 samples where 150 are.
+    let (code, message) =
+        refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &upload(&short, 0, 0)).await;
+    println!("{code:?}: {message}");
+    assert_eq!(code, ErrorCode::TooLarge);
+    assert!(message.contains("max_frames"), "{message}");
+    let long = reach_2d(1);
+    let mut up = upload(&long, 0, 0);
+    up.frame_names.truncate(1);
+    up.demo.frames.truncate(1);
+    let (code, message) = refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &up).await;
+    println!("{code:?}: {message}");
+    assert!(code == ErrorCode::TooLarge && message.contains("max_samples_per_demo"));
+
+    // The same request id twice: one demo, the same answer.
+    let mut first = one_frame(0);
+    first.request_id = 77;
+    let a: DemoAdded = ask(&session, &keys().demo_add("a"), "", Some(&first), T)
+        .await
+        .unwrap();
+    let again: DemoAdded = ask(&session, &keys().demo_add("a"), "", Some(&first), T)
+        .await
+        .unwrap();
+    assert_eq!(a, again);
+    let list: DemoList = ask_empty(&session, &keys().demo_list("a"), "")
+        .await
+        .unwrap();
+    assert_eq!(list.demos.len(), 1, "{list:?}");
+
+    // Training memory with the largest K (64): 100 + 150 samples of V = 3 in one frame need
+    // 8 * 250 * (2 * 3 + 2 * 64 + 3) = 274 000 bytes, over 250 000.
+    let mid = reach_demos(&ReachTask {
+        dim: 2,
+        demos: 1,
+        samples: 150,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    let mut up = upload(&mid, 0, 0);
+    up.frame_names.truncate(1);
+    up.demo.frames.truncate(1);
+    let (code, message) = refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &up).await;
+    println!("{code:?}: {message}");
+    assert!(code == ErrorCode::TooLarge && message.contains("max_training_bytes"));
+
+    // Demos per skill and skills: a second skill takes 2 demos (219 200 bytes to train), not
+    // a third; and there is no third skill.
+    for i in 0..2 {
+        let _: DemoAdded = ask(&session, &keys().demo_add("b"), "", Some(&one_frame(i)), T)
+            .await
+            .unwrap();
+    }
+    let (code, message) =
+        refusal::<_, DemoAdded>(&session, &keys().demo_add("b"), &one_frame(2)).await;
+    println!("{code:?}: {message}");
+    assert!(code == ErrorCode::TooLarge && message.contains("max_demos_per_skill"));
+    let (code, message) =
+        refusal::<_, DemoAdded>(&session, &keys().demo_add("c"), &one_frame(0)).await;
+    println!("{code:?}: {message}");
+    assert!(code == ErrorCode::TooLarge && message.contains("max_skills"));
+
+    // A payload over max_request_bytes on another key.
+    let big = ReproduceRequest {
+        version: 0,
+        frames: vec![],
+        input_dim: 0,
+        input: vec![0.0; 64],
+        x0: vec![],
+        dt: None,
+        steps: None,
+        stiffness: StiffnessKind::Constant,
+        kp_min: None,
+        kp_max: None,
+        covariance: CovarianceKind::MomentMatched,
+        samples: 0,
+        seed: 0,
+        noise_correlation: None,
+    };
+    let (code, message) = refusal::<_, Reproduction>(&session, &keys().reproduce("a"), &big).await;
+    println!("{code:?}: {message}");
+    assert!(code == ErrorCode::TooLarge && message.contains("max_request_bytes"));
+
+    // Settings: the same message as `skill train` gives offline.
+    let bad = TrainRequest {
+        settings: TrainingSettings {
+            min_iter: 0,
+            ..TrainingSettings::with_components(2)
+        },
+    };
+    let (code, message) = refusal::<_, TrainAccepted>(&session, &keys().train("a"), &bad).await;
+    println!("{code:?}: {message}");
+    assert_eq!(code, ErrorCode::BadRequest);
+    assert_eq!(
+        message,
+        "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
+    );
+}

@@ -434,3 +434,30 @@ fn help_explains_every_command() {
     let out = skill(&["reproduce", "--help"]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("--stiffness"));
 }
+
+#[test]
+fn bad_training_settings_are_refused_with_the_trainers_message() {
+    let dir = scratch("settings");
+    let demos = dir.join("d.demos.json");
+    let out = skill(&["synth", "--dim", "2", "--demos", "3", "-o", s(&demos)]);
+    assert!(out.status.success(), "{out:?}");
+    let out = skill(&[
+        "train",
+        s(&demos),
+        "--components",
+        "2",
+        "--min-iter",
+        "0",
+        "-o",
+        s(&dir.join("m.json")),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    // The trainer replies the same text (tests/trainer.rs), and so the Python client raises it.
+    assert!(
+        err.contains(
+            "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
+        ),
+        "{err}"
+    );
+}

@@ -115,6 +115,13 @@ fn deploy_trainer_toml_uses_the_trainers_keys() {
         "max_components",
         "max_concurrent_trainings",
         "max_reproduce_bytes",
+        "max_request_bytes",
+        "max_frames",
+        "max_samples_per_demo",
+        "max_demos_per_skill",
+        "max_skills",
+        "max_queries_in_flight",
+        "max_training_bytes",
     ];
     for key in table.keys() {
         assert!(known.contains(&key.as_str()), "unknown key {key}");

@@ -60,6 +60,32 @@ def test_demos_are_added_listed_fetched_and_deleted(client, synth, tmp_path):
     assert json.loads(path.read_text())["frames"] == demos.frame_names
 
 
+def test_a_repeated_request_id_stores_the_demo_once(client, synth, monkeypatch):
+    demos = ss.load_demos(synth)
+    d = demos.demos[0]
+    frames = dict(zip(demos.frame_names, d.frames))
+    first = client.add_demo("once", d.x, frames=frames, dt=demos.dt, request_id=1234)
+    assert client.add_demo("once", d.x, frames=frames, dt=demos.dt, request_id=1234) == first
+    second = client.add_demo("once", d.x, frames=frames, dt=demos.dt)  # a fresh random id
+    assert second == first + 1
+    with pytest.raises(ss.InvalidInput, match="request_id"):
+        client.add_demo("once", d.x, frames=frames, dt=demos.dt, request_id=0)
+    # The trainer stores a demo but its reply is lost: the retry with the same id gets its id.
+    real_get, asked = client._get, []
+
+    def reply_lost(key, *args):
+        asked.append(key)
+        reply = real_get(key, *args)
+        if len(asked) == 1:
+            raise ss.NoReply(key, 0.0, [])
+        return reply
+
+    monkeypatch.setattr(client, "_get", reply_lost)
+    third = client.add_demo("once", d.x, frames=frames, dt=demos.dt)
+    assert len(asked) == 2 and third == second + 1
+    assert [x.id for x in client.demos("once").demos] == [first, second, third]
+
+
 def test_bad_demos_are_refused_with_clear_errors(client, synth):
     demos = ss.load_demos(synth)
     d = demos.demos[0]
@@ -126,14 +152,22 @@ def test_train_equals_offline_skill_train_and_versions_are_kept(client, synth, t
         client.train("never-trained", components=2, progress=False)
     with pytest.raises(ss.BadRequest, match="components"):
         client.train("fit", components=500, progress=False)
+    # The trainer's check, word for word as `skill train` says it offline (clients/cli/tests/cli.rs).
+    with pytest.raises(ss.BadRequest) as e:
+        client.train("fit", components=2, min_iter=0, progress=False)
+    assert str(e.value).endswith(
+        "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
+    ), str(e.value)
+    with pytest.raises(ss.BadRequest, match="max_iter must be at most 10000, got 20000"):
+        client.train("fit", components=2, max_iter=20_000, progress=False)
     with pytest.raises(ss.InvalidInput, match="input must be one of"):
         client.train("fit", components=2, input="speed")
 
 
 def test_a_running_job_can_be_cancelled_and_a_second_one_conflicts(client, synth):
     client.add_demos("long", ss.load_demos(synth))
-    # min_iter keeps EM going for 200 000 iterations (minutes) unless cancelled.
-    job = client.train("long", components=3, tol=0.0, min_iter=200_000, max_iter=300_000, wait=False)
+    # min_iter keeps EM going for the most iterations a trainer allows (seconds) unless cancelled.
+    job = client.train("long", components=12, tol=0.0, min_iter=9_998, max_iter=10_000, wait=False)
     with pytest.raises(ss.Conflict):
         client.train("long", components=3, wait=False)
     status = job.cancel()

@@ -51,6 +51,29 @@ pub struct Args {
     /// (TooLarge) before they are computed.
     #[arg(long)]
     pub max_reproduce_bytes: Option<usize>,
+    /// Largest payload on every other key, in bytes (default 16 MiB: a reproduce query may
+    /// carry moving frames).
+    #[arg(long)]
+    pub max_request_bytes: Option<usize>,
+    /// Most candidate frames per demo (default 16).
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Most samples per demo (default 100000: 100 s at 1 kHz).
+    #[arg(long)]
+    pub max_samples_per_demo: Option<usize>,
+    /// Most demos per skill (default 1000; deleted ones do not count).
+    #[arg(long)]
+    pub max_demos_per_skill: Option<usize>,
+    /// Most skills on this trainer (default 1000).
+    #[arg(long)]
+    pub max_skills: Option<usize>,
+    /// Queries handled at once (default 32); beyond, a query is answered Unavailable at once.
+    #[arg(long)]
+    pub max_queries_in_flight: Option<usize>,
+    /// Memory one training may take, in bytes (default 4 GiB): the demos projected into every
+    /// frame plus EM's per-sample work, computed when a demo is added and when training starts.
+    #[arg(long)]
+    pub max_training_bytes: Option<usize>,
 }
 
 #[derive(Deserialize, Debug, Default)]
@@ -68,6 +91,45 @@ struct FileConfig {
     max_components: Option<usize>,
     max_concurrent_trainings: Option<usize>,
     max_reproduce_bytes: Option<usize>,
+    max_request_bytes: Option<usize>,
+    max_frames: Option<usize>,
+    max_samples_per_demo: Option<usize>,
+    max_demos_per_skill: Option<usize>,
+    max_skills: Option<usize>,
+    max_queries_in_flight: Option<usize>,
+    max_training_bytes: Option<usize>,
+}
+
+/// What one sender can make the trainer hold or do; every limit refused says its name.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    pub max_demo_bytes: usize,
+    pub max_request_bytes: usize,
+    pub max_components: usize,
+    pub max_frames: usize,
+    pub max_samples_per_demo: usize,
+    pub max_demos_per_skill: usize,
+    pub max_skills: usize,
+    pub max_queries_in_flight: usize,
+    pub max_training_bytes: usize,
+    pub max_reproduce_bytes: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_demo_bytes: 16 << 20,
+            max_request_bytes: 16 << 20,
+            max_components: 64,
+            max_frames: 16,
+            max_samples_per_demo: 100_000,
+            max_demos_per_skill: 1000,
+            max_skills: 1000,
+            max_queries_in_flight: 32,
+            max_training_bytes: 4 << 30,
+            max_reproduce_bytes: 256 << 20,
+        }
+    }
 }
 
 /// The settings in force.
@@ -76,10 +138,8 @@ pub struct Config {
     pub endpoints: Endpoints,
     pub prefix: String,
     pub data_dir: PathBuf,
-    pub max_demo_bytes: usize,
-    pub max_components: usize,
     pub max_concurrent_trainings: usize,
-    pub max_reproduce_bytes: usize,
+    pub limits: Limits,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -111,7 +171,7 @@ impl Config {
         if listen.is_empty() && connect.is_empty() && zenoh_config.is_none() {
             listen.push(DEFAULT_LISTEN.to_string());
         }
-        let config = Config {
+        let mut config = Config {
             endpoints: Endpoints {
                 mode: Some(args.mode.or(file.mode).unwrap_or_else(|| "peer".into())),
                 listen,
@@ -126,29 +186,85 @@ impl Config {
                 .data_dir
                 .or(file.data_dir)
                 .unwrap_or_else(|| PathBuf::from("skillspring-data")),
-            max_demo_bytes: args
-                .max_demo_bytes
-                .or(file.max_demo_bytes)
-                .unwrap_or(16 << 20),
-            max_components: args.max_components.or(file.max_components).unwrap_or(64),
             max_concurrent_trainings: args
                 .max_concurrent_trainings
                 .or(file.max_concurrent_trainings)
                 .unwrap_or(1),
-            max_reproduce_bytes: args
-                .max_reproduce_bytes
-                .or(file.max_reproduce_bytes)
-                .unwrap_or(256 << 20),
+            limits: Limits::default(),
         };
-        for (name, v) in [
-            ("max_demo_bytes", config.max_demo_bytes),
-            ("max_components", config.max_components),
-            ("max_concurrent_trainings", config.max_concurrent_trainings),
-            ("max_reproduce_bytes", config.max_reproduce_bytes),
+        let l = &mut config.limits;
+        // Flag, else file, else the default; none may be 0 (it would refuse everything).
+        for (name, flag, from_file, value) in [
+            (
+                "max_demo_bytes",
+                args.max_demo_bytes,
+                file.max_demo_bytes,
+                &mut l.max_demo_bytes,
+            ),
+            (
+                "max_request_bytes",
+                args.max_request_bytes,
+                file.max_request_bytes,
+                &mut l.max_request_bytes,
+            ),
+            (
+                "max_components",
+                args.max_components,
+                file.max_components,
+                &mut l.max_components,
+            ),
+            (
+                "max_frames",
+                args.max_frames,
+                file.max_frames,
+                &mut l.max_frames,
+            ),
+            (
+                "max_samples_per_demo",
+                args.max_samples_per_demo,
+                file.max_samples_per_demo,
+                &mut l.max_samples_per_demo,
+            ),
+            (
+                "max_demos_per_skill",
+                args.max_demos_per_skill,
+                file.max_demos_per_skill,
+                &mut l.max_demos_per_skill,
+            ),
+            (
+                "max_skills",
+                args.max_skills,
+                file.max_skills,
+                &mut l.max_skills,
+            ),
+            (
+                "max_queries_in_flight",
+                args.max_queries_in_flight,
+                file.max_queries_in_flight,
+                &mut l.max_queries_in_flight,
+            ),
+            (
+                "max_training_bytes",
+                args.max_training_bytes,
+                file.max_training_bytes,
+                &mut l.max_training_bytes,
+            ),
+            (
+                "max_reproduce_bytes",
+                args.max_reproduce_bytes,
+                file.max_reproduce_bytes,
+                &mut l.max_reproduce_bytes,
+            ),
         ] {
-            if v == 0 {
+            if let Some(v) = flag.or(from_file) {
+                *value = v;
+            }
+            if *value == 0 {
                 return Err(ConfigError::Zero(name));
             }
+        }
+        if config.max_concurrent_trainings == 0 {
+            return Err(ConfigError::Zero("max_concurrent_trainings"));
         }
         Ok(config)
     }
@@ -191,7 +307,7 @@ mod tests {
             ..Args::default()
         })
         .unwrap();
-        assert_eq!((c.prefix.as_str(), c.max_components), ("flag", 8));
+        assert_eq!((c.prefix.as_str(), c.limits.max_components), ("flag", 8));
         assert_eq!(c.endpoints.listen, vec!["tcp/127.0.0.1:9000".to_string()]);
         std::fs::write(&path, "prefx = \"lab\"\n").unwrap();
         let err = Config::from_args(Args {

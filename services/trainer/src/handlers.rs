@@ -9,14 +9,18 @@ use skillspring_model::reproduce::{
     reproduce, situation_from_file, world_components, ReproduceChoices,
 };
 use skillspring_model::settings::check;
+use skillspring_model::train::training_bytes;
 use skillspring_model::TrainedModel;
 use skillspring_proto::keys::{check_name, chunks_after, Keys};
-use skillspring_proto::link::{decode_payload, encoding, error_reply, payload};
+use skillspring_proto::link::{decode_payload, encoding, error_reply, panic_message, payload};
 use skillspring_proto::wire::*;
 use skillspring_proto::{DemosFile, FramesFile, InputKind, ModelFile};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::query::Query;
+use zenoh::Wait;
 
+use crate::config::Limits;
 use crate::jobs::{Jobs, SubmitError};
 use crate::store::{SkillMeta, Store};
 
@@ -25,9 +29,13 @@ pub struct Context {
     pub keys: Keys,
     pub store: Arc<Mutex<Store>>,
     pub jobs: Arc<Jobs>,
-    pub max_demo_bytes: usize,
-    pub max_components: usize,
-    pub max_reproduce_bytes: usize,
+    pub limits: Limits,
+    /// One permit per query being handled (`max_queries_in_flight`).
+    pub in_flight: Arc<Semaphore>,
+}
+
+fn too_large(message: String) -> ErrorReply {
+    error_reply(ErrorCode::TooLarge, message)
 }
 
 type Reply = Result<(ZBytes, Encoding), ErrorReply>;
@@ -53,10 +61,49 @@ fn parse_id(s: &str) -> Result<u64, ErrorReply> {
         .map_err(|_| bad(format!("`{s}` is not a demo id")))
 }
 
-/// Routes one query and sends its reply.
-pub async fn handle(ctx: Arc<Context>, query: Query) {
+/// Takes a query from zenoh's receive thread: handled on a task while a permit is free, else
+/// refused at once (`Unavailable`) without spawning anything, so a flood costs its sender.
+pub fn admit(ctx: &Arc<Context>, runtime: &tokio::runtime::Handle, query: Query) {
+    match Arc::clone(&ctx.in_flight).try_acquire_owned() {
+        Ok(permit) => {
+            runtime.spawn(handle(Arc::clone(ctx), query, permit));
+        }
+        Err(_) => {
+            let e = error_reply(
+                ErrorCode::Unavailable,
+                format!(
+                    "the trainer is handling {} queries already (max_queries_in_flight): try again",
+                    ctx.limits.max_queries_in_flight
+                ),
+            );
+            let _ = query
+                .reply_err(payload(&e))
+                .encoding(encoding::<ErrorReply>())
+                .wait();
+        }
+    }
+}
+
+/// Routes one query and sends its reply; a panic while handling it becomes an `Internal`
+/// error reply.
+pub async fn handle(ctx: Arc<Context>, query: Query, _permit: OwnedSemaphorePermit) {
     let key = query.key_expr().as_str().to_string();
-    let reply = route(&ctx, &query, &key).await;
+    let (c, q, k) = (Arc::clone(&ctx), query.clone(), key.clone());
+    let reply = match tokio::spawn(async move { route(&c, &q, &k).await }).await {
+        Ok(reply) => reply,
+        Err(e) => {
+            let why = if e.is_panic() {
+                panic_message(e.into_panic().as_ref())
+            } else {
+                e.to_string()
+            };
+            tracing::error!(%key, "handler panicked: {why}");
+            Err(error_reply(
+                ErrorCode::Internal,
+                format!("internal error handling {key}: {why}"),
+            ))
+        }
+    };
     let sent = match reply {
         Ok((bytes, enc)) => {
             query
@@ -89,24 +136,31 @@ async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
         tokio::task::spawn_blocking(move || f(&ctx2))
             .await
             .unwrap_or_else(|e| {
+                let why = if e.is_panic() {
+                    panic_message(e.into_panic().as_ref())
+                } else {
+                    e.to_string()
+                };
                 Err(error_reply(
                     ErrorCode::Internal,
-                    format!("handler failed: {e}"),
+                    format!("internal error: {why}"),
                 ))
             })
     };
+    // Every payload is bounded before it is decoded: demos by max_demo_bytes, the rest by
+    // max_request_bytes.
+    let size = query.payload().map_or(0, |p| p.len());
+    let (limit, name) = match chunks.as_slice() {
+        ["demos", _, "add"] => (ctx.limits.max_demo_bytes, "max_demo_bytes"),
+        _ => (ctx.limits.max_request_bytes, "max_request_bytes"),
+    };
+    if size > limit {
+        return Err(too_large(format!(
+            "a payload of {size} bytes on {key} exceeds the limit of {limit} bytes ({name})"
+        )));
+    }
     match chunks.as_slice() {
         ["demos", _, "add"] => {
-            let size = query.payload().map_or(0, |p| p.len());
-            if size > ctx.max_demo_bytes {
-                return Err(error_reply(
-                    ErrorCode::TooLarge,
-                    format!(
-                        "demo of {size} bytes exceeds the limit of {} bytes (max_demo_bytes)",
-                        ctx.max_demo_bytes
-                    ),
-                ));
-            }
             let upload: DemoUpload = decode(query)?;
             run(Box::new(move |c| add_demo(c, &skill, upload))).await
         }
@@ -171,7 +225,46 @@ async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
     }
 }
 
+/// The limits a demo must meet before it is unpacked (`to_demo` allocates per sample).
+fn check_demo_limits(limits: &Limits, upload: &DemoUpload) -> Result<(), ErrorReply> {
+    let frames = upload.frame_names.len().max(upload.demo.frames.len());
+    if frames > limits.max_frames {
+        return Err(too_large(format!(
+            "the demo has {frames} frames, over the limit of {} (max_frames)",
+            limits.max_frames
+        )));
+    }
+    if upload.demo.samples > limits.max_samples_per_demo as u64 {
+        return Err(too_large(format!(
+            "the demo has {} samples, over the limit of {} (max_samples_per_demo)",
+            upload.demo.samples, limits.max_samples_per_demo
+        )));
+    }
+    Ok(())
+}
+
+/// The memory a training of `samples` samples would take with the largest K allowed; refused
+/// before the demo that would make it too large is stored.
+fn check_training_memory(
+    limits: &Limits,
+    skill: &str,
+    samples: usize,
+    frames: usize,
+    dim: usize,
+    components: usize,
+) -> Result<(), ErrorReply> {
+    let bytes = training_bytes(samples, frames, dim, components).unwrap_or(usize::MAX);
+    if bytes > limits.max_training_bytes {
+        return Err(too_large(format!(
+            "training skill `{skill}` on {samples} samples in {frames} frames with K = {components} would take about {bytes} bytes, over the limit of {} bytes (max_training_bytes)",
+            limits.max_training_bytes
+        )));
+    }
+    Ok(())
+}
+
 fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
+    check_demo_limits(&ctx.limits, &upload)?;
     let demo = upload
         .demo
         .to_demo()
@@ -195,6 +288,42 @@ fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
         input_dim: upload.demo.input_dim as usize,
     };
     let mut store = lock(&ctx.store);
+    // A retry of an add already stored gets the first answer, before any limit is checked.
+    if let Some(id) = store.earlier_add(skill, upload.request_id) {
+        tracing::info!(skill = %skill, id, request_id = upload.request_id, "repeated add answered");
+        return ok(&DemoAdded {
+            id,
+            samples: file.demos[0].x.len() as u64,
+        });
+    }
+    let limits = &ctx.limits;
+    let stored = store.skills.get(skill);
+    if stored.is_none() && store.skills.len() >= limits.max_skills {
+        return Err(too_large(format!(
+            "the trainer holds {} skills, the limit (max_skills)",
+            store.skills.len()
+        )));
+    }
+    let (count, samples) = stored.map_or((0, 0), |s| {
+        (
+            s.demos.len(),
+            s.demos.values().map(|d| d.x.len()).sum::<usize>(),
+        )
+    });
+    if count >= limits.max_demos_per_skill {
+        return Err(too_large(format!(
+            "skill `{skill}` has {count} demos, the limit (max_demos_per_skill)"
+        )));
+    }
+    check_training_memory(
+        limits,
+        skill,
+        samples + file.demos[0].x.len(),
+        meta.frame_names.len(),
+        // V = D + U, with U = 1 for time and phase input.
+        meta.dim + meta.input_dim.max(1),
+        limits.max_components,
+    )?;
     if let Some(existing) = store.skills.get(skill).and_then(|s| s.meta.as_ref()) {
         if existing.frame_names != meta.frame_names
             || existing.dim != meta.dim
@@ -219,12 +348,17 @@ fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
     }
     let samples = file.demos[0].x.len() as u64;
     let demo = file.demos.into_iter().next().expect("one demo");
-    let id = store.add_demo(skill, &meta, demo).map_err(|e| {
-        error_reply(
-            ErrorCode::Unavailable,
-            format!("cannot store the demo: {e}"),
-        )
-    })?;
+    let id = match store.add_demo(skill, &meta, demo, upload.request_id) {
+        Ok(added) => added.id(),
+        Err(e) => {
+            let code = if e.is_unavailable() {
+                ErrorCode::Unavailable
+            } else {
+                ErrorCode::Internal
+            };
+            return Err(error_reply(code, format!("cannot store the demo: {e}")));
+        }
+    };
     tracing::info!(skill = %skill, id, samples, "demo stored");
     ok(&DemoAdded { id, samples })
 }
@@ -281,22 +415,29 @@ fn get_demo(ctx: &Context, skill: &str, id: u64) -> Reply {
 
 fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
     check(&request.settings).map_err(|e| bad(format!("settings: {e}")))?;
-    if request.settings.components > ctx.max_components {
+    let k = request.settings.components;
+    if k > ctx.limits.max_components {
         return Err(bad(format!(
-            "components must be at most {} on this trainer (max_components), got {}",
-            ctx.max_components, request.settings.components
+            "components must be at most {} on this trainer (max_components), got {k}",
+            ctx.limits.max_components
         )));
     }
-    let has_demos = lock(&ctx.store)
-        .skills
-        .get(skill)
-        .is_some_and(|s| !s.demos.is_empty());
-    if !has_demos {
+    let sizes = lock(&ctx.store).skills.get(skill).and_then(|s| {
+        let meta = s.meta.as_ref().filter(|_| !s.demos.is_empty())?;
+        let samples: usize = s.demos.values().map(|d| d.x.len()).sum();
+        Some((
+            samples,
+            meta.frame_names.len(),
+            meta.dim + meta.input_dim.max(1),
+        ))
+    });
+    let Some((samples, frames, dim)) = sizes else {
         return Err(error_reply(
             ErrorCode::NotFound,
             format!("skill `{skill}` has no demonstrations: add some first"),
         ));
-    }
+    };
+    check_training_memory(&ctx.limits, skill, samples, frames, dim, k)?;
     match ctx.jobs.submit(skill, request.settings) {
         Ok(status) => {
             tracing::info!(skill = %skill, job = status.job, "training queued");
@@ -385,12 +526,12 @@ fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
         .saturating_mul(per_step)
         .saturating_mul(8)
         .saturating_add(8 * k * v * (v + 1));
-    if bytes > ctx.max_reproduce_bytes {
+    if bytes > ctx.limits.max_reproduce_bytes {
         return Err(error_reply(
             ErrorCode::TooLarge,
             format!(
                 "a reproduction of {} steps ({} samples) would be about {bytes} bytes, over the limit of {} bytes (max_reproduce_bytes)",
-                settings.steps, settings.samples, ctx.max_reproduce_bytes
+                settings.steps, settings.samples, ctx.limits.max_reproduce_bytes
             ),
         ));
     }

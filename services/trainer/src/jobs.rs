@@ -5,11 +5,16 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::ops::ControlFlow;
+use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use skillspring_model::em::EmProgress;
+use skillspring_model::train::TrainError;
+use skillspring_model::TrainedModel;
+use skillspring_proto::link::panic_message;
 use skillspring_proto::wire::{JobState, JobStatus, ModelMessage, WireModel};
 use skillspring_proto::{DemosFile, TrainingSettings};
 use tokio::sync::mpsc::UnboundedSender;
@@ -53,11 +58,28 @@ pub enum SubmitError {
     Stopping,
 }
 
+/// What a worker runs for a job: EM on the skill's demos (a parameter so that tests can make
+/// it fail in every way a worker must survive).
+pub type TrainFn = fn(
+    &DemosFile,
+    &TrainingSettings,
+    &mut dyn FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<TrainedModel, TrainError>;
+
+fn train_em(
+    demos: &DemosFile,
+    settings: &TrainingSettings,
+    progress: &mut dyn FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<TrainedModel, TrainError> {
+    skillspring_model::train::train(demos, settings, progress)
+}
+
 pub struct Jobs {
     state: Mutex<State>,
     wake: Condvar,
     store: Arc<Mutex<Store>>,
     out: UnboundedSender<Outgoing>,
+    train: TrainFn,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -67,6 +89,14 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 
 impl Jobs {
     pub fn new(store: Arc<Mutex<Store>>, out: UnboundedSender<Outgoing>) -> Arc<Self> {
+        Self::with_trainer(store, out, train_em)
+    }
+
+    pub fn with_trainer(
+        store: Arc<Mutex<Store>>,
+        out: UnboundedSender<Outgoing>,
+        train: TrainFn,
+    ) -> Arc<Self> {
         Arc::new(Jobs {
             state: Mutex::new(State {
                 next_id: 1,
@@ -75,6 +105,7 @@ impl Jobs {
             wake: Condvar::new(),
             store,
             out,
+            train,
         })
     }
 
@@ -220,12 +251,23 @@ impl Jobs {
                     st = self.wake.wait(st).unwrap_or_else(|p| p.into_inner());
                 }
             };
-            self.run(id, settings, &cancel);
+            // A panic in EM (a bug, or data nothing checked) fails this job, frees its skill
+            // and leaves the worker serving the queue.
+            let start = Instant::now();
+            let ran = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                self.run(id, start, settings, &cancel)
+            }));
+            if let Err(panic) = ran {
+                let message = format!(
+                    "internal error: the training panicked ({}); the trainer goes on",
+                    panic_message(panic.as_ref())
+                );
+                self.finish(id, start, JobState::Failed, 0, message);
+            }
         }
     }
 
-    fn run(&self, id: u64, settings: TrainingSettings, cancel: &AtomicBool) {
-        let start = Instant::now();
+    fn run(&self, id: u64, start: Instant, settings: TrainingSettings, cancel: &AtomicBool) {
         let running = self.update(id, |s| s.state = JobState::Running);
         let skill = running.skill.clone();
         let _ = self.out.send(Outgoing::Status(running));
@@ -250,7 +292,7 @@ impl Jobs {
             );
         };
         tracing::info!(job = id, skill = %skill, demos = demos.demos.len(), components = settings.components, "training");
-        let result = skillspring_model::train::train(&demos, &settings, |p| {
+        let result = (self.train)(&demos, &settings, &mut |p| {
             let status = self.update(id, |s| {
                 s.iteration = p.iteration as u64;
                 s.log_likelihood = p.log_likelihood;
@@ -298,6 +340,14 @@ impl Jobs {
     }
 
     fn finish(&self, id: u64, start: Instant, state: JobState, version: u64, message: String) {
+        // A job is final once: a panic after `finish` (in the publisher's send) keeps its state.
+        if lock(&self.state)
+            .jobs
+            .get(&id)
+            .is_some_and(|j| j.status.state.is_final())
+        {
+            return;
+        }
         if state == JobState::Failed {
             tracing::warn!(job = id, %message, "training failed");
         }
@@ -308,5 +358,84 @@ impl Jobs {
             s.elapsed_s = start.elapsed().as_secs_f64();
         });
         let _ = self.out.send(Outgoing::Status(status));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use skillspring_proto::Demo;
+
+    use super::*;
+    use crate::store::{Skill, SkillMeta};
+
+    fn panicking(
+        _: &DemosFile,
+        _: &TrainingSettings,
+        _: &mut dyn FnMut(&EmProgress) -> ControlFlow<()>,
+    ) -> Result<TrainedModel, TrainError> {
+        panic!("deliberate panic in EM")
+    }
+
+    fn wait_final(jobs: &Jobs, skill: &str, job: u64) -> JobStatus {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            let s = jobs.list(skill).into_iter().find(|s| s.job == job).unwrap();
+            if s.state.is_final() || Instant::now() > deadline {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn a_panicking_training_fails_its_job_frees_the_skill_and_the_worker_goes_on() {
+        let dir = std::env::temp_dir().join(format!("jobs-panic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (mut store, _) = Store::open(&dir).unwrap();
+        let demo = Demo {
+            t: None,
+            x: vec![vec![0.0]; 3],
+            dx: None,
+            ddx: None,
+            input: None,
+            frames: vec![],
+        };
+        store.skills.insert(
+            "reach".into(),
+            Skill {
+                meta: Some(SkillMeta {
+                    dt: 0.01,
+                    frame_names: vec![],
+                    dim: 1,
+                    input_dim: 0,
+                }),
+                demos: BTreeMap::from([(1, demo)]),
+                ..Skill::default()
+            },
+        );
+        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
+        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let workers = jobs.spawn_workers(1);
+        for _ in 0..2 {
+            // The second submission is accepted (the skill is free) and run (the worker lives).
+            let job = jobs
+                .submit("reach", TrainingSettings::with_components(1))
+                .unwrap()
+                .job;
+            let status = wait_final(&jobs, "reach", job);
+            assert_eq!(status.state, JobState::Failed, "{status:?}");
+            assert!(
+                status.message.contains("deliberate panic in EM"),
+                "{}",
+                status.message
+            );
+        }
+        jobs.stop();
+        for w in workers {
+            w.join().unwrap();
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

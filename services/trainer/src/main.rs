@@ -20,7 +20,7 @@ use tokio::sync::mpsc::UnboundedReceiver;
 use crate::config::{Args, Config};
 use crate::handlers::Context;
 use crate::jobs::{Jobs, Outgoing};
-use crate::store::{Anomaly, Store};
+use crate::store::Store;
 
 fn main() -> ExitCode {
     let args = Args::parse();
@@ -73,15 +73,9 @@ fn zenoh_err(e: zenoh::Error) -> RunError {
 async fn run(config: Config) -> Result<(), RunError> {
     let keys = Keys::new(&config.prefix)?;
     let (store, anomalies) = Store::open(&config.data_dir)?;
+    // Each anomaly says what loading found and what it did about it.
     for a in &anomalies {
-        match a {
-            Anomaly::PartialWrite(p) => {
-                tracing::warn!(path = %p.display(), "partial write from an earlier crash: removed, not served")
-            }
-            Anomaly::Corrupt { path, reason } => {
-                tracing::warn!(path = %path.display(), %reason, "unreadable file: set aside, not served")
-            }
-        }
+        tracing::warn!("{a}");
     }
     let demos: usize = store.skills.values().map(|s| s.demos.len()).sum();
     let models: usize = store.skills.values().map(|s| s.models.len()).sum();
@@ -96,9 +90,10 @@ async fn run(config: Config) -> Result<(), RunError> {
         keys: keys.clone(),
         store,
         jobs: Arc::clone(&jobs),
-        max_demo_bytes: config.max_demo_bytes,
-        max_components: config.max_components,
-        max_reproduce_bytes: config.max_reproduce_bytes,
+        limits: config.limits,
+        in_flight: Arc::new(tokio::sync::Semaphore::new(
+            config.limits.max_queries_in_flight,
+        )),
     });
 
     let handle = tokio::runtime::Handle::current();
@@ -110,12 +105,11 @@ async fn run(config: Config) -> Result<(), RunError> {
         keys.reproduce_all(),
     ] {
         let (ctx, handle) = (Arc::clone(&ctx), handle.clone());
-        // The callback only hands the query to a task: zenoh's receive thread never waits.
+        // The callback hands the query to a task, or refuses it at once when too many are in
+        // flight: zenoh's receive thread never waits on a handler.
         let q = session
             .declare_queryable(&key)
-            .callback(move |query| {
-                handle.spawn(handlers::handle(Arc::clone(&ctx), query));
-            })
+            .callback(move |query| handlers::admit(&ctx, &handle, query))
             .await
             .map_err(zenoh_err)?;
         queryables.push(q);

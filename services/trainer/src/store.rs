@@ -1,39 +1,105 @@
 //! Durable storage of demonstrations and models, one directory per skill:
 //!
 //! ```text
-//! DATA/skills/<skill>/skill.json            dt, frame names, dimensions (first demo fixes them)
-//! DATA/skills/<skill>/demos/<id>.json       one demo (the demos file's `Demo` form)
-//! DATA/skills/<skill>/demos/<id>.deleted    a deleted demo (kept so that ids are never reused)
-//! DATA/skills/<skill>/models/<version>.json a model file
+//! DATA/lock                                  pid of the trainer holding the store (flock)
+//! DATA/skills/<skill>/skill.json             dt, frame names, dimensions (first demo fixes them)
+//! DATA/skills/<skill>/demos/<id>.json        one demo (the demos file's `Demo` form)
+//! DATA/skills/<skill>/demos/<id>.request     the request id the demo was added with, if any
+//! DATA/skills/<skill>/demos/<id>.deleted     a deleted demo
+//! DATA/skills/<skill>/models/<version>.json  a model file
 //! ```
 //!
+//! Only one trainer uses a data directory: `open` takes an exclusive advisory lock on
+//! `DATA/lock` and holds it while the `Store` lives; the kernel drops it when the process
+//! ends, however it ends, so a lock file left by a dead trainer never blocks.
+//!
 //! Every file is written to a temporary name, fsynced, renamed into place and the directory
-//! fsynced, so a crash leaves either the old state or the new, plus at most a `.tmp` file,
-//! which loading reports and removes. A file that does not parse is reported, renamed to
-//! `.corrupt` and never served.
+//! fsynced; a new directory is fsynced into its parent. So a crash leaves either the old state
+//! or the new, plus at most a `.tmp` file, which loading reports and removes. A file that does
+//! not parse is reported, renamed to `.corrupt` and never served. A write that fails (disk
+//! full, read-only, ...) removes its files and leaves the in-memory state as it was.
+//!
+//! Ids are never reused: every `<id>.*` file in `demos/` (deleted, corrupt, request-only ones
+//! included) keeps its id taken, and every `<version>.*` file in `models/` its version.
+//!
+//! A demo added with a non-zero request id is stored once: its `<id>.request` is written
+//! before the demo is renamed into place, and a second add with the same request id answers
+//! with the first one's id. Only the newest [`REMEMBERED_REQUESTS`] request ids of a skill are
+//! remembered; a retry of an older one is stored again, as a new demo.
 
-use std::collections::BTreeMap;
-use std::fs::{self, File};
-use std::io::Write;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, Read, Write};
+use std::os::fd::AsRawFd;
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use skillspring_proto::{Demo, ModelFile};
 
+/// How many request ids of a skill are remembered for answering retried adds.
+pub const REMEMBERED_REQUESTS: usize = 4096;
+
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
-    #[error("{}: {source}", path.display())]
+    /// Another live process holds `DATA/lock`.
+    #[error(
+        "`{}` is in use by another trainer ({}, lock file {}): stop it or choose another --data-dir",
+        path.parent().unwrap_or(path).display(),
+        pid.map_or("pid unknown".to_string(), |p| format!("pid {p}")),
+        path.display()
+    )]
+    Locked { path: PathBuf, pid: Option<u32> },
+    #[error("cannot {action} {}: {source}{}", path.display(), hint(source))]
     Io {
+        action: &'static str,
         path: PathBuf,
-        source: std::io::Error,
+        source: io::Error,
+    },
+    #[error("cannot rename {} to {}: {source}{}", from.display(), to.display(), hint(source))]
+    Rename {
+        from: PathBuf,
+        to: PathBuf,
+        source: io::Error,
     },
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+impl StoreError {
+    /// The disk refused an operation (full, read-only, no permission, an I/O error): the
+    /// store cannot take the request now and the message says why. `false` for `Locked`,
+    /// which only `open` returns.
+    pub fn is_unavailable(&self) -> bool {
+        matches!(self, StoreError::Io { .. } | StoreError::Rename { .. })
+    }
+}
+
+/// What the operator can do about the OS errors a store sees in the field.
+fn hint(e: &io::Error) -> &'static str {
+    match e.raw_os_error() {
+        Some(libc::ENOSPC) => " (the disk is full: free space for the data directory)",
+        Some(libc::EDQUOT) => " (the disk quota is used up: free space or raise the quota)",
+        Some(libc::EROFS) => " (the file system is read-only: remount it read-write)",
+        Some(libc::EACCES | libc::EPERM) => {
+            " (permission denied: give the trainer write access to the data directory)"
+        }
+        _ => "",
+    }
+}
+
+fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> StoreError + 'a {
     move |source| StoreError::Io {
+        action,
         path: path.to_path_buf(),
         source,
     }
+}
+
+fn rename(from: &Path, to: &Path) -> Result<(), StoreError> {
+    fs::rename(from, to).map_err(|source| StoreError::Rename {
+        from: from.to_path_buf(),
+        to: to.to_path_buf(),
+        source,
+    })
 }
 
 /// What every demo of a skill shares.
@@ -52,66 +118,296 @@ pub struct Skill {
     pub meta: Option<SkillMeta>,
     /// Demos by id.
     pub demos: BTreeMap<u64, Demo>,
-    /// Highest id ever given (deleted ones included).
+    /// Highest id ever given (deleted, corrupt and request-only ones included).
     pub last_id: u64,
     /// Models by version.
     pub models: BTreeMap<u64, ModelFile>,
+    /// Highest model version ever given (corrupt ones included).
+    pub last_version: u64,
+    /// Kept by `add_demo`; crate-visible only so that tests can build a `Skill`.
+    pub(crate) requests: RecentRequests,
 }
 
-/// What loading found wrong (reported in the log, never served).
+/// The outcome of an add with a request id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Added {
+    /// Newly stored under this id.
+    Stored(u64),
+    /// The request id was already stored, under this id; nothing was written.
+    Duplicate(u64),
+}
+
+impl Added {
+    pub fn id(self) -> u64 {
+        match self {
+            Added::Stored(id) | Added::Duplicate(id) => id,
+        }
+    }
+}
+
+/// The request ids of a skill's newest adds (demo id by request id), at most
+/// [`REMEMBERED_REQUESTS`] of them: the oldest demo's is forgotten first.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct RecentRequests {
+    id_by_request: HashMap<u64, u64>,
+    request_by_id: BTreeMap<u64, u64>,
+}
+
+impl RecentRequests {
+    fn id_of(&self, request_id: u64) -> Option<u64> {
+        self.id_by_request.get(&request_id).copied()
+    }
+
+    fn insert(&mut self, request_id: u64, id: u64) {
+        if let Some(earlier) = self.id_by_request.insert(request_id, id) {
+            self.request_by_id.remove(&earlier);
+        }
+        self.request_by_id.insert(id, request_id);
+        while self.request_by_id.len() > REMEMBERED_REQUESTS {
+            let (oldest, request) = self.request_by_id.pop_first().expect("more than the bound");
+            if self.id_by_request.get(&request) == Some(&oldest) {
+                self.id_by_request.remove(&request);
+            }
+        }
+    }
+}
+
+/// What loading found wrong and what it did about it (reported in the log, never served).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Anomaly {
+    /// The temporary file of a write cut short by a crash: removed. Its write had not been
+    /// acknowledged.
     PartialWrite(PathBuf),
-    Corrupt { path: PathBuf, reason: String },
+    /// A file that does not parse: renamed to `set_aside`.
+    Corrupt {
+        path: PathBuf,
+        reason: String,
+        set_aside: PathBuf,
+    },
+    /// A demo of a skill whose `skill.json` is missing or unreadable, so it cannot be checked
+    /// against the others: not served, left in place.
+    Unchecked(PathBuf),
+    /// A `.request` without its demo (an add cut short by a crash after the request id was
+    /// written, before the demo was): renamed to `set_aside`; its id stays taken.
+    OrphanRequest {
+        path: PathBuf,
+        request_id: u64,
+        set_aside: PathBuf,
+    },
 }
 
-/// The data directory.
+impl std::fmt::Display for Anomaly {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Anomaly::PartialWrite(path) => write!(
+                f,
+                "{}: partial write from an earlier crash (never acknowledged): removed",
+                path.display()
+            ),
+            Anomaly::Corrupt {
+                path,
+                reason,
+                set_aside,
+            } => write!(
+                f,
+                "{}: unreadable ({reason}): renamed to {}, not served",
+                path.display(),
+                set_aside.display()
+            ),
+            Anomaly::Unchecked(path) => write!(
+                f,
+                "{}: not served, left in place: the skill's skill.json is missing or unreadable, so the demo cannot be checked",
+                path.display()
+            ),
+            Anomaly::OrphanRequest {
+                path,
+                request_id,
+                set_aside,
+            } => write!(
+                f,
+                "{}: request {request_id} was recorded but its demo never stored (an add cut short by a crash, never acknowledged): renamed to {}, its id is not reused",
+                path.display(),
+                set_aside.display()
+            ),
+        }
+    }
+}
+
+/// The data directory, locked for this process while the value lives.
 #[derive(Debug)]
 pub struct Store {
     root: PathBuf,
     pub skills: BTreeMap<String, Skill>,
+    /// `DATA/lock`, flocked: closing it (drop, exit, crash) releases the data directory.
+    _lock: File,
 }
 
-/// Writes `bytes` to `path` durably: temporary file, fsync, rename, fsync of the directory.
-pub fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+/// Writes a new `path` durably: temporary file, fsync, rename, fsync of the directory. On
+/// failure it removes what it wrote (best effort) and says which step failed.
+fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     let dir = path.parent().expect("store paths have a parent");
-    fs::create_dir_all(dir).map_err(io(dir))?;
     let name = path
         .file_name()
         .expect("store paths have a name")
         .to_string_lossy();
     let tmp = dir.join(format!(".{name}.tmp"));
-    {
-        let mut f = File::create(&tmp).map_err(io(&tmp))?;
-        f.write_all(bytes).map_err(io(&tmp))?;
-        f.sync_all().map_err(io(&tmp))?;
+    let written = File::create(&tmp)
+        .map_err(io("create", &tmp))
+        .and_then(|mut f| {
+            f.write_all(bytes).map_err(io("write", &tmp))?;
+            f.sync_all().map_err(io("fsync", &tmp))
+        })
+        .and_then(|()| rename(&tmp, path));
+    if let Err(e) = written {
+        let _ = fs::remove_file(&tmp);
+        return Err(e);
     }
-    fs::rename(&tmp, path).map_err(io(path))?;
-    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
+    sync_dir(dir).inspect_err(|_| {
+        let _ = fs::remove_file(path);
+    })
 }
 
-fn numbered(path: &Path, ext: &str) -> Option<u64> {
-    let name = path.file_name()?.to_str()?;
-    name.strip_suffix(ext)?.parse().ok()
+fn sync_dir(dir: &Path) -> Result<(), StoreError> {
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io("fsync directory", dir))
 }
 
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, String> {
-    let text = fs::read_to_string(path).map_err(|e| e.to_string())?;
-    serde_json::from_str(&text).map_err(|e| e.to_string())
+/// Creates `dir` and its missing parents, fsyncing the parent of each one it creates, so a
+/// crash cannot lose a directory whose files were fsynced.
+fn create_dir_durably(dir: &Path) -> Result<(), StoreError> {
+    let mut missing = Vec::new();
+    let mut next = Some(dir);
+    while let Some(d) = next.filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
+        missing.push(d);
+        next = d.parent();
+    }
+    for d in missing.into_iter().rev() {
+        match fs::create_dir(d) {
+            Ok(()) => {}
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists && d.is_dir() => continue,
+            Err(e) => return Err(io("create directory", d)(e)),
+        }
+        let parent = d.parent().filter(|p| !p.as_os_str().is_empty());
+        sync_dir(parent.unwrap_or(Path::new(".")))?;
+    }
+    Ok(())
+}
+
+/// Takes `DATA/lock` for this process (non-blocking) and writes the pid into it.
+fn lock_data_dir(root: &Path) -> Result<File, StoreError> {
+    let path = root.join("lock");
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io("open", &path))?;
+    // SAFETY: flock only takes a file descriptor, which `file` keeps open during the call.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = io::Error::last_os_error();
+        if e.raw_os_error() != Some(libc::EWOULDBLOCK) {
+            return Err(io("lock", &path)(e));
+        }
+        // The holder may not have written its pid yet: then it is unknown.
+        let mut text = String::new();
+        let pid = file
+            .read_to_string(&mut text)
+            .ok()
+            .and_then(|_| text.trim().parse().ok());
+        return Err(StoreError::Locked { path, pid });
+    }
+    // Overwritten in place, then cut: no new block is needed, even on a full disk.
+    let pid = format!("{}\n", std::process::id());
+    file.write_all_at(pid.as_bytes(), 0)
+        .and_then(|()| file.set_len(pid.len() as u64))
+        .map_err(io("write the pid into", &path))?;
+    Ok(file)
+}
+
+/// `<id>.<rest>` -> (id, rest), for the numbered files of `demos/` and `models/`.
+fn numbered(name: &str) -> Option<(u64, &str)> {
+    let (digits, rest) = name.split_once('.')?;
+    if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    Some((digits.parse().ok()?, rest))
+}
+
+/// `Ok(Err(reason))` when the file was read but does not parse.
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Result<T, String>, StoreError> {
+    let bytes = fs::read(path).map_err(io("read", path))?;
+    Ok(serde_json::from_slice(&bytes).map_err(|e| e.to_string()))
+}
+
+fn read_request_id(path: &Path) -> Result<Result<u64, String>, StoreError> {
+    let bytes = fs::read(path).map_err(io("read", path))?;
+    Ok(std::str::from_utf8(&bytes)
+        .ok()
+        .and_then(|t| t.trim().parse::<u64>().ok())
+        .filter(|&r| r != 0)
+        .ok_or_else(|| "not a request id (a positive integer)".to_string()))
+}
+
+fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(suffix);
+    PathBuf::from(name)
+}
+
+fn quarantine(path: &Path, reason: String, anomalies: &mut Vec<Anomaly>) -> Result<(), StoreError> {
+    let set_aside = with_suffix(path, ".corrupt");
+    rename(path, &set_aside)?;
+    anomalies.push(Anomaly::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+        set_aside,
+    });
+    Ok(())
+}
+
+/// The entries of `dir` by name (none when it does not exist); `.tmp` files are removed and
+/// reported.
+fn list_dir(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Vec<String>, StoreError> {
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    let mut names = Vec::new();
+    for entry in fs::read_dir(dir).map_err(io("read directory", dir))? {
+        let entry = entry.map_err(io("read directory", dir))?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name.ends_with(".tmp") {
+            let path = entry.path();
+            fs::remove_file(&path).map_err(io("remove", &path))?;
+            anomalies.push(Anomaly::PartialWrite(path));
+        } else {
+            names.push(name);
+        }
+    }
+    Ok(names)
+}
+
+/// Whether anything is at `path` (a file that a failed add could not remove).
+fn exists(path: &Path) -> bool {
+    fs::symlink_metadata(path).is_ok()
 }
 
 impl Store {
-    /// Opens (creating) the data directory and loads every skill.
+    /// Opens (creating) the data directory, locks it for this process and loads every skill.
     pub fn open(root: &Path) -> Result<(Store, Vec<Anomaly>), StoreError> {
+        create_dir_durably(root)?;
+        let lock = lock_data_dir(root)?;
         let skills_dir = root.join("skills");
-        fs::create_dir_all(&skills_dir).map_err(io(&skills_dir))?;
+        create_dir_durably(&skills_dir)?;
         let mut store = Store {
             root: root.to_path_buf(),
             skills: BTreeMap::new(),
+            _lock: lock,
         };
         let mut anomalies = Vec::new();
-        for entry in fs::read_dir(&skills_dir).map_err(io(&skills_dir))? {
-            let entry = entry.map_err(io(&skills_dir))?;
+        for entry in fs::read_dir(&skills_dir).map_err(io("read directory", &skills_dir))? {
+            let entry = entry.map_err(io("read directory", &skills_dir))?;
             let name = entry.file_name().to_string_lossy().to_string();
             if !entry.path().is_dir()
                 || skillspring_proto::keys::check_name("skill", &name).is_err()
@@ -124,76 +420,93 @@ impl Store {
         Ok((store, anomalies))
     }
 
-    fn quarantine(path: &Path, reason: String, anomalies: &mut Vec<Anomaly>) {
-        let mut corrupt = path.as_os_str().to_owned();
-        corrupt.push(".corrupt");
-        let _ = fs::rename(path, &corrupt);
-        anomalies.push(Anomaly::Corrupt {
-            path: path.to_path_buf(),
-            reason,
-        });
-    }
-
     fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Skill, StoreError> {
         let mut skill = Skill::default();
+        list_dir(dir, anomalies)?; // only for the `.tmp` of skill.json
         let meta_path = dir.join("skill.json");
         if meta_path.exists() {
-            match read_json::<SkillMeta>(&meta_path) {
+            match read_json::<SkillMeta>(&meta_path)? {
                 Ok(m) => skill.meta = Some(m),
-                Err(reason) => Self::quarantine(&meta_path, reason, anomalies),
+                Err(reason) => quarantine(&meta_path, reason, anomalies)?,
             }
         }
-        for (sub, ext) in [("demos", ".json"), ("models", ".json")] {
-            let d = dir.join(sub);
-            if !d.exists() {
+
+        let demos_dir = dir.join("demos");
+        let mut demo_files = BTreeSet::new();
+        let mut deleted_files = BTreeSet::new();
+        let mut set_aside_files = BTreeSet::new(); // `.json.corrupt` from an earlier load
+        let mut request_files = BTreeSet::new();
+        for name in list_dir(&demos_dir, anomalies)? {
+            let Some((id, kind)) = numbered(&name) else {
                 continue;
-            }
-            for entry in fs::read_dir(&d).map_err(io(&d))? {
-                let path = entry.map_err(io(&d))?.path();
-                let name = path
-                    .file_name()
-                    .map(|n| n.to_string_lossy().to_string())
-                    .unwrap_or_default();
-                if name.ends_with(".tmp") {
-                    let _ = fs::remove_file(&path);
-                    anomalies.push(Anomaly::PartialWrite(path));
-                    continue;
+            };
+            skill.last_id = skill.last_id.max(id);
+            match kind {
+                "json" => demo_files.insert(id),
+                "deleted" => deleted_files.insert(id),
+                "json.corrupt" => set_aside_files.insert(id),
+                "request" => request_files.insert(id),
+                _ => false,
+            };
+        }
+        for &id in &demo_files {
+            let path = demos_dir.join(format!("{id}.json"));
+            match read_json::<Demo>(&path)? {
+                Ok(demo) => {
+                    skill.demos.insert(id, demo);
                 }
-                if let Some(id) = numbered(&path, ".deleted") {
-                    skill.last_id = skill.last_id.max(id);
-                    continue;
-                }
-                let Some(n) = numbered(&path, ext) else {
-                    continue;
-                };
-                if sub == "demos" {
-                    skill.last_id = skill.last_id.max(n);
-                    match read_json::<Demo>(&path) {
-                        Ok(demo) => {
-                            skill.demos.insert(n, demo);
-                        }
-                        Err(reason) => Self::quarantine(&path, reason, anomalies),
-                    }
-                } else {
-                    match read_json::<ModelFile>(&path) {
-                        Ok(model) => {
-                            skill.models.insert(n, model);
-                        }
-                        Err(reason) => Self::quarantine(&path, reason, anomalies),
-                    }
-                }
+                Err(reason) => quarantine(&path, reason, anomalies)?,
             }
         }
         if skill.meta.is_none() && !skill.demos.is_empty() {
             // skill.json is written before the first demo; without it the demos cannot be
             // checked against each other, so they are not served.
             for id in skill.demos.keys() {
-                anomalies.push(Anomaly::Corrupt {
-                    path: dir.join("demos").join(format!("{id}.json")),
-                    reason: "skill.json is missing".into(),
-                });
+                anomalies.push(Anomaly::Unchecked(demos_dir.join(format!("{id}.json"))));
             }
             skill.demos.clear();
+        }
+        // In demo id order, so the newest are the ones remembered.
+        for &id in &request_files {
+            let path = demos_dir.join(format!("{id}.request"));
+            let request_id = match read_request_id(&path)? {
+                Ok(r) => r,
+                Err(reason) => {
+                    quarantine(&path, reason, anomalies)?;
+                    continue;
+                }
+            };
+            if skill.demos.contains_key(&id) || deleted_files.contains(&id) {
+                skill.requests.insert(request_id, id);
+            } else if !demo_files.contains(&id) && !set_aside_files.contains(&id) {
+                let set_aside = with_suffix(&path, ".orphan");
+                rename(&path, &set_aside)?;
+                anomalies.push(Anomaly::OrphanRequest {
+                    path,
+                    request_id,
+                    set_aside,
+                });
+            }
+            // Otherwise its demo is corrupt or unchecked (reported above): a retry stores
+            // the demo again.
+        }
+
+        let models_dir = dir.join("models");
+        for name in list_dir(&models_dir, anomalies)? {
+            let Some((version, kind)) = numbered(&name) else {
+                continue;
+            };
+            skill.last_version = skill.last_version.max(version);
+            if kind != "json" {
+                continue;
+            }
+            let path = models_dir.join(&name);
+            match read_json::<ModelFile>(&path)? {
+                Ok(model) => {
+                    skill.models.insert(version, model);
+                }
+                Err(reason) => quarantine(&path, reason, anomalies)?,
+            }
         }
         Ok(skill)
     }
@@ -202,31 +515,73 @@ impl Store {
         self.root.join("skills").join(skill)
     }
 
-    /// Stores a demo (and the skill's metadata if it is the first) and returns its id.
+    /// The id an earlier add with this non-zero `request_id` got in `skill`, if remembered.
+    pub fn earlier_add(&self, skill: &str, request_id: u64) -> Option<u64> {
+        (request_id != 0)
+            .then(|| self.skills.get(skill)?.requests.id_of(request_id))
+            .flatten()
+    }
+
+    /// Stores a demo (and the skill's metadata if it is the first). With a non-zero
+    /// `request_id` already stored for this skill (among the newest [`REMEMBERED_REQUESTS`]),
+    /// writes nothing and answers `Duplicate` with the earlier id, also when that demo was
+    /// deleted since. On error nothing changes in memory and no demo or request file is left
+    /// behind; a new skill's directories and skill.json may stay (the next add rewrites it).
     pub fn add_demo(
         &mut self,
         skill: &str,
         meta: &SkillMeta,
         demo: Demo,
-    ) -> Result<u64, StoreError> {
+        request_id: u64,
+    ) -> Result<Added, StoreError> {
+        let current = self.skills.get(skill);
+        if request_id != 0 {
+            if let Some(id) = current.and_then(|s| s.requests.id_of(request_id)) {
+                return Ok(Added::Duplicate(id));
+            }
+        }
+        let needs_meta = current.is_none_or(|s| s.meta.is_none());
+        let id = current.map_or(0, |s| s.last_id) + 1;
         let dir = self.skill_dir(skill);
+        let demos_dir = dir.join("demos");
+        let request_path = demos_dir.join(format!("{id}.request"));
+        let demo_path = demos_dir.join(format!("{id}.json"));
+
+        let written = (|| {
+            create_dir_durably(&demos_dir)?;
+            if needs_meta {
+                let meta_json = serde_json::to_vec(meta).expect("plain data");
+                write_durably(&dir.join("skill.json"), &meta_json)?;
+            }
+            if request_id != 0 {
+                write_durably(&request_path, format!("{request_id}\n").as_bytes())?;
+            }
+            let demo_json = serde_json::to_vec(&demo).expect("plain data");
+            write_durably(&demo_path, &demo_json).inspect_err(|_| {
+                // Not fsynced: if a crash brings it back, loading sets it aside as an orphan.
+                let _ = fs::remove_file(&request_path);
+            })
+        })();
+        if let Err(e) = written {
+            // A file the failed add could not remove keeps its id taken, as loading would.
+            if exists(&request_path) || exists(&demo_path) {
+                self.skills.entry(skill.to_string()).or_default().last_id = id;
+            }
+            return Err(e);
+        }
         let entry = self.skills.entry(skill.to_string()).or_default();
-        if entry.meta.is_none() {
-            write_durably(
-                &dir.join("skill.json"),
-                &serde_json::to_vec(meta).expect("plain data"),
-            )?;
+        if needs_meta {
             entry.meta = Some(meta.clone());
         }
-        let id = entry.last_id + 1;
-        let path = dir.join("demos").join(format!("{id}.json"));
-        write_durably(&path, &serde_json::to_vec(&demo).expect("plain data"))?;
         entry.last_id = id;
         entry.demos.insert(id, demo);
-        Ok(id)
+        if request_id != 0 {
+            entry.requests.insert(request_id, id);
+        }
+        Ok(Added::Stored(id))
     }
 
-    /// Deletes a demo; `false` when there is none with that id.
+    /// Deletes a demo (its id stays taken); `false` when there is none with that id.
     pub fn delete_demo(&mut self, skill: &str, id: u64) -> Result<bool, StoreError> {
         let dir = self.skill_dir(skill).join("demos");
         let Some(entry) = self.skills.get_mut(skill) else {
@@ -237,24 +592,534 @@ impl Store {
         }
         let from = dir.join(format!("{id}.json"));
         let to = dir.join(format!("{id}.deleted"));
-        fs::rename(&from, &to).map_err(io(&from))?;
-        File::open(&dir)
-            .and_then(|d| d.sync_all())
-            .map_err(io(&dir))?;
+        rename(&from, &to)?;
+        // Renamed: the demo is gone whether or not the fsync below succeeds.
         entry.demos.remove(&id);
+        sync_dir(&dir)?;
         Ok(true)
     }
 
-    /// Stores a model as the skill's next version and returns that version.
+    /// Stores a model as the skill's next version and returns that version. On error nothing
+    /// changes in memory and nothing written is left behind.
     pub fn add_model(&mut self, skill: &str, model: ModelFile) -> Result<u64, StoreError> {
         let dir = self.skill_dir(skill).join("models");
+        let version = self.skills.get(skill).map_or(0, |s| s.last_version) + 1;
+        let path = dir.join(format!("{version}.json"));
+        let written = create_dir_durably(&dir)
+            .and_then(|()| write_durably(&path, &serde_json::to_vec(&model).expect("plain data")));
+        if let Err(e) = written {
+            if exists(&path) {
+                self.skills
+                    .entry(skill.to_string())
+                    .or_default()
+                    .last_version = version;
+            }
+            return Err(e);
+        }
         let entry = self.skills.entry(skill.to_string()).or_default();
-        let version = entry.models.keys().next_back().copied().unwrap_or(0) + 1;
-        write_durably(
-            &dir.join(format!("{version}.json")),
-            &serde_json::to_vec(&model).expect("plain data"),
-        )?;
+        entry.last_version = version;
         entry.models.insert(version, model);
         Ok(version)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::process::Command;
+
+    use skillspring_proto::{
+        FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, TrainingSettings,
+    };
+
+    use super::*;
+
+    /// A process forked while a file is open shares it until it execs, so its flock is still
+    /// held and, if removed, its space not freed: the tests that fork (`mount`) must not run
+    /// while another drops and reopens a store. The store tests run one at a time.
+    fn serial() -> std::sync::MutexGuard<'static, ()> {
+        static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        SERIAL
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// A fresh directory for one test, unique per process and test.
+    fn temp_dir(test: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("skillspring-store-{}-{test}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn meta() -> SkillMeta {
+        SkillMeta {
+            dt: 0.01,
+            frame_names: vec!["start".into()],
+            dim: 2,
+            input_dim: 1,
+        }
+    }
+
+    /// A two-sample 2-D demo, told apart by `x0` (a few hundred bytes: one page on disk).
+    fn demo(x0: f64) -> Demo {
+        Demo {
+            t: None,
+            x: vec![vec![x0, 0.0], vec![x0, 1.0]],
+            dx: None,
+            ddx: None,
+            input: None,
+            frames: vec![FrameSpec {
+                a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
+                b: FrameOffset::Constant(vec![0.0, 0.0]),
+            }],
+        }
+    }
+
+    fn model(log_likelihood: f64) -> ModelFile {
+        ModelFile {
+            priors: vec![1.0],
+            mu: vec![vec![vec![0.0; 3]]],
+            sigma: vec![vec![vec![
+                vec![1.0, 0.0, 0.0],
+                vec![0.0, 1.0, 0.0],
+                vec![0.0, 0.0, 1.0],
+            ]]],
+            frames: vec!["start".into()],
+            kp: 100.0,
+            kv: 20.0,
+            input: InputSpec {
+                kind: InputKind::Time,
+                dim: 1,
+                phase_alpha: 1.0,
+                phase_tau: 1.0,
+                min: Vec::new(),
+                max: Vec::new(),
+            },
+            dt: 0.01,
+            steps: 2,
+            log_likelihood,
+            iterations: 1,
+            log_likelihood_history: vec![log_likelihood],
+            settings: TrainingSettings::with_components(1),
+        }
+    }
+
+    fn open(dir: &Path) -> (Store, Vec<Anomaly>) {
+        let (store, anomalies) = Store::open(dir).unwrap();
+        for a in &anomalies {
+            println!("anomaly: {a}");
+        }
+        (store, anomalies)
+    }
+
+    fn add(store: &mut Store, skill: &str, x0: f64, request_id: u64) -> Added {
+        store
+            .add_demo(skill, &meta(), demo(x0), request_id)
+            .unwrap()
+    }
+
+    /// The names in `dir`, sorted.
+    fn names(dir: &Path) -> Vec<String> {
+        let mut names: Vec<String> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+            .collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn a_second_trainer_on_the_directory_is_refused_with_the_holders_pid() {
+        let _serial = serial();
+        let dir = temp_dir("locked");
+        let (_store, _) = open(&dir);
+        let err = Store::open(&dir).unwrap_err();
+        println!("second open: {err}");
+        let pid = std::process::id();
+        assert!(
+            matches!(err, StoreError::Locked { pid: Some(p), .. } if p == pid),
+            "{err:?}"
+        );
+        let message = err.to_string();
+        for part in [
+            format!("`{}` is in use by another trainer", dir.display()),
+            format!("pid {pid}"),
+            format!("lock file {}", dir.join("lock").display()),
+            "choose another --data-dir".to_string(),
+        ] {
+            assert!(message.contains(&part), "{message:?} lacks {part:?}");
+        }
+        assert!(!err.is_unavailable());
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_lock_file_left_by_a_closed_store_does_not_block() {
+        let _serial = serial();
+        let dir = temp_dir("stale-lock");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+        drop(store);
+        // As a dead trainer with a longer pid would leave it: the kernel released its flock.
+        fs::write(dir.join("lock"), "4194304999\n").unwrap();
+        let (store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty());
+        assert_eq!(store.skills["reach"].demos[&1], demo(1.0));
+        assert_eq!(
+            fs::read_to_string(dir.join("lock")).unwrap(),
+            format!("{}\n", std::process::id()),
+            "the lock file names its new holder"
+        );
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn tombstones_and_corrupt_demos_keep_their_ids_taken() {
+        let _serial = serial();
+        let dir = temp_dir("demo-ids");
+        let demos = dir.join("skills/reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+        assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
+        assert!(store.delete_demo("reach", 2).unwrap());
+        drop(store);
+
+        // The tombstone of 2 is the highest file.
+        let (mut store, _) = open(&dir);
+        assert_eq!(store.skills["reach"].last_id, 2);
+        assert_eq!(add(&mut store, "reach", 3.0, 0), Added::Stored(3));
+        drop(store);
+
+        fs::write(demos.join("3.json"), b"{\"x\": [[1, 2").unwrap();
+        let (store, anomalies) = open(&dir);
+        assert!(
+            matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
+                if *path == demos.join("3.json") && *set_aside == demos.join("3.json.corrupt")),
+            "{anomalies:?}"
+        );
+        assert_eq!(names(&demos), ["1.json", "2.deleted", "3.json.corrupt"]);
+        drop(store);
+
+        // Now only the `.corrupt` file holds 3, and it is not reported again.
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        assert_eq!(store.skills["reach"].demos.keys().collect::<Vec<_>>(), [&1]);
+        assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn corrupt_models_keep_their_versions_taken() {
+        let _serial = serial();
+        let dir = temp_dir("model-versions");
+        let models = dir.join("skills/reach/models");
+        let (mut store, _) = open(&dir);
+        assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+        assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+        drop(store);
+        fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+        let (store, anomalies) = open(&dir);
+        assert_eq!(anomalies.len(), 1, "{anomalies:?}");
+        drop(store);
+
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty());
+        assert_eq!(
+            store.skills["reach"].models.keys().collect::<Vec<_>>(),
+            [&1]
+        );
+        assert_eq!(store.add_model("reach", model(-3.0)).unwrap(), 3);
+        assert_eq!(names(&models), ["1.json", "2.json.corrupt", "3.json"]);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
+        let _serial = serial();
+        let dir = temp_dir("request-ids");
+        let demos = dir.join("skills/reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 7), Added::Stored(1));
+        assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
+        assert_eq!(
+            store.skills["reach"].demos[&1],
+            demo(1.0),
+            "the first demo stays"
+        );
+        assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
+        assert_eq!(
+            add(&mut store, "reach", 2.0, 0),
+            Added::Stored(3),
+            "0 is no request id"
+        );
+        assert_eq!(add(&mut store, "reach", 4.0, 8), Added::Stored(4));
+        assert_eq!(
+            add(&mut store, "other", 1.0, 7),
+            Added::Stored(1),
+            "ids are per skill"
+        );
+        assert_eq!(
+            names(&demos),
+            [
+                "1.json",
+                "1.request",
+                "2.json",
+                "3.json",
+                "4.json",
+                "4.request"
+            ]
+        );
+        drop(store);
+
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty());
+        assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
+        assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+        // A deleted demo's request is still answered: a retry does not bring it back.
+        assert!(store.delete_demo("reach", 4).unwrap());
+        assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+        assert_eq!(add(&mut store, "reach", 5.0, 9), Added::Stored(5));
+        drop(store);
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+        assert_eq!(add(&mut store, "reach", 9.0, 9), Added::Duplicate(5));
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_the_newest_request_ids_are_remembered() {
+        let mut requests = RecentRequests::default();
+        let count = REMEMBERED_REQUESTS as u64 + 1;
+        for id in 1..=count {
+            requests.insert(1000 + id, id);
+        }
+        assert_eq!(requests.id_of(1001), None, "the oldest is forgotten");
+        assert_eq!(requests.id_of(1002), Some(2));
+        assert_eq!(requests.id_of(1000 + count), Some(count));
+        assert_eq!(requests.id_by_request.len(), REMEMBERED_REQUESTS);
+    }
+
+    #[test]
+    fn loading_reports_what_it_found_and_did() {
+        let _serial = serial();
+        let dir = temp_dir("anomalies");
+        let demos = dir.join("skills/reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+        assert_eq!(add(&mut store, "unchecked", 1.0, 0), Added::Stored(1));
+        drop(store);
+        // What crashes and bad disks leave behind.
+        fs::write(demos.join(".2.json.tmp"), b"{\"x\": [[1").unwrap();
+        fs::write(demos.join("2.request"), b"42\n").unwrap();
+        fs::write(demos.join("3.request"), b"forty-two").unwrap();
+        fs::remove_file(dir.join("skills/unchecked/skill.json")).unwrap();
+
+        let (mut store, anomalies) = open(&dir);
+        let messages: Vec<String> = anomalies.iter().map(|a| a.to_string()).collect();
+        assert_eq!(anomalies.len(), 4, "{messages:#?}");
+        assert!(anomalies.contains(&Anomaly::PartialWrite(demos.join(".2.json.tmp"))));
+        assert!(anomalies.contains(&Anomaly::OrphanRequest {
+            path: demos.join("2.request"),
+            request_id: 42,
+            set_aside: demos.join("2.request.orphan"),
+        }));
+        assert!(anomalies
+            .iter()
+            .any(|a| matches!(a, Anomaly::Corrupt { path, set_aside, .. }
+            if *path == demos.join("3.request") && *set_aside == demos.join("3.request.corrupt"))));
+        assert!(anomalies.contains(&Anomaly::Unchecked(
+            dir.join("skills/unchecked/demos/1.json")
+        )));
+        // Each message says what was done.
+        for (message, done) in messages.iter().zip(anomalies.iter().map(|a| match a {
+            Anomaly::PartialWrite(_) => "removed".to_string(),
+            Anomaly::Corrupt { set_aside, .. } | Anomaly::OrphanRequest { set_aside, .. } => {
+                format!("renamed to {}", set_aside.display())
+            }
+            Anomaly::Unchecked(_) => "left in place".to_string(),
+        })) {
+            assert!(message.contains(&done), "{message:?} lacks {done:?}");
+        }
+        assert_eq!(
+            names(&demos),
+            ["1.json", "2.request.orphan", "3.request.corrupt"]
+        );
+        assert!(dir.join("skills/unchecked/demos/1.json").exists());
+        // 2 and 3 stay taken, and request 42 was never stored.
+        assert_eq!(add(&mut store, "reach", 4.0, 42), Added::Stored(4));
+        drop(store);
+        let (_store, anomalies) = open(&dir);
+        assert_eq!(
+            anomalies.len(),
+            1,
+            "only the unchecked demo is reported again"
+        );
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A tmpfs mounted on a directory for one test, unmounted when dropped.
+    struct Tmpfs {
+        dir: PathBuf,
+    }
+
+    impl Tmpfs {
+        /// `None` (after saying why) where this process may not mount.
+        fn mount(dir: &Path, size: &str) -> Option<Tmpfs> {
+            let reason = match Command::new("mount")
+                .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+                .arg(dir)
+                .output()
+            {
+                Ok(out) if out.status.success() => {
+                    return Some(Tmpfs {
+                        dir: dir.to_path_buf(),
+                    })
+                }
+                Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
+                Err(e) => format!("mount: {e}"),
+            };
+            println!("skipped: cannot mount a tmpfs here ({reason})");
+            None
+        }
+
+        fn remount(&self, mode: &str) {
+            let out = Command::new("mount")
+                .args(["-o", &format!("remount,{mode}")])
+                .arg(&self.dir)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "remount,{mode}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    }
+
+    impl Drop for Tmpfs {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.dir).status();
+        }
+    }
+
+    /// The add failed because the disk refused it with `errno`, and says so.
+    fn assert_refused(err: &StoreError, errno: i32, says: &str) {
+        assert!(err.is_unavailable(), "{err:?}");
+        let (StoreError::Io { source, .. } | StoreError::Rename { source, .. }) = err else {
+            unreachable!("unavailable errors carry the OS error")
+        };
+        assert_eq!(source.raw_os_error(), Some(errno), "{err}");
+        assert!(err.to_string().contains(says), "{err}");
+    }
+
+    #[test]
+    fn a_full_disk_fails_the_add_cleanly_and_the_store_keeps_serving() {
+        let _serial = serial();
+        let dir = temp_dir("full-disk");
+        // The skills on a small disk; the lock file stays on the roomy one.
+        let skills = dir.join("skills");
+        fs::create_dir_all(&skills).unwrap();
+        let Some(disk) = Tmpfs::mount(&skills, "256k") else {
+            fs::remove_dir_all(&dir).unwrap();
+            return;
+        };
+        let demos = skills.join("reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
+
+        let filler_path = skills.join("filler");
+        let mut filler = File::create(&filler_path).unwrap();
+        let page = vec![0u8; 4096];
+        let full = loop {
+            if let Err(e) = filler.write_all(&page) {
+                break e;
+            }
+        };
+        assert_eq!(full.raw_os_error(), Some(libc::ENOSPC), "{full}");
+
+        // Full: the request id cannot be written.
+        let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+        println!("full disk: {err}");
+        assert_refused(&err, libc::ENOSPC, "No space left on device");
+        assert!(err.to_string().contains(".2.request.tmp"), "{err}");
+        assert_eq!(names(&demos), ["1.json", "1.request"]);
+
+        // One page free: the request id fits, the demo does not, and the request id goes.
+        let len = filler.metadata().unwrap().len();
+        filler.set_len(len.div_ceil(4096) * 4096 - 4096).unwrap();
+        let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+        println!("one page free: {err}");
+        assert_refused(&err, libc::ENOSPC, "No space left on device");
+        assert!(err.to_string().contains(".2.json.tmp"), "{err}");
+        assert_eq!(names(&demos), ["1.json", "1.request"]);
+
+        // A new skill cannot even get its skill.json, and is not made up in memory.
+        let err = store.add_demo("other", &meta(), demo(1.0), 0).unwrap_err();
+        println!("new skill on a full disk: {err}");
+        assert_refused(&err, libc::ENOSPC, "the disk is full");
+        assert!(!store.skills.contains_key("other"));
+
+        // Nothing changed in memory; the earlier demo is served.
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.last_id, 1);
+        assert_eq!(reach.demos.len(), 1);
+        assert_eq!(reach.demos[&1], demo(1.0));
+        assert_eq!(reach.requests.id_of(2), None);
+
+        // Space again: the retry gets the next id, not a gap and not a duplicate.
+        drop(filler);
+        fs::remove_file(&filler_path).unwrap();
+        assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
+        drop(store);
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        assert_eq!(store.skills["reach"].demos.len(), 2);
+        assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Duplicate(2));
+        drop(store);
+        drop(disk);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_read_only_disk_fails_the_add_cleanly() {
+        let _serial = serial();
+        let dir = temp_dir("read-only");
+        let skills = dir.join("skills");
+        fs::create_dir_all(&skills).unwrap();
+        let Some(disk) = Tmpfs::mount(&skills, "1m") else {
+            fs::remove_dir_all(&dir).unwrap();
+            return;
+        };
+        let demos = skills.join("reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
+        assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+
+        disk.remount("ro");
+        let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+        println!("read-only disk: {err}");
+        assert_refused(&err, libc::EROFS, "Read-only file system");
+        let err = store.add_model("reach", model(-2.0)).unwrap_err();
+        println!("read-only disk, model: {err}");
+        assert_refused(&err, libc::EROFS, "remount it read-write");
+        let err = store.add_demo("other", &meta(), demo(1.0), 0).unwrap_err();
+        assert_refused(&err, libc::EROFS, "Read-only file system");
+        assert!(!store.skills.contains_key("other"));
+        let reach = &store.skills["reach"];
+        assert_eq!((reach.last_id, reach.last_version), (1, 1));
+        assert_eq!(reach.demos[&1], demo(1.0));
+
+        disk.remount("rw");
+        assert_eq!(names(&demos), ["1.json", "1.request"]);
+        assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
+        assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+        drop(store);
+        drop(disk);
+        fs::remove_dir_all(&dir).unwrap();
     }
 }
