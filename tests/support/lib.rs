@@ -2,6 +2,9 @@
 //! free loopback port with a temporary data directory, and a zenoh client session that talks
 //! to them (multicast scouting off).
 
+pub mod fuzz;
+pub mod live;
+
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -15,10 +18,13 @@ use skillspring_proto::wire::{DemoList, Message};
 /// test executables' `deps` folder).
 pub fn binary(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test's own path");
-    let dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>/deps/<test>");
+    // target/<profile>/deps/<test>, or target/<profile>/<binary> for skillspring-fuzz.
+    let parent = exe.parent().expect("the test's folder");
+    let dir = if parent.ends_with("deps") {
+        parent.parent().expect("target/<profile>")
+    } else {
+        parent
+    };
     let path = dir.join(name);
     assert!(
         path.exists(),
