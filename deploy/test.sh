@@ -16,7 +16,8 @@ echo "== building (release)"
 cargo build --release --workspace --locked
 
 echo "== Rust tests"
-cargo test --release --workspace --locked
+# --show-output: the figures tests print (fuzz counts, distances, limits hit) stay visible.
+cargo test --release --workspace --locked -- --show-output
 
 echo "== Python tests"
 if [ ! -x .venv/bin/python ]; then
