@@ -82,8 +82,10 @@ impl Services {
                 "8",
                 "--max-demos-per-skill",
                 "50",
+                // Above the ~1000 skill names the mutator makes: the real training afterwards
+                // needs a new skill (tests/trainer.rs checks this limit on its own).
                 "--max-skills",
-                "20",
+                "2000",
             ],
         );
         let robot = "fuzzarm".to_string();
