@@ -1,14 +1,37 @@
-//! Driving inputs `u` of the regression: time, the decaying phase of DMP, or task variables.
+//! Driving inputs `u` of the regression: time, the decaying phase of DMP, or task variables;
+//! and which input goes with which state. Offline reproduction (`reproduce`) and the 1 kHz
+//! loop (`skillspring-reproducer`'s `core`) both take their input from [`input_at`], so the
+//! phase formula and the clamp have this one home.
+//!
+//! # Input timing: which u goes with which state
+//!
+//! One convention, pbdlib's (`benchmark_DS_TP_GMM01`: `t_n = n dt`, n = 1..N): **the command
+//! that moves the state at time `t - dt` to the state at time `t` is computed at input time
+//! `t`**. In FORMATS.md terms, row n (n = 1..N, `t_n = n dt`) of a `*.repro.json` holds
+//! - `input`: [`input_at`] for time `t_n` (the frames file's row n for task variables),
+//! - `attractor`, `attractor_cov`, `ddx` (and `stiffness`, `relevance`): computed at that input
+//!   from the state *before* the step, `x_{n-1}, dx_{n-1}` (`x_0 = x0`, `dx_0 = 0`, at time 0),
+//! - `x`, `dx`: the state the step produces, `x_n`, at time `t_n`,
+//!
+//! and a moving frame's pose n of a frames file is in force for that step. The loop keeps the
+//! same pairing against a real plant: it answers the state measured at skill time `tau`
+//! (0 at the state where the motion starts) with the input for `tau + dt`, dt being the
+//! joint side's period times the time scale, the time of the state its command will produce.
+//! `services/reproducer/tests/online_offline.rs` holds the two to 1e-9 along a whole motion.
 
 use skillspring_proto::{InputKind, InputSpec};
 
 /// Phase of the canonical system `tau ds/dt = -alpha s`, s(0) = 1, at time t (Sec. IV of the
-/// paper): `s(t) = exp(-alpha t / tau)`, the exact solution, so that any step size agrees.
+/// paper, METHOD.md item 9): `s(t) = exp(-alpha t / tau)`, the exact solution, so that any
+/// step size agrees.
 pub fn phase(t: f64, alpha: f64, tau: f64) -> f64 {
     (-alpha * t / tau).exp()
 }
 
-/// Clamps `u` into the training range of `spec` (no-op where the range is not recorded).
+/// Clamps `u` into the training range of `spec` (no-op where the range is not recorded): a
+/// motion longer than the demonstrations holds its final attractor, and a task variable
+/// outside the demonstrated range is read as the nearest demonstrated one, instead of
+/// extrapolating a component's regression.
 pub fn clamp_to_training_range(spec: &InputSpec, u: &mut [f64]) {
     for (k, v) in u.iter_mut().enumerate() {
         if let (Some(&lo), Some(&hi)) = (spec.min.get(k), spec.max.get(k)) {
@@ -25,4 +48,17 @@ pub fn scalar_input(kind: InputKind, t: f64, alpha: f64, tau: f64) -> Option<f64
         InputKind::Phase => Some(phase(t, alpha, tau)),
         InputKind::Task => None,
     }
+}
+
+/// The regression input of a reproduction at skill time `t` (see the module doc for which
+/// time a command uses): `t` itself, its phase `exp(-alpha t / tau)` with the model's alpha
+/// and tau, or the task variables `task` (ignored for time and phase), then clamped into the
+/// training range. Writes `u` (U entries; `task` has U entries for task-variable models).
+/// Allocation-free.
+pub fn input_at(spec: &InputSpec, t: f64, task: &[f64], u: &mut [f64]) {
+    match scalar_input(spec.kind, t, spec.phase_alpha, spec.phase_tau) {
+        Some(s) => u[0] = s,
+        None => u.copy_from_slice(task),
+    }
+    clamp_to_training_range(spec, u);
 }

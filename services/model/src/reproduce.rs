@@ -8,7 +8,7 @@ use skillspring_proto::{FramesFile, InputKind, ReproFile, SampledPath};
 use crate::ds::{acceleration, integrate};
 use crate::frame::{frame_poses, Frame, FrameError};
 use crate::gmr::CovarianceForm;
-use crate::input::{clamp_to_training_range, scalar_input};
+use crate::input::input_at;
 use crate::linalg::cholesky_into;
 use crate::model::TrainedModel;
 use crate::reproducer::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
@@ -342,8 +342,11 @@ struct Sample {
 }
 
 /// Reproduces `model` in `situation` from `x0` at rest: at step n = 1..steps the input is
-/// `t_n = n dt` (or its phase, or the task variables), the reproducer gives y_hat and eq. (1)'s
-/// acceleration from the current state, then `dx += ddx dt; x += dx dt` (pbdlib's recipe).
+/// [`input_at`] time `t_n = n dt` (its phase, or row n of the task variables, clamped), the
+/// reproducer gives y_hat and eq. (1)'s acceleration from the state before the step
+/// (`x_{n-1}`, `dx_{n-1}`), then `dx += ddx dt; x += dx dt` (pbdlib's recipe), and row n of the
+/// file pairs `t_n` and that command with the state it produced, `x_n` (the input-timing
+/// convention of [`crate::input`], which the real-time loop keeps too).
 ///
 /// Each stochastic sample draws the attractor as `y_hat_n + L_n z_n`, `L_n L_n^T = Sigma_hat_n`,
 /// with `z` white noise smoothed by a Gaussian kernel of width `noise_correlation` and scaled
@@ -422,6 +425,7 @@ pub fn reproduce(
     let mut chol = DMatrix::zeros(d, d);
     let mut u = vec![0.0; model.gmm.input_dim];
     for n in 0..settings.steps {
+        // 0-based here: the command at t_{n+1} = (n+1) dt moves the state at n dt to (n+1) dt.
         let t = (n + 1) as f64 * settings.dt;
         for (j, poses) in situation.frames.iter().enumerate() {
             let pose = &poses[if poses.len() == 1 { 0 } else { n }];
@@ -432,24 +436,16 @@ pub fn reproduce(
                     .map_err(|error| ReproduceError::Tick { step: n, error })?;
             }
         }
-        match scalar_input(
-            model.input.kind,
-            t,
-            model.input.phase_alpha,
-            model.input.phase_tau,
-        ) {
-            Some(s) => u[0] = s,
-            None => {
-                let rows = situation
-                    .input
-                    .as_ref()
-                    .ok_or(ReproduceError::MissingInput {
-                        dim: model.input.dim,
-                    })?;
-                u.copy_from_slice(rows[if rows.len() == 1 { 0 } else { n }].as_slice());
+        let task: &[f64] = match (model.input.kind, &situation.input) {
+            (InputKind::Task, Some(rows)) => rows[if rows.len() == 1 { 0 } else { n }].as_slice(),
+            (InputKind::Task, None) => {
+                return Err(ReproduceError::MissingInput {
+                    dim: model.input.dim,
+                })
             }
-        }
-        clamp_to_training_range(&model.input, &mut u);
+            _ => &[],
+        };
+        input_at(&model.input, t, task, &mut u);
         let c = reproducer
             .tick(&u, &x, &dx)
             .map_err(|error| ReproduceError::Tick { step: n, error })?;

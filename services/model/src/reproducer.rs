@@ -112,8 +112,12 @@ pub struct Reproducer {
     /// Each component's local Gaussians in information form (fixed per model).
     local: Vec<LocalInformation>,
     frames: Vec<FullFrame>,
+    /// Each frame's inverse, prepared when the frame is set (so a singular `A` is refused
+    /// there and the previous pose stays).
     frame_inverse: Vec<FrameInverse>,
-    frame_changed: Vec<bool>,
+    /// A pose being set, and its inverse: swapped in only once the inverse exists.
+    candidate: FullFrame,
+    candidate_inverse: FrameInverse,
     situation_stale: bool,
     product: Product,
     world_mu: Vec<DVector<f64>>,
@@ -174,7 +178,8 @@ impl Reproducer {
             local,
             frames: vec![FullFrame::identity(u, d); p],
             frame_inverse: vec![FrameInverse::new(v); p],
-            frame_changed: vec![true; p],
+            candidate: FullFrame::identity(u, d),
+            candidate_inverse: FrameInverse::new(v),
             situation_stale: true,
             product: Product::new(v),
             world_mu: vec![DVector::zeros(v); k],
@@ -204,7 +209,10 @@ impl Reproducer {
         &self.options
     }
 
-    /// Sets frame j to `frame` (acting on the attractor). Allocation-free.
+    /// Sets frame j to `frame` (acting on the attractor). A non-finite or singular `A` is
+    /// refused and frame j keeps its previous pose: the situation stays one the product of
+    /// eq. (3) can be computed in, so that one bad pose cannot stop every later tick.
+    /// Allocation-free.
     pub fn set_frame(&mut self, j: usize, frame: &Frame) -> Result<(), ReproducerError> {
         let p = self.frames.len();
         if j >= p {
@@ -226,14 +234,12 @@ impl Reproducer {
         if frame.a.iter().chain(frame.b.iter()).any(|v| !v.is_finite()) {
             return Err(ReproducerError::FrameNotFinite { frame: j });
         }
-        self.frames[j].set(frame);
-        self.frame_changed[j] = true;
-        self.situation_stale = true;
-        Ok(())
+        self.candidate.set(frame);
+        self.accept_candidate(j)
     }
 
-    /// Sets frame j from a row-major `A` (D*D entries) and `b` (D). Allocation-free; the
-    /// product is redone at the next tick.
+    /// Sets frame j from a row-major `A` (D*D entries) and `b` (D), refusing it as
+    /// [`Reproducer::set_frame`] does. Allocation-free; the product is redone at the next tick.
     pub fn set_frame_rows(
         &mut self,
         j: usize,
@@ -260,8 +266,18 @@ impl Reproducer {
         if a_row_major.iter().chain(b).any(|v| !v.is_finite()) {
             return Err(ReproducerError::FrameNotFinite { frame: j });
         }
-        self.frames[j].set_rows(a_row_major, b);
-        self.frame_changed[j] = true;
+        self.candidate.set_rows(a_row_major, b);
+        self.accept_candidate(j)
+    }
+
+    /// Makes the candidate pose frame j if its `A` can be inverted (the candidate's input block
+    /// is the identity, as every frame's); otherwise frame j is left as it was.
+    fn accept_candidate(&mut self, j: usize) -> Result<(), ReproducerError> {
+        self.candidate_inverse
+            .set(&self.candidate)
+            .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
+        std::mem::swap(&mut self.frames[j], &mut self.candidate);
+        std::mem::swap(&mut self.frame_inverse[j], &mut self.candidate_inverse);
         self.situation_stale = true;
         Ok(())
     }
@@ -270,14 +286,6 @@ impl Reproducer {
     pub fn update_situation(&mut self) -> Result<(), ReproducerError> {
         if !self.situation_stale {
             return Ok(());
-        }
-        for j in 0..self.frames.len() {
-            if self.frame_changed[j] {
-                self.frame_inverse[j]
-                    .set(&self.frames[j])
-                    .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
-                self.frame_changed[j] = false;
-            }
         }
         let single_frame = self.frames.len() == 1;
         for i in 0..self.gmm.components() {

@@ -62,7 +62,8 @@ struct Args {
     /// Telemetry rate (Hz), downsampled from the loop.
     #[arg(long, default_value_t = 100.0)]
     telemetry_hz: f64,
-    /// The joint side's period (us): later commands count as late.
+    /// The joint side's period (us): each command's input is this far ahead of its state (times
+    /// the time scale), and later commands count as late. 100..=1000000, as the joint side's.
     #[arg(long, default_value_t = 1000)]
     period_us: u64,
     /// Poll for states instead of sleeping on the iceoryx2 event (burns a core).
@@ -350,6 +351,12 @@ async fn run(args: Args) -> Result<(), String> {
     if args.max_model_bytes == 0 {
         return Err("--max-model-bytes must be at least 1".into());
     }
+    if !(100..=1_000_000).contains(&args.period_us) {
+        return Err(format!(
+            "--period-us must be 100..=1000000 (the joint side's period), got {}",
+            args.period_us
+        ));
+    }
     let stiffness = match args.variable_stiffness.as_deref() {
         Some([lo, hi]) if *lo > 0.0 && lo <= hi => Some((*lo, *hi)),
         Some(_) => return Err("--variable-stiffness needs 0 < KP_MIN <= KP_MAX".into()),
@@ -507,9 +514,9 @@ async fn run(args: Args) -> Result<(), String> {
         robot: args.robot.clone(),
         iox_prefix: args.iox_prefix.clone(),
         spin: args.spin,
-        period_ns: args.period_us * 1000,
         core: CoreConfig {
             effector: args.effector,
+            period_ns: args.period_us * 1000,
             max_frame_age_ns: (args.max_frame_age_ms * 1e6) as u64,
             telemetry_every: every,
         },
@@ -603,6 +610,7 @@ async fn run(args: Args) -> Result<(), String> {
         dropped_invalid = drops.invalid,
         dropped_unknown_frames = drops.unknown_frames,
         dropped_panics = drops.panics,
+        refused_in_loop = shared.frames_refused.load(Ordering::Relaxed),
         "stopped"
     );
     let _ = session.close().await;

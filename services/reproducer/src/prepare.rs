@@ -184,24 +184,13 @@ pub fn prepare(
         }
         _ => None,
     };
-    let mut input_min = [f64::NEG_INFINITY; 3];
-    let mut input_max = [f64::INFINITY; 3];
-    for k in 0..u {
-        if let (Some(&lo), Some(&hi)) = (model.input.min.get(k), model.input.max.get(k)) {
-            (input_min[k], input_max[k]) = (lo, hi);
-        }
-    }
     *slots = next_slots;
     Ok(Prepared {
         reproducer,
         version: msg.version,
         out_dim: d,
         input_dim: u,
-        input: model.input.kind,
-        phase_alpha: model.input.phase_alpha,
-        phase_tau: model.input.phase_tau,
-        input_min,
-        input_max,
+        input: model.input,
         sources,
         frames: p,
         input_frame,

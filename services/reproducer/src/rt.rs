@@ -34,8 +34,8 @@ pub struct LoopConfig {
     pub iox_prefix: Option<String>,
     /// Poll for states instead of sleeping on the event.
     pub spin: bool,
-    /// The joint side's period: a command later than this after its state counts as late.
-    pub period_ns: u64,
+    /// The tick's settings; its `period_ns`, the joint side's period, is also the lateness
+    /// threshold: a command later than this after its state counts as late.
     pub core: CoreConfig,
 }
 
@@ -151,7 +151,7 @@ pub fn run(
         latency.saturating_record(lat.max(1));
         compute.saturating_record((t1 - t0).max(1));
         ticks += 1;
-        if lat > config.period_ns {
+        if lat > config.core.period_ns {
             late += 1;
         }
         if ticks % 1000 == 0 {

@@ -1,8 +1,9 @@
 //! The reproducer as a process on loopback (its own zenoh key prefix, iceoryx2 prefix and robot
 //! id), fed hostile input: an oversized and a garbage control query get typed error replies;
-//! oversized, garbage and unknown-frame publications are dropped and counted; afterwards it
-//! still answers a valid Status query, and it sums the drops up at exit. No joint side runs:
-//! the control queryable does not need the loop to tick.
+//! oversized, garbage and unknown-frame publications, and poses that are not frames (a NaN, a
+//! singular A), are dropped and counted; afterwards it still answers a valid Status query, and
+//! it sums the drops up at exit. No joint side runs: the control queryable does not need the
+//! loop to tick.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -171,8 +172,9 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         .unwrap_err();
     assert_eq!(e.code, ErrorCode::BadRequest, "{e:?}");
 
-    // Publications: an oversized and a garbage model, an oversized and a garbage pose, and
-    // poses for 20 frames nobody follows; then one for the bound frame, which is taken.
+    // Publications: an oversized and a garbage model, an oversized and a garbage pose, a NaN
+    // and a singular pose for the bound frame, and poses for 20 frames nobody follows; then a
+    // good one for the bound frame, which is taken.
     let model_key = keys.model("reach");
     put(
         &session,
@@ -191,6 +193,22 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
     let goal = keys.frame("reach", "goal");
     put(&session, &goal, vec![0; 2000], encoding::<FramePose>()).await;
     put(&session, &goal, vec![0xFF; 50], encoding::<FramePose>()).await;
+    for (a, b) in [
+        (
+            [1.0, 0.0, 0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0, 1.0],
+            [0.1, 0.2, 0.3],
+        ),
+        (
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0],
+            [0.1, 0.2, 0.3],
+        ),
+    ] {
+        let bad = encode(&FramePose {
+            a: a.to_vec(),
+            b: b.to_vec(),
+        });
+        put(&session, &goal, bad, encoding::<FramePose>()).await;
+    }
     let pose = encode(&FramePose {
         a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         b: vec![0.1, 0.2, 0.3],
@@ -211,11 +229,13 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
 
     assert!(reproducer.terminate(), "{}", reproducer.log_text());
     let log = reproducer.log_text();
-    // Oversized: the control query, the model and the pose; the made-up frames.
+    // Oversized: the control query, the model and the pose; the made-up frames; invalid: the
+    // NaN and the singular pose (refused before they reach the loop's pose slot).
     for (name, expected) in [
         ("dropped_oversized", 3),
         ("dropped_unknown_frames", 20),
-        ("dropped_invalid", 0),
+        ("dropped_invalid", 2),
+        ("refused_in_loop", 0),
     ] {
         assert_eq!(logged_count(&log, name), Some(expected), "{name}\n{log}");
     }

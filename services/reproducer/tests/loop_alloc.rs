@@ -87,9 +87,9 @@ fn the_loop_thread_does_not_allocate() {
         robot: robot.into(),
         iox_prefix: Some(prefix.clone()),
         spin: false,
-        period_ns: 1_000_000,
         core: CoreConfig {
             effector: 0,
+            period_ns: 1_000_000,
             max_frame_age_ns: 1_000_000_000,
             telemetry_every: 10,
         },
