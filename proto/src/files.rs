@@ -266,7 +266,9 @@ pub struct ModelFile {
     pub dt: f64,
     /// Samples in the longest demonstration: the default reproduction length.
     pub steps: usize,
-    /// Mean log-likelihood per datapoint at the last EM iteration.
+    /// Mean log-likelihood per datapoint at the last EM iteration, as pbdlib reports it: computed
+    /// by that iteration's E-step, so it scores the parameters *before* the last M-step (one
+    /// iteration old), not the `priors`, `mu`, `sigma` written here.
     pub log_likelihood: f64,
     pub iterations: usize,
     /// Mean log-likelihood at every EM iteration.

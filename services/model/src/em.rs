@@ -50,10 +50,6 @@ pub enum EmError {
         component: usize,
         count: usize,
     },
-    #[error(
-        "component {component} lost all its samples at iteration {iteration}: use fewer components"
-    )]
-    EmptyComponent { component: usize, iteration: usize },
     #[error("covariance of component {component} in frame {frame} is not positive definite at iteration {iteration} ({source}); raise reg")]
     NotPositiveDefinite {
         component: usize,
@@ -87,10 +83,17 @@ pub struct EmProgress {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmFit {
     pub gmm: TpGmm,
-    /// Mean log-likelihood per datapoint of the last E-step.
+    /// Mean log-likelihood per datapoint of the last E-step, as pbdlib's `EM_tensorGMM`
+    /// reports it: one iteration old, the likelihood of the parameters *before* the last
+    /// M-step, not of `gmm`.
     pub log_likelihood: f64,
     pub iterations: usize,
+    /// `history[n]`: the mean log-likelihood of the E-step of iteration n + 1, that is of the
+    /// parameters after n M-steps (`history[0]` scores the initial model).
     pub history: Vec<f64>,
+    /// Components re-seeded because their summed responsibility underflowed (see
+    /// [`EmWorkspace::m_step`]), over all iterations; 0 in a normal run.
+    pub reseeded: usize,
 }
 
 /// The initial model of a partition of the samples: each group's sample mean and covariance
@@ -499,7 +502,8 @@ pub struct EmWorkspace {
     local: Vec<Vec<f64>>,
     /// `log pi_i + sum_j log N(X_nj | ...)`, K x N row-major.
     log_joint: Vec<f64>,
-    /// gamma_ni, K x N row-major.
+    /// gamma_ni, K x N row-major; the M-step divides each row by its sum in place (its
+    /// weights w_ni), so only [`EmWorkspace::log_responsibilities`] reads the E-step's gamma.
     gamma: Vec<f64>,
     /// Per sample: `max_i log_joint` and `sum_i exp(log_joint - max)`; their log-sum-exp is
     /// the sample's log-likelihood.
@@ -612,45 +616,41 @@ impl EmWorkspace {
     /// `Z^mu_ij = sum_n w_ni X_nj`, `Z^Sigma_ij = sum_n w_ni (X_nj - Z^mu_ij)(..)^T + reg I`.
     /// The moments are taken about the previous mean, which is close to the new one, so the
     /// one-pass covariance does not lose digits to cancellation.
-    pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm, iteration: usize) -> Result<(), EmError> {
+    ///
+    /// A component whose summed responsibility underflows (below `f64::MIN_POSITIVE`) has no
+    /// weights to estimate from; instead of aborting, it is re-seeded where the model is worst
+    /// (see `reseed` below for how and why). Returns how many components were re-seeded: 0 in a
+    /// normal run, whose numbers this leaves untouched.
+    pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
         #[cfg(target_arch = "x86_64")]
         if wide_simd() {
             // SAFETY: the CPU was just checked to have AVX2 and FMA.
-            return unsafe { self.m_step_avx2(reg, gmm, iteration) };
+            return unsafe { self.m_step_avx2(reg, gmm) };
         }
-        self.m_step_portable(reg, gmm, iteration)
+        self.m_step_portable(reg, gmm)
     }
 
     /// [`EmWorkspace::m_step`] compiled for AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn m_step_avx2(
-        &mut self,
-        reg: f64,
-        gmm: &mut TpGmm,
-        iteration: usize,
-    ) -> Result<(), EmError> {
-        self.m_step_portable(reg, gmm, iteration)
+    unsafe fn m_step_avx2(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
+        self.m_step_portable(reg, gmm)
     }
 
     #[inline(always)]
-    fn m_step_portable(
-        &mut self,
-        reg: f64,
-        gmm: &mut TpGmm,
-        iteration: usize,
-    ) -> Result<(), EmError> {
+    fn m_step_portable(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
         let (n, v, k) = (self.samples, self.dim, gmm.components());
         let mut s1 = [0.0; MAX_DIM];
         let mut s2 = [0.0; MAX_DIM * MAX_DIM];
+        let mut collapsed = Vec::new();
         for i in 0..k {
             let w = &mut self.gamma[i * n..(i + 1) * n];
             let sum: f64 = w.iter().sum();
             if !(sum > f64::MIN_POSITIVE) {
-                return Err(EmError::EmptyComponent {
-                    component: i,
-                    iteration,
-                });
+                // 1 / sum would overflow: every sample is explained better by another
+                // component by more than e^708. Handled after the others are estimated.
+                collapsed.push(i);
+                continue;
             }
             gmm.priors[i] = sum / n as f64;
             let inv = 1.0 / sum;
@@ -675,11 +675,62 @@ impl EmWorkspace {
                 add_to_diagonal(sigma, reg);
             }
         }
-        Ok(())
+        if !collapsed.is_empty() {
+            self.reseed(&collapsed, reg, gmm);
+        }
+        collapsed.len()
+    }
+
+    /// Re-seeds the `collapsed` components after an M-step, the way k-means relocates an empty
+    /// cluster: the c-th collapsed component moves to the sample with the c-th lowest
+    /// log-likelihood under the last E-step (the one the model explains worst, say a point of
+    /// an outlier cluster that no component covers), with the covariance of all the data in
+    /// each frame plus `reg I` (the least committal Gaussian, so that it can take the samples
+    /// near that point at the next E-step) and the prior of one sample, `1 / N`; then the priors
+    /// are renormalised to sum to 1. pbdlib divides by the zero sum (NaN parameters), and
+    /// keeping the old parameters would leave a component that never takes a sample again:
+    /// re-seeding spends it where the model is worst. Because of the `c / N` of prior it takes,
+    /// the next E-step's mean log-likelihood may be up to `ln(1 + c / N)` below the previous
+    /// one (c re-seeded components): the one exception to EM's monotone likelihood.
+    fn reseed(&self, collapsed: &[usize], reg: f64, gmm: &mut TpGmm) {
+        let (n, v) = (self.samples, self.dim);
+        let log_likelihood = |s: usize| self.max[s] + self.sum[s].ln();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| log_likelihood(a).total_cmp(&log_likelihood(b)));
+        let uniform = vec![1.0 / n as f64; n];
+        let (mut s1, mut s2) = ([0.0; MAX_DIM], [0.0; MAX_DIM * MAX_DIM]);
+        for (j, x) in self.local.iter().enumerate() {
+            // Moments of all the data about its first sample (close enough, as in the init).
+            let mut c = [0.0; MAX_DIM];
+            c[..v].copy_from_slice(&x[..v]);
+            with_const_dim!(v, weighted_moments(x, &uniform, &c, &mut s1, &mut s2));
+            for (rank, &i) in collapsed.iter().enumerate() {
+                let worst = order[rank % n];
+                let mu = &mut gmm.mu[i][j];
+                for a in 0..v {
+                    mu[a] = x[worst * v + a];
+                }
+                let sigma = &mut gmm.sigma[i][j];
+                for a in 0..v {
+                    for b in 0..=a {
+                        let e = s2[a * MAX_DIM + b] - s1[a] * s1[b];
+                        sigma[(a, b)] = e;
+                        sigma[(b, a)] = e;
+                    }
+                }
+                add_to_diagonal(sigma, reg);
+            }
+        }
+        for &i in collapsed {
+            gmm.priors[i] = 1.0 / n as f64;
+        }
+        let total: f64 = gmm.priors.iter().sum();
+        gmm.priors.iter_mut().for_each(|p| *p /= total);
     }
 
     /// Log-responsibilities `log gamma_ni` (K x N) of the last E-step, exactly: the log joint
-    /// minus the sample's log-likelihood, finite even where gamma underflows to 0.
+    /// minus the sample's log-likelihood, finite even where gamma underflows to 0. Unchanged by
+    /// an M-step (which reuses the linear responsibilities as its weights).
     pub fn log_responsibilities(&self, out: &mut DMatrix<f64>) {
         let (n, k) = (self.samples, out.nrows());
         for i in 0..k {
@@ -687,11 +738,6 @@ impl EmWorkspace {
                 out[(i, s)] = self.log_joint[i * n + s] - self.max[s] - self.sum[s].ln();
             }
         }
-    }
-
-    /// Responsibilities gamma_ni of the last E-step (K x N, row-major).
-    pub fn responsibilities(&self) -> &[f64] {
-        &self.gamma
     }
 }
 
@@ -709,9 +755,11 @@ pub fn e_step(
     Ok(ll)
 }
 
-/// EM for the TP-GMM from `init`. Stops at iteration `n` when `n > min_iter` and
-/// (`LL_n - LL_{n-1} < tol` or `n == max_iter - 1`), pbdlib's rule. `progress` sees every
-/// iteration and may cancel.
+/// EM for the TP-GMM from `init`. Each iteration is an E-step, which scores the current
+/// parameters (`LL_n`), then an M-step; so the returned `log_likelihood` is that of the
+/// parameters before the last M-step (pbdlib's, see [`EmFit`]). Stops at iteration `n` when
+/// `n > min_iter` and (`LL_n - LL_{n-1} < tol` or `n == max_iter - 1`), pbdlib's rule.
+/// `progress` sees every iteration and may cancel.
 pub fn fit(
     data: &TrainingData,
     init: TpGmm,
@@ -721,9 +769,10 @@ pub fn fit(
     let mut gmm = init;
     let mut ws = EmWorkspace::new(data, gmm.components());
     let mut history: Vec<f64> = Vec::new();
+    let mut reseeded = 0;
     for iteration in 1..=params.max_iter {
         let ll = ws.e_step(&gmm, iteration)?;
-        ws.m_step(params.reg, &mut gmm, iteration)?;
+        reseeded += ws.m_step(params.reg, &mut gmm);
         history.push(ll);
         if progress(&EmProgress {
             iteration,
@@ -746,6 +795,7 @@ pub fn fit(
         log_likelihood,
         iterations: history.len(),
         history,
+        reseeded,
     })
 }
 
@@ -787,8 +837,8 @@ mod tests {
         let lb = b.e_step_portable(&gmm, 1).unwrap();
         assert!((la - lb).abs() < 1e-12, "{la} vs {lb}");
         let (mut ga, mut gb) = (gmm.clone(), gmm.clone());
-        a.m_step(1e-8, &mut ga, 1).unwrap();
-        b.m_step_portable(1e-8, &mut gb, 1).unwrap();
+        assert_eq!(a.m_step(1e-8, &mut ga), 0);
+        assert_eq!(b.m_step_portable(1e-8, &mut gb), 0);
         for i in 0..3 {
             for j in 0..2 {
                 assert!((&ga.mu[i][j] - &gb.mu[i][j]).amax() < 1e-12);

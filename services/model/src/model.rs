@@ -16,6 +16,7 @@ pub struct TrainedModel {
     pub input: InputSpec,
     pub dt: f64,
     pub steps: usize,
+    /// EM's last mean log-likelihood, one iteration old (see [`crate::em::EmFit`]).
     pub log_likelihood: f64,
     pub iterations: usize,
     pub history: Vec<f64>,

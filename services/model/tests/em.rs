@@ -9,13 +9,16 @@ use std::ops::ControlFlow;
 use nalgebra::{DMatrix, DVector};
 use serde_json::json;
 use skillspring_model::demos::TrainingData;
-use skillspring_model::em::{e_step, fit, init_kmeans, EmFit, EmParams};
+use skillspring_model::em::{
+    e_step, fit, init_kmeans, init_time_based, EmFit, EmParams, EmWorkspace,
+};
 use skillspring_model::gmm::TpGmm;
 use skillspring_model::rng::Rng;
+use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_model::train::{fit_prepared, prepare};
 use skillspring_proto::{DemosFile, FrameMatrix, FrameOffset, TrainingSettings};
 
-use common::{relative_error, sample_gaussian, sample_moments};
+use common::{log_pdf, relative_error, sample_gaussian, sample_moments};
 
 const SAMPLES: usize = 3000;
 
@@ -153,6 +156,7 @@ fn em_recovers_a_known_three_component_mixture() {
     let init = init_kmeans(&data, 3, 1e-4, 3).unwrap();
     let fit = fit(&data, init, &params, |_| ControlFlow::Continue(())).unwrap();
     println!("iterations {}, history {:?}", fit.iterations, fit.history);
+    assert_eq!(fit.reseeded, 0, "no component collapses in a normal run");
     assert_non_decreasing(&fit.history);
     assert_stopping_rule(&fit, &params);
 
@@ -474,4 +478,181 @@ fn em_gives_the_same_mixture_far_from_the_origin() {
     assert!(prior_err < 1e-9);
     assert!(mean_err < 1e-8);
     assert!(cov_err < 1e-8);
+}
+
+#[test]
+fn reported_log_likelihood_is_one_iteration_old_as_pbdlibs() {
+    // history[n] is the E-step of iteration n + 1, which scores the parameters after n M-steps;
+    // so the log-likelihood a fit reports is that of the model one M-step before the one it
+    // returns. Checked against fits stopped 1, 2, ... iterations earlier (tol = -inf stops
+    // exactly at max_iter - 1).
+    // The reaching task's demos: overlapping components, so each iteration still gains.
+    let task = ReachTask {
+        dim: 2,
+        demos: 4,
+        ..ReachTask::default()
+    };
+    let k = 4;
+    let data = prepare(&reach_demos(&task), &TrainingSettings::with_components(k))
+        .unwrap()
+        .data;
+    let init = init_time_based(&data, k, 1e-4).unwrap();
+    let run = |iterations: usize| {
+        let params = EmParams {
+            reg: 1e-8,
+            tol: f64::NEG_INFINITY,
+            min_iter: 1,
+            max_iter: iterations + 1,
+        };
+        let fit = fit(&data, init.clone(), &params, |_| ControlFlow::Continue(())).unwrap();
+        assert_eq!(fit.iterations, iterations);
+        fit
+    };
+    let mut log_gamma = DMatrix::zeros(k, data.samples());
+    let mut score = |gmm: &TpGmm| e_step(&data, gmm, &mut log_gamma, 0).unwrap();
+    let longest = run(8);
+    assert_eq!(
+        longest.history[0],
+        score(&init),
+        "history[0] scores the initial model"
+    );
+    for m in 2..8 {
+        assert_eq!(
+            longest.history[m],
+            score(&run(m).gmm),
+            "history[{m}] scores the model after {m} M-steps"
+        );
+    }
+    let returned = score(&longest.gmm);
+    println!(
+        "reported {:.9}, the returned model scores {returned:.9}",
+        longest.log_likelihood
+    );
+    assert_eq!(
+        longest.log_likelihood,
+        score(&run(7).gmm),
+        "the reported log-likelihood is not that of the model one M-step earlier"
+    );
+    assert!(
+        returned - longest.log_likelihood > 1e-9,
+        "the returned model scores {returned}, the report {}: it should be one M-step behind",
+        longest.log_likelihood
+    );
+}
+
+#[test]
+fn log_responsibilities_are_the_e_steps_even_after_the_m_step() {
+    // The M-step reuses the workspace's gamma as its per-component weights; the
+    // log-responsibilities must still be the E-step's, normalised over components per sample,
+    // and equal the definition computed here with nalgebra alone.
+    let (x, _) = sample_mixture(7);
+    let data = one_frame_data(x.clone());
+    let gmm = init_time_based(&data, 3, 1e-4).unwrap();
+    let mut ws = EmWorkspace::new(&data, 3);
+    ws.e_step(&gmm, 1).unwrap();
+    let mut before = DMatrix::zeros(3, SAMPLES);
+    ws.log_responsibilities(&mut before);
+    let mut next = gmm.clone();
+    assert_eq!(ws.m_step(1e-8, &mut next), 0);
+    let mut after = DMatrix::zeros(3, SAMPLES);
+    ws.log_responsibilities(&mut after);
+    assert_eq!(before, after, "the M-step changed the log-responsibilities");
+    let (mut worst_norm, mut worst_def) = (0.0f64, 0.0f64);
+    for n in 0..SAMPLES {
+        let xn = x.column(n).into_owned();
+        let joint: Vec<f64> = (0..3)
+            .map(|i| gmm.priors[i].ln() + log_pdf(&xn, &gmm.mu[i][0], &gmm.sigma[i][0]))
+            .collect();
+        let m = joint.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lse = m + joint.iter().map(|l| (l - m).exp()).sum::<f64>().ln();
+        let total: f64 = (0..3).map(|i| after[(i, n)].exp()).sum();
+        worst_norm = worst_norm.max((total - 1.0).abs());
+        for i in 0..3 {
+            // Compared where gamma is not negligible: tiny gammas carry the log's absolute error.
+            if joint[i] - lse > -30.0 {
+                worst_def = worst_def.max((after[(i, n)] - (joint[i] - lse)).abs());
+            }
+        }
+    }
+    println!("sum_i gamma_ni - 1: {worst_norm:.1e}; log gamma vs its definition: {worst_def:.1e}");
+    assert!(
+        worst_norm < 1e-12,
+        "gamma sums to 1 + {worst_norm} over components"
+    );
+    assert!(
+        worst_def < 1e-9,
+        "log gamma is {worst_def} from its definition"
+    );
+}
+
+#[test]
+fn a_collapsed_component_is_reseeded_onto_the_outlier_cluster_no_component_covers() {
+    // The three-component mixture plus an outlier cluster of 40 samples some 60 standard
+    // deviations from every component. The start has the three true components (k-means on the
+    // clean data) and a fourth at y = (-50, -50), where no sample is: in the first E-step its
+    // summed responsibility underflows to 0 (every sample is explained better by more than
+    // e^708). EM re-seeds it at the worst-explained sample, an outlier, and it ends on the
+    // outlier cluster while the others keep the labelled moments.
+    const OUTLIERS: usize = 40;
+    let (clean, labels) = sample_mixture(11);
+    let mut rng = Rng::seed(4);
+    let outlier_mean = DVector::from_column_slice(&[0.5, 8.0, 8.0]);
+    let outlier_chol = DMatrix::from_diagonal(&DVector::from_column_slice(&[0.05, 0.05, 0.05]));
+    let n = SAMPLES + OUTLIERS;
+    let mut x = DMatrix::zeros(3, n);
+    x.columns_mut(0, SAMPLES).copy_from(&clean);
+    for c in SAMPLES..n {
+        x.set_column(c, &sample_gaussian(&mut rng, &outlier_mean, &outlier_chol));
+    }
+    let mut init = init_kmeans(&one_frame_data(clean), 3, 1e-4, 3).unwrap();
+    init.priors = vec![0.2, 0.2, 0.2, 0.4];
+    init.mu
+        .push(vec![DVector::from_column_slice(&[0.5, -50.0, -50.0])]);
+    init.sigma.push(vec![DMatrix::identity(3, 3) * 1e-2]);
+    let data = one_frame_data(x.clone());
+    let params = EmParams {
+        reg: 1e-8,
+        tol: 1e-5,
+        min_iter: 5,
+        max_iter: 100,
+    };
+    let fit = fit(&data, init, &params, |_| ControlFlow::Continue(())).unwrap();
+    println!(
+        "re-seeded {} component(s); {} iterations, history {:?}",
+        fit.reseeded, fit.iterations, fit.history
+    );
+    assert_stopping_rule(&fit, &params);
+    // EM is monotone but for the re-seed, which may cost up to ln(1 + 1/N) once.
+    for w in fit.history.windows(2) {
+        assert!(w[1] >= w[0] - (1.0 + 1.0 / n as f64).ln() - 1e-12, "{w:?}");
+    }
+    let prior_sum: f64 = fit.gmm.priors.iter().sum();
+    assert!((prior_sum - 1.0).abs() < 1e-12, "priors sum to {prior_sum}");
+
+    let (_, true_mu, _) = truth();
+    let mut all_mu = true_mu.clone();
+    all_mu.push(outlier_mean.clone());
+    let matching = match_components(&fit.gmm, 0, &all_mu);
+    let mut oracle_err = 0.0f64;
+    for (t, &i) in matching.iter().enumerate() {
+        let cols: Vec<usize> = if t < 3 {
+            (0..SAMPLES).filter(|&c| labels[c] == t).collect()
+        } else {
+            (SAMPLES..n).collect()
+        };
+        let (mean, cov) = sample_moments(&x, &cols);
+        let cov = cov + DMatrix::identity(3, 3) * params.reg;
+        oracle_err = oracle_err
+            .max((fit.gmm.priors[i] - cols.len() as f64 / n as f64).abs())
+            .max((&fit.gmm.mu[i][0] - mean).amax())
+            .max(relative_error(&fit.gmm.sigma[i][0], &cov));
+    }
+    println!(
+        "max difference from the labelled moments (outliers as a fourth label): {oracle_err:.2e}"
+    );
+    assert!(
+        oracle_err < 1e-9,
+        "EM is {oracle_err:.2e} from the labelled moments"
+    );
+    assert_eq!(fit.reseeded, 1, "one collapse, at the first M-step");
 }
