@@ -424,6 +424,105 @@ fn select_prints_a_bic_table_and_bench_prints_json() {
     assert_eq!(v["frames"], 3);
 }
 
+/// A demos file whose attractor samples are drawn from a known mixture of `true_k` Gaussians
+/// over `[t; y]` in one identity frame (static samples, dx = ddx = 0, so y is x itself): the
+/// components 4 standard deviations apart in time (so that every time bin of the start holds
+/// samples) and 8 or more in y, correlated covariances, equal priors. One demo, sorted by time.
+fn mixture_demos(true_k: usize, samples: usize, seed: u64) -> Value {
+    let mut rng = skillspring_model::rng::Rng::seed(seed);
+    let mut points: Vec<(f64, [f64; 2])> = (0..samples)
+        .map(|n| {
+            let i = n % true_k;
+            let t = (i as f64 + 0.5) / true_k as f64 + 0.25 / true_k as f64 * rng.normal();
+            let (z1, z2) = (rng.normal(), rng.normal());
+            let y = [
+                (i as f64 * 1.3).sin() + 0.05 * z1,
+                (i as f64 * 0.7).cos() + 0.03 * z1 + 0.04 * z2,
+            ];
+            (t, y)
+        })
+        .collect();
+    points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    assert!(points.windows(2).all(|w| w[1].0 > w[0].0));
+    let zeros = vec![[0.0, 0.0]; samples];
+    serde_json::json!({
+        "dt": 0.01,
+        "frames": ["world"],
+        "demos": [{
+            "t": points.iter().map(|p| p.0).collect::<Vec<_>>(),
+            "x": points.iter().map(|p| p.1).collect::<Vec<_>>(),
+            "dx": zeros, "ddx": zeros,
+            "frames": [{"A": [[1.0, 0.0], [0.0, 1.0]], "b": [0.0, 0.0]}]
+        }]
+    })
+}
+
+#[test]
+fn select_picks_the_number_of_components_the_data_was_drawn_from() {
+    let dir = scratch("select-known-k");
+    for (true_k, seed) in [(2, 1), (3, 2), (4, 3)] {
+        let demos = dir.join(format!("k{true_k}.json"));
+        let n = 200 * true_k;
+        std::fs::write(&demos, mixture_demos(true_k, n, seed).to_string()).unwrap();
+        let out = skill(&["select", s(&demos), "--components", "1..6", "--json"]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let rows: Vec<Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(rows.len(), 6);
+        // (K, mean LL, parameters, BIC) of the Ks that trained.
+        let mut scored = Vec::new();
+        for row in &rows {
+            let k = row["components"].as_u64().unwrap() as usize;
+            if let Some(e) = row.get("error") {
+                // A start with too few samples in a time bin, say; not BIC's business, but the
+                // true K and its neighbours must train.
+                assert!(k > true_k + 1, "K = {k} failed: {e}");
+                println!("true K = {true_k}: K = {k}: {e}");
+                continue;
+            }
+            let fit = (
+                k,
+                row["log_likelihood"].as_f64().unwrap(),
+                row["parameters"].as_u64().unwrap() as usize,
+                row["bic"].as_f64().unwrap(),
+            );
+            println!(
+                "true K = {true_k}: K = {k}, mean LL {:.4}, BIC {:.1}",
+                fit.1, fit.3
+            );
+            scored.push(fit);
+        }
+        let best = scored.iter().min_by(|a, b| a.3.total_cmp(&b.3)).unwrap().0;
+        assert_eq!(
+            best, true_k,
+            "BIC picked K = {best} for data of {true_k} components"
+        );
+        for (k, ll, params, bic) in scored {
+            // One frame, V = 3: per component a mean (3) and a covariance (6), plus K - 1 priors.
+            assert_eq!(params, (k - 1) + k * 9, "K = {k}: parameters");
+            let expected = -2.0 * n as f64 * ll + params as f64 * (n as f64).ln();
+            assert!(
+                (bic - expected).abs() < 1e-6 * expected.abs(),
+                "K = {k}: BIC {bic}, -2 N LL + n_params ln N = {expected}"
+            );
+        }
+        let out = skill(&["select", s(&demos), "--components", "1..6"]);
+        let table = String::from_utf8_lossy(&out.stdout);
+        let marked: Vec<&str> = table.lines().filter(|l| l.contains("<- lowest")).collect();
+        assert_eq!(marked.len(), 1, "{table}");
+        assert!(
+            marked[0].trim_start().starts_with(&format!("{true_k} ")),
+            "the table marks another K: {table}"
+        );
+    }
+}
+
 #[test]
 fn help_explains_every_command() {
     let out = skill(&["--help"]);

@@ -2,7 +2,7 @@
 //! place, never copied). Skipped, with a message, when that folder is absent.
 
 use std::ops::ControlFlow;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 use skillspring_model::reproduce::{reproduce, situation_from_file, ReproduceSettings};
@@ -39,24 +39,30 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-#[test]
-fn lqr01_training_and_reproduction_match_pbdlib() {
-    let Some(dir) = data_dir() else { return };
-    let demos: DemosFile = read(dir.join("lqr01.demos.json"));
+/// Trains on `demos` with pbdlib's recipe (K = 3) and checks the model and every reproduction
+/// against pbdlib's own results: priors, means and covariances to 1e-6, the EM's iterations and
+/// log-likelihood, and the attractor, its covariance and the motion in the four new situations
+/// and in each demonstration's own frames.
+fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
     let expected: Value = read(dir.join("lqr01.expected.json"));
     let settings = TrainingSettings::with_components(3);
-    let model = train(&demos, &settings, |_| ControlFlow::Continue(())).unwrap();
+    let model = train(demos, &settings, |_| ControlFlow::Continue(())).unwrap();
     let file = serde_json::to_value(model.to_file()).unwrap();
     for key in ["priors", "mu", "sigma"] {
         let diff = max_abs_diff(&floats(&file[key]), &floats(&expected[key]));
-        println!("{key}: max |ours - pbdlib| = {diff:.2e}");
-        assert!(diff < 1e-6, "{key} differs by {diff}");
+        println!("{label}: {key}: max |ours - pbdlib| = {diff:.2e}");
+        assert!(diff < 1e-6, "{label}: {key} differs by {diff}");
     }
     assert_eq!(
         model.iterations as u64,
-        expected["iterations"].as_u64().unwrap()
+        expected["iterations"].as_u64().unwrap(),
+        "{label}: EM iterations"
     );
-    assert!((model.log_likelihood - expected["log_likelihood"].as_f64().unwrap()).abs() < 1e-9);
+    let ll_diff = (model.log_likelihood - expected["log_likelihood"].as_f64().unwrap()).abs();
+    assert!(
+        ll_diff < 1e-9,
+        "{label}: log-likelihood differs by {ll_diff}"
+    );
 
     let mut repro_settings = ReproduceSettings::for_model(&model);
     repro_settings.steps = expected["config"]["steps"].as_u64().unwrap() as usize;
@@ -70,10 +76,13 @@ fn lqr01_training_and_reproduction_match_pbdlib() {
         for key in ["attractor", "attractor_cov", "x"] {
             let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
             println!(
-                "new situation {}: {key}: max |ours - pbdlib| = {diff:.2e}",
+                "{label}: new situation {}: {key}: max |ours - pbdlib| = {diff:.2e}",
                 k + 1
             );
-            assert!(diff < 1e-6, "new_repro[{k}].{key} differs by {diff}");
+            assert!(
+                diff < 1e-6,
+                "{label}: new_repro[{k}].{key} differs by {diff}"
+            );
         }
     }
     for (k, case) in expected["train_repro"]
@@ -89,28 +98,32 @@ fn lqr01_training_and_reproduction_match_pbdlib() {
         let situation = situation_from_file(&frames, &model, repro_settings.steps).unwrap();
         let repro = reproduce(&model, &situation, &floats(&case["x0"]), &repro_settings).unwrap();
         let repro = serde_json::to_value(repro).unwrap();
-        for key in ["attractor", "x"] {
+        for key in ["attractor", "attractor_cov", "x"] {
             let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
-            assert!(diff < 1e-6, "train_repro[{k}].{key} differs by {diff}");
+            assert!(
+                diff < 1e-6,
+                "{label}: train_repro[{k}].{key} differs by {diff}"
+            );
         }
     }
 }
 
 #[test]
+fn lqr01_training_and_reproduction_match_pbdlib() {
+    let Some(dir) = data_dir() else { return };
+    let demos: DemosFile = read(dir.join("lqr01.demos.json"));
+    assert_matches_pbdlib(&dir, &demos, "given dx, ddx");
+}
+
+/// The same file without `dx` and `ddx`: the forward differences `skill train` derives from `x`
+/// (last sample 0) are pbdlib's, so the model and every reproduction still match pbdlib's.
+#[test]
 fn derivatives_estimated_from_x_are_pbdlibs() {
     let Some(dir) = data_dir() else { return };
-    let full: DemosFile = read(dir.join("lqr01.demos.json"));
-    let mut bare = full.clone();
+    let mut bare: DemosFile = read(dir.join("lqr01.demos.json"));
     for d in &mut bare.demos {
         d.dx = None;
         d.ddx = None;
     }
-    let settings = TrainingSettings::with_components(3);
-    let a = train(&full, &settings, |_| ControlFlow::Continue(())).unwrap();
-    let b = train(&bare, &settings, |_| ControlFlow::Continue(())).unwrap();
-    let diff = max_abs_diff(&a.gmm.priors, &b.gmm.priors);
-    assert!(
-        diff < 1e-9,
-        "priors differ by {diff} when dx, ddx are derived from x"
-    );
+    assert_matches_pbdlib(&dir, &bare, "dx, ddx from x");
 }
