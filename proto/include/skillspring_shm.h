@@ -10,8 +10,17 @@
 #include <stdint.h>
 
 #define SKILLSPRING_MAX_EFFECTORS 2
+/* skillspring_robot_state.flags: */
+/* the joint side is holding (decelerating to rest): no fresh command within its watchdog */
 #define SKILLSPRING_STATE_HOLDING 1u
+/* the command of the period before this state broke one of the joint side's limits (maximum
+ * acceleration or velocity, the workspace box) and was clamped to them; cleared by the first
+ * period the command is applied unclamped */
+#define SKILLSPRING_STATE_LIMITED 2u
+/* skillspring_command.flags: */
+/* a skill is running and the command should be applied (else the joint side holds) */
 #define SKILLSPRING_COMMAND_ACTIVE 1u
+/* at least one candidate frame is older than the reproducer's configured age */
 #define SKILLSPRING_COMMAND_STALE_FRAME 2u
 
 typedef struct {
@@ -40,7 +49,7 @@ typedef struct {
     uint64_t state_seq; /* the RobotState.seq answered */
     uint64_t state_timestamp_ns;
     uint64_t sent_ns;
-    uint32_t effector_count;
+    uint32_t effector_count; /* 1..the state's count: the effectors beyond it are held */
     uint32_t flags; /* SKILLSPRING_COMMAND_* */
     skillspring_effector_command effectors[SKILLSPRING_MAX_EFFECTORS];
 } skillspring_command;

@@ -16,6 +16,10 @@ pub const MAX_EFFECTORS: usize = 2;
 
 /// `RobotState::flags`: the joint side is holding (no fresh command within its watchdog).
 pub const STATE_HOLDING: u32 = 1;
+/// `RobotState::flags`: in the period before this state the command broke one of the joint
+/// side's limits (maximum acceleration or velocity, the workspace box) and was clamped to them;
+/// cleared by the first period the command is applied unclamped.
+pub const STATE_LIMITED: u32 = 2;
 /// `Command::flags`: a skill is running and the command should be applied.
 pub const COMMAND_ACTIVE: u32 = 1;
 /// `Command::flags`: at least one candidate frame is older than the configured age.
@@ -76,6 +80,8 @@ pub struct Command {
     pub state_timestamp_ns: u64,
     /// CLOCK_MONOTONIC time the command was sent (ns).
     pub sent_ns: u64,
+    /// Effectors driven, `1..=RobotState::effector_count`: the joint side holds (decelerates
+    /// to rest) the effectors beyond them.
     pub effector_count: u32,
     /// `COMMAND_*` bits.
     pub flags: u32,

@@ -80,6 +80,7 @@ fn rust_layout() -> Vec<(String, usize)> {
         ("command.effectors".into(), offset_of!(Command, effectors)),
         ("SKILLSPRING_MAX_EFFECTORS".into(), MAX_EFFECTORS),
         ("SKILLSPRING_STATE_HOLDING".into(), STATE_HOLDING as usize),
+        ("SKILLSPRING_STATE_LIMITED".into(), STATE_LIMITED as usize),
         ("SKILLSPRING_COMMAND_ACTIVE".into(), COMMAND_ACTIVE as usize),
         (
             "SKILLSPRING_COMMAND_STALE_FRAME".into(),
@@ -119,6 +120,7 @@ int main(void) {
     OFF(skillspring_command, "command.effectors", effectors);
     printf("SKILLSPRING_MAX_EFFECTORS %d\n", SKILLSPRING_MAX_EFFECTORS);
     printf("SKILLSPRING_STATE_HOLDING %u\n", SKILLSPRING_STATE_HOLDING);
+    printf("SKILLSPRING_STATE_LIMITED %u\n", SKILLSPRING_STATE_LIMITED);
     printf("SKILLSPRING_COMMAND_ACTIVE %u\n", SKILLSPRING_COMMAND_ACTIVE);
     printf("SKILLSPRING_COMMAND_STALE_FRAME %u\n", SKILLSPRING_COMMAND_STALE_FRAME);
     return 0;

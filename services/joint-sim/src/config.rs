@@ -9,6 +9,7 @@ use skillspring_proto::keys::{check_name, BadName, Keys, DEFAULT_PREFIX};
 use skillspring_proto::link::Endpoints;
 use skillspring_proto::shm::MAX_EFFECTORS;
 
+use crate::limits::Limits;
 use crate::push::{read_script, ScriptError, ScriptedPush};
 
 /// Where the zenoh session listens when it only connects: a free loopback port.
@@ -56,6 +57,21 @@ pub struct Args {
     /// Mass of each effector (kg): a push of force F accelerates it by F / mass.
     #[arg(long, default_value_t = 1.0)]
     pub mass: f64,
+    /// Limit: the largest commanded acceleration of an effector (m/s^2, the norm of its three
+    /// axes). A command beyond it (or beyond the velocity or the workspace) is clamped,
+    /// counted and flagged in the state (STATE_LIMITED).
+    #[arg(long, default_value_t = 20.0)]
+    pub max_acceleration: f64,
+    /// Limit: the largest velocity a command may bring an effector to (m/s, norm).
+    #[arg(long, default_value_t = 2.0)]
+    pub max_velocity: f64,
+    /// Limit: the workspace box's lower corner X,Y,Z (m); commands brake each effector to
+    /// rest at its walls (at most max-acceleration) and never drive it out.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "-2,-2,-2")]
+    pub workspace_min: [f64; 3],
+    /// Limit: the workspace box's upper corner X,Y,Z (m).
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "2,2,2")]
+    pub workspace_max: [f64; 3],
     /// Run the loop thread with SCHED_FIFO at this priority (1-99) and lock memory; 0 (default)
     /// leaves the scheduler alone. Failing to get it (no CAP_SYS_NICE) is only a warning.
     #[arg(long, default_value_t = 0)]
@@ -116,6 +132,7 @@ pub struct Settings {
     pub iox_prefix: Option<String>,
     pub hold_damping: f64,
     pub mass: f64,
+    pub limits: Limits,
     pub rt_priority: i32,
     /// `None`: no zenoh session.
     pub endpoints: Option<Endpoints>,
@@ -146,6 +163,12 @@ pub enum ConfigError {
     HoldDamping { got: f64, max: f64 },
     #[error("--mass must be a positive finite number of kg, got {0}")]
     Mass(f64),
+    #[error("--max-acceleration must be a positive finite number of m/s^2, got {0}")]
+    MaxAcceleration(f64),
+    #[error("--max-velocity must be a positive finite number of m/s, got {0}")]
+    MaxVelocity(f64),
+    #[error("--workspace-min {min:?} must be below --workspace-max {max:?} on every axis")]
+    Workspace { min: [f64; 3], max: [f64; 3] },
     #[error("--rt-priority must be 0 (off) or 1..=99, got {0}")]
     RtPriority(i32),
     #[error("--iox-prefix `{0}` is not usable as a file name prefix: use 1-32 characters from A-Z a-z 0-9 - _ .")]
@@ -194,6 +217,25 @@ impl Settings {
         if !(args.mass > 0.0 && args.mass.is_finite()) {
             return Err(ConfigError::Mass(args.mass));
         }
+        let positive = |x: f64| x > 0.0 && x.is_finite();
+        if !positive(args.max_acceleration) {
+            return Err(ConfigError::MaxAcceleration(args.max_acceleration));
+        }
+        if !positive(args.max_velocity) {
+            return Err(ConfigError::MaxVelocity(args.max_velocity));
+        }
+        if (0..3).any(|r| args.workspace_min[r] >= args.workspace_max[r]) {
+            return Err(ConfigError::Workspace {
+                min: args.workspace_min,
+                max: args.workspace_max,
+            });
+        }
+        let limits = Limits {
+            max_acceleration: args.max_acceleration,
+            max_velocity: args.max_velocity,
+            workspace_min: args.workspace_min,
+            workspace_max: args.workspace_max,
+        };
         if !(0..=99).contains(&args.rt_priority) {
             return Err(ConfigError::RtPriority(args.rt_priority));
         }
@@ -241,6 +283,7 @@ impl Settings {
             iox_prefix: args.iox_prefix,
             hold_damping: args.hold_damping,
             mass: args.mass,
+            limits,
             rt_priority: args.rt_priority,
             endpoints,
             keys,
@@ -269,6 +312,16 @@ mod tests {
         assert_eq!(s.period, Duration::from_millis(1));
         assert_eq!(s.watchdog, 3);
         assert_eq!(s.hold_damping, 20.0);
+        // A small arm's limits.
+        assert_eq!(
+            s.limits,
+            Limits {
+                max_acceleration: 20.0,
+                max_velocity: 2.0,
+                workspace_min: [-2.0; 3],
+                workspace_max: [2.0; 3],
+            }
+        );
         assert_eq!(s.start, [[0.0; 3]; MAX_EFFECTORS]);
         assert!(s.endpoints.is_none());
         assert_eq!(s.keys.prefix(), "skill");
@@ -316,6 +369,9 @@ mod tests {
             &["--iox-prefix", "a/b"],
             &["--seconds", "0"],
             &["--rt-priority", "100"],
+            &["--max-acceleration", "0"],
+            &["--max-velocity=-1"],
+            &["--workspace-min", "0,0,0", "--workspace-max", "1,0,1"],
         ] {
             assert!(Settings::from_args(args(bad)).is_err(), "{bad:?}");
         }

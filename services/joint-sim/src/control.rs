@@ -5,14 +5,17 @@
 //! sample (`tests/loop_alloc.rs` pins that count). The sequence:
 //!
 //! 1. wake at the deadline (record the lateness; a whole period late or more skips the missed
-//!    deadlines and integrates over them, so simulated time keeps to the wall clock);
+//!    deadlines, which are still integrated, so simulated time keeps to the wall clock, but
+//!    held: see step 5);
 //! 2. read the command blackboard (a copy of the newest command; a new one is checked once);
 //!    after a reproducer crash, re-attach to a replaced board (while holding only);
 //! 3. decide the drive: a command is *fresh* while it answers one of the last `watchdog` states
-//!    published; a fresh ACTIVE command drives the effectors, anything else holds them
-//!    (decelerate to rest); no fresh command at all is a watchdog hold (`STATE_HOLDING`);
+//!    published; a fresh ACTIVE command drives its `effector_count` effectors, clamped to the
+//!    limits (`limits.rs`; counted, `STATE_LIMITED`), anything else holds them (decelerate to
+//!    rest), the effectors the command does not drive too; no fresh command at all is a
+//!    watchdog hold (`STATE_HOLDING`);
 //! 4. start the pushes that are due (zenoh queue, script);
-//! 5. integrate the plant over the period;
+//! 5. integrate the plant over the period, the command for one period only (`integrate`);
 //! 6. publish the state (sequence = states published so far) and notify `state-ready`.
 //!
 //! So the state published at deadline k is the plant after the period driven by the command
@@ -22,10 +25,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use skillspring_proto::shm::{
     monotonic_ns, Command, EffectorState, RobotState, COMMAND_ACTIVE, MAX_EFFECTORS, STATE_HOLDING,
+    STATE_LIMITED,
 };
 
 use crate::clock::wait_until;
 use crate::config::Settings;
+use crate::limits::Clamped;
 use crate::plant::{Drive, PointMass};
 use crate::ports::RobotPorts;
 use crate::push::{ActivePushes, PushQueue, ScriptedPush};
@@ -71,18 +76,19 @@ impl Watchdog {
     }
 
     /// Takes a received command if it answers a state of this run (`next_seq`: the sequence the
-    /// next state will get) for `effectors` effectors with finite accelerations; the one with
-    /// the newest state wins.
+    /// next state will get) for 1 to `effectors` effectors (the rest are held) with finite
+    /// accelerations; the one with the newest state wins.
     pub fn offer(
         &mut self,
         command: Command,
         next_seq: u64,
         effectors: usize,
     ) -> Result<(), Refused> {
-        if command.effector_count as usize != effectors {
+        let driven = command.effector_count as usize;
+        if driven == 0 || driven > effectors {
             return Err(Refused::EffectorCount);
         }
-        if !command.effectors[..effectors]
+        if !command.effectors[..driven]
             .iter()
             .all(|e| e.acceleration.iter().all(|a| a.is_finite()))
         {
@@ -192,26 +198,22 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
             next_scripted += 1;
         }
 
-        // 5. Integrate (over the skipped periods too).
-        for _ in 0..=skipped {
-            let forces = pulses.forces_this_period();
-            for e in 0..effectors {
-                let drive = match commanded {
-                    Some(c) => Drive::Commanded(c.effectors[e].acceleration),
-                    None => Drive::Hold {
-                        damping: settings.hold_damping,
-                    },
-                };
-                plant[e].step(drive, forces[e], settings.mass, dt);
-            }
-        }
+        // 5. Integrate (the skipped periods held).
+        let clamped = integrate(
+            &mut plant[..effectors],
+            commanded,
+            skipped,
+            &mut pulses,
+            settings,
+        );
+        counters.record_limits(clamped);
 
         // 6. Publish and wake the reproducer.
         let mut state = RobotState {
             seq,
             timestamp_ns: monotonic_ns(),
             effector_count: effectors as u32,
-            flags: if holding { STATE_HOLDING } else { 0 },
+            flags: state_flags(holding, clamped),
             effectors: [EffectorState::default(); MAX_EFFECTORS],
         };
         for (out, mass) in state.effectors[..effectors].iter_mut().zip(&plant) {
@@ -259,6 +261,66 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         &counters,
         finals,
     )
+}
+
+/// Step 5: integrates `plant` over this period and the `skipped` ones before it, and says
+/// which limits the command took. The command drives one period only, the one after the
+/// state it answers (what it was computed for), clamped to the limits; its effectors beyond
+/// `effector_count` and every skipped period are held (decelerate to rest, `a = -D v`).
+/// Why hold the skipped periods rather than integrate the command over them: the command is
+/// eq. 1 evaluated at a state now several periods old, `K^P (y - x) - K^V dx` with a stale `x`
+/// and `dx`; applied open loop over a stall (tens of ms on a busy host) it keeps accelerating
+/// past where the feedback would have turned, while holding is what the joint side does
+/// whenever it has no fresh command to follow (the watchdog), never reverses a velocity, and
+/// the next fresh command resumes from the measured state. Pushes act in every period.
+pub fn integrate(
+    plant: &mut [PointMass],
+    commanded: Option<&Command>,
+    skipped: u64,
+    pulses: &mut ActivePushes,
+    settings: &Settings,
+) -> Clamped {
+    let dt = settings.period.as_secs_f64();
+    let hold = Drive::Hold {
+        damping: settings.hold_damping,
+    };
+    let mut clamped = Clamped::default();
+    let forces = pulses.forces_this_period();
+    for (e, mass) in plant.iter_mut().enumerate() {
+        let drive = match commanded {
+            Some(c) if e < c.effector_count as usize => {
+                let (a, why) = settings.limits.clamp(
+                    c.effectors[e].acceleration,
+                    mass.position,
+                    mass.velocity,
+                    dt,
+                );
+                clamped |= why;
+                Drive::Commanded(a)
+            }
+            _ => hold,
+        };
+        mass.step(drive, forces[e], settings.mass, dt);
+    }
+    for _ in 0..skipped {
+        let forces = pulses.forces_this_period();
+        for (e, mass) in plant.iter_mut().enumerate() {
+            mass.step(hold, forces[e], settings.mass, dt);
+        }
+    }
+    clamped
+}
+
+/// The state's `STATE_*` bits after a period.
+pub fn state_flags(holding: bool, clamped: Clamped) -> u32 {
+    let mut flags = 0;
+    if holding {
+        flags |= STATE_HOLDING;
+    }
+    if clamped.any() {
+        flags |= STATE_LIMITED;
+    }
+    flags
 }
 
 /// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period).
@@ -323,6 +385,110 @@ mod tests {
         let mut nan = answer(9, 5_000);
         nan.effectors[0].acceleration[1] = f64::NAN;
         assert_eq!(w.offer(nan, 10, 1), Err(Refused::NotFinite));
+        let mut none = answer(9, 5_000);
+        none.effector_count = 0;
+        assert_eq!(w.offer(none, 10, 1), Err(Refused::EffectorCount));
         assert!(w.fresh(10).is_none());
+        // One effector of two is a command (the other is held); a NaN beyond it is not read.
+        let mut one = answer(9, 5_000);
+        one.effectors[1].acceleration[0] = f64::NAN;
+        assert_eq!(w.offer(one, 10, 2), Ok(()));
+    }
+
+    fn settings(extra: &[&str]) -> Settings {
+        use clap::Parser;
+        let mut argv = vec!["skillspring-joint-sim"];
+        argv.extend_from_slice(extra);
+        Settings::from_args(crate::config::Args::try_parse_from(argv).unwrap()).unwrap()
+    }
+
+    fn pushing(a: [f64; 3], effectors: u32) -> Command {
+        let mut c = answer(9, 5_000);
+        c.effector_count = effectors;
+        for e in &mut c.effectors {
+            e.acceleration = a;
+        }
+        c
+    }
+
+    #[test]
+    fn a_command_beyond_the_limits_is_clamped_counted_and_flagged_until_it_is_within() {
+        let s = settings(&[]);
+        let mut plant = [PointMass::default()];
+        let mut pulses = ActivePushes::default();
+        let mut counters = Counters::new();
+        // An attractor jump: 500 m/s^2 asked, 20 applied, for 50 periods.
+        let jump = pushing([500.0, 0.0, 0.0], 1);
+        for _ in 0..50 {
+            let clamped = integrate(&mut plant, Some(&jump), 0, &mut pulses, &s);
+            counters.record_limits(clamped);
+            assert_eq!(state_flags(false, clamped), STATE_LIMITED);
+        }
+        assert!(
+            (plant[0].velocity[0] - 50.0 * 20.0 * 1e-3).abs() < 1e-9,
+            "{plant:?}"
+        );
+        assert_eq!(counters.limited_periods, 50);
+        assert_eq!(counters.limited_acceleration, 50);
+        assert_eq!(counters.limited_velocity, 0);
+        // Within the limits again: applied as it is, the flag cleared, nothing counted.
+        let gentle = pushing([1.0, 0.0, 0.0], 1);
+        let clamped = integrate(&mut plant, Some(&gentle), 0, &mut pulses, &s);
+        counters.record_limits(clamped);
+        assert_eq!(state_flags(false, clamped), 0);
+        assert_eq!(state_flags(true, clamped), STATE_HOLDING);
+        assert_eq!(counters.limited_periods, 50);
+        assert!(
+            (plant[0].velocity[0] - (1.0 + 1e-3)).abs() < 1e-9,
+            "{plant:?}"
+        );
+        // Held down to rest, no command: never flagged.
+        let clamped = integrate(&mut plant, None, 0, &mut pulses, &s);
+        assert!(!clamped.any());
+    }
+
+    #[test]
+    fn after_a_late_wake_up_the_command_drives_one_period_and_the_skipped_ones_are_held() {
+        let s = settings(&[]);
+        let mut pulses = ActivePushes::default();
+        let mut plant = [PointMass {
+            position: [0.0; 3],
+            velocity: [1.0, 0.0, 0.0],
+        }];
+        // 10 m/s^2 for one period, then 19 skipped periods held: v = (1 + 0.01) (1 - D dt)^19.
+        let command = pushing([10.0, 0.0, 0.0], 1);
+        integrate(&mut plant, Some(&command), 19, &mut pulses, &s);
+        let expected = 1.01 * (1.0 - 20.0 * 1e-3f64).powi(19);
+        assert!((plant[0].velocity[0] - expected).abs() < 1e-12, "{plant:?}");
+        // Integrating the command over all 20 periods would have reached 1.2 m/s.
+        assert!(plant[0].velocity[0] < 1.0);
+    }
+
+    #[test]
+    fn effectors_the_command_does_not_drive_are_held_to_rest() {
+        let s = settings(&["--effectors", "2"]);
+        let mut pulses = ActivePushes::default();
+        let moving = PointMass {
+            position: [0.0; 3],
+            velocity: [0.5, 0.0, -0.5],
+        };
+        let mut plant = [moving; 2];
+        // A one-effector command on a two-effector robot: effector 1 decelerates, not drifts.
+        let command = pushing([1.0, 0.0, 0.0], 1);
+        for _ in 0..300 {
+            integrate(&mut plant, Some(&command), 0, &mut pulses, &s);
+        }
+        assert!((plant[0].velocity[0] - 0.8).abs() < 1e-9, "{plant:?}");
+        let decay = (1.0 - 20.0 * 1e-3f64).powi(300);
+        assert!(
+            (plant[1].velocity[0] - 0.5 * decay).abs() < 1e-12,
+            "{plant:?}"
+        );
+        assert!(
+            (plant[1].velocity[2] + 0.5 * decay).abs() < 1e-12,
+            "{plant:?}"
+        );
+        // It coasted less than v0 / D = 2.5 cm.
+        assert!(plant[1].position[0] < 0.025, "{plant:?}");
     }
 }

@@ -2,12 +2,13 @@
 //! can be tested in-process (allocation counting) and its parts read on their own. The binary
 //! (`main.rs`) wires them: `config` (flags -> checked settings) -> `ports` (iceoryx2) and
 //! `remote` (zenoh, its queries checked by `guard`) -> `control` (the loop, with `clock`,
-//! `plant`, `push`) -> `stats`.
+//! `limits`, `plant`, `push`) -> `stats`.
 
 pub mod clock;
 pub mod config;
 pub mod control;
 pub mod guard;
+pub mod limits;
 pub mod plant;
 pub mod ports;
 pub mod push;

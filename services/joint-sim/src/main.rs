@@ -188,6 +188,11 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         periods = stats.periods,
         late_wakeups = stats.late_wakeups,
         worst_lateness_us = stats.worst_lateness_us,
+        skipped_periods = stats.skipped_periods,
+        limited_periods = stats.limited_periods,
+        limited_acceleration = stats.limited_acceleration,
+        limited_velocity = stats.limited_velocity,
+        limited_workspace = stats.limited_workspace,
         refused_oversized = drops.oversized,
         refused_undecodable = drops.undecodable,
         refused_queue_full = drops.queue_full,
@@ -226,6 +231,10 @@ fn run_loop_thread(
         spin_us = settings.spin.as_micros() as u64,
         iox_prefix = settings.iox_prefix.as_deref().unwrap_or("(iceoryx2 default)"),
         scripted_pushes = settings.script.len(),
+        max_acceleration = settings.limits.max_acceleration,
+        max_velocity = settings.limits.max_velocity,
+        workspace_min = ?settings.limits.workspace_min,
+        workspace_max = ?settings.limits.workspace_max,
         "joint-sim ready"
     );
     let inputs = control::Inputs {

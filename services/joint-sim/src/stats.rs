@@ -5,6 +5,8 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use hdrhistogram::Histogram;
+
+use crate::limits::Clamped;
 use serde::Serialize;
 
 /// A wake-up later than this after its deadline counts as late (us).
@@ -53,6 +55,12 @@ pub struct Counters {
     pub notify_errors: u64,
     pub command_reattaches: u64,
     pub reattach_errors: u64,
+    /// Periods whose command was clamped to the limits (states published with
+    /// `STATE_LIMITED`), and of them those that took each limit.
+    pub limited_periods: u64,
+    pub limited_acceleration: u64,
+    pub limited_velocity: u64,
+    pub limited_workspace: u64,
     /// Wake-up lateness after each deadline (ns).
     pub lateness_ns: Histogram<u64>,
     /// `Command::sent_ns - Command::state_timestamp_ns`: how long the reproducer took to answer
@@ -88,10 +96,24 @@ impl Counters {
             notify_errors: 0,
             command_reattaches: 0,
             reattach_errors: 0,
+            limited_periods: 0,
+            limited_acceleration: 0,
+            limited_velocity: 0,
+            limited_workspace: 0,
             lateness_ns: histogram(),
             answer_ns: histogram(),
             work_ns: histogram(),
         }
+    }
+}
+
+impl Counters {
+    /// Counts one period's clamps.
+    pub fn record_limits(&mut self, clamped: Clamped) {
+        self.limited_periods += clamped.any() as u64;
+        self.limited_acceleration += clamped.acceleration as u64;
+        self.limited_velocity += clamped.velocity as u64;
+        self.limited_workspace += clamped.workspace as u64;
     }
 }
 
@@ -163,6 +185,13 @@ pub struct Statistics {
     /// Times the command reader moved to a replaced command board (after a reproducer crash).
     pub command_reattaches: u64,
     pub reattach_errors: u64,
+    /// Periods whose command broke a limit and was clamped (published with `STATE_LIMITED`).
+    pub limited_periods: u64,
+    /// Of those, the periods that clamped the acceleration (`--max-acceleration`), the velocity
+    /// (`--max-velocity`), the workspace (`--workspace-min`, `--workspace-max`).
+    pub limited_acceleration: u64,
+    pub limited_velocity: u64,
+    pub limited_workspace: u64,
     pub effectors: Vec<FinalEffector>,
 }
 
@@ -199,6 +228,10 @@ impl Statistics {
             notify_errors: c.notify_errors,
             command_reattaches: c.command_reattaches,
             reattach_errors: c.reattach_errors,
+            limited_periods: c.limited_periods,
+            limited_acceleration: c.limited_acceleration,
+            limited_velocity: c.limited_velocity,
+            limited_workspace: c.limited_workspace,
             effectors,
         }
     }

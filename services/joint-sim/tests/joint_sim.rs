@@ -6,7 +6,7 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use skillspring_proto::shm::{RobotState, STATE_HOLDING};
+use skillspring_proto::shm::{RobotState, STATE_HOLDING, STATE_LIMITED};
 use support::*;
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -71,8 +71,8 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     let seen = peer.reproduce_for(Duration::from_millis(600), [a, 0.0, 0.0]);
     let commanded: Vec<&RobotState> = seen.iter().filter(|s| !holding(s)).collect();
     // Every period integrates v += a dt: between two commanded states close together the
-    // velocity grew by a whole number of periods' worth (more than their sequence gap only if
-    // the joint side skipped deadlines, which it integrates over).
+    // velocity grew by exactly their sequence gap's worth of periods, or less if the joint side
+    // skipped deadlines in between (it holds those, never integrating the command over them).
     let (mut checked, mut dv, mut dt_wall) = (0, 0.0, 0.0);
     for pair in commanded.windows(2) {
         let (s1, s2) = (pair[0], pair[1]);
@@ -80,13 +80,18 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
             continue;
         }
         let periods = (s2.effectors[0].velocity[0] - s1.effectors[0].velocity[0]) / (a * DT);
+        let gap = (s2.seq - s1.seq) as f64;
         assert!(
-            (periods - periods.round()).abs() < 1e-6 && periods.round() >= (s2.seq - s1.seq) as f64,
+            periods < gap + 1e-6,
             "{periods} periods of acceleration between states {} and {}",
             s1.seq,
             s2.seq
         );
         assert_eq!(s2.effectors[0].velocity[1], 0.0);
+        assert_eq!(s2.flags & STATE_LIMITED, 0, "2 m/s^2 is within the limits");
+        if (periods - gap).abs() > 1e-6 {
+            continue;
+        }
         checked += s2.seq - s1.seq;
         dv += s2.effectors[0].velocity[0] - s1.effectors[0].velocity[0];
         dt_wall += (s2.timestamp_ns - s1.timestamp_ns) as f64 * 1e-9;
@@ -134,6 +139,88 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     assert!(stats["hold_entries"].as_u64() >= Some(1), "{stats}");
     assert!(stats["commands_received"].as_u64() > Some(50), "{stats}");
     assert_eq!(stats["rejected_commands"], 0, "{stats}");
+}
+
+#[test]
+fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
+    let (prefix, robot) = names("limits");
+    let dir = temp_dir("limits");
+    let mut peer = Peer::new(&prefix, &robot, true);
+    peer.open_commands(WAIT).expect("a command publisher");
+    peer.listen();
+    // Limits small enough to reach all three within 0.8 s: 10 m/s^2, 1 m/s, a wall at x = 0.5.
+    let mut sim = JointSim::start(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &[
+            "--watchdog",
+            "100",
+            "--max-acceleration",
+            "10",
+            "--max-velocity",
+            "1",
+            "--workspace-max",
+            "0.5,2,2",
+        ],
+    );
+    peer.wait_for(WAIT, |_| true).expect("a first state");
+    // The attractor jumped 5 m away at K^P = 100: 500 m/s^2 asked along +x.
+    let seen = peer.reproduce_for(Duration::from_millis(800), [500.0, 0.0, 0.0]);
+    let commanded: Vec<&RobotState> = seen.iter().filter(|s| !holding(s)).collect();
+    assert!(
+        commanded.len() > 100,
+        "{} commanded states",
+        commanded.len()
+    );
+    let mut top_speed = 0.0f64;
+    for pair in commanded.windows(2) {
+        let (s1, s2) = (pair[0], pair[1]);
+        let gap = (s2.seq - s1.seq) as f64;
+        let dv = s2.effectors[0].velocity[0] - s1.effectors[0].velocity[0];
+        assert!(
+            dv <= 10.0 * DT * gap + 1e-9,
+            "dv {dv} over {gap} periods: {s2:?}"
+        );
+        assert!(s2.effectors[0].velocity[0] <= 1.0 + 1e-9, "{s2:?}");
+        assert!(s2.effectors[0].position[0] <= 0.5 + 1e-9, "{s2:?}");
+        top_speed = top_speed.max(s2.effectors[0].velocity[0]);
+    }
+    assert!(
+        top_speed > 0.99,
+        "never reached the velocity limit: {top_speed}"
+    );
+    let limited = commanded
+        .iter()
+        .filter(|s| s.flags & STATE_LIMITED != 0)
+        .count();
+    assert!(
+        limited * 10 > commanded.len() * 9,
+        "{limited} of {} flagged",
+        commanded.len()
+    );
+    // It stopped at the wall.
+    let last = commanded.last().unwrap();
+    assert!(last.effectors[0].position[0] > 0.49, "{last:?}");
+
+    let (status, stdout) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    for key in [
+        "limited_periods",
+        "limited_acceleration",
+        "limited_velocity",
+        "limited_workspace",
+    ] {
+        assert!(stats[key].as_u64() > Some(20), "{key}: {stats}");
+    }
+    assert!(
+        stats["limited_periods"].as_u64() >= Some(limited as u64),
+        "{stats}"
+    );
+    assert_eq!(stats["rejected_commands"], 0, "{stats}");
+    let log = sim.log_text();
+    assert!(log.contains("limited_periods="), "{log}");
 }
 
 #[test]
