@@ -11,7 +11,8 @@
 
 #define SKILLSPRING_MAX_EFFECTORS 2
 /* skillspring_robot_state.flags: */
-/* the joint side is holding (decelerating to rest): no fresh command within its watchdog */
+/* the joint side is holding (decelerating to rest): no fresh command within its watchdog, or
+ * the fresh command has SKILLSPRING_COMMAND_HOLD */
 #define SKILLSPRING_STATE_HOLDING 1u
 /* the command of the period before this state broke one of the joint side's limits (maximum
  * acceleration or velocity, the workspace box) and was clamped to them; cleared by the first
@@ -22,6 +23,10 @@
 #define SKILLSPRING_COMMAND_ACTIVE 1u
 /* at least one candidate frame is older than the reproducer's configured age */
 #define SKILLSPRING_COMMAND_STALE_FRAME 2u
+/* hold (decelerate to rest, SKILLSPRING_STATE_HOLDING) whatever the other bits and the
+ * accelerations say, exactly as the watchdog does; the reproducer sends it when it cannot
+ * compute a command (a failed tick) */
+#define SKILLSPRING_COMMAND_HOLD 4u
 
 typedef struct {
     double position[3];    /* m, world frame */

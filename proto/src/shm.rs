@@ -14,7 +14,8 @@ use iceoryx2::prelude::ZeroCopySend;
 /// Effectors (hands) per robot in the fixed-size messages.
 pub const MAX_EFFECTORS: usize = 2;
 
-/// `RobotState::flags`: the joint side is holding (no fresh command within its watchdog).
+/// `RobotState::flags`: the joint side is holding: no fresh command within its watchdog, or
+/// the fresh command says `COMMAND_HOLD`.
 pub const STATE_HOLDING: u32 = 1;
 /// `RobotState::flags`: in the period before this state the command broke one of the joint
 /// side's limits (maximum acceleration or velocity, the workspace box) and was clamped to them;
@@ -24,6 +25,10 @@ pub const STATE_LIMITED: u32 = 2;
 pub const COMMAND_ACTIVE: u32 = 1;
 /// `Command::flags`: at least one candidate frame is older than the configured age.
 pub const COMMAND_STALE_FRAME: u32 = 2;
+/// `Command::flags`: hold (decelerate to rest) whatever else the command says, exactly as the
+/// joint side's watchdog does, and publish `STATE_HOLDING`; the reproducer sends it when it
+/// cannot compute a command (a failed tick), so that holding is a command, not silence.
+pub const COMMAND_HOLD: u32 = 4;
 
 /// One effector's measured state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

@@ -86,6 +86,7 @@ fn rust_layout() -> Vec<(String, usize)> {
             "SKILLSPRING_COMMAND_STALE_FRAME".into(),
             COMMAND_STALE_FRAME as usize,
         ),
+        ("SKILLSPRING_COMMAND_HOLD".into(), COMMAND_HOLD as usize),
     ]
 }
 
@@ -123,6 +124,7 @@ int main(void) {
     printf("SKILLSPRING_STATE_LIMITED %u\n", SKILLSPRING_STATE_LIMITED);
     printf("SKILLSPRING_COMMAND_ACTIVE %u\n", SKILLSPRING_COMMAND_ACTIVE);
     printf("SKILLSPRING_COMMAND_STALE_FRAME %u\n", SKILLSPRING_COMMAND_STALE_FRAME);
+    printf("SKILLSPRING_COMMAND_HOLD %u\n", SKILLSPRING_COMMAND_HOLD);
     return 0;
 }
 "#;

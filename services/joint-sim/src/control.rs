@@ -9,11 +9,12 @@
 //!    held: see step 5);
 //! 2. read the command blackboard (a copy of the newest command; a new one is checked once);
 //!    after a reproducer crash, re-attach to a replaced board (while holding only);
-//! 3. decide the drive: a command is *fresh* while it answers one of the last `watchdog` states
-//!    published; a fresh ACTIVE command drives its `effector_count` effectors, clamped to the
-//!    limits (`limits.rs`; counted, `STATE_LIMITED`), anything else holds them (decelerate to
-//!    rest), the effectors the command does not drive too; no fresh command at all is a
-//!    watchdog hold (`STATE_HOLDING`);
+//! 3. decide the drive (`decide`): a command is *fresh* while it answers one of the last
+//!    `watchdog` states published; a fresh ACTIVE command drives its `effector_count`
+//!    effectors, clamped to the limits (`limits.rs`; counted, `STATE_LIMITED`), anything else
+//!    holds them (decelerate to rest), the effectors the command does not drive too; no fresh
+//!    command at all is a watchdog hold (`STATE_HOLDING`), and a fresh `COMMAND_HOLD` command
+//!    is the same hold, asked for;
 //! 4. start the pushes that are due (zenoh queue, script);
 //! 5. integrate the plant over the period, the command for one period only (`integrate`);
 //! 6. publish the state (sequence = states published so far) and notify `state-ready`.
@@ -24,8 +25,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use skillspring_proto::shm::{
-    monotonic_ns, Command, EffectorState, RobotState, COMMAND_ACTIVE, MAX_EFFECTORS, STATE_HOLDING,
-    STATE_LIMITED,
+    monotonic_ns, Command, EffectorState, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, MAX_EFFECTORS,
+    STATE_HOLDING, STATE_LIMITED,
 };
 
 use crate::clock::wait_until;
@@ -129,6 +130,8 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
     let mut next_scripted = 0;
     // The robot is held (at rest) until the first command.
     let mut holding = true;
+    // Held by the watchdog (no fresh command), the part of `holding` its counters are about.
+    let mut starved = true;
     let mut seq: u64 = 0;
     let mut slot: u64 = 0;
     let t0 = monotonic_ns() + period_ns;
@@ -178,14 +181,15 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
 
         // 3. Drive.
         let fresh = watchdog.fresh(seq);
-        let commanded = fresh.filter(|c| c.flags & COMMAND_ACTIVE != 0);
-        if fresh.is_none() {
+        let (commanded, hold) = decide(fresh);
+        if hold == Some(Hold::Watchdog) {
             counters.missed_commands += 1;
-            if !holding {
+            if !starved {
                 counters.hold_entries += 1;
             }
         }
-        holding = fresh.is_none();
+        starved = hold == Some(Hold::Watchdog);
+        holding = hold.is_some();
 
         // 4. Pushes due now.
         while let Some(push) = inputs.pushes.take() {
@@ -242,7 +246,7 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
             counters.held_periods += 1;
         }
         slot += 1;
-        publish_status(inputs.status, &counters, holding);
+        publish_status(inputs.status, &counters, starved);
     }
 
     inputs.status.running.store(false, Ordering::Release);
@@ -261,6 +265,29 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         &counters,
         finals,
     )
+}
+
+/// Why the robot is held this period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Hold {
+    /// No fresh command: the reproducer is silent or too late.
+    Watchdog,
+    /// The fresh command says `COMMAND_HOLD` (the reproducer could not compute one).
+    Commanded,
+}
+
+/// Step 3: the command that drives the plant this period, and why it is held if it is. A
+/// `COMMAND_HOLD` command is held exactly as no command at all (decelerate to rest,
+/// `STATE_HOLDING`), whatever its other bits and accelerations; a fresh command that is
+/// neither ACTIVE nor HOLD (a reproducer without a model, or paused at the start) drives
+/// nothing either, but is not reported as a hold.
+pub fn decide(fresh: Option<&Command>) -> (Option<&Command>, Option<Hold>) {
+    match fresh {
+        None => (None, Some(Hold::Watchdog)),
+        Some(c) if c.flags & COMMAND_HOLD != 0 => (None, Some(Hold::Commanded)),
+        Some(c) if c.flags & COMMAND_ACTIVE != 0 => (Some(c), None),
+        Some(_) => (None, None),
+    }
 }
 
 /// Step 5: integrates `plant` over this period and the `skipped` ones before it, and says
@@ -323,7 +350,8 @@ pub fn state_flags(holding: bool, clamped: Clamped) -> u32 {
     flags
 }
 
-/// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period).
+/// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period);
+/// `holding` is the watchdog's hold, the one the monitor warns about.
 fn publish_status(status: &LoopStatus, c: &Counters, holding: bool) {
     let relaxed = Ordering::Relaxed;
     status.holding.store(holding, relaxed);
@@ -462,6 +490,53 @@ mod tests {
         assert!((plant[0].velocity[0] - expected).abs() < 1e-12, "{plant:?}");
         // Integrating the command over all 20 periods would have reached 1.2 m/s.
         assert!(plant[0].velocity[0] < 1.0);
+    }
+
+    #[test]
+    fn a_hold_command_decelerates_like_the_watchdog_and_sets_state_holding() {
+        let s = settings(&[]);
+        let moving = PointMass {
+            position: [0.0; 3],
+            velocity: [0.5, 0.0, -0.5],
+        };
+        // A failed tick's answer, fresh, with ACTIVE left on and an acceleration in it: HOLD
+        // wins over both. Its twin plant gets no command at all (the watchdog's hold).
+        let mut hold = pushing([10.0, 0.0, 0.0], 1);
+        hold.flags = COMMAND_ACTIVE | COMMAND_HOLD;
+        let (mut asked, mut starved) = ([moving], [moving]);
+        let (mut p1, mut p2) = (ActivePushes::default(), ActivePushes::default());
+        let (mut asked_flags, mut starved_flags) = (Vec::new(), Vec::new());
+        for _ in 0..300 {
+            let (commanded, why) = decide(Some(&hold));
+            let clamped = integrate(&mut asked, commanded, 0, &mut p1, &s);
+            asked_flags.push(state_flags(why.is_some(), clamped));
+            let (commanded, why) = decide(None);
+            let clamped = integrate(&mut starved, commanded, 0, &mut p2, &s);
+            starved_flags.push(state_flags(why.is_some(), clamped));
+        }
+        // The watchdog's deceleration, bit for bit: v0 (1 - D dt)^300 on each axis.
+        assert_eq!(asked, starved);
+        let decay = (1.0 - 20.0 * 1e-3f64).powi(300);
+        assert!(
+            (asked[0].velocity[0] - 0.5 * decay).abs() < 1e-12,
+            "{asked:?}"
+        );
+        assert!(
+            (asked[0].velocity[2] + 0.5 * decay).abs() < 1e-12,
+            "{asked:?}"
+        );
+        // Every period published STATE_HOLDING, as under the watchdog.
+        assert_eq!(asked_flags, vec![STATE_HOLDING; 300]);
+        assert_eq!(starved_flags, asked_flags);
+        // Told apart for the counters: only the watchdog's hold is a missed command.
+        assert_eq!(decide(Some(&hold)), (None, Some(Hold::Commanded)));
+        assert_eq!(decide(None), (None, Some(Hold::Watchdog)));
+        // An ACTIVE command without HOLD drives; one with neither drives nothing, unflagged.
+        let active = pushing([1.0, 0.0, 0.0], 1);
+        assert_eq!(decide(Some(&active)), (Some(&active), None));
+        let mut idle = hold;
+        idle.flags = 0;
+        assert_eq!(decide(Some(&idle)), (None, None));
     }
 
     #[test]

@@ -15,6 +15,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use skillspring_model::input::input_at;
+use skillspring_model::reproducer::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::shm::{
     Command, RobotState, COMMAND_ACTIVE, COMMAND_STALE_FRAME, MAX_EFFECTORS,
@@ -113,6 +114,9 @@ pub struct Shared {
     /// Frame poses the loop could not apply and skipped, keeping the frame's last good pose: a
     /// non-finite or singular `A` in a pose slot, an effector pose with a non-finite number.
     pub frames_refused: AtomicU64,
+    /// Ticks that failed (`Core::step` returned an error) and were answered with
+    /// `COMMAND_HOLD` (`rt::answer`).
+    pub tick_errors: AtomicU64,
     pub telemetry: Ring<TelemetryRecord, 256>,
 }
 
@@ -132,6 +136,7 @@ impl Default for Shared {
             status_version: AtomicU64::new(0),
             status_stale: AtomicU64::new(0),
             frames_refused: AtomicU64::new(0),
+            tick_errors: AtomicU64::new(0),
             telemetry: Ring::new(TelemetryRecord::default()),
         }
     }
@@ -212,6 +217,16 @@ impl SkillClock {
     pub fn t(&self) -> f64 {
         self.t
     }
+}
+
+/// Why a tick has no command to send (the loop then holds: `rt::answer`). Plain data: making
+/// and dropping one allocates nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum TickError {
+    /// The model could not evaluate eq. 1 at this state (a non-finite measured position or
+    /// velocity, a degenerate product of Gaussians in this situation).
+    #[error("the model's tick failed: {0}")]
+    Model(#[from] ReproducerError),
 }
 
 /// The loop's state between ticks.
@@ -302,8 +317,17 @@ impl Core {
             .is_ok()
     }
 
-    /// One tick for `state`, received at `now_ns`; writes the answer into `cmd`.
-    pub fn step(&mut self, shared: &Shared, state: &RobotState, now_ns: u64, cmd: &mut Command) {
+    /// One tick for `state`, received at `now_ns`; writes the answer into `cmd`. Without a
+    /// model the answer drives nothing (no flag); on an error `cmd` has the header (sequence
+    /// numbers, the state answered, effector count) and no acceleration, for the caller to send
+    /// as a hold.
+    pub fn step(
+        &mut self,
+        shared: &Shared,
+        state: &RobotState,
+        now_ns: u64,
+        cmd: &mut Command,
+    ) -> Result<(), TickError> {
         // A new model, if one waits and the previous one can be handed back without freeing.
         if shared.retired.is_empty() {
             if let Some(new) = shared.models.take() {
@@ -371,7 +395,7 @@ impl Core {
         shared.status_ticks.store(self.ticks, Ordering::Relaxed);
         let e = self.config.effector.min(MAX_EFFECTORS - 1);
         let Some(p) = self.current.as_deref_mut() else {
-            return;
+            return Ok(());
         };
 
         let mut stale = 0u64;
@@ -424,12 +448,9 @@ impl Core {
             &mut self.u[..ud],
         );
         let s = &state.effectors[e];
-        let Ok(c) = p
+        let c = p
             .reproducer
-            .tick(&self.u[..ud], &s.position[..d], &s.velocity[..d])
-        else {
-            return;
-        };
+            .tick(&self.u[..ud], &s.position[..d], &s.velocity[..d])?;
         let out = &mut cmd.effectors[e];
         for r in 0..d {
             out.acceleration[r] = c.ddx[r];
@@ -467,6 +488,7 @@ impl Core {
             r.stale = stale;
             shared.telemetry.push(*r);
         }
+        Ok(())
     }
 }
 

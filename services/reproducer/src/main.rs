@@ -604,6 +604,7 @@ async fn run(args: Args) -> Result<(), String> {
     tracing::info!(
         ticks = stats.ticks,
         late = stats.late_ticks,
+        tick_errors = shared.tick_errors.load(Ordering::Relaxed),
         p99_us = stats.latency_p99_us,
         dropped_oversized = drops.oversized,
         dropped_undecodable = drops.undecodable,

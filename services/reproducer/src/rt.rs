@@ -1,6 +1,7 @@
 //! The real-time thread: wait for a state (iceoryx2 event, or spinning if configured), take
-//! the newest, run one `Core::step`, send the command, record the latency. Statistics live in
-//! preallocated histograms.
+//! the newest, answer it (`answer`: one `Core::step`, or a hold when the step fails), send the
+//! command, record the latency. Statistics live in preallocated histograms and `Shared`'s
+//! counters.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -9,8 +10,8 @@ use std::time::Duration;
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use skillspring_proto::shm::{
-    acquire_command_entry, command_board, monotonic_ns, remove_dead_nodes, Command, RobotState,
-    ShmServices,
+    acquire_command_entry, command_board, monotonic_ns, remove_dead_nodes, Command,
+    EffectorCommand, RobotState, ShmServices, COMMAND_HOLD, MAX_EFFECTORS,
 };
 use skillspring_proto::wire::LoopStats;
 
@@ -66,6 +67,26 @@ pub fn summarize(
         tick_p50_us: us(compute.value_at_quantile(0.5)),
         tick_p99_us: us(compute.value_at_quantile(0.99)),
         tick_max_us: us(compute.max()),
+    }
+}
+
+/// The command answering `state`: the core's, or, when its tick fails, `COMMAND_HOLD` with
+/// no acceleration (the joint side decelerates to rest and says `STATE_HOLDING`), counted in
+/// `Shared::tick_errors`. Never a silent all-zero command: a failed tick is a hold, asked for
+/// in the very period it happens instead of after the joint side's watchdog. Lock- and
+/// allocation-free.
+pub fn answer(
+    core: &mut Core,
+    shared: &Shared,
+    state: &RobotState,
+    now_ns: u64,
+    command: &mut Command,
+) {
+    if core.step(shared, state, now_ns, command).is_err() {
+        // The header (sequence numbers, the state answered, effector count) is the step's.
+        command.flags = COMMAND_HOLD;
+        command.effectors = [EffectorCommand::default(); MAX_EFFECTORS];
+        shared.tick_errors.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -143,7 +164,7 @@ pub fn run(
         }
         last_seq = state.seq;
         let t0 = monotonic_ns();
-        core.step(&shared, &state, t0, &mut command);
+        answer(&mut core, &shared, &state, t0, &mut command);
         let t1 = monotonic_ns();
         command.sent_ns = t1;
         entry.update_with_copy(command);

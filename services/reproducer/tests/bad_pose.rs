@@ -186,9 +186,12 @@ fn the_loop_refuses_a_bad_pose_counts_it_and_keeps_the_last_good_frame() {
             13 => bad_hand.0[1] = f64::NAN,
             _ => {}
         }
-        core.step(&shared, &state(k, bad_hand), now, &mut cmd);
+        // A refused pose is skipped, not a failed tick.
+        core.step(&shared, &state(k, bad_hand), now, &mut cmd)
+            .unwrap_or_else(|e| panic!("tick {k}: {e}"));
         // The twin's other hand stays where it was last seen good.
-        twin.step(&twin_shared, &state(k, hand), now, &mut twin_cmd);
+        twin.step(&twin_shared, &state(k, hand), now, &mut twin_cmd)
+            .unwrap_or_else(|e| panic!("twin tick {k}: {e}"));
         let e = &cmd.effectors[0];
         assert_eq!(
             (e.attractor, e.acceleration, e.stiffness, e.damping),

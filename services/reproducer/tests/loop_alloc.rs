@@ -2,7 +2,8 @@
 //! test acting as the joint side, under a counting global allocator that counts only on the
 //! loop thread once armed. During the counted ticks every streamed frame moves before every
 //! tick (the product of Gaussians is redone each time), an effector frame follows the state,
-//! and a new model is handed over.
+//! a new model is handed over, and three states with a NaN position make the tick fail (each
+//! answered with a counted `COMMAND_HOLD`).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -124,6 +125,9 @@ fn the_loop_thread_does_not_allocate() {
 
     let mut answered = 0;
     let mut active = 0;
+    // States the model cannot be evaluated at, and the holds that answered them.
+    let failing = 900..903u64;
+    let mut holds = 0;
     let mut second = Some(Box::new(second));
     for seq in 0..1200u64 {
         if seq == 300 {
@@ -147,6 +151,9 @@ fn the_loop_thread_does_not_allocate() {
             ..Default::default()
         };
         st.effectors[0].position = [0.01 * (seq % 7) as f64, 0.0, 0.0];
+        if failing.contains(&seq) {
+            st.effectors[0].position[0] = f64::NAN;
+        }
         st.effectors[0].orientation = [
             0.0,
             0.0,
@@ -165,6 +172,9 @@ fn the_loop_thread_does_not_allocate() {
             {
                 active += 1;
             }
+            if c.flags == COMMAND_HOLD && failing.contains(&seq) {
+                holds += 1;
+            }
         }
         // The non-loop side frees what the loop handed back.
         drop(shared.retired.take());
@@ -182,6 +192,13 @@ fn the_loop_thread_does_not_allocate() {
         2,
         "the second model was swapped in"
     );
+    assert_eq!(
+        shared.tick_errors.load(Ordering::Relaxed),
+        3,
+        "the NaN states failed their ticks"
+    );
+    // A hold answered each one (allowing for a state whose answer this side missed).
+    assert!(holds >= 2, "{holds} of 3 failed ticks answered with a hold");
     assert_eq!(
         ALLOCATIONS.load(Ordering::Relaxed),
         0,

@@ -370,7 +370,8 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
             }
         }
 
-        core.step(&shared, &state, now_ns, &mut command);
+        core.step(&shared, &state, now_ns, &mut command)
+            .unwrap_or_else(|e| panic!("tick {k}: {e}"));
         let record = shared
             .telemetry
             .pop()

@@ -1,0 +1,112 @@
+//! A tick that fails is a hold, not silence: when the model cannot evaluate eq. 1 at a state
+//! (here a measured position or velocity that is not finite, as from a glitching encoder),
+//! the loop answers that state with `COMMAND_HOLD` and no acceleration, so the joint side
+//! decelerates to rest in that very period instead of after its watchdog, and counts the
+//! failure in `Shared::tick_errors`. The next good state is answered as before.
+
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+use std::sync::atomic::Ordering;
+
+use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::train::train;
+use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
+use skillspring_proto::wire::{ModelMessage, WireModel};
+use skillspring_proto::TrainingSettings;
+use skillspring_reproducer::core::{Core, CoreConfig, Shared};
+use skillspring_reproducer::prepare::{prepare, Binding, Slots};
+use skillspring_reproducer::rt::answer;
+
+const PERIOD_NS: u64 = 1_000_000;
+const T0_NS: u64 = 1_000_000_000;
+const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+/// A running loop with the 3-D reach model, every frame fixed.
+fn running_loop() -> (Shared, Core) {
+    let demos = reach_demos(&ReachTask {
+        dim: 3,
+        demos: 5,
+        ..ReachTask::default()
+    });
+    let model = train(&demos, &TrainingSettings::with_components(4), |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let message = ModelMessage {
+        skill: "reach".into(),
+        version: 1,
+        model: WireModel::from_model_file(&model.to_file()).unwrap(),
+    };
+    let fixed = |b: [f64; 3]| Binding::Fixed { a: IDENTITY, b };
+    let bindings: HashMap<String, Binding> = [
+        ("start".to_string(), fixed([0.0, 0.0, 0.0])),
+        ("goal".to_string(), fixed([0.8, 0.3, 0.05])),
+        ("distractor".to_string(), fixed([0.5, 0.2, 0.1])),
+    ]
+    .into();
+    let mut slots = Slots::for_bindings(&bindings).unwrap();
+    let prepared = prepare(&message, &bindings, &mut slots, None, None).unwrap();
+    let shared = Shared::default();
+    assert!(shared.models.put(Box::new(prepared)).is_none());
+    shared.running.store(true, Ordering::Relaxed);
+    let core = Core::new(CoreConfig {
+        effector: 0,
+        period_ns: PERIOD_NS,
+        max_frame_age_ns: 1_000_000_000,
+        telemetry_every: 1,
+    });
+    (shared, core)
+}
+
+#[test]
+fn a_failed_tick_is_answered_with_a_hold_and_counted() {
+    let (shared, mut core) = running_loop();
+    let mut command = Command::default();
+    // Ticks 7 and 8: a NaN position; tick 12: an infinite velocity. The rest are good.
+    let bad = [7u64, 8, 12];
+    for k in 0..20u64 {
+        let mut state = RobotState {
+            seq: k,
+            timestamp_ns: T0_NS + k * PERIOD_NS,
+            effector_count: 1,
+            ..Default::default()
+        };
+        state.effectors[0].position = [0.01 * k as f64, 0.0, 0.0];
+        state.effectors[0].velocity = [0.1, 0.0, 0.0];
+        match k {
+            7 | 8 => state.effectors[0].position[1] = f64::NAN,
+            12 => state.effectors[0].velocity[2] = f64::INFINITY,
+            _ => {}
+        }
+        answer(&mut core, &shared, &state, state.timestamp_ns, &mut command);
+
+        // Every answer names its state and the effectors it is for (a joint side refuses a
+        // command for no effector), and is numbered.
+        assert_eq!(command.seq, k, "tick {k}");
+        assert_eq!(command.state_seq, k, "tick {k}");
+        assert_eq!(command.state_timestamp_ns, state.timestamp_ns, "tick {k}");
+        assert_eq!(command.effector_count, 1, "tick {k}");
+        let acceleration = command.effectors[0].acceleration;
+        if bad.contains(&k) {
+            assert_eq!(
+                command.flags, COMMAND_HOLD,
+                "tick {k}: a hold, nothing else"
+            );
+            assert_eq!(acceleration, [0.0; 3], "tick {k}");
+        } else {
+            assert_eq!(command.flags, COMMAND_ACTIVE, "tick {k}: an active command");
+            assert!(
+                acceleration.iter().all(|a| a.is_finite()) && acceleration != [0.0; 3],
+                "tick {k}: {acceleration:?}"
+            );
+        }
+        let failed_so_far = bad.iter().filter(|&&b| b <= k).count() as u64;
+        assert_eq!(
+            shared.tick_errors.load(Ordering::Relaxed),
+            failed_so_far,
+            "tick {k}"
+        );
+    }
+    // Every state was a tick of the core, the failed ones too.
+    assert_eq!(shared.status_ticks.load(Ordering::Relaxed), 20);
+}
