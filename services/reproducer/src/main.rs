@@ -252,9 +252,8 @@ impl Follow {
         );
     }
 
-    /// Applies one control query; `Ok(Some(n))` when its reply must wait for the loop to apply
-    /// reset `n`.
-    fn control(&self, shared: &Shared, query: &Query) -> Result<Option<u64>, ErrorReply> {
+    /// Applies one control query and says what its reply must wait for in the loop.
+    fn control(&self, shared: &Shared, query: &Query) -> Result<AfterLoop, ErrorReply> {
         let key = query.key_expr().as_str();
         if let Err(e) = CONTROL_LIMIT.check_payload(query.payload()) {
             self.drops.count(DropReason::Oversized, key, &e);
@@ -268,10 +267,17 @@ impl Follow {
         )?;
         match c.command {
             ControlCommand::Start => shared.running.store(true, Ordering::Relaxed),
-            ControlCommand::Stop => shared.running.store(false, Ordering::Relaxed),
+            ControlCommand::Stop => {
+                shared.running.store(false, Ordering::Relaxed);
+                // The tick in flight may still count its period: reply after the next two.
+                let ticks = shared.status_ticks.load(Ordering::Relaxed);
+                return Ok(AfterLoop::Ticks(ticks + 2));
+            }
             ControlCommand::Reset => {
                 shared.running.store(false, Ordering::Relaxed);
-                return Ok(Some(shared.reset.fetch_add(1, Ordering::Relaxed) + 1));
+                return Ok(AfterLoop::Reset(
+                    shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
+                ));
             }
             ControlCommand::SetTimeScale
                 if c.time_scale.is_finite() && c.time_scale >= 0.0 && c.time_scale <= 100.0 =>
@@ -294,8 +300,17 @@ impl Follow {
             }
             ControlCommand::Status => {}
         }
-        Ok(None)
+        Ok(AfterLoop::Now)
     }
+}
+
+/// What a control reply waits for, so that the status it carries is the one after the command.
+enum AfterLoop {
+    Now,
+    /// The loop has applied reset `n`.
+    Reset(u64),
+    /// The loop's tick count has reached `n`.
+    Ticks(u64),
 }
 
 /// Asks for the latest model once; the first reply is read only within the limit.
@@ -466,16 +481,17 @@ async fn run(args: Args) -> Result<(), String> {
             let (s, f, status) = (Arc::clone(&s4), Arc::clone(&f4), Arc::clone(&status));
             handle.spawn(async move {
                 let reply = match applied {
-                    Ok(reset_wanted) => {
-                        if let Some(want) = reset_wanted {
-                            // Reply with the status after the reset: the loop applies it at its
-                            // next tick (bounded wait: without a joint side there are no ticks).
-                            let deadline = Instant::now() + Duration::from_millis(100);
-                            while s.reset_applied.load(Ordering::Acquire) < want
-                                && Instant::now() < deadline
-                            {
-                                tokio::time::sleep(Duration::from_millis(1)).await;
-                            }
+                    Ok(after) => {
+                        // Reply with the status after the command: the loop applies it at its
+                        // next ticks (bounded wait: without a joint side there are no ticks).
+                        let deadline = Instant::now() + Duration::from_millis(100);
+                        let done = || match after {
+                            AfterLoop::Now => true,
+                            AfterLoop::Reset(n) => s.reset_applied.load(Ordering::Acquire) >= n,
+                            AfterLoop::Ticks(n) => s.status_ticks.load(Ordering::Relaxed) >= n,
+                        };
+                        while !done() && Instant::now() < deadline {
+                            tokio::time::sleep(Duration::from_millis(1)).await;
                         }
                         f.drops.answer(&key, || Ok(status(&s, &f)))
                     }
