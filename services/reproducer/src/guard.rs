@@ -103,10 +103,12 @@ pub enum DropReason {
     UnknownFrame,
     /// Its handler panicked.
     Panic,
+    /// A model that does not match the reproducer's binding (`accept`).
+    RefusedModel,
 }
 
 impl DropReason {
-    const COUNT: usize = 5;
+    const COUNT: usize = 6;
 
     fn index(self) -> usize {
         self as usize
@@ -119,6 +121,7 @@ impl DropReason {
             DropReason::Invalid => "invalid",
             DropReason::UnknownFrame => "unknown frame",
             DropReason::Panic => "panic",
+            DropReason::RefusedModel => "refused model",
         }
     }
 }
@@ -131,6 +134,7 @@ pub struct DropCounts {
     pub invalid: u64,
     pub unknown_frames: u64,
     pub panics: u64,
+    pub refused_models: u64,
 }
 
 impl DropCounts {
@@ -142,6 +146,7 @@ impl DropCounts {
             invalid = self.invalid,
             unknown_frames = self.unknown_frames,
             panics = self.panics,
+            refused_models = self.refused_models,
             "{message}"
         );
     }
@@ -202,6 +207,7 @@ impl DropCounters {
             invalid: self.get(DropReason::Invalid),
             unknown_frames: self.get(DropReason::UnknownFrame),
             panics: self.get(DropReason::Panic),
+            refused_models: self.get(DropReason::RefusedModel),
         }
     }
 

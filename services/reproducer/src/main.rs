@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -15,13 +15,14 @@ use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::link::{decode_payload, encoding, error_reply, payload, Endpoints};
 use skillspring_proto::shm::monotonic_ns;
 use skillspring_proto::wire::*;
+use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
 use skillspring_reproducer::core::{CoreConfig, Shared};
 use skillspring_reproducer::guard::{
     model_limit, DropCounters, DropCounts, DropReason, Limit, CONTROL_LIMIT,
     DEFAULT_MAX_MODEL_BYTES, ERROR_REPLY_LIMIT, FRAME_LIMIT,
 };
 use skillspring_reproducer::handover::Ring;
-use skillspring_reproducer::prepare::{pose_words, prepare, Binding, Slots};
+use skillspring_reproducer::prepare::{pose_words, prepare_checked, Binding, PrepareError, Slots};
 use skillspring_reproducer::rt::{self, LoopConfig};
 use zenoh::query::Query;
 use zenoh::sample::Sample;
@@ -32,7 +33,7 @@ use zenoh::Session;
     name = "skillspring-reproducer",
     version,
     about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
-    after_help = "Frame bindings (--frame NAME=SOURCE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped.\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+    after_help = "Frame bindings (--frame NAME=SOURCE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, and frame names that are bound (a --frame flag, or a frame of the first accepted model); a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s.\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
 )]
 struct Args {
     /// Robot id: names the iceoryx2 services and the control and telemetry keys.
@@ -50,7 +51,8 @@ struct Args {
     /// For task-variable models: the frame whose position is the input.
     #[arg(long)]
     input_frame: Option<String>,
-    /// Start the skill as soon as a model is there (otherwise wait for a Start control).
+    /// Start the skill when its first model is accepted (otherwise wait for a Start control);
+    /// never after an operator's Stop, which only a Start leaves.
     #[arg(long)]
     autostart: bool,
     /// Variable stiffness in [KP_MIN, KP_MAX] instead of the model's constant gains.
@@ -160,40 +162,59 @@ struct Follow {
     stiffness: Option<(f64, f64)>,
     input_frame: Option<String>,
     skill: Mutex<String>,
-    version: std::sync::atomic::AtomicU64,
+    version: AtomicU64,
+    /// What a model must match (`accept`); locked under `slots`.
+    binding: Mutex<ModelBinding>,
+    /// The last refused version, so that the periodic fetch does not refuse it again and again.
+    last_refused: AtomicU64,
+    /// A model was accepted (only the first one may autostart).
+    accepted_any: AtomicBool,
+    /// An operator's Stop or Reset, until a Start.
+    operator_stopped: AtomicBool,
     autostart: bool,
     model_limit: Limit,
     drops: DropCounters,
 }
 
 impl Follow {
-    /// Prepares a model off the loop and hands it over (unless it is for another skill or not
-    /// newer); `key` is where it came from.
-    fn offer(&self, shared: &Shared, msg: &ModelMessage, key: &str) {
+    /// Prepares a model of `key_skill`'s key off the loop and hands it over, if it is newer and
+    /// matches the binding (a refusal is counted and logged; the running model runs on); `key`
+    /// is where it came from.
+    fn offer(&self, shared: &Shared, msg: &ModelMessage, key_skill: &str, key: &str) {
         // Checked and prepared under the slots lock, so that the subscriber and the fetch task
         // never interleave: an older version cannot replace a newer one.
         let mut slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
-        if msg.skill != *self.skill.lock().unwrap_or_else(|p| p.into_inner())
-            || msg.version <= self.version.load(Ordering::Relaxed)
+        let mut binding = self.binding.lock().unwrap_or_else(|p| p.into_inner());
+        let followed = self.skill.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        if msg.version <= self.version.load(Ordering::Relaxed)
+            || msg.version == self.last_refused.load(Ordering::Relaxed)
         {
             return;
         }
-        let prepared = prepare(
+        let prepared = prepare_checked(
             msg,
             &self.bindings,
             &mut slots,
             self.stiffness,
             self.input_frame.as_deref(),
+            |shape| binding.check(&followed, key_skill, &msg.skill, shape),
         );
         match prepared {
-            Ok(p) => {
+            Ok((p, shape)) => {
+                binding.accept(&shape);
                 self.version.store(msg.version, Ordering::Relaxed);
                 drop(shared.models.put(Box::new(p)));
-                drop(slots);
+                drop((binding, slots));
                 tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
-                if self.autostart {
+                let first = !self.accepted_any.swap(true, Ordering::Relaxed);
+                let stopped = self.operator_stopped.load(Ordering::Relaxed);
+                if autostart_starts(self.autostart, first, stopped) {
                     shared.running.store(true, Ordering::Relaxed);
                 }
+            }
+            Err(e @ PrepareError::Refused { .. }) => {
+                self.last_refused.store(msg.version, Ordering::Relaxed);
+                self.drops.count(DropReason::RefusedModel, key, e)
             }
             Err(e) => self.drops.count(
                 DropReason::Invalid,
@@ -214,7 +235,7 @@ impl Follow {
             return self.drops.count(DropReason::Oversized, key, e);
         }
         match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
-            Ok(msg) => self.offer(shared, &msg, key),
+            Ok(msg) => self.offer(shared, &msg, &skill, key),
             Err(e) => self.drops.count(DropReason::Undecodable, key, e),
         }
     }
@@ -266,14 +287,20 @@ impl Follow {
             },
         )?;
         match c.command {
-            ControlCommand::Start => shared.running.store(true, Ordering::Relaxed),
+            ControlCommand::Start => {
+                self.operator_stopped.store(false, Ordering::Relaxed);
+                shared.running.store(true, Ordering::Relaxed)
+            }
             ControlCommand::Stop => {
+                // Sticks: a new model does not start the robot again (`autostart_starts`).
+                self.operator_stopped.store(true, Ordering::Relaxed);
                 shared.running.store(false, Ordering::Relaxed);
                 // The tick in flight may still count its period: reply after the next two.
                 let ticks = shared.status_ticks.load(Ordering::Relaxed);
                 return Ok(AfterLoop::Ticks(ticks + 2));
             }
             ControlCommand::Reset => {
+                self.operator_stopped.store(true, Ordering::Relaxed);
                 shared.running.store(false, Ordering::Relaxed);
                 return Ok(AfterLoop::Reset(
                     shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
@@ -295,8 +322,14 @@ impl Follow {
             ControlCommand::SelectSkill => {
                 check_name("skill", &c.skill)
                     .map_err(|e| error_reply(ErrorCode::BadRequest, e.to_string()))?;
+                let _slots = self.slots.lock().unwrap_or_else(|p| p.into_inner());
                 *self.skill.lock().unwrap_or_else(|p| p.into_inner()) = c.skill.clone();
+                self.binding
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .forget_models();
                 self.version.store(0, Ordering::Relaxed);
+                self.last_refused.store(0, Ordering::Relaxed);
             }
             ControlCommand::Status => {}
         }
@@ -352,6 +385,10 @@ async fn fetch_model(session: &Session, key: &str, follow: &Follow) -> Option<Mo
 }
 
 const MINUTE: Duration = Duration::from_secs(60);
+/// How often the latest model is asked for until one is accepted, and after (each query is
+/// bounded by its 2 s timeout and the model size limit).
+const FIRST_MODEL_POLL: Duration = Duration::from_millis(500);
+const MODEL_POLL: Duration = Duration::from_secs(2);
 
 async fn run(args: Args) -> Result<(), String> {
     check_name("robot", &args.robot).map_err(|e| e.to_string())?;
@@ -363,6 +400,7 @@ async fn run(args: Args) -> Result<(), String> {
         .map(|s| parse_binding(s))
         .collect::<Result<_, _>>()?;
     let slots = Slots::for_bindings(&bindings).map_err(|e| format!("--frame: {e}"))?;
+    let binding = ModelBinding::new(bindings.keys().cloned());
     if args.max_model_bytes == 0 {
         return Err("--max-model-bytes must be at least 1".into());
     }
@@ -405,6 +443,10 @@ async fn run(args: Args) -> Result<(), String> {
         input_frame: args.input_frame.clone(),
         skill: Mutex::new(args.skill.clone()),
         version: 0.into(),
+        binding: Mutex::new(binding),
+        last_refused: 0.into(),
+        accepted_any: false.into(),
+        operator_stopped: false.into(),
         autostart: args.autostart,
         model_limit: model_limit(args.max_model_bytes),
         drops: DropCounters::default(),
@@ -412,7 +454,8 @@ async fn run(args: Args) -> Result<(), String> {
     // Replies are sent from tasks, so that zenoh's receive thread never waits.
     let handle = tokio::runtime::Handle::current();
 
-    // Every new model of the skill, then the latest one now (retried until the trainer answers).
+    // Every new model of the skill, and the latest one asked for now and then every
+    // `MODEL_POLL` (a model published while the link was down is picked up when it returns).
     let (s2, f2, k2) = (Arc::clone(&shared), Arc::clone(&follow), keys.clone());
     let _models = session
         .declare_subscriber(keys.models_all())
@@ -431,9 +474,7 @@ async fn run(args: Args) -> Result<(), String> {
             Arc::clone(&follow),
         );
         tokio::spawn(async move {
-            while follow.version.load(Ordering::Relaxed) == 0
-                && !shared.stop.load(Ordering::Relaxed)
-            {
+            while !shared.stop.load(Ordering::Relaxed) {
                 let skill = follow
                     .skill
                     .lock()
@@ -443,9 +484,15 @@ async fn run(args: Args) -> Result<(), String> {
                 if let Some(msg) = fetch_model(&session, &key, &follow).await {
                     follow
                         .drops
-                        .receive(&key, || follow.offer(&shared, &msg, &key));
+                        .receive(&key, || follow.offer(&shared, &msg, &skill, &key));
                 }
-                tokio::time::sleep(Duration::from_millis(500)).await;
+                let first_model = follow.version.load(Ordering::Relaxed) == 0;
+                tokio::time::sleep(if first_model {
+                    FIRST_MODEL_POLL
+                } else {
+                    MODEL_POLL
+                })
+                .await;
             }
         });
     }
@@ -627,6 +674,7 @@ async fn run(args: Args) -> Result<(), String> {
         dropped_invalid = drops.invalid,
         dropped_unknown_frames = drops.unknown_frames,
         dropped_panics = drops.panics,
+        refused_models = drops.refused_models,
         refused_in_loop = shared.frames_refused.load(Ordering::Relaxed),
         "stopped"
     );

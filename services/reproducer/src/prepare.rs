@@ -10,6 +10,7 @@ use skillspring_model::{Reproducer, TrainedModel};
 use skillspring_proto::wire::{FramePose, ModelMessage};
 use skillspring_proto::InputKind;
 
+use crate::accept::{ModelShape, Refusal};
 use crate::core::{FrameSource, Prepared, MAX_FRAMES};
 use crate::handover::POSE_WORDS;
 
@@ -102,6 +103,9 @@ impl Slots {
 pub enum PrepareError {
     #[error("model {version}: {message}")]
     Invalid { version: u64, message: String },
+    /// It does not match the reproducer's binding (`accept`).
+    #[error("model {version} refused: {refusal}")]
+    Refused { version: u64, refusal: Refusal },
 }
 
 /// Validates a model and prepares it for the loop.
@@ -112,6 +116,19 @@ pub fn prepare(
     stiffness: Option<(f64, f64)>,
     input_frame: Option<&str>,
 ) -> Result<Prepared, PrepareError> {
+    prepare_checked(msg, bindings, slots, stiffness, input_frame, |_| Ok(())).map(|(p, _)| p)
+}
+
+/// [`prepare`], with the model's shape passed through `check` (the binding) first; the shape
+/// comes back with the prepared model, for the binding to record.
+pub fn prepare_checked(
+    msg: &ModelMessage,
+    bindings: &HashMap<String, Binding>,
+    slots: &mut Slots,
+    stiffness: Option<(f64, f64)>,
+    input_frame: Option<&str>,
+    check: impl FnOnce(&ModelShape) -> Result<(), Refusal>,
+) -> Result<(Prepared, ModelShape), PrepareError> {
     let invalid = |message: String| PrepareError::Invalid {
         version: msg.version,
         message,
@@ -122,6 +139,15 @@ pub fn prepare(
         .map_err(|e| invalid(e.to_string()))?;
     let model = TrainedModel::from_file(&file).map_err(|e| invalid(e.to_string()))?;
     let (d, u, p) = (model.gmm.out_dim(), model.gmm.input_dim, model.gmm.frames());
+    let shape = ModelShape {
+        dim: d,
+        input: model.input.kind,
+        frame_names: model.frame_names.clone(),
+    };
+    check(&shape).map_err(|refusal| PrepareError::Refused {
+        version: msg.version,
+        refusal,
+    })?;
     if d > 3 || u > 3 || p > MAX_FRAMES {
         return Err(invalid(format!("the loop takes D <= 3, U <= 3 and at most {MAX_FRAMES} frames; this model has D = {d}, U = {u}, P = {p}")));
     }
@@ -185,7 +211,7 @@ pub fn prepare(
         _ => None,
     };
     *slots = next_slots;
-    Ok(Prepared {
+    let prepared = Prepared {
         reproducer,
         version: msg.version,
         out_dim: d,
@@ -194,7 +220,8 @@ pub fn prepare(
         sources,
         frames: p,
         input_frame,
-    })
+    };
+    Ok((prepared, shape))
 }
 
 pub fn identity() -> [f64; 9] {
