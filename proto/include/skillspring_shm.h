@@ -1,15 +1,55 @@
 /* The shared-memory contract between the skillspring reproducer and a joint-control process
- * (iceoryx2), as in proto/src/shm.rs. Checked against the Rust layout by proto/tests/shm_layout.rs.
- * Services per robot id: "skillspring/<robot>/state" (RobotState, published by the joint side
- * every period), "skillspring/<robot>/state-ready" (event), "skillspring/<robot>/command"
- * (Command, published by the reproducer). iceoryx2 type names: "skillspring::RobotState",
- * "skillspring::Command". Times are CLOCK_MONOTONIC nanoseconds. */
+ * (iceoryx2 0.10), as in proto/src/shm.rs. Checked against the Rust layout by
+ * proto/tests/shm_layout.rs. Times are CLOCK_MONOTONIC nanoseconds.
+ *
+ * Services per robot id (iceoryx2 default service settings; open them if they exist, else
+ * create them, since either side may start first):
+ *   "skillspring/<robot>/state"        publish-subscribe of skillspring_robot_state (type name
+ *                                      "skillspring::RobotState"), published by the joint side
+ *                                      once per period;
+ *   "skillspring/<robot>/state-ready"  event, notified by the joint side after each state;
+ *   "skillspring/<robot>/command"      blackboard with key type uint64_t (Rust u64) and
+ *                                      SKILLSPRING_COMMAND_SLOTS entries, keys 0..15, each a
+ *                                      skillspring_command (type name "skillspring::Command")
+ *                                      initialised to all zeroes; written by the reproducer.
+ *
+ * What a joint-control process (the blackboard's reader) must do with the command board:
+ *   1. Open it, or create it with the 16 zeroed entries if it does not exist; attach one
+ *      reader and take an entry handle for every key 0..SKILLSPRING_COMMAND_SLOTS-1, once,
+ *      outside the control loop.
+ *   2. Every period read all 16 entries and take the one with the greatest sent_ns as the
+ *      newest command. sent_ns == 0 is an unwritten (or released) entry, never a command.
+ *      The reproducer writes slot 0; a slot above 0 is written only when a dead writer's claim
+ *      on the lower ones could not be released, and entries of dead writers keep their last
+ *      command (older sent_ns), so the greatest sent_ns is always the live writer's.
+ *   3. Take a command once per change of (seq, sent_ns), and only if it answers a state of
+ *      this run (state_timestamp_ns not before the first state published, state_seq not a
+ *      state not published yet) for 1..effector_count effectors with finite accelerations;
+ *      a command is fresh while state_seq is one of the last few states published (the
+ *      watchdog, 3 periods in skillspring-joint-sim): without a fresh command hold (decelerate
+ *      to rest) and set SKILLSPRING_STATE_HOLDING.
+ *   4. After a writer dies (SIGKILL, crash): nothing beyond 3. The watchdog holds; the
+ *      restarted reproducer removes the dead node's resources, takes the single writer port
+ *      and releases the entry claims the dead writer left (which iceoryx2 0.10 itself never
+ *      does), and writes slot 0 again: the same board, the same entries, so the reader needs
+ *      no re-attach and no repair logic. Removing dead nodes now and then (iceoryx2's node
+ *      cleanup) is good practice but not required for this.
+ *   Only if the claims cannot be released (all 16 entries claimed by dead writers, e.g. left
+ *   by older reproducer builds) does the reproducer refuse to start, with an error saying so:
+ *   stop it and restart the joint-control process, so that the board is created anew once no
+ *   process has the old one open. (skillspring-joint-sim also releases such claims itself, and
+ *   as a last resort replaces the board and re-attaches its reader; a C controller need not.)
+ * Never write to the command board from the joint side: it has a single writer port, the
+ * reproducer's. */
 #ifndef SKILLSPRING_SHM_H
 #define SKILLSPRING_SHM_H
 
 #include <stdint.h>
 
 #define SKILLSPRING_MAX_EFFECTORS 2
+/* entries (keys 0..SKILLSPRING_COMMAND_SLOTS-1) of the command blackboard; the first key: */
+#define SKILLSPRING_COMMAND_SLOTS 16u
+#define SKILLSPRING_COMMAND_KEY 0u
 /* skillspring_robot_state.flags: */
 /* the joint side is holding (decelerating to rest): no fresh command within its watchdog, or
  * the fresh command has SKILLSPRING_COMMAND_HOLD */

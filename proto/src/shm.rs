@@ -138,9 +138,10 @@ extern "C" {
 
 /// Command entries of the blackboard (keys `0..COMMAND_SLOTS`). A writer takes the first free
 /// one; readers take the newest command of all (greatest `sent_ns`). Several slots because
-/// iceoryx2 0.10 keeps an entry's writer claim after its process is SIGKILLed: a restarted
-/// reproducer moves on to the next slot. After that many crashes without the joint side
-/// restarting, restart it (the blackboard is then created anew).
+/// iceoryx2 0.10 keeps an entry's writer claim after its process is SIGKILLed (removing the
+/// dead node frees the writer port but not the claim): [`acquire_command_entry`] releases such
+/// claims first, so a restarted reproducer writes slot 0 again, and only when that is not
+/// possible does it move on to the next free slot.
 pub const COMMAND_SLOTS: u64 = 16;
 /// The first command slot.
 pub const COMMAND_KEY: u64 = 0;
@@ -187,11 +188,42 @@ pub fn command_board(
 }
 
 type Ipc = iceoryx2::service::ipc::Service;
+type Board = iceoryx2::service::port_factory::blackboard::PortFactory<Ipc, u64>;
+type Writer = iceoryx2::port::writer::Writer<Ipc, u64>;
 
-/// The writer's command entry: the first slot no other (live or killed) writer holds.
+/// The command blackboard's writer port. A blackboard has exactly one (iceoryx2 0.10); the
+/// joint side's monitor takes it for a moment while it releases a dead writer's claims, and a
+/// writer killed a moment ago holds it until its node is removed, so this retries for up to
+/// `timeout`.
+pub fn open_command_writer(board: &Board, timeout: std::time::Duration) -> Result<Writer, String> {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        match board.writer_builder().create() {
+            Ok(writer) => return Ok(writer),
+            Err(iceoryx2::port::writer::WriterCreateError::ExceedsMaxSupportedWriters)
+                if std::time::Instant::now() < deadline =>
+            {
+                std::thread::sleep(std::time::Duration::from_millis(20))
+            }
+            Err(e) => {
+                return Err(format!(
+                    "cannot take the command blackboard's writer port: {e:?} (another reproducer \
+                     writes the robot's commands, or a killed one's node is not removed yet)"
+                ))
+            }
+        }
+    }
+}
+
+/// The writer's command entry: slot 0 unless it cannot be had. Claims of writers that are
+/// gone are released first ([`release_dead_claims`]), so a reproducer restarted after a
+/// SIGKILL takes back slot 0; if that fails it takes the first slot no one claims.
+/// `writer` must be the board's writer port with no entry claimed through it yet.
 pub fn acquire_command_entry(
-    writer: &iceoryx2::port::writer::Writer<Ipc, u64>,
+    board: &Board,
+    writer: &Writer,
 ) -> Result<iceoryx2::port::writer::EntryHandleMut<Ipc, u64, Command>, String> {
+    let release = release_dead_claims(board, writer);
     let mut last = String::new();
     for key in 0..COMMAND_SLOTS {
         match writer.entry::<Command>(&key) {
@@ -199,7 +231,181 @@ pub fn acquire_command_entry(
             Err(e) => last = format!("{e:?}"),
         }
     }
-    Err(format!("every one of the {COMMAND_SLOTS} command slots is held (last: {last}): restart the joint-control process"))
+    let why = match release {
+        Ok(_) => "a claim came back".to_string(),
+        Err(e) => e,
+    };
+    Err(format!(
+        "every one of the {COMMAND_SLOTS} command slots is claimed (last: {last}) and the dead \
+         writers' claims cannot be released ({why}): stop the reproducer, then restart the \
+         joint-control process, so that the command blackboard is created anew"
+    ))
+}
+
+/// The head of every blackboard entry in iceoryx2 0.10: `UnrestrictedAtomicMgmt`
+/// (iceoryx2-bb-lock-free, `#[repr(C)]`), followed by the value's two cells.
+#[repr(C)]
+struct EntryMgmt {
+    /// The cell written next (`% 2`); the one before it is the value readers get.
+    write_cell: std::sync::atomic::AtomicU64,
+    /// false while a writer (an `EntryHandleMut`) claims the entry.
+    has_producer: std::sync::atomic::AtomicBool,
+}
+
+/// Where an entry's cells start, and one cell's size (`UnrestrictedAtomic<Command>`).
+const CELLS_OFFSET: usize = {
+    let align = if std::mem::align_of::<Command>() > std::mem::align_of::<EntryMgmt>() {
+        std::mem::align_of::<Command>()
+    } else {
+        std::mem::align_of::<EntryMgmt>()
+    };
+    std::mem::size_of::<EntryMgmt>().div_ceil(align) * align
+};
+const CELL: usize = std::mem::size_of::<Command>();
+const _: () = assert!(CELLS_OFFSET == 16 && CELL % std::mem::align_of::<Command>() == 0);
+
+fn bytes(c: &Command) -> &[u8] {
+    // SAFETY: `Command` is plain `repr(C)` data without padding (424 bytes, see the header).
+    unsafe { std::slice::from_raw_parts((c as *const Command).cast::<u8>(), CELL) }
+}
+
+/// Releases the entry claims that writers killed without cleanup left on the command board,
+/// so that their slots can be claimed again. Returns how many were released.
+///
+/// iceoryx2 0.10 keeps a blackboard entry's producer claim in shared memory, and neither
+/// removing a dead node (`Node::list` + `try_remove_stale_resources`, which deregisters its
+/// writer port) nor any other call of its API gives it back. But a blackboard has a single
+/// writer port, so whoever holds that port (`writer`, no entry of it claimed) knows that every
+/// claimed entry belongs to a writer that is gone. Such claims are released by writing the
+/// claim flag in the entry's header, found from a free entry's own address (two loans a write
+/// apart give its two cells), the entries' offsets (their event ids) and iceoryx2's entry
+/// layout; before any claim is released the layout is checked against what iceoryx2 itself
+/// says (the free entry's write cell and claim, and each dead entry's value as a reader sees
+/// it), and any mismatch is an error that releases nothing (the free entry, used to find the
+/// memory, gets `Command::default()`). Not for the real-time loop (it allocates).
+pub fn release_dead_claims(board: &Board, writer: &Writer) -> Result<u64, String> {
+    use iceoryx2::port::writer::EntryHandleMutError;
+    use iceoryx2::service::port_factory::PortFactory as _;
+    use std::sync::atomic::Ordering;
+    if board.dynamic_config().number_of_writers() != 1 {
+        return Err("another writer port is attached".into());
+    }
+    let mut claimed = Vec::new();
+    let mut probe = None;
+    for key in 0..COMMAND_SLOTS {
+        match writer.entry::<Command>(&key) {
+            // A free entry: the first one is kept to find the memory, the others go back.
+            Ok(entry) => {
+                if probe.is_none() {
+                    probe = Some(entry);
+                }
+            }
+            Err(EntryHandleMutError::HandleAlreadyExists) => claimed.push(key),
+            Err(e) => return Err(format!("command entry {key}: {e:?}")),
+        }
+    }
+    if claimed.is_empty() {
+        return Ok(0);
+    }
+    let Some(probe) = probe else {
+        return Err(format!(
+            "all {COMMAND_SLOTS} entries are claimed: none is free to find their memory from"
+        ));
+    };
+    let entries = Entries::locate(board, probe)?;
+    // Every header is checked before any claim is released.
+    let headers = claimed
+        .iter()
+        .map(|&key| entries.header(key))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut released = 0;
+    for header in headers {
+        if header.has_producer.load(Ordering::Acquire) {
+            continue; // released meanwhile
+        }
+        // The store `UnrestrictedAtomicMgmt::__internal_release_producer` does.
+        header.has_producer.store(true, Ordering::Release);
+        released += 1;
+    }
+    Ok(released)
+}
+
+/// The command entries' headers in shared memory, found from a free entry (`probe`, claimed
+/// here) and checked against iceoryx2's own view (see [`release_dead_claims`]).
+struct Entries {
+    payload_start: usize,
+    reader: iceoryx2::port::reader::Reader<Ipc, u64>,
+    _probe: iceoryx2::port::writer::EntryHandleMut<Ipc, u64, Command>,
+}
+
+impl Entries {
+    fn locate(
+        board: &Board,
+        probe: iceoryx2::port::writer::EntryHandleMut<Ipc, u64, Command>,
+    ) -> Result<Entries, String> {
+        use std::sync::atomic::Ordering;
+        let probe_offset = probe.entry_id().as_value();
+        // An update between two loans moves the write cell to the other cell. The value
+        // written is `Command::default()`: `sent_ns` 0, never the newest command (and the
+        // entry is free).
+        let mut uninit = probe.loan_uninit();
+        let first = uninit.value_mut().as_mut_ptr().expose_provenance();
+        let probe = uninit.update_with_copy(Command::default());
+        let mut uninit = probe.loan_uninit();
+        let second = uninit.value_mut().as_mut_ptr().expose_provenance();
+        let probe = uninit.discard();
+        if first.abs_diff(second) != CELL {
+            return Err(format!(
+                "unexpected blackboard entry layout (cells {first:#x}, {second:#x})"
+            ));
+        }
+        let probe_base = first.min(second) - CELLS_OFFSET;
+        // SAFETY: the entry's header, in the blackboard's data segment that `probe` keeps
+        // mapped.
+        let mgmt = unsafe { &*std::ptr::with_exposed_provenance::<EntryMgmt>(probe_base) };
+        let cell = mgmt.write_cell.load(Ordering::Acquire) as usize % 2;
+        if mgmt.has_producer.load(Ordering::Acquire)
+            || second != probe_base + CELLS_OFFSET + cell * CELL
+            || probe_base < probe_offset
+        {
+            return Err("unexpected blackboard entry layout (the free entry's header)".into());
+        }
+        let reader = board
+            .reader_builder()
+            .create()
+            .map_err(|e| format!("a reader to check the entries: {e:?}"))?;
+        Ok(Entries {
+            payload_start: probe_base - probe_offset,
+            reader,
+            _probe: probe,
+        })
+    }
+
+    /// The header of entry `key`, once the value behind it is the one a reader gets.
+    fn header(&self, key: u64) -> Result<&EntryMgmt, String> {
+        use std::sync::atomic::Ordering;
+        let entry = self
+            .reader
+            .entry::<Command>(&key)
+            .map_err(|e| format!("command entry {key}: {e:?}"))?;
+        let base = self.payload_start + entry.entry_id().as_value();
+        // SAFETY: the entry's header and cells, in the data segment `self` keeps mapped; the
+        // entry is not written meanwhile (its writer is gone, or it is the caller's).
+        let (mgmt, value) = unsafe {
+            let mgmt = &*std::ptr::with_exposed_provenance::<EntryMgmt>(base);
+            let newest = mgmt.write_cell.load(Ordering::Acquire).wrapping_sub(1) as usize % 2;
+            let cell = base + CELLS_OFFSET + newest * CELL;
+            let value = std::ptr::read_volatile(std::ptr::with_exposed_provenance::<Command>(cell));
+            (mgmt, value)
+        };
+        let seen: Command = *entry.get();
+        if bytes(&value) != bytes(&seen) {
+            return Err(format!(
+                "unexpected blackboard entry layout (entry {key} reads otherwise)"
+            ));
+        }
+        Ok(mgmt)
+    }
 }
 
 /// Every command entry of the blackboard, for a reader.
@@ -243,4 +449,86 @@ pub fn remove_dead_nodes(config: &iceoryx2::config::Config) -> usize {
         CallbackProgression::Continue
     });
     cleaned
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::port::writer::EntryHandleMutError;
+    use iceoryx2::prelude::*;
+    use std::sync::atomic::Ordering;
+    use std::time::Duration;
+
+    fn node(test: &str) -> Node<ipc::Service> {
+        let mut config = iceoryx2::config::Config::default();
+        config.global.prefix =
+            FileName::new(format!("sspt{}{test}_", std::process::id()).as_bytes()).unwrap();
+        NodeBuilder::new()
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap()
+    }
+
+    #[test]
+    fn a_dead_writers_claim_is_released_and_its_slot_taken_back() {
+        let node = node("release");
+        let board = command_board(&node, "claims").unwrap();
+        let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
+        let reader = board.reader_builder().create().unwrap();
+        let entries = command_entries(&reader).unwrap();
+        assert_eq!(release_dead_claims(&board, &writer), Ok(0));
+        let entry = acquire_command_entry(&board, &writer).unwrap();
+        assert_eq!(entry.entry_id(), entries[0].entry_id());
+        entry.update_with_copy(Command {
+            seq: 7,
+            sent_ns: 42,
+            ..Default::default()
+        });
+        drop(entry);
+
+        // A writer SIGKILLed while it claimed entry 0 leaves the claim flag down. Lowering it
+        // through the header found as `release_dead_claims` finds it makes iceoryx2's own API
+        // refuse the claim: the layout is iceoryx2's.
+        {
+            let probe = writer.entry::<Command>(&1).unwrap();
+            let located = Entries::locate(&board, probe).unwrap();
+            let header = located.header(COMMAND_KEY).unwrap();
+            assert!(header.has_producer.load(Ordering::Acquire));
+            header.has_producer.store(false, Ordering::Release);
+        }
+        assert!(matches!(
+            writer.entry::<Command>(&COMMAND_KEY),
+            Err(EntryHandleMutError::HandleAlreadyExists)
+        ));
+        assert_eq!(release_dead_claims(&board, &writer), Ok(1));
+        let entry = acquire_command_entry(&board, &writer).unwrap();
+        assert_eq!(entry.entry_id(), entries[0].entry_id());
+        // The dead writer's last command is still there, and the probe's default is not newer.
+        assert_eq!(newest_command(&entries).seq, 7);
+        entry.update_with_copy(Command {
+            seq: 8,
+            sent_ns: 43,
+            ..Default::default()
+        });
+        assert_eq!(newest_command(&entries).seq, 8);
+    }
+
+    #[test]
+    fn when_every_slot_is_claimed_the_error_names_the_fix() {
+        let node = node("full");
+        let board = command_board(&node, "claims").unwrap();
+        let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
+        let held: Vec<_> = (0..COMMAND_SLOTS)
+            .map(|key| writer.entry::<Command>(&key).unwrap())
+            .collect();
+        let err = match acquire_command_entry(&board, &writer) {
+            Ok(_) => panic!("a 17th slot"),
+            Err(e) => e,
+        };
+        assert!(err.contains("restart the joint-control process"), "{err}");
+        assert!(err.contains("none is free"), "{err}");
+        drop(held);
+        assert!(acquire_command_entry(&board, &writer).is_ok());
+    }
 }

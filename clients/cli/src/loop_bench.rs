@@ -1,7 +1,11 @@
 //! `skill loop-bench --seconds S`: the three robot-side processes (trainer, reproducer,
 //! joint-sim) started here on loopback with a private iceoryx2 prefix, a model trained on
 //! generated demos (3-D, 3 frames), the goal frame streamed at 100 Hz, the skill restarted
-//! every 2.5 s, for S seconds at 1 kHz; then one JSON object with the loop's figures.
+//! every 2.5 s, for S seconds at 1 kHz; then one JSON object with the loop's figures on stdout
+//! (and a one-line summary on stderr). `missed_commands` counts every period the joint side had
+//! no fresh command, the start-up ones before the reproducer's first command included;
+//! `missed_after_attach` (and `missed_after_attach_percent` of `periods_after_attach`) only
+//! those after it: the ones the running loop missed.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -280,11 +284,19 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
         })
     };
     let (r, j) = (read(&repro_stats)?, read(&joint_stats)?);
+    // The periods without a fresh command once the reproducer attached (its first fresh
+    // command), apart from the start-up ones before it, and as a share of those periods.
+    let after = j["periods_after_attach"].as_u64().unwrap_or(0);
+    let missed_after = j["missed_after_attach"].as_u64().unwrap_or(0);
+    let percent = (after > 0).then(|| 100.0 * missed_after as f64 / after as f64);
     let out = serde_json::json!({
         "seconds": seconds,
         "ticks": r["ticks"],
         "late_ticks": r["late_ticks"],
         "missed_commands": j["missed_commands"],
+        "missed_after_attach": j["missed_after_attach"],
+        "periods_after_attach": j["periods_after_attach"],
+        "missed_after_attach_percent": percent,
         "joint_periods": j["periods"],
         "joint_late_wakeups": j["late_wakeups"],
         "joint_worst_lateness_us": j["worst_lateness_us"],
@@ -298,6 +310,18 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
         "joint_sim": j,
     });
     println!("{out}");
+    eprintln!(
+        "loop-bench: {} ticks, latency p50 {} / p99 {} / p99.9 {} us; {} of {} periods without a \
+         fresh command after the reproducer attached ({}), {} in all with start-up",
+        r["ticks"],
+        r["latency_p50_us"],
+        r["latency_p99_us"],
+        r["latency_p999_us"],
+        missed_after,
+        after,
+        percent.map_or("-".to_string(), |p| format!("{p:.3} %")),
+        j["missed_commands"]
+    );
     if keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -10,7 +10,8 @@
 //! 2. read the command blackboard (a copy of the newest command; a new one is checked once);
 //!    after a reproducer crash, re-attach to a replaced board (while holding only);
 //! 3. decide the drive (`decide`): a command is *fresh* while it answers one of the last
-//!    `watchdog` states published; a fresh ACTIVE command drives its `effector_count`
+//!    `watchdog` states published (the first fresh one marks the reproducer attached: the
+//!    periods missed from then on are also counted as `missed_after_attach`); a fresh ACTIVE command drives its `effector_count`
 //!    effectors, clamped to the limits (`limits.rs`; counted, `STATE_LIMITED`), anything else
 //!    holds them (decelerate to rest), the effectors the command does not drive too; no fresh
 //!    command at all is a watchdog hold (`STATE_HOLDING`), and a fresh `COMMAND_HOLD` command
@@ -132,6 +133,8 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
     let mut holding = true;
     // Held by the watchdog (no fresh command), the part of `holding` its counters are about.
     let mut starved = true;
+    // A fresh command was seen (`Counters::missed_after_attach`).
+    let mut attached = false;
     let mut seq: u64 = 0;
     let mut slot: u64 = 0;
     let t0 = monotonic_ns() + period_ns;
@@ -181,9 +184,14 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
 
         // 3. Drive.
         let fresh = watchdog.fresh(seq);
+        // From the first fresh command on, the reproducer is attached: the periods it misses
+        // from then on are counted apart from the start-up ones.
+        attached |= fresh.is_some();
+        counters.periods_after_attach += attached as u64;
         let (commanded, hold) = decide(fresh);
         if hold == Some(Hold::Watchdog) {
             counters.missed_commands += 1;
+            counters.missed_after_attach += attached as u64;
             if !starved {
                 counters.hold_entries += 1;
             }

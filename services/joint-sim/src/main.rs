@@ -374,14 +374,19 @@ fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, 
             if let Some(doctor) = &doctor {
                 if probe_board {
                     match doctor.repair_stale_claim() {
-                        Ok(ports::Repair::Replaced) => {
-                            tracing::warn!("removed the command blackboard: a killed reproducer still claimed its entry (the loop re-attaches to a new one; a reproducer retrying its attach gets it)");
+                        Ok(ports::Repair::Released(released)) => {
+                            tracing::info!(released, "released the command entries killed reproducers still claimed (a restarted one takes slot 0 again)");
                             probe_board = false;
                         }
-                        Ok(ports::Repair::Healthy | ports::Repair::WriterAttached) => {
-                            probe_board = false
+                        Ok(ports::Repair::Replaced(reason)) => {
+                            tracing::warn!(%reason, "removed the command blackboard: a killed reproducer still claimed its entry and the claim cannot be released (the loop re-attaches to a new one; a reproducer retrying its attach gets it)");
+                            probe_board = false;
                         }
-                        Ok(ports::Repair::Busy) => {}
+                        Ok(ports::Repair::Healthy) => probe_board = false,
+                        // Again at the next sweep: a writer retrying its attach takes the port
+                        // for a moment, and a dead claim can only be released once no live
+                        // writer is attached.
+                        Ok(ports::Repair::WriterAttached | ports::Repair::Busy) => {}
                         Err(e) => tracing::warn!("{e}"),
                     }
                 }

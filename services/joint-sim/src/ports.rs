@@ -10,11 +10,13 @@
 //!
 //! A blackboard entry has a single producer, and iceoryx2 0.10 keeps that claim in shared
 //! memory: a writer killed while holding it leaves the entry claimed, and removing the dead
-//! node does not release it, so no restarted reproducer could write the command while the
-//! board lives (`EntryHandleMutError::HandleAlreadyExists`). [`BoardDoctor`] (off the loop)
-//! proves that case (it gets the only writer port yet cannot claim the entry), replaces the
-//! board, and has the loop re-attach its reader; it also has the loop re-attach when someone
-//! else replaced the board.
+//! node frees the board's writer port but not the claim (`EntryHandleMutError::HandleAlreadyExists`
+//! for whoever asks next). The reproducer releases such claims itself when it attaches
+//! (`proto::shm::acquire_command_entry`) and takes slot 0 back. [`BoardDoctor`] (off the loop)
+//! does the same for writers that do not: after a dead node was removed it takes the free
+//! writer port and releases the dead claims (`proto::shm::release_dead_claims`); only if that
+//! is impossible does it replace the board and have the loop re-attach its reader. It also has
+//! the loop re-attach when someone else replaced the board.
 
 use iceoryx2::config::Config;
 use iceoryx2::identifiers::UniqueNodeId;
@@ -24,7 +26,8 @@ use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::writer::EntryHandleMutError;
 use iceoryx2::prelude::*;
 use skillspring_proto::shm::{
-    command_board, command_entries, newest_command, Command, RobotState, ShmServices, COMMAND_KEY,
+    command_board, command_entries, newest_command, release_dead_claims, Command, RobotState,
+    ShmServices, COMMAND_SLOTS,
 };
 
 /// An iceoryx2 setup step that failed, with iceoryx2's reason.
@@ -141,8 +144,8 @@ impl RobotPorts {
 }
 
 // The entries first: fields drop in order, and the entries must go before their reader.
-// Every slot is read: a restarted reproducer writes to the next free one (see
-// `proto::shm::COMMAND_SLOTS`), the newest command wins.
+// Every slot is read, the newest command wins: a writer that cannot release a dead writer's
+// claim writes to the next free slot (see `proto::shm::COMMAND_SLOTS`).
 type CommandReader = (
     Vec<EntryHandle<ipc::Service, u64, Command>>,
     Reader<ipc::Service, u64>,
@@ -227,12 +230,12 @@ impl BoardDoctor {
     }
 
     /// After a dead node was removed: if the board has no writer, takes the writer port
-    /// itself and tries to claim the command entry. Getting the only writer port yet failing
-    /// the claim proves that a dead writer still holds it: the board is then removed, and the
-    /// loop re-attaches (creating it afresh); a reproducer that had opened the old one fails
-    /// to claim the entry and must retry.
+    /// itself and releases the claims that killed writers left on the command entries
+    /// (`release_dead_claims`: holding the only writer port proves they are dead). If they
+    /// cannot be released, the board is removed and the loop re-attaches (creating it afresh);
+    /// a reproducer that had opened the old one must then retry.
     pub fn repair_stale_claim(&self) -> Result<Repair, PortError> {
-        let stale = {
+        let unreleased = {
             let Ok(board) = self
                 .node
                 .service_builder(&self.name)
@@ -247,36 +250,49 @@ impl BoardDoctor {
             let Ok(writer) = board.writer_builder().create() else {
                 return Ok(Repair::Busy);
             };
-            // Claiming and at once dropping the entry leaves a healthy board as it was.
-            let claim = writer.entry::<Command>(&COMMAND_KEY);
-            matches!(claim, Err(EntryHandleMutError::HandleAlreadyExists))
+            match release_dead_claims(&board, &writer) {
+                Ok(0) => return Ok(Repair::Healthy),
+                Ok(released) => return Ok(Repair::Released(released)),
+                Err(reason) => {
+                    // Claiming and at once dropping an entry leaves a healthy board as it was.
+                    let stale = (0..COMMAND_SLOTS).any(|key| {
+                        matches!(
+                            writer.entry::<Command>(&key),
+                            Err(EntryHandleMutError::HandleAlreadyExists)
+                        )
+                    });
+                    if !stale {
+                        return Ok(Repair::Healthy);
+                    }
+                    reason
+                }
+            }
         };
-        if !stale {
-            return Ok(Repair::Healthy);
-        }
-        // SAFETY: no live process can use the board's command entry (its producer is dead and
-        // we held the only writer port); the loop's reader re-attaches to a new board, and a
-        // reproducer that opened this one fails to claim the entry and retries.
+        // SAFETY: no live process can use the board's claimed entries (their producers are
+        // dead and we held the only writer port); the loop's reader re-attaches to a new board,
+        // and a reproducer that opened this one fails to claim an entry and retries.
         unsafe {
             self.node
                 .force_remove_service(&self.name, MessagingPattern::Blackboard)
                 .map_err(|e| port_error("remove the stale command blackboard")(&e))?;
         }
-        Ok(Repair::Replaced)
+        Ok(Repair::Replaced(unreleased))
     }
 }
 
 /// What [`BoardDoctor::repair_stale_claim`] did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Repair {
-    /// The entry can be claimed (or there is no board): nothing to repair.
+    /// No entry is claimed (or there is no board): nothing to repair.
     Healthy,
     /// A live writer is attached (it holds the claim): nothing to repair.
     WriterAttached,
     /// The writer port was taken meanwhile: try again later.
     Busy,
-    /// The board was stale and is removed.
-    Replaced,
+    /// This many dead writers' claims were released: the board stays, readers need nothing.
+    Released(u64),
+    /// The claims could not be released (why): the board is removed.
+    Replaced(String),
 }
 
 /// What one sweep over the nodes did.

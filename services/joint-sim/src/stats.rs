@@ -46,6 +46,10 @@ pub struct Counters {
     /// Deadlines skipped because the loop woke a whole period or more late.
     pub skipped_periods: u64,
     pub missed_commands: u64,
+    /// Of the missed periods, those after the first fresh command (the reproducer attached).
+    pub missed_after_attach: u64,
+    /// Periods from the first fresh command on (that one's included).
+    pub periods_after_attach: u64,
     pub commands_received: u64,
     pub rejected_commands: u64,
     pub hold_entries: u64,
@@ -87,6 +91,8 @@ impl Counters {
             late_wakeups: 0,
             skipped_periods: 0,
             missed_commands: 0,
+            missed_after_attach: 0,
+            periods_after_attach: 0,
             commands_received: 0,
             rejected_commands: 0,
             hold_entries: 0,
@@ -168,8 +174,15 @@ pub struct Statistics {
     /// The loop's work per period (wake-up to notification).
     pub work_us: Option<Percentiles>,
     pub skipped_periods: u64,
-    /// Periods without a fresh command (each one held by the watchdog).
+    /// Periods without a fresh command (each one held by the watchdog), the start-up ones
+    /// before the reproducer's first command included.
     pub missed_commands: u64,
+    /// Periods without a fresh command after the first fresh command (the reproducer
+    /// attached): the ones a running reproducer missed, or held by a crash or restart.
+    pub missed_after_attach: u64,
+    /// Periods from the first fresh command on (that one's included): `missed_after_attach`'s
+    /// denominator; 0 if no command came.
+    pub periods_after_attach: u64,
     /// Distinct commands seen on the blackboard (several written within one period count once).
     pub commands_received: u64,
     pub rejected_commands: u64,
@@ -218,6 +231,8 @@ impl Statistics {
             work_us: Percentiles::of(&c.work_ns),
             skipped_periods: c.skipped_periods,
             missed_commands: c.missed_commands,
+            missed_after_attach: c.missed_after_attach,
+            periods_after_attach: c.periods_after_attach,
             commands_received: c.commands_received,
             rejected_commands: c.rejected_commands,
             answer_us: Percentiles::of(&c.answer_ns),

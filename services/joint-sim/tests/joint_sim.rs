@@ -6,7 +6,9 @@ mod support;
 
 use std::time::{Duration, Instant};
 
-use skillspring_proto::shm::{RobotState, STATE_HOLDING, STATE_LIMITED};
+use skillspring_proto::shm::{
+    command_board, command_entries, monotonic_ns, RobotState, STATE_HOLDING, STATE_LIMITED,
+};
 use support::*;
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -279,6 +281,9 @@ fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
     assert_eq!(stats["hold_entries"], 0);
     assert_eq!(stats["held_periods"], stats["periods"]);
     assert_eq!(stats["missed_commands"], stats["periods"]);
+    // No reproducer ever attached: none of those misses is one after attach.
+    assert_eq!(stats["missed_after_attach"], 0);
+    assert_eq!(stats["periods_after_attach"], 0);
     assert!(stats["periods"].as_u64() > Some(200), "{stats}");
     let y = stats["effectors"][1]["position"][1].as_f64().unwrap();
     // It coasts at most F T / (m D) + the displacement during the pulse: 5 mm + 2.5 mm.
@@ -403,9 +408,10 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
 #[test]
 fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
     // A reproducer killed while writing leaves the command blackboard's writer port taken and
-    // its entry claimed. The peers here do no dead-node cleanup of their own: the joint side's
-    // sweep frees the port, its monitor replaces the board whose entry stays claimed, and its
-    // loop re-attaches, once per killed reproducer.
+    // its entry claimed. The peers here do no dead-node cleanup of their own and claim slot 0
+    // without releasing anything (as a writer that does not follow `acquire_command_entry`):
+    // the joint side's sweep frees the port, its monitor releases the dead claim, and the next
+    // writer gets slot 0 on the same board, once per killed reproducer.
     let (prefix, robot) = names("reattach");
     let dir = temp_dir("reattach");
     let watcher = Peer::new(&prefix, &robot, false);
@@ -413,9 +419,12 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
     watcher.wait_for(WAIT, |_| true).expect("a first state");
 
     for round in 0..3 {
+        let spawned = monotonic_ns();
         let mut reproducer = spawn_reproducer(&prefix, &robot);
         watcher
-            .wait_for(Duration::from_secs(20), |s| !holding(s))
+            .wait_for(Duration::from_secs(20), |s| {
+                !holding(s) && s.timestamp_ns > spawned
+            })
             .unwrap_or_else(|| {
                 panic!(
                     "round {round}: the joint side never followed the reproducer\n{}",
@@ -423,8 +432,9 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
                 )
             });
         reproducer.kill();
+        let killed = monotonic_ns();
         watcher
-            .wait_for(WAIT, holding)
+            .wait_for(WAIT, |s| holding(s) && s.timestamp_ns > killed)
             .unwrap_or_else(|| panic!("round {round}: no hold after the reproducer died"));
     }
     let log = sim.log_text();
@@ -432,13 +442,237 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
         log.contains("removed the resources of dead iceoryx2 nodes (a peer died)"),
         "{log}"
     );
+    assert!(
+        log.contains("released the command entries killed reproducers still claimed"),
+        "{log}"
+    );
     // Dead subscribers and listeners did not disturb publishing.
     let (status, stdout) = sim.terminate(WAIT);
     assert!(status.expect("exits on SIGTERM").success());
     let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
-    assert_eq!(stats["hold_entries"], 3, "{stats}");
-    assert!(stats["command_reattaches"].as_u64() >= Some(2), "{stats}");
-    for key in ["publish_errors", "notify_errors", "rejected_commands"] {
+    assert!(stats["hold_entries"].as_u64() >= Some(3), "{stats}");
+    // The board was never replaced: the claims were released.
+    for key in [
+        "command_reattaches",
+        "reattach_errors",
+        "publish_errors",
+        "notify_errors",
+        "rejected_commands",
+    ] {
+        assert_eq!(stats[key], 0, "{key}: {stats}");
+    }
+    watcher.remove_dead_nodes();
+}
+
+/// A binary of the workspace beside this test's (target/<profile>/).
+fn workspace_binary(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("the test's own path");
+    let deps = exe.parent().expect("target/<profile>/deps");
+    let path = deps.parent().expect("target/<profile>").join(name);
+    assert!(
+        path.exists(),
+        "{} is not built: run `cargo build --release -p skillspring-reproducer` (or the whole \
+         workspace) first",
+        path.display()
+    );
+    path
+}
+
+#[test]
+fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
+    // The real reproducer, SIGKILLed and restarted 50 times against one joint-sim: each one
+    // removes its predecessor's node, releases the entry claim it left (iceoryx2 0.10 keeps
+    // it), writes slot 0 of the same board, drives the robot (a model from a real trainer,
+    // fixed frames, --autostart: the joint side is not holding) and is held once it is killed.
+    // No board is ever replaced.
+    const ROUNDS: usize = 50;
+    let (prefix, robot) = names("restarts");
+    let dir = temp_dir("restarts");
+    let bin = workspace_binary("skillspring-reproducer");
+    // A trainer on loopback with a model of a synthetic reach skill (start and goal frames).
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let _trainer = Reproducer(
+        std::process::Command::new(workspace_binary("skillspring-trainer"))
+            .args(["--listen", &endpoint, "--data-dir"])
+            .arg(dir.join("trainer-data"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(dir.join("trainer.log")).expect("a log file"))
+            .spawn()
+            .expect("start skillspring-trainer"),
+    );
+    let skill = |args: &[&str]| {
+        std::process::Command::new(workspace_binary("skill"))
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    let demos = dir.join("reach.json");
+    let demos = demos.to_str().unwrap();
+    assert!(skill(&[
+        "synth",
+        "--dim",
+        "3",
+        "--no-distractor",
+        "-o",
+        demos
+    ]));
+    let added = (0..50).any(|_| {
+        let ok = skill(&[
+            "demo",
+            "add",
+            "--skill",
+            "reach",
+            demos,
+            "--connect",
+            &endpoint,
+            "--timeout",
+            "1",
+        ]);
+        if !ok {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        ok
+    });
+    assert!(added, "the trainer takes no demos");
+    let train = [
+        "train",
+        "--skill",
+        "reach",
+        "--components",
+        "4",
+        "--wait",
+        "--connect",
+        &endpoint,
+    ];
+    assert!(skill(&train), "training failed");
+
+    let watcher = Peer::new(&prefix, &robot, false);
+    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim.log"), &["--start", "0,0,0"]);
+    watcher.wait_for(WAIT, |_| true).expect("a first state");
+
+    let begun = Instant::now();
+    let (mut follow_ms, mut hold_ms) = (Vec::new(), Vec::new());
+    for round in 0..ROUNDS {
+        let log = dir.join(format!("reproducer-{round}.log"));
+        let spawned = (Instant::now(), monotonic_ns());
+        let mut reproducer = Reproducer(
+            std::process::Command::new(&bin)
+                .args([
+                    "--robot",
+                    &robot,
+                    "--skill",
+                    "reach",
+                    "--iox-prefix",
+                    &prefix,
+                ])
+                .args([
+                    "--connect",
+                    &endpoint,
+                    "--listen",
+                    "tcp/127.0.0.1:0",
+                    "--autostart",
+                ])
+                .args([
+                    "--frame",
+                    "start=fixed:0,0,0",
+                    "--frame",
+                    "goal=fixed:0.3,0,0",
+                ])
+                .env("RUST_LOG", "info")
+                .stdout(std::process::Stdio::null())
+                .stderr(std::fs::File::create(&log).expect("a log file"))
+                .spawn()
+                .expect("start skillspring-reproducer"),
+        );
+        let following = watcher.wait_for(Duration::from_secs(20), |s| {
+            !holding(s) && s.timestamp_ns > spawned.1
+        });
+        if following.is_none() {
+            panic!(
+                "round {round}: the joint side never followed the reproducer\n\
+                 reproducer:\n{}\njoint-sim:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default(),
+                sim.log_text()
+            );
+        }
+        follow_ms.push(spawned.0.elapsed().as_secs_f64() * 1e3);
+        // ...and keeps following it: still driven 50 periods on.
+        let first = following.map_or(0, |s| s.seq);
+        watcher
+            .wait_for(WAIT, |s| !holding(s) && s.seq >= first + 50)
+            .unwrap_or_else(|| panic!("round {round}: the joint side stopped following"));
+        let killed = (Instant::now(), monotonic_ns());
+        reproducer.kill();
+        watcher
+            .wait_for(WAIT, |s| holding(s) && s.timestamp_ns > killed.1)
+            .unwrap_or_else(|| panic!("round {round}: no hold after the reproducer died"));
+        hold_ms.push(killed.0.elapsed().as_secs_f64() * 1e3);
+    }
+    let total = begun.elapsed();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let max = |v: &[f64]| v.iter().cloned().fold(0.0, f64::max);
+    println!(
+        "{ROUNDS} kill/restart rounds in {:.1} s ({:.0} ms per round): followed {:.0} ms after \
+         the start (mean, max {:.0}), held {:.1} ms after the kill (mean, max {:.1})",
+        total.as_secs_f64(),
+        total.as_secs_f64() * 1e3 / ROUNDS as f64,
+        mean(&follow_ms),
+        max(&follow_ms),
+        mean(&hold_ms),
+        max(&hold_ms)
+    );
+
+    // Every reproducer wrote slot 0: the other entries were never written.
+    {
+        let board = command_board(&watcher.node, &robot).expect("the command board");
+        let reader = board.reader_builder().create().expect("a reader");
+        let entries = command_entries(&reader).expect("the entries");
+        assert!(entries[0].get().sent_ns > 0);
+        for (key, entry) in entries.iter().enumerate().skip(1) {
+            assert_eq!(entry.get().sent_ns, 0, "slot {key} was written");
+        }
+    }
+    let (status, stdout) = sim.terminate(WAIT);
+    assert!(status.expect("exits on SIGTERM").success());
+    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    println!(
+        "joint-sim: {} periods, {} missed ({} after the first reproducer attached), {} hold \
+         entries, {} commands",
+        stats["periods"],
+        stats["missed_commands"],
+        stats["missed_after_attach"],
+        stats["hold_entries"],
+        stats["commands_received"]
+    );
+    // One hold per kill, and more only if a reproducer stalled past the watchdog.
+    assert!(
+        stats["hold_entries"].as_u64() >= Some(ROUNDS as u64),
+        "{stats}"
+    );
+    assert!(
+        stats["commands_received"].as_u64() > Some(ROUNDS as u64),
+        "{stats}"
+    );
+    let missed = stats["missed_commands"].as_u64().unwrap();
+    let after = stats["missed_after_attach"].as_u64().unwrap();
+    assert!(after > 0 && after < missed, "{stats}");
+    assert!(
+        stats["periods_after_attach"].as_u64() < stats["periods"].as_u64(),
+        "{stats}"
+    );
+    for key in [
+        "command_reattaches",
+        "reattach_errors",
+        "publish_errors",
+        "notify_errors",
+        "rejected_commands",
+    ] {
         assert_eq!(stats[key], 0, "{key}: {stats}");
     }
     watcher.remove_dead_nodes();

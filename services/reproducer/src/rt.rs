@@ -10,8 +10,8 @@ use std::time::Duration;
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use skillspring_proto::shm::{
-    acquire_command_entry, command_board, monotonic_ns, remove_dead_nodes, Command,
-    EffectorCommand, RobotState, ShmServices, COMMAND_HOLD, MAX_EFFECTORS,
+    acquire_command_entry, command_board, monotonic_ns, open_command_writer, remove_dead_nodes,
+    Command, EffectorCommand, RobotState, ShmServices, COMMAND_HOLD, MAX_EFFECTORS,
 };
 use skillspring_proto::wire::LoopStats;
 
@@ -125,11 +125,8 @@ pub fn run(
     // A killed earlier reproducer may still hold the blackboard's single writer port.
     remove_dead_nodes(&iox_cfg);
     let board = command_board(&node, &config.robot).map_err(LoopError::Iceoryx)?;
-    let writer = board
-        .writer_builder()
-        .create()
-        .map_err(iox("command writer"))?;
-    let entry = acquire_command_entry(&writer).map_err(LoopError::Iceoryx)?;
+    let writer = open_command_writer(&board, Duration::from_secs(2)).map_err(LoopError::Iceoryx)?;
+    let entry = acquire_command_entry(&board, &writer).map_err(LoopError::Iceoryx)?;
     let listener = event_service
         .listener_builder()
         .create()
