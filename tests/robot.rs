@@ -56,6 +56,7 @@ fn pose(frame: &skillspring_model::frame::Frame) -> FramePose {
     FramePose {
         a: frame.a.transpose().as_slice().to_vec(),
         b: frame.b.as_slice().to_vec(),
+        captured_ns: unix_ns(),
     }
 }
 

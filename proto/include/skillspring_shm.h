@@ -64,8 +64,10 @@
 /* at least one candidate frame is older than the reproducer's configured age */
 #define SKILLSPRING_COMMAND_STALE_FRAME 2u
 /* hold (decelerate to rest, SKILLSPRING_STATE_HOLDING) whatever the other bits and the
- * accelerations say, exactly as the watchdog does; the reproducer sends it when it cannot
- * compute a command (a failed tick) */
+ * accelerations say, exactly as the watchdog does; the reproducer sends it in every lifecycle
+ * state but Running and Done (no model, not started, waiting for or holding on stale frames,
+ * stopped by an operator; proto/src/lifecycle.rs) and when it cannot compute a command (a
+ * failed tick); its acceleration is then zero, the attractor and gains are informative */
 #define SKILLSPRING_COMMAND_HOLD 4u
 
 typedef struct {

@@ -123,6 +123,11 @@ impl Keys {
     pub fn frame(&self, skill: &str, frame: &str) -> String {
         format!("{}/frames/{skill}/{frame}", self.prefix)
     }
+    /// What a reproducer subscribes to: every skill's frames, so that a SelectSkill needs no
+    /// new subscription (it reads only the followed skill's).
+    pub fn frames_all(&self) -> String {
+        format!("{}/frames/*/*", self.prefix)
+    }
     /// Query: control of a robot's reproducer.
     pub fn reproducer_control(&self, robot: &str) -> String {
         format!("{}/reproducer/{robot}/control", self.prefix)

@@ -4,11 +4,13 @@
 //! reproductions, training settings). They are plain data with serde: validation and the maths
 //! live in `skillspring-model`, which converts these into nalgebra types. `keys` names every zenoh
 //! key expression; `wire` holds the messages and their codec (see `WIRE.md`), decoded by `decoder`, which
-//! checks every length a sender claims against the bytes it sent.
+//! checks every length a sender claims against the bytes it sent; `lifecycle` holds the
+//! reproducer's states and the one function that decides them.
 
 mod decoder;
 pub mod files;
 pub mod keys;
+pub mod lifecycle;
 #[cfg(feature = "zenoh")]
 pub mod link;
 #[cfg(feature = "shm")]

@@ -26,8 +26,9 @@ pub const COMMAND_ACTIVE: u32 = 1;
 /// `Command::flags`: at least one candidate frame is older than the configured age.
 pub const COMMAND_STALE_FRAME: u32 = 2;
 /// `Command::flags`: hold (decelerate to rest) whatever else the command says, exactly as the
-/// joint side's watchdog does, and publish `STATE_HOLDING`; the reproducer sends it when it
-/// cannot compute a command (a failed tick), so that holding is a command, not silence.
+/// joint side's watchdog does, and publish `STATE_HOLDING`; the reproducer sends it in every
+/// lifecycle state but `Running` and `Done` (`crate::lifecycle`) and when it cannot compute a
+/// command (a failed tick), so that holding is a command, not silence.
 pub const COMMAND_HOLD: u32 = 4;
 
 /// One effector's measured state.

@@ -11,6 +11,7 @@ use crate::files::{
     Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, ReproFile,
     SampledPath, TrainingSettings,
 };
+pub use crate::lifecycle::ReproducerState;
 
 /// The zenoh encoding every payload is sent with; its schema is the message's `SCHEMA`.
 pub const ENCODING: &str = "application/octet-stream";
@@ -624,14 +625,27 @@ impl WireModel {
 }
 
 /// A pose of one candidate frame (`<prefix>/frames/<skill>/<frame>`): `world = A local + b`,
-/// `a` D*D row-major, `b` D.
+/// `a` D*D row-major, `b` D, measured at `captured_ns`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FramePose {
     pub a: Vec<f64>,
     pub b: Vec<f64>,
+    /// When the pose was measured: UNIX time (ns) on the publisher's clock. A reproducer judges
+    /// the pose's age on it (a buffered or replayed pose is not fresh), within a tolerance for
+    /// the offset between the two hosts' clocks.
+    pub captured_ns: u64,
 }
 impl Message for FramePose {
-    const SCHEMA: &'static str = "skillspring/FramePose/1";
+    const SCHEMA: &'static str = "skillspring/FramePose/2";
+}
+
+/// Now as UNIX time in nanoseconds, the clock of `FramePose::captured_ns` (0 if the system
+/// clock is before 1970).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -669,8 +683,11 @@ impl Message for ReproducerControl {
 pub struct ReproducerStatus {
     pub robot: String,
     pub skill: String,
+    /// The lifecycle state (`lifecycle`): whether the command drives or holds, and why.
+    pub state: ReproducerState,
     /// 0 while it has no model.
     pub model_version: u64,
+    /// A Start (or autostart) is in force: the skill runs once its frames are fresh.
     pub running: bool,
     /// The skill's clock (s).
     pub t: f64,
@@ -678,15 +695,26 @@ pub struct ReproducerStatus {
     pub ticks: u64,
     /// Bit j set: frame j is older than the configured age.
     pub stale_frames: u64,
+    /// Models refused since start: they did not match the binding (skill, D, input kind,
+    /// frame names) or broke a limit (kp); the running model ran on.
+    pub refused_models: u64,
+    /// Frame poses refused since start (non-finite, singular A, no or a future capture time,
+    /// a non-unit effector orientation); the frame kept its last good pose.
+    pub refused_poses: u64,
+    /// Ticks that failed and were answered with a hold.
+    pub tick_errors: u64,
 }
 impl Message for ReproducerStatus {
-    const SCHEMA: &'static str = "skillspring/ReproducerStatus/1";
+    const SCHEMA: &'static str = "skillspring/ReproducerStatus/2";
 }
 
 /// Downsampled state of the loop (`<prefix>/reproducer/<robot>/telemetry`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReproducerTelemetry {
     pub robot: String,
+    /// The lifecycle state at this tick; telemetry flows in every state (D = 0 without a
+    /// model).
+    pub state: ReproducerState,
     pub model_version: u64,
     pub state_seq: u64,
     /// The skill's clock (s).
@@ -703,7 +731,7 @@ pub struct ReproducerTelemetry {
     pub stale_frames: u64,
 }
 impl Message for ReproducerTelemetry {
-    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/1";
+    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/2";
 }
 
 /// Loop statistics (published every second on the telemetry key's `/stats` sibling, and

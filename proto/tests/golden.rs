@@ -162,6 +162,7 @@ fn every_message_matches_its_golden_bytes() {
         &FramePose {
             a: vec![0.0, -1.0, 1.0, 0.0],
             b: vec![0.5, 0.25],
+            captured_ns: 1_796_000_000_123_456_789,
         },
     );
     check(
@@ -177,18 +178,23 @@ fn every_message_matches_its_golden_bytes() {
         &ReproducerStatus {
             robot: "arm".into(),
             skill: "reach".into(),
+            state: ReproducerState::HoldingStale,
             model_version: 2,
             running: true,
             t: 0.75,
             time_scale: 1.0,
             ticks: 750,
             stale_frames: 2,
+            refused_models: 1,
+            refused_poses: 3,
+            tick_errors: 0,
         },
     );
     check(
         "ReproducerTelemetry",
         &ReproducerTelemetry {
             robot: "arm".into(),
+            state: ReproducerState::Running,
             model_version: 2,
             state_seq: 9,
             t: 0.01,

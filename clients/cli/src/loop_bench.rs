@@ -15,7 +15,9 @@ use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, encoding, payload, Endpoints};
-use skillspring_proto::wire::{ControlCommand, FramePose, ReproducerControl, ReproducerStatus};
+use skillspring_proto::wire::{
+    unix_ns, ControlCommand, FramePose, ReproducerControl, ReproducerStatus,
+};
 
 use crate::io::write_json;
 use crate::CliError;
@@ -237,6 +239,7 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
                 let mut pose = FramePose {
                     a: f.a.transpose().as_slice().to_vec(),
                     b: f.b.as_slice().to_vec(),
+                    captured_ns: unix_ns(),
                 };
                 if name == "goal" {
                     pose.b[1] += wobble; // a live goal, as from motion capture

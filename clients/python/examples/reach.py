@@ -188,7 +188,7 @@ def main(argv=None) -> int:
                         if not pushed and sample.t > 1.0:
                             client.push(args.robot, [0.0, 0.0, 10.0], 0.1)  # a bump upwards
                             pushed = True
-                        if sample.t > 3.0:
+                        if sample.state == ss.ReproducerState.Done:  # the motion's end
                             break
                 control.stop()
             finally:

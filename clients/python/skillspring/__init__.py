@@ -40,7 +40,7 @@ from .errors import (
     Unavailable,
 )
 from .keys import Keys
-from .wire import JobState, JobStatus, LoopStats, ReproducerStatus, TrainingSettings
+from .wire import JobState, JobStatus, LoopStats, ReproducerState, ReproducerStatus, TrainingSettings
 
 __version__ = "0.1.0"
 
@@ -48,7 +48,7 @@ __all__ = [
     "BadRequest", "Client", "Conflict", "ConnectionFailed", "Demo", "Demos", "Frame",
     "InternalError", "InvalidInput", "Job", "JobState", "JobStatus", "Keys", "LoopStats",
     "Model", "NoReply", "NotFound", "ProtocolError", "Reproduction", "ReproducerControl",
-    "ReproducerStatus", "ServiceError", "SkillspringError", "Subscription", "Telemetry",
+    "ReproducerState", "ReproducerStatus", "ServiceError", "SkillspringError", "Subscription", "Telemetry",
     "TooLarge", "TrainingFailed", "TrainingSettings", "Unavailable", "load_demos",
     "rotation_from_quaternion", "save_demos", "save_frames",
 ]  # fmt: skip

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import queue
 import sys
 import threading
@@ -360,11 +361,24 @@ class Client:
         *,
         position=None,
         quaternion=None,
+        captured_ns: int | None = None,
     ) -> None:
         """Publishes the current pose of a candidate frame to the skill's reproducers:
         ``world = A @ local + b`` with ``A`` (D, D) (default identity) and ``b`` (D,), or a 3-D
         ``position`` with a unit ``quaternion`` ``(x, y, z, w)``. Latest wins; stream it at
-        30-120 Hz as poses change."""
+        30-120 Hz as poses change.
+
+        ``captured_ns`` is when the pose was measured, UNIX time in nanoseconds (the clock of
+        :func:`time.time_ns`); by default the time of this call. Pass the sensor's stamp when
+        you have one (a ROS header: ``sec * 10**9 + nanosec``): the reproducer judges the pose's
+        age on it (age = its UNIX clock minus ``captured_ns``), so a buffered or replayed pose
+        is not taken for a fresh one. A pose older than its ``--max-frame-age-ms`` is stale; one
+        more than ``--clock-tolerance-ms`` (default 50) in the future is refused (a publisher
+        whose clock runs ahead: keep the hosts' clocks synchronised, NTP or PTP)."""
+        if captured_ns is None:
+            captured_ns = time.time_ns()
+        else:
+            captured_ns = _capture_time(captured_ns)
         if position is not None:
             if A is not None or b is not None:
                 raise InvalidInput("give either A and b, or position and quaternion")
@@ -384,7 +398,7 @@ class Client:
             if pub is None:
                 pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(wire.FramePose.encoding()))
                 self._publishers[key] = pub
-        pub.put(wire.encode(wire.FramePose(frame.A.reshape(-1), frame.b)))
+        pub.put(wire.encode(wire.FramePose(frame.A.reshape(-1), frame.b, captured_ns)))
 
     def reproducer(self, robot: str) -> "ReproducerControl":
         """The control of the robot's reproducer (start, stop, reset, time scaling)."""
@@ -397,7 +411,8 @@ class Client:
         callback: Callable[[Telemetry], None] | None = None,
         buffer: int = 1000,
     ) -> "Subscription":
-        """The reproducer's telemetry (downsampled loop state, :class:`Telemetry`): iterate over
+        """The reproducer's telemetry (downsampled loop state, :class:`Telemetry`; its ``state``
+        is a :class:`~skillspring.ReproducerState`, in every state): iterate over
         the returned :class:`Subscription` (``next(sub)``, ``sub.get(timeout)``, ``sub.take(n)``),
         or give ``callback`` to be called on zenoh's thread. Telemetry is per robot: the
         reproducer of a robot follows one skill. Close it (or use ``with``) when done."""
@@ -599,9 +614,26 @@ class Subscription:
         self.close()
 
 
+def _capture_time(captured_ns) -> int:
+    """A caller's ``captured_ns``: a positive integer of UNIX nanoseconds that fits a u64."""
+    if isinstance(captured_ns, (bool, np.bool_)):
+        raise InvalidInput(f"captured_ns must be an integer of UNIX nanoseconds, got {captured_ns!r}")
+    try:
+        n = operator.index(captured_ns)  # an int (or numpy integer), not a float in seconds
+    except TypeError:
+        raise InvalidInput(
+            f"captured_ns must be an integer of UNIX nanoseconds (time.time_ns()), got {captured_ns!r}"
+        ) from None
+    if not 0 < n < 1 << 64:
+        raise InvalidInput(f"captured_ns must be between 1 and 2**64-1 UNIX nanoseconds, got {n}")
+    return n
+
+
 class ReproducerControl:
     """Control of one robot's reproducer; every call returns its
-    :class:`~skillspring.wire.ReproducerStatus` after the change."""
+    :class:`~skillspring.wire.ReproducerStatus` after the change. Its ``state`` is a
+    :class:`~skillspring.ReproducerState` (``status().state.name == "WaitingForFrames"``):
+    whether the command drives the robot (``Running``, ``Done``) or holds it, and why."""
 
     def __init__(self, client: Client, robot: str):
         self.client, self.robot = client, robot
@@ -613,18 +645,21 @@ class ReproducerControl:
         )  # fmt: skip
 
     def status(self, timeout: float | None = None) -> wire.ReproducerStatus:
+        """The reproducer's status, changing nothing; ``.state`` is its
+        :class:`~skillspring.ReproducerState`."""
         return self._send(wire.ControlCommand.STATUS, timeout=timeout)
 
     def start(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Starts (or resumes) the skill's clock."""
+        """Starts (or resumes) the skill's clock: ``Running`` once every streamed frame has a
+        fresh pose, ``WaitingForFrames`` until then (``Idle`` while there is no model)."""
         return self._send(wire.ControlCommand.START, timeout=timeout)
 
     def stop(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Pauses the clock: the attractor holds where it is."""
+        """Pauses the clock: the attractor holds where it is (``Stopped``, until a Start)."""
         return self._send(wire.ControlCommand.STOP, timeout=timeout)
 
     def reset(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Back to the start of the skill (t = 0), paused."""
+        """Back to the start of the skill (t = 0), paused (``Stopped``, until a Start)."""
         return self._send(wire.ControlCommand.RESET, timeout=timeout)
 
     def set_time_scale(self, scale: float, timeout: float | None = None) -> wire.ReproducerStatus:

@@ -556,9 +556,11 @@ class Reproduction:
 @dataclasses.dataclass
 class Telemetry(wire.ReproducerTelemetry):
     """One downsampled state of a reproducer's loop: the wire message's fields, with the
-    matrices shaped. The skill's clock ``t``, the input (U,), the attractor (D,) and its
-    covariance ``attractor_cov`` (D, D), the stiffness K^P (D, D), the measured position ``x``
-    (D,), frame relevance (P,), and a bit per stale frame in ``stale_frames``."""
+    matrices shaped. The lifecycle ``state`` (:class:`~skillspring.ReproducerState`, at this
+    tick: telemetry flows in every state, with D = 0 without a model), the skill's clock ``t``,
+    the input (U,), the attractor (D,) and its covariance ``attractor_cov`` (D, D), the
+    stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,), and a bit per
+    stale frame in ``stale_frames``."""
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":

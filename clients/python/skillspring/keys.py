@@ -63,6 +63,9 @@ class Keys:
     def frame(self, skill: str, frame: str) -> str:
         return f"{self.prefix}/frames/{check_name('skill', skill)}/{check_name('frame', frame)}"
 
+    def frames_all(self) -> str:
+        return f"{self.prefix}/frames/*/*"
+
     def reproducer_control(self, robot: str) -> str:
         return f"{self.prefix}/reproducer/{check_name('robot', robot)}/control"
 

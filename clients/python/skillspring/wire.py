@@ -354,6 +354,52 @@ class CovarianceKind(enum.IntEnum):
     PAPER = 1
 
 
+class ReproducerState(enum.IntEnum):
+    """Where a reproducer is (``proto/src/lifecycle.rs``; ``status().state`` and telemetry
+    ``sample.state``). The member names are the Rust names, which WIRE.md and the services'
+    logs use. Every state but ``Running`` and ``Done`` holds the robot (the command is
+    ``COMMAND_HOLD``: the joint side decelerates to rest)."""
+
+    def __new__(cls, value: int, doc: str):
+        member = int.__new__(cls, value)
+        member._value_ = value
+        member.__doc__ = doc
+        return member
+
+    Idle = 0, "No model (none yet, or a SelectSkill dropped the old skill's): hold."
+    Ready = 1, "A model, not started (no Start yet, no ``--autostart``): hold."
+    WaitingForFrames = 2, (
+        "Started, but a streamed frame has had no fresh pose since the motion's start: the "
+        "clock does not advance, hold."
+    )
+    Running = 3, "The skill's clock advances and the command drives the robot (eq. 1)."
+    HoldingStale = 4, (
+        "A streamed frame went stale while running (``--on-stale hold``): the clock stops, "
+        "hold; back to ``Running`` from the same skill time when fresh poses return."
+    )
+    Stopped = 5, (
+        "An operator's Stop or Reset: hold; only a Start leaves it (a new model, autostart or "
+        "a SelectSkill do not)."
+    )
+    Done = 6, (
+        "The motion's end reached (the input at the end of its training range): the clock "
+        "stops and the command keeps the final attractor, driving the robot."
+    )
+
+    @property
+    def drives(self) -> bool:
+        """The command drives the robot (``Running``, ``Done``); otherwise it holds."""
+        return self in (ReproducerState.Running, ReproducerState.Done)
+
+    @property
+    def advances_clock(self) -> bool:
+        """The skill's clock advances (only while ``Running``)."""
+        return self is ReproducerState.Running
+
+    def __str__(self) -> str:
+        return self.name
+
+
 # ---- messages (field order is the wire order; see WIRE.md) ----
 
 
@@ -551,11 +597,17 @@ class ErrorReply(Message):
     message: str
 
 
-@_message("skillspring/FramePose/1", [("a", F64S), ("b", F64S)])
+@_message("skillspring/FramePose/2", [("a", F64S), ("b", F64S), ("captured_ns", U64)])
 @dataclasses.dataclass
 class FramePose(Message):
+    """A pose of one candidate frame: ``world = A local + b``, ``a`` D*D row-major, ``b`` D,
+    measured at ``captured_ns``: UNIX time in ns on the publisher's clock
+    (:func:`time.time_ns`). A reproducer judges the pose's age on it (a buffered or replayed
+    pose is not fresh), within a tolerance for the offset between the hosts' clocks."""
+
     a: np.ndarray
     b: np.ndarray
+    captured_ns: int
 
 
 @_message("skillspring/ReproducerControl/1", [
@@ -568,32 +620,49 @@ class ReproducerControl(Message):
     skill: str = ""
 
 
-@_message("skillspring/ReproducerStatus/1", [
-    ("robot", STR), ("skill", STR), ("model_version", U64), ("running", BOOL), ("t", F64),
-    ("time_scale", F64), ("ticks", U64), ("stale_frames", U64),
+@_message("skillspring/ReproducerStatus/2", [
+    ("robot", STR), ("skill", STR), ("state", ReproducerState), ("model_version", U64),
+    ("running", BOOL), ("t", F64), ("time_scale", F64), ("ticks", U64), ("stale_frames", U64),
+    ("refused_models", U64), ("refused_poses", U64), ("tick_errors", U64),
 ])  # fmt: skip
 @dataclasses.dataclass
 class ReproducerStatus(Message):
-    """Where a reproducer is: its skill and model, whether its clock runs, the clock ``t``."""
+    """Where a reproducer is: its skill and model, its lifecycle ``state``
+    (:class:`ReproducerState`: whether the command drives or holds, and why), the clock ``t``.
+    ``model_version`` is 0 while it has no model; ``running``: a Start (or autostart) is in
+    force, the skill runs once its frames are fresh; ``stale_frames``: bit j set, frame j is
+    older than the configured age. Counted since the reproducer started: ``refused_models``
+    (not matching its binding, or breaking a limit; the running model ran on),
+    ``refused_poses`` (non-finite, singular A, no or a future capture time, a non-unit
+    effector orientation; the frame kept its last good pose) and ``tick_errors`` (ticks that
+    failed and were answered with a hold)."""
 
     robot: str
     skill: str
+    state: ReproducerState
     model_version: int
     running: bool
     t: float
     time_scale: float
     ticks: int
     stale_frames: int
+    refused_models: int
+    refused_poses: int
+    tick_errors: int
 
 
-@_message("skillspring/ReproducerTelemetry/1", [
-    ("robot", STR), ("model_version", U64), ("state_seq", U64), ("t", F64), ("input", F64S),
-    ("attractor", F64S), ("attractor_cov", F64S), ("stiffness", F64S), ("x", F64S),
-    ("relevance", F64S), ("stale_frames", U64),
+@_message("skillspring/ReproducerTelemetry/2", [
+    ("robot", STR), ("state", ReproducerState), ("model_version", U64), ("state_seq", U64),
+    ("t", F64), ("input", F64S), ("attractor", F64S), ("attractor_cov", F64S),
+    ("stiffness", F64S), ("x", F64S), ("relevance", F64S), ("stale_frames", U64),
 ])  # fmt: skip
 @dataclasses.dataclass
 class ReproducerTelemetry(Message):
+    """Downsampled state of a reproducer's loop. ``state`` (:class:`ReproducerState`) is the
+    lifecycle state at this tick: telemetry flows in every state (D = 0 without a model)."""
+
     robot: str
+    state: ReproducerState
     model_version: int
     state_seq: int
     t: float

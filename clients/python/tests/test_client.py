@@ -265,6 +265,39 @@ def test_service_not_running_gives_a_clear_error_within_the_timeout():
         ss.Client(endpoint, timeout=0)
 
 
+def test_publish_frame_stamps_its_capture_time():
+    """No service needed: the client's own session hears its publications."""
+    from skillspring import wire
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with ss.Client(endpoint, timeout=1.0) as c:
+        heard = []
+        key = c.keys.frame("reach", "goal")
+        sub = c.session.declare_subscriber(key, lambda s: heard.append((str(s.encoding), s.payload.to_bytes())))
+        try:
+            before = time.time_ns()
+            c.publish_frame("reach", "goal", b=[0.5, 0.25])
+            after = time.time_ns()
+            sensor = 1_796_000_000_123_456_789
+            c.publish_frame("reach", "goal", A=[[0, -1], [1, 0]], b=[0.5, 0.25], captured_ns=sensor)
+            c.publish_frame("reach", "goal", position=[0, 0, 0], quaternion=[0, 0, 0, 1], captured_ns=np.uint64(7))
+            wait_until(lambda: len(heard) == 3, 5, "the client did not hear its three poses")
+        finally:
+            sub.undeclare()
+        poses = [wire.decode(wire.FramePose, e, p) for e, p in heard]
+        assert before <= poses[0].captured_ns <= after
+        assert np.array_equal(poses[0].a, np.eye(2).reshape(-1)) and np.array_equal(poses[0].b, [0.5, 0.25])
+        # The golden pose, byte for byte (proto/golden/FramePose.bin).
+        from conftest import GOLDEN
+
+        assert heard[1] == (wire.FramePose.encoding(), (GOLDEN / "FramePose.bin").read_bytes())
+        assert poses[2].captured_ns == 7 and type(poses[2].captured_ns) is int
+        for bad, why in [(1.7e18, "integer of UNIX nanoseconds"), (-5, "between 1 and 2\\*\\*64-1"),
+                         (0, "between 1"), (1 << 64, "between 1"), (True, "integer"), ("now", "integer")]:  # fmt: skip
+            with pytest.raises(ss.InvalidInput, match=why):
+                c.publish_frame("reach", "goal", b=[0, 0], captured_ns=bad)
+
+
 def test_a_zenoh_config_file_is_used(trainer, tmp_path):
     config = tmp_path / "peer.json5"
     config.write_text(

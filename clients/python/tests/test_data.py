@@ -60,6 +60,8 @@ def test_the_golden_messages_convert_to_their_shapes():
     assert r.stiffness_mode == "constant" and r.stiffness is None
     telemetry = CONVERT["ReproducerTelemetry"](golden("ReproducerTelemetry"))
     assert telemetry.attractor_cov.shape == telemetry.stiffness.shape == (2, 2)
+    assert telemetry.state is W.ReproducerState.Running and telemetry.state.name == "Running"
+    assert isinstance(telemetry, Telemetry)
 
 
 # (message, field changed, its new value, the refusal after `malformed <schema> payload: `).

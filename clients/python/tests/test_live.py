@@ -77,6 +77,8 @@ def test_stream_frames_control_the_reproducer_and_watch_its_telemetry(trainer, r
         # The reproducer has the model (it fetched it at start) and waits for Start.
         status = wait_until(lambda: (s := control.status()).model_version > 0 and s, 20, "the reproducer has no model")
         assert (status.robot, status.skill, status.running) == (ROBOT, "reach3", False)
+        # A model, no Start (no --autostart): Ready, holding the robot.
+        assert status.state is ss.ReproducerState.Ready and not status.state.drives
         position, quaternion = goal_pose()
         stream = FrameStream(c, robot["start"], (position, quaternion))
         try:
@@ -86,22 +88,32 @@ def test_stream_frames_control_the_reproducer_and_watch_its_telemetry(trainer, r
                     first = telemetry.get(timeout=5)
                     assert first.x.shape == (3,) and first.attractor_cov.shape == (3, 3)
                     assert first.relevance.shape == (2,) and first.stiffness.shape == (3, 3)
-                    assert control.reset().t == 0.0
+                    assert isinstance(first.state, ss.ReproducerState)
+                    reset = control.reset()
+                    assert reset.t == 0.0 and reset.state is ss.ReproducerState.Stopped
                     started = control.start()
                     assert started.running
+                    # Frames stream: running at once, or waiting for their first fresh poses.
+                    assert started.state.name in ("WaitingForFrames", "Running"), started.state
                     duration = robot["model"].steps * robot["model"].dt
-                    # Follow the motion for its duration plus 1.5 s to settle (bounded by count).
-                    last = first
+                    # Follow the motion to its end (Done: the clock stops at the end of the
+                    # demonstrated time), then 1.5 s to settle (bounded by count).
+                    last, done = first, 0
                     for sample in telemetry:
                         last = sample
-                        if sample.t > duration + 1.5 or len(seen) > 5000:
+                        done += sample.state is ss.ReproducerState.Done
+                        if done > 150 or len(seen) > 5000:
                             break
+                    assert done > 150, f"not Done within {len(seen)} samples: {last.state}, t = {last.t}"
+                    assert last.t >= duration - 0.02, (last.t, duration)
             assert len(seen) > 50, f"the callback saw {len(seen)} telemetry samples"
             assert all(isinstance(s, ss.Telemetry) for s in seen[:10])
             gap = np.linalg.norm(last.x - position)
             print(f"live: the hand ends {gap * 1000:.2f} mm from the streamed goal; relevance {last.relevance.round(3)}")
             assert gap < 0.02, f"the hand is {gap:.4f} m from the goal"
             assert last.stale_frames == 0
+            assert last.state is ss.ReproducerState.Done, last.state
+            assert all(isinstance(s.state, ss.ReproducerState) for s in seen)
             # The same situation planned without the robot ends at the same place.
             plan = c.reproduce("reach3", [(np.eye(3), robot["start"]), ss.Frame.from_pose(position, quaternion)], robot["start"], steps=int(duration / robot["model"].dt) + 150)
             assert np.linalg.norm(plan.x[-1] - last.x) < 0.01
@@ -118,7 +130,7 @@ def test_stream_frames_control_the_reproducer_and_watch_its_telemetry(trainer, r
 
             # Control: pause, time scaling, reset, re-select; refusals are typed.
             paused = control.stop()
-            assert not paused.running
+            assert not paused.running and paused.state is ss.ReproducerState.Stopped
             t_paused = control.status().t
             time.sleep(0.2)
             assert control.status().t == t_paused

@@ -260,11 +260,12 @@ def test_without_matplotlib_import_works_and_plot_says_how_to_install():
 
 def test_live_draws_telemetry_against_the_plan(files, tmp_path):
     from skillspring.data import Telemetry
+    from skillspring.wire import ReproducerState
 
     rep = Reproduction.load(files[2]["repro"])
     n = rep.t.size
     samples = [
-        Telemetry("arm", 1, i, float(rep.t[i]), rep.input[i], rep.attractor[i], rep.attractor_cov[i],
+        Telemetry("arm", ReproducerState.Running, 1, i, float(rep.t[i]), rep.input[i], rep.attractor[i], rep.attractor_cov[i],
                   np.eye(2) * 100, rep.x[i] + 0.01, np.full(rep.relevance.shape[1], 0.5), 0)
         for i in range(0, n, 5)
     ]  # fmt: skip

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+import re
 import struct
 import tracemalloc
 
@@ -70,11 +71,14 @@ EXPECTED = {
             log_likelihood_history=a(-3.0, -1.25), settings=W.TrainingSettings(components=1),
         ),
     ),  # fmt: skip
-    "FramePose": W.FramePose(a(0, -1, 1, 0), a(0.5, 0.25)),
+    "FramePose": W.FramePose(a(0, -1, 1, 0), a(0.5, 0.25), 1_796_000_000_123_456_789),
     "ReproducerControl": W.ReproducerControl(W.ControlCommand.SET_TIME_SCALE, 0.5, ""),
-    "ReproducerStatus": W.ReproducerStatus("arm", "reach", 2, True, 0.75, 1.0, 750, 2),
+    "ReproducerStatus": W.ReproducerStatus(
+        "arm", "reach", W.ReproducerState.HoldingStale, 2, True, 0.75, 1.0, 750, 2,
+        refused_models=1, refused_poses=3, tick_errors=0,
+    ),  # fmt: skip
     "ReproducerTelemetry": W.ReproducerTelemetry(
-        "arm", 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
+        "arm", W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
         a(0.25, 0.75), 0,
     ),  # fmt: skip
     "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0),
@@ -190,12 +194,17 @@ def test_a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field(
 
 
 def test_a_count_needs_its_items_minimum_bytes():
-    # A Vec(F64) of n needs 8n bytes: 8 floats do not fit in the 56 bytes after a's count.
+    # A Vec(F64) of n needs 8n bytes: 9 floats do not fit in the 64 bytes after a's count
+    # (a's 4 floats, b's count and 2 floats, captured_ns).
     pose = golden("FramePose")
-    assert pose[0:8] == u64(4)
-    pose[0:8] = u64(8)
+    assert pose[0:8] == u64(4) and len(pose) == 8 + 32 + 8 + 16 + 8
+    pose[0:8] = u64(9)
     assert refusal(W.FramePose, pose) == (
-        "malformed skillspring/FramePose/1 payload: at a: claims a length of 8 but only 56 bytes remain"
+        "malformed skillspring/FramePose/2 payload: at a: claims a length of 9 but only 64 bytes remain"
+    )
+    # Without its capture time a pose is cut short, naming the field.
+    assert refusal(W.FramePose, golden("FramePose")[:-8]) == (
+        "malformed skillspring/FramePose/2 payload: at captured_ns: needs 8 bytes but only 0 remain"
     )
     # A JobStatus takes at least 68 bytes (two empty strings): two do not fit in 73.
     jobs = golden("JobList")
@@ -250,6 +259,13 @@ def test_every_refusal_names_the_field_and_what_is_wrong():
     error = golden("ErrorReply")
     error[0:4] = b"\xff" * 4
     assert refusal(W.ErrorReply, error).endswith("at code: 4294967295 is not a variant of ErrorCode")
+    # ReproducerStatus: robot "arm" (8 + 3), skill "reach" (8 + 5), then the state's u32.
+    status = golden("ReproducerStatus")
+    assert status[24:28] == (4).to_bytes(4, "little")  # HoldingStale
+    status[24:28] = (7).to_bytes(4, "little")
+    assert refusal(W.ReproducerStatus, status) == (
+        "malformed skillspring/ReproducerStatus/2 payload: at state: 7 is not a variant of ReproducerState"
+    )
 
 
 def mutations(data: bytes, rng: random.Random, count: int):
@@ -320,8 +336,51 @@ def test_a_value_that_does_not_fit_its_wire_type_is_refused_naming_the_field():
     demo = dataclasses.replace(EXPECTED["DemoUpload"].demo, samples=-2)
     assert encoding_error(dataclasses.replace(EXPECTED["DemoUpload"], demo=demo)).endswith("at demo.samples: -2 does not fit in a u64 (0 to 2**64-1)")
     assert encoding_error(W.DemoUpload(0.5, "goal", demo)).endswith("at frame_names: 'goal' is not a sequence")
-    assert encoding_error(W.FramePose(None, a())).endswith("at a: None is not a sequence")
+    assert encoding_error(W.FramePose(None, a(), 1)).endswith("at a: None is not a sequence")
+    assert encoding_error(W.FramePose(a(1), a(0), 1.7e18)).endswith("at captured_ns: 1.7e+18 is not an integer")
+    assert encoding_error(W.FramePose(a(1), a(0), -1)).endswith("at captured_ns: -1 does not fit in a u64 (0 to 2**64-1)")
+    status = dataclasses.replace(EXPECTED["ReproducerStatus"], state=W.JobState.RUNNING)
+    assert encoding_error(status).endswith("at state: <JobState.RUNNING: 1> is not a variant of ReproducerState")
     assert encoding_error(W.ErrorReply(W.ErrorCode.INTERNAL, None)).endswith("at message: None is not a string")
     # Non-finite numbers are valid f64s: refusing them is the services' business.
     nan = W.LoopStats(1, 0, math.nan, math.inf, -math.inf, 0.0, 0.0, 0.0, 0.0)
     assert wire.decode_bytes(W.LoopStats, wire.encode(nan)).latency_p99_us == math.inf
+
+
+LIFECYCLE = GOLDEN.parent / "src" / "lifecycle.rs"
+
+
+def rust_reproducer_states() -> list[tuple[str, int]]:
+    """The ``Name = N,`` lines of ``pub enum ReproducerState`` in proto/src/lifecycle.rs."""
+    text = LIFECYCLE.read_text()
+    m = re.search(r"pub enum ReproducerState\s*\{(.*?)\n\}", text, re.S)
+    assert m, f"no `pub enum ReproducerState` in {LIFECYCLE}"
+    body = re.sub(r"//[^\n]*", "", m.group(1))  # doc comments may hold `=` and commas
+    variants = re.findall(r"^\s*([A-Za-z_]\w*)\s*(?:=\s*(\d+)\s*)?,", body, re.M)
+    assert variants, f"no variants found in `pub enum ReproducerState` of {LIFECYCLE}"
+    # bincode numbers the variants by their order; an explicit discriminant must agree.
+    for i, (name, value) in enumerate(variants):
+        assert value == "" or int(value) == i, f"{name} = {value} is not its position {i} in {LIFECYCLE}"
+    return [(name, i) for i, (name, _) in enumerate(variants)]
+
+
+def test_reproducer_state_names_and_values_are_the_rust_enums():
+    rust = rust_reproducer_states()
+    python = [(s.name, s.value) for s in W.ReproducerState]
+    assert python == rust, f"skillspring.ReproducerState {python} != proto/src/lifecycle.rs {rust}"
+    assert len(rust) == 7
+    for name, value in rust:
+        state = W.ReproducerState(value)
+        assert W.ReproducerState[name] is state and str(state) == name and state.__doc__
+        # Each travels as its u32 index: a status in every state round-trips.
+        status = dataclasses.replace(EXPECTED["ReproducerStatus"], state=state)
+        payload = wire.encode(status)
+        assert payload[24:28] == value.to_bytes(4, "little")
+        assert wire.decode_bytes(W.ReproducerStatus, payload).state is state
+    assert [s.name for s in W.ReproducerState if s.drives] == ["Running", "Done"]
+    assert [s.name for s in W.ReproducerState if s.advances_clock] == ["Running"]
+    import skillspring as ss
+
+    assert ss.ReproducerState is W.ReproducerState
+    decoded = wire.decode_bytes(W.ReproducerStatus, golden("ReproducerStatus"))
+    assert decoded.state.name == "HoldingStale"

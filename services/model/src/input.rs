@@ -62,3 +62,53 @@ pub fn input_at(spec: &InputSpec, t: f64, task: &[f64], u: &mut [f64]) {
     }
     clamp_to_training_range(spec, u);
 }
+
+/// The skill time at which a time-driven motion ends: where its input reaches the end of the
+/// training range and the clamp holds the final attractor (the last demonstrated time, or the
+/// time the phase decays to its smallest demonstrated value). `None` for task variables, which
+/// have no end, and where the range is not recorded.
+pub fn motion_end(spec: &InputSpec) -> Option<f64> {
+    match spec.kind {
+        InputKind::Time => spec.max.first().copied(),
+        InputKind::Phase => spec
+            .min
+            .first()
+            .filter(|s| **s > 0.0 && spec.phase_alpha > 0.0)
+            .map(|s| -s.ln() * spec.phase_tau / spec.phase_alpha),
+        InputKind::Task => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(kind: InputKind, min: f64, max: f64) -> InputSpec {
+        InputSpec {
+            kind,
+            dim: 1,
+            phase_alpha: 1.0,
+            phase_tau: 2.0,
+            min: vec![min],
+            max: vec![max],
+        }
+    }
+
+    #[test]
+    fn a_motion_ends_where_its_input_reaches_the_end_of_the_training_range() {
+        assert_eq!(motion_end(&spec(InputKind::Time, 0.01, 2.0)), Some(2.0));
+        let phase_spec = spec(InputKind::Phase, 0.25, 1.0);
+        let end = motion_end(&phase_spec).unwrap();
+        assert!((phase(end, 1.0, 2.0) - 0.25).abs() < 1e-15, "{end}");
+        let mut u = [0.0];
+        input_at(&phase_spec, end + 1.0, &[], &mut u);
+        assert_eq!(u[0], 0.25, "clamped from the end on");
+        assert_eq!(motion_end(&spec(InputKind::Task, 0.0, 1.0)), None);
+        let unrecorded = InputSpec {
+            min: vec![],
+            max: vec![],
+            ..spec(InputKind::Time, 0.0, 0.0)
+        };
+        assert_eq!(motion_end(&unrecorded), None);
+    }
+}

@@ -2,7 +2,8 @@
 //! match the reproducer's binding: the followed skill (in the key and in the message), the
 //! dimension D and the input kind of the first accepted model, and frame names that are all
 //! bound (a `--frame NAME=...` flag, or a frame of the first accepted model, whose unbound
-//! frames were taken as streamed). A refused model changes nothing: the running one runs on.
+//! frames were taken as streamed), and a constant stiffness kp no larger than the
+//! reproducer's bound. A refused model changes nothing: the running one runs on.
 
 use skillspring_proto::InputKind;
 
@@ -12,10 +13,12 @@ pub struct ModelShape {
     pub dim: usize,
     pub input: InputKind,
     pub frame_names: Vec<String>,
+    /// The model's constant stiffness.
+    pub kp: f64,
 }
 
 /// Why a model was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Refusal {
     #[error("it came on the key of skill `{key}`; this reproducer follows `{followed}`")]
     KeySkill { key: String, followed: String },
@@ -27,6 +30,8 @@ pub enum Refusal {
     UnboundFrame(String),
     #[error("its input is {got:?}; the running binding's is {expected:?}")]
     InputKind { expected: InputKind, got: InputKind },
+    #[error("its stiffness kp = {kp} is above --max-kp {max}")]
+    Stiffness { kp: f64, max: f64 },
 }
 
 /// The binding a model must match: the bound frame names from the start, D and the input kind
@@ -39,6 +44,8 @@ pub struct ModelBinding {
     learned: Vec<String>,
     dim: Option<usize>,
     input: Option<InputKind>,
+    /// Largest constant kp run (`None`: the reproducer sets its own gains).
+    max_kp: Option<f64>,
 }
 
 impl ModelBinding {
@@ -48,6 +55,12 @@ impl ModelBinding {
             flagged: flagged.into_iter().collect(),
             ..Default::default()
         }
+    }
+
+    /// Refuses models whose constant kp is above `max_kp`.
+    pub fn with_max_kp(mut self, max_kp: Option<f64>) -> ModelBinding {
+        self.max_kp = max_kp;
+        self
     }
 
     /// Whether a model of `shape`, published on `key_skill`'s key with `message_skill` in its
@@ -85,6 +98,9 @@ impl ModelBinding {
                 return Err(Refusal::UnboundFrame(name.clone()));
             }
         }
+        if let Some(max) = self.max_kp.filter(|max| !(shape.kp <= *max)) {
+            return Err(Refusal::Stiffness { kp: shape.kp, max });
+        }
         match self.input {
             Some(expected) if expected != shape.input => Err(Refusal::InputKind {
                 expected,
@@ -105,7 +121,8 @@ impl ModelBinding {
 
     /// After a skill switch: the new skill's first model fixes D, input kind and frames anew.
     pub fn forget_models(&mut self) {
-        *self = ModelBinding::new(std::mem::take(&mut self.flagged));
+        let max_kp = self.max_kp;
+        *self = ModelBinding::new(std::mem::take(&mut self.flagged)).with_max_kp(max_kp);
     }
 }
 
@@ -124,7 +141,38 @@ mod tests {
             dim,
             input,
             frame_names: frames.iter().map(|s| s.to_string()).collect(),
+            kp: 100.0,
         }
+    }
+
+    #[test]
+    fn a_model_stiffer_than_the_bound_is_refused() {
+        let b = ModelBinding::new([]).with_max_kp(Some(1000.0));
+        let stiff = ModelShape {
+            kp: 1500.0,
+            ..shape(3, InputKind::Time, &["goal"])
+        };
+        assert_eq!(
+            b.check("reach", "reach", "reach", &stiff),
+            Err(Refusal::Stiffness {
+                kp: 1500.0,
+                max: 1000.0
+            })
+        );
+        let nan = ModelShape {
+            kp: f64::NAN,
+            ..stiff.clone()
+        };
+        assert!(b.check("reach", "reach", "reach", &nan).is_err());
+        assert_eq!(
+            b.clone()
+                .with_max_kp(None)
+                .check("reach", "reach", "reach", &stiff),
+            Ok(())
+        );
+        let mut switched = b.clone();
+        switched.forget_models();
+        assert!(switched.check("reach", "reach", "reach", &stiff).is_err());
     }
 
     fn bound_after_first() -> ModelBinding {

@@ -1,7 +1,9 @@
 //! One control tick, as a small state machine the real-time thread drives: take a new model
-//! if one is waiting, advance the skill's clock, refresh the frames that changed, run the
+//! if one is waiting, refresh the frames that changed, decide the lifecycle state
+//! (`skillspring_proto::lifecycle`), advance the skill's clock if the state runs, run the
 //! model's `Reproducer::tick` (GMR, gains, eq. 1) from the measured state, and fill the
-//! command. No allocation, no lock, no logging, no await (tests/loop_alloc.rs counts).
+//! command: driving in `Running` and `Done`, `COMMAND_HOLD` in every other state. No
+//! allocation, no lock, no logging, no await (tests/loop_alloc.rs counts).
 //!
 //! Input timing is `skill reproduce`'s (`skillspring_model::input`): the state measured at
 //! skill time `tau` is answered with the input for `tau + dt`, dt = the joint side's period
@@ -12,13 +14,14 @@
 //! Budget: the tick's own compute is a few microseconds (see `skill bench`); the rest of the
 //! 1 ms period is the joint side's.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 
-use skillspring_model::input::input_at;
+use skillspring_model::input::{input_at, motion_end};
 use skillspring_model::reproducer::ReproducerError;
 use skillspring_model::Reproducer;
+use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
 use skillspring_proto::shm::{
-    Command, RobotState, COMMAND_ACTIVE, COMMAND_STALE_FRAME, MAX_EFFECTORS,
+    Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME, MAX_EFFECTORS,
 };
 use skillspring_proto::InputSpec;
 
@@ -26,6 +29,11 @@ use crate::handover::{Mailbox, PoseSlot, Ring, POSE_WORDS};
 
 /// Frames a reproducer follows at most (slots for zenoh-streamed poses).
 pub const MAX_FRAMES: usize = 8;
+
+/// Damping (1/s) of the effectors and axes the skill does not drive (an effector other than
+/// its own, the axes beyond a 2-D skill's): `a = -UNDRIVEN_DAMPING v`, so they come to rest in
+/// about 0.2 s instead of drifting with the velocity a push gave them.
+pub const UNDRIVEN_DAMPING: f64 = 20.0;
 
 /// Where a candidate frame's pose comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,11 +60,15 @@ pub struct Prepared {
     pub frames: usize,
     /// For task-variable input: the frame whose `b` is the input.
     pub input_frame: Option<usize>,
+    /// The skill selection it was prepared for (`Shared::generation`): the loop drops a model
+    /// of an earlier one.
+    pub generation: u64,
 }
 
 /// One downsampled snapshot of the loop, for telemetry.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TelemetryRecord {
+    pub state: ReproducerState,
     pub state_seq: u64,
     pub model_version: u64,
     pub t: f64,
@@ -75,6 +87,7 @@ pub struct TelemetryRecord {
 impl Default for TelemetryRecord {
     fn default() -> Self {
         TelemetryRecord {
+            state: ReproducerState::Idle,
             state_seq: 0,
             model_version: 0,
             t: 0.0,
@@ -98,7 +111,13 @@ pub struct Shared {
     pub models: Mailbox<Prepared>,
     pub retired: Mailbox<Prepared>,
     pub poses: [PoseSlot; MAX_FRAMES],
+    /// A Start (or an autostart) is in force.
     pub running: AtomicBool,
+    /// An operator's Stop or Reset is in force, until a Start (`ReproducerState::Stopped`).
+    pub operator_stopped: AtomicBool,
+    /// Bumped by a SelectSkill: the loop drops the model it runs (an earlier selection's) and
+    /// goes back to the motion's start; pose slots written for an earlier selection are ignored.
+    pub generation: AtomicU64,
     /// Bumped to ask for a reset: the next state is the motion's start (skill time 0).
     pub reset: AtomicU64,
     /// The last reset the loop has applied (and published the status of).
@@ -107,6 +126,8 @@ pub struct Shared {
     pub time_scale: AtomicU64,
     pub stop: AtomicBool,
     // Status, written by the loop.
+    /// `ReproducerState as u8`.
+    pub status_state: AtomicU8,
     pub status_t: AtomicU64,
     pub status_ticks: AtomicU64,
     pub status_version: AtomicU64,
@@ -127,6 +148,9 @@ impl Default for Shared {
             retired: Mailbox::default(),
             poses: std::array::from_fn(|_| PoseSlot::default()),
             running: AtomicBool::new(false),
+            operator_stopped: AtomicBool::new(false),
+            generation: AtomicU64::new(0),
+            status_state: AtomicU8::new(ReproducerState::Idle as u8),
             reset: AtomicU64::new(0),
             reset_applied: AtomicU64::new(0),
             time_scale: AtomicU64::new(1f64.to_bits()),
@@ -150,8 +174,10 @@ pub struct CoreConfig {
     /// The joint side's period: how far ahead of the measured state a command's input is
     /// (times the time scale), and the lateness threshold of the loop statistics.
     pub period_ns: u64,
-    /// A streamed frame older than this is flagged stale (its last pose is held).
+    /// A streamed frame older than this is stale (its last pose is kept).
     pub max_frame_age_ns: u64,
+    /// What a stale frame does while running.
+    pub on_stale: OnStale,
     /// One telemetry record every this many ticks.
     pub telemetry_every: u64,
 }
@@ -234,10 +260,20 @@ pub struct Core {
     config: CoreConfig,
     current: Option<Box<Prepared>>,
     clock: SkillClock,
+    /// The lifecycle state of the last tick.
+    state: ReproducerState,
+    /// The skill time the last command was computed for: the time of the state it produced,
+    /// the one being answered now.
+    last_command_t: f64,
     last_state_ns: u64,
     reset_seen: u64,
+    generation: u64,
     pose_seen: [u64; MAX_FRAMES],
+    /// A good pose of this selection was applied from the slot since the model was taken.
+    pose_good: [bool; MAX_FRAMES],
     pose_received_ns: [u64; MAX_FRAMES],
+    /// When frame j, bound to an effector, last had a good measured pose (0: not yet).
+    effector_posed_ns: [u64; MAX_FRAMES],
     pose: [f64; POSE_WORDS],
     cmd_seq: u64,
     ticks: u64,
@@ -248,13 +284,17 @@ pub struct Core {
     row_major: [f64; 9],
 }
 
-/// Rotation matrix (row-major) of a quaternion `[x, y, z, w]`, normalised first; the zero
-/// quaternion (an orientation not filled in) is the identity, and a non-finite one gives NaN,
-/// which the frame refuses.
+/// How far a measured orientation's quaternion norm may be from 1 before the pose is refused.
+pub const QUATERNION_NORM_TOLERANCE: f64 = 0.01;
+
+/// Rotation matrix (row-major) of a quaternion `[x, y, z, w]`, normalised first (within
+/// [`QUATERNION_NORM_TOLERANCE`] of unit norm); the zero quaternion (an orientation not filled
+/// in, as the C header allows) is the identity; a non-finite or non-unit one gives NaN, which
+/// the frame refuses.
 pub fn rotation_of(q: &[f64; 4]) -> [f64; 9] {
     let [x, y, z, w] = *q;
     let n = (x * x + y * y + z * z + w * w).sqrt();
-    if !n.is_finite() {
+    if !n.is_finite() || (n > 0.0 && (n - 1.0).abs() > QUATERNION_NORM_TOLERANCE) {
         return [f64::NAN; 9];
     }
     let (x, y, z, w) = if n > 0.0 {
@@ -275,16 +315,29 @@ pub fn rotation_of(q: &[f64; 4]) -> [f64; 9] {
     ]
 }
 
+/// What the frame refresh of one tick found.
+struct FramesSeen {
+    /// Bit j: frame j's latest pose is older than the configured age.
+    stale: u64,
+    /// Every streamed and effector frame has a good pose.
+    all_posed: bool,
+}
+
 impl Core {
     pub fn new(config: CoreConfig) -> Self {
         Core {
             config,
             current: None,
             clock: SkillClock::default(),
+            state: ReproducerState::Idle,
+            last_command_t: 0.0,
             last_state_ns: 0,
             reset_seen: 0,
+            generation: 0,
             pose_seen: [0; MAX_FRAMES],
+            pose_good: [false; MAX_FRAMES],
             pose_received_ns: [0; MAX_FRAMES],
+            effector_posed_ns: [0; MAX_FRAMES],
             pose: [0.0; POSE_WORDS],
             cmd_seq: 0,
             ticks: 0,
@@ -293,6 +346,11 @@ impl Core {
             task_input: [0.0; 3],
             row_major: [0.0; 9],
         }
+    }
+
+    /// The lifecycle state of the last tick.
+    pub fn state(&self) -> ReproducerState {
+        self.state
     }
 
     /// Sets frame j of the current model from a 3 x 3 A and 3-vector b, cut to D; `false`
@@ -317,10 +375,128 @@ impl Core {
             .is_ok()
     }
 
-    /// One tick for `state`, received at `now_ns`; writes the answer into `cmd`. Without a
-    /// model the answer drives nothing (no flag); on an error `cmd` has the header (sequence
-    /// numbers, the state answered, effector count) and no acceleration, for the caller to send
-    /// as a hold.
+    /// Takes a new model if one waits and the previous one can be handed back without
+    /// freeing; sets its fixed frames. Returns whether a model was taken.
+    fn take_model(&mut self, shared: &Shared) -> bool {
+        if !shared.retired.is_empty() {
+            return false;
+        }
+        let Some(new) = shared.models.take() else {
+            return false;
+        };
+        if let Some(old) = self.current.replace(new) {
+            // The retired slot was empty a moment ago and only this thread fills it.
+            let _ = shared.retired.try_put(old);
+        }
+        self.pose_seen = [0; MAX_FRAMES];
+        self.pose_good = [false; MAX_FRAMES];
+        self.effector_posed_ns = [0; MAX_FRAMES];
+        if let Some(p) = self.current.as_deref_mut() {
+            shared.status_version.store(p.version, Ordering::Relaxed);
+            for j in 0..p.frames {
+                if let FrameSource::Fixed { a, b } = p.sources[j] {
+                    if !Self::set_frame(p, &mut self.row_major, j, &a, &b) {
+                        shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                    } else if p.input_frame == Some(j) {
+                        self.task_input = b;
+                    }
+                }
+            }
+        }
+        true
+    }
+
+    /// After a SelectSkill: the model of the earlier selection goes back (when the retired slot
+    /// is free; until then it is not run). Returns whether the selection changed this tick.
+    fn follow_selection(&mut self, shared: &Shared) -> bool {
+        let generation = shared.generation.load(Ordering::Acquire);
+        let changed = generation != self.generation;
+        self.generation = generation;
+        let outdated = self
+            .current
+            .as_ref()
+            .is_some_and(|p| p.generation != generation);
+        if outdated && shared.retired.is_empty() {
+            if let Some(old) = self.current.take() {
+                let _ = shared.retired.try_put(old);
+                shared.status_version.store(0, Ordering::Relaxed);
+            }
+        }
+        changed
+    }
+
+    /// Refreshes the current model's frames that changed: streamed poses of this selection
+    /// from their slots, effector poses from `state`; refused poses are counted and the frame
+    /// keeps its last good one (and its age).
+    fn refresh_frames(
+        &mut self,
+        p: &mut Prepared,
+        shared: &Shared,
+        state: &RobotState,
+        now_ns: u64,
+    ) -> FramesSeen {
+        let mut seen = FramesSeen {
+            stale: 0,
+            all_posed: true,
+        };
+        for j in 0..p.frames {
+            match p.sources[j] {
+                FrameSource::Stream { slot } => {
+                    if let Some(v) =
+                        shared.poses[slot].read_if_newer(self.pose_seen[slot], &mut self.pose)
+                    {
+                        self.pose_seen[slot] = v;
+                        // A pose left in the slot by an earlier selection is not this frame's.
+                        let this_selection = self.pose[13] as u64 == p.generation;
+                        let (a, b) = self.pose.split_at(9);
+                        if this_selection && Self::set_frame(p, &mut self.row_major, j, a, &b[..3])
+                        {
+                            self.pose_good[slot] = true;
+                            self.pose_received_ns[slot] = self.pose[12] as u64;
+                            if p.input_frame == Some(j) {
+                                self.task_input.copy_from_slice(&b[..3]);
+                            }
+                        } else if this_selection {
+                            shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                    seen.all_posed &= self.pose_good[slot];
+                    // Capture times are on this host's monotonic clock (`prepare::pose_words`).
+                    if !self.pose_good[slot]
+                        || now_ns.saturating_sub(self.pose_received_ns[slot])
+                            > self.config.max_frame_age_ns
+                    {
+                        seen.stale |= 1 << j;
+                    }
+                }
+                FrameSource::Effector { effector } => {
+                    let s = &state.effectors[effector.min(MAX_EFFECTORS - 1)];
+                    let a = rotation_of(&s.orientation);
+                    if Self::set_frame(p, &mut self.row_major, j, &a, &s.position) {
+                        self.effector_posed_ns[j] = now_ns;
+                        if p.input_frame == Some(j) {
+                            self.task_input = s.position;
+                        }
+                    } else {
+                        shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                    }
+                    // A refused reading keeps the last good one, which ages like a stream's.
+                    let posed = self.effector_posed_ns[j];
+                    seen.all_posed &= posed != 0;
+                    if posed == 0 || now_ns.saturating_sub(posed) > self.config.max_frame_age_ns {
+                        seen.stale |= 1 << j;
+                    }
+                }
+                FrameSource::Fixed { .. } => {}
+            }
+        }
+        seen
+    }
+
+    /// One tick for `state`, received at `now_ns`; writes the answer into `cmd`. The command
+    /// drives the robot in `Running` and `Done` and holds (`COMMAND_HOLD`, no acceleration) in
+    /// every other state; on an error `cmd` has the header (sequence numbers, the state
+    /// answered, effector count), for the caller to send as a hold.
     pub fn step(
         &mut self,
         shared: &Shared,
@@ -328,57 +504,66 @@ impl Core {
         now_ns: u64,
         cmd: &mut Command,
     ) -> Result<(), TickError> {
-        // A new model, if one waits and the previous one can be handed back without freeing.
-        if shared.retired.is_empty() {
-            if let Some(new) = shared.models.take() {
-                shared.status_version.store(new.version, Ordering::Relaxed);
-                if let Some(old) = self.current.replace(new) {
-                    // The retired slot was empty a moment ago and only this thread fills it.
-                    let _ = shared.retired.try_put(old);
-                }
-                self.pose_seen = [0; MAX_FRAMES];
-                if let Some(p) = self.current.as_deref_mut() {
-                    for j in 0..p.frames {
-                        if let FrameSource::Fixed { a, b } = p.sources[j] {
-                            if !Self::set_frame(p, &mut self.row_major, j, &a, &b) {
-                                shared.frames_refused.fetch_add(1, Ordering::Relaxed);
-                            } else if p.input_frame == Some(j) {
-                                self.task_input = b;
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        // The skill's clock follows the joint side's timestamps, scaled; the command's input is
-        // one period ahead of the state (module doc).
+        self.take_model(shared);
+        let selected = self.follow_selection(shared);
         let reset = shared.reset.load(Ordering::Relaxed);
-        let reset_now = reset != self.reset_seen;
-        if reset_now {
-            self.reset_seen = reset;
-        }
+        // A skill switch also starts from the motion's start.
+        let reset_now = reset != self.reset_seen || selected;
+        self.reset_seen = reset;
+
+        // Frames first: the state depends on their freshness.
+        // Moved out and back (a pointer, nothing freed here); an earlier selection's model
+        // waiting to be retired is not run.
+        let mut current = self.current.take();
+        let usable = current
+            .as_ref()
+            .is_some_and(|p| p.generation == self.generation);
+        let mut model = current.as_deref_mut().filter(|_| usable);
+        let frames = match model.as_deref_mut() {
+            Some(p) => self.refresh_frames(p, shared, state, now_ns),
+            None => FramesSeen {
+                stale: 0,
+                all_posed: false,
+            },
+        };
+        let end_t = model.as_ref().and_then(|p| motion_end(&p.input));
+        let situation = Situation {
+            has_model: model.is_some(),
+            started: shared.running.load(Ordering::Relaxed),
+            operator_stopped: shared.operator_stopped.load(Ordering::Relaxed),
+            frames_seen: frames.all_posed,
+            frames_stale: frames.stale != 0,
+            motion_begun: !reset_now && self.last_command_t > 0.0,
+            at_end: !reset_now && end_t.is_some_and(|end| self.last_command_t >= end),
+        };
+        self.state = next(&situation, self.config.on_stale);
+
+        // The skill's clock follows the joint side's timestamps, scaled, while the state runs;
+        // the command's input is one period ahead of the state (module doc).
         let interval_ns = if self.last_state_ns == 0 {
             0
         } else {
             state.timestamp_ns.saturating_sub(self.last_state_ns)
         };
         self.last_state_ns = state.timestamp_ns;
-        let running = shared.running.load(Ordering::Relaxed);
         let command_t = self.clock.advance(
             interval_ns,
             reset_now,
-            running,
+            self.state.advances_clock(),
             f64::from_bits(shared.time_scale.load(Ordering::Relaxed)),
             self.config.period_ns,
         );
+        self.last_command_t = command_t;
         shared
             .status_t
             .store(self.clock.t().to_bits(), Ordering::Relaxed);
-        if reset_now {
+        shared
+            .status_state
+            .store(self.state as u8, Ordering::Relaxed);
+        shared.status_stale.store(frames.stale, Ordering::Relaxed);
+        if reset != shared.reset_applied.load(Ordering::Relaxed) {
             // Release: a control reply that sees the reset applied also sees its clock.
-            shared
-                .reset_applied
-                .store(self.reset_seen, Ordering::Release);
+            shared.reset_applied.store(reset, Ordering::Release);
         }
 
         *cmd = Command {
@@ -387,60 +572,40 @@ impl Core {
             state_timestamp_ns: state.timestamp_ns,
             sent_ns: 0,
             effector_count: state.effector_count,
-            flags: 0,
+            flags: COMMAND_HOLD,
             effectors: Default::default(),
         };
+        if frames.stale != 0 {
+            cmd.flags |= COMMAND_STALE_FRAME;
+        }
         self.cmd_seq += 1;
         self.ticks += 1;
         shared.status_ticks.store(self.ticks, Ordering::Relaxed);
-        let e = self.config.effector.min(MAX_EFFECTORS - 1);
-        let Some(p) = self.current.as_deref_mut() else {
-            return Ok(());
-        };
-
-        let mut stale = 0u64;
-        for j in 0..p.frames {
-            match p.sources[j] {
-                FrameSource::Stream { slot } => {
-                    if let Some(v) =
-                        shared.poses[slot].read_if_newer(self.pose_seen[slot], &mut self.pose)
-                    {
-                        // Read once either way; a refused pose leaves the last good one (and
-                        // its age: the frame goes stale if no good pose follows).
-                        self.pose_seen[slot] = v;
-                        let (a, b) = self.pose.split_at(9);
-                        if Self::set_frame(p, &mut self.row_major, j, a, &b[..3]) {
-                            self.pose_received_ns[slot] = self.pose[12] as u64;
-                            if p.input_frame == Some(j) {
-                                self.task_input.copy_from_slice(&b[..3]);
-                            }
-                        } else {
-                            shared.frames_refused.fetch_add(1, Ordering::Relaxed);
-                        }
-                    }
-                    if self.pose_seen[slot] == 0
-                        || now_ns.saturating_sub(self.pose_received_ns[slot])
-                            > self.config.max_frame_age_ns
-                    {
-                        stale |= 1 << j;
-                    }
-                }
-                FrameSource::Effector { effector } => {
-                    let s = &state.effectors[effector.min(MAX_EFFECTORS - 1)];
-                    let a = rotation_of(&s.orientation);
-                    if !Self::set_frame(p, &mut self.row_major, j, &a, &s.position) {
-                        shared.frames_refused.fetch_add(1, Ordering::Relaxed);
-                    } else if p.input_frame == Some(j) {
-                        self.task_input = s.position;
-                    }
-                }
-                FrameSource::Fixed { .. } => {}
+        let result = match model {
+            Some(p) => self.drive(p, state, command_t, frames.stale, cmd, shared),
+            None => {
+                self.publish_idle(state, shared);
+                Ok(())
             }
-        }
-        shared.status_stale.store(stale, Ordering::Relaxed);
+        };
+        self.current = current;
+        result
+    }
 
+    /// The model's tick at `command_t` from the measured state, into `cmd` (driving or, in a
+    /// holding state, the numbers without acceleration), and the telemetry record.
+    fn drive(
+        &mut self,
+        p: &mut Prepared,
+        state: &RobotState,
+        command_t: f64,
+        stale: u64,
+        cmd: &mut Command,
+        shared: &Shared,
+    ) -> Result<(), TickError> {
+        let e = self.config.effector.min(MAX_EFFECTORS - 1);
         let (d, ud) = (p.out_dim, p.input_dim);
-        // Task variables: the input frame's position, taken when the frame was refreshed above.
+        // Task variables: the input frame's position, taken when the frame was refreshed.
         input_at(
             &p.input,
             command_t,
@@ -451,26 +616,24 @@ impl Core {
         let c = p
             .reproducer
             .tick(&self.u[..ud], &s.position[..d], &s.velocity[..d])?;
+        let drives = self.state.drives();
+        if drives {
+            cmd.flags = (cmd.flags & !COMMAND_HOLD) | COMMAND_ACTIVE;
+            damp_undriven(cmd, state, e, d);
+        }
         let out = &mut cmd.effectors[e];
         for r in 0..d {
-            out.acceleration[r] = c.ddx[r];
+            out.acceleration[r] = if drives { c.ddx[r] } else { 0.0 };
             out.attractor[r] = c.attractor[r];
             for k in 0..d {
                 out.stiffness[r * 3 + k] = c.kp[(r, k)];
                 out.damping[r * 3 + k] = c.kv[(r, k)];
             }
         }
-        cmd.flags = if running || self.clock.t() > 0.0 {
-            COMMAND_ACTIVE
-        } else {
-            0
-        };
-        if stale != 0 {
-            cmd.flags |= COMMAND_STALE_FRAME;
-        }
 
         if self.ticks % self.config.telemetry_every.max(1) == 0 {
             let r = &mut self.record;
+            r.state = self.state;
             r.state_seq = state.seq;
             r.model_version = p.version;
             r.t = self.clock.t();
@@ -489,6 +652,33 @@ impl Core {
             shared.telemetry.push(*r);
         }
         Ok(())
+    }
+
+    /// Telemetry without a model: the state and the clock, no numbers (D = 0).
+    fn publish_idle(&mut self, state: &RobotState, shared: &Shared) {
+        if self.ticks % self.config.telemetry_every.max(1) == 0 {
+            self.record = TelemetryRecord {
+                state: self.state,
+                state_seq: state.seq,
+                t: self.clock.t(),
+                ..TelemetryRecord::default()
+            };
+            shared.telemetry.push(self.record);
+        }
+    }
+}
+
+/// Damps what the skill does not drive: the other effectors of the command and the axes of its
+/// own beyond D (`UNDRIVEN_DAMPING`).
+fn damp_undriven(cmd: &mut Command, state: &RobotState, driven: usize, d: usize) {
+    let count = (state.effector_count as usize).min(MAX_EFFECTORS);
+    for (k, out) in cmd.effectors.iter_mut().enumerate().take(count) {
+        let from = if k == driven { d } else { 0 };
+        let v = &state.effectors[k].velocity;
+        for r in from..3 {
+            out.acceleration[r] = -UNDRIVEN_DAMPING * v[r];
+            out.damping[r * 3 + r] = UNDRIVEN_DAMPING;
+        }
     }
 }
 

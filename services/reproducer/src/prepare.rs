@@ -143,6 +143,7 @@ pub fn prepare_checked(
         dim: d,
         input: model.input.kind,
         frame_names: model.frame_names.clone(),
+        kp: model.kp,
     };
     check(&shape).map_err(|refusal| PrepareError::Refused {
         version: msg.version,
@@ -220,6 +221,7 @@ pub fn prepare_checked(
         sources,
         frames: p,
         input_frame,
+        generation: 0,
     };
     Ok((prepared, shape))
 }
@@ -228,9 +230,26 @@ pub fn identity() -> [f64; 9] {
     [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
 }
 
-/// A pose message as slot words (A padded to 3 x 3, b to 3, then the receive time), checked:
-/// sizes, finite numbers, an invertible A (the loop's frames are used through A's inverse).
-pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS], String> {
+/// How a pose arrived: this host's clocks at arrival, the tolerated offset between the
+/// publisher's clock and this one, and the skill selection it was taken for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Arrival {
+    /// CLOCK_MONOTONIC at arrival (the loop's clock).
+    pub monotonic_ns: u64,
+    /// UNIX time at arrival (the clock of `FramePose::captured_ns`).
+    pub unix_ns: u64,
+    /// A capture time up to this far in the future is taken as now (`--clock-tolerance-ms`).
+    pub clock_tolerance_ns: u64,
+    /// `Shared::generation` when the pose was taken.
+    pub generation: u64,
+}
+
+/// A pose message as slot words (A padded to 3 x 3, b to 3, the capture time on this host's
+/// monotonic clock, the selection), checked: sizes, finite numbers, an invertible A (the loop's
+/// frames are used through A's inverse), and a capture time that is neither missing nor
+/// further in the future than the clock tolerance. The age is judged on the capture time, so
+/// a pose that was buffered or replayed arrives already old.
+pub fn pose_words(pose: &FramePose, at: &Arrival) -> Result<[f64; POSE_WORDS], String> {
     let d = pose.b.len();
     if !(1..=3).contains(&d) || pose.a.len() != d * d {
         return Err(format!(
@@ -246,6 +265,19 @@ pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS
     Frame::from_rows(&rows, &pose.b, d)
         .and_then(|f| f.inverse_a())
         .map_err(|e| e.to_string())?;
+    if pose.captured_ns == 0 {
+        return Err("a frame pose needs its capture time (captured_ns, UNIX ns)".into());
+    }
+    let ahead_ns = pose.captured_ns.saturating_sub(at.unix_ns);
+    if ahead_ns > at.clock_tolerance_ns {
+        return Err(format!(
+            "a frame pose captured {:.1} ms in the future of this host's clock: the clocks are \
+             further apart than --clock-tolerance-ms ({:.1} ms); synchronise them (NTP/PTP)",
+            ahead_ns as f64 / 1e6,
+            at.clock_tolerance_ns as f64 / 1e6
+        ));
+    }
+    let age_ns = at.unix_ns.saturating_sub(pose.captured_ns);
     let mut w = [0.0; POSE_WORDS];
     w[..9].copy_from_slice(&identity());
     for r in 0..d {
@@ -254,7 +286,8 @@ pub fn pose_words(pose: &FramePose, received_ns: u64) -> Result<[f64; POSE_WORDS
         }
         w[9 + r] = pose.b[r];
     }
-    w[12] = received_ns as f64;
+    w[12] = at.monotonic_ns.saturating_sub(age_ns) as f64;
+    w[13] = at.generation as f64;
     Ok(w)
 }
 

@@ -12,12 +12,13 @@ use std::sync::atomic::Ordering;
 
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_model::train::train;
+use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_STALE_FRAME};
 use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
 use skillspring_proto::TrainingSettings;
 use skillspring_reproducer::core::{Core, CoreConfig, Shared};
 use skillspring_reproducer::handover::POSE_WORDS;
-use skillspring_reproducer::prepare::{pose_words, prepare, Binding, Slots};
+use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
 
 const PERIOD_NS: u64 = 1_000_000;
 const T0_NS: u64 = 1_000_000_000;
@@ -25,10 +26,24 @@ const T0_NS: u64 = 1_000_000_000;
 const START: usize = 0;
 const GOAL: usize = 1;
 
+/// The capture time of the test's poses (UNIX ns).
+const CAPTURED_NS: u64 = 1_800_000_000_000_000_000;
+
 fn pose(a: [f64; 9], b: [f64; 3]) -> FramePose {
     FramePose {
         a: a.to_vec(),
         b: b.to_vec(),
+        captured_ns: CAPTURED_NS,
+    }
+}
+
+/// A pose arriving `age_ns` after its capture, at monotonic time `monotonic_ns`.
+fn arrival(monotonic_ns: u64, age_ns: i64) -> Arrival {
+    Arrival {
+        monotonic_ns,
+        unix_ns: CAPTURED_NS.saturating_add_signed(age_ns),
+        clock_tolerance_ns: 50_000_000,
+        generation: 0,
     }
 }
 
@@ -37,7 +52,24 @@ const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 #[test]
 fn pose_words_refuses_non_finite_and_singular_poses() {
     let good = pose(IDENTITY, [0.8, 0.1, 0.0]);
-    assert!(pose_words(&good, 7).is_ok());
+    assert!(pose_words(&good, &arrival(7_000_000_000, 0)).is_ok());
+    // Its age is judged on the capture time: a pose buffered for 1 s arrives 1 s old, on the
+    // loop's monotonic clock; one from up to the clock tolerance ahead counts as captured now.
+    let buffered = pose_words(&good, &arrival(7_000_000_000, 1_000_000_000)).unwrap();
+    assert_eq!(buffered[12], 6_000_000_000.0);
+    let ahead = pose_words(&good, &arrival(7_000_000_000, -40_000_000)).unwrap();
+    assert_eq!(ahead[12], 7_000_000_000.0);
+    let e = pose_words(&good, &arrival(7_000_000_000, -60_000_000)).unwrap_err();
+    assert!(
+        e.contains("60.0 ms in the future") && e.contains("--clock-tolerance-ms"),
+        "{e}"
+    );
+    let unstamped = FramePose {
+        captured_ns: 0,
+        ..good.clone()
+    };
+    let e = pose_words(&unstamped, &arrival(7_000_000_000, 0)).unwrap_err();
+    assert!(e.contains("capture time"), "{e}");
     let refused = [
         (
             "NaN in A",
@@ -72,7 +104,7 @@ fn pose_words_refuses_non_finite_and_singular_poses() {
         ("all zeros", pose([0.0; 9], [0.0; 3]), "not invertible"),
     ];
     for (what, p, reason) in refused {
-        let e = pose_words(&p, 7).expect_err(what);
+        let e = pose_words(&p, &arrival(7, 0)).expect_err(what);
         assert!(e.contains(reason), "{what}: {e}");
     }
 }
@@ -109,6 +141,9 @@ fn loop_with(message: &ModelMessage) -> (Shared, Core) {
         // Three ticks without a good pose make a streamed frame stale.
         max_frame_age_ns: 3 * PERIOD_NS,
         telemetry_every: 1,
+        // Runs on through the stale stretch, so that every tick's command can be compared
+        // (holding on stale frames is tests/lifecycle.rs's).
+        on_stale: OnStale::Continue,
     });
     (shared, core)
 }
@@ -148,7 +183,7 @@ fn the_loop_refuses_a_bad_pose_counts_it_and_keeps_the_last_good_frame() {
                 [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0],
                 [x, 0.3, 0.05],
             ),
-            T0_NS + k * PERIOD_NS,
+            &arrival(T0_NS + k * PERIOD_NS, 0),
         )
         .unwrap()
     };
@@ -159,7 +194,7 @@ fn the_loop_refuses_a_bad_pose_counts_it_and_keeps_the_last_good_frame() {
         let now = T0_NS + k * PERIOD_NS;
         // Both see the start every tick, and the goal at ticks 0-4 and from 20 on; the loop
         // under test also gets bad poses in between, which the twin never sees.
-        let start = pose_words(&pose(IDENTITY, [0.0, 0.0, 0.0]), now).unwrap();
+        let start = pose_words(&pose(IDENTITY, [0.0, 0.0, 0.0]), &arrival(now, 0)).unwrap();
         for s in [&shared, &twin_shared] {
             s.poses[START].write(&start);
             match k {

@@ -117,12 +117,14 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         let bad = encode(&FramePose {
             a: a.to_vec(),
             b: b.to_vec(),
+            captured_ns: unix_ns(),
         });
         put(&session, &goal, bad, encoding::<FramePose>()).await;
     }
     let pose = encode(&FramePose {
         a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         b: vec![0.1, 0.2, 0.3],
+        captured_ns: unix_ns(),
     });
     for k in 0..20 {
         let frame = keys.frame("reach", &format!("made-up-{k}"));

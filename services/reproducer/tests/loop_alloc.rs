@@ -15,9 +15,11 @@ use std::time::Duration;
 
 use iceoryx2::prelude::*;
 use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_proto::lifecycle::{OnStale, ReproducerState};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::{ModelMessage, WireModel};
 use skillspring_reproducer::core::{CoreConfig, Shared};
+use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::{prepare, Binding, Slots};
 use skillspring_reproducer::rt::{self, iox_config, LoopConfig};
 
@@ -93,6 +95,7 @@ fn the_loop_thread_does_not_allocate() {
             period_ns: 1_000_000,
             max_frame_age_ns: 1_000_000_000,
             telemetry_every: 10,
+            on_stale: OnStale::Hold,
         },
     };
     let s = Arc::clone(&shared);
@@ -129,7 +132,11 @@ fn the_loop_thread_does_not_allocate() {
     let failing = 900..903u64;
     let mut holds = 0;
     let mut second = Some(Box::new(second));
-    for seq in 0..1200u64 {
+    // The lifecycle's holds, in the armed ticks too: stale frames (HoldingStale) and fresh
+    // again, an operator's Stop and Start, a SelectSkill that drops the model (Idle).
+    let stale = 1000..1100u64;
+    let (mut states, mut versions) = (Vec::new(), Vec::new());
+    for seq in 0..1500u64 {
         if seq == 300 {
             ARMED.store(true, Ordering::Relaxed);
         }
@@ -138,11 +145,19 @@ fn the_loop_thread_does_not_allocate() {
         }
         // Streamed frames move before every tick.
         for slot in 0..2 {
-            let mut w = [0.0; 13];
+            let mut w = [0.0; POSE_WORDS];
             w[..9].copy_from_slice(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
             w[9] = 0.5 * slot as f64 + 1e-6 * seq as f64;
-            w[12] = monotonic_ns() as f64;
+            // Captured 2 s ago while `stale`: older than the 1 s the loop allows.
+            let age = if stale.contains(&seq) { 2e9 } else { 0.0 };
+            w[12] = monotonic_ns() as f64 - age;
             shared.poses[slot].write(&w);
+        }
+        match seq {
+            1200 => shared.operator_stopped.store(true, Ordering::Relaxed),
+            1300 => shared.operator_stopped.store(false, Ordering::Relaxed),
+            1400 => drop(shared.generation.fetch_add(1, Ordering::Relaxed)),
+            _ => {}
         }
         let mut st = RobotState {
             seq,
@@ -166,6 +181,14 @@ fn the_loop_thread_does_not_allocate() {
         let c = newest_command(&entries);
         if c.seq != last_cmd && c.state_seq == seq {
             last_cmd = c.seq;
+            let state = ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed));
+            if !states.contains(&state) {
+                states.push(state);
+            }
+            let version = shared.status_version.load(Ordering::Relaxed);
+            if versions.last() != Some(&version) {
+                versions.push(version);
+            }
             answered += 1;
             if c.flags & COMMAND_ACTIVE != 0
                 && c.effectors[0].acceleration.iter().all(|a| a.is_finite())
@@ -185,12 +208,17 @@ fn the_loop_thread_does_not_allocate() {
     println!("loop: {} ticks, {answered} commands received ({active} active); latency p50 {} us, p99 {} us; tick p50 {} us", stats.ticks, stats.latency_p50_us, stats.latency_p99_us, stats.tick_p50_us);
     assert!(
         answered > 1000 && active > 1000,
-        "the loop answered {answered} of 1200 states ({active} active)"
+        "the loop answered {answered} of 1500 states ({active} active)"
     );
+    use ReproducerState::*;
+    for s in [Running, HoldingStale, Stopped, Idle] {
+        assert!(states.contains(&s), "{s} never seen: {states:?}");
+    }
+    // (Version 0 first if the first state was answered before the model was taken.)
     assert_eq!(
-        shared.status_version.load(Ordering::Relaxed),
-        2,
-        "the second model was swapped in"
+        versions.strip_prefix(&[0]).unwrap_or(&versions),
+        [1, 2, 0],
+        "the second model was swapped in, then dropped by the skill switch"
     );
     assert_eq!(
         shared.tick_errors.load(Ordering::Relaxed),

@@ -27,6 +27,16 @@ use support::*;
 /// A reach model message (frames start, goal, distractor) of dimension `dim`, with frame
 /// `rename.0` renamed to `rename.1` if given.
 fn reach_model(dim: usize, version: u64, rename: Option<(&str, &str)>) -> Vec<u8> {
+    reach_model_with_kp(dim, version, rename, None)
+}
+
+/// [`reach_model`] with its stiffness kp set to `kp` if given.
+fn reach_model_with_kp(
+    dim: usize,
+    version: u64,
+    rename: Option<(&str, &str)>,
+    kp: Option<f64>,
+) -> Vec<u8> {
     let demos = reach_demos(&ReachTask {
         dim,
         demos: 4,
@@ -40,6 +50,9 @@ fn reach_model(dim: usize, version: u64, rename: Option<(&str, &str)>) -> Vec<u8
     if let Some((from, to)) = rename {
         let j = model.frame_names.iter().position(|n| n == from).unwrap();
         model.frame_names[j] = to.into();
+    }
+    if let Some(kp) = kp {
+        model.kp = kp;
     }
     encode(&ModelMessage {
         skill: "reach".into(),
@@ -170,6 +183,10 @@ async fn models_that_do_not_match_the_binding_are_refused_and_the_good_one_runs_
     tokio::time::sleep(Duration::from_millis(1100)).await;
     let renamed = reach_model(3, 6, Some(("goal", "elsewhere")));
     put(&session, &model_key, renamed, encoding::<ModelMessage>()).await;
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    // Right in shape, but stiffer than --max-kp (its default, 1000).
+    let stiff = reach_model_with_kp(3, 7, None, Some(5000.0));
+    put(&session, &model_key, stiff, encoding::<ModelMessage>()).await;
     // Long enough for a loop ticking every millisecond to take a model handed to it.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let after = status(&session, &key).await;
@@ -180,12 +197,17 @@ async fn models_that_do_not_match_the_binding_are_refused_and_the_good_one_runs_
         reproducer.log_text()
     );
     assert!(after.running);
+    assert_eq!(after.refused_models, 3, "counted in the status: {after:?}");
 
     assert!(reproducer.terminate(), "{}", reproducer.log_text());
     stop.store(true, Ordering::Relaxed);
     joint.join().unwrap();
     let log = reproducer.log_text();
-    assert_eq!(logged_count(&log, "refused_models"), Some(2), "{log}");
+    assert_eq!(logged_count(&log, "refused_models"), Some(3), "{log}");
+    assert!(
+        log.contains("its stiffness kp = 5000 is above --max-kp 1000"),
+        "{log}"
+    );
     assert!(
         log.contains("it has D = 2; the running binding has D = 3"),
         "{log}"

@@ -25,6 +25,7 @@ use skillspring_model::stiffness::Stiffness;
 use skillspring_model::synthetic::{random_situation, reach_demos, rotation, ReachTask};
 use skillspring_model::train::train;
 use skillspring_model::TrainedModel;
+use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE};
 use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
 use skillspring_proto::{
@@ -32,7 +33,7 @@ use skillspring_proto::{
     TrainingSettings,
 };
 use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Shared};
-use skillspring_reproducer::prepare::{pose_words, prepare, Binding, Slots};
+use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
 
 const PERIOD_NS: u64 = 1_000_000;
 const DT: f64 = 1e-3;
@@ -326,6 +327,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         period_ns: PERIOD_NS,
         max_frame_age_ns: u64::MAX,
         telemetry_every: 1,
+        on_stale: OnStale::Hold,
     });
 
     let mut worst = Worst::default();
@@ -351,12 +353,20 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
             match *source {
                 Source::Stream { slot } if k == 0 || poses.len() > 1 => {
                     let pose = &poses[k.min(poses.len() - 1)];
+                    // Captured as it arrives: fresh.
+                    let captured_ns = 1_800_000_000_000_000_000;
                     let words = pose_words(
                         &FramePose {
                             a: pose.a.transpose().iter().copied().collect(),
                             b: pose.b.iter().copied().collect(),
+                            captured_ns,
                         },
-                        now_ns,
+                        &Arrival {
+                            monotonic_ns: now_ns,
+                            unix_ns: captured_ns,
+                            clock_tolerance_ns: 0,
+                            generation: 0,
+                        },
                     )
                     .unwrap();
                     shared.poses[slot].write(&words);

@@ -10,6 +10,7 @@ use std::sync::atomic::Ordering;
 
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_model::train::train;
+use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
 use skillspring_proto::wire::{ModelMessage, WireModel};
 use skillspring_proto::TrainingSettings;
@@ -54,6 +55,7 @@ fn running_loop() -> (Shared, Core) {
         period_ns: PERIOD_NS,
         max_frame_age_ns: 1_000_000_000,
         telemetry_every: 1,
+        on_stale: OnStale::Hold,
     });
     (shared, core)
 }

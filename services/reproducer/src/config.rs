@@ -1,0 +1,419 @@
+//! The reproducer's flags and bindings file, validated once into a [`Config`]: everything the
+//! rest of the process reads is checked here.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use clap::Parser;
+use skillspring_proto::keys::{check_name, Keys};
+use skillspring_proto::lifecycle::OnStale;
+use skillspring_proto::link::Endpoints;
+use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_reproducer::core::CoreConfig;
+use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
+use skillspring_reproducer::prepare::{identity, Binding};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "skillspring-reproducer",
+    version,
+    about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
+    after_help = "States (status and telemetry carry them): Idle (no model), Ready (a model, no Start), WaitingForFrames (started, a streamed frame has no fresh pose yet), Running, HoldingStale (a streamed frame went stale: hold, resume from there when fresh), Stopped (an operator's Stop or Reset: only a Start leaves it), Done (the motion's end: the final attractor). Every state but Running and Done sends COMMAND_HOLD.\nFrame bindings (--frame NAME=SOURCE, or per skill in --bindings FILE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped. A pose's age is judged on its capture time.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, frame names that are bound (a binding, or a frame of the first accepted model) and kp <= --max-kp; a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s. SelectSkill holds, drops the old skill's model and starts the new one with a Start (or --autostart).\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+)]
+pub struct Args {
+    /// Robot id: names the iceoryx2 services and the control and telemetry keys.
+    #[arg(long, default_value = "robot")]
+    robot: String,
+    /// The skill to follow first (its latest model, then every new version); SelectSkill
+    /// switches.
+    #[arg(long)]
+    skill: String,
+    /// The effector this skill drives (0 or 1); the others are damped.
+    #[arg(long, default_value_t = 0)]
+    effector: usize,
+    /// Where each of --skill's frames comes from (repeatable), e.g. `goal=stream`,
+    /// `other=effector:1`, `torso=fixed:0,0,0.4`.
+    #[arg(long = "frame")]
+    frames: Vec<String>,
+    /// For task-variable models of --skill: the frame whose position is the input.
+    #[arg(long)]
+    input_frame: Option<String>,
+    /// Frame bindings per skill, a TOML file (`[skills.NAME] frames = { goal = "stream" }`,
+    /// `input_frame = "goal"`; see deploy/bindings.toml), for the skills SelectSkill may switch
+    /// to; a skill in neither streams all its frames.
+    #[arg(long)]
+    bindings: Option<PathBuf>,
+    /// Start the skill when its first model is accepted (otherwise wait for a Start control);
+    /// never after an operator's Stop, which only a Start leaves.
+    #[arg(long)]
+    autostart: bool,
+    /// Variable stiffness in [KP_MIN, KP_MAX] instead of the model's constant gains.
+    #[arg(long, num_args = 2, value_names = ["KP_MIN", "KP_MAX"])]
+    variable_stiffness: Option<Vec<f64>>,
+    /// Largest stiffness kp (1/s^2) run: a model with a larger kp is refused, and
+    /// --variable-stiffness's KP_MAX must not be above it.
+    #[arg(long, default_value_t = 1000.0)]
+    max_kp: f64,
+    /// A streamed frame whose latest pose was captured longer ago than this is stale (ms).
+    #[arg(long, default_value_t = 200.0)]
+    max_frame_age_ms: f64,
+    /// Tolerated offset between a pose publisher's clock and this host's (ms): a capture time
+    /// up to this far in the future counts as now, a later one is refused.
+    #[arg(long, default_value_t = 50.0)]
+    clock_tolerance_ms: f64,
+    /// What a stale frame does while running: hold (HoldingStale, resume when fresh) or
+    /// continue (run on its last pose, flagged).
+    #[arg(long, default_value = "hold")]
+    on_stale: OnStale,
+    /// Telemetry rate (Hz), downsampled from the loop.
+    #[arg(long, default_value_t = 100.0)]
+    telemetry_hz: f64,
+    /// The joint side's period (us): each command's input is this far ahead of its state (times
+    /// the time scale), and later commands count as late. 100..=1000000, as the joint side's.
+    #[arg(long, default_value_t = 1000)]
+    period_us: u64,
+    /// Poll for states instead of sleeping on the iceoryx2 event (burns a core).
+    #[arg(long)]
+    spin: bool,
+    /// iceoryx2 global prefix (tests isolate themselves with it).
+    #[arg(long)]
+    iox_prefix: Option<String>,
+    /// zenoh endpoint to connect to (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// zenoh endpoint to listen on (repeatable); default an ephemeral loopback port, so that
+    /// peers that learn of it through gossip (frame publishers, clients) connect directly.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// zenoh mode: peer (default) or client.
+    #[arg(long)]
+    mode: Option<String>,
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    #[arg(long, default_value = "skill")]
+    prefix: String,
+    /// Write the final loop statistics (JSON) here at exit.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+    /// Largest model (bytes) decoded from a publication or a reply; a larger one is dropped
+    /// unread.
+    #[arg(long, default_value_t = DEFAULT_MAX_MODEL_BYTES)]
+    max_model_bytes: usize,
+}
+
+/// How one skill's frames are bound.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SkillBinding {
+    pub frames: HashMap<String, Binding>,
+    /// For task-variable models: the frame whose position is the input.
+    pub input_frame: Option<String>,
+}
+
+/// The validated configuration.
+pub struct Config {
+    pub robot: String,
+    /// The skill followed at start.
+    pub skill: String,
+    /// Per skill; a skill not named streams all its frames.
+    pub skills: HashMap<String, SkillBinding>,
+    pub autostart: bool,
+    pub stiffness: Option<(f64, f64)>,
+    pub max_kp: f64,
+    pub clock_tolerance_ns: u64,
+    pub keys: Keys,
+    pub endpoints: Endpoints,
+    pub stats: Option<PathBuf>,
+    pub model_limit: Limit,
+    pub iox_prefix: Option<String>,
+    pub spin: bool,
+    pub core: CoreConfig,
+}
+
+impl Config {
+    /// The binding of `skill` (the default, all streamed, for a skill not configured).
+    pub fn binding(&self, skill: &str) -> SkillBinding {
+        self.skills.get(skill).cloned().unwrap_or_default()
+    }
+}
+
+/// One `NAME=SOURCE` binding; `what` names where it came from in errors.
+pub fn parse_binding(what: &str, name: &str, source: &str) -> Result<Binding, String> {
+    let bad = |why: &str| format!("{what} {name}={source}: {why}");
+    if source == "stream" {
+        return Ok(Binding::Stream);
+    }
+    if let Some(e) = source.strip_prefix("effector:") {
+        let e: usize = e.parse().map_err(|_| bad("effector:N takes an index"))?;
+        if e >= MAX_EFFECTORS {
+            return Err(bad(&format!("a robot has effectors 0..{MAX_EFFECTORS}")));
+        }
+        return Ok(Binding::Effector(e));
+    }
+    if let Some(xyz) = source.strip_prefix("fixed:") {
+        let v: Vec<f64> = xyz
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad("fixed:X,Y,Z takes numbers"))?;
+        if v.is_empty() || v.len() > 3 || v.iter().any(|x| !x.is_finite()) {
+            return Err(bad("fixed:X,Y,Z takes one to three finite numbers"));
+        }
+        let mut b = [0.0; 3];
+        b[..v.len()].copy_from_slice(&v);
+        return Ok(Binding::Fixed { a: identity(), b });
+    }
+    Err(bad("the source must be stream, effector:N or fixed:X,Y,Z"))
+}
+
+/// The `--bindings` file.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BindingsFile {
+    skills: HashMap<String, SkillEntry>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SkillEntry {
+    #[serde(default)]
+    frames: HashMap<String, String>,
+    input_frame: Option<String>,
+}
+
+/// Reads a bindings file: skill name to its frames' sources.
+pub fn read_bindings(path: &Path) -> Result<HashMap<String, SkillBinding>, String> {
+    let at = |e: &dyn std::fmt::Display| format!("--bindings {}: {e}", path.display());
+    let text = std::fs::read_to_string(path).map_err(|e| at(&e))?;
+    let file: BindingsFile = toml::from_str(&text).map_err(|e| at(&e))?;
+    let mut skills = HashMap::new();
+    for (skill, entry) in file.skills {
+        check_name("skill", &skill).map_err(|e| at(&e))?;
+        let what = format!("--bindings {} [skills.{skill}]", path.display());
+        let frames = entry
+            .frames
+            .iter()
+            .map(|(name, source)| Ok((name.clone(), parse_binding(&what, name, source)?)))
+            .collect::<Result<_, String>>()?;
+        skills.insert(
+            skill,
+            SkillBinding {
+                frames,
+                input_frame: entry.input_frame,
+            },
+        );
+    }
+    Ok(skills)
+}
+
+impl Args {
+    /// Checks every flag and reads the bindings file.
+    pub fn config(self) -> Result<Config, String> {
+        check_name("robot", &self.robot).map_err(|e| e.to_string())?;
+        check_name("skill", &self.skill).map_err(|e| e.to_string())?;
+        let keys = Keys::new(&self.prefix).map_err(|e| e.to_string())?;
+        let mut skills = match &self.bindings {
+            Some(path) => read_bindings(path)?,
+            None => HashMap::new(),
+        };
+        if !self.frames.is_empty() || self.input_frame.is_some() {
+            if skills.contains_key(&self.skill) {
+                return Err(format!(
+                    "the frames of `{}` are given both by --frame/--input-frame and in --bindings: give them in one place",
+                    self.skill
+                ));
+            }
+            let frames = self
+                .frames
+                .iter()
+                .map(|s| {
+                    let (name, source) = s
+                        .split_once('=')
+                        .ok_or_else(|| format!("--frame {s}: expected NAME=SOURCE"))?;
+                    Ok((name.to_string(), parse_binding("--frame", name, source)?))
+                })
+                .collect::<Result<_, String>>()?;
+            skills.insert(
+                self.skill.clone(),
+                SkillBinding {
+                    frames,
+                    input_frame: self.input_frame.clone(),
+                },
+            );
+        }
+        if self.effector >= MAX_EFFECTORS {
+            return Err(format!(
+                "--effector must be below {MAX_EFFECTORS}, got {}",
+                self.effector
+            ));
+        }
+        if self.max_model_bytes == 0 {
+            return Err("--max-model-bytes must be at least 1".into());
+        }
+        if !(100..=1_000_000).contains(&self.period_us) {
+            return Err(format!(
+                "--period-us must be 100..=1000000 (the joint side's period), got {}",
+                self.period_us
+            ));
+        }
+        if !(self.max_kp.is_finite() && self.max_kp > 0.0) {
+            return Err(format!("--max-kp must be positive, got {}", self.max_kp));
+        }
+        let stiffness = match self.variable_stiffness.as_deref() {
+            Some([lo, hi]) if *lo > 0.0 && lo <= hi && *hi <= self.max_kp => Some((*lo, *hi)),
+            Some(_) => {
+                return Err(format!(
+                    "--variable-stiffness needs 0 < KP_MIN <= KP_MAX <= --max-kp ({})",
+                    self.max_kp
+                ))
+            }
+            None => None,
+        };
+        let ms = |what: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 && v <= 3.6e6 {
+                Ok((v * 1e6) as u64)
+            } else {
+                Err(format!("{what} must be 0..=3600000 ms, got {v}"))
+            }
+        };
+        let max_frame_age_ns = ms("--max-frame-age-ms", self.max_frame_age_ms)?;
+        let clock_tolerance_ns = ms("--clock-tolerance-ms", self.clock_tolerance_ms)?;
+        if !(self.telemetry_hz.is_finite() && self.telemetry_hz > 0.0) {
+            return Err(format!(
+                "--telemetry-hz must be positive, got {}",
+                self.telemetry_hz
+            ));
+        }
+        let telemetry_every = (1000.0 / self.telemetry_hz.clamp(0.1, 1000.0))
+            .round()
+            .max(1.0) as u64;
+        let default_endpoints = self.zenoh_config.is_none();
+        let or_default = |given: &[String], default: &str| {
+            if given.is_empty() && default_endpoints {
+                vec![default.to_string()]
+            } else {
+                given.to_vec()
+            }
+        };
+        let endpoints = Endpoints {
+            mode: Some(self.mode.clone().unwrap_or_else(|| "peer".into())),
+            listen: or_default(&self.listen, "tcp/127.0.0.1:0"),
+            connect: or_default(&self.connect, "tcp/127.0.0.1:7447"),
+            config_file: self.zenoh_config.clone(),
+        };
+        Ok(Config {
+            robot: self.robot,
+            skill: self.skill,
+            skills,
+            autostart: self.autostart,
+            stiffness,
+            max_kp: self.max_kp,
+            clock_tolerance_ns,
+            keys,
+            endpoints,
+            stats: self.stats,
+            model_limit: model_limit(self.max_model_bytes),
+            iox_prefix: self.iox_prefix,
+            spin: self.spin,
+            core: CoreConfig {
+                effector: self.effector,
+                period_ns: self.period_us * 1000,
+                max_frame_age_ns,
+                on_stale: self.on_stale,
+                telemetry_every,
+            },
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(args: &[&str]) -> Result<Config, String> {
+        let mut all = vec!["skillspring-reproducer", "--skill", "reach"];
+        all.extend_from_slice(args);
+        Args::try_parse_from(all)
+            .map_err(|e| e.to_string())?
+            .config()
+    }
+
+    #[test]
+    fn flags_bind_the_first_skill_and_bad_values_are_refused_with_the_flag() {
+        let c = config(&["--frame", "goal=stream", "--frame", "torso=fixed:0,0,0.4"]).unwrap();
+        let reach = c.binding("reach");
+        assert_eq!(reach.frames["goal"], Binding::Stream);
+        assert_eq!(
+            reach.frames["torso"],
+            Binding::Fixed {
+                a: identity(),
+                b: [0.0, 0.0, 0.4]
+            }
+        );
+        assert_eq!(c.binding("other"), SkillBinding::default());
+        assert_eq!(c.core.on_stale, OnStale::Hold);
+        assert_eq!(c.core.max_frame_age_ns, 200_000_000);
+        for (args, words) in [
+            (&["--frame", "goal"][..], "expected NAME=SOURCE"),
+            (&["--frame", "goal=effector:2"], "effectors 0..2"),
+            (&["--frame", "goal=fixed:1,2,3,4"], "one to three"),
+            (&["--frame", "goal=camera"], "stream, effector:N or fixed"),
+            (&["--effector", "2"], "--effector must be below 2"),
+            (
+                &["--variable-stiffness", "10", "5000"],
+                "<= --max-kp (1000)",
+            ),
+            (&["--max-kp", "0"], "--max-kp must be positive"),
+            (&["--max-frame-age-ms=-1"], "--max-frame-age-ms must be"),
+            (&["--on-stale", "pause"], "hold or continue"),
+            (&["--period-us", "50"], "--period-us must be"),
+        ] {
+            let e = config(args)
+                .err()
+                .unwrap_or_else(|| panic!("{args:?} accepted"));
+            assert!(e.contains(words), "{args:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_bindings_file_binds_several_skills() {
+        let dir = std::env::temp_dir().join(format!("repro-bindings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bindings.toml");
+        std::fs::write(
+            &path,
+            "[skills.reach]\nframes = { goal = \"stream\", torso = \"fixed:0,0,0.4\" }\n\
+             [skills.track]\nframes = { box = \"stream\", other = \"effector:1\" }\ninput_frame = \"box\"\n",
+        )
+        .unwrap();
+        let p = path.to_str().unwrap();
+        let c = config(&["--bindings", p]).unwrap();
+        assert_eq!(c.binding("reach").frames.len(), 2);
+        let track = c.binding("track");
+        assert_eq!(track.frames["other"], Binding::Effector(1));
+        assert_eq!(track.input_frame.as_deref(), Some("box"));
+        // The same skill in the file and in flags is ambiguous.
+        let e = config(&["--bindings", p, "--frame", "goal=stream"])
+            .err()
+            .unwrap();
+        assert!(e.contains("in one place"), "{e}");
+        std::fs::write(&path, "[skills.reach]\nframes = { goal = \"camera\" }\n").unwrap();
+        let e = config(&["--bindings", p]).err().unwrap();
+        assert!(e.contains("[skills.reach] goal=camera"), "{e}");
+        std::fs::write(&path, "[skills.reach]\nframe = {}\n").unwrap();
+        let e = config(&["--bindings", p]).err().unwrap();
+        assert!(e.contains("unknown field"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_example_bindings_file_reads() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/bindings.toml"
+        ));
+        let skills = read_bindings(path).unwrap();
+        assert_eq!(skills["reach"].frames["goal"], Binding::Stream);
+        assert_eq!(skills["track"].frames["other"], Binding::Effector(1));
+        assert_eq!(skills["track"].input_frame.as_deref(), Some("box"));
+    }
+}

@@ -1,0 +1,371 @@
+//! The zenoh side of the reproducer: model publications and fetches, frame poses and control
+//! queries, each turned into what the loop reads (`Shared`). Runs off the loop, under the
+//! `guard` of each callback (size limits before decoding, panics caught, drops counted).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::time::Duration;
+
+use skillspring_proto::keys::{check_name, Keys};
+use skillspring_proto::lifecycle::ReproducerState;
+use skillspring_proto::link::{decode_payload, error_reply};
+use skillspring_proto::shm::monotonic_ns;
+use skillspring_proto::wire::*;
+use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
+use skillspring_reproducer::core::Shared;
+use skillspring_reproducer::guard::{
+    DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT,
+};
+use skillspring_reproducer::prepare::{pose_words, prepare_checked, Arrival, PrepareError, Slots};
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+use crate::config::{Config, SkillBinding};
+
+/// The skill followed now, with what its models and poses are checked against.
+struct Following {
+    skill: String,
+    binding: SkillBinding,
+    slots: Slots,
+    accept: ModelBinding,
+}
+
+/// What the zenoh side keeps to follow a skill, and what it dropped.
+pub struct Follow {
+    config: Config,
+    /// One lock for the followed skill, its slots and binding, so that the subscriber, the
+    /// fetch task and a SelectSkill never interleave: an older version cannot replace a newer
+    /// one, and a pose is never written for a skill that is no longer followed.
+    following: Mutex<Following>,
+    version: AtomicU64,
+    /// The last refused version, so that the periodic fetch does not refuse it again and again.
+    last_refused: AtomicU64,
+    /// A model of the followed skill was accepted (only the first one may autostart).
+    accepted_any: AtomicBool,
+    pub drops: DropCounters,
+    /// Poses refused on arrival (`prepare::pose_words`).
+    refused_poses: AtomicU64,
+}
+
+/// What a control reply waits for, so that the status it carries is the one after the command.
+pub enum AfterLoop {
+    Now,
+    /// The loop has applied reset `n`.
+    Reset(u64),
+    /// The loop's tick count has reached `n`.
+    Ticks(u64),
+}
+
+impl AfterLoop {
+    pub fn done(&self, shared: &Shared) -> bool {
+        match *self {
+            AfterLoop::Now => true,
+            AfterLoop::Reset(n) => shared.reset_applied.load(Ordering::Acquire) >= n,
+            AfterLoop::Ticks(n) => shared.status_ticks.load(Ordering::Relaxed) >= n,
+        }
+    }
+}
+
+impl Follow {
+    pub fn new(config: Config) -> Result<Follow, String> {
+        let following = Self::following(&config, &config.skill)?;
+        Ok(Follow {
+            config,
+            following: Mutex::new(following),
+            version: 0.into(),
+            last_refused: 0.into(),
+            accepted_any: false.into(),
+            drops: DropCounters::default(),
+            refused_poses: 0.into(),
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    fn following(config: &Config, skill: &str) -> Result<Following, String> {
+        let binding = config.binding(skill);
+        let slots = Slots::for_bindings(&binding.frames)
+            .map_err(|e| format!("frames of skill `{skill}`: {e}"))?;
+        // With variable stiffness the reproducer sets its own gains (bounded by --max-kp).
+        let max_kp = config.stiffness.is_none().then_some(config.max_kp);
+        let accept = ModelBinding::new(binding.frames.keys().cloned()).with_max_kp(max_kp);
+        Ok(Following {
+            skill: skill.to_string(),
+            binding,
+            slots,
+            accept,
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Following> {
+        self.following.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The skill followed now.
+    pub fn skill(&self) -> String {
+        self.lock().skill.clone()
+    }
+
+    /// Prepares a model of `key_skill`'s key off the loop and hands it over, if it is newer and
+    /// matches the binding (a refusal is counted and logged; the running model runs on); `key`
+    /// is where it came from.
+    pub fn offer(&self, shared: &Shared, msg: &ModelMessage, key_skill: &str, key: &str) {
+        let mut guard = self.lock();
+        let f = &mut *guard;
+        if msg.version <= self.version.load(Ordering::Relaxed)
+            || msg.version == self.last_refused.load(Ordering::Relaxed)
+        {
+            return;
+        }
+        let prepared = prepare_checked(
+            msg,
+            &f.binding.frames,
+            &mut f.slots,
+            self.config.stiffness,
+            f.binding.input_frame.as_deref(),
+            |shape| f.accept.check(&f.skill, key_skill, &msg.skill, shape),
+        );
+        match prepared {
+            Ok((mut p, shape)) => {
+                f.accept.accept(&shape);
+                p.generation = shared.generation.load(Ordering::Acquire);
+                self.version.store(msg.version, Ordering::Relaxed);
+                drop(shared.models.put(Box::new(p)));
+                drop(guard);
+                tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
+                let first = !self.accepted_any.swap(true, Ordering::Relaxed);
+                let stopped = shared.operator_stopped.load(Ordering::Relaxed);
+                if autostart_starts(self.config.autostart, first, stopped) {
+                    shared.running.store(true, Ordering::Relaxed);
+                }
+            }
+            Err(e @ PrepareError::Refused { .. }) => {
+                self.last_refused.store(msg.version, Ordering::Relaxed);
+                self.drops.count(DropReason::RefusedModel, key, e)
+            }
+            Err(e) => self.drops.count(
+                DropReason::Invalid,
+                key,
+                format_args!("model of {} refused: {e}", msg.skill),
+            ),
+        }
+    }
+
+    /// A model publication: only the followed skill's is read, and only within the limit.
+    pub fn receive_model(&self, shared: &Shared, keys: &Keys, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        let skill = self.skill();
+        if key != keys.model(&skill) {
+            return;
+        }
+        if let Err(e) = self
+            .config
+            .model_limit
+            .check_payload(Some(sample.payload()))
+        {
+            return self.drops.count(DropReason::Oversized, key, e);
+        }
+        match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
+            Ok(msg) => self.offer(shared, &msg, &skill, key),
+            Err(e) => self.drops.count(DropReason::Undecodable, key, e),
+        }
+    }
+
+    /// A pose publication on `<prefix>/frames/<skill>/<name>`: the followed skill's only,
+    /// within the limit, decoded, checked (capture time included), then into the slot of frame
+    /// `name` if this reproducer follows that frame.
+    pub fn receive_frame(&self, shared: &Shared, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        // The subscription's last two chunks (`*/*`) are the skill and the frame.
+        let mut chunks = key.rsplitn(3, '/');
+        let (Some(name), Some(skill)) = (chunks.next(), chunks.next()) else {
+            return;
+        };
+        if skill != self.skill() {
+            // Another skill's frames (another robot's, or before a SelectSkill): not ours.
+            return;
+        }
+        if let Err(e) = FRAME_LIMIT.check_payload(Some(sample.payload())) {
+            return self.drops.count(DropReason::Oversized, key, e);
+        }
+        let pose =
+            match decode_payload::<FramePose>(Some(sample.encoding()), Some(sample.payload())) {
+                Ok(p) => p,
+                Err(e) => return self.drops.count(DropReason::Undecodable, key, e),
+            };
+        let f = self.lock();
+        if f.skill != skill {
+            return;
+        }
+        let arrival = Arrival {
+            monotonic_ns: monotonic_ns(),
+            unix_ns: unix_ns(),
+            clock_tolerance_ns: self.config.clock_tolerance_ns,
+            generation: shared.generation.load(Ordering::Acquire),
+        };
+        let words = match pose_words(&pose, &arrival) {
+            Ok(w) => w,
+            Err(e) => {
+                drop(f);
+                self.refused_poses.fetch_add(1, Ordering::Relaxed);
+                return self.drops.count(DropReason::Invalid, key, e);
+            }
+        };
+        if let Some(slot) = f.slots.accept(name) {
+            // Under the lock: a pose slot takes one writer at a time.
+            return shared.poses[slot].write(&words);
+        }
+        drop(f);
+        self.drops.count(
+            DropReason::UnknownFrame,
+            key,
+            format_args!("`{name}` is not a frame this reproducer follows (a stream binding or a streamed frame of the current model)"),
+        );
+    }
+
+    /// Applies one control query and says what its reply must wait for in the loop.
+    pub fn control(&self, shared: &Shared, query: &Query) -> Result<AfterLoop, ErrorReply> {
+        let key = query.key_expr().as_str();
+        if let Err(e) = CONTROL_LIMIT.check_payload(query.payload()) {
+            self.drops.count(DropReason::Oversized, key, &e);
+            return Err(e.into());
+        }
+        let c = decode_payload::<ReproducerControl>(query.encoding(), query.payload()).map_err(
+            |e| {
+                self.drops.count(DropReason::Undecodable, key, &e);
+                error_reply(ErrorCode::BadRequest, e.to_string())
+            },
+        )?;
+        let bad = |m: String| error_reply(ErrorCode::BadRequest, m);
+        // Commands that change the state reply after the loop's next two ticks (the tick in
+        // flight may still have seen the old flags), so that the status carries the new state.
+        let after_ticks = || AfterLoop::Ticks(shared.status_ticks.load(Ordering::Relaxed) + 2);
+        match c.command {
+            ControlCommand::Start => {
+                shared.operator_stopped.store(false, Ordering::Relaxed);
+                shared.running.store(true, Ordering::Relaxed);
+                return Ok(after_ticks());
+            }
+            ControlCommand::Stop => {
+                // Sticks: a new model does not start the robot again (`autostart_starts`).
+                shared.operator_stopped.store(true, Ordering::Relaxed);
+                shared.running.store(false, Ordering::Relaxed);
+                return Ok(after_ticks());
+            }
+            ControlCommand::Reset => {
+                shared.operator_stopped.store(true, Ordering::Relaxed);
+                shared.running.store(false, Ordering::Relaxed);
+                return Ok(AfterLoop::Reset(
+                    shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
+                ));
+            }
+            ControlCommand::SetTimeScale
+                if c.time_scale.is_finite() && (0.0..=100.0).contains(&c.time_scale) =>
+            {
+                shared
+                    .time_scale
+                    .store(c.time_scale.to_bits(), Ordering::Relaxed)
+            }
+            ControlCommand::SetTimeScale => {
+                return Err(bad(format!(
+                    "time_scale must be in [0, 100], got {}",
+                    c.time_scale
+                )))
+            }
+            ControlCommand::SelectSkill => {
+                check_name("skill", &c.skill).map_err(|e| bad(e.to_string()))?;
+                self.select(shared, &c.skill).map_err(bad)?;
+                return Ok(after_ticks());
+            }
+            ControlCommand::Status => {}
+        }
+        Ok(AfterLoop::Now)
+    }
+
+    /// Follows `skill` from now on: the loop holds, drops the old skill's model and goes back to
+    /// the motion's start; the new skill's first model starts with a Start (or `--autostart`,
+    /// unless an operator's Stop is in force). Its frames are bound as configured for it.
+    fn select(&self, shared: &Shared, skill: &str) -> Result<(), String> {
+        let mut f = self.lock();
+        let next = Self::following(&self.config, skill)?;
+        shared.running.store(false, Ordering::Relaxed);
+        *f = next;
+        self.version.store(0, Ordering::Relaxed);
+        self.last_refused.store(0, Ordering::Relaxed);
+        self.accepted_any.store(false, Ordering::Relaxed);
+        // Under the lock: no pose or model of the old skill is written after this.
+        shared.generation.fetch_add(1, Ordering::AcqRel);
+        tracing::info!(skill, "following a new skill");
+        Ok(())
+    }
+
+    /// The status as the loop last published it.
+    pub fn status(&self, shared: &Shared) -> ReproducerStatus {
+        ReproducerStatus {
+            robot: self.config.robot.clone(),
+            skill: self.skill(),
+            state: ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed)),
+            model_version: shared.status_version.load(Ordering::Relaxed),
+            running: shared.running.load(Ordering::Relaxed),
+            t: f64::from_bits(shared.status_t.load(Ordering::Relaxed)),
+            time_scale: f64::from_bits(shared.time_scale.load(Ordering::Relaxed)),
+            ticks: shared.status_ticks.load(Ordering::Relaxed),
+            stale_frames: shared.status_stale.load(Ordering::Relaxed),
+            refused_models: self.drops.snapshot().refused_models,
+            refused_poses: self.refused_poses.load(Ordering::Relaxed)
+                + shared.frames_refused.load(Ordering::Relaxed),
+            tick_errors: shared.tick_errors.load(Ordering::Relaxed),
+        }
+    }
+
+    /// Whether no model of the followed skill was accepted yet.
+    pub fn has_no_model(&self) -> bool {
+        self.version.load(Ordering::Relaxed) == 0
+    }
+}
+
+/// Asks for the latest model once; the first reply is read only within `limit`.
+pub async fn fetch_model(
+    session: &Session,
+    key: &str,
+    limit: &Limit,
+    drops: &DropCounters,
+) -> Option<ModelMessage> {
+    let replies = match session.get(key).timeout(Duration::from_secs(2)).await {
+        Ok(r) => r,
+        Err(e) => {
+            tracing::debug!("no model yet: {e}");
+            return None;
+        }
+    };
+    let Ok(reply) = replies.recv_async().await else {
+        tracing::debug!("no model yet: no reply on {key}");
+        return None;
+    };
+    match reply.result() {
+        Ok(sample) => {
+            if let Err(e) = limit.check_payload(Some(sample.payload())) {
+                drops.count(DropReason::Oversized, key, e);
+                return None;
+            }
+            decode_payload(Some(sample.encoding()), Some(sample.payload()))
+                .map_err(|e| drops.count(DropReason::Undecodable, key, e))
+                .ok()
+        }
+        Err(err) => {
+            let why = ERROR_REPLY_LIMIT
+                .check_payload(Some(err.payload()))
+                .map_err(|e| e.to_string())
+                .and_then(|()| {
+                    decode_payload::<ErrorReply>(Some(err.encoding()), Some(err.payload()))
+                        .map(|r| r.message)
+                        .map_err(|e| e.to_string())
+                });
+            tracing::debug!("no model yet: {}", why.unwrap_or_else(|e| e));
+            None
+        }
+    }
+}
