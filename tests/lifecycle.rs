@@ -1,0 +1,571 @@
+//! The reproducer's lifecycle against its faults, as processes on loopback: a joint-sim and a
+//! reproducer of the test's own (their own iceoryx2 prefix and zenoh key prefix), the test
+//! publishing models and goal poses and reading the joint side's states (iceoryx2) and the
+//! reproducer's status. One test per fault: autostart without frames, a stale stream, Stop
+//! across a new model, a skill switch.
+
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use skillspring_integration_tests::live::Process;
+use skillspring_integration_tests::*;
+use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::train::train;
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{ask, encoding, payload, Endpoints};
+use skillspring_proto::shm::*;
+use skillspring_proto::wire::*;
+use skillspring_proto::TrainingSettings;
+use zenoh::Session;
+
+const T: Duration = Duration::from_secs(20);
+/// Where the hand starts (the fixed `start` frame) and the goal it reaches for.
+const START: [f64; 3] = [0.1, -0.2, 0.3];
+const GOAL: [f64; 3] = [0.6, 0.2, 0.1];
+
+/// A reach model (frames start, goal; 3-D, time input, a 2 s motion) for `skill`.
+fn reach_model(skill: &str, version: u64) -> ModelMessage {
+    let demos = reach_demos(&ReachTask {
+        dim: 3,
+        demos: 4,
+        samples: 200,
+        distractor: false,
+        ..ReachTask::default()
+    });
+    let model = train(&demos, &TrainingSettings::with_components(4), |_| {
+        ControlFlow::Continue(())
+    })
+    .expect("a reach model");
+    ModelMessage {
+        skill: skill.into(),
+        version,
+        model: WireModel::from_model_file(&model.to_file()).unwrap(),
+    }
+}
+
+fn pose(b: [f64; 3], captured_ns: u64) -> FramePose {
+    FramePose {
+        a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        b: b.to_vec(),
+        captured_ns,
+    }
+}
+
+/// Every state of the robot from now until the first holding one (at most `T`), read by a
+/// thread that spins on a subscriber of its own, so that none is missed.
+fn spin_until_hold(iox_prefix: &str, robot: &str) -> std::thread::JoinHandle<Vec<RobotState>> {
+    let (prefix, name) = (iox_prefix.to_string(), ShmServices::for_robot(robot).state);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .unwrap();
+        let service = node
+            .service_builder(&ServiceName::new(&name).unwrap())
+            .publish_subscribe::<RobotState>()
+            .open_or_create()
+            .unwrap();
+        let sub = service.subscriber_builder().create().unwrap();
+        tx.send(()).unwrap();
+        let (mut all, deadline) = (Vec::new(), Instant::now() + T);
+        while Instant::now() < deadline && !all.iter().any(holding) {
+            while let Ok(Some(s)) = sub.receive() {
+                all.push(*s);
+            }
+            std::hint::spin_loop();
+        }
+        all
+    });
+    rx.recv().expect("the watcher subscribed");
+    thread
+}
+
+/// A joint-sim and a reproducer for one robot, and the test's session and state subscriber.
+struct Rig {
+    session: Session,
+    keys: Keys,
+    robot: String,
+    iox_prefix: String,
+    states: iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>,
+    last: Option<RobotState>,
+    _node: Node<ipc::Service>,
+    _reproducer: Process,
+    _joint: Process,
+    dir: std::path::PathBuf,
+    /// Goal poses stream at 100 Hz while set (a task of the test's, bounded at 60 s).
+    streaming: Arc<AtomicBool>,
+    /// `monotonic_ns()` when the last streamed pose was captured.
+    last_pose_ns: Arc<AtomicU64>,
+}
+
+impl Rig {
+    async fn start(name: &str, reproducer_args: &[&str]) -> Rig {
+        let dir = temp_dir(name);
+        let tag = format!("lc{}{name}", std::process::id());
+        let (robot, iox_prefix) = ("arm".to_string(), format!("{tag}_"));
+        let keys = Keys::new(&tag).unwrap();
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let session = Endpoints {
+            mode: Some("peer".into()),
+            listen: vec![endpoint.clone()],
+            ..Default::default()
+        }
+        .open()
+        .await
+        .expect("the test's session");
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let start = format!("{},{},{}", START[0], START[1], START[2]);
+        let joint = Process::spawn(
+            "skillspring-joint-sim",
+            &s(&[
+                "--robot",
+                &robot,
+                "--iox-prefix",
+                &iox_prefix,
+                "--start",
+                &start,
+            ]),
+            &dir.join("joint.log"),
+        );
+        let mut args = s(&[
+            "--robot",
+            &robot,
+            "--iox-prefix",
+            &iox_prefix,
+            "--prefix",
+            &tag,
+            "--connect",
+            &endpoint,
+        ]);
+        args.extend(s(reproducer_args));
+        let reproducer = Process::spawn("skillspring-reproducer", &args, &dir.join("repro.log"));
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(iox_prefix.as_bytes()).unwrap();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .unwrap();
+        let service = node
+            .service_builder(&ServiceName::new(&ShmServices::for_robot(&robot).state).unwrap())
+            .publish_subscribe::<RobotState>()
+            .open_or_create()
+            .unwrap();
+        let states = service.subscriber_builder().create().unwrap();
+        let rig = Rig {
+            session,
+            keys,
+            robot,
+            iox_prefix,
+            states,
+            last: None,
+            _node: node,
+            _reproducer: reproducer,
+            _joint: joint,
+            dir,
+            streaming: Arc::new(AtomicBool::new(false)),
+            last_pose_ns: Arc::new(AtomicU64::new(0)),
+        };
+        rig.until_status("the reproducer answers", |_| true).await;
+        rig
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(self.dir.join("repro.log")).unwrap_or_default()
+    }
+
+    async fn control(&self, command: ControlCommand, skill: &str) -> ReproducerStatus {
+        let request = ReproducerControl {
+            command,
+            time_scale: 1.0,
+            skill: skill.into(),
+        };
+        let key = self.keys.reproducer_control(&self.robot);
+        ask(
+            &self.session,
+            &key,
+            "",
+            Some(&request),
+            Duration::from_secs(2),
+        )
+        .await
+        .unwrap_or_else(|e| panic!("{command:?}: {e}\n{}", self.log()))
+    }
+
+    /// Polls the status until `pred` holds (or panics after `T`).
+    async fn until_status(
+        &self,
+        what: &str,
+        pred: impl Fn(&ReproducerStatus) -> bool,
+    ) -> ReproducerStatus {
+        let deadline = Instant::now() + T;
+        let key = self.keys.reproducer_control(&self.robot);
+        let query = ReproducerControl {
+            command: ControlCommand::Status,
+            time_scale: 1.0,
+            skill: String::new(),
+        };
+        let mut last = None;
+        while Instant::now() < deadline {
+            if let Ok(st) = ask::<_, ReproducerStatus>(
+                &self.session,
+                &key,
+                "",
+                Some(&query),
+                Duration::from_millis(500),
+            )
+            .await
+            {
+                if pred(&st) {
+                    return st;
+                }
+                last = Some(st);
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        panic!("{what}: not within {T:?}; last {last:?}\n{}", self.log());
+    }
+
+    async fn publish_model(&self, msg: &ModelMessage) {
+        self.session
+            .put(self.keys.model(&msg.skill), payload(msg))
+            .encoding(encoding::<ModelMessage>())
+            .await
+            .unwrap();
+    }
+
+    /// Streams `skill`'s goal at 100 Hz, each pose stamped as it is sent, while `streaming`.
+    fn stream_goal(&self, skill: &str) {
+        self.streaming.store(true, Ordering::Relaxed);
+        let (session, key) = (self.session.clone(), self.keys.frame(skill, "goal"));
+        let (streaming, last) = (Arc::clone(&self.streaming), Arc::clone(&self.last_pose_ns));
+        tokio::spawn(async move {
+            let begun = Instant::now();
+            while begun.elapsed() < Duration::from_secs(60) {
+                if streaming.load(Ordering::Relaxed) {
+                    let captured = (monotonic_ns(), unix_ns());
+                    let _ = session
+                        .put(&key, payload(&pose(GOAL, captured.1)))
+                        .encoding(encoding::<FramePose>())
+                        .await;
+                    last.store(captured.0, Ordering::Relaxed);
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        });
+    }
+
+    /// States received since the last call (the newest kept in `last`).
+    fn drain(&mut self) -> Vec<RobotState> {
+        let mut all = Vec::new();
+        while let Ok(Some(s)) = self.states.receive() {
+            all.push(*s);
+        }
+        if let Some(s) = all.last() {
+            self.last = Some(*s);
+        }
+        all
+    }
+
+    /// The states of the next `span` (read every millisecond: the subscriber's buffer is
+    /// small).
+    async fn collect(&mut self, span: Duration) -> Vec<RobotState> {
+        let (mut all, end) = (Vec::new(), Instant::now() + span);
+        while Instant::now() < end {
+            all.extend(self.drain());
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        all
+    }
+
+    /// Waits for a state for which `pred` holds; returns it.
+    async fn until_state(&mut self, what: &str, pred: impl Fn(&RobotState) -> bool) -> RobotState {
+        let deadline = Instant::now() + T;
+        while Instant::now() < deadline {
+            if let Some(s) = self.drain().into_iter().find(|s| pred(s)) {
+                return s;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        panic!(
+            "{what}: not within {T:?}; last {:?}\n{}",
+            self.last,
+            self.log()
+        );
+    }
+}
+
+fn holding(s: &RobotState) -> bool {
+    s.flags & STATE_HOLDING != 0
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn bindings() -> Vec<String> {
+    let start = format!("start=fixed:{},{},{}", START[0], START[1], START[2]);
+    let args = [
+        "--skill",
+        "reach",
+        "--frame",
+        &start,
+        "--frame",
+        "goal=stream",
+    ];
+    args.iter().map(|a| a.to_string()).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
+    let mut args = bindings();
+    args.push("--autostart".into());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut rig = Rig::start("nofr", &args).await;
+    rig.publish_model(&reach_model("reach", 1)).await;
+    let st = rig
+        .until_status("the model is taken", |s| s.model_version == 1)
+        .await;
+    assert_eq!(st.state, ReproducerState::WaitingForFrames, "{st:?}");
+    assert!(st.running, "autostarted: {st:?}");
+    // One second without a goal pose: the hand does not move, the joint side holds (the
+    // reproducer's COMMAND_HOLD), the skill's clock stays at 0, telemetry flows.
+    let telemetry = rig
+        .session
+        .declare_subscriber(rig.keys.telemetry(&rig.robot))
+        .with(zenoh::handlers::RingChannel::new(16))
+        .await
+        .unwrap();
+    rig.drain();
+    let states = rig.collect(Duration::from_secs(1)).await;
+    assert!(states.len() > 500, "{} states in 1 s", states.len());
+    let moved = states
+        .iter()
+        .map(|s| dist(&s.effectors[0].position, &START))
+        .fold(0.0, f64::max);
+    println!(
+        "waiting for frames: {} states in 1 s, the hand moved {moved:.2e} m, all holding: {}",
+        states.len(),
+        states.iter().all(holding)
+    );
+    assert!(moved < 1e-9, "the hand moved {moved} m without a goal pose");
+    assert!(states.iter().all(holding), "a state without STATE_HOLDING");
+    let st = rig.control(ControlCommand::Status, "").await;
+    assert_eq!((st.state, st.t), (ReproducerState::WaitingForFrames, 0.0));
+    let sample = telemetry.recv_async().await.unwrap();
+    let t: ReproducerTelemetry =
+        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
+            .unwrap();
+    assert_eq!(t.state, ReproducerState::WaitingForFrames);
+
+    // Poses come: it runs and the hand moves toward the goal.
+    rig.stream_goal("reach");
+    rig.until_status("runs", |s| s.state == ReproducerState::Running)
+        .await;
+    rig.until_state("the hand moves", |s| {
+        !holding(s) && dist(&s.effectors[0].position, &START) > 0.01
+    })
+    .await;
+    // The 2 s motion ends: Done, driving toward the final attractor.
+    let done = rig
+        .until_status("done", |s| s.state == ReproducerState::Done)
+        .await;
+    assert!(done.t >= 1.99, "{done:?}");
+    let end = rig.until_state("still driven", |s| !holding(s)).await;
+    println!(
+        "done at t = {:.3} s, the hand {:.1} mm from the goal",
+        done.t,
+        1e3 * dist(&end.effectors[0].position, &GOAL)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
+    const MAX_AGE_MS: u64 = 100;
+    let mut args = bindings();
+    args.extend([
+        "--autostart".into(),
+        "--max-frame-age-ms".into(),
+        MAX_AGE_MS.to_string(),
+    ]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut rig = Rig::start("stale", &args).await;
+    rig.stream_goal("reach");
+    rig.publish_model(&reach_model("reach", 1)).await;
+    rig.until_status("runs", |s| s.state == ReproducerState::Running)
+        .await;
+    rig.until_state("driven", |s| !holding(s)).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    // The stream stops: the joint side holds within max-age + 3 periods of the last pose's
+    // capture, counted in the joint side's periods (its states), so that a late wake-up of
+    // either process on a busy host does not count as the reproducer's delay.
+    let watcher = spin_until_hold(&rig.iox_prefix, &rig.robot);
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    rig.streaming.store(false, Ordering::Relaxed);
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    let last_pose = rig.last_pose_ns.load(Ordering::Relaxed);
+    let states = watcher.join().unwrap();
+    let stale_from = last_pose + MAX_AGE_MS * 1_000_000;
+    let held = *states
+        .iter()
+        .find(|s| holding(s))
+        .unwrap_or_else(|| panic!("no hold\n{}", rig.log()));
+    let last_fresh = states
+        .iter()
+        .rev()
+        .find(|s| s.timestamp_ns <= stale_from)
+        .expect("a state before the frame went stale");
+    // Sequence numbers count the joint side's periods, states this side missed included.
+    let periods = held.seq - last_fresh.seq - 1;
+    let after_ms = held.timestamp_ns.saturating_sub(last_pose) as f64 / 1e6;
+    println!(
+        "stale: held {after_ms:.2} ms after the last pose's capture (max age {MAX_AGE_MS} ms), \
+         {periods} joint-side periods after it went stale"
+    );
+    assert!(
+        periods <= 3,
+        "held {periods} periods ({after_ms} ms) after the pose went stale"
+    );
+    assert!(
+        after_ms >= MAX_AGE_MS as f64 - 1.0,
+        "held early: {after_ms} ms"
+    );
+    let st = rig
+        .until_status("holding stale", |s| {
+            s.state == ReproducerState::HoldingStale
+        })
+        .await;
+    assert_ne!(st.stale_frames, 0, "{st:?}");
+    let states = rig.collect(Duration::from_millis(300)).await;
+    let still = rig.control(ControlCommand::Status, "").await;
+    assert_eq!(still.t, st.t, "the clock stopped while holding");
+    assert!(
+        states.len() > 100 && states.iter().all(holding),
+        "every state held"
+    );
+    let speed = states
+        .last()
+        .map(|s| dist(&s.effectors[0].velocity, &[0.0; 3]))
+        .unwrap();
+    assert!(speed < 0.01, "decelerated to rest: {speed} m/s");
+
+    // Fresh poses: it resumes from the skill time where it held.
+    rig.streaming.store(true, Ordering::Relaxed);
+    let resumed = rig
+        .until_status("resumes", |s| {
+            s.state == ReproducerState::Running && s.t > still.t
+        })
+        .await;
+    assert!(
+        resumed.t - still.t < 0.2,
+        "resumed at {} from {}",
+        resumed.t,
+        still.t
+    );
+    rig.until_state("driven again", |s| !holding(s)).await;
+    println!(
+        "stale: clock held at t = {:.3} s, resumed at {:.3} s",
+        still.t, resumed.t
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_operators_stop_sticks_across_a_new_model_until_start() {
+    let mut args = bindings();
+    args.push("--autostart".into());
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut rig = Rig::start("stop", &args).await;
+    rig.stream_goal("reach");
+    rig.publish_model(&reach_model("reach", 1)).await;
+    rig.until_status("runs", |s| s.state == ReproducerState::Running)
+        .await;
+    let stopped = rig.control(ControlCommand::Stop, "").await;
+    assert_eq!(stopped.state, ReproducerState::Stopped, "{stopped:?}");
+    rig.publish_model(&reach_model("reach", 2)).await;
+    let st = rig
+        .until_status("the new model is taken", |s| s.model_version == 2)
+        .await;
+    assert_eq!(
+        st.state,
+        ReproducerState::Stopped,
+        "a new model does not start: {st:?}"
+    );
+    rig.drain();
+    let states = rig.collect(Duration::from_millis(300)).await;
+    assert!(
+        states.len() > 100 && states.iter().all(holding),
+        "held while stopped"
+    );
+    let started = rig.control(ControlCommand::Start, "").await;
+    assert!(started.running);
+    rig.until_status("runs again", |s| s.state == ReproducerState::Running)
+        .await;
+    rig.until_state("driven", |s| !holding(s)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn select_skill_switches_from_a_hold_to_the_new_skills_model_and_frames() {
+    // `reach` binds its goal as streamed; `reach2` (from the bindings file) binds it fixed.
+    let dir = temp_dir("select-bindings");
+    let file = dir.join("bindings.toml");
+    let start = format!("fixed:{},{},{}", START[0], START[1], START[2]);
+    let goal = format!("fixed:{},{},{}", GOAL[0], GOAL[1] + 0.1, GOAL[2]);
+    std::fs::write(
+        &file,
+        format!(
+            "[skills.reach]\nframes = {{ start = \"{start}\", goal = \"stream\" }}\n\
+             [skills.reach2]\nframes = {{ start = \"{start}\", goal = \"{goal}\" }}\n"
+        ),
+    )
+    .unwrap();
+    let file = file.to_str().unwrap().to_string();
+    let mut rig = Rig::start(
+        "select",
+        &["--bindings", &file, "--skill", "reach", "--autostart"],
+    )
+    .await;
+    rig.stream_goal("reach");
+    rig.publish_model(&reach_model("reach", 1)).await;
+    rig.until_status("runs", |s| s.state == ReproducerState::Running)
+        .await;
+
+    // The switch: held at once, the old model dropped, nothing runs until reach2's model.
+    let st = rig.control(ControlCommand::SelectSkill, "reach2").await;
+    assert_eq!(
+        (st.skill.as_str(), st.state),
+        ("reach2", ReproducerState::Idle),
+        "{st:?}"
+    );
+    assert_eq!(st.model_version, 0);
+    rig.drain();
+    let states = rig.collect(Duration::from_millis(200)).await;
+    assert!(
+        states.len() > 50 && states.iter().all(holding),
+        "held after the switch"
+    );
+    // A model of the old skill is not taken any more.
+    rig.publish_model(&reach_model("reach", 2)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(
+        rig.control(ControlCommand::Status, "").await.model_version,
+        0
+    );
+    // reach2's model: its goal is fixed, so it runs (autostart) from the motion's start.
+    rig.publish_model(&reach_model("reach2", 1)).await;
+    let running = rig
+        .until_status("reach2 runs", |s| s.state == ReproducerState::Running)
+        .await;
+    assert_eq!(running.skill, "reach2");
+    assert!(running.t < 0.5, "from the start: {running:?}");
+    rig.until_state("driven", |s| !holding(s)).await;
+}
