@@ -41,6 +41,10 @@ pub enum LinkError {
     Zenoh { key: String, message: String },
 }
 
+/// Reconnection of `connect` endpoints without a config file: first after 250 ms, at most
+/// every second.
+const RETRY: &str = "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }";
+
 fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
     format!("[{}]", quoted.join(","))
@@ -48,7 +52,8 @@ fn json_list(items: &[String]) -> String {
 
 impl Endpoints {
     /// The zenoh configuration: the file if given, else zenoh's defaults with multicast
-    /// scouting off (peers find each other through the endpoints they are given); then mode,
+    /// scouting off (peers find each other through the endpoints they are given) and a
+    /// reconnection period of at most a second ([`RETRY`]); then mode,
     /// listen and connect from the flags.
     pub fn config(&self) -> Result<zenoh::Config, LinkError> {
         let err = |e: Box<dyn std::error::Error + Send + Sync>| LinkError::Config(e.to_string());
@@ -59,6 +64,9 @@ impl Endpoints {
                 let mut c = zenoh::Config::default();
                 c.insert_json5("scouting/multicast/enabled", "false")
                     .map_err(err)?;
+                // A lost link is tried again within a second (zenoh's default backs off to
+                // 4 s): a reproducer's link to its trainer returns that much sooner.
+                c.insert_json5("connect/retry", RETRY).map_err(err)?;
                 c
             }
         };
