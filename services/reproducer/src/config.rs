@@ -206,40 +206,67 @@ pub fn read_bindings(path: &Path) -> Result<HashMap<String, SkillBinding>, Strin
 }
 
 impl Args {
+    /// The bindings of every skill: the file's, and `--skill`'s from the flags.
+    fn skills(&self) -> Result<HashMap<String, SkillBinding>, String> {
+        let mut skills = match &self.bindings {
+            Some(path) => read_bindings(path)?,
+            None => HashMap::new(),
+        };
+        if self.frames.is_empty() && self.input_frame.is_none() {
+            return Ok(skills);
+        }
+        if skills.contains_key(&self.skill) {
+            return Err(format!(
+                "the frames of `{}` are given both by --frame/--input-frame and in --bindings: give them in one place",
+                self.skill
+            ));
+        }
+        let frames = self
+            .frames
+            .iter()
+            .map(|s| {
+                let (name, source) = s
+                    .split_once('=')
+                    .ok_or_else(|| format!("--frame {s}: expected NAME=SOURCE"))?;
+                Ok((name.to_string(), parse_binding("--frame", name, source)?))
+            })
+            .collect::<Result<_, String>>()?;
+        let input_frame = self.input_frame.clone();
+        skills.insert(
+            self.skill.clone(),
+            SkillBinding {
+                frames,
+                input_frame,
+            },
+        );
+        Ok(skills)
+    }
+
+    /// zenoh: without a config file, listen on a free loopback port and connect to the local
+    /// default endpoint unless told otherwise.
+    fn endpoints(&self) -> Endpoints {
+        let default_endpoints = self.zenoh_config.is_none();
+        let or_default = |given: &[String], default: &str| {
+            if given.is_empty() && default_endpoints {
+                vec![default.to_string()]
+            } else {
+                given.to_vec()
+            }
+        };
+        Endpoints {
+            mode: Some(self.mode.clone().unwrap_or_else(|| "peer".into())),
+            listen: or_default(&self.listen, "tcp/127.0.0.1:0"),
+            connect: or_default(&self.connect, "tcp/127.0.0.1:7447"),
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+
     /// Checks every flag and reads the bindings file.
     pub fn config(self) -> Result<Config, String> {
         check_name("robot", &self.robot).map_err(|e| e.to_string())?;
         check_name("skill", &self.skill).map_err(|e| e.to_string())?;
         let keys = Keys::new(&self.prefix).map_err(|e| e.to_string())?;
-        let mut skills = match &self.bindings {
-            Some(path) => read_bindings(path)?,
-            None => HashMap::new(),
-        };
-        if !self.frames.is_empty() || self.input_frame.is_some() {
-            if skills.contains_key(&self.skill) {
-                return Err(format!(
-                    "the frames of `{}` are given both by --frame/--input-frame and in --bindings: give them in one place",
-                    self.skill
-                ));
-            }
-            let frames = self
-                .frames
-                .iter()
-                .map(|s| {
-                    let (name, source) = s
-                        .split_once('=')
-                        .ok_or_else(|| format!("--frame {s}: expected NAME=SOURCE"))?;
-                    Ok((name.to_string(), parse_binding("--frame", name, source)?))
-                })
-                .collect::<Result<_, String>>()?;
-            skills.insert(
-                self.skill.clone(),
-                SkillBinding {
-                    frames,
-                    input_frame: self.input_frame.clone(),
-                },
-            );
-        }
+        let skills = self.skills()?;
         if self.effector >= MAX_EFFECTORS {
             return Err(format!(
                 "--effector must be below {MAX_EFFECTORS}, got {}",
@@ -286,20 +313,7 @@ impl Args {
         let telemetry_every = (1000.0 / self.telemetry_hz.clamp(0.1, 1000.0))
             .round()
             .max(1.0) as u64;
-        let default_endpoints = self.zenoh_config.is_none();
-        let or_default = |given: &[String], default: &str| {
-            if given.is_empty() && default_endpoints {
-                vec![default.to_string()]
-            } else {
-                given.to_vec()
-            }
-        };
-        let endpoints = Endpoints {
-            mode: Some(self.mode.clone().unwrap_or_else(|| "peer".into())),
-            listen: or_default(&self.listen, "tcp/127.0.0.1:0"),
-            connect: or_default(&self.connect, "tcp/127.0.0.1:7447"),
-            config_file: self.zenoh_config.clone(),
-        };
+        let endpoints = self.endpoints();
         Ok(Config {
             robot: self.robot,
             skill: self.skill,

@@ -493,6 +493,28 @@ impl Core {
         seen
     }
 
+    /// What the loop sees at this tick, for `lifecycle::next`: the model (if it is this
+    /// selection's), the operator's flags, the frames, and where the clock is (the time of the
+    /// state being answered, 0 after a reset).
+    fn situation(
+        &self,
+        shared: &Shared,
+        model: Option<&Prepared>,
+        frames: &FramesSeen,
+        reset_now: bool,
+    ) -> Situation {
+        let end_t = model.and_then(|p| motion_end(&p.input));
+        Situation {
+            has_model: model.is_some(),
+            started: shared.running.load(Ordering::Relaxed),
+            operator_stopped: shared.operator_stopped.load(Ordering::Relaxed),
+            frames_seen: frames.all_posed,
+            frames_stale: frames.stale != 0,
+            motion_begun: !reset_now && self.last_command_t > 0.0,
+            at_end: !reset_now && end_t.is_some_and(|end| self.last_command_t >= end),
+        }
+    }
+
     /// One tick for `state`, received at `now_ns`; writes the answer into `cmd`. The command
     /// drives the robot in `Running` and `Done` and holds (`COMMAND_HOLD`, no acceleration) in
     /// every other state; on an error `cmd` has the header (sequence numbers, the state
@@ -526,16 +548,7 @@ impl Core {
                 all_posed: false,
             },
         };
-        let end_t = model.as_ref().and_then(|p| motion_end(&p.input));
-        let situation = Situation {
-            has_model: model.is_some(),
-            started: shared.running.load(Ordering::Relaxed),
-            operator_stopped: shared.operator_stopped.load(Ordering::Relaxed),
-            frames_seen: frames.all_posed,
-            frames_stale: frames.stale != 0,
-            motion_begun: !reset_now && self.last_command_t > 0.0,
-            at_end: !reset_now && end_t.is_some_and(|end| self.last_command_t >= end),
-        };
+        let situation = self.situation(shared, model.as_deref(), &frames, reset_now);
         self.state = next(&situation, self.config.on_stale);
 
         // The skill's clock follows the joint side's timestamps, scaled, while the state runs;

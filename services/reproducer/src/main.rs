@@ -76,45 +76,7 @@ async fn run(args: Args) -> Result<(), String> {
     let shared = Arc::new(Shared::default());
     let follow = Arc::new(Follow::new(config)?);
 
-    let (s, f, k) = (Arc::clone(&shared), Arc::clone(&follow), keys.clone());
-    let _models = session
-        .declare_subscriber(keys.models_all())
-        .callback(move |sample| {
-            f.drops.receive(sample.key_expr().as_str(), || {
-                f.receive_model(&s, &k, &sample)
-            })
-        })
-        .await
-        .map_err(err)?;
-    // A trainer that appears (started, or its link back) is asked for the model at once.
-    let trainer_seen = Arc::new(tokio::sync::Notify::new());
-    let seen = Arc::clone(&trainer_seen);
-    let _trainers = session
-        .liveliness()
-        .declare_subscriber(keys.alive_all("trainer"))
-        .callback(move |sample| {
-            if sample.kind() == zenoh::sample::SampleKind::Put {
-                seen.notify_one();
-            }
-        })
-        .await
-        .map_err(err)?;
-    tokio::spawn(poll_models(
-        session.clone(),
-        Arc::clone(&shared),
-        Arc::clone(&follow),
-        trainer_seen,
-    ));
-    // Frame streams of every skill (the followed one is read): latest pose wins, into its slot.
-    let (s, f) = (Arc::clone(&shared), Arc::clone(&follow));
-    let _frames = session
-        .declare_subscriber(keys.frames_all())
-        .callback(move |sample| {
-            f.drops
-                .receive(sample.key_expr().as_str(), || f.receive_frame(&s, &sample))
-        })
-        .await
-        .map_err(err)?;
+    let _inputs = declare_inputs(&session, &shared, &follow).await?;
     let _control = declare_control(&session, &shared, &follow).await?;
     let _token = session
         .liveliness()
@@ -155,6 +117,56 @@ async fn run(args: Args) -> Result<(), String> {
     log_exit(&stats, &shared, &follow);
     let _ = session.close().await;
     Ok(())
+}
+
+/// The model and frame subscribers, the trainers' liveliness subscriber and the model poll
+/// task; the subscribers live as long as what is returned.
+async fn declare_inputs(
+    session: &Session,
+    shared: &Arc<Shared>,
+    follow: &Arc<Follow>,
+) -> Result<impl Sized, String> {
+    let keys = follow.config().keys.clone();
+    let (s, f, k) = (Arc::clone(shared), Arc::clone(follow), keys.clone());
+    let models = session
+        .declare_subscriber(keys.models_all())
+        .callback(move |sample| {
+            f.drops.receive(sample.key_expr().as_str(), || {
+                f.receive_model(&s, &k, &sample)
+            })
+        })
+        .await
+        .map_err(err)?;
+    // A trainer that appears (started, or its link back) is asked for the model at once.
+    let trainer_seen = Arc::new(tokio::sync::Notify::new());
+    let seen = Arc::clone(&trainer_seen);
+    let trainers = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all("trainer"))
+        .callback(move |sample| {
+            if sample.kind() == zenoh::sample::SampleKind::Put {
+                seen.notify_one();
+            }
+        })
+        .await
+        .map_err(err)?;
+    tokio::spawn(poll_models(
+        session.clone(),
+        Arc::clone(shared),
+        Arc::clone(follow),
+        trainer_seen,
+    ));
+    // Frame streams of every skill (the followed one is read): latest pose wins, into its slot.
+    let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+    let frames = session
+        .declare_subscriber(keys.frames_all())
+        .callback(move |sample| {
+            f.drops
+                .receive(sample.key_expr().as_str(), || f.receive_frame(&s, &sample))
+        })
+        .await
+        .map_err(err)?;
+    Ok((models, trainers, frames))
 }
 
 /// Asks for the followed skill's latest model now and then (`FIRST_MODEL_POLL` until one is

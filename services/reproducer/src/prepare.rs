@@ -166,32 +166,8 @@ pub fn prepare_checked(
         relevance: true,
     };
     let reproducer = Reproducer::new(&model.gmm, options).map_err(|e| invalid(e.to_string()))?;
-    let binding = |name: &str| bindings.get(name).unwrap_or(&Binding::Stream);
-    let streamed: Vec<&str> = model
-        .frame_names
-        .iter()
-        .map(String::as_str)
-        .filter(|name| matches!(binding(name), Binding::Stream))
-        .collect();
-    // Committed to `slots` only once the whole model is accepted.
-    let (next_slots, stream_slots) = slots
-        .with_model(&streamed)
-        .map_err(|e| invalid(e.to_string()))?;
-    let mut stream_slots = stream_slots.into_iter();
-    let mut sources = [FrameSource::Fixed {
-        a: identity(),
-        b: [0.0; 3],
-    }; MAX_FRAMES];
-    for (j, name) in model.frame_names.iter().enumerate() {
-        sources[j] = match binding(name) {
-            Binding::Stream => FrameSource::Stream {
-                // `streamed` holds exactly these names, in this order.
-                slot: stream_slots.next().expect("one slot per streamed frame"),
-            },
-            Binding::Effector(e) => FrameSource::Effector { effector: *e },
-            Binding::Fixed { a, b } => FrameSource::Fixed { a: *a, b: *b },
-        };
-    }
+    let (sources, next_slots) =
+        frame_sources(&model.frame_names, bindings, slots).map_err(|e| invalid(e.to_string()))?;
     let input_frame = match (model.input.kind, input_frame) {
         (InputKind::Task, Some(name)) => Some(
             model
@@ -224,6 +200,39 @@ pub fn prepare_checked(
         generation: 0,
     };
     Ok((prepared, shape))
+}
+
+/// The pose source of each of the model's frames (`bindings`, streamed where none is given),
+/// and what `slots` become with its streamed frames; `slots` itself is left as it is until the
+/// whole model is accepted.
+fn frame_sources(
+    names: &[String],
+    bindings: &HashMap<String, Binding>,
+    slots: &Slots,
+) -> Result<([FrameSource; MAX_FRAMES], Slots), TooManyFrames> {
+    let binding = |name: &str| bindings.get(name).unwrap_or(&Binding::Stream);
+    let streamed: Vec<&str> = names
+        .iter()
+        .map(String::as_str)
+        .filter(|name| matches!(binding(name), Binding::Stream))
+        .collect();
+    let (next_slots, stream_slots) = slots.with_model(&streamed)?;
+    let mut stream_slots = stream_slots.into_iter();
+    let mut sources = [FrameSource::Fixed {
+        a: identity(),
+        b: [0.0; 3],
+    }; MAX_FRAMES];
+    for (j, name) in names.iter().enumerate() {
+        sources[j] = match binding(name) {
+            Binding::Stream => FrameSource::Stream {
+                // `streamed` holds exactly these names, in this order.
+                slot: stream_slots.next().expect("one slot per streamed frame"),
+            },
+            Binding::Effector(e) => FrameSource::Effector { effector: *e },
+            Binding::Fixed { a, b } => FrameSource::Fixed { a: *a, b: *b },
+        };
+    }
+    Ok((sources, next_slots))
 }
 
 pub fn identity() -> [f64; 9] {
