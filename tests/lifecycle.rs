@@ -54,9 +54,14 @@ fn pose(b: [f64; 3], captured_ns: u64) -> FramePose {
     }
 }
 
-/// Every state of the robot from now until the first holding one (at most `T`), read by a
-/// thread that spins on a subscriber of its own, so that none is missed.
-fn spin_until_hold(iox_prefix: &str, robot: &str) -> std::thread::JoinHandle<Vec<RobotState>> {
+/// Every state of the robot from now until the first holding one measured after `after_ns`
+/// (once it is set; at most `T`), read by a thread that spins on a subscriber of its own, so
+/// that none is missed.
+fn spin_until_hold(
+    iox_prefix: &str,
+    robot: &str,
+    after_ns: Arc<AtomicU64>,
+) -> std::thread::JoinHandle<Vec<RobotState>> {
     let (prefix, name) = (iox_prefix.to_string(), ShmServices::for_robot(robot).state);
     let (tx, rx) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
@@ -74,7 +79,11 @@ fn spin_until_hold(iox_prefix: &str, robot: &str) -> std::thread::JoinHandle<Vec
         let sub = service.subscriber_builder().create().unwrap();
         tx.send(()).unwrap();
         let (mut all, deadline) = (Vec::new(), Instant::now() + T);
-        while Instant::now() < deadline && !all.iter().any(holding) {
+        let held_after = |all: &[RobotState]| {
+            let after = after_ns.load(Ordering::Relaxed);
+            after != 0 && all.iter().any(|s| holding(s) && s.timestamp_ns > after)
+        };
+        while Instant::now() < deadline && !held_after(&all) {
             while let Ok(Some(s)) = sub.receive() {
                 all.push(*s);
             }
@@ -130,6 +139,9 @@ impl Rig {
                 &iox_prefix,
                 "--start",
                 &start,
+                // A long watchdog: the holds seen here are the reproducer's, not a busy host's.
+                "--watchdog",
+                "20",
             ]),
             &dir.join("joint.log"),
         );
@@ -325,8 +337,16 @@ fn bindings() -> Vec<String> {
     args.iter().map(|a| a.to_string()).collect()
 }
 
+/// The tests of this file run one at a time: each runs a joint side at 1 kHz and a
+/// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
+    let _one_at_a_time = serial();
     let mut args = bindings();
     args.push("--autostart".into());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -390,6 +410,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
+    let _one_at_a_time = serial();
     const MAX_AGE_MS: u64 = 100;
     let mut args = bindings();
     args.extend([
@@ -409,16 +430,18 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
     // The stream stops: the joint side holds within max-age + 3 periods of the last pose's
     // capture, counted in the joint side's periods (its states), so that a late wake-up of
     // either process on a busy host does not count as the reproducer's delay.
-    let watcher = spin_until_hold(&rig.iox_prefix, &rig.robot);
+    let after_ns = Arc::new(AtomicU64::new(0));
+    let watcher = spin_until_hold(&rig.iox_prefix, &rig.robot, Arc::clone(&after_ns));
     tokio::time::sleep(Duration::from_millis(50)).await;
     rig.streaming.store(false, Ordering::Relaxed);
     tokio::time::sleep(Duration::from_millis(20)).await;
     let last_pose = rig.last_pose_ns.load(Ordering::Relaxed);
+    after_ns.store(last_pose, Ordering::Relaxed);
     let states = watcher.join().unwrap();
     let stale_from = last_pose + MAX_AGE_MS * 1_000_000;
     let held = *states
         .iter()
-        .find(|s| holding(s))
+        .find(|s| holding(s) && s.timestamp_ns > last_pose)
         .unwrap_or_else(|| panic!("no hold\n{}", rig.log()));
     let last_fresh = states
         .iter()
@@ -481,6 +504,7 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_operators_stop_sticks_across_a_new_model_until_start() {
+    let _one_at_a_time = serial();
     let mut args = bindings();
     args.push("--autostart".into());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -515,6 +539,7 @@ async fn an_operators_stop_sticks_across_a_new_model_until_start() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn select_skill_switches_from_a_hold_to_the_new_skills_model_and_frames() {
+    let _one_at_a_time = serial();
     // `reach` binds its goal as streamed; `reach2` (from the bindings file) binds it fixed.
     let dir = temp_dir("select-bindings");
     let file = dir.join("bindings.toml");
