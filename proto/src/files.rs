@@ -174,23 +174,33 @@ pub struct TrainingSettings {
     pub phase_alpha: f64,
 }
 
+// The training defaults of FORMATS.md (pbdlib's): the one place they are written. The CLI's
+// flags take them from here; `proto/golden/defaults.json` carries them to the Python client's
+// test.
+pub const DEFAULT_KP: f64 = 100.0;
+pub const DEFAULT_REG: f64 = 1e-8;
+pub const DEFAULT_INIT_REG: f64 = 1e-4;
+pub const DEFAULT_TOL: f64 = 1e-5;
+pub const DEFAULT_MIN_ITER: usize = 5;
+pub const DEFAULT_MAX_ITER: usize = 100;
+
 pub fn default_kp() -> f64 {
-    100.0
+    DEFAULT_KP
 }
 pub fn default_reg() -> f64 {
-    1e-8
+    DEFAULT_REG
 }
 pub fn default_init_reg() -> f64 {
-    1e-4
+    DEFAULT_INIT_REG
 }
 pub fn default_tol() -> f64 {
-    1e-5
+    DEFAULT_TOL
 }
 pub fn default_min_iter() -> usize {
-    5
+    DEFAULT_MIN_ITER
 }
 pub fn default_max_iter() -> usize {
-    100
+    DEFAULT_MAX_ITER
 }
 /// s(tau) = exp(-alpha) = 0.01: the phase has decayed to 1% at the end of a demo.
 pub fn default_phase_alpha() -> f64 {

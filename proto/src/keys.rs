@@ -4,6 +4,12 @@
 
 /// The default prefix.
 pub const DEFAULT_PREFIX: &str = "skill";
+/// Where a trainer listens and everything else connects by default: loopback, so that a fresh
+/// install talks to nothing but this host.
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+/// What a service that others connect to directly listens on by default: a free loopback port
+/// (peers learn it by gossip).
+pub const DEFAULT_LISTEN_EPHEMERAL: &str = "tcp/127.0.0.1:0";
 
 /// Key expressions under one prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]

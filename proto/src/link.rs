@@ -41,6 +41,8 @@ pub enum LinkError {
     Zenoh { key: String, message: String },
 }
 
+pub use crate::keys::{DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};
+
 /// Reconnection of `connect` endpoints without a config file: first after 250 ms, at most
 /// every second.
 const RETRY: &str = "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }";

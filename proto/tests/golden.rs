@@ -424,3 +424,92 @@ fn flat_forms_round_trip_and_check_their_lengths() {
     bad.sigma.push(0.0);
     assert!(bad.to_model_file().is_err());
 }
+
+/// A JSON golden file: written with SKILLSPRING_UPDATE_GOLDEN=1, else compared.
+fn check_json(name: &str, value: &serde_json::Value) {
+    let text = serde_json::to_string_pretty(value).unwrap() + "\n";
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden")
+        .join(name);
+    if std::env::var_os("SKILLSPRING_UPDATE_GOLDEN").is_some() {
+        std::fs::write(&path, &text).unwrap();
+    }
+    let golden = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (create it with SKILLSPRING_UPDATE_GOLDEN=1)",
+            path.display()
+        )
+    });
+    assert_eq!(
+        golden,
+        text,
+        "{} differs from what the code gives (rewrite it with SKILLSPRING_UPDATE_GOLDEN=1 if the change is meant, then update the Python client)",
+        path.display()
+    );
+}
+
+#[test]
+fn every_key_and_the_name_rule_match_their_golden_file() {
+    use skillspring_proto::keys::{check_name, Keys, DEFAULT_PREFIX};
+    // Sample arguments, under a prefix of two chunks.
+    let k = Keys::new("lab/site1").unwrap();
+    let (skill, frame, robot, id, service, instance) = ("reach", "goal", "arm", 7, "trainer", "t1");
+    let keys = serde_json::json!({
+        "demo_add": k.demo_add(skill),
+        "demo_list": k.demo_list(skill),
+        "demo_get": k.demo_get(skill, id),
+        "demo_delete": k.demo_delete(skill, id),
+        "demos_all": k.demos_all(),
+        "train": k.train(skill),
+        "train_cancel": k.train_cancel(skill),
+        "train_jobs": k.train_jobs(skill),
+        "train_all": k.train_all(),
+        "progress": k.progress(skill),
+        "model": k.model(skill),
+        "models_all": k.models_all(),
+        "reproduce": k.reproduce(skill),
+        "reproduce_all": k.reproduce_all(),
+        "frame": k.frame(skill, frame),
+        "frames_all": k.frames_all(),
+        "reproducer_control": k.reproducer_control(robot),
+        "telemetry": k.telemetry(robot),
+        "loop_stats": k.loop_stats(robot),
+        "joint_push": k.joint_push(robot),
+        "alive": k.alive(service, instance),
+        "alive_all": k.alive_all(service),
+    });
+    let candidates = [
+        "reach", "a", "A-Z_0.9", ".", "..", "", "has space", "slash/ed", "star*", "ü",
+        &"x".repeat(64), &"x".repeat(65),
+    ];
+    let names: serde_json::Map<String, serde_json::Value> = candidates
+        .iter()
+        .map(|n| (n.to_string(), check_name("skill", n).is_ok().into()))
+        .collect();
+    check_json(
+        "keys.json",
+        &serde_json::json!({
+            "default_prefix": DEFAULT_PREFIX,
+            "prefix": k.prefix(),
+            "args": {"skill": skill, "frame": frame, "robot": robot, "id": id,
+                     "service": service, "instance": instance},
+            "keys": keys,
+            "name_is_valid": names,
+        }),
+    );
+}
+
+#[test]
+fn the_defaults_match_their_golden_file() {
+    use skillspring_proto::keys::{DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};
+    let mut training = serde_json::to_value(TrainingSettings::with_components(1)).unwrap();
+    training.as_object_mut().unwrap().remove("components");
+    check_json(
+        "defaults.json",
+        &serde_json::json!({
+            "endpoint": DEFAULT_ENDPOINT,
+            "listen_ephemeral": DEFAULT_LISTEN_EPHEMERAL,
+            "training": training,
+        }),
+    );
+}

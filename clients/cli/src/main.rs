@@ -21,7 +21,10 @@ use skillspring_model::reproduce::{
 use skillspring_model::select::select;
 use skillspring_model::train::{train, TrainError};
 use skillspring_model::{model::ModelError, TrainedModel};
-use skillspring_proto::{DemosFile, FramesFile, InitKind, InputKind, ModelFile, TrainingSettings};
+use skillspring_proto::{
+    DemosFile, FramesFile, InitKind, InputKind, ModelFile, TrainingSettings, DEFAULT_INIT_REG,
+    DEFAULT_KP, DEFAULT_MAX_ITER, DEFAULT_MIN_ITER, DEFAULT_REG, DEFAULT_TOL,
+};
 
 use crate::io::{read_json, write_json};
 use crate::remote::{DemoCommand, JobCommand, LinkArgs, ModelCommand, RemoteError, Target, Wait};
@@ -189,7 +192,7 @@ enum Command {
         demos: PathBuf,
         #[arg(long)]
         components: usize,
-        #[arg(long, default_value_t = 100.0)]
+        #[arg(long, default_value_t = DEFAULT_KP)]
         kp: f64,
         /// Full EM fits to time (the median is reported).
         #[arg(long, default_value_t = 20)]
@@ -250,7 +253,7 @@ enum Command {
 #[derive(Args, Clone)]
 struct TrainingArgs {
     /// Stiffness used to turn demonstrations into attractor samples.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = DEFAULT_KP)]
     kp: f64,
     /// Damping; default sqrt(2 kp).
     #[arg(long)]
@@ -262,17 +265,17 @@ struct TrainingArgs {
     #[arg(long, value_enum, default_value_t = InitArg::Time)]
     init: InitArg,
     /// Added to every covariance in the M-step.
-    #[arg(long, default_value_t = 1e-8)]
+    #[arg(long, default_value_t = DEFAULT_REG)]
     reg: f64,
     /// Added to every covariance of the initial model.
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = DEFAULT_INIT_REG)]
     init_reg: f64,
     /// Stop when the mean log-likelihood gains less than this.
-    #[arg(long, default_value_t = 1e-5)]
+    #[arg(long, default_value_t = DEFAULT_TOL)]
     tol: f64,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = DEFAULT_MIN_ITER)]
     min_iter: usize,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = DEFAULT_MAX_ITER)]
     max_iter: usize,
     /// Seed of the k-means++ start.
     #[arg(long, default_value_t = 0)]

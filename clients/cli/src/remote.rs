@@ -28,7 +28,7 @@ use crate::CliError;
 
 /// Where a session connects when given neither `--connect` nor `--zenoh-config`: a trainer (or
 /// a router) on this host, at the port `deploy/zenoh-peer.json5` listens on.
-pub const DEFAULT_CONNECT: &str = "tcp/127.0.0.1:7447";
+pub const DEFAULT_CONNECT: &str = skillspring_proto::link::DEFAULT_ENDPOINT;
 /// How long to wait for the service to be reachable, and then for each reply.
 pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(10);
 /// How long `train --wait` waits for the job to end.

@@ -127,7 +127,7 @@ def stream_frames(client: ss.Client, skill: str, frames, stop: threading.Event) 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the trainer's zenoh endpoint")
+    p.add_argument("--connect", default=ss.client.DEFAULT_ENDPOINT, help="the trainer's zenoh endpoint")
     p.add_argument("--skill", default="reach-example")
     p.add_argument("--robot", default="arm")
     p.add_argument("--spawn", action="store_true", help="start the services here (loopback) and stop them at the end")

@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 use clap::Parser;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::link::Endpoints;
+use skillspring_proto::keys::DEFAULT_PREFIX;
+use skillspring_proto::link::{Endpoints, DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};
 use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_reproducer::core::CoreConfig;
 use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
@@ -90,7 +91,8 @@ pub struct Args {
     mode: Option<String>,
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
-    #[arg(long, default_value = "skill")]
+    /// Prefix of the zenoh key expressions (proto/WIRE.md).
+    #[arg(long, default_value = DEFAULT_PREFIX)]
     prefix: String,
     /// Write the final loop statistics (JSON) here at exit.
     #[arg(long)]
@@ -255,8 +257,8 @@ impl Args {
         };
         Endpoints {
             mode: Some(self.mode.clone().unwrap_or_else(|| "peer".into())),
-            listen: or_default(&self.listen, "tcp/127.0.0.1:0"),
-            connect: or_default(&self.connect, "tcp/127.0.0.1:7447"),
+            listen: or_default(&self.listen, DEFAULT_LISTEN_EPHEMERAL),
+            connect: or_default(&self.connect, DEFAULT_ENDPOINT),
             config_file: self.zenoh_config.clone(),
         }
     }
@@ -296,7 +298,7 @@ impl Args {
             None => None,
         };
         let ms = |what: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 && v <= 3.6e6 {
+            if v.is_finite() && (0.0..=3.6e6).contains(&v) {
                 Ok((v * 1e6) as u64)
             } else {
                 Err(format!("{what} must be 0..=3600000 ms, got {v}"))

@@ -7,7 +7,7 @@ use serde::Deserialize;
 use skillspring_proto::link::Endpoints;
 
 /// Default listen endpoint when neither `--listen` nor `--connect` nor a zenoh config is given.
-pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7447";
+pub const DEFAULT_LISTEN: &str = skillspring_proto::link::DEFAULT_ENDPOINT;
 
 #[derive(Parser, Debug, Default)]
 #[command(
