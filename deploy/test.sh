@@ -12,8 +12,26 @@ if ! command -v cargo >/dev/null; then
     exit 1
 fi
 
+# A lint that fails stops the script with the command that fixes (or shows) it.
+lint_failed() {
+    echo "lint failed: $1" >&2
+    exit 1
+}
+
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+    echo "cargo fmt or cargo clippy not found: rustup component add rustfmt clippy" >&2
+    exit 1
+fi
+
+echo "== lints"
+cargo fmt --all --check || lint_failed "run cargo fmt --all"
+
 echo "== building (release)"
 cargo build --release --workspace --locked
+
+echo "== lints (clippy)"
+cargo clippy --workspace --all-targets --locked -- -D warnings \
+    || lint_failed "fix the clippy findings above (cargo clippy --workspace --all-targets --locked -- -D warnings; some fix with --fix)"
 
 echo "== Rust tests"
 # --show-output: the figures tests print (fuzz counts, distances, limits hit) stay visible.
@@ -24,6 +42,10 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
+echo "== lints (ruff)"
+# Only `ruff check`: `ruff format` would rewrite ~300 lines of the client, not adopted yet.
+.venv/bin/ruff check clients/python \
+    || lint_failed "fix the ruff findings above (.venv/bin/ruff check clients/python; many fix with --fix)"
 # The Python client as a user installs it (not editable: the tests use the installed copy).
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
 SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python clients/python/tests

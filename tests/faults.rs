@@ -346,7 +346,7 @@ async fn train_version(
 /// knows no other peer, so it does not help the robot side find the trainer). Returns the
 /// session and the moment of the first answer.
 async fn first_answer(endpoint: &str, keys: &Keys, timeout: Duration) -> (zenoh::Session, Instant) {
-    let session = client(&endpoint).await;
+    let session = client(endpoint).await;
     let deadline = Instant::now() + timeout;
     loop {
         match ask::<DemoList, DemoList>(
@@ -374,14 +374,16 @@ async fn first_answer(endpoint: &str, keys: &Keys, timeout: Duration) -> (zenoh:
 
 /// The tests of this file run one at a time: each runs a joint side at 1 kHz and a
 /// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+/// The mutex is async because the guard is held across the test's awaits (a panicking test
+/// releases it).
+async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
+    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    SERIAL.lock().await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_link_returns() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     let test_start = Instant::now();
     let dir = temp_dir("faults-link");
     let data = dir.join("data");
@@ -656,7 +658,7 @@ fn jump_model(skill: &str, jump: f64) -> ModelMessage {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joint_sim() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     let test_start = Instant::now();
     let dir = temp_dir("faults-jump");
     let keys = Keys::new("skill").unwrap();

@@ -339,14 +339,16 @@ fn bindings() -> Vec<String> {
 
 /// The tests of this file run one at a time: each runs a joint side at 1 kHz and a
 /// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+/// The mutex is async because the guard is held across the test's awaits (a panicking test
+/// releases it).
+async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
+    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    SERIAL.lock().await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     let mut args = bindings();
     args.push("--autostart".into());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -410,7 +412,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     const MAX_AGE_MS: u64 = 100;
     let mut args = bindings();
     args.extend([
@@ -504,7 +506,7 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_operators_stop_sticks_across_a_new_model_until_start() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     let mut args = bindings();
     args.push("--autostart".into());
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -539,7 +541,7 @@ async fn an_operators_stop_sticks_across_a_new_model_until_start() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn select_skill_switches_from_a_hold_to_the_new_skills_model_and_frames() {
-    let _one_at_a_time = serial();
+    let _one_at_a_time = serial().await;
     // `reach` binds its goal as streamed; `reach2` (from the bindings file) binds it fixed.
     let dir = temp_dir("select-bindings");
     let file = dir.join("bindings.toml");

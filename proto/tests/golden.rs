@@ -479,8 +479,18 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
         "alive_all": k.alive_all(service),
     });
     let candidates = [
-        "reach", "a", "A-Z_0.9", ".", "..", "", "has space", "slash/ed", "star*", "ü",
-        &"x".repeat(64), &"x".repeat(65),
+        "reach",
+        "a",
+        "A-Z_0.9",
+        ".",
+        "..",
+        "",
+        "has space",
+        "slash/ed",
+        "star*",
+        "ü",
+        &"x".repeat(64),
+        &"x".repeat(65),
     ];
     let names: serde_json::Map<String, serde_json::Value> = candidates
         .iter()

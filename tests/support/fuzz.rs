@@ -131,20 +131,24 @@ fn shrink(n: usize) {
 unsafe impl GlobalAlloc for PeakAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         grow(layout.size());
-        System.alloc(layout)
+        // SAFETY: the caller's contract for this method, passed on unchanged.
+        unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         shrink(layout.size());
-        System.dealloc(ptr, layout)
+        // SAFETY: the caller's contract for this method, passed on unchanged.
+        unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         grow(layout.size());
-        System.alloc_zeroed(layout)
+        // SAFETY: the caller's contract for this method, passed on unchanged.
+        unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         shrink(layout.size());
         grow(new_size);
-        System.realloc(ptr, layout, new_size)
+        // SAFETY: the caller's contract for this method, passed on unchanged.
+        unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
 

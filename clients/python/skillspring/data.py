@@ -16,6 +16,7 @@ import numpy as np
 from . import wire
 from .errors import InvalidInput, ProtocolError
 
+
 def _array(name: str, value, ndim: int | Sequence[int], width: int | None = None) -> np.ndarray:
     """A finite float64 array of the given rank(s), or InvalidInput saying what is wrong."""
     try:

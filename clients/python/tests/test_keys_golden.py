@@ -8,9 +8,9 @@ import inspect
 import json
 
 import pytest
+from conftest import GOLDEN
 
 import skillspring.client
-from conftest import GOLDEN
 from skillspring import keys as K
 from skillspring import wire
 from skillspring.errors import InvalidInput

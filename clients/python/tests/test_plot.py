@@ -12,7 +12,7 @@ import sys
 import numpy as np
 import pytest
 
-matplotlib = pytest.importorskip("matplotlib", reason="the plots need the [plot] extra (matplotlib)")
+pytest.importorskip("matplotlib", reason="the plots need the [plot] extra (matplotlib)")
 import matplotlib.image  # noqa: E402
 import matplotlib.text  # noqa: E402
 
@@ -65,7 +65,7 @@ def with_world(rep: Reproduction, k: int = K, spread: float = 0.04) -> Reproduct
     idx = np.linspace(0, n - 1, k).astype(int)
     rng = np.random.default_rng(3)
     sigma = np.zeros((k, u + d, u + d))
-    for i, j in enumerate(idx):
+    for i in range(len(idx)):
         B = rng.normal(size=(u + d, u + d)) * spread
         sigma[i] = B @ B.T + 1e-3 * np.eye(u + d)
     rep.world_mu = np.concatenate([rep.input[idx], rep.attractor[idx]], axis=1)

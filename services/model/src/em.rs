@@ -188,6 +188,8 @@ pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<T
 /// k-means++ seeding (Arthur and Vassilvitskii 2007) on the samples stacked over all frames,
 /// deterministic for a seed, then Lloyd iterations until the assignment is stable (at most 100);
 /// each cluster's moments plus `init_reg I` as in [`init_time_based`].
+// `c` is a sample index shared by `p(c)`, `nearest` and `assignment`, as in the k-means sums.
+#[allow(clippy::needless_range_loop)]
 pub fn init_kmeans(
     data: &TrainingData,
     k: usize,
@@ -310,6 +312,8 @@ impl KernelGaussian {
     }
 
     /// `log N(x)` without the prior: forward substitution `L z = x - mu`, then `-|z|^2 / 2`.
+    // Index loops: forward substitution as written, `z[b]` read while `z[a]` is being built.
+    #[allow(clippy::needless_range_loop)]
     #[inline(always)]
     fn log_pdf(&self, v: usize, x: &[f64]) -> f64 {
         let mut z = [0.0; MAX_DIM];
@@ -334,7 +338,10 @@ impl KernelGaussian {
 /// (`x < -708`) are returned as 0.
 #[inline(always)]
 pub fn exp_non_positive(x: f64) -> f64 {
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    // ln 2 split as in fdlibm: LN2_HI's trailing zero bits keep `k * LN2_HI` exact. Written
+    // with the digits an f64 holds; the assertion pins its bits.
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const _: () = assert!(LN2_HI.to_bits() == 0x3FE6_2E42_FEE0_0000);
     const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     const SHIFTER: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52
     let xc = x.max(-708.0);
@@ -394,6 +401,8 @@ const LANES: usize = 4;
 const M_LANES: usize = 2;
 
 /// `log_joint[s] += log N(X_sj)` for every sample s of one frame.
+// Index loops over fixed-size lane arrays keep the kernel auto-vectorised (benchmarked vs numpy).
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn accumulate_log_pdf(v: usize, g: &KernelGaussian, x: &[f64], log_joint: &mut [f64]) {
     let mut lj = log_joint.chunks_exact_mut(LANES);
@@ -432,6 +441,8 @@ fn accumulate_log_pdf(v: usize, g: &KernelGaussian, x: &[f64], log_joint: &mut [
 
 /// Weighted first and second moments about `c` of one frame's samples:
 /// `s1 = sum_s w_s (x_s - c)`, `s2 = sum_s w_s (x_s - c)(x_s - c)^T` (lower triangle, row-major).
+// Index loops over fixed-size lane arrays keep the kernel auto-vectorised (benchmarked vs numpy).
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 fn weighted_moments(
     v: usize,
@@ -646,7 +657,9 @@ impl EmWorkspace {
         for i in 0..k {
             let w = &mut self.gamma[i * n..(i + 1) * n];
             let sum: f64 = w.iter().sum();
-            if !(sum > f64::MIN_POSITIVE) {
+            // False for a NaN sum too, which is handled as collapsed.
+            let invertible = sum > f64::MIN_POSITIVE;
+            if !invertible {
                 // 1 / sum would overflow: every sample is explained better by another
                 // component by more than e^708. Handled after the others are estimated.
                 collapsed.push(i);

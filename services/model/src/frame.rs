@@ -74,7 +74,9 @@ impl Frame {
         let max = sv.max();
         let min = sv.min();
         let rcond = if max > 0.0 { min / max } else { 0.0 };
-        if !(rcond >= MIN_RECIPROCAL_CONDITION) {
+        // False for a NaN rcond too, which is refused.
+        let well_conditioned = rcond >= MIN_RECIPROCAL_CONDITION;
+        if !well_conditioned {
             return Err(FrameError::Singular { rcond });
         }
         // LU with partial pivoting: backward stable, where nalgebra's closed-form inverse for

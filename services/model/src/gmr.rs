@@ -129,6 +129,8 @@ impl Gmr {
     /// Eq. (2) at input `u`: activations `h_i ∝ pi_i N(u | mu_i^I, Sigma_i^I)` (normalised in
     /// log space), `m_i = mu_i^O + Sigma_i^OI (Sigma_i^I)^-1 (u - mu_i^I)`, `y = sum_i h_i m_i`,
     /// and its covariance in the chosen form, plus `reg I`.
+    // Index loops: `diff`, `u` and `mu_in[i]` are read at the same input coordinate `a`.
+    #[allow(clippy::needless_range_loop)]
     pub fn predict(
         &mut self,
         u: &[f64],
@@ -167,6 +169,8 @@ impl Gmr {
     }
 
     /// The activations `h_i(u)` alone (see [`Gmr::predict`]), readable with [`Gmr::activations`].
+    // Index loops: `diff`, `u` and `mu_in[i]` are read at the same input coordinate `a`.
+    #[allow(clippy::needless_range_loop)]
     pub fn update_activations(&mut self, u: &[f64]) {
         let k = self.log_priors.len();
         for i in 0..k {

@@ -28,8 +28,8 @@ pub fn cholesky_in_place(m: &mut DMatrix<f64>) -> Result<(), NotPositiveDefinite
         for k in 0..j {
             d -= a[k * n + j] * a[k * n + j];
         }
-        // `!(d > 0)` also catches NaN.
-        if !(d > 0.0) || !d.is_finite() {
+        // Unless positive and finite: `d > 0` is false for NaN, so NaN is caught too.
+        if !(d > 0.0 && d.is_finite()) {
             return Err(NotPositiveDefinite {
                 pivot: j,
                 dim: n,
@@ -141,7 +141,9 @@ pub fn invert_into(
             }
         }
         let value = work[(pivot, c)];
-        if !(value.abs() > 1e-12 * scale) {
+        // Written as "not above" so that a NaN pivot (or scale) counts as singular.
+        let nonzero_pivot = value.abs() > 1e-12 * scale;
+        if !nonzero_pivot {
             return Err(Singular {
                 pivot: c,
                 dim: n,

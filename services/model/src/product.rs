@@ -141,8 +141,8 @@ impl Product {
     }
 
     /// Eq. (3) in information form, from local precisions and prepared frames:
-    /// `Lambda_j = A_j^-T Z_j^-1 A_j^-1`, `eta_j = Lambda_j (A_j Z^mu_j + b_j) = A_j^-T Z_j^-1 Z^mu_j
-    /// + Lambda_j b_j`, then `Sigma = (sum_j Lambda_j)^-1`, `mu = Sigma sum_j eta_j`. One Cholesky
+    /// `Lambda_j = A_j^-T Z_j^-1 A_j^-1`,
+    /// `eta_j = Lambda_j (A_j Z^mu_j + b_j) = A_j^-T Z_j^-1 Z^mu_j + Lambda_j b_j`, then `Sigma = (sum_j Lambda_j)^-1`, `mu = Sigma sum_j eta_j`. One Cholesky
     /// per component instead of one per component and frame. Allocation-free.
     pub fn multiply_local(
         &mut self,

@@ -195,12 +195,15 @@ impl ReproduceChoices {
     }
 }
 
+/// World-frame Gaussians, owned: the means `mu_i` and covariances `Sigma_i`.
+pub type WorldComponents = (Vec<DVector<f64>>, Vec<DMatrix<f64>>);
+
 /// The model's components in the world frame at the situation's first step (eq. 3): the
 /// Gaussians a plot draws. V-dimensional, input first.
 pub fn world_components(
     model: &TrainedModel,
     situation: &Situation,
-) -> Result<(Vec<DVector<f64>>, Vec<DMatrix<f64>>), ReproduceError> {
+) -> Result<WorldComponents, ReproduceError> {
     let mut reproducer =
         Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))?;
     if situation.frames.len() != model.gmm.frames() {

@@ -395,13 +395,14 @@ impl Reproducer {
     }
 
     /// The world-frame Gaussians `(mu_i, Sigma_i)` of the current situation (eq. 3).
-    pub fn world_gaussians(
-        &mut self,
-    ) -> Result<(&[DVector<f64>], &[DMatrix<f64>]), ReproducerError> {
+    pub fn world_gaussians(&mut self) -> Result<WorldGaussians<'_>, ReproducerError> {
         self.update_situation()?;
         Ok((&self.world_mu, &self.world_sigma))
     }
 }
+
+/// World-frame Gaussians of the current situation: the means `mu_i` and covariances `Sigma_i`.
+pub type WorldGaussians<'a> = (&'a [DVector<f64>], &'a [DMatrix<f64>]);
 
 fn check_input(field: &'static str, v: &[f64], expected: usize) -> Result<(), ReproducerError> {
     if v.len() != expected {

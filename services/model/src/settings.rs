@@ -126,6 +126,9 @@ impl ValidSettings {
 mod tests {
     use super::*;
 
+    /// The message expected and the change that should cause it.
+    type Case = (&'static str, Box<dyn Fn(&mut TrainingSettings)>);
+
     fn with(f: impl FnOnce(&mut TrainingSettings)) -> Result<ValidSettings, SettingsError> {
         let mut s = TrainingSettings::with_components(3);
         f(&mut s);
@@ -135,7 +138,7 @@ mod tests {
     #[test]
     fn the_defaults_pass_and_every_bad_number_is_named() {
         assert!(with(|_| ()).is_ok());
-        let cases: [(&str, Box<dyn Fn(&mut TrainingSettings)>); 12] = [
+        let cases: [Case; 12] = [
             ("components must be between 1 and 256, got 0", Box::new(|s| s.components = 0)),
             ("components must be between 1 and 256, got 257", Box::new(|s| s.components = 257)),
             ("kp must be a positive finite number, got NaN", Box::new(|s| s.kp = f64::NAN)),

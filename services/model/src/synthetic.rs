@@ -123,12 +123,11 @@ fn min_jerk(r: f64) -> (f64, f64, f64) {
     )
 }
 
+/// One row per sample.
+pub type Rows = Vec<Vec<f64>>;
+
 /// The demonstration of one situation: positions, velocities and accelerations, analytically.
-pub fn reach_motion(
-    situation: &ReachSituation,
-    samples: usize,
-    dt: f64,
-) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<Vec<f64>>) {
+pub fn reach_motion(situation: &ReachSituation, samples: usize, dt: f64) -> (Rows, Rows, Rows) {
     let p0 = situation.start.b.clone();
     let p3 = situation.goal.b.clone();
     let approach = situation.goal.a.column(0).into_owned();

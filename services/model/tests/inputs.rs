@@ -547,6 +547,8 @@ fn variable_stiffness_maps_a_known_covariance_to_known_gains() {
 /// Checks every step of a variable-stiffness reproduction: `K^P` is the map of METHOD.md item 7
 /// applied to the recorded attractor covariance with the situation's precision bounds, and the
 /// recorded acceleration is eq. (1) with `K^V = 2 (K^P)^(1/2)` from the state before the step.
+// `n` is the step, read from several of the recording's columns (and `n - 1` from two).
+#[allow(clippy::needless_range_loop)]
 fn assert_variable_gains(
     model: &TrainedModel,
     situation: &Situation,

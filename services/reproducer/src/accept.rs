@@ -98,7 +98,9 @@ impl ModelBinding {
                 return Err(Refusal::UnboundFrame(name.clone()));
             }
         }
-        if let Some(max) = self.max_kp.filter(|max| !(shape.kp <= *max)) {
+        // False for a NaN kp (or max), which is refused.
+        let within_max = |max: &f64| shape.kp <= *max;
+        if let Some(max) = self.max_kp.filter(|max| !within_max(max)) {
             return Err(Refusal::Stiffness { kp: shape.kp, max });
         }
         match self.input {

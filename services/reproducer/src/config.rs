@@ -5,9 +5,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
+use skillspring_proto::keys::DEFAULT_PREFIX;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::keys::DEFAULT_PREFIX;
 use skillspring_proto::link::{Endpoints, DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};
 use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_reproducer::core::CoreConfig;

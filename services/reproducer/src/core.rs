@@ -683,6 +683,8 @@ impl Core {
 
 /// Damps what the skill does not drive: the other effectors of the command and the axes of its
 /// own beyond D (`UNDRIVEN_DAMPING`).
+// `r` is one axis of the acceleration, the damping's diagonal and the velocity alike.
+#[allow(clippy::needless_range_loop)]
 fn damp_undriven(cmd: &mut Command, state: &RobotState, driven: usize, d: usize) {
     let count = (state.effector_count as usize).min(MAX_EFFECTORS);
     for (k, out) in cmd.effectors.iter_mut().enumerate().take(count) {

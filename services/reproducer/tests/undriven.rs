@@ -19,6 +19,8 @@ use skillspring_reproducer::prepare::{prepare, Binding, Slots};
 const PERIOD_NS: u64 = 1_000_000;
 const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
+// `r` is the command's row: of `own`, of the stiffness and of the damping alike (eq. 1).
+#[allow(clippy::needless_range_loop)]
 #[test]
 fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_start() {
     let demos = reach_demos(&ReachTask {

@@ -21,11 +21,12 @@ use tokio::sync::mpsc::UnboundedSender;
 
 use crate::store::Store;
 
-/// What workers hand to the publisher.
+/// What workers hand to the publisher. The model is boxed: statuses, sent every iteration, stay
+/// small.
 #[derive(Debug)]
 pub enum Outgoing {
     Status(JobStatus),
-    Model(ModelMessage),
+    Model(Box<ModelMessage>),
 }
 
 /// Finished jobs kept for `jobs` queries.
@@ -316,11 +317,11 @@ impl Jobs {
                 }) {
                     Ok((version, wire)) => {
                         tracing::info!(job = id, skill = %skill, version, iterations = model.iterations, log_likelihood = model.log_likelihood, "model stored");
-                        let _ = self.out.send(Outgoing::Model(ModelMessage {
+                        let _ = self.out.send(Outgoing::Model(Box::new(ModelMessage {
                             skill: skill.clone(),
                             version,
                             model: wire,
-                        }));
+                        })));
                         self.finish(id, start, JobState::Done, version, String::new());
                     }
                     Err(e) => self.finish(

@@ -159,7 +159,7 @@ async fn publish(session: zenoh::Session, keys: Keys, mut rx: UnboundedReceiver<
             }
             Outgoing::Model(m) => {
                 session
-                    .put(keys.model(&m.skill), payload(m))
+                    .put(keys.model(&m.skill), payload(m.as_ref()))
                     .encoding(encoding::<ModelMessage>())
                     .await
             }
