@@ -39,8 +39,13 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// How close to pbdlib's numbers ours must be: they differ by 3e-14 at most here (rounding in
+/// a different order of the same sums); 1e-12 leaves room for another CPU's libm, not for a
+/// different computation.
+const TOL: f64 = 1e-12;
+
 /// Trains on `demos` with pbdlib's recipe (K = 3) and checks the model and every reproduction
-/// against pbdlib's own results: priors, means and covariances to 1e-6, the EM's iterations and
+/// against pbdlib's own results: priors, means and covariances to `TOL`, the EM's iterations and
 /// log-likelihood, and the attractor, its covariance and the motion in the four new situations
 /// and in each demonstration's own frames.
 fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
@@ -51,7 +56,7 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
     for key in ["priors", "mu", "sigma"] {
         let diff = max_abs_diff(&floats(&file[key]), &floats(&expected[key]));
         println!("{label}: {key}: max |ours - pbdlib| = {diff:.2e}");
-        assert!(diff < 1e-6, "{label}: {key} differs by {diff}");
+        assert!(diff < TOL, "{label}: {key} differs by {diff}");
     }
     assert_eq!(
         model.iterations as u64,
@@ -80,7 +85,7 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
                 k + 1
             );
             assert!(
-                diff < 1e-6,
+                diff < TOL,
                 "{label}: new_repro[{k}].{key} differs by {diff}"
             );
         }
@@ -100,8 +105,12 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
         let repro = serde_json::to_value(repro).unwrap();
         for key in ["attractor", "attractor_cov", "x"] {
             let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
+            println!(
+                "{label}: demo {}: {key}: max |ours - pbdlib| = {diff:.2e}",
+                k + 1
+            );
             assert!(
-                diff < 1e-6,
+                diff < TOL,
                 "{label}: train_repro[{k}].{key} differs by {diff}"
             );
         }
