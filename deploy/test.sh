@@ -19,8 +19,13 @@ lint_failed() {
 }
 
 if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
-    echo "cargo fmt or cargo clippy not found: rustup component add rustfmt clippy" >&2
-    exit 1
+    if command -v rustup >/dev/null; then
+        echo "== installing rustfmt and clippy (rustup component add)"
+        rustup component add rustfmt clippy
+    else
+        echo "cargo fmt or cargo clippy not found: rustup component add rustfmt clippy" >&2
+        exit 1
+    fi
 fi
 
 echo "== lints"
