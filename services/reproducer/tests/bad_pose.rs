@@ -6,21 +6,19 @@
 //! `Shared::frames_refused`. Here a loop fed bad poses is run beside a twin fed only the good
 //! ones: their commands must be the same, bit for bit, at every tick.
 
-use std::collections::HashMap;
-use std::ops::ControlFlow;
 use std::sync::atomic::Ordering;
 
-use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
+use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_STALE_FRAME};
-use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
-use skillspring_proto::TrainingSettings;
-use skillspring_reproducer::core::{Core, CoreConfig, Shared};
+use skillspring_proto::wire::{FramePose, ModelMessage};
+use skillspring_reproducer::core::{Core, Shared};
 use skillspring_reproducer::handover::POSE_WORDS;
-use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
+use skillspring_reproducer::prepare::{pose_words, Arrival, Binding};
 
-const PERIOD_NS: u64 = 1_000_000;
+mod support;
+use support::rig::{self, config, reach_message, PERIOD_NS};
+
 const T0_NS: u64 = 1_000_000_000;
 /// Frame slots, in the model's frame order: start, goal.
 const START: usize = 0;
@@ -110,41 +108,23 @@ fn pose_words_refuses_non_finite_and_singular_poses() {
 }
 
 fn model_message() -> ModelMessage {
-    let demos = reach_demos(&ReachTask {
+    let task = ReachTask {
         dim: 3,
         demos: 5,
         ..ReachTask::default()
-    });
-    let model = train(&demos, &TrainingSettings::with_components(4), |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    ModelMessage {
-        skill: "reach".into(),
-        version: 1,
-        model: WireModel::from_model_file(&model.to_file()).unwrap(),
-    }
+    };
+    reach_message(task, 4)
 }
 
 /// A loop with the reach model, start and goal streamed, the distractor the robot's effector 1.
 fn loop_with(message: &ModelMessage) -> (Shared, Core) {
-    let bindings: HashMap<String, Binding> =
-        [("distractor".to_string(), Binding::Effector(1))].into();
-    let mut slots = Slots::for_bindings(&bindings).unwrap();
-    let prepared = prepare(message, &bindings, &mut slots, Some((50.0, 200.0)), None).unwrap();
-    let shared = Shared::default();
-    assert!(shared.models.put(Box::new(prepared)).is_none());
+    // Three ticks without a good pose make a streamed frame stale; it runs on through the
+    // stale stretch, so that every tick's command can be compared (holding on stale frames is
+    // tests/lifecycle.rs's).
+    let config = config(0, 3 * PERIOD_NS, OnStale::Continue);
+    let bindings = [("distractor", Binding::Effector(1))];
+    let (shared, core) = rig::loop_with(message, &bindings, Some((50.0, 200.0)), config);
     shared.running.store(true, Ordering::Relaxed);
-    let core = Core::new(CoreConfig {
-        effector: 0,
-        period_ns: PERIOD_NS,
-        // Three ticks without a good pose make a streamed frame stale.
-        max_frame_age_ns: 3 * PERIOD_NS,
-        telemetry_every: 1,
-        // Runs on through the stale stretch, so that every tick's command can be compared
-        // (holding on stale frames is tests/lifecycle.rs's).
-        on_stale: OnStale::Continue,
-    });
     (shared, core)
 }
 

@@ -4,59 +4,41 @@
 //! decelerates to rest in that very period instead of after its watchdog, and counts the
 //! failure in `Shared::tick_errors`. The next good state is answered as before.
 
-use std::collections::HashMap;
-use std::ops::ControlFlow;
 use std::sync::atomic::Ordering;
 
-use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
+use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
-use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_proto::TrainingSettings;
-use skillspring_reproducer::core::{Core, CoreConfig, Shared};
-use skillspring_reproducer::prepare::{prepare, Binding, Slots};
+use skillspring_reproducer::core::{Core, Shared};
 use skillspring_reproducer::rt::answer;
 
-const PERIOD_NS: u64 = 1_000_000;
+mod support;
+use support::rig::{config, fixed, loop_with, reach_message, PERIOD_NS};
+
 const T0_NS: u64 = 1_000_000_000;
-const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
 /// A running loop with the 3-D reach model, every frame fixed.
 fn running_loop() -> (Shared, Core) {
-    let demos = reach_demos(&ReachTask {
-        dim: 3,
-        demos: 5,
-        ..ReachTask::default()
-    });
-    let model = train(&demos, &TrainingSettings::with_components(4), |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    let message = ModelMessage {
-        skill: "reach".into(),
-        version: 1,
-        model: WireModel::from_model_file(&model.to_file()).unwrap(),
-    };
-    let fixed = |b: [f64; 3]| Binding::Fixed { a: IDENTITY, b };
-    let bindings: HashMap<String, Binding> = [
-        ("start".to_string(), fixed([0.0, 0.0, 0.0])),
-        ("goal".to_string(), fixed([0.8, 0.3, 0.05])),
-        ("distractor".to_string(), fixed([0.5, 0.2, 0.1])),
-    ]
-    .into();
-    let mut slots = Slots::for_bindings(&bindings).unwrap();
-    let prepared = prepare(&message, &bindings, &mut slots, None, None).unwrap();
-    let shared = Shared::default();
-    assert!(shared.models.put(Box::new(prepared)).is_none());
+    let message = reach_message(
+        ReachTask {
+            dim: 3,
+            demos: 5,
+            ..ReachTask::default()
+        },
+        4,
+    );
+    let bindings = [
+        ("start", fixed([0.0, 0.0, 0.0])),
+        ("goal", fixed([0.8, 0.3, 0.05])),
+        ("distractor", fixed([0.5, 0.2, 0.1])),
+    ];
+    let (shared, core) = loop_with(
+        &message,
+        &bindings,
+        None,
+        config(0, 1_000_000_000, OnStale::Hold),
+    );
     shared.running.store(true, Ordering::Relaxed);
-    let core = Core::new(CoreConfig {
-        effector: 0,
-        period_ns: PERIOD_NS,
-        max_frame_age_ns: 1_000_000_000,
-        telemetry_every: 1,
-        on_stale: OnStale::Hold,
-    });
     (shared, core)
 }
 

@@ -3,58 +3,34 @@
 //! z (`a = -UNDRIVEN_DAMPING v`), while x and y follow eq. 1. Before a Start nothing is driven
 //! at all: the command is a hold.
 
-use std::collections::HashMap;
-use std::ops::ControlFlow;
 use std::sync::atomic::Ordering;
 
-use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
+use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::{OnStale, ReproducerState};
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
-use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_proto::TrainingSettings;
-use skillspring_reproducer::core::{Core, CoreConfig, Shared, UNDRIVEN_DAMPING};
-use skillspring_reproducer::prepare::{prepare, Binding, Slots};
+use skillspring_reproducer::core::UNDRIVEN_DAMPING;
 
-const PERIOD_NS: u64 = 1_000_000;
-const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+mod support;
+use support::rig::{config, fixed, loop_with, reach_message, PERIOD_NS};
 
-// `r` is the command's row: of `own`, of the stiffness and of the damping alike (eq. 1).
-#[allow(clippy::needless_range_loop)]
 #[test]
 fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_start() {
-    let demos = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 4,
-        distractor: false,
-        ..ReachTask::default()
-    });
-    let model = train(&demos, &TrainingSettings::with_components(3), |_| {
-        ControlFlow::Continue(())
-    })
-    .unwrap();
-    let message = ModelMessage {
-        skill: "reach".into(),
-        version: 1,
-        model: WireModel::from_model_file(&model.to_file()).unwrap(),
-    };
-    let fixed = |b: [f64; 3]| Binding::Fixed { a: IDENTITY, b };
-    let bindings: HashMap<String, Binding> = [
-        ("start".to_string(), fixed([0.0, 0.0, 0.0])),
-        ("goal".to_string(), fixed([0.6, 0.2, 0.0])),
-    ]
-    .into();
-    let mut slots = Slots::for_bindings(&bindings).unwrap();
-    let prepared = prepare(&message, &bindings, &mut slots, None, None).unwrap();
-    let shared = Shared::default();
-    assert!(shared.models.put(Box::new(prepared)).is_none());
-    let mut core = Core::new(CoreConfig {
-        effector: 1,
-        period_ns: PERIOD_NS,
-        max_frame_age_ns: 1_000_000_000,
-        telemetry_every: 1,
-        on_stale: OnStale::Hold,
-    });
+    let message = reach_message(
+        ReachTask {
+            dim: 2,
+            demos: 4,
+            distractor: false,
+            ..ReachTask::default()
+        },
+        3,
+    );
+    let bindings = [("start", fixed([0.0; 3])), ("goal", fixed([0.6, 0.2, 0.0]))];
+    let (shared, mut core) = loop_with(
+        &message,
+        &bindings,
+        None,
+        config(1, 1_000_000_000, OnStale::Hold),
+    );
     let state = |k: u64| {
         let mut s = RobotState {
             seq: k,
@@ -92,14 +68,14 @@ fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_sta
         assert_eq!(own[2], damped(0.5), "z, beyond the skill's D = 2");
         // x and y are eq. 1: K^P (y - x) - K^V dx with the command's own gains.
         let e = &cmd.effectors[1];
-        for r in 0..2 {
+        for (r, got) in own.iter().enumerate().take(2) {
             let eq1: f64 = (0..2)
                 .map(|c| {
                     e.stiffness[r * 3 + c] * (e.attractor[c] - s.effectors[1].position[c])
                         - e.damping[r * 3 + c] * s.effectors[1].velocity[c]
                 })
                 .sum();
-            assert!((own[r] - eq1).abs() < 1e-9, "axis {r}: {} vs {eq1}", own[r]);
+            assert!((got - eq1).abs() < 1e-9, "axis {r}: {got} vs {eq1}");
         }
     }
 }

@@ -2,6 +2,8 @@
 //! control queries, publications and the counts of its exit line.
 #![allow(dead_code)]
 
+pub mod rig;
+
 use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};

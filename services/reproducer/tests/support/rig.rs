@@ -1,0 +1,67 @@
+//! A loop (`Core` and its `Shared`) with a trained reach model, for the tests that drive the
+//! tick directly, state by state.
+
+use std::collections::HashMap;
+use std::ops::ControlFlow;
+
+use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::train::train;
+use skillspring_proto::lifecycle::OnStale;
+use skillspring_proto::wire::{ModelMessage, WireModel};
+use skillspring_proto::TrainingSettings;
+use skillspring_reproducer::core::{Core, CoreConfig, Shared};
+use skillspring_reproducer::prepare::{identity, prepare, Binding, Slots};
+
+/// The joint side's period in these tests (1 kHz).
+pub const PERIOD_NS: u64 = 1_000_000;
+
+/// Version 1 of skill `reach`, trained with K components on generated demos.
+pub fn reach_message(task: ReachTask, components: usize) -> ModelMessage {
+    let demos = reach_demos(&task);
+    let model = train(
+        &demos,
+        &TrainingSettings::with_components(components),
+        |_| ControlFlow::Continue(()),
+    )
+    .expect("a reach model");
+    ModelMessage {
+        skill: "reach".into(),
+        version: 1,
+        model: WireModel::from_model_file(&model.to_file()).unwrap(),
+    }
+}
+
+/// A fixed frame at `b` (identity rotation).
+pub fn fixed(b: [f64; 3]) -> Binding {
+    Binding::Fixed { a: identity(), b }
+}
+
+/// The loop's settings: 1 kHz, a telemetry record every tick.
+pub fn config(effector: usize, max_frame_age_ns: u64, on_stale: OnStale) -> CoreConfig {
+    CoreConfig {
+        effector,
+        period_ns: PERIOD_NS,
+        max_frame_age_ns,
+        telemetry_every: 1,
+        on_stale,
+    }
+}
+
+/// A loop with `message` prepared for `bindings` (and variable stiffness if given), handed to
+/// it, not yet started.
+pub fn loop_with(
+    message: &ModelMessage,
+    bindings: &[(&str, Binding)],
+    stiffness: Option<(f64, f64)>,
+    config: CoreConfig,
+) -> (Shared, Core) {
+    let bindings: HashMap<String, Binding> = bindings
+        .iter()
+        .map(|(n, b)| (n.to_string(), b.clone()))
+        .collect();
+    let mut slots = Slots::for_bindings(&bindings).unwrap();
+    let prepared = prepare(message, &bindings, &mut slots, stiffness, None).unwrap();
+    let shared = Shared::default();
+    assert!(shared.models.put(Box::new(prepared)).is_none());
+    (shared, Core::new(config))
+}
