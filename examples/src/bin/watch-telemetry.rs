@@ -1,0 +1,60 @@
+//! Prints a robot's reproducer telemetry (`ReproducerTelemetry`, 100 Hz by default), one line
+//! per sample: lifecycle state, skill time, measured x, attractor, frame relevance.
+//!
+//! `watch-telemetry --robot arm1 --count 20`
+use clap::Parser;
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{decode_payload, Endpoints};
+use skillspring_proto::wire::ReproducerTelemetry;
+use zenoh::handlers::RingChannel;
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: String,
+    #[arg(long, default_value = "skill")]
+    prefix: String,
+    #[arg(long, default_value = "arm1")]
+    robot: String,
+    /// Samples to print before exiting.
+    #[arg(long, default_value_t = 100)]
+    count: u64,
+}
+
+fn fmt(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:.3}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+#[tokio::main]
+async fn main() -> zenoh::Result<()> {
+    let args = Args::parse();
+    let session = Endpoints {
+        connect: vec![args.connect.clone()],
+        ..Default::default()
+    }
+    .open()
+    .await?;
+    // A ring keeps the newest samples: a slow terminal drops old ones rather than lagging.
+    let subscriber = session
+        .declare_subscriber(Keys::new(&args.prefix)?.telemetry(&args.robot))
+        .with(RingChannel::new(16))
+        .await?;
+    for _ in 0..args.count {
+        let sample = subscriber.recv_async().await?;
+        match decode_payload::<ReproducerTelemetry>(Some(sample.encoding()), Some(sample.payload()))
+        {
+            Ok(m) => println!(
+                "{} t={:.3} x={} attractor={} relevance={}",
+                m.state,
+                m.t,
+                fmt(&m.x),
+                fmt(&m.attractor),
+                fmt(&m.relevance)
+            ),
+            Err(e) => eprintln!("undecodable sample: {e}"),
+        }
+    }
+    session.close().await?;
+    Ok(())
+}
