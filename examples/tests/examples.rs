@@ -185,23 +185,6 @@ async fn the_examples_drive_a_real_reproducer() {
             .spawn()
             .expect("start the reproducer"),
     ));
-    let mut publisher = Stopped(Some(
-        Command::new(EXAMPLES[0])
-            .args([
-                "--connect",
-                &robot_endpoint,
-                "--prefix",
-                &prefix,
-                "--skill",
-                skill,
-            ])
-            .args(["--frame", "goal", "--xyz", "0.2,0,0", "--seconds", "15"])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start publish-frame"),
-    ));
-
     // control-robot: the status, until autostart is in force and the model has reached the
     // reproducer (its loop takes it at its first tick, once there are states).
     let zenoh_args = [
@@ -235,6 +218,27 @@ async fn the_examples_drive_a_real_reproducer() {
         std::thread::sleep(Duration::from_millis(200));
     };
     println!("control-robot status: {ready}");
+
+    // publish-frame, once the reproducer listens (it answered): its poses reach it at once
+    // instead of after a reconnection attempt.
+    let mut publisher = Stopped(Some(
+        Command::new(EXAMPLES[0])
+            .args([
+                "--connect",
+                &robot_endpoint,
+                "--prefix",
+                &prefix,
+                "--skill",
+                skill,
+            ])
+            .args(["--frame", "goal", "--xyz", "0.2,0,0", "--seconds", "15"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start publish-frame"),
+    ));
+
+    std::thread::sleep(Duration::from_millis(500));
 
     // joint-controller for 1 s, watched by watch-telemetry.
     let watcher = Command::new(EXAMPLES[1])
