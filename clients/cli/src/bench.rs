@@ -10,7 +10,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::time::Instant;
 
-use skillspring_model::reproducer::{Reproducer, ReproducerOptions};
+use skillspring_model::realtime::{Reproducer, ReproducerOptions};
 use skillspring_model::train::{fit_prepared, prepare, trained_model};
 use skillspring_proto::{DemosFile, TrainingSettings};
 

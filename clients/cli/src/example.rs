@@ -4,7 +4,7 @@ use std::fs;
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use skillspring_model::reproduce::{reproduce, ReproduceSettings, Situation};
+use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
 use skillspring_model::train::train;

@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use skillspring_model::gmr::CovarianceForm;
-use skillspring_model::reproduce::{
+use skillspring_model::offline::{
     reproduce, situation_from_file, ChoiceError, ReproduceChoices, ReproduceError,
 };
 use skillspring_model::select::select;

@@ -1,7 +1,7 @@
 //! skillspring-joint-sim: the reference joint-control process, as a library so that its loop
 //! can be tested in-process (allocation counting) and its parts read on their own. The binary
 //! (`main.rs`) wires them: `config` (flags -> checked settings) -> `ports` (iceoryx2) and
-//! `remote` (zenoh, its queries checked by `guard`) -> `control` (the loop, with `clock`,
+//! `push_query` (zenoh, its queries checked by `guard`) -> `control` (the loop, with `clock`,
 //! `limits`, `plant`, `push`) -> `stats`.
 
 pub mod clock;
@@ -12,5 +12,5 @@ pub mod limits;
 pub mod plant;
 pub mod ports;
 pub mod push;
-pub mod remote;
+pub mod push_query;
 pub mod stats;

@@ -20,7 +20,7 @@ use skillspring_joint_sim::config::{Args, Settings};
 use skillspring_joint_sim::guard::{DropCounters, DropCounts};
 use skillspring_joint_sim::push::PushQueue;
 use skillspring_joint_sim::stats::{LoopStatus, Statistics};
-use skillspring_joint_sim::{clock, control, ports, remote};
+use skillspring_joint_sim::{clock, control, ports, push_query};
 
 fn main() -> ExitCode {
     let args = Args::parse();
@@ -270,8 +270,8 @@ async fn open_remote(
     let queryable = session
         .declare_queryable(&key)
         .callback(move |query| {
-            let outcome = remote::take_push_query(&query, &pushes, effectors, &drops);
-            handle.spawn(remote::reply(query, outcome));
+            let outcome = push_query::take_push_query(&query, &pushes, effectors, &drops);
+            handle.spawn(push_query::reply(query, outcome));
         })
         .await
         .map_err(zenoh_err)?;

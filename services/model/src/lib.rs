@@ -10,7 +10,7 @@
 //! 2. [`em`]: TP-GMM EM (eq. 4) from a time-based or k-means++ start; [`train`] ties it together
 //!    into a [`model::TrainedModel`]; [`select`] scores K by BIC.
 //! 3. [`product`] (eq. 3), [`gmr`] (eq. 2), [`stiffness`] and [`ds`] (eq. 1) make the
-//!    [`reproducer::Reproducer`], the allocation-free real-time form; [`reproduce`] runs it
+//!    [`realtime::Reproducer`], the allocation-free real-time form; [`offline`] runs it
 //!    offline along a time grid.
 
 pub mod attractor;
@@ -23,9 +23,9 @@ pub mod gmr;
 pub mod input;
 pub mod linalg;
 pub mod model;
+pub mod offline;
 pub mod product;
-pub mod reproduce;
-pub mod reproducer;
+pub mod realtime;
 pub mod rng;
 pub mod select;
 pub mod settings;
@@ -34,4 +34,4 @@ pub mod synthetic;
 pub mod train;
 
 pub use model::TrainedModel;
-pub use reproducer::{Command, Reproducer, ReproducerOptions};
+pub use realtime::{Command, Reproducer, ReproducerOptions};

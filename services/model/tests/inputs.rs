@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 use skillspring_model::frame::Frame;
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::model::TrainedModel;
-use skillspring_model::reproduce::{
+use skillspring_model::offline::{
     reproduce, situation_from_file, world_components, ReproduceSettings, Situation,
 };
 use skillspring_model::rng::Rng;

@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
-use skillspring_model::reproduce::{reproduce, situation_from_file, ReproduceSettings};
+use skillspring_model::offline::{reproduce, situation_from_file, ReproduceSettings};
 use skillspring_model::train::train;
 use skillspring_proto::{DemosFile, FramesFile, TrainingSettings};
 

@@ -16,9 +16,9 @@ use skillspring_model::linalg::{
     cholesky_into, inverse_from_cholesky, log_det_from_cholesky, spectral_into,
     symmetric_eigen_in_place,
 };
+use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::product::{FrameInverse, FullFrame, LocalInformation, Product};
-use skillspring_model::reproduce::{reproduce, ReproduceSettings, Situation};
-use skillspring_model::reproducer::{Reproducer, ReproducerOptions, GMR_REG};
+use skillspring_model::realtime::{Reproducer, ReproducerOptions, GMR_REG};
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
 use skillspring_model::train::train;

@@ -6,7 +6,7 @@
 use std::ops::ControlFlow;
 
 use nalgebra::DVector;
-use skillspring_model::reproduce::{reproduce, ReproduceSettings, Situation};
+use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
 use skillspring_model::train::train;

@@ -17,7 +17,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 
 use skillspring_model::input::{input_at, motion_end};
-use skillspring_model::reproducer::ReproducerError;
+use skillspring_model::realtime::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
 use skillspring_proto::shm::{

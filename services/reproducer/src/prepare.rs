@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use skillspring_model::frame::Frame;
-use skillspring_model::reproducer::{ReproducerOptions, GMR_REG};
+use skillspring_model::realtime::{ReproducerOptions, GMR_REG};
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::{Reproducer, TrainedModel};
 use skillspring_proto::wire::{FramePose, ModelMessage};

@@ -19,7 +19,7 @@ use std::sync::atomic::Ordering;
 use nalgebra::{DMatrix, DVector};
 use skillspring_model::frame::Frame;
 use skillspring_model::gmr::CovarianceForm;
-use skillspring_model::reproduce::{reproduce, ReproduceSettings, Situation};
+use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::synthetic::{random_situation, reach_demos, rotation, ReachTask};

@@ -5,7 +5,7 @@ use std::sync::{Arc, Mutex};
 
 use skillspring_model::demos::check_demos;
 use skillspring_model::gmr::CovarianceForm;
-use skillspring_model::reproduce::{
+use skillspring_model::offline::{
     reproduce, situation_from_file, world_components, ReproduceChoices,
 };
 use skillspring_model::settings::check;

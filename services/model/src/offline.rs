@@ -11,7 +11,7 @@ use crate::gmr::CovarianceForm;
 use crate::input::input_at;
 use crate::linalg::cholesky_into;
 use crate::model::TrainedModel;
-use crate::reproducer::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
+use crate::realtime::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
 use crate::rng::Rng;
 use crate::stiffness::Stiffness;
 
