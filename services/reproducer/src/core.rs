@@ -16,7 +16,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 
-use skillspring_model::input::{input_at, motion_end};
+use skillspring_model::input::input_at;
 use skillspring_model::realtime::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
@@ -63,6 +63,9 @@ pub struct Prepared {
     /// The skill selection it was prepared for (`Shared::generation`): the loop drops a model
     /// of an earlier one.
     pub generation: u64,
+    /// Skill time of the motion's end (`input::motion_end`, computed off the loop), if it has
+    /// one: from there the state is `Done`.
+    pub end_t: Option<f64>,
 }
 
 /// One downsampled snapshot of the loop, for telemetry.
@@ -503,7 +506,7 @@ impl Core {
         frames: &FramesSeen,
         reset_now: bool,
     ) -> Situation {
-        let end_t = model.and_then(|p| motion_end(&p.input));
+        let end_t = model.and_then(|p| p.end_t);
         Situation {
             has_model: model.is_some(),
             started: shared.running.load(Ordering::Relaxed),

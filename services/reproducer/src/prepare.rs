@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 
 use skillspring_model::frame::Frame;
+use skillspring_model::input::motion_end;
 use skillspring_model::realtime::{ReproducerOptions, GMR_REG};
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::{Reproducer, TrainedModel};
@@ -193,11 +194,12 @@ pub fn prepare_checked(
         version: msg.version,
         out_dim: d,
         input_dim: u,
-        input: model.input,
         sources,
         frames: p,
         input_frame,
         generation: 0,
+        end_t: motion_end(&model.input),
+        input: model.input,
     };
     Ok((prepared, shape))
 }
