@@ -184,22 +184,25 @@ impl Follow {
         let (Some(name), Some(skill)) = (chunks.next(), chunks.next()) else {
             return;
         };
-        if skill != self.skill() {
+        // One lock for the whole pose: the skill compared without a copy, and no SelectSkill
+        // between the check and the slot write.
+        let f = self.lock();
+        if f.skill != skill {
             // Another skill's frames (another robot's, or before a SelectSkill): not ours.
             return;
         }
         if let Err(e) = FRAME_LIMIT.check_payload(Some(sample.payload())) {
+            drop(f);
             return self.drops.count(DropReason::Oversized, key, e);
         }
         let pose =
             match decode_payload::<FramePose>(Some(sample.encoding()), Some(sample.payload())) {
                 Ok(p) => p,
-                Err(e) => return self.drops.count(DropReason::Undecodable, key, e),
+                Err(e) => {
+                    drop(f);
+                    return self.drops.count(DropReason::Undecodable, key, e);
+                }
             };
-        let f = self.lock();
-        if f.skill != skill {
-            return;
-        }
         let arrival = Arrival {
             monotonic_ns: monotonic_ns(),
             unix_ns: unix_ns(),
