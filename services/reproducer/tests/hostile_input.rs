@@ -1,7 +1,8 @@
 //! The reproducer as a process on loopback (its own zenoh key prefix, iceoryx2 prefix and robot
 //! id), fed hostile input: an oversized and a garbage control query get typed error replies;
 //! oversized, garbage and unknown-frame publications, and poses that are not frames (a NaN, a
-//! singular A), are dropped and counted; afterwards it still answers a valid Status query, and
+//! singular A, no or a future capture time), truncated, length-claiming and random poses, are
+//! dropped and counted; afterwards it still answers a valid Status query, and
 //! it sums the drops up at exit. No joint side runs: the control queryable does not need the
 //! loop to tick.
 
@@ -14,6 +15,9 @@ use skillspring_proto::wire::*;
 
 mod support;
 use support::*;
+
+/// Random payloads sent on the bound frame's key.
+const RANDOM_POSES: u64 = 8;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
@@ -126,6 +130,47 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         b: vec![0.1, 0.2, 0.3],
         captured_ns: unix_ns(),
     });
+    // FramePose/2 attacks: the good pose truncated (its capture time cut), a claimed length of
+    // 2^60 numbers, random bytes (seeded); a capture time of 0 and one 10 s in the future
+    // (beyond the clock tolerance); the good pose on another skill's key (not ours: ignored,
+    // counted nowhere).
+    put(
+        &session,
+        &goal,
+        pose[..pose.len() - 8].to_vec(),
+        encoding::<FramePose>(),
+    )
+    .await;
+    let mut claim = pose.clone();
+    claim[..8].copy_from_slice(&(1u64 << 60).to_le_bytes());
+    put(&session, &goal, claim, encoding::<FramePose>()).await;
+    let mut seed = 0x2545_F491_4F6C_DD1Du64;
+    for k in 0..RANDOM_POSES {
+        let bytes: Vec<u8> = (0..40 + 20 * k)
+            .map(|_| {
+                seed ^= seed << 13;
+                seed ^= seed >> 7;
+                seed ^= seed << 17;
+                seed as u8
+            })
+            .collect();
+        put(&session, &goal, bytes, encoding::<FramePose>()).await;
+    }
+    for captured_ns in [0, unix_ns() + 10_000_000_000] {
+        let stamped = encode(&FramePose {
+            a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            b: vec![0.1, 0.2, 0.3],
+            captured_ns,
+        });
+        put(&session, &goal, stamped, encoding::<FramePose>()).await;
+    }
+    put(
+        &session,
+        &keys.frame("other-skill", "goal"),
+        pose.clone(),
+        encoding::<FramePose>(),
+    )
+    .await;
     for k in 0..20 {
         let frame = keys.frame("reach", &format!("made-up-{k}"));
         put(&session, &frame, pose.clone(), encoding::<FramePose>()).await;
@@ -139,6 +184,22 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         .expect("a status after the hostile input")
         .expect("a status");
     assert_eq!(after.robot, robot);
+    // The four poses that decoded but are not frames (NaN, singular, no and a future capture
+    // time), counted in the status.
+    assert_eq!(after.refused_poses, 4, "{after:?}");
+    // Start and Stop wait for ticks that never come (no joint side): still answered.
+    for command in [ControlCommand::Start, ControlCommand::Stop] {
+        let body = encode(&ReproducerControl {
+            command,
+            time_scale: 1.0,
+            skill: String::new(),
+        });
+        let st = control(&session, &key, body)
+            .await
+            .expect("a reply")
+            .expect("a status");
+        assert_eq!(st.running, command == ControlCommand::Start, "{st:?}");
+    }
 
     assert!(reproducer.terminate(), "{}", reproducer.log_text());
     let log = reproducer.log_text();
@@ -147,7 +208,7 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
     for (name, expected) in [
         ("dropped_oversized", 3),
         ("dropped_unknown_frames", 20),
-        ("dropped_invalid", 2),
+        ("dropped_invalid", 4),
         ("refused_in_loop", 0),
     ] {
         assert_eq!(logged_count(&log, name), Some(expected), "{name}\n{log}");
@@ -156,7 +217,8 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
     // believes a claimed length) a caught panic, a counted drop all the same.
     let garbage = ["dropped_undecodable", "dropped_panics"]
         .map(|name| logged_count(&log, name).unwrap_or_else(|| panic!("{name}\n{log}")));
-    assert_eq!(garbage.iter().sum::<u64>(), 3, "{log}");
+    // ... and the truncated pose, the length claim and the random poses.
+    assert_eq!(garbage.iter().sum::<u64>(), 3 + 2 + RANDOM_POSES, "{log}");
     let _ = std::fs::remove_file(&reproducer.log);
     session.close().await.unwrap();
 }
