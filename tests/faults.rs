@@ -15,13 +15,12 @@
 //!
 //! Frames are bound `fixed:` (never `stream`), so no frame pose is ever sent.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
+use skillspring_integration_tests::live::Process;
 use skillspring_integration_tests::*;
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
@@ -35,65 +34,6 @@ const T: Duration = Duration::from_secs(10);
 const DT: f64 = 1e-3;
 /// How soon after the link's return a model trained during the outage must run.
 const LINK_RETURN_BOUND: Duration = Duration::from_secs(2);
-
-/// A service process, SIGKILLed when dropped.
-struct Proc {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Proc {
-    fn spawn(name: &str, args: &[String], log: &Path) -> Proc {
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log)
-            .expect("a log file");
-        let child = Command::new(binary(name))
-            .args(args)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(file)
-            .spawn()
-            .unwrap_or_else(|e| panic!("start {name}: {e}"));
-        Proc {
-            child,
-            log: log.to_path_buf(),
-        }
-    }
-
-    fn log_text(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(30)..].join("\n")
-    }
-
-    /// SIGTERM; true if it exited successfully within `timeout`.
-    fn terminate(&mut self, timeout: Duration) -> bool {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return status.success();
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        false
-    }
-
-    fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.child.try_wait().ok().flatten()
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 fn s(v: &[&str]) -> Vec<String> {
     v.iter().map(|x| x.to_string()).collect()
@@ -142,7 +82,7 @@ async fn status_until(
     robot: &str,
     what: &str,
     timeout: Duration,
-    repro: &Proc,
+    repro: &Process,
     pred: impl Fn(&ReproducerStatus) -> bool,
 ) -> ReproducerStatus {
     let deadline = Instant::now() + timeout;
@@ -293,17 +233,9 @@ async fn add_reach_demos(session: &zenoh::Session, keys: &Keys, skill: &str) {
         samples: 100,
         ..ReachTask::default()
     });
-    for d in &demos.demos {
-        let up = DemoUpload {
-            dt: demos.dt,
-            frame_names: demos.frames.clone(),
-            demo: WireDemo::from_demo(d).unwrap(),
-            request_id: 0,
-        };
-        let _: DemoAdded = ask(session, &keys.demo_add(skill), "", Some(&up), T)
-            .await
-            .expect("a demo is added");
-    }
+    add_demos(session, keys, skill, &demos, T)
+        .await
+        .expect("the demos are added");
 }
 
 /// Trains `skill` with K components and waits (bounded) for the model of `version`.
@@ -407,7 +339,7 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
     // does not make it hold for scheduling alone.
     let ctl_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let ctl = listening_session(&ctl_endpoint).await;
-    let mut joint = Proc::spawn(
+    let mut joint = Process::spawn_logging(
         "skillspring-joint-sim",
         &s(&[
             "--robot",
@@ -422,13 +354,13 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
             dir.join("joint-stats.json").to_str().unwrap(),
         ]),
         &dir.join("joint.log"),
+        "info",
     );
     let states = StateLog::start(&iox_prefix, robot);
-    // Its connection to the trainer is retried every 100 ms at most once lost (zenoh's
-    // per-endpoint setting), so that what is measured below is the reproducer's model poll and
-    // not zenoh's reconnect backoff.
+    // Its connection to the trainer is retried at least every second once lost
+    // (`link::Endpoints`), and a returning trainer's liveliness token triggers a model query.
     let trainer_link = trainer.endpoint.clone();
-    let mut repro = Proc::spawn(
+    let mut repro = Process::spawn_logging(
         "skillspring-reproducer",
         &s(&[
             "--robot",
@@ -450,6 +382,7 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
             "--autostart",
         ]),
         &dir.join("reproducer.log"),
+        "info",
     );
     let st = status_until(&ctl, &keys, robot, "v1 runs", T, &repro, |s| {
         s.model_version == 1 && s.running
@@ -694,7 +627,7 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
 
     let joint_stats = dir.join("joint-stats.json");
     let max_acc_arg = max_acc.to_string();
-    let mut joint = Proc::spawn(
+    let mut joint = Process::spawn_logging(
         "skillspring-joint-sim",
         &s(&[
             "--robot",
@@ -714,9 +647,10 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
             joint_stats.to_str().unwrap(),
         ]),
         &dir.join("joint.log"),
+        "info",
     );
     let states = StateLog::start(&iox_prefix, robot);
-    let mut repro = Proc::spawn(
+    let mut repro = Process::spawn_logging(
         "skillspring-reproducer",
         &s(&[
             "--robot",
@@ -732,6 +666,7 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
             "--autostart",
         ]),
         &dir.join("reproducer.log"),
+        "info",
     );
     let st = status_until(
         &session,

@@ -118,17 +118,9 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         demos: 6,
         ..ReachTask::default()
     });
-    for d in &demos.demos {
-        let up = DemoUpload {
-            dt: demos.dt,
-            frame_names: demos.frames.clone(),
-            demo: WireDemo::from_demo(d).unwrap(),
-            request_id: 0,
-        };
-        let _: DemoAdded = ask(&session, &keys.demo_add("reach"), "", Some(&up), T)
-            .await
-            .unwrap();
-    }
+    add_demos(&session, &keys, "reach", &demos, T)
+        .await
+        .expect("the demos are added");
     let _: TrainAccepted = ask(
         &session,
         &keys.train("reach"),

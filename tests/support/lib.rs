@@ -185,3 +185,27 @@ pub fn pbdlib_dir() -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/pbdlib");
     dir.join("lqr01.demos.json").exists().then_some(dir)
 }
+
+/// Adds every demonstration of `demos` to `skill` on the trainer, in order (request id 0);
+/// the first refusal is the error.
+pub async fn add_demos(
+    session: &zenoh::Session,
+    keys: &Keys,
+    skill: &str,
+    demos: &skillspring_proto::DemosFile,
+    timeout: Duration,
+) -> Result<(), String> {
+    use skillspring_proto::wire::{DemoAdded, DemoUpload, WireDemo};
+    for d in &demos.demos {
+        let up = DemoUpload {
+            dt: demos.dt,
+            frame_names: demos.frames.clone(),
+            demo: WireDemo::from_demo(d).map_err(|e| e.to_string())?,
+            request_id: 0,
+        };
+        ask::<_, DemoAdded>(session, &keys.demo_add(skill), "", Some(&up), timeout)
+            .await
+            .map_err(|e| format!("demo add: {e}"))?;
+    }
+    Ok(())
+}

@@ -21,28 +21,67 @@ use crate::{binary, client, free_port, temp_dir, wait_until_serving, Trainer};
 pub struct Process {
     pub name: &'static str,
     pub child: Child,
+    /// Where its stderr (the log) goes.
+    pub log: PathBuf,
 }
 
 impl Process {
+    /// Starts `name` with `RUST_LOG=warn`, its stderr appended to `log`.
     pub fn spawn(name: &'static str, args: &[String], log: &Path) -> Process {
-        let log = std::fs::OpenOptions::new()
+        Process::spawn_logging(name, args, log, "warn")
+    }
+
+    /// [`Process::spawn`] at log level `rust_log` (the exit line's counts are at `info`).
+    pub fn spawn_logging(
+        name: &'static str,
+        args: &[String],
+        log: &Path,
+        rust_log: &str,
+    ) -> Process {
+        let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(log)
             .expect("a log file");
         let child = Command::new(binary(name))
             .args(args)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", rust_log)
             .stdout(Stdio::null())
-            .stderr(log)
+            .stderr(file)
             .spawn()
             .unwrap_or_else(|e| panic!("start {name}: {e}"));
-        Process { name, child }
+        Process {
+            name,
+            child,
+            log: log.to_path_buf(),
+        }
     }
 
     /// `Some(status)` once it has exited.
     pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
         self.child.try_wait().ok().flatten()
+    }
+
+    /// The last 30 lines of its log.
+    pub fn log_text(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(30)..].join("\n")
+    }
+
+    /// SIGTERM; true if it exited successfully within `timeout`.
+    pub fn terminate(&mut self, timeout: Duration) -> bool {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(status) = self.exited() {
+                return status.success();
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
     }
 }
 
