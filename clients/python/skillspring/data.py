@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import os
+import typing
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -333,6 +334,15 @@ _INPUT_NAMES = {wire.InputKind.TIME: "time", wire.InputKind.PHASE: "phase", wire
 _INIT_NAMES = {wire.InitKind.TIME: "time", wire.InitKind.KMEANS: "kmeans"}
 
 
+def _held(message: type, sizes: tuple[str, ...]) -> dict:
+    """The fields of what a user holds of ``message``: the message's own, in wire order, less
+    the ``sizes`` that travel beside its flat arrays (the shaped arrays carry them). One field
+    list, the message's, serves both, and ``from_wire`` copies the fields by it. The types are
+    resolved (they name wire's classes, which are not this module's names)."""
+    hints = typing.get_type_hints(message)
+    return {f.name: hints[f.name] for f in dataclasses.fields(message) if f.name not in sizes}
+
+
 def settings_to_json(s: wire.TrainingSettings) -> dict:
     d = dataclasses.asdict(s)
     d["input"] = _INPUT_NAMES[s.input]
@@ -352,26 +362,9 @@ class Model:
     """A trained TP-GMM over ``[input; attractor]``: ``priors`` (K,), ``mu`` (K, P, V),
     ``sigma`` (K, P, V, V) in each frame's coordinates, with what reproduction needs."""
 
-    skill: str
-    version: int
-    priors: np.ndarray
-    mu: np.ndarray
-    sigma: np.ndarray
-    frame_names: list
-    kp: float
-    kv: float
-    input_kind: wire.InputKind
-    input_dim: int
-    phase_alpha: float
-    phase_tau: float
-    input_min: np.ndarray
-    input_max: np.ndarray
-    dt: float
-    steps: int
-    log_likelihood: float
-    iterations: int
-    log_likelihood_history: np.ndarray
-    settings: wire.TrainingSettings
+    # skill and version, then WireModel's fields in its order but the sizes K, P and V (the
+    # arrays' shapes carry them); input_min and input_max are (U,), or empty: no clamp.
+    __annotations__ = {"skill": str, "version": int, **_held(wire.WireModel, ("components", "frames", "dim"))}
 
     @property
     def components(self) -> int:
@@ -398,15 +391,12 @@ class Model:
         # The range seen in training, per input dimension, or none (no clamp).
         input_min = sizes.optional("input_min", w.input_min, "input_dim")
         input_max = sizes.optional("input_max", w.input_max, "input_dim")
-        return cls(
-            skill=m.skill, version=m.version, priors=priors, mu=mu, sigma=sigma,
-            frame_names=list(w.frame_names), kp=w.kp,
-            kv=w.kv, input_kind=w.input_kind, input_dim=w.input_dim, phase_alpha=w.phase_alpha,
-            phase_tau=w.phase_tau, input_min=np.zeros(0) if input_min is None else input_min,
-            input_max=np.zeros(0) if input_max is None else input_max, dt=w.dt,
-            steps=w.steps, log_likelihood=w.log_likelihood, iterations=w.iterations,
-            log_likelihood_history=w.log_likelihood_history, settings=w.settings,
-        )  # fmt: skip
+        held = {f.name: getattr(w, f.name) for f in dataclasses.fields(cls) if f.name not in ("skill", "version")}
+        return cls(**{
+            **held, "skill": m.skill, "version": m.version, "priors": priors, "mu": mu, "sigma": sigma,
+            "frame_names": list(w.frame_names), "input_min": np.zeros(0) if input_min is None else input_min,
+            "input_max": np.zeros(0) if input_max is None else input_max,
+        })  # fmt: skip
 
     def to_json(self) -> dict:
         """The ``*.model.json`` form (what ``skill train -o`` writes)."""
@@ -458,23 +448,15 @@ class Reproduction:
     components in the world frame of the first step, ``world_mu`` (K, V) and ``world_sigma``
     (K, V, V), input first (from the trainer; None when read from a file)."""
 
-    skill: str
-    model_version: int
-    t: np.ndarray
-    input: np.ndarray
-    attractor: np.ndarray
-    attractor_cov: np.ndarray
-    x: np.ndarray
-    dx: np.ndarray
-    ddx: np.ndarray
-    relevance: np.ndarray
-    activations: np.ndarray
-    stiffness_mode: str
-    stiffness: np.ndarray | None
-    sample_attractor: np.ndarray
-    sample_x: np.ndarray
-    world_mu: np.ndarray | None = None
-    world_sigma: np.ndarray | None = None
+    # WireReproduction's fields in its order but the sizes N, D, U, P, K and S (the arrays'
+    # shapes carry them); the stiffness mode as a word, no stiffness when constant.
+    __annotations__ = {
+        **_held(wire.WireReproduction, ("steps", "dim", "input_dim", "frames", "components", "sample_count")),
+        "stiffness_mode": str, "stiffness": np.ndarray | None,
+        "world_mu": np.ndarray | None, "world_sigma": np.ndarray | None,
+    }  # fmt: skip
+    world_mu = None
+    world_sigma = None
 
     @classmethod
     def from_wire(cls, r: wire.WireReproduction) -> "Reproduction":

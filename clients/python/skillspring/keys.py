@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import re
+import string
 
 from .errors import InvalidInput
 
@@ -19,8 +22,53 @@ def check_name(what: str, name: str) -> str:
     return name
 
 
+# Every key a client uses, after the prefix: a ``{part}`` is the builder's argument of that name.
+_KEYS = {
+    "demo_add": "demos/{skill}/add",
+    "demo_list": "demos/{skill}/list",
+    "demo_get": "demos/{skill}/get/{id}",
+    "demo_delete": "demos/{skill}/delete/{id}",
+    "train": "train/{skill}/start",
+    "train_cancel": "train/{skill}/cancel",
+    "train_jobs": "train/{skill}/jobs",
+    "progress": "progress/{skill}",
+    "model": "model/{skill}",
+    "reproduce": "reproduce/{skill}",
+    "frame": "frames/{skill}/{frame}",
+    "frames_all": "frames/*/*",
+    "reproducer_control": "reproducer/{robot}/control",
+    "telemetry": "reproducer/{robot}/telemetry",
+    "loop_stats": "reproducer/{robot}/stats",
+    "joint_push": "joint/{robot}/push",
+}
+
+
+def _part(kind: str) -> inspect.Parameter:
+    """A builder's argument: an ``id`` is an integer; any other part is a name (a skill, frame or
+    robot), checked by the name rule so that no argument can add a ``/`` or a wildcard."""
+    return inspect.Parameter(kind, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=int if kind == "id" else str)
+
+
+def _builder(name: str, template: str):
+    """The ``Keys`` method ``name``: its arguments are the template's parts, in order."""
+    parts = [_part(field) for _, field, _, _ in string.Formatter().parse(template) if field]
+    checks = {p.name: (int if p.annotation is int else functools.partial(check_name, p.name)) for p in parts}
+    receiver = inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    signature = inspect.Signature([receiver, *parts], return_annotation=str)
+
+    def build(self, *args, **kwargs) -> str:
+        given = signature.bind(self, *args, **kwargs).arguments  # wrong arguments: a def's TypeError
+        return f"{self.prefix}/" + template.format(**{p: check(given[p]) for p, check in checks.items()})
+
+    build.__name__, build.__qualname__ = name, f"Keys.{name}"
+    build.__signature__ = signature
+    build.__doc__ = f"``<prefix>/{template}``"
+    return build
+
+
 class Keys:
-    """Key expressions under one prefix (e.g. ``skill`` or ``lab/robot1``)."""
+    """Key expressions under one prefix (e.g. ``skill`` or ``lab/robot1``); one method per key
+    of ``_KEYS``, e.g. ``Keys().demo_get("reach", 7) == "skill/demos/reach/get/7"``."""
 
     def __init__(self, prefix: str = DEFAULT_PREFIX):
         prefix = prefix.strip("/")
@@ -30,50 +78,7 @@ class Keys:
             check_name("prefix", chunk)
         self.prefix = prefix
 
-    def demo_add(self, skill: str) -> str:
-        return f"{self.prefix}/demos/{check_name('skill', skill)}/add"
 
-    def demo_list(self, skill: str) -> str:
-        return f"{self.prefix}/demos/{check_name('skill', skill)}/list"
-
-    def demo_get(self, skill: str, id: int) -> str:
-        return f"{self.prefix}/demos/{check_name('skill', skill)}/get/{int(id)}"
-
-    def demo_delete(self, skill: str, id: int) -> str:
-        return f"{self.prefix}/demos/{check_name('skill', skill)}/delete/{int(id)}"
-
-    def train(self, skill: str) -> str:
-        return f"{self.prefix}/train/{check_name('skill', skill)}/start"
-
-    def train_cancel(self, skill: str) -> str:
-        return f"{self.prefix}/train/{check_name('skill', skill)}/cancel"
-
-    def train_jobs(self, skill: str) -> str:
-        return f"{self.prefix}/train/{check_name('skill', skill)}/jobs"
-
-    def progress(self, skill: str) -> str:
-        return f"{self.prefix}/progress/{check_name('skill', skill)}"
-
-    def model(self, skill: str) -> str:
-        return f"{self.prefix}/model/{check_name('skill', skill)}"
-
-    def reproduce(self, skill: str) -> str:
-        return f"{self.prefix}/reproduce/{check_name('skill', skill)}"
-
-    def frame(self, skill: str, frame: str) -> str:
-        return f"{self.prefix}/frames/{check_name('skill', skill)}/{check_name('frame', frame)}"
-
-    def frames_all(self) -> str:
-        return f"{self.prefix}/frames/*/*"
-
-    def reproducer_control(self, robot: str) -> str:
-        return f"{self.prefix}/reproducer/{check_name('robot', robot)}/control"
-
-    def telemetry(self, robot: str) -> str:
-        return f"{self.prefix}/reproducer/{check_name('robot', robot)}/telemetry"
-
-    def loop_stats(self, robot: str) -> str:
-        return f"{self.prefix}/reproducer/{check_name('robot', robot)}/stats"
-
-    def joint_push(self, robot: str) -> str:
-        return f"{self.prefix}/joint/{check_name('robot', robot)}/push"
+for _name, _template in _KEYS.items():
+    setattr(Keys, _name, _builder(_name, _template))
+del _name, _template

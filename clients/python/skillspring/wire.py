@@ -1,10 +1,11 @@
 """The wire codec of ``proto/WIRE.md``: bincode 2 with fixed-width little-endian integers.
 
 Every message is a dataclass with a ``SCHEMA`` (``skillspring/<Name>/<version>``) and a
-``FIELDS`` list of ``(name, type)`` in wire order. Types are ``U64``, ``F64``, ``BOOL``,
-``STR``, an :class:`enum.IntEnum` subclass (a u32 variant index), another message class
-(a nested struct), ``Vec(t)`` and ``Opt(t)``. A ``Vec(F64)`` is a 1-D float64 numpy array, read
-with one ``numpy.frombuffer``; matrices travel flat and row-major with their sizes beside them.
+``FIELDS`` list of ``(name, type)`` in wire order, made from its fields' annotations. Types are
+``U64``, ``F64``, ``BOOL``, ``STR``, an :class:`enum.IntEnum` subclass (a u32 variant index),
+another message class (a nested struct), ``Vec(t)`` and ``Opt(t)``. A ``Vec(F64)`` is a 1-D
+float64 numpy array, read with one ``numpy.frombuffer``; matrices travel flat and row-major with
+their sizes beside them.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import operator
 import reprlib
 import secrets
 import struct
+import types
+import typing
 from typing import Any, ClassVar, Type, TypeVar
 
 import numpy as np
@@ -289,37 +292,51 @@ def decode(cls: Type[M], encoding: str, data: bytes) -> M:
     return decode_bytes(cls, data)
 
 
-def _message(schema: str, fields: list):
-    """Class decorator: a dataclass message with its wire schema and fields."""
+# The wire types of the annotations that are not a wire type themselves (as enums and messages are).
+_WIRE_TYPES = {int: U64, float: F64, bool: BOOL, str: STR, np.ndarray: F64S}
+
+
+def _wire_type(annotation: Any) -> Any:
+    """The wire type of a field's annotation: ``int`` a u64, ``float`` an f64, ``np.ndarray`` a
+    ``Vec(F64)``, ``list[t]`` a ``Vec(t)``, ``t | None`` an ``Opt(t)``."""
+    if _is_enum(annotation) or _is_struct(annotation):
+        return annotation
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is list:
+        return Vec(_wire_type(args[0]))
+    if typing.get_origin(annotation) in (typing.Union, types.UnionType) and len(args) == 2 and type(None) in args:
+        return Opt(_wire_type(next(a for a in args if a is not type(None))))
+    if annotation in _WIRE_TYPES:
+        return _WIRE_TYPES[annotation]
+    raise TypeError(f"no wire type for the annotation {annotation!r}")  # pragma: no cover - a bug in a message
+
+
+def _message(schema: str):
+    """Class decorator, over ``@dataclasses.dataclass``: a message with its wire schema, and its
+    ``FIELDS`` from the dataclass's fields, so that each field is declared once, in wire order."""
 
     def wrap(cls):
+        annotations = typing.get_type_hints(cls)
         cls.SCHEMA = schema
-        cls.FIELDS = fields
+        cls.FIELDS = [(f.name, _wire_type(annotations[f.name])) for f in dataclasses.fields(cls)]
         return cls
 
     return wrap
 
 
-# ---- enums (variant order is the wire index) ----
+# ---- enums (variant order is the wire index: members are numbered by their place) ----
 
 
 class InputKind(enum.IntEnum):
-    TIME = 0
-    PHASE = 1
-    TASK = 2
+    TIME, PHASE, TASK = range(3)
 
 
 class InitKind(enum.IntEnum):
-    TIME = 0
-    KMEANS = 1
+    TIME, KMEANS = range(2)
 
 
 class JobState(enum.IntEnum):
-    QUEUED = 0
-    RUNNING = 1
-    DONE = 2
-    FAILED = 3
-    CANCELLED = 4
+    QUEUED, RUNNING, DONE, FAILED, CANCELLED = range(5)
 
     @property
     def is_final(self) -> bool:
@@ -327,31 +344,19 @@ class JobState(enum.IntEnum):
 
 
 class ErrorCode(enum.IntEnum):
-    BAD_REQUEST = 0
-    NOT_FOUND = 1
-    CONFLICT = 2
-    TOO_LARGE = 3
-    UNAVAILABLE = 4
-    INTERNAL = 5
+    BAD_REQUEST, NOT_FOUND, CONFLICT, TOO_LARGE, UNAVAILABLE, INTERNAL = range(6)
 
 
 class ControlCommand(enum.IntEnum):
-    START = 0
-    STOP = 1
-    RESET = 2
-    SET_TIME_SCALE = 3
-    SELECT_SKILL = 4
-    STATUS = 5
+    START, STOP, RESET, SET_TIME_SCALE, SELECT_SKILL, STATUS = range(6)
 
 
 class StiffnessKind(enum.IntEnum):
-    CONSTANT = 0
-    VARIABLE = 1
+    CONSTANT, VARIABLE = range(2)
 
 
 class CovarianceKind(enum.IntEnum):
-    MOMENT_MATCHED = 0
-    PAPER = 1
+    MOMENT_MATCHED, PAPER = range(2)
 
 
 class ReproducerState(enum.IntEnum):
@@ -403,6 +408,7 @@ class ReproducerState(enum.IntEnum):
 # ---- messages (field order is the wire order; see WIRE.md) ----
 
 
+@_message("")
 @dataclasses.dataclass
 class TrainingSettings(Message):
     """Training settings with the pbdlib-compatible defaults of FORMATS.md."""
@@ -421,14 +427,7 @@ class TrainingSettings(Message):
     phase_alpha: float = float(np.log(100.0))
 
 
-TrainingSettings.FIELDS = [
-    ("components", U64), ("kp", F64), ("kv", Opt(F64)), ("input", InputKind),
-    ("init", InitKind), ("reg", F64), ("init_reg", F64), ("tol", F64), ("min_iter", U64),
-    ("max_iter", U64), ("seed", U64), ("phase_alpha", F64),
-]  # fmt: skip
-
-
-@_message("", [("moving", BOOL), ("a", F64S), ("b", F64S)])
+@_message("")
 @dataclasses.dataclass
 class WireFrame(Message):
     moving: bool
@@ -436,10 +435,7 @@ class WireFrame(Message):
     b: np.ndarray
 
 
-@_message("", [
-    ("samples", U64), ("dim", U64), ("t", F64S), ("x", F64S), ("dx", F64S), ("ddx", F64S),
-    ("input_dim", U64), ("input", F64S), ("frames", Vec(WireFrame)),
-])  # fmt: skip
+@_message("")
 @dataclasses.dataclass
 class WireDemo(Message):
     samples: int
@@ -450,12 +446,10 @@ class WireDemo(Message):
     ddx: np.ndarray
     input_dim: int
     input: np.ndarray
-    frames: list
+    frames: list[WireFrame]
 
 
-@_message("skillspring/DemoUpload/2", [
-    ("dt", F64), ("frame_names", Vec(STR)), ("demo", WireDemo), ("request_id", U64),
-])  # fmt: skip
+@_message("skillspring/DemoUpload/2")
 @dataclasses.dataclass
 class DemoUpload(Message):
     """A demonstration with its skill's ``dt`` and frame names: the request of a demo add and
@@ -464,7 +458,7 @@ class DemoUpload(Message):
     ``DemoAdded`` instead of storing the demo twice, so a client can retry after a timeout."""
 
     dt: float
-    frame_names: list
+    frame_names: list[str]
     demo: WireDemo
     request_id: int = 0
 
@@ -474,14 +468,14 @@ def new_request_id() -> int:
     return 1 + secrets.randbelow(_U64_MAX)
 
 
-@_message("skillspring/DemoAdded/1", [("id", U64), ("samples", U64)])
+@_message("skillspring/DemoAdded/1")
 @dataclasses.dataclass
 class DemoAdded(Message):
     id: int
     samples: int
 
 
-@_message("", [("id", U64), ("samples", U64), ("dim", U64)])
+@_message("")
 @dataclasses.dataclass
 class DemoInfo(Message):
     id: int
@@ -489,45 +483,40 @@ class DemoInfo(Message):
     dim: int
 
 
-@_message("skillspring/DemoList/1", [
-    ("skill", STR), ("dt", F64), ("frame_names", Vec(STR)), ("demos", Vec(DemoInfo)),
-])  # fmt: skip
+@_message("skillspring/DemoList/1")
 @dataclasses.dataclass
 class DemoList(Message):
     skill: str
     dt: float
-    frame_names: list
-    demos: list
+    frame_names: list[str]
+    demos: list[DemoInfo]
 
 
-@_message("skillspring/DemoDeleted/1", [("id", U64)])
+@_message("skillspring/DemoDeleted/1")
 @dataclasses.dataclass
 class DemoDeleted(Message):
     id: int
 
 
-@_message("skillspring/TrainRequest/1", [("settings", TrainingSettings)])
+@_message("skillspring/TrainRequest/1")
 @dataclasses.dataclass
 class TrainRequest(Message):
     settings: TrainingSettings
 
 
-@_message("skillspring/TrainAccepted/1", [("job", U64)])
+@_message("skillspring/TrainAccepted/1")
 @dataclasses.dataclass
 class TrainAccepted(Message):
     job: int
 
 
-@_message("skillspring/CancelRequest/1", [("job", U64)])
+@_message("skillspring/CancelRequest/1")
 @dataclasses.dataclass
 class CancelRequest(Message):
     job: int
 
 
-@_message("skillspring/JobStatus/1", [
-    ("skill", STR), ("job", U64), ("state", JobState), ("iteration", U64), ("max_iter", U64),
-    ("log_likelihood", F64), ("elapsed_s", F64), ("model_version", U64), ("message", STR),
-])  # fmt: skip
+@_message("skillspring/JobStatus/1")
 @dataclasses.dataclass
 class JobStatus(Message):
     """A training job's state (the progress publications and the jobs query)."""
@@ -543,20 +532,13 @@ class JobStatus(Message):
     message: str
 
 
-@_message("skillspring/JobList/1", [("jobs", Vec(JobStatus))])
+@_message("skillspring/JobList/1")
 @dataclasses.dataclass
 class JobList(Message):
-    jobs: list
+    jobs: list[JobStatus]
 
 
-@_message("", [
-    ("components", U64), ("frames", U64), ("dim", U64), ("priors", F64S), ("mu", F64S),
-    ("sigma", F64S), ("frame_names", Vec(STR)), ("kp", F64), ("kv", F64),
-    ("input_kind", InputKind), ("input_dim", U64), ("phase_alpha", F64), ("phase_tau", F64),
-    ("input_min", F64S), ("input_max", F64S), ("dt", F64), ("steps", U64),
-    ("log_likelihood", F64), ("iterations", U64), ("log_likelihood_history", F64S),
-    ("settings", TrainingSettings),
-])  # fmt: skip
+@_message("")
 @dataclasses.dataclass
 class WireModel(Message):
     components: int
@@ -565,7 +547,7 @@ class WireModel(Message):
     priors: np.ndarray
     mu: np.ndarray
     sigma: np.ndarray
-    frame_names: list
+    frame_names: list[str]
     kp: float
     kv: float
     input_kind: InputKind
@@ -582,7 +564,7 @@ class WireModel(Message):
     settings: TrainingSettings
 
 
-@_message("skillspring/ModelMessage/1", [("skill", STR), ("version", U64), ("model", WireModel)])
+@_message("skillspring/ModelMessage/1")
 @dataclasses.dataclass
 class ModelMessage(Message):
     skill: str
@@ -590,14 +572,14 @@ class ModelMessage(Message):
     model: WireModel
 
 
-@_message("skillspring/ErrorReply/1", [("code", ErrorCode), ("message", STR)])
+@_message("skillspring/ErrorReply/1")
 @dataclasses.dataclass
 class ErrorReply(Message):
     code: ErrorCode
     message: str
 
 
-@_message("skillspring/FramePose/2", [("a", F64S), ("b", F64S), ("captured_ns", U64)])
+@_message("skillspring/FramePose/2")
 @dataclasses.dataclass
 class FramePose(Message):
     """A pose of one candidate frame: ``world = A local + b``, ``a`` D*D row-major, ``b`` D,
@@ -610,9 +592,7 @@ class FramePose(Message):
     captured_ns: int
 
 
-@_message("skillspring/ReproducerControl/1", [
-    ("command", ControlCommand), ("time_scale", F64), ("skill", STR),
-])  # fmt: skip
+@_message("skillspring/ReproducerControl/1")
 @dataclasses.dataclass
 class ReproducerControl(Message):
     command: ControlCommand
@@ -620,11 +600,7 @@ class ReproducerControl(Message):
     skill: str = ""
 
 
-@_message("skillspring/ReproducerStatus/2", [
-    ("robot", STR), ("skill", STR), ("state", ReproducerState), ("model_version", U64),
-    ("running", BOOL), ("t", F64), ("time_scale", F64), ("ticks", U64), ("stale_frames", U64),
-    ("refused_models", U64), ("refused_poses", U64), ("tick_errors", U64),
-])  # fmt: skip
+@_message("skillspring/ReproducerStatus/2")
 @dataclasses.dataclass
 class ReproducerStatus(Message):
     """Where a reproducer is: its skill and model, its lifecycle ``state``
@@ -651,11 +627,7 @@ class ReproducerStatus(Message):
     tick_errors: int
 
 
-@_message("skillspring/ReproducerTelemetry/2", [
-    ("robot", STR), ("state", ReproducerState), ("model_version", U64), ("state_seq", U64),
-    ("t", F64), ("input", F64S), ("attractor", F64S), ("attractor_cov", F64S),
-    ("stiffness", F64S), ("x", F64S), ("relevance", F64S), ("stale_frames", U64),
-])  # fmt: skip
+@_message("skillspring/ReproducerTelemetry/2")
 @dataclasses.dataclass
 class ReproducerTelemetry(Message):
     """Downsampled state of a reproducer's loop. ``state`` (:class:`ReproducerState`) is the
@@ -675,11 +647,7 @@ class ReproducerTelemetry(Message):
     stale_frames: int
 
 
-@_message("skillspring/LoopStats/1", [
-    ("ticks", U64), ("late_ticks", U64), ("latency_p50_us", F64), ("latency_p99_us", F64),
-    ("latency_p999_us", F64), ("latency_max_us", F64), ("tick_p50_us", F64),
-    ("tick_p99_us", F64), ("tick_max_us", F64),
-])  # fmt: skip
+@_message("skillspring/LoopStats/1")
 @dataclasses.dataclass
 class LoopStats(Message):
     """1 kHz loop statistics of a reproducer (published every second)."""
@@ -695,16 +663,11 @@ class LoopStats(Message):
     tick_max_us: float
 
 
-@_message("skillspring/ReproduceRequest/1", [
-    ("version", U64), ("frames", Vec(WireFrame)), ("input_dim", U64), ("input", F64S),
-    ("x0", F64S), ("dt", Opt(F64)), ("steps", Opt(U64)), ("stiffness", StiffnessKind),
-    ("kp_min", Opt(F64)), ("kp_max", Opt(F64)), ("covariance", CovarianceKind),
-    ("samples", U64), ("seed", U64), ("noise_correlation", Opt(F64)),
-])  # fmt: skip
+@_message("skillspring/ReproduceRequest/1")
 @dataclasses.dataclass
 class ReproduceRequest(Message):
     version: int
-    frames: list
+    frames: list[WireFrame]
     input_dim: int
     input: np.ndarray
     x0: np.ndarray
@@ -719,14 +682,7 @@ class ReproduceRequest(Message):
     noise_correlation: float | None
 
 
-@_message("skillspring/Reproduction/1", [
-    ("skill", STR), ("model_version", U64), ("steps", U64), ("dim", U64), ("input_dim", U64),
-    ("frames", U64), ("components", U64), ("sample_count", U64), ("t", F64S), ("input", F64S),
-    ("attractor", F64S), ("attractor_cov", F64S), ("x", F64S), ("dx", F64S), ("ddx", F64S),
-    ("relevance", F64S), ("activations", F64S), ("stiffness_mode", StiffnessKind),
-    ("stiffness", F64S), ("sample_attractor", F64S), ("sample_x", F64S), ("world_mu", F64S),
-    ("world_sigma", F64S),
-])  # fmt: skip
+@_message("skillspring/Reproduction/1")
 @dataclasses.dataclass
 class WireReproduction(Message):
     skill: str

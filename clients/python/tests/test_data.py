@@ -64,55 +64,38 @@ def test_the_golden_messages_convert_to_their_shapes():
     assert isinstance(telemetry, Telemetry)
 
 
+def wrong_size(name: str, path: str, refusal: str, per_unit: int = 1, values=(0, 3, HUGE)) -> list:
+    """The size at ``path`` set to each of ``values`` in turn, refused as ``refusal`` says with
+    ``{}`` the product of the sizes the first misfitting array needs: ``per_unit`` times the size."""
+    return [(name, path, v, refusal.format(v * per_unit)) for v in values]
+
+
 # (message, field changed, its new value, the refusal after `malformed <schema> payload: `).
 # Golden sizes: the demo N=2, D=2, U=0; the model K=1, P=1, V=2, U=1; the reproduction N=2,
 # D=1, U=1, P=2, K=1, S=1; the telemetry D=2 (len(x)).
 CASES = [
-    ("DemoUpload", "demo.samples", 0, "demo.t has 2 numbers but samples = 0"),
-    ("DemoUpload", "demo.samples", 3, "demo.t has 2 numbers but samples = 3"),
-    ("DemoUpload", "demo.samples", HUGE, "demo.t has 2 numbers but samples = 1099511627776"),
-    ("DemoUpload", "demo.dim", 0, "demo.x has 4 numbers but samples * dim = 0"),
-    ("DemoUpload", "demo.dim", 3, "demo.x has 4 numbers but samples * dim = 6"),
-    ("DemoUpload", "demo.dim", HUGE, "demo.x has 4 numbers but samples * dim = 2199023255552"),
+    *wrong_size("DemoUpload", "demo.samples", "demo.t has 2 numbers but samples = {}"),
+    *wrong_size("DemoUpload", "demo.dim", "demo.x has 4 numbers but samples * dim = {}", 2),
     ("DemoUpload", "demo.input_dim", HUGE, None),  # no input sent: none, whatever its width
     ("DemoUpload", "demo.input", np.ones(2), "demo.input has 2 numbers but samples * input_dim = 0"),
     ("DemoUpload", "demo.dx", np.ones(3), "demo.dx has 3 numbers but samples * dim = 4"),
     ("DemoUpload", "demo.frames[0].b", np.ones(3), "demo.frames[0].b has 3 numbers but dim = 2"),
     # A moving frame has one pose per sample, not any number of them.
     ("DemoUpload", "demo.frames[1].a", np.ones(4), "demo.frames[1].a has 4 numbers but samples * dim * dim = 8"),
-    ("ModelMessage", "model.components", 0, "model.priors has 1 number but components = 0"),
-    ("ModelMessage", "model.components", 2, "model.priors has 1 number but components = 2"),
-    ("ModelMessage", "model.components", HUGE, "model.priors has 1 number but components = 1099511627776"),
-    ("ModelMessage", "model.frames", 0, "model.mu has 2 numbers but components * frames * dim = 0"),
-    ("ModelMessage", "model.frames", 3, "model.mu has 2 numbers but components * frames * dim = 6"),
-    ("ModelMessage", "model.frames", HUGE, "model.mu has 2 numbers but components * frames * dim = 2199023255552"),
-    ("ModelMessage", "model.dim", 0, "model.mu has 2 numbers but components * frames * dim = 0"),
-    ("ModelMessage", "model.dim", 3, "model.mu has 2 numbers but components * frames * dim = 3"),
-    ("ModelMessage", "model.dim", HUGE, "model.mu has 2 numbers but components * frames * dim = 1099511627776"),
+    *wrong_size("ModelMessage", "model.components", "model.priors has 1 number but components = {}", values=(0, 2, HUGE)),
+    *wrong_size("ModelMessage", "model.frames", "model.mu has 2 numbers but components * frames * dim = {}", 2),
+    *wrong_size("ModelMessage", "model.dim", "model.mu has 2 numbers but components * frames * dim = {}"),
     ("ModelMessage", "model.sigma", np.ones(3), "model.sigma has 3 numbers but components * frames * dim * dim = 4"),
     ("ModelMessage", "model.frame_names", ["goal", "start"], "model.frame_names has 2 names but frames = 1"),
-    ("ModelMessage", "model.input_dim", 0, "model.input_min has 1 number but input_dim = 0"),
-    ("ModelMessage", "model.input_dim", 2, "model.input_min has 1 number but input_dim = 2"),
+    *wrong_size("ModelMessage", "model.input_dim", "model.input_min has 1 number but input_dim = {}", values=(0, 2)),
     ("ModelMessage", "model.input_dim", HUGE, "model.input_dim = 1099511627776 is more than dim = 2 (V = U + D)"),
     ("ModelMessage", "model.input_max", np.ones(2), "model.input_max has 2 numbers but input_dim = 1"),
-    ("Reproduction", "steps", 0, "t has 2 numbers but steps = 0"),
-    ("Reproduction", "steps", 3, "t has 2 numbers but steps = 3"),
-    ("Reproduction", "steps", HUGE, "t has 2 numbers but steps = 1099511627776"),
-    ("Reproduction", "dim", 0, "attractor has 2 numbers but steps * dim = 0"),
-    ("Reproduction", "dim", 3, "attractor has 2 numbers but steps * dim = 6"),
-    ("Reproduction", "dim", HUGE, "attractor has 2 numbers but steps * dim = 2199023255552"),
-    ("Reproduction", "input_dim", 0, "input has 2 numbers but steps * input_dim = 0"),
-    ("Reproduction", "input_dim", 3, "input has 2 numbers but steps * input_dim = 6"),
-    ("Reproduction", "input_dim", HUGE, "input has 2 numbers but steps * input_dim = 2199023255552"),
-    ("Reproduction", "frames", 0, "relevance has 4 numbers but steps * frames = 0"),
-    ("Reproduction", "frames", 3, "relevance has 4 numbers but steps * frames = 6"),
-    ("Reproduction", "frames", HUGE, "relevance has 4 numbers but steps * frames = 2199023255552"),
-    ("Reproduction", "components", 0, "activations has 2 numbers but steps * components = 0"),
-    ("Reproduction", "components", 3, "activations has 2 numbers but steps * components = 6"),
-    ("Reproduction", "components", HUGE, "activations has 2 numbers but steps * components = 2199023255552"),
-    ("Reproduction", "sample_count", 0, "sample_attractor has 2 numbers but sample_count * steps * dim = 0"),
-    ("Reproduction", "sample_count", 3, "sample_attractor has 2 numbers but sample_count * steps * dim = 6"),
-    ("Reproduction", "sample_count", HUGE, "sample_attractor has 2 numbers but sample_count * steps * dim = 2199023255552"),
+    *wrong_size("Reproduction", "steps", "t has 2 numbers but steps = {}"),
+    *wrong_size("Reproduction", "dim", "attractor has 2 numbers but steps * dim = {}", 2),
+    *wrong_size("Reproduction", "input_dim", "input has 2 numbers but steps * input_dim = {}", 2),
+    *wrong_size("Reproduction", "frames", "relevance has 4 numbers but steps * frames = {}", 2),
+    *wrong_size("Reproduction", "components", "activations has 2 numbers but steps * components = {}", 2),
+    *wrong_size("Reproduction", "sample_count", "sample_attractor has 2 numbers but sample_count * steps * dim = {}", 2),
     ("Reproduction", "x", np.ones(5), "x has 5 numbers but steps * dim = 2"),
     ("Reproduction", "stiffness_mode", W.StiffnessKind.VARIABLE, "stiffness has 0 numbers but steps * dim * dim = 2"),
     ("Reproduction", "stiffness", np.ones(2), "stiffness has 2 numbers but constant stiffness sends none"),
