@@ -265,12 +265,7 @@ impl<'de> de::Deserializer<'de> for &mut Reader<'de> {
 
     fn deserialize_seq<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, FieldError> {
         let len = self.length()?;
-        visitor.visit_seq(Items {
-            reader: self,
-            fields: None,
-            next: 0,
-            len,
-        })
+        visitor.visit_seq(Items::new(self, None, len))
     }
 
     fn deserialize_tuple<V: Visitor<'de>>(
@@ -278,12 +273,7 @@ impl<'de> de::Deserializer<'de> for &mut Reader<'de> {
         len: usize,
         visitor: V,
     ) -> Result<V::Value, FieldError> {
-        visitor.visit_seq(Items {
-            reader: self,
-            fields: None,
-            next: 0,
-            len,
-        })
+        visitor.visit_seq(Items::new(self, None, len))
     }
 
     fn deserialize_tuple_struct<V: Visitor<'de>>(
@@ -298,12 +288,7 @@ impl<'de> de::Deserializer<'de> for &mut Reader<'de> {
     fn deserialize_map<V: Visitor<'de>>(self, visitor: V) -> Result<V::Value, FieldError> {
         // A map entry (key and value) takes at least two bytes; `length` checked one.
         let len = self.length()?;
-        visitor.visit_map(Items {
-            reader: self,
-            fields: None,
-            next: 0,
-            len,
-        })
+        visitor.visit_map(Items::new(self, None, len))
     }
 
     fn deserialize_struct<V: Visitor<'de>>(
@@ -312,12 +297,7 @@ impl<'de> de::Deserializer<'de> for &mut Reader<'de> {
         fields: &'static [&'static str],
         visitor: V,
     ) -> Result<V::Value, FieldError> {
-        visitor.visit_seq(Items {
-            reader: self,
-            fields: Some(fields),
-            next: 0,
-            len: fields.len(),
-        })
+        visitor.visit_seq(Items::new(self, Some(fields), fields.len()))
     }
 
     fn deserialize_enum<V: Visitor<'de>>(
@@ -353,12 +333,31 @@ struct Items<'r, 'de> {
     len: usize,
 }
 
-impl Items<'_, '_> {
+impl<'r, 'de> Items<'r, 'de> {
+    fn new(
+        reader: &'r mut Reader<'de>,
+        fields: Option<&'static [&'static str]>,
+        len: usize,
+    ) -> Self {
+        Items {
+            reader,
+            fields,
+            next: 0,
+            len,
+        }
+    }
+
     fn segment(&self) -> Segment {
         match self.fields {
             Some(names) => Segment::Field(names[self.next]),
             None => Segment::Index(self.next as u64),
         }
+    }
+
+    /// Reads the current item (a key does not move on to the next: its value does).
+    fn current<T: DeserializeSeed<'de>>(&mut self, seed: T) -> Result<T::Value, FieldError> {
+        let segment = self.segment();
+        self.reader.within(segment, |r| seed.deserialize(&mut *r))
     }
 }
 
@@ -372,11 +371,9 @@ impl<'de> de::SeqAccess<'de> for Items<'_, 'de> {
         if self.next == self.len {
             return Ok(None);
         }
-        let segment = self.segment();
+        let element = self.current(seed);
         self.next += 1;
-        self.reader
-            .within(segment, |r| seed.deserialize(&mut *r))
-            .map(Some)
+        element.map(Some)
     }
 
     fn size_hint(&self) -> Option<usize> {
@@ -394,19 +391,16 @@ impl<'de> de::MapAccess<'de> for Items<'_, 'de> {
         if self.next == self.len {
             return Ok(None);
         }
-        let segment = self.segment();
-        self.reader
-            .within(segment, |r| seed.deserialize(&mut *r))
-            .map(Some)
+        self.current(seed).map(Some)
     }
 
     fn next_value_seed<V: DeserializeSeed<'de>>(
         &mut self,
         seed: V,
     ) -> Result<V::Value, FieldError> {
-        let segment = self.segment();
+        let value = self.current(seed);
         self.next += 1;
-        self.reader.within(segment, |r| seed.deserialize(&mut *r))
+        value
     }
 
     fn size_hint(&self) -> Option<usize> {

@@ -62,104 +62,77 @@ impl Keys {
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
+}
 
+/// Defines one method of [`Keys`] per key: `name(args) => "rest"` gives
+/// `format!("{prefix}/rest")`, the arguments spelled in `rest` as in `format!`.
+macro_rules! keys {
+    ($($(#[$doc:meta])* $name:ident($($arg:ident: $ty:ty),*) => $rest:literal;)*) => {
+        impl Keys {
+            $(
+                $(#[$doc])*
+                pub fn $name(&self, $($arg: $ty),*) -> String {
+                    format!(concat!("{prefix}/", $rest), prefix = self.prefix, $($arg = $arg),*)
+                }
+            )*
+        }
+    };
+}
+
+keys! {
     /// Query: add one demonstration to a skill (payload `DemoUpload`, reply `DemoAdded`).
-    pub fn demo_add(&self, skill: &str) -> String {
-        format!("{}/demos/{skill}/add", self.prefix)
-    }
+    demo_add(skill: &str) => "demos/{skill}/add";
     /// Query: list a skill's demonstrations (reply `DemoList`).
-    pub fn demo_list(&self, skill: &str) -> String {
-        format!("{}/demos/{skill}/list", self.prefix)
-    }
+    demo_list(skill: &str) => "demos/{skill}/list";
     /// Query: one demonstration (reply `DemoUpload`).
-    pub fn demo_get(&self, skill: &str, id: u64) -> String {
-        format!("{}/demos/{skill}/get/{id}", self.prefix)
-    }
+    demo_get(skill: &str, id: u64) => "demos/{skill}/get/{id}";
     /// Query: delete one demonstration (reply `DemoDeleted`).
-    pub fn demo_delete(&self, skill: &str, id: u64) -> String {
-        format!("{}/demos/{skill}/delete/{id}", self.prefix)
-    }
+    demo_delete(skill: &str, id: u64) => "demos/{skill}/delete/{id}";
     /// What the trainer's demo queryable declares.
-    pub fn demos_all(&self) -> String {
-        format!("{}/demos/**", self.prefix)
-    }
+    demos_all() => "demos/**";
 
     /// Query: start a training job (payload `TrainRequest`, reply `TrainAccepted`).
-    pub fn train(&self, skill: &str) -> String {
-        format!("{}/train/{skill}/start", self.prefix)
-    }
+    train(skill: &str) => "train/{skill}/start";
     /// Query: cancel a job (payload `CancelRequest`, reply `JobStatus`).
-    pub fn train_cancel(&self, skill: &str) -> String {
-        format!("{}/train/{skill}/cancel", self.prefix)
-    }
+    train_cancel(skill: &str) => "train/{skill}/cancel";
     /// Query: the status of a skill's jobs (reply `JobList`).
-    pub fn train_jobs(&self, skill: &str) -> String {
-        format!("{}/train/{skill}/jobs", self.prefix)
-    }
+    train_jobs(skill: &str) => "train/{skill}/jobs";
     /// What the trainer's training queryable declares.
-    pub fn train_all(&self) -> String {
-        format!("{}/train/**", self.prefix)
-    }
+    train_all() => "train/**";
     /// Publication: training progress of a skill (`JobStatus`, every EM iteration).
-    pub fn progress(&self, skill: &str) -> String {
-        format!("{}/progress/{skill}", self.prefix)
-    }
+    progress(skill: &str) => "progress/{skill}";
 
     /// Publication of every new model, and query for the latest (or `?version=N`): `ModelMessage`.
-    pub fn model(&self, skill: &str) -> String {
-        format!("{}/model/{skill}", self.prefix)
-    }
+    model(skill: &str) => "model/{skill}";
     /// What the trainer's model queryable declares; also what a reproducer following every
     /// skill subscribes to.
-    pub fn models_all(&self) -> String {
-        format!("{}/model/*", self.prefix)
-    }
+    models_all() => "model/*";
 
     /// Query: plan a reproduction with a stored model (payload `ReproduceRequest`, reply
     /// `Reproduction`).
-    pub fn reproduce(&self, skill: &str) -> String {
-        format!("{}/reproduce/{skill}", self.prefix)
-    }
+    reproduce(skill: &str) => "reproduce/{skill}";
     /// What the trainer's reproduce queryable declares.
-    pub fn reproduce_all(&self) -> String {
-        format!("{}/reproduce/*", self.prefix)
-    }
+    reproduce_all() => "reproduce/*";
 
     /// Publication: poses of one candidate frame of a skill (`FramePose`, 30-120 Hz).
-    pub fn frame(&self, skill: &str, frame: &str) -> String {
-        format!("{}/frames/{skill}/{frame}", self.prefix)
-    }
+    frame(skill: &str, frame: &str) => "frames/{skill}/{frame}";
     /// What a reproducer subscribes to: every skill's frames, so that a SelectSkill needs no
     /// new subscription (it reads only the followed skill's).
-    pub fn frames_all(&self) -> String {
-        format!("{}/frames/*/*", self.prefix)
-    }
+    frames_all() => "frames/*/*";
     /// Query: control of a robot's reproducer.
-    pub fn reproducer_control(&self, robot: &str) -> String {
-        format!("{}/reproducer/{robot}/control", self.prefix)
-    }
+    reproducer_control(robot: &str) => "reproducer/{robot}/control";
     /// Publication: a robot's reproducer telemetry.
-    pub fn telemetry(&self, robot: &str) -> String {
-        format!("{}/reproducer/{robot}/telemetry", self.prefix)
-    }
+    telemetry(robot: &str) => "reproducer/{robot}/telemetry";
 
     /// Publication: a robot's reproducer loop statistics (`LoopStats`, every second).
-    pub fn loop_stats(&self, robot: &str) -> String {
-        format!("{}/reproducer/{robot}/stats", self.prefix)
-    }
+    loop_stats(robot: &str) => "reproducer/{robot}/stats";
     /// Query: push an effector of a simulated robot (joint-sim; JSON `{"effector", "force", "duration"}`).
-    pub fn joint_push(&self, robot: &str) -> String {
-        format!("{}/joint/{robot}/push", self.prefix)
-    }
+    joint_push(robot: &str) => "joint/{robot}/push";
 
     /// Liveliness token of a service instance (`service` is `trainer`, `reproducer`, ...).
-    pub fn alive(&self, service: &str, instance: &str) -> String {
-        format!("{}/alive/{service}/{instance}", self.prefix)
-    }
+    alive(service: &str, instance: &str) => "alive/{service}/{instance}";
     /// Every liveliness token of a service.
-    pub fn alive_all(&self, service: &str) -> String {
-        format!("{}/alive/{service}/*", self.prefix)
-    }
+    alive_all(service: &str) => "alive/{service}/*";
 }
 
 /// The chunks of a key after the prefix, for routing a query inside a service.

@@ -106,13 +106,7 @@ impl WireFrame {
                 b: FrameOffset::Moving(unflatten(&b_field, &self.b, poses, d)?),
             });
         }
-        if self.b.len() != d {
-            return Err(ShapeError::Length {
-                field: b_field,
-                got: self.b.len(),
-                expected: d,
-            });
-        }
+        check_length(&b_field, self.b.len(), d)?;
         Ok(FrameSpec {
             a: FrameMatrix::Constant(unflatten(&a_field, &self.a, d, d)?),
             b: FrameOffset::Constant(self.b.clone()),
@@ -365,6 +359,18 @@ pub enum ShapeError {
     Overflow { field: String, sizes: Vec<usize> },
 }
 
+/// Refuses a flat array of `got` numbers where `expected` belong.
+fn check_length(field: &str, got: usize, expected: usize) -> Result<(), ShapeError> {
+    if got != expected {
+        return Err(ShapeError::Length {
+            field: field.to_string(),
+            got,
+            expected,
+        });
+    }
+    Ok(())
+}
+
 /// The product of sizes that came from the wire, checked (K*P*V*V can overflow).
 fn product(field: &str, sizes: &[usize]) -> Result<usize, ShapeError> {
     sizes
@@ -480,13 +486,8 @@ impl WireDemo {
         };
         let t = if self.t.is_empty() {
             None
-        } else if self.t.len() != n {
-            return Err(ShapeError::Length {
-                field: "t".into(),
-                got: self.t.len(),
-                expected: n,
-            });
         } else {
+            check_length("t", self.t.len(), n)?;
             Some(self.t.clone())
         };
         let frames = self
@@ -534,22 +535,10 @@ impl WireModel {
                         })
                     }
                 };
-                if m_ij.len() != v {
-                    return Err(ShapeError::Length {
-                        field: format!("mu[{i}][{j}]"),
-                        got: m_ij.len(),
-                        expected: v,
-                    });
-                }
+                check_length(&format!("mu[{i}][{j}]"), m_ij.len(), v)?;
                 mu.extend_from_slice(m_ij);
                 sigma.extend(flatten(&format!("sigma[{i}][{j}]"), s_ij, v)?);
-                if s_ij.len() != v {
-                    return Err(ShapeError::Length {
-                        field: format!("sigma[{i}][{j}]"),
-                        got: s_ij.len(),
-                        expected: v,
-                    });
-                }
+                check_length(&format!("sigma[{i}][{j}]"), s_ij.len(), v)?;
             }
         }
         Ok(WireModel {
@@ -584,13 +573,7 @@ impl WireModel {
             size("frames", self.frames)?,
             size("dim", self.dim)?,
         );
-        if self.priors.len() != k {
-            return Err(ShapeError::Length {
-                field: "priors".into(),
-                got: self.priors.len(),
-                expected: k,
-            });
-        }
+        check_length("priors", self.priors.len(), k)?;
         let mu = unflatten("mu", &self.mu, product("mu", &[k, p])?, v)?;
         let sigma = unflatten("sigma", &self.sigma, product("sigma", &[k, p, v])?, v)?;
         Ok(ModelFile {
@@ -921,13 +904,7 @@ impl Reproduction {
             size("components", self.components)?,
             size("sample_count", self.sample_count)?,
         );
-        if self.t.len() != n {
-            return Err(ShapeError::Length {
-                field: "t".into(),
-                got: self.t.len(),
-                expected: n,
-            });
-        }
+        check_length("t", self.t.len(), n)?;
         let sn = product("sample_count * steps", &[s, n])?;
         let sample_attractor = unflatten("sample_attractor", &self.sample_attractor, sn, d)?;
         let sample_x = unflatten("sample_x", &self.sample_x, sn, d)?;

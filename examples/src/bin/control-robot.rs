@@ -4,16 +4,14 @@
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, Endpoints};
+use skillspring_examples::Peer;
+use skillspring_proto::link::ask;
 use skillspring_proto::wire::{ControlCommand, ReproducerControl, ReproducerStatus};
 
 #[derive(Parser)]
 struct Args {
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: String,
-    #[arg(long, default_value = "skill")]
-    prefix: String,
+    #[command(flatten)]
+    peer: Peer,
     #[arg(long, default_value = "arm1")]
     robot: String,
     #[command(subcommand)]
@@ -71,9 +69,7 @@ async fn control(args: Args) -> zenoh::Result<ReproducerStatus> {
         time_scale,
         skill,
     };
-    let mut endpoints = Endpoints::default();
-    endpoints.connect.push(args.connect);
-    let session = endpoints.open().await?;
-    let key = Keys::new(&args.prefix)?.reproducer_control(&args.robot);
+    let session = args.peer.open().await?;
+    let key = args.peer.keys()?.reproducer_control(&args.robot);
     Ok(ask(&session, &key, "", Some(&request), Duration::from_secs(5)).await?)
 }

@@ -6,17 +6,14 @@
 use std::time::Duration;
 
 use clap::Parser;
-use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{encoding, payload, Endpoints};
+use skillspring_examples::Peer;
+use skillspring_proto::link::{encoding, payload};
 use skillspring_proto::wire::{unix_ns, FramePose};
 
 #[derive(Parser)]
 struct Args {
-    /// zenoh endpoint of a peer (a reproducer, a router).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: String,
-    #[arg(long, default_value = "skill")]
-    prefix: String,
+    #[command(flatten)]
+    peer: Peer,
     #[arg(long, default_value = "reach")]
     skill: String,
     #[arg(long, default_value = "goal")]
@@ -35,13 +32,8 @@ async fn main() -> zenoh::Result<()> {
     if args.xyz.len() != 3 {
         return Err("--xyz takes X,Y,Z".into());
     }
-    let session = Endpoints {
-        connect: vec![args.connect.clone()],
-        ..Default::default()
-    }
-    .open()
-    .await?;
-    let key = Keys::new(&args.prefix)?.frame(&args.skill, &args.frame);
+    let session = args.peer.open().await?;
+    let key = args.peer.keys()?.frame(&args.skill, &args.frame);
     let publisher = session
         .declare_publisher(key.clone())
         .encoding(encoding::<FramePose>())

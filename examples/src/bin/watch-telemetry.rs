@@ -3,17 +3,15 @@
 //!
 //! `watch-telemetry --robot arm1 --count 20`
 use clap::Parser;
-use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{decode_payload, Endpoints};
+use skillspring_examples::Peer;
+use skillspring_proto::link::decode_payload;
 use skillspring_proto::wire::ReproducerTelemetry;
 use zenoh::handlers::RingChannel;
 
 #[derive(Parser)]
 struct Args {
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: String,
-    #[arg(long, default_value = "skill")]
-    prefix: String,
+    #[command(flatten)]
+    peer: Peer,
     #[arg(long, default_value = "arm1")]
     robot: String,
     /// Samples to print before exiting.
@@ -29,15 +27,10 @@ fn fmt(v: &[f64]) -> String {
 #[tokio::main]
 async fn main() -> zenoh::Result<()> {
     let args = Args::parse();
-    let session = Endpoints {
-        connect: vec![args.connect.clone()],
-        ..Default::default()
-    }
-    .open()
-    .await?;
+    let session = args.peer.open().await?;
     // A ring keeps the newest samples: a slow terminal drops old ones rather than lagging.
     let subscriber = session
-        .declare_subscriber(Keys::new(&args.prefix)?.telemetry(&args.robot))
+        .declare_subscriber(args.peer.keys()?.telemetry(&args.robot))
         .with(RingChannel::new(16))
         .await?;
     for _ in 0..args.count {

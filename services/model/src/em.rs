@@ -27,12 +27,55 @@ macro_rules! with_const_dim {
     };
 }
 
+/// Defines the step `$name`: `$avx2`, the `#[inline(always)]` method `$portable` compiled for
+/// AVX2 and FMA (same code, twice the SIMD width), where the CPU has them, else `$portable`.
+macro_rules! wide_simd_step {
+    ($(#[$doc:meta])* pub fn $name:ident(&mut self, $($arg:ident: $ty:ty),*) -> $ret:ty
+        => $avx2:ident / $portable:ident) => {
+        $(#[$doc])*
+        pub fn $name(&mut self, $($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if wide_simd() {
+                // SAFETY: the CPU was just checked to have AVX2 and FMA.
+                return unsafe { self.$avx2($($arg),*) };
+            }
+            self.$portable($($arg),*)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $avx2(&mut self, $($arg: $ty),*) -> $ret {
+            self.$portable($($arg),*)
+        }
+    };
+}
+
 mod init;
 mod kernels;
 
 pub use init::{init_kmeans, init_time_based};
 use kernels::*;
 pub use kernels::{exp_non_positive, MAX_DIM};
+
+/// `sigma = S2 - s1 s1^T + reg I` from the weighted moments about a centre (`s1` the first,
+/// `S2` the lower triangle of the second, as [`weighted_moments`] leaves them).
+#[inline(always)]
+fn set_covariance(
+    sigma: &mut DMatrix<f64>,
+    v: usize,
+    s1: &[f64; MAX_DIM],
+    s2: &[f64; MAX_DIM * MAX_DIM],
+    reg: f64,
+) {
+    for a in 0..v {
+        for b in 0..=a {
+            let e = s2[a * MAX_DIM + b] - s1[a] * s1[b];
+            sigma[(a, b)] = e;
+            sigma[(b, a)] = e;
+        }
+    }
+    add_to_diagonal(sigma, reg);
+}
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EmError {
@@ -141,24 +184,13 @@ impl EmWorkspace {
         }
     }
 
-    /// The E-step in log space: `log pi_i + sum_j log N(X_nj | Z^mu_ij, Z^Sigma_ij)` for every
-    /// component and sample, then per sample `gamma_ni = exp(. - logsumexp_k(.))`. Returns the
-    /// mean log-likelihood per datapoint `(1/N) sum_n logsumexp_i(...)`. Working with logs
-    /// keeps 3 frames of 7-D data from underflowing to 0/0, where a linear-space E-step fails.
-    pub fn e_step(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
-        #[cfg(target_arch = "x86_64")]
-        if wide_simd() {
-            // SAFETY: the CPU was just checked to have AVX2 and FMA.
-            return unsafe { self.e_step_avx2(gmm, iteration) };
-        }
-        self.e_step_portable(gmm, iteration)
-    }
-
-    /// [`EmWorkspace::e_step`] compiled for AVX2 and FMA (same code, twice the SIMD width).
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn e_step_avx2(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
-        self.e_step_portable(gmm, iteration)
+    wide_simd_step! {
+        /// The E-step in log space: `log pi_i + sum_j log N(X_nj | Z^mu_ij, Z^Sigma_ij)` for every
+        /// component and sample, then per sample `gamma_ni = exp(. - logsumexp_k(.))`. Returns the
+        /// mean log-likelihood per datapoint `(1/N) sum_n logsumexp_i(...)`. Working with logs
+        /// keeps 3 frames of 7-D data from underflowing to 0/0, where a linear-space E-step fails.
+        pub fn e_step(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError>
+            => e_step_avx2 / e_step_portable
     }
 
     #[inline(always)]
@@ -221,29 +253,19 @@ impl EmWorkspace {
         Ok(total / n as f64)
     }
 
-    /// The M-step (eq. 4): `pi_i = sum_n gamma_ni / N`, and with `w_ni = gamma_ni / sum_n gamma_ni`,
-    /// `Z^mu_ij = sum_n w_ni X_nj`, `Z^Sigma_ij = sum_n w_ni (X_nj - Z^mu_ij)(..)^T + reg I`.
-    /// The moments are taken about the previous mean, which is close to the new one, so the
-    /// one-pass covariance does not lose digits to cancellation.
-    ///
-    /// A component whose summed responsibility underflows (below `f64::MIN_POSITIVE`) has no
-    /// weights to estimate from; instead of aborting, it is re-seeded where the model is worst
-    /// (see `reseed` below for how and why). Returns how many components were re-seeded: 0 in a
-    /// normal run, whose numbers this leaves untouched.
-    pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
-        #[cfg(target_arch = "x86_64")]
-        if wide_simd() {
-            // SAFETY: the CPU was just checked to have AVX2 and FMA.
-            return unsafe { self.m_step_avx2(reg, gmm) };
-        }
-        self.m_step_portable(reg, gmm)
-    }
-
-    /// [`EmWorkspace::m_step`] compiled for AVX2 and FMA.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn m_step_avx2(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
-        self.m_step_portable(reg, gmm)
+    wide_simd_step! {
+        /// The M-step (eq. 4): `pi_i = sum_n gamma_ni / N`, and with
+        /// `w_ni = gamma_ni / sum_n gamma_ni`, `Z^mu_ij = sum_n w_ni X_nj`,
+        /// `Z^Sigma_ij = sum_n w_ni (X_nj - Z^mu_ij)(..)^T + reg I`. The moments are taken about
+        /// the previous mean, which is close to the new one, so the one-pass covariance does not
+        /// lose digits to cancellation.
+        ///
+        /// A component whose summed responsibility underflows (below `f64::MIN_POSITIVE`) has no
+        /// weights to estimate from; instead of aborting, it is re-seeded where the model is worst
+        /// (see `reseed` below for how and why). Returns how many components were re-seeded: 0 in a
+        /// normal run, whose numbers this leaves untouched.
+        pub fn m_step(&mut self, reg: f64, gmm: &mut TpGmm) -> usize
+            => m_step_avx2 / m_step_portable
     }
 
     #[inline(always)]
@@ -275,15 +297,7 @@ impl EmWorkspace {
                 for a in 0..v {
                     mu[a] = c[a] + s1[a];
                 }
-                let sigma = &mut gmm.sigma[i][j];
-                for a in 0..v {
-                    for b in 0..=a {
-                        let e = s2[a * MAX_DIM + b] - s1[a] * s1[b];
-                        sigma[(a, b)] = e;
-                        sigma[(b, a)] = e;
-                    }
-                }
-                add_to_diagonal(sigma, reg);
+                set_covariance(&mut gmm.sigma[i][j], v, &s1, &s2, reg);
             }
         }
         if !collapsed.is_empty() {
@@ -321,15 +335,7 @@ impl EmWorkspace {
                 for a in 0..v {
                     mu[a] = x[worst * v + a];
                 }
-                let sigma = &mut gmm.sigma[i][j];
-                for a in 0..v {
-                    for b in 0..=a {
-                        let e = s2[a * MAX_DIM + b] - s1[a] * s1[b];
-                        sigma[(a, b)] = e;
-                        sigma[(b, a)] = e;
-                    }
-                }
-                add_to_diagonal(sigma, reg);
+                set_covariance(&mut gmm.sigma[i][j], v, &s1, &s2, reg);
             }
         }
         for &i in collapsed {

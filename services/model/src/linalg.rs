@@ -294,22 +294,14 @@ pub fn symmetric_eigen_in_place(
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
                 for k in 0..n {
-                    let mkp = m[(k, p)];
-                    let mkq = m[(k, q)];
-                    m[(k, p)] = c * mkp - s * mkq;
-                    m[(k, q)] = s * mkp + c * mkq;
+                    (m[(k, p)], m[(k, q)]) = rotate(c, s, m[(k, p)], m[(k, q)]);
                 }
                 for k in 0..n {
-                    let mpk = m[(p, k)];
-                    let mqk = m[(q, k)];
-                    m[(p, k)] = c * mpk - s * mqk;
-                    m[(q, k)] = s * mpk + c * mqk;
+                    (m[(p, k)], m[(q, k)]) = rotate(c, s, m[(p, k)], m[(q, k)]);
                 }
                 for k in 0..n {
-                    let vkp = vectors[(k, p)];
-                    let vkq = vectors[(k, q)];
-                    vectors[(k, p)] = c * vkp - s * vkq;
-                    vectors[(k, q)] = s * vkp + c * vkq;
+                    (vectors[(k, p)], vectors[(k, q)]) =
+                        rotate(c, s, vectors[(k, p)], vectors[(k, q)]);
                 }
             }
         }
@@ -317,6 +309,12 @@ pub fn symmetric_eigen_in_place(
     for i in 0..n {
         values[i] = m[(i, i)];
     }
+}
+
+/// The plane rotation by (cos, sin) = (c, s) of the pair (x, y), one step of a Jacobi sweep.
+#[inline(always)]
+fn rotate(c: f64, s: f64, x: f64, y: f64) -> (f64, f64) {
+    (c * x - s * y, s * x + c * y)
 }
 
 /// Writes `V diag(f(values)) V^T` into `out`: a spectral function of a symmetric matrix.

@@ -99,131 +99,8 @@ impl TrainedModel {
     /// Reads and checks a model file: shapes, finite numbers, priors, positive definite
     /// covariances.
     pub fn from_file(f: &ModelFile) -> Result<Self, ModelError> {
-        let k = f.priors.len();
-        if k == 0 {
-            return Err(ModelError::NoComponents);
-        }
-        let p = f.mu.first().map_or(0, Vec::len);
-        let v = f.mu.first().and_then(|m| m.first()).map_or(0, Vec::len);
-        let shape = |field, got, expected| {
-            if got == expected {
-                Ok(())
-            } else {
-                Err(ModelError::Shape {
-                    field,
-                    got,
-                    expected,
-                    k,
-                    p,
-                    v,
-                })
-            }
-        };
-        shape("mu", f.mu.len(), k)?;
-        shape("sigma", f.sigma.len(), k)?;
-        if p == 0 {
-            return Err(ModelError::Shape {
-                field: "mu[0]",
-                got: 0,
-                expected: 1,
-                k,
-                p,
-                v,
-            });
-        }
-        shape("frames", f.frames.len(), p)?;
-        if !(f.input.dim >= 1 && f.input.dim < v) {
-            return Err(ModelError::InputDim {
-                dim: f.input.dim,
-                v,
-            });
-        }
-        for (name, range) in [("input.min", &f.input.min), ("input.max", &f.input.max)] {
-            if !range.is_empty() && range.len() != f.input.dim {
-                return Err(ModelError::Shape {
-                    field: name,
-                    got: range.len(),
-                    expected: f.input.dim,
-                    k,
-                    p,
-                    v,
-                });
-            }
-            if range.iter().any(|x| !x.is_finite()) {
-                return Err(ModelError::NonFinite { field: name });
-            }
-        }
-        if f.input.kind != InputKind::Task && f.input.dim != 1 {
-            return Err(ModelError::ScalarInput {
-                kind: f.input.kind,
-                dim: f.input.dim,
-            });
-        }
-        for (name, value) in [
-            ("kp", f.kp),
-            ("dt", f.dt),
-            ("input.phase_tau", f.input.phase_tau),
-            ("input.phase_alpha", f.input.phase_alpha),
-        ] {
-            if !(value > 0.0 && value.is_finite()) {
-                return Err(ModelError::NotPositive { name, value });
-            }
-        }
-        if !(f.kv >= 0.0 && f.kv.is_finite()) {
-            return Err(ModelError::NonFinite { field: "kv" });
-        }
-        if f.priors.iter().any(|x| !x.is_finite()) {
-            return Err(ModelError::NonFinite { field: "priors" });
-        }
-        let sum: f64 = f.priors.iter().sum();
-        if f.priors.iter().any(|&x| x <= 0.0) || (sum - 1.0).abs() > 1e-9 {
-            return Err(ModelError::Priors { sum });
-        }
-        let mut gmm = TpGmm {
-            priors: f.priors.clone(),
-            mu: vec![],
-            sigma: vec![],
-            input_dim: f.input.dim,
-        };
-        for i in 0..k {
-            shape("mu[i]", f.mu[i].len(), p)?;
-            shape("sigma[i]", f.sigma[i].len(), p)?;
-            let (mut mus, mut sigmas) = (vec![], vec![]);
-            for j in 0..p {
-                shape("mu[i][j]", f.mu[i][j].len(), v)?;
-                shape("sigma[i][j]", f.sigma[i][j].len(), v)?;
-                for row in &f.sigma[i][j] {
-                    shape("sigma[i][j][r]", row.len(), v)?;
-                }
-                let mu = DVector::from_column_slice(&f.mu[i][j]);
-                let sigma = DMatrix::from_fn(v, v, |r, c| f.sigma[i][j][r][c]);
-                if mu.iter().any(|x| !x.is_finite()) {
-                    return Err(ModelError::NonFinite { field: "mu" });
-                }
-                if sigma.iter().any(|x| !x.is_finite()) {
-                    return Err(ModelError::NonFinite { field: "sigma" });
-                }
-                let scale = sigma.amax();
-                if (&sigma - sigma.transpose()).amax() > 1e-9 * scale {
-                    return Err(ModelError::NotSymmetric {
-                        component: i,
-                        frame: j,
-                    });
-                }
-                let mut l = DMatrix::zeros(v, v);
-                cholesky_into(&sigma, &mut l).map_err(|source| {
-                    ModelError::NotPositiveDefinite {
-                        component: i,
-                        frame: j,
-                        source,
-                    }
-                })?;
-                mus.push(mu);
-                sigmas.push(sigma);
-            }
-            gmm.mu.push(mus);
-            gmm.sigma.push(sigmas);
-        }
+        let sizes = check_file(f)?;
+        let gmm = gaussians(f, sizes)?;
         Ok(TrainedModel {
             gmm,
             frame_names: f.frames.clone(),
@@ -236,6 +113,135 @@ impl TrainedModel {
             iterations: f.iterations,
             history: f.log_likelihood_history.clone(),
             settings: f.settings.clone(),
+        })
+    }
+}
+
+/// The model file's sizes (K, P, V) once its shapes and numbers other than the Gaussians'
+/// are checked.
+fn check_file(f: &ModelFile) -> Result<(usize, usize, usize), ModelError> {
+    let k = f.priors.len();
+    if k == 0 {
+        return Err(ModelError::NoComponents);
+    }
+    let p = f.mu.first().map_or(0, Vec::len);
+    let v = f.mu.first().and_then(|m| m.first()).map_or(0, Vec::len);
+    let shape = |field, got, expected| check_shape(field, got, expected, (k, p, v));
+    shape("mu", f.mu.len(), k)?;
+    shape("sigma", f.sigma.len(), k)?;
+    if p == 0 {
+        shape("mu[0]", 0, 1)?;
+    }
+    shape("frames", f.frames.len(), p)?;
+    if !(f.input.dim >= 1 && f.input.dim < v) {
+        return Err(ModelError::InputDim {
+            dim: f.input.dim,
+            v,
+        });
+    }
+    for (name, range) in [("input.min", &f.input.min), ("input.max", &f.input.max)] {
+        if !range.is_empty() {
+            shape(name, range.len(), f.input.dim)?;
+        }
+        if range.iter().any(|x| !x.is_finite()) {
+            return Err(ModelError::NonFinite { field: name });
+        }
+    }
+    if f.input.kind != InputKind::Task && f.input.dim != 1 {
+        return Err(ModelError::ScalarInput {
+            kind: f.input.kind,
+            dim: f.input.dim,
+        });
+    }
+    for (name, value) in [
+        ("kp", f.kp),
+        ("dt", f.dt),
+        ("input.phase_tau", f.input.phase_tau),
+        ("input.phase_alpha", f.input.phase_alpha),
+    ] {
+        if !(value > 0.0 && value.is_finite()) {
+            return Err(ModelError::NotPositive { name, value });
+        }
+    }
+    if !(f.kv >= 0.0 && f.kv.is_finite()) {
+        return Err(ModelError::NonFinite { field: "kv" });
+    }
+    if f.priors.iter().any(|x| !x.is_finite()) {
+        return Err(ModelError::NonFinite { field: "priors" });
+    }
+    let sum: f64 = f.priors.iter().sum();
+    if f.priors.iter().any(|&x| x <= 0.0) || (sum - 1.0).abs() > 1e-9 {
+        return Err(ModelError::Priors { sum });
+    }
+    Ok((k, p, v))
+}
+
+/// The Gaussians of a model file of sizes (K, P, V): finite, symmetric, positive definite.
+fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, ModelError> {
+    let shape = |field, got, expected| check_shape(field, got, expected, (k, p, v));
+    let mut gmm = TpGmm {
+        priors: f.priors.clone(),
+        mu: vec![],
+        sigma: vec![],
+        input_dim: f.input.dim,
+    };
+    for i in 0..k {
+        shape("mu[i]", f.mu[i].len(), p)?;
+        shape("sigma[i]", f.sigma[i].len(), p)?;
+        let (mut mus, mut sigmas) = (vec![], vec![]);
+        for j in 0..p {
+            shape("mu[i][j]", f.mu[i][j].len(), v)?;
+            shape("sigma[i][j]", f.sigma[i][j].len(), v)?;
+            for row in &f.sigma[i][j] {
+                shape("sigma[i][j][r]", row.len(), v)?;
+            }
+            let mu = DVector::from_column_slice(&f.mu[i][j]);
+            let sigma = DMatrix::from_fn(v, v, |r, c| f.sigma[i][j][r][c]);
+            if mu.iter().any(|x| !x.is_finite()) {
+                return Err(ModelError::NonFinite { field: "mu" });
+            }
+            if sigma.iter().any(|x| !x.is_finite()) {
+                return Err(ModelError::NonFinite { field: "sigma" });
+            }
+            let scale = sigma.amax();
+            if (&sigma - sigma.transpose()).amax() > 1e-9 * scale {
+                return Err(ModelError::NotSymmetric {
+                    component: i,
+                    frame: j,
+                });
+            }
+            let mut l = DMatrix::zeros(v, v);
+            cholesky_into(&sigma, &mut l).map_err(|source| ModelError::NotPositiveDefinite {
+                component: i,
+                frame: j,
+                source,
+            })?;
+            mus.push(mu);
+            sigmas.push(sigma);
+        }
+        gmm.mu.push(mus);
+        gmm.sigma.push(sigmas);
+    }
+    Ok(gmm)
+}
+
+/// A field's length against what K, P and V make it.
+fn check_shape(
+    field: &'static str,
+    got: usize,
+    expected: usize,
+    (k, p, v): (usize, usize, usize),
+) -> Result<(), ModelError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(ModelError::Shape {
+            field,
+            got,
+            expected,
+            k,
+            p,
+            v,
         })
     }
 }

@@ -11,7 +11,7 @@ use crate::gmr::CovarianceForm;
 use crate::input::input_at;
 use crate::linalg::cholesky_into;
 use crate::model::TrainedModel;
-use crate::realtime::{Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
+use crate::realtime::{Command, Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
 use crate::rng::Rng;
 use crate::stiffness::Stiffness;
 
@@ -344,6 +344,47 @@ struct Sample {
     path: SampledPath,
 }
 
+impl Sample {
+    /// `settings.samples` samples at `x0`, at rest, each with its smoothed noise.
+    fn draw(settings: &ReproduceSettings, x0: &[f64]) -> Vec<Sample> {
+        let d = x0.len();
+        let mut rng = Rng::seed(settings.seed);
+        let width = settings.noise_correlation / settings.dt;
+        (0..settings.samples)
+            .map(|_| Sample {
+                noise: smooth_noise(&mut rng, settings.steps, d, width),
+                offset: DVector::zeros(d),
+                attractor: DVector::zeros(d),
+                ddx: DVector::zeros(d),
+                x: x0.to_vec(),
+                dx: vec![0.0; d],
+                path: SampledPath {
+                    attractor: vec![],
+                    x: vec![],
+                },
+            })
+            .collect()
+    }
+
+    /// Step `n`: the attractor `y_hat_n + L_n z_n` drives this sample's own state.
+    fn step(&mut self, n: usize, c: &Command, chol: &DMatrix<f64>, dt: f64) {
+        self.offset.gemv(1.0, chol, &self.noise[n], 0.0);
+        self.attractor.copy_from(&c.attractor);
+        self.attractor += &self.offset;
+        acceleration(
+            &c.kp,
+            &c.kv,
+            &self.attractor,
+            &self.x,
+            &self.dx,
+            &mut self.ddx,
+        );
+        integrate(&mut self.x, &mut self.dx, &self.ddx, dt);
+        self.path.attractor.push(rows(&self.attractor));
+        self.path.x.push(self.x.clone());
+    }
+}
+
 /// Reproduces `model` in `situation` from `x0` at rest: at step n = 1..steps the input is
 /// [`input_at`] time `t_n = n dt` (its phase, or row n of the task variables, clamped), the
 /// reproducer gives y_hat and eq. (1)'s acceleration from the state before the step
@@ -361,8 +402,62 @@ pub fn reproduce(
     x0: &[f64],
     settings: &ReproduceSettings,
 ) -> Result<ReproFile, ReproduceError> {
+    check_reproduction(model, situation, x0, settings)?;
     let d = model.gmm.out_dim();
-    let p = model.gmm.frames();
+    let options = ReproducerOptions {
+        stiffness: settings.stiffness,
+        covariance: settings.covariance,
+        gmr_reg: GMR_REG,
+        relevance: true,
+    };
+    let mut reproducer = Reproducer::new(&model.gmm, options)?;
+    let mut x = x0.to_vec();
+    let mut dx = vec![0.0; d];
+    let mut out = empty_reproduction(settings.stiffness);
+    let mut samples = Sample::draw(settings, x0);
+    let mut chol = DMatrix::zeros(d, d);
+    let mut u = vec![0.0; model.gmm.input_dim];
+    for n in 0..settings.steps {
+        let tick = |error| ReproduceError::Tick { step: n, error };
+        // 0-based here: the command at t_{n+1} = (n+1) dt moves the state at n dt to (n+1) dt.
+        let t = (n + 1) as f64 * settings.dt;
+        for (j, poses) in situation.frames.iter().enumerate() {
+            let pose = &poses[if poses.len() == 1 { 0 } else { n }];
+            // Only moving frames need the product redone at every step.
+            if n == 0 || poses.len() > 1 {
+                reproducer.set_frame(j, pose).map_err(tick)?;
+            }
+        }
+        input_at(&model.input, t, task_input(model, situation, n)?, &mut u);
+        let c = reproducer.tick(&u, &x, &dx).map_err(tick)?;
+        integrate(&mut x, &mut dx, &c.ddx, settings.dt);
+        if !samples.is_empty() {
+            cholesky_into(&c.attractor_cov, &mut chol).map_err(|source| {
+                tick(ReproducerError::DegenerateProduct {
+                    component: 0,
+                    source,
+                })
+            })?;
+        }
+        for s in &mut samples {
+            s.step(n, c, &chol, settings.dt);
+        }
+        out.t.push(t);
+        out.input.push(u.clone());
+        record(&mut out, c, &x, &dx);
+    }
+    out.samples = samples.into_iter().map(|s| s.path).collect();
+    Ok(out)
+}
+
+/// The start state, the settings and the frames fit the model.
+fn check_reproduction(
+    model: &TrainedModel,
+    situation: &Situation,
+    x0: &[f64],
+    settings: &ReproduceSettings,
+) -> Result<(), ReproduceError> {
+    let (d, p) = (model.gmm.out_dim(), model.gmm.frames());
     if x0.len() != d {
         return Err(ReproduceError::X0 {
             got: x0.len(),
@@ -380,16 +475,27 @@ pub fn reproduce(
             names: model.frame_names.join(", "),
         });
     }
-    let options = ReproducerOptions {
-        stiffness: settings.stiffness,
-        covariance: settings.covariance,
-        gmr_reg: GMR_REG,
-        relevance: true,
-    };
-    let mut reproducer = Reproducer::new(&model.gmm, options)?;
-    let mut x = x0.to_vec();
-    let mut dx = vec![0.0; d];
-    let mut out = ReproFile {
+    Ok(())
+}
+
+/// The task input at step `n` (empty for time and phase inputs, which come from the clock).
+fn task_input<'s>(
+    model: &TrainedModel,
+    situation: &'s Situation,
+    n: usize,
+) -> Result<&'s [f64], ReproduceError> {
+    match (model.input.kind, &situation.input) {
+        (InputKind::Task, Some(rows)) => Ok(rows[if rows.len() == 1 { 0 } else { n }].as_slice()),
+        (InputKind::Task, None) => Err(ReproduceError::MissingInput {
+            dim: model.input.dim,
+        }),
+        _ => Ok(&[]),
+    }
+}
+
+/// A reproduction with no steps yet.
+fn empty_reproduction(stiffness: Stiffness) -> ReproFile {
+    ReproFile {
         t: vec![],
         input: vec![],
         attractor: vec![],
@@ -399,91 +505,28 @@ pub fn reproduce(
         ddx: vec![],
         relevance: vec![],
         activations: vec![],
-        stiffness_mode: match settings.stiffness {
+        stiffness_mode: match stiffness {
             Stiffness::Constant { .. } => "constant".into(),
             Stiffness::Variable { .. } => "variable".into(),
         },
-        stiffness: match settings.stiffness {
+        stiffness: match stiffness {
             Stiffness::Constant { .. } => None,
             Stiffness::Variable { .. } => Some(vec![]),
         },
         samples: vec![],
-    };
-    let mut rng = Rng::seed(settings.seed);
-    let width = settings.noise_correlation / settings.dt;
-    let mut samples: Vec<Sample> = (0..settings.samples)
-        .map(|_| Sample {
-            noise: smooth_noise(&mut rng, settings.steps, d, width),
-            offset: DVector::zeros(d),
-            attractor: DVector::zeros(d),
-            ddx: DVector::zeros(d),
-            x: x0.to_vec(),
-            dx: vec![0.0; d],
-            path: SampledPath {
-                attractor: vec![],
-                x: vec![],
-            },
-        })
-        .collect();
-    let mut chol = DMatrix::zeros(d, d);
-    let mut u = vec![0.0; model.gmm.input_dim];
-    for n in 0..settings.steps {
-        // 0-based here: the command at t_{n+1} = (n+1) dt moves the state at n dt to (n+1) dt.
-        let t = (n + 1) as f64 * settings.dt;
-        for (j, poses) in situation.frames.iter().enumerate() {
-            let pose = &poses[if poses.len() == 1 { 0 } else { n }];
-            // Only moving frames need the product redone at every step.
-            if n == 0 || poses.len() > 1 {
-                reproducer
-                    .set_frame(j, pose)
-                    .map_err(|error| ReproduceError::Tick { step: n, error })?;
-            }
-        }
-        let task: &[f64] = match (model.input.kind, &situation.input) {
-            (InputKind::Task, Some(rows)) => rows[if rows.len() == 1 { 0 } else { n }].as_slice(),
-            (InputKind::Task, None) => {
-                return Err(ReproduceError::MissingInput {
-                    dim: model.input.dim,
-                })
-            }
-            _ => &[],
-        };
-        input_at(&model.input, t, task, &mut u);
-        let c = reproducer
-            .tick(&u, &x, &dx)
-            .map_err(|error| ReproduceError::Tick { step: n, error })?;
-        integrate(&mut x, &mut dx, &c.ddx, settings.dt);
-        if !samples.is_empty() {
-            cholesky_into(&c.attractor_cov, &mut chol).map_err(|source| ReproduceError::Tick {
-                step: n,
-                error: ReproducerError::DegenerateProduct {
-                    component: 0,
-                    source,
-                },
-            })?;
-        }
-        for s in &mut samples {
-            s.offset.gemv(1.0, &chol, &s.noise[n], 0.0);
-            s.attractor.copy_from(&c.attractor);
-            s.attractor += &s.offset;
-            acceleration(&c.kp, &c.kv, &s.attractor, &s.x, &s.dx, &mut s.ddx);
-            integrate(&mut s.x, &mut s.dx, &s.ddx, settings.dt);
-            s.path.attractor.push(rows(&s.attractor));
-            s.path.x.push(s.x.clone());
-        }
-        out.t.push(t);
-        out.input.push(u.clone());
-        out.attractor.push(rows(&c.attractor));
-        out.attractor_cov.push(matrix_rows(&c.attractor_cov));
-        out.x.push(x.clone());
-        out.dx.push(dx.clone());
-        out.ddx.push(rows(&c.ddx));
-        out.relevance.push(rows(&c.relevance));
-        out.activations.push(rows(&c.activations));
-        if let Some(k) = out.stiffness.as_mut() {
-            k.push(matrix_rows(&c.kp));
-        }
     }
-    out.samples = samples.into_iter().map(|s| s.path).collect();
-    Ok(out)
+}
+
+/// Appends one step's command and the state it led to.
+fn record(out: &mut ReproFile, c: &Command, x: &[f64], dx: &[f64]) {
+    out.attractor.push(rows(&c.attractor));
+    out.attractor_cov.push(matrix_rows(&c.attractor_cov));
+    out.x.push(x.to_vec());
+    out.dx.push(dx.to_vec());
+    out.ddx.push(rows(&c.ddx));
+    out.relevance.push(rows(&c.relevance));
+    out.activations.push(rows(&c.activations));
+    if let Some(k) = out.stiffness.as_mut() {
+        k.push(matrix_rows(&c.kp));
+    }
 }

@@ -214,26 +214,9 @@ impl Reproducer {
     /// eq. (3) can be computed in, so that one bad pose cannot stop every later tick.
     /// Allocation-free.
     pub fn set_frame(&mut self, j: usize, frame: &Frame) -> Result<(), ReproducerError> {
-        let p = self.frames.len();
-        if j >= p {
-            return Err(ReproducerError::NoSuchFrame {
-                frame: j,
-                frames: p,
-            });
-        }
         let d = self.gmm.out_dim();
-        if frame.a.nrows() != d || frame.a.ncols() != d || frame.b.len() != d {
-            return Err(ReproducerError::FrameShape {
-                frame: j,
-                expected: d * d,
-                dim: d,
-                a: frame.a.len(),
-                b: frame.b.len(),
-            });
-        }
-        if frame.a.iter().chain(frame.b.iter()).any(|v| !v.is_finite()) {
-            return Err(ReproducerError::FrameNotFinite { frame: j });
-        }
+        let (a, b) = (frame.a.as_slice(), frame.b.as_slice());
+        self.check_pose(j, a, frame.a.shape() == (d, d), b)?;
         self.candidate.set(frame);
         self.accept_candidate(j)
     }
@@ -246,6 +229,21 @@ impl Reproducer {
         a_row_major: &[f64],
         b: &[f64],
     ) -> Result<(), ReproducerError> {
+        let d = self.gmm.out_dim();
+        self.check_pose(j, a_row_major, a_row_major.len() == d * d, b)?;
+        self.candidate.set_rows(a_row_major, b);
+        self.accept_candidate(j)
+    }
+
+    /// Refuses a pose for frame j unless the frame exists, `A` is D x D (`a_square`; `a` its
+    /// entries in any order), `b` has D entries, and all are finite.
+    fn check_pose(
+        &self,
+        j: usize,
+        a: &[f64],
+        a_square: bool,
+        b: &[f64],
+    ) -> Result<(), ReproducerError> {
         let p = self.frames.len();
         if j >= p {
             return Err(ReproducerError::NoSuchFrame {
@@ -254,20 +252,19 @@ impl Reproducer {
             });
         }
         let d = self.gmm.out_dim();
-        if a_row_major.len() != d * d || b.len() != d {
+        if !a_square || b.len() != d {
             return Err(ReproducerError::FrameShape {
                 frame: j,
                 expected: d * d,
                 dim: d,
-                a: a_row_major.len(),
+                a: a.len(),
                 b: b.len(),
             });
         }
-        if a_row_major.iter().chain(b).any(|v| !v.is_finite()) {
+        if a.iter().chain(b).any(|v| !v.is_finite()) {
             return Err(ReproducerError::FrameNotFinite { frame: j });
         }
-        self.candidate.set_rows(a_row_major, b);
-        self.accept_candidate(j)
+        Ok(())
     }
 
     /// Makes the candidate pose frame j if its `A` can be inverted (the candidate's input block

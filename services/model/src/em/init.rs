@@ -11,13 +11,19 @@ use crate::linalg::add_to_diagonal;
 use crate::rng::Rng;
 
 /// The initial model of a partition of the samples: each group's sample mean and covariance
-/// (N - 1) per frame, plus `init_reg I`; priors proportional to the group sizes.
-pub(super) fn model_from_groups(
+/// (N - 1) per frame, plus `init_reg I`; priors proportional to the group sizes. A group with
+/// fewer than the V + 1 samples of a full-rank covariance is refused with
+/// `sparse(group, count, needed)`.
+fn model_from_groups(
     data: &TrainingData,
     groups: &[Vec<usize>],
     init_reg: f64,
-) -> TpGmm {
+    sparse: impl FnOnce(usize, usize, usize) -> EmError,
+) -> Result<TpGmm, EmError> {
     let (n, v) = (data.samples(), data.dim());
+    if let Some((i, g)) = groups.iter().enumerate().find(|(_, g)| g.len() < v + 1) {
+        return Err(sparse(i, g.len(), v + 1));
+    }
     let total: usize = groups.iter().map(Vec::len).sum();
     let mut gmm = TpGmm {
         priors: vec![],
@@ -50,7 +56,7 @@ pub(super) fn model_from_groups(
         gmm.mu.push(mus);
         gmm.sigma.push(sigmas);
     }
-    gmm
+    Ok(gmm)
 }
 
 /// Each component needs V + 1 samples for a full-rank covariance estimate.
@@ -89,18 +95,15 @@ pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<T
             groups[i].push(n);
         }
     }
-    for (i, g) in groups.iter().enumerate() {
-        if g.len() < data.dim() + 1 {
-            return Err(EmError::SparseInitBin {
-                needed: data.dim() + 1,
-                component: i,
-                count: g.len(),
-                from: sep[i],
-                to: sep[i + 1],
-            });
+    model_from_groups(data, &groups, init_reg, |component, count, needed| {
+        EmError::SparseInitBin {
+            needed,
+            component,
+            count,
+            from: sep[component],
+            to: sep[component + 1],
         }
-    }
-    Ok(model_from_groups(data, &groups, init_reg))
+    })
 }
 
 /// k-means++ seeding (Arthur and Vassilvitskii 2007) on the samples stacked over all frames,
@@ -186,14 +189,11 @@ pub fn init_kmeans(
     let groups: Vec<Vec<usize>> = (0..k)
         .map(|i| (0..n).filter(|&c| assignment[c] == i).collect())
         .collect();
-    for (i, g) in groups.iter().enumerate() {
-        if g.len() < data.dim() + 1 {
-            return Err(EmError::SparseCluster {
-                needed: data.dim() + 1,
-                component: i,
-                count: g.len(),
-            });
+    model_from_groups(data, &groups, init_reg, |component, count, needed| {
+        EmError::SparseCluster {
+            needed,
+            component,
+            count,
         }
-    }
-    Ok(model_from_groups(data, &groups, init_reg))
+    })
 }

@@ -1,0 +1,33 @@
+//! What every example that talks zenoh starts with: where to connect and under which prefix,
+//! as flags (`--connect`, `--prefix`), and the session and keys they give.
+use skillspring_proto::keys::{BadName, Keys, DEFAULT_ENDPOINT, DEFAULT_PREFIX};
+use skillspring_proto::link::{Endpoints, LinkError};
+
+// The flags that say where the system is; `#[command(flatten)]` them into a program's `Args`.
+// (A doc comment here would become every program's `--help` summary.)
+#[derive(clap::Args)]
+pub struct Peer {
+    /// zenoh endpoint of a peer (a reproducer, a trainer, a router).
+    #[arg(long, default_value = DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// Key prefix of the system (the services' `--prefix`).
+    #[arg(long, default_value = DEFAULT_PREFIX)]
+    pub prefix: String,
+}
+
+impl Peer {
+    /// A zenoh session connected to `--connect`.
+    pub async fn open(&self) -> Result<zenoh::Session, LinkError> {
+        Endpoints {
+            connect: vec![self.connect.clone()],
+            ..Default::default()
+        }
+        .open()
+        .await
+    }
+
+    /// The key expressions under `--prefix`.
+    pub fn keys(&self) -> Result<Keys, BadName> {
+        Keys::new(&self.prefix)
+    }
+}
