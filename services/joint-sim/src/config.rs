@@ -5,15 +5,13 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Parser;
-use skillspring_proto::keys::{check_name, BadName, Keys, DEFAULT_PREFIX};
+use skillspring_proto::keys::{check_name, BadName, Keys};
 use skillspring_proto::link::Endpoints;
 use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_service::{Role, ZenohArgs};
 
 use crate::limits::Limits;
 use crate::push::{read_script, ScriptError, ScriptedPush};
-
-/// Where the zenoh session listens when it only connects: a free loopback port.
-pub const EPHEMERAL_LISTEN: &str = "tcp/127.0.0.1:0";
 
 #[derive(Parser, Debug)]
 #[command(
@@ -21,7 +19,7 @@ pub const EPHEMERAL_LISTEN: &str = "tcp/127.0.0.1:0";
     version,
     about = "The reference joint-control process of skillspring: owns the control clock (1 kHz by default), publishes the robot state over iceoryx2 every period, applies the reproducer's newest command to one simulated point mass per effector and holds the robot (decelerates it to rest) when commands stop.",
     after_help = "Shared memory: proto/src/shm.rs (services skillspring/<robot>/state, state-ready, command). \
-Pushes over zenoh: a query on <prefix>/joint/<robot>/push with a JSON payload \
+Pushes over zenoh (a session is opened only with --connect, --listen or --zenoh-config): a query on <prefix>/joint/<robot>/push with a JSON payload \
 {\"effector\": 0, \"force\": [fx, fy, fz], \"duration\": s}. \
 Statistics: one JSON object on stdout at exit (and in --stats). Logs: RUST_LOG (default info), on stderr. \
 Stops cleanly on SIGINT or SIGTERM."
@@ -76,22 +74,8 @@ pub struct Args {
     /// leaves the scheduler alone. Failing to get it (no CAP_SYS_NICE) is only a warning.
     #[arg(long, default_value_t = 0)]
     pub rt_priority: i32,
-    /// zenoh endpoint to connect to (repeatable), e.g. the trainer's. Without --connect,
-    /// --listen or --zenoh-config no zenoh session is opened (no pushes by query).
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7448. With --connect and
-    /// no --listen (nor --zenoh-config) it listens on tcp/127.0.0.1:0, a free loopback port:
-    /// peers do not forward queries for each other, so a peer that asks for a push must be
-    /// able to connect to this one (it learns the address by gossip).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// A zenoh configuration file (json5).
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-    /// Prefix of the zenoh key expressions.
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    pub prefix: String,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// Scripted pushes: a JSON list of {"t": seconds since start, "effector": 0,
     /// "force": [fx, fy, fz], "duration": seconds}, applied by the loop at those times.
     #[arg(long, value_name = "FILE")]
@@ -182,71 +166,12 @@ pub enum ConfigError {
 impl Settings {
     pub fn from_args(args: Args) -> Result<Settings, ConfigError> {
         check_name("robot", &args.robot)?;
-        let keys = Keys::new(&args.prefix)?;
-        if args.effectors == 0 || args.effectors > MAX_EFFECTORS {
-            return Err(ConfigError::Effectors(args.effectors));
-        }
-        if args.start.len() > args.effectors {
-            return Err(ConfigError::TooManyStarts {
-                given: args.start.len(),
-                effectors: args.effectors,
-            });
-        }
-        let mut start = [[0.0; 3]; MAX_EFFECTORS];
-        start[..args.start.len()].copy_from_slice(&args.start);
-        if !(100..=1_000_000).contains(&args.period_us) {
-            return Err(ConfigError::Period(args.period_us));
-        }
-        if args.watchdog == 0 {
-            return Err(ConfigError::Watchdog);
-        }
-        if args.spin_us >= args.period_us {
-            return Err(ConfigError::Spin {
-                spin: args.spin_us,
-                period: args.period_us,
-            });
-        }
-        let dt = args.period_us as f64 * 1e-6;
-        // Semi-implicit Euler of dv = -D v dt keeps v's sign while D dt <= 1.
-        if !(args.hold_damping > 0.0 && args.hold_damping * dt <= 1.0) {
-            return Err(ConfigError::HoldDamping {
-                got: args.hold_damping,
-                max: 1.0 / dt,
-            });
-        }
-        if !(args.mass > 0.0 && args.mass.is_finite()) {
-            return Err(ConfigError::Mass(args.mass));
-        }
-        let positive = |x: f64| x > 0.0 && x.is_finite();
-        if !positive(args.max_acceleration) {
-            return Err(ConfigError::MaxAcceleration(args.max_acceleration));
-        }
-        if !positive(args.max_velocity) {
-            return Err(ConfigError::MaxVelocity(args.max_velocity));
-        }
-        if (0..3).any(|r| args.workspace_min[r] >= args.workspace_max[r]) {
-            return Err(ConfigError::Workspace {
-                min: args.workspace_min,
-                max: args.workspace_max,
-            });
-        }
-        let limits = Limits {
-            max_acceleration: args.max_acceleration,
-            max_velocity: args.max_velocity,
-            workspace_min: args.workspace_min,
-            workspace_max: args.workspace_max,
-        };
-        if !(0..=99).contains(&args.rt_priority) {
-            return Err(ConfigError::RtPriority(args.rt_priority));
-        }
+        let keys = Keys::new(args.zenoh.prefix())?;
+        let start = check_effectors(&args)?;
+        check_clock(&args)?;
+        let limits = check_plant(&args)?;
         if let Some(p) = &args.iox_prefix {
-            let ok = !p.is_empty()
-                && p.len() <= 32
-                && p.chars()
-                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
-            if !ok {
-                return Err(ConfigError::IoxPrefix(p.clone()));
-            }
+            check_iox_prefix(p)?;
         }
         let seconds = match args.seconds {
             None => None,
@@ -257,22 +182,11 @@ impl Settings {
             Some(path) => read_script(path, args.effectors)?,
             None => Vec::new(),
         };
-        let endpoints =
-            if args.connect.is_empty() && args.listen.is_empty() && args.zenoh_config.is_none() {
-                None
-            } else {
-                let listen = if args.listen.is_empty() && args.zenoh_config.is_none() {
-                    vec![EPHEMERAL_LISTEN.to_string()]
-                } else {
-                    args.listen
-                };
-                Some(Endpoints {
-                    mode: Some("peer".into()),
-                    listen,
-                    connect: args.connect,
-                    config_file: args.zenoh_config,
-                })
-            };
+        // No zenoh unless asked for: pushes by query are optional.
+        let endpoints = args
+            .zenoh
+            .has_endpoints()
+            .then(|| args.zenoh.endpoints(Role::Member));
         Ok(Settings {
             robot: args.robot,
             effectors: args.effectors,
@@ -291,6 +205,89 @@ impl Settings {
             stats: args.stats,
             seconds,
         })
+    }
+}
+
+/// The effector count, and the start positions (the rest at the origin).
+fn check_effectors(args: &Args) -> Result<[[f64; 3]; MAX_EFFECTORS], ConfigError> {
+    if args.effectors == 0 || args.effectors > MAX_EFFECTORS {
+        return Err(ConfigError::Effectors(args.effectors));
+    }
+    if args.start.len() > args.effectors {
+        return Err(ConfigError::TooManyStarts {
+            given: args.start.len(),
+            effectors: args.effectors,
+        });
+    }
+    let mut start = [[0.0; 3]; MAX_EFFECTORS];
+    start[..args.start.len()].copy_from_slice(&args.start);
+    Ok(start)
+}
+
+/// A period the clock can keep, a watchdog, a spin shorter than the period, a priority.
+fn check_clock(args: &Args) -> Result<(), ConfigError> {
+    if !(100..=1_000_000).contains(&args.period_us) {
+        return Err(ConfigError::Period(args.period_us));
+    }
+    if args.watchdog == 0 {
+        return Err(ConfigError::Watchdog);
+    }
+    if args.spin_us >= args.period_us {
+        return Err(ConfigError::Spin {
+            spin: args.spin_us,
+            period: args.period_us,
+        });
+    }
+    if !(0..=99).contains(&args.rt_priority) {
+        return Err(ConfigError::RtPriority(args.rt_priority));
+    }
+    Ok(())
+}
+
+/// A stable hold, a mass, and the limits the loop enforces.
+fn check_plant(args: &Args) -> Result<Limits, ConfigError> {
+    let dt = args.period_us as f64 * 1e-6;
+    // Semi-implicit Euler of dv = -D v dt keeps v's sign while D dt <= 1.
+    if !(args.hold_damping > 0.0 && args.hold_damping * dt <= 1.0) {
+        return Err(ConfigError::HoldDamping {
+            got: args.hold_damping,
+            max: 1.0 / dt,
+        });
+    }
+    if !(args.mass > 0.0 && args.mass.is_finite()) {
+        return Err(ConfigError::Mass(args.mass));
+    }
+    let positive = |x: f64| x > 0.0 && x.is_finite();
+    if !positive(args.max_acceleration) {
+        return Err(ConfigError::MaxAcceleration(args.max_acceleration));
+    }
+    if !positive(args.max_velocity) {
+        return Err(ConfigError::MaxVelocity(args.max_velocity));
+    }
+    if (0..3).any(|r| args.workspace_min[r] >= args.workspace_max[r]) {
+        return Err(ConfigError::Workspace {
+            min: args.workspace_min,
+            max: args.workspace_max,
+        });
+    }
+    Ok(Limits {
+        max_acceleration: args.max_acceleration,
+        max_velocity: args.max_velocity,
+        workspace_min: args.workspace_min,
+        workspace_max: args.workspace_max,
+    })
+}
+
+/// An iceoryx2 prefix is part of file names.
+fn check_iox_prefix(p: &str) -> Result<(), ConfigError> {
+    let ok = !p.is_empty()
+        && p.len() <= 32
+        && p.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::IoxPrefix(p.to_string()))
     }
 }
 
@@ -332,7 +329,10 @@ mod tests {
         let s = Settings::from_args(args(&["--connect", "tcp/127.0.0.1:7447"])).unwrap();
         let e = s.endpoints.unwrap();
         assert_eq!(e.connect, ["tcp/127.0.0.1:7447"]);
-        assert_eq!(e.listen, [EPHEMERAL_LISTEN]);
+        assert_eq!(
+            e.listen,
+            [skillspring_proto::keys::DEFAULT_LISTEN_EPHEMERAL]
+        );
         let s = Settings::from_args(args(&["--listen", "tcp/127.0.0.1:7500"])).unwrap();
         assert_eq!(s.endpoints.unwrap().listen, ["tcp/127.0.0.1:7500"]);
     }

@@ -120,27 +120,10 @@ impl Watchdog {
 pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> Statistics {
     let period_ns = settings.period.as_nanos() as u64;
     let dt = settings.period.as_secs_f64();
-    let effectors = settings.effectors;
-    let script: &[ScriptedPush] = &settings.script;
-    let mut plant = [PointMass::default(); MAX_EFFECTORS];
-    for (mass, start) in plant.iter_mut().zip(settings.start) {
-        *mass = PointMass::at_rest(start);
-    }
-    let mut counters = Counters::new();
-    let mut pulses = ActivePushes::default();
-    let mut next_scripted = 0;
-    // The robot is held (at rest) until the first command.
-    let mut holding = true;
-    // Held by the watchdog (no fresh command), the part of `holding` its counters are about.
-    let mut starved = true;
-    // A fresh command was seen (`Counters::missed_after_attach`).
-    let mut attached = false;
-    let mut seq: u64 = 0;
-    let mut slot: u64 = 0;
     let t0 = monotonic_ns() + period_ns;
-    let mut watchdog = Watchdog::new(settings.watchdog, t0);
+    let mut l = Period::new(settings, t0);
+    let mut slot: u64 = 0;
     let mut woke = t0;
-    let mut last_command = (0, 0);
     inputs.status.holding.store(true, Ordering::Relaxed);
     inputs.status.running.store(true, Ordering::Release);
 
@@ -148,131 +131,210 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         // 1. Wake.
         let deadline = t0 + slot * period_ns;
         woke = wait_until(deadline, settings.spin);
-        let late_ns = woke.saturating_sub(deadline);
-        counters.lateness_ns.saturating_record(late_ns);
-        if late_ns > LATE_WAKEUP_US * 1000 {
-            counters.late_wakeups += 1;
-        }
-        let skipped = late_ns / period_ns;
-        counters.skipped_periods += skipped;
+        let skipped = l.woke(woke.saturating_sub(deadline), period_ns);
         slot += skipped;
         let grid_s = (slot * period_ns) as f64 * 1e-9;
 
-        // 2. The newest command, checked once when it changes. Re-attaching to a replaced
-        // command board (after a reproducer crashed) is the one step here that does file-system
-        // work and allocates: it happens only while holding, on the monitor's word.
-        if holding && inputs.reattach.swap(false, Ordering::Relaxed) {
+        // 2. The newest command; 3. the drive.
+        l.read_command(ports, inputs.reattach);
+        let commanded = l.drive();
+
+        // 4. Pushes due now.
+        l.start_pushes(inputs.pushes, grid_s, dt);
+
+        // 5. Integrate (the skipped periods held).
+        let clamped = integrate(
+            &mut l.plant[..settings.effectors],
+            commanded.as_ref(),
+            skipped,
+            &mut l.pulses,
+            settings,
+        );
+        l.counters.record_limits(clamped);
+
+        // 6. Publish and wake the reproducer.
+        l.publish(ports, clamped, woke);
+        slot += 1;
+        publish_status(inputs.status, &l.counters, l.starved);
+    }
+
+    inputs.status.running.store(false, Ordering::Release);
+    l.statistics(period_ns, woke.saturating_sub(t0))
+}
+
+/// What the loop keeps from one period to the next.
+struct Period<'a> {
+    settings: &'a Settings,
+    plant: [PointMass; MAX_EFFECTORS],
+    counters: Counters,
+    pulses: ActivePushes,
+    next_scripted: usize,
+    /// The robot is held (at rest) until the first command.
+    holding: bool,
+    /// Held by the watchdog (no fresh command), the part of `holding` its counters are about.
+    starved: bool,
+    /// A fresh command was seen (`Counters::missed_after_attach`).
+    attached: bool,
+    /// The sequence the next published state gets.
+    seq: u64,
+    watchdog: Watchdog,
+    /// (seq, sent_ns) of the last command read, so that each is checked once.
+    last_command: (u64, u64),
+}
+
+impl<'a> Period<'a> {
+    fn new(settings: &'a Settings, t0: u64) -> Self {
+        let mut plant = [PointMass::default(); MAX_EFFECTORS];
+        for (mass, start) in plant.iter_mut().zip(settings.start) {
+            *mass = PointMass::at_rest(start);
+        }
+        Period {
+            settings,
+            plant,
+            counters: Counters::new(),
+            pulses: ActivePushes::default(),
+            next_scripted: 0,
+            holding: true,
+            starved: true,
+            attached: false,
+            seq: 0,
+            watchdog: Watchdog::new(settings.watchdog, t0),
+            last_command: (0, 0),
+        }
+    }
+
+    /// Step 1: records the wake-up's lateness; returns the whole periods it skipped.
+    fn woke(&mut self, late_ns: u64, period_ns: u64) -> u64 {
+        self.counters.lateness_ns.saturating_record(late_ns);
+        if late_ns > LATE_WAKEUP_US * 1000 {
+            self.counters.late_wakeups += 1;
+        }
+        let skipped = late_ns / period_ns;
+        self.counters.skipped_periods += skipped;
+        skipped
+    }
+
+    /// Step 2: the newest command, checked once when it changes. Re-attaching to a replaced
+    /// command board (after a reproducer crashed) is the one step here that does file-system
+    /// work and allocates: it happens only while holding, on the monitor's word.
+    fn read_command(&mut self, ports: &mut RobotPorts, reattach: &AtomicBool) {
+        let c = &mut self.counters;
+        if self.holding && reattach.swap(false, Ordering::Relaxed) {
             match ports.reattach_commands() {
-                Ok(()) => counters.command_reattaches += 1,
-                Err(_) => counters.reattach_errors += 1,
+                Ok(()) => c.command_reattaches += 1,
+                Err(_) => c.reattach_errors += 1,
             }
         }
         let command = ports.command();
         // `sent_ns` 0 is `Command::default()`, what a fresh board holds: not a command.
-        if command.sent_ns != 0 && (command.seq, command.sent_ns) != last_command {
-            last_command = (command.seq, command.sent_ns);
-            counters.commands_received += 1;
-            match watchdog.offer(command, seq, effectors) {
-                Ok(()) => counters
-                    .answer_ns
-                    .saturating_record(command.sent_ns.saturating_sub(command.state_timestamp_ns)),
-                // A previous run's last answer, not a fault of the reproducer.
-                Err(Refused::EarlierRun) => {}
-                Err(_) => counters.rejected_commands += 1,
-            }
+        if command.sent_ns == 0 || (command.seq, command.sent_ns) == self.last_command {
+            return;
         }
+        self.last_command = (command.seq, command.sent_ns);
+        c.commands_received += 1;
+        match self
+            .watchdog
+            .offer(command, self.seq, self.settings.effectors)
+        {
+            Ok(()) => c
+                .answer_ns
+                .saturating_record(command.sent_ns.saturating_sub(command.state_timestamp_ns)),
+            // A previous run's last answer, not a fault of the reproducer.
+            Err(Refused::EarlierRun) => {}
+            Err(_) => c.rejected_commands += 1,
+        }
+    }
 
-        // 3. Drive.
-        let fresh = watchdog.fresh(seq);
+    /// Step 3: the command that drives this period (a copy: the plant is integrated next).
+    fn drive(&mut self) -> Option<Command> {
+        let fresh = self.watchdog.fresh(self.seq);
+        let c = &mut self.counters;
         // From the first fresh command on, the reproducer is attached: the periods it misses
         // from then on are counted apart from the start-up ones.
-        attached |= fresh.is_some();
-        counters.periods_after_attach += attached as u64;
+        self.attached |= fresh.is_some();
+        c.periods_after_attach += self.attached as u64;
         let (commanded, hold) = decide(fresh);
         if hold == Some(Hold::Watchdog) {
-            counters.missed_commands += 1;
-            counters.missed_after_attach += attached as u64;
-            if !starved {
-                counters.hold_entries += 1;
+            c.missed_commands += 1;
+            c.missed_after_attach += self.attached as u64;
+            if !self.starved {
+                c.hold_entries += 1;
             }
         }
-        starved = hold == Some(Hold::Watchdog);
-        holding = hold.is_some();
+        self.starved = hold == Some(Hold::Watchdog);
+        self.holding = hold.is_some();
+        commanded.copied()
+    }
 
-        // 4. Pushes due now.
-        while let Some(push) = inputs.pushes.take() {
-            pulses.start(push, dt);
-            counters.pushes += 1;
+    /// Step 4: the pushes queued by zenoh, and the scripted ones due by `grid_s`.
+    fn start_pushes(&mut self, queue: &PushQueue, grid_s: f64, dt: f64) {
+        let script: &[ScriptedPush] = &self.settings.script;
+        while let Some(push) = queue.take() {
+            self.pulses.start(push, dt);
+            self.counters.pushes += 1;
         }
-        while let Some(s) = script.get(next_scripted).filter(|s| s.t <= grid_s) {
-            pulses.start(s.push, dt);
-            counters.pushes += 1;
-            next_scripted += 1;
+        while let Some(s) = script.get(self.next_scripted).filter(|s| s.t <= grid_s) {
+            self.pulses.start(s.push, dt);
+            self.counters.pushes += 1;
+            self.next_scripted += 1;
         }
+    }
 
-        // 5. Integrate (the skipped periods held).
-        let clamped = integrate(
-            &mut plant[..effectors],
-            commanded,
-            skipped,
-            &mut pulses,
-            settings,
-        );
-        counters.record_limits(clamped);
-
-        // 6. Publish and wake the reproducer.
+    /// Step 6: publishes the state and wakes the reproducer.
+    fn publish(&mut self, ports: &mut RobotPorts, clamped: Clamped, woke: u64) {
+        let effectors = self.settings.effectors;
         let mut state = RobotState {
-            seq,
+            seq: self.seq,
             timestamp_ns: monotonic_ns(),
             effector_count: effectors as u32,
-            flags: state_flags(holding, clamped),
+            flags: state_flags(self.holding, clamped),
             effectors: [EffectorState::default(); MAX_EFFECTORS],
         };
-        for (out, mass) in state.effectors[..effectors].iter_mut().zip(&plant) {
+        for (out, mass) in state.effectors[..effectors].iter_mut().zip(&self.plant) {
             *out = EffectorState {
                 position: mass.position,
                 orientation: [0.0, 0.0, 0.0, 1.0],
                 velocity: mass.velocity,
             };
         }
+        let c = &mut self.counters;
         let sent = match ports.state.loan_uninit() {
             Ok(sample) => sample.write_payload(state).send().is_ok(),
             Err(_) => false,
         };
         if !sent {
-            counters.publish_errors += 1;
+            c.publish_errors += 1;
         }
         if ports.state_ready.notify().is_err() {
-            counters.notify_errors += 1;
+            c.notify_errors += 1;
         }
-        counters
-            .work_ns
+        c.work_ns
             .saturating_record(monotonic_ns().saturating_sub(woke));
-        seq += 1;
-        counters.periods = seq;
-        if holding {
-            counters.held_periods += 1;
+        self.seq += 1;
+        c.periods = self.seq;
+        if self.holding {
+            c.held_periods += 1;
         }
-        slot += 1;
-        publish_status(inputs.status, &counters, starved);
     }
 
-    inputs.status.running.store(false, Ordering::Release);
-    let finals = plant[..effectors]
-        .iter()
-        .map(|m| FinalEffector {
-            position: m.position,
-            velocity: m.velocity,
-        })
-        .collect();
-    Statistics::new(
-        &settings.robot,
-        period_ns / 1000,
-        settings.watchdog,
-        woke.saturating_sub(t0) as f64 * 1e-9,
-        &counters,
-        finals,
-    )
+    /// The run's statistics (after the loop: this allocates).
+    fn statistics(&self, period_ns: u64, ran_ns: u64) -> Statistics {
+        let finals = self.plant[..self.settings.effectors]
+            .iter()
+            .map(|m| FinalEffector {
+                position: m.position,
+                velocity: m.velocity,
+            })
+            .collect();
+        Statistics::new(
+            &self.settings.robot,
+            period_ns / 1000,
+            self.settings.watchdog,
+            ran_ns as f64 * 1e-9,
+            &self.counters,
+            finals,
+        )
+    }
 }
 
 /// Why the robot is held this period.

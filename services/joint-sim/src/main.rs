@@ -7,68 +7,46 @@
 //! loop only counts (hold transitions, errors), sweeps dead iceoryx2 nodes and repairs the
 //! command board; the tokio runtime for zenoh and signals.
 
+mod monitor;
+
 use std::path::Path;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
-use std::time::{Duration, Instant};
 
 use clap::Parser;
 use iceoryx2::identifiers::UniqueNodeId;
 
 use skillspring_joint_sim::config::{Args, Settings};
-use skillspring_joint_sim::guard::{DropCounters, DropCounts};
+use skillspring_joint_sim::guard::DropCounters;
 use skillspring_joint_sim::push::PushQueue;
 use skillspring_joint_sim::stats::{LoopStatus, Statistics};
 use skillspring_joint_sim::{clock, control, ports, push_query};
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    skillspring_service::init_logging();
     skillspring_joint_sim::guard::quiet_caught_panics();
     // iceoryx2 logs on its own console logger; keep it to warnings unless IOX2_LOG_LEVEL says.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    let settings = match Settings::from_args(args) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
+    let settings = Settings::from_args(args);
+    let stats_path = settings.as_ref().ok().and_then(|s| s.stats.clone());
+    let stats = match skillspring_service::serve(settings, 2, run) {
+        Ok(stats) => stats,
+        Err(code) => return code,
     };
-    // zenoh needs a multi-threaded runtime (`wait()` panics on a current-thread one).
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("a tokio runtime");
-    let stats_path = settings.stats.clone();
-    match runtime.block_on(run(settings)) {
-        Ok(stats) => {
-            let json = serde_json::to_string(&stats).expect("statistics serialise to JSON");
-            println!("{json}");
-            if let Some(path) = stats_path {
-                if let Err(e) = write_atomically(&path, &json) {
-                    eprintln!(
-                        "error: cannot write the statistics to {}: {e}",
-                        path.display()
-                    );
-                    return ExitCode::from(1);
-                }
-            }
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            tracing::error!("{e}");
-            eprintln!("error: {e}");
-            ExitCode::from(1)
+    let json = serde_json::to_string(&stats).expect("statistics serialise to JSON");
+    println!("{json}");
+    if let Some(path) = stats_path {
+        if let Err(e) = write_atomically(&path, &json) {
+            eprintln!(
+                "error: cannot write the statistics to {}: {e}",
+                path.display()
+            );
+            return ExitCode::from(1);
         }
     }
+    ExitCode::SUCCESS
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -103,7 +81,7 @@ struct Shared {
 
 async fn run(settings: Settings) -> Result<Statistics, RunError> {
     // Taken first, so that a signal during start-up also ends with the statistics.
-    let mut shutdown = Shutdown::new();
+    let mut shutdown = skillspring_service::Shutdown::new();
     let iox_config = ports::config(settings.iox_prefix.as_deref())?;
     // A joint-sim or reproducer that was SIGKILLed left its node behind: remove it before
     // opening the services, so its ports do not occupy the slots the new peers need.
@@ -152,7 +130,7 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         );
         std::thread::Builder::new()
             .name("joint-monitor".into())
-            .spawn(move || monitor(&shared, &iox_config, &robot, watchdog))
+            .spawn(move || monitor::run(&shared, &iox_config, &robot, watchdog))
             .map_err(|e| RunError::Thread(e.to_string()))?
     };
 
@@ -284,132 +262,6 @@ async fn open_remote(
     Ok((session, queryable, token))
 }
 
-/// Off the loop: logs hold transitions and error counts the loop only counts; once a second
-/// sweeps dead iceoryx2 nodes (so that a killed peer's ports leave the services), repairs a
-/// command board a killed reproducer left claimed, and has the loop re-attach to a replaced
-/// board; once a minute sums up the push queries refused, if there were new ones.
-fn monitor(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, watchdog: u64) {
-    let status = &shared.status;
-    let doctor = match ports::BoardDoctor::new(iox_config, robot) {
-        Ok(d) => Some(d),
-        Err(e) => {
-            tracing::warn!(
-                "{e}: a reproducer killed while holding the command board may not re-attach"
-            );
-            None
-        }
-    };
-    // Set when a dead node was removed (and at start): its writer may have left the command
-    // entry claimed.
-    let mut probe_board = true;
-    let mut reattaches = 0;
-    // The loop starts holding, until the first command.
-    let (mut announced, mut was_holding, mut seen_entries) = (false, true, 0);
-    let mut errors = [0u64; 3];
-    let mut last_sweep = Instant::now();
-    let mut reported_failure = false;
-    // Refused queries are summed up once a minute when they grew (each reason also logs at
-    // most once a second as it happens).
-    let (mut reported_drops, mut last_drop_report) = (DropCounts::default(), Instant::now());
-    while !shared.stop.load(Ordering::Relaxed) {
-        std::thread::sleep(Duration::from_millis(50));
-        if status.running.load(Ordering::Acquire) {
-            if !announced {
-                tracing::info!("holding until the first command");
-                announced = true;
-            }
-            let holding = status.holding.load(Ordering::Relaxed);
-            let entries = LoopStatus::load(&status.hold_entries);
-            // Counting entries also reports holds shorter than the 50 ms between two looks.
-            if entries > seen_entries {
-                tracing::warn!(
-                    "holding: no fresh command for {watchdog} periods ({entries} hold(s) so far)"
-                );
-            }
-            if !holding && (was_holding || entries > seen_entries) {
-                tracing::info!("resumed");
-            }
-            was_holding = holding;
-            seen_entries = entries;
-            let now = [
-                LoopStatus::load(&status.rejected_commands),
-                LoopStatus::load(&status.publish_errors),
-                LoopStatus::load(&status.notify_errors),
-            ];
-            let what = [
-                "commands refused (wrong effector count, non-finite acceleration, or answering a state not published yet)",
-                "state publications failed",
-                "state-ready notifications failed",
-            ];
-            for i in 0..3 {
-                if now[i] > errors[i] {
-                    tracing::warn!(total = now[i], "{} {}", now[i] - errors[i], what[i]);
-                }
-            }
-            errors = now;
-            let now_reattaches = LoopStatus::load(&status.command_reattaches);
-            if now_reattaches > reattaches {
-                tracing::info!("the command reader re-attached to the current command blackboard");
-            }
-            reattaches = now_reattaches;
-        }
-        if last_drop_report.elapsed() >= Duration::from_secs(60) {
-            last_drop_report = Instant::now();
-            let now = shared.drops.snapshot();
-            if now != reported_drops {
-                now.log("push queries refused so far");
-                reported_drops = now;
-            }
-        }
-        if last_sweep.elapsed() >= Duration::from_secs(1) {
-            last_sweep = Instant::now();
-            let cleanup = ports::cleanup_dead_nodes(iox_config);
-            if cleanup.removed > 0 {
-                tracing::info!(
-                    removed = cleanup.removed,
-                    "removed the resources of dead iceoryx2 nodes (a peer died)"
-                );
-                probe_board = true;
-            }
-            if let Some(doctor) = &doctor {
-                if probe_board {
-                    match doctor.repair_stale_claim() {
-                        Ok(ports::Repair::Released(released)) => {
-                            tracing::info!(released, "released the command entries killed reproducers still claimed (a restarted one takes slot 0 again)");
-                            probe_board = false;
-                        }
-                        Ok(ports::Repair::Replaced(reason)) => {
-                            tracing::warn!(%reason, "removed the command blackboard: a killed reproducer still claimed its entry and the claim cannot be released (the loop re-attaches to a new one; a reproducer retrying its attach gets it)");
-                            probe_board = false;
-                        }
-                        Ok(ports::Repair::Healthy) => probe_board = false,
-                        // Again at the next sweep: a writer retrying its attach takes the port
-                        // for a moment, and a dead claim can only be released once no live
-                        // writer is attached.
-                        Ok(ports::Repair::WriterAttached | ports::Repair::Busy) => {}
-                        Err(e) => tracing::warn!("{e}"),
-                    }
-                }
-                let holding = status.holding.load(Ordering::Relaxed);
-                if let Some(loop_node) = shared.loop_node.get() {
-                    if holding && doctor.check(loop_node) != ports::BoardCheck::Attached {
-                        shared.reattach.store(true, Ordering::Relaxed);
-                    }
-                }
-            }
-            // Once per failing streak, not every second.
-            match (&cleanup.first_failure, reported_failure) {
-                (Some(reason), false) => {
-                    tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left (will retry)");
-                    reported_failure = true;
-                }
-                (None, true) => reported_failure = false,
-                _ => {}
-            }
-        }
-    }
-}
-
 /// Writes `text` to `path` through a temporary file and a rename, so a reader sees all or
 /// nothing.
 fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
@@ -417,34 +269,4 @@ fn write_atomically(path: &Path, text: &str) -> std::io::Result<()> {
     tmp.push(".tmp");
     std::fs::write(&tmp, format!("{text}\n"))?;
     std::fs::rename(&tmp, path)
-}
-
-/// SIGINT and SIGTERM, caught from the moment it is made.
-struct Shutdown {
-    interrupt: Option<tokio::signal::unix::Signal>,
-    terminate: Option<tokio::signal::unix::Signal>,
-}
-
-impl Shutdown {
-    fn new() -> Self {
-        use tokio::signal::unix::{signal, SignalKind};
-        Shutdown {
-            interrupt: signal(SignalKind::interrupt()).ok(),
-            terminate: signal(SignalKind::terminate()).ok(),
-        }
-    }
-
-    async fn signalled(&mut self) {
-        match (&mut self.interrupt, &mut self.terminate) {
-            (Some(int), Some(term)) => {
-                tokio::select! {
-                    _ = int.recv() => {}
-                    _ = term.recv() => {}
-                }
-            }
-            _ => {
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
 }

@@ -5,7 +5,7 @@
 //! (`code` is a wire `ErrorCode`: `BadRequest`, `TooLarge`, `Unavailable`, `Internal`).
 //!
 //! The query is checked in zenoh's callback, under [`DropCounters::answer`] (a panic becomes
-//! an `Internal` reply): its size before it is read ([`MAX_PUSH_BYTES`]), then its JSON; only
+//! an `Internal` reply): its size before it is read ([`PUSH_LIMIT`]), then its JSON; only
 //! the reply is sent from a task.
 
 use serde_json::json;
@@ -13,7 +13,7 @@ use skillspring_proto::wire::{ErrorCode, ErrorReply};
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::query::Query;
 
-use crate::guard::{check_size, DropCounters, DropReason, MAX_PUSH_BYTES};
+use crate::guard::{DropCounters, DropReason, PUSH_LIMIT};
 use crate::push::{Push, PushQueue};
 
 /// Checks one push query and hands the push to the loop; a panic is an `Internal` reply.
@@ -29,7 +29,7 @@ pub fn take_push_query(
     })
 }
 
-/// A push query's payload: within [`MAX_PUSH_BYTES`], a valid push, room in the queue.
+/// A push query's payload: within [`PUSH_LIMIT`], a valid push, room in the queue.
 pub fn take_push(
     payload: Option<&ZBytes>,
     pushes: &PushQueue,
@@ -37,11 +37,7 @@ pub fn take_push(
     drops: &DropCounters,
     key: &str,
 ) -> Result<Push, ErrorReply> {
-    let size = payload.map_or(0, ZBytes::len);
-    if let Err(e) = check_size("a push", size, MAX_PUSH_BYTES) {
-        drops.count(DropReason::Oversized, key, &e);
-        return Err(e.into());
-    }
+    drops.check_payload(key, &PUSH_LIMIT, payload)?;
     let bytes = payload.map(|p| p.to_bytes()).unwrap_or_default();
     let push = Push::from_json(&bytes, effectors).map_err(|message| {
         drops.count(DropReason::Undecodable, key, &message);
@@ -112,7 +108,7 @@ mod tests {
         let (pushes, drops) = (PushQueue::default(), DropCounters::default());
         // Valid JSON padded past the limit: refused on its size alone.
         let mut body = br#"{"effector": 0, "force": [1, 0, 0], "duration": 0.1}"#.to_vec();
-        body.resize(MAX_PUSH_BYTES + 1, b' ');
+        body.resize(PUSH_LIMIT.bytes + 1, b' ');
         let e = take(&body, &pushes, &drops).unwrap_err();
         assert_eq!(e.code, ErrorCode::TooLarge);
         assert!(
@@ -120,7 +116,7 @@ mod tests {
             "{e:?}"
         );
         assert_eq!(pushes.take(), None);
-        body.truncate(MAX_PUSH_BYTES);
+        body.truncate(PUSH_LIMIT.bytes);
         assert!(take(&body, &pushes, &drops).is_ok());
         assert_eq!(drops.get(DropReason::Oversized), 1);
     }

@@ -5,14 +5,14 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
-use skillspring_proto::keys::DEFAULT_PREFIX;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::link::{Endpoints, DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};
+use skillspring_proto::link::Endpoints;
 use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_reproducer::core::CoreConfig;
 use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
 use skillspring_reproducer::prepare::{identity, Binding};
+use skillspring_service::{Role, ZenohArgs};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -79,21 +79,8 @@ pub struct Args {
     /// iceoryx2 global prefix (tests isolate themselves with it).
     #[arg(long)]
     iox_prefix: Option<String>,
-    /// zenoh endpoint to connect to (repeatable); default tcp/127.0.0.1:7447.
-    #[arg(long)]
-    connect: Vec<String>,
-    /// zenoh endpoint to listen on (repeatable); default an ephemeral loopback port, so that
-    /// peers that learn of it through gossip (frame publishers, clients) connect directly.
-    #[arg(long)]
-    listen: Vec<String>,
-    /// zenoh mode: peer (default) or client.
-    #[arg(long)]
-    mode: Option<String>,
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Prefix of the zenoh key expressions (proto/WIRE.md).
-    #[arg(long, default_value = DEFAULT_PREFIX)]
-    prefix: String,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
     /// Write the final loop statistics (JSON) here at exit.
     #[arg(long)]
     stats: Option<PathBuf>,
@@ -244,30 +231,11 @@ impl Args {
         Ok(skills)
     }
 
-    /// zenoh: without a config file, listen on a free loopback port and connect to the local
-    /// default endpoint unless told otherwise.
-    fn endpoints(&self) -> Endpoints {
-        let default_endpoints = self.zenoh_config.is_none();
-        let or_default = |given: &[String], default: &str| {
-            if given.is_empty() && default_endpoints {
-                vec![default.to_string()]
-            } else {
-                given.to_vec()
-            }
-        };
-        Endpoints {
-            mode: Some(self.mode.clone().unwrap_or_else(|| "peer".into())),
-            listen: or_default(&self.listen, DEFAULT_LISTEN_EPHEMERAL),
-            connect: or_default(&self.connect, DEFAULT_ENDPOINT),
-            config_file: self.zenoh_config.clone(),
-        }
-    }
-
     /// Checks every flag and reads the bindings file.
     pub fn config(self) -> Result<Config, String> {
         check_name("robot", &self.robot).map_err(|e| e.to_string())?;
         check_name("skill", &self.skill).map_err(|e| e.to_string())?;
-        let keys = Keys::new(&self.prefix).map_err(|e| e.to_string())?;
+        let keys = Keys::new(self.zenoh.prefix()).map_err(|e| e.to_string())?;
         let skills = self.skills()?;
         if self.effector >= MAX_EFFECTORS {
             return Err(format!(
@@ -315,7 +283,7 @@ impl Args {
         let telemetry_every = (1000.0 / self.telemetry_hz.clamp(0.1, 1000.0))
             .round()
             .max(1.0) as u64;
-        let endpoints = self.endpoints();
+        let endpoints = self.zenoh.endpoints(Role::Member);
         Ok(Config {
             robot: self.robot,
             skill: self.skill,

@@ -161,13 +161,10 @@ impl Follow {
         if key != keys.model(&skill) {
             return;
         }
-        if let Err(e) = self
-            .config
-            .model_limit
-            .check_payload(Some(sample.payload()))
-        {
-            return self.drops.count(DropReason::Oversized, key, e);
-        }
+        let limit = &self.config.model_limit;
+        let Ok(()) = self.drops.check_payload(key, limit, Some(sample.payload())) else {
+            return;
+        };
         match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
             Ok(msg) => self.offer(shared, &msg, &skill, key),
             Err(e) => self.drops.count(DropReason::Undecodable, key, e),
@@ -232,10 +229,8 @@ impl Follow {
     /// Applies one control query and says what its reply must wait for in the loop.
     pub fn control(&self, shared: &Shared, query: &Query) -> Result<AfterLoop, ErrorReply> {
         let key = query.key_expr().as_str();
-        if let Err(e) = CONTROL_LIMIT.check_payload(query.payload()) {
-            self.drops.count(DropReason::Oversized, key, &e);
-            return Err(e.into());
-        }
+        self.drops
+            .check_payload(key, &CONTROL_LIMIT, query.payload())?;
         let c = decode_payload::<ReproducerControl>(query.encoding(), query.payload()).map_err(
             |e| {
                 self.drops.count(DropReason::Undecodable, key, &e);
@@ -350,10 +345,9 @@ pub async fn fetch_model(
     };
     match reply.result() {
         Ok(sample) => {
-            if let Err(e) = limit.check_payload(Some(sample.payload())) {
-                drops.count(DropReason::Oversized, key, e);
-                return None;
-            }
+            drops
+                .check_payload(key, limit, Some(sample.payload()))
+                .ok()?;
             decode_payload(Some(sample.encoding()), Some(sample.payload()))
                 .map_err(|e| drops.count(DropReason::Undecodable, key, e))
                 .ok()

@@ -21,30 +21,16 @@ use skillspring_reproducer::handover::Ring;
 use skillspring_reproducer::rt::{self, LoopConfig};
 use zenoh::Session;
 
-use crate::config::Args;
+use crate::config::{Args, Config};
 use crate::handlers::{fetch_model, Follow};
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    skillspring_service::init_logging();
     skillspring_reproducer::guard::quiet_caught_panics();
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .expect("a tokio runtime");
-    match runtime.block_on(run(args)) {
+    match skillspring_service::serve(args.config(), 1, run) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(2)
-        }
+        Err(code) => code,
     }
 }
 
@@ -62,8 +48,9 @@ const MODEL_POLL: Duration = Duration::from_secs(2);
 /// there are no ticks).
 const CONTROL_WAIT: Duration = Duration::from_millis(100);
 
-async fn run(args: Args) -> Result<(), String> {
-    let config = args.config()?;
+async fn run(config: Config) -> Result<(), String> {
+    // Taken first, so that a signal during start-up also ends with the statistics.
+    let mut shutdown = skillspring_service::Shutdown::new();
     let session = config.endpoints.open().await.map_err(err)?;
     let (keys, robot) = (config.keys.clone(), config.robot.clone());
     let loop_config = LoopConfig {
@@ -101,7 +88,7 @@ async fn run(args: Args) -> Result<(), String> {
         .map_err(err)?;
     tracing::info!(robot = %robot, skill = %follow.skill(), "reproducer running");
 
-    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt).await?;
+    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await?;
 
     // The one shutdown path: stop the loop, print its statistics, close the session.
     shared.stop.store(true, Ordering::Relaxed);
@@ -261,10 +248,8 @@ async fn publish_until_signal(
     follow: &Follow,
     stats_ring: &Ring<LoopStats, 8>,
     rt: &std::thread::JoinHandle<Result<LoopStats, rt::LoopError>>,
+    shutdown: &mut skillspring_service::Shutdown,
 ) -> Result<(), String> {
-    use tokio::signal::unix::{signal, SignalKind};
-    let mut sigint = signal(SignalKind::interrupt()).map_err(err)?;
-    let mut sigterm = signal(SignalKind::terminate()).map_err(err)?;
     let (keys, robot) = (&follow.config().keys, &follow.config().robot);
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     // Drops are summed up once a minute when they grew (each reason also logs at most once a
@@ -272,8 +257,7 @@ async fn publish_until_signal(
     let (mut reported, mut next_report) = (DropCounts::default(), Instant::now() + MINUTE);
     loop {
         tokio::select! {
-            _ = sigint.recv() => return Ok(()),
-            _ = sigterm.recv() => return Ok(()),
+            _ = shutdown.signalled() => return Ok(()),
             _ = tick.tick() => {}
         }
         if rt.is_finished() {

@@ -5,9 +5,7 @@ use std::path::{Path, PathBuf};
 use clap::Parser;
 use serde::Deserialize;
 use skillspring_proto::link::Endpoints;
-
-/// Default listen endpoint when neither `--listen` nor `--connect` nor a zenoh config is given.
-pub const DEFAULT_LISTEN: &str = skillspring_proto::link::DEFAULT_ENDPOINT;
+use skillspring_service::{Role, ZenohArgs};
 
 #[derive(Parser, Debug, Default)]
 #[command(
@@ -20,21 +18,8 @@ pub struct Args {
     /// TOML file with any of the settings below (keys as the flags, with underscores).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// zenoh endpoint to listen on (repeatable); default tcp/127.0.0.1:7447.
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// zenoh endpoint to connect to (repeatable), e.g. a router's.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// zenoh mode: peer (default) or client (with a router).
-    #[arg(long)]
-    pub mode: Option<String>,
-    /// A zenoh configuration file (json5); multicast scouting is then as that file says.
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-    /// Prefix of every key expression.
-    #[arg(long)]
-    pub prefix: Option<String>,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// Where demos and models are stored (created if missing); default ./skillspring-data.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
@@ -158,111 +143,65 @@ pub enum ConfigError {
     Zero(&'static str),
 }
 
+impl Limits {
+    /// Each limit: the flag, else the file, else the default; none may be 0 (it would refuse
+    /// everything).
+    fn from_settings(args: &Args, file: &FileConfig) -> Result<Limits, ConfigError> {
+        let d = Limits::default();
+        let pick = |name, flag: Option<usize>, from_file: Option<usize>, default| match flag
+            .or(from_file)
+            .unwrap_or(default)
+        {
+            0 => Err(ConfigError::Zero(name)),
+            v => Ok(v),
+        };
+        macro_rules! limit {
+            ($name:ident) => {
+                pick(stringify!($name), args.$name, file.$name, d.$name)?
+            };
+        }
+        Ok(Limits {
+            max_demo_bytes: limit!(max_demo_bytes),
+            max_request_bytes: limit!(max_request_bytes),
+            max_components: limit!(max_components),
+            max_frames: limit!(max_frames),
+            max_samples_per_demo: limit!(max_samples_per_demo),
+            max_demos_per_skill: limit!(max_demos_per_skill),
+            max_skills: limit!(max_skills),
+            max_queries_in_flight: limit!(max_queries_in_flight),
+            max_training_bytes: limit!(max_training_bytes),
+            max_reproduce_bytes: limit!(max_reproduce_bytes),
+        })
+    }
+}
+
 impl Config {
     pub fn from_args(args: Args) -> Result<Config, ConfigError> {
         let file = match &args.config {
             Some(path) => Self::read(path)?,
             None => FileConfig::default(),
         };
-        let pick = |flag: Vec<String>, file: Vec<String>| if flag.is_empty() { file } else { flag };
-        let mut listen = pick(args.listen, file.listen);
-        let connect = pick(args.connect, file.connect);
-        let zenoh_config = args.zenoh_config.or(file.zenoh_config);
-        if listen.is_empty() && connect.is_empty() && zenoh_config.is_none() {
-            listen.push(DEFAULT_LISTEN.to_string());
-        }
-        let mut config = Config {
-            endpoints: Endpoints {
-                mode: Some(args.mode.or(file.mode).unwrap_or_else(|| "peer".into())),
-                listen,
-                connect,
-                config_file: zenoh_config,
-            },
-            prefix: args
-                .prefix
-                .or(file.prefix)
-                .unwrap_or_else(|| skillspring_proto::keys::DEFAULT_PREFIX.into()),
+        let zenoh = args.zenoh.clone().or(ZenohArgs {
+            connect: file.connect.clone(),
+            listen: file.listen.clone(),
+            mode: file.mode.clone(),
+            zenoh_config: file.zenoh_config.clone(),
+            prefix: file.prefix.clone(),
+        });
+        let config = Config {
+            endpoints: zenoh.endpoints(Role::Hub),
+            prefix: zenoh.prefix().to_string(),
             data_dir: args
                 .data_dir
-                .or(file.data_dir)
+                .clone()
+                .or(file.data_dir.clone())
                 .unwrap_or_else(|| PathBuf::from("skillspring-data")),
             max_concurrent_trainings: args
                 .max_concurrent_trainings
                 .or(file.max_concurrent_trainings)
                 .unwrap_or(1),
-            limits: Limits::default(),
+            limits: Limits::from_settings(&args, &file)?,
         };
-        let l = &mut config.limits;
-        // Flag, else file, else the default; none may be 0 (it would refuse everything).
-        for (name, flag, from_file, value) in [
-            (
-                "max_demo_bytes",
-                args.max_demo_bytes,
-                file.max_demo_bytes,
-                &mut l.max_demo_bytes,
-            ),
-            (
-                "max_request_bytes",
-                args.max_request_bytes,
-                file.max_request_bytes,
-                &mut l.max_request_bytes,
-            ),
-            (
-                "max_components",
-                args.max_components,
-                file.max_components,
-                &mut l.max_components,
-            ),
-            (
-                "max_frames",
-                args.max_frames,
-                file.max_frames,
-                &mut l.max_frames,
-            ),
-            (
-                "max_samples_per_demo",
-                args.max_samples_per_demo,
-                file.max_samples_per_demo,
-                &mut l.max_samples_per_demo,
-            ),
-            (
-                "max_demos_per_skill",
-                args.max_demos_per_skill,
-                file.max_demos_per_skill,
-                &mut l.max_demos_per_skill,
-            ),
-            (
-                "max_skills",
-                args.max_skills,
-                file.max_skills,
-                &mut l.max_skills,
-            ),
-            (
-                "max_queries_in_flight",
-                args.max_queries_in_flight,
-                file.max_queries_in_flight,
-                &mut l.max_queries_in_flight,
-            ),
-            (
-                "max_training_bytes",
-                args.max_training_bytes,
-                file.max_training_bytes,
-                &mut l.max_training_bytes,
-            ),
-            (
-                "max_reproduce_bytes",
-                args.max_reproduce_bytes,
-                file.max_reproduce_bytes,
-                &mut l.max_reproduce_bytes,
-            ),
-        ] {
-            if let Some(v) = flag.or(from_file) {
-                *value = v;
-            }
-            if *value == 0 {
-                return Err(ConfigError::Zero(name));
-            }
-        }
         if config.max_concurrent_trainings == 0 {
             return Err(ConfigError::Zero("max_concurrent_trainings"));
         }
@@ -288,7 +227,10 @@ mod tests {
     #[test]
     fn defaults_listen_on_loopback_and_flags_beat_the_file() {
         let c = Config::from_args(Args::default()).unwrap();
-        assert_eq!(c.endpoints.listen, vec![DEFAULT_LISTEN.to_string()]);
+        assert_eq!(
+            c.endpoints.listen,
+            vec![skillspring_proto::keys::DEFAULT_ENDPOINT.to_string()]
+        );
         assert_eq!(
             (c.prefix.as_str(), c.max_concurrent_trainings),
             ("skill", 1)
@@ -303,7 +245,10 @@ mod tests {
         .unwrap();
         let c = Config::from_args(Args {
             config: Some(path.clone()),
-            prefix: Some("flag".into()),
+            zenoh: ZenohArgs {
+                prefix: Some("flag".into()),
+                ..ZenohArgs::default()
+            },
             ..Args::default()
         })
         .unwrap();

@@ -24,33 +24,10 @@ use crate::store::Store;
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
-    let config = match Config::from_args(args) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    // zenoh needs a multi-threaded runtime (`wait()` panics on a current-thread one).
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .expect("a tokio runtime");
-    match runtime.block_on(run(config)) {
+    skillspring_service::init_logging();
+    match skillspring_service::serve(Config::from_args(args), 2, run) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e}");
-            eprintln!("error: {e}");
-            ExitCode::from(1)
-        }
+        Err(code) => code,
     }
 }
 
@@ -71,6 +48,8 @@ fn zenoh_err(e: zenoh::Error) -> RunError {
 }
 
 async fn run(config: Config) -> Result<(), RunError> {
+    // Taken first, so that a signal during start-up also ends cleanly.
+    let mut shutdown = skillspring_service::Shutdown::new();
     let keys = Keys::new(&config.prefix)?;
     let (store, anomalies) = Store::open(&config.data_dir)?;
     // Each anomaly says what loading found and what it did about it.
@@ -123,7 +102,7 @@ async fn run(config: Config) -> Result<(), RunError> {
     let publisher = tokio::spawn(publish(session.clone(), keys.clone(), rx));
     tracing::info!(prefix = %keys.prefix(), listen = ?config.endpoints.listen, connect = ?config.endpoints.connect, zid = %instance, "trainer ready");
 
-    shutdown_signal().await;
+    shutdown.signalled().await;
     tracing::info!("shutting down");
     jobs.stop();
     for w in workers {
@@ -166,24 +145,6 @@ async fn publish(session: zenoh::Session, keys: Keys, mut rx: UnboundedReceiver<
         };
         if let Err(e) = sent {
             tracing::warn!(error = %e, "cannot publish");
-        }
-    }
-}
-
-async fn shutdown_signal() {
-    use tokio::signal::unix::{signal, SignalKind};
-    match (
-        signal(SignalKind::interrupt()),
-        signal(SignalKind::terminate()),
-    ) {
-        (Ok(mut int), Ok(mut term)) => {
-            tokio::select! {
-                _ = int.recv() => {}
-                _ = term.recv() => {}
-            }
-        }
-        _ => {
-            let _ = tokio::signal::ctrl_c().await;
         }
     }
 }
