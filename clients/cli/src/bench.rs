@@ -7,22 +7,86 @@
 
 use std::hint::black_box;
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use clap::Args;
+use skillspring_model::em::{EmError, EmFit};
 use skillspring_model::realtime::{Reproducer, ReproducerOptions};
-use skillspring_model::train::{fit_prepared, prepare, trained_model};
-use skillspring_proto::{DemosFile, TrainingSettings};
+use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared};
+use skillspring_proto::{DemosFile, TrainingSettings, DEFAULT_KP};
 
+use crate::error::CliError;
 use crate::io::read_json;
-use crate::CliError;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    demos: PathBuf,
+    #[arg(long)]
+    components: usize,
+    #[arg(long, default_value_t = DEFAULT_KP)]
+    kp: f64,
+    /// Full EM fits to time (the median is reported).
+    #[arg(long, default_value_t = 20)]
+    repeat: usize,
+    /// Real-time ticks to time, every frame changed before each.
+    #[arg(long, default_value_t = 20_000)]
+    ticks: usize,
+}
+
+/// Ticks run first, untimed, to warm caches up.
+const WARM_UP: usize = 100;
 
 fn percentile(sorted: &[u64], q: f64) -> u64 {
     let idx = ((sorted.len() as f64 - 1.0) * q).round() as usize;
     sorted[idx]
 }
 
-pub fn run(
+/// `tick(n)` for n in 0..WARM_UP + ticks, each returning the nanoseconds it timed; the timings
+/// after the warm-up, sorted.
+fn timed_ticks(
+    ticks: usize,
+    mut tick: impl FnMut(usize) -> Result<u64, CliError>,
+) -> Result<Vec<u64>, CliError> {
+    let mut ns = Vec::with_capacity(ticks);
+    for n in 0..ticks + WARM_UP {
+        let elapsed = tick(n)?;
+        if n >= WARM_UP {
+            ns.push(elapsed);
+        }
+    }
+    ns.sort_unstable();
+    Ok(ns)
+}
+
+/// `repeat` (>= 1) full EM fits: their wall times, sorted, and the last fit.
+fn time_em(prepared: &Prepared, repeat: usize) -> Result<(Vec<f64>, EmFit), EmError> {
+    let mut times = Vec::with_capacity(repeat);
+    let mut fit = None;
+    for _ in 0..repeat {
+        let start = Instant::now();
+        let f = fit_prepared(prepared, |_| ControlFlow::Continue(()))?;
+        times.push(start.elapsed().as_secs_f64());
+        fit = Some(black_box(f));
+    }
+    times.sort_by(f64::total_cmp);
+    Ok((times, fit.expect("repeat >= 1")))
+}
+
+impl BenchArgs {
+    pub fn run(self) -> Result<(), CliError> {
+        let BenchArgs {
+            demos,
+            components,
+            kp,
+            repeat,
+            ticks,
+        } = self;
+        run(&demos, components, kp, repeat, ticks)
+    }
+}
+
+fn run(
     demos: &Path,
     components: usize,
     kp: f64,
@@ -43,18 +107,9 @@ pub fn run(
     };
     let prepared = prepare(&file, &settings).map_err(train_err)?;
 
-    let mut times = Vec::with_capacity(repeat);
-    let mut fit = None;
-    for _ in 0..repeat {
-        let start = Instant::now();
-        let f = fit_prepared(&prepared, |_| ControlFlow::Continue(()))
-            .map_err(|e| train_err(e.into()))?;
-        times.push(start.elapsed().as_secs_f64());
-        fit = Some(black_box(f));
-    }
-    times.sort_by(f64::total_cmp);
+    let (times, fit) = time_em(&prepared, repeat).map_err(|e| train_err(e.into()))?;
     let em_median_s = times[times.len() / 2];
-    let model = trained_model(&prepared, fit.expect("repeat >= 1"));
+    let model = trained_model(&prepared, fit);
 
     let mut reproducer =
         Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))
@@ -65,9 +120,10 @@ pub fn run(
     let (x, dx) = (demo.x[0].as_slice().to_vec(), vec![0.0; d]);
     let mut u = vec![0.0; model.gmm.input_dim];
     let mut moved: Vec<_> = poses.clone();
-    let mut tick_ns = Vec::with_capacity(ticks);
     let steps = demo.t.len();
-    for n in 0..ticks + 100 {
+    let tick_error =
+        |e: skillspring_model::realtime::ReproducerError| CliError::Usage(e.to_string());
+    let tick_ns = timed_ticks(ticks, |n| {
         // The frames drift by a micrometre a tick: a new situation every time.
         let wobble = 1e-6 * ((n % 97) as f64);
         for (m, p) in moved.iter_mut().zip(&poses) {
@@ -77,35 +133,18 @@ pub fn run(
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
         for (j, m) in moved.iter().enumerate() {
-            reproducer
-                .set_frame(j, m)
-                .map_err(|e| CliError::Usage(e.to_string()))?;
+            reproducer.set_frame(j, m).map_err(tick_error)?;
         }
-        let c = reproducer
-            .tick(&u, &x, &dx)
-            .map_err(|e| CliError::Usage(e.to_string()))?;
-        black_box(c);
-        let elapsed = start.elapsed().as_nanos() as u64;
-        if n >= 100 {
-            tick_ns.push(elapsed); // the first 100 warm caches up
-        }
-    }
-    tick_ns.sort_unstable();
+        black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
+        Ok(start.elapsed().as_nanos() as u64)
+    })?;
     // The same ticks with the situation unchanged: GMR, gains and eq. (1) only.
-    let mut static_ns = Vec::with_capacity(ticks);
-    for n in 0..ticks + 100 {
+    let static_ns = timed_ticks(ticks, |n| {
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
-        let c = reproducer
-            .tick(&u, &x, &dx)
-            .map_err(|e| CliError::Usage(e.to_string()))?;
-        black_box(c);
-        let elapsed = start.elapsed().as_nanos() as u64;
-        if n >= 100 {
-            static_ns.push(elapsed);
-        }
-    }
-    static_ns.sort_unstable();
+        black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
+        Ok(start.elapsed().as_nanos() as u64)
+    })?;
     let out = serde_json::json!({
         "em_median_s": em_median_s,
         "em_min_s": times[0],
@@ -113,7 +152,7 @@ pub fn run(
         "log_likelihood": model.log_likelihood,
         "tick_median_ns": percentile(&tick_ns, 0.5),
         "tick_p99_ns": percentile(&tick_ns, 0.99),
-                "tick_max_ns": tick_ns[tick_ns.len() - 1],
+        "tick_max_ns": tick_ns[tick_ns.len() - 1],
         "tick_static_median_ns": percentile(&static_ns, 0.5),
         "tick_static_p99_ns": percentile(&static_ns, 0.99),
         "points": prepared.data.samples(),

@@ -8,10 +8,12 @@ use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
 use skillspring_model::train::train;
+use skillspring_model::TrainedModel;
 use skillspring_proto::TrainingSettings;
 
+use crate::error::CliError;
 use crate::io::write_json;
-use crate::CliError;
+use crate::offline::distance;
 
 fn fmt(v: &[f64]) -> String {
     let parts: Vec<String> = v.iter().map(|x| format!("{x:.3}")).collect();
@@ -86,17 +88,22 @@ pub fn run(out: &Path, dim: usize, seed: u64) -> Result<(), CliError> {
     let repro_path = out.join("new.repro.json");
     write_json(&repro_path, &repro)?;
     let end = repro.x.last().expect("steps >= 1");
-    let miss: f64 = end
-        .iter()
-        .zip(&goal)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        .sqrt();
+    let miss = distance(end, &goal);
     println!("4. reproduced {} steps from {} (5 cm off the start): ends at {}, {:.1} mm from the new goal -> {}", repro_settings.steps, fmt(&x0), fmt(end), miss * 1e3, repro_path.display());
+    print_relevance(&model, &repro.relevance);
+    println!(
+        "   plus {} stochastic reproductions in the same file (`samples`)",
+        repro.samples.len()
+    );
+    Ok(())
+}
+
+/// Step 5: the mean relevance of every frame over the first and the last third of the motion.
+fn print_relevance(model: &TrainedModel, relevance: &[Vec<f64>]) {
     let mean_relevance = |range: std::ops::Range<usize>| -> Vec<f64> {
         let n = range.len() as f64;
         (0..model.gmm.frames())
-            .map(|j| range.clone().map(|s| repro.relevance[s][j]).sum::<f64>() / n)
+            .map(|j| range.clone().map(|s| relevance[s][j]).sum::<f64>() / n)
             .collect()
     };
     let third = model.steps / 3;
@@ -106,9 +113,4 @@ pub fn run(out: &Path, dim: usize, seed: u64) -> Result<(), CliError> {
         fmt(&mean_relevance(0..third)),
         fmt(&mean_relevance(2 * third..model.steps))
     );
-    println!(
-        "   plus {} stochastic reproductions in the same file (`samples`)",
-        repro.samples.len()
-    );
-    Ok(())
 }

@@ -6,7 +6,10 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 
-use crate::CliError;
+use skillspring_model::TrainedModel;
+use skillspring_proto::ModelFile;
+
+use crate::error::CliError;
 
 /// Reads and parses a JSON file.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, CliError> {
@@ -61,4 +64,13 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), CliError> 
             path: path.to_path_buf(),
             source,
         })
+}
+
+/// Reads and checks a model file.
+pub fn read_model(path: &Path) -> Result<TrainedModel, CliError> {
+    let file: ModelFile = read_json(path)?;
+    TrainedModel::from_file(&file).map_err(|source| CliError::Model {
+        path: path.to_path_buf(),
+        source,
+    })
 }

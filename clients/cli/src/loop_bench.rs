@@ -12,15 +12,16 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use skillspring_model::rng::Rng;
-use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
-use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, encoding, payload, Endpoints};
+use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
+use skillspring_proto::keys::{Keys, DEFAULT_PREFIX};
+use skillspring_proto::link::{ask, encoding, payload};
 use skillspring_proto::wire::{
     unix_ns, ControlCommand, FramePose, ReproducerControl, ReproducerStatus,
 };
 
-use crate::io::write_json;
-use crate::CliError;
+use crate::connection::LinkArgs;
+use crate::error::CliError;
+use crate::io::{read_json, write_json};
 
 struct Proc(Child);
 impl Drop for Proc {
@@ -107,6 +108,34 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
         ],
         &dir.join("trainer.log"),
     )?;
+    train_reach(&dir, &endpoint)?;
+
+    let situation = random_situation(3, true, &mut Rng::seed(5));
+    let (joint_stats, repro_stats) = (
+        dir.join("joint-sim.stats.json"),
+        dir.join("reproducer.stats.json"),
+    );
+    let (mut joint, mut repro) =
+        spawn_loop(&dir, &endpoint, &situation, &joint_stats, &repro_stats)?;
+    drive(&endpoint, &situation, seconds)?;
+    terminate(&repro);
+    wait_exit(&mut repro, Duration::from_secs(5));
+    terminate(&joint);
+    wait_exit(&mut joint, Duration::from_secs(5));
+    report(
+        seconds,
+        &read_json(&repro_stats)?,
+        &read_json(&joint_stats)?,
+    );
+    if keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+/// Adds generated reach demos to the trainer (retrying while it starts) and trains skill
+/// `reach` on them, with this very `skill`.
+fn train_reach(dir: &Path, endpoint: &str) -> Result<(), CliError> {
     let me = std::env::current_exe().map_err(|e| CliError::Usage(e.to_string()))?;
     let demos = dir.join("reach.demos.json");
     write_json(
@@ -135,7 +164,7 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
             "reach",
             demos.to_str().unwrap_or_default(),
             "--connect",
-            &endpoint,
+            endpoint,
             "--timeout",
             "1",
         ]) {
@@ -153,7 +182,7 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
             "6",
             "--wait",
             "--connect",
-            &endpoint,
+            endpoint,
         ])
     {
         return Err(CliError::Usage(format!(
@@ -161,18 +190,24 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
             dir.join("trainer.log").display()
         )));
     }
+    Ok(())
+}
 
-    let situation = random_situation(3, true, &mut Rng::seed(5));
+/// Starts joint-sim at the situation's start and the reproducer of skill `reach` on it, on a
+/// private iceoryx2 prefix.
+fn spawn_loop(
+    dir: &Path,
+    endpoint: &str,
+    situation: &ReachSituation,
+    joint_stats: &Path,
+    repro_stats: &Path,
+) -> Result<(Proc, Proc), CliError> {
     let start = format!(
         "{},{},{}",
         situation.start.b[0], situation.start.b[1], situation.start.b[2]
     );
     let prefix = format!("sklbench{}_", std::process::id());
-    let (joint_stats, repro_stats) = (
-        dir.join("joint-sim.stats.json"),
-        dir.join("reproducer.stats.json"),
-    );
-    let mut joint = spawn(
+    let joint = spawn(
         "skillspring-joint-sim",
         &[
             "--robot",
@@ -186,7 +221,7 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
         ],
         &dir.join("joint-sim.log"),
     )?;
-    let mut repro = spawn(
+    let repro = spawn(
         "skillspring-reproducer",
         &[
             "--robot",
@@ -196,30 +231,31 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
             "--iox-prefix",
             &prefix,
             "--connect",
-            &endpoint,
+            endpoint,
             "--autostart",
             "--stats",
             repro_stats.to_str().unwrap_or_default(),
         ],
         &dir.join("reproducer.log"),
     )?;
+    Ok((joint, repro))
+}
 
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .map_err(|e| CliError::Usage(e.to_string()))?;
-    let keys = Keys::new("skill").expect("the default prefix is valid");
+/// For `seconds`: streams the frames (the goal wobbling, as from motion capture) and restarts
+/// the skill every 2.5 s.
+fn drive(endpoint: &str, situation: &ReachSituation, seconds: f64) -> Result<(), CliError> {
+    let runtime = skillspring_service::runtime(1).map_err(|e| CliError::Usage(e.to_string()))?;
+    let keys = Keys::new(DEFAULT_PREFIX).expect("the default prefix is valid");
+    let link = LinkArgs {
+        connect: vec![endpoint.to_string()],
+        ..LinkArgs::default()
+    };
     runtime.block_on(async {
-        let session = Endpoints {
-            mode: Some("peer".into()),
-            listen: vec![],
-            connect: vec![endpoint.clone()],
-            config_file: None,
-        }
-        .open()
-        .await
-        .map_err(|e| CliError::Usage(e.to_string()))?;
+        let session = link
+            .endpoints()
+            .open()
+            .await
+            .map_err(|e| CliError::Usage(e.to_string()))?;
         let begun = Instant::now();
         let mut last_reset = Instant::now();
         let frames = [
@@ -251,42 +287,37 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
             }
             if last_reset.elapsed() > Duration::from_millis(2500) {
                 last_reset = Instant::now();
-                for command in [ControlCommand::Reset, ControlCommand::Start] {
-                    let c = ReproducerControl {
-                        command,
-                        time_scale: 1.0,
-                        skill: String::new(),
-                    };
-                    let _ = ask::<ReproducerControl, ReproducerStatus>(
-                        &session,
-                        &keys.reproducer_control("bench"),
-                        "",
-                        Some(&c),
-                        Duration::from_secs(1),
-                    )
-                    .await;
-                }
+                restart(&session, &keys).await;
             }
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
         let _ = session.close().await;
         Ok::<(), CliError>(())
-    })?;
-    terminate(&repro);
-    wait_exit(&mut repro, Duration::from_secs(5));
-    terminate(&joint);
-    wait_exit(&mut joint, Duration::from_secs(5));
-    let read = |p: &Path| -> Result<serde_json::Value, CliError> {
-        let text = std::fs::read_to_string(p).map_err(|source| CliError::Read {
-            path: p.to_path_buf(),
-            source,
-        })?;
-        serde_json::from_str(&text).map_err(|source| CliError::Parse {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
-    let (r, j) = (read(&repro_stats)?, read(&joint_stats)?);
+    })
+}
+
+/// Reset, then start, the reproducer of robot `bench`.
+async fn restart(session: &zenoh::Session, keys: &Keys) {
+    for command in [ControlCommand::Reset, ControlCommand::Start] {
+        let c = ReproducerControl {
+            command,
+            time_scale: 1.0,
+            skill: String::new(),
+        };
+        let _ = ask::<ReproducerControl, ReproducerStatus>(
+            session,
+            &keys.reproducer_control("bench"),
+            "",
+            Some(&c),
+            Duration::from_secs(1),
+        )
+        .await;
+    }
+}
+
+/// The loop's figures from the reproducer's (`r`) and joint-sim's (`j`) statistics: one JSON
+/// object on stdout, a summary line on stderr.
+fn report(seconds: f64, r: &serde_json::Value, j: &serde_json::Value) {
     // The periods without a fresh command once the reproducer attached (its first fresh
     // command), apart from the start-up ones before it, and as a share of those periods.
     let after = j["periods_after_attach"].as_u64().unwrap_or(0);
@@ -325,8 +356,4 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
         percent.map_or("-".to_string(), |p| format!("{p:.3} %")),
         j["missed_commands"]
     );
-    if keep.is_none() {
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-    Ok(())
 }

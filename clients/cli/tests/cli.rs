@@ -1,27 +1,13 @@
 //! The `skill` binary end to end: pbdlib agreement through files, clear one-line errors for bad
 //! input (exit code 2, never a panic), and the example, select and bench commands.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
+use common::{ok, s, scratch, skill, synth_2d};
 
 use serde_json::Value;
-
-fn skill(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skill"))
-        .args(args)
-        .output()
-        .expect("run skill")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("skill-cli-test-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 fn read(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
@@ -63,11 +49,7 @@ fn train_and_reproduce_files_match_pbdlib() {
         "-o",
         s(&model),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let expected = read(&data.join("lqr01.expected.json"));
     let ours = read(&model);
     for key in ["priors", "mu", "sigma"] {
@@ -88,11 +70,7 @@ fn train_and_reproduce_files_match_pbdlib() {
             "-o",
             s(&repro),
         ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        ok(&out);
         let ours = read(&repro);
         for key in ["attractor", "x"] {
             let diff = max_abs_diff(&floats(&ours[key]), &floats(&case[key]));
@@ -224,18 +202,7 @@ fn bad_demos_get_one_clear_line_each() {
 fn bad_reproduce_inputs_are_refused() {
     let dir = scratch("repro-errors");
     let demos = dir.join("d.json");
-    assert!(skill(&[
-        "synth",
-        "--dim",
-        "2",
-        "--demos",
-        "3",
-        "--no-distractor",
-        "-o",
-        s(&demos)
-    ])
-    .status
-    .success());
+    synth_2d(&demos, &["--demos", "3", "--no-distractor"]);
     let model = dir.join("m.json");
     assert!(
         skill(&["train", s(&demos), "--components", "3", "-o", s(&model)])
@@ -338,11 +305,7 @@ fn bad_reproduce_inputs_are_refused() {
 fn example_learns_and_reaches_a_new_goal() {
     let dir = scratch("example");
     let out = skill(&["example", "--out", s(&dir), "--dim", "2"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("mm from the new goal"), "{text}");
     for f in [
@@ -370,25 +333,9 @@ fn example_learns_and_reaches_a_new_goal() {
 fn select_prints_a_bic_table_and_bench_prints_json() {
     let dir = scratch("select");
     let demos = dir.join("d.json");
-    assert!(skill(&[
-        "synth",
-        "--dim",
-        "2",
-        "--demos",
-        "4",
-        "--samples",
-        "100",
-        "-o",
-        s(&demos)
-    ])
-    .status
-    .success());
+    synth_2d(&demos, &["--demos", "4", "--samples", "100"]);
     let out = skill(&["select", s(&demos), "--components", "2..4"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let table = String::from_utf8_lossy(&out.stdout);
     assert_eq!(table.lines().count(), 4, "{table}");
     assert_eq!(table.matches("<- lowest").count(), 1, "{table}");
@@ -402,11 +349,7 @@ fn select_prints_a_bic_table_and_bench_prints_json() {
         "--ticks",
         "200",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&out);
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     for key in [
         "em_median_s",
@@ -465,11 +408,7 @@ fn select_picks_the_number_of_components_the_data_was_drawn_from() {
         let n = 200 * true_k;
         std::fs::write(&demos, mixture_demos(true_k, n, seed).to_string()).unwrap();
         let out = skill(&["select", s(&demos), "--components", "1..6", "--json"]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        ok(&out);
         let rows: Vec<Value> = String::from_utf8_lossy(&out.stdout)
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
@@ -538,8 +477,7 @@ fn help_explains_every_command() {
 fn bad_training_settings_are_refused_with_the_trainers_message() {
     let dir = scratch("settings");
     let demos = dir.join("d.demos.json");
-    let out = skill(&["synth", "--dim", "2", "--demos", "3", "-o", s(&demos)]);
-    assert!(out.status.success(), "{out:?}");
+    synth_2d(&demos, &["--demos", "3"]);
     let out = skill(&[
         "train",
         s(&demos),

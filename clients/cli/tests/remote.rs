@@ -1,102 +1,42 @@
-//! The remote commands of `skill` against a stand-in trainer in this process (answering the
-//! keys of WIRE.md from memory, training with skillspring-model), against nobody, and the
-//! deployment files. End-to-end tests with the real skillspring-trainer live in tests/.
+//! The remote commands of `skill` against the real skillspring-trainer (started on a free
+//! loopback port with a temporary data dir), against nobody, and the deployment files.
 
-use std::collections::BTreeMap;
-use std::net::TcpListener;
-use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-use std::sync::{Arc, Mutex};
+mod common;
+
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
-use skillspring_proto::keys::{chunks_after, Keys};
-use skillspring_proto::link::{self, decode_payload, Endpoints};
-use skillspring_proto::wire::{
-    CancelRequest, DemoAdded, DemoDeleted, DemoInfo, DemoList, DemoUpload, ErrorCode, ErrorReply,
-    JobList, JobState, JobStatus, Message, ModelMessage, TrainAccepted, TrainRequest, WireModel,
-};
 use skillspring_proto::{DemosFile, FramesFile, ModelFile};
-use zenoh::query::Query;
-use zenoh::Session;
 
-fn skill(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skill"))
-        .args(args)
-        .output()
-        .expect("run skill")
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("skill-remote-test-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).to_string()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).to_string()
-}
-
-/// Asserts a run failed the way every error should: exit code 2, one line, no panic.
-fn one_line_error(o: &Output) -> String {
-    let err = stderr(o);
-    assert_eq!(o.status.code(), Some(2), "expected exit code 2: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    let last = err.trim().lines().last().unwrap_or_default().to_string();
-    assert!(last.starts_with("error: "), "{err}");
-    last
-}
-
-fn ok(o: &Output) {
-    assert!(o.status.success(), "{}{}", stdout(o), stderr(o));
-}
-
-/// A loopback port with nothing listening on it (just released by the OS).
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn manifest_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use common::{
+    free_port, manifest_dir, ok, one_line_error, s, scratch, skill, stderr, stdout, Trainer,
+};
 
 #[test]
 fn deploy_zenoh_configs_parse_with_zenoh() {
     let deploy = manifest_dir().join("../../deploy");
-    let peer = zenoh::Config::from_file(deploy.join("zenoh-peer.json5")).unwrap();
-    assert_eq!(peer.get_json("mode").unwrap(), r#""peer""#);
-    assert_eq!(
-        peer.get_json("listen/endpoints").unwrap(),
-        r#"["tcp/127.0.0.1:7447"]"#
-    );
-    assert_eq!(
-        peer.get_json("scouting/multicast/enabled").unwrap(),
-        "false"
-    );
-    let router = zenoh::Config::from_file(deploy.join("zenohd-router.json5")).unwrap();
-    assert_eq!(router.get_json("mode").unwrap(), r#""router""#);
-    assert_eq!(
-        router.get_json("listen/endpoints").unwrap(),
-        r#"["tcp/0.0.0.0:7447"]"#
-    );
-    assert_eq!(
-        router.get_json("scouting/multicast/enabled").unwrap(),
-        "false"
-    );
+    for (file, mode, listen) in [
+        ("zenoh-peer.json5", r#""peer""#, r#"["tcp/127.0.0.1:7447"]"#),
+        (
+            "zenohd-router.json5",
+            r#""router""#,
+            r#"["tcp/0.0.0.0:7447"]"#,
+        ),
+    ] {
+        let config = zenoh::Config::from_file(deploy.join(file)).unwrap();
+        assert_eq!(config.get_json("mode").unwrap(), mode, "{file}");
+        assert_eq!(
+            config.get_json("listen/endpoints").unwrap(),
+            listen,
+            "{file}"
+        );
+        assert_eq!(
+            config.get_json("scouting/multicast/enabled").unwrap(),
+            "false",
+            "{file}"
+        );
+    }
 }
 
 #[test]
@@ -226,409 +166,12 @@ fn commands_against_a_port_with_nothing_listening_fail_within_the_timeout() {
     )));
 }
 
-// ---- A stand-in trainer -------------------------------------------------------------------
-
-/// Jobs of skills with these names behave specially, to exercise the client's waiting.
-const QUIET: &str = "quiet"; // never publishes progress: the client must poll the job list
-const STUCK: &str = "stuck"; // stays running until cancelled
-const SELF_CANCEL: &str = "flaky"; // gets cancelled after two iterations
-
-#[derive(Default)]
-struct SkillState {
-    dt: f64,
-    frame_names: Vec<String>,
-    demos: BTreeMap<u64, DemoUpload>,
-    next_demo: u64,
-    jobs: Vec<JobStatus>,
-    models: Vec<WireModel>,
-}
-
-#[derive(Default)]
-struct State {
-    skills: BTreeMap<String, SkillState>,
-    next_job: u64,
-}
-
-struct FakeTrainer {
-    runtime: tokio::runtime::Runtime,
-    session: Option<Session>,
-    connect: String,
-    state: Arc<Mutex<State>>,
-}
-
-impl Drop for FakeTrainer {
-    fn drop(&mut self) {
-        if let Some(session) = self.session.take() {
-            let _ = self.runtime.block_on(async { session.close().await });
-        }
-    }
-}
-
-fn error(code: ErrorCode, message: impl Into<String>) -> ErrorReply {
-    ErrorReply {
-        code,
-        message: message.into(),
-    }
-}
-
-async fn reply<M: Message>(query: &Query, message: &M) {
-    query
-        .reply(query.key_expr().clone(), link::payload(message))
-        .encoding(link::encoding::<M>())
-        .await
-        .unwrap();
-}
-
-async fn reply_err(query: &Query, e: ErrorReply) {
-    query
-        .reply_err(link::payload(&e))
-        .encoding(link::encoding::<ErrorReply>())
-        .await
-        .unwrap();
-}
-
-fn request<M: Message>(query: &Query) -> Result<M, ErrorReply> {
-    decode_payload(query.encoding(), query.payload())
-        .map_err(|e| error(ErrorCode::BadRequest, e.to_string()))
-}
-
-impl FakeTrainer {
-    fn start() -> FakeTrainer {
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        let state = Arc::new(Mutex::new(State::default()));
-        let port = free_port();
-        let endpoints = Endpoints {
-            mode: Some("peer".into()),
-            listen: vec![format!("tcp/127.0.0.1:{port}")],
-            ..Default::default()
-        };
-        let session = runtime.block_on(async {
-            let session = endpoints.open().await.unwrap();
-            let keys = Keys::new("skill").unwrap();
-            for key in [keys.demos_all(), keys.train_all(), keys.models_all()] {
-                let queryable = session.declare_queryable(key).await.unwrap();
-                let (session, state, keys) = (session.clone(), state.clone(), keys.clone());
-                tokio::spawn(async move {
-                    while let Ok(query) = queryable.recv_async().await {
-                        answer(&session, &keys, &state, &query).await;
-                    }
-                });
-            }
-            session
-        });
-        FakeTrainer {
-            runtime,
-            session: Some(session),
-            connect: format!("tcp/127.0.0.1:{port}"),
-            state,
-        }
-    }
-}
-
-async fn answer(session: &Session, keys: &Keys, state: &Arc<Mutex<State>>, query: &Query) {
-    let key = query.key_expr().as_str().to_string();
-    let chunks = chunks_after(keys, &key).unwrap();
-    match chunks.as_slice() {
-        ["demos", skill, "add"] => match request::<DemoUpload>(query) {
-            Ok(upload) if upload.demo.samples < 2 => {
-                reply_err(
-                    query,
-                    error(ErrorCode::BadRequest, "a demo needs 2 samples or more"),
-                )
-                .await
-            }
-            Ok(upload) => {
-                let added = {
-                    let mut st = state.lock().unwrap();
-                    let sk = st.skills.entry(skill.to_string()).or_default();
-                    sk.dt = upload.dt;
-                    sk.frame_names = upload.frame_names.clone();
-                    sk.next_demo += 1;
-                    let id = sk.next_demo;
-                    let samples = upload.demo.samples;
-                    sk.demos.insert(id, upload);
-                    DemoAdded { id, samples }
-                };
-                reply(query, &added).await
-            }
-            Err(e) => reply_err(query, e).await,
-        },
-        ["demos", skill, "list"] => {
-            let list = {
-                let st = state.lock().unwrap();
-                let sk = st.skills.get(*skill);
-                DemoList {
-                    skill: skill.to_string(),
-                    dt: sk.map_or(0.0, |s| s.dt),
-                    frame_names: sk.map(|s| s.frame_names.clone()).unwrap_or_default(),
-                    demos: sk
-                        .map(|s| {
-                            s.demos
-                                .iter()
-                                .map(|(&id, d)| DemoInfo {
-                                    id,
-                                    samples: d.demo.samples,
-                                    dim: d.demo.dim,
-                                })
-                                .collect()
-                        })
-                        .unwrap_or_default(),
-                }
-            };
-            reply(query, &list).await
-        }
-        ["demos", skill, "get", id] => {
-            let found = {
-                let st = state.lock().unwrap();
-                id.parse::<u64>().ok().and_then(|id| {
-                    st.skills
-                        .get(*skill)
-                        .and_then(|s| s.demos.get(&id))
-                        .cloned()
-                })
-            };
-            match found {
-                Some(d) => reply(query, &d).await,
-                None => {
-                    reply_err(
-                        query,
-                        error(ErrorCode::NotFound, format!("no demo {id} of {skill}")),
-                    )
-                    .await
-                }
-            }
-        }
-        ["demos", skill, "delete", id] => {
-            let removed = {
-                let mut st = state.lock().unwrap();
-                id.parse::<u64>().ok().filter(|id| {
-                    st.skills
-                        .get_mut(*skill)
-                        .is_some_and(|s| s.demos.remove(id).is_some())
-                })
-            };
-            match removed {
-                Some(id) => reply(query, &DemoDeleted { id }).await,
-                None => {
-                    reply_err(
-                        query,
-                        error(ErrorCode::NotFound, format!("no demo {id} of {skill}")),
-                    )
-                    .await
-                }
-            }
-        }
-        ["train", skill, "start"] => match request::<TrainRequest>(query) {
-            Ok(req) => {
-                let job = start_job(session, keys, state, skill, req);
-                reply(query, &TrainAccepted { job }).await
-            }
-            Err(e) => reply_err(query, e).await,
-        },
-        ["train", skill, "cancel"] => match request::<CancelRequest>(query) {
-            Ok(req) => {
-                let status = {
-                    let mut st = state.lock().unwrap();
-                    st.skills
-                        .get_mut(*skill)
-                        .and_then(|s| s.jobs.iter_mut().find(|j| j.job == req.job))
-                        .map(|j| {
-                            if !j.state.is_final() {
-                                j.state = JobState::Cancelled;
-                            }
-                            j.clone()
-                        })
-                };
-                match status {
-                    Some(s) => reply(query, &s).await,
-                    None => {
-                        reply_err(
-                            query,
-                            error(ErrorCode::NotFound, format!("no job {}", req.job)),
-                        )
-                        .await
-                    }
-                }
-            }
-            Err(e) => reply_err(query, e).await,
-        },
-        ["train", skill, "jobs"] => {
-            let jobs = state
-                .lock()
-                .unwrap()
-                .skills
-                .get(*skill)
-                .map(|s| s.jobs.clone())
-                .unwrap_or_default();
-            reply(query, &JobList { jobs }).await
-        }
-        ["model", skill] => {
-            let version = query
-                .parameters()
-                .get("version")
-                .map(|v| v.parse::<u64>().unwrap_or(0));
-            let found = {
-                let st = state.lock().unwrap();
-                st.skills.get(*skill).and_then(|s| {
-                    let v = version.unwrap_or(s.models.len() as u64);
-                    let model = s.models.get((v as usize).checked_sub(1)?)?;
-                    Some(ModelMessage {
-                        skill: skill.to_string(),
-                        version: v,
-                        model: model.clone(),
-                    })
-                })
-            };
-            match found {
-                Some(m) => reply(query, &m).await,
-                None => {
-                    reply_err(
-                        query,
-                        error(ErrorCode::NotFound, format!("no such model of {skill}")),
-                    )
-                    .await
-                }
-            }
-        }
-        other => {
-            reply_err(
-                query,
-                error(ErrorCode::NotFound, format!("unknown key {other:?}")),
-            )
-            .await
-        }
-    }
-}
-
-/// Trains at once on the stored demos, then plays the job's progress out over time.
-fn start_job(
-    session: &Session,
-    keys: &Keys,
-    state: &Arc<Mutex<State>>,
-    skill: &str,
-    req: TrainRequest,
-) -> u64 {
-    let (job, file) = {
-        let mut st = state.lock().unwrap();
-        st.next_job += 1;
-        let job = st.next_job;
-        let sk = st.skills.entry(skill.to_string()).or_default();
-        let file = DemosFile {
-            dt: sk.dt,
-            frames: sk.frame_names.clone(),
-            demos: sk
-                .demos
-                .values()
-                .map(|d| d.demo.to_demo().unwrap())
-                .collect(),
-        };
-        sk.jobs.push(JobStatus {
-            skill: skill.to_string(),
-            job,
-            state: JobState::Queued,
-            iteration: 0,
-            max_iter: req.settings.max_iter as u64,
-            log_likelihood: 0.0,
-            elapsed_s: 0.0,
-            model_version: 0,
-            message: String::new(),
-        });
-        (job, file)
-    };
-    let mut history = Vec::new();
-    let trained = train(&file, &req.settings, |p| {
-        history.push(p.log_likelihood);
-        ControlFlow::Continue(())
-    });
-    let (session, keys, state, skill) = (
-        session.clone(),
-        keys.clone(),
-        state.clone(),
-        skill.to_string(),
-    );
-    tokio::spawn(async move {
-        let update = |f: &dyn Fn(&mut JobStatus)| -> Option<JobStatus> {
-            let mut st = state.lock().unwrap();
-            let j = st
-                .skills
-                .get_mut(&skill)?
-                .jobs
-                .iter_mut()
-                .find(|j| j.job == job)?;
-            if j.state == JobState::Cancelled {
-                return None;
-            }
-            f(j);
-            Some(j.clone())
-        };
-        let publish = |status: JobStatus| {
-            let (session, key, quiet) = (session.clone(), keys.progress(&skill), skill == QUIET);
-            async move {
-                if !quiet {
-                    session
-                        .put(key, link::payload(&status))
-                        .encoding(link::encoding::<JobStatus>())
-                        .await
-                        .unwrap();
-                }
-            }
-        };
-        for (i, ll) in history.iter().enumerate() {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-            let Some(s) = update(&|j| {
-                j.state = JobState::Running;
-                j.iteration = i as u64 + 1;
-                j.log_likelihood = *ll;
-                j.elapsed_s = (i as f64 + 1.0) * 0.01;
-            }) else {
-                return;
-            };
-            publish(s).await;
-            if skill == SELF_CANCEL && i == 1 {
-                if let Some(s) = update(&|j| j.state = JobState::Cancelled) {
-                    publish(s).await;
-                }
-                return;
-            }
-        }
-        if skill == STUCK {
-            return;
-        }
-        let final_status = match trained {
-            Ok(model) => {
-                let wire = WireModel::from_model_file(&model.to_file()).unwrap();
-                let version = {
-                    let mut st = state.lock().unwrap();
-                    let sk = st.skills.get_mut(&skill).unwrap();
-                    sk.models.push(wire);
-                    sk.models.len() as u64
-                };
-                update(&|j| {
-                    j.state = JobState::Done;
-                    j.model_version = version;
-                })
-            }
-            Err(e) => update(&|j| {
-                j.state = JobState::Failed;
-                j.message = e.to_string();
-            }),
-        };
-        if let Some(s) = final_status {
-            publish(s).await;
-        }
-    });
-    job
-}
-
-fn write_demos(path: &Path, demos: usize) -> DemosFile {
+/// Writes `demos` 2-D reach demonstrations of `samples` samples each, two frames.
+fn write_demos(path: &Path, demos: usize, samples: usize) -> DemosFile {
     let file = reach_demos(&ReachTask {
         dim: 2,
         demos,
-        samples: 60,
+        samples,
         distractor: false,
         ..ReachTask::default()
     });
@@ -638,11 +181,12 @@ fn write_demos(path: &Path, demos: usize) -> DemosFile {
 
 #[test]
 fn demos_training_and_models_round_trip_through_a_trainer() {
-    let trainer = FakeTrainer::start();
-    let c = trainer.connect.as_str();
     let dir = scratch("round-trip");
+    // K = 100 passes the trainer's limit, so that EM itself refuses it (below).
+    let trainer = Trainer::start(&dir, &["--max-components", "100"]);
+    let c = trainer.connect.as_str();
     let demos = dir.join("reach.demos.json");
-    let file = write_demos(&demos, 3);
+    let file = write_demos(&demos, 3, 60);
 
     let out = skill(&["demo", "add", "--skill", "pour", s(&demos), "--connect", c]);
     ok(&out);
@@ -690,7 +234,7 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     let out = skill(&["demo", "rm", "--skill", "pour", "3", "--connect", c]);
     assert_eq!(
         one_line_error(&out),
-        "error: skill/demos/pour/delete/3: no demo 3 of pour"
+        "error: skill/demos/pour/delete/3: skill `pour` has no demo 3"
     );
 
     // The trainer refuses the second demo of a file: the first stays, the third is not sent.
@@ -711,7 +255,7 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     assert_eq!(
         one_line_error(&out),
         format!(
-            "error: {}: demo 1 of 3 was not added (demo 0 is stored, as id 4): skill/demos/pour/add: a demo needs 2 samples or more",
+            "error: {}: demo 1 of 3 was not added (demo 0 is stored, as id 4): skill/demos/pour/add: demo: t has 60 numbers but 1 were expected",
             bad_path.display()
         )
     );
@@ -748,8 +292,15 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     );
     // Not a terminal: one progress line per state change and per 10 iterations.
     let progress = stderr(&out);
+    // The trainer publishes the start of the run (iteration 0), then every EM iteration.
+    for line in [
+        "job 1 running: iteration 0/100",
+        "job 1 running: iteration 10/100",
+    ] {
+        assert!(progress.contains(line), "{progress}");
+    }
     assert!(
-        progress.contains("job 1 running: iteration 1/100"),
+        !progress.contains("job 1 running: iteration 1/100"),
         "{progress}"
     );
     assert!(progress.contains("job 1 done: iteration"), "{progress}");
@@ -830,7 +381,7 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     ]);
     assert_eq!(
         one_line_error(&out),
-        "error: skill/model/pour: no such model of pour"
+        "error: skill/model/pour: skill `pour` has no model version 9"
     );
 
     // Without --wait, only the id.
@@ -845,6 +396,8 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     ]);
     ok(&out);
     assert_eq!(stdout(&out), "job 2\n");
+    // The trainer runs one job per skill at a time: let job 2 end.
+    assert_eq!(wait_for_job_end(c, "pour", 2), "done");
 
     // A job that fails ends the wait with its message.
     let out = skill(&[
@@ -867,19 +420,58 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     let out = skill(&["job", "ls", "--skill", "pour", "--connect", c]);
     ok(&out);
     let table = stdout(&out);
-    assert!(table.lines().nth(1).unwrap().contains("done"), "{table}");
+    // Newest first: job 1 is the last row.
+    assert!(table.lines().last().unwrap().contains("done"), "{table}");
     assert!(table.lines().any(|l| l.contains("failed")), "{table}");
     drop(trainer);
 }
 
+/// The state of job `job` of `skill_name` once it has ended (`skill job ls` until then).
+fn wait_for_job_end(connect: &str, skill_name: &str, job: u64) -> String {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let state = job_state(connect, skill_name, job);
+        if matches!(state.as_str(), "done" | "failed" | "cancelled") {
+            return state;
+        }
+        assert!(Instant::now() < deadline, "job {job} did not end: {state}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The state of job `job` of `skill_name` in `skill job ls` (empty if it is not listed).
+fn job_state(connect: &str, skill_name: &str, job: u64) -> String {
+    let out = skill(&["job", "ls", "--skill", skill_name, "--connect", connect]);
+    ok(&out);
+    let id = job.to_string();
+    stdout(&out)
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .find(|cells| cells.first() == Some(&id.as_str()))
+        .and_then(|cells| cells.get(1).map(|c| c.to_string()))
+        .unwrap_or_default()
+}
+
+/// Jobs of skills with these names are waited for in special ways.
+const QUIET: &str = "quiet"; // its progress never reaches the client: it must poll the job list
+const STUCK: &str = "stuck"; // runs longer than the client waits, until cancelled
+const CANCELLED: &str = "flaky"; // cancelled by someone else while the client waits
+
+/// EM that runs until cancelled (the 10 000 iterations the trainer allows).
+const LONG_EM: [&str; 4] = ["--min-iter", "9997", "--max-iter", "10000"];
+
 #[test]
 fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
-    let trainer = FakeTrainer::start();
-    let c = trainer.connect.as_str();
     let dir = scratch("waiting");
+    let trainer = Trainer::start(&dir, &[]);
+    let c = trainer.connect.as_str();
     let demos = dir.join("reach.demos.json");
-    write_demos(&demos, 2);
-    for name in [QUIET, STUCK, SELF_CANCEL] {
+    write_demos(&demos, 2, 60);
+    let long = dir.join("long.demos.json");
+    // Long enough for `LONG_EM` to run for tens of seconds.
+    write_demos(&long, 6, 2000);
+    for name in [QUIET, STUCK, CANCELLED] {
         ok(&skill(&[
             "demo",
             "add",
@@ -890,8 +482,30 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
             c,
         ]));
     }
+    for name in [STUCK, CANCELLED] {
+        ok(&skill(&[
+            "demo",
+            "add",
+            "--skill",
+            name,
+            s(&long),
+            "--connect",
+            c,
+        ]));
+    }
 
-    // No progress is published: the job list tells the end.
+    // No progress is received: the client's zenoh configuration lets one publication on the
+    // skill's progress key through every 1000 s, so the job list tells the end.
+    let no_progress = dir.join("no-progress.json5");
+    std::fs::write(
+        &no_progress,
+        format!(
+            r#"{{ scouting: {{ multicast: {{ enabled: false }} }},
+  downsampling: [{{ flows: ["ingress"], messages: ["put"],
+    rules: [{{ key_expr: "skill/progress/{QUIET}", freq: 0.001 }}] }}] }}"#
+        ),
+    )
+    .unwrap();
     let start = Instant::now();
     let out = skill(&[
         "train",
@@ -902,6 +516,8 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
         "--wait",
         "--connect",
         c,
+        "--zenoh-config",
+        s(&no_progress),
     ]);
     ok(&out);
     assert!(
@@ -911,39 +527,48 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
     );
     assert!(start.elapsed() < Duration::from_secs(10));
 
-    let out = skill(&[
-        "train",
+    // Cancelled from elsewhere while waited for: the wait ends with the cancellation.
+    let mut args = vec!["train", "--skill", CANCELLED, "--components", "3", "--wait"];
+    args.extend(LONG_EM);
+    args.extend(["--connect", c]);
+    let waiting = std::process::Command::new(env!("CARGO_BIN_EXE_skill"))
+        .args(&args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while job_state(c, CANCELLED, 2) != "running" {
+        assert!(Instant::now() < deadline, "job 2 does not run");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ok(&skill(&[
+        "job",
+        "cancel",
         "--skill",
-        SELF_CANCEL,
-        "--components",
-        "3",
-        "--wait",
-        "--connect",
-        c,
-    ]);
-    assert_eq!(
-        one_line_error(&out),
-        format!("error: training job 2 of {SELF_CANCEL} was cancelled")
-    );
-
-    let out = skill(&[
-        "train",
-        "--skill",
-        STUCK,
-        "--components",
-        "3",
-        "--wait",
-        "--wait-timeout",
+        CANCELLED,
         "2",
         "--connect",
         c,
-    ]);
+    ]));
+    let out = waiting.wait_with_output().unwrap();
+    assert_eq!(
+        one_line_error(&out),
+        format!("error: training job 2 of {CANCELLED} was cancelled")
+    );
+
+    let mut args = vec!["train", "--skill", STUCK, "--components", "3", "--wait"];
+    args.extend(LONG_EM);
+    args.extend(["--wait-timeout", "2", "--connect", c]);
+    let out = skill(&args);
     assert_eq!(
         one_line_error(&out),
         format!("error: training job 3 of {STUCK} is still running after 2s (--wait-timeout); it goes on: see `skill job ls --skill {STUCK}`")
     );
+    // The trainer answers a cancel with the job's state then; EM stops at its next iteration.
     let out = skill(&["job", "cancel", "--skill", STUCK, "3", "--connect", c]);
     ok(&out);
-    assert_eq!(stdout(&out), "job 3: cancelled\n");
-    assert!(trainer.state.lock().unwrap().skills[STUCK].jobs[0].state == JobState::Cancelled);
+    assert_eq!(stdout(&out), "job 3: running\n");
+    assert_eq!(wait_for_job_end(c, STUCK, 3), "cancelled");
+    drop(trainer);
 }

@@ -1,0 +1,74 @@
+//! The CLI's errors: each is one line for the user, exit code 2.
+
+use std::path::PathBuf;
+
+use skillspring_model::model::ModelError;
+use skillspring_model::offline::ReproduceError;
+use skillspring_model::train::TrainError;
+
+use crate::remote::RemoteError;
+
+/// Errors of the CLI: each is one line for the user, exit code 2.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error("{}: cannot read: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Parse {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("{}: non-finite number at line {line} column {column}: every number must be finite (JSON has no NaN or Infinity)", path.display())]
+    NonFinite {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+    },
+    #[error("{}: cannot write: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    Train { path: PathBuf, source: TrainError },
+    #[error("{}: {source}", path.display())]
+    Model { path: PathBuf, source: ModelError },
+    #[error("{}: {source}", path.display())]
+    Reproduce {
+        path: PathBuf,
+        source: ReproduceError,
+    },
+    /// Boxed: a remote error carries the service's reply and would make every `Result` large.
+    #[error(transparent)]
+    Remote(Box<RemoteError>),
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl From<RemoteError> for CliError {
+    fn from(e: RemoteError) -> Self {
+        CliError::Remote(Box::new(e))
+    }
+}
+
+impl From<skillspring_proto::link::LinkError> for CliError {
+    fn from(e: skillspring_proto::link::LinkError) -> Self {
+        RemoteError::from(e).into()
+    }
+}
+
+impl CliError {
+    /// The message as one line, whatever a library's message holds.
+    pub fn one_line(&self) -> String {
+        let message = self.to_string();
+        let lines: Vec<&str> = message
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .collect();
+        lines.join(" ")
+    }
+}

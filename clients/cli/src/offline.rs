@@ -1,0 +1,340 @@
+//! The commands that work on files here (FORMATS.md): train on a demos file, reproduce a model
+//! in a situation, select K by BIC, write synthetic demonstrations.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+
+use clap::{Args, ValueEnum};
+use skillspring_model::gmr::CovarianceForm;
+use skillspring_model::offline::{
+    reproduce, situation_from_file, ChoiceError, ReproduceChoices, ReproduceError,
+};
+use skillspring_model::select::{select, BicRow};
+use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::train::train;
+use skillspring_proto::{DemosFile, FramesFile, TrainingSettings};
+
+use crate::error::CliError;
+use crate::io::{read_json, read_model, write_json};
+use crate::training::TrainingArgs;
+
+/// The Euclidean distance between two points of the same dimension.
+pub fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// `skill train DEMOS.json -o MODEL.json`: EM here, the log-likelihood of every iteration on
+/// stderr with `verbose`.
+pub fn train_here(
+    demos: &Path,
+    settings: &TrainingSettings,
+    output: &Path,
+    verbose: bool,
+) -> Result<(), CliError> {
+    let file: DemosFile = read_json(demos)?;
+    let model = train(&file, settings, |p| {
+        if verbose {
+            eprintln!(
+                "iteration {:>3}: mean log-likelihood {:.9}",
+                p.iteration, p.log_likelihood
+            );
+        }
+        ControlFlow::Continue(())
+    })
+    .map_err(|source| CliError::Train {
+        path: demos.to_path_buf(),
+        source,
+    })?;
+    write_json(output, &model.to_file())?;
+    eprintln!(
+        "trained K={} on {} demos ({} frames, {}-D): {} EM iterations, mean log-likelihood {:.6}; wrote {}",
+        model.gmm.components(),
+        file.demos.len(),
+        model.gmm.frames(),
+        model.gmm.out_dim(),
+        model.iterations,
+        model.log_likelihood,
+        output.display()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ReproduceArgs {
+    /// A model written by `skill train`.
+    model: PathBuf,
+    /// The situation: one pose per candidate frame (`*.frames.json`).
+    #[arg(long)]
+    frames: PathBuf,
+    /// Start position, comma-separated (D numbers), at rest.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        num_args = 1,
+        required = true
+    )]
+    x0: Vec<f64>,
+    /// Time step (s); default: the demonstrations' dt.
+    #[arg(long)]
+    dt: Option<f64>,
+    /// Number of steps; default: the length of the longest demonstration.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Constant gains (kp, kv of the model) or stiffness from the attractor's variability.
+    #[arg(long, value_enum, default_value_t = StiffnessArg::Constant)]
+    stiffness: StiffnessArg,
+    /// Variable stiffness range, lower bound (default kp / 2).
+    #[arg(long)]
+    kp_min: Option<f64>,
+    /// Variable stiffness range, upper bound (default 2 kp).
+    #[arg(long)]
+    kp_max: Option<f64>,
+    /// Covariance of the GMR estimate: moment-matched (pbdlib) or the paper's sum h_i^2 S_i.
+    #[arg(long, value_enum, default_value_t = CovarianceArg::Moment)]
+    covariance: CovarianceArg,
+    /// Stochastic reproductions to add (attractor sampled with temporal smoothness).
+    #[arg(long, default_value_t = 0)]
+    samples: usize,
+    /// Seed of the stochastic reproductions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Correlation time (s) of the sampled attractor noise; default a tenth of the motion.
+    #[arg(long)]
+    noise_correlation: Option<f64>,
+    /// Where to write the reproduction (`*.repro.json`).
+    #[arg(short = 'o', long = "output")]
+    output: PathBuf,
+}
+
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum StiffnessArg {
+    Constant,
+    Variable,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CovarianceArg {
+    Moment,
+    Paper,
+}
+
+impl ReproduceArgs {
+    fn choices(&self) -> ReproduceChoices {
+        ReproduceChoices {
+            dt: self.dt,
+            steps: self.steps,
+            variable_stiffness: self.stiffness == StiffnessArg::Variable,
+            kp_min: self.kp_min,
+            kp_max: self.kp_max,
+            covariance: match self.covariance {
+                CovarianceArg::Moment => CovarianceForm::MomentMatched,
+                CovarianceArg::Paper => CovarianceForm::Paper,
+            },
+            samples: self.samples,
+            seed: self.seed,
+            noise_correlation: self.noise_correlation,
+        }
+    }
+
+    /// Reproduces the model in the situation from x0 and writes the motion.
+    pub fn run(self) -> Result<(), CliError> {
+        let trained = read_model(&self.model)?;
+        let frames_file: FramesFile = read_json(&self.frames)?;
+        let settings = self.choices().settings(&trained).map_err(|e| {
+            CliError::Usage(match e {
+                ChoiceError::RangeWithoutVariable => {
+                    "--kp-min/--kp-max need --stiffness variable".into()
+                }
+                ChoiceError::Invalid(e) => e.to_string(),
+            })
+        })?;
+        let d = trained.gmm.out_dim();
+        if self.x0.len() != d {
+            return Err(CliError::Usage(format!(
+                "--x0 has {} numbers but the model is {d}-D",
+                self.x0.len()
+            )));
+        }
+        let frames_error = |source| CliError::Reproduce {
+            path: self.frames.clone(),
+            source,
+        };
+        let situation =
+            situation_from_file(&frames_file, &trained, settings.steps).map_err(frames_error)?;
+        let repro =
+            reproduce(&trained, &situation, &self.x0, &settings).map_err(
+                |source| match source {
+                    // Settings from the command line, not the frames file.
+                    ReproduceError::Steps | ReproduceError::Samples | ReproduceError::Dt(_) => {
+                        CliError::Usage(source.to_string())
+                    }
+                    source => frames_error(source),
+                },
+            )?;
+        write_json(&self.output, &repro)?;
+        let last = repro.x.last().expect("steps >= 1");
+        let goal = repro.attractor.last().expect("steps >= 1");
+        eprintln!(
+            "reproduced {} steps of {} s from x0 = {:?}: ends at {:?}, {:.4} from the attractor's end; wrote {}",
+            settings.steps,
+            settings.dt,
+            self.x0,
+            last.iter().map(|v| (v * 1e4).round() / 1e4).collect::<Vec<_>>(),
+            distance(last, goal),
+            self.output.display()
+        );
+        Ok(())
+    }
+}
+
+#[derive(Args)]
+pub struct SelectArgs {
+    demos: PathBuf,
+    /// Range of K, `FROM..TO` (inclusive) or a single K.
+    #[arg(long, value_parser = parse_range)]
+    components: (usize, usize),
+    #[command(flatten)]
+    training: TrainingArgs,
+    /// Print JSON rows instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_range(s: &str) -> Result<(usize, usize), String> {
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("`{s}` is not a range FROM..TO of integers"))
+    };
+    let (lo, hi) = match s.split_once("..") {
+        Some((a, b)) => (parse(a)?, parse(b.trim_start_matches('='))?),
+        None => {
+            let k = parse(s)?;
+            (k, k)
+        }
+    };
+    if lo == 0 || lo > hi {
+        return Err(format!("`{s}`: need 1 <= FROM <= TO"));
+    }
+    Ok((lo, hi))
+}
+
+impl SelectArgs {
+    /// Trains every K of the range and prints the BIC table, or JSON rows.
+    pub fn run(self) -> Result<(), CliError> {
+        let file: DemosFile = read_json(&self.demos)?;
+        let (from, to) = self.components;
+        let rows = select(&file, &self.training.settings(from), from..=to);
+        let best = rows
+            .iter()
+            .filter_map(|r| r.result.as_ref().ok().map(|f| (r.components, f.bic)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if self.json {
+            print_json_rows(&rows);
+        } else {
+            print_table(&rows, best.map(|b| b.0));
+        }
+        if best.is_none() {
+            return Err(CliError::Usage(format!(
+                "{}: no K in the range could be trained",
+                self.demos.display()
+            )));
+        }
+        Ok(())
+    }
+}
+
+fn print_json_rows(rows: &[BicRow]) {
+    for r in rows {
+        let line = match &r.result {
+            Ok(f) => {
+                serde_json::json!({"components": r.components, "log_likelihood": f.log_likelihood, "iterations": f.iterations, "parameters": f.parameters, "bic": f.bic})
+            }
+            Err(e) => {
+                serde_json::json!({"components": r.components, "error": e.to_string()})
+            }
+        };
+        println!("{line}");
+    }
+}
+
+/// The BIC table, the lowest BIC (`best`, a K) marked.
+fn print_table(rows: &[BicRow], best: Option<usize>) {
+    println!(
+        "{:>3}  {:>14}  {:>6}  {:>10}  {:>14}",
+        "K", "mean LL", "iters", "params", "BIC"
+    );
+    for r in rows {
+        match &r.result {
+            Ok(f) => println!(
+                "{:>3}  {:>14.6}  {:>6}  {:>10}  {:>14.3}{}",
+                r.components,
+                f.log_likelihood,
+                f.iterations,
+                f.parameters,
+                f.bic,
+                if best == Some(r.components) {
+                    "  <- lowest"
+                } else {
+                    ""
+                }
+            ),
+            Err(e) => println!("{:>3}  {e}", r.components),
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct SynthArgs {
+    #[arg(long, default_value_t = 3)]
+    dim: usize,
+    #[arg(long, default_value_t = 6)]
+    demos: usize,
+    #[arg(long, default_value_t = 200)]
+    samples: usize,
+    /// Leave out the third, irrelevant frame.
+    #[arg(long)]
+    no_distractor: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(short = 'o', long = "output")]
+    output: PathBuf,
+}
+
+impl SynthArgs {
+    /// Writes the synthetic demonstrations.
+    pub fn run(self) -> Result<(), CliError> {
+        let SynthArgs {
+            dim,
+            demos,
+            samples,
+            no_distractor,
+            seed,
+            output,
+        } = self;
+        if !(2..=3).contains(&dim) || demos == 0 || samples < 2 {
+            return Err(CliError::Usage(
+                "synth needs --dim 2 or 3, --demos >= 1 and --samples >= 2".into(),
+            ));
+        }
+        let task = ReachTask {
+            dim,
+            demos,
+            samples,
+            dt: 0.01,
+            distractor: !no_distractor,
+            seed,
+        };
+        write_json(&output, &reach_demos(&task))?;
+        eprintln!(
+            "wrote {demos} synthetic {dim}-D demonstrations of {samples} samples to {}",
+            output.display()
+        );
+        Ok(())
+    }
+}

@@ -1,0 +1,83 @@
+//! The EM settings flags shared by `skill train` (here and on the trainer) and `skill select`.
+
+use clap::{Args, ValueEnum};
+use skillspring_proto::{
+    InitKind, InputKind, TrainingSettings, DEFAULT_INIT_REG, DEFAULT_KP, DEFAULT_MAX_ITER,
+    DEFAULT_MIN_ITER, DEFAULT_REG, DEFAULT_TOL,
+};
+
+#[derive(Args, Clone)]
+pub struct TrainingArgs {
+    /// Stiffness used to turn demonstrations into attractor samples.
+    #[arg(long, default_value_t = DEFAULT_KP)]
+    kp: f64,
+    /// Damping; default sqrt(2 kp).
+    #[arg(long)]
+    kv: Option<f64>,
+    /// What drives the skill: time, the decaying phase s, or task variables in the demos.
+    #[arg(long, value_enum, default_value_t = InputArg::Time)]
+    input: InputArg,
+    /// EM start: equal time bins (pbdlib) or seeded k-means++.
+    #[arg(long, value_enum, default_value_t = InitArg::Time)]
+    init: InitArg,
+    /// Added to every covariance in the M-step.
+    #[arg(long, default_value_t = DEFAULT_REG)]
+    reg: f64,
+    /// Added to every covariance of the initial model.
+    #[arg(long, default_value_t = DEFAULT_INIT_REG)]
+    init_reg: f64,
+    /// Stop when the mean log-likelihood gains less than this.
+    #[arg(long, default_value_t = DEFAULT_TOL)]
+    tol: f64,
+    #[arg(long, default_value_t = DEFAULT_MIN_ITER)]
+    min_iter: usize,
+    #[arg(long, default_value_t = DEFAULT_MAX_ITER)]
+    max_iter: usize,
+    /// Seed of the k-means++ start.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// alpha of the phase system tau ds/dt = -alpha s (default ln 100: s = 0.01 at the end).
+    #[arg(long)]
+    phase_alpha: Option<f64>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InputArg {
+    Time,
+    Phase,
+    Task,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InitArg {
+    Time,
+    Kmeans,
+}
+
+impl TrainingArgs {
+    /// The training settings of these flags with K = `components`.
+    pub fn settings(&self, components: usize) -> TrainingSettings {
+        let mut s = TrainingSettings::with_components(components);
+        s.kp = self.kp;
+        s.kv = self.kv;
+        s.input = match self.input {
+            InputArg::Time => InputKind::Time,
+            InputArg::Phase => InputKind::Phase,
+            InputArg::Task => InputKind::Task,
+        };
+        s.init = match self.init {
+            InitArg::Time => InitKind::Time,
+            InitArg::Kmeans => InitKind::Kmeans,
+        };
+        s.reg = self.reg;
+        s.init_reg = self.init_reg;
+        s.tol = self.tol;
+        s.min_iter = self.min_iter;
+        s.max_iter = self.max_iter;
+        s.seed = self.seed;
+        if let Some(a) = self.phase_alpha {
+            s.phase_alpha = a;
+        }
+        s
+    }
+}
