@@ -1,15 +1,8 @@
 //! `skill` against a real trainer on loopback: demos added from a file, a training waited for,
 //! the model fetched, equal to what `skill train` computes offline on the same file.
 
-use skillspring_integration_tests::*;
-
-fn floats(v: &serde_json::Value) -> Vec<f64> {
-    match v {
-        serde_json::Value::Array(a) => a.iter().flat_map(floats).collect(),
-        serde_json::Value::Number(n) => vec![n.as_f64().unwrap()],
-        _ => vec![],
-    }
-}
+use skillspring_test_support::trainer::Trainer;
+use skillspring_test_support::*;
 
 #[test]
 fn remote_training_through_the_cli_equals_offline_training() {
@@ -18,7 +11,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
     let trainer = Trainer::start(port, &dir.join("data"), &[]);
     let connect = trainer.endpoint.clone();
     let demos = dir.join("reach.demos.json");
-    let out = skill(&[
+    skill_ok(&[
         "synth",
         "--dim",
         "3",
@@ -27,7 +20,6 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "-o",
         demos.to_str().unwrap(),
     ]);
-    assert!(out.status.success());
 
     // The trainer may still be starting: the first add retries until it answers.
     let mut added = None;
@@ -55,19 +47,14 @@ fn remote_training_through_the_cli_equals_offline_training() {
     assert_eq!(ids.len(), 4, "one `demo I: id N` line per demo: {text}");
     assert!(ids[0].starts_with("demo 0: id 1 (200 samples)"), "{text}");
 
-    let ls = skill(&["demo", "ls", "--skill", "reach", "--connect", &connect]);
-    assert!(
-        ls.status.success(),
-        "{}",
-        String::from_utf8_lossy(&ls.stderr)
-    );
+    let ls = skill_ok(&["demo", "ls", "--skill", "reach", "--connect", &connect]);
     let listing = String::from_utf8_lossy(&ls.stdout);
     assert!(
         listing.lines().filter(|l| l.contains("200")).count() >= 4,
         "four demos of 200 samples: {listing}"
     );
 
-    let train = skill(&[
+    skill_ok(&[
         "train",
         "--skill",
         "reach",
@@ -77,14 +64,9 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "--connect",
         &connect,
     ]);
-    assert!(
-        train.status.success(),
-        "{}",
-        String::from_utf8_lossy(&train.stderr)
-    );
 
     let remote = dir.join("remote.model.json");
-    let get = skill(&[
+    skill_ok(&[
         "model",
         "get",
         "--skill",
@@ -94,13 +76,8 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "--connect",
         &connect,
     ]);
-    assert!(
-        get.status.success(),
-        "{}",
-        String::from_utf8_lossy(&get.stderr)
-    );
     let local = dir.join("local.model.json");
-    let offline = skill(&[
+    skill_ok(&[
         "train",
         demos.to_str().unwrap(),
         "--components",
@@ -108,7 +85,6 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "-o",
         local.to_str().unwrap(),
     ]);
-    assert!(offline.status.success());
     let (r, l): (serde_json::Value, serde_json::Value) = (
         serde_json::from_str(&std::fs::read_to_string(&remote).unwrap()).unwrap(),
         serde_json::from_str(&std::fs::read_to_string(&local).unwrap()).unwrap(),
@@ -130,7 +106,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
     )
     .unwrap();
     let repro = dir.join("r.json");
-    let out = skill(&[
+    skill_ok(&[
         "reproduce",
         remote.to_str().unwrap(),
         "--frames",
@@ -140,11 +116,6 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "-o",
         repro.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 
     // Errors from the service come back as one line and exit code 2.
     let bad = skill(&[

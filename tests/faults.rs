@@ -15,43 +15,28 @@
 //!
 //! Frames are bound `fixed:` (never `stream`), so no frame pose is ever sent.
 
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
-use skillspring_integration_tests::live::Process;
-use skillspring_integration_tests::*;
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, decode_payload, encoding, Endpoints};
+use skillspring_proto::link::{ask, decode_payload, encoding};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
-use skillspring_proto::{InputKind, InputSpec, ModelFile, TrainingSettings};
+use skillspring_proto::TrainingSettings;
+use skillspring_test_support::models::{jump_model, model_message};
+use skillspring_test_support::session::{client, control_request, listening_session, serial};
+use skillspring_test_support::shm::{holding, iox_config, node, state_subscriber};
+use skillspring_test_support::trainer::*;
+use skillspring_test_support::*;
 
 const T: Duration = Duration::from_secs(10);
 /// The joint side's period (its default, 1 kHz).
 const DT: f64 = 1e-3;
 /// How soon after the link's return a model trained during the outage must run.
 const LINK_RETURN_BOUND: Duration = Duration::from_secs(2);
-
-fn s(v: &[&str]) -> Vec<String> {
-    v.iter().map(|x| x.to_string()).collect()
-}
-
-/// A session that only listens on `endpoint` (the robot side connects to it), so that the
-/// test's link to the reproducer does not go through the trainer.
-async fn listening_session(endpoint: &str) -> zenoh::Session {
-    Endpoints {
-        mode: Some("peer".into()),
-        listen: vec![endpoint.to_string()],
-        connect: vec![],
-        config_file: None,
-    }
-    .open()
-    .await
-    .expect("the test's listening session")
-}
 
 /// One control query to the reproducer of `robot`.
 async fn control(
@@ -60,16 +45,12 @@ async fn control(
     robot: &str,
     command: ControlCommand,
 ) -> Result<ReproducerStatus, skillspring_proto::link::LinkError> {
-    let request = ReproducerControl {
-        command,
-        time_scale: 1.0,
-        skill: String::new(),
-    };
-    ask(
+    let request = control_request(command, 1.0, "");
+    skillspring_test_support::session::control(
         session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&request),
+        keys,
+        robot,
+        &request,
         Duration::from_secs(2),
     )
     .await
@@ -96,10 +77,62 @@ async fn status_until(
         assert!(
             Instant::now() < deadline,
             "{what}: not within {timeout:?}; last status {st:?}\n--- reproducer\n{}",
-            repro.log_text()
+            repro.log_tail()
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+}
+
+/// joint-sim for `robot` at log level info, at the origin, with a watchdog of 20 periods and
+/// its statistics in `dir/joint-stats.json`, and `extra`.
+fn start_joint_sim(dir: &Path, robot: &str, iox_prefix: &str, extra: &[&str]) -> Process {
+    let stats = dir.join("joint-stats.json");
+    let mut args = vec![
+        "--robot",
+        robot,
+        "--iox-prefix",
+        iox_prefix,
+        "--start",
+        "0,0,0",
+        "--watchdog",
+        "20",
+        "--stats",
+        stats.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    Process::spawn_logging(
+        "skillspring-joint-sim",
+        &args,
+        &dir.join("joint.log"),
+        "info",
+    )
+}
+
+/// The reproducer of `robot` at log level info, running `skill` as soon as it can
+/// (`--autostart`), with its links and frames in `extra`.
+fn start_reproducer(
+    dir: &Path,
+    robot: &str,
+    skill: &str,
+    iox_prefix: &str,
+    extra: &[&str],
+) -> Process {
+    let mut args = vec![
+        "--robot",
+        robot,
+        "--skill",
+        skill,
+        "--iox-prefix",
+        iox_prefix,
+    ];
+    args.extend(extra);
+    args.push("--autostart");
+    Process::spawn_logging(
+        "skillspring-reproducer",
+        &args,
+        &dir.join("reproducer.log"),
+        "info",
+    )
 }
 
 /// Every state the joint side publishes that a polling subscriber of the test's own catches
@@ -114,25 +147,11 @@ impl StateLog {
     fn start(iox_prefix: &str, robot: &str) -> StateLog {
         let states = Arc::new(Mutex::new(Vec::new()));
         let stop = Arc::new(AtomicBool::new(false));
-        let (prefix, name) = (
-            iox_prefix.to_string(),
-            ShmServices::for_robot(robot).state.clone(),
-        );
+        let (prefix, robot) = (iox_prefix.to_string(), robot.to_string());
         let (st, sp) = (Arc::clone(&states), Arc::clone(&stop));
         let thread = std::thread::spawn(move || {
-            let mut config = Config::default();
-            config.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
-            let node = NodeBuilder::new()
-                .config(&config)
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>()
-                .expect("a test node");
-            let service = node
-                .service_builder(&ServiceName::new(&name).unwrap())
-                .publish_subscribe::<RobotState>()
-                .open_or_create()
-                .expect("the state service");
-            let sub = service.subscriber_builder().create().expect("a subscriber");
+            let node = node(&iox_config(&prefix));
+            let sub = state_subscriber(&node, &robot);
             while !sp.load(Ordering::Relaxed) {
                 let mut got = false;
                 while let Ok(Some(sample)) = sub.receive() {
@@ -207,22 +226,8 @@ impl Drop for StateLog {
     }
 }
 
-fn holding(s: &RobotState) -> bool {
-    s.flags & STATE_HOLDING != 0
-}
-
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
-}
-
-/// A number from the reproducer's `stopped` log line (`name=N`).
-fn logged_count(log: &str, name: &str) -> Option<u64> {
-    let line = log.lines().rev().find(|l| l.contains("stopped"))?;
-    let rest = &line[line.find(&format!("{name}="))? + name.len() + 1..];
-    rest.split(|c: char| !c.is_ascii_digit())
-        .next()?
-        .parse()
-        .ok()
 }
 
 /// Adds the reach demos (3-D; frames start, goal, distractor) to `skill`.
@@ -304,15 +309,6 @@ async fn first_answer(endpoint: &str, keys: &Keys, timeout: Duration) -> (zenoh:
     }
 }
 
-/// The tests of this file run one at a time: each runs a joint side at 1 kHz and a
-/// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
-/// The mutex is async because the guard is held across the test's awaits (a panicking test
-/// releases it).
-async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
-    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-    SERIAL.lock().await
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_link_returns() {
     let _one_at_a_time = serial().await;
@@ -339,36 +335,17 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
     // does not make it hold for scheduling alone.
     let ctl_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let ctl = listening_session(&ctl_endpoint).await;
-    let mut joint = Process::spawn_logging(
-        "skillspring-joint-sim",
-        &s(&[
-            "--robot",
-            robot,
-            "--iox-prefix",
-            &iox_prefix,
-            "--start",
-            "0,0,0",
-            "--watchdog",
-            "20",
-            "--stats",
-            dir.join("joint-stats.json").to_str().unwrap(),
-        ]),
-        &dir.join("joint.log"),
-        "info",
-    );
+    let mut joint = start_joint_sim(&dir, robot, &iox_prefix, &[]);
     let states = StateLog::start(&iox_prefix, robot);
     // Its connection to the trainer is retried at least every second once lost
     // (`link::Endpoints`), and a returning trainer's liveliness token triggers a model query.
     let trainer_link = trainer.endpoint.clone();
-    let mut repro = Process::spawn_logging(
-        "skillspring-reproducer",
-        &s(&[
-            "--robot",
-            robot,
-            "--skill",
-            skill,
-            "--iox-prefix",
-            &iox_prefix,
+    let mut repro = start_reproducer(
+        &dir,
+        robot,
+        skill,
+        &iox_prefix,
+        &[
             "--connect",
             &trainer_link,
             "--connect",
@@ -379,10 +356,7 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
             "goal=fixed:0.3,0.2,0.1",
             "--frame",
             "distractor=fixed:-0.3,0.3,0",
-            "--autostart",
-        ]),
-        &dir.join("reproducer.log"),
-        "info",
+        ],
     );
     let st = status_until(&ctl, &keys, robot, "v1 runs", T, &repro, |s| {
         s.model_version == 1 && s.running
@@ -496,7 +470,7 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
     assert!(
         delay <= bound,
         "v2 ran only {delay:?} after the restarted trainer answered (bound {bound:?})\n--- reproducer\n{}",
-        repro.log_text()
+        repro.log_tail()
     );
     probe.close().await.unwrap();
 
@@ -508,11 +482,11 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
     assert!(states.since(after).iter().all(|s| !holding(s)));
     assert!(repro.exited().is_none(), "the reproducer is up");
     // joint-sim first, so that its statistics cover only periods the reproducer answered.
-    assert!(joint.terminate(T), "joint-sim stops cleanly");
+    assert!(joint.terminates_cleanly(T), "joint-sim stops cleanly");
     assert!(
-        repro.terminate(T),
+        repro.terminates_cleanly(T),
         "the reproducer stops cleanly\n{}",
-        repro.log_text()
+        repro.log_tail()
     );
     let log = std::fs::read_to_string(&repro.log).unwrap_or_default();
     assert_eq!(logged_count(&log, "tick_errors"), Some(0), "{log}");
@@ -534,59 +508,12 @@ async fn link_loss_the_loop_runs_on_and_a_model_made_meanwhile_runs_when_the_lin
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A time-driven model, 3-D, one frame `base`, whose attractor jumps from the origin to
-/// `(jump, 0, 0)` at t = 0.5 s: two components 0.5 s apart in time with a time spread of
-/// 0.05 s (the blend between them takes about 20 ms) and tight spatial covariances.
-fn jump_model(skill: &str, jump: f64) -> ModelMessage {
-    let (kp, time_var, space_var) = (100.0, 0.05f64.powi(2), 1e-4);
-    let component = |t: f64, x: f64| {
-        let mu = vec![vec![t, x, 0.0, 0.0]];
-        let sigma = vec![(0..4)
-            .map(|r| {
-                (0..4)
-                    .map(|c| match (r, c) {
-                        (0, 0) => time_var,
-                        (r, c) if r == c => space_var,
-                        _ => 0.0,
-                    })
-                    .collect()
-            })
-            .collect()];
-        (mu, sigma)
-    };
-    let (mu0, sigma0) = component(0.25, 0.0);
-    let (mu1, sigma1) = component(0.75, jump);
-    let mut settings = TrainingSettings::with_components(2);
-    settings.kp = kp;
-    let file = ModelFile {
-        priors: vec![0.5, 0.5],
-        mu: vec![mu0, mu1],
-        sigma: vec![sigma0, sigma1],
-        frames: vec!["base".into()],
-        kp,
-        kv: (2.0f64 * kp).sqrt(),
-        input: InputSpec {
-            kind: InputKind::Time,
-            dim: 1,
-            phase_alpha: 100f64.ln(),
-            phase_tau: 1.0,
-            min: vec![0.0],
-            max: vec![1.0],
-        },
-        dt: 0.01,
-        steps: 100,
-        log_likelihood: 0.0,
-        iterations: 1,
-        log_likelihood_history: vec![0.0],
-        settings,
-    };
+/// [`jump_model`] in frame `base` as version 1 of `skill`, checked valid first.
+fn jump_model_message(skill: &str, jump: f64) -> ModelMessage {
+    let file = jump_model("base", jump);
     skillspring_model::model::TrainedModel::from_file(&file)
         .expect("the hand-built model is valid");
-    ModelMessage {
-        skill: skill.into(),
-        version: 1,
-        model: WireModel::from_model_file(&file).unwrap(),
-    }
+    model_message(skill, 1, &file)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -603,7 +530,7 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
     // poll) and the reproducer connects to it.
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let session = listening_session(&endpoint).await;
-    let model = jump_model(skill, jump);
+    let model = jump_model_message(skill, jump);
     let model_bytes = encode(&model);
     let handle = tokio::runtime::Handle::current();
     let queryable = session
@@ -627,46 +554,20 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
 
     let joint_stats = dir.join("joint-stats.json");
     let max_acc_arg = max_acc.to_string();
-    let mut joint = Process::spawn_logging(
-        "skillspring-joint-sim",
-        &s(&[
-            "--robot",
-            robot,
-            "--iox-prefix",
-            &iox_prefix,
-            "--start",
-            "0,0,0",
-            "--watchdog",
-            "20",
-            "--max-acceleration",
-            &max_acc_arg,
-            // Out of the way: only the acceleration limit is at stake.
-            "--max-velocity",
-            "10",
-            "--stats",
-            joint_stats.to_str().unwrap(),
-        ]),
-        &dir.join("joint.log"),
-        "info",
+    let mut joint = start_joint_sim(
+        &dir,
+        robot,
+        &iox_prefix,
+        // Out of the way: only the acceleration limit is at stake.
+        &["--max-acceleration", &max_acc_arg, "--max-velocity", "10"],
     );
     let states = StateLog::start(&iox_prefix, robot);
-    let mut repro = Process::spawn_logging(
-        "skillspring-reproducer",
-        &s(&[
-            "--robot",
-            robot,
-            "--skill",
-            skill,
-            "--iox-prefix",
-            &iox_prefix,
-            "--connect",
-            &endpoint,
-            "--frame",
-            "base=fixed:0,0,0",
-            "--autostart",
-        ]),
-        &dir.join("reproducer.log"),
-        "info",
+    let mut repro = start_reproducer(
+        &dir,
+        robot,
+        skill,
+        &iox_prefix,
+        &["--connect", &endpoint, "--frame", "base=fixed:0,0,0"],
     );
     let st = status_until(
         &session,
@@ -777,14 +678,14 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
 
     // Exit statistics: clamped periods counted, by the acceleration limit.
     assert!(
-        repro.terminate(T),
+        repro.terminates_cleanly(T),
         "the reproducer stops cleanly\n{}",
-        repro.log_text()
+        repro.log_tail()
     );
     assert!(
-        joint.terminate(T),
+        joint.terminates_cleanly(T),
         "joint-sim stops cleanly\n{}",
-        joint.log_text()
+        joint.log_tail()
     );
     let stats: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&joint_stats).expect("joint-sim's stats"))

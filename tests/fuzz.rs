@@ -5,8 +5,8 @@
 
 use std::time::Duration;
 
-use skillspring_integration_tests::fuzz::{decode_target, PeakAlloc};
-use skillspring_integration_tests::live::{live_target, real_training_completes, start_services};
+use skillspring_test_support::fuzz::{decode_target, PeakAlloc};
+use skillspring_test_support::live::{live_target, real_training_completes, start_services};
 
 #[global_allocator]
 static ALLOC: PeakAlloc = PeakAlloc;

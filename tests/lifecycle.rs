@@ -4,21 +4,20 @@
 //! reproducer's status. One test per fault: autostart without frames, a stale stream, Stop
 //! across a new model, a skill switch.
 
-use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use skillspring_integration_tests::live::Process;
-use skillspring_integration_tests::*;
-use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
+use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, encoding, payload, Endpoints};
+use skillspring_proto::link::{encoding, payload};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
-use skillspring_proto::TrainingSettings;
+use skillspring_test_support::models::{model_message, trained_reach};
+use skillspring_test_support::session::{control, control_request, listening_session, serial};
+use skillspring_test_support::shm::{holding, iox_config, node, state_subscriber};
+use skillspring_test_support::*;
 use zenoh::Session;
 
 const T: Duration = Duration::from_secs(20);
@@ -28,22 +27,14 @@ const GOAL: [f64; 3] = [0.6, 0.2, 0.1];
 
 /// A reach model (frames start, goal; 3-D, time input, a 2 s motion) for `skill`.
 fn reach_model(skill: &str, version: u64) -> ModelMessage {
-    let demos = reach_demos(&ReachTask {
+    let task = ReachTask {
         dim: 3,
         demos: 4,
         samples: 200,
         distractor: false,
         ..ReachTask::default()
-    });
-    let model = train(&demos, &TrainingSettings::with_components(4), |_| {
-        ControlFlow::Continue(())
-    })
-    .expect("a reach model");
-    ModelMessage {
-        skill: skill.into(),
-        version,
-        model: WireModel::from_model_file(&model.to_file()).unwrap(),
-    }
+    };
+    model_message(skill, version, &trained_reach(&task, 4))
 }
 
 fn pose(b: [f64; 3], captured_ns: u64) -> FramePose {
@@ -62,21 +53,11 @@ fn spin_until_hold(
     robot: &str,
     after_ns: Arc<AtomicU64>,
 ) -> std::thread::JoinHandle<Vec<RobotState>> {
-    let (prefix, name) = (iox_prefix.to_string(), ShmServices::for_robot(robot).state);
+    let (prefix, robot) = (iox_prefix.to_string(), robot.to_string());
     let (tx, rx) = std::sync::mpsc::channel();
     let thread = std::thread::spawn(move || {
-        let mut config = Config::default();
-        config.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
-        let node = NodeBuilder::new()
-            .config(&config)
-            .create::<ipc::Service>()
-            .unwrap();
-        let service = node
-            .service_builder(&ServiceName::new(&name).unwrap())
-            .publish_subscribe::<RobotState>()
-            .open_or_create()
-            .unwrap();
-        let sub = service.subscriber_builder().create().unwrap();
+        let node = node(&iox_config(&prefix));
+        let sub = state_subscriber(&node, &robot);
         tx.send(()).unwrap();
         let (mut all, deadline) = (Vec::new(), Instant::now() + T);
         let held_after = |all: &[RobotState]| {
@@ -120,19 +101,11 @@ impl Rig {
         let (robot, iox_prefix) = ("arm".to_string(), format!("{tag}_"));
         let keys = Keys::new(&tag).unwrap();
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let session = Endpoints {
-            mode: Some("peer".into()),
-            listen: vec![endpoint.clone()],
-            ..Default::default()
-        }
-        .open()
-        .await
-        .expect("the test's session");
-        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let session = listening_session(&endpoint).await;
         let start = format!("{},{},{}", START[0], START[1], START[2]);
         let joint = Process::spawn(
             "skillspring-joint-sim",
-            &s(&[
+            &strings(&[
                 "--robot",
                 &robot,
                 "--iox-prefix",
@@ -145,7 +118,7 @@ impl Rig {
             ]),
             &dir.join("joint.log"),
         );
-        let mut args = s(&[
+        let mut args = strings(&[
             "--robot",
             &robot,
             "--iox-prefix",
@@ -155,20 +128,10 @@ impl Rig {
             "--connect",
             &endpoint,
         ]);
-        args.extend(s(reproducer_args));
+        args.extend(strings(reproducer_args));
         let reproducer = Process::spawn("skillspring-reproducer", &args, &dir.join("repro.log"));
-        let mut config = Config::default();
-        config.global.prefix = FileName::new(iox_prefix.as_bytes()).unwrap();
-        let node = NodeBuilder::new()
-            .config(&config)
-            .create::<ipc::Service>()
-            .unwrap();
-        let service = node
-            .service_builder(&ServiceName::new(&ShmServices::for_robot(&robot).state).unwrap())
-            .publish_subscribe::<RobotState>()
-            .open_or_create()
-            .unwrap();
-        let states = service.subscriber_builder().create().unwrap();
+        let node = node(&iox_config(&iox_prefix));
+        let states = state_subscriber(&node, &robot);
         let rig = Rig {
             session,
             keys,
@@ -192,17 +155,12 @@ impl Rig {
     }
 
     async fn control(&self, command: ControlCommand, skill: &str) -> ReproducerStatus {
-        let request = ReproducerControl {
-            command,
-            time_scale: 1.0,
-            skill: skill.into(),
-        };
-        let key = self.keys.reproducer_control(&self.robot);
-        ask(
+        let request = control_request(command, 1.0, skill);
+        control(
             &self.session,
-            &key,
-            "",
-            Some(&request),
+            &self.keys,
+            &self.robot,
+            &request,
             Duration::from_secs(2),
         )
         .await
@@ -216,19 +174,14 @@ impl Rig {
         pred: impl Fn(&ReproducerStatus) -> bool,
     ) -> ReproducerStatus {
         let deadline = Instant::now() + T;
-        let key = self.keys.reproducer_control(&self.robot);
-        let query = ReproducerControl {
-            command: ControlCommand::Status,
-            time_scale: 1.0,
-            skill: String::new(),
-        };
+        let query = control_request(ControlCommand::Status, 1.0, "");
         let mut last = None;
         while Instant::now() < deadline {
-            if let Ok(st) = ask::<_, ReproducerStatus>(
+            if let Ok(st) = control(
                 &self.session,
-                &key,
-                "",
-                Some(&query),
+                &self.keys,
+                &self.robot,
+                &query,
                 Duration::from_millis(500),
             )
             .await
@@ -312,18 +265,6 @@ impl Rig {
     }
 }
 
-fn holding(s: &RobotState) -> bool {
-    s.flags & STATE_HOLDING != 0
-}
-
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
-
 fn bindings() -> Vec<String> {
     let start = format!("start=fixed:{},{},{}", START[0], START[1], START[2]);
     let args = [
@@ -334,16 +275,7 @@ fn bindings() -> Vec<String> {
         "--frame",
         "goal=stream",
     ];
-    args.iter().map(|a| a.to_string()).collect()
-}
-
-/// The tests of this file run one at a time: each runs a joint side at 1 kHz and a
-/// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
-/// The mutex is async because the guard is held across the test's awaits (a panicking test
-/// releases it).
-async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
-    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-    SERIAL.lock().await
+    strings(&args)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -372,7 +304,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     assert!(states.len() > 500, "{} states in 1 s", states.len());
     let moved = states
         .iter()
-        .map(|s| dist(&s.effectors[0].position, &START))
+        .map(|s| distance(&s.effectors[0].position, &START))
         .fold(0.0, f64::max);
     println!(
         "waiting for frames: {} states in 1 s, the hand moved {moved:.2e} m, all holding: {}",
@@ -394,7 +326,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     rig.until_status("runs", |s| s.state == ReproducerState::Running)
         .await;
     rig.until_state("the hand moves", |s| {
-        !holding(s) && dist(&s.effectors[0].position, &START) > 0.01
+        !holding(s) && distance(&s.effectors[0].position, &START) > 0.01
     })
     .await;
     // The 2 s motion ends: Done, driving toward the final attractor.
@@ -406,7 +338,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     println!(
         "done at t = {:.3} s, the hand {:.1} mm from the goal",
         done.t,
-        1e3 * dist(&end.effectors[0].position, &GOAL)
+        1e3 * distance(&end.effectors[0].position, &GOAL)
     );
 }
 
@@ -480,7 +412,7 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
     );
     let speed = states
         .last()
-        .map(|s| dist(&s.effectors[0].velocity, &[0.0; 3]))
+        .map(|s| distance(&s.effectors[0].velocity, &[0.0; 3]))
         .unwrap();
     assert!(speed < 0.01, "decelerated to rest: {speed} m/s");
 

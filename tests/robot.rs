@@ -3,11 +3,9 @@
 //! each robot-side process.
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use skillspring_integration_tests::*;
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
 use skillspring_proto::keys::Keys;
@@ -15,41 +13,16 @@ use skillspring_proto::link::{ask, encoding, payload};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
 use skillspring_proto::TrainingSettings;
+use skillspring_test_support::session::{client, control_request};
+use skillspring_test_support::shm::{iox_config, node, state_subscriber};
+use skillspring_test_support::trainer::*;
+use skillspring_test_support::*;
 
 const T: Duration = Duration::from_secs(10);
 
-struct Proc(Child);
-impl Proc {
-    fn kill(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-impl Drop for Proc {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-fn spawn(name: &str, args: &[String], log: &Path) -> Proc {
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(log)
-        .unwrap();
-    Proc(
-        Command::new(binary(name))
-            .args(args)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .unwrap(),
-    )
-}
-
-fn s(v: &[&str]) -> Vec<String> {
-    v.iter().map(|x| x.to_string()).collect()
+/// `name` at log level info, its stderr appended to `log` (a restart's too).
+fn spawn(name: &str, args: &[String], log: &Path) -> Process {
+    Process::spawn_logging(name, args, log, "info")
 }
 
 fn pose(frame: &skillspring_model::frame::Frame) -> FramePose {
@@ -94,14 +67,6 @@ impl Watch {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-}
-
-fn dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -179,7 +144,7 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
     let prefix = format!("skl{}r_", std::process::id());
     let robot = "arm1";
     let start_arg = format!("{},{},{}", start[0], start[1], start[2]);
-    let joint_args = s(&[
+    let joint_args = strings(&[
         "--robot",
         robot,
         "--iox-prefix",
@@ -191,7 +156,7 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         "--listen",
         "tcp/127.0.0.1:0",
     ]);
-    let repro_args = s(&[
+    let repro_args = strings(&[
         "--robot",
         robot,
         "--skill",
@@ -209,17 +174,9 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         &dir.join("reproducer.log"),
     );
 
-    let node = NodeBuilder::new()
-        .config(&skillspring_reproducer_config(&prefix))
-        .create::<ipc::Service>()
-        .unwrap();
-    let service = node
-        .service_builder(&ServiceName::new(&ShmServices::for_robot(robot).state).unwrap())
-        .publish_subscribe::<RobotState>()
-        .open_or_create()
-        .unwrap();
+    let node = node(&iox_config(&prefix));
     let mut watch = Watch {
-        sub: service.subscriber_builder().create().unwrap(),
+        sub: state_subscriber(&node, robot),
         last: None,
     };
 
@@ -244,12 +201,12 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
     // It ends at the moved goal's attractor end.
     let end = moved.goal.b.as_slice().to_vec();
     let settled = watch.until("reaches the moved goal", Duration::from_secs(15), |s| {
-        dist(&s.effectors[0].position, &end) < 0.01
-            && dist(&s.effectors[0].velocity, &[0.0; 3]) < 0.01
+        distance(&s.effectors[0].position, &end) < 0.01
+            && distance(&s.effectors[0].velocity, &[0.0; 3]) < 0.01
     });
     println!(
         "settled {:.1} mm from the moved goal",
-        1e3 * dist(&settled.effectors[0].position, &end)
+        1e3 * distance(&settled.effectors[0].position, &end)
     );
 
     // Kill the reproducer: the joint side holds within its watchdog.
@@ -361,23 +318,6 @@ async fn control(
     command: ControlCommand,
     time_scale: f64,
 ) -> Result<ReproducerStatus, skillspring_proto::link::LinkError> {
-    let request = ReproducerControl {
-        command,
-        time_scale,
-        skill: String::new(),
-    };
-    ask(
-        session,
-        &keys.reproducer_control(robot),
-        "",
-        Some(&request),
-        T,
-    )
-    .await
-}
-
-fn skillspring_reproducer_config(prefix: &str) -> Config {
-    let mut config = Config::default();
-    config.global.prefix = FileName::new(prefix.as_bytes()).unwrap();
-    config
+    let request = control_request(command, time_scale, "");
+    skillspring_test_support::session::control(session, keys, robot, &request, T).await
 }

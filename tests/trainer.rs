@@ -5,13 +5,15 @@
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
-use skillspring_integration_tests::*;
 use skillspring_model::settings::MAX_ITERATIONS;
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, encoding, LinkError};
 use skillspring_proto::wire::*;
 use skillspring_proto::{DemosFile, TrainingSettings};
+use skillspring_test_support::session::client;
+use skillspring_test_support::trainer::*;
+use skillspring_test_support::*;
 use zenoh::bytes::{Encoding, ZBytes};
 
 const T: Duration = Duration::from_secs(10);
@@ -56,12 +58,22 @@ async fn add_all(session: &zenoh::Session, skill: &str, file: &DemosFile) -> Vec
     ids
 }
 
+/// Asks the trainer to train `skill` with `settings`.
+async fn train(
+    session: &zenoh::Session,
+    skill: &str,
+    settings: TrainingSettings,
+) -> Result<TrainAccepted, LinkError> {
+    let request = TrainRequest { settings };
+    ask(session, &keys().train(skill), "", Some(&request), T).await
+}
+
 /// Starts a job and waits for its final status through the progress publications (with a
 /// fallback poll of the jobs query so a missed publication cannot hang the test).
 async fn train_and_wait(
     session: &zenoh::Session,
     skill: &str,
-    settings: TrainingSettings,
+    components: usize,
     timeout: Duration,
 ) -> JobStatus {
     let sub = session
@@ -69,15 +81,8 @@ async fn train_and_wait(
         .with(zenoh::handlers::RingChannel::new(256))
         .await
         .unwrap();
-    let accepted: TrainAccepted = ask(
-        session,
-        &keys().train(skill),
-        "",
-        Some(&TrainRequest { settings }),
-        T,
-    )
-    .await
-    .unwrap();
+    let settings = TrainingSettings::with_components(components);
+    let accepted = train(session, skill, settings).await.unwrap();
     let deadline = Instant::now() + timeout;
     loop {
         assert!(
@@ -118,14 +123,6 @@ fn offline(file: &DemosFile, settings: &TrainingSettings) -> skillspring_proto::
         .to_file()
 }
 
-fn max_diff(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
-}
-
 fn flat(m: &skillspring_proto::ModelFile) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let w = WireModel::from_model_file(m).unwrap();
     (w.priors, w.mu, w.sigma)
@@ -139,7 +136,7 @@ async fn check_remote_equals_offline(
 ) {
     add_all(session, skill, file).await;
     let settings = TrainingSettings::with_components(k);
-    let done = train_and_wait(session, skill, settings.clone(), Duration::from_secs(60)).await;
+    let done = train_and_wait(session, skill, k, Duration::from_secs(60)).await;
     assert_eq!(done.state, JobState::Done, "{}", done.message);
     let got: ModelMessage = ask_empty(session, &keys().model(skill), "").await.unwrap();
     assert_eq!(
@@ -149,9 +146,9 @@ async fn check_remote_equals_offline(
     let remote = got.model.to_model_file().unwrap();
     let local = offline(file, &settings);
     let (a, b) = (flat(&remote), flat(&local));
-    let diff = max_diff(&a.0, &b.0)
-        .max(max_diff(&a.1, &b.1))
-        .max(max_diff(&a.2, &b.2));
+    let diff = max_abs_diff(a.0, b.0)
+        .max(max_abs_diff(a.1, b.1))
+        .max(max_abs_diff(a.2, b.2));
     println!(
         "{skill}: trainer model vs offline `skill train`: max |diff| = {diff:e}, {} iterations",
         remote.iterations
@@ -205,13 +202,7 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
         .with(zenoh::handlers::RingChannel::new(8))
         .await
         .unwrap();
-    let done = train_and_wait(
-        &session,
-        "reach",
-        TrainingSettings::with_components(3),
-        Duration::from_secs(60),
-    )
-    .await;
+    let done = train_and_wait(&session, "reach", 3, Duration::from_secs(60)).await;
     assert_eq!((done.state, done.model_version), (JobState::Done, 2));
     let sample = tokio::time::timeout(T, models.recv_async())
         .await
@@ -313,13 +304,7 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
         ..ReachTask::default()
     });
     let ids = add_all(&session, "reach", &file).await;
-    let done = train_and_wait(
-        &session,
-        "reach",
-        TrainingSettings::with_components(3),
-        Duration::from_secs(60),
-    )
-    .await;
+    let done = train_and_wait(&session, "reach", 3, Duration::from_secs(60)).await;
     assert_eq!(done.state, JobState::Done);
     let model_before: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
         .await
@@ -331,29 +316,11 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
         .with(zenoh::handlers::RingChannel::new(64))
         .await
         .unwrap();
-    let accepted: TrainAccepted = ask(
-        &session,
-        &keys().train("reach"),
-        "",
-        Some(&TrainRequest {
-            settings: long_settings(),
-        }),
-        T,
-    )
-    .await
-    .unwrap();
+    let accepted = train(&session, "reach", long_settings()).await.unwrap();
     // Only one job per skill at a time.
-    let busy = ask::<TrainRequest, TrainAccepted>(
-        &session,
-        &keys().train("reach"),
-        "",
-        Some(&TrainRequest {
-            settings: TrainingSettings::with_components(2),
-        }),
-        T,
-    )
-    .await
-    .unwrap_err();
+    let busy = train(&session, "reach", TrainingSettings::with_components(2))
+        .await
+        .unwrap_err();
     assert!(
         matches!(busy, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::Conflict),
         "{busy}"
@@ -419,13 +386,7 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
         trainer.log_text()
     );
     // The killed job is gone; a new one can start.
-    let done = train_and_wait(
-        &session,
-        "reach",
-        TrainingSettings::with_components(2),
-        Duration::from_secs(60),
-    )
-    .await;
+    let done = train_and_wait(&session, "reach", 2, Duration::from_secs(60)).await;
     assert_eq!((done.state, done.model_version), (JobState::Done, 2));
 }
 
@@ -582,48 +543,26 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
     );
 
     // Bad training requests.
-    let bad_k = TrainRequest {
-        settings: TrainingSettings::with_components(0),
-    };
-    let err =
-        ask::<TrainRequest, TrainAccepted>(&session, &keys().train("pour"), "", Some(&bad_k), T)
-            .await
-            .unwrap_err();
+    let err = train(&session, "pour", TrainingSettings::with_components(0))
+        .await
+        .unwrap_err();
     assert!(
         err.to_string().contains("components must be between"),
         "{err}"
     );
-    let big_k = TrainRequest {
-        settings: TrainingSettings::with_components(65),
-    };
-    let err =
-        ask::<TrainRequest, TrainAccepted>(&session, &keys().train("pour"), "", Some(&big_k), T)
-            .await
-            .unwrap_err();
+    let err = train(&session, "pour", TrainingSettings::with_components(65))
+        .await
+        .unwrap_err();
     assert!(err.to_string().contains("at most 64"), "{err}");
-    let err = ask::<TrainRequest, TrainAccepted>(
-        &session,
-        &keys().train("nothing"),
-        "",
-        Some(&TrainRequest {
-            settings: TrainingSettings::with_components(2),
-        }),
-        T,
-    )
-    .await
-    .unwrap_err();
+    let err = train(&session, "nothing", TrainingSettings::with_components(2))
+        .await
+        .unwrap_err();
     assert!(
         matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
         "{err}"
     );
     // Too many components for the data: the job fails with EM's message.
-    let done = train_and_wait(
-        &session,
-        "pour",
-        TrainingSettings::with_components(60),
-        Duration::from_secs(30),
-    )
-    .await;
+    let done = train_and_wait(&session, "pour", 60, Duration::from_secs(30)).await;
     assert_eq!(done.state, JobState::Failed);
     assert!(
         done.message.contains("use fewer components"),
@@ -655,17 +594,7 @@ async fn a_running_training_can_be_cancelled() {
     let (_trainer, session) = serving_trainer(&dir, &[]).await;
     let file = reach_2d(4);
     add_all(&session, "reach", &file).await;
-    let accepted: TrainAccepted = ask(
-        &session,
-        &keys().train("reach"),
-        "",
-        Some(&TrainRequest {
-            settings: long_settings(),
-        }),
-        T,
-    )
-    .await
-    .unwrap();
+    let accepted = train(&session, "reach", long_settings()).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     let _: JobStatus = ask(
         &session,
@@ -727,13 +656,7 @@ async fn reproduce_query_equals_skill_reproduce() {
     let (trainer, session) = serving_trainer(&dir, &["--max-reproduce-bytes", "50000000"]).await;
     let synth = reach_2d(4);
     add_all(&session, "reach", &synth).await;
-    let done = train_and_wait(
-        &session,
-        "reach",
-        TrainingSettings::with_components(3),
-        Duration::from_secs(60),
-    )
-    .await;
+    let done = train_and_wait(&session, "reach", 3, Duration::from_secs(60)).await;
     assert_eq!(done.state, JobState::Done, "{}", done.message);
     let model: ModelMessage = ask_empty(&session, &keys().model("reach"), "")
         .await
@@ -799,7 +722,7 @@ async fn reproduce_query_equals_skill_reproduce() {
         input: None,
     };
     std::fs::write(&frames_path, serde_json::to_string(&frames).unwrap()).unwrap();
-    let out = skill(&[
+    skill_ok(&[
         "reproduce",
         model_path.to_str().unwrap(),
         "--frames",
@@ -820,11 +743,6 @@ async fn reproduce_query_equals_skill_reproduce() {
         "-o",
         out_path.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let offline: skillspring_proto::ReproFile =
         serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     let remote = plan.to_repro_file().unwrap();

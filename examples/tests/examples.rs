@@ -3,14 +3,14 @@
 //! `watch-telemetry` watches it; the model comes from this test's zenoh session (no trainer).
 //! Needs `skillspring-reproducer` built (`cargo build --release --workspace`, deploy/test.sh).
 
-use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{encoding, payload, Endpoints};
-use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_proto::{InputKind, InputSpec, ModelFile, TrainingSettings};
+use skillspring_proto::wire::ModelMessage;
+use skillspring_test_support::models::{jump_model, model_message};
+use skillspring_test_support::{binary, free_port, sigterm, wait_output};
 
 const EXAMPLES: [&str; 4] = [
     env!("CARGO_BIN_EXE_publish-frame"),
@@ -18,18 +18,6 @@ const EXAMPLES: [&str; 4] = [
     env!("CARGO_BIN_EXE_control-robot"),
     env!("CARGO_BIN_EXE_joint-controller"),
 ];
-
-/// A binary of the workspace, beside the examples' (target/<profile>/).
-fn workspace_binary(name: &str) -> PathBuf {
-    let dir = PathBuf::from(EXAMPLES[0]);
-    let path = dir.parent().expect("target/<profile>").join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run `cargo build --release --workspace` first (deploy/test.sh does)",
-        path.display()
-    );
-    path
-}
 
 fn run(exe: &str, args: &[&str]) -> Output {
     Command::new(exe)
@@ -47,29 +35,14 @@ fn text(out: &Output) -> String {
     )
 }
 
-/// Waits for a child with a deadline (killed after it).
-fn wait(mut child: Child, timeout: Duration) -> Output {
-    let deadline = Instant::now() + timeout;
-    while child.try_wait().expect("poll a child").is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.wait_with_output().expect("a child's output")
-}
-
 /// A child that is stopped (SIGTERM, then SIGKILL after 5 s) when dropped, a failed test too.
 struct Stopped(Option<Child>);
 
 impl Stopped {
     fn stop(&mut self) -> Option<Output> {
         let child = self.0.take()?;
-        let _ = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status();
-        Some(wait(child, Duration::from_secs(5)))
+        sigterm(&child);
+        Some(wait_output(child, Duration::from_secs(5)))
     }
 }
 
@@ -77,11 +50,6 @@ impl Drop for Stopped {
     fn drop(&mut self) {
         self.stop();
     }
-}
-
-fn free_port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a free loopback port");
-    listener.local_addr().unwrap().port()
 }
 
 #[test]
@@ -93,51 +61,6 @@ fn every_example_answers_help() {
             String::from_utf8_lossy(&out.stdout).contains("Usage"),
             "{exe}"
         );
-    }
-}
-
-/// A time-driven model, 3-D, one frame `goal`: the attractor is the goal's origin throughout
-/// (two components, 0.5 s apart), kp 100; one second of motion, then Done (still driving).
-fn goal_model(skill: &str) -> ModelMessage {
-    let (kp, time_var, space_var) = (100.0, 0.05f64.powi(2), 1e-4);
-    let component = |t: f64| {
-        let sigma = (0..4)
-            .map(|r| {
-                let diag = if r == 0 { time_var } else { space_var };
-                (0..4).map(|c| if r == c { diag } else { 0.0 }).collect()
-            })
-            .collect();
-        (vec![vec![t, 0.0, 0.0, 0.0]], vec![sigma])
-    };
-    let ((mu0, sigma0), (mu1, sigma1)) = (component(0.25), component(0.75));
-    let mut settings = TrainingSettings::with_components(2);
-    settings.kp = kp;
-    let file = ModelFile {
-        priors: vec![0.5, 0.5],
-        mu: vec![mu0, mu1],
-        sigma: vec![sigma0, sigma1],
-        frames: vec!["goal".into()],
-        kp,
-        kv: (2.0f64 * kp).sqrt(),
-        input: InputSpec {
-            kind: InputKind::Time,
-            dim: 1,
-            phase_alpha: 100f64.ln(),
-            phase_tau: 1.0,
-            min: vec![0.0],
-            max: vec![1.0],
-        },
-        dt: 0.01,
-        steps: 100,
-        log_likelihood: 0.0,
-        iterations: 1,
-        log_likelihood_history: vec![0.0],
-        settings,
-    };
-    ModelMessage {
-        skill: skill.into(),
-        version: 1,
-        model: WireModel::from_model_file(&file).unwrap(),
     }
 }
 
@@ -162,7 +85,9 @@ async fn the_examples_drive_a_real_reproducer() {
     .open()
     .await
     .unwrap();
-    let model = goal_model(skill);
+    // The attractor is the goal's origin throughout; one second of motion, then Done (still
+    // driving).
+    let model = model_message(skill, 1, &jump_model("goal", 0.0));
     let queryable = session.declare_queryable(keys.model(skill)).await.unwrap();
     let server = tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
@@ -175,7 +100,7 @@ async fn the_examples_drive_a_real_reproducer() {
 
     let log = std::fs::File::create(log_dir.join("reproducer.log")).unwrap();
     let mut reproducer = Stopped(Some(
-        Command::new(workspace_binary("skillspring-reproducer"))
+        Command::new(binary("skillspring-reproducer"))
             .args(["--robot", robot, "--skill", skill, "--prefix", &prefix])
             .args(["--iox-prefix", &iox_prefix, "--connect", &endpoint])
             .args(["--listen", &robot_endpoint])
@@ -260,7 +185,7 @@ async fn the_examples_drive_a_real_reproducer() {
         ],
     );
     println!("joint-controller:\n{}", text(&controller));
-    let watched = wait(watcher, Duration::from_secs(5));
+    let watched = wait_output(watcher, Duration::from_secs(5));
     println!("watch-telemetry:\n{}", text(&watched));
 
     // An out-of-range time scale is an error reply: printed as an error, exit code 1.

@@ -8,6 +8,7 @@ use std::path::PathBuf;
 
 use skillspring_proto::wire::*;
 use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, TrainingSettings};
+use skillspring_test_support::golden_dir;
 
 fn demo_upload() -> DemoUpload {
     let demo = Demo {
@@ -86,13 +87,12 @@ fn job_status() -> JobStatus {
     }
 }
 
-fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
-    let bytes = encode(message);
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("golden")
-        .join(format!("{name}.bin"));
+/// The golden file `name` and its bytes: first rewritten to `current` with
+/// SKILLSPRING_UPDATE_GOLDEN=1, else only read.
+fn golden_file(name: &str, current: &[u8]) -> (PathBuf, Vec<u8>) {
+    let path = golden_dir().join(name);
     if std::env::var_os("SKILLSPRING_UPDATE_GOLDEN").is_some() {
-        std::fs::write(&path, &bytes).unwrap();
+        std::fs::write(&path, current).unwrap();
     }
     let golden = std::fs::read(&path).unwrap_or_else(|e| {
         panic!(
@@ -100,6 +100,12 @@ fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
             path.display()
         )
     });
+    (path, golden)
+}
+
+fn check<M: Message + PartialEq + std::fmt::Debug>(name: &str, message: &M) {
+    let bytes = encode(message);
+    let (path, golden) = golden_file(&format!("{name}.bin"), &bytes);
     assert_eq!(
         bytes,
         golden,
@@ -428,18 +434,8 @@ fn flat_forms_round_trip_and_check_their_lengths() {
 /// A JSON golden file: written with SKILLSPRING_UPDATE_GOLDEN=1, else compared.
 fn check_json(name: &str, value: &serde_json::Value) {
     let text = serde_json::to_string_pretty(value).unwrap() + "\n";
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("golden")
-        .join(name);
-    if std::env::var_os("SKILLSPRING_UPDATE_GOLDEN").is_some() {
-        std::fs::write(&path, &text).unwrap();
-    }
-    let golden = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "{}: {e} (create it with SKILLSPRING_UPDATE_GOLDEN=1)",
-            path.display()
-        )
-    });
+    let (path, golden) = golden_file(name, text.as_bytes());
+    let golden = String::from_utf8(golden).expect("a UTF-8 golden file");
     assert_eq!(
         golden,
         text,

@@ -8,86 +8,59 @@ use std::process::Command as Process;
 
 use skillspring_proto::shm::*;
 
+/// `sizeof(skillspring_<c>)`, then the offset of each field as `<c>.<field>`, for the Rust type
+/// `$t` laid out as the C struct `skillspring_<c>`.
+macro_rules! layout {
+    ($c:literal, $t:ty, [$($field:ident),*]) => {{
+        let mut rows = vec![(format!("sizeof(skillspring_{})", $c), size_of::<$t>())];
+        $(rows.push((format!("{}.{}", $c, stringify!($field)), offset_of!($t, $field)));)*
+        rows
+    }};
+}
+
+/// What the C program prints, in its order, from the Rust types and constants.
 fn rust_layout() -> Vec<(String, usize)> {
-    vec![
+    let mut rows = layout!(
+        "effector_state",
+        EffectorState,
+        [position, orientation, velocity]
+    );
+    rows.extend(layout!(
+        "robot_state",
+        RobotState,
+        [seq, timestamp_ns, effector_count, flags, effectors]
+    ));
+    rows.extend(layout!(
+        "effector_command",
+        EffectorCommand,
+        [acceleration, attractor, stiffness, damping]
+    ));
+    rows.extend(layout!(
+        "command",
+        Command,
+        [
+            seq,
+            state_seq,
+            state_timestamp_ns,
+            sent_ns,
+            effector_count,
+            flags,
+            effectors
+        ]
+    ));
+    let constants = [
+        ("SKILLSPRING_MAX_EFFECTORS", MAX_EFFECTORS),
+        ("SKILLSPRING_STATE_HOLDING", STATE_HOLDING as usize),
+        ("SKILLSPRING_STATE_LIMITED", STATE_LIMITED as usize),
+        ("SKILLSPRING_COMMAND_ACTIVE", COMMAND_ACTIVE as usize),
         (
-            "sizeof(skillspring_effector_state)".into(),
-            size_of::<EffectorState>(),
-        ),
-        (
-            "effector_state.position".into(),
-            offset_of!(EffectorState, position),
-        ),
-        (
-            "effector_state.orientation".into(),
-            offset_of!(EffectorState, orientation),
-        ),
-        (
-            "effector_state.velocity".into(),
-            offset_of!(EffectorState, velocity),
-        ),
-        (
-            "sizeof(skillspring_robot_state)".into(),
-            size_of::<RobotState>(),
-        ),
-        ("robot_state.seq".into(), offset_of!(RobotState, seq)),
-        (
-            "robot_state.timestamp_ns".into(),
-            offset_of!(RobotState, timestamp_ns),
-        ),
-        (
-            "robot_state.effector_count".into(),
-            offset_of!(RobotState, effector_count),
-        ),
-        ("robot_state.flags".into(), offset_of!(RobotState, flags)),
-        (
-            "robot_state.effectors".into(),
-            offset_of!(RobotState, effectors),
-        ),
-        (
-            "sizeof(skillspring_effector_command)".into(),
-            size_of::<EffectorCommand>(),
-        ),
-        (
-            "effector_command.acceleration".into(),
-            offset_of!(EffectorCommand, acceleration),
-        ),
-        (
-            "effector_command.attractor".into(),
-            offset_of!(EffectorCommand, attractor),
-        ),
-        (
-            "effector_command.stiffness".into(),
-            offset_of!(EffectorCommand, stiffness),
-        ),
-        (
-            "effector_command.damping".into(),
-            offset_of!(EffectorCommand, damping),
-        ),
-        ("sizeof(skillspring_command)".into(), size_of::<Command>()),
-        ("command.seq".into(), offset_of!(Command, seq)),
-        ("command.state_seq".into(), offset_of!(Command, state_seq)),
-        (
-            "command.state_timestamp_ns".into(),
-            offset_of!(Command, state_timestamp_ns),
-        ),
-        ("command.sent_ns".into(), offset_of!(Command, sent_ns)),
-        (
-            "command.effector_count".into(),
-            offset_of!(Command, effector_count),
-        ),
-        ("command.flags".into(), offset_of!(Command, flags)),
-        ("command.effectors".into(), offset_of!(Command, effectors)),
-        ("SKILLSPRING_MAX_EFFECTORS".into(), MAX_EFFECTORS),
-        ("SKILLSPRING_STATE_HOLDING".into(), STATE_HOLDING as usize),
-        ("SKILLSPRING_STATE_LIMITED".into(), STATE_LIMITED as usize),
-        ("SKILLSPRING_COMMAND_ACTIVE".into(), COMMAND_ACTIVE as usize),
-        (
-            "SKILLSPRING_COMMAND_STALE_FRAME".into(),
+            "SKILLSPRING_COMMAND_STALE_FRAME",
             COMMAND_STALE_FRAME as usize,
         ),
-        ("SKILLSPRING_COMMAND_HOLD".into(), COMMAND_HOLD as usize),
-    ]
+        ("SKILLSPRING_COMMAND_HOLD", COMMAND_HOLD as usize),
+    ];
+    rows.extend(constants.map(|(name, value)| (name.to_string(), value)));
+    rows
 }
 
 const PROGRAM: &str = r#"

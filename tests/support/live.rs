@@ -3,8 +3,7 @@
 //! answered (a reply or an error reply), every service must keep answering and stay up, and a
 //! real training must still complete afterwards.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use skillspring_model::synthetic::{reach_demos, ReachTask};
@@ -15,82 +14,9 @@ use skillspring_proto::TrainingSettings;
 use zenoh::bytes::Encoding;
 
 use crate::fuzz::{golden_seeds, Mutator, Tally};
-use crate::{binary, client, free_port, temp_dir, wait_until_serving, Trainer};
-
-/// A service process, killed when dropped.
-pub struct Process {
-    pub name: &'static str,
-    pub child: Child,
-    /// Where its stderr (the log) goes.
-    pub log: PathBuf,
-}
-
-impl Process {
-    /// Starts `name` with `RUST_LOG=warn`, its stderr appended to `log`.
-    pub fn spawn(name: &'static str, args: &[String], log: &Path) -> Process {
-        Process::spawn_logging(name, args, log, "warn")
-    }
-
-    /// [`Process::spawn`] at log level `rust_log` (the exit line's counts are at `info`).
-    pub fn spawn_logging(
-        name: &'static str,
-        args: &[String],
-        log: &Path,
-        rust_log: &str,
-    ) -> Process {
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log)
-            .expect("a log file");
-        let child = Command::new(binary(name))
-            .args(args)
-            .env("RUST_LOG", rust_log)
-            .stdout(Stdio::null())
-            .stderr(file)
-            .spawn()
-            .unwrap_or_else(|e| panic!("start {name}: {e}"));
-        Process {
-            name,
-            child,
-            log: log.to_path_buf(),
-        }
-    }
-
-    /// `Some(status)` once it has exited.
-    pub fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        self.child.try_wait().ok().flatten()
-    }
-
-    /// The last 30 lines of its log.
-    pub fn log_text(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(30)..].join("\n")
-    }
-
-    /// SIGTERM; true if it exited successfully within `timeout`.
-    pub fn terminate(&mut self, timeout: Duration) -> bool {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Some(status) = self.exited() {
-                return status.success();
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        false
-    }
-}
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+use crate::session::client;
+use crate::trainer::{add_demos_with, wait_until_serving, Trainer};
+use crate::{free_port, strings, temp_dir, Process};
 
 /// The three services of one robot, with small limits so that hostile payloads reach them.
 pub struct Services {
@@ -129,10 +55,9 @@ impl Services {
         );
         let robot = "fuzzarm".to_string();
         let prefix = format!("sklf{}_", std::process::id());
-        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
         let joint = Process::spawn(
             "skillspring-joint-sim",
-            &s(&[
+            &strings(&[
                 "--robot",
                 &robot,
                 "--iox-prefix",
@@ -146,7 +71,7 @@ impl Services {
         );
         let reproducer = Process::spawn(
             "skillspring-reproducer",
-            &s(&[
+            &strings(&[
                 "--robot",
                 &robot,
                 "--skill",
@@ -172,10 +97,11 @@ impl Services {
 
     /// The service that exited, if any.
     pub fn dead(&mut self) -> Option<String> {
-        if let Ok(Some(status)) = self.trainer.child.try_wait() {
-            return Some(format!("skillspring-trainer exited: {status}"));
-        }
-        for p in [&mut self.reproducer, &mut self.joint] {
+        for p in [
+            &mut self.trainer.process,
+            &mut self.reproducer,
+            &mut self.joint,
+        ] {
             if let Some(status) = p.exited() {
                 return Some(format!("{} exited: {status}", p.name));
             }
@@ -540,17 +466,7 @@ pub async fn real_training_completes(session: &zenoh::Session) -> Result<u64, St
         ..ReachTask::default()
     });
     let skill = "after-fuzz";
-    for d in &demos.demos {
-        let up = DemoUpload {
-            dt: demos.dt,
-            frame_names: demos.frames.clone(),
-            demo: WireDemo::from_demo(d).map_err(|e| e.to_string())?,
-            request_id: new_request_id(),
-        };
-        ask::<_, DemoAdded>(session, &keys.demo_add(skill), "", Some(&up), t)
-            .await
-            .map_err(|e| format!("demo add: {e}"))?;
-    }
+    add_demos_with(session, &keys, skill, &demos, t, new_request_id).await?;
     let request = TrainRequest {
         settings: TrainingSettings::with_components(3),
     };

@@ -7,22 +7,21 @@ mod support;
 use std::time::{Duration, Instant};
 
 use skillspring_proto::shm::{
-    command_board, command_entries, monotonic_ns, RobotState, STATE_HOLDING, STATE_LIMITED,
+    command_board, command_entries, monotonic_ns, RobotState, STATE_LIMITED,
 };
+use skillspring_test_support::session::listening_session;
+use skillspring_test_support::shm::holding;
+use skillspring_test_support::{binary, free_port, temp_dir, Process};
 use support::*;
 
 const WAIT: Duration = Duration::from_secs(10);
-
-fn holding(s: &RobotState) -> bool {
-    s.flags & STATE_HOLDING != 0
-}
 
 #[test]
 fn without_commands_it_publishes_at_about_1_khz_and_holds() {
     let (prefix, robot) = names("rate");
     let dir = temp_dir("rate");
     let peer = Peer::new(&prefix, &robot, true);
-    let _sim = JointSim::start(
+    let _sim = joint_sim(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -61,7 +60,7 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     // A watchdog of 100 periods: a stall of the test process (a busy two-core machine) must
     // not make the joint side hold while the test checks the integration.
     let watchdog = 100;
-    let mut sim = JointSim::start(
+    let mut sim = joint_sim(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -135,7 +134,8 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     );
     assert!(holding(&later));
 
-    let (status, stdout) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
+    let stdout = sim.stdout_text();
     assert!(status.expect("exits on SIGTERM").success());
     let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
     assert!(stats["hold_entries"].as_u64() >= Some(1), "{stats}");
@@ -151,7 +151,7 @@ fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
     peer.open_commands(WAIT).expect("a command publisher");
     peer.listen();
     // Limits small enough to reach all three within 0.8 s: 10 m/s^2, 1 m/s, a wall at x = 0.5.
-    let mut sim = JointSim::start(
+    let mut sim = joint_sim(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -205,7 +205,8 @@ fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
     let last = commanded.last().unwrap();
     assert!(last.effectors[0].position[0] > 0.49, "{last:?}");
 
-    let (status, stdout) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
+    let stdout = sim.stdout_text();
     assert!(status.expect("exits on SIGTERM").success());
     let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
     for key in [
@@ -237,7 +238,7 @@ fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
     .unwrap();
     let stats_path = dir.join("stats.json");
     let peer = Peer::new(&prefix, &robot, true);
-    let mut sim = JointSim::start(
+    let mut sim = joint_sim(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -269,7 +270,8 @@ fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
     assert_eq!(moved.effectors[1].position[0], 1.0);
     assert!(moved.effectors[1].velocity[1] < 0.1);
 
-    let (status, stdout) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
+    let stdout = sim.stdout_text();
     assert!(status.expect("exits on SIGTERM").success());
     let text = std::fs::read_to_string(&stats_path).expect("the stats file");
     let stats: serde_json::Value = serde_json::from_str(&text).expect("stats JSON");
@@ -304,21 +306,10 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     // only. Peers do not forward queries, so this works because the joint side listens too.
     let (prefix, robot) = names("zpush");
     let dir = temp_dir("zpush");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .unwrap()
-        .port();
-    let hub_endpoint = format!("tcp/127.0.0.1:{port}");
-    let hub = skillspring_proto::link::Endpoints {
-        mode: Some("peer".into()),
-        listen: vec![hub_endpoint.clone()],
-        ..Default::default()
-    }
-    .open()
-    .await
-    .expect("the hub session");
+    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let hub = listening_session(&hub_endpoint).await;
     let peer = Peer::new(&prefix, &robot, true);
-    let mut sim = JointSim::start(
+    let mut sim = joint_sim(
         &prefix,
         &robot,
         dir.join("sim.log"),
@@ -397,7 +388,7 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
         .expect("the push moves the effector down");
     assert!(holding(&pushed));
     // The refusals are summed up at exit.
-    let (status, _) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
     assert!(status.expect("exits on SIGTERM").success());
     let log = sim.log_text();
     assert!(log.contains("refused_oversized=1"), "{log}");
@@ -415,12 +406,16 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
     let (prefix, robot) = names("reattach");
     let dir = temp_dir("reattach");
     let watcher = Peer::new(&prefix, &robot, false);
-    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim.log"), &[]);
+    let mut sim = joint_sim(&prefix, &robot, dir.join("sim.log"), &[]);
     watcher.wait_for(WAIT, |_| true).expect("a first state");
 
     for round in 0..3 {
         let spawned = monotonic_ns();
-        let mut reproducer = spawn_reproducer(&prefix, &robot);
+        let mut reproducer = spawn_reproducer(
+            &prefix,
+            &robot,
+            &dir.join(format!("reproducer-{round}.log")),
+        );
         watcher
             .wait_for(Duration::from_secs(20), |s| {
                 !holding(s) && s.timestamp_ns > spawned
@@ -447,7 +442,8 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
         "{log}"
     );
     // Dead subscribers and listeners did not disturb publishing.
-    let (status, stdout) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
+    let stdout = sim.stdout_text();
     assert!(status.expect("exits on SIGTERM").success());
     let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
     assert!(stats["hold_entries"].as_u64() >= Some(3), "{stats}");
@@ -464,20 +460,6 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
     watcher.remove_dead_nodes();
 }
 
-/// A binary of the workspace beside this test's (target/<profile>/).
-fn workspace_binary(name: &str) -> std::path::PathBuf {
-    let exe = std::env::current_exe().expect("the test's own path");
-    let deps = exe.parent().expect("target/<profile>/deps");
-    let path = deps.parent().expect("target/<profile>").join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run `cargo build --release -p skillspring-reproducer` (or the whole \
-         workspace) first",
-        path.display()
-    );
-    path
-}
-
 #[test]
 fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
     // The real reproducer, SIGKILLed and restarted 50 times against one joint-sim: each one
@@ -488,24 +470,19 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
     const ROUNDS: usize = 50;
     let (prefix, robot) = names("restarts");
     let dir = temp_dir("restarts");
-    let bin = workspace_binary("skillspring-reproducer");
+    let bin = binary("skillspring-reproducer");
     // A trainer on loopback with a model of a synthetic reach skill (start and goal frames).
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let _trainer = Reproducer(
-        std::process::Command::new(workspace_binary("skillspring-trainer"))
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let _trainer = Process::start(
+        "skillspring-trainer",
+        std::process::Command::new(binary("skillspring-trainer"))
             .args(["--listen", &endpoint, "--data-dir"])
             .arg(dir.join("trainer-data"))
-            .stdout(std::process::Stdio::null())
-            .stderr(std::fs::File::create(dir.join("trainer.log")).expect("a log file"))
-            .spawn()
-            .expect("start skillspring-trainer"),
+            .stdout(std::process::Stdio::null()),
+        &dir.join("trainer.log"),
     );
     let skill = |args: &[&str]| {
-        std::process::Command::new(workspace_binary("skill"))
+        std::process::Command::new(binary("skill"))
             .args(args)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
@@ -553,7 +530,7 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
     assert!(skill(&train), "training failed");
 
     let watcher = Peer::new(&prefix, &robot, false);
-    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim.log"), &["--start", "0,0,0"]);
+    let mut sim = joint_sim(&prefix, &robot, dir.join("sim.log"), &["--start", "0,0,0"]);
     watcher.wait_for(WAIT, |_| true).expect("a first state");
 
     let begun = Instant::now();
@@ -561,7 +538,8 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
     for round in 0..ROUNDS {
         let log = dir.join(format!("reproducer-{round}.log"));
         let spawned = (Instant::now(), monotonic_ns());
-        let mut reproducer = Reproducer(
+        let mut reproducer = Process::start(
+            "skillspring-reproducer",
             std::process::Command::new(&bin)
                 .args([
                     "--robot",
@@ -585,10 +563,8 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
                     "goal=fixed:0.3,0,0",
                 ])
                 .env("RUST_LOG", "info")
-                .stdout(std::process::Stdio::null())
-                .stderr(std::fs::File::create(&log).expect("a log file"))
-                .spawn()
-                .expect("start skillspring-reproducer"),
+                .stdout(std::process::Stdio::null()),
+            &log,
         );
         let following = watcher.wait_for(Duration::from_secs(20), |s| {
             !holding(s) && s.timestamp_ns > spawned.1
@@ -638,7 +614,8 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
             assert_eq!(entry.get().sent_ns, 0, "slot {key} was written");
         }
     }
-    let (status, stdout) = sim.terminate(WAIT);
+    let status = sim.terminate(WAIT);
+    let stdout = sim.stdout_text();
     assert!(status.expect("exits on SIGTERM").success());
     let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
     println!(
@@ -683,12 +660,12 @@ fn a_killed_joint_side_restarts_and_its_states_reach_the_same_subscriber() {
     let (prefix, robot) = names("restart");
     let dir = temp_dir("restart");
     let watcher = Peer::new(&prefix, &robot, true);
-    let mut sim = JointSim::start(&prefix, &robot, dir.join("sim1.log"), &[]);
+    let mut sim = joint_sim(&prefix, &robot, dir.join("sim1.log"), &[]);
     watcher
         .wait_for(WAIT, |s| s.seq > 100)
         .expect("states from the first joint-sim");
     sim.kill();
-    let sim2 = JointSim::start(&prefix, &robot, dir.join("sim2.log"), &[]);
+    let sim2 = joint_sim(&prefix, &robot, dir.join("sim2.log"), &[]);
     // The sequence starts again from 0 with the new process.
     watcher
         .wait_for(Duration::from_secs(20), |s| s.seq < 50)
@@ -702,32 +679,17 @@ fn a_killed_joint_side_restarts_and_its_states_reach_the_same_subscriber() {
     watcher.remove_dead_nodes();
 }
 
-/// A reproducer process, SIGKILLed when dropped (also when a test fails).
-struct Reproducer(std::process::Child);
-
-impl Reproducer {
-    fn kill(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Drop for Reproducer {
-    fn drop(&mut self) {
-        self.kill();
-    }
-}
-
-/// Runs this test binary again as a reproducer process (see `reproducer_process`).
-fn spawn_reproducer(prefix: &str, robot: &str) -> Reproducer {
-    let child = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "reproducer_process", "--ignored", "--nocapture"])
-        .env("JOINT_SIM_TEST_REPRODUCER", format!("{prefix} {robot}"))
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start a reproducer process");
-    Reproducer(child)
+/// Runs this test binary again as a reproducer process (see `reproducer_process`), its
+/// stderr to `log`; SIGKILLed when dropped (also when a test fails).
+fn spawn_reproducer(prefix: &str, robot: &str, log: &std::path::Path) -> Process {
+    Process::start(
+        "reproducer_process",
+        std::process::Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "reproducer_process", "--ignored", "--nocapture"])
+            .env("JOINT_SIM_TEST_REPRODUCER", format!("{prefix} {robot}"))
+            .stdout(std::process::Stdio::null()),
+        log,
+    )
 }
 
 /// Not a test by itself: the reproducer process of `a_reproducer_killed_twice...`, answering

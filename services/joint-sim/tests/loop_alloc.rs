@@ -20,7 +20,8 @@ use skillspring_joint_sim::control::{self, Inputs};
 use skillspring_joint_sim::ports::{self, RobotPorts};
 use skillspring_joint_sim::push::{Push, PushQueue};
 use skillspring_joint_sim::stats::LoopStatus;
-use support::{names, temp_dir, Peer};
+use skillspring_test_support::temp_dir;
+use support::{names, Peer};
 
 struct Counting;
 static ARMED: AtomicBool = AtomicBool::new(false);

@@ -436,7 +436,8 @@ fn em_gives_the_same_mixture_far_from_the_origin() {
         min_iter: 5,
         max_iter: 100,
     };
-    let fit_near = {
+    // The same EM from the same k-means start, on each copy of the data.
+    let fit_from_kmeans = |x| {
         let data = one_frame_data(x);
         fit(
             &data,
@@ -446,16 +447,7 @@ fn em_gives_the_same_mixture_far_from_the_origin() {
         )
         .unwrap()
     };
-    let fit_far = {
-        let data = one_frame_data(far);
-        fit(
-            &data,
-            init_kmeans(&data, 3, 1e-4, 3).unwrap(),
-            &params,
-            |_| ControlFlow::Continue(()),
-        )
-        .unwrap()
-    };
+    let (fit_near, fit_far) = (fit_from_kmeans(x), fit_from_kmeans(far));
     let (_, true_mu, _) = truth();
     let near = match_components(&fit_near.gmm, 0, &true_mu);
     let shifted: Vec<DVector<f64>> = true_mu.iter().map(|m| m + &offset).collect();

@@ -23,14 +23,7 @@ use skillspring_proto::{
 };
 
 use common::log_pdf;
-
-fn distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).powi(2))
-        .sum::<f64>()
-        .sqrt()
-}
+use skillspring_test_support::distance;
 
 fn situation_of(frames: Vec<Frame>) -> Situation {
     Situation {

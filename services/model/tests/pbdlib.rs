@@ -5,38 +5,14 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
-use skillspring_model::offline::{reproduce, situation_from_file, ReproduceSettings};
+use skillspring_model::offline::{reproduce, situation_from_file, ReproduceSettings, Situation};
 use skillspring_model::train::train;
+use skillspring_model::TrainedModel;
 use skillspring_proto::{DemosFile, FramesFile, TrainingSettings};
-
-fn data_dir() -> Option<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
-    if dir.join("lqr01.expected.json").exists() {
-        Some(dir)
-    } else {
-        println!("skipped: pbdlib reference data not found at {} (it lives in ../shared beside the project)", dir.display());
-        None
-    }
-}
+use skillspring_test_support::{floats, max_abs_diff, pbdlib_dir};
 
 fn read<T: serde::de::DeserializeOwned>(path: PathBuf) -> T {
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
-}
-
-fn floats(v: &Value) -> Vec<f64> {
-    match v {
-        Value::Array(a) => a.iter().flat_map(floats).collect(),
-        Value::Number(n) => vec![n.as_f64().unwrap()],
-        other => panic!("not a number: {other}"),
-    }
-}
-
-fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
 }
 
 /// How close to pbdlib's numbers ours must be: they differ by 3e-14 at most here (rounding in
@@ -54,7 +30,7 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
     let model = train(demos, &settings, |_| ControlFlow::Continue(())).unwrap();
     let file = serde_json::to_value(model.to_file()).unwrap();
     for key in ["priors", "mu", "sigma"] {
-        let diff = max_abs_diff(&floats(&file[key]), &floats(&expected[key]));
+        let diff = max_abs_diff(floats(&file[key]), floats(&expected[key]));
         println!("{label}: {key}: max |ours - pbdlib| = {diff:.2e}");
         assert!(diff < TOL, "{label}: {key} differs by {diff}");
     }
@@ -75,20 +51,11 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
     for (k, case) in expected["new_repro"].as_array().unwrap().iter().enumerate() {
         let frames: FramesFile = read(dir.join(format!("lqr01.new{}.frames.json", k + 1)));
         let situation = situation_from_file(&frames, &model, repro_settings.steps).unwrap();
-        let x0 = floats(&case["x0"]);
-        let repro = reproduce(&model, &situation, &x0, &repro_settings).unwrap();
-        let repro = serde_json::to_value(repro).unwrap();
-        for key in ["attractor", "attractor_cov", "x"] {
-            let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
-            println!(
-                "{label}: new situation {}: {key}: max |ours - pbdlib| = {diff:.2e}",
-                k + 1
-            );
-            assert!(
-                diff < TOL,
-                "{label}: new_repro[{k}].{key} differs by {diff}"
-            );
-        }
+        let place = (
+            format!("new situation {}", k + 1),
+            format!("new_repro[{k}]"),
+        );
+        assert_reproduces_like(&model, &situation, &repro_settings, case, label, place);
     }
     for (k, case) in expected["train_repro"]
         .as_array()
@@ -101,25 +68,34 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
             input: None,
         };
         let situation = situation_from_file(&frames, &model, repro_settings.steps).unwrap();
-        let repro = reproduce(&model, &situation, &floats(&case["x0"]), &repro_settings).unwrap();
-        let repro = serde_json::to_value(repro).unwrap();
-        for key in ["attractor", "attractor_cov", "x"] {
-            let diff = max_abs_diff(&floats(&repro[key]), &floats(&case[key]));
-            println!(
-                "{label}: demo {}: {key}: max |ours - pbdlib| = {diff:.2e}",
-                k + 1
-            );
-            assert!(
-                diff < TOL,
-                "{label}: train_repro[{k}].{key} differs by {diff}"
-            );
-        }
+        let place = (format!("demo {}", k + 1), format!("train_repro[{k}]"));
+        assert_reproduces_like(&model, &situation, &repro_settings, case, label, place);
+    }
+}
+
+/// Reproduces `model` in `situation` from pbdlib's `case["x0"]` and checks the attractor, its
+/// covariance and the motion against `case` to `TOL`; `place` names the case (as printed, as
+/// in pbdlib's file).
+fn assert_reproduces_like(
+    model: &TrainedModel,
+    situation: &Situation,
+    settings: &ReproduceSettings,
+    case: &Value,
+    label: &str,
+    (shown, field): (String, String),
+) {
+    let repro = reproduce(model, situation, &floats(&case["x0"]), settings).unwrap();
+    let repro = serde_json::to_value(repro).unwrap();
+    for key in ["attractor", "attractor_cov", "x"] {
+        let diff = max_abs_diff(floats(&repro[key]), floats(&case[key]));
+        println!("{label}: {shown}: {key}: max |ours - pbdlib| = {diff:.2e}");
+        assert!(diff < TOL, "{label}: {field}.{key} differs by {diff}");
     }
 }
 
 #[test]
 fn lqr01_training_and_reproduction_match_pbdlib() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = pbdlib_dir() else { return };
     let demos: DemosFile = read(dir.join("lqr01.demos.json"));
     assert_matches_pbdlib(&dir, &demos, "given dx, ddx");
 }
@@ -128,7 +104,7 @@ fn lqr01_training_and_reproduction_match_pbdlib() {
 /// (last sample 0) are pbdlib's, so the model and every reproduction still match pbdlib's.
 #[test]
 fn derivatives_estimated_from_x_are_pbdlibs() {
-    let Some(dir) = data_dir() else { return };
+    let Some(dir) = pbdlib_dir() else { return };
     let mut bare: DemosFile = read(dir.join("lqr01.demos.json"));
     for d in &mut bare.demos {
         d.dx = None;

@@ -34,6 +34,7 @@ use skillspring_proto::{
 };
 use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Shared};
 use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
+use skillspring_test_support::max_abs_diff;
 
 const PERIOD_NS: u64 = 1_000_000;
 const DT: f64 = 1e-3;
@@ -246,13 +247,6 @@ struct Worst {
     relevance: f64,
 }
 
-fn max_abs_diff(a: impl IntoIterator<Item = f64>, b: impl IntoIterator<Item = f64>) -> f64 {
-    a.into_iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
-}
-
 /// `2 (K^P)^(1/2)` of a symmetric positive definite K^P (METHOD.md item 7).
 fn critical_damping(kp: &DMatrix<f64>) -> DMatrix<f64> {
     let e = kp.clone().symmetric_eigen();
@@ -405,46 +399,25 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         let row = [
             (
                 "input",
-                max_abs_diff(
-                    record.input[..u_dim].iter().copied(),
-                    offline.input[k].clone(),
-                )
-                .max(max_abs_diff(offline.input[k].clone(), expected.clone())),
+                max_abs_diff(&record.input[..u_dim], &offline.input[k])
+                    .max(max_abs_diff(&offline.input[k], &expected)),
             ),
             (
                 "attractor",
-                max_abs_diff(
-                    out.attractor[..d].iter().copied(),
-                    offline.attractor[k].clone(),
-                ),
+                max_abs_diff(&out.attractor[..d], &offline.attractor[k]),
             ),
             (
                 "K^P",
-                max_abs_diff(
-                    matrix(&out.stiffness).iter().copied(),
-                    kp_offline.iter().copied(),
-                ),
+                max_abs_diff(matrix(&out.stiffness).iter(), kp_offline.iter()),
             ),
             (
                 "K^V",
-                max_abs_diff(
-                    matrix(&out.damping).iter().copied(),
-                    kv_offline.iter().copied(),
-                ),
+                max_abs_diff(matrix(&out.damping).iter(), kv_offline.iter()),
             ),
-            (
-                "ddx",
-                max_abs_diff(
-                    out.acceleration[..d].iter().copied(),
-                    offline.ddx[k].clone(),
-                ),
-            ),
+            ("ddx", max_abs_diff(&out.acceleration[..d], &offline.ddx[k])),
             (
                 "relevance",
-                max_abs_diff(
-                    record.relevance[..p].iter().copied(),
-                    offline.relevance[k].clone(),
-                ),
+                max_abs_diff(&record.relevance[..p], &offline.relevance[k]),
             ),
         ];
         for (what, diff) in row {

@@ -1,10 +1,11 @@
 //! Test helpers: the joint simulator as a separate process (its own iceoryx2 prefix and robot
 //! id per test, so parallel tests never meet), and a test-side iceoryx2 node that reads its
-//! states and, acting as a reproducer, answers them.
+//! states and, acting as a reproducer, answers them (what every crate's tests share:
+//! `skillspring-test-support`).
 #![allow(dead_code)]
 
 use std::path::PathBuf;
-use std::process::{Child, Command as Process, ExitStatus, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use iceoryx2::config::Config;
@@ -16,6 +17,7 @@ use skillspring_proto::shm::{
     command_board, monotonic_ns, Command, EffectorCommand, RobotState, ShmServices, COMMAND_ACTIVE,
     COMMAND_KEY,
 };
+use skillspring_test_support::{shm, Process};
 
 pub const DT: f64 = 1e-3;
 
@@ -27,81 +29,25 @@ pub fn names(test: &str) -> (String, String) {
     )
 }
 
-pub fn temp_dir(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("joint-sim-it-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("a temp dir");
-    dir
-}
-
-/// A running `skillspring-joint-sim`.
-pub struct JointSim {
-    pub child: Child,
-    pub log: PathBuf,
-}
-
-impl JointSim {
-    /// Starts the binary with `--iox-prefix`, `--robot` and `extra`; stderr goes to `log`,
-    /// stdout (the statistics) is piped.
-    pub fn start(prefix: &str, robot: &str, log: PathBuf, extra: &[&str]) -> JointSim {
-        let log_file = std::fs::File::create(&log).expect("a log file");
-        let child = Process::new(env!("CARGO_BIN_EXE_skillspring-joint-sim"))
-            .args(["--iox-prefix", prefix, "--robot", robot])
-            .args(extra)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::piped())
-            .stderr(log_file)
-            .spawn()
-            .expect("start skillspring-joint-sim");
-        JointSim { child, log }
-    }
-
-    pub fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    /// SIGTERM; the exit status and stdout within `timeout`.
-    pub fn terminate(&mut self, timeout: Duration) -> (Option<ExitStatus>, String) {
-        // SAFETY: plain kill(2) of our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                let mut out = String::new();
-                if let Some(mut stdout) = self.child.stdout.take() {
-                    use std::io::Read;
-                    let _ = stdout.read_to_string(&mut out);
-                }
-                return (Some(status), out);
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        (None, String::new())
-    }
-
-    /// SIGKILL, as a crash.
-    pub fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for JointSim {
-    /// SIGTERM first, so the process removes its shared memory; SIGKILL if it does not stop.
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.terminate(Duration::from_secs(5));
-        }
-        self.kill();
-    }
+/// A running `skillspring-joint-sim` with `--iox-prefix`, `--robot` and `extra`; its stderr
+/// goes to `log`, its stdout (the statistics, [`Process::stdout_text`] once it exited) is
+/// piped. Dropped, it is sent SIGTERM first, so that it removes its shared memory.
+pub fn joint_sim(prefix: &str, robot: &str, log: PathBuf, extra: &[&str]) -> Process {
+    let mut command = std::process::Command::new(env!("CARGO_BIN_EXE_skillspring-joint-sim"));
+    command
+        .args(["--iox-prefix", prefix, "--robot", robot])
+        .args(extra)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped());
+    Process::start("skillspring-joint-sim", &mut command, &log)
+        .terminate_on_drop(Duration::from_secs(5))
 }
 
 /// The iceoryx2 config of a test prefix (iceoryx2's defaults, as the joint side's); `cleanup`
 /// false turns off the dead-node cleanup a node does on creation and on opening a service (to
 /// see the joint side's own sweep work).
 pub fn iox_config(prefix: &str, cleanup: bool) -> Config {
-    let mut config = Config::default();
-    config.global.prefix = FileName::new(prefix.as_bytes()).expect("a valid prefix");
+    let mut config = shm::iox_config(prefix);
     config.global.node.cleanup_dead_nodes_on_creation = cleanup;
     config.global.service.cleanup_dead_nodes_on_open = cleanup;
     config
@@ -129,20 +75,9 @@ pub struct Peer {
 impl Peer {
     pub fn new(prefix: &str, robot: &str, cleanup: bool) -> Peer {
         let config = iox_config(prefix, cleanup);
-        let node = NodeBuilder::new()
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .expect("a test node");
+        let node = shm::node(&config);
         let names = ShmServices::for_robot(robot);
-        let states = node
-            .service_builder(&ServiceName::new(&names.state).unwrap())
-            .publish_subscribe::<RobotState>()
-            .open_or_create()
-            .expect("the state service")
-            .subscriber_builder()
-            .create()
-            .expect("a state subscriber");
+        let states = shm::state_subscriber(&node, robot);
         Peer {
             states,
             commands: None,

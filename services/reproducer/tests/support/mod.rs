@@ -1,53 +1,90 @@
-//! What the reproducer's process tests share: the process handle (SIGTERM on drop), raw
-//! control queries, publications and the counts of its exit line.
+//! What the reproducer's process tests share: a reproducer process of the test's own, raw
+//! control queries and publications (processes, sessions and log counts:
+//! `skillspring-test-support`).
 #![allow(dead_code)]
 
 pub mod rig;
 
-use std::path::PathBuf;
-use std::process::{Child, Command};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{decode_payload, encoding};
 use skillspring_proto::wire::*;
+use skillspring_test_support::session::{control_request, listening_session};
+use skillspring_test_support::{free_port, Process};
 use zenoh::Session;
 
 pub const WAIT: Duration = Duration::from_secs(20);
 
-/// A reproducer process: SIGTERM (clean exit, its shared memory removed) or SIGKILL on drop.
-pub struct Reproducer {
-    pub child: Child,
-    pub log: PathBuf,
+/// The zenoh key prefix and the iceoryx2 prefix of the test tagged `tag`.
+pub fn prefixes(tag: &str) -> (String, String) {
+    (format!("{tag}z"), format!("{tag}_"))
 }
 
-impl Reproducer {
-    pub fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
+/// A reproducer process of the test's own (zenoh key prefix, iceoryx2 prefix and robot id from
+/// its tag), connected to the test's session, which listens on a free loopback port.
+pub struct LiveReproducer {
+    pub session: Session,
+    pub keys: Keys,
+    /// Its control key.
+    pub key: String,
+    /// SIGTERM on drop (a clean exit removes its shared memory), SIGKILL after [`WAIT`].
+    pub process: Process,
+}
 
-    /// SIGTERM, then waits (bounded) for the exit; `true` if it exited successfully.
-    pub fn terminate(&mut self) -> bool {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
+impl LiveReproducer {
+    /// Starts `skillspring-reproducer` for `robot`, skill `reach` with frame `goal` streamed,
+    /// and `extra`; waits (bounded: the session may still be connecting) for its first reply to
+    /// a Status query, returned.
+    pub async fn start(
+        tag: &str,
+        robot: &str,
+        extra: &[&str],
+    ) -> (LiveReproducer, Result<ReproducerStatus, ErrorReply>) {
+        let (zenoh_prefix, iox_prefix) = prefixes(tag);
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let session = listening_session(&endpoint).await;
+        let log = std::env::temp_dir().join(format!("{tag}-reproducer.log"));
+        // A fresh log: the exit line's counts are read from it.
+        let _ = std::fs::remove_file(&log);
+        let mut command = Command::new(env!("CARGO_BIN_EXE_skillspring-reproducer"));
+        command
+            .args([
+                "--robot",
+                robot,
+                "--skill",
+                "reach",
+                "--frame",
+                "goal=stream",
+            ])
+            .args(["--prefix", &zenoh_prefix, "--iox-prefix", &iox_prefix])
+            .args(["--connect", &endpoint])
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null());
+        let process =
+            Process::start("skillspring-reproducer", &mut command, &log).terminate_on_drop(WAIT);
+        let keys = Keys::new(&zenoh_prefix).unwrap();
+        let key = keys.reproducer_control(robot);
+        let live = LiveReproducer {
+            session,
+            keys,
+            key,
+            process,
+        };
         let deadline = Instant::now() + WAIT;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return status.success();
+        loop {
+            if let Some(reply) = control(&live.session, &live.key, status_query()).await {
+                return (live, reply);
             }
-            std::thread::sleep(Duration::from_millis(20));
+            assert!(
+                Instant::now() < deadline,
+                "no status from the reproducer\n{}",
+                live.process.log_text()
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        false
-    }
-}
-
-impl Drop for Reproducer {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            self.terminate();
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -77,11 +114,7 @@ pub async fn control(
 }
 
 pub fn status_query() -> Vec<u8> {
-    encode(&ReproducerControl {
-        command: ControlCommand::Status,
-        time_scale: 1.0,
-        skill: String::new(),
-    })
+    encode(&control_request(ControlCommand::Status, 1.0, ""))
 }
 
 pub async fn put(session: &Session, key: &str, body: Vec<u8>, encoding: zenoh::bytes::Encoding) {
@@ -90,14 +123,4 @@ pub async fn put(session: &Session, key: &str, body: Vec<u8>, encoding: zenoh::b
         .encoding(encoding)
         .await
         .expect("a publication");
-}
-
-/// The value of `name=N` in the reproducer's "stopped" log line.
-pub fn logged_count(log: &str, name: &str) -> Option<u64> {
-    let line = log.lines().find(|l| l.contains("stopped"))?;
-    let rest = &line[line.find(&format!("{name}="))? + name.len() + 1..];
-    rest.split(|c: char| !c.is_ascii_digit())
-        .next()?
-        .parse()
-        .ok()
 }

@@ -2,33 +2,20 @@
 //! tick directly, state by state.
 
 use std::collections::HashMap;
-use std::ops::ControlFlow;
 
-use skillspring_model::synthetic::{reach_demos, ReachTask};
-use skillspring_model::train::train;
+use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_proto::TrainingSettings;
+use skillspring_proto::wire::ModelMessage;
 use skillspring_reproducer::core::{Core, CoreConfig, Shared};
 use skillspring_reproducer::prepare::{identity, prepare, Binding, Slots};
+use skillspring_test_support::models::{model_message, trained_reach};
 
 /// The joint side's period in these tests (1 kHz).
 pub const PERIOD_NS: u64 = 1_000_000;
 
 /// Version 1 of skill `reach`, trained with K components on generated demos.
 pub fn reach_message(task: ReachTask, components: usize) -> ModelMessage {
-    let demos = reach_demos(&task);
-    let model = train(
-        &demos,
-        &TrainingSettings::with_components(components),
-        |_| ControlFlow::Continue(()),
-    )
-    .expect("a reach model");
-    ModelMessage {
-        skill: "reach".into(),
-        version: 1,
-        model: WireModel::from_model_file(&model.to_file()).unwrap(),
-    }
+    model_message("reach", 1, &trained_reach(&task, components))
 }
 
 /// A fixed frame at `b` (identity rotation).

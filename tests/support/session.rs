@@ -1,0 +1,72 @@
+//! The test's own zenoh sessions (peer mode; `Endpoints` keeps multicast scouting off, so only
+//! the loopback links named here exist), and its control queries to a reproducer.
+
+use std::time::Duration;
+
+use skillspring_proto::keys::Keys;
+use skillspring_proto::link::{ask, Endpoints, LinkError};
+use skillspring_proto::wire::{ControlCommand, ReproducerControl, ReproducerStatus};
+
+/// A client session connected to `endpoint`, listening on an ephemeral loopback port so that
+/// the peers it learns of through gossip can reach it.
+pub async fn client(endpoint: &str) -> zenoh::Session {
+    Endpoints {
+        mode: Some("peer".into()),
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![endpoint.to_string()],
+        config_file: None,
+    }
+    .open()
+    .await
+    .expect("a client session")
+}
+
+/// A session that only listens on `endpoint`: the services connect to the test, so that its
+/// link to each of them goes through no other.
+pub async fn listening_session(endpoint: &str) -> zenoh::Session {
+    Endpoints {
+        mode: Some("peer".into()),
+        listen: vec![endpoint.to_string()],
+        connect: vec![],
+        config_file: None,
+    }
+    .open()
+    .await
+    .expect("the test's listening session")
+}
+
+/// The reproducer's control request: `command` at `time_scale`, for `skill` ("": its own).
+pub fn control_request(command: ControlCommand, time_scale: f64, skill: &str) -> ReproducerControl {
+    ReproducerControl {
+        command,
+        time_scale,
+        skill: skill.into(),
+    }
+}
+
+/// One control query to the reproducer of `robot`.
+pub async fn control(
+    session: &zenoh::Session,
+    keys: &Keys,
+    robot: &str,
+    request: &ReproducerControl,
+    timeout: Duration,
+) -> Result<ReproducerStatus, LinkError> {
+    ask(
+        session,
+        &keys.reproducer_control(robot),
+        "",
+        Some(request),
+        timeout,
+    )
+    .await
+}
+
+/// Holds the tests of a file to one at a time: each runs a joint side at 1 kHz and a
+/// reproducer, and two such robots on 2 cores miss periods that are the host's, not theirs.
+/// The mutex is async because the guard is held across the test's awaits (a panicking test
+/// releases it).
+pub async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
+    static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    SERIAL.lock().await
+}
