@@ -267,8 +267,10 @@ pub struct ModelFile {
     pub mu: Vec<Vec<Vec<f64>>>,
     /// Z^Sigma_ij (K x P x (U+D) x (U+D)).
     pub sigma: Vec<Vec<Rows>>,
-    /// Candidate frame names (P).
-    pub frames: Vec<String>,
+    /// Candidate frame names (P); `frames` in the file (FORMATS.md), `frame_names` everywhere
+    /// else.
+    #[serde(rename = "frames")]
+    pub frame_names: Vec<String>,
     pub kp: f64,
     pub kv: f64,
     pub input: InputSpec,

@@ -548,7 +548,7 @@ impl WireModel {
             priors: m.priors.clone(),
             mu,
             sigma,
-            frame_names: m.frames.clone(),
+            frame_names: m.frame_names.clone(),
             kp: m.kp,
             kv: m.kv,
             input_kind: m.input.kind,
@@ -586,7 +586,7 @@ impl WireModel {
                         .collect()
                 })
                 .collect(),
-            frames: self.frame_names.clone(),
+            frame_names: self.frame_names.clone(),
             kp: self.kp,
             kv: self.kv,
             input: InputSpec {

@@ -42,7 +42,7 @@ pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
         priors: vec![0.5, 0.5],
         mu: vec![mu0, mu1],
         sigma: vec![sigma0, sigma1],
-        frames: vec![frame.into()],
+        frame_names: vec![frame.into()],
         kp,
         kv: (2.0f64 * kp).sqrt(),
         input: InputSpec {

@@ -19,7 +19,8 @@ pub struct TrainedModel {
     /// EM's last mean log-likelihood, one iteration old (see [`crate::em::EmFit`]).
     pub log_likelihood: f64,
     pub iterations: usize,
-    pub history: Vec<f64>,
+    /// Mean log-likelihood at every EM iteration.
+    pub log_likelihood_history: Vec<f64>,
     pub settings: TrainingSettings,
 }
 
@@ -83,7 +84,7 @@ impl TrainedModel {
                         .collect()
                 })
                 .collect(),
-            frames: self.frame_names.clone(),
+            frame_names: self.frame_names.clone(),
             kp: self.kp,
             kv: self.kv,
             input: self.input.clone(),
@@ -91,7 +92,7 @@ impl TrainedModel {
             steps: self.steps,
             log_likelihood: self.log_likelihood,
             iterations: self.iterations,
-            log_likelihood_history: self.history.clone(),
+            log_likelihood_history: self.log_likelihood_history.clone(),
             settings: self.settings.clone(),
         }
     }
@@ -103,7 +104,7 @@ impl TrainedModel {
         let gmm = gaussians(f, sizes)?;
         Ok(TrainedModel {
             gmm,
-            frame_names: f.frames.clone(),
+            frame_names: f.frame_names.clone(),
             kp: f.kp,
             kv: f.kv,
             input: f.input.clone(),
@@ -111,7 +112,7 @@ impl TrainedModel {
             steps: f.steps,
             log_likelihood: f.log_likelihood,
             iterations: f.iterations,
-            history: f.log_likelihood_history.clone(),
+            log_likelihood_history: f.log_likelihood_history.clone(),
             settings: f.settings.clone(),
         })
     }
@@ -132,7 +133,7 @@ fn check_file(f: &ModelFile) -> Result<(usize, usize, usize), ModelError> {
     if p == 0 {
         shape("mu[0]", 0, 1)?;
     }
-    shape("frames", f.frames.len(), p)?;
+    shape("frames", f.frame_names.len(), p)?;
     if !(f.input.dim >= 1 && f.input.dim < v) {
         return Err(ModelError::InputDim {
             dim: f.input.dim,

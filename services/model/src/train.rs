@@ -107,7 +107,7 @@ pub fn trained_model(prepared: &Prepared, fit: EmFit) -> TrainedModel {
         steps: prepared.demos.longest(),
         log_likelihood: fit.log_likelihood,
         iterations: fit.iterations,
-        history: fit.history,
+        log_likelihood_history: fit.history,
         settings: s.as_settings().clone(),
     }
 }

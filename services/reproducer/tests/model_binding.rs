@@ -42,8 +42,8 @@ fn reach_model_with_kp(
     };
     let mut model = trained_reach(&task, 3);
     if let Some((from, to)) = rename {
-        let j = model.frames.iter().position(|n| n == from).unwrap();
-        model.frames[j] = to.into();
+        let j = model.frame_names.iter().position(|n| n == from).unwrap();
+        model.frame_names[j] = to.into();
     }
     if let Some(kp) = kp {
         model.kp = kp;

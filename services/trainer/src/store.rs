@@ -685,7 +685,7 @@ mod tests {
                 vec![0.0, 1.0, 0.0],
                 vec![0.0, 0.0, 1.0],
             ]]],
-            frames: vec!["start".into()],
+            frame_names: vec!["start".into()],
             kp: 100.0,
             kv: 20.0,
             input: InputSpec {
