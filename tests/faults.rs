@@ -631,17 +631,26 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
     );
     assert!(biggest_step > 0.2, "no jump in telemetry: {biggest_step}");
 
-    // The effector's acceleration, from consecutive states (one period apart in `seq` and about
-    // one period in time, so that no skipped, held period is inside): never above the limit.
-    let (mut checked, mut peak, mut limited_seen) = (0, 0.0f64, 0);
+    // The effector's acceleration, from states one period apart: never above the limit. `seq`
+    // counts states, not periods: a deadline joint-sim wakes too late for is skipped, held
+    // (`a = -D v`) and publishes nothing, so consecutive states can be two periods apart with
+    // the hold's deceleration added to the clamped command's. Semi-implicit Euler tells them
+    // apart exactly: over one period the position moves by the new velocity times dt.
+    let (mut checked, mut peak, mut limited_seen, mut skipped) = (0, 0.0f64, 0, 0);
     let mut worst: Option<(RobotState, RobotState)> = None;
     for pair in seen.windows(2) {
         let (s1, s2) = (&pair[0], &pair[1]);
         if s2.flags & STATE_LIMITED != 0 {
             limited_seen += 1;
         }
-        let gap_ns = s2.timestamp_ns.saturating_sub(s1.timestamp_ns);
-        if s2.seq != s1.seq + 1 || holding(s2) || gap_ns > 1_500_000 {
+        if s2.seq != s1.seq + 1 || holding(s2) {
+            continue;
+        }
+        let (e1, e2) = (&s1.effectors[0], &s2.effectors[0]);
+        let one_period =
+            (0..3).all(|i| (e2.position[i] - e1.position[i] - e2.velocity[i] * DT).abs() < 1e-12);
+        if !one_period {
+            skipped += 1;
             continue;
         }
         let dv: Vec<f64> = (0..3)
@@ -656,8 +665,9 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
     }
     let flagged_states = seen.iter().filter(|s| s.flags & STATE_LIMITED != 0).count();
     println!(
-        "{} states caught, {checked} consecutive pairs checked: peak acceleration {peak:.6} \
-         m/s^2 (limit {max_acc}), {flagged_states} states flagged STATE_LIMITED",
+        "{} states caught, {checked} consecutive pairs checked ({skipped} more a skipped \
+         period apart): peak acceleration {peak:.6} m/s^2 (limit {max_acc}), {flagged_states} \
+         states flagged STATE_LIMITED",
         seen.len()
     );
     assert!(
@@ -692,12 +702,13 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
             .expect("stats JSON");
     println!(
         "joint-sim: limited_periods {} limited_acceleration {} limited_velocity {} \
-         limited_workspace {} rejected_commands {}",
+         limited_workspace {} rejected_commands {} skipped_periods {}",
         stats["limited_periods"],
         stats["limited_acceleration"],
         stats["limited_velocity"],
         stats["limited_workspace"],
-        stats["rejected_commands"]
+        stats["rejected_commands"],
+        stats["skipped_periods"]
     );
     let limited = stats["limited_periods"].as_u64().unwrap_or(0);
     assert!(

@@ -49,7 +49,8 @@ pub struct EffectorState {
 #[repr(C)]
 #[type_name("skillspring::RobotState")]
 pub struct RobotState {
-    /// Increases by one every period.
+    /// Increases by one per state published. A deadline the joint side wakes too late for
+    /// publishes no state (joint-sim holds it), so `seq` counts states, not periods.
     pub seq: u64,
     /// CLOCK_MONOTONIC time of the measurement (ns).
     pub timestamp_ns: u64,
