@@ -71,13 +71,9 @@ pub fn run(out: &Path, dim: usize, seed: u64) -> Result<(), CliError> {
     repro_settings.steps = model.steps + 100;
     repro_settings.samples = 3;
     let x0: Vec<f64> = situation.start.b.iter().map(|v| v + 0.05).collect();
-    let frames = situation.frames().into_iter().map(|f| vec![f]).collect();
     let repro = reproduce(
         &model,
-        &Situation {
-            frames,
-            input: None,
-        },
+        &Situation::fixed(situation.frames()),
         &x0,
         &repro_settings,
     )

@@ -29,6 +29,16 @@ pub struct Situation {
     pub input: Option<Vec<DVector<f64>>>,
 }
 
+impl Situation {
+    /// Frames held at one pose each for the whole reproduction, no task variables.
+    pub fn fixed(frames: impl IntoIterator<Item = Frame>) -> Self {
+        Situation {
+            frames: frames.into_iter().map(|f| vec![f]).collect(),
+            input: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReproduceError {
     #[error("the situation gives {got} frames but the model has {expected} ({names})")]

@@ -7,7 +7,9 @@
 //! `distractor`, a pose drawn at random in every demo that the motion ignores.
 
 use nalgebra::{DMatrix, DVector, Rotation3, Unit, Vector3};
-use skillspring_proto::{Demo, DemosFile, FramesFile};
+use skillspring_proto::{
+    Demo, DemosFile, FrameSpec, FramesFile, InitKind, InputKind, TrainingSettings,
+};
 
 use crate::frame::{frame_spec, Frame};
 use crate::rng::Rng;
@@ -35,6 +37,19 @@ impl Default for ReachTask {
             dt: 0.01,
             distractor: true,
             seed: 1,
+        }
+    }
+}
+
+impl ReachTask {
+    /// `demos` D-dimensional demos with the two frames that matter (start and goal) and no
+    /// distractor; the other fields as [`Default`].
+    pub fn two_frames(dim: usize, demos: usize) -> Self {
+        ReachTask {
+            dim,
+            demos,
+            distractor: false,
+            ..ReachTask::default()
         }
     }
 }
@@ -181,5 +196,49 @@ pub fn reach_demos(task: &ReachTask) -> DemosFile {
         dt: task.dt,
         frames: names,
         demos,
+    }
+}
+
+/// The pose `[o, 0.5 o^2]` the task-variable skill holds for the task variable o.
+pub fn task_pose(o: f64) -> Vec<f64> {
+    vec![o, 0.5 * o * o]
+}
+
+/// Demonstrations of a time-invariant 2-D skill driven by a task variable o (say an object's
+/// height): the hand holds [`task_pose`] for o swept 3 times over about [-1, 1] (150 samples
+/// at dt = 0.01, 1 cm of noise on o). Static samples (dx = ddx = 0), so the attractor is the
+/// pose itself. `frames` gives a demo's frames from its values of o, named by `names`.
+pub fn task_variable_demos(names: &[&str], frames: impl Fn(&[f64]) -> Vec<FrameSpec>) -> DemosFile {
+    let mut rng = Rng::seed(3);
+    let demos = (0..3)
+        .map(|_| {
+            let o: Vec<f64> = (0..150)
+                .map(|n| -1.0 + 2.0 * n as f64 / 149.0 + 0.01 * rng.normal())
+                .collect();
+            Demo {
+                t: None,
+                x: o.iter().map(|&o| task_pose(o)).collect(),
+                dx: Some(vec![vec![0.0, 0.0]; o.len()]),
+                ddx: Some(vec![vec![0.0, 0.0]; o.len()]),
+                input: Some(o.iter().map(|&o| vec![o]).collect()),
+                frames: frames(&o),
+            }
+        })
+        .collect();
+    DemosFile {
+        dt: 0.01,
+        frames: names.iter().map(|&n| n.into()).collect(),
+        demos,
+    }
+}
+
+/// How the task-variable demos are trained: K components driven by the task variable,
+/// started from k-means with seed 1.
+pub fn task_variable_settings(components: usize) -> TrainingSettings {
+    TrainingSettings {
+        input: InputKind::Task,
+        init: InitKind::Kmeans,
+        seed: 1,
+        ..TrainingSettings::with_components(components)
     }
 }

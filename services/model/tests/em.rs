@@ -22,6 +22,14 @@ use common::{log_pdf, relative_error, sample_gaussian, sample_moments};
 
 const SAMPLES: usize = 3000;
 
+/// The stopping rule and regularisation of the EM runs on the sampled mixture.
+const EM_PARAMS: EmParams = EmParams {
+    reg: 1e-8,
+    tol: 1e-5,
+    min_iter: 5,
+    max_iter: 100,
+};
+
 /// The mixture to recover: 3 components over `[t; y1; y2]`, means 6-20 standard deviations
 /// apart, correlated covariances, unequal priors.
 fn truth() -> (Vec<f64>, Vec<DVector<f64>>, Vec<DMatrix<f64>>) {
@@ -78,6 +86,12 @@ fn one_frame_data(x: DMatrix<f64>) -> TrainingData {
         demo_lengths: vec![x.ncols()],
         local: vec![x],
     }
+}
+
+/// EM with [`EM_PARAMS`] on `data` from the 3-component k-means start (seed 3).
+fn fit_from_kmeans(data: &TrainingData) -> EmFit {
+    let init = init_kmeans(data, 3, 1e-4, 3).unwrap();
+    fit(data, init, &EM_PARAMS, |_| ControlFlow::Continue(())).unwrap()
 }
 
 /// For every true mean, the fitted component whose mean (in `frame`) is nearest; panics unless
@@ -147,18 +161,11 @@ fn em_recovers_a_known_three_component_mixture() {
     let (true_priors, true_mu, true_sigma) = truth();
     let (x, labels) = sample_mixture(11);
     let data = one_frame_data(x.clone());
-    let params = EmParams {
-        reg: 1e-8,
-        tol: 1e-5,
-        min_iter: 5,
-        max_iter: 100,
-    };
-    let init = init_kmeans(&data, 3, 1e-4, 3).unwrap();
-    let fit = fit(&data, init, &params, |_| ControlFlow::Continue(())).unwrap();
+    let fit = fit_from_kmeans(&data);
     println!("iterations {}, history {:?}", fit.iterations, fit.history);
     assert_eq!(fit.reseeded, 0, "no component collapses in a normal run");
     assert_non_decreasing(&fit.history);
-    assert_stopping_rule(&fit, &params);
+    assert_stopping_rule(&fit, &EM_PARAMS);
 
     let matching = match_components(&fit.gmm, 0, &true_mu);
     let n = SAMPLES as f64;
@@ -207,7 +214,7 @@ fn em_recovers_a_known_three_component_mixture() {
     for (t, &i) in matching.iter().enumerate() {
         let cols: Vec<usize> = (0..SAMPLES).filter(|&c| labels[c] == t).collect();
         let (mean, cov) = sample_moments(&x, &cols);
-        let cov = cov + DMatrix::identity(3, 3) * params.reg;
+        let cov = cov + DMatrix::identity(3, 3) * EM_PARAMS.reg;
         let prior = cols.len() as f64 / n;
         oracle_err = oracle_err
             .max((fit.gmm.priors[i] - prior).abs())
@@ -430,24 +437,11 @@ fn em_gives_the_same_mixture_far_from_the_origin() {
     for mut c in far.column_iter_mut() {
         c += &offset;
     }
-    let params = EmParams {
-        reg: 1e-8,
-        tol: 1e-5,
-        min_iter: 5,
-        max_iter: 100,
-    };
     // The same EM from the same k-means start, on each copy of the data.
-    let fit_from_kmeans = |x| {
-        let data = one_frame_data(x);
-        fit(
-            &data,
-            init_kmeans(&data, 3, 1e-4, 3).unwrap(),
-            &params,
-            |_| ControlFlow::Continue(()),
-        )
-        .unwrap()
-    };
-    let (fit_near, fit_far) = (fit_from_kmeans(x), fit_from_kmeans(far));
+    let (fit_near, fit_far) = (
+        fit_from_kmeans(&one_frame_data(x)),
+        fit_from_kmeans(&one_frame_data(far)),
+    );
     let (_, true_mu, _) = truth();
     let near = match_components(&fit_near.gmm, 0, &true_mu);
     let shifted: Vec<DVector<f64>> = true_mu.iter().map(|m| m + &offset).collect();
@@ -602,18 +596,12 @@ fn a_collapsed_component_is_reseeded_onto_the_outlier_cluster_no_component_cover
         .push(vec![DVector::from_column_slice(&[0.5, -50.0, -50.0])]);
     init.sigma.push(vec![DMatrix::identity(3, 3) * 1e-2]);
     let data = one_frame_data(x.clone());
-    let params = EmParams {
-        reg: 1e-8,
-        tol: 1e-5,
-        min_iter: 5,
-        max_iter: 100,
-    };
-    let fit = fit(&data, init, &params, |_| ControlFlow::Continue(())).unwrap();
+    let fit = fit(&data, init, &EM_PARAMS, |_| ControlFlow::Continue(())).unwrap();
     println!(
         "re-seeded {} component(s); {} iterations, history {:?}",
         fit.reseeded, fit.iterations, fit.history
     );
-    assert_stopping_rule(&fit, &params);
+    assert_stopping_rule(&fit, &EM_PARAMS);
     // EM is monotone but for the re-seed, which may cost up to ln(1 + 1/N) once.
     for w in fit.history.windows(2) {
         assert!(w[1] >= w[0] - (1.0 + 1.0 / n as f64).ln() - 1e-12, "{w:?}");
@@ -633,7 +621,7 @@ fn a_collapsed_component_is_reseeded_onto_the_outlier_cluster_no_component_cover
             (SAMPLES..n).collect()
         };
         let (mean, cov) = sample_moments(&x, &cols);
-        let cov = cov + DMatrix::identity(3, 3) * params.reg;
+        let cov = cov + DMatrix::identity(3, 3) * EM_PARAMS.reg;
         oracle_err = oracle_err
             .max((fit.gmm.priors[i] - cols.len() as f64 / n as f64).abs())
             .max((&fit.gmm.mu[i][0] - mean).amax())

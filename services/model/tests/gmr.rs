@@ -56,16 +56,21 @@ fn density(u: &DVector<f64>, mu: &DVector<f64>, sigma: &DMatrix<f64>) -> f64 {
 const INPUT: [usize; 2] = [3, 0];
 const OUTPUT: [usize; 2] = [1, 2];
 
+/// GMR of `xi_OUTPUT` given `xi_INPUT` over the components `(priors, mu, sigma)`.
+fn gmr_of(priors: &[f64], mu: &[DVector<f64>], sigma: &[DMatrix<f64>]) -> Gmr {
+    let mut gmr = Gmr::new(priors.len(), &INPUT, &OUTPUT);
+    gmr.set_components(priors, mu, sigma).unwrap();
+    gmr
+}
+
 #[test]
 fn one_component_gmr_is_the_gaussian_conditional_for_a_permuted_split() {
     let (mu, sigma) = gaussian(0.0);
-    let mut gmr = Gmr::new(1, &INPUT, &OUTPUT);
-    gmr.set_components(
+    let mut gmr = gmr_of(
         &[1.0],
         std::slice::from_ref(&mu),
         std::slice::from_ref(&sigma),
-    )
-    .unwrap();
+    );
     let (mut mean, mut cov) = (DVector::zeros(2), DMatrix::zeros(2, 2));
     let mut worst = 0.0f64;
     for u in [[2.0, 0.3], [0.0, 0.0], [3.5, -1.0], [-4.0, 6.0]] {
@@ -119,13 +124,11 @@ fn two_component_gmr_activations_and_moments_match_a_hand_computation() {
     let priors = [0.35, 0.65];
     let (mu0, sigma0) = gaussian(0.0);
     let (mu1, sigma1) = gaussian(1.5);
-    let mut gmr = Gmr::new(2, &INPUT, &OUTPUT);
-    gmr.set_components(
+    let mut gmr = gmr_of(
         &priors,
         &[mu0.clone(), mu1.clone()],
         &[sigma0.clone(), sigma1.clone()],
-    )
-    .unwrap();
+    );
     let (mut mean, mut cov) = (DVector::zeros(2), DMatrix::zeros(2, 2));
     let components = [(&mu0, &sigma0), (&mu1, &sigma1)];
     let mut seen_split = false;
@@ -193,13 +196,11 @@ fn gmr_activations_stay_exact_where_both_densities_underflow() {
     let priors = [0.35, 0.65];
     let (mu0, sigma) = gaussian(0.0);
     let mu1 = &mu0 + DVector::from_column_slice(&[-0.4, 1.0, -0.5, 0.5]);
-    let mut gmr = Gmr::new(2, &INPUT, &OUTPUT);
-    gmr.set_components(
+    let mut gmr = gmr_of(
         &priors,
         &[mu0.clone(), mu1.clone()],
         &[sigma.clone(), sigma.clone()],
-    )
-    .unwrap();
+    );
     let s_ii = pick_matrix(&sigma, &INPUT, &INPUT);
     let (m0, m1) = (pick_vector(&mu0, &INPUT), pick_vector(&mu1, &INPUT));
     let w = s_ii.clone().try_inverse().unwrap() * (&m1 - &m0);

@@ -15,7 +15,10 @@ use skillspring_model::offline::{
 };
 use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::{Stiffness, StiffnessWorkspace};
-use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
+use skillspring_model::synthetic::{
+    random_situation, reach_demos, task_pose, task_variable_demos, task_variable_settings,
+    ReachTask,
+};
 use skillspring_model::train::train;
 use skillspring_proto::{
     Demo, DemosFile, FrameMatrix, FrameOffset, FrameSpec, FramesFile, InitKind, InputKind,
@@ -25,23 +28,17 @@ use skillspring_proto::{
 use common::log_pdf;
 use skillspring_test_support::distance;
 
-fn situation_of(frames: Vec<Frame>) -> Situation {
-    Situation {
-        frames: frames.into_iter().map(|f| vec![f]).collect(),
-        input: None,
+/// 2-D reaching demos without the distractor.
+fn planar_reach(demos: usize, seed: u64) -> ReachTask {
+    ReachTask {
+        seed,
+        ..ReachTask::two_frames(2, demos)
     }
 }
 
 #[test]
 fn phase_driven_skill_reaches_new_goals() {
-    let task = ReachTask {
-        dim: 2,
-        demos: 6,
-        distractor: false,
-        seed: 5,
-        ..ReachTask::default()
-    };
-    let demos = reach_demos(&task);
+    let demos = reach_demos(&planar_reach(6, 5));
     let settings = TrainingSettings {
         input: InputKind::Phase,
         ..TrainingSettings::with_components(5)
@@ -57,55 +54,30 @@ fn phase_driven_skill_reaches_new_goals() {
     let mut rng = Rng::seed(99);
     for _ in 0..4 {
         let s = random_situation(2, false, &mut rng);
-        let repro =
-            reproduce(&model, &situation_of(s.frames()), s.start.b.as_slice(), &rs).unwrap();
+        let repro = reproduce(
+            &model,
+            &Situation::fixed(s.frames()),
+            s.start.b.as_slice(),
+            &rs,
+        )
+        .unwrap();
         let miss = distance(repro.x.last().unwrap(), s.goal.b.as_slice());
         println!("phase input: ends {:.1} mm from the goal", miss * 1e3);
         assert!(miss < 0.02, "ends {miss} m from the goal");
     }
 }
 
-/// The pose `[o, 0.5 o^2]` of the task-variable skill.
-fn task_pose(o: f64) -> Vec<f64> {
-    vec![o, 0.5 * o * o]
-}
-
-/// A time-invariant skill driven by a task variable o (say an object's height): the hand holds
-/// the pose `[o, 0.5 o^2]` for o demonstrated in about [-1, 1]. Static samples (dx = ddx = 0),
-/// so the attractor is the pose itself.
+/// The task-variable skill ([`task_variable_demos`]) demonstrated in one identity frame.
 fn task_variable_model() -> TrainedModel {
     let identity = FrameSpec {
         a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
         b: FrameOffset::Constant(vec![0.0, 0.0]),
     };
-    let mut rng = Rng::seed(3);
-    let demos = (0..3)
-        .map(|_| {
-            let o: Vec<f64> = (0..150)
-                .map(|n| -1.0 + 2.0 * n as f64 / 149.0 + 0.01 * rng.normal())
-                .collect();
-            Demo {
-                t: None,
-                x: o.iter().map(|&o| task_pose(o)).collect(),
-                dx: Some(vec![vec![0.0, 0.0]; o.len()]),
-                ddx: Some(vec![vec![0.0, 0.0]; o.len()]),
-                input: Some(o.iter().map(|&o| vec![o]).collect()),
-                frames: vec![identity.clone()],
-            }
-        })
-        .collect();
-    let file = DemosFile {
-        dt: 0.01,
-        frames: vec!["world".into()],
-        demos,
-    };
-    let settings = TrainingSettings {
-        input: InputKind::Task,
-        init: InitKind::Kmeans,
-        seed: 1,
-        ..TrainingSettings::with_components(6)
-    };
-    train(&file, &settings, |_| ControlFlow::Continue(())).unwrap()
+    let file = task_variable_demos(&["world"], |_| vec![identity.clone()]);
+    train(&file, &task_variable_settings(6), |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap()
 }
 
 fn task_situation(o: f64) -> Situation {
@@ -134,10 +106,7 @@ fn task_variable_skill_follows_its_input() {
         assert!(distance(repro.x.last().unwrap(), repro.attractor.last().unwrap()) < 1e-3);
     }
     // A model driven by task variables refuses a situation without them.
-    let no_input = Situation {
-        frames: vec![vec![Frame::identity(2)]],
-        input: None,
-    };
+    let no_input = Situation::fixed([Frame::identity(2)]);
     assert!(reproduce(&model, &no_input, &[0.0, 0.0], &rs).is_err());
 }
 
@@ -256,7 +225,7 @@ fn phase_input_keeps_the_shape_of_demos_at_different_speeds_where_time_does_not(
         })
         .unwrap()
     };
-    let situation = situation_of(vec![Frame::identity(2)]);
+    let situation = Situation::fixed([Frame::identity(2)]);
     let run = |model: &TrainedModel| {
         let rs = ReproduceSettings::for_model(model);
         let repro = reproduce(model, &situation, &half_circle(0.0), &rs).unwrap();
@@ -319,13 +288,7 @@ fn phase_input_keeps_the_shape_of_demos_at_different_speeds_where_time_does_not(
 /// (time beyond the demonstrated range is clamped to it).
 #[test]
 fn a_single_demonstration_is_enough_to_reproduce_it() {
-    let task = ReachTask {
-        dim: 2,
-        demos: 1,
-        distractor: false,
-        seed: 12,
-        ..ReachTask::default()
-    };
+    let task = planar_reach(1, 12);
     let file = reach_demos(&task);
     let demo = &file.demos[0];
     let duration = task.samples as f64 * task.dt;
@@ -596,15 +559,8 @@ fn sym_eigen(m: &[Vec<f64>]) -> Vec<f64> {
 }
 
 fn reach_model(seed: u64) -> TrainedModel {
-    let task = ReachTask {
-        dim: 2,
-        demos: 8,
-        distractor: false,
-        seed,
-        ..ReachTask::default()
-    };
     train(
-        &reach_demos(&task),
+        &reach_demos(&planar_reach(8, seed)),
         &TrainingSettings::with_components(5),
         |_| ControlFlow::Continue(()),
     )
@@ -624,7 +580,7 @@ fn variable_stiffness_follows_the_attractor_covariance_and_reaches_the_goal() {
         ..ReproduceSettings::for_model(&model)
     };
     let s = random_situation(2, false, &mut Rng::seed(4));
-    let situation = situation_of(s.frames());
+    let situation = Situation::fixed(s.frames());
     let repro = reproduce(&model, &situation, s.start.b.as_slice(), &rs).unwrap();
     assert_variable_gains(&model, &situation, s.start.b.as_slice(), &repro, range);
     let stiffness = repro.stiffness.as_ref().unwrap();
@@ -657,7 +613,7 @@ fn paper_covariance_with_variable_stiffness_is_sum_of_squared_activations() {
     let model = reach_model(21);
     let range = (20.0, 400.0);
     let s = random_situation(2, false, &mut Rng::seed(4));
-    let situation = situation_of(s.frames());
+    let situation = Situation::fixed(s.frames());
     let variable = |covariance| ReproduceSettings {
         stiffness: Stiffness::Variable {
             kp_min: range.0,
@@ -740,7 +696,7 @@ fn stochastic_reproductions_keep_the_variability_and_are_smooth() {
         seed: 7,
         ..ReproduceSettings::for_model(&model)
     };
-    let situation = situation_of(s.frames());
+    let situation = Situation::fixed(s.frames());
     let a = reproduce(&model, &situation, s.start.b.as_slice(), &rs).unwrap();
     let b = reproduce(&model, &situation, s.start.b.as_slice(), &rs).unwrap();
     assert_eq!(a, b, "same seed, same samples");

@@ -13,7 +13,7 @@ use skillspring_model::em::{e_step, fit, EmParams};
 use skillspring_model::gmm::TpGmm;
 use skillspring_model::rng::Rng;
 
-use common::{log_pdf, random_orthogonal, sample_moments};
+use common::{log_pdf, random_orthogonal, sample_moments, tp_gmm};
 
 const D: usize = 7;
 const V: usize = D + 1;
@@ -87,27 +87,16 @@ fn data() -> (Vec<Option<usize>>, TrainingData) {
 /// by count. This is the model EM is in while it separates the clusters.
 fn cluster_model(cluster: &[Option<usize>], data: &TrainingData) -> TpGmm {
     let n = data.samples();
-    let mut gmm = TpGmm {
-        priors: vec![],
-        mu: vec![],
-        sigma: vec![],
-        input_dim: 1,
-    };
-    for k in 0..K {
+    tp_gmm((0..K).map(|k| {
         let cols: Vec<usize> = (0..n).filter(|&c| cluster[c] == Some(k)).collect();
-        gmm.priors.push(cols.len() as f64);
         let (mut mus, mut sigmas) = (vec![], vec![]);
         for x in &data.local {
             let (mean, cov) = sample_moments(x, &cols);
             mus.push(mean);
             sigmas.push(cov + DMatrix::identity(V, V) * REG);
         }
-        gmm.mu.push(mus);
-        gmm.sigma.push(sigmas);
-    }
-    let total: f64 = gmm.priors.iter().sum();
-    gmm.priors.iter_mut().for_each(|p| *p /= total);
-    gmm
+        (cols.len() as f64, mus, sigmas)
+    }))
 }
 
 #[test]

@@ -5,13 +5,12 @@
 
 mod common;
 
-use std::ops::ControlFlow;
+use std::ops::{ControlFlow, RangeInclusive};
 use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 use skillspring_model::frame::{frame_spec, Frame};
-use skillspring_model::gmm::TpGmm;
 use skillspring_model::linalg::{
     cholesky_into, inverse_from_cholesky, log_det_from_cholesky, spectral_into,
     symmetric_eigen_in_place,
@@ -27,7 +26,7 @@ use skillspring_proto::{
     DemosFile, FrameMatrix, FrameOffset, FrameSpec, ReproFile, TrainingSettings,
 };
 
-use common::{random_orthogonal, spd_with_eigenvalues};
+use common::{random_orthogonal, spd_with_eigenvalues, tp_gmm};
 
 const EPS: f64 = f64::EPSILON;
 
@@ -39,6 +38,43 @@ fn length_scale() -> impl Strategy<Value = f64> {
         Just(1e6),
         (-6.0f64..6.0).prop_map(|e| 10f64.powf(e)),
     ]
+}
+
+/// One draw of the linear-algebra properties: the dimension `n`, the spread of a spectrum in
+/// decades (a pair where two Gaussians are drawn), a length scale and the seed of the matrices.
+#[derive(Debug, Clone, Copy)]
+struct MatrixCase<S> {
+    n: usize,
+    spread: S,
+    scale: f64,
+    seed: u64,
+}
+
+/// [`MatrixCase`]s with `n` in `dims` and spreads from `spread`, over every [`length_scale`].
+fn matrix_case<S: Strategy>(
+    dims: RangeInclusive<usize>,
+    spread: S,
+) -> impl Strategy<Value = MatrixCase<S::Value>> {
+    (dims, spread, length_scale(), any::<u64>()).prop_map(|(n, spread, scale, seed)| MatrixCase {
+        n,
+        spread,
+        scale,
+        seed,
+    })
+}
+
+/// How a frame distorts the world besides its scale (see [`frame_matrix`]).
+#[derive(Debug, Clone, Copy)]
+struct Distortion {
+    anisotropy: f64,
+    reflect: bool,
+}
+
+fn distortion() -> impl Strategy<Value = Distortion> {
+    (0.0f64..1.0, any::<bool>()).prop_map(|(anisotropy, reflect)| Distortion {
+        anisotropy,
+        reflect,
+    })
 }
 
 /// A spectrum `scale * [1, ..., 10^-spread]`, the inner values log-uniform between; its
@@ -80,15 +116,13 @@ fn equilibrated_condition(m: &DMatrix<f64>) -> f64 {
     eigenvalues.max() / eigenvalues.min()
 }
 
-/// `s R1 diag(d) R2`: a frame's A with scale s, anisotropy up to `10^anisotropy` between axes,
-/// and a reflection when asked.
-fn frame_matrix(
-    rng: &mut Rng,
-    n: usize,
-    scale: f64,
-    anisotropy: f64,
-    reflect: bool,
-) -> DMatrix<f64> {
+/// `s R1 diag(d) R2`: a frame's A with scale s and the `distortion`: anisotropy up to
+/// `10^anisotropy` between axes, and a reflection when asked.
+fn frame_matrix(rng: &mut Rng, n: usize, scale: f64, distortion: Distortion) -> DMatrix<f64> {
+    let Distortion {
+        anisotropy,
+        reflect,
+    } = distortion;
     let d = DVector::from_fn(n, |k, _| {
         let e = match k {
             0 => 0.5,
@@ -123,12 +157,9 @@ proptest! {
     /// c = 0.5, 1.8 and 18; the bounds are 4, 20 and 100.
     #[test]
     fn cholesky_inverse_and_log_det_hold_to_the_condition_number(
-        n in 1usize..=7,
-        spread in 0.0f64..10.0,
-        scale in length_scale(),
-        seed in any::<u64>(),
+        case in matrix_case(1..=7, 0.0f64..10.0),
     ) {
-        check_cholesky(n, spread, scale, seed)?;
+        check_cholesky(&case)?;
     }
 
     /// The Jacobi eigen-decomposition of a near-singular SPD matrix: eigenvalues within
@@ -136,12 +167,9 @@ proptest! {
     /// Measured over 6000 draws: c <= 4.4 for all three; bound 20.
     #[test]
     fn symmetric_eigen_is_backward_stable_on_near_singular_matrices(
-        n in 1usize..=7,
-        spread in 0.0f64..10.0,
-        scale in length_scale(),
-        seed in any::<u64>(),
+        case in matrix_case(1..=7, 0.0f64..10.0),
     ) {
-        check_symmetric_eigen(n, spread, scale, seed)?;
+        check_symmetric_eigen(&case)?;
     }
 
     /// Eq. (3) for two Gaussians equals the information form computed independently (nalgebra's
@@ -152,13 +180,10 @@ proptest! {
     /// all digits at these condition numbers.)
     #[test]
     fn product_of_two_gaussians_is_the_information_form(
-        n in 1usize..=7,
-        spreads in (0.0f64..10.0, 0.0f64..10.0),
-        scale in length_scale(),
+        case in matrix_case(1..=7, (0.0f64..10.0, 0.0f64..10.0)),
         ratio in -1.0f64..1.0,
-        seed in any::<u64>(),
     ) {
-        check_product(n, spreads, scale, ratio, seed)?;
+        check_product(&case, ratio)?;
     }
 
     /// The reproducer's form of eq. (3), `Product::multiply_local` (local precisions pulled
@@ -170,14 +195,10 @@ proptest! {
     /// Sigma and 2.0 for mu; bound 20.
     #[test]
     fn information_form_product_through_two_frames_is_the_product_of_projections(
-        d in 2usize..=4,
-        spreads in (0.0f64..8.0, 0.0f64..8.0),
-        scale in length_scale(),
-        anisotropy in 0.0f64..1.0,
-        reflect in any::<bool>(),
-        seed in any::<u64>(),
+        case in matrix_case(2..=4, (0.0f64..8.0, 0.0f64..8.0)),
+        distortion in distortion(),
     ) {
-        check_product_through_frames(d, spreads, scale, anisotropy, reflect, seed)?;
+        check_product_through_frames(&case, distortion)?;
     }
 
     /// A local Gaussian seen through a frame that reflects, stretches, and is tiny or huge:
@@ -186,19 +207,16 @@ proptest! {
     /// GMR attractor is the local conditional mean mapped by the frame.
     #[test]
     fn projecting_through_a_frame_and_reproducing_gives_a_mu_plus_b_and_a_s_a_t(
-        d in 2usize..=4,
-        spread in 0.0f64..10.0,
-        scale in length_scale(),
-        anisotropy in 0.0f64..1.0,
-        reflect in any::<bool>(),
-        seed in any::<u64>(),
+        case in matrix_case(2..=4, 0.0f64..10.0),
+        distortion in distortion(),
     ) {
-        check_projection(d, spread, scale, anisotropy, reflect, seed)?;
+        check_projection(&case, distortion)?;
     }
 }
 
-fn check_cholesky(n: usize, spread: f64, scale: f64, seed: u64) -> Result<(), TestCaseError> {
-    let mut rng = Rng::seed(seed);
+fn check_cholesky(case: &MatrixCase<f64>) -> Result<(), TestCaseError> {
+    let (n, spread, scale) = (case.n, case.spread, case.scale);
+    let mut rng = Rng::seed(case.seed);
     let eigenvalues = spectrum(&mut rng, n, spread, scale * scale);
     let m = spd_with_eigenvalues(&mut rng, &eigenvalues);
     let kappa = condition_of_spectrum(n, spread);
@@ -217,13 +235,9 @@ fn check_cholesky(n: usize, spread: f64, scale: f64, seed: u64) -> Result<(), Te
     Ok(())
 }
 
-fn check_symmetric_eigen(
-    n: usize,
-    spread: f64,
-    scale: f64,
-    seed: u64,
-) -> Result<(), TestCaseError> {
-    let mut rng = Rng::seed(seed);
+fn check_symmetric_eigen(case: &MatrixCase<f64>) -> Result<(), TestCaseError> {
+    let (n, spread, scale) = (case.n, case.spread, case.scale);
+    let mut rng = Rng::seed(case.seed);
     let mut eigenvalues = spectrum(&mut rng, n, spread, scale * scale);
     let m = spd_with_eigenvalues(&mut rng, &eigenvalues);
     let unit = n as f64 * EPS;
@@ -249,14 +263,9 @@ fn check_symmetric_eigen(
     Ok(())
 }
 
-fn check_product(
-    n: usize,
-    spreads: (f64, f64),
-    scale: f64,
-    ratio: f64,
-    seed: u64,
-) -> Result<(), TestCaseError> {
-    let mut rng = Rng::seed(seed);
+fn check_product(case: &MatrixCase<(f64, f64)>, ratio: f64) -> Result<(), TestCaseError> {
+    let (n, spreads, scale) = (case.n, case.spread, case.scale);
+    let mut rng = Rng::seed(case.seed);
     let (var1, var2) = (scale * scale, scale * scale * 10f64.powf(2.0 * ratio));
     let sigma1 = random_spd(&mut rng, n, spreads.0, var1);
     let sigma2 = random_spd(&mut rng, n, spreads.1, var2);
@@ -291,14 +300,12 @@ fn check_product(
 }
 
 fn check_product_through_frames(
-    d: usize,
-    spreads: (f64, f64),
-    scale: f64,
-    anisotropy: f64,
-    reflect: bool,
-    seed: u64,
+    case: &MatrixCase<(f64, f64)>,
+    distortion: Distortion,
 ) -> Result<(), TestCaseError> {
-    let mut rng = Rng::seed(seed);
+    // `n` is D here: the Gaussians are over `[t; y]`, V = D + 1.
+    let (d, spreads, scale) = (case.n, case.spread, case.scale);
+    let mut rng = Rng::seed(case.seed);
     let v = d + 1;
     let local: Vec<(DVector<f64>, DMatrix<f64>)> = [spreads.0, spreads.1]
         .iter()
@@ -309,10 +316,18 @@ fn check_product_through_frames(
             )
         })
         .collect();
-    let frames: Vec<(DMatrix<f64>, DVector<f64>)> = [reflect, false]
+    let frames: Vec<(DMatrix<f64>, DVector<f64>)> = [distortion.reflect, false]
         .iter()
         .map(|&r| {
-            let a = frame_matrix(&mut rng, d, scale, anisotropy, r);
+            let a = frame_matrix(
+                &mut rng,
+                d,
+                scale,
+                Distortion {
+                    reflect: r,
+                    ..distortion
+                },
+            );
             let b = DVector::from_fn(d, |_, _| scale * rng.normal());
             full(&a, &b, 1)
         })
@@ -361,23 +376,18 @@ fn check_product_through_frames(
     Ok(())
 }
 
-fn check_projection(
-    d: usize,
-    spread: f64,
-    scale: f64,
-    anisotropy: f64,
-    reflect: bool,
-    seed: u64,
-) -> Result<(), TestCaseError> {
-    let mut rng = Rng::seed(seed);
+fn check_projection(case: &MatrixCase<f64>, distortion: Distortion) -> Result<(), TestCaseError> {
+    // `n` is D here: the Gaussians are over `[t; y]`, V = D + 1.
+    let (d, spread, scale) = (case.n, case.spread, case.scale);
+    let mut rng = Rng::seed(case.seed);
     let v = d + 1;
     // Local data in units of 1 (the frame carries the scale); time spread 0.3 s.
     let mut sigma = random_spd(&mut rng, v, spread, 1.0);
     sigma.row_mut(0).scale_mut(0.3);
     sigma.column_mut(0).scale_mut(0.3);
     let mu = DVector::from_fn(v, |_, _| rng.normal());
-    let a = frame_matrix(&mut rng, d, scale, anisotropy, reflect);
-    prop_assert_eq!(a.determinant() < 0.0, reflect);
+    let a = frame_matrix(&mut rng, d, scale, distortion);
+    prop_assert_eq!(a.determinant() < 0.0, distortion.reflect);
     let b = DVector::from_fn(d, |_, _| scale * rng.normal());
     let (fa, fb) = full(&a, &b, 1);
     let expected_mu = &fa * &mu + &fb;
@@ -424,12 +434,7 @@ fn check_projection(
     // kappa(S) kappa(A)^2. Measured over 3000 draws: within 0.1 n eps kappa; bound 3.
     let unit_world = unit * kappa_world;
     for p in [1, 2] {
-        let gmm = TpGmm {
-            priors: vec![1.0],
-            mu: vec![vec![mu.clone(); p]],
-            sigma: vec![vec![sigma.clone(); p]],
-            input_dim: 1,
-        };
+        let gmm = tp_gmm([(1.0, vec![mu.clone(); p], vec![sigma.clone(); p])]);
         let mut reproducer =
             Reproducer::new(&gmm, ReproducerOptions::constant(100.0, 20.0)).unwrap();
         for j in 0..p {
@@ -496,29 +501,26 @@ fn check_relevance(
 ) -> Result<(), TestCaseError> {
     let mut rng = Rng::seed(seed);
     let v = d + 1;
-    let mut gmm = TpGmm {
-        priors: vec![],
-        mu: vec![],
-        sigma: vec![],
-        input_dim: 1,
-    };
-    for i in 0..k {
-        gmm.priors.push(1.0 + i as f64);
-        gmm.mu.push(
-            (0..p)
-                .map(|_| DVector::from_fn(v, |_, _| rng.normal()))
-                .collect(),
-        );
-        gmm.sigma
-            .push((0..p).map(|_| random_spd(&mut rng, v, 2.0, 0.1)).collect());
-    }
-    let total: f64 = gmm.priors.iter().sum();
-    gmm.priors.iter_mut().for_each(|x| *x /= total);
+    let gmm = tp_gmm((0..k).map(|i| {
+        let mu = (0..p)
+            .map(|_| DVector::from_fn(v, |_, _| rng.normal()))
+            .collect();
+        let sigma = (0..p).map(|_| random_spd(&mut rng, v, 2.0, 0.1)).collect();
+        (1.0 + i as f64, mu, sigma)
+    }));
     let frames: Vec<Frame> = (0..p)
         .map(|j| {
             let scale = 10f64.powf(2.0 * rng.uniform() - 1.0);
             Frame {
-                a: frame_matrix(&mut rng, d, scale, anisotropy, j == 1),
+                a: frame_matrix(
+                    &mut rng,
+                    d,
+                    scale,
+                    Distortion {
+                        anisotropy,
+                        reflect: j == 1,
+                    },
+                ),
                 b: DVector::from_fn(d, |_, _| rng.normal()),
             }
         })
@@ -612,10 +614,7 @@ fn baseline() -> &'static Baseline {
 fn reproduce_in(model: &TrainedModel, frames: &[Frame], x0: &DVector<f64>) -> ReproFile {
     let mut settings = ReproduceSettings::for_model(model);
     settings.steps = EQUIVARIANCE_STEPS;
-    let situation = Situation {
-        frames: frames.iter().map(|f| vec![f.clone()]).collect(),
-        input: None,
-    };
+    let situation = Situation::fixed(frames.iter().cloned());
     reproduce(model, &situation, x0.as_slice(), &settings).unwrap()
 }
 
@@ -687,23 +686,17 @@ proptest! {
     #[test]
     fn train_then_reproduce_is_equivariant_under_a_common_affine_map(
         scale in length_scale(),
-        anisotropy in 0.0f64..1.0,
-        reflect in any::<bool>(),
+        distortion in distortion(),
         seed in any::<u64>(),
     ) {
-        check_equivariance(scale, anisotropy, reflect, seed)?;
+        check_equivariance(scale, distortion, seed)?;
     }
 }
 
-fn check_equivariance(
-    scale: f64,
-    anisotropy: f64,
-    reflect: bool,
-    seed: u64,
-) -> Result<(), TestCaseError> {
+fn check_equivariance(scale: f64, distortion: Distortion, seed: u64) -> Result<(), TestCaseError> {
     let base = baseline();
     let mut rng = Rng::seed(seed);
-    let m = frame_matrix(&mut rng, 3, scale, anisotropy, reflect);
+    let m = frame_matrix(&mut rng, 3, scale, distortion);
     let c = DVector::from_fn(3, |_, _| scale * (2.0 * rng.uniform() - 1.0));
     let model = train(
         &transform_demos(&base.demos, &m, &c),

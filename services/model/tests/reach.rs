@@ -106,14 +106,10 @@ fn reproduce_in_new_situations(dim: usize) -> Vec<Outcome> {
     (0..8)
         .map(|_| {
             let situation = random_situation(dim, true, &mut rng);
-            let frames = situation.frames().into_iter().map(|f| vec![f]).collect();
             let x0: Vec<f64> = situation.start.b.iter().copied().collect();
             let repro = reproduce(
                 &model,
-                &Situation {
-                    frames,
-                    input: None,
-                },
+                &Situation::fixed(situation.frames()),
                 &x0,
                 &settings,
             )

@@ -29,11 +29,8 @@ fn bic_is_minus_twice_the_log_likelihood_plus_the_penalty() {
         2.0 * 400.0 * 1.5 + 56.0 * 400f64.ln()
     );
     let task = ReachTask {
-        dim: 2,
-        demos: 4,
         samples: 100,
-        distractor: false,
-        ..ReachTask::default()
+        ..ReachTask::two_frames(2, 4)
     };
     let demos = reach_demos(&task);
     let base = TrainingSettings::with_components(2);

@@ -22,15 +22,16 @@ use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::Stiffness;
-use skillspring_model::synthetic::{random_situation, reach_demos, rotation, ReachTask};
+use skillspring_model::synthetic::{
+    random_situation, reach_demos, rotation, task_variable_demos, task_variable_settings, ReachTask,
+};
 use skillspring_model::train::train;
 use skillspring_model::TrainedModel;
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE};
 use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
 use skillspring_proto::{
-    Demo, DemosFile, FrameMatrix, FrameOffset, FrameSpec, InitKind, InputKind, ReproFile,
-    TrainingSettings,
+    FrameMatrix, FrameOffset, FrameSpec, InputKind, ReproFile, TrainingSettings,
 };
 use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Shared};
 use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
@@ -141,7 +142,8 @@ fn reach_case(name: &'static str, input: InputKind) -> Case {
     }
 }
 
-/// A skill driven by a task variable (D = 2): the hand holds `[o, 0.5 o^2]` in the world,
+/// A skill driven by a task variable (D = 2, [`task_variable_demos`]): the hand holds
+/// `[o, 0.5 o^2]` in the world,
 /// `o` being the position along x of an `object` frame that also turns with o. `world` is a
 /// fixed frame, turned and shifted. The reproduction sweeps the object from -1.3 to 1.3,
 /// beyond the demonstrated [-1, 1] at both ends (the input clamp).
@@ -171,35 +173,14 @@ fn task_case(name: &'static str) -> Case {
         ),
         b: FrameOffset::Constant(world_b.to_vec()),
     };
-    let mut rng = Rng::seed(3);
-    let demos = (0..3)
-        .map(|_| {
-            let o: Vec<f64> = (0..150)
-                .map(|n| -1.0 + 2.0 * n as f64 / 149.0 + 0.01 * rng.normal())
-                .collect();
-            let objects: Vec<Frame> = o.iter().map(|&o| object(o)).collect();
-            Demo {
-                t: None,
-                x: o.iter().map(|&o| vec![o, 0.5 * o * o]).collect(),
-                dx: Some(vec![vec![0.0, 0.0]; o.len()]),
-                ddx: Some(vec![vec![0.0, 0.0]; o.len()]),
-                input: Some(o.iter().map(|&o| vec![o]).collect()),
-                frames: vec![world.clone(), moving(&objects)],
-            }
-        })
-        .collect();
-    let file = DemosFile {
-        dt: 0.01,
-        frames: vec!["world".into(), "object".into()],
-        demos,
-    };
-    let settings = TrainingSettings {
-        input: InputKind::Task,
-        init: InitKind::Kmeans,
-        seed: 1,
-        ..TrainingSettings::with_components(5)
-    };
-    let model = train(&file, &settings, |_| ControlFlow::Continue(())).unwrap();
+    let file = task_variable_demos(&["world", "object"], |o| {
+        let objects: Vec<Frame> = o.iter().map(|&o| object(o)).collect();
+        vec![world.clone(), moving(&objects)]
+    });
+    let model = train(&file, &task_variable_settings(5), |_| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
     let sweep: Vec<f64> = (0..STEPS)
         .map(|n| -1.3 + 2.6 * n as f64 / (STEPS - 1) as f64)
         .collect();

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 use nalgebra::{DMatrix, DVector};
+use skillspring_model::gmm::TpGmm;
 use skillspring_model::rng::Rng;
 
 /// A draw of `N(mu, L L^T)` given the lower Cholesky factor `l`.
@@ -65,4 +66,22 @@ pub fn sample_moments(x: &DMatrix<f64>, cols: &[usize]) -> (DVector<f64>, DMatri
 /// Largest absolute entry of `a - b` divided by the largest absolute entry of `b`.
 pub fn relative_error(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
     (a - b).amax() / b.amax()
+}
+
+/// A TP-GMM over `xi = [t; y]` (U = 1) from its components `(weight, mu_i, sigma_i)`, one local
+/// Gaussian per frame in `mu_i` and `sigma_i`; the priors are the weights over their sum.
+pub fn tp_gmm(
+    components: impl IntoIterator<Item = (f64, Vec<DVector<f64>>, Vec<DMatrix<f64>>)>,
+) -> TpGmm {
+    let (weights, (mu, sigma)): (Vec<f64>, (Vec<_>, Vec<_>)) = components
+        .into_iter()
+        .map(|(weight, mu, sigma)| (weight, (mu, sigma)))
+        .unzip();
+    let total: f64 = weights.iter().sum();
+    TpGmm {
+        priors: weights.iter().map(|w| w / total).collect(),
+        mu,
+        sigma,
+        input_dim: 1,
+    }
 }
