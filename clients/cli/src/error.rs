@@ -5,28 +5,16 @@ use std::path::PathBuf;
 use skillspring_model::model::ModelError;
 use skillspring_model::offline::ReproduceError;
 use skillspring_model::train::TrainError;
+use skillspring_service::file::FileError;
 
 use crate::remote::RemoteError;
 
 /// Errors of the CLI: each is one line for the user, exit code 2.
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
-    #[error("{}: cannot read: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{}: {source}", path.display())]
-    Parse {
-        path: PathBuf,
-        source: serde_json::Error,
-    },
-    #[error("{}: non-finite number at line {line} column {column}: every number must be finite (JSON has no NaN or Infinity)", path.display())]
-    NonFinite {
-        path: PathBuf,
-        line: usize,
-        column: usize,
-    },
+    /// A JSON file of FORMATS.md that could not be read or parsed.
+    #[error(transparent)]
+    File(#[from] FileError<JsonError>),
     #[error("{}: cannot write: {source}", path.display())]
     Write {
         path: PathBuf,
@@ -46,6 +34,16 @@ pub enum CliError {
     Remote(Box<RemoteError>),
     #[error("{0}")]
     Usage(String),
+}
+
+/// Why the text of a JSON file was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum JsonError {
+    #[error(transparent)]
+    Syntax(#[from] serde_json::Error),
+    /// Said apart: serde_json's own message ("expected value") would not tell the user why.
+    #[error("non-finite number at line {line} column {column}: every number must be finite (JSON has no NaN or Infinity)")]
+    NonFinite { line: usize, column: usize },
 }
 
 impl From<RemoteError> for CliError {

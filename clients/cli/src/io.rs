@@ -8,16 +8,18 @@ use serde::Serialize;
 
 use skillspring_model::TrainedModel;
 use skillspring_proto::ModelFile;
+use skillspring_service::file::read_parsed;
 
-use crate::error::CliError;
+use crate::error::{CliError, JsonError};
 
 /// Reads and parses a JSON file.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, CliError> {
-    let text = fs::read_to_string(path).map_err(|source| CliError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    serde_json::from_str(&text).map_err(|source| {
+    Ok(read_parsed(path, parse_json)?)
+}
+
+/// Parses JSON text, telling a non-finite number apart from other syntax errors.
+fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, JsonError> {
+    serde_json::from_str(text).map_err(|source| {
         // JSON has no NaN or Infinity; say so rather than "expected value".
         let at = text
             .lines()
@@ -29,16 +31,12 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, CliError> {
                 .any(|w| rest.starts_with(w))
         });
         if non_finite || source.to_string().starts_with("number out of range") {
-            CliError::NonFinite {
-                path: path.to_path_buf(),
+            JsonError::NonFinite {
                 line: source.line(),
                 column: source.column(),
             }
         } else {
-            CliError::Parse {
-                path: path.to_path_buf(),
-                source,
-            }
+            JsonError::Syntax(source)
         }
     })
 }

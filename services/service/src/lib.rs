@@ -2,8 +2,10 @@
 //! of mini-redis's `server::run(listener, shutdown)`: a service parses its own flags with
 //! [`ZenohArgs`] flattened in, calls [`init_logging`], and [`serve`] runs its body on the
 //! [`runtime`] zenoh needs; the body ends at [`Shutdown::signalled`]. Hostile input from the
-//! network goes through [`guard`].
+//! network goes through [`guard`]. A file the user named that cannot be read or parsed is a
+//! [`file::FileError`].
 
+pub mod file;
 pub mod guard;
 mod shutdown;
 mod zenoh_args;

@@ -1,10 +1,11 @@
 //! The trainer's settings: a TOML file (`--config`) and flags, flags winning.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use clap::Parser;
 use serde::Deserialize;
 use skillspring_proto::link::Endpoints;
+use skillspring_service::file::{read_parsed, FileError};
 use skillspring_service::{Role, ZenohArgs};
 
 #[derive(Parser, Debug, Default)]
@@ -129,16 +130,10 @@ pub struct Config {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{}: {source}", path.display())]
-    Parse {
-        path: PathBuf,
-        source: toml::de::Error,
-    },
+    /// The `--config` file could not be read or parsed: its path, then the io or TOML error,
+    /// worded as the trainer always has (without the CLI's "cannot read:").
+    #[error("{}: {}", .0.path().display(), .0.reason())]
+    File(#[from] FileError<toml::de::Error>),
     #[error("{0} must be at least 1")]
     Zero(&'static str),
 }
@@ -178,7 +173,7 @@ impl Limits {
 impl Config {
     pub fn from_args(args: Args) -> Result<Config, ConfigError> {
         let file = match &args.config {
-            Some(path) => Self::read(path)?,
+            Some(path) => read_parsed(path, |text| toml::from_str(text))?,
             None => FileConfig::default(),
         };
         let zenoh = args.zenoh.clone().or(ZenohArgs {
@@ -206,17 +201,6 @@ impl Config {
             return Err(ConfigError::Zero("max_concurrent_trainings"));
         }
         Ok(config)
-    }
-
-    fn read(path: &Path) -> Result<FileConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        toml::from_str(&text).map_err(|source| ConfigError::Parse {
-            path: path.to_path_buf(),
-            source,
-        })
     }
 }
 
@@ -262,5 +246,21 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(err.contains("prefx"), "{err}");
+    }
+
+    #[test]
+    fn an_unreadable_config_names_the_path_then_the_io_error() {
+        let path = std::env::temp_dir().join(format!(
+            "trainer-config-missing-{}.toml",
+            std::process::id()
+        ));
+        let io = std::fs::read_to_string(&path).unwrap_err();
+        let err = Config::from_args(Args {
+            config: Some(path.clone()),
+            ..Args::default()
+        })
+        .unwrap_err()
+        .to_string();
+        assert_eq!(err, format!("{}: {io}", path.display()));
     }
 }
