@@ -1,5 +1,6 @@
 //! What every example that talks zenoh starts with: where to connect and under which prefix,
-//! as flags (`--connect`, `--prefix`), and the session and keys they give.
+//! as flags (`--connect`, `--prefix`), and the session and keys they give; an example that
+//! talks to one robot's reproducer adds which robot (`--robot`).
 use skillspring_proto::keys::{BadName, Keys, DEFAULT_ENDPOINT, DEFAULT_PREFIX};
 use skillspring_proto::link::{Endpoints, LinkError};
 
@@ -13,6 +14,17 @@ pub struct Peer {
     /// Key prefix of the system (the services' `--prefix`).
     #[arg(long, default_value = DEFAULT_PREFIX)]
     pub prefix: String,
+}
+
+// The flags of an example that talks to one robot's reproducer: `Peer`'s and `--robot`;
+// flatten it in place of `Peer`. (No doc comment, for the same reason as `Peer`.)
+#[derive(clap::Args)]
+pub struct Robot {
+    #[command(flatten)]
+    pub peer: Peer,
+    /// Name of the robot (the reproducer's `--robot`).
+    #[arg(long = "robot", value_name = "ROBOT", default_value = "arm1")]
+    pub name: String,
 }
 
 impl Peer {

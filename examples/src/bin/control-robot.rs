@@ -4,16 +4,14 @@
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
-use skillspring_examples::Peer;
+use skillspring_examples::Robot;
 use skillspring_proto::link::ask;
 use skillspring_proto::wire::{ControlCommand, ReproducerControl, ReproducerStatus};
 
 #[derive(Parser)]
 struct Args {
     #[command(flatten)]
-    peer: Peer,
-    #[arg(long, default_value = "arm1")]
-    robot: String,
+    robot: Robot,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -69,7 +67,7 @@ async fn control(args: Args) -> zenoh::Result<ReproducerStatus> {
         time_scale,
         skill,
     };
-    let session = args.peer.open().await?;
-    let key = args.peer.keys()?.reproducer_control(&args.robot);
+    let session = args.robot.peer.open().await?;
+    let key = args.robot.peer.keys()?.reproducer_control(&args.robot.name);
     Ok(ask(&session, &key, "", Some(&request), Duration::from_secs(5)).await?)
 }

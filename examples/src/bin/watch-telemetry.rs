@@ -3,7 +3,7 @@
 //!
 //! `watch-telemetry --robot arm1 --count 20`
 use clap::Parser;
-use skillspring_examples::Peer;
+use skillspring_examples::Robot;
 use skillspring_proto::link::decode_payload;
 use skillspring_proto::wire::ReproducerTelemetry;
 use zenoh::handlers::RingChannel;
@@ -11,9 +11,7 @@ use zenoh::handlers::RingChannel;
 #[derive(Parser)]
 struct Args {
     #[command(flatten)]
-    peer: Peer,
-    #[arg(long, default_value = "arm1")]
-    robot: String,
+    robot: Robot,
     /// Samples to print before exiting.
     #[arg(long, default_value_t = 100)]
     count: u64,
@@ -27,10 +25,10 @@ fn fmt(v: &[f64]) -> String {
 #[tokio::main]
 async fn main() -> zenoh::Result<()> {
     let args = Args::parse();
-    let session = args.peer.open().await?;
+    let session = args.robot.peer.open().await?;
     // A ring keeps the newest samples: a slow terminal drops old ones rather than lagging.
     let subscriber = session
-        .declare_subscriber(args.peer.keys()?.telemetry(&args.robot))
+        .declare_subscriber(args.robot.peer.keys()?.telemetry(&args.robot.name))
         .with(RingChannel::new(16))
         .await?;
     for _ in 0..args.count {
