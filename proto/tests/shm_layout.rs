@@ -8,18 +8,34 @@ use std::process::Command as Process;
 
 use skillspring_proto::shm::*;
 
+/// One line the C program prints, `NAME VALUE`: the C expression it prints (with its printf
+/// conversion) and what Rust says the value is.
+struct Row {
+    name: String,
+    c: String,
+    conversion: &'static str,
+    rust: usize,
+}
+
 /// `sizeof(skillspring_<c>)`, then the offset of each field as `<c>.<field>`, for the Rust type
 /// `$t` laid out as the C struct `skillspring_<c>`.
 macro_rules! layout {
     ($c:literal, $t:ty, [$($field:ident),*]) => {{
-        let mut rows = vec![(format!("sizeof(skillspring_{})", $c), size_of::<$t>())];
-        $(rows.push((format!("{}.{}", $c, stringify!($field)), offset_of!($t, $field)));)*
+        let c = concat!("skillspring_", $c);
+        let size = format!("sizeof({c})");
+        let mut rows = vec![Row { name: size.clone(), c: size, conversion: "%zu", rust: size_of::<$t>() }];
+        $(rows.push(Row {
+            name: format!("{}.{}", $c, stringify!($field)),
+            c: format!("offsetof({c}, {})", stringify!($field)),
+            conversion: "%zu",
+            rust: offset_of!($t, $field),
+        });)*
         rows
     }};
 }
 
-/// What the C program prints, in its order, from the Rust types and constants.
-fn rust_layout() -> Vec<(String, usize)> {
+/// Every size, offset and constant checked, in the order the C program prints them.
+fn rows() -> Vec<Row> {
     let mut rows = layout!(
         "effector_state",
         EffectorState,
@@ -48,59 +64,39 @@ fn rust_layout() -> Vec<(String, usize)> {
             effectors
         ]
     ));
+    // The header's constants, each printed with its C type's conversion.
     let constants = [
-        ("SKILLSPRING_MAX_EFFECTORS", MAX_EFFECTORS),
-        ("SKILLSPRING_STATE_HOLDING", STATE_HOLDING as usize),
-        ("SKILLSPRING_STATE_LIMITED", STATE_LIMITED as usize),
-        ("SKILLSPRING_COMMAND_ACTIVE", COMMAND_ACTIVE as usize),
+        ("SKILLSPRING_MAX_EFFECTORS", "%d", MAX_EFFECTORS),
+        ("SKILLSPRING_STATE_HOLDING", "%u", STATE_HOLDING as usize),
+        ("SKILLSPRING_STATE_LIMITED", "%u", STATE_LIMITED as usize),
+        ("SKILLSPRING_COMMAND_ACTIVE", "%u", COMMAND_ACTIVE as usize),
         (
             "SKILLSPRING_COMMAND_STALE_FRAME",
+            "%u",
             COMMAND_STALE_FRAME as usize,
         ),
-        ("SKILLSPRING_COMMAND_HOLD", COMMAND_HOLD as usize),
+        ("SKILLSPRING_COMMAND_HOLD", "%u", COMMAND_HOLD as usize),
     ];
-    rows.extend(constants.map(|(name, value)| (name.to_string(), value)));
+    rows.extend(constants.map(|(name, conversion, rust)| Row {
+        name: name.to_string(),
+        c: name.to_string(),
+        conversion,
+        rust,
+    }));
     rows
 }
 
-const PROGRAM: &str = r#"
-#include <stdio.h>
-#include <stddef.h>
-#include "skillspring_shm.h"
-#define OFF(t, name, f) printf(name " %zu\n", offsetof(t, f))
-int main(void) {
-    printf("sizeof(skillspring_effector_state) %zu\n", sizeof(skillspring_effector_state));
-    OFF(skillspring_effector_state, "effector_state.position", position);
-    OFF(skillspring_effector_state, "effector_state.orientation", orientation);
-    OFF(skillspring_effector_state, "effector_state.velocity", velocity);
-    printf("sizeof(skillspring_robot_state) %zu\n", sizeof(skillspring_robot_state));
-    OFF(skillspring_robot_state, "robot_state.seq", seq);
-    OFF(skillspring_robot_state, "robot_state.timestamp_ns", timestamp_ns);
-    OFF(skillspring_robot_state, "robot_state.effector_count", effector_count);
-    OFF(skillspring_robot_state, "robot_state.flags", flags);
-    OFF(skillspring_robot_state, "robot_state.effectors", effectors);
-    printf("sizeof(skillspring_effector_command) %zu\n", sizeof(skillspring_effector_command));
-    OFF(skillspring_effector_command, "effector_command.acceleration", acceleration);
-    OFF(skillspring_effector_command, "effector_command.attractor", attractor);
-    OFF(skillspring_effector_command, "effector_command.stiffness", stiffness);
-    OFF(skillspring_effector_command, "effector_command.damping", damping);
-    printf("sizeof(skillspring_command) %zu\n", sizeof(skillspring_command));
-    OFF(skillspring_command, "command.seq", seq);
-    OFF(skillspring_command, "command.state_seq", state_seq);
-    OFF(skillspring_command, "command.state_timestamp_ns", state_timestamp_ns);
-    OFF(skillspring_command, "command.sent_ns", sent_ns);
-    OFF(skillspring_command, "command.effector_count", effector_count);
-    OFF(skillspring_command, "command.flags", flags);
-    OFF(skillspring_command, "command.effectors", effectors);
-    printf("SKILLSPRING_MAX_EFFECTORS %d\n", SKILLSPRING_MAX_EFFECTORS);
-    printf("SKILLSPRING_STATE_HOLDING %u\n", SKILLSPRING_STATE_HOLDING);
-    printf("SKILLSPRING_STATE_LIMITED %u\n", SKILLSPRING_STATE_LIMITED);
-    printf("SKILLSPRING_COMMAND_ACTIVE %u\n", SKILLSPRING_COMMAND_ACTIVE);
-    printf("SKILLSPRING_COMMAND_STALE_FRAME %u\n", SKILLSPRING_COMMAND_STALE_FRAME);
-    printf("SKILLSPRING_COMMAND_HOLD %u\n", SKILLSPRING_COMMAND_HOLD);
-    return 0;
+/// The C program that prints `rows` from the header, one `printf` each.
+fn program(rows: &[Row]) -> String {
+    let prints: String = rows
+        .iter()
+        .map(|r| format!("    printf(\"{} {}\\n\", {});\n", r.name, r.conversion, r.c))
+        .collect();
+    format!(
+        "#include <stdio.h>\n#include <stddef.h>\n#include \"skillspring_shm.h\"\n\
+         int main(void) {{\n{prints}    return 0;\n}}\n"
+    )
 }
-"#;
 
 #[test]
 fn c_header_layout_matches_rust() {
@@ -112,7 +108,8 @@ fn c_header_layout_matches_rust() {
     let dir = std::env::temp_dir().join(format!("skillspring-shm-layout-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let src = dir.join("layout.c");
-    std::fs::write(&src, PROGRAM).unwrap();
+    let rows = rows();
+    std::fs::write(&src, program(&rows)).unwrap();
     let include = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("include");
     let exe = dir.join("layout");
     let out = Process::new(&cc)
@@ -136,5 +133,6 @@ fn c_header_layout_matches_rust() {
             (name.to_string(), v.parse().unwrap())
         })
         .collect();
-    assert_eq!(c, rust_layout());
+    let rust: Vec<(String, usize)> = rows.into_iter().map(|r| (r.name, r.rust)).collect();
+    assert_eq!(c, rust);
 }

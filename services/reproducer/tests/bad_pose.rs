@@ -17,9 +17,7 @@ use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::{pose_words, Arrival, Binding};
 
 mod support;
-use support::rig::{self, config, reach_message, PERIOD_NS};
-
-const T0_NS: u64 = 1_000_000_000;
+use support::rig::{self, config, reach_message, state_at, PERIOD_NS, T0_NS};
 /// Frame slots, in the model's frame order: start, goal.
 const START: usize = 0;
 const GOAL: usize = 1;
@@ -130,14 +128,7 @@ fn loop_with(message: &ModelMessage) -> (Shared, Core) {
 
 /// State k; effector 1 (the distractor frame) at `hand = (position, orientation)`.
 fn state(k: u64, hand: ([f64; 3], [f64; 4])) -> RobotState {
-    let mut s = RobotState {
-        seq: k,
-        timestamp_ns: T0_NS + k * PERIOD_NS,
-        effector_count: 2,
-        ..Default::default()
-    };
-    s.effectors[0].position = [0.02 * k as f64, 0.01, 0.0];
-    s.effectors[0].velocity = [0.1, 0.0, 0.0];
+    let mut s = state_at(k, 2, [0.02 * k as f64, 0.01, 0.0], [0.1, 0.0, 0.0]);
     (s.effectors[1].position, s.effectors[1].orientation) = hand;
     s
 }

@@ -8,14 +8,12 @@ use std::sync::atomic::Ordering;
 
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
+use skillspring_proto::shm::{Command, COMMAND_ACTIVE, COMMAND_HOLD};
 use skillspring_reproducer::core::{Core, Shared};
 use skillspring_reproducer::rt::answer;
 
 mod support;
-use support::rig::{config, fixed, loop_with, reach_message, PERIOD_NS};
-
-const T0_NS: u64 = 1_000_000_000;
+use support::rig::{config, fixed, loop_with, reach_message, state_at};
 
 /// A running loop with the 3-D reach model, every frame fixed.
 fn running_loop() -> (Shared, Core) {
@@ -49,14 +47,7 @@ fn a_failed_tick_is_answered_with_a_hold_and_counted() {
     // Ticks 7 and 8: a NaN position; tick 12: an infinite velocity. The rest are good.
     let bad = [7u64, 8, 12];
     for k in 0..20u64 {
-        let mut state = RobotState {
-            seq: k,
-            timestamp_ns: T0_NS + k * PERIOD_NS,
-            effector_count: 1,
-            ..Default::default()
-        };
-        state.effectors[0].position = [0.01 * k as f64, 0.0, 0.0];
-        state.effectors[0].velocity = [0.1, 0.0, 0.0];
+        let mut state = state_at(k, 1, [0.01 * k as f64, 0.0, 0.0], [0.1, 0.0, 0.0]);
         match k {
             7 | 8 => state.effectors[0].position[1] = f64::NAN,
             12 => state.effectors[0].velocity[2] = f64::INFINITY,

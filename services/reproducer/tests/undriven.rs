@@ -7,23 +7,15 @@ use std::sync::atomic::Ordering;
 
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::{OnStale, ReproducerState};
-use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD};
+use skillspring_proto::shm::{Command, COMMAND_ACTIVE, COMMAND_HOLD};
 use skillspring_reproducer::core::UNDRIVEN_DAMPING;
 
 mod support;
-use support::rig::{config, fixed, loop_with, reach_message, PERIOD_NS};
+use support::rig::{config, fixed, loop_with, reach_message, state_at};
 
 #[test]
 fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_start() {
-    let message = reach_message(
-        ReachTask {
-            dim: 2,
-            demos: 4,
-            distractor: false,
-            ..ReachTask::default()
-        },
-        3,
-    );
+    let message = reach_message(ReachTask::two_frames(2, 4), 3);
     let bindings = [("start", fixed([0.0; 3])), ("goal", fixed([0.6, 0.2, 0.0]))];
     let (shared, mut core) = loop_with(
         &message,
@@ -32,13 +24,7 @@ fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_sta
         config(1, 1_000_000_000, OnStale::Hold),
     );
     let state = |k: u64| {
-        let mut s = RobotState {
-            seq: k,
-            timestamp_ns: 1_000_000_000 + k * PERIOD_NS,
-            effector_count: 2,
-            ..Default::default()
-        };
-        s.effectors[0].velocity = [0.3, -0.2, 0.1];
+        let mut s = state_at(k, 2, [0.0; 3], [0.3, -0.2, 0.1]);
         s.effectors[1].position = [0.05, 0.02, 0.4];
         s.effectors[1].velocity = [0.1, 0.2, 0.5];
         s

@@ -1017,20 +1017,57 @@ mod tests {
         assert!(err.to_string().contains(says), "{err}");
     }
 
+    /// A disk-fault test's start: the skills on a tmpfs of their own, the lock file on the
+    /// roomy disk, and a store holding demo 1 of "reach". Tests bind the fields in this order,
+    /// so that a failing one drops the store, then unmounts, then lets the next test run.
+    struct SmallDisk {
+        _serial: std::sync::MutexGuard<'static, ()>,
+        dir: PathBuf,
+        skills: PathBuf,
+        disk: Tmpfs,
+        /// Where the demos of "reach" are stored.
+        demos: PathBuf,
+        store: Store,
+    }
+
+    impl SmallDisk {
+        /// `None` (the test's directory removed) where this process may not mount.
+        fn mount(test: &str, size: &str) -> Option<SmallDisk> {
+            let serial = serial();
+            let dir = temp_dir(test);
+            let skills = dir.join("skills");
+            fs::create_dir_all(&skills).unwrap();
+            let Some(disk) = Tmpfs::mount(&skills, size) else {
+                fs::remove_dir_all(&dir).unwrap();
+                return None;
+            };
+            let demos = skills.join("reach/demos");
+            let (mut store, _) = open(&dir);
+            assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
+            Some(SmallDisk {
+                _serial: serial,
+                dir,
+                skills,
+                disk,
+                demos,
+                store,
+            })
+        }
+    }
+
     #[test]
     fn a_full_disk_fails_the_add_cleanly_and_the_store_keeps_serving() {
-        let _serial = serial();
-        let dir = temp_dir("full-disk");
-        // The skills on a small disk; the lock file stays on the roomy one.
-        let skills = dir.join("skills");
-        fs::create_dir_all(&skills).unwrap();
-        let Some(disk) = Tmpfs::mount(&skills, "256k") else {
-            fs::remove_dir_all(&dir).unwrap();
+        let Some(SmallDisk {
+            _serial,
+            dir,
+            skills,
+            disk,
+            demos,
+            mut store,
+        }) = SmallDisk::mount("full-disk", "256k")
+        else {
             return;
         };
-        let demos = skills.join("reach/demos");
-        let (mut store, _) = open(&dir);
-        assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
 
         let filler_path = skills.join("filler");
         let mut filler = File::create(&filler_path).unwrap();
@@ -1087,17 +1124,17 @@ mod tests {
 
     #[test]
     fn a_read_only_disk_fails_the_add_cleanly() {
-        let _serial = serial();
-        let dir = temp_dir("read-only");
-        let skills = dir.join("skills");
-        fs::create_dir_all(&skills).unwrap();
-        let Some(disk) = Tmpfs::mount(&skills, "1m") else {
-            fs::remove_dir_all(&dir).unwrap();
+        let Some(SmallDisk {
+            _serial,
+            dir,
+            disk,
+            demos,
+            mut store,
+            ..
+        }) = SmallDisk::mount("read-only", "1m")
+        else {
             return;
         };
-        let demos = skills.join("reach/demos");
-        let (mut store, _) = open(&dir);
-        assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
         assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
 
         disk.remount("ro");
