@@ -54,16 +54,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
         "four demos of 200 samples: {listing}"
     );
 
-    skill_ok(&[
-        "train",
-        "--skill",
-        "reach",
-        "--components",
-        "4",
-        "--wait",
-        "--connect",
-        &connect,
-    ]);
+    skill_ok(&remote_train_args("reach", "4", &connect));
 
     let remote = dir.join("remote.model.json");
     skill_ok(&[
@@ -106,16 +97,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
     )
     .unwrap();
     let repro = dir.join("r.json");
-    skill_ok(&[
-        "reproduce",
-        remote.to_str().unwrap(),
-        "--frames",
-        frames.to_str().unwrap(),
-        "--x0",
-        "0,0,0",
-        "-o",
-        repro.to_str().unwrap(),
-    ]);
+    skill_ok(&reproduce_args(&remote, &frames, "0,0,0", &[], &repro));
 
     // Errors from the service come back as one line and exit code 2.
     let bad = skill(&[

@@ -11,11 +11,13 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::link::{encoding, payload, LinkError};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
 use skillspring_test_support::models::{model_message, trained_reach};
-use skillspring_test_support::session::{control, control_request, listening_session, serial};
+use skillspring_test_support::session::{
+    control, control_request, listening_session, next_decoded, serial,
+};
 use skillspring_test_support::shm::{holding, iox_config, node, state_subscriber};
 use skillspring_test_support::*;
 use zenoh::Session;
@@ -28,11 +30,8 @@ const GOAL: [f64; 3] = [0.6, 0.2, 0.1];
 /// A reach model (frames start, goal; 3-D, time input, a 2 s motion) for `skill`.
 fn reach_model(skill: &str, version: u64) -> ModelMessage {
     let task = ReachTask {
-        dim: 3,
-        demos: 4,
         samples: 200,
-        distractor: false,
-        ..ReachTask::default()
+        ..ReachTask::two_frames(3, 4)
     };
     model_message(skill, version, &trained_reach(&task, 4))
 }
@@ -95,7 +94,7 @@ struct Rig {
 }
 
 impl Rig {
-    async fn start(name: &str, reproducer_args: &[&str]) -> Rig {
+    async fn start(name: &str, reproducer_args: &[String]) -> Rig {
         let dir = temp_dir(name);
         let tag = format!("lc{}{name}", std::process::id());
         let (robot, iox_prefix) = ("arm".to_string(), format!("{tag}_"));
@@ -103,32 +102,24 @@ impl Rig {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
         let session = listening_session(&endpoint).await;
         let start = format!("{},{},{}", START[0], START[1], START[2]);
-        let joint = Process::spawn(
-            "skillspring-joint-sim",
-            &strings(&[
-                "--robot",
-                &robot,
-                "--iox-prefix",
-                &iox_prefix,
+        let joint = spawn_joint_sim(
+            &robot,
+            &iox_prefix,
+            &[
                 "--start",
                 &start,
                 // A long watchdog: the holds seen here are the reproducer's, not a busy host's.
                 "--watchdog",
                 "20",
-            ]),
+            ],
             &dir.join("joint.log"),
         );
-        let mut args = strings(&[
-            "--robot",
+        let mut args = robot_args(
             &robot,
-            "--iox-prefix",
             &iox_prefix,
-            "--prefix",
-            &tag,
-            "--connect",
-            &endpoint,
-        ]);
-        args.extend(strings(reproducer_args));
+            &["--prefix", &tag, "--connect", &endpoint],
+        );
+        args.extend_from_slice(reproducer_args);
         let reproducer = Process::spawn("skillspring-reproducer", &args, &dir.join("repro.log"));
         let node = node(&iox_config(&iox_prefix));
         let states = state_subscriber(&node, &robot);
@@ -154,17 +145,20 @@ impl Rig {
         std::fs::read_to_string(self.dir.join("repro.log")).unwrap_or_default()
     }
 
+    /// One control query of `request` to the rig's reproducer.
+    async fn ask_control(
+        &self,
+        request: &ReproducerControl,
+        timeout: Duration,
+    ) -> Result<ReproducerStatus, LinkError> {
+        control(&self.session, &self.keys, &self.robot, request, timeout).await
+    }
+
     async fn control(&self, command: ControlCommand, skill: &str) -> ReproducerStatus {
         let request = control_request(command, 1.0, skill);
-        control(
-            &self.session,
-            &self.keys,
-            &self.robot,
-            &request,
-            Duration::from_secs(2),
-        )
-        .await
-        .unwrap_or_else(|e| panic!("{command:?}: {e}\n{}", self.log()))
+        self.ask_control(&request, Duration::from_secs(2))
+            .await
+            .unwrap_or_else(|e| panic!("{command:?}: {e}\n{}", self.log()))
     }
 
     /// Polls the status until `pred` holds (or panics after `T`).
@@ -177,15 +171,7 @@ impl Rig {
         let query = control_request(ControlCommand::Status, 1.0, "");
         let mut last = None;
         while Instant::now() < deadline {
-            if let Ok(st) = control(
-                &self.session,
-                &self.keys,
-                &self.robot,
-                &query,
-                Duration::from_millis(500),
-            )
-            .await
-            {
+            if let Ok(st) = self.ask_control(&query, Duration::from_millis(500)).await {
                 if pred(&st) {
                     return st;
                 }
@@ -265,26 +251,27 @@ impl Rig {
     }
 }
 
-fn bindings() -> Vec<String> {
+/// The reproducer's arguments for `reach` with its start fixed at `START` and its goal
+/// streamed, autostarting; then `extra`.
+fn reach_args(extra: &[&str]) -> Vec<String> {
     let start = format!("start=fixed:{},{},{}", START[0], START[1], START[2]);
-    let args = [
+    let mut args = strings(&[
         "--skill",
         "reach",
         "--frame",
         &start,
         "--frame",
         "goal=stream",
-    ];
-    strings(&args)
+        "--autostart",
+    ]);
+    args.extend(strings(extra));
+    args
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     let _one_at_a_time = serial().await;
-    let mut args = bindings();
-    args.push("--autostart".into());
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut rig = Rig::start("nofr", &args).await;
+    let mut rig = Rig::start("nofr", &reach_args(&[])).await;
     rig.publish_model(&reach_model("reach", 1)).await;
     let st = rig
         .until_status("the model is taken", |s| s.model_version == 1)
@@ -315,10 +302,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     assert!(states.iter().all(holding), "a state without STATE_HOLDING");
     let st = rig.control(ControlCommand::Status, "").await;
     assert_eq!((st.state, st.t), (ReproducerState::WaitingForFrames, 0.0));
-    let sample = telemetry.recv_async().await.unwrap();
-    let t: ReproducerTelemetry =
-        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
-            .unwrap();
+    let t: ReproducerTelemetry = next_decoded(&telemetry, T, "telemetry flows").await;
     assert_eq!(t.state, ReproducerState::WaitingForFrames);
 
     // Poses come: it runs and the hand moves toward the goal.
@@ -346,14 +330,8 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
 async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
     let _one_at_a_time = serial().await;
     const MAX_AGE_MS: u64 = 100;
-    let mut args = bindings();
-    args.extend([
-        "--autostart".into(),
-        "--max-frame-age-ms".into(),
-        MAX_AGE_MS.to_string(),
-    ]);
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut rig = Rig::start("stale", &args).await;
+    let max_age = MAX_AGE_MS.to_string();
+    let mut rig = Rig::start("stale", &reach_args(&["--max-frame-age-ms", &max_age])).await;
     rig.stream_goal("reach");
     rig.publish_model(&reach_model("reach", 1)).await;
     rig.until_status("runs", |s| s.state == ReproducerState::Running)
@@ -439,10 +417,7 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_operators_stop_sticks_across_a_new_model_until_start() {
     let _one_at_a_time = serial().await;
-    let mut args = bindings();
-    args.push("--autostart".into());
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut rig = Rig::start("stop", &args).await;
+    let mut rig = Rig::start("stop", &reach_args(&[])).await;
     rig.stream_goal("reach");
     rig.publish_model(&reach_model("reach", 1)).await;
     rig.until_status("runs", |s| s.state == ReproducerState::Running)
@@ -490,7 +465,7 @@ async fn select_skill_switches_from_a_hold_to_the_new_skills_model_and_frames() 
     let file = file.to_str().unwrap().to_string();
     let mut rig = Rig::start(
         "select",
-        &["--bindings", &file, "--skill", "reach", "--autostart"],
+        &strings(&["--bindings", &file, "--skill", "reach", "--autostart"]),
     )
     .await;
     rig.stream_goal("reach");

@@ -13,7 +13,7 @@ use skillspring_proto::link::{ask, encoding, payload};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
 use skillspring_proto::TrainingSettings;
-use skillspring_test_support::session::{client, control_request};
+use skillspring_test_support::session::{client, control_request, next_decoded};
 use skillspring_test_support::shm::{iox_config, node, state_subscriber};
 use skillspring_test_support::trainer::*;
 use skillspring_test_support::*;
@@ -144,29 +144,29 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
     let prefix = format!("skl{}r_", std::process::id());
     let robot = "arm1";
     let start_arg = format!("{},{},{}", start[0], start[1], start[2]);
-    let joint_args = strings(&[
-        "--robot",
+    let joint_args = robot_args(
         robot,
-        "--iox-prefix",
         &prefix,
-        "--start",
-        &start_arg,
-        "--connect",
-        &trainer.endpoint,
-        "--listen",
-        "tcp/127.0.0.1:0",
-    ]);
-    let repro_args = strings(&[
-        "--robot",
+        &[
+            "--start",
+            &start_arg,
+            "--connect",
+            &trainer.endpoint,
+            "--listen",
+            "tcp/127.0.0.1:0",
+        ],
+    );
+    let repro_args = robot_args(
         robot,
-        "--skill",
-        "reach",
-        "--iox-prefix",
         &prefix,
-        "--connect",
-        &trainer.endpoint,
-        "--autostart",
-    ]);
+        &[
+            "--skill",
+            "reach",
+            "--connect",
+            &trainer.endpoint,
+            "--autostart",
+        ],
+    );
     let mut joint = spawn("skillspring-joint-sim", &joint_args, &dir.join("joint.log"));
     let mut repro = spawn(
         "skillspring-reproducer",
@@ -284,13 +284,7 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         .with(zenoh::handlers::RingChannel::new(16))
         .await
         .unwrap();
-    let sample = tokio::time::timeout(T, telemetry.recv_async())
-        .await
-        .expect("telemetry flows")
-        .unwrap();
-    let t: ReproducerTelemetry =
-        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
-            .unwrap();
+    let t: ReproducerTelemetry = next_decoded(&telemetry, T, "telemetry flows").await;
     assert_eq!(
         (
             t.attractor.len(),

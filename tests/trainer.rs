@@ -11,7 +11,8 @@ use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, encoding, LinkError};
 use skillspring_proto::wire::*;
 use skillspring_proto::{DemosFile, TrainingSettings};
-use skillspring_test_support::session::client;
+use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
+use skillspring_test_support::session::{client, next_decoded, try_next_decoded};
 use skillspring_test_support::trainer::*;
 use skillspring_test_support::*;
 use zenoh::bytes::{Encoding, ZBytes};
@@ -32,11 +33,14 @@ async fn serving_trainer(dir: &std::path::Path, extra: &[&str]) -> (Trainer, zen
 
 /// `demos` synthetic 2-D reaches with a start and a goal frame.
 fn reach_2d(demos: usize) -> DemosFile {
+    reach_2d_of(demos, ReachTask::default().samples)
+}
+
+/// [`reach_2d`] of `samples` samples each (the trainer's limits count them).
+fn reach_2d_of(demos: usize, samples: usize) -> DemosFile {
     reach_demos(&ReachTask {
-        dim: 2,
-        demos,
-        distractor: false,
-        ..ReachTask::default()
+        samples,
+        ..ReachTask::two_frames(2, demos)
     })
 }
 
@@ -90,15 +94,7 @@ async fn train_and_wait(
             "job {} did not finish within {timeout:?}",
             accepted.job
         );
-        if let Ok(Some(sample)) = tokio::time::timeout(Duration::from_millis(500), sub.recv_async())
-            .await
-            .map(|r| r.ok())
-        {
-            let s: JobStatus = skillspring_proto::link::decode_payload(
-                Some(sample.encoding()),
-                Some(sample.payload()),
-            )
-            .unwrap();
+        if let Some(s) = try_next_decoded::<JobStatus>(&sub, Duration::from_millis(500)).await {
             if s.job == accepted.job && s.state.is_final() {
                 return s;
             }
@@ -204,13 +200,7 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
         .unwrap();
     let done = train_and_wait(&session, "reach", 3, Duration::from_secs(60)).await;
     assert_eq!((done.state, done.model_version), (JobState::Done, 2));
-    let sample = tokio::time::timeout(T, models.recv_async())
-        .await
-        .expect("the new model is published")
-        .unwrap();
-    let published: ModelMessage =
-        skillspring_proto::link::decode_payload(Some(sample.encoding()), Some(sample.payload()))
-            .unwrap();
+    let published: ModelMessage = next_decoded(&models, T, "the new model is published").await;
     assert_eq!(
         (
             published.skill.as_str(),
@@ -234,12 +224,10 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
         ),
         (1, 4, 2, 3)
     );
-    let missing = ask_empty::<ModelMessage>(&session, &keys().model("reach"), "version=9")
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(missing, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
-        "{missing}"
+    assert_refused(
+        ask_empty::<ModelMessage>(&session, &keys().model("reach"), "version=9").await,
+        ErrorCode::NotFound,
+        "version 9",
     );
 
     // Listing and deleting.
@@ -296,12 +284,9 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
     wait_until_serving(&session, &keys(), T).await;
 
     let file = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 6,
         samples: 300,
-        distractor: false,
         seed: 4,
-        ..ReachTask::default()
+        ..ReachTask::two_frames(2, 6)
     });
     let ids = add_all(&session, "reach", &file).await;
     let done = train_and_wait(&session, "reach", 3, Duration::from_secs(60)).await;
@@ -318,24 +303,14 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
         .unwrap();
     let accepted = train(&session, "reach", long_settings()).await.unwrap();
     // Only one job per skill at a time.
-    let busy = train(&session, "reach", TrainingSettings::with_components(2))
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(busy, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::Conflict),
-        "{busy}"
+    assert_refused(
+        train(&session, "reach", TrainingSettings::with_components(2)).await,
+        ErrorCode::Conflict,
+        "a second job",
     );
     let deadline = Instant::now() + T;
     loop {
-        let sample = tokio::time::timeout(T, sub.recv_async())
-            .await
-            .expect("progress is published")
-            .unwrap();
-        let s: JobStatus = skillspring_proto::link::decode_payload(
-            Some(sample.encoding()),
-            Some(sample.payload()),
-        )
-        .unwrap();
+        let s: JobStatus = next_decoded(&sub, T, "progress is published").await;
         if s.job == accepted.job && s.state == JobState::Running && s.iteration >= 5 {
             break;
         }
@@ -513,34 +488,27 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
         );
     }
     // Nothing was stored, and a valid demo still goes in.
-    let none = ask_empty::<DemoList>(&session, &keys().demo_list("pour"), "")
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(none, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound)
+    assert_refused(
+        ask_empty::<DemoList>(&session, &keys().demo_list("pour"), "").await,
+        ErrorCode::NotFound,
+        "the demos of a skill that has none",
     );
     let added: DemoAdded = ask(&session, &key, "", Some(&good), T).await.unwrap();
     assert_eq!(added.id, 1);
     // A demo that does not fit the skill's earlier ones.
-    let other = reach_demos(&ReachTask {
-        dim: 3,
-        demos: 1,
-        distractor: false,
-        ..ReachTask::default()
-    });
+    let other = reach_demos(&ReachTask::two_frames(3, 1));
     let other = DemoUpload {
         dt: other.dt,
         frame_names: other.frames.clone(),
         demo: WireDemo::from_demo(&other.demos[0]).unwrap(),
         request_id: 0,
     };
-    let err = ask::<DemoUpload, DemoAdded>(&session, &key, "", Some(&other), T)
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::Conflict && reply.message.contains("2-D")),
-        "{err}"
+    let reply = assert_refused(
+        ask::<DemoUpload, DemoAdded>(&session, &key, "", Some(&other), T).await,
+        ErrorCode::Conflict,
+        "a 3-D demo after 2-D ones",
     );
+    assert!(reply.message.contains("2-D"), "{}", reply.message);
 
     // Bad training requests.
     let err = train(&session, "pour", TrainingSettings::with_components(0))
@@ -554,12 +522,10 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
         .await
         .unwrap_err();
     assert!(err.to_string().contains("at most 64"), "{err}");
-    let err = train(&session, "nothing", TrainingSettings::with_components(2))
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
-        "{err}"
+    assert_refused(
+        train(&session, "nothing", TrainingSettings::with_components(2)).await,
+        ErrorCode::NotFound,
+        "training a skill without demos",
     );
     // Too many components for the data: the job fails with EM's message.
     let done = train_and_wait(&session, "pour", 60, Duration::from_secs(30)).await;
@@ -626,25 +592,22 @@ async fn a_running_training_can_be_cancelled() {
         assert!(Instant::now() < deadline, "not cancelled: {job:?}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let none = ask_empty::<ModelMessage>(&session, &keys().model("reach"), "")
-        .await
-        .unwrap_err();
-    assert!(
-        matches!(none, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
-        "a cancelled job stores no model"
+    assert_refused(
+        ask_empty::<ModelMessage>(&session, &keys().model("reach"), "").await,
+        ErrorCode::NotFound,
+        "a cancelled job stores no model",
     );
-    let err = ask::<CancelRequest, JobStatus>(
-        &session,
-        &keys().train_cancel("reach"),
-        "",
-        Some(&CancelRequest { job: 999 }),
-        T,
-    )
-    .await
-    .unwrap_err();
-    assert!(
-        matches!(err, LinkError::Service { ref reply, .. } if reply.code == ErrorCode::NotFound),
-        "{err}"
+    assert_refused(
+        ask::<CancelRequest, JobStatus>(
+            &session,
+            &keys().train_cancel("reach"),
+            "",
+            Some(&CancelRequest { job: 999 }),
+            T,
+        )
+        .await,
+        ErrorCode::NotFound,
+        "cancelling an unknown job",
     );
 }
 
@@ -670,18 +633,7 @@ async fn reproduce_query_equals_skill_reproduce() {
     let goal_a: Vec<f64> = (0..steps).flat_map(|_| [0.0, -1.0, 1.0, 0.0]).collect();
     let request = ReproduceRequest {
         version: 0,
-        frames: vec![
-            WireFrame {
-                moving: false,
-                a: vec![1.0, 0.0, 0.0, 1.0],
-                b: vec![0.0, 0.0],
-            },
-            WireFrame {
-                moving: true,
-                a: goal_a,
-                b: goal_b,
-            },
-        ],
+        frames: vec![fixed_frame_2d([0.0, 0.0]), moving_frame(goal_a, goal_b)],
         input_dim: 0,
         input: vec![],
         x0: vec![0.05, -0.02],
@@ -722,27 +674,26 @@ async fn reproduce_query_equals_skill_reproduce() {
         input: None,
     };
     std::fs::write(&frames_path, serde_json::to_string(&frames).unwrap()).unwrap();
-    skill_ok(&[
-        "reproduce",
-        model_path.to_str().unwrap(),
-        "--frames",
-        frames_path.to_str().unwrap(),
-        "--x0=0.05,-0.02",
-        "--steps",
-        "150",
-        "--stiffness",
-        "variable",
-        "--kp-min",
-        "40",
-        "--samples",
-        "2",
-        "--seed",
-        "5",
-        "--noise-correlation",
-        "0.2",
-        "-o",
-        out_path.to_str().unwrap(),
-    ]);
+    skill_ok(&reproduce_args(
+        &model_path,
+        &frames_path,
+        "0.05,-0.02",
+        &[
+            "--steps",
+            "150",
+            "--stiffness",
+            "variable",
+            "--kp-min",
+            "40",
+            "--samples",
+            "2",
+            "--seed",
+            "5",
+            "--noise-correlation",
+            "0.2",
+        ],
+        &out_path,
+    ));
     let offline: skillspring_proto::ReproFile =
         serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
     let remote = plan.to_repro_file().unwrap();
@@ -763,15 +714,12 @@ async fn reproduce_query_equals_skill_reproduce() {
     );
 
     // Refusals: unknown skill, wrong frame count, NaN, wrong x0, too large, bad version.
-    let refused = |r: Result<Reproduction, LinkError>| match r {
-        Err(LinkError::Service { reply, .. }) => reply,
-        other => panic!("expected an error reply, got {other:?}"),
-    };
-    let e = refused(ask(&session, &keys().reproduce("nope"), "", Some(&request), T).await);
+    let plan_refused = |r: Result<Reproduction, LinkError>| refused(r, "a reproduce query");
+    let e = plan_refused(ask(&session, &keys().reproduce("nope"), "", Some(&request), T).await);
     assert_eq!(e.code, ErrorCode::NotFound, "{}", e.message);
     let mut one_frame = request.clone();
     one_frame.frames.pop();
-    let e = refused(
+    let e = plan_refused(
         ask(
             &session,
             &keys().reproduce("reach"),
@@ -788,29 +736,25 @@ async fn reproduce_query_equals_skill_reproduce() {
     );
     let mut nan = request.clone();
     nan.frames[0].b[1] = f64::NAN;
-    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&nan), T).await);
+    let e = plan_refused(ask(&session, &keys().reproduce("reach"), "", Some(&nan), T).await);
     assert_eq!(e.code, ErrorCode::BadRequest, "{}", e.message);
     let mut x0 = request.clone();
     x0.x0 = vec![0.0; 3];
-    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&x0), T).await);
+    let e = plan_refused(ask(&session, &keys().reproduce("reach"), "", Some(&x0), T).await);
     assert!(
         e.code == ErrorCode::BadRequest && e.message.contains("x0"),
         "{}",
         e.message
     );
     let mut large = request.clone();
-    large.frames[1] = WireFrame {
-        moving: false,
-        a: vec![1.0, 0.0, 0.0, 1.0],
-        b: vec![0.5, 0.5],
-    };
+    large.frames[1] = fixed_frame_2d([0.5, 0.5]);
     large.steps = Some(1_000_000);
     large.samples = 10;
-    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&large), T).await);
+    let e = plan_refused(ask(&session, &keys().reproduce("reach"), "", Some(&large), T).await);
     assert_eq!(e.code, ErrorCode::TooLarge, "{}", e.message);
     let mut version = request.clone();
     version.version = 7;
-    let e = refused(ask(&session, &keys().reproduce("reach"), "", Some(&version), T).await);
+    let e = plan_refused(ask(&session, &keys().reproduce("reach"), "", Some(&version), T).await);
     assert_eq!(e.code, ErrorCode::NotFound, "{}", e.message);
     println!("refused: {}", e.message);
     drop(session);
@@ -829,16 +773,48 @@ fn upload(file: &DemosFile, index: usize, request_id: u64) -> DemoUpload {
     }
 }
 
+/// [`upload`] of demo `index` with its first frame only (request id 0): under a trainer's
+/// `--max-frames 1`.
+fn one_frame_upload(file: &DemosFile, index: usize) -> DemoUpload {
+    let mut up = upload(file, index, 0);
+    up.frame_names.truncate(1);
+    up.demo.frames.truncate(1);
+    up
+}
+
+/// The error reply in `result`; a success, or no reply at all, panics naming `what`.
+#[track_caller]
+fn refused<T: std::fmt::Debug>(result: Result<T, LinkError>, what: &str) -> ErrorReply {
+    match result {
+        Err(LinkError::Service { reply, .. }) => reply,
+        other => panic!("{what}: expected an error reply, got {other:?}"),
+    }
+}
+
+/// The error reply in `result`, checked to carry `code` (the trainer refused for that reason,
+/// not another).
+#[track_caller]
+fn assert_refused<T: std::fmt::Debug>(
+    result: Result<T, LinkError>,
+    code: ErrorCode,
+    what: &str,
+) -> ErrorReply {
+    let reply = refused(result, what);
+    assert_eq!(reply.code, code, "{what}: {}", reply.message);
+    reply
+}
+
 /// The refusal of a request, as `(code, message)`.
 async fn refusal<Req: Message, Resp: Message + std::fmt::Debug>(
     session: &zenoh::Session,
     key: &str,
     request: &Req,
 ) -> (ErrorCode, String) {
-    match ask::<Req, Resp>(session, key, "", Some(request), T).await {
-        Err(LinkError::Service { reply, .. }) => (reply.code, reply.message),
-        other => panic!("{key}: expected a refusal, got {other:?}"),
-    }
+    let reply = refused(
+        ask::<Req, Resp>(session, key, "", Some(request), T).await,
+        key,
+    );
+    (reply.code, reply.message)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -862,19 +838,8 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
         ],
     )
     .await;
-    let short = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 4,
-        samples: 100,
-        distractor: false,
-        ..ReachTask::default()
-    });
-    let one_frame = |i| {
-        let mut up = upload(&short, i, 0);
-        up.frame_names.truncate(1);
-        up.demo.frames.truncate(1);
-        up
-    };
+    let short = reach_2d_of(4, 100);
+    let one_frame = |i| one_frame_upload(&short, i);
     // Two frames where one is allowed; 200 samples where 150 are.
     let (code, message) =
         refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &upload(&short, 0, 0)).await;
@@ -882,9 +847,7 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
     assert_eq!(code, ErrorCode::TooLarge);
     assert!(message.contains("max_frames"), "{message}");
     let long = reach_2d(1);
-    let mut up = upload(&long, 0, 0);
-    up.frame_names.truncate(1);
-    up.demo.frames.truncate(1);
+    let up = one_frame_upload(&long, 0);
     let (code, message) = refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &up).await;
     println!("{code:?}: {message}");
     assert!(code == ErrorCode::TooLarge && message.contains("max_samples_per_demo"));
@@ -906,16 +869,8 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
 
     // Training memory with the largest K (64): 100 + 150 samples of V = 3 in one frame need
     // 8 * 250 * (2 * 3 + 2 * 64 + 3) = 274 000 bytes, over 250 000.
-    let mid = reach_demos(&ReachTask {
-        dim: 2,
-        demos: 1,
-        samples: 150,
-        distractor: false,
-        ..ReachTask::default()
-    });
-    let mut up = upload(&mid, 0, 0);
-    up.frame_names.truncate(1);
-    up.demo.frames.truncate(1);
+    let mid = reach_2d_of(1, 150);
+    let up = one_frame_upload(&mid, 0);
     let (code, message) = refusal::<_, DemoAdded>(&session, &keys().demo_add("a"), &up).await;
     println!("{code:?}: {message}");
     assert!(code == ErrorCode::TooLarge && message.contains("max_training_bytes"));

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use skillspring_proto::wire::*;
 use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, TrainingSettings};
 use skillspring_test_support::golden_dir;
+use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
 
 fn demo_upload() -> DemoUpload {
     let demo = Demo {
@@ -232,16 +233,11 @@ fn every_message_matches_its_golden_bytes() {
         &ReproduceRequest {
             version: 0,
             frames: vec![
-                WireFrame {
-                    moving: false,
-                    a: vec![1.0, 0.0, 0.0, 1.0],
-                    b: vec![0.0, 0.0],
-                },
-                WireFrame {
-                    moving: true,
-                    a: vec![1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 1.0, 0.0],
-                    b: vec![1.0, 1.0, 2.0, 2.0],
-                },
+                fixed_frame_2d([0.0, 0.0]),
+                moving_frame(
+                    vec![1.0, 0.0, 0.0, 1.0, 0.0, -1.0, 1.0, 0.0],
+                    vec![1.0, 1.0, 2.0, 2.0],
+                ),
             ],
             input_dim: 0,
             input: vec![],

@@ -3,6 +3,7 @@
 //! reference data. The rigs that need zenoh or iceoryx2 are behind features, so that a crate
 //! whose tests need neither builds neither.
 
+pub mod messages;
 pub mod models;
 pub mod process;
 
@@ -17,7 +18,10 @@ pub mod shm;
 #[cfg(feature = "zenoh")]
 pub mod trainer;
 
-pub use process::{binary, sigterm, skill, skill_ok, terminate, wait_output, Process};
+pub use process::{
+    binary, remote_train_args, reproduce_args, robot_args, sigterm, skill, skill_ok,
+    spawn_joint_sim, terminate, wait_output, Process,
+};
 
 use std::borrow::Borrow;
 use std::net::TcpListener;

@@ -16,7 +16,7 @@ use zenoh::bytes::Encoding;
 use crate::fuzz::{golden_seeds, Mutator, Tally};
 use crate::session::client;
 use crate::trainer::{add_demos_with, wait_until_serving, Trainer};
-use crate::{free_port, strings, temp_dir, Process};
+use crate::{free_port, robot_args, spawn_joint_sim, temp_dir, Process};
 
 /// The three services of one robot, with small limits so that hostile payloads reach them.
 pub struct Services {
@@ -55,34 +55,31 @@ impl Services {
         );
         let robot = "fuzzarm".to_string();
         let prefix = format!("sklf{}_", std::process::id());
-        let joint = Process::spawn(
-            "skillspring-joint-sim",
-            &strings(&[
-                "--robot",
-                &robot,
-                "--iox-prefix",
-                &prefix,
+        let joint = spawn_joint_sim(
+            &robot,
+            &prefix,
+            &[
                 "--connect",
                 &trainer.endpoint,
                 "--listen",
                 "tcp/127.0.0.1:0",
-            ]),
+            ],
             &dir.join("joint.log"),
         );
         let reproducer = Process::spawn(
             "skillspring-reproducer",
-            &strings(&[
-                "--robot",
+            &robot_args(
                 &robot,
-                "--skill",
-                "fuzz",
-                "--iox-prefix",
                 &prefix,
-                "--connect",
-                &trainer.endpoint,
-                "--frame",
-                "goal=stream",
-            ]),
+                &[
+                    "--skill",
+                    "fuzz",
+                    "--connect",
+                    &trainer.endpoint,
+                    "--frame",
+                    "goal=stream",
+                ],
+            ),
             &dir.join("reproducer.log"),
         );
         Services {
@@ -132,12 +129,33 @@ enum Kind {
     Put,
 }
 
+/// The key a payload goes to, from the keys, the skill, the robot and the mutator (which may
+/// spoil the names in it).
+type KeyFn = fn(&Keys, &str, &str, &mut Mutator) -> String;
+
 struct Target {
-    key: fn(&Keys, &str, &str, &mut Mutator) -> String,
+    key: KeyFn,
     kind: Kind,
     /// The golden message mutated for it (None: JSON push).
     seed: Option<&'static str>,
     schema: &'static str,
+}
+
+impl Target {
+    /// A target for message `M`: its golden file (named as in its schema,
+    /// `skillspring/<Name>/<version>`) is the seed, its schema the encoding's.
+    fn of<M: Message>(kind: Kind, key: KeyFn) -> Target {
+        let name = M::SCHEMA
+            .split('/')
+            .nth(1)
+            .expect("a schema skillspring/<Name>/<version>");
+        Target {
+            key,
+            kind,
+            seed: Some(name),
+            schema: M::SCHEMA,
+        }
+    }
 }
 
 fn name(m: &mut Mutator, normal: &str) -> String {
@@ -163,86 +181,31 @@ fn id(m: &mut Mutator) -> String {
 }
 
 fn targets() -> Vec<Target> {
+    use Kind::{Put, Query};
     vec![
-        Target {
-            key: |k, s, _, m| k.demo_add(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("DemoUpload"),
-            schema: DemoUpload::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.demo_list(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("DemoList"),
-            schema: DemoList::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| format!("{}/demos/{}/get/{}", k.prefix(), name(m, s), id(m)),
-            kind: Kind::Query,
-            seed: Some("DemoDeleted"),
-            schema: DemoDeleted::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| format!("{}/demos/{}/delete/{}", k.prefix(), name(m, s), id(m)),
-            kind: Kind::Query,
-            seed: Some("DemoDeleted"),
-            schema: DemoDeleted::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.train(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("TrainRequest"),
-            schema: TrainRequest::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.train_cancel(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("CancelRequest"),
-            schema: CancelRequest::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.train_jobs(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("JobList"),
-            schema: JobList::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.model(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("ModelMessage"),
-            schema: ModelMessage::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.reproduce(&name(m, s)),
-            kind: Kind::Query,
-            seed: Some("ReproduceRequest"),
-            schema: ReproduceRequest::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| k.model(&name(m, s)),
-            kind: Kind::Put,
-            seed: Some("ModelMessage"),
-            schema: ModelMessage::SCHEMA,
-        },
-        Target {
-            key: |k, s, _, m| {
-                let frame = ["goal", "start", "other"][m.below(3)];
-                k.frame(&name(m, s), &name(m, frame))
-            },
-            kind: Kind::Put,
-            seed: Some("FramePose"),
-            schema: FramePose::SCHEMA,
-        },
-        Target {
-            // The real robot: a query for a robot nobody runs has no answerer, rightly.
-            key: |k, _, r, _| k.reproducer_control(r),
-            kind: Kind::Query,
-            seed: Some("ReproducerControl"),
-            schema: ReproducerControl::SCHEMA,
-        },
+        Target::of::<DemoUpload>(Query, |k, s, _, m| k.demo_add(&name(m, s))),
+        Target::of::<DemoList>(Query, |k, s, _, m| k.demo_list(&name(m, s))),
+        Target::of::<DemoDeleted>(Query, |k, s, _, m| {
+            format!("{}/demos/{}/get/{}", k.prefix(), name(m, s), id(m))
+        }),
+        Target::of::<DemoDeleted>(Query, |k, s, _, m| {
+            format!("{}/demos/{}/delete/{}", k.prefix(), name(m, s), id(m))
+        }),
+        Target::of::<TrainRequest>(Query, |k, s, _, m| k.train(&name(m, s))),
+        Target::of::<CancelRequest>(Query, |k, s, _, m| k.train_cancel(&name(m, s))),
+        Target::of::<JobList>(Query, |k, s, _, m| k.train_jobs(&name(m, s))),
+        Target::of::<ModelMessage>(Query, |k, s, _, m| k.model(&name(m, s))),
+        Target::of::<ReproduceRequest>(Query, |k, s, _, m| k.reproduce(&name(m, s))),
+        Target::of::<ModelMessage>(Put, |k, s, _, m| k.model(&name(m, s))),
+        Target::of::<FramePose>(Put, |k, s, _, m| {
+            let frame = ["goal", "start", "other"][m.below(3)];
+            k.frame(&name(m, s), &name(m, frame))
+        }),
+        // The real robot: a query for a robot nobody runs has no answerer, rightly.
+        Target::of::<ReproducerControl>(Query, |k, _, r, _| k.reproducer_control(r)),
         Target {
             key: |k, _, r, _| k.joint_push(r),
-            kind: Kind::Query,
+            kind: Query,
             seed: None,
             schema: "",
         },

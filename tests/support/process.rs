@@ -48,6 +48,69 @@ pub fn skill_ok(args: &[&str]) -> Output {
     out
 }
 
+/// The arguments a robot-side service (joint-sim, reproducer) starts with: its robot id and
+/// the iceoryx2 prefix of its shared memory (each test its own, so that tests running at once
+/// never meet), then `extra`.
+pub fn robot_args(robot: &str, iox_prefix: &str, extra: &[&str]) -> Vec<String> {
+    let mut args = crate::strings(&["--robot", robot, "--iox-prefix", iox_prefix]);
+    args.extend(crate::strings(extra));
+    args
+}
+
+/// `skillspring-joint-sim` with [`robot_args`], its stderr appended to `log`.
+pub fn spawn_joint_sim(robot: &str, iox_prefix: &str, extra: &[&str], log: &Path) -> Process {
+    Process::spawn(
+        "skillspring-joint-sim",
+        &robot_args(robot, iox_prefix, extra),
+        log,
+    )
+}
+
+/// `skill train` of `skill` with `components` components on the trainer at `connect`, waiting
+/// for the job's end (the CLI fails if the job does).
+pub fn remote_train_args<'a>(
+    skill: &'a str,
+    components: &'a str,
+    connect: &'a str,
+) -> [&'a str; 8] {
+    [
+        "train",
+        "--skill",
+        skill,
+        "--components",
+        components,
+        "--wait",
+        "--connect",
+        connect,
+    ]
+}
+
+/// `skill reproduce` of the model file `model` in the situation `frames` from `x0`
+/// (comma-separated, at rest) with the options `extra`, the motion written to `out`.
+pub fn reproduce_args<'a>(
+    model: &'a Path,
+    frames: &'a Path,
+    x0: &'a str,
+    extra: &[&'a str],
+    out: &'a Path,
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "reproduce",
+        utf8(model),
+        "--frames",
+        utf8(frames),
+        "--x0",
+        x0,
+    ];
+    args.extend(extra);
+    args.extend(["-o", utf8(out)]);
+    args
+}
+
+fn utf8(path: &Path) -> &str {
+    path.to_str().expect("a UTF-8 path")
+}
+
 /// SIGTERM to `child`: a service's clean shutdown.
 pub fn sigterm(child: &Child) {
     let _ = Command::new("kill")

@@ -4,8 +4,10 @@
 use std::time::Duration;
 
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, Endpoints, LinkError};
-use skillspring_proto::wire::{ControlCommand, ReproducerControl, ReproducerStatus};
+use skillspring_proto::link::{ask, decode_payload, Endpoints, LinkError};
+use skillspring_proto::wire::{ControlCommand, Message, ReproducerControl, ReproducerStatus};
+use zenoh::handlers::RingChannelHandler;
+use zenoh::sample::Sample;
 
 /// A client session connected to `endpoint`, listening on an ephemeral loopback port so that
 /// the peers it learns of through gossip can reach it.
@@ -60,6 +62,32 @@ pub async fn control(
         timeout,
     )
     .await
+}
+
+/// The next sample `subscriber` receives within `timeout`, decoded as `M`; `None` if none
+/// came. A sample that is not an `M` panics: the publisher broke the wire, not the timing.
+pub async fn try_next_decoded<M: Message>(
+    subscriber: &RingChannelHandler<Sample>,
+    timeout: Duration,
+) -> Option<M> {
+    let sample = tokio::time::timeout(timeout, subscriber.recv_async())
+        .await
+        .ok()?
+        .ok()?;
+    let message = decode_payload(Some(sample.encoding()), Some(sample.payload()))
+        .unwrap_or_else(|e| panic!("a sample on {}: {e}", sample.key_expr()));
+    Some(message)
+}
+
+/// [`try_next_decoded`], panicking with `what` when nothing comes within `timeout`.
+pub async fn next_decoded<M: Message>(
+    subscriber: &RingChannelHandler<Sample>,
+    timeout: Duration,
+    what: &str,
+) -> M {
+    try_next_decoded(subscriber, timeout)
+        .await
+        .unwrap_or_else(|| panic!("{what}: no sample within {timeout:?}"))
 }
 
 /// Holds the tests of a file to one at a time: each runs a joint side at 1 kHz and a
