@@ -36,7 +36,7 @@ use crate::limits::Clamped;
 use crate::plant::{Drive, PointMass};
 use crate::ports::RobotPorts;
 use crate::push::{ActivePushes, PushQueue, ScriptedPush};
-use crate::stats::{Counters, FinalEffector, LoopStatus, Statistics, LATE_WAKEUP_US};
+use crate::stats::{Counters, Counts, FinalEffector, LoopStatus, Statistics, LATE_WAKEUP_US};
 
 /// What the loop reads from other threads.
 pub struct Inputs<'a> {
@@ -150,12 +150,12 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
             &mut l.pulses,
             settings,
         );
-        l.counters.record_limits(clamped);
+        l.counters.counts.record_limits(clamped);
 
         // 6. Publish and wake the reproducer.
         l.publish(ports, clamped, woke);
         slot += 1;
-        publish_status(inputs.status, &l.counters, l.starved);
+        publish_status(inputs.status, &l.counters.counts, l.starved);
     }
 
     inputs.status.running.store(false, Ordering::Release);
@@ -173,7 +173,7 @@ struct Period<'a> {
     holding: bool,
     /// Held by the watchdog (no fresh command), the part of `holding` its counters are about.
     starved: bool,
-    /// A fresh command was seen (`Counters::missed_after_attach`).
+    /// A fresh command was seen (`Counts::missed_after_attach`).
     attached: bool,
     /// The sequence the next published state gets.
     seq: u64,
@@ -207,10 +207,10 @@ impl<'a> Period<'a> {
     fn woke(&mut self, late_ns: u64, period_ns: u64) -> u64 {
         self.counters.lateness_ns.saturating_record(late_ns);
         if late_ns > LATE_WAKEUP_US * 1000 {
-            self.counters.late_wakeups += 1;
+            self.counters.counts.late_wakeups += 1;
         }
         let skipped = late_ns / period_ns;
-        self.counters.skipped_periods += skipped;
+        self.counters.counts.skipped_periods += skipped;
         skipped
     }
 
@@ -221,8 +221,8 @@ impl<'a> Period<'a> {
         let c = &mut self.counters;
         if self.holding && reattach.swap(false, Ordering::Relaxed) {
             match ports.reattach_commands() {
-                Ok(()) => c.command_reattaches += 1,
-                Err(_) => c.reattach_errors += 1,
+                Ok(()) => c.counts.command_reattaches += 1,
+                Err(_) => c.counts.reattach_errors += 1,
             }
         }
         let command = ports.command();
@@ -231,7 +231,7 @@ impl<'a> Period<'a> {
             return;
         }
         self.last_command = (command.seq, command.sent_ns);
-        c.commands_received += 1;
+        c.counts.commands_received += 1;
         match self
             .watchdog
             .offer(command, self.seq, self.settings.effectors)
@@ -241,14 +241,14 @@ impl<'a> Period<'a> {
                 .saturating_record(command.sent_ns.saturating_sub(command.state_timestamp_ns)),
             // A previous run's last answer, not a fault of the reproducer.
             Err(Refused::EarlierRun) => {}
-            Err(_) => c.rejected_commands += 1,
+            Err(_) => c.counts.rejected_commands += 1,
         }
     }
 
     /// Step 3: the command that drives this period (a copy: the plant is integrated next).
     fn drive(&mut self) -> Option<Command> {
         let fresh = self.watchdog.fresh(self.seq);
-        let c = &mut self.counters;
+        let c = &mut self.counters.counts;
         // From the first fresh command on, the reproducer is attached: the periods it misses
         // from then on are counted apart from the start-up ones.
         self.attached |= fresh.is_some();
@@ -271,11 +271,11 @@ impl<'a> Period<'a> {
         let script: &[ScriptedPush] = &self.settings.script;
         while let Some(push) = queue.take() {
             self.pulses.start(push, dt);
-            self.counters.pushes += 1;
+            self.counters.counts.pushes += 1;
         }
         while let Some(s) = script.get(self.next_scripted).filter(|s| s.t <= grid_s) {
             self.pulses.start(s.push, dt);
-            self.counters.pushes += 1;
+            self.counters.counts.pushes += 1;
             self.next_scripted += 1;
         }
     }
@@ -303,17 +303,17 @@ impl<'a> Period<'a> {
             Err(_) => false,
         };
         if !sent {
-            c.publish_errors += 1;
+            c.counts.publish_errors += 1;
         }
         if ports.state_ready.notify().is_err() {
-            c.notify_errors += 1;
+            c.counts.notify_errors += 1;
         }
         c.work_ns
             .saturating_record(monotonic_ns().saturating_sub(woke));
         self.seq += 1;
-        c.periods = self.seq;
+        c.counts.periods = self.seq;
         if self.holding {
-            c.held_periods += 1;
+            c.counts.held_periods += 1;
         }
     }
 
@@ -422,7 +422,7 @@ pub fn state_flags(holding: bool, clamped: Clamped) -> u32 {
 
 /// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period);
 /// `holding` is the watchdog's hold, the one the monitor warns about.
-fn publish_status(status: &LoopStatus, c: &Counters, holding: bool) {
+fn publish_status(status: &LoopStatus, c: &Counts, holding: bool) {
     let relaxed = Ordering::Relaxed;
     status.holding.store(holding, relaxed);
     status.hold_entries.store(c.hold_entries, relaxed);
@@ -514,28 +514,28 @@ mod tests {
         let s = settings(&[]);
         let mut plant = [PointMass::default()];
         let mut pulses = ActivePushes::default();
-        let mut counters = Counters::new();
+        let mut counts = Counts::default();
         // An attractor jump: 500 m/s^2 asked, 20 applied, for 50 periods.
         let jump = pushing([500.0, 0.0, 0.0], 1);
         for _ in 0..50 {
             let clamped = integrate(&mut plant, Some(&jump), 0, &mut pulses, &s);
-            counters.record_limits(clamped);
+            counts.record_limits(clamped);
             assert_eq!(state_flags(false, clamped), STATE_LIMITED);
         }
         assert!(
             (plant[0].velocity[0] - 50.0 * 20.0 * 1e-3).abs() < 1e-9,
             "{plant:?}"
         );
-        assert_eq!(counters.limited_periods, 50);
-        assert_eq!(counters.limited_acceleration, 50);
-        assert_eq!(counters.limited_velocity, 0);
+        assert_eq!(counts.limited_periods, 50);
+        assert_eq!(counts.limited_acceleration, 50);
+        assert_eq!(counts.limited_velocity, 0);
         // Within the limits again: applied as it is, the flag cleared, nothing counted.
         let gentle = pushing([1.0, 0.0, 0.0], 1);
         let clamped = integrate(&mut plant, Some(&gentle), 0, &mut pulses, &s);
-        counters.record_limits(clamped);
+        counts.record_limits(clamped);
         assert_eq!(state_flags(false, clamped), 0);
         assert_eq!(state_flags(true, clamped), STATE_HOLDING);
-        assert_eq!(counters.limited_periods, 50);
+        assert_eq!(counts.limited_periods, 50);
         assert!(
             (plant[0].velocity[0] - (1.0 + 1e-3)).abs() < 1e-9,
             "{plant:?}"
@@ -562,18 +562,35 @@ mod tests {
         assert!(plant[0].velocity[0] < 1.0);
     }
 
+    /// At the origin, moving at 0.5 m/s along x and -0.5 along z.
+    const MOVING: PointMass = PointMass {
+        position: [0.0; 3],
+        velocity: [0.5, 0.0, -0.5],
+    };
+
+    /// Effector `e` of `plant`, [`MOVING`] at first, was held for 300 periods: the watchdog's
+    /// deceleration, v0 (1 - D dt)^300 on each axis (the default D = 20/s, dt = 1 ms).
+    #[track_caller]
+    fn assert_held_300_periods_from_moving(plant: &[PointMass], e: usize) {
+        let decay = (1.0 - 20.0 * 1e-3f64).powi(300);
+        assert!(
+            (plant[e].velocity[0] - 0.5 * decay).abs() < 1e-12,
+            "{plant:?}"
+        );
+        assert!(
+            (plant[e].velocity[2] + 0.5 * decay).abs() < 1e-12,
+            "{plant:?}"
+        );
+    }
+
     #[test]
     fn a_hold_command_decelerates_like_the_watchdog_and_sets_state_holding() {
         let s = settings(&[]);
-        let moving = PointMass {
-            position: [0.0; 3],
-            velocity: [0.5, 0.0, -0.5],
-        };
         // A failed tick's answer, fresh, with ACTIVE left on and an acceleration in it: HOLD
         // wins over both. Its twin plant gets no command at all (the watchdog's hold).
         let mut hold = pushing([10.0, 0.0, 0.0], 1);
         hold.flags = COMMAND_ACTIVE | COMMAND_HOLD;
-        let (mut asked, mut starved) = ([moving], [moving]);
+        let (mut asked, mut starved) = ([MOVING], [MOVING]);
         let (mut p1, mut p2) = (ActivePushes::default(), ActivePushes::default());
         let (mut asked_flags, mut starved_flags) = (Vec::new(), Vec::new());
         for _ in 0..300 {
@@ -584,17 +601,9 @@ mod tests {
             let clamped = integrate(&mut starved, commanded, 0, &mut p2, &s);
             starved_flags.push(state_flags(why.is_some(), clamped));
         }
-        // The watchdog's deceleration, bit for bit: v0 (1 - D dt)^300 on each axis.
+        // The watchdog's deceleration, bit for bit.
         assert_eq!(asked, starved);
-        let decay = (1.0 - 20.0 * 1e-3f64).powi(300);
-        assert!(
-            (asked[0].velocity[0] - 0.5 * decay).abs() < 1e-12,
-            "{asked:?}"
-        );
-        assert!(
-            (asked[0].velocity[2] + 0.5 * decay).abs() < 1e-12,
-            "{asked:?}"
-        );
+        assert_held_300_periods_from_moving(&asked, 0);
         // Every period published STATE_HOLDING, as under the watchdog.
         assert_eq!(asked_flags, vec![STATE_HOLDING; 300]);
         assert_eq!(starved_flags, asked_flags);
@@ -613,26 +622,14 @@ mod tests {
     fn effectors_the_command_does_not_drive_are_held_to_rest() {
         let s = settings(&["--effectors", "2"]);
         let mut pulses = ActivePushes::default();
-        let moving = PointMass {
-            position: [0.0; 3],
-            velocity: [0.5, 0.0, -0.5],
-        };
-        let mut plant = [moving; 2];
+        let mut plant = [MOVING; 2];
         // A one-effector command on a two-effector robot: effector 1 decelerates, not drifts.
         let command = pushing([1.0, 0.0, 0.0], 1);
         for _ in 0..300 {
             integrate(&mut plant, Some(&command), 0, &mut pulses, &s);
         }
         assert!((plant[0].velocity[0] - 0.8).abs() < 1e-9, "{plant:?}");
-        let decay = (1.0 - 20.0 * 1e-3f64).powi(300);
-        assert!(
-            (plant[1].velocity[0] - 0.5 * decay).abs() < 1e-12,
-            "{plant:?}"
-        );
-        assert!(
-            (plant[1].velocity[2] + 0.5 * decay).abs() < 1e-12,
-            "{plant:?}"
-        );
+        assert_held_300_periods_from_moving(&plant, 1);
         // It coasted less than v0 / D = 2.5 cm.
         assert!(plant[1].position[0] < 0.025, "{plant:?}");
     }

@@ -163,14 +163,14 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
     let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
     let drops = shared.drops.snapshot();
     tracing::info!(
-        periods = stats.periods,
-        late_wakeups = stats.late_wakeups,
+        periods = stats.counts.periods,
+        late_wakeups = stats.counts.late_wakeups,
         worst_lateness_us = stats.worst_lateness_us,
-        skipped_periods = stats.skipped_periods,
-        limited_periods = stats.limited_periods,
-        limited_acceleration = stats.limited_acceleration,
-        limited_velocity = stats.limited_velocity,
-        limited_workspace = stats.limited_workspace,
+        skipped_periods = stats.counts.skipped_periods,
+        limited_periods = stats.counts.limited_periods,
+        limited_acceleration = stats.counts.limited_acceleration,
+        limited_velocity = stats.counts.limited_velocity,
+        limited_workspace = stats.counts.limited_workspace,
         refused_oversized = drops.oversized,
         refused_undecodable = drops.undecodable,
         refused_queue_full = drops.queue_full,

@@ -25,6 +25,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::reader::{EntryHandle, Reader};
 use iceoryx2::port::writer::EntryHandleMutError;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
 use skillspring_proto::shm::{
     command_board, command_entries, newest_command, release_dead_claims, Command, RobotState,
     ShmServices, COMMAND_SLOTS,
@@ -80,29 +81,22 @@ impl RobotPorts {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| port_error("create the node")(&e))?;
-        let service_name = |name: &str| {
-            ServiceName::new(name).map_err(|e| port_error(format!("name the service {name}"))(&e))
-        };
-
-        let state_service = node
-            .service_builder(&service_name(&names.state)?)
-            .publish_subscribe::<RobotState>()
-            .open_or_create()
-            .map_err(|e| port_error(format!("open or create {}", names.state))(&e))?;
-        let state = state_service
-            .publisher_builder()
-            .create()
-            .map_err(|e| port_error(format!("publish on {}", names.state))(&e))?;
-
-        let ready_service = node
-            .service_builder(&service_name(&names.state_ready)?)
-            .event()
-            .open_or_create()
-            .map_err(|e| port_error(format!("open or create {}", names.state_ready))(&e))?;
-        let state_ready = ready_service
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_error(format!("notify on {}", names.state_ready))(&e))?;
+        let state = port_on(
+            &names.state,
+            |name| {
+                node.service_builder(name)
+                    .publish_subscribe::<RobotState>()
+                    .open_or_create()
+            },
+            "publish on",
+            |service| service.publisher_builder().create(),
+        )?;
+        let state_ready = port_on(
+            &names.state_ready,
+            |name| node.service_builder(name).event().open_or_create(),
+            "notify on",
+            |service| service.notifier_builder().create(),
+        )?;
 
         let command = Some(open_command_reader(&node, robot)?);
         Ok(RobotPorts {
@@ -141,6 +135,22 @@ impl RobotPorts {
         self.command = Some(open_command_reader(&self.node, &self.robot)?);
         Ok(())
     }
+}
+
+/// A port on the service `name`, opened if it exists or else created (`open_or_create`), made by
+/// `make_port`; each failure names the service: "name the service NAME", "open or create NAME",
+/// "`port_use` NAME". The port keeps the service alive on its own.
+fn port_on<Service, Port, OpenError: std::fmt::Debug, PortCreateError: std::fmt::Debug>(
+    name: &str,
+    open_or_create: impl FnOnce(&ServiceName) -> Result<Service, OpenError>,
+    port_use: &str,
+    make_port: impl FnOnce(&Service) -> Result<Port, PortCreateError>,
+) -> Result<Port, PortError> {
+    let service_name =
+        ServiceName::new(name).map_err(|e| port_error(format!("name the service {name}"))(&e))?;
+    let service = open_or_create(&service_name)
+        .map_err(|e| port_error(format!("open or create {name}"))(&e))?;
+    make_port(&service).map_err(|e| port_error(format!("{port_use} {name}"))(&e))
 }
 
 // The entries first: fields drop in order, and the entries must go before their reader.
@@ -203,14 +213,19 @@ impl BoardDoctor {
         Ok(BoardDoctor { node, name })
     }
 
-    /// Whether the loop (node `loop_node`) reads the board that has the name now.
-    pub fn check(&self, loop_node: &UniqueNodeId) -> BoardCheck {
-        let Ok(board) = self
-            .node
+    /// The board that has the command name now, if one does (opened only: the loop's re-attach
+    /// creates a missing one).
+    fn board(&self) -> Option<BlackboardFactory<ipc::Service, u64>> {
+        self.node
             .service_builder(&self.name)
             .blackboard_opener::<u64>()
             .open()
-        else {
+            .ok()
+    }
+
+    /// Whether the loop (node `loop_node`) reads the board that has the name now.
+    pub fn check(&self, loop_node: &UniqueNodeId) -> BoardCheck {
+        let Some(board) = self.board() else {
             return BoardCheck::Missing;
         };
         let mut attached = false;
@@ -236,12 +251,7 @@ impl BoardDoctor {
     /// a reproducer that had opened the old one must then retry.
     pub fn repair_stale_claim(&self) -> Result<Repair, PortError> {
         let unreleased = {
-            let Ok(board) = self
-                .node
-                .service_builder(&self.name)
-                .blackboard_opener::<u64>()
-                .open()
-            else {
+            let Some(board) = self.board() else {
                 return Ok(Repair::Healthy);
             };
             if board.dynamic_config().number_of_writers() > 0 {

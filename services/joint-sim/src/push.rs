@@ -231,7 +231,8 @@ impl PushQueue {
 
 /// Pulses in progress, at most [`ActivePushes::CAPACITY`] at once (a new one beyond that
 /// replaces the one closest to its end).
-#[derive(Debug, Clone, Copy)]
+// Default: no pulse in progress (std gives arrays `Default` up to 32 elements: CAPACITY's bound).
+#[derive(Debug, Clone, Copy, Default)]
 pub struct ActivePushes {
     pulses: [Pulse; ActivePushes::CAPACITY],
 }
@@ -242,14 +243,6 @@ struct Pulse {
     force: [f64; 3],
     /// Periods left to apply it.
     periods_left: u64,
-}
-
-impl Default for ActivePushes {
-    fn default() -> Self {
-        ActivePushes {
-            pulses: [Pulse::default(); ActivePushes::CAPACITY],
-        }
-    }
 }
 
 impl ActivePushes {

@@ -38,33 +38,61 @@ impl LoopStatus {
     }
 }
 
-/// The loop's own counters (plain integers: one thread writes them).
-#[derive(Debug)]
-pub struct Counters {
+/// What the loop counts, one home for both sides: [`Counters`] holds them (plain integers: one
+/// thread writes them, no allocation), [`Statistics`] reports them (one JSON key each).
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Counts {
+    /// States published (one per period run).
     pub periods: u64,
+    /// Wake-ups more than `late_threshold_us` ([`LATE_WAKEUP_US`]) after their deadline.
     pub late_wakeups: u64,
     /// Deadlines skipped because the loop woke a whole period or more late.
     pub skipped_periods: u64,
+    /// Periods without a fresh command (each one held by the watchdog), the start-up ones
+    /// before the reproducer's first command included.
     pub missed_commands: u64,
-    /// Of the missed periods, those after the first fresh command (the reproducer attached).
+    /// Periods without a fresh command after the first fresh command (the reproducer
+    /// attached): the ones a running reproducer missed, or held by a crash or restart.
     pub missed_after_attach: u64,
-    /// Periods from the first fresh command on (that one's included).
+    /// Periods from the first fresh command on (that one's included): `missed_after_attach`'s
+    /// denominator; 0 if no command came.
     pub periods_after_attach: u64,
+    /// Distinct commands seen on the blackboard (several written within one period count once).
     pub commands_received: u64,
     pub rejected_commands: u64,
+    /// Watchdog trips: commanded -> holding.
     pub hold_entries: u64,
+    /// Periods published with `STATE_HOLDING`.
     pub held_periods: u64,
     pub pushes: u64,
     pub publish_errors: u64,
     pub notify_errors: u64,
+    /// Times the command reader moved to a replaced command board (after a reproducer crash).
     pub command_reattaches: u64,
     pub reattach_errors: u64,
-    /// Periods whose command was clamped to the limits (states published with
-    /// `STATE_LIMITED`), and of them those that took each limit.
+    /// Periods whose command broke a limit and was clamped (published with `STATE_LIMITED`).
     pub limited_periods: u64,
+    /// Of those, the periods that clamped the acceleration (`--max-acceleration`), the velocity
+    /// (`--max-velocity`), the workspace (`--workspace-min`, `--workspace-max`).
     pub limited_acceleration: u64,
     pub limited_velocity: u64,
     pub limited_workspace: u64,
+}
+
+impl Counts {
+    /// Counts one period's clamps.
+    pub fn record_limits(&mut self, clamped: Clamped) {
+        self.limited_periods += clamped.any() as u64;
+        self.limited_acceleration += clamped.acceleration as u64;
+        self.limited_velocity += clamped.velocity as u64;
+        self.limited_workspace += clamped.workspace as u64;
+    }
+}
+
+/// The loop's own measurements: its counts and its histograms.
+#[derive(Debug)]
+pub struct Counters {
+    pub counts: Counts,
     /// Wake-up lateness after each deadline (ns).
     pub lateness_ns: Histogram<u64>,
     /// `Command::sent_ns - Command::state_timestamp_ns`: how long the reproducer took to answer
@@ -87,39 +115,11 @@ impl Counters {
         let histogram =
             || Histogram::new_with_bounds(1, 10_000_000_000, 3).expect("valid histogram bounds");
         Counters {
-            periods: 0,
-            late_wakeups: 0,
-            skipped_periods: 0,
-            missed_commands: 0,
-            missed_after_attach: 0,
-            periods_after_attach: 0,
-            commands_received: 0,
-            rejected_commands: 0,
-            hold_entries: 0,
-            held_periods: 0,
-            pushes: 0,
-            publish_errors: 0,
-            notify_errors: 0,
-            command_reattaches: 0,
-            reattach_errors: 0,
-            limited_periods: 0,
-            limited_acceleration: 0,
-            limited_velocity: 0,
-            limited_workspace: 0,
+            counts: Counts::default(),
             lateness_ns: histogram(),
             answer_ns: histogram(),
             work_ns: histogram(),
         }
-    }
-}
-
-impl Counters {
-    /// Counts one period's clamps.
-    pub fn record_limits(&mut self, clamped: Clamped) {
-        self.limited_periods += clamped.any() as u64;
-        self.limited_acceleration += clamped.acceleration as u64;
-        self.limited_velocity += clamped.velocity as u64;
-        self.limited_workspace += clamped.workspace as u64;
     }
 }
 
@@ -164,50 +164,20 @@ pub struct Statistics {
     pub watchdog: u64,
     /// Wall time from the first deadline to the last wake-up (s).
     pub seconds: f64,
-    /// States published (one per period run).
-    pub periods: u64,
-    /// Wake-ups more than `late_threshold_us` after their deadline.
-    pub late_wakeups: u64,
+    /// The loop's counts, as top-level keys.
+    #[serde(flatten)]
+    pub counts: Counts,
     pub late_threshold_us: u64,
     pub worst_lateness_us: f64,
     pub lateness_us: Option<Percentiles>,
     /// The loop's work per period (wake-up to notification).
     pub work_us: Option<Percentiles>,
-    pub skipped_periods: u64,
-    /// Periods without a fresh command (each one held by the watchdog), the start-up ones
-    /// before the reproducer's first command included.
-    pub missed_commands: u64,
-    /// Periods without a fresh command after the first fresh command (the reproducer
-    /// attached): the ones a running reproducer missed, or held by a crash or restart.
-    pub missed_after_attach: u64,
-    /// Periods from the first fresh command on (that one's included): `missed_after_attach`'s
-    /// denominator; 0 if no command came.
-    pub periods_after_attach: u64,
-    /// Distinct commands seen on the blackboard (several written within one period count once).
-    pub commands_received: u64,
-    pub rejected_commands: u64,
     /// Reproducer's answer time (state timestamp to command sent).
     pub answer_us: Option<Percentiles>,
-    /// Watchdog trips: commanded -> holding.
-    pub hold_entries: u64,
-    /// Periods published with `STATE_HOLDING`.
-    pub held_periods: u64,
-    pub pushes: u64,
-    pub publish_errors: u64,
-    pub notify_errors: u64,
-    /// Times the command reader moved to a replaced command board (after a reproducer crash).
-    pub command_reattaches: u64,
-    pub reattach_errors: u64,
-    /// Periods whose command broke a limit and was clamped (published with `STATE_LIMITED`).
-    pub limited_periods: u64,
-    /// Of those, the periods that clamped the acceleration (`--max-acceleration`), the velocity
-    /// (`--max-velocity`), the workspace (`--workspace-min`, `--workspace-max`).
-    pub limited_acceleration: u64,
-    pub limited_velocity: u64,
-    pub limited_workspace: u64,
     pub effectors: Vec<FinalEffector>,
 }
 
+/// The counts read as the report's own fields (`stats.pushes`), as they stand in its JSON.
 impl Statistics {
     pub fn new(
         robot: &str,
@@ -223,30 +193,12 @@ impl Statistics {
             period_us,
             watchdog,
             seconds,
-            periods: c.periods,
-            late_wakeups: c.late_wakeups,
+            counts: c.counts,
             late_threshold_us: LATE_WAKEUP_US,
             worst_lateness_us: lateness_us.as_ref().map_or(0.0, |p| p.max),
             lateness_us,
             work_us: Percentiles::of(&c.work_ns),
-            skipped_periods: c.skipped_periods,
-            missed_commands: c.missed_commands,
-            missed_after_attach: c.missed_after_attach,
-            periods_after_attach: c.periods_after_attach,
-            commands_received: c.commands_received,
-            rejected_commands: c.rejected_commands,
             answer_us: Percentiles::of(&c.answer_ns),
-            hold_entries: c.hold_entries,
-            held_periods: c.held_periods,
-            pushes: c.pushes,
-            publish_errors: c.publish_errors,
-            notify_errors: c.notify_errors,
-            command_reattaches: c.command_reattaches,
-            reattach_errors: c.reattach_errors,
-            limited_periods: c.limited_periods,
-            limited_acceleration: c.limited_acceleration,
-            limited_velocity: c.limited_velocity,
-            limited_workspace: c.limited_workspace,
             effectors,
         }
     }

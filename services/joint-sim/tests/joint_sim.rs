@@ -11,15 +11,14 @@ use skillspring_proto::shm::{
 };
 use skillspring_test_support::session::listening_session;
 use skillspring_test_support::shm::holding;
-use skillspring_test_support::{binary, free_port, temp_dir, Process};
+use skillspring_test_support::{binary, free_port, remote_train_args, Process};
 use support::*;
 
 const WAIT: Duration = Duration::from_secs(10);
 
 #[test]
 fn without_commands_it_publishes_at_about_1_khz_and_holds() {
-    let (prefix, robot) = names("rate");
-    let dir = temp_dir("rate");
+    let (prefix, robot, dir) = per_test("rate");
     let peer = Peer::new(&prefix, &robot, true);
     let _sim = joint_sim(
         &prefix,
@@ -52,11 +51,8 @@ fn without_commands_it_publishes_at_about_1_khz_and_holds() {
 
 #[test]
 fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
-    let (prefix, robot) = names("follow");
-    let dir = temp_dir("follow");
-    let mut peer = Peer::new(&prefix, &robot, true);
-    peer.open_commands(WAIT).expect("a command publisher");
-    peer.listen();
+    let (prefix, robot, dir) = per_test("follow");
+    let peer = Peer::reproducer(&prefix, &robot, true, WAIT);
     // A watchdog of 100 periods: a stall of the test process (a busy two-core machine) must
     // not make the joint side hold while the test checks the integration.
     let watchdog = 100;
@@ -134,10 +130,7 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     );
     assert!(holding(&later));
 
-    let status = sim.terminate(WAIT);
-    let stdout = sim.stdout_text();
-    assert!(status.expect("exits on SIGTERM").success());
-    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    let stats = stats_at_exit(&mut sim, WAIT);
     assert!(stats["hold_entries"].as_u64() >= Some(1), "{stats}");
     assert!(stats["commands_received"].as_u64() > Some(50), "{stats}");
     assert_eq!(stats["rejected_commands"], 0, "{stats}");
@@ -145,11 +138,8 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
 
 #[test]
 fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
-    let (prefix, robot) = names("limits");
-    let dir = temp_dir("limits");
-    let mut peer = Peer::new(&prefix, &robot, true);
-    peer.open_commands(WAIT).expect("a command publisher");
-    peer.listen();
+    let (prefix, robot, dir) = per_test("limits");
+    let peer = Peer::reproducer(&prefix, &robot, true, WAIT);
     // Limits small enough to reach all three within 0.8 s: 10 m/s^2, 1 m/s, a wall at x = 0.5.
     let mut sim = joint_sim(
         &prefix,
@@ -205,10 +195,7 @@ fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
     let last = commanded.last().unwrap();
     assert!(last.effectors[0].position[0] > 0.49, "{last:?}");
 
-    let status = sim.terminate(WAIT);
-    let stdout = sim.stdout_text();
-    assert!(status.expect("exits on SIGTERM").success());
-    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    let stats = stats_at_exit(&mut sim, WAIT);
     for key in [
         "limited_periods",
         "limited_acceleration",
@@ -228,8 +215,7 @@ fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
 
 #[test]
 fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
-    let (prefix, robot) = names("script");
-    let dir = temp_dir("script");
+    let (prefix, robot, dir) = per_test("script");
     let script = dir.join("pushes.json");
     std::fs::write(
         &script,
@@ -270,15 +256,10 @@ fn a_scripted_push_moves_a_holding_effector_and_stats_appear_on_sigterm() {
     assert_eq!(moved.effectors[1].position[0], 1.0);
     assert!(moved.effectors[1].velocity[1] < 0.1);
 
-    let status = sim.terminate(WAIT);
-    let stdout = sim.stdout_text();
-    assert!(status.expect("exits on SIGTERM").success());
+    let printed = stats_at_exit(&mut sim, WAIT);
     let text = std::fs::read_to_string(&stats_path).expect("the stats file");
     let stats: serde_json::Value = serde_json::from_str(&text).expect("stats JSON");
-    assert_eq!(
-        stats,
-        serde_json::from_str::<serde_json::Value>(stdout.trim()).expect("stats on stdout")
-    );
+    assert_eq!(stats, printed, "the stats file and the stats on stdout");
     assert_eq!(stats["pushes"], 1);
     assert_eq!(stats["hold_entries"], 0);
     assert_eq!(stats["held_periods"], stats["periods"]);
@@ -304,8 +285,7 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     // As on a robot host: a hub peer (the trainer's role, here a session of the test's own)
     // that the joint side only connects to, and the asking peer, also connected to the hub
     // only. Peers do not forward queries, so this works because the joint side listens too.
-    let (prefix, robot) = names("zpush");
-    let dir = temp_dir("zpush");
+    let (prefix, robot, dir) = per_test("zpush");
     let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let hub = listening_session(&hub_endpoint).await;
     let peer = Peer::new(&prefix, &robot, true);
@@ -403,8 +383,7 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
     // without releasing anything (as a writer that does not follow `acquire_command_entry`):
     // the joint side's sweep frees the port, its monitor releases the dead claim, and the next
     // writer gets slot 0 on the same board, once per killed reproducer.
-    let (prefix, robot) = names("reattach");
-    let dir = temp_dir("reattach");
+    let (prefix, robot, dir) = per_test("reattach");
     let watcher = Peer::new(&prefix, &robot, false);
     let mut sim = joint_sim(&prefix, &robot, dir.join("sim.log"), &[]);
     watcher.wait_for(WAIT, |_| true).expect("a first state");
@@ -442,21 +421,10 @@ fn a_reproducer_killed_twice_is_replaced_by_a_third_one() {
         "{log}"
     );
     // Dead subscribers and listeners did not disturb publishing.
-    let status = sim.terminate(WAIT);
-    let stdout = sim.stdout_text();
-    assert!(status.expect("exits on SIGTERM").success());
-    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    let stats = stats_at_exit(&mut sim, WAIT);
     assert!(stats["hold_entries"].as_u64() >= Some(3), "{stats}");
     // The board was never replaced: the claims were released.
-    for key in [
-        "command_reattaches",
-        "reattach_errors",
-        "publish_errors",
-        "notify_errors",
-        "rejected_commands",
-    ] {
-        assert_eq!(stats[key], 0, "{key}: {stats}");
-    }
+    assert_no_failures(&stats);
     watcher.remove_dead_nodes();
 }
 
@@ -468,8 +436,7 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
     // fixed frames, --autostart: the joint side is not holding) and is held once it is killed.
     // No board is ever replaced.
     const ROUNDS: usize = 50;
-    let (prefix, robot) = names("restarts");
-    let dir = temp_dir("restarts");
+    let (prefix, robot, dir) = per_test("restarts");
     let bin = binary("skillspring-reproducer");
     // A trainer on loopback with a model of a synthetic reach skill (start and goal frames).
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
@@ -517,17 +484,10 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
         ok
     });
     assert!(added, "the trainer takes no demos");
-    let train = [
-        "train",
-        "--skill",
-        "reach",
-        "--components",
-        "4",
-        "--wait",
-        "--connect",
-        &endpoint,
-    ];
-    assert!(skill(&train), "training failed");
+    assert!(
+        skill(&remote_train_args("reach", "4", &endpoint)),
+        "training failed"
+    );
 
     let watcher = Peer::new(&prefix, &robot, false);
     let mut sim = joint_sim(&prefix, &robot, dir.join("sim.log"), &["--start", "0,0,0"]);
@@ -614,10 +574,7 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
             assert_eq!(entry.get().sent_ns, 0, "slot {key} was written");
         }
     }
-    let status = sim.terminate(WAIT);
-    let stdout = sim.stdout_text();
-    assert!(status.expect("exits on SIGTERM").success());
-    let stats: serde_json::Value = serde_json::from_str(stdout.trim()).expect("stats JSON");
+    let stats = stats_at_exit(&mut sim, WAIT);
     println!(
         "joint-sim: {} periods, {} missed ({} after the first reproducer attached), {} hold \
          entries, {} commands",
@@ -643,22 +600,13 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
         stats["periods_after_attach"].as_u64() < stats["periods"].as_u64(),
         "{stats}"
     );
-    for key in [
-        "command_reattaches",
-        "reattach_errors",
-        "publish_errors",
-        "notify_errors",
-        "rejected_commands",
-    ] {
-        assert_eq!(stats[key], 0, "{key}: {stats}");
-    }
+    assert_no_failures(&stats);
     watcher.remove_dead_nodes();
 }
 
 #[test]
 fn a_killed_joint_side_restarts_and_its_states_reach_the_same_subscriber() {
-    let (prefix, robot) = names("restart");
-    let dir = temp_dir("restart");
+    let (prefix, robot, dir) = per_test("restart");
     let watcher = Peer::new(&prefix, &robot, true);
     let mut sim = joint_sim(&prefix, &robot, dir.join("sim1.log"), &[]);
     watcher

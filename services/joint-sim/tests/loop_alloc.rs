@@ -20,8 +20,7 @@ use skillspring_joint_sim::control::{self, Inputs};
 use skillspring_joint_sim::ports::{self, RobotPorts};
 use skillspring_joint_sim::push::{Push, PushQueue};
 use skillspring_joint_sim::stats::LoopStatus;
-use skillspring_test_support::temp_dir;
-use support::{names, Peer};
+use support::{per_test, Peer};
 
 struct Counting;
 static ARMED: AtomicBool = AtomicBool::new(false);
@@ -61,8 +60,7 @@ static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
-    let (prefix, robot) = names("alloc");
-    let dir = temp_dir("alloc");
+    let (prefix, robot, dir) = per_test("alloc");
     let script = dir.join("pushes.json");
     // Scripted pushes inside the counted window.
     let entries: Vec<String> = (0..20)
@@ -148,11 +146,11 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
     );
     println!(
         "{periods} counted periods: {allocations} allocations, {frees} frees; {} commands, {} pushes",
-        stats.commands_received, stats.pushes
+        stats.counts.commands_received, stats.counts.pushes
     );
     assert!(periods > 200, "only {periods} periods while counting");
-    assert!(stats.pushes >= 30, "{stats:?}");
-    assert!(stats.commands_received > 200, "{stats:?}");
+    assert!(stats.counts.pushes >= 30, "{stats:?}");
+    assert!(stats.counts.commands_received > 200, "{stats:?}");
     // One allocation per published state (iceoryx2's sample bookkeeping), give or take the
     // state being published when counting started or stopped.
     assert!(

@@ -29,6 +29,12 @@ pub fn names(test: &str) -> (String, String) {
     )
 }
 
+/// [`names`] and a fresh temp dir (for logs and files), all three of `test`.
+pub fn per_test(test: &str) -> (String, String, PathBuf) {
+    let (prefix, robot) = names(test);
+    (prefix, robot, skillspring_test_support::temp_dir(test))
+}
+
 /// A running `skillspring-joint-sim` with `--iox-prefix`, `--robot` and `extra`; its stderr
 /// goes to `log`, its stdout (the statistics, [`Process::stdout_text`] once it exited) is
 /// piped. Dropped, it is sent SIGTERM first, so that it removes its shared memory.
@@ -41,6 +47,33 @@ pub fn joint_sim(prefix: &str, robot: &str, log: PathBuf, extra: &[&str]) -> Pro
         .stdout(Stdio::piped());
     Process::start("skillspring-joint-sim", &mut command, &log)
         .terminate_on_drop(Duration::from_secs(5))
+}
+
+/// SIGTERMs `sim` (started by [`joint_sim`]), checks that it exits successfully, and returns
+/// the statistics it printed on stdout.
+pub fn stats_at_exit(sim: &mut Process, timeout: Duration) -> serde_json::Value {
+    let status = sim.terminate(timeout);
+    let stdout = sim.stdout_text();
+    assert!(status.expect("exits on SIGTERM").success());
+    serde_json::from_str(stdout.trim()).expect("stats JSON")
+}
+
+/// The counters of failures a sound joint side never has: a command board replaced (its
+/// claims not released), a state or wake-up not published, a command refused.
+pub const FAILURE_COUNTERS: [&str; 5] = [
+    "command_reattaches",
+    "reattach_errors",
+    "publish_errors",
+    "notify_errors",
+    "rejected_commands",
+];
+
+/// Checks that every counter of [`FAILURE_COUNTERS`] in `stats` is 0.
+#[track_caller]
+pub fn assert_no_failures(stats: &serde_json::Value) {
+    for key in FAILURE_COUNTERS {
+        assert_eq!(stats[key], 0, "{key}: {stats}");
+    }
 }
 
 /// The iceoryx2 config of a test prefix (iceoryx2's defaults, as the joint side's); `cleanup`
@@ -87,6 +120,15 @@ impl Peer {
             robot: robot.to_string(),
             node,
         }
+    }
+
+    /// A peer that acts as the reproducer: [`Peer::new`] with the command writer taken
+    /// (within `timeout`) and a state-ready listener.
+    pub fn reproducer(prefix: &str, robot: &str, cleanup: bool, timeout: Duration) -> Peer {
+        let mut peer = Peer::new(prefix, robot, cleanup);
+        peer.open_commands(timeout).expect("a command publisher");
+        peer.listen();
+        peer
     }
 
     /// Takes the command blackboard's writer, retrying until `timeout` (a dead node may hold
