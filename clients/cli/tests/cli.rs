@@ -3,9 +3,10 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use common::{ok, s, scratch, skill, synth_2d};
+use skillspring_test_support::{floats, max_abs_diff, pbdlib_dir, reproduce_args};
 
 use serde_json::Value;
 
@@ -13,32 +14,11 @@ fn read(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-fn floats(v: &Value) -> Vec<f64> {
-    match v {
-        Value::Array(a) => a.iter().flat_map(floats).collect(),
-        Value::Number(n) => vec![n.as_f64().unwrap()],
-        other => panic!("not a number: {other}"),
-    }
-}
-
-fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
-}
-
 #[test]
 fn train_and_reproduce_files_match_pbdlib() {
-    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
-    if !data.join("lqr01.expected.json").exists() {
-        println!(
-            "skipped: pbdlib reference data not found at {}",
-            data.display()
-        );
+    let Some(data) = pbdlib_dir() else {
         return;
-    }
+    };
     let dir = scratch("pbdlib");
     let model = dir.join("lqr01.model.json");
     let out = skill(&[
@@ -60,16 +40,7 @@ fn train_and_reproduce_files_match_pbdlib() {
         let frames = data.join(format!("lqr01.new{}.frames.json", k + 1));
         let x0: Vec<String> = floats(&case["x0"]).iter().map(|v| v.to_string()).collect();
         let repro = dir.join(format!("new{}.repro.json", k + 1));
-        let out = skill(&[
-            "reproduce",
-            s(&model),
-            "--frames",
-            s(&frames),
-            "--x0",
-            &x0.join(","),
-            "-o",
-            s(&repro),
-        ]);
+        let out = skill(&reproduce_args(&model, &frames, &x0.join(","), &[], &repro));
         ok(&out);
         let ours = read(&repro);
         for key in ["attractor", "x"] {
@@ -226,69 +197,23 @@ fn bad_reproduce_inputs_are_refused() {
     let out = dir.join("r.json");
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
-            vec![
-                "reproduce",
-                s(&model),
-                "--frames",
-                s(&frames),
-                "--x0",
-                "1",
-                "-o",
-                s(&out),
-            ],
+            reproduce_args(&model, &frames, "1", &[], &out),
             "--x0 has 1 numbers but the model is 2-D",
         ),
         (
-            vec![
-                "reproduce",
-                s(&model),
-                "--frames",
-                s(&singular),
-                "--x0",
-                "0,0",
-                "-o",
-                s(&out),
-            ],
+            reproduce_args(&model, &singular, "0,0", &[], &out),
             "frame 1 (goal): A is not invertible",
         ),
         (
-            vec![
-                "reproduce",
-                s(&model),
-                "--frames",
-                s(&one),
-                "--x0",
-                "0,0",
-                "-o",
-                s(&out),
-            ],
+            reproduce_args(&model, &one, "0,0", &[], &out),
             "the situation gives 1 frames but the model has 2",
         ),
         (
-            vec![
-                "reproduce",
-                s(&broken),
-                "--frames",
-                s(&frames),
-                "--x0",
-                "0,0",
-                "-o",
-                s(&out),
-            ],
+            reproduce_args(&broken, &frames, "0,0", &[], &out),
             "not symmetric positive definite",
         ),
         (
-            vec![
-                "reproduce",
-                s(&model),
-                "--frames",
-                s(&frames),
-                "--x0",
-                "0,0",
-                "--dt=-1",
-                "-o",
-                s(&out),
-            ],
+            reproduce_args(&model, &frames, "0,0", &["--dt=-1"], &out),
             "dt must be a positive",
         ),
     ];

@@ -169,11 +169,8 @@ fn commands_against_a_port_with_nothing_listening_fail_within_the_timeout() {
 /// Writes `demos` 2-D reach demonstrations of `samples` samples each, two frames.
 fn write_demos(path: &Path, demos: usize, samples: usize) -> DemosFile {
     let file = reach_demos(&ReachTask {
-        dim: 2,
-        demos,
         samples,
-        distractor: false,
-        ..ReachTask::default()
+        ..ReachTask::two_frames(2, demos)
     });
     std::fs::write(path, serde_json::to_string(&file).unwrap()).unwrap();
     file

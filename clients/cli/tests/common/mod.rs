@@ -1,19 +1,14 @@
-//! What the `skill` tests share: running the binary, scratch folders, reading its output, and
-//! the real skillspring-trainer started on a free loopback port with a temporary data dir.
+//! What the `skill` tests add to the workspace's test support (`skillspring-test-support`):
+//! scratch folders, reading the CLI's output and errors, and the real trainer waited for
+//! through `skill` itself.
 
 #![allow(dead_code)] // each test file uses its own part of this
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
-pub fn skill(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_skill"))
-        .args(args)
-        .output()
-        .expect("run skill")
-}
+pub use skillspring_test_support::{free_port, skill};
 
 /// A fresh folder for one test under the system temp dir.
 pub fn scratch(name: &str) -> PathBuf {
@@ -58,65 +53,35 @@ pub fn synth_2d(path: &Path, extra: &[&str]) {
     assert!(out.status.success(), "{out:?}");
 }
 
-/// A loopback port with nothing listening on it (just released by the OS).
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 pub fn manifest_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A binary of the workspace beside the test executables' `deps` folder (`cargo build
-/// --release --workspace` puts it there).
-pub fn binary(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("the test's own path");
-    let deps = exe.parent().expect("the test's folder");
-    let path = deps.parent().expect("target/<profile>").join(name);
-    assert!(
-        path.exists(),
-        "{} is not built: run `cargo build --release --workspace` first",
-        path.display()
-    );
-    path
-}
-
-/// The real skillspring-trainer on a free loopback port (multicast scouting is off by
-/// default), its data in a fresh folder, its log beside it; killed when dropped.
+/// The real skillspring-trainer on a free loopback port (the support crate's process, its
+/// data in a fresh folder, its log beside it; killed when dropped), serving before the test's
+/// first command.
 pub struct Trainer {
-    child: Child,
+    trainer: skillspring_test_support::trainer::Trainer,
     pub connect: String,
-    pub log: PathBuf,
 }
 
 impl Trainer {
     pub fn start(dir: &Path, extra: &[&str]) -> Trainer {
-        let connect = format!("tcp/127.0.0.1:{}", free_port());
-        let log = dir.join("trainer.log");
-        let child = Command::new(binary("skillspring-trainer"))
-            .args(["--listen", &connect, "--data-dir"])
-            .arg(dir.join("trainer-data"))
-            .args(extra)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log).expect("a log file"))
-            .spawn()
-            .expect("start the trainer");
+        let trainer = skillspring_test_support::trainer::Trainer::start(
+            free_port(),
+            &dir.join("trainer-data"),
+            extra,
+        );
         let trainer = Trainer {
-            child,
-            connect,
-            log,
+            connect: trainer.endpoint.clone(),
+            trainer,
         };
         trainer.wait_until_serving();
         trainer
     }
 
-    /// Until the trainer answers (any answer, an error included), so that the first command
-    /// of a test is not the one that finds it still starting.
+    /// Until the trainer answers `skill` (any answer, an error included), so that the first
+    /// command of a test is not the one that finds it still starting.
     fn wait_until_serving(&self) {
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
@@ -137,16 +102,9 @@ impl Trainer {
                 Instant::now() < deadline,
                 "the trainer did not start serving: {}\n{}",
                 stderr(&out),
-                std::fs::read_to_string(&self.log).unwrap_or_default()
+                self.trainer.log_text()
             );
             std::thread::sleep(Duration::from_millis(100));
         }
-    }
-}
-
-impl Drop for Trainer {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
