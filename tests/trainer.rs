@@ -147,15 +147,15 @@ async fn check_remote_equals_offline(
         .max(max_abs_diff(a.2, b.2));
     println!(
         "{skill}: trainer model vs offline `skill train`: max |diff| = {diff:e}, {} iterations",
-        remote.iterations
+        remote.info.iterations
     );
     assert_eq!(
         diff, 0.0,
         "the trainer's model differs from the offline one"
     );
     assert_eq!(
-        (remote.iterations, remote.log_likelihood),
-        (local.iterations, local.log_likelihood)
+        (remote.info.iterations, remote.info.log_likelihood),
+        (local.info.iterations, local.info.log_likelihood)
     );
 }
 

@@ -257,7 +257,7 @@ fn default_phase_tau() -> f64 {
     1.0
 }
 
-/// `*.model.json`: a TP-GMM over `[input; attractor]`.
+/// `*.model.json`: a TP-GMM over `[input; attractor]`, and what the model is besides it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelFile {
@@ -267,6 +267,17 @@ pub struct ModelFile {
     pub mu: Vec<Vec<Vec<f64>>>,
     /// Z^Sigma_ij (K x P x (U+D) x (U+D)).
     pub sigma: Vec<Vec<Rows>>,
+    /// Written as keys of their own beside `priors`, `mu` and `sigma` (FORMATS.md).
+    #[serde(flatten)]
+    pub info: ModelInfo,
+}
+
+/// What a trained model is besides its Gaussians: its frames, gains and input, the timing of
+/// its demonstrations, how EM went and the settings it was trained with. One home for the
+/// model file and the model crate's `TrainedModel`, which holds it beside its `TpGmm`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelInfo {
     /// Candidate frame names (P); `frames` in the file (FORMATS.md), `frame_names` everywhere
     /// else.
     #[serde(rename = "frames")]
@@ -280,7 +291,7 @@ pub struct ModelFile {
     pub steps: usize,
     /// Mean log-likelihood per datapoint at the last EM iteration, as pbdlib reports it: computed
     /// by that iteration's E-step, so it scores the parameters *before* the last M-step (one
-    /// iteration old), not the `priors`, `mu`, `sigma` written here.
+    /// iteration old), not the `priors`, `mu`, `sigma` written with it.
     pub log_likelihood: f64,
     pub iterations: usize,
     /// Mean log-likelihood at every EM iteration.

@@ -8,8 +8,8 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::files::{
-    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, ReproFile,
-    SampledPath, TrainingSettings,
+    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, ModelInfo,
+    ReproFile, SampledPath, TrainingSettings,
 };
 pub use crate::lifecycle::ReproducerState;
 
@@ -548,21 +548,21 @@ impl WireModel {
             priors: m.priors.clone(),
             mu,
             sigma,
-            frame_names: m.frame_names.clone(),
-            kp: m.kp,
-            kv: m.kv,
-            input_kind: m.input.kind,
-            input_dim: m.input.dim as u64,
-            phase_alpha: m.input.phase_alpha,
-            phase_tau: m.input.phase_tau,
-            input_min: m.input.min.clone(),
-            input_max: m.input.max.clone(),
-            dt: m.dt,
-            steps: m.steps as u64,
-            log_likelihood: m.log_likelihood,
-            iterations: m.iterations as u64,
-            log_likelihood_history: m.log_likelihood_history.clone(),
-            settings: m.settings.clone(),
+            frame_names: m.info.frame_names.clone(),
+            kp: m.info.kp,
+            kv: m.info.kv,
+            input_kind: m.info.input.kind,
+            input_dim: m.info.input.dim as u64,
+            phase_alpha: m.info.input.phase_alpha,
+            phase_tau: m.info.input.phase_tau,
+            input_min: m.info.input.min.clone(),
+            input_max: m.info.input.max.clone(),
+            dt: m.info.dt,
+            steps: m.info.steps as u64,
+            log_likelihood: m.info.log_likelihood,
+            iterations: m.info.iterations as u64,
+            log_likelihood_history: m.info.log_likelihood_history.clone(),
+            settings: m.info.settings.clone(),
         })
     }
 
@@ -586,23 +586,25 @@ impl WireModel {
                         .collect()
                 })
                 .collect(),
-            frame_names: self.frame_names.clone(),
-            kp: self.kp,
-            kv: self.kv,
-            input: InputSpec {
-                kind: self.input_kind,
-                dim: size("input_dim", self.input_dim)?,
-                phase_alpha: self.phase_alpha,
-                phase_tau: self.phase_tau,
-                min: self.input_min.clone(),
-                max: self.input_max.clone(),
+            info: ModelInfo {
+                frame_names: self.frame_names.clone(),
+                kp: self.kp,
+                kv: self.kv,
+                input: InputSpec {
+                    kind: self.input_kind,
+                    dim: size("input_dim", self.input_dim)?,
+                    phase_alpha: self.phase_alpha,
+                    phase_tau: self.phase_tau,
+                    min: self.input_min.clone(),
+                    max: self.input_max.clone(),
+                },
+                dt: self.dt,
+                steps: size("steps", self.steps)?,
+                log_likelihood: self.log_likelihood,
+                iterations: size("iterations", self.iterations)?,
+                log_likelihood_history: self.log_likelihood_history.clone(),
+                settings: self.settings.clone(),
             },
-            dt: self.dt,
-            steps: size("steps", self.steps)?,
-            log_likelihood: self.log_likelihood,
-            iterations: size("iterations", self.iterations)?,
-            log_likelihood_history: self.log_likelihood_history.clone(),
-            settings: self.settings.clone(),
         })
     }
 }

@@ -2,7 +2,7 @@
 //! time, and (feature `model`) ones trained on synthetic reach demonstrations.
 
 use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_proto::{InputKind, InputSpec, ModelFile, TrainingSettings};
+use skillspring_proto::{InputKind, InputSpec, ModelFile, ModelInfo, TrainingSettings};
 
 /// The model message of version `version` of `skill`.
 pub fn model_message(skill: &str, version: u64, file: &ModelFile) -> ModelMessage {
@@ -42,23 +42,25 @@ pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
         priors: vec![0.5, 0.5],
         mu: vec![mu0, mu1],
         sigma: vec![sigma0, sigma1],
-        frame_names: vec![frame.into()],
-        kp,
-        kv: (2.0f64 * kp).sqrt(),
-        input: InputSpec {
-            kind: InputKind::Time,
-            dim: 1,
-            phase_alpha: 100f64.ln(),
-            phase_tau: 1.0,
-            min: vec![0.0],
-            max: vec![1.0],
+        info: ModelInfo {
+            frame_names: vec![frame.into()],
+            kp,
+            kv: (2.0f64 * kp).sqrt(),
+            input: InputSpec {
+                kind: InputKind::Time,
+                dim: 1,
+                phase_alpha: 100f64.ln(),
+                phase_tau: 1.0,
+                min: vec![0.0],
+                max: vec![1.0],
+            },
+            dt: 0.01,
+            steps: 100,
+            log_likelihood: 0.0,
+            iterations: 1,
+            log_likelihood_history: vec![0.0],
+            settings,
         },
-        dt: 0.01,
-        steps: 100,
-        log_likelihood: 0.0,
-        iterations: 1,
-        log_likelihood_history: vec![0.0],
-        settings,
     }
 }
 

@@ -111,9 +111,11 @@ fn run(
     let em_median_s = times[times.len() / 2];
     let model = trained_model(&prepared, fit);
 
-    let mut reproducer =
-        Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))
-            .map_err(|e| CliError::Usage(e.to_string()))?;
+    let mut reproducer = Reproducer::new(
+        &model.gmm,
+        ReproducerOptions::constant(model.info.kp, model.info.kv),
+    )
+    .map_err(|e| CliError::Usage(e.to_string()))?;
     let demo = &prepared.demos.demos[0];
     let poses: Vec<_> = demo.frames.iter().map(|f| f[0].clone()).collect();
     let d = model.gmm.out_dim();
@@ -148,8 +150,8 @@ fn run(
     let out = serde_json::json!({
         "em_median_s": em_median_s,
         "em_min_s": times[0],
-        "iterations": model.iterations,
-        "log_likelihood": model.log_likelihood,
+        "iterations": model.info.iterations,
+        "log_likelihood": model.info.log_likelihood,
         "tick_median_ns": percentile(&tick_ns, 0.5),
         "tick_p99_ns": percentile(&tick_ns, 0.99),
         "tick_max_ns": tick_ns[tick_ns.len() - 1],

@@ -49,8 +49,8 @@ pub fn run(out: &Path, dim: usize, seed: u64) -> Result<(), CliError> {
     write_json(&model_path, &model.to_file())?;
     println!(
         "2. trained a TP-GMM with K = 5 in {} EM iterations (mean log-likelihood {:.3}) -> {}",
-        model.iterations,
-        model.log_likelihood,
+        model.info.iterations,
+        model.info.log_likelihood,
         model_path.display()
     );
 
@@ -68,7 +68,7 @@ pub fn run(out: &Path, dim: usize, seed: u64) -> Result<(), CliError> {
     );
 
     let mut repro_settings = ReproduceSettings::for_model(&model);
-    repro_settings.steps = model.steps + 100;
+    repro_settings.steps = model.info.steps + 100;
     repro_settings.samples = 3;
     let x0: Vec<f64> = situation.start.b.iter().map(|v| v + 0.05).collect();
     let repro = reproduce(
@@ -102,11 +102,11 @@ fn print_relevance(model: &TrainedModel, relevance: &[Vec<f64>]) {
             .map(|j| range.clone().map(|s| relevance[s][j]).sum::<f64>() / n)
             .collect()
     };
-    let third = model.steps / 3;
+    let third = model.info.steps / 3;
     println!(
         "5. frame relevance ({}): first third {}, last third {}",
-        model.frame_names.join(", "),
+        model.info.frame_names.join(", "),
         fmt(&mean_relevance(0..third)),
-        fmt(&mean_relevance(2 * third..model.steps))
+        fmt(&mean_relevance(2 * third..model.info.steps))
     );
 }

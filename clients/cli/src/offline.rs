@@ -56,8 +56,8 @@ pub fn train_here(
         file.demos.len(),
         model.gmm.frames(),
         model.gmm.out_dim(),
-        model.iterations,
-        model.log_likelihood,
+        model.info.iterations,
+        model.info.log_likelihood,
         output.display()
     );
     Ok(())

@@ -1,27 +1,17 @@
 //! A trained skill: the TP-GMM plus what reproduction needs (gains, input, dt), and its file form.
 
 use nalgebra::{DMatrix, DVector};
-use skillspring_proto::{InputKind, InputSpec, ModelFile, TrainingSettings};
+use skillspring_proto::{InputKind, ModelFile, ModelInfo};
 
 use crate::gmm::TpGmm;
 use crate::linalg::{cholesky_into, NotPositiveDefinite};
 
-/// A model as trained, ready to reproduce.
+/// A model as trained, ready to reproduce: the Gaussians, and what the model file says
+/// besides them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainedModel {
     pub gmm: TpGmm,
-    pub frame_names: Vec<String>,
-    pub kp: f64,
-    pub kv: f64,
-    pub input: InputSpec,
-    pub dt: f64,
-    pub steps: usize,
-    /// EM's last mean log-likelihood, one iteration old (see [`crate::em::EmFit`]).
-    pub log_likelihood: f64,
-    pub iterations: usize,
-    /// Mean log-likelihood at every EM iteration.
-    pub log_likelihood_history: Vec<f64>,
-    pub settings: TrainingSettings,
+    pub info: ModelInfo,
 }
 
 /// What is wrong with a model file.
@@ -84,16 +74,7 @@ impl TrainedModel {
                         .collect()
                 })
                 .collect(),
-            frame_names: self.frame_names.clone(),
-            kp: self.kp,
-            kv: self.kv,
-            input: self.input.clone(),
-            dt: self.dt,
-            steps: self.steps,
-            log_likelihood: self.log_likelihood,
-            iterations: self.iterations,
-            log_likelihood_history: self.log_likelihood_history.clone(),
-            settings: self.settings.clone(),
+            info: self.info.clone(),
         }
     }
 
@@ -104,16 +85,7 @@ impl TrainedModel {
         let gmm = gaussians(f, sizes)?;
         Ok(TrainedModel {
             gmm,
-            frame_names: f.frame_names.clone(),
-            kp: f.kp,
-            kv: f.kv,
-            input: f.input.clone(),
-            dt: f.dt,
-            steps: f.steps,
-            log_likelihood: f.log_likelihood,
-            iterations: f.iterations,
-            log_likelihood_history: f.log_likelihood_history.clone(),
-            settings: f.settings.clone(),
+            info: f.info.clone(),
         })
     }
 }
@@ -133,38 +105,41 @@ fn check_file(f: &ModelFile) -> Result<(usize, usize, usize), ModelError> {
     if p == 0 {
         shape("mu[0]", 0, 1)?;
     }
-    shape("frames", f.frame_names.len(), p)?;
-    if !(f.input.dim >= 1 && f.input.dim < v) {
+    shape("frames", f.info.frame_names.len(), p)?;
+    if !(f.info.input.dim >= 1 && f.info.input.dim < v) {
         return Err(ModelError::InputDim {
-            dim: f.input.dim,
+            dim: f.info.input.dim,
             v,
         });
     }
-    for (name, range) in [("input.min", &f.input.min), ("input.max", &f.input.max)] {
+    for (name, range) in [
+        ("input.min", &f.info.input.min),
+        ("input.max", &f.info.input.max),
+    ] {
         if !range.is_empty() {
-            shape(name, range.len(), f.input.dim)?;
+            shape(name, range.len(), f.info.input.dim)?;
         }
         if range.iter().any(|x| !x.is_finite()) {
             return Err(ModelError::NonFinite { field: name });
         }
     }
-    if f.input.kind != InputKind::Task && f.input.dim != 1 {
+    if f.info.input.kind != InputKind::Task && f.info.input.dim != 1 {
         return Err(ModelError::ScalarInput {
-            kind: f.input.kind,
-            dim: f.input.dim,
+            kind: f.info.input.kind,
+            dim: f.info.input.dim,
         });
     }
     for (name, value) in [
-        ("kp", f.kp),
-        ("dt", f.dt),
-        ("input.phase_tau", f.input.phase_tau),
-        ("input.phase_alpha", f.input.phase_alpha),
+        ("kp", f.info.kp),
+        ("dt", f.info.dt),
+        ("input.phase_tau", f.info.input.phase_tau),
+        ("input.phase_alpha", f.info.input.phase_alpha),
     ] {
         if !(value > 0.0 && value.is_finite()) {
             return Err(ModelError::NotPositive { name, value });
         }
     }
-    if !(f.kv >= 0.0 && f.kv.is_finite()) {
+    if !(f.info.kv >= 0.0 && f.info.kv.is_finite()) {
         return Err(ModelError::NonFinite { field: "kv" });
     }
     if f.priors.iter().any(|x| !x.is_finite()) {
@@ -184,7 +159,7 @@ fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, M
         priors: f.priors.clone(),
         mu: vec![],
         sigma: vec![],
-        input_dim: f.input.dim,
+        input_dim: f.info.input.dim,
     };
     for i in 0..k {
         shape("mu[i]", f.mu[i].len(), p)?;

@@ -137,16 +137,16 @@ impl ReproduceSettings {
     /// pbdlib's recipe for a model: its dt and length, constant gains, moment-matched covariance.
     pub fn for_model(model: &TrainedModel) -> Self {
         ReproduceSettings {
-            dt: model.dt,
-            steps: model.steps,
+            dt: model.info.dt,
+            steps: model.info.steps,
             stiffness: Stiffness::Constant {
-                kp: model.kp,
-                kv: model.kv,
+                kp: model.info.kp,
+                kv: model.info.kv,
             },
             covariance: CovarianceForm::MomentMatched,
             samples: 0,
             seed: 0,
-            noise_correlation: 0.1 * model.steps as f64 * model.dt,
+            noise_correlation: 0.1 * model.info.steps as f64 * model.info.dt,
         }
     }
 }
@@ -188,8 +188,8 @@ impl ReproduceChoices {
         }
         if self.variable_stiffness {
             settings.stiffness = Stiffness::Variable {
-                kp_min: self.kp_min.unwrap_or(model.kp / 2.0),
-                kp_max: self.kp_max.unwrap_or(model.kp * 2.0),
+                kp_min: self.kp_min.unwrap_or(model.info.kp / 2.0),
+                kp_max: self.kp_max.unwrap_or(model.info.kp * 2.0),
             };
         } else if self.kp_min.is_some() || self.kp_max.is_some() {
             return Err(ChoiceError::RangeWithoutVariable);
@@ -214,13 +214,15 @@ pub fn world_components(
     model: &TrainedModel,
     situation: &Situation,
 ) -> Result<WorldComponents, ReproduceError> {
-    let mut reproducer =
-        Reproducer::new(&model.gmm, ReproducerOptions::constant(model.kp, model.kv))?;
+    let mut reproducer = Reproducer::new(
+        &model.gmm,
+        ReproducerOptions::constant(model.info.kp, model.info.kv),
+    )?;
     if situation.frames.len() != model.gmm.frames() {
         return Err(ReproduceError::FrameCount {
             got: situation.frames.len(),
             expected: model.gmm.frames(),
-            names: model.frame_names.join(", "),
+            names: model.info.frame_names.join(", "),
         });
     }
     for (j, poses) in situation.frames.iter().enumerate() {
@@ -243,7 +245,7 @@ pub fn situation_from_file(
         return Err(ReproduceError::FrameCount {
             got: file.frames.len(),
             expected: p,
-            names: model.frame_names.join(", "),
+            names: model.info.frame_names.join(", "),
         });
     }
     let mut frames = Vec::with_capacity(p);
@@ -252,7 +254,7 @@ pub fn situation_from_file(
             || matches!(spec.b, skillspring_proto::FrameOffset::Moving(_));
         let frame_error = |error| ReproduceError::Frame {
             frame: j,
-            name: model.frame_names[j].clone(),
+            name: model.info.frame_names[j].clone(),
             error,
         };
         let poses = frame_poses(spec, d, if moving { steps } else { 1 }).map_err(frame_error)?;
@@ -261,10 +263,10 @@ pub fn situation_from_file(
         }
         frames.push(poses);
     }
-    let input = match (&file.input, model.input.kind) {
+    let input = match (&file.input, model.info.input.kind) {
         (None, InputKind::Task) => {
             return Err(ReproduceError::MissingInput {
-                dim: model.input.dim,
+                dim: model.info.input.dim,
             })
         }
         (Some(_), kind @ (InputKind::Time | InputKind::Phase)) => {
@@ -280,11 +282,11 @@ pub fn situation_from_file(
             }
             let mut out = Vec::with_capacity(rows.len());
             for (row, r) in rows.iter().enumerate() {
-                if r.len() != model.input.dim {
+                if r.len() != model.info.input.dim {
                     return Err(ReproduceError::InputWidth {
                         row,
                         got: r.len(),
-                        dim: model.input.dim,
+                        dim: model.info.input.dim,
                     });
                 }
                 if r.iter().any(|v| !v.is_finite()) {
@@ -438,7 +440,12 @@ pub fn reproduce(
                 reproducer.set_frame(j, pose).map_err(tick)?;
             }
         }
-        input_at(&model.input, t, task_input(model, situation, n)?, &mut u);
+        input_at(
+            &model.info.input,
+            t,
+            task_input(model, situation, n)?,
+            &mut u,
+        );
         let c = reproducer.tick(&u, &x, &dx).map_err(tick)?;
         integrate(&mut x, &mut dx, &c.ddx, settings.dt);
         if !samples.is_empty() {
@@ -482,7 +489,7 @@ fn check_reproduction(
         return Err(ReproduceError::FrameCount {
             got: situation.frames.len(),
             expected: p,
-            names: model.frame_names.join(", "),
+            names: model.info.frame_names.join(", "),
         });
     }
     Ok(())
@@ -494,10 +501,10 @@ fn task_input<'s>(
     situation: &'s Situation,
     n: usize,
 ) -> Result<&'s [f64], ReproduceError> {
-    match (model.input.kind, &situation.input) {
+    match (model.info.input.kind, &situation.input) {
         (InputKind::Task, Some(rows)) => Ok(rows[if rows.len() == 1 { 0 } else { n }].as_slice()),
         (InputKind::Task, None) => Err(ReproduceError::MissingInput {
-            dim: model.input.dim,
+            dim: model.info.input.dim,
         }),
         _ => Ok(&[]),
     }

@@ -2,7 +2,7 @@
 
 use std::ops::ControlFlow;
 
-use skillspring_proto::{DemosFile, InitKind, InputSpec, TrainingSettings};
+use skillspring_proto::{DemosFile, InitKind, InputSpec, ModelInfo, TrainingSettings};
 
 use crate::demos::{check_demos, CheckedDemos, DemosError, Preparation, TrainingData};
 use crate::em::{fit, init_kmeans, init_time_based, EmError, EmFit, EmParams, EmProgress};
@@ -88,27 +88,29 @@ pub fn trained_model(prepared: &Prepared, fit: EmFit) -> TrainedModel {
     let s = &prepared.settings;
     TrainedModel {
         gmm: fit.gmm,
-        frame_names: prepared.demos.frame_names.clone(),
-        kp: s.kp(),
-        kv: s.kv(),
-        input: InputSpec {
-            kind: s.input(),
-            dim: prepared.data.input_dim,
-            phase_alpha: s.phase_alpha(),
-            phase_tau: prepared.demos.mean_duration(),
-            min: (0..prepared.data.input_dim)
-                .map(|k| prepared.data.local[0].row(k).min())
-                .collect(),
-            max: (0..prepared.data.input_dim)
-                .map(|k| prepared.data.local[0].row(k).max())
-                .collect(),
+        info: ModelInfo {
+            frame_names: prepared.demos.frame_names.clone(),
+            kp: s.kp(),
+            kv: s.kv(),
+            input: InputSpec {
+                kind: s.input(),
+                dim: prepared.data.input_dim,
+                phase_alpha: s.phase_alpha(),
+                phase_tau: prepared.demos.mean_duration(),
+                min: (0..prepared.data.input_dim)
+                    .map(|k| prepared.data.local[0].row(k).min())
+                    .collect(),
+                max: (0..prepared.data.input_dim)
+                    .map(|k| prepared.data.local[0].row(k).max())
+                    .collect(),
+            },
+            dt: prepared.demos.dt,
+            steps: prepared.demos.longest(),
+            log_likelihood: fit.log_likelihood,
+            iterations: fit.iterations,
+            log_likelihood_history: fit.history,
+            settings: s.as_settings().clone(),
         },
-        dt: prepared.demos.dt,
-        steps: prepared.demos.longest(),
-        log_likelihood: fit.log_likelihood,
-        iterations: fit.iterations,
-        log_likelihood_history: fit.history,
-        settings: s.as_settings().clone(),
     }
 }
 

@@ -102,7 +102,7 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
     assert_eq!((k, p, d), (6, 3, 3));
     let options = ReproducerOptions {
         stiffness,
-        ..ReproducerOptions::constant(model.kp, model.kv)
+        ..ReproducerOptions::constant(model.info.kp, model.info.kv)
     };
     assert!(options.relevance, "the worst case includes the relevance");
     let mut reproducer = Reproducer::new(&model.gmm, options).unwrap();
@@ -143,11 +143,11 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
                         .map_err(|e| e.to_string())?;
                 }
             }
-            u[0] = (n + 1) as f64 * model.dt;
+            u[0] = (n + 1) as f64 * model.info.dt;
             let command = reproducer.tick(&u, &x, &dx).map_err(|e| e.to_string())?;
             for r in 0..d {
-                dx[r] += command.ddx[r] * model.dt;
-                x[r] += dx[r] * model.dt;
+                dx[r] += command.ddx[r] * model.info.dt;
+                x[r] += dx[r] * model.info.dt;
             }
             trace += &command.attractor;
         }

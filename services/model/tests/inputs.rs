@@ -44,9 +44,9 @@ fn phase_driven_skill_reaches_new_goals() {
         ..TrainingSettings::with_components(5)
     };
     let model = train(&demos, &settings, |_| ControlFlow::Continue(())).unwrap();
-    assert_eq!(model.input.kind, InputKind::Phase);
+    assert_eq!(model.info.input.kind, InputKind::Phase);
     assert!(
-        (model.input.phase_tau - 2.0).abs() < 1e-12,
+        (model.info.input.phase_tau - 2.0).abs() < 1e-12,
         "tau is the mean demo duration"
     );
     let mut rs = ReproduceSettings::for_model(&model);
@@ -90,7 +90,10 @@ fn task_situation(o: f64) -> Situation {
 #[test]
 fn task_variable_skill_follows_its_input() {
     let model = task_variable_model();
-    assert_eq!((model.input.kind, model.input.dim), (InputKind::Task, 1));
+    assert_eq!(
+        (model.info.input.kind, model.info.input.dim),
+        (InputKind::Task, 1)
+    );
     let rs = ReproduceSettings {
         steps: 300,
         ..ReproduceSettings::for_model(&model)
@@ -116,7 +119,7 @@ fn task_variable_skill_follows_its_input() {
 #[test]
 fn task_input_outside_the_training_range_is_clamped_to_it() {
     let model = task_variable_model();
-    let (lo, hi) = (model.input.min[0], model.input.max[0]);
+    let (lo, hi) = (model.info.input.min[0], model.info.input.max[0]);
     println!("demonstrated o in [{lo:.4}, {hi:.4}]");
     assert!(lo > -1.05 && lo < -0.95 && hi > 0.95 && hi < 1.05);
     let rs = ReproduceSettings {
@@ -195,9 +198,9 @@ fn half_circle_demos(durations: &[f64]) -> DemosFile {
 fn shape_errors(model: &TrainedModel, repro: &ReproFile) -> (f64, f64) {
     let (mut timed, mut off_curve) = (0.0f64, 0.0f64);
     for (u, y) in repro.input.iter().zip(&repro.attractor) {
-        let r = match model.input.kind {
-            InputKind::Phase => -u[0].ln() / model.input.phase_alpha,
-            _ => u[0] / model.input.phase_tau,
+        let r = match model.info.input.kind {
+            InputKind::Phase => -u[0].ln() / model.info.input.phase_alpha,
+            _ => u[0] / model.info.input.phase_tau,
         };
         timed = timed.max(distance(y, &half_circle(r.min(1.0))));
         off_curve = off_curve.max(((y[0] * y[0] + y[1] * y[1]).sqrt() - 0.5).abs());
@@ -237,7 +240,7 @@ fn phase_input_keeps_the_shape_of_demos_at_different_speeds_where_time_does_not(
     let phase = train_with(&speeds, InputKind::Phase);
     let time = train_with(&speeds, InputKind::Time);
     assert!(
-        (phase.input.phase_tau - 2.0).abs() < 1e-12,
+        (phase.info.input.phase_tau - 2.0).abs() < 1e-12,
         "tau: the mean duration"
     );
     let (_, (phase_timed, phase_off)) = run(&phase);
@@ -303,9 +306,9 @@ fn a_single_demonstration_is_enough_to_reproduce_it() {
         };
         let model = train(&file, &settings, |_| ControlFlow::Continue(())).unwrap();
         assert!(
-            (model.input.phase_tau - duration).abs() < 1e-12,
+            (model.info.input.phase_tau - duration).abs() < 1e-12,
             "{input:?}: tau {} is not the demo's duration {duration}",
-            model.input.phase_tau
+            model.info.input.phase_tau
         );
         let rs = ReproduceSettings {
             steps: 2 * task.samples,
@@ -313,7 +316,7 @@ fn a_single_demonstration_is_enough_to_reproduce_it() {
         };
         let situation = situation_from_file(&frames, &model, rs.steps).unwrap();
         let repro = reproduce(&model, &situation, &demo.x[0], &rs).unwrap();
-        let (kp, kv) = (model.kp, model.kv);
+        let (kp, kv) = (model.info.kp, model.info.kv);
         let (mut worst, mut squares) = (0.0f64, 0.0);
         for n in 0..task.samples {
             let (x, dx, ddx) = (

@@ -35,11 +35,11 @@ fn assert_matches_pbdlib(dir: &Path, demos: &DemosFile, label: &str) {
         assert!(diff < TOL, "{label}: {key} differs by {diff}");
     }
     assert_eq!(
-        model.iterations as u64,
+        model.info.iterations as u64,
         expected["iterations"].as_u64().unwrap(),
         "{label}: EM iterations"
     );
-    let ll_diff = (model.log_likelihood - expected["log_likelihood"].as_f64().unwrap()).abs();
+    let ll_diff = (model.info.log_likelihood - expected["log_likelihood"].as_f64().unwrap()).abs();
     assert!(
         ll_diff < 1e-9,
         "{label}: log-likelihood differs by {ll_diff}"

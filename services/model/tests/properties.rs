@@ -704,7 +704,7 @@ fn check_equivariance(scale: f64, distortion: Distortion, seed: u64) -> Result<(
         |_| ControlFlow::Continue(()),
     )
     .unwrap();
-    prop_assert_eq!(model.iterations, base.model.iterations);
+    prop_assert_eq!(model.info.iterations, base.model.info.iterations);
     let mut gmm_err = 0.0f64;
     for i in 0..4 {
         gmm_err = gmm_err.max((model.gmm.priors[i] - base.model.gmm.priors[i]).abs());

@@ -31,7 +31,7 @@ fn trained(dim: usize) -> (ReachTask, TrainedModel) {
     let model = train(&demos, &settings, |_| ControlFlow::Continue(())).unwrap();
     println!(
         "{dim}-D: EM {} iterations, mean log-likelihood {:.3}",
-        model.iterations, model.log_likelihood
+        model.info.iterations, model.info.log_likelihood
     );
     (task, model)
 }

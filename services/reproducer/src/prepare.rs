@@ -142,9 +142,9 @@ pub fn prepare_checked(
     let (d, u, p) = (model.gmm.out_dim(), model.gmm.input_dim, model.gmm.frames());
     let shape = ModelShape {
         dim: d,
-        input: model.input.kind,
-        frame_names: model.frame_names.clone(),
-        kp: model.kp,
+        input: model.info.input.kind,
+        frame_names: model.info.frame_names.clone(),
+        kp: model.info.kp,
     };
     check(&shape).map_err(|refusal| PrepareError::Refused {
         version: msg.version,
@@ -156,8 +156,8 @@ pub fn prepare_checked(
     let stiffness = match stiffness {
         Some((kp_min, kp_max)) => Stiffness::Variable { kp_min, kp_max },
         None => Stiffness::Constant {
-            kp: model.kp,
-            kv: model.kv,
+            kp: model.info.kp,
+            kv: model.info.kv,
         },
     };
     let options = ReproducerOptions {
@@ -167,11 +167,12 @@ pub fn prepare_checked(
         relevance: true,
     };
     let reproducer = Reproducer::new(&model.gmm, options).map_err(|e| invalid(e.to_string()))?;
-    let (sources, next_slots) =
-        frame_sources(&model.frame_names, bindings, slots).map_err(|e| invalid(e.to_string()))?;
-    let input_frame = match (model.input.kind, input_frame) {
+    let (sources, next_slots) = frame_sources(&model.info.frame_names, bindings, slots)
+        .map_err(|e| invalid(e.to_string()))?;
+    let input_frame = match (model.info.input.kind, input_frame) {
         (InputKind::Task, Some(name)) => Some(
             model
+                .info
                 .frame_names
                 .iter()
                 .position(|n| n == name)
@@ -198,8 +199,8 @@ pub fn prepare_checked(
         frames: p,
         input_frame,
         generation: 0,
-        end_t: motion_end(&model.input),
-        input: model.input,
+        end_t: motion_end(&model.info.input),
+        input: model.info.input,
     };
     Ok((prepared, shape))
 }

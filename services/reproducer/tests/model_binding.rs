@@ -42,11 +42,16 @@ fn reach_model_with_kp(
     };
     let mut model = trained_reach(&task, 3);
     if let Some((from, to)) = rename {
-        let j = model.frame_names.iter().position(|n| n == from).unwrap();
-        model.frame_names[j] = to.into();
+        let j = model
+            .info
+            .frame_names
+            .iter()
+            .position(|n| n == from)
+            .unwrap();
+        model.info.frame_names[j] = to.into();
     }
     if let Some(kp) = kp {
-        model.kp = kp;
+        model.info.kp = kp;
     }
     encode(&model_message("reach", version, &model))
 }

@@ -239,7 +239,7 @@ fn critical_damping(kp: &DMatrix<f64>) -> DMatrix<f64> {
 /// `t_{k+1} = (k + 1) dt`, its phase, or the task variable, clamped into the training range;
 /// and whether the clamp changed it.
 fn expected_input(case: &Case, k: usize) -> (Vec<f64>, bool) {
-    let spec = &case.model.input;
+    let spec = &case.model.info.input;
     let t = (k + 1) as f64 * DT;
     let raw: Vec<f64> = match spec.kind {
         InputKind::Time => vec![t],
@@ -370,7 +370,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         clamped += was_clamped as usize;
         let kp_offline = match &offline.stiffness {
             Some(kp) => DMatrix::from_fn(d, d, |r, c| kp[k][r][c]),
-            None => DMatrix::identity(d, d) * case.model.kp,
+            None => DMatrix::identity(d, d) * case.model.info.kp,
         };
         let kv_offline = match stiffness {
             Stiffness::Variable { .. } => critical_damping(&kp_offline),
@@ -429,12 +429,12 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
 
 fn check(case: Case) {
     let variable = Stiffness::Variable {
-        kp_min: case.model.kp / 2.0,
-        kp_max: case.model.kp * 2.0,
+        kp_min: case.model.info.kp / 2.0,
+        kp_max: case.model.info.kp * 2.0,
     };
     let constant = Stiffness::Constant {
-        kp: case.model.kp,
-        kv: case.model.kv,
+        kp: case.model.info.kp,
+        kv: case.model.info.kv,
     };
     for stiffness in [constant, variable] {
         let (worst, clamped) = online_against_offline(&case, stiffness);

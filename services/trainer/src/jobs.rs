@@ -316,7 +316,7 @@ impl Jobs {
                         .map_err(|e| e.to_string())
                 }) {
                     Ok((version, wire)) => {
-                        tracing::info!(job = id, skill = %skill, version, iterations = model.iterations, log_likelihood = model.log_likelihood, "model stored");
+                        tracing::info!(job = id, skill = %skill, version, iterations = model.info.iterations, log_likelihood = model.info.log_likelihood, "model stored");
                         let _ = self.out.send(Outgoing::Model(Box::new(ModelMessage {
                             skill: skill.clone(),
                             version,

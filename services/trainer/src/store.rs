@@ -628,7 +628,7 @@ mod tests {
     use std::process::Command;
 
     use skillspring_proto::{
-        FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, TrainingSettings,
+        FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelInfo, TrainingSettings,
     };
 
     use super::*;
@@ -685,23 +685,25 @@ mod tests {
                 vec![0.0, 1.0, 0.0],
                 vec![0.0, 0.0, 1.0],
             ]]],
-            frame_names: vec!["start".into()],
-            kp: 100.0,
-            kv: 20.0,
-            input: InputSpec {
-                kind: InputKind::Time,
-                dim: 1,
-                phase_alpha: 1.0,
-                phase_tau: 1.0,
-                min: Vec::new(),
-                max: Vec::new(),
+            info: ModelInfo {
+                frame_names: vec!["start".into()],
+                kp: 100.0,
+                kv: 20.0,
+                input: InputSpec {
+                    kind: InputKind::Time,
+                    dim: 1,
+                    phase_alpha: 1.0,
+                    phase_tau: 1.0,
+                    min: Vec::new(),
+                    max: Vec::new(),
+                },
+                dt: 0.01,
+                steps: 2,
+                log_likelihood,
+                iterations: 1,
+                log_likelihood_history: vec![log_likelihood],
+                settings: TrainingSettings::with_components(1),
             },
-            dt: 0.01,
-            steps: 2,
-            log_likelihood,
-            iterations: 1,
-            log_likelihood_history: vec![log_likelihood],
-            settings: TrainingSettings::with_components(1),
         }
     }
 
