@@ -33,7 +33,7 @@ fn train_and_reproduce_files_match_pbdlib() {
     let expected = read(&data.join("lqr01.expected.json"));
     let ours = read(&model);
     for key in ["priors", "mu", "sigma"] {
-        let diff = max_abs_diff(&floats(&ours[key]), &floats(&expected[key]));
+        let diff = max_abs_diff(floats(&ours[key]), floats(&expected[key]));
         assert!(diff < 1e-6, "{key} differs from pbdlib by {diff}");
     }
     for (k, case) in expected["new_repro"].as_array().unwrap().iter().enumerate() {
@@ -44,7 +44,7 @@ fn train_and_reproduce_files_match_pbdlib() {
         ok(&out);
         let ours = read(&repro);
         for key in ["attractor", "x"] {
-            let diff = max_abs_diff(&floats(&ours[key]), &floats(&case[key]));
+            let diff = max_abs_diff(floats(&ours[key]), floats(&case[key]));
             println!(
                 "new situation {}: {key} max |skill - pbdlib| = {diff:.1e}",
                 k + 1
