@@ -49,6 +49,13 @@ pub fn temp_dir(name: &str) -> PathBuf {
     dir
 }
 
+/// A file `file_name` holding `contents`, in a fresh [`temp_dir`] named `name`.
+pub fn temp_file(name: &str, file_name: &str, contents: &str) -> PathBuf {
+    let path = temp_dir(name).join(file_name);
+    std::fs::write(&path, contents).expect("a temp file");
+    path
+}
+
 /// Owned copies of `args`, for [`Process::spawn`].
 pub fn strings(args: &[&str]) -> Vec<String> {
     args.iter().map(|a| a.to_string()).collect()

@@ -384,15 +384,12 @@ mod tests {
 
     #[test]
     fn scripts_are_checked_and_sorted() {
-        let dir = std::env::temp_dir().join(format!("joint-sim-script-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("pushes.json");
-        std::fs::write(
-            &path,
+        let path = skillspring_test_support::temp_file(
+            "joint-sim-script",
+            "pushes.json",
             r#"[{"t": 0.5, "effector": 0, "force": [1, 0, 0], "duration": 0.1},
                 {"t": 0.2, "effector": 1, "force": [0, 1, 0], "duration": 0.1}]"#,
-        )
-        .unwrap();
+        );
         let script = read_script(&path, 2).unwrap();
         assert_eq!(script.len(), 2);
         assert_eq!(script[0].t, 0.2);
@@ -405,6 +402,6 @@ mod tests {
         )
         .unwrap();
         assert!(read_script(&path, 1).is_err());
-        let _ = std::fs::remove_dir_all(&dir);
+        let _ = std::fs::remove_dir_all(path.parent().unwrap());
     }
 }

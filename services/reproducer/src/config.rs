@@ -360,15 +360,12 @@ mod tests {
 
     #[test]
     fn a_bindings_file_binds_several_skills() {
-        let dir = std::env::temp_dir().join(format!("repro-bindings-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("bindings.toml");
-        std::fs::write(
-            &path,
+        let path = skillspring_test_support::temp_file(
+            "repro-bindings",
+            "bindings.toml",
             "[skills.reach]\nframes = { goal = \"stream\", torso = \"fixed:0,0,0.4\" }\n\
              [skills.track]\nframes = { box = \"stream\", other = \"effector:1\" }\ninput_frame = \"box\"\n",
-        )
-        .unwrap();
+        );
         let p = path.to_str().unwrap();
         let c = config(&["--bindings", p]).unwrap();
         assert_eq!(c.binding("reach").frames.len(), 2);
@@ -386,7 +383,7 @@ mod tests {
         std::fs::write(&path, "[skills.reach]\nframe = {}\n").unwrap();
         let e = config(&["--bindings", p]).err().unwrap();
         assert!(e.contains("unknown field"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
     }
 
     #[test]
