@@ -39,6 +39,16 @@ pub enum LinkError {
     Decode { key: String, source: DecodeError },
     #[error("{key}: zenoh: {message}")]
     Zenoh { key: String, message: String },
+    /// A service's own session work failed: declaring a queryable, subscriber or token, or
+    /// closing the session.
+    #[error("zenoh: {0}")]
+    Session(String),
+}
+
+impl From<zenoh::Error> for LinkError {
+    fn from(e: zenoh::Error) -> Self {
+        LinkError::Session(e.to_string())
+    }
 }
 
 pub use crate::keys::{DEFAULT_ENDPOINT, DEFAULT_LISTEN_EPHEMERAL};

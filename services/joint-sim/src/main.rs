@@ -16,6 +16,7 @@ use std::sync::{Arc, OnceLock};
 
 use clap::Parser;
 use iceoryx2::identifiers::UniqueNodeId;
+use skillspring_proto::link::LinkError;
 
 use skillspring_joint_sim::config::{Args, Settings};
 use skillspring_joint_sim::guard::DropCounters;
@@ -54,15 +55,9 @@ enum RunError {
     #[error("{0}")]
     Ports(#[from] ports::PortError),
     #[error("{0}")]
-    Link(#[from] skillspring_proto::link::LinkError),
-    #[error("zenoh: {0}")]
-    Zenoh(String),
+    Link(#[from] LinkError),
     #[error("the control loop thread: {0}")]
     Thread(String),
-}
-
-fn zenoh_err(e: zenoh::Error) -> RunError {
-    RunError::Zenoh(e.to_string())
 }
 
 /// What the loop shares with the other threads.
@@ -158,7 +153,7 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
     if let Some((session, queryable, token)) = remote {
         let _ = queryable.undeclare().await;
         let _ = token.undeclare().await;
-        session.close().await.map_err(zenoh_err)?;
+        session.close().await.map_err(LinkError::from)?;
     }
     let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
     let drops = shared.drops.snapshot();
@@ -252,12 +247,12 @@ async fn open_remote(
             handle.spawn(push_query::reply(query, outcome));
         })
         .await
-        .map_err(zenoh_err)?;
+        .map_err(LinkError::from)?;
     let token = session
         .liveliness()
         .declare_token(settings.keys.alive("joint-sim", &settings.robot))
         .await
-        .map_err(zenoh_err)?;
+        .map_err(LinkError::from)?;
     tracing::info!(push = %key, listen = ?endpoints.listen, connect = ?endpoints.connect, zid = %session.zid(), "zenoh ready");
     Ok((session, queryable, token))
 }

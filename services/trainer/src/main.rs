@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex};
 
 use clap::Parser;
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::link::{encoding, payload, LinkError};
 use skillspring_proto::wire::{JobStatus, ModelMessage};
 use tokio::sync::mpsc::UnboundedReceiver;
 
@@ -38,13 +38,7 @@ enum RunError {
     #[error("data directory: {0}")]
     Store(#[from] store::StoreError),
     #[error("{0}")]
-    Link(#[from] skillspring_proto::link::LinkError),
-    #[error("zenoh: {0}")]
-    Zenoh(String),
-}
-
-fn zenoh_err(e: zenoh::Error) -> RunError {
-    RunError::Zenoh(e.to_string())
+    Link(#[from] LinkError),
 }
 
 async fn run(config: Config) -> Result<(), RunError> {
@@ -90,7 +84,7 @@ async fn run(config: Config) -> Result<(), RunError> {
             .declare_queryable(&key)
             .callback(move |query| handlers::admit(&ctx, &handle, query))
             .await
-            .map_err(zenoh_err)?;
+            .map_err(LinkError::from)?;
         queryables.push(q);
     }
     let instance = session.zid().to_string();
@@ -98,7 +92,7 @@ async fn run(config: Config) -> Result<(), RunError> {
         .liveliness()
         .declare_token(keys.alive("trainer", &instance))
         .await
-        .map_err(zenoh_err)?;
+        .map_err(LinkError::from)?;
     let publisher = tokio::spawn(publish(session.clone(), keys.clone(), rx));
     tracing::info!(prefix = %keys.prefix(), listen = ?config.endpoints.listen, connect = ?config.endpoints.connect, zid = %instance, "trainer ready");
 
@@ -121,7 +115,7 @@ async fn run(config: Config) -> Result<(), RunError> {
     {
         tracing::warn!("gave up flushing publications");
     }
-    session.close().await.map_err(zenoh_err)?;
+    session.close().await.map_err(LinkError::from)?;
     tracing::info!("stopped");
     Ok(())
 }
