@@ -177,7 +177,8 @@ def main(argv=None) -> int:
                     control.reset()
                     time.sleep(0.2)  # the reproducer has fresh frames before it moves
                     control.start()
-                    pushed = False
+                    pushed_at = None
+                    done_at = None
                     # Only what the loop did after Start (earlier samples are of the paused skill).
                     for seen, sample in enumerate(telemetry):
                         if seen > 2000:  # 20 s of telemetry at most
@@ -185,16 +186,22 @@ def main(argv=None) -> int:
                         if sample.t == 0.0:
                             continue
                         live.append(sample)
-                        if not pushed and sample.t > 1.0:
+                        if pushed_at is None and sample.t > 1.0:
                             client.push(args.robot, [0.0, 0.0, 10.0], 0.1)  # a bump upwards
-                            pushed = True
-                        if sample.state == ss.ReproducerState.Done:  # the motion's end
+                            pushed_at = sample.t
+                        if done_at is None and sample.state == ss.ReproducerState.Done:  # the motion's end
+                            done_at = time.monotonic()
+                        # In Done the loop goes on pulling the hand to the final attractor: on a
+                        # busy machine the push can land late in the motion, so wait for the hand
+                        # to settle (under 0.1 mm between samples) for up to 2 s.
+                        settled = len(live) > 1 and np.linalg.norm(live[-1].x - live[-2].x) < 1e-4
+                        if done_at is not None and (settled or time.monotonic() - done_at > 2.0):
                             break
                 control.stop()
             finally:
                 stop.set()
                 streamer.join()
-            print(f"live: {len(live)} telemetry samples; the hand ends "
+            print(f"live: pushed at t = {pushed_at:.2f} s, {len(live)} telemetry samples; the hand ends "
                   f"{np.linalg.norm(live[-1].x - situation[1][1]) * 1000:.1f} mm from the goal")  # fmt: skip
 
         paths = ssplot.save_all(args.out, reproduction=plan, model=model, demos=demos, frames=situation)
