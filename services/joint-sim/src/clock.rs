@@ -1,6 +1,7 @@
 //! The loop's clock: sleeping to absolute CLOCK_MONOTONIC deadlines (`clock_nanosleep` with
 //! `TIMER_ABSTIME`, so lateness never accumulates), optionally waking early and spinning the
-//! rest, and the thread's real-time setup, each part failing soft.
+//! rest, and the thread's timer slack (its SCHED_FIFO, memory lock and CPU are
+//! `skillspring_service::rt`'s, shared with the reproducer's loop).
 
 use std::time::Duration;
 
@@ -48,46 +49,12 @@ fn sleep_until(deadline_ns: u64) {
     }
 }
 
-/// What the real-time setup of the loop thread got; each item failed soft.
-#[derive(Debug, Default)]
-pub struct RealtimeSetup {
-    /// The thread's timer slack is 1 ns instead of the default 50 us.
-    pub timer_slack: bool,
-    /// `SCHED_FIFO` at the requested priority.
-    pub fifo: Option<Result<i32, String>>,
-    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`.
-    pub locked: Option<Result<(), String>>,
-}
-
-/// Prepares the calling thread for the loop: timer slack down to 1 ns (the default 50 us of slack
-/// would be added to every wake-up of a normal thread); with `rt_priority` > 0 also SCHED_FIFO
-/// and locked memory. Never fails: the caller logs what it did not get.
-pub fn prepare_thread(rt_priority: i32) -> RealtimeSetup {
-    let mut setup = RealtimeSetup {
-        // SAFETY: PR_SET_TIMERSLACK takes an unsigned long and affects the calling thread only.
-        timer_slack: unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) } == 0,
-        ..Default::default()
-    };
-    if rt_priority > 0 {
-        let param = libc::sched_param {
-            sched_priority: rt_priority,
-        };
-        // SAFETY: `param` is a valid sched_param; pid 0 is the calling thread.
-        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-        setup.fifo = Some(if rc == 0 {
-            Ok(rt_priority)
-        } else {
-            Err(std::io::Error::last_os_error().to_string())
-        });
-        // SAFETY: plain system call with flags.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-        setup.locked = Some(if rc == 0 {
-            Ok(())
-        } else {
-            Err(std::io::Error::last_os_error().to_string())
-        });
-    }
-    setup
+/// Lowers the calling thread's timer slack to 1 ns: the default 50 us of slack would be added to
+/// every wake-up of a thread on the normal scheduler (SCHED_FIFO threads have none). False if
+/// the kernel refused.
+pub fn lower_timer_slack() -> bool {
+    // SAFETY: PR_SET_TIMERSLACK takes an unsigned long and affects the calling thread only.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) == 0 }
 }
 
 #[cfg(test)]

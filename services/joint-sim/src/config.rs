@@ -8,6 +8,7 @@ use clap::Parser;
 use skillspring_proto::keys::{check_name, BadName, Keys};
 use skillspring_proto::link::Endpoints;
 use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_service::rt::{RealTime, RealTimeArgs, RtError};
 use skillspring_service::{Role, ZenohArgs};
 
 use crate::limits::Limits;
@@ -70,10 +71,8 @@ pub struct Args {
     /// Limit: the workspace box's upper corner X,Y,Z (m).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "2,2,2")]
     pub workspace_max: [f64; 3],
-    /// Run the loop thread with SCHED_FIFO at this priority (1-99) and lock memory; 0 (default)
-    /// leaves the scheduler alone. Failing to get it (no CAP_SYS_NICE) is only a warning.
-    #[arg(long, default_value_t = 0)]
-    pub rt_priority: i32,
+    #[command(flatten)]
+    pub real_time: RealTimeArgs,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
     /// Scripted pushes: a JSON list of {"t": seconds since start, "effector": 0,
@@ -117,7 +116,8 @@ pub struct Settings {
     pub hold_damping: f64,
     pub mass: f64,
     pub limits: Limits,
-    pub rt_priority: i32,
+    /// The loop thread's SCHED_FIFO, memory lock and CPU.
+    pub real_time: RealTime,
     /// `None`: no zenoh session.
     pub endpoints: Option<Endpoints>,
     pub keys: Keys,
@@ -153,8 +153,8 @@ pub enum ConfigError {
     MaxVelocity(f64),
     #[error("--workspace-min {min:?} must be below --workspace-max {max:?} on every axis")]
     Workspace { min: [f64; 3], max: [f64; 3] },
-    #[error("--rt-priority must be 0 (off) or 1..=99, got {0}")]
-    RtPriority(i32),
+    #[error("{0}")]
+    RealTime(#[from] RtError),
     #[error("--iox-prefix `{0}` is not usable as a file name prefix: use 1-32 characters from A-Z a-z 0-9 - _ .")]
     IoxPrefix(String),
     #[error("--seconds must be a positive number, got {0}")]
@@ -170,6 +170,7 @@ impl Settings {
         let start = check_effectors(&args)?;
         check_clock(&args)?;
         let limits = check_plant(&args)?;
+        let real_time = args.real_time.check()?;
         if let Some(p) = &args.iox_prefix {
             check_iox_prefix(p)?;
         }
@@ -198,7 +199,7 @@ impl Settings {
             hold_damping: args.hold_damping,
             mass: args.mass,
             limits,
-            rt_priority: args.rt_priority,
+            real_time,
             endpoints,
             keys,
             script,
@@ -224,7 +225,7 @@ fn check_effectors(args: &Args) -> Result<[[f64; 3]; MAX_EFFECTORS], ConfigError
     Ok(start)
 }
 
-/// A period the clock can keep, a watchdog, a spin shorter than the period, a priority.
+/// A period the clock can keep, a watchdog, a spin shorter than the period.
 fn check_clock(args: &Args) -> Result<(), ConfigError> {
     if !(100..=1_000_000).contains(&args.period_us) {
         return Err(ConfigError::Period(args.period_us));
@@ -237,9 +238,6 @@ fn check_clock(args: &Args) -> Result<(), ConfigError> {
             spin: args.spin_us,
             period: args.period_us,
         });
-    }
-    if !(0..=99).contains(&args.rt_priority) {
-        return Err(ConfigError::RtPriority(args.rt_priority));
     }
     Ok(())
 }
@@ -369,11 +367,63 @@ mod tests {
             &["--iox-prefix", "a/b"],
             &["--seconds", "0"],
             &["--rt-priority", "100"],
+            // No host has this many CPUs (CPU_SETSIZE is 1024).
+            &["--cpu", "4096"],
             &["--max-acceleration", "0"],
             &["--max-velocity=-1"],
             &["--workspace-min", "0,0,0", "--workspace-max", "1,0,1"],
         ] {
             assert!(Settings::from_args(args(bad)).is_err(), "{bad:?}");
+        }
+    }
+
+    /// The value of `NAME="..."` in the robot host's example flags file, split as systemd splits
+    /// an unbraced `$NAME` in ExecStart=.
+    fn robot_host_flags(name: &str) -> Vec<String> {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/hosts/robot-host.env"
+        );
+        let text = std::fs::read_to_string(path).unwrap();
+        let start = format!("{name}=\"");
+        let line = text
+            .lines()
+            .find_map(|l| l.strip_prefix(&start))
+            .unwrap_or_else(|| panic!("{name} is not in {path}"));
+        let value = line.strip_suffix('"').expect("a closing quote");
+        value.split_whitespace().map(String::from).collect()
+    }
+
+    #[test]
+    fn the_robot_host_example_flags_parse_and_its_unit_passes_them() {
+        let flags = robot_host_flags("JOINT_SIM_ARGS");
+        let mut argv = vec!["skillspring-joint-sim", "--robot", "arm1"];
+        argv.extend(flags.iter().map(String::as_str));
+        let mut args = Args::try_parse_from(argv).expect("the example's flags parse");
+        assert_eq!(args.real_time.rt_priority, 80);
+        assert_eq!(args.real_time.cpu, Some(1));
+        assert_eq!(
+            args.zenoh.zenoh_config.as_deref(),
+            Some(std::path::Path::new("/etc/skillspring/robot.json5"))
+        );
+        // CPU 1 may not exist where the tests run; the rest must be valid anywhere.
+        args.real_time.cpu = None;
+        let s = Settings::from_args(args).unwrap();
+        assert_eq!(s.real_time.priority(), 80);
+        assert!(s.endpoints.is_some(), "a session: pushes by query");
+        let unit = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/systemd/skillspring-joint-sim@.service"
+        ))
+        .unwrap();
+        for line in [
+            "EnvironmentFile=/etc/skillspring/robot-%i.env",
+            "ExecStart=/usr/local/bin/skillspring-joint-sim --robot %i $JOINT_SIM_ARGS",
+            "LimitRTPRIO=99",
+            "LimitMEMLOCK=infinity",
+            "PrivateTmp=no",
+        ] {
+            assert!(unit.lines().any(|l| l == line), "missing {line}");
         }
     }
 }

@@ -182,17 +182,13 @@ fn run_loop_thread(
     iox_config: &iceoryx2::config::Config,
     shared: &Shared,
 ) -> Result<Statistics, RunError> {
-    let setup = clock::prepare_thread(settings.rt_priority);
-    if !setup.timer_slack {
+    if !clock::lower_timer_slack() {
         tracing::warn!(
             "cannot lower the loop thread's timer slack: wake-ups may be up to 50 us later"
         );
     }
-    if let Some(Err(e)) = &setup.fifo {
-        tracing::warn!(priority = settings.rt_priority, error = %e, "no SCHED_FIFO for the loop (needs CAP_SYS_NICE): running with the normal scheduler");
-    }
-    if let Some(Err(e)) = &setup.locked {
-        tracing::warn!(error = %e, "cannot lock memory (mlockall): page faults may delay the loop");
+    for warning in settings.real_time.apply_to_this_thread() {
+        warning.log();
     }
     let mut ports = ports::RobotPorts::open(iox_config, &settings.robot)?;
     let _ = shared.loop_node.set(ports.node_id());
@@ -202,6 +198,8 @@ fn run_loop_thread(
         period_us = settings.period.as_micros() as u64,
         watchdog = settings.watchdog,
         spin_us = settings.spin.as_micros() as u64,
+        rt_priority = settings.real_time.priority(),
+        cpu = ?settings.real_time.cpu(),
         iox_prefix = settings.iox_prefix.as_deref().unwrap_or("(iceoryx2 default)"),
         scripted_pushes = settings.script.len(),
         max_acceleration = settings.limits.max_acceleration,

@@ -12,6 +12,7 @@ use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_reproducer::core::CoreConfig;
 use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
 use skillspring_reproducer::prepare::{identity, Binding};
+use skillspring_service::rt::{RealTime, RealTimeArgs};
 use skillspring_service::{Role, ZenohArgs};
 
 #[derive(Parser, Debug)]
@@ -19,7 +20,7 @@ use skillspring_service::{Role, ZenohArgs};
     name = "skillspring-reproducer",
     version,
     about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
-    after_help = "States (status and telemetry carry them): Idle (no model), Ready (a model, no Start), WaitingForFrames (started, a streamed frame has no fresh pose yet), Running, HoldingStale (a streamed frame went stale: hold, resume from there when fresh), Stopped (an operator's Stop or Reset: only a Start leaves it), Done (the motion's end: the final attractor). Every state but Running and Done sends COMMAND_HOLD.\nFrame bindings (--frame NAME=SOURCE, or per skill in --bindings FILE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped. A pose's age is judged on its capture time.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, frame names that are bound (a binding, or a frame of the first accepted model) and kp <= --max-kp; a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s. SelectSkill holds, drops the old skill's model and starts the new one with a Start (or --autostart).\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+    after_help = "States (status and telemetry carry them): Idle (no model), Ready (a model, no Start), WaitingForFrames (started, a streamed frame has no fresh pose yet), Running, HoldingStale (a streamed frame went stale: hold, resume from there when fresh), Stopped (an operator's Stop or Reset: only a Start leaves it), Done (the motion's end: the final attractor). Every state but Running and Done sends COMMAND_HOLD.\nFrame bindings (--frame NAME=SOURCE, or per skill in --bindings FILE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped. A pose's age is judged on its capture time.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, frame names that are bound (a binding, or a frame of the first accepted model) and kp <= --max-kp; a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s. SelectSkill holds, drops the old skill's model and starts the new one with a Start (or --autostart).\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nReal time (--rt-priority, --cpu) applies to the loop thread when it starts, before its first state; deploy/systemd/skillspring-reproducer@.service grants what it needs.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
 )]
 pub struct Args {
     /// Robot id: names the iceoryx2 services and the control and telemetry keys.
@@ -80,6 +81,8 @@ pub struct Args {
     #[arg(long)]
     iox_prefix: Option<String>,
     #[command(flatten)]
+    real_time: RealTimeArgs,
+    #[command(flatten)]
     zenoh: ZenohArgs,
     /// Write the final loop statistics (JSON) here at exit.
     #[arg(long)]
@@ -115,6 +118,8 @@ pub struct Config {
     pub model_limit: Limit,
     pub iox_prefix: Option<String>,
     pub spin: bool,
+    /// The loop thread's SCHED_FIFO, memory lock and CPU.
+    pub real_time: RealTime,
     pub core: CoreConfig,
 }
 
@@ -283,6 +288,7 @@ impl Args {
         let telemetry_every = (1000.0 / self.telemetry_hz.clamp(0.1, 1000.0))
             .round()
             .max(1.0) as u64;
+        let real_time = self.real_time.check().map_err(|e| e.to_string())?;
         let endpoints = self.zenoh.endpoints(Role::Member);
         Ok(Config {
             robot: self.robot,
@@ -298,6 +304,7 @@ impl Args {
             model_limit: model_limit(self.max_model_bytes),
             iox_prefix: self.iox_prefix,
             spin: self.spin,
+            real_time,
             core: CoreConfig {
                 effector: self.effector,
                 period_ns: self.period_us * 1000,
@@ -350,6 +357,11 @@ mod tests {
             (&["--max-frame-age-ms=-1"], "--max-frame-age-ms must be"),
             (&["--on-stale", "pause"], "hold or continue"),
             (&["--period-us", "50"], "--period-us must be"),
+            (
+                &["--rt-priority", "100"],
+                "--rt-priority must be 0 (off) or 1..=99",
+            ),
+            (&["--cpu", "4096"], "--cpu 4096: this host has CPUs"),
         ] {
             let e = config(args)
                 .err()
@@ -396,5 +408,51 @@ mod tests {
         assert_eq!(skills["reach"].frames["goal"], Binding::Stream);
         assert_eq!(skills["track"].frames["other"], Binding::Effector(1));
         assert_eq!(skills["track"].input_frame.as_deref(), Some("box"));
+    }
+
+    #[test]
+    fn the_robot_host_example_flags_parse_and_its_unit_passes_them() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/hosts/robot-host.env"
+        );
+        let text = std::fs::read_to_string(path).unwrap();
+        // As systemd splits an unbraced $REPRODUCER_ARGS in ExecStart=.
+        let value = text
+            .lines()
+            .find_map(|l| l.strip_prefix("REPRODUCER_ARGS=\""))
+            .and_then(|v| v.strip_suffix('"'))
+            .expect("REPRODUCER_ARGS=\"...\" in the example");
+        let mut argv = vec!["skillspring-reproducer", "--robot", "arm1"];
+        argv.extend(value.split_whitespace());
+        let args = Args::try_parse_from(argv).expect("the example's flags parse");
+        // Below the joint side's 80: its clock preempts a tick, never the other way.
+        assert_eq!(args.real_time.rt_priority, 79);
+        assert_eq!(args.real_time.cpu, Some(1));
+        assert_eq!(args.skill, "reach");
+        assert_eq!(
+            args.zenoh.zenoh_config.as_deref(),
+            Some(Path::new("/etc/skillspring/robot.json5"))
+        );
+        assert!(
+            !args.spin,
+            "no spinning on a CPU shared with the joint side"
+        );
+        let unit = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/systemd/skillspring-reproducer@.service"
+        ))
+        .unwrap();
+        for line in [
+            "EnvironmentFile=/etc/skillspring/robot-%i.env",
+            "ExecStart=/usr/local/bin/skillspring-reproducer --robot %i $REPRODUCER_ARGS",
+            "Wants=skillspring-joint-sim@%i.service network-online.target",
+            "After=skillspring-joint-sim@%i.service network-online.target",
+            "LimitRTPRIO=99",
+            "LimitMEMLOCK=infinity",
+            "PrivateTmp=no",
+        ] {
+            assert!(unit.lines().any(|l| l == line), "missing {line}");
+        }
     }
 }

@@ -60,6 +60,7 @@ async fn run(config: Config) -> Result<(), String> {
         core: config.core,
     };
     let stats_path = config.stats.clone();
+    let real_time = config.real_time;
     let shared = Arc::new(Shared::default());
     let follow = Arc::new(Follow::new(config)?);
 
@@ -76,6 +77,10 @@ async fn run(config: Config) -> Result<(), String> {
     let rt = std::thread::Builder::new()
         .name("rt-loop".into())
         .spawn(move || {
+            // Before the loop is armed: applying allocates, the loop must not.
+            for warning in real_time.apply_to_this_thread() {
+                warning.log();
+            }
             rt::run(
                 s,
                 loop_config,
@@ -86,7 +91,13 @@ async fn run(config: Config) -> Result<(), String> {
             )
         })
         .map_err(err)?;
-    tracing::info!(robot = %robot, skill = %follow.skill(), "reproducer running");
+    tracing::info!(
+        robot = %robot,
+        skill = %follow.skill(),
+        rt_priority = real_time.priority(),
+        cpu = ?real_time.cpu(),
+        "reproducer running"
+    );
 
     publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await?;
 

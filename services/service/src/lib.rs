@@ -3,10 +3,12 @@
 //! [`ZenohArgs`] flattened in, calls [`init_logging`], and [`serve`] runs its body on the
 //! [`runtime`] zenoh needs; the body ends at [`Shutdown::signalled`]. Hostile input from the
 //! network goes through [`guard`]. A file the user named that cannot be read or parsed is a
-//! [`file::FileError`].
+//! [`file::FileError`]. A loop thread's real-time options (SCHED_FIFO, locked memory, a pinned
+//! CPU) are [`rt`]'s.
 
 pub mod file;
 pub mod guard;
+pub mod rt;
 mod shutdown;
 mod zenoh_args;
 
