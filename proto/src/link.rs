@@ -33,6 +33,12 @@ pub enum LinkError {
         "no reply on {key} within {timeout:?}: is the service running and reachable (--connect)?"
     )]
     NoReply { key: String, timeout: Duration },
+    /// The query ended at once with no reply: no service declared `key` to this session,
+    /// which is also what a router's access control does to a request it refuses.
+    #[error(
+        "nobody answered on {key}: is the service running and reachable (--connect), and does the router's access control let this certificate ask it?"
+    )]
+    NoAnswer { key: String },
     #[error("{key}: {}", .reply.message)]
     Service { key: String, reply: ErrorReply },
     #[error("{key}: {source}")]
@@ -163,17 +169,55 @@ pub async fn ask<Req: Message, Resp: Message>(
     } else {
         format!("{key}?{parameters}")
     };
-    let zerr = |e: zenoh::Error| LinkError::Zenoh {
-        key: key.to_string(),
-        message: e.to_string(),
-    };
     let mut get = session.get(&selector).timeout(timeout);
     if let Some(r) = request {
         get = get.payload(payload(r)).encoding(encoding::<Req>());
     }
-    let replies = get.await.map_err(zerr)?;
+    let sent = std::time::Instant::now();
+    let replies = get.await.map_err(|e| zenoh_error(key, e))?;
+    first_reply(key, &replies, sent, timeout).await
+}
+
+/// [`ask`] through a querier of `key` (declared with the same timeout): its interest in the
+/// answerers is what routes the query through a router.
+pub async fn ask_querier<Req: Message, Resp: Message>(
+    querier: &zenoh::query::Querier<'_>,
+    parameters: &str,
+    request: Option<&Req>,
+    timeout: Duration,
+) -> Result<Resp, LinkError> {
+    let key = querier.key_expr().to_string();
+    let mut get = querier.get().parameters(parameters);
+    if let Some(r) = request {
+        get = get.payload(payload(r)).encoding(encoding::<Req>());
+    }
+    let sent = std::time::Instant::now();
+    let replies = get.await.map_err(|e| zenoh_error(&key, e))?;
+    first_reply(&key, &replies, sent, timeout).await
+}
+
+fn zenoh_error(key: &str, e: zenoh::Error) -> LinkError {
+    LinkError::Zenoh {
+        key: key.to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// The first of `replies` to a query sent at `sent`, decoded.
+async fn first_reply<Resp: Message>(
+    key: &str,
+    replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+    sent: std::time::Instant,
+    timeout: Duration,
+) -> Result<Resp, LinkError> {
     let reply = match replies.recv_async().await {
         Ok(reply) => reply,
+        // The replies ended before the timeout: zenoh's final came with nothing before it.
+        Err(_) if sent.elapsed() < timeout => {
+            return Err(LinkError::NoAnswer {
+                key: key.to_string(),
+            })
+        }
         Err(_) => {
             return Err(LinkError::NoReply {
                 key: key.to_string(),

@@ -274,7 +274,7 @@ pub async fn unanswered(session: &zenoh::Session, keys: &Keys, robot: &str) -> V
     let trainer = ask::<DemoList, DemoList>(session, &keys.demo_list("probe"), "", None, t).await;
     if matches!(
         trainer,
-        Err(LinkError::NoReply { .. } | LinkError::Zenoh { .. })
+        Err(LinkError::NoReply { .. } | LinkError::NoAnswer { .. } | LinkError::Zenoh { .. })
     ) {
         silent.push("trainer");
     }

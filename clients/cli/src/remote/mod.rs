@@ -17,6 +17,7 @@ use skillspring_proto::keys::{check_name, BadName, Keys};
 use skillspring_proto::link::{self, LinkError};
 use skillspring_proto::wire::{DemoUpload, ErrorReply, JobState, Message, ShapeError};
 use skillspring_proto::TrainingSettings;
+use zenoh::query::Querier;
 use zenoh::Session;
 
 use crate::connection::{LinkArgs, DEFAULT_TIMEOUT};
@@ -154,6 +155,7 @@ pub fn run(target: &Target, action: Action) -> Result<(), CliError> {
             keys,
             skill: target.skill.clone(),
             timeout: target.link.timeout.unwrap_or(DEFAULT_TIMEOUT),
+            queriers: Default::default(),
         };
         let result = remote.execute(action).await;
         // Nothing is left to deliver: a failed close changes nothing for the user.
@@ -162,12 +164,19 @@ pub fn run(target: &Target, action: Action) -> Result<(), CliError> {
     })
 }
 
+/// How long a command waits for the trainer's declarations before it asks anyway: they
+/// arrive within a round trip of the session's interest, through a router or from a peer.
+const DISCOVERY: Duration = Duration::from_secs(3);
+
 /// A session to the trainer about one skill.
 struct Remote {
     session: Session,
     keys: Keys,
     skill: String,
     timeout: Duration,
+    /// One querier per key for the whole command: declaring and undeclaring one per query
+    /// (a demos file's uploads) let replies through a TLS router go missing.
+    queriers: std::sync::Mutex<std::collections::HashMap<String, std::sync::Arc<Querier<'static>>>>,
 }
 
 /// The request type of queries that carry no payload.
@@ -187,57 +196,56 @@ impl Remote {
         }
     }
 
-    /// Asks once the trainer is reachable on `key`: a query sent before its declarations
-    /// arrived would find nobody to answer and come back empty at once, whatever the timeout.
+    /// Asks once the trainer is reachable on `key` (a query sent before its declarations
+    /// arrived would find nobody to answer and come back empty at once, whatever the timeout),
+    /// or after [`DISCOVERY`]: a router's access control hides the trainer from a certificate
+    /// it refuses, and that refusal should come back at once, not at the timeout. The query
+    /// goes through the querier that waited, whose interest routes it.
     async fn ask<Req: Message, Resp: Message>(
         &self,
         key: &str,
         parameters: &str,
         request: Option<&Req>,
     ) -> Result<Resp, LinkError> {
-        self.wait_for_answerer(key).await?;
-        link::ask(&self.session, key, parameters, request, self.timeout).await
+        let zenoh_error = |e: zenoh::Error| LinkError::Zenoh {
+            key: key.to_string(),
+            message: e.to_string(),
+        };
+        let querier = self.querier(key).await.map_err(zenoh_error)?;
+        let deadline = Instant::now() + self.timeout.min(DISCOVERY);
+        while !querier
+            .matching_status()
+            .await
+            .map_err(zenoh_error)?
+            .matching()
+            && Instant::now() < deadline
+        {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        link::ask_querier(&querier, parameters, request, self.timeout).await
+    }
+
+    /// The querier of `key`, declared on first use.
+    async fn querier(&self, key: &str) -> Result<std::sync::Arc<Querier<'static>>, zenoh::Error> {
+        if let Some(q) = self.queriers.lock().unwrap().get(key) {
+            return Ok(std::sync::Arc::clone(q));
+        }
+        let q = std::sync::Arc::new(
+            self.session
+                .declare_querier(key.to_string())
+                .timeout(self.timeout)
+                .await?,
+        );
+        self.queriers
+            .lock()
+            .unwrap()
+            .insert(key.to_string(), std::sync::Arc::clone(&q));
+        Ok(q)
     }
 
     /// `ask` with no payload and no parameters.
     async fn fetch<Resp: Message>(&self, key: &str) -> Result<Resp, LinkError> {
         self.ask(key, "", None::<&NoRequest>).await
-    }
-
-    async fn wait_for_answerer(&self, key: &str) -> Result<(), LinkError> {
-        let zenoh_error = |e: zenoh::Error| LinkError::Zenoh {
-            key: key.to_string(),
-            message: e.to_string(),
-        };
-        let querier = self
-            .session
-            .declare_querier(key)
-            .await
-            .map_err(zenoh_error)?;
-        let deadline = Instant::now() + self.timeout;
-        let found = loop {
-            if querier
-                .matching_status()
-                .await
-                .map_err(zenoh_error)?
-                .matching()
-            {
-                break true;
-            }
-            if Instant::now() >= deadline {
-                break false;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
-        let _ = querier.undeclare().await;
-        if found {
-            Ok(())
-        } else {
-            Err(LinkError::NoReply {
-                key: key.to_string(),
-                timeout: self.timeout,
-            })
-        }
     }
 }
 
