@@ -1,0 +1,87 @@
+#!/usr/bin/env bash
+# Soak test (not in CI): deploy/load.sh's loaded phase for M minutes (the trainings repeated
+# round after round as they finish, bounded), the resident memory (VmRSS of /proc/PID/status)
+# of the trainer, reproducer and joint-sim sampled every 10 s, then the growth of each from
+# the first sample after start-up (--settle seconds after the loop started, 60 by default) to
+# the last, and the loop's figures over the whole run. Memory is reported, never asserted: the
+# exit code is non-zero only when something failed to run.
+# usage: deploy/soak.sh [--minutes M (10)] [--settle S (60)] [--keep DIR] [--rt-priority P (joint-sim's)]
+set -euo pipefail
+# shellcheck source=deploy/load.sh
+source "$(dirname "${BASH_SOURCE[0]}")/load.sh"
+
+SAMPLE_EVERY=10
+SETTLE=60
+RSS_LOG=""
+
+rss_kib() { # PID: its VmRSS in KiB, or - when it is gone
+    awk '/^VmRSS:/ { print $2; found = 1 } END { if (!found) print "-" }' "/proc/$1/status" 2>/dev/null || echo -
+}
+
+# measure SECONDS (replaces load.sh's): a row of RSS every SAMPLE_EVERY s (of the wall clock),
+# the services checked every second.
+measure() {
+    local begun=$SECONDS row next=$SAMPLE_EVERY
+    printf '%8s %14s %17s %16s\n' "t (s)" "trainer (MiB)" "reproducer (MiB)" "joint-sim (MiB)"
+    while ((SECONDS - begun < $1)); do
+        sleep 1
+        if ! { alive trainer "$TRAINER_PID" && alive joint-sim "$JOINT_PID" && alive reproducer "$REPRO_PID"; }; then
+            return 0
+        fi
+        if ((SECONDS - begun >= next)); then
+            row="$next $(rss_kib "$TRAINER_PID") $(rss_kib "$REPRO_PID") $(rss_kib "$JOINT_PID")"
+            echo "$row" >>"$RSS_LOG"
+            awk '{ printf "%8d %14.1f %17.1f %16.1f\n", $1, $2 / 1024, $3 / 1024, $4 / 1024 }' <<<"$row"
+            next=$((next + SAMPLE_EVERY))
+        fi
+    done
+}
+
+soak_main() {
+    local minutes=10
+    while [ $# -gt 0 ]; do
+        case $1 in
+            --minutes) minutes=$2; shift 2 ;;
+            --settle) SETTLE=$2; shift 2 ;;
+            --keep) KEEP=$2; shift 2 ;;
+            --rt-priority) JOINT_ARGS=(--rt-priority "$2"); shift 2 ;;
+            -h | --help) sed -n '2,8p' "$0"; exit 0 ;;
+            *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
+        esac
+    done
+    if ! [[ $minutes =~ ^[0-9]+$ && $SETTLE =~ ^[0-9]+$ ]] || ((minutes < 1 || minutes > 600)); then
+        echo "--minutes must be 1..600 and --settle a number of seconds" >&2
+        exit 2
+    fi
+    trap cleanup EXIT
+    trap 'exit 130' INT TERM
+    setup
+    RSS_LOG=$WORK/rss.txt
+    : >"$RSS_LOG"
+    run_phase soak loaded $((minutes * 60))
+    echo
+    echo "soak: ${minutes} min of the load ($TRAININGS trainings at once, repeated; $STREAMS streams at $STREAM_HZ Hz;" \
+        "$SUBSCRIBERS telemetry subscribers), RSS every ${SAMPLE_EVERY} s; growth from t = ${SETTLE} s to the end:"
+    awk -v settle="$SETTLE" '
+        BEGIN { split("trainer reproducer joint-sim", name, " ") }
+        $1 >= settle && !have { have = 1; t0 = $1; for (p = 2; p <= 4; p++) first[p] = $p }
+        { tl = $1; for (p = 2; p <= 4; p++) last[p] = $p }
+        END {
+            if (!have) { print "  no sample after the settling time"; exit }
+            printf "  %-11s %12s %12s %12s %8s\n", "process", "RSS at " t0 " s", "at " tl " s", "growth", "(%)"
+            for (p = 2; p <= 4; p++) {
+                if (first[p] == "-" || last[p] == "-") { printf "  %-11s (gone)\n", name[p - 1]; continue }
+                d = last[p] - first[p]
+                printf "  %-11s %8.1f MiB %8.1f MiB %+8.2f MiB %+7.2f %%\n", name[p - 1], first[p] / 1024, last[p] / 1024, d / 1024, 100 * d / first[p]
+            }
+        }' "$RSS_LOG"
+    echo
+    "$PY" "$STREAMS_PY" report --phase "soak=$WORK/soak" || fail "the report"
+    if ((${#FAILED[@]})); then
+        printf 'soak: %d failure(s):\n' "${#FAILED[@]}" >&2
+        printf '  %s\n' "${FAILED[@]}" >&2
+        exit 1
+    fi
+}
+
+soak_main "$@"
