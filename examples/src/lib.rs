@@ -1,5 +1,5 @@
 //! What every example that talks zenoh starts with: where to connect and under which prefix,
-//! as flags (`--connect`, `--prefix`), and the session and keys they give; an example that
+//! as flags (`--connect` or `--zenoh-config`, `--prefix`), and the session and keys they give; an example that
 //! talks to one robot's reproducer adds which robot (`--robot`).
 use skillspring_proto::keys::{BadName, Keys, DEFAULT_ENDPOINT, DEFAULT_PREFIX};
 use skillspring_proto::link::{Endpoints, LinkError};
@@ -14,6 +14,10 @@ pub struct Peer {
     /// Key prefix of the system (the services' `--prefix`).
     #[arg(long, default_value = DEFAULT_PREFIX)]
     pub prefix: String,
+    /// A zenoh configuration file instead of --connect, e.g. a role's from
+    /// deploy/secure/make-certs.sh (its router, certificate and mode).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
 }
 
 // The flags of an example that talks to one robot's reproducer: `Peer`'s and `--robot`;
@@ -28,14 +32,19 @@ pub struct Robot {
 }
 
 impl Peer {
-    /// A zenoh session connected to `--connect`.
+    /// A zenoh session connected to `--connect`, or as `--zenoh-config` says.
     pub async fn open(&self) -> Result<zenoh::Session, LinkError> {
-        Endpoints {
-            connect: vec![self.connect.clone()],
-            ..Default::default()
-        }
-        .open()
-        .await
+        let endpoints = match &self.zenoh_config {
+            Some(file) => Endpoints {
+                config_file: Some(file.clone()),
+                ..Default::default()
+            },
+            None => Endpoints {
+                connect: vec![self.connect.clone()],
+                ..Default::default()
+            },
+        };
+        endpoints.open().await
     }
 
     /// The key expressions under `--prefix`.
