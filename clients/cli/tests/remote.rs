@@ -85,6 +85,47 @@ fn deploy_trainer_toml_uses_the_trainers_keys() {
 }
 
 #[test]
+fn deploy_trainer_host_toml_uses_the_trainers_keys() {
+    let path = manifest_dir().join("../../deploy/hosts/trainer-host.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let table: toml::Table = text.parse().unwrap();
+    let known = [
+        "listen",
+        "connect",
+        "mode",
+        "zenoh_config",
+        "prefix",
+        "data_dir",
+        "max_demo_bytes",
+        "max_components",
+        "max_concurrent_trainings",
+        "max_reproduce_bytes",
+        "max_request_bytes",
+        "max_frames",
+        "max_samples_per_demo",
+        "max_demos_per_skill",
+        "max_skills",
+        "max_queries_in_flight",
+        "max_training_bytes",
+    ];
+    for key in table.keys() {
+        assert!(known.contains(&key.as_str()), "unknown key {key}");
+    }
+    assert_eq!(
+        table["zenoh_config"].as_str(),
+        Some("/etc/skillspring/trainer.json5")
+    );
+    assert_eq!(table["data_dir"].as_str(), Some("/var/lib/skillspring"));
+    // Set, these would replace the zenoh file's: its client mode and the router's endpoint.
+    for key in ["listen", "connect", "mode"] {
+        assert!(
+            !table.contains_key(key),
+            "{key} would override trainer.json5"
+        );
+    }
+}
+
+#[test]
 fn commands_against_a_port_with_nothing_listening_fail_within_the_timeout() {
     let dir = scratch("unreachable");
     let demos = dir.join("d.demos.json");
