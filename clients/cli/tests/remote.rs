@@ -179,10 +179,13 @@ fn commands_against_a_port_with_nothing_listening_fail_within_the_timeout() {
         let out = skill(&args);
         let took = start.elapsed();
         let err = one_line_error(&out);
+        // With nobody there, zenoh ends the query at once (no route) or at its timeout.
+        let nobody = format!("nobody answered on {key}: is the service running and reachable (--connect), and does the router's access control let this certificate ask it?");
+        let late = format!(
+            "no reply on {key} within 1s: is the service running and reachable (--connect)?"
+        );
         assert!(
-            err.ends_with(&format!(
-                "no reply on {key} within 1s: is the service running and reachable (--connect)?"
-            )),
+            err.ends_with(&nobody) || err.ends_with(&late),
             "{args:?}: {err}"
         );
         // 1 s of timeout, half a second of zenoh's session start, and process start-up.
@@ -201,10 +204,16 @@ fn commands_against_a_port_with_nothing_listening_fail_within_the_timeout() {
         "--timeout",
         "1",
     ]);
-    assert!(one_line_error(&out).starts_with(&format!(
-        "error: {}: demo 0 of 2 was not added (none of the file is stored): no reply",
+    let err = one_line_error(&out);
+    let refused = format!(
+        "error: {}: demo 0 of 2 was not added (none of the file is stored): ",
         demos.display()
-    )));
+    );
+    assert!(
+        err.starts_with(&format!("{refused}nobody answered"))
+            || err.starts_with(&format!("{refused}no reply")),
+        "{err}"
+    );
 }
 
 /// Writes `demos` 2-D reach demonstrations of `samples` samples each, two frames.
