@@ -9,7 +9,8 @@
 # loop runs the skill; the loaded phase adds the load. Timings are reported, never asserted:
 # the exit code is non-zero only when something failed to run (a service died, a training
 # failed, a load process failed).
-# usage: deploy/load.sh [--seconds N (30)] [--keep DIR] [--rt-priority P (joint-sim's, default none)]
+# usage: deploy/load.sh [--seconds N (30)] [--keep DIR] [--rt-priority P (joint-sim at P, the reproducer at P-1,
+#                       as deploy/hosts/robot-host.env; default none)]
 #                       [--p99-target-us X] [--missed-target-percent Y (print within/over target)]
 # deploy/soak.sh sources this file for its functions (nothing runs then).
 set -euo pipefail
@@ -41,6 +42,7 @@ REPRO_PID=""
 LOAD_PIDS=()         # the current phase's stream and telemetry processes
 TRAIN_PIDS=()        # the current phase's training workers
 JOINT_ARGS=()        # more joint-sim flags (--rt-priority N)
+REPRO_ARGS=()        # more reproducer flags (--rt-priority N-1)
 
 log() { printf '%s %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
 fail() { log "FAILED: $*"; FAILED+=("$*"); }
@@ -212,7 +214,7 @@ start_loop() {
         --start "$START_X" --stats "$dir/joint-sim.stats.json" "${JOINT_ARGS[@]}"
     JOINT_PID=$STARTED
     start reproducer "$dir/reproducer.log" "$BIN/skillspring-reproducer" --robot "$ROBOT" --skill "$SKILL" \
-        --iox-prefix "$prefix" --connect "$ENDPOINT" --autostart --stats "$dir/reproducer.stats.json"
+        --iox-prefix "$prefix" --connect "$ENDPOINT" --autostart --stats "$dir/reproducer.stats.json" "${REPRO_ARGS[@]}"
     REPRO_PID=$STARTED
 }
 
@@ -265,8 +267,12 @@ load_main() {
             --seconds) seconds=$2; shift 2 ;;
             --keep) KEEP=$2; shift 2 ;;
             --p99-target-us | --missed-target-percent) targets+=("$1" "$2"); shift 2 ;;
-            --rt-priority) JOINT_ARGS=(--rt-priority "$2"); shift 2 ;;
-            -h | --help) sed -n '2,14p' "$0"; exit 0 ;;
+            --rt-priority)
+                JOINT_ARGS=(--rt-priority "$2")
+                REPRO_ARGS=(--rt-priority "$(($2 - 1))")
+                shift 2
+                ;;
+            -h | --help) sed -n '2,15p' "$0"; exit 0 ;;
             *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
         esac
     done
