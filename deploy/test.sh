@@ -54,3 +54,8 @@ echo "== lints (ruff)"
 # The Python client as a user installs it (not editable: the tests use the installed copy).
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
 SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python clients/python/tests
+
+echo "== load test (8 trainings, 16 frame streams, 4 telemetry subscribers beside the 1 kHz loop)"
+# Its figures are printed, never asserted (a noisy machine is not a failure); it fails only
+# when something did not run: a service died, a training failed, a load process failed.
+bash deploy/load.sh --seconds 10
