@@ -24,7 +24,7 @@
 set -euo pipefail
 
 usage() {
-    sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'
 }
 if [ "${1:-}" = "-h" ] || [ "${1:-}" = "--help" ]; then
     usage
