@@ -43,7 +43,8 @@ fn ip(args: &[&str]) -> Result<(), String> {
 }
 
 impl Hosts {
-    /// Makes the three namespaces, the bridge and the links, or says why it cannot.
+    /// Makes the three namespaces, the bridge and the links, or says why it cannot (what it
+    /// made by then is removed: `hosts` is dropped).
     fn make() -> Result<Hosts, String> {
         let tag = format!("ss{}", std::process::id() % 100_000);
         let hosts = Hosts {
@@ -51,11 +52,16 @@ impl Hosts {
             robot: format!("{tag}b"),
             operator: format!("{tag}o"),
         };
-        for ns in [&hosts.router, &hosts.robot, &hosts.operator] {
+        hosts.wire()?;
+        Ok(hosts)
+    }
+
+    fn wire(&self) -> Result<(), String> {
+        for ns in [&self.router, &self.robot, &self.operator] {
             ip(&["netns", "add", ns])?;
             ip(&["-n", ns, "link", "set", "lo", "up"])?;
         }
-        let r = hosts.router.as_str();
+        let r = self.router.as_str();
         ip(&["-n", r, "link", "add", "br0", "type", "bridge"])?;
         ip(&[
             "-n",
@@ -68,8 +74,8 @@ impl Hosts {
         ])?;
         ip(&["-n", r, "link", "set", "br0", "up"])?;
         for (ns, host_ip, end) in [
-            (&hosts.robot, "10.250.0.2", "to-robot"),
-            (&hosts.operator, "10.250.0.3", "to-operator"),
+            (&self.robot, "10.250.0.2", "to-robot"),
+            (&self.operator, "10.250.0.3", "to-operator"),
         ] {
             let ns = ns.as_str();
             ip(&[
@@ -88,7 +94,7 @@ impl Hosts {
             ])?;
             ip(&["-n", ns, "link", "set", "eth0", "up"])?;
         }
-        Ok(hosts)
+        Ok(())
     }
 
     /// The robot's link, down or up (from inside the robot's host).
