@@ -232,18 +232,7 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
     };
     let dir = temp_dir("multihost");
     let certs: PathBuf = dir.join("certs");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/secure/make-certs.sh");
-    let made = Command::new("bash")
-        .arg(script)
-        .arg(&certs)
-        .arg(format!("tls/{ROUTER_IP}:7447"))
-        .output()
-        .expect("make-certs.sh");
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    make_certs(&certs, &format!("tls/{ROUTER_IP}:7447"));
 
     // The router's host: the router and the trainer.
     let _router = spawn_on(

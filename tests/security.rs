@@ -24,22 +24,6 @@ const T: Duration = Duration::from_secs(20);
 const FAST: Duration = Duration::from_secs(10);
 const SKILL: &str = "reach";
 
-/// `deploy/secure/make-certs.sh DIR tls/127.0.0.1:PORT`.
-fn make_certs(dir: &Path, endpoint: &str) {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/secure/make-certs.sh");
-    let out = Command::new("bash")
-        .arg(script)
-        .arg(dir)
-        .arg(endpoint)
-        .output()
-        .expect("run make-certs.sh");
-    assert!(
-        out.status.success(),
-        "make-certs.sh: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// A site: its certificates and configs, and its router.
 struct Site {
     dir: PathBuf,

@@ -19,7 +19,7 @@ pub mod shm;
 pub mod trainer;
 
 pub use process::{
-    binary, remote_train_args, reproduce_args, robot_args, sigterm, skill, skill_ok,
+    binary, make_certs, remote_train_args, reproduce_args, robot_args, sigterm, skill, skill_ok,
     spawn_joint_sim, terminate, wait_output, Process,
 };
 

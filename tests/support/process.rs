@@ -111,6 +111,22 @@ fn utf8(path: &Path) -> &str {
     path.to_str().expect("a UTF-8 path")
 }
 
+/// `deploy/secure/make-certs.sh DIR ENDPOINT`: a site's CA, certificates and role configs.
+pub fn make_certs(dir: &Path, endpoint: &str) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/secure/make-certs.sh");
+    let out = Command::new("bash")
+        .arg(script)
+        .arg(dir)
+        .arg(endpoint)
+        .output()
+        .expect("run make-certs.sh");
+    assert!(
+        out.status.success(),
+        "make-certs.sh: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 /// SIGTERM to `child`: a service's clean shutdown.
 pub fn sigterm(child: &Child) {
     let _ = Command::new("kill")
