@@ -39,34 +39,36 @@ fn deploy_zenoh_configs_parse_with_zenoh() {
     }
 }
 
+/// Every key of the trainer's settings file.
+const TRAINER_KEYS: [&str; 17] = [
+    "listen",
+    "connect",
+    "mode",
+    "zenoh_config",
+    "prefix",
+    "data_dir",
+    "max_demo_bytes",
+    "max_components",
+    "max_concurrent_trainings",
+    "max_reproduce_bytes",
+    "max_request_bytes",
+    "max_frames",
+    "max_samples_per_demo",
+    "max_demos_per_skill",
+    "max_skills",
+    "max_queries_in_flight",
+    "max_training_bytes",
+];
+
 #[test]
 fn deploy_trainer_toml_uses_the_trainers_keys() {
     let path = manifest_dir().join("../../deploy/trainer.toml");
     let text = std::fs::read_to_string(&path).unwrap();
     let table: toml::Table = text.parse().unwrap();
-    let known = [
-        "listen",
-        "connect",
-        "mode",
-        "zenoh_config",
-        "prefix",
-        "data_dir",
-        "max_demo_bytes",
-        "max_components",
-        "max_concurrent_trainings",
-        "max_reproduce_bytes",
-        "max_request_bytes",
-        "max_frames",
-        "max_samples_per_demo",
-        "max_demos_per_skill",
-        "max_skills",
-        "max_queries_in_flight",
-        "max_training_bytes",
-    ];
     for key in table.keys() {
-        assert!(known.contains(&key.as_str()), "unknown key {key}");
+        assert!(TRAINER_KEYS.contains(&key.as_str()), "unknown key {key}");
     }
-    for key in known {
+    for key in TRAINER_KEYS {
         assert!(text.contains(key), "{key} is not shown");
     }
     assert_eq!(table["data_dir"].as_str(), Some("/var/lib/skillspring"));
@@ -89,27 +91,8 @@ fn deploy_trainer_host_toml_uses_the_trainers_keys() {
     let path = manifest_dir().join("../../deploy/hosts/trainer-host.toml");
     let text = std::fs::read_to_string(&path).unwrap();
     let table: toml::Table = text.parse().unwrap();
-    let known = [
-        "listen",
-        "connect",
-        "mode",
-        "zenoh_config",
-        "prefix",
-        "data_dir",
-        "max_demo_bytes",
-        "max_components",
-        "max_concurrent_trainings",
-        "max_reproduce_bytes",
-        "max_request_bytes",
-        "max_frames",
-        "max_samples_per_demo",
-        "max_demos_per_skill",
-        "max_skills",
-        "max_queries_in_flight",
-        "max_training_bytes",
-    ];
     for key in table.keys() {
-        assert!(known.contains(&key.as_str()), "unknown key {key}");
+        assert!(TRAINER_KEYS.contains(&key.as_str()), "unknown key {key}");
     }
     assert_eq!(
         table["zenoh_config"].as_str(),
