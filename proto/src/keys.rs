@@ -119,6 +119,11 @@ keys! {
     /// What a reproducer subscribes to: every skill's frames, so that a SelectSkill needs no
     /// new subscription (it reads only the followed skill's).
     frames_all() => "frames/*/*";
+    /// Publication: a named pose stream (`FramePose`), an object or a hand as a sensor sees it,
+    /// whatever skill uses it (a reproducer's `stream:NAME`, the recorder).
+    pose(name: &str) => "poses/{name}";
+    /// Every named pose stream.
+    poses_all() => "poses/*";
     /// Query: control of a robot's reproducer.
     reproducer_control(robot: &str) => "reproducer/{robot}/control";
     /// Publication: a robot's reproducer telemetry.
@@ -128,6 +133,9 @@ keys! {
     loop_stats(robot: &str) => "reproducer/{robot}/stats";
     /// Query: push an effector of a simulated robot (joint-sim; JSON `{"effector", "force", "duration"}`).
     joint_push(robot: &str) => "joint/{robot}/push";
+    /// Publication: where effector N of a robot is, as its joint side measures it (`FramePose`,
+    /// `--pose-rate`, 100 Hz by default): the `robot:ROBOT/N` source of kinesthetic teaching.
+    effector_pose(robot: &str, effector: usize) => "joint/{robot}/effector/{effector}";
 
     /// Liveliness token of a service instance (`service` is `trainer`, `reproducer`, ...).
     alive(service: &str, instance: &str) => "alive/{service}/{instance}";

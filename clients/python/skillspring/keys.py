@@ -36,6 +36,8 @@ _KEYS = {
     "reproduce": "reproduce/{skill}",
     "frame": "frames/{skill}/{frame}",
     "frames_all": "frames/*/*",
+    "pose": "poses/{name}",
+    "effector_pose": "joint/{robot}/effector/{effector}",
     "reproducer_control": "reproducer/{robot}/control",
     "telemetry": "reproducer/{robot}/telemetry",
     "loop_stats": "reproducer/{robot}/stats",
@@ -43,10 +45,14 @@ _KEYS = {
 }
 
 
+# Parts that are numbers (an id, an effector's index); every other part is a name.
+_NUMBERS = {"id", "effector"}
+
+
 def _part(kind: str) -> inspect.Parameter:
-    """A builder's argument: an ``id`` is an integer; any other part is a name (a skill, frame or
+    """A builder's argument: an ``id`` or an ``effector`` is an integer; any other part is a name (a skill, frame or
     robot), checked by the name rule so that no argument can add a ``/`` or a wildcard."""
-    return inspect.Parameter(kind, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=int if kind == "id" else str)
+    return inspect.Parameter(kind, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=int if kind in _NUMBERS else str)
 
 
 def _builder(name: str, template: str):

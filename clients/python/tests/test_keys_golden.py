@@ -16,7 +16,7 @@ from skillspring import wire
 from skillspring.errors import InvalidInput
 
 # Builders the services declare and no client uses: the Python client has none of them.
-SERVICE_SIDE = {"demos_all", "train_all", "models_all", "reproduce_all", "alive", "alive_all"}
+SERVICE_SIDE = {"demos_all", "train_all", "models_all", "reproduce_all", "poses_all", "alive", "alive_all"}
 
 
 def golden(name: str) -> dict:
