@@ -11,8 +11,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Effectors (hands) per robot in the fixed-size messages.
-pub const MAX_EFFECTORS: usize = 2;
+/// Effectors (hands) per robot in the fixed-size messages (defined at the crate's root, so that
+/// pose sources without shared memory know it too).
+pub use crate::MAX_EFFECTORS;
 
 /// `RobotState::flags`: the joint side is holding: no fresh command within its watchdog, or
 /// the fresh command says `COMMAND_HOLD`.
