@@ -172,6 +172,12 @@ pub struct TrainingSettings {
     /// `alpha` of the phase system (`input = "phase"`); `tau` is the mean demo duration.
     #[serde(default = "default_phase_alpha")]
     pub phase_alpha: f64,
+    /// Window (s) of the local polynomial fit that smooths positions and derives velocities and
+    /// accelerations where a demo does not give them; `None` (null): pbdlib's forward
+    /// differences, unsmoothed. Defaulted so that model files written before it still load;
+    /// always written, as `kv`.
+    #[serde(default)]
+    pub smooth: Option<f64>,
 }
 
 // The training defaults of FORMATS.md (pbdlib's): the one place they are written. The CLI's
@@ -223,6 +229,7 @@ impl TrainingSettings {
             max_iter: default_max_iter(),
             seed: 0,
             phase_alpha: default_phase_alpha(),
+            smooth: None,
         }
     }
 
@@ -373,5 +380,20 @@ mod tests {
             (s.reg, s.init_reg, s.tol, s.min_iter, s.max_iter),
             (1e-8, 1e-4, 1e-5, 5, 100)
         );
+        assert_eq!(
+            s.smooth, None,
+            "smoothing is off by default (pbdlib's estimator)"
+        );
+    }
+
+    #[test]
+    fn smooth_is_always_written_and_read_back() {
+        let mut s = TrainingSettings::with_components(2);
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains(r#""smooth":null"#), "{text}");
+        s.smooth = Some(0.15);
+        let back: TrainingSettings =
+            serde_json::from_str(&serde_json::to_string(&s).unwrap()).unwrap();
+        assert_eq!(back.smooth, Some(0.15));
     }
 }

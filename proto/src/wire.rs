@@ -204,13 +204,14 @@ impl Message for DemoDeleted {
     const SCHEMA: &'static str = "skillspring/DemoDeleted/1";
 }
 
-/// Train a model of the skill on all its demonstrations.
+/// Train a model of the skill on all its demonstrations. Version 2: `TrainingSettings` gained
+/// `smooth`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainRequest {
     pub settings: TrainingSettings,
 }
 impl Message for TrainRequest {
-    const SCHEMA: &'static str = "skillspring/TrainRequest/1";
+    const SCHEMA: &'static str = "skillspring/TrainRequest/2";
 }
 
 /// Reply to a train request: the job's id (progress follows on the progress key).
@@ -261,7 +262,8 @@ pub struct JobStatus {
     pub elapsed_s: f64,
     /// The stored model's version when `Done`, else 0.
     pub model_version: u64,
-    /// Why it failed (empty otherwise).
+    /// Why it failed; when `Done`, a warning about the demonstrations the model learned from
+    /// (derivative noise dominating the attractor samples, with the `smooth` to try), or empty.
     pub message: String,
 }
 impl Message for JobStatus {
@@ -303,7 +305,8 @@ pub struct WireModel {
     pub settings: TrainingSettings,
 }
 
-/// A model of a skill with its version (1, 2, ... per skill).
+/// A model of a skill with its version (1, 2, ... per skill). Version 2: the model's
+/// `TrainingSettings` gained `smooth`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelMessage {
     pub skill: String,
@@ -311,7 +314,7 @@ pub struct ModelMessage {
     pub model: WireModel,
 }
 impl Message for ModelMessage {
-    const SCHEMA: &'static str = "skillspring/ModelMessage/1";
+    const SCHEMA: &'static str = "skillspring/ModelMessage/2";
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -40,6 +40,7 @@ fn demo_upload() -> DemoUpload {
 fn settings() -> TrainingSettings {
     TrainingSettings {
         kv: Some(14.0),
+        smooth: Some(0.125),
         ..TrainingSettings::with_components(3)
     }
 }
@@ -446,6 +447,7 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
     // Sample arguments, under a prefix of two chunks.
     let k = Keys::new("lab/site1").unwrap();
     let (skill, frame, robot, id, service, instance) = ("reach", "goal", "arm", 7, "trainer", "t1");
+    let (name, effector) = ("box", 1);
     let keys = serde_json::json!({
         "demo_add": k.demo_add(skill),
         "demo_list": k.demo_list(skill),
@@ -463,6 +465,9 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
         "reproduce_all": k.reproduce_all(),
         "frame": k.frame(skill, frame),
         "frames_all": k.frames_all(),
+        "pose": k.pose(name),
+        "poses_all": k.poses_all(),
+        "effector_pose": k.effector_pose(robot, effector),
         "reproducer_control": k.reproducer_control(robot),
         "telemetry": k.telemetry(robot),
         "loop_stats": k.loop_stats(robot),
@@ -494,7 +499,8 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
             "default_prefix": DEFAULT_PREFIX,
             "prefix": k.prefix(),
             "args": {"skill": skill, "frame": frame, "robot": robot, "id": id,
-                     "service": service, "instance": instance},
+                     "service": service, "instance": instance,
+                     "name": name, "effector": effector},
             "keys": keys,
             "name_is_valid": names,
         }),

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
+use skillspring_proto::{DemosFile, TrainingSettings};
 
 use crate::connection::{parse_seconds, LinkArgs};
 use crate::error::CliError;
@@ -53,7 +54,9 @@ impl TrainArgs {
         let verbose = self.verbose;
         match self.place()? {
             TrainPlace::Here { demos, output } => {
-                crate::offline::train_here(&demos, &settings, &output, verbose)
+                crate::offline::train_here(&demos, &settings, &output, verbose)?;
+                warn_of_derivative_noise(&demos, &settings);
+                Ok(())
             }
             TrainPlace::Trainer { target, wait } => {
                 remote::run(&target, Action::Train { settings, wait })
@@ -106,6 +109,19 @@ impl TrainArgs {
                 })
             }
         }
+    }
+}
+
+/// Prints the model crate's warning when derivative noise dominates the attractor samples of
+/// the demos just trained on (on the trainer, the job's message carries it). The file was read
+/// and checked by the training, so it cannot fail here but by a race with an editor; then
+/// there is nothing to warn about that the training did not see.
+fn warn_of_derivative_noise(demos: &std::path::Path, settings: &TrainingSettings) {
+    let Ok(file) = crate::io::read_json::<DemosFile>(demos) else {
+        return;
+    };
+    if let Ok(Some(warning)) = skillspring_model::train::noise_warning(&file, settings) {
+        eprintln!("{warning}");
     }
 }
 

@@ -39,6 +39,11 @@ pub struct TrainingArgs {
     /// alpha of the phase system tau ds/dt = -alpha s (default ln 100: s = 0.01 at the end).
     #[arg(long)]
     phase_alpha: Option<f64>,
+    /// Smooth noisy demonstrations: derive missing velocities and accelerations (and smoothed
+    /// positions) from a local quadratic fit over a window of SECONDS (e.g. 0.15). Off by
+    /// default: pbdlib's forward differences. dx/ddx given in the demos are kept as given.
+    #[arg(long, value_name = "SECONDS")]
+    smooth: Option<f64>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -78,6 +83,7 @@ impl TrainingArgs {
         if let Some(a) = self.phase_alpha {
             s.phase_alpha = a;
         }
+        s.smooth = self.smooth;
         s
     }
 }

@@ -15,6 +15,7 @@ import queue
 import sys
 import threading
 import time
+import warnings
 from typing import Callable, Iterator, Mapping, Sequence, Type, TypeVar
 
 import numpy as np
@@ -245,6 +246,7 @@ class Client:
         max_iter: int = 100,
         seed: int = 0,
         phase_alpha: float = math.log(100.0),
+        smooth: float | None = None,
         *,
         wait: bool = True,
         progress: bool = True,
@@ -255,13 +257,20 @@ class Client:
         pbdlib's, FORMATS.md). With ``wait`` (default) it blocks until the model is stored,
         showing a progress bar of EM iterations on stderr (``progress=False`` for none), and
         returns the :class:`Model`; raises TrainingFailed if the job fails or is cancelled.
-        With ``wait=False`` it returns the :class:`Job` at once."""
+        With ``wait=False`` it returns the :class:`Job` at once. ``smooth`` (seconds, off by
+        default: pbdlib's forward differences) derives the demos' missing velocities and
+        accelerations from a local polynomial fit over that window; when the trainer finds
+        derivative noise dominating the attractor samples, the done job's message says so and
+        ``train`` issues it as a :class:`UserWarning`."""
         settings = wire.TrainingSettings(
             components=int(components), kp=float(kp), kv=None if kv is None else float(kv),
             input=_enum(wire.InputKind, input, "input"), init=_enum(wire.InitKind, init, "init"),
             reg=float(reg), init_reg=float(init_reg), tol=float(tol), min_iter=int(min_iter),
             max_iter=int(max_iter), seed=int(seed), phase_alpha=float(phase_alpha),
+            smooth=None if smooth is None else float(smooth),
         )  # fmt: skip
+        if settings.smooth is not None and not (0.0 < settings.smooth <= 10.0):
+            raise InvalidInput(f"smooth must be a window in seconds, above 0 and at most 10, got {settings.smooth}")
         for name in ("kp", "reg", "init_reg", "tol", "phase_alpha"):
             if not math.isfinite(getattr(settings, name)):
                 raise InvalidInput(f"{name} must be a finite number")
@@ -278,6 +287,8 @@ class Client:
         finally:
             if watch is not None:
                 watch.close()
+        if status.message:  # a done job's message is a warning about the demos
+            warnings.warn(status.message, stacklevel=2)
         return self.model(skill, status.model_version, timeout=timeout)
 
     def jobs(self, skill: str, timeout: float | None = None) -> list[wire.JobStatus]:

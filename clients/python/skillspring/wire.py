@@ -425,6 +425,8 @@ class TrainingSettings(Message):
     max_iter: int = 100
     seed: int = 0
     phase_alpha: float = float(np.log(100.0))
+    # Smoothing window (s) for derived derivatives; None: pbdlib's forward differences.
+    smooth: float | None = None
 
 
 @_message("")
@@ -498,7 +500,7 @@ class DemoDeleted(Message):
     id: int
 
 
-@_message("skillspring/TrainRequest/1")
+@_message("skillspring/TrainRequest/2")
 @dataclasses.dataclass
 class TrainRequest(Message):
     settings: TrainingSettings
@@ -564,7 +566,7 @@ class WireModel(Message):
     settings: TrainingSettings
 
 
-@_message("skillspring/ModelMessage/1")
+@_message("skillspring/ModelMessage/2")
 @dataclasses.dataclass
 class ModelMessage(Message):
     skill: str

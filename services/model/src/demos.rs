@@ -1,5 +1,7 @@
-//! Demonstrations in, training data out: validation of a demos file, derivatives when missing,
-//! the attractor transform (eq. 1) and the projection of every sample into every frame (eq. 4).
+//! Demonstrations in, training data out: validation of a demos file, derivatives when missing
+//! (pbdlib's forward differences, or a local polynomial fit, `smooth`), the attractor transform
+//! (eq. 1) and the projection of every sample into every frame (eq. 4); and the judgement of
+//! whether derivative noise dominates the attractor samples ([`CheckedDemos::derivative_noise`]).
 
 use nalgebra::{DMatrix, DVector};
 use skillspring_proto::{Demo, DemosFile, InputKind};
@@ -7,6 +9,7 @@ use skillspring_proto::{Demo, DemosFile, InputKind};
 use crate::attractor::attractor_sample;
 use crate::frame::{frame_poses, Frame, FrameError};
 use crate::input::scalar_input;
+use crate::smooth::{local_polynomial, SmoothError};
 
 /// What is wrong with a demos file. Indexes are 0-based, as in the JSON arrays.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -69,6 +72,8 @@ pub enum DemoProblem {
         "input is given but the skill is driven by {0:?}; drop it or train with input = \"task\""
     )]
     UnexpectedInput(InputKind),
+    #[error("smoothing: {0}")]
+    Smooth(SmoothError),
 }
 
 /// The attractor gains and input kind a demos file is prepared with.
@@ -117,6 +122,8 @@ pub struct CheckedDemo {
     pub input: Option<Vec<DVector<f64>>>,
     /// `frames[j][n]`: pose of frame j at sample n.
     pub frames: Vec<Vec<Frame>>,
+    /// `dx` or `ddx` was derived from the file's data (not given): smoothing applies to it.
+    pub derived: bool,
 }
 
 /// Everything a demos file says, checked.
@@ -177,12 +184,48 @@ pub fn forward_differences(t: &[f64], v: &[DVector<f64>]) -> Vec<DVector<f64>> {
         .collect()
 }
 
+/// Positions, velocities and accelerations of a demo, the missing ones derived.
+///
+/// Without `smooth`: pbdlib's forward differences, `dx` from `x` and `ddx` from `dx`.
+/// With `smooth` (a window in seconds) what is derived comes from one local polynomial fit
+/// (`smooth::local_polynomial`): when `dx` is missing, `x` is fitted and the fit's value, slope
+/// and curvature replace `x` and give `dx` (and `ddx` when missing too), so the three agree;
+/// when only `ddx` is missing, the given `dx` is fitted and its slope is `ddx`. What the file
+/// gives is kept as given: measured derivatives are the user's, and smoothing them again
+/// would only lag them.
+fn kinematics(
+    t: &[f64],
+    x: Vec<DVector<f64>>,
+    dx: Option<Vec<DVector<f64>>>,
+    ddx: Option<Vec<DVector<f64>>>,
+    smooth: Option<f64>,
+) -> Result<[Vec<DVector<f64>>; 3], DemoProblem> {
+    let Some(window) = smooth else {
+        let dx = dx.unwrap_or_else(|| forward_differences(t, &x));
+        let ddx = ddx.unwrap_or_else(|| forward_differences(t, &dx));
+        return Ok([x, dx, ddx]);
+    };
+    let fit = |v: &[DVector<f64>]| local_polynomial(t, v, window).map_err(DemoProblem::Smooth);
+    Ok(match (dx, ddx) {
+        (Some(dx), Some(ddx)) => [x, dx, ddx],
+        (None, ddx) => {
+            let s = fit(&x)?;
+            [s.x, s.dx, ddx.unwrap_or(s.ddx)]
+        }
+        (Some(dx), None) => {
+            let s = fit(&dx)?;
+            [x, dx, s.dx]
+        }
+    })
+}
+
 fn check_demo(
     demo: &Demo,
     dt: f64,
     names: &[String],
     dim: usize,
     input: InputKind,
+    smooth: Option<f64>,
 ) -> Result<CheckedDemo, DemoProblem> {
     let n = demo.x.len();
     if n == 0 {
@@ -212,14 +255,14 @@ fn check_demo(
         None => (1..=n).map(|i| i as f64 * dt).collect(),
     };
     let x = rows_to_vectors("x", &demo.x, dim, n, "x")?;
-    let dx = match &demo.dx {
-        Some(dx) => rows_to_vectors("dx", dx, dim, n, "x")?,
-        None => forward_differences(&t, &x),
+    let given = |field, rows: &Option<Vec<Vec<f64>>>| {
+        rows.as_ref()
+            .map(|r| rows_to_vectors(field, r, dim, n, "x"))
+            .transpose()
     };
-    let ddx = match &demo.ddx {
-        Some(ddx) => rows_to_vectors("ddx", ddx, dim, n, "x")?,
-        None => forward_differences(&t, &dx),
-    };
+    let (dx, ddx) = (given("dx", &demo.dx)?, given("ddx", &demo.ddx)?);
+    let derived = dx.is_none() || ddx.is_none();
+    let [x, dx, ddx] = kinematics(&t, x, dx, ddx, smooth)?;
     let task_input = match (&demo.input, input) {
         (Some(rows), InputKind::Task) => {
             let width = rows.first().map_or(0, Vec::len).max(1);
@@ -264,12 +307,23 @@ fn check_demo(
         ddx,
         input: task_input,
         frames,
+        derived,
     })
 }
 
 /// Checks a demos file: shapes, finite numbers, increasing time, frames, and the input the
-/// skill is driven by.
+/// skill is driven by; missing derivatives by pbdlib's forward differences.
 pub fn check_demos(file: &DemosFile, input: InputKind) -> Result<CheckedDemos, DemosError> {
+    check_demos_smoothed(file, input, None)
+}
+
+/// [`check_demos`], with missing derivatives from a local polynomial fit over `smooth`
+/// seconds when it is given (see `kinematics`); a demo too short to smooth is an error.
+pub fn check_demos_smoothed(
+    file: &DemosFile,
+    input: InputKind,
+    smooth: Option<f64>,
+) -> Result<CheckedDemos, DemosError> {
     if !(file.dt > 0.0 && file.dt.is_finite()) {
         return Err(DemosError::BadDt(file.dt));
     }
@@ -288,7 +342,7 @@ pub fn check_demos(file: &DemosFile, input: InputKind) -> Result<CheckedDemos, D
     }
     let mut demos = Vec::with_capacity(file.demos.len());
     for (i, demo) in file.demos.iter().enumerate() {
-        let checked = check_demo(demo, file.dt, &file.frames, dim, input)
+        let checked = check_demo(demo, file.dt, &file.frames, dim, input, smooth)
             .map_err(|problem| DemosError::Demo { demo: i, problem })?;
         if let (Some(first), Some(this)) = (
             demos.first().and_then(|d: &CheckedDemo| d.input.as_ref()),
@@ -316,7 +370,60 @@ pub fn check_demos(file: &DemosFile, input: InputKind) -> Result<CheckedDemos, D
     })
 }
 
+/// Above this ratio of sample-to-sample changes, attractor over positions, derivative noise
+/// dominates the attractor samples. Measured on 6 demos of the synthetic reach (2 s at 100 Hz,
+/// kp = 100; `tests/smoothing.rs` prints them): clean demos give 1.00, with 2 mm of
+/// position noise forward differences give 178.6, smoothing over 0.15 s 1.63, over 0.2 s 1.10. A clean motion
+/// reaches 10 only with content near 5 Hz at kp = 100 (`|1 - w^2/kp + i w kv/kp| = 10`), where
+/// the attractor legitimately runs far ahead of the hand; the limit sits between, nearer the
+/// clean side, so that a few millimetres of noise at 100 Hz fire it.
+pub const NOISE_RATIO_LIMIT: f64 = 10.0;
+
+/// How much the attractor samples of eq. (1) change from one sample to the next, relative to
+/// the positions they come from: a measure of derivative noise (see [`NOISE_RATIO_LIMIT`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DerivativeNoise {
+    /// `RMS(y_{n+1} - y_n) / RMS(x_{n+1} - x_n)`, pooled over the demos.
+    pub ratio: f64,
+    /// Some demo had `dx` or `ddx` derived, so smoothing applies to it.
+    pub derived: bool,
+}
+
+impl DerivativeNoise {
+    /// The attractor's variation is mostly derivative noise.
+    pub fn dominates(&self) -> bool {
+        self.ratio > NOISE_RATIO_LIMIT
+    }
+}
+
 impl CheckedDemos {
+    /// The attractor's sample-to-sample variation relative to the positions' (y = x + dx kv/kp
+    /// + ddx/kp, eq. 1 solved for y). A noise-free motion of frequency w gives about
+    /// `|1 - w^2/kp + i w kv/kp|`, near 1 for motions slower than sqrt(kp); forward
+    /// differences multiply position noise by ~`sqrt(20)/(kp dt^2)` in y. The changes into
+    /// each demo's last two samples are left out: there pbdlib's estimator sets the
+    /// derivatives to 0 by convention, a step that is not noise. `None` when the positions do
+    /// not move (nothing to compare with).
+    pub fn derivative_noise(&self, kp: f64, kv: f64) -> Option<DerivativeNoise> {
+        let (mut dy2, mut dx2) = (0.0, 0.0);
+        for demo in &self.demos {
+            let n = demo.x.len();
+            let pairs = if n > 3 { n - 3 } else { n - 1 };
+            let y = |i: usize| attractor_sample(&demo.x[i], &demo.dx[i], &demo.ddx[i], kp, kv);
+            let mut previous = y(0);
+            for i in 0..pairs {
+                let next = y(i + 1);
+                dy2 += (&next - &previous).norm_squared();
+                dx2 += (&demo.x[i + 1] - &demo.x[i]).norm_squared();
+                previous = next;
+            }
+        }
+        (dx2 > 0.0).then(|| DerivativeNoise {
+            ratio: (dy2 / dx2).sqrt(),
+            derived: self.demos.iter().any(|d| d.derived),
+        })
+    }
+
     /// U: 1 for time and phase, the task variables' width otherwise.
     pub fn input_dim(&self) -> usize {
         self.demos[0].input.as_ref().map_or(1, |u| u[0].len())

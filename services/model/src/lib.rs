@@ -29,6 +29,7 @@ pub mod realtime;
 pub mod rng;
 pub mod select;
 pub mod settings;
+pub mod smooth;
 pub mod stiffness;
 pub mod synthetic;
 pub mod train;

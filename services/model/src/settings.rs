@@ -8,6 +8,9 @@ pub const MAX_COMPONENTS: usize = 256;
 /// Largest max_iter accepted: pbdlib's default is 100 and EM on demos converges in tens of
 /// iterations; a larger bound only lets one request hold a worker for hours.
 pub const MAX_ITERATIONS: usize = 10_000;
+/// Longest smoothing window accepted (s): a window longer than a demonstration's motion fits
+/// one parabola through all of it, and demos last seconds; beyond this it is a typo (ms?).
+pub const MAX_SMOOTH: f64 = 10.0;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SettingsError {
@@ -23,6 +26,8 @@ pub enum SettingsError {
     MinIterations,
     #[error("max_iter must be at most {MAX_ITERATIONS}, got {0}")]
     MaxIterations(usize),
+    #[error("smooth must be a window in seconds, above 0 and at most {MAX_SMOOTH}, got {0}")]
+    Smooth(f64),
 }
 
 /// Settings that passed [`check`].
@@ -61,6 +66,11 @@ pub fn check(settings: &TrainingSettings) -> Result<ValidSettings, SettingsError
     non_negative("init_reg", settings.init_reg)?;
     non_negative("tol", settings.tol)?;
     positive("phase_alpha", settings.phase_alpha)?;
+    if let Some(window) = settings.smooth {
+        if !(window > 0.0 && window <= MAX_SMOOTH) {
+            return Err(SettingsError::Smooth(window));
+        }
+    }
     if settings.min_iter == 0 {
         return Err(SettingsError::MinIterations);
     }
@@ -116,6 +126,10 @@ impl ValidSettings {
     pub fn phase_alpha(&self) -> f64 {
         self.settings.phase_alpha
     }
+    /// The smoothing window (s), or `None`: pbdlib's forward differences.
+    pub fn smooth(&self) -> Option<f64> {
+        self.settings.smooth
+    }
     /// The settings as given (for the model file).
     pub fn as_settings(&self) -> &TrainingSettings {
         &self.settings
@@ -138,7 +152,9 @@ mod tests {
     #[test]
     fn the_defaults_pass_and_every_bad_number_is_named() {
         assert!(with(|_| ()).is_ok());
-        let cases: [Case; 12] = [
+        assert!(with(|s| s.smooth = Some(0.15)).is_ok());
+        assert!(with(|s| s.smooth = Some(MAX_SMOOTH)).is_ok());
+        let cases: [Case; 16] = [
             ("components must be between 1 and 256, got 0", Box::new(|s| s.components = 0)),
             ("components must be between 1 and 256, got 257", Box::new(|s| s.components = 257)),
             ("kp must be a positive finite number, got NaN", Box::new(|s| s.kp = f64::NAN)),
@@ -153,6 +169,10 @@ mod tests {
                 Box::new(|s| s.min_iter = 0),
             ),
             ("max_iter must be at most 10000, got 10001", Box::new(|s| s.max_iter = 10_001)),
+            ("smooth must be a window in seconds, above 0 and at most 10, got 0", Box::new(|s| s.smooth = Some(0.0))),
+            ("smooth must be a window in seconds, above 0 and at most 10, got -0.1", Box::new(|s| s.smooth = Some(-0.1))),
+            ("smooth must be a window in seconds, above 0 and at most 10, got NaN", Box::new(|s| s.smooth = Some(f64::NAN))),
+            ("smooth must be a window in seconds, above 0 and at most 10, got 150", Box::new(|s| s.smooth = Some(150.0))),
             (
                 "max_iter (10000) must exceed min_iter (18446744073709551615) + 1 so that EM can stop by its rule",
                 Box::new(|s| {

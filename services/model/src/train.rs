@@ -1,10 +1,14 @@
-//! From a demos file and settings to a trained model: check, transform, initialise, EM.
+//! From a demos file and settings to a trained model: check, transform, initialise, EM; and
+//! the warning when derivative noise dominates the attractor samples ([`noise_warning`]).
 
 use std::ops::ControlFlow;
 
 use skillspring_proto::{DemosFile, InitKind, InputSpec, ModelInfo, TrainingSettings};
 
-use crate::demos::{check_demos, CheckedDemos, DemosError, Preparation, TrainingData};
+use crate::demos::{
+    check_demos_smoothed, CheckedDemos, DemosError, DerivativeNoise, Preparation, TrainingData,
+    NOISE_RATIO_LIMIT,
+};
 use crate::em::{fit, init_kmeans, init_time_based, EmError, EmFit, EmParams, EmProgress};
 use crate::model::TrainedModel;
 use crate::settings::{check, SettingsError, ValidSettings};
@@ -49,7 +53,7 @@ pub struct Prepared {
 /// Checks settings and demos, and builds the training data (eq. 1 then eq. 4's projection).
 pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared, TrainError> {
     let settings = check(settings)?;
-    let demos = check_demos(file, settings.input())?;
+    let demos = check_demos_smoothed(file, settings.input(), settings.smooth())?;
     let prep = Preparation {
         kp: settings.kp(),
         kv: settings.kv(),
@@ -123,4 +127,98 @@ pub fn train(
     let prepared = prepare(file, settings)?;
     let fit = fit_prepared(&prepared, progress)?;
     Ok(trained_model(&prepared, fit))
+}
+
+/// Smoothing windows (s) tried, shortest first, for the suggestion of a [`NoiseWarning`]: from
+/// a few samples at 100 Hz to a good part of a demo of a few seconds.
+pub const SUGGESTED_WINDOWS: [f64; 5] = [0.05, 0.1, 0.2, 0.4, 0.8];
+/// The ratio a suggested window must bring the measure under.
+pub const SUGGESTION_RATIO: f64 = 2.0;
+
+/// Derivative noise dominates the attractor samples of the demos (eq. 1): the model would learn
+/// the noise. Its `Display` is the message users see (`skill train`, the trainer's `Done` job).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NoiseWarning {
+    /// The measure as trained (with the settings' smoothing, if any).
+    pub noise: DerivativeNoise,
+    /// The smoothing window the demos were trained with.
+    pub smooth: Option<f64>,
+    /// The shortest window of [`SUGGESTED_WINDOWS`] (longer than `smooth`) that brings the
+    /// ratio under the limit, with the ratio it gives; `None` if none does or nothing is
+    /// derived.
+    pub suggestion: Option<(f64, f64)>,
+}
+
+impl std::fmt::Display for NoiseWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let how = match self.smooth {
+            None => "with forward differences (pbdlib's, the default)".to_string(),
+            Some(s) => format!("smoothed over {s} s"),
+        };
+        write!(
+            f,
+            "warning: derivative noise dominates the attractor samples y = x + dx kv/kp + ddx/kp: \
+             {how} they change {:.1} times as much from sample to sample as the positions \
+             (above {NOISE_RATIO_LIMIT}), so the model learns noise (flat frame relevance, a path \
+             off the demonstrations)",
+            self.noise.ratio
+        )?;
+        match (self.noise.derived, self.suggestion) {
+            (false, _) => write!(
+                f,
+                "; the demos give dx and ddx, which --smooth keeps as given: smooth them, or \
+                 drop them and train with --smooth"
+            ),
+            (true, Some((window, ratio))) => write!(
+                f,
+                "; train with --smooth {window} (seconds; `smooth={window}` in the Python \
+                 client), which brings the ratio to {ratio:.1}"
+            ),
+            (true, None) => write!(
+                f,
+                "; even --smooth {} (seconds) leaves it above the limit: check the demos' \
+                 positions and time stamps",
+                SUGGESTED_WINDOWS[SUGGESTED_WINDOWS.len() - 1]
+            ),
+        }
+    }
+}
+
+/// Whether derivative noise dominates the attractor samples of `file` trained with
+/// `settings` (`DerivativeNoise::dominates`), and if so the smoothing to try. `Ok(None)`: no
+/// warning. Checks demos and settings as [`prepare`] does, so it fails where training fails.
+pub fn noise_warning(
+    file: &DemosFile,
+    settings: &TrainingSettings,
+) -> Result<Option<NoiseWarning>, TrainError> {
+    let valid = check(settings)?;
+    let measure = |smooth: Option<f64>| -> Result<Option<DerivativeNoise>, TrainError> {
+        let demos = check_demos_smoothed(file, valid.input(), smooth)?;
+        Ok(demos.derivative_noise(valid.kp(), valid.kv()))
+    };
+    let Some(noise) = measure(valid.smooth())?.filter(DerivativeNoise::dominates) else {
+        return Ok(None);
+    };
+    let mut suggestion = None;
+    if noise.derived {
+        for window in SUGGESTED_WINDOWS
+            .into_iter()
+            .filter(|&w| valid.smooth().is_none_or(|s| w > s))
+        {
+            // A window a demo is too short for is no suggestion.
+            if let Ok(Some(tried)) = measure(Some(window)) {
+                // Under the limit is not enough: 2 is near a clean demo's 1.0, and 0.1 s (3.5
+                // on the 2 mm reach) still leaves paths 14-46 mm off (tests/smoothing.rs).
+                if tried.ratio < SUGGESTION_RATIO {
+                    suggestion = Some((window, tried.ratio));
+                    break;
+                }
+            }
+        }
+    }
+    Ok(Some(NoiseWarning {
+        noise,
+        smooth: valid.smooth(),
+        suggestion,
+    }))
 }

@@ -308,6 +308,15 @@ impl Jobs {
         });
         match result {
             Ok(model) => {
+                // The Done status's message carries the warning (WIRE.md), which `skill train
+                // --wait` prints; the training checked these demos, so the check cannot fail.
+                let warning = skillspring_model::train::noise_warning(&demos, &settings)
+                    .ok()
+                    .flatten()
+                    .map_or_else(String::new, |w| w.to_string());
+                if !warning.is_empty() {
+                    tracing::warn!(job = id, skill = %skill, %warning, "derivative noise");
+                }
                 let file = model.to_file();
                 let stored = lock(&self.store).add_model(&skill, file.clone());
                 match stored.map_err(|e| e.to_string()).and_then(|v| {
@@ -322,7 +331,7 @@ impl Jobs {
                             version,
                             model: wire,
                         })));
-                        self.finish(id, start, JobState::Done, version, String::new());
+                        self.finish(id, start, JobState::Done, version, warning);
                     }
                     Err(e) => self.finish(
                         id,

@@ -814,6 +814,33 @@ mod tests {
     }
 
     #[test]
+    fn a_model_file_written_before_settings_had_smooth_loads_with_smoothing_off() {
+        let _serial = serial();
+        let dir = temp_dir("model-without-smooth");
+        let (mut store, _) = open(&dir);
+        assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+        drop(store);
+        // The file as an older trainer wrote it: its settings have no `smooth` key.
+        let path = dir.join("skills/reach/models/1.json");
+        let mut json: serde_json::Value =
+            serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+        let removed = json["settings"].as_object_mut().unwrap().remove("smooth");
+        assert_eq!(
+            removed,
+            Some(serde_json::Value::Null),
+            "written as null today"
+        );
+        fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+        let (store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        let loaded = &store.skills["reach"].models[&1];
+        assert_eq!(loaded.info.settings.smooth, None);
+        assert_eq!(loaded, &model(-1.0));
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn corrupt_models_keep_their_versions_taken() {
         let _serial = serial();
         let dir = temp_dir("model-versions");

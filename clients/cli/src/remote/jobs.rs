@@ -179,6 +179,10 @@ impl Remote {
                     "job {job}: done, model version {} ({} EM iterations, mean log-likelihood {:.6}, {:.1} s)",
                     status.model_version, status.iteration, status.log_likelihood, status.elapsed_s
                 );
+                // A done job's message is a warning about the demos (WIRE.md, JobStatus).
+                if !status.message.is_empty() {
+                    eprintln!("{}", status.message);
+                }
                 match output {
                     Some(output) => self.model_get(Some(status.model_version), &output).await,
                     None => Ok(()),
