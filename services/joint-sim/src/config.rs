@@ -1,5 +1,6 @@
 //! The joint simulator's settings: flags (`Args`), checked once into `Settings`, which the loop
-//! can trust (a period the clock can keep, a stable hold, effectors that exist).
+//! can trust (a period the clock can keep, a stable hold and teach damping, effectors that
+//! exist, a pose rate the publisher can keep).
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,6 +23,11 @@ use crate::push::{read_script, ScriptError, ScriptedPush};
     after_help = "Shared memory: proto/src/shm.rs (services skillspring/<robot>/state, state-ready, command). \
 Pushes over zenoh (a session is opened only with --connect, --listen or --zenoh-config): a query on <prefix>/joint/<robot>/push with a JSON payload \
 {\"effector\": 0, \"force\": [fx, fy, fz], \"duration\": s}. \
+Effector poses over zenoh (with a session, --pose-rate times a second): <prefix>/joint/<robot>/effector/<n>, a FramePose \
+(A the 3x3 identity, b the position in m, captured_ns the UNIX time of the period it was measured in). \
+Teach mode (--teach): kinesthetic teaching, as on a gravity-compensated arm moved by hand: commands are read, checked \
+and counted but never applied (every state says STATE_HOLDING: the shared-memory contract has no bit of its own for \
+teaching), and the effectors move only with pushes (--script, push queries), slowed by --teach-damping. \
 Statistics: one JSON object on stdout at exit (and in --stats). Logs: RUST_LOG (default info), on stderr. \
 Stops cleanly on SIGINT or SIGTERM."
 )]
@@ -76,9 +82,25 @@ pub struct Args {
     #[command(flatten)]
     pub zenoh: ZenohArgs,
     /// Scripted pushes: a JSON list of {"t": seconds since start, "effector": 0,
-    /// "force": [fx, fy, fz], "duration": seconds}, applied by the loop at those times.
+    /// "force": [fx, fy, fz], "duration": seconds}, applied by the loop at those times (each a
+    /// constant force; pushes that overlap add up). With --teach, a scripted demonstration.
     #[arg(long, value_name = "FILE")]
     pub script: Option<PathBuf>,
+    /// Teach mode (kinesthetic teaching): the effectors are compliant and ignore commands (zero
+    /// stiffness: no commanded acceleration; the commands are still read and counted, the
+    /// watchdog runs, the states say STATE_HOLDING); they move only with pushes, under a light
+    /// damping: a = force / mass - c v, c = --teach-damping.
+    #[arg(long)]
+    pub teach: bool,
+    /// Teach mode's damping c (1/s): a hand let go at speed v coasts v / c and stops. Positive
+    /// and at most 1/period (no overshoot), as --hold-damping.
+    #[arg(long, default_value_t = 5.0)]
+    pub teach_damping: f64,
+    /// How many times a second (Hz, 0..=1000) each effector's pose is published over zenoh on
+    /// <prefix>/joint/<robot>/effector/<n> (a FramePose, measured by the loop); 0 publishes
+    /// none. Needs a zenoh session (--connect, --listen or --zenoh-config).
+    #[arg(long, value_name = "HZ", default_value_t = 100.0)]
+    pub pose_rate: f64,
     /// Also write the final statistics (JSON) to this file at exit.
     #[arg(long, value_name = "FILE")]
     pub stats: Option<PathBuf>,
@@ -114,8 +136,14 @@ pub struct Settings {
     pub spin: Duration,
     pub iox_prefix: Option<String>,
     pub hold_damping: f64,
+    /// Teach mode (`--teach`): the damping c (1/s) of the compliant effectors, which ignore
+    /// commands; `None`: they follow commands.
+    pub teach_damping: Option<f64>,
     pub mass: f64,
     pub limits: Limits,
+    /// `--pose-rate` (Hz), and the period it gives; `None`: no poses (`--pose-rate 0`).
+    pub pose_rate_hz: f64,
+    pub pose_period: Option<Duration>,
     /// The loop thread's SCHED_FIFO, memory lock and CPU.
     pub real_time: RealTime,
     /// `None`: no zenoh session.
@@ -145,6 +173,16 @@ pub enum ConfigError {
          decelerates without overshoot, got {got}"
     )]
     HoldDamping { got: f64, max: f64 },
+    #[error(
+        "--teach-damping must be positive and at most 1/period ({max} 1/s) so that a hand let \
+         go slows to rest without overshoot, got {got}"
+    )]
+    TeachDamping { got: f64, max: f64 },
+    #[error(
+        "--pose-rate must be a finite number of Hz from 0 (no poses) to {MAX_POSE_RATE_HZ}, \
+         got {0}"
+    )]
+    PoseRate(f64),
     #[error("--mass must be a positive finite number of kg, got {0}")]
     Mass(f64),
     #[error("--max-acceleration must be a positive finite number of m/s^2, got {0}")]
@@ -163,6 +201,10 @@ pub enum ConfigError {
     Script(#[from] ScriptError),
 }
 
+/// The fastest `--pose-rate` (Hz): the loop's own rate at the default period; the poses are
+/// a monitoring and teaching stream, not the control path (that is iceoryx2's).
+pub const MAX_POSE_RATE_HZ: f64 = 1000.0;
+
 impl Settings {
     pub fn from_args(args: Args) -> Result<Settings, ConfigError> {
         check_name("robot", &args.robot)?;
@@ -170,6 +212,7 @@ impl Settings {
         let start = check_effectors(&args)?;
         check_clock(&args)?;
         let limits = check_plant(&args)?;
+        let pose_period = check_pose_rate(args.pose_rate)?;
         let real_time = args.real_time.check()?;
         if let Some(p) = &args.iox_prefix {
             check_iox_prefix(p)?;
@@ -197,8 +240,11 @@ impl Settings {
             spin: Duration::from_micros(args.spin_us),
             iox_prefix: args.iox_prefix,
             hold_damping: args.hold_damping,
+            teach_damping: args.teach.then_some(args.teach_damping),
             mass: args.mass,
             limits,
+            pose_rate_hz: args.pose_rate,
+            pose_period,
             real_time,
             endpoints,
             keys,
@@ -206,6 +252,14 @@ impl Settings {
             stats: args.stats,
             seconds,
         })
+    }
+}
+
+impl Settings {
+    /// The damping (1/s) of an effector no command drives: `a = -D v` (plus its pushes). The
+    /// hold's, or in teach mode the compliant hand's lighter one.
+    pub fn rest_damping(&self) -> f64 {
+        self.teach_damping.unwrap_or(self.hold_damping)
     }
 }
 
@@ -242,13 +296,21 @@ fn check_clock(args: &Args) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// A stable hold, a mass, and the limits the loop enforces.
+/// A stable hold and teach damping, a mass, and the limits the loop enforces.
 fn check_plant(args: &Args) -> Result<Limits, ConfigError> {
     let dt = args.period_us as f64 * 1e-6;
     // Semi-implicit Euler of dv = -D v dt keeps v's sign while D dt <= 1.
-    if !(args.hold_damping > 0.0 && args.hold_damping * dt <= 1.0) {
+    let damps = |d: f64| d > 0.0 && d * dt <= 1.0;
+    if !damps(args.hold_damping) {
         return Err(ConfigError::HoldDamping {
             got: args.hold_damping,
+            max: 1.0 / dt,
+        });
+    }
+    // Checked without --teach too: a bad value is a typo either way.
+    if !damps(args.teach_damping) {
+        return Err(ConfigError::TeachDamping {
+            got: args.teach_damping,
             max: 1.0 / dt,
         });
     }
@@ -274,6 +336,15 @@ fn check_plant(args: &Args) -> Result<Limits, ConfigError> {
         workspace_min: args.workspace_min,
         workspace_max: args.workspace_max,
     })
+}
+
+/// The pose publisher's period, `None` for a rate of 0.
+fn check_pose_rate(hz: f64) -> Result<Option<Duration>, ConfigError> {
+    if !(0.0..=MAX_POSE_RATE_HZ).contains(&hz) {
+        // NaN too: it is in no range.
+        return Err(ConfigError::PoseRate(hz));
+    }
+    Ok((hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz)))
 }
 
 /// An iceoryx2 prefix is part of file names.
@@ -318,6 +389,10 @@ mod tests {
             }
         );
         assert_eq!(s.start, [[0.0; 3]; MAX_EFFECTORS]);
+        // Commands are followed; poses at 100 Hz (once there is a session).
+        assert_eq!(s.teach_damping, None);
+        assert_eq!(s.rest_damping(), 20.0);
+        assert_eq!(s.pose_period, Some(Duration::from_millis(10)));
         assert!(s.endpoints.is_none());
         assert_eq!(s.keys.prefix(), "skill");
     }
@@ -350,6 +425,48 @@ mod tests {
         assert!(Settings::from_args(args(&["--start", "0,0,0", "--start", "1,1,1"])).is_err());
         assert!(Args::try_parse_from(["x", "--start", "1,2"]).is_err());
         assert!(Args::try_parse_from(["x", "--start", "1,2,nan"]).is_err());
+    }
+
+    #[test]
+    fn teach_mode_rests_under_its_own_damping_and_a_pose_rate_of_0_publishes_none() {
+        let s = Settings::from_args(args(&["--teach"])).unwrap();
+        assert_eq!(s.teach_damping, Some(5.0));
+        assert_eq!(s.rest_damping(), 5.0);
+        let s = Settings::from_args(args(&["--teach", "--teach-damping", "12.5"])).unwrap();
+        assert_eq!(s.rest_damping(), 12.5);
+        // Without --teach the value is checked but not used.
+        let s = Settings::from_args(args(&["--teach-damping", "12.5"])).unwrap();
+        assert_eq!((s.teach_damping, s.rest_damping()), (None, 20.0));
+        let s = Settings::from_args(args(&["--pose-rate", "0"])).unwrap();
+        assert_eq!(s.pose_period, None);
+        let s = Settings::from_args(args(&["--pose-rate", "1000"])).unwrap();
+        assert_eq!(s.pose_period, Some(Duration::from_millis(1)));
+        let s = Settings::from_args(args(&["--pose-rate", "0.5"])).unwrap();
+        assert_eq!(s.pose_period, Some(Duration::from_secs(2)));
+    }
+
+    #[test]
+    fn bad_teach_damping_and_pose_rates_say_which_flag_and_why() {
+        for (bad, message) in [
+            (
+                &["--teach-damping", "0"][..],
+                "--teach-damping must be positive",
+            ),
+            // c dt = 2 at 1 kHz: the hand would overshoot rest and oscillate.
+            (&["--teach-damping", "2000"], "at most 1/period (1000 1/s)"),
+            (&["--teach", "--teach-damping=-1"], "got -1"),
+            (&["--teach-damping", "inf"], "got inf"),
+            (
+                &["--pose-rate=-1"],
+                "--pose-rate must be a finite number of Hz",
+            ),
+            (&["--pose-rate", "1000.5"], "to 1000, got 1000.5"),
+            (&["--pose-rate", "NaN"], "got NaN"),
+            (&["--pose-rate", "inf"], "got inf"),
+        ] {
+            let e = Settings::from_args(args(bad)).unwrap_err().to_string();
+            assert!(e.contains(message), "{bad:?}: {e}");
+        }
     }
 
     #[test]

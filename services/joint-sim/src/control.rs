@@ -15,10 +15,14 @@
 //!    effectors, clamped to the limits (`limits.rs`; counted, `STATE_LIMITED`), anything else
 //!    holds them (decelerate to rest), the effectors the command does not drive too; no fresh
 //!    command at all is a watchdog hold (`STATE_HOLDING`), and a fresh `COMMAND_HOLD` command
-//!    is the same hold, asked for;
+//!    is the same hold, asked for; in teach mode (`--teach`) all of this is decided and
+//!    counted as usual, then the command is dropped (`ignored_commands`): every effector rests
+//!    under the teach damping and the state says `STATE_HOLDING`;
 //! 4. start the pushes that are due (zenoh queue, script);
 //! 5. integrate the plant over the period, the command for one period only (`integrate`);
-//! 6. publish the state (sequence = states published so far) and notify `state-ready`.
+//! 6. publish the state (sequence = states published so far) and notify `state-ready`; write
+//!    the same positions and measurement time to the pose snapshot (`pose.rs`: atomic stores,
+//!    read by the zenoh pose publisher, never waited on).
 //!
 //! So the state published at deadline k is the plant after the period driven by the command
 //! answering state k-1: the one-step closed loop a reproducer integrating eq. 1 expects.
@@ -35,6 +39,7 @@ use crate::config::Settings;
 use crate::limits::Clamped;
 use crate::plant::{Drive, PointMass};
 use crate::ports::RobotPorts;
+use crate::pose::{Measurement, PoseSnapshot};
 use crate::push::{ActivePushes, PushQueue, ScriptedPush};
 use crate::stats::{Counters, Counts, FinalEffector, LoopStatus, Statistics, LATE_WAKEUP_US};
 
@@ -46,6 +51,8 @@ pub struct Inputs<'a> {
     pub status: &'a LoopStatus,
     /// Set by the monitor when the command board this loop reads was replaced.
     pub reattach: &'a AtomicBool,
+    /// Written every period with the state's positions, for the pose publisher.
+    pub poses: &'a PoseSnapshot,
 }
 
 /// The watchdog's view of the newest command.
@@ -152,8 +159,8 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         );
         l.counters.counts.record_limits(clamped);
 
-        // 6. Publish and wake the reproducer.
-        l.publish(ports, clamped, woke);
+        // 6. Publish and wake the reproducer; the poses' snapshot.
+        l.publish(ports, clamped, woke, inputs.poses);
         slot += 1;
         publish_status(inputs.status, &l.counters.counts, l.starved);
     }
@@ -253,7 +260,7 @@ impl<'a> Period<'a> {
         // from then on are counted apart from the start-up ones.
         self.attached |= fresh.is_some();
         c.periods_after_attach += self.attached as u64;
-        let (commanded, hold) = decide(fresh);
+        let (mut commanded, hold) = decide(fresh);
         if hold == Some(Hold::Watchdog) {
             c.missed_commands += 1;
             c.missed_after_attach += self.attached as u64;
@@ -263,6 +270,13 @@ impl<'a> Period<'a> {
         }
         self.starved = hold == Some(Hold::Watchdog);
         self.holding = hold.is_some();
+        // Teach mode: zero stiffness. The command was judged as usual (the watchdog and its
+        // counters), but nothing drives the effectors: they rest, and only pushes move them.
+        if self.settings.teach_damping.is_some() {
+            c.ignored_commands += commanded.is_some() as u64;
+            commanded = None;
+            self.holding = true;
+        }
         commanded.copied()
     }
 
@@ -280,8 +294,15 @@ impl<'a> Period<'a> {
         }
     }
 
-    /// Step 6: publishes the state and wakes the reproducer.
-    fn publish(&mut self, ports: &mut RobotPorts, clamped: Clamped, woke: u64) {
+    /// Step 6: publishes the state, wakes the reproducer, and leaves the state's positions and
+    /// time in the pose snapshot.
+    fn publish(
+        &mut self,
+        ports: &mut RobotPorts,
+        clamped: Clamped,
+        woke: u64,
+        poses: &PoseSnapshot,
+    ) {
         let effectors = self.settings.effectors;
         let mut state = RobotState {
             seq: self.seq,
@@ -308,6 +329,15 @@ impl<'a> Period<'a> {
         if ports.state_ready.notify().is_err() {
             c.counts.notify_errors += 1;
         }
+        let mut measured = Measurement {
+            state_seq: state.seq,
+            measured_ns: state.timestamp_ns,
+            positions: [[0.0; 3]; MAX_EFFECTORS],
+        };
+        for (out, e) in measured.positions.iter_mut().zip(&state.effectors) {
+            *out = e.position;
+        }
+        poses.write(&measured);
         c.work_ns
             .saturating_record(monotonic_ns().saturating_sub(woke));
         self.seq += 1;
@@ -330,6 +360,7 @@ impl<'a> Period<'a> {
             &self.settings.robot,
             period_ns / 1000,
             self.settings.watchdog,
+            self.settings.teach_damping.is_some(),
             ran_ns as f64 * 1e-9,
             &self.counters,
             finals,
@@ -363,7 +394,9 @@ pub fn decide(fresh: Option<&Command>) -> (Option<&Command>, Option<Hold>) {
 /// Step 5: integrates `plant` over this period and the `skipped` ones before it, and says
 /// which limits the command took. The command drives one period only, the one after the
 /// state it answers (what it was computed for), clamped to the limits; its effectors beyond
-/// `effector_count` and every skipped period are held (decelerate to rest, `a = -D v`).
+/// `effector_count` and every skipped period are held (decelerate to rest, `a = -D v`, D the
+/// hold damping, or in teach mode, where no command comes this far, the teach damping:
+/// `a = F / m - c v` for a hand moved by pushes alone).
 /// Why hold the skipped periods rather than integrate the command over them: the command is
 /// eq. 1 evaluated at a state now several periods old, `K^P (y - x) - K^V dx` with a stale `x`
 /// and `dx`; applied open loop over a stall (tens of ms on a busy host) it keeps accelerating
@@ -379,7 +412,7 @@ pub fn integrate(
 ) -> Clamped {
     let dt = settings.period.as_secs_f64();
     let hold = Drive::Hold {
-        damping: settings.hold_damping,
+        damping: settings.rest_damping(),
     };
     let mut clamped = Clamped::default();
     let forces = pulses.forces_this_period();

@@ -2,10 +2,14 @@
 //! period it publishes the robot state on iceoryx2, wakes the reproducer, and applies the newest
 //! command to a simulated plant (one point mass per effector); without a fresh command for a few
 //! periods it holds the robot. Pushes (a hand grabbed) come from a script or a zenoh query.
+//! With a zenoh session it also publishes where each effector is (`FramePose`, `--pose-rate`).
+//! In teach mode (`--teach`, kinesthetic teaching) the effectors are compliant: commands are
+//! read and counted but never applied, and only pushes move them, slowed by `--teach-damping`.
 //!
 //! Threads (the parts are in the library, `lib.rs`): the loop; a monitor that logs what the
 //! loop only counts (hold transitions, errors), sweeps dead iceoryx2 nodes and repairs the
-//! command board; the tokio runtime for zenoh and signals.
+//! command board; the tokio runtime for zenoh and signals, which runs the push queryable and
+//! the pose publisher (a task sampling the loop's pose snapshot).
 
 mod monitor;
 
@@ -20,6 +24,8 @@ use skillspring_proto::link::LinkError;
 
 use skillspring_joint_sim::config::{Args, Settings};
 use skillspring_joint_sim::guard::DropCounters;
+use skillspring_joint_sim::pose::PoseSnapshot;
+use skillspring_joint_sim::pose_publisher::{self, PoseCounts};
 use skillspring_joint_sim::push::PushQueue;
 use skillspring_joint_sim::stats::{LoopStatus, Statistics};
 use skillspring_joint_sim::{clock, control, ports, push_query};
@@ -72,6 +78,8 @@ struct Shared {
     reattach: AtomicBool,
     /// Push queries refused (oversized, not a push, queue full, a panic).
     drops: Arc<DropCounters>,
+    /// The newest period's positions, written by the loop, read by the pose publisher.
+    poses: PoseSnapshot,
 }
 
 async fn run(settings: Settings) -> Result<Statistics, RunError> {
@@ -89,6 +97,14 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
     }
     if let Some(reason) = &cleanup.first_failure {
         tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left");
+    }
+    if let Some(damping) = settings.teach_damping {
+        tracing::info!(
+            teach_damping = damping,
+            mass = settings.mass,
+            "teach mode: commands are ignored (states say STATE_HOLDING); the effectors move \
+             only with pushes, a = F / mass - teach_damping v"
+        );
     }
 
     let shared = Arc::new(Shared::default());
@@ -150,10 +166,15 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         let _ = monitor.join();
     })
     .await;
-    if let Some((session, queryable, token)) = remote {
-        let _ = queryable.undeclare().await;
-        let _ = token.undeclare().await;
-        session.close().await.map_err(LinkError::from)?;
+    let mut poses = PoseCounts::default();
+    if let Some(remote) = remote {
+        if let Some((stop, task)) = remote.poses {
+            let _ = stop.send(());
+            poses = task.await.unwrap_or_default();
+        }
+        let _ = remote.queryable.undeclare().await;
+        let _ = remote.token.undeclare().await;
+        remote.session.close().await.map_err(LinkError::from)?;
     }
     let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
     let drops = shared.drops.snapshot();
@@ -170,6 +191,9 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         refused_undecodable = drops.undecodable,
         refused_queue_full = drops.queue_full,
         refused_panics = drops.panics,
+        ignored_commands = stats.counts.ignored_commands,
+        poses_published = poses.published,
+        pose_put_errors = poses.put_errors,
         "stopped"
     );
     Ok(stats)
@@ -202,6 +226,7 @@ fn run_loop_thread(
         cpu = ?settings.real_time.cpu(),
         iox_prefix = settings.iox_prefix.as_deref().unwrap_or("(iceoryx2 default)"),
         scripted_pushes = settings.script.len(),
+        teach = settings.teach_damping.is_some(),
         max_acceleration = settings.limits.max_acceleration,
         max_velocity = settings.limits.max_velocity,
         workspace_min = ?settings.limits.workspace_min,
@@ -213,15 +238,22 @@ fn run_loop_thread(
         pushes: &shared.pushes,
         status: &shared.status,
         reattach: &shared.reattach,
+        poses: &shared.poses,
     };
     Ok(control::run(settings, &mut ports, inputs))
 }
 
-type Remote = (
-    zenoh::Session,
-    zenoh::query::Queryable<()>,
-    zenoh::liveliness::LivelinessToken,
-);
+/// What the zenoh side declared, undeclared at exit (the pose publisher first).
+struct Remote {
+    session: zenoh::Session,
+    queryable: zenoh::query::Queryable<()>,
+    token: zenoh::liveliness::LivelinessToken,
+    /// The pose publisher's stop and task (`--pose-rate` > 0).
+    poses: Option<(
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<PoseCounts>,
+    )>,
+}
 
 async fn open_remote(
     settings: &Settings,
@@ -251,8 +283,42 @@ async fn open_remote(
         .declare_token(settings.keys.alive("joint-sim", &settings.robot))
         .await
         .map_err(LinkError::from)?;
-    tracing::info!(push = %key, listen = ?endpoints.listen, connect = ?endpoints.connect, zid = %session.zid(), "zenoh ready");
-    Ok((session, queryable, token))
+    let poses = match settings.pose_period {
+        Some(period) => {
+            let publishers = pose_publisher::declare(
+                &session,
+                &settings.keys,
+                &settings.robot,
+                settings.effectors,
+            )
+            .await?;
+            let (stop, stopped) = tokio::sync::oneshot::channel();
+            let shared = Arc::clone(shared);
+            let task = tokio::spawn(async move {
+                pose_publisher::run(publishers, &shared.poses, period, stopped).await
+            });
+            Some((stop, task))
+        }
+        None => None,
+    };
+    let pose_keys: Vec<String> = (0..settings.effectors)
+        .map(|n| settings.keys.effector_pose(&settings.robot, n))
+        .collect();
+    tracing::info!(
+        push = %key,
+        poses = ?pose_keys,
+        pose_rate_hz = settings.pose_rate_hz,
+        listen = ?endpoints.listen,
+        connect = ?endpoints.connect,
+        zid = %session.zid(),
+        "zenoh ready"
+    );
+    Ok(Remote {
+        session,
+        queryable,
+        token,
+        poses,
+    })
 }
 
 /// Writes `text` to `path` through a temporary file and a rename, so a reader sees all or

@@ -7,7 +7,8 @@
 pub enum Drive {
     /// A fresh, active command: follow its acceleration (m/s^2).
     Commanded([f64; 3]),
-    /// No usable command: decelerate to rest, `a = -D v` with D the hold damping (1/s).
+    /// No usable command (or teach mode, which uses none): decelerate to rest, `a = -D v`
+    /// with D the hold damping, or the teach damping (1/s); pushes add `F / m`.
     Hold { damping: f64 },
 }
 

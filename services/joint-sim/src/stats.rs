@@ -60,6 +60,9 @@ pub struct Counts {
     /// Distinct commands seen on the blackboard (several written within one period count once).
     pub commands_received: u64,
     pub rejected_commands: u64,
+    /// Teach mode: periods a fresh ACTIVE command would have driven, not applied (the
+    /// effectors follow pushes only); 0 without `--teach`.
+    pub ignored_commands: u64,
     /// Watchdog trips: commanded -> holding.
     pub hold_entries: u64,
     /// Periods published with `STATE_HOLDING`.
@@ -162,6 +165,8 @@ pub struct Statistics {
     pub robot: String,
     pub period_us: u64,
     pub watchdog: u64,
+    /// Teach mode (`--teach`): commands were ignored, pushes alone moved the effectors.
+    pub teach: bool,
     /// Wall time from the first deadline to the last wake-up (s).
     pub seconds: f64,
     /// The loop's counts, as top-level keys.
@@ -183,6 +188,7 @@ impl Statistics {
         robot: &str,
         period_us: u64,
         watchdog: u64,
+        teach: bool,
         seconds: f64,
         c: &Counters,
         effectors: Vec<FinalEffector>,
@@ -192,6 +198,7 @@ impl Statistics {
             robot: robot.to_string(),
             period_us,
             watchdog,
+            teach,
             seconds,
             counts: c.counts,
             late_threshold_us: LATE_WAKEUP_US,

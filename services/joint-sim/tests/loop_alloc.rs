@@ -1,6 +1,7 @@
 //! What the control loop allocates per period: the real `control::run` on its own thread with
 //! iceoryx2, commanded by this test through the blackboard and pushed through the queue and a
-//! script, under a global allocator that counts on the loop thread only once armed.
+//! script, writing the pose snapshot every period, under a global allocator that counts on the
+//! loop thread only once armed.
 //!
 //! The loop's own code allocates nothing; iceoryx2 0.10's publisher allocates (and frees) one
 //! small shared-state object per loaned sample, i.e. per published state. The test pins that
@@ -18,6 +19,7 @@ use clap::Parser;
 use skillspring_joint_sim::config::{Args, Settings};
 use skillspring_joint_sim::control::{self, Inputs};
 use skillspring_joint_sim::ports::{self, RobotPorts};
+use skillspring_joint_sim::pose::PoseSnapshot;
 use skillspring_joint_sim::push::{Push, PushQueue};
 use skillspring_joint_sim::stats::LoopStatus;
 use support::{per_test, Peer};
@@ -101,12 +103,14 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
             let config = ports::config(settings.iox_prefix.as_deref()).unwrap();
             let mut ports = RobotPorts::open(&config, &settings.robot).unwrap();
             let reattach = AtomicBool::new(false);
+            let poses = PoseSnapshot::default();
             LOOP_THREAD.with(|f| f.set(true));
             let inputs = Inputs {
                 stop: &stop,
                 pushes: &pushes,
                 status: &status,
                 reattach: &reattach,
+                poses: &poses,
             };
             control::run(&settings, &mut ports, inputs)
         })

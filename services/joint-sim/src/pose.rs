@@ -1,0 +1,181 @@
+//! Where the effectors are, handed from the loop to the pose publisher (`pose_publisher.rs`):
+//! [`PoseSnapshot`], the newest period's positions and measurement time, written by the loop
+//! alone through a sequence lock over atomics (odd sequence = write in progress). The loop's
+//! write is a dozen atomic stores: no lock, no allocation, never waits. The reader never blocks
+//! the writer either: a read that overlaps a write is retried a few times, then given up for
+//! this sample (the next one is a few milliseconds away).
+
+use std::sync::atomic::{fence, AtomicU64, Ordering};
+
+use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_proto::wire::FramePose;
+
+/// One period's measurement, as the loop published it on iceoryx2.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurement {
+    /// The published state's sequence number (a newer measurement has a greater one).
+    pub state_seq: u64,
+    /// The state's `timestamp_ns`: CLOCK_MONOTONIC time of the measurement (ns).
+    pub measured_ns: u64,
+    /// Positions (m), world frame; effectors beyond the robot's count are zero.
+    pub positions: [[f64; 3]; MAX_EFFECTORS],
+}
+
+/// Words of a [`Measurement`]: its sequence, its time, three coordinates per effector.
+const WORDS: usize = 2 + 3 * MAX_EFFECTORS;
+
+/// The newest [`Measurement`]: one writer (the loop), any number of readers.
+pub struct PoseSnapshot {
+    /// Twice the writes completed; odd while one is in progress; 0: never written.
+    seq: AtomicU64,
+    words: [AtomicU64; WORDS],
+}
+
+impl Default for PoseSnapshot {
+    fn default() -> Self {
+        PoseSnapshot {
+            seq: AtomicU64::new(0),
+            words: std::array::from_fn(|_| AtomicU64::new(0)),
+        }
+    }
+}
+
+impl PoseSnapshot {
+    /// How many times a read that overlapped a write is tried again.
+    const READ_ATTEMPTS: usize = 8;
+
+    /// Stores `m` (the loop's side, once a period: atomic stores only). One writer at a time.
+    pub fn write(&self, m: &Measurement) {
+        let s = self.seq.load(Ordering::Relaxed);
+        self.seq.store(s + 1, Ordering::Relaxed);
+        // Release fence: a reader that sees any word below also sees the odd sequence.
+        fence(Ordering::Release);
+        let words = m.positions.iter().flatten().map(|x| x.to_bits());
+        for (w, v) in self
+            .words
+            .iter()
+            .zip([m.state_seq, m.measured_ns].into_iter().chain(words))
+        {
+            w.store(v, Ordering::Relaxed);
+        }
+        // Release: the words are visible before the even sequence that says they are whole.
+        self.seq.store(s + 2, Ordering::Release);
+    }
+
+    /// The newest measurement, or `None` if none was written yet or every attempt overlapped a
+    /// write (the writer is mid-store: the reader was preempted inside its copy).
+    pub fn read(&self) -> Option<Measurement> {
+        for _ in 0..Self::READ_ATTEMPTS {
+            let s1 = self.seq.load(Ordering::Acquire);
+            if s1 == 0 {
+                return None;
+            }
+            if s1 % 2 == 1 {
+                std::hint::spin_loop();
+                continue;
+            }
+            let mut w = [0u64; WORDS];
+            for (out, word) in w.iter_mut().zip(&self.words) {
+                *out = word.load(Ordering::Relaxed);
+            }
+            // Acquire fence: the words are read before the sequence is checked again.
+            fence(Ordering::Acquire);
+            if self.seq.load(Ordering::Relaxed) != s1 {
+                continue;
+            }
+            let mut m = Measurement {
+                state_seq: w[0],
+                measured_ns: w[1],
+                positions: [[0.0; 3]; MAX_EFFECTORS],
+            };
+            for (x, bits) in m.positions.iter_mut().flatten().zip(&w[2..]) {
+                *x = f64::from_bits(*bits);
+            }
+            return Some(m);
+        }
+        None
+    }
+}
+
+/// The identity `A` of an effector's frame: the point-mass plant has no orientation.
+const IDENTITY_3: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+/// An effector's pose as a frame (D = 3): `A` the identity, `b` its position, stamped with the
+/// UNIX time `captured_ns` of its measurement.
+pub fn frame_pose(position: [f64; 3], captured_ns: u64) -> FramePose {
+    FramePose {
+        a: IDENTITY_3.to_vec(),
+        b: position.to_vec(),
+        captured_ns,
+    }
+}
+
+/// A CLOCK_MONOTONIC time `measured_ns` as UNIX time, given one reading of both clocks
+/// (`now_unix_ns`, `now_monotonic_ns`) taken after it: now on the system clock minus the
+/// measurement's age (a measurement "from the future" is taken as now).
+pub fn unix_time_of(measured_ns: u64, now_unix_ns: u64, now_monotonic_ns: u64) -> u64 {
+    now_unix_ns.saturating_sub(now_monotonic_ns.saturating_sub(measured_ns))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measurement(i: u64) -> Measurement {
+        let x = i as f64;
+        Measurement {
+            state_seq: i,
+            measured_ns: 1_000_000 * i,
+            positions: [[x, -x, 0.5 * x], [x + 1.0, x + 2.0, x + 3.0]],
+        }
+    }
+
+    #[test]
+    fn a_snapshot_is_empty_until_written_then_holds_the_newest() {
+        let snapshot = PoseSnapshot::default();
+        assert_eq!(snapshot.read(), None);
+        snapshot.write(&measurement(1));
+        snapshot.write(&measurement(2));
+        assert_eq!(snapshot.read(), Some(measurement(2)));
+        assert_eq!(snapshot.read(), Some(measurement(2)));
+    }
+
+    #[test]
+    fn a_reader_never_sees_half_a_write() {
+        // Every word of measurement(i) is a function of i: a torn read would mix two of them.
+        let snapshot = std::sync::Arc::new(PoseSnapshot::default());
+        let writer = {
+            let snapshot = std::sync::Arc::clone(&snapshot);
+            std::thread::spawn(move || {
+                for i in 1..=200_000 {
+                    snapshot.write(&measurement(i));
+                }
+            })
+        };
+        let (mut reads, mut newest) = (0u64, 0);
+        while !writer.is_finished() || reads == 0 {
+            if let Some(m) = snapshot.read() {
+                assert_eq!(m, measurement(m.state_seq));
+                assert!(m.state_seq >= newest, "went back from {newest} to {m:?}");
+                newest = m.state_seq;
+                reads += 1;
+            }
+        }
+        writer.join().unwrap();
+        assert_eq!(snapshot.read(), Some(measurement(200_000)));
+    }
+
+    #[test]
+    fn a_pose_is_the_identity_at_the_position_stamped_with_unix_time() {
+        let pose = frame_pose([0.1, -0.2, 0.3], 42);
+        assert_eq!(pose.a, IDENTITY_3);
+        assert_eq!(pose.b, [0.1, -0.2, 0.3]);
+        assert_eq!(pose.captured_ns, 42);
+        // Measured 2 ms before the clocks were read.
+        assert_eq!(
+            unix_time_of(8_000_000, 1_700_000_000_000_000_000, 10_000_000),
+            1_699_999_999_998_000_000
+        );
+        assert_eq!(unix_time_of(12, 500, 10), 500);
+    }
+}
