@@ -99,11 +99,13 @@ chmod 644 "$out"/*.pem
 p=$prefix
 trainer_keys="\"$p/demos/**\", \"$p/train/**\", \"$p/model/*\", \"$p/reproduce/*\""
 operator_asks="$trainer_keys, \"$p/reproducer/*/control\", \"$p/joint/*/push\""
-operator_reads="\"$p/progress/*\", \"$p/model/*\", \"$p/reproducer/*/telemetry\", \"$p/reproducer/*/stats\""
+# Pose streams: a skill's frames and the named streams (mocap); a robot's effectors (robot:).
+frames="\"$p/frames/*/*\", \"$p/poses/*\""
+effectors="\"$p/joint/*/effector/*\""
+operator_reads="\"$p/progress/*\", \"$p/model/*\", \"$p/reproducer/*/telemetry\", \"$p/reproducer/*/stats\", $frames, $effectors"
 robot_answers="\"$p/reproducer/*/control\", \"$p/joint/*/push\""
-robot_publishes="\"$p/reproducer/*/telemetry\", \"$p/reproducer/*/stats\""
-robot_reads="\"$p/model/*\", \"$p/frames/*/*\""
-frames="\"$p/frames/*/*\""
+robot_publishes="\"$p/reproducer/*/telemetry\", \"$p/reproducer/*/stats\", $effectors"
+robot_reads="\"$p/model/*\", $frames, $effectors"
 rule() { # ID FLOW MESSAGES KEYS
     printf '      { id: "%s", permission: "allow", flows: ["%s"], messages: [%s], key_exprs: [%s] },\n' "$1" "$2" "$3" "$4"
 }

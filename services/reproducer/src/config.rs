@@ -9,9 +9,10 @@ use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::link::Endpoints;
 use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_proto::sources::{rotation_matrix, PoseSource};
 use skillspring_reproducer::core::CoreConfig;
 use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
-use skillspring_reproducer::prepare::{identity, Binding};
+use skillspring_reproducer::prepare::Binding;
 use skillspring_service::rt::{RealTime, RealTimeArgs};
 use skillspring_service::{Role, ZenohArgs};
 
@@ -20,7 +21,7 @@ use skillspring_service::{Role, ZenohArgs};
     name = "skillspring-reproducer",
     version,
     about = "The skillspring reproducer: follows a skill's model and frames over zenoh and turns every robot state from the joint-control process into a command (iceoryx2, 1 kHz).",
-    after_help = "States (status and telemetry carry them): Idle (no model), Ready (a model, no Start), WaitingForFrames (started, a streamed frame has no fresh pose yet), Running, HoldingStale (a streamed frame went stale: hold, resume from there when fresh), Stopped (an operator's Stop or Reset: only a Start leaves it), Done (the motion's end: the final attractor). Every state but Running and Done sends COMMAND_HOLD.\nFrame bindings (--frame NAME=SOURCE, or per skill in --bindings FILE): stream (default: poses on <prefix>/frames/<skill>/<NAME>), effector:N (the robot's effector N as a frame), fixed:X,Y,Z (identity rotation at X,Y,Z); poses of other frame names are dropped. A pose's age is judged on its capture time.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, frame names that are bound (a binding, or a frame of the first accepted model) and kp <= --max-kp; a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s. SelectSkill holds, drops the old skill's model and starts the new one with a Start (or --autostart).\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nReal time (--rt-priority, --cpu) applies to the loop thread when it starts, before its first state; deploy/systemd/skillspring-reproducer@.service grants what it needs.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
+    after_help = "States (status and telemetry carry them): Idle (no model), Ready (a model, no Start), WaitingForFrames (started, a streamed frame has no fresh pose yet), Running, HoldingStale (a streamed frame went stale: hold, resume from there when fresh), Stopped (an operator's Stop or Reset: only a Start leaves it), Done (the motion's end: the final attractor). Every state but Running and Done sends COMMAND_HOLD.\nFrame bindings (--frame NAME=SOURCE, or per skill in --bindings FILE): stream (the default: poses on <prefix>/frames/<skill>/<NAME>), stream:NAME (a named pose stream, <prefix>/poses/NAME, that serves every skill), ros2:/TOPIC[#CHILD] (a ROS 2 PoseStamped, TransformStamped or TFMessage topic over rmw_zenoh in --ros-domain; CHILD picks a TFMessage's transform; the header stamp is the capture time), robot:ROBOT/N (effector N of a robot as its joint side publishes it), effector:N (this robot's effector N, from the loop's own state), fixed:X,Y,Z[,QX,QY,QZ,QW]; poses of other frame names, and poses on the frame key of a frame bound to a source, are dropped. A pose's age is judged on its capture time.\nA model is accepted only if it matches the binding: the followed skill (key and message), the D and input kind of the first accepted model, frame names that are bound (a binding, or a frame of the first accepted model) and kp <= --max-kp; a refused model is logged and counted, and the running one runs on. The latest model is asked for every 2 s. SelectSkill holds, drops the old skill's model and starts the new one with a Start (or --autostart).\nInputs over their size limit (a frame pose 1 KiB, a control query 4 KiB, a model --max-model-bytes) are dropped unread; drops are counted and logged at most once a second per reason, and summed up at exit.\nReal time (--rt-priority, --cpu) applies to the loop thread when it starts, before its first state; deploy/systemd/skillspring-reproducer@.service grants what it needs.\nKeys and messages: proto/WIRE.md. Logs: RUST_LOG. Stops on SIGINT/SIGTERM and prints its loop statistics as JSON."
 )]
 pub struct Args {
     /// Robot id: names the iceoryx2 services and the control and telemetry keys.
@@ -34,9 +35,13 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     effector: usize,
     /// Where each of --skill's frames comes from (repeatable), e.g. `goal=stream`,
-    /// `other=effector:1`, `torso=fixed:0,0,0.4`.
+    /// `goal=stream:box`, `goal=ros2:/mocap/box`, `other=robot:arm2/0`, `other=effector:1`,
+    /// `torso=fixed:0,0,0.4`.
     #[arg(long = "frame")]
     frames: Vec<String>,
+    /// The ROS 2 domain of `ros2:` sources (rmw_zenoh's key starts with it).
+    #[arg(long, default_value_t = 0)]
+    ros_domain: u32,
     /// For task-variable models of --skill: the frame whose position is the input.
     #[arg(long)]
     input_frame: Option<String>,
@@ -108,6 +113,8 @@ pub struct Config {
     pub skill: String,
     /// Per skill; a skill not named streams all its frames.
     pub skills: HashMap<String, SkillBinding>,
+    /// The ROS 2 domain of `ros2:` sources.
+    pub ros_domain: u32,
     pub autostart: bool,
     pub stiffness: Option<(f64, f64)>,
     pub max_kp: f64,
@@ -124,6 +131,27 @@ pub struct Config {
 }
 
 impl Config {
+    /// Every source bound in any skill's binding, once each, with its key expression: what the
+    /// reproducer subscribes to at start, so that a SelectSkill needs no new subscription.
+    pub fn sources(&self) -> Result<Vec<(PoseSource, String)>, String> {
+        let mut out: Vec<(PoseSource, String)> = Vec::new();
+        for binding in self.skills.values() {
+            for b in binding.frames.values() {
+                let Binding::Source(source) = b else { continue };
+                if out.iter().any(|(s, _)| s == source) {
+                    continue;
+                }
+                if let Some(key) = source
+                    .key(&self.keys, self.ros_domain)
+                    .map_err(|e| e.to_string())?
+                {
+                    out.push((source.clone(), key));
+                }
+            }
+        }
+        Ok(out)
+    }
+
     /// The binding of `skill` (the default, all streamed, for a skill not configured).
     pub fn binding(&self, skill: &str) -> SkillBinding {
         self.skills.get(skill).cloned().unwrap_or_default()
@@ -143,20 +171,17 @@ pub fn parse_binding(what: &str, name: &str, source: &str) -> Result<Binding, St
         }
         return Ok(Binding::Effector(e));
     }
-    if let Some(xyz) = source.strip_prefix("fixed:") {
-        let v: Vec<f64> = xyz
-            .split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad("fixed:X,Y,Z takes numbers"))?;
-        if v.is_empty() || v.len() > 3 || v.iter().any(|x| !x.is_finite()) {
-            return Err(bad("fixed:X,Y,Z takes one to three finite numbers"));
-        }
-        let mut b = [0.0; 3];
-        b[..v.len()].copy_from_slice(&v);
-        return Ok(Binding::Fixed { a: identity(), b });
+    // Every other source has the syntax of `proto::sources`, shared with the recorder.
+    match source.parse::<PoseSource>() {
+        Ok(PoseSource::Fixed(pose)) => Ok(Binding::Fixed {
+            a: rotation_matrix(pose.orientation),
+            b: pose.position,
+        }),
+        Ok(source) => Ok(Binding::Source(source)),
+        Err(e) => Err(bad(&format!(
+            "{e}; or stream (the skill's own frame key) or effector:N (this robot's effector)"
+        ))),
     }
-    Err(bad("the source must be stream, effector:N or fixed:X,Y,Z"))
 }
 
 /// The `--bindings` file.
@@ -294,6 +319,7 @@ impl Args {
             robot: self.robot,
             skill: self.skill,
             skills,
+            ros_domain: self.ros_domain,
             autostart: self.autostart,
             stiffness,
             max_kp: self.max_kp,
@@ -330,24 +356,54 @@ mod tests {
 
     #[test]
     fn flags_bind_the_first_skill_and_bad_values_are_refused_with_the_flag() {
-        let c = config(&["--frame", "goal=stream", "--frame", "torso=fixed:0,0,0.4"]).unwrap();
+        let c = config(&[
+            "--frame",
+            "goal=stream",
+            "--frame",
+            "torso=fixed:0,0,0.4",
+            "--frame",
+            "box=stream:box",
+            "--frame",
+            "tool=ros2:/mocap/tool",
+            "--frame",
+            "table=fixed:1,0,0,0,0,1,0",
+            "--ros-domain",
+            "3",
+        ])
+        .unwrap();
         let reach = c.binding("reach");
         assert_eq!(reach.frames["goal"], Binding::Stream);
         assert_eq!(
             reach.frames["torso"],
             Binding::Fixed {
-                a: identity(),
+                a: skillspring_reproducer::prepare::identity(),
                 b: [0.0, 0.0, 0.4]
             }
         );
+        // Half a turn about z.
+        assert_eq!(
+            reach.frames["table"],
+            Binding::Fixed {
+                a: [-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0],
+                b: [1.0, 0.0, 0.0]
+            }
+        );
+        assert_eq!(
+            reach.frames["box"],
+            Binding::Source(PoseSource::Stream("box".into()))
+        );
+        let mut keys: Vec<String> = c.sources().unwrap().into_iter().map(|(_, k)| k).collect();
+        keys.sort();
+        assert_eq!(keys, ["3/mocap/tool/*/*", "skill/poses/box"]);
         assert_eq!(c.binding("other"), SkillBinding::default());
         assert_eq!(c.core.on_stale, OnStale::Hold);
         assert_eq!(c.core.max_frame_age_ns, 200_000_000);
         for (args, words) in [
             (&["--frame", "goal"][..], "expected NAME=SOURCE"),
             (&["--frame", "goal=effector:2"], "effectors 0..2"),
-            (&["--frame", "goal=fixed:1,2,3,4"], "one to three"),
-            (&["--frame", "goal=camera"], "stream, effector:N or fixed"),
+            (&["--frame", "goal=fixed:1,2,3,4"], "X,Y,Z,QX,QY,QZ,QW"),
+            (&["--frame", "goal=camera"], "stream:NAME, ros2:/TOPIC"),
+            (&["--frame", "goal=ros2:mocap"], "ros2:/TOPIC"),
             (&["--effector", "2"], "--effector must be below 2"),
             (
                 &["--variable-stiffness", "10", "5000"],

@@ -13,6 +13,13 @@ pub const FRAME_LIMIT: Limit = Limit {
     bytes: 1024,
     flag: None,
 };
+/// A sample of a pose source (`stream:`, `ros2:`, `robot:`): a ROS 2 `TFMessage` carries every
+/// transform of a tree, so the ROS 2 bound, not a frame pose's.
+pub const SOURCE_LIMIT: Limit = Limit {
+    what: "a pose source's sample",
+    bytes: skillspring_proto::ros2::MAX_PAYLOAD,
+    flag: None,
+};
 /// A control query (the largest, `SelectSkill`, carries a skill name).
 pub const CONTROL_LIMIT: Limit = Limit {
     what: "a control query",

@@ -10,12 +10,14 @@ use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::ReproducerState;
 use skillspring_proto::link::{decode_payload, error_reply};
 use skillspring_proto::shm::monotonic_ns;
+use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::*;
 use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
 use skillspring_reproducer::core::Shared;
 use skillspring_reproducer::guard::{
-    DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT,
+    DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
 };
+use skillspring_reproducer::prepare::Binding;
 use skillspring_reproducer::prepare::{pose_words, prepare_checked, Arrival, PrepareError, Slots};
 use zenoh::query::Query;
 use zenoh::sample::Sample;
@@ -214,7 +216,9 @@ impl Follow {
                 return self.drops.count(DropReason::Invalid, key, e);
             }
         };
-        if let Some(slot) = f.slots.accept(name) {
+        // A frame bound to a source reads that source only, not the skill's frame key.
+        let from_key = !matches!(f.binding.frames.get(name), Some(Binding::Source(_)));
+        if let Some(slot) = f.slots.accept(name).filter(|_| from_key) {
             // Under the lock: a pose slot takes one writer at a time.
             return shared.poses[slot].write(&words);
         }
@@ -224,6 +228,46 @@ impl Follow {
             key,
             format_args!("`{name}` is not a frame this reproducer follows (a stream binding or a streamed frame of the current model)"),
         );
+    }
+
+    /// A sample of a bound pose source: within the limit, read as the source reads it (a
+    /// `FramePose`, or a ROS 2 message), checked like a frame pose, then into the slot of every
+    /// frame of the followed skill bound to that source.
+    pub fn receive_source(&self, shared: &Shared, source: &PoseSource, sample: &Sample) {
+        let key = sample.key_expr().as_str();
+        if let Err(e) = SOURCE_LIMIT.check_payload(Some(sample.payload())) {
+            return self.drops.count(DropReason::Oversized, key, e);
+        }
+        let payload = sample.payload().to_bytes();
+        let encoding = sample.encoding().to_string();
+        let pose = match source.decode(key, &encoding, &payload) {
+            Ok(Some(p)) => p,
+            // A TF tree without the child frame this time: nothing of ours.
+            Ok(None) => return,
+            Err(e) => return self.drops.count(DropReason::Undecodable, key, e),
+        };
+        let f = self.lock();
+        let arrival = Arrival {
+            monotonic_ns: monotonic_ns(),
+            unix_ns: unix_ns(),
+            clock_tolerance_ns: self.config.clock_tolerance_ns,
+            generation: shared.generation.load(Ordering::Acquire),
+        };
+        let words = match pose_words(&pose, &arrival) {
+            Ok(w) => w,
+            Err(e) => {
+                drop(f);
+                self.refused_poses.fetch_add(1, Ordering::Relaxed);
+                return self.drops.count(DropReason::Invalid, key, e);
+            }
+        };
+        let bound = |b: &Binding| matches!(b, Binding::Source(s) if s == source);
+        for (name, _) in f.binding.frames.iter().filter(|(_, b)| bound(b)) {
+            if let Some(slot) = f.slots.accept(name) {
+                // Under the lock: a pose slot takes one writer at a time.
+                shared.poses[slot].write(&words);
+            }
+        }
     }
 
     /// Applies one control query and says what its reply must wait for in the loop.

@@ -164,7 +164,22 @@ async fn declare_inputs(
         })
         .await
         .map_err(err)?;
-    Ok((models, trainers, frames))
+    // Every bound source of every skill: only the followed skill's frames bound to it read it.
+    let mut sources = Vec::new();
+    for (source, key) in follow.config().sources()? {
+        let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+        let subscriber = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                f.drops.receive(sample.key_expr().as_str(), || {
+                    f.receive_source(&s, &source, &sample)
+                })
+            })
+            .await
+            .map_err(err)?;
+        sources.push(subscriber);
+    }
+    Ok((models, trainers, frames, sources))
 }
 
 /// Asks for the followed skill's latest model now and then (`FIRST_MODEL_POLL` until one is

@@ -8,6 +8,7 @@ use skillspring_model::input::motion_end;
 use skillspring_model::realtime::{ReproducerOptions, GMR_REG};
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::{Reproducer, TrainedModel};
+use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::{FramePose, ModelMessage};
 use skillspring_proto::InputKind;
 
@@ -18,9 +19,23 @@ use crate::handover::POSE_WORDS;
 /// How a frame name is bound (from the configuration).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Binding {
+    /// Poses on the skill's own frame key, `<prefix>/frames/<skill>/<NAME>`.
     Stream,
+    /// Poses from a named source (`stream:NAME`, `ros2:/TOPIC`, `robot:ROBOT/N`); the skill's
+    /// frame key is not read for this frame.
+    Source(PoseSource),
     Effector(usize),
-    Fixed { a: [f64; 9], b: [f64; 3] },
+    Fixed {
+        a: [f64; 9],
+        b: [f64; 3],
+    },
+}
+
+impl Binding {
+    /// Whether its poses arrive over zenoh (and so take a pose slot and can go stale).
+    pub fn is_streamed(&self) -> bool {
+        matches!(self, Binding::Stream | Binding::Source(_))
+    }
 }
 
 /// The pose slots of streamed frames, and the names whose poses are taken. A name gets a slot
@@ -36,7 +51,7 @@ pub enum Binding {
 #[derive(Debug, Clone, Default)]
 pub struct Slots {
     by_name: HashMap<String, usize>,
-    /// Bound `NAME=stream`: always taken.
+    /// Bound to a stream or a source: always taken.
     bound: Vec<String>,
     /// The streamed frames of the current model.
     current: Vec<String>,
@@ -48,11 +63,11 @@ pub struct Slots {
 pub struct TooManyFrames;
 
 impl Slots {
-    /// Reserves a slot for every frame bound `NAME=stream`, in name order.
+    /// Reserves a slot for every frame bound to a stream or a source, in name order.
     pub fn for_bindings(bindings: &HashMap<String, Binding>) -> Result<Slots, TooManyFrames> {
         let mut bound: Vec<String> = bindings
             .iter()
-            .filter(|(_, b)| **b == Binding::Stream)
+            .filter(|(_, b)| b.is_streamed())
             .map(|(name, _)| name.clone())
             .collect();
         bound.sort();
@@ -217,7 +232,7 @@ fn frame_sources(
     let streamed: Vec<&str> = names
         .iter()
         .map(String::as_str)
-        .filter(|name| matches!(binding(name), Binding::Stream))
+        .filter(|name| binding(name).is_streamed())
         .collect();
     let (next_slots, stream_slots) = slots.with_model(&streamed)?;
     let mut stream_slots = stream_slots.into_iter();
@@ -227,7 +242,7 @@ fn frame_sources(
     }; MAX_FRAMES];
     for (j, name) in names.iter().enumerate() {
         sources[j] = match binding(name) {
-            Binding::Stream => FrameSource::Stream {
+            Binding::Stream | Binding::Source(_) => FrameSource::Stream {
                 // `streamed` holds exactly these names, in this order.
                 slot: stream_slots.next().expect("one slot per streamed frame"),
             },
