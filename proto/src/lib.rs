@@ -14,9 +14,9 @@ pub mod keys;
 pub mod lifecycle;
 #[cfg(feature = "zenoh")]
 pub mod link;
+pub mod ros2;
 #[cfg(feature = "shm")]
 pub mod shm;
-pub mod ros2;
 pub mod sources;
 pub mod wire;
 

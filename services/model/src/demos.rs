@@ -397,8 +397,8 @@ impl DerivativeNoise {
 }
 
 impl CheckedDemos {
-    /// The attractor's sample-to-sample variation relative to the positions' (y = x + dx kv/kp
-    /// + ddx/kp, eq. 1 solved for y). A noise-free motion of frequency w gives about
+    /// The attractor's sample-to-sample variation relative to the positions'
+    /// (`y = x + dx kv/kp + ddx/kp`, eq. 1 solved for y). A noise-free motion of frequency w gives about
     /// `|1 - w^2/kp + i w kv/kp|`, near 1 for motions slower than sqrt(kp); forward
     /// differences multiply position noise by ~`sqrt(20)/(kp dt^2)` in y. The changes into
     /// each demo's last two samples are left out: there pbdlib's estimator sets the

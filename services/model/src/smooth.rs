@@ -154,10 +154,10 @@ mod tests {
         let v: Vec<_> = t.iter().map(|&t| f(t)).collect();
         for window in [0.001, 0.05, 0.15, 10.0] {
             let s = local_polynomial(&t, &v, window).unwrap();
-            for n in 0..t.len() {
+            for (n, &tn) in t.iter().enumerate() {
                 let at = format!("window {window}, sample {n}");
-                assert!((&s.x[n] - f(t[n])).amax() < 1e-12, "{at}: x");
-                assert!((&s.dx[n] - df(t[n])).amax() < 1e-9, "{at}: dx");
+                assert!((&s.x[n] - f(tn)).amax() < 1e-12, "{at}: x");
+                assert!((&s.dx[n] - df(tn)).amax() < 1e-9, "{at}: dx");
                 assert!((&s.ddx[n] - &ddf).amax() < 1e-7, "{at}: ddx {}", s.ddx[n]);
             }
         }
