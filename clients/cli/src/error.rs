@@ -34,6 +34,11 @@ pub enum CliError {
     Remote(Box<RemoteError>),
     #[error("{0}")]
     Usage(String),
+    /// An MCAP log that could not be written or read.
+    #[error(transparent)]
+    McapLog(#[from] crate::mcap_log::McapLogError),
+    #[error(transparent)]
+    Replay(#[from] crate::replay::ReplayError),
 }
 
 /// Why the text of a JSON file was refused.
