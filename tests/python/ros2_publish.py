@@ -147,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         while not publisher.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
         matched = publisher.matching_status.matching
+        # rosbags builds its serializer on first use (a few hundred ms): not inside the stream.
+        messages.pose_stamped(0, args.frame_id, *path_pose(args.path, 0.0))
+        messages.tf_message(0, args.frame_id, args.tf or "x", *path_pose(args.path, 0.0))
         start = time.monotonic()
         for i in range(count):
             t = i / args.rate

@@ -74,6 +74,26 @@ impl LinkArgs {
 
     /// Opens the session of these flags, listening nowhere, with zenoh's messages cleaned.
     pub async fn open(&self) -> Result<Session, LinkError> {
+        self.open_listening("[]").await
+    }
+
+    /// Opens the session of a command that streams for a while (`record`, `replay`): without
+    /// a configuration file it also listens on a free loopback port, so that peers that never
+    /// listen (another `skill`) reach it directly; zenoh peers do not forward between two of
+    /// their peers. With a file (a router, TLS) it listens nowhere, as `open`.
+    pub async fn open_streaming(&self) -> Result<Session, LinkError> {
+        let listen = if self.zenoh_config.is_some() {
+            "[]".to_string()
+        } else {
+            format!(
+                "[\"{}\"]",
+                skillspring_proto::keys::DEFAULT_LISTEN_EPHEMERAL
+            )
+        };
+        self.open_listening(&listen).await
+    }
+
+    async fn open_listening(&self, listen: &str) -> Result<Session, LinkError> {
         let clean = |e: LinkError| match e {
             LinkError::Config(m) => LinkError::Config(without_source_locations(&m)),
             other => other,
@@ -82,7 +102,7 @@ impl LinkArgs {
         // A short-lived client answers nothing; a file written for the trainer would otherwise
         // make it listen on the trainer's port and fail.
         config
-            .insert_json5("listen/endpoints", "[]")
+            .insert_json5("listen/endpoints", listen)
             .map_err(|e| LinkError::Config(without_source_locations(&e.to_string())))?;
         zenoh::open(config)
             .await

@@ -12,8 +12,11 @@ mod error;
 mod example;
 mod io;
 mod loop_bench;
+mod mcap_log;
 mod offline;
+mod record;
 mod remote;
+mod replay;
 mod train;
 mod training;
 
@@ -88,6 +91,27 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Send the samples of an MCAP log (`skill record`) again over zenoh, each on its key with
+    /// its encoding, at the recorded pace (--speed divides it).
+    ///
+    /// Capture times (FramePose `captured_ns`, ROS 2 header stamps) move by one offset, replay
+    /// start - first sample's log time, so that a reproducer finds the poses as fresh as they
+    /// were; --keep-stamps sends them as logged. --key-prefix-from A --key-prefix-to B sends
+    /// keys under A under B. Waits up to --timeout (3 s) for a subscriber of every key, then
+    /// replays to the end of the log or SIGINT and prints the samples sent per key.
+    Replay(replay::ReplayArgs),
+    /// Record one demonstration from live pose sources: a mocap bridge's named streams
+    /// (stream:NAME), ROS 2 topics over rmw_zenoh (ros2:/TOPIC[#CHILD]), a robot's effector
+    /// under kinesthetic teaching (robot:ROBOT/N), fixed poses (fixed:X,Y,Z[,QX,QY,QZ,QW]).
+    ///
+    /// `skill record --hand SRC [--frame NAME=SRC]... [--input SRC] --seconds T [--rate HZ]
+    /// [--smooth S] -o DEMOS.json [--append] [--mcap RAW.mcap] [--skill S --to-trainer]`.
+    /// Every sample is kept with its capture time; at the end every source is interpolated onto
+    /// one clock at --rate over the span all of them cover (slerp for orientations), and a gap
+    /// longer than --max-gap-ms refuses the recording. One line per source every second: the
+    /// rate seen, the newest pose's age, gaps, refusals. Without --seconds, Enter (in a
+    /// terminal) or Ctrl-C ends it; Ctrl-C keeps the demo.
+    Record(record::RecordArgs),
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
@@ -102,6 +126,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Synth(args) => args.run(),
         Command::LoopBench { seconds, keep } => loop_bench::run(seconds, keep.as_deref()),
         Command::Example { out, dim, seed } => example::run(&out, dim, seed),
+        Command::Replay(args) => replay::run(&args),
+        Command::Record(args) => args.run(),
     }
 }
 
