@@ -21,15 +21,14 @@ use byteorder::{BigEndian, LittleEndian};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use crate::sources::{self, QUATERNION_TOLERANCE};
+
 /// The largest payload accepted. A pose message is about 100 bytes; a `TFMessage` of a whole
 /// robot a few KiB. Checked before decoding, so a hostile size costs nothing.
 pub const MAX_PAYLOAD: usize = 64 * 1024;
 
 /// The longest topic name accepted, in bytes (a key expression's chunk list stays short).
 pub const MAX_TOPIC_LEN: usize = 255;
-
-/// How far from unit norm a quaternion may be (1 %) before it is refused rather than normalised.
-pub const QUATERNION_TOLERANCE: f64 = 0.01;
 
 /// Encapsulation representation ids (DDS-XTypes 1.3, 7.6.3.1.2): plain CDR, big and little endian.
 const CDR_BE: u16 = 0x0000;
@@ -698,16 +697,12 @@ fn stamp_ns(t: Time) -> Result<u64, Ros2Error> {
     Ok(t.sec as u64 * 1_000_000_000 + u64::from(t.nanosec))
 }
 
-/// `q` normalised, or refused if more than 1 % from unit norm; zero reads as the identity.
+/// `q` normalised ([`sources::normalised`]), or the error that says why not.
 fn unit_quaternion(q: [f64; 4]) -> Result<[f64; 4], Ros2Error> {
-    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if norm == 0.0 {
-        return Ok([0.0, 0.0, 0.0, 1.0]);
-    }
-    if !norm.is_finite() || (norm - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(Ros2Error::Quaternion { q, norm });
-    }
-    Ok(q.map(|v| v / norm))
+    sources::normalised(q).ok_or(Ros2Error::Quaternion {
+        q,
+        norm: sources::quaternion_norm(q),
+    })
 }
 
 #[cfg(test)]

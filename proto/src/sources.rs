@@ -217,19 +217,33 @@ impl PoseSource {
     }
 }
 
-/// A quaternion `[x, y, z, w]` normalised, or refused if more than 1 % from unit norm. The zero
-/// quaternion means "not filled in" and reads as the identity.
-pub fn unit_quaternion(q: [f64; 4]) -> Result<[f64; 4], String> {
-    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+/// A quaternion `[x, y, z, w]` normalised, or `None` when it is not finite or more than
+/// [`QUATERNION_TOLERANCE`] from unit norm. The zero quaternion means "not filled in" (as the C
+/// header allows) and reads as the identity. Allocates nothing: the reproducer's loop calls it.
+pub fn normalised(q: [f64; 4]) -> Option<[f64; 4]> {
+    let norm = quaternion_norm(q);
     if norm == 0.0 {
-        return Ok(Pose::IDENTITY);
+        Some(Pose::IDENTITY)
+    } else if norm.is_finite() && (norm - 1.0).abs() <= QUATERNION_TOLERANCE {
+        Some(q.map(|v| v / norm))
+    } else {
+        None
     }
-    if !norm.is_finite() || (norm - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(format!(
-            "the quaternion {q:?} has norm {norm:.4}, not 1 within {QUATERNION_TOLERANCE}"
-        ));
-    }
-    Ok(q.map(|v| v / norm))
+}
+
+/// The Euclidean norm of `[x, y, z, w]`.
+pub fn quaternion_norm(q: [f64; 4]) -> f64 {
+    q.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// [`normalised`], with the reason for a refusal.
+pub fn unit_quaternion(q: [f64; 4]) -> Result<[f64; 4], String> {
+    normalised(q).ok_or_else(|| {
+        format!(
+            "the quaternion {q:?} has norm {:.4}, not 1 within {QUATERNION_TOLERANCE}",
+            quaternion_norm(q)
+        )
+    })
 }
 
 /// The rotation matrix (row-major) of a unit quaternion `[x, y, z, w]`.

@@ -23,6 +23,7 @@ use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
 use skillspring_proto::shm::{
     Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME, MAX_EFFECTORS,
 };
+use skillspring_proto::sources;
 use skillspring_proto::InputSpec;
 
 use crate::handover::{Mailbox, PoseSlot, Ring, POSE_WORDS};
@@ -287,35 +288,11 @@ pub struct Core {
     row_major: [f64; 9],
 }
 
-/// How far a measured orientation's quaternion norm may be from 1 before the pose is refused.
-pub const QUATERNION_NORM_TOLERANCE: f64 = 0.01;
-
-/// Rotation matrix (row-major) of a quaternion `[x, y, z, w]`, normalised first (within
-/// [`QUATERNION_NORM_TOLERANCE`] of unit norm); the zero quaternion (an orientation not filled
-/// in, as the C header allows) is the identity; a non-finite or non-unit one gives NaN, which
-/// the frame refuses.
+/// Rotation matrix (row-major) of a measured quaternion `[x, y, z, w]`, normalised by
+/// [`sources::normalised`] (the zero quaternion is the identity); one it refuses gives NaN,
+/// which the frame refuses in turn.
 pub fn rotation_of(q: &[f64; 4]) -> [f64; 9] {
-    let [x, y, z, w] = *q;
-    let n = (x * x + y * y + z * z + w * w).sqrt();
-    if !n.is_finite() || (n > 0.0 && (n - 1.0).abs() > QUATERNION_NORM_TOLERANCE) {
-        return [f64::NAN; 9];
-    }
-    let (x, y, z, w) = if n > 0.0 {
-        (x / n, y / n, z / n, w / n)
-    } else {
-        (0.0, 0.0, 0.0, 1.0)
-    };
-    [
-        1.0 - 2.0 * (y * y + z * z),
-        2.0 * (x * y - z * w),
-        2.0 * (x * z + y * w),
-        2.0 * (x * y + z * w),
-        1.0 - 2.0 * (x * x + z * z),
-        2.0 * (y * z - x * w),
-        2.0 * (x * z - y * w),
-        2.0 * (y * z + x * w),
-        1.0 - 2.0 * (x * x + y * y),
-    ]
+    sources::normalised(*q).map_or([f64::NAN; 9], sources::rotation_matrix)
 }
 
 /// What the frame refresh of one tick found.
