@@ -15,6 +15,7 @@ pub mod lifecycle;
 #[cfg(feature = "zenoh")]
 pub mod link;
 pub mod ros2;
+pub mod seqlock;
 #[cfg(feature = "shm")]
 pub mod shm;
 pub mod sources;

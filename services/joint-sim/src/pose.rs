@@ -1,12 +1,11 @@
 //! Where the effectors are, handed from the loop to the pose publisher (`pose_publisher.rs`):
 //! [`PoseSnapshot`], the newest period's positions and measurement time, written by the loop
-//! alone through a sequence lock over atomics (odd sequence = write in progress). The loop's
-//! write is a dozen atomic stores: no lock, no allocation, never waits. The reader never blocks
-//! the writer either: a read that overlaps a write is retried a few times, then given up for
-//! this sample (the next one is a few milliseconds away).
+//! alone through a [`SeqLock`]. The loop's write is a dozen atomic stores: no lock, no
+//! allocation, never waits. The reader never blocks the writer either: a read that overlaps a
+//! write is retried a few times, then given up for this sample (the next one is a few
+//! milliseconds away).
 
-use std::sync::atomic::{fence, AtomicU64, Ordering};
-
+use skillspring_proto::seqlock::SeqLock;
 use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_proto::wire::FramePose;
 
@@ -25,20 +24,8 @@ pub struct Measurement {
 const WORDS: usize = 2 + 3 * MAX_EFFECTORS;
 
 /// The newest [`Measurement`]: one writer (the loop), any number of readers.
-pub struct PoseSnapshot {
-    /// Twice the writes completed; odd while one is in progress; 0: never written.
-    seq: AtomicU64,
-    words: [AtomicU64; WORDS],
-}
-
-impl Default for PoseSnapshot {
-    fn default() -> Self {
-        PoseSnapshot {
-            seq: AtomicU64::new(0),
-            words: std::array::from_fn(|_| AtomicU64::new(0)),
-        }
-    }
-}
+#[derive(Default)]
+pub struct PoseSnapshot(SeqLock<WORDS>);
 
 impl PoseSnapshot {
     /// How many times a read that overlapped a write is tried again.
@@ -46,54 +33,29 @@ impl PoseSnapshot {
 
     /// Stores `m` (the loop's side, once a period: atomic stores only). One writer at a time.
     pub fn write(&self, m: &Measurement) {
-        let s = self.seq.load(Ordering::Relaxed);
-        self.seq.store(s + 1, Ordering::Relaxed);
-        // Release fence: a reader that sees any word below also sees the odd sequence.
-        fence(Ordering::Release);
-        let words = m.positions.iter().flatten().map(|x| x.to_bits());
-        for (w, v) in self
-            .words
-            .iter()
-            .zip([m.state_seq, m.measured_ns].into_iter().chain(words))
-        {
-            w.store(v, Ordering::Relaxed);
+        let mut w = [0u64; WORDS];
+        w[0] = m.state_seq;
+        w[1] = m.measured_ns;
+        for (out, x) in w[2..].iter_mut().zip(m.positions.iter().flatten()) {
+            *out = x.to_bits();
         }
-        // Release: the words are visible before the even sequence that says they are whole.
-        self.seq.store(s + 2, Ordering::Release);
+        self.0.write(&w);
     }
 
     /// The newest measurement, or `None` if none was written yet or every attempt overlapped a
     /// write (the writer is mid-store: the reader was preempted inside its copy).
     pub fn read(&self) -> Option<Measurement> {
-        for _ in 0..Self::READ_ATTEMPTS {
-            let s1 = self.seq.load(Ordering::Acquire);
-            if s1 == 0 {
-                return None;
-            }
-            if s1 % 2 == 1 {
-                std::hint::spin_loop();
-                continue;
-            }
-            let mut w = [0u64; WORDS];
-            for (out, word) in w.iter_mut().zip(&self.words) {
-                *out = word.load(Ordering::Relaxed);
-            }
-            // Acquire fence: the words are read before the sequence is checked again.
-            fence(Ordering::Acquire);
-            if self.seq.load(Ordering::Relaxed) != s1 {
-                continue;
-            }
-            let mut m = Measurement {
-                state_seq: w[0],
-                measured_ns: w[1],
-                positions: [[0.0; 3]; MAX_EFFECTORS],
-            };
-            for (x, bits) in m.positions.iter_mut().flatten().zip(&w[2..]) {
-                *x = f64::from_bits(*bits);
-            }
-            return Some(m);
+        let mut w = [0u64; WORDS];
+        self.0.read_if_newer(0, Self::READ_ATTEMPTS, &mut w)?;
+        let mut m = Measurement {
+            state_seq: w[0],
+            measured_ns: w[1],
+            positions: [[0.0; 3]; MAX_EFFECTORS],
+        };
+        for (x, bits) in m.positions.iter_mut().flatten().zip(&w[2..]) {
+            *x = f64::from_bits(*bits);
         }
-        None
+        Some(m)
     }
 }
 

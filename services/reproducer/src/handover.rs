@@ -6,6 +6,8 @@
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering};
 
+use skillspring_proto::seqlock::SeqLock;
+
 /// One boxed value in flight. `put` (any thread) replaces what is waiting and returns it;
 /// `take` (the loop) moves it out. Allocation and freeing stay with the non-loop side: the
 /// loop hands replaced values back through a second mailbox.
@@ -71,60 +73,32 @@ unsafe impl<T: Send> Sync for Mailbox<T> {}
 /// monotonic clock) and the skill selection (`Shared::generation`) it was written for.
 pub const POSE_WORDS: usize = 14;
 
-/// The latest pose of one frame, written by one thread, read by the loop: a sequence lock over
-/// atomics (odd sequence = write in progress). Reading never waits; a read that overlaps a
-/// write is retried a few times, then reported as unchanged.
-pub struct PoseSlot {
-    seq: AtomicU64,
-    words: [AtomicU64; POSE_WORDS],
-}
-
-impl Default for PoseSlot {
-    fn default() -> Self {
-        PoseSlot {
-            seq: AtomicU64::new(0),
-            words: std::array::from_fn(|_| AtomicU64::new(0)),
-        }
-    }
-}
+/// The latest pose of one frame, written by one thread, read by the loop: a [`SeqLock`], so
+/// reading never waits; a read that overlaps a write is retried a few times, then reported as
+/// unchanged.
+#[derive(Default)]
+pub struct PoseSlot(SeqLock<POSE_WORDS>);
 
 impl PoseSlot {
+    /// How many times the loop tries a read that overlapped a write.
+    const READ_ATTEMPTS: usize = 4;
+
     /// Writes a pose (one writer at a time: the frame's zenoh subscriber).
     pub fn write(&self, values: &[f64; POSE_WORDS]) {
-        let s = self.seq.load(Ordering::Relaxed);
-        self.seq.store(s + 1, Ordering::Relaxed);
-        std::sync::atomic::fence(Ordering::Release);
-        for (w, v) in self.words.iter().zip(values) {
-            w.store(v.to_bits(), Ordering::Relaxed);
-        }
-        self.seq.store(s + 2, Ordering::Release);
+        self.0.write(&values.map(f64::to_bits));
     }
 
     /// The pose's version (even, 0 = never written).
     pub fn version(&self) -> u64 {
-        self.seq.load(Ordering::Acquire)
+        self.0.version()
     }
 
     /// Copies the pose if it changed since `seen`; returns its version.
     pub fn read_if_newer(&self, seen: u64, out: &mut [f64; POSE_WORDS]) -> Option<u64> {
-        for _ in 0..4 {
-            let s1 = self.seq.load(Ordering::Acquire);
-            if s1 == seen || s1 == 0 {
-                return None;
-            }
-            if s1 % 2 == 1 {
-                std::hint::spin_loop();
-                continue;
-            }
-            for (o, w) in out.iter_mut().zip(&self.words) {
-                *o = f64::from_bits(w.load(Ordering::Relaxed));
-            }
-            std::sync::atomic::fence(Ordering::Acquire);
-            if self.seq.load(Ordering::Relaxed) == s1 {
-                return Some(s1);
-            }
-        }
-        None
+        let mut bits = [0; POSE_WORDS];
+        let version = self.0.read_if_newer(seen, Self::READ_ATTEMPTS, &mut bits)?;
+        *out = bits.map(f64::from_bits);
+        Some(version)
     }
 }
 
