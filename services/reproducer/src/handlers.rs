@@ -14,6 +14,7 @@ use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::*;
 use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
 use skillspring_reproducer::core::Shared;
+use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::guard::{
     DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
 };
@@ -173,6 +174,25 @@ impl Follow {
         }
     }
 
+    /// A decoded pose checked (its capture time against the clocks, now) and in a slot's
+    /// words. Called under the lock, so that no SelectSkill comes between the generation read
+    /// here and the slot write.
+    fn slot_words(&self, shared: &Shared, pose: &FramePose) -> Result<[f64; POSE_WORDS], String> {
+        let arrival = Arrival {
+            monotonic_ns: monotonic_ns(),
+            unix_ns: unix_ns(),
+            clock_tolerance_ns: self.config.clock_tolerance_ns,
+            generation: shared.generation.load(Ordering::Acquire),
+        };
+        pose_words(pose, &arrival)
+    }
+
+    /// A pose that [`Follow::slot_words`] refused: counted in the stats and the drop log.
+    fn refuse_pose(&self, key: &str, why: String) {
+        self.refused_poses.fetch_add(1, Ordering::Relaxed);
+        self.drops.count(DropReason::Invalid, key, why);
+    }
+
     /// A pose publication on `<prefix>/frames/<skill>/<name>`: the followed skill's only,
     /// within the limit, decoded, checked (capture time included), then into the slot of frame
     /// `name` if this reproducer follows that frame.
@@ -202,18 +222,11 @@ impl Follow {
                     return self.drops.count(DropReason::Undecodable, key, e);
                 }
             };
-        let arrival = Arrival {
-            monotonic_ns: monotonic_ns(),
-            unix_ns: unix_ns(),
-            clock_tolerance_ns: self.config.clock_tolerance_ns,
-            generation: shared.generation.load(Ordering::Acquire),
-        };
-        let words = match pose_words(&pose, &arrival) {
+        let words = match self.slot_words(shared, &pose) {
             Ok(w) => w,
             Err(e) => {
                 drop(f);
-                self.refused_poses.fetch_add(1, Ordering::Relaxed);
-                return self.drops.count(DropReason::Invalid, key, e);
+                return self.refuse_pose(key, e);
             }
         };
         // A frame bound to a source reads that source only, not the skill's frame key.
@@ -247,18 +260,11 @@ impl Follow {
             Err(e) => return self.drops.count(DropReason::Undecodable, key, e),
         };
         let f = self.lock();
-        let arrival = Arrival {
-            monotonic_ns: monotonic_ns(),
-            unix_ns: unix_ns(),
-            clock_tolerance_ns: self.config.clock_tolerance_ns,
-            generation: shared.generation.load(Ordering::Acquire),
-        };
-        let words = match pose_words(&pose, &arrival) {
+        let words = match self.slot_words(shared, &pose) {
             Ok(w) => w,
             Err(e) => {
                 drop(f);
-                self.refused_poses.fetch_add(1, Ordering::Relaxed);
-                return self.drops.count(DropReason::Invalid, key, e);
+                return self.refuse_pose(key, e);
             }
         };
         let bound = |b: &Binding| matches!(b, Binding::Source(s) if s == source);
