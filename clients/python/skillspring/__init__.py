@@ -40,6 +40,7 @@ from .errors import (
     Unavailable,
 )
 from .keys import Keys
+from .record import NoSamples, PoseSource, RecordingRefused
 from .wire import JobState, JobStatus, LoopStats, ReproducerState, ReproducerStatus, TrainingSettings
 
 __version__ = "0.1.0"
@@ -47,8 +48,8 @@ __version__ = "0.1.0"
 __all__ = [
     "BadRequest", "Client", "Conflict", "ConnectionFailed", "Demo", "Demos", "Frame",
     "InternalError", "InvalidInput", "Job", "JobState", "JobStatus", "Keys", "LoopStats",
-    "Model", "NoReply", "NotFound", "ProtocolError", "Reproduction", "ReproducerControl",
-    "ReproducerState", "ReproducerStatus", "ServiceError", "SkillspringError", "Subscription", "Telemetry",
+    "Model", "NoReply", "NoSamples", "NotFound", "PoseSource", "ProtocolError", "Reproduction", "ReproducerControl",
+    "RecordingRefused", "ReproducerState", "ReproducerStatus", "ServiceError", "SkillspringError", "Subscription", "Telemetry",
     "TooLarge", "TrainingFailed", "TrainingSettings", "Unavailable", "load_demos",
     "rotation_from_quaternion", "save_demos", "save_frames",
 ]  # fmt: skip

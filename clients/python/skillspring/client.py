@@ -25,6 +25,7 @@ from . import wire
 from .data import Demo, Demos, Frame, Model, Reproduction, Telemetry, _array
 from .errors import ConnectionFailed, InvalidInput, NoReply, ProtocolError, TrainingFailed, service_error
 from .keys import DEFAULT_PREFIX, Keys, check_name
+from .record import record as _record
 
 R = TypeVar("R", bound=wire.Message)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -410,6 +411,42 @@ class Client:
                 pub = self.session.declare_publisher(key, encoding=zenoh.Encoding(wire.FramePose.encoding()))
                 self._publishers[key] = pub
         pub.put(wire.encode(wire.FramePose(frame.A.reshape(-1), frame.b, captured_ns)))
+
+    def record(
+        self,
+        hand: str,
+        frames: Mapping[str, str] | Sequence[str] | None = None,
+        input: str | None = None,
+        *,
+        seconds: float,
+        rate: float = 100.0,
+        max_gap_ms: float = 100.0,
+        smooth: float | None = None,
+        ros_domain: int = 0,
+        progress: bool = True,
+    ) -> Demo:
+        """Records one demonstration from live pose sources, as ``skill record`` does, and
+        returns it as a :class:`Demo` (``dt = 1 / rate``; ``t`` is left out).
+
+        A source is ``stream:NAME`` (a ``FramePose`` stream on ``<prefix>/poses/NAME``, what a
+        mocap bridge publishes), ``ros2:/TOPIC[#CHILD]`` (a ROS 2 ``PoseStamped``,
+        ``TransformStamped`` or ``TFMessage``'s transform of CHILD over rmw_zenoh, on domain
+        ``ros_domain``; the header stamp is the capture time), ``robot:ROBOT/N`` (effector N of
+        a robot under kinesthetic teaching) or ``fixed:X,Y,Z[,QX,QY,QZ,QW]``. ``hand`` gives the
+        demo's ``x``; ``frames`` its candidate frames, ``{name: source}`` (or ``NAME=SOURCE``
+        strings) in the demo's frame order, each constant if its source never moved and one
+        pose per sample otherwise; ``input`` the task variables' source (its positions).
+
+        Every sample is kept with its capture time for ``seconds`` (at most 600; Ctrl-C ends it
+        early and keeps the demo); then the sources are put on one clock at ``rate`` Hz over the
+        span all of them cover (positions linearly, orientations by slerp). ``smooth`` (seconds)
+        smooths ``x`` by a local quadratic fit and sets ``dx`` and ``ddx`` from it.
+        ``progress`` prints a line per source every second on stderr (rate, age of the newest
+        pose, gaps, refused samples). Raises InvalidInput for a bad argument, NoSamples (a
+        :class:`NoReply`) when a source sent fewer than two poses, RecordingRefused when the
+        sources do not overlap or one has a gap longer than ``max_gap_ms``."""
+        return _record(self.session, self.keys, hand, frames, input, seconds=seconds, rate=rate,
+                       max_gap_ms=max_gap_ms, smooth=smooth, ros_domain=ros_domain, progress=progress)  # fmt: skip
 
     def reproducer(self, robot: str) -> "ReproducerControl":
         """The control of the robot's reproducer (start, stop, reset, time scaling)."""

@@ -10,15 +10,24 @@ import string
 from .errors import InvalidInput
 
 DEFAULT_PREFIX = "skill"
-_NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+_NAME = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+
+
+def is_name(name) -> bool:
+    """A skill, frame or robot name: 1-64 characters from ``A-Z a-z 0-9 - _ .``, not ``.`` or
+    ``..`` (the whole string: a trailing newline is not a name)."""
+    return isinstance(name, str) and _NAME.fullmatch(name) is not None and name not in (".", "..")
+
+
+def name_rule(what: str, name) -> str:
+    """Why ``name`` is not a valid ``what`` name."""
+    return f"`{name}` is not a valid {what} name: use 1-64 characters from A-Z a-z 0-9 - _ ."
 
 
 def check_name(what: str, name: str) -> str:
-    """A skill, frame or robot name: 1-64 characters from ``A-Z a-z 0-9 - _ .``."""
-    if not isinstance(name, str) or not _NAME.match(name) or name in (".", ".."):
-        raise InvalidInput(
-            f"`{name}` is not a valid {what} name: use 1-64 characters from A-Z a-z 0-9 - _ ."
-        )
+    """``name`` if :func:`is_name`, else :class:`InvalidInput`."""
+    if not is_name(name):
+        raise InvalidInput(name_rule(what, name))
     return name
 
 
