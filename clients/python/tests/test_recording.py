@@ -9,6 +9,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import pty
+import signal
 import subprocess
 import sys
 import threading
@@ -39,8 +41,8 @@ def skill(*args, timeout=60):
     return p
 
 
-def start_skill(*args, log: Path):
-    return subprocess.Popen([str(BIN / "skill"), *map(str, args)], stdout=subprocess.DEVNULL,
+def start_skill(*args, log: Path, stdin=None):
+    return subprocess.Popen([str(BIN / "skill"), *map(str, args)], stdin=stdin, stdout=subprocess.DEVNULL,
                             stderr=open(log, "wb"))  # fmt: skip
 
 
@@ -79,17 +81,34 @@ def against_published(demo_x: np.ndarray, rate: float, samples: list[dict]) -> f
 
 @pytest.mark.parametrize("tf_child", [None, "right_hand"])
 def test_a_ros2_pose_stream_is_recorded_into_a_demo_within_1_mm(trainer, tmp_path, tf_child):
+    """Recorded until the publisher is done, however slowly it starts: PoseStamped ends the
+    recording by Enter in a terminal (a pseudo-terminal here), TFMessage by Ctrl-C (SIGINT),
+    which keeps the demo."""
     published, demos = tmp_path / "published.json", tmp_path / "hand.demos.json"
     extra = ["--topic", "/mocap/hand", "--rate", "100", "--path", "circle"]
     source = "ros2:/mocap/hand"
     if tf_child:
         extra += ["--tf", tf_child]
         source += f"#{tf_child}"
-    recorder = start_skill("record", "--hand", source, "--frame", "table=fixed:0.4,0,0.3", "--seconds", "5",
-                           "--rate", "100", "-o", demos, "--connect", trainer.endpoint, log=tmp_path / "record.log")  # fmt: skip
+    args = ["record", "--hand", source, "--frame", "table=fixed:0.4,0,0.3", "--rate", "100", "-o", demos,
+            "--connect", trainer.endpoint]  # fmt: skip
+    terminal = None
+    if tf_child:
+        recorder = start_skill(*args, "--seconds", "60", log=tmp_path / "record.log")
+    else:
+        terminal, tty = pty.openpty()
+        recorder = start_skill(*args, log=tmp_path / "record.log", stdin=tty)
+        os.close(tty)
     publisher = publish(trainer.endpoint, published, *extra)
     finished(publisher, "the ROS 2 publisher")
+    time.sleep(0.3)  # the last samples in flight
+    if terminal is None:
+        recorder.send_signal(signal.SIGINT)
+    else:
+        os.write(terminal, b"\n")
     finished(recorder, "skill record")
+    if terminal is not None:
+        os.close(terminal)
     log = (tmp_path / "record.log").read_text()
     pub = json.loads(published.read_text())
     assert pub["matched_subscriber"], "the recorder's subscription was never matched"
@@ -106,6 +125,8 @@ def test_a_ros2_pose_stream_is_recorded_into_a_demo_within_1_mm(trainer, tmp_pat
     assert len(x) >= 180, f"{len(x)} samples of 200 published:\n{log}"
     assert demo["frames"][0]["b"] == [0.4, 0.0, 0.3]
     assert "ros2:/mocap/hand" in log and "Hz" in log, log
+    ending = "interrupted (the demo is kept)" if tf_child else "recording stopped"
+    assert ending in log, log
 
 
 class StillGoal:
