@@ -24,6 +24,10 @@ use zenoh::Session;
 use crate::config::{Args, Config};
 use crate::handlers::{fetch_model, Follow};
 
+// jemalloc, not glibc's malloc: its arenas grew the resident memory of a flat heap (README, "Soak").
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
 fn main() -> ExitCode {
     let args = Args::parse();
     skillspring_service::init_logging();
