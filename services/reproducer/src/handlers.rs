@@ -14,10 +14,10 @@ use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::*;
 use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
 use skillspring_reproducer::core::Shared;
-use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::guard::{
     DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
 };
+use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::Binding;
 use skillspring_reproducer::prepare::{pose_words, prepare_checked, Arrival, PrepareError, Slots};
 use zenoh::query::Query;
