@@ -22,7 +22,7 @@ use zenoh::Wait;
 
 use crate::config::Limits;
 use crate::jobs::{Jobs, SubmitError};
-use crate::store::{SkillMeta, Store};
+use crate::store::{SkillMeta, Store, StoreError};
 
 /// What every handler needs.
 pub struct Context {
@@ -448,27 +448,29 @@ fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
     }
 }
 
-/// A stored model: `version`, or the latest.
+/// A stored model: `version`, or the latest. An older version is read from disk: a file gone
+/// or corrupt since loading is logged and answered `NotFound`, saying so.
 fn find_model(
     ctx: &Context,
     skill: &str,
     version: Option<u64>,
 ) -> Result<(u64, ModelFile), ErrorReply> {
-    let store = lock(&ctx.store);
-    let models = store.skills.get(skill).map(|s| &s.models);
-    let found = match (models, version) {
-        (Some(m), Some(v)) => m.get(&v).map(|f| (v, f)),
-        (Some(m), None) => m.iter().next_back().map(|(v, f)| (*v, f)),
-        (None, _) => None,
-    };
-    let (version, file) = found.ok_or_else(|| {
+    let found = lock(&ctx.store).model(skill, version).map_err(|e| {
+        tracing::warn!(skill = %skill, "{e}");
+        let code = match e {
+            StoreError::ModelGone { .. } | StoreError::CorruptModel { .. } => ErrorCode::NotFound,
+            _ if e.is_unavailable() => ErrorCode::Unavailable,
+            _ => ErrorCode::Internal,
+        };
+        error_reply(code, format!("skill `{skill}`: {e}"))
+    })?;
+    found.ok_or_else(|| {
         let what = version.map_or("model".to_string(), |v| format!("model version {v}"));
         error_reply(
             ErrorCode::NotFound,
             format!("skill `{skill}` has no {what}"),
         )
-    })?;
-    Ok((version, file.clone()))
+    })
 }
 
 fn get_model(ctx: &Context, skill: &str, version: Option<u64>) -> Reply {

@@ -51,7 +51,7 @@ async fn run(config: Config) -> Result<(), RunError> {
         tracing::warn!("{a}");
     }
     let demos: usize = store.skills.values().map(|s| s.demos.len()).sum();
-    let models: usize = store.skills.values().map(|s| s.models.len()).sum();
+    let models: usize = store.skills.values().map(|s| s.model_versions.len()).sum();
     tracing::info!(data_dir = %config.data_dir.display(), skills = store.skills.len(), demos, models, "data loaded");
     let store = Arc::new(Mutex::new(store));
 

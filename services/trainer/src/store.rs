@@ -19,6 +19,11 @@
 //! not parse is reported, renamed to `.corrupt` and never served. A write that fails (disk
 //! full, read-only, ...) removes its files and leaves the in-memory state as it was.
 //!
+//! Memory stays bounded however long the trainer trains: of the models only each skill's latest
+//! is held, with the versions on disk; an older one is read from its file when asked for. So
+//! loading parses only the newest readable model file of a skill (setting aside the corrupt
+//! ones above it), and an older file that turns out corrupt is set aside when it is read.
+//!
 //! Ids are never reused: every `<id>.*` file in `demos/` (deleted, corrupt, request-only ones
 //! included) keeps its id taken, and every `<version>.*` file in `models/` its version.
 //!
@@ -62,12 +67,28 @@ pub enum StoreError {
         to: PathBuf,
         source: io::Error,
     },
+    /// A model file listed at load is no longer there (removed by hand).
+    #[error("model version {version} is no longer stored: {} is gone", path.display())]
+    ModelGone { version: u64, path: PathBuf },
+    /// A model file that does not parse, found when it was read: renamed to `set_aside`.
+    #[error(
+        "model version {version} is unreadable ({reason}): {} renamed to {}, not served",
+        path.display(),
+        set_aside.display()
+    )]
+    CorruptModel {
+        version: u64,
+        path: PathBuf,
+        reason: String,
+        set_aside: PathBuf,
+    },
 }
 
 impl StoreError {
     /// The disk refused an operation (full, read-only, no permission, an I/O error): the
     /// store cannot take the request now and the message says why. `false` for `Locked`,
-    /// which only `open` returns.
+    /// which only `open` returns, and for a model file gone or corrupt, which retrying does
+    /// not bring back.
     pub fn is_unavailable(&self) -> bool {
         matches!(self, StoreError::Io { .. } | StoreError::Rename { .. })
     }
@@ -120,8 +141,11 @@ pub struct Skill {
     pub demos: BTreeMap<u64, Demo>,
     /// Highest id ever given (deleted, corrupt and request-only ones included).
     pub last_id: u64,
-    /// Models by version.
-    pub models: BTreeMap<u64, ModelFile>,
+    /// The newest readable model, by version; older ones are read from disk (`Store::model`).
+    pub latest_model: Option<(u64, ModelFile)>,
+    /// The versions with a model file on disk (the latest's included), less those found gone
+    /// or unreadable.
+    pub model_versions: BTreeSet<u64>,
     /// Highest model version ever given (corrupt ones included).
     pub last_version: u64,
     /// Kept by `add_demo`; crate-visible only so that tests can build a `Skill`.
@@ -497,16 +521,29 @@ impl Store {
                 continue;
             };
             skill.last_version = skill.last_version.max(version);
-            if kind != "json" {
-                continue;
+            // Only `<version>.json` is read back; another spelling (`07.json`) just keeps its
+            // version taken.
+            if kind == "json" && name == format!("{version}.json") {
+                skill.model_versions.insert(version);
             }
-            let path = models_dir.join(&name);
+        }
+        // Newest first, down to the first that parses: the older ones are read when asked for.
+        let mut unreadable = Vec::new();
+        for &version in skill.model_versions.iter().rev() {
+            let path = models_dir.join(format!("{version}.json"));
             match read_json::<ModelFile>(&path)? {
                 Ok(model) => {
-                    skill.models.insert(version, model);
+                    skill.latest_model = Some((version, model));
+                    break;
                 }
-                Err(reason) => quarantine(&path, reason, anomalies)?,
+                Err(reason) => {
+                    quarantine(&path, reason, anomalies)?;
+                    unreadable.push(version);
+                }
             }
+        }
+        for version in unreadable {
+            skill.model_versions.remove(&version);
         }
         Ok(skill)
     }
@@ -618,8 +655,59 @@ impl Store {
         }
         let entry = self.skills.entry(skill.to_string()).or_default();
         entry.last_version = version;
-        entry.models.insert(version, model);
+        entry.model_versions.insert(version);
+        // The one it replaces is on disk, read from there when asked for.
+        entry.latest_model = Some((version, model));
         Ok(version)
+    }
+
+    /// Model `version` of `skill`, or its latest with `None`; `Ok(None)` when there is none. An
+    /// older version is read from its file and parsed as loading does. One whose file is gone
+    /// (`ModelGone`) or does not parse (`CorruptModel`: renamed to `.corrupt`, as loading
+    /// does) is no longer listed, so later asks answer `Ok(None)`.
+    pub fn model(
+        &mut self,
+        skill: &str,
+        version: Option<u64>,
+    ) -> Result<Option<(u64, ModelFile)>, StoreError> {
+        let dir = self.skill_dir(skill).join("models");
+        let Some(entry) = self.skills.get_mut(skill) else {
+            return Ok(None);
+        };
+        let latest = entry.latest_model.as_ref();
+        let Some(version) = version.or(latest.map(|(v, _)| *v)) else {
+            return Ok(None);
+        };
+        if let Some((v, model)) = latest.filter(|(v, _)| *v == version) {
+            return Ok(Some((*v, model.clone())));
+        }
+        if !entry.model_versions.contains(&version) {
+            return Ok(None);
+        }
+        let path = dir.join(format!("{version}.json"));
+        let parsed = match read_json::<ModelFile>(&path) {
+            Ok(parsed) => parsed,
+            Err(StoreError::Io { source, .. }) if source.kind() == io::ErrorKind::NotFound => {
+                entry.model_versions.remove(&version);
+                return Err(StoreError::ModelGone { version, path });
+            }
+            Err(e) => return Err(e),
+        };
+        match parsed {
+            Ok(model) => Ok(Some((version, model))),
+            Err(reason) => {
+                let set_aside = with_suffix(&path, ".corrupt");
+                // Still listed if this fails: the next ask tries again.
+                rename(&path, &set_aside)?;
+                entry.model_versions.remove(&version);
+                Err(StoreError::CorruptModel {
+                    version,
+                    path,
+                    reason,
+                    set_aside,
+                })
+            }
+        }
     }
 }
 
@@ -833,7 +921,8 @@ mod tests {
         fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
         let (store, anomalies) = open(&dir);
         assert!(anomalies.is_empty(), "{anomalies:?}");
-        let loaded = &store.skills["reach"].models[&1];
+        let (version, loaded) = store.skills["reach"].latest_model.as_ref().unwrap();
+        assert_eq!(*version, 1);
         assert_eq!(loaded.info.settings.smooth, None);
         assert_eq!(loaded, &model(-1.0));
         drop(store);
@@ -856,12 +945,191 @@ mod tests {
 
         let (mut store, anomalies) = open(&dir);
         assert!(anomalies.is_empty());
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&1]);
         assert_eq!(
-            store.skills["reach"].models.keys().collect::<Vec<_>>(),
-            [&1]
+            reach.latest_model,
+            Some((1, model(-1.0))),
+            "the next valid one"
         );
         assert_eq!(store.add_model("reach", model(-3.0)).unwrap(), 3);
         assert_eq!(names(&models), ["1.json", "2.json.corrupt", "3.json"]);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_the_latest_model_is_held_and_older_ones_are_read_from_disk() {
+        let _serial = serial();
+        let dir = temp_dir("latest-model");
+        let (mut store, _) = open(&dir);
+        for v in 1..=50 {
+            assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+        }
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.latest_model, Some((50, model(-50.0))), "the one held");
+        assert_eq!(reach.model_versions, (1..=50).collect::<BTreeSet<_>>());
+        assert_eq!(reach.last_version, 50);
+
+        assert_eq!(
+            store.model("reach", Some(7)).unwrap(),
+            Some((7, model(-7.0))),
+            "read from disk"
+        );
+        assert_eq!(
+            store.model("reach", None).unwrap(),
+            Some((50, model(-50.0)))
+        );
+        assert_eq!(store.model("reach", Some(51)).unwrap(), None);
+        assert_eq!(store.model("reach", Some(0)).unwrap(), None);
+        assert_eq!(store.model("other", None).unwrap(), None);
+        // Reading an old one does not keep it.
+        assert_eq!(store.skills["reach"].latest_model.as_ref().unwrap().0, 50);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_old_model_gone_or_corrupt_after_start_is_an_error_not_a_panic() {
+        let _serial = serial();
+        let dir = temp_dir("old-model-gone");
+        let models = dir.join("skills/reach/models");
+        let (mut store, _) = open(&dir);
+        for v in 1..=3 {
+            assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+        }
+        fs::remove_file(models.join("1.json")).unwrap();
+        fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+
+        let err = store.model("reach", Some(1)).unwrap_err();
+        println!("gone: {err}");
+        assert!(
+            matches!(&err, StoreError::ModelGone { version: 1, path } if *path == models.join("1.json")),
+            "{err:?}"
+        );
+        assert!(!err.is_unavailable());
+        assert!(err.to_string().contains("is gone"), "{err}");
+
+        let err = store.model("reach", Some(2)).unwrap_err();
+        println!("corrupt: {err}");
+        assert!(
+            matches!(&err, StoreError::CorruptModel { version: 2, path, set_aside, .. }
+                if *path == models.join("2.json") && *set_aside == models.join("2.json.corrupt")),
+            "{err:?}"
+        );
+        assert!(!err.is_unavailable());
+        assert!(err.to_string().contains("renamed to"), "{err}");
+        assert_eq!(names(&models), ["2.json.corrupt", "3.json"]);
+
+        // No longer listed; the latest is still served, and versions stay taken.
+        assert_eq!(store.model("reach", Some(1)).unwrap(), None);
+        assert_eq!(store.model("reach", Some(2)).unwrap(), None);
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&3]);
+        assert_eq!(store.model("reach", None).unwrap(), Some((3, model(-3.0))));
+        assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
+        drop(store);
+        let (store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        assert_eq!(store.skills["reach"].last_version, 4);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_restart_gives_the_same_latest_model_and_versions() {
+        let _serial = serial();
+        let dir = temp_dir("model-restart");
+        let (mut store, _) = open(&dir);
+        for v in 1..=5 {
+            assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+        }
+        assert_eq!(store.add_model("other", model(-9.0)).unwrap(), 1);
+        let before: Vec<_> = store
+            .skills
+            .iter()
+            .map(|(name, s)| {
+                (
+                    name.clone(),
+                    s.latest_model.clone(),
+                    s.model_versions.clone(),
+                    s.last_version,
+                )
+            })
+            .collect();
+        drop(store);
+
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        let after: Vec<_> = store
+            .skills
+            .iter()
+            .map(|(name, s)| {
+                (
+                    name.clone(),
+                    s.latest_model.clone(),
+                    s.model_versions.clone(),
+                    s.last_version,
+                )
+            })
+            .collect();
+        assert_eq!(after, before);
+        assert_eq!(
+            store.model("reach", Some(2)).unwrap(),
+            Some((2, model(-2.0)))
+        );
+        assert_eq!(store.add_model("reach", model(-6.0)).unwrap(), 6);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn loading_parses_only_the_newest_readable_model() {
+        let _serial = serial();
+        let dir = temp_dir("model-load");
+        let models = dir.join("skills/reach/models");
+        let (mut store, _) = open(&dir);
+        for v in 1..=4 {
+            assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+        }
+        drop(store);
+        // An old corrupt file is not read at start; a corrupt newest falls back to the next.
+        fs::write(models.join("1.json"), b"{\"priors\": [").unwrap();
+        fs::write(models.join("4.json"), b"{\"priors\": [").unwrap();
+        // Not a name the store writes: it only keeps its version taken.
+        fs::write(models.join("07.json"), b"{}").unwrap();
+        let (mut store, anomalies) = open(&dir);
+        assert!(
+            matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
+                if *path == models.join("4.json") && *set_aside == models.join("4.json.corrupt")),
+            "{anomalies:?}"
+        );
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.latest_model, Some((3, model(-3.0))));
+        assert_eq!(
+            reach.model_versions.iter().collect::<Vec<_>>(),
+            [&1, &2, &3]
+        );
+        assert_eq!(reach.last_version, 7);
+        assert!(
+            models.join("1.json").exists(),
+            "not parsed, so not set aside"
+        );
+        assert!(matches!(
+            store.model("reach", Some(1)),
+            Err(StoreError::CorruptModel { version: 1, .. })
+        ));
+        assert_eq!(
+            names(&models),
+            [
+                "07.json",
+                "1.json.corrupt",
+                "2.json",
+                "3.json",
+                "4.json.corrupt"
+            ]
+        );
+        assert_eq!(store.add_model("reach", model(-8.0)).unwrap(), 8);
         drop(store);
         fs::remove_dir_all(&dir).unwrap();
     }
