@@ -22,6 +22,10 @@ use crate::handlers::Context;
 use crate::jobs::{Jobs, Outgoing};
 use crate::store::Store;
 
+// jemalloc, as the reproducer: it returns freed pages, where glibc's arenas kept them (README, "Soak").
+#[global_allocator]
+static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
 fn main() -> ExitCode {
     let args = Args::parse();
     skillspring_service::init_logging();
