@@ -7,6 +7,7 @@
 //! loop to tick.
 
 use skillspring_proto::link::encoding;
+use skillspring_proto::ros2;
 use skillspring_proto::wire::*;
 use skillspring_test_support::session::control_request;
 
@@ -149,6 +150,100 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         .map(|name| logged_count(&log, name).unwrap_or_else(|| panic!("{name}\n{log}")));
     // ... and the truncated pose, the length claim and the random poses.
     assert_eq!(garbage.iter().sum::<u64>(), 3 + 2 + RANDOM_POSES, "{log}");
+    let _ = std::fs::remove_file(&reproducer.log);
+    session.close().await.unwrap();
+}
+
+/// A ROS 2 `PoseStamped` of the tray at (0.4, 0, 0.3), stamped now.
+fn tray_pose(position: [f64; 3], orientation: [f64; 4]) -> Vec<u8> {
+    ros2::encode_pose_stamped(&ros2::StampedPose {
+        position,
+        orientation,
+        stamp_ns: unix_ns(),
+        frame_id: "world".into(),
+    })
+}
+
+/// Frames bound to pose sources (`ros2:` and `stream:`) fed hostile samples: each is refused
+/// and counted by its reason (the good samples after them are not), and the reproducer still
+/// answers.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_source_samples_get_refused_and_counted() {
+    let tag = format!("rs{}", std::process::id());
+    let robot = "hostile-sources";
+    let bindings = ["--frame", "tray=ros2:/lab/tray", "--frame", "cup=stream:cup"];
+    let (mut live, first) = LiveReproducer::start(&tag, robot, &bindings).await;
+    first.expect("a status");
+    let (session, keys, key) = (&live.session, &live.keys, &live.key);
+    let reproducer = &mut live.process;
+
+    let tray = ros2::data_key(0, "/lab/tray", ros2::Ros2Type::PoseStamped).unwrap();
+    let cdr = zenoh::bytes::Encoding::default;
+    let good = tray_pose([0.4, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0]);
+    // Oversized (past ros2::MAX_PAYLOAD): refused on its size, undecoded.
+    put(session, &tray, vec![0; ros2::MAX_PAYLOAD + 1], cdr()).await;
+    // Undecodable: the good message cut at 5 offsets; a frame_id claiming 2^31 bytes; an
+    // XCDR2 encapsulation header; a NaN position; a quaternion of norm 2; a message on the
+    // topic's key of a type no source reads.
+    let mut ros2_bad: Vec<Vec<u8>> = [3, 8, 14, 30, good.len() - 1]
+        .iter()
+        .map(|&n| good[..n].to_vec())
+        .collect();
+    let mut claim = good.clone();
+    claim[12..16].copy_from_slice(&(1u32 << 31).to_le_bytes());
+    ros2_bad.push(claim);
+    let mut xcdr2 = good.clone();
+    xcdr2[..2].copy_from_slice(&[0x00, 0x07]);
+    ros2_bad.push(xcdr2);
+    ros2_bad.push(tray_pose([f64::NAN, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0]));
+    ros2_bad.push(tray_pose([0.4, 0.0, 0.3], [0.0, 0.0, 0.0, 2.0]));
+    let ros2_undecodable = ros2_bad.len() as u64 + 1;
+    for bytes in ros2_bad {
+        put(session, &tray, bytes, cdr()).await;
+    }
+    let other_type = tray.replace("PoseStamped_", "String_");
+    assert_ne!(other_type, tray);
+    put(session, &other_type, good.clone(), cdr()).await;
+
+    // The stream source: garbage and a NaN (undecodable), a singular A and a future capture
+    // time (decoded, refused as frames).
+    let cup = keys.pose("cup");
+    let pose_enc = encoding::<FramePose>;
+    put(session, &cup, vec![0xFF; 50], pose_enc()).await;
+    let mut nan = IDENTITY;
+    nan[4] = f64::NAN;
+    put(session, &cup, pose_at(nan, unix_ns()), pose_enc()).await;
+    let singular = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0];
+    put(session, &cup, pose_at(singular, unix_ns()), pose_enc()).await;
+    put(session, &cup, pose_at(IDENTITY, unix_ns() + 10_000_000_000), pose_enc()).await;
+    // Good samples on both: taken.
+    put(session, &tray, good, cdr()).await;
+    put(session, &cup, pose_at(IDENTITY, unix_ns()), pose_enc()).await;
+
+    let after = control(session, key, status_query())
+        .await
+        .expect("a status after the hostile samples")
+        .expect("a status");
+    assert_eq!(after.robot, robot);
+    assert_eq!(after.refused_poses, 2, "{after:?}");
+    assert!(
+        reproducer.terminates_cleanly(WAIT),
+        "{}",
+        reproducer.log_text()
+    );
+    let log = reproducer.log_text();
+    for (name, expected) in [
+        ("dropped_oversized", 1),
+        ("dropped_undecodable", ros2_undecodable + 2),
+        ("dropped_invalid", 2),
+        ("dropped_panics", 0),
+    ] {
+        assert_eq!(
+            logged_count(&log, name).unwrap_or(0),
+            expected,
+            "{name}\n{log}"
+        );
+    }
     let _ = std::fs::remove_file(&reproducer.log);
     session.close().await.unwrap();
 }
