@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Soak test (not in CI): deploy/load.sh's loaded phase for M minutes (the trainings repeated
-# round after round as they finish, bounded), the resident memory (VmRSS of /proc/PID/status)
-# of the trainer, reproducer and joint-sim sampled every 10 s, then the growth of each from
-# the first sample after start-up (--settle seconds after the loop started, 60 by default) to
-# the last, and the loop's figures over the whole run. Memory is reported, never asserted: the
-# exit code is non-zero only when something failed to run.
+# round after round as they finish, bounded), the resident memory of the trainer, reproducer
+# and joint-sim sampled every 10 s from /proc/PID/status: VmRSS, and RssAnon, its anonymous
+# part (heap, stacks; the rest is mostly the binary's own pages, read in as code first runs),
+# then the growth of both from the first sample after start-up (--settle seconds after the
+# loop started, 60 by default) to the last, and the loop's figures over the whole run. Memory
+# is reported, never asserted: the exit code is non-zero only when something failed to run.
 # usage: deploy/soak.sh [--minutes M (10)] [--settle S (60)] [--keep DIR] [--rt-priority P (joint-sim's)]
 set -euo pipefail
 # shellcheck source=deploy/load.sh
@@ -14,15 +15,16 @@ SAMPLE_EVERY=10
 SETTLE=60
 RSS_LOG=""
 
-rss_kib() { # PID: its VmRSS in KiB, or - when it is gone
-    awk '/^VmRSS:/ { print $2; found = 1 } END { if (!found) print "-" }' "/proc/$1/status" 2>/dev/null || echo -
+rss_kib() { # PID: its VmRSS and RssAnon in KiB, or "- -" when it is gone
+    awk '/^VmRSS:/ { rss = $2 } /^RssAnon:/ { anon = $2 }
+        END { if (rss == "") print "- -"; else print rss, anon }' "/proc/$1/status" 2>/dev/null || echo - -
 }
 
 # measure SECONDS (replaces load.sh's): a row of RSS every SAMPLE_EVERY s (of the wall clock),
 # the services checked every second.
 measure() {
     local begun=$SECONDS row next=$SAMPLE_EVERY
-    printf '%8s %14s %17s %16s\n' "t (s)" "trainer (MiB)" "reproducer (MiB)" "joint-sim (MiB)"
+    printf '%8s %22s %22s %22s\n' "t (s)" "trainer rss/anon (MiB)" "reproducer rss/anon" "joint-sim rss/anon"
     while ((SECONDS - begun < $1)); do
         sleep 1
         if ! { alive trainer "$TRAINER_PID" && alive joint-sim "$JOINT_PID" && alive reproducer "$REPRO_PID"; }; then
@@ -31,7 +33,7 @@ measure() {
         if ((SECONDS - begun >= next)); then
             row="$next $(rss_kib "$TRAINER_PID") $(rss_kib "$REPRO_PID") $(rss_kib "$JOINT_PID")"
             echo "$row" >>"$RSS_LOG"
-            awk '{ printf "%8d %14.1f %17.1f %16.1f\n", $1, $2 / 1024, $3 / 1024, $4 / 1024 }' <<<"$row"
+            awk '{ printf "%8d %13.1f / %6.1f %13.1f / %6.1f %13.1f / %6.1f\n", $1, $2 / 1024, $3 / 1024, $4 / 1024, $5 / 1024, $6 / 1024, $7 / 1024 }' <<<"$row"
             next=$((next + SAMPLE_EVERY))
         fi
     done
@@ -64,15 +66,17 @@ soak_main() {
         "$SUBSCRIBERS telemetry subscribers), RSS every ${SAMPLE_EVERY} s; growth from t = ${SETTLE} s to the end:"
     awk -v settle="$SETTLE" '
         BEGIN { split("trainer reproducer joint-sim", name, " ") }
-        $1 >= settle && !have { have = 1; t0 = $1; for (p = 2; p <= 4; p++) first[p] = $p }
-        { tl = $1; for (p = 2; p <= 4; p++) last[p] = $p }
+        $1 >= settle && !have { have = 1; t0 = $1; for (p = 2; p <= 7; p++) first[p] = $p }
+        { tl = $1; for (p = 2; p <= 7; p++) last[p] = $p }
         END {
             if (!have) { print "  no sample after the settling time"; exit }
-            printf "  %-11s %12s %12s %12s %8s\n", "process", "RSS at " t0 " s", "at " tl " s", "growth", "(%)"
-            for (p = 2; p <= 4; p++) {
-                if (first[p] == "-" || last[p] == "-") { printf "  %-11s (gone)\n", name[p - 1]; continue }
+            printf "  %-11s %-5s %12s %12s %12s %8s\n", "process", "", "at " t0 " s", "at " tl " s", "growth", "(%)"
+            for (p = 2; p <= 7; p++) {
+                what = (p % 2 == 0) ? "rss" : "anon"
+                who = (p % 2 == 0) ? name[p / 2] : ""
+                if (first[p] == "-" || last[p] == "-") { printf "  %-11s %-5s (gone)\n", who, what; continue }
                 d = last[p] - first[p]
-                printf "  %-11s %8.1f MiB %8.1f MiB %+8.2f MiB %+7.2f %%\n", name[p - 1], first[p] / 1024, last[p] / 1024, d / 1024, 100 * d / first[p]
+                printf "  %-11s %-5s %8.1f MiB %8.1f MiB %+8.2f MiB %+7.2f %%\n", who, what, first[p] / 1024, last[p] / 1024, d / 1024, 100 * d / first[p]
             }
         }' "$RSS_LOG"
     echo
