@@ -171,7 +171,12 @@ fn tray_pose(position: [f64; 3], orientation: [f64; 4]) -> Vec<u8> {
 async fn hostile_source_samples_get_refused_and_counted() {
     let tag = format!("rs{}", std::process::id());
     let robot = "hostile-sources";
-    let bindings = ["--frame", "tray=ros2:/lab/tray", "--frame", "cup=stream:cup"];
+    let bindings = [
+        "--frame",
+        "tray=ros2:/lab/tray",
+        "--frame",
+        "cup=stream:cup",
+    ];
     let (mut live, first) = LiveReproducer::start(&tag, robot, &bindings).await;
     first.expect("a status");
     let (session, keys, key) = (&live.session, &live.keys, &live.key);
@@ -215,7 +220,13 @@ async fn hostile_source_samples_get_refused_and_counted() {
     put(session, &cup, pose_at(nan, unix_ns()), pose_enc()).await;
     let singular = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0];
     put(session, &cup, pose_at(singular, unix_ns()), pose_enc()).await;
-    put(session, &cup, pose_at(IDENTITY, unix_ns() + 10_000_000_000), pose_enc()).await;
+    put(
+        session,
+        &cup,
+        pose_at(IDENTITY, unix_ns() + 10_000_000_000),
+        pose_enc(),
+    )
+    .await;
     // Good samples on both: taken.
     put(session, &tray, good, cdr()).await;
     put(session, &cup, pose_at(IDENTITY, unix_ns()), pose_enc()).await;
