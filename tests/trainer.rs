@@ -694,8 +694,16 @@ async fn reproduce_query_equals_skill_reproduce() {
         ],
         &out_path,
     ));
-    let offline: skillspring_proto::ReproFile =
+    // The file holds the reproduction and, beside it, the relevance per axis (N x P x D), which
+    // the trainer's reply does not carry yet.
+    let mut written: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
+    let relevance_axes = written.as_object_mut().unwrap().remove("relevance_axes");
+    assert_eq!(
+        relevance_axes.and_then(|r| r.as_array().map(Vec::len)),
+        Some(150)
+    );
+    let offline: skillspring_proto::ReproFile = serde_json::from_value(written).unwrap();
     let remote = plan.to_repro_file().unwrap();
     assert_eq!(remote.samples.len(), 2);
     assert!(remote.stiffness.is_some());

@@ -5,14 +5,16 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
+use serde::Serialize;
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
-    reproduce, situation_from_file, ChoiceError, ReproduceChoices, ReproduceError,
+    reproduce_with_relevance_axes, situation_from_file, ChoiceError, ReproduceChoices,
+    ReproduceError,
 };
 use skillspring_model::select::{select, BicRow};
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_model::train::train;
-use skillspring_proto::{DemosFile, FramesFile, TrainingSettings};
+use skillspring_proto::{DemosFile, FramesFile, ReproFile, Rows, TrainingSettings};
 
 use crate::error::CliError;
 use crate::io::{read_json, read_model, write_json};
@@ -111,6 +113,16 @@ pub struct ReproduceArgs {
     output: PathBuf,
 }
 
+/// What `skill reproduce` writes: the reproduction file of FORMATS.md with the relevance per
+/// axis beside its `relevance` (README, "What the defaults do").
+#[derive(Serialize)]
+struct ReproOutput<'a> {
+    #[serde(flatten)]
+    reproduction: &'a ReproFile,
+    /// r_jd (N x P x D), METHOD.md item 8b.
+    relevance_axes: &'a [Rows],
+}
+
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
 enum StiffnessArg {
     Constant,
@@ -166,17 +178,22 @@ impl ReproduceArgs {
         };
         let situation =
             situation_from_file(&frames_file, &trained, settings.steps).map_err(frames_error)?;
-        let repro =
-            reproduce(&trained, &situation, &self.x0, &settings).map_err(
-                |source| match source {
-                    // Settings from the command line, not the frames file.
-                    ReproduceError::Steps | ReproduceError::Samples | ReproduceError::Dt(_) => {
-                        CliError::Usage(source.to_string())
-                    }
-                    source => frames_error(source),
-                },
-            )?;
-        write_json(&self.output, &repro)?;
+        let reproduction = reproduce_with_relevance_axes(&trained, &situation, &self.x0, &settings)
+            .map_err(|source| match source {
+                // Settings from the command line, not the frames file.
+                ReproduceError::Steps | ReproduceError::Samples | ReproduceError::Dt(_) => {
+                    CliError::Usage(source.to_string())
+                }
+                source => frames_error(source),
+            })?;
+        let repro = &reproduction.file;
+        write_json(
+            &self.output,
+            &ReproOutput {
+                reproduction: repro,
+                relevance_axes: &reproduction.relevance_axes,
+            },
+        )?;
         let last = repro.x.last().expect("steps >= 1");
         let goal = repro.attractor.last().expect("steps >= 1");
         eprintln!(

@@ -3,7 +3,7 @@
 //! paths (Fig. 1 right).
 
 use nalgebra::{DMatrix, DVector};
-use skillspring_proto::{FramesFile, InputKind, ReproFile, SampledPath};
+use skillspring_proto::{FramesFile, InputKind, ReproFile, Rows, SampledPath};
 
 use crate::ds::{acceleration, integrate};
 use crate::frame::{frame_poses, Frame, FrameError};
@@ -414,6 +414,25 @@ pub fn reproduce(
     x0: &[f64],
     settings: &ReproduceSettings,
 ) -> Result<ReproFile, ReproduceError> {
+    reproduce_with_relevance_axes(model, situation, x0, settings).map(|r| r.file)
+}
+
+/// A reproduction and the relevance of every frame per world axis (METHOD.md item 8b), which
+/// `skill reproduce` writes as `relevance_axes` beside the file's other fields.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reproduction {
+    pub file: ReproFile,
+    /// `relevance_axes[n][j][d]`: r_jd at step n (N x P x D); over j it sums to 1.
+    pub relevance_axes: Vec<Rows>,
+}
+
+/// [`reproduce`], keeping the relevance per axis of every step too.
+pub fn reproduce_with_relevance_axes(
+    model: &TrainedModel,
+    situation: &Situation,
+    x0: &[f64],
+    settings: &ReproduceSettings,
+) -> Result<Reproduction, ReproduceError> {
     check_reproduction(model, situation, x0, settings)?;
     let d = model.gmm.out_dim();
     let options = ReproducerOptions {
@@ -426,6 +445,7 @@ pub fn reproduce(
     let mut x = x0.to_vec();
     let mut dx = vec![0.0; d];
     let mut out = empty_reproduction(settings.stiffness);
+    let mut relevance_axes = Vec::with_capacity(settings.steps);
     let mut samples = Sample::draw(settings, x0);
     let mut chol = DMatrix::zeros(d, d);
     let mut u = vec![0.0; model.gmm.input_dim];
@@ -462,9 +482,13 @@ pub fn reproduce(
         out.t.push(t);
         out.input.push(u.clone());
         record(&mut out, c, &x, &dx);
+        relevance_axes.push(matrix_rows(&c.relevance_axes));
     }
     out.samples = samples.into_iter().map(|s| s.path).collect();
-    Ok(out)
+    Ok(Reproduction {
+        file: out,
+        relevance_axes,
+    })
 }
 
 /// The start state, the settings and the frames fit the model.

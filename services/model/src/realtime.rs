@@ -100,6 +100,9 @@ pub struct Command {
     pub ddx: DVector<f64>,
     /// r_j, summing to 1 (zeros when relevance is off).
     pub relevance: DVector<f64>,
+    /// r_jd (P x D): the relevance of frame j along world axis d, each column summing to 1
+    /// (METHOD.md item 8b; zeros when relevance is off).
+    pub relevance_axes: DMatrix<f64>,
     /// GMR activation weights h_i, summing to 1.
     pub activations: DVector<f64>,
 }
@@ -196,6 +199,7 @@ impl Reproducer {
                 kv: DMatrix::zeros(d, d),
                 ddx: DVector::zeros(d),
                 relevance: DVector::zeros(p),
+                relevance_axes: DMatrix::zeros(p, d),
                 activations: DVector::zeros(k),
             },
         })
@@ -324,17 +328,38 @@ impl Reproducer {
         Ok(())
     }
 
-    /// Frame relevance (Fig. 5, METHOD.md item 8) at input `u`: per frame j,
-    /// `C_j = sum_i h_ij S_ij` from that frame's world-projected Gaussians alone,
-    /// `r_j = |C_j^-1| / sum_k |C_k^-1|`, with `|C_j| = |A_j|^2 |sum_i h_ij S^local_ij|`.
+    /// Frame j's conditional covariance at input `u` in its local coordinates,
+    /// `sum_i h_ij S^local_ij`, into `frame_cov`; the world one is `C_j = A_j (..) A_j^T`.
+    fn local_conditional_covariance(&mut self, j: usize, u: &[f64]) {
+        self.frame_gmr[j].update_activations(u);
+        self.frame_cov.fill(0.0);
+        let gmr = &self.frame_gmr[j];
+        for (h, s) in gmr.activations().iter().zip(gmr.conditional_covariances()) {
+            add_scaled(&mut self.frame_cov, s, *h);
+        }
+    }
+
+    /// Frame relevance (Fig. 5, METHOD.md items 8 and 8b) at input `u`: per frame j,
+    /// `C_j = sum_i h_ij S_ij` from that frame's world-projected Gaussians alone;
+    /// `r_j = |C_j^-1| / sum_k |C_k^-1|`, with `|C_j| = |A_j|^2 |sum_i h_ij S^local_ij|`, and per
+    /// world axis d `r_jd = ((C_j)_dd)^-1 / sum_k ((C_k)_dd)^-1`, with
+    /// `(C_j)_dd = a_d^T (sum_i h_ij S^local_ij) a_d`, `a_d^T` row d of `A_j`.
     fn relevance(&mut self, u: &[f64]) {
         let p = self.frame_gmr.len();
+        let d = self.gmm.out_dim();
+        let offset = self.gmm.input_dim;
         for j in 0..p {
-            self.frame_gmr[j].update_activations(u);
-            self.frame_cov.fill(0.0);
-            let gmr = &self.frame_gmr[j];
-            for (h, s) in gmr.activations().iter().zip(gmr.conditional_covariances()) {
-                add_scaled(&mut self.frame_cov, s, *h);
+            self.local_conditional_covariance(j, u);
+            let a = self.frames[j].a.view((offset, offset), (d, d));
+            for axis in 0..d {
+                let mut c_dd = 0.0;
+                for r in 0..d {
+                    for c in 0..d {
+                        c_dd += a[(axis, r)] * self.frame_cov[(r, c)] * a[(axis, c)];
+                    }
+                }
+                // A precision: 0 for a degenerate (non-positive) variance, which never wins.
+                self.command.relevance_axes[(j, axis)] = if c_dd > 0.0 { 1.0 / c_dd } else { 0.0 };
             }
             self.frame_log_precision[j] = match cholesky_in_place(&mut self.frame_cov) {
                 Ok(()) => {
@@ -351,6 +376,14 @@ impl Reproducer {
             } else {
                 1.0 / p as f64
             };
+        }
+        for mut column in self.command.relevance_axes.column_iter_mut() {
+            let total: f64 = column.iter().sum();
+            if total > 0.0 && total.is_finite() {
+                column /= total;
+            } else {
+                column.fill(1.0 / p as f64);
+            }
         }
     }
 
@@ -413,4 +446,141 @@ fn check_input(field: &'static str, v: &[f64], expected: usize) -> Result<(), Re
         return Err(ReproducerError::NotFinite { field });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2-frame, 2-component model on `[t; y]` (D = 2): frame 0 is tight along its local
+    /// axis 0 only, frame 1 equally loose on both; `y` correlates with `t` in both.
+    fn two_frame_model() -> TpGmm {
+        let gaussian = |mean: [f64; 3], var: [f64; 3], cov_ty: [f64; 2]| {
+            let mut s = DMatrix::from_diagonal(&DVector::from_column_slice(&var));
+            s[(0, 1)] = cov_ty[0];
+            s[(1, 0)] = cov_ty[0];
+            s[(0, 2)] = cov_ty[1];
+            s[(2, 0)] = cov_ty[1];
+            (DVector::from_column_slice(&mean), s)
+        };
+        let components = [
+            [
+                gaussian([0.25, 0.1, -0.2], [0.02, 1e-4, 0.05], [0.001, -0.002]),
+                gaussian([0.25, 0.4, 0.3], [0.02, 0.01, 0.012], [0.003, 0.0]),
+            ],
+            [
+                gaussian([0.75, -0.3, 0.0], [0.02, 4e-4, 0.08], [-0.0005, 0.004]),
+                gaussian([0.75, 0.0, -0.1], [0.02, 0.015, 0.01], [0.0, -0.002]),
+            ],
+        ];
+        TpGmm {
+            priors: vec![0.45, 0.55],
+            mu: components
+                .iter()
+                .map(|c| c.iter().map(|g| g.0.clone()).collect())
+                .collect(),
+            sigma: components
+                .iter()
+                .map(|c| c.iter().map(|g| g.1.clone()).collect())
+                .collect(),
+            input_dim: 1,
+        }
+    }
+
+    /// METHOD.md items 8 and 8b written out with dense algebra on the world-projected
+    /// Gaussians: `(r_j, r_jd)`.
+    fn brute_force_relevance(gmm: &TpGmm, frames: &[Frame], t: f64) -> (Vec<f64>, DMatrix<f64>) {
+        let (p, d) = (frames.len(), 2);
+        let mut det_precision = vec![0.0; p];
+        let mut axis_precision = DMatrix::zeros(p, d);
+        for (j, f) in frames.iter().enumerate() {
+            let mut a = DMatrix::identity(3, 3);
+            a.view_mut((1, 1), (2, 2)).copy_from(&f.a);
+            let b = DVector::from_column_slice(&[0.0, f.b[0], f.b[1]]);
+            let (mut weights, mut conditionals) = (vec![], vec![]);
+            for i in 0..gmm.components() {
+                let mu = &a * &gmm.mu[i][j] + &b;
+                let sigma = &a * &gmm.sigma[i][j] * a.transpose();
+                let var_t = sigma[(0, 0)];
+                let density = (-0.5 * (t - mu[0]).powi(2) / var_t).exp()
+                    / (std::f64::consts::TAU * var_t).sqrt();
+                weights.push(gmm.priors[i] * density);
+                let s_yt = sigma.view((1, 0), (2, 1)).into_owned();
+                let s_yy = sigma.view((1, 1), (2, 2)).into_owned();
+                conditionals.push(&s_yy - &s_yt * s_yt.transpose() / var_t);
+            }
+            let total: f64 = weights.iter().sum();
+            let c = weights
+                .iter()
+                .zip(&conditionals)
+                .fold(DMatrix::zeros(d, d), |acc, (h, s)| acc + s * (h / total));
+            det_precision[j] = 1.0 / c.determinant();
+            for axis in 0..d {
+                axis_precision[(j, axis)] = 1.0 / c[(axis, axis)];
+            }
+        }
+        let total: f64 = det_precision.iter().sum();
+        let relevance = det_precision.iter().map(|v| v / total).collect();
+        for mut column in axis_precision.column_iter_mut() {
+            let total: f64 = column.iter().sum();
+            column /= total;
+        }
+        (relevance, axis_precision)
+    }
+
+    #[test]
+    fn relevance_per_axis_matches_a_brute_force_computation() {
+        let gmm = two_frame_model();
+        let rotation = |angle: f64| {
+            let (s, c) = f64::sin_cos(angle);
+            DMatrix::from_row_slice(2, 2, &[c, -s, s, c])
+        };
+        let mut options = ReproducerOptions::constant(100.0, 20.0);
+        options.gmr_reg = 0.0; // the brute force has no regulariser
+        let mut reproducer = Reproducer::new(&gmm, options).unwrap();
+        // Frame 0 aligned with the world, so its tight local axis is world axis 0; then turned
+        // by 90 degrees, so that it becomes world axis 1.
+        for (angle0, tight_axis) in [(0.0, 0), (std::f64::consts::FRAC_PI_2, 1)] {
+            let frames = [
+                Frame {
+                    a: rotation(angle0),
+                    b: DVector::from_column_slice(&[0.3, -0.2]),
+                },
+                Frame {
+                    a: rotation(0.7) * 1.3,
+                    b: DVector::from_column_slice(&[-0.5, 0.1]),
+                },
+            ];
+            for (j, f) in frames.iter().enumerate() {
+                reproducer.set_frame(j, f).unwrap();
+            }
+            for t in [0.0, 0.25, 0.5, 0.6, 1.0] {
+                let c = reproducer.tick(&[t], &[0.0, 0.0], &[0.0, 0.0]).unwrap();
+                let (relevance, axes) = brute_force_relevance(&gmm, &frames, t);
+                println!(
+                    "frame 0 at {angle0:.2} rad, t = {t}: r = {:.4?}, axis 0: {:.4?}, axis 1: {:.4?}",
+                    c.relevance.as_slice(),
+                    c.relevance_axes.column(0).as_slice(),
+                    c.relevance_axes.column(1).as_slice()
+                );
+                for j in 0..2 {
+                    assert!((c.relevance[j] - relevance[j]).abs() < 1e-9, "r_{j} at {t}");
+                    for axis in 0..2 {
+                        let (got, want) = (c.relevance_axes[(j, axis)], axes[(j, axis)]);
+                        assert!(
+                            (got - want).abs() < 1e-9,
+                            "r_{j}{axis} at t = {t}: {got} vs {want}"
+                        );
+                    }
+                }
+                for axis in 0..2 {
+                    let sum: f64 = c.relevance_axes.column(axis).sum();
+                    assert!((sum - 1.0).abs() < 1e-12, "axis {axis} sums to {sum}");
+                }
+                // The tight axis belongs to frame 0, the other one to frame 1.
+                assert!(c.relevance_axes[(0, tight_axis)] > 0.9, "t = {t}");
+                assert!(c.relevance_axes[(1, 1 - tight_axis)] > 0.5, "t = {t}");
+            }
+        }
+    }
 }
