@@ -70,7 +70,19 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Train for a range of K and print the BIC table (lower is better).
     Select(offline::SelectArgs),
-    /// Write synthetic demonstrations of "reach the goal frame along its x axis".
+    /// Write synthetic demonstrations: "reach the goal frame along its x axis" (default), or
+    /// one arm of the paper's bimanual tasks (--task clap|track|sweep).
+    ///
+    /// The bimanual tasks (Section III, Figs. 5-7) are 3-D; each arm has three candidate frames,
+    /// box, torso and other_hand (A the rotation, b the position, per sample), and one file
+    /// holds one arm (--arm, default right): `skill synth --task clap --arm left -o l.json` and
+    /// `--arm right -o r.json` with the same --seed are the two halves of one recording.
+    /// clap: the right hand's motion is fixed in the left hand's frame (train with K = 4);
+    /// track: one continuous demonstration, the box position is the input (`skill train
+    /// --input task --init kmeans --components 3`), a hand points at the box on its side and in
+    /// the centre and rests in the torso frame otherwise; sweep: the hands' heights are fixed
+    /// in the torso frame, their horizontal motion is coordinated (K = 6). The box moves on an
+    /// S path from the robot's right to its left and is irrelevant in clap and sweep.
     Synth(offline::SynthArgs),
     /// Run trainer, reproducer and joint-sim (spawned here, on loopback) for S seconds at 1 kHz and
     /// print the loop's latency and miss figures as one JSON object.

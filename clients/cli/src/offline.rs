@@ -1,11 +1,13 @@
 //! The commands that work on files here (FORMATS.md): train on a demos file, reproduce a model
-//! in a situation, select K by BIC, write synthetic demonstrations.
+//! in a situation, select K by BIC, write synthetic demonstrations (the reach task, or one arm
+//! of the paper's clapping, tracking and sweeping tasks).
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 use serde::Serialize;
+use skillspring_model::bimanual::{bimanual_demos, Arm, BimanualTask};
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
     reproduce_with_relevance_axes, situation_from_file, ChoiceError, ReproduceChoices,
@@ -14,7 +16,7 @@ use skillspring_model::offline::{
 use skillspring_model::select::{select, BicRow};
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_model::train::train;
-use skillspring_proto::{DemosFile, FramesFile, ReproFile, Rows, TrainingSettings};
+use skillspring_proto::{DemosFile, FramesFile, InputKind, ReproFile, Rows, TrainingSettings};
 
 use crate::error::CliError;
 use crate::io::{read_json, read_model, write_json};
@@ -308,13 +310,27 @@ fn print_table(rows: &[BicRow], best: Option<usize>) {
 
 #[derive(Args)]
 pub struct SynthArgs {
-    #[arg(long, default_value_t = 3)]
-    dim: usize,
-    #[arg(long, default_value_t = 6)]
-    demos: usize,
-    #[arg(long, default_value_t = 200)]
-    samples: usize,
-    /// Leave out the third, irrelevant frame.
+    /// reach: "reach the goal frame along its x axis" (frames start, goal, distractor).
+    /// clap, track, sweep: one arm of the paper's bimanual tasks (Section III; frames box,
+    /// torso, other_hand).
+    #[arg(long, value_enum, default_value_t = TaskArg::Reach)]
+    task: TaskArg,
+    /// clap, track, sweep: the arm whose hand the file holds (its third frame is the other
+    /// hand) [default: right]. The same --seed gives the same scenes for both arms.
+    #[arg(long, value_enum)]
+    arm: Option<ArmArg>,
+    /// reach: D, 2 or 3 [default: 3]. The bimanual tasks are 3-D.
+    #[arg(long)]
+    dim: Option<usize>,
+    /// Number of demonstrations [default: reach 6, clap 5, track 1 (one continuous
+    /// demonstration of 40 s), sweep 6].
+    #[arg(long)]
+    demos: Option<usize>,
+    /// reach: samples per demo [default: 200]. The bimanual tasks have their own length
+    /// (clap 2 s, track 40 s, sweep 6 s).
+    #[arg(long)]
+    samples: Option<usize>,
+    /// reach: leave out the third, irrelevant frame.
     #[arg(long)]
     no_distractor: bool,
     #[arg(long, default_value_t = 1)]
@@ -323,17 +339,80 @@ pub struct SynthArgs {
     output: PathBuf,
 }
 
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum TaskArg {
+    Reach,
+    Clap,
+    Track,
+    Sweep,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum ArmArg {
+    Left,
+    Right,
+}
+
 impl SynthArgs {
     /// Writes the synthetic demonstrations.
     pub fn run(self) -> Result<(), CliError> {
-        let SynthArgs {
-            dim,
-            demos,
-            samples,
-            no_distractor,
-            seed,
-            output,
-        } = self;
+        let task = match self.task {
+            TaskArg::Reach => return self.run_reach(),
+            TaskArg::Clap => BimanualTask::Clap,
+            TaskArg::Track => BimanualTask::Track,
+            TaskArg::Sweep => BimanualTask::Sweep,
+        };
+        let mut reach_only = vec![];
+        if self.dim.is_some_and(|d| d != 3) {
+            reach_only.push("--dim");
+        }
+        if self.samples.is_some() {
+            reach_only.push("--samples");
+        }
+        if self.no_distractor {
+            reach_only.push("--no-distractor");
+        }
+        if !reach_only.is_empty() {
+            return Err(CliError::Usage(format!(
+                "only --task reach takes {}",
+                reach_only.join(", ")
+            )));
+        }
+        let demos = self.demos.unwrap_or(task.default_demos());
+        if demos == 0 {
+            return Err(CliError::Usage("synth needs --demos >= 1".into()));
+        }
+        let (arm, arm_name) = match self.arm.unwrap_or(ArmArg::Right) {
+            ArmArg::Left => (Arm::Left, "left"),
+            ArmArg::Right => (Arm::Right, "right"),
+        };
+        let file = bimanual_demos(task, arm, demos, self.seed);
+        write_json(&self.output, &file)?;
+        let input = if task.input() == InputKind::Task {
+            " --input task --init kmeans"
+        } else {
+            ""
+        };
+        eprintln!(
+            "wrote {demos} demonstrations of the {arm_name} arm ({} samples each, frames {}) to {}; train with `skill train {} --components {}{input}`",
+            file.demos[0].x.len(),
+            file.frames.join(", "),
+            self.output.display(),
+            self.output.display(),
+            task.components(),
+        );
+        Ok(())
+    }
+
+    fn run_reach(self) -> Result<(), CliError> {
+        let dim = self.dim.unwrap_or(3);
+        let demos = self.demos.unwrap_or(6);
+        let samples = self.samples.unwrap_or(200);
+        if self.arm.is_some() {
+            return Err(CliError::Usage(
+                "--arm applies to the bimanual tasks (--task clap|track|sweep)".into(),
+            ));
+        }
         if !(2..=3).contains(&dim) || demos == 0 || samples < 2 {
             return Err(CliError::Usage(
                 "synth needs --dim 2 or 3, --demos >= 1 and --samples >= 2".into(),
@@ -344,13 +423,13 @@ impl SynthArgs {
             demos,
             samples,
             dt: 0.01,
-            distractor: !no_distractor,
-            seed,
+            distractor: !self.no_distractor,
+            seed: self.seed,
         };
-        write_json(&output, &reach_demos(&task))?;
+        write_json(&self.output, &reach_demos(&task))?;
         eprintln!(
             "wrote {demos} synthetic {dim}-D demonstrations of {samples} samples to {}",
-            output.display()
+            self.output.display()
         );
         Ok(())
     }

@@ -14,6 +14,7 @@
 //!    offline along a time grid.
 
 pub mod attractor;
+pub mod bimanual;
 pub mod demos;
 pub mod ds;
 pub mod em;
