@@ -4,8 +4,9 @@
 # and joint-sim sampled every 10 s from /proc/PID/status: VmRSS, and RssAnon, its anonymous
 # part (heap, stacks; the rest is mostly the binary's own pages, read in as code first runs),
 # then the growth of both from the first sample after start-up (--settle seconds after the
-# loop started, 60 by default) to the last, and the loop's figures over the whole run. Memory
-# is reported, never asserted: the exit code is non-zero only when something failed to run.
+# loop started, 60 by default) to the last, their band and trend, and the loop's figures over
+# the whole run. Memory is reported, never asserted: the exit code is non-zero only when
+# something failed to run.
 # usage: deploy/soak.sh [--minutes M (10)] [--settle S (60)] [--keep DIR] [--rt-priority P (joint-sim's)]
 set -euo pipefail
 # shellcheck source=deploy/load.sh
@@ -39,6 +40,40 @@ measure() {
     done
 }
 
+# summarise RSS_LOG: per process and column, the first sample at or after --settle, the last,
+# their difference, the band between, and the least-squares trend over those samples (MiB per
+# 10 min): the trainer's EM buffers swing it by 10 MiB between samples, so two samples alone
+# can show a growth or a shrinkage that the trend does not.
+summarise() {
+    awk -v settle="$SETTLE" '
+        BEGIN { split("trainer reproducer joint-sim", name, " ") }
+        $1 < settle { next }
+        !have { have = 1; t0 = $1; for (p = 2; p <= 7; p++) { first[p] = $p; lo[p] = $p; hi[p] = $p } }
+        {
+            tl = $1; n++; st += $1; stt += $1 * $1
+            for (p = 2; p <= 7; p++) {
+                last[p] = $p
+                if ($p == "-") { gone[p] = 1; continue }
+                if ($p < lo[p]) lo[p] = $p
+                if ($p > hi[p]) hi[p] = $p
+                sy[p] += $p; sty[p] += $1 * $p
+            }
+        }
+        END {
+            if (!have) { print "  no sample after the settling time"; exit }
+            printf "  %-11s %-5s %12s %12s %12s %8s %18s %14s\n", "process", "", "at " t0 " s", "at " tl " s", "growth", "(%)", "band", "trend /10 min"
+            for (p = 2; p <= 7; p++) {
+                what = (p % 2 == 0) ? "rss" : "anon"
+                who = (p % 2 == 0) ? name[p / 2] : ""
+                if (gone[p]) { printf "  %-11s %-5s (gone)\n", who, what; continue }
+                d = last[p] - first[p]
+                den = n * stt - st * st
+                slope = den > 0 ? (n * sty[p] - st * sy[p]) / den : 0
+                printf "  %-11s %-5s %8.1f MiB %8.1f MiB %+8.2f MiB %+7.2f %% %7.1f-%6.1f MiB %+9.2f MiB\n", who, what, first[p] / 1024, last[p] / 1024, d / 1024, 100 * d / first[p], lo[p] / 1024, hi[p] / 1024, slope * 600 / 1024
+            }
+        }' "$1"
+}
+
 soak_main() {
     local minutes=10
     while [ $# -gt 0 ]; do
@@ -47,7 +82,7 @@ soak_main() {
             --settle) SETTLE=$2; shift 2 ;;
             --keep) KEEP=$2; shift 2 ;;
             --rt-priority) JOINT_ARGS=(--rt-priority "$2"); shift 2 ;;
-            -h | --help) sed -n '2,8p' "$0"; exit 0 ;;
+            -h | --help) sed -n '2,10p' "$0"; exit 0 ;;
             *) echo "unknown argument $1 (see --help)" >&2; exit 2 ;;
         esac
     done
@@ -64,21 +99,7 @@ soak_main() {
     echo
     echo "soak: ${minutes} min of the load ($TRAININGS trainings at once, repeated; $STREAMS streams at $STREAM_HZ Hz;" \
         "$SUBSCRIBERS telemetry subscribers), RSS every ${SAMPLE_EVERY} s; growth from t = ${SETTLE} s to the end:"
-    awk -v settle="$SETTLE" '
-        BEGIN { split("trainer reproducer joint-sim", name, " ") }
-        $1 >= settle && !have { have = 1; t0 = $1; for (p = 2; p <= 7; p++) first[p] = $p }
-        { tl = $1; for (p = 2; p <= 7; p++) last[p] = $p }
-        END {
-            if (!have) { print "  no sample after the settling time"; exit }
-            printf "  %-11s %-5s %12s %12s %12s %8s\n", "process", "", "at " t0 " s", "at " tl " s", "growth", "(%)"
-            for (p = 2; p <= 7; p++) {
-                what = (p % 2 == 0) ? "rss" : "anon"
-                who = (p % 2 == 0) ? name[p / 2] : ""
-                if (first[p] == "-" || last[p] == "-") { printf "  %-11s %-5s (gone)\n", who, what; continue }
-                d = last[p] - first[p]
-                printf "  %-11s %-5s %8.1f MiB %8.1f MiB %+8.2f MiB %+7.2f %%\n", who, what, first[p] / 1024, last[p] / 1024, d / 1024, 100 * d / first[p]
-            }
-        }' "$RSS_LOG"
+    summarise "$RSS_LOG"
     echo
     "$PY" "$STREAMS_PY" report --phase "soak=$WORK/soak" || fail "the report"
     if ((${#FAILED[@]})); then
