@@ -299,6 +299,17 @@ async fn the_robot_follows_a_moving_goal_survives_pushes_and_restarts() {
         (t.relevance.iter().sum::<f64>() - 1.0).abs() < 1e-9 && t.stale_frames == 0,
         "{t:?}"
     );
+    // r_jd, P x D row-major ([j][d]): along each world axis the frames' relevance sums to 1.
+    let (p, d) = (t.relevance.len(), t.x.len());
+    assert_eq!((t.relevance_axes.len(), d), (p * d, 3), "{t:?}");
+    for axis in 0..d {
+        let column: Vec<f64> = (0..p).map(|j| t.relevance_axes[j * d + axis]).collect();
+        assert!(
+            column.iter().all(|r| (0.0..=1.0).contains(r))
+                && (column.iter().sum::<f64>() - 1.0).abs() < 1e-9,
+            "axis {axis}: {column:?} in {t:?}"
+        );
+    }
     frames_task.abort();
     repro.kill();
     joint.kill();

@@ -695,14 +695,18 @@ async fn reproduce_query_equals_skill_reproduce() {
         &out_path,
     ));
     // The file holds the reproduction and, beside it, the relevance per axis (N x P x D), which
-    // the trainer's reply does not carry yet.
+    // the trainer's reply carries too (flat, [n][j][d]).
     let mut written: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&out_path).unwrap()).unwrap();
-    let relevance_axes = written.as_object_mut().unwrap().remove("relevance_axes");
-    assert_eq!(
-        relevance_axes.and_then(|r| r.as_array().map(Vec::len)),
-        Some(150)
-    );
+    let relevance_axes: Vec<skillspring_proto::Rows> = serde_json::from_value(
+        written
+            .as_object_mut()
+            .unwrap()
+            .remove("relevance_axes")
+            .expect("skill reproduce writes relevance_axes"),
+    )
+    .unwrap();
+    assert_eq!(relevance_axes.len(), 150);
     let offline: skillspring_proto::ReproFile = serde_json::from_value(written).unwrap();
     let remote = plan.to_repro_file().unwrap();
     assert_eq!(remote.samples.len(), 2);
@@ -711,7 +715,21 @@ async fn reproduce_query_equals_skill_reproduce() {
         remote == offline,
         "the trainer's reproduction differs from `skill reproduce`'s"
     );
-    println!("reproduce query == `skill reproduce` (150 steps, moving goal, variable stiffness, 2 samples)");
+    // Exactly, as the relevance above: the same computation, and JSON floats round-trip.
+    let remote_axes = plan.relevance_axes_steps().unwrap();
+    assert_eq!(
+        (
+            remote_axes.len(),
+            remote_axes[0].len(),
+            remote_axes[0][0].len()
+        ),
+        (150, 2, 2)
+    );
+    assert!(
+        remote_axes == relevance_axes,
+        "the trainer's relevance per axis differs from `skill reproduce`'s"
+    );
+    println!("reproduce query == `skill reproduce`, relevance per axis too (150 steps, moving goal, variable stiffness, 2 samples)");
     let (k, v) = (
         plan.components as usize,
         (plan.input_dim + plan.dim) as usize,

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::files::{
     Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelFile, ModelInfo,
-    ReproFile, SampledPath, TrainingSettings,
+    ReproFile, Rows, SampledPath, TrainingSettings,
 };
 pub use crate::lifecycle::ReproducerState;
 
@@ -716,10 +716,14 @@ pub struct ReproducerTelemetry {
     pub x: Vec<f64>,
     /// r_j (P).
     pub relevance: Vec<f64>,
+    /// r_jd (P*D, `[j][d]` at `j*D + d`): frame j's relevance along world axis d; each axis
+    /// sums to 1 over the frames (METHOD.md item 8b).
+    pub relevance_axes: Vec<f64>,
     pub stale_frames: u64,
 }
 impl Message for ReproducerTelemetry {
-    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/2";
+    /// Version 3: `relevance_axes`.
+    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/3";
 }
 
 /// Loop statistics (published every second on the telemetry key's `/stats` sibling, and
@@ -799,7 +803,7 @@ pub struct Reproduction {
     pub frames: u64,
     pub components: u64,
     pub sample_count: u64,
-    /// N; N*U; N*D; N*D*D; N*D; N*D; N*D; N*P; N*K.
+    /// N; N*U; N*D; N*D*D; N*D; N*D; N*D; N*P; N*P*D; N*K.
     pub t: Vec<f64>,
     pub input: Vec<f64>,
     pub attractor: Vec<f64>,
@@ -808,6 +812,8 @@ pub struct Reproduction {
     pub dx: Vec<f64>,
     pub ddx: Vec<f64>,
     pub relevance: Vec<f64>,
+    /// r_jd per step, `[n][j][d]` at `(n*P + j)*D + d` (METHOD.md item 8b).
+    pub relevance_axes: Vec<f64>,
     pub activations: Vec<f64>,
     pub stiffness_mode: StiffnessKind,
     /// N*D*D with variable stiffness, else empty.
@@ -820,7 +826,8 @@ pub struct Reproduction {
     pub world_sigma: Vec<f64>,
 }
 impl Message for Reproduction {
-    const SCHEMA: &'static str = "skillspring/Reproduction/1";
+    /// Version 2: `relevance_axes`.
+    const SCHEMA: &'static str = "skillspring/Reproduction/2";
 }
 
 fn flatten_all<'a>(
@@ -845,12 +852,31 @@ fn matrices(
         .map(|rows| rows.chunks(d.max(1)).map(<[_]>::to_vec).collect())
 }
 
+/// `n` blocks of `rows` x `width`, row-major (`n` already checked against a decoded array, so
+/// that it is bounded by the payload).
+fn blocks(
+    field: &str,
+    flat: &[f64],
+    n: usize,
+    rows: usize,
+    width: usize,
+) -> Result<Vec<Rows>, ShapeError> {
+    let all = unflatten(field, flat, product(field, &[n, rows])?, width)?;
+    if rows == 0 {
+        return Ok(vec![Vec::new(); n]);
+    }
+    Ok(all.chunks(rows).map(<[_]>::to_vec).collect())
+}
+
 impl Reproduction {
-    /// The flat form of a reproduction file; `world_mu`/`world_sigma` are set by the caller.
+    /// The flat form of a reproduction file and its relevance per axis (`relevance_axes[n][j][d]`,
+    /// N x P x D, what `reproduce_with_relevance_axes` gives beside the file); `world_mu`/
+    /// `world_sigma` are set by the caller.
     pub fn from_repro_file(
         skill: &str,
         model_version: u64,
         r: &ReproFile,
+        relevance_axes: &[Rows],
     ) -> Result<Self, ShapeError> {
         let n = r.t.len();
         let width = |rows: &Vec<Vec<f64>>| rows.first().map_or(0, Vec::len);
@@ -861,6 +887,25 @@ impl Reproduction {
             width(&r.activations),
         );
         let variable = r.stiffness_mode == "variable";
+        // P rows of D at each of N steps.
+        if let Some((row, f)) = relevance_axes
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.len() != p)
+        {
+            return Err(ShapeError::Ragged {
+                field: "relevance_axes (frames per step)".into(),
+                row,
+                got: f.len(),
+                expected: p,
+            });
+        }
+        let axes = flatten_all("relevance_axes", relevance_axes, d)?;
+        check_length(
+            "relevance_axes",
+            axes.len(),
+            product("relevance_axes", &[n, p, d])?,
+        )?;
         Ok(Reproduction {
             skill: skill.to_string(),
             model_version,
@@ -878,6 +923,7 @@ impl Reproduction {
             dx: flatten("dx", &r.dx, d)?,
             ddx: flatten("ddx", &r.ddx, d)?,
             relevance: flatten("relevance", &r.relevance, p)?,
+            relevance_axes: axes,
             activations: flatten("activations", &r.activations, k)?,
             stiffness_mode: if variable {
                 StiffnessKind::Variable
@@ -899,7 +945,8 @@ impl Reproduction {
         })
     }
 
-    /// The file form (what `skill reproduce -o` writes), checking every length.
+    /// The file form (what `skill reproduce -o` writes, less `relevance_axes`: see
+    /// [`Reproduction::relevance_axes_steps`]), checking every length, `relevance_axes`' too.
     pub fn to_repro_file(&self) -> Result<ReproFile, ShapeError> {
         let (n, d, u, p, k, s) = (
             size("steps", self.steps)?,
@@ -910,6 +957,12 @@ impl Reproduction {
             size("sample_count", self.sample_count)?,
         );
         check_length("t", self.t.len(), n)?;
+        // Not in the file, but a reply that misfits its sizes is refused as a whole.
+        check_length(
+            "relevance_axes",
+            self.relevance_axes.len(),
+            product("relevance_axes", &[n, p, d])?,
+        )?;
         let sn = product("sample_count * steps", &[s, n])?;
         let sample_attractor = unflatten("sample_attractor", &self.sample_attractor, sn, d)?;
         let sample_x = unflatten("sample_x", &self.sample_x, sn, d)?;
@@ -939,5 +992,18 @@ impl Reproduction {
             },
             samples,
         })
+    }
+
+    /// `relevance_axes` as N x P x D (`[n][j][d]`, what `skill reproduce` writes as
+    /// `relevance_axes`), checking its length against the sizes.
+    pub fn relevance_axes_steps(&self) -> Result<Vec<Rows>, ShapeError> {
+        let (n, p, d) = (
+            size("steps", self.steps)?,
+            size("frames", self.frames)?,
+            size("dim", self.dim)?,
+        );
+        // N from the wire is trusted for allocation only once `t` holds N numbers.
+        check_length("t", self.t.len(), n)?;
+        blocks("relevance_axes", &self.relevance_axes, n, p, d)
     }
 }

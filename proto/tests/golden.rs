@@ -212,6 +212,7 @@ fn every_message_matches_its_golden_bytes() {
             stiffness: vec![100.0, 0.0, 0.0, 100.0],
             x: vec![0.5, 0.5],
             relevance: vec![0.25, 0.75],
+            relevance_axes: vec![0.125, 0.5, 0.875, 0.5],
             stale_frames: 0,
         },
     );
@@ -254,34 +255,7 @@ fn every_message_matches_its_golden_bytes() {
             noise_correlation: Some(0.25),
         },
     );
-    check(
-        "Reproduction",
-        &Reproduction {
-            skill: "reach".into(),
-            model_version: 2,
-            steps: 2,
-            dim: 1,
-            input_dim: 1,
-            frames: 2,
-            components: 1,
-            sample_count: 1,
-            t: vec![0.01, 0.02],
-            input: vec![0.01, 0.02],
-            attractor: vec![1.0, 1.5],
-            attractor_cov: vec![0.25, 0.5],
-            x: vec![0.0, 0.125],
-            dx: vec![0.5, 1.0],
-            ddx: vec![50.0, 25.0],
-            relevance: vec![0.75, 0.25, 0.5, 0.5],
-            activations: vec![1.0, 1.0],
-            stiffness_mode: StiffnessKind::Constant,
-            stiffness: vec![],
-            sample_attractor: vec![1.25, 1.75],
-            sample_x: vec![0.0, 0.25],
-            world_mu: vec![0.5, 1.0],
-            world_sigma: vec![1.0, 0.5, 0.5, 2.0],
-        },
-    );
+    check("Reproduction", &reproduction());
     check(
         "ErrorReply",
         &ErrorReply {
@@ -289,6 +263,35 @@ fn every_message_matches_its_golden_bytes() {
             message: "demo of 104857600 bytes exceeds the limit".into(),
         },
     );
+}
+
+fn reproduction() -> Reproduction {
+    Reproduction {
+        skill: "reach".into(),
+        model_version: 2,
+        steps: 2,
+        dim: 1,
+        input_dim: 1,
+        frames: 2,
+        components: 1,
+        sample_count: 1,
+        t: vec![0.01, 0.02],
+        input: vec![0.01, 0.02],
+        attractor: vec![1.0, 1.5],
+        attractor_cov: vec![0.25, 0.5],
+        x: vec![0.0, 0.125],
+        dx: vec![0.5, 1.0],
+        ddx: vec![50.0, 25.0],
+        relevance: vec![0.75, 0.25, 0.5, 0.5],
+        relevance_axes: vec![0.625, 0.375, 0.5, 0.5],
+        activations: vec![1.0, 1.0],
+        stiffness_mode: StiffnessKind::Constant,
+        stiffness: vec![],
+        sample_attractor: vec![1.25, 1.75],
+        sample_x: vec![0.0, 0.25],
+        world_mu: vec![0.5, 1.0],
+        world_sigma: vec![1.0, 0.5, 0.5, 2.0],
+    }
 }
 
 fn u64_at(b: &[u8], at: usize) -> u64 {
@@ -355,6 +358,16 @@ fn golden_bytes_read_by_hand_as_wire_md_says() {
     assert_eq!(u64_at(&b, at), 0x0102_0304_0506_0708); // request_id
     at += 8;
     assert_eq!(at, b.len());
+
+    // ReproducerTelemetry/3 ends with relevance (P = 2), relevance_axes (P*D = 4, [j][d]) and
+    // stale_frames.
+    let b = std::fs::read(golden_dir().join("ReproducerTelemetry.bin")).unwrap();
+    let at = b.len() - 8 - (8 + 32) - (8 + 16);
+    assert_eq!(u64_at(&b, at), 2);
+    assert_eq!(u64_at(&b, at + 24), 4);
+    let axes: Vec<f64> = (0..4).map(|k| f64_at(&b, at + 32 + 8 * k)).collect();
+    assert_eq!(axes, [0.125, 0.5, 0.875, 0.5]);
+    assert_eq!(u64_at(&b, b.len() - 8), 0);
 }
 
 #[test]
@@ -426,6 +439,46 @@ fn flat_forms_round_trip_and_check_their_lengths() {
     let mut bad = m.clone();
     bad.sigma.push(0.0);
     assert!(bad.to_model_file().is_err());
+
+    // A reproduction and its relevance per axis (N x P x D) come back as they went.
+    let r = reproduction();
+    let (file, axes) = (
+        r.to_repro_file().unwrap(),
+        r.relevance_axes_steps().unwrap(),
+    );
+    assert_eq!(
+        axes,
+        [vec![vec![0.625], vec![0.375]], vec![vec![0.5], vec![0.5]]]
+    );
+    assert_eq!(
+        Reproduction {
+            world_mu: r.world_mu.clone(),
+            world_sigma: r.world_sigma.clone(),
+            ..Reproduction::from_repro_file("reach", 2, &file, &axes).unwrap()
+        },
+        r
+    );
+    assert!(Reproduction::from_repro_file("reach", 2, &file, &axes[..1])
+        .unwrap_err()
+        .to_string()
+        .contains("relevance_axes has 2 numbers but 4 were expected"));
+    let mut bad = r.clone();
+    bad.relevance_axes.pop();
+    for e in [
+        bad.to_repro_file().unwrap_err(),
+        bad.relevance_axes_steps().unwrap_err(),
+    ] {
+        assert!(
+            e.to_string()
+                .contains("relevance_axes has 3 numbers but 4 were expected"),
+            "{e}"
+        );
+    }
+    // Sizes that multiply past the payload are refused before anything is allocated.
+    let mut bad = r.clone();
+    bad.frames = u64::from(u32::MAX);
+    bad.dim = u64::from(u32::MAX);
+    assert!(bad.relevance_axes_steps().is_err());
 }
 
 /// A JSON golden file: written with SKILLSPRING_UPDATE_GOLDEN=1, else compared.

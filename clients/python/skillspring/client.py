@@ -328,7 +328,8 @@ class Client:
         ``input`` task variables, (U,) held or (steps, U). ``steps``/``dt`` default to the
         model's. ``stiffness="variable"`` takes K^P from the attractor's variability in
         ``[kp_min, kp_max]`` (default kp/2, 2 kp); ``covariance="paper"`` uses sum h_i^2 S_i;
-        ``samples`` stochastic reproductions. Returns a :class:`Reproduction`."""
+        ``samples`` stochastic reproductions. Returns a :class:`Reproduction`, with the frames'
+        relevance per world axis in ``relevance_axes`` (N, P, D)."""
         x0 = _array("x0", x0, 1)
         d = x0.size
         if isinstance(frames, Mapping):
@@ -460,7 +461,8 @@ class Client:
         buffer: int = 1000,
     ) -> "Subscription":
         """The reproducer's telemetry (downsampled loop state, :class:`Telemetry`; its ``state``
-        is a :class:`~skillspring.ReproducerState`, in every state): iterate over
+        is a :class:`~skillspring.ReproducerState`, in every state; ``relevance_axes`` the
+        frames' relevance per world axis, (P, D)): iterate over
         the returned :class:`Subscription` (``next(sub)``, ``sub.get(timeout)``, ``sub.take(n)``),
         or give ``callback`` to be called on zenoh's thread. Telemetry is per robot: the
         reproducer of a robot follows one skill. Close it (or use ``with``) when done."""

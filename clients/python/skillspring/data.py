@@ -48,7 +48,7 @@ class _WireSizes:
     """The sizes that travel beside a message's flat arrays (WIRE.md), and the arrays shaped by
     them. The sizes come from the network: each length is checked against their product, in
     Python ints (no overflow), before numpy sees the shape, and a mismatch is a ProtocolError
-    naming the message and the field, e.g. ``malformed skillspring/Reproduction/1 payload: x
+    naming the message and the field, e.g. ``malformed skillspring/Reproduction/2 payload: x
     has 5 numbers but steps * dim = 6``."""
 
     def __init__(self, schema: str, sizes: dict, prefix: str = ""):
@@ -443,15 +443,18 @@ class Model:
 class Reproduction:
     """A reproduction (``*.repro.json``): ``t`` (N,), ``input`` (N, U), ``attractor`` (N, D) and
     its covariance ``attractor_cov`` (N, D, D), the motion ``x``, ``dx``, ``ddx`` (N, D), frame
-    relevance ``relevance`` (N, P), GMR weights ``activations`` (N, K), ``stiffness`` (N, D, D)
-    when variable, stochastic ``sample_attractor`` and ``sample_x`` (S, N, D), and the model's
-    components in the world frame of the first step, ``world_mu`` (K, V) and ``world_sigma``
-    (K, V, V), input first (from the trainer; None when read from a file)."""
+    relevance ``relevance`` (N, P) and per world axis ``relevance_axes`` (N, P, D: r_jd, each
+    axis summing to 1 over the frames; None from a file written without it), GMR weights
+    ``activations`` (N, K), ``stiffness`` (N, D, D) when variable, stochastic
+    ``sample_attractor`` and ``sample_x`` (S, N, D), and the model's components in the world
+    frame of the first step, ``world_mu`` (K, V) and ``world_sigma`` (K, V, V), input first
+    (from the trainer; None when read from a file)."""
 
     # WireReproduction's fields in its order but the sizes N, D, U, P, K and S (the arrays'
     # shapes carry them); the stiffness mode as a word, no stiffness when constant.
     __annotations__ = {
         **_held(wire.WireReproduction, ("steps", "dim", "input_dim", "frames", "components", "sample_count")),
+        "relevance_axes": np.ndarray | None,
         "stiffness_mode": str, "stiffness": np.ndarray | None,
         "world_mu": np.ndarray | None, "world_sigma": np.ndarray | None,
     }  # fmt: skip
@@ -479,6 +482,7 @@ class Reproduction:
             "dx": sizes.shape("dx", r.dx, "steps", "dim"),
             "ddx": sizes.shape("ddx", r.ddx, "steps", "dim"),
             "relevance": sizes.shape("relevance", r.relevance, "steps", "frames"),
+            "relevance_axes": sizes.shape("relevance_axes", r.relevance_axes, "steps", "frames", "dim"),
             "activations": sizes.shape("activations", r.activations, "steps", "components"),
             "stiffness": (sizes.shape("stiffness", r.stiffness, "steps", "dim", "dim") if variable
                           else sizes.empty("stiffness", r.stiffness, "constant stiffness")),
@@ -503,13 +507,15 @@ class Reproduction:
             get = {k: z[k] for k in z.files}
         out = {}
         for f in dataclasses.fields(cls):
-            v = get[f.name]
+            v = get.get(f.name, np.zeros(0)) if f.name == "relevance_axes" else get[f.name]
             if f.name in ("skill", "stiffness_mode"):
                 v = str(v)
             elif f.name == "model_version":
                 v = int(v)
             elif f.name in ("stiffness", "world_mu", "world_sigma") and v.size == 0:
                 v = None
+            elif f.name == "relevance_axes" and v.shape == (0,):
+                v = None  # saved as None; a reproduction of no steps is (0, P, D)
             out[f.name] = v
         return cls(**out)
 
@@ -529,7 +535,9 @@ class Reproduction:
         return cls(
             skill="", model_version=0, t=arr("t"), input=arr("input"), attractor=arr("attractor"),
             attractor_cov=arr("attractor_cov"), x=arr("x"), dx=arr("dx"), ddx=arr("ddx"),
-            relevance=arr("relevance"), activations=arr("activations"),
+            relevance=arr("relevance"),
+            relevance_axes=arr("relevance_axes") if "relevance_axes" in d else None,
+            activations=arr("activations"),
             stiffness_mode=d["stiffness_mode"],
             stiffness=arr("stiffness") if "stiffness" in d else None,
             sample_attractor=stack("attractor"), sample_x=stack("x"),
@@ -542,16 +550,19 @@ class Telemetry(wire.ReproducerTelemetry):
     matrices shaped. The lifecycle ``state`` (:class:`~skillspring.ReproducerState`, at this
     tick: telemetry flows in every state, with D = 0 without a model), the skill's clock ``t``,
     the input (U,), the attractor (D,) and its covariance ``attractor_cov`` (D, D), the
-    stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,), and a bit per
+    stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,) and per world
+    axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), and a bit per
     stale frame in ``stale_frames``."""
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
-        """The matrices shaped by D, the length of ``x`` (no size travels beside them);
-        ProtocolError when ``attractor``, ``attractor_cov`` or ``stiffness`` does not fit."""
+        """The matrices shaped by D, the length of ``x``, and P, the length of ``relevance`` (no
+        size travels beside them); ProtocolError when ``attractor``, ``attractor_cov``,
+        ``stiffness`` or ``relevance_axes`` does not fit."""
         fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
-        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size})
+        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size})
         sizes.shape("attractor", m.attractor, "len(x)")
         fields["attractor_cov"] = sizes.shape("attractor_cov", m.attractor_cov, "len(x)", "len(x)")
         fields["stiffness"] = sizes.shape("stiffness", m.stiffness, "len(x)", "len(x)")
+        fields["relevance_axes"] = sizes.shape("relevance_axes", m.relevance_axes, "len(relevance)", "len(x)")
         return cls(**fields)

@@ -629,11 +629,12 @@ class ReproducerStatus(Message):
     tick_errors: int
 
 
-@_message("skillspring/ReproducerTelemetry/2")
+@_message("skillspring/ReproducerTelemetry/3")
 @dataclasses.dataclass
 class ReproducerTelemetry(Message):
     """Downsampled state of a reproducer's loop. ``state`` (:class:`ReproducerState`) is the
-    lifecycle state at this tick: telemetry flows in every state (D = 0 without a model)."""
+    lifecycle state at this tick: telemetry flows in every state (D = 0 without a model).
+    ``relevance_axes`` is r_jd, P*D row-major (version 3)."""
 
     robot: str
     state: ReproducerState
@@ -646,6 +647,7 @@ class ReproducerTelemetry(Message):
     stiffness: np.ndarray
     x: np.ndarray
     relevance: np.ndarray
+    relevance_axes: np.ndarray
     stale_frames: int
 
 
@@ -684,9 +686,11 @@ class ReproduceRequest(Message):
     noise_correlation: float | None
 
 
-@_message("skillspring/Reproduction/1")
+@_message("skillspring/Reproduction/2")
 @dataclasses.dataclass
 class WireReproduction(Message):
+    """A reproduce reply, flat (WIRE.md); version 2 added ``relevance_axes`` (N*P*D)."""
+
     skill: str
     model_version: int
     steps: int
@@ -703,6 +707,7 @@ class WireReproduction(Message):
     dx: np.ndarray
     ddx: np.ndarray
     relevance: np.ndarray
+    relevance_axes: np.ndarray
     activations: np.ndarray
     stiffness_mode: StiffnessKind
     stiffness: np.ndarray

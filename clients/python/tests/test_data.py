@@ -58,8 +58,13 @@ def test_the_golden_messages_convert_to_their_shapes():
     assert (r.t.shape, r.input.shape, r.attractor_cov.shape, r.relevance.shape) == ((2,), (2, 1), (2, 1, 1), (2, 2))
     assert (r.sample_x.shape, r.world_mu.shape, r.world_sigma.shape) == ((1, 2, 1), (1, 2), (1, 2, 2))
     assert r.stiffness_mode == "constant" and r.stiffness is None
+    # r_jd: (N, P, D), each step's axis summing to 1 over the frames.
+    assert r.relevance_axes.shape == (2, 2, 1) and np.allclose(r.relevance_axes.sum(axis=1), 1.0)
+    assert r.relevance_axes[0, :, 0].tolist() == [0.625, 0.375]
     telemetry = CONVERT["ReproducerTelemetry"](golden("ReproducerTelemetry"))
     assert telemetry.attractor_cov.shape == telemetry.stiffness.shape == (2, 2)
+    assert telemetry.relevance_axes.shape == (2, 2) and np.allclose(telemetry.relevance_axes.sum(axis=0), 1.0)
+    assert telemetry.relevance_axes[:, 0].tolist() == [0.125, 0.875]
     assert telemetry.state is W.ReproducerState.Running and telemetry.state.name == "Running"
     assert isinstance(telemetry, Telemetry)
 
@@ -97,12 +102,16 @@ CASES = [
     *wrong_size("Reproduction", "components", "activations has 2 numbers but steps * components = {}", 2),
     *wrong_size("Reproduction", "sample_count", "sample_attractor has 2 numbers but sample_count * steps * dim = {}", 2),
     ("Reproduction", "x", np.ones(5), "x has 5 numbers but steps * dim = 2"),
+    ("Reproduction", "relevance_axes", np.ones(3), "relevance_axes has 3 numbers but steps * frames * dim = 4"),
+    ("Reproduction", "relevance_axes", np.ones(0), "relevance_axes has 0 numbers but steps * frames * dim = 4"),
     ("Reproduction", "stiffness_mode", W.StiffnessKind.VARIABLE, "stiffness has 0 numbers but steps * dim * dim = 2"),
     ("Reproduction", "stiffness", np.ones(2), "stiffness has 2 numbers but constant stiffness sends none"),
     ("Reproduction", "world_sigma", np.ones(3), "world_sigma has 3 numbers but components * (input_dim + dim) * (input_dim + dim) = 4"),
     ("ReproducerTelemetry", "x", np.ones(3), "attractor has 2 numbers but len(x) = 3"),
     ("ReproducerTelemetry", "attractor_cov", np.ones(3), "attractor_cov has 3 numbers but len(x) * len(x) = 4"),
     ("ReproducerTelemetry", "stiffness", np.ones(0), "stiffness has 0 numbers but len(x) * len(x) = 4"),
+    ("ReproducerTelemetry", "relevance_axes", np.ones(3), "relevance_axes has 3 numbers but len(relevance) * len(x) = 4"),
+    ("ReproducerTelemetry", "relevance", np.ones(3), "relevance_axes has 4 numbers but len(relevance) * len(x) = 6"),
 ]  # fmt: skip
 
 
@@ -126,7 +135,7 @@ def test_sizes_that_do_not_fit_the_arrays_are_refused_naming_the_field(name, pat
 def empty_reproduction(**sizes) -> W.WireReproduction:
     """The golden reproduction with no steps and no samples: every per-step array empty."""
     r = golden("Reproduction")
-    per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "activations"]
+    per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "relevance_axes", "activations"]
     for name in per_step + ["sample_attractor", "sample_x"]:
         setattr(r, name, np.zeros(0))
     for name, value in {"steps": 0, "sample_count": 0, **sizes}.items():
@@ -136,14 +145,14 @@ def empty_reproduction(**sizes) -> W.WireReproduction:
 
 def test_empty_arrays_take_their_shape_but_not_a_shape_numpy_cannot_make():
     r = Reproduction.from_wire(empty_reproduction())
-    shapes = (r.x.shape, r.attractor_cov.shape, r.sample_x.shape, r.world_mu.shape)
-    assert shapes == ((0, 1), (0, 1, 1), (0, 0, 1), (1, 2))
+    shapes = (r.x.shape, r.attractor_cov.shape, r.relevance_axes.shape, r.sample_x.shape, r.world_mu.shape)
+    assert shapes == ((0, 1), (0, 1, 1), (0, 2, 1), (0, 0, 1), (1, 2))
     # 0 steps times any dim is 0 numbers, yet numpy refuses a (0, 2**40, 2**40) array.
     huge = empty_reproduction(dim=HUGE, components=0, world_mu=np.zeros(0), world_sigma=np.zeros(0))
     with pytest.raises(ProtocolError) as e:
         Reproduction.from_wire(huge)
     assert str(e.value) == (
-        "malformed skillspring/Reproduction/1 payload: attractor: steps * dim = 0 * 1099511627776 "
+        "malformed skillspring/Reproduction/2 payload: attractor: steps * dim = 0 * 1099511627776 "
         "is too large a shape, even for no numbers"
     )
 

@@ -79,7 +79,7 @@ EXPECTED = {
     ),  # fmt: skip
     "ReproducerTelemetry": W.ReproducerTelemetry(
         "arm", W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
-        a(0.25, 0.75), 0,
+        a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0,
     ),  # fmt: skip
     "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0),
     "ReproduceRequest": W.ReproduceRequest(
@@ -96,7 +96,7 @@ EXPECTED = {
         skill="reach", model_version=2, steps=2, dim=1, input_dim=1, frames=2, components=1,
         sample_count=1, t=a(0.01, 0.02), input=a(0.01, 0.02), attractor=a(1.0, 1.5),
         attractor_cov=a(0.25, 0.5), x=a(0.0, 0.125), dx=a(0.5, 1.0), ddx=a(50.0, 25.0),
-        relevance=a(0.75, 0.25, 0.5, 0.5), activations=a(1.0, 1.0),
+        relevance=a(0.75, 0.25, 0.5, 0.5), relevance_axes=a(0.625, 0.375, 0.5, 0.5), activations=a(1.0, 1.0),
         stiffness_mode=W.StiffnessKind.CONSTANT, stiffness=a(), sample_attractor=a(1.25, 1.75),
         sample_x=a(0.0, 0.25), world_mu=a(0.5, 1.0), world_sigma=a(1.0, 0.5, 0.5, 2.0),
     ),  # fmt: skip
@@ -165,6 +165,19 @@ def test_a_wrong_schema_truncation_or_trailing_bytes_are_refused():
         with pytest.raises(ProtocolError, match="malformed"):
             wire.decode_bytes(W.DemoUpload, up[:cut])
     assert refusal(W.DemoUpload, up + b"\0") == "malformed skillspring/DemoUpload/2 payload: 1 bytes after the message"
+
+
+def test_the_versions_before_relevance_axes_are_refused():
+    # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes: a sender of the old layout
+    # is refused by its schema, not misread.
+    for name, old in (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2")):
+        cls = wire.MESSAGES[name]
+        with pytest.raises(ProtocolError, match=f"expected a {cls.SCHEMA} payload"):
+            wire.decode(cls, f"application/octet-stream;skillspring/{old}", bytes(golden(name)))
+    assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA) == (
+        "skillspring/Reproduction/2",
+        "skillspring/ReproducerTelemetry/3",
+    )
 
 
 def u64(n: int) -> bytes:

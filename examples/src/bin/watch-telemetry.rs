@@ -1,5 +1,6 @@
 //! Prints a robot's reproducer telemetry (`ReproducerTelemetry`, 100 Hz by default), one line
-//! per sample: lifecycle state, skill time, measured x, attractor, frame relevance.
+//! per sample: lifecycle state, skill time, measured x, attractor, frame relevance, and the
+//! relevance per world axis (one row of D per frame).
 //!
 //! `watch-telemetry --robot arm1 --count 20`
 use clap::Parser;
@@ -35,14 +36,19 @@ async fn main() -> zenoh::Result<()> {
         let sample = subscriber.recv_async().await?;
         match decode_payload::<ReproducerTelemetry>(Some(sample.encoding()), Some(sample.payload()))
         {
-            Ok(m) => println!(
-                "{} t={:.3} x={} attractor={} relevance={}",
-                m.state,
-                m.t,
-                fmt(&m.x),
-                fmt(&m.attractor),
-                fmt(&m.relevance)
-            ),
+            Ok(m) => {
+                let axes: Vec<String> =
+                    m.relevance_axes.chunks(m.x.len().max(1)).map(fmt).collect();
+                println!(
+                    "{} t={:.3} x={} attractor={} relevance={} per axis=[{}]",
+                    m.state,
+                    m.t,
+                    fmt(&m.x),
+                    fmt(&m.attractor),
+                    fmt(&m.relevance),
+                    axes.join(", ")
+                )
+            }
             Err(e) => eprintln!("undecodable sample: {e}"),
         }
     }

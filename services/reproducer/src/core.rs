@@ -85,6 +85,8 @@ pub struct TelemetryRecord {
     pub stiffness: [f64; 9],
     pub x: [f64; 3],
     pub relevance: [f64; MAX_FRAMES],
+    /// r_jd at `j*d + k`, P x D (D at most 3).
+    pub relevance_axes: [f64; MAX_FRAMES * 3],
     pub stale: u64,
 }
 
@@ -104,6 +106,7 @@ impl Default for TelemetryRecord {
             stiffness: [0.0; 9],
             x: [0.0; 3],
             relevance: [0.0; MAX_FRAMES],
+            relevance_axes: [0.0; MAX_FRAMES * 3],
             stale: 0,
         }
     }
@@ -641,6 +644,11 @@ impl Core {
                 }
             }
             r.relevance[..p.frames].copy_from_slice(&c.relevance.as_slice()[..p.frames]);
+            for j in 0..p.frames {
+                for k in 0..d {
+                    r.relevance_axes[j * d + k] = c.relevance_axes[(j, k)];
+                }
+            }
             r.stale = stale;
             shared.telemetry.push(*r);
         }

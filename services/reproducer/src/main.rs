@@ -315,6 +315,7 @@ async fn publish_until_signal(
                 stiffness: r.stiffness[..r.d * r.d].to_vec(),
                 x: r.x[..r.d].to_vec(),
                 relevance: r.relevance[..r.p].to_vec(),
+                relevance_axes: r.relevance_axes[..r.p * r.d].to_vec(),
                 stale_frames: r.stale,
             };
             let _ = session

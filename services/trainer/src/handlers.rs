@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 use skillspring_model::demos::check_demos;
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
-    reproduce, situation_from_file, world_components, ReproduceChoices,
+    reproduce_with_relevance_axes, situation_from_file, world_components, ReproduceChoices,
 };
 use skillspring_model::settings::check;
 use skillspring_model::train::training_bytes;
@@ -516,6 +516,7 @@ fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
         + 4 * d
         + d * d
         + p
+        + p * d
         + k
         + 2 * d * settings.samples.min(1 << 20)
         + if r.stiffness == StiffnessKind::Variable {
@@ -558,10 +559,13 @@ fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
     let frames_file = FramesFile { frames, input };
     let situation = situation_from_file(&frames_file, &model, settings.steps)
         .map_err(|e| bad(e.to_string()))?;
-    let repro = reproduce(&model, &situation, &r.x0, &settings).map_err(|e| bad(e.to_string()))?;
+    let repro = reproduce_with_relevance_axes(&model, &situation, &r.x0, &settings)
+        .map_err(|e| bad(e.to_string()))?;
     let (world_mu, world_sigma) =
         world_components(&model, &situation).map_err(|e| bad(e.to_string()))?;
-    let mut reply = Reproduction::from_repro_file(skill, version, &repro).map_err(internal)?;
+    let mut reply =
+        Reproduction::from_repro_file(skill, version, &repro.file, &repro.relevance_axes)
+            .map_err(internal)?;
     reply.world_mu = world_mu.iter().flat_map(|m| m.iter().copied()).collect();
     // nalgebra stores column-major; the wire is row-major (symmetric anyway, but say so).
     reply.world_sigma = world_sigma
