@@ -178,6 +178,20 @@ pub struct TrainingSettings {
     /// always written, as `kv`.
     #[serde(default)]
     pub smooth: Option<f64>,
+    /// Learn the attractor for variable stiffness in this range, the gains a reproduction with
+    /// variable stiffness and the same range drives it with (METHOD.md item 7), so that it
+    /// follows the demos; `None` (null): for the constant `kp`, `kv` (pbdlib's). Defaulted so
+    /// that model files written before it still load; always written, as `kv`.
+    #[serde(default)]
+    pub variable_stiffness: Option<KpRange>,
+}
+
+/// The range `[kp_min, kp_max]` the eigenvalues of variable stiffness K^P are mapped onto.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KpRange {
+    pub kp_min: f64,
+    pub kp_max: f64,
 }
 
 // The training defaults of FORMATS.md (pbdlib's): the one place they are written. The CLI's
@@ -230,6 +244,7 @@ impl TrainingSettings {
             seed: 0,
             phase_alpha: default_phase_alpha(),
             smooth: None,
+            variable_stiffness: None,
         }
     }
 

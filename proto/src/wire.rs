@@ -205,13 +205,13 @@ impl Message for DemoDeleted {
 }
 
 /// Train a model of the skill on all its demonstrations. Version 2: `TrainingSettings` gained
-/// `smooth`.
+/// `smooth`; version 3: `variable_stiffness`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainRequest {
     pub settings: TrainingSettings,
 }
 impl Message for TrainRequest {
-    const SCHEMA: &'static str = "skillspring/TrainRequest/2";
+    const SCHEMA: &'static str = "skillspring/TrainRequest/3";
 }
 
 /// Reply to a train request: the job's id (progress follows on the progress key).
@@ -306,7 +306,7 @@ pub struct WireModel {
 }
 
 /// A model of a skill with its version (1, 2, ... per skill). Version 2: the model's
-/// `TrainingSettings` gained `smooth`.
+/// `TrainingSettings` gained `smooth`; version 3: `variable_stiffness`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelMessage {
     pub skill: String,
@@ -314,7 +314,7 @@ pub struct ModelMessage {
     pub model: WireModel,
 }
 impl Message for ModelMessage {
-    const SCHEMA: &'static str = "skillspring/ModelMessage/2";
+    const SCHEMA: &'static str = "skillspring/ModelMessage/3";
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -7,7 +7,9 @@
 use std::path::PathBuf;
 
 use skillspring_proto::wire::*;
-use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, TrainingSettings};
+use skillspring_proto::{
+    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, KpRange, TrainingSettings,
+};
 use skillspring_test_support::golden_dir;
 use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
 
@@ -41,6 +43,10 @@ fn settings() -> TrainingSettings {
     TrainingSettings {
         kv: Some(14.0),
         smooth: Some(0.125),
+        variable_stiffness: Some(KpRange {
+            kp_min: 50.0,
+            kp_max: 200.0,
+        }),
         ..TrainingSettings::with_components(3)
     }
 }

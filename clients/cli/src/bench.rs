@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
-use skillspring_model::em::{EmError, EmFit};
+use skillspring_model::em::EmFit;
 use skillspring_model::realtime::{Reproducer, ReproducerOptions};
-use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared};
+use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared, TrainError};
 use skillspring_proto::{DemosFile, TrainingSettings, DEFAULT_KP};
 
 use crate::error::CliError;
@@ -60,7 +60,7 @@ fn timed_ticks(
 }
 
 /// `repeat` (>= 1) full EM fits: their wall times, sorted, and the last fit.
-fn time_em(prepared: &Prepared, repeat: usize) -> Result<(Vec<f64>, EmFit), EmError> {
+fn time_em(prepared: &Prepared, repeat: usize) -> Result<(Vec<f64>, EmFit), TrainError> {
     let mut times = Vec::with_capacity(repeat);
     let mut fit = None;
     for _ in 0..repeat {
@@ -107,7 +107,7 @@ fn run(
     };
     let prepared = prepare(&file, &settings).map_err(train_err)?;
 
-    let (times, fit) = time_em(&prepared, repeat).map_err(|e| train_err(e.into()))?;
+    let (times, fit) = time_em(&prepared, repeat).map_err(train_err)?;
     let em_median_s = times[times.len() / 2];
     let model = trained_model(&prepared, fit);
 

@@ -10,8 +10,8 @@ use serde::Serialize;
 use skillspring_model::bimanual::{bimanual_demos, Arm, BimanualTask};
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
-    reproduce_with_relevance_axes, situation_from_file, ChoiceError, ReproduceChoices,
-    ReproduceError,
+    reproduce_with_relevance_axes, situation_from_file, stiffness_mismatch, ChoiceError,
+    ReproduceChoices, ReproduceError,
 };
 use skillspring_model::select::{select, BicRow};
 use skillspring_model::synthetic::{reach_demos, ReachTask};
@@ -20,7 +20,7 @@ use skillspring_proto::{DemosFile, FramesFile, InputKind, ReproFile, Rows, Train
 
 use crate::error::CliError;
 use crate::io::{read_json, read_model, write_json};
-use crate::training::TrainingArgs;
+use crate::training::{StiffnessArg, TrainingArgs};
 
 /// The Euclidean distance between two points of the same dimension.
 pub fn distance(a: &[f64], b: &[f64]) -> f64 {
@@ -125,12 +125,6 @@ struct ReproOutput<'a> {
     relevance_axes: &'a [Rows],
 }
 
-#[derive(Clone, Copy, ValueEnum, PartialEq)]
-enum StiffnessArg {
-    Constant,
-    Variable,
-}
-
 #[derive(Clone, Copy, ValueEnum)]
 enum CovarianceArg {
     Moment,
@@ -167,6 +161,9 @@ impl ReproduceArgs {
                 ChoiceError::Invalid(e) => e.to_string(),
             })
         })?;
+        if let Some(warning) = stiffness_mismatch(&trained.info.settings, settings.stiffness) {
+            eprintln!("warning: {warning}");
+        }
         let d = trained.gmm.out_dim();
         if self.x0.len() != d {
             return Err(CliError::Usage(format!(
@@ -248,7 +245,7 @@ impl SelectArgs {
     pub fn run(self) -> Result<(), CliError> {
         let file: DemosFile = read_json(&self.demos)?;
         let (from, to) = self.components;
-        let rows = select(&file, &self.training.settings(from), from..=to);
+        let rows = select(&file, &self.training.settings(from)?, from..=to);
         let best = rows
             .iter()
             .filter_map(|r| r.result.as_ref().ok().map(|f| (r.components, f.bic)))

@@ -50,7 +50,7 @@ enum TrainPlace {
 
 impl TrainArgs {
     pub fn run(self) -> Result<(), CliError> {
-        let settings = self.training.settings(self.components);
+        let settings = self.training.settings(self.components)?;
         let verbose = self.verbose;
         match self.place()? {
             TrainPlace::Here { demos, output } => {

@@ -2,9 +2,11 @@
 
 use clap::{Args, ValueEnum};
 use skillspring_proto::{
-    InitKind, InputKind, TrainingSettings, DEFAULT_INIT_REG, DEFAULT_KP, DEFAULT_MAX_ITER,
+    InitKind, InputKind, KpRange, TrainingSettings, DEFAULT_INIT_REG, DEFAULT_KP, DEFAULT_MAX_ITER,
     DEFAULT_MIN_ITER, DEFAULT_REG, DEFAULT_TOL,
 };
+
+use crate::error::CliError;
 
 #[derive(Args, Clone)]
 pub struct TrainingArgs {
@@ -44,6 +46,25 @@ pub struct TrainingArgs {
     /// default: pbdlib's forward differences. dx/ddx given in the demos are kept as given.
     #[arg(long, value_name = "SECONDS")]
     smooth: Option<f64>,
+    /// The gains the attractor is learned for: constant (kp, kv; pbdlib's) or the variable
+    /// stiffness that `skill reproduce --stiffness variable` with the same range drives it with,
+    /// so that such a reproduction follows the demos (several EM fits: slower).
+    #[arg(long, value_enum, default_value_t = StiffnessArg::Constant)]
+    stiffness: StiffnessArg,
+    /// Variable stiffness range, lower bound (default kp / 2).
+    #[arg(long)]
+    kp_min: Option<f64>,
+    /// Variable stiffness range, upper bound (default 2 kp).
+    #[arg(long)]
+    kp_max: Option<f64>,
+}
+
+/// Constant gains or stiffness from the attractor's variability (METHOD.md item 7), for
+/// training and reproduction alike.
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+pub enum StiffnessArg {
+    Constant,
+    Variable,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -60,8 +81,9 @@ enum InitArg {
 }
 
 impl TrainingArgs {
-    /// The training settings of these flags with K = `components`.
-    pub fn settings(&self, components: usize) -> TrainingSettings {
+    /// The training settings of these flags with K = `components`; a usage error for a
+    /// stiffness range without variable stiffness (the numbers are checked where trained).
+    pub fn settings(&self, components: usize) -> Result<TrainingSettings, CliError> {
         let mut s = TrainingSettings::with_components(components);
         s.kp = self.kp;
         s.kv = self.kv;
@@ -84,6 +106,18 @@ impl TrainingArgs {
             s.phase_alpha = a;
         }
         s.smooth = self.smooth;
-        s
+        s.variable_stiffness = match self.stiffness {
+            StiffnessArg::Variable => Some(KpRange {
+                kp_min: self.kp_min.unwrap_or(self.kp / 2.0),
+                kp_max: self.kp_max.unwrap_or(self.kp * 2.0),
+            }),
+            StiffnessArg::Constant if self.kp_min.is_some() || self.kp_max.is_some() => {
+                return Err(CliError::Usage(
+                    "--kp-min/--kp-max need --stiffness variable".into(),
+                ))
+            }
+            StiffnessArg::Constant => None,
+        };
+        Ok(s)
     }
 }

@@ -5,7 +5,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{ok, s, scratch, skill, synth_2d};
+use common::{ok, one_line_error, s, scratch, skill, synth_2d};
 use skillspring_test_support::{floats, max_abs_diff, pbdlib_dir, reproduce_args};
 
 use serde_json::Value;
@@ -420,6 +420,81 @@ fn bad_training_settings_are_refused_with_the_trainers_message() {
         err.contains(
             "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
         ),
+        "{err}"
+    );
+}
+
+#[test]
+fn training_for_variable_stiffness_is_kept_in_the_model_and_a_mismatch_is_warned_of() {
+    let dir = scratch("variable-stiffness");
+    let demos = dir.join("d.demos.json");
+    synth_2d(&demos, &["--demos", "3", "--no-distractor"]);
+    let (variable, constant) = (dir.join("variable.json"), dir.join("constant.json"));
+    let train = |extra: &[&str], out: &Path| {
+        let mut args = vec!["train", s(&demos), "--components", "3", "-o", s(out)];
+        args.extend(extra);
+        skill(&args)
+    };
+    ok(&train(
+        &["--stiffness", "variable", "--kp-max", "180"],
+        &variable,
+    ));
+    ok(&train(&[], &constant));
+    assert_eq!(
+        read(&variable)["settings"]["variable_stiffness"],
+        serde_json::json!({"kp_min": 50.0, "kp_max": 180.0})
+    );
+    assert_eq!(
+        read(&constant)["settings"]["variable_stiffness"],
+        Value::Null
+    );
+    let err = one_line_error(&train(&["--kp-min", "10"], &dir.join("x.json")));
+    assert!(
+        err.contains("--kp-min/--kp-max need --stiffness variable"),
+        "{err}"
+    );
+    let err = one_line_error(&train(
+        &["--stiffness", "variable", "--kp-min", "300"],
+        &dir.join("x.json"),
+    ));
+    assert!(
+        err.contains("variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = 300, kp_max = 200"),
+        "{err}"
+    );
+
+    let frames = dir.join("f.json");
+    std::fs::write(&frames, format!(r#"{{"frames": [{FRAME}, {FRAME}]}}"#)).unwrap();
+    let out = dir.join("r.json");
+    let reproduce = |model: &Path, extra: &[&str]| {
+        let o = skill(&reproduce_args(model, &frames, "0,0", extra, &out));
+        ok(&o);
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let matching = [
+        "--stiffness",
+        "variable",
+        "--kp-min",
+        "50",
+        "--kp-max",
+        "180",
+    ];
+    assert!(!reproduce(&variable, &matching).contains("warning"));
+    assert!(!reproduce(&constant, &[]).contains("warning"));
+    let err = reproduce(&variable, &[]);
+    assert!(
+        err.contains(
+            "warning: the model's attractor was learned for variable stiffness in [50, 180]"
+        ),
+        "{err}"
+    );
+    let err = reproduce(&variable, &["--stiffness", "variable"]);
+    assert!(
+        err.contains("learned for variable stiffness in [50, 180]"),
+        "{err}"
+    );
+    let err = reproduce(&constant, &["--stiffness", "variable"]);
+    assert!(
+        err.contains("warning: the model's attractor was learned for constant gains (kp = 100)"),
         "{err}"
     );
 }

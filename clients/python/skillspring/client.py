@@ -248,6 +248,9 @@ class Client:
         seed: int = 0,
         phase_alpha: float = math.log(100.0),
         smooth: float | None = None,
+        stiffness: str = "constant",
+        kp_min: float | None = None,
+        kp_max: float | None = None,
         *,
         wait: bool = True,
         progress: bool = True,
@@ -262,13 +265,30 @@ class Client:
         default: pbdlib's forward differences) derives the demos' missing velocities and
         accelerations from a local polynomial fit over that window; when the trainer finds
         derivative noise dominating the attractor samples, the done job's message says so and
-        ``train`` issues it as a :class:`UserWarning`."""
+        ``train`` issues it as a :class:`UserWarning`. ``stiffness="variable"`` learns the
+        attractor for the variable stiffness in ``[kp_min, kp_max]`` (default kp/2, 2 kp) that
+        the model itself gives, so that :meth:`reproduce` with ``stiffness="variable"`` and the
+        same range follows the demos (the default learns it for the constant ``kp``, ``kv``)."""
+        if stiffness not in ("constant", "variable"):
+            raise InvalidInput(f'stiffness must be "constant" or "variable", got {stiffness!r}')
+        if stiffness == "constant" and (kp_min is not None or kp_max is not None):
+            raise InvalidInput('kp_min/kp_max need stiffness="variable"')
+        variable = None
+        if stiffness == "variable":
+            variable = wire.KpRange(
+                float(kp / 2 if kp_min is None else kp_min), float(2 * kp if kp_max is None else kp_max)
+            )
+            if not (0.0 < variable.kp_min <= variable.kp_max < math.inf):
+                raise InvalidInput(
+                    f"variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = "
+                    f"{variable.kp_min}, kp_max = {variable.kp_max}"
+                )
         settings = wire.TrainingSettings(
             components=int(components), kp=float(kp), kv=None if kv is None else float(kv),
             input=_enum(wire.InputKind, input, "input"), init=_enum(wire.InitKind, init, "init"),
             reg=float(reg), init_reg=float(init_reg), tol=float(tol), min_iter=int(min_iter),
             max_iter=int(max_iter), seed=int(seed), phase_alpha=float(phase_alpha),
-            smooth=None if smooth is None else float(smooth),
+            smooth=None if smooth is None else float(smooth), variable_stiffness=variable,
         )  # fmt: skip
         if settings.smooth is not None and not (0.0 < settings.smooth <= 10.0):
             raise InvalidInput(f"smooth must be a window in seconds, above 0 and at most 10, got {settings.smooth}")

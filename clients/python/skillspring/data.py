@@ -354,6 +354,8 @@ def settings_from_json(d: dict) -> wire.TrainingSettings:
     d = dict(d)
     d["input"] = {v: k for k, v in _INPUT_NAMES.items()}[d.get("input", "time")]
     d["init"] = {v: k for k, v in _INIT_NAMES.items()}[d.get("init", "time")]
+    if d.get("variable_stiffness") is not None:
+        d["variable_stiffness"] = wire.KpRange(**d["variable_stiffness"])
     return wire.TrainingSettings(**d)
 
 

@@ -410,6 +410,15 @@ class ReproducerState(enum.IntEnum):
 
 @_message("")
 @dataclasses.dataclass
+class KpRange(Message):
+    """The range ``[kp_min, kp_max]`` the eigenvalues of variable stiffness K^P are mapped onto."""
+
+    kp_min: float
+    kp_max: float
+
+
+@_message("")
+@dataclasses.dataclass
 class TrainingSettings(Message):
     """Training settings with the pbdlib-compatible defaults of FORMATS.md."""
 
@@ -427,6 +436,8 @@ class TrainingSettings(Message):
     phase_alpha: float = float(np.log(100.0))
     # Smoothing window (s) for derived derivatives; None: pbdlib's forward differences.
     smooth: float | None = None
+    # Learn the attractor for variable stiffness in this range (version 3); None: constant kp, kv.
+    variable_stiffness: KpRange | None = None
 
 
 @_message("")
@@ -500,7 +511,7 @@ class DemoDeleted(Message):
     id: int
 
 
-@_message("skillspring/TrainRequest/2")
+@_message("skillspring/TrainRequest/3")
 @dataclasses.dataclass
 class TrainRequest(Message):
     settings: TrainingSettings
@@ -566,7 +577,7 @@ class WireModel(Message):
     settings: TrainingSettings
 
 
-@_message("skillspring/ModelMessage/2")
+@_message("skillspring/ModelMessage/3")
 @dataclasses.dataclass
 class ModelMessage(Message):
     skill: str

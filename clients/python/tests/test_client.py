@@ -164,6 +164,27 @@ def test_train_equals_offline_skill_train_and_versions_are_kept(client, synth, t
         client.train("fit", components=2, input="speed")
 
 
+def test_training_for_variable_stiffness_equals_offline_skill_train(client, synth, tmp_path):
+    client.add_demos("stiff", ss.load_demos(synth))
+    model = client.train("stiff", components=3, stiffness="variable", kp_max=180.0, progress=False)
+    assert model.settings.variable_stiffness == ss.wire.KpRange(50.0, 180.0)
+    offline = tmp_path / "stiff.model.json"
+    skill("train", synth, "--components", 3, "--stiffness", "variable", "--kp-max", 180, "-o", offline)
+    ref = ss.Model.load(offline)
+    for name in ("priors", "mu", "sigma", "log_likelihood_history"):
+        assert np.array_equal(getattr(model, name), getattr(ref, name)), name
+    # Learned for other gains than the constant model of the same demos.
+    constant = client.train("stiff", components=3, progress=False)
+    assert constant.settings.variable_stiffness is None
+    assert not np.allclose(constant.mu, model.mu)
+    with pytest.raises(ss.InvalidInput, match="kp_min/kp_max need"):
+        client.train("stiff", components=3, kp_min=10.0)
+    with pytest.raises(ss.InvalidInput, match="stiffness must be"):
+        client.train("stiff", components=3, stiffness="soft")
+    with pytest.raises(ss.InvalidInput, match="got kp_min = 300.0, kp_max = 200.0"):
+        client.train("stiff", components=3, stiffness="variable", kp_min=300.0)
+
+
 def test_a_running_job_can_be_cancelled_and_a_second_one_conflicts(client, synth):
     client.add_demos("long", ss.load_demos(synth))
     # min_iter keeps EM going for the most iterations a trainer allows (seconds) unless cancelled.

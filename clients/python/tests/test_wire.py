@@ -24,7 +24,7 @@ W = wire
 
 
 def settings_kv14():
-    return W.TrainingSettings(components=3, kv=14.0, smooth=0.125)
+    return W.TrainingSettings(components=3, kv=14.0, smooth=0.125, variable_stiffness=W.KpRange(50.0, 200.0))
 
 
 def job_status():
@@ -259,7 +259,7 @@ def test_every_refusal_names_the_field_and_what_is_wrong():
 
     train = golden("TrainRequest")  # components, kp, then kv's option tag
     assert refusal(W.TrainRequest, train[:12]) == (
-        "malformed skillspring/TrainRequest/2 payload: at settings.kp: needs 8 bytes but only 4 remain"
+        "malformed skillspring/TrainRequest/3 payload: at settings.kp: needs 8 bytes but only 4 remain"
     )
     train[16] = 7
     assert refusal(W.TrainRequest, train).endswith("at settings.kv: 7 is not an option tag (0 or 1)")

@@ -6,7 +6,7 @@
 use nalgebra::{DMatrix, DVector};
 use skillspring_proto::{Demo, DemosFile, InputKind};
 
-use crate::attractor::attractor_sample;
+use crate::attractor::{attractor_sample, attractor_sample_gains};
 use crate::frame::{frame_poses, Frame, FrameError};
 use crate::input::scalar_input;
 use crate::smooth::{local_polynomial, SmoothError};
@@ -74,6 +74,8 @@ pub enum DemoProblem {
     UnexpectedInput(InputKind),
     #[error("smoothing: {0}")]
     Smooth(SmoothError),
+    #[error("no positive definite stiffness for sample {sample} (variable stiffness)")]
+    Gains { sample: usize },
 }
 
 /// The attractor gains and input kind a demos file is prepared with.
@@ -83,6 +85,13 @@ pub struct Preparation {
     pub kv: f64,
     pub input: InputKind,
     pub phase_alpha: f64,
+}
+
+/// The gains of eq. (1) at one sample, for the attractor of variable stiffness.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleGains {
+    pub kp: DMatrix<f64>,
+    pub kv: DMatrix<f64>,
 }
 
 /// Samples projected into every candidate frame: the data of the TP-GMM EM.
@@ -458,9 +467,20 @@ impl CheckedDemos {
         }
     }
 
-    /// Attractor samples (eq. 1) projected into every frame (eq. 4):
-    /// `X_nj = [u_n; A_nj^-1 (y_n - b_nj)]`.
+    /// Attractor samples (eq. 1, the constant gains of `prep`) projected into every frame
+    /// (eq. 4): `X_nj = [u_n; A_nj^-1 (y_n - b_nj)]`.
     pub fn training_data(&self, prep: &Preparation) -> Result<TrainingData, DemosError> {
+        self.training_data_for_gains(prep, None)
+    }
+
+    /// [`CheckedDemos::training_data`] with the attractor of each sample solved for its own
+    /// gains, `gains[i][n]` = (K^P, K^V) of demo i at sample n (variable stiffness); `None`:
+    /// the constant gains of `prep`.
+    pub fn training_data_for_gains(
+        &self,
+        prep: &Preparation,
+        gains: Option<&[Vec<SampleGains>]>,
+    ) -> Result<TrainingData, DemosError> {
         let u_dim = self.input_dim();
         let d = self.out_dim;
         let total: usize = self.demos.iter().map(|d| d.t.len()).sum();
@@ -472,7 +492,18 @@ impl CheckedDemos {
             // A^-1 of the previous pose of each frame: constant frames are inverted once.
             let mut inverses: Vec<Option<(usize, DMatrix<f64>)>> = vec![None; demo.frames.len()];
             for n in 0..demo.t.len() {
-                let y = attractor_sample(&demo.x[n], &demo.dx[n], &demo.ddx[n], prep.kp, prep.kv);
+                let (x, dx, ddx) = (&demo.x[n], &demo.dx[n], &demo.ddx[n]);
+                let y = match gains {
+                    None => attractor_sample(x, dx, ddx, prep.kp, prep.kv),
+                    Some(gains) => gains
+                        .get(i)
+                        .and_then(|g| g.get(n))
+                        .and_then(|g| attractor_sample_gains(x, dx, ddx, &g.kp, &g.kv))
+                        .ok_or(DemosError::Demo {
+                            demo: i,
+                            problem: DemoProblem::Gains { sample: n },
+                        })?,
+                };
                 for (j, poses) in demo.frames.iter().enumerate() {
                     let pose = &poses[n];
                     let reuse = matches!(&inverses[j], Some((m, _)) if poses[*m].a == pose.a);

@@ -3,7 +3,7 @@
 //! paths (Fig. 1 right).
 
 use nalgebra::{DMatrix, DVector};
-use skillspring_proto::{FramesFile, InputKind, ReproFile, Rows, SampledPath};
+use skillspring_proto::{FramesFile, InputKind, ReproFile, Rows, SampledPath, TrainingSettings};
 
 use crate::ds::{acceleration, integrate};
 use crate::frame::{frame_poses, Frame, FrameError};
@@ -148,6 +148,33 @@ impl ReproduceSettings {
             seed: 0,
             noise_correlation: 0.1 * model.info.steps as f64 * model.info.dt,
         }
+    }
+}
+
+/// Why `stiffness` is not the gains the attractor of a model trained with `trained` was
+/// learned for (then the motion drifts from the demos: the attractor of eq. 1 was solved for
+/// other gains, METHOD.md item 7), said so that a user can act on it; `None` when they match.
+pub fn stiffness_mismatch(trained: &TrainingSettings, stiffness: Stiffness) -> Option<String> {
+    match (trained.variable_stiffness, stiffness) {
+        (None, Stiffness::Constant { .. }) => None,
+        (Some(r), Stiffness::Variable { kp_min, kp_max })
+            if r.kp_min == kp_min && r.kp_max == kp_max =>
+        {
+            None
+        }
+        (None, Stiffness::Variable { .. }) => Some(format!(
+            "the model's attractor was learned for constant gains (kp = {}): with variable \
+             stiffness the motion drifts from the demonstrations; train with variable stiffness \
+             (skill train --stiffness variable) to reproduce them with it",
+            trained.kp
+        )),
+        (Some(r), _) => Some(format!(
+            "the model's attractor was learned for variable stiffness in [{a}, {b}]: reproduce \
+             with that stiffness to follow the demonstrations (skill reproduce --stiffness \
+             variable --kp-min {a} --kp-max {b}; the reproducer's --variable-stiffness {a} {b})",
+            a = r.kp_min,
+            b = r.kp_max
+        )),
     }
 }
 

@@ -1,7 +1,7 @@
 //! Training settings checked once, at the edge, into a type that cannot be invalid (the
 //! `Params` -> `ValidParams` pattern of linfa).
 
-use skillspring_proto::{InitKind, InputKind, TrainingSettings};
+use skillspring_proto::{InitKind, InputKind, KpRange, TrainingSettings};
 
 /// Largest K accepted; beyond it the EM is slow and the model meaningless for a few demos.
 pub const MAX_COMPONENTS: usize = 256;
@@ -28,6 +28,8 @@ pub enum SettingsError {
     MaxIterations(usize),
     #[error("smooth must be a window in seconds, above 0 and at most {MAX_SMOOTH}, got {0}")]
     Smooth(f64),
+    #[error("variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = {kp_min}, kp_max = {kp_max}")]
+    StiffnessRange { kp_min: f64, kp_max: f64 },
 }
 
 /// Settings that passed [`check`].
@@ -71,6 +73,11 @@ pub fn check(settings: &TrainingSettings) -> Result<ValidSettings, SettingsError
             return Err(SettingsError::Smooth(window));
         }
     }
+    if let Some(KpRange { kp_min, kp_max }) = settings.variable_stiffness {
+        if !(kp_min > 0.0 && kp_min <= kp_max && kp_max.is_finite()) {
+            return Err(SettingsError::StiffnessRange { kp_min, kp_max });
+        }
+    }
     if settings.min_iter == 0 {
         return Err(SettingsError::MinIterations);
     }
@@ -98,6 +105,9 @@ impl ValidSettings {
     }
     pub fn kv(&self) -> f64 {
         self.kv
+    }
+    pub fn variable_stiffness(&self) -> Option<KpRange> {
+        self.settings.variable_stiffness
     }
     pub fn input(&self) -> InputKind {
         self.settings.input
@@ -154,7 +164,10 @@ mod tests {
         assert!(with(|_| ()).is_ok());
         assert!(with(|s| s.smooth = Some(0.15)).is_ok());
         assert!(with(|s| s.smooth = Some(MAX_SMOOTH)).is_ok());
-        let cases: [Case; 16] = [
+        let range = |kp_min, kp_max| Some(KpRange { kp_min, kp_max });
+        assert!(with(|s| s.variable_stiffness = range(50.0, 200.0)).is_ok());
+        assert!(with(|s| s.variable_stiffness = range(80.0, 80.0)).is_ok());
+        let cases: [Case; 19] = [
             ("components must be between 1 and 256, got 0", Box::new(|s| s.components = 0)),
             ("components must be between 1 and 256, got 257", Box::new(|s| s.components = 257)),
             ("kp must be a positive finite number, got NaN", Box::new(|s| s.kp = f64::NAN)),
@@ -173,6 +186,18 @@ mod tests {
             ("smooth must be a window in seconds, above 0 and at most 10, got -0.1", Box::new(|s| s.smooth = Some(-0.1))),
             ("smooth must be a window in seconds, above 0 and at most 10, got NaN", Box::new(|s| s.smooth = Some(f64::NAN))),
             ("smooth must be a window in seconds, above 0 and at most 10, got 150", Box::new(|s| s.smooth = Some(150.0))),
+            (
+                "variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = 0, kp_max = 200",
+                Box::new(move |s| s.variable_stiffness = range(0.0, 200.0)),
+            ),
+            (
+                "variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = 200, kp_max = 50",
+                Box::new(move |s| s.variable_stiffness = range(200.0, 50.0)),
+            ),
+            (
+                "variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = 50, kp_max = inf",
+                Box::new(move |s| s.variable_stiffness = range(50.0, f64::INFINITY)),
+            ),
             (
                 "max_iter (10000) must exceed min_iter (18446744073709551615) + 1 so that EM can stop by its rule",
                 Box::new(|s| {

@@ -6,12 +6,15 @@ use std::ops::ControlFlow;
 use skillspring_proto::{DemosFile, InitKind, InputSpec, ModelInfo, TrainingSettings};
 
 use crate::demos::{
-    check_demos_smoothed, CheckedDemos, DemosError, DerivativeNoise, Preparation, TrainingData,
-    NOISE_RATIO_LIMIT,
+    check_demos_smoothed, CheckedDemos, DemosError, DerivativeNoise, Preparation, SampleGains,
+    TrainingData, NOISE_RATIO_LIMIT,
 };
 use crate::em::{fit, init_kmeans, init_time_based, EmError, EmFit, EmParams, EmProgress};
+use crate::gmm::TpGmm;
 use crate::model::TrainedModel;
+use crate::realtime::{Reproducer, ReproducerError, ReproducerOptions};
 use crate::settings::{check, SettingsError, ValidSettings};
+use crate::stiffness::Stiffness;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TrainError {
@@ -21,6 +24,9 @@ pub enum TrainError {
     Demos(#[from] DemosError),
     #[error("EM: {0}")]
     Em(#[from] EmError),
+    /// The gains of variable stiffness could not be computed from a model (a degenerate one).
+    #[error("variable stiffness: {0}")]
+    Stiffness(#[from] ReproducerError),
 }
 
 /// Bytes one training takes besides the demos: the data projected into every frame (eq. 4),
@@ -54,13 +60,7 @@ pub struct Prepared {
 pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared, TrainError> {
     let settings = check(settings)?;
     let demos = check_demos_smoothed(file, settings.input(), settings.smooth())?;
-    let prep = Preparation {
-        kp: settings.kp(),
-        kv: settings.kv(),
-        input: settings.input(),
-        phase_alpha: settings.phase_alpha(),
-    };
-    let data = demos.training_data(&prep)?;
+    let data = demos.training_data(&preparation(&settings))?;
     Ok(Prepared {
         demos,
         data,
@@ -68,11 +68,35 @@ pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared
     })
 }
 
+fn preparation(s: &ValidSettings) -> Preparation {
+    Preparation {
+        kp: s.kp(),
+        kv: s.kv(),
+        input: s.input(),
+        phase_alpha: s.phase_alpha(),
+    }
+}
+
+/// Fits after the first one with variable stiffness: each recomputes the attractor samples for
+/// the gains the previous model gives and refits from it (see [`fit_prepared`]). Measured on
+/// the synthetic reach (`tests/variable_stiffness.rs`, largest distance to each demo): a lone
+/// demo 5.0-10.8 mm after one refit, 2.8-7.2 after three, 3.0-8.2 after six; six demos within
+/// 4 mm of each other after one, three and six. The iteration settles to the time stepping's
+/// few millimetres, not further; three was the best of these.
+pub const STIFFNESS_REFITS: usize = 3;
+
 /// Initialisation and EM on prepared data (what `skill bench` times).
+///
+/// With variable stiffness the attractor of eq. (1) depends on the gains and the gains on the
+/// model (METHOD.md item 7: K^P from the GMR covariance in the situation), so the fit is a
+/// fixed-point iteration: fit for the constant gains, then [`STIFFNESS_REFITS`] times take the
+/// gains the model gives at every sample of every demo in that demo's own frames, solve eq. (1)
+/// for `y = x + (K^P)^-1 (ddx + K^V dx)` and refit EM from the model before. The model is then
+/// one whose reproduction with those gains follows the demos, as the constant one does with kp.
 pub fn fit_prepared(
     prepared: &Prepared,
-    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
-) -> Result<EmFit, EmError> {
+    mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<EmFit, TrainError> {
     let s = &prepared.settings;
     let init = match s.init() {
         InitKind::Time => init_time_based(&prepared.data, s.components(), s.init_reg())?,
@@ -84,7 +108,66 @@ pub fn fit_prepared(
         min_iter: s.min_iter(),
         max_iter: s.max_iter(),
     };
-    fit(&prepared.data, init, &params, progress)
+    let mut fitted = fit(&prepared.data, init, &params, &mut progress)?;
+    let Some(range) = s.variable_stiffness() else {
+        return Ok(fitted);
+    };
+    let stiffness = Stiffness::Variable {
+        kp_min: range.kp_min,
+        kp_max: range.kp_max,
+    };
+    let prep = preparation(s);
+    for _ in 0..STIFFNESS_REFITS {
+        let gains = demo_gains(&fitted.gmm, &prepared.demos, &prep, stiffness)?;
+        let data = prepared
+            .demos
+            .training_data_for_gains(&prep, Some(&gains))?;
+        fitted = fit(&data, fitted.gmm, &params, &mut progress)?;
+    }
+    Ok(fitted)
+}
+
+/// The gains (K^P, K^V) a reproducer of `gmm` with `stiffness` uses for every sample of every
+/// demo, in that demo's frames: the real-time tick's own (the gains do not depend on the
+/// state, so the demo's x, dx stand in).
+pub fn demo_gains(
+    gmm: &TpGmm,
+    demos: &CheckedDemos,
+    prep: &Preparation,
+    stiffness: Stiffness,
+) -> Result<Vec<Vec<SampleGains>>, TrainError> {
+    // The covariance form and regularisation of `skill reproduce`'s and the reproducer's
+    // defaults; no relevance (unused here).
+    let options = ReproducerOptions {
+        stiffness,
+        relevance: false,
+        ..ReproducerOptions::constant(1.0, 1.0)
+    };
+    let mut reproducer = Reproducer::new(gmm, options)?;
+    let mut all = Vec::with_capacity(demos.demos.len());
+    for demo in &demos.demos {
+        let inputs = demos.inputs(demo, prep);
+        let mut gains = Vec::with_capacity(demo.t.len());
+        for n in 0..demo.t.len() {
+            for (j, poses) in demo.frames.iter().enumerate() {
+                if n == 0 || poses[n] != poses[n - 1] {
+                    reproducer.set_frame(j, &poses[n])?;
+                }
+            }
+            // The command that takes a reproduction from t_n to t_{n+1} is the tick at the
+            // input of t_{n+1} (crate::input's timing): the acceleration of sample n meets
+            // those gains. Measured: 2.8-7.2 mm from a lone demo's path, 4.1-10.7 with t_n's.
+            let next = &inputs[(n + 1).min(inputs.len() - 1)];
+            let c =
+                reproducer.tick(next.as_slice(), demo.x[n].as_slice(), demo.dx[n].as_slice())?;
+            gains.push(SampleGains {
+                kp: c.kp.clone(),
+                kv: c.kv.clone(),
+            });
+        }
+        all.push(gains);
+    }
+    Ok(all)
 }
 
 /// The model of a fit, with the metadata reproduction needs.

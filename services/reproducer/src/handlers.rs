@@ -6,6 +6,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
+use skillspring_model::offline::stiffness_mismatch;
+use skillspring_model::stiffness::Stiffness;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::ReproducerState;
 use skillspring_proto::link::{decode_payload, error_reply};
@@ -139,6 +141,16 @@ impl Follow {
                 drop(shared.models.put(Box::new(p)));
                 drop(guard);
                 tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
+                let stiffness = match self.config.stiffness {
+                    Some((kp_min, kp_max)) => Stiffness::Variable { kp_min, kp_max },
+                    None => Stiffness::Constant {
+                        kp: msg.model.kp,
+                        kv: msg.model.kv,
+                    },
+                };
+                if let Some(warning) = stiffness_mismatch(&msg.model.settings, stiffness) {
+                    tracing::warn!(skill = %msg.skill, version = msg.version, "{warning}");
+                }
                 let first = !self.accepted_any.swap(true, Ordering::Relaxed);
                 let stopped = shared.operator_stopped.load(Ordering::Relaxed);
                 if autostart_starts(self.config.autostart, first, stopped) {
