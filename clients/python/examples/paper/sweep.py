@@ -1,0 +1,44 @@
+"""The paper's sweeping task (Fig. 5, right; K = 6, 3-D): the demonstrations vary in the
+horizontal plane, not in the vertical. Trains both arms through the trainer on `skill synth
+--task sweep` demonstrations, plans them in a new situation and writes sweep.png: the trails of
+the two hands and the box, and each frame's relevance per world axis for each arm.
+
+    python examples/paper/sweep.py --spawn --out figures/
+
+Reported by the paper, and printed here: the robot (torso) frame is relevant only along the
+vertical axis, the hands coordinate, the box is irrelevant.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import common
+
+VERTICAL = 2
+
+
+def main(argv=None) -> int:
+    args = common.parser(__doc__).parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    arms = common.learn_and_plan(args, "sweep", components=6)
+    figures = {}
+    for arm, a in arms.items():
+        r = a["plan"].relevance_axes  # (N, P, D)
+        torso, box = a["names"].index("torso"), a["names"].index("box")
+        horizontal = r[:, torso, :VERTICAL].max(axis=1)
+        figures[arm] = {
+            "torso_vertical_min": float(r[:, torso, VERTICAL].min()),
+            "torso_horizontal_max": float(horizontal.max()),
+            "ratio_min": float((r[:, torso, VERTICAL] / horizontal).min()),
+            "box_max": float(r[:, box, :].max()),
+        }
+        f = figures[arm]
+        print(f"{arm} arm: torso vertical relevance >= {f['torso_vertical_min']:.3f}, horizontal <= "
+              f"{f['torso_horizontal_max']:.3f} (ratio >= {f['ratio_min']:.1f}); box <= {f['box_max']:.3f} on every axis")  # fmt: skip
+    common.summary("sweep", figures, common.figure("sweep", arms, args.out, per_axis=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
