@@ -32,6 +32,11 @@ pub struct BenchArgs {
     /// Real-time ticks to time, every frame changed before each.
     #[arg(long, default_value_t = 20_000)]
     ticks: usize,
+    /// Change only this frame (by name; repeat for more) before each timed tick, the others
+    /// held: e.g. `--moving other_hand`, the other arm's pose, new every period [default:
+    /// every frame].
+    #[arg(long, value_name = "FRAME")]
+    moving: Vec<String>,
 }
 
 /// Ticks run first, untimed, to warm caches up.
@@ -81,8 +86,9 @@ impl BenchArgs {
             kp,
             repeat,
             ticks,
+            moving,
         } = self;
-        run(&demos, components, kp, repeat, ticks)
+        run(&demos, components, kp, repeat, ticks, &moving)
     }
 }
 
@@ -92,6 +98,7 @@ fn run(
     kp: f64,
     repeat: usize,
     ticks: usize,
+    moving: &[String],
 ) -> Result<(), CliError> {
     if repeat == 0 || ticks == 0 {
         return Err(CliError::Usage(
@@ -106,6 +113,18 @@ fn run(
         source,
     };
     let prepared = prepare(&file, &settings).map_err(train_err)?;
+    let names = &prepared.demos.frame_names;
+    if let Some(unknown) = moving.iter().find(|m| !names.contains(m)) {
+        return Err(CliError::Usage(format!(
+            "--moving {unknown}: the demos' frames are {}",
+            names.join(", ")
+        )));
+    }
+    // The frames changed before each tick.
+    let moves: Vec<bool> = names
+        .iter()
+        .map(|n| moving.is_empty() || moving.contains(n))
+        .collect();
 
     let (times, fit) = time_em(&prepared, repeat).map_err(train_err)?;
     let em_median_s = times[times.len() / 2];
@@ -134,7 +153,7 @@ fn run(
         }
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
-        for (j, m) in moved.iter().enumerate() {
+        for (j, m) in moved.iter().enumerate().filter(|(j, _)| moves[*j]) {
             reproducer.set_frame(j, m).map_err(tick_error)?;
         }
         black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
@@ -160,6 +179,7 @@ fn run(
         "points": prepared.data.samples(),
         "components": components,
         "frames": model.gmm.frames(),
+        "moving": names.iter().zip(&moves).filter(|(_, m)| **m).map(|(n, _)| n).collect::<Vec<_>>(),
         "dim": d,
         "input_dim": model.gmm.input_dim,
         "repeat": repeat,

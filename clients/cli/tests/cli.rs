@@ -290,6 +290,34 @@ fn select_prints_a_bic_table_and_bench_prints_json() {
     }
     assert_eq!(v["points"], 400);
     assert_eq!(v["frames"], 3);
+    assert_eq!(
+        v["moving"],
+        serde_json::json!(["start", "goal", "distractor"])
+    );
+    // Only the named frames change before each tick.
+    let bench = |moving: &str| {
+        skill(&[
+            "bench",
+            s(&demos),
+            "--components",
+            "3",
+            "--repeat",
+            "1",
+            "--ticks",
+            "200",
+            "--moving",
+            moving,
+        ])
+    };
+    let out = bench("goal");
+    ok(&out);
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["moving"], serde_json::json!(["goal"]));
+    let err = one_line_error(&bench("box"));
+    assert!(
+        err.contains("--moving box: the demos' frames are start, goal, distractor"),
+        "{err}"
+    );
 }
 
 /// A demos file whose attractor samples are drawn from a known mixture of `true_k` Gaussians
