@@ -140,25 +140,44 @@ impl Product {
         symmetrize(sigma_out);
     }
 
-    /// Eq. (3) in information form, from local precisions and prepared frames:
-    /// `Lambda_j = A_j^-T Z_j^-1 A_j^-1`,
-    /// `eta_j = Lambda_j (A_j Z^mu_j + b_j) = A_j^-T Z_j^-1 Z^mu_j + Lambda_j b_j`, then `Sigma = (sum_j Lambda_j)^-1`, `mu = Sigma sum_j eta_j`. One Cholesky
-    /// per component instead of one per component and frame. Allocation-free.
-    pub fn multiply_local(
+    /// Frame j's term of eq. (3) in information form, from component i's local precision and
+    /// information and frame j prepared: `Lambda_ij = A_j^-T Z_ij^-1 A_j^-1` and
+    /// `eta_ij = Lambda_ij (A_j Z^mu_ij + b_j) = A_j^-T Z_ij^-1 Z^mu_ij + Lambda_ij b_j`. Kept
+    /// per frame, so that a frame that moves redoes only its own terms. Allocation-free.
+    pub fn frame_terms(
         &mut self,
-        local: &LocalInformation,
-        frames: &[FrameInverse],
+        local_precision: &DMatrix<f64>,
+        local_info: &DVector<f64>,
+        frame: &FrameInverse,
+        precision_out: &mut DMatrix<f64>,
+        info_out: &mut DVector<f64>,
+    ) {
+        precision_out.quadform_tr_with_workspace(
+            &mut self.work,
+            1.0,
+            &frame.a_inv_t,
+            local_precision,
+            0.0,
+        );
+        info_out.gemv(1.0, &frame.a_inv_t, local_info, 0.0);
+        info_out.gemv(1.0, precision_out, &frame.b, 1.0);
+    }
+
+    /// Eq. (3) from every frame's terms ([`Product::frame_terms`]): `Sigma = (sum_j
+    /// Lambda_j)^-1`, `mu = Sigma sum_j eta_j`. One Cholesky per component instead of one per
+    /// component and frame. Allocation-free.
+    pub fn combine(
+        &mut self,
+        precisions: &[DMatrix<f64>],
+        infos: &[DVector<f64>],
         mu_out: &mut DVector<f64>,
         sigma_out: &mut DMatrix<f64>,
     ) -> Result<(), NotPositiveDefinite> {
         self.precision.fill(0.0);
         self.info.fill(0.0);
-        for ((p, eta), f) in local.precision.iter().zip(&local.info).zip(frames) {
-            self.inverse
-                .quadform_tr_with_workspace(&mut self.work, 1.0, &f.a_inv_t, p, 0.0);
-            self.precision += &self.inverse;
-            self.info.gemv(1.0, &f.a_inv_t, eta, 1.0);
-            self.info.gemv(1.0, &self.inverse, &f.b, 1.0);
+        for (lambda, eta) in precisions.iter().zip(infos) {
+            self.precision += lambda;
+            self.info += eta;
         }
         symmetrize(&mut self.precision);
         cholesky_into(&self.precision, &mut self.chol)?;

@@ -122,6 +122,12 @@ pub struct Reproducer {
     candidate: FullFrame,
     candidate_inverse: FrameInverse,
     situation_stale: bool,
+    /// Frame j changed since its terms of eq. (3) were computed.
+    frame_moved: Vec<bool>,
+    /// `frame_precision[i][j]`, `frame_info[i][j]`: component i's term of eq. (3) for frame j
+    /// in the current situation ([`Product::frame_terms`]).
+    frame_precision: Vec<Vec<DMatrix<f64>>>,
+    frame_info: Vec<Vec<DVector<f64>>>,
     product: Product,
     world_mu: Vec<DVector<f64>>,
     world_sigma: Vec<DMatrix<f64>>,
@@ -184,6 +190,9 @@ impl Reproducer {
             candidate: FullFrame::identity(u, d),
             candidate_inverse: FrameInverse::new(v),
             situation_stale: true,
+            frame_moved: vec![true; p],
+            frame_precision: vec![vec![DMatrix::zeros(v, v); p]; k],
+            frame_info: vec![vec![DVector::zeros(v); p]; k],
             product: Product::new(v),
             world_mu: vec![DVector::zeros(v); k],
             world_sigma: vec![DMatrix::zeros(v, v); k],
@@ -279,6 +288,7 @@ impl Reproducer {
             .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
         std::mem::swap(&mut self.frames[j], &mut self.candidate);
         std::mem::swap(&mut self.frame_inverse[j], &mut self.candidate_inverse);
+        self.frame_moved[j] = true;
         self.situation_stale = true;
         Ok(())
     }
@@ -302,10 +312,21 @@ impl Reproducer {
                 );
                 continue;
             }
+            for (j, moved) in self.frame_moved.iter().enumerate() {
+                if *moved {
+                    self.product.frame_terms(
+                        &self.local[i].precision[j],
+                        &self.local[i].info[j],
+                        &self.frame_inverse[j],
+                        &mut self.frame_precision[i][j],
+                        &mut self.frame_info[i][j],
+                    );
+                }
+            }
             self.product
-                .multiply_local(
-                    &self.local[i],
-                    &self.frame_inverse,
+                .combine(
+                    &self.frame_precision[i],
+                    &self.frame_info[i],
                     &mut self.world_mu[i],
                     &mut self.world_sigma[i],
                 )
@@ -314,6 +335,7 @@ impl Reproducer {
                     source,
                 })?;
         }
+        self.frame_moved.fill(false);
         self.gmr
             .set_components(&self.gmm.priors, &self.world_mu, &self.world_sigma)
             .map_err(|(component, source)| ReproducerError::DegenerateProduct {

@@ -186,13 +186,13 @@ proptest! {
         check_product(&case, ratio)?;
     }
 
-    /// The reproducer's form of eq. (3), `Product::multiply_local` (local precisions pulled
-    /// back through `A_j^-1`), equals the product of the Gaussians projected to the world by
+    /// The reproducer's form of eq. (3), `Product::frame_terms` then `Product::combine` (local
+    /// precisions pulled back through `A_j^-1`), equals the product of the Gaussians projected to the world by
     /// nalgebra, for two frames that reflect, stretch and are tiny or huge, to
     /// `c n eps max_j kappa_j`, kappa_j the condition number of `A_j S_j A_j^T` scaled to a unit
     /// diagonal (Cholesky does not mind the 1e12 between the time and position blocks of a
-    /// tiny or huge frame, only the correlations). Measured over 10000 draws: c <= 3.3 for
-    /// Sigma and 2.0 for mu; bound 20.
+    /// tiny or huge frame, only the correlations). Measured over 10000 draws (with the earlier
+    /// one-pass form): c <= 3.3 for Sigma and 2.0 for mu; bound 20.
     #[test]
     fn information_form_product_through_two_frames_is_the_product_of_projections(
         case in matrix_case(2..=4, (0.0f64..8.0, 0.0f64..8.0)),
@@ -351,8 +351,19 @@ fn check_product_through_frames(
         .collect();
     let mut product = Product::new(v);
     let (mut mu, mut sigma) = (DVector::zeros(v), DMatrix::zeros(v, v));
+    // Each frame's terms, then their product (what the reproducer does as frames move).
+    let (mut lambdas, mut etas) = (vec![DMatrix::zeros(v, v); 2], vec![DVector::zeros(v); 2]);
+    for j in 0..2 {
+        product.frame_terms(
+            &information.precision[j],
+            &information.info[j],
+            &prepared[j],
+            &mut lambdas[j],
+            &mut etas[j],
+        );
+    }
     product
-        .multiply_local(&information, &prepared, &mut mu, &mut sigma)
+        .combine(&lambdas, &etas, &mut mu, &mut sigma)
         .unwrap();
 
     let (mut precision, mut info, mut kappa, mut magnitude) =
