@@ -952,4 +952,29 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
         message,
         "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
     );
+    // A variable-stiffness range with NaN (TrainRequest/3) is refused the same way, and the
+    // trainer answers the next query.
+    let bad = TrainRequest {
+        settings: TrainingSettings {
+            variable_stiffness: Some(skillspring_proto::KpRange {
+                kp_min: f64::NAN,
+                kp_max: 200.0,
+            }),
+            ..TrainingSettings::with_components(2)
+        },
+    };
+    let (code, message) = refusal::<_, TrainAccepted>(&session, &keys().train("a"), &bad).await;
+    println!("{code:?}: {message}");
+    assert_eq!(code, ErrorCode::BadRequest);
+    assert_eq!(
+        message,
+        "settings: variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = NaN, kp_max = 200"
+    );
+    let jobs: JobList = ask_empty(&session, &keys().train_jobs("a"), "")
+        .await
+        .unwrap();
+    println!(
+        "the trainer still answers: {} jobs of skill a",
+        jobs.jobs.len()
+    );
 }
