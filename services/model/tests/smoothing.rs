@@ -9,13 +9,15 @@
 //! are exact enough on noise-free 100 Hz data: the existing reach tests' model).
 //! `cargo test --release -p skillspring-model --test smoothing -- --nocapture` prints the figures.
 
+mod common;
+
 use std::ops::ControlFlow;
 
 use nalgebra::DVector;
 use skillspring_model::demos::{check_demos_smoothed, NOISE_RATIO_LIMIT};
 use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
 use skillspring_model::rng::Rng;
-use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
+use skillspring_model::synthetic::random_situation;
 use skillspring_model::train::{noise_warning, train};
 use skillspring_model::TrainedModel;
 use skillspring_proto::{DemosFile, InputKind, ReproFile, TrainingSettings};
@@ -30,31 +32,9 @@ const NOISE: f64 = 0.002;
 const SMOOTH: f64 = 0.2;
 const COMPONENTS: usize = 6;
 
-fn task() -> ReachTask {
-    ReachTask {
-        dim: 2,
-        demos: 6,
-        samples: 200,
-        dt: 0.01,
-        distractor: true,
-        seed: 1,
-    }
-}
-
 /// The reach demos without dx/ddx (derived from x), with `noise` m of Gaussian noise on x.
 fn demos(noise: f64) -> DemosFile {
-    let mut file = reach_demos(&task());
-    let mut rng = Rng::seed(42);
-    for demo in &mut file.demos {
-        demo.dx = None;
-        demo.ddx = None;
-        for row in &mut demo.x {
-            for v in row.iter_mut() {
-                *v += noise * rng.normal();
-            }
-        }
-    }
-    file
+    common::reach_positions_2d(noise)
 }
 
 fn settings(smooth: Option<f64>) -> TrainingSettings {

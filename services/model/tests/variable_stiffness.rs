@@ -12,13 +12,14 @@
 //! `cargo test --release --workspace --test variable_stiffness -- --nocapture` prints the
 //! figures.
 
+mod common;
+
 use std::ops::ControlFlow;
 
 use skillspring_model::demos::{check_demos, CheckedDemos};
 use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
-use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::Stiffness;
-use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::synthetic::reach_demos;
 use skillspring_model::train::train;
 use skillspring_model::TrainedModel;
 use skillspring_proto::{DemosFile, InputKind, KpRange, TrainingSettings};
@@ -29,33 +30,14 @@ const COMPONENTS: usize = 6;
 const NOISE: f64 = 0.002;
 const SMOOTH: f64 = 0.2;
 
-fn task() -> ReachTask {
-    ReachTask {
-        dim: 2,
-        demos: 6,
-        samples: 200,
-        dt: 0.01,
-        distractor: true,
-        seed: 1,
-    }
-}
-
-/// The reach demos; with noise, positions only (dx, ddx derived) with `noise` m on x.
+/// The reach demos: clean with their exact derivatives; with noise, positions only (dx, ddx
+/// derived) with `noise` m on x.
 fn demos(noise: f64) -> DemosFile {
-    let mut file = reach_demos(&task());
     if noise > 0.0 {
-        let mut rng = Rng::seed(42);
-        for demo in &mut file.demos {
-            demo.dx = None;
-            demo.ddx = None;
-            for row in &mut demo.x {
-                for v in row.iter_mut() {
-                    *v += noise * rng.normal();
-                }
-            }
-        }
+        common::reach_positions_2d(noise)
+    } else {
+        reach_demos(&common::reach_task_2d())
     }
-    file
 }
 
 fn range() -> KpRange {
@@ -119,6 +101,27 @@ fn distances(model: &TrainedModel, stiffness: Stiffness, paths: &CheckedDemos) -
     (per_demo, spread)
 }
 
+/// The three reproductions' largest distances to each demo's path, in mm.
+fn report(name: &str, baseline: &[f64], mismatched: &[f64], consistent: &[f64]) {
+    let r = range();
+    println!(
+        "{name}: largest distance to each demo's path (mm), K^P in [{}, {}]",
+        r.kp_min, r.kp_max
+    );
+    println!(
+        "  constant model, constant gains:          {}",
+        mm(baseline)
+    );
+    println!(
+        "  constant model, variable gains (before): {}",
+        mm(mismatched)
+    );
+    println!(
+        "  variable model, variable gains:          {}",
+        mm(consistent)
+    );
+}
+
 fn mm(v: &[f64]) -> String {
     v.iter()
         .map(|d| format!("{:.1}", d * 1e3))
@@ -144,22 +147,7 @@ fn check(name: &str, file: &DemosFile, smooth: Option<f64>) {
     let (baseline, _) = distances(&constant_model, constant, &truth);
     let (mismatched, _) = distances(&constant_model, variable, &truth);
     let (consistent, spread) = distances(&variable_model, variable, &truth);
-    println!(
-        "{name}: largest distance to each demo's path (mm), K^P in [{}, {}]",
-        r.kp_min, r.kp_max
-    );
-    println!(
-        "  constant model, constant gains:          {}",
-        mm(&baseline)
-    );
-    println!(
-        "  constant model, variable gains (before): {}",
-        mm(&mismatched)
-    );
-    println!(
-        "  variable model, variable gains:          {}",
-        mm(&consistent)
-    );
+    report(name, &baseline, &mismatched, &consistent);
     println!("  K^P eigenvalue ratio up to {spread:.2}");
 
     // The gains really vary, and driven with them the constant model drifts: the case tests
@@ -224,22 +212,7 @@ fn one_demo_alone_is_reproduced_with_variable_stiffness_as_with_constant() {
         mismatched.push(distances(&constant_model, variable, &truth).0[0]);
         consistent.push(distances(&variable_model, variable, &truth).0[0]);
     }
-    println!(
-        "each demo alone: largest distance to its path (mm), K^P in [{}, {}]",
-        r.kp_min, r.kp_max
-    );
-    println!(
-        "  constant model, constant gains:          {}",
-        mm(&baseline)
-    );
-    println!(
-        "  constant model, variable gains (before): {}",
-        mm(&mismatched)
-    );
-    println!(
-        "  variable model, variable gains:          {}",
-        mm(&consistent)
-    );
+    report("each demo alone", &baseline, &mismatched, &consistent);
     // The model holds the path with either gains, to a few millimetres of time stepping (the
     // same pbdlib recipe; larger gains make more of it), and the mismatch was decimetres.
     for (i, ((c, b), m)) in consistent

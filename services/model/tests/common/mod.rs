@@ -85,3 +85,33 @@ pub fn tp_gmm(
         input_dim: 1,
     }
 }
+
+/// The synthetic reach of the smoothing and stiffness tests: 2-D, start, goal and a distractor
+/// frame, 6 demos of 2 s at 100 Hz (seed 1).
+pub fn reach_task_2d() -> skillspring_model::synthetic::ReachTask {
+    skillspring_model::synthetic::ReachTask {
+        dim: 2,
+        demos: 6,
+        samples: 200,
+        dt: 0.01,
+        distractor: true,
+        seed: 1,
+    }
+}
+
+/// [`reach_task_2d`]'s demos as a sensor gives them: positions only (dx, ddx derived from x),
+/// with `noise` m of Gaussian noise (seeded) on every coordinate.
+pub fn reach_positions_2d(noise: f64) -> skillspring_proto::DemosFile {
+    let mut file = skillspring_model::synthetic::reach_demos(&reach_task_2d());
+    let mut rng = Rng::seed(42);
+    for demo in &mut file.demos {
+        demo.dx = None;
+        demo.ddx = None;
+        for row in &mut demo.x {
+            for v in row.iter_mut() {
+                *v += noise * rng.normal();
+            }
+        }
+    }
+    file
+}
