@@ -20,7 +20,7 @@ use skillspring_proto::{DemosFile, FramesFile, InputKind, ReproFile, Rows, Train
 
 use crate::error::CliError;
 use crate::io::{read_json, read_model, write_json};
-use crate::training::{StiffnessArg, TrainingArgs};
+use crate::training::{KpRangeArgs, StiffnessArg, TrainingArgs, RANGE_WITHOUT_VARIABLE};
 
 /// The Euclidean distance between two points of the same dimension.
 pub fn distance(a: &[f64], b: &[f64]) -> f64 {
@@ -92,12 +92,8 @@ pub struct ReproduceArgs {
     /// Constant gains (kp, kv of the model) or stiffness from the attractor's variability.
     #[arg(long, value_enum, default_value_t = StiffnessArg::Constant)]
     stiffness: StiffnessArg,
-    /// Variable stiffness range, lower bound (default kp / 2).
-    #[arg(long)]
-    kp_min: Option<f64>,
-    /// Variable stiffness range, upper bound (default 2 kp).
-    #[arg(long)]
-    kp_max: Option<f64>,
+    #[command(flatten)]
+    range: KpRangeArgs,
     /// Covariance of the GMR estimate: moment-matched (pbdlib) or the paper's sum h_i^2 S_i.
     #[arg(long, value_enum, default_value_t = CovarianceArg::Moment)]
     covariance: CovarianceArg,
@@ -137,8 +133,8 @@ impl ReproduceArgs {
             dt: self.dt,
             steps: self.steps,
             variable_stiffness: self.stiffness == StiffnessArg::Variable,
-            kp_min: self.kp_min,
-            kp_max: self.kp_max,
+            kp_min: self.range.kp_min,
+            kp_max: self.range.kp_max,
             covariance: match self.covariance {
                 CovarianceArg::Moment => CovarianceForm::MomentMatched,
                 CovarianceArg::Paper => CovarianceForm::Paper,
@@ -155,9 +151,7 @@ impl ReproduceArgs {
         let frames_file: FramesFile = read_json(&self.frames)?;
         let settings = self.choices().settings(&trained).map_err(|e| {
             CliError::Usage(match e {
-                ChoiceError::RangeWithoutVariable => {
-                    "--kp-min/--kp-max need --stiffness variable".into()
-                }
+                ChoiceError::RangeWithoutVariable => RANGE_WITHOUT_VARIABLE.into(),
                 ChoiceError::Invalid(e) => e.to_string(),
             })
         })?;

@@ -51,13 +51,23 @@ pub struct TrainingArgs {
     /// so that such a reproduction follows the demos (several EM fits: slower).
     #[arg(long, value_enum, default_value_t = StiffnessArg::Constant)]
     stiffness: StiffnessArg,
+    #[command(flatten)]
+    range: KpRangeArgs,
+}
+
+/// The range of variable stiffness (`skill train` and `skill reproduce`).
+#[derive(Args, Clone)]
+pub struct KpRangeArgs {
     /// Variable stiffness range, lower bound (default kp / 2).
     #[arg(long)]
-    kp_min: Option<f64>,
+    pub kp_min: Option<f64>,
     /// Variable stiffness range, upper bound (default 2 kp).
     #[arg(long)]
-    kp_max: Option<f64>,
+    pub kp_max: Option<f64>,
 }
+
+/// A range given with constant stiffness.
+pub const RANGE_WITHOUT_VARIABLE: &str = "--kp-min/--kp-max need --stiffness variable";
 
 /// Constant gains or stiffness from the attractor's variability (METHOD.md item 7), for
 /// training and reproduction alike.
@@ -106,15 +116,14 @@ impl TrainingArgs {
             s.phase_alpha = a;
         }
         s.smooth = self.smooth;
+        let KpRangeArgs { kp_min, kp_max } = self.range;
         s.variable_stiffness = match self.stiffness {
             StiffnessArg::Variable => Some(KpRange {
-                kp_min: self.kp_min.unwrap_or(self.kp / 2.0),
-                kp_max: self.kp_max.unwrap_or(self.kp * 2.0),
+                kp_min: kp_min.unwrap_or(self.kp / 2.0),
+                kp_max: kp_max.unwrap_or(self.kp * 2.0),
             }),
-            StiffnessArg::Constant if self.kp_min.is_some() || self.kp_max.is_some() => {
-                return Err(CliError::Usage(
-                    "--kp-min/--kp-max need --stiffness variable".into(),
-                ))
+            StiffnessArg::Constant if kp_min.is_some() || kp_max.is_some() => {
+                return Err(CliError::Usage(RANGE_WITHOUT_VARIABLE.into()))
             }
             StiffnessArg::Constant => None,
         };
