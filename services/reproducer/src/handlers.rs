@@ -7,7 +7,6 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use skillspring_model::offline::stiffness_mismatch;
-use skillspring_model::stiffness::Stiffness;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::ReproducerState;
 use skillspring_proto::link::{decode_payload, error_reply};
@@ -21,7 +20,9 @@ use skillspring_reproducer::guard::{
 };
 use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::Binding;
-use skillspring_reproducer::prepare::{pose_words, prepare_checked, Arrival, PrepareError, Slots};
+use skillspring_reproducer::prepare::{
+    loop_stiffness, pose_words, prepare_checked, Arrival, PrepareError, Slots,
+};
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 use zenoh::Session;
@@ -141,13 +142,7 @@ impl Follow {
                 drop(shared.models.put(Box::new(p)));
                 drop(guard);
                 tracing::info!(skill = %msg.skill, version = msg.version, "model handed to the loop");
-                let stiffness = match self.config.stiffness {
-                    Some((kp_min, kp_max)) => Stiffness::Variable { kp_min, kp_max },
-                    None => Stiffness::Constant {
-                        kp: msg.model.kp,
-                        kv: msg.model.kv,
-                    },
-                };
+                let stiffness = loop_stiffness(self.config.stiffness, msg.model.kp, msg.model.kv);
                 if let Some(warning) = stiffness_mismatch(&msg.model.settings, stiffness) {
                     tracing::warn!(skill = %msg.skill, version = msg.version, "{warning}");
                 }

@@ -135,6 +135,15 @@ pub fn prepare(
     prepare_checked(msg, bindings, slots, stiffness, input_frame, |_| Ok(())).map(|(p, _)| p)
 }
 
+/// The gains the loop drives a model with: `--variable-stiffness KP_MIN KP_MAX`, else the
+/// model's constant kp, kv.
+pub fn loop_stiffness(variable: Option<(f64, f64)>, kp: f64, kv: f64) -> Stiffness {
+    match variable {
+        Some((kp_min, kp_max)) => Stiffness::Variable { kp_min, kp_max },
+        None => Stiffness::Constant { kp, kv },
+    }
+}
+
 /// [`prepare`], with the model's shape passed through `check` (the binding) first; the shape
 /// comes back with the prepared model, for the binding to record.
 pub fn prepare_checked(
@@ -168,15 +177,8 @@ pub fn prepare_checked(
     if d > 3 || u > 3 || p > MAX_FRAMES {
         return Err(invalid(format!("the loop takes D <= 3, U <= 3 and at most {MAX_FRAMES} frames; this model has D = {d}, U = {u}, P = {p}")));
     }
-    let stiffness = match stiffness {
-        Some((kp_min, kp_max)) => Stiffness::Variable { kp_min, kp_max },
-        None => Stiffness::Constant {
-            kp: model.info.kp,
-            kv: model.info.kv,
-        },
-    };
     let options = ReproducerOptions {
-        stiffness,
+        stiffness: loop_stiffness(stiffness, model.info.kp, model.info.kv),
         covariance: Default::default(),
         gmr_reg: GMR_REG,
         relevance: true,
