@@ -15,19 +15,15 @@ import sys
 import common
 
 
-def main(argv=None) -> int:
-    args = common.parser(__doc__).parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    arms = common.learn_and_plan(args, "clap", components=4)
-    figures = {}
+def figures(arms: dict) -> dict:
+    out = {}
     for arm, a in arms.items():
         r = a["plan"].relevance
         j = {name: a["names"].index(name) for name in common.FRAMES}
-        figures[arm] = {"other_hand_min": float(r[:, j["other_hand"]].min()), "box_max": float(r[:, j["box"]].max())}
-        print(f"{arm} arm: other_hand relevance >= {figures[arm]['other_hand_min']:.4f}, box <= {figures[arm]['box_max']:.2e}")
-    common.summary("clap", figures, common.figure("clap", arms, args.out))
-    return 0
+        out[arm] = {"other_hand_min": float(r[:, j["other_hand"]].min()), "box_max": float(r[:, j["box"]].max())}
+        print(f"{arm} arm: other_hand relevance >= {out[arm]['other_hand_min']:.4f}, box <= {out[arm]['box_max']:.2e}")
+    return out
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(common.main(__doc__, "clap", 4, figures))

@@ -180,7 +180,15 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
     return path
 
 
-def summary(task: str, figures: dict, path: Path) -> None:
-    """The figures as one JSON line (the test reads it) and the picture written."""
-    print(f"{task} figures: {json.dumps(figures)}")
+def main(description: str, task: str, components: int, figures, argv=None, figure_options=None, **train) -> int:
+    """One example from start to end: parse the flags, learn and plan both arms
+    ([`learn_and_plan`]), ``figures(arms)`` (printing its lines, returning a dict), then the
+    figures as one JSON line (the test reads it), the Fig. 5 panel and the picture written.
+    ``figure_options(arms)`` gives the panel's options (``per_axis``, ``marks``)."""
+    args = parser(description).parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    arms = learn_and_plan(args, task, components, **train)
+    print(f"{task} figures: {json.dumps(figures(arms))}")
+    path = figure(task, arms, args.out, **(figure_options(arms) if figure_options else {}))
     print(f"wrote {path}")
+    return 0

@@ -18,27 +18,22 @@ import common
 VERTICAL = 2
 
 
-def main(argv=None) -> int:
-    args = common.parser(__doc__).parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    arms = common.learn_and_plan(args, "sweep", components=6)
-    figures = {}
+def figures(arms: dict) -> dict:
+    out = {}
     for arm, a in arms.items():
         r = a["plan"].relevance_axes  # (N, P, D)
         torso, box = a["names"].index("torso"), a["names"].index("box")
         horizontal = r[:, torso, :VERTICAL].max(axis=1)
-        figures[arm] = {
+        f = out[arm] = {
             "torso_vertical_min": float(r[:, torso, VERTICAL].min()),
             "torso_horizontal_max": float(horizontal.max()),
             "ratio_min": float((r[:, torso, VERTICAL] / horizontal).min()),
             "box_max": float(r[:, box, :].max()),
         }
-        f = figures[arm]
         print(f"{arm} arm: torso vertical relevance >= {f['torso_vertical_min']:.3f}, horizontal <= "
               f"{f['torso_horizontal_max']:.3f} (ratio >= {f['ratio_min']:.1f}); box <= {f['box_max']:.3f} on every axis")  # fmt: skip
-    common.summary("sweep", figures, common.figure("sweep", arms, args.out, per_axis=True))
-    return 0
+    return out
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(common.main(__doc__, "sweep", 6, figures, figure_options=lambda arms: {"per_axis": True}))

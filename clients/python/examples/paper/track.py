@@ -47,30 +47,33 @@ def spans(t: np.ndarray, mask: np.ndarray, label: str) -> list:
     return out
 
 
-def main(argv=None) -> int:
-    args = common.parser(__doc__).parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    arms = common.learn_and_plan(args, "track", components=3, input="task", init="kmeans")
+def sides(arms: dict) -> dict:
+    """Steps with the box on the robot's right and on its left."""
     y = lateral(arms["right"]["situation"])
-    t = arms["right"]["plan"].t
-    sides = {"right": y < -SIDE, "left": y > SIDE}
-    figures = {}
+    return {"right": y < -SIDE, "left": y > SIDE}
+
+
+def figures(arms: dict) -> dict:
+    out = {}
     for arm, a in arms.items():
         r = a["plan"].relevance
         names = a["names"]
-        figures[arm] = {}
-        for side, mask in sides.items():
+        out[arm] = {}
+        for side, mask in sides(arms).items():
             mean = r[mask].mean(axis=0)
             best = np.bincount(r[mask].argmax(axis=1), minlength=len(names))
-            figures[arm][side] = {"steps": int(mask.sum()), "mean": dict(zip(names, map(float, mean))),
-                                  "most_relevant": dict(zip(names, map(int, best)))}  # fmt: skip
+            out[arm][side] = {"steps": int(mask.sum()), "mean": dict(zip(names, map(float, mean))),
+                              "most_relevant": dict(zip(names, map(int, best)))}  # fmt: skip
             top = names[int(mean.argmax())]
             print(f"{arm} arm, box on the {side} ({mask.sum()} steps): {top} most relevant on average "
                   f"({mean.max():.3f}), and at {best.max()} steps of {mask.sum()}")  # fmt: skip
-    marks = spans(t, sides["right"], "R") + spans(t, sides["left"], "L")
-    common.summary("track", figures, common.figure("track", arms, args.out, marks=marks))
-    return 0
+    return out
+
+
+def shading(arms: dict) -> dict:
+    t, s = arms["right"]["plan"].t, sides(arms)
+    return {"marks": spans(t, s["right"], "R") + spans(t, s["left"], "L")}
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(common.main(__doc__, "track", 3, figures, figure_options=shading, input="task", init="kmeans"))
