@@ -8,26 +8,35 @@
  *                                      "skillspring::RobotState"), published by the joint side
  *                                      once per period;
  *   "skillspring/<robot>/state-ready"  event, notified by the joint side after each state;
- *   "skillspring/<robot>/command"      blackboard with key type uint64_t (Rust u64) and
- *                                      SKILLSPRING_COMMAND_SLOTS entries, keys 0..15, each a
- *                                      skillspring_command (type name "skillspring::Command")
- *                                      initialised to all zeroes; written by the reproducer.
+ *   "skillspring/<robot>/command"      effector 0's command board: a blackboard with key type
+ *                                      uint64_t (Rust u64) and SKILLSPRING_COMMAND_SLOTS
+ *                                      entries, keys 0..15, each a skillspring_command (type
+ *                                      name "skillspring::Command") initialised to all zeroes;
+ *                                      written by the reproducer of effector 0;
+ *   "skillspring/<robot>/command/1"    effector 1's command board, the same, written by the
+ *                                      reproducer of effector 1 (a second arm is a second
+ *                                      reproducer, --effector 1: a blackboard has one writer).
  *
- * What a joint-control process (the blackboard's reader) must do with the command board:
+ * What a joint-control process (the blackboards' reader) must do with each effector's command
+ * board (a one-armed controller needs effector 0's only):
  *   1. Open it, or create it with the 16 zeroed entries if it does not exist; attach one
  *      reader and take an entry handle for every key 0..SKILLSPRING_COMMAND_SLOTS-1, once,
  *      outside the control loop.
  *   2. Every period read all 16 entries and take the one with the greatest sent_ns as the
  *      newest command. sent_ns == 0 is an unwritten (or released) entry, never a command.
+ *      A command on effector n's board drives effector n only, with its effectors[n] entry;
+ *      its other entries are not read.
  *      The reproducer writes slot 0; a slot above 0 is written only when a dead writer's claim
  *      on the lower ones could not be released, and entries of dead writers keep their last
  *      command (older sent_ns), so the greatest sent_ns is always the live writer's.
  *   3. Take a command once per change of (seq, sent_ns), and only if it answers a state of
  *      this run (state_timestamp_ns not before the first state published, state_seq not a
- *      state not published yet) for 1..effector_count effectors with finite accelerations;
- *      a command is fresh while state_seq is one of the last few states published (the
- *      watchdog, 3 periods in skillspring-joint-sim): without a fresh command hold (decelerate
- *      to rest) and set SKILLSPRING_STATE_HOLDING.
+ *      state not published yet) with effector_count above n and at most the state's, and a
+ *      finite acceleration for effector n; a command is fresh while state_seq is one of the
+ *      last few states published (the watchdog, 3 periods in skillspring-joint-sim): without
+ *      a fresh command hold effector n (decelerate to rest) and set SKILLSPRING_STATE_HOLDING
+ *      and SKILLSPRING_STATE_HELD(n). Each effector has its own watchdog: one arm's
+ *      reproducer stopping holds that arm only.
  *   4. After a writer dies (SIGKILL, crash): nothing beyond 3. The watchdog holds; the
  *      restarted reproducer removes the dead node's resources, takes the single writer port
  *      and releases the entry claims the dead writer left (which iceoryx2 0.10 itself never
@@ -51,9 +60,11 @@
 #define SKILLSPRING_COMMAND_SLOTS 16u
 #define SKILLSPRING_COMMAND_KEY 0u
 /* skillspring_robot_state.flags: */
-/* the joint side is holding (decelerating to rest): no fresh command within its watchdog, or
- * the fresh command has SKILLSPRING_COMMAND_HOLD */
+/* the joint side is holding an effector (decelerating it to rest): no fresh command on its
+ * board within the watchdog, or the fresh command has SKILLSPRING_COMMAND_HOLD */
 #define SKILLSPRING_STATE_HOLDING 1u
+/* which effectors are held: bit 8 + n for effector n (set with SKILLSPRING_STATE_HOLDING) */
+#define SKILLSPRING_STATE_HELD(n) (1u << (8u + (n)))
 /* the command of the period before this state broke one of the joint side's limits (maximum
  * acceleration or velocity, the workspace box) and was clamped to them; cleared by the first
  * period the command is applied unclamped */
@@ -96,7 +107,7 @@ typedef struct {
     uint64_t state_seq; /* the RobotState.seq answered */
     uint64_t state_timestamp_ns;
     uint64_t sent_ns;
-    uint32_t effector_count; /* 1..the state's count: the effectors beyond it are held */
+    uint32_t effector_count; /* the state's count; effector n's board needs it above n */
     uint32_t flags; /* SKILLSPRING_COMMAND_* */
     skillspring_effector_command effectors[SKILLSPRING_MAX_EFFECTORS];
 } skillspring_command;

@@ -4,9 +4,11 @@
 //! `skillspring-joint-sim` through iceoryx2's C/C++ bindings.
 //!
 //! Per robot id: the joint side publishes `RobotState` on `skillspring/<robot>/state` every
-//! period and notifies `skillspring/<robot>/state-ready`; the reproducer answers with a
-//! `Command`, written to the blackboard `skillspring/<robot>/command` (key 0, see
-//! [`command_board`]), that echoes the state's sequence number.
+//! period and notifies `skillspring/<robot>/state-ready`; the reproducer of effector n answers
+//! with a `Command`, written to that effector's blackboard (`skillspring/<robot>/command` for
+//! effector 0, `skillspring/<robot>/command/<n>` for the others; key 0, see [`command_board`]),
+//! that echoes the state's sequence number. One board per effector because a blackboard has a
+//! single writer: two arms are two reproducers, each answering the same states.
 //! Positions are 3-D; a 2-D skill uses the first two components.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -15,8 +17,8 @@ use iceoryx2::prelude::ZeroCopySend;
 /// pose sources without shared memory know it too).
 pub use crate::MAX_EFFECTORS;
 
-/// `RobotState::flags`: the joint side is holding: no fresh command within its watchdog, or
-/// the fresh command says `COMMAND_HOLD`.
+/// `RobotState::flags`: the joint side is holding an effector: no fresh command on its board
+/// within the watchdog, or the fresh command says `COMMAND_HOLD`; [`state_held`] says which.
 pub const STATE_HOLDING: u32 = 1;
 /// `RobotState::flags`: in the period before this state the command broke one of the joint
 /// side's limits (maximum acceleration or velocity, the workspace box) and was clamped to them;
@@ -31,6 +33,12 @@ pub const COMMAND_STALE_FRAME: u32 = 2;
 /// lifecycle state but `Running` and `Done` (`crate::lifecycle`) and when it cannot compute a
 /// command (a failed tick), so that holding is a command, not silence.
 pub const COMMAND_HOLD: u32 = 4;
+
+/// The `RobotState::flags` bit that says effector `effector` is held (bits 8 and up; with
+/// `STATE_HOLDING` set whenever one of them is).
+pub const fn state_held(effector: usize) -> u32 {
+    1 << (8 + effector)
+}
 
 /// One effector's measured state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
@@ -88,8 +96,8 @@ pub struct Command {
     pub state_timestamp_ns: u64,
     /// CLOCK_MONOTONIC time the command was sent (ns).
     pub sent_ns: u64,
-    /// Effectors driven, `1..=RobotState::effector_count`: the joint side holds (decelerates
-    /// to rest) the effectors beyond them.
+    /// `RobotState::effector_count` of the state answered; a command on effector n's board
+    /// drives only `effectors[n]` (n below this count), the other entries are not read.
     pub effector_count: u32,
     /// `COMMAND_*` bits.
     pub flags: u32,
@@ -101,7 +109,8 @@ pub struct Command {
 pub struct ShmServices {
     pub state: String,
     pub state_ready: String,
-    pub command: String,
+    /// The command board of each effector.
+    pub command: [String; MAX_EFFECTORS],
 }
 
 impl ShmServices {
@@ -109,7 +118,11 @@ impl ShmServices {
         ShmServices {
             state: format!("skillspring/{robot}/state"),
             state_ready: format!("skillspring/{robot}/state-ready"),
-            command: format!("skillspring/{robot}/command"),
+            // Effector 0 keeps the plain name: a one-arm controller reads one board.
+            command: std::array::from_fn(|e| match e {
+                0 => format!("skillspring/{robot}/command"),
+                e => format!("skillspring/{robot}/command/{e}"),
+            }),
         }
     }
 }
@@ -149,21 +162,27 @@ pub const COMMAND_SLOTS: u64 = 16;
 /// The first command slot.
 pub const COMMAND_KEY: u64 = 0;
 
-/// The robot's command blackboard (one `Command` entry, latest value wins): opened if it
-/// exists, else created; either side may come first, and a restarted side finds it again.
+/// The command blackboard of the robot's effector `effector` (below `MAX_EFFECTORS`; newest
+/// command of its entries wins): opened if it exists, else created; either side may come
+/// first, and a restarted side finds it again.
 /// Commands travel on a blackboard rather than publish-subscribe because iceoryx2 0.10's
 /// publisher allocates a small shared-state object per loaned sample, which the real-time loop
 /// must not do; a blackboard update is a lock-free copy into shared memory.
 pub fn command_board(
     node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
     robot: &str,
+    effector: usize,
 ) -> Result<
     iceoryx2::service::port_factory::blackboard::PortFactory<iceoryx2::service::ipc::Service, u64>,
     String,
 > {
     use iceoryx2::prelude::ServiceName;
-    let name = ServiceName::new(&ShmServices::for_robot(robot).command)
-        .map_err(|e| format!("service name: {e:?}"))?;
+    let service = ShmServices::for_robot(robot)
+        .command
+        .get(effector)
+        .cloned()
+        .ok_or_else(|| format!("a robot has effectors 0..{MAX_EFFECTORS}, not {effector}"))?;
+    let name = ServiceName::new(&service).map_err(|e| format!("service name: {e:?}"))?;
     let mut last = String::new();
     for _ in 0..50 {
         let opened = match node
@@ -185,8 +204,7 @@ pub fn command_board(
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     Err(format!(
-        "cannot open or create the command blackboard {}: {last}",
-        ShmServices::for_robot(robot).command
+        "cannot open or create the command blackboard {service}: {last}"
     ))
 }
 
@@ -476,7 +494,7 @@ mod tests {
     #[test]
     fn a_dead_writers_claim_is_released_and_its_slot_taken_back() {
         let node = node("release");
-        let board = command_board(&node, "claims").unwrap();
+        let board = command_board(&node, "claims", 0).unwrap();
         let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
         let reader = board.reader_builder().create().unwrap();
         let entries = command_entries(&reader).unwrap();
@@ -520,7 +538,7 @@ mod tests {
     #[test]
     fn when_every_slot_is_claimed_the_error_names_the_fix() {
         let node = node("full");
-        let board = command_board(&node, "claims").unwrap();
+        let board = command_board(&node, "claims", 0).unwrap();
         let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
         let held: Vec<_> = (0..COMMAND_SLOTS)
             .map(|key| writer.entry::<Command>(&key).unwrap())

@@ -83,6 +83,13 @@ fn rows() -> Vec<Row> {
         conversion,
         rust,
     }));
+    // Each effector's held bit, the header's macro against `state_held`.
+    rows.extend((0..MAX_EFFECTORS).map(|e| Row {
+        name: format!("SKILLSPRING_STATE_HELD({e})"),
+        c: format!("SKILLSPRING_STATE_HELD({e})"),
+        conversion: "%u",
+        rust: state_held(e) as usize,
+    }));
     rows
 }
 

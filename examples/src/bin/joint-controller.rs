@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ready = node.service_builder(&ServiceName::new(&names.state_ready)?);
     let ready = ready.event().open_or_create()?;
     let notifier = ready.notifier_builder().create()?;
-    let board = command_board(&node, &args.robot)?;
+    let board = command_board(&node, &args.robot, 0)?; // one arm: effector 0's board
     let reader = board.reader_builder().create()?;
     let entries = command_entries(&reader)?; // all slots: the newest command wins
 
@@ -64,7 +64,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         // REAL ROBOT: read the measured position and velocity (encoders, forward kinematics).
         (s.seq, s.timestamp_ns) = (seq, monotonic_ns());
-        s.flags = if drive { 0 } else { STATE_HOLDING };
+        s.flags = if drive {
+            0
+        } else {
+            STATE_HOLDING | state_held(0)
+        };
         recent[seq as usize % 3] = (seq, s.timestamp_ns);
         publisher.loan_uninit()?.write_payload(s).send()?;
         notifier.notify()?;

@@ -7,17 +7,18 @@
 //! 1. wake at the deadline (record the lateness; a whole period late or more skips the missed
 //!    deadlines, which are still integrated, so simulated time keeps to the wall clock, but
 //!    held: see step 5);
-//! 2. read the command blackboard (a copy of the newest command; a new one is checked once);
-//!    after a reproducer crash, re-attach to a replaced board (while holding only);
-//! 3. decide the drive (`decide`): a command is *fresh* while it answers one of the last
-//!    `watchdog` states published (the first fresh one marks the reproducer attached: the
-//!    periods missed from then on are also counted as `missed_after_attach`); a fresh ACTIVE command drives its `effector_count`
-//!    effectors, clamped to the limits (`limits.rs`; counted, `STATE_LIMITED`), anything else
-//!    holds them (decelerate to rest), the effectors the command does not drive too; no fresh
-//!    command at all is a watchdog hold (`STATE_HOLDING`), and a fresh `COMMAND_HOLD` command
-//!    is the same hold, asked for; in teach mode (`--teach`) all of this is decided and
-//!    counted as usual, then the command is dropped (`ignored_commands`): every effector rests
-//!    under the teach damping and the state says `STATE_HOLDING`;
+//! 2. read each effector's command blackboard (a copy of its newest command; a new one is
+//!    checked once); after a reproducer crash, re-attach to a replaced board (while that
+//!    effector holds only);
+//! 3. decide each effector's drive (`decide`): a command is *fresh* while it answers one of the
+//!    last `watchdog` states published (the first fresh one marks its effector attached: the
+//!    periods missed from then on are also counted as `missed_after_attach`); a fresh ACTIVE
+//!    command on effector n's board drives effector n, clamped to the limits (`limits.rs`;
+//!    counted, `STATE_LIMITED`), anything else holds it (decelerate to rest); no fresh command
+//!    at all is a watchdog hold, and a fresh `COMMAND_HOLD` command is the same hold, asked
+//!    for (`STATE_HOLDING` and the effector's `state_held` bit); in teach mode (`--teach`) all
+//!    of this is decided and counted as usual, then the commands are dropped
+//!    (`ignored_commands`): every effector rests under the teach damping and is held;
 //! 4. start the pushes that are due (zenoh queue, script);
 //! 5. integrate the plant over the period, the command for one period only (`integrate`);
 //! 6. publish the state (sequence = states published so far) and notify `state-ready`; write
@@ -25,13 +26,14 @@
 //!    read by the zenoh pose publisher, never waited on).
 //!
 //! So the state published at deadline k is the plant after the period driven by the command
-//! answering state k-1: the one-step closed loop a reproducer integrating eq. 1 expects.
+//! answering state k-1: the one-step closed loop a reproducer integrating eq. 1 expects. Two
+//! arms are two reproducers answering the same states, each on its effector's board.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use skillspring_proto::shm::{
-    monotonic_ns, Command, EffectorState, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, MAX_EFFECTORS,
-    STATE_HOLDING, STATE_LIMITED,
+    monotonic_ns, state_held, Command, EffectorState, RobotState, COMMAND_ACTIVE, COMMAND_HOLD,
+    MAX_EFFECTORS, STATE_HOLDING, STATE_LIMITED,
 };
 
 use crate::clock::wait_until;
@@ -49,13 +51,13 @@ pub struct Inputs<'a> {
     pub stop: &'a AtomicBool,
     pub pushes: &'a PushQueue,
     pub status: &'a LoopStatus,
-    /// Set by the monitor when the command board this loop reads was replaced.
-    pub reattach: &'a AtomicBool,
+    /// Set by the monitor when an effector's command board this loop reads was replaced.
+    pub reattach: &'a [AtomicBool; MAX_EFFECTORS],
     /// Written every period with the state's positions, for the pose publisher.
     pub poses: &'a PoseSnapshot,
 }
 
-/// The watchdog's view of the newest command.
+/// The watchdog's view of the newest command on one effector's board.
 #[derive(Debug, Clone, Copy)]
 pub struct Watchdog {
     periods: u64,
@@ -84,22 +86,25 @@ impl Watchdog {
         }
     }
 
-    /// Takes a received command if it answers a state of this run (`next_seq`: the sequence the
-    /// next state will get) for 1 to `effectors` effectors (the rest are held) with finite
-    /// accelerations; the one with the newest state wins.
+    /// Takes a command received on effector `effector`'s board if it answers a state of this
+    /// run (`next_seq`: the sequence the next state will get) of a robot with `effectors`
+    /// effectors (its count: above `effector`, at most `effectors`) with a finite acceleration
+    /// for `effector` (the other entries are not read); the one with the newest state wins.
     pub fn offer(
         &mut self,
         command: Command,
         next_seq: u64,
+        effector: usize,
         effectors: usize,
     ) -> Result<(), Refused> {
-        let driven = command.effector_count as usize;
-        if driven == 0 || driven > effectors {
+        let count = command.effector_count as usize;
+        if count <= effector || count > effectors {
             return Err(Refused::EffectorCount);
         }
-        if !command.effectors[..driven]
+        if !command.effectors[effector]
+            .acceleration
             .iter()
-            .all(|e| e.acceleration.iter().all(|a| a.is_finite()))
+            .all(|a| a.is_finite())
         {
             return Err(Refused::NotFinite);
         }
@@ -142,8 +147,8 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         slot += skipped;
         let grid_s = (slot * period_ns) as f64 * 1e-9;
 
-        // 2. The newest command; 3. the drive.
-        l.read_command(ports, inputs.reattach);
+        // 2. The newest commands; 3. the drive.
+        l.read_commands(ports, inputs.reattach);
         let commanded = l.drive();
 
         // 4. Pushes due now.
@@ -152,7 +157,7 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         // 5. Integrate (the skipped periods held).
         let clamped = integrate(
             &mut l.plant[..settings.effectors],
-            commanded.as_ref(),
+            &commanded,
             skipped,
             &mut l.pulses,
             settings,
@@ -176,17 +181,18 @@ struct Period<'a> {
     counters: Counters,
     pulses: ActivePushes,
     next_scripted: usize,
-    /// The robot is held (at rest) until the first command.
-    holding: bool,
-    /// Held by the watchdog (no fresh command), the part of `holding` its counters are about.
+    /// Each effector is held (at rest) until its first command.
+    held: [bool; MAX_EFFECTORS],
+    /// Held by the watchdog (no fresh command on an effector in use, see `drive`), the part
+    /// of the holds the counters are about.
     starved: bool,
-    /// A fresh command was seen (`Counts::missed_after_attach`).
-    attached: bool,
+    /// A fresh command was seen on the effector's board (`Counts::missed_after_attach`).
+    attached: [bool; MAX_EFFECTORS],
     /// The sequence the next published state gets.
     seq: u64,
-    watchdog: Watchdog,
-    /// (seq, sent_ns) of the last command read, so that each is checked once.
-    last_command: (u64, u64),
+    watchdog: [Watchdog; MAX_EFFECTORS],
+    /// (seq, sent_ns) of the last command read on each board, so that each is checked once.
+    last_command: [(u64, u64); MAX_EFFECTORS],
 }
 
 impl<'a> Period<'a> {
@@ -201,12 +207,12 @@ impl<'a> Period<'a> {
             counters: Counters::new(),
             pulses: ActivePushes::default(),
             next_scripted: 0,
-            holding: true,
+            held: [true; MAX_EFFECTORS],
             starved: true,
-            attached: false,
+            attached: [false; MAX_EFFECTORS],
             seq: 0,
-            watchdog: Watchdog::new(settings.watchdog, t0),
-            last_command: (0, 0),
+            watchdog: [Watchdog::new(settings.watchdog, t0); MAX_EFFECTORS],
+            last_command: [(0, 0); MAX_EFFECTORS],
         }
     }
 
@@ -221,28 +227,32 @@ impl<'a> Period<'a> {
         skipped
     }
 
-    /// Step 2: the newest command, checked once when it changes. Re-attaching to a replaced
-    /// command board (after a reproducer crashed) is the one step here that does file-system
-    /// work and allocates: it happens only while holding, on the monitor's word.
-    fn read_command(&mut self, ports: &mut RobotPorts, reattach: &AtomicBool) {
-        let c = &mut self.counters;
-        if self.holding && reattach.swap(false, Ordering::Relaxed) {
-            match ports.reattach_commands() {
-                Ok(()) => c.counts.command_reattaches += 1,
-                Err(_) => c.counts.reattach_errors += 1,
+    /// Step 2: each effector's newest command, checked once when it changes. Re-attaching to
+    /// a replaced command board (after a reproducer crashed) is the one step here that does
+    /// file-system work and allocates: it happens only while that effector holds, on the
+    /// monitor's word.
+    fn read_commands(&mut self, ports: &mut RobotPorts, reattach: &[AtomicBool; MAX_EFFECTORS]) {
+        for (e, reattach) in reattach.iter().enumerate().take(self.settings.effectors) {
+            let c = &mut self.counters;
+            if self.held[e] && reattach.swap(false, Ordering::Relaxed) {
+                match ports.reattach_commands(e) {
+                    Ok(()) => c.counts.command_reattaches += 1,
+                    Err(_) => c.counts.reattach_errors += 1,
+                }
             }
+            self.read_command(ports.command(e), e);
         }
-        let command = ports.command();
+    }
+
+    fn read_command(&mut self, command: Command, e: usize) {
+        let c = &mut self.counters;
         // `sent_ns` 0 is `Command::default()`, what a fresh board holds: not a command.
-        if command.sent_ns == 0 || (command.seq, command.sent_ns) == self.last_command {
+        if command.sent_ns == 0 || (command.seq, command.sent_ns) == self.last_command[e] {
             return;
         }
-        self.last_command = (command.seq, command.sent_ns);
+        self.last_command[e] = (command.seq, command.sent_ns);
         c.counts.commands_received += 1;
-        match self
-            .watchdog
-            .offer(command, self.seq, self.settings.effectors)
-        {
+        match self.watchdog[e].offer(command, self.seq, e, self.settings.effectors) {
             Ok(()) => c
                 .answer_ns
                 .saturating_record(command.sent_ns.saturating_sub(command.state_timestamp_ns)),
@@ -252,32 +262,50 @@ impl<'a> Period<'a> {
         }
     }
 
-    /// Step 3: the command that drives this period (a copy: the plant is integrated next).
-    fn drive(&mut self) -> Option<Command> {
-        let fresh = self.watchdog.fresh(self.seq);
+    /// Step 3: the command that drives each effector this period (copies: the plant is
+    /// integrated next). The counters are the robot's: a period is a missed command when an
+    /// effector in use has no fresh one, in use being an effector whose board has had one (and
+    /// before any has, effector 0: the start-up periods), so that an arm nobody drives on a
+    /// two-armed robot is held without counting as a reproducer's miss.
+    fn drive(&mut self) -> [Option<Command>; MAX_EFFECTORS] {
+        let mut commanded = [None; MAX_EFFECTORS];
+        let mut starved = false;
+        for (e, out) in commanded
+            .iter_mut()
+            .enumerate()
+            .take(self.settings.effectors)
+        {
+            let fresh = self.watchdog[e].fresh(self.seq);
+            self.attached[e] |= fresh.is_some();
+            let (command, hold) = decide(fresh);
+            starved |= hold == Some(Hold::Watchdog) && self.attached[e];
+            self.held[e] = hold.is_some();
+            *out = command.copied();
+        }
+        // Before the first fresh command on any board: the start-up periods, missed.
+        let any_attached = self.attached.iter().any(|&a| a);
+        starved |= !any_attached;
         let c = &mut self.counters.counts;
-        // From the first fresh command on, the reproducer is attached: the periods it misses
-        // from then on are counted apart from the start-up ones.
-        self.attached |= fresh.is_some();
-        c.periods_after_attach += self.attached as u64;
-        let (mut commanded, hold) = decide(fresh);
-        if hold == Some(Hold::Watchdog) {
+        // From the first fresh command on, a reproducer is attached: the periods missed from
+        // then on are counted apart from the start-up ones.
+        c.periods_after_attach += any_attached as u64;
+        if starved {
             c.missed_commands += 1;
-            c.missed_after_attach += self.attached as u64;
+            c.missed_after_attach += any_attached as u64;
             if !self.starved {
                 c.hold_entries += 1;
             }
         }
-        self.starved = hold == Some(Hold::Watchdog);
-        self.holding = hold.is_some();
-        // Teach mode: zero stiffness. The command was judged as usual (the watchdog and its
+        self.starved = starved;
+        // Teach mode: zero stiffness. The commands were judged as usual (the watchdog and its
         // counters), but nothing drives the effectors: they rest, and only pushes move them.
         if self.settings.teach_damping.is_some() {
-            c.ignored_commands += commanded.is_some() as u64;
-            commanded = None;
-            self.holding = true;
+            for (held, command) in self.held.iter_mut().zip(&mut commanded) {
+                c.ignored_commands += command.take().is_some() as u64;
+                *held = true;
+            }
         }
-        commanded.copied()
+        commanded
     }
 
     /// Step 4: the pushes queued by zenoh, and the scripted ones due by `grid_s`.
@@ -308,7 +336,7 @@ impl<'a> Period<'a> {
             seq: self.seq,
             timestamp_ns: monotonic_ns(),
             effector_count: effectors as u32,
-            flags: state_flags(self.holding, clamped),
+            flags: state_flags(&self.held[..effectors], clamped),
             effectors: [EffectorState::default(); MAX_EFFECTORS],
         };
         for (out, mass) in state.effectors[..effectors].iter_mut().zip(&self.plant) {
@@ -342,7 +370,7 @@ impl<'a> Period<'a> {
             .saturating_record(monotonic_ns().saturating_sub(woke));
         self.seq += 1;
         c.counts.periods = self.seq;
-        if self.holding {
+        if self.held[..effectors].iter().any(|&h| h) {
             c.counts.held_periods += 1;
         }
     }
@@ -392,9 +420,10 @@ pub fn decide(fresh: Option<&Command>) -> (Option<&Command>, Option<Hold>) {
 }
 
 /// Step 5: integrates `plant` over this period and the `skipped` ones before it, and says
-/// which limits the command took. The command drives one period only, the one after the
-/// state it answers (what it was computed for), clamped to the limits; its effectors beyond
-/// `effector_count` and every skipped period are held (decelerate to rest, `a = -D v`, D the
+/// which limits the commands took. `commanded[e]` (effector e's board) drives effector e for
+/// one period only, the one after the state it answers (what it was computed for), clamped to
+/// the limits; an effector without one and every skipped period are held (decelerate to
+/// rest, `a = -D v`, D the
 /// hold damping, or in teach mode, where no command comes this far, the teach damping:
 /// `a = F / m - c v` for a hand moved by pushes alone).
 /// Why hold the skipped periods rather than integrate the command over them: the command is
@@ -405,7 +434,7 @@ pub fn decide(fresh: Option<&Command>) -> (Option<&Command>, Option<Hold>) {
 /// the next fresh command resumes from the measured state. Pushes act in every period.
 pub fn integrate(
     plant: &mut [PointMass],
-    commanded: Option<&Command>,
+    commanded: &[Option<Command>],
     skipped: u64,
     pulses: &mut ActivePushes,
     settings: &Settings,
@@ -417,8 +446,8 @@ pub fn integrate(
     let mut clamped = Clamped::default();
     let forces = pulses.forces_this_period();
     for (e, mass) in plant.iter_mut().enumerate() {
-        let drive = match commanded {
-            Some(c) if e < c.effector_count as usize => {
+        let drive = match commanded.get(e) {
+            Some(Some(c)) => {
                 let (a, why) = settings.limits.clamp(
                     c.effectors[e].acceleration,
                     mass.position,
@@ -441,11 +470,11 @@ pub fn integrate(
     clamped
 }
 
-/// The state's `STATE_*` bits after a period.
-pub fn state_flags(holding: bool, clamped: Clamped) -> u32 {
+/// The state's `STATE_*` bits after a period in which the effectors `held` were held.
+pub fn state_flags(held: &[bool], clamped: Clamped) -> u32 {
     let mut flags = 0;
-    if holding {
-        flags |= STATE_HOLDING;
+    for (e, _) in held.iter().enumerate().filter(|(_, &h)| h) {
+        flags |= STATE_HOLDING | state_held(e);
     }
     if clamped.any() {
         flags |= STATE_LIMITED;
@@ -490,16 +519,16 @@ mod tests {
         let mut w = Watchdog::new(3, 1_000);
         assert!(w.fresh(0).is_none());
         // The answer to state 9 arrives before state 10 is published.
-        w.offer(answer(9, 5_000), 10, 1).unwrap();
+        w.offer(answer(9, 5_000), 10, 0, 1).unwrap();
         for next in 10..=12 {
             assert_eq!(w.fresh(next).map(|c| c.state_seq), Some(9), "{next}");
         }
         // States 10, 11 and 12 went unanswered: hold from state 13 on.
         assert!(w.fresh(13).is_none());
         // A late answer to an older state does not replace a newer one.
-        w.offer(answer(8, 4_000), 13, 1).unwrap();
+        w.offer(answer(8, 4_000), 13, 0, 1).unwrap();
         assert!(w.fresh(13).is_none());
-        w.offer(answer(12, 8_000), 13, 1).unwrap();
+        w.offer(answer(12, 8_000), 13, 0, 1).unwrap();
         assert_eq!(w.fresh(13).map(|c| c.state_seq), Some(12));
     }
 
@@ -507,23 +536,35 @@ mod tests {
     fn commands_this_run_could_not_have_caused_are_refused() {
         let mut w = Watchdog::new(3, 1_000);
         // A state not published yet.
-        assert_eq!(w.offer(answer(10, 5_000), 10, 1), Err(Refused::FutureState));
+        assert_eq!(
+            w.offer(answer(10, 5_000), 10, 0, 1),
+            Err(Refused::FutureState)
+        );
         // A state of an earlier run (stamped before this one started).
-        assert_eq!(w.offer(answer(2, 500), 10, 1), Err(Refused::EarlierRun));
+        assert_eq!(w.offer(answer(2, 500), 10, 0, 1), Err(Refused::EarlierRun));
         let mut two = answer(9, 5_000);
         two.effector_count = 2;
-        assert_eq!(w.offer(two, 10, 1), Err(Refused::EffectorCount));
+        assert_eq!(w.offer(two, 10, 0, 1), Err(Refused::EffectorCount));
         let mut nan = answer(9, 5_000);
         nan.effectors[0].acceleration[1] = f64::NAN;
-        assert_eq!(w.offer(nan, 10, 1), Err(Refused::NotFinite));
+        assert_eq!(w.offer(nan, 10, 0, 1), Err(Refused::NotFinite));
         let mut none = answer(9, 5_000);
         none.effector_count = 0;
-        assert_eq!(w.offer(none, 10, 1), Err(Refused::EffectorCount));
+        assert_eq!(w.offer(none, 10, 0, 1), Err(Refused::EffectorCount));
+        // Effector 1's board, a state of one effector: no effector 1 to drive.
+        assert_eq!(
+            w.offer(answer(9, 5_000), 10, 1, 2),
+            Err(Refused::EffectorCount)
+        );
         assert!(w.fresh(10).is_none());
-        // One effector of two is a command (the other is held); a NaN beyond it is not read.
-        let mut one = answer(9, 5_000);
-        one.effectors[1].acceleration[0] = f64::NAN;
-        assert_eq!(w.offer(one, 10, 2), Ok(()));
+        // On effector 0's board only effector 0's entry is read: a NaN in effector 1's is not.
+        let mut two = answer(9, 5_000);
+        two.effector_count = 2;
+        two.effectors[1].acceleration[0] = f64::NAN;
+        assert_eq!(w.offer(two, 10, 0, 2), Ok(()));
+        // On effector 1's board, the same command is refused for it.
+        let mut w1 = Watchdog::new(3, 1_000);
+        assert_eq!(w1.offer(two, 10, 1, 2), Err(Refused::NotFinite));
     }
 
     fn settings(extra: &[&str]) -> Settings {
@@ -551,9 +592,9 @@ mod tests {
         // An attractor jump: 500 m/s^2 asked, 20 applied, for 50 periods.
         let jump = pushing([500.0, 0.0, 0.0], 1);
         for _ in 0..50 {
-            let clamped = integrate(&mut plant, Some(&jump), 0, &mut pulses, &s);
+            let clamped = integrate(&mut plant, &[Some(jump)], 0, &mut pulses, &s);
             counts.record_limits(clamped);
-            assert_eq!(state_flags(false, clamped), STATE_LIMITED);
+            assert_eq!(state_flags(&[false], clamped), STATE_LIMITED);
         }
         assert!(
             (plant[0].velocity[0] - 50.0 * 20.0 * 1e-3).abs() < 1e-9,
@@ -564,17 +605,21 @@ mod tests {
         assert_eq!(counts.limited_velocity, 0);
         // Within the limits again: applied as it is, the flag cleared, nothing counted.
         let gentle = pushing([1.0, 0.0, 0.0], 1);
-        let clamped = integrate(&mut plant, Some(&gentle), 0, &mut pulses, &s);
+        let clamped = integrate(&mut plant, &[Some(gentle)], 0, &mut pulses, &s);
         counts.record_limits(clamped);
-        assert_eq!(state_flags(false, clamped), 0);
-        assert_eq!(state_flags(true, clamped), STATE_HOLDING);
+        assert_eq!(state_flags(&[false], clamped), 0);
+        assert_eq!(state_flags(&[true], clamped), STATE_HOLDING | state_held(0));
+        assert_eq!(
+            state_flags(&[false, true], clamped),
+            STATE_HOLDING | state_held(1)
+        );
         assert_eq!(counts.limited_periods, 50);
         assert!(
             (plant[0].velocity[0] - (1.0 + 1e-3)).abs() < 1e-9,
             "{plant:?}"
         );
         // Held down to rest, no command: never flagged.
-        let clamped = integrate(&mut plant, None, 0, &mut pulses, &s);
+        let clamped = integrate(&mut plant, &[None], 0, &mut pulses, &s);
         assert!(!clamped.any());
     }
 
@@ -588,7 +633,7 @@ mod tests {
         }];
         // 10 m/s^2 for one period, then 19 skipped periods held: v = (1 + 0.01) (1 - D dt)^19.
         let command = pushing([10.0, 0.0, 0.0], 1);
-        integrate(&mut plant, Some(&command), 19, &mut pulses, &s);
+        integrate(&mut plant, &[Some(command)], 19, &mut pulses, &s);
         let expected = 1.01 * (1.0 - 20.0 * 1e-3f64).powi(19);
         assert!((plant[0].velocity[0] - expected).abs() < 1e-12, "{plant:?}");
         // Integrating the command over all 20 periods would have reached 1.2 m/s.
@@ -628,17 +673,17 @@ mod tests {
         let (mut asked_flags, mut starved_flags) = (Vec::new(), Vec::new());
         for _ in 0..300 {
             let (commanded, why) = decide(Some(&hold));
-            let clamped = integrate(&mut asked, commanded, 0, &mut p1, &s);
-            asked_flags.push(state_flags(why.is_some(), clamped));
+            let clamped = integrate(&mut asked, &[commanded.copied()], 0, &mut p1, &s);
+            asked_flags.push(state_flags(&[why.is_some()], clamped));
             let (commanded, why) = decide(None);
-            let clamped = integrate(&mut starved, commanded, 0, &mut p2, &s);
-            starved_flags.push(state_flags(why.is_some(), clamped));
+            let clamped = integrate(&mut starved, &[commanded.copied()], 0, &mut p2, &s);
+            starved_flags.push(state_flags(&[why.is_some()], clamped));
         }
         // The watchdog's deceleration, bit for bit.
         assert_eq!(asked, starved);
         assert_held_300_periods_from_moving(&asked, 0);
         // Every period published STATE_HOLDING, as under the watchdog.
-        assert_eq!(asked_flags, vec![STATE_HOLDING; 300]);
+        assert_eq!(asked_flags, vec![STATE_HOLDING | state_held(0); 300]);
         assert_eq!(starved_flags, asked_flags);
         // Told apart for the counters: only the watchdog's hold is a missed command.
         assert_eq!(decide(Some(&hold)), (None, Some(Hold::Commanded)));
@@ -652,14 +697,15 @@ mod tests {
     }
 
     #[test]
-    fn effectors_the_command_does_not_drive_are_held_to_rest() {
+    fn an_effector_without_a_command_of_its_own_is_held_to_rest() {
         let s = settings(&["--effectors", "2"]);
         let mut pulses = ActivePushes::default();
         let mut plant = [MOVING; 2];
-        // A one-effector command on a two-effector robot: effector 1 decelerates, not drifts.
-        let command = pushing([1.0, 0.0, 0.0], 1);
+        // Effector 0's board has a command, effector 1's none: effector 1 decelerates, not
+        // drifts, even though effector 0's command has an entry for it.
+        let command = pushing([1.0, 0.0, 0.0], 2);
         for _ in 0..300 {
-            integrate(&mut plant, Some(&command), 0, &mut pulses, &s);
+            integrate(&mut plant, &[Some(command), None], 0, &mut pulses, &s);
         }
         assert!((plant[0].velocity[0] - 0.8).abs() < 1e-9, "{plant:?}");
         assert_held_300_periods_from_moving(&plant, 1);

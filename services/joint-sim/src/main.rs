@@ -74,8 +74,8 @@ struct Shared {
     pushes: Arc<PushQueue>,
     /// The loop's iceoryx2 node, set once its ports are open.
     loop_node: OnceLock<UniqueNodeId>,
-    /// The monitor asks the loop to re-attach its command reader.
-    reattach: AtomicBool,
+    /// The monitor asks the loop to re-attach an effector's command reader.
+    reattach: [AtomicBool; skillspring_proto::shm::MAX_EFFECTORS],
     /// Push queries refused (oversized, not a push, queue full, a panic).
     drops: Arc<DropCounters>,
     /// The newest period's positions, written by the loop, read by the pose publisher.
@@ -133,15 +133,16 @@ async fn run(settings: Settings) -> Result<Statistics, RunError> {
         None => None,
     };
     let monitor = {
-        let (shared, iox_config, watchdog, robot) = (
+        let (shared, iox_config, watchdog, robot, effectors) = (
             Arc::clone(&shared),
             iox_config.clone(),
             settings.watchdog,
             settings.robot.clone(),
+            settings.effectors,
         );
         std::thread::Builder::new()
             .name("joint-monitor".into())
-            .spawn(move || monitor::run(&shared, &iox_config, &robot, watchdog))
+            .spawn(move || monitor::run(&shared, &iox_config, &robot, effectors, watchdog))
             .map_err(|e| RunError::Thread(e.to_string()))?
     };
 
@@ -214,7 +215,7 @@ fn run_loop_thread(
     for warning in settings.real_time.apply_to_this_thread() {
         warning.log();
     }
-    let mut ports = ports::RobotPorts::open(iox_config, &settings.robot)?;
+    let mut ports = ports::RobotPorts::open(iox_config, &settings.robot, settings.effectors)?;
     let _ = shared.loop_node.set(ports.node_id());
     tracing::info!(
         robot = %settings.robot,

@@ -1,7 +1,7 @@
 //! Off the loop: logs hold transitions and error counts the loop only counts; once a second
-//! sweeps dead iceoryx2 nodes (so that a killed peer's ports leave the services), repairs a
-//! command board a killed reproducer left claimed, and has the loop re-attach to a replaced
-//! board; once a minute sums up the push queries refused, if there were new ones.
+//! sweeps dead iceoryx2 nodes (so that a killed peer's ports leave the services), repairs an
+//! effector's command board a killed reproducer left claimed, and has the loop re-attach to a
+//! replaced board; once a minute sums up the push queries refused, if there were new ones.
 
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -13,20 +13,28 @@ use skillspring_joint_sim::stats::LoopStatus;
 use crate::Shared;
 
 /// Runs until `shared.stop`, looking every 50 ms.
-pub fn run(shared: &Shared, iox_config: &iceoryx2::config::Config, robot: &str, watchdog: u64) {
-    let doctor = match ports::BoardDoctor::new(iox_config, robot) {
-        Ok(d) => Some(d),
-        Err(e) => {
-            tracing::warn!(
-                "{e}: a reproducer killed while holding the command board may not re-attach"
-            );
-            None
-        }
-    };
+pub fn run(
+    shared: &Shared,
+    iox_config: &iceoryx2::config::Config,
+    robot: &str,
+    effectors: usize,
+    watchdog: u64,
+) {
+    let doctors = (0..effectors)
+        .map(|e| match ports::BoardDoctor::new(iox_config, robot, e) {
+            Ok(d) => Some(d),
+            Err(err) => {
+                tracing::warn!(
+                    "{err}: a reproducer killed while holding effector {e}'s command board may not re-attach"
+                );
+                None
+            }
+        })
+        .collect();
     let mut looks = Looks::default();
     let mut sweeper = Sweeper {
-        doctor,
-        // At start, as after a dead node was removed: its writer may have left the command
+        doctors,
+        // At start, as after a dead node was removed: its writer may have left a command
         // entry claimed.
         probe_board: true,
         reported_failure: false,
@@ -121,10 +129,11 @@ impl Looks {
     }
 }
 
-/// The once-a-second care of iceoryx2 resources and of the command board.
+/// The once-a-second care of iceoryx2 resources and of the command boards.
 struct Sweeper {
-    doctor: Option<ports::BoardDoctor>,
-    /// Set when a dead node was removed: its writer may have left the command entry claimed.
+    /// One per effector's board.
+    doctors: Vec<Option<ports::BoardDoctor>>,
+    /// Set when a dead node was removed: its writer may have left a command entry claimed.
     probe_board: bool,
     reported_failure: bool,
 }
@@ -139,17 +148,20 @@ impl Sweeper {
             );
             self.probe_board = true;
         }
-        if let Some(doctor) = &self.doctor {
+        let mut repaired = true;
+        for (e, doctor) in self.doctors.iter().enumerate() {
+            let Some(doctor) = doctor else { continue };
             if self.probe_board {
-                self.probe_board = !repair(doctor);
+                repaired &= repair(doctor);
             }
-            let holding = shared.status.holding.load(Ordering::Relaxed);
+            // The loop re-attaches only while that effector holds.
             if let Some(loop_node) = shared.loop_node.get() {
-                if holding && doctor.check(loop_node) != ports::BoardCheck::Attached {
-                    shared.reattach.store(true, Ordering::Relaxed);
+                if doctor.check(loop_node) != ports::BoardCheck::Attached {
+                    shared.reattach[e].store(true, Ordering::Relaxed);
                 }
             }
         }
+        self.probe_board &= !repaired;
         // Once per failing streak, not every second.
         match (&cleanup.first_failure, self.reported_failure) {
             (Some(reason), false) => {

@@ -3,6 +3,9 @@
 //! may start first, and the removal of what dead nodes left (a SIGKILLed reproducer, or an
 //! earlier joint-sim).
 //!
+//! Each effector has a command board of its own (`ShmServices::command`), written by the
+//! reproducer of that arm; everything below about "the board" holds for each of them.
+//!
 //! States go out on publish-subscribe (`state`) with a notification on `state-ready`, with
 //! iceoryx2's default service settings (nothing is required on open, so a reproducer that
 //! created them first is accepted). Commands come in through the blackboard `command` (one
@@ -28,7 +31,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
 use skillspring_proto::shm::{
     command_board, command_entries, newest_command, release_dead_claims, Command, RobotState,
-    ShmServices, COMMAND_SLOTS,
+    ShmServices, COMMAND_SLOTS, MAX_EFFECTORS,
 };
 
 /// An iceoryx2 setup step that failed, with iceoryx2's reason.
@@ -62,15 +65,17 @@ pub fn config(prefix: Option<&str>) -> Result<Config, PortError> {
 pub struct RobotPorts {
     pub state: Publisher<ipc::Service, RobotState, ()>,
     pub state_ready: Notifier<ipc::Service>,
-    /// The command entry and its reader; `None` only after a failed re-attach.
-    command: Option<CommandReader>,
+    /// Each effector's command entries and their reader; `None` for an effector the robot
+    /// does not have, or after a failed re-attach.
+    command: [Option<CommandReader>; MAX_EFFECTORS],
     node: Node<ipc::Service>,
     robot: String,
 }
 
 impl RobotPorts {
-    /// Creates the node and opens (or creates) the robot's services and ports.
-    pub fn open(config: &Config, robot: &str) -> Result<RobotPorts, PortError> {
+    /// Creates the node and opens (or creates) the robot's services and ports, with the
+    /// command boards of effectors `0..effectors`.
+    pub fn open(config: &Config, robot: &str, effectors: usize) -> Result<RobotPorts, PortError> {
         let names = ShmServices::for_robot(robot);
         let node_name = NodeName::new(&format!("joint-sim/{robot}"))
             .map_err(|e| port_error("name the node")(&e))?;
@@ -98,7 +103,10 @@ impl RobotPorts {
             |service| service.notifier_builder().create(),
         )?;
 
-        let command = Some(open_command_reader(&node, robot)?);
+        let mut command: [Option<CommandReader>; MAX_EFFECTORS] = Default::default();
+        for (e, reader) in command.iter_mut().enumerate().take(effectors) {
+            *reader = Some(open_command_reader(&node, robot, e)?);
+        }
         Ok(RobotPorts {
             state,
             state_ready,
@@ -113,26 +121,26 @@ impl RobotPorts {
         *self.node.id()
     }
 
-    /// A copy of the newest command on the board (`Command::default()` until one is written,
-    /// or without a board after a failed re-attach).
-    pub fn command(&self) -> Command {
-        match &self.command {
-            Some((entries, _)) => newest_command(entries),
-            None => Command::default(),
+    /// A copy of the newest command on effector `effector`'s board (`Command::default()`
+    /// until one is written, or without a board after a failed re-attach).
+    pub fn command(&self, effector: usize) -> Command {
+        match self.command.get(effector) {
+            Some(Some((entries, _))) => newest_command(entries),
+            _ => Command::default(),
         }
     }
 
-    /// Drops the command reader and attaches to the board that has the name now (opening or
-    /// creating it). A recovery step after a peer crashed, not a per-period one: it does
-    /// file-system work and allocates.
-    pub fn reattach_commands(&mut self) -> Result<(), PortError> {
+    /// Drops effector `effector`'s command reader and attaches to the board that has the name
+    /// now (opening or creating it). A recovery step after a peer crashed, not a per-period
+    /// one: it does file-system work and allocates.
+    pub fn reattach_commands(&mut self, effector: usize) -> Result<(), PortError> {
         // The node must leave the old service before it opens one of the same name. Leaving a
         // board that was removed under it makes iceoryx2 warn about a corrupted system, which
         // is expected here.
         set_log_level(LogLevel::Error);
-        self.command = None;
+        self.command[effector] = None;
         set_log_level_from_env_or(LogLevel::Warn);
-        self.command = Some(open_command_reader(&self.node, &self.robot)?);
+        self.command[effector] = Some(open_command_reader(&self.node, &self.robot, effector)?);
         Ok(())
     }
 }
@@ -161,9 +169,13 @@ type CommandReader = (
     Reader<ipc::Service, u64>,
 );
 
-fn open_command_reader(node: &Node<ipc::Service>, robot: &str) -> Result<CommandReader, PortError> {
-    let name = ShmServices::for_robot(robot).command;
-    let board = command_board(node, robot).map_err(|reason| PortError {
+fn open_command_reader(
+    node: &Node<ipc::Service>,
+    robot: &str,
+    effector: usize,
+) -> Result<CommandReader, PortError> {
+    let name = &ShmServices::for_robot(robot).command[effector];
+    let board = command_board(node, robot, effector).map_err(|reason| PortError {
         what: format!("open or create {name}"),
         reason,
     })?;
@@ -189,26 +201,26 @@ pub enum BoardCheck {
     Missing,
 }
 
-/// Checks the command board from outside the loop, with a node of its own (on the monitor
-/// thread).
+/// Checks one effector's command board from outside the loop, with a node of its own (on the
+/// monitor thread).
 pub struct BoardDoctor {
     node: Node<ipc::Service>,
     name: ServiceName,
 }
 
 impl BoardDoctor {
-    pub fn new(config: &Config, robot: &str) -> Result<BoardDoctor, PortError> {
+    pub fn new(config: &Config, robot: &str, effector: usize) -> Result<BoardDoctor, PortError> {
         let node = NodeBuilder::new()
             .name(
-                &NodeName::new(&format!("joint-sim/{robot}/monitor"))
+                &NodeName::new(&format!("joint-sim/{robot}/monitor/{effector}"))
                     .map_err(|e| port_error("name the node")(&e))?,
             )
             .config(config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| port_error("create the monitor node")(&e))?;
-        let command = ShmServices::for_robot(robot).command;
-        let name = ServiceName::new(&command)
+        let command = &ShmServices::for_robot(robot).command[effector];
+        let name = ServiceName::new(command)
             .map_err(|e| port_error(format!("name the service {command}"))(&e))?;
         Ok(BoardDoctor { node, name })
     }

@@ -7,7 +7,8 @@ mod support;
 use std::time::{Duration, Instant};
 
 use skillspring_proto::shm::{
-    command_board, command_entries, monotonic_ns, RobotState, STATE_LIMITED,
+    command_board, command_entries, monotonic_ns, state_held, RobotState, STATE_HOLDING,
+    STATE_LIMITED,
 };
 use skillspring_test_support::session::listening_session;
 use skillspring_test_support::shm::holding;
@@ -134,6 +135,85 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     assert!(stats["hold_entries"].as_u64() >= Some(1), "{stats}");
     assert!(stats["commands_received"].as_u64() > Some(50), "{stats}");
     assert_eq!(stats["rejected_commands"], 0, "{stats}");
+}
+
+/// Two arms: two reproducers, each writing its own effector's command board, drive one robot
+/// in the same periods, each its own effector only; when one stops, its arm alone is held.
+#[test]
+fn two_reproducers_each_drive_their_own_effector_and_one_that_stops_holds_only_its_arm() {
+    let (prefix, robot, dir) = per_test("twoarms");
+    let mut sim = joint_sim(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &["--effectors", "2", "--watchdog", "100"],
+    );
+    // One thread per arm (iceoryx2 ports stay on the thread that made them).
+    let arm = |effector: usize, run: Duration, a: [f64; 3]| {
+        let (prefix, robot) = (prefix.clone(), robot.clone());
+        std::thread::spawn(move || {
+            let mut peer = Peer::new(&prefix, &robot, true);
+            peer.effector = effector;
+            peer.open_commands(WAIT)
+                .expect("the effector's command board");
+            peer.listen();
+            peer.wait_for(WAIT, |_| true).expect("a first state");
+            peer.reproduce_for(run, a)
+        })
+    };
+    // Along x for effector 0's reproducer, y for effector 1's: each entry of the other's
+    // command (`Peer::answer` fills both) must be ignored.
+    let left = arm(1, Duration::from_millis(700), [0.0, 1.0, 0.0]);
+    let right = arm(0, Duration::from_millis(1600), [0.5, 0.0, 0.0]);
+    let seen = right.join().expect("the right arm");
+    left.join().expect("the left arm");
+
+    let both = |s: &&RobotState| s.flags & STATE_HOLDING == 0;
+    let driven: Vec<&RobotState> = seen.iter().filter(both).collect();
+    assert!(
+        driven.len() > 100,
+        "{} states with both arms driven",
+        driven.len()
+    );
+    for s in &driven {
+        let (e0, e1) = (&s.effectors[0], &s.effectors[1]);
+        assert_eq!((e0.velocity[1], e1.velocity[0]), (0.0, 0.0), "{s:?}");
+    }
+    let last = driven.last().unwrap();
+    assert!(last.effectors[0].velocity[0] > 0.1, "{last:?}");
+    assert!(last.effectors[1].velocity[1] > 0.1, "{last:?}");
+    // After the left arm's reproducer stopped: its arm held and decelerating, the right one
+    // still driven, in the same states.
+    let alone: Vec<&RobotState> = seen
+        .iter()
+        .filter(|s| s.seq > last.seq && s.flags & state_held(1) != 0)
+        .collect();
+    assert!(
+        alone.len() > 200,
+        "{} states with the left arm held",
+        alone.len()
+    );
+    for s in &alone {
+        assert_eq!(
+            s.flags & state_held(0),
+            0,
+            "the right arm is still driven: {s:?}"
+        );
+        assert!(s.flags & STATE_HOLDING != 0, "{s:?}");
+    }
+    let (a, b) = (alone[0], alone.last().unwrap());
+    assert!(
+        b.effectors[1].velocity[1] < 0.5 * a.effectors[1].velocity[1],
+        "{a:?} {b:?}"
+    );
+    assert!(
+        b.effectors[0].velocity[0] > a.effectors[0].velocity[0],
+        "{a:?} {b:?}"
+    );
+
+    let stats = stats_at_exit(&mut sim, WAIT);
+    assert_no_failures(&stats);
+    assert!(stats["commands_received"].as_u64() > Some(400), "{stats}");
 }
 
 #[test]
@@ -566,7 +646,7 @@ fn fifty_sigkilled_reproducers_are_each_followed_and_each_takes_slot_0_back() {
 
     // Every reproducer wrote slot 0: the other entries were never written.
     {
-        let board = command_board(&watcher.node, &robot).expect("the command board");
+        let board = command_board(&watcher.node, &robot, 0).expect("the command board");
         let reader = board.reader_builder().create().expect("a reader");
         let entries = command_entries(&reader).expect("the entries");
         assert!(entries[0].get().sent_ns > 0);

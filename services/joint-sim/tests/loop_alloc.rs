@@ -101,8 +101,8 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
         let settings = settings.clone();
         std::thread::spawn(move || {
             let config = ports::config(settings.iox_prefix.as_deref()).unwrap();
-            let mut ports = RobotPorts::open(&config, &settings.robot).unwrap();
-            let reattach = AtomicBool::new(false);
+            let mut ports = RobotPorts::open(&config, &settings.robot, settings.effectors).unwrap();
+            let reattach = [AtomicBool::new(false), AtomicBool::new(false)];
             let poses = PoseSnapshot::default();
             LOOP_THREAD.with(|f| f.set(true));
             let inputs = Inputs {

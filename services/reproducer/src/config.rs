@@ -31,7 +31,9 @@ pub struct Args {
     /// switches.
     #[arg(long)]
     skill: String,
-    /// The effector this skill drives (0 or 1); the others are damped.
+    /// The effector this skill drives (0 or 1), through that effector's command board; a
+    /// second arm is a second reproducer with the other index (the joint side holds an
+    /// effector no reproducer drives).
     #[arg(long, default_value_t = 0)]
     effector: usize,
     /// Where each of --skill's frames comes from (repeatable), e.g. `goal=stream`,

@@ -31,9 +31,10 @@ use crate::handover::{Mailbox, PoseSlot, Ring, POSE_WORDS};
 /// Frames a reproducer follows at most (slots for zenoh-streamed poses).
 pub const MAX_FRAMES: usize = 8;
 
-/// Damping (1/s) of the effectors and axes the skill does not drive (an effector other than
-/// its own, the axes beyond a 2-D skill's): `a = -UNDRIVEN_DAMPING v`, so they come to rest in
-/// about 0.2 s instead of drifting with the velocity a push gave them.
+/// Damping (1/s) of the axes of its effector the skill does not drive (beyond a 2-D skill's):
+/// `a = -UNDRIVEN_DAMPING v`, so they come to rest in about 0.2 s instead of drifting with the
+/// velocity a push gave them. The other effectors are not this command's: each effector has a
+/// board of its own (`proto::shm::command_board`), and the joint side holds one nobody drives.
 pub const UNDRIVEN_DAMPING: f64 = 20.0;
 
 /// Where a candidate frame's pose comes from.
@@ -669,19 +670,17 @@ impl Core {
     }
 }
 
-/// Damps what the skill does not drive: the other effectors of the command and the axes of its
-/// own beyond D (`UNDRIVEN_DAMPING`).
+/// Damps the axes of effector `driven` beyond the skill's D (`UNDRIVEN_DAMPING`).
 // `r` is one axis of the acceleration, the damping's diagonal and the velocity alike.
 #[allow(clippy::needless_range_loop)]
 fn damp_undriven(cmd: &mut Command, state: &RobotState, driven: usize, d: usize) {
-    let count = (state.effector_count as usize).min(MAX_EFFECTORS);
-    for (k, out) in cmd.effectors.iter_mut().enumerate().take(count) {
-        let from = if k == driven { d } else { 0 };
-        let v = &state.effectors[k].velocity;
-        for r in from..3 {
-            out.acceleration[r] = -UNDRIVEN_DAMPING * v[r];
-            out.damping[r * 3 + r] = UNDRIVEN_DAMPING;
-        }
+    let (out, v) = (
+        &mut cmd.effectors[driven],
+        &state.effectors[driven].velocity,
+    );
+    for r in d..3 {
+        out.acceleration[r] = -UNDRIVEN_DAMPING * v[r];
+        out.damping[r * 3 + r] = UNDRIVEN_DAMPING;
     }
 }
 

@@ -124,7 +124,9 @@ pub fn run(
         .map_err(iox("state subscriber"))?;
     // A killed earlier reproducer may still hold the blackboard's single writer port.
     remove_dead_nodes(&iox_cfg);
-    let board = command_board(&node, &config.robot).map_err(LoopError::Iceoryx)?;
+    // The board of the effector this skill drives: another arm has a reproducer of its own.
+    let board =
+        command_board(&node, &config.robot, config.core.effector).map_err(LoopError::Iceoryx)?;
     let writer = open_command_writer(&board, Duration::from_secs(2)).map_err(LoopError::Iceoryx)?;
     let entry = acquire_command_entry(&board, &writer).map_err(LoopError::Iceoryx)?;
     let listener = event_service

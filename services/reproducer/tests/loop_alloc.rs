@@ -114,7 +114,7 @@ fn the_loop_thread_does_not_allocate() {
         .publish_subscribe::<RobotState>()
         .open_or_create()
         .unwrap();
-    let board = command_board(&node, robot).unwrap();
+    let board = command_board(&node, robot, 0).unwrap();
     let event = node
         .service_builder(&ServiceName::new(&names.state_ready).unwrap())
         .event()

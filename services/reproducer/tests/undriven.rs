@@ -1,7 +1,7 @@
 //! What the skill does not drive is damped, not left to drift: with a 2-D skill on effector 1
-//! of a two-handed robot, the command decelerates effector 0 on every axis and effector 1 along
-//! z (`a = -UNDRIVEN_DAMPING v`), while x and y follow eq. 1. Before a Start nothing is driven
-//! at all: the command is a hold.
+//! of a two-handed robot, the command decelerates effector 1 along z (`a = -UNDRIVEN_DAMPING
+//! v`), while x and y follow eq. 1, and leaves effector 0 alone (it has a board and a
+//! reproducer of its own). Before a Start nothing is driven at all: the command is a hold.
 
 use std::sync::atomic::Ordering;
 
@@ -14,7 +14,7 @@ mod support;
 use support::rig::{config, fixed, loop_with, reach_message, state_at};
 
 #[test]
-fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_start() {
+fn the_axes_beyond_d_are_damped_the_other_hand_is_not_commanded_and_nothing_drives_before_start() {
     let message = reach_message(ReachTask::two_frames(2, 4), 3);
     let bindings = [("start", fixed([0.0; 3])), ("goal", fixed([0.6, 0.2, 0.0]))];
     let (shared, mut core) = loop_with(
@@ -46,9 +46,9 @@ fn the_other_hand_and_the_axes_beyond_d_are_damped_and_nothing_drives_before_sta
         assert_eq!(cmd.flags, COMMAND_ACTIVE);
         let damped = |v: f64| -UNDRIVEN_DAMPING * v;
         assert_eq!(
-            cmd.effectors[0].acceleration,
-            s.effectors[0].velocity.map(damped),
-            "the other hand decelerates on every axis"
+            cmd.effectors[0],
+            Default::default(),
+            "the other hand is another reproducer's"
         );
         let own = cmd.effectors[1].acceleration;
         assert_eq!(own[2], damped(0.5), "z, beyond the skill's D = 2");

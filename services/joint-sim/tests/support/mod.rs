@@ -97,6 +97,8 @@ pub struct Peer {
     pub states: Subscriber<ipc::Service, RobotState, ()>,
     /// The command blackboard's entry (and its writer, the single one a board has).
     pub commands: Option<CommandWriter>,
+    /// The effector whose command board [`Peer::open_commands`] takes (0 unless changed).
+    pub effector: usize,
     /// Woken by the joint side after each state, as a reproducer is.
     pub state_ready: Option<Listener<ipc::Service>>,
     config: Config,
@@ -114,6 +116,7 @@ impl Peer {
         Peer {
             states,
             commands: None,
+            effector: 0,
             state_ready: None,
             config,
             names,
@@ -136,7 +139,7 @@ impl Peer {
     pub fn open_commands(&mut self, timeout: Duration) -> Result<(), String> {
         let deadline = Instant::now() + timeout;
         loop {
-            let attempt = command_board(&self.node, &self.robot).and_then(|board| {
+            let attempt = command_board(&self.node, &self.robot, self.effector).and_then(|board| {
                 let writer = board
                     .writer_builder()
                     .create()
