@@ -14,17 +14,21 @@ use skillspring_service::{Role, ZenohArgs};
 
 use crate::limits::Limits;
 use crate::push::{read_script, ScriptError, ScriptedPush};
+use crate::wrist::{read_wrist_script, WristError, Wrists};
 
 #[derive(Parser, Debug)]
 #[command(
     name = "skillspring-joint-sim",
     version,
     about = "The reference joint-control process of skillspring: owns the control clock (1 kHz by default), publishes the robot state over iceoryx2 every period, applies the reproducer's newest command to one simulated point mass per effector and holds the robot (decelerates it to rest) when commands stop.",
-    after_help = "Shared memory: proto/src/shm.rs (services skillspring/<robot>/state, state-ready, command). \
+    after_help = "Shared memory: proto/src/shm.rs (services skillspring/<robot>/state, state-ready, and a command board per effector: command, command/1; \
+each effector follows its own board's reproducer and is held without one). \
+Wrists: the plant moves positions only; each effector's orientation is --orientation, turned by --wrist keyframes, and goes out in the state \
+(a frame bound to the effector, effector:N, turns with it). \
 Pushes over zenoh (a session is opened only with --connect, --listen or --zenoh-config): a query on <prefix>/joint/<robot>/push with a JSON payload \
 {\"effector\": 0, \"force\": [fx, fy, fz], \"duration\": s}. \
 Effector poses over zenoh (with a session, --pose-rate times a second): <prefix>/joint/<robot>/effector/<n>, a FramePose \
-(A the 3x3 identity, b the position in m, captured_ns the UNIX time of the period it was measured in). \
+(A the wrist's rotation, b the position in m, captured_ns the UNIX time of the period it was measured in). \
 Teach mode (--teach): kinesthetic teaching, as on a gravity-compensated arm moved by hand: commands are read, checked \
 and counted but never applied (every state says STATE_HOLDING: the shared-memory contract has no bit of its own for \
 teaching), and the effectors move only with pushes (--script, push queries), slowed by --teach-damping. \
@@ -42,6 +46,15 @@ pub struct Args {
     /// without one start at the origin.
     #[arg(long = "start", value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true)]
     pub start: Vec<[f64; 3]>,
+    /// Initial orientation QX,QY,QZ,QW of an effector's wrist (a unit quaternion, world
+    /// frame); once per effector, in order. Effectors without one start at the identity.
+    #[arg(long = "orientation", value_name = "QX,QY,QZ,QW", value_parser = parse_quaternion, allow_hyphen_values = true)]
+    pub orientation: Vec<[f64; 4]>,
+    /// Wrist turns: a JSON list of {"t": seconds since start, "effector": 0, "orientation":
+    /// [qx, qy, qz, qw]} keyframes; each wrist turns from its --orientation at t = 0 through
+    /// its keyframes (slerp) and stays at the last.
+    #[arg(long, value_name = "FILE")]
+    pub wrist: Option<PathBuf>,
     /// Control period in microseconds.
     #[arg(long, default_value_t = 1000)]
     pub period_us: u64,
@@ -109,6 +122,18 @@ pub struct Args {
     pub seconds: Option<f64>,
 }
 
+fn parse_quaternion(text: &str) -> Result<[f64; 4], String> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected QX,QY,QZ,QW (four numbers), got `{text}`"))?;
+    let q: [f64; 4] = parts
+        .try_into()
+        .map_err(|_| format!("expected QX,QY,QZ,QW (four numbers), got `{text}`"))?;
+    skillspring_proto::sources::unit_quaternion(q)
+}
+
 fn parse_vector(text: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
@@ -131,6 +156,8 @@ pub struct Settings {
     pub robot: String,
     pub effectors: usize,
     pub start: [[f64; 3]; MAX_EFFECTORS],
+    /// Each effector's orientation over time (`--orientation`, `--wrist`).
+    pub wrists: Wrists,
     pub period: Duration,
     pub watchdog: u64,
     pub spin: Duration,
@@ -162,6 +189,10 @@ pub enum ConfigError {
     Effectors(usize),
     #[error("--start was given {given} times for {effectors} effector(s)")]
     TooManyStarts { given: usize, effectors: usize },
+    #[error("--orientation was given {given} times for {effectors} effector(s)")]
+    TooManyOrientations { given: usize, effectors: usize },
+    #[error("{0}")]
+    Wrist(#[from] WristError),
     #[error("--period-us must be 100..=1000000, got {0}")]
     Period(u64),
     #[error("--watchdog must be at least 1 period, got 0")]
@@ -210,6 +241,18 @@ impl Settings {
         check_name("robot", &args.robot)?;
         let keys = Keys::new(args.zenoh.prefix())?;
         let start = check_effectors(&args)?;
+        if args.orientation.len() > args.effectors {
+            return Err(ConfigError::TooManyOrientations {
+                given: args.orientation.len(),
+                effectors: args.effectors,
+            });
+        }
+        let mut orientation = [[0.0, 0.0, 0.0, 1.0]; MAX_EFFECTORS];
+        orientation[..args.orientation.len()].copy_from_slice(&args.orientation);
+        let turns = match &args.wrist {
+            Some(path) => read_wrist_script(path, args.effectors)?,
+            None => Vec::new(),
+        };
         check_clock(&args)?;
         let limits = check_plant(&args)?;
         let pose_period = check_pose_rate(args.pose_rate)?;
@@ -235,6 +278,7 @@ impl Settings {
             robot: args.robot,
             effectors: args.effectors,
             start,
+            wrists: Wrists::new(orientation, turns),
             period: Duration::from_micros(args.period_us),
             watchdog: args.watchdog,
             spin: Duration::from_micros(args.spin_us),

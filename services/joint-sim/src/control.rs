@@ -165,7 +165,7 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         l.counters.counts.record_limits(clamped);
 
         // 6. Publish and wake the reproducer; the poses' snapshot.
-        l.publish(ports, clamped, woke, inputs.poses);
+        l.publish(ports, clamped, woke, grid_s, inputs.poses);
         slot += 1;
         publish_status(inputs.status, &l.counters.counts, l.starved);
     }
@@ -193,6 +193,8 @@ struct Period<'a> {
     watchdog: [Watchdog; MAX_EFFECTORS],
     /// (seq, sent_ns) of the last command read on each board, so that each is checked once.
     last_command: [(u64, u64); MAX_EFFECTORS],
+    /// Each wrist's place in its keyframes (`Wrists::at`).
+    wrist_cursor: [usize; MAX_EFFECTORS],
 }
 
 impl<'a> Period<'a> {
@@ -213,6 +215,7 @@ impl<'a> Period<'a> {
             seq: 0,
             watchdog: [Watchdog::new(settings.watchdog, t0); MAX_EFFECTORS],
             last_command: [(0, 0); MAX_EFFECTORS],
+            wrist_cursor: [0; MAX_EFFECTORS],
         }
     }
 
@@ -322,13 +325,14 @@ impl<'a> Period<'a> {
         }
     }
 
-    /// Step 6: publishes the state, wakes the reproducer, and leaves the state's positions and
-    /// time in the pose snapshot.
+    /// Step 6: publishes the state (the wrists' orientations at `grid_s`), wakes the
+    /// reproducer, and leaves the state's poses and time in the pose snapshot.
     fn publish(
         &mut self,
         ports: &mut RobotPorts,
         clamped: Clamped,
         woke: u64,
+        grid_s: f64,
         poses: &PoseSnapshot,
     ) {
         let effectors = self.settings.effectors;
@@ -339,10 +343,17 @@ impl<'a> Period<'a> {
             flags: state_flags(&self.held[..effectors], clamped),
             effectors: [EffectorState::default(); MAX_EFFECTORS],
         };
-        for (out, mass) in state.effectors[..effectors].iter_mut().zip(&self.plant) {
+        for (e, (out, mass)) in state.effectors[..effectors]
+            .iter_mut()
+            .zip(&self.plant)
+            .enumerate()
+        {
             *out = EffectorState {
                 position: mass.position,
-                orientation: [0.0, 0.0, 0.0, 1.0],
+                orientation: self
+                    .settings
+                    .wrists
+                    .at(e, grid_s, &mut self.wrist_cursor[e]),
                 velocity: mass.velocity,
             };
         }
@@ -361,9 +372,10 @@ impl<'a> Period<'a> {
             state_seq: state.seq,
             measured_ns: state.timestamp_ns,
             positions: [[0.0; 3]; MAX_EFFECTORS],
+            orientations: [[0.0; 4]; MAX_EFFECTORS],
         };
-        for (out, e) in measured.positions.iter_mut().zip(&state.effectors) {
-            *out = e.position;
+        for (k, e) in state.effectors.iter().enumerate() {
+            (measured.positions[k], measured.orientations[k]) = (e.position, e.orientation);
         }
         poses.write(&measured);
         c.work_ns

@@ -1,5 +1,5 @@
 //! Where the effectors are, handed from the loop to the pose publisher (`pose_publisher.rs`):
-//! [`PoseSnapshot`], the newest period's positions and measurement time, written by the loop
+//! [`PoseSnapshot`], the newest period's poses and measurement time, written by the loop
 //! alone through a [`SeqLock`]. The loop's write is a dozen atomic stores: no lock, no
 //! allocation, never waits. The reader never blocks the writer either: a read that overlaps a
 //! write is retried a few times, then given up for this sample (the next one is a few
@@ -7,6 +7,7 @@
 
 use skillspring_proto::seqlock::SeqLock;
 use skillspring_proto::shm::MAX_EFFECTORS;
+use skillspring_proto::sources::rotation_matrix;
 use skillspring_proto::wire::FramePose;
 
 /// One period's measurement, as the loop published it on iceoryx2.
@@ -18,10 +19,14 @@ pub struct Measurement {
     pub measured_ns: u64,
     /// Positions (m), world frame; effectors beyond the robot's count are zero.
     pub positions: [[f64; 3]; MAX_EFFECTORS],
+    /// The wrists' orientations `[x, y, z, w]`; zero beyond the robot's count.
+    pub orientations: [[f64; 4]; MAX_EFFECTORS],
 }
 
-/// Words of a [`Measurement`]: its sequence, its time, three coordinates per effector.
-const WORDS: usize = 2 + 3 * MAX_EFFECTORS;
+/// Words of a [`Measurement`]: its sequence, its time, per effector three coordinates and
+/// four of the quaternion.
+const WORDS: usize = 2 + 7 * MAX_EFFECTORS;
+const ORIENTATIONS: usize = 2 + 3 * MAX_EFFECTORS;
 
 /// The newest [`Measurement`]: one writer (the loop), any number of readers.
 #[derive(Default)]
@@ -36,7 +41,12 @@ impl PoseSnapshot {
         let mut w = [0u64; WORDS];
         w[0] = m.state_seq;
         w[1] = m.measured_ns;
-        for (out, x) in w[2..].iter_mut().zip(m.positions.iter().flatten()) {
+        let numbers = m
+            .positions
+            .iter()
+            .flatten()
+            .chain(m.orientations.iter().flatten());
+        for (out, x) in w[2..].iter_mut().zip(numbers) {
             *out = x.to_bits();
         }
         self.0.write(&w);
@@ -51,22 +61,23 @@ impl PoseSnapshot {
             state_seq: w[0],
             measured_ns: w[1],
             positions: [[0.0; 3]; MAX_EFFECTORS],
+            orientations: [[0.0; 4]; MAX_EFFECTORS],
         };
-        for (x, bits) in m.positions.iter_mut().flatten().zip(&w[2..]) {
+        for (x, bits) in m.positions.iter_mut().flatten().zip(&w[2..ORIENTATIONS]) {
             *x = f64::from_bits(*bits);
+        }
+        for (q, bits) in m.orientations.iter_mut().flatten().zip(&w[ORIENTATIONS..]) {
+            *q = f64::from_bits(*bits);
         }
         Some(m)
     }
 }
 
-/// The identity `A` of an effector's frame: the point-mass plant has no orientation.
-const IDENTITY_3: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-
-/// An effector's pose as a frame (D = 3): `A` the identity, `b` its position, stamped with the
-/// UNIX time `captured_ns` of its measurement.
-pub fn frame_pose(position: [f64; 3], captured_ns: u64) -> FramePose {
+/// An effector's pose as a frame (D = 3): `A` its wrist's rotation, `b` its position, stamped
+/// with the UNIX time `captured_ns` of its measurement.
+pub fn frame_pose(position: [f64; 3], orientation: [f64; 4], captured_ns: u64) -> FramePose {
     FramePose {
-        a: IDENTITY_3.to_vec(),
+        a: rotation_matrix(orientation).to_vec(),
         b: position.to_vec(),
         captured_ns,
     }
@@ -89,6 +100,7 @@ mod tests {
             state_seq: i,
             measured_ns: 1_000_000 * i,
             positions: [[x, -x, 0.5 * x], [x + 1.0, x + 2.0, x + 3.0]],
+            orientations: [[0.0, 0.0, x.sin(), x.cos()], [x, 0.5, -x, 1.0]],
         }
     }
 
@@ -128,9 +140,20 @@ mod tests {
     }
 
     #[test]
-    fn a_pose_is_the_identity_at_the_position_stamped_with_unix_time() {
-        let pose = frame_pose([0.1, -0.2, 0.3], 42);
-        assert_eq!(pose.a, IDENTITY_3);
+    fn a_pose_is_the_wrists_rotation_at_the_position_stamped_with_unix_time() {
+        let pose = frame_pose([0.1, -0.2, 0.3], [0.0, 0.0, 0.0, 1.0], 42);
+        assert_eq!(pose.a, [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]);
+        // A half turn about z: x -> -x, y -> -y.
+        let turned = frame_pose([0.0; 3], [0.0, 0.0, 1.0, 0.0], 42);
+        let expected = [-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0];
+        assert!(
+            turned
+                .a
+                .iter()
+                .zip(expected)
+                .all(|(a, b)| (a - b).abs() < 1e-12),
+            "{turned:?}"
+        );
         assert_eq!(pose.b, [0.1, -0.2, 0.3]);
         assert_eq!(pose.captured_ns, 42);
         // Measured 2 ms before the clocks were read.

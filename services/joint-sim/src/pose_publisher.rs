@@ -80,8 +80,11 @@ pub async fn run(
         last_seq = Some(m.state_seq);
         // The two clocks read together, after the measurement: its age moves it to UNIX time.
         let captured_ns = unix_time_of(m.measured_ns, unix_ns(), monotonic_ns());
-        for (publisher, position) in publishers.iter().zip(m.positions) {
-            let pose = frame_pose(position, captured_ns);
+        for (publisher, (position, orientation)) in publishers
+            .iter()
+            .zip(m.positions.into_iter().zip(m.orientations))
+        {
+            let pose = frame_pose(position, orientation, captured_ns);
             match publisher.put(payload(&pose)).await {
                 Ok(()) => counts.published += 1,
                 Err(e) => {

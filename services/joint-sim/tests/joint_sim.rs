@@ -216,6 +216,78 @@ fn two_reproducers_each_drive_their_own_effector_and_one_that_stops_holds_only_i
     assert!(stats["commands_received"].as_u64() > Some(400), "{stats}");
 }
 
+/// The wrists: each effector's orientation in the state is its --orientation, turned through
+/// the --wrist keyframes (slerp between them) and held at the last.
+#[test]
+fn the_wrists_start_at_their_orientation_and_turn_through_the_scripts_keyframes() {
+    let (prefix, robot, dir) = per_test("wrist");
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    // Effector 0: a quarter turn about z by t = 0.4 s; effector 1 held at half a turn.
+    let script = dir.join("wrist.json");
+    std::fs::write(
+        &script,
+        format!(r#"[{{"t": 0.4, "effector": 0, "orientation": [0, 0, {half}, {half}]}}]"#),
+    )
+    .unwrap();
+    let peer = Peer::new(&prefix, &robot, true);
+    let _sim = joint_sim(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &[
+            "--effectors",
+            "2",
+            "--orientation",
+            "0,0,0,1",
+            "--orientation",
+            "0,0,1,0",
+            "--wrist",
+            script.to_str().unwrap(),
+        ],
+    );
+    let close = |q: [f64; 4], p: [f64; 4]| q.iter().zip(p).all(|(a, b)| (a - b).abs() < 1e-9);
+    let first = peer.wait_for(WAIT, |_| true).expect("a first state");
+    // An eighth of a turn at most by the first state seen (within 0.2 s of the start).
+    let z = first.effectors[0].orientation[2];
+    assert!((0.0..0.39).contains(&z), "{first:?}");
+    let turning = peer.wait_for(WAIT, |s| s.seq == 200).expect("state 200");
+    // State 200 is 0.2 s in, half way: an eighth of a turn about z (a quarter turn in 0.4 s,
+    // the angle linear in time), or a little more if the loop skipped deadlines (they count in
+    // time, not in states): up to 20 of them here.
+    let q = turning.effectors[0].orientation;
+    let angle = 2.0 * q[2].atan2(q[3]);
+    let rate = std::f64::consts::FRAC_PI_2 / 0.4;
+    assert!(
+        q[0] == 0.0 && q[1] == 0.0 && (0.2 * rate - 1e-9..0.22 * rate).contains(&angle),
+        "{turning:?}"
+    );
+    let turned = peer.wait_for(WAIT, |s| s.seq >= 600).expect("state 600");
+    assert!(
+        close(turned.effectors[0].orientation, [0.0, 0.0, half, half]),
+        "{turned:?}"
+    );
+    for s in [&first, &turning, &turned] {
+        assert_eq!(s.effectors[1].orientation, [0.0, 0.0, 1.0, 0.0], "{s:?}");
+    }
+    // A bad script is refused at start, naming the entry.
+    std::fs::write(
+        &script,
+        r#"[{"t": 1, "effector": 0, "orientation": [0, 0, 0, 3]}]"#,
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_skillspring-joint-sim"))
+        .args(["--iox-prefix", &prefix, "--robot", "refused", "--wrist"])
+        .arg(&script)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("entry 0") && stderr.contains("norm"),
+        "{stderr}"
+    );
+}
+
 #[test]
 fn an_attractor_jump_is_clamped_to_the_limits_counted_and_flagged() {
     let (prefix, robot, dir) = per_test("limits");

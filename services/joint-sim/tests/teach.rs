@@ -213,6 +213,11 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
             "0.1,0.2,0.3",
             "--start",
             "-0.4,0.5,0.6",
+            // Effector 1's wrist half a turn about z: its frame's A says so.
+            "--orientation",
+            "0,0,0,1",
+            "--orientation",
+            "0,0,1,0",
             "--teach",
             "--teach-damping",
             "50",
@@ -251,11 +256,15 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
             let (a, b) = (&pair[0].2, &pair[1].2);
             assert!(b.captured_ns > a.captured_ns, "{key}: {a:?} then {b:?}");
         }
+        let a = if key.ends_with("/1") {
+            [-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0]
+        } else {
+            [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        };
         for (_, arrived_ns, pose) in &poses {
-            assert_eq!(
-                pose.a,
-                [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                "{key}"
+            assert!(
+                pose.a.iter().zip(a).all(|(x, y)| (x - y).abs() < 1e-12),
+                "{key}: {pose:?}"
             );
             assert_eq!(pose.b.len(), 3, "{key}: {pose:?}");
             // Measured before it arrived, and less than a second before.
