@@ -23,7 +23,15 @@ import zenoh
 
 from . import wire
 from .data import Demo, Demos, Frame, Model, Reproduction, Telemetry, _array
-from .errors import ConnectionFailed, InvalidInput, NoReply, ProtocolError, TrainingFailed, service_error
+from .errors import (
+    ConnectionFailed,
+    InvalidInput,
+    NoReply,
+    ProtocolError,
+    SkillspringError,
+    TrainingFailed,
+    service_error,
+)
 from .keys import DEFAULT_PREFIX, Keys, check_name
 from .record import record as _record
 
@@ -110,14 +118,38 @@ class Client:
 
     # ---- request / reply ----
 
+    def _replies(
+        self, key: str, payload: bytes | None, encoding: str | None, parameters: str, timeout: float, every: bool
+    ):
+        """Sends one query; its replies, as zenoh hands them (the iterator ends at ``timeout``).
+        ``every``: to every queryable on ``key``, each one's reply (target ALL, consolidation
+        NONE), the iterator ending once all have answered; else zenoh's defaults (target best
+        matching, consolidation auto), of which ``_get`` reads the first reply."""
+        selector = f"{key}?{parameters}" if parameters else key
+        kwargs = {} if payload is None else {"payload": payload, "encoding": zenoh.Encoding(encoding)}
+        if every:
+            kwargs.update(target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE)
+        return self.session.get(selector, timeout=timeout, **kwargs)
+
     def _get(self, key: str, payload: bytes | None, encoding: str | None, parameters: str, timeout: float | None):
         """One query: the first reply (``ok`` sample or ``err``), or NoReply after ``timeout``."""
         timeout = self.timeout if timeout is None else float(timeout)
-        selector = f"{key}?{parameters}" if parameters else key
-        kwargs = {} if payload is None else {"payload": payload, "encoding": zenoh.Encoding(encoding)}
-        for r in self.session.get(selector, timeout=timeout, **kwargs):
+        for r in self._replies(key, payload, encoding, parameters, timeout, every=False):
             return r
         raise NoReply(key, timeout, self.endpoints)
+
+    @staticmethod
+    def _decode(key: str, reply: Type[R], r) -> R:
+        """One reply: its ``ok`` sample decoded as ``reply``, or its ``err`` (an ErrorReply)
+        raised as the :class:`~skillspring.errors.ServiceError` of its code."""
+        if r.ok is not None:
+            return wire.decode(reply, str(r.ok.encoding), r.ok.payload.to_bytes())
+        e = r.err
+        try:
+            er = wire.decode(wire.ErrorReply, str(e.encoding), e.payload.to_bytes())
+        except ProtocolError:
+            raise ProtocolError(f"{key}: an error reply that is not an ErrorReply: {e.payload.to_bytes()[:200]!r}") from None
+        raise service_error(key, er.code, er.message)
 
     def _ask(
         self,
@@ -129,15 +161,33 @@ class Client:
     ) -> R:
         payload = None if request is None else wire.encode(request)
         encoding = None if request is None else request.encoding()
-        r = self._get(key, payload, encoding, parameters, timeout)
-        if r.ok is not None:
-            return wire.decode(reply, str(r.ok.encoding), r.ok.payload.to_bytes())
-        e = r.err
-        try:
-            er = wire.decode(wire.ErrorReply, str(e.encoding), e.payload.to_bytes())
-        except ProtocolError:
-            raise ProtocolError(f"{key}: an error reply that is not an ErrorReply: {e.payload.to_bytes()[:200]!r}") from None
-        raise service_error(key, er.code, er.message)
+        return self._decode(key, reply, self._get(key, payload, encoding, parameters, timeout))
+
+    def _ask_all(
+        self,
+        key: str,
+        reply: Type[R],
+        request: wire.Message,
+        parameters: str = "",
+        timeout: float | None = None,
+    ) -> list[R]:
+        """``request`` to every queryable on ``key``: each one's reply, decoded as ``_ask``
+        does, in the order they came. Waits until all have answered, at most ``timeout``. Every
+        reply is collected before an error is raised (the first one's), so that the request
+        has reached every queryable when one refused it; none answering is NoReply."""
+        timeout = self.timeout if timeout is None else float(timeout)
+        out: list[R] = []
+        error: SkillspringError | None = None
+        for r in self._replies(key, wire.encode(request), request.encoding(), parameters, timeout, every=True):
+            try:
+                out.append(self._decode(key, reply, r))
+            except SkillspringError as e:  # a ServiceError, or a ProtocolError for a bad payload
+                error = error or e
+        if error is not None:
+            raise error
+        if not out:
+            raise NoReply(key, timeout, self.endpoints)
+        return out
 
     # ---- demonstrations ----
 
@@ -470,7 +520,8 @@ class Client:
                        max_gap_ms=max_gap_ms, smooth=smooth, ros_domain=ros_domain, progress=progress)  # fmt: skip
 
     def reproducer(self, robot: str) -> "ReproducerControl":
-        """The control of the robot's reproducer (start, stop, reset, time scaling)."""
+        """The control of the robot's reproducer (start, stop, reset, time scaling), or of all of
+        them when it has several (one per arm): see :class:`ReproducerControl`."""
         check_name("robot", robot)
         return ReproducerControl(self, robot)
 
@@ -491,6 +542,12 @@ class Client:
     def loop_stats(self, robot: str, callback=None, buffer: int = 100) -> "Subscription":
         """The reproducer's loop statistics (:class:`~skillspring.wire.LoopStats`, every second)."""
         return Subscription(self, self.keys.loop_stats(robot), wire.LoopStats, lambda m: m, callback, buffer)
+
+    def effector_poses(self, robot: str, effector: int, callback=None, buffer: int = 1000) -> "Subscription":
+        """An effector's poses as the robot's joint side measures and publishes them
+        (``--pose-rate`` times a second; a :class:`~skillspring.wire.FramePose`: ``b`` the
+        position, ``captured_ns`` the UNIX time of its period), e.g. to record a live run."""
+        return Subscription(self, self.keys.effector_pose(robot, effector), wire.FramePose, lambda m: m, callback, buffer)
 
     def push(self, robot: str, force, duration: float, effector: int = 0, timeout: float | None = None) -> None:
         """Pushes an effector of a simulated robot (skillspring-joint-sim) with ``force`` (3,) N
@@ -700,44 +757,86 @@ def _capture_time(captured_ns) -> int:
 
 
 class ReproducerControl:
-    """Control of one robot's reproducer; every call returns its
+    """Control of one robot's reproducers; every call returns a
     :class:`~skillspring.wire.ReproducerStatus` after the change. Its ``state`` is a
     :class:`~skillspring.ReproducerState` (``status().state.name == "WaitingForFrames"``):
-    whether the command drives the robot (``Running``, ``Done``) or holds it, and why."""
+    whether the command drives the robot (``Running``, ``Done``) or holds it, and why.
+
+    A robot may have several reproducers, one per effector (``--effector``: both arms of a
+    two-armed robot), all answering on its control key. Start, Stop, Reset and SetTimeScale
+    are sent to every one of them and wait for each one's reply; :meth:`statuses` lists each.
+    :meth:`status` and :meth:`select_skill` are not addressed to every reproducer and read one
+    reply only (see :meth:`select_skill`)."""
 
     def __init__(self, client: Client, robot: str):
         self.client, self.robot = client, robot
 
+    def _request(self, command, time_scale: float = 1.0, skill: str = "") -> tuple[str, wire.ReproducerControl]:
+        return self.client.keys.reproducer_control(self.robot), wire.ReproducerControl(command, time_scale, skill)
+
     def _send(self, command, time_scale: float = 1.0, skill: str = "", timeout=None) -> wire.ReproducerStatus:
-        return self.client._ask(
-            self.client.keys.reproducer_control(self.robot), wire.ReproducerStatus,
-            wire.ReproducerControl(command, time_scale, skill), timeout=timeout,
-        )  # fmt: skip
+        """A query with zenoh's default target (best matching) and consolidation: one reply."""
+        key, request = self._request(command, time_scale, skill)
+        return self.client._ask(key, wire.ReproducerStatus, request, timeout=timeout)
+
+    def _send_all(self, command, time_scale: float = 1.0, timeout=None) -> list[wire.ReproducerStatus]:
+        """To every reproducer of the robot: each one's status (see ``Client._ask_all``)."""
+        key, request = self._request(command, time_scale)
+        return self.client._ask_all(key, wire.ReproducerStatus, request, timeout=timeout)
 
     def status(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """The reproducer's status, changing nothing; ``.state`` is its
+        """The status of one reproducer of the robot (of a robot with several, any one's: see
+        :meth:`statuses` for each), changing nothing; ``.state`` is its
         :class:`~skillspring.ReproducerState`."""
         return self._send(wire.ControlCommand.STATUS, timeout=timeout)
 
+    def statuses(self, timeout: float | None = None) -> list[wire.ReproducerStatus]:
+        """The status of every reproducer of the robot, changing nothing: several answer on its
+        control key when each drives one effector (``--effector``); ``.skill`` tells them apart.
+        Waits until all have answered, at most ``timeout``; none answering is NoReply."""
+        return self._send_all(wire.ControlCommand.STATUS, timeout=timeout)
+
     def start(self, timeout: float | None = None) -> wire.ReproducerStatus:
         """Starts (or resumes) the skill's clock: ``Running`` once every streamed frame has a
-        fresh pose, ``WaitingForFrames`` until then (``Idle`` while there is no model)."""
-        return self._send(wire.ControlCommand.START, timeout=timeout)
+        fresh pose, ``WaitingForFrames`` until then (``Idle`` while there is no model).
+
+        Every reproducer of the robot gets it (both arms of a two-armed robot): it waits for
+        all their replies, at most ``timeout``, and returns the first status (:meth:`statuses`
+        lists each). A refusal by any is raised once all have answered; none is NoReply."""
+        return self._send_all(wire.ControlCommand.START, timeout=timeout)[0]
 
     def stop(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Pauses the clock: the attractor holds where it is (``Stopped``, until a Start)."""
-        return self._send(wire.ControlCommand.STOP, timeout=timeout)
+        """Pauses the clock: the attractor holds where it is (``Stopped``, until a Start).
+
+        Every reproducer of the robot gets it (both arms of a two-armed robot stop): it waits
+        for all their replies, at most ``timeout``, and returns the first status
+        (:meth:`statuses` lists each). A refusal by one is raised only after all have
+        answered, so the Stop has still reached the others; none answering is NoReply."""
+        return self._send_all(wire.ControlCommand.STOP, timeout=timeout)[0]
 
     def reset(self, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Back to the start of the skill (t = 0), paused (``Stopped``, until a Start)."""
-        return self._send(wire.ControlCommand.RESET, timeout=timeout)
+        """Back to the start of the skill (t = 0), paused (``Stopped``, until a Start).
+
+        Every reproducer of the robot gets it (both arms of a two-armed robot), as with
+        :meth:`stop`; it returns the first status (:meth:`statuses` lists each)."""
+        return self._send_all(wire.ControlCommand.RESET, timeout=timeout)[0]
 
     def set_time_scale(self, scale: float, timeout: float | None = None) -> wire.ReproducerStatus:
-        """The skill's clock runs ``scale`` times as fast as the wall clock (0 < scale <= 100)."""
+        """The skill's clock runs ``scale`` times as fast as the wall clock (0 < scale <= 100).
+
+        Every reproducer of the robot gets it (both arms of a two-armed robot keep one pace),
+        as with :meth:`stop`; it returns the first status (:meth:`statuses` lists each)."""
         if not math.isfinite(scale):
             raise InvalidInput("time scale must be a finite number")
-        return self._send(wire.ControlCommand.SET_TIME_SCALE, time_scale=float(scale), timeout=timeout)
+        return self._send_all(wire.ControlCommand.SET_TIME_SCALE, time_scale=float(scale), timeout=timeout)[0]
 
     def select_skill(self, skill: str, timeout: float | None = None) -> wire.ReproducerStatus:
-        """Follows another skill (its latest model)."""
+        """Follows another skill (its latest model).
+
+        Not meant for a robot with two reproducers (one per arm, ``--effector``): it cannot
+        name one arm (the robot's control key has none) and only one reply is read. zenoh's
+        best matching target picks the queryables: one declared complete if any, else all of
+        them, which is what the reproducers as built get, so both arms would switch to this
+        one skill. There, give each arm its skill from the start (the reproducer's ``--skill``)
+        rather than switching it here."""
         return self._send(wire.ControlCommand.SELECT_SKILL, skill=check_name("skill", skill), timeout=timeout)

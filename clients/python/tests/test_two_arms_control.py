@@ -1,0 +1,173 @@
+"""A two-armed robot: one skillspring-joint-sim with two effectors and two reproducers, one per
+arm (``--effector 0`` and ``--effector 1``, each following its own skill), both answering the
+robot's control key. The robot-wide commands (Start, Stop, Reset, SetTimeScale) must reach both
+reproducers and read both replies: a Stop that reached one arm only would leave the other one
+moving. Each command's query is recorded (a spy on the client's session) to tell that apart from
+the old single query (zenoh's default target and consolidation: one reply read, and whether the
+other arm got it at all left to zenoh's choice of target).
+
+On loopback only (the services' and the client's multicast scouting is off), with an iceoryx2
+prefix of this test's own; every wait is bounded."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+import zenoh
+from conftest import BIN, Service, wait_until
+
+import skillspring as ss
+from skillspring import ReproducerState, wire
+
+ROBOT = "twoarms"
+SKILLS = ("twoarmsleft", "twoarmsright")  # effector 0, effector 1
+
+
+def halt(svc: Service, timeout: float = 10.0) -> int | None:
+    """Stops a service as an operator would (SIGINT), waits at most ``timeout``, then kills it."""
+    if svc.proc.poll() is None:
+        svc.proc.send_signal(signal.SIGINT)
+        try:
+            svc.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            svc.proc.kill()
+            svc.proc.wait(timeout)
+    svc.file.close()
+    return svc.proc.returncode
+
+
+def train(client: ss.Client, skill: str, seed: int, dir) -> None:
+    """A tiny 3-D reach model of ``skill`` on the trainer (frames ``start`` and ``goal``)."""
+    demos = dir / f"{skill}.demos.json"
+    subprocess.run([str(BIN / "skill"), "synth", "--dim", "3", "--demos", "3", "--no-distractor", "--seed", str(seed),
+                    "-o", str(demos)], check=True, capture_output=True, timeout=60)  # fmt: skip
+    client.add_demos(skill, ss.load_demos(demos))
+    client.train(skill, components=2, max_iter=20, progress=False, wait_timeout=120)
+
+
+def by_skill(statuses: list[wire.ReproducerStatus]) -> dict[str, wire.ReproducerStatus]:
+    assert len(statuses) == 2, f"{len(statuses)} reproducers answered, not 2: {statuses}"
+    out = {s.skill: s for s in statuses}
+    assert sorted(out) == sorted(SKILLS), f"the reproducers follow {sorted(out)}, not {sorted(SKILLS)}"
+    return out
+
+
+def states(control: ss.ReproducerControl) -> dict[str, ReproducerState]:
+    return {skill: s.state for skill, s in by_skill(control.statuses()).items()}
+
+
+class QuerySpy:
+    """The client's zenoh session, recording each control query: its command, target,
+    consolidation and how many replies it got."""
+
+    def __init__(self, session):
+        self.session, self.queries = session, []
+
+    def __getattr__(self, name):
+        return getattr(self.session, name)
+
+    def get(self, selector, **kwargs):
+        replies = list(self.session.get(selector, **kwargs))
+        command = None
+        if "payload" in kwargs:
+            command = wire.decode(wire.ReproducerControl, str(kwargs["encoding"]), kwargs["payload"]).command
+        self.queries.append((command, kwargs.get("target"), kwargs.get("consolidation"), len(replies)))
+        return iter(replies)
+
+    def last(self, command):
+        """The last query of ``command``, as (target, consolidation, replies)."""
+        found = [q[1:] for q in self.queries if q[0] == command]
+        assert found, f"no {command.name} query was sent: {self.queries}"
+        return found[-1]
+
+
+TO_EVERY_ONE = (zenoh.QueryTarget.ALL, zenoh.ConsolidationMode.NONE, 2)
+
+
+def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
+    with ss.Client(trainer.endpoint, timeout=10) as c:
+        for seed, skill in enumerate(SKILLS, start=21):
+            train(c, skill, seed, tmp_path)
+
+    iox = f"ss2arm{os.getpid()}_{time.monotonic_ns() % 1_000_000}_"
+    services: list[Service] = []
+    try:
+        services.append(Service("skillspring-joint-sim", ["--robot", ROBOT, "--effectors", "2", "--iox-prefix", iox,
+                                "--start", "0.02,-0.03,0.01", "--start", "0.3,0.2,0.1", "--pose-rate", "0",
+                                "--connect", trainer.endpoint], tmp_path / "joint.log"))  # fmt: skip
+        for effector, skill in enumerate(SKILLS):
+            services.append(Service("skillspring-reproducer", ["--robot", ROBOT, "--effector", str(effector),
+                                    "--skill", skill, "--iox-prefix", iox, "--connect", trainer.endpoint],
+                                    tmp_path / f"reproducer{effector}.log"))  # fmt: skip
+
+        with ss.Client(trainer.endpoint, timeout=5) as c:
+            control = c.reproducer(ROBOT)
+
+            def both_ready():
+                s = control.statuses(timeout=2)
+                return len(s) == 2 and all(x.model_version > 0 and x.state == ReproducerState.Ready for x in s)
+
+            wait_until(both_ready, 30, "both reproducers did not answer Ready with their model")
+
+            c.session = spy = QuerySpy(c.session)
+            Command = wire.ControlCommand
+
+            # Stop reaches both: each one's status changed (Ready to Stopped), not just the one
+            # whose reply stop() returns, and both replies were waited for.
+            stopped = control.stop()
+            assert stopped.state == ReproducerState.Stopped, stopped
+            assert spy.last(Command.STOP) == TO_EVERY_ONE
+            now = by_skill(control.statuses())
+            assert all(s.state == ReproducerState.Stopped and not s.running for s in now.values()), now
+
+            # Start reaches both: they leave Stopped (no frame is streamed: both wait for theirs).
+            started = control.start()
+            assert started.state == ReproducerState.WaitingForFrames, started
+            assert spy.last(Command.START) == TO_EVERY_ONE
+            now = by_skill(control.statuses())
+            assert all(s.running and s.state == ReproducerState.WaitingForFrames for s in now.values()), now
+
+            # Stop and Start once more.
+            control.stop()
+            assert all(s == ReproducerState.Stopped for s in states(control).values())
+            control.start()
+            assert all(s == ReproducerState.WaitingForFrames for s in states(control).values())
+
+            # SetTimeScale reaches both arms (they keep one pace), Reset stops both at t = 0.
+            assert control.set_time_scale(0.5).time_scale == 0.5
+            assert spy.last(Command.SET_TIME_SCALE) == TO_EVERY_ONE
+            assert all(s.time_scale == 0.5 for s in by_skill(control.statuses()).values())
+            assert control.reset().state == ReproducerState.Stopped
+            assert spy.last(Command.RESET) == TO_EVERY_ONE
+            now = by_skill(control.statuses())
+            assert all(s.state == ReproducerState.Stopped and s.t == 0.0 for s in now.values()), now
+            assert spy.last(Command.STATUS) == TO_EVERY_ONE  # statuses() shares the path
+
+            # A refusal is raised once both have answered (each refuses this scale).
+            with pytest.raises(ss.BadRequest, match="time_scale"):
+                control.set_time_scale(200.0)
+            assert spy.last(Command.SET_TIME_SCALE) == TO_EVERY_ONE
+            assert all(s.time_scale == 0.5 for s in by_skill(control.statuses()).values())
+
+            # The old stop() for comparison: zenoh's default target and consolidation, one reply
+            # read (the checks above fail on it); whether the other arm got it is zenoh's choice.
+            control._send(Command.STOP)
+            assert spy.last(Command.STOP) == (None, None, 1)
+
+            # Status stays a single query with a single reply.
+            assert control.status().skill in SKILLS
+            assert spy.last(Command.STATUS) == (None, None, 1)
+
+            # Nobody on a robot's key: NoReply, within the timeout.
+            begun = time.monotonic()
+            with pytest.raises(ss.NoReply, match="reproducer/nobody/control"):
+                c.reproducer("nobody").stop(timeout=1)
+            assert time.monotonic() - begun < 1 + 5
+    finally:
+        codes = [halt(s) for s in reversed(services)]
+    logs = "\n".join(f"--- {s.name} ---\n{s.log_text()[-1500:]}" for s in services)
+    assert codes == [0] * len(services), f"exit codes {codes}\n{logs}"
