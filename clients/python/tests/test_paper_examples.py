@@ -1,7 +1,9 @@
 """examples/paper/{clap,track,sweep}.py run from start to end through a trainer they start on
 loopback (--spawn), write their Fig. 5 panel, and the relevance patterns the paper reports hold
 in the plans they print (the same patterns clients/cli/tests/paper_tasks.rs checks offline, here
-through the trainer and the Python client)."""
+through the trainer and the Python client). With --live the two arms run on joint-sim, each by
+its own reproducer: the tracking hand follows its plan, and in clapping the free hand follows
+the pushed one (Fig. 6)."""
 
 from __future__ import annotations
 
@@ -18,38 +20,73 @@ from conftest import BIN
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "paper"
 
 
-def run(task: str, tmp_path: Path) -> dict:
+def run(task: str, tmp_path: Path, *flags: str, pictures: tuple = ()) -> str:
+    """The example's stdout, once it wrote its panel and then ``pictures``."""
     pytest.importorskip("matplotlib", reason="the examples draw with matplotlib (skillspring[plot])")
     out = tmp_path / task
     done = subprocess.run(
-        [sys.executable, str(EXAMPLES / f"{task}.py"), "--spawn", "--bin-dir", str(BIN), "--out", str(out)],
+        [sys.executable, str(EXAMPLES / f"{task}.py"), "--spawn", "--bin-dir", str(BIN), "--out", str(out), *flags],
         capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )  # fmt: skip
     print(done.stdout)
     assert done.returncode == 0, done.stderr[-3000:]
     written = [Path(p) for p in re.findall(r"^wrote (.+)$", done.stdout, re.M)]
-    assert [p.name for p in written] == [f"{task}.png"]
-    assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    return json.loads(re.search(rf"^{task} figures: (.+)$", done.stdout, re.M).group(1))
+    assert [p.name for p in written] == [f"{task}.png", *pictures]
+    for p in written:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return done.stdout
+
+
+def figures(stdout: str, label: str) -> dict:
+    """The JSON line ``label: {...}`` the example printed."""
+    return json.loads(re.search(rf"^{label}: (.+)$", stdout, re.M).group(1))
 
 
 def test_clapping_follows_the_other_hand_and_ignores_the_box(tmp_path):
-    for arm, f in run("clap", tmp_path).items():
+    for arm, f in figures(run("clap", tmp_path), "clap figures").items():
         assert f["other_hand_min"] > 0.9 and f["box_max"] < 0.05, (arm, f)
 
 
 def test_sweeping_is_vertical_in_the_torso_frame_and_ignores_the_box(tmp_path):
-    for arm, f in run("sweep", tmp_path).items():
+    for arm, f in figures(run("sweep", tmp_path), "sweep figures").items():
         assert f["ratio_min"] >= 5.0 and f["box_max"] < 0.05, (arm, f)
 
 
 def test_tracking_switches_hands_with_the_side_of_the_box(tmp_path):
-    figures = run("track", tmp_path)
+    found = figures(run("track", tmp_path), "track figures")
     expected = {("right", "right"): "box", ("right", "left"): "torso", ("left", "right"): "torso", ("left", "left"): "box"}
     for (arm, side), frame in expected.items():
-        f = figures[arm][side]
+        f = found[arm][side]
         assert f["steps"] > 100, (arm, side, f)
         mean = f["mean"]
         assert max(mean, key=mean.get) == frame, (arm, side, f)
         # Mostly, not always: where the box dwells at the ends of its path, box and torso share.
         assert f["most_relevant"][frame] >= 0.9 * f["steps"], (arm, side, f)
+
+
+# The live bounds, with margins over what was measured on the 2-core VM (5 runs of clap, 5 of
+# track; the examples' docstrings give the same figures). Tracking, while the box is on a hand's
+# side: the hand is 20-24 mm (right) and 9.6-11 mm (left) from its plan (median), 65-69 mm from
+# where the demos point (the plan itself 48 and 55 mm); with the other-hand frame bound to
+# `effector:N` instead (no orientation) it was 89 and 171 mm from its plan, 114 and 204 mm from
+# the target. The maxima (120-230 mm) are not bounded: live, each arm's other-hand frame is the
+# other live hand, up to 0.8 m from the recorded one the plans used. Clapping: 29-30 mm from the
+# plans (median); pushed 4 N for 1 s, the pushed hand moved 121-128 mm and the free one
+# 0.83-0.87 of that.
+
+
+def test_tracking_live_each_hand_follows_its_plan_while_the_box_is_on_its_side(tmp_path):
+    found = figures(run("track", tmp_path, "--live", pictures=("track-live.png",)), "track live")
+    for arm, f in found.items():
+        assert f["samples"] > 1000, (arm, f)
+        assert f["to_plan_mm"]["median"] < 40, (arm, f)
+        assert f["to_target_mm"]["median"] < 100, (arm, f)
+
+
+def test_clapping_live_the_free_hand_follows_the_pushed_one(tmp_path):
+    out = run("clap", tmp_path, "--live", "--push", pictures=("clap-live.png", "clap-push.png"))
+    for arm, f in figures(out, "clap live").items():
+        assert f["samples"] > 300 and f["to_plan_mm"]["median"] < 50, (arm, f)
+    f = figures(out, "clap push")
+    assert f["pushed_mm"] > 80, f
+    assert 0.7 < f["ratio"] < 1.0, f

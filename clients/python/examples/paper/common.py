@@ -6,26 +6,46 @@ torso, box path and other-hand motion) and the Fig. 5 panel: the trails of the t
 the box from dark to bright, and each candidate frame's relevance over time (per world axis
 with --per-axis).
 
-Not yet here: the live run on joint-sim with two coupled arms (the issue's next step); the
-plans are the trainer's, computed as `skill reproduce` does.
+The plans are the trainer's, computed as `skill reproduce` does. With --live both arms then run
+in the same situation at 1 kHz on skillspring-joint-sim (two effectors: the right hand 0, the
+left hand 1), each by its own skillspring-reproducer following its arm's skill (`--effector N`):
+the box streamed along the situation's path in real time, the torso fixed where the situation
+starts, and each arm's other-hand frame the other effector's live position. Both arms start
+together (autostart, held until the box's first pose), and the hands' measured paths are
+recorded from joint-sim's effector poses (one telemetry key serves a robot, so two reproducers'
+telemetry would interleave).
+
+The other-hand frame is relayed, not bound to `effector:N`: the demos' hand frames turn with
+the hands (in clapping the other hand's frame is turned by pi), and joint-sim's wrists
+(`--orientation`, `--wrist` keyframes) turn on joint-sim's own clock, while the situation's
+hands turn on the box's, which starts only once both arms have their models. Bound to
+`effector:N` with unturned wrists, each hand aims at the wrong side of the other (clapping
+live: the two ran off sideways together, 285-295 mm median from their plans; tracking: 89 and
+171 mm). So the example publishes each effector's measured position (joint-sim, 200 Hz) as
+the other arm's `other_hand` frame, turned as that hand is turned in the situation then.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import json
+import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 import skillspring as ss
+from skillspring.record import quaternion_of
 
 REPO = Path(__file__).resolve().parents[4]
 ARMS = ("right", "left")
@@ -33,6 +53,8 @@ FRAMES = ("box", "torso", "other_hand")
 # Trails: the right hand, the left hand and the box, each from dark (start) to bright (end).
 TRAIL_MAPS = {"right": "Blues", "left": "Reds", "box": "Greens"}
 FRAME_COLORS = {"box": "tab:green", "torso": "tab:gray", "other_hand": "tab:purple"}
+# Effector poses per second from joint-sim: the live record, and the relayed other-hand frames.
+POSE_RATE = 200
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -43,6 +65,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("figures"), help="where the PNG and the plans go")
     p.add_argument("--seed", type=int, default=1, help="seed of the demonstrations")
     p.add_argument("--situation-seed", type=int, default=2026, help="seed of the new situation")
+    p.add_argument("--live", action="store_true", help="then run both arms live on joint-sim (from --bin-dir)")
     return p
 
 
@@ -93,40 +116,211 @@ def wait_for_trainer(client: ss.Client, timeout: float = 20.0) -> None:
     sys.exit("timed out waiting for the trainer")
 
 
-def learn_and_plan(args, task: str, components: int, **train) -> dict:
+def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: int, **train) -> dict:
     """Each arm: synth, add to the trainer's skill `paper-TASK-ARM` (with --connect, on top of
     what it holds), train with K, plan in the new situation from that situation's first hand
-    position. Returns per arm the plan, the situation's demo and the frame names."""
-    work = Path(tempfile.mkdtemp(prefix=f"skillspring-paper-{task}-"))
-    trainer = Trainer(args.bin_dir, work) if args.spawn else None
+    position. Returns per arm the skill, its plan, the situation's demo and the frame names."""
     out: dict = {}
-    try:
-        with ss.Client(trainer.endpoint if trainer else args.connect, timeout=30) as client:
-            wait_for_trainer(client)
-            for arm in ARMS:
-                skill = f"paper-{task}-{arm}"
-                demos = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json")
-                new = synth(args.bin_dir, task, arm, args.situation_seed, work / f"{task}-{arm}.new.json", demos=1)
-                client.add_demos(skill, demos)
-                model = client.train(skill, components=components, progress=False, **train)
-                situation = new.demos[0]
-                plan = client.reproduce(skill, situation.frames, situation.x[0], input=situation.input,
-                                        steps=len(situation.x))  # fmt: skip
-                plan.save_npz(args.out / f"{task}-{arm}.plan.npz")
-                print(f"{arm} arm: {len(demos.demos)} demos, model v{model.version} K={model.components} "
-                      f"({model.iterations} EM iterations); plan of {len(plan.t)} steps")  # fmt: skip
-                out[arm] = {"plan": plan, "situation": situation, "names": demos.frame_names}
-    finally:
-        if trainer:
-            trainer.stop()
-        shutil.rmtree(work, ignore_errors=True)
+    for arm in ARMS:
+        skill = f"paper-{task}-{arm}"
+        demos = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json")
+        new = synth(args.bin_dir, task, arm, args.situation_seed, work / f"{task}-{arm}.new.json", demos=1)
+        client.add_demos(skill, demos)
+        model = client.train(skill, components=components, progress=False, **train)
+        situation = new.demos[0]
+        plan = client.reproduce(skill, situation.frames, situation.x[0], input=situation.input,
+                                steps=len(situation.x))  # fmt: skip
+        plan.save_npz(args.out / f"{task}-{arm}.plan.npz")
+        print(f"{arm} arm: {len(demos.demos)} demos, model v{model.version} K={model.components} "
+              f"({model.iterations} EM iterations); plan of {len(plan.t)} steps")  # fmt: skip
+        out[arm] = {"skill": skill, "plan": plan, "situation": situation, "names": demos.frame_names}
     return out
+
+
+def moving(frame, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's A (n, D, D) and b (n, D) at every step, constant ones repeated."""
+    A, b = np.asarray(frame.A), np.asarray(frame.b)
+    return (A if A.ndim == 3 else np.repeat(A[None], n, axis=0)), (b if b.ndim == 2 else np.repeat(b[None], n, axis=0))
+
+
+class Robot:
+    """skillspring-joint-sim with two effectors and a skillspring-reproducer per arm (for
+    --live), members of the trainer's zenoh network on free loopback ports, on an iceoryx2
+    prefix of their own; stopped with SIGINT."""
+
+    def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str):
+        self.bin_dir, self.work, self.endpoint, self.name = bin_dir, work, endpoint, name
+        self.iox = f"ssp{os.getpid()}{name}_"
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def spawn(self, label: str, binary: str, *args: str) -> None:
+        path = self.bin_dir / binary
+        if not path.exists():
+            sys.exit(f"{path} not found: build with `cargo build --release --workspace` or give --bin-dir")
+        log = open(self.work / f"{self.name}-{label}.log", "ab")
+        self.procs[label] = subprocess.Popen([str(path), *args, "--iox-prefix", self.iox, "--connect", self.endpoint],
+                                             stdout=log, stderr=log)  # fmt: skip
+
+    def start_joint_sim(self, starts) -> None:
+        self.spawn("joint-sim", "skillspring-joint-sim", "--robot", self.name, "--effectors", str(len(starts)),
+                   *[a for x in starts for a in ("--start", ",".join(f"{v:.6f}" for v in x))],
+                   "--pose-rate", str(POSE_RATE))  # fmt: skip
+
+    def start_arm(self, arm: str, skill: str, frames: dict, input_frame: str | None) -> None:
+        """The arm's reproducer: it drives effector ``ARMS.index(arm)`` and starts by itself once
+        its model is in and every frame is posed."""
+        args = ["--robot", self.name, "--skill", skill, "--effector", str(ARMS.index(arm)), "--autostart"]
+        args += [a for name, source in frames.items() for a in ("--frame", f"{name}={source}")]
+        args += ["--input-frame", input_frame] if input_frame else []
+        self.spawn(f"reproducer-{arm}", "skillspring-reproducer", *args)
+
+    def check(self) -> None:
+        """Every process still runs; one that exited fails the run, with its log's end."""
+        for label, p in self.procs.items():
+            if p.poll() is not None:
+                log = (self.work / f"{self.name}-{label}.log").read_text(errors="replace").strip().splitlines()
+                sys.exit(f"{label} ({self.name}) exited with {p.returncode}: " + " | ".join(log[-3:]))
+
+    def stop(self) -> None:
+        """The reproducers first (the joint side holds without commands), then joint-sim."""
+        for p in reversed(list(self.procs.values())):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@dataclasses.dataclass
+class Live:
+    """One live run: per arm the hand's measured path, ``t`` (s) on the situation's clock (0 at
+    the box's first pose, as ``plan.t - plan.t[0]``) and ``x`` (M, 3); ``push`` its span (s)."""
+
+    t: dict
+    x: dict
+    push: tuple | None = None
+
+
+def wait(what: str, check, timeout: float):
+    """Polls ``check`` until it gives a truthy value, at most ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = check()
+        if v:
+            return v
+        time.sleep(0.05)
+    sys.exit(f"timed out waiting for {what}")
+
+
+def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds: float, push=None,
+             input_frame: str | None = None, name: str = "") -> Live:  # fmt: skip
+    """Both arms live in the situation for ``seconds`` on its clock; ``push``: (t, arm, force
+    (3,) N, duration s), a push of that hand at t. ``input_frame``: the frame whose position
+    is a task-variable model's input. ``name`` tells runs apart (robot and iceoryx2 names)."""
+    right = arms["right"]["situation"]
+    n, dt = len(right.x), arms["right"]["plan"].t[1] - arms["right"]["plan"].t[0]
+    box = moving(right.frames[FRAMES.index("box")], n)
+    # Each arm's other hand as the situation turns it: the orientation the relay gives it.
+    turns = {arm: moving(arms[arm]["situation"].frames[FRAMES.index("other_hand")], n)[0] for arm in ARMS}
+    A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
+    torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
+    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}")
+    clock: dict = {}  # "start": UNIX ns of the box's first pose
+    poses: dict = {arm: [] for arm in ARMS}
+
+    def step(ns: int) -> int:
+        """The situation's step at UNIX time ``ns`` (0 before the box's first pose)."""
+        return min(max(int((ns - clock["start"]) / 1e9 / dt), 0), n - 1) if "start" in clock else 0
+
+    def relay(arm: str):
+        """Joint-sim's pose of ``arm``'s hand: recorded, and published as the other arm's hand."""
+        other = ARMS[1 - ARMS.index(arm)]
+
+        def on_pose(pose) -> None:
+            poses[arm].append((pose.captured_ns, pose.b))
+            A = turns[other][step(pose.captured_ns)]
+            client.publish_frame(arms[other]["skill"], "other_hand", A, pose.b, captured_ns=pose.captured_ns)
+
+        return on_pose
+
+    stop = threading.Event()
+
+    def stream_box() -> None:
+        """The situation's box at its own rate, in real time (the last pose once it ends)."""
+        clock["start"] = time.time_ns()
+        while not stop.is_set():
+            k = step(time.time_ns())
+            for arm in ARMS:
+                client.publish_frame(arms[arm]["skill"], "box", box[0][k], box[1][k])
+            stop.wait(dt)
+
+    streamer = threading.Thread(target=stream_box, daemon=True)
+    subscriptions = []
+    pushed = None
+    try:
+        robot.start_joint_sim([arms[arm]["situation"].x[0] for arm in ARMS])
+        subscriptions = [client.effector_poses(robot.name, e, callback=relay(arm)) for e, arm in enumerate(ARMS)]
+        wait("joint-sim's effector poses", lambda: robot.check() or all(poses.values()), 20)
+        frames = {"box": "stream", "torso": torso, "other_hand": "stream"}
+        for arm in ARMS:
+            robot.start_arm(arm, arms[arm]["skill"], frames, input_frame)
+        control = client.reproducer(robot.name)
+
+        def ready() -> bool:
+            # Started, with the model, waiting for the box only.
+            robot.check()
+            try:
+                states = {s.skill: s for s in control.statuses(timeout=1)}
+            except ss.NoReply:
+                return False
+            return all(
+                arms[arm]["skill"] in states and states[arms[arm]["skill"]].state == ss.ReproducerState.WaitingForFrames
+                for arm in ARMS
+            )
+
+        wait("both arms' reproducers to take their models", ready, 30)
+        streamer.start()
+        deadline = time.monotonic() + seconds + 10
+        while True:
+            robot.check()
+            if time.monotonic() > deadline:
+                sys.exit("the live run did not end on time")
+            if "start" not in clock:
+                time.sleep(0.01)
+                continue
+            t = (time.time_ns() - clock["start"]) / 1e9
+            if t >= seconds:
+                break
+            if push and pushed is None and t >= push[0]:
+                client.push(robot.name, push[2], push[3], effector=ARMS.index(push[1]))
+                pushed = (t, t + push[3])
+            time.sleep(0.005)
+        states = {s.skill: s for s in control.statuses()}
+        for arm in ARMS:
+            s = states.get(arms[arm]["skill"])
+            if s is None or s.state not in (ss.ReproducerState.Running, ss.ReproducerState.Done):
+                sys.exit(f"the {arm} arm did not run: {s}")
+    finally:
+        stop.set()
+        if streamer.is_alive():
+            streamer.join()
+        for sub in subscriptions:
+            sub.close()
+        robot.stop()
+    live = Live({}, {}, pushed)
+    for arm in ARMS:
+        ns = np.array([c for c, _ in poses[arm]])
+        keep = (ns >= clock["start"]) & (ns <= clock["start"] + seconds * 1e9)
+        live.t[arm] = (ns[keep] - clock["start"]) / 1e9
+        live.x[arm] = np.array([x for _, x in poses[arm]])[keep]
+    return live
 
 
 def box_path(situation: ss.Demo) -> np.ndarray:
     """The box frame's origin at every step, (N, 3)."""
-    b = np.asarray(situation.frames[FRAMES.index("box")].b)
-    return b if b.ndim == 2 else np.repeat(b[None], len(situation.x), axis=0)
+    return moving(situation.frames[FRAMES.index("box")], len(situation.x))[1]
 
 
 def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None) -> Path:
@@ -180,15 +374,110 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
     return path
 
 
-def main(description: str, task: str, components: int, figures, argv=None, figure_options=None, **train) -> int:
+def at(t: np.ndarray, tp: np.ndarray, xp: np.ndarray) -> np.ndarray:
+    """``xp`` (N, D) sampled at ``tp``, linearly interpolated at ``t``, (M, D)."""
+    return np.stack([np.interp(t, tp, xp[:, d]) for d in range(xp.shape[1])], axis=1)
+
+
+def millimetres(d: np.ndarray) -> dict:
+    """Median and max of distances (m), in mm."""
+    return {"median": float(np.median(d) * 1000), "max": float(d.max() * 1000)}
+
+
+def to_plan(arms: dict, live: Live, arm: str) -> np.ndarray:
+    """The live hand's distance (m) to its plan at the same time on the situation's clock."""
+    plan = arms[arm]["plan"]
+    return np.linalg.norm(live.x[arm] - at(live.t[arm], plan.t - plan.t[0], plan.x), axis=1)
+
+
+def live_figure(path: Path, arms: dict, live: Live, marks=None) -> Path:
+    """Each arm's live hand (measured by joint-sim) against its plan, per world axis over the
+    situation's clock; ``marks``: (t0, t1, label) spans to shade."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True, constrained_layout=True)
+    for row, arm in enumerate(ARMS):
+        plan = arms[arm]["plan"]
+        for d, ax in enumerate(axes[row]):
+            ax.plot(plan.t - plan.t[0], plan.x[:, d], color="0.6", lw=3, label="plan")
+            ax.plot(live.t[arm], live.x[arm][:, d], color="k", lw=1.2, label="live (joint-sim)")
+            for t0, t1, label in marks or []:
+                ax.axvspan(t0, t1, color="0.9", zorder=0)
+                if row == 0:
+                    ax.text((t0 + t1) / 2, 1.01, label, ha="center", fontsize=7, transform=ax.get_xaxis_transform())
+            ax.set_title(f"{arm} hand, {'xyz'[d]}", fontsize=9)
+            ax.set_ylabel(f"{'xyz'[d]} (m)")
+            if row == 1:
+                ax.set_xlabel("t (s)")
+    axes[0, 0].legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def follow_figures(arms: dict, live: Live) -> dict:
+    """Per arm: the live samples and the hand's distance to its plan (mm), printed."""
+    out = {}
+    for arm in ARMS:
+        d = to_plan(arms, live, arm)
+        out[arm] = {"samples": len(d), "to_plan_mm": millimetres(d)}
+        print(f"{arm} arm live: {len(d)} samples, {out[arm]['to_plan_mm']['median']:.1f} mm from its plan "
+              f"(median; max {out[arm]['to_plan_mm']['max']:.1f} mm)")  # fmt: skip
+    return out
+
+
+def follow(task: str, args, arms: dict, run) -> tuple[dict, list]:
+    """The default live experiment: one run to the plan's end and 1 s beyond (a time-driven
+    skill holds its end), and how closely each hand follows its plan. Returns the figures by
+    line label and the pictures."""
+    plan = arms["right"]["plan"]
+    live = run(plan.t[-1] - plan.t[0] + 1.0)
+    return {f"{task} live": follow_figures(arms, live)}, [live_figure(args.out / f"{task}-live.png", arms, live)]
+
+
+def main(description: str, task: str, components: int, figures, argv=None, figure_options=None, live=follow,
+         options=None, input_frame=None, **train) -> int:  # fmt: skip
     """One example from start to end: parse the flags, learn and plan both arms
     ([`learn_and_plan`]), ``figures(arms)`` (printing its lines, returning a dict), then the
     figures as one JSON line (the test reads it), the Fig. 5 panel and the picture written.
-    ``figure_options(arms)`` gives the panel's options (``per_axis``, ``marks``)."""
-    args = parser(description).parse_args(argv)
+    ``figure_options(arms)`` gives the panel's options (``per_axis``, ``marks``). With --live,
+    ``live(task, args, arms, run)`` then runs the live experiment, ``run(seconds, push=None)`` being
+    one live run ([`run_live`]; ``input_frame`` for a task-variable model), and returns its
+    figures by line label (each printed as one JSON line) and the pictures it wrote.
+    ``options(p)`` adds the task's own flags and may return a check of the parsed ones (a
+    message when they do not go together)."""
+    p = parser(description)
+    check = options(p) if options else None
+    args = p.parse_args(argv)
+    if check and (why := check(args)):
+        p.error(why)
     args.out.mkdir(parents=True, exist_ok=True)
-    arms = learn_and_plan(args, task, components, **train)
-    print(f"{task} figures: {json.dumps(figures(arms))}")
-    path = figure(task, arms, args.out, **(figure_options(arms) if figure_options else {}))
-    print(f"wrote {path}")
+    work = Path(tempfile.mkdtemp(prefix=f"skillspring-paper-{task}-"))
+    trainer = Trainer(args.bin_dir, work) if args.spawn else None
+    try:
+        # The trainer serves the reproducers their models during the live run.
+        with ss.Client(trainer.endpoint if trainer else args.connect, timeout=30) as client:
+            wait_for_trainer(client)
+            arms = learn_and_plan(args, client, work, task, components, **train)
+            print(f"{task} figures: {json.dumps(figures(arms))}")
+            paths = [figure(task, arms, args.out, **(figure_options(arms) if figure_options else {}))]
+            if args.live:
+                runs = itertools.count()
+
+                def run(seconds: float, push=None) -> Live:
+                    return run_live(args, client, work, task, arms, seconds, push, input_frame, str(next(runs)))
+
+                lines, pictures = live(task, args, arms, run)
+                for label, values in lines.items():
+                    print(f"{label}: {json.dumps(values)}")
+                paths += pictures
+    finally:
+        if trainer:
+            trainer.stop()
+        shutil.rmtree(work, ignore_errors=True)
+    for path in paths:
+        print(f"wrote {path}")
     return 0

@@ -7,6 +7,10 @@ the two hands and the box, and each frame's relevance per world axis for each ar
 
 Reported by the paper, and printed here: the robot (torso) frame is relevant only along the
 vertical axis, the hands coordinate, the box is irrelevant.
+
+With --live (common.py) both arms then sweep live on joint-sim: sweep-live.png and `sweep live:
+{...}`, each hand's distance to its plan (mm). Vertically the hands keep to the plan; the
+horizontal, where only the other hand's frame holds them, drifts (measured: 43 mm median).
 """
 
 from __future__ import annotations

@@ -10,6 +10,19 @@ spans where the box is on the right (R) or the left (L) shaded.
 
 Reported by the paper, and printed here: the object frame is relevant for the tracking hand,
 the robot (torso) frame for the resting one.
+
+    python examples/paper/track.py --spawn --live --out figures/
+
+With --live both arms then track the box live on joint-sim along the situation's whole S path
+(40 s; common.py says how), and track-live.png draws each hand's live path against its plan,
+the box's sides shaded. Printed as `track live: {...}`: while the box is on a hand's side, that
+hand's distance to its plan and to where the demos point (POINT), median and max in mm.
+Measured on the 2-core VM: 20-24 mm (right) and 9.6-11 mm (left) from the plans, 65-69 mm from
+the target, which the plans themselves miss by 48 and 55 mm (medians); the test asks for under
+40 and 100 mm. The maxima (120-230 mm) are the coupling's: live, each arm's other-hand frame is
+the other live hand, which is up to 0.8 m from the recorded one the plans were computed with;
+planned with the live left hand as its other hand, the right plan is 10 mm from the live right
+hand (median over the run).
 """
 
 from __future__ import annotations
@@ -22,17 +35,15 @@ import numpy as np
 # Where the box counts as on one side: its lateral coordinate in the torso frame (m; y is the
 # robot's left).
 SIDE = 0.2
+# Where the demos point: the pointing hand's place in the box frame (POINT_RIGHT, POINT_LEFT of
+# services/model/src/bimanual.rs).
+POINT = {"right": np.array([-0.18, -0.06, 0.04]), "left": np.array([-0.18, 0.06, 0.04])}
 
 
 def lateral(situation) -> np.ndarray:
     """The box's y in the torso frame at every step."""
-    torso = situation.frames[common.FRAMES.index("torso")]
-    A, b = np.asarray(torso.A), np.asarray(torso.b)
-    box = common.box_path(situation)
-    n = len(box)
-    A = A if A.ndim == 3 else np.repeat(A[None], n, axis=0)
-    b = b if b.ndim == 2 else np.repeat(b[None], n, axis=0)
-    return np.einsum("nrc,nr->nc", A, box - b)[:, 1]
+    A, b = common.moving(situation.frames[common.FRAMES.index("torso")], len(situation.x))
+    return np.einsum("nrc,nr->nc", A, common.box_path(situation) - b)[:, 1]
 
 
 def spans(t: np.ndarray, mask: np.ndarray, label: str) -> list:
@@ -70,10 +81,40 @@ def figures(arms: dict) -> dict:
     return out
 
 
-def shading(arms: dict) -> dict:
-    t, s = arms["right"]["plan"].t, sides(arms)
+def shading(arms: dict, t=None) -> dict:
+    t, s = arms["right"]["plan"].t if t is None else t, sides(arms)
     return {"marks": spans(t, s["right"], "R") + spans(t, s["left"], "L")}
 
 
+def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
+    """Both arms live along the situation's whole S path; while the box is on a hand's side,
+    that hand's distance to its plan and to the point the demos point at (mm)."""
+    plan, situation = arms["right"]["plan"], arms["right"]["situation"]
+    t = plan.t - plan.t[0]
+    got = run(t[-1])
+    A, b = common.moving(situation.frames[common.FRAMES.index("box")], len(t))
+    out = {}
+    for arm, side in sides(arms).items():
+        on_side = side[np.clip(np.round(got.t[arm] / (t[1] - t[0])).astype(int), 0, len(t) - 1)]
+        target = b + A @ POINT[arm]
+        planned = arms[arm]["plan"].x
+        f = out[arm] = {
+            "samples": int(on_side.sum()),
+            "to_plan_mm": common.millimetres(common.to_plan(arms, got, arm)[on_side]),
+            "to_target_mm": common.millimetres(
+                np.linalg.norm(got.x[arm] - common.at(got.t[arm], t, target), axis=1)[on_side]
+            ),
+            # The plan's own distance there, what the live run is to be judged against.
+            "plan_to_target_mm": common.millimetres(np.linalg.norm(planned - target, axis=1)[side]),
+        }
+        print(f"{arm} hand live, box on the {arm} ({f['samples']} samples): {f['to_plan_mm']['median']:.1f} mm from "
+              f"its plan (median; max {f['to_plan_mm']['max']:.1f}), {f['to_target_mm']['median']:.1f} mm from where "
+              f"the demos point (max {f['to_target_mm']['max']:.1f}; the plan {f['plan_to_target_mm']['median']:.1f}, "
+              f"max {f['plan_to_target_mm']['max']:.1f})")  # fmt: skip
+    picture = common.live_figure(args.out / "track-live.png", arms, got, **shading(arms, t))
+    return {"track live": out}, [picture]
+
+
 if __name__ == "__main__":
-    sys.exit(common.main(__doc__, "track", 3, figures, figure_options=shading, input="task", init="kmeans"))
+    sys.exit(common.main(__doc__, "track", 3, figures, figure_options=shading, live=live, input_frame="box",
+                         input="task", init="kmeans"))  # fmt: skip
