@@ -14,7 +14,7 @@ use skillspring_service::{Role, ZenohArgs};
 
 use crate::limits::Limits;
 use crate::push::{read_script, ScriptError, ScriptedPush};
-use crate::wrist::{read_wrist_script, WristError, Wrists};
+use crate::wrist::{read_wrist_script, WristClock, WristError, Wrists};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -55,6 +55,11 @@ pub struct Args {
     /// its keyframes (slerp) and stays at the last.
     #[arg(long, value_name = "FILE")]
     pub wrist: Option<PathBuf>,
+    /// What the --wrist keyframes' t counts from: `start`, the loop's first period; `drive`,
+    /// the first period a command drives that effector (its skill's start, so that the wrist
+    /// turns on the skill's clock: held at --orientation until then).
+    #[arg(long, value_enum, default_value_t = WristClock::Start)]
+    pub wrist_clock: WristClock,
     /// Control period in microseconds.
     #[arg(long, default_value_t = 1000)]
     pub period_us: u64,
@@ -278,7 +283,7 @@ impl Settings {
             robot: args.robot,
             effectors: args.effectors,
             start,
-            wrists: Wrists::new(orientation, turns),
+            wrists: Wrists::new(orientation, turns, args.wrist_clock),
             period: Duration::from_micros(args.period_us),
             watchdog: args.watchdog,
             spin: Duration::from_micros(args.spin_us),

@@ -44,6 +44,7 @@ use crate::ports::RobotPorts;
 use crate::pose::{Measurement, PoseSnapshot};
 use crate::push::{ActivePushes, PushQueue, ScriptedPush};
 use crate::stats::{Counters, Counts, FinalEffector, LoopStatus, Statistics, LATE_WAKEUP_US};
+use crate::wrist::WristClock;
 
 /// What the loop reads from other threads.
 pub struct Inputs<'a> {
@@ -150,6 +151,7 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         // 2. The newest commands; 3. the drive.
         l.read_commands(ports, inputs.reattach);
         let commanded = l.drive();
+        l.mark_driven(&commanded, grid_s);
 
         // 4. Pushes due now.
         l.start_pushes(inputs.pushes, grid_s, dt);
@@ -195,6 +197,8 @@ struct Period<'a> {
     last_command: [(u64, u64); MAX_EFFECTORS],
     /// Each wrist's place in its keyframes (`Wrists::at`).
     wrist_cursor: [usize; MAX_EFFECTORS],
+    /// When (`grid_s`) a command first drove each effector (`WristClock::Drive`).
+    driven_since: [Option<f64>; MAX_EFFECTORS],
 }
 
 impl<'a> Period<'a> {
@@ -216,6 +220,7 @@ impl<'a> Period<'a> {
             watchdog: [Watchdog::new(settings.watchdog, t0); MAX_EFFECTORS],
             last_command: [(0, 0); MAX_EFFECTORS],
             wrist_cursor: [0; MAX_EFFECTORS],
+            driven_since: [None; MAX_EFFECTORS],
         }
     }
 
@@ -311,6 +316,23 @@ impl<'a> Period<'a> {
         commanded
     }
 
+    /// Step 3, for the wrists: the first period each effector is driven.
+    fn mark_driven(&mut self, commanded: &[Option<Command>; MAX_EFFECTORS], grid_s: f64) {
+        for (since, command) in self.driven_since.iter_mut().zip(commanded) {
+            if since.is_none() && command.is_some() {
+                *since = Some(grid_s);
+            }
+        }
+    }
+
+    /// Effector `e`'s wrist time at `grid_s` on the wrists' clock.
+    fn wrist_time(&self, e: usize, grid_s: f64) -> f64 {
+        match self.settings.wrists.clock {
+            WristClock::Start => grid_s,
+            WristClock::Drive => self.driven_since[e].map_or(0.0, |t0| grid_s - t0),
+        }
+    }
+
     /// Step 4: the pushes queued by zenoh, and the scripted ones due by `grid_s`.
     fn start_pushes(&mut self, queue: &PushQueue, grid_s: f64, dt: f64) {
         let script: &[ScriptedPush] = &self.settings.script;
@@ -348,12 +370,10 @@ impl<'a> Period<'a> {
             .zip(&self.plant)
             .enumerate()
         {
+            let t = self.wrist_time(e, grid_s);
             *out = EffectorState {
                 position: mass.position,
-                orientation: self
-                    .settings
-                    .wrists
-                    .at(e, grid_s, &mut self.wrist_cursor[e]),
+                orientation: self.settings.wrists.at(e, t, &mut self.wrist_cursor[e]),
                 velocity: mass.velocity,
             };
         }

@@ -17,15 +17,30 @@ pub struct WristKey {
     pub orientation: [f64; 4],
 }
 
+/// What the keyframes' `t` counts from (`--wrist-clock`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WristClock {
+    /// The loop's first period.
+    Start,
+    /// The first period a command drives the effector (its skill's start).
+    Drive,
+}
+
 /// Every effector's keyframes, sorted by time; the first is the start orientation at t = 0.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Wrists {
     keys: [Vec<WristKey>; MAX_EFFECTORS],
+    pub clock: WristClock,
 }
 
 impl Wrists {
-    /// Wrists held at `start` (one orientation per effector) and turned by `script`.
-    pub fn new(start: [[f64; 4]; MAX_EFFECTORS], mut script: Vec<(usize, WristKey)>) -> Self {
+    /// Wrists held at `start` (one orientation per effector) and turned by `script`, its
+    /// times counted on `clock`.
+    pub fn new(
+        start: [[f64; 4]; MAX_EFFECTORS],
+        mut script: Vec<(usize, WristKey)>,
+        clock: WristClock,
+    ) -> Self {
         script.sort_by(|a, b| a.1.t.total_cmp(&b.1.t));
         let keys = std::array::from_fn(|e| {
             let first = WristKey {
@@ -35,7 +50,7 @@ impl Wrists {
             let turns = script.iter().filter(|(k, _)| *k == e).map(|(_, key)| *key);
             std::iter::once(first).chain(turns).collect()
         });
-        Wrists { keys }
+        Wrists { keys, clock }
     }
 
     /// Effector `e`'s orientation at `t` s; `cursor` (0 at first, one per effector, `t` never
@@ -160,7 +175,7 @@ mod tests {
                 },
             ),
         ];
-        let w = Wrists::new([IDENTITY, quarter], script);
+        let w = Wrists::new([IDENTITY, quarter], script, WristClock::Start);
         let mut cursor = [0; MAX_EFFECTORS];
         let at = |e: usize, t: f64, c: &mut usize| w.at(e, t, c);
         // Effector 0: from the identity at t = 0 to a quarter turn at t = 1, then held.

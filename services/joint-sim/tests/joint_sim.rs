@@ -137,6 +137,60 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     assert_eq!(stats["rejected_commands"], 0, "{stats}");
 }
 
+/// `--wrist-clock drive`: the keyframes count from the first period a command drives the
+/// effector (the skill's start), the wrist held at its orientation until then.
+#[test]
+fn on_the_drive_clock_a_wrist_turns_only_from_its_effectors_first_command() {
+    let (prefix, robot, dir) = per_test("wristdrive");
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    let script = dir.join("wrist.json");
+    std::fs::write(
+        &script,
+        format!(r#"[{{"t": 0.4, "effector": 0, "orientation": [0, 0, {half}, {half}]}}]"#),
+    )
+    .unwrap();
+    let peer = Peer::reproducer(&prefix, &robot, true, WAIT);
+    let _sim = joint_sim(
+        &prefix,
+        &robot,
+        dir.join("sim.log"),
+        &[
+            "--wrist",
+            script.to_str().unwrap(),
+            "--wrist-clock",
+            "drive",
+            "--watchdog",
+            "100",
+        ],
+    );
+    // 0.6 s without commands: past the keyframe's t on the loop's clock, still unturned.
+    let idle = peer.wait_for(WAIT, |s| s.seq >= 600).expect("state 600");
+    assert_eq!(
+        idle.effectors[0].orientation,
+        [0.0, 0.0, 0.0, 1.0],
+        "{idle:?}"
+    );
+    // Driven for 0.2 s (gently): about half way, never past the quarter turn.
+    let seen = peer.reproduce_for(Duration::from_millis(200), [0.01, 0.0, 0.0]);
+    let driven: Vec<&RobotState> = seen.iter().filter(|s| !holding(s)).collect();
+    let last = driven.last().expect("driven states");
+    let q = last.effectors[0].orientation;
+    let angle = 2.0 * q[2].atan2(q[3]);
+    assert!(
+        angle > 0.1 && angle < std::f64::consts::FRAC_PI_2 - 0.1,
+        "{angle} rad after {} driven states: {last:?}",
+        driven.len()
+    );
+    // And on to the quarter turn once 0.4 s have passed since the first command.
+    peer.reproduce_for(Duration::from_millis(400), [0.0; 3]);
+    let turned = peer.wait_for(WAIT, |_| true).expect("a state");
+    let q = turned.effectors[0].orientation;
+    assert!(
+        (q[2] - half).abs() < 1e-9 && (q[3] - half).abs() < 1e-9,
+        "{turned:?}"
+    );
+}
+
 /// Two arms: two reproducers, each writing its own effector's command board, drive one robot
 /// in the same periods, each its own effector only; when one stops, its arm alone is held.
 #[test]
