@@ -67,9 +67,9 @@ def test_tracking_switches_hands_with_the_side_of_the_box(tmp_path):
 # The live bounds, with margins over what was measured on the 2-core VM (5 runs of clap, 5 of
 # track; the examples' docstrings give the same figures). Tracking, while the box is on a hand's
 # side: the hand is 20-24 mm (right) and 9.6-11 mm (left) from its plan (median), 65-69 mm from
-# where the demos point (the plan itself 48 and 55 mm); with the other-hand frame bound to
-# `effector:N` instead (no orientation) it was 89 and 171 mm from its plan, 114 and 204 mm from
-# the target. The maxima (120-230 mm) are not bounded: live, each arm's other-hand frame is the
+# where the demos point (the plan itself 48 and 55 mm); with the other hand's wrist unturned
+# (joint-sim without --wrist) it was 89 and 171 mm from its plan, 114 and 204 mm from the
+# target. The maxima (120-230 mm) are not bounded: live, each arm's other-hand frame is the
 # other live hand, up to 0.8 m from the recorded one the plans used. Clapping: 29-30 mm from the
 # plans (median); pushed 4 N for 1 s, the pushed hand moved 121-128 mm and the free one
 # 0.83-0.87 of that.

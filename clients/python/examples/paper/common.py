@@ -10,19 +10,18 @@ The plans are the trainer's, computed as `skill reproduce` does. With --live bot
 in the same situation at 1 kHz on skillspring-joint-sim (two effectors: the right hand 0, the
 left hand 1), each by its own skillspring-reproducer following its arm's skill (`--effector N`):
 the box streamed along the situation's path in real time, the torso fixed where the situation
-starts, and each arm's other-hand frame the other effector's live position. Both arms start
+starts, and each arm's other-hand frame the other effector's live pose (`effector:N`: its
+position and its wrist's orientation from the same period's robot state). Both arms start
 together (autostart, held until the box's first pose), and the hands' measured paths are
 recorded from joint-sim's effector poses (one telemetry key serves a robot, so two reproducers'
 telemetry would interleave).
 
-The other-hand frame is relayed, not bound to `effector:N`: the demos' hand frames turn with
-the hands (in clapping the other hand's frame is turned by pi), and joint-sim's wrists
-(`--orientation`, `--wrist` keyframes) turn on joint-sim's own clock, while the situation's
-hands turn on the box's, which starts only once both arms have their models. Bound to
-`effector:N` with unturned wrists, each hand aims at the wrong side of the other (clapping
-live: the two ran off sideways together, 285-295 mm median from their plans; tracking: 89 and
-171 mm). So the example publishes each effector's measured position (joint-sim, 200 Hz) as
-the other arm's `other_hand` frame, turned as that hand is turned in the situation then.
+The wrists turn as the situation's hands do: joint-sim starts each at its hand's orientation
+(`--orientation`) and turns it through the situation's orientations (`--wrist` keyframes) on
+the skill's clock (`--wrist-clock drive`: from the first command, when the box's first pose
+starts both arms). With unturned wrists each hand would aim at the wrong side of the other (in
+clapping the other hand's frame is turned by pi: live, the two hands ran off sideways
+together, 285-295 mm median from their plans).
 """
 
 from __future__ import annotations
@@ -53,8 +52,10 @@ FRAMES = ("box", "torso", "other_hand")
 # Trails: the right hand, the left hand and the box, each from dark (start) to bright (end).
 TRAIL_MAPS = {"right": "Blues", "left": "Reds", "box": "Greens"}
 FRAME_COLORS = {"box": "tab:green", "torso": "tab:gray", "other_hand": "tab:purple"}
-# Effector poses per second from joint-sim: the live record, and the relayed other-hand frames.
+# Effector poses per second from joint-sim: the live record.
 POSE_RATE = 200
+# Wrist keyframes per second of the situation (slerped between by joint-sim).
+WRIST_RATE = 20
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -161,9 +162,16 @@ class Robot:
         self.procs[label] = subprocess.Popen([str(path), *args, "--iox-prefix", self.iox, "--connect", self.endpoint],
                                              stdout=log, stderr=log)  # fmt: skip
 
-    def start_joint_sim(self, starts) -> None:
+    def start_joint_sim(self, starts, wrists: list) -> None:
+        """``wrists``: per effector, its orientations (quaternions) at times (s) on the skill's
+        clock, the first at 0."""
+        keys = [{"t": t, "effector": e, "orientation": list(q)} for e, w in enumerate(wrists) for t, q in w[1:]]
+        script = self.work / f"{self.name}-wrists.json"
+        script.write_text(json.dumps(keys))
         self.spawn("joint-sim", "skillspring-joint-sim", "--robot", self.name, "--effectors", str(len(starts)),
                    *[a for x in starts for a in ("--start", ",".join(f"{v:.6f}" for v in x))],
+                   *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
+                   "--wrist", str(script), "--wrist-clock", "drive",
                    "--pose-rate", str(POSE_RATE))  # fmt: skip
 
     def start_arm(self, arm: str, skill: str, frames: dict, input_frame: str | None) -> None:
@@ -222,8 +230,14 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     right = arms["right"]["situation"]
     n, dt = len(right.x), arms["right"]["plan"].t[1] - arms["right"]["plan"].t[0]
     box = moving(right.frames[FRAMES.index("box")], n)
-    # Each arm's other hand as the situation turns it: the orientation the relay gives it.
-    turns = {arm: moving(arms[arm]["situation"].frames[FRAMES.index("other_hand")], n)[0] for arm in ARMS}
+    # Each hand's orientation in the situation: the other arm's other-hand frame, every
+    # 1 / WRIST_RATE s, for joint-sim's wrists.
+    every = max(1, round(1 / WRIST_RATE / dt))
+    wrists = []
+    for arm in ARMS:
+        other = arms[ARMS[1 - ARMS.index(arm)]]["situation"]
+        turns = moving(other.frames[FRAMES.index("other_hand")], n)[0]
+        wrists.append([(k * dt, quaternion_of(turns[k].reshape(-1))) for k in range(0, n, every)])
     A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
     torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
     robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}")
@@ -234,16 +248,9 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         """The situation's step at UNIX time ``ns`` (0 before the box's first pose)."""
         return min(max(int((ns - clock["start"]) / 1e9 / dt), 0), n - 1) if "start" in clock else 0
 
-    def relay(arm: str):
-        """Joint-sim's pose of ``arm``'s hand: recorded, and published as the other arm's hand."""
-        other = ARMS[1 - ARMS.index(arm)]
-
-        def on_pose(pose) -> None:
-            poses[arm].append((pose.captured_ns, pose.b))
-            A = turns[other][step(pose.captured_ns)]
-            client.publish_frame(arms[other]["skill"], "other_hand", A, pose.b, captured_ns=pose.captured_ns)
-
-        return on_pose
+    def record(arm: str):
+        """Joint-sim's poses of ``arm``'s hand, kept."""
+        return lambda pose: poses[arm].append((pose.captured_ns, pose.b))
 
     stop = threading.Event()
 
@@ -260,11 +267,11 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     subscriptions = []
     pushed = None
     try:
-        robot.start_joint_sim([arms[arm]["situation"].x[0] for arm in ARMS])
-        subscriptions = [client.effector_poses(robot.name, e, callback=relay(arm)) for e, arm in enumerate(ARMS)]
+        robot.start_joint_sim([arms[arm]["situation"].x[0] for arm in ARMS], wrists)
+        subscriptions = [client.effector_poses(robot.name, e, callback=record(arm)) for e, arm in enumerate(ARMS)]
         wait("joint-sim's effector poses", lambda: robot.check() or all(poses.values()), 20)
-        frames = {"box": "stream", "torso": torso, "other_hand": "stream"}
-        for arm in ARMS:
+        for e, arm in enumerate(ARMS):
+            frames = {"box": "stream", "torso": torso, "other_hand": f"effector:{1 - e}"}
             robot.start_arm(arm, arms[arm]["skill"], frames, input_frame)
         control = client.reproducer(robot.name)
 
