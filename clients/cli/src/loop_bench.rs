@@ -6,6 +6,11 @@
 //! no fresh command, the start-up ones before the reproducer's first command included;
 //! `missed_after_attach` (and `missed_after_attach_percent` of `periods_after_attach`) only
 //! those after it: the ones the running loop missed.
+//!
+//! `--arms 2`: two effectors and a reproducer per arm (`--effector 0`, `--effector 1`), both on
+//! skill `reach`, each with its distractor frame bound to the other arm's effector
+//! (`effector:N`), so that one of its frames moves every tick; the JSON gets `arms`, each
+//! reproducer's figures (the top-level ones stay arm 0's), and a summary line per arm.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -14,10 +19,8 @@ use std::time::{Duration, Instant};
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
 use skillspring_proto::keys::{Keys, DEFAULT_PREFIX};
-use skillspring_proto::link::{ask, encoding, payload};
-use skillspring_proto::wire::{
-    unix_ns, ControlCommand, FramePose, ReproducerControl, ReproducerStatus,
-};
+use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::wire::{unix_ns, ControlCommand, FramePose, ReproducerControl};
 
 use crate::connection::LinkArgs;
 use crate::error::CliError;
@@ -82,9 +85,14 @@ fn free_port() -> Result<u16, CliError> {
         .map_err(|e| CliError::Usage(format!("no free loopback port: {e}")))
 }
 
-pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
+pub fn run(seconds: f64, arms: usize, keep: Option<&Path>) -> Result<(), CliError> {
     if !(seconds > 0.0 && seconds <= 3600.0) {
         return Err(CliError::Usage("--seconds must be in (0, 3600]".into()));
+    }
+    if !(1..=2).contains(&arms) {
+        return Err(CliError::Usage(format!(
+            "--arms must be 1 or 2, got {arms}"
+        )));
     }
     let dir = match keep {
         Some(d) => d.to_path_buf(),
@@ -111,22 +119,29 @@ pub fn run(seconds: f64, keep: Option<&Path>) -> Result<(), CliError> {
     train_reach(&dir, &endpoint)?;
 
     let situation = random_situation(3, true, &mut Rng::seed(5));
-    let (joint_stats, repro_stats) = (
-        dir.join("joint-sim.stats.json"),
-        dir.join("reproducer.stats.json"),
-    );
-    let (mut joint, mut repro) =
+    let joint_stats = dir.join("joint-sim.stats.json");
+    let repro_stats: Vec<PathBuf> = match arms {
+        1 => vec![dir.join("reproducer.stats.json")],
+        _ => (0..arms)
+            .map(|e| dir.join(format!("reproducer-{e}.stats.json")))
+            .collect(),
+    };
+    let (mut joint, mut repros) =
         spawn_loop(&dir, &endpoint, &situation, &joint_stats, &repro_stats)?;
-    drive(&endpoint, &situation, seconds)?;
-    terminate(&repro);
-    wait_exit(&mut repro, Duration::from_secs(5));
+    drive(&endpoint, &situation, seconds, arms)?;
+    for repro in &repros {
+        terminate(repro);
+    }
+    for repro in &mut repros {
+        wait_exit(repro, Duration::from_secs(5));
+    }
     terminate(&joint);
     wait_exit(&mut joint, Duration::from_secs(5));
-    report(
-        seconds,
-        &read_json(&repro_stats)?,
-        &read_json(&joint_stats)?,
-    );
+    let repro_stats = repro_stats
+        .iter()
+        .map(|p| read_json(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    report(seconds, &repro_stats, &read_json(&joint_stats)?);
     if keep.is_none() {
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -193,57 +208,63 @@ fn train_reach(dir: &Path, endpoint: &str) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Starts joint-sim at the situation's start and the reproducer of skill `reach` on it, on a
-/// private iceoryx2 prefix.
+/// Starts joint-sim at the situation's start (a second effector 0.3 m beside it) and a
+/// reproducer of skill `reach` per stats file in `repro_stats` (one per arm), on a private
+/// iceoryx2 prefix.
 fn spawn_loop(
     dir: &Path,
     endpoint: &str,
     situation: &ReachSituation,
     joint_stats: &Path,
-    repro_stats: &Path,
-) -> Result<(Proc, Proc), CliError> {
-    let start = format!(
-        "{},{},{}",
-        situation.start.b[0], situation.start.b[1], situation.start.b[2]
-    );
+    repro_stats: &[PathBuf],
+) -> Result<(Proc, Vec<Proc>), CliError> {
+    let arms = repro_stats.len();
+    let b = &situation.start.b;
+    let starts: Vec<String> = (0..arms)
+        .map(|e| format!("{},{},{}", b[0], b[1] + 0.3 * e as f64, b[2]))
+        .collect();
     let prefix = format!("sklbench{}_", std::process::id());
-    let joint = spawn(
-        "skillspring-joint-sim",
-        &[
-            "--robot",
-            "bench",
-            "--iox-prefix",
-            &prefix,
-            "--start",
-            &start,
-            "--stats",
-            joint_stats.to_str().unwrap_or_default(),
-        ],
-        &dir.join("joint-sim.log"),
-    )?;
-    let repro = spawn(
-        "skillspring-reproducer",
-        &[
+    let effectors = arms.to_string();
+    let mut args = vec!["--robot", "bench", "--iox-prefix", &prefix];
+    args.extend(["--effectors", &effectors]);
+    for start in &starts {
+        args.extend(["--start", start]);
+    }
+    args.extend(["--stats", joint_stats.to_str().unwrap_or_default()]);
+    let joint = spawn("skillspring-joint-sim", &args, &dir.join("joint-sim.log"))?;
+    let mut repros = Vec::with_capacity(arms);
+    for (e, stats) in repro_stats.iter().enumerate() {
+        let (effector, other) = (e.to_string(), format!("distractor=effector:{}", 1 - e));
+        let mut args = vec![
             "--robot",
             "bench",
             "--skill",
             "reach",
             "--iox-prefix",
             &prefix,
-            "--connect",
-            endpoint,
-            "--autostart",
-            "--stats",
-            repro_stats.to_str().unwrap_or_default(),
-        ],
-        &dir.join("reproducer.log"),
-    )?;
-    Ok((joint, repro))
+        ];
+        args.extend(["--connect", endpoint, "--autostart"]);
+        args.extend(["--stats", stats.to_str().unwrap_or_default()]);
+        let log = if arms == 1 {
+            dir.join("reproducer.log")
+        } else {
+            // The other arm, a frame that moves every tick.
+            args.extend(["--effector", &effector, "--frame", &other]);
+            dir.join(format!("reproducer-{e}.log"))
+        };
+        repros.push(spawn("skillspring-reproducer", &args, &log)?);
+    }
+    Ok((joint, repros))
 }
 
-/// For `seconds`: streams the frames (the goal wobbling, as from motion capture) and restarts
-/// the skill every 2.5 s.
-fn drive(endpoint: &str, situation: &ReachSituation, seconds: f64) -> Result<(), CliError> {
+/// For `seconds`: streams the frames (the goal wobbling, as from motion capture; with two arms
+/// not the distractor, which is the other arm) and restarts the skill every 2.5 s.
+fn drive(
+    endpoint: &str,
+    situation: &ReachSituation,
+    seconds: f64,
+    arms: usize,
+) -> Result<(), CliError> {
     let runtime = skillspring_service::runtime(1).map_err(|e| CliError::Usage(e.to_string()))?;
     let keys = Keys::new(DEFAULT_PREFIX).expect("the default prefix is valid");
     let link = LinkArgs {
@@ -272,6 +293,9 @@ fn drive(endpoint: &str, situation: &ReachSituation, seconds: f64) -> Result<(),
         while begun.elapsed().as_secs_f64() < seconds {
             let wobble = 0.02 * (begun.elapsed().as_secs_f64() * 2.0).sin();
             for (name, f) in frames {
+                if arms > 1 && name == "distractor" {
+                    continue;
+                }
                 let mut pose = FramePose {
                     a: f.a.transpose().as_slice().to_vec(),
                     b: f.b.as_slice().to_vec(),
@@ -296,7 +320,7 @@ fn drive(endpoint: &str, situation: &ReachSituation, seconds: f64) -> Result<(),
     })
 }
 
-/// Reset, then start, the reproducer of robot `bench`.
+/// Reset, then start, every reproducer of robot `bench` (each arm's: target all).
 async fn restart(session: &zenoh::Session, keys: &Keys) {
     for command in [ControlCommand::Reset, ControlCommand::Start] {
         let c = ReproducerControl {
@@ -304,26 +328,33 @@ async fn restart(session: &zenoh::Session, keys: &Keys) {
             time_scale: 1.0,
             skill: String::new(),
         };
-        let _ = ask::<ReproducerControl, ReproducerStatus>(
-            session,
-            &keys.reproducer_control("bench"),
-            "",
-            Some(&c),
-            Duration::from_secs(1),
-        )
-        .await;
+        let Ok(replies) = session
+            .get(keys.reproducer_control("bench"))
+            .payload(payload(&c))
+            .encoding(encoding::<ReproducerControl>())
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(1))
+            .await
+        else {
+            continue;
+        };
+        // Every arm's answer: the next command goes once each has applied this one.
+        while replies.recv_async().await.is_ok() {}
     }
 }
 
-/// The loop's figures from the reproducer's (`r`) and joint-sim's (`j`) statistics: one JSON
-/// object on stdout, a summary line on stderr.
-fn report(seconds: f64, r: &serde_json::Value, j: &serde_json::Value) {
+/// The loop's figures from the reproducers' (`arms`, one per arm) and joint-sim's (`j`)
+/// statistics: one JSON object on stdout (arm 0's at the top level, every arm's in `arms` when
+/// there are two), a summary line per arm on stderr.
+fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
+    let r = &arms[0];
     // The periods without a fresh command once the reproducer attached (its first fresh
     // command), apart from the start-up ones before it, and as a share of those periods.
     let after = j["periods_after_attach"].as_u64().unwrap_or(0);
     let missed_after = j["missed_after_attach"].as_u64().unwrap_or(0);
     let percent = (after > 0).then(|| 100.0 * missed_after as f64 / after as f64);
-    let out = serde_json::json!({
+    let mut out = serde_json::json!({
         "seconds": seconds,
         "ticks": r["ticks"],
         "late_ticks": r["late_ticks"],
@@ -343,6 +374,39 @@ fn report(seconds: f64, r: &serde_json::Value, j: &serde_json::Value) {
         "reproducer": r,
         "joint_sim": j,
     });
+    if arms.len() > 1 {
+        out["arms"] = arms
+            .iter()
+            .enumerate()
+            .map(|(e, r)| {
+                serde_json::json!({
+                    "effector": e,
+                    "ticks": r["ticks"],
+                    "late_ticks": r["late_ticks"],
+                    "latency_p50_us": r["latency_p50_us"],
+                    "latency_p99_us": r["latency_p99_us"],
+                    "latency_p999_us": r["latency_p999_us"],
+                    "latency_max_us": r["latency_max_us"],
+                    "tick_p50_us": r["tick_p50_us"],
+                    "tick_p99_us": r["tick_p99_us"],
+                    "tick_max_us": r["tick_max_us"],
+                    "reproducer": r,
+                })
+            })
+            .collect();
+        for (e, r) in arms.iter().enumerate() {
+            eprintln!(
+                "loop-bench arm {e}: {} ticks, latency p50 {} / p99 {} / p99.9 {} us, tick p50 {} / p99 {} / max {} us",
+                r["ticks"],
+                r["latency_p50_us"],
+                r["latency_p99_us"],
+                r["latency_p999_us"],
+                r["tick_p50_us"],
+                r["tick_p99_us"],
+                r["tick_max_us"]
+            );
+        }
+    }
     println!("{out}");
     eprintln!(
         "loop-bench: {} ticks, latency p50 {} / p99 {} / p99.9 {} us; {} of {} periods without a \

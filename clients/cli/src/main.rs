@@ -89,6 +89,10 @@ enum Command {
     LoopBench {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// 2: two effectors and a reproducer per arm, each using the other arm's effector as a
+        /// frame (it moves every tick); both arms' figures are reported.
+        #[arg(long, default_value_t = 1)]
+        arms: usize,
         /// Keep the processes' logs and statistics in this folder.
         #[arg(long)]
         keep: Option<PathBuf>,
@@ -136,7 +140,11 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Bench(args) => args.run(),
         Command::Select(args) => args.run(),
         Command::Synth(args) => args.run(),
-        Command::LoopBench { seconds, keep } => loop_bench::run(seconds, keep.as_deref()),
+        Command::LoopBench {
+            seconds,
+            arms,
+            keep,
+        } => loop_bench::run(seconds, arms, keep.as_deref()),
         Command::Example { out, dim, seed } => example::run(&out, dim, seed),
         Command::Replay(args) => replay::run(&args),
         Command::Record(args) => args.run(),
