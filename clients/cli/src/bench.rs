@@ -144,8 +144,9 @@ fn run(
     let steps = demo.t.len();
     let tick_error =
         |e: skillspring_model::realtime::ReproducerError| CliError::Usage(e.to_string());
-    let tick_ns = timed_ticks(ticks, |n| {
-        // The frames drift by a micrometre a tick: a new situation every time.
+    // One tick with the moving frames changed first: a new situation every time.
+    let mut moving_tick = |reproducer: &mut Reproducer, n: usize| {
+        // The frames drift by a micrometre a tick.
         let wobble = 1e-6 * ((n % 97) as f64);
         for (m, p) in moved.iter_mut().zip(&poses) {
             m.b.copy_from(&p.b);
@@ -158,7 +159,13 @@ fn run(
         }
         black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
         Ok(start.elapsed().as_nanos() as u64)
-    })?;
+    };
+    let tick_ns = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
+    // The same ticks without the relevance (the reproducer computes it on its telemetry ticks
+    // only, 1 in 10 by default): the command alone.
+    reproducer.set_relevance(false);
+    let command_ns = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
+    reproducer.set_relevance(true);
     // The same ticks with the situation unchanged: GMR, gains and eq. (1) only.
     let static_ns = timed_ticks(ticks, |n| {
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
@@ -174,6 +181,9 @@ fn run(
         "tick_median_ns": percentile(&tick_ns, 0.5),
         "tick_p99_ns": percentile(&tick_ns, 0.99),
         "tick_max_ns": tick_ns[tick_ns.len() - 1],
+        "tick_command_median_ns": percentile(&command_ns, 0.5),
+        "tick_command_p99_ns": percentile(&command_ns, 0.99),
+        "tick_command_max_ns": command_ns[command_ns.len() - 1],
         "tick_static_median_ns": percentile(&static_ns, 0.5),
         "tick_static_p99_ns": percentile(&static_ns, 0.99),
         "points": prepared.data.samples(),

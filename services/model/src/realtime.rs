@@ -222,6 +222,12 @@ impl Reproducer {
         &self.options
     }
 
+    /// Computes the frame relevance at the next ticks or not: it is read by telemetry, not by
+    /// the command, so a loop computes it only on the ticks it reports.
+    pub fn set_relevance(&mut self, on: bool) {
+        self.options.relevance = on;
+    }
+
     /// Sets frame j to `frame` (acting on the attractor). A non-finite or singular `A` is
     /// refused and frame j keeps its previous pose: the situation stays one the product of
     /// eq. (3) can be computed in, so that one bad pose cannot stop every later tick.
@@ -548,6 +554,51 @@ mod tests {
             column /= total;
         }
         (relevance, axis_precision)
+    }
+
+    #[test]
+    fn without_the_relevance_the_command_is_the_same_and_the_last_relevance_stays() {
+        let gmm = two_frame_model();
+        let options = ReproducerOptions::constant(100.0, 20.0);
+        let (mut on, mut off) = (
+            Reproducer::new(&gmm, options).unwrap(),
+            Reproducer::new(&gmm, options).unwrap(),
+        );
+        let frame = Frame {
+            a: DMatrix::from_row_slice(2, 2, &[0.0, -1.0, 1.0, 0.0]),
+            b: DVector::from_column_slice(&[0.3, -0.2]),
+        };
+        for r in [&mut on, &mut off] {
+            r.set_frame(0, &frame).unwrap();
+        }
+        let first = off.tick(&[0.1], &[0.0, 0.0], &[0.0, 0.0]).unwrap().clone();
+        off.set_relevance(false);
+        for t in [0.25, 0.5, 0.9] {
+            let (x, dx) = ([0.1, -0.05], [0.2, 0.0]);
+            let with = on.tick(&[t], &x, &dx).unwrap().clone();
+            let without = off.tick(&[t], &x, &dx).unwrap();
+            assert_eq!(
+                (
+                    &with.attractor,
+                    &with.attractor_cov,
+                    &with.kp,
+                    &with.kv,
+                    &with.ddx
+                ),
+                (
+                    &without.attractor,
+                    &without.attractor_cov,
+                    &without.kp,
+                    &without.kv,
+                    &without.ddx
+                ),
+                "t = {t}"
+            );
+            // Not recomputed: the relevance of the last tick that had it.
+            assert_eq!(without.relevance, first.relevance);
+            assert_eq!(without.relevance_axes, first.relevance_axes);
+            assert_ne!(with.relevance, first.relevance, "t = {t}");
+        }
     }
 
     #[test]

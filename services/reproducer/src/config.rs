@@ -74,7 +74,8 @@ pub struct Args {
     /// continue (run on its last pose, flagged).
     #[arg(long, default_value = "hold")]
     on_stale: OnStale,
-    /// Telemetry rate (Hz), downsampled from the loop.
+    /// Telemetry rate (Hz), downsampled from the loop; the frame relevance is computed on
+    /// these ticks only (the command does not need it).
     #[arg(long, default_value_t = 100.0)]
     telemetry_hz: f64,
     /// The joint side's period (us): each command's input is this far ahead of its state (times

@@ -610,6 +610,9 @@ impl Core {
             &mut self.u[..ud],
         );
         let s = &state.effectors[e];
+        // The relevance is telemetry's, not the command's: computed on its ticks only.
+        let reported = self.ticks % self.config.telemetry_every.max(1) == 0;
+        p.reproducer.set_relevance(reported);
         let c = p
             .reproducer
             .tick(&self.u[..ud], &s.position[..d], &s.velocity[..d])?;
@@ -628,7 +631,7 @@ impl Core {
             }
         }
 
-        if self.ticks % self.config.telemetry_every.max(1) == 0 {
+        if reported {
             let r = &mut self.record;
             r.state = self.state;
             r.state_seq = state.seq;
