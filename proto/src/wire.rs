@@ -700,6 +700,10 @@ impl Message for ReproducerStatus {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReproducerTelemetry {
     pub robot: String,
+    /// The skill followed and the effector driven: a robot's arms are reproducers of their
+    /// own, publishing on the same key.
+    pub skill: String,
+    pub effector: u64,
     /// The lifecycle state at this tick; telemetry flows in every state (D = 0 without a
     /// model).
     pub state: ReproducerState,
@@ -722,8 +726,8 @@ pub struct ReproducerTelemetry {
     pub stale_frames: u64,
 }
 impl Message for ReproducerTelemetry {
-    /// Version 3: `relevance_axes`.
-    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/3";
+    /// Version 3: `relevance_axes`; 4: `skill` and `effector`.
+    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/4";
 }
 
 /// Loop statistics (published every second on the telemetry key's `/stats` sibling, and

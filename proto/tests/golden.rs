@@ -208,6 +208,8 @@ fn every_message_matches_its_golden_bytes() {
         "ReproducerTelemetry",
         &ReproducerTelemetry {
             robot: "arm".into(),
+            skill: "reach".into(),
+            effector: 1,
             state: ReproducerState::Running,
             model_version: 2,
             state_seq: 9,
@@ -365,7 +367,7 @@ fn golden_bytes_read_by_hand_as_wire_md_says() {
     at += 8;
     assert_eq!(at, b.len());
 
-    // ReproducerTelemetry/3 ends with relevance (P = 2), relevance_axes (P*D = 4, [j][d]) and
+    // ReproducerTelemetry/4 ends, as /3 did, with relevance (P = 2), relevance_axes (P*D = 4, [j][d]) and
     // stale_frames.
     let b = std::fs::read(golden_dir().join("ReproducerTelemetry.bin")).unwrap();
     let at = b.len() - 8 - (8 + 32) - (8 + 16);

@@ -530,14 +530,24 @@ class Client:
         robot: str,
         callback: Callable[[Telemetry], None] | None = None,
         buffer: int = 1000,
+        effector: int | None = None,
     ) -> "Subscription":
         """The reproducer's telemetry (downsampled loop state, :class:`Telemetry`; its ``state``
         is a :class:`~skillspring.ReproducerState`, in every state; ``relevance_axes`` the
         frames' relevance per world axis, (P, D)): iterate over
         the returned :class:`Subscription` (``next(sub)``, ``sub.get(timeout)``, ``sub.take(n)``),
-        or give ``callback`` to be called on zenoh's thread. Telemetry is per robot: the
-        reproducer of a robot follows one skill. Close it (or use ``with``) when done."""
-        return Subscription(self, self.keys.telemetry(robot), wire.ReproducerTelemetry, Telemetry.from_wire, callback, buffer)
+        or give ``callback`` to be called on zenoh's thread. Every reproducer of the robot (one
+        per arm) publishes on its key; ``.skill`` and ``.effector`` tell them apart, and
+        ``effector`` keeps one arm's only. Close it (or use ``with``) when done."""
+        if effector is None:
+            convert = Telemetry.from_wire
+        else:
+            effector = int(effector)
+
+            def convert(m: wire.ReproducerTelemetry) -> Telemetry | None:
+                return Telemetry.from_wire(m) if m.effector == effector else None
+
+        return Subscription(self, self.keys.telemetry(robot), wire.ReproducerTelemetry, convert, callback, buffer)
 
     def loop_stats(self, robot: str, callback=None, buffer: int = 100) -> "Subscription":
         """The reproducer's loop statistics (:class:`~skillspring.wire.LoopStats`, every second)."""
@@ -679,6 +689,8 @@ class _Updates:
             value = self.convert(wire.decode(self.cls, str(sample.encoding), sample.payload.to_bytes()))
         except Exception:
             self.errors += 1
+            return
+        if value is None:  # the conversion's filter: not for this reader
             return
         if self.callback is not None:
             self.callback(value)

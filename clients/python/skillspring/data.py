@@ -553,8 +553,9 @@ class Telemetry(wire.ReproducerTelemetry):
     tick: telemetry flows in every state, with D = 0 without a model), the skill's clock ``t``,
     the input (U,), the attractor (D,) and its covariance ``attractor_cov`` (D, D), the
     stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,) and per world
-    axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), and a bit per
-    stale frame in ``stale_frames``."""
+    axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), a bit per
+    stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the ``effector``
+    driven."""
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":

@@ -640,14 +640,17 @@ class ReproducerStatus(Message):
     tick_errors: int
 
 
-@_message("skillspring/ReproducerTelemetry/3")
+@_message("skillspring/ReproducerTelemetry/4")
 @dataclasses.dataclass
 class ReproducerTelemetry(Message):
     """Downsampled state of a reproducer's loop. ``state`` (:class:`ReproducerState`) is the
     lifecycle state at this tick: telemetry flows in every state (D = 0 without a model).
-    ``relevance_axes`` is r_jd, P*D row-major (version 3)."""
+    ``relevance_axes`` is r_jd, P*D row-major (version 3); ``skill`` and ``effector`` tell a
+    robot's arms apart, each a reproducer publishing on the same key (version 4)."""
 
     robot: str
+    skill: str
+    effector: int
     state: ReproducerState
     model_version: int
     state_seq: int

@@ -162,6 +162,13 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
             assert control.status().skill in SKILLS
             assert spy.last(Command.STATUS) == (None, None, 1)
 
+            # Telemetry: both arms publish on the robot's key, each naming its skill and
+            # effector; effector= keeps one arm's only.
+            with c.telemetry(ROBOT) as every, c.telemetry(ROBOT, effector=1) as left:
+                seen = {(t.skill, t.effector) for t in every.take(100, timeout=5)}
+                assert seen == {(skill, e) for e, skill in enumerate(SKILLS)}, seen
+                assert {(t.skill, t.effector) for t in left.take(30, timeout=5)} == {(SKILLS[1], 1)}
+
             # Nobody on a robot's key: NoReply, within the timeout.
             begun = time.monotonic()
             with pytest.raises(ss.NoReply, match="reproducer/nobody/control"):

@@ -78,7 +78,7 @@ EXPECTED = {
         refused_models=1, refused_poses=3, tick_errors=0,
     ),  # fmt: skip
     "ReproducerTelemetry": W.ReproducerTelemetry(
-        "arm", W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
+        "arm", "reach", 1, W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
         a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0,
     ),  # fmt: skip
     "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0),
@@ -167,16 +167,18 @@ def test_a_wrong_schema_truncation_or_trailing_bytes_are_refused():
     assert refusal(W.DemoUpload, up + b"\0") == "malformed skillspring/DemoUpload/2 payload: 1 bytes after the message"
 
 
-def test_the_versions_before_relevance_axes_are_refused():
-    # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes: a sender of the old layout
-    # is refused by its schema, not misread.
-    for name, old in (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2")):
+def test_the_versions_before_relevance_axes_and_the_arm_are_refused():
+    # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes, ReproducerTelemetry/4 the
+    # skill and effector: a sender of an old layout is refused by its schema, not misread.
+    olds = (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2"),
+            ("ReproducerTelemetry", "ReproducerTelemetry/3"))  # fmt: skip
+    for name, old in olds:
         cls = wire.MESSAGES[name]
         with pytest.raises(ProtocolError, match=f"expected a {cls.SCHEMA} payload"):
             wire.decode(cls, f"application/octet-stream;skillspring/{old}", bytes(golden(name)))
     assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA) == (
         "skillspring/Reproduction/2",
-        "skillspring/ReproducerTelemetry/3",
+        "skillspring/ReproducerTelemetry/4",
     )
 
 

@@ -302,9 +302,14 @@ async fn publish_until_signal(
                 reported = now;
             }
         }
+        // The skill followed now (a SelectSkill may have changed it since a record was made:
+        // its model_version tells).
+        let skill = follow.skill();
         while let Some(r) = shared.telemetry.pop() {
             let t = ReproducerTelemetry {
                 robot: robot.clone(),
+                skill: skill.clone(),
+                effector: follow.config().core.effector as u64,
                 state: r.state,
                 model_version: r.model_version,
                 state_seq: r.state_seq,

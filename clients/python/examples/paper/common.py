@@ -13,8 +13,7 @@ the box streamed along the situation's path in real time, the torso fixed where 
 starts, and each arm's other-hand frame the other effector's live pose (`effector:N`: its
 position and its wrist's orientation from the same period's robot state). Both arms start
 together (autostart, held until the box's first pose), and the hands' measured paths are
-recorded from joint-sim's effector poses (one telemetry key serves a robot, so two reproducers'
-telemetry would interleave).
+recorded from joint-sim's effector poses (the plant's own measurement, at 200 Hz).
 
 The wrists turn as the situation's hands do: joint-sim starts each at its hand's orientation
 (`--orientation`) and turns it through the situation's orientations (`--wrist` keyframes) on
