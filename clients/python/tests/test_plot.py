@@ -265,7 +265,7 @@ def test_live_draws_telemetry_against_the_plan(files, tmp_path):
     rep = Reproduction.load(files[2]["repro"])
     n = rep.t.size
     samples = [
-        Telemetry("arm", ReproducerState.Running, 1, i, float(rep.t[i]), rep.input[i], rep.attractor[i], rep.attractor_cov[i],
+        Telemetry("arm", "reach", 0, ReproducerState.Running, 1, i, float(rep.t[i]), rep.input[i], rep.attractor[i], rep.attractor_cov[i],
                   np.eye(2) * 100, rep.x[i] + 0.01, np.full(rep.relevance.shape[1], 0.5), rep.relevance_axes[i], 0)
         for i in range(0, n, 5)
     ]  # fmt: skip
