@@ -744,9 +744,12 @@ pub struct LoopStats {
     pub tick_p50_us: f64,
     pub tick_p99_us: f64,
     pub tick_max_us: f64,
+    /// The effector this loop drives: a two-armed robot's reproducers publish on one key.
+    pub effector: u64,
 }
 impl Message for LoopStats {
-    const SCHEMA: &'static str = "skillspring/LoopStats/1";
+    /// Version 2: `effector`.
+    const SCHEMA: &'static str = "skillspring/LoopStats/2";
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

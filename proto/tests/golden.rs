@@ -236,6 +236,7 @@ fn every_message_matches_its_golden_bytes() {
             tick_p50_us: 4.0,
             tick_p99_us: 6.0,
             tick_max_us: 20.0,
+            effector: 1,
         },
     );
     check(

@@ -549,9 +549,13 @@ class Client:
 
         return Subscription(self, self.keys.telemetry(robot), wire.ReproducerTelemetry, convert, callback, buffer)
 
-    def loop_stats(self, robot: str, callback=None, buffer: int = 100) -> "Subscription":
-        """The reproducer's loop statistics (:class:`~skillspring.wire.LoopStats`, every second)."""
-        return Subscription(self, self.keys.loop_stats(robot), wire.LoopStats, lambda m: m, callback, buffer)
+    def loop_stats(self, robot: str, callback=None, buffer: int = 100, effector: int | None = None) -> "Subscription":
+        """The reproducer's loop statistics (:class:`~skillspring.wire.LoopStats`, every second),
+        of every reproducer of the robot (one per arm: ``.effector`` tells them apart), or of
+        ``effector``'s only."""
+        keep = None if effector is None else int(effector)
+        return Subscription(self, self.keys.loop_stats(robot), wire.LoopStats,
+                            lambda m: m if keep is None or m.effector == keep else None, callback, buffer)  # fmt: skip
 
     def effector_poses(self, robot: str, effector: int, callback=None, buffer: int = 1000) -> "Subscription":
         """An effector's poses as the robot's joint side measures and publishes them

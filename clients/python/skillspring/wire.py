@@ -665,10 +665,11 @@ class ReproducerTelemetry(Message):
     stale_frames: int
 
 
-@_message("skillspring/LoopStats/1")
+@_message("skillspring/LoopStats/2")
 @dataclasses.dataclass
 class LoopStats(Message):
-    """1 kHz loop statistics of a reproducer (published every second)."""
+    """1 kHz loop statistics of a reproducer (published every second); ``effector`` tells a
+    robot's arms apart, each a reproducer publishing on the same key (version 2)."""
 
     ticks: int
     late_ticks: int
@@ -679,6 +680,7 @@ class LoopStats(Message):
     tick_p50_us: float
     tick_p99_us: float
     tick_max_us: float
+    effector: int
 
 
 @_message("skillspring/ReproduceRequest/1")

@@ -168,6 +168,10 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
                 seen = {(t.skill, t.effector) for t in every.take(100, timeout=5)}
                 assert seen == {(skill, e) for e, skill in enumerate(SKILLS)}, seen
                 assert {(t.skill, t.effector) for t in left.take(30, timeout=5)} == {(SKILLS[1], 1)}
+            # Loop statistics too, every second from each arm.
+            with c.loop_stats(ROBOT) as every, c.loop_stats(ROBOT, effector=0) as right:
+                assert {s.effector for s in every.take(6, timeout=5)} == {0, 1}
+                assert {s.effector for s in right.take(2, timeout=5)} == {0}
 
             # Nobody on a robot's key: NoReply, within the timeout.
             begun = time.monotonic()

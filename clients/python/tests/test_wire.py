@@ -81,7 +81,7 @@ EXPECTED = {
         "arm", "reach", 1, W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
         a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0,
     ),  # fmt: skip
-    "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0),
+    "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0, 1),
     "ReproduceRequest": W.ReproduceRequest(
         version=0,
         frames=[
@@ -171,7 +171,7 @@ def test_the_versions_before_relevance_axes_and_the_arm_are_refused():
     # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes, ReproducerTelemetry/4 the
     # skill and effector: a sender of an old layout is refused by its schema, not misread.
     olds = (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2"),
-            ("ReproducerTelemetry", "ReproducerTelemetry/3"))  # fmt: skip
+            ("ReproducerTelemetry", "ReproducerTelemetry/3"), ("LoopStats", "LoopStats/1"))  # fmt: skip
     for name, old in olds:
         cls = wire.MESSAGES[name]
         with pytest.raises(ProtocolError, match=f"expected a {cls.SCHEMA} payload"):
@@ -358,7 +358,7 @@ def test_a_value_that_does_not_fit_its_wire_type_is_refused_naming_the_field():
     assert encoding_error(status).endswith("at state: <JobState.RUNNING: 1> is not a variant of ReproducerState")
     assert encoding_error(W.ErrorReply(W.ErrorCode.INTERNAL, None)).endswith("at message: None is not a string")
     # Non-finite numbers are valid f64s: refusing them is the services' business.
-    nan = W.LoopStats(1, 0, math.nan, math.inf, -math.inf, 0.0, 0.0, 0.0, 0.0)
+    nan = W.LoopStats(1, 0, math.nan, math.inf, -math.inf, 0.0, 0.0, 0.0, 0.0, 0)
     assert wire.decode_bytes(W.LoopStats, wire.encode(nan)).latency_p99_us == math.inf
 
 

@@ -49,8 +49,9 @@ pub fn iox_config(prefix: Option<&str>) -> Result<Config, LoopError> {
     Ok(config)
 }
 
-/// Percentiles of the histograms (microseconds).
+/// Percentiles of the histograms (microseconds), of the loop driving `effector`.
 pub fn summarize(
+    effector: usize,
     ticks: u64,
     late: u64,
     latency: &Histogram<u64>,
@@ -67,6 +68,7 @@ pub fn summarize(
         tick_p50_us: us(compute.value_at_quantile(0.5)),
         tick_p99_us: us(compute.value_at_quantile(0.99)),
         tick_max_us: us(compute.max()),
+        effector: effector as u64,
     }
 }
 
@@ -139,6 +141,7 @@ pub fn run(
         Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
     let mut compute = latency.clone();
     let (mut late, mut ticks) = (0u64, 0u64);
+    let effector = config.core.effector;
     let mut core = Core::new(config.core);
     let mut command = Command::default();
     let mut last_seq = u64::MAX;
@@ -175,8 +178,8 @@ pub fn run(
             late += 1;
         }
         if ticks % 1000 == 0 {
-            publish_stats(summarize(ticks, late, &latency, &compute));
+            publish_stats(summarize(effector, ticks, late, &latency, &compute));
         }
     }
-    Ok(summarize(ticks, late, &latency, &compute))
+    Ok(summarize(effector, ticks, late, &latency, &compute))
 }
