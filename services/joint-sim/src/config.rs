@@ -14,7 +14,7 @@ use skillspring_service::{Role, ZenohArgs};
 
 use crate::limits::Limits;
 use crate::push::{read_script, ScriptError, ScriptedPush};
-use crate::wrist::{read_wrist_script, WristClock, WristError, Wrists};
+use crate::wrist::{read_wrist_script, WristClock, Wrists};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -196,8 +196,6 @@ pub enum ConfigError {
     TooManyStarts { given: usize, effectors: usize },
     #[error("--orientation was given {given} times for {effectors} effector(s)")]
     TooManyOrientations { given: usize, effectors: usize },
-    #[error("{0}")]
-    Wrist(#[from] WristError),
     #[error("--period-us must be 100..=1000000, got {0}")]
     Period(u64),
     #[error("--watchdog must be at least 1 period, got 0")]

@@ -2,7 +2,7 @@
 //! can be tested in-process (allocation counting) and its parts read on their own. The binary
 //! (`main.rs`) wires them: `config` (flags -> checked settings) -> `ports` (iceoryx2) and
 //! `push_query` (zenoh, its queries checked by `guard`) -> `control` (the loop, with `clock`,
-//! `limits`, `plant`, `push`, `wrist`) -> `stats`; the loop's `pose` snapshot -> `pose_publisher`
+//! `limits`, `plant`, `push`, `wrist`, their `script`s) -> `stats`; the loop's `pose` snapshot -> `pose_publisher`
 //! (zenoh).
 
 pub mod clock;
@@ -16,5 +16,6 @@ pub mod pose;
 pub mod pose_publisher;
 pub mod push;
 pub mod push_query;
+pub mod script;
 pub mod stats;
 pub mod wrist;

@@ -3,12 +3,15 @@
 //! query, handed to the loop through [`PushQueue`], a bounded lock-free queue the loop only
 //! reads with atomics. [`ActivePushes`] is the loop's fixed-size set of pulses in progress.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Mutex;
 
 use serde::Deserialize;
 use skillspring_proto::shm::MAX_EFFECTORS;
+
+pub use crate::script::ScriptError;
+use crate::script::{read_entries, Timed};
 
 /// Largest accepted force (N): beyond it a typo, not a hand.
 pub const MAX_FORCE: f64 = 1.0e4;
@@ -77,26 +80,6 @@ impl Push {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum ScriptError {
-    #[error("script {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("script {}: expected a JSON list of {{\"t\", \"effector\", \"force\", \"duration\"}}: {source}", path.display())]
-    Parse {
-        path: PathBuf,
-        source: serde_json::Error,
-    },
-    #[error("script {} entry {index}: {reason}", path.display())]
-    Entry {
-        path: PathBuf,
-        index: usize,
-        reason: String,
-    },
-}
-
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ScriptEntry {
@@ -106,39 +89,27 @@ struct ScriptEntry {
     duration: f64,
 }
 
+impl Timed for ScriptEntry {
+    fn t(&self) -> f64 {
+        self.t
+    }
+    fn effector(&self) -> usize {
+        self.effector
+    }
+}
+
 /// Reads a push script, checks every entry and sorts it by time.
 pub fn read_script(path: &Path, effectors: usize) -> Result<Vec<ScriptedPush>, ScriptError> {
-    let text = std::fs::read(path).map_err(|source| ScriptError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let entries: Vec<ScriptEntry> =
-        serde_json::from_slice(&text).map_err(|source| ScriptError::Parse {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let mut script = Vec::with_capacity(entries.len());
-    for (index, e) in entries.into_iter().enumerate() {
-        let entry_error = |reason: String| ScriptError::Entry {
-            path: path.to_path_buf(),
-            index,
-            reason,
-        };
-        if !(e.t >= 0.0 && e.t.is_finite()) {
-            return Err(entry_error(format!(
-                "t must be a time >= 0 in seconds, got {}",
-                e.t
-            )));
-        }
+    let expected = r#"{"t", "effector", "force", "duration"}"#;
+    let mut script = read_entries(path, "script", expected, effectors, |e: ScriptEntry| {
         let push = Push {
             effector: e.effector,
             force: e.force,
             duration: e.duration,
         };
-        push.check(effectors)
-            .map_err(|err| entry_error(err.to_string()))?;
-        script.push(ScriptedPush { t: e.t, push });
-    }
+        push.check(effectors).map_err(|err| err.to_string())?;
+        Ok(ScriptedPush { t: e.t, push })
+    })?;
     script.sort_by(|a, b| a.t.total_cmp(&b.t));
     Ok(script)
 }

@@ -4,11 +4,13 @@
 //! turns as a real hand's does. The loop reads it once per period from the preloaded keys: no
 //! allocation, a cursor per effector that only moves forward.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 use skillspring_proto::shm::MAX_EFFECTORS;
 use skillspring_proto::sources::{slerp, unit_quaternion};
+
+use crate::script::{read_entries, ScriptError, Timed};
 
 /// One keyframe: the wrist's orientation (`[x, y, z, w]`, world frame) at `t` seconds.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,26 +72,6 @@ impl Wrists {
     }
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum WristError {
-    #[error("wrist script {}: {source}", path.display())]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("wrist script {}: expected a JSON list of {{\"t\", \"effector\", \"orientation\": [qx, qy, qz, qw]}}: {source}", path.display())]
-    Parse {
-        path: PathBuf,
-        source: serde_json::Error,
-    },
-    #[error("wrist script {} entry {index}: {reason}", path.display())]
-    Entry {
-        path: PathBuf,
-        index: usize,
-        reason: String,
-    },
-}
-
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Entry {
@@ -98,52 +80,32 @@ struct Entry {
     orientation: [f64; 4],
 }
 
+impl Timed for Entry {
+    fn t(&self) -> f64 {
+        self.t
+    }
+    fn effector(&self) -> usize {
+        self.effector
+    }
+}
+
 /// Reads a wrist script: each entry's time (>= 0 s), effector (below `effectors`) and unit
 /// quaternion (normalised within 1 %) checked.
 pub fn read_wrist_script(
     path: &Path,
     effectors: usize,
-) -> Result<Vec<(usize, WristKey)>, WristError> {
-    let text = std::fs::read(path).map_err(|source| WristError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let entries: Vec<Entry> =
-        serde_json::from_slice(&text).map_err(|source| WristError::Parse {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    entries
-        .into_iter()
-        .enumerate()
-        .map(|(index, e)| {
-            let bad = |reason: String| WristError::Entry {
-                path: path.to_path_buf(),
-                index,
-                reason,
-            };
-            if !(e.t >= 0.0 && e.t.is_finite()) {
-                return Err(bad(format!(
-                    "t must be a time >= 0 in seconds, got {}",
-                    e.t
-                )));
-            }
-            if e.effector >= effectors {
-                return Err(bad(format!(
-                    "effector {} does not exist: this robot has {effectors} (0-based)",
-                    e.effector
-                )));
-            }
-            let orientation = unit_quaternion(e.orientation).map_err(bad)?;
-            Ok((
-                e.effector,
-                WristKey {
-                    t: e.t,
-                    orientation,
-                },
-            ))
-        })
-        .collect()
+) -> Result<Vec<(usize, WristKey)>, ScriptError> {
+    let expected = r#"{"t", "effector", "orientation": [qx, qy, qz, qw]}"#;
+    read_entries(path, "wrist script", expected, effectors, |e: Entry| {
+        let orientation = unit_quaternion(e.orientation)?;
+        Ok((
+            e.effector,
+            WristKey {
+                t: e.t,
+                orientation,
+            },
+        ))
+    })
 }
 
 #[cfg(test)]
