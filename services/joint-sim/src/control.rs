@@ -169,7 +169,7 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
         // 6. Publish and wake the reproducer; the poses' snapshot.
         l.publish(ports, clamped, woke, grid_s, inputs.poses);
         slot += 1;
-        publish_status(inputs.status, &l.counters.counts, l.starved);
+        publish_status(inputs.status, &l.counters.counts, l.starved, &l.held);
     }
 
     inputs.status.running.store(false, Ordering::Release);
@@ -516,9 +516,12 @@ pub fn state_flags(held: &[bool], clamped: Clamped) -> u32 {
 
 /// Mirrors the counters the monitor thread reports on (relaxed stores: a few per period);
 /// `holding` is the watchdog's hold, the one the monitor warns about.
-fn publish_status(status: &LoopStatus, c: &Counts, holding: bool) {
+fn publish_status(status: &LoopStatus, c: &Counts, holding: bool, held: &[bool; MAX_EFFECTORS]) {
     let relaxed = Ordering::Relaxed;
     status.holding.store(holding, relaxed);
+    for (out, &h) in status.held.iter().zip(held) {
+        out.store(h, relaxed);
+    }
     status.hold_entries.store(c.hold_entries, relaxed);
     status.periods.store(c.periods, relaxed);
     status.rejected_commands.store(c.rejected_commands, relaxed);

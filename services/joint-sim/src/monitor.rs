@@ -154,8 +154,10 @@ impl Sweeper {
             if self.probe_board {
                 repaired &= repair(doctor);
             }
-            // The loop re-attaches only while that effector holds.
-            if let Some(loop_node) = shared.loop_node.get() {
+            // Only a held effector's board: a replaced board gives no fresh commands, and the
+            // loop re-attaches only while that effector holds.
+            let held = shared.status.held[e].load(Ordering::Relaxed);
+            if let Some(loop_node) = shared.loop_node.get().filter(|_| held) {
                 if doctor.check(loop_node) != ports::BoardCheck::Attached {
                     shared.reattach[e].store(true, Ordering::Relaxed);
                 }

@@ -20,6 +20,9 @@ pub struct LoopStatus {
     pub running: AtomicBool,
     /// The watchdog is holding the robot.
     pub holding: AtomicBool,
+    /// Each effector is held (its board has no fresh driving command): the monitor looks at
+    /// a held effector's board only.
+    pub held: [AtomicBool; skillspring_proto::shm::MAX_EFFECTORS],
     /// Transitions from commanded to holding.
     pub hold_entries: AtomicU64,
     pub periods: AtomicU64,
