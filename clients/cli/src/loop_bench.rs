@@ -344,6 +344,26 @@ async fn restart(session: &zenoh::Session, keys: &Keys) {
     }
 }
 
+/// A reproducer's loop figures (its statistics' keys), each arm's; the top level has the
+/// latency and tick ones beside joint-sim's.
+const LOOP_FIGURES: [&str; 9] = [
+    "ticks",
+    "late_ticks",
+    "latency_p50_us",
+    "latency_p99_us",
+    "latency_p999_us",
+    "latency_max_us",
+    "tick_p50_us",
+    "tick_p99_us",
+    "tick_max_us",
+];
+
+fn copy_loop_figures(r: &serde_json::Value, out: &mut serde_json::Value, keys: &[&str]) {
+    for &key in keys {
+        out[key] = r[key].clone();
+    }
+}
+
 /// The loop's figures from the reproducers' (`arms`, one per arm) and joint-sim's (`j`)
 /// statistics: one JSON object on stdout (arm 0's at the top level, every arm's in `arms` when
 /// there are two), a summary line per arm on stderr.
@@ -365,33 +385,18 @@ fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
         "joint_periods": j["periods"],
         "joint_late_wakeups": j["late_wakeups"],
         "joint_worst_lateness_us": j["worst_lateness_us"],
-        "latency_p50_us": r["latency_p50_us"],
-        "latency_p99_us": r["latency_p99_us"],
-        "latency_p999_us": r["latency_p999_us"],
-        "latency_max_us": r["latency_max_us"],
-        "tick_p50_us": r["tick_p50_us"],
-        "tick_p99_us": r["tick_p99_us"],
         "reproducer": r,
         "joint_sim": j,
     });
+    copy_loop_figures(r, &mut out, &LOOP_FIGURES[2..8]);
     if arms.len() > 1 {
         out["arms"] = arms
             .iter()
             .enumerate()
             .map(|(e, r)| {
-                serde_json::json!({
-                    "effector": e,
-                    "ticks": r["ticks"],
-                    "late_ticks": r["late_ticks"],
-                    "latency_p50_us": r["latency_p50_us"],
-                    "latency_p99_us": r["latency_p99_us"],
-                    "latency_p999_us": r["latency_p999_us"],
-                    "latency_max_us": r["latency_max_us"],
-                    "tick_p50_us": r["tick_p50_us"],
-                    "tick_p99_us": r["tick_p99_us"],
-                    "tick_max_us": r["tick_max_us"],
-                    "reproducer": r,
-                })
+                let mut arm = serde_json::json!({ "effector": e, "reproducer": r });
+                copy_loop_figures(r, &mut arm, &LOOP_FIGURES);
+                arm
             })
             .collect();
         for (e, r) in arms.iter().enumerate() {
