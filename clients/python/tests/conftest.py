@@ -49,9 +49,11 @@ class Service:
     def log_text(self) -> str:
         return self.log.read_text(errors="replace")
 
-    def stop(self, timeout: float = 10.0) -> int | None:
+    def stop(self, timeout: float = 10.0, sig: int = signal.SIGTERM) -> int | None:
+        """Sends ``sig`` (SIGINT: as an operator's Ctrl-C), waits at most ``timeout``, then
+        kills it; its exit code."""
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:

@@ -27,19 +27,6 @@ ROBOT = "twoarms"
 SKILLS = ("twoarmsleft", "twoarmsright")  # effector 0, effector 1
 
 
-def halt(svc: Service, timeout: float = 10.0) -> int | None:
-    """Stops a service as an operator would (SIGINT), waits at most ``timeout``, then kills it."""
-    if svc.proc.poll() is None:
-        svc.proc.send_signal(signal.SIGINT)
-        try:
-            svc.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            svc.proc.kill()
-            svc.proc.wait(timeout)
-    svc.file.close()
-    return svc.proc.returncode
-
-
 def train(client: ss.Client, skill: str, seed: int, dir) -> None:
     """A tiny 3-D reach model of ``skill`` on the trainer (frames ``start`` and ``goal``)."""
     demos = dir / f"{skill}.demos.json"
@@ -179,6 +166,6 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
                 c.reproducer("nobody").stop(timeout=1)
             assert time.monotonic() - begun < 1 + 5
     finally:
-        codes = [halt(s) for s in reversed(services)]
+        codes = [s.stop(sig=signal.SIGINT) for s in reversed(services)]
     logs = "\n".join(f"--- {s.name} ---\n{s.log_text()[-1500:]}" for s in services)
     assert codes == [0] * len(services), f"exit codes {codes}\n{logs}"
