@@ -938,34 +938,37 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
     println!("{code:?}: {message}");
     assert!(code == ErrorCode::TooLarge && message.contains("max_request_bytes"));
 
-    // Settings: the same message as `skill train` gives offline.
-    let bad = TrainRequest {
-        settings: TrainingSettings {
-            min_iter: 0,
-            ..TrainingSettings::with_components(2)
-        },
+    // Settings: the same message as `skill train` gives offline, BadRequest; a
+    // variable-stiffness range with NaN (TrainRequest/3) is refused the same way, and the
+    // trainer answers the next query.
+    let refused = |settings: TrainingSettings| {
+        let session = &session;
+        async move {
+            let bad = TrainRequest { settings };
+            let (code, message) =
+                refusal::<_, TrainAccepted>(session, &keys().train("a"), &bad).await;
+            println!("{code:?}: {message}");
+            assert_eq!(code, ErrorCode::BadRequest);
+            message
+        }
     };
-    let (code, message) = refusal::<_, TrainAccepted>(&session, &keys().train("a"), &bad).await;
-    println!("{code:?}: {message}");
-    assert_eq!(code, ErrorCode::BadRequest);
+    let message = refused(TrainingSettings {
+        min_iter: 0,
+        ..TrainingSettings::with_components(2)
+    })
+    .await;
     assert_eq!(
         message,
         "settings: min_iter must be at least 1 (EM compares each iteration with the one before), got 0"
     );
-    // A variable-stiffness range with NaN (TrainRequest/3) is refused the same way, and the
-    // trainer answers the next query.
-    let bad = TrainRequest {
-        settings: TrainingSettings {
-            variable_stiffness: Some(skillspring_proto::KpRange {
-                kp_min: f64::NAN,
-                kp_max: 200.0,
-            }),
-            ..TrainingSettings::with_components(2)
-        },
-    };
-    let (code, message) = refusal::<_, TrainAccepted>(&session, &keys().train("a"), &bad).await;
-    println!("{code:?}: {message}");
-    assert_eq!(code, ErrorCode::BadRequest);
+    let message = refused(TrainingSettings {
+        variable_stiffness: Some(skillspring_proto::KpRange {
+            kp_min: f64::NAN,
+            kp_max: 200.0,
+        }),
+        ..TrainingSettings::with_components(2)
+    })
+    .await;
     assert_eq!(
         message,
         "settings: variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = NaN, kp_max = 200"
