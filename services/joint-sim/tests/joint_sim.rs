@@ -137,11 +137,9 @@ fn it_follows_commanded_accelerations_then_holds_when_they_stop() {
     assert_eq!(stats["rejected_commands"], 0, "{stats}");
 }
 
-/// `--wrist-clock drive`: the keyframes count from the first period a command drives the
-/// effector (the skill's start), the wrist held at its orientation until then.
-#[test]
-fn on_the_drive_clock_a_wrist_turns_only_from_its_effectors_first_command() {
-    let (prefix, robot, dir) = per_test("wristdrive");
+/// A wrist script in `dir` turning effector 0 a quarter turn about z by t = 0.4 s, and that
+/// turn's quaternion components (z and w, both 1/sqrt(2)).
+fn quarter_turn_script(dir: &std::path::Path) -> (std::path::PathBuf, f64) {
     let half = std::f64::consts::FRAC_1_SQRT_2;
     let script = dir.join("wrist.json");
     std::fs::write(
@@ -149,6 +147,15 @@ fn on_the_drive_clock_a_wrist_turns_only_from_its_effectors_first_command() {
         format!(r#"[{{"t": 0.4, "effector": 0, "orientation": [0, 0, {half}, {half}]}}]"#),
     )
     .unwrap();
+    (script, half)
+}
+
+/// `--wrist-clock drive`: the keyframes count from the first period a command drives the
+/// effector (the skill's start), the wrist held at its orientation until then.
+#[test]
+fn on_the_drive_clock_a_wrist_turns_only_from_its_effectors_first_command() {
+    let (prefix, robot, dir) = per_test("wristdrive");
+    let (script, half) = quarter_turn_script(&dir);
     let peer = Peer::reproducer(&prefix, &robot, true, WAIT);
     let _sim = joint_sim(
         &prefix,
@@ -275,14 +282,8 @@ fn two_reproducers_each_drive_their_own_effector_and_one_that_stops_holds_only_i
 #[test]
 fn the_wrists_start_at_their_orientation_and_turn_through_the_scripts_keyframes() {
     let (prefix, robot, dir) = per_test("wrist");
-    let half = std::f64::consts::FRAC_1_SQRT_2;
     // Effector 0: a quarter turn about z by t = 0.4 s; effector 1 held at half a turn.
-    let script = dir.join("wrist.json");
-    std::fs::write(
-        &script,
-        format!(r#"[{{"t": 0.4, "effector": 0, "orientation": [0, 0, {half}, {half}]}}]"#),
-    )
-    .unwrap();
+    let (script, half) = quarter_turn_script(&dir);
     let peer = Peer::new(&prefix, &robot, true);
     let _sim = joint_sim(
         &prefix,
