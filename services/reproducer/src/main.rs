@@ -302,13 +302,13 @@ async fn publish_until_signal(
                 reported = now;
             }
         }
-        // The skill followed now (a SelectSkill may have changed it since a record was made:
-        // its model_version tells).
-        let skill = follow.skill();
+        // The skill followed now, asked once per batch of records (a SelectSkill may have
+        // changed it since a record was made: its model_version tells).
+        let mut skill: Option<String> = None;
         while let Some(r) = shared.telemetry.pop() {
             let t = ReproducerTelemetry {
                 robot: robot.clone(),
-                skill: skill.clone(),
+                skill: skill.get_or_insert_with(|| follow.skill()).clone(),
                 effector: follow.config().core.effector as u64,
                 state: r.state,
                 model_version: r.model_version,
