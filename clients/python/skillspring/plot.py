@@ -3,15 +3,18 @@
 - ``paths``: the demonstrations, the reproduction in the new situation (motion ``x``, virtual
   attractor, stochastic samples), the situation's frames, and the model's Gaussians projected
   into that situation (ellipses at 1 and 2 standard deviations; ellipsoids in 3-D). Does the
-  motion go where the demos went, relative to the frames that matter?
+  motion go where the demos went, relative to the frames that matter? ``paths_and_projections``
+  draws 3-D data three times: the 3-D view, the top (x-y) and the side (x-z) view.
 - ``attractor_tube``: per dimension, the attractor with its +-2 std band over time (Fig. 3d of
   the paper): where the motion must be precise (narrow) and where it may vary (wide).
 - ``relevance``: which candidate frame drives the motion when (Fig. 5 of the paper).
 - ``log_likelihood``: EM convergence.
-- ``live``: a run on the robot (reproducer telemetry) against the plan: how the springs track
-  the attractor and absorb a push.
-- ``save_all`` writes them all; ``python -m skillspring.plot --help`` does it from files.
+- ``live``: a run on the robot (reproducer telemetry) against the plan, over the robot's time:
+  how the springs track the attractor and absorb a push (marked), in which lifecycle state
+  (shaded).
+- ``save_all`` writes all but ``live``; ``python -m skillspring.plot --help`` does it from files.
 
+Axes carry their units: positions in m, times in s, stiffness in N/m; relevance has none.
 Nothing is recomputed here: the figures draw what the trainer computed (``Reproduction`` and
 ``Model``). Needs matplotlib (``pip install 'skillspring[plot]'``); no display is used.
 """
@@ -34,7 +37,7 @@ if TYPE_CHECKING:  # only for the type hints: importing this module must not nee
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["paths", "attractor_tube", "relevance", "log_likelihood", "live", "save_all", "main"]
+__all__ = ["paths", "paths_and_projections", "attractor_tube", "relevance", "log_likelihood", "live", "save_all", "main"]
 
 _MISSING = "skillspring.plot needs matplotlib: pip install 'skillspring[plot]'"
 
@@ -47,6 +50,9 @@ _X_COLOR = "black"
 _ATTRACTOR_COLOR = "tab:purple"
 _GMM_COLOR = "tab:orange"
 _DPI = 120
+# The services' units: positions in metres (a push is in N, the stiffness K^P in N/m).
+_POSITION_UNIT = "m"
+_STIFFNESS_UNIT = "N/m"
 
 
 def _matplotlib():
@@ -143,57 +149,47 @@ def _world_output(rep: Reproduction) -> tuple[np.ndarray, np.ndarray] | None:
     return rep.world_mu[:, u:], rep.world_sigma[:, u:, u:]
 
 
-def paths(
-    demos: Demos | None = None,
-    reproduction: Reproduction | None = None,
-    frames: Sequence | None = None,
-    dims: tuple[int, int] | None = None,
-    title: str | None = None,
-    frame_names: Sequence[str] | None = None,
-    ax: "Axes | None" = None,
-) -> "Figure":
-    """Demonstrations (thin grey), the reproduction (``x`` solid, attractor dashed, stochastic
-    ``sample_x`` thin), the GMM components in the world frame of the situation (from
-    ``reproduction.world_mu`` (K, V) / ``world_sigma`` (K, V, V), output part; ellipses at 1 and
-    2 std, or 1-std wireframe ellipsoids in 3-D), and the frames as small coordinate axes.
+def _axis_name(d: int, dim: int) -> str:
+    """Output dimension d of D as a reader names it: x, y, z (D <= 3), else x1..xD."""
+    return "xyz"[d] if dim <= 3 else f"x{d + 1}"
 
-    ``frames``: the situation's frames (Frame or ``(A, b)``, A (D, D), b (D,)); each demo's own
-    frames are drawn small at their first sample. ``dims``: the pair of output dimensions to
-    draw (default (0, 1)); for D == 3 and no ``dims``, a 3-D axes. ``frame_names`` (P) defaults
-    to ``demos.frame_names``. ``ax``: draw into this axes (3-D axes for a 3-D view).
-    """
-    mpl = _matplotlib()
+
+def _position_label(d: int, dim: int) -> str:
+    return f"{_axis_name(d, dim)} ({_POSITION_UNIT})"
+
+
+def _check_paths(demos, reproduction, dims, ax) -> tuple[int, tuple[int, ...]]:
+    """D, and the dimensions drawn: ``dims``, or (0, 1, 2) for a 3-D view of 3-D data."""
     if demos is None and reproduction is None:
         raise InvalidInput("paths needs demonstrations or a reproduction")
     dim = reproduction.x.shape[1] if reproduction is not None else demos.demos[0].x.shape[1]
     if demos is not None and any(d.x.shape[1] != dim for d in demos.demos):
         raise InvalidInput(f"the demonstrations are not all {dim}-D like the reproduction")
-    three_d = dims is None and dim == 3 and (ax is None or getattr(ax, "name", "") == "3d")
-    if three_d:
-        dims = (0, 1, 2)
-    else:
-        dims = tuple(dims) if dims is not None else (0, 1)
-        if dim < 2 or len(dims) != 2 or not all(0 <= d < dim for d in dims) or dims[0] == dims[1]:
-            raise InvalidInput(f"dims must be two different dimensions in 0..{dim - 1}, got {dims}")
-    fig, ax = _new_axes(ax, (9.5, 6.5) if three_d else (9, 6), "3d" if three_d else None)
-    situation = _as_frames(frames, dim)
-    if frame_names is None and demos is not None:
-        frame_names = demos.frame_names
-    def name(j: int) -> str:
-        return frame_names[j] if frame_names and j < len(frame_names) else f"frame {j}"
+    if dims is None and dim == 3 and (ax is None or getattr(ax, "name", "") == "3d"):
+        return dim, (0, 1, 2)
+    dims = tuple(dims) if dims is not None else (0, 1)
+    if dim < 2 or len(dims) != 2 or not all(0 <= d < dim for d in dims) or dims[0] == dims[1]:
+        raise InvalidInput(f"dims must be two different dimensions in 0..{dim - 1}, got {dims}")
+    return dim, dims
 
-    handles = []
-    line = mpl.lines.Line2D
 
-    # The size of the frame axes follows the drawing's extent, so they read at any scale.
+def _frame_scale(demos, reproduction, situation, dims) -> float:
+    """The length of a frame's drawn axes: 8 % of the drawing's extent, so they read at any
+    scale."""
     pts = [d.x for d in demos.demos] if demos is not None else []
     if reproduction is not None:
         pts += [reproduction.x, reproduction.attractor]
     pts += [_pose(f)[1][None, :] for f in situation]
     allpts = np.concatenate(pts)[:, list(dims)]
-    extent = float(np.max(np.ptp(allpts, axis=0))) or 1.0
-    scale = 0.08 * extent
+    return 0.08 * (float(np.max(np.ptp(allpts, axis=0))) or 1.0)
 
+
+def _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, name, mpl, projections=False) -> list:
+    """Everything `paths` draws of D = ``dim`` data into ``ax`` (2-D or 3-D after ``dims``);
+    the legend handles."""
+    three_d = len(dims) == 3
+    handles = []
+    line = mpl.lines.Line2D
     if demos is not None:
         for demo in demos.demos:
             ax.plot(*demo.x[:, list(dims)].T, color=_DEMO_COLOR, lw=1.0, zorder=1)
@@ -213,6 +209,8 @@ def paths(
                 else:
                     _ellipse_2d(ax, mu, cov, _GMM_COLOR, mpl)
             what = "1 std" if three_d else "1 and 2 std"
+            if three_d and projections:
+                what = "1 std; 1 and 2 std in the views"
             handles.append(mpl.patches.Patch(facecolor=_GMM_COLOR, alpha=0.5, edgecolor=_GMM_COLOR,
                                              label=f"GMM in the situation ({what})"))  # fmt: skip
         for s in reproduction.sample_x:
@@ -229,7 +227,7 @@ def paths(
         handles += [
             line([], [], color=_X_COLOR, lw=2.0, label="reproduction x"),
             line([], [], color=_ATTRACTOR_COLOR, ls="--", lw=1.5, label="attractor (GMR mean)"),
-            line([], [], color=_X_COLOR, marker="o", mfc="white", ls="none", label="start x[0]"),
+            line([], [], color=_X_COLOR, marker="o", mfc="white", ls="none", label="start"),
             line([], [], color=_X_COLOR, marker="s", ls="none", label="end"),
         ]
     elif demos is not None:  # no reproduction: mark where the demonstrations start
@@ -247,21 +245,112 @@ def paths(
         handles.append(line([], [], color=_frame_color(j), lw=2.5, marker="o", ms=4,
                             label=f"frame: {name(j)}"))  # fmt: skip
 
-    labels = [f"x[{d}]" for d in dims]
-    ax.set_xlabel(labels[0])
-    ax.set_ylabel(labels[1])
+    ax.set_xlabel(_position_label(dims[0], dim))
+    ax.set_ylabel(_position_label(dims[1], dim))
     if three_d:
-        ax.set_zlabel(labels[2])
+        ax.set_zlabel(_position_label(dims[2], dim))
         ax.set_aspect("equal")  # same scale on the three axes: distances read true
+        _thin_3d_ticks(ax)
     else:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, lw=0.4, alpha=0.5)
-    ax.set_title(title or ("Demonstrations and reproduction" if demos is not None and reproduction
-                           is not None else "Reproduction" if reproduction is not None
-                           else "Demonstrations"))  # fmt: skip
+    return handles
+
+
+def _thin_3d_ticks(ax, bins: int = 4) -> None:
+    """At most ``bins`` intervals on the longest 3-D axis, fewer on shorter ones (equal
+    scales: an axis is as long as its range): matplotlib's default crowds the tick labels of
+    a short axis (one the motion barely spans) into one another and into its name."""
+    from matplotlib.ticker import MaxNLocator
+
+    ranges = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
+    for axis, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), ranges / (ranges.max() or 1.0)):
+        axis.set_major_locator(MaxNLocator(max(1, round(bins * share)), steps=[1, 2, 2.5, 5, 10]))
+
+
+def _namer(frame_names, demos):
+    names = frame_names if frame_names is not None else demos.frame_names if demos is not None else None
+
+    def name(j: int) -> str:
+        return names[j] if names and j < len(names) else f"frame {j}"
+
+    return name
+
+
+def _default_title(demos, reproduction) -> str:
+    if demos is not None and reproduction is not None:
+        return "Demonstrations and reproduction"
+    return "Reproduction" if reproduction is not None else "Demonstrations"
+
+
+def paths(
+    demos: Demos | None = None,
+    reproduction: Reproduction | None = None,
+    frames: Sequence | None = None,
+    dims: tuple[int, int] | None = None,
+    title: str | None = None,
+    frame_names: Sequence[str] | None = None,
+    ax: "Axes | None" = None,
+) -> "Figure":
+    """Demonstrations (thin grey), the reproduction (``x`` solid, attractor dashed, stochastic
+    ``sample_x`` thin), the GMM components in the world frame of the situation (from
+    ``reproduction.world_mu`` (K, V) / ``world_sigma`` (K, V, V), output part; ellipses at 1 and
+    2 std, or 1-std wireframe ellipsoids in 3-D), and the frames as small coordinate axes.
+    Positions are in metres (the services' unit: pushes in N, stiffness in N/m); the axes are
+    named x, y, z.
+
+    ``frames``: the situation's frames (Frame or ``(A, b)``, A (D, D), b (D,)); each demo's own
+    frames are drawn small at their first sample. ``dims``: the pair of output dimensions to
+    draw (default (0, 1)); for D == 3 and no ``dims``, a 3-D axes (:func:`paths_and_projections`
+    adds the top and side views). ``frame_names`` (P) defaults to ``demos.frame_names``.
+    ``ax``: draw into this axes (3-D axes for a 3-D view).
+    """
+    mpl = _matplotlib()
+    dim, dims = _check_paths(demos, reproduction, dims, ax)
+    three_d = len(dims) == 3
+    fig, ax = _new_axes(ax, (9.5, 6.5) if three_d else (9, 6), "3d" if three_d else None)
+    situation = _as_frames(frames, dim)
+    scale = _frame_scale(demos, reproduction, situation, dims)
+    handles = _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, _namer(frame_names, demos), mpl)
+    ax.set_title(title or _default_title(demos, reproduction))
     # Outside the axes: inside, it would hide part of the paths wherever it is put.
     ax.legend(handles=handles, fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0),
               frameon=False)  # fmt: skip
+    return fig
+
+
+def paths_and_projections(
+    demos: Demos | None = None,
+    reproduction: Reproduction | None = None,
+    frames: Sequence | None = None,
+    title: str | None = None,
+    frame_names: Sequence[str] | None = None,
+) -> "Figure":
+    """3-D data as :func:`paths` draws it, in three panels: the 3-D view (left), the top view
+    (x-y, looking down z) and the side view (x-z, looking along y) on the right, one legend
+    for the three. A 3-D view alone hides depth: the projections show where the motion is
+    in the horizontal plane and how high, at true scale."""
+    mpl = _matplotlib()
+    dim, _ = _check_paths(demos, reproduction, None, None)
+    if dim != 3:
+        raise InvalidInput(f"paths_and_projections draws 3-D data, got {dim}-D: use paths")
+    import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3-D projection)
+
+    fig = mpl.figure.Figure(figsize=(15, 7.5), layout="constrained")
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.45, 1.0])
+    situation = _as_frames(frames, dim)
+    scale = _frame_scale(demos, reproduction, situation, (0, 1, 2))
+    name = _namer(frame_names, demos)
+    view = fig.add_subplot(grid[:, 0], projection="3d")
+    handles = _draw_paths(view, demos, reproduction, situation, dim, (0, 1, 2), scale, name, mpl, True)
+    view.set_title("3-D view")
+    for row, (dims, what) in enumerate((((0, 1), "top view (x-y)"), ((0, 2), "side view (x-z)"))):
+        ax = fig.add_subplot(grid[row, 1])
+        _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, name, mpl)
+        ax.set_title(what)
+    fig.suptitle(title or _default_title(demos, reproduction))
+    fig.legend(handles=handles, fontsize="small", loc="outside lower center",
+               ncols=min(len(handles), 5), frameon=False)  # fmt: skip
     return fig
 
 
@@ -284,10 +373,12 @@ def attractor_tube(reproduction: Reproduction, title: str | None = None) -> "Fig
                     label="stochastic x" if k == 0 else None)  # fmt: skip
         ax.plot(rep.t, mean, "--", color=_ATTRACTOR_COLOR, lw=1.5, label="attractor")
         ax.plot(rep.t, rep.x[:, d], color=_X_COLOR, lw=1.6, label="x")
-        ax.set_ylabel(f"x[{d}]")
+        ax.set_ylabel(_position_label(d, dim))
         ax.grid(True, lw=0.4, alpha=0.5)
-    axes[0].legend(fontsize="small", loc="best", ncols=2)
-    axes[-1].set_xlabel("t [s]")
+    # Below the panels: inside one, "best" still lands on a curve.
+    fig.legend(*axes[0].get_legend_handles_labels(), fontsize="small", loc="outside lower center",
+               ncols=4, frameon=False)  # fmt: skip
+    axes[-1].set_xlabel("t (s)")
     fig.suptitle(title or "Attractor and its variability")
     return fig
 
@@ -315,8 +406,8 @@ def relevance(
             ax.plot(reproduction.t, r[:, j], color=colors[j], lw=1.8, label=names[j])
     ax.set_ylim(0.0, 1.0)
     ax.set_xlim(reproduction.t[0], reproduction.t[-1])
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("relevance")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("relevance (frames sum to 1)")
     ax.grid(True, lw=0.4, alpha=0.5)
     ax.legend(fontsize="small", loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     ax.set_title(title or "Which frame drives the motion")
@@ -348,36 +439,141 @@ def log_likelihood(model: Model, title: str | None = None, ax: "Axes | None" = N
                   textcoords="offset points", ha="right", fontsize="small",
                   arrowprops={"arrowstyle": "->", "lw": 0.8})  # fmt: skip
     ax.set_xlabel("EM iteration")
-    ax.set_ylabel("mean log-likelihood")
+    ax.set_ylabel("mean log-likelihood per datapoint")
     ax.grid(True, lw=0.4, alpha=0.5)
     ax.set_title(title or f"EM convergence (K = {model.components}, {model.iterations} iterations)")
     return fig
 
 
-def live(telemetry: Sequence, plan: Reproduction | None = None, path=None, title: str | None = None):
-    """A live run: the measured hand ``x`` and the loop's attractor from the reproducer's
-    telemetry (a sequence of :class:`~skillspring.Telemetry`, against the skill's clock ``t``),
-    one subplot per dimension, with the plan (``plan.x``, ``plan.attractor``) for comparison.
-    Returns the Figure, or writes it to ``path`` and returns the path."""
+# Lifecycle states shaded in the live plot, one color each (light: the curves stay readable).
+_STATE_COLORS = {
+    "Idle": "0.85", "Ready": "#cfe2f3", "WaitingForFrames": "#fff2b3", "Running": "#e3f4e0",
+    "HoldingStale": "#ffd8a8", "Stopped": "#f4cccc", "Done": "#e6dcf2",
+}  # fmt: skip
+_PUSH_COLOR = "tab:red"
+
+
+def _state_spans(time: np.ndarray, states: Sequence) -> list[tuple[float, float, str]]:
+    """The runs of one lifecycle state as (start, end, state name), each run ending where the
+    next begins (the last at the last sample)."""
+    spans = []
+    start = 0
+    for i in range(1, len(states) + 1):
+        if i == len(states) or states[i] != states[start]:
+            end = time[i] if i < len(states) else time[-1]
+            spans.append((float(time[start]), float(end), _state_name(states[start])))
+            start = i
+    return spans
+
+
+def _state_name(state) -> str:
+    return getattr(state, "name", None) or str(state)
+
+
+def _arm(telemetry: Sequence) -> None:
+    """InvalidInput unless every sample is of one arm (one skill and effector): the loop
+    telemetry of a two-armed robot's reproducers shares one key."""
+    arms = sorted({(s.skill, s.effector) for s in telemetry})
+    if len(arms) > 1:
+        said = ", ".join(f"{skill} on effector {e}" for skill, e in arms)
+        raise InvalidInput(f"live draws one arm, but the telemetry holds {len(arms)} ({said}): "
+                           "keep one arm's samples (by .effector)")  # fmt: skip
+
+
+def live(
+    telemetry: Sequence,
+    plan: Reproduction | None = None,
+    path=None,
+    title: str | None = None,
+    pushes: Sequence = (),
+    period: float = 0.001,
+):
+    """A live run of one arm, from the reproducer's telemetry (a sequence of
+    :class:`~skillspring.Telemetry`, in the order received): per dimension the measured hand
+    ``x`` and the loop's attractor (m), with the plan (``plan.x``) where the skill's clock
+    was, and below them the skill's clock ``t`` itself, all against the robot's time: the
+    joint side's states counted by ``state_seq`` times its ``period`` (s; joint-sim's 1 ms),
+    from the first sample. That time advances in every state, where the skill's clock stops
+    while holding and at the end (so the plan is flat there). When the stiffness K^P changes
+    over the run (variable stiffness), a row draws its diagonal (N/m).
+
+    The lifecycle state of each sample (``state``, a :class:`~skillspring.ReproducerState`)
+    is shaded in bands named in the legend. ``pushes``: each a time on the skill's clock
+    (s) at which the arm was pushed, or ``(t, label)`` (label e.g. ``"push 10 N up"``),
+    marked by a vertical line at the first sample from that skill time on.
+
+    Returns the Figure, or writes it to ``path`` and returns the path. InvalidInput when the
+    telemetry is empty, of several arms, of models of several dimensions, or its
+    ``state_seq`` goes back (the joint side restarted: give one run)."""
     mpl = _matplotlib()
     if len(telemetry) == 0:
         raise InvalidInput("live needs at least one telemetry sample")
+    if not period > 0:
+        raise InvalidInput(f"period must be positive, got {period}")
+    _arm(telemetry)
+    dim = max(s.x.size for s in telemetry)
+    if dim == 0 or any(0 < s.x.size != dim for s in telemetry):
+        sizes = sorted({s.x.size for s in telemetry})
+        raise InvalidInput(f"live needs the telemetry of one model with D > 0, got D in {sizes}")
+    seq = np.array([s.state_seq for s in telemetry], dtype=np.int64)
+    if np.any(np.diff(seq) < 0):
+        i = int(np.argmax(np.diff(seq) < 0)) + 1
+        raise InvalidInput(f"state_seq goes back at sample {i} ({seq[i - 1]} -> {seq[i]}): the joint "
+                           "side restarted; give the telemetry of one run")  # fmt: skip
+    time = (seq - seq[0]) * period
     t = np.array([s.t for s in telemetry])
-    x = np.array([s.x for s in telemetry])  # (N, D)
-    attractor = np.array([s.attractor for s in telemetry])
-    dim = x.shape[1]
-    fig = mpl.figure.Figure(figsize=(7, 1.7 * dim + 0.9), layout="constrained")
-    axes = fig.subplots(dim, 1, sharex=True, squeeze=False)[:, 0]
-    for d, ax in enumerate(axes):
-        if plan is not None:
-            ax.plot(plan.t, plan.x[:, d], color=_DEMO_COLOR, lw=3, label="plan x")
-        ax.plot(t, attractor[:, d], "--", color=_ATTRACTOR_COLOR, lw=1.3, label="attractor (loop)")
-        ax.plot(t, x[:, d], color=_X_COLOR, lw=1.4, label="x (robot)")
-        ax.set_ylabel(f"x[{d}]")
+    nan = np.full(dim, np.nan)  # samples without a model (Idle) leave gaps
+    x = np.array([s.x if s.x.size else nan for s in telemetry])  # (N, D)
+    attractor = np.array([s.attractor if s.x.size else nan for s in telemetry])
+    stiffness = np.array([np.diagonal(s.stiffness) if s.x.size else nan for s in telemetry])
+    first = stiffness[np.isfinite(stiffness[:, 0])][0]
+    variable = bool(np.nanmax(np.abs(stiffness - first)) > 1e-9 * max(1.0, float(np.abs(first).max())))
+    rows = dim + 1 + int(variable)
+    fig = mpl.figure.Figure(figsize=(8, 1.55 * rows + 1.3), layout="constrained")
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    spans = _state_spans(time, [s.state for s in telemetry])
+    marks = []
+    for push in pushes:
+        at, label = (push, "push") if np.isscalar(push) else (push[0], push[1])
+        later = np.nonzero(t >= float(at))[0]
+        if later.size:  # a push after the last sample is not drawn
+            marks.append((float(time[later[0]]), str(label)))
+    for ax in axes:
+        for t0, t1, state in spans:
+            ax.axvspan(t0, t1, color=_STATE_COLORS.get(state, "0.9"), lw=0, zorder=0)
+        for at, _ in marks:
+            ax.axvline(at, color=_PUSH_COLOR, ls=":", lw=1.4, zorder=1)
         ax.grid(True, lw=0.4, alpha=0.5)
-    axes[0].legend(fontsize="small", loc="best", ncols=3)
-    axes[-1].set_xlabel("t [s] (the skill's clock)")
-    fig.suptitle(title or f"Live run on {telemetry[0].robot}: telemetry against the plan")
+    for d, ax in enumerate(axes[:dim]):
+        if plan is not None:  # where the plan is at the skill's clock of each sample
+            ax.plot(time, np.interp(t, plan.t, plan.x[:, d]), color=_DEMO_COLOR, lw=3,
+                    label="plan x at the skill's clock")  # fmt: skip
+        ax.plot(time, attractor[:, d], "--", color=_ATTRACTOR_COLOR, lw=1.3, label="attractor (loop)")
+        ax.plot(time, x[:, d], color=_X_COLOR, lw=1.4, label="x (robot)")
+        ax.set_ylabel(_position_label(d, dim))
+    clock = axes[dim]
+    clock.plot(time, t, color="tab:blue", lw=1.4)
+    if plan is not None:
+        clock.axhline(plan.t[-1], color=_DEMO_COLOR, ls="--", lw=1.0)
+    clock.set_ylabel("skill's clock t (s)")
+    if variable:
+        for d in range(dim):
+            axes[-1].plot(time, stiffness[:, d], lw=1.3, label=f"K^P {_axis_name(d, dim)}")
+        axes[-1].set_ylabel(f"stiffness ({_STIFFNESS_UNIT})")
+    axes[-1].set_xlabel(f"robot time (s): state_seq x {period * 1000:g} ms from the first sample")
+    handles, labels = axes[0].get_legend_handles_labels()
+    if variable:
+        more = axes[-1].get_legend_handles_labels()
+        handles, labels = handles + more[0], labels + more[1]
+    line = mpl.lines.Line2D
+    for label in dict.fromkeys(label for _, label in marks):
+        handles.append(line([], [], color=_PUSH_COLOR, ls=":", lw=1.4))
+        labels.append(label)
+    for state in dict.fromkeys(state for _, _, state in spans):
+        handles.append(mpl.patches.Patch(color=_STATE_COLORS.get(state, "0.9")))
+        labels.append(f"state: {state}")
+    fig.legend(handles, labels, fontsize="small", loc="outside lower center", ncols=4, frameon=False)
+    fig.suptitle(title or f"Live run of {telemetry[0].skill or 'the skill'} on {telemetry[0].robot}")
     if path is None:
         return fig
     fig.savefig(path, dpi=_DPI, bbox_inches="tight")
@@ -394,15 +590,28 @@ def save_all(
     fmt: str = "png",
     dims: tuple[int, int] | None = None,
 ) -> list[pathlib.Path]:
-    """Writes every figure the inputs allow into ``out_dir`` (created): ``{prefix}paths``
-    (demos or reproduction), ``{prefix}attractor`` and ``{prefix}relevance`` (reproduction),
-    ``{prefix}loglik`` (model), as ``.{fmt}``; returns the paths written."""
+    """Writes every figure the inputs allow into ``out_dir`` (created), as ``.{fmt}``, and
+    returns the paths written:
+
+    - ``{prefix}paths`` (demos or reproduction): :func:`paths`; for 3-D data without ``dims``
+      :func:`paths_and_projections`, the 3-D view with the top (x-y) and side (x-z) views
+      beside it in the same file;
+    - ``{prefix}attractor`` and ``{prefix}relevance`` (reproduction): :func:`attractor_tube`,
+      :func:`relevance`;
+    - ``{prefix}loglik`` (model): :func:`log_likelihood`.
+
+    The live run is not among them (it needs telemetry): :func:`live` writes it."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     names = model.frame_names if model is not None else demos.frame_names if demos is not None else None
     figures = []
     if demos is not None or reproduction is not None:
-        figures.append(("paths", paths(demos, reproduction, frames, dims, frame_names=names)))
+        dim = reproduction.x.shape[1] if reproduction is not None else demos.demos[0].x.shape[1]
+        if dim == 3 and dims is None:
+            figure = paths_and_projections(demos, reproduction, frames, frame_names=names)
+        else:
+            figure = paths(demos, reproduction, frames, dims, frame_names=names)
+        figures.append(("paths", figure))
     if reproduction is not None:
         figures.append(("attractor", attractor_tube(reproduction)))
         figures.append(("relevance", relevance(reproduction, names)))
@@ -435,7 +644,8 @@ figures written (those the given files allow):
   {prefix}paths.FMT      demonstrations (grey), reproduction x (black), attractor (dashed), stochastic
                          reproductions (thin), the situation's frames as small axes, and the GMM
                          components in the situation (ellipses at 1 and 2 std; ellipsoids in 3-D) when
-                         the reproduction carries them (a .npz from Reproduction.save_npz)
+                         the reproduction carries them (a .npz from Reproduction.save_npz); 3-D data
+                         without --dims: the 3-D view beside its top (x-y) and side (x-z) views
   {prefix}attractor.FMT  per dimension vs t: attractor with its +-2 std band, x, samples
   {prefix}relevance.FMT  relevance of each candidate frame vs t (Fig. 5 of the paper)
   {prefix}loglik.FMT     mean log-likelihood per EM iteration

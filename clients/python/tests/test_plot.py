@@ -143,7 +143,7 @@ def test_paths_2d_draws_the_gmm_ellipses(files, tmp_path):
     plot.paths(demos, bare, frames).savefig(without, dpi=80)
     assert _orange(_image(with_gmm)) > _orange(_image(without)) + 500
     # Another pair of dimensions, and bad ones.
-    assert plot.paths(reproduction=rep, dims=(1, 0)).axes[0].get_xlabel() == "x[1]"
+    assert plot.paths(reproduction=rep, dims=(1, 0)).axes[0].get_xlabel() == "y (m)"
     with pytest.raises(ValueError):
         plot.paths(reproduction=rep, dims=(0, 2))
 
@@ -160,7 +160,7 @@ def test_paths_3d_draws_ellipsoids(files, tmp_path):
     assert _orange(_image(tmp_path / "p3.png")) > 100
     # Explicit dims give a 2-D projection of the 3-D data.
     flat = plot.paths(reproduction=rep, dims=(0, 2)).axes[0]
-    assert flat.name != "3d" and flat.get_ylabel() == "x[2]"
+    assert flat.name != "3d" and flat.get_ylabel() == "z (m)"
     assert len([p for p in flat.patches if type(p).__name__ == "Ellipse"]) == 2 * K
 
 
@@ -272,7 +272,8 @@ def test_live_draws_telemetry_against_the_plan(files, tmp_path):
     fig = plot.live(samples, rep)
     lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
     assert np.allclose(lines["x (robot)"].get_ydata(), [s.x[0] for s in samples])
-    assert np.allclose(lines["plan x"].get_ydata(), rep.x[:, 0])
+    # The plan where the skill's clock was at each sample (here every 5th step of the plan).
+    assert np.allclose(lines["plan x at the skill's clock"].get_ydata(), rep.x[::5, 0])
     path = plot.live(samples, rep, tmp_path / "live.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(InvalidInput):
