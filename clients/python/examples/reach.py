@@ -38,6 +38,8 @@ import skillspring as ss
 import skillspring.plot as ssplot
 
 REPO = Path(__file__).resolve().parents[3]
+# The push of the live run: force (N) and duration (s), a bump upwards.
+PUSH = ([0.0, 0.0, 10.0], 0.1)
 
 
 def rot_z(yaw: float) -> np.ndarray:
@@ -187,7 +189,7 @@ def main(argv=None) -> int:
                             continue
                         live.append(sample)
                         if pushed_at is None and sample.t > 1.0:
-                            client.push(args.robot, [0.0, 0.0, 10.0], 0.1)  # a bump upwards
+                            client.push(args.robot, *PUSH)
                             pushed_at = sample.t
                         if done_at is None and sample.state == ss.ReproducerState.Done:  # the motion's end
                             done_at = time.monotonic()
@@ -204,15 +206,22 @@ def main(argv=None) -> int:
             print(f"live: pushed at t = {pushed_at:.2f} s, {len(live)} telemetry samples; the hand ends "
                   f"{np.linalg.norm(live[-1].x - situation[1][1]) * 1000:.1f} mm from the goal")  # fmt: skip
 
-        paths = ssplot.save_all(args.out, reproduction=plan, model=model, demos=demos, frames=situation)
-        paths.append(ssplot.live(live, plan, args.out / "live.png"))
-        for path in paths:
+        for path in figures(args.out, plan, model, demos, situation, live, pushed_at):
             print(f"wrote {path}")
     finally:
         if services:
             services.stop()
         shutil.rmtree(work, ignore_errors=True)
     return 0
+
+
+def figures(out: Path, plan, model, demos, situation, live, pushed_at: float) -> list[Path]:
+    """save_all's figures (the paths with their top and side views, the attractor, the
+    relevance, EM) and the live run with the push marked (``pushed_at`` on the skill's clock)."""
+    paths = ssplot.save_all(out, reproduction=plan, model=model, demos=demos, frames=situation)
+    push = f"push: {np.linalg.norm(PUSH[0]):g} N up for {PUSH[1]:g} s"
+    paths.append(ssplot.live(live, plan, out / "live.png", pushes=[(pushed_at, push)]))
+    return paths
 
 
 def _serving(client: ss.Client) -> bool:

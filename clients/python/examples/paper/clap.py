@@ -89,7 +89,7 @@ def push_figure(path, free, pushed, hand: str):
         ax.plot(pushed.t[arm], pushed.x[arm][:, LATERAL], color=color, lw=1.6, label=f"{arm} hand, pushed run")
         ax.plot(free.t[arm], free.x[arm][:, LATERAL], "--", color=color, lw=1, label=f"{arm} hand, unpushed run")
     ax.set_xlabel("t (s)")
-    ax.set_ylabel("y (m, the robot's left)")
+    ax.set_ylabel("y (m), positive to the robot's left")
     ax.set_title("clapping live: the free hand follows the pushed one (Fig. 6)")
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)

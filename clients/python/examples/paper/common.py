@@ -336,10 +336,12 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     cols = 3 if per_axis else 1
     fig = plt.figure(figsize=(5 + 3.2 * cols, 6.5), constrained_layout=True)
-    grid = fig.add_gridspec(2, 1 + cols, width_ratios=[1.6] + [1] * cols)
+    # An empty column after the 3-D view: constrained layout leaves its z label no room.
+    grid = fig.add_gridspec(2, 2 + cols, width_ratios=[1.6, 0.1] + [1] * cols)
     ax = fig.add_subplot(grid[:, 0], projection="3d")
     box = box_path(arms["right"]["situation"])
     for name, path in (("right", arms["right"]["plan"].x), ("left", arms["left"]["plan"].x), ("box", box)):
@@ -349,16 +351,21 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
         ax.scatter(path[:, 0], path[:, 1], path[:, 2], c=colors, s=3, label=label)
     # Equal scales on the three axes, so the motion is seen as it is.
     points = np.vstack([arms["right"]["plan"].x, arms["left"]["plan"].x, box])
-    ax.set_box_aspect(np.maximum(np.ptp(points, axis=0), 0.05))
+    aspect = np.maximum(np.ptp(points, axis=0), 0.05)
+    ax.set_box_aspect(aspect)
+    # Few ticks, fewer on a short axis: matplotlib's default crowds a short axis's tick labels
+    # into each other and into its name (clapping barely moves in z).
+    for axis, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), aspect / aspect.max()):
+        axis.set_major_locator(MaxNLocator(max(1, round(3 * share)), steps=[1, 2, 5, 10]))
     ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_ylabel("y (m)", labelpad=14)  # off the middle tick label
     ax.set_zlabel("z (m)")
     ax.set_title(f"{task}: hands and box, dark to bright")
     ax.legend(loc="upper left", markerscale=4)
     for row, arm in enumerate(ARMS):
         plan = arms[arm]["plan"]
         for c in range(cols):
-            rax = fig.add_subplot(grid[row, 1 + c])
+            rax = fig.add_subplot(grid[row, 2 + c])
             for j, name in enumerate(arms[arm]["names"]):
                 r = plan.relevance_axes[:, j, c] if per_axis else plan.relevance[:, j]
                 rax.plot(plan.t, r, color=FRAME_COLORS.get(name, f"C{j}"), label=name)
@@ -398,11 +405,15 @@ def to_plan(arms: dict, live: Live, arm: str) -> np.ndarray:
 
 def live_figure(path: Path, arms: dict, live: Live, marks=None) -> Path:
     """Each arm's live hand (measured by joint-sim) against its plan, per world axis over the
-    situation's clock; ``marks``: (t0, t1, label) spans to shade."""
+    situation's clock; ``marks``: (t0, t1, label) spans to shade, and the run's push."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    # The run's push in red, the other spans grey.
+    spans = [(t0, t1, label, "0.9") for t0, t1, label in marks or []]
+    spans += [(*live.push, "push", "#f4cccc")] if live.push else []
 
     fig, axes = plt.subplots(2, 3, figsize=(11, 5.5), sharex=True, constrained_layout=True)
     for row, arm in enumerate(ARMS):
@@ -410,11 +421,12 @@ def live_figure(path: Path, arms: dict, live: Live, marks=None) -> Path:
         for d, ax in enumerate(axes[row]):
             ax.plot(plan.t - plan.t[0], plan.x[:, d], color="0.6", lw=3, label="plan")
             ax.plot(live.t[arm], live.x[arm][:, d], color="k", lw=1.2, label="live (joint-sim)")
-            for t0, t1, label in marks or []:
-                ax.axvspan(t0, t1, color="0.9", zorder=0)
+            for t0, t1, label, color in spans:
+                ax.axvspan(t0, t1, color=color, zorder=0)
                 if row == 0:
                     ax.text((t0 + t1) / 2, 1.01, label, ha="center", fontsize=7, transform=ax.get_xaxis_transform())
-            ax.set_title(f"{arm} hand, {'xyz'[d]}", fontsize=9)
+            # Above the spans' labels, when there are any.
+            ax.set_title(f"{arm} hand, {'xyz'[d]}", fontsize=9, pad=14 if spans else 6)
             ax.set_ylabel(f"{'xyz'[d]} (m)")
             if row == 1:
                 ax.set_xlabel("t (s)")
