@@ -12,6 +12,7 @@
 - ``live``: a run on the robot (reproducer telemetry) against the plan, over the robot's time:
   how the springs track the attractor and absorb a push (marked), in which lifecycle state
   (shaded).
+- ``ticks_3d``: tick labels a 3-D axes can hold, for figures of one's own.
 - ``save_all`` writes all but ``live``; ``python -m skillspring.plot --help`` does it from files.
 
 Axes carry their units: positions in m, times in s, stiffness in N/m; relevance has none.
@@ -37,7 +38,8 @@ if TYPE_CHECKING:  # only for the type hints: importing this module must not nee
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["paths", "paths_and_projections", "attractor_tube", "relevance", "log_likelihood", "live", "save_all", "main"]
+__all__ = ["paths", "paths_and_projections", "attractor_tube", "relevance", "log_likelihood", "live", "save_all",
+           "ticks_3d", "main"]  # fmt: skip
 
 _MISSING = "skillspring.plot needs matplotlib: pip install 'skillspring[plot]'"
 
@@ -250,22 +252,29 @@ def _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, name, mpl,
     if three_d:
         ax.set_zlabel(_position_label(dims[2], dim))
         ax.set_aspect("equal")  # same scale on the three axes: distances read true
-        _thin_3d_ticks(ax)
+        ticks_3d(ax)
     else:
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(True, lw=0.4, alpha=0.5)
     return handles
 
 
-def _thin_3d_ticks(ax, bins: int = 4) -> None:
-    """At most ``bins`` intervals on the longest 3-D axis, fewer on shorter ones (equal
-    scales: an axis is as long as its range): matplotlib's default crowds the tick labels of
-    a short axis (one the motion barely spans) into one another and into its name."""
-    from matplotlib.ticker import MaxNLocator
+def ticks_3d(ax, bins: int = 4) -> None:
+    """Tick labels a 3-D axes can hold (call it once its data and box aspect are set): at most
+    ``bins`` intervals on its longest axis, fewer on the shorter ones (by the box aspect), and
+    one tick, at a round value, on an axis too short for two labels. matplotlib's default
+    crowds the tick labels of a short axis (one the motion barely spans) into one another and
+    into the axis's name."""
+    from matplotlib.ticker import FixedLocator, MaxNLocator
 
-    ranges = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
-    for axis, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), ranges / (ranges.max() or 1.0)):
-        axis.set_major_locator(MaxNLocator(max(1, round(bins * share)), steps=[1, 2, 2.5, 5, 10]))
+    box = np.asarray(ax.get_box_aspect(), dtype=float)
+    limits = (ax.get_xlim(), ax.get_ylim(), ax.get_zlim())
+    for axis, lim, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), limits, box / box.max()):
+        if share < 0.25:  # within half a step of the middle: inside the limits
+            step = 10.0 ** math.floor(math.log10(float(np.ptp(lim)) or 1.0))
+            axis.set_major_locator(FixedLocator([round(float(np.mean(lim)) / step) * step]))
+        else:
+            axis.set_major_locator(MaxNLocator(max(1, round(bins * share)), steps=[1, 2, 2.5, 5, 10]))
 
 
 def _namer(frame_names, demos):
@@ -554,16 +563,16 @@ def live(
     clock = axes[dim]
     clock.plot(time, t, color="tab:blue", lw=1.4)
     if plan is not None:
-        clock.axhline(plan.t[-1], color=_DEMO_COLOR, ls="--", lw=1.0)
+        clock.axhline(plan.t[-1], color=_DEMO_COLOR, ls="--", lw=1.0, label="the plan's end")
     clock.set_ylabel("skill's clock t (s)")
     if variable:
         for d in range(dim):
             axes[-1].plot(time, stiffness[:, d], lw=1.3, label=f"K^P {_axis_name(d, dim)}")
         axes[-1].set_ylabel(f"stiffness ({_STIFFNESS_UNIT})")
     axes[-1].set_xlabel(f"robot time (s): state_seq x {period * 1000:g} ms from the first sample")
-    handles, labels = axes[0].get_legend_handles_labels()
-    if variable:
-        more = axes[-1].get_legend_handles_labels()
+    handles, labels = [], []
+    for ax in (axes[0], clock, axes[-1]) if variable else (axes[0], clock):
+        more = ax.get_legend_handles_labels()
         handles, labels = handles + more[0], labels + more[1]
     line = mpl.lines.Line2D
     for label in dict.fromkeys(label for _, label in marks):

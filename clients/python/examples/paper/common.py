@@ -336,7 +336,8 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
+
+    from skillspring.plot import ticks_3d
 
     cols = 3 if per_axis else 1
     fig = plt.figure(figsize=(5 + 3.2 * cols, 6.5), constrained_layout=True)
@@ -351,14 +352,10 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
         ax.scatter(path[:, 0], path[:, 1], path[:, 2], c=colors, s=3, label=label)
     # Equal scales on the three axes, so the motion is seen as it is.
     points = np.vstack([arms["right"]["plan"].x, arms["left"]["plan"].x, box])
-    aspect = np.maximum(np.ptp(points, axis=0), 0.05)
-    ax.set_box_aspect(aspect)
-    # Few ticks, fewer on a short axis: matplotlib's default crowds a short axis's tick labels
-    # into each other and into its name (clapping barely moves in z).
-    for axis, share in zip((ax.xaxis, ax.yaxis, ax.zaxis), aspect / aspect.max()):
-        axis.set_major_locator(MaxNLocator(max(1, round(3 * share)), steps=[1, 2, 5, 10]))
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)", labelpad=14)  # off the middle tick label
+    ax.set_box_aspect(np.maximum(np.ptp(points, axis=0), 0.05))
+    ticks_3d(ax, bins=3)  # clapping barely moves in z: its default ticks run into each other
+    ax.set_xlabel("x (m)", labelpad=10)  # off the tick labels
+    ax.set_ylabel("y (m)", labelpad=14)
     ax.set_zlabel("z (m)")
     ax.set_title(f"{task}: hands and box, dark to bright")
     ax.legend(loc="upper left", markerscale=4)
