@@ -246,7 +246,8 @@ def paper_arms(z_span: float = 0.02, n: int = 300) -> dict:
     panel's short z axis."""
     rng = np.random.default_rng(3)
     t = np.linspace(0.0, 6.0, n)
-    box = (np.repeat(np.eye(3)[None], n, 0), np.stack([0.5 + 0.05 * np.sin(t), 0.3 * np.sin(t / 2), 0.2 + 0.01 * t], 1))
+    # The box on an S path across the front, as `skill synth --task clap` moves it.
+    box = (np.repeat(np.eye(3)[None], n, 0), np.stack([0.4 + 0.2 * np.sin(t / 3), 0.3 * np.sin(t / 2), 0.3 + 0.001 * t], 1))
     torso = (np.eye(3), np.array([0.0, 0.0, 0.4]))
     hands = {arm: np.stack([0.4 + 0.1 * np.sin(2 * t), side * (0.15 + 0.1 * np.cos(2 * t)),
                             0.3 + z_span / 2 * np.sin(t)], 1)
