@@ -333,7 +333,7 @@ def _flat(rep: Reproduction, demos: ss.Demos, by: float = 0.03) -> tuple[Reprodu
 @pytest.mark.parametrize("dim", [2, 3, "flat"])
 def test_save_all_figures_are_readable(tmp_path, dim):
     rep, demos = (_flat(reproduction(3), _demos(3)) if dim == "flat" else (reproduction(dim), _demos(dim)))
-    dim = 3 if dim == "flat" else dim
+    flat, dim = dim == "flat", 3 if dim == "flat" else dim
     frames = [(A, b * [1.0, 1.0, 0.03][:dim]) for A, b in _situation(dim)] if rep.world_mu is None else _situation(dim)
     saved = render(lambda: plot.save_all(tmp_path, rep, model(), demos, frames))
     assert sorted(pathlib.Path(p).name for p, *_ in saved) == ["attractor.png", "loglik.png", "paths.png",
@@ -347,6 +347,11 @@ def test_save_all_figures_are_readable(tmp_path, dim):
         assert (view.get_xlabel(), view.get_ylabel(), view.get_zlabel()) == ("x (m)", "y (m)", "z (m)")
         assert (top.get_xlabel(), top.get_ylabel()) == ("x (m)", "y (m)")
         assert (side.get_xlabel(), side.get_ylabel()) == ("x (m)", "z (m)")
+        if flat:  # too short for two tick labels: one, inside the axis's limits
+            (z,) = view.zaxis.get_majorticklocs()
+            assert view.get_zlim()[0] <= z <= view.get_zlim()[1]
+        else:
+            assert len(view.zaxis.get_majorticklocs()) > 1
         # The side view draws x against z: the reproduction's own points.
         assert any(line.get_xydata().shape == (200, 2) and np.allclose(line.get_xydata(), rep.x[:, [0, 2]])
                    for line in side.lines)  # fmt: skip
