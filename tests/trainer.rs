@@ -360,9 +360,108 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
         "the partial write is reported: {}",
         trainer.log_text()
     );
-    // The killed job is gone; a new one can start.
+    // The killed job has ended (Failed, see the next test); a new one can start.
     let done = train_and_wait(&session, "reach", 2, Duration::from_secs(60)).await;
     assert_eq!((done.state, done.model_version), (JobState::Done, 2));
+}
+
+/// A job running when the trainer is SIGKILLed ends at the next start: listed `Failed` with
+/// its reason, published so to a subscriber that stayed connected, reported so by the `skill
+/// train --wait` that followed it through the crash; the next job gets a higher id.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_killed_with_the_trainer_fails_at_restart_and_its_id_is_not_reused() {
+    let dir = temp_dir("job-restart");
+    let data = dir.join("data");
+    let port = free_port();
+    let mut trainer = Trainer::start(port, &data, &[]);
+    let session = client(&trainer.endpoint).await;
+    wait_until_serving(&session, &keys(), T).await;
+    add_all(&session, "reach", &reach_2d(4)).await;
+    let sub = session
+        .declare_subscriber(keys().progress("reach"))
+        .with(zenoh::handlers::RingChannel::new(1024))
+        .await
+        .unwrap();
+    let long = long_settings();
+    let (min_iter, max_iter) = (long.min_iter.to_string(), long.max_iter.to_string());
+    let components = long.components.to_string();
+    let cli = std::process::Command::new(binary("skill"))
+        .args(["train", "--skill", "reach", "--components", &components])
+        .args(["--min-iter", &min_iter, "--max-iter", &max_iter, "--wait"])
+        .args(["--connect", &trainer.endpoint])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + T;
+    let job = loop {
+        let s: JobStatus = next_decoded(&sub, T, "progress is published").await;
+        if s.state == JobState::Running && s.iteration >= 5 {
+            break s.job;
+        }
+        assert!(Instant::now() < deadline, "no job ran 5 iterations: {s:?}");
+    };
+    trainer.kill();
+    let killed = Instant::now();
+
+    let trainer = Trainer::start(port, &data, &[]);
+    // The subscriber's session reconnects by itself and sees the job's end.
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let published = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let s: JobStatus = next_decoded(&sub, left, "the killed job's end is published").await;
+        if s.job == job && s.state.is_final() {
+            break s;
+        }
+    };
+    println!(
+        "job {job}: its end published {:.2} s after the kill: {:?} {:?}",
+        killed.elapsed().as_secs_f64(),
+        published.state,
+        published.message
+    );
+    assert_eq!(
+        (published.state, published.message.as_str()),
+        (JobState::Failed, "the trainer restarted")
+    );
+    let jobs: JobList = ask_empty(&session, &keys().train_jobs("reach"), "")
+        .await
+        .unwrap();
+    let listed = jobs
+        .jobs
+        .iter()
+        .find(|s| s.job == job)
+        .expect("still listed");
+    assert_eq!(
+        (listed.state, listed.message.as_str()),
+        (JobState::Failed, "the trainer restarted"),
+        "{listed:?}"
+    );
+    assert!(
+        trainer.log_text().contains("job found unfinished"),
+        "{}",
+        trainer.log_text()
+    );
+
+    let out = wait_output(cli, Duration::from_secs(90));
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    println!("skill train --wait: {}\n{stdout}{stderr}", out.status);
+    assert_eq!(out.status.code(), Some(2), "the wait fails: {stderr}");
+    assert_eq!(stdout.trim(), format!("job {job}"));
+    assert!(
+        stderr.contains(&format!(
+            "training job {job} of reach failed: the trainer restarted"
+        )),
+        "{stderr}"
+    );
+
+    let next = train(&session, "reach", TrainingSettings::with_components(2))
+        .await
+        .unwrap();
+    assert!(next.job > job, "job {} after job {job}", next.job);
 }
 
 async fn raw_query(

@@ -589,6 +589,10 @@ def _list(endpoints) -> list[str]:
     return [endpoints] if isinstance(endpoints, str) else list(endpoints)
 
 
+# How long Job.wait goes on asking a trainer that does not answer (a restart), in seconds.
+_UNREACHABLE_FOR = 60.0
+
+
 class Job:
     """A training job on the trainer."""
 
@@ -621,6 +625,7 @@ class Job:
     def _wait(self, watch: "_Updates", progress: bool, timeout: float) -> wire.JobStatus:
         deadline = time.monotonic() + timeout
         bar = _progress_bar(self.skill, self.id, self.max_iter) if progress else None
+        unreachable_since = None
         try:
             while True:
                 left = deadline - time.monotonic()
@@ -628,8 +633,18 @@ class Job:
                     raise NoReply(f"training job {self.id} of `{self.skill}` (not finished)", timeout, self.client.endpoints)
                 status = watch.get(min(0.5, left))
                 if status is None or status.job != self.id:
-                    # Quiet for a while: ask (also tells if the trainer went away).
-                    status = self.status()
+                    # Quiet for a while: ask. A trainer that restarts lists the job again (Failed,
+                    # "the trainer restarted", if it was killed): one that does not answer is
+                    # waited for up to _UNREACHABLE_FOR seconds, as `skill train --wait` does.
+                    try:
+                        status = self.status()
+                        unreachable_since = None
+                    except NoReply:
+                        now = time.monotonic()
+                        unreachable_since = now if unreachable_since is None else unreachable_since
+                        if now - unreachable_since >= _UNREACHABLE_FOR:
+                            raise
+                        continue
                 if bar is not None:
                     bar(status)
                 if status.state.is_final:

@@ -444,7 +444,9 @@ fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
             ok(&TrainAccepted { job: status.job })
         }
         Err(e @ SubmitError::Busy { .. }) => Err(error_reply(ErrorCode::Conflict, e.to_string())),
-        Err(e @ SubmitError::Stopping) => Err(error_reply(ErrorCode::Unavailable, e.to_string())),
+        Err(e @ (SubmitError::Stopping | SubmitError::Record(_))) => {
+            Err(error_reply(ErrorCode::Unavailable, e.to_string()))
+        }
     }
 }
 

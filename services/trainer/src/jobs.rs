@@ -1,7 +1,8 @@
 //! Training jobs: a registry, a queue and a pool of worker threads that run EM off the async
 //! runtime. One job per skill at a time: a request while one is queued or running is refused
 //! (`Conflict`), documented in WIRE.md. Progress and results leave through a channel to the
-//! async publisher, so workers never touch zenoh.
+//! async publisher, so workers never touch zenoh. Every change of a job's state is recorded on
+//! disk (`job_store`), so a job outlives a crash as `Failed` ("the trainer restarted").
 
 use std::collections::{BTreeMap, VecDeque};
 use std::ops::ControlFlow;
@@ -19,7 +20,8 @@ use skillspring_proto::wire::{JobState, JobStatus, ModelMessage, WireModel};
 use skillspring_proto::{DemosFile, TrainingSettings};
 use tokio::sync::mpsc::UnboundedSender;
 
-use crate::store::Store;
+use crate::job_store::{JobStore, KEEP_JOBS_PER_SKILL, RESTARTED};
+use crate::store::{Store, StoreError};
 
 /// What workers hand to the publisher. The model is boxed: statuses, sent every iteration, stay
 /// small.
@@ -29,21 +31,43 @@ pub enum Outgoing {
     Model(Box<ModelMessage>),
 }
 
-/// Finished jobs kept for `jobs` queries.
-const KEEP_FINISHED: usize = 256;
+/// How often a running job's record is rewritten with its iteration.
+const RECORD_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The message of a job queued when the trainer was stopped (SIGTERM, SIGINT).
+pub const STOPPED_QUEUED: &str = "the trainer was stopped before the job ran";
+/// The message of a job running when the trainer was stopped.
+pub const STOPPED_RUNNING: &str = "the trainer was stopped during the training";
 
 struct Job {
     status: JobStatus,
-    settings: TrainingSettings,
     cancel: Arc<AtomicBool>,
 }
 
 #[derive(Default)]
 struct State {
     next_id: u64,
-    queue: VecDeque<u64>,
+    queue: VecDeque<(u64, TrainingSettings)>,
     jobs: BTreeMap<u64, Job>,
     stopping: bool,
+}
+
+impl State {
+    /// Forgets the finished jobs of `skill` beyond the newest [`KEEP_JOBS_PER_SKILL`]; their
+    /// ids, for removing their records.
+    fn prune(&mut self, skill: &str) -> Vec<u64> {
+        let finished: Vec<u64> = self
+            .jobs
+            .iter()
+            .filter(|(_, j)| j.status.skill == skill && j.status.state.is_final())
+            .map(|(id, _)| *id)
+            .collect();
+        let old = &finished[..finished.len().saturating_sub(KEEP_JOBS_PER_SKILL)];
+        for id in old {
+            self.jobs.remove(id);
+        }
+        old.to_vec()
+    }
 }
 
 /// Why a job was not accepted.
@@ -57,6 +81,9 @@ pub enum SubmitError {
     },
     #[error("the trainer is shutting down")]
     Stopping,
+    /// The job's record could not be written: it is not accepted.
+    #[error("cannot record the job: {0}")]
+    Record(String),
 }
 
 /// What a worker runs for a job: EM on the skill's demos (a parameter so that tests can make
@@ -79,6 +106,12 @@ pub struct Jobs {
     state: Mutex<State>,
     wake: Condvar,
     store: Arc<Mutex<Store>>,
+    records: JobStore,
+    /// Held while a record is written, so that records are written one at a time, each with
+    /// the job's state at its writing: the last one on disk is the newest.
+    writing: Mutex<()>,
+    /// The jobs found unfinished at start, failed (`RESTARTED`): published again for a while.
+    restarted: Vec<JobStatus>,
     out: UnboundedSender<Outgoing>,
     train: TrainFn,
 }
@@ -93,21 +126,95 @@ impl Jobs {
         Self::with_trainer(store, out, train_em)
     }
 
+    /// The registry, with the jobs the store recorded: one that was queued or running when
+    /// the trainer stopped for good is marked `Failed` ([`RESTARTED`]), recorded so and sent
+    /// to the publisher; ids go on from the highest ever given.
     pub fn with_trainer(
         store: Arc<Mutex<Store>>,
         out: UnboundedSender<Outgoing>,
         train: TrainFn,
     ) -> Arc<Self> {
+        let (records, loaded) = {
+            let mut s = lock(&store);
+            (s.job_store(), std::mem::take(&mut s.loaded_jobs))
+        };
+        let mut state = State {
+            next_id: loaded.last_job + 1,
+            ..State::default()
+        };
+        let mut restarted = Vec::new();
+        for (id, mut status) in loaded.jobs {
+            if !status.state.is_final() {
+                status.state = JobState::Failed;
+                status.message = RESTARTED.to_string();
+                tracing::warn!(job = id, skill = %status.skill, "job found unfinished: {RESTARTED}, marked failed");
+                if let Err(e) = records.write(&status) {
+                    tracing::warn!(job = id, "cannot record the job's end: {e}");
+                }
+                restarted.push(status.clone());
+            }
+            let cancel = Arc::new(AtomicBool::new(false));
+            state.jobs.insert(id, Job { status, cancel });
+        }
+        let skills: std::collections::BTreeSet<String> = state
+            .jobs
+            .values()
+            .map(|j| j.status.skill.clone())
+            .collect();
+        for skill in skills {
+            for id in state.prune(&skill) {
+                if let Err(e) = records.remove(&skill, id) {
+                    tracing::warn!(job = id, "cannot remove an old job's record: {e}");
+                }
+            }
+        }
+        for status in &restarted {
+            let _ = out.send(Outgoing::Status(status.clone()));
+        }
         Arc::new(Jobs {
-            state: Mutex::new(State {
-                next_id: 1,
-                ..State::default()
-            }),
+            state: Mutex::new(state),
             wake: Condvar::new(),
             store,
+            records,
+            writing: Mutex::new(()),
+            restarted,
             out,
             train,
         })
+    }
+
+    /// Sends the final states of the jobs found unfinished at start to the publisher again:
+    /// a subscriber whose session reconnects after the restart then sees them too.
+    pub fn republish_restarted(&self) {
+        for status in &self.restarted {
+            let _ = self.out.send(Outgoing::Status(status.clone()));
+        }
+    }
+
+    /// Writes job `id`'s record with its state now; nothing if it is no longer registered.
+    fn record(&self, id: u64) -> Result<(), StoreError> {
+        let _writing = lock(&self.writing);
+        let status = lock(&self.state).jobs.get(&id).map(|j| j.status.clone());
+        match status {
+            Some(status) => self.records.write(&status),
+            None => Ok(()),
+        }
+    }
+
+    /// [`Jobs::record`], a failure logged: the job goes on, and if the trainer dies its older
+    /// record still ends it as `Failed` at the next start.
+    fn record_or_warn(&self, id: u64) {
+        if let Err(e) = self.record(id) {
+            tracing::warn!(job = id, "cannot record the job's state: {e}");
+        }
+    }
+
+    fn remove_records(&self, skill: &str, ids: &[u64]) {
+        for &id in ids {
+            if let Err(e) = self.records.remove(skill, id) {
+                tracing::warn!(job = id, "cannot remove an old job's record: {e}");
+            }
+        }
     }
 
     /// Starts `workers` threads.
@@ -123,7 +230,7 @@ impl Jobs {
             .collect()
     }
 
-    /// Queues a training of `skill`.
+    /// Queues a training of `skill`, once its record is on disk.
     pub fn submit(
         &self,
         skill: &str,
@@ -166,25 +273,26 @@ impl Jobs {
             id,
             Job {
                 status: status.clone(),
-                settings,
                 cancel: Arc::new(AtomicBool::new(false)),
             },
         );
-        st.queue.push_back(id);
-        let finished: Vec<u64> = st
-            .jobs
-            .iter()
-            .filter(|(_, j)| j.status.state.is_final())
-            .map(|(id, _)| *id)
-            .collect();
-        for id in finished
-            .iter()
-            .take(finished.len().saturating_sub(KEEP_FINISHED))
-        {
-            st.jobs.remove(id);
+        drop(st);
+        // Registered (the skill is busy) but not queued until its record is on disk, written
+        // outside the lock the workers' progress takes.
+        if let Err(e) = self.record(id) {
+            lock(&self.state).jobs.remove(&id);
+            return Err(SubmitError::Record(e.to_string()));
         }
+        let mut st = lock(&self.state);
+        // A cancel may have come while the record was written.
+        let status = st.jobs[&id].status.clone();
+        if status.state == JobState::Queued {
+            st.queue.push_back((id, settings));
+        }
+        let pruned = st.prune(skill);
         drop(st);
         self.wake.notify_one();
+        self.remove_records(skill, &pruned);
         let _ = self.out.send(Outgoing::Status(status.clone()));
         Ok(status)
     }
@@ -197,7 +305,9 @@ impl Jobs {
         if j.status.state == JobState::Queued {
             j.status.state = JobState::Cancelled;
             let status = j.status.clone();
-            st.queue.retain(|&id| id != job);
+            st.queue.retain(|&(id, _)| id != job);
+            drop(st);
+            self.record_or_warn(job);
             let _ = self.out.send(Outgoing::Status(status.clone()));
             return Some(status);
         }
@@ -215,16 +325,29 @@ impl Jobs {
             .collect()
     }
 
-    /// Stops the workers: queued jobs are dropped, running ones cancelled.
+    /// Stops the workers: queued jobs fail ([`STOPPED_QUEUED`]), running ones are stopped
+    /// and fail ([`STOPPED_RUNNING`]).
     pub fn stop(&self) {
         let mut st = lock(&self.state);
         st.stopping = true;
-        st.queue.clear();
+        let queued: Vec<u64> = st.queue.drain(..).map(|(id, _)| id).collect();
         for j in st.jobs.values() {
             j.cancel.store(true, Ordering::Relaxed);
         }
+        let mut ended = Vec::new();
+        for id in &queued {
+            if let Some(j) = st.jobs.get_mut(id) {
+                j.status.state = JobState::Failed;
+                j.status.message = STOPPED_QUEUED.to_string();
+                ended.push(j.status.clone());
+            }
+        }
         drop(st);
         self.wake.notify_all();
+        for status in ended {
+            self.record_or_warn(status.job);
+            let _ = self.out.send(Outgoing::Status(status));
+        }
     }
 
     fn update(&self, job: u64, f: impl FnOnce(&mut JobStatus)) -> JobStatus {
@@ -245,9 +368,8 @@ impl Jobs {
                     if st.stopping {
                         return;
                     }
-                    if let Some(id) = st.queue.pop_front() {
-                        let j = &st.jobs[&id];
-                        break (id, j.settings.clone(), Arc::clone(&j.cancel));
+                    if let Some((id, settings)) = st.queue.pop_front() {
+                        break (id, settings, Arc::clone(&st.jobs[&id].cancel));
                     }
                     st = self.wake.wait(st).unwrap_or_else(|p| p.into_inner());
                 }
@@ -271,6 +393,7 @@ impl Jobs {
     fn run(&self, id: u64, start: Instant, settings: TrainingSettings, cancel: &AtomicBool) {
         let running = self.update(id, |s| s.state = JobState::Running);
         let skill = running.skill.clone();
+        self.record_or_warn(id);
         let _ = self.out.send(Outgoing::Status(running));
         let demos = {
             let store = lock(&self.store);
@@ -293,6 +416,7 @@ impl Jobs {
             );
         };
         tracing::info!(job = id, skill = %skill, demos = demos.demos.len(), components = settings.components, "training");
+        let mut recorded = Instant::now();
         let result = (self.train)(&demos, &settings, &mut |p| {
             let status = self.update(id, |s| {
                 s.iteration = p.iteration as u64;
@@ -300,6 +424,12 @@ impl Jobs {
                 s.elapsed_s = start.elapsed().as_secs_f64();
             });
             let _ = self.out.send(Outgoing::Status(status));
+            // The record follows the iterations once a second (an fsync each), so a job ended
+            // by a crash says how far it got.
+            if recorded.elapsed() >= RECORD_EVERY {
+                self.record_or_warn(id);
+                recorded = Instant::now();
+            }
             if cancel.load(Ordering::Relaxed) {
                 ControlFlow::Break(())
             } else {
@@ -344,7 +474,14 @@ impl Jobs {
             }
             Err(skillspring_model::train::TrainError::Em(
                 skillspring_model::em::EmError::Cancelled { .. },
-            )) => self.finish(id, start, JobState::Cancelled, 0, String::new()),
+            )) => {
+                if lock(&self.state).stopping {
+                    let message = STOPPED_RUNNING.to_string();
+                    self.finish(id, start, JobState::Failed, 0, message)
+                } else {
+                    self.finish(id, start, JobState::Cancelled, 0, String::new())
+                }
+            }
             Err(e) => self.finish(id, start, JobState::Failed, 0, e.to_string()),
         }
     }
@@ -367,6 +504,7 @@ impl Jobs {
             s.message = message;
             s.elapsed_s = start.elapsed().as_secs_f64();
         });
+        self.record_or_warn(id);
         let _ = self.out.send(Outgoing::Status(status));
     }
 }
@@ -446,6 +584,114 @@ mod tests {
         for w in workers {
             w.join().unwrap();
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn recorded(skill: &str, job: u64, state: JobState) -> JobStatus {
+        JobStatus {
+            skill: skill.into(),
+            job,
+            state,
+            iteration: 7,
+            max_iter: 100,
+            log_likelihood: -2.0,
+            elapsed_s: 1.0,
+            model_version: 0,
+            message: String::new(),
+        }
+    }
+
+    #[test]
+    fn jobs_unfinished_at_start_fail_are_published_and_ids_go_on() {
+        let dir = std::env::temp_dir().join(format!("jobs-restart-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (store, _) = Store::open(&dir).unwrap();
+        let records = store.job_store();
+        records
+            .write(&recorded("reach", 3, JobState::Running))
+            .unwrap();
+        records.write(&recorded("pour", 4, JobState::Done)).unwrap();
+        records
+            .write(&recorded("reach", 9, JobState::Queued))
+            .unwrap();
+        drop(store);
+
+        let (store, _) = Store::open(&dir).unwrap();
+        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
+        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let mut published = Vec::new();
+        while let Ok(Outgoing::Status(s)) = rx.try_recv() {
+            published.push((s.job, s.state, s.message));
+        }
+        let failed = |job| (job, JobState::Failed, RESTARTED.to_string());
+        assert_eq!(published, [failed(3), failed(9)]);
+        let listed: Vec<_> = jobs
+            .list("reach")
+            .into_iter()
+            .map(|s| (s.job, s.state, s.message))
+            .collect();
+        assert_eq!(listed, [failed(9), failed(3)], "newest first");
+        assert_eq!(jobs.list("pour")[0].state, JobState::Done);
+        jobs.republish_restarted();
+        assert_eq!(std::iter::from_fn(|| rx.try_recv().ok()).count(), 2);
+        // The next id is above every recorded one, and its record is on disk before it is
+        // answered.
+        let next = jobs
+            .submit("pour", TrainingSettings::with_components(1))
+            .unwrap();
+        assert_eq!((next.job, next.state), (10, JobState::Queued));
+        jobs.stop();
+        drop(jobs);
+
+        let (store, _) = Store::open(&dir).unwrap();
+        let states: Vec<_> = store
+            .loaded_jobs
+            .jobs
+            .values()
+            .map(|s| (s.job, s.state, s.message.as_str()))
+            .collect();
+        assert_eq!(
+            states,
+            [
+                (3, JobState::Failed, RESTARTED),
+                (4, JobState::Done, ""),
+                (9, JobState::Failed, RESTARTED),
+                (10, JobState::Failed, STOPPED_QUEUED),
+            ],
+            "the failures are recorded, as is the job queued at a clean stop"
+        );
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn only_the_newest_finished_jobs_of_a_skill_are_kept() {
+        let dir = std::env::temp_dir().join(format!("jobs-prune-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (store, _) = Store::open(&dir).unwrap();
+        let records = store.job_store();
+        let extra = 5;
+        for job in 1..=(KEEP_JOBS_PER_SKILL + extra) as u64 {
+            records
+                .write(&recorded("reach", job, JobState::Done))
+                .unwrap();
+        }
+        records
+            .write(&recorded("pour", 1000, JobState::Done))
+            .unwrap();
+        drop(store);
+        let (store, _) = Store::open(&dir).unwrap();
+        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
+        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let reach = jobs.list("reach");
+        assert_eq!(reach.len(), KEEP_JOBS_PER_SKILL);
+        assert_eq!(reach.last().unwrap().job, extra as u64 + 1, "the oldest go");
+        assert_eq!(jobs.list("pour").len(), 1, "another skill's are its own");
+        let files = std::fs::read_dir(dir.join("skills/reach/jobs"))
+            .unwrap()
+            .count();
+        assert_eq!(files, KEEP_JOBS_PER_SKILL, "and their records");
+        drop(jobs);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

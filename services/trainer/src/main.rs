@@ -5,6 +5,7 @@
 
 mod config;
 mod handlers;
+mod job_store;
 mod jobs;
 mod store;
 
@@ -98,10 +99,13 @@ async fn run(config: Config) -> Result<(), RunError> {
         .await
         .map_err(LinkError::from)?;
     let publisher = tokio::spawn(publish(session.clone(), keys.clone(), rx));
+    let republisher = tokio::spawn(republish_restarted(Arc::clone(&jobs)));
     tracing::info!(prefix = %keys.prefix(), listen = ?config.endpoints.listen, connect = ?config.endpoints.connect, zid = %instance, "trainer ready");
 
     shutdown.signalled().await;
     tracing::info!("shutting down");
+    republisher.abort();
+    let _ = republisher.await;
     jobs.stop();
     for w in workers {
         let _ = tokio::task::spawn_blocking(move || w.join()).await;
@@ -122,6 +126,21 @@ async fn run(config: Config) -> Result<(), RunError> {
     session.close().await.map_err(LinkError::from)?;
     tracing::info!("stopped");
     Ok(())
+}
+
+/// When the jobs found unfinished at start are published again (after the first time, at
+/// start): a subscriber's session reconnects to a restarted trainer within a few seconds
+/// (zenoh retries its connect endpoints every 1 to 4 s), and then sees the final state too.
+/// Later, the jobs query lists it.
+const REPUBLISH_AFTER_S: [u64; 6] = [1, 2, 4, 8, 16, 30];
+
+async fn republish_restarted(jobs: Arc<Jobs>) {
+    let mut waited = 0;
+    for at in REPUBLISH_AFTER_S {
+        tokio::time::sleep(std::time::Duration::from_secs(at - waited)).await;
+        waited = at;
+        jobs.republish_restarted();
+    }
 }
 
 /// Publishes what the workers produce until every sender is gone.

@@ -7,6 +7,7 @@
 //! DATA/skills/<skill>/demos/<id>.request     the request id the demo was added with, if any
 //! DATA/skills/<skill>/demos/<id>.deleted     a deleted demo
 //! DATA/skills/<skill>/models/<version>.json  a model file
+//! DATA/skills/<skill>/jobs/<job>.json        a training job's record (`job_store`)
 //! ```
 //!
 //! Only one trainer uses a data directory: `open` takes an exclusive advisory lock on
@@ -41,6 +42,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use skillspring_proto::{Demo, ModelFile};
+
+use crate::job_store::{JobStore, LoadedJobs};
 
 /// How many request ids of a skill are remembered for answering retried adds.
 pub const REMEMBERED_REQUESTS: usize = 4096;
@@ -107,7 +110,10 @@ fn hint(e: &io::Error) -> &'static str {
     }
 }
 
-fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> StoreError + 'a {
+pub(crate) fn io<'a>(
+    action: &'static str,
+    path: &'a Path,
+) -> impl FnOnce(io::Error) -> StoreError + 'a {
     move |source| StoreError::Io {
         action,
         path: path.to_path_buf(),
@@ -115,7 +121,7 @@ fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(io::Error) -> Sto
     }
 }
 
-fn rename(from: &Path, to: &Path) -> Result<(), StoreError> {
+pub(crate) fn rename(from: &Path, to: &Path) -> Result<(), StoreError> {
     fs::rename(from, to).map_err(|source| StoreError::Rename {
         from: from.to_path_buf(),
         to: to.to_path_buf(),
@@ -262,13 +268,15 @@ impl std::fmt::Display for Anomaly {
 pub struct Store {
     root: PathBuf,
     pub skills: BTreeMap<String, Skill>,
+    /// The job records found at opening (`job_store`), taken by `Jobs::new`.
+    pub loaded_jobs: LoadedJobs,
     /// `DATA/lock`, flocked: closing it (drop, exit, crash) releases the data directory.
     _lock: File,
 }
 
 /// Writes a new `path` durably: temporary file, fsync, rename, fsync of the directory. On
 /// failure it removes what it wrote (best effort) and says which step failed.
-fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+pub(crate) fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     let dir = path.parent().expect("store paths have a parent");
     let name = path
         .file_name()
@@ -291,7 +299,7 @@ fn write_durably(path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
     })
 }
 
-fn sync_dir(dir: &Path) -> Result<(), StoreError> {
+pub(crate) fn sync_dir(dir: &Path) -> Result<(), StoreError> {
     File::open(dir)
         .and_then(|d| d.sync_all())
         .map_err(io("fsync directory", dir))
@@ -299,7 +307,7 @@ fn sync_dir(dir: &Path) -> Result<(), StoreError> {
 
 /// Creates `dir` and its missing parents, fsyncing the parent of each one it creates, so a
 /// crash cannot lose a directory whose files were fsynced.
-fn create_dir_durably(dir: &Path) -> Result<(), StoreError> {
+pub(crate) fn create_dir_durably(dir: &Path) -> Result<(), StoreError> {
     let mut missing = Vec::new();
     let mut next = Some(dir);
     while let Some(d) = next.filter(|d| !d.as_os_str().is_empty() && !d.is_dir()) {
@@ -351,7 +359,7 @@ fn lock_data_dir(root: &Path) -> Result<File, StoreError> {
 }
 
 /// `<id>.<rest>` -> (id, rest), for the numbered files of `demos/` and `models/`.
-fn numbered(name: &str) -> Option<(u64, &str)> {
+pub(crate) fn numbered(name: &str) -> Option<(u64, &str)> {
     let (digits, rest) = name.split_once('.')?;
     if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
@@ -360,7 +368,9 @@ fn numbered(name: &str) -> Option<(u64, &str)> {
 }
 
 /// `Ok(Err(reason))` when the file was read but does not parse.
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Result<T, String>, StoreError> {
+pub(crate) fn read_json<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+) -> Result<Result<T, String>, StoreError> {
     let bytes = fs::read(path).map_err(io("read", path))?;
     Ok(serde_json::from_slice(&bytes).map_err(|e| e.to_string()))
 }
@@ -374,13 +384,17 @@ fn read_request_id(path: &Path) -> Result<Result<u64, String>, StoreError> {
         .ok_or_else(|| "not a request id (a positive integer)".to_string()))
 }
 
-fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
+pub(crate) fn with_suffix(path: &Path, suffix: &str) -> PathBuf {
     let mut name = path.as_os_str().to_owned();
     name.push(suffix);
     PathBuf::from(name)
 }
 
-fn quarantine(path: &Path, reason: String, anomalies: &mut Vec<Anomaly>) -> Result<(), StoreError> {
+pub(crate) fn quarantine(
+    path: &Path,
+    reason: String,
+    anomalies: &mut Vec<Anomaly>,
+) -> Result<(), StoreError> {
     let set_aside = with_suffix(path, ".corrupt");
     rename(path, &set_aside)?;
     anomalies.push(Anomaly::Corrupt {
@@ -393,7 +407,10 @@ fn quarantine(path: &Path, reason: String, anomalies: &mut Vec<Anomaly>) -> Resu
 
 /// The entries of `dir` by name (none when it does not exist); `.tmp` files are removed and
 /// reported.
-fn list_dir(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Vec<String>, StoreError> {
+pub(crate) fn list_dir(
+    dir: &Path,
+    anomalies: &mut Vec<Anomaly>,
+) -> Result<Vec<String>, StoreError> {
     if !dir.is_dir() {
         return Ok(Vec::new());
     }
@@ -427,6 +444,7 @@ impl Store {
         let mut store = Store {
             root: root.to_path_buf(),
             skills: BTreeMap::new(),
+            loaded_jobs: LoadedJobs::default(),
             _lock: lock,
         };
         let mut anomalies = Vec::new();
@@ -441,7 +459,14 @@ impl Store {
             let skill = Self::load_skill(&entry.path(), &mut anomalies)?;
             store.skills.insert(name, skill);
         }
+        let names: Vec<String> = store.skills.keys().cloned().collect();
+        store.loaded_jobs = store.job_store().load(&names, &mut anomalies)?;
         Ok((store, anomalies))
+    }
+
+    /// Where the job records are (`job_store`).
+    pub fn job_store(&self) -> JobStore {
+        JobStore::new(&self.root.join("skills"))
     }
 
     fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Skill, StoreError> {

@@ -23,6 +23,10 @@ pub const DEFAULT_WAIT_TIMEOUT: Duration = Duration::from_secs(600);
 /// Without progress for this long, `train --wait` asks for the job's state itself, so that a
 /// missed publication (e.g. the last one) cannot leave it waiting.
 const POLL_PERIOD: Duration = Duration::from_secs(1);
+/// How long `train --wait` goes on asking a trainer that does not answer: one that restarts
+/// lists the job again (`Failed`, "the trainer restarted", if it was killed), so a restart of
+/// a few seconds is waited out; a trainer gone for longer ends the wait with the link's error.
+const UNREACHABLE_FOR: Duration = Duration::from_secs(60);
 /// Progress messages kept while the terminal is being drawn; older ones are dropped rather
 /// than blocking zenoh's receive thread (only the latest state matters).
 const PROGRESS_BUFFER: usize = 64;
@@ -215,6 +219,7 @@ impl Remote {
         let jobs_key = self.keys.train_jobs(&self.skill);
         let mut progress_open = true;
         let mut last_heard = Instant::now();
+        let mut unreachable_since: Option<Instant> = None;
         loop {
             let poll_at = tokio::time::Instant::from_std(last_heard + POLL_PERIOD);
             let status = tokio::select! {
@@ -232,7 +237,24 @@ impl Remote {
                     }
                 },
                 () = tokio::time::sleep_until(poll_at) => {
-                    let list: JobList = self.fetch(&jobs_key).await?;
+                    let list: JobList = match self.fetch(&jobs_key).await {
+                        Ok(list) => list,
+                        Err(e @ (LinkError::NoReply { .. } | LinkError::NoAnswer { .. })) => {
+                            let since = *unreachable_since.get_or_insert_with(|| {
+                                view.note(&format!("the trainer does not answer ({e}); waiting up to {UNREACHABLE_FOR:?} for it to come back"));
+                                Instant::now()
+                            });
+                            if since.elapsed() >= UNREACHABLE_FOR {
+                                return Err(e.into());
+                            }
+                            last_heard = Instant::now();
+                            continue;
+                        }
+                        Err(e) => return Err(e.into()),
+                    };
+                    if unreachable_since.take().is_some() {
+                        view.note("the trainer answers again");
+                    }
                     match list.jobs.into_iter().find(|s| s.job == job) {
                         Some(s) => s,
                         None => return Err(RemoteError::JobLost { key: jobs_key, job }),
@@ -296,6 +318,12 @@ impl ProgressView {
                 self.printed = Some((s.state, s.iteration));
             }
         }
+    }
+
+    /// A line about the wait itself, under the bar.
+    fn note(&mut self, line: &str) {
+        self.finish();
+        eprintln!("{line}");
     }
 
     fn finish(&mut self) {

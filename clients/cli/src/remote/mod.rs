@@ -74,7 +74,7 @@ pub enum RemoteError {
     #[error("training job {job} of {skill} was cancelled")]
     JobCancelled { skill: String, job: u64 },
     #[error(
-        "{key}: training job {job} is not among the trainer's jobs (was the trainer restarted?)"
+        "{key}: training job {job} is not among the trainer's jobs (it keeps the newest 100 of a skill across restarts: is it another trainer or data directory?)"
     )]
     JobLost { key: String, job: u64 },
     #[error("training job {job} of {skill} is still {} after {timeout:?} (--wait-timeout); it goes on: see `skill job ls --skill {skill}`", state_name(*.state))]
