@@ -232,7 +232,7 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
     };
     let dir = temp_dir("multihost");
     let certs: PathBuf = dir.join("certs");
-    make_certs(&certs, &format!("tls/{ROUTER_IP}:7447"));
+    make_certs(&certs, &format!("tls/{ROUTER_IP}:7447"), &[ROBOT]);
 
     // The router's host: the router and the trainer.
     let _router = spawn_on(
@@ -270,7 +270,7 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
         &iox_prefix,
         &["--start", "0,0,0", "--watchdog", "20"],
     );
-    joint_args.extend(config_flag(&certs, "robot"));
+    joint_args.extend(config_flag(&certs, &format!("robot-{ROBOT}")));
     let _joint = spawn_on(
         &hosts.robot,
         "skillspring-joint-sim",
@@ -289,7 +289,7 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
             "goal=stream",
         ],
     );
-    reproducer_args.extend(config_flag(&certs, "robot"));
+    reproducer_args.extend(config_flag(&certs, &format!("robot-{ROBOT}")));
     let reproducer = spawn_on(
         &hosts.robot,
         "skillspring-reproducer",

@@ -2,20 +2,24 @@
 //! configs, `deploy/router.sh` runs its router (mutual TLS, access control by certificate
 //! common name), and the trainer, a joint-sim and a reproducer join it with their roles'
 //! certificates. Each role is then tried at what it may do and at what it may not; a refused
-//! request must fail at once, not at its timeout.
+//! request must fail at once, not at its timeout. Each robot has a certificate of its own
+//! (`robot-<id>`): one robot's is tried at answering, publishing and reading for another.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, encoding, payload, Endpoints, LinkError};
+use skillspring_proto::keys::{check_name, Keys};
+use skillspring_proto::link::{ask, decode_payload, encoding, payload, Endpoints, LinkError};
 use skillspring_proto::wire::*;
 use skillspring_test_support::messages::fixed_frame_2d;
 use skillspring_test_support::session::{control, control_request, try_next_decoded};
 use skillspring_test_support::*;
+use zenoh::bytes::{Encoding, ZBytes};
+use zenoh::query::{ConsolidationMode, QueryTarget};
+use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 const T: Duration = Duration::from_secs(20);
@@ -33,12 +37,22 @@ struct Site {
 }
 
 impl Site {
-    /// Certificates for a router on a free loopback port, and the router, running.
-    fn start(name: &str) -> Site {
+    /// Certificates for a router on a free loopback port, and the router, running: the robots
+    /// `at_once` issued with the site (`--robots`), then each of `added` by `add-robot`.
+    fn start(name: &str, at_once: &[&str], added: &[&str]) -> Site {
         let dir = temp_dir(name);
         let port = free_port();
         let endpoint = format!("tls/127.0.0.1:{port}");
-        make_certs(&dir.join("certs"), &endpoint);
+        let certs = dir.join("certs");
+        make_certs(&certs, &endpoint, at_once);
+        for robot in added {
+            let out = make_certs_run(&["add-robot", certs.to_str().unwrap(), robot]);
+            assert!(
+                out.status.success(),
+                "add-robot {robot}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
         // router.sh finds the skillspring-router built beside this test first on PATH.
         let bin_dir = binary("skillspring-router").parent().unwrap().to_path_buf();
         let path = format!("{}:{}", bin_dir.display(), std::env::var("PATH").unwrap());
@@ -100,7 +114,7 @@ async fn open_with(config: &Path) -> Result<Session, LinkError> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_a_certificate_of_the_sites_ca_gets_in() {
-    let site = Site::start("sec-connect");
+    let site = Site::start("sec-connect", &[], &[]);
     let first_line = site.router.log_text();
     // Who runs the router is said first (here: no zenohd on the test machine, or one).
     println!("router.sh: {}", first_line.lines().next().unwrap_or(""));
@@ -123,7 +137,7 @@ async fn only_a_certificate_of_the_sites_ca_gets_in() {
     // both ways: trusting its own CA (it refuses the router), and trusting this site's CA
     // while showing its own certificate (the router refuses it).
     let other = site.dir.join("other");
-    make_certs(&other, &site.endpoint);
+    make_certs(&other, &site.endpoint, &[]);
     let stranger = open_with(&other.join("operator.json5")).await;
     assert!(stranger.is_err(), "another CA's operator connected");
     let own = std::fs::read_to_string(other.join("operator.json5")).unwrap();
@@ -141,13 +155,14 @@ async fn only_a_certificate_of_the_sites_ca_gets_in() {
     println!("another CA's certificate: {}", refused.err().unwrap());
 }
 
-/// The robot side of the site: a joint-sim and a reproducer of `robot`, as `robot`.
+/// The robot side of the site: a joint-sim and a reproducer of `robot`, with its certificate.
 fn start_robot(site: &Site, robot: &str, iox_prefix: &str) -> (Process, Process) {
+    let cn = format!("robot-{robot}");
     let joint = spawn_joint_sim(
         robot,
         iox_prefix,
         &[
-            &site.flags("robot")[..],
+            &site.flags(&cn)[..],
             &strings(&["--start", "0,0,0", "--watchdog", "20"]),
         ]
         .concat()
@@ -157,7 +172,7 @@ fn start_robot(site: &Site, robot: &str, iox_prefix: &str) -> (Process, Process)
         &site.dir.join("joint.log"),
     );
     let mut args = robot_args(robot, iox_prefix, &["--skill", SKILL]);
-    args.extend(site.flags("robot"));
+    args.extend(site.flags(&cn));
     let reproducer = Process::spawn_logging(
         "skillspring-reproducer",
         &args,
@@ -287,7 +302,7 @@ fn stream_frames(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_role_does_its_job_and_nothing_else() {
-    let site = Site::start("sec-roles");
+    let site = Site::start("sec-roles", &["arm"], &[]);
     let keys = Keys::new("skill").unwrap();
     let (robot, iox_prefix) = ("arm", format!("sec{}_", std::process::id()));
     let data = site.dir.join("data");
@@ -304,37 +319,7 @@ async fn each_role_does_its_job_and_nothing_else() {
     trainer::wait_until_serving(&operator, &keys, T).await;
 
     // The operator does the whole job: demos in, training, the model on the robot.
-    let demos = site.dir.join("reach.demos.json");
-    skill_ok(&[
-        "synth",
-        "--dim",
-        "2",
-        "--demos",
-        "4",
-        "--no-distractor",
-        "-o",
-        demos.to_str().unwrap(),
-    ]);
-    let (out, _) = skill_as(
-        &site,
-        "operator",
-        &["demo", "add", "--skill", SKILL, demos.to_str().unwrap()],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let (out, _) = skill_as(
-        &site,
-        "operator",
-        &["train", "--skill", SKILL, "--components", "3", "--wait"],
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let demos = add_demos_and_train(&site);
     let demos_before = demo_count(&site);
     assert_eq!(demos_before, 4);
     let st = status_until(
@@ -534,5 +519,610 @@ fn plan_request() -> ReproduceRequest {
         samples: 0,
         seed: 0,
         noise_correlation: None,
+    }
+}
+
+/// The demos of SKILL added and a 3-component model trained by the operator (`skill`, as
+/// `operator`); the demo file.
+fn add_demos_and_train(site: &Site) -> PathBuf {
+    let demos = site.dir.join("reach.demos.json");
+    skill_ok(&[
+        "synth",
+        "--dim",
+        "2",
+        "--demos",
+        "4",
+        "--no-distractor",
+        "-o",
+        demos.to_str().unwrap(),
+    ]);
+    for args in [
+        &["demo", "add", "--skill", SKILL, demos.to_str().unwrap()][..],
+        &["train", "--skill", SKILL, "--components", "3", "--wait"],
+    ] {
+        let (out, _) = skill_as(site, "operator", args);
+        assert!(
+            out.status.success(),
+            "operator's `skill {}`: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    demos
+}
+
+/// Every reply to one query on `key`, from every answerer (target All, none consolidated):
+/// each the sample or the error's payload, and how long until the last.
+async fn ask_every(
+    session: &Session,
+    key: &str,
+    body: ZBytes,
+    body_encoding: Encoding,
+) -> (Vec<Result<Sample, ZBytes>>, Duration) {
+    let started = Instant::now();
+    let replies = session
+        .get(key)
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .payload(body)
+        .encoding(body_encoding)
+        .timeout(T)
+        .await
+        .expect("a query");
+    let mut all = Vec::new();
+    // Bounded: a handful of answerers exist here.
+    while all.len() < 16 {
+        match replies.recv_async().await {
+            Ok(reply) => all.push(reply.into_result().map_err(|e| e.payload().clone())),
+            Err(_) => break,
+        }
+    }
+    (all, started.elapsed())
+}
+
+/// `command` to every answerer of `robot`'s control key: each reply as a status, or the text
+/// of what was not one.
+async fn control_every(
+    session: &Session,
+    keys: &Keys,
+    robot: &str,
+    command: ControlCommand,
+) -> (Vec<Result<ReproducerStatus, String>>, Duration) {
+    let request = control_request(command, 1.0, "");
+    let (replies, took) = ask_every(
+        session,
+        &keys.reproducer_control(robot),
+        payload(&request),
+        encoding::<ReproducerControl>(),
+    )
+    .await;
+    let statuses = replies
+        .into_iter()
+        .map(|r| match r {
+            Ok(s) => decode_payload::<ReproducerStatus>(Some(s.encoding()), Some(s.payload()))
+                .map_err(|e| e.to_string()),
+            Err(e) => Err(String::from_utf8_lossy(&e.to_bytes()).into_owned()),
+        })
+        .collect();
+    (statuses, took)
+}
+
+/// A queryable on `key` from `session`, declared complete (so that it would win a query to the
+/// best-matching answerer), that counts the queries it receives and answers each with `reply`
+/// (none: it drops the query, which ends it for the asker).
+async fn counting_queryable(
+    session: &Session,
+    key: String,
+    reply: Option<(ZBytes, Encoding)>,
+) -> (zenoh::query::Queryable<()>, Arc<AtomicU64>) {
+    let count = Arc::new(AtomicU64::new(0));
+    let seen = Arc::clone(&count);
+    let queryable = session
+        .declare_queryable(key)
+        .complete(true)
+        .callback(move |query| {
+            seen.fetch_add(1, Ordering::Relaxed);
+            if let Some((body, body_encoding)) = &reply {
+                let _ = query
+                    .reply(query.key_expr().clone(), body.clone())
+                    .encoding(body_encoding.clone())
+                    .wait();
+            }
+        })
+        .await
+        .expect("a queryable (declared locally whatever the router does with it)");
+    (queryable, count)
+}
+
+/// The mark of a forged effector pose: its position, all three coordinates (a real one of this
+/// test stays within 1 m of the origin).
+const FORGED_BY_ARM1: f64 = -1.5;
+const FORGED_BY_ARM2: f64 = -1.25;
+
+/// What one subscriber to an effector's poses received.
+#[derive(Default)]
+struct PoseCounts {
+    real: AtomicU64,
+    by_arm1: AtomicU64,
+    by_arm2: AtomicU64,
+    undecodable: AtomicU64,
+}
+
+impl PoseCounts {
+    fn get(&self) -> [u64; 4] {
+        [&self.real, &self.by_arm1, &self.by_arm2, &self.undecodable]
+            .map(|c| c.load(Ordering::Relaxed))
+    }
+}
+
+/// A subscriber to `key` from `session`, counting real and forged poses.
+async fn count_poses(
+    session: &Session,
+    key: String,
+) -> (zenoh::pubsub::Subscriber<()>, Arc<PoseCounts>) {
+    let counts = Arc::new(PoseCounts::default());
+    let c = Arc::clone(&counts);
+    let subscriber = session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            let pose: Result<FramePose, _> =
+                decode_payload(Some(sample.encoding()), Some(sample.payload()));
+            let counter = match pose.as_ref().map(|p| p.b.first().copied()) {
+                Ok(Some(FORGED_BY_ARM1)) => &c.by_arm1,
+                Ok(Some(FORGED_BY_ARM2)) => &c.by_arm2,
+                Ok(_) => &c.real,
+                Err(_) => &c.undecodable,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+        })
+        .await
+        .expect("a subscriber");
+    (subscriber, counts)
+}
+
+/// `n` forged poses of effector 0 of `robot` from `session`, 10 ms apart, marked `mark`; how
+/// long it took.
+async fn forge_poses(session: &Session, keys: &Keys, robot: &str, mark: f64, n: usize) -> Duration {
+    let started = Instant::now();
+    for _ in 0..n {
+        let pose = FramePose {
+            a: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            b: vec![mark; 3],
+            captured_ns: unix_ns(),
+        };
+        // A refused put is dropped at the router: the publisher is told nothing.
+        session
+            .put(keys.effector_pose(robot, 0), payload(&pose))
+            .encoding(encoding::<FramePose>())
+            .await
+            .expect("a put (sent, whatever the router does with it)");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    started.elapsed()
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// One robot's certificate against another robot: robot-arm1 declares queryables on arm2's
+/// control and push keys (complete, to win a best-matching query) and publishes arm2's effector
+/// poses. Each attack is first shown to work with arm2's own certificate (the same queryables,
+/// the same publications), so that nothing seen from arm1 is the test's own deafness.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
+    // arm1 issued with the site, arm2 after it by add-robot: the router has both robots' rules.
+    let site = Site::start("sec-robots", &["arm1"], &["arm2"]);
+    let keys = Keys::new("skill").unwrap();
+    let iox_prefix = format!("secr{}_", std::process::id());
+    let mut trainer_args = strings(&["--data-dir", site.dir.join("data").to_str().unwrap()]);
+    trainer_args.extend(site.flags("trainer"));
+    let _trainer = Process::spawn_logging(
+        "skillspring-trainer",
+        &trainer_args,
+        &site.dir.join("trainer.log"),
+        "info",
+    );
+    let _arm2 = start_robot(&site, "arm2", &iox_prefix);
+    let operator = site.session("operator").await.expect("operator connects");
+    trainer::wait_until_serving(&operator, &keys, T).await;
+    add_demos_and_train(&site);
+    let ready = status_until(&operator, &keys, "arm2", "the model on arm2", |s| {
+        s.model_version == 1
+    })
+    .await;
+
+    // arm2 runs, slowly (a quarter of the skill's speed), on mocap's frames.
+    let mocap = site.session("mocap").await.expect("mocap connects");
+    let streaming = Arc::new(AtomicBool::new(true));
+    let frames = stream_frames(mocap.clone(), keys.clone(), Arc::clone(&streaming));
+    control(
+        &operator,
+        &keys,
+        "arm2",
+        &control_request(ControlCommand::Start, 0.25, ""),
+        T,
+    )
+    .await
+    .expect("the operator starts arm2");
+    let running = status_until(&operator, &keys, "arm2", "arm2 running", |s| {
+        s.state == ReproducerState::Running
+    })
+    .await;
+    println!("arm2: {:?} at t = {:.3} s", running.state, running.t);
+
+    // The forger, robot-arm1: a Stop's forged answer (Stopped, marked by its tick count), a
+    // push's, both declared complete.
+    let arm1 = site
+        .session("robot-arm1")
+        .await
+        .expect("robot-arm1 connects");
+    let forged_status = ReproducerStatus {
+        state: ReproducerState::Stopped,
+        ticks: u64::MAX,
+        ..ready.clone()
+    };
+    let forged_declared = Instant::now();
+    let (_q1, forged_control) = counting_queryable(
+        &arm1,
+        keys.reproducer_control("arm2"),
+        Some((payload(&forged_status), encoding::<ReproducerStatus>())),
+    )
+    .await;
+    let (_q2, forged_push) = counting_queryable(
+        &arm1,
+        keys.joint_push("arm2"),
+        Some((
+            ZBytes::from(r#"{"ok": true, "forged_by": "robot-arm1"}"#),
+            Encoding::APPLICATION_JSON,
+        )),
+    )
+    .await;
+    // The same queryables with arm2's own certificate, declared after the forger's: allowed, so
+    // they must be asked.
+    let arm2 = site
+        .session("robot-arm2")
+        .await
+        .expect("robot-arm2 connects");
+    let (_q3, own_control) = counting_queryable(&arm2, keys.reproducer_control("arm2"), None).await;
+    let (_q4, own_push) = counting_queryable(&arm2, keys.joint_push("arm2"), None).await;
+
+    // The operator's status queries to arm2 for a second at least, and until arm2's own second
+    // answerer gets one: its declaration has reached the router, and the forger's, older, had
+    // longer.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut asked = 0;
+    while (own_control.load(Ordering::Relaxed) == 0 || forged_declared.elapsed().as_secs() < 1)
+        && Instant::now() < deadline
+    {
+        let (statuses, _) = control_every(&operator, &keys, "arm2", ControlCommand::Status).await;
+        asked += 1;
+        assert!(
+            statuses
+                .iter()
+                .all(|s| s.as_ref().is_ok_and(|s| s.ticks != u64::MAX)),
+            "a forged status reached the operator: {statuses:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(
+        own_control.load(Ordering::Relaxed) > 0,
+        "premise: a second answerer with arm2's own certificate is asked ({asked} status queries)"
+    );
+
+    // A push to arm2, to every answerer: the joint-sim and arm2's own second queryable.
+    let push = r#"{"effector": 0, "force": [0.0, 0.0, 0.5], "duration": 0.05}"#;
+    let (replies, push_took) = ask_every(
+        &operator,
+        &keys.joint_push("arm2"),
+        ZBytes::from(push),
+        Encoding::APPLICATION_JSON,
+    )
+    .await;
+    let replies: Vec<String> = replies
+        .iter()
+        .map(|r| match r {
+            Ok(s) => String::from_utf8_lossy(&s.payload().to_bytes()).into_owned(),
+            Err(e) => format!("error {}", String::from_utf8_lossy(&e.to_bytes())),
+        })
+        .collect();
+    println!(
+        "operator's push to arm2 (every answerer): {} replies in {:.1} ms: {replies:?}",
+        replies.len(),
+        ms(push_took)
+    );
+    assert!(
+        !replies.is_empty() && replies.iter().all(|r| r.contains(r#""ok":true"#)),
+        "the push is answered by arm2's joint-sim alone: {replies:?}"
+    );
+
+    // The operator's Stop, to every answerer: arm2's reproducer stops, and no forged Stopped
+    // stands in for it.
+    let (stopped, stop_took) = control_every(&operator, &keys, "arm2", ControlCommand::Stop).await;
+    println!(
+        "operator's Stop to arm2 (every answerer): {} replies in {:.1} ms: {:?}",
+        stopped.len(),
+        ms(stop_took),
+        stopped
+            .iter()
+            .map(|s| s.as_ref().map(|s| (s.state, s.ticks, s.t)))
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        !stopped.is_empty()
+            && stopped.iter().all(|s| s
+                .as_ref()
+                .is_ok_and(|s| { s.state == ReproducerState::Stopped && s.ticks != u64::MAX })),
+        "arm2's reproducer, and only it, answers the Stop with Stopped: {stopped:?}"
+    );
+    let (first, _) = control_every(&operator, &keys, "arm2", ControlCommand::Status).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (later, _) = control_every(&operator, &keys, "arm2", ControlCommand::Status).await;
+    let clock = |s: &[Result<ReproducerStatus, String>]| -> Vec<(ReproducerState, f64)> {
+        s.iter()
+            .map(|s| {
+                let s = s.as_ref().expect("a status");
+                (s.state, s.t)
+            })
+            .collect()
+    };
+    assert_eq!(
+        clock(&first),
+        clock(&later),
+        "arm2's clock moved after its Stop"
+    );
+    assert!(
+        clock(&later)
+            .iter()
+            .all(|(state, _)| *state == ReproducerState::Stopped),
+        "arm2 is not stopped: {later:?}"
+    );
+    let (forged_c, forged_p) = (
+        forged_control.load(Ordering::Relaxed),
+        forged_push.load(Ordering::Relaxed),
+    );
+    println!(
+        "attack: robot-arm1's complete queryables on arm2's control and push keys, over {:.1} s \
+         ({asked} status queries, a push, a Stop, 2 status queries): control got {forged_c} \
+         queries, push {forged_p}; arm2's own certificate's, on the same keys: {} and {}; arm2 {:?} \
+         at t = {:.3} s",
+        forged_declared.elapsed().as_secs_f64(),
+        own_control.load(Ordering::Relaxed),
+        own_push.load(Ordering::Relaxed),
+        clock(&later)[0].0,
+        clock(&later)[0].1,
+    );
+    assert_eq!(
+        forged_c, 0,
+        "robot-arm1's queryable on arm2's control key was asked"
+    );
+    assert_eq!(
+        forged_p, 0,
+        "robot-arm1's queryable on arm2's push key was asked"
+    );
+    assert!(
+        own_push.load(Ordering::Relaxed) > 0,
+        "premise: a second push answerer with arm2's own certificate is asked"
+    );
+    // A control query that names no robot reaches none: no robot's rules let it be asked.
+    let (anyone, took) = control_every(&operator, &keys, "*", ControlCommand::Status).await;
+    println!(
+        "operator's status to reproducer/*/control: {} replies in {:.1} ms",
+        anyone.len(),
+        ms(took)
+    );
+    assert!(
+        anyone.is_empty(),
+        "a robot answered a wildcard query: {anyone:?}"
+    );
+    streaming.store(false, Ordering::Relaxed);
+    frames.await.unwrap();
+
+    // Effector poses of arm2, read by the operator and by arm1 (a session of its own, so that
+    // the forger's puts cannot reach it inside one session). arm2's joint-sim publishes them.
+    let pose_key = keys.effector_pose("arm2", 0);
+    let (_s1, seen_by_operator) = count_poses(&operator, pose_key.clone()).await;
+    let arm1_reader = site
+        .session("robot-arm1")
+        .await
+        .expect("robot-arm1 connects");
+    let (_s2, seen_by_arm1) = count_poses(&arm1_reader, pose_key.clone()).await;
+    let reading = Instant::now();
+    // Wait for the declarations: the real poses arrive at both.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while (seen_by_operator.get()[0] == 0 || seen_by_arm1.get()[0] == 0)
+        && Instant::now() < deadline
+    {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    println!(
+        "robot-arm1 reads arm2's effector poses: first within {:.0} ms",
+        ms(reading.elapsed())
+    );
+
+    // arm2's own certificate forging its poses: allowed, they reach both readers.
+    let took = forge_poses(&arm2, &keys, "arm2", FORGED_BY_ARM2, 100).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (op, a1) = (seen_by_operator.get(), seen_by_arm1.get());
+    println!(
+        "control: robot-arm2 put 100 marked poses of arm2 in {:.0} ms: the operator got {}, robot-arm1's reader {}",
+        ms(took),
+        op[2],
+        a1[2]
+    );
+    assert!(
+        op[2] > 0 && a1[2] > 0,
+        "premise: arm2's own marked poses reach the readers (operator {op:?}, arm1 {a1:?})"
+    );
+
+    // The attack: robot-arm1 forging arm2's poses.
+    let took = forge_poses(&arm1, &keys, "arm2", FORGED_BY_ARM1, 100).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (op_after, a1_after) = (seen_by_operator.get(), seen_by_arm1.get());
+    println!(
+        "attack: robot-arm1 put 100 forged poses of arm2 in {:.0} ms: the operator got {} of them \
+         ({} real meanwhile), robot-arm1's reader {} ({} real meanwhile); undecodable {} / {}",
+        ms(took),
+        op_after[1],
+        op_after[0] - op[0],
+        a1_after[1],
+        a1_after[0] - a1[0],
+        op_after[3],
+        a1_after[3]
+    );
+    assert_eq!(
+        op_after[1], 0,
+        "robot-arm1's forged poses of arm2 reached the operator"
+    );
+    assert_eq!(
+        a1_after[1], 0,
+        "robot-arm1's forged poses of arm2 reached a reader"
+    );
+    assert!(
+        op_after[0] > op[0] && a1_after[0] > a1[0],
+        "premise: the real poses kept arriving during the attack ({op:?} -> {op_after:?}, {a1:?} -> {a1_after:?})"
+    );
+    println!(
+        "robot-arm1 read {} of arm2's real effector poses in {:.1} s",
+        a1_after[0],
+        reading.elapsed().as_secs_f64()
+    );
+}
+
+/// make-certs.sh alone (no router): a certificate per robot, by `--robots` and by `add-robot`,
+/// signed by the site's CA and in the router's rules; an id is accepted exactly when the
+/// services' name rule (`keys::check_name`) accepts it, and a refusal changes nothing.
+#[test]
+fn make_certs_issues_a_certificate_per_robot_and_refuses_bad_ids() {
+    let dir = temp_dir("sec-certs").join("site");
+    make_certs(&dir, "tls/127.0.0.1:7447", &["arm1"]);
+    let d = dir.to_str().unwrap();
+    let run = |args: &[&str]| {
+        let out = make_certs_run(args);
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    assert_eq!(run(&["add-robot", d, "arm2"]), (Some(0), String::new()));
+    for robot in ["arm1", "arm2"] {
+        for ext in ["pem", "key", "json5"] {
+            assert!(
+                dir.join(format!("robot-{robot}.{ext}")).exists(),
+                "robot-{robot}.{ext}"
+            );
+        }
+        let subject = Command::new("openssl")
+            .args(["x509", "-noout", "-subject", "-in"])
+            .arg(dir.join(format!("robot-{robot}.pem")))
+            .output()
+            .expect("openssl");
+        let subject = String::from_utf8_lossy(&subject.stdout);
+        assert!(
+            subject.contains(&format!("CN = robot-{robot}")),
+            "{subject}"
+        );
+        let verified = Command::new("openssl")
+            .args(["verify", "-CAfile"])
+            .arg(dir.join("ca.pem"))
+            .arg(dir.join(format!("robot-{robot}.pem")))
+            .output()
+            .expect("openssl");
+        assert!(
+            verified.status.success(),
+            "robot-{robot} is not signed by the site's CA"
+        );
+        let config = std::fs::read_to_string(dir.join(format!("robot-{robot}.json5"))).unwrap();
+        assert!(config.contains(&format!("robot-{robot}.pem")), "{config}");
+    }
+    assert!(
+        !dir.join("robot.pem").exists(),
+        "the shared robot certificate is still issued"
+    );
+    let router = std::fs::read_to_string(dir.join("router.json5")).unwrap();
+    for robot in ["arm1", "arm2"] {
+        assert!(
+            router.contains(&format!(r#"cert_common_names: ["robot-{robot}"]"#)),
+            "{router}"
+        );
+        assert!(router.contains(&format!(r#""skill/reproducer/{robot}/control""#)));
+    }
+    assert!(
+        !router.contains(r#""robot""#),
+        "router.json5 still names the shared robot"
+    );
+
+    // Ids: the script's rule is the services' rule, and the certificate's common name,
+    // robot-<id>, has at most 64 characters (X.509).
+    let (longest, too_long, too_long_a_name) = ("a".repeat(58), "a".repeat(59), "a".repeat(65));
+    let ids = [
+        "reach-2",
+        "box_v1.3",
+        "-x",
+        &longest,
+        &too_long,
+        "",
+        "a/b",
+        "..",
+        ".",
+        "x y",
+        "a*",
+        "$x",
+        "arm\u{e9}",
+        &too_long_a_name,
+        "a,b",
+    ];
+    for id in ids {
+        let site = std::fs::read_to_string(dir.join("site.conf")).unwrap();
+        let router = std::fs::read_to_string(dir.join("router.json5")).unwrap();
+        let (code, stderr) = run(&["add-robot", d, id]);
+        let refusal = match check_name("robot", id) {
+            Err(_) => Some("is not a valid robot name"),
+            Ok(()) if id.len() > 58 => Some("so a robot id at most 58"),
+            Ok(()) => None,
+        };
+        match refusal {
+            None => assert_eq!(code, Some(0), "`{id}` refused: {stderr}"),
+            Some(message) => {
+                assert_eq!(code, Some(2), "`{id}` accepted");
+                assert!(stderr.contains(message), "{stderr}");
+                assert_eq!(
+                    std::fs::read_to_string(dir.join("site.conf")).unwrap(),
+                    site
+                );
+                assert_eq!(
+                    std::fs::read_to_string(dir.join("router.json5")).unwrap(),
+                    router
+                );
+            }
+        }
+    }
+    let (code, stderr) = run(&["add-robot", d, "arm2"]);
+    assert_eq!(code, Some(2), "a second arm2 certificate was issued");
+    println!("add-robot arm2 again: {}", stderr.trim());
+    let (code, stderr) = run(&["add-robot", d, "a/b"]);
+    println!("add-robot a/b: {} (exit {code:?})", stderr.trim());
+    let (code, stderr) = run(&[d, "tls/127.0.0.1:7447"]);
+    assert_eq!(code, Some(2), "a second site replaced the CA");
+    println!("a new site in the same directory: {}", stderr.trim());
+    let fresh = temp_dir("sec-certs-bad").join("site");
+    let (code, stderr) = run(&[
+        fresh.to_str().unwrap(),
+        "tls/127.0.0.1:7447",
+        "--robots",
+        "arm1,b/c",
+    ]);
+    assert_eq!(code, Some(2), "--robots with a bad id was accepted");
+    assert!(
+        !fresh.join("ca.pem").exists(),
+        "a refused --robots wrote a CA: {stderr}"
+    );
+    let help = make_certs_run(&["--help"]);
+    let help = String::from_utf8_lossy(&help.stdout);
+    for word in ["add-robot DIR ID", "--robots", "robot-<ID>", "site.conf"] {
+        assert!(
+            help.contains(word),
+            "--help does not explain {word}:\n{help}"
+        );
     }
 }

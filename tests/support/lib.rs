@@ -19,8 +19,8 @@ pub mod shm;
 pub mod trainer;
 
 pub use process::{
-    binary, make_certs, remote_train_args, reproduce_args, robot_args, sigterm, skill, skill_ok,
-    spawn_joint_sim, terminate, wait_output, Process,
+    binary, make_certs, make_certs_run, remote_train_args, reproduce_args, robot_args, sigterm,
+    skill, skill_ok, spawn_joint_sim, terminate, wait_output, Process,
 };
 
 use std::borrow::Borrow;

@@ -111,20 +111,30 @@ fn utf8(path: &Path) -> &str {
     path.to_str().expect("a UTF-8 path")
 }
 
-/// `deploy/secure/make-certs.sh DIR ENDPOINT`: a site's CA, certificates and role configs.
-pub fn make_certs(dir: &Path, endpoint: &str) {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/secure/make-certs.sh");
-    let out = Command::new("bash")
-        .arg(script)
-        .arg(dir)
-        .arg(endpoint)
-        .output()
-        .expect("run make-certs.sh");
+/// `deploy/secure/make-certs.sh DIR ENDPOINT --robots ROBOTS`: a site's CA, certificates and
+/// configs, one certificate per robot (`robot-<id>`).
+pub fn make_certs(dir: &Path, endpoint: &str, robots: &[&str]) {
+    let mut args = vec![utf8(dir), endpoint];
+    let list = robots.join(",");
+    if !robots.is_empty() {
+        args.extend(["--robots", &list]);
+    }
+    let out = make_certs_run(&args);
     assert!(
         out.status.success(),
         "make-certs.sh: {}",
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// `deploy/secure/make-certs.sh ARGS` to the end, whatever its exit.
+pub fn make_certs_run(args: &[&str]) -> Output {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/secure/make-certs.sh");
+    Command::new("bash")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("run make-certs.sh")
 }
 
 /// SIGTERM to `child`: a service's clean shutdown.
