@@ -706,9 +706,10 @@ fn ms(d: Duration) -> f64 {
 }
 
 /// One robot's certificate against another robot: robot-arm1 declares queryables on arm2's
-/// control and push keys (complete, to win a best-matching query) and publishes arm2's effector
-/// poses. Each attack is first shown to work with arm2's own certificate (the same queryables,
-/// the same publications), so that nothing seen from arm1 is the test's own deafness.
+/// control and push keys (complete, to win a best-matching query), a token of an arm2
+/// reproducer, and publishes arm2's effector poses. Each attack is also made with arm2's own
+/// certificate (the same queryables, token and publications), which must work, so that nothing
+/// seen from arm1 is the test's own deafness.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
     // arm1 issued with the site, arm2 after it by add-robot: the router has both robots' rules.
@@ -917,6 +918,61 @@ async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
     );
     streaming.store(false, Ordering::Relaxed);
     frames.await.unwrap();
+
+    // Tokens: a client counts a robot's reproducers by them, so a forged one would make it wait
+    // for an answer that never comes. arm2's own certificate may add one (effector 8), arm1's
+    // may not (effector 9).
+    let arm2_tokens = format!("{}/**", keys.alive("reproducer", "arm2"));
+    let own_token = format!("{}/8", keys.alive("reproducer", "arm2"));
+    let forged_token = format!("{}/9", keys.alive("reproducer", "arm2"));
+    let _t1 = arm1
+        .liveliness()
+        .declare_token(&forged_token)
+        .await
+        .expect("a token (declared locally whatever the router does with it)");
+    let _t2 = arm2
+        .liveliness()
+        .declare_token(&own_token)
+        .await
+        .expect("a token");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let (alive, took) = loop {
+        let started = Instant::now();
+        let replies = operator
+            .liveliness()
+            .get(&arm2_tokens)
+            .timeout(Duration::from_secs(3))
+            .await
+            .expect("a liveliness query");
+        let mut alive = Vec::new();
+        while alive.len() < 16 {
+            match replies.recv_async().await {
+                Ok(reply) => {
+                    if let Ok(sample) = reply.result() {
+                        alive.push(sample.key_expr().to_string());
+                    }
+                }
+                Err(_) => break,
+            }
+        }
+        if alive.contains(&own_token) || Instant::now() > deadline {
+            break (alive, started.elapsed());
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    println!(
+        "attack: robot-arm1's token {forged_token}; the operator's liveliness query on \
+         {arm2_tokens} got in {:.1} ms: {alive:?}",
+        ms(took)
+    );
+    assert!(
+        alive.contains(&own_token),
+        "premise: arm2's own certificate's token is seen: {alive:?}"
+    );
+    assert!(
+        !alive.contains(&forged_token),
+        "robot-arm1's token for arm2 reached the operator"
+    );
 
     // Effector poses of arm2, read by the operator and by arm1 (a session of its own, so that
     // the forger's puts cannot reach it inside one session). arm2's joint-sim publishes them.
