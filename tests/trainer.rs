@@ -464,6 +464,140 @@ async fn a_job_killed_with_the_trainer_fails_at_restart_and_its_id_is_not_reused
     assert!(next.job > job, "job {} after job {job}", next.job);
 }
 
+/// The line of `log` holding every one of `parts`, if any.
+fn log_line<'a>(log: &'a str, parts: &[&str]) -> Option<&'a str> {
+    log.lines().find(|l| parts.iter().all(|p| l.contains(p)))
+}
+
+/// `skill demo rm` puts a demo in the trash, logged with the asking session's id; `skill demo
+/// restore` brings it back, as it was, until the trash time (`--trash-seconds`) has passed, and
+/// not after.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_deleted_demo_is_restorable_until_its_trash_time_and_the_delete_is_logged() {
+    let dir = temp_dir("trash");
+    let trash_s = 3;
+    let (trainer, session) =
+        serving_trainer(&dir, &["--trash-seconds", &trash_s.to_string()]).await;
+    let file = reach_2d(3);
+    let ids = add_all(&session, "reach", &file).await;
+    let listed = |list: DemoList| list.demos.iter().map(|d| d.id).collect::<Vec<_>>();
+    let connect = trainer.endpoint.as_str();
+    let demo = |verb: &str, id: u64| {
+        skill(&[
+            "demo",
+            verb,
+            "--skill",
+            "reach",
+            &id.to_string(),
+            "--connect",
+            connect,
+        ])
+    };
+
+    let out = demo("rm", ids[0]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(listed(list), ids[1..]);
+    let log = trainer.log_text();
+    let line = log_line(&log, &["demo deleted", &format!("id={}", ids[0])])
+        .unwrap_or_else(|| panic!("the delete is logged: {log}"));
+    println!("logged: {line}");
+    let requester = line
+        .split("requester=")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .expect("the line names the requester");
+    assert!(
+        requester.len() >= 16 && requester.bytes().all(|b| b.is_ascii_hexdigit()),
+        "the requester is the CLI session's zenoh id: {requester:?}"
+    );
+
+    let out = demo("restore", ids[0]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let samples = file.demos[0].x.len();
+    assert_eq!(
+        stdout.trim(),
+        format!("restored demo {} of reach ({samples} samples)", ids[0])
+    );
+    let back: DemoUpload = ask_empty(&session, &keys().demo_get("reach", ids[0]), "")
+        .await
+        .unwrap();
+    assert!(
+        back.demo.to_demo().unwrap() == file.demos[0],
+        "back as it was"
+    );
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(listed(list), ids);
+    // Each `skill` command is a session of its own: the restore names another requester.
+    let restored = log_line(
+        &trainer.log_text(),
+        &["demo restored", &format!("id={}", ids[0])],
+    )
+    .map(str::to_string)
+    .expect("the restore is logged");
+    assert!(
+        restored.contains("requester=") && !restored.contains("requester=not given"),
+        "{restored}"
+    );
+    let err = refused(
+        ask_empty::<DemoAdded>(&session, &keys().demo_restore("reach", ids[0]), "").await,
+        "restoring a demo not deleted",
+    );
+    assert_eq!(err.code, ErrorCode::Conflict, "{}", err.message);
+
+    // A delete by this test's session, which names itself; then the trash time passes.
+    let zid = session.zid().to_string();
+    let params = format!("requester={zid}");
+    let _: DemoDeleted = ask_empty(&session, &keys().demo_delete("reach", ids[1]), &params)
+        .await
+        .unwrap();
+    let deleted = Instant::now();
+    assert!(
+        log_line(
+            &trainer.log_text(),
+            &["demo deleted", &format!("requester={zid}")]
+        )
+        .is_some(),
+        "{}",
+        trainer.log_text()
+    );
+    tokio::time::sleep(Duration::from_secs(trash_s + 1)).await;
+    let out = demo("restore", ids[1]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!(
+        "restore {:.1} s after the delete ({trash_s} s of trash): {stderr}",
+        deleted.elapsed().as_secs_f64()
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr.contains("cannot be restored: it was deleted more than 3 s ago"),
+        "{stderr}"
+    );
+    let err = refused(
+        ask_empty::<DemoAdded>(&session, &keys().demo_restore("reach", 99), "").await,
+        "restoring a demo never stored",
+    );
+    assert_eq!(err.code, ErrorCode::NotFound);
+    assert!(err.message.contains("never deleted"), "{}", err.message);
+    let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
+        .await
+        .unwrap();
+    assert_eq!(listed(list), [ids[0], ids[2]]);
+}
+
 async fn raw_query(
     session: &zenoh::Session,
     key: &str,

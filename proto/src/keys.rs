@@ -88,6 +88,8 @@ keys! {
     demo_get(skill: &str, id: u64) => "demos/{skill}/get/{id}";
     /// Query: delete one demonstration (reply `DemoDeleted`).
     demo_delete(skill: &str, id: u64) => "demos/{skill}/delete/{id}";
+    /// Query: bring a deleted demonstration back from the trash (reply `DemoAdded`).
+    demo_restore(skill: &str, id: u64) => "demos/{skill}/restore/{id}";
     /// What the trainer's demo queryable declares.
     demos_all() => "demos/**";
 

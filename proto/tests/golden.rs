@@ -515,6 +515,7 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
         "demo_list": k.demo_list(skill),
         "demo_get": k.demo_get(skill, id),
         "demo_delete": k.demo_delete(skill, id),
+        "demo_restore": k.demo_restore(skill, id),
         "demos_all": k.demos_all(),
         "train": k.train(skill),
         "train_cancel": k.train_cancel(skill),

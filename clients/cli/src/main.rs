@@ -49,7 +49,7 @@ enum Command {
     /// code 2 if the job fails or is cancelled), -o then writes the new model. `skill job ls`
     /// lists jobs, `skill job cancel --skill S JOB` stops one.
     Train(train::TrainArgs),
-    /// Demonstrations stored by the trainer: add, ls, get, rm.
+    /// Demonstrations stored by the trainer: add, ls, get, rm, restore (from the trash).
     Demo {
         #[command(subcommand)]
         command: DemoCommand,

@@ -277,8 +277,19 @@ class Client:
         return Demos(info.dt, list(info.frame_names), [self.demo(skill, d.id, timeout) for d in info.demos])
 
     def delete_demo(self, skill: str, id: int, timeout: float | None = None) -> None:
-        """Deletes a demo (its id is not reused)."""
-        self._ask(self.keys.demo_delete(skill, id), wire.DemoDeleted, timeout=timeout)
+        """Deletes a demo (its id is not reused) into the trainer's trash: :meth:`restore_demo`
+        brings it back until the trainer's trash time (a week by default) has passed. The
+        trainer logs the delete with this session's zenoh id."""
+        self._ask(self.keys.demo_delete(skill, id), wire.DemoDeleted, parameters=self._requester(), timeout=timeout)
+
+    def restore_demo(self, skill: str, id: int, timeout: float | None = None) -> wire.DemoAdded:
+        """Brings a deleted demo back from the trash under its id (``.id``, ``.samples``).
+        Raises NotFound once its trash time has passed, or if it was never deleted."""
+        return self._ask(self.keys.demo_restore(skill, id), wire.DemoAdded, parameters=self._requester(), timeout=timeout)
+
+    def _requester(self) -> str:
+        # Names this session in the trainer's log; declared by us, so it proves nothing (WIRE.md).
+        return f"requester={self.session.info.zid()}"
 
     # ---- training ----
 

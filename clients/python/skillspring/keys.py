@@ -37,6 +37,7 @@ _KEYS = {
     "demo_list": "demos/{skill}/list",
     "demo_get": "demos/{skill}/get/{id}",
     "demo_delete": "demos/{skill}/delete/{id}",
+    "demo_restore": "demos/{skill}/restore/{id}",
     "train": "train/{skill}/start",
     "train_cancel": "train/{skill}/cancel",
     "train_jobs": "train/{skill}/jobs",

@@ -393,3 +393,19 @@ def test_task_variable_input_goes_through_demos_training_and_plans(client, synth
     client.train("time-driven", components=3, progress=False)
     with pytest.raises(ss.BadRequest, match="only for task-variable models"):
         client.reproduce("time-driven", frames, [0.0, 0.0], input=u)
+
+
+def test_a_deleted_demo_comes_back_from_the_trash_and_the_delete_is_logged(trainer, client, synth):
+    demos = ss.load_demos(synth)
+    ids = client.add_demos("trash", demos)
+    client.delete_demo("trash", ids[0])
+    assert [d.id for d in client.demos("trash").demos] == ids[1:]
+    log = trainer.processes["trainer"].log_text()
+    zid = str(client.session.info.zid())
+    assert any("demo deleted" in line and f"requester={zid}" in line for line in log.splitlines()), log
+    back = client.restore_demo("trash", ids[0])
+    assert (back.id, back.samples) == (ids[0], len(demos.demos[0].x))
+    assert np.array_equal(client.demo("trash", ids[0]).x, demos.demos[0].x)
+    assert [d.id for d in client.demos("trash").demos] == ids
+    with pytest.raises(ss.NotFound, match="never deleted"):
+        client.restore_demo("trash", 99)

@@ -24,6 +24,10 @@ pub struct Args {
     /// Where demos and models are stored (created if missing); default ./skillspring-data.
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
+    /// How long a deleted demo stays in the trash, restorable (`skill demo restore`), in
+    /// seconds (default 604800: 7 days); 0 purges a deleted demo at once.
+    #[arg(long)]
+    pub trash_seconds: Option<u64>,
     /// Largest accepted demo payload in bytes (default 16 MiB).
     #[arg(long)]
     pub max_demo_bytes: Option<usize>,
@@ -73,6 +77,7 @@ struct FileConfig {
     zenoh_config: Option<PathBuf>,
     prefix: Option<String>,
     data_dir: Option<PathBuf>,
+    trash_seconds: Option<u64>,
     max_demo_bytes: Option<usize>,
     max_components: Option<usize>,
     max_concurrent_trainings: Option<usize>,
@@ -85,6 +90,9 @@ struct FileConfig {
     max_queries_in_flight: Option<usize>,
     max_training_bytes: Option<usize>,
 }
+
+/// How long a deleted demo stays restorable by default: 7 days.
+pub const DEFAULT_TRASH_SECONDS: u64 = 7 * 24 * 3600;
 
 /// What one sender can make the trainer hold or do; every limit refused says its name.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -124,6 +132,8 @@ pub struct Config {
     pub endpoints: Endpoints,
     pub prefix: String,
     pub data_dir: PathBuf,
+    /// How long a deleted demo stays restorable, in seconds.
+    pub trash_seconds: u64,
     pub max_concurrent_trainings: usize,
     pub limits: Limits,
 }
@@ -191,6 +201,10 @@ impl Config {
                 .clone()
                 .or(file.data_dir.clone())
                 .unwrap_or_else(|| PathBuf::from("skillspring-data")),
+            trash_seconds: args
+                .trash_seconds
+                .or(file.trash_seconds)
+                .unwrap_or(DEFAULT_TRASH_SECONDS),
             max_concurrent_trainings: args
                 .max_concurrent_trainings
                 .or(file.max_concurrent_trainings)
@@ -219,12 +233,13 @@ mod tests {
             (c.prefix.as_str(), c.max_concurrent_trainings),
             ("skill", 1)
         );
+        assert_eq!(c.trash_seconds, 604_800, "a week");
         let dir = std::env::temp_dir().join(format!("trainer-config-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("t.toml");
         std::fs::write(
             &path,
-            "prefix = \"lab\"\nmax_components = 8\nlisten = [\"tcp/127.0.0.1:9000\"]\n",
+            "prefix = \"lab\"\nmax_components = 8\ntrash_seconds = 60\nlisten = [\"tcp/127.0.0.1:9000\"]\n",
         )
         .unwrap();
         let c = Config::from_args(Args {
@@ -237,6 +252,7 @@ mod tests {
         })
         .unwrap();
         assert_eq!((c.prefix.as_str(), c.limits.max_components), ("flag", 8));
+        assert_eq!(c.trash_seconds, 60);
         assert_eq!(c.endpoints.listen, vec!["tcp/127.0.0.1:9000".to_string()]);
         std::fs::write(&path, "prefx = \"lab\"\n").unwrap();
         let err = Config::from_args(Args {

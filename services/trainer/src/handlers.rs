@@ -22,7 +22,7 @@ use zenoh::Wait;
 
 use crate::config::Limits;
 use crate::jobs::{Jobs, SubmitError};
-use crate::store::{SkillMeta, Store, StoreError};
+use crate::store::{unix_now, Restore, SkillMeta, Store, StoreError};
 
 /// What every handler needs.
 pub struct Context {
@@ -30,6 +30,8 @@ pub struct Context {
     pub store: Arc<Mutex<Store>>,
     pub jobs: Arc<Jobs>,
     pub limits: Limits,
+    /// How long a deleted demo stays restorable, in seconds.
+    pub trash_seconds: u64,
     /// One permit per query being handled (`max_queries_in_flight`).
     pub in_flight: Arc<Semaphore>,
 }
@@ -171,21 +173,13 @@ async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
         }
         ["demos", _, "delete", id] => {
             let id = parse_id(id)?;
-            run(Box::new(move |c| {
-                let deleted = lock(&c.store)
-                    .delete_demo(&skill, id)
-                    .map_err(|e| error_reply(ErrorCode::Unavailable, e.to_string()))?;
-                if deleted {
-                    tracing::info!(skill = %skill, id, "demo deleted");
-                    ok(&DemoDeleted { id })
-                } else {
-                    Err(error_reply(
-                        ErrorCode::NotFound,
-                        format!("skill `{skill}` has no demo {id}"),
-                    ))
-                }
-            }))
-            .await
+            let requester = requester(query);
+            run(Box::new(move |c| delete_demo(c, &skill, id, &requester))).await
+        }
+        ["demos", _, "restore", id] => {
+            let id = parse_id(id)?;
+            let requester = requester(query);
+            run(Box::new(move |c| restore_demo(c, &skill, id, &requester))).await
         }
         ["train", _, "start"] => {
             let request: TrainRequest = decode(query)?;
@@ -411,6 +405,100 @@ fn get_demo(ctx: &Context, skill: &str, id: u64) -> Reply {
         demo: wire,
         request_id: 0,
     })
+}
+
+/// Who asks, for the log: the `requester` parameter, the asking session's zenoh id as the
+/// clients send it (`skill`, Python). zenoh 1.10 gives a queryable no stable word on a query's
+/// source (`Query::source_info` is unstable and empty unless the sender fills it in), so this
+/// is what the sender declares: it names a session, it proves nothing.
+fn requester(query: &Query) -> String {
+    match query.parameters().get("requester") {
+        Some(zid)
+            if (1..=32).contains(&zid.len()) && zid.bytes().all(|b| b.is_ascii_hexdigit()) =>
+        {
+            zid.to_string()
+        }
+        Some(_) => "unreadable (not a zenoh id)".to_string(),
+        None => "not given".to_string(),
+    }
+}
+
+/// A trash time for messages: whole days, hours or seconds.
+fn span(seconds: u64) -> String {
+    match seconds {
+        s if s >= 86_400 && s % 86_400 == 0 => format!("{} days", s / 86_400),
+        s if s >= 3600 && s % 3600 == 0 => format!("{} h", s / 3600),
+        s => format!("{s} s"),
+    }
+}
+
+fn delete_demo(ctx: &Context, skill: &str, id: u64, requester: &str) -> Reply {
+    let mut store = lock(&ctx.store);
+    let deleted = store
+        .delete_demo(skill, id, unix_now())
+        .map_err(|e| error_reply(ErrorCode::Unavailable, e.to_string()))?;
+    if deleted {
+        tracing::info!(skill = %skill, id, requester = %requester, trash = %span(ctx.trash_seconds), "demo deleted (into the trash: `skill demo restore` brings it back until the trash time passes)");
+        return ok(&DemoDeleted { id });
+    }
+    tracing::info!(skill = %skill, id, requester = %requester, "demo delete refused: no such demo");
+    let in_trash = store
+        .skills
+        .get(skill)
+        .is_some_and(|s| s.trash.contains_key(&id));
+    Err(error_reply(
+        ErrorCode::NotFound,
+        if in_trash {
+            format!("demo {id} of skill `{skill}` is already deleted (in the trash: `skill demo restore --skill {skill} {id}` brings it back)")
+        } else {
+            format!("skill `{skill}` has no demo {id}")
+        },
+    ))
+}
+
+fn restore_demo(ctx: &Context, skill: &str, id: u64, requester: &str) -> Reply {
+    let mut store = lock(&ctx.store);
+    let count = store.skills.get(skill).map_or(0, |s| s.demos.len());
+    if count >= ctx.limits.max_demos_per_skill {
+        return Err(too_large(format!(
+            "skill `{skill}` has {count} demos, the limit (max_demos_per_skill)"
+        )));
+    }
+    let restored = store
+        .restore_demo(skill, id, unix_now(), ctx.trash_seconds)
+        .map_err(|e| error_reply(ErrorCode::Unavailable, e.to_string()))?;
+    let refused = |code, message: String| {
+        tracing::info!(skill = %skill, id, requester = %requester, %message, "demo restore refused");
+        Err(error_reply(code, message))
+    };
+    match restored {
+        Restore::Restored { samples } => {
+            tracing::info!(skill = %skill, id, requester = %requester, samples, "demo restored from the trash");
+            ok(&DemoAdded {
+                id,
+                samples: samples as u64,
+            })
+        }
+        Restore::NotDeleted => refused(
+            ErrorCode::Conflict,
+            format!("demo {id} of skill `{skill}` is not deleted"),
+        ),
+        Restore::Expired => refused(
+            ErrorCode::NotFound,
+            format!(
+                "demo {id} of skill `{skill}` cannot be restored: it was deleted more than {} ago (trash_seconds) and is purged",
+                span(ctx.trash_seconds)
+            ),
+        ),
+        Restore::NeverDeleted => refused(
+            ErrorCode::NotFound,
+            format!("skill `{skill}` has no deleted demo {id}: it was never deleted (or never stored)"),
+        ),
+        Restore::Unreadable(reason) => refused(
+            ErrorCode::Internal,
+            format!("demo {id} of skill `{skill}` is in the trash but unreadable ({reason})"),
+        ),
+    }
 }
 
 fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {

@@ -50,11 +50,12 @@ async fn run(config: Config) -> Result<(), RunError> {
     // Taken first, so that a signal during start-up also ends cleanly.
     let mut shutdown = skillspring_service::Shutdown::new();
     let keys = Keys::new(&config.prefix)?;
-    let (store, anomalies) = Store::open(&config.data_dir)?;
+    let (mut store, anomalies) = Store::open(&config.data_dir)?;
     // Each anomaly says what loading found and what it did about it.
     for a in &anomalies {
         tracing::warn!("{a}");
     }
+    purge_trash(&mut store, config.trash_seconds)?;
     let demos: usize = store.skills.values().map(|s| s.demos.len()).sum();
     let models: usize = store.skills.values().map(|s| s.model_versions.len()).sum();
     tracing::info!(data_dir = %config.data_dir.display(), skills = store.skills.len(), demos, models, "data loaded");
@@ -69,6 +70,7 @@ async fn run(config: Config) -> Result<(), RunError> {
         store,
         jobs: Arc::clone(&jobs),
         limits: config.limits,
+        trash_seconds: config.trash_seconds,
         in_flight: Arc::new(tokio::sync::Semaphore::new(
             config.limits.max_queries_in_flight,
         )),
@@ -100,12 +102,18 @@ async fn run(config: Config) -> Result<(), RunError> {
         .map_err(LinkError::from)?;
     let publisher = tokio::spawn(publish(session.clone(), keys.clone(), rx));
     let republisher = tokio::spawn(republish_restarted(Arc::clone(&jobs)));
+    let purger = tokio::spawn(purge_periodically(
+        Arc::clone(&ctx.store),
+        config.trash_seconds,
+    ));
     tracing::info!(prefix = %keys.prefix(), listen = ?config.endpoints.listen, connect = ?config.endpoints.connect, zid = %instance, "trainer ready");
 
     shutdown.signalled().await;
     tracing::info!("shutting down");
-    republisher.abort();
-    let _ = republisher.await;
+    for task in [republisher, purger] {
+        task.abort();
+        let _ = task.await;
+    }
     jobs.stop();
     for w in workers {
         let _ = tokio::task::spawn_blocking(move || w.join()).await;
@@ -126,6 +134,32 @@ async fn run(config: Config) -> Result<(), RunError> {
     session.close().await.map_err(LinkError::from)?;
     tracing::info!("stopped");
     Ok(())
+}
+
+/// Removes the deleted demos whose trash time has passed, logging each.
+fn purge_trash(store: &mut Store, trash_seconds: u64) -> Result<(), store::StoreError> {
+    for (skill, id) in store.purge_trash(store::unix_now(), trash_seconds)? {
+        tracing::info!(skill = %skill, id, "deleted demo purged from the trash (trash_seconds passed)");
+    }
+    Ok(())
+}
+
+/// How often the trash is purged after start (a restore checks the time itself).
+const PURGE_EVERY: std::time::Duration = std::time::Duration::from_secs(60);
+
+async fn purge_periodically(store: Arc<Mutex<Store>>, trash_seconds: u64) {
+    loop {
+        tokio::time::sleep(PURGE_EVERY).await;
+        let store = Arc::clone(&store);
+        let purged = tokio::task::spawn_blocking(move || {
+            let mut store = store.lock().unwrap_or_else(|p| p.into_inner());
+            purge_trash(&mut store, trash_seconds)
+        })
+        .await;
+        if let Ok(Err(e)) = purged {
+            tracing::warn!("cannot purge the trash (tried again in {PURGE_EVERY:?}): {e}");
+        }
+    }
 }
 
 /// When the jobs found unfinished at start are published again (after the first time, at

@@ -5,7 +5,8 @@
 //! DATA/skills/<skill>/skill.json             dt, frame names, dimensions (first demo fixes them)
 //! DATA/skills/<skill>/demos/<id>.json        one demo (the demos file's `Demo` form)
 //! DATA/skills/<skill>/demos/<id>.request     the request id the demo was added with, if any
-//! DATA/skills/<skill>/demos/<id>.deleted     a deleted demo
+//! DATA/skills/<skill>/demos/<id>.trash-<t>  a deleted demo, in the trash since <t> (unix s)
+//! DATA/skills/<skill>/demos/<id>.purged      a deleted demo whose trash time passed (empty)
 //! DATA/skills/<skill>/models/<version>.json  a model file
 //! DATA/skills/<skill>/jobs/<job>.json        a training job's record (`job_store`)
 //! ```
@@ -24,6 +25,13 @@
 //! is held, with the versions on disk; an older one is read from its file when asked for. So
 //! loading parses only the newest readable model file of a skill (setting aside the corrupt
 //! ones above it), and an older file that turns out corrupt is set aside when it is read.
+//!
+//! A deleted demo goes to the trash: renamed `<id>.trash-<t>`, restorable (renamed back) until
+//! `trash_seconds` (a trainer setting) after `t`, then purged: an empty `<id>.purged` is
+//! written and the demo's file removed. Purging runs at start and periodically, and a restore
+//! after the time finds the demo expired even before it is purged. Every time is given by the
+//! caller (`now`, unix seconds), so tests can move the clock. A `<id>.deleted` left by a trainer
+//! from before the trash is put in the trash at loading, as deleted then.
 //!
 //! Ids are never reused: every `<id>.*` file in `demos/` (deleted, corrupt, request-only ones
 //! included) keeps its id taken, and every `<version>.*` file in `models/` its version.
@@ -147,6 +155,11 @@ pub struct Skill {
     pub demos: BTreeMap<u64, Demo>,
     /// Highest id ever given (deleted, corrupt and request-only ones included).
     pub last_id: u64,
+    /// The deleted demos still restorable: when each was deleted (unix seconds), by id. Their
+    /// demos stay on disk only.
+    pub trash: BTreeMap<u64, u64>,
+    /// The deleted demos whose trash time passed.
+    pub purged: BTreeSet<u64>,
     /// The newest readable model, by version; older ones are read from disk (`Store::model`).
     pub latest_model: Option<(u64, ModelFile)>,
     /// The versions with a model file on disk (the latest's included), less those found gone
@@ -429,6 +442,33 @@ pub(crate) fn list_dir(
     Ok(names)
 }
 
+/// What a restore found.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Restore {
+    /// Back under its id.
+    Restored { samples: usize },
+    /// The demo is stored, not deleted.
+    NotDeleted,
+    /// Deleted, and its trash time has passed.
+    Expired,
+    /// No demo of that id was deleted (none was ever stored, or the skill is unknown).
+    NeverDeleted,
+    /// The trashed file does not parse (left in place).
+    Unreadable(String),
+}
+
+/// Whether a demo deleted at `at` is past its trash time at `now`.
+fn expired(at: u64, now: u64, trash_seconds: u64) -> bool {
+    now >= at.saturating_add(trash_seconds)
+}
+
+/// Seconds since 1970 on this host's clock (0 if it is set before).
+pub fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
 /// Whether anything is at `path` (a file that a failed add could not remove).
 fn exists(path: &Path) -> bool {
     fs::symlink_metadata(path).is_ok()
@@ -483,6 +523,7 @@ impl Store {
         let demos_dir = dir.join("demos");
         let mut demo_files = BTreeSet::new();
         let mut deleted_files = BTreeSet::new();
+        let mut legacy_deleted = BTreeSet::new(); // `<id>.deleted`, from before the trash
         let mut set_aside_files = BTreeSet::new(); // `.json.corrupt` from an earlier load
         let mut request_files = BTreeSet::new();
         for name in list_dir(&demos_dir, anomalies)? {
@@ -490,13 +531,35 @@ impl Store {
                 continue;
             };
             skill.last_id = skill.last_id.max(id);
+            if let Some(at) = kind.strip_prefix("trash-").and_then(|t| t.parse().ok()) {
+                skill.trash.insert(id, at);
+                deleted_files.insert(id);
+                continue;
+            }
             match kind {
                 "json" => demo_files.insert(id),
-                "deleted" => deleted_files.insert(id),
+                "deleted" => legacy_deleted.insert(id) && deleted_files.insert(id),
+                "purged" => skill.purged.insert(id) && deleted_files.insert(id),
                 "json.corrupt" => set_aside_files.insert(id),
                 "request" => request_files.insert(id),
                 _ => false,
             };
+        }
+        let now = unix_now();
+        for &id in &legacy_deleted {
+            let to = demos_dir.join(format!("{id}.trash-{now}"));
+            rename(&demos_dir.join(format!("{id}.deleted")), &to)?;
+            skill.trash.insert(id, now);
+        }
+        if !legacy_deleted.is_empty() {
+            sync_dir(&demos_dir)?;
+        }
+        // A purge cut short by a crash leaves both: the purge is done.
+        for &id in &skill.purged {
+            if let Some(at) = skill.trash.remove(&id) {
+                let path = demos_dir.join(format!("{id}.trash-{at}"));
+                fs::remove_file(&path).map_err(io("remove", &path))?;
+            }
         }
         for &id in &demo_files {
             let path = demos_dir.join(format!("{id}.json"));
@@ -643,8 +706,9 @@ impl Store {
         Ok(Added::Stored(id))
     }
 
-    /// Deletes a demo (its id stays taken); `false` when there is none with that id.
-    pub fn delete_demo(&mut self, skill: &str, id: u64) -> Result<bool, StoreError> {
+    /// Deletes a demo at `now` (unix seconds) into the trash (its id stays taken); `false`
+    /// when there is none with that id.
+    pub fn delete_demo(&mut self, skill: &str, id: u64, now: u64) -> Result<bool, StoreError> {
         let dir = self.skill_dir(skill).join("demos");
         let Some(entry) = self.skills.get_mut(skill) else {
             return Ok(false);
@@ -653,12 +717,93 @@ impl Store {
             return Ok(false);
         }
         let from = dir.join(format!("{id}.json"));
-        let to = dir.join(format!("{id}.deleted"));
+        let to = dir.join(format!("{id}.trash-{now}"));
         rename(&from, &to)?;
         // Renamed: the demo is gone whether or not the fsync below succeeds.
         entry.demos.remove(&id);
+        entry.trash.insert(id, now);
         sync_dir(&dir)?;
         Ok(true)
+    }
+
+    /// Brings a deleted demo back from the trash at `now`, if it was deleted less than
+    /// `trash_seconds` ago; one whose time passed is purged now (`Expired`).
+    pub fn restore_demo(
+        &mut self,
+        skill: &str,
+        id: u64,
+        now: u64,
+        trash_seconds: u64,
+    ) -> Result<Restore, StoreError> {
+        let dir = self.skill_dir(skill).join("demos");
+        let Some(entry) = self.skills.get_mut(skill) else {
+            return Ok(Restore::NeverDeleted);
+        };
+        if entry.demos.contains_key(&id) {
+            return Ok(Restore::NotDeleted);
+        }
+        if entry.purged.contains(&id) {
+            return Ok(Restore::Expired);
+        }
+        let Some(&at) = entry.trash.get(&id) else {
+            return Ok(Restore::NeverDeleted);
+        };
+        if expired(at, now, trash_seconds) {
+            self.purge_demo(skill, id)?;
+            return Ok(Restore::Expired);
+        }
+        let entry = self.skills.get_mut(skill).expect("looked up above");
+        let from = dir.join(format!("{id}.trash-{at}"));
+        let demo = match read_json::<Demo>(&from)? {
+            Ok(demo) => demo,
+            Err(reason) => return Ok(Restore::Unreadable(reason)),
+        };
+        rename(&from, &dir.join(format!("{id}.json")))?;
+        entry.trash.remove(&id);
+        let samples = demo.x.len();
+        entry.demos.insert(id, demo);
+        sync_dir(&dir)?;
+        Ok(Restore::Restored { samples })
+    }
+
+    /// Purges every deleted demo whose trash time has passed at `now`; the ones purged, by
+    /// skill. A failure leaves the rest for the next purge.
+    pub fn purge_trash(
+        &mut self,
+        now: u64,
+        trash_seconds: u64,
+    ) -> Result<Vec<(String, u64)>, StoreError> {
+        let due: Vec<(String, u64)> = self
+            .skills
+            .iter()
+            .flat_map(|(name, s)| {
+                s.trash
+                    .iter()
+                    .filter(|(_, &at)| expired(at, now, trash_seconds))
+                    .map(|(&id, _)| (name.clone(), id))
+            })
+            .collect();
+        for (skill, id) in &due {
+            self.purge_demo(skill, *id)?;
+        }
+        Ok(due)
+    }
+
+    /// Writes `<id>.purged` (keeping the id), then removes the trashed demo.
+    fn purge_demo(&mut self, skill: &str, id: u64) -> Result<(), StoreError> {
+        let dir = self.skill_dir(skill).join("demos");
+        let Some(entry) = self.skills.get_mut(skill) else {
+            return Ok(());
+        };
+        let Some(&at) = entry.trash.get(&id) else {
+            return Ok(());
+        };
+        write_durably(&dir.join(format!("{id}.purged")), b"")?;
+        entry.trash.remove(&id);
+        entry.purged.insert(id);
+        let path = dir.join(format!("{id}.trash-{at}"));
+        fs::remove_file(&path).map_err(io("remove", &path))?;
+        sync_dir(&dir)
     }
 
     /// Stores a model as the skill's next version and returns that version. On error nothing
@@ -898,7 +1043,7 @@ mod tests {
         let (mut store, _) = open(&dir);
         assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
         assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
-        assert!(store.delete_demo("reach", 2).unwrap());
+        assert!(store.delete_demo("reach", 2, 1000).unwrap());
         drop(store);
 
         // The tombstone of 2 is the highest file.
@@ -914,7 +1059,7 @@ mod tests {
                 if *path == demos.join("3.json") && *set_aside == demos.join("3.json.corrupt")),
             "{anomalies:?}"
         );
-        assert_eq!(names(&demos), ["1.json", "2.deleted", "3.json.corrupt"]);
+        assert_eq!(names(&demos), ["1.json", "2.trash-1000", "3.json.corrupt"]);
         drop(store);
 
         // Now only the `.corrupt` file holds 3, and it is not reported again.
@@ -922,6 +1067,79 @@ mod tests {
         assert!(anomalies.is_empty(), "{anomalies:?}");
         assert_eq!(store.skills["reach"].demos.keys().collect::<Vec<_>>(), [&1]);
         assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
+        let _serial = serial();
+        let dir = temp_dir("trash");
+        let demos = dir.join("skills/reach/demos");
+        let (mut store, _) = open(&dir);
+        for x0 in [1.0, 2.0, 3.0] {
+            add(&mut store, "reach", x0, 0);
+        }
+        // A clock of our own: a week of trash, from an arbitrary start.
+        let (t0, trash) = (1_700_000_000, 7 * 86_400);
+        assert!(store.delete_demo("reach", 1, t0).unwrap());
+        assert!(store.delete_demo("reach", 2, t0).unwrap());
+        assert!(
+            !store.delete_demo("reach", 1, t0).unwrap(),
+            "already deleted"
+        );
+        assert!(!store.skills["reach"].demos.contains_key(&1));
+        let last_second = t0 + trash - 1;
+        assert_eq!(
+            store.restore_demo("reach", 1, last_second, trash).unwrap(),
+            Restore::Restored { samples: 2 }
+        );
+        assert_eq!(store.skills["reach"].demos[&1], demo(1.0), "back as it was");
+        let ask = |store: &mut Store, skill: &str, id| {
+            store.restore_demo(skill, id, last_second, trash).unwrap()
+        };
+        assert_eq!(ask(&mut store, "reach", 1), Restore::NotDeleted);
+        assert_eq!(ask(&mut store, "reach", 9), Restore::NeverDeleted);
+        assert_eq!(ask(&mut store, "other", 1), Restore::NeverDeleted);
+        drop(store);
+
+        // The trash and its times survive a restart; the purge takes what is due only.
+        let (mut store, anomalies) = open(&dir);
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        assert_eq!(store.skills["reach"].trash, BTreeMap::from([(2, t0)]));
+        assert_eq!(store.purge_trash(last_second, trash).unwrap(), []);
+        assert_eq!(
+            store.purge_trash(t0 + trash, trash).unwrap(),
+            [("reach".to_string(), 2)]
+        );
+        assert_eq!(names(&demos), ["1.json", "2.purged", "3.json"]);
+        assert_eq!(ask(&mut store, "reach", 2), Restore::Expired);
+        // Past its time, a demo not purged yet is expired too (and purged then).
+        assert!(store.delete_demo("reach", 3, t0).unwrap());
+        assert_eq!(
+            store.restore_demo("reach", 3, t0 + trash, trash).unwrap(),
+            Restore::Expired
+        );
+        assert_eq!(names(&demos), ["1.json", "2.purged", "3.purged"]);
+        // Purged ids stay taken, across a restart too.
+        assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
+        drop(store);
+        let (mut store, _) = open(&dir);
+        assert_eq!(ask(&mut store, "reach", 3), Restore::Expired);
+        assert_eq!(add(&mut store, "reach", 5.0, 0), Added::Stored(5));
+
+        // A demo deleted by a trainer from before the trash is in the trash from loading.
+        fs::rename(demos.join("5.json"), demos.join("5.deleted")).unwrap();
+        store.skills.get_mut("reach").unwrap().demos.remove(&5);
+        drop(store);
+        let before = unix_now();
+        let (mut store, _) = open(&dir);
+        let at = store.skills["reach"].trash[&5];
+        assert!(at >= before && at <= unix_now(), "deleted at loading: {at}");
+        assert_eq!(
+            store.restore_demo("reach", 5, at, trash).unwrap(),
+            Restore::Restored { samples: 2 }
+        );
         drop(store);
         fs::remove_dir_all(&dir).unwrap();
     }
@@ -1202,7 +1420,7 @@ mod tests {
         assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
         assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
         // A deleted demo's request is still answered: a retry does not bring it back.
-        assert!(store.delete_demo("reach", 4).unwrap());
+        assert!(store.delete_demo("reach", 4, 1000).unwrap());
         assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
         assert_eq!(add(&mut store, "reach", 5.0, 9), Added::Stored(5));
         drop(store);

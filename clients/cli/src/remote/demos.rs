@@ -1,4 +1,4 @@
-//! `skill demo`: the demonstrations a trainer stores for a skill (add, ls, get, rm).
+//! `skill demo`: the demonstrations a trainer stores for a skill (add, ls, get, rm, restore).
 
 use std::path::{Path, PathBuf};
 
@@ -9,7 +9,7 @@ use skillspring_proto::wire::{
 };
 use skillspring_proto::DemosFile;
 
-use super::{run, Action, Remote, RemoteError, Target};
+use super::{run, Action, NoRequest, Remote, RemoteError, Target};
 use crate::error::CliError;
 use crate::io::{read_json, write_json};
 
@@ -37,9 +37,17 @@ pub enum DemoCommand {
         #[arg(short = 'o', long = "output")]
         output: PathBuf,
     },
-    /// Delete one stored demonstration.
+    /// Delete one stored demonstration: it goes to the trainer's trash, restorable for its
+    /// trash time (`--trash-seconds`, a week by default). The trainer logs who asked.
     #[command(visible_alias = "delete")]
     Rm {
+        #[command(flatten)]
+        target: Target,
+        id: u64,
+    },
+    /// Bring a deleted demonstration back from the trash, under its id, until the trainer's
+    /// trash time has passed.
+    Restore {
         #[command(flatten)]
         target: Target,
         id: u64,
@@ -85,6 +93,7 @@ impl DemoCommand {
             DemoCommand::Ls { target } => run(&target, Action::DemoList),
             DemoCommand::Get { target, id, output } => run(&target, Action::DemoGet { id, output }),
             DemoCommand::Rm { target, id } => run(&target, Action::DemoRemove { id }),
+            DemoCommand::Restore { target, id } => run(&target, Action::DemoRestore { id }),
         }
     }
 }
@@ -176,9 +185,32 @@ impl Remote {
 
     pub(super) async fn demo_remove(&self, id: u64) -> Result<(), CliError> {
         let key = self.keys.demo_delete(&self.skill, id);
-        let reply: DemoDeleted = self.fetch(&key).await?;
+        let reply: DemoDeleted = self
+            .ask(&key, &self.requester(), None::<&NoRequest>)
+            .await?;
         println!("deleted demo {} of {}", reply.id, self.skill);
+        eprintln!(
+            "it is in the trainer's trash: `skill demo restore --skill {} {}` brings it back",
+            self.skill, reply.id
+        );
         Ok(())
+    }
+
+    pub(super) async fn demo_restore(&self, id: u64) -> Result<(), CliError> {
+        let key = self.keys.demo_restore(&self.skill, id);
+        let reply: DemoAdded = self
+            .ask(&key, &self.requester(), None::<&NoRequest>)
+            .await?;
+        println!(
+            "restored demo {} of {} ({} samples)",
+            reply.id, self.skill, reply.samples
+        );
+        Ok(())
+    }
+
+    /// The parameters naming this session to the trainer's log (`requester`, WIRE.md).
+    fn requester(&self) -> String {
+        format!("requester={}", self.session.zid())
     }
 }
 

@@ -129,6 +129,9 @@ pub enum Action {
     DemoRemove {
         id: u64,
     },
+    DemoRestore {
+        id: u64,
+    },
     Train {
         settings: TrainingSettings,
         wait: Option<Wait>,
@@ -189,6 +192,7 @@ impl Remote {
             Action::DemoList => self.demo_list().await,
             Action::DemoGet { id, output } => self.demo_get(id, &output).await,
             Action::DemoRemove { id } => self.demo_remove(id).await,
+            Action::DemoRestore { id } => self.demo_restore(id).await,
             Action::Train { settings, wait } => self.train(settings, wait).await,
             Action::JobList => self.job_list().await,
             Action::JobCancel { job } => self.job_cancel(job).await,
