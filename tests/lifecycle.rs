@@ -120,7 +120,13 @@ impl Rig {
             &["--prefix", &tag, "--connect", &endpoint],
         );
         args.extend_from_slice(reproducer_args);
-        let reproducer = Process::spawn("skillspring-reproducer", &args, &dir.join("repro.log"));
+        // At info: the lifecycle transitions and control requests are read from the log.
+        let reproducer = Process::spawn_logging(
+            "skillspring-reproducer",
+            &args,
+            &dir.join("repro.log"),
+            "info",
+        );
         let node = node(&iox_config(&iox_prefix));
         let states = state_subscriber(&node, &robot);
         let rig = Rig {
@@ -502,4 +508,142 @@ async fn select_skill_switches_from_a_hold_to_the_new_skills_model_and_frames() 
     assert_eq!(running.skill, "reach2");
     assert!(running.t < 0.5, "from the start: {running:?}");
     rig.until_state("driven", |s| !holding(s)).await;
+}
+
+/// The reproducer's arguments for `reach` (start fixed, goal streamed) without `--autostart`:
+/// only an operator's Start runs it.
+fn reach_args_no_autostart() -> Vec<String> {
+    let start = format!("start=fixed:{},{},{}", START[0], START[1], START[2]);
+    strings(&[
+        "--skill",
+        "reach",
+        "--frame",
+        &start,
+        "--frame",
+        "goal=stream",
+    ])
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_start_without_a_model_is_refused_and_not_kept_for_a_later_model() {
+    let _one_at_a_time = serial().await;
+    let mut rig = Rig::start("idle", &reach_args_no_autostart()).await;
+    let refused = rig
+        .ask_control(
+            &control_request(ControlCommand::Start, 1.0, ""),
+            Duration::from_secs(2),
+        )
+        .await;
+    match &refused {
+        Err(LinkError::Service { reply, .. }) => {
+            assert_eq!(reply.code, ErrorCode::Conflict, "{reply:?}");
+            assert!(reply.message.contains("no model yet"), "{}", reply.message);
+            println!("Start while Idle: refused ({})", reply.message);
+        }
+        other => panic!("a Start while Idle must be refused, got {other:?}"),
+    }
+    let st = rig.control(ControlCommand::Status, "").await;
+    assert_eq!(
+        (st.state, st.running),
+        (ReproducerState::Idle, false),
+        "{st:?}"
+    );
+
+    // A model and fresh frames arrive later: Ready, and the hand does not move.
+    rig.stream_goal("reach");
+    rig.publish_model(&reach_model("reach", 1)).await;
+    let st = rig
+        .until_status("the model is taken", |s| s.model_version == 1)
+        .await;
+    assert_eq!(
+        (st.state, st.running),
+        (ReproducerState::Ready, false),
+        "{st:?}"
+    );
+    rig.drain();
+    let states = rig.collect(Duration::from_millis(500)).await;
+    let moved = states
+        .iter()
+        .map(|s| distance(&s.effectors[0].position, &START))
+        .fold(0.0, f64::max);
+    println!(
+        "a model after the refused Start: {} states in 0.5 s, all holding: {}, the hand moved {moved:.2e} m",
+        states.len(),
+        states.iter().all(holding)
+    );
+    assert!(states.len() > 200, "{} states in 0.5 s", states.len());
+    assert!(
+        states.iter().all(holding) && moved < 1e-9,
+        "moved without a Start"
+    );
+
+    // Only a new Start runs it.
+    rig.control(ControlCommand::Start, "").await;
+    rig.until_status("runs", |s| s.state == ReproducerState::Running)
+        .await;
+    rig.until_state("driven", |s| !holding(s)).await;
+}
+
+/// The lifecycle lines of a reproducer's log, as (from, to).
+fn logged_transitions(log: &str) -> Vec<(String, String)> {
+    let field = |line: &str, name: &str| {
+        line.split_whitespace()
+            .find_map(|w| w.strip_prefix(name))
+            .map(str::to_string)
+    };
+    log.lines()
+        .filter(|l| l.contains("lifecycle:"))
+        .filter_map(|l| Some((field(l, "from=")?, field(l, "to=")?)))
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_start_after_the_end_replays_and_each_transition_is_logged_once() {
+    let _one_at_a_time = serial().await;
+    let rig = Rig::start("done", &reach_args(&[])).await;
+    rig.stream_goal("reach");
+    rig.publish_model(&reach_model("reach", 1)).await;
+    let done = rig
+        .until_status("done", |s| s.state == ReproducerState::Done)
+        .await;
+    let start = ReproducerControl {
+        requester: "test-operator".into(),
+        ..control_request(ControlCommand::Start, 1.0, "")
+    };
+    let replay = rig
+        .ask_control(&start, Duration::from_secs(2))
+        .await
+        .expect("a Start after Done");
+    println!(
+        "Done at t = {:.3} s; Start then: {} at t = {:.3} s",
+        done.t, replay.state, replay.t
+    );
+    assert!(replay.t < 0.1, "a replay from the beginning: {replay:?}");
+    assert!(
+        matches!(
+            replay.state,
+            ReproducerState::Running | ReproducerState::WaitingForFrames
+        ),
+        "{replay:?}"
+    );
+    rig.until_status("done again", |s| s.state == ReproducerState::Done)
+        .await;
+
+    let log = rig.log();
+    let chain = logged_transitions(&log);
+    println!("logged transitions: {chain:?}");
+    assert_eq!(chain.first().map(|c| c.0.as_str()), Some("Idle"), "{log}");
+    // A chain: each change starts where the one before ended, so none is logged twice or lost.
+    for pair in chain.windows(2) {
+        assert_eq!(pair[0].1, pair[1].0, "{chain:?}");
+    }
+    let count = |from: &str, to: &str| chain.iter().filter(|c| c.0 == from && c.1 == to).count();
+    assert_eq!(count("Running", "Done"), 2, "two motions: {chain:?}");
+    assert_eq!(count("Done", "Running"), 1, "one replay: {chain:?}");
+    assert!(
+        log.lines().any(|l| l.contains("control request")
+            && l.contains("test-operator")
+            && l.contains("Start")),
+        "the Start is logged with its requester:\n{log}"
+    );
 }

@@ -143,6 +143,13 @@ keys! {
     alive(service: &str, instance: &str) => "alive/{service}/{instance}";
     /// Every liveliness token of a service.
     alive_all(service: &str) => "alive/{service}/*";
+    /// Liveliness token of the reproducer driving effector N of a robot: a client counts a
+    /// robot's reproducers by them, to know how many control replies to wait for.
+    alive_reproducer(robot: &str, effector: u64) => "alive/reproducer/{robot}/{effector}";
+    /// The tokens of every reproducer of a robot.
+    alive_reproducers(robot: &str) => "alive/reproducer/{robot}/*";
+    /// The tokens of every reproducer of the site (`stop --all`).
+    alive_reproducers_all() => "alive/reproducer/*/*";
 }
 
 /// The chunks of a key after the prefix, for routing a query inside a service.

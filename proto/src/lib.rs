@@ -8,6 +8,8 @@
 //! reproducer's states and the one function that decides them; `sources` where a pose comes
 //! from (named streams, ROS 2 topics, a robot's effectors, fixed poses).
 
+#[cfg(feature = "zenoh")]
+pub mod control;
 mod decoder;
 pub mod files;
 pub mod keys;

@@ -12,6 +12,10 @@
 //!    +-- SelectSkill    any state --------> Stopped  +-- Reset              v  |
 //!                                    (only Start leaves it)               HoldingStale
 //! ```
+//!
+//! A Start is refused in `Idle` ("no model yet"): it is not latched, so a model that arrives
+//! later does not move the robot without a new Start. A Start in `Done` replays the motion
+//! from its beginning (a Reset, then the Start). [`on_start`] is that rule.
 
 use serde::{Deserialize, Serialize};
 
@@ -86,6 +90,28 @@ impl ReproducerState {
 impl std::fmt::Display for ReproducerState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
+    }
+}
+
+/// What an operator's Start does, from the state the reproducer is in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartAction {
+    /// Start, or resume from the same skill time (a Stop paused it there).
+    Resume,
+    /// Back to the motion's start first (a Reset), then start: the motion had ended (`Done`).
+    Replay,
+}
+
+/// Why a Start is refused in `Idle`.
+pub const START_WITHOUT_MODEL: &str =
+    "no model yet: Start is refused until a model of the skill is loaded (it is not kept for later)";
+
+/// The rule for a Start in `state`: refused without a model, a replay after the end.
+pub fn on_start(state: ReproducerState) -> Result<StartAction, &'static str> {
+    match state {
+        ReproducerState::Idle => Err(START_WITHOUT_MODEL),
+        ReproducerState::Done => Ok(StartAction::Replay),
+        _ => Ok(StartAction::Resume),
     }
 }
 
@@ -276,6 +302,15 @@ mod tests {
         };
         assert_eq!(next(&stale, OnStale::Hold), HoldingStale);
         assert_eq!(next(&stale, OnStale::Continue), Done);
+    }
+
+    #[test]
+    fn start_is_refused_without_a_model_and_replays_after_the_end() {
+        assert_eq!(on_start(Idle), Err(START_WITHOUT_MODEL));
+        assert_eq!(on_start(Done), Ok(StartAction::Replay));
+        for s in [Ready, WaitingForFrames, Running, HoldingStale, Stopped] {
+            assert_eq!(on_start(s), Ok(StartAction::Resume), "{s}");
+        }
     }
 
     #[test]

@@ -250,7 +250,8 @@ impl JobState {
 }
 
 /// A training job's state: published on the progress key at every EM iteration and at the end,
-/// and the reply to cancel and jobs queries.
+/// and the reply to cancel and jobs queries. Version 2: `converged` and `warnings`; the Done
+/// job's warning moved from `message` to `warnings`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobStatus {
     pub skill: String,
@@ -262,12 +263,18 @@ pub struct JobStatus {
     pub elapsed_s: f64,
     /// The stored model's version when `Done`, else 0.
     pub model_version: u64,
-    /// Why it failed; when `Done`, a warning about the demonstrations the model learned from
-    /// (derivative noise dominating the attractor samples, with the `smooth` to try), or empty.
+    /// Why it failed (or why the trainer ended it); otherwise empty.
     pub message: String,
+    /// When `Done`: whether EM converged (`false`: it stopped at `max_iter`, the model may be
+    /// poor). `false` before.
+    pub converged: bool,
+    /// What the user should know about the model: fewer than 2 demos per component (from the
+    /// start), derivative noise dominating the attractor samples, EM stopped at `max_iter`
+    /// (when `Done`). Each one line.
+    pub warnings: Vec<String>,
 }
 impl Message for JobStatus {
-    const SCHEMA: &'static str = "skillspring/JobStatus/1";
+    const SCHEMA: &'static str = "skillspring/JobStatus/2";
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -652,8 +659,9 @@ pub enum ControlCommand {
     Status,
 }
 
-/// A control request to a reproducer (`<prefix>/reproducer/<robot>/control`); replied with
-/// `ReproducerStatus`.
+/// A control request to a robot's reproducers (`<prefix>/reproducer/<robot>/control`), sent
+/// to every one of them (a robot has one per effector); each one it addresses replies with its
+/// `ReproducerStatus`, the others do not reply.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReproducerControl {
     pub command: ControlCommand,
@@ -661,9 +669,42 @@ pub struct ReproducerControl {
     pub time_scale: f64,
     /// For `SelectSkill`.
     pub skill: String,
+    /// The effector whose reproducer the request is for; `None`: every reproducer of the robot.
+    pub effector: Option<u64>,
+    /// Who asks, for the reproducer's log: the sender's zenoh session id. Declared by the
+    /// sender, so it proves nothing (the router's per-robot rules are the guard).
+    pub requester: String,
 }
 impl Message for ReproducerControl {
-    const SCHEMA: &'static str = "skillspring/ReproducerControl/1";
+    /// Version 2: `effector` and `requester`.
+    const SCHEMA: &'static str = "skillspring/ReproducerControl/2";
+}
+
+impl ReproducerControl {
+    /// `command` to every reproducer of the robot, with no time scale or skill.
+    pub fn new(command: ControlCommand) -> Self {
+        ReproducerControl {
+            command,
+            time_scale: 0.0,
+            skill: String::new(),
+            effector: None,
+            requester: String::new(),
+        }
+    }
+
+    /// Whether the reproducer driving `effector` is addressed.
+    pub fn addresses(&self, effector: u64) -> bool {
+        self.effector.is_none_or(|e| e == effector)
+    }
+}
+
+/// A frame of a reproducer's model whose latest pose is older than the configured age.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StaleFrame {
+    /// The frame's name in the model.
+    pub name: String,
+    /// Seconds since its latest good pose arrived; `None` while it has had none.
+    pub age_s: Option<f64>,
 }
 
 /// Where a reproducer is.
@@ -683,6 +724,10 @@ pub struct ReproducerStatus {
     pub ticks: u64,
     /// Bit j set: frame j is older than the configured age.
     pub stale_frames: u64,
+    /// The stale frames by name, with their ages (the bits of `stale_frames`).
+    pub stale: Vec<StaleFrame>,
+    /// The effector this reproducer drives.
+    pub effector: u64,
     /// Models refused since start: they did not match the binding (skill, D, input kind,
     /// frame names) or broke a limit (kp); the running model ran on.
     pub refused_models: u64,
@@ -693,7 +738,15 @@ pub struct ReproducerStatus {
     pub tick_errors: u64,
 }
 impl Message for ReproducerStatus {
-    const SCHEMA: &'static str = "skillspring/ReproducerStatus/2";
+    /// Version 3: `stale` and `effector`.
+    const SCHEMA: &'static str = "skillspring/ReproducerStatus/3";
+}
+
+impl ReproducerStatus {
+    /// The state holds the robot as a Stop asks: `Stopped`, or `Idle` with no model to run.
+    pub fn holds_as_stopped(&self) -> bool {
+        matches!(self.state, ReproducerState::Stopped | ReproducerState::Idle)
+    }
 }
 
 /// Downsampled state of the loop (`<prefix>/reproducer/<robot>/telemetry`).

@@ -92,6 +92,8 @@ fn job_status() -> JobStatus {
         elapsed_s: 0.125,
         model_version: 0,
         message: String::new(),
+        converged: false,
+        warnings: vec!["w".into()],
     }
 }
 
@@ -185,6 +187,8 @@ fn every_message_matches_its_golden_bytes() {
             command: ControlCommand::SetTimeScale,
             time_scale: 0.5,
             skill: String::new(),
+            effector: Some(1),
+            requester: "a1b2c3d4e5f60718".into(),
         },
     );
     check(
@@ -199,6 +203,11 @@ fn every_message_matches_its_golden_bytes() {
             time_scale: 1.0,
             ticks: 750,
             stale_frames: 2,
+            stale: vec![StaleFrame {
+                name: "goal".into(),
+                age_s: Some(0.25),
+            }],
+            effector: 1,
             refused_models: 1,
             refused_poses: 3,
             tick_errors: 0,
@@ -413,9 +422,9 @@ fn a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field() {
     );
     // The same inside a nested struct: the path goes down to it.
     let mut model = encode(&ReproducerControl {
-        command: ControlCommand::SelectSkill,
-        time_scale: 1.0,
         skill: "reach".into(),
+        time_scale: 1.0,
+        ..ReproducerControl::new(ControlCommand::SelectSkill)
     });
     model.truncate(12);
     model.extend(u64::MAX.to_le_bytes());
@@ -537,6 +546,9 @@ fn every_key_and_the_name_rule_match_their_golden_file() {
         "joint_push": k.joint_push(robot),
         "alive": k.alive(service, instance),
         "alive_all": k.alive_all(service),
+        "alive_reproducer": k.alive_reproducer(robot, effector as u64),
+        "alive_reproducers": k.alive_reproducers(robot),
+        "alive_reproducers_all": k.alive_reproducers_all(),
     });
     let candidates = [
         "reach",

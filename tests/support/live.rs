@@ -279,9 +279,8 @@ pub async fn unanswered(session: &zenoh::Session, keys: &Keys, robot: &str) -> V
         silent.push("trainer");
     }
     let control = ReproducerControl {
-        command: ControlCommand::Status,
         time_scale: 1.0,
-        skill: String::new(),
+        ..ReproducerControl::new(ControlCommand::Status)
     };
     let status = ask::<_, ReproducerStatus>(
         session,

@@ -40,9 +40,9 @@ pub async fn listening_session(endpoint: &str) -> zenoh::Session {
 /// The reproducer's control request: `command` at `time_scale`, for `skill` ("": its own).
 pub fn control_request(command: ControlCommand, time_scale: f64, skill: &str) -> ReproducerControl {
     ReproducerControl {
-        command,
         time_scale,
         skill: skill.into(),
+        ..ReproducerControl::new(command)
     }
 }
 

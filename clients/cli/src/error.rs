@@ -39,6 +39,9 @@ pub enum CliError {
     McapLog(#[from] crate::mcap_log::McapLogError),
     #[error(transparent)]
     Replay(#[from] crate::replay::ReplayError),
+    /// A robot's reproducers did not do what `skill robot` asked.
+    #[error(transparent)]
+    Control(#[from] skillspring_proto::control::ControlError),
 }
 
 /// Why the text of a JSON file was refused.

@@ -324,9 +324,8 @@ fn drive(
 async fn restart(session: &zenoh::Session, keys: &Keys) {
     for command in [ControlCommand::Reset, ControlCommand::Start] {
         let c = ReproducerControl {
-            command,
             time_scale: 1.0,
-            skill: String::new(),
+            ..ReproducerControl::new(command)
         };
         let Ok(replies) = session
             .get(keys.reproducer_control("bench"))

@@ -17,6 +17,7 @@ mod offline;
 mod record;
 mod remote;
 mod replay;
+mod robot;
 mod train;
 mod training;
 
@@ -63,6 +64,16 @@ enum Command {
     Model {
         #[command(subcommand)]
         command: ModelCommand,
+    },
+    /// Robots' reproducers: status, start, stop, reset, select, time-scale (`--robot R`,
+    /// optionally `--effector N`; `skill robot stop --all` stops every robot of the site).
+    ///
+    /// Every reproducer of the robot (one per effector, counted by its liveliness token) gets
+    /// the request and every reply is read; two for one effector is reported as a
+    /// misconfiguration, and a Stop succeeds only when every one holds (Stopped, or Idle).
+    Robot {
+        #[command(subcommand)]
+        command: robot::RobotCommand,
     },
     /// Reproduce a model in a situation (frames file) from a start position, writing the motion.
     Reproduce(offline::ReproduceArgs),
@@ -136,6 +147,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Demo { command } => command.run(),
         Command::Job { command } => command.run(),
         Command::Model { command } => command.run(),
+        Command::Robot { command } => command.run(),
         Command::Reproduce(args) => args.run(),
         Command::Bench(args) => args.run(),
         Command::Select(args) => args.run(),
@@ -184,5 +196,27 @@ mod tests {
         }
         assert!(Cli::try_parse_from(["skill", "demo", "ls"]).is_err());
         assert!(Cli::try_parse_from(["skill", "demo", "rm", "--skill", "pour", "x"]).is_err());
+    }
+
+    #[test]
+    fn robot_commands_parse_and_all_excludes_a_robot() {
+        for line in [
+            "skill robot status --robot arm1",
+            "skill robot stop --all",
+            "skill robot stop --robot arm1 --effector 1",
+            "skill robot select pour --robot arm1 --effector 0",
+            "skill robot time-scale 0.5 --robot arm1 --timeout 2",
+        ] {
+            let args: Vec<&str> = line.split(' ').collect();
+            assert!(Cli::try_parse_from(&args).is_ok(), "{line}");
+        }
+        for bad in [
+            "skill robot stop",
+            "skill robot stop --all --robot arm1",
+            "skill robot start --all --effector 0",
+        ] {
+            let args: Vec<&str> = bad.split(' ').collect();
+            assert!(Cli::try_parse_from(&args).is_err(), "{bad}");
+        }
     }
 }

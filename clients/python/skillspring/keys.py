@@ -52,6 +52,9 @@ _KEYS = {
     "telemetry": "reproducer/{robot}/telemetry",
     "loop_stats": "reproducer/{robot}/stats",
     "joint_push": "joint/{robot}/push",
+    "alive_reproducer": "alive/reproducer/{robot}/{effector}",
+    "alive_reproducers": "alive/reproducer/{robot}/*",
+    "alive_reproducers_all": "alive/reproducer/*/*",
 }
 
 

@@ -605,22 +605,40 @@ class FramePose(Message):
     captured_ns: int
 
 
-@_message("skillspring/ReproducerControl/1")
+@_message("skillspring/ReproducerControl/2")
 @dataclasses.dataclass
 class ReproducerControl(Message):
+    """A control request to a robot's reproducers: ``effector`` names the one it is for
+    (``None``: every one); ``requester`` is the sender's zenoh session id, for the
+    reproducer's log (declared by the sender: it proves nothing)."""
+
     command: ControlCommand
     time_scale: float = 1.0
     skill: str = ""
+    effector: int | None = None
+    requester: str = ""
 
 
-@_message("skillspring/ReproducerStatus/2")
+@_message("")
+@dataclasses.dataclass
+class StaleFrame(Message):
+    """A frame whose latest pose is older than the reproducer's configured age: its ``name``
+    and ``age_s``, seconds since its latest good pose (``None``: it has had none)."""
+
+    name: str
+    age_s: float | None
+
+
+@_message("skillspring/ReproducerStatus/3")
 @dataclasses.dataclass
 class ReproducerStatus(Message):
     """Where a reproducer is: its skill and model, its lifecycle ``state``
     (:class:`ReproducerState`: whether the command drives or holds, and why), the clock ``t``.
     ``model_version`` is 0 while it has no model; ``running``: a Start (or autostart) is in
     force, the skill runs once its frames are fresh; ``stale_frames``: bit j set, frame j is
-    older than the configured age. Counted since the reproducer started: ``refused_models``
+    older than the configured age, and ``stale`` names them with their ages
+    (:class:`StaleFrame`); ``effector``: the one this reproducer drives. Counted since the
+    reproducer started: ``refused_models``
     (not matching its binding, or breaking a limit; the running model ran on),
     ``refused_poses`` (non-finite, singular A, no or a future capture time, a non-unit
     effector orientation; the frame kept its last good pose) and ``tick_errors`` (ticks that
@@ -635,6 +653,8 @@ class ReproducerStatus(Message):
     time_scale: float
     ticks: int
     stale_frames: int
+    stale: list[StaleFrame]
+    effector: int
     refused_models: int
     refused_poses: int
     tick_errors: int

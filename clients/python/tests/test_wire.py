@@ -72,9 +72,10 @@ EXPECTED = {
         ),
     ),  # fmt: skip
     "FramePose": W.FramePose(a(0, -1, 1, 0), a(0.5, 0.25), 1_796_000_000_123_456_789),
-    "ReproducerControl": W.ReproducerControl(W.ControlCommand.SET_TIME_SCALE, 0.5, ""),
+    "ReproducerControl": W.ReproducerControl(W.ControlCommand.SET_TIME_SCALE, 0.5, "", 1, "a1b2c3d4e5f60718"),
     "ReproducerStatus": W.ReproducerStatus(
         "arm", "reach", W.ReproducerState.HoldingStale, 2, True, 0.75, 1.0, 750, 2,
+        stale=[W.StaleFrame("goal", 0.25)], effector=1,
         refused_models=1, refused_poses=3, tick_errors=0,
     ),  # fmt: skip
     "ReproducerTelemetry": W.ReproducerTelemetry(
@@ -269,7 +270,7 @@ def test_every_refusal_names_the_field_and_what_is_wrong():
     control = golden("ReproducerControl")
     control[0] = 9
     assert refusal(W.ReproducerControl, control) == (
-        "malformed skillspring/ReproducerControl/1 payload: at command: 9 is not a variant of ControlCommand"
+        "malformed skillspring/ReproducerControl/2 payload: at command: 9 is not a variant of ControlCommand"
     )
     error = golden("ErrorReply")
     error[0:4] = b"\xff" * 4
@@ -279,7 +280,7 @@ def test_every_refusal_names_the_field_and_what_is_wrong():
     assert status[24:28] == (4).to_bytes(4, "little")  # HoldingStale
     status[24:28] = (7).to_bytes(4, "little")
     assert refusal(W.ReproducerStatus, status) == (
-        "malformed skillspring/ReproducerStatus/2 payload: at state: 7 is not a variant of ReproducerState"
+        "malformed skillspring/ReproducerStatus/3 payload: at state: 7 is not a variant of ReproducerState"
     )
 
 

@@ -1,17 +1,22 @@
-//! Sends one control command to a robot's reproducer (`ReproducerControl`) and prints the
-//! status it replies with; an error reply is printed as an error (exit code 1).
-//! `control-robot --robot arm1 start`, `... select pour`, `... time-scale 0.5`, `... status`
+//! Sends one control command to a robot's reproducers (`ReproducerControl`, every reproducer of
+//! the robot, or one effector's with `--effector`) and prints each one's status; an error reply,
+//! a reproducer that does not answer or a Stop that does not hold is printed as an error (exit
+//! code 1). `control-robot --robot arm1 start`, `... select pour --effector 1`,
+//! `... time-scale 0.5`, `... status`
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
 use skillspring_examples::Robot;
-use skillspring_proto::link::ask;
+use skillspring_proto::control::control;
 use skillspring_proto::wire::{ControlCommand, ReproducerControl, ReproducerStatus};
 
 #[derive(Parser)]
 struct Args {
     #[command(flatten)]
     robot: Robot,
+    /// Only the reproducer of this effector (default: every reproducer of the robot).
+    #[arg(long)]
+    effector: Option<u64>,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -34,15 +39,11 @@ enum Cmd {
 
 #[tokio::main]
 async fn main() -> std::process::ExitCode {
-    match control(Args::parse()).await {
-        Ok(s) => {
-            let (robot, skill, state, version) = (&s.robot, &s.skill, s.state, s.model_version);
-            let (running, t, scale) = (s.running, s.t, s.time_scale);
-            let (m, p, e) = (s.refused_models, s.refused_poses, s.tick_errors);
-            println!(
-                "{robot} {skill}: {state} model_version={version} running={running} t={t:.3} \
-                 time_scale={scale} refused_models={m} refused_poses={p} tick_errors={e}"
-            );
+    match run(Args::parse()).await {
+        Ok(statuses) => {
+            for s in &statuses {
+                print_status(s);
+            }
             std::process::ExitCode::SUCCESS
         }
         Err(e) => {
@@ -52,8 +53,19 @@ async fn main() -> std::process::ExitCode {
     }
 }
 
-/// One request, one reply: an error reply comes back as `LinkError::Service`.
-async fn control(args: Args) -> zenoh::Result<ReproducerStatus> {
+fn print_status(s: &ReproducerStatus) {
+    let (robot, effector, skill, state, version) =
+        (&s.robot, s.effector, &s.skill, s.state, s.model_version);
+    let (running, t, scale) = (s.running, s.t, s.time_scale);
+    let (m, p, e) = (s.refused_models, s.refused_poses, s.tick_errors);
+    println!(
+        "{robot}/{effector} {skill}: {state} model_version={version} running={running} t={t:.3} \
+         time_scale={scale} refused_models={m} refused_poses={p} tick_errors={e}"
+    );
+}
+
+/// One request to every addressed reproducer, each one's reply (`proto::control`).
+async fn run(args: Args) -> Result<Vec<ReproducerStatus>, Box<dyn std::error::Error>> {
     let (command, time_scale, skill) = match args.command {
         Cmd::Start => (ControlCommand::Start, 0.0, String::new()),
         Cmd::Stop => (ControlCommand::Stop, 0.0, String::new()),
@@ -63,11 +75,21 @@ async fn control(args: Args) -> zenoh::Result<ReproducerStatus> {
         Cmd::TimeScale { scale } => (ControlCommand::SetTimeScale, scale, String::new()),
     };
     let request = ReproducerControl {
-        command,
         time_scale,
         skill,
+        effector: args.effector,
+        ..ReproducerControl::new(command)
     };
     let session = args.robot.peer.open().await?;
-    let key = args.robot.peer.keys()?.reproducer_control(&args.robot.name);
-    Ok(ask(&session, &key, "", Some(&request), Duration::from_secs(5)).await?)
+    let keys = args.robot.peer.keys()?;
+    let result = control(
+        &session,
+        &keys,
+        &args.robot.name,
+        &request,
+        Duration::from_secs(5),
+    )
+    .await;
+    let _ = session.close().await;
+    Ok(result?)
 }

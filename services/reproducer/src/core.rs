@@ -113,6 +113,31 @@ impl Default for TelemetryRecord {
     }
 }
 
+/// A change of lifecycle state, as the loop saw it: logged off the loop with its cause.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    pub from: ReproducerState,
+    pub to: ReproducerState,
+    /// The skill's clock at the change (s).
+    pub t: f64,
+    /// The model version run (0: none).
+    pub model_version: u64,
+    /// Bit j: frame j was stale at the change.
+    pub stale: u64,
+}
+
+impl Default for Transition {
+    fn default() -> Self {
+        Transition {
+            from: ReproducerState::Idle,
+            to: ReproducerState::Idle,
+            t: 0.0,
+            model_version: 0,
+            stale: 0,
+        }
+    }
+}
+
 /// What the loop shares with the threads around it, all lock-free.
 pub struct Shared {
     /// New models in; replaced ones handed back to be freed off the loop.
@@ -140,6 +165,9 @@ pub struct Shared {
     pub status_ticks: AtomicU64,
     pub status_version: AtomicU64,
     pub status_stale: AtomicU64,
+    /// When frame j of the model run last had a good pose (this host's monotonic ns; 0: never),
+    /// for the status's stale frames and their ages.
+    pub status_posed_ns: [AtomicU64; MAX_FRAMES],
     /// Frame poses the loop could not apply and skipped, keeping the frame's last good pose: a
     /// non-finite or singular `A` in a pose slot, an effector pose with a non-finite number.
     pub frames_refused: AtomicU64,
@@ -147,6 +175,8 @@ pub struct Shared {
     /// `COMMAND_HOLD` (`rt::answer`).
     pub tick_errors: AtomicU64,
     pub telemetry: Ring<TelemetryRecord, 256>,
+    /// Every change of lifecycle state, for the log (a full ring drops the newest, counted).
+    pub transitions: Ring<Transition, 64>,
 }
 
 impl Default for Shared {
@@ -167,9 +197,11 @@ impl Default for Shared {
             status_ticks: AtomicU64::new(0),
             status_version: AtomicU64::new(0),
             status_stale: AtomicU64::new(0),
+            status_posed_ns: std::array::from_fn(|_| AtomicU64::new(0)),
             frames_refused: AtomicU64::new(0),
             tick_errors: AtomicU64::new(0),
             telemetry: Ring::new(TelemetryRecord::default()),
+            transitions: Ring::new(Transition::default()),
         }
     }
 }
@@ -445,6 +477,12 @@ impl Core {
                         }
                     }
                     seen.all_posed &= self.pose_good[slot];
+                    let posed = if self.pose_good[slot] {
+                        self.pose_received_ns[slot]
+                    } else {
+                        0
+                    };
+                    shared.status_posed_ns[j].store(posed, Ordering::Relaxed);
                     // Capture times are on this host's monotonic clock (`prepare::pose_words`).
                     if !self.pose_good[slot]
                         || now_ns.saturating_sub(self.pose_received_ns[slot])
@@ -466,6 +504,7 @@ impl Core {
                     }
                     // A refused reading keeps the last good one, which ages like a stream's.
                     let posed = self.effector_posed_ns[j];
+                    shared.status_posed_ns[j].store(posed, Ordering::Relaxed);
                     seen.all_posed &= posed != 0;
                     if posed == 0 || now_ns.saturating_sub(posed) > self.config.max_frame_age_ns {
                         seen.stale |= 1 << j;
@@ -533,7 +572,18 @@ impl Core {
             },
         };
         let situation = self.situation(shared, model.as_deref(), &frames, reset_now);
+        let before = self.state;
         self.state = next(&situation, self.config.on_stale);
+        if self.state != before {
+            // A plain copy into a fixed ring: nothing allocated, nothing logged here.
+            shared.transitions.push(Transition {
+                from: before,
+                to: self.state,
+                t: self.clock.t(),
+                model_version: model.as_deref().map_or(0, |p| p.version),
+                stale: frames.stale,
+            });
+        }
 
         // The skill's clock follows the joint side's timestamps, scaled, while the state runs;
         // the command's input is one period ahead of the state (module doc).

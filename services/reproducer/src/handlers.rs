@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use skillspring_model::offline::stiffness_mismatch;
 use skillspring_proto::keys::{check_name, Keys};
-use skillspring_proto::lifecycle::ReproducerState;
+use skillspring_proto::lifecycle::{on_start, ReproducerState, StartAction};
 use skillspring_proto::link::{decode_payload, error_reply};
 use skillspring_proto::shm::monotonic_ns;
 use skillspring_proto::sources::PoseSource;
@@ -35,6 +35,9 @@ struct Following {
     binding: SkillBinding,
     slots: Slots,
     accept: ModelBinding,
+    /// The frame names of the model handed to the loop last, in its order (the bits of the
+    /// status's `stale_frames`).
+    frame_names: Vec<String>,
 }
 
 /// What the zenoh side keeps to follow a skill, and what it dropped.
@@ -56,6 +59,8 @@ pub struct Follow {
 
 /// What a control reply waits for, so that the status it carries is the one after the command.
 pub enum AfterLoop {
+    /// The request names another effector: this reproducer does not reply.
+    NotAddressed,
     Now,
     /// The loop has applied reset `n`.
     Reset(u64),
@@ -66,7 +71,7 @@ pub enum AfterLoop {
 impl AfterLoop {
     pub fn done(&self, shared: &Shared) -> bool {
         match *self {
-            AfterLoop::Now => true,
+            AfterLoop::NotAddressed | AfterLoop::Now => true,
             AfterLoop::Reset(n) => shared.reset_applied.load(Ordering::Acquire) >= n,
             AfterLoop::Ticks(n) => shared.status_ticks.load(Ordering::Relaxed) >= n,
         }
@@ -103,6 +108,7 @@ impl Follow {
             binding,
             slots,
             accept,
+            frame_names: Vec::new(),
         })
     }
 
@@ -137,6 +143,7 @@ impl Follow {
         match prepared {
             Ok((mut p, shape)) => {
                 f.accept.accept(&shape);
+                f.frame_names.clone_from(&msg.model.frame_names);
                 p.generation = shared.generation.load(Ordering::Acquire);
                 self.version.store(msg.version, Ordering::Relaxed);
                 drop(shared.models.put(Box::new(p)));
@@ -294,14 +301,50 @@ impl Follow {
                 error_reply(ErrorCode::BadRequest, e.to_string())
             },
         )?;
+        let effector = self.config.core.effector as u64;
+        if !c.addresses(effector) {
+            return Ok(AfterLoop::NotAddressed);
+        }
         let bad = |m: String| error_reply(ErrorCode::BadRequest, m);
+        let state = ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed));
+        if c.command != ControlCommand::Status {
+            // Who asked is the sender's word (WIRE.md): logged, never trusted.
+            let requester = if c.requester.is_empty() {
+                "unnamed"
+            } else {
+                c.requester.as_str()
+            };
+            tracing::info!(
+                robot = %self.config.robot,
+                effector,
+                command = ?c.command,
+                state = %state,
+                requester,
+                "control request"
+            );
+        }
         // Commands that change the state reply after the loop's next two ticks (the tick in
         // flight may still have seen the old flags), so that the status carries the new state.
         let after_ticks = || AfterLoop::Ticks(shared.status_ticks.load(Ordering::Relaxed) + 2);
         match c.command {
             ControlCommand::Start => {
+                // No model handed over yet (the loop's state may lag the hand-over by a tick).
+                let state = if self.has_no_model() {
+                    ReproducerState::Idle
+                } else {
+                    state
+                };
+                let action = on_start(state).map_err(|why| {
+                    tracing::info!(robot = %self.config.robot, effector, "Start refused: {why}");
+                    error_reply(ErrorCode::Conflict, why)
+                })?;
                 shared.operator_stopped.store(false, Ordering::Relaxed);
                 shared.running.store(true, Ordering::Relaxed);
+                if action == StartAction::Replay {
+                    return Ok(AfterLoop::Reset(
+                        shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
+                    ));
+                }
                 return Ok(after_ticks());
             }
             ControlCommand::Stop => {
@@ -359,16 +402,26 @@ impl Follow {
 
     /// The status as the loop last published it.
     pub fn status(&self, shared: &Shared) -> ReproducerStatus {
+        let stale_frames = shared.status_stale.load(Ordering::Relaxed);
+        let (skill, stale) = {
+            let f = self.lock();
+            (
+                f.skill.clone(),
+                stale_by_name(stale_frames, &f.frame_names, shared),
+            )
+        };
         ReproducerStatus {
             robot: self.config.robot.clone(),
-            skill: self.skill(),
+            skill,
             state: ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed)),
             model_version: shared.status_version.load(Ordering::Relaxed),
             running: shared.running.load(Ordering::Relaxed),
             t: f64::from_bits(shared.status_t.load(Ordering::Relaxed)),
             time_scale: f64::from_bits(shared.time_scale.load(Ordering::Relaxed)),
             ticks: shared.status_ticks.load(Ordering::Relaxed),
-            stale_frames: shared.status_stale.load(Ordering::Relaxed),
+            stale_frames,
+            stale,
+            effector: self.config.core.effector as u64,
             refused_models: self.drops.snapshot().refused_models,
             refused_poses: self.refused_poses.load(Ordering::Relaxed)
                 + shared.frames_refused.load(Ordering::Relaxed),
@@ -376,10 +429,37 @@ impl Follow {
         }
     }
 
+    /// The names of the frames of bits `mask` in the model handed to the loop last.
+    pub fn stale_names(&self, mask: u64) -> Vec<String> {
+        let f = self.lock();
+        let named = f
+            .frame_names
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j < 64 && mask & (1 << j) != 0)
+            .map(|(_, n)| n.clone());
+        named.collect()
+    }
+
     /// Whether no model of the followed skill was accepted yet.
     pub fn has_no_model(&self) -> bool {
         self.version.load(Ordering::Relaxed) == 0
     }
+}
+
+/// The frames of bits `stale_frames` by name, with the age of their latest good pose.
+fn stale_by_name(stale_frames: u64, names: &[String], shared: &Shared) -> Vec<StaleFrame> {
+    let now = monotonic_ns();
+    (0..names.len().min(shared.status_posed_ns.len()))
+        .filter(|j| stale_frames & (1 << j) != 0)
+        .map(|j| {
+            let posed = shared.status_posed_ns[j].load(Ordering::Relaxed);
+            StaleFrame {
+                name: names[j].clone(),
+                age_s: (posed != 0).then(|| now.saturating_sub(posed) as f64 / 1e9),
+            }
+        })
+        .collect()
 }
 
 /// Asks for the latest model once; the first reply is read only within `limit`.

@@ -15,14 +15,14 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use skillspring_proto::link::{encoding, payload};
 use skillspring_proto::wire::*;
-use skillspring_reproducer::core::Shared;
+use skillspring_reproducer::core::{Shared, Transition};
 use skillspring_reproducer::guard::DropCounts;
 use skillspring_reproducer::handover::Ring;
 use skillspring_reproducer::rt::{self, LoopConfig};
 use zenoh::Session;
 
 use crate::config::{Args, Config};
-use crate::handlers::{fetch_model, Follow};
+use crate::handlers::{fetch_model, AfterLoop, Follow};
 
 // jemalloc, not glibc's malloc: its arenas grew the resident memory of a flat heap (README, "Soak").
 #[global_allocator]
@@ -70,9 +70,11 @@ async fn run(config: Config) -> Result<(), String> {
 
     let _inputs = declare_inputs(&session, &shared, &follow).await?;
     let _control = declare_control(&session, &shared, &follow).await?;
+    // One token per effector driven: a client counts the replies to wait for by them.
+    let effector = follow.config().core.effector as u64;
     let _token = session
         .liveliness()
-        .declare_token(keys.alive("reproducer", &robot))
+        .declare_token(keys.alive_reproducer(&robot, effector))
         .await
         .map_err(err)?;
 
@@ -238,6 +240,10 @@ async fn declare_control(
         .callback(move |query| {
             let key = query.key_expr().as_str().to_string();
             let applied = f.drops.answer(&key, || f.control(&s, &query));
+            if matches!(applied, Ok(AfterLoop::NotAddressed)) {
+                // Another effector's request: dropping the query finalises it unanswered.
+                return;
+            }
             let (s, f) = (Arc::clone(&s), Arc::clone(&f));
             handle.spawn(async move {
                 let reply = match applied {
@@ -294,6 +300,9 @@ async fn publish_until_signal(
             return Ok(());
         }
         drop(shared.retired.take());
+        while let Some(change) = shared.transitions.pop() {
+            log_transition(&change, follow);
+        }
         if Instant::now() >= next_report {
             next_report += MINUTE;
             let now = follow.drops.snapshot();
@@ -335,6 +344,38 @@ async fn publish_until_signal(
                 .await;
         }
     }
+}
+
+/// One change of lifecycle state, once, with its cause (what the loop's situation was).
+fn log_transition(c: &Transition, follow: &Follow) {
+    use skillspring_proto::lifecycle::ReproducerState::*;
+    let stale = || follow.stale_names(c.stale).join(", ");
+    let cause = match (c.from, c.to) {
+        (_, Idle) => {
+            "no model of the followed skill (none yet, or a SelectSkill dropped the old one)"
+                .to_string()
+        }
+        (Idle, Ready) => format!(
+            "model version {} loaded; waiting for a Start",
+            c.model_version
+        ),
+        (_, Ready) => "a new model, not started".to_string(),
+        (_, WaitingForFrames) => format!("started; waiting for fresh poses of: {}", stale()),
+        (HoldingStale, Running) => "fresh poses again: the motion resumes".to_string(),
+        (_, Running) => "started, every frame has a fresh pose".to_string(),
+        (_, HoldingStale) => format!("stale frames while running: {}", stale()),
+        (_, Stopped) => "an operator's Stop or Reset (see the control request above)".to_string(),
+        (_, Done) => "the motion's end reached: the final attractor holds".to_string(),
+    };
+    tracing::info!(
+        robot = %follow.config().robot,
+        effector = follow.config().core.effector,
+        from = %c.from,
+        to = %c.to,
+        t = c.t,
+        model_version = c.model_version,
+        "lifecycle: {cause}"
+    );
 }
 
 /// The exit line: the loop's figures and every count of what was dropped or refused.
