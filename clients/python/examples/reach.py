@@ -13,7 +13,8 @@
     python examples/reach.py --connect tcp/HOST:7447 --robot arm --out figures/
 
 With --spawn it starts skillspring-trainer, -joint-sim and -reproducer on free loopback ports
-(binaries from --bin-dir, default target/release of this repository) and stops them at the end.
+(skillspring.spawn; binaries from --bin-dir, default target/release of this repository) and
+stops them at the end.
 Otherwise a trainer must answer at --connect, and a reproducer of --robot follow --skill
 (`skillspring-reproducer --robot arm --skill reach-example`), with a joint-control process.
 """
@@ -21,13 +22,7 @@ Otherwise a trainer must answer at --connect, and a reproducer of --robot follow
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
-import signal
-import socket
-import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -67,46 +62,9 @@ def make_demos(rng: np.random.Generator, count: int = 8, n: int = 200, dt: float
     return ss.Demos(dt, ["start", "goal"], demos)
 
 
-class Services:
-    """skillspring-trainer, -joint-sim and -reproducer on free loopback ports (for --spawn)."""
-
-    def __init__(self, bin_dir: Path, skill: str, robot: str, start: np.ndarray, work: Path):
-        self.bin_dir, self.skill, self.robot, self.start, self.work = bin_dir, skill, robot, start, work
-        self.procs: list[subprocess.Popen] = []
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-        self.iox = f"ssex{os.getpid()}_"
-
-    def spawn(self, name: str, *args: str) -> None:
-        path = self.bin_dir / name
-        if not path.exists():
-            sys.exit(f"{path} not found: build with `cargo build --release --workspace` or give --bin-dir")
-        log = open(self.work / f"{name}.log", "ab")
-        self.procs.append(subprocess.Popen([str(path), *args], stdout=subprocess.DEVNULL, stderr=log))
-
-    def start_trainer(self) -> None:
-        self.spawn("skillspring-trainer", "--listen", self.endpoint, "--data-dir", str(self.work / "data"))
-
-    def start_robot(self) -> None:
-        self.spawn("skillspring-joint-sim", "--robot", self.robot, "--iox-prefix", self.iox,
-                   "--start", ",".join(f"{v:.6f}" for v in self.start), "--connect", self.endpoint)  # fmt: skip
-        self.spawn("skillspring-reproducer", "--robot", self.robot, "--skill", self.skill,
-                   "--iox-prefix", self.iox, "--connect", self.endpoint)  # fmt: skip
-
-    def stop(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-
-
 def wait_for(what: str, check, timeout: float):
-    """Polls ``check`` until it gives a truthy value (bounded by ``timeout`` seconds)."""
+    """Polls ``check`` until it gives a truthy value (bounded by ``timeout`` seconds), e.g. a
+    reproducer that has fetched the newest model."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:
@@ -146,14 +104,11 @@ def main(argv=None) -> int:
     start = np.array([-0.05, 0.12, 0.04])
     situation = [(np.eye(3), start), (rot_z(0.55), np.array([0.66, -0.2, 0.18]))]
 
-    work = Path(tempfile.mkdtemp(prefix="skillspring-example-"))
-    services = Services(args.bin_dir, args.skill, args.robot, start, work) if args.spawn else None
+    # A trainer on a free loopback port, answering (the robot joins it once there is a model).
+    services = _spawn(ss.spawn, bin_dir=args.bin_dir) if args.spawn else None
     try:
-        if services:
-            services.start_trainer()
         endpoint = services.endpoint if services else args.connect
         with ss.Client(endpoint, timeout=10) as client:
-            wait_for("the trainer", lambda: _serving(client), 20)
             for d in demos.demos:
                 client.add_demo(args.skill, d.x, frames=dict(zip(demos.frame_names, d.frames)), dt=demos.dt)
             # Five Gaussians for eight demos; with fewer demos than that per Gaussian, products
@@ -167,7 +122,8 @@ def main(argv=None) -> int:
             print(f"plan: ends {np.linalg.norm(plan.x[-1] - situation[1][1]) * 1000:.1f} mm from the new goal")
 
             if services:
-                services.start_robot()
+                _spawn(services.start_robot, args.robot, start=start)
+                _spawn(services.start_reproducer, args.robot, args.skill)
             control = client.reproducer(args.robot)
             wait_for("the reproducer's model", lambda: control.status().model_version >= model.version, 20)
             stop = threading.Event()
@@ -211,7 +167,6 @@ def main(argv=None) -> int:
     finally:
         if services:
             services.stop()
-        shutil.rmtree(work, ignore_errors=True)
     return 0
 
 
@@ -224,13 +179,12 @@ def figures(out: Path, plan, model, demos, situation, live, pushed_at: float) ->
     return paths
 
 
-def _serving(client: ss.Client) -> bool:
-    """The trainer answers (a skill that does not exist is a NotFound answer)."""
+def _spawn(begin, *args, **kwargs):
+    """``begin(*args, **kwargs)``, one of skillspring.spawn's; its failure ends the example."""
     try:
-        client.demos("probe")
-    except ss.NotFound:
-        pass
-    return True
+        return begin(*args, **kwargs)
+    except ss.SpawnFailed as e:
+        sys.exit(f"--spawn: {e}")
 
 
 if __name__ == "__main__":

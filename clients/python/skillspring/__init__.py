@@ -35,12 +35,14 @@ from .errors import (
     ProtocolError,
     ServiceError,
     SkillspringError,
+    SpawnFailed,
     TooLarge,
     TrainingFailed,
     Unavailable,
 )
 from .keys import Keys
 from .record import NoSamples, PoseSource, RecordingRefused
+from .spawn import Services, spawn
 from .wire import JobState, JobStatus, LoopStats, ReproducerState, ReproducerStatus, TrainingSettings
 
 __version__ = "0.1.0"
@@ -49,7 +51,7 @@ __all__ = [
     "BadRequest", "Client", "Conflict", "ConnectionFailed", "Demo", "Demos", "Frame",
     "InternalError", "InvalidInput", "Job", "JobState", "JobStatus", "Keys", "LoopStats",
     "Model", "NoReply", "NoSamples", "NotFound", "PoseSource", "ProtocolError", "Reproduction", "ReproducerControl",
-    "RecordingRefused", "ReproducerState", "ReproducerStatus", "ServiceError", "SkillspringError", "Subscription", "Telemetry",
+    "RecordingRefused", "ReproducerState", "ReproducerStatus", "ServiceError", "Services", "SkillspringError", "SpawnFailed", "Subscription", "Telemetry",
     "TooLarge", "TrainingFailed", "TrainingSettings", "Unavailable", "load_demos",
-    "rotation_from_quaternion", "save_demos", "save_frames",
+    "rotation_from_quaternion", "save_demos", "save_frames", "spawn",
 ]  # fmt: skip

@@ -16,6 +16,14 @@ class ConnectionFailed(SkillspringError, ConnectionError):
     """The zenoh session could not be opened (e.g. an endpoint zenoh cannot parse or resolve)."""
 
 
+class SpawnFailed(SkillspringError, RuntimeError):
+    """A service started by :func:`skillspring.spawn` was not found, exited or did not answer
+    (the message ends with its log's last lines). From :func:`skillspring.spawn`,
+    ``services`` is the group it stopped (its logs stay in ``services.work``)."""
+
+    services = None
+
+
 class ProtocolError(SkillspringError):
     """A payload did not decode as the message it should be (see proto/WIRE.md)."""
 

@@ -1,6 +1,7 @@
 """The real services for the client's tests: skillspring-trainer, -reproducer and -joint-sim,
 built by the README's test command (``deploy/test.sh``), started as separate processes on free
-loopback ports, each test module with its own data directory and iceoryx2 prefix."""
+loopback ports (``skillspring.spawn``, or ``Service`` for a test that needs its own flags),
+each test module with its own data directory and iceoryx2 prefix."""
 
 from __future__ import annotations
 
@@ -85,24 +86,18 @@ def wait_until(check, timeout: float, what: str):
 
 @pytest.fixture(scope="session")
 def trainer(tmp_path_factory):
-    """A trainer on a free loopback port; yields (service, endpoint)."""
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    dir = tmp_path_factory.mktemp("trainer")
-    svc = Service("skillspring-trainer", ["--listen", endpoint, "--data-dir", str(dir / "data")], dir / "trainer.log")
-    with ss.Client(endpoint, timeout=1.0) as c:
-
-        def serving():
-            try:
-                c.demos("none-yet")
-            except ss.NotFound:
-                return True
-
-        wait_until(serving, 20, "the trainer did not answer")
-    svc.endpoint = endpoint
-    yield svc
-    code = svc.stop()
-    assert code == 0, f"the trainer exited with {code}:\n{svc.log_text()[-3000:]}"
+    """A trainer on a free loopback port, started by ``skillspring.spawn`` (it answered a demo
+    list); yields its :class:`~skillspring.Services` (``.endpoint``)."""
+    binary("skillspring-trainer")
+    services = ss.Services(bin_dir=BIN, work=tmp_path_factory.mktemp("trainer"))
+    try:
+        services.start_trainer()
+    except BaseException:
+        services.stop()
+        raise
+    yield services
+    codes = services.stop()
+    assert codes == {"trainer": 0}, f"the trainer exited with {codes}:\n{services.processes['trainer'].log_text()}"
 
 
 @pytest.fixture

@@ -6,14 +6,13 @@ goal the client streamed."""
 
 from __future__ import annotations
 
-import os
 import subprocess
 import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import BIN, Service, wait_until
+from conftest import BIN, wait_until
 
 import skillspring as ss
 
@@ -31,14 +30,18 @@ def robot(trainer, tmp_path_factory):
         c.add_demos("reach3", ss.load_demos(demos))
         model = c.train("reach3", components=4, progress=False)
     start = np.array([0.02, -0.03, 0.01])
-    iox = f"sspy{os.getpid()}_"
-    joint = Service("skillspring-joint-sim", ["--robot", ROBOT, "--iox-prefix", iox, "--start", ",".join(map(str, start)),
-                    "--connect", trainer.endpoint], dir / "joint.log")  # fmt: skip
-    repro = Service("skillspring-reproducer", ["--robot", ROBOT, "--skill", "reach3", "--iox-prefix", iox,
-                    "--connect", trainer.endpoint], dir / "reproducer.log")  # fmt: skip
-    yield {"model": model, "start": start, "joint": joint, "reproducer": repro}
-    codes = (repro.stop(), joint.stop())
-    assert codes == (0, 0), f"exit codes {codes}\n{repro.log_text()[-2000:]}\n{joint.log_text()[-2000:]}"
+    # joint-sim and a reproducer joining the trainer, on an iceoryx2 prefix of their own.
+    services = ss.Services(connect=trainer.endpoint, bin_dir=BIN, work=dir)
+    try:
+        services.start_robot(ROBOT, start=start)
+        services.start_reproducer(ROBOT, "reach3")
+    except BaseException:
+        services.stop()
+        raise
+    yield {"model": model, "start": start}
+    codes = services.stop()
+    logs = "\n".join(p.log_text(2000) for p in services.processes.values())
+    assert set(codes.values()) == {0}, f"exit codes {codes}\n{logs}"
 
 
 def goal_pose():

@@ -11,14 +11,12 @@ prefix of this test's own; every wait is bounded."""
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import time
 
 import pytest
 import zenoh
-from conftest import BIN, Service, wait_until
+from conftest import BIN, wait_until
 
 import skillspring as ss
 from skillspring import ReproducerState, wire
@@ -80,16 +78,12 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
         for seed, skill in enumerate(SKILLS, start=21):
             train(c, skill, seed, tmp_path)
 
-    iox = f"ss2arm{os.getpid()}_{time.monotonic_ns() % 1_000_000}_"
-    services: list[Service] = []
+    # One joint-sim with two effectors and a reproducer per arm, joining the trainer.
+    services = ss.Services(connect=trainer.endpoint, bin_dir=BIN, work=tmp_path)
     try:
-        services.append(Service("skillspring-joint-sim", ["--robot", ROBOT, "--effectors", "2", "--iox-prefix", iox,
-                                "--start", "0.02,-0.03,0.01", "--start", "0.3,0.2,0.1", "--pose-rate", "0",
-                                "--connect", trainer.endpoint], tmp_path / "joint.log"))  # fmt: skip
+        services.start_robot(ROBOT, "--pose-rate", "0", effectors=2, start=[[0.02, -0.03, 0.01], [0.3, 0.2, 0.1]])
         for effector, skill in enumerate(SKILLS):
-            services.append(Service("skillspring-reproducer", ["--robot", ROBOT, "--effector", str(effector),
-                                    "--skill", skill, "--iox-prefix", iox, "--connect", trainer.endpoint],
-                                    tmp_path / f"reproducer{effector}.log"))  # fmt: skip
+            services.start_reproducer(ROBOT, skill, effector=effector)
 
         with ss.Client(trainer.endpoint, timeout=5) as c:
             control = c.reproducer(ROBOT)
@@ -166,6 +160,6 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
                 c.reproducer("nobody").stop(timeout=1)
             assert time.monotonic() - begun < 1 + 5
     finally:
-        codes = [s.stop(sig=signal.SIGINT) for s in reversed(services)]
-    logs = "\n".join(f"--- {s.name} ---\n{s.log_text()[-1500:]}" for s in services)
-    assert codes == [0] * len(services), f"exit codes {codes}\n{logs}"
+        codes = services.stop()
+    logs = "\n".join(f"--- {name} ---\n{p.log_text(1500)}" for name, p in services.processes.items())
+    assert set(codes.values()) == {0} and len(codes) == 3, f"exit codes {codes}\n{logs}"

@@ -29,10 +29,7 @@ import argparse
 import dataclasses
 import itertools
 import json
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -69,27 +66,12 @@ def parser(description: str) -> argparse.ArgumentParser:
     return p
 
 
-class Trainer:
-    """skillspring-trainer on a free loopback port (for --spawn)."""
-
-    def __init__(self, bin_dir: Path, work: Path):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-        path = bin_dir / "skillspring-trainer"
-        if not path.exists():
-            sys.exit(f"{path} not found: build with `cargo build --release --workspace` or give --bin-dir")
-        log = open(work / "trainer.log", "ab")
-        self.proc = subprocess.Popen([str(path), "--listen", self.endpoint, "--data-dir", str(work / "data")],
-                                     stdout=subprocess.DEVNULL, stderr=log)  # fmt: skip
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+def spawn_trainer(bin_dir: Path, work: Path) -> ss.Services:
+    """skillspring-trainer on a free loopback port, answering (for --spawn: skillspring.spawn)."""
+    try:
+        return ss.spawn(bin_dir=bin_dir, work=work / "trainer")
+    except ss.SpawnFailed as e:
+        sys.exit(f"--spawn: {e}")
 
 
 def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None = None) -> ss.Demos:
@@ -101,19 +83,6 @@ def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int |
     if run.returncode != 0:
         sys.exit(f"skill synth failed: {run.stderr.strip()}")
     return ss.load_demos(out)
-
-
-def wait_for_trainer(client: ss.Client, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            client.demos("probe")
-            return
-        except ss.NotFound:
-            return
-        except ss.NoReply:
-            time.sleep(0.1)
-    sys.exit("timed out waiting for the trainer")
 
 
 def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: int, **train) -> dict:
@@ -145,59 +114,45 @@ def moving(frame, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 class Robot:
     """skillspring-joint-sim with two effectors and a skillspring-reproducer per arm (for
-    --live), members of the trainer's zenoh network on free loopback ports, on an iceoryx2
-    prefix of their own; stopped with SIGINT."""
+    --live), members of the trainer's zenoh network (skillspring.spawn: loopback, an iceoryx2
+    prefix of their own), each answering once started; stopped with SIGINT, the reproducers
+    first (the joint side holds without commands)."""
 
     def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str):
-        self.bin_dir, self.work, self.endpoint, self.name = bin_dir, work, endpoint, name
-        self.iox = f"ssp{os.getpid()}{name}_"
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.name = name
+        self.services = ss.Services(connect=endpoint, bin_dir=bin_dir, work=work / name)
 
-    def spawn(self, label: str, binary: str, *args: str) -> None:
-        path = self.bin_dir / binary
-        if not path.exists():
-            sys.exit(f"{path} not found: build with `cargo build --release --workspace` or give --bin-dir")
-        log = open(self.work / f"{self.name}-{label}.log", "ab")
-        self.procs[label] = subprocess.Popen([str(path), *args, "--iox-prefix", self.iox, "--connect", self.endpoint],
-                                             stdout=log, stderr=log)  # fmt: skip
+    def _start(self, begin, *args, **kwargs) -> None:
+        try:
+            begin(*args, **kwargs)
+        except ss.SpawnFailed as e:
+            sys.exit(f"{self.name}: {e}")
 
     def start_joint_sim(self, starts, wrists: list) -> None:
         """``wrists``: per effector, its orientations (quaternions) at times (s) on the skill's
         clock, the first at 0."""
         keys = [{"t": t, "effector": e, "orientation": list(q)} for e, w in enumerate(wrists) for t, q in w[1:]]
-        script = self.work / f"{self.name}-wrists.json"
+        script = self.services.work / "wrists.json"
         script.write_text(json.dumps(keys))
-        self.spawn("joint-sim", "skillspring-joint-sim", "--robot", self.name, "--effectors", str(len(starts)),
-                   *[a for x in starts for a in ("--start", ",".join(f"{v:.6f}" for v in x))],
-                   *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
-                   "--wrist", str(script), "--wrist-clock", "drive",
-                   "--pose-rate", str(POSE_RATE))  # fmt: skip
+        self._start(self.services.start_robot, self.name,
+                    *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
+                    "--wrist", str(script), "--wrist-clock", "drive", "--pose-rate", str(POSE_RATE),
+                    effectors=len(starts), start=[[round(float(v), 6) for v in x] for x in starts])  # fmt: skip
 
     def start_arm(self, arm: str, skill: str, frames: dict, input_frame: str | None) -> None:
         """The arm's reproducer: it drives effector ``ARMS.index(arm)`` and starts by itself once
         its model is in and every frame is posed."""
-        args = ["--robot", self.name, "--skill", skill, "--effector", str(ARMS.index(arm)), "--autostart"]
-        args += [a for name, source in frames.items() for a in ("--frame", f"{name}={source}")]
+        args = ["--autostart", *[a for name, source in frames.items() for a in ("--frame", f"{name}={source}")]]
         args += ["--input-frame", input_frame] if input_frame else []
-        self.spawn(f"reproducer-{arm}", "skillspring-reproducer", *args)
+        self._start(self.services.start_reproducer, self.name, skill, *args, effector=ARMS.index(arm),
+                    name=f"reproducer-{arm}")  # fmt: skip
 
     def check(self) -> None:
         """Every process still runs; one that exited fails the run, with its log's end."""
-        for label, p in self.procs.items():
-            if p.poll() is not None:
-                log = (self.work / f"{self.name}-{label}.log").read_text(errors="replace").strip().splitlines()
-                sys.exit(f"{label} ({self.name}) exited with {p.returncode}: " + " | ".join(log[-3:]))
+        self._start(self.services.check)
 
     def stop(self) -> None:
-        """The reproducers first (the joint side holds without commands), then joint-sim."""
-        for p in reversed(list(self.procs.values())):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        self.services.stop()
 
 
 @dataclasses.dataclass
@@ -471,11 +426,10 @@ def main(description: str, task: str, components: int, figures, argv=None, figur
         p.error(why)
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f"skillspring-paper-{task}-"))
-    trainer = Trainer(args.bin_dir, work) if args.spawn else None
+    trainer = spawn_trainer(args.bin_dir, work) if args.spawn else None
     try:
         # The trainer serves the reproducers their models during the live run.
         with ss.Client(trainer.endpoint if trainer else args.connect, timeout=30) as client:
-            wait_for_trainer(client)
             arms = learn_and_plan(args, client, work, task, components, **train)
             print(f"{task} figures: {json.dumps(figures(arms))}")
             paths = [figure(task, arms, args.out, **(figure_options(arms) if figure_options else {}))]

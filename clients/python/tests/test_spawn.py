@@ -1,0 +1,75 @@
+"""``skillspring.spawn`` starts the trainer, a robot (joint-sim) and a reproducer on loopback,
+each answering, and stops them all; a start that fails leaves no process behind, and one that
+ignores SIGINT is killed."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+from conftest import BIN, binary
+
+import skillspring as ss
+
+
+def alive(pid: int) -> bool:
+    """The process runs (a zombie, exited but not reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_spawn_starts_a_trainer_a_robot_and_a_reproducer_that_answer_and_stops_them_all(tmp_path):
+    binary("skillspring-reproducer")
+    begun = time.monotonic()
+    with ss.spawn(robot="spawned", skills=["reach"], start=[0.1, 0.0, 0.2], bin_dir=BIN) as services:
+        print(f"spawn: three services up in {time.monotonic() - begun:.2f} s")
+        assert sorted(services.processes) == ["joint-sim-spawned", "reproducer-spawned-0", "trainer"]
+        pids = [p.proc.pid for p in services.processes.values()]
+        assert all(alive(pid) for pid in pids)
+        work = services.work
+        with services.client(timeout=5) as c:
+            with pytest.raises(ss.NotFound):  # the trainer answers: no demos of this skill
+                c.demos("reach")
+            status = c.reproducer("spawned").status()
+            assert (status.robot, status.skill, status.state) == ("spawned", "reach", ss.ReproducerState.Idle)
+            c.push("spawned", [0.0, 0.0, 1.0], 0.01)  # joint-sim takes it (a refusal would raise)
+            with pytest.raises(ss.BadRequest, match="effector"):
+                c.push("spawned", [0.0, 0.0, 1.0], 0.01, effector=1)  # it has one hand
+    assert not any(alive(pid) for pid in pids), [p for p in services.processes.values()]
+    assert {p.proc.returncode for p in services.processes.values()} == {0}
+    assert not work.exists(), "the work directory spawn made is removed after a clean stop"
+
+
+def test_a_failed_start_stops_what_was_started_and_a_process_deaf_to_sigint_is_killed(tmp_path):
+    """A reproducer that never answers (it ignores SIGINT and sleeps): spawn raises
+    SpawnFailed after its timeout, and the trainer and joint-sim it started are gone too."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name in ("skillspring-trainer", "skillspring-joint-sim"):
+        os.symlink(binary(name), bin_dir / name)
+    deaf = bin_dir / "skillspring-reproducer"
+    deaf.write_text("#!/bin/sh\necho deaf reproducer: $@\ntrap '' INT\nexec sleep 60\n")
+    deaf.chmod(0o755)
+    work = tmp_path / "work"
+    begun = time.monotonic()
+    with pytest.raises(ss.SpawnFailed, match="reproducer-deaf-0: the reproducer of `deaf`.*did not answer") as failed:
+        ss.spawn(robot="deaf", skills=["reach"], bin_dir=bin_dir, work=work, timeout=2, stop_timeout=0.5)
+    print(f"spawn failed after {time.monotonic() - begun:.2f} s: {failed.value}")
+    assert "deaf reproducer: --robot deaf" in str(failed.value)  # the log's end is in the message
+    services = failed.value.services
+    assert sorted(services.processes) == ["joint-sim-deaf", "reproducer-deaf-0", "trainer"]
+    assert not any(alive(p.proc.pid) for p in services.processes.values())
+    codes = {name: p.proc.returncode for name, p in services.processes.items()}
+    assert codes == {"trainer": 0, "joint-sim-deaf": 0, "reproducer-deaf-0": -9}, codes
+    assert (work / "reproducer-deaf-0.log").exists(), "a failed group keeps its logs"
+
+
+def test_missing_binaries_are_named(tmp_path):
+    with pytest.raises(ss.SpawnFailed, match=f"skillspring-trainer not found in {tmp_path}"):
+        ss.spawn(bin_dir=tmp_path)
+    with pytest.raises(ss.InvalidInput, match="need a robot"):
+        ss.spawn(skills=["reach"], bin_dir=BIN)
