@@ -37,6 +37,9 @@ from .record import record as _record
 
 R = TypeVar("R", bound=wire.Message)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# How long a query that reached nobody is sent again (seconds, at most the call's timeout): as
+# `skill` waits for the trainer's declarations (clients/cli/src/remote/mod.rs).
+DISCOVERY = 3.0
 
 
 def _enum(kind, value, what: str):
@@ -57,6 +60,11 @@ class Client:
     zenoh configuration file as it is. Without a file, multicast scouting is off. The session
     also listens on an ephemeral loopback port (``listen``) so that peers such as a
     reproducer, which the trainer tells us about, can reach us directly.
+
+    With endpoints to connect to, ``Client()`` waits until one of them is linked (a zenoh peer
+    or router), at most ``timeout``, and raises :class:`~skillspring.errors.ConnectionFailed`
+    otherwise (e.g. ``Client("tcp/127.0.0.1:1")``). With a configuration file and no
+    ``connect``, it does not wait: the file may as well wait for peers to come.
     """
 
     def __init__(
@@ -69,6 +77,7 @@ class Client:
         listen: Sequence[str] | None = ("tcp/127.0.0.1:0",),
         timeout: float = 10.0,
     ):
+        begun = time.monotonic()
         self.keys = Keys(prefix)
         if not (timeout > 0 and math.isfinite(timeout)):
             raise InvalidInput(f"timeout must be a positive number of seconds, got {timeout}")
@@ -84,6 +93,9 @@ class Client:
         else:
             config = zenoh.Config()
             config.insert_json5("scouting/multicast/enabled", "false")
+            # An endpoint not up yet (a trainer starting) is tried again within 250 ms, then
+            # every second at most, as the services do (proto/src/link.rs: RETRY).
+            config.insert_json5("connect/retry", "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }")
             config.insert_json5("mode", json.dumps(mode))
             self.endpoints = _list(connect)
             listen = list(listen or []) if mode == "peer" else []
@@ -99,6 +111,26 @@ class Client:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self._closed = False
+        if self.endpoints:
+            self._await_link(begun + self.timeout)
+
+    def _await_link(self, deadline: float) -> None:
+        """Returns once the session is linked to a peer or a router; else, at ``deadline``,
+        closes it and raises ConnectionFailed. zenoh opens a peer session whose endpoints do
+        not answer without an error, and goes on trying them in the background."""
+        pause = 0.001
+        while True:
+            info = self.session.info
+            if info.peers_zid() or info.routers_zid():
+                return
+            if time.monotonic() >= deadline:
+                self.close()
+                raise ConnectionFailed(
+                    f"nothing answered at {', '.join(self.endpoints)} within {self.timeout:g} s: is the "
+                    "trainer (or router) running there, and is the endpoint right?"
+                )
+            time.sleep(pause)
+            pause = min(2 * pause, 0.05)
 
     # ---- lifetime ----
 
@@ -124,12 +156,35 @@ class Client:
         """Sends one query; its replies, as zenoh hands them (the iterator ends at ``timeout``).
         ``every``: to every queryable on ``key``, each one's reply (target ALL, consolidation
         NONE), the iterator ending once all have answered; else zenoh's defaults (target best
-        matching, consolidation auto), of which ``_get`` reads the first reply."""
+        matching, consolidation auto), of which ``_get`` reads the first reply.
+
+        A query that ends before its timeout without a reply reached nobody: the answerer's
+        declaration has not reached this session yet (a reproducer or joint-sim is linked a few
+        milliseconds after the trainer, once the trainer has told us about it), or a router's
+        access control dropped it. It is sent again, 5 ms later, then at doubling pauses up to
+        100 ms, for at most ``DISCOVERY`` (and ``timeout``): nobody received it, so sending it
+        again repeats nothing."""
         selector = f"{key}?{parameters}" if parameters else key
         kwargs = {} if payload is None else {"payload": payload, "encoding": zenoh.Encoding(encoding)}
         if every:
             kwargs.update(target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE)
-        return self.session.get(selector, timeout=timeout, **kwargs)
+        begun = time.monotonic()
+        deadline, discovery = begun + timeout, begun + min(timeout, DISCOVERY)
+        pause = 0.005
+        while True:
+            sent = time.monotonic()
+            left = max(deadline - sent, 0.001)
+            replies = iter(self.session.get(selector, timeout=left, **kwargs))
+            first = next(replies, None)
+            if first is not None:
+                yield first
+                yield from replies
+                return
+            now = time.monotonic()
+            if now - sent >= 0.9 * left or now + pause >= discovery:  # it waited its timeout out, or no time is left
+                return
+            time.sleep(pause)
+            pause = min(2 * pause, 0.1)
 
     def _get(self, key: str, payload: bytes | None, encoding: str | None, parameters: str, timeout: float | None):
         """One query: the first reply (``ok`` sample or ``err``), or NoReply after ``timeout``."""

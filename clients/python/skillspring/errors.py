@@ -13,7 +13,8 @@ class InvalidInput(SkillspringError, ValueError):
 
 
 class ConnectionFailed(SkillspringError, ConnectionError):
-    """The zenoh session could not be opened (e.g. an endpoint zenoh cannot parse or resolve)."""
+    """The zenoh session could not be opened (e.g. an endpoint zenoh cannot parse or resolve),
+    or none of the endpoints given to connect to answered within the client's timeout."""
 
 
 class SpawnFailed(SkillspringError, RuntimeError):

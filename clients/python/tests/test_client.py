@@ -272,13 +272,17 @@ def test_reproduce_equals_skill_reproduce(client, synth, tmp_path):
         client.reproduce("plan", frames, x0, steps=1_000_000, samples=100)
 
 
-def test_service_not_running_gives_a_clear_error_within_the_timeout():
+def test_service_not_running_gives_a_clear_error_within_the_timeout(trainer):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with ss.Client(endpoint, timeout=1.5) as c:
-        for call in (lambda: c.demos("reach"), lambda: c.model("reach"),
-                     lambda: c.reproducer("arm").status(), lambda: c.train("reach", 3)):  # fmt: skip
+    begun = time.monotonic()
+    with pytest.raises(ss.ConnectionFailed, match=f"nothing answered at {endpoint} within 1.5 s"):
+        ss.Client(endpoint, timeout=1.5)
+    assert time.monotonic() - begun < 1.5 + 5.0
+    # Linked to the trainer, but no robot answers.
+    with ss.Client(trainer.endpoint, timeout=1.5) as c:
+        for call in (lambda: c.reproducer("arm").status(), lambda: c.push("arm", [0, 0, 1], 0.1)):
             begun = time.monotonic()
-            with pytest.raises(ss.NoReply, match=f"no reply on .* within 1.5 s: is the service running and reachable at {endpoint}"):
+            with pytest.raises(ss.NoReply, match=f"no reply on .* within 1.5 s: is the service running and reachable at {trainer.endpoint}"):
                 call()
             # Bounded by the timeout (plus slack for a loaded machine), not hanging.
             assert time.monotonic() - begun < 1.5 + 5.0
@@ -290,8 +294,7 @@ def test_publish_frame_stamps_its_capture_time():
     """No service needed: the client's own session hears its publications."""
     from skillspring import wire
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with ss.Client(endpoint, timeout=1.0) as c:
+    with ss.Client(None, timeout=1.0) as c:
         heard = []
         key = c.keys.frame("reach", "goal")
         sub = c.session.declare_subscriber(key, lambda s: heard.append((str(s.encoding), s.payload.to_bytes())))
@@ -344,7 +347,7 @@ def test_the_key_prefix_separates_deployments(tmp_path):
     svc = Service("skillspring-trainer", ["--listen", endpoint, "--data-dir", str(tmp_path / "d"), "--prefix", "lab/cell2"],
                   tmp_path / "t.log")  # fmt: skip
     try:
-        with ss.Client(endpoint, prefix="lab/cell2", timeout=1.0) as lab:
+        with ss.Client(endpoint, prefix="lab/cell2", timeout=20.0) as lab:  # waits for the trainer's port
 
             def answered():
                 try:
