@@ -22,7 +22,7 @@ import numpy as np
 import zenoh
 
 from . import wire
-from .data import Demo, Demos, Frame, Model, Reproduction, Telemetry, _array
+from .data import Demo, Demos, Frame, Model, Reproduction, Telemetry, _array, frame_dim, frames_in_order
 from .errors import (
     ConnectionFailed,
     InvalidInput,
@@ -111,6 +111,7 @@ class Client:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()
         self._closed = False
+        self._frame_order: dict[str, list[str]] = {}  # each skill's frame names, as its demos have them
         if self.endpoints:
             self._await_link(begun + self.timeout)
 
@@ -266,27 +267,43 @@ class Client:
         ``x`` (N, D) positions; ``dx``, ``ddx`` (N, D) if measured (else derived); ``t`` (N,)
         time stamps (default ``n * dt``); ``input`` (N, U) task variables for task-input skills.
         ``frames``: one ``(A, b)`` or :class:`Frame` per candidate frame, ``A`` (D, D) or
-        (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them.
-        ``dt`` and ``frame_names`` default to the skill's; the first demo of a skill needs them.
+        (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them, put
+        in the skill's frame order whatever its own (asked of the trainer once per skill; a
+        name the skill does not have, or one missing, is refused naming it). ``dt`` and
+        ``frame_names`` default to the skill's; the first demo of a skill needs them.
 
         The upload carries ``request_id`` (1 to 2**64-1; a random one by default): the trainer
         answers a repeated id of the skill with the first demo's id instead of storing it
         twice. So after a timeout the upload is retried once with the same id (the wait can
         reach twice ``timeout``) before NoReply; pass your own id to retry safely later too.
         """
-        if isinstance(frames, Mapping):
-            if frame_names is not None and list(frame_names) != list(frames):
+        named = isinstance(frames, Mapping)
+        if named:
+            given = [str(n) for n in frames]
+            if frame_names is not None and sorted(map(str, frame_names)) != sorted(given):
                 raise InvalidInput("frame_names differ from the names of the frames dict")
-            frame_names, frames = list(frames), list(frames.values())
-        demo = Demo.checked(x, list(frames), dx, ddx, t, input)
-        if dt is None or frame_names is None:
+            demo = Demo.checked(x, list(frames.values()), dx, ddx, t, input, names=given)
+        else:
+            demo = Demo.checked(x, list(frames), dx, ddx, t, input)
+        known = None
+        # A dict's frames go in the skill's order: asked once per skill, then remembered.
+        order = self._frame_order.get(skill) if named else None
+        if dt is None or (order is None if named else frame_names is None):
             try:
                 known = self.demos(skill, timeout=timeout)
+                order = list(known.frame_names)
             except LookupError:
-                raise InvalidInput(
-                    f"skill `{skill}` has no demos yet: give dt and frame names (frame_names=, "
-                    "or frames as a dict) with its first demo"
-                ) from None
+                if dt is None or (frame_names is None and not named):
+                    raise InvalidInput(
+                        f"skill `{skill}` has no demos yet: give dt and frame names (frame_names=, "
+                        "or frames as a dict) with its first demo"
+                    ) from None
+        if named:
+            whose = f"skill `{skill}`'s" if order is not None else "frame_names'"
+            order = order if order is not None else list(frame_names or given)
+            demo.frames = frames_in_order(dict(zip(given, demo.frames)), order, whose)
+            frame_names = order
+        if known is not None:
             dt = known.dt if dt is None else dt
             frame_names = known.frame_names if frame_names is None else frame_names
         return self._upload(skill, demo, float(dt), list(frame_names), request_id, timeout)
@@ -305,11 +322,13 @@ class Client:
         upload = wire.DemoUpload(dt, frame_names, demo.to_wire(), int(request_id))
         key = self.keys.demo_add(skill)
         try:
-            return self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
+            added = self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
         except NoReply:
             # The demo may be stored and only its reply lost: the same request_id makes the
             # trainer answer with that demo's id rather than store it again.
-            return self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
+            added = self._ask(key, wire.DemoAdded, upload, timeout=timeout).id
+        self._frame_order[skill] = list(frame_names)  # the skill's order now
+        return added
 
     def add_demos(self, skill: str, demos: Demos, timeout: float | None = None) -> list[int]:
         """Adds every demo of a :class:`Demos` (e.g. from :func:`skillspring.load_demos`), each
@@ -467,14 +486,16 @@ class Client:
         ``samples`` stochastic reproductions. Returns a :class:`Reproduction`, with the frames'
         relevance per world axis in ``relevance_axes`` (N, P, D)."""
         x0 = _array("x0", x0, 1)
-        d = x0.size
+        model_d = None
         if isinstance(frames, Mapping):
-            names = self.model(skill, version, timeout).frame_names
-            missing = [n for n in names if n not in frames]
-            extra = [n for n in frames if n not in names]
-            if missing or extra:
-                raise InvalidInput(f"frames must be named {', '.join(names)}" + (f"; missing {', '.join(missing)}" if missing else "") + (f"; unknown {', '.join(extra)}" if extra else ""))
-            frames = [frames[n] for n in names]
+            model = self.model(skill, version, timeout)
+            frames, model_d = frames_in_order(frames, model.frame_names, "the model's"), model.dim
+        elif frame_dim(frames) not in (None, x0.size):
+            # x0 and the frames disagree on D: the model tells which one is wrong.
+            model_d = self.model(skill, version, timeout).dim
+        if model_d is not None and x0.size != model_d:
+            raise InvalidInput(f"x0 must have {model_d} numbers (the model's dimension D), got {x0.size}")
+        d = x0.size
         wire_frames = [Frame.of(f, d, f"frame {j}").to_wire() for j, f in enumerate(frames)]
         if input is None:
             u, flat = 0, np.zeros(0)

@@ -44,6 +44,51 @@ def _numbers(n: int) -> str:
     return "1 number" if n == 1 else f"{n} numbers"
 
 
+def frame_dim(frames) -> int | None:
+    """The dimension D the candidate frames give (the columns of each one's ``A``), when every
+    frame is a Frame or an ``(A, b)`` pair whose ``A`` is a matrix (or one per pose) and they
+    agree; else None (``Frame.of`` then says which frame is wrong)."""
+    dims = set()
+    for f in frames:
+        A = f.A if isinstance(f, Frame) else (f[0] if isinstance(f, (tuple, list)) and len(f) == 2 else None)
+        shape = np.shape(A) if A is not None else ()
+        if len(shape) not in (2, 3):
+            return None
+        dims.add(shape[-1])
+    return dims.pop() if len(dims) == 1 else None
+
+
+def frames_in_order(frames: typing.Mapping, names: Sequence[str], whose: str) -> list:
+    """The values of a frames dict ``{name: frame}`` in the order of ``names`` (``whose``
+    frames, e.g. "the model's"), or InvalidInput naming the missing and unknown ones."""
+    missing = [n for n in names if n not in frames]
+    unknown = [str(n) for n in frames if n not in names]
+    if missing or unknown:
+        raise InvalidInput(
+            f"{whose} frames are {', '.join(names)}"
+            + (f"; missing {', '.join(missing)}" if missing else "")
+            + (f"; unknown {', '.join(unknown)}" if unknown else "")
+        )
+    return [frames[n] for n in names]
+
+
+def _short(a, items: int = 6) -> str:
+    """A short text of an array: 3 significant digits, at most ``items`` numbers."""
+    flat = np.asarray(a, dtype=float).reshape(-1)
+    text = ", ".join(f"{v:.3g}" for v in flat[:items])
+    return f"[{text}{', ...' if flat.size > items else ''}]"
+
+
+def _names(names: Sequence[str], chars: int = 100) -> str:
+    """Names joined by commas, cut to about ``chars`` characters."""
+    out = ""
+    for j, n in enumerate(names):
+        if len(out) + len(n) > chars:
+            return f"{out}, +{len(names) - j} more" if out else f"+{len(names)} frames"
+        out = f"{out}, {n}" if out else n
+    return out
+
+
 class _WireSizes:
     """The sizes that travel beside a message's flat arrays (WIRE.md), and the arrays shaped by
     them. The sizes come from the network: each length is checked against their product, in
@@ -184,10 +229,16 @@ class Demo:
     input: np.ndarray | None = None
 
     @classmethod
-    def checked(cls, x, frames, dx=None, ddx=None, t=None, input=None) -> "Demo":
-        """A Demo with every shape and number checked (InvalidInput names the culprit)."""
+    def checked(cls, x, frames, dx=None, ddx=None, t=None, input=None, names=None) -> "Demo":
+        """A Demo with every shape and number checked (InvalidInput names the culprit; a frame
+        by its name in ``names``, else by its index)."""
         x = _array("x", x, 2)
         n, d = x.shape
+        frames_d = frame_dim(frames or [])
+        if frames_d is not None and d != frames_d:
+            # The frames' A say D: the positions are the ones to name.
+            hint = ": transposed?" if n == frames_d else f" (D = {frames_d}, as the frames' A)"
+            raise InvalidInput(f"x must be N x {frames_d} (samples x dimension), got shape {x.shape}{hint}")
         if n < 2 or d < 1:
             raise InvalidInput(f"x must be N x D with N >= 2 samples, got shape {x.shape}")
 
@@ -210,10 +261,11 @@ class Demo:
             input = rows("input", input, None)
         if frames is None or len(frames) == 0:
             raise InvalidInput("a demo needs at least one frame")
-        checked = [Frame.of(f, d, f"frame {j}") for j, f in enumerate(frames)]
+        label = [f"frame `{m}`" for m in names] if names is not None else [f"frame {j}" for j in range(len(frames))]
+        checked = [Frame.of(f, d, label[j]) for j, f in enumerate(frames)]
         for j, f in enumerate(checked):
             if f.moving and f.poses() != n:
-                raise InvalidInput(f"frame {j} moves with {f.poses()} poses but x has {n} samples")
+                raise InvalidInput(f"{label[j]} moves with {f.poses()} poses but x has {n} samples")
         return cls(x, checked, rows("dx", dx), rows("ddx", ddx), t, input)
 
     def to_wire(self) -> wire.WireDemo:
@@ -371,6 +423,13 @@ class Model:
     @property
     def components(self) -> int:
         return self.priors.size
+
+    def __repr__(self) -> str:
+        # Short: the arrays (thousands of numbers) are the fields, not the summary.
+        return (f"Model(skill={self.skill!r}, version={self.version}, K={self.components}, D={self.dim}, "
+                f"U={self.input_dim}, frames=[{_names(self.frame_names)}], input={_INPUT_NAMES.get(self.input_kind, self.input_kind)}, "
+                f"kp={self.kp:g}, dt={self.dt:g}, steps={self.steps}, iterations={self.iterations}, "
+                f"log_likelihood={self.log_likelihood:.5g})")  # fmt: skip
 
     @property
     def dim(self) -> int:
@@ -556,6 +615,12 @@ class Telemetry(wire.ReproducerTelemetry):
     axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), a bit per
     stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the ``effector``
     driven."""
+
+    def __repr__(self) -> str:
+        state = getattr(self.state, "name", self.state)
+        return (f"Telemetry(robot={self.robot!r}, skill={self.skill!r}, effector={self.effector}, state={state}, "
+                f"model_version={self.model_version}, t={self.t:.3f}, x={_short(self.x)}, "
+                f"relevance={_short(self.relevance)}, stale_frames={self.stale_frames})")  # fmt: skip
 
     @classmethod
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":

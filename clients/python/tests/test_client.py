@@ -96,7 +96,7 @@ def test_bad_demos_are_refused_with_clear_errors(client, synth):
     nan[5, 1] = np.nan
     with pytest.raises(ss.InvalidInput, match="x holds NaN"):
         client.add_demo("bad", nan, frames=frames, dt=0.01)
-    with pytest.raises(ss.InvalidInput, match="frame 1 A must have 2 columns"):
+    with pytest.raises(ss.InvalidInput, match="frame `goal` A must have 2 columns"):
         client.add_demo("bad", d.x, frames={"start": d.frames[0], "goal": (np.eye(3), [0, 0])}, dt=0.01)
     with pytest.raises(ss.InvalidInput, match="dx has 3 rows but x has 120"):
         client.add_demo("bad", d.x, dx=d.x[:3], frames=frames, dt=0.01)
@@ -258,11 +258,11 @@ def test_reproduce_equals_skill_reproduce(client, synth, tmp_path):
     # A 3-D situation for a 2-D model.
     with pytest.raises(ss.BadRequest, match="3 numbers but 2 were expected"):
         client.reproduce("plan", [(np.eye(3), np.zeros(3))] * 2, [0, 0, 0])
-    with pytest.raises(ss.InvalidInput, match="frame 0 A must have 3 columns"):
+    with pytest.raises(ss.InvalidInput, match=r"x0 must have 2 numbers \(the model's dimension D\), got 3"):
         client.reproduce("plan", frames, [0, 0, 0])
     with pytest.raises(ss.InvalidInput, match="x0 holds NaN"):
         client.reproduce("plan", frames, [np.nan, 0])
-    with pytest.raises(ss.InvalidInput, match="must be named goal, start|must be named start, goal"):
+    with pytest.raises(ss.InvalidInput, match="the model's frames are start, goal; missing start"):
         client.reproduce("plan", {"goal": frames[1]}, x0)
     with pytest.raises(ss.BadRequest, match="singular|invertible"):
         client.reproduce("plan", [frames[0], (np.zeros((2, 2)), [1, 1])], x0)

@@ -188,3 +188,105 @@ def test_a_subscription_drops_and_counts_what_does_not_decode_or_convert():
     for t in (0.01, 0.02, 0.03):
         session.deliver(sample(wire.encode(altered("ReproducerTelemetry", "t", t))))
     assert updates.errors == 3 and updates.get(0.0) is None
+
+
+# ---- messages that name the culprit (no service: the client's checks, before sending) ----
+
+ROT = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+START, GOAL = (np.eye(3), np.array([0.0, 0.0, 0.1])), (ROT, np.array([0.6, 0.2, 0.1]))
+
+
+class Sent(Exception):
+    """What the client would have sent (raised by a stand-in for ``Client._ask``)."""
+
+    def __init__(self, request):
+        self.request = request
+
+
+@pytest.fixture
+def offline(monkeypatch):
+    """A client with no endpoints whose queries are captured: the model and the skill's demos
+    are those of a 3-D skill with frames start, goal."""
+    import skillspring as ss
+
+    with ss.Client(None, timeout=1) as c:
+        model = SimpleNamespace(dim=3, frame_names=["start", "goal"])
+        monkeypatch.setattr(c, "model", lambda *a, **k: model)
+        monkeypatch.setattr(c, "demos", lambda *a, **k: SimpleNamespace(dt=0.01, frame_names=["start", "goal"]))
+
+        def ask(key, reply, request=None, parameters="", timeout=None):
+            raise Sent(request)
+
+        monkeypatch.setattr(c, "_ask", ask)
+        yield c
+
+
+def reach(n: int = 200) -> np.ndarray:
+    return np.linspace(START[1], GOAL[1], n)
+
+
+def test_a_transposed_x_is_named_with_the_shape_expected(offline):
+    import skillspring as ss
+
+    x = reach()
+    with pytest.raises(ss.InvalidInput) as e:
+        offline.add_demo("reach", x.T, frames=[START, GOAL], dt=0.01, frame_names=["start", "goal"])
+    print(e.value)
+    assert str(e.value) == "x must be N x 3 (samples x dimension), got shape (3, 200): transposed?"
+    with pytest.raises(ss.InvalidInput, match=r"x must be N x 3 \(samples x dimension\), got shape \(200, 2\) \(D = 3"):
+        Demo.checked(x[:, :2], [START, GOAL])
+    # A frame that disagrees with the others is named (by name when given as a dict).
+    with pytest.raises(ss.InvalidInput, match="frame `goal` A must be 3 x 3|frame `goal` A must have 3 columns"):
+        offline.add_demo("reach", x, frames={"start": START, "goal": (np.eye(2), [0, 0])}, dt=0.01)
+
+
+def test_a_wrong_size_x0_is_named_with_the_models_dimension(offline):
+    import skillspring as ss
+
+    for frames in ([START, GOAL], {"start": START, "goal": GOAL}):
+        with pytest.raises(ss.InvalidInput) as e:
+            offline.reproduce("reach", frames, x0=[0.0, 0.0])
+        print(e.value)
+        assert str(e.value) == "x0 must have 3 numbers (the model's dimension D), got 2"
+    # The right x0 goes out.
+    with pytest.raises(Sent) as sent:
+        offline.reproduce("reach", [START, GOAL], x0=[0.0, 0.0, 0.1])
+    assert sent.value.request.x0.tolist() == [0.0, 0.0, 0.1]
+
+
+def test_frames_given_by_name_in_another_order_are_put_in_the_skills_order(offline):
+    import skillspring as ss
+
+    swapped = {"goal": GOAL, "start": START}
+    with pytest.raises(Sent) as sent:
+        offline.reproduce("reach", swapped, x0=[0.0, 0.0, 0.1])
+    assert [f.b.tolist() for f in sent.value.request.frames] == [START[1].tolist(), GOAL[1].tolist()]
+    with pytest.raises(Sent) as sent:
+        offline.add_demo("reach", reach(), frames=swapped, dt=0.01)
+    upload = sent.value.request
+    assert upload.frame_names == ["start", "goal"]
+    assert [f.b.tolist() for f in upload.demo.frames] == [START[1].tolist(), GOAL[1].tolist()]
+    # Unknown and missing names are refused, named.
+    for call in (lambda f: offline.reproduce("reach", f, x0=[0.0, 0.0, 0.1]),
+                 lambda f: offline.add_demo("reach", reach(), frames=f, dt=0.01)):  # fmt: skip
+        with pytest.raises(ss.InvalidInput, match="frames are start, goal; missing start; unknown begin"):
+            call({"goal": GOAL, "begin": START})
+
+
+def test_model_and_telemetry_reprs_are_short():
+    import dataclasses
+
+    m = Model.from_wire(golden("ModelMessage"))
+    k, p, v = 40, 3, 7  # a large model: 40 components, 3 frames, V = 7
+    big = dataclasses.replace(m, priors=np.full(k, 1 / k), mu=np.zeros((k, p, v)), sigma=np.zeros((k, p, v, v)),
+                              frame_names=["start", "goal", "other_hand"], input_dim=1)  # fmt: skip
+    for model in (m, big):
+        text = repr(model)
+        print(f"{len(text)} characters: {text}")
+        assert len(text) < 300
+    assert "K=40, D=6, U=1, frames=[start, goal, other_hand]" in repr(big)
+    assert f"skill={m.skill!r}, version={m.version}" in repr(m)
+    t = Telemetry.from_wire(golden("ReproducerTelemetry"))
+    text = repr(t)
+    print(f"{len(text)} characters: {text}")
+    assert len(text) < 300 and f"skill={t.skill!r}" in text and f"state={t.state.name}" in text
