@@ -771,8 +771,9 @@ def _progress_bar(skill: str, job: int, max_iter: int):
             bar.update(s.iteration - bar.n)
         bar.set_postfix(loglik=f"{s.log_likelihood:.5g}", state=s.state.name.lower(), refresh=False)
         if s.state.is_final and s.state == wire.JobState.DONE:
+            # Full at the iteration EM stopped at; close() draws that last line, once (a
+            # refresh here drew it twice: in a log or a notebook both stay).
             bar.total = max(bar.n, 1)
-            bar.refresh()
 
     return update
 

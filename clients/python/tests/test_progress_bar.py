@@ -1,0 +1,50 @@
+"""The training progress bar draws its last line once (with tqdm, and the plain lines without
+it): the line of the iteration EM stopped at, its state done. No service: statuses made from
+the golden JobStatus, as a job's progress publications would arrive."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import pytest
+from conftest import GOLDEN
+
+from skillspring import wire
+from skillspring.client import _progress_bar
+
+
+def statuses(last: int = 37, max_iter: int = 100) -> list[wire.JobStatus]:
+    """A job's progress: iterations 1 to ``last`` running, then done at ``last``."""
+    base = wire.decode_bytes(wire.JobStatus, (GOLDEN / "JobStatus.bin").read_bytes())
+    running = [
+        dataclasses.replace(base, iteration=i, max_iter=max_iter, state=wire.JobState.RUNNING)
+        for i in range(1, last + 1)
+    ]
+    return running + [dataclasses.replace(base, iteration=last, max_iter=max_iter, state=wire.JobState.DONE)]
+
+
+def draw(capsys) -> str:
+    bar = _progress_bar("reach", 1, 100)
+    for s in statuses():
+        bar(s)
+    bar(None)
+    return capsys.readouterr().err
+
+
+def test_the_tqdm_bar_draws_its_last_line_once(capsys):
+    pytest.importorskip("tqdm", reason="the bar is tqdm's (skillspring[plot])")
+    out = draw(capsys)
+    lines = [line for line in out.replace("\r", "\n").splitlines() if line.strip()]
+    print(repr(out[-300:]))
+    final = [line for line in lines if "37/37 EM iterations" in line]
+    assert len(final) == 1, lines
+    assert "state=done" in final[0] and lines[-1] == final[0]
+
+
+def test_without_tqdm_the_plain_lines_end_with_one_done_line(capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm raises ImportError
+    lines = draw(capsys).splitlines()
+    print("\n".join(lines))
+    done = [line for line in lines if line.endswith(" done")]
+    assert len(done) == 1 and lines[-1] == done[0] and "iteration 37/100" in done[0]
