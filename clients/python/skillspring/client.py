@@ -57,9 +57,10 @@ class Client:
 
     ``Client()`` connects to a trainer on this machine (``tcp/127.0.0.1:7447``);
     ``Client(connect="tcp/HOST:7447")`` to another; ``Client(zenoh_config="peer.json5")`` uses a
-    zenoh configuration file as it is. Without a file, multicast scouting is off. The session
-    also listens on an ephemeral loopback port (``listen``) so that peers such as a
-    reproducer, which the trainer tells us about, can reach us directly.
+    zenoh configuration file as it is. Without a file, multicast scouting is off, and the
+    session listens nowhere (``listen`` to change that): it connects to the peers the trainer
+    tells it about (a reproducer, joint-sim) itself, so a closed client leaves them no address
+    to try again (and their logs no ``Unable to connect to any locator of scouted peer``).
 
     With endpoints to connect to, ``Client()`` waits until one of them is linked (a zenoh peer
     or router), at most ``timeout``, and raises :class:`~skillspring.errors.ConnectionFailed`
@@ -74,7 +75,7 @@ class Client:
         *,
         zenoh_config: str | None = None,
         mode: str = "peer",
-        listen: Sequence[str] | None = ("tcp/127.0.0.1:0",),
+        listen: Sequence[str] | None = (),
         timeout: float = 10.0,
     ):
         begun = time.monotonic()

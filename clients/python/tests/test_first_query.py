@@ -2,7 +2,8 @@
 from 50 clients opened one after another in this process and from 10 separate processes
 (issue: a third of them used to get NoReply within milliseconds, the reproducer's declaration
 not having reached the new session yet). A client pointed at a closed port raises
-ConnectionFailed within its timeout.
+ConnectionFailed within its timeout. Closed clients leave nothing for the services to dial:
+their logs have no `Unable to connect to any locator of scouted peer` warning.
 
 On loopback, zenoh multicast scouting off (the services' and the client's default); every
 wait is bounded."""
@@ -21,6 +22,7 @@ from conftest import BIN, free_port
 import skillspring as ss
 
 ROBOT = "firstq"
+SCOUTED = "Unable to connect to any locator of scouted peer"
 
 # A process asking as `first_queries` does, printing what it got as JSON.
 IN_A_PROCESS = "import json, sys, test_first_query as t; print(json.dumps(t.first_queries(sys.argv[1])))"
@@ -94,6 +96,39 @@ def test_without_asking_again_first_pushes_can_fail(services, monkeypatch):
     failed = [ms for ms in runs if ms is not None]
     print(f"without asking again: {len(failed)} of 20 first pushes got NoReply"
           + (f", after {min(failed):.1f}-{max(failed):.1f} ms" if failed else ""))  # fmt: skip
+
+
+def short_lived_clients(endpoint: str, **kwargs) -> None:
+    """30 clients that ask the trainer once, and 10 that only open, each closed at once."""
+    for _ in range(30):
+        with ss.Client(endpoint, timeout=5, **kwargs) as c:
+            with pytest.raises(ss.NotFound):
+                c.demos("nothing")
+    for _ in range(10):
+        ss.Client(endpoint, timeout=5, **kwargs).close()
+    time.sleep(3.0)  # the services dial a peer they hear of within a second
+
+
+def scouted(services: ss.Services) -> dict:
+    return {name: p.log_text(10**8).count(SCOUTED) for name, p in services.processes.items()}
+
+
+def test_closed_clients_leave_no_scouted_peer_warnings(services):
+    """After the clients above and these short-lived ones closed, neither the trainer nor the
+    robot's services tried to dial one of them: a client listens nowhere, so the trainer's
+    gossip gives them no address of it."""
+    short_lived_clients(services.endpoint)
+    found = scouted(services)
+    print(f"`{SCOUTED}` lines: {found}")
+    assert set(found.values()) == {0}, found
+
+
+def test_clients_that_listen_leave_scouted_peer_warnings():
+    """The comparison (printed, not asserted): the same clients listening on an ephemeral
+    port, the client's old default."""
+    with ss.spawn(robot=ROBOT + "l", skills=["firstqskill"], bin_dir=BIN) as services:
+        short_lived_clients(services.endpoint, listen=["tcp/127.0.0.1:0"])
+        print(f"listening clients: `{SCOUTED}` lines: {scouted(services)}")
 
 
 def test_a_client_pointed_at_a_closed_port_raises_connection_failed_within_its_timeout():
