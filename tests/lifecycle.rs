@@ -647,3 +647,89 @@ async fn a_start_after_the_end_replays_and_each_transition_is_logged_once() {
         "the Start is logged with its requester:\n{log}"
     );
 }
+
+/// The trainer's side of the model key, played by the test: `latest` is what a model query is
+/// answered with (nothing while `None`).
+async fn answer_models(
+    rig: &Rig,
+    latest: Arc<std::sync::Mutex<Option<ModelMessage>>>,
+) -> zenoh::query::Queryable<()> {
+    rig.session
+        .declare_queryable(rig.keys.model("reach"))
+        .callback(move |query| {
+            let answer = latest.lock().unwrap().clone();
+            if let Some(m) = answer {
+                tokio::spawn(async move {
+                    let _ = query
+                        .reply(query.key_expr().clone(), payload(&m))
+                        .encoding(encoding::<ModelMessage>())
+                        .await;
+                });
+            }
+        })
+        .await
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_maximal_version_does_not_lock_the_robot_out_and_an_older_trainer_is_followed() {
+    let _one_at_a_time = serial().await;
+    let rig = Rig::start("versions", &reach_args(&[])).await;
+    let latest = Arc::new(std::sync::Mutex::new(None));
+    let _trainer = answer_models(&rig, Arc::clone(&latest)).await;
+    let set_latest = |v: u64| *latest.lock().unwrap() = Some(reach_model("reach", v));
+    let version = |v: u64| move |s: &ReproducerStatus| s.model_version == v;
+
+    set_latest(1);
+    rig.publish_model(&reach_model("reach", 1)).await;
+    rig.until_status("version 1 runs", version(1)).await;
+
+    // One forged publication with the largest version: taken (it is newer), but the trainer's
+    // next real version is followed from its answers, without an operator.
+    rig.publish_model(&reach_model("reach", u64::MAX)).await;
+    rig.until_status("the forged version is taken", version(u64::MAX))
+        .await;
+    set_latest(2);
+    rig.publish_model(&reach_model("reach", 2)).await;
+    let begun = Instant::now();
+    rig.until_status("the trainer's version 2 runs again", version(2))
+        .await;
+    println!(
+        "attack: a forged version u64::MAX; the trainer's next version 2 runs after {:.2} s (its answers to the model poll)",
+        begun.elapsed().as_secs_f64()
+    );
+
+    // Forged again; an operator's Reset re-asks the trainer and takes its answer at once.
+    rig.publish_model(&reach_model("reach", u64::MAX)).await;
+    rig.until_status("forged again", version(u64::MAX)).await;
+    let begun = Instant::now();
+    rig.control(ControlCommand::Reset, "").await;
+    rig.until_status("re-pinned by the Reset", version(2)).await;
+    println!(
+        "an operator's Reset re-pins to the trainer's version 2 in {:.2} s",
+        begun.elapsed().as_secs_f64()
+    );
+
+    // A trainer restored from an older copy of its store (latest: version 1) appears: its
+    // token makes the reproducer ask it, and its older answer is followed.
+    set_latest(1);
+    let begun = Instant::now();
+    let _token = rig
+        .session
+        .liveliness()
+        .declare_token(rig.keys.alive("trainer", "restored"))
+        .await
+        .unwrap();
+    rig.until_status("the restored trainer's version 1 runs", version(1))
+        .await;
+    println!(
+        "a restored trainer (latest version 1, the robot on 2) is followed after {:.2} s",
+        begun.elapsed().as_secs_f64()
+    );
+    // Its next training is followed as usual.
+    set_latest(2);
+    rig.publish_model(&reach_model("reach", 2)).await;
+    rig.until_status("its version 2 runs", version(2)).await;
+    let log = rig.log();
+    assert!(log.contains("re-pinned"), "the re-pins are logged:\n{log}");
+}

@@ -40,6 +40,25 @@ struct Following {
     frame_names: Vec<String>,
 }
 
+/// How a model reached the reproducer, which decides whether a lower version is followed
+/// (WIRE.md, "Model versions"): publications only move forward, the trainer's answers win.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Origin {
+    /// A publication on the model key: followed only when newer than the running one.
+    Published,
+    /// The trainer's answer to the periodic ask for the latest: followed when newer, and
+    /// when it has said twice in a row that its latest is older than the running one (a
+    /// version it never had, forged or from a store since restored from a backup).
+    Polled,
+    /// The trainer's answer right after an operator's SelectSkill or Reset, or a trainer that
+    /// appeared: followed whenever it differs from the running version, lower ones too.
+    Repinned,
+}
+
+/// Answers saying the trainer's latest is older than the running version, in a row, after
+/// which the trainer's is followed (two polls are 2-4 s apart).
+const OLDER_ANSWERS_FOLLOWED: u32 = 2;
+
 /// What the zenoh side keeps to follow a skill, and what it dropped.
 pub struct Follow {
     config: Config,
@@ -52,6 +71,10 @@ pub struct Follow {
     last_refused: AtomicU64,
     /// A model of the followed skill was accepted (only the first one may autostart).
     accepted_any: AtomicBool,
+    /// Trainer answers older than the running version, in a row (`Origin::Polled`).
+    older_answers: AtomicU64,
+    /// Wakes the model poll for an operator's re-pin (SelectSkill, Reset).
+    pub repin: tokio::sync::Notify,
     pub drops: DropCounters,
     /// Poses refused on arrival (`prepare::pose_words`).
     refused_poses: AtomicU64,
@@ -87,6 +110,8 @@ impl Follow {
             version: 0.into(),
             last_refused: 0.into(),
             accepted_any: false.into(),
+            older_answers: 0.into(),
+            repin: tokio::sync::Notify::new(),
             drops: DropCounters::default(),
             refused_poses: 0.into(),
         })
@@ -124,12 +149,17 @@ impl Follow {
     /// Prepares a model of `key_skill`'s key off the loop and hands it over, if it is newer and
     /// matches the binding (a refusal is counted and logged; the running model runs on); `key`
     /// is where it came from.
-    pub fn offer(&self, shared: &Shared, msg: &ModelMessage, key_skill: &str, key: &str) {
+    pub fn offer(
+        &self,
+        shared: &Shared,
+        msg: &ModelMessage,
+        key_skill: &str,
+        key: &str,
+        origin: Origin,
+    ) {
         let mut guard = self.lock();
         let f = &mut *guard;
-        if msg.version <= self.version.load(Ordering::Relaxed)
-            || msg.version == self.last_refused.load(Ordering::Relaxed)
-        {
+        if !self.follows(msg.version, origin) {
             return;
         }
         let prepared = prepare_checked(
@@ -171,6 +201,49 @@ impl Follow {
         }
     }
 
+    /// Whether a model of `version` that came by `origin` is to be taken (WIRE.md, "Model
+    /// versions"). Called under the lock.
+    fn follows(&self, version: u64, origin: Origin) -> bool {
+        let running = self.version.load(Ordering::Relaxed);
+        if version == self.last_refused.load(Ordering::Relaxed) {
+            return false;
+        }
+        if version > running {
+            self.older_answers.store(0, Ordering::Relaxed);
+            return true;
+        }
+        match origin {
+            Origin::Published => false,
+            Origin::Polled if version == running => {
+                self.older_answers.store(0, Ordering::Relaxed);
+                false
+            }
+            Origin::Polled => {
+                let older = self.older_answers.fetch_add(1, Ordering::Relaxed) + 1;
+                let follow = older >= u64::from(OLDER_ANSWERS_FOLLOWED);
+                if follow {
+                    tracing::warn!(
+                        running,
+                        trainer = version,
+                        "the trainer's latest model is older than the running one ({older} answers in a row): following the trainer's (the running version was never its own, or its store was restored)"
+                    );
+                    self.older_answers.store(0, Ordering::Relaxed);
+                }
+                follow
+            }
+            Origin::Repinned => {
+                if version != running {
+                    tracing::info!(
+                        running,
+                        trainer = version,
+                        "re-pinned to the trainer's latest model"
+                    );
+                }
+                version != running
+            }
+        }
+    }
+
     /// A model publication: only the followed skill's is read, and only within the limit.
     pub fn receive_model(&self, shared: &Shared, keys: &Keys, sample: &Sample) {
         let key = sample.key_expr().as_str();
@@ -183,7 +256,7 @@ impl Follow {
             return;
         };
         match decode_payload::<ModelMessage>(Some(sample.encoding()), Some(sample.payload())) {
-            Ok(msg) => self.offer(shared, &msg, &skill, key),
+            Ok(msg) => self.offer(shared, &msg, &skill, key, Origin::Published),
             Err(e) => self.drops.count(DropReason::Undecodable, key, e),
         }
     }
@@ -356,6 +429,8 @@ impl Follow {
             ControlCommand::Reset => {
                 shared.operator_stopped.store(true, Ordering::Relaxed);
                 shared.running.store(false, Ordering::Relaxed);
+                // The trainer is asked again, and its answer taken even when lower.
+                self.repin.notify_one();
                 return Ok(AfterLoop::Reset(
                     shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
                 ));
@@ -376,6 +451,7 @@ impl Follow {
             ControlCommand::SelectSkill => {
                 check_name("skill", &c.skill).map_err(|e| bad(e.to_string()))?;
                 self.select(shared, &c.skill).map_err(bad)?;
+                self.repin.notify_one();
                 return Ok(after_ticks());
             }
             ControlCommand::Status => {}
@@ -393,6 +469,7 @@ impl Follow {
         *f = next;
         self.version.store(0, Ordering::Relaxed);
         self.last_refused.store(0, Ordering::Relaxed);
+        self.older_answers.store(0, Ordering::Relaxed);
         self.accepted_any.store(false, Ordering::Relaxed);
         // Under the lock: no pose or model of the old skill is written after this.
         shared.generation.fetch_add(1, Ordering::AcqRel);

@@ -22,7 +22,7 @@ use skillspring_reproducer::rt::{self, LoopConfig};
 use zenoh::Session;
 
 use crate::config::{Args, Config};
-use crate::handlers::{fetch_model, AfterLoop, Follow};
+use crate::handlers::{fetch_model, AfterLoop, Follow, Origin};
 
 // jemalloc, not glibc's malloc: its arenas grew the resident memory of a flat heap (README, "Soak").
 #[global_allocator]
@@ -197,6 +197,7 @@ async fn poll_models(
     trainer_seen: Arc<tokio::sync::Notify>,
 ) {
     let keys = follow.config().keys.clone();
+    let mut origin = Origin::Polled;
     while !shared.stop.load(Ordering::Relaxed) {
         let skill = follow.skill();
         let key = keys.model(&skill);
@@ -204,20 +205,24 @@ async fn poll_models(
         if let Some(msg) = fetch_model(&session, &key, &limit, &follow.drops).await {
             follow
                 .drops
-                .receive(&key, || follow.offer(&shared, &msg, &skill, &key));
+                .receive(&key, || follow.offer(&shared, &msg, &skill, &key, origin));
         }
         let wait = if follow.has_no_model() {
             FIRST_MODEL_POLL
         } else {
             MODEL_POLL
         };
-        tokio::select! {
-            _ = tokio::time::sleep(wait) => {}
+        // A trainer that appeared (restarted, perhaps on a restored store) or an operator's
+        // re-pin: its answer is taken even when lower (WIRE.md, "Model versions").
+        origin = tokio::select! {
+            _ = tokio::time::sleep(wait) => Origin::Polled,
             _ = trainer_seen.notified() => {
                 // Its queryable may be declared just after its token.
                 tokio::time::sleep(Duration::from_millis(50)).await;
+                Origin::Repinned
             }
-        }
+            _ = follow.repin.notified() => Origin::Repinned,
+        };
     }
 }
 

@@ -118,15 +118,20 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
     // The four poses that decoded but are not frames (NaN, singular, no and a future capture
     // time), counted in the status.
     assert_eq!(after.refused_poses, 4, "{after:?}");
-    // Start and Stop wait for ticks that never come (no joint side): still answered.
-    for command in [ControlCommand::Start, ControlCommand::Stop] {
-        let body = encode(&control_request(command, 1.0, ""));
-        let st = control(session, key, body)
-            .await
-            .expect("a reply")
-            .expect("a status");
-        assert_eq!(st.running, command == ControlCommand::Start, "{st:?}");
-    }
+    // Without a model a Start is refused (not kept for later), and still answered; a Stop
+    // waits for ticks that never come (no joint side): still answered.
+    let start = encode(&control_request(ControlCommand::Start, 1.0, ""));
+    let refused = control(session, key, start).await.expect("a reply");
+    assert!(
+        matches!(&refused, Err(e) if e.code == ErrorCode::Conflict && e.message.contains("no model yet")),
+        "{refused:?}"
+    );
+    let stop = encode(&control_request(ControlCommand::Stop, 1.0, ""));
+    let st = control(session, key, stop)
+        .await
+        .expect("a reply")
+        .expect("a status");
+    assert!(!st.running, "{st:?}");
 
     assert!(
         reproducer.terminates_cleanly(WAIT),
