@@ -389,6 +389,27 @@ async fn a_stale_stream_holds_within_its_age_and_resumes_where_it_was() {
     assert_ne!(st.stale_frames, 0, "{st:?}");
     let states = rig.collect(Duration::from_millis(300)).await;
     let still = rig.control(ControlCommand::Status, "").await;
+    // The status names the stale frame, aged since the last pose arrived.
+    let since_last_ms = (monotonic_ns() - last_pose) as f64 / 1e6;
+    println!(
+        "stale frames in the status: {:?} ({since_last_ms:.0} ms since the last pose)",
+        still.stale
+    );
+    match still.stale.as_slice() {
+        [StaleFrame {
+            name,
+            age_s: Some(age),
+        }] => {
+            assert_eq!(name, "goal");
+            // Counted from the pose's capture time (this host's clock, as the test's), before
+            // `since_last_ms` was taken.
+            assert!(
+                *age * 1e3 > MAX_AGE_MS as f64 && *age * 1e3 <= since_last_ms + 1.0,
+                "{age}"
+            );
+        }
+        other => panic!("the stale frame by name and age, got {other:?}"),
+    }
     assert_eq!(still.t, st.t, "the clock stopped while holding");
     assert!(
         states.len() > 100 && states.iter().all(holding),
