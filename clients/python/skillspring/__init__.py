@@ -33,6 +33,7 @@ from .errors import (
     NoReply,
     NotFound,
     ProtocolError,
+    RobotNotHeld,
     ServiceError,
     SkillspringError,
     SpawnFailed,
@@ -50,7 +51,7 @@ __version__ = "0.1.0"
 __all__ = [
     "BadRequest", "Client", "Conflict", "ConnectionFailed", "Demo", "Demos", "Frame",
     "InternalError", "InvalidInput", "Job", "JobState", "JobStatus", "Keys", "LoopStats",
-    "Model", "NoReply", "NoSamples", "NotFound", "PoseSource", "ProtocolError", "Reproduction", "ReproducerControl",
+    "Model", "NoReply", "NoSamples", "NotFound", "PoseSource", "ProtocolError", "Reproduction", "ReproducerControl", "RobotNotHeld",
     "RecordingRefused", "ReproducerState", "ReproducerStatus", "ServiceError", "Services", "SkillspringError", "SpawnFailed", "Subscription", "Telemetry",
     "TooLarge", "TrainingFailed", "TrainingSettings", "Unavailable", "load_demos",
     "rotation_from_quaternion", "save_demos", "save_frames", "spawn",

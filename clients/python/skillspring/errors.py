@@ -87,6 +87,15 @@ class TrainingFailed(SkillspringError):
         self.status = status
 
 
+class RobotNotHeld(SkillspringError):
+    """A Stop that did not hold every reproducer of a robot (one answered in a driving state),
+    or a robot whose reproducers are misconfigured (two answering for one effector)."""
+
+    def __init__(self, message: str, statuses=()):
+        super().__init__(message)
+        self.statuses = list(statuses)
+
+
 def service_error(key: str, code, message: str) -> ServiceError:
     """The exception for an ``ErrorReply`` of ``code``."""
     from .wire import ErrorCode

@@ -134,14 +134,24 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
             assert spy.last(Command.SET_TIME_SCALE) == TO_EVERY_ONE
             assert all(s.time_scale == 0.5 for s in by_skill(control.statuses()).values())
 
-            # The old stop() for comparison: zenoh's default target and consolidation, one reply
-            # read (the checks above fail on it); whether the other arm got it is zenoh's choice.
-            control._send(Command.STOP)
-            assert spy.last(Command.STOP) == (None, None, 1)
+            # Status reads every reply too (a queryable declared complete cannot answer for the
+            # robot), and returns the lowest effector's; effector= names one arm.
+            assert control.status().skill == SKILLS[0]
+            assert spy.last(Command.STATUS) == TO_EVERY_ONE
+            assert control.status(effector=1).effector == 1
+            assert control.effectors() == [0, 1]
 
-            # Status stays a single query with a single reply.
-            assert control.status().skill in SKILLS
-            assert spy.last(Command.STATUS) == (None, None, 1)
+            # SelectSkill switches one arm: effector 1 follows the left arm's skill, effector 0
+            # keeps its own. A request naming one effector is answered by that arm only.
+            switched = control.select_skill(SKILLS[0], effector=1)
+            assert (switched.effector, switched.skill) == (1, SKILLS[0]), switched
+            assert spy.last(Command.SELECT_SKILL)[2] == 1
+            now = {s.effector: s.skill for s in control.statuses()}
+            assert now == {0: SKILLS[0], 1: SKILLS[0]}, now
+            control.select_skill(SKILLS[1], effector=1)
+            assert {s.effector: s.skill for s in control.statuses()} == {0: SKILLS[0], 1: SKILLS[1]}
+            with pytest.raises(ss.InvalidInput, match="no reproducer for effector 2"):
+                control.stop(effector=2)
 
             # Telemetry: both arms publish on the robot's key, each naming its skill and
             # effector; effector= keeps one arm's only.
@@ -156,10 +166,36 @@ def test_stop_start_reset_and_time_scale_reach_both_arms(trainer, tmp_path):
 
             # Nobody on a robot's key: NoReply, within the timeout.
             begun = time.monotonic()
-            with pytest.raises(ss.NoReply, match="reproducer/nobody/control"):
+            with pytest.raises(ss.NoReply, match="reproducer/nobody"):
                 c.reproducer("nobody").stop(timeout=1)
             assert time.monotonic() - begun < 1 + 5
     finally:
         codes = services.stop()
     logs = "\n".join(f"--- {name} ---\n{p.log_text(1500)}" for name, p in services.processes.items())
     assert set(codes.values()) == {0} and len(codes) == 3, f"exit codes {codes}\n{logs}"
+
+
+def test_stop_all_stops_every_robot_of_the_site(trainer, tmp_path):
+    with ss.Client(trainer.endpoint, timeout=10) as c:
+        train(c, SKILLS[0], 31, tmp_path)
+    robots = ("stopall1", "stopall2")
+    services = ss.Services(connect=trainer.endpoint, bin_dir=BIN, work=tmp_path)
+    try:
+        for robot in robots:
+            services.start_robot(robot, "--pose-rate", "0")
+            services.start_reproducer(robot, SKILLS[0], "--autostart")
+        with ss.Client(trainer.endpoint, timeout=5) as c:
+            # Both autostarted on the model: not holding as a Stop asks.
+            for robot in robots:
+                wait_until(lambda r=robot: c.reproducer(r).status(timeout=2).running, 30, f"{robot} did not start")
+            before = {r: c.reproducer(r).status().state for r in robots}
+            stopped = c.stop_all()
+            print(f"stop_all: before {before}, after {({r: [s.state.name for s in st] for r, st in stopped.items()})}")
+            assert set(robots) <= set(stopped), stopped
+            for robot in robots:
+                st = c.reproducer(robot).status()
+                assert st.state == ReproducerState.Stopped and not st.running, st
+    finally:
+        codes = services.stop()
+    logs = "\n".join(f"--- {name} ---\n{p.log_text(1500)}" for name, p in services.processes.items())
+    assert set(codes.values()) == {0} and len(codes) == 4, f"exit codes {codes}\n{logs}"
