@@ -20,6 +20,7 @@ from conftest import BIN, wait_until
 
 import skillspring as ss
 from skillspring import ReproducerState, wire
+from skillspring.spawn import REPRODUCER
 
 ROBOT = "twoarms"
 SKILLS = ("twoarmsleft", "twoarmsright")  # effector 0, effector 1
@@ -199,3 +200,37 @@ def test_stop_all_stops_every_robot_of_the_site(trainer, tmp_path):
         codes = services.stop()
     logs = "\n".join(f"--- {name} ---\n{p.log_text(1500)}" for name, p in services.processes.items())
     assert set(codes.values()) == {0} and len(codes) == 4, f"exit codes {codes}\n{logs}"
+
+
+def test_two_reproducers_for_one_effector_are_reported_as_a_misconfiguration(trainer, tmp_path):
+    """Two hosts that both claim robot ``twin``'s effector 0 (two joint sides, each with its
+    reproducer): every client says so instead of reading one of them."""
+    with ss.Client(trainer.endpoint, timeout=10) as c:
+        train(c, SKILLS[0], 41, tmp_path)
+    robot = "twin"
+    first = ss.Services(connect=trainer.endpoint, bin_dir=BIN, work=tmp_path / "a")
+    second = ss.Services(connect=trainer.endpoint, bin_dir=BIN, work=tmp_path / "b")
+    try:
+        first.start_robot(robot, "--pose-rate", "0")
+        first.start_reproducer(robot, SKILLS[0])
+        second.start_robot(robot, "--pose-rate", "0")
+        # Not start_reproducer: it waits for a clean status, which this robot no longer gives.
+        flags = second._member(robot) + ["--skill", SKILLS[0], "--effector", "0"]
+        second._start("reproducer-twin-0", REPRODUCER, flags)
+        with ss.Client(trainer.endpoint, timeout=5) as c:
+
+            def misconfigured():
+                try:
+                    c.reproducer(robot).statuses(timeout=2)
+                except ss.RobotNotHeld as e:
+                    return "two reproducers answer for effector 0" in str(e)
+                return False
+
+            wait_until(misconfigured, 30, "two reproducers for effector 0 were not reported")
+        out = subprocess.run([str(BIN / "skill"), "robot", "status", "--robot", robot, "--connect", trainer.endpoint],
+                             capture_output=True, text=True, timeout=60)  # fmt: skip
+        print(f"skill robot status: exit {out.returncode}: {out.stderr.strip()}")
+        assert out.returncode == 2 and "two reproducers answer for effector 0" in out.stderr, out
+    finally:
+        codes = {**first.stop(), **{f"b-{k}": v for k, v in second.stop().items()}}
+    assert set(codes.values()) == {0}, codes
