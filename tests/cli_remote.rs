@@ -1,8 +1,35 @@
 //! `skill` against a real trainer on loopback: demos added from a file, a training waited for,
-//! the model fetched, equal to what `skill train` computes offline on the same file.
+//! the model fetched, equal to what `skill train` computes offline on the same file; a poor
+//! model (4 demos, K = 4) warned of and said not converged, here and on the trainer.
+
+use std::path::Path;
+use std::process::Output;
 
 use skillspring_test_support::trainer::Trainer;
 use skillspring_test_support::*;
+
+/// `skill demo add` of every demo of `demos` to `skill`; the trainer may still be starting, so
+/// the first add retries (50 times at most) until it answers.
+fn add_when_up(skill_name: &str, demos: &Path, connect: &str) -> Output {
+    for _ in 0..50 {
+        let out = skill(&[
+            "demo",
+            "add",
+            "--skill",
+            skill_name,
+            demos.to_str().unwrap(),
+            "--connect",
+            connect,
+            "--timeout",
+            "2",
+        ]);
+        if out.status.success() {
+            return out;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    panic!("skill demo add did not succeed: is the trainer up?")
+}
 
 #[test]
 fn remote_training_through_the_cli_equals_offline_training() {
@@ -21,27 +48,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
         demos.to_str().unwrap(),
     ]);
 
-    // The trainer may still be starting: the first add retries until it answers.
-    let mut added = None;
-    for _ in 0..50 {
-        let out = skill(&[
-            "demo",
-            "add",
-            "--skill",
-            "reach",
-            demos.to_str().unwrap(),
-            "--connect",
-            &connect,
-            "--timeout",
-            "2",
-        ]);
-        if out.status.success() {
-            added = Some(out);
-            break;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    }
-    let added = added.expect("skill demo add succeeds once the trainer is up");
+    let added = add_when_up("reach", &demos, &connect);
     let text = String::from_utf8_lossy(&added.stdout).to_string();
     let ids: Vec<&str> = text.lines().filter(|l| l.contains(": id ")).collect();
     assert_eq!(ids.len(), 4, "one `demo I: id N` line per demo: {text}");
@@ -112,5 +119,94 @@ fn remote_training_through_the_cli_equals_offline_training() {
     assert_eq!(bad.status.code(), Some(2));
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(err.contains("no demonstrations"), "{err}");
+    drop(trainer);
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).to_string()
+}
+
+/// The poor model: 4 synthetic demos with K = 4. `skill train` here and on the trainer
+/// warns of fewer than 2 demos per component and says EM stopped at max_iter, not converged;
+/// K = 2 on the same demos converges, with neither.
+#[test]
+fn four_demos_with_four_components_are_warned_of_and_em_at_the_cap_says_not_converged() {
+    let dir = temp_dir("poor");
+    let trainer = Trainer::start(free_port(), &dir.join("data"), &[]);
+    let connect = trainer.endpoint.clone();
+    let demos = dir.join("reach.demos.json");
+    let demos_arg = demos.to_str().unwrap();
+    skill_ok(&["synth", "--dim", "2", "--demos", "4", "-o", demos_arg]);
+    let few = "warning: 4 demos for K = 4 components, fewer than 2 per component";
+    let capped = "99 EM iterations, not converged (EM stopped at max_iter)";
+    let em = "warning: EM did not converge: it stopped at the iteration cap (99 iterations, max_iter = 100)";
+
+    // Here.
+    let model = dir.join("k4.model.json");
+    let out = skill_ok(&[
+        "train",
+        demos_arg,
+        "--components",
+        "4",
+        "-o",
+        model.to_str().unwrap(),
+    ]);
+    let stderr = text(&out.stderr);
+    println!("skill train, K = 4:\n{stderr}");
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
+    assert_eq!(
+        (&file["iterations"], &file["settings"]["max_iter"]),
+        (&serde_json::json!(99), &serde_json::json!(100)),
+        "the premise: EM ran to pbdlib's cap (max_iter - 1)"
+    );
+    for part in [few, capped, em] {
+        assert!(stderr.contains(part), "{part:?} not in {stderr}");
+    }
+    let model2 = dir.join("k2.model.json");
+    let out = skill_ok(&[
+        "train",
+        demos_arg,
+        "--components",
+        "2",
+        "-o",
+        model2.to_str().unwrap(),
+    ]);
+    let stderr = text(&out.stderr);
+    println!("skill train, K = 2:\n{stderr}");
+    assert!(
+        !stderr.contains("warning") && !stderr.contains("not converged"),
+        "{stderr}"
+    );
+
+    // On the trainer, with --wait.
+    add_when_up("reach", &demos, &connect);
+    let out = skill_ok(&remote_train_args("reach", "4", &connect));
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    println!("skill train --skill reach, K = 4:\n{stdout}{stderr}");
+    assert!(
+        stdout.contains(&format!("done, model version 1 ({capped}")),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("iteration 99/100, not converged (EM stopped at max_iter)"),
+        "the progress says so: {stderr}"
+    );
+    assert_eq!(stderr.matches(few).count(), 1, "once: {stderr}");
+    assert_eq!(stderr.matches(em).count(), 1, "once: {stderr}");
+    let ls = skill_ok(&["job", "ls", "--skill", "reach", "--connect", &connect]);
+    let listing = text(&ls.stdout);
+    assert!(
+        listing.contains("not converged (EM stopped at max_iter); 2 warnings"),
+        "{listing}"
+    );
+    let out = skill_ok(&remote_train_args("reach", "2", &connect));
+    let (stdout, stderr) = (text(&out.stdout), text(&out.stderr));
+    println!("skill train --skill reach, K = 2:\n{stdout}{stderr}");
+    assert!(stdout.contains("done, model version 2"), "{stdout}");
+    assert!(
+        !stdout.contains("not converged") && !stderr.contains("warning"),
+        "{stderr}"
+    );
     drop(trainer);
 }

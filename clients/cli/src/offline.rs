@@ -54,16 +54,24 @@ pub fn train_here(
         source,
     })?;
     write_json(output, &model.to_file())?;
+    let converged = skillspring_model::train::converged(&model.info);
     eprintln!(
-        "trained K={} on {} demos ({} frames, {}-D): {} EM iterations, mean log-likelihood {:.6}; wrote {}",
+        "trained K={} on {} demos ({} frames, {}-D): {} EM iterations{}, mean log-likelihood {:.6}; wrote {}",
         model.gmm.components(),
         file.demos.len(),
         model.gmm.frames(),
         model.gmm.out_dim(),
         model.info.iterations,
+        if converged { "" } else { ", not converged (EM stopped at max_iter)" },
         model.info.log_likelihood,
         output.display()
     );
+    // Warnings the trainer's JobStatus carries too (the derivative noise one: `train.rs`).
+    let few = skillspring_model::train::components_warning(file.demos.len(), settings);
+    let capped = (!converged).then(|| skillspring_model::train::not_converged_warning(&model.info));
+    for warning in few.iter().chain(&capped) {
+        eprintln!("{warning}");
+    }
     Ok(())
 }
 

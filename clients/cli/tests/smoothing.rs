@@ -49,6 +49,8 @@ fn train_here_warns_of_derivative_noise_only_when_it_dominates() {
     write_demos(&noisy, 0.002);
     write_demos(&clean, 0.0);
 
+    // 6 demos for K = 6 also get the demos-per-component warning: only the noise one is
+    // looked at here.
     let err = train_here(&noisy, &model, &[]);
     println!("noisy, forward differences:\n{err}");
     assert!(err.contains("warning: derivative noise dominates"), "{err}");
@@ -56,7 +58,7 @@ fn train_here_warns_of_derivative_noise_only_when_it_dominates() {
 
     let err = train_here(&noisy, &model, &["--smooth", "0.15"]);
     println!("noisy, --smooth 0.15:\n{err}");
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("derivative noise"), "{err}");
     let written: ModelFile = serde_json::from_slice(&std::fs::read(&model).unwrap()).unwrap();
     assert_eq!(
         written.info.settings.smooth,
@@ -66,7 +68,7 @@ fn train_here_warns_of_derivative_noise_only_when_it_dominates() {
 
     let err = train_here(&clean, &model, &[]);
     println!("clean:\n{err}");
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("derivative noise"), "{err}");
 
     // A bad window is refused before any work, naming the setting.
     let out = skill(&[
@@ -127,9 +129,9 @@ fn train_on_the_trainer_prints_the_jobs_warning_when_done() {
     assert!(err.contains("warning: derivative noise dominates"), "{err}");
     assert!(err.contains("--smooth"), "{err}");
     let err = train("noisy", &["--smooth", "0.15"]);
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("derivative noise"), "{err}");
     let err = train("clean", &[]);
-    assert!(!err.contains("warning"), "{err}");
+    assert!(!err.contains("derivative noise"), "{err}");
     drop(trainer);
     let _ = std::fs::remove_dir_all(&dir);
 }

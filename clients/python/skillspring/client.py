@@ -401,8 +401,10 @@ class Client:
         With ``wait=False`` it returns the :class:`Job` at once. ``smooth`` (seconds, off by
         default: pbdlib's forward differences) derives the demos' missing velocities and
         accelerations from a local polynomial fit over that window; when the trainer finds
-        derivative noise dominating the attractor samples, the done job's message says so and
-        ``train`` issues it as a :class:`UserWarning`. ``stiffness="variable"`` learns the
+        derivative noise dominating the attractor samples, the done job's warnings say so and
+        ``train`` issues each as a :class:`UserWarning`, as it does when there are fewer than 2
+        demos per component and when EM stopped at ``max_iter`` (not converged: the progress
+        bar says so too). ``stiffness="variable"`` learns the
         attractor for the variable stiffness in ``[kp_min, kp_max]`` (default kp/2, 2 kp) that
         the model itself gives, so that :meth:`reproduce` with ``stiffness="variable"`` and the
         same range follows the demos (the default learns it for the constant ``kp``, ``kv``)."""
@@ -445,8 +447,8 @@ class Client:
         finally:
             if watch is not None:
                 watch.close()
-        if status.message:  # a done job's message is a warning about the demos
-            warnings.warn(status.message, stacklevel=2)
+        for warning in status.warnings:  # few demos per component, derivative noise, EM at max_iter
+            warnings.warn(warning, stacklevel=2)
         return self.model(skill, status.model_version, timeout=timeout)
 
     def jobs(self, skill: str, timeout: float | None = None) -> list[wire.JobStatus]:
@@ -706,6 +708,8 @@ class Job:
 
     def __init__(self, client: Client, skill: str, id: int, max_iter: int):
         self.client, self.skill, self.id, self.max_iter = client, skill, id, max_iter
+        self.converged: bool | None = None  # known once wait() returns
+        self.warnings: list[str] = []
 
     def __repr__(self) -> str:
         return f"Job(skill={self.skill!r}, id={self.id})"
@@ -722,12 +726,17 @@ class Job:
         return self.client._ask(self.client.keys.train_cancel(self.skill), wire.JobStatus, wire.CancelRequest(self.id), timeout=timeout)
 
     def wait(self, progress: bool = True, timeout: float = 3600.0) -> Model:
-        """Blocks until the job ends; returns the new model (TrainingFailed if it did not)."""
+        """Blocks until the job ends; returns the new model (TrainingFailed if it did not).
+        The job's warnings are issued as :class:`UserWarning` and kept with whether EM
+        converged: ``job.converged`` (False: it stopped at ``max_iter``), ``job.warnings``."""
         watch = _Updates(self.client.session, self.client.keys.progress(self.skill), wire.JobStatus)
         try:
             status = self._wait(watch, progress, timeout)
         finally:
             watch.close()
+        self.converged, self.warnings = status.converged, list(status.warnings)
+        for warning in status.warnings:
+            warnings.warn(warning, stacklevel=2)
         return self.client.model(self.skill, status.model_version)
 
     def _wait(self, watch: "_Updates", progress: bool, timeout: float) -> wire.JobStatus:
@@ -765,6 +774,11 @@ class Job:
         return status
 
 
+def _convergence(s) -> str:
+    """``, not converged (EM stopped at max_iter)`` for a job done at the iteration cap."""
+    return ", not converged (EM stopped at max_iter)" if s.state == wire.JobState.DONE and not s.converged else ""
+
+
 def _progress_bar(skill: str, job: int, max_iter: int):
     """A function updating a tqdm bar of EM iterations (a plain stderr line without tqdm)."""
     try:
@@ -777,7 +791,7 @@ def _progress_bar(skill: str, job: int, max_iter: int):
         def plain(s):
             if s is not None and (s.iteration // 10 != last[0] // 10 or s.state.is_final):
                 last[0] = s.iteration
-                print(f"train {skill} job {job}: iteration {s.iteration}/{s.max_iter} log-likelihood {s.log_likelihood:.6g} {s.state.name.lower()}", file=sys.stderr)
+                print(f"train {skill} job {job}: iteration {s.iteration}/{s.max_iter} log-likelihood {s.log_likelihood:.6g} {s.state.name.lower()}{_convergence(s)}", file=sys.stderr)
 
         return plain
     # No rate: EM iterations take microseconds to milliseconds, an it/s figure says nothing.
@@ -790,8 +804,9 @@ def _progress_bar(skill: str, job: int, max_iter: int):
             return
         if s.iteration > bar.n:
             bar.update(s.iteration - bar.n)
-        bar.set_postfix(loglik=f"{s.log_likelihood:.5g}", state=s.state.name.lower(), refresh=False)
-        if s.state.is_final and s.state == wire.JobState.DONE:
+        bar.set_postfix(loglik=f"{s.log_likelihood:.5g}", state=s.state.name.lower() + _convergence(s), refresh=False)
+        # Not converged: the bar stays at the iteration of the cap (99/100).
+        if s.state.is_final and s.state == wire.JobState.DONE and s.converged:
             # Full at the iteration EM stopped at; close() draws that last line, once (a
             # refresh here drew it twice: in a log or a notebook both stay).
             bar.total = max(bar.n, 1)

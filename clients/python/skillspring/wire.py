@@ -529,10 +529,12 @@ class CancelRequest(Message):
     job: int
 
 
-@_message("skillspring/JobStatus/1")
+@_message("skillspring/JobStatus/2")
 @dataclasses.dataclass
 class JobStatus(Message):
-    """A training job's state (the progress publications and the jobs query)."""
+    """A training job's state (the progress publications and the jobs query). ``converged``
+    (when done): EM stopped on its tolerance, not at ``max_iter``; ``warnings``: what to know
+    about the model (few demos per component, derivative noise, EM at ``max_iter``)."""
 
     skill: str
     job: int
@@ -543,6 +545,8 @@ class JobStatus(Message):
     elapsed_s: float
     model_version: int
     message: str
+    converged: bool
+    warnings: list[str]
 
 
 @_message("skillspring/JobList/1")

@@ -8,6 +8,7 @@ import json
 import math
 import subprocess
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -412,3 +413,25 @@ def test_a_deleted_demo_comes_back_from_the_trash_and_the_delete_is_logged(train
     assert [d.id for d in client.demos("trash").demos] == ids
     with pytest.raises(ss.NotFound, match="never deleted"):
         client.restore_demo("trash", 99)
+
+
+def test_four_demos_with_four_components_warn_and_em_at_the_cap_says_not_converged(client, synth, capfd):
+    client.add_demos("poor", ss.load_demos(synth))
+    capfd.readouterr()
+    with pytest.warns(UserWarning) as caught:
+        model = client.train("poor", components=4, min_iter=5, max_iter=10)
+    said = [str(w.message) for w in caught]
+    bar = capfd.readouterr().err
+    print(bar, *said, sep="\n")
+    job = [s for s in client.jobs("poor") if s.model_version == model.version][0]
+    assert (job.iteration, job.converged) == (9, False), job  # the premise: EM ran to the cap
+    assert any("4 demos for K = 4 components, fewer than 2 per component" in w for w in said), said
+    assert any(w.startswith("warning: EM did not converge") for w in said), said
+    assert job.warnings == said
+    assert "not converged (EM stopped at max_iter)" in bar, bar
+    # Job.wait keeps the verdict; K = 2 converges, with no warning.
+    waited = client.train("poor", components=2, wait=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        waited.wait(progress=False)
+    assert (waited.converged, waited.warnings) == (True, [])

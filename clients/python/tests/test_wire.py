@@ -28,7 +28,7 @@ def settings_kv14():
 
 
 def job_status():
-    return W.JobStatus("reach", 4, W.JobState.RUNNING, 3, 100, -2.5, 0.125, 0, "")
+    return W.JobStatus("reach", 4, W.JobState.RUNNING, 3, 100, -2.5, 0.125, 0, "", False, ["w"])
 
 
 def a(*v):
@@ -222,11 +222,11 @@ def test_a_count_needs_its_items_minimum_bytes():
     assert refusal(W.FramePose, golden("FramePose")[:-8]) == (
         "malformed skillspring/FramePose/2 payload: at captured_ns: needs 8 bytes but only 0 remain"
     )
-    # A JobStatus takes at least 68 bytes (two empty strings): two do not fit in 73.
+    # A JobStatus takes at least 77 bytes (two empty strings, a bool, no warnings): two do not fit in 91.
     jobs = golden("JobList")
-    assert jobs[0:8] == u64(1) and len(jobs) == 81
+    assert jobs[0:8] == u64(1) and len(jobs) == 99
     jobs[0:8] = u64(2)
-    assert refusal(W.JobList, jobs).endswith("at jobs: claims a length of 2 but only 73 bytes remain")
+    assert refusal(W.JobList, jobs).endswith("at jobs: claims a length of 2 but only 91 bytes remain")
     # Of 2^60 floats, nothing is allocated before the refusal.
     pose[0:8] = u64(1 << 60)
     tracemalloc.start()

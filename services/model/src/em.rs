@@ -140,6 +140,9 @@ pub struct EmFit {
     /// `history[n]`: the mean log-likelihood of the E-step of iteration n + 1, that is of the
     /// parameters after n M-steps (`history[0]` scores the initial model).
     pub history: Vec<f64>,
+    /// Whether EM stopped because the gain fell under `tol` ([`converged`]); `false` when it
+    /// stopped at the iteration cap (`max_iter`), where the model may be poor.
+    pub converged: bool,
     /// Components re-seeded because their summed responsibility underflowed (see
     /// [`EmWorkspace::m_step`]), over all iterations; 0 in a normal run.
     pub reseeded: usize,
@@ -411,9 +414,21 @@ pub fn fit(
         gmm,
         log_likelihood,
         iterations: history.len(),
+        converged: converged(&history, params),
         history,
         reseeded,
     })
+}
+
+/// Whether a run of [`fit`] with this `history` stopped on the stopping rule's gain (`LL_n -
+/// LL_{n-1} < tol` after `min_iter`) rather than at the cap: at its last iteration n the loop
+/// breaks on the gain, on `n == max_iter - 1` or at `max_iter`, so the run converged exactly
+/// when the last gain is under `tol` there. From a model file's history and settings too.
+pub fn converged(history: &[f64], params: &EmParams) -> bool {
+    match history {
+        [.., before, last] => history.len() > params.min_iter && last - before < params.tol,
+        _ => false,
+    }
 }
 
 #[cfg(test)]
@@ -462,6 +477,48 @@ mod tests {
                 assert!((&ga.sigma[i][j] - &gb.sigma[i][j]).amax() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn converged_says_whether_em_stopped_on_the_gain_or_at_the_cap() {
+        let params = |min_iter, max_iter| EmParams {
+            reg: 1e-8,
+            tol: 1e-3,
+            min_iter,
+            max_iter,
+        };
+        assert!(converged(&[1.0, 1.5, 1.5005], &params(2, 100)));
+        assert!(
+            !converged(&[1.0, 1.5, 1.6], &params(2, 4)),
+            "gaining at the cap"
+        );
+        assert!(
+            !converged(&[1.0, 1.5, 1.5005], &params(3, 100)),
+            "before min_iter"
+        );
+        assert!(
+            !converged(&[1.0], &params(0, 1)),
+            "one iteration has no gain"
+        );
+        // What `fit` reports: at the cap on the sample data, then given room, on the gain.
+        let (data, gmm) = sample_data();
+        let capped = fit(&data, gmm.clone(), &params(2, 4), |_| {
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        let free = fit(&data, gmm, &params(2, 1000), |_| ControlFlow::Continue(())).unwrap();
+        println!(
+            "capped: {} iterations, last gain {:e}; free: {} iterations",
+            capped.iterations,
+            capped.history[3 - 1] - capped.history[3 - 2],
+            free.iterations
+        );
+        assert_eq!((capped.iterations, capped.converged), (3, false));
+        assert!(
+            free.iterations < 999 && free.converged,
+            "{}",
+            free.iterations
+        );
     }
 
     #[test]

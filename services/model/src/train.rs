@@ -201,6 +201,50 @@ pub fn trained_model(prepared: &Prepared, fit: EmFit) -> TrainedModel {
     }
 }
 
+/// Whether the EM that trained `info` converged ([`crate::em::converged`] on its history and
+/// settings): `false` when it stopped at `max_iter`.
+pub fn converged(info: &ModelInfo) -> bool {
+    let s = &info.settings;
+    let params = EmParams {
+        reg: s.reg,
+        tol: s.tol,
+        min_iter: s.min_iter,
+        max_iter: s.max_iter,
+    };
+    crate::em::converged(&info.log_likelihood_history, &params)
+}
+
+/// What `skill train`, the trainer and Python say when EM stopped at the cap.
+pub fn not_converged_warning(info: &ModelInfo) -> String {
+    format!(
+        "warning: EM did not converge: it stopped at the iteration cap ({} iterations, \
+         max_iter = {}) with the mean log-likelihood still gaining more than tol = {} per \
+         iteration; the model may be poor: train with a larger --max-iter, or fewer components",
+        info.iterations, info.settings.max_iter, info.settings.tol
+    )
+}
+
+/// Fewer demos per component than this, in a time-driven skill, get
+/// [`components_warning`].
+pub const MIN_DEMOS_PER_COMPONENT: usize = 2;
+
+/// A warning when K is large for the demos: with fewer than [`MIN_DEMOS_PER_COMPONENT`]
+/// demos per component, components fit one demo each (its noise, its pose of the frames), and
+/// the model generalises poorly to new situations. Only for time input (time or phase): with
+/// task input the components tile the input's range, not the demos.
+pub fn components_warning(demos: usize, settings: &TrainingSettings) -> Option<String> {
+    let k = settings.components;
+    let task = settings.input == skillspring_proto::InputKind::Task;
+    (!task && demos < MIN_DEMOS_PER_COMPONENT * k).then(|| {
+        format!(
+            "warning: {demos} demos for K = {k} components, fewer than {MIN_DEMOS_PER_COMPONENT} \
+             per component: components fit single demos and the model generalises poorly; use \
+             K <= {} or add demos",
+            (demos / MIN_DEMOS_PER_COMPONENT).max(1)
+        )
+    })
+}
+
 /// Trains a model on a demos file; `progress` sees every EM iteration and may cancel.
 pub fn train(
     file: &DemosFile,

@@ -47,6 +47,11 @@ struct JobRecord {
     elapsed_s: f64,
     model_version: u64,
     message: String,
+    /// Added with JobStatus/2: absent from older records.
+    #[serde(default)]
+    converged: bool,
+    #[serde(default)]
+    warnings: Vec<String>,
 }
 
 impl JobRecord {
@@ -60,6 +65,8 @@ impl JobRecord {
             elapsed_s: s.elapsed_s,
             model_version: s.model_version,
             message: s.message.clone(),
+            converged: s.converged,
+            warnings: s.warnings.clone(),
         }
     }
 
@@ -74,6 +81,8 @@ impl JobRecord {
             elapsed_s: self.elapsed_s,
             model_version: self.model_version,
             message: self.message,
+            converged: self.converged,
+            warnings: self.warnings,
         }
     }
 }
@@ -174,6 +183,8 @@ mod tests {
             elapsed_s: 0.5,
             model_version: 0,
             message: String::new(),
+            converged: false,
+            warnings: Vec::new(),
         }
     }
 
@@ -185,6 +196,8 @@ mod tests {
         let mut done = status("reach", 2, JobState::Done);
         done.log_likelihood = -1.5;
         done.model_version = 4;
+        done.converged = true;
+        done.warnings = vec!["warning: few demos".into()];
         store.write(&status("reach", 1, JobState::Running)).unwrap();
         store.write(&done).unwrap();
         store.write(&status("pour", 5, JobState::Queued)).unwrap();

@@ -268,6 +268,8 @@ impl Jobs {
             elapsed_s: 0.0,
             model_version: 0,
             message: String::new(),
+            converged: false,
+            warnings: Vec::new(),
         };
         st.jobs.insert(
             id,
@@ -416,6 +418,13 @@ impl Jobs {
             );
         };
         tracing::info!(job = id, skill = %skill, demos = demos.demos.len(), components = settings.components, "training");
+        // Known from the start: carried by every progress status from here on.
+        if let Some(warning) =
+            skillspring_model::train::components_warning(demos.demos.len(), &settings)
+        {
+            tracing::warn!(job = id, skill = %skill, %warning, "few demos per component");
+            self.update(id, |s| s.warnings.push(warning));
+        }
         let mut recorded = Instant::now();
         let result = (self.train)(&demos, &settings, &mut |p| {
             let status = self.update(id, |s| {
@@ -438,15 +447,25 @@ impl Jobs {
         });
         match result {
             Ok(model) => {
-                // The Done status's message carries the warning (WIRE.md), which `skill train
-                // --wait` prints; the training checked these demos, so the check cannot fail.
-                let warning = skillspring_model::train::noise_warning(&demos, &settings)
+                // The Done status carries the warnings (WIRE.md), which `skill train --wait`
+                // prints; the training checked these demos, so the check cannot fail.
+                let noise = skillspring_model::train::noise_warning(&demos, &settings)
                     .ok()
                     .flatten()
-                    .map_or_else(String::new, |w| w.to_string());
-                if !warning.is_empty() {
+                    .map(|w| w.to_string());
+                if let Some(warning) = &noise {
                     tracing::warn!(job = id, skill = %skill, %warning, "derivative noise");
                 }
+                let converged = skillspring_model::train::converged(&model.info);
+                let capped = (!converged)
+                    .then(|| skillspring_model::train::not_converged_warning(&model.info));
+                if let Some(warning) = &capped {
+                    tracing::warn!(job = id, skill = %skill, %warning, "EM at max_iter");
+                }
+                self.update(id, |s| {
+                    s.converged = converged;
+                    s.warnings.extend(noise.into_iter().chain(capped));
+                });
                 let file = model.to_file();
                 let stored = lock(&self.store).add_model(&skill, file.clone());
                 match stored.map_err(|e| e.to_string()).and_then(|v| {
@@ -461,7 +480,7 @@ impl Jobs {
                             version,
                             model: wire,
                         })));
-                        self.finish(id, start, JobState::Done, version, warning);
+                        self.finish(id, start, JobState::Done, version, String::new());
                     }
                     Err(e) => self.finish(
                         id,
@@ -598,6 +617,8 @@ mod tests {
             elapsed_s: 1.0,
             model_version: 0,
             message: String::new(),
+            converged: false,
+            warnings: vec!["warning: few demos".into()],
         }
     }
 

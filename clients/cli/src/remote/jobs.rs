@@ -98,6 +98,12 @@ impl Remote {
             } else {
                 s.model_version.to_string()
             };
+            let mut message = vec![s.message.clone()];
+            message.push(convergence(s).trim_start_matches(", ").to_string());
+            if !s.warnings.is_empty() {
+                message.push(format!("{} warnings", s.warnings.len()));
+            }
+            message.retain(|m| !m.is_empty());
             println!(
                 "{:>6}  {:<9}  {:>9}  {:>16}  {:>7.2} s  {:>7}  {}",
                 s.job,
@@ -106,7 +112,7 @@ impl Remote {
                 log_likelihood(s),
                 s.elapsed_s,
                 model,
-                s.message
+                message.join("; ")
             );
         }
         Ok(())
@@ -179,14 +185,15 @@ impl Remote {
         let job = status.job;
         match status.state {
             JobState::Done => {
+                // Its warnings were printed with the progress (`ProgressView`).
                 println!(
-                    "job {job}: done, model version {} ({} EM iterations, mean log-likelihood {:.6}, {:.1} s)",
-                    status.model_version, status.iteration, status.log_likelihood, status.elapsed_s
+                    "job {job}: done, model version {} ({} EM iterations{}, mean log-likelihood {:.6}, {:.1} s)",
+                    status.model_version,
+                    status.iteration,
+                    convergence(&status),
+                    status.log_likelihood,
+                    status.elapsed_s
                 );
-                // A done job's message is a warning about the demos (WIRE.md, JobStatus).
-                if !status.message.is_empty() {
-                    eprintln!("{}", status.message);
-                }
                 match output {
                     Some(output) => self.model_get(Some(status.model_version), &output).await,
                     None => Ok(()),
@@ -285,6 +292,8 @@ struct ProgressView {
     terminal: bool,
     drawn: bool,
     printed: Option<(JobState, u64)>,
+    /// The job's warnings printed so far (a job's list only grows).
+    warned: usize,
 }
 
 const BAR_WIDTH: u64 = 30;
@@ -296,6 +305,7 @@ impl ProgressView {
             terminal,
             drawn: false,
             printed: None,
+            warned: 0,
         }
     }
 
@@ -318,6 +328,10 @@ impl ProgressView {
                 self.printed = Some((s.state, s.iteration));
             }
         }
+        for warning in s.warnings.iter().skip(self.warned) {
+            self.note(warning);
+        }
+        self.warned = self.warned.max(s.warnings.len());
     }
 
     /// A line about the wait itself, under the bar.
@@ -343,25 +357,36 @@ fn bar_line(s: &JobStatus) -> String {
             .unwrap_or(0)
     };
     format!(
-        "job {} {:<9} [{}{}] {}/{}  mean log-likelihood {}  {:.2} s",
+        "job {} {:<9} [{}{}] {}/{}{}  mean log-likelihood {}  {:.2} s",
         s.job,
         state_name(s.state),
         "#".repeat(filled as usize),
         "-".repeat((BAR_WIDTH - filled) as usize),
         s.iteration,
         s.max_iter,
+        convergence(s),
         log_likelihood(s),
         s.elapsed_s
     )
 }
 
+/// `, not converged (EM stopped at max_iter)` for a job done at the iteration cap, else empty.
+fn convergence(s: &JobStatus) -> &'static str {
+    if s.state == JobState::Done && !s.converged {
+        ", not converged (EM stopped at max_iter)"
+    } else {
+        ""
+    }
+}
+
 fn plain_line(s: &JobStatus) -> String {
     format!(
-        "job {} {}: iteration {}/{}, mean log-likelihood {}, {:.2} s",
+        "job {} {}: iteration {}/{}{}, mean log-likelihood {}, {:.2} s",
         s.job,
         state_name(s.state),
         s.iteration,
         s.max_iter,
+        convergence(s),
         log_likelihood(s),
         s.elapsed_s
     )
@@ -391,6 +416,8 @@ mod tests {
             elapsed_s: 0.25,
             model_version: 0,
             message: String::new(),
+            converged: true,
+            warnings: Vec::new(),
         }
     }
 
@@ -405,5 +432,23 @@ mod tests {
         // EM stops early when it converges: done is still a full bar.
         let done = bar_line(&status(JobState::Done, 37));
         assert!(done.contains(&format!("[{}]", "#".repeat(30))), "{done}");
+        assert!(!done.contains("converged"), "{done}");
+    }
+
+    #[test]
+    fn a_job_done_at_the_iteration_cap_says_it_did_not_converge() {
+        let capped = JobStatus {
+            converged: false,
+            ..status(JobState::Done, 99)
+        };
+        let not = "99/100, not converged (EM stopped at max_iter)";
+        assert!(bar_line(&capped).contains(not), "{}", bar_line(&capped));
+        assert!(plain_line(&capped).contains(not), "{}", plain_line(&capped));
+        // Still running at 99 is not a verdict.
+        let running = JobStatus {
+            converged: false,
+            ..status(JobState::Running, 99)
+        };
+        assert!(!plain_line(&running).contains("converged"));
     }
 }
