@@ -675,13 +675,18 @@ class Client:
 
     def push(self, robot: str, force, duration: float, effector: int = 0, timeout: float | None = None) -> None:
         """Pushes an effector of a simulated robot (skillspring-joint-sim) with ``force`` (3,) N
-        for ``duration`` s: a perturbation to watch the reproduction react to."""
+        for ``duration`` s: a perturbation to watch the reproduction react to. Sent to every
+        answerer on the robot's push key and every reply read, as the robot's control is."""
         f = _array("force", force, 1)
         body = json.dumps({"effector": int(effector), "force": f.tolist(), "duration": float(duration)})
         key = self.keys.joint_push(robot)
-        r = self._get(key, body.encode(), "application/json", "", timeout)
-        if r.err is not None:
-            raise service_error(key, wire.ErrorCode.BAD_REQUEST, r.err.payload.to_bytes().decode("utf-8", "replace"))
+        timeout = self.timeout if timeout is None else float(timeout)
+        replies = list(self._replies(key, body.encode(), "application/json", "", timeout, every=True))
+        if not replies:
+            raise NoReply(key, timeout, self.endpoints)
+        for r in replies:
+            if r.err is not None:
+                raise service_error(key, wire.ErrorCode.BAD_REQUEST, r.err.payload.to_bytes().decode("utf-8", "replace"))
 
 
 def _insert_endpoints(config, key: str, endpoints: list[str]) -> None:
