@@ -196,6 +196,17 @@ def test_stop_all_stops_every_robot_of_the_site(trainer, tmp_path):
             for robot in robots:
                 st = c.reproducer(robot).status()
                 assert st.state == ReproducerState.Stopped and not st.running, st
+
+            # The same from the command line, after a Start of each.
+            for robot in robots:
+                assert c.reproducer(robot).start().running
+            out = subprocess.run([str(BIN / "skill"), "robot", "stop", "--all", "--connect", trainer.endpoint],
+                                 capture_output=True, text=True, timeout=60)  # fmt: skip
+            print(f"skill robot stop --all: exit {out.returncode}:\n{out.stdout}{out.stderr}")
+            assert out.returncode == 0, out
+            for robot in robots:
+                assert f"{robot}/0 {SKILLS[0]}: Stopped" in out.stdout, out.stdout
+                assert c.reproducer(robot).status().state == ReproducerState.Stopped
     finally:
         codes = services.stop()
     logs = "\n".join(f"--- {name} ---\n{p.log_text(1500)}" for name, p in services.processes.items())
