@@ -143,6 +143,14 @@ async fn the_examples_drive_a_real_reproducer() {
         std::thread::sleep(Duration::from_millis(200));
     };
     println!("control-robot status: {ready}");
+    // Each a new process and session: its first query is answered (the reproducer's token and
+    // queryable may reach it after it asked; it asks again within its timeout).
+    let firsts: Vec<Output> = (0..25).map(|_| status(&["status"])).collect();
+    let answered = firsts.iter().filter(|o| o.status.success()).count();
+    println!("control-robot status, 25 processes one after another: {answered} answered at once");
+    for out in &firsts {
+        assert!(out.status.success(), "{}", text(out));
+    }
 
     // publish-frame, once the reproducer listens (it answered): its poses reach it at once
     // instead of after a reconnection attempt.
