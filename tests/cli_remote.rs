@@ -128,7 +128,8 @@ fn text(bytes: &[u8]) -> String {
 
 /// The poor model: 4 synthetic demos with K = 4. `skill train` here and on the trainer
 /// warns of fewer than 2 demos per component and says EM stopped at max_iter, not converged;
-/// K = 2 on the same demos converges, with neither.
+/// K = 2 on the same demos converges, with neither. `skill reproduce` warns of a plan whose
+/// first attractor is far from x0.
 #[test]
 fn four_demos_with_four_components_are_warned_of_and_em_at_the_cap_says_not_converged() {
     let dir = temp_dir("poor");
@@ -178,6 +179,24 @@ fn four_demos_with_four_components_are_warned_of_and_em_at_the_cap_says_not_conv
         !stderr.contains("warning") && !stderr.contains("not converged"),
         "{stderr}"
     );
+
+    // A plan from the first demo's start, in its situation, starts at its attractor; one
+    // from far away is warned of (`skill reproduce`).
+    let demo_file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&demos).unwrap()).unwrap();
+    let frames = dir.join("f.json");
+    let situation = serde_json::json!({"frames": demo_file["demos"][0]["frames"]});
+    std::fs::write(&frames, situation.to_string()).unwrap();
+    let start = floats(&demo_file["demos"][0]["x"][0]);
+    let start = format!("{},{}", start[0], start[1]);
+    let plan = dir.join("plan.json");
+    let far_start = "warning: the plan's first attractor is";
+    for (x0, warned) in [(start.as_str(), false), ("0.5,0.5", true)] {
+        let out = skill_ok(&reproduce_args(&model2, &frames, x0, &[], &plan));
+        let stderr = text(&out.stderr);
+        println!("skill reproduce from {x0}:\n{stderr}");
+        assert_eq!(stderr.contains(far_start), warned, "{stderr}");
+    }
 
     // On the trainer, with --wait.
     add_when_up("reach", &demos, &connect);

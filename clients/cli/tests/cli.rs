@@ -506,8 +506,10 @@ fn training_for_variable_stiffness_is_kept_in_the_model_and_a_mismatch_is_warned
         "--kp-max",
         "180",
     ];
-    assert!(!reproduce(&variable, &matching).contains("warning"));
-    assert!(!reproduce(&constant, &[]).contains("warning"));
+    // From 0,0 in these frames the plan's first attractor is far from x0, which is warned of
+    // too: only the stiffness warning is looked at here.
+    assert!(!reproduce(&variable, &matching).contains("learned for"));
+    assert!(!reproduce(&constant, &[]).contains("learned for"));
     let err = reproduce(&variable, &[]);
     assert!(
         err.contains(
