@@ -325,6 +325,8 @@ def paths(
     # Outside the axes: inside, it would hide part of the paths wherever it is put.
     ax.legend(handles=handles, fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0),
               frameon=False)  # fmt: skip
+    if not three_d:
+        _texts_inside(fig, [ax])
     return fig
 
 
@@ -353,14 +355,32 @@ def paths_and_projections(
     view = fig.add_subplot(grid[:, 0], projection="3d")
     handles = _draw_paths(view, demos, reproduction, situation, dim, (0, 1, 2), scale, name, mpl, True)
     view.set_title("3-D view")
+    flat = []
     for row, (dims, what) in enumerate((((0, 1), "top view (x-y)"), ((0, 2), "side view (x-z)"))):
-        ax = fig.add_subplot(grid[row, 1])
+        flat.append(ax := fig.add_subplot(grid[row, 1]))
         _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, name, mpl)
         ax.set_title(what)
     fig.suptitle(title or _default_title(demos, reproduction))
     fig.legend(handles=handles, fontsize="small", loc="outside lower center",
                ncols=min(len(handles), 5), frameon=False)  # fmt: skip
+    _texts_inside(fig, flat)
     return fig
+
+
+def _texts_inside(fig: "Figure", axes: Sequence["Axes"]) -> None:
+    """Widens each 2-D axes' data limits until its texts (the frames' names) are inside it: a
+    name goes beside its frame, which may be at the edge of the data, and would cross the
+    axes' edge there. Measured on a layout pass; twice, as a text takes more data units once
+    the limits grow (limits the caller fixed stay)."""
+    for _ in range(2):
+        fig.draw_without_rendering()
+        for ax in axes:
+            inside, inverse = ax.get_window_extent(), ax.transData.inverted()
+            for text in ax.texts:
+                box = text.get_window_extent()
+                if not (inside.contains(*box.p0) and inside.contains(*box.p1)):
+                    ax.update_datalim(inverse.transform(box.get_points()))
+                    ax.autoscale_view()
 
 
 def attractor_tube(reproduction: Reproduction, title: str | None = None) -> "Figure":
