@@ -331,8 +331,8 @@ def figure(task: str, arms: dict, out: Path, per_axis: bool = False, marks=None)
                 rax.set_xlabel("t (s)")
             if c == 0:
                 rax.set_ylabel("relevance")
-            if row == 0 and c == cols - 1:
-                rax.legend(fontsize=7, loc="center right")
+            if row == 0 and c == cols - 1:  # beside the axes: inside, it hides a curve wherever it is
+                rax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     path = out / f"{task}.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
