@@ -435,3 +435,25 @@ def test_four_demos_with_four_components_warn_and_em_at_the_cap_says_not_converg
         warnings.simplefilter("error")
         waited.wait(progress=False)
     assert (waited.converged, waited.warnings) == (True, [])
+
+
+def test_a_job_killed_with_the_trainer_fails_and_job_wait_says_so(synth, tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    args = ["--listen", endpoint, "--data-dir", str(tmp_path / "data")]
+    trainer = Service("skillspring-trainer", args, tmp_path / "before.log")
+    try:
+        with ss.Client(endpoint, timeout=10.0) as c:
+            wait_until(lambda: c.jobs("long") is not None, 10.0, "the trainer answers")
+            c.add_demos("long", ss.load_demos(synth))
+            job = c.train("long", components=40, min_iter=9_998, max_iter=10_000, wait=False)
+            wait_until(lambda: job.status().iteration >= 5, 10.0, "the job runs")
+            trainer.kill()
+            killed = time.monotonic()
+            trainer = Service("skillspring-trainer", args, tmp_path / "after.log")
+            with pytest.raises(ss.TrainingFailed, match="ended failed: the trainer restarted$"):
+                job.wait(progress=False, timeout=60.0)
+            print(f"Job.wait reported the restart {time.monotonic() - killed:.2f} s after the kill")
+            later = c.train("long", components=2, wait=False)
+            assert later.id > job.id, (later.id, job.id)
+    finally:
+        trainer.stop()
