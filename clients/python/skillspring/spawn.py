@@ -39,7 +39,7 @@ import numpy as np
 
 from .client import Client
 from .errors import InvalidInput, NotFound, SkillspringError, SpawnFailed
-from .keys import check_name
+from .keys import DEFAULT_PREFIX, Keys, check_name
 
 TRAINER = "skillspring-trainer"
 JOINT_SIM = "skillspring-joint-sim"
@@ -128,12 +128,14 @@ class Services:
     the logs and the trainer's data, ``processes`` each :class:`Process` by name.
 
     Create it with :func:`spawn`, or ``Services(connect=ENDPOINT)`` to start robots and
-    reproducers that join a trainer running elsewhere."""
+    reproducers that join a trainer running elsewhere. ``prefix`` is every service's key
+    prefix (``--prefix``), and the one its clients use."""
 
     def __init__(self, connect: str | None = None, *, bin_dir=None, work=None, timeout: float = 30.0,
-                 stop_timeout: float = 10.0, env: dict | None = None):  # fmt: skip
+                 stop_timeout: float = 10.0, env: dict | None = None, prefix: str = DEFAULT_PREFIX):  # fmt: skip
         if not (timeout > 0 and stop_timeout > 0):
             raise InvalidInput(f"timeout and stop_timeout must be positive, got {timeout}, {stop_timeout}")
+        self.prefix = Keys(prefix).prefix  # checked as a client's
         self.bin_dir = find_bin_dir(bin_dir)
         self.timeout, self.stop_timeout = float(timeout), float(stop_timeout)
         self._own_work = work is None
@@ -170,10 +172,11 @@ class Services:
                 raise SpawnFailed(f"{p.name} exited with {p.proc.returncode}: {_last_lines(p)}")
 
     def client(self, **kwargs) -> Client:
-        """A :class:`~skillspring.Client` of the trainer (keyword arguments as ``Client``'s)."""
+        """A :class:`~skillspring.Client` of the trainer under the group's prefix (keyword
+        arguments as ``Client``'s)."""
         if self.endpoint is None:
             raise InvalidInput("no trainer: start one (start_trainer) or give Services(connect=...)")
-        return Client(self.endpoint, **kwargs)
+        return Client(self.endpoint, **{"prefix": self.prefix, **kwargs})
 
     # ---- starting ----
 
@@ -214,7 +217,8 @@ class Services:
             raise InvalidInput(f"this group has a trainer already: {self.endpoint}")
         for _ in range(3):  # the free port may be taken between choosing and binding it
             endpoint = free_endpoint()
-            p = self._start(name, TRAINER, ["--listen", endpoint, "--data-dir", str(self.work / f"{name}-data"), *args])
+            flags = ["--listen", endpoint, "--data-dir", str(self.work / f"{name}-data"), *self._prefix_flag()]
+            p = self._start(name, TRAINER, [*flags, *args])
             if _listening(p, endpoint, self.timeout):
                 break
             if p.alive:
@@ -227,7 +231,7 @@ class Services:
         else:
             raise SpawnFailed(f"{name}: three free ports were taken before it could listen: {_last_lines(p)}")
         self.endpoint = endpoint
-        with Client(endpoint, timeout=min(self.timeout, 5.0)) as c:
+        with self.client(timeout=min(self.timeout, 5.0)) as c:
 
             def lists():
                 try:
@@ -248,7 +252,11 @@ class Services:
     def _member(self, robot: str) -> list[str]:
         if self.endpoint is None:
             raise InvalidInput("start the trainer first (start_trainer), or give Services(connect=...)")
-        return ["--robot", check_name("robot", robot), "--iox-prefix", self.iox_prefix(robot), "--connect", self.endpoint]  # fmt: skip
+        return ["--robot", check_name("robot", robot), "--iox-prefix", self.iox_prefix(robot), "--connect", self.endpoint,
+                *self._prefix_flag()]  # fmt: skip
+
+    def _prefix_flag(self) -> list[str]:
+        return [] if self.prefix == DEFAULT_PREFIX else ["--prefix", self.prefix]
 
     def start_robot(self, robot: str, *args: str, effectors: int = 1, start: Iterable | None = None,
                     name: str | None = None) -> Process:  # fmt: skip
@@ -287,8 +295,9 @@ class Services:
         return p
 
 
-def spawn(robot: str | None = None, skills: str | Sequence[str] = (), *, start=None, bin_dir=None,
-          work=None, timeout: float = 30.0, stop_timeout: float = 10.0, env: dict | None = None) -> Services:  # fmt: skip
+def spawn(robot: str | None = None, skills: str | Sequence[str] = (), *, start=None, bin_dir=None, work=None,
+          timeout: float = 30.0, stop_timeout: float = 10.0, env: dict | None = None,
+          prefix: str = DEFAULT_PREFIX) -> Services:  # fmt: skip
     """Starts a trainer and, with ``robot``, skillspring-joint-sim for it and one reproducer
     per skill of ``skills`` (the first drives effector 0, the next effector 1: a robot with as
     many hands as skills, at least one), each answering before the next starts; ``start``:
@@ -298,7 +307,7 @@ def spawn(robot: str | None = None, skills: str | Sequence[str] = (), *, start=N
     skills = [skills] if isinstance(skills, str) else list(skills)
     if skills and robot is None:
         raise InvalidInput("reproducers need a robot: spawn(robot=..., skills=[...])")
-    services = Services(bin_dir=bin_dir, work=work, timeout=timeout, stop_timeout=stop_timeout, env=env)
+    services = Services(bin_dir=bin_dir, work=work, timeout=timeout, stop_timeout=stop_timeout, env=env, prefix=prefix)
     try:
         services.start_trainer()
         if robot is not None:

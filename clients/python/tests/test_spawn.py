@@ -73,3 +73,13 @@ def test_missing_binaries_are_named(tmp_path):
         ss.spawn(bin_dir=tmp_path)
     with pytest.raises(ss.InvalidInput, match="need a robot"):
         ss.spawn(skills=["reach"], bin_dir=BIN)
+
+
+def test_a_group_under_another_key_prefix_answers_under_it_only():
+    with ss.spawn(robot="prefixed", skills=["reach"], bin_dir=BIN, prefix="lab/cell9") as services:
+        with services.client(timeout=2) as lab:
+            assert lab.keys.prefix == "lab/cell9"
+            assert lab.reproducer("prefixed").status().skill == "reach"
+        with ss.Client(services.endpoint, timeout=1) as default:
+            with pytest.raises(ss.NoReply, match="skill/"):
+                default.reproducer("prefixed").status()
