@@ -561,9 +561,11 @@ async fn a_deleted_demo_is_restorable_until_its_trash_time_and_the_delete_is_log
     // A delete by this test's session, which names itself; then the trash time passes.
     let zid = session.zid().to_string();
     let params = format!("requester={zid}");
-    let _: DemoDeleted = ask_empty(&session, &keys().demo_delete("reach", ids[1]), &params)
-        .await
-        .unwrap();
+    for &id in &ids[1..] {
+        let _: DemoDeleted = ask_empty(&session, &keys().demo_delete("reach", id), &params)
+            .await
+            .unwrap();
+    }
     let deleted = Instant::now();
     assert!(
         log_line(
@@ -595,7 +597,29 @@ async fn a_deleted_demo_is_restorable_until_its_trash_time_and_the_delete_is_log
     let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
         .await
         .unwrap();
-    assert_eq!(listed(list), [ids[0], ids[2]]);
+    assert_eq!(listed(list), [ids[0]]);
+
+    // The third, never asked for, is purged when the trainer starts again.
+    let demos_dir = trainer.data_dir.join("skills/reach/demos");
+    let purged = demos_dir.join(format!("{}.purged", ids[2]));
+    assert!(!purged.exists(), "not purged before the restart");
+    let mut trainer = trainer;
+    trainer.terminate(T).expect("the trainer stops on SIGTERM");
+    drop(session);
+    let (trainer, _session) =
+        serving_trainer(&dir, &["--trash-seconds", &trash_s.to_string()]).await;
+    let log = trainer.log_text();
+    assert!(
+        log_line(&log, &["purged from the trash", &format!("id={}", ids[2])]).is_some(),
+        "{log}"
+    );
+    assert!(purged.exists(), "its id stays taken");
+    let names: Vec<String> = std::fs::read_dir(&demos_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("trash"))
+        .collect();
+    assert!(names.is_empty(), "nothing left in the trash: {names:?}");
 }
 
 async fn raw_query(

@@ -55,7 +55,10 @@ async fn run(config: Config) -> Result<(), RunError> {
     for a in &anomalies {
         tracing::warn!("{a}");
     }
-    purge_trash(&mut store, config.trash_seconds)?;
+    // A purge that fails (a file it cannot remove) is tried again every minute.
+    if let Err(e) = purge_trash(&mut store, config.trash_seconds) {
+        tracing::warn!("cannot purge the trash (tried again in {PURGE_EVERY:?}): {e}");
+    }
     let demos: usize = store.skills.values().map(|s| s.demos.len()).sum();
     let models: usize = store.skills.values().map(|s| s.model_versions.len()).sum();
     tracing::info!(data_dir = %config.data_dir.display(), skills = store.skills.len(), demos, models, "data loaded");
