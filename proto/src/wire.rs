@@ -282,7 +282,8 @@ pub struct JobList {
     pub jobs: Vec<JobStatus>,
 }
 impl Message for JobList {
-    const SCHEMA: &'static str = "skillspring/JobList/1";
+    /// Version 2: its jobs are `JobStatus/2`.
+    const SCHEMA: &'static str = "skillspring/JobList/2";
 }
 
 /// A trained model, flat: `mu` is K*P*V numbers (`mu[i][j][v]` at `(i*P + j)*V + v`), `sigma`

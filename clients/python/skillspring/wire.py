@@ -549,7 +549,7 @@ class JobStatus(Message):
     warnings: list[str]
 
 
-@_message("skillspring/JobList/1")
+@_message("skillspring/JobList/2")
 @dataclasses.dataclass
 class JobList(Message):
     jobs: list[JobStatus]
