@@ -40,7 +40,7 @@ fn deploy_zenoh_configs_parse_with_zenoh() {
 }
 
 /// Every key of the trainer's settings file.
-const TRAINER_KEYS: [&str; 17] = [
+const TRAINER_KEYS: [&str; 18] = [
     "listen",
     "connect",
     "mode",
@@ -58,6 +58,7 @@ const TRAINER_KEYS: [&str; 17] = [
     "max_skills",
     "max_queries_in_flight",
     "max_training_bytes",
+    "trash_seconds",
 ];
 
 #[test]
@@ -264,7 +265,7 @@ fn demos_training_and_models_round_trip_through_a_trainer() {
     let out = skill(&["demo", "rm", "--skill", "pour", "3", "--connect", c]);
     assert_eq!(
         one_line_error(&out),
-        "error: skill/demos/pour/delete/3: skill `pour` has no demo 3"
+        "error: skill/demos/pour/delete/3: demo 3 of skill `pour` is already deleted (in the trash: `skill demo restore --skill pour 3` brings it back)"
     );
 
     // The trainer refuses the second demo of a file: the first stays, the third is not sent.
