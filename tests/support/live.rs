@@ -191,6 +191,10 @@ fn targets() -> Vec<Target> {
         Target::of::<DemoDeleted>(Query, |k, s, _, m| {
             format!("{}/demos/{}/delete/{}", k.prefix(), name(m, s), id(m))
         }),
+        // Deletes are put back from the trash here, hostile payloads and ids alike.
+        Target::of::<DemoDeleted>(Query, |k, s, _, m| {
+            format!("{}/demos/{}/restore/{}", k.prefix(), name(m, s), id(m))
+        }),
         Target::of::<TrainRequest>(Query, |k, s, _, m| k.train(&name(m, s))),
         Target::of::<CancelRequest>(Query, |k, s, _, m| k.train_cancel(&name(m, s))),
         Target::of::<JobList>(Query, |k, s, _, m| k.train_jobs(&name(m, s))),
@@ -347,7 +351,10 @@ pub async fn live_target(
                 let _ = session.put(&key, bytes).encoding(enc).await;
                 tally.count("published");
             }
-            Kind::Query => match query(session, &key, bytes, enc).await {
+            Kind::Query => match query(session, &key, bytes.clone(), enc.clone()).await {
+                // A control request for another effector: this robot's one reproducer (of
+                // effector 0) rightly stays silent (WIRE.md, "Controlling a robot").
+                None if for_another_effector(&enc, &bytes) => tally.count("not addressed"),
                 Some(outcome) => {
                     if outcome == "Internal" || outcome.starts_with("unexpected") {
                         tally
@@ -371,6 +378,11 @@ pub async fn live_target(
     }
     check_alive(services, session, &keys, &robot, &mut tally).await;
     tally
+}
+
+/// Whether `bytes` is a well-formed `ReproducerControl` that names an effector other than 0.
+fn for_another_effector(enc: &Encoding, bytes: &[u8]) -> bool {
+    decode::<ReproducerControl>(&enc.to_string(), bytes).is_ok_and(|c| !c.addresses(0))
 }
 
 /// 32 queries at once: beyond the trainer's 8 in flight some are refused `Unavailable`.
