@@ -568,7 +568,7 @@ mod tests {
         assert_eq!(args.real_time.cpu, Some(1));
         assert_eq!(
             args.zenoh.zenoh_config.as_deref(),
-            Some(std::path::Path::new("/etc/skillspring/robot.json5"))
+            Some(std::path::Path::new("/etc/skillspring/robot-arm1.json5"))
         );
         // CPU 1 may not exist where the tests run; the rest must be valid anywhere.
         args.real_time.cpu = None;
