@@ -4,6 +4,9 @@
 //! certificates. Each role is then tried at what it may do and at what it may not; a refused
 //! request must fail at once, not at its timeout. Each robot has a certificate of its own
 //! (`robot-<id>`): one robot's is tried at answering, publishing and reading for another.
+//! Model versions with the real trainer: a forged maximal version (the trainer's own
+//! certificate) does not lock the robot out, and a trainer restored from an older copy of its
+//! store is followed.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -155,6 +158,14 @@ async fn only_a_certificate_of_the_sites_ca_gets_in() {
     println!("another CA's certificate: {}", refused.err().unwrap());
 }
 
+/// The trainer of the site, with the trainer's certificate, on the store `data`; its log is
+/// `log` in the site's folder.
+fn start_trainer(site: &Site, data: &Path, log: &str) -> Process {
+    let mut args = strings(&["--data-dir", data.to_str().unwrap()]);
+    args.extend(site.flags("trainer"));
+    Process::spawn_logging("skillspring-trainer", &args, &site.dir.join(log), "info")
+}
+
 /// The robot side of the site: a joint-sim and a reproducer of `robot`, with its certificate.
 fn start_robot(site: &Site, robot: &str, iox_prefix: &str) -> (Process, Process) {
     let cn = format!("robot-{robot}");
@@ -177,7 +188,8 @@ fn start_robot(site: &Site, robot: &str, iox_prefix: &str) -> (Process, Process)
         "skillspring-reproducer",
         &args,
         &site.dir.join("reproducer.log"),
-        "info",
+        // zenoh_transport's debug lines say when the link to the router is reset.
+        "info,zenoh_transport=debug",
     );
     (joint, reproducer)
 }
@@ -305,15 +317,7 @@ async fn each_role_does_its_job_and_nothing_else() {
     let site = Site::start("sec-roles", &["arm"], &[]);
     let keys = Keys::new("skill").unwrap();
     let (robot, iox_prefix) = ("arm", format!("sec{}_", std::process::id()));
-    let data = site.dir.join("data");
-    let mut trainer_args = strings(&["--data-dir", data.to_str().unwrap()]);
-    trainer_args.extend(site.flags("trainer"));
-    let _trainer = Process::spawn_logging(
-        "skillspring-trainer",
-        &trainer_args,
-        &site.dir.join("trainer.log"),
-        "info",
-    );
+    let _trainer = start_trainer(&site, &site.dir.join("data"), "trainer.log");
     let _robot = start_robot(&site, robot, &iox_prefix);
     let operator = site.session("operator").await.expect("operator connects");
     trainer::wait_until_serving(&operator, &keys, T).await;
@@ -716,14 +720,7 @@ async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
     let site = Site::start("sec-robots", &["arm1"], &["arm2"]);
     let keys = Keys::new("skill").unwrap();
     let iox_prefix = format!("secr{}_", std::process::id());
-    let mut trainer_args = strings(&["--data-dir", site.dir.join("data").to_str().unwrap()]);
-    trainer_args.extend(site.flags("trainer"));
-    let _trainer = Process::spawn_logging(
-        "skillspring-trainer",
-        &trainer_args,
-        &site.dir.join("trainer.log"),
-        "info",
-    );
+    let _trainer = start_trainer(&site, &site.dir.join("data"), "trainer.log");
     let _arm2 = start_robot(&site, "arm2", &iox_prefix);
     let operator = site.session("operator").await.expect("operator connects");
     trainer::wait_until_serving(&operator, &keys, T).await;
@@ -1042,6 +1039,381 @@ async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
         "robot-arm1 read {} of arm2's real effector poses in {:.1} s",
         a1_after[0],
         reading.elapsed().as_secs_f64()
+    );
+}
+
+/// A version for a line of output: u64::MAX by name.
+fn shown(version: u64) -> String {
+    if version == u64::MAX {
+        "u64::MAX".into()
+    } else {
+        version.to_string()
+    }
+}
+
+/// The robot's model version, asked every 50 ms from now until `done` holds of a status (at
+/// most 60 s): the versions it ran, each with when it was first seen, from the call.
+async fn versions_until(
+    session: &Session,
+    keys: &Keys,
+    robot: &str,
+    what: &str,
+    done: impl Fn(&ReproducerStatus) -> bool,
+) -> Vec<(u64, Duration)> {
+    let begun = Instant::now();
+    let deadline = begun + Duration::from_secs(60);
+    let mut seen: Vec<(u64, Duration)> = Vec::new();
+    loop {
+        let st = status(session, keys, robot).await;
+        if let Ok(st) = &st {
+            if seen.last().is_none_or(|(v, _)| *v != st.model_version) {
+                seen.push((st.model_version, begun.elapsed()));
+            }
+            if done(st) {
+                return seen;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{what}: not within 60 s; versions seen {}, last status {st:?}",
+            trace(&seen)
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The versions of [`versions_until`] on one line: `u64::MAX at 0.00 s, 1 at 3.02 s`.
+fn trace(seen: &[(u64, Duration)]) -> String {
+    let items: Vec<String> = seen
+        .iter()
+        .map(|(v, at)| format!("{} at {:.2} s", shown(*v), at.as_secs_f64()))
+        .collect();
+    items.join(", ")
+}
+
+/// When the robot first ran `version` in a trace (the trace ends there).
+fn first_at(seen: &[(u64, Duration)], version: u64) -> Duration {
+    seen.iter()
+        .find(|(v, _)| *v == version)
+        .map(|(_, at)| *at)
+        .unwrap_or_else(|| panic!("version {} never ran: {}", shown(version), trace(seen)))
+}
+
+/// The operator's `skill train` of SKILL (3 components, `--wait`) on a thread of its own, so that
+/// the robot can be watched meanwhile: its output and how long it took.
+fn train_in_background(site: &Site) -> tokio::task::JoinHandle<(std::process::Output, Duration)> {
+    let mut args = strings(&["train", "--skill", SKILL, "--components", "3", "--wait"]);
+    args.extend(site.flags("operator"));
+    tokio::task::spawn_blocking(move || {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let started = Instant::now();
+        (skill(&args), started.elapsed())
+    })
+}
+
+/// Waits for a [`train_in_background`], which must have succeeded; how long it took.
+async fn trained(training: tokio::task::JoinHandle<(std::process::Output, Duration)>) -> Duration {
+    let (out, took) = training.await.expect("the training thread");
+    assert!(
+        out.status.success(),
+        "operator's `skill train`: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    took
+}
+
+/// A copy of the folder `from` at `to`, as a backup takes it: every file, the trainer's lock file
+/// included (a lock left by a stopped trainer never blocks: services/trainer/src/store.rs). The
+/// number of files copied.
+fn copy_tree(from: &Path, to: &Path) -> usize {
+    std::fs::create_dir_all(to).expect("the copy's folder");
+    let mut files = 0;
+    for entry in std::fs::read_dir(from).expect("the store's folder") {
+        let entry = entry.expect("a store entry");
+        let (source, target) = (entry.path(), to.join(entry.file_name()));
+        if entry.file_type().expect("an entry's type").is_dir() {
+            files += copy_tree(&source, &target);
+        } else {
+            std::fs::copy(&source, &target)
+                .unwrap_or_else(|e| panic!("copy {}: {e}", source.display()));
+            files += 1;
+        }
+    }
+    files
+}
+
+/// What the reproducer's log says of the model versions it followed (WIRE.md, "Model
+/// versions") and of its link to the router, as counts of lines.
+#[derive(Debug, Clone, Copy)]
+struct Followed {
+    /// The trainer's answers to the poll said twice that its latest is lower, and won.
+    by_polls: usize,
+    /// Re-pinned to the trainer's answer: an operator's Reset or SelectSkill, or a trainer
+    /// that appeared (its token seen).
+    repinned: usize,
+    /// The link to the router closed, and opened again (zenoh_transport's debug lines): the
+    /// trainer's token is seen again after it.
+    link_resets: usize,
+}
+
+impl Followed {
+    fn of(reproducer: &Process) -> Followed {
+        let log = reproducer.log_text();
+        let count = |needle: &str| log.lines().filter(|l| l.contains(needle)).count();
+        Followed {
+            by_polls: count("answers in a row): following the trainer's"),
+            repinned: count("re-pinned to the trainer's latest model"),
+            link_resets: count("Closing transport with peer"),
+        }
+    }
+
+    /// What happened since `before`, for a line of output.
+    fn since(self, before: Followed) -> String {
+        let mut what = Vec::new();
+        if self.by_polls > before.by_polls {
+            what.push(
+                "the trainer's answers to the poll won (twice lower than the running version)"
+                    .to_string(),
+            );
+        }
+        if self.repinned > before.repinned {
+            what.push("re-pinned to the trainer's answer".to_string());
+        }
+        if self.link_resets > before.link_resets {
+            what.push(format!(
+                "{} reset(s) of the reproducer's link to the router (the trainer's token is seen again after one)",
+                self.link_resets - before.link_resets
+            ));
+        }
+        if what.is_empty() {
+            what.push("no re-pin or poll rule logged".to_string());
+        }
+        what.join("; ")
+    }
+}
+
+/// Model versions on the secured site, the real trainer training them (WIRE.md, "Model
+/// versions"): a ModelMessage with version u64::MAX, published with the trainer's own
+/// certificate (a leaked one), does not lock the robot out: the trainer's next version runs
+/// (its answers to the robot's poll win), and so does its current one at once after an
+/// operator's Reset. A trainer restored from an older copy of its store is followed as soon as
+/// it is up, and its next version after it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_out() {
+    let site = Site::start("sec-versions", &["arm"], &[]);
+    let keys = Keys::new("skill").unwrap();
+    let (robot, iox_prefix) = ("arm", format!("secv{}_", std::process::id()));
+    let data = site.dir.join("data");
+    let mut trainer = start_trainer(&site, &data, "trainer.log");
+    let (_joint, reproducer) = start_robot(&site, robot, &iox_prefix);
+    let operator = site.session("operator").await.expect("operator connects");
+    trainer::wait_until_serving(&operator, &keys, T).await;
+    add_demos_and_train(&site);
+    status_until(&operator, &keys, robot, "version 1 on the robot", |s| {
+        s.model_version == 1
+    })
+    .await;
+    let model: ModelMessage = trainer::ask_empty(&operator, &keys.model(SKILL), "")
+        .await
+        .expect("the operator reads the model");
+    assert_eq!(model.version, 1);
+
+    // A backup of the store at version 1, taken while its trainer is stopped (a running
+    // trainer may be writing), then the trainer started again on the original.
+    assert!(
+        trainer.terminates_cleanly(T),
+        "the trainer's SIGTERM:\n{}",
+        trainer.log_tail()
+    );
+    let backup = site.dir.join("data-backup");
+    let files = copy_tree(&data, &backup);
+    let stale_lock = std::fs::read_to_string(backup.join("lock")).expect("the copied lock file");
+    println!(
+        "backup of the trainer's store at version 1: {files} files, its lock file naming pid {} (the stopped trainer)",
+        stale_lock.trim()
+    );
+    let mut trainer = start_trainer(&site, &data, "trainer-again.log");
+    trainer::wait_until_serving(&operator, &keys, T).await;
+
+    // The attack: the trainer's certificate publishes the real model as version u64::MAX, and
+    // version 2 is trained at once. The robot takes the forgery (it is newer) and refuses
+    // version 2's publication (it is older); the trainer's answers to the poll say twice that
+    // its latest is lower, and win. Forged again (3 times at most) when something else undid
+    // it first: a reset of the reproducer's TLS link to the router (seen here in about one run
+    // of ten) shows it the trainer's token again, which re-pins, as the rule says.
+    let forger = site
+        .session("trainer")
+        .await
+        .expect("the trainer's certificate connects");
+    let forge = || async {
+        forger
+            .put(keys.model(SKILL), payload(&forged(&model, u64::MAX)))
+            .encoding(encoding::<ModelMessage>())
+            .await
+            .expect("a put");
+    };
+    let mut training = None;
+    let mut undone_by_polls = false;
+    for attempt in 1..=3 {
+        let before = Followed::of(&reproducer);
+        let put = Instant::now();
+        forge().await;
+        versions_until(&operator, &keys, robot, "the forged version taken", |s| {
+            s.model_version == u64::MAX
+        })
+        .await;
+        let taken = put.elapsed();
+        if attempt == 1 {
+            training = Some(train_in_background(&site));
+        }
+        let seen = versions_until(&operator, &keys, robot, "the trainer's version 2", |s| {
+            s.model_version == 2
+        })
+        .await;
+        let meanwhile = match training.take() {
+            Some(t) => format!(
+                ", trained meanwhile (`skill train --wait` {:.2} s),",
+                trained(t).await.as_secs_f64()
+            ),
+            None => String::new(),
+        };
+        let after = Followed::of(&reproducer);
+        println!(
+            "attack {attempt}: the trainer's certificate published version u64::MAX (a copy of version 1): \
+             the robot's status showed it {:.0} ms after the put; the trainer's version 2{meanwhile} runs {:.2} s after that: {}; \
+             the robot's versions: {}",
+            ms(taken),
+            first_at(&seen, 2).as_secs_f64(),
+            after.since(before),
+            trace(&seen)
+        );
+        assert!(
+            after.by_polls > before.by_polls || after.repinned > before.repinned,
+            "version 2 came back by neither of the rule's ways:\n{}",
+            reproducer.log_tail()
+        );
+        if after.by_polls > before.by_polls {
+            undone_by_polls = true;
+            break;
+        }
+    }
+    assert!(
+        undone_by_polls,
+        "3 forgeries, none undone by the trainer's answers to the poll:\n{}",
+        reproducer.log_tail()
+    );
+    let latest: ModelMessage = trainer::ask_empty(&operator, &keys.model(SKILL), "")
+        .await
+        .expect("the operator reads the model");
+    assert_eq!(latest.version, 2, "the trainer's latest");
+
+    // Forged again; the operator's Reset re-asks the trainer and takes its answer, lower.
+    forge().await;
+    versions_until(
+        &operator,
+        &keys,
+        robot,
+        "the forged version taken again",
+        |s| s.model_version == u64::MAX,
+    )
+    .await;
+    let before = Followed::of(&reproducer);
+    let begun = Instant::now();
+    let reset = skillspring_proto::control::control(
+        &operator,
+        &keys,
+        robot,
+        &ReproducerControl::new(ControlCommand::Reset),
+        T,
+    )
+    .await
+    .expect("the operator's Reset");
+    let reset_took = begun.elapsed();
+    let seen = versions_until(&operator, &keys, robot, "version 2 after the Reset", |s| {
+        s.model_version == 2
+    })
+    .await;
+    println!(
+        "attack: version u64::MAX forged again; the operator's Reset ({} replies in {:.1} ms): the robot runs version 2 {:.0} ms after it was sent: {}; versions since the Reset: {}",
+        reset.len(),
+        ms(reset_took),
+        ms(reset_took + first_at(&seen, 2)),
+        Followed::of(&reproducer).since(before),
+        trace(&seen)
+    );
+    assert!(
+        Followed::of(&reproducer).repinned > before.repinned,
+        "version 2 came back without the Reset's re-pin:\n{}",
+        reproducer.log_tail()
+    );
+
+    // The trainer restored from the backup (latest: version 1) while the robot runs version 2:
+    // its token makes the reproducer ask it, and its lower answer is followed.
+    assert!(
+        trainer.terminates_cleanly(T),
+        "the trainer's SIGTERM:\n{}",
+        trainer.log_tail()
+    );
+    let before = Followed::of(&reproducer);
+    let started = Instant::now();
+    let restored = start_trainer(&site, &backup, "trainer-restored.log");
+    let serving = {
+        let (operator, keys) = (operator.clone(), keys.clone());
+        tokio::spawn(async move {
+            trainer::wait_until_serving(&operator, &keys, T).await;
+            started.elapsed()
+        })
+    };
+    let seen = versions_until(
+        &operator,
+        &keys,
+        robot,
+        "the restored trainer's version 1",
+        |s| s.model_version == 1,
+    )
+    .await;
+    let serving = serving.await.expect("the restored trainer serves");
+    println!(
+        "restored: a trainer on the backup (latest version 1, the robot on 2) started; it served the operator after {:.2} s, \
+         the robot ran its version 1 after {:.2} s: {}; versions: {}",
+        serving.as_secs_f64(),
+        first_at(&seen, 1).as_secs_f64(),
+        Followed::of(&reproducer).since(before),
+        trace(&seen)
+    );
+    assert!(
+        Followed::of(&reproducer).repinned > before.repinned,
+        "version 1 came without the re-pin a trainer's token makes:\n{}",
+        reproducer.log_tail()
+    );
+    assert_eq!(
+        std::fs::read_to_string(backup.join("lock")).unwrap().trim(),
+        restored.child.id().to_string(),
+        "the restored trainer holds its store's lock"
+    );
+
+    // The restored trainer's next version, its own version 2, is followed.
+    let training = train_in_background(&site);
+    let training_took = trained(training).await;
+    let seen = versions_until(
+        &operator,
+        &keys,
+        robot,
+        "the restored trainer's version 2",
+        |s| s.model_version == 2,
+    )
+    .await;
+    println!(
+        "restored: its next training (`skill train --wait` {:.2} s) gives version 2, which the robot's status shows {:.0} ms after `--wait` returned; versions: {}",
+        training_took.as_secs_f64(),
+        ms(first_at(&seen, 2)),
+        trace(&seen)
+    );
+    assert!(
+        backup
+            .join(format!("skills/{SKILL}/models/2.json"))
+            .exists(),
+        "version 2 is not the restored store's"
     );
 }
 
