@@ -257,6 +257,25 @@ async fn status(
     .await
 }
 
+/// The operator's Start at `time_scale`, as its clients send it: to every reproducer of `robot`,
+/// asked again while one is silent (a query lost when zenoh resets a TLS link, which it does
+/// now and then, is sent again; a second Start of a running robot changes nothing).
+async fn send_start(
+    session: &Session,
+    keys: &Keys,
+    robot: &str,
+    time_scale: f64,
+) -> Result<Vec<ReproducerStatus>, skillspring_proto::control::ControlError> {
+    skillspring_proto::control::control(
+        session,
+        keys,
+        robot,
+        &control_request(ControlCommand::Start, time_scale, ""),
+        T,
+    )
+    .await
+}
+
 async fn status_until(
     session: &Session,
     keys: &Keys,
@@ -467,15 +486,9 @@ async fn each_role_does_its_job_and_nothing_else() {
         .with(zenoh::handlers::RingChannel::new(64))
         .await
         .unwrap();
-    control(
-        &operator,
-        &keys,
-        robot,
-        &control_request(ControlCommand::Start, 1.0, ""),
-        T,
-    )
-    .await
-    .expect("the operator starts the robot");
+    send_start(&operator, &keys, robot, 1.0)
+        .await
+        .expect("the operator starts the robot");
     let st = status_until(&operator, &keys, robot, "running on mocap's frames", |s| {
         matches!(s.state, ReproducerState::Running | ReproducerState::Done)
     })
@@ -734,15 +747,9 @@ async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
     let mocap = site.session("mocap").await.expect("mocap connects");
     let streaming = Arc::new(AtomicBool::new(true));
     let frames = stream_frames(mocap.clone(), keys.clone(), Arc::clone(&streaming));
-    control(
-        &operator,
-        &keys,
-        "arm2",
-        &control_request(ControlCommand::Start, 0.25, ""),
-        T,
-    )
-    .await
-    .expect("the operator starts arm2");
+    send_start(&operator, &keys, "arm2", 0.25)
+        .await
+        .expect("the operator starts arm2");
     let running = status_until(&operator, &keys, "arm2", "arm2 running", |s| {
         s.state == ReproducerState::Running
     })
