@@ -114,7 +114,15 @@ pub async fn handle(ctx: Arc<Context>, query: Query, _permit: OwnedSemaphorePerm
                 .await
         }
         Err(e) => {
-            tracing::info!(%key, code = ?e.code, message = %e.message, "refused");
+            // A reproducer asks for its skill's model every 0.5 s until there is one: that
+            // NotFound is the normal wait, not a refusal worth a line each time.
+            let waiting = e.code == ErrorCode::NotFound
+                && matches!(chunks_after(&ctx.keys, &key).as_deref(), Some(["model", _]));
+            if waiting {
+                tracing::debug!(%key, message = %e.message, "no model yet");
+            } else {
+                tracing::info!(%key, code = ?e.code, message = %e.message, "refused");
+            }
             query
                 .reply_err(payload(&e))
                 .encoding(encoding::<ErrorReply>())
