@@ -204,6 +204,12 @@ pub const DEFAULT_TOL: f64 = 1e-5;
 pub const DEFAULT_MIN_ITER: usize = 5;
 pub const DEFAULT_MAX_ITER: usize = 100;
 
+/// A plan whose first attractor is further from `x0` than this share of how far its motion
+/// goes from `x0` is warned about (`skill reproduce`, the Python client's `reproduce`): the
+/// motion starts with a pull away from where the robot is, as a poor model or a start unlike
+/// the demos' give. Carried to the Python client by `proto/golden/defaults.json`.
+pub const FAR_START_SHARE: f64 = 0.25;
+
 pub fn default_kp() -> f64 {
     DEFAULT_KP
 }

@@ -592,6 +592,7 @@ fn the_defaults_match_their_golden_file() {
         &serde_json::json!({
             "endpoint": DEFAULT_ENDPOINT,
             "listen_ephemeral": DEFAULT_LISTEN_EPHEMERAL,
+            "far_start_share": skillspring_proto::FAR_START_SHARE,
             "training": training,
         }),
     );

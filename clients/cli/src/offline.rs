@@ -213,24 +213,21 @@ impl ReproduceArgs {
     }
 }
 
-/// The first attractor of a plan further from `x0` than this share of how far the planned
-/// motion goes from `x0` gets [`far_start_warning`].
-pub const FAR_START_SHARE: f64 = 0.25;
-
 /// A warning when the plan's first attractor is far from `x0`: the motion starts with a pull
 /// of kp times that distance, as when a poor model (few demos per component, EM at the cap)
 /// or a start unlike the demos' puts the attractor elsewhere. Far: more than
-/// [`FAR_START_SHARE`] of the largest distance of the planned path `x` from `x0`.
+/// `FAR_START_SHARE` (proto's `files`) of the largest distance of the planned path `x` from `x0`.
 pub fn far_start_warning(x0: &[f64], attractor: &Rows, x: &Rows) -> Option<String> {
     let first = distance(attractor.first()?, x0);
     let extent = x.iter().map(|p| distance(p, x0)).fold(0.0, f64::max);
-    (first > FAR_START_SHARE * extent && first > 0.0).then(|| {
+    let share = skillspring_proto::FAR_START_SHARE;
+    (first > share * extent && first > 0.0).then(|| {
         format!(
             "warning: the plan's first attractor is {first:.4} from x0, more than {}% of how far \
              the motion goes ({extent:.4}): it starts with a pull toward a point away from x0; \
              start nearer the demos' starts in this situation, or check the model (few demos per \
              component, EM not converged)",
-            FAR_START_SHARE * 100.0
+            share * 100.0
         )
     })
 }

@@ -488,7 +488,8 @@ class Client:
         model's. ``stiffness="variable"`` takes K^P from the attractor's variability in
         ``[kp_min, kp_max]`` (default kp/2, 2 kp); ``covariance="paper"`` uses sum h_i^2 S_i;
         ``samples`` stochastic reproductions. Returns a :class:`Reproduction`, with the frames'
-        relevance per world axis in ``relevance_axes`` (N, P, D)."""
+        relevance per world axis in ``relevance_axes`` (N, P, D). A plan whose first attractor is
+        far from ``x0`` (:meth:`Reproduction.far_start_warning`) warns (``UserWarning``)."""
         x0 = _array("x0", x0, 1)
         model_d = None
         if isinstance(frames, Mapping):
@@ -522,7 +523,11 @@ class Client:
         )  # fmt: skip
         if request.samples < 0 or request.seed < 0 or (request.steps is not None and request.steps < 1):
             raise InvalidInput("samples and seed must be >= 0, steps >= 1")
-        return Reproduction.from_wire(self._ask(self.keys.reproduce(skill), wire.WireReproduction, request, timeout=timeout))
+        plan = Reproduction.from_wire(self._ask(self.keys.reproduce(skill), wire.WireReproduction, request, timeout=timeout))
+        warning = plan.far_start_warning(x0)
+        if warning is not None:
+            warnings.warn(warning, stacklevel=2)
+        return plan
 
     # ---- live: frames, reproducers, telemetry ----
 

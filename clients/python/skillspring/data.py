@@ -39,6 +39,10 @@ def _array(name: str, value, ndim: int | Sequence[int], width: int | None = None
 # numpy cannot make even an empty (0, 2**40, 2**40) array. Such a shape (zeros aside) is refused.
 _MAX_NUMBERS = 1 << 32
 
+# A plan whose first attractor is further from x0 than this share of how far its motion goes
+# is warned about (proto/src/files.rs FAR_START_SHARE, checked by proto/golden/defaults.json).
+FAR_START_SHARE = 0.25
+
 
 def _numbers(n: int) -> str:
     return "1 number" if n == 1 else f"{n} numbers"
@@ -521,6 +525,24 @@ class Reproduction:
     }  # fmt: skip
     world_mu = None
     world_sigma = None
+
+    def far_start_warning(self, x0) -> str | None:
+        """A warning when the plan's first attractor is further from ``x0`` than
+        ``FAR_START_SHARE`` of how far its motion goes from ``x0``, as ``skill reproduce``
+        prints: the motion starts with a pull away from where the robot is (a poor model, or a
+        start unlike the demos'); None otherwise."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if len(self.attractor) == 0 or self.attractor.shape[1] != x0.size:
+            return None
+        first = float(np.linalg.norm(self.attractor[0] - x0))
+        extent = float(np.max(np.linalg.norm(self.x - x0, axis=1), initial=0.0))
+        if first > 0.0 and first > FAR_START_SHARE * extent:
+            return (
+                f"the plan's first attractor is {first:.4f} from x0, more than {FAR_START_SHARE:.0%} of how far "
+                f"the motion goes ({extent:.4f}): it starts with a pull toward a point away from x0; start nearer "
+                "the demos' starts in this situation, or check the model (few demos per component, EM not converged)"
+            )
+        return None
 
     @classmethod
     def from_wire(cls, r: wire.WireReproduction) -> "Reproduction":

@@ -290,3 +290,17 @@ def test_model_and_telemetry_reprs_are_short():
     text = repr(t)
     print(f"{len(text)} characters: {text}")
     assert len(text) < 300 and f"skill={t.skill!r}" in text and f"state={t.state.name}" in text
+
+
+def test_a_plan_whose_first_attractor_is_far_from_x0_is_warned_about():
+    def plan(first_attractor):
+        x = np.linspace([0.0, 0.0], [1.0, 0.0], 11)  # the motion goes 1 from x0 = (0, 0)
+        attractor = np.array([first_attractor, *x[1:]])
+        return SimpleNamespace(x=x, attractor=attractor)
+
+    near = Reproduction.far_start_warning(plan([0.2, 0.0]), [0.0, 0.0])
+    far = Reproduction.far_start_warning(plan([0.0, 0.3]), [0.0, 0.0])
+    assert near is None
+    assert far is not None and "first attractor is 0.3000 from x0, more than 25%" in far, far
+    # Another D than the plan's is not this check's to judge.
+    assert Reproduction.far_start_warning(plan([0.0, 0.3]), [0.0, 0.0, 0.0]) is None

@@ -11,6 +11,7 @@ import pytest
 from conftest import GOLDEN
 
 import skillspring.client
+import skillspring.data
 from skillspring import keys as K
 from skillspring import wire
 from skillspring.errors import InvalidInput
@@ -48,6 +49,7 @@ def test_the_name_rule_is_the_rust_one(name, valid):
 def test_the_defaults_are_the_rust_ones():
     g = golden("defaults.json")
     assert skillspring.client.DEFAULT_ENDPOINT == g["endpoint"]
+    assert skillspring.data.FAR_START_SHARE == g["far_start_share"]
     settings = dataclasses.asdict(wire.TrainingSettings(components=1))
     del settings["components"]
     as_json = {k: (v.name.lower() if isinstance(v, enum.Enum) else v) for k, v in settings.items()}
