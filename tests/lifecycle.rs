@@ -257,19 +257,19 @@ impl Rig {
     }
 }
 
+/// The farthest the hand got from `START` over `states` (m).
+fn moved_from_start(states: &[RobotState]) -> f64 {
+    states
+        .iter()
+        .map(|s| distance(&s.effectors[0].position, &START))
+        .fold(0.0, f64::max)
+}
+
 /// The reproducer's arguments for `reach` with its start fixed at `START` and its goal
 /// streamed, autostarting; then `extra`.
 fn reach_args(extra: &[&str]) -> Vec<String> {
-    let start = format!("start=fixed:{},{},{}", START[0], START[1], START[2]);
-    let mut args = strings(&[
-        "--skill",
-        "reach",
-        "--frame",
-        &start,
-        "--frame",
-        "goal=stream",
-        "--autostart",
-    ]);
+    let mut args = reach_args_no_autostart();
+    args.push("--autostart".into());
     args.extend(strings(extra));
     args
 }
@@ -295,10 +295,7 @@ async fn autostart_without_frames_waits_holding_and_moves_once_poses_come() {
     rig.drain();
     let states = rig.collect(Duration::from_secs(1)).await;
     assert!(states.len() > 500, "{} states in 1 s", states.len());
-    let moved = states
-        .iter()
-        .map(|s| distance(&s.effectors[0].position, &START))
-        .fold(0.0, f64::max);
+    let moved = moved_from_start(&states);
     println!(
         "waiting for frames: {} states in 1 s, the hand moved {moved:.2e} m, all holding: {}",
         states.len(),
@@ -583,10 +580,7 @@ async fn a_start_without_a_model_is_refused_and_not_kept_for_a_later_model() {
     );
     rig.drain();
     let states = rig.collect(Duration::from_millis(500)).await;
-    let moved = states
-        .iter()
-        .map(|s| distance(&s.effectors[0].position, &START))
-        .fold(0.0, f64::max);
+    let moved = moved_from_start(&states);
     println!(
         "a model after the refused Start: {} states in 0.5 s, all holding: {}, the hand moved {moved:.2e} m",
         states.len(),
