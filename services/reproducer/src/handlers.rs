@@ -509,13 +509,8 @@ impl Follow {
     /// The names of the frames of bits `mask` in the model handed to the loop last.
     pub fn stale_names(&self, mask: u64) -> Vec<String> {
         let f = self.lock();
-        let named = f
-            .frame_names
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j < 64 && mask & (1 << j) != 0)
-            .map(|(_, n)| n.clone());
-        named.collect()
+        let n = f.frame_names.len();
+        marked(mask, n).map(|j| f.frame_names[j].clone()).collect()
     }
 
     /// Whether no model of the followed skill was accepted yet.
@@ -524,11 +519,15 @@ impl Follow {
     }
 }
 
+/// The frames j < `n` whose bit is set in `mask` (the status's `stale_frames`).
+fn marked(mask: u64, n: usize) -> impl Iterator<Item = usize> {
+    (0..n.min(64)).filter(move |j| mask & (1 << j) != 0)
+}
+
 /// The frames of bits `stale_frames` by name, with the age of their latest good pose.
 fn stale_by_name(stale_frames: u64, names: &[String], shared: &Shared) -> Vec<StaleFrame> {
     let now = monotonic_ns();
-    (0..names.len().min(shared.status_posed_ns.len()))
-        .filter(|j| stale_frames & (1 << j) != 0)
+    marked(stale_frames, names.len().min(shared.status_posed_ns.len()))
         .map(|j| {
             let posed = shared.status_posed_ns[j].load(Ordering::Relaxed);
             StaleFrame {
