@@ -644,6 +644,16 @@ async fn a_start_after_the_end_replays_and_each_transition_is_logged_once() {
     rig.until_status("done again", |s| s.state == ReproducerState::Done)
         .await;
 
+    // The log is written off the loop, every 10 ms: give the last change a moment to reach it
+    // (bounded; the assertions below say what is missing).
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let dones = |log: &str| {
+        let chain = logged_transitions(log);
+        chain.iter().filter(|c| c.1 == "Done").count()
+    };
+    while dones(&rig.log()) < 2 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     let log = rig.log();
     let chain = logged_transitions(&log);
     println!("logged transitions: {chain:?}");

@@ -305,6 +305,9 @@ pub struct Core {
     /// The skill time the last command was computed for: the time of the state it produced,
     /// the one being answered now.
     last_command_t: f64,
+    /// The motion reached its end since the last reset or model: it stays at its end (a
+    /// joint-side interval shorter than a period must not bring back one tick of `Running`).
+    ended: bool,
     last_state_ns: u64,
     reset_seen: u64,
     generation: u64,
@@ -347,6 +350,7 @@ impl Core {
             clock: SkillClock::default(),
             state: ReproducerState::Idle,
             last_command_t: 0.0,
+            ended: false,
             last_state_ns: 0,
             reset_seen: 0,
             generation: 0,
@@ -534,7 +538,7 @@ impl Core {
             frames_seen: frames.all_posed,
             frames_stale: frames.stale != 0,
             motion_begun: !reset_now && self.last_command_t > 0.0,
-            at_end: !reset_now && end_t.is_some_and(|end| self.last_command_t >= end),
+            at_end: !reset_now && end_t.is_some_and(|end| self.ended || self.last_command_t >= end),
         }
     }
 
@@ -549,12 +553,14 @@ impl Core {
         now_ns: u64,
         cmd: &mut Command,
     ) -> Result<(), TickError> {
-        self.take_model(shared);
+        let taken = self.take_model(shared);
         let selected = self.follow_selection(shared);
         let reset = shared.reset.load(Ordering::Relaxed);
         // A skill switch also starts from the motion's start.
         let reset_now = reset != self.reset_seen || selected;
         self.reset_seen = reset;
+        // A new model has an end of its own; a reset starts the motion again.
+        self.ended &= !(taken || reset_now);
 
         // Frames first: the state depends on their freshness.
         // Moved out and back (a pointer, nothing freed here); an earlier selection's model
@@ -574,6 +580,7 @@ impl Core {
         let situation = self.situation(shared, model.as_deref(), &frames, reset_now);
         let before = self.state;
         self.state = next(&situation, self.config.on_stale);
+        self.ended |= self.state == ReproducerState::Done;
         if self.state != before {
             // A plain copy into a fixed ring: nothing allocated, nothing logged here.
             shared.transitions.push(Transition {
