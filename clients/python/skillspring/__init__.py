@@ -11,7 +11,8 @@ The method runs in the services (Rust); this package talks to them over zenoh
 (``proto/WIRE.md``) and draws what they compute (``skillspring.plot``).
 """
 
-from .client import Client, Job, ReproducerControl, Subscription
+from .client import Client, Job, Subscription
+from .control import ReproducerControl
 from .data import (
     Demo,
     Demos,
