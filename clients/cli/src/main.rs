@@ -178,6 +178,11 @@ fn main() -> ExitCode {
 mod tests {
     use super::*;
 
+    /// Whether the command line `line` (words split on spaces) parses.
+    fn parses(line: &str) -> bool {
+        Cli::try_parse_from(line.split(' ')).is_ok()
+    }
+
     #[test]
     fn every_remote_command_parses() {
         for line in [
@@ -191,8 +196,7 @@ mod tests {
             "skill model get --skill pour -o m.json",
             "skill model get --skill pour --version 2 -o m.json --zenoh-config z.json5",
         ] {
-            let args: Vec<&str> = line.split(' ').collect();
-            assert!(Cli::try_parse_from(&args).is_ok(), "{line}");
+            assert!(parses(line), "{line}");
         }
         assert!(Cli::try_parse_from(["skill", "demo", "ls"]).is_err());
         assert!(Cli::try_parse_from(["skill", "demo", "rm", "--skill", "pour", "x"]).is_err());
@@ -207,16 +211,14 @@ mod tests {
             "skill robot select pour --robot arm1 --effector 0",
             "skill robot time-scale 0.5 --robot arm1 --timeout 2",
         ] {
-            let args: Vec<&str> = line.split(' ').collect();
-            assert!(Cli::try_parse_from(&args).is_ok(), "{line}");
+            assert!(parses(line), "{line}");
         }
         for bad in [
             "skill robot stop",
             "skill robot stop --all --robot arm1",
             "skill robot start --all --effector 0",
         ] {
-            let args: Vec<&str> = bad.split(' ').collect();
-            assert!(Cli::try_parse_from(&args).is_err(), "{bad}");
+            assert!(!parses(bad), "{bad}");
         }
     }
 }
