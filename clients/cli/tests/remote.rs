@@ -489,8 +489,17 @@ const QUIET: &str = "quiet"; // its progress never reaches the client: it must p
 const STUCK: &str = "stuck"; // runs longer than the client waits, until cancelled
 const CANCELLED: &str = "flaky"; // cancelled by someone else while the client waits
 
-/// EM that runs until cancelled (the 10 000 iterations the trainer allows).
-const LONG_EM: [&str; 4] = ["--min-iter", "9997", "--max-iter", "10000"];
+/// EM that runs until cancelled: 10 000 iterations of K = 30 on the long demos take 17 s on
+/// this 2-core VM, while a 2 s wait and a cancel need well under 3 s. (With K = 3 the job
+/// took 1.9 s and, on a faster machine, ended before the cancel.)
+const LONG_EM: [&str; 6] = [
+    "--components",
+    "30",
+    "--min-iter",
+    "9997",
+    "--max-iter",
+    "10000",
+];
 
 #[test]
 fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
@@ -500,7 +509,7 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
     let demos = dir.join("reach.demos.json");
     write_demos(&demos, 2, 60);
     let long = dir.join("long.demos.json");
-    // Long enough for `LONG_EM` to run for tens of seconds.
+    // Long enough for `LONG_EM` to run for seconds.
     write_demos(&long, 6, 2000);
     for name in [QUIET, STUCK, CANCELLED] {
         ok(&skill(&[
@@ -559,7 +568,7 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
     assert!(start.elapsed() < Duration::from_secs(10));
 
     // Cancelled from elsewhere while waited for: the wait ends with the cancellation.
-    let mut args = vec!["train", "--skill", CANCELLED, "--components", "3", "--wait"];
+    let mut args = vec!["train", "--skill", CANCELLED, "--wait"];
     args.extend(LONG_EM);
     args.extend(["--connect", c]);
     let waiting = std::process::Command::new(env!("CARGO_BIN_EXE_skill"))
@@ -588,7 +597,7 @@ fn waiting_survives_missing_progress_and_ends_on_cancel_or_timeout() {
         format!("error: training job 2 of {CANCELLED} was cancelled")
     );
 
-    let mut args = vec!["train", "--skill", STUCK, "--components", "3", "--wait"];
+    let mut args = vec!["train", "--skill", STUCK, "--wait"];
     args.extend(LONG_EM);
     args.extend(["--wait-timeout", "2", "--connect", c]);
     let out = skill(&args);
