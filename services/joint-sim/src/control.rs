@@ -39,7 +39,7 @@ use skillspring_proto::shm::{
 use crate::clock::wait_until;
 use crate::config::Settings;
 use crate::limits::Clamped;
-use crate::plant::{Drive, PointMass};
+use crate::plant::{Drive, PeriodInput, Plant};
 use crate::ports::RobotPorts;
 use crate::pose::{Measurement, PoseSnapshot};
 use crate::push::{ActivePushes, PushQueue, ScriptedPush};
@@ -129,8 +129,13 @@ impl Watchdog {
     }
 }
 
-/// Runs the loop until `inputs.stop` is set and returns its statistics.
-pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> Statistics {
+/// Runs the loop on `plant` until `inputs.stop` is set and returns its statistics.
+pub fn run<P: Plant>(
+    settings: &Settings,
+    plant: &mut P,
+    ports: &mut RobotPorts,
+    inputs: Inputs<'_>,
+) -> Statistics {
     let period_ns = settings.period.as_nanos() as u64;
     let dt = settings.period.as_secs_f64();
     let t0 = monotonic_ns() + period_ns;
@@ -150,36 +155,37 @@ pub fn run(settings: &Settings, ports: &mut RobotPorts, inputs: Inputs<'_>) -> S
 
         // 2. The newest commands; 3. the drive.
         l.read_commands(ports, inputs.reattach);
-        let commanded = l.drive();
+        let commanded = l.drive(plant, inputs.status);
         l.mark_driven(&commanded, grid_s);
+        l.turn_wrists(grid_s);
 
         // 4. Pushes due now.
         l.start_pushes(inputs.pushes, grid_s, dt);
 
         // 5. Integrate (the skipped periods held).
         let clamped = integrate(
-            &mut l.plant[..settings.effectors],
-            &commanded,
+            plant,
+            &commanded[..settings.effectors],
             skipped,
             &mut l.pulses,
+            &l.wrists[..settings.effectors],
             settings,
         );
         l.counters.counts.record_limits(clamped);
 
         // 6. Publish and wake the reproducer; the poses' snapshot.
-        l.publish(ports, clamped, woke, grid_s, inputs.poses);
+        l.publish(plant, ports, clamped, woke, inputs.poses);
         slot += 1;
         publish_status(inputs.status, &l.counters.counts, l.starved, &l.held);
     }
 
     inputs.status.running.store(false, Ordering::Release);
-    l.statistics(period_ns, woke.saturating_sub(t0))
+    l.statistics(plant, period_ns, woke.saturating_sub(t0))
 }
 
 /// What the loop keeps from one period to the next.
 struct Period<'a> {
     settings: &'a Settings,
-    plant: [PointMass; MAX_EFFECTORS],
     counters: Counters,
     pulses: ActivePushes,
     next_scripted: usize,
@@ -199,17 +205,15 @@ struct Period<'a> {
     wrist_cursor: [usize; MAX_EFFECTORS],
     /// When (`grid_s`) a command first drove each effector (`WristClock::Drive`).
     driven_since: [Option<f64>; MAX_EFFECTORS],
+    /// Each wrist's orientation this period (the script's, `turn_wrists`): the plant's target,
+    /// and the state's orientation for a plant that measures none.
+    wrists: [[f64; 4]; MAX_EFFECTORS],
 }
 
 impl<'a> Period<'a> {
     fn new(settings: &'a Settings, t0: u64) -> Self {
-        let mut plant = [PointMass::default(); MAX_EFFECTORS];
-        for (mass, start) in plant.iter_mut().zip(settings.start) {
-            *mass = PointMass::at_rest(start);
-        }
         Period {
             settings,
-            plant,
             counters: Counters::new(),
             pulses: ActivePushes::default(),
             next_scripted: 0,
@@ -221,6 +225,7 @@ impl<'a> Period<'a> {
             last_command: [(0, 0); MAX_EFFECTORS],
             wrist_cursor: [0; MAX_EFFECTORS],
             driven_since: [None; MAX_EFFECTORS],
+            wrists: [[0.0, 0.0, 0.0, 1.0]; MAX_EFFECTORS],
         }
     }
 
@@ -275,7 +280,12 @@ impl<'a> Period<'a> {
     /// effector in use has no fresh one, in use being an effector whose board has had one (and
     /// before any has, effector 0: the start-up periods), so that an arm nobody drives on a
     /// two-armed robot is held without counting as a reproducer's miss.
-    fn drive(&mut self) -> [Option<Command>; MAX_EFFECTORS] {
+    /// A faulted plant (`Plant::fault`) holds every effector, told to the monitor once.
+    fn drive(
+        &mut self,
+        plant: &impl Plant,
+        status: &LoopStatus,
+    ) -> [Option<Command>; MAX_EFFECTORS] {
         let mut commanded = [None; MAX_EFFECTORS];
         let mut starved = false;
         for (e, out) in commanded
@@ -305,6 +315,15 @@ impl<'a> Period<'a> {
             }
         }
         self.starved = starved;
+        if let Some(reason) = plant.fault() {
+            for (held, command) in self.held.iter_mut().zip(&mut commanded) {
+                *command = None;
+                *held = true;
+            }
+            // Set once (no allocation: a static string); the monitor logs it.
+            let _ = status.plant_fault.set(reason);
+            return commanded;
+        }
         // Teach mode: zero stiffness. The commands were judged as usual (the watchdog and its
         // counters), but nothing drives the effectors: they rest, and only pushes move them.
         if self.settings.teach_damping.is_some() {
@@ -333,6 +352,14 @@ impl<'a> Period<'a> {
         }
     }
 
+    /// Step 3, for the wrists: each one's orientation at `grid_s` on its clock.
+    fn turn_wrists(&mut self, grid_s: f64) {
+        for e in 0..self.settings.effectors {
+            let t = self.wrist_time(e, grid_s);
+            self.wrists[e] = self.settings.wrists.at(e, t, &mut self.wrist_cursor[e]);
+        }
+    }
+
     /// Step 4: the pushes queued by zenoh, and the scripted ones due by `grid_s`.
     fn start_pushes(&mut self, queue: &PushQueue, grid_s: f64, dt: f64) {
         let script: &[ScriptedPush] = &self.settings.script;
@@ -347,14 +374,15 @@ impl<'a> Period<'a> {
         }
     }
 
-    /// Step 6: publishes the state (the wrists' orientations at `grid_s`), wakes the
-    /// reproducer, and leaves the state's poses and time in the pose snapshot.
+    /// Step 6: publishes the state (the plant as measured; a wrist the plant does not measure
+    /// at its script's orientation), wakes the reproducer, and leaves the state's poses and
+    /// time in the pose snapshot.
     fn publish(
         &mut self,
+        plant: &impl Plant,
         ports: &mut RobotPorts,
         clamped: Clamped,
         woke: u64,
-        grid_s: f64,
         poses: &PoseSnapshot,
     ) {
         let effectors = self.settings.effectors;
@@ -365,16 +393,12 @@ impl<'a> Period<'a> {
             flags: state_flags(&self.held[..effectors], clamped),
             effectors: [EffectorState::default(); MAX_EFFECTORS],
         };
-        for (e, (out, mass)) in state.effectors[..effectors]
-            .iter_mut()
-            .zip(&self.plant)
-            .enumerate()
-        {
-            let t = self.wrist_time(e, grid_s);
+        for (e, out) in state.effectors[..effectors].iter_mut().enumerate() {
+            let m = plant.measured(e);
             *out = EffectorState {
-                position: mass.position,
-                orientation: self.settings.wrists.at(e, t, &mut self.wrist_cursor[e]),
-                velocity: mass.velocity,
+                position: m.position,
+                orientation: m.orientation.unwrap_or(self.wrists[e]),
+                velocity: m.velocity,
             };
         }
         let c = &mut self.counters;
@@ -408,15 +432,17 @@ impl<'a> Period<'a> {
     }
 
     /// The run's statistics (after the loop: this allocates).
-    fn statistics(&self, period_ns: u64, ran_ns: u64) -> Statistics {
-        let finals = self.plant[..self.settings.effectors]
-            .iter()
-            .map(|m| FinalEffector {
-                position: m.position,
-                velocity: m.velocity,
+    fn statistics(&self, plant: &impl Plant, period_ns: u64, ran_ns: u64) -> Statistics {
+        let finals = (0..self.settings.effectors)
+            .map(|e| {
+                let m = plant.measured(e);
+                FinalEffector {
+                    position: m.position,
+                    velocity: m.velocity,
+                }
             })
             .collect();
-        Statistics::new(
+        let mut stats = Statistics::new(
             &self.settings.robot,
             period_ns / 1000,
             self.settings.watchdog,
@@ -424,7 +450,9 @@ impl<'a> Period<'a> {
             ran_ns as f64 * 1e-9,
             &self.counters,
             finals,
-        )
+        );
+        stats.plant = plant.report();
+        stats
     }
 }
 
@@ -464,40 +492,48 @@ pub fn decide(fresh: Option<&Command>) -> (Option<&Command>, Option<Hold>) {
 /// past where the feedback would have turned, while holding is what the joint side does
 /// whenever it has no fresh command to follow (the watchdog), never reverses a velocity, and
 /// the next fresh command resumes from the measured state. Pushes act in every period.
-pub fn integrate(
-    plant: &mut [PointMass],
+pub fn integrate<P: Plant>(
+    plant: &mut P,
     commanded: &[Option<Command>],
     skipped: u64,
     pulses: &mut ActivePushes,
+    wrists: &[[f64; 4]],
     settings: &Settings,
 ) -> Clamped {
+    let effectors = commanded.len();
     let dt = settings.period.as_secs_f64();
     let hold = Drive::Hold {
         damping: settings.rest_damping(),
     };
     let mut clamped = Clamped::default();
-    let forces = pulses.forces_this_period();
-    for (e, mass) in plant.iter_mut().enumerate() {
-        let drive = match commanded.get(e) {
-            Some(Some(c)) => {
-                let (a, why) = settings.limits.clamp(
-                    c.effectors[e].acceleration,
-                    mass.position,
-                    mass.velocity,
-                    dt,
-                );
-                clamped |= why;
-                Drive::Commanded(a)
-            }
-            _ => hold,
-        };
-        mass.step(drive, forces[e], settings.mass, dt);
+    let mut drives = [hold; MAX_EFFECTORS];
+    for (e, (drive, command)) in drives.iter_mut().zip(commanded).enumerate() {
+        if let Some(c) = command {
+            let m = plant.measured(e);
+            let (a, why) =
+                settings
+                    .limits
+                    .clamp(c.effectors[e].acceleration, m.position, m.velocity, dt);
+            clamped |= why;
+            *drive = Drive::Commanded(a);
+        }
     }
+    let forces = pulses.forces_this_period();
+    clamped |= plant.step(PeriodInput {
+        drives: &drives[..effectors],
+        forces: &forces[..effectors],
+        wrists,
+        dt,
+    });
+    let held = [hold; MAX_EFFECTORS];
     for _ in 0..skipped {
         let forces = pulses.forces_this_period();
-        for (e, mass) in plant.iter_mut().enumerate() {
-            mass.step(hold, forces[e], settings.mass, dt);
-        }
+        plant.step(PeriodInput {
+            drives: &held[..effectors],
+            forces: &forces[..effectors],
+            wrists,
+            dt,
+        });
     }
     clamped
 }
@@ -536,6 +572,31 @@ fn publish_status(status: &LoopStatus, c: &Counts, holding: bool, held: &[bool; 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plant::{PointMass, PointMasses};
+
+    /// [`integrate`] with `masses` as the loop's plant (1 kg each, the default `--mass`).
+    fn integrate_masses(
+        masses: &mut [PointMass],
+        commanded: &[Option<Command>],
+        skipped: u64,
+        pulses: &mut ActivePushes,
+        settings: &Settings,
+    ) -> Clamped {
+        let mut plant = PointMasses::at_rest(&[[0.0; 3]; MAX_EFFECTORS], settings.mass);
+        plant.masses[..masses.len()].copy_from_slice(masses);
+        let wrists = [[0.0, 0.0, 0.0, 1.0]; MAX_EFFECTORS];
+        let n = commanded.len();
+        let clamped = integrate(
+            &mut plant,
+            commanded,
+            skipped,
+            pulses,
+            &wrists[..n],
+            settings,
+        );
+        masses.copy_from_slice(&plant.masses[..masses.len()]);
+        clamped
+    }
 
     fn answer(state_seq: u64, stamp: u64) -> Command {
         Command {
@@ -627,7 +688,7 @@ mod tests {
         // An attractor jump: 500 m/s^2 asked, 20 applied, for 50 periods.
         let jump = pushing([500.0, 0.0, 0.0], 1);
         for _ in 0..50 {
-            let clamped = integrate(&mut plant, &[Some(jump)], 0, &mut pulses, &s);
+            let clamped = integrate_masses(&mut plant, &[Some(jump)], 0, &mut pulses, &s);
             counts.record_limits(clamped);
             assert_eq!(state_flags(&[false], clamped), STATE_LIMITED);
         }
@@ -640,7 +701,7 @@ mod tests {
         assert_eq!(counts.limited_velocity, 0);
         // Within the limits again: applied as it is, the flag cleared, nothing counted.
         let gentle = pushing([1.0, 0.0, 0.0], 1);
-        let clamped = integrate(&mut plant, &[Some(gentle)], 0, &mut pulses, &s);
+        let clamped = integrate_masses(&mut plant, &[Some(gentle)], 0, &mut pulses, &s);
         counts.record_limits(clamped);
         assert_eq!(state_flags(&[false], clamped), 0);
         assert_eq!(state_flags(&[true], clamped), STATE_HOLDING | state_held(0));
@@ -654,7 +715,7 @@ mod tests {
             "{plant:?}"
         );
         // Held down to rest, no command: never flagged.
-        let clamped = integrate(&mut plant, &[None], 0, &mut pulses, &s);
+        let clamped = integrate_masses(&mut plant, &[None], 0, &mut pulses, &s);
         assert!(!clamped.any());
     }
 
@@ -668,7 +729,7 @@ mod tests {
         }];
         // 10 m/s^2 for one period, then 19 skipped periods held: v = (1 + 0.01) (1 - D dt)^19.
         let command = pushing([10.0, 0.0, 0.0], 1);
-        integrate(&mut plant, &[Some(command)], 19, &mut pulses, &s);
+        integrate_masses(&mut plant, &[Some(command)], 19, &mut pulses, &s);
         let expected = 1.01 * (1.0 - 20.0 * 1e-3f64).powi(19);
         assert!((plant[0].velocity[0] - expected).abs() < 1e-12, "{plant:?}");
         // Integrating the command over all 20 periods would have reached 1.2 m/s.
@@ -708,10 +769,10 @@ mod tests {
         let (mut asked_flags, mut starved_flags) = (Vec::new(), Vec::new());
         for _ in 0..300 {
             let (commanded, why) = decide(Some(&hold));
-            let clamped = integrate(&mut asked, &[commanded.copied()], 0, &mut p1, &s);
+            let clamped = integrate_masses(&mut asked, &[commanded.copied()], 0, &mut p1, &s);
             asked_flags.push(state_flags(&[why.is_some()], clamped));
             let (commanded, why) = decide(None);
-            let clamped = integrate(&mut starved, &[commanded.copied()], 0, &mut p2, &s);
+            let clamped = integrate_masses(&mut starved, &[commanded.copied()], 0, &mut p2, &s);
             starved_flags.push(state_flags(&[why.is_some()], clamped));
         }
         // The watchdog's deceleration, bit for bit.
@@ -740,7 +801,7 @@ mod tests {
         // drifts, even though effector 0's command has an entry for it.
         let command = pushing([1.0, 0.0, 0.0], 2);
         for _ in 0..300 {
-            integrate(&mut plant, &[Some(command), None], 0, &mut pulses, &s);
+            integrate_masses(&mut plant, &[Some(command), None], 0, &mut pulses, &s);
         }
         assert!((plant[0].velocity[0] - 0.8).abs() < 1e-9, "{plant:?}");
         assert_held_300_periods_from_moving(&plant, 1);

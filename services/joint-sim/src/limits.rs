@@ -31,17 +31,32 @@ pub struct Limits {
     pub workspace_max: [f64; 3],
 }
 
-/// Which limits a command broke in one period (any effector).
+/// Which limits a command broke in one period (any effector): the Cartesian ones here, and a
+/// jointed plant's own (`Plant::step`; a point mass has none).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Clamped {
     pub acceleration: bool,
     pub velocity: bool,
     pub workspace: bool,
+    /// A joint torque at its motor's limit.
+    pub torque: bool,
+    /// A joint torque's change per second at its limit.
+    pub torque_rate: bool,
+    /// A joint braked before its position limit.
+    pub joint_position: bool,
+    /// A joint at its velocity limit.
+    pub joint_velocity: bool,
 }
 
 impl Clamped {
     pub fn any(&self) -> bool {
-        self.acceleration || self.velocity || self.workspace
+        self.acceleration
+            || self.velocity
+            || self.workspace
+            || self.torque
+            || self.torque_rate
+            || self.joint_position
+            || self.joint_velocity
     }
 }
 
@@ -50,6 +65,10 @@ impl std::ops::BitOrAssign for Clamped {
         self.acceleration |= other.acceleration;
         self.velocity |= other.velocity;
         self.workspace |= other.workspace;
+        self.torque |= other.torque;
+        self.torque_rate |= other.torque_rate;
+        self.joint_position |= other.joint_position;
+        self.joint_velocity |= other.joint_velocity;
     }
 }
 

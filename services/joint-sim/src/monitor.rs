@@ -6,11 +6,11 @@
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use skillspring_joint_sim::guard::DropCounts;
-use skillspring_joint_sim::ports;
-use skillspring_joint_sim::stats::LoopStatus;
+use crate::guard::DropCounts;
+use crate::ports;
+use crate::stats::LoopStatus;
 
-use crate::Shared;
+use crate::service::Shared;
 
 /// Runs until `shared.stop`, looking every 50 ms.
 pub fn run(
@@ -70,6 +70,7 @@ struct Looks {
     seen_entries: u64,
     errors: [u64; 3],
     reattaches: u64,
+    fault_logged: bool,
 }
 
 impl Default for Looks {
@@ -81,6 +82,7 @@ impl Default for Looks {
             seen_entries: 0,
             errors: [0; 3],
             reattaches: 0,
+            fault_logged: false,
         }
     }
 }
@@ -126,6 +128,12 @@ impl Looks {
             tracing::info!("the command reader re-attached to the current command blackboard");
         }
         self.reattaches = reattaches;
+        if let (false, Some(reason)) = (self.fault_logged, status.plant_fault.get()) {
+            tracing::error!(
+                "the plant faulted, every effector holds until the process restarts: {reason}"
+            );
+            self.fault_logged = true;
+        }
     }
 }
 

@@ -1,6 +1,91 @@
-//! The simulated plant: one point mass per effector, integrated with semi-implicit Euler (the
-//! same scheme as the model crate's `ds::integrate`, so a reproducer predicting the plant with it
-//! matches the simulation step for step).
+//! The plant the loop drives: what it is for the loop ([`Plant`]: drive each effector one
+//! period, then measure it), and the reference plant, one point mass per effector
+//! ([`PointMasses`]), integrated with semi-implicit Euler (the same scheme as the model crate's
+//! `ds::integrate`, so a reproducer predicting the plant with it matches the simulation step
+//! for step). The MuJoCo arms (`skillspring-mujoco`) are the other plant.
+
+use crate::limits::Clamped;
+use skillspring_proto::shm::MAX_EFFECTORS;
+
+/// One effector as measured after a period (world frame).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measured {
+    /// m.
+    pub position: [f64; 3],
+    /// m/s.
+    pub velocity: [f64; 3],
+    /// The hand's orientation (x, y, z, w) when the plant has one; `None` for a point mass,
+    /// whose wrist is the `--orientation` and `--wrist` script's.
+    pub orientation: Option<[f64; 4]>,
+}
+
+/// What one period asks of the plant, per effector (the slices are `effectors` long).
+#[derive(Debug, Clone, Copy)]
+pub struct PeriodInput<'a> {
+    /// The drive: a command's acceleration already within the Cartesian limits, or a hold.
+    pub drives: &'a [Drive],
+    /// External force on each hand (N, world frame): pushes.
+    pub forces: &'a [[f64; 3]],
+    /// Each wrist's target orientation (x, y, z, w): the wrist script's at this period.
+    pub wrists: &'a [[f64; 4]],
+    /// s.
+    pub dt: f64,
+}
+
+/// The joint side's plant. `step` runs on the real-time loop: it must not allocate, lock,
+/// log or wait.
+pub trait Plant {
+    /// Effector `e` as measured now.
+    fn measured(&self, e: usize) -> Measured;
+    /// Advances the plant one period; returns the plant's own limits that clamped it (the
+    /// Cartesian ones are the loop's, applied before).
+    fn step(&mut self, input: PeriodInput<'_>) -> Clamped;
+    /// Why the plant cannot be driven any more (a diverged simulation), if so: every
+    /// effector is then held, whatever its command. Stays set once set.
+    fn fault(&self) -> Option<&'static str> {
+        None
+    }
+    /// The plant's own figures for the statistics (after the loop; may allocate): JSON
+    /// object keys added to the report.
+    fn report(&self) -> serde_json::Map<String, serde_json::Value> {
+        serde_json::Map::new()
+    }
+}
+
+/// The reference plant: one [`PointMass`] per effector, pushed by `F / mass`, held by
+/// `damping` (the hold's or teach mode's, `Drive::Hold`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointMasses {
+    pub masses: [PointMass; MAX_EFFECTORS],
+    /// kg, every effector.
+    pub mass: f64,
+}
+
+impl PointMasses {
+    pub fn at_rest(start: &[[f64; 3]; MAX_EFFECTORS], mass: f64) -> Self {
+        PointMasses {
+            masses: start.map(PointMass::at_rest),
+            mass,
+        }
+    }
+}
+
+impl Plant for PointMasses {
+    fn measured(&self, e: usize) -> Measured {
+        Measured {
+            position: self.masses[e].position,
+            velocity: self.masses[e].velocity,
+            orientation: None,
+        }
+    }
+
+    fn step(&mut self, input: PeriodInput<'_>) -> Clamped {
+        for ((mass, drive), force) in self.masses.iter_mut().zip(input.drives).zip(input.forces) {
+            mass.step(*drive, *force, self.mass, input.dt);
+        }
+        Clamped::default()
+    }
+}
 
 /// What drives an effector during one period.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -33,6 +33,8 @@ pub struct LoopStatus {
     pub notify_errors: AtomicU64,
     pub command_reattaches: AtomicU64,
     pub reattach_errors: AtomicU64,
+    /// Why the plant faulted (`Plant::fault`: every effector held), set once by the loop.
+    pub plant_fault: std::sync::OnceLock<&'static str>,
 }
 
 impl LoopStatus {
@@ -83,6 +85,13 @@ pub struct Counts {
     pub limited_acceleration: u64,
     pub limited_velocity: u64,
     pub limited_workspace: u64,
+    /// A jointed plant's own limits (0 for point masses): periods with a joint torque at its
+    /// limit, its rate at its limit, a joint braked before its position limit, a joint at
+    /// its velocity limit.
+    pub limited_torque: u64,
+    pub limited_torque_rate: u64,
+    pub limited_joint_position: u64,
+    pub limited_joint_velocity: u64,
 }
 
 impl Counts {
@@ -92,6 +101,10 @@ impl Counts {
         self.limited_acceleration += clamped.acceleration as u64;
         self.limited_velocity += clamped.velocity as u64;
         self.limited_workspace += clamped.workspace as u64;
+        self.limited_torque += clamped.torque as u64;
+        self.limited_torque_rate += clamped.torque_rate as u64;
+        self.limited_joint_position += clamped.joint_position as u64;
+        self.limited_joint_velocity += clamped.joint_velocity as u64;
     }
 }
 
@@ -183,6 +196,9 @@ pub struct Statistics {
     /// Reproducer's answer time (state timestamp to command sent).
     pub answer_us: Option<Percentiles>,
     pub effectors: Vec<FinalEffector>,
+    /// The plant's own figures (`Plant::report`; none for point masses), as top-level keys.
+    #[serde(flatten)]
+    pub plant: serde_json::Map<String, serde_json::Value>,
 }
 
 /// The counts read as the report's own fields (`stats.pushes`), as they stand in its JSON.
@@ -210,6 +226,7 @@ impl Statistics {
             work_us: Percentiles::of(&c.work_ns),
             answer_us: Percentiles::of(&c.answer_ns),
             effectors,
+            plant: serde_json::Map::new(),
         }
     }
 }

@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use skillspring_joint_sim::config::{Args, Settings};
 use skillspring_joint_sim::control::{self, Inputs};
+use skillspring_joint_sim::plant::PointMasses;
 use skillspring_joint_sim::ports::{self, RobotPorts};
 use skillspring_joint_sim::pose::PoseSnapshot;
 use skillspring_joint_sim::push::{Push, PushQueue};
@@ -112,7 +113,8 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
                 reattach: &reattach,
                 poses: &poses,
             };
-            control::run(&settings, &mut ports, inputs)
+            let mut plant = PointMasses::at_rest(&settings.start, settings.mass);
+            control::run(&settings, &mut plant, &mut ports, inputs)
         })
     };
 
