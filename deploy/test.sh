@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# Every test of the project, on a fresh machine: builds the workspace, runs the Rust tests
-# (unit, property, conformance, CLI end to end), then creates the Python virtualenv (.venv)
-# with pinned packages, installs the Python client (clients/python) and runs the Python tests
-# against the built binaries (the client's start the real services on loopback).
+# Every test of the project, on a fresh machine: creates the Python virtualenv (.venv) with
+# pinned packages and links the mujoco wheel's engine library (deploy/mujoco-setup.sh; first,
+# since skillspring-mujoco links it when the workspace builds), builds the workspace, runs the
+# Rust tests (unit, property, conformance, CLI end to end), installs the Python client
+# (clients/python) and runs the Python tests against the built binaries (the client's start the
+# real services on loopback), then the load test.
 # Reference data in ../shared is used when present; tests that need it say so when it is not.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,6 +33,19 @@ fi
 echo "== lints"
 cargo fmt --all --check || lint_failed "run cargo fmt --all"
 
+echo "== Python virtualenv and MuJoCo (deploy/mujoco-setup.sh)"
+# Before the build: skillspring-mujoco links .venv/mujoco/libmujoco.so, from the mujoco wheel.
+# As root with apt-get (CI), --render also installs libosmesa6 for the offscreen render test.
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    bash deploy/mujoco-setup.sh --render
+else
+    bash deploy/mujoco-setup.sh
+    if ! .venv/bin/python -c 'import ctypes.util, sys; sys.exit(ctypes.util.find_library("OSMesa") is None)'; then
+        echo "note: libosmesa6 is missing and not installed here (not root, or no apt-get): the render" \
+            "tests (clients/python/tests/test_render.py) will skip, or fail under CI=true; apt-get install libosmesa6 as root"
+    fi
+fi
+
 echo "== building (release)"
 cargo build --release --workspace --locked
 
@@ -42,15 +57,11 @@ echo "== Rust tests"
 # --show-output: the figures tests print (fuzz counts, distances, limits hit) stay visible.
 cargo test --release --workspace --locked -- --show-output
 
-echo "== Python tests"
-if [ ! -x .venv/bin/python ]; then
-    python3 -m venv .venv
-fi
-.venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/python/requirements.txt
 echo "== lints (ruff)"
 # Only `ruff check`: `ruff format` would rewrite ~300 lines of the client, not adopted yet.
 .venv/bin/ruff check clients/python \
     || lint_failed "fix the ruff findings above (.venv/bin/ruff check clients/python; many fix with --fix)"
+echo "== Python tests"
 # The Python client as a user installs it (not editable: the tests use the installed copy).
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
 SKILL_BIN="$PWD/target/release/skill" .venv/bin/python -m pytest -q -rs tests/python clients/python/tests
