@@ -1,5 +1,8 @@
-"""The services on this machine, for examples, tests and a first try: a trainer, a robot
-(skillspring-joint-sim) and its reproducers as separate processes on free loopback ports.
+"""The services on this machine, for examples, tests and a first try: a trainer, a robot's
+joint side and its reproducers as separate processes on free loopback ports. The joint side is
+one of :data:`PLANTS`: ``"joint-sim"`` (skillspring-joint-sim, a point mass per hand: the
+default) or ``"mujoco"`` (skillspring-mujoco, two Franka Panda arms in MuJoCo), which take the
+same flags for what they share.
 
 >>> import skillspring as ss
 >>> with ss.spawn(robot="arm", skills=["reach"]) as services:
@@ -10,7 +13,7 @@ Each process's zenoh session has multicast scouting off (the services' default w
 configuration file) and talks only on 127.0.0.1; a robot and its reproducers share an iceoryx2
 prefix of their own, and the trainer keeps its data in a temporary directory, so that several
 groups can run side by side. Every start waits until the process answers (the trainer: a demo
-list; a reproducer: its status; joint-sim: a push of no force) and fails with
+list; a reproducer: its status; the joint side: a push of no force) and fails with
 :class:`~skillspring.errors.SpawnFailed`, its log's end included, when it exits or does not
 answer within ``timeout``. :meth:`Services.stop` (also on leaving a ``with`` block, when a start
 fails, and at the interpreter's exit) sends each process SIGINT, the last started first, and
@@ -43,6 +46,9 @@ from .keys import DEFAULT_PREFIX, Keys, check_name
 
 TRAINER = "skillspring-trainer"
 JOINT_SIM = "skillspring-joint-sim"
+MUJOCO = "skillspring-mujoco"
+# The joint sides a robot can have: plant name -> binary.
+PLANTS = {"joint-sim": JOINT_SIM, "mujoco": MUJOCO}
 REPRODUCER = "skillspring-reproducer"
 
 # Distinct iceoryx2 prefixes for the robots of one Python process.
@@ -259,23 +265,26 @@ class Services:
         return [] if self.prefix == DEFAULT_PREFIX else ["--prefix", self.prefix]
 
     def start_robot(self, robot: str, *args: str, effectors: int = 1, start: Iterable | None = None,
-                    name: str | None = None) -> Process:  # fmt: skip
-        """skillspring-joint-sim for ``robot`` with ``effectors`` hands, ``start`` the
-        position (x, y, z) of each (one triple, or one per effector); ``args`` are more of
-        its flags. Waits until it takes a push (of no force, on effector 0)."""
+                    name: str | None = None, plant: str = "joint-sim") -> Process:  # fmt: skip
+        """The joint side of ``robot``, ``plant`` one of :data:`PLANTS` (skillspring-joint-sim
+        by default), with ``effectors`` hands, ``start`` the position (x, y, z) of each (one
+        triple, or one per effector); ``args`` are more of its flags (the plant's own ones
+        too). Named ``PLANT-ROBOT`` unless ``name``. Waits until it takes a push (of no force,
+        on effector 0), which MuJoCo does once its scene is loaded (0.2-1 s)."""
+        binary = _plant_binary(plant)
         flags = self._member(robot) + ["--effectors", str(int(effectors))]
         if start is not None:
             starts = [list(start)] if _is_triple(start) else [list(s) for s in start]
             for s in starts:
                 flags += ["--start", ",".join(f"{float(v):.9g}" for v in s)]
-        p = self._start(name or f"joint-sim-{robot}", JOINT_SIM, [*flags, *args])
+        p = self._start(name or f"{plant}-{robot}", binary, [*flags, *args])
         with self.client(timeout=min(self.timeout, 5.0)) as c:
 
             def pushed():
                 c.push(robot, [0.0, 0.0, 0.0], 0.001, timeout=1.0)
                 return True
 
-            self._wait(p, f"joint-sim of `{robot}` did not take a push", pushed)
+            self._wait(p, f"{plant} of `{robot}` did not take a push", pushed)
         return p
 
     def start_reproducer(self, robot: str, skill: str, *args: str, effector: int = 0,
@@ -297,21 +306,23 @@ class Services:
 
 def spawn(robot: str | None = None, skills: str | Sequence[str] = (), *, start=None, bin_dir=None, work=None,
           timeout: float = 30.0, stop_timeout: float = 10.0, env: dict | None = None,
-          prefix: str = DEFAULT_PREFIX) -> Services:  # fmt: skip
-    """Starts a trainer and, with ``robot``, skillspring-joint-sim for it and one reproducer
-    per skill of ``skills`` (the first drives effector 0, the next effector 1: a robot with as
-    many hands as skills, at least one), each answering before the next starts; ``start``:
-    the hands' start positions (see :meth:`Services.start_robot`). Returns the running
+          prefix: str = DEFAULT_PREFIX, plant: str = "joint-sim", robot_args: Sequence[str] = ()) -> Services:  # fmt: skip
+    """Starts a trainer and, with ``robot``, its joint side (``plant``: skillspring-joint-sim,
+    or ``"mujoco"``; ``robot_args`` more of its flags) and one reproducer per skill of
+    ``skills`` (the first drives effector 0, the next effector 1: a robot with as many hands as
+    skills, at least one), each answering before the next starts; ``start``: the hands' start
+    positions (see :meth:`Services.start_robot`). Returns the running
     :class:`Services` (a context manager: leaving it stops them); SpawnFailed, with nothing
     left running, when one does not start. Services' methods start more."""
     skills = [skills] if isinstance(skills, str) else list(skills)
     if skills and robot is None:
         raise InvalidInput("reproducers need a robot: spawn(robot=..., skills=[...])")
+    _plant_binary(plant)  # a wrong one refused before anything starts
     services = Services(bin_dir=bin_dir, work=work, timeout=timeout, stop_timeout=stop_timeout, env=env, prefix=prefix)
     try:
         services.start_trainer()
         if robot is not None:
-            services.start_robot(robot, effectors=max(1, len(skills)), start=start)
+            services.start_robot(robot, *robot_args, effectors=max(1, len(skills)), start=start, plant=plant)
             for effector, skill in enumerate(skills):
                 services.start_reproducer(robot, skill, effector=effector)
     except SpawnFailed as e:
@@ -322,6 +333,13 @@ def spawn(robot: str | None = None, skills: str | Sequence[str] = (), *, start=N
         services.stop()
         raise
     return services
+
+
+def _plant_binary(plant: str) -> str:
+    """The binary of the joint side ``plant`` (:data:`PLANTS`), or InvalidInput naming them."""
+    if plant not in PLANTS:
+        raise InvalidInput(f"plant must be one of {', '.join(PLANTS)}, got `{plant}`")
+    return PLANTS[plant]
 
 
 def _is_triple(start) -> bool:

@@ -1,10 +1,12 @@
 """``skillspring.spawn`` starts the trainer, a robot (joint-sim) and a reproducer on loopback,
 each answering, and stops them all; a start that fails leaves no process behind, and one that
-ignores SIGINT is killed."""
+ignores SIGINT is killed. ``plant="mujoco"`` starts skillspring-mujoco as the joint side, its
+own flags passed through."""
 
 from __future__ import annotations
 
 import os
+import subprocess
 import time
 
 import pytest
@@ -83,3 +85,58 @@ def test_a_group_under_another_key_prefix_answers_under_it_only():
         with ss.Client(services.endpoint, timeout=1) as default:
             with pytest.raises(ss.NoReply, match="skill/"):
                 default.reproducer("prefixed").status()
+
+
+def test_the_joint_side_can_be_another_plant_its_flags_passed_through(tmp_path):
+    """plant="mujoco" starts the binary skillspring-mujoco (here a stand-in: joint-sim under
+    that name, which says how it was started), named after its plant, robot_args after the
+    common flags; it is waited for by a push like joint-sim, and drives the reproducers."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    for name in ("skillspring-trainer", "skillspring-reproducer"):
+        os.symlink(binary(name), bin_dir / name)
+    stand_in = bin_dir / "skillspring-mujoco"
+    stand_in.write_text(f"#!/bin/sh\necho mujoco stand-in: \"$@\"\nexec {binary('skillspring-joint-sim')} \"$@\"\n")
+    stand_in.chmod(0o755)
+    with ss.spawn(robot="mj", skills=["reach", "wave"], start=[[0.4, -0.2, 0.3], [0.4, 0.2, 0.3]], bin_dir=bin_dir,
+                  plant="mujoco", robot_args=["--pose-rate", "50"]) as services:  # fmt: skip
+        assert sorted(services.processes) == ["mujoco-mj", "reproducer-mj-0", "reproducer-mj-1", "trainer"]
+        started = services.processes["mujoco-mj"].log_text().splitlines()[0]
+        assert started.startswith("mujoco stand-in: --robot mj --iox-prefix "), started
+        assert started.endswith(" --effectors 2 --start 0.4,-0.2,0.3 --start 0.4,0.2,0.3 --pose-rate 50"), started
+        with services.client(timeout=5) as c:
+            statuses = sorted((s.effector, s.skill) for s in c.reproducer("mj").statuses(timeout=1))
+            assert statuses == [(0, "reach"), (1, "wave")], statuses
+            c.push("mj", [0.0, 0.0, 1.0], 0.01, effector=1)
+    assert {p.proc.returncode for p in services.processes.values()} == {0}
+
+
+def test_an_unknown_plant_is_refused_before_anything_starts(tmp_path):
+    with pytest.raises(ss.InvalidInput, match="plant must be one of joint-sim, mujoco, got `gazebo`"):
+        ss.spawn(robot="r", skills=["reach"], bin_dir=BIN, plant="gazebo", work=tmp_path / "w")
+    assert not (tmp_path / "w").exists(), "nothing was started, not even the trainer"
+    with ss.Services(bin_dir=BIN, work=tmp_path / "group") as services:
+        services.start_trainer()
+        with pytest.raises(ss.InvalidInput, match="got `joint_sim`"):
+            services.start_robot("r", plant="joint_sim")
+        assert sorted(services.processes) == ["trainer"]
+
+
+def mujoco_built() -> bool:
+    """skillspring-mujoco is built (not the placeholder of a checkout in progress)."""
+    path = BIN / "skillspring-mujoco"
+    return path.is_file() and subprocess.run([str(path), "--help"], capture_output=True, timeout=30).returncode == 0
+
+
+@pytest.mark.skipif(not mujoco_built(), reason="skillspring-mujoco is not built (cargo build --release -p skillspring-mujoco)")
+def test_spawn_starts_the_mujoco_arms_and_they_take_pushes():
+    binary("skillspring-reproducer")
+    begun = time.monotonic()
+    with ss.spawn(robot="mjreal", skills=["reach", "wave"], bin_dir=BIN, plant="mujoco") as services:
+        print(f"spawn: trainer, MuJoCo arms and two reproducers up in {time.monotonic() - begun:.2f} s")
+        assert sorted(services.processes) == ["mujoco-mjreal", "reproducer-mjreal-0", "reproducer-mjreal-1", "trainer"]
+        with services.client(timeout=5) as c:
+            c.push("mjreal", [0.0, 0.0, 1.0], 0.01, effector=1)
+            with pytest.raises(ss.BadRequest, match="effector"):
+                c.push("mjreal", [0.0, 0.0, 1.0], 0.01, effector=2)  # two arms
+    assert {p.proc.returncode for p in services.processes.values()} == {0}
