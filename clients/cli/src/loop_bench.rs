@@ -11,6 +11,14 @@
 //! skill `reach`, each with its distractor frame bound to the other arm's effector
 //! (`effector:N`), so that one of its frames moves every tick; the JSON gets `arms`, each
 //! reproducer's figures (the top-level ones stay arm 0's), and a summary line per arm.
+//!
+//! `--robot mujoco`: the same benchmark twice in one invocation, one run after the other with
+//! the same trainer and model: first on joint-sim, then on skillspring-mujoco (two Franka Panda
+//! arms in MuJoCo) as the joint side, so that the two plants are measured side by side. The JSON
+//! is then one object with each run's under its plant's name (`joint-sim`, `mujoco`), and stderr
+//! ends with a table of both. Every run's object says its `plant`, and holds the joint side's
+//! statistics under `joint_sim` or `mujoco` and its period work (`joint_work_p50_us`,
+//! `joint_work_p99_us`: waking to the notification sent).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -62,6 +70,48 @@ fn spawn(name: &str, args: &[&str], log: &Path) -> Result<Proc, CliError> {
         .map_err(|e| CliError::Usage(format!("cannot start {name}: {e}")))
 }
 
+/// The joint side the benchmark runs on (`--robot`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Plant {
+    /// skillspring-joint-sim: a point mass per hand.
+    JointSim,
+    /// skillspring-mujoco: two Franka Panda arms in MuJoCo.
+    Mujoco,
+}
+
+impl Plant {
+    /// Its name, as `--robot` and the JSON say it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Plant::JointSim => "joint-sim",
+            Plant::Mujoco => "mujoco",
+        }
+    }
+
+    fn binary(self) -> &'static str {
+        match self {
+            Plant::JointSim => "skillspring-joint-sim",
+            Plant::Mujoco => "skillspring-mujoco",
+        }
+    }
+
+    /// The key of the joint side's statistics in a run's JSON.
+    fn stats_key(self) -> &'static str {
+        match self {
+            Plant::JointSim => "joint_sim",
+            Plant::Mujoco => "mujoco",
+        }
+    }
+
+    /// The runs `--robot self` makes: joint-sim alone, or joint-sim then MuJoCo.
+    pub fn runs(self) -> &'static [Plant] {
+        match self {
+            Plant::JointSim => &[Plant::JointSim],
+            Plant::Mujoco => &[Plant::JointSim, Plant::Mujoco],
+        }
+    }
+}
+
 fn terminate(p: &Proc) {
     let _ = Command::new("kill")
         .args(["-TERM", &p.0.id().to_string()])
@@ -85,7 +135,7 @@ fn free_port() -> Result<u16, CliError> {
         .map_err(|e| CliError::Usage(format!("no free loopback port: {e}")))
 }
 
-pub fn run(seconds: f64, arms: usize, keep: Option<&Path>) -> Result<(), CliError> {
+pub fn run(seconds: f64, arms: usize, robot: Plant, keep: Option<&Path>) -> Result<(), CliError> {
     if !(seconds > 0.0 && seconds <= 3600.0) {
         return Err(CliError::Usage("--seconds must be in (0, 3600]".into()));
     }
@@ -119,7 +169,44 @@ pub fn run(seconds: f64, arms: usize, keep: Option<&Path>) -> Result<(), CliErro
     train_reach(&dir, &endpoint)?;
 
     let situation = random_situation(3, true, &mut Rng::seed(5));
-    let joint_stats = dir.join("joint-sim.stats.json");
+    let plants = robot.runs();
+    let mut runs = serde_json::Map::new();
+    for &plant in plants {
+        // Side by side, each run's files in a folder of its own.
+        let run_dir = if plants.len() > 1 {
+            dir.join(plant.name())
+        } else {
+            dir.clone()
+        };
+        std::fs::create_dir_all(&run_dir).map_err(|source| CliError::Write {
+            path: run_dir.clone(),
+            source,
+        })?;
+        let out = bench_once(plant, &run_dir, &endpoint, &situation, seconds, arms)?;
+        runs.insert(plant.name().to_string(), out);
+    }
+    if plants.len() > 1 {
+        println!("{}", serde_json::Value::Object(runs.clone()));
+        side_by_side(&runs);
+    } else if let Some((_, out)) = runs.into_iter().next() {
+        println!("{out}");
+    }
+    if keep.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}
+
+/// One run of the benchmark on `plant`, its files in `dir`: its figures ([`report`]).
+fn bench_once(
+    plant: Plant,
+    dir: &Path,
+    endpoint: &str,
+    situation: &ReachSituation,
+    seconds: f64,
+    arms: usize,
+) -> Result<serde_json::Value, CliError> {
+    let joint_stats = dir.join(format!("{}.stats.json", plant.name()));
     let repro_stats: Vec<PathBuf> = match arms {
         1 => vec![dir.join("reproducer.stats.json")],
         _ => (0..arms)
@@ -127,8 +214,8 @@ pub fn run(seconds: f64, arms: usize, keep: Option<&Path>) -> Result<(), CliErro
             .collect(),
     };
     let (mut joint, mut repros) =
-        spawn_loop(&dir, &endpoint, &situation, &joint_stats, &repro_stats)?;
-    drive(&endpoint, &situation, seconds, arms)?;
+        spawn_loop(plant, dir, endpoint, situation, &joint_stats, &repro_stats)?;
+    drive(endpoint, situation, seconds, arms)?;
     for repro in &repros {
         terminate(repro);
     }
@@ -141,11 +228,12 @@ pub fn run(seconds: f64, arms: usize, keep: Option<&Path>) -> Result<(), CliErro
         .iter()
         .map(|p| read_json(p))
         .collect::<Result<Vec<_>, _>>()?;
-    report(seconds, &repro_stats, &read_json(&joint_stats)?);
-    if keep.is_none() {
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-    Ok(())
+    Ok(report(
+        plant,
+        seconds,
+        &repro_stats,
+        &read_json(&joint_stats)?,
+    ))
 }
 
 /// Adds generated reach demos to the trainer (retrying while it starts) and trains skill
@@ -208,10 +296,11 @@ fn train_reach(dir: &Path, endpoint: &str) -> Result<(), CliError> {
     Ok(())
 }
 
-/// Starts joint-sim at the situation's start (a second effector 0.3 m beside it) and a
-/// reproducer of skill `reach` per stats file in `repro_stats` (one per arm), on a private
-/// iceoryx2 prefix.
+/// Starts the joint side `plant` at the situation's start (a second effector 0.3 m beside it)
+/// and a reproducer of skill `reach` per stats file in `repro_stats` (one per arm), on an
+/// iceoryx2 prefix of the run's own.
 fn spawn_loop(
+    plant: Plant,
     dir: &Path,
     endpoint: &str,
     situation: &ReachSituation,
@@ -223,7 +312,10 @@ fn spawn_loop(
     let starts: Vec<String> = (0..arms)
         .map(|e| format!("{},{},{}", b[0], b[1] + 0.3 * e as f64, b[2]))
         .collect();
-    let prefix = format!("sklbench{}_", std::process::id());
+    let prefix = match plant {
+        Plant::JointSim => format!("sklbench{}_", std::process::id()),
+        Plant::Mujoco => format!("sklbench{}mj_", std::process::id()),
+    };
     let effectors = arms.to_string();
     let mut args = vec!["--robot", "bench", "--iox-prefix", &prefix];
     args.extend(["--effectors", &effectors]);
@@ -231,7 +323,11 @@ fn spawn_loop(
         args.extend(["--start", start]);
     }
     args.extend(["--stats", joint_stats.to_str().unwrap_or_default()]);
-    let joint = spawn("skillspring-joint-sim", &args, &dir.join("joint-sim.log"))?;
+    let joint = spawn(
+        plant.binary(),
+        &args,
+        &dir.join(format!("{}.log", plant.name())),
+    )?;
     let mut repros = Vec::with_capacity(arms);
     for (e, stats) in repro_stats.iter().enumerate() {
         let (effector, other) = (e.to_string(), format!("distractor=effector:{}", 1 - e));
@@ -363,10 +459,15 @@ fn copy_loop_figures(r: &serde_json::Value, out: &mut serde_json::Value, keys: &
     }
 }
 
-/// The loop's figures from the reproducers' (`arms`, one per arm) and joint-sim's (`j`)
-/// statistics: one JSON object on stdout (arm 0's at the top level, every arm's in `arms` when
-/// there are two), a summary line per arm on stderr.
-fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
+/// The loop's figures from the reproducers' (`arms`, one per arm) and the joint side's (`j`)
+/// statistics: one JSON object (arm 0's at the top level, every arm's in `arms` when there are
+/// two), a summary line per arm on stderr.
+fn report(
+    plant: Plant,
+    seconds: f64,
+    arms: &[serde_json::Value],
+    j: &serde_json::Value,
+) -> serde_json::Value {
     let r = &arms[0];
     // The periods without a fresh command once the reproducer attached (its first fresh
     // command), apart from the start-up ones before it, and as a share of those periods.
@@ -374,6 +475,7 @@ fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
     let missed_after = j["missed_after_attach"].as_u64().unwrap_or(0);
     let percent = (after > 0).then(|| 100.0 * missed_after as f64 / after as f64);
     let mut out = serde_json::json!({
+        "plant": plant.name(),
         "seconds": seconds,
         "ticks": r["ticks"],
         "late_ticks": r["late_ticks"],
@@ -384,9 +486,12 @@ fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
         "joint_periods": j["periods"],
         "joint_late_wakeups": j["late_wakeups"],
         "joint_worst_lateness_us": j["worst_lateness_us"],
+        "joint_work_p50_us": j["work_us"]["p50"],
+        "joint_work_p99_us": j["work_us"]["p99"],
+        "joint_limited_periods": j["limited_periods"],
         "reproducer": r,
-        "joint_sim": j,
     });
+    out[plant.stats_key()] = j.clone();
     copy_loop_figures(r, &mut out, &LOOP_FIGURES[2..8]);
     if arms.len() > 1 {
         out["arms"] = arms
@@ -411,10 +516,11 @@ fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
             );
         }
     }
-    println!("{out}");
     eprintln!(
-        "loop-bench: {} ticks, latency p50 {} / p99 {} / p99.9 {} us; {} of {} periods without a \
-         fresh command after the reproducer attached ({}), {} in all with start-up",
+        "loop-bench on {}: {} ticks, latency p50 {} / p99 {} / p99.9 {} us; {} of {} periods \
+         without a fresh command after the reproducer attached ({}), {} in all with start-up; \
+         joint period work p50 {} / p99 {} us",
+        plant.name(),
         r["ticks"],
         r["latency_p50_us"],
         r["latency_p99_us"],
@@ -422,6 +528,53 @@ fn report(seconds: f64, arms: &[serde_json::Value], j: &serde_json::Value) {
         missed_after,
         after,
         percent.map_or("-".to_string(), |p| format!("{p:.3} %")),
-        j["missed_commands"]
+        j["missed_commands"],
+        j["work_us"]["p50"],
+        j["work_us"]["p99"]
     );
+    out
+}
+
+/// The runs' main figures side by side on stderr, one column per plant.
+fn side_by_side(runs: &serde_json::Map<String, serde_json::Value>) {
+    // Each row: its label and where its figure is in a run's JSON (`-` where a run has none).
+    let rows = [
+        ("joint period work p99 (us)", "/joint_work_p99_us"),
+        ("missed after attach (%)", "/missed_after_attach_percent"),
+        ("state-to-command p99 (us, arm 0)", "/latency_p99_us"),
+        ("tick p99 (us, arm 0)", "/reproducer/tick_p99_us"),
+        (
+            "joint wake-up lateness max (us)",
+            "/joint_worst_lateness_us",
+        ),
+        ("periods clamped by a limit", "/joint_limited_periods"),
+        (
+            "arm 0 largest |torque| / limit",
+            "/mujoco/arms/0/max_torque_ratio",
+        ),
+        (
+            "arm 1 largest |torque| / limit",
+            "/mujoco/arms/1/max_torque_ratio",
+        ),
+    ];
+    let cell = |v: Option<&serde_json::Value>| match v {
+        Some(v) if v.is_f64() => format!("{:.3}", v.as_f64().unwrap_or(f64::NAN)),
+        Some(v) if !v.is_null() => v.to_string(),
+        _ => "-".to_string(),
+    };
+    eprint!(
+        "loop-bench side by side, one run after the other:\n{:34}",
+        ""
+    );
+    for plant in runs.keys() {
+        eprint!("{plant:>12}");
+    }
+    eprintln!();
+    for (label, pointer) in rows {
+        eprint!("{label:34}");
+        for out in runs.values() {
+            eprint!("{:>12}", cell(out.pointer(pointer)));
+        }
+        eprintln!();
+    }
 }

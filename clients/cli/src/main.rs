@@ -96,7 +96,8 @@ enum Command {
     /// S path from the robot's right to its left and is irrelevant in clap and sweep.
     Synth(offline::SynthArgs),
     /// Run trainer, reproducer and joint-sim (spawned here, on loopback) for S seconds at 1 kHz and
-    /// print the loop's latency and miss figures as one JSON object.
+    /// print the loop's latency and miss figures as one JSON object (--robot mujoco: also on
+    /// skillspring-mujoco, side by side).
     LoopBench {
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
@@ -104,7 +105,14 @@ enum Command {
         /// frame (it moves every tick); both arms' figures are reported.
         #[arg(long, default_value_t = 1)]
         arms: usize,
-        /// Keep the processes' logs and statistics in this folder.
+        /// The joint side: joint-sim (point masses), or mujoco: then the benchmark runs twice,
+        /// one run after the other with the same trainer and model, first on joint-sim, then on
+        /// skillspring-mujoco (two Franka Panda arms), and the JSON holds both runs by plant
+        /// name, with a table of both on stderr.
+        #[arg(long, value_enum, default_value_t = loop_bench::Plant::JointSim)]
+        robot: loop_bench::Plant,
+        /// Keep the processes' logs and statistics in this folder (with --robot mujoco, each
+        /// run's in a subfolder named by its plant).
         #[arg(long)]
         keep: Option<PathBuf>,
     },
@@ -155,8 +163,9 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::LoopBench {
             seconds,
             arms,
+            robot,
             keep,
-        } => loop_bench::run(seconds, arms, keep.as_deref()),
+        } => loop_bench::run(seconds, arms, robot, keep.as_deref()),
         Command::Example { out, dim, seed } => example::run(&out, dim, seed),
         Command::Replay(args) => replay::run(&args),
         Command::Record(args) => args.run(),
@@ -200,6 +209,28 @@ mod tests {
         }
         assert!(Cli::try_parse_from(["skill", "demo", "ls"]).is_err());
         assert!(Cli::try_parse_from(["skill", "demo", "rm", "--skill", "pour", "x"]).is_err());
+    }
+
+    #[test]
+    fn loop_bench_runs_on_joint_sim_unless_told_mujoco() {
+        use loop_bench::Plant::{JointSim, Mujoco};
+        let plant = |line: &str| match Cli::try_parse_from(line.split(' ')).map(|c| c.command) {
+            Ok(Command::LoopBench { robot, .. }) => Some(robot),
+            _ => None,
+        };
+        assert_eq!(plant("skill loop-bench --seconds 20"), Some(JointSim));
+        assert_eq!(plant("skill loop-bench --robot joint-sim"), Some(JointSim));
+        assert_eq!(
+            plant("skill loop-bench --robot mujoco --arms 2 --seconds 20"),
+            Some(Mujoco)
+        );
+        assert_eq!(plant("skill loop-bench --robot gazebo"), None);
+        assert_eq!(JointSim.runs(), [JointSim]);
+        assert_eq!(
+            Mujoco.runs(),
+            [JointSim, Mujoco],
+            "side by side: joint-sim first"
+        );
     }
 
     #[test]
