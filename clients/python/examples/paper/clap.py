@@ -19,6 +19,15 @@ motion is free; the plans take it from the recorded other hand, live nothing mov
 lateral coordinate in the pushed and the unpushed run, and `clap push: {...}` gives how far each
 is from the unpushed run along the push at its end: measured 121-128 mm for the pushed hand and
 0.83-0.87 of that for the free one (the test asks for over 80 mm and a ratio of 0.7-1.0).
+
+    python examples/paper/clap.py --spawn --live --push --robot mujoco --out figures/
+
+Fig. 6 on two Franka Panda arms in MuJoCo (skillspring-mujoco from --bin-dir): the same runs,
+the same push, each arm trained through the trainer and driven by its own reproducer; the
+figures are clap-live-mujoco.png and clap-push-mujoco.png, the joint positions of each run
+clap-mujoco.record.jsonl and clap-push-mujoco.record.jsonl (to render afterwards), and `clap
+live joint side` and `clap push joint side` say what each run's arms met: the periods clamped
+by each limit, each arm's largest |torque| / limit and smallest joint-limit margin.
 """
 
 from __future__ import annotations
@@ -56,8 +65,8 @@ def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
     plan = arms["right"]["plan"]
     seconds = plan.t[-1] - plan.t[0] + 1.0
     free = run(seconds)
-    lines = {"clap live": common.follow_figures(arms, free)}
-    pictures = [common.live_figure(args.out / "clap-live.png", arms, free)]
+    lines = {"clap live": common.follow_figures(arms, free), "clap live joint side": free.joint}
+    pictures = [common.live_figure(common.picture(args, "clap-live"), arms, free)]
     if args.push:
         pushed = run(seconds, push=PUSH)
         hand, (t0, t1) = PUSH[1], pushed.push
@@ -69,9 +78,10 @@ def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
                  for arm in common.ARMS}  # fmt: skip
         f = lines["clap push"] = {"pushed": hand, "force_n": float(np.linalg.norm(PUSH[2])), "push_s": [t0, t1],
                                   "pushed_mm": shift[hand], "free_mm": shift[other], "ratio": shift[other] / shift[hand]}  # fmt: skip
+        lines["clap push joint side"] = pushed.joint
         print(f"push: by its end the {hand} hand is {f['pushed_mm']:.1f} mm further out than in the unpushed run, "
               f"the free {other} hand {f['free_mm']:.1f} mm ({f['ratio']:.2f} of it)")  # fmt: skip
-        pictures.append(push_figure(args.out / "clap-push.png", free, pushed, hand))
+        pictures.append(push_figure(common.picture(args, "clap-push"), free, pushed, hand))
     return lines, pictures
 
 
@@ -90,7 +100,7 @@ def push_figure(path, free, pushed, hand: str):
         ax.plot(free.t[arm], free.x[arm][:, LATERAL], "--", color=color, lw=1, label=f"{arm} hand, unpushed run")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("y (m), positive to the robot's left")
-    ax.set_title("clapping live: the free hand follows the pushed one (Fig. 6)")
+    ax.set_title(f"clapping live ({common.PLANT_LABELS[pushed.plant]}): the free hand follows the pushed one (Fig. 6)")
     ax.legend(fontsize=7)
     fig.savefig(path, dpi=110)
     plt.close(fig)

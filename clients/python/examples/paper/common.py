@@ -15,6 +15,15 @@ position and its wrist's orientation from the same period's robot state). Both a
 together (autostart, held until the box's first pose), and the hands' measured paths are
 recorded from joint-sim's effector poses (the plant's own measurement, at 200 Hz).
 
+With --robot mujoco the joint side is skillspring-mujoco instead: two Franka Panda arms in
+MuJoCo (effector 0 the right arm, 1 the left), torque-controlled from the same command boards,
+with the same flags, pushes and effector poses. Its joint positions are recorded at 50 Hz into
+OUT/TASK-mujoco.record.jsonl (OUT/TASK-push-mujoco.record.jsonl for a pushed run), to be rendered
+afterwards; its live figures are named TASK-live-mujoco.png (and so on). Each live run ends with
+the joint side's figures from its statistics (`--stats`): the periods clamped by each limit and,
+on MuJoCo, each arm's largest |torque| / limit and its smallest joint-limit margin, printed and
+as the JSON line `TASK live joint side: {...}`.
+
 The wrists turn as the situation's hands do: joint-sim starts each at its hand's orientation
 (`--orientation`) and turns it through the situation's orientations (`--wrist` keyframes) on
 the skill's clock (`--wrist-clock drive`: from the first command, when the box's first pose
@@ -52,6 +61,10 @@ FRAME_COLORS = {"box": "tab:green", "torso": "tab:gray", "other_hand": "tab:purp
 POSE_RATE = 200
 # Wrist keyframes per second of the situation (slerped between by joint-sim).
 WRIST_RATE = 20
+# The joint sides --live can run on (skillspring.spawn's plants), as figures name them.
+PLANT_LABELS = {"joint-sim": "joint-sim", "mujoco": "MuJoCo"}
+# The joint side's limits, as its statistics count the periods clamped by each.
+LIMITS = ("acceleration", "velocity", "workspace", "torque", "torque_rate", "joint_position", "joint_velocity")
 
 
 def parser(description: str) -> argparse.ArgumentParser:
@@ -62,8 +75,17 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("figures"), help="where the PNG and the plans go")
     p.add_argument("--seed", type=int, default=1, help="seed of the demonstrations")
     p.add_argument("--situation-seed", type=int, default=2026, help="seed of the new situation")
-    p.add_argument("--live", action="store_true", help="then run both arms live on joint-sim (from --bin-dir)")
+    p.add_argument("--live", action="store_true", help="then run both arms live on --robot's joint side (from --bin-dir)")
+    p.add_argument("--robot", choices=sorted(PLANT_LABELS), default="joint-sim",
+                   help="the joint side of --live: joint-sim (a point mass per hand) or mujoco (two Franka Panda "
+                        "arms in MuJoCo, skillspring-mujoco)")  # fmt: skip
     return p
+
+
+def picture(args, name: str) -> Path:
+    """The path of the live picture ``name``: OUT/NAME.png on joint-sim, OUT/NAME-PLANT.png on
+    another joint side (so that both can be kept side by side)."""
+    return args.out / (f"{name}.png" if args.robot == "joint-sim" else f"{name}-{args.robot}.png")
 
 
 def spawn_trainer(bin_dir: Path, work: Path) -> ss.Services:
@@ -113,14 +135,16 @@ def moving(frame, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class Robot:
-    """skillspring-joint-sim with two effectors and a skillspring-reproducer per arm (for
-    --live), members of the trainer's zenoh network (skillspring.spawn: loopback, an iceoryx2
-    prefix of their own), each answering once started; stopped with SIGINT, the reproducers
-    first (the joint side holds without commands)."""
+    """The joint side ``plant`` (skillspring.spawn's: joint-sim or mujoco) with two effectors
+    and a skillspring-reproducer per arm (for --live), members of the trainer's zenoh network
+    (skillspring.spawn: loopback, an iceoryx2 prefix of their own), each answering once
+    started; stopped with SIGINT, the reproducers first (the joint side holds without
+    commands). The joint side writes its statistics to ``stats`` at exit."""
 
-    def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str):
-        self.name = name
+    def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str, plant: str = "joint-sim"):
+        self.name, self.plant = name, plant
         self.services = ss.Services(connect=endpoint, bin_dir=bin_dir, work=work / name)
+        self.stats = self.services.work / "joint.stats.json"
 
     def _start(self, begin, *args, **kwargs) -> None:
         try:
@@ -128,15 +152,17 @@ class Robot:
         except ss.SpawnFailed as e:
             sys.exit(f"{self.name}: {e}")
 
-    def start_joint_sim(self, starts, wrists: list) -> None:
+    def start_joint_side(self, starts, wrists: list, record: Path | None = None) -> None:
         """``wrists``: per effector, its orientations (quaternions) at times (s) on the skill's
-        clock, the first at 0."""
+        clock, the first at 0; ``record``: where MuJoCo records its joint positions."""
         keys = [{"t": t, "effector": e, "orientation": list(q)} for e, w in enumerate(wrists) for t, q in w[1:]]
         script = self.services.work / "wrists.json"
         script.write_text(json.dumps(keys))
+        extra = ["--record", str(record)] if record is not None else []
         self._start(self.services.start_robot, self.name,
                     *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
                     "--wrist", str(script), "--wrist-clock", "drive", "--pose-rate", str(POSE_RATE),
+                    "--stats", str(self.stats), *extra, plant=self.plant,
                     effectors=len(starts), start=[[round(float(v), 6) for v in x] for x in starts])  # fmt: skip
 
     def start_arm(self, arm: str, skill: str, frames: dict, input_frame: str | None) -> None:
@@ -154,15 +180,25 @@ class Robot:
     def stop(self) -> None:
         self.services.stop()
 
+    def statistics(self) -> dict:
+        """The joint side's statistics, written at its exit (after :meth:`stop`)."""
+        try:
+            return json.loads(self.stats.read_text())
+        except (OSError, ValueError) as e:
+            sys.exit(f"{self.name}: the {self.plant} statistics ({self.stats}) are unreadable: {e}")
+
 
 @dataclasses.dataclass
 class Live:
     """One live run: per arm the hand's measured path, ``t`` (s) on the situation's clock (0 at
-    the box's first pose, as ``plan.t - plan.t[0]``) and ``x`` (M, 3); ``push`` its span (s)."""
+    the box's first pose, as ``plan.t - plan.t[0]``) and ``x`` (M, 3); ``push`` its span (s);
+    ``plant`` its joint side; ``joint`` that side's figures (:func:`joint_figures`)."""
 
     t: dict
     x: dict
     push: tuple | None = None
+    plant: str = "joint-sim"
+    joint: dict | None = None
 
 
 def wait(what: str, check, timeout: float):
@@ -194,7 +230,10 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         wrists.append([(k * dt, quaternion_of(turns[k].reshape(-1))) for k in range(0, n, every)])
     A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
     torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
-    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}")
+    plant = getattr(args, "robot", "joint-sim")
+    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}", plant)
+    # MuJoCo's joint positions, for a render afterwards.
+    record = args.out / f"{task}{'-push' if push else ''}-mujoco.record.jsonl" if plant == "mujoco" else None
     clock: dict = {}  # "start": UNIX ns of the box's first pose
     poses: dict = {arm: [] for arm in ARMS}
 
@@ -202,8 +241,8 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         """The situation's step at UNIX time ``ns`` (0 before the box's first pose)."""
         return min(max(int((ns - clock["start"]) / 1e9 / dt), 0), n - 1) if "start" in clock else 0
 
-    def record(arm: str):
-        """Joint-sim's poses of ``arm``'s hand, kept."""
+    def collect(arm: str):
+        """The joint side's poses of ``arm``'s hand, kept."""
         return lambda pose: poses[arm].append((pose.captured_ns, pose.b))
 
     stop = threading.Event()
@@ -221,9 +260,9 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     subscriptions = []
     pushed = None
     try:
-        robot.start_joint_sim([arms[arm]["situation"].x[0] for arm in ARMS], wrists)
-        subscriptions = [client.effector_poses(robot.name, e, callback=record(arm)) for e, arm in enumerate(ARMS)]
-        wait("joint-sim's effector poses", lambda: robot.check() or all(poses.values()), 20)
+        robot.start_joint_side([arms[arm]["situation"].x[0] for arm in ARMS], wrists, record)
+        subscriptions = [client.effector_poses(robot.name, e, callback=collect(arm)) for e, arm in enumerate(ARMS)]
+        wait(f"{plant}'s effector poses", lambda: robot.check() or all(poses.values()), 20)
         for e, arm in enumerate(ARMS):
             frames = {"box": "stream", "torso": torso, "other_hand": f"effector:{1 - e}"}
             robot.start_arm(arm, arms[arm]["skill"], frames, input_frame)
@@ -270,13 +309,46 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         for sub in subscriptions:
             sub.close()
         robot.stop()
-    live = Live({}, {}, pushed)
+    live = Live({}, {}, pushed, plant)
     for arm in ARMS:
         ns = np.array([c for c, _ in poses[arm]])
         keep = (ns >= clock["start"]) & (ns <= clock["start"] + seconds * 1e9)
         live.t[arm] = (ns[keep] - clock["start"]) / 1e9
         live.x[arm] = np.array([x for _, x in poses[arm]])[keep]
+    live.joint = joint_figures(robot.statistics(), plant)
+    if record is not None:
+        print(f"{plant}: joint positions recorded in {record}" if record.is_file() else f"{plant} wrote no {record}")
     return live
+
+
+def joint_figures(stats: dict, plant: str) -> dict:
+    """What a live run's joint side says of its limits, from its statistics: the periods it
+    clamped by each limit (``limited``, the whole robot's), the commands it refused, and
+    MuJoCo's own figures: per arm (``arms``) the largest |torque| / limit, the smallest
+    joint-limit margin, the periods it clamped by each limit, ...; the hands' closest approach;
+    a fault that held both arms. Printed."""
+    out = {
+        "plant": plant,
+        "limited": {"periods": stats.get("limited_periods"), **{k: stats.get(f"limited_{k}") for k in LIMITS}},
+        "rejected_commands": stats.get("rejected_commands"),
+    }
+    limited = out["limited"]
+    print(f"{PLANT_LABELS[plant]}: {limited['periods']} periods clamped by a limit ("
+          + ", ".join(f"{k.replace('_', ' ')} {limited[k]}" for k in LIMITS if limited[k] is not None)
+          + f"), {out['rejected_commands']} commands refused")  # fmt: skip
+    # MuJoCo's own: the hands' closest approach, a fault that held both arms, each arm's figures
+    # (in effector order: the right arm's, then the left's).
+    for key in ("min_hand_distance_m", "plant_fault"):
+        if key in stats:
+            out[key] = stats[key]
+            print(f"{PLANT_LABELS[plant]}: {key.replace('_', ' ')} {_figure(stats[key])}")
+    if stats.get("arms") is not None:
+        out["arms"] = dict(zip(ARMS, stats["arms"]))
+        for arm, f in out["arms"].items():
+            print(f"{arm} arm on {PLANT_LABELS[plant]}: largest |torque| / limit {_figure(f.get('max_torque_ratio'))}, "
+                  f"smallest joint-limit margin {_figure(f.get('min_joint_limit_margin_rad'))} rad, "
+                  f"largest torque rate {_figure(f.get('max_torque_rate'), '.0f')} Nm/s")  # fmt: skip
+    return out
 
 
 def box_path(situation: ss.Demo) -> np.ndarray:
@@ -355,9 +427,14 @@ def to_plan(arms: dict, live: Live, arm: str) -> np.ndarray:
     return np.linalg.norm(live.x[arm] - at(live.t[arm], plan.t - plan.t[0], plan.x), axis=1)
 
 
+def _figure(v, spec: str = ".3f") -> str:
+    """A number of the statistics as printed (``-`` if it is missing)."""
+    return "-" if v is None else format(v, spec) if isinstance(v, (int, float)) else str(v)
+
+
 def live_figure(path: Path, arms: dict, live: Live, marks=None) -> Path:
-    """Each arm's live hand (measured by joint-sim) against its plan, per world axis over the
-    situation's clock; ``marks``: (t0, t1, label) spans to shade, and the run's push."""
+    """Each arm's live hand (measured by its joint side) against its plan, per world axis over
+    the situation's clock; ``marks``: (t0, t1, label) spans to shade, and the run's push."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -372,7 +449,7 @@ def live_figure(path: Path, arms: dict, live: Live, marks=None) -> Path:
         plan = arms[arm]["plan"]
         for d, ax in enumerate(axes[row]):
             ax.plot(plan.t - plan.t[0], plan.x[:, d], color="0.6", lw=3, label="plan")
-            ax.plot(live.t[arm], live.x[arm][:, d], color="k", lw=1.2, label="live (joint-sim)")
+            ax.plot(live.t[arm], live.x[arm][:, d], color="k", lw=1.2, label=f"live ({PLANT_LABELS[live.plant]})")
             for t0, t1, label, color in spans:
                 ax.axvspan(t0, t1, color=color, zorder=0)
                 if row == 0:
@@ -394,7 +471,7 @@ def follow_figures(arms: dict, live: Live) -> dict:
     for arm in ARMS:
         d = to_plan(arms, live, arm)
         out[arm] = {"samples": len(d), "to_plan_mm": millimetres(d)}
-        print(f"{arm} arm live: {len(d)} samples, {out[arm]['to_plan_mm']['median']:.1f} mm from its plan "
+        print(f"{arm} arm live ({PLANT_LABELS[live.plant]}): {len(d)} samples, {out[arm]['to_plan_mm']['median']:.1f} mm from its plan "
               f"(median; max {out[arm]['to_plan_mm']['max']:.1f} mm)")  # fmt: skip
     return out
 
@@ -405,7 +482,8 @@ def follow(task: str, args, arms: dict, run) -> tuple[dict, list]:
     line label and the pictures."""
     plan = arms["right"]["plan"]
     live = run(plan.t[-1] - plan.t[0] + 1.0)
-    return {f"{task} live": follow_figures(arms, live)}, [live_figure(args.out / f"{task}-live.png", arms, live)]
+    lines = {f"{task} live": follow_figures(arms, live), f"{task} live joint side": live.joint}
+    return lines, [live_figure(picture(args, f"{task}-live"), arms, live)]
 
 
 def main(description: str, task: str, components: int, figures, argv=None, figure_options=None, live=follow,

@@ -11,6 +11,8 @@ vertical axis, the hands coordinate, the box is irrelevant.
 With --live (common.py) both arms then sweep live on joint-sim: sweep-live.png and `sweep live:
 {...}`, each hand's distance to its plan (mm). Vertically the hands keep to the plan; the
 horizontal, where only the other hand's frame holds them, drifts (measured: 43 mm median).
+With --robot mujoco, on two Franka Panda arms in MuJoCo: sweep-live-mujoco.png, the joint
+positions in sweep-mujoco.record.jsonl, and `sweep live joint side` (what the arms' limits did).
 """
 
 from __future__ import annotations

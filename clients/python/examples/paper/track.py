@@ -23,6 +23,12 @@ the target, which the plans themselves miss by 48 and 55 mm (medians); the test 
 the other live hand, which is up to 0.8 m from the recorded one the plans were computed with;
 planned with the live left hand as its other hand, the right plan is 10 mm from the live right
 hand (median over the run).
+
+    python examples/paper/track.py --spawn --live --robot mujoco --out figures/
+
+The same on two Franka Panda arms in MuJoCo (skillspring-mujoco from --bin-dir):
+track-live-mujoco.png, the joint positions in track-mujoco.record.jsonl, and `track live joint side` with the periods
+clamped by each limit and each arm's largest |torque| / limit and smallest joint-limit margin.
 """
 
 from __future__ import annotations
@@ -107,12 +113,12 @@ def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
             # The plan's own distance there, what the live run is to be judged against.
             "plan_to_target_mm": common.millimetres(np.linalg.norm(planned - target, axis=1)[side]),
         }
-        print(f"{arm} hand live, box on the {arm} ({f['samples']} samples): {f['to_plan_mm']['median']:.1f} mm from "
+        print(f"{arm} hand live ({common.PLANT_LABELS[got.plant]}), box on the {arm} ({f['samples']} samples): {f['to_plan_mm']['median']:.1f} mm from "
               f"its plan (median; max {f['to_plan_mm']['max']:.1f}), {f['to_target_mm']['median']:.1f} mm from where "
               f"the demos point (max {f['to_target_mm']['max']:.1f}; the plan {f['plan_to_target_mm']['median']:.1f}, "
               f"max {f['plan_to_target_mm']['max']:.1f})")  # fmt: skip
-    picture = common.live_figure(args.out / "track-live.png", arms, got, **shading(arms, t))
-    return {"track live": out}, [picture]
+    picture = common.live_figure(common.picture(args, "track-live"), arms, got, **shading(arms, t))
+    return {"track live": out, "track live joint side": got.joint}, [picture]
 
 
 if __name__ == "__main__":
