@@ -1,25 +1,34 @@
 #!/usr/bin/env bash
-# The whole system on this host, for development, on loopback only: a trainer, and a joint-sim
-# and a reproducer for one robot, until Ctrl-C or SIGTERM, which stops all three.
+# The whole system on this host, for development, on loopback only: a trainer, and a joint side
+# (joint-sim, or the MuJoCo arms) and a reproducer for one robot, until Ctrl-C or SIGTERM, which
+# stops all three.
 #
 #   deploy/dev.sh [--dir DIR] [--robot ROBOT] [--skill SKILL] [--port PORT] [--autostart]
+#                 [--mujoco] [--start X,Y,Z]
 #
 #   --dir DIR      the trainer's data (DIR/trainer-data) and the logs (DIR/*.log); default a
 #                  new temporary directory, kept at the end so the logs can be read
-#   --robot ROBOT  the robot id of joint-sim and the reproducer (default arm)
+#   --robot ROBOT  the robot id of the joint side and the reproducer (default arm)
 #   --skill SKILL  the skill the reproducer follows (default reach)
 #   --port PORT    the trainer listens on tcp/127.0.0.1:PORT (default 7447, `skill`'s default;
 #                  with another port, give the clients --connect)
 #   --autostart    the reproducer starts the skill on its first model (else: control-robot start)
+#   --mujoco       the joint side is skillspring-mujoco (two Franka Panda arms in MuJoCo; the
+#                  reproducer drives effector 0, the right arm; the left one holds) instead of
+#                  joint-sim
+#   --start X,Y,Z  where the hand starts (m; default 0,0,0 on joint-sim, MuJoCo's own start
+#                  with --mujoco)
 #
 # The binaries are target/release's; if one is missing it builds the workspace
-# (cargo build --release --workspace --locked). joint-sim and the reproducer share an iceoryx2
-# prefix of their own (devPORT_), so they never meet another run's robot of the same name.
+# (cargo build --release --workspace --locked), and with --mujoco skillspring-mujoco (cargo
+# build --release -p skillspring-mujoco --locked). The joint side and the reproducer share an
+# iceoryx2 prefix of their own (devPORT_), so they never meet another run's robot of the same
+# name.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 usage() {
-    sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'
 }
 
 dir=
@@ -27,6 +36,8 @@ robot=arm
 skill=reach
 port=7447
 autostart=()
+joint=joint-sim
+start=()
 while [ $# -gt 0 ]; do
     case $1 in
         -h | --help) usage; exit 0 ;;
@@ -35,12 +46,18 @@ while [ $# -gt 0 ]; do
         --skill) skill=${2:?--skill takes a skill name}; shift 2 ;;
         --port) port=${2:?--port takes a port number}; shift 2 ;;
         --autostart) autostart=(--autostart); shift ;;
+        --mujoco) joint=mujoco; shift ;;
+        --start) start=(--start "${2:?--start takes X,Y,Z}"); shift 2 ;;
         *) echo "dev.sh: unknown argument \`$1\`" >&2; usage >&2; exit 2 ;;
     esac
 done
 if [[ ! $port =~ ^[0-9]+$ ]] || [ "$port" -lt 1 ] || [ "$port" -gt 65535 ]; then
     echo "dev.sh: --port must be 1..65535, got \`$port\`" >&2
     exit 2
+fi
+
+if [ "$joint" = joint-sim ] && [ ${#start[@]} = 0 ]; then
+    start=(--start 0,0,0)
 fi
 
 bin=target/release
@@ -51,6 +68,10 @@ for b in skillspring-trainer skillspring-joint-sim skillspring-reproducer skill;
         break
     fi
 done
+if [ "$joint" = mujoco ] && [ ! -x "$bin/skillspring-mujoco" ]; then
+    echo "== $bin/skillspring-mujoco is missing: building it" >&2
+    cargo build --release -p skillspring-mujoco --locked >&2
+fi
 
 if [ -z "$dir" ]; then
     dir=$(mktemp -d "${TMPDIR:-/tmp}/skillspring-dev.XXXXXX")
@@ -108,9 +129,9 @@ for attempt in $(seq 40); do
     sleep 0.25
 done
 
-echo "== joint-sim and reproducer of robot $robot, skill $skill (logs $dir/joint-sim.log, $dir/reproducer.log)" >&2
-"$bin/skillspring-joint-sim" --robot "$robot" --iox-prefix "$iox_prefix" --start 0,0,0 \
-    --connect "$endpoint" >"$dir/joint-sim.out" 2>"$dir/joint-sim.log" &
+echo "== $joint and reproducer of robot $robot, skill $skill (logs $dir/$joint.log, $dir/reproducer.log)" >&2
+"$bin/skillspring-$joint" --robot "$robot" --iox-prefix "$iox_prefix" "${start[@]}" \
+    --connect "$endpoint" >"$dir/$joint.out" 2>"$dir/$joint.log" &
 pids=("$!" "${pids[@]}")
 "$bin/skillspring-reproducer" --robot "$robot" --skill "$skill" --iox-prefix "$iox_prefix" \
     --connect "$endpoint" "${autostart[@]}" >"$dir/reproducer.out" 2>"$dir/reproducer.log" &
