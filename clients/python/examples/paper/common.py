@@ -22,7 +22,8 @@ OUT/TASK-mujoco.record.jsonl (OUT/TASK-push-mujoco.record.jsonl for a pushed run
 afterwards; its live figures are named TASK-live-mujoco.png (and so on). Each live run ends with
 the joint side's figures from its statistics (`--stats`): the periods clamped by each limit and,
 on MuJoCo, each arm's largest |torque| / limit and its smallest joint-limit margin, printed and
-as the JSON line `TASK live joint side: {...}`.
+as the JSON line `TASK live joint side: {...}`. --joint-arg gives the joint side more of its
+flags (MuJoCo's --base-offset to move both bases, --payload, ...).
 
 The wrists turn as the situation's hands do: joint-sim starts each at its hand's orientation
 (`--orientation`) and turns it through the situation's orientations (`--wrist` keyframes) on
@@ -79,6 +80,9 @@ def parser(description: str) -> argparse.ArgumentParser:
     p.add_argument("--robot", choices=sorted(PLANT_LABELS), default="joint-sim",
                    help="the joint side of --live: joint-sim (a point mass per hand) or mujoco (two Franka Panda "
                         "arms in MuJoCo, skillspring-mujoco)")  # fmt: skip
+    p.add_argument("--joint-arg", action="append", default=[], metavar="ARG",
+                   help="one more flag for the joint side of --live, repeatable, e.g. "
+                        "--joint-arg=--base-offset=-0.1,0,0 (MuJoCo's bases moved back)")  # fmt: skip
     return p
 
 
@@ -139,10 +143,12 @@ class Robot:
     and a skillspring-reproducer per arm (for --live), members of the trainer's zenoh network
     (skillspring.spawn: loopback, an iceoryx2 prefix of their own), each answering once
     started; stopped with SIGINT, the reproducers first (the joint side holds without
-    commands). The joint side writes its statistics to ``stats`` at exit."""
+    commands), with ``extra`` more of its flags. The joint side writes its statistics to
+    ``stats`` at exit."""
 
-    def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str, plant: str = "joint-sim"):
-        self.name, self.plant = name, plant
+    def __init__(self, bin_dir: Path, work: Path, endpoint: str, name: str, plant: str = "joint-sim",
+                 extra: tuple = ()):  # fmt: skip
+        self.name, self.plant, self.extra = name, plant, list(extra)
         self.services = ss.Services(connect=endpoint, bin_dir=bin_dir, work=work / name)
         self.stats = self.services.work / "joint.stats.json"
 
@@ -158,7 +164,7 @@ class Robot:
         keys = [{"t": t, "effector": e, "orientation": list(q)} for e, w in enumerate(wrists) for t, q in w[1:]]
         script = self.services.work / "wrists.json"
         script.write_text(json.dumps(keys))
-        extra = ["--record", str(record)] if record is not None else []
+        extra = (["--record", str(record)] if record is not None else []) + self.extra
         self._start(self.services.start_robot, self.name,
                     *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
                     "--wrist", str(script), "--wrist-clock", "drive", "--pose-rate", str(POSE_RATE),
@@ -231,7 +237,7 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
     torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
     plant = getattr(args, "robot", "joint-sim")
-    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}", plant)
+    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}", plant, getattr(args, "joint_arg", ()))
     # MuJoCo's joint positions, for a render afterwards.
     record = args.out / f"{task}{'-push' if push else ''}-mujoco.record.jsonl" if plant == "mujoco" else None
     clock: dict = {}  # "start": UNIX ns of the box's first pose
@@ -338,16 +344,20 @@ def joint_figures(stats: dict, plant: str) -> dict:
           + f"), {out['rejected_commands']} commands refused")  # fmt: skip
     # MuJoCo's own: the hands' closest approach, a fault that held both arms, each arm's figures
     # (in effector order: the right arm's, then the left's).
-    for key in ("min_hand_distance_m", "plant_fault"):
-        if key in stats:
-            out[key] = stats[key]
-            print(f"{PLANT_LABELS[plant]}: {key.replace('_', ' ')} {_figure(stats[key])}")
+    if "min_hand_distance_m" in stats:
+        out["min_hand_distance_m"] = stats["min_hand_distance_m"]
+        print(f"{PLANT_LABELS[plant]}: the hands came within {_figure(stats['min_hand_distance_m'] * 1000, '.1f')} mm")
+    if "plant_fault" in stats:
+        out["plant_fault"] = stats["plant_fault"]
+        print(f"{PLANT_LABELS[plant]}: both arms held after a fault: {stats['plant_fault']}")
     if stats.get("arms") is not None:
         out["arms"] = dict(zip(ARMS, stats["arms"]))
         for arm, f in out["arms"].items():
+            clamped = ", ".join(f"{k.replace('_', ' ')} {f[f'limited_{k}']}" for k in LIMITS if f.get(f"limited_{k}"))
             print(f"{arm} arm on {PLANT_LABELS[plant]}: largest |torque| / limit {_figure(f.get('max_torque_ratio'))}, "
                   f"smallest joint-limit margin {_figure(f.get('min_joint_limit_margin_rad'))} rad, "
-                  f"largest torque rate {_figure(f.get('max_torque_rate'), '.0f')} Nm/s")  # fmt: skip
+                  f"largest torque rate {_figure(f.get('max_torque_rate'), '.0f')} Nm/s; "
+                  f"periods clamped: {clamped or 'none'}")  # fmt: skip
     return out
 
 
