@@ -1,0 +1,286 @@
+//! The control law of one arm for one period, from its `Drive`, on fixed-size matrices (no
+//! allocation). The arm's dynamics come from the controller's own (nominal) model: the joint
+//! space inertia `M`, the Coriolis, centrifugal and gravity torques and the joints' own
+//! damping, `bias` (MuJoCo's `qfrc_bias - qfrc_passive`), the hand site's Jacobian `J` (rows:
+//! linear, then angular).
+//!
+//! - **Commanded** (an acceleration `a`, m/s^2, already within the Cartesian limits):
+//!   `tau = J^T F + N^T tau_posture + bias`, with `F = Lambda [a - dJ dq; -dJ_rot dq] +
+//!   [0; k_r e - d_r w]`: the operational-space inertia `Lambda = (J M^-1 J^T)^-1` (Khatib,
+//!   damped near singularities: [`operational_inertia`]) realises the commanded acceleration
+//!   through the arm's own inertia, the rotational spring (`k_r` [`ROT_STIFFNESS`], `d_r`
+//!   [`ROT_DAMPING`], Franka's Cartesian impedance example's) turns the hand toward the wrist
+//!   target (`e` the rotation vector to it), and a joint spring to the start posture
+//!   (`tau_posture = M (k_n (q0 - q) - d_n dq)`) acts in the dynamically consistent nullspace
+//!   `N = I - J^T (M^-1 J^T Lambda)^T`. `dJ dq` is `J`'s change over the last period times `dq`.
+//! - **Hold** (watchdog, `COMMAND_HOLD`, start-up, a faulted plant): gravity compensation and
+//!   a critically damped joint spring to where the hold began,
+//!   `tau = bias + M (D^2/4 (q_h - q) - D dq)`, `D` the hold damping (1/s): each joint
+//!   decelerates as a point mass held by joint-sim would, and the spring keeps a hand whose
+//!   load the model does not know (a payload) from sagging.
+//! - **Teach** (`--teach`, also a `Hold`): gravity compensation and light damping only,
+//!   `tau = bias - c M dq`, so pushes move the arm.
+//!
+//! Then the limits, each counted when it clamps: joint velocity limits and braking before the
+//! joint position limits (a joint's speed towards its stop at most `sqrt(2 b d)`, `d` the
+//! distance left before a margin, applied through `M`'s column so the other joints are not
+//! disturbed), the torque limits, the torque rate (1000 Nm/s per joint, libfranka's
+//! `kMaxTorqueRate`).
+
+use nalgebra::{SMatrix, SVector, Vector3};
+
+use crate::scene::{JOINTS, JOINT_RANGES, TORQUE_LIMITS, VELOCITY_LIMITS};
+use skillspring_joint_sim::limits::Clamped;
+use skillspring_joint_sim::plant::Drive;
+
+pub type Mat7 = SMatrix<f64, JOINTS, JOINTS>;
+pub type Vec7 = SVector<f64, JOINTS>;
+pub type Jac = SMatrix<f64, 6, JOINTS>;
+pub type Vec6 = SVector<f64, 6>;
+
+/// The rotational spring (Nm/rad) and its damping (Nm s/rad): 10 and 2 sqrt(10), Franka's
+/// Cartesian impedance example's.
+pub const ROT_STIFFNESS: f64 = 10.0;
+pub const ROT_DAMPING: f64 = 6.324555320336759;
+/// The posture spring in the nullspace (1/s^2) and its damping (1/s).
+pub const POSTURE_STIFFNESS: f64 = 25.0;
+pub const POSTURE_DAMPING: f64 = 10.0;
+/// The damping of `J M^-1 J^T`'s inverse near singularities (its eigenvalues' unit: 1/kg, or
+/// 1/(kg m^2) for rotations): [`operational_inertia`].
+pub const LAMBDA_DAMPING: f64 = 1e-3;
+/// libfranka's kMaxTorqueRate (Nm/s).
+pub const MAX_TORQUE_RATE: f64 = 1000.0;
+/// Braking before a joint's position limit: deceleration (rad/s^2) and the margin kept (rad).
+pub const JOINT_BRAKING: f64 = 5.0;
+pub const JOINT_MARGIN: f64 = 0.05;
+
+/// One arm's dynamics and state this period, from the nominal model.
+#[derive(Debug, Clone, Copy)]
+pub struct ArmModel {
+    pub q: Vec7,
+    pub dq: Vec7,
+    pub mass: Mat7,
+    pub bias: Vec7,
+    pub jac: Jac,
+    /// The hand's orientation (x, y, z, w).
+    pub orientation: [f64; 4],
+}
+
+/// What one arm's controller keeps between periods, and its figures.
+#[derive(Debug, Clone, Copy)]
+pub struct ArmControl {
+    /// The nullspace posture (the start posture).
+    pub posture: Vec7,
+    /// Teach mode: holds are gravity compensation and light damping only.
+    pub teach: bool,
+    /// The torque applied last period (the rate limit's reference).
+    pub previous: Vec7,
+    /// Where the current hold began; `None` while commanded.
+    anchor: Option<Vec7>,
+    /// Last period's Jacobian (for `dJ dq`).
+    previous_jac: Option<Jac>,
+    pub figures: ArmFigures,
+}
+
+/// The figures the statistics report per arm.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct ArmFigures {
+    /// The largest |tau| / tau_max over joints and periods.
+    pub max_torque_ratio: f64,
+    /// Nm/s.
+    pub max_torque_rate: f64,
+    /// The smallest distance of any joint from its range's ends (rad).
+    pub min_joint_limit_margin_rad: f64,
+    pub limited_torque: u64,
+    pub limited_torque_rate: u64,
+    pub limited_joint_position: u64,
+    pub limited_joint_velocity: u64,
+}
+
+impl ArmControl {
+    /// An arm at rest at `posture` whose motors give `tau` now (gravity compensation: so that
+    /// the rate limit does not let it sag at start-up).
+    pub fn new(posture: Vec7, tau: Vec7, teach: bool) -> Self {
+        ArmControl {
+            posture,
+            teach,
+            previous: tau,
+            anchor: None,
+            previous_jac: None,
+            figures: ArmFigures {
+                min_joint_limit_margin_rad: f64::INFINITY,
+                ..Default::default()
+            },
+        }
+    }
+
+    /// The joint torques for this period and the limits that clamped them.
+    pub fn torque(
+        &mut self,
+        arm: &ArmModel,
+        drive: Drive,
+        wrist: [f64; 4],
+        dt: f64,
+    ) -> (Vec7, Clamped) {
+        let m_inv = arm
+            .mass
+            .cholesky()
+            .map(|c| c.inverse())
+            .unwrap_or_else(Mat7::identity);
+        let dj = match self.previous_jac {
+            Some(previous) => (arm.jac - previous) / dt,
+            None => Jac::zeros(),
+        };
+        self.previous_jac = Some(arm.jac);
+        let tau = match drive {
+            Drive::Commanded(a) => {
+                self.anchor = None;
+                self.commanded(arm, &m_inv, &dj, a, wrist)
+            }
+            Drive::Hold { damping } if self.teach => {
+                self.anchor = None;
+                arm.bias - arm.mass * arm.dq * damping
+            }
+            Drive::Hold { damping } => {
+                let anchor = *self.anchor.get_or_insert(arm.q);
+                let k = 0.25 * damping * damping;
+                arm.bias + arm.mass * ((anchor - arm.q) * k - arm.dq * damping)
+            }
+        };
+        self.limit(arm, &m_inv, tau, dt)
+    }
+
+    fn commanded(
+        &self,
+        arm: &ArmModel,
+        m_inv: &Mat7,
+        dj: &Jac,
+        a: [f64; 3],
+        wrist: [f64; 4],
+    ) -> Vec7 {
+        let j = &arm.jac;
+        let lambda = operational_inertia(&(j * m_inv * j.transpose()));
+        let djdq = dj * arm.dq;
+        let twist = j * arm.dq;
+        let mut wanted = Vec6::zeros();
+        for r in 0..3 {
+            wanted[r] = a[r] - djdq[r];
+            wanted[r + 3] = -djdq[r + 3];
+        }
+        let mut force = lambda * wanted;
+        let e = rotation_to(arm.orientation, wrist);
+        for r in 0..3 {
+            force[r + 3] += ROT_STIFFNESS * e[r] - ROT_DAMPING * twist[r + 3];
+        }
+        let posture =
+            arm.mass * ((self.posture - arm.q) * POSTURE_STIFFNESS - arm.dq * POSTURE_DAMPING);
+        // N^T tau = tau - J^T Jbar^T tau, Jbar = M^-1 J^T Lambda.
+        let jbar = m_inv * j.transpose() * lambda;
+        let null = posture - j.transpose() * (jbar.transpose() * posture);
+        j.transpose() * force + null + arm.bias
+    }
+
+    /// The joint limits, the torque limits and the torque rate, in that order (the rate last:
+    /// it is what the motors can do from last period's torque).
+    fn limit(&mut self, arm: &ArmModel, m_inv: &Mat7, mut tau: Vec7, dt: f64) -> (Vec7, Clamped) {
+        let mut why = Clamped::default();
+        let accel = m_inv * (tau - arm.bias);
+        for i in 0..JOINTS {
+            let [lo, hi] = JOINT_RANGES[i];
+            let (q, dq) = (arm.q[i], arm.dq[i]);
+            let next = dq + accel[i] * dt;
+            let braking = |d: f64| (2.0 * JOINT_BRAKING * (d - JOINT_MARGIN).max(0.0)).sqrt();
+            let (up, down) = (braking(hi - q), braking(q - lo));
+            let v = VELOCITY_LIMITS[i];
+            let bound = if next > 0.0 { up.min(v) } else { down.min(v) };
+            if next.abs() > bound {
+                if bound < v {
+                    why.joint_position = true;
+                } else {
+                    why.joint_velocity = true;
+                }
+                let wanted = next.signum() * bound;
+                tau += arm.mass.column(i) * ((wanted - next) / dt);
+            }
+        }
+        let step = MAX_TORQUE_RATE * dt;
+        for i in 0..JOINTS {
+            let limit = TORQUE_LIMITS[i];
+            if tau[i].abs() > limit {
+                tau[i] = tau[i].clamp(-limit, limit);
+                why.torque = true;
+            }
+            let change = tau[i] - self.previous[i];
+            if change.abs() > step {
+                tau[i] = self.previous[i] + change.clamp(-step, step);
+                why.torque_rate = true;
+            }
+        }
+        self.record(arm, &tau, dt, why);
+        self.previous = tau;
+        (tau, why)
+    }
+
+    fn record(&mut self, arm: &ArmModel, tau: &Vec7, dt: f64, why: Clamped) {
+        let f = &mut self.figures;
+        for i in 0..JOINTS {
+            f.max_torque_ratio = f.max_torque_ratio.max(tau[i].abs() / TORQUE_LIMITS[i]);
+            f.max_torque_rate = f
+                .max_torque_rate
+                .max((tau[i] - self.previous[i]).abs() / dt);
+            let [lo, hi] = JOINT_RANGES[i];
+            f.min_joint_limit_margin_rad = f
+                .min_joint_limit_margin_rad
+                .min(arm.q[i] - lo)
+                .min(hi - arm.q[i]);
+        }
+        f.limited_torque += why.torque as u64;
+        f.limited_torque_rate += why.torque_rate as u64;
+        f.limited_joint_position += why.joint_position as u64;
+        f.limited_joint_velocity += why.joint_velocity as u64;
+    }
+}
+
+/// `Lambda = (J M^-1 J^T)^-1`, damped near singularities: each eigenvalue `s` of `J M^-1 J^T`
+/// inverted as `s / (s^2 + LAMBDA_DAMPING^2)` (at most `1 / (2 LAMBDA_DAMPING)`).
+pub fn operational_inertia(lambda_inv: &SMatrix<f64, 6, 6>) -> SMatrix<f64, 6, 6> {
+    let eigen = nalgebra::SymmetricEigen::new(*lambda_inv);
+    let d2 = LAMBDA_DAMPING * LAMBDA_DAMPING;
+    let inverted = eigen.eigenvalues.map(|s| s.max(0.0) / (s * s + d2));
+    eigen.eigenvectors
+        * SMatrix::<f64, 6, 6>::from_diagonal(&inverted)
+        * eigen.eigenvectors.transpose()
+}
+
+/// The rotation vector (world frame, rad) that turns `from` onto `to` (x, y, z, w), the
+/// shorter way round.
+pub fn rotation_to(from: [f64; 4], to: [f64; 4]) -> Vector3<f64> {
+    // to * from^-1, in (w, x, y, z).
+    let a = [to[3], to[0], to[1], to[2]];
+    let b = [from[3], -from[0], -from[1], -from[2]];
+    let mut d = crate::scene::quat_mul(a, b);
+    if d[0] < 0.0 {
+        d = d.map(|x| -x);
+    }
+    let v = Vector3::new(d[1], d[2], d[3]);
+    let s = v.norm();
+    if s < 1e-12 {
+        return v * 2.0;
+    }
+    v * (2.0 * s.atan2(d[0]) / s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rotation_to_a_quarter_turn_about_z_is_pi_over_2_about_z() {
+        let h = std::f64::consts::FRAC_PI_4;
+        let e = rotation_to([0.0, 0.0, 0.0, 1.0], [0.0, 0.0, h.sin(), h.cos()]);
+        assert!((e - Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)).norm() < 1e-12);
+        // The same target as its negative quaternion: the same, shorter turn.
+        let e = rotation_to([0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -h.sin(), -h.cos()]);
+        assert!((e[2] - std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{e}");
+    }
+}

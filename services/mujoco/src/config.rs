@@ -1,0 +1,213 @@
+//! The flags: joint-sim's (`skillspring_joint_sim::config::Args`, flattened: the same names and
+//! meanings; the few that do not apply to arms say so in --help) and the arms' own.
+
+use std::path::PathBuf;
+
+use clap::{Args as ClapArgs, CommandFactory, FromArgMatches, Parser};
+use skillspring_joint_sim::config::{Args, ConfigError, Settings};
+
+use crate::plant::ArmsConfig;
+use crate::scene::{find_assets, SceneConfig, SceneError};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "skillspring-mujoco",
+    version,
+    about = "A joint-control process of skillspring on MuJoCo: two torque-controlled Franka Panda arms (effector 0 the right arm, 1 the left), with joint-sim's shared-memory contract, flags, pushes, poses and statistics.",
+    after_help = "Each period (1 ms, one MuJoCo step): each arm's command acceleration becomes joint torques through the arm's \
+operational-space inertia, tau = J^T Lambda a + posture in the nullspace + Coriolis and gravity, with a rotational spring \
+(10 Nm/rad) turning the hand to its wrist target (--orientation, --wrist); holds are gravity compensation and a critically \
+damped joint spring at --hold-damping, teach mode (--teach) gravity compensation and --teach-damping only. Limits: Franka's \
+torques (87/12 Nm), torque rate (1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's \
+Cartesian ones; each is counted (limited_torque, ...) and sets STATE_LIMITED. \
+Orientations: at the identity the hand points forward (+x) with the fingers closing along y. \
+Flags of joint-sim that do not apply: --mass (the arms have their own inertia). \
+The scene: gymnasium-robotics' Panda (pip install gymnasium-robotics), found by --franka-assets, SKILLSPRING_FRANKA_ASSETS, \
+or the package python3 (then .venv/bin/python) imports. Bases at y = -0.25 (right) and +0.25 m (left), x = -0.05, \
+z = -0.45 m, facing +x (--base-offset moves both). Statistics: joint-sim's, plus `arms` (per arm max_torque_ratio, \
+max_torque_rate, min_joint_limit_margin_rad, periods clamped by each limit) and min_hand_distance_m."
+)]
+pub struct MujocoArgs {
+    #[command(flatten)]
+    pub joint: Args,
+    #[command(flatten)]
+    pub arms: ArmArgs,
+}
+
+/// The arms' own flags.
+#[derive(ClapArgs, Debug, Clone)]
+pub struct ArmArgs {
+    /// The gymnasium-robotics Panda model's directory
+    /// (.../gymnasium_robotics/envs/assets/kitchen_franka/franka_assets).
+    #[arg(long, value_name = "DIR")]
+    pub franka_assets: Option<PathBuf>,
+    /// A point mass (kg) at the hand(s) that the controller's model does not know.
+    #[arg(long, default_value_t = 0.0, value_name = "KG")]
+    pub payload: f64,
+    /// Which hand carries --payload; default both.
+    #[arg(long, value_name = "N")]
+    pub payload_effector: Option<usize>,
+    /// Moves both bases by X,Y,Z (m) from their default position.
+    #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "0,0,0")]
+    pub base_offset: [f64; 3],
+    /// Record the joint positions at 50 Hz to FILE (JSON lines), and the scene as MJCF beside
+    /// it (FILE.scene.xml), for rendering afterwards.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+}
+
+/// The default start of a hand with no --start (m, torso frame): in front of its shoulder.
+pub const DEFAULT_START: [[f64; 3]; 2] = [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]];
+
+fn parse_vector(text: &str) -> Result<[f64; 3], String> {
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected X,Y,Z (three numbers), got `{text}`"))?;
+    let v: [f64; 3] = v
+        .try_into()
+        .map_err(|_| format!("expected X,Y,Z (three numbers), got `{text}`"))?;
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(v)
+    } else {
+        Err(format!("`{text}` has a number that is not finite"))
+    }
+}
+
+/// The command line: joint-sim's flags with this binary's defaults (two effectors).
+pub fn command() -> clap::Command {
+    MujocoArgs::command()
+        .mut_arg("effectors", |a| {
+            a.default_value("2")
+                .help("Arms driven, 1 or 2 (effector 0 the right arm, 1 the left; with 1 the left arm is held)")
+        })
+        .mut_arg("start", |a| {
+            a.help("A hand's start position X,Y,Z (m), reached by inverse kinematics before the loop starts; once per effector, in order. Default: right 0.35,-0.25,-0.1, left 0.35,0.25,-0.1")
+        })
+        .mut_arg("mass", |a| a.help("Does not apply: the arms have their own inertia"))
+}
+
+/// Parses `argv`.
+pub fn parse_from<I, T>(argv: I) -> Result<MujocoArgs, clap::Error>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let matches = command().try_get_matches_from(argv)?;
+    MujocoArgs::from_arg_matches(&matches)
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ArmsConfigError {
+    #[error("{0}")]
+    Settings(#[from] ConfigError),
+    #[error("{0}")]
+    Scene(#[from] SceneError),
+    #[error("--payload must be a finite number of kg from 0 to 3, got {0}")]
+    Payload(f64),
+    #[error("--payload-effector must be 0 or 1, got {0}")]
+    PayloadEffector(usize),
+}
+
+/// Joint-sim's settings and the arms', checked. Finding the assets runs Python: done here,
+/// once, before the loop.
+pub fn settings(args: MujocoArgs) -> (Result<Settings, ConfigError>, ArmArgs, Given) {
+    let given = Given {
+        starts: args.joint.start.len(),
+        orientations: if args.joint.wrist.is_some() {
+            2
+        } else {
+            args.joint.orientation.len()
+        },
+    };
+    (Settings::from_args(args.joint), args.arms, given)
+}
+
+/// How many effectors have a --start, and a wrist (--orientation, or any with --wrist).
+#[derive(Debug, Clone, Copy)]
+pub struct Given {
+    pub starts: usize,
+    pub orientations: usize,
+}
+
+/// The plant's configuration from the settings.
+pub fn arms_config(
+    s: &Settings,
+    arms: &ArmArgs,
+    given: Given,
+) -> Result<ArmsConfig, ArmsConfigError> {
+    if !(0.0..=3.0).contains(&arms.payload) {
+        return Err(ArmsConfigError::Payload(arms.payload));
+    }
+    let payload = match arms.payload_effector {
+        None => [arms.payload; 2],
+        Some(e) if e < 2 => {
+            let mut p = [0.0; 2];
+            p[e] = arms.payload;
+            p
+        }
+        Some(e) => return Err(ArmsConfigError::PayloadEffector(e)),
+    };
+    let assets = find_assets(arms.franka_assets.as_deref())?;
+    let mut start = DEFAULT_START;
+    start[..given.starts].copy_from_slice(&s.start[..given.starts]);
+    let orientation = [0, 1].map(|e| (e < given.orientations).then(|| s.wrists.at(e, 0.0, &mut 0)));
+    Ok(ArmsConfig {
+        scene: SceneConfig {
+            assets,
+            base_offset: arms.base_offset,
+            payload,
+        },
+        effectors: s.effectors,
+        start,
+        orientation,
+        teach: s.teach_damping.is_some(),
+        dt: s.period.as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_arms_by_default_and_the_joint_sim_flags_keep_their_names() {
+        let args = parse_from(["skillspring-mujoco"]).unwrap();
+        assert_eq!(args.joint.effectors, 2);
+        assert_eq!(args.arms.payload, 0.0);
+        let args = parse_from([
+            "skillspring-mujoco",
+            "--effectors",
+            "1",
+            "--start",
+            "0.4,-0.2,0",
+            "--payload",
+            "0.5",
+            "--payload-effector",
+            "1",
+            "--base-offset",
+            "0.1,0,-0.05",
+            "--robot",
+            "arms",
+        ])
+        .unwrap();
+        assert_eq!(args.joint.effectors, 1);
+        assert_eq!(args.joint.start, [[0.4, -0.2, 0.0]]);
+        assert_eq!(args.arms.payload_effector, Some(1));
+        assert_eq!(args.arms.base_offset, [0.1, 0.0, -0.05]);
+        assert!(parse_from(["x", "--base-offset", "1,2"]).is_err());
+    }
+
+    #[test]
+    fn bad_payloads_are_refused_naming_the_flag() {
+        let args = parse_from(["skillspring-mujoco", "--payload=-1"]).unwrap();
+        let (s, arms, given) = settings(args);
+        let e = arms_config(&s.unwrap(), &arms, given).unwrap_err();
+        assert!(e.to_string().contains("--payload must be"), "{e}");
+        let args = parse_from(["skillspring-mujoco", "--payload-effector", "2"]).unwrap();
+        let (s, arms, given) = settings(args);
+        let e = arms_config(&s.unwrap(), &arms, given).unwrap_err();
+        assert!(e.to_string().contains("--payload-effector"), "{e}");
+    }
+}

@@ -1,0 +1,170 @@
+//! `--record FILE`: the arms' joint positions during the run, for a renderer afterwards
+//! (never rendered, nor written, from the loop). The loop stores each period's qpos and
+//! simulated time in a [`Snapshot`] (atomic stores under a sequence count, never waited on);
+//! a recorder thread samples it at [`RATE_HZ`] and appends JSON lines to FILE:
+//!
+//! ```text
+//! {"scene": "<FILE>.scene.xml", "nq": 14, "joints": ["right_robot:panda0_joint1", ...], "rate_hz": 50}
+//! {"t": 0.02, "qpos": [q0, q1, ...]}
+//! ...
+//! ```
+//!
+//! `t` is the simulated time (s, from the loop's first period), `qpos` the model's qpos in the
+//! order of `joints` (one hinge each). The scene, as compiled (meshes by absolute path), is
+//! written beside FILE as `<FILE>.scene.xml`, so that `mujoco.MjModel.from_xml_path` loads it
+//! and `data.qpos[:] = qpos` poses it. The recorder stops, flushing FILE, when the plant is
+//! dropped (the loop's end).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Samples per second.
+pub const RATE_HZ: f64 = 50.0;
+/// The most joints a snapshot holds.
+pub const MAX_Q: usize = 32;
+
+/// The newest qpos and time, written by the loop, read by the recorder.
+#[derive(Debug)]
+pub struct Snapshot {
+    /// Odd while a write is under way.
+    seq: AtomicU64,
+    time: AtomicU64,
+    len: usize,
+    qpos: [AtomicU64; MAX_Q],
+}
+
+impl Snapshot {
+    pub fn new(len: usize) -> Self {
+        Snapshot {
+            seq: AtomicU64::new(0),
+            time: AtomicU64::new(0),
+            len: len.min(MAX_Q),
+            qpos: std::array::from_fn(|_| AtomicU64::new(0)),
+        }
+    }
+
+    /// The loop's write (a few relaxed stores; never waits).
+    pub fn write_at(&self, time: f64, qpos: &[f64]) {
+        let seq = self.seq.load(Ordering::Relaxed);
+        self.seq.store(seq + 1, Ordering::Relaxed);
+        std::sync::atomic::fence(Ordering::Release);
+        self.time.store(time.to_bits(), Ordering::Relaxed);
+        for (slot, q) in self.qpos.iter().zip(qpos).take(self.len) {
+            slot.store(q.to_bits(), Ordering::Relaxed);
+        }
+        self.seq.store(seq + 2, Ordering::Release);
+    }
+
+    /// A consistent copy (retried while a write is under way); `None` if the writer kept
+    /// writing through every try.
+    pub fn read(&self) -> Option<(f64, Vec<f64>)> {
+        for _ in 0..1000 {
+            let before = self.seq.load(Ordering::Acquire);
+            if before % 2 == 1 {
+                std::hint::spin_loop();
+                continue;
+            }
+            let time = f64::from_bits(self.time.load(Ordering::Relaxed));
+            let q: Vec<f64> = self.qpos[..self.len]
+                .iter()
+                .map(|s| f64::from_bits(s.load(Ordering::Relaxed)))
+                .collect();
+            std::sync::atomic::fence(Ordering::Acquire);
+            if self.seq.load(Ordering::Relaxed) == before {
+                return Some((time, q));
+            }
+        }
+        None
+    }
+}
+
+/// The scene file beside `file`.
+pub fn scene_path(file: &Path) -> PathBuf {
+    let mut p = file.as_os_str().to_owned();
+    p.push(".scene.xml");
+    PathBuf::from(p)
+}
+
+/// The recorder thread; stopped and joined on drop.
+#[derive(Debug)]
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<std::io::Result<u64>>>,
+}
+
+impl Recorder {
+    /// Writes the scene and the header, then samples `snapshot` on a thread of its own.
+    pub fn start(
+        file: &Path,
+        scene_xml: &str,
+        joints: &[String],
+        snapshot: Arc<Snapshot>,
+    ) -> std::io::Result<Recorder> {
+        let scene = scene_path(file);
+        std::fs::write(&scene, scene_xml)?;
+        let mut out = std::io::BufWriter::new(std::fs::File::create(file)?);
+        // Written by hand for the documented key order.
+        writeln!(
+            out,
+            r#"{{"scene": {}, "nq": {}, "joints": {}, "rate_hz": {}}}"#,
+            serde_json::Value::from(scene.display().to_string()),
+            joints.len(),
+            serde_json::Value::from(joints.to_vec()),
+            RATE_HZ
+        )?;
+        out.flush()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name("mujoco-record".into())
+                .spawn(move || sample(out, &snapshot, &stop))?
+        };
+        Ok(Recorder {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+fn sample(mut out: impl Write, snapshot: &Snapshot, stop: &AtomicBool) -> std::io::Result<u64> {
+    let period = Duration::from_secs_f64(1.0 / RATE_HZ);
+    let mut next = std::time::Instant::now();
+    let mut written = 0;
+    let mut last_time = f64::NAN;
+    while !stop.load(Ordering::Relaxed) {
+        next += period;
+        if let Some((t, qpos)) = snapshot.read() {
+            // The loop not running (yet, or any more): nothing new to write.
+            if t != last_time {
+                writeln!(
+                    out,
+                    r#"{{"t": {}, "qpos": {}}}"#,
+                    serde_json::Value::from(t),
+                    serde_json::Value::from(qpos)
+                )?;
+                written += 1;
+                last_time = t;
+            }
+        }
+        std::thread::sleep(next.saturating_duration_since(std::time::Instant::now()));
+    }
+    out.flush()?;
+    Ok(written)
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            match thread.join() {
+                Ok(Ok(n)) => tracing::info!(samples = n, "recording written"),
+                Ok(Err(e)) => tracing::error!(%e, "cannot write the recording"),
+                Err(_) => tracing::error!("the recorder thread panicked"),
+            }
+        }
+    }
+}

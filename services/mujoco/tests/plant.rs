@@ -1,0 +1,172 @@
+//! The two arms as a plant, in-process (no loop, no processes): holding, an unknown payload,
+//! commanded accelerations, the torque limit, the start's IK, a diverged state.
+
+use std::time::Instant;
+
+use skillspring_joint_sim::limits::Clamped;
+use skillspring_joint_sim::plant::{Drive, PeriodInput, Plant};
+use skillspring_mujoco::plant::{ArmsConfig, ArmsError, MujocoArms};
+use skillspring_mujoco::scene::{test_assets, SceneConfig};
+
+const DT: f64 = 1e-3;
+const HOLD: Drive = Drive::Hold { damping: 20.0 };
+
+fn config(payload: [f64; 2]) -> ArmsConfig {
+    ArmsConfig {
+        scene: SceneConfig {
+            assets: test_assets(),
+            base_offset: [0.0; 3],
+            payload,
+        },
+        effectors: 2,
+        start: [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]],
+        orientation: [None, None],
+        teach: false,
+        dt: DT,
+    }
+}
+
+fn arms(payload: [f64; 2]) -> MujocoArms {
+    MujocoArms::new(&config(payload)).unwrap()
+}
+
+/// Steps `n` periods with `drives` and no pushes; the clamps seen.
+fn run(plant: &mut MujocoArms, drives: [Drive; 2], n: usize) -> Clamped {
+    let mut seen = Clamped::default();
+    let wrists = [[0.0, 0.0, 0.0, 1.0]; 2];
+    for _ in 0..n {
+        seen |= plant.step(PeriodInput {
+            drives: &drives,
+            forces: &[[0.0; 3]; 2],
+            wrists: &wrists,
+            dt: DT,
+        });
+    }
+    seen
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+#[test]
+fn the_start_is_reached_by_ik() {
+    let plant = arms([0.0; 2]);
+    let start = config([0.0; 2]).start;
+    for (e, start) in start.iter().enumerate() {
+        let d = distance(plant.measured(e).position, *start);
+        println!("effector {e}: {:.2} mm from its start", d * 1e3);
+        assert!(d < 1e-3, "effector {e}: {d} m");
+    }
+}
+
+#[test]
+fn an_unreachable_start_is_refused_naming_the_effector_and_the_distance() {
+    let mut c = config([0.0; 2]);
+    c.start[1] = [2.0, 0.25, 0.0];
+    let e = MujocoArms::new(&c).unwrap_err();
+    assert!(
+        matches!(&e, ArmsError::Unreachable(u) if u.effector == 1),
+        "{e}"
+    );
+    let text = e.to_string();
+    assert!(
+        text.contains("effector 1 (left arm)") && text.contains("out of reach"),
+        "{text}"
+    );
+    let ArmsError::Unreachable(u) = e else {
+        unreachable!()
+    };
+    let distance = u.distance;
+    // The arm reaches about 1 m from its shoulder: about 1 m is left.
+    assert!(distance > 0.5, "{distance}");
+}
+
+#[test]
+fn a_held_hand_sags_less_than_a_centimetre_in_two_seconds() {
+    let mut plant = arms([0.0; 2]);
+    let before = [plant.measured(0).position, plant.measured(1).position];
+    let t = Instant::now();
+    run(&mut plant, [HOLD; 2], 2000);
+    println!(
+        "step: {:.1} us a period",
+        t.elapsed().as_secs_f64() * 1e6 / 2000.0
+    );
+    for (e, before) in before.iter().enumerate() {
+        let d = distance(plant.measured(e).position, *before);
+        println!("effector {e}: moved {:.3} mm in 2 s held", d * 1e3);
+        assert!(d < 0.01, "effector {e}: {d} m");
+    }
+}
+
+#[test]
+fn with_half_a_kilo_the_controller_does_not_know_the_hold_keeps_the_hand_within_2_cm() {
+    let mut plant = arms([0.5, 0.5]);
+    let before = [plant.measured(0).position, plant.measured(1).position];
+    run(&mut plant, [HOLD; 2], 2000);
+    for (e, before) in before.iter().enumerate() {
+        let d = distance(plant.measured(e).position, *before);
+        println!(
+            "effector {e}: 0.5 kg unknown, moved {:.2} mm in 2 s held",
+            d * 1e3
+        );
+        assert!(d < 0.02, "effector {e}: {d} m");
+        assert!(plant.measured(e).velocity.iter().all(|v| v.abs() < 1e-3));
+    }
+}
+
+#[test]
+fn a_commanded_acceleration_is_realised_at_the_hand() {
+    let mut plant = arms([0.0; 2]);
+    let a = [0.5, 0.3, -0.4];
+    // The first periods' torque steps are more than the rate limit allows (1 Nm a period).
+    let start = run(&mut plant, [Drive::Commanded(a), HOLD], 20);
+    println!("the first 20 periods: {start:?}");
+    let v0 = plant.measured(0).velocity;
+    // Half a second more: the hand reaches about 0.35 m/s.
+    let seen = run(&mut plant, [Drive::Commanded(a), HOLD], 500);
+    let v = plant.measured(0).velocity;
+    let mut worst = 0.0f64;
+    for r in 0..3 {
+        let realised = (v[r] - v0[r]) / 0.5;
+        println!("axis {r}: commanded {} m/s^2, realised {realised:.4}", a[r]);
+        worst = worst.max((realised - a[r]).abs());
+    }
+    assert!(worst < 0.02, "{worst} m/s^2 off");
+    assert!(!seen.any(), "{seen:?}");
+    // The held arm stayed put.
+    assert!(plant.measured(1).velocity.iter().all(|v| v.abs() < 1e-3));
+}
+
+#[test]
+fn a_command_beyond_the_torque_limits_is_clamped_and_flagged() {
+    let mut plant = arms([0.0; 2]);
+    // 200 m/s^2 upwards: hundreds of N at the hand, beyond 87 Nm at the shoulder.
+    let seen = run(&mut plant, [Drive::Commanded([0.0, 0.0, 200.0]), HOLD], 150);
+    assert!(seen.torque && seen.torque_rate, "{seen:?}");
+    let f = plant.figures()[0];
+    println!("{f:?}");
+    assert!(f.max_torque_ratio <= 1.0 + 1e-12, "{f:?}");
+    assert!(f.max_torque_rate <= 1000.0 + 1e-6, "{f:?}");
+    assert!(f.limited_torque > 0 && f.limited_torque_rate > 0, "{f:?}");
+    // The other arm, held, was never clamped.
+    let g = plant.figures()[1];
+    assert_eq!((g.limited_torque, g.limited_torque_rate), (0, 0), "{g:?}");
+}
+
+#[test]
+fn a_nan_in_the_state_faults_the_plant_and_freezes_it() {
+    let mut plant = arms([0.0; 2]);
+    run(&mut plant, [HOLD; 2], 10);
+    let before = plant.measured(1).position;
+    assert_eq!(plant.fault(), None);
+    plant.sim_mut().qvel_mut()[3] = f64::NAN;
+    run(&mut plant, [HOLD; 2], 1);
+    let reason = plant.fault().expect("a fault");
+    println!("fault: {reason}");
+    run(&mut plant, [Drive::Commanded([1.0, 0.0, 0.0]); 2], 100);
+    let after = plant.measured(1).position;
+    assert!(after.iter().all(|x| x.is_finite()));
+    assert!(distance(after, before) < 1e-6, "{before:?} -> {after:?}");
+    assert_eq!(plant.report()["plant_fault"], reason);
+}
