@@ -32,7 +32,8 @@
  *   3. Take a command once per change of (seq, sent_ns), and only if it answers a state of
  *      this run (state_timestamp_ns not before the first state published, state_seq not a
  *      state not published yet) with effector_count above n and at most the state's, and a
- *      finite acceleration for effector n; a command is fresh while state_seq is one of the
+ *      finite acceleration for effector n (a non-finite one also drops the command taken
+ *      before: effector n holds at once); a command is fresh while state_seq is one of the
  *      last few states published (the watchdog, 3 periods in skillspring-joint-sim): without
  *      a fresh command hold effector n (decelerate to rest) and set SKILLSPRING_STATE_HOLDING
  *      and SKILLSPRING_STATE_HELD(n). Each effector has its own watchdog: one arm's
@@ -66,8 +67,9 @@
 /* which effectors are held: bit 8 + n for effector n (set with SKILLSPRING_STATE_HOLDING) */
 #define SKILLSPRING_STATE_HELD(n) (1u << (8u + (n)))
 /* the command of the period before this state broke one of the joint side's limits (maximum
- * acceleration or velocity, the workspace box) and was clamped to them; cleared by the first
- * period the command is applied unclamped */
+ * acceleration or velocity, the workspace box; on an arm also a joint's torque, torque rate,
+ * position or velocity limit) and was clamped to them; cleared by the first period the command
+ * is applied unclamped */
 #define SKILLSPRING_STATE_LIMITED 2u
 /* skillspring_command.flags: */
 /* a skill is running and the command should be applied (else the joint side holds) */

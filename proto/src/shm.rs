@@ -21,8 +21,9 @@ pub use crate::MAX_EFFECTORS;
 /// within the watchdog, or the fresh command says `COMMAND_HOLD`; [`state_held`] says which.
 pub const STATE_HOLDING: u32 = 1;
 /// `RobotState::flags`: in the period before this state the command broke one of the joint
-/// side's limits (maximum acceleration or velocity, the workspace box) and was clamped to them;
-/// cleared by the first period the command is applied unclamped.
+/// side's limits (maximum acceleration or velocity, the workspace box; on an arm also a joint's
+/// torque, torque rate, position or velocity limit) and was clamped to them; cleared by the
+/// first period the command is applied unclamped.
 pub const STATE_LIMITED: u32 = 2;
 /// `Command::flags`: a skill is running and the command should be applied.
 pub const COMMAND_ACTIVE: u32 = 1;

@@ -88,7 +88,7 @@ impl Watchdog {
     }
 
     /// Takes a command received on effector `effector`'s board if it answers a state of this
-    /// run (`next_seq`: the sequence the next state will get) of a robot with `effectors`
+    /// run (a non-finite one also drops the command taken before, so the effector holds) (`next_seq`: the sequence the next state will get) of a robot with `effectors`
     /// effectors (its count: above `effector`, at most `effectors`) with a finite acceleration
     /// for `effector` (the other entries are not read); the one with the newest state wins.
     pub fn offer(
@@ -107,6 +107,9 @@ impl Watchdog {
             .iter()
             .all(|a| a.is_finite())
         {
+            // A reproducer that computes NaN is not followed a moment longer: the effector
+            // holds from this period, not when the watchdog would notice the silence.
+            self.newest = None;
             return Err(Refused::NotFinite);
         }
         if command.state_timestamp_ns < self.run_start_ns {
@@ -652,6 +655,11 @@ mod tests {
             w.offer(answer(9, 5_000), 10, 1, 2),
             Err(Refused::EffectorCount)
         );
+        assert!(w.fresh(10).is_none());
+        // A NaN after a good command: the good one is dropped too, the effector holds at once.
+        w.offer(answer(8, 5_000), 10, 0, 1).unwrap();
+        assert!(w.fresh(10).is_some());
+        assert_eq!(w.offer(nan, 10, 0, 1), Err(Refused::NotFinite));
         assert!(w.fresh(10).is_none());
         // On effector 0's board only effector 0's entry is read: a NaN in effector 1's is not.
         let mut two = answer(9, 5_000);
