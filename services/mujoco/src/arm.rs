@@ -5,27 +5,33 @@
 //! linear, then angular).
 //!
 //! - **Commanded** (an acceleration `a`, m/s^2, already within the Cartesian limits):
-//!   `tau = J^T F + N^T tau_posture + bias`, with `F = Lambda [a - dJ dq; -dJ_rot dq] +
-//!   [0; k_r e - d_r w]`: the operational-space inertia `Lambda = (J M^-1 J^T)^-1` (Khatib,
+//!   `tau = Jp^T F + N^T (Jr^T m + tau_posture) + bias`, with `F = Lambda (a - dJp dq)`: the
+//!   operational-space inertia of the hand's position `Lambda = (Jp M^-1 Jp^T)^-1` (Khatib,
 //!   damped near singularities: [`operational_inertia`]) realises the commanded acceleration
-//!   through the arm's own inertia, the rotational spring (`k_r` [`ROT_STIFFNESS`], `d_r`
-//!   [`ROT_DAMPING`], Franka's Cartesian impedance example's) turns the hand toward the wrist
-//!   target (`e` the rotation vector to it), and a joint spring to the start posture
-//!   (`tau_posture = M (k_n (q0 - q) - d_n dq)`) acts in the dynamically consistent nullspace
-//!   `N = I - J^T (M^-1 J^T Lambda)^T`. `dJ dq` is `J`'s change over the last period times `dq`.
+//!   through the arm's own inertia. In that task's dynamically consistent nullspace
+//!   `N = I - Jp^T (M^-1 Jp^T Lambda)^T` (four joints' worth of freedom) act the wrist's
+//!   rotational spring, `m = k_r e - d_r w` (`k_r` [`ROT_STIFFNESS`], `d_r` [`ROT_DAMPING`],
+//!   Franka's Cartesian impedance example's; `e` the rotation vector to the wrist target, `w`
+//!   the hand's angular velocity), so the wrist is compliant and never disturbs the hand's
+//!   position, and a joint spring to the start posture
+//!   (`tau_posture = M (k_n (q0 - q) - d_n dq)`). `dJp dq` is `Jp`'s change over the last
+//!   period times `dq`.
 //! - **Hold** (watchdog, `COMMAND_HOLD`, start-up, a faulted plant): gravity compensation and
 //!   a critically damped joint spring to where the hold began,
-//!   `tau = bias + M (D^2/4 (q_h - q) - D dq)`, `D` the hold damping (1/s): each joint
-//!   decelerates as a point mass held by joint-sim would, and the spring keeps a hand whose
-//!   load the model does not know (a payload) from sagging.
+//!   `tau = bias + M (D^2 (q_h - q) - 2 D dq)`, `D` the hold damping (1/s) as the spring's
+//!   natural frequency: each joint comes to rest within about `1/D` s (as a point mass held by
+//!   joint-sim would), and the spring keeps a hand whose load the model does not know (a
+//!   payload) from sagging: `M D^2` is 400 kg m^2/s^2 times the joint's inertia at the default
+//!   D = 20/s, about Franka's joint impedance examples' stiffness.
 //! - **Teach** (`--teach`, also a `Hold`): gravity compensation and light damping only,
 //!   `tau = bias - c M dq`, so pushes move the arm.
 //!
 //! Then the limits, each counted when it clamps: joint velocity limits and braking before the
 //! joint position limits (a joint's speed towards its stop at most `sqrt(2 b d)`, `d` the
-//! distance left before a margin, applied through `M`'s column so the other joints are not
-//! disturbed), the torque limits, the torque rate (1000 Nm/s per joint, libfranka's
-//! `kMaxTorqueRate`).
+//! distance left before a margin), as a window on each joint's acceleration that brings its
+//! speed back within them over [`LIMIT_TIME`] (the torque recomputed through all of `M`, so
+//! the other joints keep their accelerations); then the torque limits, and last the torque
+//! rate (1000 Nm/s per joint, libfranka's `kMaxTorqueRate`).
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
@@ -45,14 +51,16 @@ pub const ROT_DAMPING: f64 = 6.324555320336759;
 /// The posture spring in the nullspace (1/s^2) and its damping (1/s).
 pub const POSTURE_STIFFNESS: f64 = 25.0;
 pub const POSTURE_DAMPING: f64 = 10.0;
-/// The damping of `J M^-1 J^T`'s inverse near singularities (its eigenvalues' unit: 1/kg, or
-/// 1/(kg m^2) for rotations): [`operational_inertia`].
-pub const LAMBDA_DAMPING: f64 = 1e-3;
+/// The damping of `Jp M^-1 Jp^T`'s inverse near singularities (its eigenvalues' unit: 1/kg):
+/// [`operational_inertia`].
+pub const LAMBDA_DAMPING: f64 = 0.02;
 /// libfranka's kMaxTorqueRate (Nm/s).
 pub const MAX_TORQUE_RATE: f64 = 1000.0;
 /// Braking before a joint's position limit: deceleration (rad/s^2) and the margin kept (rad).
 pub const JOINT_BRAKING: f64 = 5.0;
 pub const JOINT_MARGIN: f64 = 0.05;
+/// How fast a joint beyond its velocity window is brought back into it (s).
+pub const LIMIT_TIME: f64 = 0.01;
 
 /// One arm's dynamics and state this period, from the nominal model.
 #[derive(Debug, Clone, Copy)]
@@ -143,8 +151,9 @@ impl ArmControl {
             }
             Drive::Hold { damping } => {
                 let anchor = *self.anchor.get_or_insert(arm.q);
-                let k = 0.25 * damping * damping;
-                arm.bias + arm.mass * ((anchor - arm.q) * k - arm.dq * damping)
+                // Critically damped at the natural frequency D.
+                let (k, c) = (damping * damping, 2.0 * damping);
+                arm.bias + arm.mass * ((anchor - arm.q) * k - arm.dq * c)
             }
         };
         self.limit(arm, &m_inv, tau, dt)
@@ -158,50 +167,56 @@ impl ArmControl {
         a: [f64; 3],
         wrist: [f64; 4],
     ) -> Vec7 {
-        let j = &arm.jac;
-        let lambda = operational_inertia(&(j * m_inv * j.transpose()));
-        let djdq = dj * arm.dq;
-        let twist = j * arm.dq;
-        let mut wanted = Vec6::zeros();
-        for r in 0..3 {
-            wanted[r] = a[r] - djdq[r];
-            wanted[r + 3] = -djdq[r + 3];
-        }
-        let mut force = lambda * wanted;
+        let jp = arm.jac.fixed_rows::<3>(0).into_owned();
+        let jr = arm.jac.fixed_rows::<3>(3).into_owned();
+        let lambda = operational_inertia(&(jp * m_inv * jp.transpose()));
+        let djdq = dj.fixed_rows::<3>(0) * arm.dq;
+        let force = lambda * (Vector3::from(a) - djdq);
+        // The wrist's spring and the posture's, in the position task's nullspace.
         let e = rotation_to(arm.orientation, wrist);
-        for r in 0..3 {
-            force[r + 3] += ROT_STIFFNESS * e[r] - ROT_DAMPING * twist[r + 3];
-        }
+        let moment = e * ROT_STIFFNESS - jr * arm.dq * ROT_DAMPING;
         let posture =
             arm.mass * ((self.posture - arm.q) * POSTURE_STIFFNESS - arm.dq * POSTURE_DAMPING);
-        // N^T tau = tau - J^T Jbar^T tau, Jbar = M^-1 J^T Lambda.
-        let jbar = m_inv * j.transpose() * lambda;
-        let null = posture - j.transpose() * (jbar.transpose() * posture);
-        j.transpose() * force + null + arm.bias
+        let secondary = jr.transpose() * moment + posture;
+        // N^T tau = tau - Jp^T Jbar^T tau, Jbar = M^-1 Jp^T Lambda.
+        let jbar = m_inv * jp.transpose() * lambda;
+        let null = secondary - jp.transpose() * (jbar.transpose() * secondary);
+        jp.transpose() * force + null + arm.bias
     }
 
     /// The joint limits, the torque limits and the torque rate, in that order (the rate last:
     /// it is what the motors can do from last period's torque).
     fn limit(&mut self, arm: &ArmModel, m_inv: &Mat7, mut tau: Vec7, dt: f64) -> (Vec7, Clamped) {
         let mut why = Clamped::default();
+        // In joint accelerations: each joint's window, then the torque that gives the clipped
+        // accelerations (through all of M: the joints within their windows keep theirs).
         let accel = m_inv * (tau - arm.bias);
+        let mut clipped = accel;
         for i in 0..JOINTS {
             let [lo, hi] = JOINT_RANGES[i];
             let (q, dq) = (arm.q[i], arm.dq[i]);
-            let next = dq + accel[i] * dt;
             let braking = |d: f64| (2.0 * JOINT_BRAKING * (d - JOINT_MARGIN).max(0.0)).sqrt();
-            let (up, down) = (braking(hi - q), braking(q - lo));
             let v = VELOCITY_LIMITS[i];
-            let bound = if next > 0.0 { up.min(v) } else { down.min(v) };
-            if next.abs() > bound {
+            let (up, down) = (braking(hi - q).min(v), braking(q - lo).min(v));
+            // Back within the window over LIMIT_TIME, not in one period: smooth torques.
+            let (most, least) = ((up - dq) / LIMIT_TIME, (-down - dq) / LIMIT_TIME);
+            let mut hit = |bound: f64| {
                 if bound < v {
                     why.joint_position = true;
                 } else {
                     why.joint_velocity = true;
                 }
-                let wanted = next.signum() * bound;
-                tau += arm.mass.column(i) * ((wanted - next) / dt);
+            };
+            if accel[i] > most && dq + accel[i] * dt > up {
+                clipped[i] = most;
+                hit(up);
+            } else if accel[i] < least && dq + accel[i] * dt < -down {
+                clipped[i] = least;
+                hit(down);
             }
+        }
+        if clipped != accel {
+            tau = arm.bias + arm.mass * clipped;
         }
         let step = MAX_TORQUE_RATE * dt;
         for i in 0..JOINTS {
@@ -241,14 +256,14 @@ impl ArmControl {
     }
 }
 
-/// `Lambda = (J M^-1 J^T)^-1`, damped near singularities: each eigenvalue `s` of `J M^-1 J^T`
-/// inverted as `s / (s^2 + LAMBDA_DAMPING^2)` (at most `1 / (2 LAMBDA_DAMPING)`).
-pub fn operational_inertia(lambda_inv: &SMatrix<f64, 6, 6>) -> SMatrix<f64, 6, 6> {
+/// `Lambda = (Jp M^-1 Jp^T)^-1`, damped near singularities: each eigenvalue `s` of
+/// `Jp M^-1 Jp^T` inverted as `s / (s^2 + LAMBDA_DAMPING^2)` (at most `1 / (2 LAMBDA_DAMPING)`).
+pub fn operational_inertia(lambda_inv: &SMatrix<f64, 3, 3>) -> SMatrix<f64, 3, 3> {
     let eigen = nalgebra::SymmetricEigen::new(*lambda_inv);
     let d2 = LAMBDA_DAMPING * LAMBDA_DAMPING;
     let inverted = eigen.eigenvalues.map(|s| s.max(0.0) / (s * s + d2));
     eigen.eigenvectors
-        * SMatrix::<f64, 6, 6>::from_diagonal(&inverted)
+        * SMatrix::<f64, 3, 3>::from_diagonal(&inverted)
         * eigen.eigenvectors.transpose()
 }
 

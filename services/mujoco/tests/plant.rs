@@ -170,3 +170,99 @@ fn a_nan_in_the_state_faults_the_plant_and_freezes_it() {
     assert!(distance(after, before) < 1e-6, "{before:?} -> {after:?}");
     assert_eq!(plant.report()["plant_fault"], reason);
 }
+
+/// Drives effector 0 towards +x (0.3 m/s), then holds it as the watchdog would: where it
+/// comes to rest from the hold's start, and how far it moves in the 2 s after that.
+fn stop_at_speed(payload: [f64; 2]) -> (f64, f64) {
+    let mut plant = arms(payload);
+    let mut speed = 0.0;
+    for _ in 0..2000 {
+        let v = plant.measured(0).velocity;
+        speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if speed >= 0.3 {
+            break;
+        }
+        run(&mut plant, [Drive::Commanded([1.5, 0.0, 0.0]), HOLD], 1);
+    }
+    assert!(speed >= 0.3, "{speed} m/s");
+    let at_hold = plant.measured(0).position;
+    run(&mut plant, [HOLD; 2], 500);
+    let rest = plant.measured(0).position;
+    run(&mut plant, [HOLD; 2], 2000);
+    let end = plant.measured(0).position;
+    let (stopped, drift) = (distance(rest, at_hold), distance(end, rest));
+    println!(
+        "payload {payload:?}: held at {speed:.2} m/s, at rest {:.1} mm from there, then moved {:.2} mm in 2 s",
+        stopped * 1e3,
+        drift * 1e3
+    );
+    (stopped, drift)
+}
+
+#[test]
+fn a_hand_held_at_speed_comes_to_rest_within_5_cm_and_stays_there() {
+    let (stopped, drift) = stop_at_speed([0.0; 2]);
+    assert!(
+        stopped < 0.05 && drift < 0.01,
+        "{stopped} m, then {drift} m"
+    );
+}
+
+#[test]
+fn with_an_unknown_payload_a_hand_held_at_speed_stays_within_2_cm_of_its_rest() {
+    let (stopped, drift) = stop_at_speed([0.5, 0.5]);
+    assert!(
+        stopped < 0.05 && drift < 0.02,
+        "{stopped} m, then {drift} m"
+    );
+}
+
+/// Pushes effector 0 with 4 N along +y for 0.5 s, then lets go for 1 s: how far it went
+/// during the push, and after it.
+fn pushed(teach: bool) -> (f64, f64) {
+    let mut c = config([0.0; 2]);
+    c.teach = teach;
+    let mut plant = MujocoArms::new(&c).unwrap();
+    let drive = Drive::Hold {
+        damping: if teach { 5.0 } else { 20.0 },
+    };
+    let wrists = [[0.0, 0.0, 0.0, 1.0]; 2];
+    let start = plant.measured(0).position;
+    for k in 0..1500 {
+        let force = if k < 500 { [0.0, 4.0, 0.0] } else { [0.0; 3] };
+        plant.step(PeriodInput {
+            drives: &[drive; 2],
+            forces: &[force, [0.0; 3]],
+            wrists: &wrists,
+            dt: DT,
+        });
+        if k == 499 {
+            let during = distance(plant.measured(0).position, start);
+            let end_of_push = plant.measured(0).position;
+            run(&mut plant, [drive; 2], 1000);
+            let after = distance(plant.measured(0).position, end_of_push);
+            println!(
+                "teach {teach}: pushed {:.1} mm, then {:.1} mm after letting go",
+                during * 1e3,
+                after * 1e3
+            );
+            assert!(distance(plant.measured(1).position, c.start[1]) < 1e-3);
+            return (during, after);
+        }
+    }
+    unreachable!()
+}
+
+#[test]
+fn in_teach_mode_a_push_moves_the_hand_and_it_stops_when_let_go() {
+    let (during, after) = pushed(true);
+    assert!(during > 0.03, "{during} m");
+    // Let go at speed v, a hand under c = 5/s coasts about v / c more, then stops.
+    assert!(after < during, "{after} m after {during} m");
+}
+
+#[test]
+fn held_outside_teach_mode_a_push_barely_moves_the_hand() {
+    let (during, _) = pushed(false);
+    assert!(during < 0.02, "{during} m");
+}
