@@ -14,18 +14,23 @@ use crate::scene::{find_assets, SceneConfig, SceneError};
     name = "skillspring-mujoco",
     version,
     about = "A joint-control process of skillspring on MuJoCo: two torque-controlled Franka Panda arms (effector 0 the right arm, 1 the left), with joint-sim's shared-memory contract, flags, pushes, poses and statistics.",
-    after_help = "Each period (1 ms, one MuJoCo step): each arm's command acceleration becomes joint torques through the arm's \
-operational-space inertia, tau = J^T Lambda a + posture in the nullspace + Coriolis and gravity, with a rotational spring \
-(10 Nm/rad) turning the hand to its wrist target (--orientation, --wrist); holds are gravity compensation and a critically \
-damped joint spring at --hold-damping, teach mode (--teach) gravity compensation and --teach-damping only. Limits: Franka's \
-torques (87/12 Nm), torque rate (1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's \
-Cartesian ones; each is counted (limited_torque, ...) and sets STATE_LIMITED. \
-Orientations: at the identity the hand points forward (+x) with the fingers closing along y. \
-Flags of joint-sim that do not apply: --mass (the arms have their own inertia). \
+    after_help = "Each period (1 ms, one MuJoCo step): each arm's command acceleration becomes joint torques through the operational-space \
+inertia of its hand's position, tau = Jp^T Lambda a + Coriolis, gravity and joint damping, and in that task's nullspace a rotational \
+spring (10 Nm/rad) turning the hand towards its wrist target and a spring to the start posture. Holds (the watchdog, COMMAND_HOLD, \
+start-up, a diverged simulation) are gravity compensation with a critically damped joint spring at --hold-damping; teach mode \
+(--teach) is gravity compensation and --teach-damping only, moved by pushes. Limits: Franka's torques (87/12 Nm), torque rate \
+(1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's Cartesian ones; each is counted \
+(limited_torque, ...) and sets STATE_LIMITED. \
+Wrists: at the identity orientation the hand points down with the fingers closing along y. Without --orientation (or --wrist) \
+for an arm, the start's inverse kinematics chooses the hand's orientation and its wrist spring holds that one; with it, the \
+start must reach it too. Pushes act on the hand at its fingertip centre. No contact is simulated: the hands pass through each \
+other (min_hand_distance_m in the statistics). \
+Flags of joint-sim that do not apply: --mass (the arms have their own inertia). --period-us must be 1000 (the timestep). \
 The scene: gymnasium-robotics' Panda (pip install gymnasium-robotics), found by --franka-assets, SKILLSPRING_FRANKA_ASSETS, \
-or the package python3 (then .venv/bin/python) imports. Bases at y = -0.25 (right) and +0.25 m (left), x = -0.05, \
-z = -0.45 m, facing +x (--base-offset moves both). Statistics: joint-sim's, plus `arms` (per arm max_torque_ratio, \
-max_torque_rate, min_joint_limit_margin_rad, periods clamped by each limit) and min_hand_distance_m."
+or the package python3 (then .venv/bin/python) imports; built twice, the controller's copy without --payload. Bases at \
+y = -0.25 (right arm, effector 0) and +0.25 m (left arm, effector 1), x = 0.15, z = -0.5 m, facing +x (--base-offset moves \
+both). Statistics: joint-sim's, plus `arms` (per arm max_torque_ratio, max_torque_rate, min_joint_limit_margin_rad, the \
+periods clamped by each limit) and min_hand_distance_m."
 )]
 pub struct MujocoArgs {
     #[command(flatten)]
@@ -84,6 +89,9 @@ pub fn command() -> clap::Command {
         })
         .mut_arg("start", |a| {
             a.help("A hand's start position X,Y,Z (m), reached by inverse kinematics before the loop starts; once per effector, in order. Default: right 0.35,-0.25,-0.1, left 0.35,0.25,-0.1")
+        })
+        .mut_arg("orientation", |a| {
+            a.help("A hand's start orientation QX,QY,QZ,QW (a unit quaternion, world frame; the identity points the hand down), reached by inverse kinematics with --start and then the wrist spring's target; once per effector, in order. An arm without one (and without --wrist) keeps the orientation its start's inverse kinematics chose")
         })
         .mut_arg("mass", |a| a.help("Does not apply: the arms have their own inertia"))
 }

@@ -17,7 +17,7 @@ pub const ORIENTATION_TOLERANCE: f64 = 1e-2;
 /// Seeds in Franka's joint angles (the package's joints 6 and 7 are shifted, see `scene`),
 /// joint 1 turned towards the target: elbow bent with the hand forward at shoulder height,
 /// lower, pointing down, the wrist flipped (joint 5 near a half turn), reaching far.
-const SEEDS: [[f64; JOINTS]; 7] = [
+const SEEDS: [[f64; JOINTS]; 10] = [
     [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785],
     [0.0, 0.3, 0.0, -2.0, 0.0, 2.3, 0.785],
     [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
@@ -25,6 +25,9 @@ const SEEDS: [[f64; JOINTS]; 7] = [
     [0.0, -0.5, 0.0, -2.5, 2.6, 1.3, 0.0],
     [0.0, -0.5, 0.0, -2.5, -2.6, 1.3, 0.0],
     [0.0, 0.8, 0.0, -0.8, 0.0, 1.0, 0.785],
+    [0.0, -1.2, 0.0, -2.8, 0.0, 2.8, 0.785],
+    [0.0, -1.0, 0.0, -2.9, 0.0, 3.5, 0.785],
+    [0.0, 0.0, 0.0, -2.9, 0.0, 3.0, 0.785],
 ];
 
 /// Where the IK ended: the joint angles and what was left of the error.
@@ -55,24 +58,40 @@ pub fn solve<M: ModelType>(
     // The arm's base: its first joint's anchor.
     let base = data.xanchor()[joint_of(data, dof)];
     let azimuth = (position[1] - base[1]).atan2(position[0] - base[0]);
+    // Every seed: of the postures that reach the pose, the one furthest from its joints'
+    // limits (the start posture is the nullspace's too); else the closest.
     for seed in SEEDS {
         let mut q = Vec7::from_fn(|i, _| seed[i] + JOINT_OFFSETS[i]);
         q[0] += azimuth;
         clamp(&mut q);
         let s = descend(data, dof, site, q, position, orientation);
-        if best.is_none_or(|b| {
-            s.position_error + 0.1 * s.orientation_error
-                < b.position_error + 0.1 * b.orientation_error
-        }) {
+        let better = match best {
+            None => true,
+            Some(b) if s.reached() && b.reached() => margin(&s.q) > margin(&b.q),
+            Some(b) => {
+                s.reached() as u8 > b.reached() as u8
+                    || (!b.reached()
+                        && s.position_error + 0.1 * s.orientation_error
+                            < b.position_error + 0.1 * b.orientation_error)
+            }
+        };
+        if better {
             best = Some(s);
-        }
-        if s.reached() {
-            break;
         }
     }
     let best = best.expect("at least one seed");
     set(data, dof, &best.q);
     best
+}
+
+/// The smallest distance of a joint from its range's ends, as a share of the range.
+pub fn margin(q: &Vec7) -> f64 {
+    (0..JOINTS)
+        .map(|i| {
+            let [lo, hi] = JOINT_RANGES[i];
+            (q[i] - lo).min(hi - q[i]) / (hi - lo)
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// The joint whose dof is `dof`.
@@ -174,7 +193,11 @@ fn descend<M: ModelType>(
         }
         let jjt = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * lambda2;
         let Some(inv) = jjt.try_inverse() else { break };
-        let mut dq: SVector<f64, JOINTS> = jac.transpose() * (inv * e);
+        let pinv = jac.transpose() * inv;
+        // Towards the middle of the ranges in the nullspace: away from the limits.
+        let centre = Vec7::from_fn(|i, _| 0.5 * (JOINT_RANGES[i][0] + JOINT_RANGES[i][1]));
+        let null = (SMatrix::<f64, JOINTS, JOINTS>::identity() - pinv * jac) * (centre - q) * 0.05;
+        let mut dq: SVector<f64, JOINTS> = pinv * e + null;
         let norm = dq.norm();
         if norm > 0.2 {
             dq *= 0.2 / norm;

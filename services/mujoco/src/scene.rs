@@ -66,7 +66,7 @@ pub const TIMESTEP: f64 = 1e-3;
 /// The bases' distance from the torso frame's x-z plane (m).
 pub const BASE_Y: f64 = 0.25;
 /// The bases' default position other than y (m, torso frame): x, z.
-pub const DEFAULT_BASE: [f64; 3] = [0.10, 0.0, -0.45];
+pub const DEFAULT_BASE: [f64; 3] = [0.15, 0.0, -0.50];
 
 /// Franka's inertials of links 1-7: mass (kg), centre of mass (m, link frame), inertia about
 /// it (kg m^2: xx, yy, zz, xy, xz, yz), as in franka_description and Menagerie's panda.xml.
