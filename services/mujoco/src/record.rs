@@ -168,3 +168,54 @@ impl Drop for Recorder {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_recorder_writes_the_header_then_a_line_per_new_sample() {
+        let dir = std::env::temp_dir().join(format!("skillspring-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("run.jsonl");
+        let snapshot = Arc::new(Snapshot::new(2));
+        snapshot.write_at(0.0, &[0.0, 0.0]);
+        let joints = ["a".to_string(), "b".to_string()];
+        let recorder = Recorder::start(&file, "<mujoco/>", &joints, Arc::clone(&snapshot)).unwrap();
+        // A "loop" at 1 kHz for 0.3 s.
+        let t0 = std::time::Instant::now();
+        let mut k = 0u32;
+        while t0.elapsed() < Duration::from_millis(300) {
+            k += 1;
+            let t = f64::from(k) * 1e-3;
+            snapshot.write_at(t, &[t, -t]);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        drop(recorder);
+        let text = std::fs::read_to_string(&file).unwrap();
+        let mut lines = text.lines();
+        let header: serde_json::Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+        assert_eq!(header["nq"], 2);
+        assert_eq!(header["joints"], serde_json::json!(["a", "b"]));
+        assert_eq!(header["rate_hz"], RATE_HZ);
+        let scene = header["scene"].as_str().unwrap();
+        assert_eq!(std::fs::read_to_string(scene).unwrap(), "<mujoco/>");
+        assert!(text.starts_with(r#"{"scene": "#), "{text}");
+        let samples: Vec<serde_json::Value> =
+            lines.map(|l| serde_json::from_str(l).unwrap()).collect();
+        // 50 Hz for 0.3 s: about 15 (a loaded machine sleeps longer).
+        println!("{} samples", samples.len());
+        assert!((5..=20).contains(&samples.len()), "{}", samples.len());
+        let mut last = -1.0;
+        for s in &samples {
+            let t = s["t"].as_f64().unwrap();
+            let q = s["qpos"].as_array().unwrap();
+            // Each sample is one write, never half of two.
+            assert_eq!(q[0].as_f64().unwrap(), t);
+            assert_eq!(q[1].as_f64().unwrap(), -t);
+            assert!(t > last, "{t} after {last}");
+            last = t;
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
