@@ -5,16 +5,18 @@
 //! linear, then angular).
 //!
 //! - **Commanded** (an acceleration `a`, m/s^2, already within the Cartesian limits):
-//!   `tau = Jp^T F + N^T (Jr^T m + tau_posture) + bias`, with `F = Lambda (a - dJp dq)`: the
+//!   `tau = Jp^T F + (Jr N)^T m + N6^T tau_posture + bias`, with `F = Lambda (a - dJp dq)`: the
 //!   operational-space inertia of the hand's position `Lambda = (Jp M^-1 Jp^T)^-1` (Khatib,
 //!   damped near singularities: [`operational_inertia`]) realises the commanded acceleration
 //!   through the arm's own inertia. In that task's dynamically consistent nullspace
-//!   `N = I - Jp^T (M^-1 Jp^T Lambda)^T` (four joints' worth of freedom) act the wrist's
-//!   rotational spring, `m = k_r e - d_r w` (`k_r` [`ROT_STIFFNESS`], `d_r` [`ROT_DAMPING`],
-//!   Franka's Cartesian impedance example's; `e` the rotation vector to the wrist target, `w`
-//!   the hand's angular velocity), so the wrist is compliant and never disturbs the hand's
-//!   position, and a joint spring to the start posture
-//!   (`tau_posture = M (k_n (q0 - q) - d_n dq)`). `dJp dq` is `Jp`'s change over the last
+//!   `N = I - M^-1 Jp^T Lambda Jp` (four joints' worth of freedom) act the wrist's
+//!   rotational spring, the moment `m = Lambda_r (k_r e - d_r w)` on the wrist's Jacobian in
+//!   that nullspace, `Jr N` (`Lambda_r = (Jr N M^-1 N^T Jr^T)^-1` the rotational inertia the
+//!   wrist has there; `k_r` [`ROT_STIFFNESS`], `d_r` [`ROT_DAMPING`]; `e` the rotation vector
+//!   to the wrist target, `w` the hand's angular velocity), which never disturbs the hand's
+//!   position, and a joint spring to the start posture, itself in the nullspace of the whole
+//!   hand's task (position and rotation, with its 6 x 6 operational inertia), so that it
+//!   disturbs neither, `tau_posture = M (k_n (q0 - q) - d_n dq)`. `dJp dq` is `Jp`'s change over the last
 //!   period times `dq`.
 //! - **Hold** (watchdog, `COMMAND_HOLD`, start-up, a faulted plant): gravity compensation and
 //!   a critically damped joint spring to where the hold began,
@@ -44,16 +46,20 @@ pub type Vec7 = SVector<f64, JOINTS>;
 pub type Jac = SMatrix<f64, 6, JOINTS>;
 pub type Vec6 = SVector<f64, 6>;
 
-/// The rotational spring (Nm/rad) and its damping (Nm s/rad): 10 and 2 sqrt(10), Franka's
-/// Cartesian impedance example's.
-pub const ROT_STIFFNESS: f64 = 10.0;
-pub const ROT_DAMPING: f64 = 6.324555320336759;
+/// The wrist's rotational spring as an angular acceleration per radian (1/s^2) and its
+/// damping (1/s): critically damped at 10 rad/s. Through the hand's rotational inertia (about
+/// 0.02-0.1 kg m^2) that is 2-10 Nm/rad, Franka's Cartesian impedance example's 10 Nm/rad at
+/// most.
+pub const ROT_STIFFNESS: f64 = 100.0;
+pub const ROT_DAMPING: f64 = 20.0;
 /// The posture spring in the nullspace (1/s^2) and its damping (1/s).
 pub const POSTURE_STIFFNESS: f64 = 25.0;
 pub const POSTURE_DAMPING: f64 = 10.0;
 /// The damping of `Jp M^-1 Jp^T`'s inverse near singularities (its eigenvalues' unit: 1/kg):
 /// [`operational_inertia`].
 pub const LAMBDA_DAMPING: f64 = 0.02;
+/// The same for the posture's nullspace ([`operational_inertia6`]).
+pub const NULLSPACE_DAMPING: f64 = 1e-3;
 /// libfranka's kMaxTorqueRate (Nm/s).
 pub const MAX_TORQUE_RATE: f64 = 1000.0;
 /// Braking before a joint's position limit: deceleration (rad/s^2) and the margin kept (rad).
@@ -172,16 +178,24 @@ impl ArmControl {
         let lambda = operational_inertia(&(jp * m_inv * jp.transpose()));
         let djdq = dj.fixed_rows::<3>(0) * arm.dq;
         let force = lambda * (Vector3::from(a) - djdq);
-        // The wrist's spring and the posture's, in the position task's nullspace.
+        // The position task's dynamically consistent nullspace, N = I - Jbar Jp with
+        // Jbar = M^-1 Jp^T Lambda, and the wrist's Jacobian within it.
+        let jbar = m_inv * jp.transpose() * lambda;
+        let n = Mat7::identity() - jbar * jp;
+        let jr_n = jr * n;
+        // The wrist's spring through the rotational inertia the wrist has there: critically
+        // damped as it is moved.
         let e = rotation_to(arm.orientation, wrist);
-        let moment = e * ROT_STIFFNESS - jr * arm.dq * ROT_DAMPING;
+        let turn = e * ROT_STIFFNESS - jr * arm.dq * ROT_DAMPING;
+        let moment = operational_inertia(&(jr_n * m_inv * jr_n.transpose())) * turn;
+        // The posture in the nullspace of the whole hand (position and wrist): it never
+        // turns the wrist away from its target either.
         let posture =
             arm.mass * ((self.posture - arm.q) * POSTURE_STIFFNESS - arm.dq * POSTURE_DAMPING);
-        let secondary = jr.transpose() * moment + posture;
-        // N^T tau = tau - Jp^T Jbar^T tau, Jbar = M^-1 Jp^T Lambda.
-        let jbar = m_inv * jp.transpose() * lambda;
-        let null = secondary - jp.transpose() * (jbar.transpose() * secondary);
-        jp.transpose() * force + null + arm.bias
+        let j = &arm.jac;
+        let jbar6 = m_inv * j.transpose() * operational_inertia6(&(j * m_inv * j.transpose()));
+        let posture = posture - j.transpose() * (jbar6.transpose() * posture);
+        jp.transpose() * force + jr_n.transpose() * moment + posture + arm.bias
     }
 
     /// The joint limits, the torque limits and the torque rate, in that order (the rate last:
@@ -264,6 +278,18 @@ pub fn operational_inertia(lambda_inv: &SMatrix<f64, 3, 3>) -> SMatrix<f64, 3, 3
     let inverted = eigen.eigenvalues.map(|s| s.max(0.0) / (s * s + d2));
     eigen.eigenvectors
         * SMatrix::<f64, 3, 3>::from_diagonal(&inverted)
+        * eigen.eigenvectors.transpose()
+}
+
+/// [`operational_inertia`] of the whole hand (position and rotation, 6 x 6), for the
+/// posture's nullspace only: damped less ([`NULLSPACE_DAMPING`]), so that the posture leaks
+/// into neither the hand's position nor its wrist.
+pub fn operational_inertia6(lambda_inv: &SMatrix<f64, 6, 6>) -> SMatrix<f64, 6, 6> {
+    let eigen = nalgebra::SymmetricEigen::new(*lambda_inv);
+    let d2 = NULLSPACE_DAMPING * NULLSPACE_DAMPING;
+    let inverted = eigen.eigenvalues.map(|s| s.max(0.0) / (s * s + d2));
+    eigen.eigenvectors
+        * SMatrix::<f64, 6, 6>::from_diagonal(&inverted)
         * eigen.eigenvectors.transpose()
 }
 

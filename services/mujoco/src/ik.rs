@@ -13,6 +13,9 @@ use crate::scene::{JOINTS, JOINT_OFFSETS, JOINT_RANGES};
 /// A start pose within this of the target is reached (m, rad).
 pub const POSITION_TOLERANCE: f64 = 1e-3;
 pub const ORIENTATION_TOLERANCE: f64 = 1e-2;
+/// A start whose orientation is out of reach where its position is not: the position first
+/// (the orientation's error weighs this much), the orientation as near as it can then be.
+pub const POSITION_FIRST: f64 = 0.01;
 
 /// Seeds in Franka's joint angles (the package's joints 6 and 7 are shifted, see `scene`),
 /// joint 1 turned towards the target: elbow bent with the hand forward at shoulder height,
@@ -39,6 +42,11 @@ pub struct Solution {
 }
 
 impl Solution {
+    /// The position is reached, whatever the orientation.
+    pub fn reached_position(&self) -> bool {
+        self.position_error <= POSITION_TOLERANCE
+    }
+
     pub fn reached(&self) -> bool {
         self.position_error <= POSITION_TOLERANCE && self.orientation_error <= ORIENTATION_TOLERANCE
     }
@@ -46,13 +54,15 @@ impl Solution {
 
 /// One arm's IK on `data` (its other arm's joints left as they are): the arm's qpos from
 /// `dof` on, its hand site `site`; position (m) and orientation (x, y, z, w; `None`: any),
-/// world frame.
+/// world frame; the orientation's error weighs `weight` (1: as much as the position's, in
+/// rad per m; less: the position first, the orientation as near as it then can be).
 pub fn solve<M: ModelType>(
     data: &mut MjData<M>,
     dof: usize,
     site: usize,
     position: [f64; 3],
     orientation: Option<[f64; 4]>,
+    weight: f64,
 ) -> Solution {
     let mut best: Option<Solution> = None;
     // The arm's base: its first joint's anchor.
@@ -64,7 +74,7 @@ pub fn solve<M: ModelType>(
         let mut q = Vec7::from_fn(|i, _| seed[i] + JOINT_OFFSETS[i]);
         q[0] += azimuth;
         clamp(&mut q);
-        let s = descend(data, dof, site, q, position, orientation);
+        let s = descend(data, dof, site, q, position, orientation, weight);
         let better = match best {
             None => true,
             Some(b) if s.reached() && b.reached() => margin(&s.q) > margin(&b.q),
@@ -180,17 +190,21 @@ fn descend<M: ModelType>(
     mut q: Vec7,
     position: [f64; 3],
     orientation: Option<[f64; 4]>,
+    weight: f64,
 ) -> Solution {
     let lambda2 = 1e-3;
     let mut e = Vec6::zeros();
     for _ in 0..500 {
-        let jac;
+        let mut jac;
         (e, jac) = error_at(data, dof, site, &q, position, orientation);
         if e.fixed_rows::<3>(0).norm() < POSITION_TOLERANCE * 0.1
             && e.fixed_rows::<3>(3).norm() < ORIENTATION_TOLERANCE * 0.1
         {
             break;
         }
+        let unweighted = e;
+        e.fixed_rows_mut::<3>(3).scale_mut(weight);
+        jac.fixed_rows_mut::<3>(3).scale_mut(weight);
         let jjt = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * lambda2;
         let Some(inv) = jjt.try_inverse() else { break };
         let pinv = jac.transpose() * inv;
@@ -198,6 +212,7 @@ fn descend<M: ModelType>(
         let centre = Vec7::from_fn(|i, _| 0.5 * (JOINT_RANGES[i][0] + JOINT_RANGES[i][1]));
         let null = (SMatrix::<f64, JOINTS, JOINTS>::identity() - pinv * jac) * (centre - q) * 0.05;
         let mut dq: SVector<f64, JOINTS> = pinv * e + null;
+        e = unweighted;
         let norm = dq.norm();
         if norm > 0.2 {
             dq *= 0.2 / norm;

@@ -157,14 +157,29 @@ impl MujocoArms {
         let mut nominal = MjData::new(Arc::clone(&nominal_model));
         let bases = scene::base_positions(config.scene.base_offset);
         for (e, arm) in arms.iter().enumerate() {
-            let solution = ik::solve(
-                &mut nominal,
-                arm.dof,
-                arm.site,
-                config.start[e],
-                config.orientation[e],
-            );
-            if !solution.reached() {
+            let (start, orientation) = (config.start[e], config.orientation[e]);
+            let mut solution = ik::solve(&mut nominal, arm.dof, arm.site, start, orientation, 1.0);
+            if !solution.reached() && orientation.is_some() {
+                let first = ik::solve(
+                    &mut nominal,
+                    arm.dof,
+                    arm.site,
+                    start,
+                    orientation,
+                    ik::POSITION_FIRST,
+                );
+                if first.reached_position() {
+                    tracing::warn!(
+                        effector = e,
+                        turn_rad = first.orientation_error,
+                        "the start orientation is out of reach at the start position: the \
+                         hand starts this far from it, and its wrist spring turns it towards \
+                         it from there"
+                    );
+                    solution = first;
+                }
+            }
+            if !solution.reached_position() {
                 return Err(ArmsError::Unreachable(Box::new(Unreachable {
                     effector: e,
                     arm: ["right", "left"][e],

@@ -266,3 +266,45 @@ fn held_outside_teach_mode_a_push_barely_moves_the_hand() {
     let (during, _) = pushed(false);
     assert!(during < 0.02, "{during} m");
 }
+
+#[test]
+fn the_wrist_turns_to_its_target_while_the_hand_stays() {
+    let mut c = config([0.0; 2]);
+    c.orientation = [Some([0.0, 0.0, 0.0, 1.0]); 2];
+    let mut plant = MujocoArms::new(&c).unwrap();
+    let start = plant.measured(0).position;
+    // A fifth of a radian about each axis in turn.
+    let h = 0.1f64;
+    for target in [
+        [h.sin(), 0.0, 0.0, h.cos()],
+        [0.0, h.sin(), 0.0, h.cos()],
+        [0.0, 0.0, h.sin(), h.cos()],
+    ] {
+        let wrists = [target; 2];
+        for _ in 0..1500 {
+            // A reproducer's hold of the hand where it started: a = kp (x0 - x) - kv v.
+            let drives = [0, 1].map(|e| {
+                let m = plant.measured(e);
+                let at = if e == 0 { start } else { c.start[1] };
+                Drive::Commanded(std::array::from_fn(|r| {
+                    100.0 * (at[r] - m.position[r]) - 20.0 * m.velocity[r]
+                }))
+            });
+            plant.step(PeriodInput {
+                drives: &drives,
+                forces: &[[0.0; 3]; 2],
+                wrists: &wrists,
+                dt: DT,
+            });
+        }
+        let q = plant.measured(0).orientation.unwrap();
+        let left = skillspring_mujoco::arm::rotation_to(q, target).norm();
+        let moved = distance(plant.measured(0).position, start);
+        println!(
+            "target {target:?}: {left:.4} rad left, the hand {:.2} mm from its start",
+            moved * 1e3
+        );
+        assert!(left < 0.01, "{left} rad");
+        assert!(moved < 0.005, "{moved} m");
+    }
+}
