@@ -193,7 +193,7 @@ pub fn find_assets_with(flag: Option<&Path>, pythons: &[&Path]) -> Result<PathBu
 }
 
 /// One arm as the package defines it, under a body `base`.
-fn arm_spec(assets: &Path) -> Result<MjSpec, String> {
+fn arm_spec(assets: &Path, arm: usize) -> Result<MjSpec, String> {
     let a = assets.display();
     let xml = format!(
         r#"<mujoco><compiler angle="radian" inertiafromgeom="auto" inertiagrouprange="3 5"/><include file="{a}/assets.xml"/><worldbody><body name="base"><include file="{a}/chain.xml"/></body></worldbody></mujoco>"#
@@ -250,19 +250,27 @@ fn arm_spec(assets: &Path) -> Result<MjSpec, String> {
     site.set_name("hand").map_err(|e| e.to_string())?;
     *site.pos_mut() = [0.0, 0.0, HAND_SITE_Z];
     // The wrist frame: link7's z (the approach) is the site's x; see the module doc.
-    *site.quat_mut() = hand_site_quat();
+    *site.quat_mut() = hand_site_quat(arm);
     *site.size_mut() = [0.01, 0.01, 0.01];
     Ok(spec)
 }
 
-/// The hand site's orientation in link7 (w, x, y, z): the hand's frame (a -45 degree turn
-/// about z, as the package's `end_effector` site), then a half turn about y, so that at the
-/// identity the hand points down (its approach axis the site's -z) with the fingers closing
-/// along y.
-fn hand_site_quat() -> [f64; 4] {
+/// The hand site's orientation in link7 (w, x, y, z) for arm `arm` (0 right, 1 left): the
+/// hand's frame (a -45 degree turn about z, as the package's `end_effector` site), then a half
+/// turn about y, so that at the identity the hand points down (its approach axis the site's
+/// -z) with the fingers closing along y; the left hand's site is turned half a turn more
+/// about that axis (the same shape: the gripper is symmetric), so that each arm reaches the
+/// identity and a half turn about z (the clap's hands, which face each other) with its last
+/// joint well inside its range, as mirror images of each other.
+fn hand_site_quat(arm: usize) -> [f64; 4] {
     let h = std::f64::consts::FRAC_PI_8;
     let hand = [h.cos(), 0.0, 0.0, -h.sin()];
-    quat_mul(hand, [0.0, 0.0, 1.0, 0.0])
+    let down = quat_mul(hand, [0.0, 0.0, 1.0, 0.0]);
+    if arm == 0 {
+        down
+    } else {
+        quat_mul(down, [0.0, 0.0, 0.0, 1.0])
+    }
 }
 
 /// Hamilton product of (w, x, y, z) quaternions.
@@ -321,7 +329,7 @@ pub fn build(config: &SceneConfig) -> Result<Scene, SceneError> {
     let bases = base_positions(config.base_offset);
     for (arm, prefix) in PREFIXES.iter().enumerate() {
         // A body can be attached once: a fresh arm per attachment.
-        let mut one = arm_spec(&config.assets).map_err(model_error)?;
+        let mut one = arm_spec(&config.assets, arm).map_err(model_error)?;
         if config.payload[arm] > 0.0 {
             let link7 = one.body_mut("panda0_link7").expect("built above");
             let payload = link7.add_body();
