@@ -28,6 +28,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -88,11 +89,15 @@ def load_recording(path: str | os.PathLike) -> Recording:
     """Reads a ``--record`` file; an error names the file, the line and what is wrong."""
     path = Path(path)
     try:
-        lines = path.read_text(encoding="utf-8").splitlines()
+        text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise InvalidInput(f"cannot read recording {path}: {e.strerror or e}") from None
     except UnicodeDecodeError:
         raise InvalidInput(f"recording {path} is not UTF-8 text (JSON lines)") from None
+    lines = text.splitlines()
+    # A process stopped while writing (SIGKILL, power) leaves its last line cut short, without
+    # its newline: that sample is dropped, every complete one is kept.
+    unfinished = len(lines) if text and not text.endswith("\n") else None
     rows = []
     for number, line in enumerate(lines, start=1):
         if not line.strip():
@@ -101,6 +106,9 @@ def load_recording(path: str | os.PathLike) -> Recording:
         try:
             row = json.loads(line)
         except json.JSONDecodeError as e:
+            if number == unfinished and rows:
+                warnings.warn(f"{where}: cut short (the recorder stopped while writing it), left out", stacklevel=2)
+                break
             raise InvalidInput(f"{where}: not JSON ({e.msg} at column {e.colno})") from None
         if not isinstance(row, dict):
             raise InvalidInput(f"{where}: expected a JSON object, got {type(row).__name__}")

@@ -185,6 +185,22 @@ def test_bad_recordings_name_the_file_and_line(recording, tmp_path):
         assert done.returncode == 2 and message in done.stderr, (args, done.stderr)
 
 
+def test_a_last_line_cut_short_is_left_out_and_an_earlier_one_is_an_error(recording, tmp_path):
+    good = recording.read_text().splitlines()
+    header = json.loads(good[0])
+    header["scene"] = str(recording.parent / "scene.xml")
+    cut = tmp_path / "cut.rec.jsonl"
+    # As a killed recorder leaves it: the last sample half written, no newline.
+    cut.write_text("\n".join([json.dumps(header), good[1], good[2], good[3][:20]]))
+    with pytest.warns(UserWarning, match="line 4: cut short"):
+        rec = render.load_recording(cut)
+    assert len(rec.t) == 2
+    # The same line with its newline was written whole: it is an error.
+    cut.write_text("\n".join([json.dumps(header), good[1], good[2], good[3][:20]]) + "\n")
+    with pytest.raises(InvalidInput, match="line 4: not JSON"):
+        render.load_recording(cut)
+
+
 def test_a_scene_that_does_not_fit_is_refused(recording, tmp_path):
     lines = recording.read_text().splitlines()
     header = json.loads(lines[0])
