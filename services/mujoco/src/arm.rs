@@ -65,6 +65,11 @@ pub const MAX_TORQUE_RATE: f64 = 1000.0;
 /// Braking before a joint's position limit: deceleration (rad/s^2) and the margin kept (rad).
 pub const JOINT_BRAKING: f64 = 5.0;
 pub const JOINT_MARGIN: f64 = 0.05;
+/// Joint-limit avoidance in the position task's nullspace: within this of a limit (rad), a
+/// joint is pushed back at this acceleration per radian inside (1/s^2), damped (1/s).
+pub const AVOID_ZONE: f64 = 0.3;
+pub const AVOID_STIFFNESS: f64 = 100.0;
+pub const AVOID_DAMPING: f64 = 20.0;
 /// How fast a joint beyond its velocity window is brought back into it (s).
 pub const LIMIT_TIME: f64 = 0.01;
 
@@ -195,7 +200,10 @@ impl ArmControl {
         let j = &arm.jac;
         let jbar6 = m_inv * j.transpose() * operational_inertia6(&(j * m_inv * j.transpose()));
         let posture = posture - j.transpose() * (jbar6.transpose() * posture);
-        jp.transpose() * force + jr_n.transpose() * moment + posture + arm.bias
+        // Away from the joints' limits, with the wrist's freedom (the position first).
+        let avoid = arm.mass * limit_repulsion(&arm.q, &arm.dq);
+        let avoid = avoid - jp.transpose() * (jbar.transpose() * avoid);
+        jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + arm.bias
     }
 
     /// The joint limits, the torque limits and the torque rate, in that order (the rate last:
@@ -279,6 +287,22 @@ pub fn operational_inertia(lambda_inv: &SMatrix<f64, 3, 3>) -> SMatrix<f64, 3, 3
     eigen.eigenvectors
         * SMatrix::<f64, 3, 3>::from_diagonal(&inverted)
         * eigen.eigenvectors.transpose()
+}
+
+/// Each joint's acceleration away from a limit it is within [`AVOID_ZONE`] of: a spring from
+/// the zone's edge ([`AVOID_STIFFNESS`]), damped while moving towards the limit.
+fn limit_repulsion(q: &Vec7, dq: &Vec7) -> Vec7 {
+    Vec7::from_fn(|i, _| {
+        let [lo, hi] = JOINT_RANGES[i];
+        let (below, above) = (q[i] - lo, hi - q[i]);
+        if below < AVOID_ZONE {
+            AVOID_STIFFNESS * (AVOID_ZONE - below) - AVOID_DAMPING * dq[i].min(0.0)
+        } else if above < AVOID_ZONE {
+            -AVOID_STIFFNESS * (AVOID_ZONE - above) - AVOID_DAMPING * dq[i].max(0.0)
+        } else {
+            0.0
+        }
+    })
 }
 
 /// [`operational_inertia`] of the whole hand (position and rotation, 6 x 6), for the
