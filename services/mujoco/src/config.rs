@@ -167,10 +167,10 @@ pub fn arms_config(
             base_offset: arms.base_offset,
             payload,
         },
-        effectors: s.effectors,
         start,
         orientation,
         teach: s.teach_damping.is_some(),
+        hold_damping: s.hold_damping,
         dt: s.period.as_secs_f64(),
     })
 }

@@ -29,9 +29,6 @@ use crate::scene::{self, SceneConfig, SceneError, JOINTS, PREFIXES};
 #[derive(Debug, Clone)]
 pub struct ArmsConfig {
     pub scene: SceneConfig,
-    /// Arms driven (1 or 2: effector 0 the right arm, 1 the left; the other arm of a one-arm
-    /// robot is held where it starts).
-    pub effectors: usize,
     /// Each hand's start position (m) and orientation (x, y, z, w), world frame. No
     /// orientation (no --orientation nor --wrist): the IK picks the hand's orientation, and
     /// the rotational spring holds that one instead of the wrist script's.
@@ -39,6 +36,8 @@ pub struct ArmsConfig {
     pub orientation: [Option<[f64; 4]>; 2],
     /// Teach mode: holds are gravity compensation and light damping only.
     pub teach: bool,
+    /// The hold's damping (1/s, `--hold-damping`) for an arm the robot does not drive.
+    pub hold_damping: f64,
     /// The loop's period (s): must be the model's timestep.
     pub dt: f64,
 }
@@ -99,6 +98,7 @@ pub struct MujocoArms {
     good_qpos: Vec<f64>,
     warnings: i64,
     fault: Option<&'static str>,
+    hold_damping: f64,
     /// Each arm's own wrist target when it has none from the loop (`ArmsConfig::orientation`).
     own_wrist: [Option<[f64; 4]>; 2],
     /// The smallest distance between the two hands (m).
@@ -218,6 +218,7 @@ impl MujocoArms {
             jacr: vec![0.0; 3 * nv],
             fault: None,
             own_wrist: [None; 2],
+            hold_damping: config.hold_damping,
             min_hand_distance: f64::INFINITY,
             snapshot: None,
             recorder: None,
@@ -376,11 +377,9 @@ impl Plant for MujocoArms {
         }
         for e in 0..2 {
             // An arm the robot does not drive (one effector) holds.
-            let drive = input
-                .drives
-                .get(e)
-                .copied()
-                .unwrap_or(Drive::Hold { damping: 20.0 });
+            let drive = input.drives.get(e).copied().unwrap_or(Drive::Hold {
+                damping: self.hold_damping,
+            });
             let wrist = match self.own_wrist[e] {
                 Some(own) => own,
                 None => input.wrists.get(e).copied().unwrap_or([0.0, 0.0, 0.0, 1.0]),

@@ -17,13 +17,19 @@
 //! - the hand body (0.73 kg, Menagerie's) fixed to the flange, and a site `hand` at the
 //!   fingertip centre (0.21 m from link7's origin, the package's `end_effector` site) whose
 //!   frame is the wrist's: at the identity orientation the hand points down (its approach
-//!   axis the site's -z, Franka's usual end-effector pose) with the fingers closing along y;
+//!   axis the site's -z, Franka's usual end-effector pose) with the fingers closing along y
+//!   (the left hand's site a half turn about that axis from the right's: see
+//!   `hand_site_quat`);
 //! - no contact at all (`<flag contact="disable"/>`): hand-to-hand contact is not modelled
 //!   (the clap's hands pass through each other), and the plant reports the smallest distance
 //!   between the two hands so that a run shows how close they came.
 //!
 //! Effector 0 is the right arm (prefix `right_`, base at y = -0.25 m), effector 1 the left
-//! (`left_`, y = +0.25 m), as in `skill synth --arm right|left`. Both bases face +x.
+//! (`left_`, y = +0.25 m), as in `skill synth --arm right|left`. Both bases face +x, at
+//! [`DEFAULT_BASE`]'s x and z (m, the tasks' torso frame): there every hand position of
+//! `skill synth --task clap|track|sweep` is within reach (the start's IK reaches each, the
+//! sweep's farthest, 0.99 m forward and 0.35 m down, near full stretch), the shoulders
+//! (0.333 m above the bases) at the workspace's lower half.
 //! Optionally a payload: a point mass at each hand site that the controller's (nominal)
 //! model does not have.
 

@@ -18,10 +18,10 @@ fn config(payload: [f64; 2]) -> ArmsConfig {
             base_offset: [0.0; 3],
             payload,
         },
-        effectors: 2,
         start: [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]],
         orientation: [None, None],
         teach: false,
+        hold_damping: 20.0,
         dt: DT,
     }
 }

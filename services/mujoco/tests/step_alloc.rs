@@ -51,10 +51,10 @@ fn a_period_of_the_arms_allocates_nothing() {
             base_offset: [0.0; 3],
             payload: [0.3, 0.0],
         },
-        effectors: 2,
         start: [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]],
         orientation: [None, Some([0.0, 0.0, 0.0, 1.0])],
         teach: false,
+        hold_damping: 20.0,
         dt: 1e-3,
     })
     .unwrap();
