@@ -55,9 +55,10 @@ pub enum ArmsError {
 /// A start the IK did not reach.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "effector {effector} ({arm} arm): the start {position:?} (orientation {orientation:?}) \
-     is out of reach: the closest pose found is {distance:.3} m and {angle:.3} rad from it \
-     (its base is at {base:?}; --start, --orientation, --base-offset)"
+    "effector {effector} ({arm} arm): the start {position:?}{} is out of reach: the closest \
+     pose found is {distance:.3} m and {angle:.3} rad from it (its base is at {base:?}; \
+     --start, --orientation, --base-offset)",
+    orientation.map(|q| format!(" with orientation {q:?}")).unwrap_or_default()
 )]
 pub struct Unreachable {
     pub effector: usize,
