@@ -308,3 +308,26 @@ fn the_wrist_turns_to_its_target_while_the_hand_stays() {
         assert!(moved < 0.005, "{moved} m");
     }
 }
+
+#[test]
+fn the_recorded_scene_loads_back_with_the_recorded_joints() {
+    let dir = std::env::temp_dir().join(format!("skillspring-mujoco-scene-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("run.jsonl");
+    let mut plant = arms([0.0; 2]);
+    plant.record_to(&file).unwrap();
+    run(&mut plant, [Drive::Commanded([0.2, 0.0, 0.0]), HOLD], 100);
+    drop(plant);
+    let text = std::fs::read_to_string(&file).unwrap();
+    let header: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let scene = header["scene"].as_str().unwrap();
+    let model = mujoco_rs::prelude::MjModel::from_xml(scene).unwrap();
+    assert_eq!(model.ffi().nq, 14);
+    assert_eq!(header["nq"], 14);
+    let joints = header["joints"].as_array().unwrap();
+    assert_eq!(joints[0], "right_robot:panda0_joint1");
+    assert_eq!(joints[7], "left_robot:panda0_joint1");
+    let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(last["qpos"].as_array().unwrap().len(), 14);
+    let _ = std::fs::remove_dir_all(&dir);
+}
