@@ -65,10 +65,20 @@ pub const MAX_TORQUE_RATE: f64 = 1000.0;
 /// Braking before a joint's position limit: deceleration (rad/s^2) and the margin kept (rad).
 pub const JOINT_BRAKING: f64 = 5.0;
 pub const JOINT_MARGIN: f64 = 0.05;
-/// Joint-limit avoidance in the position task's nullspace: within this of a limit (rad), a
-/// joint is pushed back at this acceleration per radian inside (1/s^2), damped (1/s).
+/// The joint ranges the controller keeps to: the model's, but for the elbow (joint 4), which
+/// it never straightens beyond 20 degrees: at full stretch the hand cannot be drawn back
+/// towards the shoulder (the arm's radial singularity), and an arm stretched at a target near
+/// its base stays stuck there.
+pub const CONTROL_RANGES: [[f64; 2]; JOINTS] = {
+    let mut r = JOINT_RANGES;
+    r[3][1] = -0.35;
+    r
+};
+/// Joint-limit avoidance in the position task's nullspace: within this of a limit of
+/// [`CONTROL_RANGES`] (rad), a joint is pushed back at this acceleration per radian inside
+/// (1/s^2), damped (1/s).
 pub const AVOID_ZONE: f64 = 0.3;
-pub const AVOID_STIFFNESS: f64 = 100.0;
+pub const AVOID_STIFFNESS: f64 = 400.0;
 pub const AVOID_DAMPING: f64 = 20.0;
 /// How fast a joint beyond its velocity window is brought back into it (s).
 pub const LIMIT_TIME: f64 = 0.01;
@@ -215,7 +225,7 @@ impl ArmControl {
         let accel = m_inv * (tau - arm.bias);
         let mut clipped = accel;
         for i in 0..JOINTS {
-            let [lo, hi] = JOINT_RANGES[i];
+            let [lo, hi] = CONTROL_RANGES[i];
             let (q, dq) = (arm.q[i], arm.dq[i]);
             let braking = |d: f64| (2.0 * JOINT_BRAKING * (d - JOINT_MARGIN).max(0.0)).sqrt();
             let v = VELOCITY_LIMITS[i];
@@ -293,7 +303,7 @@ pub fn operational_inertia(lambda_inv: &SMatrix<f64, 3, 3>) -> SMatrix<f64, 3, 3
 /// the zone's edge ([`AVOID_STIFFNESS`]), damped while moving towards the limit.
 fn limit_repulsion(q: &Vec7, dq: &Vec7) -> Vec7 {
     Vec7::from_fn(|i, _| {
-        let [lo, hi] = JOINT_RANGES[i];
+        let [lo, hi] = CONTROL_RANGES[i];
         let (below, above) = (q[i] - lo, hi - q[i]);
         if below < AVOID_ZONE {
             AVOID_STIFFNESS * (AVOID_ZONE - below) - AVOID_DAMPING * dq[i].min(0.0)

@@ -7,8 +7,8 @@ use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use nalgebra::{SMatrix, SVector};
 
-use crate::arm::{rotation_to, Jac, Vec6, Vec7};
-use crate::scene::{JOINTS, JOINT_OFFSETS, JOINT_RANGES};
+use crate::arm::{rotation_to, Jac, Vec6, Vec7, CONTROL_RANGES as JOINT_RANGES};
+use crate::scene::{JOINTS, JOINT_OFFSETS};
 
 /// A start pose within this of the target is reached (m, rad).
 pub const POSITION_TOLERANCE: f64 = 1e-3;
