@@ -47,9 +47,10 @@ pub type Jac = SMatrix<f64, 6, JOINTS>;
 pub type Vec6 = SVector<f64, 6>;
 
 /// The wrist's rotational spring as an angular acceleration per radian (1/s^2) and its
-/// damping (1/s): critically damped at 10 rad/s. Through the hand's rotational inertia (about
-/// 0.02-0.1 kg m^2) that is 2-10 Nm/rad, Franka's Cartesian impedance example's 10 Nm/rad at
-/// most.
+/// damping (1/s): critically damped at 10 rad/s. Through the wrist's rotational inertia in
+/// the position task's nullspace (0.1-0.6 kg m^2 at the clap's postures) that is 10-60 Nm/rad,
+/// Franka's Cartesian impedance example's 10 Nm/rad at the least: softer, the measured
+/// orientations drift from the wrist script, and the clap's other-hand frames with them.
 pub const ROT_STIFFNESS: f64 = 100.0;
 pub const ROT_DAMPING: f64 = 20.0;
 /// The posture spring in the nullspace (1/s^2) and its damping (1/s).

@@ -16,7 +16,8 @@ use crate::scene::{find_assets, SceneConfig, SceneError};
     about = "A joint-control process of skillspring on MuJoCo: two torque-controlled Franka Panda arms (effector 0 the right arm, 1 the left), with joint-sim's shared-memory contract, flags, pushes, poses and statistics.",
     after_help = "Each period (1 ms, one MuJoCo step): each arm's command acceleration becomes joint torques through the operational-space \
 inertia of its hand's position, tau = Jp^T Lambda a + Coriolis, gravity and joint damping, and in that task's nullspace a rotational \
-spring (10 Nm/rad) turning the hand towards its wrist target and a spring to the start posture. Holds (the watchdog, COMMAND_HOLD, \
+spring (critically damped at 10 rad/s through the wrist's inertia: 10-60 Nm/rad) turning the hand towards its wrist target, a pull away \
+from joint limits (the elbow kept bent by 20 degrees or more) and a spring to the start posture. Holds (the watchdog, COMMAND_HOLD, \
 start-up, a diverged simulation) are gravity compensation with a critically damped joint spring at --hold-damping; teach mode \
 (--teach) is gravity compensation and --teach-damping only, moved by pushes. Limits: Franka's torques (87/12 Nm), torque rate \
 (1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's Cartesian ones; each is counted \
