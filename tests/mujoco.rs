@@ -936,8 +936,8 @@ async fn a_nan_command_is_refused_counted_and_that_arm_holds_while_the_other_is_
     let robot = "mjnan";
     let iox_prefix = format!("sklmj{}nan_", std::process::id());
     // A watchdog of 20 states: the test writes the commands itself, and a stall of the test
-    // process on a busy 2-core host must not be what holds an arm. A refused command leaves the
-    // last good one in force until the watchdog at most (joint-sim's contract).
+    // process on a busy 2-core host must not be what holds an arm. A refused (non-finite)
+    // command also drops the last good one: the arm holds at once, not after the watchdog.
     let watchdog = 20;
     let mut joint = start_mujoco(&dir, robot, &iox_prefix, watchdog, &[]);
     let log = StateLog::start(&iox_prefix, robot);
@@ -989,8 +989,8 @@ async fn a_nan_command_is_refused_counted_and_that_arm_holds_while_the_other_is_
     );
     assert_eq!(held_before, 0, "an arm held under finite commands");
 
-    // From the first NaN command on, effector 0 is held (within the watchdog) and stays held;
-    // effector 1, driven to its second target, never is.
+    // From the first NaN command on, effector 0 is held (at once, well within the watchdog)
+    // and stays held; effector 1, driven to its second target, never is.
     let nan_phase = seen(driven.first_nan_state, driven.last_state);
     let first_held = nan_phase
         .iter()
@@ -1022,8 +1022,11 @@ async fn a_nan_command_is_refused_counted_and_that_arm_holds_while_the_other_is_
         nan_phase.len(),
         1e3 * rose
     );
+    // The NaN answering state n is read in the period after n (n + 1 published) if the test
+    // wrote it in time; 5 leaves the test's writer 3 periods late, and a hold only by the
+    // watchdog (n + 20) fails.
     assert!(
-        hold.seq <= driven.first_nan_state + watchdog + 1,
+        hold.seq <= driven.first_nan_state + 5,
         "effector 0 held only at state {} (first NaN answered {})",
         hold.seq,
         driven.first_nan_state
