@@ -198,7 +198,7 @@ class Renderer:
         mujoco = _mujoco()
         self._mujoco, self.recording = mujoco, recording
         try:
-            self.model = mujoco.MjModel.from_xml_path(str(recording.scene))
+            self.model = _staged(mujoco, recording.scene)
         except (ValueError, OSError) as e:
             raise RenderError(f"scene {recording.scene} of {recording.path} does not load: {e}".strip()) from None
         if self.model.nq != recording.nq:
@@ -243,6 +243,25 @@ class Renderer:
     def at(self, t: float) -> np.ndarray:
         """The image of the sample nearest to time ``t``."""
         return self.image(self.recording.qpos[self.recording.index_at(t)])
+
+
+def _staged(mujoco, scene: Path):
+    """The scene compiled for pictures: a physics scene (skillspring-mujoco's has neither) gets
+    a light above and a floor under its lowest body, so the arms are lit and stand somewhere."""
+    spec = mujoco.MjSpec.from_file(str(scene))
+    model = spec.compile()
+    if model.nlight > 0 and any(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE):
+        return model
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    lowest = float(data.xpos[1:, 2].min()) if model.nbody > 1 else 0.0
+    if model.nlight == 0:
+        spec.worldbody.add_light(pos=[0, 0, lowest + 3], dir=[0, 0, -1])
+    if not any(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE):
+        # Drawn only (no collisions: the recording's joints are set, not simulated).
+        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.1], pos=[0, 0, lowest],
+                                rgba=[0.3, 0.3, 0.35, 1], contype=0, conaffinity=0)  # fmt: skip
+    return spec.compile()
 
 
 def _pil():
