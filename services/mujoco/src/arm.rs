@@ -28,6 +28,15 @@
 //! - **Teach** (`--teach`, also a `Hold`): gravity compensation and light damping only,
 //!   `tau = bias - c M dq`, so pushes move the arm.
 //!
+//! - **Switching** between the two (the first command after a hold, a hold after commands):
+//!   bumpless. The torque the arm got last period minus the new law's is added to the new
+//!   law and faded out linearly over [`SWITCH_TIME`], or longer if that difference is large
+//!   (at most [`SWITCH_RATE`]), so that the motors' torque changes within the rate limit
+//!   instead of stepping by the laws' difference: a few Nm at the clap's first command and at
+//!   its end, over the 1 Nm a period the rate limit allows; tens of Nm when the loop holds
+//!   the periods it overslept (`skillspring_joint_sim::control::integrate`) with the arm at
+//!   speed, where the hold's damping differs most from the command.
+//!
 //! Then the limits, each counted when it clamps: joint velocity limits and braking before the
 //! joint position limits (a joint's speed towards its stop at most `sqrt(2 b d)`, `d` the
 //! distance left before a margin), as a window on each joint's acceleration that brings its
@@ -81,6 +90,12 @@ pub const CONTROL_RANGES: [[f64; 2]; JOINTS] = {
 pub const AVOID_ZONE: f64 = 0.3;
 pub const AVOID_STIFFNESS: f64 = 400.0;
 pub const AVOID_DAMPING: f64 = 20.0;
+/// The fade from one law's torque to the other's when the drive switches between commanded
+/// and held (s).
+pub const SWITCH_TIME: f64 = 0.02;
+/// The fastest a switch's fade changes a joint's torque (Nm/s): half the rate limit, the
+/// other half left to the new law's own change.
+pub const SWITCH_RATE: f64 = MAX_TORQUE_RATE / 2.0;
 /// How fast a joint beyond its velocity window is brought back into it (s).
 pub const LIMIT_TIME: f64 = 0.01;
 
@@ -109,6 +124,13 @@ pub struct ArmControl {
     anchor: Option<Vec7>,
     /// Last period's Jacobian (for `dJ dq`).
     previous_jac: Option<Jac>,
+    /// Whether last period was commanded (a switch fades, [`SWITCH_TIME`]).
+    was_commanded: bool,
+    /// The torque to fade out since the last switch, the fade's duration and the time left
+    /// of it (s).
+    switch_offset: Vec7,
+    switch_time: f64,
+    switch_left: f64,
     pub figures: ArmFigures,
 }
 
@@ -137,6 +159,10 @@ impl ArmControl {
             previous: tau,
             anchor: None,
             previous_jac: None,
+            was_commanded: false,
+            switch_offset: Vec7::zeros(),
+            switch_time: SWITCH_TIME,
+            switch_left: 0.0,
             figures: ArmFigures {
                 min_joint_limit_margin_rad: f64::INFINITY,
                 ..Default::default()
@@ -162,7 +188,7 @@ impl ArmControl {
             None => Jac::zeros(),
         };
         self.previous_jac = Some(arm.jac);
-        let tau = match drive {
+        let law = match drive {
             Drive::Commanded(a) => {
                 self.anchor = None;
                 self.commanded(arm, &m_inv, &dj, a, wrist)
@@ -177,6 +203,20 @@ impl ArmControl {
                 let (k, c) = (damping * damping, 2.0 * damping);
                 arm.bias + arm.mass * ((anchor - arm.q) * k - arm.dq * c)
             }
+        };
+        let commanded = matches!(drive, Drive::Commanded(_));
+        if commanded != self.was_commanded {
+            self.was_commanded = commanded;
+            self.switch_offset = self.previous - law;
+            self.switch_time = SWITCH_TIME.max(self.switch_offset.amax() / SWITCH_RATE);
+            self.switch_left = self.switch_time;
+        }
+        let tau = if self.switch_left > 0.0 {
+            let tau = law + self.switch_offset * (self.switch_left / self.switch_time);
+            self.switch_left -= dt;
+            tau
+        } else {
+            law
         };
         self.limit(arm, &m_inv, tau, dt)
     }

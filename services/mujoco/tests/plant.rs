@@ -119,7 +119,7 @@ fn with_half_a_kilo_the_controller_does_not_know_the_hold_keeps_the_hand_within_
 fn a_commanded_acceleration_is_realised_at_the_hand() {
     let mut plant = arms([0.0; 2]);
     let a = [0.5, 0.3, -0.4];
-    // The first periods' torque steps are more than the rate limit allows (1 Nm a period).
+    // The first 20 periods fade from the hold's torque to the command's (arm::SWITCH_TIME).
     let start = run(&mut plant, [Drive::Commanded(a), HOLD], 20);
     println!("the first 20 periods: {start:?}");
     let v0 = plant.measured(0).velocity;
@@ -136,6 +136,27 @@ fn a_commanded_acceleration_is_realised_at_the_hand() {
     assert!(!seen.any(), "{seen:?}");
     // The held arm stayed put.
     assert!(plant.measured(1).velocity.iter().all(|v| v.abs() < 1e-3));
+}
+
+#[test]
+fn switching_between_holds_and_commands_fades_within_the_torque_rate_limit() {
+    let mut plant = arms([0.0; 2]);
+    // 2 m/s^2: a step of several Nm at the first command; then a hold at 0.1 m/s, where the
+    // hold's damping differs from the command by more again; then commands again. (Faster,
+    // the hold's own deceleration changes its torque faster than the rate limit.)
+    let command = Drive::Commanded([2.0, 1.0, -1.0]);
+    let mut seen = run(&mut plant, [HOLD; 2], 100);
+    seen |= run(&mut plant, [command, HOLD], 50);
+    let v = plant.measured(0).velocity;
+    let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    seen |= run(&mut plant, [HOLD; 2], 300);
+    seen |= run(&mut plant, [command, HOLD], 100);
+    let f = plant.figures()[0];
+    println!("held at {speed:.2} m/s; {seen:?}; {f:?}");
+    assert!(speed > 0.08, "{speed} m/s");
+    assert!(!seen.any(), "{seen:?}");
+    assert_eq!(f.limited_torque_rate, 0, "{f:?}");
+    assert!(f.max_torque_rate > 100.0, "{f:?}");
 }
 
 #[test]
