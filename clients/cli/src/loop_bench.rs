@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 
 use skillspring_model::rng::Rng;
 use skillspring_model::synthetic::{random_situation, reach_demos, ReachSituation, ReachTask};
+use skillspring_proto::files::{DemosFile, FrameOffset, Rows};
 use skillspring_proto::keys::{Keys, DEFAULT_PREFIX};
 use skillspring_proto::link::{encoding, payload};
 use skillspring_proto::wire::{unix_ns, ControlCommand, FramePose, ReproducerControl};
@@ -166,9 +167,10 @@ pub fn run(seconds: f64, arms: usize, robot: Plant, keep: Option<&Path>) -> Resu
         ],
         &dir.join("trainer.log"),
     )?;
-    train_reach(&dir, &endpoint)?;
+    let size = TaskSize::for_runs(robot);
+    train_reach(&dir, &endpoint, size)?;
 
-    let situation = random_situation(3, true, &mut Rng::seed(5));
+    let situation = size.situation(random_situation(3, true, &mut Rng::seed(5)));
     let plants = robot.runs();
     let mut runs = serde_json::Map::new();
     for &plant in plants {
@@ -236,18 +238,78 @@ fn bench_once(
     ))
 }
 
-/// Adds generated reach demos to the trainer (retrying while it starts) and trains skill
-/// `reach` on them, with this very `skill`.
-fn train_reach(dir: &Path, endpoint: &str) -> Result<(), CliError> {
+/// The reach task's size: as generated (reaches of 0.6-1 m) for point masses; for the Panda
+/// arms scaled down and moved in front of the right arm, so that both arms reach the goal
+/// without running into their joint limits (the generated reaches are longer than a Panda's
+/// workspace in front of it). A `--robot mujoco` run uses the arms' size for both plants: the
+/// same task side by side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct TaskSize {
+    scale: f64,
+    /// Where the situation's start frame is moved to (m); none: where it was generated.
+    start: Option<[f64; 3]>,
+}
+
+impl TaskSize {
+    fn for_runs(robot: Plant) -> TaskSize {
+        match robot {
+            Plant::JointSim => TaskSize {
+                scale: 1.0,
+                start: None,
+            },
+            // 0.24-0.4 m reaches from 0.3 m in front of the right shoulder's side; the left
+            // arm starts 0.3 m to its left (`spawn_loop`).
+            Plant::Mujoco => TaskSize {
+                scale: 0.4,
+                start: Some([0.3, -0.2, -0.1]),
+            },
+        }
+    }
+
+    fn demos(self, mut file: DemosFile) -> DemosFile {
+        let s = self.scale;
+        let scale_rows = |rows: &mut Rows| rows.iter_mut().flatten().for_each(|v| *v *= s);
+        for demo in &mut file.demos {
+            scale_rows(&mut demo.x);
+            demo.dx.as_mut().map(scale_rows);
+            demo.ddx.as_mut().map(scale_rows);
+            for frame in &mut demo.frames {
+                match &mut frame.b {
+                    FrameOffset::Constant(b) => b.iter_mut().for_each(|v| *v *= s),
+                    FrameOffset::Moving(rows) => scale_rows(rows),
+                }
+            }
+        }
+        file
+    }
+
+    fn situation(self, mut situation: ReachSituation) -> ReachSituation {
+        let origin = situation.start.b.clone();
+        let to = self
+            .start
+            .map_or(origin.clone(), |p| nalgebra::DVector::from_column_slice(&p));
+        for frame in [&mut situation.start, &mut situation.goal]
+            .into_iter()
+            .chain(situation.distractor.as_mut())
+        {
+            frame.b = &to + (&frame.b - &origin) * self.scale;
+        }
+        situation
+    }
+}
+
+/// Adds generated reach demos (sized by `size`) to the trainer (retrying while it starts) and
+/// trains skill `reach` on them, with this very `skill`.
+fn train_reach(dir: &Path, endpoint: &str, size: TaskSize) -> Result<(), CliError> {
     let me = std::env::current_exe().map_err(|e| CliError::Usage(e.to_string()))?;
     let demos = dir.join("reach.demos.json");
     write_json(
         &demos,
-        &reach_demos(&ReachTask {
+        &size.demos(reach_demos(&ReachTask {
             dim: 3,
             demos: 6,
             ..ReachTask::default()
-        }),
+        })),
     )?;
     let skill = |args: &[&str]| {
         Command::new(&me)
@@ -576,5 +638,37 @@ fn side_by_side(runs: &serde_json::Map<String, serde_json::Value>) {
             eprint!("{:>12}", cell(out.pointer(pointer)));
         }
         eprintln!();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_arms_task_is_the_generated_one_scaled_about_its_start_and_moved() {
+        let generated = random_situation(3, true, &mut Rng::seed(5));
+        let reach = (&generated.goal.b - &generated.start.b).norm();
+        assert!(reach > 0.6, "{reach}");
+        // Point masses: as generated.
+        let same = TaskSize::for_runs(Plant::JointSim).situation(generated.clone());
+        assert_eq!(same.goal.b, generated.goal.b);
+        let arms = TaskSize::for_runs(Plant::Mujoco);
+        let sized = arms.situation(generated.clone());
+        assert_eq!(sized.start.b.as_slice(), &[0.3, -0.2, -0.1]);
+        let scaled = (&sized.goal.b - &sized.start.b).norm();
+        assert!((scaled - 0.4 * reach).abs() < 1e-12, "{scaled} for {reach}");
+        // The frames keep their rotations; the demos scale with the situation.
+        assert_eq!(sized.goal.a, generated.goal.a);
+        let demos = reach_demos(&ReachTask::default());
+        let small = arms.demos(demos.clone());
+        let (x, x_small) = (&demos.demos[0].x, &small.demos[0].x);
+        assert!((x_small[7][1] - 0.4 * x[7][1]).abs() < 1e-15);
+        match (&demos.demos[0].frames[1].b, &small.demos[0].frames[1].b) {
+            (FrameOffset::Constant(b), FrameOffset::Constant(b_small)) => {
+                assert!((b_small[0] - 0.4 * b[0]).abs() < 1e-15)
+            }
+            (b, _) => panic!("a constant goal frame expected, got {b:?}"),
+        }
     }
 }

@@ -108,9 +108,10 @@ enum Command {
         /// The joint side: joint-sim (point masses), or mujoco: then the benchmark runs twice,
         /// one run after the other with the same trainer and model, first on joint-sim, then on
         /// skillspring-mujoco (two Franka Panda arms), and the JSON holds both runs by plant
-        /// name, with a table of both on stderr. The task is the same on both: reaches of up
-        /// to 1 m, some beyond a Panda's, which then runs into its limits (each clamped period
-        /// counted in the JSON: `joint_limited_periods`, the arms' figures under `mujoco`).
+        /// name, with a table of both on stderr. The task is the same on both, sized for the
+        /// arms: the generated reaches (0.6-1 m, beyond a Panda's workspace in front of it)
+        /// scaled by 0.4 and moved in front of the right arm (a clamped period is counted in
+        /// the JSON: `joint_limited_periods`, the arms' figures under `mujoco`).
         #[arg(long, value_enum, default_value_t = loop_bench::Plant::JointSim)]
         robot: loop_bench::Plant,
         /// Keep the processes' logs and statistics in this folder (with --robot mujoco, each
