@@ -16,19 +16,19 @@
 //! Frames are bound `fixed:` (never `stream`), so no frame pose is ever sent.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, decode_payload, encoding};
+use skillspring_proto::link::{ask, decode_payload};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::*;
 use skillspring_proto::TrainingSettings;
 use skillspring_test_support::models::{jump_model, model_message};
-use skillspring_test_support::session::{client, control_request, listening_session, serial};
-use skillspring_test_support::shm::{holding, iox_config, node, state_subscriber};
+use skillspring_test_support::session::{
+    client, control_request, listening_session, serial, serve_model,
+};
+use skillspring_test_support::shm::{holding, StateLog};
 use skillspring_test_support::trainer::*;
 use skillspring_test_support::*;
 
@@ -133,97 +133,6 @@ fn start_reproducer(
         &dir.join("reproducer.log"),
         "info",
     )
-}
-
-/// Every state the joint side publishes that a polling subscriber of the test's own catches
-/// (iceoryx2's subscriber buffer is small: a state missed shows as a gap in `seq`).
-struct StateLog {
-    states: Arc<Mutex<Vec<RobotState>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl StateLog {
-    fn start(iox_prefix: &str, robot: &str) -> StateLog {
-        let states = Arc::new(Mutex::new(Vec::new()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (prefix, robot) = (iox_prefix.to_string(), robot.to_string());
-        let (st, sp) = (Arc::clone(&states), Arc::clone(&stop));
-        let thread = std::thread::spawn(move || {
-            let node = node(&iox_config(&prefix));
-            let sub = state_subscriber(&node, &robot);
-            while !sp.load(Ordering::Relaxed) {
-                let mut got = false;
-                while let Ok(Some(sample)) = sub.receive() {
-                    st.lock().unwrap().push(*sample);
-                    got = true;
-                }
-                if !got {
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-            }
-        });
-        StateLog {
-            states,
-            stop,
-            thread: Some(thread),
-        }
-    }
-
-    fn len(&self) -> usize {
-        self.states.lock().unwrap().len()
-    }
-
-    fn newest(&self) -> Option<RobotState> {
-        self.states.lock().unwrap().last().copied()
-    }
-
-    /// The states caught from index `from` on.
-    fn since(&self, from: usize) -> Vec<RobotState> {
-        self.states.lock().unwrap()[from..].to_vec()
-    }
-
-    /// Waits until `pred` holds for a newly caught state, or panics after `timeout`.
-    async fn until(
-        &self,
-        what: &str,
-        timeout: Duration,
-        pred: impl Fn(&RobotState) -> bool,
-    ) -> RobotState {
-        let deadline = Instant::now() + timeout;
-        let mut seen = 0;
-        loop {
-            let fresh = {
-                let states = self.states.lock().unwrap();
-                let hit = states[seen..].iter().find(|s| pred(s)).copied();
-                seen = states.len();
-                hit
-            };
-            if let Some(st) = fresh {
-                return st;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{what}: not within {timeout:?}; newest state {:?}",
-                self.newest().map(|s| (
-                    s.seq,
-                    s.flags,
-                    s.effectors[0].position,
-                    s.effectors[0].velocity
-                ))
-            );
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
-    }
-}
-
-impl Drop for StateLog {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
 }
 
 fn norm(v: &[f64]) -> f64 {
@@ -531,21 +440,7 @@ async fn an_attractor_jump_through_a_model_is_clamped_counted_and_flagged_by_joi
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let session = listening_session(&endpoint).await;
     let model = jump_model_message(skill, jump);
-    let model_bytes = encode(&model);
-    let handle = tokio::runtime::Handle::current();
-    let queryable = session
-        .declare_queryable(keys.model(skill))
-        .callback(move |query| {
-            let bytes = model_bytes.clone();
-            handle.spawn(async move {
-                let _ = query
-                    .reply(query.key_expr().clone(), bytes)
-                    .encoding(encoding::<ModelMessage>())
-                    .await;
-            });
-        })
-        .await
-        .unwrap();
+    let queryable = serve_model(&session, &keys, &model).await;
     let telemetry = session
         .declare_subscriber(keys.telemetry(robot))
         .with(zenoh::handlers::FifoChannel::new(4096))

@@ -16,18 +16,15 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command as Run;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::encoding;
 use skillspring_proto::shm::*;
-use skillspring_proto::wire::{encode, ModelMessage};
+use skillspring_proto::wire::ModelMessage;
 use skillspring_proto::{InputKind, InputSpec, ModelFile, ModelInfo, TrainingSettings};
 use skillspring_test_support::models::model_message;
-use skillspring_test_support::session::{listening_session, serial};
-use skillspring_test_support::shm::{iox_config, node, state_subscriber};
+use skillspring_test_support::session::{listening_session, serial, serve_model};
+use skillspring_test_support::shm::{iox_config, node, state_subscriber, Answer, StateLog};
 use skillspring_test_support::*;
 
 const T: Duration = Duration::from_secs(10);
@@ -257,207 +254,45 @@ fn reach_model(skill: &str, delta: [f64; 3]) -> ModelMessage {
     model_message(skill, 1, &file)
 }
 
-/// Serves `model` on its model key from the test's `session` (the reproducers' latest-model
-/// query): no trainer.
-async fn serve_model(
-    session: &zenoh::Session,
-    keys: &Keys,
-    model: &ModelMessage,
-) -> zenoh::query::Queryable<()> {
-    let bytes = encode(model);
-    let handle = tokio::runtime::Handle::current();
-    session
-        .declare_queryable(keys.model(&model.skill))
-        .callback(move |query| {
-            let bytes = bytes.clone();
-            handle.spawn(async move {
-                let _ = query
-                    .reply(query.key_expr().clone(), bytes)
-                    .encoding(encoding::<ModelMessage>())
-                    .await;
-            });
-        })
-        .await
-        .expect("the model queryable")
-}
-
-/// Every state the joint side publishes that a polling subscriber of the test's own catches
-/// (a state missed shows as a gap in `seq`), and every command it sees on the two arms' boards
-/// (read at each poll: one missed shows as a gap in `state_seq`).
-struct StateLog {
-    states: Arc<Mutex<Vec<RobotState>>>,
-    answers: Arc<Mutex<Vec<Answer>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-/// A command seen on an arm's board: the state it answered, when it was sent.
-#[derive(Debug, Clone, Copy)]
-struct Answer {
-    effector: usize,
-    state_seq: u64,
-    sent_ns: u64,
-}
-
-impl StateLog {
-    fn start(iox_prefix: &str, robot: &str) -> StateLog {
-        let states = Arc::new(Mutex::new(Vec::new()));
-        let answers = Arc::new(Mutex::new(Vec::new()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (prefix, robot) = (iox_prefix.to_string(), robot.to_string());
-        let (st, an, sp) = (Arc::clone(&states), Arc::clone(&answers), Arc::clone(&stop));
-        let thread = std::thread::spawn(move || {
-            let node = node(&iox_config(&prefix));
-            let sub = state_subscriber(&node, &robot);
-            // The boards' readers, once the joint side is up (its first state).
-            let mut boards = Vec::new();
-            let mut last = [(0, 0); 2];
-            while !sp.load(Ordering::Relaxed) {
-                let mut got = false;
-                while let Ok(Some(sample)) = sub.receive() {
-                    st.lock().unwrap().push(*sample);
-                    got = true;
-                }
-                if got && boards.is_empty() {
-                    for e in 0..2 {
-                        let board = command_board(&node, &robot, e).expect("a command board");
-                        let reader = board.reader_builder().create().expect("a board reader");
-                        let entries = command_entries(&reader).expect("the command entries");
-                        boards.push((entries, reader, board));
-                    }
-                }
-                for (e, (entries, _, _)) in boards.iter().enumerate() {
-                    let c = newest_command(entries);
-                    if c.sent_ns != 0 && (c.seq, c.sent_ns) != last[e] {
-                        last[e] = (c.seq, c.sent_ns);
-                        an.lock().unwrap().push(Answer {
-                            effector: e,
-                            state_seq: c.state_seq,
-                            sent_ns: c.sent_ns,
-                        });
-                    }
-                }
-                if !got {
-                    std::thread::sleep(Duration::from_micros(200));
-                }
+/// The first state after `after` from which effector `e` is held and slower than
+/// [`REST_SPEED`] for [`REST_FOR`] on: at rest (a hand that turns back passes that speed
+/// for a moment only). Waits for it up to `timeout`, or panics.
+async fn rest(
+    log: &StateLog,
+    e: usize,
+    after: u64,
+    timeout: Duration,
+    joint: &mut Process,
+) -> RobotState {
+    let deadline = Instant::now() + timeout;
+    let span = REST_FOR.as_nanos() as u64;
+    loop {
+        let states = log.all();
+        let end = states.last().map_or(0, |s| s.timestamp_ns);
+        let mut run_start: Option<&RobotState> = None;
+        for s in states.iter().filter(|s| s.seq > after) {
+            if !held(s, e) || speed(s, e) >= REST_SPEED {
+                run_start = None;
+                continue;
             }
-        });
-        StateLog {
-            states,
-            answers,
-            stop,
-            thread: Some(thread),
+            let first = *run_start.get_or_insert(s);
+            if s.timestamp_ns >= first.timestamp_ns + span {
+                return *first;
+            }
         }
-    }
-
-    /// The commands seen on effector `e`'s board.
-    fn answers(&self, e: usize) -> Vec<Answer> {
-        let answers = self.answers.lock().unwrap();
-        answers
-            .iter()
-            .filter(|a| a.effector == e)
-            .copied()
-            .collect()
-    }
-
-    fn all(&self) -> Vec<RobotState> {
-        self.states.lock().unwrap().clone()
-    }
-
-    fn newest(&self) -> Option<RobotState> {
-        self.states.lock().unwrap().last().copied()
-    }
-
-    /// Waits until `pred` holds for a newly caught state, or panics after `timeout`.
-    async fn until(
-        &self,
-        what: &str,
-        timeout: Duration,
-        joint: &mut Process,
-        pred: impl Fn(&RobotState) -> bool,
-    ) -> RobotState {
-        let deadline = Instant::now() + timeout;
-        let mut seen = 0;
-        loop {
-            let fresh = {
-                let states = self.states.lock().unwrap();
-                let hit = states[seen..].iter().find(|s| pred(s)).copied();
-                seen = states.len();
-                hit
-            };
-            if let Some(st) = fresh {
-                return st;
-            }
-            if let Some(status) = joint.exited() {
-                panic!(
-                    "{what}: {} exited ({status})\n{}",
-                    joint.name,
-                    joint.log_tail()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{what}: not within {timeout:?}; newest state {:?}\n--- {}\n{}",
-                self.newest()
-                    .map(|s| (s.seq, s.flags, s.effectors[..2].to_vec())),
+        if let Some(status) = joint.exited() {
+            panic!(
+                "hand {e} at rest: {} exited ({status})\n{}",
                 joint.name,
                 joint.log_tail()
             );
-            tokio::time::sleep(Duration::from_millis(2)).await;
         }
-    }
-}
-
-impl StateLog {
-    /// The first state after `after` from which effector `e` is held and slower than
-    /// [`REST_SPEED`] for [`REST_FOR`] on: at rest (a hand that turns back passes that speed
-    /// for a moment only). Waits for it up to `timeout`, or panics.
-    async fn rest(
-        &self,
-        e: usize,
-        after: u64,
-        timeout: Duration,
-        joint: &mut Process,
-    ) -> RobotState {
-        let deadline = Instant::now() + timeout;
-        let span = REST_FOR.as_nanos() as u64;
-        loop {
-            let states = self.all();
-            let end = states.last().map_or(0, |s| s.timestamp_ns);
-            let mut run_start: Option<&RobotState> = None;
-            for s in states.iter().filter(|s| s.seq > after) {
-                if !held(s, e) || speed(s, e) >= REST_SPEED {
-                    run_start = None;
-                    continue;
-                }
-                let first = *run_start.get_or_insert(s);
-                if s.timestamp_ns >= first.timestamp_ns + span {
-                    return *first;
-                }
-            }
-            if let Some(status) = joint.exited() {
-                panic!(
-                    "hand {e} at rest: {} exited ({status})\n{}",
-                    joint.name,
-                    joint.log_tail()
-                );
-            }
-            assert!(
-                Instant::now() < deadline,
-                "hand {e} not at rest within {timeout:?} (states up to {end} ns): {:?}",
-                states.last()
-            );
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
-}
-
-impl Drop for StateLog {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        assert!(
+            Instant::now() < deadline,
+            "hand {e} not at rest within {timeout:?} (states up to {end} ns): {:?}",
+            states.last()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -574,9 +409,9 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
 
     // The default watchdog of 3 states: the hold within 3 periods is the contract's.
     let mut joint = start_mujoco(&dir, robot, &iox_prefix, HOLD_PERIODS, extra);
-    let log = StateLog::start(&iox_prefix, robot);
+    let log = StateLog::with_boards(&iox_prefix, robot, 2);
     let first = log
-        .until("a first state", Duration::from_secs(60), &mut joint, |_| {
+        .until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
             true
         })
         .await;
@@ -604,7 +439,7 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
     let entries = command_entries(&reader).expect("the command entries");
 
     let driven = log
-        .until(
+        .until_alive(
             "both arms driven",
             Duration::from_secs(20),
             &mut joint,
@@ -613,7 +448,7 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
         .await;
     println!("both arms driven from state {}", driven.seq);
     let fast = log
-        .until(
+        .until_alive(
             "the right hand moves fast enough to be killed",
             Duration::from_secs(5),
             &mut joint,
@@ -638,14 +473,14 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
 
     // Observe until the killed hand has rested 2 s and the other one reached its goal.
     let observed = Instant::now();
-    let rest = log.rest(killed_arm, last.state_seq, T, &mut joint).await;
+    let rest = rest(&log, killed_arm, last.state_seq, T, &mut joint).await;
     let rested_2s = rest.timestamp_ns + 2_000_000_000;
-    log.until("2 s of rest", T, &mut joint, |s| {
+    log.until_alive("2 s of rest", T, &mut joint, |s| {
         s.timestamp_ns >= rested_2s
     })
     .await;
     let goal = GOALS[other_arm];
-    log.until("the other arm reaches its goal", T, &mut joint, |s| {
+    log.until_alive("the other arm reaches its goal", T, &mut joint, |s| {
         distance(&position(s, other_arm), &goal) < 0.03 && speed(s, other_arm) < 0.02
     })
     .await;
@@ -940,8 +775,8 @@ async fn a_nan_command_is_refused_counted_and_that_arm_holds_while_the_other_is_
     // command also drops the last good one: the arm holds at once, not after the watchdog.
     let watchdog = 20;
     let mut joint = start_mujoco(&dir, robot, &iox_prefix, watchdog, &[]);
-    let log = StateLog::start(&iox_prefix, robot);
-    log.until("a first state", Duration::from_secs(60), &mut joint, |_| {
+    let log = StateLog::with_boards(&iox_prefix, robot, 2);
+    log.until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
         true
     })
     .await;

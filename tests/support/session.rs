@@ -1,11 +1,14 @@
 //! The test's own zenoh sessions (peer mode; `Endpoints` keeps multicast scouting off, so only
-//! the loopback links named here exist), and its control queries to a reproducer.
+//! the loopback links named here exist), its control queries to a reproducer, and a model
+//! served without a trainer.
 
 use std::time::Duration;
 
 use skillspring_proto::keys::Keys;
-use skillspring_proto::link::{ask, decode_payload, Endpoints, LinkError};
-use skillspring_proto::wire::{ControlCommand, Message, ReproducerControl, ReproducerStatus};
+use skillspring_proto::link::{ask, decode_payload, encoding, Endpoints, LinkError};
+use skillspring_proto::wire::{
+    encode, ControlCommand, Message, ModelMessage, ReproducerControl, ReproducerStatus,
+};
 use zenoh::handlers::RingChannelHandler;
 use zenoh::sample::Sample;
 
@@ -97,4 +100,28 @@ pub async fn next_decoded<M: Message>(
 pub async fn serial() -> tokio::sync::MutexGuard<'static, ()> {
     static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
     SERIAL.lock().await
+}
+
+/// Answers the reproducers' ask for the latest model of `model.skill` with `model` (no
+/// trainer needed), until the queryable is dropped.
+pub async fn serve_model(
+    session: &zenoh::Session,
+    keys: &Keys,
+    model: &ModelMessage,
+) -> zenoh::query::Queryable<()> {
+    let bytes = encode(model);
+    let handle = tokio::runtime::Handle::current();
+    session
+        .declare_queryable(keys.model(&model.skill))
+        .callback(move |query| {
+            let bytes = bytes.clone();
+            handle.spawn(async move {
+                let _ = query
+                    .reply(query.key_expr().clone(), bytes)
+                    .encoding(encoding::<ModelMessage>())
+                    .await;
+            });
+        })
+        .await
+        .expect("the model queryable")
 }
