@@ -18,6 +18,14 @@
 //!   hand's task (position and rotation, with its 6 x 6 operational inertia), so that it
 //!   disturbs neither, `tau_posture = M (k_n (q0 - q) - d_n dq)`. `dJp dq` is `Jp`'s change over the last
 //!   period times `dq`.
+//! - **Apparent mass** (`--apparent-mass KG`, off by default): the force also shapes the
+//!   hand's response to external forces, `F = Lambda (a - dJp dq) + (Lambda / m_d - I) F_ext`,
+//!   so that a push moves the hand as it would a point mass `m_d` (joint-sim's) rather than
+//!   the arm's own `Lambda`. `F_ext` is estimated, as Franka's FCI does from its joint torque
+//!   sensors, from the joint torque residual of the controller's own model,
+//!   `tau_ext = M ddq + bias - tau` (`ddq` over the last period, `tau` the torque applied
+//!   then), taken to the hand with the dynamically consistent inverse, `Jbar^T tau_ext`, and
+//!   low-passed ([`EXTERNAL_FILTER`]); it never reads the simulation's applied forces.
 //! - **Hold** (watchdog, `COMMAND_HOLD`, start-up, a faulted plant): gravity compensation and
 //!   a critically damped joint spring to where the hold began,
 //!   `tau = bias + M (D^2 (q_h - q) - 2 D dq)`, `D` the hold damping (1/s) as the spring's
@@ -96,6 +104,8 @@ pub const SWITCH_TIME: f64 = 0.02;
 /// The fastest a switch's fade changes a joint's torque (Nm/s): half the rate limit, the
 /// other half left to the new law's own change.
 pub const SWITCH_RATE: f64 = MAX_TORQUE_RATE / 2.0;
+/// The time constant of the external force estimate's low-pass (s).
+pub const EXTERNAL_FILTER: f64 = 0.01;
 /// How fast a joint beyond its velocity window is brought back into it (s).
 pub const LIMIT_TIME: f64 = 0.01;
 
@@ -118,6 +128,11 @@ pub struct ArmControl {
     pub posture: Vec7,
     /// Teach mode: holds are gravity compensation and light damping only.
     pub teach: bool,
+    /// The hand's apparent mass to external forces (kg); `None`: `Lambda`'s own.
+    pub apparent_mass: Option<f64>,
+    /// The external force at the hand, estimated (N), and last period's joint velocities.
+    external: Vector3<f64>,
+    previous_dq: Option<Vec7>,
     /// The torque applied last period (the rate limit's reference).
     pub previous: Vec7,
     /// Where the current hold began; `None` while commanded.
@@ -156,6 +171,9 @@ impl ArmControl {
         ArmControl {
             posture,
             teach,
+            apparent_mass: None,
+            external: Vector3::zeros(),
+            previous_dq: None,
             previous: tau,
             anchor: None,
             previous_jac: None,
@@ -188,6 +206,9 @@ impl ArmControl {
             None => Jac::zeros(),
         };
         self.previous_jac = Some(arm.jac);
+        if self.apparent_mass.is_some() {
+            self.estimate_external(arm, &m_inv, dt);
+        }
         let law = match drive {
             Drive::Commanded(a) => {
                 self.anchor = None;
@@ -233,7 +254,10 @@ impl ArmControl {
         let jr = arm.jac.fixed_rows::<3>(3).into_owned();
         let lambda = operational_inertia(&(jp * m_inv * jp.transpose()));
         let djdq = dj.fixed_rows::<3>(0) * arm.dq;
-        let force = lambda * (Vector3::from(a) - djdq);
+        let mut force = lambda * (Vector3::from(a) - djdq);
+        if let Some(m_d) = self.apparent_mass {
+            force += (lambda / m_d - SMatrix::<f64, 3, 3>::identity()) * self.external;
+        }
         // The position task's dynamically consistent nullspace, N = I - Jbar Jp with
         // Jbar = M^-1 Jp^T Lambda, and the wrist's Jacobian within it.
         let jbar = m_inv * jp.transpose() * lambda;
@@ -255,6 +279,21 @@ impl ArmControl {
         let avoid = arm.mass * limit_repulsion(&arm.q, &arm.dq);
         let avoid = avoid - jp.transpose() * (jbar.transpose() * avoid);
         jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + arm.bias
+    }
+
+    /// The external force at the hand from the joint torque residual over the last period
+    /// (the module's doc), low-passed.
+    fn estimate_external(&mut self, arm: &ArmModel, m_inv: &Mat7, dt: f64) {
+        let Some(previous_dq) = self.previous_dq.replace(arm.dq) else {
+            return;
+        };
+        let residual = arm.mass * (arm.dq - previous_dq) / dt + arm.bias - self.previous;
+        let jp = arm.jac.fixed_rows::<3>(0).into_owned();
+        let lambda = operational_inertia(&(jp * m_inv * jp.transpose()));
+        let at_hand = lambda * jp * m_inv * residual;
+        if at_hand.iter().all(|f| f.is_finite()) {
+            self.external += (at_hand - self.external) * (dt / (EXTERNAL_FILTER + dt));
+        }
     }
 
     /// The joint limits, the torque limits and the torque rate, in that order (the rate last:

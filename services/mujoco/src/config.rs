@@ -56,6 +56,11 @@ pub struct ArmArgs {
     /// Moves both bases by X,Y,Z (m) from their default position.
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "0,0,0")]
     pub base_offset: [f64; 3],
+    /// The hands' apparent mass to pushes (kg): the command's force also makes an external
+    /// force, estimated from the joint torque residual, move the hand as it would this mass
+    /// (joint-sim's point mass is 1 kg). Default off: the arm's own operational-space inertia.
+    #[arg(long, value_name = "KG")]
+    pub apparent_mass: Option<f64>,
     /// Record the joint positions at 50 Hz to FILE (JSON lines), and the scene as MJCF beside
     /// it (FILE.scene.xml), for rendering afterwards.
     #[arg(long, value_name = "FILE")]
@@ -117,6 +122,8 @@ pub enum ArmsConfigError {
     Payload(f64),
     #[error("--payload-effector must be 0 or 1, got {0}")]
     PayloadEffector(usize),
+    #[error("--apparent-mass must be a finite number of kg from 0.1 to 100, got {0}")]
+    ApparentMass(f64),
 }
 
 /// Joint-sim's settings and the arms', checked. Finding the assets runs Python: done here,
@@ -149,6 +156,9 @@ pub fn arms_config(
     if !(0.0..=3.0).contains(&arms.payload) {
         return Err(ArmsConfigError::Payload(arms.payload));
     }
+    if let Some(m) = arms.apparent_mass.filter(|m| !(0.1..=100.0).contains(m)) {
+        return Err(ArmsConfigError::ApparentMass(m));
+    }
     let payload = match arms.payload_effector {
         None => [arms.payload; 2],
         Some(e) if e < 2 => {
@@ -172,6 +182,7 @@ pub fn arms_config(
         orientation,
         teach: s.teach_damping.is_some(),
         hold_damping: s.hold_damping,
+        apparent_mass: arms.apparent_mass,
         dt: s.period.as_secs_f64(),
     })
 }
@@ -218,5 +229,9 @@ mod tests {
         let (s, arms, given) = settings(args);
         let e = arms_config(&s.unwrap(), &arms, given).unwrap_err();
         assert!(e.to_string().contains("--payload-effector"), "{e}");
+        let args = parse_from(["skillspring-mujoco", "--apparent-mass", "0"]).unwrap();
+        let (s, arms, given) = settings(args);
+        let e = arms_config(&s.unwrap(), &arms, given).unwrap_err();
+        assert!(e.to_string().contains("--apparent-mass"), "{e}");
     }
 }

@@ -38,6 +38,9 @@ pub struct ArmsConfig {
     pub teach: bool,
     /// The hold's damping (1/s, `--hold-damping`) for an arm the robot does not drive.
     pub hold_damping: f64,
+    /// The hands' apparent mass to external forces (kg, `--apparent-mass`); `None`: the
+    /// arm's own operational-space inertia (`arm.rs`).
+    pub apparent_mass: Option<f64>,
     /// The loop's period (s): must be the model's timestep.
     pub dt: f64,
 }
@@ -229,6 +232,7 @@ impl MujocoArms {
         for e in 0..2 {
             let m = &plant.models[e];
             plant.control[e] = ArmControl::new(m.q, m.bias, config.teach);
+            plant.control[e].apparent_mass = config.apparent_mass;
             if config.orientation[e].is_none() {
                 plant.own_wrist[e] = Some(m.orientation);
             }

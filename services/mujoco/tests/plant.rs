@@ -22,6 +22,7 @@ fn config(payload: [f64; 2]) -> ArmsConfig {
         orientation: [None, None],
         teach: false,
         hold_damping: 20.0,
+        apparent_mass: None,
         dt: DT,
     }
 }
@@ -157,6 +158,37 @@ fn switching_between_holds_and_commands_fades_within_the_torque_rate_limit() {
     assert!(!seen.any(), "{seen:?}");
     assert_eq!(f.limited_torque_rate, 0, "{f:?}");
     assert!(f.max_torque_rate > 100.0, "{f:?}");
+}
+
+/// The hand's speed along the push after 4 N along +y for 0.1 s, commanded to no
+/// acceleration, with the apparent mass `mass` (None: the arm's own inertia).
+fn push_response(mass: Option<f64>) -> f64 {
+    let mut c = config([0.0; 2]);
+    c.apparent_mass = mass;
+    let mut plant = MujocoArms::new(&c).unwrap();
+    let drives = [Drive::Commanded([0.0; 3]), HOLD];
+    let wrists = [[0.0, 0.0, 0.0, 1.0]; 2];
+    run(&mut plant, drives, 50);
+    let v0 = plant.measured(0).velocity[1];
+    for _ in 0..100 {
+        plant.step(PeriodInput {
+            drives: &drives,
+            forces: &[[0.0, 4.0, 0.0], [0.0; 3]],
+            wrists: &wrists,
+            dt: DT,
+        });
+    }
+    plant.measured(0).velocity[1] - v0
+}
+
+#[test]
+fn with_an_apparent_mass_of_1_kg_a_push_moves_the_hand_as_it_would_1_kg() {
+    // 4 N on 1 kg for 0.1 s: 0.4 m/s.
+    let shaped = push_response(Some(1.0));
+    let own = push_response(None);
+    println!("after 4 N for 0.1 s: {shaped:.3} m/s at 1 kg apparent, {own:.3} m/s with the arm's own inertia");
+    assert!((shaped - 0.4).abs() < 0.06, "{shaped} m/s");
+    assert!(own < 0.25, "{own} m/s");
 }
 
 #[test]

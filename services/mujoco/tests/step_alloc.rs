@@ -55,6 +55,7 @@ fn a_period_of_the_arms_allocates_nothing() {
         orientation: [None, Some([0.0, 0.0, 0.0, 1.0])],
         teach: false,
         hold_damping: 20.0,
+        apparent_mass: Some(1.0),
         dt: 1e-3,
     })
     .unwrap();
