@@ -90,3 +90,25 @@ def test_clapping_live_the_free_hand_follows_the_pushed_one(tmp_path):
     f = figures(out, "clap push")
     assert f["pushed_mm"] > 80, f
     assert 0.7 < f["ratio"] < 1.0, f
+
+
+# On the MuJoCo arms (docs/mujoco.md), measured: 33.6 / 34.2 mm from the plans (median), no
+# period clamped; pushed with the example's apparent mass of 1 kg, the pushed hand 128 mm out
+# and the free one 0.85 of it (43 mm on the arms' own inertia). The bounds are issue 24's.
+def test_clapping_live_on_the_mujoco_arms_the_free_hand_follows_the_pushed_one(tmp_path):
+    if not (BIN / "skillspring-mujoco").is_file():
+        reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    out = run("clap", tmp_path, "--live", "--push", "--robot", "mujoco",
+              pictures=("clap-live-mujoco.png", "clap-push-mujoco.png"))  # fmt: skip
+    for arm, f in figures(out, "clap live").items():
+        assert f["samples"] > 300 and f["to_plan_mm"]["median"] < 40, (arm, f)
+    joint = figures(out, "clap live joint side")
+    assert joint["plant"] == "mujoco" and joint["limited"]["periods"] == 0, joint
+    for arm, a in joint["arms"].items():
+        assert a["max_torque_ratio"] < 1 and a["min_joint_limit_margin_rad"] > 0, (arm, a)
+    f = figures(out, "clap push")
+    assert f["pushed_mm"] > 60, f
+    assert 0.6 < f["ratio"] < 1.0, f

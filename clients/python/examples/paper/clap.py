@@ -27,7 +27,12 @@ the same push, each arm trained through the trainer and driven by its own reprod
 figures are clap-live-mujoco.png and clap-push-mujoco.png, the joint positions of each run
 clap-mujoco.record.jsonl and clap-push-mujoco.record.jsonl (to render afterwards), and `clap
 live joint side` and `clap push joint side` say what each run's arms met: the periods clamped
-by each limit, each arm's largest |torque| / limit and smallest joint-limit margin.
+by each limit, each arm's largest |torque| / limit and smallest joint-limit margin. With
+--push, both MuJoCo runs give the arms an apparent mass of 1 kg for outside forces
+(--apparent-mass KG, default APPARENT_MASS; skillspring-mujoco's flag of the same name): the
+compliant hand of the paper's humanoid and of joint-sim's 1 kg point mass. With their own
+inertia (--apparent-mass 0: about 3 kg at the hand along the push) the pushed hand ends about
+44 mm out instead of 128 (docs/mujoco.md).
 """
 
 from __future__ import annotations
@@ -41,6 +46,9 @@ import numpy as np
 # from the right hand) with 4 N, held for 1 s.
 PUSH = (0.5, "left", (0.0, 4.0, 0.0), 1.0)
 LATERAL = 1  # y, the robot's left: the axis the hands clap along
+# The MuJoCo arms' apparent mass (kg) for outside forces in the pushed comparison: joint-sim's
+# point mass.
+APPARENT_MASS = 1.0
 
 
 def figures(arms: dict) -> dict:
@@ -55,7 +63,18 @@ def figures(arms: dict) -> dict:
 
 def options(p):
     p.add_argument("--push", action="store_true", help="with --live, also the Fig. 6 run: a push of one hand")
-    return lambda args: "--push needs --live" if args.push and not args.live else None
+    p.add_argument("--apparent-mass", type=float, default=APPARENT_MASS, metavar="KG",
+                   help=f"with --push --robot mujoco, the arms' apparent mass for outside forces in both runs "
+                        f"(default {APPARENT_MASS:g}, joint-sim's point mass; 0: the arms' own inertia)")  # fmt: skip
+
+    def check(args):
+        if args.push and not args.live:
+            return "--push needs --live"
+        if not (args.apparent_mass == 0 or 0.1 <= args.apparent_mass <= 100):
+            return f"--apparent-mass must be 0 or 0.1 to 100 kg, got {args.apparent_mass:g}"
+        return None
+
+    return check
 
 
 def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
@@ -64,6 +83,8 @@ def live(task: str, args, arms: dict, run) -> tuple[dict, list]:
     the free hand's as a share of the pushed hand's."""
     plan = arms["right"]["plan"]
     seconds = plan.t[-1] - plan.t[0] + 1.0
+    if args.push and args.robot == "mujoco" and args.apparent_mass > 0:
+        args.joint_arg.append(f"--apparent-mass={args.apparent_mass:g}")  # both runs: the same arms
     free = run(seconds)
     lines = {"clap live": common.follow_figures(arms, free), "clap live joint side": free.joint}
     pictures = [common.live_figure(common.picture(args, "clap-live"), arms, free)]
