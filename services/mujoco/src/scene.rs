@@ -155,7 +155,9 @@ pub fn find_assets(flag: Option<&Path>) -> Result<PathBuf, SceneError> {
 pub fn find_assets_with(flag: Option<&Path>, pythons: &[&Path]) -> Result<PathBuf, SceneError> {
     let check = |dir: PathBuf, how: &str| -> Result<PathBuf, String> {
         if dir.join("chain.xml").is_file() && dir.join("assets.xml").is_file() {
-            Ok(dir)
+            // Absolute: MuJoCo resolves the included files and meshes against it, from
+            // wherever the model's own directory is.
+            std::fs::canonicalize(&dir).map_err(|e| format!("{how}: {}: {e}", dir.display()))
         } else {
             Err(format!(
                 "{how}: {} has no chain.xml and assets.xml",
@@ -387,6 +389,31 @@ mod tests {
 
     pub fn assets() -> PathBuf {
         crate::scene::test_assets()
+    }
+
+    #[test]
+    fn a_relative_assets_directory_is_made_absolute_and_the_scene_builds_from_it() {
+        let absolute = assets();
+        let here = std::env::current_dir().unwrap();
+        let relative = absolute
+            .strip_prefix(&here)
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|_| {
+                // Up to the root, then down: relative whatever the current directory.
+                let ups = here.components().count() - 1;
+                let mut p = PathBuf::new();
+                (0..ups).for_each(|_| p.push(".."));
+                p.join(absolute.strip_prefix("/").unwrap())
+            });
+        assert!(relative.is_relative(), "{}", relative.display());
+        let found = find_assets_with(Some(&relative), &[]).unwrap();
+        assert_eq!(found, std::fs::canonicalize(&absolute).unwrap());
+        build(&SceneConfig {
+            assets: found,
+            base_offset: [0.0; 3],
+            payload: [0.0, 0.0],
+        })
+        .unwrap();
     }
 
     #[test]
