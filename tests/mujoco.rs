@@ -21,8 +21,7 @@ use std::time::{Duration, Instant};
 use skillspring_proto::keys::Keys;
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::ModelMessage;
-use skillspring_proto::{InputKind, InputSpec, ModelFile, ModelInfo, TrainingSettings};
-use skillspring_test_support::models::model_message;
+use skillspring_test_support::models::{model_message, time_model};
 use skillspring_test_support::session::{listening_session, serial, serve_model};
 use skillspring_test_support::shm::{iox_config, node, state_subscriber, Answer, StateLog};
 use skillspring_test_support::*;
@@ -205,51 +204,15 @@ const REACH_SECONDS: f64 = 2.0;
 fn reach_model(skill: &str, delta: [f64; 3]) -> ModelMessage {
     let (kp, time_var, space_var, spacing) = (100.0, 0.06f64.powi(2), 1e-5, 0.1);
     let steps = (REACH_SECONDS / spacing).round() as usize;
-    let component = |k: usize| {
-        let t = k as f64 * spacing;
-        let r = t / REACH_SECONDS;
-        let s = 10.0 * r.powi(3) - 15.0 * r.powi(4) + 6.0 * r.powi(5);
-        let mu = vec![vec![t, s * delta[0], s * delta[1], s * delta[2]]];
-        let sigma = vec![(0..4)
-            .map(|r| {
-                (0..4)
-                    .map(|c| match (r, c) {
-                        (0, 0) => time_var,
-                        (r, c) if r == c => space_var,
-                        _ => 0.0,
-                    })
-                    .collect()
-            })
-            .collect()];
-        (mu, sigma)
-    };
-    let (mu, sigma): (Vec<_>, Vec<_>) = (0..=steps).map(component).unzip();
-    let mut settings = TrainingSettings::with_components(mu.len());
-    settings.kp = kp;
-    let file = ModelFile {
-        priors: vec![1.0 / mu.len() as f64; mu.len()],
-        mu,
-        sigma,
-        info: ModelInfo {
-            frame_names: vec!["start".into()],
-            kp,
-            kv: (2.0f64 * kp).sqrt(),
-            input: InputSpec {
-                kind: InputKind::Time,
-                dim: 1,
-                phase_alpha: 100f64.ln(),
-                phase_tau: REACH_SECONDS,
-                min: vec![0.0],
-                max: vec![REACH_SECONDS],
-            },
-            dt: 0.01,
-            steps: (REACH_SECONDS / 0.01).round() as usize,
-            log_likelihood: 0.0,
-            iterations: 1,
-            log_likelihood_history: vec![0.0],
-            settings,
-        },
-    };
+    let centres: Vec<(f64, [f64; 3])> = (0..=steps)
+        .map(|k| {
+            let t = k as f64 * spacing;
+            let r = t / REACH_SECONDS;
+            let s = 10.0 * r.powi(3) - 15.0 * r.powi(4) + 6.0 * r.powi(5);
+            (t, delta.map(|d| s * d))
+        })
+        .collect();
+    let file = time_model("start", &centres, time_var, space_var, kp, REACH_SECONDS);
     skillspring_model::model::TrainedModel::from_file(&file).expect("the built model is valid");
     model_message(skill, 1, &file)
 }

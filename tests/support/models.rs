@@ -13,15 +13,20 @@ pub fn model_message(skill: &str, version: u64, file: &ModelFile) -> ModelMessag
     }
 }
 
-/// A time-driven model, 3-D, one frame `frame`, whose attractor jumps from the frame's origin
-/// to `(jump, 0, 0)` at t = 0.5 s (`jump` 0: it stays at the origin): two components 0.5 s
-/// apart in time with a time spread of 0.05 s (the blend between them takes about 20 ms) and
-/// tight spatial covariances; kp 100, one second of motion.
-pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
-    let (kp, time_var, space_var) = (100.0, 0.05f64.powi(2), 1e-4);
-    let component = |t: f64, x: f64| {
-        let mu = vec![vec![t, x, 0.0, 0.0]];
-        let sigma = vec![(0..4)
+/// A time-driven model, 3-D, in one frame `frame`, built by hand: one component per `(t,
+/// attractor)` of `centres`, its time variance `time_var` (s^2), its spatial covariance
+/// `space_var` on the diagonal, equal priors; kp `kp`, `seconds` of motion.
+pub fn time_model(
+    frame: &str,
+    centres: &[(f64, [f64; 3])],
+    time_var: f64,
+    space_var: f64,
+    kp: f64,
+    seconds: f64,
+) -> ModelFile {
+    let k = centres.len();
+    let sigma = || {
+        vec![(0..4)
             .map(|r| {
                 (0..4)
                     .map(|c| match (r, c) {
@@ -31,17 +36,17 @@ pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
                     })
                     .collect()
             })
-            .collect()];
-        (mu, sigma)
+            .collect()]
     };
-    let (mu0, sigma0) = component(0.25, 0.0);
-    let (mu1, sigma1) = component(0.75, jump);
-    let mut settings = TrainingSettings::with_components(2);
+    let mut settings = TrainingSettings::with_components(k);
     settings.kp = kp;
     ModelFile {
-        priors: vec![0.5, 0.5],
-        mu: vec![mu0, mu1],
-        sigma: vec![sigma0, sigma1],
+        priors: vec![1.0 / k as f64; k],
+        mu: centres
+            .iter()
+            .map(|(t, x)| vec![vec![*t, x[0], x[1], x[2]]])
+            .collect(),
+        sigma: (0..k).map(|_| sigma()).collect(),
         info: ModelInfo {
             frame_names: vec![frame.into()],
             kp,
@@ -50,18 +55,27 @@ pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
                 kind: InputKind::Time,
                 dim: 1,
                 phase_alpha: 100f64.ln(),
-                phase_tau: 1.0,
+                phase_tau: seconds,
                 min: vec![0.0],
-                max: vec![1.0],
+                max: vec![seconds],
             },
             dt: 0.01,
-            steps: 100,
+            steps: (seconds / 0.01).round() as usize,
             log_likelihood: 0.0,
             iterations: 1,
             log_likelihood_history: vec![0.0],
             settings,
         },
     }
+}
+
+/// A time-driven model, 3-D, one frame `frame`, whose attractor jumps from the frame's origin
+/// to `(jump, 0, 0)` at t = 0.5 s (`jump` 0: it stays at the origin): two components 0.5 s
+/// apart in time with a time spread of 0.05 s (the blend between them takes about 20 ms) and
+/// tight spatial covariances; kp 100, one second of motion.
+pub fn jump_model(frame: &str, jump: f64) -> ModelFile {
+    let centres = [(0.25, [0.0; 3]), (0.75, [jump, 0.0, 0.0])];
+    time_model(frame, &centres, 0.05f64.powi(2), 1e-4, 100.0, 1.0)
 }
 
 /// A model trained with K = `components` on the reach demonstrations of `task`.
