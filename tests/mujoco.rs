@@ -898,3 +898,97 @@ fn a_hold_is_the_joint_sides_only_when_the_answers_came_in_time() {
     assert!(holds_despite_answers(&states, &[answer(6, 6), answer(8, 9)], 1, 3).is_empty());
     assert!(holds_despite_answers(&states, &[], 1, 3).is_empty());
 }
+
+/// The push query of the arms (joint-sim's queryable, in the same process code): truncated,
+/// oversized, NaN and random payloads are refused with an error reply, and the queryable still
+/// answers a good push, which moves the held hand.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_push_queries_are_refused_and_a_good_push_still_moves_a_hand() {
+    if !mujoco_available() {
+        return;
+    }
+    let _one_at_a_time = serial().await;
+    let dir = temp_dir("mujoco-push");
+    let robot = "mjpush";
+    let iox_prefix = format!("sklmj{}push_", std::process::id());
+    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let hub = listening_session(&hub_endpoint).await;
+    let mut joint = start_mujoco(
+        &dir,
+        robot,
+        &iox_prefix,
+        3,
+        &["--connect", &hub_endpoint, "--prefix", "mjt"],
+    );
+    let log = StateLog::start(&iox_prefix, robot);
+    let first = log
+        .until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
+            true
+        })
+        .await;
+    let key = format!("mjt/joint/{robot}/push");
+    // Asks until some reply comes (the joint side's declaration may still be on its way).
+    let ask = |body: Vec<u8>| {
+        let (hub, key) = (hub.clone(), key.clone());
+        async move {
+            let deadline = Instant::now() + T;
+            loop {
+                let replies = hub
+                    .get(&key)
+                    .payload(body.clone())
+                    .timeout(Duration::from_secs(2))
+                    .await
+                    .expect("a query");
+                if let Ok(reply) = replies.recv_async().await {
+                    let (ok, bytes) = match reply.result() {
+                        Ok(sample) => (true, sample.payload().to_bytes().to_vec()),
+                        Err(err) => (false, err.payload().to_bytes().to_vec()),
+                    };
+                    let json: serde_json::Value = serde_json::from_slice(&bytes).expect("JSON");
+                    return (ok, json);
+                }
+                assert!(Instant::now() < deadline, "no reply on {key}");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
+    };
+    let good = br#"{"effector": 1, "force": [0, 0, -40], "duration": 0.2}"#.to_vec();
+    let mut rng = skillspring_model::rng::Rng::seed(24);
+    let random: Vec<u8> = (0..300).map(|_| (rng.uniform() * 256.0) as u8).collect();
+    let hostile: Vec<(&str, Vec<u8>)> = vec![
+        ("truncated", good[..good.len() / 2].to_vec()),
+        ("oversized", [good.clone(), vec![b' '; 5000]].concat()),
+        (
+            "NaN",
+            br#"{"effector": 1, "force": [NaN, 0, 0], "duration": 0.2}"#.to_vec(),
+        ),
+        (
+            "huge",
+            br#"{"effector": 1, "force": [1e308, 0, 0], "duration": 1e308}"#.to_vec(),
+        ),
+        ("random", random),
+        ("empty", Vec::new()),
+    ];
+    for (what, body) in hostile {
+        let (ok, reply) = ask(body).await;
+        println!("{what} push: {reply}");
+        assert!(!ok && reply["ok"] == false, "{what}: {reply}");
+    }
+    assert!(joint.exited().is_none(), "{}", joint.log_tail());
+    let at = position(&first, 1);
+    let (ok, reply) = ask(good).await;
+    assert!(ok, "{reply}");
+    let moved = log
+        .until_alive("the pushed hand moves", T, &mut joint, |s| {
+            position(s, 1)[2] < at[2] - 0.0005
+        })
+        .await;
+    println!(
+        "the good push moved the held left hand down: {:.1} mm at the first state past 0.5 mm",
+        1e3 * (at[2] - position(&moved, 1)[2])
+    );
+    drop(log);
+    let status = joint.terminate(T);
+    assert!(status.expect("exits on SIGTERM").success());
+    assert!(read_stats(&dir)["pushes"].as_u64() >= Some(1));
+}
