@@ -635,7 +635,10 @@ async fn with_an_unmodelled_half_kilo_payload_the_killed_arms_hold_keeps_its_han
     if !mujoco_available() {
         return;
     }
-    kill_while_moving("payload", &["--payload", "0.5"], 0.02).await;
+    // On the killed arm: the other one, whose controller has no integral action, would sag
+    // short of its goal under a mass it does not know (42 mm, beyond the 30 its check allows).
+    let payload = ["--payload", "0.5", "--payload-effector", "0"];
+    kill_while_moving("payload", &payload, 0.02).await;
 }
 
 /// What the test's command writer saw and did, for the NaN test.

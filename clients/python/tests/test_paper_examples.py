@@ -92,15 +92,19 @@ def test_clapping_live_the_free_hand_follows_the_pushed_one(tmp_path):
     assert 0.7 < f["ratio"] < 1.0, f
 
 
-# On the MuJoCo arms (docs/mujoco.md), measured: 33.6 / 34.2 mm from the plans (median), no
-# period clamped; pushed with the example's apparent mass of 1 kg, the pushed hand 128 mm out
-# and the free one 0.85 of it (43 mm on the arms' own inertia). The bounds are issue 24's.
-def test_clapping_live_on_the_mujoco_arms_the_free_hand_follows_the_pushed_one(tmp_path):
+def need_mujoco():
     if not (BIN / "skillspring-mujoco").is_file():
         reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
         if os.environ.get("CI") == "true":
             pytest.fail(reason)
         pytest.skip(reason)
+
+
+# On the MuJoCo arms (docs/mujoco.md), measured: 26.2 / 29.8 mm from the plans (median), no
+# period clamped; pushed with the example's apparent mass of 1 kg, the pushed hand 128 mm out
+# and the free one 0.85 of it (43 mm on the arms' own inertia). The bounds are issue 24's.
+def test_clapping_live_on_the_mujoco_arms_the_free_hand_follows_the_pushed_one(tmp_path):
+    need_mujoco()
     out = run("clap", tmp_path, "--live", "--push", "--robot", "mujoco",
               pictures=("clap-live-mujoco.png", "clap-push-mujoco.png"))  # fmt: skip
     for arm, f in figures(out, "clap live").items():
@@ -112,3 +116,18 @@ def test_clapping_live_on_the_mujoco_arms_the_free_hand_follows_the_pushed_one(t
     f = figures(out, "clap push")
     assert f["pushed_mm"] > 60, f
     assert 0.6 < f["ratio"] < 1.0, f
+
+
+# Measured on the MuJoCo arms: 32.6-34.6 mm (right) and 9.7-11.8 mm (left) from the plans,
+# 33.2 / 10.0 with a busy loop on the other core; joint-sim, with the arms' Cartesian limits,
+# 21 / 8.6. The bound is issue 24's. The joints never reach their stops (margins 0.13 / 0.38
+# rad), though the fast switches between the hands clamp thousands of periods.
+def test_tracking_live_on_the_mujoco_arms_each_hand_follows_its_plan_while_the_box_is_on_its_side(tmp_path):
+    need_mujoco()
+    out = run("track", tmp_path, "--live", "--robot", "mujoco", pictures=("track-live-mujoco.png",))
+    for arm, f in figures(out, "track live").items():
+        assert f["samples"] > 1000 and f["to_plan_mm"]["median"] < 40, (arm, f)
+    joint = figures(out, "track live joint side")
+    assert joint["plant"] == "mujoco", joint
+    for arm, a in joint["arms"].items():
+        assert a["min_joint_limit_margin_rad"] > 0, (arm, a)

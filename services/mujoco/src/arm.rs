@@ -18,6 +18,10 @@
 //!   hand's task (position and rotation, with its 6 x 6 operational inertia), so that it
 //!   disturbs neither, `tau_posture = M (k_n (q0 - q) - d_n dq)`. `dJp dq` is `Jp`'s change over the last
 //!   period times `dq`.
+//!   Last, each joint faster than [`VELOCITY_DAMPING_ONSET`] of its velocity limit is
+//!   damped, on the joint torques themselves (its own inertia `M_ii` times
+//!   [`VELOCITY_DAMPING`] per rad/s beyond it): a soft velocity limit that the task cannot
+//!   override.
 //! - **Apparent mass** (`--apparent-mass KG`, off by default): the force also shapes the
 //!   hand's response to external forces, `F = Lambda (a - dJp dq) + (Lambda / m_d - I) F_ext`,
 //!   so that a push moves the hand as it would a point mass `m_d` (joint-sim's) rather than
@@ -98,6 +102,13 @@ pub const CONTROL_RANGES: [[f64; 2]; JOINTS] = {
 pub const AVOID_ZONE: f64 = 0.3;
 pub const AVOID_STIFFNESS: f64 = 400.0;
 pub const AVOID_DAMPING: f64 = 20.0;
+/// Commanded joints faster than this fraction of their velocity limit are damped, this much
+/// per rad/s beyond it (1/s): the velocity window alone let the tracking's fast switches spin
+/// joints 1 and 3 (about one axis where joint 2 is near 0, so that their opposite turns do
+/// not move the hand) to 4-8 times their limit, past their torque limits, and the arm thrashed
+/// for seconds. Franka's own reflex stops an arm at the limit; this keeps it below.
+pub const VELOCITY_DAMPING_ONSET: f64 = 0.7;
+pub const VELOCITY_DAMPING: f64 = 50.0;
 /// The fade from one law's torque to the other's when the drive switches between commanded
 /// and held (s).
 pub const SWITCH_TIME: f64 = 0.02;
@@ -162,6 +173,9 @@ pub struct ArmFigures {
     pub limited_torque_rate: u64,
     pub limited_joint_position: u64,
     pub limited_joint_velocity: u64,
+    /// Commanded periods with a joint damped for its speed ([`VELOCITY_DAMPING_ONSET`]): part
+    /// of the law, as the joint-limit avoidance is, not a clamp.
+    pub velocity_damped: u64,
 }
 
 impl ArmControl {
@@ -212,6 +226,9 @@ impl ArmControl {
         let law = match drive {
             Drive::Commanded(a) => {
                 self.anchor = None;
+                let fast = (0..JOINTS)
+                    .any(|i| arm.dq[i].abs() > VELOCITY_DAMPING_ONSET * VELOCITY_LIMITS[i]);
+                self.figures.velocity_damped += fast as u64;
                 self.commanded(arm, &m_inv, &dj, a, wrist)
             }
             Drive::Hold { damping } if self.teach => {
@@ -278,7 +295,14 @@ impl ArmControl {
         // Away from the joints' limits, with the wrist's freedom (the position first).
         let avoid = arm.mass * limit_repulsion(&arm.q, &arm.dq);
         let avoid = avoid - jp.transpose() * (jbar.transpose() * avoid);
-        jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + arm.bias
+        // Joints near their speed limit damped, on the joint torques themselves (not in the
+        // nullspace): that overrides the task where it, or its nullspace, spins a joint. Each
+        // joint by its own inertia, as a damper at the joint would (through all of M, keeping
+        // the other joints' accelerations, it took their torques to their limits 10 times as
+        // often in the tracking).
+        let brake =
+            Vec7::from_fn(|i, _| arm.mass[(i, i)]).component_mul(&velocity_damping(&arm.dq));
+        jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + brake + arm.bias
     }
 
     /// The external force at the hand from the joint torque residual over the last period
@@ -389,6 +413,19 @@ fn limit_repulsion(q: &Vec7, dq: &Vec7) -> Vec7 {
             AVOID_STIFFNESS * (AVOID_ZONE - below) - AVOID_DAMPING * dq[i].min(0.0)
         } else if above < AVOID_ZONE {
             -AVOID_STIFFNESS * (AVOID_ZONE - above) - AVOID_DAMPING * dq[i].max(0.0)
+        } else {
+            0.0
+        }
+    })
+}
+
+/// Each joint's deceleration when it moves faster than [`VELOCITY_DAMPING_ONSET`] of its
+/// velocity limit: [`VELOCITY_DAMPING`] times the excess, against the motion.
+fn velocity_damping(dq: &Vec7) -> Vec7 {
+    Vec7::from_fn(|i, _| {
+        let excess = dq[i].abs() - VELOCITY_DAMPING_ONSET * VELOCITY_LIMITS[i];
+        if excess > 0.0 {
+            -VELOCITY_DAMPING * excess * dq[i].signum()
         } else {
             0.0
         }

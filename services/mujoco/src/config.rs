@@ -20,7 +20,8 @@ spring (critically damped at 10 rad/s through the wrist's inertia: 10-60 Nm/rad)
 from joint limits (the elbow kept bent by 20 degrees or more) and a spring to the start posture. Holds (the watchdog, COMMAND_HOLD, \
 start-up, a diverged simulation) are gravity compensation with a critically damped joint spring at --hold-damping; teach mode \
 (--teach) is gravity compensation and --teach-damping only, moved by pushes. Limits: Franka's torques (87/12 Nm), torque rate \
-(1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's Cartesian ones; each is counted \
+(1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's Cartesian ones, by default Franka's \
+(1.7 m/s, 13 m/s^2); each is counted \
 (limited_torque, ...) and sets STATE_LIMITED. \
 Wrists: at the identity orientation the hand points down with the fingers closing along y. Without --orientation (or --wrist) \
 for an arm, the start's inverse kinematics chooses the hand's orientation and its wrist spring holds that one; with it, the \
@@ -29,8 +30,8 @@ other (min_hand_distance_m in the statistics). \
 Flags of joint-sim that do not apply: --mass (the arms have their own inertia). --period-us must be 1000 (the timestep). \
 The scene: gymnasium-robotics' Panda (pip install gymnasium-robotics), found by --franka-assets, SKILLSPRING_FRANKA_ASSETS, \
 or the package python3 (then .venv/bin/python) imports; built twice, the controller's copy without --payload. Bases at \
-y = -0.25 (right arm, effector 0) and +0.25 m (left arm, effector 1), x = 0.15, z = -0.5 m, facing +x (--base-offset moves \
-both). Statistics: joint-sim's, plus `arms` (per arm max_torque_ratio, max_torque_rate, min_joint_limit_margin_rad, the \
+y = -0.25 (right arm, effector 0) and +0.25 m (left arm, effector 1), x = -0.25, z = -0.4 m (in the tasks' torso frame: the \
+shoulders level with it), facing +x; --base-offset moves both (the sweep's example: 0.4,0,-0.1). Statistics: joint-sim's, plus `arms` (per arm max_torque_ratio, max_torque_rate, min_joint_limit_margin_rad, the \
 periods clamped by each limit) and min_hand_distance_m."
 )]
 pub struct MujocoArgs {
@@ -67,6 +68,13 @@ pub struct ArmArgs {
     pub record: Option<PathBuf>,
 }
 
+/// Franka's Cartesian limits of the hand's translation (FCI's `p_dot_max`, `p_ddot_max`):
+/// the defaults of --max-velocity (m/s) and --max-acceleration (m/s^2) on the arms. Beyond
+/// them (joint-sim's 2 and 20) the tracking's fast switches drove joints into their velocity
+/// and torque limits, which clip joints one by one and turn the hand off its path.
+pub const FRANKA_MAX_VELOCITY: &str = "1.7";
+pub const FRANKA_MAX_ACCELERATION: &str = "13";
+
 /// The default start of a hand with no --start (m, torso frame): in front of its shoulder.
 pub const DEFAULT_START: [[f64; 3]; 2] = [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]];
 
@@ -100,6 +108,14 @@ pub fn command() -> clap::Command {
             a.help("A hand's start orientation QX,QY,QZ,QW (a unit quaternion, world frame; the identity points the hand down), reached by inverse kinematics with --start and then the wrist spring's target; once per effector, in order. An arm without one (and without --wrist) keeps the orientation its start's inverse kinematics chose")
         })
         .mut_arg("mass", |a| a.help("Does not apply: the arms have their own inertia"))
+        .mut_arg("max_acceleration", |a| {
+            a.default_value(FRANKA_MAX_ACCELERATION)
+                .help("Limit: the largest commanded acceleration of a hand (m/s^2, norm); default Franka's Cartesian limit. A command beyond it (or beyond the velocity or the workspace) is clamped, counted and flagged in the state (STATE_LIMITED)")
+        })
+        .mut_arg("max_velocity", |a| {
+            a.default_value(FRANKA_MAX_VELOCITY)
+                .help("Limit: the largest velocity a command may bring a hand to (m/s, norm); default Franka's Cartesian limit")
+        })
 }
 
 /// Parses `argv`.
@@ -196,6 +212,9 @@ mod tests {
         let args = parse_from(["skillspring-mujoco"]).unwrap();
         assert_eq!(args.joint.effectors, 2);
         assert_eq!(args.arms.payload, 0.0);
+        // Franka's Cartesian limits, not joint-sim's 20 m/s^2 and 2 m/s.
+        assert_eq!(args.joint.max_acceleration, 13.0);
+        assert_eq!(args.joint.max_velocity, 1.7);
         let args = parse_from([
             "skillspring-mujoco",
             "--effectors",

@@ -26,10 +26,14 @@
 //!
 //! Effector 0 is the right arm (prefix `right_`, base at y = -0.25 m), effector 1 the left
 //! (`left_`, y = +0.25 m), as in `skill synth --arm right|left`. Both bases face +x, at
-//! [`DEFAULT_BASE`]'s x and z (m, the tasks' torso frame): there every hand position of
-//! `skill synth --task clap|track|sweep` is within reach (the start's IK reaches each, the
-//! sweep's farthest, 0.99 m forward and 0.35 m down, near full stretch), the shoulders
-//! (0.333 m above the bases) at the workspace's lower half.
+//! [`DEFAULT_BASE`]'s x and z (m, the tasks' torso frame): 0.25 m behind the torso frame and
+//! 0.4 m below it, so that the shoulders (0.333 m above the bases) are level with the torso
+//! frame and every hand position of `skill synth --task clap|track` is 0.4-0.75 m from its
+//! shoulder and in front of it, away from the axis of joint 1 and the folded elbow (0.4 m
+//! further forward and 0.1 m lower, the tracking's rest poses were above the bases, where the
+//! elbow folds to its stop). The sweep reaches 0.99 m forward, out of reach from there: its
+//! example moves both bases 0.4 m forward and 0.1 m down (`--base-offset 0.4,0,-0.1`, the
+//! robot stepped up to the table), where its farthest point is 0.96 m from the right shoulder.
 //! Optionally a payload: a point mass at each hand site that the controller's (nominal)
 //! model does not have.
 
@@ -72,7 +76,7 @@ pub const TIMESTEP: f64 = 1e-3;
 /// The bases' distance from the torso frame's x-z plane (m).
 pub const BASE_Y: f64 = 0.25;
 /// The bases' default position other than y (m, torso frame): x, z.
-pub const DEFAULT_BASE: [f64; 3] = [0.15, 0.0, -0.50];
+pub const DEFAULT_BASE: [f64; 3] = [-0.25, 0.0, -0.40];
 
 /// Franka's inertials of links 1-7: mass (kg), centre of mass (m, link frame), inertia about
 /// it (kg m^2: xx, yy, zz, xy, xz, yz), as in franka_description and Menagerie's panda.xml.

@@ -194,11 +194,15 @@ fn with_an_apparent_mass_of_1_kg_a_push_moves_the_hand_as_it_would_1_kg() {
 #[test]
 fn a_command_beyond_the_torque_limits_is_clamped_and_flagged() {
     let mut plant = arms([0.0; 2]);
-    // 200 m/s^2 upwards: hundreds of N at the hand, beyond 87 Nm at the shoulder.
-    let seen = run(&mut plant, [Drive::Commanded([0.0, 0.0, 200.0]), HOLD], 150);
-    assert!(seen.torque && seen.torque_rate, "{seen:?}");
+    // 1000 m/s^2 upwards: thousands of N at the hand, beyond 87 Nm at the shoulder.
+    let seen = run(
+        &mut plant,
+        [Drive::Commanded([0.0, 0.0, 1000.0]), HOLD],
+        150,
+    );
     let f = plant.figures()[0];
     println!("{f:?}");
+    assert!(seen.torque && seen.torque_rate, "{seen:?}");
     assert!(f.max_torque_ratio <= 1.0 + 1e-12, "{f:?}");
     assert!(f.max_torque_rate <= 1000.0 + 1e-6, "{f:?}");
     assert!(f.limited_torque > 0 && f.limited_torque_rate > 0, "{f:?}");

@@ -52,6 +52,11 @@ import numpy as np
 import skillspring as ss
 from skillspring.record import quaternion_of
 
+# Where a task puts MuJoCo's arms, if not at their default (skillspring-mujoco --base-offset,
+# m): the sweep reaches 0.99 m forward, out of reach of the default bases (0.25 m behind the
+# torso frame, where clapping and tracking have room), so the robot steps up to the table.
+MUJOCO_PLACEMENT = {"sweep": "0.4,0,-0.1"}
+
 REPO = Path(__file__).resolve().parents[4]
 ARMS = ("right", "left")
 FRAMES = ("box", "torso", "other_hand")
@@ -237,7 +242,10 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
     torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
     plant = getattr(args, "robot", "joint-sim")
-    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}", plant, getattr(args, "joint_arg", ()))
+    extra = list(getattr(args, "joint_arg", ()))
+    if plant == "mujoco" and task in MUJOCO_PLACEMENT and not any(a.startswith("--base-offset") for a in extra):
+        extra = [f"--base-offset={MUJOCO_PLACEMENT[task]}", *extra]
+    robot = Robot(args.bin_dir, work, client.endpoints[0], f"paper-{task}{name}", plant, extra)
     # MuJoCo's joint positions, for a render afterwards.
     record = args.out / f"{task}{'-push' if push else ''}-mujoco.record.jsonl" if plant == "mujoco" else None
     clock: dict = {}  # "start": UNIX ns of the box's first pose
@@ -357,7 +365,8 @@ def joint_figures(stats: dict, plant: str) -> dict:
             print(f"{arm} arm on {PLANT_LABELS[plant]}: largest |torque| / limit {_figure(f.get('max_torque_ratio'))}, "
                   f"smallest joint-limit margin {_figure(f.get('min_joint_limit_margin_rad'))} rad, "
                   f"largest torque rate {_figure(f.get('max_torque_rate'), '.0f')} Nm/s; "
-                  f"periods clamped: {clamped or 'none'}")  # fmt: skip
+                  f"periods clamped: {clamped or 'none'}; periods with a joint damped for its speed "
+                  f"{f.get('velocity_damped', 0)}")  # fmt: skip
     return out
 
 
