@@ -17,7 +17,8 @@ use crate::scene::{find_assets, SceneConfig, SceneError};
     after_help = "Each period (1 ms, one MuJoCo step): each arm's command acceleration becomes joint torques through the operational-space \
 inertia of its hand's position, tau = Jp^T Lambda a + Coriolis, gravity and joint damping, and in that task's nullspace a rotational \
 spring (critically damped at 10 rad/s through the wrist's inertia: 10-60 Nm/rad) turning the hand towards its wrist target, a pull away \
-from joint limits (the elbow kept bent by 20 degrees or more) and a spring to the start posture. Holds (the watchdog, COMMAND_HOLD, \
+from joint limits (the elbow kept bent by 20 degrees or more) and a spring to the start posture; a joint faster than 0.7 of its \
+velocity limit is damped on its own torque (counted as velocity_damped). Holds (the watchdog, COMMAND_HOLD, \
 start-up, a diverged simulation) are gravity compensation with a critically damped joint spring at --hold-damping; teach mode \
 (--teach) is gravity compensation and --teach-damping only, moved by pushes. Limits: Franka's torques (87/12 Nm), torque rate \
 (1000 Nm/s), joint velocities and positions (braking before the stops), and joint-sim's Cartesian ones, by default Franka's \
