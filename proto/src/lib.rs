@@ -8,6 +8,7 @@
 //! reproducer's states and the one function that decides them; `sources` where a pose comes
 //! from (named streams, ROS 2 topics, a robot's effectors, fixed poses).
 
+pub mod clock;
 #[cfg(feature = "zenoh")]
 pub mod control;
 mod decoder;

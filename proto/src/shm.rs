@@ -128,30 +128,9 @@ impl ShmServices {
     }
 }
 
-/// CLOCK_MONOTONIC in nanoseconds, the clock of every timestamp above.
-pub fn monotonic_ns() -> u64 {
-    // std's Instant is CLOCK_MONOTONIC on Linux but opaque; read the clock itself so that
-    // another process (or a C controller) shares the same time base.
-    let mut ts = Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { clock_gettime(CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-#[repr(C)]
-struct Timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-const CLOCK_MONOTONIC: i32 = 1;
-
-extern "C" {
-    fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
-}
+/// The clock of every timestamp above: CLOCK_MONOTONIC in nanoseconds ([`crate::clock`], which
+/// needs no shared memory).
+pub use crate::clock::monotonic_ns;
 
 /// Command entries of the blackboard (keys `0..COMMAND_SLOTS`). A writer takes the first free
 /// one; readers take the newest command of all (greatest `sent_ns`). Several slots because

@@ -17,8 +17,8 @@ use std::marker::PhantomData;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use skillspring_proto::clock::monotonic_ns;
 use skillspring_proto::link::error_reply;
-use skillspring_proto::shm::monotonic_ns;
 use skillspring_proto::wire::{ErrorCode, ErrorReply};
 use zenoh::bytes::ZBytes;
 
