@@ -224,9 +224,9 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
     let hosts = match Hosts::make() {
         Ok(h) => h,
         Err(why) => {
-            println!(
-                "skipped: cannot make network namespaces here ({why}); the other tests still run"
-            );
+            skip_or_fail(&format!(
+                "cannot make network namespaces here ({why}); the other tests still run"
+            ));
             return;
         }
     };

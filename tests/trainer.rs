@@ -188,7 +188,8 @@ async fn trained_model_equals_the_offline_one_and_versions_are_kept() {
             .unwrap();
             check_remote_equals_offline(&session, "lqr01", &lqr, 3).await;
         }
-        None => println!("skipped the lqr01 part: ../shared/data/pbdlib not found"),
+        // pbdlib_dir said why (and failed under CI=true).
+        None => println!("the lqr01 part did not run"),
     }
 
     // A second training makes version 2, published to subscribers of the model key (as a

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::Command as Process;
 
 use skillspring_proto::shm::*;
+use skillspring_test_support::skip_or_fail;
 
 /// One line the C program prints, `NAME VALUE`: the C expression it prints (with its printf
 /// conversion) and what Rust says the value is.
@@ -109,7 +110,9 @@ fn program(rows: &[Row]) -> String {
 fn c_header_layout_matches_rust() {
     let cc = std::env::var("CC").unwrap_or_else(|_| "cc".into());
     if Process::new(&cc).arg("--version").output().is_err() {
-        println!("skipped: no C compiler ({cc}) to check the header with");
+        skip_or_fail(&format!(
+            "no C compiler ({cc}) to check the header with (deploy/test.sh installs gcc as root)"
+        ));
         return;
     }
     let dir = std::env::temp_dir().join(format!("skillspring-shm-layout-{}", std::process::id()));

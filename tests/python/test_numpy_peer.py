@@ -1,6 +1,7 @@
 """`skill train` against the vectorised numpy peer (../shared/bench/np_tpgmm.py, the recipe of
 FORMATS.md) on data sets like the hidden ones: 3-D, 3 frames, 4-5 components, generated here by
-`skill synth`. Skipped, with the reason printed, when ../shared is absent."""
+`skill synth`. Skipped, with the reason printed, when ../shared is absent (a failure under
+CI=true: conftest.skip_or_fail)."""
 import importlib.util
 import json
 import os
@@ -15,10 +16,9 @@ PEER = ROOT.parent / "shared" / "bench" / "np_tpgmm.py"
 SKILL = Path(os.environ.get("SKILL_BIN", ROOT / "target" / "release" / "skill"))
 
 
-def peer():
+def peer(skip_or_fail):
     if not PEER.exists():
-        print(f"skipped: numpy peer not found at {PEER}")
-        pytest.skip(f"numpy peer not found at {PEER}")
+        skip_or_fail(f"numpy peer not found at {PEER}")
     spec = importlib.util.spec_from_file_location("np_tpgmm", PEER)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -26,8 +26,8 @@ def peer():
 
 
 @pytest.mark.parametrize("dim,components,seed", [(3, 4, 11), (3, 5, 12), (3, 5, 13), (2, 4, 14)])
-def test_em_matches_numpy_peer(tmp_path, dim, components, seed):
-    np_tpgmm = peer()
+def test_em_matches_numpy_peer(tmp_path, skip_or_fail, dim, components, seed):
+    np_tpgmm = peer(skip_or_fail)
     demos = tmp_path / "d.demos.json"
     model = tmp_path / "m.model.json"
     subprocess.run([SKILL, "synth", "--dim", str(dim), "--demos", "5", "--seed", str(seed), "-o", demos], check=True)

@@ -103,18 +103,29 @@ pub fn max_abs_diff<A: Borrow<f64>, B: Borrow<f64>>(
         .fold(0.0, f64::max)
 }
 
+/// The one rule for a test whose prerequisite is missing: under `CI=true` (where the test
+/// command installs everything it can) a failure with `reason`, elsewhere "skipped: reason"
+/// printed and the test passes. Call it, then return.
+pub fn skip_or_fail(reason: &str) {
+    assert!(
+        std::env::var("CI").as_deref() != Ok("true"),
+        "a prerequisite is missing under CI=true: {reason}"
+    );
+    println!("skipped: {reason}");
+}
+
 /// The pbdlib reference data beside the project (`../shared/data/pbdlib`, GPLv3, read in
-/// place, never copied), if present; when absent, says so and where it looked.
+/// place, never copied), if present; when absent, [`skip_or_fail`] says where it looked.
 pub fn pbdlib_dir() -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
     let present = ["lqr01.demos.json", "lqr01.expected.json"]
         .iter()
         .all(|f| dir.join(f).exists());
     if !present {
-        println!(
-            "skipped: pbdlib reference data not found at {} (it lives in ../shared beside the project)",
+        skip_or_fail(&format!(
+            "pbdlib reference data not found at {} (it lives in ../shared beside the project)",
             dir.display()
-        );
+        ));
     }
     present.then_some(dir)
 }
