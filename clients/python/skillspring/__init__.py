@@ -11,7 +11,7 @@ The method runs in the services (Rust); this package talks to them over zenoh
 (``proto/WIRE.md``) and draws what they compute (``skillspring.plot``).
 """
 
-from .client import Client, Job, Subscription
+from .client import Client
 from .control import ReproducerControl
 from .data import (
     Demo,
@@ -42,9 +42,11 @@ from .errors import (
     TrainingFailed,
     Unavailable,
 )
+from .job import Job
 from .keys import Keys
 from .record import NoSamples, PoseSource, RecordingRefused
 from .spawn import Services, spawn
+from .subscription import Subscription
 from .wire import JobState, JobStatus, LoopStats, ReproducerState, ReproducerStatus, TrainingSettings
 
 __version__ = "0.1.0"

@@ -11,12 +11,10 @@ from __future__ import annotations
 import json
 import math
 import operator
-import queue
-import sys
 import threading
 import time
 import warnings
-from typing import Callable, Iterator, Mapping, Sequence, Type, TypeVar
+from typing import Callable, Mapping, Sequence, Type, TypeVar
 
 import numpy as np
 import zenoh
@@ -30,14 +28,15 @@ from .errors import (
     NoReply,
     ProtocolError,
     SkillspringError,
-    TrainingFailed,
     service_error,
 )
+from .job import Job
 from .keys import DEFAULT_PREFIX, Keys, check_name
 from .record import record as _record
+from .session import DEFAULT_ENDPOINT, session_config
+from .subscription import Subscription, _Updates
 
 R = TypeVar("R", bound=wire.Message)
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 # How long a query that reached nobody is sent again (seconds, at most the call's timeout): as
 # `skill` waits for the trainer's declarations (clients/cli/src/remote/mod.rs).
 DISCOVERY = 3.0
@@ -86,24 +85,7 @@ class Client:
         self.timeout = float(timeout)
         if mode not in ("peer", "client"):
             raise InvalidInput(f"mode must be peer or client, got `{mode}`")
-        if zenoh_config is not None:
-            try:
-                config = zenoh.Config.from_file(str(zenoh_config))
-            except Exception as e:  # zenoh raises its own ZError
-                raise InvalidInput(f"{zenoh_config}: {e}") from None
-            self.endpoints = [] if connect in (None, DEFAULT_ENDPOINT) else _list(connect)
-        else:
-            config = zenoh.Config()
-            config.insert_json5("scouting/multicast/enabled", "false")
-            # An endpoint not up yet (a trainer starting) is tried again within 250 ms, then
-            # every second at most, as the services do (proto/src/link.rs: RETRY).
-            config.insert_json5("connect/retry", "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }")
-            config.insert_json5("mode", json.dumps(mode))
-            self.endpoints = _list(connect)
-            listen = list(listen or []) if mode == "peer" else []
-            _insert_endpoints(config, "listen/endpoints", listen)
-        if self.endpoints:
-            _insert_endpoints(config, "connect/endpoints", self.endpoints)
+        config, self.endpoints = session_config(connect, zenoh_config, mode, listen)
         try:
             self.session = zenoh.open(config)
         except Exception as e:  # zenoh raises its own ZError
@@ -692,218 +674,6 @@ class Client:
         for r in replies:
             if r.err is not None:
                 raise service_error(key, wire.ErrorCode.BAD_REQUEST, r.err.payload.to_bytes().decode("utf-8", "replace"))
-
-
-def _insert_endpoints(config, key: str, endpoints: list[str]) -> None:
-    try:
-        config.insert_json5(key, json.dumps(endpoints))
-    except Exception:  # zenoh's ZError carries its source location, not a user's message
-        raise InvalidInput(
-            f"bad zenoh endpoint in {endpoints}: use <protocol>/<address>, e.g. tcp/127.0.0.1:7447"
-        ) from None
-
-
-def _list(endpoints) -> list[str]:
-    if endpoints is None:
-        return []
-    return [endpoints] if isinstance(endpoints, str) else list(endpoints)
-
-
-# How long Job.wait goes on asking a trainer that does not answer (a restart), in seconds.
-_UNREACHABLE_FOR = 60.0
-
-
-class Job:
-    """A training job on the trainer."""
-
-    def __init__(self, client: Client, skill: str, id: int, max_iter: int):
-        self.client, self.skill, self.id, self.max_iter = client, skill, id, max_iter
-        self.converged: bool | None = None  # known once wait() returns
-        self.warnings: list[str] = []
-
-    def __repr__(self) -> str:
-        return f"Job(skill={self.skill!r}, id={self.id})"
-
-    def status(self, timeout: float | None = None) -> wire.JobStatus:
-        """The job's state now (``.state``, ``.iteration``, ``.log_likelihood``, ...)."""
-        for s in self.client.jobs(self.skill, timeout):
-            if s.job == self.id:
-                return s
-        raise ProtocolError(f"the trainer does not list job {self.id} of `{self.skill}`")
-
-    def cancel(self, timeout: float | None = None) -> wire.JobStatus:
-        """Stops the job (its status says where it was)."""
-        return self.client._ask(self.client.keys.train_cancel(self.skill), wire.JobStatus, wire.CancelRequest(self.id), timeout=timeout)
-
-    def wait(self, progress: bool = True, timeout: float = 3600.0) -> Model:
-        """Blocks until the job ends; returns the new model (TrainingFailed if it did not).
-        The job's warnings are issued as :class:`UserWarning` and kept with whether EM
-        converged: ``job.converged`` (False: it stopped at ``max_iter``), ``job.warnings``."""
-        watch = _Updates(self.client.session, self.client.keys.progress(self.skill), wire.JobStatus)
-        try:
-            status = self._wait(watch, progress, timeout)
-        finally:
-            watch.close()
-        self.converged, self.warnings = status.converged, list(status.warnings)
-        for warning in status.warnings:
-            warnings.warn(warning, stacklevel=2)
-        return self.client.model(self.skill, status.model_version)
-
-    def _wait(self, watch: "_Updates", progress: bool, timeout: float) -> wire.JobStatus:
-        deadline = time.monotonic() + timeout
-        bar = _progress_bar(self.skill, self.id, self.max_iter) if progress else None
-        unreachable_since = None
-        try:
-            while True:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise NoReply(f"training job {self.id} of `{self.skill}` (not finished)", timeout, self.client.endpoints)
-                status = watch.get(min(0.5, left))
-                if status is None or status.job != self.id:
-                    # Quiet for a while: ask. A trainer that restarts lists the job again (Failed,
-                    # "the trainer restarted", if it was killed): one that does not answer is
-                    # waited for up to _UNREACHABLE_FOR seconds, as `skill train --wait` does.
-                    try:
-                        status = self.status()
-                        unreachable_since = None
-                    except NoReply:
-                        now = time.monotonic()
-                        unreachable_since = now if unreachable_since is None else unreachable_since
-                        if now - unreachable_since >= _UNREACHABLE_FOR:
-                            raise
-                        continue
-                if bar is not None:
-                    bar(status)
-                if status.state.is_final:
-                    break
-        finally:
-            if bar is not None:
-                bar(None)
-        if status.state != wire.JobState.DONE:
-            raise TrainingFailed(status)
-        return status
-
-
-def _convergence(s) -> str:
-    """``, not converged (EM stopped at max_iter)`` for a job done at the iteration cap."""
-    return ", not converged (EM stopped at max_iter)" if s.state == wire.JobState.DONE and not s.converged else ""
-
-
-def _progress_bar(skill: str, job: int, max_iter: int):
-    """A function updating a tqdm bar of EM iterations (a plain stderr line without tqdm)."""
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        tqdm = None
-    if tqdm is None:
-        last = [-1]
-
-        def plain(s):
-            if s is not None and (s.iteration // 10 != last[0] // 10 or s.state.is_final):
-                last[0] = s.iteration
-                print(f"train {skill} job {job}: iteration {s.iteration}/{s.max_iter} log-likelihood {s.log_likelihood:.6g} {s.state.name.lower()}{_convergence(s)}", file=sys.stderr)
-
-        return plain
-    # No rate: EM iterations take microseconds to milliseconds, an it/s figure says nothing.
-    bar = tqdm(total=max_iter, desc=f"train {skill}", unit="it", file=sys.stderr, leave=True,
-               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} EM iterations [{elapsed}{postfix}]")  # fmt: skip
-
-    def update(s):
-        if s is None:
-            bar.close()
-            return
-        if s.iteration > bar.n:
-            bar.update(s.iteration - bar.n)
-        bar.set_postfix(loglik=f"{s.log_likelihood:.5g}", state=s.state.name.lower() + _convergence(s), refresh=False)
-        # Not converged: the bar stays at the iteration of the cap (99/100).
-        if s.state.is_final and s.state == wire.JobState.DONE and s.converged:
-            # Full at the iteration EM stopped at; close() draws that last line, once (a
-            # refresh here drew it twice: in a log or a notebook both stay).
-            bar.total = max(bar.n, 1)
-
-    return update
-
-
-class _Updates:
-    """Decoded publications on a key, queued (oldest dropped when full) for a waiting reader."""
-
-    def __init__(self, session, key: str, cls, convert=lambda m: m, callback=None, buffer: int = 1000):
-        self.queue: queue.Queue = queue.Queue(maxsize=max(1, buffer))
-        self.errors = 0
-        self.cls, self.convert, self.callback = cls, convert, callback
-        self.sub = session.declare_subscriber(key, self._on_sample)
-
-    def _on_sample(self, sample) -> None:
-        # On zenoh's thread, where nobody can catch: a sample that does not decode or convert
-        # (a hostile payload, or a bug in a conversion) is counted in `errors` and dropped, and
-        # the next one is read, rather than a traceback printed per sample at telemetry rate.
-        # The user's callback is outside: zenoh reports its exceptions and keeps delivering.
-        try:
-            value = self.convert(wire.decode(self.cls, str(sample.encoding), sample.payload.to_bytes()))
-        except Exception:
-            self.errors += 1
-            return
-        if value is None:  # the conversion's filter: not for this reader
-            return
-        if self.callback is not None:
-            self.callback(value)
-            return
-        while True:
-            try:
-                self.queue.put_nowait(value)
-                return
-            except queue.Full:
-                try:
-                    self.queue.get_nowait()
-                except queue.Empty:
-                    pass
-
-    def get(self, timeout: float):
-        try:
-            return self.queue.get(timeout=max(0.0, timeout))
-        except queue.Empty:
-            return None
-
-    def close(self) -> None:
-        self.sub.undeclare()
-
-
-class Subscription:
-    """Publications of a reproducer as they arrive: an iterator (``for x in sub``), with
-    ``get(timeout)`` and ``take(n, timeout)``; a context manager."""
-
-    def __init__(self, client: Client, key: str, cls, convert, callback, buffer: int):
-        self.key = key
-        self.timeout = client.timeout
-        self._endpoints = client.endpoints
-        self._updates = _Updates(client.session, key, cls, convert, callback, buffer)
-
-    def get(self, timeout: float | None = None):
-        """The next one; NoReply if none arrives within ``timeout`` (the client's by default)."""
-        timeout = self.timeout if timeout is None else timeout
-        v = self._updates.get(timeout)
-        if v is None:
-            raise NoReply(self.key, timeout, self._endpoints)
-        return v
-
-    def take(self, n: int, timeout: float | None = None) -> list:
-        """The next ``n``, each within ``timeout``."""
-        return [self.get(timeout) for _ in range(n)]
-
-    def __iter__(self) -> Iterator:
-        return self
-
-    def __next__(self):
-        return self.get()
-
-    def close(self) -> None:
-        self._updates.close()
-
-    def __enter__(self) -> "Subscription":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def _capture_time(captured_ns) -> int:

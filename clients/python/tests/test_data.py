@@ -15,9 +15,9 @@ import pytest
 from conftest import GOLDEN
 
 from skillspring import wire
-from skillspring.client import _Updates
 from skillspring.data import Demo, Model, Reproduction, Telemetry
 from skillspring.errors import ProtocolError
+from skillspring.subscription import _Updates
 
 W = wire
 HUGE = 1 << 40

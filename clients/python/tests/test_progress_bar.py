@@ -12,7 +12,7 @@ import pytest
 from conftest import GOLDEN
 
 from skillspring import wire
-from skillspring.client import _progress_bar
+from skillspring.job import _progress_bar
 
 
 def statuses(last: int = 37, max_iter: int = 100) -> list[wire.JobStatus]:
