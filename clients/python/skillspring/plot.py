@@ -529,7 +529,8 @@ def live(
     The lifecycle state of each sample (``state``, a :class:`~skillspring.ReproducerState`)
     is shaded in bands named in the legend. ``pushes``: each a time on the skill's clock
     (s) at which the arm was pushed, or ``(t, label)`` (label e.g. ``"push 10 N up"``),
-    marked by a vertical line at the first sample from that skill time on.
+    marked by a vertical line at the first sample from that skill time on, or
+    ``(t, label, duration)``, its span (robot time, s) shaded from there too.
 
     Returns the Figure, or writes it to ``path`` and returns the path. InvalidInput when the
     telemetry is empty, of several arms, of models of several dimensions, or its
@@ -563,15 +564,17 @@ def live(
     spans = _state_spans(time, [s.state for s in telemetry])
     marks = []
     for push in pushes:
-        at, label = (push, "push") if np.isscalar(push) else (push[0], push[1])
+        at, label, lasts = (push, "push", 0.0) if np.isscalar(push) else (*push[:2], push[2] if len(push) > 2 else 0.0)
         later = np.nonzero(t >= float(at))[0]
         if later.size:  # a push after the last sample is not drawn
-            marks.append((float(time[later[0]]), str(label)))
+            marks.append((float(time[later[0]]), str(label), float(lasts)))
     for ax in axes:
         for t0, t1, state in spans:
             ax.axvspan(t0, t1, color=_STATE_COLORS.get(state, "0.9"), lw=0, zorder=0)
-        for at, _ in marks:
+        for at, _, lasts in marks:
             ax.axvline(at, color=_PUSH_COLOR, ls=":", lw=1.4, zorder=1)
+            if lasts > 0:
+                ax.axvspan(at, at + lasts, color=_PUSH_COLOR, alpha=0.2, lw=0, zorder=1)
         ax.grid(True, lw=0.4, alpha=0.5)
     for d, ax in enumerate(axes[:dim]):
         if plan is not None:  # where the plan is at the skill's clock of each sample
@@ -595,7 +598,7 @@ def live(
         more = ax.get_legend_handles_labels()
         handles, labels = handles + more[0], labels + more[1]
     line = mpl.lines.Line2D
-    for label in dict.fromkeys(label for _, label in marks):
+    for label in dict.fromkeys(label for _, label, _ in marks):
         handles.append(line([], [], color=_PUSH_COLOR, ls=":", lw=1.4))
         labels.append(label)
     for state in dict.fromkeys(state for _, _, state in spans):
