@@ -170,7 +170,19 @@ impl StateLog {
         timeout: Duration,
         pred: impl Fn(&RobotState) -> bool,
     ) -> RobotState {
-        self.wait(what, timeout, || None, pred).await
+        self.wait(what, timeout, 0, || None, pred).await
+    }
+
+    /// [`StateLog::until`] among the states caught from index `from` on (`len()` before an
+    /// action: only the states after it).
+    pub async fn until_after(
+        &self,
+        from: usize,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&RobotState) -> bool,
+    ) -> RobotState {
+        self.wait(what, timeout, from, || None, pred).await
     }
 
     /// [`StateLog::until`], and panics with its log's tail as soon as `joint` exits.
@@ -186,18 +198,19 @@ impl StateLog {
                 .exited()
                 .map(|status| format!("{} exited ({status})\n{}", joint.name, joint.log_tail()))
         };
-        self.wait(what, timeout, dead, pred).await
+        self.wait(what, timeout, 0, dead, pred).await
     }
 
     async fn wait(
         &self,
         what: &str,
         timeout: Duration,
+        from: usize,
         mut dead: impl FnMut() -> Option<String>,
         pred: impl Fn(&RobotState) -> bool,
     ) -> RobotState {
         let deadline = Instant::now() + timeout;
-        let mut seen = 0;
+        let mut seen = from;
         loop {
             let fresh = {
                 let states = self.states.lock().unwrap();
