@@ -36,6 +36,7 @@ robot=arm
 skill=reach
 port=7447
 autostart=()
+# shellcheck disable=SC2100 # a name (the joint-sim binary), not arithmetic
 joint=joint-sim
 start=()
 while [ $# -gt 0 ]; do
@@ -57,6 +58,7 @@ if [[ ! $port =~ ^[0-9]+$ ]] || [ "$port" -lt 1 ] || [ "$port" -gt 65535 ]; then
 fi
 
 if [ "$joint" = joint-sim ] && [ ${#start[@]} = 0 ]; then
+    # shellcheck disable=SC2054 # one argument, a comma-separated point
     start=(--start 0,0,0)
 fi
 

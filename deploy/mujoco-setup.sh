@@ -44,6 +44,7 @@ found=$(.venv/bin/python -c 'import mujoco, os; print(os.path.dirname(mujoco.__f
 wheel_dir=$(sed -n 1p <<<"$found")
 version=$(sed -n 2p <<<"$found")
 library="$wheel_dir/libmujoco.so.$version"
+# shellcheck disable=SC2010 # only names shown in an error message, never iterated
 [ -f "$library" ] || fail "the mujoco $version wheel has no $library (found: $(ls "$wheel_dir" | grep '^libmujoco' | tr '\n' ' '))"
 
 # Relative links, so the checkout can move. ln only when a link is missing or points elsewhere.
