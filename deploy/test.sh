@@ -4,8 +4,9 @@
 # since skillspring-mujoco links it when the workspace builds), builds the workspace, runs the
 # Rust tests (unit, property, conformance, CLI end to end), installs the Python client
 # (clients/python) and runs the Python tests against the built binaries (the client's start the
-# real services on loopback), then the load test.
-# Reference data in ../shared is used when present; tests that need it say so when it is not.
+# real services on loopback), then the load test. The lints are CI's (deploy/lint.sh), not here.
+# The pbdlib reference data beside the checkout is used when present; a test missing any
+# prerequisite says so and skips, or fails under CI=true (tests/support skip_or_fail).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -14,53 +15,33 @@ if ! command -v cargo >/dev/null; then
     exit 1
 fi
 
-# A lint that fails stops the script with the command that fixes (or shows) it.
-lint_failed() {
-    echo "lint failed: $1" >&2
-    exit 1
-}
-
-if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
-    if command -v rustup >/dev/null; then
-        echo "== installing rustfmt and clippy (rustup component add)"
-        rustup component add rustfmt clippy
-    else
-        echo "cargo fmt or cargo clippy not found: rustup component add rustfmt clippy" >&2
-        exit 1
-    fi
-fi
-
-echo "== lints"
-cargo fmt --all --check || lint_failed "run cargo fmt --all"
-
 echo "== Python virtualenv and MuJoCo (deploy/mujoco-setup.sh)"
 # Before the build: skillspring-mujoco links .venv/mujoco/libmujoco.so, from the mujoco wheel.
 # As root with apt-get (CI), --render also installs libosmesa6 for the offscreen render test.
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     bash deploy/mujoco-setup.sh --render
+    # proto/tests/shm_layout.rs compiles the C header; under CI=true a missing compiler fails it.
+    if ! command -v cc >/dev/null; then
+        echo "== installing gcc (apt-get) for the C header's layout test"
+        apt-get install -y -qq gcc >/dev/null || { apt-get update -qq && apt-get install -y -qq gcc >/dev/null; }
+    fi
 else
     bash deploy/mujoco-setup.sh
     if ! .venv/bin/python -c 'import ctypes.util, sys; sys.exit(ctypes.util.find_library("OSMesa") is None)'; then
         echo "note: libosmesa6 is missing and not installed here (not root, or no apt-get): the render" \
             "tests (clients/python/tests/test_render.py) will skip, or fail under CI=true; apt-get install libosmesa6 as root"
     fi
+    command -v cc >/dev/null \
+        || echo "note: no C compiler (cc): the C header's layout test will skip, or fail under CI=true; apt-get install gcc as root"
 fi
 
 echo "== building (release)"
 cargo build --release --workspace --locked
 
-echo "== lints (clippy)"
-cargo clippy --workspace --all-targets --locked -- -D warnings \
-    || lint_failed "fix the clippy findings above (cargo clippy --workspace --all-targets --locked -- -D warnings; some fix with --fix)"
-
 echo "== Rust tests"
 # --show-output: the figures tests print (fuzz counts, distances, limits hit) stay visible.
 cargo test --release --workspace --locked -- --show-output
 
-echo "== lints (ruff)"
-# Only `ruff check`: `ruff format` would rewrite ~300 lines of the client, not adopted yet.
-.venv/bin/ruff check clients/python \
-    || lint_failed "fix the ruff findings above (.venv/bin/ruff check clients/python; many fix with --fix)"
 echo "== Python tests"
 # The Python client as a user installs it (not editable: the tests use the installed copy).
 .venv/bin/python -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./clients/python
