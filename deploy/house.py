@@ -11,7 +11,8 @@ Offenders, one kind each:
            names or the shared folder beside the checkout (the size: how many times)
 
 Not counted as source (fn, file): files under a tests/, benches/ or examples/ folder, Python
-test_*.py and conftest.py, Rust items under #[cfg(test)]. The ref check reads every tracked
+test_*.py and conftest.py, Rust items under #[cfg(test)] and the files of a `#[cfg(test)]
+mod NAME;`. The ref check reads every tracked
 text file but this checker's own three (they must spell the names out).
 
 The known list (deploy/house-known.txt, "kind size where" a line) holds the offenders accepted
@@ -149,6 +150,20 @@ def closing_brace(code: str, open_at: int) -> int:
     return len(code) - 1
 
 
+TEST_MOD_FILE = re.compile(r"#\[cfg\(test\)\]\s*(?:#\[[^\]]*\]\s*)*(?:pub(?:\([^)]*\))?\s+)?mod\s+(\w+)\s*;")
+
+
+def test_module_files(rel: str, code: str) -> set[str]:
+    """The files of the `#[cfg(test)] mod NAME;` declarations in `rel` (masked `code`):
+    NAME.rs or NAME/mod.rs beside a mod.rs, lib.rs or main.rs, else in the folder of rel's
+    own name."""
+    parent, name = rel.rsplit("/", 1) if "/" in rel else ("", rel)
+    if name not in ("mod.rs", "lib.rs", "main.rs"):
+        parent = f"{parent}/{name[:-3]}" if parent else name[:-3]
+    base = f"{parent}/" if parent else ""
+    return {f"{base}{m}{tail}" for m in TEST_MOD_FILE.findall(code) for tail in (".rs", "/mod.rs")}
+
+
 TEST_ITEM = re.compile(r"#\[cfg\(test\)\]\s*(?:#\[[^\]]*\]\s*)*(?:pub(?:\([^)]*\))?\s+)?(?:mod|fn)\b")
 FN = re.compile(r"\bfn\s+([A-Za-z_][A-Za-z0-9_]*)")
 
@@ -222,8 +237,12 @@ def read_text(path: Path) -> str | None:
 def offenders(root: Path) -> tuple[list[Offender], list[str]]:
     """Every offender under `root`, and the files that could not be read as source."""
     found, unreadable = [], []
-    for rel in tracked_files(root):
-        text = read_text(root / rel)
+    files = [(rel, read_text(root / rel)) for rel in tracked_files(root)]
+    test_files = set()
+    for rel, text in files:
+        if text is not None and rel.endswith(".rs"):
+            test_files |= test_module_files(rel, mask_rust(text))
+    for rel, text in files:
         if text is None:
             continue
         if rel == "README.md":
@@ -234,7 +253,7 @@ def offenders(root: Path) -> tuple[list[Offender], list[str]]:
             refs = len(OUTSIDE_RE.findall(text))
             if refs:
                 found.append(Offender("ref", refs, rel))
-        if not is_source(rel):
+        if not is_source(rel) or rel in test_files:
             continue
         if rel.endswith(".rs"):
             lines, fns = rust_sizes(text)

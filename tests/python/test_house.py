@@ -65,6 +65,11 @@ def test_tests_and_examples_are_not_source(tmp_path):
     # A cfg(test) module: neither its fns nor its lines count.
     tested = "fn short() {}\n#[cfg(test)]\nmod tests {\n" + rust_fn("long", 100, "    ") + "}\n"
     write(tmp_path, "src/lib.rs", tested + "// pad\n" * 650)
+    # A cfg(test) module in a file of its own, beside a mod.rs and below a plain module file.
+    write(tmp_path, "src/a/mod.rs", "#[cfg(test)]\nmod tests;\n")
+    write(tmp_path, "src/a/tests.rs", long_rs)
+    write(tmp_path, "src/b.rs", "#[cfg(test)]\nmod checks;\n")
+    write(tmp_path, "src/b/checks.rs", long_rs)
     found, _ = house.offenders(tmp_path)
     assert found == []
 
