@@ -205,7 +205,7 @@ def _min_size(t: Any) -> int:
 class _Reader:
     """A cursor over untrusted bytes. Every read checks what remains before it allocates, and
     every refusal is a ProtocolError naming the field's path, in the Rust codec's words
-    (``proto/src/wire.rs``): ``malformed <schema> payload: at <path>: <detail>``."""
+    (``proto/src/wire/mod.rs``): ``malformed <schema> payload: at <path>: <detail>``."""
 
     def __init__(self, data: bytes, schema: str):
         self.data = memoryview(data).cast("B")
