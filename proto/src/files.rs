@@ -1,4 +1,4 @@
-//! The file forms of FORMATS.md. Matrices are nested arrays, row-major (`A[r][c]`); unknown keys
+//! The file forms of docs/formats.md. Matrices are nested arrays, row-major (`A[r][c]`); unknown keys
 //! are rejected so that typos do not pass silently.
 
 use serde::{Deserialize, Serialize};
@@ -137,7 +137,7 @@ pub enum InitKind {
     Kmeans,
 }
 
-/// Training settings, with the pbdlib-compatible defaults of FORMATS.md.
+/// Training settings, with the pbdlib-compatible defaults of docs/formats.md.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingSettings {
@@ -179,7 +179,7 @@ pub struct TrainingSettings {
     #[serde(default)]
     pub smooth: Option<f64>,
     /// Learn the attractor for variable stiffness in this range, the gains a reproduction with
-    /// variable stiffness and the same range drives it with (METHOD.md item 7), so that it
+    /// variable stiffness and the same range drives it with (docs/method.md, item 7), so that it
     /// follows the demos; `None` (null): for the constant `kp`, `kv` (pbdlib's). Defaulted so
     /// that model files written before it still load; always written, as `kv`.
     #[serde(default)]
@@ -194,7 +194,7 @@ pub struct KpRange {
     pub kp_max: f64,
 }
 
-// The training defaults of FORMATS.md (pbdlib's): the one place they are written. The CLI's
+// The training defaults of docs/formats.md (pbdlib's): the one place they are written. The CLI's
 // flags take them from here; `proto/golden/defaults.json` carries them to the Python client's
 // test.
 pub const DEFAULT_KP: f64 = 100.0;
@@ -234,7 +234,7 @@ pub fn default_phase_alpha() -> f64 {
 }
 
 impl TrainingSettings {
-    /// The defaults of FORMATS.md for K components.
+    /// The defaults of docs/formats.md for K components.
     pub fn with_components(components: usize) -> Self {
         TrainingSettings {
             components,
@@ -295,7 +295,7 @@ pub struct ModelFile {
     pub mu: Vec<Vec<Vec<f64>>>,
     /// Z^Sigma_ij (K x P x (U+D) x (U+D)).
     pub sigma: Vec<Vec<Rows>>,
-    /// Written as keys of their own beside `priors`, `mu` and `sigma` (FORMATS.md).
+    /// Written as keys of their own beside `priors`, `mu` and `sigma` (docs/formats.md).
     #[serde(flatten)]
     pub info: ModelInfo,
 }
@@ -306,7 +306,7 @@ pub struct ModelFile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelInfo {
-    /// Candidate frame names (P); `frames` in the file (FORMATS.md), `frame_names` everywhere
+    /// Candidate frame names (P); `frames` in the file (docs/formats.md), `frame_names` everywhere
     /// else.
     #[serde(rename = "frames")]
     pub frame_names: Vec<String>,

@@ -377,7 +377,7 @@ class Client:
         wait_timeout: float = 3600.0,
     ) -> "Model | Job":
         """Trains a TP-GMM of K = ``components`` on all of the skill's demos (defaults as
-        pbdlib's, FORMATS.md). With ``wait`` (default) it blocks until the model is stored,
+        pbdlib's, docs/formats.md). With ``wait`` (default) it blocks until the model is stored,
         showing a progress bar of EM iterations on stderr (``progress=False`` for none), and
         returns the :class:`Model`; raises TrainingFailed if the job fails or is cancelled.
         With ``wait=False`` it returns the :class:`Job` at once. ``smooth`` (seconds, off by

@@ -1,5 +1,5 @@
 """What a user holds: demonstrations, frames, models and reproductions as numpy arrays, with
-their JSON file forms (FORMATS.md: ``*.demos.json``, ``*.frames.json``, ``*.model.json``,
+their JSON file forms (docs/formats.md: ``*.demos.json``, ``*.frames.json``, ``*.model.json``,
 ``*.repro.json``) and their wire forms (``wire.py``). Shapes: N samples, D dimensions of the
 end-effector, U of the input, P frames, K components, V = U + D."""
 
@@ -340,7 +340,7 @@ class Demos:
 
 
 def load_demos(path) -> Demos:
-    """Reads a ``*.demos.json`` file (FORMATS.md)."""
+    """Reads a ``*.demos.json`` file (docs/formats.md)."""
     with open(path, encoding="utf-8") as f:
         try:
             d = json.load(f)

@@ -114,7 +114,7 @@ class KpRange(Message):
 @_message("")
 @dataclasses.dataclass
 class TrainingSettings(Message):
-    """Training settings with the pbdlib-compatible defaults of FORMATS.md."""
+    """Training settings with the pbdlib-compatible defaults of docs/formats.md."""
 
     components: int
     kp: float = 100.0

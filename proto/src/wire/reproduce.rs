@@ -76,7 +76,7 @@ pub struct Reproduction {
     pub dx: Vec<f64>,
     pub ddx: Vec<f64>,
     pub relevance: Vec<f64>,
-    /// r_jd per step, `[n][j][d]` at `(n*P + j)*D + d` (METHOD.md item 8b).
+    /// r_jd per step, `[n][j][d]` at `(n*P + j)*D + d` (docs/method.md, item 8b).
     pub relevance_axes: Vec<f64>,
     pub activations: Vec<f64>,
     pub stiffness_mode: StiffnessKind,

@@ -160,7 +160,7 @@ pub struct ReproducerTelemetry {
     /// r_j (P).
     pub relevance: Vec<f64>,
     /// r_jd (P*D, `[j][d]` at `j*D + d`): frame j's relevance along world axis d; each axis
-    /// sums to 1 over the frames (METHOD.md item 8b).
+    /// sums to 1 over the frames (docs/method.md, item 8b).
     pub relevance_axes: Vec<f64>,
     pub stale_frames: u64,
 }

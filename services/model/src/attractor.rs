@@ -15,7 +15,7 @@ pub fn attractor_sample(
 }
 
 /// Eq. (1) solved for the attractor with matrix gains: `y = x + (K^P)^-1 (ddx + K^V dx)`, the
-/// point that spring must sit at (variable stiffness, METHOD.md item 7). `None` when `K^P` is
+/// point that spring must sit at (variable stiffness, docs/method.md, item 7). `None` when `K^P` is
 /// not positive definite (the gains of [`crate::stiffness`] always are).
 pub fn attractor_sample_gains(
     x: &DVector<f64>,

@@ -112,7 +112,7 @@ pub enum EmError {
     Cancelled { iteration: usize },
 }
 
-/// The stopping rule and regularisation of EM (FORMATS.md).
+/// The stopping rule and regularisation of EM (docs/formats.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EmParams {
     pub reg: f64,

@@ -1,5 +1,5 @@
 //! Candidate frames of reference (task parameters `{A, b}`): `world = A local + b` on the
-//! attractor part of `xi = [u; y]`; the input block is the identity (METHOD.md).
+//! attractor part of `xi = [u; y]`; the input block is the identity (docs/method.md).
 
 use nalgebra::{DMatrix, DVector};
 use skillspring_proto::{FrameMatrix, FrameOffset, FrameSpec};

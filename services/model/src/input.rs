@@ -7,7 +7,7 @@
 //!
 //! One convention, pbdlib's (`benchmark_DS_TP_GMM01`: `t_n = n dt`, n = 1..N): **the command
 //! that moves the state at time `t - dt` to the state at time `t` is computed at input time
-//! `t`**. In FORMATS.md terms, row n (n = 1..N, `t_n = n dt`) of a `*.repro.json` holds
+//! `t`**. In docs/formats.md terms, row n (n = 1..N, `t_n = n dt`) of a `*.repro.json` holds
 //! - `input`: [`input_at`] for time `t_n` (the frames file's row n for task variables),
 //! - `attractor`, `attractor_cov`, `ddx` (and `stiffness`, `relevance`): computed at that input
 //!   from the state *before* the step, `x_{n-1}, dx_{n-1}` (`x_0 = x0`, `dx_0 = 0`, at time 0),
@@ -22,7 +22,7 @@
 use skillspring_proto::{InputKind, InputSpec};
 
 /// Phase of the canonical system `tau ds/dt = -alpha s`, s(0) = 1, at time t (Sec. IV of the
-/// paper, METHOD.md item 9): `s(t) = exp(-alpha t / tau)`, the exact solution, so that any
+/// paper, docs/method.md, item 9): `s(t) = exp(-alpha t / tau)`, the exact solution, so that any
 /// step size agrees.
 pub fn phase(t: f64, alpha: f64, tau: f64) -> f64 {
     (-alpha * t / tau).exp()

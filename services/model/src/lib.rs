@@ -2,7 +2,7 @@
 //! "Statistical dynamical systems for skills acquisition in humanoids", Humanoids 2012).
 //!
 //! Pure functions on nalgebra types, no I/O and no async. Equations are cited by their
-//! number in the paper; `../shared/docs/METHOD.md` fills in what the paper leaves to its
+//! number in the paper; `docs/method.md` fills in what the paper leaves to its
 //! references. The path from data to motion:
 //!
 //! 1. [`demos`]: check a demos file, derive missing derivatives, attractor samples ([`attractor`],

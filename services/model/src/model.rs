@@ -51,7 +51,7 @@ pub enum ModelError {
 }
 
 impl TrainedModel {
-    /// The file form (FORMATS.md).
+    /// The file form (docs/formats.md).
     pub fn to_file(&self) -> ModelFile {
         let g = &self.gmm;
         ModelFile {

@@ -153,7 +153,7 @@ impl ReproduceSettings {
 
 /// Why `stiffness` is not the gains the attractor of a model trained with `trained` was
 /// learned for (then the motion drifts from the demos: the attractor of eq. 1 was solved for
-/// other gains, METHOD.md item 7), said so that a user can act on it; `None` when they match.
+/// other gains, docs/method.md, item 7), said so that a user can act on it; `None` when they match.
 pub fn stiffness_mismatch(trained: &TrainingSettings, stiffness: Stiffness) -> Option<String> {
     match (trained.variable_stiffness, stiffness) {
         (None, Stiffness::Constant { .. }) => None,
@@ -444,7 +444,7 @@ pub fn reproduce(
     reproduce_with_relevance_axes(model, situation, x0, settings).map(|r| r.file)
 }
 
-/// A reproduction and the relevance of every frame per world axis (METHOD.md item 8b), which
+/// A reproduction and the relevance of every frame per world axis (docs/method.md, item 8b), which
 /// `skill reproduce` writes as `relevance_axes` beside the file's other fields.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reproduction {

@@ -18,7 +18,7 @@ use crate::linalg::{
 use crate::product::{FrameInverse, FullFrame, LocalInformation, Product};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
 
-/// Regularisation added to the GMR covariance (FORMATS.md: `+ 1e-8 I`).
+/// Regularisation added to the GMR covariance (docs/formats.md: `+ 1e-8 I`).
 pub const GMR_REG: f64 = 1e-8;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -101,7 +101,7 @@ pub struct Command {
     /// r_j, summing to 1 (zeros when relevance is off).
     pub relevance: DVector<f64>,
     /// r_jd (P x D): the relevance of frame j along world axis d, each column summing to 1
-    /// (METHOD.md item 8b; zeros when relevance is off).
+    /// (docs/method.md, item 8b; zeros when relevance is off).
     pub relevance_axes: DMatrix<f64>,
     /// GMR activation weights h_i, summing to 1.
     pub activations: DVector<f64>,
@@ -367,7 +367,7 @@ impl Reproducer {
         }
     }
 
-    /// Frame relevance (Fig. 5, METHOD.md items 8 and 8b) at input `u`: per frame j,
+    /// Frame relevance (Fig. 5, docs/method.md, items 8 and 8b) at input `u`: per frame j,
     /// `C_j = sum_i h_ij S_ij` from that frame's world-projected Gaussians alone;
     /// `r_j = |C_j^-1| / sum_k |C_k^-1|`, with `|C_j| = |A_j|^2 |sum_i h_ij S^local_ij|`, and per
     /// world axis d `r_jd = ((C_j)_dd)^-1 / sum_k ((C_k)_dd)^-1`, with
@@ -515,7 +515,7 @@ mod tests {
         }
     }
 
-    /// METHOD.md items 8 and 8b written out with dense algebra on the world-projected
+    /// docs/method.md, items 8 and 8b written out with dense algebra on the world-projected
     /// Gaussians: `(r_j, r_jd)`.
     fn brute_force_relevance(gmm: &TpGmm, frames: &[Frame], t: f64) -> (Vec<f64>, DMatrix<f64>) {
         let (p, d) = (frames.len(), 2);

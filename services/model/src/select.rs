@@ -1,4 +1,4 @@
-//! Model selection by the Bayesian information criterion (METHOD.md item 11).
+//! Model selection by the Bayesian information criterion (docs/method.md, item 11).
 
 use std::ops::ControlFlow;
 

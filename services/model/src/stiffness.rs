@@ -1,5 +1,5 @@
 //! Gains of the virtual spring: constant, or variable stiffness from the GMR covariance
-//! (Calinon, Sardellitti, Caldwell, IROS 2010; METHOD.md item 7).
+//! (Calinon, Sardellitti, Caldwell, IROS 2010; docs/method.md, item 7).
 
 use nalgebra::{DMatrix, DVector};
 

@@ -88,7 +88,7 @@ pub const STIFFNESS_REFITS: usize = 3;
 /// Initialisation and EM on prepared data (what `skill bench` times).
 ///
 /// With variable stiffness the attractor of eq. (1) depends on the gains and the gains on the
-/// model (METHOD.md item 7: K^P from the GMR covariance in the situation), so the fit is a
+/// model (docs/method.md, item 7: K^P from the GMR covariance in the situation), so the fit is a
 /// fixed-point iteration: fit for the constant gains, then [`STIFFNESS_REFITS`] times take the
 /// gains the model gives at every sample of every demo in that demo's own frames, solve eq. (1)
 /// for `y = x + (K^P)^-1 (ddx + K^V dx)` and refit EM from the model before. The model is then

@@ -362,7 +362,7 @@ fn a_single_demonstration_is_enough_to_reproduce_it() {
     }
 }
 
-/// The world Gaussians of a model in a situation and their GMR (METHOD.md item 6), computed
+/// The world Gaussians of a model in a situation and their GMR (docs/method.md, item 6), computed
 /// here with nalgebra alone, to check the reproducer's covariance and gains against.
 struct WorldRegression {
     priors: Vec<f64>,
@@ -410,7 +410,7 @@ impl WorldRegression {
     }
 
     /// The bounds `q_min`, `q_max` of the precision eigenvalues `1 / l` over the components'
-    /// conditional covariances (METHOD.md item 7).
+    /// conditional covariances (docs/method.md, item 7).
     fn precision_bounds(&self) -> (f64, f64) {
         let mut bounds = (f64::INFINITY, 0.0f64);
         for i in 0..self.priors.len() {
@@ -427,7 +427,7 @@ impl WorldRegression {
     }
 }
 
-/// METHOD.md item 7: with `cov = V diag(l) V^T`, `K^P = V diag(k) V^T`,
+/// docs/method.md, item 7: with `cov = V diag(l) V^T`, `K^P = V diag(k) V^T`,
 /// `k_d = kp_min + (kp_max - kp_min) (1/l_d - q_min) / (q_max - q_min)` clamped to
 /// `[kp_min, kp_max]`, and `K^V = V diag(2 sqrt(k)) V^T`.
 fn expected_gains(
@@ -503,7 +503,7 @@ fn variable_stiffness_maps_a_known_covariance_to_known_gains() {
     }
 }
 
-/// Checks every step of a variable-stiffness reproduction: `K^P` is the map of METHOD.md item 7
+/// Checks every step of a variable-stiffness reproduction: `K^P` is the map of docs/method.md, item 7
 /// applied to the recorded attractor covariance with the situation's precision bounds, and the
 /// recorded acceleration is eq. (1) with `K^V = 2 (K^P)^(1/2)` from the state before the step.
 // `n` is the step, read from several of the recording's columns (and `n - 1` from two).
@@ -542,7 +542,7 @@ fn assert_variable_gains(
     println!("K^P within {worst_kp:.1e} of the map, ddx within {worst_ddx:.1e} of eq. (1)");
     assert!(
         worst_kp < 1e-9,
-        "K^P is {worst_kp} (relative) from the map of METHOD.md item 7"
+        "K^P is {worst_kp} (relative) from the map of docs/method.md, item 7"
     );
     assert!(
         worst_ddx < 1e-9,
@@ -607,7 +607,7 @@ fn variable_stiffness_follows_the_attractor_covariance_and_reaches_the_goal() {
     assert!(miss < 0.03, "ends {miss} m from the goal");
 }
 
-/// The paper's covariance `sum_i h_i^2 S_i` (METHOD.md item 6) with variable stiffness: the
+/// The paper's covariance `sum_i h_i^2 S_i` (docs/method.md, item 6) with variable stiffness: the
 /// recorded covariance is that sum (plus the 1e-8 I of GMR), never larger than the
 /// moment-matched one, the gains follow the map of item 7 from it, and so the spring is at
 /// least as stiff along every axis (sorted eigenvalues of K^P) as with the moment-matched form.
@@ -680,7 +680,7 @@ fn paper_covariance_with_variable_stiffness_is_sum_of_squared_activations() {
     assert!(miss < 0.03, "ends {miss} m from the goal");
 }
 
-/// Stochastic reproductions (METHOD.md item 10): the attractor offsets `y_s - y_hat` at each
+/// Stochastic reproductions (docs/method.md, item 10): the attractor offsets `y_s - y_hat` at each
 /// step must be distributed as N(0, Sigma_hat), Sigma_hat the recorded attractor covariance.
 /// 4 seeds of 1000 samples (M = 4000); whitened by Sigma_hat (`z = L^-1 (y_s - y_hat)`,
 /// `L L^T = Sigma_hat`, L from nalgebra), their sample mean must be 0 and their sample

@@ -486,7 +486,7 @@ fn check_projection(case: &MatrixCase<f64>, distortion: Distortion) -> Result<()
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 
-    /// The relevance of each frame (Fig. 5, METHOD.md item 8) from frames of different scales,
+    /// The relevance of each frame (Fig. 5, docs/method.md, item 8) from frames of different scales,
     /// anisotropies and handedness: per frame j alone, `C_j = sum_i h_ij S_ij` from its
     /// world-projected Gaussians, `r_j = |C_j^-1| / sum_k |C_k^-1|`, computed here with nalgebra.
     /// A frame stretched by s has `|C_j|` larger by `s^(2D)`, so the scales must enter with the
@@ -577,7 +577,7 @@ fn check_relevance(
         let expected = (log_precision[j] - max).exp() / z;
         prop_assert!(
             (relevance[j] - expected).abs() < 1e-9,
-            "frame {j}: relevance {} where METHOD.md gives {expected}",
+            "frame {j}: relevance {} where docs/method.md gives {expected}",
             relevance[j]
         );
     }

@@ -1,4 +1,4 @@
-//! Model selection by BIC (METHOD.md item 11): the parameter count against a hand count, and
+//! Model selection by BIC (docs/method.md, item 11): the parameter count against a hand count, and
 //! the criterion against its formula on a real fit. That `skill select` picks the K the data
 //! was drawn from is checked end to end in `clients/cli/tests/cli.rs`.
 

@@ -1,4 +1,4 @@
-//! Variable stiffness that reproduces the demos (METHOD.md item 7). A model learned for the
+//! Variable stiffness that reproduces the demos (docs/method.md, item 7). A model learned for the
 //! constant gains kp, kv and driven with variable ones (K^P from the GMR covariance in
 //! `[kp_min, kp_max]`, K^V = 2 (K^P)^(1/2)) drifts from the demos: its attractor was solved for
 //! other gains. Trained with `variable_stiffness` the attractor is solved for the gains the

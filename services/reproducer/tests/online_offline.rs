@@ -8,8 +8,8 @@
 //! 1e-9, at every one of 2500 ticks (past the end of the demonstrations, so the input clamp
 //! acts too). Time, phase and task-variable inputs, each with constant and variable stiffness.
 //!
-//! The input is also checked against its formula (FORMATS.md: the command of step n = 1..N is
-//! computed at `t_n = n dt`; METHOD.md item 9: the phase `exp(-alpha t / tau)`), so that an
+//! The input is also checked against its formula (docs/formats.md: the command of step n = 1..N is
+//! computed at `t_n = n dt`; docs/method.md, item 9: the phase `exp(-alpha t / tau)`), so that an
 //! error shared by both paths does not pass either.
 
 use std::collections::HashMap;
@@ -228,14 +228,14 @@ struct Worst {
     relevance: f64,
 }
 
-/// `2 (K^P)^(1/2)` of a symmetric positive definite K^P (METHOD.md item 7).
+/// `2 (K^P)^(1/2)` of a symmetric positive definite K^P (docs/method.md, item 7).
 fn critical_damping(kp: &DMatrix<f64>) -> DMatrix<f64> {
     let e = kp.clone().symmetric_eigen();
     let root = DVector::from_iterator(e.eigenvalues.len(), e.eigenvalues.iter().map(|l| l.sqrt()));
     &e.eigenvectors * DMatrix::from_diagonal(&(root * 2.0)) * e.eigenvectors.transpose()
 }
 
-/// The input FORMATS.md and METHOD.md give for row k (0-based) of the reproduction: time
+/// The input docs/formats.md and docs/method.md give for row k (0-based) of the reproduction: time
 /// `t_{k+1} = (k + 1) dt`, its phase, or the task variable, clamped into the training range;
 /// and whether the clamp changed it.
 fn expected_input(case: &Case, k: usize) -> (Vec<f64>, bool) {
