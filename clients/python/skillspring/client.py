@@ -52,6 +52,40 @@ def _enum(kind, value, what: str):
         raise InvalidInput(f"{what} must be one of {names}, got `{value}`") from None
 
 
+def _training_settings(components, kp, kv, input, init, reg, init_reg, tol, min_iter, max_iter, seed, phase_alpha,
+                       smooth, stiffness, kp_min, kp_max) -> wire.TrainingSettings:  # fmt: skip
+    """:meth:`Client.train`'s arguments as the request's settings, checked (InvalidInput)."""
+    if stiffness not in ("constant", "variable"):
+        raise InvalidInput(f'stiffness must be "constant" or "variable", got {stiffness!r}')
+    if stiffness == "constant" and (kp_min is not None or kp_max is not None):
+        raise InvalidInput('kp_min/kp_max need stiffness="variable"')
+    variable = None
+    if stiffness == "variable":
+        variable = wire.KpRange(
+            float(kp / 2 if kp_min is None else kp_min), float(2 * kp if kp_max is None else kp_max)
+        )
+        if not (0.0 < variable.kp_min <= variable.kp_max < math.inf):
+            raise InvalidInput(
+                f"variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = "
+                f"{variable.kp_min}, kp_max = {variable.kp_max}"
+            )
+    settings = wire.TrainingSettings(
+        components=int(components), kp=float(kp), kv=None if kv is None else float(kv),
+        input=_enum(wire.InputKind, input, "input"), init=_enum(wire.InitKind, init, "init"),
+        reg=float(reg), init_reg=float(init_reg), tol=float(tol), min_iter=int(min_iter),
+        max_iter=int(max_iter), seed=int(seed), phase_alpha=float(phase_alpha),
+        smooth=None if smooth is None else float(smooth), variable_stiffness=variable,
+    )  # fmt: skip
+    if settings.smooth is not None and not (0.0 < settings.smooth <= 10.0):
+        raise InvalidInput(f"smooth must be a window in seconds, above 0 and at most 10, got {settings.smooth}")
+    for name in ("kp", "reg", "init_reg", "tol", "phase_alpha"):
+        if not math.isfinite(getattr(settings, name)):
+            raise InvalidInput(f"{name} must be a finite number")
+    if settings.components < 1 or settings.min_iter < 0 or settings.max_iter < 0 or settings.seed < 0:
+        raise InvalidInput("components must be >= 1; min_iter, max_iter and seed >= 0")
+    return settings
+
+
 class Client:
     """A connection to skillspring services.
 
@@ -390,34 +424,8 @@ class Client:
         attractor for the variable stiffness in ``[kp_min, kp_max]`` (default kp/2, 2 kp) that
         the model itself gives, so that :meth:`reproduce` with ``stiffness="variable"`` and the
         same range follows the demos (the default learns it for the constant ``kp``, ``kv``)."""
-        if stiffness not in ("constant", "variable"):
-            raise InvalidInput(f'stiffness must be "constant" or "variable", got {stiffness!r}')
-        if stiffness == "constant" and (kp_min is not None or kp_max is not None):
-            raise InvalidInput('kp_min/kp_max need stiffness="variable"')
-        variable = None
-        if stiffness == "variable":
-            variable = wire.KpRange(
-                float(kp / 2 if kp_min is None else kp_min), float(2 * kp if kp_max is None else kp_max)
-            )
-            if not (0.0 < variable.kp_min <= variable.kp_max < math.inf):
-                raise InvalidInput(
-                    f"variable stiffness needs 0 < kp_min <= kp_max, both finite, got kp_min = "
-                    f"{variable.kp_min}, kp_max = {variable.kp_max}"
-                )
-        settings = wire.TrainingSettings(
-            components=int(components), kp=float(kp), kv=None if kv is None else float(kv),
-            input=_enum(wire.InputKind, input, "input"), init=_enum(wire.InitKind, init, "init"),
-            reg=float(reg), init_reg=float(init_reg), tol=float(tol), min_iter=int(min_iter),
-            max_iter=int(max_iter), seed=int(seed), phase_alpha=float(phase_alpha),
-            smooth=None if smooth is None else float(smooth), variable_stiffness=variable,
-        )  # fmt: skip
-        if settings.smooth is not None and not (0.0 < settings.smooth <= 10.0):
-            raise InvalidInput(f"smooth must be a window in seconds, above 0 and at most 10, got {settings.smooth}")
-        for name in ("kp", "reg", "init_reg", "tol", "phase_alpha"):
-            if not math.isfinite(getattr(settings, name)):
-                raise InvalidInput(f"{name} must be a finite number")
-        if settings.components < 1 or settings.min_iter < 0 or settings.max_iter < 0 or settings.seed < 0:
-            raise InvalidInput("components must be >= 1; min_iter, max_iter and seed >= 0")
+        settings = _training_settings(components, kp, kv, input, init, reg, init_reg, tol, min_iter, max_iter, seed,
+                                      phase_alpha, smooth, stiffness, kp_min, kp_max)  # fmt: skip
         # Subscribe before starting so that no progress publication is missed.
         watch = _Updates(self.session, self.keys.progress(skill), wire.JobStatus) if wait else None
         try:
