@@ -36,9 +36,9 @@ pub enum CliError {
     Usage(String),
     /// An MCAP log that could not be written or read.
     #[error(transparent)]
-    McapLog(#[from] crate::mcap_log::McapLogError),
+    McapLog(#[from] skillspring_ingest::mcap_log::McapLogError),
     #[error(transparent)]
-    Replay(#[from] crate::replay::ReplayError),
+    Replay(#[from] skillspring_ingest::replay::ReplayError),
     /// A robot's reproducers did not do what `skill robot` asked.
     #[error(transparent)]
     Control(#[from] skillspring_proto::control::ControlError),

@@ -12,7 +12,6 @@ mod error;
 mod example;
 mod io;
 mod loop_bench;
-mod mcap_log;
 mod offline;
 mod record;
 mod remote;

@@ -136,7 +136,7 @@ fn parse_quaternion(text: &str) -> Result<[f64; 4], String> {
     let q: [f64; 4] = parts
         .try_into()
         .map_err(|_| format!("expected QX,QY,QZ,QW (four numbers), got `{text}`"))?;
-    skillspring_proto::sources::unit_quaternion(q)
+    skillspring_proto::quat::unit_quaternion(q)
 }
 
 fn parse_vector(text: &str) -> Result<[f64; 3], String> {

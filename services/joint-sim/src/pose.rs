@@ -5,9 +5,9 @@
 //! write is retried a few times, then given up for this sample (the next one is a few
 //! milliseconds away).
 
+use skillspring_proto::quat::rotation_matrix;
 use skillspring_proto::seqlock::SeqLock;
 use skillspring_proto::shm::MAX_EFFECTORS;
-use skillspring_proto::sources::rotation_matrix;
 use skillspring_proto::wire::FramePose;
 
 /// One period's measurement, as the loop published it on iceoryx2.

@@ -7,8 +7,8 @@
 use std::path::Path;
 
 use serde::Deserialize;
+use skillspring_proto::quat::{slerp, unit_quaternion};
 use skillspring_proto::shm::MAX_EFFECTORS;
-use skillspring_proto::sources::{slerp, unit_quaternion};
 
 use crate::script::{read_entries, ScriptError, Timed};
 

@@ -5,11 +5,12 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
+use skillspring_ingest::sources::PoseSource;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::link::Endpoints;
+use skillspring_proto::quat::rotation_matrix;
 use skillspring_proto::shm::MAX_EFFECTORS;
-use skillspring_proto::sources::{rotation_matrix, PoseSource};
 use skillspring_reproducer::core::CoreConfig;
 use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
 use skillspring_reproducer::prepare::Binding;
@@ -174,7 +175,7 @@ pub fn parse_binding(what: &str, name: &str, source: &str) -> Result<Binding, St
         }
         return Ok(Binding::Effector(e));
     }
-    // Every other source has the syntax of `proto::sources`, shared with the recorder.
+    // Every other source has the syntax of `skillspring_ingest::sources`, shared with the recorder.
     match source.parse::<PoseSource>() {
         Ok(PoseSource::Fixed(pose)) => Ok(Binding::Fixed {
             a: rotation_matrix(pose.orientation),

@@ -20,10 +20,10 @@ use skillspring_model::input::input_at;
 use skillspring_model::realtime::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
+use skillspring_proto::quat;
 use skillspring_proto::shm::{
     Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME, MAX_EFFECTORS,
 };
-use skillspring_proto::sources;
 use skillspring_proto::InputSpec;
 
 use crate::handover::{Mailbox, PoseSlot, Ring, POSE_WORDS};
@@ -328,10 +328,10 @@ pub struct Core {
 }
 
 /// Rotation matrix (row-major) of a measured quaternion `[x, y, z, w]`, normalised by
-/// [`sources::normalised`] (the zero quaternion is the identity); one it refuses gives NaN,
+/// [`quat::normalised`] (the zero quaternion is the identity); one it refuses gives NaN,
 /// which the frame refuses in turn.
 pub fn rotation_of(q: &[f64; 4]) -> [f64; 9] {
-    sources::normalised(*q).map_or([f64::NAN; 9], sources::rotation_matrix)
+    quat::normalised(*q).map_or([f64::NAN; 9], quat::rotation_matrix)
 }
 
 /// What the frame refresh of one tick found.

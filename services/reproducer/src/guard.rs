@@ -17,7 +17,7 @@ pub const FRAME_LIMIT: Limit = Limit {
 /// transform of a tree, so the ROS 2 bound, not a frame pose's.
 pub const SOURCE_LIMIT: Limit = Limit {
     what: "a pose source's sample",
-    bytes: skillspring_proto::ros2::MAX_PAYLOAD,
+    bytes: skillspring_ingest::ros2::MAX_PAYLOAD,
     flag: None,
 };
 /// A control query (the largest, `SelectSkill`, carries a skill name).

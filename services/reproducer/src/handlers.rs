@@ -6,12 +6,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
+use skillspring_ingest::sources::PoseSource;
 use skillspring_model::offline::stiffness_mismatch;
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::lifecycle::{on_start, ReproducerState, StartAction};
 use skillspring_proto::link::{decode_payload, error_reply};
 use skillspring_proto::shm::monotonic_ns;
-use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::*;
 use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
 use skillspring_reproducer::core::Shared;

@@ -3,12 +3,12 @@
 
 use std::collections::HashMap;
 
+use skillspring_ingest::sources::PoseSource;
 use skillspring_model::frame::Frame;
 use skillspring_model::input::motion_end;
 use skillspring_model::realtime::{ReproducerOptions, GMR_REG};
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::{Reproducer, TrainedModel};
-use skillspring_proto::sources::PoseSource;
 use skillspring_proto::wire::{FramePose, ModelMessage};
 use skillspring_proto::InputKind;
 

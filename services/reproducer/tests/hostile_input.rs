@@ -6,8 +6,8 @@
 //! it sums the drops up at exit. No joint side runs: the control queryable does not need the
 //! loop to tick.
 
+use skillspring_ingest::ros2;
 use skillspring_proto::link::encoding;
-use skillspring_proto::ros2;
 use skillspring_proto::wire::*;
 use skillspring_test_support::session::control_request;
 

@@ -1,10 +1,12 @@
 //! Poses that arrived at their own times, on one clock: every source's samples sorted by
 //! capture time, the span they all cover, each source read at every tick of `--rate` by
 //! interpolation (linear for positions, slerp for orientations), and a gap longer than the
-//! bound refused rather than bridged. Pure functions, tested here; `record` feeds them.
+//! bound refused rather than bridged. Pure functions, tested here; the [`Recorder`](super::Recorder) feeds them.
 
 use skillspring_proto::files::{Demo, FrameMatrix, FrameOffset, FrameSpec};
-use skillspring_proto::sources::{rotation_matrix, slerp, Pose};
+use skillspring_proto::quat::{rotation_matrix, slerp};
+
+use crate::sources::Pose;
 
 /// One pose and when it was measured (UNIX ns on the sensor's clock).
 #[derive(Debug, Clone, Copy, PartialEq)]

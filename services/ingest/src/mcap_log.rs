@@ -1,5 +1,6 @@
-//! MCAP logs of received zenoh samples: `skill record` writes them ([`McapLog`]), `skill replay`
-//! reads them back ([`read_log`]) and sends every sample again as it was received.
+//! MCAP logs of received zenoh samples: the recorder writes them ([`McapLog`], `skill record
+//! --mcap`), the replay reads them back ([`read_log`], `skill replay`)
+//! and sends every sample again as it was received.
 //!
 //! Layout (https://mcap.dev/spec), uncompressed chunks, the summary written by
 //! [`McapLog::finish`] (a log whose writer was killed has no summary and is refused):
@@ -37,7 +38,8 @@ use std::path::{Path, PathBuf};
 use mcap::records::MessageHeader;
 use mcap::sans_io::LinearReaderOptions;
 use mcap::{McapError, WriteOptions, Writer};
-use skillspring_proto::ros2;
+
+use crate::ros2;
 
 /// The biggest log `read_log` reads: it holds every sample in memory to sort them.
 pub const MAX_LOG_BYTES: u64 = 1 << 30;

@@ -1,0 +1,275 @@
+//! The recorder: one demonstration from live pose sources (a mocap bridge's named streams,
+//! ROS 2 topics, a robot's effectors under kinesthetic teaching, fixed poses). Every sample is
+//! kept with its capture time while recording (and, with an MCAP path, logged as it arrived,
+//! [`McapLog`]); at the end the sources are put on one clock ([`resample`]), optionally
+//! smoothed, and made a demo ([`Recording::demo`]). `skill record` is its front end: flags,
+//! the live lines, the demos file and the trainer.
+
+pub mod resample;
+mod track;
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use skillspring_proto::files::Demo;
+use skillspring_proto::keys::{check_name, Keys};
+use zenoh::Session;
+
+use crate::mcap_log::{McapLog, McapLogError};
+use crate::sources::{PoseSource, SourceError};
+use resample::{ResampleError, Series};
+use track::Track;
+pub use track::{TrackStatus, TrackSummary};
+
+/// Longest recording (s), and the most samples kept per source: 10 minutes at 1 kHz.
+pub const MAX_SECONDS: f64 = 600.0;
+pub const MAX_SAMPLES: usize = 600_000;
+
+/// What to record.
+#[derive(Debug, Clone)]
+pub struct RecordConfig {
+    /// Where the demonstrated hand is.
+    pub hand: PoseSource,
+    /// The candidate frames, named, in the demo's frame order.
+    pub frames: Vec<(String, PoseSource)>,
+    /// For task-variable skills: the source whose position is the input.
+    pub input: Option<PoseSource>,
+    /// The demo's sampling rate (Hz, 1..=1000): every source is interpolated onto this clock.
+    pub rate: f64,
+    /// Longest time between two samples of a source that is interpolated over (ms, above 0).
+    pub max_gap_ms: f64,
+    /// Smooth the hand's positions and derive its velocities and accelerations by a local
+    /// polynomial fit over this many seconds.
+    pub smooth: Option<f64>,
+    /// The keys of named streams and robots.
+    pub keys: Keys,
+    /// The ROS 2 domain of `ros2:` sources.
+    pub ros_domain: u32,
+    /// Log every received sample as it arrived to this MCAP file.
+    pub mcap: Option<PathBuf>,
+}
+
+/// Failures of a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// A configuration the recorder cannot record.
+    #[error("{0}")]
+    Config(String),
+    #[error(transparent)]
+    Source(#[from] SourceError),
+    #[error("cannot subscribe to {key}: {message}")]
+    Subscribe { key: String, message: String },
+    #[error(transparent)]
+    McapLog(#[from] McapLogError),
+    #[error(transparent)]
+    Resample(#[from] ResampleError),
+    #[error("smoothing over {window_s} s: {source}")]
+    Smooth {
+        window_s: f64,
+        source: skillspring_model::smooth::SmoothError,
+    },
+}
+
+/// A recorder of one demonstration: its tracks (the hand, the frames, the input) and settings.
+pub struct Recorder {
+    tracks: Vec<Arc<Track>>,
+    frame_names: Vec<String>,
+    rate: f64,
+    max_gap_ns: u64,
+    smooth: Option<f64>,
+    mcap: Option<PathBuf>,
+}
+
+impl Recorder {
+    /// Checks the configuration and makes one track per source.
+    pub fn new(config: RecordConfig) -> Result<Recorder, RecordError> {
+        let bad = |m: String| Err(RecordError::Config(m));
+        if !(config.rate.is_finite() && (1.0..=1000.0).contains(&config.rate)) {
+            return bad(format!("the rate must be 1..=1000 Hz, got {}", config.rate));
+        }
+        if !(config.max_gap_ms.is_finite() && config.max_gap_ms > 0.0) {
+            return bad(format!(
+                "the longest gap must be positive, got {} ms",
+                config.max_gap_ms
+            ));
+        }
+        if let Some(s) = config.smooth.filter(|s| !(s.is_finite() && *s > 0.0)) {
+            return bad(format!("the smoothing window must be positive, got {s} s"));
+        }
+        let max_gap_ns = (config.max_gap_ms * 1e6) as u64;
+        let mut roles = vec![("hand".to_string(), config.hand)];
+        let mut frame_names: Vec<String> = Vec::new();
+        for (name, source) in config.frames {
+            check_name("frame", &name).map_err(|e| RecordError::Config(e.to_string()))?;
+            if frame_names.contains(&name) {
+                return bad(format!("the frame {name} is given twice"));
+            }
+            roles.push((format!("frame {name}"), source));
+            frame_names.push(name);
+        }
+        roles.extend(config.input.map(|input| ("input".to_string(), input)));
+        let tracks = roles
+            .into_iter()
+            .map(|(label, source)| {
+                let key = source.key(&config.keys, config.ros_domain)?;
+                Ok(Arc::new(Track::new(label, source, key, max_gap_ns)))
+            })
+            .collect::<Result<Vec<_>, RecordError>>()?;
+        Ok(Recorder {
+            tracks,
+            frame_names,
+            rate: config.rate,
+            max_gap_ns,
+            smooth: config.smooth,
+            mcap: config.mcap,
+        })
+    }
+
+    /// The frames' names, in the demo's order.
+    pub fn frame_names(&self) -> &[String] {
+        &self.frame_names
+    }
+
+    /// How many sources are subscribed to (a fixed pose is not).
+    pub fn subscribed(&self) -> usize {
+        self.tracks.iter().filter(|t| t.key.is_some()).count()
+    }
+
+    /// Subscribes to every source on `session` and keeps what arrives until `stop` is over
+    /// (its output is returned with the recording); `progress` sees every subscribed track once
+    /// a second. The MCAP log, if any, is finished before this returns.
+    pub async fn run<S>(
+        &self,
+        session: &Session,
+        stop: impl Future<Output = S>,
+        mut progress: impl FnMut(&[TrackStatus]),
+    ) -> Result<(S, Recording), RecordError> {
+        // Taken out at the end: a callback still running then finds None and logs nothing.
+        let log = match &self.mcap {
+            Some(path) => Some(Arc::new(Mutex::new(Some(McapLog::create(path)?)))),
+            None => None,
+        };
+        let mut subscribers = Vec::new();
+        for track in &self.tracks {
+            let Some(key) = &track.key else { continue };
+            let (t, log) = (Arc::clone(track), log.clone());
+            let subscriber = session
+                .declare_subscriber(key.as_str())
+                .callback(move |sample| t.receive(log.as_deref(), &sample))
+                .await
+                .map_err(|e| RecordError::Subscribe {
+                    key: key.clone(),
+                    message: e.to_string(),
+                })?;
+            subscribers.push(subscriber);
+        }
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        tick.tick().await;
+        tokio::pin!(stop);
+        let stopped = loop {
+            tokio::select! {
+                s = &mut stop => break s,
+                _ = tick.tick() => progress(&self.statuses()),
+            }
+        };
+        drop(subscribers);
+        if let Some(log) = log {
+            let taken = log.lock().unwrap_or_else(|p| p.into_inner()).take();
+            if let Some(log) = taken {
+                log.finish()?;
+            }
+        }
+        Ok((
+            stopped,
+            Recording {
+                tracks: self.tracks.clone(),
+                frames: self.frame_names.len(),
+                rate: self.rate,
+                max_gap_ns: self.max_gap_ns,
+                smooth: self.smooth,
+            },
+        ))
+    }
+
+    /// The MCAP log's path, if one is written.
+    pub fn mcap(&self) -> Option<&Path> {
+        self.mcap.as_deref()
+    }
+
+    /// Every subscribed track's second so far (the window restarts).
+    fn statuses(&self) -> Vec<TrackStatus> {
+        self.tracks
+            .iter()
+            .filter(|t| t.key.is_some())
+            .map(|t| t.status())
+            .collect()
+    }
+}
+
+/// What a recording received, per track.
+pub struct Recording {
+    tracks: Vec<Arc<Track>>,
+    frames: usize,
+    rate: f64,
+    max_gap_ns: u64,
+    smooth: Option<f64>,
+}
+
+/// A recording on one clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedDemo {
+    pub demo: Demo,
+    /// Samples on the clock (the demo's length).
+    pub ticks: usize,
+}
+
+impl Recording {
+    /// Every track's refusals and overflow.
+    pub fn summaries(&self) -> Vec<TrackSummary> {
+        self.tracks.iter().map(|t| t.summary()).collect()
+    }
+
+    /// The recording on one clock, smoothed if asked, as a demo.
+    pub fn demo(&self) -> Result<RecordedDemo, RecordError> {
+        let series: Vec<(Series, String)> = self
+            .tracks
+            .iter()
+            .map(|t| (t.series(), t.key.clone().unwrap_or_default()))
+            .collect();
+        let refs: Vec<(&Series, &str)> = series.iter().map(|(s, k)| (s, k.as_str())).collect();
+        let clock = resample::clock(&refs, self.rate, self.max_gap_ns)?;
+        let mut poses = series.iter().map(|(s, _)| resample::resample(s, &clock));
+        let hand = poses.next().expect("the hand is the first track");
+        let frames: Vec<_> = poses.by_ref().take(self.frames).collect();
+        let input = poses.next();
+        let mut demo = resample::demo(&hand, &frames, input.as_deref());
+        if let Some(window_s) = self.smooth {
+            smooth_demo(&mut demo, 1.0 / self.rate, window_s)?;
+        }
+        Ok(RecordedDemo {
+            demo,
+            ticks: clock.ticks,
+        })
+    }
+}
+
+/// The hand's positions smoothed and its derivatives from the same local fit.
+fn smooth_demo(demo: &mut Demo, dt: f64, window_s: f64) -> Result<(), RecordError> {
+    use nalgebra::DVector;
+    let t: Vec<f64> = (1..=demo.x.len()).map(|n| n as f64 * dt).collect();
+    let x: Vec<DVector<f64>> = demo
+        .x
+        .iter()
+        .map(|r| DVector::from_column_slice(r))
+        .collect();
+    let fit = skillspring_model::smooth::local_polynomial(&t, &x, window_s)
+        .map_err(|source| RecordError::Smooth { window_s, source })?;
+    let rows = |v: Vec<DVector<f64>>| v.iter().map(|r| r.as_slice().to_vec()).collect();
+    demo.x = rows(fit.x);
+    demo.dx = Some(rows(fit.dx));
+    demo.ddx = Some(rows(fit.ddx));
+    Ok(())
+}
