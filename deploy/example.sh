@@ -1,39 +1,67 @@
 #!/usr/bin/env bash
-# The main job with the services: starts a trainer on loopback, generates demonstrations of
-# "reach the goal frame along its x axis", sends them to the trainer, trains there (with a
-# progress bar), fetches the model and reproduces it in a new situation. Files go to
-# example-out/ (or $1); the trainer's data and log stay there too.
+# The main job: the whole system, live, on this machine. Starts a trainer, a robot (two Franka
+# Panda arms in MuJoCo, the right one driven; joint-sim's point mass with --robot joint-sim or
+# when MuJoCo cannot run here) and a reproducer on loopback; sends demonstrations of "reach the
+# goal frame along its x axis" and trains on the trainer (a progress bar); streams the goal
+# frame at 50 Hz, runs the skill at 1 kHz and pushes the hand mid-motion; then prints how far
+# the push moved the hand, how far from the goal it ended, the loop's figures and the files
+# written: OUT/live-paths.png (planned and live paths, the push marked), OUT/live.png (each
+# axis against time) and, with MuJoCo, a rendered frame at the push's peak (OUT/frame-*.png).
+#
+#   bash deploy/example.sh [OUT] [--out OUT] [--robot mujoco|joint-sim]     (OUT: example-out)
+#
+# First it creates what it needs: the virtualenv .venv with the pinned packages and MuJoCo's
+# engine library (deploy/mujoco-setup.sh, with --render as root with apt-get: libosmesa6 for
+# the rendered frame), the Python client installed into it, and the services built in release
+# (skillspring-cli, -trainer, -reproducer, -joint-sim, -mujoco). The offline path, without
+# services, is `skill example`. The services' logs stay in OUT/services/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out=${1:-example-out}
-mkdir -p "$out"
-cargo build --release -p skillspring-cli -p skillspring-trainer --locked >&2
-bin=target/release
-port=${SKILLSPRING_PORT:-7447}
-endpoint=tcp/127.0.0.1:$port
 
-echo "== starting skillspring-trainer on $endpoint (log: $out/trainer.log)"
-"$bin/skillspring-trainer" --listen "$endpoint" --data-dir "$out/trainer-data" 2>"$out/trainer.log" &
-trainer=$!
-trap 'kill -TERM $trainer 2>/dev/null; wait $trainer 2>/dev/null || true' EXIT
-
-"$bin/skill" example --out "$out" >/dev/null   # demos and a new situation, generated here
-echo "== adding the demonstrations"
-for attempt in $(seq 20); do
-    if "$bin/skill" demo add --skill reach "$out/reach.demos.json" --connect "$endpoint" --timeout 2; then break; fi
-    [ "$attempt" = 20 ] && { echo "the trainer did not answer; see $out/trainer.log" >&2; exit 1; }
-    sleep 0.5
+out=example-out
+robot=mujoco
+while [ $# -gt 0 ]; do
+    case "$1" in
+        -h | --help)
+            sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'
+            exit 0
+            ;;
+        --out) out=${2:?--out needs a directory}; shift ;;
+        --out=*) out=${1#--out=} ;;
+        --robot) robot=${2:?--robot needs mujoco or joint-sim}; shift ;;
+        --robot=*) robot=${1#--robot=} ;;
+        -*)
+            echo "example.sh: unknown option $1 (see --help)" >&2
+            exit 2
+            ;;
+        *) out=$1 ;;
+    esac
+    shift
 done
-echo "== training on the trainer"
-"$bin/skill" train --skill reach --components 5 --wait --connect "$endpoint"
-"$bin/skill" model get --skill reach -o "$out/remote.model.json" --connect "$endpoint"
-echo "== reproducing in a new situation"
-start=$(python3 -c "import json; f=json.load(open('$out/new.frames.json')); print(','.join(str(v + 0.05) for v in f['frames'][0]['b']))")
-"$bin/skill" reproduce "$out/remote.model.json" --frames "$out/new.frames.json" --x0="$start" --steps 300 -o "$out/remote.repro.json"
-python3 - "$out" <<'PY'
-import json, math, sys
-out = sys.argv[1]
-goal = json.load(open(f"{out}/new.frames.json"))["frames"][1]["b"]
-end = json.load(open(f"{out}/remote.repro.json"))["x"][-1]
-print(f"== the reproduction ends {1000 * math.dist(goal, end):.1f} mm from the new goal {[round(g, 3) for g in goal]}")
-PY
+case "$robot" in
+    mujoco | joint-sim) ;;
+    *)
+        echo "example.sh: --robot must be mujoco or joint-sim, got $robot" >&2
+        exit 2
+        ;;
+esac
+command -v cargo >/dev/null || { echo "cargo not found: install the Rust toolchain (rustup) first" >&2; exit 1; }
+
+echo "== the virtualenv and MuJoCo (deploy/mujoco-setup.sh)"
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    bash deploy/mujoco-setup.sh --render
+else
+    bash deploy/mujoco-setup.sh
+fi
+.venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps --force-reinstall ./clients/python
+
+echo "== building the services (release)"
+cargo build --release --locked -p skillspring-cli -p skillspring-trainer -p skillspring-reproducer -p skillspring-joint-sim
+if [ "$robot" = mujoco ] && ! cargo build --release --locked -p skillspring-mujoco; then
+    echo "note: skillspring-mujoco did not build (the messages above): MuJoCo cannot run here, running on joint-sim instead" >&2
+    robot=joint-sim
+fi
+
+echo "== the live example (clients/python/examples/live.py)"
+mkdir -p "$out"
+.venv/bin/python clients/python/examples/live.py --robot "$robot" --out "$out"
