@@ -159,42 +159,7 @@ impl MujocoArms {
         let nv = nominal_model.ffi().nv as usize;
         let arms = [0, 1].map(|e| index(&nominal_model, PREFIXES[e]));
         let mut nominal = MjData::new(Arc::clone(&nominal_model));
-        let bases = scene::base_positions(config.scene.base_offset);
-        for (e, arm) in arms.iter().enumerate() {
-            let (start, orientation) = (config.start[e], config.orientation[e]);
-            let mut solution = ik::solve(&mut nominal, arm.dof, arm.site, start, orientation, 1.0);
-            if !solution.reached() && orientation.is_some() {
-                let first = ik::solve(
-                    &mut nominal,
-                    arm.dof,
-                    arm.site,
-                    start,
-                    orientation,
-                    ik::POSITION_FIRST,
-                );
-                if first.reached_position() {
-                    tracing::warn!(
-                        effector = e,
-                        turn_rad = first.orientation_error,
-                        "the start orientation is out of reach at the start position: the \
-                         hand starts this far from it, and its wrist spring turns it towards \
-                         it from there"
-                    );
-                    solution = first;
-                }
-            }
-            if !solution.reached_position() {
-                return Err(ArmsError::Unreachable(Box::new(Unreachable {
-                    effector: e,
-                    arm: ["right", "left"][e],
-                    position: config.start[e],
-                    orientation: config.orientation[e],
-                    distance: solution.position_error,
-                    angle: solution.orientation_error,
-                    base: bases[e],
-                })));
-            }
-        }
+        reach_starts(&mut nominal, &arms, config)?;
         let mut sim = MjData::new(Arc::clone(&sim_model));
         sim.qpos_mut().copy_from_slice(nominal.qpos());
         // SAFETY: each MjData with its own model.
@@ -345,6 +310,52 @@ impl MujocoArms {
         }
         None
     }
+}
+
+/// Puts each arm of `nominal` at its start by inverse kinematics (the orientation too, or as
+/// near it as the position allows, with a warning), or says which start is out of reach.
+fn reach_starts(
+    nominal: &mut MjData<Arc<MjModel>>,
+    arms: &[ArmIndex; 2],
+    config: &ArmsConfig,
+) -> Result<(), ArmsError> {
+    let bases = scene::base_positions(config.scene.base_offset);
+    for (e, arm) in arms.iter().enumerate() {
+        let (start, orientation) = (config.start[e], config.orientation[e]);
+        let mut solution = ik::solve(nominal, arm.dof, arm.site, start, orientation, 1.0);
+        if !solution.reached() && orientation.is_some() {
+            let first = ik::solve(
+                nominal,
+                arm.dof,
+                arm.site,
+                start,
+                orientation,
+                ik::POSITION_FIRST,
+            );
+            if first.reached_position() {
+                tracing::warn!(
+                    effector = e,
+                    turn_rad = first.orientation_error,
+                    "the start orientation is out of reach at the start position: the \
+                     hand starts this far from it, and its wrist spring turns it towards \
+                     it from there"
+                );
+                solution = first;
+            }
+        }
+        if !solution.reached_position() {
+            return Err(ArmsError::Unreachable(Box::new(Unreachable {
+                effector: e,
+                arm: ["right", "left"][e],
+                position: config.start[e],
+                orientation: config.orientation[e],
+                distance: solution.position_error,
+                angle: solution.orientation_error,
+                base: bases[e],
+            })));
+        }
+    }
+    Ok(())
 }
 
 /// An arm's indices: its joint 1's dof, its hand site and body.
