@@ -273,3 +273,106 @@ fn smooth_demo(demo: &mut Demo, dt: f64, window_s: f64) -> Result<(), RecordErro
     demo.ddx = Some(rows(fit.ddx));
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sources::Pose;
+    use resample::Timed;
+    use skillspring_proto::files::{FrameMatrix, FrameOffset};
+
+    const MS: u64 = 1_000_000;
+
+    fn config(frames: &[(&str, &str)]) -> RecordConfig {
+        RecordConfig {
+            hand: "stream:hand".parse().unwrap(),
+            frames: frames
+                .iter()
+                .map(|(n, s)| (n.to_string(), s.parse().unwrap()))
+                .collect(),
+            input: None,
+            rate: 100.0,
+            max_gap_ms: 100.0,
+            smooth: None,
+            keys: Keys::new("lab").unwrap(),
+            ros_domain: 0,
+            mcap: None,
+        }
+    }
+
+    #[test]
+    fn a_recorder_refuses_what_it_cannot_record() {
+        let refused = |c: RecordConfig| Recorder::new(c).err().map(|e| e.to_string());
+        assert!(refused(RecordConfig {
+            rate: 0.5,
+            ..config(&[])
+        })
+        .is_some_and(|e| e.contains("rate")));
+        assert!(refused(RecordConfig {
+            max_gap_ms: f64::NAN,
+            ..config(&[])
+        })
+        .is_some_and(|e| e.contains("gap")));
+        assert!(refused(RecordConfig {
+            smooth: Some(0.0),
+            ..config(&[])
+        })
+        .is_some_and(|e| e.contains("smoothing")));
+        assert!(refused(config(&[("box", "stream:a"), ("box", "stream:b")]))
+            .is_some_and(|e| e.contains("twice")));
+        assert!(refused(config(&[("a/b", "stream:a")])).is_some());
+        let r = Recorder::new(config(&[
+            ("goal", "stream:box"),
+            ("torso", "fixed:0,0,0.4"),
+        ]))
+        .unwrap();
+        assert_eq!(r.frame_names(), ["goal", "torso"]);
+        assert_eq!(
+            r.subscribed(),
+            2,
+            "the hand and the goal; a fixed pose is not subscribed"
+        );
+    }
+
+    #[test]
+    fn a_recording_is_one_demo_on_the_rate_s_clock() {
+        let r = Recorder::new(config(&[("torso", "fixed:0,0,0.4")])).unwrap();
+        // The hand at x = 1 m/s * t, sampled every 20 ms for 1 s, arriving out of order.
+        let start = 1_700_000_000_000 * MS;
+        for n in (0..=50u64).rev() {
+            r.tracks[0].keep(Timed {
+                captured_ns: start + n * 20 * MS,
+                pose: Pose {
+                    position: [n as f64 * 0.02, 0.0, 0.0],
+                    orientation: Pose::IDENTITY,
+                },
+            });
+        }
+        let recording = Recording {
+            tracks: r.tracks.clone(),
+            frames: 1,
+            rate: r.rate,
+            max_gap_ns: r.max_gap_ns,
+            smooth: None,
+        };
+        let RecordedDemo { demo, ticks } = recording.demo().unwrap();
+        assert_eq!(ticks, demo.x.len());
+        assert!((100..=101).contains(&ticks), "1 s at 100 Hz: {ticks}");
+        for (k, x) in demo.x.iter().enumerate() {
+            // Within a micrometre: the capture times (~1.7e18 ns) interpolate in f64.
+            assert!((x[0] - k as f64 * 0.01).abs() < 1e-6, "tick {k}: {x:?}");
+        }
+        assert_eq!(demo.frames.len(), 1);
+        assert_eq!(demo.frames[0].b, FrameOffset::Constant(vec![0.0, 0.0, 0.4]));
+        assert!(matches!(demo.frames[0].a, FrameMatrix::Constant(_)));
+        assert!(recording.summaries().iter().all(|s| s.refused == 0));
+        // Smoothed: derivatives of the same fit, 1 m/s inside.
+        let smoothed = Recording {
+            smooth: Some(0.1),
+            ..recording
+        };
+        let demo = smoothed.demo().unwrap().demo;
+        let dx = demo.dx.expect("smoothing writes dx");
+        assert!((dx[ticks / 2][0] - 1.0).abs() < 1e-6, "{:?}", dx[ticks / 2]);
+    }
+}

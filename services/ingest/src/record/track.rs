@@ -113,7 +113,7 @@ impl Track {
         }
     }
 
-    fn keep(&self, timed: Timed) {
+    pub(super) fn keep(&self, timed: Timed) {
         let captured_ns = timed.captured_ns;
         let mut r = self.received();
         if r.samples.len() >= MAX_SAMPLES {
