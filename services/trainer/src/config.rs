@@ -148,7 +148,45 @@ pub enum ConfigError {
     Zero(&'static str),
 }
 
+/// A training that would take more memory than `max_training_bytes` allows.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("training skill `{skill}` on {samples} samples in {frames} frames with K = {components} would take about {bytes} bytes, over the limit of {limit} bytes (max_training_bytes)")]
+pub struct TrainingTooLarge {
+    pub skill: String,
+    pub samples: usize,
+    pub frames: usize,
+    pub components: usize,
+    pub bytes: usize,
+    pub limit: usize,
+}
+
 impl Limits {
+    /// The memory a training of `samples` samples of dimension `dim` (V = D + U) in `frames`
+    /// frames would take with `components`; refused when a demo would make it too large
+    /// (checked before the demo is stored) and when a training starts.
+    pub fn check_training(
+        &self,
+        skill: &str,
+        samples: usize,
+        frames: usize,
+        dim: usize,
+        components: usize,
+    ) -> Result<(), TrainingTooLarge> {
+        let bytes = skillspring_model::train::training_bytes(samples, frames, dim, components)
+            .unwrap_or(usize::MAX);
+        if bytes > self.max_training_bytes {
+            return Err(TrainingTooLarge {
+                skill: skill.to_string(),
+                samples,
+                frames,
+                components,
+                bytes,
+                limit: self.max_training_bytes,
+            });
+        }
+        Ok(())
+    }
+
     /// Each limit: the flag, else the file, else the default; none may be 0 (it would refuse
     /// everything).
     fn from_settings(args: &Args, file: &FileConfig) -> Result<Limits, ConfigError> {

@@ -1,7 +1,7 @@
 //! Answers to queries: every request is decoded and checked at the edge, and gets exactly one
 //! reply, an error reply (`ErrorReply`) saying what was wrong when it fails.
 
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
 use skillspring_model::demos::check_demos;
 use skillspring_model::gmr::CovarianceForm;
@@ -9,7 +9,6 @@ use skillspring_model::offline::{
     reproduce_with_relevance_axes, situation_from_file, world_components, ReproduceChoices,
 };
 use skillspring_model::settings::check;
-use skillspring_model::train::training_bytes;
 use skillspring_model::TrainedModel;
 use skillspring_proto::keys::{check_name, chunks_after, Keys};
 use skillspring_proto::link::{decode_payload, encoding, error_reply, panic_message, payload};
@@ -22,12 +21,14 @@ use zenoh::Wait;
 
 use crate::config::Limits;
 use crate::jobs::{Jobs, SubmitError};
-use crate::store::{unix_now, Restore, SkillMeta, Store, StoreError};
+use crate::store::{
+    unix_now, AddError, Added, AdmitError, Restore, SharedStore, SkillMeta, StoreError,
+};
 
 /// What every handler needs.
 pub struct Context {
     pub keys: Keys,
-    pub store: Arc<Mutex<Store>>,
+    pub store: Arc<SharedStore>,
     pub jobs: Arc<Jobs>,
     pub limits: Limits,
     /// How long a deleted demo stays restorable, in seconds.
@@ -48,10 +49,6 @@ fn ok<M: Message>(m: &M) -> Reply {
 
 fn bad(message: impl Into<String>) -> ErrorReply {
     error_reply(ErrorCode::BadRequest, message)
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 fn decode<M: Message>(query: &Query) -> Result<M, ErrorReply> {
@@ -245,26 +242,9 @@ fn check_demo_limits(limits: &Limits, upload: &DemoUpload) -> Result<(), ErrorRe
     Ok(())
 }
 
-/// The memory a training of `samples` samples would take with the largest K allowed; refused
-/// before the demo that would make it too large is stored.
-fn check_training_memory(
-    limits: &Limits,
-    skill: &str,
-    samples: usize,
-    frames: usize,
-    dim: usize,
-    components: usize,
-) -> Result<(), ErrorReply> {
-    let bytes = training_bytes(samples, frames, dim, components).unwrap_or(usize::MAX);
-    if bytes > limits.max_training_bytes {
-        return Err(too_large(format!(
-            "training skill `{skill}` on {samples} samples in {frames} frames with K = {components} would take about {bytes} bytes, over the limit of {} bytes (max_training_bytes)",
-            limits.max_training_bytes
-        )));
-    }
-    Ok(())
-}
-
+/// A demo checked as `skill train` checks a file, then admitted and stored by the store
+/// (`SharedStore::add_demo`: limits, capacity, shape and request id under its lock, the
+/// writes outside it).
 fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
     check_demo_limits(&ctx.limits, &upload)?;
     let demo = upload
@@ -289,84 +269,35 @@ fn add_demo(ctx: &Context, skill: &str, upload: DemoUpload) -> Reply {
         dim: checked.out_dim,
         input_dim: upload.demo.input_dim as usize,
     };
-    let mut store = lock(&ctx.store);
-    // A retry of an add already stored gets the first answer, before any limit is checked.
-    if let Some(id) = store.earlier_add(skill, upload.request_id) {
-        tracing::info!(skill = %skill, id, request_id = upload.request_id, "repeated add answered");
-        return ok(&DemoAdded {
-            id,
-            samples: file.demos[0].x.len() as u64,
-        });
-    }
-    let limits = &ctx.limits;
-    let stored = store.skills.get(skill);
-    if stored.is_none() && store.skills.len() >= limits.max_skills {
-        return Err(too_large(format!(
-            "the trainer holds {} skills, the limit (max_skills)",
-            store.skills.len()
-        )));
-    }
-    let (count, samples) = stored.map_or((0, 0), |s| {
-        (
-            s.demos.len(),
-            s.demos.values().map(|d| d.x.len()).sum::<usize>(),
-        )
-    });
-    if count >= limits.max_demos_per_skill {
-        return Err(too_large(format!(
-            "skill `{skill}` has {count} demos, the limit (max_demos_per_skill)"
-        )));
-    }
-    check_training_memory(
-        limits,
-        skill,
-        samples + file.demos[0].x.len(),
-        meta.frame_names.len(),
-        // V = D + U, with U = 1 for time and phase input.
-        meta.dim + meta.input_dim.max(1),
-        limits.max_components,
-    )?;
-    if let Some(existing) = store.skills.get(skill).and_then(|s| s.meta.as_ref()) {
-        if existing.frame_names != meta.frame_names
-            || existing.dim != meta.dim
-            || existing.input_dim != meta.input_dim
-            || (existing.dt - meta.dt).abs() > 1e-12 * existing.dt.abs()
-        {
-            return Err(error_reply(
-                ErrorCode::Conflict,
-                format!(
-                    "skill `{skill}` has {}-D demos with frames [{}], input dim {} and dt {}; this one is {}-D with frames [{}], input dim {} and dt {}",
-                    existing.dim,
-                    existing.frame_names.join(", "),
-                    existing.input_dim,
-                    existing.dt,
-                    meta.dim,
-                    meta.frame_names.join(", "),
-                    meta.input_dim,
-                    meta.dt
-                ),
-            ));
-        }
-    }
     let samples = file.demos[0].x.len() as u64;
     let demo = file.demos.into_iter().next().expect("one demo");
-    let id = match store.add_demo(skill, &meta, demo, upload.request_id) {
-        Ok(added) => added.id(),
-        Err(e) => {
-            let code = if e.is_unavailable() {
-                ErrorCode::Unavailable
-            } else {
-                ErrorCode::Internal
-            };
-            return Err(error_reply(code, format!("cannot store the demo: {e}")));
+    let request_id = upload.request_id;
+    match ctx
+        .store
+        .add_demo(skill, &meta, demo, request_id, &ctx.limits)
+    {
+        Ok(Added::Duplicate(id)) => {
+            tracing::info!(skill = %skill, id, request_id, "repeated add answered");
+            ok(&DemoAdded { id, samples })
         }
-    };
-    tracing::info!(skill = %skill, id, samples, "demo stored");
-    ok(&DemoAdded { id, samples })
+        Ok(Added::Stored(id)) => {
+            tracing::info!(skill = %skill, id, samples, "demo stored");
+            ok(&DemoAdded { id, samples })
+        }
+        Err(e) => {
+            let code = match &e {
+                AddError::Refused(AdmitError::Mismatch { .. }) => ErrorCode::Conflict,
+                AddError::Refused(_) => ErrorCode::TooLarge,
+                AddError::Store(e) if !e.is_unavailable() => ErrorCode::Internal,
+                AddError::Store(_) | AddError::StillWriting { .. } => ErrorCode::Unavailable,
+            };
+            Err(error_reply(code, e.to_string()))
+        }
+    }
 }
 
 fn list_demos(ctx: &Context, skill: &str) -> Reply {
-    let store = lock(&ctx.store);
+    let store = ctx.store.lock();
     let s = store
         .skills
         .get(skill)
@@ -391,7 +322,7 @@ fn list_demos(ctx: &Context, skill: &str) -> Reply {
 }
 
 fn get_demo(ctx: &Context, skill: &str, id: u64) -> Reply {
-    let store = lock(&ctx.store);
+    let store = ctx.store.lock();
     let s = store
         .skills
         .get(skill)
@@ -441,7 +372,7 @@ fn span(seconds: u64) -> String {
 }
 
 fn delete_demo(ctx: &Context, skill: &str, id: u64, requester: &str) -> Reply {
-    let mut store = lock(&ctx.store);
+    let mut store = ctx.store.lock();
     let deleted = store
         .delete_demo(skill, id, unix_now())
         .map_err(|e| error_reply(ErrorCode::Unavailable, e.to_string()))?;
@@ -465,7 +396,7 @@ fn delete_demo(ctx: &Context, skill: &str, id: u64, requester: &str) -> Reply {
 }
 
 fn restore_demo(ctx: &Context, skill: &str, id: u64, requester: &str) -> Reply {
-    let mut store = lock(&ctx.store);
+    let mut store = ctx.store.lock();
     let count = store.skills.get(skill).map_or(0, |s| s.demos.len());
     if count >= ctx.limits.max_demos_per_skill {
         return Err(too_large(format!(
@@ -518,7 +449,7 @@ fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
             ctx.limits.max_components
         )));
     }
-    let sizes = lock(&ctx.store).skills.get(skill).and_then(|s| {
+    let sizes = ctx.store.lock().skills.get(skill).and_then(|s| {
         let meta = s.meta.as_ref().filter(|_| !s.demos.is_empty())?;
         let samples: usize = s.demos.values().map(|d| d.x.len()).sum();
         Some((
@@ -533,7 +464,9 @@ fn start_training(ctx: &Context, skill: &str, request: TrainRequest) -> Reply {
             format!("skill `{skill}` has no demonstrations: add some first"),
         ));
     };
-    check_training_memory(&ctx.limits, skill, samples, frames, dim, k)?;
+    ctx.limits
+        .check_training(skill, samples, frames, dim, k)
+        .map_err(|e| too_large(e.to_string()))?;
     match ctx.jobs.submit(skill, request.settings) {
         Ok(status) => {
             tracing::info!(skill = %skill, job = status.job, "training queued");
@@ -553,7 +486,7 @@ fn find_model(
     skill: &str,
     version: Option<u64>,
 ) -> Result<(u64, ModelFile), ErrorReply> {
-    let found = lock(&ctx.store).model(skill, version).map_err(|e| {
+    let found = ctx.store.lock().model(skill, version).map_err(|e| {
         tracing::warn!(skill = %skill, "{e}");
         let code = match e {
             StoreError::ModelGone { .. } | StoreError::CorruptModel { .. } => ErrorCode::NotFound,
@@ -672,4 +605,249 @@ fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
         .collect();
     tracing::info!(skill = %skill, version, steps = settings.steps, "reproduction planned");
     ok(&reply)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{mpsc, Mutex};
+    use std::time::{Duration, Instant};
+
+    use skillspring_proto::link::decode_payload;
+    use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec};
+
+    use super::*;
+    use crate::store::Store;
+
+    /// How long a test waits for something that must happen (a bound on the test, not a
+    /// timing asserted: the write it races stays held until the test releases it).
+    const BOUND: Duration = Duration::from_secs(10);
+
+    fn temp_dir(test: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!(
+            "skillspring-handlers-{}-{test}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        dir
+    }
+
+    fn context(store: Store) -> Arc<Context> {
+        let store = Arc::new(SharedStore::new(store));
+        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
+        let limits = Limits::default();
+        Arc::new(Context {
+            keys: Keys::new("skill").unwrap(),
+            jobs: Jobs::new(Arc::clone(&store), tx),
+            store,
+            limits,
+            trash_seconds: 60,
+            in_flight: Arc::new(Semaphore::new(limits.max_queries_in_flight)),
+        })
+    }
+
+    /// A 2-D demo of 20 samples in one frame, told apart by `x0`.
+    fn upload(x0: f64, request_id: u64) -> DemoUpload {
+        let demo = Demo {
+            t: None,
+            x: (0..20).map(|i| vec![x0, f64::from(i) * 0.1]).collect(),
+            dx: None,
+            ddx: None,
+            input: None,
+            frames: vec![FrameSpec {
+                a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
+                b: FrameOffset::Constant(vec![0.0, 0.0]),
+            }],
+        };
+        DemoUpload {
+            dt: 0.01,
+            frame_names: vec!["start".into()],
+            demo: WireDemo::from_demo(&demo).unwrap(),
+            request_id,
+        }
+    }
+
+    fn answer<M: Message>(reply: Reply) -> M {
+        match reply {
+            Ok((bytes, enc)) => decode_payload(Some(&enc), Some(&bytes)).unwrap(),
+            Err(e) => panic!("refused: {e:?}"),
+        }
+    }
+
+    fn ids(ctx: &Context, skill: &str) -> Vec<u64> {
+        answer::<DemoList>(list_demos(ctx, skill))
+            .demos
+            .iter()
+            .map(|d| d.id)
+            .collect()
+    }
+
+    /// An add on its own thread; its reply comes on the channel.
+    fn add_in_background(
+        ctx: &Arc<Context>,
+        x0: f64,
+        request_id: u64,
+    ) -> (mpsc::Receiver<Reply>, std::thread::JoinHandle<()>) {
+        let (tx, rx) = mpsc::channel();
+        let ctx = Arc::clone(ctx);
+        let thread = std::thread::spawn(move || {
+            let _ = tx.send(add_demo(&ctx, "reach", upload(x0, request_id)));
+        });
+        (rx, thread)
+    }
+
+    #[test]
+    fn lists_gets_and_other_adds_answer_while_an_add_is_held_in_its_write() {
+        let dir = temp_dir("held-write");
+        let (mut store, _) = Store::open(&dir).unwrap();
+        // The first demo whose file is written after arming is held until released.
+        let armed = Arc::new(AtomicBool::new(false));
+        let (entered_tx, entered) = mpsc::channel();
+        let (release, release_rx) = mpsc::channel::<()>();
+        let release_rx = Mutex::new(release_rx);
+        let hook_armed = Arc::clone(&armed);
+        store.set_write_hook(move |path| {
+            if hook_armed.swap(false, Ordering::SeqCst) {
+                let _ = entered_tx.send(path.to_path_buf());
+                let _ = release_rx.lock().unwrap().recv_timeout(BOUND * 3);
+            }
+        });
+        let ctx = context(store);
+        assert_eq!(
+            answer::<DemoAdded>(add_demo(&ctx, "reach", upload(1.0, 0))).id,
+            1
+        );
+
+        armed.store(true, Ordering::SeqCst);
+        let held_at = Instant::now();
+        let (held, held_thread) = add_in_background(&ctx, 2.0, 5);
+        let path = entered
+            .recv_timeout(BOUND)
+            .expect("the add reaches its write");
+        assert!(path.ends_with("reach/demos/2.json"), "{}", path.display());
+
+        // Reads answer while demo 2 is being written, and do not see it.
+        let start = Instant::now();
+        let (tx, listed) = mpsc::channel();
+        let c = Arc::clone(&ctx);
+        std::thread::spawn(move || {
+            let _ = tx.send((
+                ids(&c, "reach"),
+                get_demo(&c, "reach", 1),
+                get_demo(&c, "reach", 2),
+            ));
+        });
+        let (during, got, pending) = listed
+            .recv_timeout(BOUND)
+            .expect("list and get answer while an add is held in its write");
+        println!(
+            "list and two gets answered in {:?} while demo 2's write was held",
+            start.elapsed()
+        );
+        assert_eq!(during, [1], "a demo being written is not listed");
+        assert_eq!(answer::<DemoUpload>(got).demo.samples, 20);
+        let not_yet = pending.expect_err("a demo being written is not served");
+        assert_eq!(not_yet.code, ErrorCode::NotFound, "{not_yet:?}");
+
+        // Another add goes past the held one (id 3); a retry of the held one waits for it.
+        let start = Instant::now();
+        let (other, other_thread) = add_in_background(&ctx, 3.0, 6);
+        let other = other.recv_timeout(BOUND).expect("another add is not held");
+        println!("another add stored in {:?} meanwhile", start.elapsed());
+        assert_eq!(answer::<DemoAdded>(other).id, 3);
+        other_thread.join().unwrap();
+        let (retry, retry_thread) = add_in_background(&ctx, 2.0, 5);
+        assert!(
+            retry.recv_timeout(Duration::from_millis(300)).is_err(),
+            "a retry of the add being written is not answered before it is stored"
+        );
+        assert!(held.try_recv().is_err(), "still held");
+        assert_eq!(ids(&ctx, "reach"), [1, 3]);
+
+        release.send(()).unwrap();
+        let first = answer::<DemoAdded>(held.recv_timeout(BOUND).unwrap());
+        let again = answer::<DemoAdded>(retry.recv_timeout(BOUND).unwrap());
+        println!("the held add answered after {:?}", held_at.elapsed());
+        assert_eq!(
+            (first.id, again.id),
+            (2, 2),
+            "stored once, the retry answered with its id"
+        );
+        held_thread.join().unwrap();
+        retry_thread.join().unwrap();
+        assert_eq!(ids(&ctx, "reach"), [1, 2, 3]);
+        drop(ctx);
+
+        let (store, anomalies) = Store::open(&dir).unwrap();
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.demos.keys().copied().collect::<Vec<_>>(), [1, 2, 3]);
+        assert_eq!(reach.demos[&2].x[0][0], 2.0);
+        drop(store);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn concurrent_adds_store_every_demo_exactly_once() {
+        let dir = temp_dir("concurrent");
+        let (store, _) = Store::open(&dir).unwrap();
+        let ctx = context(store);
+        // A new skill: the first demos race on writing its skill.json. Request ids 1..=10 are
+        // each sent by every thread; request id 0 is a new demo each time.
+        let (threads, each) = (4, 10);
+        let start = Instant::now();
+        let workers: Vec<_> = (0..threads)
+            .map(|t| {
+                let ctx = Arc::clone(&ctx);
+                std::thread::spawn(move || {
+                    let mut replies = Vec::new();
+                    for i in 1..=each {
+                        let r = answer::<DemoAdded>(add_demo(&ctx, "reach", upload(i as f64, i)));
+                        let fresh = 100.0 * (t + 1) as f64 + i as f64;
+                        let n = answer::<DemoAdded>(add_demo(&ctx, "reach", upload(fresh, 0)));
+                        replies.push((i, r.id, n.id));
+                    }
+                    replies
+                })
+            })
+            .collect();
+        let replies: Vec<Vec<(u64, u64, u64)>> =
+            workers.into_iter().map(|w| w.join().unwrap()).collect();
+        println!(
+            "{} adds from {threads} threads in {:?}",
+            2 * threads * each as usize,
+            start.elapsed()
+        );
+        let expected = each as usize + threads * each as usize;
+        let mut fresh = BTreeSet::new();
+        for (i, r, _) in &replies[0] {
+            for other in &replies[1..] {
+                let same = other.iter().find(|(j, _, _)| j == i).unwrap();
+                assert_eq!(same.1, *r, "request {i} answered with one id");
+            }
+        }
+        for (_, _, n) in replies.iter().flatten() {
+            assert!(fresh.insert(*n), "id {n} given twice");
+        }
+        let by_request: BTreeSet<u64> = replies[0].iter().map(|(_, r, _)| *r).collect();
+        assert!(by_request.is_disjoint(&fresh));
+        let listed = ids(&ctx, "reach");
+        assert_eq!(
+            listed,
+            (1..=expected as u64).collect::<Vec<_>>(),
+            "every id once, no gap"
+        );
+        drop(ctx);
+
+        let (store, anomalies) = Store::open(&dir).unwrap();
+        assert!(anomalies.is_empty(), "{anomalies:?}");
+        let reach = &store.skills["reach"];
+        assert_eq!(reach.demos.len(), expected);
+        for (i, r, _) in &replies[0] {
+            assert_eq!(reach.demos[r].x[0][0], *i as f64, "request {i}'s demo");
+        }
+        drop(store);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -21,7 +21,7 @@ use skillspring_proto::{DemosFile, TrainingSettings};
 use tokio::sync::mpsc::UnboundedSender;
 
 use crate::job_store::{JobStore, KEEP_JOBS_PER_SKILL, RESTARTED};
-use crate::store::{Store, StoreError};
+use crate::store::{SharedStore, StoreError};
 
 /// What workers hand to the publisher. The model is boxed: statuses, sent every iteration, stay
 /// small.
@@ -105,7 +105,7 @@ fn train_em(
 pub struct Jobs {
     state: Mutex<State>,
     wake: Condvar,
-    store: Arc<Mutex<Store>>,
+    store: Arc<SharedStore>,
     records: JobStore,
     /// Held while a record is written, so that records are written one at a time, each with
     /// the job's state at its writing: the last one on disk is the newest.
@@ -122,7 +122,7 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 impl Jobs {
-    pub fn new(store: Arc<Mutex<Store>>, out: UnboundedSender<Outgoing>) -> Arc<Self> {
+    pub fn new(store: Arc<SharedStore>, out: UnboundedSender<Outgoing>) -> Arc<Self> {
         Self::with_trainer(store, out, train_em)
     }
 
@@ -130,12 +130,12 @@ impl Jobs {
     /// the trainer stopped for good is marked `Failed` ([`RESTARTED`]), recorded so and sent
     /// to the publisher; ids go on from the highest ever given.
     pub fn with_trainer(
-        store: Arc<Mutex<Store>>,
+        store: Arc<SharedStore>,
         out: UnboundedSender<Outgoing>,
         train: TrainFn,
     ) -> Arc<Self> {
         let (records, loaded) = {
-            let mut s = lock(&store);
+            let mut s = store.lock();
             (s.job_store(), std::mem::take(&mut s.loaded_jobs))
         };
         let mut state = State {
@@ -398,7 +398,7 @@ impl Jobs {
         self.record_or_warn(id);
         let _ = self.out.send(Outgoing::Status(running));
         let demos = {
-            let store = lock(&self.store);
+            let store = self.store.lock();
             store.skills.get(&skill).and_then(|s| {
                 let meta = s.meta.as_ref()?;
                 Some(DemosFile {
@@ -467,7 +467,7 @@ impl Jobs {
                     s.warnings.extend(noise.into_iter().chain(capped));
                 });
                 let file = model.to_file();
-                let stored = lock(&self.store).add_model(&skill, file.clone());
+                let stored = self.store.lock().add_model(&skill, file.clone());
                 match stored.map_err(|e| e.to_string()).and_then(|v| {
                     WireModel::from_model_file(&file)
                         .map(|m| (v, m))
@@ -535,7 +535,7 @@ mod tests {
     use skillspring_proto::Demo;
 
     use super::*;
-    use crate::store::{Skill, SkillMeta};
+    use crate::store::{Skill, SkillMeta, Store};
 
     fn panicking(
         _: &DemosFile,
@@ -583,7 +583,7 @@ mod tests {
             },
         );
         let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
-        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
         let workers = jobs.spawn_workers(1);
         for _ in 0..2 {
             // The second submission is accepted (the skill is free) and run (the worker lives).
@@ -639,7 +639,7 @@ mod tests {
 
         let (store, _) = Store::open(&dir).unwrap();
         let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
         let mut published = Vec::new();
         while let Ok(Outgoing::Status(s)) = rx.try_recv() {
             published.push((s.job, s.state, s.message));
@@ -703,7 +703,7 @@ mod tests {
         drop(store);
         let (store, _) = Store::open(&dir).unwrap();
         let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
-        let jobs = Jobs::with_trainer(Arc::new(Mutex::new(store)), tx, panicking);
+        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
         let reach = jobs.list("reach");
         assert_eq!(reach.len(), KEEP_JOBS_PER_SKILL);
         assert_eq!(reach.last().unwrap().job, extra as u64 + 1, "the oldest go");
