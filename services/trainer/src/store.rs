@@ -1852,6 +1852,11 @@ mod tests {
                 Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
                 Err(e) => format!("mount: {e}"),
             };
+            // In CI the disk-fault tests must run: a runner that cannot mount fails them.
+            assert!(
+                std::env::var("CI").as_deref() != Ok("true"),
+                "cannot mount a tmpfs here ({reason})"
+            );
             println!("skipped: cannot mount a tmpfs here ({reason})");
             None
         }
