@@ -191,61 +191,40 @@ pub async fn control(
                 effector,
                 ..request.clone()
             };
-            let replies = session
-                .get(&key)
-                .payload(payload(&ask))
-                .encoding(encoding::<ReproducerControl>())
-                .target(QueryTarget::All)
-                .consolidation(ConsolidationMode::None)
-                .timeout(left)
-                .await
-                .map_err(|e| ControlError::Zenoh(e.to_string()))?;
-            let mut answered = BTreeSet::new();
-            while let Ok(reply) = replies.recv_async().await {
-                match reply.result() {
-                    Ok(sample) => {
-                        let s: ReproducerStatus =
-                            decode_payload(Some(sample.encoding()), Some(sample.payload()))
-                                .map_err(|e| ControlError::Malformed {
-                                    robot: robot.to_string(),
-                                    message: e.to_string(),
-                                })?;
-                        if s.robot != robot {
-                            continue;
-                        }
-                        // Two replies to one query for the same effector.
-                        if !answered.insert(s.effector) {
-                            return Err(ControlError::Duplicate {
-                                robot: robot.to_string(),
-                                effector: s.effector,
-                            });
-                        }
-                        statuses.insert(s.effector, s);
-                    }
-                    Err(err) => {
-                        let reply =
-                            decode_payload::<ErrorReply>(Some(err.encoding()), Some(err.payload()))
-                                .map_err(|e| ControlError::Malformed {
-                                    robot: robot.to_string(),
-                                    message: e.to_string(),
-                                })?;
-                        refused.get_or_insert(reply);
-                    }
-                }
-            }
+            ask_all(
+                session,
+                &key,
+                &ask,
+                robot,
+                left,
+                &mut statuses,
+                &mut refused,
+            )
+            .await?;
         }
         if statuses.len() < expected.len() && refused.is_none() {
             tokio::time::sleep(wait.min(deadline.saturating_duration_since(Instant::now()))).await;
             wait = (wait * 2).min(RETRY_MAX);
         }
     }
+    settled(robot, request.command, statuses, refused)
+}
+
+/// What the replies add up to: the first refusal, or a Stop that left a reproducer not held,
+/// is an error; otherwise every status, by effector.
+fn settled(
+    robot: &str,
+    command: ControlCommand,
+    statuses: BTreeMap<u64, ReproducerStatus>,
+    refused: Option<ErrorReply>,
+) -> Result<Vec<ReproducerStatus>, ControlError> {
     if let Some(reply) = refused {
         return Err(ControlError::Refused {
             robot: robot.to_string(),
             reply,
         });
     }
-    if request.command == ControlCommand::Stop {
+    if command == ControlCommand::Stop {
         if let Some(s) = statuses.values().find(|s| !s.holds_as_stopped()) {
             return Err(ControlError::NotHeld {
                 robot: robot.to_string(),
@@ -255,4 +234,61 @@ pub async fn control(
         }
     }
     Ok(statuses.into_values().collect())
+}
+
+/// One query of `ask` to every reproducer answering on `key`, for at most `left`: their
+/// statuses into `statuses`, the first refusal into `refused`. A reply that does not decode,
+/// or two for one effector, is an error.
+async fn ask_all(
+    session: &Session,
+    key: &str,
+    ask: &ReproducerControl,
+    robot: &str,
+    left: Duration,
+    statuses: &mut BTreeMap<u64, ReproducerStatus>,
+    refused: &mut Option<ErrorReply>,
+) -> Result<(), ControlError> {
+    let replies = session
+        .get(key)
+        .payload(payload(ask))
+        .encoding(encoding::<ReproducerControl>())
+        .target(QueryTarget::All)
+        .consolidation(ConsolidationMode::None)
+        .timeout(left)
+        .await
+        .map_err(|e| ControlError::Zenoh(e.to_string()))?;
+    let mut answered = BTreeSet::new();
+    while let Ok(reply) = replies.recv_async().await {
+        match reply.result() {
+            Ok(sample) => {
+                let s: ReproducerStatus =
+                    decode_payload(Some(sample.encoding()), Some(sample.payload())).map_err(
+                        |e| ControlError::Malformed {
+                            robot: robot.to_string(),
+                            message: e.to_string(),
+                        },
+                    )?;
+                if s.robot != robot {
+                    continue;
+                }
+                // Two replies to one query for the same effector.
+                if !answered.insert(s.effector) {
+                    return Err(ControlError::Duplicate {
+                        robot: robot.to_string(),
+                        effector: s.effector,
+                    });
+                }
+                statuses.insert(s.effector, s);
+            }
+            Err(err) => {
+                let reply = decode_payload::<ErrorReply>(Some(err.encoding()), Some(err.payload()))
+                    .map_err(|e| ControlError::Malformed {
+                        robot: robot.to_string(),
+                        message: e.to_string(),
+                    })?;
+                refused.get_or_insert(reply);
+            }
+        }
+    }
+    Ok(())
 }
