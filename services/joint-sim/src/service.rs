@@ -101,27 +101,7 @@ async fn run<P: Plant + Send + 'static>(
 ) -> Result<Statistics, RunError> {
     // Taken first, so that a signal during start-up also ends with the statistics.
     let mut shutdown = skillspring_service::Shutdown::new();
-    let iox_config = ports::config(settings.iox_prefix.as_deref())?;
-    // A joint-sim or reproducer that was SIGKILLed left its node behind: remove it before
-    // opening the services, so its ports do not occupy the slots the new peers need.
-    let cleanup = ports::cleanup_dead_nodes(&iox_config);
-    if cleanup.removed > 0 {
-        tracing::info!(
-            removed = cleanup.removed,
-            "removed the resources of dead iceoryx2 nodes"
-        );
-    }
-    if let Some(reason) = &cleanup.first_failure {
-        tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left");
-    }
-    if let Some(damping) = settings.teach_damping {
-        tracing::info!(
-            teach_damping = damping,
-            mass = settings.mass,
-            "teach mode: commands are ignored (states say STATE_HOLDING); the effectors move \
-             only with pushes, a = F / mass - teach_damping v"
-        );
-    }
+    let iox_config = start_up(&settings)?;
 
     let shared = Arc::new(Shared::default());
     let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
@@ -183,18 +163,44 @@ async fn run<P: Plant + Send + 'static>(
         let _ = monitor.join();
     })
     .await;
-    let mut poses = PoseCounts::default();
-    if let Some(remote) = remote {
-        if let Some((stop, task)) = remote.poses {
-            let _ = stop.send(());
-            poses = task.await.unwrap_or_default();
-        }
-        let _ = remote.queryable.undeclare().await;
-        let _ = remote.token.undeclare().await;
-        remote.session.close().await.map_err(LinkError::from)?;
-    }
+    let poses = match remote {
+        Some(remote) => remote.close().await?,
+        None => PoseCounts::default(),
+    };
     let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
-    let drops = shared.drops.snapshot();
+    log_stopped(&stats, &shared.drops, &poses);
+    Ok(stats)
+}
+
+/// The iceoryx2 configuration, after removing what dead nodes left, and the start-up notes.
+fn start_up(settings: &Settings) -> Result<iceoryx2::config::Config, RunError> {
+    let iox_config = ports::config(settings.iox_prefix.as_deref())?;
+    // A joint-sim or reproducer that was SIGKILLed left its node behind: remove it before
+    // opening the services, so its ports do not occupy the slots the new peers need.
+    let cleanup = ports::cleanup_dead_nodes(&iox_config);
+    if cleanup.removed > 0 {
+        tracing::info!(
+            removed = cleanup.removed,
+            "removed the resources of dead iceoryx2 nodes"
+        );
+    }
+    if let Some(reason) = &cleanup.first_failure {
+        tracing::warn!(failed = cleanup.failed, %reason, "cannot remove what dead iceoryx2 nodes left");
+    }
+    if let Some(damping) = settings.teach_damping {
+        tracing::info!(
+            teach_damping = damping,
+            mass = settings.mass,
+            "teach mode: commands are ignored (states say STATE_HOLDING); the effectors move \
+             only with pushes, a = F / mass - teach_damping v"
+        );
+    }
+    Ok(iox_config)
+}
+
+/// The run's figures in the log, once at the end.
+fn log_stopped(stats: &Statistics, drops: &DropCounters, poses: &PoseCounts) {
+    let drops = drops.snapshot();
     tracing::info!(
         periods = stats.counts.periods,
         late_wakeups = stats.counts.late_wakeups,
@@ -213,7 +219,6 @@ async fn run<P: Plant + Send + 'static>(
         pose_put_errors = poses.put_errors,
         "stopped"
     );
-    Ok(stats)
 }
 
 /// The loop thread: its real-time setup, its ports (iceoryx2 ports stay on the thread that
@@ -272,6 +277,21 @@ struct Remote {
         tokio::sync::oneshot::Sender<()>,
         tokio::task::JoinHandle<PoseCounts>,
     )>,
+}
+
+impl Remote {
+    /// Stops the pose publisher (its counts returned) and closes the session.
+    async fn close(self) -> Result<PoseCounts, RunError> {
+        let mut poses = PoseCounts::default();
+        if let Some((stop, task)) = self.poses {
+            let _ = stop.send(());
+            poses = task.await.unwrap_or_default();
+        }
+        let _ = self.queryable.undeclare().await;
+        let _ = self.token.undeclare().await;
+        self.session.close().await.map_err(LinkError::from)?;
+        Ok(poses)
+    }
 }
 
 async fn open_remote(
