@@ -467,7 +467,7 @@ impl Jobs {
                     s.warnings.extend(noise.into_iter().chain(capped));
                 });
                 let file = model.to_file();
-                let stored = self.store.lock().add_model(&skill, file.clone());
+                let stored = self.store.add_model(&skill, file.clone());
                 match stored.map_err(|e| e.to_string()).and_then(|v| {
                     WireModel::from_model_file(&file)
                         .map(|m| (v, m))

@@ -423,6 +423,14 @@ pub struct Store {
     /// `DATA/lock`, flocked: closing it (drop, exit, crash) releases the data directory.
     _lock: File,
     write_hook: Option<WriteHook>,
+    /// The models being written (outside the lock), by skill and version.
+    pending_models: BTreeSet<(String, u64)>,
+}
+
+/// Writes a model file durably, creating its directory.
+fn write_model(path: &Path, model: &ModelFile) -> Result<(), StoreError> {
+    create_dir_durably(path.parent().expect("model paths have a parent"))?;
+    write_durably(path, &serde_json::to_vec(model).expect("plain data"))
 }
 
 /// Writes a new `path` durably: temporary file, fsync, rename, fsync of the directory. On
@@ -625,6 +633,7 @@ impl Store {
             loaded_jobs: LoadedJobs::default(),
             _lock: lock,
             write_hook: None,
+            pending_models: BTreeSet::new(),
         };
         let mut anomalies = Vec::new();
         for entry in fs::read_dir(&skills_dir).map_err(io("read directory", &skills_dir))? {
@@ -1051,25 +1060,51 @@ impl Store {
     /// Stores a model as the skill's next version and returns that version. On error nothing
     /// changes in memory and nothing written is left behind.
     pub fn add_model(&mut self, skill: &str, model: ModelFile) -> Result<u64, StoreError> {
+        let (version, path) = self.reserve_model(skill);
+        let written = write_model(&path, &model);
+        self.publish_model(skill, version, &path, model, written)
+    }
+
+    /// Takes `skill`'s next model version (above every stored and pending one) and its path.
+    fn reserve_model(&mut self, skill: &str) -> (u64, PathBuf) {
+        let last = self.skills.get(skill).map_or(0, |s| s.last_version);
+        let of_skill = (skill.to_string(), 0)..=(skill.to_string(), u64::MAX);
+        let pending = self.pending_models.range(of_skill).next_back();
+        let version = last.max(pending.map_or(0, |(_, v)| *v)) + 1;
+        self.pending_models.insert((skill.to_string(), version));
         let dir = self.skill_dir(skill).join("models");
-        let version = self.skills.get(skill).map_or(0, |s| s.last_version) + 1;
-        let path = dir.join(format!("{version}.json"));
-        let written = create_dir_durably(&dir)
-            .and_then(|()| write_durably(&path, &serde_json::to_vec(&model).expect("plain data")));
+        (version, dir.join(format!("{version}.json")))
+    }
+
+    /// Ends a model's reservation: served once `written`; otherwise only a file the failed
+    /// write could not remove keeps its version taken.
+    fn publish_model(
+        &mut self,
+        skill: &str,
+        version: u64,
+        path: &Path,
+        model: ModelFile,
+        written: Result<(), StoreError>,
+    ) -> Result<u64, StoreError> {
+        self.pending_models.remove(&(skill.to_string(), version));
         if let Err(e) = written {
-            if exists(&path) {
-                self.skills
-                    .entry(skill.to_string())
-                    .or_default()
-                    .last_version = version;
+            if exists(path) {
+                let entry = self.skills.entry(skill.to_string()).or_default();
+                entry.last_version = entry.last_version.max(version);
             }
             return Err(e);
         }
         let entry = self.skills.entry(skill.to_string()).or_default();
-        entry.last_version = version;
+        entry.last_version = entry.last_version.max(version);
         entry.model_versions.insert(version);
         // The one it replaces is on disk, read from there when asked for.
-        entry.latest_model = Some((version, model));
+        if entry
+            .latest_model
+            .as_ref()
+            .is_none_or(|(v, _)| *v < version)
+        {
+            entry.latest_model = Some((version, model));
+        }
         Ok(version)
     }
 
@@ -1207,6 +1242,23 @@ impl SharedStore {
         drop(store);
         self.published.notify_all();
         Ok(added?)
+    }
+
+    /// Stores a model as its skill's next version: the version taken under the lock, the file
+    /// written without it, served under it again.
+    pub fn add_model(&self, skill: &str, model: ModelFile) -> Result<u64, StoreError> {
+        let (version, path) = self.lock().reserve_model(skill);
+        let written =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| write_model(&path, &model)));
+        let mut store = self.lock();
+        match written {
+            Ok(written) => store.publish_model(skill, version, &path, model, written),
+            Err(panic) => {
+                store.pending_models.remove(&(skill.to_string(), version));
+                drop(store);
+                std::panic::resume_unwind(panic);
+            }
+        }
     }
 }
 
@@ -1651,6 +1703,50 @@ mod tests {
             Some((2, model(-2.0)))
         );
         assert_eq!(store.add_model("reach", model(-6.0)).unwrap(), 6);
+        drop(store);
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn models_written_at_once_take_their_own_versions_and_the_newest_stays_latest() {
+        let _serial = serial();
+        let dir = temp_dir("model-race");
+        let (mut store, _) = open(&dir);
+        assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+        // Two writes reserved before either is published (as two writers without the lock).
+        let (v2, p2) = store.reserve_model("reach");
+        let (v3, p3) = store.reserve_model("reach");
+        assert_eq!((v2, v3), (2, 3));
+        assert_eq!(store.skills["reach"].latest_model.as_ref().unwrap().0, 1);
+        let written = write_model(&p3, &model(-3.0));
+        assert_eq!(
+            store
+                .publish_model("reach", 3, &p3, model(-3.0), written)
+                .unwrap(),
+            3
+        );
+        let written = write_model(&p2, &model(-2.0));
+        assert_eq!(
+            store
+                .publish_model("reach", 2, &p2, model(-2.0), written)
+                .unwrap(),
+            2
+        );
+        let reach = &store.skills["reach"];
+        assert_eq!(
+            reach.latest_model,
+            Some((3, model(-3.0))),
+            "published late, 2 is not latest"
+        );
+        assert_eq!(
+            reach.model_versions.iter().collect::<Vec<_>>(),
+            [&1, &2, &3]
+        );
+        assert_eq!(
+            store.model("reach", Some(2)).unwrap(),
+            Some((2, model(-2.0)))
+        );
+        assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
         drop(store);
         fs::remove_dir_all(&dir).unwrap();
     }
