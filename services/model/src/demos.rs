@@ -243,26 +243,7 @@ fn check_demo(
     if n < 2 {
         return Err(DemoProblem::TooShort { rows: n });
     }
-    let t = match &demo.t {
-        Some(t) => {
-            if t.len() != n {
-                return Err(DemoProblem::Rows {
-                    field: "x",
-                    rows: n,
-                    reference: "t",
-                    expected: t.len(),
-                });
-            }
-            if let Some(row) = t.iter().position(|v| !v.is_finite()) {
-                return Err(DemoProblem::NonFinite { field: "t", row });
-            }
-            if let Some(row) = (1..n).find(|&i| t[i] <= t[i - 1]) {
-                return Err(DemoProblem::TimeNotIncreasing { row });
-            }
-            t.clone()
-        }
-        None => (1..=n).map(|i| i as f64 * dt).collect(),
-    };
+    let t = sample_times(demo.t.as_deref(), n, dt)?;
     let x = rows_to_vectors("x", &demo.x, dim, n, "x")?;
     let given = |field, rows: &Option<Vec<Vec<f64>>>| {
         rows.as_ref()
@@ -281,6 +262,49 @@ fn check_demo(
         (Some(_), kind) => return Err(DemoProblem::UnexpectedInput(kind)),
         (None, _) => None,
     };
+    let frames = checked_frames(demo, names, dim, n)?;
+    Ok(CheckedDemo {
+        t,
+        x,
+        dx,
+        ddx,
+        input: task_input,
+        frames,
+        derived,
+    })
+}
+
+/// A demo's sample times: its own `t` (one per row, finite, increasing), or `dt` apart.
+fn sample_times(t: Option<&[f64]>, n: usize, dt: f64) -> Result<Vec<f64>, DemoProblem> {
+    Ok(match t {
+        Some(t) => {
+            if t.len() != n {
+                return Err(DemoProblem::Rows {
+                    field: "x",
+                    rows: n,
+                    reference: "t",
+                    expected: t.len(),
+                });
+            }
+            if let Some(row) = t.iter().position(|v| !v.is_finite()) {
+                return Err(DemoProblem::NonFinite { field: "t", row });
+            }
+            if let Some(row) = (1..n).find(|&i| t[i] <= t[i - 1]) {
+                return Err(DemoProblem::TimeNotIncreasing { row });
+            }
+            t.to_vec()
+        }
+        None => (1..=n).map(|i| i as f64 * dt).collect(),
+    })
+}
+
+/// A demo's frames, one pose per sample each, every pose invertible.
+fn checked_frames(
+    demo: &Demo,
+    names: &[String],
+    dim: usize,
+    n: usize,
+) -> Result<Vec<Vec<Frame>>, DemoProblem> {
     if demo.frames.len() != names.len() {
         return Err(DemoProblem::FrameCount {
             got: demo.frames.len(),
@@ -309,15 +333,7 @@ fn check_demo(
         }
         frames.push(poses);
     }
-    Ok(CheckedDemo {
-        t,
-        x,
-        dx,
-        ddx,
-        input: task_input,
-        frames,
-        derived,
-    })
+    Ok(frames)
 }
 
 /// Checks a demos file: shapes, finite numbers, increasing time, frames, and the input the
