@@ -1,6 +1,6 @@
 //! skillspring-proto: the types every part of skillspring shares.
 //!
-//! `files` holds the JSON forms of `../shared/docs/FORMATS.md` (demonstrations, frames, models,
+//! `files` holds the JSON forms of `docs/formats.md` (demonstrations, frames, models,
 //! reproductions, training settings). They are plain data with serde: validation and the maths
 //! live in `skillspring-model`, which converts these into nalgebra types. `keys` names every zenoh
 //! key expression; `wire` holds the messages and their codec (see `WIRE.md`), decoded by `decoder`, which

@@ -12,7 +12,7 @@ use crate::remote::RemoteError;
 /// Errors of the CLI: each is one line for the user, exit code 2.
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
-    /// A JSON file of FORMATS.md that could not be read or parsed.
+    /// A JSON file of docs/formats.md that could not be read or parsed.
     #[error(transparent)]
     File(#[from] FileError<JsonError>),
     #[error("{}: cannot write: {source}", path.display())]

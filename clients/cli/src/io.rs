@@ -1,4 +1,4 @@
-//! Reading and writing the JSON files of FORMATS.md, with errors that name the file.
+//! Reading and writing the JSON files of docs/formats.md, with errors that name the file.
 
 use std::fs;
 use std::path::{Path, PathBuf};

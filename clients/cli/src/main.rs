@@ -1,5 +1,5 @@
 //! `skill`: learn a skill from demonstrations and reproduce it in new situations, on files
-//! (FORMATS.md), plus the benchmark and model selection; and the same skills kept by a
+//! (docs/formats.md), plus the benchmark and model selection; and the same skills kept by a
 //! skillspring-trainer over zenoh (`remote`).
 //!
 //! This file is the command line and its dispatch; each command lives in its module:

@@ -1,4 +1,4 @@
-//! The commands that work on files here (FORMATS.md): train on a demos file, reproduce a model
+//! The commands that work on files here (docs/formats.md): train on a demos file, reproduce a model
 //! in a situation, select K by BIC, write synthetic demonstrations (the reach task, or one arm
 //! of the paper's clapping, tracking and sweeping tasks).
 
@@ -119,13 +119,13 @@ pub struct ReproduceArgs {
     output: PathBuf,
 }
 
-/// What `skill reproduce` writes: the reproduction file of FORMATS.md with the relevance per
+/// What `skill reproduce` writes: the reproduction file of docs/formats.md with the relevance per
 /// axis beside its `relevance` (README, "What the defaults do").
 #[derive(Serialize)]
 struct ReproOutput<'a> {
     #[serde(flatten)]
     reproduction: &'a ReproFile,
-    /// r_jd (N x P x D), METHOD.md item 8b.
+    /// r_jd (N x P x D), docs/method.md, item 8b.
     relevance_axes: &'a [Rows],
 }
 

@@ -15,7 +15,7 @@ use crate::training::TrainingArgs;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Demonstrations (`*.demos.json`, see FORMATS.md) to train on here.
+    /// Demonstrations (`*.demos.json`, see docs/formats.md) to train on here.
     demos: Option<PathBuf>,
     /// Train on the trainer, on the stored demonstrations of this skill.
     #[arg(long)]

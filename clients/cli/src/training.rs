@@ -69,7 +69,7 @@ pub struct KpRangeArgs {
 /// A range given with constant stiffness.
 pub const RANGE_WITHOUT_VARIABLE: &str = "--kp-min/--kp-max need --stiffness variable";
 
-/// Constant gains or stiffness from the attractor's variability (METHOD.md item 7), for
+/// Constant gains or stiffness from the attractor's variability (docs/method.md, item 7), for
 /// training and reproduction alike.
 #[derive(Clone, Copy, ValueEnum, PartialEq)]
 pub enum StiffnessArg {

@@ -658,7 +658,7 @@ def save_all(
 
 
 def load_frames(path) -> list[Frame]:
-    """The frames of a ``*.frames.json`` situation (FORMATS.md)."""
+    """The frames of a ``*.frames.json`` situation (docs/formats.md)."""
     with open(path, encoding="utf-8") as f:
         d = json.load(f)
     if not isinstance(d, dict) or "frames" not in d or set(d) - {"frames", "input"}:

@@ -20,7 +20,7 @@ pub enum DemoCommand {
     Add {
         #[command(flatten)]
         target: Target,
-        /// Demonstrations (`*.demos.json`, see FORMATS.md).
+        /// Demonstrations (`*.demos.json`, see docs/formats.md).
         demos: PathBuf,
     },
     /// List a skill's stored demonstrations: id, samples, dimension.
