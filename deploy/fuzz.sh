@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The fuzz targets of tests/fuzz.rs for longer (README, "Limits and bad input"): every wire
+# The fuzz targets of tests/fuzz.rs for longer (docs/limits.md): every wire
 # decoder in process, then every key of proto/WIRE.md on a running trainer, reproducer and
 # joint-sim on loopback. Prints the payloads tried per target; exits non-zero on a finding.
 # usage: deploy/fuzz.sh [SECONDS per target, default 600] [SEED, default 1]

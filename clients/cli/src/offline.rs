@@ -120,7 +120,7 @@ pub struct ReproduceArgs {
 }
 
 /// What `skill reproduce` writes: the reproduction file of docs/formats.md with the relevance per
-/// axis beside its `relevance` (README, "What the defaults do").
+/// axis beside its `relevance` (docs/method.md, item 8b).
 #[derive(Serialize)]
 struct ReproOutput<'a> {
     #[serde(flatten)]

@@ -3,7 +3,7 @@
 //! runs GMR (eq. 2), the gains and eq. (1) without touching the heap.
 //!
 //! Budget (K = 6, P = 3, D = 3, a frame changed every tick): a few microseconds; see
-//! `skill bench` and the README for measured figures.
+//! `skill bench` and docs/benchmarks.md for measured figures.
 
 use nalgebra::{DMatrix, DVector};
 

@@ -24,7 +24,7 @@ use zenoh::Session;
 use crate::config::{Args, Config};
 use crate::handlers::{fetch_model, AfterLoop, Follow, Origin};
 
-// jemalloc, not glibc's malloc: its arenas grew the resident memory of a flat heap (README, "Soak").
+// jemalloc, not glibc's malloc: its arenas grew the resident memory of a flat heap (docs/benchmarks.md, "Memory over time").
 #[global_allocator]
 static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 

@@ -7,7 +7,7 @@ use clap::Parser;
 use skillspring_service::Shutdown;
 use skillspring_trainer::{run, Args, Config};
 
-// jemalloc, as the reproducer: it returns freed pages, where glibc's arenas kept them (README, "Soak").
+// jemalloc, as the reproducer: it returns freed pages, where glibc's arenas kept them (docs/benchmarks.md, "Memory over time").
 #[global_allocator]
 static ALLOCATOR: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 
