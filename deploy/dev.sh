@@ -149,9 +149,10 @@ skillspring is running on $endpoint (loopback only). From this directory:
   $bin/skill synth --no-distractor -o $dir/$skill.demos.json
   $bin/skill demo add --skill $skill $dir/$skill.demos.json$connect
   $bin/skill demo ls --skill $skill$connect
-  $bin/skill train --skill $skill --components 5 --wait$connect
-  $bin/control-robot --robot $robot$connect status        (start, stop, reset, select, time-scale)
-  $bin/publish-frame --skill $skill --frame goal --xyz 0.3,0,0.2$connect
+  $bin/skill train --skill $skill --components 3 --wait$connect
+  $bin/publish-frame --skill $skill --frame start --xyz 0,0,0 --seconds 60$connect &
+  $bin/publish-frame --skill $skill --frame goal --xyz 0.3,0,0.2 --seconds 60$connect &
+  $bin/control-robot --robot $robot$connect start        (stop, reset, select, time-scale, status)
   $bin/watch-telemetry --robot $robot --count 10$connect
 (control-robot, publish-frame and watch-telemetry are built with the workspace: examples/.)
 Ctrl-C stops everything.
