@@ -28,6 +28,16 @@ def binary(name: str) -> Path:
     return path
 
 
+def need_mujoco():
+    """Skips (with its reason) a test that needs the MuJoCo robot's binary when it is not
+    built; under CI=true, fails instead (the test command builds it)."""
+    if not (BIN / "skillspring-mujoco").is_file():
+        reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(reason)
+        pytest.skip(reason)
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

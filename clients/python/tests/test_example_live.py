@@ -13,18 +13,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import BIN
+from conftest import BIN, need_mujoco
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "live.py"
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def need_mujoco():
-    if not (BIN / "skillspring-mujoco").is_file():
-        reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(reason)
-        pytest.skip(reason)
 
 
 def can_render() -> bool:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import BIN
+from conftest import BIN, need_mujoco
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "paper"
 
@@ -90,14 +90,6 @@ def test_clapping_live_the_free_hand_follows_the_pushed_one(tmp_path):
     f = figures(out, "clap push")
     assert f["pushed_mm"] > 80, f
     assert 0.7 < f["ratio"] < 1.0, f
-
-
-def need_mujoco():
-    if not (BIN / "skillspring-mujoco").is_file():
-        reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(reason)
-        pytest.skip(reason)
 
 
 # On the MuJoCo arms (docs/mujoco.md), measured: 26.2 / 29.8 mm from the plans (median), no
