@@ -135,10 +135,9 @@ fn sample(mut out: impl Write, snapshot: &Snapshot, stop: &AtomicBool) -> std::i
     let mut next = std::time::Instant::now();
     let mut written = 0;
     let mut last_time = f64::NAN;
-    while !stop.load(Ordering::Relaxed) {
-        next += period;
+    // The newest state, unless it is the one written last (the loop not running, yet or any more).
+    let mut write_new = |out: &mut dyn Write| -> std::io::Result<()> {
         if let Some((t, qpos)) = snapshot.read() {
-            // The loop not running (yet, or any more): nothing new to write.
             if t != last_time {
                 writeln!(
                     out,
@@ -150,8 +149,16 @@ fn sample(mut out: impl Write, snapshot: &Snapshot, stop: &AtomicBool) -> std::i
                 last_time = t;
             }
         }
+        Ok(())
+    };
+    while !stop.load(Ordering::Relaxed) {
+        next += period;
+        write_new(&mut out)?;
         std::thread::sleep(next.saturating_duration_since(std::time::Instant::now()));
     }
+    // The last state too: a recording ends where the plant stopped, however short the run
+    // (a run shorter than one sampling period, or a thread scheduled late, had no sample).
+    write_new(&mut out)?;
     out.flush()?;
     Ok(written)
 }
