@@ -8,7 +8,8 @@ Offenders, one kind each:
   file     a non-test Rust or Python source file over 700 lines (its lines, Rust's #[cfg(test)]
            items not counted)
   ref      a tracked file naming a document outside the repository: the design notes' bare
-           names or the shared folder beside the checkout (the size: how many times)
+           names or the shared folder beside the checkout, except its data/ and bench/
+           folders, which tests and benchmarks read as inputs (the size: how many times)
 
 Not counted as source (fn, file): files under a tests/, benches/ or examples/ folder, Python
 test_*.py and conftest.py, Rust items under #[cfg(test)] and the files of a `#[cfg(test)]
@@ -36,7 +37,11 @@ README_LINES = 200  # README.md must stay under this
 FN_LINES = 80
 FILE_LINES = 700
 # Spelled in pieces, so that this file does not name them itself.
-OUTSIDE = [re.escape(".." + "/shared"), r"\b" + "METHOD" + r"\.md\b", r"\b" + "FORMATS" + r"\.md\b"]
+# The shared folder's data and benchmark peer (`data/`, `bench/`) are inputs that tests and
+# benchmarks read (they must not be copied in), not documents; anything else there is.
+INPUTS = r"(?!/(?:data|bench)\b)"
+NOTES = ["METHOD", "FORMATS", "DESIGN", "STYLE"]
+OUTSIDE = [re.escape(".." + "/shared") + INPUTS] + [r"\b" + n + r"\.md\b" for n in NOTES]
 OUTSIDE_RE = re.compile("|".join(OUTSIDE))
 OWN = {"deploy/house.py", "deploy/house-known.txt", "tests/python/test_house.py"}
 NOT_SOURCE_DIRS = {"tests", "benches", "examples"}

@@ -55,6 +55,16 @@ def test_sizes_of_each_kind(tmp_path):
     )
 
 
+def test_the_shared_data_and_bench_are_inputs_not_documents(tmp_path):
+    """Tests read the reference data and the numpy peer from the shared folder (they may not
+    be copied in); its other contents and the design notes' names are documents."""
+    write(tmp_path, "tests/a.rs", f"// {SHARED}/data/pbdlib and {SHARED}/bench/np_tpgmm.py\n")
+    write(tmp_path, "tests/b.rs", f"// {SHARED}/docs/x, {SHARED} beside, {SHARED}/database\n")
+    write(tmp_path, "docs/c.md", "DESIGN" + ".md and " + "STYLE" + ".md\n")
+    found, _ = house.offenders(tmp_path)
+    assert sorted(found) == [house.Offender("ref", 2, "docs/c.md"), house.Offender("ref", 3, "tests/b.rs")]
+
+
 def test_tests_and_examples_are_not_source(tmp_path):
     long_rs = rust_fn("long", 100)
     write(tmp_path, "tests/it.rs", long_rs)

@@ -1,7 +1,7 @@
 """`skill train` against the vectorised numpy peer (../shared/bench/np_tpgmm.py, a script the
 tests run, not a document: the recipe of docs/formats.md) on data sets like the hidden ones:
 3-D, 3 frames, 4-5 components, generated here by `skill synth`. Skipped, with the reason
-printed, when ../shared is absent (a failure under CI=true: conftest.skip_or_fail)."""
+printed, when ../shared/bench is absent (a failure under CI=true: conftest.skip_or_fail)."""
 import importlib.util
 import json
 import os
