@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # CI's lints (.ci/run runs this before deploy/test.sh; a user's test command does not): rustfmt,
 # clippy on every target with warnings denied, ruff on the Python client, shellcheck on
-# deploy/*.sh, and the house's sizes (deploy/house.py against deploy/house-known.txt: README
+# deploy/*.sh, the crates' layering (no iceoryx2 in the trainer, router and CLI, no CDR in
+# the model), and the house's sizes (deploy/house.py against deploy/house-known.txt: README
 # under 200 lines, functions up to 80, source files up to 700, no document outside the
 # repository; today's offenders may only shrink). Runs them all, then fails if any failed,
 # each with the command that shows (or fixes) it. Installs what it can: rustfmt and clippy
@@ -58,6 +59,24 @@ lint ruff "fix the findings above (.venv/bin/ruff check clients/python; many wit
 # -x: follow the scripts a script sources (soak.sh sources load.sh).
 lint shellcheck "fix, or annotate with # shellcheck disable=SCxxxx and the reason" \
     shellcheck -x deploy/*.sh
+# layering: no iceoryx2 where there is no shared memory, no CDR in the pure model.
+# absent CRATE DEP: fails, naming the dependency, if CRATE's normal dependencies include DEP.
+absent() {
+    if cargo tree -p "$1" -e normal --locked --prefix none | grep -q "^$2 "; then
+        echo "$1 depends on $2 (cargo tree -p $1 -i $2 shows through what)" >&2
+        return 1
+    fi
+}
+layering() {
+    local ok=0 crate
+    for crate in skillspring-trainer skillspring-router skillspring-cli; do
+        absent "$crate" iceoryx2 || ok=1
+    done
+    absent skillspring-model cdr-encoding || ok=1
+    return $ok
+}
+lint layering "move the dependency behind the crate that needs it (ARCHITECTURE.md)" \
+    layering
 lint house "shrink them (python3 deploy/house.py --help says what each kind means)" \
     python3 deploy/house.py
 
