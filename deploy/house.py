@@ -10,6 +10,11 @@ Offenders, one kind each:
   ref      a tracked file naming a document outside the repository: the design notes' bare
            names or the shared folder beside the checkout, except its data/ and bench/
            folders, which tests and benchmarks read as inputs (the size: how many times)
+  arch     a crate or module that ARCHITECTURE.md does not name (always 1): every workspace
+           crate's package name, and in the table row of its folder every module (a file or
+           folder under src/ at any depth, a binary of src/bin/, a Python module of the
+           client's package, a file of tests/support/, an integration test of tests/) by its
+           name in backticks
 
 Not counted as source (fn, file): files under a tests/, benches/ or examples/ folder, Python
 test_*.py and conftest.py, Rust items under #[cfg(test)] and the files of a `#[cfg(test)]
@@ -272,7 +277,80 @@ def offenders(root: Path) -> tuple[list[Offender], list[str]]:
         if lines > FILE_LINES:
             found.append(Offender("file", lines, rel))
         found += [Offender("fn", size, f"{rel}::{name}") for name, size in fns if size > FN_LINES]
+    found += architecture_offenders(root, [rel for rel, _ in files], test_files)
     return found, unreadable
+
+
+def crate_rows(text: str) -> dict[str, set[str]]:
+    """ARCHITECTURE.md's table rows by the folder in their second cell (`proto/`): the names
+    in the row's backticks, split at anything that is not part of a name."""
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3:
+            continue
+        folder = re.fullmatch(r"`([\w./-]+/)`", cells[1])
+        if folder:
+            names = set()
+            for token in re.findall(r"`([^`]+)`", line):
+                names |= set(re.findall(r"[\w-]+", token))
+            rows[folder.group(1)] = names
+    return rows
+
+
+def module_of(rel: str, crates: list[str]) -> tuple[str, str] | None:
+    """(the crate folder, the module's name) of a file that is a module ARCHITECTURE.md must
+    name, or None."""
+    parts = rel.split("/")
+    if rel.startswith("clients/python/skillspring/") and rel.endswith(".py"):
+        name = parts[3].removesuffix(".py")
+        return None if name == "__init__" else ("clients/python/", name)
+    if not rel.endswith(".rs"):
+        return None
+    if rel.startswith("tests/") and len(parts) == 2:
+        return ("tests/", parts[1].removesuffix(".rs"))
+    if rel.startswith("tests/support/") and len(parts) == 3:
+        name = parts[2].removesuffix(".rs")
+        return None if name == "lib" else ("tests/", name)
+    for crate in crates:
+        if rel.startswith(crate + "src/"):
+            inner = rel[len(crate) + 4 :].split("/")
+            if inner[0] == "bin":
+                return (crate, inner[1].removesuffix(".rs"))
+            # A nested module by its own name (`em/init.rs`: init); a folder's mod.rs is the
+            # folder's module.
+            if inner[-1] == "mod.rs":
+                inner = inner[:-1]
+            name = inner[-1].removesuffix(".rs")
+            return None if name in ("lib", "main") else (crate, name)
+    return None
+
+
+def architecture_offenders(root: Path, rels: list[str], test_files: set[str]) -> list[Offender]:
+    arch = root / "ARCHITECTURE.md"
+    manifests = [r for r in rels if r.endswith("/Cargo.toml")]
+    if not arch.exists() or not manifests:
+        return []
+    text = arch.read_text()
+    rows = crate_rows(text)
+    crates = sorted((m.removesuffix("Cargo.toml") for m in manifests), key=len, reverse=True)
+    found = []
+    for manifest in manifests:
+        m = re.search(r'^\[package\][^\[]*?^name\s*=\s*"([^"]+)"', (root / manifest).read_text(), re.M | re.S)
+        if m and f"`{m.group(1)}`" not in text and manifest != "tests/support/Cargo.toml":
+            found.append(Offender("arch", 1, m.group(1)))
+    seen = set()
+    for rel in rels:
+        if rel in test_files:
+            continue
+        module = module_of(rel, crates)
+        if module is None or module in seen:
+            continue
+        seen.add(module)
+        folder, name = module
+        if name not in rows.get(folder, set()):
+            found.append(Offender("arch", 1, f"{folder}{name}"))
+    return found
 
 
 def read_known(path: Path) -> list[Offender]:
@@ -295,6 +373,7 @@ LIMITS = {
     "fn": f"at most {FN_LINES} lines",
     "file": f"at most {FILE_LINES} lines",
     "ref": "none (docs/method.md and docs/formats.md are the repository's own)",
+    "arch": "named in ARCHITECTURE.md, in its crate's row",
 }
 
 

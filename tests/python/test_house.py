@@ -65,6 +65,42 @@ def test_the_shared_data_and_bench_are_inputs_not_documents(tmp_path):
     assert sorted(found) == [house.Offender("ref", 2, "docs/c.md"), house.Offender("ref", 3, "tests/b.rs")]
 
 
+def test_architecture_names_every_crate_and_module(tmp_path):
+    """A crate's package name anywhere in backticks; its modules (at any depth, binaries,
+    the Python package's, tests/support's, the integration tests) in its own table row."""
+    write(tmp_path, "a/Cargo.toml", '[package]\nname = "crate-a"\n')
+    write(tmp_path, "a/src/lib.rs", "")
+    write(tmp_path, "a/src/named.rs", "")
+    write(tmp_path, "a/src/deep/mod.rs", "#[cfg(test)]\nmod tests;\n")
+    write(tmp_path, "a/src/deep/inner.rs", "")
+    write(tmp_path, "a/src/deep/tests.rs", "")
+    write(tmp_path, "a/src/bin/tool.rs", "")
+    write(tmp_path, "b/Cargo.toml", '[package]\nname = "crate-b"\n')
+    write(tmp_path, "b/src/main.rs", "")
+    write(tmp_path, "b/src/other.rs", "")
+    write(tmp_path, "clients/python/skillspring/__init__.py", "")
+    write(tmp_path, "clients/python/skillspring/client.py", "")
+    write(tmp_path, "clients/python/skillspring/lost.py", "")
+    write(tmp_path, "tests/it.rs", "")
+    write(tmp_path, "tests/support/helper.rs", "")
+    rows = [
+        "| crate | path | holds |",
+        "| --- | --- | --- |",
+        "| `crate-a` | `a/` | `named`, `deep` (`deep/inner`), the binary `tool` |",
+        # crate-b's name is missing, and `named` in its row is another crate's module.
+        "| the b crate | `b/` | `named` |",
+        "| Python | `clients/python/` | `client` |",
+        "| tests | `tests/` | `it`; `tests/support` (`helper`) |",
+    ]
+    write(tmp_path, "ARCHITECTURE.md", "\n".join(rows) + "\n")
+    found, _ = house.offenders(tmp_path)
+    assert sorted(o for o in found if o.kind == "arch") == [
+        house.Offender("arch", 1, "b/other"),
+        house.Offender("arch", 1, "clients/python/lost"),
+        house.Offender("arch", 1, "crate-b"),
+    ]
+
+
 def test_tests_and_examples_are_not_source(tmp_path):
     long_rs = rust_fn("long", 100)
     write(tmp_path, "tests/it.rs", long_rs)
