@@ -336,8 +336,8 @@ def architecture_offenders(root: Path, rels: list[str], test_files: set[str]) ->
     crates = sorted((m.removesuffix("Cargo.toml") for m in manifests), key=len, reverse=True)
     found = []
     for manifest in manifests:
-        m = re.search(r'^\[package\][^\[]*?^name\s*=\s*"([^"]+)"', (root / manifest).read_text(), re.M | re.S)
-        if m and f"`{m.group(1)}`" not in text and manifest != "tests/support/Cargo.toml":
+        m = re.search(r'^\[package\][^\[]*?^name\s*=\s*"([^"]+)"', (root / manifest).read_text(), re.MULTILINE | re.DOTALL)
+        if m and f"`{m.group(1)}`" not in text:
             found.append(Offender("arch", 1, m.group(1)))
     seen = set()
     for rel in rels:
