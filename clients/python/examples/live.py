@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 import skillspring as ss
 import skillspring.plot as ssplot
@@ -187,11 +188,10 @@ def push_figures(live: list, plan, pushed_at: float) -> dict:
 def paths_figure(path: Path, live: list, plan, frames, pushed: dict) -> Path:
     """The planned and live paths, top (x-y) and side (x-z) views, the push's span on the live
     path and its force as an arrow."""
-    mpl = ssplot._matplotlib()
     x = np.array([s.x for s in live])
     seq = np.array([s.state_seq for s in live])
     during = (seq >= pushed["push_seq"]) & (seq <= pushed["push_seq"] + PUSH[1] * 1000)
-    fig = mpl.figure.Figure(figsize=(11, 4.6), layout="constrained")
+    fig = Figure(figsize=(11, 4.6), layout="constrained")
     for ax, (i, j), view in zip(fig.subplots(1, 2), [(0, 1), (0, 2)], ["top view", "side view"]):
         ax.plot(plan.x[:, i], plan.x[:, j], color="0.6", lw=3, label="plan (trainer)")
         ax.plot(x[:, i], x[:, j], color="tab:blue", lw=1.4, label="live hand (telemetry)")
