@@ -132,30 +132,10 @@ def run(client: ss.Client, frames, last_stats: dict) -> tuple[list, float]:
     stop = threading.Event()
     streamer = threading.Thread(target=reach.stream_frames, args=(client, SKILL, frames, stop), daemon=True)
     streamer.start()
-    live, pushed_at, done_at = [], None, None
     try:
         with client.loop_stats(ROBOT, callback=lambda m: last_stats.update(m=m), effector=0), \
                 client.telemetry(ROBOT, effector=0) as telemetry:  # fmt: skip
-            control.reset()
-            time.sleep(0.2)  # fresh frames before it moves
-            control.start()
-            for seen, sample in enumerate(telemetry):
-                if seen > 3000:  # 30 s of telemetry at most
-                    sys.exit("the reproducer did not run the skill to its end")
-                if sample.t == 0.0:
-                    continue
-                live.append(sample)
-                if pushed_at is None and sample.t >= PUSH[2]:
-                    client.push(ROBOT, PUSH[0], PUSH[1])
-                    pushed_at = sample.t
-                if done_at is None and sample.state == ss.ReproducerState.Done:
-                    done_at = time.monotonic()
-                # In Done the loop pulls the hand on to the final attractor: wait until it
-                # settles (under 0.5 mm over the last 20 samples) for up to SETTLE s.
-                settled = len(live) > 20 and np.linalg.norm(live[-1].x - live[-21].x) < 5e-4
-                if done_at is not None and (settled or time.monotonic() - done_at > SETTLE):
-                    break
-            control.stop()
+            live, pushed_at = reach.run_pushed(client, control, ROBOT, telemetry, PUSH[:2], PUSH[2], SETTLE)
             # One more loop statistics message (every second), of the whole run.
             deadline = time.monotonic() + 2.5
             seen_ticks = last_stats["m"].ticks if "m" in last_stats else -1

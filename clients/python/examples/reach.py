@@ -85,6 +85,36 @@ def stream_frames(client: ss.Client, skill: str, frames, stop: threading.Event) 
         client.publish_frame(skill, "goal", A1, b1)
 
 
+def run_pushed(client: ss.Client, control, robot: str, telemetry, push, push_at: float, settle: float):
+    """Starts the skill (``control``: the robot's reproducers) and records its run from
+    ``telemetry``: only what the loop did after Start (earlier samples are of the paused skill),
+    the arm pushed (``push``: force in N, duration in s) at the first sample from the skill's
+    time ``push_at`` on. In Done the loop goes on pulling the hand to the final attractor (on a
+    busy machine the push can land late in the motion), so the run ends once the hand settles
+    (under 0.5 mm over the last 20 samples) or ``settle`` s after Done; then Stop. The samples,
+    and the push's skill time (None: the skill ended before it)."""
+    control.reset()
+    time.sleep(0.2)  # the reproducer has fresh frames before it moves
+    control.start()
+    live, pushed_at, done_at = [], None, None
+    for seen, sample in enumerate(telemetry):
+        if seen > 3000:  # 30 s of telemetry at most
+            sys.exit("the reproducer did not run the skill to its end")
+        if sample.t == 0.0:
+            continue
+        live.append(sample)
+        if pushed_at is None and sample.t >= push_at:
+            client.push(robot, *push)
+            pushed_at = sample.t
+        if done_at is None and sample.state == ss.ReproducerState.Done:  # the motion's end
+            done_at = time.monotonic()
+        settled = len(live) > 20 and np.linalg.norm(live[-1].x - live[-21].x) < 5e-4
+        if done_at is not None and (settled or time.monotonic() - done_at > settle):
+            break
+    control.stop()
+    return live, pushed_at
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", default=ss.client.DEFAULT_ENDPOINT, help="the trainer's zenoh endpoint")
@@ -129,33 +159,9 @@ def main(argv=None) -> int:
             stop = threading.Event()
             streamer = threading.Thread(target=stream_frames, args=(client, args.skill, situation, stop), daemon=True)
             streamer.start()
-            live = []
             try:
                 with client.telemetry(args.robot) as telemetry:
-                    control.reset()
-                    time.sleep(0.2)  # the reproducer has fresh frames before it moves
-                    control.start()
-                    pushed_at = None
-                    done_at = None
-                    # Only what the loop did after Start (earlier samples are of the paused skill).
-                    for seen, sample in enumerate(telemetry):
-                        if seen > 2000:  # 20 s of telemetry at most
-                            sys.exit("the reproducer did not run the skill to its end")
-                        if sample.t == 0.0:
-                            continue
-                        live.append(sample)
-                        if pushed_at is None and sample.t > 1.0:
-                            client.push(args.robot, *PUSH)
-                            pushed_at = sample.t
-                        if done_at is None and sample.state == ss.ReproducerState.Done:  # the motion's end
-                            done_at = time.monotonic()
-                        # In Done the loop goes on pulling the hand to the final attractor: on a
-                        # busy machine the push can land late in the motion, so wait for the hand
-                        # to settle (under 0.1 mm between samples) for up to 2 s.
-                        settled = len(live) > 1 and np.linalg.norm(live[-1].x - live[-2].x) < 1e-4
-                        if done_at is not None and (settled or time.monotonic() - done_at > 2.0):
-                            break
-                control.stop()
+                    live, pushed_at = run_pushed(client, control, args.robot, telemetry, PUSH, push_at=1.0, settle=2.0)
             finally:
                 stop.set()
                 streamer.join()
