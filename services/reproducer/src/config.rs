@@ -4,6 +4,9 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
+use crate::core::CoreConfig;
+use crate::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
+use crate::prepare::Binding;
 use clap::Parser;
 use skillspring_ingest::sources::PoseSource;
 use skillspring_proto::keys::{check_name, Keys};
@@ -11,9 +14,6 @@ use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::link::Endpoints;
 use skillspring_proto::quat::rotation_matrix;
 use skillspring_proto::shm::MAX_EFFECTORS;
-use skillspring_reproducer::core::CoreConfig;
-use skillspring_reproducer::guard::{model_limit, Limit, DEFAULT_MAX_MODEL_BYTES};
-use skillspring_reproducer::prepare::Binding;
 use skillspring_service::rt::{RealTime, RealTimeArgs};
 use skillspring_service::{Role, ZenohArgs};
 
@@ -380,7 +380,7 @@ mod tests {
         assert_eq!(
             reach.frames["torso"],
             Binding::Fixed {
-                a: skillspring_reproducer::prepare::identity(),
+                a: crate::prepare::identity(),
                 b: [0.0, 0.0, 0.4]
             }
         );

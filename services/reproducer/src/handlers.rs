@@ -6,6 +6,14 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
+use crate::accept::{autostart_starts, ModelBinding};
+use crate::core::Shared;
+use crate::guard::{
+    DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
+};
+use crate::handover::POSE_WORDS;
+use crate::prepare::Binding;
+use crate::prepare::{loop_stiffness, pose_words, prepare_checked, Arrival, PrepareError, Slots};
 use skillspring_ingest::sources::PoseSource;
 use skillspring_model::offline::stiffness_mismatch;
 use skillspring_proto::keys::{check_name, Keys};
@@ -13,16 +21,6 @@ use skillspring_proto::lifecycle::{on_start, ReproducerState, StartAction};
 use skillspring_proto::link::{decode_payload, error_reply};
 use skillspring_proto::shm::monotonic_ns;
 use skillspring_proto::wire::*;
-use skillspring_reproducer::accept::{autostart_starts, ModelBinding};
-use skillspring_reproducer::core::Shared;
-use skillspring_reproducer::guard::{
-    DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
-};
-use skillspring_reproducer::handover::POSE_WORDS;
-use skillspring_reproducer::prepare::Binding;
-use skillspring_reproducer::prepare::{
-    loop_stiffness, pose_words, prepare_checked, Arrival, PrepareError, Slots,
-};
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 use zenoh::Session;

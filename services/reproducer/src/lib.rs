@@ -1,12 +1,406 @@
-//! skillspring-reproducer: what runs on the robot. The model and the frames arrive over zenoh
-//! (`main.rs`, `prepare`), are handed to the real-time thread lock-free (`handover`), and the
-//! thread (`rt`) turns every robot state from the joint-control process into a command
-//! (`core`) over iceoryx2 shared memory. What arrives from the network passes `guard` first:
-//! size limits, caught panics, counted drops; a model must match the binding (`accept`).
+//! skillspring-reproducer: what runs on the robot, a library ([`Config`], [`run`]) and a thin
+//! binary. The model and the frames arrive over zenoh (`handlers`, `prepare`), are handed to
+//! the real-time thread lock-free (`handover`), and the thread (`rt`) turns every robot state
+//! from the joint-control process into a command (`core`) over iceoryx2 shared memory. What
+//! arrives from the network passes `guard` first: size limits, caught panics, counted drops; a
+//! model must match the binding (`accept`). Layout of [`run`]: `config` (flags and bindings
+//! file, checked once) -> zenoh session with `handlers` (model, frames, control) -> the
+//! real-time thread (one `core::Core::step` per state) -> telemetry and statistics out until
+//! the shutdown.
 
 pub mod accept;
+pub mod config;
 pub mod core;
 pub mod guard;
+pub mod handlers;
 pub mod handover;
 pub mod prepare;
 pub mod rt;
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::wire::*;
+use skillspring_service::Shutdown;
+use zenoh::Session;
+
+pub use crate::config::{Args, Config};
+use crate::core::{Shared, Transition};
+use crate::guard::DropCounts;
+use crate::handlers::{fetch_model, AfterLoop, Follow, Origin};
+use crate::handover::Ring;
+use crate::rt::LoopConfig;
+
+/// What a run that stopped cleanly did: the loop's statistics (the binary prints them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    pub stats: LoopStats,
+}
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+const MINUTE: Duration = Duration::from_secs(60);
+/// How often the latest model is asked for until one is accepted, and after (each query is
+/// bounded by its 2 s timeout and the model size limit): a model published while the link was
+/// down is picked up when it returns.
+const FIRST_MODEL_POLL: Duration = Duration::from_millis(500);
+const MODEL_POLL: Duration = Duration::from_secs(2);
+/// How long a control reply waits for the loop to apply the command (without a joint side
+/// there are no ticks).
+const CONTROL_WAIT: Duration = Duration::from_millis(100);
+
+/// Follows `config`'s skill and runs the loop until `shutdown` fires (or the loop thread
+/// ends), then stops the loop and returns its statistics.
+pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, String> {
+    let session = config.endpoints.open().await.map_err(err)?;
+    let (keys, robot) = (config.keys.clone(), config.robot.clone());
+    let loop_config = LoopConfig {
+        robot: robot.clone(),
+        iox_prefix: config.iox_prefix.clone(),
+        spin: config.spin,
+        core: config.core,
+    };
+    let stats_path = config.stats.clone();
+    let real_time = config.real_time;
+    let shared = Arc::new(Shared::default());
+    let follow = Arc::new(Follow::new(config)?);
+
+    let _inputs = declare_inputs(&session, &shared, &follow).await?;
+    let _control = declare_control(&session, &shared, &follow).await?;
+    // One token per effector driven: a client counts the replies to wait for by them.
+    let effector = follow.config().core.effector as u64;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive_reproducer(&robot, effector))
+        .await
+        .map_err(err)?;
+
+    let stats_ring: Arc<Ring<LoopStats, 8>> = Arc::new(Ring::new(LoopStats::default()));
+    let (s, r) = (Arc::clone(&shared), Arc::clone(&stats_ring));
+    let rt = std::thread::Builder::new()
+        .name("rt-loop".into())
+        .spawn(move || {
+            // Before the loop is armed: applying allocates, the loop must not.
+            for warning in real_time.apply_to_this_thread() {
+                warning.log();
+            }
+            rt::run(
+                s,
+                loop_config,
+                || {},
+                |stats| {
+                    let _ = r.push(stats);
+                },
+            )
+        })
+        .map_err(err)?;
+    tracing::info!(
+        robot = %robot,
+        skill = %follow.skill(),
+        rt_priority = real_time.priority(),
+        cpu = ?real_time.cpu(),
+        "reproducer running"
+    );
+
+    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await?;
+
+    // The one shutdown path: stop the loop, print its statistics, close the session.
+    shared.stop.store(true, Ordering::Relaxed);
+    let stats = rt
+        .join()
+        .map_err(|_| "the loop thread panicked".to_string())?
+        .map_err(err)?;
+    if let Some(path) = &stats_path {
+        let json = serde_json::to_string(&stats).expect("plain data");
+        std::fs::write(path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    log_exit(&stats, &shared, &follow);
+    let _ = session.close().await;
+    Ok(Report { stats })
+}
+
+/// The model and frame subscribers, the trainers' liveliness subscriber and the model poll
+/// task; the subscribers live as long as what is returned.
+async fn declare_inputs(
+    session: &Session,
+    shared: &Arc<Shared>,
+    follow: &Arc<Follow>,
+) -> Result<impl Sized, String> {
+    let keys = follow.config().keys.clone();
+    let (s, f, k) = (Arc::clone(shared), Arc::clone(follow), keys.clone());
+    let models = session
+        .declare_subscriber(keys.models_all())
+        .callback(move |sample| {
+            f.drops.receive(sample.key_expr().as_str(), || {
+                f.receive_model(&s, &k, &sample)
+            })
+        })
+        .await
+        .map_err(err)?;
+    // A trainer that appears (started, or its link back) is asked for the model at once.
+    let trainer_seen = Arc::new(tokio::sync::Notify::new());
+    let seen = Arc::clone(&trainer_seen);
+    let trainers = session
+        .liveliness()
+        .declare_subscriber(keys.alive_all("trainer"))
+        .callback(move |sample| {
+            if sample.kind() == zenoh::sample::SampleKind::Put {
+                seen.notify_one();
+            }
+        })
+        .await
+        .map_err(err)?;
+    tokio::spawn(poll_models(
+        session.clone(),
+        Arc::clone(shared),
+        Arc::clone(follow),
+        trainer_seen,
+    ));
+    // Frame streams of every skill (the followed one is read): latest pose wins, into its slot.
+    let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+    let frames = session
+        .declare_subscriber(keys.frames_all())
+        .callback(move |sample| {
+            f.drops
+                .receive(sample.key_expr().as_str(), || f.receive_frame(&s, &sample))
+        })
+        .await
+        .map_err(err)?;
+    // Every bound source of every skill: only the followed skill's frames bound to it read it.
+    let mut sources = Vec::new();
+    for (source, key) in follow.config().sources()? {
+        let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+        let subscriber = session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                f.drops.receive(sample.key_expr().as_str(), || {
+                    f.receive_source(&s, &source, &sample)
+                })
+            })
+            .await
+            .map_err(err)?;
+        sources.push(subscriber);
+    }
+    Ok((models, trainers, frames, sources))
+}
+
+/// Asks for the followed skill's latest model now and then (`FIRST_MODEL_POLL` until one is
+/// accepted, `MODEL_POLL` after) and whenever a trainer appears, until the loop stops.
+async fn poll_models(
+    session: Session,
+    shared: Arc<Shared>,
+    follow: Arc<Follow>,
+    trainer_seen: Arc<tokio::sync::Notify>,
+) {
+    let keys = follow.config().keys.clone();
+    let mut origin = Origin::Polled;
+    while !shared.stop.load(Ordering::Relaxed) {
+        let skill = follow.skill();
+        let key = keys.model(&skill);
+        let limit = follow.config().model_limit;
+        if let Some(msg) = fetch_model(&session, &key, &limit, &follow.drops).await {
+            follow
+                .drops
+                .receive(&key, || follow.offer(&shared, &msg, &skill, &key, origin));
+        }
+        let wait = if follow.has_no_model() {
+            FIRST_MODEL_POLL
+        } else {
+            MODEL_POLL
+        };
+        // A trainer that appeared (restarted, perhaps on a restored store) or an operator's
+        // re-pin: its answer is taken even when lower (WIRE.md, "Model versions").
+        origin = tokio::select! {
+            _ = tokio::time::sleep(wait) => Origin::Polled,
+            _ = trainer_seen.notified() => {
+                // Its queryable may be declared just after its token.
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                Origin::Repinned
+            }
+            _ = follow.repin.notified() => Origin::Repinned,
+        };
+    }
+}
+
+/// The control queryable: applied in zenoh's callback, replied from a task (so that zenoh's
+/// receive thread never waits) with the status once the loop has applied the command.
+async fn declare_control(
+    session: &Session,
+    shared: &Arc<Shared>,
+    follow: &Arc<Follow>,
+) -> Result<zenoh::query::Queryable<()>, String> {
+    let handle = tokio::runtime::Handle::current();
+    let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+    session
+        .declare_queryable(
+            follow
+                .config()
+                .keys
+                .reproducer_control(&follow.config().robot),
+        )
+        .callback(move |query| {
+            let key = query.key_expr().as_str().to_string();
+            let applied = f.drops.answer(&key, || f.control(&s, &query));
+            if matches!(applied, Ok(AfterLoop::NotAddressed)) {
+                // Another effector's request: dropping the query finalises it unanswered.
+                return;
+            }
+            let (s, f) = (Arc::clone(&s), Arc::clone(&f));
+            handle.spawn(async move {
+                let reply = match applied {
+                    Ok(after) => {
+                        let deadline = Instant::now() + CONTROL_WAIT;
+                        while !after.done(&s) && Instant::now() < deadline {
+                            tokio::time::sleep(Duration::from_millis(1)).await;
+                        }
+                        f.drops.answer(&key, || Ok(f.status(&s)))
+                    }
+                    Err(e) => Err(e),
+                };
+                let _ = match reply {
+                    Ok(st) => {
+                        query
+                            .reply(query.key_expr().clone(), payload(&st))
+                            .encoding(encoding::<ReproducerStatus>())
+                            .await
+                    }
+                    Err(e) => {
+                        query
+                            .reply_err(payload(&e))
+                            .encoding(encoding::<ErrorReply>())
+                            .await
+                    }
+                };
+            });
+        })
+        .await
+        .map_err(err)
+}
+
+/// Telemetry and statistics out, retired models freed, drops summed up, until SIGINT,
+/// SIGTERM or the loop thread's end.
+async fn publish_until_signal(
+    session: &Session,
+    shared: &Shared,
+    follow: &Follow,
+    stats_ring: &Ring<LoopStats, 8>,
+    rt: &std::thread::JoinHandle<Result<LoopStats, rt::LoopError>>,
+    shutdown: &mut Shutdown,
+) -> Result<(), String> {
+    let (keys, robot) = (&follow.config().keys, &follow.config().robot);
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    // Drops are summed up once a minute when they grew (each reason also logs at most once a
+    // second as it happens).
+    let (mut reported, mut next_report) = (DropCounts::default(), Instant::now() + MINUTE);
+    loop {
+        tokio::select! {
+            _ = shutdown.signalled() => return Ok(()),
+            _ = tick.tick() => {}
+        }
+        if rt.is_finished() {
+            return Ok(());
+        }
+        drop(shared.retired.take());
+        while let Some(change) = shared.transitions.pop() {
+            log_transition(&change, follow);
+        }
+        if Instant::now() >= next_report {
+            next_report += MINUTE;
+            let now = follow.drops.snapshot();
+            if now != reported {
+                now.log("inputs dropped so far");
+                reported = now;
+            }
+        }
+        // The skill followed now, asked once per batch of records (a SelectSkill may have
+        // changed it since a record was made: its model_version tells).
+        let mut skill: Option<String> = None;
+        while let Some(r) = shared.telemetry.pop() {
+            let t = ReproducerTelemetry {
+                robot: robot.clone(),
+                skill: skill.get_or_insert_with(|| follow.skill()).clone(),
+                effector: follow.config().core.effector as u64,
+                state: r.state,
+                model_version: r.model_version,
+                state_seq: r.state_seq,
+                t: r.t,
+                input: r.input[..r.u_dim].to_vec(),
+                attractor: r.attractor[..r.d].to_vec(),
+                attractor_cov: r.attractor_cov[..r.d * r.d].to_vec(),
+                stiffness: r.stiffness[..r.d * r.d].to_vec(),
+                x: r.x[..r.d].to_vec(),
+                relevance: r.relevance[..r.p].to_vec(),
+                relevance_axes: r.relevance_axes[..r.p * r.d].to_vec(),
+                stale_frames: r.stale,
+            };
+            let _ = session
+                .put(keys.telemetry(robot), payload(&t))
+                .encoding(encoding::<ReproducerTelemetry>())
+                .await;
+        }
+        while let Some(s) = stats_ring.pop() {
+            let _ = session
+                .put(keys.loop_stats(robot), payload(&s))
+                .encoding(encoding::<LoopStats>())
+                .await;
+        }
+    }
+}
+
+/// One change of lifecycle state, once, with its cause (what the loop's situation was).
+fn log_transition(c: &Transition, follow: &Follow) {
+    use skillspring_proto::lifecycle::ReproducerState::*;
+    let stale = || follow.stale_names(c.stale).join(", ");
+    let cause = match (c.from, c.to) {
+        (_, Idle) => {
+            "no model of the followed skill (none yet, or a SelectSkill dropped the old one)"
+                .to_string()
+        }
+        (Idle, Ready) => format!(
+            "model version {} loaded; waiting for a Start",
+            c.model_version
+        ),
+        (_, Ready) => "a new model, not started".to_string(),
+        (_, WaitingForFrames) => format!("started; waiting for fresh poses of: {}", stale()),
+        (HoldingStale, Running) => "fresh poses again: the motion resumes".to_string(),
+        (_, Running) => "started, every frame has a fresh pose".to_string(),
+        (_, HoldingStale) => format!("stale frames while running: {}", stale()),
+        (_, Stopped) => "an operator's Stop or Reset (see the control request above)".to_string(),
+        (_, Done) => "the motion's end reached: the final attractor holds".to_string(),
+    };
+    tracing::info!(
+        robot = %follow.config().robot,
+        effector = follow.config().core.effector,
+        from = %c.from,
+        to = %c.to,
+        t = c.t,
+        model_version = c.model_version,
+        "lifecycle: {cause}"
+    );
+}
+
+/// The exit line: the loop's figures and every count of what was dropped or refused.
+fn log_exit(stats: &LoopStats, shared: &Shared, follow: &Follow) {
+    let drops = follow.drops.snapshot();
+    let status = follow.status(shared);
+    tracing::info!(
+        ticks = stats.ticks,
+        late = stats.late_ticks,
+        tick_errors = status.tick_errors,
+        p99_us = stats.latency_p99_us,
+        state = %status.state,
+        dropped_oversized = drops.oversized,
+        dropped_undecodable = drops.undecodable,
+        dropped_invalid = drops.invalid,
+        dropped_unknown_frames = drops.unknown_frames,
+        dropped_panics = drops.panics,
+        refused_models = drops.refused_models,
+        refused_poses = status.refused_poses,
+        refused_in_loop = shared.frames_refused.load(Ordering::Relaxed),
+        "stopped"
+    );
+}
