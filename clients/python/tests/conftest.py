@@ -29,12 +29,13 @@ def binary(name: str) -> Path:
 
 
 def need_mujoco():
-    """Skips (with its reason) a test that needs the MuJoCo robot's binary when it is not
+    """Skips (printing its reason) a test that needs the MuJoCo robot's binary when it is not
     built; under CI=true, fails instead (the test command builds it)."""
     if not (BIN / "skillspring-mujoco").is_file():
         reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
         if os.environ.get("CI") == "true":
-            pytest.fail(reason)
+            pytest.fail(f"a prerequisite is missing under CI=true: {reason}")
+        print(f"skipped: {reason}")
         pytest.skip(reason)
 
 

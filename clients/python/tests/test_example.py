@@ -9,14 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from conftest import BIN
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "reach.py"
 
 
 def test_the_reach_example_runs_and_writes_its_figures(tmp_path):
-    pytest.importorskip("matplotlib", reason="the example draws with matplotlib (skillspring[plot])")
     out = tmp_path / "figures"
     run = subprocess.run(
         [sys.executable, str(EXAMPLE), "--spawn", "--bin-dir", str(BIN), "--out", str(out)],

@@ -12,7 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from conftest import BIN, need_mujoco
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "live.py"
@@ -28,7 +27,6 @@ def can_render() -> bool:
 
 def run(tmp_path: Path, robot: str) -> tuple[str, dict]:
     """examples/live.py as example.sh runs it: its output and OUT/live-summary.json."""
-    pytest.importorskip("matplotlib", reason="the example draws with matplotlib (skillspring[plot])")
     out = tmp_path / "example-out"
     r = subprocess.run([sys.executable, str(EXAMPLE), "--robot", robot, "--out", str(out), "--bin-dir", str(BIN)],
                        capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip

@@ -18,11 +18,9 @@ import math
 import pathlib
 import sys
 
+import matplotlib
 import numpy as np
 import pytest
-
-pytest.importorskip("matplotlib", reason="the figures need the [plot] extra (matplotlib)")
-import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.figure  # noqa: E402

@@ -14,7 +14,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from conftest import BIN, need_mujoco
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "paper"
@@ -22,7 +21,6 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "paper"
 
 def run(task: str, tmp_path: Path, *flags: str, pictures: tuple = ()) -> str:
     """The example's stdout, once it wrote its panel and then ``pictures``."""
-    pytest.importorskip("matplotlib", reason="the examples draw with matplotlib (skillspring[plot])")
     out = tmp_path / task
     done = subprocess.run(
         [sys.executable, str(EXAMPLES / f"{task}.py"), "--spawn", "--bin-dir", str(BIN), "--out", str(out), *flags],

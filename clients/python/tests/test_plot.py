@@ -9,16 +9,14 @@ import pathlib
 import subprocess
 import sys
 
+import matplotlib.image
+import matplotlib.text
 import numpy as np
 import pytest
 
-pytest.importorskip("matplotlib", reason="the plots need the [plot] extra (matplotlib)")
-import matplotlib.image  # noqa: E402
-import matplotlib.text  # noqa: E402
-
-from skillspring import plot  # noqa: E402
-from skillspring.data import Model, Reproduction, load_demos, save_frames  # noqa: E402
-from skillspring.errors import InvalidInput  # noqa: E402
+from skillspring import plot
+from skillspring.data import Model, Reproduction, load_demos, save_frames
+from skillspring.errors import InvalidInput
 
 PY_ROOT = pathlib.Path(__file__).resolve().parents[1]  # clients/python
 REPO = pathlib.Path(__file__).resolve().parents[3]

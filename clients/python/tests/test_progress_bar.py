@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import sys
 
-import pytest
 from conftest import GOLDEN
 
 from skillspring import wire
@@ -34,7 +33,8 @@ def draw(capsys) -> str:
 
 
 def test_the_tqdm_bar_draws_its_last_line_once(capsys):
-    pytest.importorskip("tqdm", reason="the bar is tqdm's (skillspring[plot])")
+    import tqdm  # noqa: F401  (the bar is tqdm's: the test command installs it, tests/python/requirements.txt)
+
     out = draw(capsys)
     lines = [line for line in out.replace("\r", "\n").splitlines() if line.strip()]
     print(repr(out[-300:]))

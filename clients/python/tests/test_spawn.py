@@ -6,11 +6,10 @@ own flags passed through."""
 from __future__ import annotations
 
 import os
-import subprocess
 import time
 
 import pytest
-from conftest import BIN, binary
+from conftest import BIN, binary, need_mujoco
 
 import skillspring as ss
 
@@ -122,14 +121,8 @@ def test_an_unknown_plant_is_refused_before_anything_starts(tmp_path):
         assert sorted(services.processes) == ["trainer"]
 
 
-def mujoco_built() -> bool:
-    """skillspring-mujoco is built (not the placeholder of a checkout in progress)."""
-    path = BIN / "skillspring-mujoco"
-    return path.is_file() and subprocess.run([str(path), "--help"], capture_output=True, timeout=30).returncode == 0
-
-
-@pytest.mark.skipif(not mujoco_built(), reason="skillspring-mujoco is not built (cargo build --release -p skillspring-mujoco)")
 def test_spawn_starts_the_mujoco_arms_and_they_take_pushes():
+    need_mujoco()
     binary("skillspring-reproducer")
     begun = time.monotonic()
     with ss.spawn(robot="mjreal", skills=["reach", "wave"], bin_dir=BIN, plant="mujoco") as services:
