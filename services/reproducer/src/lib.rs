@@ -17,11 +17,12 @@ pub mod handover;
 pub mod prepare;
 pub mod rt;
 
+use std::path::PathBuf;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use skillspring_proto::link::{encoding, payload};
+use skillspring_proto::link::{encoding, panic_message, payload, LinkError};
 use skillspring_proto::wire::*;
 use skillspring_service::Shutdown;
 use zenoh::Session;
@@ -39,8 +40,36 @@ pub struct Report {
     pub stats: LoopStats,
 }
 
-fn err(e: impl std::fmt::Display) -> String {
-    e.to_string()
+/// Why the reproducer stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The zenoh session could not be opened, or declared on.
+    #[error("{0}")]
+    Link(#[from] LinkError),
+    /// A skill's frames cannot be followed (more than `core::MAX_FRAMES` streamed, a source
+    /// without a key).
+    #[error("{0}")]
+    Bindings(String),
+    /// The real-time thread could not be started.
+    #[error("cannot start the real-time thread: {0}")]
+    Thread(std::io::Error),
+    /// The loop could not attach to the robot's shared memory (iceoryx2: node, services,
+    /// command board).
+    #[error("shared memory: {0}")]
+    Attach(#[from] rt::LoopError),
+    /// The statistics file (`--stats`) could not be written.
+    #[error("--stats {}: {source}", path.display())]
+    Stats {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// A thread or task of the reproducer panicked (the others were still stopped).
+    #[error("internal error: the reproducer's {task} panicked: {message}")]
+    Panicked { task: &'static str, message: String },
+}
+
+fn link(e: zenoh::Error) -> RunError {
+    RunError::Link(LinkError::from(e))
 }
 
 const MINUTE: Duration = Duration::from_secs(60);
@@ -55,8 +84,8 @@ const CONTROL_WAIT: Duration = Duration::from_millis(100);
 
 /// Follows `config`'s skill and runs the loop until `shutdown` fires (or the loop thread
 /// ends), then stops the loop and returns its statistics.
-pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, String> {
-    let session = config.endpoints.open().await.map_err(err)?;
+pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunError> {
+    let session = config.endpoints.open().await?;
     let (keys, robot) = (config.keys.clone(), config.robot.clone());
     let loop_config = LoopConfig {
         robot: robot.clone(),
@@ -67,7 +96,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, Strin
     let stats_path = config.stats.clone();
     let real_time = config.real_time;
     let shared = Arc::new(Shared::default());
-    let follow = Arc::new(Follow::new(config)?);
+    let follow = Arc::new(Follow::new(config).map_err(RunError::Bindings)?);
 
     let _inputs = declare_inputs(&session, &shared, &follow).await?;
     let _control = declare_control(&session, &shared, &follow).await?;
@@ -77,7 +106,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, Strin
         .liveliness()
         .declare_token(keys.alive_reproducer(&robot, effector))
         .await
-        .map_err(err)?;
+        .map_err(link)?;
 
     let stats_ring: Arc<Ring<LoopStats, 8>> = Arc::new(Ring::new(LoopStats::default()));
     let (s, r) = (Arc::clone(&shared), Arc::clone(&stats_ring));
@@ -97,7 +126,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, Strin
                 },
             )
         })
-        .map_err(err)?;
+        .map_err(RunError::Thread)?;
     tracing::info!(
         robot = %robot,
         skill = %follow.skill(),
@@ -106,17 +135,17 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, Strin
         "reproducer running"
     );
 
-    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await?;
+    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await;
 
     // The one shutdown path: stop the loop, print its statistics, close the session.
     shared.stop.store(true, Ordering::Relaxed);
-    let stats = rt
-        .join()
-        .map_err(|_| "the loop thread panicked".to_string())?
-        .map_err(err)?;
-    if let Some(path) = &stats_path {
+    let stats = rt.join().map_err(|p| RunError::Panicked {
+        task: "real-time thread",
+        message: panic_message(p.as_ref()),
+    })??;
+    if let Some(path) = stats_path {
         let json = serde_json::to_string(&stats).expect("plain data");
-        std::fs::write(path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(&path, &json).map_err(|source| RunError::Stats { path, source })?;
     }
     log_exit(&stats, &shared, &follow);
     let _ = session.close().await;
@@ -129,7 +158,7 @@ async fn declare_inputs(
     session: &Session,
     shared: &Arc<Shared>,
     follow: &Arc<Follow>,
-) -> Result<impl Sized, String> {
+) -> Result<impl Sized, RunError> {
     let keys = follow.config().keys.clone();
     let (s, f, k) = (Arc::clone(shared), Arc::clone(follow), keys.clone());
     let models = session
@@ -140,7 +169,7 @@ async fn declare_inputs(
             })
         })
         .await
-        .map_err(err)?;
+        .map_err(link)?;
     // A trainer that appears (started, or its link back) is asked for the model at once.
     let trainer_seen = Arc::new(tokio::sync::Notify::new());
     let seen = Arc::clone(&trainer_seen);
@@ -153,7 +182,7 @@ async fn declare_inputs(
             }
         })
         .await
-        .map_err(err)?;
+        .map_err(link)?;
     tokio::spawn(poll_models(
         session.clone(),
         Arc::clone(shared),
@@ -169,10 +198,10 @@ async fn declare_inputs(
                 .receive(sample.key_expr().as_str(), || f.receive_frame(&s, &sample))
         })
         .await
-        .map_err(err)?;
+        .map_err(link)?;
     // Every bound source of every skill: only the followed skill's frames bound to it read it.
     let mut sources = Vec::new();
-    for (source, key) in follow.config().sources()? {
+    for (source, key) in follow.config().sources().map_err(RunError::Bindings)? {
         let (s, f) = (Arc::clone(shared), Arc::clone(follow));
         let subscriber = session
             .declare_subscriber(key)
@@ -182,7 +211,7 @@ async fn declare_inputs(
                 })
             })
             .await
-            .map_err(err)?;
+            .map_err(link)?;
         sources.push(subscriber);
     }
     Ok((models, trainers, frames, sources))
@@ -232,7 +261,7 @@ async fn declare_control(
     session: &Session,
     shared: &Arc<Shared>,
     follow: &Arc<Follow>,
-) -> Result<zenoh::query::Queryable<()>, String> {
+) -> Result<zenoh::query::Queryable<()>, RunError> {
     let handle = tokio::runtime::Handle::current();
     let (s, f) = (Arc::clone(shared), Arc::clone(follow));
     session
@@ -278,7 +307,7 @@ async fn declare_control(
             });
         })
         .await
-        .map_err(err)
+        .map_err(link)
 }
 
 /// Telemetry and statistics out, retired models freed, drops summed up, until SIGINT,
@@ -290,7 +319,7 @@ async fn publish_until_signal(
     stats_ring: &Ring<LoopStats, 8>,
     rt: &std::thread::JoinHandle<Result<LoopStats, rt::LoopError>>,
     shutdown: &mut Shutdown,
-) -> Result<(), String> {
+) {
     let (keys, robot) = (&follow.config().keys, &follow.config().robot);
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     // Drops are summed up once a minute when they grew (each reason also logs at most once a
@@ -298,11 +327,11 @@ async fn publish_until_signal(
     let (mut reported, mut next_report) = (DropCounts::default(), Instant::now() + MINUTE);
     loop {
         tokio::select! {
-            _ = shutdown.signalled() => return Ok(()),
+            _ = shutdown.signalled() => return,
             _ = tick.tick() => {}
         }
         if rt.is_finished() {
-            return Ok(());
+            return;
         }
         drop(shared.retired.take());
         while let Some(change) = shared.transitions.pop() {
