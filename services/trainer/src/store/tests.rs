@@ -1,0 +1,865 @@
+use std::io::Write;
+use std::process::Command;
+
+use skillspring_proto::{
+    FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelInfo, TrainingSettings,
+};
+
+use super::models::write_model;
+use super::*;
+
+/// A process forked while a file is open shares it until it execs, so its flock is still
+/// held and, if removed, its space not freed: the tests that fork (`mount`) must not run
+/// while another drops and reopens a store. The store tests run one at a time.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// A fresh directory for one test, unique per process and test.
+fn temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("skillspring-store-{}-{test}", std::process::id()));
+    let _ = fs::remove_dir_all(&dir);
+    fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn meta() -> SkillMeta {
+    SkillMeta {
+        dt: 0.01,
+        frame_names: vec!["start".into()],
+        dim: 2,
+        input_dim: 1,
+    }
+}
+
+/// A two-sample 2-D demo, told apart by `x0` (a few hundred bytes: one page on disk).
+fn demo(x0: f64) -> Demo {
+    Demo {
+        t: None,
+        x: vec![vec![x0, 0.0], vec![x0, 1.0]],
+        dx: None,
+        ddx: None,
+        input: None,
+        frames: vec![FrameSpec {
+            a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
+            b: FrameOffset::Constant(vec![0.0, 0.0]),
+        }],
+    }
+}
+
+fn model(log_likelihood: f64) -> ModelFile {
+    ModelFile {
+        priors: vec![1.0],
+        mu: vec![vec![vec![0.0; 3]]],
+        sigma: vec![vec![vec![
+            vec![1.0, 0.0, 0.0],
+            vec![0.0, 1.0, 0.0],
+            vec![0.0, 0.0, 1.0],
+        ]]],
+        info: ModelInfo {
+            frame_names: vec!["start".into()],
+            kp: 100.0,
+            kv: 20.0,
+            input: InputSpec {
+                kind: InputKind::Time,
+                dim: 1,
+                phase_alpha: 1.0,
+                phase_tau: 1.0,
+                min: Vec::new(),
+                max: Vec::new(),
+            },
+            dt: 0.01,
+            steps: 2,
+            log_likelihood,
+            iterations: 1,
+            log_likelihood_history: vec![log_likelihood],
+            settings: TrainingSettings::with_components(1),
+        },
+    }
+}
+
+fn open(dir: &Path) -> (Store, Vec<Anomaly>) {
+    let (store, anomalies) = Store::open(dir).unwrap();
+    for a in &anomalies {
+        println!("anomaly: {a}");
+    }
+    (store, anomalies)
+}
+
+fn add(store: &mut Store, skill: &str, x0: f64, request_id: u64) -> Added {
+    store
+        .add_demo(skill, &meta(), demo(x0), request_id)
+        .unwrap()
+}
+
+/// The names in `dir`, sorted.
+fn names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    names.sort();
+    names
+}
+
+#[test]
+fn a_second_trainer_on_the_directory_is_refused_with_the_holders_pid() {
+    let _serial = serial();
+    let dir = temp_dir("locked");
+    let (_store, _) = open(&dir);
+    let err = Store::open(&dir).unwrap_err();
+    println!("second open: {err}");
+    let pid = std::process::id();
+    assert!(
+        matches!(err, StoreError::Locked { pid: Some(p), .. } if p == pid),
+        "{err:?}"
+    );
+    let message = err.to_string();
+    for part in [
+        format!("`{}` is in use by another trainer", dir.display()),
+        format!("pid {pid}"),
+        format!("lock file {}", dir.join("lock").display()),
+        "choose another --data-dir".to_string(),
+    ] {
+        assert!(message.contains(&part), "{message:?} lacks {part:?}");
+    }
+    assert!(!err.is_unavailable());
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_lock_file_left_by_a_closed_store_does_not_block() {
+    let _serial = serial();
+    let dir = temp_dir("stale-lock");
+    let (mut store, _) = open(&dir);
+    assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+    drop(store);
+    // As a dead trainer with a longer pid would leave it: the kernel released its flock.
+    fs::write(dir.join("lock"), "4194304999\n").unwrap();
+    let (store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty());
+    assert_eq!(store.skills["reach"].demos[&1], demo(1.0));
+    assert_eq!(
+        fs::read_to_string(dir.join("lock")).unwrap(),
+        format!("{}\n", std::process::id()),
+        "the lock file names its new holder"
+    );
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn tombstones_and_corrupt_demos_keep_their_ids_taken() {
+    let _serial = serial();
+    let dir = temp_dir("demo-ids");
+    let demos = dir.join("skills/reach/demos");
+    let (mut store, _) = open(&dir);
+    assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+    assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
+    assert!(store.delete_demo("reach", 2, 1000).unwrap());
+    drop(store);
+
+    // The tombstone of 2 is the highest file.
+    let (mut store, _) = open(&dir);
+    assert_eq!(store.skills["reach"].last_id, 2);
+    assert_eq!(add(&mut store, "reach", 3.0, 0), Added::Stored(3));
+    drop(store);
+
+    fs::write(demos.join("3.json"), b"{\"x\": [[1, 2").unwrap();
+    let (store, anomalies) = open(&dir);
+    assert!(
+        matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
+            if *path == demos.join("3.json") && *set_aside == demos.join("3.json.corrupt")),
+        "{anomalies:?}"
+    );
+    assert_eq!(names(&demos), ["1.json", "2.trash-1000", "3.json.corrupt"]);
+    drop(store);
+
+    // Now only the `.corrupt` file holds 3, and it is not reported again.
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    assert_eq!(store.skills["reach"].demos.keys().collect::<Vec<_>>(), [&1]);
+    assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
+    let _serial = serial();
+    let dir = temp_dir("trash");
+    let demos = dir.join("skills/reach/demos");
+    let (mut store, _) = open(&dir);
+    for x0 in [1.0, 2.0, 3.0] {
+        add(&mut store, "reach", x0, 0);
+    }
+    // A clock of our own: a week of trash, from an arbitrary start.
+    let (t0, trash) = (1_700_000_000, 7 * 86_400);
+    assert!(store.delete_demo("reach", 1, t0).unwrap());
+    assert!(store.delete_demo("reach", 2, t0).unwrap());
+    assert!(
+        !store.delete_demo("reach", 1, t0).unwrap(),
+        "already deleted"
+    );
+    assert!(!store.skills["reach"].demos.contains_key(&1));
+    let last_second = t0 + trash - 1;
+    assert_eq!(
+        store.restore_demo("reach", 1, last_second, trash).unwrap(),
+        Restore::Restored { samples: 2 }
+    );
+    assert_eq!(store.skills["reach"].demos[&1], demo(1.0), "back as it was");
+    let ask = |store: &mut Store, skill: &str, id| {
+        store.restore_demo(skill, id, last_second, trash).unwrap()
+    };
+    assert_eq!(ask(&mut store, "reach", 1), Restore::NotDeleted);
+    assert_eq!(ask(&mut store, "reach", 9), Restore::NeverDeleted);
+    assert_eq!(ask(&mut store, "other", 1), Restore::NeverDeleted);
+    drop(store);
+
+    // The trash and its times survive a restart; the purge takes what is due only.
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    assert_eq!(store.skills["reach"].trash, BTreeMap::from([(2, t0)]));
+    assert_eq!(store.purge_trash(last_second, trash).unwrap(), []);
+    assert_eq!(
+        store.purge_trash(t0 + trash, trash).unwrap(),
+        [("reach".to_string(), 2)]
+    );
+    assert_eq!(names(&demos), ["1.json", "2.purged", "3.json"]);
+    assert_eq!(ask(&mut store, "reach", 2), Restore::Expired);
+    // Past its time, a demo not purged yet is expired too (and purged then).
+    assert!(store.delete_demo("reach", 3, t0).unwrap());
+    assert_eq!(
+        store.restore_demo("reach", 3, t0 + trash, trash).unwrap(),
+        Restore::Expired
+    );
+    assert_eq!(names(&demos), ["1.json", "2.purged", "3.purged"]);
+    // Purged ids stay taken, across a restart too.
+    assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
+    drop(store);
+    let (mut store, _) = open(&dir);
+    assert_eq!(ask(&mut store, "reach", 3), Restore::Expired);
+    assert_eq!(add(&mut store, "reach", 5.0, 0), Added::Stored(5));
+
+    // A demo deleted by a trainer from before the trash is in the trash from loading.
+    fs::rename(demos.join("5.json"), demos.join("5.deleted")).unwrap();
+    store.skills.get_mut("reach").unwrap().demos.remove(&5);
+    drop(store);
+    let before = unix_now();
+    let (mut store, _) = open(&dir);
+    let at = store.skills["reach"].trash[&5];
+    assert!(at >= before && at <= unix_now(), "deleted at loading: {at}");
+    assert_eq!(
+        store.restore_demo("reach", 5, at, trash).unwrap(),
+        Restore::Restored { samples: 2 }
+    );
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_model_file_written_before_settings_had_smooth_loads_with_smoothing_off() {
+    let _serial = serial();
+    let dir = temp_dir("model-without-smooth");
+    let (mut store, _) = open(&dir);
+    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    drop(store);
+    // The file as an older trainer wrote it: its settings have no `smooth` key.
+    let path = dir.join("skills/reach/models/1.json");
+    let mut json: serde_json::Value = serde_json::from_slice(&fs::read(&path).unwrap()).unwrap();
+    let removed = json["settings"].as_object_mut().unwrap().remove("smooth");
+    assert_eq!(
+        removed,
+        Some(serde_json::Value::Null),
+        "written as null today"
+    );
+    fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
+    let (store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let (version, loaded) = store.skills["reach"].latest_model.as_ref().unwrap();
+    assert_eq!(*version, 1);
+    assert_eq!(loaded.info.settings.smooth, None);
+    assert_eq!(loaded, &model(-1.0));
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn corrupt_models_keep_their_versions_taken() {
+    let _serial = serial();
+    let dir = temp_dir("model-versions");
+    let models = dir.join("skills/reach/models");
+    let (mut store, _) = open(&dir);
+    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+    drop(store);
+    fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+    let (store, anomalies) = open(&dir);
+    assert_eq!(anomalies.len(), 1, "{anomalies:?}");
+    drop(store);
+
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty());
+    let reach = &store.skills["reach"];
+    assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&1]);
+    assert_eq!(
+        reach.latest_model,
+        Some((1, model(-1.0))),
+        "the next valid one"
+    );
+    assert_eq!(store.add_model("reach", model(-3.0)).unwrap(), 3);
+    assert_eq!(names(&models), ["1.json", "2.json.corrupt", "3.json"]);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn only_the_latest_model_is_held_and_older_ones_are_read_from_disk() {
+    let _serial = serial();
+    let dir = temp_dir("latest-model");
+    let (mut store, _) = open(&dir);
+    for v in 1..=50 {
+        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+    }
+    let reach = &store.skills["reach"];
+    assert_eq!(reach.latest_model, Some((50, model(-50.0))), "the one held");
+    assert_eq!(reach.model_versions, (1..=50).collect::<BTreeSet<_>>());
+    assert_eq!(reach.last_version, 50);
+
+    assert_eq!(
+        store.model("reach", Some(7)).unwrap(),
+        Some((7, model(-7.0))),
+        "read from disk"
+    );
+    assert_eq!(
+        store.model("reach", None).unwrap(),
+        Some((50, model(-50.0)))
+    );
+    assert_eq!(store.model("reach", Some(51)).unwrap(), None);
+    assert_eq!(store.model("reach", Some(0)).unwrap(), None);
+    assert_eq!(store.model("other", None).unwrap(), None);
+    // Reading an old one does not keep it.
+    assert_eq!(store.skills["reach"].latest_model.as_ref().unwrap().0, 50);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn an_old_model_gone_or_corrupt_after_start_is_an_error_not_a_panic() {
+    let _serial = serial();
+    let dir = temp_dir("old-model-gone");
+    let models = dir.join("skills/reach/models");
+    let (mut store, _) = open(&dir);
+    for v in 1..=3 {
+        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+    }
+    fs::remove_file(models.join("1.json")).unwrap();
+    fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+
+    let err = store.model("reach", Some(1)).unwrap_err();
+    println!("gone: {err}");
+    assert!(
+        matches!(&err, StoreError::ModelGone { version: 1, path } if *path == models.join("1.json")),
+        "{err:?}"
+    );
+    assert!(!err.is_unavailable());
+    assert!(err.to_string().contains("is gone"), "{err}");
+
+    let err = store.model("reach", Some(2)).unwrap_err();
+    println!("corrupt: {err}");
+    assert!(
+        matches!(&err, StoreError::CorruptModel { version: 2, path, set_aside, .. }
+            if *path == models.join("2.json") && *set_aside == models.join("2.json.corrupt")),
+        "{err:?}"
+    );
+    assert!(!err.is_unavailable());
+    assert!(err.to_string().contains("renamed to"), "{err}");
+    assert_eq!(names(&models), ["2.json.corrupt", "3.json"]);
+
+    // No longer listed; the latest is still served, and versions stay taken.
+    assert_eq!(store.model("reach", Some(1)).unwrap(), None);
+    assert_eq!(store.model("reach", Some(2)).unwrap(), None);
+    let reach = &store.skills["reach"];
+    assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&3]);
+    assert_eq!(store.model("reach", None).unwrap(), Some((3, model(-3.0))));
+    assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
+    drop(store);
+    let (store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    assert_eq!(store.skills["reach"].last_version, 4);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_restart_gives_the_same_latest_model_and_versions() {
+    let _serial = serial();
+    let dir = temp_dir("model-restart");
+    let (mut store, _) = open(&dir);
+    for v in 1..=5 {
+        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+    }
+    assert_eq!(store.add_model("other", model(-9.0)).unwrap(), 1);
+    let before: Vec<_> = store
+        .skills
+        .iter()
+        .map(|(name, s)| {
+            (
+                name.clone(),
+                s.latest_model.clone(),
+                s.model_versions.clone(),
+                s.last_version,
+            )
+        })
+        .collect();
+    drop(store);
+
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let after: Vec<_> = store
+        .skills
+        .iter()
+        .map(|(name, s)| {
+            (
+                name.clone(),
+                s.latest_model.clone(),
+                s.model_versions.clone(),
+                s.last_version,
+            )
+        })
+        .collect();
+    assert_eq!(after, before);
+    assert_eq!(
+        store.model("reach", Some(2)).unwrap(),
+        Some((2, model(-2.0)))
+    );
+    assert_eq!(store.add_model("reach", model(-6.0)).unwrap(), 6);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn models_written_at_once_take_their_own_versions_and_the_newest_stays_latest() {
+    let _serial = serial();
+    let dir = temp_dir("model-race");
+    let (mut store, _) = open(&dir);
+    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    // Two writes reserved before either is published (as two writers without the lock).
+    let (v2, p2) = store.reserve_model("reach");
+    let (v3, p3) = store.reserve_model("reach");
+    assert_eq!((v2, v3), (2, 3));
+    assert_eq!(store.skills["reach"].latest_model.as_ref().unwrap().0, 1);
+    let written = write_model(&p3, &model(-3.0));
+    assert_eq!(
+        store
+            .publish_model("reach", 3, &p3, model(-3.0), written)
+            .unwrap(),
+        3
+    );
+    let written = write_model(&p2, &model(-2.0));
+    assert_eq!(
+        store
+            .publish_model("reach", 2, &p2, model(-2.0), written)
+            .unwrap(),
+        2
+    );
+    let reach = &store.skills["reach"];
+    assert_eq!(
+        reach.latest_model,
+        Some((3, model(-3.0))),
+        "published late, 2 is not latest"
+    );
+    assert_eq!(
+        reach.model_versions.iter().collect::<Vec<_>>(),
+        [&1, &2, &3]
+    );
+    assert_eq!(
+        store.model("reach", Some(2)).unwrap(),
+        Some((2, model(-2.0)))
+    );
+    assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn loading_parses_only_the_newest_readable_model() {
+    let _serial = serial();
+    let dir = temp_dir("model-load");
+    let models = dir.join("skills/reach/models");
+    let (mut store, _) = open(&dir);
+    for v in 1..=4 {
+        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+    }
+    drop(store);
+    // An old corrupt file is not read at start; a corrupt newest falls back to the next.
+    fs::write(models.join("1.json"), b"{\"priors\": [").unwrap();
+    fs::write(models.join("4.json"), b"{\"priors\": [").unwrap();
+    // Not a name the store writes: it only keeps its version taken.
+    fs::write(models.join("07.json"), b"{}").unwrap();
+    let (mut store, anomalies) = open(&dir);
+    assert!(
+        matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
+            if *path == models.join("4.json") && *set_aside == models.join("4.json.corrupt")),
+        "{anomalies:?}"
+    );
+    let reach = &store.skills["reach"];
+    assert_eq!(reach.latest_model, Some((3, model(-3.0))));
+    assert_eq!(
+        reach.model_versions.iter().collect::<Vec<_>>(),
+        [&1, &2, &3]
+    );
+    assert_eq!(reach.last_version, 7);
+    assert!(
+        models.join("1.json").exists(),
+        "not parsed, so not set aside"
+    );
+    assert!(matches!(
+        store.model("reach", Some(1)),
+        Err(StoreError::CorruptModel { version: 1, .. })
+    ));
+    assert_eq!(
+        names(&models),
+        [
+            "07.json",
+            "1.json.corrupt",
+            "2.json",
+            "3.json",
+            "4.json.corrupt"
+        ]
+    );
+    assert_eq!(store.add_model("reach", model(-8.0)).unwrap(), 8);
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
+    let _serial = serial();
+    let dir = temp_dir("request-ids");
+    let demos = dir.join("skills/reach/demos");
+    let (mut store, _) = open(&dir);
+    assert_eq!(add(&mut store, "reach", 1.0, 7), Added::Stored(1));
+    assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
+    assert_eq!(
+        store.skills["reach"].demos[&1],
+        demo(1.0),
+        "the first demo stays"
+    );
+    assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
+    assert_eq!(
+        add(&mut store, "reach", 2.0, 0),
+        Added::Stored(3),
+        "0 is no request id"
+    );
+    assert_eq!(add(&mut store, "reach", 4.0, 8), Added::Stored(4));
+    assert_eq!(
+        add(&mut store, "other", 1.0, 7),
+        Added::Stored(1),
+        "ids are per skill"
+    );
+    assert_eq!(
+        names(&demos),
+        [
+            "1.json",
+            "1.request",
+            "2.json",
+            "3.json",
+            "4.json",
+            "4.request"
+        ]
+    );
+    drop(store);
+
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty());
+    assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
+    assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+    // A deleted demo's request is still answered: a retry does not bring it back.
+    assert!(store.delete_demo("reach", 4, 1000).unwrap());
+    assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+    assert_eq!(add(&mut store, "reach", 5.0, 9), Added::Stored(5));
+    drop(store);
+    let (mut store, _) = open(&dir);
+    assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
+    assert_eq!(add(&mut store, "reach", 9.0, 9), Added::Duplicate(5));
+    drop(store);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn only_the_newest_request_ids_are_remembered() {
+    let mut requests = RecentRequests::default();
+    let count = REMEMBERED_REQUESTS as u64 + 1;
+    for id in 1..=count {
+        requests.insert(1000 + id, id);
+    }
+    assert_eq!(requests.id_of(1001), None, "the oldest is forgotten");
+    assert_eq!(requests.id_of(1002), Some(2));
+    assert_eq!(requests.id_of(1000 + count), Some(count));
+    assert_eq!(requests.id_by_request.len(), REMEMBERED_REQUESTS);
+}
+
+#[test]
+fn loading_reports_what_it_found_and_did() {
+    let _serial = serial();
+    let dir = temp_dir("anomalies");
+    let demos = dir.join("skills/reach/demos");
+    let (mut store, _) = open(&dir);
+    assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
+    assert_eq!(add(&mut store, "unchecked", 1.0, 0), Added::Stored(1));
+    drop(store);
+    // What crashes and bad disks leave behind.
+    fs::write(demos.join(".2.json.tmp"), b"{\"x\": [[1").unwrap();
+    fs::write(demos.join("2.request"), b"42\n").unwrap();
+    fs::write(demos.join("3.request"), b"forty-two").unwrap();
+    fs::remove_file(dir.join("skills/unchecked/skill.json")).unwrap();
+
+    let (mut store, anomalies) = open(&dir);
+    let messages: Vec<String> = anomalies.iter().map(|a| a.to_string()).collect();
+    assert_eq!(anomalies.len(), 4, "{messages:#?}");
+    assert!(anomalies.contains(&Anomaly::PartialWrite(demos.join(".2.json.tmp"))));
+    assert!(anomalies.contains(&Anomaly::OrphanRequest {
+        path: demos.join("2.request"),
+        request_id: 42,
+        set_aside: demos.join("2.request.orphan"),
+    }));
+    assert!(anomalies
+        .iter()
+        .any(|a| matches!(a, Anomaly::Corrupt { path, set_aside, .. }
+        if *path == demos.join("3.request") && *set_aside == demos.join("3.request.corrupt"))));
+    assert!(anomalies.contains(&Anomaly::Unchecked(
+        dir.join("skills/unchecked/demos/1.json")
+    )));
+    // Each message says what was done.
+    for (message, done) in messages.iter().zip(anomalies.iter().map(|a| match a {
+        Anomaly::PartialWrite(_) => "removed".to_string(),
+        Anomaly::Corrupt { set_aside, .. } | Anomaly::OrphanRequest { set_aside, .. } => {
+            format!("renamed to {}", set_aside.display())
+        }
+        Anomaly::Unchecked(_) => "left in place".to_string(),
+    })) {
+        assert!(message.contains(&done), "{message:?} lacks {done:?}");
+    }
+    assert_eq!(
+        names(&demos),
+        ["1.json", "2.request.orphan", "3.request.corrupt"]
+    );
+    assert!(dir.join("skills/unchecked/demos/1.json").exists());
+    // 2 and 3 stay taken, and request 42 was never stored.
+    assert_eq!(add(&mut store, "reach", 4.0, 42), Added::Stored(4));
+    drop(store);
+    let (_store, anomalies) = open(&dir);
+    assert_eq!(
+        anomalies.len(),
+        1,
+        "only the unchecked demo is reported again"
+    );
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A tmpfs mounted on a directory for one test, unmounted when dropped.
+struct Tmpfs {
+    dir: PathBuf,
+}
+
+impl Tmpfs {
+    /// `None` (after saying why) where this process may not mount.
+    fn mount(dir: &Path, size: &str) -> Option<Tmpfs> {
+        let reason = match Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .output()
+        {
+            Ok(out) if out.status.success() => {
+                return Some(Tmpfs {
+                    dir: dir.to_path_buf(),
+                })
+            }
+            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            Err(e) => format!("mount: {e}"),
+        };
+        // In CI the disk-fault tests must run: a runner that cannot mount fails them.
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "cannot mount a tmpfs here ({reason})"
+        );
+        println!("skipped: cannot mount a tmpfs here ({reason})");
+        None
+    }
+
+    fn remount(&self, mode: &str) {
+        let out = Command::new("mount")
+            .args(["-o", &format!("remount,{mode}")])
+            .arg(&self.dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "remount,{mode}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.dir).status();
+    }
+}
+
+/// The add failed because the disk refused it with `errno`, and says so.
+fn assert_refused(err: &StoreError, errno: i32, says: &str) {
+    assert!(err.is_unavailable(), "{err:?}");
+    let (StoreError::Io { source, .. } | StoreError::Rename { source, .. }) = err else {
+        unreachable!("unavailable errors carry the OS error")
+    };
+    assert_eq!(source.raw_os_error(), Some(errno), "{err}");
+    assert!(err.to_string().contains(says), "{err}");
+}
+
+/// A disk-fault test's start: the skills on a tmpfs of their own, the lock file on the
+/// roomy disk, and a store holding demo 1 of "reach". Tests bind the fields in this order,
+/// so that a failing one drops the store, then unmounts, then lets the next test run.
+struct SmallDisk {
+    _serial: std::sync::MutexGuard<'static, ()>,
+    dir: PathBuf,
+    skills: PathBuf,
+    disk: Tmpfs,
+    /// Where the demos of "reach" are stored.
+    demos: PathBuf,
+    store: Store,
+}
+
+impl SmallDisk {
+    /// `None` (the test's directory removed) where this process may not mount.
+    fn mount(test: &str, size: &str) -> Option<SmallDisk> {
+        let serial = serial();
+        let dir = temp_dir(test);
+        let skills = dir.join("skills");
+        fs::create_dir_all(&skills).unwrap();
+        let Some(disk) = Tmpfs::mount(&skills, size) else {
+            fs::remove_dir_all(&dir).unwrap();
+            return None;
+        };
+        let demos = skills.join("reach/demos");
+        let (mut store, _) = open(&dir);
+        assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
+        Some(SmallDisk {
+            _serial: serial,
+            dir,
+            skills,
+            disk,
+            demos,
+            store,
+        })
+    }
+}
+
+#[test]
+fn a_full_disk_fails_the_add_cleanly_and_the_store_keeps_serving() {
+    let Some(SmallDisk {
+        _serial,
+        dir,
+        skills,
+        disk,
+        demos,
+        mut store,
+    }) = SmallDisk::mount("full-disk", "256k")
+    else {
+        return;
+    };
+
+    let filler_path = skills.join("filler");
+    let mut filler = File::create(&filler_path).unwrap();
+    let page = vec![0u8; 4096];
+    let full = loop {
+        if let Err(e) = filler.write_all(&page) {
+            break e;
+        }
+    };
+    assert_eq!(full.raw_os_error(), Some(libc::ENOSPC), "{full}");
+
+    // Full: the request id cannot be written.
+    let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+    println!("full disk: {err}");
+    assert_refused(&err, libc::ENOSPC, "No space left on device");
+    assert!(err.to_string().contains(".2.request.tmp"), "{err}");
+    assert_eq!(names(&demos), ["1.json", "1.request"]);
+
+    // One page free: the request id fits, the demo does not, and the request id goes.
+    let len = filler.metadata().unwrap().len();
+    filler.set_len(len.div_ceil(4096) * 4096 - 4096).unwrap();
+    let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+    println!("one page free: {err}");
+    assert_refused(&err, libc::ENOSPC, "No space left on device");
+    assert!(err.to_string().contains(".2.json.tmp"), "{err}");
+    assert_eq!(names(&demos), ["1.json", "1.request"]);
+
+    // A new skill cannot even get its skill.json, and is not made up in memory.
+    let err = store.add_demo("other", &meta(), demo(1.0), 0).unwrap_err();
+    println!("new skill on a full disk: {err}");
+    assert_refused(&err, libc::ENOSPC, "the disk is full");
+    assert!(!store.skills.contains_key("other"));
+
+    // Nothing changed in memory; the earlier demo is served.
+    let reach = &store.skills["reach"];
+    assert_eq!(reach.last_id, 1);
+    assert_eq!(reach.demos.len(), 1);
+    assert_eq!(reach.demos[&1], demo(1.0));
+    assert_eq!(reach.requests.id_of(2), None);
+
+    // Space again: the retry gets the next id, not a gap and not a duplicate.
+    drop(filler);
+    fs::remove_file(&filler_path).unwrap();
+    assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
+    drop(store);
+    let (mut store, anomalies) = open(&dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    assert_eq!(store.skills["reach"].demos.len(), 2);
+    assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Duplicate(2));
+    drop(store);
+    drop(disk);
+    fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_read_only_disk_fails_the_add_cleanly() {
+    let Some(SmallDisk {
+        _serial,
+        dir,
+        disk,
+        demos,
+        mut store,
+        ..
+    }) = SmallDisk::mount("read-only", "1m")
+    else {
+        return;
+    };
+    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+
+    disk.remount("ro");
+    let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
+    println!("read-only disk: {err}");
+    assert_refused(&err, libc::EROFS, "Read-only file system");
+    let err = store.add_model("reach", model(-2.0)).unwrap_err();
+    println!("read-only disk, model: {err}");
+    assert_refused(&err, libc::EROFS, "remount it read-write");
+    let err = store.add_demo("other", &meta(), demo(1.0), 0).unwrap_err();
+    assert_refused(&err, libc::EROFS, "Read-only file system");
+    assert!(!store.skills.contains_key("other"));
+    let reach = &store.skills["reach"];
+    assert_eq!((reach.last_id, reach.last_version), (1, 1));
+    assert_eq!(reach.demos[&1], demo(1.0));
+
+    disk.remount("rw");
+    assert_eq!(names(&demos), ["1.json", "1.request"]);
+    assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
+    assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+    drop(store);
+    drop(disk);
+    fs::remove_dir_all(&dir).unwrap();
+}
