@@ -109,8 +109,6 @@ pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<T
 /// k-means++ seeding (Arthur and Vassilvitskii 2007) on the samples stacked over all frames,
 /// deterministic for a seed, then Lloyd iterations until the assignment is stable (at most 100);
 /// each cluster's moments plus `init_reg I` as in [`init_time_based`].
-// `c` is a sample index shared by `p(c)`, `nearest` and `assignment`, as in the k-means sums.
-#[allow(clippy::needless_range_loop)]
 pub fn init_kmeans(
     data: &TrainingData,
     k: usize,
@@ -118,24 +116,57 @@ pub fn init_kmeans(
     seed: u64,
 ) -> Result<TpGmm, EmError> {
     check_sample_count(data, k)?;
-    let n = data.samples();
-    let v = data.dim();
-    let dim = v * data.frames();
-    let point = |c: usize, out: &mut [f64]| {
-        for (j, x) in data.local.iter().enumerate() {
-            out[j * v..(j + 1) * v].copy_from_slice(x.column(c).as_slice());
+    let points = Points::stacked(data);
+    let mut centers = seed_centers(&points, k, &mut Rng::seed(seed));
+    let assignment = lloyd(&points, &mut centers, k);
+    let groups: Vec<Vec<usize>> = (0..k)
+        .map(|i| (0..points.n).filter(|&c| assignment[c] == i).collect())
+        .collect();
+    model_from_groups(data, &groups, init_reg, |component, count, needed| {
+        EmError::SparseCluster {
+            needed,
+            component,
+            count,
         }
-    };
-    let mut points = vec![0.0; n * dim];
-    for c in 0..n {
-        point(c, &mut points[c * dim..(c + 1) * dim]);
-    }
-    let p = |c: usize| &points[c * dim..(c + 1) * dim];
-    let dist2 = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
+    })
+}
 
-    let mut rng = Rng::seed(seed);
-    let mut centers: Vec<Vec<f64>> = vec![p(rng.below(n)).to_vec()];
-    let mut nearest: Vec<f64> = (0..n).map(|c| dist2(p(c), &centers[0])).collect();
+/// The samples as points of k-means: sample `c`'s columns of every frame, one after another.
+struct Points {
+    n: usize,
+    dim: usize,
+    flat: Vec<f64>,
+}
+
+impl Points {
+    fn stacked(data: &TrainingData) -> Points {
+        let (n, v) = (data.samples(), data.dim());
+        let dim = v * data.frames();
+        let mut flat = vec![0.0; n * dim];
+        for c in 0..n {
+            let out = &mut flat[c * dim..(c + 1) * dim];
+            for (j, x) in data.local.iter().enumerate() {
+                out[j * v..(j + 1) * v].copy_from_slice(x.column(c).as_slice());
+            }
+        }
+        Points { n, dim, flat }
+    }
+
+    fn p(&self, c: usize) -> &[f64] {
+        &self.flat[c * self.dim..(c + 1) * self.dim]
+    }
+}
+
+fn dist2(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>()
+}
+
+/// k-means++: the first center a uniform sample, each next one drawn with probability
+/// proportional to its squared distance to the nearest center so far (uniform if all are 0).
+fn seed_centers(points: &Points, k: usize, rng: &mut Rng) -> Vec<Vec<f64>> {
+    let n = points.n;
+    let mut centers: Vec<Vec<f64>> = vec![points.p(rng.below(n)).to_vec()];
+    let mut nearest: Vec<f64> = (0..n).map(|c| dist2(points.p(c), &centers[0])).collect();
     while centers.len() < k {
         let total: f64 = nearest.iter().sum();
         let next = if total > 0.0 {
@@ -152,21 +183,30 @@ pub fn init_kmeans(
         } else {
             rng.below(n)
         };
-        centers.push(p(next).to_vec());
+        centers.push(points.p(next).to_vec());
         let last = centers.last().expect("just pushed");
-        for c in 0..n {
-            nearest[c] = nearest[c].min(dist2(p(c), last));
+        for (c, near) in nearest.iter_mut().enumerate() {
+            *near = near.min(dist2(points.p(c), last));
         }
     }
+    centers
+}
+
+/// Lloyd's iterations: each sample to its nearest of the `k` centers (the first of equals), each center to
+/// its members' mean (an empty cluster keeps its center), until no assignment changes (at most
+/// 100 rounds). Returns each sample's cluster.
+fn lloyd(points: &Points, centers: &mut [Vec<f64>], k: usize) -> Vec<usize> {
+    let n = points.n;
     let mut assignment = vec![usize::MAX; n];
     for _ in 0..100 {
         let mut changed = false;
-        for c in 0..n {
+        for (c, assigned) in assignment.iter_mut().enumerate() {
+            let p = points.p(c);
             let best = (0..k)
-                .min_by(|&a, &b| dist2(p(c), &centers[a]).total_cmp(&dist2(p(c), &centers[b])))
+                .min_by(|&a, &b| dist2(p, &centers[a]).total_cmp(&dist2(p, &centers[b])))
                 .expect("k >= 1");
-            if assignment[c] != best {
-                assignment[c] = best;
+            if *assigned != best {
+                *assigned = best;
                 changed = true;
             }
         }
@@ -180,20 +220,11 @@ pub fn init_kmeans(
             }
             center.fill(0.0);
             for &c in &members {
-                for (x, y) in center.iter_mut().zip(p(c)) {
+                for (x, y) in center.iter_mut().zip(points.p(c)) {
                     *x += y / members.len() as f64;
                 }
             }
         }
     }
-    let groups: Vec<Vec<usize>> = (0..k)
-        .map(|i| (0..n).filter(|&c| assignment[c] == i).collect())
-        .collect();
-    model_from_groups(data, &groups, init_reg, |component, count, needed| {
-        EmError::SparseCluster {
-            needed,
-            component,
-            count,
-        }
-    })
+    assignment
 }
