@@ -11,8 +11,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::Args;
+use skillspring_model::demos::CheckedDemo;
 use skillspring_model::em::EmFit;
-use skillspring_model::realtime::{Reproducer, ReproducerOptions};
+use skillspring_model::model::TrainedModel;
+use skillspring_model::realtime::{Reproducer, ReproducerError, ReproducerOptions};
 use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared, TrainError};
 use skillspring_proto::{DemosFile, TrainingSettings, DEFAULT_KP};
 
@@ -105,14 +107,58 @@ fn run(
             "--repeat and --ticks must be at least 1".into(),
         ));
     }
+    let (prepared, moves) = prepare_bench(demos, components, kp, moving)?;
+    let (times, fit) = time_em(&prepared, repeat).map_err(train_error(demos))?;
+    let em_median_s = times[times.len() / 2];
+    let model = trained_model(&prepared, fit);
+    let ns = time_ticks(&prepared.demos.demos[0], &model, &moves, ticks)?;
+    let names = &prepared.demos.frame_names;
+    let out = serde_json::json!({
+        "em_median_s": em_median_s,
+        "em_min_s": times[0],
+        "iterations": model.info.iterations,
+        "log_likelihood": model.info.log_likelihood,
+        "tick_median_ns": percentile(&ns.tick, 0.5),
+        "tick_p99_ns": percentile(&ns.tick, 0.99),
+        "tick_max_ns": ns.tick[ns.tick.len() - 1],
+        "tick_command_median_ns": percentile(&ns.command, 0.5),
+        "tick_command_p99_ns": percentile(&ns.command, 0.99),
+        "tick_command_max_ns": ns.command[ns.command.len() - 1],
+        "tick_static_median_ns": percentile(&ns.unchanged, 0.5),
+        "tick_static_p99_ns": percentile(&ns.unchanged, 0.99),
+        "points": prepared.data.samples(),
+        "components": components,
+        "frames": model.gmm.frames(),
+        "moving": names.iter().zip(&moves).filter(|(_, m)| **m).map(|(n, _)| n).collect::<Vec<_>>(),
+        "dim": model.gmm.out_dim(),
+        "input_dim": model.gmm.input_dim,
+        "repeat": repeat,
+        "ticks": ticks,
+    });
+    println!("{out}");
+    Ok(())
+}
+
+/// A training error on the demos of `demos`.
+fn train_error(demos: &Path) -> impl Fn(TrainError) -> CliError + '_ {
+    |source| CliError::Train {
+        path: demos.to_path_buf(),
+        source,
+    }
+}
+
+/// The demos loaded and prepared for training with K = `components` and `kp`, and which of
+/// their frames change before each tick (`moving`'s, every frame if it is empty).
+fn prepare_bench(
+    demos: &Path,
+    components: usize,
+    kp: f64,
+    moving: &[String],
+) -> Result<(Prepared, Vec<bool>), CliError> {
     let file: DemosFile = read_json(demos)?;
     let mut settings = TrainingSettings::with_components(components);
     settings.kp = kp;
-    let train_err = |source| CliError::Train {
-        path: demos.to_path_buf(),
-        source,
-    };
-    let prepared = prepare(&file, &settings).map_err(train_err)?;
+    let prepared = prepare(&file, &settings).map_err(train_error(demos))?;
     let names = &prepared.demos.frame_names;
     if let Some(unknown) = moving.iter().find(|m| !names.contains(m)) {
         return Err(CliError::Usage(format!(
@@ -120,30 +166,43 @@ fn run(
             names.join(", ")
         )));
     }
-    // The frames changed before each tick.
     let moves: Vec<bool> = names
         .iter()
         .map(|n| moving.is_empty() || moving.contains(n))
         .collect();
+    Ok((prepared, moves))
+}
 
-    let (times, fit) = time_em(&prepared, repeat).map_err(train_err)?;
-    let em_median_s = times[times.len() / 2];
-    let model = trained_model(&prepared, fit);
+/// The three timings of `ticks` real-time ticks (each sorted, after the warm-up).
+struct TickTimes {
+    /// The frames in `moves` changed before each tick: a new situation every time.
+    tick: Vec<u64>,
+    /// The same without the relevance (the reproducer computes it on its telemetry ticks only,
+    /// 1 in 10 by default): the command alone.
+    command: Vec<u64>,
+    /// The situation unchanged: GMR, gains and eq. (1) only.
+    unchanged: Vec<u64>,
+}
 
+/// Times the model's real-time ticks along `demo`'s first state, its times as the input.
+fn time_ticks(
+    demo: &CheckedDemo,
+    model: &TrainedModel,
+    moves: &[bool],
+    ticks: usize,
+) -> Result<TickTimes, CliError> {
     let mut reproducer = Reproducer::new(
         &model.gmm,
         ReproducerOptions::constant(model.info.kp, model.info.kv),
     )
     .map_err(|e| CliError::Usage(e.to_string()))?;
-    let demo = &prepared.demos.demos[0];
     let poses: Vec<_> = demo.frames.iter().map(|f| f[0].clone()).collect();
     let d = model.gmm.out_dim();
     let (x, dx) = (demo.x[0].as_slice().to_vec(), vec![0.0; d]);
     let mut u = vec![0.0; model.gmm.input_dim];
     let mut moved: Vec<_> = poses.clone();
     let steps = demo.t.len();
-    let tick_error =
-        |e: skillspring_model::realtime::ReproducerError| CliError::Usage(e.to_string());
+    let tick_error = |e: ReproducerError| CliError::Usage(e.to_string());
     // One tick with the moving frames changed first: a new situation every time.
     let mut moving_tick = |reproducer: &mut Reproducer, n: usize| {
         // The frames drift by a micrometre a tick.
@@ -160,41 +219,19 @@ fn run(
         black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
         Ok(start.elapsed().as_nanos() as u64)
     };
-    let tick_ns = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
-    // The same ticks without the relevance (the reproducer computes it on its telemetry ticks
-    // only, 1 in 10 by default): the command alone.
+    let tick = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
     reproducer.set_relevance(false);
-    let command_ns = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
+    let command = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
     reproducer.set_relevance(true);
-    // The same ticks with the situation unchanged: GMR, gains and eq. (1) only.
-    let static_ns = timed_ticks(ticks, |n| {
+    let unchanged = timed_ticks(ticks, |n| {
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
         black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
         Ok(start.elapsed().as_nanos() as u64)
     })?;
-    let out = serde_json::json!({
-        "em_median_s": em_median_s,
-        "em_min_s": times[0],
-        "iterations": model.info.iterations,
-        "log_likelihood": model.info.log_likelihood,
-        "tick_median_ns": percentile(&tick_ns, 0.5),
-        "tick_p99_ns": percentile(&tick_ns, 0.99),
-        "tick_max_ns": tick_ns[tick_ns.len() - 1],
-        "tick_command_median_ns": percentile(&command_ns, 0.5),
-        "tick_command_p99_ns": percentile(&command_ns, 0.99),
-        "tick_command_max_ns": command_ns[command_ns.len() - 1],
-        "tick_static_median_ns": percentile(&static_ns, 0.5),
-        "tick_static_p99_ns": percentile(&static_ns, 0.99),
-        "points": prepared.data.samples(),
-        "components": components,
-        "frames": model.gmm.frames(),
-        "moving": names.iter().zip(&moves).filter(|(_, m)| **m).map(|(n, _)| n).collect::<Vec<_>>(),
-        "dim": d,
-        "input_dim": model.gmm.input_dim,
-        "repeat": repeat,
-        "ticks": ticks,
-    });
-    println!("{out}");
-    Ok(())
+    Ok(TickTimes {
+        tick,
+        command,
+        unchanged,
+    })
 }
