@@ -73,59 +73,119 @@ impl std::fmt::Display for Anomaly {
     }
 }
 
+/// Loads one skill's directory: its metadata, demos (the trash and purges finished), request
+/// ids and models, each step reporting what it found wrong.
 pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Skill, StoreError> {
-    let mut skill = Skill::default();
+    let mut skill = Skill {
+        meta: load_meta(dir, anomalies)?,
+        ..Skill::default()
+    };
+    let demos_dir = dir.join("demos");
+    let files = DemoFiles::list(&demos_dir, &mut skill, anomalies)?;
+    trash_legacy_deleted(&demos_dir, &files.legacy_deleted, &mut skill)?;
+    finish_purges(&demos_dir, &mut skill)?;
+    load_demos(&demos_dir, &files, &mut skill, anomalies)?;
+    load_requests(&demos_dir, &files, &mut skill, anomalies)?;
+    load_models(&dir.join("models"), &mut skill, anomalies)?;
+    Ok(skill)
+}
+
+/// `skill.json`, if it is there and parses (else it is set aside).
+fn load_meta(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Option<SkillMeta>, StoreError> {
     list_dir(dir, anomalies)?; // only for the `.tmp` of skill.json
     let meta_path = dir.join("skill.json");
-    if meta_path.exists() {
-        match read_json::<SkillMeta>(&meta_path)? {
-            Ok(m) => skill.meta = Some(m),
-            Err(reason) => quarantine(&meta_path, reason, anomalies)?,
-        }
+    if !meta_path.exists() {
+        return Ok(None);
     }
+    match read_json::<SkillMeta>(&meta_path)? {
+        Ok(m) => Ok(Some(m)),
+        Err(reason) => quarantine(&meta_path, reason, anomalies).map(|()| None),
+    }
+}
 
-    let demos_dir = dir.join("demos");
-    let mut demo_files = BTreeSet::new();
-    let mut deleted_files = BTreeSet::new();
-    let mut legacy_deleted = BTreeSet::new(); // `<id>.deleted`, from before the trash
-    let mut set_aside_files = BTreeSet::new(); // `.json.corrupt` from an earlier load
-    let mut request_files = BTreeSet::new();
-    for name in list_dir(&demos_dir, anomalies)? {
-        let Some((id, kind)) = numbered(&name) else {
-            continue;
-        };
-        skill.last_id = skill.last_id.max(id);
-        if let Some(at) = kind.strip_prefix("trash-").and_then(|t| t.parse().ok()) {
-            skill.trash.insert(id, at);
-            deleted_files.insert(id);
-            continue;
+/// The ids of `demos/`'s files, by kind.
+#[derive(Default)]
+struct DemoFiles {
+    /// `<id>.json`.
+    demos: BTreeSet<u64>,
+    /// In the trash, purged, or deleted before the trash.
+    deleted: BTreeSet<u64>,
+    /// `<id>.deleted`, from before the trash.
+    legacy_deleted: BTreeSet<u64>,
+    /// `<id>.json.corrupt`, from an earlier load.
+    set_aside: BTreeSet<u64>,
+    /// `<id>.request`.
+    requests: BTreeSet<u64>,
+}
+
+impl DemoFiles {
+    /// Lists `demos_dir`, taking every id found and noting the trash and the purged in `skill`.
+    fn list(
+        demos_dir: &Path,
+        skill: &mut Skill,
+        anomalies: &mut Vec<Anomaly>,
+    ) -> Result<DemoFiles, StoreError> {
+        let mut files = DemoFiles::default();
+        for name in list_dir(demos_dir, anomalies)? {
+            let Some((id, kind)) = numbered(&name) else {
+                continue;
+            };
+            skill.last_id = skill.last_id.max(id);
+            if let Some(at) = kind.strip_prefix("trash-").and_then(|t| t.parse().ok()) {
+                skill.trash.insert(id, at);
+                files.deleted.insert(id);
+                continue;
+            }
+            match kind {
+                "json" => files.demos.insert(id),
+                "deleted" => files.legacy_deleted.insert(id) && files.deleted.insert(id),
+                "purged" => skill.purged.insert(id) && files.deleted.insert(id),
+                "json.corrupt" => files.set_aside.insert(id),
+                "request" => files.requests.insert(id),
+                _ => false,
+            };
         }
-        match kind {
-            "json" => demo_files.insert(id),
-            "deleted" => legacy_deleted.insert(id) && deleted_files.insert(id),
-            "purged" => skill.purged.insert(id) && deleted_files.insert(id),
-            "json.corrupt" => set_aside_files.insert(id),
-            "request" => request_files.insert(id),
-            _ => false,
-        };
+        Ok(files)
     }
+}
+
+/// Puts the demos deleted by a trainer from before the trash into the trash, as deleted now.
+fn trash_legacy_deleted(
+    demos_dir: &Path,
+    legacy_deleted: &BTreeSet<u64>,
+    skill: &mut Skill,
+) -> Result<(), StoreError> {
     let now = unix_now();
-    for &id in &legacy_deleted {
+    for &id in legacy_deleted {
         let to = demos_dir.join(format!("{id}.trash-{now}"));
         rename(&demos_dir.join(format!("{id}.deleted")), &to)?;
         skill.trash.insert(id, now);
     }
     if !legacy_deleted.is_empty() {
-        sync_dir(&demos_dir)?;
+        sync_dir(demos_dir)?;
     }
-    // A purge cut short by a crash leaves both: the purge is done.
+    Ok(())
+}
+
+/// A purge cut short by a crash leaves both `.purged` and `.trash-<t>`: the purge is done.
+fn finish_purges(demos_dir: &Path, skill: &mut Skill) -> Result<(), StoreError> {
     for &id in &skill.purged {
         if let Some(at) = skill.trash.remove(&id) {
             let path = demos_dir.join(format!("{id}.trash-{at}"));
             fs::remove_file(&path).map_err(io("remove", &path))?;
         }
     }
-    for &id in &demo_files {
+    Ok(())
+}
+
+/// Reads the demos, setting aside those that do not parse; none is served without skill.json.
+fn load_demos(
+    demos_dir: &Path,
+    files: &DemoFiles,
+    skill: &mut Skill,
+    anomalies: &mut Vec<Anomaly>,
+) -> Result<(), StoreError> {
+    for &id in &files.demos {
         let path = demos_dir.join(format!("{id}.json"));
         match read_json::<Demo>(&path)? {
             Ok(demo) => {
@@ -142,8 +202,18 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
         }
         skill.demos.clear();
     }
+    Ok(())
+}
+
+/// Remembers the request ids of the demos stored or deleted, and sets aside the orphans.
+fn load_requests(
+    demos_dir: &Path,
+    files: &DemoFiles,
+    skill: &mut Skill,
+    anomalies: &mut Vec<Anomaly>,
+) -> Result<(), StoreError> {
     // In demo id order, so the newest are the ones remembered.
-    for &id in &request_files {
+    for &id in &files.requests {
         let path = demos_dir.join(format!("{id}.request"));
         let request_id = match read_request_id(&path)? {
             Ok(r) => r,
@@ -152,9 +222,9 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
                 continue;
             }
         };
-        if skill.demos.contains_key(&id) || deleted_files.contains(&id) {
+        if skill.demos.contains_key(&id) || files.deleted.contains(&id) {
             skill.requests.insert(request_id, id);
-        } else if !demo_files.contains(&id) && !set_aside_files.contains(&id) {
+        } else if !files.demos.contains(&id) && !files.set_aside.contains(&id) {
             let set_aside = with_suffix(&path, ".orphan");
             rename(&path, &set_aside)?;
             anomalies.push(Anomaly::OrphanRequest {
@@ -166,9 +236,17 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
         // Otherwise its demo is corrupt or unchecked (reported above): a retry stores
         // the demo again.
     }
+    Ok(())
+}
 
-    let models_dir = dir.join("models");
-    for name in list_dir(&models_dir, anomalies)? {
+/// Takes every model version found and parses only the newest readable model: the older ones
+/// are read when asked for.
+fn load_models(
+    models_dir: &Path,
+    skill: &mut Skill,
+    anomalies: &mut Vec<Anomaly>,
+) -> Result<(), StoreError> {
+    for name in list_dir(models_dir, anomalies)? {
         let Some((version, kind)) = numbered(&name) else {
             continue;
         };
@@ -179,7 +257,7 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
             skill.model_versions.insert(version);
         }
     }
-    // Newest first, down to the first that parses: the older ones are read when asked for.
+    // Newest first, down to the first that parses.
     let mut unreadable = Vec::new();
     for &version in skill.model_versions.iter().rev() {
         let path = models_dir.join(format!("{version}.json"));
@@ -197,5 +275,5 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
     for version in unreadable {
         skill.model_versions.remove(&version);
     }
-    Ok(skill)
+    Ok(())
 }
