@@ -397,18 +397,7 @@ impl Jobs {
         let skill = running.skill.clone();
         self.record_or_warn(id);
         let _ = self.out.send(Outgoing::Status(running));
-        let demos = {
-            let store = self.store.lock();
-            store.skills.get(&skill).and_then(|s| {
-                let meta = s.meta.as_ref()?;
-                Some(DemosFile {
-                    dt: meta.dt,
-                    frames: meta.frame_names.clone(),
-                    demos: s.demos.values().cloned().collect(),
-                })
-            })
-        };
-        let Some(demos) = demos.filter(|d| !d.demos.is_empty()) else {
+        let Some(demos) = self.demos_of(&skill) else {
             return self.finish(
                 id,
                 start,
@@ -425,8 +414,44 @@ impl Jobs {
             tracing::warn!(job = id, skill = %skill, %warning, "few demos per component");
             self.update(id, |s| s.warnings.push(warning));
         }
+        match self.train_reporting(id, start, &demos, &settings, cancel) {
+            Ok(model) => self.store_trained(id, start, &skill, &demos, &settings, model),
+            Err(TrainError::Em(skillspring_model::em::EmError::Cancelled { .. })) => {
+                if lock(&self.state).stopping {
+                    let message = STOPPED_RUNNING.to_string();
+                    self.finish(id, start, JobState::Failed, 0, message)
+                } else {
+                    self.finish(id, start, JobState::Cancelled, 0, String::new())
+                }
+            }
+            Err(e) => self.finish(id, start, JobState::Failed, 0, e.to_string()),
+        }
+    }
+
+    /// The skill's demos as a demos file (taken under the store's lock), if it has any.
+    fn demos_of(&self, skill: &str) -> Option<DemosFile> {
+        let store = self.store.lock();
+        let s = store.skills.get(skill)?;
+        let meta = s.meta.as_ref()?;
+        Some(DemosFile {
+            dt: meta.dt,
+            frames: meta.frame_names.clone(),
+            demos: s.demos.values().cloned().collect(),
+        })
+        .filter(|d| !d.demos.is_empty())
+    }
+
+    /// Trains, publishing a status at every EM iteration and stopping once `cancel` is set.
+    fn train_reporting(
+        &self,
+        id: u64,
+        start: Instant,
+        demos: &DemosFile,
+        settings: &TrainingSettings,
+        cancel: &AtomicBool,
+    ) -> Result<TrainedModel, TrainError> {
         let mut recorded = Instant::now();
-        let result = (self.train)(&demos, &settings, &mut |p| {
+        (self.train)(demos, settings, &mut |p| {
             let status = self.update(id, |s| {
                 s.iteration = p.iteration as u64;
                 s.log_likelihood = p.log_likelihood;
@@ -444,64 +469,62 @@ impl Jobs {
             } else {
                 ControlFlow::Continue(())
             }
+        })
+    }
+
+    /// Ends a job that trained: its warnings noted, the model stored as the skill's next
+    /// version and published, Done (or Failed when the model cannot be stored).
+    fn store_trained(
+        &self,
+        id: u64,
+        start: Instant,
+        skill: &str,
+        demos: &DemosFile,
+        settings: &TrainingSettings,
+        model: TrainedModel,
+    ) {
+        // The Done status carries the warnings (WIRE.md), which `skill train --wait`
+        // prints; the training checked these demos, so the check cannot fail.
+        let noise = skillspring_model::train::noise_warning(demos, settings)
+            .ok()
+            .flatten()
+            .map(|w| w.to_string());
+        if let Some(warning) = &noise {
+            tracing::warn!(job = id, skill = %skill, %warning, "derivative noise");
+        }
+        let converged = skillspring_model::train::converged(&model.info);
+        let capped =
+            (!converged).then(|| skillspring_model::train::not_converged_warning(&model.info));
+        if let Some(warning) = &capped {
+            tracing::warn!(job = id, skill = %skill, %warning, "EM at max_iter");
+        }
+        self.update(id, |s| {
+            s.converged = converged;
+            s.warnings.extend(noise.into_iter().chain(capped));
         });
-        match result {
-            Ok(model) => {
-                // The Done status carries the warnings (WIRE.md), which `skill train --wait`
-                // prints; the training checked these demos, so the check cannot fail.
-                let noise = skillspring_model::train::noise_warning(&demos, &settings)
-                    .ok()
-                    .flatten()
-                    .map(|w| w.to_string());
-                if let Some(warning) = &noise {
-                    tracing::warn!(job = id, skill = %skill, %warning, "derivative noise");
-                }
-                let converged = skillspring_model::train::converged(&model.info);
-                let capped = (!converged)
-                    .then(|| skillspring_model::train::not_converged_warning(&model.info));
-                if let Some(warning) = &capped {
-                    tracing::warn!(job = id, skill = %skill, %warning, "EM at max_iter");
-                }
-                self.update(id, |s| {
-                    s.converged = converged;
-                    s.warnings.extend(noise.into_iter().chain(capped));
-                });
-                let file = model.to_file();
-                let stored = self.store.add_model(&skill, file.clone());
-                match stored.map_err(|e| e.to_string()).and_then(|v| {
-                    WireModel::from_model_file(&file)
-                        .map(|m| (v, m))
-                        .map_err(|e| e.to_string())
-                }) {
-                    Ok((version, wire)) => {
-                        tracing::info!(job = id, skill = %skill, version, iterations = model.info.iterations, log_likelihood = model.info.log_likelihood, "model stored");
-                        let _ = self.out.send(Outgoing::Model(Box::new(ModelMessage {
-                            skill: skill.clone(),
-                            version,
-                            model: wire,
-                        })));
-                        self.finish(id, start, JobState::Done, version, String::new());
-                    }
-                    Err(e) => self.finish(
-                        id,
-                        start,
-                        JobState::Failed,
-                        0,
-                        format!("cannot store the model: {e}"),
-                    ),
-                }
+        let file = model.to_file();
+        let stored = self.store.add_model(skill, file.clone());
+        match stored.map_err(|e| e.to_string()).and_then(|v| {
+            WireModel::from_model_file(&file)
+                .map(|m| (v, m))
+                .map_err(|e| e.to_string())
+        }) {
+            Ok((version, wire)) => {
+                tracing::info!(job = id, skill = %skill, version, iterations = model.info.iterations, log_likelihood = model.info.log_likelihood, "model stored");
+                let _ = self.out.send(Outgoing::Model(Box::new(ModelMessage {
+                    skill: skill.to_string(),
+                    version,
+                    model: wire,
+                })));
+                self.finish(id, start, JobState::Done, version, String::new());
             }
-            Err(skillspring_model::train::TrainError::Em(
-                skillspring_model::em::EmError::Cancelled { .. },
-            )) => {
-                if lock(&self.state).stopping {
-                    let message = STOPPED_RUNNING.to_string();
-                    self.finish(id, start, JobState::Failed, 0, message)
-                } else {
-                    self.finish(id, start, JobState::Cancelled, 0, String::new())
-                }
-            }
-            Err(e) => self.finish(id, start, JobState::Failed, 0, e.to_string()),
+            Err(e) => self.finish(
+                id,
+                start,
+                JobState::Failed,
+                0,
+                format!("cannot store the model: {e}"),
+            ),
         }
     }
 
