@@ -136,92 +136,111 @@ async fn route(ctx: &Arc<Context>, query: &Query, key: &str) -> Reply {
         .ok_or_else(|| error_reply(ErrorCode::NotFound, format!("no such key: {key}")))?;
     let skill = chunks.get(1).copied().unwrap_or_default();
     check_name("skill", skill).map_err(|e| bad(e.to_string()))?;
-    let ctx2 = Arc::clone(ctx);
     let skill = skill.to_string();
-    // Storage and validation are blocking work: off the async threads.
-    let run = |f: Box<dyn FnOnce(&Context) -> Reply + Send>| async move {
-        tokio::task::spawn_blocking(move || f(&ctx2))
-            .await
-            .unwrap_or_else(|e| {
-                let why = if e.is_panic() {
-                    panic_message(e.into_panic().as_ref())
-                } else {
-                    e.to_string()
-                };
-                Err(error_reply(
-                    ErrorCode::Internal,
-                    format!("internal error: {why}"),
-                ))
-            })
-    };
-    // Every payload is bounded before it is decoded: demos by max_demo_bytes, the rest by
-    // max_request_bytes.
-    let size = query.payload().map_or(0, |p| p.len());
-    let (limit, name) = match chunks.as_slice() {
-        ["demos", _, "add"] => (ctx.limits.max_demo_bytes, "max_demo_bytes"),
-        _ => (ctx.limits.max_request_bytes, "max_request_bytes"),
-    };
-    if size > limit {
-        return Err(too_large(format!(
-            "a payload of {size} bytes on {key} exceeds the limit of {limit} bytes ({name})"
-        )));
-    }
+    check_payload_size(&ctx.limits, query, key, &chunks)?;
     match chunks.as_slice() {
         ["demos", _, "add"] => {
             let upload: DemoUpload = decode(query)?;
-            run(Box::new(move |c| add_demo(c, &skill, upload))).await
+            blocking(ctx, move |c| add_demo(c, &skill, upload)).await
         }
-        ["demos", _, "list"] => run(Box::new(move |c| list_demos(c, &skill))).await,
+        ["demos", _, "list"] => blocking(ctx, move |c| list_demos(c, &skill)).await,
         ["demos", _, "get", id] => {
             let id = parse_id(id)?;
-            run(Box::new(move |c| get_demo(c, &skill, id))).await
+            blocking(ctx, move |c| get_demo(c, &skill, id)).await
         }
         ["demos", _, "delete", id] => {
             let id = parse_id(id)?;
             let requester = requester(query);
-            run(Box::new(move |c| delete_demo(c, &skill, id, &requester))).await
+            blocking(ctx, move |c| delete_demo(c, &skill, id, &requester)).await
         }
         ["demos", _, "restore", id] => {
             let id = parse_id(id)?;
             let requester = requester(query);
-            run(Box::new(move |c| restore_demo(c, &skill, id, &requester))).await
+            blocking(ctx, move |c| restore_demo(c, &skill, id, &requester)).await
         }
         ["train", _, "start"] => {
             let request: TrainRequest = decode(query)?;
-            run(Box::new(move |c| start_training(c, &skill, request))).await
+            blocking(ctx, move |c| start_training(c, &skill, request)).await
         }
-        ["train", _, "cancel"] => {
-            let request: CancelRequest = decode(query)?;
-            match ctx.jobs.cancel(&skill, request.job) {
-                Some(status) => ok(&status),
-                None => Err(error_reply(
-                    ErrorCode::NotFound,
-                    format!("skill `{skill}` has no job {}", request.job),
-                )),
-            }
-        }
+        ["train", _, "cancel"] => cancel_training(ctx, &skill, decode(query)?),
         ["train", _, "jobs"] => ok(&JobList {
             jobs: ctx.jobs.list(&skill),
         }),
         ["model", _] => {
-            let version = match query.parameters().get("version") {
-                Some(v) => Some(
-                    v.parse::<u64>()
-                        .map_err(|_| bad(format!("version `{v}` is not a number")))?,
-                ),
-                None => None,
-            };
-            run(Box::new(move |c| get_model(c, &skill, version))).await
+            let version = version_parameter(query)?;
+            blocking(ctx, move |c| get_model(c, &skill, version)).await
         }
         ["reproduce", _] => {
             let request: ReproduceRequest = decode(query)?;
-            run(Box::new(move |c| plan(c, &skill, request))).await
+            blocking(ctx, move |c| plan(c, &skill, request)).await
         }
         _ => Err(error_reply(
             ErrorCode::NotFound,
             format!("no such key: {key}"),
         )),
     }
+}
+
+/// Runs `f` on the blocking threads: storage and validation are blocking work, kept off the
+/// async ones. A panic in it is answered as an internal error.
+async fn blocking(ctx: &Arc<Context>, f: impl FnOnce(&Context) -> Reply + Send + 'static) -> Reply {
+    let ctx = Arc::clone(ctx);
+    tokio::task::spawn_blocking(move || f(&ctx))
+        .await
+        .unwrap_or_else(|e| {
+            let why = if e.is_panic() {
+                panic_message(e.into_panic().as_ref())
+            } else {
+                e.to_string()
+            };
+            Err(error_reply(
+                ErrorCode::Internal,
+                format!("internal error: {why}"),
+            ))
+        })
+}
+
+/// Every payload is bounded before it is decoded: demos by `max_demo_bytes`, the rest by
+/// `max_request_bytes`.
+fn check_payload_size(
+    limits: &Limits,
+    query: &Query,
+    key: &str,
+    chunks: &[&str],
+) -> Result<(), ErrorReply> {
+    let size = query.payload().map_or(0, |p| p.len());
+    let (limit, name) = match chunks {
+        ["demos", _, "add"] => (limits.max_demo_bytes, "max_demo_bytes"),
+        _ => (limits.max_request_bytes, "max_request_bytes"),
+    };
+    if size > limit {
+        return Err(too_large(format!(
+            "a payload of {size} bytes on {key} exceeds the limit of {limit} bytes ({name})"
+        )));
+    }
+    Ok(())
+}
+
+fn cancel_training(ctx: &Context, skill: &str, request: CancelRequest) -> Reply {
+    match ctx.jobs.cancel(skill, request.job) {
+        Some(status) => ok(&status),
+        None => Err(error_reply(
+            ErrorCode::NotFound,
+            format!("skill `{skill}` has no job {}", request.job),
+        )),
+    }
+}
+
+/// The `version` parameter of a model query, if given.
+fn version_parameter(query: &Query) -> Result<Option<u64>, ErrorReply> {
+    query
+        .parameters()
+        .get("version")
+        .map(|v| {
+            v.parse::<u64>()
+                .map_err(|_| bad(format!("version `{v}` is not a number")))
+        })
+        .transpose()
 }
 
 /// The limits a demo must meet before it is unpacked (`to_demo` allocates per sample).
