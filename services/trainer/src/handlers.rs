@@ -7,6 +7,7 @@ use skillspring_model::demos::check_demos;
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
     reproduce_with_relevance_axes, situation_from_file, world_components, ReproduceChoices,
+    ReproduceSettings,
 };
 use skillspring_model::settings::check;
 use skillspring_model::TrainedModel;
@@ -542,71 +543,12 @@ fn internal(e: impl std::fmt::Display) -> ErrorReply {
 fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
     let (version, file) = find_model(ctx, skill, (r.version != 0).then_some(r.version))?;
     let model = TrainedModel::from_file(&file).map_err(internal)?;
-    let (d, u) = (model.gmm.out_dim(), model.gmm.input_dim);
-    let (k, p, v) = (model.gmm.components(), model.gmm.frames(), model.gmm.dim());
-    let count = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
-    let choices = ReproduceChoices {
-        dt: r.dt,
-        steps: r.steps.map(count),
-        variable_stiffness: r.stiffness == StiffnessKind::Variable,
-        kp_min: r.kp_min,
-        kp_max: r.kp_max,
-        covariance: match r.covariance {
-            CovarianceKind::MomentMatched => CovarianceForm::MomentMatched,
-            CovarianceKind::Paper => CovarianceForm::Paper,
-        },
-        samples: count(r.samples),
-        seed: r.seed,
-        noise_correlation: r.noise_correlation,
-    };
-    let settings = choices.settings(&model).map_err(|e| bad(e.to_string()))?;
-    // The reply's size, known before anything is computed.
-    let per_step = 1
-        + u
-        + 4 * d
-        + d * d
-        + p
-        + p * d
-        + k
-        + 2 * d * settings.samples.min(1 << 20)
-        + if r.stiffness == StiffnessKind::Variable {
-            d * d
-        } else {
-            0
-        };
-    let bytes = settings
-        .steps
-        .saturating_mul(per_step)
-        .saturating_mul(8)
-        .saturating_add(8 * k * v * (v + 1));
-    if bytes > ctx.limits.max_reproduce_bytes {
-        return Err(error_reply(
-            ErrorCode::TooLarge,
-            format!(
-                "a reproduction of {} steps ({} samples) would be about {bytes} bytes, over the limit of {} bytes (max_reproduce_bytes)",
-                settings.steps, settings.samples, ctx.limits.max_reproduce_bytes
-            ),
-        ));
-    }
-    let frames = r
-        .frames
-        .iter()
-        .enumerate()
-        .map(|(j, f)| f.to_spec(j, f.poses(d), d))
-        .collect::<Result<Vec<_>, _>>()
+    let settings = choices(&r)
+        .settings(&model)
         .map_err(|e| bad(e.to_string()))?;
-    let ru = count(r.input_dim);
-    let input = match (ru, r.input.len()) {
-        (0, 0) => None,
-        (0, _) => return Err(bad("input holds numbers but input_dim is 0")),
-        (ru, len) if len % ru != 0 || len == 0 => {
-            return Err(bad(format!(
-                "input has {len} numbers, not a whole number of rows of {ru}"
-            )))
-        }
-        (ru, _) => Some(r.input.chunks(ru).map(<[f64]>::to_vec).collect()),
-    };
-    let frames_file = FramesFile { frames, input };
+    let variable = r.stiffness == StiffnessKind::Variable;
+    check_reply_size(&ctx.limits, &model, &settings, variable)?;
+    let frames_file = frames_file(&r, model.gmm.out_dim())?;
     let situation = situation_from_file(&frames_file, &model, settings.steps)
         .map_err(|e| bad(e.to_string()))?;
     let repro = reproduce_with_relevance_axes(&model, &situation, &r.x0, &settings)
@@ -624,6 +566,88 @@ fn plan(ctx: &Context, skill: &str, r: ReproduceRequest) -> Reply {
         .collect();
     tracing::info!(skill = %skill, version, steps = settings.steps, "reproduction planned");
     ok(&reply)
+}
+
+/// A count from the wire as a size (one too large for this host saturates, and is refused by
+/// the checks that follow).
+fn count(n: u64) -> usize {
+    usize::try_from(n).unwrap_or(usize::MAX)
+}
+
+/// What the request chooses, as the model's reproduction takes it.
+fn choices(r: &ReproduceRequest) -> ReproduceChoices {
+    ReproduceChoices {
+        dt: r.dt,
+        steps: r.steps.map(count),
+        variable_stiffness: r.stiffness == StiffnessKind::Variable,
+        kp_min: r.kp_min,
+        kp_max: r.kp_max,
+        covariance: match r.covariance {
+            CovarianceKind::MomentMatched => CovarianceForm::MomentMatched,
+            CovarianceKind::Paper => CovarianceForm::Paper,
+        },
+        samples: count(r.samples),
+        seed: r.seed,
+        noise_correlation: r.noise_correlation,
+    }
+}
+
+/// The reply's size, known before anything is computed: over `max_reproduce_bytes` it is
+/// refused as too large.
+fn check_reply_size(
+    limits: &Limits,
+    model: &TrainedModel,
+    settings: &ReproduceSettings,
+    variable_stiffness: bool,
+) -> Result<(), ErrorReply> {
+    let (d, u) = (model.gmm.out_dim(), model.gmm.input_dim);
+    let (k, p, v) = (model.gmm.components(), model.gmm.frames(), model.gmm.dim());
+    let per_step = 1
+        + u
+        + 4 * d
+        + d * d
+        + p
+        + p * d
+        + k
+        + 2 * d * settings.samples.min(1 << 20)
+        + if variable_stiffness { d * d } else { 0 };
+    let bytes = settings
+        .steps
+        .saturating_mul(per_step)
+        .saturating_mul(8)
+        .saturating_add(8 * k * v * (v + 1));
+    if bytes > limits.max_reproduce_bytes {
+        return Err(error_reply(
+            ErrorCode::TooLarge,
+            format!(
+                "a reproduction of {} steps ({} samples) would be about {bytes} bytes, over the limit of {} bytes (max_reproduce_bytes)",
+                settings.steps, settings.samples, limits.max_reproduce_bytes
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The request's frames and input rows, as a frames file for a model of `d` dimensions.
+fn frames_file(r: &ReproduceRequest, d: usize) -> Result<FramesFile, ErrorReply> {
+    let frames = r
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(j, f)| f.to_spec(j, f.poses(d), d))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| bad(e.to_string()))?;
+    let input = match (count(r.input_dim), r.input.len()) {
+        (0, 0) => None,
+        (0, _) => return Err(bad("input holds numbers but input_dim is 0")),
+        (ru, len) if len % ru != 0 || len == 0 => {
+            return Err(bad(format!(
+                "input has {len} numbers, not a whole number of rows of {ru}"
+            )))
+        }
+        (ru, _) => Some(r.input.chunks(ru).map(<[f64]>::to_vec).collect()),
+    };
+    Ok(FramesFile { frames, input })
 }
 
 #[cfg(test)]
