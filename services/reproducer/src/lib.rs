@@ -83,7 +83,9 @@ const MODEL_POLL: Duration = Duration::from_secs(2);
 const CONTROL_WAIT: Duration = Duration::from_millis(100);
 
 /// Follows `config`'s skill and runs the loop until `shutdown` fires (or the loop thread
-/// ends), then stops the loop and returns its statistics.
+/// ends), then stops everything it started: the control queryable (its replies in flight
+/// joined), the model poll (joined), the loop thread (joined, its statistics returned) and the
+/// session.
 pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunError> {
     let session = config.endpoints.open().await?;
     let (keys, robot) = (config.keys.clone(), config.robot.clone());
@@ -98,19 +100,72 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
     let shared = Arc::new(Shared::default());
     let follow = Arc::new(Follow::new(config).map_err(RunError::Bindings)?);
 
-    let _inputs = declare_inputs(&session, &shared, &follow).await?;
-    let _control = declare_control(&session, &shared, &follow).await?;
+    let (inputs, trainer_seen) = declare_inputs(&session, &shared, &follow).await?;
+    let replies = Arc::new(Replies::default());
+    let control = declare_control(&session, &shared, &follow, &replies).await?;
     // One token per effector driven: a client counts the replies to wait for by them.
     let effector = follow.config().core.effector as u64;
-    let _token = session
+    let token = session
         .liveliness()
         .declare_token(keys.alive_reproducer(&robot, effector))
         .await
         .map_err(link)?;
+    let poll = tokio::spawn(poll_models(
+        session.clone(),
+        Arc::clone(&shared),
+        Arc::clone(&follow),
+        trainer_seen,
+    ));
 
     let stats_ring: Arc<Ring<LoopStats, 8>> = Arc::new(Ring::new(LoopStats::default()));
-    let (s, r) = (Arc::clone(&shared), Arc::clone(&stats_ring));
-    let rt = std::thread::Builder::new()
+    let rt = spawn_loop(&shared, loop_config, real_time, &stats_ring);
+    if let Ok(rt) = &rt {
+        tracing::info!(
+            robot = %robot,
+            skill = %follow.skill(),
+            rt_priority = real_time.priority(),
+            cpu = ?real_time.cpu(),
+            "reproducer running"
+        );
+        publish_until_signal(&session, &shared, &follow, &stats_ring, rt, &mut shutdown).await;
+    }
+
+    // The one shutdown path: stop the loop and the tasks, join them, close the session.
+    shared.stop.store(true, Ordering::Relaxed);
+    drop((control, token, inputs));
+    let mut failures = Failures::default();
+    replies.join(&mut failures).await;
+    poll.abort();
+    failures.check("model poll", poll.await);
+    let stats = match rt {
+        Ok(rt) => join_loop(rt).await,
+        Err(e) => Err(e),
+    };
+    let _ = session.close().await;
+    if let Some(e) = failures.first_error {
+        return Err(e);
+    }
+    let stats = stats?;
+    if let Some(path) = stats_path {
+        let json = serde_json::to_string(&stats).expect("plain data");
+        std::fs::write(&path, &json).map_err(|source| RunError::Stats { path, source })?;
+    }
+    log_exit(&stats, &shared, &follow);
+    Ok(Report { stats })
+}
+
+type LoopThread = std::thread::JoinHandle<Result<LoopStats, rt::LoopError>>;
+
+/// Starts the real-time thread: its real-time settings, then `rt::run` until `shared.stop`,
+/// its statistics about once a second into `stats_ring`.
+fn spawn_loop(
+    shared: &Arc<Shared>,
+    loop_config: LoopConfig,
+    real_time: skillspring_service::rt::RealTime,
+    stats_ring: &Arc<Ring<LoopStats, 8>>,
+) -> Result<LoopThread, RunError> {
+    let (s, r) = (Arc::clone(shared), Arc::clone(stats_ring));
+    std::thread::Builder::new()
         .name("rt-loop".into())
         .spawn(move || {
             // Before the loop is armed: applying allocates, the loop must not.
@@ -126,39 +181,110 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
                 },
             )
         })
-        .map_err(RunError::Thread)?;
-    tracing::info!(
-        robot = %robot,
-        skill = %follow.skill(),
-        rt_priority = real_time.priority(),
-        cpu = ?real_time.cpu(),
-        "reproducer running"
-    );
-
-    publish_until_signal(&session, &shared, &follow, &stats_ring, &rt, &mut shutdown).await;
-
-    // The one shutdown path: stop the loop, print its statistics, close the session.
-    shared.stop.store(true, Ordering::Relaxed);
-    let stats = rt.join().map_err(|p| RunError::Panicked {
-        task: "real-time thread",
-        message: panic_message(p.as_ref()),
-    })??;
-    if let Some(path) = stats_path {
-        let json = serde_json::to_string(&stats).expect("plain data");
-        std::fs::write(&path, &json).map_err(|source| RunError::Stats { path, source })?;
-    }
-    log_exit(&stats, &shared, &follow);
-    let _ = session.close().await;
-    Ok(Report { stats })
+        .map_err(RunError::Thread)
 }
 
-/// The model and frame subscribers, the trainers' liveliness subscriber and the model poll
-/// task; the subscribers live as long as what is returned.
+/// Waits (off the runtime's threads) for the loop thread that was told to stop.
+async fn join_loop(rt: LoopThread) -> Result<LoopStats, RunError> {
+    let message = match tokio::task::spawn_blocking(move || rt.join()).await {
+        Ok(Ok(ended)) => return Ok(ended?),
+        Ok(Err(p)) => panic_message(p.as_ref()),
+        Err(e) => e.to_string(),
+    };
+    tracing::error!(task = "real-time thread", "panicked: {message}");
+    Err(RunError::Panicked {
+        task: "real-time thread",
+        message,
+    })
+}
+
+/// The first panic of a task at shutdown; later ones logged.
+#[derive(Default)]
+struct Failures {
+    first_error: Option<RunError>,
+}
+
+impl Failures {
+    fn note(&mut self, task: &'static str, message: String) {
+        tracing::error!(task, "panicked: {message}");
+        self.first_error
+            .get_or_insert(RunError::Panicked { task, message });
+    }
+
+    /// A joined task's end: cancelled (aborted at shutdown) is its normal end.
+    fn check(&mut self, task: &'static str, joined: Result<(), tokio::task::JoinError>) {
+        if let Err(e) = joined {
+            if e.is_panic() {
+                self.note(task, panic_message(e.into_panic().as_ref()));
+            }
+        }
+    }
+}
+
+/// How long the control replies in flight may take at shutdown (each waits at most
+/// `CONTROL_WAIT` for the loop, then sends).
+const REPLIES_FOR: Duration = Duration::from_secs(1);
+
+/// The control replies in flight: tasks, so that zenoh's receive thread never waits; the
+/// finished ones are reaped at each new one, the rest joined at shutdown.
+#[derive(Default)]
+struct Replies {
+    tasks: std::sync::Mutex<tokio::task::JoinSet<()>>,
+    /// A reaped reply that panicked, reported at shutdown.
+    panicked: std::sync::Mutex<Option<String>>,
+}
+
+impl Replies {
+    fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+        m.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn spawn(
+        &self,
+        handle: &tokio::runtime::Handle,
+        reply: impl std::future::Future<Output = ()> + Send + 'static,
+    ) {
+        let mut tasks = Self::lock(&self.tasks);
+        while let Some(done) = tasks.try_join_next() {
+            if let Err(Ok(p)) = done.map_err(|e| e.try_into_panic()) {
+                Self::lock(&self.panicked).get_or_insert(panic_message(p.as_ref()));
+            }
+        }
+        tasks.spawn_on(reply, handle);
+    }
+
+    /// Joins the replies in flight (the queryable is gone: no new ones), for up to
+    /// [`REPLIES_FOR`]; those still running then are cancelled.
+    async fn join(&self, failures: &mut Failures) {
+        let mut tasks = std::mem::take(&mut *Self::lock(&self.tasks));
+        if let Some(message) = Self::lock(&self.panicked).take() {
+            failures.note("control reply", message);
+        }
+        let deadline = tokio::time::Instant::now() + REPLIES_FOR;
+        loop {
+            match tokio::time::timeout_at(deadline, tasks.join_next()).await {
+                Ok(Some(joined)) => failures.check("control reply", joined),
+                Ok(None) => return,
+                Err(_) => {
+                    tracing::warn!(left = tasks.len(), "gave up waiting for control replies");
+                    tasks.abort_all();
+                    while let Some(joined) = tasks.join_next().await {
+                        failures.check("control reply", joined);
+                    }
+                    return;
+                }
+            }
+        }
+    }
+}
+
+/// The model and frame subscribers and the trainers' liveliness subscriber (declared as long
+/// as the first value returned lives), and what wakes the model poll when a trainer appears.
 async fn declare_inputs(
     session: &Session,
     shared: &Arc<Shared>,
     follow: &Arc<Follow>,
-) -> Result<impl Sized, RunError> {
+) -> Result<(impl Sized, Arc<tokio::sync::Notify>), RunError> {
     let keys = follow.config().keys.clone();
     let (s, f, k) = (Arc::clone(shared), Arc::clone(follow), keys.clone());
     let models = session
@@ -183,12 +309,6 @@ async fn declare_inputs(
         })
         .await
         .map_err(link)?;
-    tokio::spawn(poll_models(
-        session.clone(),
-        Arc::clone(shared),
-        Arc::clone(follow),
-        trainer_seen,
-    ));
     // Frame streams of every skill (the followed one is read): latest pose wins, into its slot.
     let (s, f) = (Arc::clone(shared), Arc::clone(follow));
     let frames = session
@@ -214,7 +334,7 @@ async fn declare_inputs(
             .map_err(link)?;
         sources.push(subscriber);
     }
-    Ok((models, trainers, frames, sources))
+    Ok(((models, trainers, frames, sources), trainer_seen))
 }
 
 /// Asks for the followed skill's latest model now and then (`FIRST_MODEL_POLL` until one is
@@ -261,9 +381,10 @@ async fn declare_control(
     session: &Session,
     shared: &Arc<Shared>,
     follow: &Arc<Follow>,
+    replies: &Arc<Replies>,
 ) -> Result<zenoh::query::Queryable<()>, RunError> {
     let handle = tokio::runtime::Handle::current();
-    let (s, f) = (Arc::clone(shared), Arc::clone(follow));
+    let (s, f, replies) = (Arc::clone(shared), Arc::clone(follow), Arc::clone(replies));
     session
         .declare_queryable(
             follow
@@ -279,7 +400,7 @@ async fn declare_control(
                 return;
             }
             let (s, f) = (Arc::clone(&s), Arc::clone(&f));
-            handle.spawn(async move {
+            replies.spawn(&handle, async move {
                 let reply = match applied {
                     Ok(after) => {
                         let deadline = Instant::now() + CONTROL_WAIT;
