@@ -18,11 +18,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command as Run;
 use std::time::{Duration, Instant};
 
+use tokio::sync::MutexGuard;
+
 use skillspring_proto::keys::Keys;
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::ModelMessage;
 use skillspring_test_support::models::{model_message, time_model};
-use skillspring_test_support::session::{listening_session, serial, serve_model};
+use skillspring_test_support::session::{ask_json, listening_session, serial, serve_model};
 use skillspring_test_support::shm::{iox_config, node, state_subscriber, Answer, StateLog};
 use skillspring_test_support::*;
 
@@ -82,18 +84,27 @@ fn unavailable() -> Option<String> {
     None
 }
 
-/// Whether a test can run; if not, says why and skips, or panics under `CI=true` (CI installs
-/// everything, so a missing piece there is a failure).
+/// Whether a test can run; if not, [`skip_or_fail`] says why (CI installs everything, so a
+/// missing piece there is a failure).
 fn mujoco_available() -> bool {
     let Some(why) = unavailable() else {
         return true;
     };
-    assert!(
-        std::env::var("CI").as_deref() != Ok("true"),
-        "the MuJoCo robot cannot run: {why}"
-    );
-    println!("skipped: {why}");
+    skip_or_fail(&format!("the MuJoCo robot cannot run: {why}"));
     false
+}
+
+/// A MuJoCo test's own place, `None` when the robot cannot run here ([`mujoco_available`]
+/// says why): the one-at-a-time lock ([`serial`]) held, and a fresh temp dir, a robot id and an
+/// iceoryx2 prefix, each named after `tag`.
+async fn place(tag: &str) -> Option<(MutexGuard<'static, ()>, PathBuf, String, String)> {
+    if !mujoco_available() {
+        return None;
+    }
+    let one_at_a_time = serial().await;
+    let dir = temp_dir(&format!("mujoco-{tag}"));
+    let iox_prefix = format!("sklmj{}{tag}_", std::process::id());
+    Some((one_at_a_time, dir, format!("mj{tag}"), iox_prefix))
 }
 
 fn venv() -> PathBuf {
@@ -353,12 +364,11 @@ fn print_stats(stats: &serde_json::Value) {
 /// SIGKILLed while its hand moves at [`KILL_SPEED`] or more. `drift` bounds how far the held
 /// hand may move from where it came to rest over the 2 s that follow.
 async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
-    let _one_at_a_time = serial().await;
+    let Some((_one_at_a_time, dir, robot, iox_prefix)) = place(tag).await else {
+        return;
+    };
     let test_start = Instant::now();
-    let dir = temp_dir(&format!("mujoco-{tag}"));
     let keys = Keys::new("skill").unwrap();
-    let robot = "mjarms";
-    let iox_prefix = format!("sklmj{}{tag}_", std::process::id());
     let (killed_arm, other_arm) = (0, 1);
 
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
@@ -371,8 +381,8 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
     }
 
     // The default watchdog of 3 states: the hold within 3 periods is the contract's.
-    let mut joint = start_mujoco(&dir, robot, &iox_prefix, HOLD_PERIODS, extra);
-    let log = StateLog::with_boards(&iox_prefix, robot, 2);
+    let mut joint = start_mujoco(&dir, &robot, &iox_prefix, HOLD_PERIODS, extra);
+    let log = StateLog::with_boards(&iox_prefix, &robot, 2);
     let first = log
         .until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
             true
@@ -392,12 +402,12 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
         );
     }
     let mut repro: Vec<Process> = (0..2)
-        .map(|e| start_reproducer(&dir, robot, &iox_prefix, e, &endpoint))
+        .map(|e| start_reproducer(&dir, &robot, &iox_prefix, e, &endpoint))
         .collect();
     // The killed arm's board, read once its reproducer is gone: the state its last command
     // answered. Opened now, while that reproducer's board is the one in use.
     let board_node = node(&iox_config(&iox_prefix));
-    let board = command_board(&board_node, robot, killed_arm).expect("the command board");
+    let board = command_board(&board_node, &robot, killed_arm).expect("the command board");
     let reader = board.reader_builder().create().expect("a board reader");
     let entries = command_entries(&reader).expect("the command entries");
 
@@ -624,17 +634,11 @@ async fn kill_while_moving(tag: &str, extra: &[&str], drift: f64) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_reproducer_killed_while_its_hand_moves_holds_that_arm_while_the_other_runs_on() {
-    if !mujoco_available() {
-        return;
-    }
     kill_while_moving("kill", &[], 0.01).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn with_an_unmodelled_half_kilo_payload_the_killed_arms_hold_keeps_its_hand_within_2_cm() {
-    if !mujoco_available() {
-        return;
-    }
     // On the killed arm: the other one, whose controller has no integral action, would sag
     // short of its goal under a mass it does not know (42 mm, beyond the 30 its check allows).
     let payload = ["--payload", "0.5", "--payload-effector", "0"];
@@ -729,19 +733,15 @@ fn drive_then_nan(iox_prefix: &str, robot: &str, finite: u64, nan: u64) -> Drive
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_nan_command_is_refused_counted_and_that_arm_holds_while_the_other_is_unaffected() {
-    if !mujoco_available() {
+    let Some((_one_at_a_time, dir, robot, iox_prefix)) = place("nan").await else {
         return;
-    }
-    let _one_at_a_time = serial().await;
-    let dir = temp_dir("mujoco-nan");
-    let robot = "mjnan";
-    let iox_prefix = format!("sklmj{}nan_", std::process::id());
+    };
     // A watchdog of 20 states: the test writes the commands itself, and a stall of the test
     // process on a busy 2-core host must not be what holds an arm. A refused (non-finite)
     // command also drops the last good one: the arm holds at once, not after the watchdog.
     let watchdog = 20;
-    let mut joint = start_mujoco(&dir, robot, &iox_prefix, watchdog, &[]);
-    let log = StateLog::with_boards(&iox_prefix, robot, 2);
+    let mut joint = start_mujoco(&dir, &robot, &iox_prefix, watchdog, &[]);
+    let log = StateLog::with_boards(&iox_prefix, &robot, 2);
     log.until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
         true
     })
@@ -907,54 +907,25 @@ fn a_hold_is_the_joint_sides_only_when_the_answers_came_in_time() {
 /// answers a good push, which moves the held hand.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn hostile_push_queries_are_refused_and_a_good_push_still_moves_a_hand() {
-    if !mujoco_available() {
+    let Some((_one_at_a_time, dir, robot, iox_prefix)) = place("push").await else {
         return;
-    }
-    let _one_at_a_time = serial().await;
-    let dir = temp_dir("mujoco-push");
-    let robot = "mjpush";
-    let iox_prefix = format!("sklmj{}push_", std::process::id());
+    };
     let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let hub = listening_session(&hub_endpoint).await;
     let mut joint = start_mujoco(
         &dir,
-        robot,
+        &robot,
         &iox_prefix,
         3,
         &["--connect", &hub_endpoint, "--prefix", "mjt"],
     );
-    let log = StateLog::start(&iox_prefix, robot);
+    let log = StateLog::start(&iox_prefix, &robot);
     let first = log
         .until_alive("a first state", Duration::from_secs(60), &mut joint, |_| {
             true
         })
         .await;
     let key = format!("mjt/joint/{robot}/push");
-    // Asks until some reply comes (the joint side's declaration may still be on its way).
-    let ask = |body: Vec<u8>| {
-        let (hub, key) = (hub.clone(), key.clone());
-        async move {
-            let deadline = Instant::now() + T;
-            loop {
-                let replies = hub
-                    .get(&key)
-                    .payload(body.clone())
-                    .timeout(Duration::from_secs(2))
-                    .await
-                    .expect("a query");
-                if let Ok(reply) = replies.recv_async().await {
-                    let (ok, bytes) = match reply.result() {
-                        Ok(sample) => (true, sample.payload().to_bytes().to_vec()),
-                        Err(err) => (false, err.payload().to_bytes().to_vec()),
-                    };
-                    let json: serde_json::Value = serde_json::from_slice(&bytes).expect("JSON");
-                    return (ok, json);
-                }
-                assert!(Instant::now() < deadline, "no reply on {key}");
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        }
-    };
     let good = br#"{"effector": 1, "force": [0, 0, -40], "duration": 0.2}"#.to_vec();
     let mut rng = skillspring_model::rng::Rng::seed(24);
     let random: Vec<u8> = (0..300).map(|_| (rng.uniform() * 256.0) as u8).collect();
@@ -973,13 +944,13 @@ async fn hostile_push_queries_are_refused_and_a_good_push_still_moves_a_hand() {
         ("empty", Vec::new()),
     ];
     for (what, body) in hostile {
-        let (ok, reply) = ask(body).await;
+        let (ok, reply) = ask_json(&hub, &key, &body, T).await;
         println!("{what} push: {reply}");
         assert!(!ok && reply["ok"] == false, "{what}: {reply}");
     }
     assert!(joint.exited().is_none(), "{}", joint.log_tail());
     let at = position(&first, 1);
-    let (ok, reply) = ask(good).await;
+    let (ok, reply) = ask_json(&hub, &key, &good, T).await;
     assert!(ok, "{reply}");
     let moved = log
         .until_alive("the pushed hand moves", T, &mut joint, |s| {

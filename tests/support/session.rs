@@ -2,7 +2,7 @@
 //! the loopback links named here exist), its control queries to a reproducer, and a model
 //! served without a trainer.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, decode_payload, encoding, Endpoints, LinkError};
@@ -10,6 +10,7 @@ use skillspring_proto::wire::{
     encode, ControlCommand, Message, ModelMessage, ReproducerControl, ReproducerStatus,
 };
 use zenoh::handlers::RingChannelHandler;
+use zenoh::query::Reply;
 use zenoh::sample::Sample;
 
 /// A client session connected to `endpoint`, listening on an ephemeral loopback port so that
@@ -38,6 +39,45 @@ pub async fn listening_session(endpoint: &str) -> zenoh::Session {
     .open()
     .await
     .expect("the test's listening session")
+}
+
+/// A JSON query on `key` with `body`, asked again until some reply comes (the answerer's
+/// declaration may still be on its way, or the session still connecting), every 100 ms for
+/// `within`: whether the reply was a sample (not an error reply), and its JSON.
+pub async fn ask_json(
+    session: &zenoh::Session,
+    key: &str,
+    body: &[u8],
+    within: Duration,
+) -> (bool, serde_json::Value) {
+    let deadline = Instant::now() + within;
+    loop {
+        if let Some(reply) = first_reply(session, key, body).await {
+            return json_reply(&reply);
+        }
+        assert!(Instant::now() < deadline, "no reply on {key} in {within:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// The first reply to one query on `key` with `body`, if one comes within 2 s.
+async fn first_reply(session: &zenoh::Session, key: &str, body: &[u8]) -> Option<Reply> {
+    let query = session.get(key).payload(body.to_vec());
+    let replies = query
+        .timeout(Duration::from_secs(2))
+        .await
+        .expect("a query");
+    replies.recv_async().await.ok()
+}
+
+/// A reply's JSON, and whether the reply was a sample (not an error reply).
+fn json_reply(reply: &Reply) -> (bool, serde_json::Value) {
+    let (ok, payload) = match reply.result() {
+        Ok(sample) => (true, sample.payload()),
+        Err(err) => (false, err.payload()),
+    };
+    let json = serde_json::from_slice(&payload.to_bytes()).expect("a JSON reply");
+    (ok, json)
 }
 
 /// The reproducer's control request: `command` at `time_scale`, for `skill` ("": its own).
