@@ -84,7 +84,7 @@ pub(super) fn load_skill(dir: &Path, anomalies: &mut Vec<Anomaly>) -> Result<Ski
     let files = DemoFiles::list(&demos_dir, &mut skill, anomalies)?;
     trash_legacy_deleted(&demos_dir, &files.legacy_deleted, &mut skill)?;
     finish_purges(&demos_dir, &mut skill)?;
-    load_demos(&demos_dir, &files, &mut skill, anomalies)?;
+    load_demos(&demos_dir, &files.demos, &mut skill, anomalies)?;
     load_requests(&demos_dir, &files, &mut skill, anomalies)?;
     load_models(&dir.join("models"), &mut skill, anomalies)?;
     Ok(skill)
@@ -178,14 +178,15 @@ fn finish_purges(demos_dir: &Path, skill: &mut Skill) -> Result<(), StoreError> 
     Ok(())
 }
 
-/// Reads the demos, setting aside those that do not parse; none is served without skill.json.
+/// Reads the demos `ids`, setting aside those that do not parse; none is served without
+/// skill.json.
 fn load_demos(
     demos_dir: &Path,
-    files: &DemoFiles,
+    ids: &BTreeSet<u64>,
     skill: &mut Skill,
     anomalies: &mut Vec<Anomaly>,
 ) -> Result<(), StoreError> {
-    for &id in &files.demos {
+    for &id in ids {
         let path = demos_dir.join(format!("{id}.json"));
         match read_json::<Demo>(&path)? {
             Ok(demo) => {
