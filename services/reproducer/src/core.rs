@@ -14,19 +14,21 @@
 //! Budget: the tick's own compute is a few microseconds (see `skill bench`); the rest of the
 //! 1 ms period is the joint side's.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
-
 use skillspring_model::input::input_at;
 use skillspring_model::realtime::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
 use skillspring_proto::quat;
 use skillspring_proto::shm::{
-    Command, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME, MAX_EFFECTORS,
+    Command, EffectorCommand, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME,
+    MAX_EFFECTORS,
 };
 use skillspring_proto::InputSpec;
 
-use crate::handover::{Mailbox, PoseSlot, Ring, POSE_WORDS};
+use crate::handover::POSE_WORDS;
+
+pub mod shared;
+pub use shared::{Inputs, Shared, Status, TelemetryRecord, Transition};
 
 /// Frames a reproducer follows at most (slots for zenoh-streamed poses).
 pub const MAX_FRAMES: usize = 8;
@@ -62,148 +64,12 @@ pub struct Prepared {
     pub frames: usize,
     /// For task-variable input: the frame whose `b` is the input.
     pub input_frame: Option<usize>,
-    /// The skill selection it was prepared for (`Shared::generation`): the loop drops a model
+    /// The skill selection it was prepared for (`Inputs::generation`): the loop drops a model
     /// of an earlier one.
     pub generation: u64,
     /// Skill time of the motion's end (`input::motion_end`, computed off the loop), if it has
     /// one: from there the state is `Done`.
     pub end_t: Option<f64>,
-}
-
-/// One downsampled snapshot of the loop, for telemetry.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TelemetryRecord {
-    pub state: ReproducerState,
-    pub state_seq: u64,
-    pub model_version: u64,
-    pub t: f64,
-    pub d: usize,
-    pub u_dim: usize,
-    pub p: usize,
-    pub input: [f64; 3],
-    pub attractor: [f64; 3],
-    pub attractor_cov: [f64; 9],
-    pub stiffness: [f64; 9],
-    pub x: [f64; 3],
-    pub relevance: [f64; MAX_FRAMES],
-    /// r_jd at `j*d + k`, P x D (D at most 3).
-    pub relevance_axes: [f64; MAX_FRAMES * 3],
-    pub stale: u64,
-}
-
-impl Default for TelemetryRecord {
-    fn default() -> Self {
-        TelemetryRecord {
-            state: ReproducerState::Idle,
-            state_seq: 0,
-            model_version: 0,
-            t: 0.0,
-            d: 0,
-            u_dim: 0,
-            p: 0,
-            input: [0.0; 3],
-            attractor: [0.0; 3],
-            attractor_cov: [0.0; 9],
-            stiffness: [0.0; 9],
-            x: [0.0; 3],
-            relevance: [0.0; MAX_FRAMES],
-            relevance_axes: [0.0; MAX_FRAMES * 3],
-            stale: 0,
-        }
-    }
-}
-
-/// A change of lifecycle state, as the loop saw it: logged off the loop with its cause.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Transition {
-    pub from: ReproducerState,
-    pub to: ReproducerState,
-    /// The skill's clock at the change (s).
-    pub t: f64,
-    /// The model version run (0: none).
-    pub model_version: u64,
-    /// Bit j: frame j was stale at the change.
-    pub stale: u64,
-}
-
-impl Default for Transition {
-    fn default() -> Self {
-        Transition {
-            from: ReproducerState::Idle,
-            to: ReproducerState::Idle,
-            t: 0.0,
-            model_version: 0,
-            stale: 0,
-        }
-    }
-}
-
-/// What the loop shares with the threads around it, all lock-free.
-pub struct Shared {
-    /// New models in; replaced ones handed back to be freed off the loop.
-    pub models: Mailbox<Prepared>,
-    pub retired: Mailbox<Prepared>,
-    pub poses: [PoseSlot; MAX_FRAMES],
-    /// A Start (or an autostart) is in force.
-    pub running: AtomicBool,
-    /// An operator's Stop or Reset is in force, until a Start (`ReproducerState::Stopped`).
-    pub operator_stopped: AtomicBool,
-    /// Bumped by a SelectSkill: the loop drops the model it runs (an earlier selection's) and
-    /// goes back to the motion's start; pose slots written for an earlier selection are ignored.
-    pub generation: AtomicU64,
-    /// Bumped to ask for a reset: the next state is the motion's start (skill time 0).
-    pub reset: AtomicU64,
-    /// The last reset the loop has applied (and published the status of).
-    pub reset_applied: AtomicU64,
-    /// f64 bits.
-    pub time_scale: AtomicU64,
-    pub stop: AtomicBool,
-    // Status, written by the loop.
-    /// `ReproducerState as u8`.
-    pub status_state: AtomicU8,
-    pub status_t: AtomicU64,
-    pub status_ticks: AtomicU64,
-    pub status_version: AtomicU64,
-    pub status_stale: AtomicU64,
-    /// When frame j of the model run last had a good pose (this host's monotonic ns; 0: never),
-    /// for the status's stale frames and their ages.
-    pub status_posed_ns: [AtomicU64; MAX_FRAMES],
-    /// Frame poses the loop could not apply and skipped, keeping the frame's last good pose: a
-    /// non-finite or singular `A` in a pose slot, an effector pose with a non-finite number.
-    pub frames_refused: AtomicU64,
-    /// Ticks that failed (`Core::step` returned an error) and were answered with
-    /// `COMMAND_HOLD` (`rt::answer`).
-    pub tick_errors: AtomicU64,
-    pub telemetry: Ring<TelemetryRecord, 256>,
-    /// Every change of lifecycle state, for the log (a full ring drops the newest, counted).
-    pub transitions: Ring<Transition, 64>,
-}
-
-impl Default for Shared {
-    fn default() -> Self {
-        Shared {
-            models: Mailbox::default(),
-            retired: Mailbox::default(),
-            poses: std::array::from_fn(|_| PoseSlot::default()),
-            running: AtomicBool::new(false),
-            operator_stopped: AtomicBool::new(false),
-            generation: AtomicU64::new(0),
-            status_state: AtomicU8::new(ReproducerState::Idle as u8),
-            reset: AtomicU64::new(0),
-            reset_applied: AtomicU64::new(0),
-            time_scale: AtomicU64::new(1f64.to_bits()),
-            stop: AtomicBool::new(false),
-            status_t: AtomicU64::new(0),
-            status_ticks: AtomicU64::new(0),
-            status_version: AtomicU64::new(0),
-            status_stale: AtomicU64::new(0),
-            status_posed_ns: std::array::from_fn(|_| AtomicU64::new(0)),
-            frames_refused: AtomicU64::new(0),
-            tick_errors: AtomicU64::new(0),
-            telemetry: Ring::new(TelemetryRecord::default()),
-            transitions: Ring::new(Transition::default()),
-        }
-    }
 }
 
 /// Settings of the loop.
@@ -285,7 +151,7 @@ impl SkillClock {
     }
 }
 
-/// Why a tick has no command to send (the loop then holds: `rt::answer`). Plain data: making
+/// Why a tick has no command to send (the loop then holds: [`answer`]). Plain data: making
 /// and dropping one allocates nothing.
 #[derive(Debug, thiserror::Error)]
 pub enum TickError {
@@ -412,11 +278,11 @@ impl Core {
         self.pose_good = [false; MAX_FRAMES];
         self.effector_posed_ns = [0; MAX_FRAMES];
         if let Some(p) = self.current.as_deref_mut() {
-            shared.status_version.store(p.version, Ordering::Relaxed);
+            shared.status.set_version(p.version);
             for j in 0..p.frames {
                 if let FrameSource::Fixed { a, b } = p.sources[j] {
                     if !Self::set_frame(p, &mut self.row_major, j, &a, &b) {
-                        shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                        shared.status.count_refused_frame();
                     } else if p.input_frame == Some(j) {
                         self.task_input = b;
                     }
@@ -429,7 +295,7 @@ impl Core {
     /// After a SelectSkill: the model of the earlier selection goes back (when the retired slot
     /// is free; until then it is not run). Returns whether the selection changed this tick.
     fn follow_selection(&mut self, shared: &Shared) -> bool {
-        let generation = shared.generation.load(Ordering::Acquire);
+        let generation = shared.inputs.generation();
         let changed = generation != self.generation;
         self.generation = generation;
         let outdated = self
@@ -439,7 +305,7 @@ impl Core {
         if outdated && shared.retired.is_empty() {
             if let Some(old) = self.current.take() {
                 let _ = shared.retired.try_put(old);
-                shared.status_version.store(0, Ordering::Relaxed);
+                shared.status.set_version(0);
             }
         }
         changed
@@ -477,7 +343,7 @@ impl Core {
                                 self.task_input.copy_from_slice(&b[..3]);
                             }
                         } else if this_selection {
-                            shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                            shared.status.count_refused_frame();
                         }
                     }
                     seen.all_posed &= self.pose_good[slot];
@@ -486,7 +352,7 @@ impl Core {
                     } else {
                         0
                     };
-                    shared.status_posed_ns[j].store(posed, Ordering::Relaxed);
+                    shared.status.set_posed(j, posed);
                     // Capture times are on this host's monotonic clock (`prepare::pose_words`).
                     if !self.pose_good[slot]
                         || now_ns.saturating_sub(self.pose_received_ns[slot])
@@ -504,11 +370,11 @@ impl Core {
                             self.task_input = s.position;
                         }
                     } else {
-                        shared.frames_refused.fetch_add(1, Ordering::Relaxed);
+                        shared.status.count_refused_frame();
                     }
                     // A refused reading keeps the last good one, which ages like a stream's.
                     let posed = self.effector_posed_ns[j];
-                    shared.status_posed_ns[j].store(posed, Ordering::Relaxed);
+                    shared.status.set_posed(j, posed);
                     seen.all_posed &= posed != 0;
                     if posed == 0 || now_ns.saturating_sub(posed) > self.config.max_frame_age_ns {
                         seen.stale |= 1 << j;
@@ -533,8 +399,8 @@ impl Core {
         let end_t = model.and_then(|p| p.end_t);
         Situation {
             has_model: model.is_some(),
-            started: shared.running.load(Ordering::Relaxed),
-            operator_stopped: shared.operator_stopped.load(Ordering::Relaxed),
+            started: shared.inputs.running(),
+            operator_stopped: shared.inputs.operator_stopped(),
             frames_seen: frames.all_posed,
             frames_stale: frames.stale != 0,
             motion_begun: !reset_now && self.last_command_t > 0.0,
@@ -555,7 +421,7 @@ impl Core {
     ) -> Result<(), TickError> {
         let taken = self.take_model(shared);
         let selected = self.follow_selection(shared);
-        let reset = shared.reset.load(Ordering::Relaxed);
+        let reset = shared.inputs.reset();
         // A skill switch also starts from the motion's start.
         let reset_now = reset != self.reset_seen || selected;
         self.reset_seen = reset;
@@ -604,21 +470,14 @@ impl Core {
             interval_ns,
             reset_now,
             self.state.advances_clock(),
-            f64::from_bits(shared.time_scale.load(Ordering::Relaxed)),
+            shared.inputs.time_scale(),
             self.config.period_ns,
         );
         self.last_command_t = command_t;
         shared
-            .status_t
-            .store(self.clock.t().to_bits(), Ordering::Relaxed);
-        shared
-            .status_state
-            .store(self.state as u8, Ordering::Relaxed);
-        shared.status_stale.store(frames.stale, Ordering::Relaxed);
-        if reset != shared.reset_applied.load(Ordering::Relaxed) {
-            // Release: a control reply that sees the reset applied also sees its clock.
-            shared.reset_applied.store(reset, Ordering::Release);
-        }
+            .status
+            .publish(self.state, self.clock.t(), frames.stale);
+        shared.status.apply_reset(reset);
 
         *cmd = Command {
             seq: self.cmd_seq,
@@ -634,7 +493,7 @@ impl Core {
         }
         self.cmd_seq += 1;
         self.ticks += 1;
-        shared.status_ticks.store(self.ticks, Ordering::Relaxed);
+        shared.status.set_ticks(self.ticks);
         let result = match model {
             Some(p) => self.drive(p, state, command_t, frames.stale, cmd, shared),
             None => {
@@ -727,6 +586,26 @@ impl Core {
             };
             shared.telemetry.push(self.record);
         }
+    }
+}
+
+/// The command answering `state`: the core's, or, when its tick fails, `COMMAND_HOLD` with
+/// no acceleration (the joint side decelerates to rest and says `STATE_HOLDING`), counted in
+/// the status's `tick_errors`. Never a silent all-zero command: a failed tick is a hold, asked
+/// for in the very period it happens instead of after the joint side's watchdog. Lock- and
+/// allocation-free.
+pub fn answer(
+    core: &mut Core,
+    shared: &Shared,
+    state: &RobotState,
+    now_ns: u64,
+    command: &mut Command,
+) {
+    if core.step(shared, state, now_ns, command).is_err() {
+        // The header (sequence numbers, the state answered, effector count) is the step's.
+        command.flags = COMMAND_HOLD;
+        command.effectors = [EffectorCommand::default(); MAX_EFFECTORS];
+        shared.status.count_tick_error();
     }
 }
 

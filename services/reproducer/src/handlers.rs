@@ -7,7 +7,7 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use crate::accept::{autostart_starts, ModelBinding};
-use crate::core::Shared;
+use crate::core::{Shared, MAX_FRAMES};
 use crate::guard::{
     DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
 };
@@ -93,8 +93,8 @@ impl AfterLoop {
     pub fn done(&self, shared: &Shared) -> bool {
         match *self {
             AfterLoop::NotAddressed | AfterLoop::Now => true,
-            AfterLoop::Reset(n) => shared.reset_applied.load(Ordering::Acquire) >= n,
-            AfterLoop::Ticks(n) => shared.status_ticks.load(Ordering::Relaxed) >= n,
+            AfterLoop::Reset(n) => shared.status.reset_applied() >= n,
+            AfterLoop::Ticks(n) => shared.status.ticks() >= n,
         }
     }
 }
@@ -172,7 +172,7 @@ impl Follow {
             Ok((mut p, shape)) => {
                 f.accept.accept(&shape);
                 f.frame_names.clone_from(&msg.model.frame_names);
-                p.generation = shared.generation.load(Ordering::Acquire);
+                p.generation = shared.inputs.generation();
                 self.version.store(msg.version, Ordering::Relaxed);
                 drop(shared.models.put(Box::new(p)));
                 drop(guard);
@@ -182,9 +182,9 @@ impl Follow {
                     tracing::warn!(skill = %msg.skill, version = msg.version, "{warning}");
                 }
                 let first = !self.accepted_any.swap(true, Ordering::Relaxed);
-                let stopped = shared.operator_stopped.load(Ordering::Relaxed);
+                let stopped = shared.inputs.operator_stopped();
                 if autostart_starts(self.config.autostart, first, stopped) {
-                    shared.running.store(true, Ordering::Relaxed);
+                    shared.inputs.autostart();
                 }
             }
             Err(e @ PrepareError::Refused { .. }) => {
@@ -267,7 +267,7 @@ impl Follow {
             monotonic_ns: monotonic_ns(),
             unix_ns: unix_ns(),
             clock_tolerance_ns: self.config.clock_tolerance_ns,
-            generation: shared.generation.load(Ordering::Acquire),
+            generation: shared.inputs.generation(),
         };
         pose_words(pose, &arrival)
     }
@@ -377,7 +377,7 @@ impl Follow {
             return Ok(AfterLoop::NotAddressed);
         }
         let bad = |m: String| error_reply(ErrorCode::BadRequest, m);
-        let state = ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed));
+        let state = shared.status.state();
         if c.command != ControlCommand::Status {
             // Who asked is the sender's word (WIRE.md): logged, never trusted.
             let requester = if c.requester.is_empty() {
@@ -396,7 +396,7 @@ impl Follow {
         }
         // Commands that change the state reply after the loop's next two ticks (the tick in
         // flight may still have seen the old flags), so that the status carries the new state.
-        let after_ticks = || AfterLoop::Ticks(shared.status_ticks.load(Ordering::Relaxed) + 2);
+        let after_ticks = || AfterLoop::Ticks(shared.status.ticks() + 2);
         match c.command {
             ControlCommand::Start => {
                 // No model handed over yet (the loop's state may lag the hand-over by a tick).
@@ -409,36 +409,27 @@ impl Follow {
                     tracing::info!(robot = %self.config.robot, effector, "Start refused: {why}");
                     error_reply(ErrorCode::Conflict, why)
                 })?;
-                shared.operator_stopped.store(false, Ordering::Relaxed);
-                shared.running.store(true, Ordering::Relaxed);
+                shared.inputs.start();
                 if action == StartAction::Replay {
-                    return Ok(AfterLoop::Reset(
-                        shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
-                    ));
+                    return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
                 }
                 return Ok(after_ticks());
             }
             ControlCommand::Stop => {
                 // Sticks: a new model does not start the robot again (`autostart_starts`).
-                shared.operator_stopped.store(true, Ordering::Relaxed);
-                shared.running.store(false, Ordering::Relaxed);
+                shared.inputs.stop();
                 return Ok(after_ticks());
             }
             ControlCommand::Reset => {
-                shared.operator_stopped.store(true, Ordering::Relaxed);
-                shared.running.store(false, Ordering::Relaxed);
+                shared.inputs.stop();
                 // The trainer is asked again, and its answer taken even when lower.
                 self.repin.notify_one();
-                return Ok(AfterLoop::Reset(
-                    shared.reset.fetch_add(1, Ordering::Relaxed) + 1,
-                ));
+                return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
             }
             ControlCommand::SetTimeScale
                 if c.time_scale.is_finite() && (0.0..=100.0).contains(&c.time_scale) =>
             {
-                shared
-                    .time_scale
-                    .store(c.time_scale.to_bits(), Ordering::Relaxed)
+                shared.inputs.set_time_scale(c.time_scale)
             }
             ControlCommand::SetTimeScale => {
                 return Err(bad(format!(
@@ -463,21 +454,21 @@ impl Follow {
     fn select(&self, shared: &Shared, skill: &str) -> Result<(), String> {
         let mut f = self.lock();
         let next = Self::following(&self.config, skill)?;
-        shared.running.store(false, Ordering::Relaxed);
+        shared.inputs.hold();
         *f = next;
         self.version.store(0, Ordering::Relaxed);
         self.last_refused.store(0, Ordering::Relaxed);
         self.older_answers.store(0, Ordering::Relaxed);
         self.accepted_any.store(false, Ordering::Relaxed);
         // Under the lock: no pose or model of the old skill is written after this.
-        shared.generation.fetch_add(1, Ordering::AcqRel);
+        shared.inputs.select();
         tracing::info!(skill, "following a new skill");
         Ok(())
     }
 
     /// The status as the loop last published it.
     pub fn status(&self, shared: &Shared) -> ReproducerStatus {
-        let stale_frames = shared.status_stale.load(Ordering::Relaxed);
+        let stale_frames = shared.status.stale();
         let (skill, stale) = {
             let f = self.lock();
             (
@@ -488,19 +479,19 @@ impl Follow {
         ReproducerStatus {
             robot: self.config.robot.clone(),
             skill,
-            state: ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed)),
-            model_version: shared.status_version.load(Ordering::Relaxed),
-            running: shared.running.load(Ordering::Relaxed),
-            t: f64::from_bits(shared.status_t.load(Ordering::Relaxed)),
-            time_scale: f64::from_bits(shared.time_scale.load(Ordering::Relaxed)),
-            ticks: shared.status_ticks.load(Ordering::Relaxed),
+            state: shared.status.state(),
+            model_version: shared.status.version(),
+            running: shared.inputs.running(),
+            t: shared.status.t(),
+            time_scale: shared.inputs.time_scale(),
+            ticks: shared.status.ticks(),
             stale_frames,
             stale,
             effector: self.config.core.effector as u64,
             refused_models: self.drops.snapshot().refused_models,
             refused_poses: self.refused_poses.load(Ordering::Relaxed)
-                + shared.frames_refused.load(Ordering::Relaxed),
-            tick_errors: shared.tick_errors.load(Ordering::Relaxed),
+                + shared.status.frames_refused(),
+            tick_errors: shared.status.tick_errors(),
         }
     }
 
@@ -525,9 +516,9 @@ fn marked(mask: u64, n: usize) -> impl Iterator<Item = usize> {
 /// The frames of bits `stale_frames` by name, with the age of their latest good pose.
 fn stale_by_name(stale_frames: u64, names: &[String], shared: &Shared) -> Vec<StaleFrame> {
     let now = monotonic_ns();
-    marked(stale_frames, names.len().min(shared.status_posed_ns.len()))
+    marked(stale_frames, names.len().min(MAX_FRAMES))
         .map(|j| {
-            let posed = shared.status_posed_ns[j].load(Ordering::Relaxed);
+            let posed = shared.status.posed_ns(j);
             StaleFrame {
                 name: names[j].clone(),
                 age_s: (posed != 0).then(|| now.saturating_sub(posed) as f64 / 1e9),

@@ -70,7 +70,7 @@ unsafe impl<T: Send> Send for Mailbox<T> {}
 unsafe impl<T: Send> Sync for Mailbox<T> {}
 
 /// Numbers in a pose slot: A (3 x 3, row-major), b (3), the capture time (ns, on this host's
-/// monotonic clock) and the skill selection (`Shared::generation`) it was written for.
+/// monotonic clock) and the skill selection (`Inputs::generation`) it was written for.
 pub const POSE_WORDS: usize = 14;
 
 /// The latest pose of one frame, written by one thread, read by the loop: a [`SeqLock`], so

@@ -18,7 +18,6 @@ pub mod prepare;
 pub mod rt;
 
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -131,7 +130,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
     }
 
     // The one shutdown path: stop the loop and the tasks, join them, close the session.
-    shared.stop.store(true, Ordering::Relaxed);
+    shared.inputs.shut_down();
     drop((control, token, inputs));
     let mut failures = Failures::default();
     replies.join(&mut failures).await;
@@ -156,7 +155,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
 
 type LoopThread = std::thread::JoinHandle<Result<LoopStats, rt::LoopError>>;
 
-/// Starts the real-time thread: its real-time settings, then `rt::run` until `shared.stop`,
+/// Starts the real-time thread: its real-time settings, then `rt::run` until the shutdown,
 /// its statistics about once a second into `stats_ring`.
 fn spawn_loop(
     shared: &Arc<Shared>,
@@ -347,7 +346,7 @@ async fn poll_models(
 ) {
     let keys = follow.config().keys.clone();
     let mut origin = Origin::Polled;
-    while !shared.stop.load(Ordering::Relaxed) {
+    while !shared.inputs.shutting_down() {
         let skill = follow.skill();
         let key = keys.model(&skill);
         let limit = follow.config().model_limit;
@@ -550,7 +549,7 @@ fn log_exit(stats: &LoopStats, shared: &Shared, follow: &Follow) {
         dropped_panics = drops.panics,
         refused_models = drops.refused_models,
         refused_poses = status.refused_poses,
-        refused_in_loop = shared.frames_refused.load(Ordering::Relaxed),
+        refused_in_loop = shared.status.frames_refused(),
         "stopped"
     );
 }

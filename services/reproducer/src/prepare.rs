@@ -269,7 +269,7 @@ pub struct Arrival {
     pub unix_ns: u64,
     /// A capture time up to this far in the future is taken as now (`--clock-tolerance-ms`).
     pub clock_tolerance_ns: u64,
-    /// `Shared::generation` when the pose was taken.
+    /// `Inputs::generation` when the pose was taken.
     pub generation: u64,
 }
 

@@ -1,9 +1,8 @@
 //! The real-time thread: wait for a state (iceoryx2 event, or spinning if configured), take
 //! the newest, answer it (`answer`: one `Core::step`, or a hold when the step fails), send the
-//! command, record the latency. Statistics live in preallocated histograms and `Shared`'s
-//! counters.
+//! command, record the latency. Statistics live in preallocated histograms and the
+//! status's counters (`core::Status`).
 
-use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -11,10 +10,12 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use skillspring_proto::shm::{
     acquire_command_entry, command_board, monotonic_ns, open_command_writer, remove_dead_nodes,
-    Command, EffectorCommand, RobotState, ShmServices, COMMAND_HOLD, MAX_EFFECTORS,
+    Command, RobotState, ShmServices,
 };
 use skillspring_proto::wire::LoopStats;
 
+// The tick answered, or a hold: re-exported where the loop uses it.
+pub use crate::core::answer;
 use crate::core::{Core, CoreConfig, Shared};
 
 #[derive(Debug, thiserror::Error)]
@@ -72,27 +73,7 @@ pub fn summarize(
     }
 }
 
-/// The command answering `state`: the core's, or, when its tick fails, `COMMAND_HOLD` with
-/// no acceleration (the joint side decelerates to rest and says `STATE_HOLDING`), counted in
-/// `Shared::tick_errors`. Never a silent all-zero command: a failed tick is a hold, asked for
-/// in the very period it happens instead of after the joint side's watchdog. Lock- and
-/// allocation-free.
-pub fn answer(
-    core: &mut Core,
-    shared: &Shared,
-    state: &RobotState,
-    now_ns: u64,
-    command: &mut Command,
-) {
-    if core.step(shared, state, now_ns, command).is_err() {
-        // The header (sequence numbers, the state answered, effector count) is the step's.
-        command.flags = COMMAND_HOLD;
-        command.effectors = [EffectorCommand::default(); MAX_EFFECTORS];
-        shared.tick_errors.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
-/// Runs the loop until `shared.stop`; `on_start` runs on the loop thread once it is set up
+/// Runs the loop until the service shuts down (`Inputs::shut_down`); `on_start` runs on the loop thread once it is set up
 /// (tests use it to start counting allocations). `publish_stats` is called about once a second
 /// from the loop with a copy of the statistics (it must not block: a ring push).
 pub fn run(
@@ -146,7 +127,7 @@ pub fn run(
     let mut command = Command::default();
     let mut last_seq = u64::MAX;
     on_start();
-    while !shared.stop.load(Ordering::Relaxed) {
+    while !shared.inputs.shutting_down() {
         if !config.spin {
             // Sleeps until the joint side notifies (or 20 ms pass, to see `stop`).
             let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));

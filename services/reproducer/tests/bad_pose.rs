@@ -3,10 +3,8 @@
 //! streamed pose before it reaches a pose slot (a refusal is a counted `invalid` drop, see
 //! tests/hostile_input.rs for the process); the loop itself refuses a pose it cannot apply (one
 //! that got into a slot without that check, or an effector's own pose) and counts it in
-//! `Shared::frames_refused`. Here a loop fed bad poses is run beside a twin fed only the good
+//! `Status::frames_refused`. Here a loop fed bad poses is run beside a twin fed only the good
 //! ones: their commands must be the same, bit for bit, at every tick.
-
-use std::sync::atomic::Ordering;
 
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
@@ -122,7 +120,7 @@ fn loop_with(message: &ModelMessage) -> (Shared, Core) {
     let config = config(0, 3 * PERIOD_NS, OnStale::Continue);
     let bindings = [("distractor", Binding::Effector(1))];
     let (shared, core) = rig::loop_with(message, &bindings, Some((50.0, 200.0)), config);
-    shared.running.store(true, Ordering::Relaxed);
+    shared.inputs.start();
     (shared, core)
 }
 
@@ -232,15 +230,15 @@ fn the_loop_refuses_a_bad_pose_counts_it_and_keeps_the_last_good_frame() {
             _ => 5,
         };
         assert_eq!(
-            shared.frames_refused.load(Ordering::Relaxed),
+            shared.status.frames_refused(),
             refused,
             "tick {k}: poses refused so far"
         );
     }
-    assert_eq!(twin_shared.frames_refused.load(Ordering::Relaxed), 0);
+    assert_eq!(twin_shared.status.frames_refused(), 0);
     println!(
         "refused {} bad poses (NaN A, singular A, NaN b, NaN quaternion, NaN position); the command stayed the \
          last good frames' at all 30 ticks; the goal was flagged stale for {stale_ticks} ticks",
-        shared.frames_refused.load(Ordering::Relaxed)
+        shared.status.frames_refused()
     );
 }

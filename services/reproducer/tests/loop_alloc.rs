@@ -84,7 +84,7 @@ fn the_loop_thread_does_not_allocate() {
     let first = prepare(&model_message(1, 6), &bindings, &mut slots, None, None).unwrap();
     let second = prepare(&model_message(2, 5), &bindings, &mut slots, None, None).unwrap();
     assert!(shared.models.put(Box::new(first)).is_none());
-    shared.running.store(true, Ordering::Relaxed);
+    shared.inputs.start();
 
     let config = LoopConfig {
         robot: robot.into(),
@@ -154,9 +154,9 @@ fn the_loop_thread_does_not_allocate() {
             shared.poses[slot].write(&w);
         }
         match seq {
-            1200 => shared.operator_stopped.store(true, Ordering::Relaxed),
-            1300 => shared.operator_stopped.store(false, Ordering::Relaxed),
-            1400 => drop(shared.generation.fetch_add(1, Ordering::Relaxed)),
+            1200 => shared.inputs.stop(),
+            1300 => shared.inputs.start(),
+            1400 => drop(shared.inputs.select()),
             _ => {}
         }
         let mut st = RobotState {
@@ -181,11 +181,11 @@ fn the_loop_thread_does_not_allocate() {
         let c = newest_command(&entries);
         if c.seq != last_cmd && c.state_seq == seq {
             last_cmd = c.seq;
-            let state = ReproducerState::from_u8(shared.status_state.load(Ordering::Relaxed));
+            let state = shared.status.state();
             if !states.contains(&state) {
                 states.push(state);
             }
-            let version = shared.status_version.load(Ordering::Relaxed);
+            let version = shared.status.version();
             if versions.last() != Some(&version) {
                 versions.push(version);
             }
@@ -203,7 +203,7 @@ fn the_loop_thread_does_not_allocate() {
         drop(shared.retired.take());
     }
     ARMED.store(false, Ordering::Relaxed);
-    shared.stop.store(true, Ordering::Relaxed);
+    shared.inputs.shut_down();
     let stats = loop_thread.join().unwrap().unwrap();
     println!("loop: {} ticks, {answered} commands received ({active} active); latency p50 {} us, p99 {} us; tick p50 {} us", stats.ticks, stats.latency_p50_us, stats.latency_p99_us, stats.tick_p50_us);
     assert!(
@@ -221,7 +221,7 @@ fn the_loop_thread_does_not_allocate() {
         "the second model was swapped in, then dropped by the skill switch"
     );
     assert_eq!(
-        shared.tick_errors.load(Ordering::Relaxed),
+        shared.status.tick_errors(),
         3,
         "the NaN states failed their ticks"
     );

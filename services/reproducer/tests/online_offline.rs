@@ -14,7 +14,6 @@
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
-use std::sync::atomic::Ordering;
 
 use nalgebra::{DMatrix, DVector};
 use skillspring_model::frame::Frame;
@@ -296,7 +295,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
     .unwrap();
     let shared = Shared::default();
     assert!(shared.models.put(Box::new(prepared)).is_none());
-    shared.running.store(true, Ordering::Relaxed);
+    shared.inputs.start();
     let mut core = Core::new(CoreConfig {
         effector: 0,
         period_ns: PERIOD_NS,
@@ -423,7 +422,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         worst.ddx = worst.ddx.max(ddx);
         worst.relevance = worst.relevance.max(relevance);
     }
-    assert_eq!(shared.frames_refused.load(Ordering::Relaxed), 0);
+    assert_eq!(shared.status.frames_refused(), 0);
     (worst, clamped)
 }
 

@@ -2,9 +2,7 @@
 //! (here a measured position or velocity that is not finite, as from a glitching encoder),
 //! the loop answers that state with `COMMAND_HOLD` and no acceleration, so the joint side
 //! decelerates to rest in that very period instead of after its watchdog, and counts the
-//! failure in `Shared::tick_errors`. The next good state is answered as before.
-
-use std::sync::atomic::Ordering;
+//! failure in `Status::tick_errors`. The next good state is answered as before.
 
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
@@ -36,7 +34,7 @@ fn running_loop() -> (Shared, Core) {
         None,
         config(0, 1_000_000_000, OnStale::Hold),
     );
-    shared.running.store(true, Ordering::Relaxed);
+    shared.inputs.start();
     (shared, core)
 }
 
@@ -76,12 +74,8 @@ fn a_failed_tick_is_answered_with_a_hold_and_counted() {
             );
         }
         let failed_so_far = bad.iter().filter(|&&b| b <= k).count() as u64;
-        assert_eq!(
-            shared.tick_errors.load(Ordering::Relaxed),
-            failed_so_far,
-            "tick {k}"
-        );
+        assert_eq!(shared.status.tick_errors(), failed_so_far, "tick {k}");
     }
     // Every state was a tick of the core, the failed ones too.
-    assert_eq!(shared.status_ticks.load(Ordering::Relaxed), 20);
+    assert_eq!(shared.status.ticks(), 20);
 }

@@ -3,8 +3,6 @@
 //! v`), while x and y follow eq. 1, and leaves effector 0 alone (it has a board and a
 //! reproducer of its own). Before a Start nothing is driven at all: the command is a hold.
 
-use std::sync::atomic::Ordering;
-
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::{OnStale, ReproducerState};
 use skillspring_proto::shm::{Command, COMMAND_ACTIVE, COMMAND_HOLD};
@@ -38,7 +36,7 @@ fn the_axes_beyond_d_are_damped_the_other_hand_is_not_commanded_and_nothing_driv
     assert_eq!(cmd.flags, COMMAND_HOLD);
     assert!(cmd.effectors.iter().all(|e| e.acceleration == [0.0; 3]));
 
-    shared.running.store(true, Ordering::Relaxed);
+    shared.inputs.start();
     for k in 1..5 {
         let s = state(k);
         core.step(&shared, &s, s.timestamp_ns, &mut cmd).unwrap();
