@@ -3,7 +3,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use common::{ok, one_line_error, s, scratch, skill, synth_2d};
 use skillspring_test_support::{floats, max_abs_diff, pbdlib_dir, reproduce_args};
@@ -12,6 +12,15 @@ use serde_json::Value;
 
 fn read(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A fresh scratch dir `name` and in it `d.demos.json`: 3 synthetic 2-D reaches without the
+/// distractor frame.
+fn three_demos(name: &str) -> (PathBuf, PathBuf) {
+    let dir = scratch(name);
+    let demos = dir.join("d.demos.json");
+    synth_2d(&demos, &["--demos", "3", "--no-distractor"]);
+    (dir, demos)
 }
 
 #[test]
@@ -171,9 +180,7 @@ fn bad_demos_get_one_clear_line_each() {
 
 #[test]
 fn bad_reproduce_inputs_are_refused() {
-    let dir = scratch("repro-errors");
-    let demos = dir.join("d.json");
-    synth_2d(&demos, &["--demos", "3", "--no-distractor"]);
+    let (dir, demos) = three_demos("repro-errors");
     let model = dir.join("m.json");
     assert!(
         skill(&["train", s(&demos), "--components", "3", "-o", s(&model)])
@@ -454,9 +461,7 @@ fn bad_training_settings_are_refused_with_the_trainers_message() {
 
 #[test]
 fn training_for_variable_stiffness_is_kept_in_the_model_and_a_mismatch_is_warned_of() {
-    let dir = scratch("variable-stiffness");
-    let demos = dir.join("d.demos.json");
-    synth_2d(&demos, &["--demos", "3", "--no-distractor"]);
+    let (dir, demos) = three_demos("variable-stiffness");
     let (variable, constant) = (dir.join("variable.json"), dir.join("constant.json"));
     let train = |extra: &[&str], out: &Path| {
         let mut args = vec!["train", s(&demos), "--components", "3", "-o", s(out)];

@@ -61,14 +61,23 @@ const TRAINER_KEYS: [&str; 18] = [
     "trash_seconds",
 ];
 
-#[test]
-fn deploy_trainer_toml_uses_the_trainers_keys() {
-    let path = manifest_dir().join("../../deploy/trainer.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
+/// A trainer config file of the repository (`path` in it): its text and its table, every key
+/// of which is checked to be one of the trainer's.
+fn trainer_config(path: &str) -> (String, toml::Table) {
+    let text = std::fs::read_to_string(manifest_dir().join("../..").join(path)).unwrap();
     let table: toml::Table = text.parse().unwrap();
     for key in table.keys() {
-        assert!(TRAINER_KEYS.contains(&key.as_str()), "unknown key {key}");
+        assert!(
+            TRAINER_KEYS.contains(&key.as_str()),
+            "unknown key {key} in {path}"
+        );
     }
+    (text, table)
+}
+
+#[test]
+fn deploy_trainer_toml_uses_the_trainers_keys() {
+    let (text, table) = trainer_config("deploy/trainer.toml");
     for key in TRAINER_KEYS {
         assert!(text.contains(key), "{key} is not shown");
     }
@@ -89,12 +98,7 @@ fn deploy_trainer_toml_uses_the_trainers_keys() {
 
 #[test]
 fn deploy_trainer_host_toml_uses_the_trainers_keys() {
-    let path = manifest_dir().join("../../deploy/hosts/trainer-host.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    let table: toml::Table = text.parse().unwrap();
-    for key in table.keys() {
-        assert!(TRAINER_KEYS.contains(&key.as_str()), "unknown key {key}");
-    }
+    let (_, table) = trainer_config("deploy/hosts/trainer-host.toml");
     assert_eq!(
         table["zenoh_config"].as_str(),
         Some("/etc/skillspring/trainer.json5")
