@@ -658,23 +658,14 @@ mod tests {
     use std::time::{Duration, Instant};
 
     use skillspring_proto::link::decode_payload;
-    use skillspring_proto::{Demo, FrameMatrix, FrameOffset, FrameSpec};
 
     use super::*;
     use crate::store::Store;
+    use crate::testing::{planar_demo, temp_dir};
 
     /// How long a test waits for something that must happen (a bound on the test, not a
     /// timing asserted: the write it races stays held until the test releases it).
     const BOUND: Duration = Duration::from_secs(10);
-
-    fn temp_dir(test: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!(
-            "skillspring-handlers-{}-{test}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
-    }
 
     fn context(store: Store) -> Arc<Context> {
         let store = Arc::new(SharedStore::new(store));
@@ -692,17 +683,7 @@ mod tests {
 
     /// A 2-D demo of 20 samples in one frame, told apart by `x0`.
     fn upload(x0: f64, request_id: u64) -> DemoUpload {
-        let demo = Demo {
-            t: None,
-            x: (0..20).map(|i| vec![x0, f64::from(i) * 0.1]).collect(),
-            dx: None,
-            ddx: None,
-            input: None,
-            frames: vec![FrameSpec {
-                a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
-                b: FrameOffset::Constant(vec![0.0, 0.0]),
-            }],
-        };
+        let demo = planar_demo((0..20).map(|i| vec![x0, f64::from(i) * 0.1]).collect());
         DemoUpload {
             dt: 0.01,
             frame_names: vec!["start".into()],

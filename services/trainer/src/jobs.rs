@@ -553,12 +553,15 @@ impl Jobs {
 
 #[cfg(test)]
 mod tests {
+    use std::path::{Path, PathBuf};
     use std::time::Duration;
 
     use skillspring_proto::Demo;
+    use tokio::sync::mpsc::UnboundedReceiver;
 
     use super::*;
     use crate::store::{Skill, SkillMeta, Store};
+    use crate::testing::temp_dir;
 
     fn panicking(
         _: &DemosFile,
@@ -581,8 +584,7 @@ mod tests {
 
     #[test]
     fn a_panicking_training_fails_its_job_frees_the_skill_and_the_worker_goes_on() {
-        let dir = std::env::temp_dir().join(format!("jobs-panic-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = temp_dir("jobs-panic");
         let (mut store, _) = Store::open(&dir).unwrap();
         let demo = Demo {
             t: None,
@@ -645,24 +647,36 @@ mod tests {
         }
     }
 
+    /// A data directory for one test holding `records`, as an earlier trainer left them.
+    fn with_records(test: &str, records: impl IntoIterator<Item = JobStatus>) -> PathBuf {
+        let dir = temp_dir(test);
+        let (store, _) = Store::open(&dir).unwrap();
+        let job_store = store.job_store();
+        for record in records {
+            job_store.write(&record).unwrap();
+        }
+        dir
+    }
+
+    /// The jobs of the store in `dir` (with a trainer that panics), and what they publish.
+    fn jobs_on(dir: &Path) -> (Arc<Jobs>, UnboundedReceiver<Outgoing>) {
+        let (store, _) = Store::open(dir).unwrap();
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
+        (jobs, rx)
+    }
+
     #[test]
     fn jobs_unfinished_at_start_fail_are_published_and_ids_go_on() {
-        let dir = std::env::temp_dir().join(format!("jobs-restart-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let (store, _) = Store::open(&dir).unwrap();
-        let records = store.job_store();
-        records
-            .write(&recorded("reach", 3, JobState::Running))
-            .unwrap();
-        records.write(&recorded("pour", 4, JobState::Done)).unwrap();
-        records
-            .write(&recorded("reach", 9, JobState::Queued))
-            .unwrap();
-        drop(store);
-
-        let (store, _) = Store::open(&dir).unwrap();
-        let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel();
-        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
+        let dir = with_records(
+            "jobs-restart",
+            [
+                recorded("reach", 3, JobState::Running),
+                recorded("pour", 4, JobState::Done),
+                recorded("reach", 9, JobState::Queued),
+            ],
+        );
+        let (jobs, mut rx) = jobs_on(&dir);
         let mut published = Vec::new();
         while let Ok(Outgoing::Status(s)) = rx.try_recv() {
             published.push((s.job, s.state, s.message));
@@ -710,23 +724,12 @@ mod tests {
 
     #[test]
     fn only_the_newest_finished_jobs_of_a_skill_are_kept() {
-        let dir = std::env::temp_dir().join(format!("jobs-prune-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        let (store, _) = Store::open(&dir).unwrap();
-        let records = store.job_store();
         let extra = 5;
-        for job in 1..=(KEEP_JOBS_PER_SKILL + extra) as u64 {
-            records
-                .write(&recorded("reach", job, JobState::Done))
-                .unwrap();
-        }
-        records
-            .write(&recorded("pour", 1000, JobState::Done))
-            .unwrap();
-        drop(store);
-        let (store, _) = Store::open(&dir).unwrap();
-        let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
-        let jobs = Jobs::with_trainer(Arc::new(SharedStore::new(store)), tx, panicking);
+        let reach = (1..=(KEEP_JOBS_PER_SKILL + extra) as u64)
+            .map(|job| recorded("reach", job, JobState::Done));
+        let pour = recorded("pour", 1000, JobState::Done);
+        let dir = with_records("jobs-prune", reach.chain([pour]));
+        let (jobs, _rx) = jobs_on(&dir);
         let reach = jobs.list("reach");
         assert_eq!(reach.len(), KEEP_JOBS_PER_SKILL);
         assert_eq!(reach.last().unwrap().job, extra as u64 + 1, "the oldest go");

@@ -9,6 +9,8 @@ pub mod handlers;
 pub mod job_store;
 pub mod jobs;
 pub mod store;
+#[cfg(test)]
+mod testing;
 
 use std::sync::Arc;
 use std::time::Duration;

@@ -1,12 +1,11 @@
 use std::io::Write;
 use std::process::Command;
 
-use skillspring_proto::{
-    FrameMatrix, FrameOffset, FrameSpec, InputKind, InputSpec, ModelInfo, TrainingSettings,
-};
+use skillspring_proto::{InputKind, InputSpec, ModelInfo, TrainingSettings};
 
 use super::models::write_model;
 use super::*;
+use crate::testing::{planar_demo, temp_dir};
 
 /// A process forked while a file is open shares it until it execs, so its flock is still
 /// held and, if removed, its space not freed: the tests that fork (`mount`) must not run
@@ -16,14 +15,6 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL
         .lock()
         .unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
-/// A fresh directory for one test, unique per process and test.
-fn temp_dir(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("skillspring-store-{}-{test}", std::process::id()));
-    let _ = fs::remove_dir_all(&dir);
-    fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 fn meta() -> SkillMeta {
@@ -37,17 +28,7 @@ fn meta() -> SkillMeta {
 
 /// A two-sample 2-D demo, told apart by `x0` (a few hundred bytes: one page on disk).
 fn demo(x0: f64) -> Demo {
-    Demo {
-        t: None,
-        x: vec![vec![x0, 0.0], vec![x0, 1.0]],
-        dx: None,
-        ddx: None,
-        input: None,
-        frames: vec![FrameSpec {
-            a: FrameMatrix::Constant(vec![vec![1.0, 0.0], vec![0.0, 1.0]]),
-            b: FrameOffset::Constant(vec![0.0, 0.0]),
-        }],
-    }
+    planar_demo(vec![vec![x0, 0.0], vec![x0, 1.0]])
 }
 
 fn model(log_likelihood: f64) -> ModelFile {
