@@ -17,6 +17,54 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// One test's data directory, removed when dropped: after the stores opened on it, which
+/// are declared after it. The store tests run one at a time (`serial`).
+struct Scratch {
+    dir: PathBuf,
+    _serial: std::sync::MutexGuard<'static, ()>,
+}
+
+impl Scratch {
+    fn new(test: &str) -> Scratch {
+        let serial = serial();
+        Scratch {
+            dir: temp_dir(test),
+            _serial: serial,
+        }
+    }
+
+    /// Where the demos of "reach" are stored.
+    fn demos(&self) -> PathBuf {
+        self.dir.join("skills/reach/demos")
+    }
+
+    /// Where the models of "reach" are stored.
+    fn models(&self) -> PathBuf {
+        self.dir.join("skills/reach/models")
+    }
+
+    /// A new directory and the store opened on it.
+    fn open(test: &str) -> (Scratch, Store) {
+        let dir = Scratch::new(test);
+        let (store, _) = open(&dir);
+        (dir, store)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        &self.dir
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = fs::remove_dir_all(&self.dir);
+    }
+}
+
 fn meta() -> SkillMeta {
     SkillMeta {
         dt: 0.01,
@@ -70,6 +118,47 @@ fn open(dir: &Path) -> (Store, Vec<Anomaly>) {
     (store, anomalies)
 }
 
+/// Opens the store in `dir`, which loading finds nothing wrong with.
+fn open_clean(dir: &Path) -> Store {
+    let (store, anomalies) = open(dir);
+    assert!(anomalies.is_empty(), "{anomalies:?}");
+    store
+}
+
+/// Adds to "reach" a model of log-likelihood -v, stored as version v.
+fn add_model(store: &mut Store, v: u64) {
+    assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
+}
+
+/// `add_model` for each v of `versions`.
+fn add_models(store: &mut Store, versions: std::ops::RangeInclusive<u64>) {
+    for v in versions {
+        add_model(store, v);
+    }
+}
+
+/// Version v of "reach" is served as `add_model` stored it.
+fn assert_model(store: &mut Store, v: u64) {
+    let served = store.model("reach", Some(v)).unwrap();
+    assert_eq!(served, Some((v, model(-(v as f64)))), "version {v}");
+}
+
+/// What each skill holds of its models: the latest, the versions, the last version given.
+type ModelsHeld = Vec<(String, Option<(u64, ModelFile)>, BTreeSet<u64>, u64)>;
+
+fn models_held(store: &Store) -> ModelsHeld {
+    let held = store.skills.iter().map(|(name, s)| {
+        let versions = s.model_versions.clone();
+        (
+            name.clone(),
+            s.latest_model.clone(),
+            versions,
+            s.last_version,
+        )
+    });
+    held.collect()
+}
+
 fn add(store: &mut Store, skill: &str, x0: f64, request_id: u64) -> Added {
     store
         .add_demo(skill, &meta(), demo(x0), request_id)
@@ -88,9 +177,7 @@ fn names(dir: &Path) -> Vec<String> {
 
 #[test]
 fn a_second_trainer_on_the_directory_is_refused_with_the_holders_pid() {
-    let _serial = serial();
-    let dir = temp_dir("locked");
-    let (_store, _) = open(&dir);
+    let (dir, _store) = Scratch::open("locked");
     let err = Store::open(&dir).unwrap_err();
     println!("second open: {err}");
     let pid = std::process::id();
@@ -108,36 +195,27 @@ fn a_second_trainer_on_the_directory_is_refused_with_the_holders_pid() {
         assert!(message.contains(&part), "{message:?} lacks {part:?}");
     }
     assert!(!err.is_unavailable());
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_lock_file_left_by_a_closed_store_does_not_block() {
-    let _serial = serial();
-    let dir = temp_dir("stale-lock");
-    let (mut store, _) = open(&dir);
+    let (dir, mut store) = Scratch::open("stale-lock");
     assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
     drop(store);
     // As a dead trainer with a longer pid would leave it: the kernel released its flock.
     fs::write(dir.join("lock"), "4194304999\n").unwrap();
-    let (store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty());
+    let store = open_clean(&dir);
     assert_eq!(store.skills["reach"].demos[&1], demo(1.0));
     assert_eq!(
         fs::read_to_string(dir.join("lock")).unwrap(),
         format!("{}\n", std::process::id()),
         "the lock file names its new holder"
     );
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn tombstones_and_corrupt_demos_keep_their_ids_taken() {
-    let _serial = serial();
-    let dir = temp_dir("demo-ids");
-    let demos = dir.join("skills/reach/demos");
-    let (mut store, _) = open(&dir);
+    let (dir, mut store) = Scratch::open("demo-ids");
     assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
     assert_eq!(add(&mut store, "reach", 2.0, 0), Added::Stored(2));
     assert!(store.delete_demo("reach", 2, 1000).unwrap());
@@ -149,31 +227,28 @@ fn tombstones_and_corrupt_demos_keep_their_ids_taken() {
     assert_eq!(add(&mut store, "reach", 3.0, 0), Added::Stored(3));
     drop(store);
 
-    fs::write(demos.join("3.json"), b"{\"x\": [[1, 2").unwrap();
+    fs::write(dir.demos().join("3.json"), b"{\"x\": [[1, 2").unwrap();
     let (store, anomalies) = open(&dir);
     assert!(
         matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
-            if *path == demos.join("3.json") && *set_aside == demos.join("3.json.corrupt")),
+            if *path == dir.demos().join("3.json") && *set_aside == dir.demos().join("3.json.corrupt")),
         "{anomalies:?}"
     );
-    assert_eq!(names(&demos), ["1.json", "2.trash-1000", "3.json.corrupt"]);
+    assert_eq!(
+        names(&dir.demos()),
+        ["1.json", "2.trash-1000", "3.json.corrupt"]
+    );
     drop(store);
 
     // Now only the `.corrupt` file holds 3, and it is not reported again.
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let mut store = open_clean(&dir);
     assert_eq!(store.skills["reach"].demos.keys().collect::<Vec<_>>(), [&1]);
     assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
-    let _serial = serial();
-    let dir = temp_dir("trash");
-    let demos = dir.join("skills/reach/demos");
-    let (mut store, _) = open(&dir);
+    let (dir, mut store) = Scratch::open("trash");
     for x0 in [1.0, 2.0, 3.0] {
         add(&mut store, "reach", x0, 0);
     }
@@ -201,15 +276,14 @@ fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
     drop(store);
 
     // The trash and its times survive a restart; the purge takes what is due only.
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let mut store = open_clean(&dir);
     assert_eq!(store.skills["reach"].trash, BTreeMap::from([(2, t0)]));
     assert_eq!(store.purge_trash(last_second, trash).unwrap(), []);
     assert_eq!(
         store.purge_trash(t0 + trash, trash).unwrap(),
         [("reach".to_string(), 2)]
     );
-    assert_eq!(names(&demos), ["1.json", "2.purged", "3.json"]);
+    assert_eq!(names(&dir.demos()), ["1.json", "2.purged", "3.json"]);
     assert_eq!(ask(&mut store, "reach", 2), Restore::Expired);
     // Past its time, a demo not purged yet is expired too (and purged then).
     assert!(store.delete_demo("reach", 3, t0).unwrap());
@@ -217,7 +291,7 @@ fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
         store.restore_demo("reach", 3, t0 + trash, trash).unwrap(),
         Restore::Expired
     );
-    assert_eq!(names(&demos), ["1.json", "2.purged", "3.purged"]);
+    assert_eq!(names(&dir.demos()), ["1.json", "2.purged", "3.purged"]);
     // Purged ids stay taken, across a restart too.
     assert_eq!(add(&mut store, "reach", 4.0, 0), Added::Stored(4));
     drop(store);
@@ -226,7 +300,7 @@ fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
     assert_eq!(add(&mut store, "reach", 5.0, 0), Added::Stored(5));
 
     // A demo deleted by a trainer from before the trash is in the trash from loading.
-    fs::rename(demos.join("5.json"), demos.join("5.deleted")).unwrap();
+    fs::rename(dir.demos().join("5.json"), dir.demos().join("5.deleted")).unwrap();
     store.skills.get_mut("reach").unwrap().demos.remove(&5);
     drop(store);
     let before = unix_now();
@@ -237,16 +311,12 @@ fn a_deleted_demo_is_restorable_until_its_trash_time_and_purged_after() {
         store.restore_demo("reach", 5, at, trash).unwrap(),
         Restore::Restored { samples: 2 }
     );
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_model_file_written_before_settings_had_smooth_loads_with_smoothing_off() {
-    let _serial = serial();
-    let dir = temp_dir("model-without-smooth");
-    let (mut store, _) = open(&dir);
-    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    let (dir, mut store) = Scratch::open("model-without-smooth");
+    add_model(&mut store, 1);
     drop(store);
     // The file as an older trainer wrote it: its settings have no `smooth` key.
     let path = dir.join("skills/reach/models/1.json");
@@ -258,32 +328,25 @@ fn a_model_file_written_before_settings_had_smooth_loads_with_smoothing_off() {
         "written as null today"
     );
     fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
-    let (store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let store = open_clean(&dir);
     let (version, loaded) = store.skills["reach"].latest_model.as_ref().unwrap();
     assert_eq!(*version, 1);
     assert_eq!(loaded.info.settings.smooth, None);
     assert_eq!(loaded, &model(-1.0));
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn corrupt_models_keep_their_versions_taken() {
-    let _serial = serial();
-    let dir = temp_dir("model-versions");
-    let models = dir.join("skills/reach/models");
-    let (mut store, _) = open(&dir);
-    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
-    assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+    let (dir, mut store) = Scratch::open("model-versions");
+    add_model(&mut store, 1);
+    add_model(&mut store, 2);
     drop(store);
-    fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+    fs::write(dir.models().join("2.json"), b"{\"priors\": [").unwrap();
     let (store, anomalies) = open(&dir);
     assert_eq!(anomalies.len(), 1, "{anomalies:?}");
     drop(store);
 
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty());
+    let mut store = open_clean(&dir);
     let reach = &store.skills["reach"];
     assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&1]);
     assert_eq!(
@@ -291,20 +354,14 @@ fn corrupt_models_keep_their_versions_taken() {
         Some((1, model(-1.0))),
         "the next valid one"
     );
-    assert_eq!(store.add_model("reach", model(-3.0)).unwrap(), 3);
-    assert_eq!(names(&models), ["1.json", "2.json.corrupt", "3.json"]);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
+    add_model(&mut store, 3);
+    assert_eq!(names(&dir.models()), ["1.json", "2.json.corrupt", "3.json"]);
 }
 
 #[test]
 fn only_the_latest_model_is_held_and_older_ones_are_read_from_disk() {
-    let _serial = serial();
-    let dir = temp_dir("latest-model");
-    let (mut store, _) = open(&dir);
-    for v in 1..=50 {
-        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
-    }
+    let (_dir, mut store) = Scratch::open("latest-model");
+    add_models(&mut store, 1..=50);
     let reach = &store.skills["reach"];
     assert_eq!(reach.latest_model, Some((50, model(-50.0))), "the one held");
     assert_eq!(reach.model_versions, (1..=50).collect::<BTreeSet<_>>());
@@ -324,26 +381,19 @@ fn only_the_latest_model_is_held_and_older_ones_are_read_from_disk() {
     assert_eq!(store.model("other", None).unwrap(), None);
     // Reading an old one does not keep it.
     assert_eq!(store.skills["reach"].latest_model.as_ref().unwrap().0, 50);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn an_old_model_gone_or_corrupt_after_start_is_an_error_not_a_panic() {
-    let _serial = serial();
-    let dir = temp_dir("old-model-gone");
-    let models = dir.join("skills/reach/models");
-    let (mut store, _) = open(&dir);
-    for v in 1..=3 {
-        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
-    }
-    fs::remove_file(models.join("1.json")).unwrap();
-    fs::write(models.join("2.json"), b"{\"priors\": [").unwrap();
+    let (dir, mut store) = Scratch::open("old-model-gone");
+    add_models(&mut store, 1..=3);
+    fs::remove_file(dir.models().join("1.json")).unwrap();
+    fs::write(dir.models().join("2.json"), b"{\"priors\": [").unwrap();
 
     let err = store.model("reach", Some(1)).unwrap_err();
     println!("gone: {err}");
     assert!(
-        matches!(&err, StoreError::ModelGone { version: 1, path } if *path == models.join("1.json")),
+        matches!(&err, StoreError::ModelGone { version: 1, path } if *path == dir.models().join("1.json")),
         "{err:?}"
     );
     assert!(!err.is_unavailable());
@@ -353,12 +403,12 @@ fn an_old_model_gone_or_corrupt_after_start_is_an_error_not_a_panic() {
     println!("corrupt: {err}");
     assert!(
         matches!(&err, StoreError::CorruptModel { version: 2, path, set_aside, .. }
-            if *path == models.join("2.json") && *set_aside == models.join("2.json.corrupt")),
+            if *path == dir.models().join("2.json") && *set_aside == dir.models().join("2.json.corrupt")),
         "{err:?}"
     );
     assert!(!err.is_unavailable());
     assert!(err.to_string().contains("renamed to"), "{err}");
-    assert_eq!(names(&models), ["2.json.corrupt", "3.json"]);
+    assert_eq!(names(&dir.models()), ["2.json.corrupt", "3.json"]);
 
     // No longer listed; the latest is still served, and versions stay taken.
     assert_eq!(store.model("reach", Some(1)).unwrap(), None);
@@ -366,68 +416,31 @@ fn an_old_model_gone_or_corrupt_after_start_is_an_error_not_a_panic() {
     let reach = &store.skills["reach"];
     assert_eq!(reach.model_versions.iter().collect::<Vec<_>>(), [&3]);
     assert_eq!(store.model("reach", None).unwrap(), Some((3, model(-3.0))));
-    assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
+    add_model(&mut store, 4);
     drop(store);
-    let (store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let store = open_clean(&dir);
     assert_eq!(store.skills["reach"].last_version, 4);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_restart_gives_the_same_latest_model_and_versions() {
-    let _serial = serial();
-    let dir = temp_dir("model-restart");
-    let (mut store, _) = open(&dir);
-    for v in 1..=5 {
-        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
-    }
+    let (dir, mut store) = Scratch::open("model-restart");
+    add_models(&mut store, 1..=5);
     assert_eq!(store.add_model("other", model(-9.0)).unwrap(), 1);
-    let before: Vec<_> = store
-        .skills
-        .iter()
-        .map(|(name, s)| {
-            (
-                name.clone(),
-                s.latest_model.clone(),
-                s.model_versions.clone(),
-                s.last_version,
-            )
-        })
-        .collect();
+    let before = models_held(&store);
     drop(store);
 
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
-    let after: Vec<_> = store
-        .skills
-        .iter()
-        .map(|(name, s)| {
-            (
-                name.clone(),
-                s.latest_model.clone(),
-                s.model_versions.clone(),
-                s.last_version,
-            )
-        })
-        .collect();
+    let mut store = open_clean(&dir);
+    let after = models_held(&store);
     assert_eq!(after, before);
-    assert_eq!(
-        store.model("reach", Some(2)).unwrap(),
-        Some((2, model(-2.0)))
-    );
-    assert_eq!(store.add_model("reach", model(-6.0)).unwrap(), 6);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
+    assert_model(&mut store, 2);
+    add_model(&mut store, 6);
 }
 
 #[test]
 fn models_written_at_once_take_their_own_versions_and_the_newest_stays_latest() {
-    let _serial = serial();
-    let dir = temp_dir("model-race");
-    let (mut store, _) = open(&dir);
-    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    let (_dir, mut store) = Scratch::open("model-race");
+    add_model(&mut store, 1);
     // Two writes reserved before either is published (as two writers without the lock).
     let (v2, p2) = store.reserve_model("reach");
     let (v3, p3) = store.reserve_model("reach");
@@ -457,34 +470,24 @@ fn models_written_at_once_take_their_own_versions_and_the_newest_stays_latest() 
         reach.model_versions.iter().collect::<Vec<_>>(),
         [&1, &2, &3]
     );
-    assert_eq!(
-        store.model("reach", Some(2)).unwrap(),
-        Some((2, model(-2.0)))
-    );
-    assert_eq!(store.add_model("reach", model(-4.0)).unwrap(), 4);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
+    assert_model(&mut store, 2);
+    add_model(&mut store, 4);
 }
 
 #[test]
 fn loading_parses_only_the_newest_readable_model() {
-    let _serial = serial();
-    let dir = temp_dir("model-load");
-    let models = dir.join("skills/reach/models");
-    let (mut store, _) = open(&dir);
-    for v in 1..=4 {
-        assert_eq!(store.add_model("reach", model(-(v as f64))).unwrap(), v);
-    }
+    let (dir, mut store) = Scratch::open("model-load");
+    add_models(&mut store, 1..=4);
     drop(store);
     // An old corrupt file is not read at start; a corrupt newest falls back to the next.
-    fs::write(models.join("1.json"), b"{\"priors\": [").unwrap();
-    fs::write(models.join("4.json"), b"{\"priors\": [").unwrap();
+    fs::write(dir.models().join("1.json"), b"{\"priors\": [").unwrap();
+    fs::write(dir.models().join("4.json"), b"{\"priors\": [").unwrap();
     // Not a name the store writes: it only keeps its version taken.
-    fs::write(models.join("07.json"), b"{}").unwrap();
+    fs::write(dir.models().join("07.json"), b"{}").unwrap();
     let (mut store, anomalies) = open(&dir);
     assert!(
         matches!(&anomalies[..], [Anomaly::Corrupt { path, set_aside, .. }]
-            if *path == models.join("4.json") && *set_aside == models.join("4.json.corrupt")),
+            if *path == dir.models().join("4.json") && *set_aside == dir.models().join("4.json.corrupt")),
         "{anomalies:?}"
     );
     let reach = &store.skills["reach"];
@@ -495,7 +498,7 @@ fn loading_parses_only_the_newest_readable_model() {
     );
     assert_eq!(reach.last_version, 7);
     assert!(
-        models.join("1.json").exists(),
+        dir.models().join("1.json").exists(),
         "not parsed, so not set aside"
     );
     assert!(matches!(
@@ -503,7 +506,7 @@ fn loading_parses_only_the_newest_readable_model() {
         Err(StoreError::CorruptModel { version: 1, .. })
     ));
     assert_eq!(
-        names(&models),
+        names(&dir.models()),
         [
             "07.json",
             "1.json.corrupt",
@@ -512,17 +515,12 @@ fn loading_parses_only_the_newest_readable_model() {
             "4.json.corrupt"
         ]
     );
-    assert_eq!(store.add_model("reach", model(-8.0)).unwrap(), 8);
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
+    add_model(&mut store, 8);
 }
 
 #[test]
 fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
-    let _serial = serial();
-    let dir = temp_dir("request-ids");
-    let demos = dir.join("skills/reach/demos");
-    let (mut store, _) = open(&dir);
+    let (dir, mut store) = Scratch::open("request-ids");
     assert_eq!(add(&mut store, "reach", 1.0, 7), Added::Stored(1));
     assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
     assert_eq!(
@@ -543,7 +541,7 @@ fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
         "ids are per skill"
     );
     assert_eq!(
-        names(&demos),
+        names(&dir.demos()),
         [
             "1.json",
             "1.request",
@@ -555,8 +553,7 @@ fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
     );
     drop(store);
 
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty());
+    let mut store = open_clean(&dir);
     assert_eq!(add(&mut store, "reach", 9.0, 7), Added::Duplicate(1));
     assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
     // A deleted demo's request is still answered: a retry does not bring it back.
@@ -567,8 +564,6 @@ fn a_repeated_request_id_answers_the_first_id_also_after_a_restart() {
     let (mut store, _) = open(&dir);
     assert_eq!(add(&mut store, "reach", 9.0, 8), Added::Duplicate(4));
     assert_eq!(add(&mut store, "reach", 9.0, 9), Added::Duplicate(5));
-    drop(store);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -586,32 +581,29 @@ fn only_the_newest_request_ids_are_remembered() {
 
 #[test]
 fn loading_reports_what_it_found_and_did() {
-    let _serial = serial();
-    let dir = temp_dir("anomalies");
-    let demos = dir.join("skills/reach/demos");
-    let (mut store, _) = open(&dir);
+    let (dir, mut store) = Scratch::open("anomalies");
     assert_eq!(add(&mut store, "reach", 1.0, 0), Added::Stored(1));
     assert_eq!(add(&mut store, "unchecked", 1.0, 0), Added::Stored(1));
     drop(store);
     // What crashes and bad disks leave behind.
-    fs::write(demos.join(".2.json.tmp"), b"{\"x\": [[1").unwrap();
-    fs::write(demos.join("2.request"), b"42\n").unwrap();
-    fs::write(demos.join("3.request"), b"forty-two").unwrap();
+    fs::write(dir.demos().join(".2.json.tmp"), b"{\"x\": [[1").unwrap();
+    fs::write(dir.demos().join("2.request"), b"42\n").unwrap();
+    fs::write(dir.demos().join("3.request"), b"forty-two").unwrap();
     fs::remove_file(dir.join("skills/unchecked/skill.json")).unwrap();
 
     let (mut store, anomalies) = open(&dir);
     let messages: Vec<String> = anomalies.iter().map(|a| a.to_string()).collect();
     assert_eq!(anomalies.len(), 4, "{messages:#?}");
-    assert!(anomalies.contains(&Anomaly::PartialWrite(demos.join(".2.json.tmp"))));
+    assert!(anomalies.contains(&Anomaly::PartialWrite(dir.demos().join(".2.json.tmp"))));
     assert!(anomalies.contains(&Anomaly::OrphanRequest {
-        path: demos.join("2.request"),
+        path: dir.demos().join("2.request"),
         request_id: 42,
-        set_aside: demos.join("2.request.orphan"),
+        set_aside: dir.demos().join("2.request.orphan"),
     }));
     assert!(anomalies
         .iter()
         .any(|a| matches!(a, Anomaly::Corrupt { path, set_aside, .. }
-        if *path == demos.join("3.request") && *set_aside == demos.join("3.request.corrupt"))));
+        if *path == dir.demos().join("3.request") && *set_aside == dir.demos().join("3.request.corrupt"))));
     assert!(anomalies.contains(&Anomaly::Unchecked(
         dir.join("skills/unchecked/demos/1.json")
     )));
@@ -626,7 +618,7 @@ fn loading_reports_what_it_found_and_did() {
         assert!(message.contains(&done), "{message:?} lacks {done:?}");
     }
     assert_eq!(
-        names(&demos),
+        names(&dir.demos()),
         ["1.json", "2.request.orphan", "3.request.corrupt"]
     );
     assert!(dir.join("skills/unchecked/demos/1.json").exists());
@@ -639,7 +631,6 @@ fn loading_reports_what_it_found_and_did() {
         1,
         "only the unchecked demo is reported again"
     );
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 /// A tmpfs mounted on a directory for one test, unmounted when dropped.
@@ -650,18 +641,11 @@ struct Tmpfs {
 impl Tmpfs {
     /// `None` (after saying why) where this process may not mount.
     fn mount(dir: &Path, size: &str) -> Option<Tmpfs> {
-        let reason = match Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
-            .arg(dir)
-            .output()
-        {
-            Ok(out) if out.status.success() => {
-                return Some(Tmpfs {
-                    dir: dir.to_path_buf(),
-                })
-            }
-            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
-            Err(e) => format!("mount: {e}"),
+        let size = format!("size={size}");
+        let Err(reason) = mount(&["-t", "tmpfs", "-o", &size, "tmpfs"], dir) else {
+            return Some(Tmpfs {
+                dir: dir.to_path_buf(),
+            });
         };
         // In CI the disk-fault tests must run: a runner that cannot mount fails them.
         assert!(
@@ -673,16 +657,24 @@ impl Tmpfs {
     }
 
     fn remount(&self, mode: &str) {
-        let out = Command::new("mount")
-            .args(["-o", &format!("remount,{mode}")])
-            .arg(&self.dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "remount,{mode}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let remount = format!("remount,{mode}");
+        if let Err(reason) = mount(&["-o", &remount], &self.dir) {
+            panic!("{remount}: {reason}");
+        }
+    }
+}
+
+/// Runs `mount ARGS DIR`; on failure, what it said.
+fn mount(args: &[&str], dir: &Path) -> Result<(), String> {
+    let out = Command::new("mount")
+        .args(args)
+        .arg(dir)
+        .output()
+        .map_err(|e| format!("mount: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(String::from_utf8_lossy(&out.stderr).trim().to_string())
     }
 }
 
@@ -704,9 +696,10 @@ fn assert_refused(err: &StoreError, errno: i32, says: &str) {
 
 /// A disk-fault test's start: the skills on a tmpfs of their own, the lock file on the
 /// roomy disk, and a store holding demo 1 of "reach". Tests bind the fields in this order,
-/// so that a failing one drops the store, then unmounts, then lets the next test run.
+/// so that a failing one drops the store, then unmounts, then removes the directory and lets
+/// the next test run.
 struct SmallDisk {
-    _serial: std::sync::MutexGuard<'static, ()>,
+    scratch: Scratch,
     dir: PathBuf,
     skills: PathBuf,
     disk: Tmpfs,
@@ -718,19 +711,16 @@ struct SmallDisk {
 impl SmallDisk {
     /// `None` (the test's directory removed) where this process may not mount.
     fn mount(test: &str, size: &str) -> Option<SmallDisk> {
-        let serial = serial();
-        let dir = temp_dir(test);
+        let scratch = Scratch::new(test);
+        let dir = scratch.dir.clone();
         let skills = dir.join("skills");
         fs::create_dir_all(&skills).unwrap();
-        let Some(disk) = Tmpfs::mount(&skills, size) else {
-            fs::remove_dir_all(&dir).unwrap();
-            return None;
-        };
+        let disk = Tmpfs::mount(&skills, size)?;
         let demos = skills.join("reach/demos");
         let (mut store, _) = open(&dir);
         assert_eq!(add(&mut store, "reach", 1.0, 1), Added::Stored(1));
         Some(SmallDisk {
-            _serial: serial,
+            scratch,
             dir,
             skills,
             disk,
@@ -743,7 +733,7 @@ impl SmallDisk {
 #[test]
 fn a_full_disk_fails_the_add_cleanly_and_the_store_keeps_serving() {
     let Some(SmallDisk {
-        _serial,
+        scratch: _scratch,
         dir,
         skills,
         disk,
@@ -798,20 +788,17 @@ fn a_full_disk_fails_the_add_cleanly_and_the_store_keeps_serving() {
     fs::remove_file(&filler_path).unwrap();
     assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
     drop(store);
-    let (mut store, anomalies) = open(&dir);
-    assert!(anomalies.is_empty(), "{anomalies:?}");
+    let mut store = open_clean(&dir);
     assert_eq!(store.skills["reach"].demos.len(), 2);
     assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Duplicate(2));
     drop(store);
     drop(disk);
-    fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
 fn a_read_only_disk_fails_the_add_cleanly() {
     let Some(SmallDisk {
-        _serial,
-        dir,
+        scratch: _scratch,
         disk,
         demos,
         mut store,
@@ -820,7 +807,7 @@ fn a_read_only_disk_fails_the_add_cleanly() {
     else {
         return;
     };
-    assert_eq!(store.add_model("reach", model(-1.0)).unwrap(), 1);
+    add_model(&mut store, 1);
 
     disk.remount("ro");
     let err = store.add_demo("reach", &meta(), demo(2.0), 2).unwrap_err();
@@ -839,8 +826,7 @@ fn a_read_only_disk_fails_the_add_cleanly() {
     disk.remount("rw");
     assert_eq!(names(&demos), ["1.json", "1.request"]);
     assert_eq!(add(&mut store, "reach", 2.0, 2), Added::Stored(2));
-    assert_eq!(store.add_model("reach", model(-2.0)).unwrap(), 2);
+    add_model(&mut store, 2);
     drop(store);
     drop(disk);
-    fs::remove_dir_all(&dir).unwrap();
 }
