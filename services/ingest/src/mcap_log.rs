@@ -476,6 +476,15 @@ mod tests {
         log.finish().unwrap();
     }
 
+    /// A scratch directory and the bytes of a whole log of [`samples`] written in it.
+    fn whole_log(name: &str) -> (PathBuf, Vec<u8>) {
+        let dir = scratch(name);
+        let whole = dir.join("raw.mcap");
+        write_log(&whole, &samples());
+        let bytes = std::fs::read(&whole).unwrap();
+        (dir, bytes)
+    }
+
     #[test]
     fn samples_come_back_as_written() {
         let path = scratch("round-trip").join("raw.mcap");
@@ -546,10 +555,7 @@ mod tests {
 
     #[test]
     fn a_truncated_log_is_refused_naming_the_file() {
-        let dir = scratch("truncated");
-        let whole = dir.join("raw.mcap");
-        write_log(&whole, &samples());
-        let bytes = std::fs::read(&whole).unwrap();
+        let (dir, bytes) = whole_log("truncated");
         let cut = dir.join("cut.mcap");
         // Every offset: the magic, records cut in their header or body, the summary, the footer.
         for len in 0..bytes.len() {
@@ -561,10 +567,7 @@ mod tests {
 
     #[test]
     fn a_corrupted_log_is_refused_never_a_panic() {
-        let dir = scratch("flipped");
-        let whole = dir.join("raw.mcap");
-        write_log(&whole, &samples());
-        let bytes = std::fs::read(&whole).unwrap();
+        let (dir, bytes) = whole_log("flipped");
         let flipped = dir.join("flipped.mcap");
         // Each byte changed in turn: CRCs or lengths catch most; none may panic.
         let mut refused = 0;

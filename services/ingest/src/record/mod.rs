@@ -219,7 +219,7 @@ pub struct Recording {
 }
 
 /// A recording on one clock.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct RecordedDemo {
     pub demo: Demo,
     /// Samples on the clock (the demo's length).
@@ -227,7 +227,7 @@ pub struct RecordedDemo {
 }
 
 impl Recording {
-    /// Every track's refusals and overflow.
+    /// What every track received, refused and could not keep.
     pub fn summaries(&self) -> Vec<TrackSummary> {
         self.tracks.iter().map(|t| t.summary()).collect()
     }
@@ -365,7 +365,14 @@ mod tests {
         assert_eq!(demo.frames.len(), 1);
         assert_eq!(demo.frames[0].b, FrameOffset::Constant(vec![0.0, 0.0, 0.4]));
         assert!(matches!(demo.frames[0].a, FrameMatrix::Constant(_)));
-        assert!(recording.summaries().iter().all(|s| s.refused == 0));
+        let summaries = recording.summaries();
+        assert!(summaries.iter().all(|s| s.refused == 0));
+        assert_eq!(
+            (summaries[0].received, summaries[1].received),
+            (51, 0),
+            "the hand's 51 samples; a fixed frame receives none"
+        );
+        assert_eq!(summaries[1].key, None);
         // Smoothed: derivatives of the same fit, 1 m/s inside.
         let smoothed = Recording {
             smooth: Some(0.1),

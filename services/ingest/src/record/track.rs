@@ -51,10 +51,17 @@ pub struct TrackStatus {
     pub refused: u64,
 }
 
-/// A track's refusals and overflow, at the end.
-#[derive(Debug, Clone, PartialEq)]
+/// What a track received, at the end: its samples kept, its refusals and overflow (serialised
+/// as `skill record --json` prints it, the source as its text).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TrackSummary {
     pub label: String,
+    #[serde(serialize_with = "as_text")]
+    pub source: PoseSource,
+    /// The key subscribed to (none for a fixed pose).
+    pub key: Option<String>,
+    /// Samples kept (a repeated capture time counted each time).
+    pub received: usize,
     pub refused: u64,
     /// Why the last refused sample was refused.
     pub last_refusal: Option<String>,
@@ -153,6 +160,9 @@ impl Track {
         let r = self.received();
         TrackSummary {
             label: self.label.clone(),
+            source: self.source.clone(),
+            key: self.key.clone(),
+            received: r.samples.len(),
             refused: r.refused,
             last_refusal: r.last_refusal.clone(),
             overflowed: r.overflowed,
@@ -169,6 +179,10 @@ impl Track {
             },
         }
     }
+}
+
+fn as_text<S: serde::Serializer>(source: &PoseSource, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(source)
 }
 
 /// A sample as the MCAP log keeps it: arrived now, published at its zenoh timestamp (else now).

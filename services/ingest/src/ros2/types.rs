@@ -232,9 +232,22 @@ macro_rules! transform_msg {
         "MSG: geometry_msgs/Transform\nVector3 translation\nQuaternion rotation\n"
     };
 }
-macro_rules! transform_stamped_text {
+/// TransformStamped's text and the messages it uses.
+macro_rules! transform_stamped_definition {
     () => {
-        "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
+        concat!(
+            "std_msgs/Header header\nstring child_frame_id\nTransform transform\n",
+            separator!(),
+            header_msg!(),
+            separator!(),
+            time_msg!(),
+            separator!(),
+            transform_msg!(),
+            separator!(),
+            vector3_msg!(),
+            separator!(),
+            quaternion_msg!(),
+        )
     };
 }
 
@@ -252,33 +265,12 @@ const POSE_STAMPED_DEFINITION: &str = concat!(
     quaternion_msg!(),
 );
 
-const TRANSFORM_STAMPED_DEFINITION: &str = concat!(
-    transform_stamped_text!(),
-    separator!(),
-    header_msg!(),
-    separator!(),
-    time_msg!(),
-    separator!(),
-    transform_msg!(),
-    separator!(),
-    vector3_msg!(),
-    separator!(),
-    quaternion_msg!(),
-);
+const TRANSFORM_STAMPED_DEFINITION: &str = transform_stamped_definition!();
 
+// A TFMessage's definition holds TransformStamped's whole, after its own line.
 const TF_MESSAGE_DEFINITION: &str = concat!(
     "geometry_msgs/TransformStamped[] transforms\n",
     separator!(),
     "MSG: geometry_msgs/TransformStamped\n",
-    transform_stamped_text!(),
-    separator!(),
-    header_msg!(),
-    separator!(),
-    time_msg!(),
-    separator!(),
-    transform_msg!(),
-    separator!(),
-    vector3_msg!(),
-    separator!(),
-    quaternion_msg!(),
+    transform_stamped_definition!(),
 );
