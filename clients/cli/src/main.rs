@@ -142,12 +142,13 @@ enum Command {
     /// under kinesthetic teaching (robot:ROBOT/N), fixed poses (fixed:X,Y,Z[,QX,QY,QZ,QW]).
     ///
     /// `skill record --hand SRC [--frame NAME=SRC]... [--input SRC] --seconds T [--rate HZ]
-    /// [--smooth S] -o DEMOS.json [--append] [--mcap RAW.mcap] [--skill S --to-trainer]`.
+    /// [--smooth S] (-o DEMOS.json [--append] | --json) [--mcap RAW.mcap] [--skill S --to-trainer]`.
     /// Every sample is kept with its capture time; at the end every source is interpolated onto
     /// one clock at --rate over the span all of them cover (slerp for orientations), and a gap
     /// longer than --max-gap-ms refuses the recording. One line per source every second: the
     /// rate seen, the newest pose's age, gaps, refusals. Without --seconds, Enter (in a
-    /// terminal) or Ctrl-C ends it; Ctrl-C keeps the demo.
+    /// terminal) or Ctrl-C ends it; Ctrl-C keeps the demo. --json prints the recording as one
+    /// JSON object on stdout (-o is then optional; docs/recording.md), for programs.
     Record(record::RecordArgs),
 }
 

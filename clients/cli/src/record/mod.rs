@@ -1,7 +1,10 @@
 //! `skill record`: the front end of `skillspring_ingest`'s [`Recorder`] (one demonstration
 //! from live pose sources). Here: the flags checked, the end of the recording (--seconds,
-//! Enter or Ctrl-C), one live line per source every second, and the demo written (appended
-//! with `--append`) and sent to the trainer with `--to-trainer`.
+//! Enter or Ctrl-C), one live line per source every second on stderr, and the demo written
+//! (appended with `--append`), sent to the trainer with `--to-trainer`, or printed as one JSON
+//! object with `--json` ([`json`]).
+
+mod json;
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -9,9 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use skillspring_ingest::record::{
-    RecordConfig, RecordError, RecordedDemo, Recorder, TrackStatus, MAX_SECONDS,
-};
+use skillspring_ingest::record::{RecordConfig, RecordedDemo, Recorder, TrackStatus, MAX_SECONDS};
 use skillspring_ingest::sources::PoseSource;
 use skillspring_proto::files::{Demo, DemosFile};
 use skillspring_proto::keys::check_name;
@@ -21,6 +22,7 @@ use crate::connection::LinkArgs;
 use crate::error::CliError;
 use crate::io::{read_json, write_json};
 use crate::remote::{self, demos::uploads, Action, RemoteError, Target};
+use json::{Failure, Kind, Report, Stop};
 
 /// Record one demonstration from live pose sources.
 #[derive(Args, Debug)]
@@ -51,20 +53,32 @@ pub struct RecordArgs {
     /// derives them by forward differences, as pbdlib).
     #[arg(long, value_name = "S")]
     smooth: Option<f64>,
-    /// The demos file to write (a new file with this one demo, or see --append).
-    #[arg(short = 'o', long = "output", value_name = "DEMOS.json")]
-    output: PathBuf,
+    /// The demos file to write (a new file with this one demo, or see --append); optional
+    /// with --json.
+    #[arg(
+        short = 'o',
+        long = "output",
+        value_name = "DEMOS.json",
+        required_unless_present = "json"
+    )]
+    output: Option<PathBuf>,
     /// Add the demo to an existing demos file (same frames and rate) instead of replacing it.
-    #[arg(long)]
+    #[arg(long, requires = "output")]
     append: bool,
+    /// Print the recording as one JSON object on stdout when it ends (the demo, dt, frames,
+    /// ticks, how it stopped, each source's samples received and refused; on failure an
+    /// `error` object {error, kind} and exit code 2; docs/recording.md). The live lines stay
+    /// on stderr.
+    #[arg(long)]
+    json: bool,
     /// Log every received sample as it arrived to this MCAP file (`skill replay` sends it again).
     #[arg(long, value_name = "RAW.mcap")]
     mcap: Option<PathBuf>,
     /// The skill, for --to-trainer.
     #[arg(long)]
     skill: Option<String>,
-    /// Also add the demo to --skill on the trainer.
-    #[arg(long, requires = "skill")]
+    /// Also add the demo to --skill on the trainer (not with --json: stdout is the JSON's).
+    #[arg(long, requires = "skill", conflicts_with = "json")]
     to_trainer: bool,
     /// The ROS 2 domain of ros2: sources.
     #[arg(long, default_value_t = 0)]
@@ -75,18 +89,44 @@ pub struct RecordArgs {
 
 impl RecordArgs {
     pub fn run(self) -> Result<(), CliError> {
-        let plan = self.plan()?;
-        let runtime = skillspring_service::runtime(2).map_err(RemoteError::Runtime)?;
-        let recorded = runtime.block_on(self.record(&plan.recorder))?;
-        drop(runtime);
-        let demo = self.finish(recorded)?;
-        self.write(&plan, demo)
+        let mut report = Report {
+            dt: 1.0 / self.rate,
+            ..Report::default()
+        };
+        let result = self.record_into(&mut report);
+        if self.json {
+            report.error = result.as_ref().err().map(Failure::report);
+            let text = serde_json::to_string(&report)
+                .map_err(|e| CliError::Usage(format!("the recording does not make JSON: {e}")))?;
+            println!("{text}");
+        }
+        result.map_err(|f| *f.error)
     }
 
-    /// The flags checked, and the recorder.
-    fn plan(&self) -> Result<Plan, CliError> {
-        self.check_numbers()?;
-        let usage = |m: String| CliError::Usage(m);
+    /// The recording, from the flags to the demo written, into `report` as far as it went.
+    fn record_into(&self, report: &mut Report) -> Result<(), Failure> {
+        let plan = self.plan()?;
+        report.frames = plan.recorder.frame_names().to_vec();
+        report.mcap = plan.recorder.mcap().map(PathBuf::from);
+        let runtime = skillspring_service::runtime(2)
+            .map_err(|e| Failure::new(Kind::Connection, RemoteError::Runtime(e)))?;
+        let (stopped, seconds, recording) = runtime.block_on(self.record(&plan.recorder))?;
+        drop(runtime);
+        (report.stopped, report.seconds) = (Some(stopped), Some(seconds));
+        report.tracks = recording.summaries();
+        let recorded = self.finish(recording)?;
+        if let Some(output) = &self.output {
+            self.write(output, &plan, &recorded.demo)?;
+            report.output = Some(output.clone());
+        }
+        report.recorded = Some(recorded);
+        Ok(())
+    }
+
+    /// The flags checked, and the recorder (which checks --rate, --max-gap-ms and --smooth).
+    fn plan(&self) -> Result<Plan, Failure> {
+        self.check_seconds()?;
+        let usage = |m: String| Failure::usage(m);
         if let Some(skill) = &self.skill {
             check_name("skill", skill).map_err(|e| usage(e.to_string()))?;
         }
@@ -98,9 +138,6 @@ impl RecordArgs {
                 .split_once('=')
                 .ok_or_else(|| usage(format!("--frame {f}: expected NAME=SOURCE")))?;
             check_name("frame", name).map_err(|e| usage(format!("--frame {f}: {e}")))?;
-            if frames.iter().any(|(n, _)| n == name) {
-                return Err(usage(format!("--frame {name} is given twice")));
-            }
             let source: PoseSource = source
                 .parse()
                 .map_err(|e| usage(format!("--frame {f}: {e}")))?;
@@ -117,56 +154,39 @@ impl RecordArgs {
             ros_domain: self.ros_domain,
             mcap: self.mcap.clone(),
         })
-        .map_err(|e| usage(e.to_string()))?;
-        let existing = self.existing(recorder.frame_names())?;
+        .map_err(Failure::record)?;
+        let existing = self.existing(recorder.frame_names()).map_err(|e| match e {
+            CliError::Usage(m) => Failure::usage(m),
+            e => Failure::new(Kind::File, e),
+        })?;
         Ok(Plan { recorder, existing })
     }
 
-    /// --rate, --max-gap-ms, --seconds and --smooth in range.
-    fn check_numbers(&self) -> Result<(), CliError> {
-        let usage = |m: String| Err(CliError::Usage(m));
-        if !(self.rate.is_finite() && (1.0..=1000.0).contains(&self.rate)) {
-            return usage(format!("--rate must be 1..=1000 Hz, got {}", self.rate));
-        }
-        if !(self.max_gap_ms.is_finite() && self.max_gap_ms > 0.0) {
-            return usage(format!(
-                "--max-gap-ms must be positive, got {}",
-                self.max_gap_ms
-            ));
-        }
+    /// --seconds in range, or given where Enter cannot end the recording.
+    fn check_seconds(&self) -> Result<(), Failure> {
         match self.seconds {
-            Some(s) if !(s.is_finite() && s > 0.0 && s <= MAX_SECONDS) => {
-                return usage(format!("--seconds must be in (0, {MAX_SECONDS}], got {s}"))
-            }
-            None if !std::io::stdin().is_terminal() => {
-                return usage(
-                    "give --seconds (stdin is not a terminal, so Enter cannot end the recording)"
-                        .into(),
-                )
-            }
-            _ => {}
+            Some(s) if !(s.is_finite() && s > 0.0 && s <= MAX_SECONDS) => Err(Failure::usage(
+                format!("--seconds must be in (0, {MAX_SECONDS}], got {s}"),
+            )),
+            None if !std::io::stdin().is_terminal() => Err(Failure::usage(
+                "give --seconds (stdin is not a terminal, so Enter cannot end the recording)"
+                    .into(),
+            )),
+            _ => Ok(()),
         }
-        if let Some(s) = self.smooth {
-            if !(s.is_finite() && s > 0.0) {
-                return usage(format!(
-                    "--smooth must be a positive number of seconds, got {s}"
-                ));
-            }
-        }
-        Ok(())
     }
 
     /// The demos file appended to (--append, if it exists), checked against the frames and rate.
     fn existing(&self, frame_names: &[String]) -> Result<Option<DemosFile>, CliError> {
-        if !(self.append && self.output.exists()) {
+        let Some(output) = self.output.as_ref().filter(|o| self.append && o.exists()) else {
             return Ok(None);
-        }
-        let file: DemosFile = read_json(&self.output)?;
+        };
+        let file: DemosFile = read_json(output)?;
         let dt = 1.0 / self.rate;
         if file.frames != frame_names || (file.dt - dt).abs() > 1e-12 * dt.max(1.0) {
             return Err(CliError::Usage(format!(
                 "{}: --append needs the same frames ({:?}) and rate ({} Hz) as the file, which has {:?} at {} Hz",
-                self.output.display(),
+                output.display(),
                 frame_names,
                 self.rate,
                 file.frames,
@@ -176,10 +196,18 @@ impl RecordArgs {
         Ok(Some(file))
     }
 
-    /// Records until --seconds, Enter or Ctrl-C, one live line per source every second.
-    async fn record(&self, recorder: &Recorder) -> Result<skillspring_ingest::Recording, CliError> {
+    /// Records until --seconds, Enter or Ctrl-C, one live line per source every second: how
+    /// it stopped, after how many seconds, and what arrived.
+    async fn record(
+        &self,
+        recorder: &Recorder,
+    ) -> Result<(Stop, f64, skillspring_ingest::Recording), Failure> {
         let mut shutdown = skillspring_service::Shutdown::new();
-        let session = self.link.open_streaming().await?;
+        let session = self
+            .link
+            .open_streaming()
+            .await
+            .map_err(|e| Failure::new(Kind::Connection, e))?;
         let enter = Arc::new(tokio::sync::Notify::new());
         if self.seconds.is_none() {
             let e = Arc::clone(&enter);
@@ -196,36 +224,37 @@ impl RecordArgs {
                 Some(s) => format!("for {s} s"),
                 None => "until Enter (or Ctrl-C)".to_string(),
             };
+            let into = match &self.output {
+                Some(o) => o.display().to_string(),
+                None => "the JSON on stdout".to_string(),
+            };
             eprintln!(
-                "recording {} source(s) {how} at {} Hz into {}",
+                "recording {} source(s) {how} at {} Hz into {into}",
                 recorder.subscribed(),
                 self.rate,
-                self.output.display()
             );
             let started = Instant::now();
             let limit = Duration::from_secs_f64(self.seconds.unwrap_or(MAX_SECONDS));
             let why = tokio::select! {
-                _ = tokio::time::sleep_until((started + limit).into()) => "done",
-                _ = shutdown.signalled() => "interrupted (the demo is kept)",
-                _ = enter.notified() => "stopped",
+                _ = tokio::time::sleep_until((started + limit).into()) => Stop::Seconds,
+                _ = shutdown.signalled() => Stop::Signal,
+                _ = enter.notified() => Stop::Enter,
             };
             (why, started)
         };
         let result = recorder.run(&session, stop, live_lines).await;
         let _ = session.close().await;
-        let ((why, started), recording) = result.map_err(record_error)?;
-        eprintln!(
-            "recording {why} after {:.1} s",
-            started.elapsed().as_secs_f64()
-        );
+        let ((why, started), recording) = result.map_err(Failure::record)?;
+        let seconds = started.elapsed().as_secs_f64();
+        eprintln!("recording {} after {seconds:.1} s", why.said());
         if let Some(path) = recorder.mcap() {
             eprintln!("every received sample is logged in {}", path.display());
         }
-        Ok(recording)
+        Ok((why, seconds, recording))
     }
 
     /// The recording on one clock, as a demo.
-    fn finish(&self, recording: skillspring_ingest::Recording) -> Result<Demo, CliError> {
+    fn finish(&self, recording: skillspring_ingest::Recording) -> Result<RecordedDemo, Failure> {
         for t in recording.summaries() {
             if let Some(why) = &t.last_refusal {
                 eprintln!(
@@ -241,38 +270,45 @@ impl RecordArgs {
                 );
             }
         }
-        let RecordedDemo { demo, ticks } = recording.demo().map_err(record_error)?;
+        let recorded = recording.demo().map_err(Failure::record)?;
         eprintln!(
             "one demo of {} samples ({:.2} s at {} Hz)",
-            ticks,
-            ticks as f64 / self.rate,
+            recorded.ticks,
+            recorded.ticks as f64 / self.rate,
             self.rate
         );
-        Ok(demo)
+        Ok(recorded)
     }
-    /// Writes (or appends) the demo, then sends it to the trainer if asked.
-    fn write(&self, plan: &Plan, demo: Demo) -> Result<(), CliError> {
+
+    /// Writes (or appends) the demo to `output`, then sends it to the trainer if asked.
+    fn write(&self, output: &std::path::Path, plan: &Plan, demo: &Demo) -> Result<(), Failure> {
         let mut file = plan.existing.clone().unwrap_or_else(|| DemosFile {
             dt: 1.0 / self.rate,
             frames: plan.recorder.frame_names().to_vec(),
             demos: Vec::new(),
         });
         file.demos.push(demo.clone());
-        write_json(&self.output, &file)?;
-        eprintln!("{}: {} demo(s)", self.output.display(), file.demos.len());
+        write_json(output, &file).map_err(|e| Failure::new(Kind::File, e))?;
+        eprintln!("{}: {} demo(s)", output.display(), file.demos.len());
         if self.to_trainer {
             let skill = self
                 .skill
                 .clone()
                 .expect("clap requires --skill with --to-trainer");
             let one = DemosFile {
-                demos: vec![demo],
+                demos: vec![demo.clone()],
                 ..file
             };
-            let uploads = uploads(&one).map_err(|(index, source)| RemoteError::DemoShape {
-                path: self.output.clone(),
-                index,
-                source,
+            let trainer = |e: CliError| Failure::new(Kind::Trainer, e);
+            let uploads = uploads(&one).map_err(|(index, source)| {
+                trainer(
+                    RemoteError::DemoShape {
+                        path: output.to_path_buf(),
+                        index,
+                        source,
+                    }
+                    .into(),
+                )
             })?;
             remote::run(
                 &Target {
@@ -280,10 +316,11 @@ impl RecordArgs {
                     link: self.link.clone(),
                 },
                 Action::DemoAdd {
-                    path: self.output.clone(),
+                    path: output.to_path_buf(),
                     uploads,
                 },
-            )?;
+            )
+            .map_err(trainer)?;
         }
         Ok(())
     }
@@ -293,17 +330,6 @@ impl RecordArgs {
 struct Plan {
     recorder: Recorder,
     existing: Option<DemosFile>,
-}
-
-/// A recorder's error as the CLI says it (the flags' names where a flag is at fault).
-fn record_error(e: RecordError) -> CliError {
-    match e {
-        RecordError::Smooth { window_s, source } => {
-            CliError::Usage(format!("--smooth {window_s}: {source}"))
-        }
-        RecordError::McapLog(e) => CliError::McapLog(e),
-        e => CliError::Usage(e.to_string()),
-    }
 }
 
 /// Every second, one line per source: the rate seen, the age of its newest pose, its gaps.
