@@ -5,6 +5,7 @@ each test module with its own data directory and iceoryx2 prefix."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import socket
@@ -20,6 +21,13 @@ REPO = Path(__file__).resolve().parents[3]
 BIN = Path(os.environ.get("SKILLSPRING_BIN_DIR", REPO / "target" / "release"))
 GOLDEN = REPO / "proto" / "golden"
 
+# The one rule for a missing prerequisite lives in tests/python/conftest.py: loaded from its
+# file, since both conftest modules are named `conftest`.
+_spec = importlib.util.spec_from_file_location("skillspring_tests_python_conftest", REPO / "tests" / "python" / "conftest.py")
+_rules = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_rules)
+skip_or_fail = _rules.skip_or_fail
+
 
 def binary(name: str) -> Path:
     path = BIN / name
@@ -32,11 +40,7 @@ def need_mujoco():
     """Skips (printing its reason) a test that needs the MuJoCo robot's binary when it is not
     built; under CI=true, fails instead (the test command builds it)."""
     if not (BIN / "skillspring-mujoco").is_file():
-        reason = f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)"
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"a prerequisite is missing under CI=true: {reason}")
-        print(f"skipped: {reason}")
-        pytest.skip(reason)
+        skip_or_fail(f"no {BIN / 'skillspring-mujoco'} (cargo build --release --workspace after deploy/mujoco-setup.sh)")
 
 
 def free_port() -> int:

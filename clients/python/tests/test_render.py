@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import skip_or_fail
 
 from skillspring import InvalidInput, render
 
@@ -26,18 +26,11 @@ RATE_HZ = 50
 SECONDS = 1.0
 
 
-def _unavailable(reason: str) -> None:
-    """Skip with the reason; under CI the test command installed what is missing, so fail."""
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"{reason} (CI=true: deploy/test.sh should have installed it)")
-    pytest.skip(reason)
-
-
 def _panda_assets() -> Path:
     # find_spec, not import: gymnasium_robotics prints a notice on import.
     spec = importlib.util.find_spec("gymnasium_robotics")
     if spec is None or not spec.submodule_search_locations:
-        _unavailable("gymnasium-robotics is not installed (tests/python/requirements.txt pins it)")
+        skip_or_fail("gymnasium-robotics is not installed (tests/python/requirements.txt pins it)")
     return Path(spec.submodule_search_locations[0]) / "envs" / "assets" / "kitchen_franka" / "franka_assets"
 
 
@@ -91,7 +84,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 def _need_osmesa() -> None:
     reason = render.osmesa_missing()
     if reason:
-        _unavailable(reason)
+        skip_or_fail(reason)
 
 
 def _arm_pixels(image: np.ndarray) -> np.ndarray:
