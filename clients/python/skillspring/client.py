@@ -120,6 +120,7 @@ class Client:
         if mode not in ("peer", "client"):
             raise InvalidInput(f"mode must be peer or client, got `{mode}`")
         config, self.endpoints = session_config(connect, zenoh_config, mode, listen)
+        self.zenoh_config = zenoh_config  # also the recorder's (record)
         try:
             self.session = zenoh.open(config)
         except Exception as e:  # zenoh raises its own ZError
@@ -582,28 +583,27 @@ class Client:
         ros_domain: int = 0,
         progress: bool = True,
     ) -> Demo:
-        """Records one demonstration from live pose sources, as ``skill record`` does, and
-        returns it as a :class:`Demo` (``dt = 1 / rate``; ``t`` is left out).
+        """Records one demonstration from live pose sources with the Rust recorder (``skill
+        record --json`` on this client's endpoints, prefix and zenoh configuration;
+        ``skillspring.record``), and returns it as a :class:`Demo` (``dt = 1 / rate``).
 
         A source is ``stream:NAME`` (a ``FramePose`` stream on ``<prefix>/poses/NAME``, what a
         mocap bridge publishes), ``ros2:/TOPIC[#CHILD]`` (a ROS 2 ``PoseStamped``,
         ``TransformStamped`` or ``TFMessage``'s transform of CHILD over rmw_zenoh, on domain
-        ``ros_domain``; the header stamp is the capture time), ``robot:ROBOT/N`` (effector N of
-        a robot under kinesthetic teaching) or ``fixed:X,Y,Z[,QX,QY,QZ,QW]``. ``hand`` gives the
-        demo's ``x``; ``frames`` its candidate frames, ``{name: source}`` (or ``NAME=SOURCE``
-        strings) in the demo's frame order, each constant if its source never moved and one
-        pose per sample otherwise; ``input`` the task variables' source (its positions).
+        ``ros_domain``), ``robot:ROBOT/N`` (effector N of a robot under kinesthetic teaching) or
+        ``fixed:X,Y,Z[,QX,QY,QZ,QW]``. ``hand`` gives the demo's ``x``; ``frames`` its frames,
+        ``{name: source}`` (or ``NAME=SOURCE`` strings) in order, each constant if its source
+        never moved; ``input`` the task variables' source (its positions).
 
         Every sample is kept with its capture time for ``seconds`` (at most 600; Ctrl-C ends it
-        early and keeps the demo); then the sources are put on one clock at ``rate`` Hz over the
-        span all of them cover (positions linearly, orientations by slerp). ``smooth`` (seconds)
-        smooths ``x`` by a local quadratic fit and sets ``dx`` and ``ddx`` from it.
-        ``progress`` prints a line per source every second on stderr (rate, age of the newest
-        pose, gaps, refused samples). Raises InvalidInput for a bad argument, NoSamples (a
-        :class:`NoReply`) when a source sent fewer than two poses, RecordingRefused when the
-        sources do not overlap or one has a gap longer than ``max_gap_ms``."""
-        return _record(self.session, self.keys, hand, frames, input, seconds=seconds, rate=rate,
-                       max_gap_ms=max_gap_ms, smooth=smooth, ros_domain=ros_domain, progress=progress)  # fmt: skip
+        early and keeps the demo), then put on one clock at ``rate`` Hz over the span all
+        sources cover (slerp for orientations); ``smooth`` (s) fits ``x``, ``dx``, ``ddx``
+        locally. ``progress`` relays the recorder's line per source every second to stderr.
+        Raises InvalidInput for a bad argument, NoSamples (a :class:`NoReply`) when a source
+        sent fewer than two poses, RecordingRefused when the sources do not overlap or one has
+        a gap longer than ``max_gap_ms``, ConnectionFailed, SpawnFailed (no ``skill``)."""
+        return _record(self, hand, frames, input, seconds=seconds, rate=rate, max_gap_ms=max_gap_ms,
+                       smooth=smooth, ros_domain=ros_domain, progress=progress)  # fmt: skip
 
     def reproducer(self, robot: str) -> "ReproducerControl":
         """The control of the robot's reproducer (start, stop, reset, time scaling), or of all of
