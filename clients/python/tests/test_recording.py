@@ -13,7 +13,6 @@ import pty
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -130,7 +129,8 @@ def test_a_ros2_pose_stream_is_recorded_into_a_demo_within_1_mm(trainer, tmp_pat
 
 
 class StillGoal:
-    """A ROS 2 node publishing one PoseStamped (rosbags) at 50 Hz from a thread (bounded: 90 s)."""
+    """A ROS 2 node publishing one still PoseStamped (rosbags) on rmw_zenoh's key with its
+    attachment, once per :meth:`put`."""
 
     def __init__(self, endpoint: str, topic: str, position, quaternion):
         import zenoh
@@ -147,23 +147,15 @@ class StillGoal:
         self.session = zenoh.open(config)
         self.publisher = self.session.declare_publisher(key)
         self.attachment, self.gid = node.rmw_attachment, os.urandom(node.GID_LEN)
-        self.stop = threading.Event()
         self.sent = 0
-        self.thread = threading.Thread(target=self.run, daemon=True)
-        self.thread.start()
 
-    def run(self):
-        begun = time.monotonic()
-        while not self.stop.is_set() and time.monotonic() - begun < 90:
-            stamp = time.time_ns()
-            payload = self.messages.pose_stamped(stamp, "world", self.position, self.quaternion)
-            self.sent += 1
-            self.publisher.put(payload, attachment=self.attachment(self.sent, stamp, self.gid))
-            self.stop.wait(0.02)
+    def put(self):
+        stamp = time.time_ns()
+        payload = self.messages.pose_stamped(stamp, "world", self.position, self.quaternion)
+        self.sent += 1
+        self.publisher.put(payload, attachment=self.attachment(self.sent, stamp, self.gid))
 
     def close(self):
-        self.stop.set()
-        self.thread.join()
         self.publisher.undeclare()
         self.session.close()
 
@@ -194,12 +186,14 @@ def test_a_reproducer_follows_a_frame_streamed_on_a_ros2_topic(trainer, tmp_path
             assert started.state is ss.ReproducerState.WaitingForFrames, started.state
             node = StillGoal(trainer.endpoint, "/lab/box", goal, q)
             duration = model.steps * model.dt
+            # The goal sent once per telemetry sample (100 Hz, in every state), bounded: 90 s.
             with c.telemetry(robot) as telemetry:
-                last, done = None, 0
+                last, done, deadline = None, 0, time.monotonic() + 90
                 for sample in telemetry:
+                    node.put()
                     last = sample
                     done += sample.state is ss.ReproducerState.Done
-                    if done > 100:
+                    if done > 100 or time.monotonic() > deadline:
                         break
             gap = np.linalg.norm(last.x - goal)
             print(f"ROS 2 frame: {node.sent} goal poses sent, the hand ends {gap * 1000:.2f} mm from the goal "
