@@ -419,15 +419,7 @@ impl Core {
         now_ns: u64,
         cmd: &mut Command,
     ) -> Result<(), TickError> {
-        let taken = self.take_model(shared);
-        let selected = self.follow_selection(shared);
-        let reset = shared.inputs.reset();
-        // A skill switch also starts from the motion's start.
-        let reset_now = reset != self.reset_seen || selected;
-        self.reset_seen = reset;
-        // A new model has an end of its own; a reset starts the motion again.
-        self.ended &= !(taken || reset_now);
-
+        let (reset, reset_now) = self.follow_inputs(shared);
         // Frames first: the state depends on their freshness.
         // Moved out and back (a pointer, nothing freed here); an earlier selection's model
         // waiting to be retired is not run.
@@ -443,7 +435,49 @@ impl Core {
                 all_posed: false,
             },
         };
-        let situation = self.situation(shared, model.as_deref(), &frames, reset_now);
+        self.decide(shared, model.as_deref(), &frames, reset_now);
+        let command_t = self.advance_clock(shared, state, reset_now);
+        shared
+            .status
+            .publish(self.state, self.clock.t(), frames.stale);
+        shared.status.apply_reset(reset);
+        self.header(state, frames.stale, cmd);
+        shared.status.set_ticks(self.ticks);
+        let result = match model {
+            Some(p) => self.drive(p, state, command_t, frames.stale, cmd, shared),
+            None => {
+                self.publish_idle(state, shared);
+                Ok(())
+            }
+        };
+        self.current = current;
+        result
+    }
+
+    /// Takes what came from off the loop: a new model, a new skill selection, a reset (a skill
+    /// switch also starts from the motion's start). Returns the last reset asked for and
+    /// whether this tick resets.
+    fn follow_inputs(&mut self, shared: &Shared) -> (u64, bool) {
+        let taken = self.take_model(shared);
+        let selected = self.follow_selection(shared);
+        let reset = shared.inputs.reset();
+        let reset_now = reset != self.reset_seen || selected;
+        self.reset_seen = reset;
+        // A new model has an end of its own; a reset starts the motion again.
+        self.ended &= !(taken || reset_now);
+        (reset, reset_now)
+    }
+
+    /// The lifecycle state of this tick (`lifecycle::next`); a change goes into the ring of
+    /// transitions.
+    fn decide(
+        &mut self,
+        shared: &Shared,
+        model: Option<&Prepared>,
+        frames: &FramesSeen,
+        reset_now: bool,
+    ) {
+        let situation = self.situation(shared, model, frames, reset_now);
         let before = self.state;
         self.state = next(&situation, self.config.on_stale);
         self.ended |= self.state == ReproducerState::Done;
@@ -453,13 +487,15 @@ impl Core {
                 from: before,
                 to: self.state,
                 t: self.clock.t(),
-                model_version: model.as_deref().map_or(0, |p| p.version),
+                model_version: model.map_or(0, |p| p.version),
                 stale: frames.stale,
             });
         }
+    }
 
-        // The skill's clock follows the joint side's timestamps, scaled, while the state runs;
-        // the command's input is one period ahead of the state (module doc).
+    /// The skill's clock follows the joint side's timestamps, scaled, while the state runs;
+    /// returns the command's input time, one period ahead of the state (module doc).
+    fn advance_clock(&mut self, shared: &Shared, state: &RobotState, reset_now: bool) -> f64 {
         let interval_ns = if self.last_state_ns == 0 {
             0
         } else {
@@ -474,11 +510,11 @@ impl Core {
             self.config.period_ns,
         );
         self.last_command_t = command_t;
-        shared
-            .status
-            .publish(self.state, self.clock.t(), frames.stale);
-        shared.status.apply_reset(reset);
+        command_t
+    }
 
+    /// The command's header, a hold until `drive` says otherwise; counts the tick.
+    fn header(&mut self, state: &RobotState, stale: u64, cmd: &mut Command) {
         *cmd = Command {
             seq: self.cmd_seq,
             state_seq: state.seq,
@@ -488,21 +524,11 @@ impl Core {
             flags: COMMAND_HOLD,
             effectors: Default::default(),
         };
-        if frames.stale != 0 {
+        if stale != 0 {
             cmd.flags |= COMMAND_STALE_FRAME;
         }
         self.cmd_seq += 1;
         self.ticks += 1;
-        shared.status.set_ticks(self.ticks);
-        let result = match model {
-            Some(p) => self.drive(p, state, command_t, frames.stale, cmd, shared),
-            None => {
-                self.publish_idle(state, shared);
-                Ok(())
-            }
-        };
-        self.current = current;
-        result
     }
 
     /// The model's tick at `command_t` from the measured state, into `cmd` (driving or, in a
