@@ -90,6 +90,12 @@ pub enum AfterLoop {
 }
 
 impl AfterLoop {
+    /// For a command that changes the state: the loop's next two ticks (the tick in flight
+    /// may still have seen the old flags), so that the status carries the new state.
+    fn next_ticks(shared: &Shared) -> AfterLoop {
+        AfterLoop::Ticks(shared.status.ticks() + 2)
+    }
+
     pub fn done(&self, shared: &Shared) -> bool {
         match *self {
             AfterLoop::NotAddressed | AfterLoop::Now => true,
@@ -372,80 +378,95 @@ impl Follow {
                 error_reply(ErrorCode::BadRequest, e.to_string())
             },
         )?;
-        let effector = self.config.core.effector as u64;
-        if !c.addresses(effector) {
+        if !c.addresses(self.config.core.effector as u64) {
             return Ok(AfterLoop::NotAddressed);
         }
-        let bad = |m: String| error_reply(ErrorCode::BadRequest, m);
         let state = shared.status.state();
         if c.command != ControlCommand::Status {
-            // Who asked is the sender's word (WIRE.md): logged, never trusted.
-            let requester = if c.requester.is_empty() {
-                "unnamed"
-            } else {
-                c.requester.as_str()
-            };
-            tracing::info!(
-                robot = %self.config.robot,
-                effector,
-                command = ?c.command,
-                state = %state,
-                requester,
-                "control request"
-            );
+            self.log_request(&c, state);
         }
-        // Commands that change the state reply after the loop's next two ticks (the tick in
-        // flight may still have seen the old flags), so that the status carries the new state.
-        let after_ticks = || AfterLoop::Ticks(shared.status.ticks() + 2);
+        self.apply(shared, &c, state)
+    }
+
+    /// Logs a request that changes something, with who asked: the sender's word (WIRE.md),
+    /// logged, never trusted.
+    fn log_request(&self, c: &ReproducerControl, state: ReproducerState) {
+        let requester = if c.requester.is_empty() {
+            "unnamed"
+        } else {
+            c.requester.as_str()
+        };
+        tracing::info!(
+            robot = %self.config.robot,
+            effector = self.config.core.effector,
+            command = ?c.command,
+            state = %state,
+            requester,
+            "control request"
+        );
+    }
+
+    /// Applies an addressed control request, the loop in `state`.
+    fn apply(
+        &self,
+        shared: &Shared,
+        c: &ReproducerControl,
+        state: ReproducerState,
+    ) -> Result<AfterLoop, ErrorReply> {
+        let bad = |m: String| error_reply(ErrorCode::BadRequest, m);
+        let after_ticks = || AfterLoop::next_ticks(shared);
         match c.command {
-            ControlCommand::Start => {
-                // No model handed over yet (the loop's state may lag the hand-over by a tick).
-                let state = if self.has_no_model() {
-                    ReproducerState::Idle
-                } else {
-                    state
-                };
-                let action = on_start(state).map_err(|why| {
-                    tracing::info!(robot = %self.config.robot, effector, "Start refused: {why}");
-                    error_reply(ErrorCode::Conflict, why)
-                })?;
-                shared.inputs.start();
-                if action == StartAction::Replay {
-                    return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
-                }
-                return Ok(after_ticks());
-            }
+            ControlCommand::Start => self.start(shared, state),
             ControlCommand::Stop => {
                 // Sticks: a new model does not start the robot again (`autostart_starts`).
                 shared.inputs.stop();
-                return Ok(after_ticks());
+                Ok(after_ticks())
             }
             ControlCommand::Reset => {
                 shared.inputs.stop();
                 // The trainer is asked again, and its answer taken even when lower.
                 self.repin.notify_one();
-                return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
+                Ok(AfterLoop::Reset(shared.inputs.request_reset()))
             }
             ControlCommand::SetTimeScale
                 if c.time_scale.is_finite() && (0.0..=100.0).contains(&c.time_scale) =>
             {
-                shared.inputs.set_time_scale(c.time_scale)
+                shared.inputs.set_time_scale(c.time_scale);
+                Ok(AfterLoop::Now)
             }
-            ControlCommand::SetTimeScale => {
-                return Err(bad(format!(
-                    "time_scale must be in [0, 100], got {}",
-                    c.time_scale
-                )))
-            }
+            ControlCommand::SetTimeScale => Err(bad(format!(
+                "time_scale must be in [0, 100], got {}",
+                c.time_scale
+            ))),
             ControlCommand::SelectSkill => {
                 check_name("skill", &c.skill).map_err(|e| bad(e.to_string()))?;
                 self.select(shared, &c.skill).map_err(bad)?;
                 self.repin.notify_one();
-                return Ok(after_ticks());
+                Ok(after_ticks())
             }
-            ControlCommand::Status => {}
+            ControlCommand::Status => Ok(AfterLoop::Now),
         }
-        Ok(AfterLoop::Now)
+    }
+
+    /// A Start, as `lifecycle::on_start` says for `state`: refused without a model, a replay
+    /// from the motion's start after its end.
+    fn start(&self, shared: &Shared, state: ReproducerState) -> Result<AfterLoop, ErrorReply> {
+        // No model handed over yet (the loop's state may lag the hand-over by a tick).
+        let state = if self.has_no_model() {
+            ReproducerState::Idle
+        } else {
+            state
+        };
+        let action = on_start(state).map_err(|why| {
+            let effector = self.config.core.effector;
+            tracing::info!(robot = %self.config.robot, effector, "Start refused: {why}");
+            error_reply(ErrorCode::Conflict, why)
+        })?;
+        shared.inputs.start();
+        if action == StartAction::Replay {
+            return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
+        }
+        Ok(AfterLoop::next_ticks(shared))
     }
 
     /// Follows `skill` from now on: the loop holds, drops the old skill's model and goes back to
