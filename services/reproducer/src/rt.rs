@@ -73,70 +73,149 @@ pub fn summarize(
     }
 }
 
-/// Runs the loop until the service shuts down (`Inputs::shut_down`); `on_start` runs on the loop thread once it is set up
-/// (tests use it to start counting allocations). `publish_stats` is called about once a second
-/// from the loop with a copy of the statistics (it must not block: a ring push).
+/// The loop's iceoryx2 ports: states in (and their event), commands out on this effector's
+/// board. The services and the node live as long as the ports.
+struct Ports {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    entry: iceoryx2::port::writer::EntryHandleMut<ipc::Service, u64, Command>,
+    _writer: iceoryx2::port::writer::Writer<ipc::Service, u64>,
+    _board: iceoryx2::service::port_factory::blackboard::PortFactory<ipc::Service, u64>,
+    _states: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        RobotState,
+        (),
+    >,
+    _events: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    _node: Node<ipc::Service>,
+}
+
+impl Ports {
+    fn open(config: &LoopConfig) -> Result<Ports, LoopError> {
+        let iox_cfg = iox_config(config.iox_prefix.as_deref())?;
+        // Signals belong to the service (tokio), not to iceoryx2.
+        let node = NodeBuilder::new()
+            .config(&iox_cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(iox("node"))?;
+        let names = ShmServices::for_robot(&config.robot);
+        let name = |s: &str| ServiceName::new(s).map_err(iox("service name"));
+        let states = node
+            .service_builder(&name(&names.state)?)
+            .publish_subscribe::<RobotState>()
+            .open_or_create()
+            .map_err(iox("state service"))?;
+        let events = node
+            .service_builder(&name(&names.state_ready)?)
+            .event()
+            .open_or_create()
+            .map_err(iox("event service"))?;
+        let subscriber = states
+            .subscriber_builder()
+            .create()
+            .map_err(iox("state subscriber"))?;
+        // A killed earlier reproducer may still hold the blackboard's single writer port.
+        remove_dead_nodes(&iox_cfg);
+        // The board of the effector this skill drives: another arm has a reproducer of its own.
+        let board = command_board(&node, &config.robot, config.core.effector)
+            .map_err(LoopError::Iceoryx)?;
+        let writer =
+            open_command_writer(&board, Duration::from_secs(2)).map_err(LoopError::Iceoryx)?;
+        let entry = acquire_command_entry(&board, &writer).map_err(LoopError::Iceoryx)?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(iox("state listener"))?;
+        Ok(Ports {
+            subscriber,
+            listener,
+            entry,
+            _writer: writer,
+            _board: board,
+            _states: states,
+            _events: events,
+            _node: node,
+        })
+    }
+
+    /// The newest state received since the last call, if any.
+    fn newest(&self) -> Option<RobotState> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            newest = Some(*sample);
+        }
+        newest
+    }
+}
+
+/// The loop's figures: latency (state to command sent) and compute histograms, preallocated
+/// (1 ns .. 10 s, 3 significant digits: recording never allocates), and the counts.
+struct Figures {
+    latency: Histogram<u64>,
+    compute: Histogram<u64>,
+    ticks: u64,
+    late: u64,
+}
+
+impl Figures {
+    fn new() -> Figures {
+        let latency =
+            Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
+        Figures {
+            compute: latency.clone(),
+            latency,
+            ticks: 0,
+            late: 0,
+        }
+    }
+
+    /// One command, computed from `t0` to `t1`, for a state stamped `state_ns`; a latency over
+    /// `period_ns` is late.
+    fn record(&mut self, state_ns: u64, t0: u64, t1: u64, period_ns: u64) {
+        let lat = t1.saturating_sub(state_ns);
+        self.latency.saturating_record(lat.max(1));
+        self.compute.saturating_record((t1 - t0).max(1));
+        self.ticks += 1;
+        if lat > period_ns {
+            self.late += 1;
+        }
+    }
+
+    fn summary(&self, effector: usize) -> LoopStats {
+        summarize(
+            effector,
+            self.ticks,
+            self.late,
+            &self.latency,
+            &self.compute,
+        )
+    }
+}
+
+/// Runs the loop until the service shuts down (`Inputs::shut_down`); `on_start` runs on the
+/// loop thread once it is set up (tests use it to start counting allocations). `publish_stats`
+/// is called about once a second from the loop with a copy of the statistics (it must not
+/// block: a ring push).
 pub fn run(
     shared: Arc<Shared>,
     config: LoopConfig,
     on_start: impl FnOnce(),
     mut publish_stats: impl FnMut(LoopStats),
 ) -> Result<LoopStats, LoopError> {
-    let iox_cfg = iox_config(config.iox_prefix.as_deref())?;
-    // Signals belong to the service (tokio), not to iceoryx2.
-    let node = NodeBuilder::new()
-        .config(&iox_cfg)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(iox("node"))?;
-    let names = ShmServices::for_robot(&config.robot);
-    let name = |s: &str| ServiceName::new(s).map_err(iox("service name"));
-    let state_service = node
-        .service_builder(&name(&names.state)?)
-        .publish_subscribe::<RobotState>()
-        .open_or_create()
-        .map_err(iox("state service"))?;
-    let event_service = node
-        .service_builder(&name(&names.state_ready)?)
-        .event()
-        .open_or_create()
-        .map_err(iox("event service"))?;
-    let subscriber = state_service
-        .subscriber_builder()
-        .create()
-        .map_err(iox("state subscriber"))?;
-    // A killed earlier reproducer may still hold the blackboard's single writer port.
-    remove_dead_nodes(&iox_cfg);
-    // The board of the effector this skill drives: another arm has a reproducer of its own.
-    let board =
-        command_board(&node, &config.robot, config.core.effector).map_err(LoopError::Iceoryx)?;
-    let writer = open_command_writer(&board, Duration::from_secs(2)).map_err(LoopError::Iceoryx)?;
-    let entry = acquire_command_entry(&board, &writer).map_err(LoopError::Iceoryx)?;
-    let listener = event_service
-        .listener_builder()
-        .create()
-        .map_err(iox("state listener"))?;
-
-    // 1 ns .. 10 s, 3 significant digits: preallocated, recording never allocates.
-    let mut latency =
-        Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3).expect("valid bounds");
-    let mut compute = latency.clone();
-    let (mut late, mut ticks) = (0u64, 0u64);
-    let effector = config.core.effector;
+    let ports = Ports::open(&config)?;
+    let mut figures = Figures::new();
+    let (effector, period_ns) = (config.core.effector, config.core.period_ns);
     let mut core = Core::new(config.core);
     let mut command = Command::default();
     let mut last_seq = u64::MAX;
     on_start();
     while !shared.inputs.shutting_down() {
         if !config.spin {
-            // Sleeps until the joint side notifies (or 20 ms pass, to see `stop`).
-            let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+            // Sleeps until the joint side notifies (or 20 ms pass, to see the shutdown).
+            let _ = ports.listener.timed_wait(|_| {}, Duration::from_millis(20));
         }
-        let mut newest: Option<RobotState> = None;
-        while let Ok(Some(sample)) = subscriber.receive() {
-            newest = Some(*sample);
-        }
-        let Some(state) = newest else {
+        let Some(state) = ports.newest() else {
             if config.spin {
                 std::hint::spin_loop();
             }
@@ -150,17 +229,11 @@ pub fn run(
         answer(&mut core, &shared, &state, t0, &mut command);
         let t1 = monotonic_ns();
         command.sent_ns = t1;
-        entry.update_with_copy(command);
-        let lat = t1.saturating_sub(state.timestamp_ns);
-        latency.saturating_record(lat.max(1));
-        compute.saturating_record((t1 - t0).max(1));
-        ticks += 1;
-        if lat > config.core.period_ns {
-            late += 1;
-        }
-        if ticks % 1000 == 0 {
-            publish_stats(summarize(effector, ticks, late, &latency, &compute));
+        ports.entry.update_with_copy(command);
+        figures.record(state.timestamp_ns, t0, t1, period_ns);
+        if figures.ticks % 1000 == 0 {
+            publish_stats(figures.summary(effector));
         }
     }
-    Ok(summarize(effector, ticks, late, &latency, &compute))
+    Ok(figures.summary(effector))
 }
