@@ -303,8 +303,9 @@ def module_of(rel: str, crates: list[str]) -> tuple[str, str] | None:
     name, or None."""
     parts = rel.split("/")
     if rel.startswith("clients/python/skillspring/") and rel.endswith(".py"):
-        name = parts[3].removesuffix(".py")
-        return None if name == "__init__" else ("clients/python/", name)
+        # At any depth, as Rust's: a subpackage by its folder, its modules by their own names.
+        inner = parts[3:-1] if parts[-1] == "__init__.py" else [*parts[3:-1], parts[-1].removesuffix(".py")]
+        return ("clients/python/", inner[-1]) if inner and inner[-1] != "__main__" else None
     if not rel.endswith(".rs"):
         return None
     if rel.startswith("tests/") and len(parts) == 2:

@@ -81,6 +81,10 @@ def test_architecture_names_every_crate_and_module(tmp_path):
     write(tmp_path, "clients/python/skillspring/__init__.py", "")
     write(tmp_path, "clients/python/skillspring/client.py", "")
     write(tmp_path, "clients/python/skillspring/lost.py", "")
+    write(tmp_path, "clients/python/skillspring/pkg/__init__.py", "")
+    write(tmp_path, "clients/python/skillspring/pkg/__main__.py", "")
+    write(tmp_path, "clients/python/skillspring/pkg/part.py", "")
+    write(tmp_path, "clients/python/skillspring/pkg/hidden.py", "")
     write(tmp_path, "tests/it.rs", "")
     write(tmp_path, "tests/support/helper.rs", "")
     rows = [
@@ -89,13 +93,14 @@ def test_architecture_names_every_crate_and_module(tmp_path):
         "| `crate-a` | `a/` | `named`, `deep` (`deep/inner`), the binary `tool` |",
         # crate-b's name is missing, and `named` in its row is another crate's module.
         "| the b crate | `b/` | `named` |",
-        "| Python | `clients/python/` | `client` |",
+        "| Python | `clients/python/` | `client`, `pkg` (`part`) |",
         "| tests | `tests/` | `it`; `tests/support` (`helper`) |",
     ]
     write(tmp_path, "ARCHITECTURE.md", "\n".join(rows) + "\n")
     found, _ = house.offenders(tmp_path)
     assert sorted(o for o in found if o.kind == "arch") == [
         house.Offender("arch", 1, "b/other"),
+        house.Offender("arch", 1, "clients/python/hidden"),
         house.Offender("arch", 1, "clients/python/lost"),
         house.Offender("arch", 1, "crate-b"),
     ]
