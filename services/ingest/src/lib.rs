@@ -12,4 +12,4 @@ pub mod replay;
 pub mod ros2;
 pub mod sources;
 
-pub use record::{RecordConfig, RecordError, Recorder, Recording};
+pub use record::{RecordConfig, RecordError, Recorder, Recording, Roles, Sampling};

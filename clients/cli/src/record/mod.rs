@@ -12,7 +12,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use skillspring_ingest::record::{RecordConfig, RecordedDemo, Recorder, TrackStatus, MAX_SECONDS};
+use skillspring_ingest::record::{
+    RecordConfig, RecordedDemo, Recorder, Roles, Sampling, TrackStatus, MAX_SECONDS,
+};
 use skillspring_ingest::sources::PoseSource;
 use skillspring_proto::files::{Demo, DemosFile};
 use skillspring_proto::keys::check_name;
@@ -144,12 +146,16 @@ impl RecordArgs {
             frames.push((name.to_string(), source));
         }
         let recorder = Recorder::new(RecordConfig {
-            hand: self.hand.clone(),
-            frames,
-            input: self.input.clone(),
-            rate: self.rate,
-            max_gap_ms: self.max_gap_ms,
-            smooth: self.smooth,
+            roles: Roles {
+                hand: self.hand.clone(),
+                frames,
+                input: self.input.clone(),
+            },
+            sampling: Sampling {
+                rate: self.rate,
+                max_gap_ms: self.max_gap_ms,
+                smooth: self.smooth,
+            },
             keys,
             ros_domain: self.ros_domain,
             mcap: self.mcap.clone(),

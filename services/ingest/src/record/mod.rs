@@ -30,12 +30,30 @@ pub const MAX_SAMPLES: usize = 600_000;
 /// What to record.
 #[derive(Debug, Clone)]
 pub struct RecordConfig {
+    pub roles: Roles,
+    pub sampling: Sampling,
+    /// The keys of named streams and robots.
+    pub keys: Keys,
+    /// The ROS 2 domain of `ros2:` sources.
+    pub ros_domain: u32,
+    /// Log every received sample as it arrived to this MCAP file.
+    pub mcap: Option<PathBuf>,
+}
+
+/// The demo's roles and where each one's poses come from.
+#[derive(Debug, Clone)]
+pub struct Roles {
     /// Where the demonstrated hand is.
     pub hand: PoseSource,
     /// The candidate frames, named, in the demo's frame order.
     pub frames: Vec<(String, PoseSource)>,
     /// For task-variable skills: the source whose position is the input.
     pub input: Option<PoseSource>,
+}
+
+/// How the sources are put on one clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampling {
     /// The demo's sampling rate (Hz, 1..=1000): every source is interpolated onto this clock.
     pub rate: f64,
     /// Longest time between two samples of a source that is interpolated over (ms, above 0).
@@ -43,12 +61,30 @@ pub struct RecordConfig {
     /// Smooth the hand's positions and derive its velocities and accelerations by a local
     /// polynomial fit over this many seconds.
     pub smooth: Option<f64>,
-    /// The keys of named streams and robots.
-    pub keys: Keys,
-    /// The ROS 2 domain of `ros2:` sources.
-    pub ros_domain: u32,
-    /// Log every received sample as it arrived to this MCAP file.
-    pub mcap: Option<PathBuf>,
+}
+
+impl Sampling {
+    /// The rate, the gap and the window in range.
+    fn check(&self) -> Result<(), RecordError> {
+        let bad = |m: String| Err(RecordError::Config(m));
+        if !(self.rate.is_finite() && (1.0..=1000.0).contains(&self.rate)) {
+            return bad(format!("the rate must be 1..=1000 Hz, got {}", self.rate));
+        }
+        if !(self.max_gap_ms.is_finite() && self.max_gap_ms > 0.0) {
+            return bad(format!(
+                "the longest gap must be positive, got {} ms",
+                self.max_gap_ms
+            ));
+        }
+        if let Some(s) = self.smooth.filter(|s| !(s.is_finite() && *s > 0.0)) {
+            return bad(format!("the smoothing window must be positive, got {s} s"));
+        }
+        Ok(())
+    }
+
+    fn max_gap_ns(&self) -> u64 {
+        (self.max_gap_ms * 1e6) as u64
+    }
 }
 
 /// Failures of a recording.
@@ -76,40 +112,28 @@ pub enum RecordError {
 pub struct Recorder {
     tracks: Vec<Arc<Track>>,
     frame_names: Vec<String>,
-    rate: f64,
-    max_gap_ns: u64,
-    smooth: Option<f64>,
+    sampling: Sampling,
     mcap: Option<PathBuf>,
 }
 
 impl Recorder {
     /// Checks the configuration and makes one track per source.
     pub fn new(config: RecordConfig) -> Result<Recorder, RecordError> {
-        let bad = |m: String| Err(RecordError::Config(m));
-        if !(config.rate.is_finite() && (1.0..=1000.0).contains(&config.rate)) {
-            return bad(format!("the rate must be 1..=1000 Hz, got {}", config.rate));
-        }
-        if !(config.max_gap_ms.is_finite() && config.max_gap_ms > 0.0) {
-            return bad(format!(
-                "the longest gap must be positive, got {} ms",
-                config.max_gap_ms
-            ));
-        }
-        if let Some(s) = config.smooth.filter(|s| !(s.is_finite() && *s > 0.0)) {
-            return bad(format!("the smoothing window must be positive, got {s} s"));
-        }
-        let max_gap_ns = (config.max_gap_ms * 1e6) as u64;
-        let mut roles = vec![("hand".to_string(), config.hand)];
+        config.sampling.check()?;
+        let max_gap_ns = config.sampling.max_gap_ns();
+        let mut roles = vec![("hand".to_string(), config.roles.hand)];
         let mut frame_names: Vec<String> = Vec::new();
-        for (name, source) in config.frames {
+        for (name, source) in config.roles.frames {
             check_name("frame", &name).map_err(|e| RecordError::Config(e.to_string()))?;
             if frame_names.contains(&name) {
-                return bad(format!("the frame {name} is given twice"));
+                return Err(RecordError::Config(format!(
+                    "the frame {name} is given twice"
+                )));
             }
             roles.push((format!("frame {name}"), source));
             frame_names.push(name);
         }
-        roles.extend(config.input.map(|input| ("input".to_string(), input)));
+        roles.extend(config.roles.input.map(|input| ("input".to_string(), input)));
         let tracks = roles
             .into_iter()
             .map(|(label, source)| {
@@ -120,9 +144,7 @@ impl Recorder {
         Ok(Recorder {
             tracks,
             frame_names,
-            rate: config.rate,
-            max_gap_ns,
-            smooth: config.smooth,
+            sampling: config.sampling,
             mcap: config.mcap,
         })
     }
@@ -187,9 +209,7 @@ impl Recorder {
             Recording {
                 tracks: self.tracks.clone(),
                 frames: self.frame_names.len(),
-                rate: self.rate,
-                max_gap_ns: self.max_gap_ns,
-                smooth: self.smooth,
+                sampling: self.sampling,
             },
         ))
     }
@@ -213,9 +233,7 @@ impl Recorder {
 pub struct Recording {
     tracks: Vec<Arc<Track>>,
     frames: usize,
-    rate: f64,
-    max_gap_ns: u64,
-    smooth: Option<f64>,
+    sampling: Sampling,
 }
 
 /// A recording on one clock.
@@ -240,14 +258,15 @@ impl Recording {
             .map(|t| (t.series(), t.key.clone().unwrap_or_default()))
             .collect();
         let refs: Vec<(&Series, &str)> = series.iter().map(|(s, k)| (s, k.as_str())).collect();
-        let clock = resample::clock(&refs, self.rate, self.max_gap_ns)?;
+        let Sampling { rate, smooth, .. } = self.sampling;
+        let clock = resample::clock(&refs, rate, self.sampling.max_gap_ns())?;
         let mut poses = series.iter().map(|(s, _)| resample::resample(s, &clock));
         let hand = poses.next().expect("the hand is the first track");
         let frames: Vec<_> = poses.by_ref().take(self.frames).collect();
         let input = poses.next();
         let mut demo = resample::demo(&hand, &frames, input.as_deref());
-        if let Some(window_s) = self.smooth {
-            smooth_demo(&mut demo, 1.0 / self.rate, window_s)?;
+        if let Some(window_s) = smooth {
+            smooth_demo(&mut demo, 1.0 / rate, window_s)?;
         }
         Ok(RecordedDemo {
             demo,
@@ -282,18 +301,23 @@ mod tests {
     use skillspring_proto::files::{FrameMatrix, FrameOffset};
 
     const MS: u64 = 1_000_000;
+    const SAMPLING: Sampling = Sampling {
+        rate: 100.0,
+        max_gap_ms: 100.0,
+        smooth: None,
+    };
 
     fn config(frames: &[(&str, &str)]) -> RecordConfig {
         RecordConfig {
-            hand: "stream:hand".parse().unwrap(),
-            frames: frames
-                .iter()
-                .map(|(n, s)| (n.to_string(), s.parse().unwrap()))
-                .collect(),
-            input: None,
-            rate: 100.0,
-            max_gap_ms: 100.0,
-            smooth: None,
+            roles: Roles {
+                hand: "stream:hand".parse().unwrap(),
+                frames: frames
+                    .iter()
+                    .map(|(n, s)| (n.to_string(), s.parse().unwrap()))
+                    .collect(),
+                input: None,
+            },
+            sampling: SAMPLING,
             keys: Keys::new("lab").unwrap(),
             ros_domain: 0,
             mcap: None,
@@ -303,19 +327,25 @@ mod tests {
     #[test]
     fn a_recorder_refuses_what_it_cannot_record() {
         let refused = |c: RecordConfig| Recorder::new(c).err().map(|e| e.to_string());
-        assert!(refused(RecordConfig {
+        let sampled = |sampling: Sampling| {
+            refused(RecordConfig {
+                sampling,
+                ..config(&[])
+            })
+        };
+        assert!(sampled(Sampling {
             rate: 0.5,
-            ..config(&[])
+            ..SAMPLING
         })
         .is_some_and(|e| e.contains("rate")));
-        assert!(refused(RecordConfig {
+        assert!(sampled(Sampling {
             max_gap_ms: f64::NAN,
-            ..config(&[])
+            ..SAMPLING
         })
         .is_some_and(|e| e.contains("gap")));
-        assert!(refused(RecordConfig {
+        assert!(sampled(Sampling {
             smooth: Some(0.0),
-            ..config(&[])
+            ..SAMPLING
         })
         .is_some_and(|e| e.contains("smoothing")));
         assert!(refused(config(&[("box", "stream:a"), ("box", "stream:b")]))
@@ -351,9 +381,7 @@ mod tests {
         let recording = Recording {
             tracks: r.tracks.clone(),
             frames: 1,
-            rate: r.rate,
-            max_gap_ns: r.max_gap_ns,
-            smooth: None,
+            sampling: r.sampling,
         };
         let RecordedDemo { demo, ticks } = recording.demo().unwrap();
         assert_eq!(ticks, demo.x.len());
@@ -375,7 +403,10 @@ mod tests {
         assert_eq!(summaries[1].key, None);
         // Smoothed: derivatives of the same fit, 1 m/s inside.
         let smoothed = Recording {
-            smooth: Some(0.1),
+            sampling: Sampling {
+                smooth: Some(0.1),
+                ..SAMPLING
+            },
             ..recording
         };
         let demo = smoothed.demo().unwrap().demo;
