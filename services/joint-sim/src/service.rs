@@ -8,16 +8,17 @@
 //!
 //! Threads: the loop; a monitor that logs what the loop only counts (hold transitions,
 //! errors, a plant's fault), sweeps dead iceoryx2 nodes and repairs the command board; the
-//! tokio runtime for zenoh and signals, which runs the push queryable and the pose publisher
-//! (a task sampling the loop's pose snapshot).
-
-use std::path::Path;
+//! tokio runtime for zenoh and signals, which runs the push queryable (a reply task per
+//! query) and the pose publisher (a task sampling the loop's pose snapshot). [`run`] joins
+//! every one of them on every path, the failed ones included.
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 
 use iceoryx2::identifiers::UniqueNodeId;
-use skillspring_proto::link::LinkError;
+use skillspring_proto::link::{panic_message, LinkError};
+use skillspring_service::Shutdown;
 
 use crate::config::Settings;
 use crate::guard::DropCounters;
@@ -25,57 +26,65 @@ use crate::plant::Plant;
 use crate::pose::PoseSnapshot;
 use crate::pose_publisher::{self, PoseCounts};
 use crate::push::PushQueue;
+use crate::push_query::Replies;
 use crate::stats::{LoopStatus, Statistics};
 use crate::{clock, control, monitor, ports, push_query};
 
-/// Runs the process: `settings` (refused: exit code 2), then `make_plant` from them, before
-/// any thread starts (its error, a scene that does not load, an unreachable start: exit code
-/// 2 too), then the loop until a signal or `--seconds`; prints the statistics. `name` names
-/// the process in its logs.
-pub fn main<P, E>(
-    name: &'static str,
-    settings: Result<Settings, crate::config::ConfigError>,
-    make_plant: impl FnOnce(&Settings) -> Result<P, E>,
-) -> ExitCode
-where
-    P: Plant + Send + 'static,
-    E: std::fmt::Display,
-{
-    skillspring_service::init_logging();
-    crate::guard::quiet_caught_panics();
-    // iceoryx2 logs on its own console logger; keep it to warnings unless IOX2_LOG_LEVEL says.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
-    let ready = settings.map_err(|e| e.to_string()).and_then(|s| {
-        let plant = make_plant(&s).map_err(|e| e.to_string())?;
-        Ok((s, plant))
-    });
-    let stats_path = ready.as_ref().ok().and_then(|(s, _)| s.stats.clone());
-    let stats = match skillspring_service::serve(ready, 2, |(s, plant)| run(name, s, plant)) {
-        Ok(stats) => stats,
-        Err(code) => return code,
-    };
-    let json = serde_json::to_string(&stats).expect("statistics serialise to JSON");
-    println!("{json}");
-    if let Some(path) = stats_path {
-        if let Err(e) = write_atomically(&path, &json) {
-            eprintln!(
-                "error: cannot write the statistics to {}: {e}",
-                path.display()
-            );
-            return ExitCode::from(1);
-        }
-    }
-    ExitCode::SUCCESS
-}
-
+/// Why the process stopped with an error (exit code 1; refused settings and a plant that
+/// cannot be made are refused before [`run`], exit code 2).
 #[derive(Debug, thiserror::Error)]
-enum RunError {
+pub enum RunError {
+    /// The iceoryx2 configuration or the robot's ports could not be opened.
     #[error("{0}")]
     Ports(#[from] ports::PortError),
+    /// The zenoh session could not be opened, declared on or closed.
     #[error("{0}")]
     Link(#[from] LinkError),
-    #[error("the control loop thread: {0}")]
-    Thread(String),
+    /// The system refused a thread.
+    #[error("cannot start the {thread} thread: {source}")]
+    Spawn {
+        thread: &'static str,
+        source: std::io::Error,
+    },
+    /// A thread or task panicked (the others were still stopped and joined).
+    #[error("internal error: the {task} panicked: {message}")]
+    Panicked { task: &'static str, message: String },
+}
+
+/// What a run that stopped cleanly measured, and where `--stats` wants it.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub statistics: Statistics,
+    pub stats_file: Option<PathBuf>,
+}
+
+impl Report {
+    /// The statistics as one JSON line on stdout (what the tests and scripts read), then in
+    /// `--stats` (through a temporary file: a reader sees all or nothing). Exit code 1 if that
+    /// file cannot be written.
+    pub fn print(&self) -> ExitCode {
+        let json = serde_json::to_string(&self.statistics).expect("statistics serialise to JSON");
+        println!("{json}");
+        if let Some(path) = &self.stats_file {
+            if let Err(e) = write_atomically(path, &json) {
+                eprintln!(
+                    "error: cannot write the statistics to {}: {e}",
+                    path.display()
+                );
+                return ExitCode::from(1);
+            }
+        }
+        ExitCode::SUCCESS
+    }
+}
+
+/// The process's logging: ours (`RUST_LOG`, stderr); iceoryx2's own console logger at
+/// warnings unless `IOX2_LOG_LEVEL` says; no panic message for a panic a guard caught (it
+/// is counted and answered).
+pub fn init_logging() {
+    skillspring_service::init_logging();
+    crate::guard::quiet_caught_panics();
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
 }
 
 /// What the loop shares with the other threads.
@@ -94,82 +103,152 @@ pub struct Shared {
     pub poses: PoseSnapshot,
 }
 
-async fn run<P: Plant + Send + 'static>(
+/// Runs `plant` under `settings` until `shutdown` fires, `--seconds` pass or the loop ends by
+/// itself (its ports failed); then stops and joins everything it started: the loop and monitor
+/// threads, the pose publisher, the push replies, the session. `name` names the process in
+/// its logs. The first error wins; the later ones are logged.
+pub async fn run<P: Plant + Send + 'static>(
     name: &'static str,
     settings: Settings,
     plant: P,
-) -> Result<Statistics, RunError> {
-    // Taken first, so that a signal during start-up also ends with the statistics.
-    let mut shutdown = skillspring_service::Shutdown::new();
+    mut shutdown: Shutdown,
+) -> Result<Report, RunError> {
     let iox_config = start_up(&settings)?;
-
     let shared = Arc::new(Shared::default());
     let (done_tx, mut done_rx) = tokio::sync::oneshot::channel();
     let loop_thread = {
         let (shared, settings, iox_config) =
             (Arc::clone(&shared), settings.clone(), iox_config.clone());
-        std::thread::Builder::new()
-            .name("joint-loop".into())
-            .spawn(move || {
-                let result = run_loop_thread(name, &settings, &iox_config, &shared, plant);
-                let _ = done_tx.send(result);
-            })
-            .map_err(|e| RunError::Thread(e.to_string()))?
+        spawn("joint-loop", move || {
+            let result = run_loop_thread(name, &settings, &iox_config, &shared, plant);
+            let _ = done_tx.send(());
+            result
+        })?
     };
-
+    let mut first = FirstError::default();
     let remote = match &settings.endpoints {
-        Some(endpoints) => match open_remote(&settings, endpoints, &shared).await {
-            Ok(remote) => Some(remote),
-            Err(e) => {
-                shared.stop.store(true, Ordering::Relaxed);
-                let _ = tokio::task::spawn_blocking(move || loop_thread.join()).await;
-                return Err(e);
-            }
-        },
+        Some(endpoints) => first.keep(open_remote(&settings, endpoints, &shared).await),
         None => None,
     };
-    let monitor = {
-        let (shared, iox_config, watchdog, robot, effectors) = (
-            Arc::clone(&shared),
-            iox_config.clone(),
-            settings.watchdog,
-            settings.robot.clone(),
-            settings.effectors,
-        );
-        std::thread::Builder::new()
-            .name("joint-monitor".into())
-            .spawn(move || monitor::run(&shared, &iox_config, &robot, effectors, watchdog))
-            .map_err(|e| RunError::Thread(e.to_string()))?
+    let monitor = match first.is_clean() {
+        true => first.keep(spawn_monitor(&settings, &iox_config, &shared)),
+        false => None,
     };
-
-    let run_for = async {
-        match settings.seconds {
-            Some(d) => tokio::time::sleep(d).await,
-            None => std::future::pending().await,
+    if first.is_clean() {
+        let run_for = async {
+            match settings.seconds {
+                Some(d) => tokio::time::sleep(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = shutdown.signalled() => tracing::info!("shutting down"),
+            _ = run_for => {}
+            _ = &mut done_rx => {}
         }
-    };
-    let early = tokio::select! {
-        _ = shutdown.signalled() => { tracing::info!("shutting down"); None }
-        _ = run_for => None,
-        result = &mut done_rx => Some(result),
-    };
+    }
     shared.stop.store(true, Ordering::Relaxed);
-    let result = match early {
-        Some(result) => result,
-        None => done_rx.await,
-    };
-    let _ = tokio::task::spawn_blocking(move || {
-        let _ = loop_thread.join();
-        let _ = monitor.join();
-    })
-    .await;
+    let looped = join("control loop thread", loop_thread)
+        .await
+        .and_then(|r| r);
+    if let Some(monitor) = monitor {
+        first.keep(join("monitor thread", monitor).await);
+    }
     let poses = match remote {
-        Some(remote) => remote.close().await?,
+        Some(remote) => first.keep(remote.close().await).unwrap_or_default(),
         None => PoseCounts::default(),
     };
-    let stats = result.map_err(|_| RunError::Thread("ended without a result".into()))??;
-    log_stopped(&stats, &shared.drops, &poses);
-    Ok(stats)
+    let statistics = match first.0 {
+        Some(e) => {
+            if let Err(later) = looped {
+                tracing::error!("{later}");
+            }
+            return Err(e);
+        }
+        None => looped?,
+    };
+    log_stopped(&statistics, &shared.drops, &poses);
+    Ok(Report {
+        statistics,
+        stats_file: settings.stats,
+    })
+}
+
+/// The first error of a run; a later one is logged (everything is still stopped and joined).
+#[derive(Default)]
+struct FirstError(Option<RunError>);
+
+impl FirstError {
+    fn keep<T>(&mut self, result: Result<T, RunError>) -> Option<T> {
+        match result {
+            Ok(v) => Some(v),
+            Err(e) if self.0.is_some() => {
+                tracing::error!("{e}");
+                None
+            }
+            Err(e) => {
+                self.0 = Some(e);
+                None
+            }
+        }
+    }
+
+    fn is_clean(&self) -> bool {
+        self.0.is_none()
+    }
+
+    /// `value`, unless an error was kept.
+    fn into_result<T>(self, value: T) -> Result<T, RunError> {
+        match self.0 {
+            Some(e) => Err(e),
+            None => Ok(value),
+        }
+    }
+}
+
+/// A thread of the process, named for `top` and the logs.
+fn spawn<T: Send + 'static>(
+    name: &'static str,
+    body: impl FnOnce() -> T + Send + 'static,
+) -> Result<std::thread::JoinHandle<T>, RunError> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(body)
+        .map_err(|source| RunError::Spawn {
+            thread: name,
+            source,
+        })
+}
+
+/// Waits for a thread off the runtime's workers; its panic is [`RunError::Panicked`].
+async fn join<T: Send + 'static>(
+    task: &'static str,
+    thread: std::thread::JoinHandle<T>,
+) -> Result<T, RunError> {
+    let panicked = |message| RunError::Panicked { task, message };
+    match tokio::task::spawn_blocking(move || thread.join()).await {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(p)) => Err(panicked(panic_message(p.as_ref()))),
+        Err(e) => Err(panicked(join_error_message(e))),
+    }
+}
+
+/// The monitor thread: logs what the loop counts, sweeps dead nodes, repairs the board.
+fn spawn_monitor(
+    settings: &Settings,
+    iox_config: &iceoryx2::config::Config,
+    shared: &Arc<Shared>,
+) -> Result<std::thread::JoinHandle<()>, RunError> {
+    let (shared, iox_config, watchdog, robot, effectors) = (
+        Arc::clone(shared),
+        iox_config.clone(),
+        settings.watchdog,
+        settings.robot.clone(),
+        settings.effectors,
+    );
+    spawn("joint-monitor", move || {
+        monitor::run(&shared, &iox_config, &robot, effectors, watchdog)
+    })
 }
 
 /// The iceoryx2 configuration, after removing what dead nodes left, and the start-up notes.
@@ -267,11 +346,14 @@ fn run_loop_thread<P: Plant>(
     Ok(control::run(settings, &mut plant, &mut ports, inputs))
 }
 
-/// What the zenoh side declared, undeclared at exit (the pose publisher first).
+/// What the zenoh side declared, undeclared at exit (the pose publisher first, the session
+/// last). Each part is `None` until declared, so that a failed start closes what it opened.
 struct Remote {
     session: zenoh::Session,
-    queryable: zenoh::query::Queryable<()>,
-    token: zenoh::liveliness::LivelinessToken,
+    queryable: Option<zenoh::query::Queryable<()>>,
+    /// The push queries' reply tasks.
+    replies: Arc<Replies>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
     /// The pose publisher's stop and task (`--pose-rate` > 0).
     poses: Option<(
         tokio::sync::oneshot::Sender<()>,
@@ -279,53 +361,65 @@ struct Remote {
     )>,
 }
 
-impl Remote {
-    /// Stops the pose publisher (its counts returned) and closes the session.
-    async fn close(self) -> Result<PoseCounts, RunError> {
-        let mut poses = PoseCounts::default();
-        if let Some((stop, task)) = self.poses {
-            let _ = stop.send(());
-            poses = task.await.unwrap_or_default();
-        }
-        let _ = self.queryable.undeclare().await;
-        let _ = self.token.undeclare().await;
-        self.session.close().await.map_err(LinkError::from)?;
-        Ok(poses)
-    }
-}
-
 async fn open_remote(
     settings: &Settings,
     endpoints: &skillspring_proto::link::Endpoints,
     shared: &Arc<Shared>,
 ) -> Result<Remote, RunError> {
-    let session = endpoints.open().await?;
-    let key = settings.keys.joint_push(&settings.robot);
-    let handle = tokio::runtime::Handle::current();
-    let (pushes, effectors, drops) = (
-        Arc::clone(&shared.pushes),
-        settings.effectors,
-        Arc::clone(&shared.drops),
+    let mut remote = Remote {
+        session: endpoints.open().await?,
+        queryable: None,
+        replies: Arc::new(Replies::default()),
+        token: None,
+        poses: None,
+    };
+    if let Err(e) = remote.declare(settings, shared).await {
+        if let Err(later) = remote.close().await {
+            tracing::error!("{later}");
+        }
+        return Err(e);
+    }
+    let pose_keys: Vec<String> = (0..settings.effectors)
+        .map(|n| settings.keys.effector_pose(&settings.robot, n))
+        .collect();
+    tracing::info!(
+        push = %settings.keys.joint_push(&settings.robot),
+        poses = ?pose_keys,
+        pose_rate_hz = settings.pose_rate_hz,
+        listen = ?endpoints.listen,
+        connect = ?endpoints.connect,
+        zid = %remote.session.zid(),
+        "zenoh ready"
     );
-    // The callback checks the query (bounded work, a panic becomes an error reply) and leaves
-    // the reply to a task: zenoh's receive thread never waits on the network.
-    let queryable = session
-        .declare_queryable(&key)
-        .callback(move |query| {
-            let outcome = push_query::take_push_query(&query, &pushes, effectors, &drops);
-            handle.spawn(push_query::reply(query, outcome));
-        })
-        .await
-        .map_err(LinkError::from)?;
-    let token = session
-        .liveliness()
-        .declare_token(settings.keys.alive("joint-sim", &settings.robot))
-        .await
-        .map_err(LinkError::from)?;
-    let poses = match settings.pose_period {
-        Some(period) => {
+    Ok(remote)
+}
+
+impl Remote {
+    /// The push queryable, the pose publisher, and last the liveliness token: a peer that sees
+    /// it finds everything else served.
+    async fn declare(&mut self, settings: &Settings, shared: &Arc<Shared>) -> Result<(), RunError> {
+        let handle = tokio::runtime::Handle::current();
+        let (pushes, effectors, drops, replies) = (
+            Arc::clone(&shared.pushes),
+            settings.effectors,
+            Arc::clone(&shared.drops),
+            Arc::clone(&self.replies),
+        );
+        // The callback checks the query (bounded work, a panic becomes an error reply) and
+        // leaves the reply to a task: zenoh's receive thread never waits on the network.
+        let queryable = self
+            .session
+            .declare_queryable(settings.keys.joint_push(&settings.robot))
+            .callback(move |query| {
+                let outcome = push_query::take_push_query(&query, &pushes, effectors, &drops);
+                replies.send(&handle, query, outcome);
+            })
+            .await
+            .map_err(LinkError::from)?;
+        self.queryable = Some(queryable);
+        if let Some(period) = settings.pose_period {
             let publishers = pose_publisher::declare(
-                &session,
+                &self.session,
                 &settings.keys,
                 &settings.robot,
                 settings.effectors,
@@ -336,28 +430,61 @@ async fn open_remote(
             let task = tokio::spawn(async move {
                 pose_publisher::run(publishers, &shared.poses, period, stopped).await
             });
-            Some((stop, task))
+            self.poses = Some((stop, task));
         }
-        None => None,
-    };
-    let pose_keys: Vec<String> = (0..settings.effectors)
-        .map(|n| settings.keys.effector_pose(&settings.robot, n))
-        .collect();
-    tracing::info!(
-        push = %key,
-        poses = ?pose_keys,
-        pose_rate_hz = settings.pose_rate_hz,
-        listen = ?endpoints.listen,
-        connect = ?endpoints.connect,
-        zid = %session.zid(),
-        "zenoh ready"
-    );
-    Ok(Remote {
-        session,
-        queryable,
-        token,
-        poses,
-    })
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(settings.keys.alive("joint-sim", &settings.robot))
+            .await
+            .map_err(LinkError::from)?;
+        self.token = Some(token);
+        Ok(())
+    }
+
+    /// Stops the pose publisher (its counts returned), undeclares the queryable and waits for
+    /// its replies, undeclares the token and closes the session.
+    async fn close(self) -> Result<PoseCounts, RunError> {
+        let mut first = FirstError::default();
+        let mut poses = PoseCounts::default();
+        if let Some((stop, task)) = self.poses {
+            let _ = stop.send(());
+            let counted = task.await.map_err(|e| RunError::Panicked {
+                task: "pose publisher",
+                message: join_error_message(e),
+            });
+            poses = first.keep(counted).unwrap_or_default();
+        }
+        if let Some(queryable) = self.queryable {
+            let _ = queryable.undeclare().await;
+        }
+        let panicked = self.replies.join().await;
+        if panicked > 0 {
+            first.keep::<()>(Err(RunError::Panicked {
+                task: "push replies",
+                message: format!("{panicked} reply tasks"),
+            }));
+        }
+        if let Some(token) = self.token {
+            let _ = token.undeclare().await;
+        }
+        first.keep(
+            self.session
+                .close()
+                .await
+                .map_err(|e| LinkError::from(e).into()),
+        );
+        first.into_result(poses)
+    }
+}
+
+/// A task's end that was not its return: its panic's message, or why it was cancelled.
+fn join_error_message(e: tokio::task::JoinError) -> String {
+    if e.is_panic() {
+        panic_message(e.into_panic().as_ref())
+    } else {
+        e.to_string()
+    }
 }
 
 /// Writes `text` to `path` through a temporary file and a rename, so a reader sees all or

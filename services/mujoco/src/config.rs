@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::{Args as ClapArgs, CommandFactory, FromArgMatches, Parser};
 use skillspring_joint_sim::config::{Args, ConfigError, Settings};
 
-use crate::plant::ArmsConfig;
+use crate::plant::{ArmsConfig, ArmsError};
 use crate::scene::{find_assets, SceneConfig, SceneError};
 
 #[derive(Parser, Debug)]
@@ -129,11 +129,14 @@ where
     MujocoArgs::from_arg_matches(&matches)
 }
 
+/// Why the arms cannot run: refused before any thread starts (exit code 2).
 #[derive(Debug, thiserror::Error)]
-pub enum ArmsConfigError {
-    #[error("{0}")]
+pub enum StartError {
+    /// Joint-sim's flags.
+    #[error(transparent)]
     Settings(#[from] ConfigError),
-    #[error("{0}")]
+    /// The Panda model cannot be found.
+    #[error(transparent)]
     Scene(#[from] SceneError),
     #[error("--payload must be a finite number of kg from 0 to 3, got {0}")]
     Payload(f64),
@@ -141,6 +144,15 @@ pub enum ArmsConfigError {
     PayloadEffector(usize),
     #[error("--apparent-mass must be a finite number of kg from 0.1 to 100, got {0}")]
     ApparentMass(f64),
+    /// The scene did not build, the period is not its timestep, or a start is unreachable.
+    #[error(transparent)]
+    Plant(#[from] ArmsError),
+    /// `--record`'s file (or the scene beside it) cannot be written.
+    #[error("--record {}: {source}", path.display())]
+    Record {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// Joint-sim's settings and the arms', checked. Finding the assets runs Python: done here,
@@ -165,16 +177,12 @@ pub struct Given {
 }
 
 /// The plant's configuration from the settings.
-pub fn arms_config(
-    s: &Settings,
-    arms: &ArmArgs,
-    given: Given,
-) -> Result<ArmsConfig, ArmsConfigError> {
+pub fn arms_config(s: &Settings, arms: &ArmArgs, given: Given) -> Result<ArmsConfig, StartError> {
     if !(0.0..=3.0).contains(&arms.payload) {
-        return Err(ArmsConfigError::Payload(arms.payload));
+        return Err(StartError::Payload(arms.payload));
     }
     if let Some(m) = arms.apparent_mass.filter(|m| !(0.1..=100.0).contains(m)) {
-        return Err(ArmsConfigError::ApparentMass(m));
+        return Err(StartError::ApparentMass(m));
     }
     let payload = match arms.payload_effector {
         None => [arms.payload; 2],
@@ -183,7 +191,7 @@ pub fn arms_config(
             p[e] = arms.payload;
             p
         }
-        Some(e) => return Err(ArmsConfigError::PayloadEffector(e)),
+        Some(e) => return Err(StartError::PayloadEffector(e)),
     };
     let assets = find_assets(arms.franka_assets.as_deref())?;
     let mut start = DEFAULT_START;

@@ -1,7 +1,9 @@
 //! skillspring-mujoco: two torque-controlled Franka Panda arms in MuJoCo behind joint-sim's
-//! loop and process (`skillspring_joint_sim::service`). `scene` builds the model, `ik` the
-//! start posture, `arm` is the control law of one arm, `plant` the two arms as joint-sim's
-//! `Plant`, `config` the flags, `record` the joint positions written off the loop.
+//! loop and process ([`skillspring_joint_sim::run`]). `config` the flags, [`prepare`] the
+//! checked settings and the plant (before any thread starts), `scene` the model, `ik` the
+//! start posture, `arm` the control law of one arm, `plant` the two arms as joint-sim's
+//! `Plant`, `record` the joint positions written off the loop. The binary only parses flags,
+//! starts logging and runs joint-sim's process on the prepared plant.
 
 pub mod arm;
 pub mod config;
@@ -9,6 +11,27 @@ pub mod ik;
 pub mod plant;
 pub mod record;
 pub mod scene;
+
+use skillspring_joint_sim::Settings;
+
+use crate::config::MujocoArgs;
+pub use crate::config::StartError;
+use crate::plant::MujocoArms;
+
+/// Joint-sim's settings and the arms made from them (the scene built, the start reached, the
+/// recording started): all a run needs, checked once.
+pub fn prepare(args: MujocoArgs) -> Result<(Settings, MujocoArms), StartError> {
+    let (settings, arms, given) = config::settings(args);
+    let settings = settings?;
+    let arms_config = config::arms_config(&settings, &arms, given)?;
+    let mut plant = MujocoArms::new(&arms_config)?;
+    if let Some(path) = arms.record {
+        plant
+            .record_to(&path)
+            .map_err(|source| StartError::Record { path, source })?;
+    }
+    Ok((settings, plant))
+}
 
 use std::ffi::c_char;
 
