@@ -28,7 +28,7 @@ use skillspring_proto::InputSpec;
 use crate::handover::POSE_WORDS;
 
 pub mod shared;
-pub use shared::{Inputs, Shared, Status, TelemetryRecord, Transition};
+pub use shared::{Inputs, Run, Shared, Status, StatusNow, TelemetryRecord, Transition};
 
 /// Frames a reproducer follows at most (slots for zenoh-streamed poses).
 pub const MAX_FRAMES: usize = 8;

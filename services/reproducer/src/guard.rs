@@ -7,31 +7,27 @@
 // `Limit` for config.rs, `quiet_caught_panics` for main.rs.
 pub use skillspring_service::guard::{quiet_caught_panics, Limit};
 
+/// A limit of `bytes` on `what` that no flag changes.
+const fn fixed(what: &'static str, bytes: usize) -> Limit {
+    Limit {
+        what,
+        bytes,
+        flag: None,
+    }
+}
+
 /// A frame pose: D <= 3, so one is under 200 bytes.
-pub const FRAME_LIMIT: Limit = Limit {
-    what: "a frame pose",
-    bytes: 1024,
-    flag: None,
-};
+pub const FRAME_LIMIT: Limit = fixed("a frame pose", 1024);
 /// A sample of a pose source (`stream:`, `ros2:`, `robot:`): a ROS 2 `TFMessage` carries every
 /// transform of a tree, so the ROS 2 bound, not a frame pose's.
-pub const SOURCE_LIMIT: Limit = Limit {
-    what: "a pose source's sample",
-    bytes: skillspring_ingest::ros2::MAX_PAYLOAD,
-    flag: None,
-};
+pub const SOURCE_LIMIT: Limit = fixed(
+    "a pose source's sample",
+    skillspring_ingest::ros2::MAX_PAYLOAD,
+);
 /// A control query (the largest, `SelectSkill`, carries a skill name).
-pub const CONTROL_LIMIT: Limit = Limit {
-    what: "a control query",
-    bytes: 4096,
-    flag: None,
-};
+pub const CONTROL_LIMIT: Limit = fixed("a control query", 4096);
 /// An error reply to one of the reproducer's own queries (only logged).
-pub const ERROR_REPLY_LIMIT: Limit = Limit {
-    what: "an error reply",
-    bytes: 4096,
-    flag: None,
-};
+pub const ERROR_REPLY_LIMIT: Limit = fixed("an error reply", 4096);
 /// Default of `--max-model-bytes`.
 pub const DEFAULT_MAX_MODEL_BYTES: usize = 64 << 20;
 

@@ -7,13 +7,15 @@ use std::sync::{Mutex, MutexGuard};
 use std::time::Duration;
 
 use crate::accept::{autostart_starts, ModelBinding};
-use crate::core::{Shared, MAX_FRAMES};
+use crate::core::{Run, Shared, MAX_FRAMES};
 use crate::guard::{
     DropCounters, DropReason, Limit, CONTROL_LIMIT, ERROR_REPLY_LIMIT, FRAME_LIMIT, SOURCE_LIMIT,
 };
 use crate::handover::POSE_WORDS;
 use crate::prepare::Binding;
-use crate::prepare::{loop_stiffness, pose_words, prepare_checked, Arrival, PrepareError, Slots};
+use crate::prepare::{
+    loop_stiffness, pose_words, prepare_checked, Arrival, PrepareError, Slots, Target,
+};
 use skillspring_ingest::sources::PoseSource;
 use skillspring_model::offline::stiffness_mismatch;
 use skillspring_proto::keys::{check_name, Keys};
@@ -166,14 +168,15 @@ impl Follow {
         if !self.follows(msg.version, origin) {
             return;
         }
-        let prepared = prepare_checked(
-            msg,
-            &f.binding.frames,
-            &mut f.slots,
-            self.config.stiffness,
-            f.binding.input_frame.as_deref(),
-            |shape| f.accept.check(&f.skill, key_skill, &msg.skill, shape),
-        );
+        let target = Target {
+            bindings: &f.binding.frames,
+            slots: &mut f.slots,
+            stiffness: self.config.stiffness,
+            input_frame: f.binding.input_frame.as_deref(),
+        };
+        let prepared = prepare_checked(msg, target, |shape| {
+            f.accept.check(&f.skill, key_skill, &msg.skill, shape)
+        });
         match prepared {
             Ok((mut p, shape)) => {
                 f.accept.accept(&shape);
@@ -190,7 +193,7 @@ impl Follow {
                 let first = !self.accepted_any.swap(true, Ordering::Relaxed);
                 let stopped = shared.inputs.operator_stopped();
                 if autostart_starts(self.config.autostart, first, stopped) {
-                    shared.inputs.autostart();
+                    shared.inputs.set(Run::Autostart);
                 }
             }
             Err(e @ PrepareError::Refused { .. }) => {
@@ -381,7 +384,7 @@ impl Follow {
         if !c.addresses(self.config.core.effector as u64) {
             return Ok(AfterLoop::NotAddressed);
         }
-        let state = shared.status.state();
+        let state = shared.status.read().state;
         if c.command != ControlCommand::Status {
             self.log_request(&c, state);
         }
@@ -419,11 +422,11 @@ impl Follow {
             ControlCommand::Start => self.start(shared, state),
             ControlCommand::Stop => {
                 // Sticks: a new model does not start the robot again (`autostart_starts`).
-                shared.inputs.stop();
+                shared.inputs.set(Run::Stop);
                 Ok(after_ticks())
             }
             ControlCommand::Reset => {
-                shared.inputs.stop();
+                shared.inputs.set(Run::Stop);
                 // The trainer is asked again, and its answer taken even when lower.
                 self.repin.notify_one();
                 Ok(AfterLoop::Reset(shared.inputs.request_reset()))
@@ -462,7 +465,7 @@ impl Follow {
             tracing::info!(robot = %self.config.robot, effector, "Start refused: {why}");
             error_reply(ErrorCode::Conflict, why)
         })?;
-        shared.inputs.start();
+        shared.inputs.set(Run::Start);
         if action == StartAction::Replay {
             return Ok(AfterLoop::Reset(shared.inputs.request_reset()));
         }
@@ -475,7 +478,7 @@ impl Follow {
     fn select(&self, shared: &Shared, skill: &str) -> Result<(), String> {
         let mut f = self.lock();
         let next = Self::following(&self.config, skill)?;
-        shared.inputs.hold();
+        shared.inputs.set(Run::Hold);
         *f = next;
         self.version.store(0, Ordering::Relaxed);
         self.last_refused.store(0, Ordering::Relaxed);
@@ -489,7 +492,8 @@ impl Follow {
 
     /// The status as the loop last published it.
     pub fn status(&self, shared: &Shared) -> ReproducerStatus {
-        let stale_frames = shared.status.stale();
+        let now = shared.status.read();
+        let stale_frames = now.stale;
         let (skill, stale) = {
             let f = self.lock();
             (
@@ -500,19 +504,18 @@ impl Follow {
         ReproducerStatus {
             robot: self.config.robot.clone(),
             skill,
-            state: shared.status.state(),
-            model_version: shared.status.version(),
+            state: now.state,
+            model_version: now.version,
             running: shared.inputs.running(),
-            t: shared.status.t(),
+            t: now.t,
             time_scale: shared.inputs.time_scale(),
-            ticks: shared.status.ticks(),
+            ticks: now.ticks,
             stale_frames,
             stale,
             effector: self.config.core.effector as u64,
             refused_models: self.drops.snapshot().refused_models,
-            refused_poses: self.refused_poses.load(Ordering::Relaxed)
-                + shared.status.frames_refused(),
-            tick_errors: shared.status.tick_errors(),
+            refused_poses: self.refused_poses.load(Ordering::Relaxed) + now.frames_refused,
+            tick_errors: now.tick_errors,
         }
     }
 

@@ -132,16 +132,15 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
     // The one shutdown path: stop the loop and the tasks, join them, close the session.
     shared.inputs.shut_down();
     drop((control, token, inputs));
-    let mut failures = Failures::default();
-    replies.join(&mut failures).await;
+    let mut failure = replies.join().await;
     poll.abort();
-    failures.check("model poll", poll.await);
+    failure = failure.or(panicked("model poll", poll.await));
     let stats = match rt {
         Ok(rt) => join_loop(rt).await,
         Err(e) => Err(e),
     };
     let _ = session.close().await;
-    if let Some(e) = failures.first_error {
+    if let Some(e) = failure {
         return Err(e);
     }
     let stats = stats?;
@@ -190,34 +189,19 @@ async fn join_loop(rt: LoopThread) -> Result<LoopStats, RunError> {
         Ok(Err(p)) => panic_message(p.as_ref()),
         Err(e) => e.to_string(),
     };
-    tracing::error!(task = "real-time thread", "panicked: {message}");
-    Err(RunError::Panicked {
-        task: "real-time thread",
-        message,
-    })
+    Err(panic_error("real-time thread", message))
 }
 
-/// The first panic of a task at shutdown; later ones logged.
-#[derive(Default)]
-struct Failures {
-    first_error: Option<RunError>,
+/// A joined task's panic, logged, as the run's error; cancelled (aborted at shutdown) is a
+/// task's normal end.
+fn panicked(task: &'static str, joined: Result<(), tokio::task::JoinError>) -> Option<RunError> {
+    let panic = joined.err()?.try_into_panic().ok()?;
+    Some(panic_error(task, panic_message(panic.as_ref())))
 }
 
-impl Failures {
-    fn note(&mut self, task: &'static str, message: String) {
-        tracing::error!(task, "panicked: {message}");
-        self.first_error
-            .get_or_insert(RunError::Panicked { task, message });
-    }
-
-    /// A joined task's end: cancelled (aborted at shutdown) is its normal end.
-    fn check(&mut self, task: &'static str, joined: Result<(), tokio::task::JoinError>) {
-        if let Err(e) = joined {
-            if e.is_panic() {
-                self.note(task, panic_message(e.into_panic().as_ref()));
-            }
-        }
-    }
+fn panic_error(task: &'static str, message: String) -> RunError {
+    tracing::error!(task, "panicked: {message}");
+    RunError::Panicked { task, message }
 }
 
 /// How long the control replies in flight may take at shutdown (each waits at most
@@ -230,7 +214,7 @@ const REPLIES_FOR: Duration = Duration::from_secs(1);
 struct Replies {
     tasks: std::sync::Mutex<tokio::task::JoinSet<()>>,
     /// A reaped reply that panicked, reported at shutdown.
-    panicked: std::sync::Mutex<Option<String>>,
+    panicked: std::sync::Mutex<Option<RunError>>,
 }
 
 impl Replies {
@@ -245,35 +229,30 @@ impl Replies {
     ) {
         let mut tasks = Self::lock(&self.tasks);
         while let Some(done) = tasks.try_join_next() {
-            if let Err(Ok(p)) = done.map_err(|e| e.try_into_panic()) {
-                Self::lock(&self.panicked).get_or_insert(panic_message(p.as_ref()));
+            if let Some(e) = panicked("control reply", done) {
+                Self::lock(&self.panicked).get_or_insert(e);
             }
         }
         tasks.spawn_on(reply, handle);
     }
 
     /// Joins the replies in flight (the queryable is gone: no new ones), for up to
-    /// [`REPLIES_FOR`]; those still running then are cancelled.
-    async fn join(&self, failures: &mut Failures) {
+    /// [`REPLIES_FOR`]; those still running then are cancelled. Returns the first panic.
+    async fn join(&self) -> Option<RunError> {
         let mut tasks = std::mem::take(&mut *Self::lock(&self.tasks));
-        if let Some(message) = Self::lock(&self.panicked).take() {
-            failures.note("control reply", message);
-        }
+        let mut first = Self::lock(&self.panicked).take();
         let deadline = tokio::time::Instant::now() + REPLIES_FOR;
-        loop {
-            match tokio::time::timeout_at(deadline, tasks.join_next()).await {
-                Ok(Some(joined)) => failures.check("control reply", joined),
-                Ok(None) => return,
-                Err(_) => {
-                    tracing::warn!(left = tasks.len(), "gave up waiting for control replies");
-                    tasks.abort_all();
-                    while let Some(joined) = tasks.join_next().await {
-                        failures.check("control reply", joined);
-                    }
-                    return;
-                }
+        while let Ok(Some(joined)) = tokio::time::timeout_at(deadline, tasks.join_next()).await {
+            first = first.or(panicked("control reply", joined));
+        }
+        if !tasks.is_empty() {
+            tracing::warn!(left = tasks.len(), "gave up waiting for control replies");
+            tasks.abort_all();
+            while let Some(joined) = tasks.join_next().await {
+                first = first.or(panicked("control reply", joined));
             }
         }
+        first
     }
 }
 
@@ -549,7 +528,7 @@ fn log_exit(stats: &LoopStats, shared: &Shared, follow: &Follow) {
         dropped_panics = drops.panics,
         refused_models = drops.refused_models,
         refused_poses = status.refused_poses,
-        refused_in_loop = shared.status.frames_refused(),
+        refused_in_loop = shared.status.read().frames_refused,
         "stopped"
     );
 }

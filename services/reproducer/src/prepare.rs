@@ -124,6 +124,15 @@ pub enum PrepareError {
     Refused { version: u64, refusal: Refusal },
 }
 
+/// What a model is prepared against: the followed skill's frame bindings and pose slots, the
+/// gains of `--variable-stiffness` (if given) and, for task variables, the input frame.
+pub struct Target<'a> {
+    pub bindings: &'a HashMap<String, Binding>,
+    pub slots: &'a mut Slots,
+    pub stiffness: Option<(f64, f64)>,
+    pub input_frame: Option<&'a str>,
+}
+
 /// Validates a model and prepares it for the loop.
 pub fn prepare(
     msg: &ModelMessage,
@@ -132,7 +141,13 @@ pub fn prepare(
     stiffness: Option<(f64, f64)>,
     input_frame: Option<&str>,
 ) -> Result<Prepared, PrepareError> {
-    prepare_checked(msg, bindings, slots, stiffness, input_frame, |_| Ok(())).map(|(p, _)| p)
+    let target = Target {
+        bindings,
+        slots,
+        stiffness,
+        input_frame,
+    };
+    prepare_checked(msg, target, |_| Ok(())).map(|(p, _)| p)
 }
 
 /// The gains the loop drives a model with: `--variable-stiffness KP_MIN KP_MAX`, else the
@@ -148,12 +163,15 @@ pub fn loop_stiffness(variable: Option<(f64, f64)>, kp: f64, kv: f64) -> Stiffne
 /// comes back with the prepared model, for the binding to record.
 pub fn prepare_checked(
     msg: &ModelMessage,
-    bindings: &HashMap<String, Binding>,
-    slots: &mut Slots,
-    stiffness: Option<(f64, f64)>,
-    input_frame: Option<&str>,
+    target: Target<'_>,
     check: impl FnOnce(&ModelShape) -> Result<(), Refusal>,
 ) -> Result<(Prepared, ModelShape), PrepareError> {
+    let Target {
+        bindings,
+        slots,
+        stiffness,
+        input_frame,
+    } = target;
     let invalid = |message: String| PrepareError::Invalid {
         version: msg.version,
         message,

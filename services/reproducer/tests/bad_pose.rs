@@ -10,7 +10,7 @@ use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE, COMMAND_STALE_FRAME};
 use skillspring_proto::wire::{FramePose, ModelMessage};
-use skillspring_reproducer::core::{Core, Shared};
+use skillspring_reproducer::core::{Core, Run, Shared};
 use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::{pose_words, Arrival, Binding};
 
@@ -120,7 +120,7 @@ fn loop_with(message: &ModelMessage) -> (Shared, Core) {
     let config = config(0, 3 * PERIOD_NS, OnStale::Continue);
     let bindings = [("distractor", Binding::Effector(1))];
     let (shared, core) = rig::loop_with(message, &bindings, Some((50.0, 200.0)), config);
-    shared.inputs.start();
+    shared.inputs.set(Run::Start);
     (shared, core)
 }
 
@@ -230,15 +230,15 @@ fn the_loop_refuses_a_bad_pose_counts_it_and_keeps_the_last_good_frame() {
             _ => 5,
         };
         assert_eq!(
-            shared.status.frames_refused(),
+            shared.status.read().frames_refused,
             refused,
             "tick {k}: poses refused so far"
         );
     }
-    assert_eq!(twin_shared.status.frames_refused(), 0);
+    assert_eq!(twin_shared.status.read().frames_refused, 0);
     println!(
         "refused {} bad poses (NaN A, singular A, NaN b, NaN quaternion, NaN position); the command stayed the \
          last good frames' at all 30 ticks; the goal was flagged stale for {stale_ticks} ticks",
-        shared.status.frames_refused()
+        shared.status.read().frames_refused
     );
 }

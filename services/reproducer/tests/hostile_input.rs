@@ -12,7 +12,7 @@ use skillspring_proto::wire::*;
 use skillspring_test_support::session::control_request;
 
 mod support;
-use skillspring_test_support::logged_count;
+use skillspring_test_support::{logged_count, Process};
 use support::*;
 
 /// Random payloads sent on the bound frame's key.
@@ -27,6 +27,32 @@ fn pose_at(a: [f64; 9], captured_ns: u64) -> Vec<u8> {
         b: vec![0.1, 0.2, 0.3],
         captured_ns,
     })
+}
+
+/// The status after hostile input (it is still answered), of `robot`, with the poses it
+/// refused.
+async fn still_answering(session: &zenoh::Session, key: &str, robot: &str, refused_poses: u64) {
+    let after = control(session, key, status_query())
+        .await
+        .expect("a status after the hostile input")
+        .expect("a status");
+    assert_eq!(after.robot, robot);
+    assert_eq!(after.refused_poses, refused_poses, "{after:?}");
+}
+
+/// Stops the reproducer (it must end cleanly) and checks the counts of its exit line, each
+/// logged; returns its log.
+fn stop_with_counts<const N: usize>(reproducer: &mut Process, counts: [(&str, u64); N]) -> String {
+    assert!(
+        reproducer.terminates_cleanly(WAIT),
+        "{}",
+        reproducer.log_text()
+    );
+    let log = reproducer.log_text();
+    for (name, expected) in counts {
+        assert_eq!(logged_count(&log, name), Some(expected), "{name}\n{log}");
+    }
+    log
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -110,14 +136,9 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
 
     // Still answering, after all of it (queries and publications share the one link, in
     // order).
-    let after = control(session, key, status_query())
-        .await
-        .expect("a status after the hostile input")
-        .expect("a status");
-    assert_eq!(after.robot, robot);
     // The four poses that decoded but are not frames (NaN, singular, no and a future capture
     // time), counted in the status.
-    assert_eq!(after.refused_poses, 4, "{after:?}");
+    still_answering(session, key, robot, 4).await;
     // Without a model a Start is refused (not kept for later), and still answered; a Stop
     // waits for ticks that never come (no joint side): still answered.
     let start = encode(&control_request(ControlCommand::Start, 1.0, ""));
@@ -133,22 +154,17 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
         .expect("a status");
     assert!(!st.running, "{st:?}");
 
-    assert!(
-        reproducer.terminates_cleanly(WAIT),
-        "{}",
-        reproducer.log_text()
-    );
-    let log = reproducer.log_text();
     // Oversized: the control query, the model and the pose; the made-up frames; invalid: the
     // NaN and the singular pose (refused before they reach the loop's pose slot).
-    for (name, expected) in [
-        ("dropped_oversized", 3),
-        ("dropped_unknown_frames", 20),
-        ("dropped_invalid", 4),
-        ("refused_in_loop", 0),
-    ] {
-        assert_eq!(logged_count(&log, name), Some(expected), "{name}\n{log}");
-    }
+    let log = stop_with_counts(
+        reproducer,
+        [
+            ("dropped_oversized", 3),
+            ("dropped_unknown_frames", 20),
+            ("dropped_invalid", 4),
+            ("refused_in_loop", 0),
+        ],
+    );
     // The garbage control query, model and pose: refused by the decoder, or (a decoder that
     // believes a claimed length) a caught panic, a counted drop all the same.
     let garbage = ["dropped_undecodable", "dropped_panics"]
@@ -236,30 +252,16 @@ async fn hostile_source_samples_get_refused_and_counted() {
     put(session, &tray, good, cdr()).await;
     put(session, &cup, pose_at(IDENTITY, unix_ns()), pose_enc()).await;
 
-    let after = control(session, key, status_query())
-        .await
-        .expect("a status after the hostile samples")
-        .expect("a status");
-    assert_eq!(after.robot, robot);
-    assert_eq!(after.refused_poses, 2, "{after:?}");
-    assert!(
-        reproducer.terminates_cleanly(WAIT),
-        "{}",
-        reproducer.log_text()
+    still_answering(session, key, robot, 2).await;
+    stop_with_counts(
+        reproducer,
+        [
+            ("dropped_oversized", 1),
+            ("dropped_undecodable", ros2_undecodable + 2),
+            ("dropped_invalid", 2),
+            ("dropped_panics", 0),
+        ],
     );
-    let log = reproducer.log_text();
-    for (name, expected) in [
-        ("dropped_oversized", 1),
-        ("dropped_undecodable", ros2_undecodable + 2),
-        ("dropped_invalid", 2),
-        ("dropped_panics", 0),
-    ] {
-        assert_eq!(
-            logged_count(&log, name).unwrap_or(0),
-            expected,
-            "{name}\n{log}"
-        );
-    }
     let _ = std::fs::remove_file(&reproducer.log);
     session.close().await.unwrap();
 }

@@ -18,7 +18,7 @@ use skillspring_model::synthetic::{reach_demos, ReachTask};
 use skillspring_proto::lifecycle::{OnStale, ReproducerState};
 use skillspring_proto::shm::*;
 use skillspring_proto::wire::{ModelMessage, WireModel};
-use skillspring_reproducer::core::{CoreConfig, Shared};
+use skillspring_reproducer::core::{CoreConfig, Run, Shared};
 use skillspring_reproducer::handover::POSE_WORDS;
 use skillspring_reproducer::prepare::{prepare, Binding, Slots};
 use skillspring_reproducer::rt::{self, iox_config, LoopConfig};
@@ -84,7 +84,7 @@ fn the_loop_thread_does_not_allocate() {
     let first = prepare(&model_message(1, 6), &bindings, &mut slots, None, None).unwrap();
     let second = prepare(&model_message(2, 5), &bindings, &mut slots, None, None).unwrap();
     assert!(shared.models.put(Box::new(first)).is_none());
-    shared.inputs.start();
+    shared.inputs.set(Run::Start);
 
     let config = LoopConfig {
         robot: robot.into(),
@@ -154,8 +154,8 @@ fn the_loop_thread_does_not_allocate() {
             shared.poses[slot].write(&w);
         }
         match seq {
-            1200 => shared.inputs.stop(),
-            1300 => shared.inputs.start(),
+            1200 => shared.inputs.set(Run::Stop),
+            1300 => shared.inputs.set(Run::Start),
             1400 => drop(shared.inputs.select()),
             _ => {}
         }
@@ -181,11 +181,11 @@ fn the_loop_thread_does_not_allocate() {
         let c = newest_command(&entries);
         if c.seq != last_cmd && c.state_seq == seq {
             last_cmd = c.seq;
-            let state = shared.status.state();
+            let state = shared.status.read().state;
             if !states.contains(&state) {
                 states.push(state);
             }
-            let version = shared.status.version();
+            let version = shared.status.read().version;
             if versions.last() != Some(&version) {
                 versions.push(version);
             }
@@ -221,7 +221,7 @@ fn the_loop_thread_does_not_allocate() {
         "the second model was swapped in, then dropped by the skill switch"
     );
     assert_eq!(
-        shared.status.tick_errors(),
+        shared.status.read().tick_errors,
         3,
         "the NaN states failed their ticks"
     );

@@ -32,7 +32,7 @@ use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
 use skillspring_proto::{
     FrameMatrix, FrameOffset, FrameSpec, InputKind, ReproFile, TrainingSettings,
 };
-use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Shared};
+use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Run, Shared};
 use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
 use skillspring_test_support::max_abs_diff;
 
@@ -295,7 +295,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
     .unwrap();
     let shared = Shared::default();
     assert!(shared.models.put(Box::new(prepared)).is_none());
-    shared.inputs.start();
+    shared.inputs.set(Run::Start);
     let mut core = Core::new(CoreConfig {
         effector: 0,
         period_ns: PERIOD_NS,
@@ -422,7 +422,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         worst.ddx = worst.ddx.max(ddx);
         worst.relevance = worst.relevance.max(relevance);
     }
-    assert_eq!(shared.status.frames_refused(), 0);
+    assert_eq!(shared.status.read().frames_refused, 0);
     (worst, clamped)
 }
 

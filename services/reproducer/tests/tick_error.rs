@@ -7,7 +7,7 @@
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::OnStale;
 use skillspring_proto::shm::{Command, COMMAND_ACTIVE, COMMAND_HOLD};
-use skillspring_reproducer::core::{Core, Shared};
+use skillspring_reproducer::core::{Core, Run, Shared};
 use skillspring_reproducer::rt::answer;
 
 mod support;
@@ -34,7 +34,7 @@ fn running_loop() -> (Shared, Core) {
         None,
         config(0, 1_000_000_000, OnStale::Hold),
     );
-    shared.inputs.start();
+    shared.inputs.set(Run::Start);
     (shared, core)
 }
 
@@ -74,8 +74,8 @@ fn a_failed_tick_is_answered_with_a_hold_and_counted() {
             );
         }
         let failed_so_far = bad.iter().filter(|&&b| b <= k).count() as u64;
-        assert_eq!(shared.status.tick_errors(), failed_so_far, "tick {k}");
+        assert_eq!(shared.status.read().tick_errors, failed_so_far, "tick {k}");
     }
     // Every state was a tick of the core, the failed ones too.
-    assert_eq!(shared.status.ticks(), 20);
+    assert_eq!(shared.status.read().ticks, 20);
 }

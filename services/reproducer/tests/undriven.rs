@@ -6,7 +6,7 @@
 use skillspring_model::synthetic::ReachTask;
 use skillspring_proto::lifecycle::{OnStale, ReproducerState};
 use skillspring_proto::shm::{Command, COMMAND_ACTIVE, COMMAND_HOLD};
-use skillspring_reproducer::core::UNDRIVEN_DAMPING;
+use skillspring_reproducer::core::{Run, UNDRIVEN_DAMPING};
 
 mod support;
 use support::rig::{config, fixed, loop_with, reach_message, state_at};
@@ -36,7 +36,7 @@ fn the_axes_beyond_d_are_damped_the_other_hand_is_not_commanded_and_nothing_driv
     assert_eq!(cmd.flags, COMMAND_HOLD);
     assert!(cmd.effectors.iter().all(|e| e.acceleration == [0.0; 3]));
 
-    shared.inputs.start();
+    shared.inputs.set(Run::Start);
     for k in 1..5 {
         let s = state(k);
         core.step(&shared, &s, s.timestamp_ns, &mut cmd).unwrap();

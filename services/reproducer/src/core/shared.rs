@@ -39,6 +39,19 @@ impl Default for Shared {
     }
 }
 
+/// What a request asks of the loop's run flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Run {
+    /// An operator's Start: clears a Stop and runs.
+    Start,
+    /// An operator's Stop (or Reset): holds until a Start, across new models.
+    Stop,
+    /// Runs without clearing an operator's Stop (an autostart checks it first).
+    Autostart,
+    /// Holds without an operator's Stop (a SelectSkill: the new skill starts by a Start).
+    Hold,
+}
+
 /// What operators (and the service) ask of the loop; the loop only reads these.
 pub struct Inputs {
     /// A Start (or an autostart) is in force.
@@ -70,85 +83,64 @@ impl Default for Inputs {
 }
 
 impl Inputs {
-    /// An operator's Start: clears a Stop and runs.
-    #[inline]
-    pub fn start(&self) {
-        self.operator_stopped.store(false, Ordering::Relaxed);
-        self.running.store(true, Ordering::Relaxed);
-    }
-
-    /// Runs without clearing an operator's Stop (an autostart checks it first).
-    #[inline]
-    pub fn autostart(&self) {
-        self.running.store(true, Ordering::Relaxed);
-    }
-
-    /// An operator's Stop (or Reset): holds until a Start, across new models.
-    #[inline]
-    pub fn stop(&self) {
-        self.operator_stopped.store(true, Ordering::Relaxed);
-        self.running.store(false, Ordering::Relaxed);
-    }
-
-    /// Holds without an operator's Stop (a SelectSkill: the new skill starts by a Start).
-    #[inline]
-    pub fn hold(&self) {
-        self.running.store(false, Ordering::Relaxed);
+    /// Sets the run flags as `run` asks (the operator's Stop first: the loop never sees a
+    /// Start's run with the Stop it clears).
+    pub fn set(&self, run: Run) {
+        let (running, operator_stopped) = match run {
+            Run::Start => (true, Some(false)),
+            Run::Stop => (false, Some(true)),
+            Run::Autostart => (true, None),
+            Run::Hold => (false, None),
+        };
+        if let Some(stopped) = operator_stopped {
+            self.operator_stopped.store(stopped, Ordering::Relaxed);
+        }
+        self.running.store(running, Ordering::Relaxed);
     }
 
     /// Asks for a reset; returns its number (the loop has applied it once
     /// [`Status::reset_applied`] reaches it).
-    #[inline]
     pub fn request_reset(&self) -> u64 {
         self.reset.fetch_add(1, Ordering::Relaxed) + 1
     }
 
-    #[inline]
     pub fn set_time_scale(&self, time_scale: f64) {
         self.time_scale
             .store(time_scale.to_bits(), Ordering::Relaxed);
     }
 
     /// A new skill selection (SelectSkill); returns the earlier one.
-    #[inline]
     pub fn select(&self) -> u64 {
         self.generation.fetch_add(1, Ordering::AcqRel)
     }
 
     /// The service's shutdown: the loop thread and the model poll end.
-    #[inline]
     pub fn shut_down(&self) {
         self.shutdown.store(true, Ordering::Relaxed);
     }
 
-    #[inline]
     pub fn running(&self) -> bool {
         self.running.load(Ordering::Relaxed)
     }
 
-    #[inline]
     pub fn operator_stopped(&self) -> bool {
         self.operator_stopped.load(Ordering::Relaxed)
     }
 
     /// The skill selection in force (acquire: what was written for it before is seen).
-    #[inline]
     pub fn generation(&self) -> u64 {
         self.generation.load(Ordering::Acquire)
     }
 
     /// The last reset asked for.
-    #[inline]
     pub fn reset(&self) -> u64 {
         self.reset.load(Ordering::Relaxed)
     }
 
-    #[inline]
     pub fn time_scale(&self) -> f64 {
         f64::from_bits(self.time_scale.load(Ordering::Relaxed))
     }
 
-    #[inline]
     pub fn shutting_down(&self) -> bool {
         self.shutdown.load(Ordering::Relaxed)
     }
@@ -197,7 +189,6 @@ impl Default for Status {
 /// The loop's writes, visible to `core` only.
 impl Status {
     /// The tick's state, clock and stale frames.
-    #[inline]
     pub(in crate::core) fn publish(&self, state: ReproducerState, t: f64, stale: u64) {
         self.t.store(t.to_bits(), Ordering::Relaxed);
         self.state.store(state as u8, Ordering::Relaxed);
@@ -206,60 +197,66 @@ impl Status {
 
     /// Reset `reset` is applied (after [`Status::publish`]: a control reply that sees it
     /// applied also sees its clock).
-    #[inline]
     pub(in crate::core) fn apply_reset(&self, reset: u64) {
         if reset != self.reset_applied.load(Ordering::Relaxed) {
             self.reset_applied.store(reset, Ordering::Release);
         }
     }
 
-    #[inline]
     pub(in crate::core) fn set_ticks(&self, ticks: u64) {
         self.ticks.store(ticks, Ordering::Relaxed);
     }
 
-    #[inline]
     pub(in crate::core) fn set_version(&self, version: u64) {
         self.version.store(version, Ordering::Relaxed);
     }
 
-    #[inline]
     pub(in crate::core) fn set_posed(&self, frame: usize, ns: u64) {
         self.posed_ns[frame].store(ns, Ordering::Relaxed);
     }
 
-    #[inline]
     pub(in crate::core) fn count_refused_frame(&self) {
         self.frames_refused.fetch_add(1, Ordering::Relaxed);
     }
 
-    #[inline]
     pub(in crate::core) fn count_tick_error(&self) {
         self.tick_errors.fetch_add(1, Ordering::Relaxed);
     }
 }
 
+/// The status as one reading (each part read once, relaxed: the parts may be a tick apart).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StatusNow {
+    pub state: ReproducerState,
+    /// The skill time of the state last answered (s).
+    pub t: f64,
+    pub ticks: u64,
+    /// The model version run (0: none).
+    pub version: u64,
+    /// Bit j: frame j is stale.
+    pub stale: u64,
+    pub frames_refused: u64,
+    pub tick_errors: u64,
+}
+
 /// Anyone's reads.
 impl Status {
-    pub fn state(&self) -> ReproducerState {
-        ReproducerState::from_u8(self.state.load(Ordering::Relaxed))
+    pub fn read(&self) -> StatusNow {
+        let relaxed = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        StatusNow {
+            state: ReproducerState::from_u8(self.state.load(Ordering::Relaxed)),
+            t: f64::from_bits(relaxed(&self.t)),
+            ticks: relaxed(&self.ticks),
+            version: relaxed(&self.version),
+            stale: relaxed(&self.stale),
+            frames_refused: relaxed(&self.frames_refused),
+            tick_errors: relaxed(&self.tick_errors),
+        }
     }
 
-    /// The skill time of the state last answered (s).
-    pub fn t(&self) -> f64 {
-        f64::from_bits(self.t.load(Ordering::Relaxed))
-    }
-
+    /// The ticks answered so far (what a control reply waits on).
     pub fn ticks(&self) -> u64 {
         self.ticks.load(Ordering::Relaxed)
-    }
-
-    pub fn version(&self) -> u64 {
-        self.version.load(Ordering::Relaxed)
-    }
-
-    pub fn stale(&self) -> u64 {
-        self.stale.load(Ordering::Relaxed)
     }
 
     /// When frame j last had a good pose (monotonic ns, 0: never); frames from
@@ -268,14 +265,6 @@ impl Status {
         self.posed_ns
             .get(frame)
             .map_or(0, |p| p.load(Ordering::Relaxed))
-    }
-
-    pub fn frames_refused(&self) -> u64 {
-        self.frames_refused.load(Ordering::Relaxed)
-    }
-
-    pub fn tick_errors(&self) -> u64 {
-        self.tick_errors.load(Ordering::Relaxed)
     }
 
     /// The last reset applied (acquire: the status it published is seen).
