@@ -9,9 +9,7 @@
 
 mod support;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -23,40 +21,8 @@ use skillspring_joint_sim::ports::{self, RobotPorts};
 use skillspring_joint_sim::pose::PoseSnapshot;
 use skillspring_joint_sim::push::{Push, PushQueue};
 use skillspring_joint_sim::stats::LoopStatus;
+use support::alloc::{self, Counting};
 use support::{per_test, Peer};
-
-struct Counting;
-static ARMED: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-static FREES: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static LOOP_THREAD: Cell<bool> = const { Cell::new(false) };
-}
-
-fn counted() -> bool {
-    ARMED.load(Ordering::Relaxed) && LOOP_THREAD.try_with(Cell::get).unwrap_or(false)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counted() {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if counted() {
-            FREES.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        if counted() {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -105,7 +71,7 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
             let mut ports = RobotPorts::open(&config, &settings.robot, settings.effectors).unwrap();
             let reattach = [AtomicBool::new(false), AtomicBool::new(false)];
             let poses = PoseSnapshot::default();
-            LOOP_THREAD.with(|f| f.set(true));
+            alloc::count_this_thread();
             let inputs = Inputs {
                 stop: &stop,
                 pushes: &pushes,
@@ -126,7 +92,7 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
     peer.reproduce_for(Duration::from_millis(300), [0.1, 0.0, -0.1]);
 
     let periods_before = LoopStatus::load(&status.periods);
-    ARMED.store(true, Ordering::Relaxed);
+    alloc::arm(true);
     let armed_at = Instant::now();
     let mut queued = 0;
     while armed_at.elapsed() < Duration::from_millis(800) {
@@ -141,15 +107,12 @@ fn the_loop_allocates_only_iceoryx2s_per_sample_state() {
         }
         peer.reproduce_for(Duration::from_millis(10), [0.1, 0.0, -0.1]);
     }
-    ARMED.store(false, Ordering::Relaxed);
+    alloc::arm(false);
     let periods = LoopStatus::load(&status.periods) - periods_before;
     stop.store(true, Ordering::Relaxed);
     let stats = loop_thread.join().unwrap();
 
-    let (allocations, frees) = (
-        ALLOCATIONS.load(Ordering::Relaxed),
-        FREES.load(Ordering::Relaxed),
-    );
+    let (allocations, frees) = alloc::counts();
     println!(
         "{periods} counted periods: {allocations} allocations, {frees} frees; {} commands, {} pushes",
         stats.counts.commands_received, stats.counts.pushes

@@ -184,12 +184,42 @@ fn poses_on(inbox: &Inbox, key: &str) -> Vec<(Instant, u64, FramePose)> {
         .collect()
 }
 
+/// A hub (a listening session on a free loopback port) keeping every sample on `subscribed`,
+/// and joint-sim connected to it under zenoh prefix `zenoh_prefix`, with `extra`.
+struct Hub {
+    session: zenoh::Session,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    inbox: Inbox,
+    sim: skillspring_test_support::Process,
+}
+
+async fn connected_joint_sim(
+    (prefix, robot, dir): (&str, &str, &std::path::Path),
+    zenoh_prefix: &str,
+    subscribed: &str,
+    extra: &[&str],
+) -> Hub {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let hub = listening_session(&endpoint).await;
+    let (_subscriber, inbox) = collect(&hub, subscribed).await;
+    let zenoh = ["--connect", &endpoint, "--prefix", zenoh_prefix];
+    let sim = joint_sim(
+        prefix,
+        robot,
+        dir.join("sim.log"),
+        &[&zenoh[..], extra].concat(),
+    );
+    Hub {
+        session: hub,
+        _subscriber,
+        inbox,
+        sim,
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_time() {
     let (prefix, robot, dir) = per_test("poses");
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let hub = listening_session(&hub_endpoint).await;
-    let (_subscriber, inbox) = collect(&hub, &format!("zp/joint/{robot}/effector/*")).await;
     // Effector 1 pushed 10 N up for 0.2 s, at c = 50/s: it rests 4 cm higher within 0.6 s.
     let script = dir.join("push.json");
     std::fs::write(
@@ -198,15 +228,11 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
     )
     .unwrap();
     let peer = Peer::new(&prefix, &robot, true);
-    let mut sim = joint_sim(
-        &prefix,
-        &robot,
-        dir.join("sim.log"),
+    let mut hub = connected_joint_sim(
+        (&prefix, &robot, &dir),
+        "zp",
+        &format!("zp/joint/{robot}/effector/*"),
         &[
-            "--connect",
-            &hub_endpoint,
-            "--prefix",
-            "zp",
             "--effectors",
             "2",
             "--start",
@@ -226,14 +252,15 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
             "--script",
             script.to_str().unwrap(),
         ],
-    );
+    )
+    .await;
     let keys = [0, 1].map(|n| format!("zp/joint/{robot}/effector/{n}"));
     let deadline = Instant::now() + WAIT;
-    while keys.iter().any(|k| poses_on(&inbox, k).is_empty()) {
+    while keys.iter().any(|k| poses_on(&hub.inbox, k).is_empty()) {
         assert!(
             Instant::now() < deadline,
             "no poses within {WAIT:?}\n{}",
-            sim.log_text()
+            hub.sim.log_text()
         );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
@@ -243,7 +270,7 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
     tokio::time::sleep(window.1).await;
     let window_end = window.0 + window.1;
     for key in &keys {
-        let poses = poses_on(&inbox, key);
+        let poses = poses_on(&hub.inbox, key);
         let counted = poses
             .iter()
             .filter(|(at, _, _)| *at >= window.0 && *at < window_end)
@@ -284,11 +311,11 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
                     .iter()
                     .all(|e| e.velocity.iter().all(|v| v.abs() < 1e-12))
         })
-        .unwrap_or_else(|| panic!("the hand never came to rest\n{}", sim.log_text()));
+        .unwrap_or_else(|| panic!("the hand never came to rest\n{}", hub.sim.log_text()));
     let asked_at = Instant::now();
     let deadline = asked_at + WAIT;
     let latest = loop {
-        let latest = keys.clone().map(|k| poses_on(&inbox, &k).pop());
+        let latest = keys.clone().map(|k| poses_on(&hub.inbox, &k).pop());
         if latest
             .iter()
             .all(|p| p.as_ref().is_some_and(|p| p.0 > asked_at))
@@ -320,7 +347,7 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
     }
     assert_eq!(latest[0].b, [0.1, 0.2, 0.3]);
 
-    let stats = stats_at_exit(&mut sim, WAIT);
+    let stats = stats_at_exit(&mut hub.sim, WAIT);
     for (n, pose) in latest.iter().enumerate() {
         let position = &stats["effectors"][n]["position"];
         for r in 0..3 {
@@ -331,36 +358,28 @@ async fn effector_poses_arrive_at_the_pose_rate_stamped_with_their_measurement_t
             );
         }
     }
-    let log = sim.log_text();
+    let log = hub.sim.log_text();
     assert!(log.contains("pose_put_errors=0"), "{log}");
-    hub.close().await.unwrap();
+    hub.session.close().await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pose_rate_of_0_publishes_no_poses() {
     let (prefix, robot, dir) = per_test("noposes");
-    let hub_endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let hub = listening_session(&hub_endpoint).await;
-    let (_subscriber, inbox) = collect(&hub, &format!("zq/joint/{robot}/**")).await;
     let _peer = Peer::new(&prefix, &robot, true);
-    let mut sim = joint_sim(
-        &prefix,
-        &robot,
-        dir.join("sim.log"),
-        &[
-            "--connect",
-            &hub_endpoint,
-            "--prefix",
-            "zq",
-            "--pose-rate",
-            "0",
-        ],
-    );
+    let mut hub = connected_joint_sim(
+        (&prefix, &robot, &dir),
+        "zq",
+        &format!("zq/joint/{robot}/**"),
+        &["--pose-rate", "0"],
+    )
+    .await;
     // Connected once its liveliness token is seen (declared after everything else it serves).
     let alive = format!("zq/alive/joint-sim/{robot}");
     let deadline = Instant::now() + WAIT;
     loop {
         let replies = hub
+            .session
             .liveliness()
             .get(&alive)
             .timeout(Duration::from_secs(1))
@@ -372,23 +391,23 @@ async fn a_pose_rate_of_0_publishes_no_poses() {
         assert!(
             Instant::now() < deadline,
             "joint-sim never connected\n{}",
-            sim.log_text()
+            hub.sim.log_text()
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     // A second connected (100 poses per effector at the default rate): none.
     tokio::time::sleep(Duration::from_secs(1)).await;
-    let status = sim.terminate(WAIT);
+    let status = hub.sim.terminate(WAIT);
     assert!(status.expect("exits on SIGTERM").success());
     assert_eq!(
-        inbox.lock().unwrap().len(),
+        hub.inbox.lock().unwrap().len(),
         0,
         "samples under zq/joint/{robot}"
     );
-    let log = sim.log_text();
+    let log = hub.sim.log_text();
     assert!(log.contains("pose_rate_hz=0"), "{log}");
     assert!(log.contains("poses_published=0"), "{log}");
-    hub.close().await.unwrap();
+    hub.session.close().await.unwrap();
 }
 
 #[test]

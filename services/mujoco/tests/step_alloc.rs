@@ -3,42 +3,16 @@
 //! that counts on this thread once armed. MuJoCo's own arena is allocated with its data, at
 //! construction; the recorder's snapshot is written too (`--record`).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
+// joint-sim's counting allocator, one home for both crates' allocation tests.
+#[path = "../../joint-sim/tests/support/alloc.rs"]
+mod alloc;
+
 use std::time::Instant;
 
+use alloc::Counting;
 use skillspring_joint_sim::plant::{Drive, PeriodInput, Plant};
 use skillspring_mujoco::plant::{ArmsConfig, MujocoArms};
 use skillspring_mujoco::scene::{test_assets, SceneConfig};
-
-struct Counting;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn counted() -> bool {
-    ARMED.try_with(Cell::get).unwrap_or(false)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counted() {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, size: usize) -> *mut u8 {
-        if counted() {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(ptr, layout, size) }
-    }
-}
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -66,7 +40,8 @@ fn a_period_of_the_arms_allocates_nothing() {
     let hold = Drive::Hold { damping: 20.0 };
     let periods = 3000;
     let mut held = 0;
-    ARMED.with(|a| a.set(true));
+    alloc::count_this_thread();
+    alloc::arm(true);
     let t = Instant::now();
     for k in 0..periods {
         // Commanded back and forth, held, pushed, a command beyond the torque limits.
@@ -106,16 +81,16 @@ fn a_period_of_the_arms_allocates_nothing() {
         });
     }
     let elapsed = t.elapsed();
-    ARMED.with(|a| a.set(false));
-    let allocations = ALLOCATIONS.load(Ordering::Relaxed);
+    alloc::arm(false);
+    let (allocations, frees) = alloc::counts();
     println!(
-        "{} periods, {:.1} us each, {held} clamped: {allocations} allocations",
+        "{} periods, {:.1} us each, {held} clamped: {allocations} allocations, {frees} frees",
         periods + 10,
         elapsed.as_secs_f64() * 1e6 / (periods + 10) as f64
     );
     assert!(plant.fault().is_some(), "the NaN faulted the plant");
     assert!(held > 0, "the command beyond the limits was clamped");
-    assert_eq!(allocations, 0);
+    assert_eq!((allocations, frees), (0, 0));
     drop(plant);
     let _ = std::fs::remove_dir_all(&dir);
 }

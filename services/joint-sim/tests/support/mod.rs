@@ -4,6 +4,8 @@
 //! `skillspring-test-support`).
 #![allow(dead_code)]
 
+pub mod alloc;
+
 use std::path::PathBuf;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
