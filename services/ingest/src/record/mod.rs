@@ -68,16 +68,21 @@ impl Sampling {
     fn check(&self) -> Result<(), RecordError> {
         let bad = |m: String| Err(RecordError::Config(m));
         if !(self.rate.is_finite() && (1.0..=1000.0).contains(&self.rate)) {
-            return bad(format!("the rate must be 1..=1000 Hz, got {}", self.rate));
+            return bad(format!(
+                "the rate (--rate) must be 1..=1000 Hz, got {}",
+                self.rate
+            ));
         }
         if !(self.max_gap_ms.is_finite() && self.max_gap_ms > 0.0) {
             return bad(format!(
-                "the longest gap must be positive, got {} ms",
+                "the longest gap (--max-gap-ms) must be positive, got {} ms",
                 self.max_gap_ms
             ));
         }
         if let Some(s) = self.smooth.filter(|s| !(s.is_finite() && *s > 0.0)) {
-            return bad(format!("the smoothing window must be positive, got {s} s"));
+            return bad(format!(
+                "the smoothing window (--smooth) must be positive, got {s} s"
+            ));
         }
         Ok(())
     }
