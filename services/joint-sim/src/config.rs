@@ -128,23 +128,21 @@ pub struct Args {
 }
 
 fn parse_quaternion(text: &str) -> Result<[f64; 4], String> {
-    let parts: Vec<f64> = text
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| format!("expected QX,QY,QZ,QW (four numbers), got `{text}`"))?;
-    let q: [f64; 4] = parts
-        .try_into()
-        .map_err(|_| format!("expected QX,QY,QZ,QW (four numbers), got `{text}`"))?;
-    skillspring_proto::quat::unit_quaternion(q)
+    skillspring_proto::quat::unit_quaternion(parse_numbers(text, "QX,QY,QZ,QW (four numbers)")?)
 }
 
-fn parse_vector(text: &str) -> Result<[f64; 3], String> {
+/// A flag's `X,Y,Z`: three finite numbers (the arms' flags parse theirs here too).
+pub fn parse_vector(text: &str) -> Result<[f64; 3], String> {
+    parse_numbers(text, "X,Y,Z (three numbers)")
+}
+
+/// `N` comma-separated finite numbers; `form` says what was expected.
+fn parse_numbers<const N: usize>(text: &str, form: &str) -> Result<[f64; N], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != 3 {
-        return Err(format!("expected X,Y,Z (three numbers), got `{text}`"));
+    if parts.len() != N {
+        return Err(format!("expected {form}, got `{text}`"));
     }
-    let mut v = [0.0; 3];
+    let mut v = [0.0; N];
     for (slot, part) in v.iter_mut().zip(&parts) {
         *slot = part
             .parse::<f64>()
@@ -158,20 +156,30 @@ fn parse_vector(text: &str) -> Result<[f64; 3], String> {
 /// Settings checked by [`Settings::from_args`].
 #[derive(Debug, Clone)]
 pub struct Settings {
+    /// Names the iceoryx2 services and the zenoh keys (a checked key chunk).
     pub robot: String,
+    /// 1..=`MAX_EFFECTORS`.
     pub effectors: usize,
+    /// Each effector's start (m); the ones without a `--start` at the origin.
     pub start: [[f64; 3]; MAX_EFFECTORS],
     /// Each effector's orientation over time (`--orientation`, `--wrist`).
     pub wrists: Wrists,
+    /// The control period, 100 us to 1 s.
     pub period: Duration,
+    /// Unanswered states in a row before holding, at least 1.
     pub watchdog: u64,
+    /// How long before each deadline the loop spins, shorter than the period.
     pub spin: Duration,
+    /// iceoryx2's prefix, usable in file names; `None`: iceoryx2's default.
     pub iox_prefix: Option<String>,
+    /// Holding's deceleration gain D (1/s), at most 1/period.
     pub hold_damping: f64,
     /// Teach mode (`--teach`): the damping c (1/s) of the compliant effectors, which ignore
     /// commands; `None`: they follow commands.
     pub teach_damping: Option<f64>,
+    /// Each point mass (kg), positive.
     pub mass: f64,
+    /// The Cartesian limits commands are clamped to.
     pub limits: Limits,
     /// `--pose-rate` (Hz), and the period it gives; `None`: no poses (`--pose-rate 0`).
     pub pose_rate_hz: f64,
@@ -180,9 +188,13 @@ pub struct Settings {
     pub real_time: RealTime,
     /// `None`: no zenoh session.
     pub endpoints: Option<Endpoints>,
+    /// The zenoh keys under `--prefix`.
     pub keys: Keys,
+    /// Scripted pushes, checked against the effectors.
     pub script: Vec<ScriptedPush>,
+    /// `--stats`: where the statistics are also written at exit.
     pub stats: Option<PathBuf>,
+    /// `--seconds`: the run's length; `None`: until a signal.
     pub seconds: Option<Duration>,
 }
 

@@ -117,25 +117,20 @@ mod tests {
     #[test]
     fn a_reader_never_sees_half_a_write() {
         // Every word of measurement(i) is a function of i: a torn read would mix two of them.
-        let snapshot = std::sync::Arc::new(PoseSnapshot::default());
-        let writer = {
-            let snapshot = std::sync::Arc::clone(&snapshot);
-            std::thread::spawn(move || {
-                for i in 1..=200_000 {
-                    snapshot.write(&measurement(i));
+        let snapshot = PoseSnapshot::default();
+        std::thread::scope(|scope| {
+            let writer =
+                scope.spawn(|| (1..=200_000).for_each(|i| snapshot.write(&measurement(i))));
+            let (mut reads, mut newest) = (0u64, 0);
+            while !writer.is_finished() || reads == 0 {
+                if let Some(m) = snapshot.read() {
+                    assert_eq!(m, measurement(m.state_seq));
+                    assert!(m.state_seq >= newest, "went back from {newest} to {m:?}");
+                    newest = m.state_seq;
+                    reads += 1;
                 }
-            })
-        };
-        let (mut reads, mut newest) = (0u64, 0);
-        while !writer.is_finished() || reads == 0 {
-            if let Some(m) = snapshot.read() {
-                assert_eq!(m, measurement(m.state_seq));
-                assert!(m.state_seq >= newest, "went back from {newest} to {m:?}");
-                newest = m.state_seq;
-                reads += 1;
             }
-        }
-        writer.join().unwrap();
+        });
         assert_eq!(snapshot.read(), Some(measurement(200_000)));
     }
 

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::{Args as ClapArgs, CommandFactory, FromArgMatches, Parser};
-use skillspring_joint_sim::config::{Args, ConfigError, Settings};
+use skillspring_joint_sim::config::{parse_vector, Args, ConfigError, Settings};
 
 use crate::plant::{ArmsConfig, ArmsError};
 use crate::scene::{find_assets, SceneConfig, SceneError};
@@ -79,22 +79,6 @@ pub const FRANKA_MAX_ACCELERATION: &str = "13";
 /// The default start of a hand with no --start (m, torso frame): in front of its shoulder.
 pub const DEFAULT_START: [[f64; 3]; 2] = [[0.35, -0.25, -0.1], [0.35, 0.25, -0.1]];
 
-fn parse_vector(text: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = text
-        .split(',')
-        .map(|p| p.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| format!("expected X,Y,Z (three numbers), got `{text}`"))?;
-    let v: [f64; 3] = v
-        .try_into()
-        .map_err(|_| format!("expected X,Y,Z (three numbers), got `{text}`"))?;
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(v)
-    } else {
-        Err(format!("`{text}` has a number that is not finite"))
-    }
-}
-
 /// The command line: joint-sim's flags with this binary's defaults (two effectors).
 pub fn command() -> clap::Command {
     MujocoArgs::command()
@@ -135,24 +119,24 @@ pub enum StartError {
     /// Joint-sim's flags.
     #[error(transparent)]
     Settings(#[from] ConfigError),
-    /// The Panda model cannot be found.
-    #[error(transparent)]
-    Scene(#[from] SceneError),
     #[error("--payload must be a finite number of kg from 0 to 3, got {0}")]
     Payload(f64),
     #[error("--payload-effector must be 0 or 1, got {0}")]
     PayloadEffector(usize),
     #[error("--apparent-mass must be a finite number of kg from 0.1 to 100, got {0}")]
     ApparentMass(f64),
-    /// The scene did not build, the period is not its timestep, or a start is unreachable.
+    /// The Panda model cannot be found.
     #[error(transparent)]
-    Plant(#[from] ArmsError),
+    Scene(#[from] SceneError),
     /// `--record`'s file (or the scene beside it) cannot be written.
     #[error("--record {}: {source}", path.display())]
     Record {
         path: PathBuf,
         source: std::io::Error,
     },
+    /// The scene did not build, the period is not its timestep, or a start is unreachable.
+    #[error(transparent)]
+    Plant(#[from] ArmsError),
 }
 
 /// Joint-sim's settings and the arms', checked. Finding the assets runs Python: done here,

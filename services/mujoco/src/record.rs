@@ -182,12 +182,12 @@ mod tests {
 
     #[test]
     fn the_recorder_writes_the_header_then_a_line_per_new_sample() {
-        let dir = std::env::temp_dir().join(format!("skillspring-record-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let file = dir.join("run.jsonl");
         let snapshot = Arc::new(Snapshot::new(2));
         snapshot.write_at(0.0, &[0.0, 0.0]);
         let joints = ["a".to_string(), "b".to_string()];
+        let dir = std::env::temp_dir().join(format!("skillspring-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("run.jsonl");
         let recorder = Recorder::start(&file, "<mujoco/>", &joints, Arc::clone(&snapshot)).unwrap();
         // A "loop" at 1 kHz for 0.3 s.
         let t0 = std::time::Instant::now();
