@@ -38,15 +38,7 @@ fn remote_training_through_the_cli_equals_offline_training() {
     let trainer = Trainer::start(port, &dir.join("data"), &[]);
     let connect = trainer.endpoint.clone();
     let demos = dir.join("reach.demos.json");
-    skill_ok(&[
-        "synth",
-        "--dim",
-        "3",
-        "--demos",
-        "4",
-        "-o",
-        demos.to_str().unwrap(),
-    ]);
+    synth_reaches(&demos, 3, 4, &[]);
 
     let added = add_when_up("reach", &demos, &connect);
     let text = String::from_utf8_lossy(&added.stdout).to_string();
@@ -137,23 +129,21 @@ fn four_demos_with_four_components_are_warned_of_and_em_at_the_cap_says_not_conv
     let connect = trainer.endpoint.clone();
     let demos = dir.join("reach.demos.json");
     let demos_arg = demos.to_str().unwrap();
-    skill_ok(&["synth", "--dim", "2", "--demos", "4", "-o", demos_arg]);
+    synth_reaches(&demos, 2, 4, &[]);
     let few = "warning: 4 demos for K = 4 components, fewer than 2 per component";
     let capped = "99 EM iterations, not converged (EM stopped at max_iter)";
     let em = "warning: EM did not converge: it stopped at the iteration cap (99 iterations, max_iter = 100)";
 
-    // Here.
+    // Here: `skill train` with `k` components into `model`, its stderr printed.
+    let train_here = |k: &str, model: &Path| {
+        let to = model.to_str().unwrap();
+        let out = skill_ok(&["train", demos_arg, "--components", k, "-o", to]);
+        let stderr = text(&out.stderr);
+        println!("skill train, K = {k}:\n{stderr}");
+        stderr
+    };
     let model = dir.join("k4.model.json");
-    let out = skill_ok(&[
-        "train",
-        demos_arg,
-        "--components",
-        "4",
-        "-o",
-        model.to_str().unwrap(),
-    ]);
-    let stderr = text(&out.stderr);
-    println!("skill train, K = 4:\n{stderr}");
+    let stderr = train_here("4", &model);
     let file: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
     assert_eq!(
@@ -165,16 +155,7 @@ fn four_demos_with_four_components_are_warned_of_and_em_at_the_cap_says_not_conv
         assert!(stderr.contains(part), "{part:?} not in {stderr}");
     }
     let model2 = dir.join("k2.model.json");
-    let out = skill_ok(&[
-        "train",
-        demos_arg,
-        "--components",
-        "2",
-        "-o",
-        model2.to_str().unwrap(),
-    ]);
-    let stderr = text(&out.stderr);
-    println!("skill train, K = 2:\n{stderr}");
+    let stderr = train_here("2", &model2);
     assert!(
         !stderr.contains("warning") && !stderr.contains("not converged"),
         "{stderr}"

@@ -265,51 +265,31 @@ fn a_robot_host_rides_out_a_lost_link_and_takes_what_it_missed() {
 
     // The robot's host: joint-sim and the reproducer, its start fixed and its goal streamed.
     let iox_prefix = format!("mh{}_", std::process::id());
-    let mut joint_args = robot_args(
-        ROBOT,
-        &iox_prefix,
-        &["--start", "0,0,0", "--watchdog", "20"],
-    );
-    joint_args.extend(config_flag(&certs, &format!("robot-{ROBOT}")));
-    let _joint = spawn_on(
-        &hosts.robot,
-        "skillspring-joint-sim",
-        &joint_args,
-        &dir.join("joint.log"),
-    );
-    let mut reproducer_args = robot_args(
-        ROBOT,
-        &iox_prefix,
-        &[
-            "--skill",
-            SKILL,
-            "--frame",
-            "start=fixed:0,0,0",
-            "--frame",
-            "goal=stream",
-        ],
-    );
-    reproducer_args.extend(config_flag(&certs, &format!("robot-{ROBOT}")));
-    let reproducer = spawn_on(
-        &hosts.robot,
+    let on_robot_host = |name: &str, extra: &[&str], log: &str| {
+        let mut args = robot_args(ROBOT, &iox_prefix, extra);
+        args.extend(config_flag(&certs, &format!("robot-{ROBOT}")));
+        spawn_on(&hosts.robot, name, &args, &dir.join(log))
+    };
+    let joint_flags = ["--start", "0,0,0", "--watchdog", "20"];
+    let _joint = on_robot_host("skillspring-joint-sim", &joint_flags, "joint.log");
+    let reproducer_flags = [
+        "--skill",
+        SKILL,
+        "--frame",
+        "start=fixed:0,0,0",
+        "--frame",
+        "goal=stream",
+    ];
+    let reproducer = on_robot_host(
         "skillspring-reproducer",
-        &reproducer_args,
-        &dir.join("reproducer.log"),
+        &reproducer_flags,
+        "reproducer.log",
     );
     let mut states = States::new(&iox_prefix);
 
     // The operator's host: demos, training, and the goal streamed as the mocap.
     let demos = dir.join("reach.demos.json");
-    skill_ok(&[
-        "synth",
-        "--dim",
-        "3",
-        "--demos",
-        "4",
-        "--no-distractor",
-        "-o",
-        demos.to_str().unwrap(),
-    ]);
+    synth_reaches(&demos, 3, 4, &["--no-distractor"]);
     let ready = time_until(Duration::from_secs(30), || {
         let mut args = strings(&["job", "ls", "--skill", SKILL]);
         args.extend(config_flag(&certs, "operator"));

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use skillspring_proto::keys::{check_name, Keys};
 use skillspring_proto::link::{ask, decode_payload, encoding, payload, Endpoints, LinkError};
 use skillspring_proto::wire::*;
-use skillspring_test_support::messages::fixed_frame_2d;
+use skillspring_test_support::messages::{fixed_frame_2d, plan_request};
 use skillspring_test_support::session::{control, control_request, try_next_decoded};
 use skillspring_test_support::*;
 use zenoh::bytes::{Encoding, ZBytes};
@@ -29,6 +29,8 @@ const T: Duration = Duration::from_secs(20);
 /// A refused query ends with the router's final (no reply) in milliseconds; this bound only
 /// tells "refused at once" from "waited out the 30 s timeout".
 const FAST: Duration = Duration::from_secs(10);
+/// The timeout of a query the test expects refused.
+const REFUSED_WITHIN: Duration = Duration::from_secs(30);
 const SKILL: &str = "reach";
 
 /// A site: its certificates and configs, and its router.
@@ -207,11 +209,7 @@ fn skill_as(site: &Site, role: &str, args: &[&str]) -> (std::process::Output, Du
 /// The number of demos of SKILL, as the operator lists them.
 fn demo_count(site: &Site) -> usize {
     let (out, _) = skill_as(site, "operator", &["demo", "ls", "--skill", SKILL]);
-    assert!(
-        out.status.success(),
-        "operator's demo ls: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out, "operator's demo ls");
     String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter(|l| l.trim_start().starts_with(|c: char| c.is_ascii_digit()))
@@ -247,14 +245,20 @@ async fn status(
     keys: &Keys,
     robot: &str,
 ) -> Result<ReproducerStatus, LinkError> {
-    control(
-        session,
-        keys,
-        robot,
-        &control_request(ControlCommand::Status, 1.0, ""),
-        T,
-    )
-    .await
+    ask_control(session, keys, robot, ControlCommand::Status, T).await
+}
+
+/// One control query, `command` at time scale 1, to a reproducer of `robot`, its reply awaited
+/// for `within`.
+async fn ask_control(
+    session: &Session,
+    keys: &Keys,
+    robot: &str,
+    command: ControlCommand,
+    within: Duration,
+) -> Result<ReproducerStatus, LinkError> {
+    let request = control_request(command, 1.0, "");
+    control(session, keys, robot, &request, within).await
 }
 
 /// The operator's Start at `time_scale`, as its clients send it: to every reproducer of `robot`,
@@ -371,14 +375,7 @@ async fn each_role_does_its_job_and_nothing_else() {
         "the guest's demos were stored"
     );
     let started = Instant::now();
-    let start = control(
-        &guest,
-        &keys,
-        robot,
-        &control_request(ControlCommand::Start, 1.0, ""),
-        Duration::from_secs(30),
-    )
-    .await;
+    let start = ask_control(&guest, &keys, robot, ControlCommand::Start, REFUSED_WITHIN).await;
     assert!(start.is_err(), "the guest started the robot: {start:?}");
     assert!(
         started.elapsed() < FAST,
@@ -440,41 +437,22 @@ async fn each_role_does_its_job_and_nothing_else() {
         &["demo", "add", "--skill", SKILL, demos.to_str().unwrap()],
     );
     let started = Instant::now();
-    let plan = ask::<ReproduceRequest, Reproduction>(
-        &mocap,
-        &keys.reproduce(SKILL),
-        "",
-        Some(&plan_request()),
-        Duration::from_secs(30),
-    )
-    .await;
+    let plan = ask_plan(&mocap, &keys, REFUSED_WITHIN).await;
     assert!(
         plan.is_err() && started.elapsed() < FAST,
         "mocap planned: {plan:?}"
     );
-    let mocap_start = control(
-        &mocap,
-        &keys,
-        robot,
-        &control_request(ControlCommand::Start, 1.0, ""),
-        Duration::from_secs(30),
-    )
-    .await;
+    let mocap_start =
+        ask_control(&mocap, &keys, robot, ControlCommand::Start, REFUSED_WITHIN).await;
     assert!(mocap_start.is_err(), "mocap started the robot");
     let streaming = Arc::new(AtomicBool::new(true));
     let frames = stream_frames(mocap.clone(), keys.clone(), Arc::clone(&streaming));
 
     // The operator plans, starts the robot (its frames are mocap's) and reads telemetry; so
     // does the guest.
-    let plan: Reproduction = ask(
-        &operator,
-        &keys.reproduce(SKILL),
-        "",
-        Some(&plan_request()),
-        T,
-    )
-    .await
-    .expect("the operator plans");
+    let plan = ask_plan(&operator, &keys, T)
+        .await
+        .expect("the operator plans");
     assert_eq!((plan.model_version, plan.steps), (1, 100));
     let op_telemetry = operator
         .declare_subscriber(keys.telemetry(robot))
@@ -520,50 +498,32 @@ async fn each_role_does_its_job_and_nothing_else() {
 }
 
 /// A plan of SKILL in a fixed situation: 100 steps from the start frame.
-fn plan_request() -> ReproduceRequest {
-    ReproduceRequest {
-        version: 0,
-        frames: vec![fixed_frame_2d([0.0, 0.0]), fixed_frame_2d([0.6, 0.3])],
-        input_dim: 0,
-        input: vec![],
-        x0: vec![0.0, 0.0],
-        dt: None,
-        steps: Some(100),
-        stiffness: StiffnessKind::Constant,
-        kp_min: None,
-        kp_max: None,
-        covariance: CovarianceKind::MomentMatched,
-        samples: 0,
-        seed: 0,
-        noise_correlation: None,
-    }
+fn skill_plan() -> ReproduceRequest {
+    let frames = vec![fixed_frame_2d([0.0, 0.0]), fixed_frame_2d([0.6, 0.3])];
+    plan_request(frames, vec![0.0, 0.0], Some(100))
+}
+
+/// [`skill_plan`] asked of the trainer by `session`, its reply awaited for `within`.
+async fn ask_plan(
+    session: &Session,
+    keys: &Keys,
+    within: Duration,
+) -> Result<Reproduction, LinkError> {
+    let request = skill_plan();
+    ask(session, &keys.reproduce(SKILL), "", Some(&request), within).await
 }
 
 /// The demos of SKILL added and a 3-component model trained by the operator (`skill`, as
 /// `operator`); the demo file.
 fn add_demos_and_train(site: &Site) -> PathBuf {
     let demos = site.dir.join("reach.demos.json");
-    skill_ok(&[
-        "synth",
-        "--dim",
-        "2",
-        "--demos",
-        "4",
-        "--no-distractor",
-        "-o",
-        demos.to_str().unwrap(),
-    ]);
+    synth_reaches(&demos, 2, 4, &["--no-distractor"]);
     for args in [
         &["demo", "add", "--skill", SKILL, demos.to_str().unwrap()][..],
         &["train", "--skill", SKILL, "--components", "3", "--wait"],
     ] {
         let (out, _) = skill_as(site, "operator", args);
-        assert!(
-            out.status.success(),
-            "operator's `skill {}`: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_success(&out, format_args!("operator's `skill {}`", args.join(" ")));
     }
     demos
 }
@@ -1197,6 +1157,24 @@ impl Followed {
         }
         what.join("; ")
     }
+
+    /// Prints `what` happened, what `reproducer` followed since `before` and the versions it
+    /// ran (`seen`), then asserts that it re-pinned since `before` (else `unpinned`).
+    fn assert_repinned(
+        reproducer: &Process,
+        before: Followed,
+        what: &str,
+        seen: &[(u64, Duration)],
+        unpinned: &str,
+    ) {
+        let since = Followed::of(reproducer).since(before);
+        println!("{what}: {since}; versions: {}", trace(seen));
+        assert!(
+            Followed::of(reproducer).repinned > before.repinned,
+            "{unpinned}:\n{}",
+            reproducer.log_tail()
+        );
+    }
 }
 
 /// Model versions on the secured site, the real trainer training them (WIRE.md, "Model
@@ -1340,19 +1318,14 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
         s.model_version == 2
     })
     .await;
-    println!(
-        "attack: version u64::MAX forged again; the operator's Reset ({} replies in {:.1} ms): the robot runs version 2 {:.0} ms after it was sent: {}; versions since the Reset: {}",
+    let what = format!(
+        "attack: version u64::MAX forged again; the operator's Reset ({} replies in {:.1} ms): the robot runs version 2 {:.0} ms after it was sent",
         reset.len(),
         ms(reset_took),
         ms(reset_took + first_at(&seen, 2)),
-        Followed::of(&reproducer).since(before),
-        trace(&seen)
     );
-    assert!(
-        Followed::of(&reproducer).repinned > before.repinned,
-        "version 2 came back without the Reset's re-pin:\n{}",
-        reproducer.log_tail()
-    );
+    let unpinned = "version 2 came back without the Reset's re-pin";
+    Followed::assert_repinned(&reproducer, before, &what, &seen, unpinned);
 
     // The trainer restored from the backup (latest: version 1) while the robot runs version 2:
     // its token makes the reproducer ask it, and its lower answer is followed.
@@ -1380,19 +1353,14 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
     )
     .await;
     let serving = serving.await.expect("the restored trainer serves");
-    println!(
+    let what = format!(
         "restored: a trainer on the backup (latest version 1, the robot on 2) started; it served the operator after {:.2} s, \
-         the robot ran its version 1 after {:.2} s: {}; versions: {}",
+         the robot ran its version 1 after {:.2} s",
         serving.as_secs_f64(),
         first_at(&seen, 1).as_secs_f64(),
-        Followed::of(&reproducer).since(before),
-        trace(&seen)
     );
-    assert!(
-        Followed::of(&reproducer).repinned > before.repinned,
-        "version 1 came without the re-pin a trainer's token makes:\n{}",
-        reproducer.log_tail()
-    );
+    let unpinned = "version 1 came without the re-pin a trainer's token makes";
+    Followed::assert_repinned(&reproducer, before, &what, &seen, unpinned);
     assert_eq!(
         std::fs::read_to_string(backup.join("lock")).unwrap().trim(),
         restored.child.id().to_string(),

@@ -11,7 +11,7 @@ use skillspring_proto::keys::Keys;
 use skillspring_proto::link::{ask, encoding, LinkError};
 use skillspring_proto::wire::*;
 use skillspring_proto::{DemosFile, TrainingSettings};
-use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
+use skillspring_test_support::messages::{fixed_frame_2d, moving_frame, plan_request};
 use skillspring_test_support::session::{client, next_decoded, try_next_decoded};
 use skillspring_test_support::trainer::*;
 use skillspring_test_support::*;
@@ -25,7 +25,11 @@ fn keys() -> Keys {
 
 /// A trainer on a free port with its own data directory, and a client session it answers.
 async fn serving_trainer(dir: &std::path::Path, extra: &[&str]) -> (Trainer, zenoh::Session) {
-    let trainer = Trainer::start(free_port(), &dir.join("data"), extra);
+    serving(Trainer::start(free_port(), &dir.join("data"), extra)).await
+}
+
+/// `trainer`, and a client session it answers.
+async fn serving(trainer: Trainer) -> (Trainer, zenoh::Session) {
     let session = client(&trainer.endpoint).await;
     wait_until_serving(&session, &keys(), T).await;
     (trainer, session)
@@ -99,11 +103,8 @@ async fn train_and_wait(
                 return s;
             }
         } else {
-            let jobs: JobList = ask_empty(session, &keys().train_jobs(skill), "")
-                .await
-                .unwrap();
+            let jobs = jobs_of(session, skill).await;
             if let Some(s) = jobs
-                .jobs
                 .into_iter()
                 .find(|s| s.job == accepted.job && s.state.is_final())
             {
@@ -111,6 +112,21 @@ async fn train_and_wait(
             }
         }
     }
+}
+
+/// The jobs of `skill` as the trainer lists them.
+async fn jobs_of(session: &zenoh::Session, skill: &str) -> Vec<JobStatus> {
+    let jobs: JobList = ask_empty(session, &keys().train_jobs(skill), "")
+        .await
+        .unwrap();
+    jobs.jobs
+}
+
+/// Job `job` of "reach" as the trainer lists it.
+async fn listed_job(session: &zenoh::Session, job: u64) -> JobStatus {
+    let jobs = jobs_of(session, "reach").await;
+    let listed = jobs.into_iter().find(|s| s.job == job);
+    listed.unwrap_or_else(|| panic!("job {job} is not listed"))
 }
 
 fn offline(file: &DemosFile, settings: &TrainingSettings) -> skillspring_proto::ModelFile {
@@ -278,11 +294,7 @@ fn long_settings() -> TrainingSettings {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_loses_no_acknowledged_demo_or_model() {
     let dir = temp_dir("crash");
-    let data = dir.join("data");
-    let port = free_port();
-    let mut trainer = Trainer::start(port, &data, &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
+    let (mut trainer, session) = serving_trainer(&dir, &[]).await;
 
     let file = reach_demos(&ReachTask {
         samples: 300,
@@ -322,15 +334,14 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
     drop(session);
 
     // A partial write as a crash would leave it.
+    let data = &trainer.data_dir;
     std::fs::write(
         data.join("skills/reach/demos/.99.json.tmp"),
         b"{\"x\": [[1, 2",
     )
     .unwrap();
 
-    let trainer = Trainer::start(port, &data, &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
+    let (trainer, session) = serving(trainer.start_again()).await;
     let list: DemoList = ask_empty(&session, &keys().demo_list("reach"), "")
         .await
         .unwrap();
@@ -372,11 +383,7 @@ async fn sigkill_loses_no_acknowledged_demo_or_model() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_job_killed_with_the_trainer_fails_at_restart_and_its_id_is_not_reused() {
     let dir = temp_dir("job-restart");
-    let data = dir.join("data");
-    let port = free_port();
-    let mut trainer = Trainer::start(port, &data, &[]);
-    let session = client(&trainer.endpoint).await;
-    wait_until_serving(&session, &keys(), T).await;
+    let (mut trainer, session) = serving_trainer(&dir, &[]).await;
     add_all(&session, "reach", &reach_2d(4)).await;
     let sub = session
         .declare_subscriber(keys().progress("reach"))
@@ -405,7 +412,7 @@ async fn a_job_killed_with_the_trainer_fails_at_restart_and_its_id_is_not_reused
     trainer.kill();
     let killed = Instant::now();
 
-    let trainer = Trainer::start(port, &data, &[]);
+    let trainer = trainer.start_again();
     // The subscriber's session reconnects by itself and sees the job's end.
     let deadline = Instant::now() + Duration::from_secs(40);
     let published = loop {
@@ -425,14 +432,7 @@ async fn a_job_killed_with_the_trainer_fails_at_restart_and_its_id_is_not_reused
         (published.state, published.message.as_str()),
         (JobState::Failed, "the trainer restarted")
     );
-    let jobs: JobList = ask_empty(&session, &keys().train_jobs("reach"), "")
-        .await
-        .unwrap();
-    let listed = jobs
-        .jobs
-        .iter()
-        .find(|s| s.job == job)
-        .expect("still listed");
+    let listed = listed_job(&session, job).await;
     assert_eq!(
         (listed.state, listed.message.as_str()),
         (JobState::Failed, "the trainer restarted"),
@@ -831,14 +831,7 @@ async fn a_running_training_can_be_cancelled() {
     .unwrap();
     let deadline = Instant::now() + T;
     loop {
-        let jobs: JobList = ask_empty(&session, &keys().train_jobs("reach"), "")
-            .await
-            .unwrap();
-        let job = jobs
-            .jobs
-            .iter()
-            .find(|j| j.job == accepted.job)
-            .expect("the job is listed");
+        let job = listed_job(&session, accepted.job).await;
         if job.state == JobState::Cancelled {
             assert!(
                 job.iteration > 0 && job.iteration < 50_000,
@@ -1177,20 +1170,8 @@ async fn every_limit_is_refused_with_its_name_and_repeated_adds_are_stored_once(
 
     // A payload over max_request_bytes on another key.
     let big = ReproduceRequest {
-        version: 0,
-        frames: vec![],
-        input_dim: 0,
         input: vec![0.0; 64],
-        x0: vec![],
-        dt: None,
-        steps: None,
-        stiffness: StiffnessKind::Constant,
-        kp_min: None,
-        kp_max: None,
-        covariance: CovarianceKind::MomentMatched,
-        samples: 0,
-        seed: 0,
-        noise_correlation: None,
+        ..plan_request(vec![], vec![], None)
     };
     let (code, message) = refusal::<_, Reproduction>(&session, &keys().reproduce("a"), &big).await;
     println!("{code:?}: {message}");

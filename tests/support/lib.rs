@@ -19,8 +19,9 @@ pub mod shm;
 pub mod trainer;
 
 pub use process::{
-    binary, make_certs, make_certs_run, remote_train_args, reproduce_args, robot_args, sigterm,
-    skill, skill_ok, spawn_joint_sim, terminate, wait_output, Process,
+    assert_success, binary, make_certs, make_certs_run, remote_train_args, reproduce_args,
+    robot_args, sigterm, skill, skill_ok, spawn_joint_sim, synth_reaches, terminate, wait_output,
+    Process,
 };
 
 use std::borrow::Borrow;

@@ -39,13 +39,24 @@ pub fn skill(args: &[&str]) -> Output {
 /// [`skill`], checked to succeed (its stderr is the failure's message).
 pub fn skill_ok(args: &[&str]) -> Output {
     let out = skill(args);
-    assert!(
-        out.status.success(),
-        "skill {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out, format_args!("skill {}", args.join(" ")));
     out
+}
+
+/// Asserts that the process of `out` succeeded: if not, `what` (the command) and its stderr.
+pub fn assert_success(out: &Output, what: impl std::fmt::Display) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{what}: {stderr}");
+}
+
+/// `skill synth --dim <dim> --demos <demos> <extra> -o <out>`: synthetic reaches (a start and
+/// a goal frame, and a distractor unless `extra` has `--no-distractor`), checked to succeed.
+pub fn synth_reaches(out: &Path, dim: usize, demos: usize, extra: &[&str]) {
+    let (dim, demos) = (dim.to_string(), demos.to_string());
+    let mut args = vec!["synth", "--dim", &dim, "--demos", &demos];
+    args.extend(extra);
+    args.extend(["-o", out.to_str().expect("a UTF-8 path")]);
+    skill_ok(&args);
 }
 
 /// The arguments a robot-side service (joint-sim, reproducer) starts with: its robot id and

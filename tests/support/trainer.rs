@@ -17,6 +17,8 @@ pub struct Trainer {
     pub process: Process,
     pub endpoint: String,
     pub data_dir: PathBuf,
+    port: u16,
+    extra: Vec<String>,
 }
 
 impl Trainer {
@@ -34,7 +36,16 @@ impl Trainer {
             process: Process::spawn_logging("skillspring-trainer", &args, &log, "info"),
             endpoint,
             data_dir: data_dir.to_path_buf(),
+            port,
+            extra: crate::strings(extra),
         }
+    }
+
+    /// Another trainer on this one's port and data directory with its flags, as after a crash
+    /// or a stop (this one must have exited: the store's lock is the data directory's).
+    pub fn start_again(&self) -> Trainer {
+        let extra: Vec<&str> = self.extra.iter().map(String::as_str).collect();
+        Trainer::start(self.port, &self.data_dir, &extra)
     }
 
     pub fn log_text(&self) -> String {
