@@ -42,6 +42,16 @@ fn spawn(name: &str, args: &[String], log: &Path) -> Process {
     Process::spawn_logging(name, args, log, "info")
 }
 
+/// joint-sim with `args`, its log `dir/joint.log`.
+fn spawn_joint_side(args: &[String], dir: &Path) -> Process {
+    spawn("skillspring-joint-sim", args, &dir.join("joint.log"))
+}
+
+/// The reproducer with `args`, its log `dir/reproducer.log`.
+fn spawn_reproducer(args: &[String], dir: &Path) -> Process {
+    spawn("skillspring-reproducer", args, &dir.join("reproducer.log"))
+}
+
 fn pose(frame: &skillspring_model::frame::Frame) -> FramePose {
     FramePose {
         a: frame.a.transpose().as_slice().to_vec(),
@@ -114,13 +124,9 @@ impl Rig {
             ],
         );
         let states = StateLog::start(&prefix, ROBOT);
-        let joint = spawn("skillspring-joint-sim", &joint_args, &dir.join("joint.log"));
-        let repro = spawn(
-            "skillspring-reproducer",
-            &repro_args,
-            &dir.join("reproducer.log"),
-        );
         let rig = Rig {
+            joint: spawn_joint_side(&joint_args, &dir),
+            repro: spawn_reproducer(&repro_args, &dir),
             dir,
             session,
             keys,
@@ -128,8 +134,6 @@ impl Rig {
             frames,
             joint_args,
             repro_args,
-            joint,
-            repro,
             states,
             _trainer: trainer,
             _serial: serial,
@@ -307,11 +311,7 @@ async fn the_joint_side_holds_when_the_reproducer_dies_and_runs_when_it_returns(
         held.seq
     );
     let from = rig.states.len();
-    rig.repro = spawn(
-        "skillspring-reproducer",
-        &rig.repro_args,
-        &rig.dir.join("reproducer.log"),
-    );
+    rig.repro = spawn_reproducer(&rig.repro_args, &rig.dir);
     let resumed = rig
         .states
         .until_after(from, "runs after the reproducer restarts", T, |s| {
@@ -327,11 +327,7 @@ async fn the_reproducer_reattaches_to_a_restarted_joint_side() {
     let before = rig.states.newest().map_or(0, |s| s.seq);
     rig.joint.kill();
     let from = rig.states.len();
-    rig.joint = spawn(
-        "skillspring-joint-sim",
-        &rig.joint_args,
-        &rig.dir.join("joint.log"),
-    );
+    rig.joint = spawn_joint_side(&rig.joint_args, &rig.dir);
     // The new joint side counts its states from 0 again.
     let first = rig
         .states
