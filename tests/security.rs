@@ -354,7 +354,7 @@ async fn each_role_does_its_job_and_nothing_else() {
         &keys,
         robot,
         "the trainer's model on the robot",
-        |s| s.model_version == 1,
+        version_is(1),
     )
     .await;
     assert_eq!(st.state, ReproducerState::Ready, "{st:?}");
@@ -698,10 +698,7 @@ async fn one_robots_certificate_cannot_answer_or_publish_for_another() {
     let operator = site.session("operator").await.expect("operator connects");
     trainer::wait_until_serving(&operator, &keys, T).await;
     add_demos_and_train(&site);
-    let ready = status_until(&operator, &keys, "arm2", "the model on arm2", |s| {
-        s.model_version == 1
-    })
-    .await;
+    let ready = status_until(&operator, &keys, "arm2", "the model on arm2", version_is(1)).await;
 
     // arm2 runs, slowly (a quarter of the skill's speed), on mocap's frames.
     let mocap = site.session("mocap").await.expect("mocap connects");
@@ -1049,6 +1046,11 @@ async fn versions_until(
     }
 }
 
+/// Whether a reproducer's status names model `version`, the one it follows.
+fn version_is(version: u64) -> impl Fn(&ReproducerStatus) -> bool {
+    move |s| s.model_version == version
+}
+
 /// The versions of [`versions_until`] on one line: `u64::MAX at 0.00 s, 1 at 3.02 s`.
 fn trace(seen: &[(u64, Duration)]) -> String {
     let items: Vec<String> = seen
@@ -1194,9 +1196,13 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
     let operator = site.session("operator").await.expect("operator connects");
     trainer::wait_until_serving(&operator, &keys, T).await;
     add_demos_and_train(&site);
-    status_until(&operator, &keys, robot, "version 1 on the robot", |s| {
-        s.model_version == 1
-    })
+    status_until(
+        &operator,
+        &keys,
+        robot,
+        "version 1 on the robot",
+        version_is(1),
+    )
     .await;
     let model: ModelMessage = trainer::ask_empty(&operator, &keys.model(SKILL), "")
         .await
@@ -1243,17 +1249,25 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
         let before = Followed::of(&reproducer);
         let put = Instant::now();
         forge().await;
-        versions_until(&operator, &keys, robot, "the forged version taken", |s| {
-            s.model_version == u64::MAX
-        })
+        versions_until(
+            &operator,
+            &keys,
+            robot,
+            "the forged version taken",
+            version_is(u64::MAX),
+        )
         .await;
         let taken = put.elapsed();
         if attempt == 1 {
             training = Some(train_in_background(&site));
         }
-        let seen = versions_until(&operator, &keys, robot, "the trainer's version 2", |s| {
-            s.model_version == 2
-        })
+        let seen = versions_until(
+            &operator,
+            &keys,
+            robot,
+            "the trainer's version 2",
+            version_is(2),
+        )
         .await;
         let meanwhile = match training.take() {
             Some(t) => format!(
@@ -1299,7 +1313,7 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
         &keys,
         robot,
         "the forged version taken again",
-        |s| s.model_version == u64::MAX,
+        version_is(u64::MAX),
     )
     .await;
     let before = Followed::of(&reproducer);
@@ -1314,9 +1328,13 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
     .await
     .expect("the operator's Reset");
     let reset_took = begun.elapsed();
-    let seen = versions_until(&operator, &keys, robot, "version 2 after the Reset", |s| {
-        s.model_version == 2
-    })
+    let seen = versions_until(
+        &operator,
+        &keys,
+        robot,
+        "version 2 after the Reset",
+        version_is(2),
+    )
     .await;
     let what = format!(
         "attack: version u64::MAX forged again; the operator's Reset ({} replies in {:.1} ms): the robot runs version 2 {:.0} ms after it was sent",
@@ -1349,7 +1367,7 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
         &keys,
         robot,
         "the restored trainer's version 1",
-        |s| s.model_version == 1,
+        version_is(1),
     )
     .await;
     let serving = serving.await.expect("the restored trainer serves");
@@ -1375,7 +1393,7 @@ async fn a_forged_maximal_version_or_a_restored_trainer_does_not_lock_the_robot_
         &keys,
         robot,
         "the restored trainer's version 2",
-        |s| s.model_version == 2,
+        version_is(2),
     )
     .await;
     println!(
