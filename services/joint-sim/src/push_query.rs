@@ -8,12 +8,8 @@
 //! an `Internal` reply): its size before it is read ([`PUSH_LIMIT`]), then its JSON; only
 //! the reply is sent from a task.
 
-use std::sync::Mutex;
-
 use serde_json::json;
 use skillspring_proto::wire::{ErrorCode, ErrorReply};
-use tokio::runtime::Handle;
-use tokio::task::JoinSet;
 use zenoh::bytes::{Encoding, ZBytes};
 use zenoh::query::Query;
 
@@ -85,45 +81,6 @@ pub async fn reply(query: Query, outcome: Result<Push, ErrorReply>) {
     };
     if let Err(e) = sent {
         tracing::warn!(error = %e, "cannot send the push reply");
-    }
-}
-
-/// The reply tasks of push queries, so that shutdown joins every one: a finished task is
-/// reaped at the next query, the rest at [`Replies::join`]; after it, a late query is dropped
-/// unanswered (zenoh finalises it) rather than left to a task nobody joins.
-pub struct Replies {
-    tasks: Mutex<Option<JoinSet<()>>>,
-}
-
-impl Default for Replies {
-    fn default() -> Self {
-        Replies {
-            tasks: Mutex::new(Some(JoinSet::new())),
-        }
-    }
-}
-
-impl Replies {
-    /// Sends the reply to `query` from a task on `runtime` (zenoh's receive thread never waits
-    /// on the network).
-    pub fn send(&self, runtime: &Handle, query: Query, outcome: Result<Push, ErrorReply>) {
-        let mut tasks = self.tasks.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(tasks) = tasks.as_mut() {
-            while tasks.try_join_next().is_some() {}
-            tasks.spawn_on(reply(query, outcome), runtime);
-        }
-    }
-
-    /// Waits for every reply task; the number that panicked.
-    pub async fn join(&self) -> usize {
-        let tasks = self.tasks.lock().unwrap_or_else(|p| p.into_inner()).take();
-        let mut panicked = 0;
-        if let Some(mut tasks) = tasks {
-            while let Some(done) = tasks.join_next().await {
-                panicked += done.is_err() as usize;
-            }
-        }
-        panicked
     }
 }
 

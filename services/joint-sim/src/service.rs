@@ -18,6 +18,7 @@ use std::sync::{Arc, OnceLock};
 
 use iceoryx2::identifiers::UniqueNodeId;
 use skillspring_proto::link::{panic_message, LinkError};
+use skillspring_service::tasks::Replies;
 use skillspring_service::Shutdown;
 
 use crate::config::Settings;
@@ -26,7 +27,6 @@ use crate::plant::Plant;
 use crate::pose::PoseSnapshot;
 use crate::pose_publisher::{self, PoseCounts};
 use crate::push::PushQueue;
-use crate::push_query::Replies;
 use crate::stats::{LoopStatus, Statistics};
 use crate::{clock, control, monitor, ports, push_query};
 
@@ -412,7 +412,7 @@ impl Remote {
             .declare_queryable(settings.keys.joint_push(&settings.robot))
             .callback(move |query| {
                 let outcome = push_query::take_push_query(&query, &pushes, effectors, &drops);
-                replies.send(&handle, query, outcome);
+                replies.spawn(&handle, push_query::reply(query, outcome));
             })
             .await
             .map_err(LinkError::from)?;
@@ -458,11 +458,10 @@ impl Remote {
         if let Some(queryable) = self.queryable {
             let _ = queryable.undeclare().await;
         }
-        let panicked = self.replies.join().await;
-        if panicked > 0 {
+        if let Some(message) = self.replies.join(REPLIES_FOR).await {
             first.keep::<()>(Err(RunError::Panicked {
                 task: "push replies",
-                message: format!("{panicked} reply tasks"),
+                message,
             }));
         }
         if let Some(token) = self.token {
@@ -477,6 +476,9 @@ impl Remote {
         first.into_result(poses)
     }
 }
+
+/// How long the push replies in flight may take at shutdown (each is one send).
+const REPLIES_FOR: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// A task's end that was not its return: its panic's message, or why it was cancelled.
 fn join_error_message(e: tokio::task::JoinError) -> String {

@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 
 use skillspring_proto::link::{encoding, panic_message, payload, LinkError};
 use skillspring_proto::wire::*;
+use skillspring_service::tasks::{self, Replies};
 use skillspring_service::Shutdown;
 use zenoh::Session;
 
@@ -132,7 +133,7 @@ pub async fn run(config: Config, mut shutdown: Shutdown) -> Result<Report, RunEr
     // The one shutdown path: stop the loop and the tasks, join them, close the session.
     shared.inputs.shut_down();
     drop((control, token, inputs));
-    let mut failure = replies.join().await;
+    let mut failure = (replies.join(REPLIES_FOR).await).map(|m| panic_error("control reply", m));
     poll.abort();
     failure = failure.or(panicked("model poll", poll.await));
     let stats = match rt {
@@ -195,8 +196,7 @@ async fn join_loop(rt: LoopThread) -> Result<LoopStats, RunError> {
 /// A joined task's panic, logged, as the run's error; cancelled (aborted at shutdown) is a
 /// task's normal end.
 fn panicked(task: &'static str, joined: Result<(), tokio::task::JoinError>) -> Option<RunError> {
-    let panic = joined.err()?.try_into_panic().ok()?;
-    Some(panic_error(task, panic_message(panic.as_ref())))
+    tasks::panicked(joined).map(|message| panic_error(task, message))
 }
 
 fn panic_error(task: &'static str, message: String) -> RunError {
@@ -207,54 +207,6 @@ fn panic_error(task: &'static str, message: String) -> RunError {
 /// How long the control replies in flight may take at shutdown (each waits at most
 /// `CONTROL_WAIT` for the loop, then sends).
 const REPLIES_FOR: Duration = Duration::from_secs(1);
-
-/// The control replies in flight: tasks, so that zenoh's receive thread never waits; the
-/// finished ones are reaped at each new one, the rest joined at shutdown.
-#[derive(Default)]
-struct Replies {
-    tasks: std::sync::Mutex<tokio::task::JoinSet<()>>,
-    /// A reaped reply that panicked, reported at shutdown.
-    panicked: std::sync::Mutex<Option<RunError>>,
-}
-
-impl Replies {
-    fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-        m.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    fn spawn(
-        &self,
-        handle: &tokio::runtime::Handle,
-        reply: impl std::future::Future<Output = ()> + Send + 'static,
-    ) {
-        let mut tasks = Self::lock(&self.tasks);
-        while let Some(done) = tasks.try_join_next() {
-            if let Some(e) = panicked("control reply", done) {
-                Self::lock(&self.panicked).get_or_insert(e);
-            }
-        }
-        tasks.spawn_on(reply, handle);
-    }
-
-    /// Joins the replies in flight (the queryable is gone: no new ones), for up to
-    /// [`REPLIES_FOR`]; those still running then are cancelled. Returns the first panic.
-    async fn join(&self) -> Option<RunError> {
-        let mut tasks = std::mem::take(&mut *Self::lock(&self.tasks));
-        let mut first = Self::lock(&self.panicked).take();
-        let deadline = tokio::time::Instant::now() + REPLIES_FOR;
-        while let Ok(Some(joined)) = tokio::time::timeout_at(deadline, tasks.join_next()).await {
-            first = first.or(panicked("control reply", joined));
-        }
-        if !tasks.is_empty() {
-            tracing::warn!(left = tasks.len(), "gave up waiting for control replies");
-            tasks.abort_all();
-            while let Some(joined) = tasks.join_next().await {
-                first = first.or(panicked("control reply", joined));
-            }
-        }
-        first
-    }
-}
 
 /// The model and frame subscribers and the trainers' liveliness subscriber (declared as long
 /// as the first value returned lives), and what wakes the model poll when a trainer appears.

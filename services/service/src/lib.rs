@@ -4,12 +4,14 @@
 //! [`runtime`] zenoh needs; the body ends at [`Shutdown::signalled`]. Hostile input from the
 //! network goes through [`guard`]. A file the user named that cannot be read or parsed is a
 //! [`file::FileError`]. A loop thread's real-time options (SCHED_FIFO, locked memory, a pinned
-//! CPU) are [`rt`]'s.
+//! CPU) are [`rt`]'s. The tasks a service joins at shutdown (reply tasks, panics) are
+//! [`tasks`]'.
 
 pub mod file;
 pub mod guard;
 pub mod rt;
 mod shutdown;
+pub mod tasks;
 mod zenoh_args;
 
 pub use shutdown::Shutdown;
