@@ -10,7 +10,6 @@
 //! The mechanics live here once; a service declares only its own reasons, with
 //! [`drop_reasons!`](crate::drop_reasons), and its own limits.
 
-use std::any::Any;
 use std::cell::{Cell, RefCell};
 use std::fmt::Display;
 use std::marker::PhantomData;
@@ -18,7 +17,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use skillspring_proto::clock::monotonic_ns;
-use skillspring_proto::link::error_reply;
+use skillspring_proto::link::{error_reply, panic_message};
 use skillspring_proto::wire::{ErrorCode, ErrorReply};
 use zenoh::bytes::ZBytes;
 
@@ -312,14 +311,6 @@ fn caught<R>(f: impl FnOnce() -> R) -> Result<R, Panicked> {
         message: panic_message(payload.as_ref()),
         location: PANIC_LOCATION.with(|p| p.borrow_mut().take()),
     })
-}
-
-fn panic_message(payload: &(dyn Any + Send)) -> String {
-    payload
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 #[cfg(test)]
