@@ -1092,7 +1092,7 @@ async fn trained(training: tokio::task::JoinHandle<(std::process::Output, Durati
 }
 
 /// A copy of the folder `from` at `to`, as a backup takes it: every file, the trainer's lock file
-/// included (a lock left by a stopped trainer never blocks: services/trainer/src/store.rs). The
+/// included (a lock left by a stopped trainer never blocks: services/trainer/src/store/disk.rs). The
 /// number of files copied.
 fn copy_tree(from: &Path, to: &Path) -> usize {
     std::fs::create_dir_all(to).expect("the copy's folder");

@@ -124,7 +124,7 @@ pub fn pbdlib_dir() -> Option<PathBuf> {
         .all(|f| dir.join(f).exists());
     if !present {
         skip_or_fail(&format!(
-            "pbdlib reference data not found at {} (it lives in ../shared beside the project)",
+            "pbdlib reference data not found at {} (it lives in ../shared/data/pbdlib beside the project)",
             dir.display()
         ));
     }
