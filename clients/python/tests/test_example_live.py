@@ -15,6 +15,7 @@ from pathlib import Path
 from conftest import BIN, need_mujoco
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "live.py"
+REPO = Path(__file__).resolve().parents[3]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -26,10 +27,13 @@ def can_render() -> bool:
 
 
 def run(tmp_path: Path, robot: str) -> tuple[str, dict]:
-    """examples/live.py as example.sh runs it: its output and OUT/live-summary.json."""
+    """examples/live.py as example.sh runs it (from the checkout, OUT a relative path as its
+    default): its output and OUT/live-summary.json."""
     out = tmp_path / "example-out"
-    r = subprocess.run([sys.executable, str(EXAMPLE), "--robot", robot, "--out", str(out), "--bin-dir", str(BIN)],
-                       capture_output=True, text=True, timeout=300, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+    r = subprocess.run([sys.executable, str(EXAMPLE), "--robot", robot, "--out", os.path.relpath(out, REPO),
+                        "--bin-dir", str(BIN)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO,
+                       env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
     print(r.stdout)
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads((out / "live-summary.json").read_text())
@@ -38,7 +42,7 @@ def run(tmp_path: Path, robot: str) -> tuple[str, dict]:
                  "wrote "):  # fmt: skip
         assert re.search(f"^{re.escape(line)}", r.stdout, re.M), (line, r.stdout)
     for f in summary["files"]:
-        data = Path(f).read_bytes()
+        data = (REPO / f).read_bytes()
         assert data[:8] == PNG and len(data) > 10_000, f
     return r.stdout, summary
 
@@ -63,8 +67,11 @@ def test_the_live_example_on_the_mujoco_arms_reacts_to_the_push_and_ends_near_th
     names = {Path(f).name for f in s["files"]}
     assert {"live-paths.png", "live.png"} <= names, names
     if can_render():
-        assert any(n.startswith("frame-") for n in names), names
+        assert any(n.startswith("frame-") for n in names), (names, out)
+        assert "render failed" not in out, out
     else:
+        # deploy/test.sh installs it (as root): under CI=true its absence is a failure.
+        assert os.environ.get("CI") != "true", "libosmesa6 is missing under CI=true"
         print("no rendered frame checked: libosmesa6 is missing (deploy/mujoco-setup.sh --render)")
 
 

@@ -4,7 +4,7 @@
 //! a recorder thread samples it at [`RATE_HZ`] and appends JSON lines to FILE:
 //!
 //! ```text
-//! {"scene": "<FILE>.scene.xml", "nq": 14, "joints": ["right_robot:panda0_joint1", ...], "rate_hz": 50}
+//! {"scene": "<NAME>.scene.xml", "nq": 14, "joints": ["right_robot:panda0_joint1", ...], "rate_hz": 50}
 //! {"t": 0.02, "qpos": [q0, q1, ...]}
 //! ...
 //! ```
@@ -12,7 +12,9 @@
 //! `t` is the simulated time (s, from the loop's first period), `qpos` the model's qpos in the
 //! order of `joints` (one hinge each). The scene, as compiled (meshes by absolute path), is
 //! written beside FILE as `<FILE>.scene.xml`, so that `mujoco.MjModel.from_xml_path` loads it
-//! and `data.qpos[:] = qpos` poses it. The recorder stops, flushing FILE, when the plant is
+//! and `data.qpos[:] = qpos` poses it. The header names it by its file name, relative to the
+//! recording's folder (as `skillspring.render` reads it): a FILE given as a relative path
+//! would otherwise be resolved twice, and the folder can be moved. The recorder stops, flushing FILE, when the plant is
 //! dropped (the loop's end).
 
 use std::io::Write;
@@ -110,7 +112,7 @@ impl Recorder {
         writeln!(
             out,
             r#"{{"scene": {}, "nq": {}, "joints": {}, "rate_hz": {}}}"#,
-            serde_json::Value::from(scene.display().to_string()),
+            serde_json::Value::from(scene.file_name().unwrap_or_default().to_string_lossy()),
             joints.len(),
             serde_json::Value::from(joints.to_vec()),
             RATE_HZ
@@ -205,8 +207,11 @@ mod tests {
         assert_eq!(header["nq"], 2);
         assert_eq!(header["joints"], serde_json::json!(["a", "b"]));
         assert_eq!(header["rate_hz"], RATE_HZ);
+        // The scene by its name, read from the recording's folder.
         let scene = header["scene"].as_str().unwrap();
-        assert_eq!(std::fs::read_to_string(scene).unwrap(), "<mujoco/>");
+        assert_eq!(Path::new(scene).parent(), Some(Path::new("")), "{scene}");
+        let beside = file.parent().unwrap().join(scene);
+        assert_eq!(std::fs::read_to_string(beside).unwrap(), "<mujoco/>");
         assert!(text.starts_with(r#"{"scene": "#), "{text}");
         let samples: Vec<serde_json::Value> =
             lines.map(|l| serde_json::from_str(l).unwrap()).collect();

@@ -377,8 +377,9 @@ fn the_recorded_scene_loads_back_with_the_recorded_joints() {
     drop(plant);
     let text = std::fs::read_to_string(&file).unwrap();
     let header: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
-    let scene = header["scene"].as_str().unwrap();
-    let model = mujoco_rs::prelude::MjModel::from_xml(scene).unwrap();
+    // Named relative to the recording's folder.
+    let scene = dir.join(header["scene"].as_str().unwrap());
+    let model = mujoco_rs::prelude::MjModel::from_xml(&scene).unwrap();
     assert_eq!(model.ffi().nq, 14);
     assert_eq!(header["nq"], 14);
     let joints = header["joints"].as_array().unwrap();
