@@ -549,6 +549,29 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     );
     let (ok, reply) = ask(r#"not json"#.into()).await;
     assert!(!ok && reply["error"].as_str().is_some(), "{reply}");
+    // Truncated, a force beyond f64 (not a number JSON can carry) and one beyond the limit, a
+    // negative duration, and random bytes (seeded): each a BadRequest.
+    let valid = r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#;
+    let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+    let random: Vec<u8> = (0..300)
+        .map(|_| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed as u8
+        })
+        .collect();
+    for hostile in [
+        valid[..valid.len() - 9].to_string(),
+        valid.replace("-3", "1e999"),
+        valid.replace("-3", "1e300"),
+        valid.replace("0.05", "-1"),
+        String::from_utf8_lossy(&random).into_owned(),
+    ] {
+        let (ok, reply) = ask(hostile.clone()).await;
+        assert!(!ok, "{hostile}: {reply}");
+        assert_eq!(reply["code"], "BadRequest", "{hostile}: {reply}");
+    }
     // A valid push padded past 4 KiB is refused on its size, unread.
     let oversized = format!(
         "{}{}",
