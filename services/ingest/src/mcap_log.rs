@@ -587,16 +587,8 @@ mod tests {
     fn random_bytes_and_other_files_are_refused() {
         let dir = scratch("foreign");
         let random = dir.join("random.mcap");
-        // A fixed xorshift: the same bytes every run.
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let bytes: Vec<u8> = (0..4096)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                x as u8
-            })
-            .collect();
+        // Seeded: the same bytes every run.
+        let bytes = skillspring_model::rng::Rng::seed(0x9E37_79B9_7F4A_7C15).bytes(4096);
         std::fs::write(&random, &bytes).unwrap();
         let err = read_log(&random).unwrap_err();
         assert!(matches!(err, McapLogError::Corrupt { .. }), "{err}");

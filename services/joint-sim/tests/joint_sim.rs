@@ -552,15 +552,7 @@ async fn a_push_query_over_zenoh_moves_the_effector_and_bad_ones_are_refused() {
     // Truncated, a force beyond f64 (not a number JSON can carry) and one beyond the limit, a
     // negative duration, and random bytes (seeded): each a BadRequest.
     let valid = r#"{"effector": 0, "force": [0, 0, -3], "duration": 0.05}"#;
-    let mut seed = 0x9E37_79B9_7F4A_7C15u64;
-    let random: Vec<u8> = (0..300)
-        .map(|_| {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed as u8
-        })
-        .collect();
+    let random = skillspring_model::rng::Rng::seed(0x9E37_79B9_7F4A_7C15).bytes(300);
     for hostile in [
         valid[..valid.len() - 9].to_string(),
         valid.replace("-3", "1e999"),
