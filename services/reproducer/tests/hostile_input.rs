@@ -30,14 +30,23 @@ fn pose_at(a: [f64; 9], captured_ns: u64) -> Vec<u8> {
 }
 
 /// The status after hostile input (it is still answered), of `robot`, with the poses it
-/// refused.
+/// refused. The loop counts a refused pose at its next tick after the pose arrives: the count
+/// is awaited (up to 5 s), never passed.
 async fn still_answering(session: &zenoh::Session, key: &str, robot: &str, refused_poses: u64) {
-    let after = control(session, key, status_query())
-        .await
-        .expect("a status after the hostile input")
-        .expect("a status");
-    assert_eq!(after.robot, robot);
-    assert_eq!(after.refused_poses, refused_poses, "{after:?}");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        let after = control(session, key, status_query())
+            .await
+            .expect("a status after the hostile input")
+            .expect("a status");
+        assert_eq!(after.robot, robot);
+        assert!(after.refused_poses <= refused_poses, "{after:?}");
+        if after.refused_poses == refused_poses {
+            return;
+        }
+        assert!(std::time::Instant::now() < deadline, "{after:?}");
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
 }
 
 /// Stops the reproducer (it must end cleanly) and checks the counts of its exit line, each
@@ -106,16 +115,9 @@ async fn hostile_input_gets_refused_and_the_reproducer_still_answers() {
     let mut claim = pose.clone();
     claim[..8].copy_from_slice(&(1u64 << 60).to_le_bytes());
     put_goal(claim).await;
-    let mut seed = 0x2545_F491_4F6C_DD1Du64;
+    let mut rng = skillspring_model::rng::Rng::seed(0x2545_F491_4F6C_DD1D);
     for k in 0..RANDOM_POSES {
-        let bytes: Vec<u8> = (0..40 + 20 * k)
-            .map(|_| {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                seed as u8
-            })
-            .collect();
+        let bytes = rng.bytes(40 + 20 * k as usize);
         put_goal(bytes).await;
     }
     for captured_ns in [0, unix_ns() + 10_000_000_000] {
