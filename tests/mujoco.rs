@@ -718,6 +718,7 @@ fn drive_then_nan(iox_prefix: &str, robot: &str, finite: u64, nan: u64) -> Drive
                 effector_count: s.effector_count,
                 flags: COMMAND_ACTIVE,
                 effectors,
+                ..Command::default()
             });
         }
         answered += 1;

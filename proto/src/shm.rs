@@ -9,7 +9,10 @@
 //! effector 0, `skillspring/<robot>/command/<n>` for the others; key 0, see [`command_board`]),
 //! that echoes the state's sequence number. One board per effector because a blackboard has a
 //! single writer: two arms are two reproducers, each answering the same states.
-//! Positions are 3-D; a 2-D skill uses the first two components.
+//! Positions are 3-D; a 2-D skill uses the first two components. Orientations are quaternions
+//! `[x, y, z, w]` (`crate::quat`), angular velocities and accelerations world-frame vectors; a
+//! command carries an orientation only with [`COMMAND_ORIENTATION`]. The layout has a version
+//! ([`SHM_LAYOUT`]): processes of different layouts refuse each other at attach.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -41,6 +44,20 @@ pub const fn state_held(effector: usize) -> u32 {
     1 << (8 + effector)
 }
 
+/// The shared-memory layout of this build, in the `layout` field of every `RobotState` and
+/// `Command` and in their iceoryx2 type names (`skillspring::RobotState/2`,
+/// `skillspring::Command/2`; layout 1, the one before orientation, had no field and the plain
+/// names). Processes of different layouts cannot share a service (iceoryx2 compares the types);
+/// [`state_service`] says which layout each side has.
+pub const SHM_LAYOUT: u32 = 2;
+
+/// `Command::flags`: `effectors[n]` carries an orientation command: its orientation attractor,
+/// rotational stiffness and damping are set and its `angular_acceleration` is to be applied.
+/// Without it the command says nothing about the orientation (its orientation fields are not
+/// read) and the joint side keeps the hand's orientation its own way (joint-sim's `--wrist`
+/// script; an arm holds its hand's orientation).
+pub const COMMAND_ORIENTATION: u32 = 8;
+
 /// One effector's measured state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -48,29 +65,50 @@ pub const fn state_held(effector: usize) -> u32 {
 pub struct EffectorState {
     /// Position (m), world frame.
     pub position: [f64; 3],
-    /// Orientation quaternion `[x, y, z, w]`.
+    /// Orientation quaternion `[x, y, z, w]`, world frame.
     pub orientation: [f64; 4],
     /// Linear velocity (m/s).
     pub velocity: [f64; 3],
+    /// Angular velocity ω (rad/s), world frame.
+    pub angular_velocity: [f64; 3],
 }
 
 /// The robot state, published by the joint side once per period.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("skillspring::RobotState")]
+#[type_name("skillspring::RobotState/2")]
 pub struct RobotState {
+    /// [`SHM_LAYOUT`] (`Default` sets it).
+    pub layout: u32,
+    pub effector_count: u32,
+    /// `STATE_*` bits.
+    pub flags: u32,
+    /// Zero (keeps what follows 8-byte aligned, no padding).
+    pub reserved: u32,
     /// Increases by one per state published. A deadline the joint side wakes too late for
     /// publishes no state (joint-sim holds it), so `seq` counts states, not periods.
     pub seq: u64,
     /// CLOCK_MONOTONIC time of the measurement (ns).
     pub timestamp_ns: u64,
-    pub effector_count: u32,
-    /// `STATE_*` bits.
-    pub flags: u32,
     pub effectors: [EffectorState; MAX_EFFECTORS],
 }
 
-/// One effector's command (eq. 1 and what produced it).
+impl Default for RobotState {
+    /// All zero but `layout`.
+    fn default() -> Self {
+        RobotState {
+            layout: SHM_LAYOUT,
+            effector_count: 0,
+            flags: 0,
+            reserved: 0,
+            seq: 0,
+            timestamp_ns: 0,
+            effectors: Default::default(),
+        }
+    }
+}
+
+/// One effector's command (eq. 1 and what produced it; METHOD's orientation spring).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("skillspring::EffectorCommand")]
@@ -82,13 +120,30 @@ pub struct EffectorCommand {
     /// K^P and K^V, row-major 3 x 3.
     pub stiffness: [f64; 9],
     pub damping: [f64; 9],
+    /// Desired angular acceleration `K_o^P 2 Log(q_hat q^-1) - K_o^V w` (rad/s^2, world
+    /// frame), an acceleration as the position's is. Read only with `COMMAND_ORIENTATION`.
+    pub angular_acceleration: [f64; 3],
+    /// The orientation attractor q_hat `[x, y, z, w]`, world frame.
+    pub orientation_attractor: [f64; 4],
+    /// K_o^P and K_o^V, row-major 3 x 3 (world frame).
+    pub orientation_stiffness: [f64; 9],
+    pub orientation_damping: [f64; 9],
 }
 
 /// The reproducer's answer to one state.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("skillspring::Command")]
+#[type_name("skillspring::Command/2")]
 pub struct Command {
+    /// [`SHM_LAYOUT`] (`Default` sets it).
+    pub layout: u32,
+    /// `RobotState::effector_count` of the state answered; a command on effector n's board
+    /// drives only `effectors[n]` (n below this count), the other entries are not read.
+    pub effector_count: u32,
+    /// `COMMAND_*` bits.
+    pub flags: u32,
+    /// Zero (keeps what follows 8-byte aligned, no padding).
+    pub reserved: u32,
     /// Increases by one per command sent.
     pub seq: u64,
     /// `RobotState::seq` of the state this answers (latency is measured with it).
@@ -97,12 +152,24 @@ pub struct Command {
     pub state_timestamp_ns: u64,
     /// CLOCK_MONOTONIC time the command was sent (ns).
     pub sent_ns: u64,
-    /// `RobotState::effector_count` of the state answered; a command on effector n's board
-    /// drives only `effectors[n]` (n below this count), the other entries are not read.
-    pub effector_count: u32,
-    /// `COMMAND_*` bits.
-    pub flags: u32,
     pub effectors: [EffectorCommand; MAX_EFFECTORS],
+}
+
+impl Default for Command {
+    /// All zero but `layout`: no orientation, `sent_ns` 0 (never a command).
+    fn default() -> Self {
+        Command {
+            layout: SHM_LAYOUT,
+            effector_count: 0,
+            flags: 0,
+            reserved: 0,
+            seq: 0,
+            state_seq: 0,
+            state_timestamp_ns: 0,
+            sent_ns: 0,
+            effectors: Default::default(),
+        }
+    }
 }
 
 /// iceoryx2 service names of one robot.
@@ -126,6 +193,89 @@ impl ShmServices {
             }),
         }
     }
+}
+
+/// The layout a payload type name says: `skillspring::<Type>/<n>` is layout n, the plain
+/// `skillspring::<Type>` layout 1 (before the layouts had a version); `None` for a name of
+/// another type.
+pub fn layout_of_type_name(type_name: &str, ty: &str) -> Option<u32> {
+    let rest = type_name.strip_prefix("skillspring::")?.strip_prefix(ty)?;
+    match rest.strip_prefix('/') {
+        None if rest.is_empty() => Some(1),
+        Some(n) => n.parse().ok(),
+        None => None,
+    }
+}
+
+/// The robot's state service (publish-subscribe of [`RobotState`]), opened if it exists, else
+/// created; either side may come first. Both sides open it before anything else, so it is
+/// where processes of different layouts meet: a service of another layout is refused with a
+/// message naming both layouts.
+pub fn state_service(
+    node: &iceoryx2::node::Node<Ipc>,
+    robot: &str,
+) -> Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, RobotState, ()>,
+    String,
+> {
+    let service = ShmServices::for_robot(robot).state;
+    open_layout::<RobotState>(node, &service, "RobotState", SHM_LAYOUT)
+}
+
+/// The publish-subscribe service `service` of payload `T` (`skillspring::<ty>` of layout
+/// `layout`), opened or created; one of another layout is refused naming both.
+fn open_layout<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &iceoryx2::node::Node<Ipc>,
+    service: &str,
+    ty: &str,
+    layout: u32,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, String> {
+    use iceoryx2::prelude::{MessagingPattern, ServiceName};
+    use iceoryx2::service::builder::publish_subscribe::{
+        PublishSubscribeOpenError as Open, PublishSubscribeOpenOrCreateError as OpenOrCreate,
+    };
+    use iceoryx2::service::Service as _;
+    let name = ServiceName::new(service).map_err(|e| format!("service name {service}: {e:?}"))?;
+    let e = match node
+        .service_builder(&name)
+        .publish_subscribe::<T>()
+        .open_or_create()
+    {
+        Ok(opened) => return Ok(opened),
+        Err(e) => e,
+    };
+    if e != OpenOrCreate::PublishSubscribeOpenError(Open::IncompatibleTypes) {
+        return Err(format!("cannot open or create {service}: {e:?}"));
+    }
+    let ours = format!(
+        "this process has layout {layout} ({} bytes)",
+        std::mem::size_of::<T>()
+    );
+    let theirs = match Ipc::details(&name, node.config(), MessagingPattern::PublishSubscribe) {
+        Ok(Some(details)) => {
+            let payload = details
+                .static_details
+                .publish_subscribe()
+                .message_type_details()
+                .payload;
+            let type_name = payload.type_name().to_string();
+            match layout_of_type_name(&type_name, ty) {
+                Some(n) => format!(
+                    "shared-memory layout {n} ({type_name}, {} bytes)",
+                    payload.size()
+                ),
+                None => format!(
+                    "a payload of another type ({type_name}, {} bytes)",
+                    payload.size()
+                ),
+            }
+        }
+        _ => "a payload of another type (not readable)".to_string(),
+    };
+    Err(format!(
+        "{service} has {theirs}, {ours}: the joint side and the reproducer must be built with \
+         the same shared-memory layout (proto/include/skillspring_shm.h)"
+    ))
 }
 
 /// The clock of every timestamp above: CLOCK_MONOTONIC in nanoseconds ([`crate::clock`], which
@@ -229,6 +379,9 @@ pub fn acquire_command_entry(
     for key in 0..COMMAND_SLOTS {
         match writer.entry::<Command>(&key) {
             Ok(entry) => return Ok(entry),
+            Err(iceoryx2::port::writer::EntryHandleMutError::EntryDoesNotExist) => {
+                return Err(not_this_layout(key))
+            }
             Err(e) => last = format!("{e:?}"),
         }
     }
@@ -241,6 +394,17 @@ pub fn acquire_command_entry(
          writers' claims cannot be released ({why}): stop the reproducer, then restart the \
          joint-control process, so that the command blackboard is created anew"
     ))
+}
+
+/// Entry `key` of a command board is not a [`Command`] of this layout: the board was created by
+/// a process of another shared-memory layout.
+fn not_this_layout(key: u64) -> String {
+    format!(
+        "command entry {key} is not a skillspring::Command/{SHM_LAYOUT} (layout {SHM_LAYOUT}, {} \
+         bytes, this process's): the board was created by a process of another shared-memory \
+         layout; build the joint side and the reproducer with the same one",
+        std::mem::size_of::<Command>()
+    )
 }
 
 /// The head of every blackboard entry in iceoryx2 0.10: `UnrestrictedAtomicMgmt`
@@ -266,7 +430,7 @@ const CELL: usize = std::mem::size_of::<Command>();
 const _: () = assert!(CELLS_OFFSET == 16 && CELL % std::mem::align_of::<Command>() == 0);
 
 fn bytes(c: &Command) -> &[u8] {
-    // SAFETY: `Command` is plain `repr(C)` data without padding (424 bytes, see the header).
+    // SAFETY: `Command` is plain `repr(C)` data without padding (832 bytes, see the header).
     unsafe { std::slice::from_raw_parts((c as *const Command).cast::<u8>(), CELL) }
 }
 
@@ -413,11 +577,12 @@ impl Entries {
 pub fn command_entries(
     reader: &iceoryx2::port::reader::Reader<Ipc, u64>,
 ) -> Result<Vec<iceoryx2::port::reader::EntryHandle<Ipc, u64, Command>>, String> {
+    // `EntryDoesNotExist`, the reader's one error: no entry of this key and type.
     (0..COMMAND_SLOTS)
         .map(|key| {
             reader
                 .entry::<Command>(&key)
-                .map_err(|e| format!("command entry {key}: {e:?}"))
+                .map_err(|_| not_this_layout(key))
         })
         .collect()
 }
@@ -453,83 +618,4 @@ pub fn remove_dead_nodes(config: &iceoryx2::config::Config) -> usize {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use iceoryx2::port::writer::EntryHandleMutError;
-    use iceoryx2::prelude::*;
-    use std::sync::atomic::Ordering;
-    use std::time::Duration;
-
-    fn node(test: &str) -> Node<ipc::Service> {
-        let mut config = iceoryx2::config::Config::default();
-        config.global.prefix =
-            FileName::new(format!("sspt{}{test}_", std::process::id()).as_bytes()).unwrap();
-        NodeBuilder::new()
-            .config(&config)
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .unwrap()
-    }
-
-    #[test]
-    fn a_dead_writers_claim_is_released_and_its_slot_taken_back() {
-        let node = node("release");
-        let board = command_board(&node, "claims", 0).unwrap();
-        let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
-        let reader = board.reader_builder().create().unwrap();
-        let entries = command_entries(&reader).unwrap();
-        assert_eq!(release_dead_claims(&board, &writer), Ok(0));
-        let entry = acquire_command_entry(&board, &writer).unwrap();
-        assert_eq!(entry.entry_id(), entries[0].entry_id());
-        entry.update_with_copy(Command {
-            seq: 7,
-            sent_ns: 42,
-            ..Default::default()
-        });
-        drop(entry);
-
-        // A writer SIGKILLed while it claimed entry 0 leaves the claim flag down. Lowering it
-        // through the header found as `release_dead_claims` finds it makes iceoryx2's own API
-        // refuse the claim: the layout is iceoryx2's.
-        {
-            let probe = writer.entry::<Command>(&1).unwrap();
-            let located = Entries::locate(&board, probe).unwrap();
-            let header = located.header(COMMAND_KEY).unwrap();
-            assert!(header.has_producer.load(Ordering::Acquire));
-            header.has_producer.store(false, Ordering::Release);
-        }
-        assert!(matches!(
-            writer.entry::<Command>(&COMMAND_KEY),
-            Err(EntryHandleMutError::HandleAlreadyExists)
-        ));
-        assert_eq!(release_dead_claims(&board, &writer), Ok(1));
-        let entry = acquire_command_entry(&board, &writer).unwrap();
-        assert_eq!(entry.entry_id(), entries[0].entry_id());
-        // The dead writer's last command is still there, and the probe's default is not newer.
-        assert_eq!(newest_command(&entries).seq, 7);
-        entry.update_with_copy(Command {
-            seq: 8,
-            sent_ns: 43,
-            ..Default::default()
-        });
-        assert_eq!(newest_command(&entries).seq, 8);
-    }
-
-    #[test]
-    fn when_every_slot_is_claimed_the_error_names_the_fix() {
-        let node = node("full");
-        let board = command_board(&node, "claims", 0).unwrap();
-        let writer = open_command_writer(&board, Duration::from_secs(1)).unwrap();
-        let held: Vec<_> = (0..COMMAND_SLOTS)
-            .map(|key| writer.entry::<Command>(&key).unwrap())
-            .collect();
-        let err = match acquire_command_entry(&board, &writer) {
-            Ok(_) => panic!("a 17th slot"),
-            Err(e) => e,
-        };
-        assert!(err.contains("restart the joint-control process"), "{err}");
-        assert!(err.contains("none is free"), "{err}");
-        drop(held);
-        assert!(acquire_command_entry(&board, &writer).is_ok());
-    }
-}
+mod tests;

@@ -40,28 +40,47 @@ fn rows() -> Vec<Row> {
     let mut rows = layout!(
         "effector_state",
         EffectorState,
-        [position, orientation, velocity]
+        [position, orientation, velocity, angular_velocity]
     );
     rows.extend(layout!(
         "robot_state",
         RobotState,
-        [seq, timestamp_ns, effector_count, flags, effectors]
+        [
+            layout,
+            effector_count,
+            flags,
+            reserved,
+            seq,
+            timestamp_ns,
+            effectors
+        ]
     ));
     rows.extend(layout!(
         "effector_command",
         EffectorCommand,
-        [acceleration, attractor, stiffness, damping]
+        [
+            acceleration,
+            attractor,
+            stiffness,
+            damping,
+            angular_acceleration,
+            orientation_attractor,
+            orientation_stiffness,
+            orientation_damping
+        ]
     ));
     rows.extend(layout!(
         "command",
         Command,
         [
+            layout,
+            effector_count,
+            flags,
+            reserved,
             seq,
             state_seq,
             state_timestamp_ns,
             sent_ns,
-            effector_count,
-            flags,
             effectors
         ]
     ));
@@ -77,6 +96,12 @@ fn rows() -> Vec<Row> {
             COMMAND_STALE_FRAME as usize,
         ),
         ("SKILLSPRING_COMMAND_HOLD", "%u", COMMAND_HOLD as usize),
+        (
+            "SKILLSPRING_COMMAND_ORIENTATION",
+            "%u",
+            COMMAND_ORIENTATION as usize,
+        ),
+        ("SKILLSPRING_SHM_LAYOUT", "%u", SHM_LAYOUT as usize),
     ];
     rows.extend(constants.map(|(name, conversion, rust)| Row {
         name: name.to_string(),
@@ -145,4 +170,30 @@ fn c_header_layout_matches_rust() {
         .collect();
     let rust: Vec<(String, usize)> = rows.into_iter().map(|r| (r.name, r.rust)).collect();
     assert_eq!(c, rust);
+}
+
+/// The header's type names are the ones iceoryx2 compares: the Rust types' `type_name`.
+#[test]
+fn c_header_type_names_match_rust() {
+    use iceoryx2::prelude::ZeroCopySend;
+    let header = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("include/skillspring_shm.h"),
+    )
+    .unwrap();
+    let defined = |name: &str| -> String {
+        let line = header
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("#define {name} ")))
+            .unwrap_or_else(|| panic!("{name} is not defined"));
+        line.trim().trim_matches('"').to_string()
+    };
+    // SAFETY (iceoryx2's `unsafe fn`): the names are the derive's string literals.
+    let (state, command) = unsafe {
+        (
+            <RobotState as ZeroCopySend>::type_name(),
+            <Command as ZeroCopySend>::type_name(),
+        )
+    };
+    assert_eq!(defined("SKILLSPRING_STATE_TYPE_NAME"), state);
+    assert_eq!(defined("SKILLSPRING_COMMAND_TYPE_NAME"), command);
 }

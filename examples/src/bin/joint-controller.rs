@@ -30,8 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let node: Node<ipc::Service> = NodeBuilder::new().config(&config).create()?;
     // The robot's services, opened or created: the reproducer may start first.
     let names = ShmServices::for_robot(&args.robot);
-    let state = node.service_builder(&ServiceName::new(&names.state)?);
-    let state = state.publish_subscribe::<RobotState>().open_or_create()?;
+    let state = state_service(&node, &args.robot)?; // refuses a reproducer of another layout
     let publisher = state.publisher_builder().create()?;
     let ready = node.service_builder(&ServiceName::new(&names.state_ready)?);
     let ready = ready.event().open_or_create()?;

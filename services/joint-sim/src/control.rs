@@ -394,7 +394,7 @@ impl<'a> Period<'a> {
             timestamp_ns: monotonic_ns(),
             effector_count: effectors as u32,
             flags: state_flags(&self.held[..effectors], clamped),
-            effectors: [EffectorState::default(); MAX_EFFECTORS],
+            ..RobotState::default()
         };
         for (e, out) in state.effectors[..effectors].iter_mut().enumerate() {
             let m = plant.measured(e);
@@ -402,6 +402,7 @@ impl<'a> Period<'a> {
                 position: m.position,
                 orientation: m.orientation.unwrap_or(self.wrists[e]),
                 velocity: m.velocity,
+                angular_velocity: [0.0; 3],
             };
         }
         let c = &mut self.counters;

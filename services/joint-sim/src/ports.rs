@@ -30,8 +30,8 @@ use iceoryx2::port::writer::EntryHandleMutError;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::blackboard::PortFactory as BlackboardFactory;
 use skillspring_proto::shm::{
-    command_board, command_entries, newest_command, release_dead_claims, Command, RobotState,
-    ShmServices, COMMAND_SLOTS, MAX_EFFECTORS,
+    command_board, command_entries, newest_command, release_dead_claims, state_service, Command,
+    RobotState, ShmServices, COMMAND_SLOTS, MAX_EFFECTORS,
 };
 
 /// An iceoryx2 setup step that failed, with iceoryx2's reason.
@@ -86,16 +86,15 @@ impl RobotPorts {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .map_err(|e| port_error("create the node")(&e))?;
-        let state = port_on(
-            &names.state,
-            |name| {
-                node.service_builder(name)
-                    .publish_subscribe::<RobotState>()
-                    .open_or_create()
-            },
-            "publish on",
-            |service| service.publisher_builder().create(),
-        )?;
+        // A reproducer of another shared-memory layout is refused here, naming both.
+        let state = state_service(&node, robot)
+            .map_err(|reason| PortError {
+                what: format!("open or create {}", names.state),
+                reason,
+            })?
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error(format!("publish on {}", names.state))(&e))?;
         let state_ready = port_on(
             &names.state_ready,
             |name| node.service_builder(name).event().open_or_create(),

@@ -522,7 +522,8 @@ impl Core {
             sent_ns: 0,
             effector_count: state.effector_count,
             flags: COMMAND_HOLD,
-            effectors: Default::default(),
+            // The layout, no orientation (`COMMAND_ORIENTATION` unset), no effector's numbers.
+            ..Command::default()
         };
         if stale != 0 {
             cmd.flags |= COMMAND_STALE_FRAME;

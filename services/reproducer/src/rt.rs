@@ -10,7 +10,7 @@ use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use skillspring_proto::shm::{
     acquire_command_entry, command_board, monotonic_ns, open_command_writer, remove_dead_nodes,
-    Command, RobotState, ShmServices,
+    state_service, Command, RobotState, ShmServices,
 };
 use skillspring_proto::wire::LoopStats;
 
@@ -101,11 +101,8 @@ impl Ports {
             .map_err(iox("node"))?;
         let names = ShmServices::for_robot(&config.robot);
         let name = |s: &str| ServiceName::new(s).map_err(iox("service name"));
-        let states = node
-            .service_builder(&name(&names.state)?)
-            .publish_subscribe::<RobotState>()
-            .open_or_create()
-            .map_err(iox("state service"))?;
+        // A joint side of another shared-memory layout is refused here, naming both.
+        let states = state_service(&node, &config.robot).map_err(LoopError::Iceoryx)?;
         let events = node
             .service_builder(&name(&names.state_ready)?)
             .event()

@@ -234,6 +234,7 @@ impl Peer {
             effector_count: state.effector_count,
             flags: COMMAND_ACTIVE,
             effectors: [effector; 2],
+            ..Command::default()
         };
         let (entry, _) = self.commands.as_ref().expect("open_commands first");
         entry.update_with_copy(command);
