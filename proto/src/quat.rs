@@ -100,6 +100,79 @@ pub fn slerp(a: [f64; 4], b: [f64; 4], s: f64) -> [f64; 4] {
     q.map(|v| v / norm)
 }
 
+/// The Hamilton product `a ⊗ b` of quaternions `[x, y, z, w]`.
+pub fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+/// The conjugate, which is the inverse of a unit quaternion.
+pub fn conjugate(q: [f64; 4]) -> [f64; 4] {
+    [-q[0], -q[1], -q[2], q[3]]
+}
+
+/// `Exp(u) = (sin|u| u/|u|, cos|u|)` for u in R³ (METHOD.md 12): |u| is half the rotation
+/// angle.
+pub fn exp(u: [f64; 3]) -> [f64; 4] {
+    let norm = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+    if norm < 1e-300 {
+        return IDENTITY;
+    }
+    let s = norm.sin() / norm;
+    [s * u[0], s * u[1], s * u[2], norm.cos()]
+}
+
+/// The inverse of [`exp`], with `log(q) = log(-q)`: q is flipped first when w < 0, so the
+/// result has |u| <= pi/2, the shorter way round.
+pub fn log(q: [f64; 4]) -> [f64; 3] {
+    let q = if q[3] < 0.0 { q.map(|v| -v) } else { q };
+    let v = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+    if v < 1e-300 {
+        return [0.0; 3];
+    }
+    // atan2 keeps full precision near the identity, where acos(w) does not.
+    let s = v.atan2(q[3]) / v;
+    [s * q[0], s * q[1], s * q[2]]
+}
+
+/// `expmap(u, mu) = mu ⊗ Exp(u)`: a tangent vector at mu (body coordinates) to the sphere.
+pub fn expmap(u: [f64; 3], mu: [f64; 4]) -> [f64; 4] {
+    mul(mu, exp(u))
+}
+
+/// `logmap(x, mu) = Log(mu⁻¹ ⊗ x)`: x in the tangent space at mu (body coordinates).
+pub fn logmap(x: [f64; 4], mu: [f64; 4]) -> [f64; 3] {
+    log(mul(conjugate(mu), x))
+}
+
+/// `v` rotated by the unit quaternion `q`.
+pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+    let m = rotation_matrix(q);
+    [0, 1, 2].map(|r| m[3 * r] * v[0] + m[3 * r + 1] * v[1] + m[3 * r + 2] * v[2])
+}
+
+/// `2 Log(target ⊗ q⁻¹)`: the rotation vector (world frame, radians) that turns q onto target
+/// the shorter way; the orientation spring's error (METHOD.md 12).
+pub fn angular_error(target: [f64; 4], q: [f64; 4]) -> [f64; 3] {
+    log(mul(target, conjugate(q))).map(|v| 2.0 * v)
+}
+
+/// The parallel transport of tangent vectors from g to h (row-major 3 x 3, METHOD.md 12):
+/// h is replaced by −h when g·h < 0, then `R(Exp(−v/2))` with `v = logmap(h, g)`. The closed
+/// form of pbdlib's `transp`.
+pub fn transport(g: [f64; 4], h: [f64; 4]) -> [f64; 9] {
+    let dot: f64 = g.iter().zip(&h).map(|(a, b)| a * b).sum();
+    let h = if dot < 0.0 { h.map(|v| -v) } else { h };
+    let v = logmap(h, g);
+    rotation_matrix(exp(v.map(|c| -0.5 * c)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -146,5 +219,131 @@ mod tests {
             assert!((mid[i] - mid2[i]).abs() < 1e-12);
         }
         assert_eq!(slerp(quarter_z, quarter_z, 0.3), quarter_z);
+    }
+
+    /// pbdlib's `transp(g, h)` as it is written, with quaternions `[w, x, y, z]`:
+    /// `Eᵀ L(h)ᵀ R_par L(g) E`, `R_par = I − sin(m) g uᵀ − (1 − cos m) u uᵀ`.
+    fn pbdlib_transp(g: [f64; 4], h: [f64; 4]) -> [f64; 9] {
+        let wxyz = |q: [f64; 4]| [q[3], q[0], q[1], q[2]];
+        let (gw, hw) = (wxyz(g), wxyz(h));
+        let left = |q: [f64; 4]| {
+            let [w, x, y, z] = q;
+            [[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]]
+        };
+        let (lg, lh) = (left(gw), left(hw));
+        let l = logmap(h, g);
+        let lv = [0.0, l[0], l[1], l[2]];
+        let vm: [f64; 4] = [0, 1, 2, 3].map(|r| (0..4).map(|c| lg[r][c] * lv[c]).sum());
+        let m = vm.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if m < 1e-10 {
+            return rotation_matrix(IDENTITY);
+        }
+        let u = vm.map(|v| v / m);
+        let mut rpar = [[0.0; 4]; 4];
+        for r in 0..4 {
+            for c in 0..4 {
+                let id = if r == c { 1.0 } else { 0.0 };
+                rpar[r][c] = id - m.sin() * gw[r] * u[c] - (1.0 - m.cos()) * u[r] * u[c];
+            }
+        }
+        let mut out = [0.0; 9];
+        for r in 0..3 {
+            for c in 0..3 {
+                // (L(h)ᵀ R_par L(g))[r+1][c+1]
+                let mut acc = 0.0;
+                for a in 0..4 {
+                    for b in 0..4 {
+                        acc += lh[a][r + 1] * rpar[a][b] * lg[b][c + 1];
+                    }
+                }
+                out[3 * r + c] = acc;
+            }
+        }
+        out
+    }
+
+    fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < tol)
+    }
+
+    fn some_quaternions() -> Vec<[f64; 4]> {
+        let mut rng = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = move || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        (0..40)
+            .map(|_| {
+                let q = [next(), next(), next(), next()];
+                let n = quaternion_norm(q);
+                q.map(|v| v / n)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn exp_and_log_are_inverse_and_log_ignores_the_sign() {
+        for q in some_quaternions() {
+            let u = log(q);
+            assert!(
+                u.iter().map(|v| v * v).sum::<f64>().sqrt() <= std::f64::consts::FRAC_PI_2 + 1e-15
+            );
+            let back = exp(u);
+            let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
+            assert!(
+                close(&back, &q.map(|v| sign * v), 1e-14),
+                "{q:?} -> {back:?}"
+            );
+            assert!(close(&log(q.map(|v| -v)), &u, 1e-15));
+        }
+        // Exp's |u| is half the angle: u = (pi/4) z is a quarter turn about z.
+        let quarter = exp([0.0, 0.0, std::f64::consts::FRAC_PI_4]);
+        assert!(close(
+            &rotate(quarter, [1.0, 0.0, 0.0]),
+            &[0.0, 1.0, 0.0],
+            1e-15
+        ));
+        assert_eq!(log(IDENTITY), [0.0; 3]);
+    }
+
+    #[test]
+    fn expmap_and_logmap_are_inverse_in_body_coordinates() {
+        let qs = some_quaternions();
+        for w in qs.windows(2) {
+            let (x, mu) = (w[0], w[1]);
+            let u = logmap(x, mu);
+            let back = expmap(u, mu);
+            let dot: f64 = back.iter().zip(&x).map(|(a, b)| a * b).sum();
+            assert!((dot.abs() - 1.0).abs() < 1e-14, "{x:?} {mu:?}");
+            // Body coordinates: mu ⊗ Exp(u) = x, so Exp(u) = mu⁻¹ ⊗ x.
+            assert!(close(&u, &log(mul(conjugate(mu), x)), 1e-15));
+            // The world-frame error turns q onto the target.
+            let e = angular_error(x, mu);
+            let turned = mul(exp(e.map(|v| 0.5 * v)), mu);
+            let dot: f64 = turned.iter().zip(&x).map(|(a, b)| a * b).sum();
+            assert!((dot.abs() - 1.0).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn transport_is_pbdlibs_transp_in_closed_form() {
+        let qs = some_quaternions();
+        let mut compared = 0;
+        for w in qs.windows(2) {
+            let (g, mut h) = (w[0], w[1]);
+            // pbdlib's formula assumes g·h >= 0 (it has no flip of its own).
+            if g.iter().zip(&h).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                h = h.map(|v| -v);
+            }
+            let ours = transport(g, h);
+            assert!(close(&ours, &pbdlib_transp(g, h), 1e-13), "{g:?} {h:?}");
+            // −h is the same point: the same transport.
+            assert!(close(&transport(g, h.map(|v| -v)), &ours, 1e-15));
+            compared += 1;
+        }
+        assert!(compared > 30);
+        assert_eq!(transport(IDENTITY, IDENTITY), rotation_matrix(IDENTITY));
     }
 }
