@@ -35,6 +35,10 @@ pub struct Demo {
     /// Task variables driving the skill (N x U), for `input = "task"` (e.g. an object position).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub input: Option<Rows>,
+    /// The hand's orientation, N x 4 unit quaternions `x, y, z, w` (signs may flip between
+    /// samples: q and −q are one rotation). All demos of a skill carry it or none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q: Option<Rows>,
     /// One entry per name in the file's `frames`.
     pub frames: Vec<FrameSpec>,
 }
@@ -293,8 +297,13 @@ pub struct ModelFile {
     pub priors: Vec<f64>,
     /// Z^mu_ij (K x P x (U+D)).
     pub mu: Vec<Vec<Vec<f64>>>,
-    /// Z^Sigma_ij (K x P x (U+D) x (U+D)).
+    /// Z^Sigma_ij (K x P x (U+D) x (U+D)); with orientation (U+D+3) x (U+D+3), the last three
+    /// coordinates in the tangent space at `mu_q[i][j]`.
     pub sigma: Vec<Vec<Rows>>,
+    /// The orientation means (K x P unit quaternions `x, y, z, w`), for a skill learnt with
+    /// orientation (docs/method.md, item 12); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mu_q: Option<Vec<Vec<[f64; 4]>>>,
     /// Written as keys of their own beside `priors`, `mu` and `sigma` (docs/formats.md).
     #[serde(flatten)]
     pub info: ModelInfo,
@@ -356,6 +365,17 @@ pub struct ReproFile {
     /// Stochastic reproductions (attractor path sampled with temporal smoothness).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub samples: Vec<SampledPath>,
+    /// With orientation: the GMR orientation q̂ (N x 4 quaternions `x, y, z, w`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_attractor: Option<Rows>,
+    /// Its covariance in the tangent space at q̂ (N x 3 x 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_cov: Option<Vec<Rows>>,
+    /// The integrated orientation (N x 4) and angular velocity ω (N x 3, world frame).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q: Option<Rows>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub omega: Option<Rows>,
 }
 
 /// One stochastic reproduction.

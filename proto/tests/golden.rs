@@ -15,6 +15,7 @@ use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
 
 fn demo_upload() -> DemoUpload {
     let demo = Demo {
+        q: None,
         t: Some(vec![0.5, 1.0]),
         x: vec![vec![1.0, 2.0], vec![3.0, 4.0]],
         dx: None,

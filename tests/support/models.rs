@@ -41,6 +41,7 @@ pub fn time_model(
     let mut settings = TrainingSettings::with_components(k);
     settings.kp = kp;
     ModelFile {
+        mu_q: None,
         priors: vec![1.0 / k as f64; k],
         mu: centres
             .iter()

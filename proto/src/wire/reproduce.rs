@@ -199,6 +199,10 @@ impl Reproduction {
             })
             .collect();
         Ok(ReproFile {
+            q_attractor: None,
+            q_cov: None,
+            q: None,
+            omega: None,
             t: self.t.clone(),
             input: unflatten("input", &self.input, n, u)?,
             attractor: unflatten("attractor", &self.attractor, n, d)?,

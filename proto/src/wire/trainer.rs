@@ -325,6 +325,7 @@ impl WireDemo {
             .map(|(j, f)| f.to_spec(j, n, d))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Demo {
+            q: None,
             t,
             x: unflatten("x", &self.x, n, d)?,
             dx: opt("dx", &self.dx, d)?,
@@ -405,6 +406,7 @@ impl WireModel {
         let mu = unflatten("mu", &self.mu, product("mu", &[k, p])?, v)?;
         let sigma = unflatten("sigma", &self.sigma, product("sigma", &[k, p, v])?, v)?;
         Ok(ModelFile {
+            mu_q: None,
             priors: self.priors.clone(),
             mu: (0..k).map(|i| mu[i * p..(i + 1) * p].to_vec()).collect(),
             sigma: (0..k)

@@ -518,6 +518,7 @@ pub fn bimanual_demos(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> 
                 })
                 .collect();
             Demo {
+                q: None,
                 t: Some(t),
                 x: scenes.iter().map(|s| rows(&s.0.position)).collect(),
                 dx: Some(dx),

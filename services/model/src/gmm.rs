@@ -16,8 +16,12 @@ pub struct TpGmm {
     pub priors: Vec<f64>,
     /// `mu[i][j]`: Z^mu_ij (V).
     pub mu: Vec<Vec<DVector<f64>>>,
-    /// `sigma[i][j]`: Z^Sigma_ij (V x V).
+    /// `sigma[i][j]`: Z^Sigma_ij (V x V); (V + 3)² with orientation, the last three
+    /// coordinates in the tangent space at `mu_q[i][j]`.
     pub sigma: Vec<Vec<DMatrix<f64>>>,
+    /// `mu_q[i][j]`: the orientation mean, a unit quaternion `[x, y, z, w]`, for a skill with
+    /// orientation (docs/method.md, item 12; the `orientation` module); `None` otherwise.
+    pub mu_q: Option<Vec<Vec<[f64; 4]>>>,
     /// U: the first U dimensions of `xi` are the input.
     pub input_dim: usize,
 }
@@ -31,7 +35,11 @@ impl TpGmm {
     pub fn frames(&self) -> usize {
         self.mu.first().map_or(0, Vec::len)
     }
-    /// V = U + D.
+    /// Whether the model learnt orientation too.
+    pub fn has_orientation(&self) -> bool {
+        self.mu_q.is_some()
+    }
+    /// V = U + D, the Euclidean dimensions.
     pub fn dim(&self) -> usize {
         self.mu
             .first()

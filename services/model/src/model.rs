@@ -38,6 +38,12 @@ pub enum ModelError {
         frame: usize,
         source: NotPositiveDefinite,
     },
+    #[error("mu_q of component {component}, frame {frame}: {reason}")]
+    NotUnit {
+        component: usize,
+        frame: usize,
+        reason: String,
+    },
     #[error("sigma of component {component}, frame {frame} is not symmetric")]
     NotSymmetric { component: usize, frame: usize },
     #[error("input.dim is {dim} but the model's Gaussians are {v}-D; need 1 <= dim < {v}")]
@@ -55,6 +61,7 @@ impl TrainedModel {
     pub fn to_file(&self) -> ModelFile {
         let g = &self.gmm;
         ModelFile {
+            mu_q: g.mu_q.clone(),
             priors: g.priors.clone(),
             mu: g
                 .mu
@@ -155,7 +162,11 @@ fn check_file(f: &ModelFile) -> Result<(usize, usize, usize), ModelError> {
 /// The Gaussians of a model file of sizes (K, P, V): finite, symmetric, positive definite.
 fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, ModelError> {
     let shape = |field, got, expected| check_shape(field, got, expected, (k, p, v));
+    let mu_q = orientation_means(f, (k, p, v))?;
+    // With orientation the covariances are over [u; y; three tangent coordinates].
+    let sv = if mu_q.is_some() { v + 3 } else { v };
     let mut gmm = TpGmm {
+        mu_q,
         priors: f.priors.clone(),
         mu: vec![],
         sigma: vec![],
@@ -167,12 +178,12 @@ fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, M
         let (mut mus, mut sigmas) = (vec![], vec![]);
         for j in 0..p {
             shape("mu[i][j]", f.mu[i][j].len(), v)?;
-            shape("sigma[i][j]", f.sigma[i][j].len(), v)?;
+            shape("sigma[i][j]", f.sigma[i][j].len(), sv)?;
             for row in &f.sigma[i][j] {
-                shape("sigma[i][j][r]", row.len(), v)?;
+                shape("sigma[i][j][r]", row.len(), sv)?;
             }
             let mu = DVector::from_column_slice(&f.mu[i][j]);
-            let sigma = DMatrix::from_fn(v, v, |r, c| f.sigma[i][j][r][c]);
+            let sigma = DMatrix::from_fn(sv, sv, |r, c| f.sigma[i][j][r][c]);
             if mu.iter().any(|x| !x.is_finite()) {
                 return Err(ModelError::NonFinite { field: "mu" });
             }
@@ -186,7 +197,7 @@ fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, M
                     frame: j,
                 });
             }
-            let mut l = DMatrix::zeros(v, v);
+            let mut l = DMatrix::zeros(sv, sv);
             cholesky_into(&sigma, &mut l).map_err(|source| ModelError::NotPositiveDefinite {
                 component: i,
                 frame: j,
@@ -199,6 +210,35 @@ fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, M
         gmm.sigma.push(sigmas);
     }
     Ok(gmm)
+}
+
+/// The orientation means of a model file, K x P unit quaternions (1 % from unit norm is
+/// refused, as in demos), if it has them.
+fn orientation_means(
+    f: &ModelFile,
+    sizes: (usize, usize, usize),
+) -> Result<Option<Vec<Vec<[f64; 4]>>>, ModelError> {
+    let Some(mu_q) = &f.mu_q else {
+        return Ok(None);
+    };
+    check_shape("mu_q", mu_q.len(), sizes.0, sizes)?;
+    let mut out = Vec::with_capacity(mu_q.len());
+    for (i, row) in mu_q.iter().enumerate() {
+        check_shape("mu_q[i]", row.len(), sizes.1, sizes)?;
+        let unit: Result<Vec<_>, _> = row
+            .iter()
+            .enumerate()
+            .map(|(j, &q)| {
+                skillspring_proto::quat::unit_quaternion(q).map_err(|reason| ModelError::NotUnit {
+                    component: i,
+                    frame: j,
+                    reason,
+                })
+            })
+            .collect();
+        out.push(unit?);
+    }
+    Ok(Some(out))
 }
 
 /// A field's length against what K, P and V make it.

@@ -564,6 +564,10 @@ fn task_input<'s>(
 /// A reproduction with no steps yet.
 fn empty_reproduction(stiffness: Stiffness) -> ReproFile {
     ReproFile {
+        q_attractor: None,
+        q_cov: None,
+        q: None,
+        omega: None,
         t: vec![],
         input: vec![],
         attractor: vec![],

@@ -502,6 +502,7 @@ mod tests {
             ],
         ];
         TpGmm {
+            mu_q: None,
             priors: vec![0.45, 0.55],
             mu: components
                 .iter()

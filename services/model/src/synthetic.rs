@@ -183,6 +183,7 @@ pub fn reach_demos(task: &ReachTask) -> DemosFile {
             let situation = random_situation(task.dim, task.distractor, &mut rng);
             let (x, dx, ddx) = reach_motion(&situation, task.samples, task.dt);
             Demo {
+                q: None,
                 t: Some((1..=task.samples).map(|n| n as f64 * task.dt).collect()),
                 x,
                 dx: Some(dx),
@@ -216,6 +217,7 @@ pub fn task_variable_demos(names: &[&str], frames: impl Fn(&[f64]) -> Vec<FrameS
                 .map(|n| -1.0 + 2.0 * n as f64 / 149.0 + 0.01 * rng.normal())
                 .collect();
             Demo {
+                q: None,
                 t: None,
                 x: o.iter().map(|&o| task_pose(o)).collect(),
                 dx: Some(vec![vec![0.0, 0.0]; o.len()]),

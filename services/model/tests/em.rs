@@ -230,6 +230,7 @@ fn em_recovers_a_known_three_component_mixture() {
     // EM is a maximum-likelihood estimate: it must score at least the true parameters on the same
     // data, and not by more than a few times the expected overfit (n_params / 2N = 0.005).
     let true_gmm = TpGmm {
+        mu_q: None,
         priors: true_priors,
         mu: true_mu.iter().map(|m| vec![m.clone()]).collect(),
         sigma: true_sigma.iter().map(|s| vec![s.clone()]).collect(),

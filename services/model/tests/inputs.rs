@@ -176,6 +176,7 @@ fn half_circle_demos(durations: &[f64]) -> DemosFile {
                 })
                 .collect();
             Demo {
+                q: None,
                 t: None,
                 dx: Some(vec![vec![0.0, 0.0]; n]),
                 ddx: Some(vec![vec![0.0, 0.0]; n]),

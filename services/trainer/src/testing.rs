@@ -16,6 +16,7 @@ pub(crate) fn temp_dir(test: &str) -> PathBuf {
 /// A 2-D demo of the positions `x` in one frame, the identity.
 pub(crate) fn planar_demo(x: Vec<Vec<f64>>) -> Demo {
     Demo {
+        q: None,
         t: None,
         x,
         dx: None,

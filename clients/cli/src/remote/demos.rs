@@ -221,6 +221,7 @@ mod tests {
 
     fn demo(rows: Vec<Vec<f64>>) -> Demo {
         Demo {
+            q: None,
             t: None,
             x: rows,
             dx: None,

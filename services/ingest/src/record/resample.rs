@@ -219,6 +219,7 @@ pub fn frame_spec(poses: &[Pose]) -> FrameSpec {
 /// every tick (time stamps left to the file's `dt`: the ticks are uniform).
 pub fn demo(hand: &[Pose], frames: &[Vec<Pose>], input: Option<&[Pose]>) -> Demo {
     Demo {
+        q: None,
         t: None,
         x: hand.iter().map(|p| p.position.to_vec()).collect(),
         dx: None,

@@ -26,6 +26,7 @@ fn model_from_groups(
     }
     let total: usize = groups.iter().map(Vec::len).sum();
     let mut gmm = TpGmm {
+        mu_q: None,
         priors: vec![],
         mu: vec![],
         sigma: vec![],

@@ -79,6 +79,7 @@ pub fn tp_gmm(
         .unzip();
     let total: f64 = weights.iter().sum();
     TpGmm {
+        mu_q: None,
         priors: weights.iter().map(|w| w / total).collect(),
         mu,
         sigma,

@@ -32,6 +32,7 @@ fn a_panicking_training_fails_its_job_frees_the_skill_and_the_worker_goes_on() {
     let dir = temp_dir("jobs-panic");
     let (mut store, _) = Store::open(&dir).unwrap();
     let demo = Demo {
+        q: None,
         t: None,
         x: vec![vec![0.0]; 3],
         dx: None,

@@ -81,6 +81,7 @@ fn demo(x0: f64) -> Demo {
 
 fn model(log_likelihood: f64) -> ModelFile {
     ModelFile {
+        mu_q: None,
         priors: vec![1.0],
         mu: vec![vec![vec![0.0; 3]]],
         sigma: vec![vec![vec![
