@@ -25,6 +25,7 @@ pub mod input;
 pub mod linalg;
 pub mod model;
 pub mod offline;
+pub mod orientation;
 pub mod product;
 pub mod realtime;
 pub mod rng;

@@ -1,0 +1,180 @@
+//! The product of a component's Gaussians in its frames (eq. 3) on R^(U+D) × S³
+//! (docs/method.md, item 12): iterative, in the tangent space of the current estimate, each
+//! frame's covariance transported there. Allocation-free after [`Product::new`].
+
+use nalgebra::{DMatrix, DVector};
+use skillspring_proto::quat;
+
+use super::{norm3, Recipe};
+use crate::gmm::TpGmm;
+use crate::linalg::{
+    cholesky_into, cholesky_solve_in_place, inverse_from_cholesky, symmetrize, NotPositiveDefinite,
+};
+
+/// A candidate frame's pose with its rotation as a quaternion (`q` is `q_A`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OrientedFrame {
+    pub a: DMatrix<f64>,
+    pub b: DVector<f64>,
+    pub q: [f64; 4],
+}
+
+/// A Gaussian on R^E × S³: its Euclidean mean, its orientation mean, and its covariance
+/// over `[e; orientation]` (E + 3), the orientation block in the tangent space at `q`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ManifoldGaussian {
+    pub mean: DVector<f64>,
+    pub q: [f64; 4],
+    pub sigma: DMatrix<f64>,
+}
+
+impl ManifoldGaussian {
+    /// Zeros over E Euclidean dimensions, at the identity.
+    pub fn zeros(e: usize) -> Self {
+        ManifoldGaussian {
+            mean: DVector::zeros(e),
+            q: quat::IDENTITY,
+            sigma: DMatrix::zeros(e + 3, e + 3),
+        }
+    }
+}
+
+/// How the iteration ended: the steps it took and the size of its last step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProductResult {
+    pub steps: usize,
+    pub residual: f64,
+}
+
+/// `m ← B m Bᵀ` with `B = blkdiag(I_e, ac)`: a covariance transported on its orientation block.
+pub(crate) fn transport_block(m: &mut DMatrix<f64>, ac: &[f64; 9], e: usize) {
+    let v = m.nrows();
+    for c in 0..v {
+        let col = [m[(e, c)], m[(e + 1, c)], m[(e + 2, c)]];
+        for a in 0..3 {
+            m[(e + a, c)] = ac[3 * a] * col[0] + ac[3 * a + 1] * col[1] + ac[3 * a + 2] * col[2];
+        }
+    }
+    for r in 0..v {
+        let row = [m[(r, e)], m[(r, e + 1)], m[(r, e + 2)]];
+        for a in 0..3 {
+            m[(r, e + a)] = ac[3 * a] * row[0] + ac[3 * a + 1] * row[1] + ac[3 * a + 2] * row[2];
+        }
+    }
+}
+
+/// Buffers for the product of P frames' Gaussians over `[u; y; orientation]`.
+#[derive(Debug, Clone)]
+pub struct Product {
+    input_dim: usize,
+    world_mu: Vec<DVector<f64>>,
+    world_q: Vec<[f64; 4]>,
+    world_sigma: Vec<DMatrix<f64>>,
+    t: DMatrix<f64>,
+    t_tr: DMatrix<f64>,
+    tmp: DMatrix<f64>,
+    s: DMatrix<f64>,
+    chol: DMatrix<f64>,
+    inv: DMatrix<f64>,
+    lambda: DMatrix<f64>,
+    eta: DVector<f64>,
+    diff: DVector<f64>,
+}
+
+impl Product {
+    /// For Gaussians over `input_dim + out_dim` Euclidean dimensions and an orientation, in
+    /// `frames` frames.
+    pub fn new(input_dim: usize, out_dim: usize, frames: usize) -> Self {
+        let e = input_dim + out_dim;
+        let v = e + 3;
+        Product {
+            input_dim,
+            world_mu: vec![DVector::zeros(e); frames],
+            world_q: vec![quat::IDENTITY; frames],
+            world_sigma: vec![DMatrix::zeros(v, v); frames],
+            t: DMatrix::identity(v, v),
+            t_tr: DMatrix::identity(v, v),
+            tmp: DMatrix::zeros(v, v),
+            s: DMatrix::zeros(v, v),
+            chol: DMatrix::zeros(v, v),
+            inv: DMatrix::zeros(v, v),
+            lambda: DMatrix::zeros(v, v),
+            eta: DVector::zeros(v),
+            diff: DVector::zeros(v),
+        }
+    }
+
+    /// Component `i`'s local Gaussians mapped to the world by `frames`: `(A μ_y + b, q_A ⊗ μ_q)`
+    /// with `T Σ Tᵀ`, `T = blkdiag(I_u, A, I_3)`.
+    fn map_to_world(&mut self, gmm: &TpGmm, i: usize, frames: &[OrientedFrame]) {
+        let u = self.input_dim;
+        let mu_q = gmm.mu_q.as_ref().expect("an orientation model");
+        for (j, f) in frames.iter().enumerate() {
+            let d = f.b.len();
+            let mu = &gmm.mu[i][j];
+            let w = &mut self.world_mu[j];
+            w.rows_mut(0, u).copy_from(&mu.rows(0, u));
+            w.rows_mut(u, d).gemv(1.0, &f.a, &mu.rows(u, d), 0.0);
+            w.rows_mut(u, d).axpy(1.0, &f.b, 1.0);
+            self.world_q[j] = quat::mul(f.q, mu_q[i][j]);
+            self.t.view_mut((u, u), (d, d)).copy_from(&f.a);
+            self.t_tr.view_mut((u, u), (d, d)).tr_copy_from(&f.a);
+            self.tmp.gemm(1.0, &self.t, &gmm.sigma[i][j], 0.0);
+            self.world_sigma[j].gemm(1.0, &self.tmp, &self.t_tr, 0.0);
+        }
+    }
+
+    /// The product of component `i`'s Gaussians in `frames`, into `out`. Starts at frame 1's world mean and takes
+    /// Gauss–Newton steps until one is below `recipe.tol` or `recipe.steps` are taken.
+    pub fn run(
+        &mut self,
+        gmm: &TpGmm,
+        i: usize,
+        frames: &[OrientedFrame],
+        recipe: &Recipe,
+        out: &mut ManifoldGaussian,
+    ) -> Result<ProductResult, NotPositiveDefinite> {
+        let ManifoldGaussian { mean, q, sigma } = out;
+        self.map_to_world(gmm, i, frames);
+        let e = mean.len();
+        mean.copy_from(&self.world_mu[0]);
+        *q = self.world_q[0];
+        let mut result = ProductResult {
+            steps: 0,
+            residual: f64::INFINITY,
+        };
+        for step in 0..recipe.steps.max(1) {
+            self.lambda.fill(0.0);
+            self.eta.fill(0.0);
+            for j in 0..frames.len() {
+                let ac = quat::transport(self.world_q[j], *q);
+                self.s.copy_from(&self.world_sigma[j]);
+                transport_block(&mut self.s, &ac, e);
+                cholesky_into(&self.s, &mut self.chol)?;
+                inverse_from_cholesky(&self.chol, &mut self.inv);
+                self.diff.rows_mut(0, e).copy_from(&self.world_mu[j]);
+                self.diff.rows_mut(0, e).axpy(-1.0, mean, 1.0);
+                let l = quat::logmap(self.world_q[j], *q);
+                self.diff.rows_mut(e, 3).copy_from_slice(&l);
+                self.lambda += &self.inv;
+                self.eta.gemv(1.0, &self.inv, &self.diff, 1.0);
+            }
+            cholesky_into(&self.lambda, &mut self.chol)?;
+            cholesky_solve_in_place(&self.chol, self.eta.as_mut_slice());
+            let delta = &self.eta;
+            mean.axpy(1.0, &delta.rows(0, e), 1.0);
+            let dq = [delta[e], delta[e + 1], delta[e + 2]];
+            *q = quat::expmap(dq, *q);
+            result = ProductResult {
+                steps: step + 1,
+                residual: delta.rows(0, e).norm().hypot(norm3(dq)),
+            };
+            if result.residual < recipe.tol {
+                break;
+            }
+        }
+        inverse_from_cholesky(&self.chol, sigma);
+        symmetrize(sigma);
+        Ok(result)
+    }
+}
