@@ -676,14 +676,14 @@ async fn malformed_requests_get_error_replies_and_the_trainer_keeps_serving() {
             encode(&DemoAdded { id: 1, samples: 2 }),
             encoding::<DemoAdded>(),
             ErrorCode::BadRequest,
-            "expected a skillspring/DemoUpload/2 payload",
+            "expected a skillspring/DemoUpload/3 payload",
         ),
         (
             "no encoding",
             good_bytes.clone(),
             Encoding::APPLICATION_JSON,
             ErrorCode::BadRequest,
-            "expected a skillspring/DemoUpload/2 payload",
+            "expected a skillspring/DemoUpload/3 payload",
         ),
         (
             "truncated",

@@ -8,14 +8,14 @@ use std::path::PathBuf;
 
 use skillspring_proto::wire::*;
 use skillspring_proto::{
-    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, KpRange, TrainingSettings,
+    Demo, FrameMatrix, FrameOffset, FrameSpec, InputKind, KpRange, ReproFile, TrainingSettings,
 };
 use skillspring_test_support::golden_dir;
 use skillspring_test_support::messages::{fixed_frame_2d, moving_frame};
 
 fn demo_upload() -> DemoUpload {
     let demo = Demo {
-        q: None,
+        q: Some(vec![vec![0.0, 0.0, 0.0, 1.0], vec![0.0, 0.0, -0.6, -0.8]]),
         t: Some(vec![0.5, 1.0]),
         x: vec![vec![1.0, 2.0], vec![3.0, 4.0]],
         dx: None,
@@ -78,8 +78,25 @@ fn model_message() -> ModelMessage {
             iterations: 7,
             log_likelihood_history: vec![-3.0, -1.25],
             settings: TrainingSettings::with_components(1),
+            mu_q: vec![],
         },
     }
+}
+
+/// `model_message()` with orientation: one quaternion, sigma over V + 3 = 5 coordinates.
+fn model_message_q() -> ModelMessage {
+    let mut m = model_message();
+    m.model.mu_q = vec![0.0, 0.6, 0.0, 0.8];
+    m.model.sigma = (0..25)
+        .map(|k| {
+            if k % 6 == 0 {
+                1.0 + k as f64 / 8.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    m
 }
 
 fn job_status() -> JobStatus {
@@ -173,7 +190,7 @@ fn every_message_matches_its_golden_bytes() {
             jobs: vec![job_status()],
         },
     );
-    check("ModelMessage", &model_message());
+    check("ModelMessage", &model_message_q());
     check(
         "FramePose",
         &FramePose {
@@ -232,6 +249,8 @@ fn every_message_matches_its_golden_bytes() {
             relevance: vec![0.25, 0.75],
             relevance_axes: vec![0.125, 0.5, 0.875, 0.5],
             stale_frames: 0,
+            q: vec![0.0, 0.0, 0.0, 1.0],
+            q_attractor: vec![0.0, 0.6, 0.0, 0.8],
         },
     );
     check(
@@ -310,6 +329,13 @@ fn reproduction() -> Reproduction {
         sample_x: vec![0.0, 0.25],
         world_mu: vec![0.5, 1.0],
         world_sigma: vec![1.0, 0.5, 0.5, 2.0],
+        q_attractor: vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.6, 0.8],
+        q_cov: vec![
+            0.5, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.125, //
+            0.25, 0.0, 0.0, 0.0, 0.25, 0.0, 0.0, 0.0, 0.25,
+        ],
+        q: vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.28, 0.96],
+        omega: vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.5],
     }
 }
 
@@ -374,19 +400,34 @@ fn golden_bytes_read_by_hand_as_wire_md_says() {
     at += 1 + 8 + 64;
     assert_eq!(u64_at(&b, at), 4);
     at += 8 + 32;
+    assert_eq!(u64_at(&b, at), 8); // q, N*4, x y z w per sample
+    let q: Vec<f64> = (0..8).map(|k| f64_at(&b, at + 8 + 8 * k)).collect();
+    assert_eq!(q, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -0.6, -0.8]);
+    at += 8 + 64;
     assert_eq!(u64_at(&b, at), 0x0102_0304_0506_0708); // request_id
     at += 8;
     assert_eq!(at, b.len());
 
-    // ReproducerTelemetry/4 ends, as /3 did, with relevance (P = 2), relevance_axes (P*D = 4, [j][d]) and
-    // stale_frames.
+    // ReproducerTelemetry/5 ends with relevance (P = 2), relevance_axes (P*D = 4, [j][d]),
+    // stale_frames, then q and q_attractor (4 each).
     let b = std::fs::read(golden_dir().join("ReproducerTelemetry.bin")).unwrap();
-    let at = b.len() - 8 - (8 + 32) - (8 + 16);
+    let end = b.len() - 2 * (8 + 32);
+    let at = end - 8 - (8 + 32) - (8 + 16);
     assert_eq!(u64_at(&b, at), 2);
     assert_eq!(u64_at(&b, at + 24), 4);
     let axes: Vec<f64> = (0..4).map(|k| f64_at(&b, at + 32 + 8 * k)).collect();
     assert_eq!(axes, [0.125, 0.5, 0.875, 0.5]);
-    assert_eq!(u64_at(&b, b.len() - 8), 0);
+    assert_eq!(u64_at(&b, end - 8), 0);
+    assert_eq!((u64_at(&b, end), u64_at(&b, end + 40)), (4, 4));
+    let q_hat: Vec<f64> = (0..4).map(|k| f64_at(&b, end + 48 + 8 * k)).collect();
+    assert_eq!(q_hat, [0.0, 0.6, 0.0, 0.8]);
+
+    // ModelMessage/4 ends with the model's settings, then mu_q (K*P*4).
+    let b = std::fs::read(golden_dir().join("ModelMessage.bin")).unwrap();
+    let at = b.len() - (8 + 32);
+    assert_eq!(u64_at(&b, at), 4);
+    let mu_q: Vec<f64> = (0..4).map(|k| f64_at(&b, at + 8 + 8 * k)).collect();
+    assert_eq!(mu_q, [0.0, 0.6, 0.0, 0.8]);
 }
 
 #[test]
@@ -419,7 +460,7 @@ fn a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field() {
     let e = decode::<DemoUpload>(&encoding_of::<DemoUpload>(), &bytes).unwrap_err();
     assert_eq!(
         e.to_string(),
-        "malformed skillspring/DemoUpload/2 payload: at frame_names[0]: claims a length of 17592186044416 but only 0 bytes remain"
+        "malformed skillspring/DemoUpload/3 payload: at frame_names[0]: claims a length of 17592186044416 but only 0 bytes remain"
     );
     // The same inside a nested struct: the path goes down to it.
     let mut model = encode(&ReproducerControl {
@@ -498,6 +539,85 @@ fn flat_forms_round_trip_and_check_their_lengths() {
     bad.frames = u64::from(u32::MAX);
     bad.dim = u64::from(u32::MAX);
     assert!(bad.relevance_axes_steps().is_err());
+}
+
+#[test]
+fn the_orientation_survives_the_flat_forms_and_misfits_are_refused() {
+    let up = demo_upload();
+    let demo = up.demo.to_demo().unwrap();
+    assert_eq!(demo.q.as_ref().map(|q| q[1][3]), Some(-0.8));
+    let mut bad = up.demo.clone();
+    bad.q.pop();
+    let e = bad.to_demo().unwrap_err().to_string();
+    assert!(e.contains("q has 7 numbers but 8 were expected"), "{e}");
+
+    let m = model_message_q().model;
+    let file = m.to_model_file().unwrap();
+    assert_eq!(file.mu_q, Some(vec![vec![[0.0, 0.6, 0.0, 0.8]]]));
+    assert_eq!((file.sigma[0][0].len(), file.sigma[0][0][4][4]), (5, 4.0));
+    assert_eq!(WireModel::from_model_file(&file).unwrap(), m);
+    // sigma over V only beside mu_q, mu_q of another count: refused both ways.
+    let mut bad = m.clone();
+    bad.sigma.truncate(4);
+    let e = bad.to_model_file().unwrap_err().to_string();
+    assert!(
+        e.contains("sigma has 4 numbers but 25 were expected"),
+        "{e}"
+    );
+    let mut bad = m.clone();
+    bad.mu_q.extend([0.0, 0.0, 0.0, 1.0]);
+    let e = bad.to_model_file().unwrap_err().to_string();
+    assert!(e.contains("mu_q has 8 numbers but 4 were expected"), "{e}");
+    let mut bad = file.clone();
+    bad.sigma = model_message().model.to_model_file().unwrap().sigma;
+    let e = WireModel::from_model_file(&bad).unwrap_err().to_string();
+    assert!(e.contains("sigma[0][0]"), "{e}");
+    let mut bad = file.clone();
+    bad.mu_q = Some(vec![vec![]]);
+    let e = WireModel::from_model_file(&bad).unwrap_err().to_string();
+    assert!(
+        e.contains("mu_q[0] has 0 numbers but 1 were expected"),
+        "{e}"
+    );
+    // Sizes from the wire that overflow are refused before allocating.
+    let mut bad = m.clone();
+    bad.dim = u64::from(u32::MAX);
+    bad.components = u64::from(u32::MAX);
+    assert!(bad.to_model_file().is_err());
+
+    let r = reproduction();
+    let file = r.to_repro_file().unwrap();
+    assert_eq!(file.q.as_ref().map(|q| q[1][2]), Some(0.28));
+    assert_eq!(file.q_cov.as_ref().map(|c| c[0][2][2]), Some(0.125));
+    assert_eq!(file.omega.as_ref().map(|w| w[1][2]), Some(0.5));
+    assert_eq!(file.q_attractor.as_ref().map(|q| q[1][3]), Some(0.8));
+    for field in ["q_attractor", "q_cov", "q", "omega"] {
+        let mut bad = r.clone();
+        match field {
+            "q_attractor" => bad.q_attractor.pop(),
+            "q_cov" => bad.q_cov.pop(),
+            "q" => bad.q.pop(),
+            _ => bad.omega.pop(),
+        };
+        let e = bad.to_repro_file().unwrap_err().to_string();
+        assert!(e.starts_with(&format!("{field} has")), "{field}: {e}");
+    }
+    let mut short = file.clone();
+    short.q.as_mut().unwrap().pop();
+    let axes = r.relevance_axes_steps().unwrap();
+    let e = Reproduction::from_repro_file("reach", 2, &short, &axes).unwrap_err();
+    assert!(e.to_string().contains("q (steps) has 1"), "{e}");
+    // Without orientation every field is empty and comes back as None.
+    let none = ReproFile {
+        q_attractor: None,
+        q_cov: None,
+        q: None,
+        omega: None,
+        ..file
+    };
+    let flat = Reproduction::from_repro_file("reach", 2, &none, &axes).unwrap();
+    assert!(flat.q.is_empty() && flat.q_cov.is_empty() && flat.omega.is_empty());
+    assert_eq!(flat.to_repro_file().unwrap(), none);
 }
 
 /// A JSON golden file: written with SKILLSPRING_UPDATE_GOLDEN=1, else compared.

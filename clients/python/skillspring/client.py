@@ -276,6 +276,7 @@ class Client:
         frames: Sequence | Mapping = (),
         input=None,
         *,
+        q=None,
         dt: float | None = None,
         frame_names: Sequence[str] | None = None,
         request_id: int | None = None,
@@ -284,7 +285,9 @@ class Client:
         """Adds one demonstration to ``skill`` and returns its id once the trainer has it on disk.
 
         ``x`` (N, D) positions; ``dx``, ``ddx`` (N, D) if measured (else derived); ``t`` (N,)
-        time stamps (default ``n * dt``); ``input`` (N, U) task variables for task-input skills.
+        time stamps (default ``n * dt``); ``input`` (N, U) task variables for task-input skills;
+        ``q`` (N, 4) the hand's orientation, unit quaternions ``x, y, z, w`` (a skill learns
+        orientation when its demos carry it: all of them or none).
         ``frames``: one ``(A, b)`` or :class:`Frame` per candidate frame, ``A`` (D, D) or
         (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them, put
         in the skill's frame order whatever its own (asked of the trainer once per skill; a
@@ -301,9 +304,9 @@ class Client:
             given = [str(n) for n in frames]
             if frame_names is not None and sorted(map(str, frame_names)) != sorted(given):
                 raise InvalidInput("frame_names differ from the names of the frames dict")
-            demo = Demo.checked(x, list(frames.values()), dx, ddx, t, input, names=given)
+            demo = Demo.checked(x, list(frames.values()), dx, ddx, t, input, names=given, q=q)
         else:
-            demo = Demo.checked(x, list(frames), dx, ddx, t, input)
+            demo = Demo.checked(x, list(frames), dx, ddx, t, input, q=q)
         known = None
         # A dict's frames go in the skill's order: asked once per skill, then remembered.
         order = self._frame_order.get(skill) if named else None
@@ -581,6 +584,7 @@ class Client:
         max_gap_ms: float = 100.0,
         smooth: float | None = None,
         ros_domain: int = 0,
+        orientation: bool = False,
         progress: bool = True,
     ) -> Demo:
         """Records one demonstration from live pose sources with the Rust recorder (``skill
@@ -598,12 +602,15 @@ class Client:
         Every sample is kept with its capture time for ``seconds`` (at most 600; Ctrl-C ends it
         early and keeps the demo), then put on one clock at ``rate`` Hz over the span all
         sources cover (slerp for orientations); ``smooth`` (s) fits ``x``, ``dx``, ``ddx``
-        locally. ``progress`` relays the recorder's line per source every second to stderr.
+        locally. ``orientation`` also records the hand's orientation (``skill record
+        --orientation``), slerped onto the clock, as the demo's ``q`` (N, 4; ``x, y, z, w``).
+        ``progress`` relays the recorder's line per source every second to stderr.
         Raises InvalidInput for a bad argument, NoSamples (a :class:`NoReply`) when a source
         sent fewer than two poses, RecordingRefused when the sources do not overlap or one has
         a gap longer than ``max_gap_ms``, ConnectionFailed, SpawnFailed (no ``skill``)."""
         return _record(self, hand, frames, input, seconds=seconds, rate=rate, max_gap_ms=max_gap_ms,
-                       smooth=smooth, ros_domain=ros_domain, progress=progress)  # fmt: skip
+                       smooth=smooth, ros_domain=ros_domain, orientation=orientation,
+                       progress=progress)  # fmt: skip
 
     def reproducer(self, robot: str) -> "ReproducerControl":
         """The control of the robot's reproducer (start, stop, reset, time scaling), or of all of

@@ -97,7 +97,7 @@ class _WireSizes:
     """The sizes that travel beside a message's flat arrays (WIRE.md), and the arrays shaped by
     them. The sizes come from the network: each length is checked against their product, in
     Python ints (no overflow), before numpy sees the shape, and a mismatch is a ProtocolError
-    naming the message and the field, e.g. ``malformed skillspring/Reproduction/2 payload: x
+    naming the message and the field, e.g. ``malformed skillspring/Reproduction/3 payload: x
     has 5 numbers but steps * dim = 6``."""
 
     def __init__(self, schema: str, sizes: dict, prefix: str = ""):
@@ -223,7 +223,9 @@ def rotation_from_quaternion(quaternion) -> np.ndarray:
 class Demo:
     """One demonstration: positions ``x`` (N, D); optional ``dx``, ``ddx`` (N, D) (derived by
     the trainer when absent), time stamps ``t`` (N,) (default ``n * dt``), task variables
-    ``input`` (N, U); one :class:`Frame` per candidate frame."""
+    ``input`` (N, U); one :class:`Frame` per candidate frame; the hand's orientation ``q``
+    (N, 4), unit quaternions ``x, y, z, w`` whose sign may flip between samples (a skill's
+    demos all have it or none; its frames' ``A`` must then be rotations)."""
 
     x: np.ndarray
     frames: list
@@ -231,11 +233,13 @@ class Demo:
     ddx: np.ndarray | None = None
     t: np.ndarray | None = None
     input: np.ndarray | None = None
+    q: np.ndarray | None = None
 
     @classmethod
-    def checked(cls, x, frames, dx=None, ddx=None, t=None, input=None, names=None) -> "Demo":
+    def checked(cls, x, frames, dx=None, ddx=None, t=None, input=None, names=None, q=None) -> "Demo":
         """A Demo with every shape and number checked (InvalidInput names the culprit; a frame
-        by its name in ``names``, else by its index)."""
+        by its name in ``names``, else by its index; a quaternion of ``q`` that is not unit
+        within 1 % by its sample)."""
         x = _array("x", x, 2)
         n, d = x.shape
         frames_d = frame_dim(frames or [])
@@ -270,7 +274,11 @@ class Demo:
         for j, f in enumerate(checked):
             if f.moving and f.poses() != n:
                 raise InvalidInput(f"{label[j]} moves with {f.poses()} poses but x has {n} samples")
-        return cls(x, checked, rows("dx", dx), rows("ddx", ddx), t, input)
+        q = rows("q", q, 4)
+        off = [] if q is None else np.flatnonzero(np.abs(np.linalg.norm(q, axis=1) - 1.0) > 0.01)
+        if len(off):
+            raise InvalidInput(f"q at sample {off[0]} is not a unit quaternion within 1 % (length {np.linalg.norm(q[off[0]]):.4g})")
+        return cls(x, checked, rows("dx", dx), rows("ddx", ddx), t, input, q)
 
     def to_wire(self) -> wire.WireDemo:
         n, d = self.x.shape
@@ -286,14 +294,15 @@ class Demo:
             input_dim=0 if self.input is None else self.input.shape[1],
             input=flat(self.input),
             frames=[f.to_wire(n) for f in self.frames],
+            q=flat(self.q),
         )
 
     @classmethod
     def from_wire(cls, w: wire.WireDemo) -> "Demo":
-        """The demo of a ``DemoUpload`` (the reply to a demo get); empty ``t``, ``dx``, ``ddx``
-        and ``input`` are absent. ProtocolError when a length does not fit the sizes."""
+        """The demo of a ``DemoUpload`` (the reply to a demo get); empty ``t``, ``dx``, ``ddx``,
+        ``input`` and ``q`` are absent. ProtocolError when a length does not fit the sizes."""
         sizes = _WireSizes(wire.DemoUpload.SCHEMA,
-                           {"samples": w.samples, "dim": w.dim, "input_dim": w.input_dim}, "demo.")  # fmt: skip
+                           {"samples": w.samples, "dim": w.dim, "input_dim": w.input_dim, "4": 4}, "demo.")  # fmt: skip
         # In wire order, so that the first field that does not fit is the one named.
         t = sizes.optional("t", w.t, "samples")
         x = sizes.shape("x", w.x, "samples", "dim")
@@ -301,14 +310,15 @@ class Demo:
         ddx = sizes.optional("ddx", w.ddx, "samples", "dim")
         input = sizes.optional("input", w.input, "samples", "input_dim")
         frames = [Frame.from_wire(f, sizes, f"frames[{j}]") for j, f in enumerate(w.frames)]
-        return cls(x=x, frames=frames, dx=dx, ddx=ddx, t=t, input=input)
+        q = sizes.optional("q", w.q, "samples", "4")
+        return cls(x=x, frames=frames, dx=dx, ddx=ddx, t=t, input=input, q=q)
 
     def to_json(self) -> dict:
         out = {}
         if self.t is not None:
             out["t"] = self.t.tolist()
         out["x"] = self.x.tolist()
-        for name in ("dx", "ddx", "input"):
+        for name in ("dx", "ddx", "input", "q"):
             v = getattr(self, name)
             if v is not None:
                 out[name] = v.tolist()
@@ -317,7 +327,7 @@ class Demo:
 
     @classmethod
     def from_json(cls, d: dict) -> "Demo":
-        unknown = set(d) - {"t", "x", "dx", "ddx", "input", "frames"}
+        unknown = set(d) - {"t", "x", "dx", "ddx", "input", "q", "frames"}
         if unknown:
             raise InvalidInput(f"unknown key(s) in a demo: {', '.join(sorted(unknown))}")
         frames = []
@@ -327,7 +337,7 @@ class Demo:
             frames.append((f["A"], f["b"]))
         if "x" not in d:
             raise InvalidInput("a demo needs `x`")
-        return cls.checked(d["x"], frames, d.get("dx"), d.get("ddx"), d.get("t"), d.get("input"))
+        return cls.checked(d["x"], frames, d.get("dx"), d.get("ddx"), d.get("t"), d.get("input"), q=d.get("q"))
 
 
 @dataclasses.dataclass
@@ -418,11 +428,14 @@ def settings_from_json(d: dict) -> wire.TrainingSettings:
 @dataclasses.dataclass
 class Model:
     """A trained TP-GMM over ``[input; attractor]``: ``priors`` (K,), ``mu`` (K, P, V),
-    ``sigma`` (K, P, V, V) in each frame's coordinates, with what reproduction needs."""
+    ``sigma`` (K, P, V, V) in each frame's coordinates, with what reproduction needs. With
+    orientation ``mu_q`` (K, P, 4) holds the orientation means (``x, y, z, w``) and ``sigma`` is
+    (K, P, V + 3, V + 3), its last 3 coordinates tangent at ``mu_q``; else ``mu_q`` is None."""
 
     # skill and version, then WireModel's fields in its order but the sizes K, P and V (the
     # arrays' shapes carry them); input_min and input_max are (U,), or empty: no clamp.
-    __annotations__ = {"skill": str, "version": int, **_held(wire.WireModel, ("components", "frames", "dim"))}
+    __annotations__ = {"skill": str, "version": int, **_held(wire.WireModel, ("components", "frames", "dim")), "mu_q": np.ndarray | None}
+    mu_q = None
 
     @property
     def components(self) -> int:
@@ -446,19 +459,21 @@ class Model:
         (``components``), P (``frames``), V (``dim``) and U (``input_dim``)."""
         w = m.model
         sizes = _WireSizes(m.SCHEMA, {"components": w.components, "frames": w.frames, "dim": w.dim,
-                                      "input_dim": w.input_dim}, "model.")  # fmt: skip
+                                      "input_dim": w.input_dim, "4": 4, "(dim + 3)": w.dim + 3}, "model.")  # fmt: skip
         priors = sizes.shape("priors", w.priors, "components")
         mu = sizes.shape("mu", w.mu, "components", "frames", "dim")
-        sigma = sizes.shape("sigma", w.sigma, "components", "frames", "dim", "dim")
+        width = "dim" if w.mu_q.size == 0 else "(dim + 3)"  # with orientation, W = V + 3
+        sigma = sizes.shape("sigma", w.sigma, "components", "frames", width, width)
         sizes.count("frame_names", w.frame_names, "names", "frames")
         if w.input_dim > w.dim:  # V = U + D: the end-effector's D = V - U would be negative
             raise sizes.fail(f"input_dim = {w.input_dim} is more than dim = {w.dim} (V = U + D)")
         # The range seen in training, per input dimension, or none (no clamp).
         input_min = sizes.optional("input_min", w.input_min, "input_dim")
         input_max = sizes.optional("input_max", w.input_max, "input_dim")
+        mu_q = sizes.optional("mu_q", w.mu_q, "components", "frames", "4")
         held = {f.name: getattr(w, f.name) for f in dataclasses.fields(cls) if f.name not in ("skill", "version")}
         return cls(**{
-            **held, "skill": m.skill, "version": m.version, "priors": priors, "mu": mu, "sigma": sigma,
+            **held, "skill": m.skill, "version": m.version, "priors": priors, "mu": mu, "sigma": sigma, "mu_q": mu_q,
             "frame_names": list(w.frame_names), "input_min": np.zeros(0) if input_min is None else input_min,
             "input_max": np.zeros(0) if input_max is None else input_max,
         })  # fmt: skip
@@ -470,8 +485,9 @@ class Model:
         if self.input_min.size:
             inp["min"] = self.input_min.tolist()
             inp["max"] = self.input_max.tolist()
+        orientation = {} if self.mu_q is None else {"mu_q": self.mu_q.tolist()}
         return {
-            "priors": self.priors.tolist(), "mu": self.mu.tolist(), "sigma": self.sigma.tolist(),
+            "priors": self.priors.tolist(), "mu": self.mu.tolist(), "sigma": self.sigma.tolist(), **orientation,
             "frames": self.frame_names, "kp": self.kp, "kv": self.kv, "input": inp,
             "dt": self.dt, "steps": self.steps, "log_likelihood": self.log_likelihood,
             "iterations": self.iterations,
@@ -501,7 +517,12 @@ class Model:
             iterations=int(d["iterations"]),
             log_likelihood_history=np.array(d.get("log_likelihood_history", []), dtype=float),
             settings=settings_from_json(d["settings"]),
+            mu_q=np.array(d["mu_q"], dtype=float) if d.get("mu_q") is not None else None,
         )  # fmt: skip
+
+
+# A reproduction's orientation fields (docs/formats.md), absent without orientation.
+_ORIENTATION = ("q_attractor", "q_cov", "q", "omega")
 
 
 @dataclasses.dataclass
@@ -513,7 +534,9 @@ class Reproduction:
     ``activations`` (N, K), ``stiffness`` (N, D, D) when variable, stochastic
     ``sample_attractor`` and ``sample_x`` (S, N, D), and the model's components in the world
     frame of the first step, ``world_mu`` (K, V) and ``world_sigma`` (K, V, V), input first
-    (from the trainer; None when read from a file)."""
+    (from the trainer; None when read from a file). With orientation (else None): the GMR
+    orientation ``q_attractor`` (N, 4, ``x, y, z, w``), its covariance ``q_cov`` (N, 3, 3) in
+    the tangent space at it, the integrated ``q`` (N, 4) and ``omega`` (N, 3, world frame)."""
 
     # WireReproduction's fields in its order but the sizes N, D, U, P, K and S (the arrays'
     # shapes carry them); the stiffness mode as a word, no stiffness when constant.
@@ -522,9 +545,11 @@ class Reproduction:
         "relevance_axes": np.ndarray | None,
         "stiffness_mode": str, "stiffness": np.ndarray | None,
         "world_mu": np.ndarray | None, "world_sigma": np.ndarray | None,
+        **{name: np.ndarray | None for name in _ORIENTATION},
     }  # fmt: skip
     world_mu = None
     world_sigma = None
+    q_attractor = q_cov = q = omega = None
 
     def far_start_warning(self, x0) -> str | None:
         """A warning when the plan's first attractor is further from ``x0`` than
@@ -552,7 +577,7 @@ class Reproduction:
         sizes = _WireSizes(r.SCHEMA, {
             "steps": r.steps, "dim": r.dim, "input_dim": r.input_dim, "frames": r.frames,
             "components": r.components, "sample_count": r.sample_count,
-            "(input_dim + dim)": r.input_dim + r.dim,
+            "(input_dim + dim)": r.input_dim + r.dim, "3": 3, "4": 4,
         })  # fmt: skip
         variable = r.stiffness_mode == wire.StiffnessKind.VARIABLE
         v = "(input_dim + dim)"  # V
@@ -573,6 +598,11 @@ class Reproduction:
             "sample_x": sizes.shape("sample_x", r.sample_x, "sample_count", "steps", "dim"),
             "world_mu": sizes.shape("world_mu", r.world_mu, "components", v),
             "world_sigma": sizes.shape("world_sigma", r.world_sigma, "components", v, v),
+            # The orientation's, each absent (empty) without one.
+            "q_attractor": sizes.optional("q_attractor", r.q_attractor, "steps", "4"),
+            "q_cov": sizes.optional("q_cov", r.q_cov, "steps", "3", "3"),
+            "q": sizes.optional("q", r.q, "steps", "4"),
+            "omega": sizes.optional("omega", r.omega, "steps", "3"),
         }  # fmt: skip
         return cls(skill=r.skill, model_version=r.model_version,
                    stiffness_mode="variable" if variable else "constant", **shaped)  # fmt: skip
@@ -590,12 +620,13 @@ class Reproduction:
             get = {k: z[k] for k in z.files}
         out = {}
         for f in dataclasses.fields(cls):
-            v = get.get(f.name, np.zeros(0)) if f.name == "relevance_axes" else get[f.name]
+            # Files written before relevance_axes or the orientation have none of them.
+            v = get.get(f.name, np.zeros(0)) if f.name in ("relevance_axes", *_ORIENTATION) else get[f.name]
             if f.name in ("skill", "stiffness_mode"):
                 v = str(v)
             elif f.name == "model_version":
                 v = int(v)
-            elif f.name in ("stiffness", "world_mu", "world_sigma") and v.size == 0:
+            elif f.name in ("stiffness", "world_mu", "world_sigma", *_ORIENTATION) and v.size == 0:
                 v = None
             elif f.name == "relevance_axes" and v.shape == (0,):
                 v = None  # saved as None; a reproduction of no steps is (0, P, D)
@@ -624,6 +655,7 @@ class Reproduction:
             stiffness_mode=d["stiffness_mode"],
             stiffness=arr("stiffness") if "stiffness" in d else None,
             sample_attractor=stack("attractor"), sample_x=stack("x"),
+            **{name: arr(name) if d.get(name) is not None else None for name in _ORIENTATION},
         )  # fmt: skip
 
 
@@ -636,7 +668,11 @@ class Telemetry(wire.ReproducerTelemetry):
     stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,) and per world
     axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), a bit per
     stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the ``effector``
-    driven."""
+    driven. With orientation the effector's measured orientation ``q`` and the orientation
+    attractor ``q_attractor`` (4,: ``x, y, z, w``); None without."""
+
+    q: np.ndarray | None = None
+    q_attractor: np.ndarray | None = None
 
     def __repr__(self) -> str:
         state = getattr(self.state, "name", self.state)
@@ -648,11 +684,13 @@ class Telemetry(wire.ReproducerTelemetry):
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
         """The matrices shaped by D, the length of ``x``, and P, the length of ``relevance`` (no
         size travels beside them); ProtocolError when ``attractor``, ``attractor_cov``,
-        ``stiffness`` or ``relevance_axes`` does not fit."""
+        ``stiffness``, ``relevance_axes``, ``q`` or ``q_attractor`` (4 or none) does not fit."""
         fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
-        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size})
+        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size, "(x, y, z, w)": 4})
         sizes.shape("attractor", m.attractor, "len(x)")
         fields["attractor_cov"] = sizes.shape("attractor_cov", m.attractor_cov, "len(x)", "len(x)")
         fields["stiffness"] = sizes.shape("stiffness", m.stiffness, "len(x)", "len(x)")
         fields["relevance_axes"] = sizes.shape("relevance_axes", m.relevance_axes, "len(relevance)", "len(x)")
+        fields["q"] = sizes.optional("q", m.q, "(x, y, z, w)")
+        fields["q_attractor"] = sizes.optional("q_attractor", m.q_attractor, "(x, y, z, w)")
         return cls(**fields)

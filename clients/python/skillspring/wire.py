@@ -102,6 +102,11 @@ class ReproducerState(enum.IntEnum):
 # ---- messages (field order is the wire order; see WIRE.md) ----
 
 
+def _none() -> dataclasses.Field:
+    """An array field that is empty unless given: the orientation's, empty without one."""
+    return dataclasses.field(default_factory=lambda: np.zeros(0))
+
+
 @_message("")
 @dataclasses.dataclass
 class KpRange(Message):
@@ -154,9 +159,11 @@ class WireDemo(Message):
     input_dim: int
     input: np.ndarray
     frames: list[WireFrame]
+    # The hand's orientation, N*4 (x, y, z, w per sample); empty: none (DemoUpload/3).
+    q: np.ndarray = _none()
 
 
-@_message("skillspring/DemoUpload/2")
+@_message("skillspring/DemoUpload/3")
 @dataclasses.dataclass
 class DemoUpload(Message):
     """A demonstration with its skill's ``dt`` and frame names: the request of a demo add and
@@ -273,9 +280,11 @@ class WireModel(Message):
     iterations: int
     log_likelihood_history: np.ndarray
     settings: TrainingSettings
+    # With orientation K*P quaternions (x, y, z, w), and sigma over W = V + 3 (ModelMessage/4).
+    mu_q: np.ndarray = _none()
 
 
-@_message("skillspring/ModelMessage/3")
+@_message("skillspring/ModelMessage/4")
 @dataclasses.dataclass
 class ModelMessage(Message):
     skill: str
@@ -358,13 +367,15 @@ class ReproducerStatus(Message):
     tick_errors: int
 
 
-@_message("skillspring/ReproducerTelemetry/4")
+@_message("skillspring/ReproducerTelemetry/5")
 @dataclasses.dataclass
 class ReproducerTelemetry(Message):
     """Downsampled state of a reproducer's loop. ``state`` (:class:`ReproducerState`) is the
     lifecycle state at this tick: telemetry flows in every state (D = 0 without a model).
     ``relevance_axes`` is r_jd, P*D row-major (version 3); ``skill`` and ``effector`` tell a
-    robot's arms apart, each a reproducer publishing on the same key (version 4)."""
+    robot's arms apart, each a reproducer publishing on the same key (version 4); ``q`` and
+    ``q_attractor``, the effector's orientation and the orientation attractor (4 each, x, y, z,
+    w), are empty without orientation (version 5)."""
 
     robot: str
     skill: str
@@ -381,6 +392,8 @@ class ReproducerTelemetry(Message):
     relevance: np.ndarray
     relevance_axes: np.ndarray
     stale_frames: int
+    q: np.ndarray = _none()
+    q_attractor: np.ndarray = _none()
 
 
 @_message("skillspring/LoopStats/2")
@@ -420,10 +433,12 @@ class ReproduceRequest(Message):
     noise_correlation: float | None
 
 
-@_message("skillspring/Reproduction/2")
+@_message("skillspring/Reproduction/3")
 @dataclasses.dataclass
 class WireReproduction(Message):
-    """A reproduce reply, flat (WIRE.md); version 2 added ``relevance_axes`` (N*P*D)."""
+    """A reproduce reply, flat (WIRE.md); version 2 added ``relevance_axes`` (N*P*D), version 3
+    the orientation: ``q_attractor`` (N*4), ``q_cov`` (N*3*3), ``q`` (N*4), ``omega`` (N*3),
+    each empty without."""
 
     skill: str
     model_version: int
@@ -449,6 +464,10 @@ class WireReproduction(Message):
     sample_x: np.ndarray
     world_mu: np.ndarray
     world_sigma: np.ndarray
+    q_attractor: np.ndarray = _none()
+    q_cov: np.ndarray = _none()
+    q: np.ndarray = _none()
+    omega: np.ndarray = _none()
 
 
 #: Every message with a schema, by the name of its golden file.

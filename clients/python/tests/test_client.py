@@ -61,6 +61,18 @@ def test_demos_are_added_listed_fetched_and_deleted(client, synth, tmp_path):
     assert json.loads(path.read_text())["frames"] == demos.frame_names
 
 
+def test_a_demos_orientation_goes_to_the_trainer_and_back(client):
+    n = 50
+    x = np.c_[np.linspace(0, 0.3, n), np.zeros(n), np.zeros(n)]
+    half = np.linspace(0, np.pi / 4, n)
+    q = np.c_[np.zeros(n), np.zeros(n), np.sin(half), np.cos(half)]
+    q[1::2] *= -1  # q and -q are one rotation: signs may flip between samples
+    frames = {"start": (np.eye(3), x[0]), "goal": (np.eye(3), x[-1])}
+    id = client.add_demo("turn", x, frames=frames, q=q, dt=0.01)
+    back = client.demo("turn", id)
+    assert np.array_equal(back.q, q) and np.array_equal(back.x, x)
+
+
 def test_a_repeated_request_id_stores_the_demo_once(client, synth, monkeypatch):
     demos = ss.load_demos(synth)
     d = demos.demos[0]

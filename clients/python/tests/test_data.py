@@ -38,21 +38,29 @@ def golden(name: str) -> wire.Message:
 def altered(name: str, path: str, value) -> wire.Message:
     """The golden message with the field at ``path`` (``demo.frames[1].a``) set to ``value``,
     encoded and decoded: well-formed bytes, as the client would receive them."""
-    m = golden(name)
+    m = altered_message(golden(name), path, value)
+    return wire.decode_bytes(type(m), wire.encode(m))
+
+
+def altered_message(m: wire.Message, path: str, value) -> wire.Message:
+    """``m`` with the field at ``path`` set to ``value``."""
     *parents, leaf = re.findall(r"\w+|\[\d+\]", path)
     at = m
     for p in parents:
         at = at[int(p[1:-1])] if p.startswith("[") else getattr(at, p)
     setattr(at, leaf, value)
-    return wire.decode_bytes(type(m), wire.encode(m))
+    return m
 
 
 def test_the_golden_messages_convert_to_their_shapes():
     demo = CONVERT["DemoUpload"](golden("DemoUpload"))
     assert demo.x.shape == (2, 2) and demo.t.shape == (2,) and demo.dx is None and demo.input is None
     assert [(f.A.shape, f.b.shape) for f in demo.frames] == [((2, 2), (2,)), ((2, 2, 2), (2, 2))]
+    assert demo.q.shape == (2, 4) and demo.q[1].tolist() == [0, 0, -0.6, -0.8]
     model = CONVERT["ModelMessage"](golden("ModelMessage"))
-    assert (model.priors.shape, model.mu.shape, model.sigma.shape) == ((1,), (1, 1, 2), (1, 1, 2, 2))
+    # With orientation: sigma over V + 3, the orientation means K x P x 4.
+    assert (model.priors.shape, model.mu.shape, model.sigma.shape) == ((1,), (1, 1, 2), (1, 1, 5, 5))
+    assert model.mu_q.tolist() == [[[0, 0.6, 0, 0.8]]] and model.sigma[0, 0, 4, 4] == 4.0
     assert (model.components, model.dim, model.input_min.shape) == (1, 1, (1,))
     r = CONVERT["Reproduction"](golden("Reproduction"))
     assert (r.t.shape, r.input.shape, r.attractor_cov.shape, r.relevance.shape) == ((2,), (2, 1), (2, 1, 1), (2, 2))
@@ -61,12 +69,29 @@ def test_the_golden_messages_convert_to_their_shapes():
     # r_jd: (N, P, D), each step's axis summing to 1 over the frames.
     assert r.relevance_axes.shape == (2, 2, 1) and np.allclose(r.relevance_axes.sum(axis=1), 1.0)
     assert r.relevance_axes[0, :, 0].tolist() == [0.625, 0.375]
+    assert (r.q_attractor.shape, r.q_cov.shape, r.q.shape, r.omega.shape) == ((2, 4), (2, 3, 3), (2, 4), (2, 3))
+    assert r.q[1].tolist() == [0, 0, 0.28, 0.96] and r.q_cov[0, 2, 2] == 0.125 and r.omega[1, 2] == 0.5
     telemetry = CONVERT["ReproducerTelemetry"](golden("ReproducerTelemetry"))
     assert telemetry.attractor_cov.shape == telemetry.stiffness.shape == (2, 2)
     assert telemetry.relevance_axes.shape == (2, 2) and np.allclose(telemetry.relevance_axes.sum(axis=0), 1.0)
     assert telemetry.relevance_axes[:, 0].tolist() == [0.125, 0.875]
     assert telemetry.state is W.ReproducerState.Running and telemetry.state.name == "Running"
     assert isinstance(telemetry, Telemetry)
+    assert telemetry.q.tolist() == [0, 0, 0, 1] and telemetry.q_attractor.tolist() == [0, 0.6, 0, 0.8]
+
+
+def test_without_orientation_the_orientation_fields_are_none():
+    for name, fields in [("DemoUpload", ["demo.q"]), ("ModelMessage", ["model.mu_q"]),
+                         ("Reproduction", ["q_attractor", "q_cov", "q", "omega"]),
+                         ("ReproducerTelemetry", ["q", "q_attractor"])]:  # fmt: skip
+        m = golden(name)
+        for path in fields:
+            m = altered_message(m, path, np.zeros(0))
+        if name == "ModelMessage":
+            m.model.sigma = np.array([1.0, 0.25, 0.25, 2.0])
+        held = CONVERT[name](wire.decode_bytes(type(m), wire.encode(m)))
+        for path in fields:
+            assert getattr(held, path.split(".")[-1]) is None, f"{name} {path}"
 
 
 def wrong_size(name: str, path: str, refusal: str, per_unit: int = 1, values=(0, 3, HUGE)) -> list:
@@ -90,7 +115,11 @@ CASES = [
     *wrong_size("ModelMessage", "model.components", "model.priors has 1 number but components = {}", values=(0, 2, HUGE)),
     *wrong_size("ModelMessage", "model.frames", "model.mu has 2 numbers but components * frames * dim = {}", 2),
     *wrong_size("ModelMessage", "model.dim", "model.mu has 2 numbers but components * frames * dim = {}"),
-    ("ModelMessage", "model.sigma", np.ones(3), "model.sigma has 3 numbers but components * frames * dim * dim = 4"),
+    ("ModelMessage", "model.sigma", np.ones(3), "model.sigma has 3 numbers but components * frames * (dim + 3) * (dim + 3) = 25"),
+    # The orientation dropped but its covariances kept, or another count of quaternions.
+    ("ModelMessage", "model.mu_q", np.ones(0), "model.sigma has 25 numbers but components * frames * dim * dim = 4"),
+    ("ModelMessage", "model.mu_q", np.ones(8), "model.mu_q has 8 numbers but components * frames * 4 = 4"),
+    ("DemoUpload", "demo.q", np.ones(7), "demo.q has 7 numbers but samples * 4 = 8"),
     ("ModelMessage", "model.frame_names", ["goal", "start"], "model.frame_names has 2 names but frames = 1"),
     *wrong_size("ModelMessage", "model.input_dim", "model.input_min has 1 number but input_dim = {}", values=(0, 2)),
     ("ModelMessage", "model.input_dim", HUGE, "model.input_dim = 1099511627776 is more than dim = 2 (V = U + D)"),
@@ -106,6 +135,12 @@ CASES = [
     ("Reproduction", "relevance_axes", np.ones(0), "relevance_axes has 0 numbers but steps * frames * dim = 4"),
     ("Reproduction", "stiffness_mode", W.StiffnessKind.VARIABLE, "stiffness has 0 numbers but steps * dim * dim = 2"),
     ("Reproduction", "stiffness", np.ones(2), "stiffness has 2 numbers but constant stiffness sends none"),
+    ("Reproduction", "q_attractor", np.ones(3), "q_attractor has 3 numbers but steps * 4 = 8"),
+    ("Reproduction", "q_cov", np.ones(9), "q_cov has 9 numbers but steps * 3 * 3 = 18"),
+    ("Reproduction", "q", np.ones(4), "q has 4 numbers but steps * 4 = 8"),
+    ("Reproduction", "omega", np.ones(2), "omega has 2 numbers but steps * 3 = 6"),
+    ("ReproducerTelemetry", "q", np.ones(3), "q has 3 numbers but (x, y, z, w) = 4"),
+    ("ReproducerTelemetry", "q_attractor", np.ones(5), "q_attractor has 5 numbers but (x, y, z, w) = 4"),
     ("Reproduction", "world_sigma", np.ones(3), "world_sigma has 3 numbers but components * (input_dim + dim) * (input_dim + dim) = 4"),
     ("ReproducerTelemetry", "x", np.ones(3), "attractor has 2 numbers but len(x) = 3"),
     ("ReproducerTelemetry", "attractor_cov", np.ones(3), "attractor_cov has 3 numbers but len(x) * len(x) = 4"),
@@ -135,7 +170,8 @@ def test_sizes_that_do_not_fit_the_arrays_are_refused_naming_the_field(name, pat
 def empty_reproduction(**sizes) -> W.WireReproduction:
     """The golden reproduction with no steps and no samples: every per-step array empty."""
     r = golden("Reproduction")
-    per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "relevance_axes", "activations"]
+    per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "relevance_axes", "activations",
+                "q_attractor", "q_cov", "q", "omega"]  # fmt: skip
     for name in per_step + ["sample_attractor", "sample_x"]:
         setattr(r, name, np.zeros(0))
     for name, value in {"steps": 0, "sample_count": 0, **sizes}.items():
@@ -152,7 +188,7 @@ def test_empty_arrays_take_their_shape_but_not_a_shape_numpy_cannot_make():
     with pytest.raises(ProtocolError) as e:
         Reproduction.from_wire(huge)
     assert str(e.value) == (
-        "malformed skillspring/Reproduction/2 payload: attractor: steps * dim = 0 * 1099511627776 "
+        "malformed skillspring/Reproduction/3 payload: attractor: steps * dim = 0 * 1099511627776 "
         "is too large a shape, even for no numbers"
     )
 

@@ -48,6 +48,7 @@ EXPECTED = {
                 # A constant, b moving: the frame moves, A repeated per sample.
                 W.WireFrame(True, a(0, -1, 1, 0, 0, -1, 1, 0), a(1, 1, 2, 2)),
             ],
+            q=a(0, 0, 0, 1, 0, 0, -0.6, -0.8),
         ),
         request_id=0x0102_0304_0506_0708,
     ),  # fmt: skip
@@ -64,11 +65,13 @@ EXPECTED = {
         2,
         W.WireModel(
             components=1, frames=1, dim=2, priors=a(1.0), mu=a(0.5, 1.5),
-            sigma=a(1.0, 0.25, 0.25, 2.0), frame_names=["goal"], kp=100.0,
+            # With orientation: sigma over V + 3 = 5 coordinates, diagonal.
+            sigma=np.diag([1.0, 1.75, 2.5, 3.25, 4.0]).reshape(-1), frame_names=["goal"], kp=100.0,
             kv=math.sqrt(200.0), input_kind=W.InputKind.TIME, input_dim=1,
             phase_alpha=math.log(100.0), phase_tau=2.0, input_min=a(0.01), input_max=a(2.0),
             dt=0.01, steps=200, log_likelihood=-1.25, iterations=7,
             log_likelihood_history=a(-3.0, -1.25), settings=W.TrainingSettings(components=1),
+            mu_q=a(0, 0.6, 0, 0.8),
         ),
     ),  # fmt: skip
     "FramePose": W.FramePose(a(0, -1, 1, 0), a(0.5, 0.25), 1_796_000_000_123_456_789),
@@ -80,7 +83,7 @@ EXPECTED = {
     ),  # fmt: skip
     "ReproducerTelemetry": W.ReproducerTelemetry(
         "arm", "reach", 1, W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
-        a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0,
+        a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0, q=a(0, 0, 0, 1), q_attractor=a(0, 0.6, 0, 0.8),
     ),  # fmt: skip
     "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0, 1),
     "ReproduceRequest": W.ReproduceRequest(
@@ -100,6 +103,9 @@ EXPECTED = {
         relevance=a(0.75, 0.25, 0.5, 0.5), relevance_axes=a(0.625, 0.375, 0.5, 0.5), activations=a(1.0, 1.0),
         stiffness_mode=W.StiffnessKind.CONSTANT, stiffness=a(), sample_attractor=a(1.25, 1.75),
         sample_x=a(0.0, 0.25), world_mu=a(0.5, 1.0), world_sigma=a(1.0, 0.5, 0.5, 2.0),
+        q_attractor=a(0, 0, 0, 1, 0, 0, 0.6, 0.8),
+        q_cov=a(0.5, 0, 0, 0, 0.25, 0, 0, 0, 0.125, 0.25, 0, 0, 0, 0.25, 0, 0, 0, 0.25),
+        q=a(0, 0, 0, 1, 0, 0, 0.28, 0.96), omega=a(0, 0, 0, 0, 0, 0.5),
     ),  # fmt: skip
     "ErrorReply": W.ErrorReply(W.ErrorCode.TOO_LARGE, "demo of 104857600 bytes exceeds the limit"),
 }
@@ -160,26 +166,31 @@ def refusal(cls, data) -> str:
 
 def test_a_wrong_schema_truncation_or_trailing_bytes_are_refused():
     up = golden("DemoUpload")
-    with pytest.raises(ProtocolError, match="expected a skillspring/DemoUpload/2 payload"):
+    with pytest.raises(ProtocolError, match="expected a skillspring/DemoUpload/3 payload"):
         wire.decode(W.DemoUpload, "application/octet-stream;skillspring/DemoAdded/1", bytes(up))
     for cut in (1, 9, len(up) - 1):
         with pytest.raises(ProtocolError, match="malformed"):
             wire.decode_bytes(W.DemoUpload, up[:cut])
-    assert refusal(W.DemoUpload, up + b"\0") == "malformed skillspring/DemoUpload/2 payload: 1 bytes after the message"
+    assert refusal(W.DemoUpload, up + b"\0") == "malformed skillspring/DemoUpload/3 payload: 1 bytes after the message"
 
 
-def test_the_versions_before_relevance_axes_and_the_arm_are_refused():
+def test_the_versions_before_relevance_axes_the_arm_and_orientation_are_refused():
     # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes, ReproducerTelemetry/4 the
-    # skill and effector: a sender of an old layout is refused by its schema, not misread.
+    # skill and effector; DemoUpload/3, ModelMessage/4, Reproduction/3 and ReproducerTelemetry/5
+    # the orientation: a sender of an old layout is refused by its schema, not misread.
     olds = (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2"),
-            ("ReproducerTelemetry", "ReproducerTelemetry/3"), ("LoopStats", "LoopStats/1"))  # fmt: skip
+            ("ReproducerTelemetry", "ReproducerTelemetry/3"), ("LoopStats", "LoopStats/1"),
+            ("DemoUpload", "DemoUpload/2"), ("ModelMessage", "ModelMessage/3"),
+            ("Reproduction", "Reproduction/2"), ("ReproducerTelemetry", "ReproducerTelemetry/4"))  # fmt: skip
     for name, old in olds:
         cls = wire.MESSAGES[name]
         with pytest.raises(ProtocolError, match=f"expected a {cls.SCHEMA} payload"):
             wire.decode(cls, f"application/octet-stream;skillspring/{old}", bytes(golden(name)))
-    assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA) == (
-        "skillspring/Reproduction/2",
-        "skillspring/ReproducerTelemetry/4",
+    assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA, W.DemoUpload.SCHEMA, W.ModelMessage.SCHEMA) == (
+        "skillspring/Reproduction/3",
+        "skillspring/ReproducerTelemetry/5",
+        "skillspring/DemoUpload/3",
+        "skillspring/ModelMessage/4",
     )
 
 
@@ -198,7 +209,7 @@ def test_a_claimed_string_length_beyond_the_payload_is_refused_naming_the_field(
     finally:
         tracemalloc.stop()
     assert message == (
-        "malformed skillspring/DemoUpload/2 payload: at frame_names[0]: claims a length of "
+        "malformed skillspring/DemoUpload/3 payload: at frame_names[0]: claims a length of "
         "17592186044416 but only 0 bytes remain"
     )
     assert peak < 1 << 20, f"{peak} bytes allocated to refuse a 24-byte payload"
@@ -249,7 +260,7 @@ def test_every_refusal_names_the_field_and_what_is_wrong():
     assert up[FRAME_NAME_1 : FRAME_NAME_1 + 4] == b"goal" and up[FRAME_0 : FRAME_0 + 9] == b"\0" + u64(4)
     bad = up.copy()
     bad[FRAME_NAME_1] = 0xFF
-    assert refusal(W.DemoUpload, bad) == "malformed skillspring/DemoUpload/2 payload: at frame_names[1]: is not valid UTF-8"
+    assert refusal(W.DemoUpload, bad) == "malformed skillspring/DemoUpload/3 payload: at frame_names[1]: is not valid UTF-8"
     bad = up.copy()
     bad[FRAME_0] = 2
     assert refusal(W.DemoUpload, bad).endswith("at demo.frames[0].moving: 2 is not a bool (0 or 1)")

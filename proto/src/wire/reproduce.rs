@@ -88,10 +88,16 @@ pub struct Reproduction {
     /// K*V and K*V*V (V = U + D): eq. (3) at the first step.
     pub world_mu: Vec<f64>,
     pub world_sigma: Vec<f64>,
+    /// With orientation N*4, N*3*3, N*4 and N*3 (the GMR orientation q̂, its covariance in the
+    /// tangent space at q̂, the integrated orientation, ω); each empty without.
+    pub q_attractor: Vec<f64>,
+    pub q_cov: Vec<f64>,
+    pub q: Vec<f64>,
+    pub omega: Vec<f64>,
 }
 impl Message for Reproduction {
-    /// Version 2: `relevance_axes`.
-    const SCHEMA: &'static str = "skillspring/Reproduction/2";
+    /// Version 2: `relevance_axes`; 3: `q_attractor`, `q_cov`, `q`, `omega`.
+    const SCHEMA: &'static str = "skillspring/Reproduction/3";
 }
 
 impl Reproduction {
@@ -168,6 +174,24 @@ impl Reproduction {
             sample_x: flatten_all("samples.x", r.samples.iter().map(|s| &s.x), d)?,
             world_mu: vec![],
             world_sigma: vec![],
+            q_attractor: optional_rows("q_attractor", &r.q_attractor, n, 4)?,
+            q_cov: match &r.q_cov {
+                Some(m) => {
+                    check_length("q_cov (steps)", m.len(), n)?;
+                    if let Some((row, c)) = m.iter().enumerate().find(|(_, c)| c.len() != 3) {
+                        return Err(ShapeError::Ragged {
+                            field: "q_cov (rows per step)".into(),
+                            row,
+                            got: c.len(),
+                            expected: 3,
+                        });
+                    }
+                    flatten_all("q_cov", m, 3)?
+                }
+                None => vec![],
+            },
+            q: optional_rows("q", &r.q, n, 4)?,
+            omega: optional_rows("omega", &r.omega, n, 3)?,
         })
     }
 
@@ -198,11 +222,22 @@ impl Reproduction {
                 x: sample_x[i * n..(i + 1) * n].to_vec(),
             })
             .collect();
+        let opt = |field: &str, flat: &[f64], width: usize| {
+            if flat.is_empty() {
+                Ok(None)
+            } else {
+                unflatten(field, flat, n, width).map(Some)
+            }
+        };
         Ok(ReproFile {
-            q_attractor: None,
-            q_cov: None,
-            q: None,
-            omega: None,
+            q_attractor: opt("q_attractor", &self.q_attractor, 4)?,
+            q_cov: if self.q_cov.is_empty() {
+                None
+            } else {
+                Some(matrices("q_cov", &self.q_cov, n, 3)?)
+            },
+            q: opt("q", &self.q, 4)?,
+            omega: opt("omega", &self.omega, 3)?,
             t: self.t.clone(),
             input: unflatten("input", &self.input, n, u)?,
             attractor: unflatten("attractor", &self.attractor, n, d)?,
@@ -235,5 +270,21 @@ impl Reproduction {
         // N from the wire is trusted for allocation only once `t` holds N numbers.
         check_length("t", self.t.len(), n)?;
         blocks("relevance_axes", &self.relevance_axes, n, p, d)
+    }
+}
+
+/// N rows of `width` flat, or empty for none; refuses another number of rows.
+fn optional_rows(
+    field: &str,
+    rows: &Option<Rows>,
+    n: usize,
+    width: usize,
+) -> Result<Vec<f64>, ShapeError> {
+    match rows {
+        Some(r) => {
+            check_length(&format!("{field} (steps)"), r.len(), n)?;
+            flatten(field, r, width)
+        }
+        None => Ok(vec![]),
     }
 }

@@ -163,10 +163,14 @@ pub struct ReproducerTelemetry {
     /// sums to 1 over the frames (docs/method.md, item 8b).
     pub relevance_axes: Vec<f64>,
     pub stale_frames: u64,
+    /// With orientation, the effector's measured orientation q and the orientation attractor
+    /// q̂ (4 each, `x, y, z, w`); empty without.
+    pub q: Vec<f64>,
+    pub q_attractor: Vec<f64>,
 }
 impl Message for ReproducerTelemetry {
-    /// Version 3: `relevance_axes`; 4: `skill` and `effector`.
-    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/4";
+    /// Version 3: `relevance_axes`; 4: `skill` and `effector`; 5: `q` and `q_attractor`.
+    const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/5";
 }
 
 /// Loop statistics (published every second on the telemetry key's `/stats` sibling, and

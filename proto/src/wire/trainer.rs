@@ -50,7 +50,7 @@ impl WireFrame {
 }
 
 /// One demonstration, flat: N samples of D dimensions; empty `dx`/`ddx` mean "derive them",
-/// empty `t` means `n * dt`, `input_dim` 0 means no task variables.
+/// empty `t` means `n * dt`, `input_dim` 0 means no task variables, empty `q` no orientation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WireDemo {
     pub samples: u64,
@@ -62,12 +62,14 @@ pub struct WireDemo {
     pub input_dim: u64,
     pub input: Vec<f64>,
     pub frames: Vec<WireFrame>,
+    /// The hand's orientation, N*4 (`x, y, z, w` per sample), or empty.
+    pub q: Vec<f64>,
 }
 
 /// A demonstration of a skill with the context it needs: `dt` and the frame names.
 /// `request_id` (0: none) makes an add idempotent: the trainer answers a repeated id of the
 /// same skill with the first answer instead of storing the demo twice, so a client may retry
-/// after a timeout.
+/// after a timeout. Version 3: the demo's `q`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DemoUpload {
     pub dt: f64,
@@ -76,7 +78,7 @@ pub struct DemoUpload {
     pub request_id: u64,
 }
 impl Message for DemoUpload {
-    const SCHEMA: &'static str = "skillspring/DemoUpload/2";
+    const SCHEMA: &'static str = "skillspring/DemoUpload/3";
 }
 
 /// A fresh, non-zero `DemoUpload::request_id`, from the standard library's per-process random
@@ -213,7 +215,9 @@ impl Message for JobList {
 }
 
 /// A trained model, flat: `mu` is K*P*V numbers (`mu[i][j][v]` at `(i*P + j)*V + v`), `sigma`
-/// K*P*V*V (row-major per matrix).
+/// K*P*W*W (row-major per matrix). Without orientation `mu_q` is empty and W = V; with it
+/// `mu_q` holds K*P quaternions (`x, y, z, w` at `(i*P + j)*4`) and W = V + 3, the last three
+/// coordinates in the tangent space at `mu_q[i][j]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WireModel {
     pub components: u64,
@@ -237,10 +241,12 @@ pub struct WireModel {
     pub iterations: u64,
     pub log_likelihood_history: Vec<f64>,
     pub settings: TrainingSettings,
+    pub mu_q: Vec<f64>,
 }
 
 /// A model of a skill with its version (1, 2, ... per skill). Version 2: the model's
-/// `TrainingSettings` gained `smooth`; version 3: `variable_stiffness`.
+/// `TrainingSettings` gained `smooth`; version 3: `variable_stiffness`; version 4: the
+/// orientation block (`mu_q`, and `sigma` over W = V + 3 with it).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelMessage {
     pub skill: String,
@@ -248,7 +254,7 @@ pub struct ModelMessage {
     pub model: WireModel,
 }
 impl Message for ModelMessage {
-    const SCHEMA: &'static str = "skillspring/ModelMessage/3";
+    const SCHEMA: &'static str = "skillspring/ModelMessage/4";
 }
 
 impl WireDemo {
@@ -297,6 +303,7 @@ impl WireDemo {
             input_dim: input_dim as u64,
             input: opt("input", &demo.input, input_dim)?,
             frames,
+            q: opt("q", &demo.q, 4)?,
         })
     }
 
@@ -325,7 +332,7 @@ impl WireDemo {
             .map(|(j, f)| f.to_spec(j, n, d))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Demo {
-            q: None,
+            q: opt("q", &self.q, 4)?,
             t,
             x: unflatten("x", &self.x, n, d)?,
             dx: opt("dx", &self.dx, d)?,
@@ -341,13 +348,23 @@ impl WireDemo {
 }
 
 impl WireModel {
-    /// The flat form of a model file.
+    /// The flat form of a model file; with `mu_q`, K x P of them and every `sigma[i][j]`
+    /// (V+3) x (V+3), or an error naming the first that is not.
     pub fn from_model_file(m: &ModelFile) -> Result<Self, ShapeError> {
         let k = m.priors.len();
         let p = m.mu.first().map_or(0, Vec::len);
         let v = m.mu.first().and_then(|c| c.first()).map_or(0, Vec::len);
+        let w = if m.mu_q.is_some() { v + 3 } else { v };
         let mut mu = Vec::with_capacity(k * p * v);
-        let mut sigma = Vec::with_capacity(k * p * v * v);
+        let mut sigma = Vec::with_capacity(k * p * w * w);
+        let mut mu_q = Vec::new();
+        if let Some(q) = &m.mu_q {
+            check_length("mu_q (components)", q.len(), k)?;
+            for (i, c) in q.iter().enumerate() {
+                check_length(&format!("mu_q[{i}]"), c.len(), p)?;
+                mu_q.extend(c.iter().flatten());
+            }
+        }
         for i in 0..k {
             for j in 0..p {
                 let (m_ij, s_ij) = (
@@ -366,8 +383,8 @@ impl WireModel {
                 };
                 check_length(&format!("mu[{i}][{j}]"), m_ij.len(), v)?;
                 mu.extend_from_slice(m_ij);
-                sigma.extend(flatten(&format!("sigma[{i}][{j}]"), s_ij, v)?);
-                check_length(&format!("sigma[{i}][{j}]"), s_ij.len(), v)?;
+                sigma.extend(flatten(&format!("sigma[{i}][{j}]"), s_ij, w)?);
+                check_length(&format!("sigma[{i}][{j}]"), s_ij.len(), w)?;
             }
         }
         Ok(WireModel {
@@ -392,10 +409,12 @@ impl WireModel {
             iterations: m.info.iterations as u64,
             log_likelihood_history: m.info.log_likelihood_history.clone(),
             settings: m.info.settings.clone(),
+            mu_q,
         })
     }
 
-    /// The file form, checking every length against the sizes.
+    /// The file form, checking every length against the sizes (`sigma` against W = V + 3
+    /// when `mu_q` is not empty).
     pub fn to_model_file(&self) -> Result<ModelFile, ShapeError> {
         let (k, p, v) = (
             size("components", self.components)?,
@@ -403,16 +422,31 @@ impl WireModel {
             size("dim", self.dim)?,
         );
         check_length("priors", self.priors.len(), k)?;
-        let mu = unflatten("mu", &self.mu, product("mu", &[k, p])?, v)?;
-        let sigma = unflatten("sigma", &self.sigma, product("sigma", &[k, p, v])?, v)?;
+        let kp = product("mu", &[k, p])?;
+        let mu = unflatten("mu", &self.mu, kp, v)?;
+        let (w, mu_q) = if self.mu_q.is_empty() {
+            (v, None)
+        } else {
+            let q = unflatten("mu_q", &self.mu_q, kp, 4)?;
+            let q: Vec<[f64; 4]> = q.iter().map(|r| [r[0], r[1], r[2], r[3]]).collect();
+            let w = v.checked_add(3).ok_or_else(|| ShapeError::Overflow {
+                field: "sigma".into(),
+                sizes: vec![v, 3],
+            })?;
+            (
+                w,
+                Some((0..k).map(|i| q[i * p..(i + 1) * p].to_vec()).collect()),
+            )
+        };
+        let sigma = unflatten("sigma", &self.sigma, product("sigma", &[k, p, w])?, w)?;
         Ok(ModelFile {
-            mu_q: None,
+            mu_q,
             priors: self.priors.clone(),
             mu: (0..k).map(|i| mu[i * p..(i + 1) * p].to_vec()).collect(),
             sigma: (0..k)
                 .map(|i| {
                     (0..p)
-                        .map(|j| sigma[(i * p + j) * v..(i * p + j + 1) * v].to_vec())
+                        .map(|j| sigma[(i * p + j) * w..(i * p + j + 1) * w].to_vec())
                         .collect()
                 })
                 .collect(),

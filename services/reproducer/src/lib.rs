@@ -416,6 +416,9 @@ async fn publish_until_signal(
                 relevance: r.relevance[..r.p].to_vec(),
                 relevance_axes: r.relevance_axes[..r.p * r.d].to_vec(),
                 stale_frames: r.stale,
+                // The orientation, once the record carries it (issue 26).
+                q: vec![],
+                q_attractor: vec![],
             };
             let _ = session
                 .put(keys.telemetry(robot), payload(&t))
