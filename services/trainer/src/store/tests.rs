@@ -7,6 +7,8 @@ use super::models::write_model;
 use super::*;
 use crate::testing::{planar_demo, temp_dir};
 
+mod old_data;
+
 /// A process forked while a file is open shares it until it execs, so its flock is still
 /// held and, if removed, its space not freed: the tests that fork (`mount`) must not run
 /// while another drops and reopens a store. The store tests run one at a time.
