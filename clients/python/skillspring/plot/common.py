@@ -19,6 +19,8 @@ DEMO_COLOR = "0.65"
 X_COLOR = "black"
 ATTRACTOR_COLOR = "tab:purple"
 GMM_COLOR = "tab:orange"
+# A hand's orientation: its local x, y, z axes (x the first column of its rotation).
+ORIENTATION_COLORS = ("red", "green", "blue")
 DPI = 120
 # The services' units: positions in metres (a push is in N, the stiffness K^P in N/m).
 POSITION_UNIT = "m"

@@ -10,13 +10,14 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from ..data import Demos, Frame, Model, Reproduction
+from ..data import Demos, Frame, Model, Reproduction, rotation_from_quaternion
 from ..errors import InvalidInput
 from .common import (
     ATTRACTOR_COLOR,
     DEMO_COLOR,
     DPI,
     GMM_COLOR,
+    ORIENTATION_COLORS,
     X_COLOR,
     frame_color,
     load_matplotlib,
@@ -57,6 +58,23 @@ def _draw_frame(ax, A, b, dims, scale, color, alpha=1.0, lw=2.0, label=None):
         box = {"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.7}
         ax.text(*pos, label, color=color, fontsize="small", zorder=7, bbox=box,
                 ha="right" if away[0] < 0 else "left", va="top" if away[1] < 0 else "bottom")
+
+
+def _draw_orientation(ax, x, q, dims, scale, samples=6, alpha=1.0, lw=1.2) -> bool:
+    """A hand's orientation ``q`` (N, 4) along its path ``x`` (N, D) at ``samples`` steps spread
+    evenly: its local x, y, z axes (the columns of its rotation, ``scale`` long) in red, green,
+    blue. Only where every drawn dimension is one of the first three (a quaternion turns 3-D
+    space; a 2-D path lies in its x-y plane); whether anything was drawn."""
+    if q is None or len(q) == 0 or max(dims) > 2:
+        return False
+    for n in np.unique(np.linspace(0, len(q) - 1, samples).round().astype(int)):
+        at = np.zeros(3)
+        at[: min(3, x.shape[1])] = x[n, :3]
+        R = rotation_from_quaternion(q[n])
+        for c, color in enumerate(ORIENTATION_COLORS):
+            tip = at + scale * R[:, c]
+            ax.plot(*[(at[d], tip[d]) for d in dims], color=color, lw=lw, alpha=alpha, zorder=5.5)
+    return True
 
 
 def _ellipse_2d(ax, mu, cov, color, mpl):
@@ -173,6 +191,13 @@ def _draw_paths(ax, demos, reproduction, situation, dim, dims, scale, name, mpl,
     elif demos is not None:  # no reproduction: mark where the demonstrations start
         starts = np.array([d.x[0, list(dims)] for d in demos.demos])
         ax.plot(*starts.T, "o", color=DEMO_COLOR, mfc="white", ms=5, ls="none")
+    # The hands' orientation, where the data has it: the reproduction's at full size.
+    turned = [_draw_orientation(ax, d.x, d.q, dims, 0.5 * scale, alpha=0.5, lw=0.8) for d in demos.demos] if demos else []
+    if reproduction is not None:
+        turned.append(_draw_orientation(ax, reproduction.x, reproduction.q, dims, scale))
+    if any(turned):
+        handles += [line([], [], color=c, lw=1.2, label=f"hand's {a} axis (orientation)")
+                    for a, c in zip("xyz", ORIENTATION_COLORS)]  # fmt: skip
 
     for j, f in enumerate(situation):
         A, b = _pose(f)
@@ -242,7 +267,9 @@ def paths(
     """Demonstrations (thin grey), the reproduction (``x`` solid, attractor dashed, stochastic
     ``sample_x`` thin), the GMM components in the world frame of the situation (from
     ``reproduction.world_mu`` (K, V) / ``world_sigma`` (K, V, V), output part; ellipses at 1 and
-    2 std, or 1-std wireframe ellipsoids in 3-D), and the frames as small coordinate axes.
+    2 std, or 1-std wireframe ellipsoids in 3-D), and the frames as small coordinate axes. With
+    orientation (``reproduction.q``, a demo's ``q``) the hand's local x, y, z axes are drawn
+    along the path at a few samples as short red, green and blue lines.
     Positions are in metres (the services' unit: pushes in N, stiffness in N/m); the axes are
     named x, y, z.
 
