@@ -348,7 +348,7 @@ def _failure(error: dict, report: dict, seconds) -> SkillspringError:
 
 def record(client, hand, frames=None, input=None, *, seconds: float, rate: float = 100.0,
            max_gap_ms: float = 100.0, smooth: float | None = None, ros_domain: int = 0,
-           progress: bool = True) -> Demo:  # fmt: skip
+           orientation: bool = False, progress: bool = True) -> Demo:  # fmt: skip
     """Records one demo with ``skill record --json`` on the client's link
     (:meth:`skillspring.Client.record` says more)."""
     with tempfile.TemporaryDirectory(prefix="skillspring-record-") as work:
@@ -359,6 +359,8 @@ def record(client, hand, frames=None, input=None, *, seconds: float, rate: float
             config.write_text("{ scouting: { multicast: { enabled: false } } }")
         argv = _argv(client, hand, frames, input, config, seconds=seconds, rate=rate, max_gap_ms=max_gap_ms,
                      smooth=smooth, ros_domain=ros_domain)  # fmt: skip
+        if orientation:
+            argv.append("--orientation")
         code, out, tail, interrupted = _run(argv, seconds, progress)
     try:
         report = json.loads(out)
@@ -383,4 +385,5 @@ def _demo(d: dict) -> Demo:
         return None if d.get(name) is None else np.array(d[name], dtype=np.float64)
 
     frames = [Frame(np.array(f["A"], dtype=np.float64), np.array(f["b"], dtype=np.float64)) for f in d["frames"]]
-    return Demo(x=rows("x"), frames=frames, dx=rows("dx"), ddx=rows("ddx"), t=rows("t"), input=rows("input"))
+    return Demo(x=rows("x"), frames=frames, dx=rows("dx"), ddx=rows("ddx"), t=rows("t"), input=rows("input"),
+                q=rows("q"))  # fmt: skip

@@ -216,8 +216,35 @@ def test_a_ros2_stream_from_rosbags_is_recorded_within_1_mm(trainer, tf_child):
           f"demo of {len(demo.x)} samples, max distance to the published path {error * 1000:.6f} mm")  # fmt: skip
     assert error < 1e-3, f"the demo is {error * 1000:.3f} mm from the published path"
     assert len(demo.x) >= 180, f"{len(demo.x)} samples of 200 published"
+    assert demo.q is None, "no orientation unless asked"
     (table,) = demo.frames
     assert not table.moving and table.b.tolist() == [0.4, 0.0, 0.3] and np.array_equal(table.A, np.eye(3))
+
+
+def test_a_ros2_pose_stamped_s_orientation_is_recorded_when_asked(trainer):
+    """``orientation=True``: the demo's q is the published quaternions slerped onto its ticks."""
+    node = Ros2Node(trainer.endpoint, "/pyrec/turning", None)
+    try:
+        with ss.Client(trainer.endpoint) as c:
+            demo = c.record("ros2:/pyrec/turning", {"table": "fixed:0.4,0,0.3"}, seconds=5, max_gap_ms=1000,
+                            orientation=True, progress=False)  # fmt: skip
+    finally:
+        node.close()
+    assert node.matched, "Client.record's subscription was never matched"
+    stamps = np.array([s for s, _ in node.samples], dtype=np.int64)
+    positions = np.array([p for _, p in node.samples])
+    # ros2_publish's circle turns about z by its scheduled time: sample i is at yaw i / 100.
+    yaws = np.arange(len(stamps), dtype=np.float64)[:, None] / 100
+    ticks = tick_times(start_on_published(demo.x[0], stamps, positions), len(demo.x), 100.0)
+    yaw = interpolate(stamps, yaws, ticks)[:, 0]
+    want = np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
+    assert demo.q is not None and demo.q.shape == (len(demo.x), 4)
+    assert np.allclose(np.linalg.norm(demo.q, axis=1), 1.0, atol=1e-9)
+    # The angle between each q and the published orientation at its tick, q and -q alike.
+    off = 2 * np.arccos(np.clip(np.abs(np.sum(demo.q * want, axis=1)), 0.0, 1.0))
+    print(f"Client.record(orientation=True) from ROS 2 PoseStamped: {len(demo.q)} samples, "
+          f"worst {np.degrees(off.max()):.2e} deg from the published orientation")  # fmt: skip
+    assert off.max() < 1e-4, f"q is {off.max()} rad from the published orientation"
 
 
 def recorded(endpoint: str, publishers: list, *sources, **kwargs) -> ss.Demo:

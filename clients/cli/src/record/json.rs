@@ -43,6 +43,8 @@ pub struct Report {
     /// The demo as in a demos file, and its length (`demo`, `ticks`); absent on failure.
     #[serde(flatten)]
     pub recorded: Option<RecordedDemo>,
+    /// Whether the demo carries the hand's orientation (`q`, --orientation); false on failure.
+    pub orientation: bool,
     /// How the recording ended and after how long (s); null when it did not start.
     pub stopped: Option<Stop>,
     pub seconds: Option<f64>,

@@ -40,6 +40,11 @@ pub struct RecordArgs {
     /// For task-variable skills: the source whose position is the input.
     #[arg(long, value_name = "SOURCE")]
     input: Option<PoseSource>,
+    /// Also record the hand's orientation from its poses (a PoseStamped's, a FramePose's A),
+    /// resampled by slerp onto the demo's clock, as the demo's `q` (unit quaternions x y z w).
+    /// With --append, the file's demos must carry it too (a skill's demos have it all or none).
+    #[arg(long)]
+    orientation: bool,
     /// How long to record (s, at most 600); without it, until Enter (in a terminal) or Ctrl-C.
     #[arg(long)]
     seconds: Option<f64>,
@@ -117,6 +122,7 @@ impl RecordArgs {
         (report.stopped, report.seconds) = (Some(stopped), Some(seconds));
         report.tracks = recording.summaries();
         let recorded = self.finish(recording)?;
+        report.orientation = recorded.demo.q.is_some();
         if let Some(output) = &self.output {
             self.write(output, &plan, &recorded.demo)?;
             report.output = Some(output.clone());
@@ -159,6 +165,7 @@ impl RecordArgs {
             keys,
             ros_domain: self.ros_domain,
             mcap: self.mcap.clone(),
+            orientation: self.orientation,
         })
         .map_err(Failure::record)?;
         let existing = self.existing(recorder.frame_names()).map_err(|e| match e {
@@ -188,6 +195,17 @@ impl RecordArgs {
             return Ok(None);
         };
         let file: DemosFile = read_json(output)?;
+        let oriented = |d: &Demo| d.q.is_some();
+        if let Some(d) = file.demos.iter().find(|d| oriented(d) != self.orientation) {
+            let (has, flag) = match oriented(d) {
+                true => ("carry the hand's orientation (q)", "give --orientation"),
+                false => ("carry no orientation (q)", "leave out --orientation"),
+            };
+            return Err(CliError::Usage(format!(
+                "{}: its demos {has}, and a skill's demos have it all or none: {flag}",
+                output.display()
+            )));
+        }
         let dt = 1.0 / self.rate;
         if file.frames != frame_names || (file.dt - dt).abs() > 1e-12 * dt.max(1.0) {
             return Err(CliError::Usage(format!(

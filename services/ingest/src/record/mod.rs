@@ -2,7 +2,8 @@
 //! ROS 2 topics, a robot's effectors under kinesthetic teaching, fixed poses). Every sample is
 //! kept with its capture time while recording (and, with an MCAP path, logged as it arrived,
 //! [`McapLog`]); at the end the sources are put on one clock ([`resample`]), optionally
-//! smoothed, and made a demo ([`Recording::demo`]). `skill record` is its front end: flags,
+//! smoothed, and made a demo ([`Recording::demo`]; with [`RecordConfig::orientation`] the
+//! hand's orientations, slerped onto the clock, are its `q`). `skill record` is its front end: flags,
 //! the live lines, the demos file and the trainer.
 
 pub mod resample;
@@ -38,6 +39,8 @@ pub struct RecordConfig {
     pub ros_domain: u32,
     /// Log every received sample as it arrived to this MCAP file.
     pub mcap: Option<PathBuf>,
+    /// Record the hand's orientation too, as the demo's `q` (slerp onto the clock).
+    pub orientation: bool,
 }
 
 /// The demo's roles and where each one's poses come from.
@@ -119,6 +122,7 @@ pub struct Recorder {
     frame_names: Vec<String>,
     sampling: Sampling,
     mcap: Option<PathBuf>,
+    orientation: bool,
 }
 
 impl Recorder {
@@ -151,6 +155,7 @@ impl Recorder {
             frame_names,
             sampling: config.sampling,
             mcap: config.mcap,
+            orientation: config.orientation,
         })
     }
 
@@ -215,6 +220,7 @@ impl Recorder {
                 tracks: self.tracks.clone(),
                 frames: self.frame_names.len(),
                 sampling: self.sampling,
+                orientation: self.orientation,
             },
         ))
     }
@@ -239,6 +245,8 @@ pub struct Recording {
     tracks: Vec<Arc<Track>>,
     frames: usize,
     sampling: Sampling,
+    /// The demo gets the hand's orientation (`q`).
+    orientation: bool,
 }
 
 /// A recording on one clock.
@@ -255,7 +263,8 @@ impl Recording {
         self.tracks.iter().map(|t| t.summary()).collect()
     }
 
-    /// The recording on one clock, smoothed if asked, as a demo.
+    /// The recording on one clock, smoothed if asked (the positions; the orientation, if
+    /// recorded, as resampled), as a demo.
     pub fn demo(&self) -> Result<RecordedDemo, RecordError> {
         let series: Vec<(Series, String)> = self
             .tracks
@@ -269,7 +278,7 @@ impl Recording {
         let hand = poses.next().expect("the hand is the first track");
         let frames: Vec<_> = poses.by_ref().take(self.frames).collect();
         let input = poses.next();
-        let mut demo = resample::demo(&hand, &frames, input.as_deref());
+        let mut demo = resample::demo(&hand, &frames, input.as_deref(), self.orientation);
         if let Some(window_s) = smooth {
             smooth_demo(&mut demo, 1.0 / rate, window_s)?;
         }
@@ -326,6 +335,7 @@ mod tests {
             keys: Keys::new("lab").unwrap(),
             ros_domain: 0,
             mcap: None,
+            orientation: false,
         }
     }
 
@@ -370,6 +380,45 @@ mod tests {
     }
 
     #[test]
+    fn with_orientation_the_demo_carries_the_hand_s_quaternions_on_the_clock() {
+        let r = Recorder::new(RecordConfig {
+            orientation: true,
+            ..config(&[("torso", "fixed:0,0,0.4")])
+        })
+        .unwrap();
+        // The hand turns about a fixed tilted axis at 1 rad/s, sampled every 20 ms for 1 s:
+        // slerp between samples is then exact.
+        let axis = [1.0 / 3.0, 2.0 / 3.0, 2.0 / 3.0];
+        let turned = |t: f64| skillspring_proto::quat::exp(axis.map(|a| a * t / 2.0));
+        let start = 1_700_000_000_000 * MS;
+        for n in 0..=50u64 {
+            r.tracks[0].keep(Timed {
+                captured_ns: start + n * 20 * MS,
+                pose: Pose {
+                    position: [n as f64 * 0.02, 0.0, 0.0],
+                    orientation: turned(n as f64 * 0.02),
+                },
+            });
+        }
+        let recording = Recording {
+            tracks: r.tracks.clone(),
+            frames: 1,
+            sampling: r.sampling,
+            orientation: r.orientation,
+        };
+        let demo = recording.demo().unwrap().demo;
+        let q = demo.q.expect("q with orientation");
+        assert_eq!(q.len(), demo.x.len());
+        for (k, q) in q.iter().enumerate() {
+            let want = turned(k as f64 * 0.01);
+            let got = [q[0], q[1], q[2], q[3]];
+            let off = skillspring_proto::quat::angular_error(want, got);
+            let off = off.iter().map(|v| v * v).sum::<f64>().sqrt();
+            assert!(off < 1e-6, "tick {k}: {got:?}, want {want:?}");
+        }
+    }
+
+    #[test]
     fn a_recording_is_one_demo_on_the_rate_s_clock() {
         let r = Recorder::new(config(&[("torso", "fixed:0,0,0.4")])).unwrap();
         // The hand at x = 1 m/s * t, sampled every 20 ms for 1 s, arriving out of order.
@@ -387,6 +436,7 @@ mod tests {
             tracks: r.tracks.clone(),
             frames: 1,
             sampling: r.sampling,
+            orientation: false,
         };
         let RecordedDemo { demo, ticks } = recording.demo().unwrap();
         assert_eq!(ticks, demo.x.len());

@@ -215,11 +215,17 @@ pub fn frame_spec(poses: &[Pose]) -> FrameSpec {
     }
 }
 
-/// One demonstration: the hand's positions, the frames' poses and the input's positions at
-/// every tick (time stamps left to the file's `dt`: the ticks are uniform).
-pub fn demo(hand: &[Pose], frames: &[Vec<Pose>], input: Option<&[Pose]>) -> Demo {
+/// One demonstration: the hand's positions (and with `orientation` its orientations, `q`), the
+/// frames' poses and the input's positions at every tick (time stamps left to the file's `dt`:
+/// the ticks are uniform).
+pub fn demo(
+    hand: &[Pose],
+    frames: &[Vec<Pose>],
+    input: Option<&[Pose]>,
+    orientation: bool,
+) -> Demo {
     Demo {
-        q: None,
+        q: orientation.then(|| hand.iter().map(|p| p.orientation.to_vec()).collect()),
         t: None,
         x: hand.iter().map(|p| p.position.to_vec()).collect(),
         dx: None,
@@ -352,12 +358,15 @@ mod tests {
         assert_eq!(still.b, FrameOffset::Constant(vec![1.0, 2.0, 0.0]));
         let moving = frame_spec(&[at(0.0, 0.0), at(1.0, 0.0)]);
         assert!(matches!(moving.b, FrameOffset::Moving(ref b) if b.len() == 2));
-        let d = demo(
-            &[at(0.0, 0.0), at(1.0, 0.0)],
-            &[vec![at(0.0, 0.0); 2]],
-            None,
-        );
+        let hand = [at(0.0, 0.0), at(1.0, 0.5)];
+        let d = demo(&hand, &[vec![at(0.0, 0.0); 2]], None, false);
         assert_eq!(d.x, vec![vec![0.0, 0.0, 0.0], vec![1.0, 2.0, 0.0]]);
         assert_eq!(d.frames.len(), 1);
+        assert_eq!(d.q, None, "the orientation only when asked");
+        let d = demo(&hand, &[vec![at(0.0, 0.0); 2]], None, true);
+        assert_eq!(
+            d.q,
+            Some(hand.iter().map(|p| p.orientation.to_vec()).collect())
+        );
     }
 }

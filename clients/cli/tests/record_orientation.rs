@@ -1,0 +1,216 @@
+//! `skill record --orientation` from a replayed MCAP log on loopback: a hand whose FramePose
+//! turns about a tilted axis at 1 rad/s (its position's x is its time, s) is recorded with
+//! `skill replay` sending the log; the demo's `q` holds unit quaternions matching the source
+//! poses at every tick (read at the tick's time, which x gives), and the JSON says so. Without
+//! the flag (the same log again) the demo has no q; `--append` to a file whose demos differ is
+//! refused before recording.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use mcap::records::MessageHeader;
+use serde_json::Value;
+use skillspring_proto::files::{Demo, DemosFile};
+use skillspring_proto::quat::{angular_error, exp, rotation_matrix};
+use skillspring_proto::wire::{self, FramePose};
+use skillspring_test_support::{binary, session, wait_output};
+
+use common::{free_port, one_line_error, s, scratch, stdout};
+
+const KEY: &str = "skill/poses/turninghand";
+/// Log time of the first sample: 2026-01-01, UNIX ns.
+const T0: u64 = 1_767_225_600_000_000_000;
+const PERIOD_NS: u64 = 20_000_000;
+const SAMPLES: u64 = 100;
+/// The axis the hand turns about, at 1 rad/s.
+const AXIS: [f64; 3] = [1.0 / 3.0, 2.0 / 3.0, -2.0 / 3.0];
+
+/// The hand's orientation `t` seconds after its first sample.
+fn turned(t: f64) -> [f64; 4] {
+    exp(AXIS.map(|a| a * t / 2.0))
+}
+
+/// SAMPLES FramePose samples on KEY at 50 Hz in `skill record --mcap`'s layout: at t s the
+/// hand is at (t, 0.5, 0.2), turned by `turned(t)`.
+fn write_log(path: &Path) {
+    let file = std::fs::File::create(path).unwrap();
+    let mut writer = mcap::WriteOptions::new()
+        .compression(None)
+        .create(BufWriter::new(file))
+        .unwrap();
+    let schema = writer
+        .add_schema(
+            "skillspring/FramePose/2",
+            "skillspring-wire",
+            b"skillspring/FramePose/2",
+        )
+        .unwrap();
+    let metadata: BTreeMap<String, String> = [
+        ("zenoh_encoding".into(), wire::encoding_of::<FramePose>()),
+        ("attachment".into(), "none".into()),
+    ]
+    .into_iter()
+    .collect();
+    let channel = writer
+        .add_channel(schema, KEY, "skillspring-wire", &metadata)
+        .unwrap();
+    for i in 0..SAMPLES {
+        let t = (i * PERIOD_NS) as f64 * 1e-9;
+        let pose = FramePose {
+            a: rotation_matrix(turned(t)).to_vec(),
+            b: vec![t, 0.5, 0.2],
+            captured_ns: T0 + i * PERIOD_NS - 3_000_000,
+        };
+        let log_time = T0 + i * PERIOD_NS;
+        let header = MessageHeader {
+            channel_id: channel,
+            sequence: i as u32,
+            log_time,
+            publish_time: log_time,
+        };
+        writer
+            .write_to_known_channel(&header, &wire::encode(&pose))
+            .unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+/// `skill record --json EXTRA...` and `skill replay LOG` on one listening session on loopback
+/// (the replay waits for the recorder's subscriber); the recorder's output and JSON.
+fn record_replayed(log: &Path, extra: &[&str]) -> (Output, Value) {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let output = runtime.block_on(async {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let listener = session::listening_session(&endpoint).await;
+        let mut args = vec![
+            "record",
+            "--json",
+            "--hand",
+            "stream:turninghand",
+            "--frame",
+            "table=fixed:0.4,0,0.3",
+            "--seconds",
+            "7",
+            "--rate",
+            "100",
+            "--connect",
+            &endpoint,
+        ];
+        args.extend(extra);
+        let recorder = Command::new(binary("skill"))
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let replay = Command::new(binary("skill"))
+            .args(["replay", s(log), "--connect", &endpoint])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (recorded, replayed) = tokio::task::spawn_blocking(move || {
+            (
+                wait_output(recorder, Duration::from_secs(30)),
+                wait_output(replay, Duration::from_secs(30)),
+            )
+        })
+        .await
+        .unwrap();
+        let _ = listener.close().await;
+        assert!(replayed.status.success(), "{replayed:?}");
+        recorded
+    });
+    let json: Value = serde_json::from_str(stdout(&output).trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {output:?}"));
+    (output, json)
+}
+
+#[test]
+fn a_replayed_hand_s_orientation_is_recorded_on_the_clock_when_asked() {
+    let dir = scratch("record-orientation");
+    let log = dir.join("turning.mcap");
+    write_log(&log);
+    let (output, json) = record_replayed(&log, &["--orientation"]);
+    assert!(output.status.success(), "{output:?}");
+    assert_eq!(json["error"], Value::Null, "{json}");
+    assert_eq!(json["orientation"], true, "{json}");
+    let demo: Demo = serde_json::from_value(json["demo"].clone()).unwrap();
+    let q = demo.q.as_ref().expect("the demo carries q");
+    assert_eq!(q.len(), demo.x.len());
+    // Most of the 2 s log at 100 Hz (the replay starts once the recorder is subscribed).
+    assert!(q.len() >= 150, "{} ticks", q.len());
+    let mut worst: f64 = 0.0;
+    for (k, (q, x)) in q.iter().zip(&demo.x).enumerate() {
+        let size = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((size - 1.0).abs() < 1e-9, "tick {k}: |q| = {size}");
+        // x is the tick's time on the log's clock, interpolated as q is slerped.
+        let off = angular_error(turned(x[0]), [q[0], q[1], q[2], q[3]]);
+        worst = worst.max(off.iter().map(|v| v * v).sum::<f64>().sqrt());
+    }
+    println!(
+        "skill record --orientation from a replay: {} ticks, worst {worst:.1e} rad from the source",
+        q.len()
+    );
+    assert!(
+        worst < 1e-6,
+        "q is {worst} rad from the source's orientation"
+    );
+
+    let (output, json) = record_replayed(&log, &[]);
+    assert!(output.status.success(), "{output:?}");
+    assert_eq!(json["orientation"], false, "{json}");
+    let demo: Demo = serde_json::from_value(json["demo"].clone()).unwrap();
+    assert_eq!(demo.q, None, "no q without --orientation");
+}
+
+#[test]
+fn appending_with_and_without_orientation_is_refused_before_recording() {
+    let dir = scratch("record-orientation-append");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let one = |q: bool| Demo {
+        q: q.then(|| vec![vec![0.0, 0.0, 0.0, 1.0]; 2]),
+        t: None,
+        x: vec![vec![0.0; 3]; 2],
+        dx: None,
+        ddx: None,
+        input: None,
+        frames: vec![],
+    };
+    for (has_q, flags) in [(true, &[][..]), (false, &["--orientation"][..])] {
+        let path = dir.join(format!("q-{has_q}.demos.json"));
+        let file = DemosFile {
+            dt: 0.01,
+            frames: vec![],
+            demos: vec![one(has_q)],
+        };
+        std::fs::write(&path, serde_json::to_string(&file).unwrap()).unwrap();
+        let mut args = vec!["record", "--json", "--hand", "stream:x", "--seconds", "1"];
+        args.extend(["-o", s(&path), "--append", "--connect", &endpoint]);
+        args.extend(flags);
+        let output = Command::new(binary("skill"))
+            .args(&args)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        one_line_error(&output);
+        let json: Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+        let error = &json["error"];
+        assert_eq!(error["kind"], "usage", "{json}");
+        assert!(
+            error["error"].as_str().unwrap().contains("--orientation"),
+            "{json}"
+        );
+        assert_eq!(json["stopped"], Value::Null, "refused before recording");
+    }
+}
