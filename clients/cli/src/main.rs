@@ -93,6 +93,8 @@ enum Command {
     /// the centre and rests in the torso frame otherwise; sweep: the hands' heights are fixed
     /// in the torso frame, their horizontal motion is coordinated (K = 6). The box moves on an
     /// S path from the robot's right to its left and is irrelevant in clap and sweep.
+    /// --orientation adds the hand's orientation (q) and changes nothing else: the tool axis
+    /// (local z) points at the box while tracking, lies along the broom while sweeping.
     Synth(offline::SynthArgs),
     /// Run trainer, reproducer and joint-sim (spawned here, on loopback) for S seconds at 1 kHz and
     /// print the loop's latency and miss figures as one JSON object (--robot mujoco: also on

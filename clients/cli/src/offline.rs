@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, ValueEnum};
 use serde::Serialize;
-use skillspring_model::bimanual::{bimanual_demos, Arm, BimanualTask};
+use skillspring_model::bimanual::{bimanual_demos, bimanual_demos_oriented, Arm, BimanualTask};
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{
     reproduce_with_relevance_axes, situation_from_file, stiffness_mismatch, ChoiceError,
     ReproduceChoices, ReproduceError,
 };
 use skillspring_model::select::{select, BicRow};
-use skillspring_model::synthetic::{reach_demos, ReachTask};
+use skillspring_model::synthetic::{reach_demos, reach_demos_oriented, ReachTask};
 use skillspring_model::train::train;
 use skillspring_proto::{DemosFile, FramesFile, InputKind, ReproFile, Rows, TrainingSettings};
 
@@ -354,6 +354,12 @@ pub struct SynthArgs {
     /// reach: leave out the third, irrelevant frame.
     #[arg(long)]
     no_distractor: bool,
+    /// Also write the hand's orientation (`q`, unit quaternions x y z w; the positions and
+    /// frames are the same as without): track, the tool axis (the hand's local z) points at
+    /// the box while the hand points, a rest orientation otherwise; sweep, along the broom;
+    /// clap, along the fingers; reach (3-D), from the start frame's orientation to the goal's.
+    #[arg(long)]
+    orientation: bool,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     #[arg(short = 'o', long = "output")]
@@ -407,7 +413,11 @@ impl SynthArgs {
             ArmArg::Left => (Arm::Left, "left"),
             ArmArg::Right => (Arm::Right, "right"),
         };
-        let file = bimanual_demos(task, arm, demos, self.seed);
+        let file = if self.orientation {
+            bimanual_demos_oriented(task, arm, demos, self.seed)
+        } else {
+            bimanual_demos(task, arm, demos, self.seed)
+        };
         write_json(&self.output, &file)?;
         let input = if task.input() == InputKind::Task {
             " --input task --init kmeans"
@@ -447,7 +457,16 @@ impl SynthArgs {
             distractor: !self.no_distractor,
             seed: self.seed,
         };
-        write_json(&self.output, &reach_demos(&task))?;
+        let file = if self.orientation {
+            reach_demos_oriented(&task).ok_or_else(|| {
+                CliError::Usage(
+                    "--orientation needs --dim 3 (quaternions are 3-D rotations)".into(),
+                )
+            })?
+        } else {
+            reach_demos(&task)
+        };
+        write_json(&self.output, &file)?;
         eprintln!(
             "wrote {demos} synthetic {dim}-D demonstrations of {samples} samples to {}",
             self.output.display()

@@ -20,8 +20,18 @@
 //!   direction the floor is swept varies in the horizontal plane, the heights (the broom on the
 //!   floor, lifted on the way back) are the same in the torso frame in every demo, and the
 //!   hands move together horizontally (the wrists' tilt varies between demos).
+//!
+//! With orientation ([`bimanual_demos_oriented`]) a demo also carries the hand's tool
+//! orientation `q` (its local z axis the pointing axis), the same positions and frames
+//! otherwise: the mocap frame's rotation (the other arm's `other_hand` A) times a grip fixed per
+//! hand and demo, a roll about the tool axis and a slow wobble of about a degree, drawn from a
+//! generator of their own. Tracking points the tool axis from the pointing pose at the box
+//! (both hands with the box in the centre) and holds a rest orientation in the torso frame;
+//! sweeping holds it along the broom, at the broom's angle to the floor; clapping along the
+//! fingers. Every frame's A is a rotation.
 
 use nalgebra::{UnitQuaternion, Vector3};
+use skillspring_proto::quat;
 use skillspring_proto::{Demo, DemosFile, FrameMatrix, FrameOffset, FrameSpec, InputKind};
 
 use crate::rng::Rng;
@@ -448,6 +458,54 @@ impl Sweep {
     }
 }
 
+/// The rotation whose z axis is `z` and whose x axis is as near to up (+z) as that allows.
+fn tool_along(z: Vector3<f64>) -> [f64; 4] {
+    let z = z.normalize();
+    let up = Vector3::z();
+    let x = (up - z * up.dot(&z)).normalize();
+    let y = z.cross(&x);
+    // Row-major, the columns x, y, z.
+    quat::quaternion_of(&[x[0], y[0], z[0], x[1], y[1], z[1], x[2], y[2], z[2]])
+}
+
+/// `[x, y, z, w]` of a nalgebra rotation.
+fn coords(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let c = q.quaternion().coords;
+    [c.x, c.y, c.z, c.w]
+}
+
+/// How one demonstrator holds the tool in one demo: the task's grip, a roll about the tool
+/// axis, and a slow wobble of a degree or so (human-like, smooth).
+struct Tool {
+    grip: [f64; 4],
+    wobble: Wobble,
+}
+
+/// Half the largest roll about the tool axis (rad) and the wobble's amplitude (tangent units:
+/// half an angle).
+const ROLL: f64 = 0.15;
+const WOBBLE: f64 = 0.006;
+
+impl Tool {
+    fn new(c: &Choreography, arm: Arm, rng: &mut Rng) -> Self {
+        let roll = quat::exp([0.0, 0.0, uniform(rng, -ROLL, ROLL)]);
+        Tool {
+            grip: quat::mul(c.grip(arm), roll),
+            wobble: Wobble::new(rng, WOBBLE),
+        }
+    }
+
+    /// The tool's world orientation at `t` for the hand's mocap frame `hand`.
+    fn at(&self, hand: &UnitQuaternion<f64>, t: f64) -> Vec<f64> {
+        let u = self.wobble.at(t);
+        quat::mul(
+            quat::mul(coords(hand), self.grip),
+            quat::exp([u.x, u.y, u.z]),
+        )
+        .to_vec()
+    }
+}
+
 /// One demonstration's choreography.
 #[derive(Debug, Clone, PartialEq)]
 enum Choreography {
@@ -474,6 +532,31 @@ impl Choreography {
             Choreography::Sweep(c) => c.at(t),
         }
     }
+
+    /// The hand's tool frame (its local z axis the pointing axis) in its mocap frame
+    /// (`Pose::rotation`): a constant per hand, so the other hand's frame (A) and its tool
+    /// orientation (q) differ by one fixed rotation, as with a marker body on the back of a hand.
+    fn grip(&self, arm: Arm) -> [f64; 4] {
+        let quarter = std::f64::consts::FRAC_PI_4;
+        match (self, arm) {
+            // The fingers point forward: the left hand's local x, the right hand's -x.
+            (Choreography::Clap(_), Arm::Left) => quat::exp([0.0, quarter, 0.0]),
+            (Choreography::Clap(_), Arm::Right) => quat::exp([0.0, -quarter, 0.0]),
+            // Pointing at the box from the pointing pose, which is fixed in the box frame.
+            (Choreography::Track(_), Arm::Right) => tool_along(-Vector3::from(POINT_RIGHT)),
+            (Choreography::Track(_), Arm::Left) => tool_along(-Vector3::from(POINT_LEFT)),
+            // Along the broom, from the high left hand to the low right one: a fixed direction
+            // in the sweep's frame, which the hand's tilt turns away from.
+            (Choreography::Sweep(c), arm) => {
+                let tilt = c.tilts[if arm == Arm::Left { 0 } else { 1 }];
+                let broom = Vector3::from(BROOM_RIGHT) - Vector3::from(BROOM_LEFT);
+                quat::mul(
+                    quat::conjugate(coords(&rotation(tilt.0, tilt.1, 0.0))),
+                    tool_along(broom),
+                )
+            }
+        }
+    }
 }
 
 fn rotation_rows(q: &UnitQuaternion<f64>) -> Vec<Vec<f64>> {
@@ -491,12 +574,29 @@ fn rows(v: &Vector3<f64>) -> Vec<f64> {
 /// accelerations (central differences of the continuous motion, 1 ms apart), the box, torso and
 /// other-hand frames per sample, and for tracking the box position as the task input.
 pub fn bimanual_demos(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> DemosFile {
+    generate(task, arm, demos, seed, false)
+}
+
+/// [`bimanual_demos`] with the hand's orientation `q` too (the same positions and frames): the
+/// tool axis (local z) points at the box in tracking while the hand points, rests otherwise,
+/// lies along the broom in sweeping, and points along the fingers in clapping.
+pub fn bimanual_demos_oriented(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> DemosFile {
+    generate(task, arm, demos, seed, true)
+}
+
+/// Seeds the orientations' own generator (one per arm: each hand wobbles its own way), so that
+/// the positions' draws are those without orientation.
+const ORIENTATION_SEED: u64 = 0x6f72_6965_6e74;
+
+fn generate(task: BimanualTask, arm: Arm, demos: usize, seed: u64, oriented: bool) -> DemosFile {
     let (dt, samples) = task.timing();
     let mut rng = Rng::seed(seed);
+    let mut tool_rng = Rng::seed(seed ^ ORIENTATION_SEED ^ (arm as u64 + 1));
     const H: f64 = 1e-3;
     let demos = (0..demos)
         .map(|_| {
             let c = Choreography::new(task, &mut rng);
+            let tool = Tool::new(&c, arm, &mut tool_rng);
             let t: Vec<f64> = (1..=samples).map(|n| n as f64 * dt).collect();
             let scenes: Vec<(Pose, [Pose; 3])> = t.iter().map(|&t| c.at(t).of(arm)).collect();
             let hand = |t: f64| c.at(t).of(arm).0.position;
@@ -517,8 +617,12 @@ pub fn bimanual_demos(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> 
                     b: FrameOffset::Moving(scenes.iter().map(|s| rows(&s.1[j].position)).collect()),
                 })
                 .collect();
+            let q = oriented.then(|| {
+                let hands = scenes.iter().map(|s| &s.0.rotation);
+                hands.zip(&t).map(|(h, &t)| tool.at(h, t)).collect()
+            });
             Demo {
-                q: None,
+                q,
                 t: Some(t),
                 x: scenes.iter().map(|s| rows(&s.0.position)).collect(),
                 dx: Some(dx),

@@ -7,11 +7,13 @@
 //! `distractor`, a pose drawn at random in every demo that the motion ignores.
 
 use nalgebra::{DMatrix, DVector, Rotation3, Unit, Vector3};
+use skillspring_proto::quat::slerp;
 use skillspring_proto::{
     Demo, DemosFile, FrameSpec, FramesFile, InitKind, InputKind, TrainingSettings,
 };
 
 use crate::frame::{frame_spec, Frame};
+use crate::orientation::frame_quaternion;
 use crate::rng::Rng;
 
 /// What to generate.
@@ -173,6 +175,27 @@ pub fn reach_motion(situation: &ReachSituation, samples: usize, dt: f64) -> (Row
 
 /// Demonstrations of the reaching task in random situations.
 pub fn reach_demos(task: &ReachTask) -> DemosFile {
+    reach(task, false)
+}
+
+/// [`reach_demos`] (the same positions and frames) with the hand's orientation `q`, 3-D only:
+/// "reach and turn to the goal frame", from the start frame's orientation to the goal frame's
+/// by slerp on the same minimum-jerk timing as the position. `None` for D = 2.
+pub fn reach_demos_oriented(task: &ReachTask) -> Option<DemosFile> {
+    (task.dim == 3).then(|| reach(task, true))
+}
+
+/// The hand's orientation along a reach: the start frame's turned to the goal frame's.
+fn reach_turn(situation: &ReachSituation, samples: usize) -> Rows {
+    // The frames of `random_situation` are rotations by construction.
+    let of = |a: &DMatrix<f64>| frame_quaternion(a).expect("a reach frame is a rotation");
+    let (from, to) = (of(&situation.start.a), of(&situation.goal.a));
+    (1..=samples)
+        .map(|n| slerp(from, to, min_jerk(n as f64 / samples as f64).0).to_vec())
+        .collect()
+}
+
+fn reach(task: &ReachTask, oriented: bool) -> DemosFile {
     let mut rng = Rng::seed(task.seed);
     let mut names = vec!["start".to_string(), "goal".to_string()];
     if task.distractor {
@@ -183,7 +206,7 @@ pub fn reach_demos(task: &ReachTask) -> DemosFile {
             let situation = random_situation(task.dim, task.distractor, &mut rng);
             let (x, dx, ddx) = reach_motion(&situation, task.samples, task.dt);
             Demo {
-                q: None,
+                q: oriented.then(|| reach_turn(&situation, task.samples)),
                 t: Some((1..=task.samples).map(|n| n as f64 * task.dt).collect()),
                 x,
                 dx: Some(dx),
