@@ -573,20 +573,9 @@ class Client:
                 self._publishers[key] = pub
         pub.put(wire.encode(wire.FramePose(frame.A.reshape(-1), frame.b, captured_ns)))
 
-    def record(
-        self,
-        hand: str,
-        frames: Mapping[str, str] | Sequence[str] | None = None,
-        input: str | None = None,
-        *,
-        seconds: float,
-        rate: float = 100.0,
-        max_gap_ms: float = 100.0,
-        smooth: float | None = None,
-        ros_domain: int = 0,
-        orientation: bool = False,
-        progress: bool = True,
-    ) -> Demo:
+    def record(self, hand: str, frames: Mapping[str, str] | Sequence[str] | None = None, input: str | None = None,
+               *, seconds: float, rate: float = 100.0, max_gap_ms: float = 100.0, smooth: float | None = None,
+               ros_domain: int = 0, orientation: bool = False, progress: bool = True) -> Demo:  # fmt: skip
         """Records one demonstration from live pose sources with the Rust recorder (``skill
         record --json`` on this client's endpoints, prefix and zenoh configuration;
         ``skillspring.record``), and returns it as a :class:`Demo` (``dt = 1 / rate``).
