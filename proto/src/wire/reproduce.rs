@@ -175,21 +175,7 @@ impl Reproduction {
             world_mu: vec![],
             world_sigma: vec![],
             q_attractor: optional_rows("q_attractor", &r.q_attractor, n, 4)?,
-            q_cov: match &r.q_cov {
-                Some(m) => {
-                    check_length("q_cov (steps)", m.len(), n)?;
-                    if let Some((row, c)) = m.iter().enumerate().find(|(_, c)| c.len() != 3) {
-                        return Err(ShapeError::Ragged {
-                            field: "q_cov (rows per step)".into(),
-                            row,
-                            got: c.len(),
-                            expected: 3,
-                        });
-                    }
-                    flatten_all("q_cov", m, 3)?
-                }
-                None => vec![],
-            },
+            q_cov: optional_matrices("q_cov", &r.q_cov, n, 3)?,
             q: optional_rows("q", &r.q, n, 4)?,
             omega: optional_rows("omega", &r.omega, n, 3)?,
         })
@@ -271,6 +257,28 @@ impl Reproduction {
         check_length("t", self.t.len(), n)?;
         blocks("relevance_axes", &self.relevance_axes, n, p, d)
     }
+}
+
+/// N matrices of `width` x `width` flat, or empty for none; refuses another shape.
+fn optional_matrices(
+    field: &str,
+    matrices: &Option<Vec<Rows>>,
+    n: usize,
+    width: usize,
+) -> Result<Vec<f64>, ShapeError> {
+    let Some(m) = matrices else {
+        return Ok(vec![]);
+    };
+    check_length(&format!("{field} (steps)"), m.len(), n)?;
+    if let Some((row, c)) = m.iter().enumerate().find(|(_, c)| c.len() != width) {
+        return Err(ShapeError::Ragged {
+            field: format!("{field} (rows per step)"),
+            row,
+            got: c.len(),
+            expected: width,
+        });
+    }
+    flatten_all(field, m, width)
 }
 
 /// N rows of `width` flat, or empty for none; refuses another number of rows.
