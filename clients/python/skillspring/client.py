@@ -286,8 +286,7 @@ class Client:
 
         ``x`` (N, D) positions; ``dx``, ``ddx`` (N, D) if measured (else derived); ``t`` (N,)
         time stamps (default ``n * dt``); ``input`` (N, U) task variables for task-input skills;
-        ``q`` (N, 4) the hand's orientation, unit quaternions ``x, y, z, w`` (a skill learns
-        orientation when its demos carry it: all of them or none).
+        ``q`` (N, 4) the hand's orientation, unit quaternions ``x, y, z, w`` (all demos of a skill or none).
         ``frames``: one ``(A, b)`` or :class:`Frame` per candidate frame, ``A`` (D, D) or
         (N, D, D), ``b`` (D,) or (N, D); or a dict ``{name: (A, b)}`` that also names them, put
         in the skill's frame order whatever its own (asked of the trainer once per skill; a
@@ -300,13 +299,10 @@ class Client:
         reach twice ``timeout``) before NoReply; pass your own id to retry safely later too.
         """
         named = isinstance(frames, Mapping)
-        if named:
-            given = [str(n) for n in frames]
-            if frame_names is not None and sorted(map(str, frame_names)) != sorted(given):
-                raise InvalidInput("frame_names differ from the names of the frames dict")
-            demo = Demo.checked(x, list(frames.values()), dx, ddx, t, input, names=given, q=q)
-        else:
-            demo = Demo.checked(x, list(frames), dx, ddx, t, input, q=q)
+        given = [str(n) for n in frames] if named else None
+        if named and frame_names is not None and sorted(map(str, frame_names)) != sorted(given):
+            raise InvalidInput("frame_names differ from the names of the frames dict")
+        demo = Demo.checked(x, list(frames.values() if named else frames), dx, ddx, t, input, names=given, q=q)
         known = None
         # A dict's frames go in the skill's order: asked once per skill, then remembered.
         order = self._frame_order.get(skill) if named else None
