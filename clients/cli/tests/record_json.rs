@@ -6,16 +6,16 @@
 
 mod common;
 
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use skillspring_proto::files::{Demo, DemosFile};
 use skillspring_proto::link::{encoding, payload};
 use skillspring_proto::wire::{unix_ns, FramePose};
-use skillspring_test_support::{binary, session, wait_output};
+use skillspring_test_support::wait_output;
 
-use common::{free_port, one_line_error, s, scratch, stdout};
+use common::{on_loopback, one_line_error, s, scratch, spawn_skill, stdout_json};
 
 /// Metres per second of the published hand along x.
 const SPEED: f64 = 0.5;
@@ -24,23 +24,10 @@ const SPEED: f64 = 0.5;
 /// the hand on `skill/poses/<hand>` at 100 Hz (none if `hand` is None) until the command ends
 /// (at most 20 s); its output and the JSON on its stdout.
 fn record(hand: Option<&str>, extra: &[&str]) -> (Output, Value) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let output = runtime.block_on(async {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let listener = session::listening_session(&endpoint).await;
+    let output = on_loopback(|endpoint, listener| async move {
         let mut args = vec!["record", "--json", "--connect", &endpoint];
         args.extend(extra);
-        let mut child = Command::new(binary("skill"))
-            .args(&args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = spawn_skill(&args);
         if let Some(hand) = hand {
             let publisher = listener
                 .declare_publisher(format!("skill/poses/{hand}"))
@@ -71,15 +58,11 @@ fn record(hand: Option<&str>, extra: &[&str]) -> (Output, Value) {
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
         }
-        let output =
-            tokio::task::spawn_blocking(move || wait_output(child, Duration::from_secs(20)))
-                .await
-                .unwrap();
-        let _ = listener.close().await;
-        output
+        tokio::task::spawn_blocking(move || wait_output(child, Duration::from_secs(20)))
+            .await
+            .unwrap()
     });
-    let json: Value = serde_json::from_str(stdout(&output).trim())
-        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {output:?}"));
+    let json = stdout_json(&output);
     (output, json)
 }
 

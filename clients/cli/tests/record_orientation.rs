@@ -7,20 +7,18 @@
 
 mod common;
 
-use std::collections::BTreeMap;
-use std::io::BufWriter;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
 use std::time::Duration;
 
-use mcap::records::MessageHeader;
 use serde_json::Value;
+use skillspring_ingest::mcap_log::{LoggedSample, McapLog};
 use skillspring_proto::files::{Demo, DemosFile};
 use skillspring_proto::quat::{angular_error, exp, rotation_matrix};
 use skillspring_proto::wire::{self, FramePose};
-use skillspring_test_support::{binary, session, wait_output};
+use skillspring_test_support::wait_output;
 
-use common::{free_port, one_line_error, s, scratch, stdout};
+use common::{free_port, on_loopback, one_line_error, s, scratch, spawn_skill, stdout_json};
 
 const KEY: &str = "skill/poses/turninghand";
 /// Log time of the first sample: 2026-01-01, UNIX ns.
@@ -35,30 +33,10 @@ fn turned(t: f64) -> [f64; 4] {
     exp(AXIS.map(|a| a * t / 2.0))
 }
 
-/// SAMPLES FramePose samples on KEY at 50 Hz in `skill record --mcap`'s layout: at t s the
-/// hand is at (t, 0.5, 0.2), turned by `turned(t)`.
+/// SAMPLES FramePose samples on KEY at 50 Hz, logged by the recorder's own MCAP writer: at
+/// t s the hand is at (t, 0.5, 0.2), turned by `turned(t)`.
 fn write_log(path: &Path) {
-    let file = std::fs::File::create(path).unwrap();
-    let mut writer = mcap::WriteOptions::new()
-        .compression(None)
-        .create(BufWriter::new(file))
-        .unwrap();
-    let schema = writer
-        .add_schema(
-            "skillspring/FramePose/2",
-            "skillspring-wire",
-            b"skillspring/FramePose/2",
-        )
-        .unwrap();
-    let metadata: BTreeMap<String, String> = [
-        ("zenoh_encoding".into(), wire::encoding_of::<FramePose>()),
-        ("attachment".into(), "none".into()),
-    ]
-    .into_iter()
-    .collect();
-    let channel = writer
-        .add_channel(schema, KEY, "skillspring-wire", &metadata)
-        .unwrap();
+    let mut log = McapLog::create(path).unwrap();
     for i in 0..SAMPLES {
         let t = (i * PERIOD_NS) as f64 * 1e-9;
         let pose = FramePose {
@@ -66,31 +44,23 @@ fn write_log(path: &Path) {
             b: vec![t, 0.5, 0.2],
             captured_ns: T0 + i * PERIOD_NS - 3_000_000,
         };
-        let log_time = T0 + i * PERIOD_NS;
-        let header = MessageHeader {
-            channel_id: channel,
-            sequence: i as u32,
-            log_time,
-            publish_time: log_time,
-        };
-        writer
-            .write_to_known_channel(&header, &wire::encode(&pose))
-            .unwrap();
+        log.write(&LoggedSample {
+            key: KEY.into(),
+            encoding: wire::encoding_of::<FramePose>(),
+            payload: wire::encode(&pose),
+            attachment: None,
+            log_time_ns: T0 + i * PERIOD_NS,
+            publish_time_ns: T0 + i * PERIOD_NS,
+        })
+        .unwrap();
     }
-    writer.finish().unwrap();
+    log.finish().unwrap();
 }
 
 /// `skill record --json EXTRA...` and `skill replay LOG` on one listening session on loopback
-/// (the replay waits for the recorder's subscriber); the recorder's output and JSON.
-fn record_replayed(log: &Path, extra: &[&str]) -> (Output, Value) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    let output = runtime.block_on(async {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let listener = session::listening_session(&endpoint).await;
+/// (the replay waits for the recorder's subscriber); the recorder's output.
+fn record_replayed(log: &Path, extra: &[&str]) -> Output {
+    on_loopback(|endpoint, _listener| async move {
         let mut args = vec![
             "record",
             "--json",
@@ -106,34 +76,17 @@ fn record_replayed(log: &Path, extra: &[&str]) -> (Output, Value) {
             &endpoint,
         ];
         args.extend(extra);
-        let recorder = Command::new(binary("skill"))
-            .args(&args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let replay = Command::new(binary("skill"))
-            .args(["replay", s(log), "--connect", &endpoint])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let recorder = spawn_skill(&args);
+        let replay = spawn_skill(&["replay", s(log), "--connect", &endpoint]);
         let (recorded, replayed) = tokio::task::spawn_blocking(move || {
-            (
-                wait_output(recorder, Duration::from_secs(30)),
-                wait_output(replay, Duration::from_secs(30)),
-            )
+            let recorded = wait_output(recorder, Duration::from_secs(30));
+            (recorded, wait_output(replay, Duration::from_secs(30)))
         })
         .await
         .unwrap();
-        let _ = listener.close().await;
         assert!(replayed.status.success(), "{replayed:?}");
         recorded
-    });
-    let json: Value = serde_json::from_str(stdout(&output).trim())
-        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {output:?}"));
-    (output, json)
+    })
 }
 
 #[test]
@@ -141,8 +94,9 @@ fn a_replayed_hand_s_orientation_is_recorded_on_the_clock_when_asked() {
     let dir = scratch("record-orientation");
     let log = dir.join("turning.mcap");
     write_log(&log);
-    let (output, json) = record_replayed(&log, &["--orientation"]);
+    let output = record_replayed(&log, &["--orientation"]);
     assert!(output.status.success(), "{output:?}");
+    let json = stdout_json(&output);
     assert_eq!(json["error"], Value::Null, "{json}");
     assert_eq!(json["orientation"], true, "{json}");
     let demo: Demo = serde_json::from_value(json["demo"].clone()).unwrap();
@@ -167,8 +121,9 @@ fn a_replayed_hand_s_orientation_is_recorded_on_the_clock_when_asked() {
         "q is {worst} rad from the source's orientation"
     );
 
-    let (output, json) = record_replayed(&log, &[]);
+    let output = record_replayed(&log, &[]);
     assert!(output.status.success(), "{output:?}");
+    let json = stdout_json(&output);
     assert_eq!(json["orientation"], false, "{json}");
     let demo: Demo = serde_json::from_value(json["demo"].clone()).unwrap();
     assert_eq!(demo.q, None, "no q without --orientation");
@@ -198,13 +153,9 @@ fn appending_with_and_without_orientation_is_refused_before_recording() {
         let mut args = vec!["record", "--json", "--hand", "stream:x", "--seconds", "1"];
         args.extend(["-o", s(&path), "--append", "--connect", &endpoint]);
         args.extend(flags);
-        let output = Command::new(binary("skill"))
-            .args(&args)
-            .stdin(Stdio::null())
-            .output()
-            .unwrap();
+        let output = wait_output(spawn_skill(&args), Duration::from_secs(20));
         one_line_error(&output);
-        let json: Value = serde_json::from_str(stdout(&output).trim()).unwrap();
+        let json = stdout_json(&output);
         let error = &json["error"];
         assert_eq!(error["kind"], "usage", "{json}");
         assert!(

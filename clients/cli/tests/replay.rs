@@ -13,9 +13,11 @@ use std::time::{Duration, Instant};
 
 use mcap::records::MessageHeader;
 use skillspring_proto::wire::{self, FramePose};
-use skillspring_test_support::{binary, session, sigterm, wait_output};
+use skillspring_test_support::{binary, sigterm, wait_output};
 
-use common::{free_port, one_line_error, s, scratch, skill, stderr, stdout};
+use common::{
+    free_port, on_loopback, one_line_error, s, scratch, skill, spawn_skill, stderr, stdout,
+};
 
 const KEY: &str = "skill/poses/box";
 /// Log time of the first sample: 2026-01-01, UNIX ns.
@@ -85,14 +87,7 @@ struct Arrival {
 /// collects what arrives on `skill/poses/**` (at most `expected` samples, within 20 s), then
 /// the command's output.
 fn replay(log: &Path, extra: &[&str], expected: usize) -> (Vec<Arrival>, std::process::Output) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
-    runtime.block_on(async {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let listener = session::listening_session(&endpoint).await;
+    on_loopback(|endpoint, listener| async move {
         let subscriber = listener
             .declare_subscriber("skill/poses/**")
             .with(zenoh::handlers::FifoChannel::new(4096))
@@ -100,12 +95,7 @@ fn replay(log: &Path, extra: &[&str], expected: usize) -> (Vec<Arrival>, std::pr
             .unwrap();
         let mut args = vec!["replay", s(log), "--connect", &endpoint];
         args.extend(extra);
-        let child = Command::new(binary("skill"))
-            .args(&args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let child = spawn_skill(&args);
         let mut arrivals = Vec::new();
         let deadline = Instant::now() + Duration::from_secs(20);
         while arrivals.len() < expected && Instant::now() < deadline {
@@ -127,7 +117,6 @@ fn replay(log: &Path, extra: &[&str], expected: usize) -> (Vec<Arrival>, std::pr
             tokio::task::spawn_blocking(move || wait_output(child, Duration::from_secs(20)))
                 .await
                 .unwrap();
-        let _ = listener.close().await;
         (arrivals, output)
     })
 }

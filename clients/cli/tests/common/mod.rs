@@ -10,6 +10,44 @@ use std::time::{Duration, Instant};
 
 pub use skillspring_test_support::{free_port, skill};
 
+/// `run(endpoint, listener)` on a two-thread runtime, the zenoh session `listener` listening
+/// on `endpoint`, a free loopback port, for the `skill` commands it starts to connect to;
+/// closed after.
+pub fn on_loopback<T, F: std::future::Future<Output = T>>(
+    run: impl FnOnce(String, zenoh::Session) -> F,
+) -> T {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let listener = skillspring_test_support::session::listening_session(&endpoint).await;
+        let out = run(endpoint, listener.clone()).await;
+        let _ = listener.close().await;
+        out
+    })
+}
+
+/// `skill ARGS...` started with no stdin and its stdout and stderr piped, for
+/// `skillspring_test_support::wait_output`.
+pub fn spawn_skill(args: &[&str]) -> std::process::Child {
+    std::process::Command::new(skillspring_test_support::binary("skill"))
+        .args(args)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// A command's stdout as the one JSON object it must be.
+pub fn stdout_json(output: &Output) -> serde_json::Value {
+    serde_json::from_str(stdout(output).trim())
+        .unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}): {output:?}"))
+}
+
 /// A fresh folder for one test under the system temp dir.
 pub fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("skill-cli-test-{}-{name}", std::process::id()));
