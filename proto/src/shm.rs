@@ -51,6 +51,18 @@ pub const fn state_held(effector: usize) -> u32 {
 /// [`state_service`] says which layout each side has.
 pub const SHM_LAYOUT: u32 = 2;
 
+/// The `layout` field: a `u32`, [`SHM_LAYOUT`] by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("skillspring::Layout")]
+pub struct Layout(pub u32);
+
+impl Default for Layout {
+    fn default() -> Self {
+        Layout(SHM_LAYOUT)
+    }
+}
+
 /// `Command::flags`: `effectors[n]` carries an orientation command: its orientation attractor,
 /// rotational stiffness and damping are set and its `angular_acceleration` is to be applied.
 /// Without it the command says nothing about the orientation (its orientation fields are not
@@ -74,12 +86,13 @@ pub struct EffectorState {
 }
 
 /// The robot state, published by the joint side once per period.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("skillspring::RobotState/2")]
 pub struct RobotState {
-    /// [`SHM_LAYOUT`] (`Default` sets it).
-    pub layout: u32,
+    /// [`SHM_LAYOUT`] (`Default` sets it: `RobotState::default()` and `Command::default()`
+    /// are all zero but this).
+    pub layout: Layout,
     pub effector_count: u32,
     /// `STATE_*` bits.
     pub flags: u32,
@@ -91,21 +104,6 @@ pub struct RobotState {
     /// CLOCK_MONOTONIC time of the measurement (ns).
     pub timestamp_ns: u64,
     pub effectors: [EffectorState; MAX_EFFECTORS],
-}
-
-impl Default for RobotState {
-    /// All zero but `layout`.
-    fn default() -> Self {
-        RobotState {
-            layout: SHM_LAYOUT,
-            effector_count: 0,
-            flags: 0,
-            reserved: 0,
-            seq: 0,
-            timestamp_ns: 0,
-            effectors: Default::default(),
-        }
-    }
 }
 
 /// One effector's command (eq. 1 and what produced it; METHOD's orientation spring).
@@ -131,12 +129,13 @@ pub struct EffectorCommand {
 }
 
 /// The reproducer's answer to one state.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("skillspring::Command/2")]
 pub struct Command {
-    /// [`SHM_LAYOUT`] (`Default` sets it).
-    pub layout: u32,
+    /// [`SHM_LAYOUT`] (`Default` sets it: `RobotState::default()` and `Command::default()`
+    /// are all zero but this).
+    pub layout: Layout,
     /// `RobotState::effector_count` of the state answered; a command on effector n's board
     /// drives only `effectors[n]` (n below this count), the other entries are not read.
     pub effector_count: u32,
@@ -153,23 +152,6 @@ pub struct Command {
     /// CLOCK_MONOTONIC time the command was sent (ns).
     pub sent_ns: u64,
     pub effectors: [EffectorCommand; MAX_EFFECTORS],
-}
-
-impl Default for Command {
-    /// All zero but `layout`: no orientation, `sent_ns` 0 (never a command).
-    fn default() -> Self {
-        Command {
-            layout: SHM_LAYOUT,
-            effector_count: 0,
-            flags: 0,
-            reserved: 0,
-            seq: 0,
-            state_seq: 0,
-            state_timestamp_ns: 0,
-            sent_ns: 0,
-            effectors: Default::default(),
-        }
-    }
 }
 
 /// iceoryx2 service names of one robot.
@@ -236,11 +218,8 @@ fn open_layout<T: std::fmt::Debug + ZeroCopySend + 'static>(
     };
     use iceoryx2::service::Service as _;
     let name = ServiceName::new(service).map_err(|e| format!("service name {service}: {e:?}"))?;
-    let e = match node
-        .service_builder(&name)
-        .publish_subscribe::<T>()
-        .open_or_create()
-    {
+    let builder = node.service_builder(&name);
+    let e = match builder.publish_subscribe::<T>().open_or_create() {
         Ok(opened) => return Ok(opened),
         Err(e) => e,
     };

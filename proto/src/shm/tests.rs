@@ -128,8 +128,8 @@ fn layouts_are_read_from_type_names() {
     let command = unsafe { <Command as ZeroCopySend>::type_name() };
     assert_eq!(layout_of_type_name(state, "RobotState"), Some(SHM_LAYOUT));
     assert_eq!(layout_of_type_name(command, "Command"), Some(SHM_LAYOUT));
-    assert_eq!(RobotState::default().layout, SHM_LAYOUT);
-    assert_eq!(Command::default().layout, SHM_LAYOUT);
+    assert_eq!(RobotState::default().layout, Layout(SHM_LAYOUT));
+    assert_eq!(Command::default().layout, Layout(SHM_LAYOUT));
 }
 
 #[test]

@@ -52,7 +52,8 @@ pub struct Args {
     pub orientation: Vec<[f64; 4]>,
     /// Wrist turns: a JSON list of {"t": seconds since start, "effector": 0, "orientation":
     /// [qx, qy, qz, qw]} keyframes; each wrist turns from its --orientation at t = 0 through
-    /// its keyframes (slerp) and stays at the last.
+    /// its keyframes (slerp) and stays at the last, until a command carries an orientation
+    /// (COMMAND_ORIENTATION): from then on the skill turns that wrist.
     #[arg(long, value_name = "FILE")]
     pub wrist: Option<PathBuf>,
     /// What the --wrist keyframes' t counts from: `start`, the loop's first period; `drive`,
@@ -95,6 +96,13 @@ pub struct Args {
     /// Limit: the workspace box's upper corner X,Y,Z (m).
     #[arg(long, value_name = "X,Y,Z", value_parser = parse_vector, allow_hyphen_values = true, default_value = "2,2,2")]
     pub workspace_max: [f64; 3],
+    /// Limit: the largest commanded angular acceleration of a wrist (rad/s^2, norm; a command
+    /// with an orientation), clamped, counted and flagged as the position's limits are.
+    #[arg(long, default_value_t = 25.0)]
+    pub max_angular_acceleration: f64,
+    /// Limit: the largest angular velocity a command may bring a wrist to (rad/s, norm).
+    #[arg(long, default_value_t = 2.5)]
+    pub max_angular_velocity: f64,
     #[command(flatten)]
     pub real_time: RealTimeArgs,
     #[command(flatten)]
@@ -235,6 +243,10 @@ pub enum ConfigError {
     MaxAcceleration(f64),
     #[error("--max-velocity must be a positive finite number of m/s, got {0}")]
     MaxVelocity(f64),
+    #[error("--max-angular-acceleration must be a positive finite number of rad/s^2, got {0}")]
+    MaxAngularAcceleration(f64),
+    #[error("--max-angular-velocity must be a positive finite number of rad/s, got {0}")]
+    MaxAngularVelocity(f64),
     #[error("--workspace-min {min:?} must be below --workspace-max {max:?} on every axis")]
     Workspace { min: [f64; 3], max: [f64; 3] },
     #[error("{0}")]
@@ -383,6 +395,14 @@ fn check_plant(args: &Args) -> Result<Limits, ConfigError> {
     if !positive(args.max_velocity) {
         return Err(ConfigError::MaxVelocity(args.max_velocity));
     }
+    if !positive(args.max_angular_acceleration) {
+        return Err(ConfigError::MaxAngularAcceleration(
+            args.max_angular_acceleration,
+        ));
+    }
+    if !positive(args.max_angular_velocity) {
+        return Err(ConfigError::MaxAngularVelocity(args.max_angular_velocity));
+    }
     if (0..3).any(|r| args.workspace_min[r] >= args.workspace_max[r]) {
         return Err(ConfigError::Workspace {
             min: args.workspace_min,
@@ -394,6 +414,8 @@ fn check_plant(args: &Args) -> Result<Limits, ConfigError> {
         max_velocity: args.max_velocity,
         workspace_min: args.workspace_min,
         workspace_max: args.workspace_max,
+        max_angular_acceleration: args.max_angular_acceleration,
+        max_angular_velocity: args.max_angular_velocity,
     })
 }
 
@@ -445,6 +467,9 @@ mod tests {
                 max_velocity: 2.0,
                 workspace_min: [-2.0; 3],
                 workspace_max: [2.0; 3],
+                // Franka's Cartesian rotation limits.
+                max_angular_acceleration: 25.0,
+                max_angular_velocity: 2.5,
             }
         );
         assert_eq!(s.start, [[0.0; 3]; MAX_EFFECTORS]);
@@ -547,6 +572,8 @@ mod tests {
             &["--cpu", "4096"],
             &["--max-acceleration", "0"],
             &["--max-velocity=-1"],
+            &["--max-angular-acceleration", "0"],
+            &["--max-angular-velocity=nan"],
             &["--workspace-min", "0,0,0", "--workspace-max", "1,0,1"],
         ] {
             assert!(Settings::from_args(args(bad)).is_err(), "{bad:?}");

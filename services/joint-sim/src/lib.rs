@@ -3,9 +3,10 @@
 //! process run around another plant (`skillspring-mujoco`). `config` (flags -> [`Settings`],
 //! checked once) -> [`run`] (`service`: the threads, every one joined, a [`Report`] or a
 //! [`RunError`]) -> `ports` (iceoryx2) and `push_query` (zenoh, its queries checked by
-//! `guard`) -> `control` (the loop, with `clock`, `limits`, `plant`, `push`, `wrist`, their
-//! `script`s) -> `stats`; the loop's `pose` snapshot -> `pose_publisher` (zenoh). The binary
-//! only parses flags, starts logging and calls [`run`] on point masses.
+//! `guard`) -> `control` (the loop, with `clock`, `limits`, `plant`, `push`, `wrist`, `spin`
+//! (the wrists' rotational masses), their `script`s) -> `stats`; the loop's `pose` snapshot
+//! -> `pose_publisher` (zenoh). The binary only parses flags, starts logging and calls [`run`]
+//! on point masses.
 
 pub mod clock;
 pub mod config;
@@ -21,6 +22,7 @@ pub mod push;
 pub mod push_query;
 pub mod script;
 pub mod service;
+pub mod spin;
 pub mod stats;
 pub mod wrist;
 

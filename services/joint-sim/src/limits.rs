@@ -14,6 +14,10 @@
 //! 4. the acceleration that reaches that velocity, clipped to `a_max` again: an effector
 //!    already beyond a limit (pushed, or started there) is brought back at most that hard.
 //!
+//! The wrists' rotation (a command with `COMMAND_ORIENTATION`, `spin.rs`) has limits of its
+//! own, on the angular acceleration and velocity (norms), clamped by steps 1, 2 and 4 alike
+//! ([`Limits::clamp_angular`]; no workspace: any orientation is allowed).
+//!
 //! Projections 2 and 3 only shorten the velocity step from inside the limits, so a command
 //! within them is applied bit for bit and one beyond them stays within `a_max`. Holding (no
 //! command) is the joint side's own deceleration and is not clamped. Pushes are the world's
@@ -29,6 +33,9 @@ pub struct Limits {
     /// The workspace box's corners (m, world frame).
     pub workspace_min: [f64; 3],
     pub workspace_max: [f64; 3],
+    /// rad/s^2 and rad/s, norms per wrist.
+    pub max_angular_acceleration: f64,
+    pub max_angular_velocity: f64,
 }
 
 /// Which limits a command broke in one period (any effector): the Cartesian ones here, and a
@@ -38,6 +45,9 @@ pub struct Clamped {
     pub acceleration: bool,
     pub velocity: bool,
     pub workspace: bool,
+    /// The wrist's angular acceleration and velocity.
+    pub angular_acceleration: bool,
+    pub angular_velocity: bool,
     /// A joint torque at its motor's limit.
     pub torque: bool,
     /// A joint torque's change per second at its limit.
@@ -53,6 +63,8 @@ impl Clamped {
         self.acceleration
             || self.velocity
             || self.workspace
+            || self.angular_acceleration
+            || self.angular_velocity
             || self.torque
             || self.torque_rate
             || self.joint_position
@@ -65,6 +77,8 @@ impl std::ops::BitOrAssign for Clamped {
         self.acceleration |= other.acceleration;
         self.velocity |= other.velocity;
         self.workspace |= other.workspace;
+        self.angular_acceleration |= other.angular_acceleration;
+        self.angular_velocity |= other.angular_velocity;
         self.torque |= other.torque;
         self.torque_rate |= other.torque_rate;
         self.joint_position |= other.joint_position;
@@ -135,6 +149,46 @@ impl Limits {
     }
 }
 
+impl Limits {
+    /// The angular acceleration to apply instead of `commanded` for a wrist turning at
+    /// `angular_velocity` (rad/s^2 and rad/s, world frame), and which limits that took: steps
+    /// 1, 2 and 4 of the module doc on the rotational limits.
+    pub fn clamp_angular(
+        &self,
+        commanded: [f64; 3],
+        angular_velocity: [f64; 3],
+        dt: f64,
+    ) -> ([f64; 3], Clamped) {
+        let mut why = Clamped::default();
+        let (a_max, w_max) = (self.max_angular_acceleration, self.max_angular_velocity);
+        let mut a = commanded;
+        let magnitude = norm(a);
+        if magnitude > a_max {
+            a = scaled(a, a_max / magnitude);
+            why.angular_acceleration = true;
+        }
+        let mut reached = [0.0; 3];
+        for r in 0..3 {
+            reached[r] = angular_velocity[r] + a[r] * dt;
+        }
+        let speed = norm(reached);
+        if speed <= w_max {
+            return (a, why);
+        }
+        reached = scaled(reached, w_max / speed);
+        why.angular_velocity = true;
+        for r in 0..3 {
+            a[r] = (reached[r] - angular_velocity[r]) / dt;
+        }
+        let magnitude = norm(a);
+        if magnitude > a_max {
+            a = scaled(a, a_max / magnitude);
+            why.angular_acceleration = true;
+        }
+        (a, why)
+    }
+}
+
 /// The largest speed towards a wall `distance` away from which braking by `braking * dt` a
 /// period stops before the wall (step 3 of the module doc); 0 once the wall is near or crossed.
 fn approach_speed(distance: f64, braking: f64, dt: f64) -> f64 {
@@ -157,6 +211,8 @@ mod tests {
         max_velocity: 2.0,
         workspace_min: [-2.0; 3],
         workspace_max: [2.0; 3],
+        max_angular_acceleration: 25.0,
+        max_angular_velocity: 2.5,
     };
 
     #[test]
@@ -248,5 +304,24 @@ mod tests {
         let (a, why) = SMALL_ARM.clamp([-5.0, 0.0, 0.0], [2.1, 0.0, 0.0], [0.0; 3], DT);
         assert_eq!(a, [-5.0, 0.0, 0.0]);
         assert!(!why.any());
+    }
+
+    #[test]
+    fn an_angular_command_within_the_limits_is_applied_unchanged_and_one_beyond_is_clamped() {
+        let a = [3.0, -4.0, 12.0];
+        let (applied, why) = SMALL_ARM.clamp_angular(a, [1.0, 0.5, 0.0], DT);
+        assert_eq!((applied, why.any()), (a, false));
+        // |(30, 40, 0)| = 50 rad/s^2: 25 along (0.6, 0.8).
+        let (applied, why) = SMALL_ARM.clamp_angular([30.0, 40.0, 0.0], [0.0; 3], DT);
+        assert!((applied[0] - 15.0).abs() < 1e-12 && (applied[1] - 20.0).abs() < 1e-12);
+        assert!(why.angular_acceleration && !why.angular_velocity && !why.acceleration);
+        // 2.49 rad/s + 25 rad/s^2 * 1 ms = 2.515 rad/s: only 10 rad/s^2 of it.
+        let (applied, why) = SMALL_ARM.clamp_angular([0.0, 0.0, 25.0], [0.0, 0.0, 2.49], DT);
+        assert!((applied[2] - 10.0).abs() < 1e-9, "{applied:?}");
+        assert!(why.angular_velocity && !why.angular_acceleration, "{why:?}");
+        // Faster than the limit already (pushed): brought back at most at the maximum.
+        let (applied, why) = SMALL_ARM.clamp_angular([5.0, 0.0, 0.0], [4.0, 0.0, 0.0], DT);
+        assert!((applied[0] + 25.0).abs() < 1e-9, "{applied:?}");
+        assert!(why.angular_velocity && why.angular_acceleration, "{why:?}");
     }
 }

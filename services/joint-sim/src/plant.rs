@@ -5,6 +5,7 @@
 //! for step). The MuJoCo arms (`skillspring-mujoco`) are the other plant.
 
 use crate::limits::Clamped;
+use crate::spin::{Spin, Turn};
 use skillspring_proto::shm::MAX_EFFECTORS;
 
 /// One effector as measured after a period (world frame).
@@ -14,9 +15,11 @@ pub struct Measured {
     pub position: [f64; 3],
     /// m/s.
     pub velocity: [f64; 3],
-    /// The hand's orientation (x, y, z, w) when the plant has one; `None` for a point mass,
-    /// whose wrist is the `--orientation` and `--wrist` script's.
+    /// The hand's orientation (x, y, z, w) when the plant has one; `None` for a point mass
+    /// before its first period, whose wrist is the `--orientation` and `--wrist` script's.
     pub orientation: Option<[f64; 4]>,
+    /// rad/s, world frame.
+    pub angular_velocity: [f64; 3],
 }
 
 /// What one period asks of the plant, per effector (the slices are `effectors` long).
@@ -24,6 +27,9 @@ pub struct Measured {
 pub struct PeriodInput<'a> {
     /// The drive: a command's acceleration already within the Cartesian limits, or a hold.
     pub drives: &'a [Drive],
+    /// The wrists' drive: a command's angular acceleration already within the rotational
+    /// limits, or none (`spin.rs`).
+    pub turns: &'a [Turn],
     /// External force on each hand (N, world frame): pushes.
     pub forces: &'a [[f64; 3]],
     /// Each wrist's target orientation (x, y, z, w): the wrist script's at this period.
@@ -53,10 +59,12 @@ pub trait Plant {
 }
 
 /// The reference plant: one [`PointMass`] per effector, pushed by `F / mass`, held by
-/// `damping` (the hold's or teach mode's, `Drive::Hold`).
+/// `damping` (the hold's or teach mode's, `Drive::Hold`), and its wrist a rotational point
+/// mass ([`Spin`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PointMasses {
     pub masses: [PointMass; MAX_EFFECTORS],
+    pub spins: [Spin; MAX_EFFECTORS],
     /// kg, every effector.
     pub mass: f64,
 }
@@ -65,6 +73,7 @@ impl PointMasses {
     pub fn at_rest(start: &[[f64; 3]; MAX_EFFECTORS], mass: f64) -> Self {
         PointMasses {
             masses: start.map(PointMass::at_rest),
+            spins: Default::default(),
             mass,
         }
     }
@@ -75,13 +84,18 @@ impl Plant for PointMasses {
         Measured {
             position: self.masses[e].position,
             velocity: self.masses[e].velocity,
-            orientation: None,
+            orientation: self.spins[e].orientation,
+            angular_velocity: self.spins[e].angular_velocity,
         }
     }
 
     fn step(&mut self, input: PeriodInput<'_>) -> Clamped {
         for ((mass, drive), force) in self.masses.iter_mut().zip(input.drives).zip(input.forces) {
             mass.step(*drive, *force, self.mass, input.dt);
+        }
+        let turns = input.turns.iter().zip(input.wrists);
+        for (spin, (turn, script)) in self.spins.iter_mut().zip(turns) {
+            spin.step(*turn, *script, input.dt);
         }
         Clamped::default()
     }

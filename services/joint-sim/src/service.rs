@@ -289,6 +289,8 @@ fn log_stopped(stats: &Statistics, drops: &DropCounters, poses: &PoseCounts) {
         limited_acceleration = stats.counts.limited_acceleration,
         limited_velocity = stats.counts.limited_velocity,
         limited_workspace = stats.counts.limited_workspace,
+        limited_angular_acceleration = stats.counts.limited_angular_acceleration,
+        limited_angular_velocity = stats.counts.limited_angular_velocity,
         refused_oversized = drops.oversized,
         refused_undecodable = drops.undecodable,
         refused_queue_full = drops.queue_full,

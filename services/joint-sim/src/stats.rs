@@ -85,6 +85,10 @@ pub struct Counts {
     pub limited_acceleration: u64,
     pub limited_velocity: u64,
     pub limited_workspace: u64,
+    /// Of those, the periods that clamped a wrist's angular acceleration
+    /// (`--max-angular-acceleration`) or velocity (`--max-angular-velocity`).
+    pub limited_angular_acceleration: u64,
+    pub limited_angular_velocity: u64,
     /// A jointed plant's own limits (0 for point masses): periods with a joint torque at its
     /// limit, its rate at its limit, a joint braked before its position limit, a joint at
     /// its velocity limit.
@@ -101,6 +105,8 @@ impl Counts {
         self.limited_acceleration += clamped.acceleration as u64;
         self.limited_velocity += clamped.velocity as u64;
         self.limited_workspace += clamped.workspace as u64;
+        self.limited_angular_acceleration += clamped.angular_acceleration as u64;
+        self.limited_angular_velocity += clamped.angular_velocity as u64;
         self.limited_torque += clamped.torque as u64;
         self.limited_torque_rate += clamped.torque_rate as u64;
         self.limited_joint_position += clamped.joint_position as u64;

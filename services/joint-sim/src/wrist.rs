@@ -1,7 +1,7 @@
-//! The wrists: each effector's orientation. The point-mass plant does not turn it; it is held
-//! at `--orientation` (the identity by default) and turned by a `--wrist` script of keyframes,
-//! slerped between them, so that a frame bound to an effector (the other hand, `effector:N`)
-//! turns as a real hand's does. The loop reads it once per period from the preloaded keys: no
+//! The wrists' scripts: each effector's orientation until a command turns it (`spin.rs`). It
+//! is held at `--orientation` (the identity by default) and turned by a `--wrist` script of
+//! keyframes, slerped between them, so that a frame bound to an effector (the other hand,
+//! `effector:N`) turns as a real hand's does. The loop reads it once per period from the preloaded keys: no
 //! allocation, a cursor per effector that only moves forward.
 
 use std::path::Path;

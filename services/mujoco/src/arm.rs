@@ -22,6 +22,16 @@
 //!   damped, on the joint torques themselves (its own inertia `M_ii` times
 //!   [`VELOCITY_DAMPING`] per rad/s beyond it): a soft velocity limit that the task cannot
 //!   override.
+//! - **Commanded with an orientation** (the command's angular acceleration `alpha`, rad/s^2,
+//!   world frame, already within the rotational limits: `Turn::Commanded`): the 6-D version,
+//!   the hand's position and rotation one task, `tau = J^T F6 + N6^T tau_posture + bias` with
+//!   `F6 = Lambda6 ([a; alpha] - dJ dq)` and `Lambda6 = (J M^-1 J^T)^-1` (damped as
+//!   `Lambda`), so that the rotational part of the operational-space inertia realises the
+//!   commanded angular acceleration; no wrist spring (the command is the orientation's
+//!   spring), the posture and the joint-limit avoidance in the whole hand's nullspace. Once
+//!   an orientation was commanded, the wrist spring of a command without one holds the
+//!   orientation the hand had at the last such period instead of the wrist target (as
+//!   joint-sim's wrists stay where a skill turned them, `skillspring_joint_sim::spin`).
 //! - **Apparent mass** (`--apparent-mass KG`, off by default): the force also shapes the
 //!   hand's response to external forces, `F = Lambda (a - dJp dq) + (Lambda / m_d - I) F_ext`,
 //!   so that a push moves the hand as it would a point mass `m_d` (joint-sim's) rather than
@@ -61,6 +71,8 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use crate::scene::{JOINTS, JOINT_RANGES, TORQUE_LIMITS, VELOCITY_LIMITS};
 use skillspring_joint_sim::limits::Clamped;
 use skillspring_joint_sim::plant::Drive;
+use skillspring_joint_sim::spin::Turn;
+use skillspring_proto::quat::angular_error;
 
 pub type Mat7 = SMatrix<f64, JOINTS, JOINTS>;
 pub type Vec7 = SVector<f64, JOINTS>;
@@ -152,6 +164,9 @@ pub struct ArmControl {
     previous_jac: Option<Jac>,
     /// Whether last period was commanded (a switch fades, [`SWITCH_TIME`]).
     was_commanded: bool,
+    /// The hand's orientation at the last period that commanded one: the wrist spring's
+    /// target from then on.
+    turned: Option<[f64; 4]>,
     /// The torque to fade out since the last switch, the fade's duration and the time left
     /// of it (s).
     switch_offset: Vec7,
@@ -192,6 +207,7 @@ impl ArmControl {
             anchor: None,
             previous_jac: None,
             was_commanded: false,
+            turned: None,
             switch_offset: Vec7::zeros(),
             switch_time: SWITCH_TIME,
             switch_left: 0.0,
@@ -202,11 +218,14 @@ impl ArmControl {
         }
     }
 
-    /// The joint torques for this period and the limits that clamped them.
+    /// The joint torques for this period and the limits that clamped them: `drive` for the
+    /// hand's position, `turn` for its rotation (read while commanded), `wrist` the wrist
+    /// spring's target when no rotation is commanded.
     pub fn torque(
         &mut self,
         arm: &ArmModel,
         drive: Drive,
+        turn: Turn,
         wrist: [f64; 4],
         dt: f64,
     ) -> (Vec7, Clamped) {
@@ -229,7 +248,17 @@ impl ArmControl {
                 let fast = (0..JOINTS)
                     .any(|i| arm.dq[i].abs() > VELOCITY_DAMPING_ONSET * VELOCITY_LIMITS[i]);
                 self.figures.velocity_damped += fast as u64;
-                self.commanded(arm, &m_inv, &dj, a, wrist)
+                match turn {
+                    Turn::Commanded(alpha) => {
+                        self.turned = Some(arm.orientation);
+                        let wanted = Vec6::new(a[0], a[1], a[2], alpha[0], alpha[1], alpha[2]);
+                        self.commanded6(arm, &m_inv, &dj, wanted)
+                    }
+                    Turn::Free { .. } => {
+                        let wrist = self.turned.unwrap_or(wrist);
+                        self.commanded(arm, &m_inv, &dj, a, wrist)
+                    }
+                }
             }
             Drive::Hold { damping } if self.teach => {
                 self.anchor = None;
@@ -282,27 +311,40 @@ impl ArmControl {
         let jr_n = jr * n;
         // The wrist's spring through the rotational inertia the wrist has there: critically
         // damped as it is moved.
-        let e = rotation_to(arm.orientation, wrist);
+        let e = Vector3::from(angular_error(wrist, arm.orientation));
         let turn = e * ROT_STIFFNESS - jr * arm.dq * ROT_DAMPING;
         let moment = operational_inertia(&(jr_n * m_inv * jr_n.transpose())) * turn;
         // The posture in the nullspace of the whole hand (position and wrist): it never
         // turns the wrist away from its target either.
-        let posture =
-            arm.mass * ((self.posture - arm.q) * POSTURE_STIFFNESS - arm.dq * POSTURE_DAMPING);
-        let j = &arm.jac;
-        let jbar6 = m_inv * j.transpose() * operational_inertia6(&(j * m_inv * j.transpose()));
-        let posture = posture - j.transpose() * (jbar6.transpose() * posture);
+        let posture = in_hand_nullspace(arm, m_inv, self.posture_torque(arm));
         // Away from the joints' limits, with the wrist's freedom (the position first).
         let avoid = arm.mass * limit_repulsion(&arm.q, &arm.dq);
         let avoid = avoid - jp.transpose() * (jbar.transpose() * avoid);
-        // Joints near their speed limit damped, on the joint torques themselves (not in the
-        // nullspace): that overrides the task where it, or its nullspace, spins a joint. Each
-        // joint by its own inertia, as a damper at the joint would (through all of M, keeping
-        // the other joints' accelerations, it took their torques to their limits 10 times as
-        // often in the tracking).
-        let brake =
-            Vec7::from_fn(|i, _| arm.mass[(i, i)]).component_mul(&velocity_damping(&arm.dq));
-        jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + brake + arm.bias
+        jp.transpose() * force + jr_n.transpose() * moment + avoid + posture + brake(arm) + arm.bias
+    }
+
+    /// The 6-D law (the module's doc): the hand's acceleration and angular acceleration
+    /// (`wanted`, linear then angular) through the whole hand's operational-space inertia.
+    fn commanded6(&self, arm: &ArmModel, m_inv: &Mat7, dj: &Jac, wanted: Vec6) -> Vec7 {
+        let j = &arm.jac;
+        let lambda = damped_inverse6(&(j * m_inv * j.transpose()), LAMBDA_DAMPING);
+        let mut force = lambda * (wanted - dj * arm.dq);
+        if let Some(m_d) = self.apparent_mass {
+            let jp = j.fixed_rows::<3>(0).into_owned();
+            let lambda_p = operational_inertia(&(jp * m_inv * jp.transpose()));
+            let shaped = (lambda_p / m_d - SMatrix::<f64, 3, 3>::identity()) * self.external;
+            let mut linear = force.fixed_rows_mut::<3>(0);
+            linear += shaped;
+        }
+        // The posture and the joint-limit avoidance in the whole hand's nullspace.
+        let avoid = arm.mass * limit_repulsion(&arm.q, &arm.dq);
+        let free = in_hand_nullspace(arm, m_inv, self.posture_torque(arm) + avoid);
+        j.transpose() * force + free + brake(arm) + arm.bias
+    }
+
+    /// The joint spring to the start posture.
+    fn posture_torque(&self, arm: &ArmModel) -> Vec7 {
+        arm.mass * ((self.posture - arm.q) * POSTURE_STIFFNESS - arm.dq * POSTURE_DAMPING)
     }
 
     /// The external force at the hand from the joint torque residual over the last period
@@ -403,6 +445,23 @@ pub fn operational_inertia(lambda_inv: &SMatrix<f64, 3, 3>) -> SMatrix<f64, 3, 3
         * eigen.eigenvectors.transpose()
 }
 
+/// `tau` projected into the dynamically consistent nullspace of the whole hand's task
+/// (position and rotation), `tau - J^T Jbar6^T tau`.
+fn in_hand_nullspace(arm: &ArmModel, m_inv: &Mat7, tau: Vec7) -> Vec7 {
+    let j = &arm.jac;
+    let jbar6 = m_inv * j.transpose() * operational_inertia6(&(j * m_inv * j.transpose()));
+    tau - j.transpose() * (jbar6.transpose() * tau)
+}
+
+/// Joints near their speed limit damped, on the joint torques themselves (not in the
+/// nullspace): that overrides the task where it, or its nullspace, spins a joint. Each joint
+/// by its own inertia, as a damper at the joint would (through all of M, keeping the other
+/// joints' accelerations, it took their torques to their limits 10 times as often in the
+/// tracking).
+fn brake(arm: &ArmModel) -> Vec7 {
+    Vec7::from_fn(|i, _| arm.mass[(i, i)]).component_mul(&velocity_damping(&arm.dq))
+}
+
 /// Each joint's acceleration away from a limit it is within [`AVOID_ZONE`] of: a spring from
 /// the zone's edge ([`AVOID_STIFFNESS`]), damped while moving towards the limit.
 fn limit_repulsion(q: &Vec7, dq: &Vec7) -> Vec7 {
@@ -436,43 +495,15 @@ fn velocity_damping(dq: &Vec7) -> Vec7 {
 /// posture's nullspace only: damped less ([`NULLSPACE_DAMPING`]), so that the posture leaks
 /// into neither the hand's position nor its wrist.
 pub fn operational_inertia6(lambda_inv: &SMatrix<f64, 6, 6>) -> SMatrix<f64, 6, 6> {
+    damped_inverse6(lambda_inv, NULLSPACE_DAMPING)
+}
+
+/// `lambda_inv`'s inverse, each eigenvalue `s` inverted as `s / (s^2 + damping^2)`.
+fn damped_inverse6(lambda_inv: &SMatrix<f64, 6, 6>, damping: f64) -> SMatrix<f64, 6, 6> {
     let eigen = nalgebra::SymmetricEigen::new(*lambda_inv);
-    let d2 = NULLSPACE_DAMPING * NULLSPACE_DAMPING;
+    let d2 = damping * damping;
     let inverted = eigen.eigenvalues.map(|s| s.max(0.0) / (s * s + d2));
     eigen.eigenvectors
         * SMatrix::<f64, 6, 6>::from_diagonal(&inverted)
         * eigen.eigenvectors.transpose()
-}
-
-/// The rotation vector (world frame, rad) that turns `from` onto `to` (x, y, z, w), the
-/// shorter way round.
-pub fn rotation_to(from: [f64; 4], to: [f64; 4]) -> Vector3<f64> {
-    // to * from^-1, in (w, x, y, z).
-    let a = [to[3], to[0], to[1], to[2]];
-    let b = [from[3], -from[0], -from[1], -from[2]];
-    let mut d = crate::scene::quat_mul(a, b);
-    if d[0] < 0.0 {
-        d = d.map(|x| -x);
-    }
-    let v = Vector3::new(d[1], d[2], d[3]);
-    let s = v.norm();
-    if s < 1e-12 {
-        return v * 2.0;
-    }
-    v * (2.0 * s.atan2(d[0]) / s)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_rotation_to_a_quarter_turn_about_z_is_pi_over_2_about_z() {
-        let h = std::f64::consts::FRAC_PI_4;
-        let e = rotation_to([0.0, 0.0, 0.0, 1.0], [0.0, 0.0, h.sin(), h.cos()]);
-        assert!((e - Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)).norm() < 1e-12);
-        // The same target as its negative quaternion: the same, shorter turn.
-        let e = rotation_to([0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -h.sin(), -h.cos()]);
-        assert!((e[2] - std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{e}");
-    }
 }

@@ -7,8 +7,9 @@ use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use nalgebra::{SMatrix, SVector};
 
-use crate::arm::{rotation_to, Jac, Vec6, Vec7, CONTROL_RANGES as JOINT_RANGES};
+use crate::arm::{Jac, Vec6, Vec7, CONTROL_RANGES as JOINT_RANGES};
 use crate::scene::{JOINTS, JOINT_OFFSETS};
+use skillspring_proto::quat::angular_error;
 
 /// A start pose within this of the target is reached (m, rad).
 pub const POSITION_TOLERANCE: f64 = 1e-3;
@@ -171,7 +172,7 @@ fn error_at<M: ModelType>(
         jac.fixed_rows_mut::<3>(3).fill(0.0);
         return (e, jac);
     };
-    let rot = rotation_to(q_now, orientation);
+    let rot = angular_error(orientation, q_now);
     let e = Vec6::new(
         position[0] - x[0],
         position[1] - x[1],

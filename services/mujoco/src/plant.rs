@@ -19,6 +19,7 @@ use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use skillspring_joint_sim::limits::Clamped;
 use skillspring_joint_sim::plant::{Drive, Measured, PeriodInput, Plant};
+use skillspring_joint_sim::spin::Turn;
 
 use crate::arm::{ArmControl, ArmFigures, ArmModel, Jac, Mat7, Vec7};
 use crate::ik;
@@ -288,11 +289,12 @@ impl MujocoArms {
             let passive = &self.nominal.qfrc_passive()[d..d + JOINTS];
             m.bias = Vec7::from_fn(|i, _| bias[i] - passive[i]);
             m.orientation = mat_to_quat(&self.nominal.site_xmat()[arm.site]);
-            let v = m.jac.fixed_rows::<3>(0) * m.dq;
+            let v = m.jac * m.dq;
             self.measured[e] = Measured {
                 position: self.nominal.site_xpos()[arm.site],
                 velocity: [v[0], v[1], v[2]],
                 orientation: Some(m.orientation),
+                angular_velocity: [v[3], v[4], v[5]],
             };
         }
         let (a, b) = (self.measured[0].position, self.measured[1].position);
@@ -400,7 +402,10 @@ impl Plant for MujocoArms {
                 Some(own) => own,
                 None => input.wrists.get(e).copied().unwrap_or([0.0, 0.0, 0.0, 1.0]),
             };
-            let (tau, why) = self.control[e].torque(&self.models[e], drive, wrist, input.dt);
+            let turn = input.turns.get(e).copied().unwrap_or(Turn::Free {
+                damping: self.hold_damping,
+            });
+            let (tau, why) = self.control[e].torque(&self.models[e], drive, turn, wrist, input.dt);
             clamped |= why;
             let arm = self.arms[e];
             self.sim.ctrl_mut()[e * JOINTS..(e + 1) * JOINTS].copy_from_slice(tau.as_slice());

@@ -5,8 +5,13 @@ use std::time::Instant;
 
 use skillspring_joint_sim::limits::Clamped;
 use skillspring_joint_sim::plant::{Drive, PeriodInput, Plant};
+use skillspring_joint_sim::spin::Turn;
+
+/// No orientation commanded: the wrists follow their targets (`wrists`).
+const FREE: Turn = Turn::Free { damping: 20.0 };
 use skillspring_mujoco::plant::{ArmsConfig, ArmsError, MujocoArms};
 use skillspring_mujoco::scene::{test_assets, SceneConfig};
+use skillspring_proto::quat::{angular_error, mul};
 
 const DT: f64 = 1e-3;
 const HOLD: Drive = Drive::Hold { damping: 20.0 };
@@ -38,12 +43,17 @@ fn run(plant: &mut MujocoArms, drives: [Drive; 2], n: usize) -> Clamped {
     for _ in 0..n {
         seen |= plant.step(PeriodInput {
             drives: &drives,
+            turns: &[FREE; 2],
             forces: &[[0.0; 3]; 2],
             wrists: &wrists,
             dt: DT,
         });
     }
     seen
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -173,6 +183,7 @@ fn push_response(mass: Option<f64>) -> f64 {
     for _ in 0..100 {
         plant.step(PeriodInput {
             drives: &drives,
+            turns: &[FREE; 2],
             forces: &[[0.0, 4.0, 0.0], [0.0; 3]],
             wrists: &wrists,
             dt: DT,
@@ -289,6 +300,7 @@ fn pushed(teach: bool) -> (f64, f64) {
         let force = if k < 500 { [0.0, 4.0, 0.0] } else { [0.0; 3] };
         plant.step(PeriodInput {
             drives: &[drive; 2],
+            turns: &[FREE; 2],
             forces: &[force, [0.0; 3]],
             wrists: &wrists,
             dt: DT,
@@ -349,13 +361,14 @@ fn the_wrist_turns_to_its_target_while_the_hand_stays() {
             });
             plant.step(PeriodInput {
                 drives: &drives,
+                turns: &[FREE; 2],
                 forces: &[[0.0; 3]; 2],
                 wrists: &wrists,
                 dt: DT,
             });
         }
         let q = plant.measured(0).orientation.unwrap();
-        let left = skillspring_mujoco::arm::rotation_to(q, target).norm();
+        let left = norm(angular_error(target, q));
         let moved = distance(plant.measured(0).position, start);
         println!(
             "target {target:?}: {left:.4} rad left, the hand {:.2} mm from its start",
@@ -388,4 +401,115 @@ fn the_recorded_scene_loads_back_with_the_recorded_joints() {
     let last: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
     assert_eq!(last["qpos"].as_array().unwrap().len(), 14);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+const IDENTITY: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
+
+/// `angle` rad about `axis` (any length).
+fn about(axis: [f64; 3], angle: f64) -> [f64; 4] {
+    let s = (angle / 2.0).sin() / norm(axis);
+    [axis[0] * s, axis[1] * s, axis[2] * s, (angle / 2.0).cos()]
+}
+
+// The orientation command: a command's angular acceleration (the orientation spring of
+// METHOD.md 12, as a reproducer computes it from the measured orientation and angular velocity)
+// applied through the whole hand's operational-space inertia turns the hand to the attractor
+// while the hand stays where its position command holds it; a command without orientation
+// after that keeps the orientation the skill left, not the wrist target.
+
+/// Steps `periods` with each hand held at `at` (a = 100 (x0 - x) - 20 v) and, with
+/// `targets`, turned by the orientation spring to them (kp 100, kv 20, within the limits);
+/// the wrist targets are the identity throughout. Returns the largest angular velocity seen.
+fn drive(
+    plant: &mut MujocoArms,
+    at: [[f64; 3]; 2],
+    targets: Option<[[f64; 4]; 2]>,
+    periods: usize,
+) -> f64 {
+    use clap::Parser;
+    let args = skillspring_joint_sim::Args::try_parse_from(["skillspring-mujoco"]).unwrap();
+    // joint-sim's default limits (Franka's Cartesian ones for the rotation).
+    let limits = skillspring_joint_sim::Settings::from_args(args)
+        .unwrap()
+        .limits;
+    let mut fastest = 0.0f64;
+    for _ in 0..periods {
+        let mut drives = [Drive::Hold { damping: 20.0 }; 2];
+        let mut turns = [Turn::Free { damping: 20.0 }; 2];
+        for e in 0..2 {
+            let m = plant.measured(e);
+            drives[e] = Drive::Commanded(std::array::from_fn(|r| {
+                100.0 * (at[e][r] - m.position[r]) - 20.0 * m.velocity[r]
+            }));
+            fastest = fastest.max(norm(m.angular_velocity));
+            if let Some(targets) = targets {
+                let q = m
+                    .orientation
+                    .expect("an arm measures its hand's orientation");
+                let err = angular_error(targets[e], q);
+                let w = m.angular_velocity;
+                let asked = [0, 1, 2].map(|r| 100.0 * err[r] - 20.0 * w[r]);
+                let (alpha, _) = limits.clamp_angular(asked, w, DT);
+                turns[e] = Turn::Commanded(alpha);
+            }
+        }
+        plant.step(PeriodInput {
+            drives: &drives,
+            turns: &turns,
+            forces: &[[0.0; 3]; 2],
+            wrists: &[IDENTITY; 2],
+            dt: DT,
+        });
+    }
+    fastest
+}
+
+#[test]
+fn a_commanded_orientation_turns_each_hand_to_its_attractor_while_the_hand_stays() {
+    let mut c = config([0.0; 2]);
+    c.orientation = [Some(IDENTITY); 2];
+    let mut plant = MujocoArms::new(&c).unwrap();
+    let at = [0, 1].map(|e| plant.measured(e).position);
+    // From the start (the hand pointing down) to turns about each axis and a skew one, each
+    // arm its own; all well away from the wrist target (the identity), and within the joints'
+    // ranges (0.8 rad about z takes the right arm's wrist joint to its limit).
+    for (right, left) in [
+        (about([1.0, 0.0, 0.0], 0.5), about([0.0, 1.0, 0.0], -0.5)),
+        (about([0.0, 0.0, 1.0], -0.6), about([0.0, 0.0, 1.0], -0.8)),
+        (
+            mul(about([0.0, 1.0, 0.0], 0.4), about([1.0, 1.0, 0.0], 0.6)),
+            about([1.0, -1.0, 1.0], 0.7),
+        ),
+    ] {
+        let targets = [right, left];
+        let fastest = drive(&mut plant, at, Some(targets), 3000);
+        for e in 0..2 {
+            let m = plant.measured(e);
+            let left = norm(angular_error(targets[e], m.orientation.unwrap())).to_degrees();
+            let moved = distance(m.position, at[e]) * 1e3;
+            println!(
+                "arm {e} to {:?}: {left:.3} degrees left, the hand {moved:.2} mm from its \
+                 place, at most {fastest:.2} rad/s",
+                targets[e]
+            );
+            assert!(left < 3.0, "arm {e}: {left} degrees from {:?}", targets[e]);
+            assert!(moved < 5.0, "arm {e}: {moved} mm");
+            assert!(norm(m.angular_velocity) < 0.05, "arm {e}: {m:?}");
+        }
+        assert!(fastest <= 2.5 + 0.1, "{fastest} rad/s");
+    }
+    // Commands without orientation from here: each hand keeps the orientation the skill left
+    // it at, not the wrist target.
+    let last = [0, 1].map(|e| plant.measured(e).orientation.unwrap());
+    drive(&mut plant, at, None, 1500);
+    for (e, before) in last.iter().enumerate() {
+        let q = plant.measured(e).orientation.unwrap();
+        let drift = norm(angular_error(*before, q)).to_degrees();
+        println!("arm {e}: {drift:.3} degrees after 1.5 s without an orientation command");
+        assert!(drift < 3.0, "arm {e}: {drift} degrees");
+        assert!(
+            norm(angular_error(IDENTITY, q)) > 0.3,
+            "arm {e}: back at the target"
+        );
+    }
 }

@@ -11,6 +11,10 @@ use std::time::Instant;
 
 use alloc::Counting;
 use skillspring_joint_sim::plant::{Drive, PeriodInput, Plant};
+use skillspring_joint_sim::spin::Turn;
+
+/// No orientation commanded: the wrists follow their targets (`wrists`).
+const FREE: Turn = Turn::Free { damping: 20.0 };
 use skillspring_mujoco::plant::{ArmsConfig, MujocoArms};
 use skillspring_mujoco::scene::{test_assets, SceneConfig};
 
@@ -61,6 +65,7 @@ fn a_period_of_the_arms_allocates_nothing() {
         };
         let clamped = plant.step(PeriodInput {
             drives: &drives,
+            turns: &[FREE; 2],
             forces: &forces,
             wrists: &wrists,
             dt: 1e-3,
@@ -75,6 +80,7 @@ fn a_period_of_the_arms_allocates_nothing() {
     for _ in 0..10 {
         plant.step(PeriodInput {
             drives: &[hold; 2],
+            turns: &[FREE; 2],
             forces: &[[0.0; 3]; 2],
             wrists: &wrists,
             dt: 1e-3,

@@ -226,13 +226,18 @@ impl Peer {
             acceleration,
             ..Default::default()
         };
+        self.send(state, effector, COMMAND_ACTIVE, seq);
+    }
+
+    /// Answers `state` with `effector` as every effector's command and `flags`.
+    pub fn send(&self, state: &RobotState, effector: EffectorCommand, flags: u32, seq: u64) {
         let command = Command {
             seq,
             state_seq: state.seq,
             state_timestamp_ns: state.timestamp_ns,
             sent_ns: monotonic_ns(),
             effector_count: state.effector_count,
-            flags: COMMAND_ACTIVE,
+            flags,
             effectors: [effector; 2],
             ..Command::default()
         };
@@ -243,6 +248,21 @@ impl Peer {
     /// Acts as a reproducer for `period`: answers every state it sees with `acceleration`,
     /// recording them all (oldest first).
     pub fn reproduce_for(&self, period: Duration, acceleration: [f64; 3]) -> Vec<RobotState> {
+        let effector = EffectorCommand {
+            acceleration,
+            ..Default::default()
+        };
+        self.reproduce_with(period, |_| (effector, COMMAND_ACTIVE))
+    }
+
+    /// Acts as a reproducer for `period`: answers the newest state it sees with the command
+    /// (every effector's, and the flags) `command` computes from it, recording every state
+    /// (oldest first).
+    pub fn reproduce_with(
+        &self,
+        period: Duration,
+        mut command: impl FnMut(&RobotState) -> (EffectorCommand, u32),
+    ) -> Vec<RobotState> {
         let end = Instant::now() + period;
         let mut seen = Vec::new();
         let mut sent = 0;
@@ -251,7 +271,8 @@ impl Peer {
             self.drain(&mut seen);
             if let Some(newest) = seen[before..].last() {
                 sent += 1;
-                self.answer(newest, acceleration, sent);
+                let (effector, flags) = command(newest);
+                self.send(newest, effector, flags, sent);
             } else if let Some(listener) = &self.state_ready {
                 listener
                     .timed_wait(|_| {}, Duration::from_millis(10))
