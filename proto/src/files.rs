@@ -139,6 +139,8 @@ pub enum InitKind {
     Time,
     /// k-means++ seeding (seeded, deterministic) then Lloyd iterations.
     Kmeans,
+    /// pbdlib's `init_GMM_kbins`: every demo cut into K equal runs of samples.
+    Kbins,
 }
 
 /// Training settings, with the pbdlib-compatible defaults of docs/formats.md.

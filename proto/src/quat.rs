@@ -117,7 +117,7 @@ pub fn conjugate(q: [f64; 4]) -> [f64; 4] {
     [-q[0], -q[1], -q[2], q[3]]
 }
 
-/// `Exp(u) = (sin|u| u/|u|, cos|u|)` for u in R³ (METHOD.md 12): |u| is half the rotation
+/// `Exp(u) = (sin|u| u/|u|, cos|u|)` for u in R³ (docs/method.md, item 12): |u| is half the rotation
 /// angle.
 pub fn exp(u: [f64; 3]) -> [f64; 4] {
     let norm = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
@@ -158,12 +158,12 @@ pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
 }
 
 /// `2 Log(target ⊗ q⁻¹)`: the rotation vector (world frame, radians) that turns q onto target
-/// the shorter way; the orientation spring's error (METHOD.md 12).
+/// the shorter way; the orientation spring's error (docs/method.md, item 12).
 pub fn angular_error(target: [f64; 4], q: [f64; 4]) -> [f64; 3] {
     log(mul(target, conjugate(q))).map(|v| 2.0 * v)
 }
 
-/// The parallel transport of tangent vectors from g to h (row-major 3 x 3, METHOD.md 12):
+/// The parallel transport of tangent vectors from g to h (row-major 3 x 3, docs/method.md, item 12):
 /// h is replaced by −h when g·h < 0, then `R(Exp(−v/2))` with `v = logmap(h, g)`. The closed
 /// form of pbdlib's `transp`.
 pub fn transport(g: [f64; 4], h: [f64; 4]) -> [f64; 9] {

@@ -19,7 +19,8 @@ pub struct TrainingArgs {
     /// What drives the skill: time, the decaying phase s, or task variables in the demos.
     #[arg(long, value_enum, default_value_t = InputArg::Time)]
     input: InputArg,
-    /// EM start: equal time bins (pbdlib) or seeded k-means++.
+    /// EM start: equal time bins (pbdlib's timeBased), seeded k-means++, or every demo cut
+    /// into K equal runs of samples (pbdlib's kbins).
     #[arg(long, value_enum, default_value_t = InitArg::Time)]
     init: InitArg,
     /// Added to every covariance in the M-step.
@@ -88,6 +89,7 @@ enum InputArg {
 enum InitArg {
     Time,
     Kmeans,
+    Kbins,
 }
 
 impl TrainingArgs {
@@ -105,6 +107,7 @@ impl TrainingArgs {
         s.init = match self.init {
             InitArg::Time => InitKind::Time,
             InitArg::Kmeans => InitKind::Kmeans,
+            InitArg::Kbins => InitKind::Kbins,
         };
         s.reg = self.reg;
         s.init_reg = self.init_reg;

@@ -397,7 +397,11 @@ def save_frames(path, frames: Sequence, input=None) -> None:
 
 
 _INPUT_NAMES = {wire.InputKind.TIME: "time", wire.InputKind.PHASE: "phase", wire.InputKind.TASK: "task"}
-_INIT_NAMES = {wire.InitKind.TIME: "time", wire.InitKind.KMEANS: "kmeans"}
+_INIT_NAMES = {
+    wire.InitKind.TIME: "time",
+    wire.InitKind.KMEANS: "kmeans",
+    wire.InitKind.KBINS: "kbins",
+}
 
 
 def _held(message: type, sizes: tuple[str, ...]) -> dict:

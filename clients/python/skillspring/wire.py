@@ -26,7 +26,7 @@ class InputKind(enum.IntEnum):
 
 
 class InitKind(enum.IntEnum):
-    TIME, KMEANS = range(2)
+    TIME, KMEANS, KBINS = range(3)
 
 
 class JobState(enum.IntEnum):

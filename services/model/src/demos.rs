@@ -9,6 +9,7 @@ use skillspring_proto::{Demo, DemosFile, InputKind};
 use crate::attractor::{attractor_sample, attractor_sample_gains};
 use crate::frame::{frame_poses, Frame, FrameError};
 use crate::input::scalar_input;
+use crate::orientation::{check_orientation, DemoOrientation, OrientationProblem};
 use crate::smooth::{local_polynomial, SmoothError};
 
 /// What is wrong with a demos file. Indexes are 0-based, as in the JSON arrays.
@@ -24,6 +25,8 @@ pub enum DemosError {
     NoFrames,
     #[error("demo {demo}: {problem}")]
     Demo { demo: usize, problem: DemoProblem },
+    #[error("demo {with} carries q (orientation) but demo {without} does not: a skill's demos carry it all or none")]
+    MixedOrientation { with: usize, without: usize },
 }
 
 /// What is wrong with one demonstration.
@@ -76,6 +79,8 @@ pub enum DemoProblem {
     Smooth(SmoothError),
     #[error("no positive definite stiffness for sample {sample} (variable stiffness)")]
     Gains { sample: usize },
+    #[error("{0}")]
+    Orientation(OrientationProblem),
 }
 
 /// The attractor gains and input kind a demos file is prepared with.
@@ -133,6 +138,8 @@ pub struct CheckedDemo {
     pub frames: Vec<Vec<Frame>>,
     /// `dx` or `ddx` was derived from the file's data (not given): smoothing applies to it.
     pub derived: bool,
+    /// The hand's orientation and the frames' rotations, when the demo carries `q`.
+    pub orientation: Option<DemoOrientation>,
 }
 
 /// Everything a demos file says, checked.
@@ -263,7 +270,14 @@ fn check_demo(
         (None, _) => None,
     };
     let frames = checked_frames(demo, names, dim, n)?;
+    let orientation = demo
+        .q
+        .as_ref()
+        .map(|q| check_orientation(q, &frames, names, n))
+        .transpose()
+        .map_err(DemoProblem::Orientation)?;
     Ok(CheckedDemo {
+        orientation,
         t,
         x,
         dx,
@@ -387,6 +401,11 @@ pub fn check_demos_smoothed(
         }
         demos.push(checked);
     }
+    let with = demos.iter().position(|d| d.orientation.is_some());
+    let without = demos.iter().position(|d| d.orientation.is_none());
+    if let (Some(with), Some(without)) = (with, without) {
+        return Err(DemosError::MixedOrientation { with, without });
+    }
     Ok(CheckedDemos {
         dt: file.dt,
         frame_names: file.frames.clone(),
@@ -450,6 +469,22 @@ impl CheckedDemos {
     }
 
     /// U: 1 for time and phase, the task variables' width otherwise.
+    /// Whether the demos carry orientation (all or none do, once checked).
+    pub fn has_orientation(&self) -> bool {
+        self.demos.iter().all(|d| d.orientation.is_some())
+    }
+
+    /// The orientation of every sample in every frame, in training-data order, when the demos
+    /// carry it.
+    pub fn local_orientations(&self) -> Option<Vec<Vec<[f64; 4]>>> {
+        let orientations: Option<Vec<&DemoOrientation>> =
+            self.demos.iter().map(|d| d.orientation.as_ref()).collect();
+        Some(crate::orientation::local_orientations(
+            orientations?,
+            self.frame_names.len(),
+        ))
+    }
+
     pub fn input_dim(&self) -> usize {
         self.demos[0].input.as_ref().map_or(1, |u| u[0].len())
     }

@@ -53,7 +53,8 @@ macro_rules! wide_simd_step {
 mod init;
 mod kernels;
 
-pub use init::{init_kmeans, init_time_based};
+pub(crate) use init::groups;
+pub use init::{init, init_kmeans, init_time_based};
 use kernels::*;
 pub use kernels::{exp_non_positive, MAX_DIM};
 

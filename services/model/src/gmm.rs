@@ -50,6 +50,26 @@ impl TpGmm {
     pub fn out_dim(&self) -> usize {
         self.dim() - self.input_dim
     }
+    /// The Gaussians over `[u; y]` alone: for a model with orientation, every covariance's
+    /// Euclidean block (a marginal); otherwise the model itself.
+    pub fn euclidean(&self) -> TpGmm {
+        let v = self.dim();
+        TpGmm {
+            priors: self.priors.clone(),
+            mu: self.mu.clone(),
+            sigma: self
+                .sigma
+                .iter()
+                .map(|c| {
+                    c.iter()
+                        .map(|s| s.view((0, 0), (v, v)).into_owned())
+                        .collect()
+                })
+                .collect(),
+            input_dim: self.input_dim,
+            mu_q: None,
+        }
+    }
 }
 
 /// A Gaussian prepared for repeated density evaluation: its Cholesky factor and normaliser.

@@ -213,7 +213,7 @@ fn gaussians(f: &ModelFile, (k, p, v): (usize, usize, usize)) -> Result<TpGmm, M
 }
 
 /// The orientation means of a model file, K x P unit quaternions (1 % from unit norm is
-/// refused, as in demos), if it has them.
+/// refused, as in demos; kept as written, so a file reads back exactly), if it has them.
 fn orientation_means(
     f: &ModelFile,
     sizes: (usize, usize, usize),
@@ -229,11 +229,13 @@ fn orientation_means(
             .iter()
             .enumerate()
             .map(|(j, &q)| {
-                skillspring_proto::quat::unit_quaternion(q).map_err(|reason| ModelError::NotUnit {
-                    component: i,
-                    frame: j,
-                    reason,
-                })
+                skillspring_proto::quat::unit_quaternion(q)
+                    .map(|_| q)
+                    .map_err(|reason| ModelError::NotUnit {
+                        component: i,
+                        frame: j,
+                        reason,
+                    })
             })
             .collect();
         out.push(unit?);

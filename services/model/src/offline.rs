@@ -11,6 +11,7 @@ use crate::gmr::CovarianceForm;
 use crate::input::input_at;
 use crate::linalg::cholesky_into;
 use crate::model::TrainedModel;
+use crate::orientation::{self, OrientationCommand};
 use crate::realtime::{Command, Reproducer, ReproducerError, ReproducerOptions, GMR_REG};
 use crate::rng::Rng;
 use crate::stiffness::Stiffness;
@@ -55,6 +56,8 @@ pub enum ReproduceError {
     },
     #[error("x0 has {got} entries but the model is {expected}-D")]
     X0 { got: usize, expected: usize },
+    #[error("q0: {0}")]
+    Q0(String),
     #[error("x0 holds a non-finite number")]
     X0NotFinite,
     #[error(
@@ -97,6 +100,9 @@ pub struct ReproduceSettings {
     pub seed: u64,
     /// Correlation time (s) of the attractor noise of stochastic reproductions.
     pub noise_correlation: f64,
+    /// The hand's orientation at the start, for a model with orientation (at rest); the
+    /// identity when `None`.
+    pub q0: Option<[f64; 4]>,
 }
 
 impl ReproduceSettings {
@@ -131,6 +137,9 @@ impl ReproduceSettings {
         if !(self.noise_correlation >= 0.0 && self.noise_correlation.is_finite()) {
             return Err(ReproduceError::NoiseCorrelation(self.noise_correlation));
         }
+        if let Some(q0) = self.q0 {
+            skillspring_proto::quat::unit_quaternion(q0).map_err(ReproduceError::Q0)?;
+        }
         Ok(())
     }
 
@@ -147,6 +156,7 @@ impl ReproduceSettings {
             samples: 0,
             seed: 0,
             noise_correlation: 0.1 * model.info.steps as f64 * model.info.dt,
+            q0: None,
         }
     }
 }
@@ -472,6 +482,14 @@ pub fn reproduce_with_relevance_axes(
     let mut x = x0.to_vec();
     let mut dx = vec![0.0; d];
     let mut out = empty_reproduction(settings.stiffness);
+    let mut hand = reproducer.has_orientation().then(|| {
+        out.q_attractor = Some(vec![]);
+        out.q_cov = Some(vec![]);
+        out.q = Some(vec![]);
+        out.omega = Some(vec![]);
+        let q0 = settings.q0.and_then(skillspring_proto::quat::normalised);
+        (q0.unwrap_or(skillspring_proto::quat::IDENTITY), [0.0; 3])
+    });
     let mut relevance_axes = Vec::with_capacity(settings.steps);
     let mut samples = Sample::draw(settings, x0);
     let mut chol = DMatrix::zeros(d, d);
@@ -493,7 +511,11 @@ pub fn reproduce_with_relevance_axes(
             task_input(model, situation, n)?,
             &mut u,
         );
-        let c = reproducer.tick(&u, &x, &dx).map_err(tick)?;
+        let c = match hand {
+            Some((q, omega)) => reproducer.tick_oriented(&u, &x, &dx, q, omega),
+            None => reproducer.tick(&u, &x, &dx),
+        }
+        .map_err(tick)?;
         integrate(&mut x, &mut dx, &c.ddx, settings.dt);
         if !samples.is_empty() {
             cholesky_into(&c.attractor_cov, &mut chol).map_err(|source| {
@@ -510,6 +532,10 @@ pub fn reproduce_with_relevance_axes(
         out.input.push(u.clone());
         record(&mut out, c, &x, &dx);
         relevance_axes.push(matrix_rows(&c.relevance_axes));
+        if let (Some((q, omega)), Some(o)) = (&mut hand, reproducer.orientation_command()) {
+            orientation::integrate(q, omega, o.angular_acceleration, settings.dt);
+            record_orientation(&mut out, o, *q, *omega);
+        }
     }
     out.samples = samples.into_iter().map(|s| s.path).collect();
     Ok(Reproduction {
@@ -586,6 +612,21 @@ fn empty_reproduction(stiffness: Stiffness) -> ReproFile {
             Stiffness::Variable { .. } => Some(vec![]),
         },
         samples: vec![],
+    }
+}
+
+/// Appends one step's orientation command and the orientation it led to.
+fn record_orientation(out: &mut ReproFile, o: &OrientationCommand, q: [f64; 4], omega: [f64; 3]) {
+    let push = |rows: &mut Option<Rows>, v: &[f64]| {
+        if let Some(rows) = rows {
+            rows.push(v.to_vec());
+        }
+    };
+    push(&mut out.q_attractor, &o.attractor);
+    push(&mut out.q, &q);
+    push(&mut out.omega, &omega);
+    if let Some(cov) = &mut out.q_cov {
+        cov.push(matrix_rows(&o.cov));
     }
 }
 

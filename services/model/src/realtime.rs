@@ -15,8 +15,15 @@ use crate::linalg::{
     add_scaled, cholesky_in_place, log_det_from_cholesky, log_sum_exp, NotPositiveDefinite,
     Singular,
 };
+use crate::orientation::{
+    rotation_quaternion, NotARotation, OrientationCommand, OrientationTick, Recipe,
+};
 use crate::product::{FrameInverse, FullFrame, LocalInformation, Product};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
+
+/// A Gauss–Newton iteration of the orientation (product or GMR) whose last step within its
+/// budget is larger than this (rad) has not converged: the tick fails, and the loop holds.
+pub const NOT_CONVERGED: f64 = 1e-6;
 
 /// Regularisation added to the GMR covariance (docs/formats.md: `+ 1e-8 I`).
 pub const GMR_REG: f64 = 1e-8;
@@ -35,6 +42,16 @@ pub enum ReproducerError {
     },
     #[error("frame {frame} holds a non-finite number")]
     FrameNotFinite { frame: usize },
+    #[error("frame {frame}: {error}")]
+    FrameNotRotation { frame: usize, error: NotARotation },
+    #[error("the hand's orientation: {0}")]
+    Orientation(String),
+    #[error("the orientation's {what} did not converge within its budget of {steps} Gauss–Newton steps (last step {residual:.1e} rad)")]
+    NotConverged {
+        what: &'static str,
+        steps: usize,
+        residual: f64,
+    },
     #[error("A of frame {frame} is not invertible ({source})")]
     FrameSingular { frame: usize, source: Singular },
     #[error("component {component} in frame {frame} is degenerate in this situation ({source}); is A of frame {frame} invertible?")]
@@ -140,6 +157,8 @@ pub struct Reproducer {
     frame_log_precision: Vec<f64>,
     stiffness: StiffnessWorkspace,
     command: Command,
+    /// The orientation half of the tick, for a model with orientation (docs/method.md, item 12).
+    orientation: Option<OrientationTick>,
 }
 
 impl Reproducer {
@@ -157,6 +176,12 @@ impl Reproducer {
                 }
             }
         }
+        let orientation = gmm
+            .has_orientation()
+            .then(|| OrientationTick::new(gmm, Recipe::DEFAULT));
+        // The position's path runs on the [u; y] marginal; with orientation the product that
+        // feeds it is the manifold's (update_situation).
+        let gmm = &gmm.euclidean();
         let (k, p, v, u) = (gmm.components(), gmm.frames(), gmm.dim(), gmm.input_dim);
         let d = v - u;
         let local = (0..k)
@@ -211,6 +236,7 @@ impl Reproducer {
                 relevance_axes: DMatrix::zeros(p, d),
                 activations: DVector::zeros(k),
             },
+            orientation,
         })
     }
 
@@ -289,20 +315,58 @@ impl Reproducer {
     /// Makes the candidate pose frame j if its `A` can be inverted (the candidate's input block
     /// is the identity, as every frame's); otherwise frame j is left as it was.
     fn accept_candidate(&mut self, j: usize) -> Result<(), ReproducerError> {
+        let q_a = match &self.orientation {
+            Some(_) => Some(self.candidate_rotation(j)?),
+            None => None,
+        };
         self.candidate_inverse
             .set(&self.candidate)
             .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
         std::mem::swap(&mut self.frames[j], &mut self.candidate);
         std::mem::swap(&mut self.frame_inverse[j], &mut self.candidate_inverse);
+        if let (Some(o), Some(q_a)) = (&mut self.orientation, q_a) {
+            let (u, d) = (self.gmm.input_dim, self.gmm.out_dim());
+            let f = &self.frames[j];
+            o.set_frame(j, f.a.view((u, u), (d, d)), f.b.rows(u, d), q_a);
+        }
         self.frame_moved[j] = true;
         self.situation_stale = true;
         Ok(())
+    }
+
+    /// The candidate pose's rotation (frame j), which a model with orientation needs its `A`
+    /// to be. Allocation-free.
+    fn candidate_rotation(&self, j: usize) -> Result<[f64; 4], ReproducerError> {
+        let (u, d) = (self.gmm.input_dim, self.gmm.out_dim());
+        if d != 3 {
+            return Err(ReproducerError::FrameNotRotation {
+                frame: j,
+                error: NotARotation::Dim { dim: d },
+            });
+        }
+        let a = &self.candidate.a;
+        let m = [0, 1, 2, 3, 4, 5, 6, 7, 8].map(|k| a[(u + k / 3, u + k % 3)]);
+        rotation_quaternion(&m)
+            .map_err(|error| ReproducerError::FrameNotRotation { frame: j, error })
     }
 
     /// Redoes eq. (3) and the GMR constants for the current frames, if any changed.
     pub fn update_situation(&mut self) -> Result<(), ReproducerError> {
         if !self.situation_stale {
             return Ok(());
+        }
+        if let Some(o) = &mut self.orientation {
+            // The manifold's product; the position's GMR takes its [u; y] block.
+            o.update_situation().map_err(|(component, source)| {
+                ReproducerError::DegenerateProduct { component, source }
+            })?;
+            let v = self.gmm.dim();
+            for (i, g) in o.world().iter().enumerate() {
+                self.world_mu[i].copy_from(&g.mean);
+                self.world_sigma[i].copy_from(&g.sigma.view((0, 0), (v, v)));
+            }
+            self.frame_moved.fill(false);
+            return self.set_gmr_constants();
         }
         let single_frame = self.frames.len() == 1;
         for i in 0..self.gmm.components() {
@@ -342,6 +406,11 @@ impl Reproducer {
                 })?;
         }
         self.frame_moved.fill(false);
+        self.set_gmr_constants()
+    }
+
+    /// GMR's constants (and the variable stiffness' bounds) from the world Gaussians.
+    fn set_gmr_constants(&mut self) -> Result<(), ReproducerError> {
         self.gmr
             .set_components(&self.gmm.priors, &self.world_mu, &self.world_sigma)
             .map_err(|(component, source)| ReproducerError::DegenerateProduct {
@@ -447,6 +516,55 @@ impl Reproducer {
         Ok(&self.command)
     }
 
+    /// [`Reproducer::tick`] for a model with orientation, from the hand's measured orientation
+    /// `q` (`[x, y, z, w]`, within 1 % of unit norm) and angular velocity `omega` (world frame):
+    /// then [`Reproducer::orientation_command`] holds q̂, its covariance, the rotational gains
+    /// and the angular acceleration. Allocation-free.
+    pub fn tick_oriented(
+        &mut self,
+        u: &[f64],
+        x: &[f64],
+        dx: &[f64],
+        q: [f64; 4],
+        omega: [f64; 3],
+    ) -> Result<&Command, ReproducerError> {
+        let Some(q) = skillspring_proto::quat::normalised(q) else {
+            return Err(ReproducerError::Orientation(
+                "q is not a unit quaternion within 1 %".into(),
+            ));
+        };
+        check_input("omega", &omega, 3)?;
+        self.tick(u, x, dx)?;
+        let (stiffness, reg) = (self.options.stiffness, self.options.gmr_reg);
+        if let Some(o) = &mut self.orientation {
+            let c = o.tick(u, q, omega, stiffness, reg);
+            for (what, steps, residual) in [
+                ("product", c.product_steps, c.product_residual),
+                ("GMR", c.gmr_steps, c.gmr_residual),
+            ] {
+                if residual.is_nan() || residual > NOT_CONVERGED {
+                    return Err(ReproducerError::NotConverged {
+                        what,
+                        steps,
+                        residual,
+                    });
+                }
+            }
+        }
+        Ok(&self.command)
+    }
+
+    /// The orientation part of the last [`Reproducer::tick_oriented`], for a model with
+    /// orientation.
+    pub fn orientation_command(&self) -> Option<&OrientationCommand> {
+        self.orientation.as_ref().map(OrientationTick::command)
+    }
+
+    /// Whether the model learnt orientation.
+    pub fn has_orientation(&self) -> bool {
+        self.orientation.is_some()
+    }
+
     /// The last command.
     pub fn command(&self) -> &Command {
         &self.command
@@ -477,184 +595,4 @@ fn check_input(field: &'static str, v: &[f64], expected: usize) -> Result<(), Re
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A 2-frame, 2-component model on `[t; y]` (D = 2): frame 0 is tight along its local
-    /// axis 0 only, frame 1 equally loose on both; `y` correlates with `t` in both.
-    fn two_frame_model() -> TpGmm {
-        let gaussian = |mean: [f64; 3], var: [f64; 3], cov_ty: [f64; 2]| {
-            let mut s = DMatrix::from_diagonal(&DVector::from_column_slice(&var));
-            s[(0, 1)] = cov_ty[0];
-            s[(1, 0)] = cov_ty[0];
-            s[(0, 2)] = cov_ty[1];
-            s[(2, 0)] = cov_ty[1];
-            (DVector::from_column_slice(&mean), s)
-        };
-        let components = [
-            [
-                gaussian([0.25, 0.1, -0.2], [0.02, 1e-4, 0.05], [0.001, -0.002]),
-                gaussian([0.25, 0.4, 0.3], [0.02, 0.01, 0.012], [0.003, 0.0]),
-            ],
-            [
-                gaussian([0.75, -0.3, 0.0], [0.02, 4e-4, 0.08], [-0.0005, 0.004]),
-                gaussian([0.75, 0.0, -0.1], [0.02, 0.015, 0.01], [0.0, -0.002]),
-            ],
-        ];
-        TpGmm {
-            mu_q: None,
-            priors: vec![0.45, 0.55],
-            mu: components
-                .iter()
-                .map(|c| c.iter().map(|g| g.0.clone()).collect())
-                .collect(),
-            sigma: components
-                .iter()
-                .map(|c| c.iter().map(|g| g.1.clone()).collect())
-                .collect(),
-            input_dim: 1,
-        }
-    }
-
-    /// docs/method.md, items 8 and 8b written out with dense algebra on the world-projected
-    /// Gaussians: `(r_j, r_jd)`.
-    fn brute_force_relevance(gmm: &TpGmm, frames: &[Frame], t: f64) -> (Vec<f64>, DMatrix<f64>) {
-        let (p, d) = (frames.len(), 2);
-        let mut det_precision = vec![0.0; p];
-        let mut axis_precision = DMatrix::zeros(p, d);
-        for (j, f) in frames.iter().enumerate() {
-            let mut a = DMatrix::identity(3, 3);
-            a.view_mut((1, 1), (2, 2)).copy_from(&f.a);
-            let b = DVector::from_column_slice(&[0.0, f.b[0], f.b[1]]);
-            let (mut weights, mut conditionals) = (vec![], vec![]);
-            for i in 0..gmm.components() {
-                let mu = &a * &gmm.mu[i][j] + &b;
-                let sigma = &a * &gmm.sigma[i][j] * a.transpose();
-                let var_t = sigma[(0, 0)];
-                let density = (-0.5 * (t - mu[0]).powi(2) / var_t).exp()
-                    / (std::f64::consts::TAU * var_t).sqrt();
-                weights.push(gmm.priors[i] * density);
-                let s_yt = sigma.view((1, 0), (2, 1)).into_owned();
-                let s_yy = sigma.view((1, 1), (2, 2)).into_owned();
-                conditionals.push(&s_yy - &s_yt * s_yt.transpose() / var_t);
-            }
-            let total: f64 = weights.iter().sum();
-            let c = weights
-                .iter()
-                .zip(&conditionals)
-                .fold(DMatrix::zeros(d, d), |acc, (h, s)| acc + s * (h / total));
-            det_precision[j] = 1.0 / c.determinant();
-            for axis in 0..d {
-                axis_precision[(j, axis)] = 1.0 / c[(axis, axis)];
-            }
-        }
-        let total: f64 = det_precision.iter().sum();
-        let relevance = det_precision.iter().map(|v| v / total).collect();
-        for mut column in axis_precision.column_iter_mut() {
-            let total: f64 = column.iter().sum();
-            column /= total;
-        }
-        (relevance, axis_precision)
-    }
-
-    #[test]
-    fn without_the_relevance_the_command_is_the_same_and_the_last_relevance_stays() {
-        let gmm = two_frame_model();
-        let options = ReproducerOptions::constant(100.0, 20.0);
-        let (mut on, mut off) = (
-            Reproducer::new(&gmm, options).unwrap(),
-            Reproducer::new(&gmm, options).unwrap(),
-        );
-        let frame = Frame {
-            a: DMatrix::from_row_slice(2, 2, &[0.0, -1.0, 1.0, 0.0]),
-            b: DVector::from_column_slice(&[0.3, -0.2]),
-        };
-        for r in [&mut on, &mut off] {
-            r.set_frame(0, &frame).unwrap();
-        }
-        let first = off.tick(&[0.1], &[0.0, 0.0], &[0.0, 0.0]).unwrap().clone();
-        off.set_relevance(false);
-        for t in [0.25, 0.5, 0.9] {
-            let (x, dx) = ([0.1, -0.05], [0.2, 0.0]);
-            let with = on.tick(&[t], &x, &dx).unwrap().clone();
-            let without = off.tick(&[t], &x, &dx).unwrap();
-            assert_eq!(
-                (
-                    &with.attractor,
-                    &with.attractor_cov,
-                    &with.kp,
-                    &with.kv,
-                    &with.ddx
-                ),
-                (
-                    &without.attractor,
-                    &without.attractor_cov,
-                    &without.kp,
-                    &without.kv,
-                    &without.ddx
-                ),
-                "t = {t}"
-            );
-            // Not recomputed: the relevance of the last tick that had it.
-            assert_eq!(without.relevance, first.relevance);
-            assert_eq!(without.relevance_axes, first.relevance_axes);
-            assert_ne!(with.relevance, first.relevance, "t = {t}");
-        }
-    }
-
-    #[test]
-    fn relevance_per_axis_matches_a_brute_force_computation() {
-        let gmm = two_frame_model();
-        let rotation = |angle: f64| {
-            let (s, c) = f64::sin_cos(angle);
-            DMatrix::from_row_slice(2, 2, &[c, -s, s, c])
-        };
-        let mut options = ReproducerOptions::constant(100.0, 20.0);
-        options.gmr_reg = 0.0; // the brute force has no regulariser
-        let mut reproducer = Reproducer::new(&gmm, options).unwrap();
-        // Frame 0 aligned with the world, so its tight local axis is world axis 0; then turned
-        // by 90 degrees, so that it becomes world axis 1.
-        for (angle0, tight_axis) in [(0.0, 0), (std::f64::consts::FRAC_PI_2, 1)] {
-            let frames = [
-                Frame {
-                    a: rotation(angle0),
-                    b: DVector::from_column_slice(&[0.3, -0.2]),
-                },
-                Frame {
-                    a: rotation(0.7) * 1.3,
-                    b: DVector::from_column_slice(&[-0.5, 0.1]),
-                },
-            ];
-            for (j, f) in frames.iter().enumerate() {
-                reproducer.set_frame(j, f).unwrap();
-            }
-            for t in [0.0, 0.25, 0.5, 0.6, 1.0] {
-                let c = reproducer.tick(&[t], &[0.0, 0.0], &[0.0, 0.0]).unwrap();
-                let (relevance, axes) = brute_force_relevance(&gmm, &frames, t);
-                println!(
-                    "frame 0 at {angle0:.2} rad, t = {t}: r = {:.4?}, axis 0: {:.4?}, axis 1: {:.4?}",
-                    c.relevance.as_slice(),
-                    c.relevance_axes.column(0).as_slice(),
-                    c.relevance_axes.column(1).as_slice()
-                );
-                for j in 0..2 {
-                    assert!((c.relevance[j] - relevance[j]).abs() < 1e-9, "r_{j} at {t}");
-                    for axis in 0..2 {
-                        let (got, want) = (c.relevance_axes[(j, axis)], axes[(j, axis)]);
-                        assert!(
-                            (got - want).abs() < 1e-9,
-                            "r_{j}{axis} at t = {t}: {got} vs {want}"
-                        );
-                    }
-                }
-                for axis in 0..2 {
-                    let sum: f64 = c.relevance_axes.column(axis).sum();
-                    assert!((sum - 1.0).abs() < 1e-12, "axis {axis} sums to {sum}");
-                }
-                // The tight axis belongs to frame 0, the other one to frame 1.
-                assert!(c.relevance_axes[(0, tight_axis)] > 0.9, "t = {t}");
-                assert!(c.relevance_axes[(1, 1 - tight_axis)] > 0.5, "t = {t}");
-            }
-        }
-    }
-}
+mod tests;

@@ -3,15 +3,16 @@
 
 use std::ops::ControlFlow;
 
-use skillspring_proto::{DemosFile, InitKind, InputSpec, ModelInfo, TrainingSettings};
+use skillspring_proto::{quat, DemosFile, InputSpec, ModelInfo, TrainingSettings};
 
 use crate::demos::{
     check_demos_smoothed, CheckedDemos, DemosError, DerivativeNoise, Preparation, SampleGains,
     TrainingData, NOISE_RATIO_LIMIT,
 };
-use crate::em::{fit, init_kmeans, init_time_based, EmError, EmFit, EmParams, EmProgress};
+use crate::em::{fit, init, EmError, EmFit, EmParams, EmProgress};
 use crate::gmm::TpGmm;
 use crate::model::TrainedModel;
+use crate::orientation::{self, OrientedData, Recipe};
 use crate::realtime::{Reproducer, ReproducerError, ReproducerOptions};
 use crate::settings::{check, SettingsError, ValidSettings};
 use crate::stiffness::Stiffness;
@@ -27,6 +28,10 @@ pub enum TrainError {
     /// The gains of variable stiffness could not be computed from a model (a degenerate one).
     #[error("variable stiffness: {0}")]
     Stiffness(#[from] ReproducerError),
+    #[error(
+        "variable stiffness is not available for skills with orientation yet; train without it"
+    )]
+    OrientationStiffness,
 }
 
 /// Bytes one training takes besides the demos: the data projected into every frame (eq. 4),
@@ -53,6 +58,8 @@ pub fn training_bytes(
 pub struct Prepared {
     pub demos: CheckedDemos,
     pub data: TrainingData,
+    /// `q[j][n]` (docs/method.md, item 12), when the demos carry orientation.
+    pub q: Option<Vec<Vec<[f64; 4]>>>,
     pub settings: ValidSettings,
 }
 
@@ -61,9 +68,14 @@ pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared
     let settings = check(settings)?;
     let demos = check_demos_smoothed(file, settings.input(), settings.smooth())?;
     let data = demos.training_data(&preparation(&settings))?;
+    let q = demos.local_orientations();
+    if q.is_some() && settings.variable_stiffness().is_some() {
+        return Err(TrainError::OrientationStiffness);
+    }
     Ok(Prepared {
         demos,
         data,
+        q,
         settings,
     })
 }
@@ -98,16 +110,34 @@ pub fn fit_prepared(
     mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, TrainError> {
     let s = &prepared.settings;
-    let init = match s.init() {
-        InitKind::Time => init_time_based(&prepared.data, s.components(), s.init_reg())?,
-        InitKind::Kmeans => init_kmeans(&prepared.data, s.components(), s.init_reg(), s.seed())?,
-    };
     let params = EmParams {
         reg: s.reg(),
         tol: s.tol(),
         min_iter: s.min_iter(),
         max_iter: s.max_iter(),
     };
+    if let Some(q) = &prepared.q {
+        let data = OrientedData {
+            data: &prepared.data,
+            q,
+        };
+        let (k, reg, seed) = (s.components(), s.init_reg(), s.seed());
+        let init = orientation::init(&data, s.init(), k, quat::IDENTITY, reg, seed)?;
+        return Ok(orientation::fit(
+            &data,
+            init,
+            &params,
+            &Recipe::DEFAULT,
+            progress,
+        )?);
+    }
+    let init = init(
+        &prepared.data,
+        s.init(),
+        s.components(),
+        s.init_reg(),
+        s.seed(),
+    )?;
     let mut fitted = fit(&prepared.data, init, &params, &mut progress)?;
     let Some(range) = s.variable_stiffness() else {
         return Ok(fitted);

@@ -65,7 +65,7 @@ fn s3_dir() -> Option<PathBuf> {
 }
 
 /// The demos as training data: input t, no position, the orientation in one identity frame.
-fn oriented_data(dir: &Path) -> OrientedData {
+fn oriented_data(dir: &Path) -> (TrainingData, Vec<Vec<[f64; 4]>>) {
     let data = read(dir.join("s3gmr02.data.json"));
     let (mut t, mut q, mut lengths) = (Vec::new(), Vec::new(), Vec::new());
     for demo in data["demos"].as_array().unwrap() {
@@ -74,15 +74,13 @@ fn oriented_data(dir: &Path) -> OrientedData {
         t.extend(ts.iter().map(f));
         q.extend(demo["q_wxyz"].as_array().unwrap().iter().map(xyzw));
     }
-    OrientedData {
-        data: TrainingData {
-            input_dim: 1,
-            out_dim: 0,
-            local: vec![DMatrix::from_row_slice(1, t.len(), &t)],
-            demo_lengths: lengths,
-        },
-        q: vec![q],
-    }
+    let data = TrainingData {
+        input_dim: 1,
+        out_dim: 0,
+        local: vec![DMatrix::from_row_slice(1, t.len(), &t)],
+        demo_lengths: lengths,
+    };
+    (data, vec![q])
 }
 
 /// The largest difference of `gmm` from pbdlib's `{priors, mu_man, sigma}` in `expected`.
@@ -107,7 +105,11 @@ fn model_diff(gmm: &TpGmm, expected: &Value) -> f64 {
 fn s3_gmr02_model_and_path_match_pbdlib() {
     let Some(dir) = s3_dir() else { return };
     let expected = read(dir.join("s3gmr02.expected.json"));
-    let data = oriented_data(&dir);
+    let (euclidean, q) = oriented_data(&dir);
+    let data = OrientedData {
+        data: &euclidean,
+        q: &q,
+    };
     let k = expected["config"]["nbStates"].as_u64().unwrap() as usize;
     let reg = f(&expected["config"]["params_diagRegFact"]);
 

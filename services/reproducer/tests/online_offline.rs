@@ -260,6 +260,7 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
     let d = case.model.gmm.out_dim();
     let (u_dim, p) = (case.model.gmm.input_dim, case.model.gmm.frames());
     let settings = ReproduceSettings {
+        q0: None,
         dt: DT,
         steps: STEPS,
         stiffness,

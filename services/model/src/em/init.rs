@@ -1,29 +1,23 @@
-//! EM's two initialisations: pbdlib's time-based bins and a seeded k-means++, both ending in
-//! the moments of a partition of the samples.
+//! EM's three initialisations: pbdlib's time-based bins, pbdlib's kbins (equal runs of
+//! samples per demo) and a seeded k-means++, each a partition of the samples ([`groups`])
+//! ending in its moments.
 
 use nalgebra::{DMatrix, DVector};
 
 use super::kernels::{weighted_moments, MAX_DIM};
 use super::EmError;
+use skillspring_proto::InitKind;
+
 use crate::demos::TrainingData;
 use crate::gmm::TpGmm;
 use crate::linalg::add_to_diagonal;
 use crate::rng::Rng;
 
 /// The initial model of a partition of the samples: each group's sample mean and covariance
-/// (N - 1) per frame, plus `init_reg I`; priors proportional to the group sizes. A group with
-/// fewer than the V + 1 samples of a full-rank covariance is refused with
-/// `sparse(group, count, needed)`.
-fn model_from_groups(
-    data: &TrainingData,
-    groups: &[Vec<usize>],
-    init_reg: f64,
-    sparse: impl FnOnce(usize, usize, usize) -> EmError,
-) -> Result<TpGmm, EmError> {
+/// (N - 1) per frame, plus `init_reg I`; priors proportional to the group sizes. [`groups`]
+/// gives every group the V + 1 samples of a full-rank covariance.
+fn model_from_groups(data: &TrainingData, groups: &[Vec<usize>], init_reg: f64) -> TpGmm {
     let (n, v) = (data.samples(), data.dim());
-    if let Some((i, g)) = groups.iter().enumerate().find(|(_, g)| g.len() < v + 1) {
-        return Err(sparse(i, g.len(), v + 1));
-    }
     let total: usize = groups.iter().map(Vec::len).sum();
     let mut gmm = TpGmm {
         mu_q: None,
@@ -57,7 +51,7 @@ fn model_from_groups(
         gmm.mu.push(mus);
         gmm.sigma.push(sigmas);
     }
-    Ok(gmm)
+    gmm
 }
 
 /// Each component needs V + 1 samples for a full-rank covariance estimate.
@@ -77,15 +71,77 @@ pub(super) fn check_sample_count(data: &TrainingData, k: usize) -> Result<(), Em
 /// min and max, bin i holding `sep_i <= u < sep_{i+1}` (so the samples at the max fall in no
 /// bin), each bin's sample mean and covariance (N - 1) per frame plus `init_reg I`, priors
 /// proportional to the bin counts.
-pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<TpGmm, EmError> {
-    check_sample_count(data, k)?;
+/// The samples each of the `k` initial components starts from, by `kind`; each group holds at
+/// least `needed` samples or the error names it.
+pub(crate) fn groups(
+    data: &TrainingData,
+    kind: InitKind,
+    k: usize,
+    seed: u64,
+    needed: usize,
+) -> Result<Vec<Vec<usize>>, EmError> {
+    let groups = match kind {
+        InitKind::Time => {
+            let (groups, sep) = time_groups(data, k);
+            if let Some((i, g)) = sparse(&groups, needed) {
+                return Err(EmError::SparseInitBin {
+                    needed,
+                    component: i,
+                    count: g.len(),
+                    from: sep[i],
+                    to: sep[i + 1],
+                });
+            }
+            groups
+        }
+        InitKind::Kbins => {
+            let groups = kbins_groups(&data.demo_lengths, k);
+            if let Some((i, g)) = sparse(&groups, needed) {
+                let t = |s: Option<&usize>| s.map_or(f64::NAN, |&s| data.local[0][(0, s)]);
+                return Err(EmError::SparseInitBin {
+                    needed,
+                    component: i,
+                    count: g.len(),
+                    from: t(g.first()),
+                    to: t(g.last()),
+                });
+            }
+            groups
+        }
+        InitKind::Kmeans => {
+            let points = Points::stacked(data);
+            let mut centers = seed_centers(&points, k, &mut Rng::seed(seed));
+            let assignment = lloyd(&points, &mut centers, k);
+            let groups: Vec<Vec<usize>> = (0..k)
+                .map(|i| (0..points.n).filter(|&c| assignment[c] == i).collect())
+                .collect();
+            if let Some((i, g)) = sparse(&groups, needed) {
+                return Err(EmError::SparseCluster {
+                    needed,
+                    component: i,
+                    count: g.len(),
+                });
+            }
+            groups
+        }
+    };
+    Ok(groups)
+}
+
+/// The first group with fewer than `needed` samples.
+fn sparse(groups: &[Vec<usize>], needed: usize) -> Option<(usize, &Vec<usize>)> {
+    groups.iter().enumerate().find(|(_, g)| g.len() < needed)
+}
+
+/// pbdlib's time bins: K equal bins between the first input's min and max, bin i holding
+/// `sep_i <= u < sep_{i+1}` (the max itself falls in no bin); the groups and the edges.
+fn time_groups(data: &TrainingData, k: usize) -> (Vec<Vec<usize>>, Vec<f64>) {
     let t = data.local[0].row(0);
     let (lo, hi) = t
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
             (lo.min(v), hi.max(v))
         });
-    // numpy's linspace: start + i * step, the last one exactly `hi`.
     let step = (hi - lo) / k as f64;
     let sep: Vec<f64> = (0..=k)
         .map(|i| if i == k { hi } else { lo + i as f64 * step })
@@ -96,43 +152,54 @@ pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<T
             groups[i].push(n);
         }
     }
-    model_from_groups(data, &groups, init_reg, |component, count, needed| {
-        EmError::SparseInitBin {
-            needed,
-            component,
-            count,
-            from: sep[component],
-            to: sep[component + 1],
-        }
-    })
+    (groups, sep)
 }
 
-/// k-means++ seeding (Arthur and Vassilvitskii 2007) on the samples stacked over all frames,
-/// deterministic for a seed, then Lloyd iterations until the assignment is stable (at most 100);
-/// each cluster's moments plus `init_reg I` as in [`init_time_based`].
+/// pbdlib's `init_GMM_kbins` partition: each demo (of `lengths` samples, in order) cut into K
+/// runs with edges `round(linspace(0, N, K + 1))` (MATLAB's round, half away from zero, as
+/// f64's), bin i pooling its run from every demo.
+pub(crate) fn kbins_groups(lengths: &[usize], k: usize) -> Vec<Vec<usize>> {
+    let mut groups = vec![Vec::new(); k];
+    let mut start = 0;
+    for &len in lengths {
+        let edge = |i: usize| (len as f64 * i as f64 / k as f64).round() as usize;
+        for (i, group) in groups.iter_mut().enumerate() {
+            group.extend(start + edge(i)..start + edge(i + 1));
+        }
+        start += len;
+    }
+    groups
+}
+
+/// The initial model of `kind` with `k` components: every group's moments in every frame
+/// (normalised by n − 1, + `init_reg` I), priors proportional to the group sizes.
+pub fn init(
+    data: &TrainingData,
+    kind: InitKind,
+    k: usize,
+    init_reg: f64,
+    seed: u64,
+) -> Result<TpGmm, EmError> {
+    check_sample_count(data, k)?;
+    let groups = groups(data, kind, k, seed, data.dim() + 1)?;
+    Ok(model_from_groups(data, &groups, init_reg))
+}
+
+/// pbdlib's `init_tensorGMM_timeBased` ([`init`] with time bins).
+pub fn init_time_based(data: &TrainingData, k: usize, init_reg: f64) -> Result<TpGmm, EmError> {
+    init(data, InitKind::Time, k, init_reg, 0)
+}
+
+/// Seeded k-means++ then Lloyd iterations ([`init`] with k-means).
 pub fn init_kmeans(
     data: &TrainingData,
     k: usize,
     init_reg: f64,
     seed: u64,
 ) -> Result<TpGmm, EmError> {
-    check_sample_count(data, k)?;
-    let points = Points::stacked(data);
-    let mut centers = seed_centers(&points, k, &mut Rng::seed(seed));
-    let assignment = lloyd(&points, &mut centers, k);
-    let groups: Vec<Vec<usize>> = (0..k)
-        .map(|i| (0..points.n).filter(|&c| assignment[c] == i).collect())
-        .collect();
-    model_from_groups(data, &groups, init_reg, |component, count, needed| {
-        EmError::SparseCluster {
-            needed,
-            component,
-            count,
-        }
-    })
+    init(data, InitKind::Kmeans, k, init_reg, seed)
 }
 
-/// The samples as points of k-means: sample `c`'s columns of every frame, one after another.
 struct Points {
     n: usize,
     dim: usize,
@@ -228,4 +295,21 @@ fn lloyd(points: &Points, centers: &mut [Vec<f64>], k: usize) -> Vec<usize> {
         }
     }
     assignment
+}
+
+#[cfg(test)]
+mod tests {
+    use super::kbins_groups;
+
+    #[test]
+    fn kbins_edges_round_like_matlab() {
+        // round(linspace(0, 50, 6)) = 0 10 20 30 40 50; round(linspace(0, 7, 2 + 1)) = 0 4 7
+        // (3.5 rounds away from zero); a second demo's samples follow the first's.
+        let g = kbins_groups(&[50], 5);
+        assert_eq!(g.iter().map(Vec::len).collect::<Vec<_>>(), vec![10; 5]);
+        assert_eq!(g[1].first(), Some(&10));
+        let g = kbins_groups(&[7, 7], 2);
+        assert_eq!(g[0], vec![0, 1, 2, 3, 7, 8, 9, 10]);
+        assert_eq!(g[1], vec![4, 5, 6, 11, 12, 13]);
+    }
 }

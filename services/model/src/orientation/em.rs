@@ -14,7 +14,7 @@ use crate::linalg::log_sum_exp;
 
 /// The stacked difference `[X_nj − μ_ij; logmap(q_nj, μq_ij)]` of sample n in frame j.
 fn difference(
-    data: &OrientedData,
+    data: &OrientedData<'_>,
     n: usize,
     j: usize,
     mu: &DVector<f64>,
@@ -31,7 +31,7 @@ fn difference(
 /// One E-step: `log_gamma` (K x N) gets the log-responsibilities; returns the mean
 /// log-likelihood per datapoint.
 pub fn e_step(
-    data: &OrientedData,
+    data: &OrientedData<'_>,
     gmm: &TpGmm,
     log_gamma: &mut DMatrix<f64>,
     iteration: usize,
@@ -83,7 +83,7 @@ pub fn e_step(
 /// One M-step from the responsibilities; returns the components left unchanged because
 /// their summed responsibility underflowed.
 fn m_step(
-    data: &OrientedData,
+    data: &OrientedData<'_>,
     log_gamma: &DMatrix<f64>,
     reg: f64,
     recipe: &Recipe,
@@ -152,7 +152,7 @@ fn m_step(
 
 /// EM on the manifold from `init`, with [`crate::em::fit`]'s stopping rule and reporting.
 pub fn fit(
-    data: &OrientedData,
+    data: &OrientedData<'_>,
     init: TpGmm,
     params: &EmParams,
     recipe: &Recipe,

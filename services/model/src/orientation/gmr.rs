@@ -239,6 +239,11 @@ impl ManifoldGmr {
     pub fn covariance(&self) -> &DMatrix<f64> {
         &self.cov
     }
+    /// Component i's conditional covariance of (y, orientation) given the input, at its own
+    /// mean, (D + 3)².
+    pub fn conditional(&self, i: usize) -> &DMatrix<f64> {
+        &self.cond[i]
+    }
     /// h_i at the last input.
     pub fn activations(&self) -> &[f64] {
         &self.h

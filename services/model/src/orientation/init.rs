@@ -5,40 +5,28 @@ use nalgebra::{DMatrix, DVector};
 use skillspring_proto::quat;
 
 use super::OrientedData;
-use crate::em::EmError;
+use skillspring_proto::InitKind;
+
+use crate::em::{groups, EmError};
 use crate::gmm::TpGmm;
 
-/// The bin edges of a demo of `n` samples: `round(linspace(0, n, k + 1))` (MATLAB's round,
-/// half away from zero, as f64's).
-fn edges(n: usize, k: usize) -> Vec<usize> {
-    (0..=k)
-        .map(|i| (n as f64 * i as f64 / k as f64).round() as usize)
-        .collect()
-}
-
-/// The initial model of `k` components: per bin and frame, the mean and covariance
-/// (normalised by n − 1, + `init_reg` I) of `[u; y; logmap(q, base)]`, the orientation mean
-/// mapped back by `expmap(·, base)`; priors proportional to the bin sizes. Item 12's base is
-/// the identity; pbdlib's S³ demo uses `[1, 0, 0, 0]` (its `(w, x, y, z) = (0, 1, 0, 0)`).
-pub fn init_kbins(
-    data: &OrientedData,
+/// The initial model of `kind` with `k` components (docs/method.md, item 12): per group of
+/// [`crate::em::groups`] and frame, the mean and covariance (normalised by n − 1, + `init_reg`
+/// I) of `[u; y; logmap(q, base)]`, the orientation mean mapped back by `expmap(·, base)`;
+/// priors proportional to the group sizes. Item 12's base is the identity; pbdlib's S³ demo
+/// uses `[1, 0, 0, 0]` (its `(w, x, y, z) = (0, 1, 0, 0)`).
+pub fn init(
+    data: &OrientedData<'_>,
+    kind: InitKind,
     k: usize,
     base: [f64; 4],
     init_reg: f64,
+    seed: u64,
 ) -> Result<TpGmm, EmError> {
     let d = &data.data;
     let (e, p) = (d.dim(), d.frames());
     let v = e + 3;
-    let needed = 2;
-    let mut bins: Vec<Vec<usize>> = vec![Vec::new(); k];
-    let mut start = 0;
-    for &len in &d.demo_lengths {
-        let cut = edges(len, k);
-        for (i, bin) in bins.iter_mut().enumerate() {
-            bin.extend(start + cut[i]..start + cut[i + 1]);
-        }
-        start += len;
-    }
+    let bins = groups(d, kind, k, seed, v + 1)?;
     let total: usize = bins.iter().map(Vec::len).sum();
     let mut gmm = TpGmm {
         priors: Vec::with_capacity(k),
@@ -47,17 +35,7 @@ pub fn init_kbins(
         input_dim: d.input_dim,
         mu_q: Some(Vec::with_capacity(k)),
     };
-    for (i, bin) in bins.iter().enumerate() {
-        if bin.len() < needed {
-            let edge = |s: Option<&usize>| s.map_or(f64::NAN, |&s| d.local[0][(0, s)]);
-            return Err(EmError::SparseInitBin {
-                needed,
-                component: i,
-                count: bin.len(),
-                from: edge(bin.first()),
-                to: edge(bin.last()),
-            });
-        }
+    for bin in &bins {
         let (mut mus, mut sigmas, mut qs) = (Vec::new(), Vec::new(), Vec::new());
         for j in 0..p {
             let rows = DMatrix::from_fn(v, bin.len(), |r, c| {
@@ -87,15 +65,12 @@ pub fn init_kbins(
     Ok(gmm)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::edges;
-
-    #[test]
-    fn edges_round_like_matlab() {
-        // round(linspace(0, 50, 6)) = 0 10 20 30 40 50; round(linspace(0, 7, 3)) = 0 4 7
-        // (3.5 rounds away from zero).
-        assert_eq!(edges(50, 5), vec![0, 10, 20, 30, 40, 50]);
-        assert_eq!(edges(7, 2), vec![0, 4, 7]);
-    }
+/// pbdlib's `init_GMM_kbins` on the manifold: [`init`] with kbins.
+pub fn init_kbins(
+    data: &OrientedData<'_>,
+    k: usize,
+    base: [f64; 4],
+    init_reg: f64,
+) -> Result<TpGmm, EmError> {
+    init(data, InitKind::Kbins, k, base, init_reg, 0)
 }

@@ -11,17 +11,21 @@
 // Indices name the paper's i (component), j (frame) and n (sample) across several arrays.
 #![allow(clippy::needless_range_loop)]
 
+mod data;
 mod em;
 mod gmr;
 mod init;
 mod product;
 #[cfg(test)]
 mod tests;
+mod tick;
 
+pub use data::{check_orientation, local_orientations, DemoOrientation, OrientationProblem};
 pub use em::{e_step, fit};
 pub use gmr::{ManifoldGmr, ManifoldPrediction};
-pub use init::init_kbins;
+pub use init::{init, init_kbins};
 pub use product::{ManifoldGaussian, OrientedFrame, Product, ProductResult};
+pub use tick::{integrate, OrientationCommand, OrientationTick};
 
 use nalgebra::DMatrix;
 use skillspring_proto::quat;
@@ -30,12 +34,12 @@ use crate::demos::TrainingData;
 
 /// Samples projected into every candidate frame, with their orientation: the data of the
 /// Riemannian EM.
-#[derive(Debug, Clone, PartialEq)]
-pub struct OrientedData {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OrientedData<'a> {
     /// The Euclidean blocks `[u; y]`, as for a position-only skill.
-    pub data: TrainingData,
+    pub data: &'a TrainingData,
     /// `q[j][n]`: sample n's orientation in frame j, `q_A_nj⁻¹ ⊗ q_n`.
-    pub q: Vec<Vec<[f64; 4]>>,
+    pub q: &'a [Vec<[f64; 4]>],
 }
 
 /// The choices of item 12 that pbdlib's own demo makes differently (see [`Recipe::PBDLIB`]).
@@ -54,8 +58,8 @@ pub struct Recipe {
 }
 
 impl Recipe {
-    /// Item 12: at most 10 steps, stopping below 1e-14 (EM) or 1e-12 (product and GMR, which
-    /// then take [`Recipe::reproduction`]), reg 1e-4.
+    /// Item 12: at most 10 steps, stopping below 1e-14 (EM); reg 1e-4. Reproduction takes
+    /// [`Recipe::reproduction`].
     pub const DEFAULT: Recipe = Recipe {
         steps: 10,
         tol: 1e-14,
@@ -70,15 +74,24 @@ impl Recipe {
         pbdlib: true,
     };
 
-    /// The same recipe for the product and GMR, whose steps stop below 1e-12 by default.
+    /// The recipe of the product and GMR: steps stop below 1e-12, within a budget of
+    /// [`REPRODUCTION_STEPS`] (the product converges linearly, faster the closer the frames'
+    /// means; warm-started, as the tick does, it takes one to three steps).
     pub fn reproduction(self) -> Recipe {
         if self.pbdlib {
             self
         } else {
-            Recipe { tol: 1e-12, ..self }
+            Recipe {
+                tol: 1e-12,
+                steps: REPRODUCTION_STEPS,
+                ..self
+            }
         }
     }
 }
+
+/// The Gauss–Newton budget of a product or a GMR estimate in reproduction.
+pub const REPRODUCTION_STEPS: usize = 30;
 
 /// How far `AᵀA` may be from the identity for A to count as a rotation.
 pub const ROTATION_TOLERANCE: f64 = 1e-6;
@@ -99,16 +112,27 @@ pub fn frame_quaternion(a: &DMatrix<f64>) -> Result<[f64; 4], NotARotation> {
     if a.nrows() != 3 || a.ncols() != 3 {
         return Err(NotARotation::Dim { dim: a.nrows() });
     }
-    let off = (a.transpose() * a - DMatrix::<f64>::identity(3, 3)).amax();
+    rotation_quaternion(&[0, 1, 2, 3, 4, 5, 6, 7, 8].map(|k| a[(k / 3, k % 3)]))
+}
+
+/// The unit quaternion of a row-major 3 x 3 rotation, or why it is not one. Allocation-free.
+pub fn rotation_quaternion(m: &[f64; 9]) -> Result<[f64; 4], NotARotation> {
+    let mut off: f64 = 0.0;
+    for r in 0..3 {
+        for c in 0..3 {
+            let dot: f64 = (0..3).map(|k| m[3 * k + r] * m[3 * k + c]).sum();
+            off = off.max((dot - if r == c { 1.0 } else { 0.0 }).abs());
+        }
+    }
     if off.is_nan() || off > ROTATION_TOLERANCE {
         return Err(NotARotation::NotOrthogonal { off });
     }
-    let det = a.determinant();
+    let det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
+        + m[2] * (m[3] * m[7] - m[4] * m[6]);
     if det < 0.0 {
         return Err(NotARotation::Reflection { det });
     }
-    let m = [0, 1, 2, 3, 4, 5, 6, 7, 8].map(|k| a[(k / 3, k % 3)]);
-    Ok(quat::quaternion_of(&m))
+    Ok(quat::quaternion_of(m))
 }
 
 /// `|v|` of a tangent vector.

@@ -124,21 +124,26 @@ impl Product {
         }
     }
 
-    /// The product of component `i`'s Gaussians in `frames`, into `out`. Starts at frame 1's world mean and takes
-    /// Gauss–Newton steps until one is below `recipe.tol` or `recipe.steps` are taken.
+    /// The product of component `i`'s Gaussians in `frames`, into `out`. Starts at frame 1's
+    /// world mean, or with `warm` at `out`'s mean (the previous product: the same fixed point
+    /// in fewer steps when the frames moved little), and takes Gauss–Newton steps until one is
+    /// below `recipe.tol` or `recipe.steps` are taken.
     pub fn run(
         &mut self,
         gmm: &TpGmm,
         i: usize,
         frames: &[OrientedFrame],
         recipe: &Recipe,
+        warm: bool,
         out: &mut ManifoldGaussian,
     ) -> Result<ProductResult, NotPositiveDefinite> {
         let ManifoldGaussian { mean, q, sigma } = out;
         self.map_to_world(gmm, i, frames);
         let e = mean.len();
-        mean.copy_from(&self.world_mu[0]);
-        *q = self.world_q[0];
+        if !warm {
+            mean.copy_from(&self.world_mu[0]);
+            *q = self.world_q[0];
+        }
         let mut result = ProductResult {
             steps: 0,
             residual: f64::INFINITY,

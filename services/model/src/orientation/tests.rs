@@ -71,7 +71,14 @@ fn the_product_of_a_gaussian_with_itself_halves_its_covariance() {
     let mut out = ManifoldGaussian::zeros(4);
     let frames = [f.clone(), f.clone()];
     let r = product
-        .run(&gmm, 0, &frames, &Recipe::DEFAULT.reproduction(), &mut out)
+        .run(
+            &gmm,
+            0,
+            &frames,
+            &Recipe::DEFAULT.reproduction(),
+            false,
+            &mut out,
+        )
         .unwrap();
     let (q, sigma) = (out.q, out.sigma);
     assert!(r.residual < 1e-12, "{r:?}");
@@ -111,7 +118,9 @@ fn the_product_moves_with_its_frames() {
     let mut product = Product::new(1, 3, 2);
     let run = |product: &mut Product, frames: &[OrientedFrame]| {
         let mut out = ManifoldGaussian::zeros(4);
-        let r = product.run(&gmm, 0, frames, &recipe, &mut out).unwrap();
+        let r = product
+            .run(&gmm, 0, frames, &recipe, false, &mut out)
+            .unwrap();
         assert!(r.residual < 1e-12, "{r:?}");
         (out.mean, out.q, out.sigma)
     };
