@@ -106,7 +106,8 @@ pub struct RobotState {
     pub effectors: [EffectorState; MAX_EFFECTORS],
 }
 
-/// One effector's command (eq. 1 and what produced it; METHOD's orientation spring).
+/// One effector's command (eq. 1 and what produced it; the orientation spring, docs/method.md
+/// item 12).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("skillspring::EffectorCommand")]

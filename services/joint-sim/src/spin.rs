@@ -1,7 +1,7 @@
 //! The wrists as rotational point masses (unit rotational inertia, as the hands are point
 //! masses): a command that carries an orientation (`COMMAND_ORIENTATION`) turns its wrist by
 //! its angular acceleration, within the rotational limits (`limits.rs`), integrated as the
-//! position is (semi-implicit Euler on the sphere, METHOD.md 12):
+//! position is (semi-implicit Euler on the sphere, docs/method.md item 12):
 //! `w += a dt`, then `q <- Exp(w dt / 2) q` (world frame).
 //!
 //! A wrist no such command has turned yet follows its `--wrist` script (`wrist.rs`), its

@@ -1,8 +1,8 @@
 //! The wrists' rotational point masses, through the process: a command carrying an orientation
 //! (`COMMAND_ORIENTATION`) turns its wrist to the attractor within the rotational limits,
 //! overriding the `--wrist` script; a command without one leaves the script in charge. The
-//! test answers every state as a reproducer would, with the orientation spring of METHOD.md 12
-//! computed from the state's orientation and angular velocity.
+//! test answers every state as a reproducer would, with the orientation spring of
+//! docs/method.md item 12 computed from the state's orientation and angular velocity.
 
 mod support;
 

@@ -412,10 +412,10 @@ fn about(axis: [f64; 3], angle: f64) -> [f64; 4] {
 }
 
 // The orientation command: a command's angular acceleration (the orientation spring of
-// METHOD.md 12, as a reproducer computes it from the measured orientation and angular velocity)
-// applied through the whole hand's operational-space inertia turns the hand to the attractor
-// while the hand stays where its position command holds it; a command without orientation
-// after that keeps the orientation the skill left, not the wrist target.
+// docs/method.md item 12, as a reproducer computes it from the measured orientation and
+// angular velocity) applied through the whole hand's operational-space inertia turns the hand
+// to the attractor while the hand stays where its position command holds it; a command
+// without orientation after that keeps the orientation the skill left, not the wrist target.
 
 /// Steps `periods` with each hand held at `at` (a = 100 (x0 - x) - 20 v) and, with
 /// `targets`, turned by the orientation spring to them (kp 100, kv 20, within the limits);
