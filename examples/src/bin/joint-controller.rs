@@ -54,14 +54,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let drive = fresh && c.flags & COMMAND_ACTIVE != 0 && c.flags & COMMAND_HOLD == 0;
         active += drive as u64;
         held += !drive as u64;
-        // REAL ROBOT: send `a` (or the attractor and gains of `c`) to the drives, limited.
+        // REAL ROBOT: send `a` (or the attractor and gains of `c`) to the drives, limited; with
+        // COMMAND_ORIENTATION also its angular_acceleration (the orientation spring's).
         let e = &mut s.effectors[0];
         for (r, ac) in c.effectors[0].acceleration.into_iter().enumerate() {
             let a = if drive { ac } else { -20.0 * e.velocity[r] };
             e.velocity[r] += a * dt;
             e.position[r] += e.velocity[r] * dt;
         }
-        // REAL ROBOT: read the measured position and velocity (encoders, forward kinematics).
+        // REAL ROBOT: read the measured position, velocity, orientation and angular velocity.
         (s.seq, s.timestamp_ns) = (seq, monotonic_ns());
         s.flags = if drive {
             0
