@@ -560,6 +560,11 @@ impl Reproducer {
         self.orientation.as_ref().map(OrientationTick::command)
     }
 
+    /// The last command, with its orientation part for a model with orientation.
+    pub fn last(&self) -> (&Command, Option<&OrientationCommand>) {
+        (&self.command, self.orientation_command())
+    }
+
     /// Whether the model learnt orientation.
     pub fn has_orientation(&self) -> bool {
         self.orientation.is_some()

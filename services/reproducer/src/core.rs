@@ -15,13 +15,14 @@
 //! 1 ms period is the joint side's.
 
 use skillspring_model::input::input_at;
+use skillspring_model::orientation::OrientationCommand;
 use skillspring_model::realtime::ReproducerError;
 use skillspring_model::Reproducer;
 use skillspring_proto::lifecycle::{next, OnStale, ReproducerState, Situation};
 use skillspring_proto::quat;
 use skillspring_proto::shm::{
-    Command, EffectorCommand, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_STALE_FRAME,
-    MAX_EFFECTORS,
+    Command, EffectorCommand, RobotState, COMMAND_ACTIVE, COMMAND_HOLD, COMMAND_ORIENTATION,
+    COMMAND_STALE_FRAME, MAX_EFFECTORS,
 };
 use skillspring_proto::InputSpec;
 
@@ -556,9 +557,15 @@ impl Core {
         // The relevance is telemetry's, not the command's: computed on its ticks only.
         let reported = self.ticks % self.config.telemetry_every.max(1) == 0;
         p.reproducer.set_relevance(reported);
-        let c = p
-            .reproducer
-            .tick(&self.u[..ud], &s.position[..d], &s.velocity[..d])?;
+        let (u, x, dx) = (&self.u[..ud], &s.position[..d], &s.velocity[..d]);
+        if p.reproducer.has_orientation() {
+            let q = s.orientation;
+            p.reproducer
+                .tick_oriented(u, x, dx, q, s.angular_velocity)?;
+        } else {
+            p.reproducer.tick(u, x, dx)?;
+        }
+        let (c, orientation) = p.reproducer.last();
         let drives = self.state.drives();
         if drives {
             cmd.flags = (cmd.flags & !COMMAND_HOLD) | COMMAND_ACTIVE;
@@ -572,6 +579,9 @@ impl Core {
                 out.stiffness[r * 3 + k] = c.kp[(r, k)];
                 out.damping[r * 3 + k] = c.kv[(r, k)];
             }
+        }
+        if let Some(o) = orientation {
+            command_orientation(cmd, e, o, drives);
         }
 
         if reported {
@@ -597,6 +607,10 @@ impl Core {
                 }
             }
             r.stale = stale;
+            r.orientation = orientation.is_some();
+            if let Some(o) = orientation {
+                (r.q, r.q_attractor) = (s.orientation, o.attractor);
+            }
             shared.telemetry.push(*r);
         }
         Ok(())
@@ -633,6 +647,28 @@ pub fn answer(
         command.flags = COMMAND_HOLD;
         command.effectors = [EffectorCommand::default(); MAX_EFFECTORS];
         shared.status.count_tick_error();
+    }
+}
+
+/// The orientation half of effector `e`'s command (docs/method.md, item 12): the attractor
+/// q̂, the rotational gains, and, while driving, the angular acceleration with
+/// `COMMAND_ORIENTATION` (without it the joint side leaves the wrist to its script).
+fn command_orientation(cmd: &mut Command, e: usize, o: &OrientationCommand, drives: bool) {
+    let out = &mut cmd.effectors[e];
+    out.orientation_attractor = o.attractor;
+    out.angular_acceleration = if drives {
+        o.angular_acceleration
+    } else {
+        [0.0; 3]
+    };
+    for r in 0..3 {
+        for k in 0..3 {
+            out.orientation_stiffness[r * 3 + k] = o.kp[(r, k)];
+            out.orientation_damping[r * 3 + k] = o.kv[(r, k)];
+        }
+    }
+    if drives {
+        cmd.flags |= COMMAND_ORIENTATION;
     }
 }
 

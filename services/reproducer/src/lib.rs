@@ -416,9 +416,13 @@ async fn publish_until_signal(
                 relevance: r.relevance[..r.p].to_vec(),
                 relevance_axes: r.relevance_axes[..r.p * r.d].to_vec(),
                 stale_frames: r.stale,
-                // The orientation, once the record carries it (issue 26).
-                q: vec![],
-                q_attractor: vec![],
+                // The hand's and the attractor's orientation, for a skill with orientation.
+                q: if r.orientation { r.q.to_vec() } else { vec![] },
+                q_attractor: if r.orientation {
+                    r.q_attractor.to_vec()
+                } else {
+                    vec![]
+                },
             };
             let _ = session
                 .put(keys.telemetry(robot), payload(&t))

@@ -16,9 +16,11 @@ use std::collections::HashMap;
 use std::ops::ControlFlow;
 
 use nalgebra::{DMatrix, DVector};
+use skillspring_model::frame::frame_poses;
 use skillspring_model::frame::Frame;
 use skillspring_model::gmr::CovarianceForm;
 use skillspring_model::offline::{reproduce, ReproduceSettings, Situation};
+use skillspring_model::orientation::frame_quaternion;
 use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::Stiffness;
 use skillspring_model::synthetic::{
@@ -27,12 +29,14 @@ use skillspring_model::synthetic::{
 use skillspring_model::train::train;
 use skillspring_model::TrainedModel;
 use skillspring_proto::lifecycle::OnStale;
-use skillspring_proto::shm::{Command, RobotState, COMMAND_ACTIVE};
+use skillspring_proto::shm::{
+    Command, EffectorCommand, RobotState, COMMAND_ACTIVE, COMMAND_ORIENTATION,
+};
 use skillspring_proto::wire::{FramePose, ModelMessage, WireModel};
 use skillspring_proto::{
-    FrameMatrix, FrameOffset, FrameSpec, InputKind, ReproFile, TrainingSettings,
+    quat, DemosFile, FrameMatrix, FrameOffset, FrameSpec, InputKind, ReproFile, TrainingSettings,
 };
-use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Run, Shared};
+use skillspring_reproducer::core::{rotation_of, Core, CoreConfig, Run, Shared, TelemetryRecord};
 use skillspring_reproducer::prepare::{pose_words, prepare, Arrival, Binding, Slots};
 use skillspring_test_support::max_abs_diff;
 
@@ -82,7 +86,32 @@ fn frame_from_rows(a: &[f64; 9], b: &[f64; 3]) -> Frame {
 /// situation, `start` stays put (streamed once), `goal` turns and slides (streamed every
 /// tick) and `distractor` is the robot's other hand, moving (effector 1 of the state).
 fn reach_case(name: &'static str, input: InputKind) -> Case {
-    let demos = reach_demos(&ReachTask {
+    reach_case_with(name, input, false)
+}
+
+/// The hand's orientation along a reaching demo: from the start frame's rotation to the goal
+/// frame's, at the pace of the motion (docs/method.md, item 12).
+fn with_orientation(demos: &mut DemosFile) {
+    for demo in &mut demos.demos {
+        let n = demo.x.len();
+        let rotations = |j: usize| -> Vec<[f64; 4]> {
+            frame_poses(&demo.frames[j], 3, n)
+                .unwrap()
+                .iter()
+                .map(|f| frame_quaternion(&f.a).unwrap())
+                .collect()
+        };
+        let (start, goal) = (rotations(0), rotations(1));
+        let q = (0..n)
+            .map(|k| quat::slerp(start[k], goal[k], k as f64 / (n - 1) as f64).to_vec())
+            .collect();
+        demo.q = Some(q);
+    }
+}
+
+/// [`reach_case`], with the orientation learnt too when `oriented`.
+fn reach_case_with(name: &'static str, input: InputKind, oriented: bool) -> Case {
+    let mut demos = reach_demos(&ReachTask {
         dim: 3,
         demos: 5,
         samples: 200,
@@ -90,6 +119,9 @@ fn reach_case(name: &'static str, input: InputKind) -> Case {
         distractor: true,
         seed: 4,
     });
+    if oriented {
+        with_orientation(&mut demos);
+    }
     let settings = TrainingSettings {
         input,
         ..TrainingSettings::with_components(5)
@@ -225,6 +257,47 @@ struct Worst {
     kv: f64,
     ddx: f64,
     relevance: f64,
+    orientation: f64,
+}
+
+/// The largest difference of tick k's orientation command and telemetry from the offline
+/// reproduction's row k: q̂ (up to q ↔ −q), the angular acceleration (from the offline ω's
+/// steps), the hand's q in the record, and with constant gains K_o^P = kp I, K_o^V = kv I.
+fn orientation_difference(
+    offline: &ReproFile,
+    k: usize,
+    out: &EffectorCommand,
+    record: &TelemetryRecord,
+    stiffness: Stiffness,
+) -> f64 {
+    let up_to_sign =
+        |a: &[f64], b: &[f64]| max_abs_diff(a, b).min(max_abs_diff(a.iter().map(|v| -v), b));
+    let q_attractor = &offline.q_attractor.as_ref().unwrap()[k];
+    let omega = offline.omega.as_ref().unwrap();
+    let before = if k == 0 {
+        vec![0.0; 3]
+    } else {
+        omega[k - 1].clone()
+    };
+    let alpha: Vec<f64> = (0..3).map(|a| (omega[k][a] - before[a]) / DT).collect();
+    let mut worst = up_to_sign(&out.orientation_attractor, q_attractor)
+        .max(up_to_sign(&record.q_attractor, q_attractor))
+        // The difference of two ω's divided by dt: 1e-3 s amplifies rounding a thousandfold.
+        .max(max_abs_diff(out.angular_acceleration, &alpha) * DT);
+    if k > 0 {
+        worst = worst.max(up_to_sign(&record.q, &offline.q.as_ref().unwrap()[k - 1]));
+    }
+    if let Stiffness::Constant { kp, kv } = stiffness {
+        let diagonal = |m: &[f64; 9], g: f64| {
+            (0..9)
+                .map(|i| (m[i] - if i % 4 == 0 { g } else { 0.0 }).abs())
+                .fold(0.0, f64::max)
+        };
+        worst = worst
+            .max(diagonal(&out.orientation_stiffness, kp))
+            .max(diagonal(&out.orientation_damping, kv));
+    }
+    worst
 }
 
 /// `2 (K^P)^(1/2)` of a symmetric positive definite K^P (docs/method.md, item 7).
@@ -323,6 +396,16 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         };
         state.effectors[0].position[..d].copy_from_slice(&x);
         state.effectors[0].velocity[..d].copy_from_slice(&dx);
+        if let (Some(q), Some(omega)) = (&offline.q, &offline.omega) {
+            // The hand's orientation step k starts from: the identity at rest (q0), then what
+            // step k - 1 produced.
+            if k > 0 {
+                state.effectors[0].orientation.copy_from_slice(&q[k - 1]);
+                state.effectors[0]
+                    .angular_velocity
+                    .copy_from_slice(&omega[k - 1]);
+            }
+        }
         for (j, source) in case.sources.iter().enumerate() {
             let poses = &case.frames[j];
             match *source {
@@ -364,7 +447,20 @@ fn online_against_offline(case: &Case, stiffness: Stiffness) -> (Worst, usize) {
         assert!(shared.telemetry.pop().is_none());
         let out = &command.effectors[0];
         assert_eq!(command.state_seq, k as u64);
-        assert_eq!(command.flags, COMMAND_ACTIVE, "tick {k}: an active command");
+        let flags = match offline.q {
+            Some(_) => COMMAND_ACTIVE | COMMAND_ORIENTATION,
+            None => COMMAND_ACTIVE,
+        };
+        assert_eq!(command.flags, flags, "tick {k}: an active command");
+        if offline.q.is_some() {
+            let o = orientation_difference(&offline, k, out, &record, stiffness);
+            assert!(
+                o <= TOLERANCE,
+                "{}: tick {k}: the orientation differs by {o:e}",
+                case.name
+            );
+            worst.orientation = worst.orientation.max(o);
+        }
 
         let (expected, was_clamped) = expected_input(case, k);
         clamped += was_clamped as usize;
@@ -441,7 +537,7 @@ fn check(case: Case) {
         println!(
             "{} input, {} stiffness: {STEPS} ticks ({clamped} with the input clamped), \
              largest loop-minus-offline: input {:.1e}, attractor {:.1e} m, K^P {:.1e}, \
-             K^V {:.1e}, ddx {:.1e} m/s^2, relevance {:.1e}",
+             K^V {:.1e}, ddx {:.1e} m/s^2, relevance {:.1e}, orientation {:.1e}",
             case.name,
             match stiffness {
                 Stiffness::Constant { .. } => "constant",
@@ -452,7 +548,8 @@ fn check(case: Case) {
             worst.kp,
             worst.kv,
             worst.ddx,
-            worst.relevance
+            worst.relevance,
+            worst.orientation
         );
         assert!(
             clamped >= 100,
@@ -470,6 +567,15 @@ fn the_loop_gives_the_offline_reproduction_with_time_input() {
 #[test]
 fn the_loop_gives_the_offline_reproduction_with_phase_input() {
     check(reach_case("phase", InputKind::Phase));
+}
+
+#[test]
+fn the_loop_gives_the_offline_reproduction_with_orientation() {
+    check(reach_case_with(
+        "time, with orientation",
+        InputKind::Time,
+        true,
+    ));
 }
 
 #[test]

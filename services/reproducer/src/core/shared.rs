@@ -8,6 +8,7 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 
 use skillspring_proto::lifecycle::ReproducerState;
+use skillspring_proto::quat;
 
 use super::{Prepared, MAX_FRAMES};
 use crate::handover::{Mailbox, PoseSlot, Ring};
@@ -292,6 +293,10 @@ pub struct TelemetryRecord {
     /// r_jd at `j*d + k`, P x D (D at most 3).
     pub relevance_axes: [f64; MAX_FRAMES * 3],
     pub stale: u64,
+    /// With a model that has orientation: the hand's q and the attractor q̂ (`[x, y, z, w]`).
+    pub orientation: bool,
+    pub q: [f64; 4],
+    pub q_attractor: [f64; 4],
 }
 
 impl Default for TelemetryRecord {
@@ -306,6 +311,9 @@ impl Default for TelemetryRecord {
             p: 0,
             input: [0.0; 3],
             attractor: [0.0; 3],
+            orientation: false,
+            q: quat::IDENTITY,
+            q_attractor: quat::IDENTITY,
             attractor_cov: [0.0; 9],
             stiffness: [0.0; 9],
             x: [0.0; 3],
