@@ -118,10 +118,13 @@ pub fn skip_or_fail(reason: &str) {
 /// The pbdlib reference data beside the project (`../shared/data/pbdlib`, GPLv3, read in
 /// place, never copied), if present; when absent, [`skip_or_fail`] says where it looked.
 pub fn pbdlib_dir() -> Option<PathBuf> {
+    pbdlib_dir_with(&["lqr01.demos.json", "lqr01.expected.json"])
+}
+
+/// [`pbdlib_dir`] when it holds `files`.
+pub fn pbdlib_dir_with(files: &[&str]) -> Option<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/pbdlib");
-    let present = ["lqr01.demos.json", "lqr01.expected.json"]
-        .iter()
-        .all(|f| dir.join(f).exists());
+    let present = files.iter().all(|f| dir.join(f).exists());
     if !present {
         skip_or_fail(&format!(
             "pbdlib reference data not found at {} (it lives in ../shared/data/pbdlib beside the project)",

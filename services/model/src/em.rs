@@ -387,13 +387,27 @@ pub fn fit(
     params: &EmParams,
     mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, EmError> {
-    let mut gmm = init;
-    let mut ws = EmWorkspace::new(data, gmm.components());
+    let mut ws = EmWorkspace::new(data, init.components());
+    iterate(init, params, &mut progress, |gmm, iteration| {
+        let ll = ws.e_step(gmm, iteration)?;
+        Ok((ll, ws.m_step(params.reg, gmm)))
+    })
+}
+
+/// EM's loop around `step` (an E-step scoring `gmm`, then an M-step updating it, returning
+/// the log-likelihood and the components re-seeded): pbdlib's stopping rule, `progress` at
+/// every iteration (which may cancel), and the fit. The orientation's EM shares it.
+pub(crate) fn iterate(
+    mut gmm: TpGmm,
+    params: &EmParams,
+    mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+    mut step: impl FnMut(&mut TpGmm, usize) -> Result<(f64, usize), EmError>,
+) -> Result<EmFit, EmError> {
     let mut history: Vec<f64> = Vec::new();
     let mut reseeded = 0;
     for iteration in 1..=params.max_iter {
-        let ll = ws.e_step(&gmm, iteration)?;
-        reseeded += ws.m_step(params.reg, &mut gmm);
+        let (ll, again) = step(&mut gmm, iteration)?;
+        reseeded += again;
         history.push(ll);
         if progress(&EmProgress {
             iteration,

@@ -16,7 +16,7 @@ use skillspring_model::gmm::TpGmm;
 use skillspring_model::orientation::{
     fit, init_kbins, ManifoldGaussian, ManifoldGmr, OrientedData, Recipe,
 };
-use skillspring_test_support::{pbdlib_dir, skip_or_fail};
+use skillspring_test_support::pbdlib_dir_with;
 
 /// The bound; the differences are rounding, about 1e-13 here.
 const TOL: f64 = 1e-6;
@@ -47,21 +47,6 @@ fn matrix_diff(ours: &DMatrix<f64>, theirs: &Value) -> f64 {
         }
     }
     worst
-}
-
-/// The s3gmr02 files, or None (with the message of `pbdlib_dir`'s rule) when absent.
-fn s3_dir() -> Option<PathBuf> {
-    let dir = pbdlib_dir()?;
-    let present = ["s3gmr02.data.json", "s3gmr02.expected.json"]
-        .iter()
-        .all(|f| dir.join(f).exists());
-    if !present {
-        skip_or_fail(&format!(
-            "pbdlib's s3gmr02 files not found in {}",
-            dir.display()
-        ));
-    }
-    present.then_some(dir)
 }
 
 /// The demos as training data: input t, no position, the orientation in one identity frame.
@@ -103,7 +88,9 @@ fn model_diff(gmm: &TpGmm, expected: &Value) -> f64 {
 
 #[test]
 fn s3_gmr02_model_and_path_match_pbdlib() {
-    let Some(dir) = s3_dir() else { return };
+    let Some(dir) = pbdlib_dir_with(&["s3gmr02.data.json", "s3gmr02.expected.json"]) else {
+        return;
+    };
     let expected = read(dir.join("s3gmr02.expected.json"));
     let (euclidean, q) = oriented_data(&dir);
     let data = OrientedData {

@@ -7,7 +7,7 @@ use nalgebra::{DMatrix, DVector};
 use skillspring_proto::quat;
 
 use super::{norm3, OrientedData, Recipe};
-use crate::em::{converged, EmError, EmFit, EmParams, EmProgress};
+use crate::em::{iterate, EmError, EmFit, EmParams, EmProgress};
 use crate::gmm::PreparedGaussian;
 use crate::gmm::TpGmm;
 use crate::linalg::log_sum_exp;
@@ -156,38 +156,11 @@ pub fn fit(
     init: TpGmm,
     params: &EmParams,
     recipe: &Recipe,
-    mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, EmError> {
-    let mut gmm = init;
-    let mut log_gamma = DMatrix::zeros(gmm.components(), data.data.samples());
-    let mut history: Vec<f64> = Vec::new();
-    let mut reseeded = 0;
-    for iteration in 1..=params.max_iter {
-        let ll = e_step(data, &gmm, &mut log_gamma, iteration)?;
-        reseeded += m_step(data, &log_gamma, params.reg, recipe, &mut gmm);
-        history.push(ll);
-        if progress(&EmProgress {
-            iteration,
-            log_likelihood: ll,
-        })
-        .is_break()
-        {
-            return Err(EmError::Cancelled { iteration });
-        }
-        if iteration > params.min_iter && history.len() >= 2 {
-            let gain = ll - history[history.len() - 2];
-            if gain < params.tol || iteration == params.max_iter - 1 {
-                break;
-            }
-        }
-    }
-    let log_likelihood = *history.last().expect("max_iter >= 1");
-    Ok(EmFit {
-        gmm,
-        log_likelihood,
-        iterations: history.len(),
-        converged: converged(&history, params),
-        history,
-        reseeded,
+    let mut log_gamma = DMatrix::zeros(init.components(), data.data.samples());
+    iterate(init, params, progress, |gmm, iteration| {
+        let ll = e_step(data, gmm, &mut log_gamma, iteration)?;
+        Ok((ll, m_step(data, &log_gamma, params.reg, recipe, gmm)))
     })
 }
