@@ -378,6 +378,9 @@ pub struct ReproFile {
     pub q: Option<Rows>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub omega: Option<Rows>,
+    /// The relevance of each frame for the orientation (N x P, summing to 1 at every step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_relevance: Option<Rows>,
 }
 
 /// One stochastic reproduction.

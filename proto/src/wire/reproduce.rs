@@ -216,6 +216,7 @@ impl Reproduction {
             }
         };
         Ok(ReproFile {
+            q_relevance: None,
             q_attractor: opt("q_attractor", &self.q_attractor, 4)?,
             q_cov: if self.q_cov.is_empty() {
                 None

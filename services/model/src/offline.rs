@@ -487,6 +487,7 @@ pub fn reproduce_with_relevance_axes(
         out.q_cov = Some(vec![]);
         out.q = Some(vec![]);
         out.omega = Some(vec![]);
+        out.q_relevance = Some(vec![]);
         let q0 = settings.q0.and_then(skillspring_proto::quat::normalised);
         (q0.unwrap_or(skillspring_proto::quat::IDENTITY), [0.0; 3])
     });
@@ -590,6 +591,7 @@ fn task_input<'s>(
 /// A reproduction with no steps yet.
 fn empty_reproduction(stiffness: Stiffness) -> ReproFile {
     ReproFile {
+        q_relevance: None,
         q_attractor: None,
         q_cov: None,
         q: None,
@@ -625,6 +627,7 @@ fn record_orientation(out: &mut ReproFile, o: &OrientationCommand, q: [f64; 4], 
     push(&mut out.q_attractor, &o.attractor);
     push(&mut out.q, &q);
     push(&mut out.omega, &omega);
+    push(&mut out.q_relevance, o.relevance.as_slice());
     if let Some(cov) = &mut out.q_cov {
         cov.push(matrix_rows(&o.cov));
     }

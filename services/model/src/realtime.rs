@@ -466,6 +466,12 @@ impl Reproducer {
                 Err(_) => f64::NEG_INFINITY,
             };
         }
+        if let Some(o) = &mut self.orientation {
+            for (j, g) in self.frame_gmr.iter().enumerate() {
+                o.frame_relevance(j, g.activations());
+            }
+            o.finish_relevance();
+        }
         let lse = log_sum_exp(&self.frame_log_precision);
         for j in 0..p {
             self.command.relevance[j] = if lse.is_finite() {

@@ -197,6 +197,17 @@ fn reaches_and_turns(noise: f64, reach: f64) {
             jump.to_degrees(),
             step.to_degrees()
         );
+        // The orientation's relevance: the start frame's at the start, the goal's at the end.
+        let relevance = r.q_relevance.as_ref().unwrap();
+        let (first, last) = (&relevance[0], relevance.last().unwrap());
+        println!(
+            "  orientation relevance (start, goal): first step {:.2} {:.2}, last {:.2} {:.2}",
+            first[0], first[1], last[0], last[1]
+        );
+        assert!(
+            first[0] > 0.5 && last[1] > 0.9,
+            "case {case}: {first:?} {last:?}"
+        );
         assert!(
             turned < 3f64.to_radians(),
             "case {case}: {}°",
@@ -377,4 +388,44 @@ fn bad_orientations_are_refused_with_where_and_why() {
         ])
     });
     assert!(err.contains("reflects"), "{err}");
+}
+
+/// Variable rotational stiffness follows the orientation's precision (docs/method.md, items 7
+/// and 12): K_o^P within [kp_min, kp_max], stiffer where q̂'s covariance is smaller.
+#[test]
+fn rotational_stiffness_follows_the_orientations_precision() {
+    use skillspring_model::stiffness::Stiffness;
+    use skillspring_model::{Reproducer, ReproducerOptions};
+    let model = trained(0.0, false);
+    let (kp_min, kp_max) = (50.0, 400.0);
+    let options = ReproducerOptions {
+        stiffness: Stiffness::Variable { kp_min, kp_max },
+        ..ReproducerOptions::constant(model.info.kp, model.info.kv)
+    };
+    let mut reproducer = Reproducer::new(&model.gmm, options).unwrap();
+    let mut rng = Rng::seed(99);
+    let start = Pose::random(&mut rng, 0.8, [0.05, -0.05, 0.0]);
+    let goal = Pose::random(&mut rng, 1.2, [0.35, 0.25, 0.15]);
+    reproducer.set_frame(0, &start.frame()).unwrap();
+    reproducer.set_frame(1, &goal.frame()).unwrap();
+    let mut figures = Vec::new();
+    for t in [0.3, 1.0, 1.9] {
+        reproducer
+            .tick_oriented(&[t], &start.b, &[0.0; 3], start.q, [0.0; 3])
+            .unwrap();
+        let o = reproducer.orientation_command().unwrap();
+        let k = o.kp.clone().symmetric_eigen().eigenvalues;
+        let spread = o.cov.clone().symmetric_eigen().eigenvalues.max();
+        println!(
+            "t = {t}: K_o^P eigenvalues {:.0} .. {:.0}, largest q̂ variance {spread:.1e} rad²",
+            k.min(),
+            k.max()
+        );
+        assert!(k.min() >= kp_min - 1e-9 && k.max() <= kp_max + 1e-9);
+        figures.push((spread, k.max()));
+    }
+    // Where q̂ is surest (the end, at the goal), the spring is stiffest.
+    let surest = figures.iter().min_by(|a, b| a.0.total_cmp(&b.0)).unwrap();
+    let stiffest = figures.iter().max_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+    assert_eq!(surest, stiffest, "{figures:?}");
 }

@@ -12,7 +12,7 @@ use super::{
     Recipe,
 };
 use crate::gmm::TpGmm;
-use crate::linalg::NotPositiveDefinite;
+use crate::linalg::{cholesky_in_place, log_det_from_cholesky, log_sum_exp, NotPositiveDefinite};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
 
 /// The orientation part of one tick's command.
@@ -33,6 +33,10 @@ pub struct OrientationCommand {
     pub gmr_steps: usize,
     pub product_residual: f64,
     pub product_steps: usize,
+    /// The relevance of each frame for the orientation (P, summing to 1), as item 8 gives it
+    /// for the position: `r_j ∝ |Σ_i h_ij S^o_ij|⁻¹`, `S^o_ij` the orientation's conditional
+    /// covariance in frame j (in body coordinates, which a frame's rotation leaves alone).
+    pub relevance: DVector<f64>,
 }
 
 /// What the orientation tick keeps between ticks.
@@ -46,6 +50,11 @@ pub struct OrientationTick {
     gmr: ManifoldGmr,
     stiffness: StiffnessWorkspace,
     orientation_cond: Vec<DMatrix<f64>>,
+    /// `local_cond[i][j]`: S^o_ij, the orientation block of component i's local Gaussian in
+    /// frame j conditioned on the input (fixed per model), and scratch for their mixture.
+    local_cond: Vec<Vec<DMatrix<f64>>>,
+    mixture: DMatrix<f64>,
+    log_precision: Vec<f64>,
     /// The products exist: the next starts at them.
     warm: bool,
     command: OrientationCommand,
@@ -70,6 +79,18 @@ impl OrientationTick {
             gmr: ManifoldGmr::new(k, u, d),
             stiffness: StiffnessWorkspace::new(3),
             orientation_cond: vec![DMatrix::zeros(3, 3); k],
+            local_cond: gmm
+                .sigma
+                .iter()
+                .map(|frames| {
+                    frames
+                        .iter()
+                        .map(|s| conditional_orientation(s, u))
+                        .collect()
+                })
+                .collect(),
+            mixture: DMatrix::zeros(3, 3),
+            log_precision: vec![0.0; p],
             warm: false,
             command: OrientationCommand {
                 attractor: quat::IDENTITY,
@@ -81,6 +102,7 @@ impl OrientationTick {
                 gmr_steps: 0,
                 product_residual: 0.0,
                 product_steps: 0,
+                relevance: DVector::from_element(p, 1.0 / p.max(1) as f64),
             },
         }
     }
@@ -180,10 +202,50 @@ impl OrientationTick {
         &self.command
     }
 
+    /// Frame j's term of the orientation's relevance from its activations `h_ij`:
+    /// `−log |Σ_i h_ij S^o_ij|`; [`OrientationTick::finish_relevance`] normalises them.
+    pub fn frame_relevance(&mut self, j: usize, h: &[f64]) {
+        self.mixture.fill(0.0);
+        for (i, &h) in h.iter().enumerate() {
+            self.mixture
+                .zip_apply(&self.local_cond[i][j], |m, s| *m += h * s);
+        }
+        self.log_precision[j] = match cholesky_in_place(&mut self.mixture) {
+            Ok(()) => -log_det_from_cholesky(&self.mixture),
+            Err(_) => f64::NEG_INFINITY,
+        };
+    }
+
+    /// `r_j = exp(l_j − logsumexp l)` over the frames' terms (equal when none is finite).
+    pub fn finish_relevance(&mut self) {
+        let p = self.log_precision.len();
+        let lse = log_sum_exp(&self.log_precision);
+        for j in 0..p {
+            self.command.relevance[j] = if lse.is_finite() {
+                (self.log_precision[j] - lse).exp()
+            } else {
+                1.0 / p as f64
+            };
+        }
+    }
+
     /// The last command.
     pub fn command(&self) -> &OrientationCommand {
         &self.command
     }
+}
+
+/// The orientation block of a Gaussian over `[u; y; orientation]` (V + 3, the input its first
+/// `u` coordinates) conditioned on the input: `Σ_oo − Σ_ou Σ_uu⁻¹ Σ_uo` (3 x 3).
+fn conditional_orientation(sigma: &DMatrix<f64>, u: usize) -> DMatrix<f64> {
+    let o = sigma.nrows() - 3;
+    let s_uu = sigma.view((0, 0), (u, u)).into_owned();
+    let s_ou = sigma.view((o, 0), (3, u)).into_owned();
+    let through = match s_uu.cholesky() {
+        Some(c) => &s_ou * c.solve(&s_ou.transpose()),
+        None => DMatrix::zeros(3, 3),
+    };
+    sigma.view((o, o), (3, 3)) - through
 }
 
 /// One step of the orientation spring (docs/method.md, item 12): `ω += α dt`, then
