@@ -30,7 +30,9 @@ The wrists turn as the situation's hands do: joint-sim starts each at its hand's
 the skill's clock (`--wrist-clock drive`: from the first command, when the box's first pose
 starts both arms). With unturned wrists each hand would aim at the wrong side of the other (in
 clapping the other hand's frame is turned by pi: live, the two hands ran off sideways
-together, 285-295 mm median from their plans).
+together, 285-295 mm median from their plans). A task's --orientation (tracking's) trains on
+the hands' orientations, and the skills turn the wrists instead: no script, each wrist starts
+at its hand's first orientation.
 """
 
 from __future__ import annotations
@@ -105,11 +107,32 @@ def spawn_trainer(bin_dir: Path, work: Path) -> ss.Services:
         sys.exit(f"--spawn: {e}")
 
 
-def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None = None) -> ss.Demos:
-    """`skill synth --task TASK --arm ARM` into ``out``, read back."""
+def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None = None,
+          orientation: bool = False) -> ss.Demos:  # fmt: skip
+    """`skill synth --task TASK --arm ARM` into ``out``, read back. With ``orientation`` the
+    hands' orientations ``q`` too, and the other-hand frame's A the other hand's q (its tool's
+    rotation, from the other arm's half of the same recording): what a robot measures of its
+    other wrist, and so what the live ``effector:N`` frame gives. `skill synth` gives the
+    rotation of a mocap marker on the hand, a fixed grip away from q, live a frame turned by
+    that grip (tracking: the hands 150 mm from their plans, pointing 46-81 deg off)."""
+    made = _synth(bin_dir, task, arm, seed, out, demos, orientation)
+    if not orientation:
+        return made
+    other = ARMS[1 - ARMS.index(arm)]
+    theirs = _synth(bin_dir, task, other, seed, out.with_name(f"{out.stem}.{other}.json"), demos, orientation)
+    hand = made.frame_names.index("other_hand")
+    for mine, their in zip(made.demos, theirs.demos):
+        mine.frames[hand].A = np.array([ss.rotation_from_quaternion(q) for q in their.q])
+    ss.save_demos(out, made)
+    return made
+
+
+def _synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None, orientation: bool) -> ss.Demos:
     args = [str(bin_dir / "skill"), "synth", "--task", task, "--arm", arm, "--seed", str(seed), "-o", str(out)]
     if demos is not None:
         args += ["--demos", str(demos)]
+    if orientation:
+        args.append("--orientation")
     run = subprocess.run(args, capture_output=True, text=True, timeout=120)
     if run.returncode != 0:
         sys.exit(f"skill synth failed: {run.stderr.strip()}")
@@ -119,12 +142,15 @@ def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int |
 def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: int, **train) -> dict:
     """Each arm: synth, add to the trainer's skill `paper-TASK-ARM` (with --connect, on top of
     what it holds), train with K, plan in the new situation from that situation's first hand
-    position. Returns per arm the skill, its plan, the situation's demo and the frame names."""
+    position. Returns per arm the skill, its plan, the situation's demo and the frame names. With
+    ``args.orientation`` (a task's own flag) the demos carry the hands' orientations."""
     out: dict = {}
+    oriented = getattr(args, "orientation", False)
     for arm in ARMS:
         skill = f"paper-{task}-{arm}"
-        demos = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json")
-        new = synth(args.bin_dir, task, arm, args.situation_seed, work / f"{task}-{arm}.new.json", demos=1)
+        demos = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json", orientation=oriented)
+        new = synth(args.bin_dir, task, arm, args.situation_seed, work / f"{task}-{arm}.new.json", demos=1,
+                    orientation=oriented)  # fmt: skip
         client.add_demos(skill, demos)
         model = client.train(skill, components=components, progress=False, **train)
         situation = new.demos[0]
@@ -170,9 +196,11 @@ class Robot:
         script = self.services.work / "wrists.json"
         script.write_text(json.dumps(keys))
         extra = (["--record", str(record)] if record is not None else []) + self.extra
+        # Without keyframes, no script: the wrists hold their start until a skill turns them.
+        turns = ["--wrist", str(script), "--wrist-clock", "drive"] if keys else []
         self._start(self.services.start_robot, self.name,
                     *[a for w in wrists for a in ("--orientation", ",".join(f"{v:.9f}" for v in w[0][1]))],
-                    "--wrist", str(script), "--wrist-clock", "drive", "--pose-rate", str(POSE_RATE),
+                    *turns, "--pose-rate", str(POSE_RATE),
                     "--stats", str(self.stats), *extra, plant=self.plant,
                     effectors=len(starts), start=[[round(float(v), 6) for v in x] for x in starts])  # fmt: skip
 
@@ -203,13 +231,19 @@ class Robot:
 class Live:
     """One live run: per arm the hand's measured path, ``t`` (s) on the situation's clock (0 at
     the box's first pose, as ``plan.t - plan.t[0]``) and ``x`` (M, 3); ``push`` its span (s);
-    ``plant`` its joint side; ``joint`` that side's figures (:func:`joint_figures`)."""
+    ``plant`` its joint side; ``joint`` that side's figures (:func:`joint_figures`); ``A`` per
+    arm the hand's measured rotation (its wrist's), (M, 3, 3), at the same times as ``x``;
+    ``telemetry`` per arm its reproducer's telemetry while running, (M, 14): the hand's position
+    x (3), its orientation q (4), the input (3: the box with a task input) and the orientation
+    attractor q_attractor (4), NaN where a skill has none."""
 
     t: dict
     x: dict
     push: tuple | None = None
     plant: str = "joint-sim"
     joint: dict | None = None
+    telemetry: dict | None = None
+    A: dict = dataclasses.field(default_factory=dict)
 
 
 def wait(what: str, check, timeout: float):
@@ -239,6 +273,8 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         other = arms[ARMS[1 - ARMS.index(arm)]]["situation"]
         turns = moving(other.frames[FRAMES.index("other_hand")], n)[0]
         wrists.append([(k * dt, quaternion_of(turns[k].reshape(-1))) for k in range(0, n, every)])
+    if getattr(args, "orientation", False):  # the skills turn the wrists, from the start on
+        wrists = [w[:1] for w in wrists]
     A, b = (m[0] for m in moving(right.frames[FRAMES.index("torso")], n))
     torso = "fixed:" + ",".join(f"{v:.9f}" for v in (*b, *quaternion_of(A.reshape(-1))))
     plant = getattr(args, "robot", "joint-sim")
@@ -257,7 +293,17 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
 
     def collect(arm: str):
         """The joint side's poses of ``arm``'s hand, kept."""
-        return lambda pose: poses[arm].append((pose.captured_ns, pose.b))
+        return lambda pose: poses[arm].append((pose.captured_ns, pose.b, pose.a))
+
+    ticks: dict = {arm: [] for arm in ARMS}
+
+    def watch(m) -> None:
+        """A running reproducer's telemetry, kept as x, q, input, q_attractor (NaN if none)."""
+        kept = ticks[ARMS[m.effector]] if 0 <= m.effector < len(ARMS) else None
+        if m.state == ss.ReproducerState.Running and kept is not None and len(kept) < 10**5:
+            parts = [m.x, m.q, m.input, m.q_attractor]
+            sized = [p if p is not None and len(p) == n else np.full(n, np.nan) for p, n in zip(parts, (3, 4, 3, 4))]
+            kept.append(np.concatenate(sized))
 
     stop = threading.Event()
 
@@ -276,6 +322,7 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
     try:
         robot.start_joint_side([arms[arm]["situation"].x[0] for arm in ARMS], wrists, record)
         subscriptions = [client.effector_poses(robot.name, e, callback=collect(arm)) for e, arm in enumerate(ARMS)]
+        subscriptions.append(client.telemetry(robot.name, callback=watch))
         wait(f"{plant}'s effector poses", lambda: robot.check() or all(poses.values()), 20)
         for e, arm in enumerate(ARMS):
             frames = {"box": "stream", "torso": torso, "other_hand": f"effector:{1 - e}"}
@@ -323,12 +370,13 @@ def run_live(args, client: ss.Client, work: Path, task: str, arms: dict, seconds
         for sub in subscriptions:
             sub.close()
         robot.stop()
-    live = Live({}, {}, pushed, plant)
+    live = Live({}, {}, pushed, plant, telemetry={arm: np.array(ticks[arm]).reshape(-1, 14) for arm in ARMS})
     for arm in ARMS:
-        ns = np.array([c for c, _ in poses[arm]])
+        ns = np.array([c for c, *_ in poses[arm]])
         keep = (ns >= clock["start"]) & (ns <= clock["start"] + seconds * 1e9)
         live.t[arm] = (ns[keep] - clock["start"]) / 1e9
-        live.x[arm] = np.array([x for _, x in poses[arm]])[keep]
+        live.x[arm] = np.array([x for _, x, _ in poses[arm]])[keep]
+        live.A[arm] = np.array([a for *_, a in poses[arm]]).reshape(-1, 3, 3)[keep]
     live.joint = joint_figures(robot.statistics(), plant)
     if record is not None:
         print(f"{plant}: joint positions recorded in {record}" if record.is_file() else f"{plant} wrote no {record}")
