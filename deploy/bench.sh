@@ -2,11 +2,13 @@
 # Side-by-side speed of skillspring against the vectorised numpy peer (../shared/bench/np_tpgmm.py),
 # same machine, same run: one full EM fit (init included, file loading excluded) on lqr01
 # (when ../shared/data is present) and on a generated 3-D, 3-frame data set, plus the real-time
-# tick (K = 6, P = 3, D = 3, every frame changed before each tick).
-# usage: deploy/bench.sh [repeat]
+# tick (K = 6, P = 3, D = 3, every frame changed before each tick); then the tick with the
+# hand's orientation side by side with the position-only tick (docs/benchmarks.md).
+# usage: deploy/bench.sh [repeat [rounds]]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repeat=${1:-50}
+rounds=${2:-5}
 cargo build --release -p skillspring-cli --locked >&2
 skill=target/release/skill
 if [ ! -x .venv/bin/python ]; then python3 -m venv .venv; fi
@@ -43,3 +45,34 @@ else
     echo "../shared/data/pbdlib not found: skipping lqr01" >&2
 fi
 compare synth3 "$work/synth3.demos.json" 6
+
+# The tick with orientation (docs/method.md, item 12) side by side with the position-only tick:
+# the sweeping task's right arm with and without the hand's q (the same positions and frames),
+# K = 6, P = 3, D = 3, only the other hand's frame moving; alternated, `rounds` rounds (the VM is
+# noisy), then one round under SCHED_FIFO 50 when run as root.
+"$skill" synth --task sweep --arm right --seed 1 -o "$work/sweep.demos.json" 2>/dev/null
+"$skill" synth --task sweep --arm right --seed 1 --orientation -o "$work/sweep-q.demos.json" 2>/dev/null
+tick() { # label demos [command prefix...]
+    local label=$1 demos=$2
+    shift 2
+    "$@" "$skill" bench "$demos" --components 6 --repeat 1 --moving other_hand |
+        .venv/bin/python -c '
+import json, sys
+label, v = sys.argv[1], json.load(sys.stdin)
+o = v["orientation"] or {}
+us = lambda k: round(v[k] / 1000, 2)
+print(json.dumps({"case": label, "tick_median_us": us("tick_median_ns"), "tick_p99_us": us("tick_p99_ns"),
+                  "command_median_us": us("tick_command_median_ns"), "command_p99_us": us("tick_command_p99_ns"),
+                  "static_median_us": us("tick_static_median_ns"), "static_p99_us": us("tick_static_p99_ns"),
+                  **{k: o[k] for k in o}}))' "$label"
+}
+for _ in $(seq "$rounds"); do
+    tick position "$work/sweep.demos.json"
+    tick orientation "$work/sweep-q.demos.json"
+done
+if [ "$(id -u)" = 0 ] && command -v chrt >/dev/null; then
+    tick "position, chrt -f 50" "$work/sweep.demos.json" chrt -f 50
+    tick "orientation, chrt -f 50" "$work/sweep-q.demos.json" chrt -f 50
+else
+    echo "not root: no SCHED_FIFO round" >&2
+fi

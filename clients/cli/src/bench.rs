@@ -3,7 +3,9 @@
 //! EM: median over `repeat` fits of initialisation + EM on data already loaded and projected
 //! (the quantity `np_tpgmm.py` reports as `median_s`). Tick: every frame is set to a slightly
 //! different pose before each tick, so the product of Gaussians is redone every time (the
-//! worst case, as with a live hand frame), then GMR, gains and eq. (1).
+//! worst case, as with a live hand frame), then GMR, gains and eq. (1). When the demos carry
+//! `q` the tick is the oriented one (`Reproducer::tick_oriented`, docs/method.md item 12), from
+//! the first sample's q at rest, and the orientation's Gauss–Newton figures are printed too.
 
 use std::hint::black_box;
 use std::ops::ControlFlow;
@@ -14,6 +16,7 @@ use clap::Args;
 use skillspring_model::demos::CheckedDemo;
 use skillspring_model::em::EmFit;
 use skillspring_model::model::TrainedModel;
+use skillspring_model::orientation::OrientationCommand;
 use skillspring_model::realtime::{Reproducer, ReproducerError, ReproducerOptions};
 use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared, TrainError};
 use skillspring_proto::{DemosFile, TrainingSettings, DEFAULT_KP};
@@ -126,6 +129,7 @@ fn run(
         "tick_command_max_ns": ns.command[ns.command.len() - 1],
         "tick_static_median_ns": percentile(&ns.unchanged, 0.5),
         "tick_static_p99_ns": percentile(&ns.unchanged, 0.99),
+        "orientation": ns.orientation.as_ref().map(GaussNewton::json),
         "points": prepared.data.samples(),
         "components": components,
         "frames": model.gmm.frames(),
@@ -182,9 +186,74 @@ struct TickTimes {
     command: Vec<u64>,
     /// The situation unchanged: GMR, gains and eq. (1) only.
     unchanged: Vec<u64>,
+    /// The orientation's Gauss–Newton figures over the ticks with moving frames, for a model
+    /// with orientation.
+    orientation: Option<GaussNewton>,
 }
 
-/// Times the model's real-time ticks along `demo`'s first state, its times as the input.
+/// The Gauss–Newton steps and last step sizes (rad) of the orientation's product and GMR,
+/// one entry per timed tick (`OrientationCommand`'s figures), and the ticks that did not
+/// converge within the budget (a tick error that the loop holds on; here counted and timed).
+#[derive(Default)]
+struct GaussNewton {
+    product_steps: Vec<u64>,
+    product_residual: Vec<f64>,
+    gmr_steps: Vec<u64>,
+    gmr_residual: Vec<f64>,
+    not_converged: usize,
+}
+
+impl GaussNewton {
+    fn push(&mut self, c: &OrientationCommand) {
+        self.product_steps.push(c.product_steps as u64);
+        self.product_residual.push(c.product_residual);
+        self.gmr_steps.push(c.gmr_steps as u64);
+        self.gmr_residual.push(c.gmr_residual);
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let steps = |v: &[u64]| {
+            let mut v = v.to_vec();
+            v.sort_unstable();
+            serde_json::json!({"median": percentile(&v, 0.5), "max": v[v.len() - 1]})
+        };
+        let residual = |v: &[f64]| {
+            let mut v = v.to_vec();
+            v.sort_by(f64::total_cmp);
+            serde_json::json!({"median": v[v.len() / 2], "max": v[v.len() - 1]})
+        };
+        serde_json::json!({
+            "product_steps": steps(&self.product_steps),
+            "product_residual": residual(&self.product_residual),
+            "gmr_steps": steps(&self.gmr_steps),
+            "gmr_residual": residual(&self.gmr_residual),
+            "not_converged": self.not_converged,
+        })
+    }
+}
+
+/// One real-time tick at `u` from the state `(x, dx)`, with the hand at `q` at rest when the
+/// model has orientation: `Ok(true)` when it commanded, `Ok(false)` when the orientation did
+/// not converge within its budget (the loop would hold; counted).
+fn one_tick(
+    reproducer: &mut Reproducer,
+    u: &[f64],
+    (x, dx): (&[f64], &[f64]),
+    q: Option<[f64; 4]>,
+) -> Result<bool, CliError> {
+    let result = match q {
+        Some(q) => reproducer.tick_oriented(u, x, dx, q, [0.0; 3]).map(|_| ()),
+        None => reproducer.tick(u, x, dx).map(|_| ()),
+    };
+    match result {
+        Ok(()) => Ok(true),
+        Err(ReproducerError::NotConverged { .. }) => Ok(false),
+        Err(e) => Err(CliError::Usage(e.to_string())),
+    }
+}
+
+/// Times the model's real-time ticks along `demo`'s first state (and orientation, when the
+/// model has one), its times as the input.
 fn time_ticks(
     demo: &CheckedDemo,
     model: &TrainedModel,
@@ -196,13 +265,17 @@ fn time_ticks(
         ReproducerOptions::constant(model.info.kp, model.info.kv),
     )
     .map_err(|e| CliError::Usage(e.to_string()))?;
+    let q = reproducer
+        .has_orientation()
+        .then(|| demo.orientation.as_ref().map(|o| o.q[0]))
+        .flatten();
     let poses: Vec<_> = demo.frames.iter().map(|f| f[0].clone()).collect();
     let d = model.gmm.out_dim();
     let (x, dx) = (demo.x[0].as_slice().to_vec(), vec![0.0; d]);
     let mut u = vec![0.0; model.gmm.input_dim];
     let mut moved: Vec<_> = poses.clone();
     let steps = demo.t.len();
-    let tick_error = |e: ReproducerError| CliError::Usage(e.to_string());
+    let mut gauss_newton = q.map(|_| GaussNewton::default());
     // One tick with the moving frames changed first: a new situation every time.
     let mut moving_tick = |reproducer: &mut Reproducer, n: usize| {
         // The frames drift by a micrometre a tick.
@@ -214,10 +287,17 @@ fn time_ticks(
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
         for (j, m) in moved.iter().enumerate().filter(|(j, _)| moves[*j]) {
-            reproducer.set_frame(j, m).map_err(tick_error)?;
+            reproducer
+                .set_frame(j, m)
+                .map_err(|e| CliError::Usage(e.to_string()))?;
         }
-        black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
-        Ok(start.elapsed().as_nanos() as u64)
+        let converged = black_box(one_tick(reproducer, &u, (&x, &dx), q)?);
+        let elapsed = start.elapsed().as_nanos() as u64;
+        if let (Some(g), Some(c)) = (&mut gauss_newton, reproducer.orientation_command()) {
+            g.push(c);
+            g.not_converged += usize::from(!converged);
+        }
+        Ok(elapsed)
     };
     let tick = timed_ticks(ticks, |n| moving_tick(&mut reproducer, n))?;
     reproducer.set_relevance(false);
@@ -226,12 +306,13 @@ fn time_ticks(
     let unchanged = timed_ticks(ticks, |n| {
         u.iter_mut().for_each(|v| *v = demo.t[n % steps]);
         let start = Instant::now();
-        black_box(reproducer.tick(&u, &x, &dx).map_err(tick_error)?);
+        black_box(one_tick(&mut reproducer, &u, (&x, &dx), q)?);
         Ok(start.elapsed().as_nanos() as u64)
     })?;
     Ok(TickTimes {
         tick,
         command,
         unchanged,
+        orientation: gauss_newton,
     })
 }
