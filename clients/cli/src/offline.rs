@@ -9,6 +9,7 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 use skillspring_model::bimanual::{bimanual_demos, bimanual_demos_oriented, Arm, BimanualTask};
 use skillspring_model::gmr::CovarianceForm;
+use skillspring_model::model::TrainedModel;
 use skillspring_model::offline::{
     reproduce_with_relevance_axes, situation_from_file, stiffness_mismatch, ChoiceError,
     ReproduceChoices, ReproduceError,
@@ -16,7 +17,9 @@ use skillspring_model::offline::{
 use skillspring_model::select::{select, BicRow};
 use skillspring_model::synthetic::{reach_demos, reach_demos_oriented, ReachTask};
 use skillspring_model::train::train;
-use skillspring_proto::{DemosFile, FramesFile, InputKind, ReproFile, Rows, TrainingSettings};
+use skillspring_proto::{
+    quat, DemosFile, FramesFile, InputKind, ReproFile, Rows, TrainingSettings,
+};
 
 use crate::error::CliError;
 use crate::io::{read_json, read_model, write_json};
@@ -91,6 +94,11 @@ pub struct ReproduceArgs {
         required = true
     )]
     x0: Vec<f64>,
+    /// The hand's start orientation, `x,y,z,w` (a unit quaternion within 1 %, Hamilton), at
+    /// rest, for a model with orientation (docs/method.md, item 12) [default: the identity,
+    /// 0,0,0,1].
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, num_args = 1)]
+    q0: Option<Vec<f64>>,
     /// Time step (s); default: the demonstrations' dt.
     #[arg(long)]
     dt: Option<f64>,
@@ -157,7 +165,7 @@ impl ReproduceArgs {
     pub fn run(self) -> Result<(), CliError> {
         let trained = read_model(&self.model)?;
         let frames_file: FramesFile = read_json(&self.frames)?;
-        let settings = self.choices().settings(&trained).map_err(|e| {
+        let mut settings = self.choices().settings(&trained).map_err(|e| {
             CliError::Usage(match e {
                 ChoiceError::RangeWithoutVariable => RANGE_WITHOUT_VARIABLE.into(),
                 ChoiceError::Invalid(e) => e.to_string(),
@@ -173,6 +181,7 @@ impl ReproduceArgs {
                 self.x0.len()
             )));
         }
+        settings.q0 = self.start_orientation(&trained)?;
         let frames_error = |source| CliError::Reproduce {
             path: self.frames.clone(),
             source,
@@ -210,6 +219,36 @@ impl ReproduceArgs {
             eprintln!("{warning}");
         }
         Ok(())
+    }
+}
+
+impl ReproduceArgs {
+    /// `--q0`, checked: four numbers within 1 % of unit norm, for a model with orientation.
+    fn start_orientation(&self, trained: &TrainedModel) -> Result<Option<[f64; 4]>, CliError> {
+        let Some(q0) = &self.q0 else {
+            return Ok(None);
+        };
+        if !trained.gmm.has_orientation() {
+            return Err(CliError::Usage(format!(
+                "--q0: the model {} has no orientation (its demos carried no q)",
+                self.model.display()
+            )));
+        }
+        let Ok(q) = <[f64; 4]>::try_from(q0.as_slice()) else {
+            return Err(CliError::Usage(format!(
+                "--q0 has {} numbers: a quaternion is x,y,z,w",
+                q0.len()
+            )));
+        };
+        let norm = quat::quaternion_norm(q);
+        // A zero quaternion would read as the identity (proto::quat::normalised): refused here.
+        if !(norm.is_finite() && (norm - 1.0).abs() <= quat::QUATERNION_TOLERANCE) {
+            return Err(CliError::Usage(format!(
+                "--q0 {q:?} has norm {norm:.4}: not a unit quaternion within {} %",
+                quat::QUATERNION_TOLERANCE * 100.0
+            )));
+        }
+        Ok(Some(q))
     }
 }
 
