@@ -7,7 +7,10 @@
 //!   hand and the torso frame for the left hand (the highest mean relevance, and the highest
 //!   relevance on at least 90 % of those steps); on the left, the reverse;
 //! - sweeping (relevance per axis): the torso frame's vertical relevance is at least 5 times
-//!   its horizontal ones, and the box's is < 0.05 on every axis, at every step.
+//!   its horizontal ones, and the box's is < 0.05 on every axis, at every step;
+//! - tracking with the hands' orientations (`skill synth --orientation`), the box in the centre:
+//!   what the paper reports there (the box and other-hand frames equally relevant) and what the
+//!   data give instead (see the test).
 //!
 //! `cargo test --release --workspace --test paper_tasks -- --nocapture` prints the figures.
 
@@ -15,6 +18,7 @@ mod common;
 
 use std::path::Path;
 
+use nalgebra::{DMatrix, Matrix3};
 use skillspring_proto::{DemosFile, FrameMatrix, FrameOffset, FramesFile};
 
 use common::{ok, s, scratch, skill};
@@ -33,6 +37,12 @@ struct Outcome {
     relevance_axes: Vec<Vec<Vec<f64>>>,
     /// The new situation's demonstration, whose frames (and input) were reproduced in.
     situation: DemosFile,
+    /// N x K.
+    activations: Vec<Vec<f64>>,
+    /// N x P: the frames' relevance for the orientation, with orientation.
+    q_relevance: Option<Vec<Vec<f64>>>,
+    /// The model file as written.
+    model: serde_json::Value,
 }
 
 fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
@@ -42,7 +52,18 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
 /// synth (seed 1) -> train with K -> reproduce in the situation of a demo drawn with seed 2026,
 /// from that demo's first position.
 fn learn_and_reproduce(task: &str, arm: &str, components: usize, train_extra: &[&str]) -> Outcome {
-    let dir = scratch(&format!("paper-{task}-{arm}"));
+    learn_and_reproduce_with(task, arm, components, &[], train_extra)
+}
+
+/// [`learn_and_reproduce`] with more flags for `skill synth`.
+fn learn_and_reproduce_with(
+    task: &str,
+    arm: &str,
+    components: usize,
+    synth_extra: &[&str],
+    train_extra: &[&str],
+) -> Outcome {
+    let dir = scratch(&format!("paper-{task}-{arm}{}", synth_extra.concat()));
     let (demos, new, model, frames, repro) = (
         dir.join("demos.json"),
         dir.join("new.demos.json"),
@@ -55,6 +76,7 @@ fn learn_and_reproduce(task: &str, arm: &str, components: usize, train_extra: &[
         if let Some(n) = demos {
             args.extend(["--demos", n]);
         }
+        args.extend(synth_extra);
         args.extend(["-o", s(out)]);
         ok(&skill(&args));
     };
@@ -93,6 +115,9 @@ fn learn_and_reproduce(task: &str, arm: &str, components: usize, train_extra: &[
         relevance: serde_json::from_value(written["relevance"].clone()).unwrap(),
         relevance_axes: serde_json::from_value(written["relevance_axes"].clone()).unwrap(),
         situation,
+        activations: serde_json::from_value(written["activations"].clone()).unwrap(),
+        q_relevance: serde_json::from_value(written["q_relevance"].clone()).unwrap(),
+        model: read(&model),
     };
     let _ = std::fs::remove_dir_all(&dir);
 
@@ -217,6 +242,121 @@ fn tracking_switches_hands_with_the_side_of_the_box() {
         println!(
             "track, {arm} arm, box in the centre ({} steps, not asserted): most relevant box/torso/other_hand {counts:?} times",
             centre.len()
+        );
+    }
+}
+
+/// The log-determinant of the block `out` (rows and columns) of `sigma` conditioned on its
+/// first `u` coordinates (the input): `S_oo - S_ou S_uu^-1 S_uo`.
+fn conditional_log_det(sigma: &[Vec<f64>], u: usize, out: usize) -> f64 {
+    let m = DMatrix::from_fn(sigma.len(), sigma.len(), |r, c| sigma[r][c]);
+    let s_uu = m.view((0, 0), (u, u)).into_owned();
+    let s_ou = m.view((out, 0), (3, u)).into_owned();
+    let s_oo = m.view((out, out), (3, 3)).into_owned();
+    let c = s_oo - &s_ou * s_uu.try_inverse().unwrap() * s_ou.transpose();
+    Matrix3::from_iterator(c.iter().copied()).determinant().ln()
+}
+
+/// Relevances `|C_j^-1| / sum_k |C_k^-1|` from the frames' `log |C_j|`.
+fn shares(log_dets: &[f64]) -> Vec<f64> {
+    let least = log_dets.iter().copied().fold(f64::INFINITY, f64::min);
+    let w: Vec<f64> = log_dets.iter().map(|l| (least - l).exp()).collect();
+    let sum: f64 = w.iter().sum();
+    w.iter().map(|x| x / sum).collect()
+}
+
+#[test]
+fn tracking_with_orientation_in_the_centre_the_torso_shares_the_position_and_the_box_leads_the_orientation(
+) {
+    // The paper (Fig. 5): with the box in the centre the box and the other-hand frames are
+    // equally relevant for both hands (above 0.3 each), both forearms pointing at the box. The
+    // position's relevance (item 8) is of the position given the input, the box position: in
+    // the centre component the pointing hand's position, given where the box is, is as tight in
+    // the torso frame (which barely moves) as in the box frame, so the torso keeps its share and
+    // the paper's pattern cannot appear there. The orientation's relevance (`q_relevance`)
+    // tells the frames apart: the box frame leads, the torso has next to none. Measured
+    // (box/torso/other_hand, mean over the centre): relevance 0.33/0.44/0.23 (right arm) and
+    // 0.43/0.52/0.05 (left); orientation's 0.62/0.03/0.36 (the paper's pattern, in the
+    // orientation) and 0.88/0.05/0.07 (the left arm's other hand, the right one, is loose there:
+    // log|C| -16.7 given the input, the box -18.9).
+    for arm in ["right", "left"] {
+        let o = learn_and_reproduce_with(
+            "track",
+            arm,
+            3,
+            &["--orientation"],
+            &["--input", "task", "--init", "kmeans"],
+        );
+        let lateral = box_lateral(&o.situation);
+        let centre: Vec<usize> = (0..lateral.len())
+            .filter(|&n| lateral[n].abs() < 0.1)
+            .collect();
+        assert!(centre.len() > 100, "the new box path crosses the centre");
+        let mean = |rows: &[Vec<f64>], j: usize| {
+            centre.iter().map(|&n| rows[n][j]).sum::<f64>() / centre.len() as f64
+        };
+        let position: Vec<f64> = (0..3).map(|j| mean(&o.relevance, j)).collect();
+        let q_relevance = o
+            .q_relevance
+            .as_ref()
+            .expect("a reproduction with orientation");
+        let orientation: Vec<f64> = (0..3).map(|j| mean(q_relevance, j)).collect();
+        // The centre component (the most active there) and its frames' log-determinants given
+        // the input: sigma is K x P x W x W over [input (U); position (3); orientation (3)].
+        let k = o.activations[0].len();
+        let active: Vec<f64> = (0..k).map(|i| mean(&o.activations, i)).collect();
+        let c = (0..k)
+            .max_by(|&a, &b| active[a].total_cmp(&active[b]))
+            .unwrap();
+        let sigma: Vec<Vec<Vec<Vec<f64>>>> =
+            serde_json::from_value(o.model["sigma"].clone()).unwrap();
+        let u = o.model["input"]["dim"].as_u64().unwrap() as usize;
+        assert_eq!(sigma[c][0].len(), u + 6, "the orientation block");
+        let log_det = |out: usize| -> Vec<f64> {
+            (0..3)
+                .map(|j| conditional_log_det(&sigma[c][j], u, out))
+                .collect()
+        };
+        let (pos, ori) = (log_det(u), log_det(u + 3));
+        let f = |v: &[f64], p: usize| {
+            v.iter()
+                .map(|x| format!("{x:.p$}"))
+                .collect::<Vec<_>>()
+                .join("/")
+        };
+        let pattern = |r: &[f64]| {
+            if r[BOX] > 0.3 && r[OTHER_HAND] > 0.3 {
+                "seen"
+            } else {
+                "not seen"
+            }
+        };
+        println!(
+            "track with orientation, {arm} arm, box in the centre ({} steps), box/torso/other_hand: relevance {} (the paper's pattern {}), orientation's relevance {} ({}); centre component {c} (mean activation {:.3}): log|C_j| given the input, position {} (shares {}), orientation {} (shares {})",
+            centre.len(),
+            f(&position, 3),
+            pattern(&position),
+            f(&orientation, 3),
+            pattern(&orientation),
+            active[c],
+            f(&pos, 2),
+            f(&shares(&pos), 3),
+            f(&ori, 2),
+            f(&shares(&ori), 3)
+        );
+        // What holds: no frame owns the position in the centre, the torso's within a nat of the
+        // box's there; the orientation's relevance goes to the box frame, not the torso.
+        assert!(
+            position.iter().all(|&r| r < 0.7) && position[BOX] > 0.2,
+            "{arm}: position relevance {position:?}"
+        );
+        assert!(
+            (pos[TORSO] - pos[BOX]).abs() < 1.0,
+            "{arm}: position log-dets {pos:?}"
+        );
+        assert!(
+            orientation[BOX] > 0.4 && orientation[TORSO] < 0.1,
+            "{arm}: orientation relevance {orientation:?}"
         );
     }
 }
