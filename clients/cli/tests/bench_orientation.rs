@@ -8,18 +8,15 @@ use serde_json::Value;
 use common::{ok, s, scratch, skill, stdout_json};
 
 fn bench(demos: &str) -> Value {
-    let o = skill(&[
-        "bench",
-        demos,
-        "--components",
-        "3",
-        "--repeat",
-        "1",
-        "--ticks",
-        "200",
-        "--moving",
-        "goal",
-    ]);
+    // Few ticks, one EM fit, only the goal frame moving.
+    let settings = "--components 3 --repeat 1 --ticks 200 --moving goal";
+    let o = skill(
+        &[
+            &["bench", demos][..],
+            &settings.split(' ').collect::<Vec<_>>(),
+        ]
+        .concat(),
+    );
     ok(&o);
     stdout_json(&o)
 }
