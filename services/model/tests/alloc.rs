@@ -1,4 +1,5 @@
-//! `Reproducer::tick` does not touch the heap, even in its worst case: every frame moved before
+//! `Reproducer::tick` (and `tick_oriented`, for a skill with orientation) does not touch the
+//! heap, even in its worst case: every frame moved before
 //! every tick, so that the product of Gaussians (eq. 3), the GMR constants, the relevance and
 //! the stiffness bounds are all redone. A counting global allocator sees every allocation made
 //! on the test's thread while counting is on.
@@ -10,9 +11,12 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::DVector;
 use skillspring_model::frame::Frame;
+use skillspring_model::orientation::integrate;
 use skillspring_model::rng::Rng;
 use skillspring_model::stiffness::Stiffness;
-use skillspring_model::synthetic::{random_situation, reach_demos, ReachTask};
+use skillspring_model::synthetic::{
+    random_situation, reach_demos, reach_demos_oriented, rotation, ReachTask,
+};
 use skillspring_model::train::train;
 use skillspring_model::{Reproducer, ReproducerOptions};
 use skillspring_proto::TrainingSettings;
@@ -82,17 +86,19 @@ fn the_counter_sees_an_allocation() {
 
 const TICKS: usize = 300;
 
-fn tick_with_moving_frames(stiffness: Stiffness) {
+fn tick_with_moving_frames(stiffness: Stiffness, oriented: bool) {
     let task = ReachTask {
         dim: 3,
         demos: 6,
         ..ReachTask::default()
     };
-    let model = train(
-        &reach_demos(&task),
-        &TrainingSettings::with_components(6),
-        |_| ControlFlow::Continue(()),
-    )
+    let demos = match oriented {
+        true => reach_demos_oriented(&task).unwrap(),
+        false => reach_demos(&task),
+    };
+    let model = train(&demos, &TrainingSettings::with_components(6), |_| {
+        ControlFlow::Continue(())
+    })
     .unwrap();
     let (k, p, d) = (
         model.gmm.components(),
@@ -109,8 +115,26 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
 
     // Every frame pose of every tick, built before counting: each tick sees new poses.
     let mut rng = Rng::seed(77);
+    // A new random situation every tick for the position; with orientation, a situation the
+    // demos cover, every frame turned and moved a little more each tick (a random one every
+    // tick can make a component's frames disagree by half a turn, where the manifold's product
+    // runs out of its budget and the tick holds, as it must).
+    let base = random_situation(d, true, &mut rng).frames();
     let situations: Vec<Vec<Frame>> = (0..TICKS)
-        .map(|_| random_situation(d, true, &mut rng).frames())
+        .map(|n| match oriented {
+            false => random_situation(d, true, &mut rng).frames(),
+            true => base
+                .iter()
+                .map(|f| {
+                    let s = n as f64 / TICKS as f64;
+                    let turn = rotation(3, 0.3 * s * rng.uniform(), (0.1 * s, -0.1 * s));
+                    Frame {
+                        a: &turn * &f.a,
+                        b: &f.b + DVector::from_element(3, 0.05 * s),
+                    }
+                })
+                .collect(),
+        })
         .collect();
     // The same poses row-major, for `set_frame_rows` on every other tick.
     let rows: Vec<Vec<(Vec<f64>, Vec<f64>)>> = situations
@@ -128,9 +152,13 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
     for (j, f) in situations[0].iter().enumerate() {
         reproducer.set_frame(j, f).unwrap();
     }
-    reproducer.tick(&u, &x, &dx).unwrap();
+    // The hand's orientation and angular velocity, integrated with the orientation's commands.
+    let (mut q, mut omega) = (skillspring_proto::quat::IDENTITY, [0.0; 3]);
+    reproducer.tick_oriented(&u, &x, &dx, q, omega).unwrap();
+    assert_eq!(reproducer.has_orientation(), oriented);
 
     let mut trace = DVector::zeros(d);
+    let mut turned = 0.0;
     let (allocations, result) = allocations_in(|| -> Result<(), String> {
         for (n, frames) in situations.iter().enumerate() {
             for (j, f) in frames.iter().enumerate() {
@@ -144,12 +172,19 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
                 }
             }
             u[0] = (n + 1) as f64 * model.info.dt;
-            let command = reproducer.tick(&u, &x, &dx).map_err(|e| e.to_string())?;
+            reproducer
+                .tick_oriented(&u, &x, &dx, q, omega)
+                .map_err(|e| e.to_string())?;
+            let (command, orientation) = reproducer.last();
             for r in 0..d {
                 dx[r] += command.ddx[r] * model.info.dt;
                 x[r] += dx[r] * model.info.dt;
             }
             trace += &command.attractor;
+            if let Some(o) = orientation {
+                integrate(&mut q, &mut omega, o.angular_acceleration, model.info.dt);
+                turned += o.angular_acceleration.iter().map(|a| a.abs()).sum::<f64>();
+            }
         }
         Ok(())
     });
@@ -157,6 +192,7 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
     // The ticks did real work: the attractor is finite and follows the moving goals.
     assert!(trace.iter().all(|v| v.is_finite()));
     assert!(trace.norm() > 0.0);
+    assert_eq!(turned > 0.0, oriented, "the orientation was commanded");
     // And the row-major poses were the same frames: the last tick's world Gaussians match a
     // reproducer given the same last poses through `set_frame`.
     let mut check = Reproducer::new(&model.gmm, options).unwrap();
@@ -171,22 +207,46 @@ fn tick_with_moving_frames(stiffness: Stiffness) {
     }
     assert_eq!(
         allocations, 0,
-        "{allocations} allocations in {TICKS} ticks with {stiffness:?}"
+        "{allocations} allocations in {TICKS} ticks with {stiffness:?} (orientation: {oriented})"
     );
 }
 
 #[test]
 fn tick_with_every_frame_moving_does_not_allocate_with_constant_gains() {
-    tick_with_moving_frames(Stiffness::Constant {
-        kp: 100.0,
-        kv: 20.0,
-    });
+    tick_with_moving_frames(
+        Stiffness::Constant {
+            kp: 100.0,
+            kv: 20.0,
+        },
+        false,
+    );
 }
 
 #[test]
 fn tick_with_every_frame_moving_does_not_allocate_with_variable_stiffness() {
-    tick_with_moving_frames(Stiffness::Variable {
-        kp_min: 20.0,
-        kp_max: 400.0,
-    });
+    tick_with_moving_frames(
+        Stiffness::Variable {
+            kp_min: 20.0,
+            kp_max: 400.0,
+        },
+        false,
+    );
+}
+
+/// With orientation (docs/method.md, item 12): the manifold's product, GMR, the rotational
+/// gains, the orientation's relevance and the spring, every frame moving, both gains.
+#[test]
+fn the_oriented_tick_with_every_frame_moving_does_not_allocate() {
+    for stiffness in [
+        Stiffness::Constant {
+            kp: 100.0,
+            kv: 20.0,
+        },
+        Stiffness::Variable {
+            kp_min: 20.0,
+            kp_max: 400.0,
+        },
+    ] {
+        tick_with_moving_frames(stiffness, true);
+    }
 }

@@ -63,6 +63,28 @@ pub(crate) fn transport_block(m: &mut DMatrix<f64>, ac: &[f64; 9], e: usize) {
     }
 }
 
+/// `m ← T m Tᵀ` with `T = blkdiag(I_offset, a, I)`: a covariance taken through a frame's `A`
+/// (D x D) on the block that starts at `offset`. Allocation-free (`scratch` holds D values).
+fn rotate_block(m: &mut DMatrix<f64>, a: &DMatrix<f64>, offset: usize, scratch: &mut [f64]) {
+    let (v, d) = (m.nrows(), a.nrows());
+    for c in 0..v {
+        for r in 0..d {
+            scratch[r] = (0..d).map(|k| a[(r, k)] * m[(offset + k, c)]).sum();
+        }
+        for r in 0..d {
+            m[(offset + r, c)] = scratch[r];
+        }
+    }
+    for r in 0..v {
+        for c in 0..d {
+            scratch[c] = (0..d).map(|k| m[(r, offset + k)] * a[(c, k)]).sum();
+        }
+        for c in 0..d {
+            m[(r, offset + c)] = scratch[c];
+        }
+    }
+}
+
 /// Buffers for the product of P frames' Gaussians over `[u; y; orientation]`.
 #[derive(Debug, Clone)]
 pub struct Product {
@@ -70,9 +92,7 @@ pub struct Product {
     world_mu: Vec<DVector<f64>>,
     world_q: Vec<[f64; 4]>,
     world_sigma: Vec<DMatrix<f64>>,
-    t: DMatrix<f64>,
-    t_tr: DMatrix<f64>,
-    tmp: DMatrix<f64>,
+    column: Vec<f64>,
     s: DMatrix<f64>,
     chol: DMatrix<f64>,
     inv: DMatrix<f64>,
@@ -92,9 +112,7 @@ impl Product {
             world_mu: vec![DVector::zeros(e); frames],
             world_q: vec![quat::IDENTITY; frames],
             world_sigma: vec![DMatrix::zeros(v, v); frames],
-            t: DMatrix::identity(v, v),
-            t_tr: DMatrix::identity(v, v),
-            tmp: DMatrix::zeros(v, v),
+            column: vec![0.0; v],
             s: DMatrix::zeros(v, v),
             chol: DMatrix::zeros(v, v),
             inv: DMatrix::zeros(v, v),
@@ -117,10 +135,9 @@ impl Product {
             w.rows_mut(u, d).gemv(1.0, &f.a, &mu.rows(u, d), 0.0);
             w.rows_mut(u, d).axpy(1.0, &f.b, 1.0);
             self.world_q[j] = quat::mul(f.q, mu_q[i][j]);
-            self.t.view_mut((u, u), (d, d)).copy_from(&f.a);
-            self.t_tr.view_mut((u, u), (d, d)).tr_copy_from(&f.a);
-            self.tmp.gemm(1.0, &self.t, &gmm.sigma[i][j], 0.0);
-            self.world_sigma[j].gemm(1.0, &self.tmp, &self.t_tr, 0.0);
+            // By hand: nalgebra's gemm on dynamic matrices allocates its packing buffers.
+            self.world_sigma[j].copy_from(&gmm.sigma[i][j]);
+            rotate_block(&mut self.world_sigma[j], &f.a, u, &mut self.column);
         }
     }
 
@@ -148,6 +165,7 @@ impl Product {
             steps: 0,
             residual: f64::INFINITY,
         };
+        let (mut scale, mut last_turn): (f64, [f64; 3]) = (1.0, [0.0; 3]);
         for step in 0..recipe.steps.max(1) {
             self.lambda.fill(0.0);
             self.eta.fill(0.0);
@@ -161,18 +179,30 @@ impl Product {
                 self.diff.rows_mut(0, e).axpy(-1.0, mean, 1.0);
                 let l = quat::logmap(self.world_q[j], *q);
                 self.diff.rows_mut(e, 3).copy_from_slice(&l);
-                self.lambda += &self.inv;
+                self.lambda.zip_apply(&self.inv, |l, i| *l += i);
                 self.eta.gemv(1.0, &self.inv, &self.diff, 1.0);
             }
             cholesky_into(&self.lambda, &mut self.chol)?;
             cholesky_solve_in_place(&self.chol, self.eta.as_mut_slice());
             let delta = &self.eta;
-            mean.axpy(1.0, &delta.rows(0, e), 1.0);
-            let dq = [delta[e], delta[e + 1], delta[e + 2]];
+            // A turn that goes back over most of the last one means the iteration oscillates
+            // (frames that disagree by nearly half a turn): halve the steps until it stops, then
+            // lengthen them again. The fixed point is the same.
+            let turn = [delta[e], delta[e + 1], delta[e + 2]];
+            let back: f64 = (0..3).map(|a| turn[a] * last_turn[a]).sum();
+            if back < -0.25 * norm3(last_turn).powi(2) {
+                scale = (scale * 0.5).max(MIN_STEP);
+            } else {
+                scale = (scale * 2.0).min(1.0);
+            }
+            last_turn = turn;
+            let full = delta.rows(0, e).norm().hypot(norm3(turn));
+            mean.axpy(scale, &delta.rows(0, e), 1.0);
+            let dq = [scale * delta[e], scale * delta[e + 1], scale * delta[e + 2]];
             *q = quat::expmap(dq, *q);
             result = ProductResult {
                 steps: step + 1,
-                residual: delta.rows(0, e).norm().hypot(norm3(dq)),
+                residual: full,
             };
             if result.residual < recipe.tol {
                 break;
@@ -183,3 +213,6 @@ impl Product {
         Ok(result)
     }
 }
+
+/// The smallest fraction of a Gauss–Newton step the product takes.
+const MIN_STEP: f64 = 1.0 / 64.0;
