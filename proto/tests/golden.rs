@@ -251,6 +251,7 @@ fn every_message_matches_its_golden_bytes() {
             stale_frames: 0,
             q: vec![0.0, 0.0, 0.0, 1.0],
             q_attractor: vec![0.0, 0.6, 0.0, 0.8],
+            orientation_residual: vec![0.5, 0.25],
         },
     );
     check(
@@ -409,9 +410,10 @@ fn golden_bytes_read_by_hand_as_wire_md_says() {
     assert_eq!(at, b.len());
 
     // ReproducerTelemetry/5 ends with relevance (P = 2), relevance_axes (P*D = 4, [j][d]),
-    // stale_frames, then q and q_attractor (4 each).
+    // stale_frames, then q and q_attractor (4 each) and orientation_residual (2).
     let b = std::fs::read(golden_dir().join("ReproducerTelemetry.bin")).unwrap();
-    let end = b.len() - 2 * (8 + 32);
+    assert_eq!(f64_at(&b, b.len() - 8), 0.25);
+    let end = b.len() - 2 * (8 + 32) - (8 + 16);
     let at = end - 8 - (8 + 32) - (8 + 16);
     assert_eq!(u64_at(&b, at), 2);
     assert_eq!(u64_at(&b, at + 24), 4);

@@ -673,10 +673,12 @@ class Telemetry(wire.ReproducerTelemetry):
     axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), a bit per
     stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the ``effector``
     driven. With orientation the effector's measured orientation ``q`` and the orientation
-    attractor ``q_attractor`` (4,: ``x, y, z, w``); None without."""
+    attractor ``q_attractor`` (4,: ``x, y, z, w``), and ``orientation_residual`` (2,: the last
+    Gauss–Newton step of the tick's product and GMR, rad); None without."""
 
     q: np.ndarray | None = None
     q_attractor: np.ndarray | None = None
+    orientation_residual: np.ndarray | None = None
 
     def __repr__(self) -> str:
         state = getattr(self.state, "name", self.state)
@@ -690,11 +692,13 @@ class Telemetry(wire.ReproducerTelemetry):
         size travels beside them); ProtocolError when ``attractor``, ``attractor_cov``,
         ``stiffness``, ``relevance_axes``, ``q`` or ``q_attractor`` (4 or none) does not fit."""
         fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
-        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size, "(x, y, z, w)": 4})
+        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size, "(x, y, z, w)": 4,
+                                      "(product, GMR)": 2})  # fmt: skip
         sizes.shape("attractor", m.attractor, "len(x)")
         fields["attractor_cov"] = sizes.shape("attractor_cov", m.attractor_cov, "len(x)", "len(x)")
         fields["stiffness"] = sizes.shape("stiffness", m.stiffness, "len(x)", "len(x)")
         fields["relevance_axes"] = sizes.shape("relevance_axes", m.relevance_axes, "len(relevance)", "len(x)")
         fields["q"] = sizes.optional("q", m.q, "(x, y, z, w)")
         fields["q_attractor"] = sizes.optional("q_attractor", m.q_attractor, "(x, y, z, w)")
+        fields["orientation_residual"] = sizes.optional("orientation_residual", m.orientation_residual, "(product, GMR)")
         return cls(**fields)

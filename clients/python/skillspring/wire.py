@@ -375,7 +375,8 @@ class ReproducerTelemetry(Message):
     ``relevance_axes`` is r_jd, P*D row-major (version 3); ``skill`` and ``effector`` tell a
     robot's arms apart, each a reproducer publishing on the same key (version 4); ``q`` and
     ``q_attractor``, the effector's orientation and the orientation attractor (4 each, x, y, z,
-    w), are empty without orientation (version 5)."""
+    w), and ``orientation_residual``, the last Gauss–Newton step of the tick's product and GMR
+    (2), are empty without orientation (version 5)."""
 
     robot: str
     skill: str
@@ -394,6 +395,7 @@ class ReproducerTelemetry(Message):
     stale_frames: int
     q: np.ndarray = _none()
     q_attractor: np.ndarray = _none()
+    orientation_residual: np.ndarray = _none()
 
 
 @_message("skillspring/LoopStats/2")

@@ -78,12 +78,13 @@ def test_the_golden_messages_convert_to_their_shapes():
     assert telemetry.state is W.ReproducerState.Running and telemetry.state.name == "Running"
     assert isinstance(telemetry, Telemetry)
     assert telemetry.q.tolist() == [0, 0, 0, 1] and telemetry.q_attractor.tolist() == [0, 0.6, 0, 0.8]
+    assert telemetry.orientation_residual.tolist() == [0.5, 0.25]
 
 
 def test_without_orientation_the_orientation_fields_are_none():
     for name, fields in [("DemoUpload", ["demo.q"]), ("ModelMessage", ["model.mu_q"]),
                          ("Reproduction", ["q_attractor", "q_cov", "q", "omega"]),
-                         ("ReproducerTelemetry", ["q", "q_attractor"])]:  # fmt: skip
+                         ("ReproducerTelemetry", ["q", "q_attractor", "orientation_residual"])]:  # fmt: skip
         m = golden(name)
         for path in fields:
             m = altered_message(m, path, np.zeros(0))

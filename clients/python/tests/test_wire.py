@@ -84,6 +84,7 @@ EXPECTED = {
     "ReproducerTelemetry": W.ReproducerTelemetry(
         "arm", "reach", 1, W.ReproducerState.Running, 2, 9, 0.01, a(0.01), a(1, 2), a(1, 0, 0, 1), a(100, 0, 0, 100), a(0.5, 0.5),
         a(0.25, 0.75), a(0.125, 0.5, 0.875, 0.5), 0, q=a(0, 0, 0, 1), q_attractor=a(0, 0.6, 0, 0.8),
+        orientation_residual=a(0.5, 0.25),
     ),  # fmt: skip
     "LoopStats": W.LoopStats(1000, 1, 40.0, 80.0, 120.0, 300.0, 4.0, 6.0, 20.0, 1),
     "ReproduceRequest": W.ReproduceRequest(

@@ -167,9 +167,13 @@ pub struct ReproducerTelemetry {
     /// q̂ (4 each, `x, y, z, w`); empty without.
     pub q: Vec<f64>,
     pub q_attractor: Vec<f64>,
+    /// With orientation, the last Gauss–Newton step of the tick's product and of its GMR
+    /// (2, rad: the convergence residuals, docs/method.md item 12); empty without.
+    pub orientation_residual: Vec<f64>,
 }
 impl Message for ReproducerTelemetry {
-    /// Version 3: `relevance_axes`; 4: `skill` and `effector`; 5: `q` and `q_attractor`.
+    /// Version 3: `relevance_axes`; 4: `skill` and `effector`; 5: `q`, `q_attractor` and
+    /// `orientation_residual`.
     const SCHEMA: &'static str = "skillspring/ReproducerTelemetry/5";
 }
 

@@ -610,6 +610,7 @@ impl Core {
             r.orientation = orientation.is_some();
             if let Some(o) = orientation {
                 (r.q, r.q_attractor) = (s.orientation, o.attractor);
+                r.orientation_residual = [o.product_residual, o.gmr_residual];
             }
             shared.telemetry.push(*r);
         }

@@ -423,6 +423,11 @@ async fn publish_until_signal(
                 } else {
                     vec![]
                 },
+                orientation_residual: if r.orientation {
+                    r.orientation_residual.to_vec()
+                } else {
+                    vec![]
+                },
             };
             let _ = session
                 .put(keys.telemetry(robot), payload(&t))

@@ -272,6 +272,15 @@ fn orientation_difference(
 ) -> f64 {
     let up_to_sign =
         |a: &[f64], b: &[f64]| max_abs_diff(a, b).min(max_abs_diff(a.iter().map(|v| -v), b));
+    // The tick's convergence residuals reach telemetry: converged, within the budget.
+    assert!(
+        record
+            .orientation_residual
+            .iter()
+            .all(|r| (0.0..=1e-6).contains(r)),
+        "tick {k}: {:?}",
+        record.orientation_residual
+    );
     let q_attractor = &offline.q_attractor.as_ref().unwrap()[k];
     let omega = offline.omega.as_ref().unwrap();
     let before = if k == 0 {

@@ -297,6 +297,8 @@ pub struct TelemetryRecord {
     pub orientation: bool,
     pub q: [f64; 4],
     pub q_attractor: [f64; 4],
+    /// The last Gauss–Newton step of the tick's product and of its GMR.
+    pub orientation_residual: [f64; 2],
 }
 
 impl Default for TelemetryRecord {
@@ -314,6 +316,7 @@ impl Default for TelemetryRecord {
             orientation: false,
             q: quat::IDENTITY,
             q_attractor: quat::IDENTITY,
+            orientation_residual: [0.0; 2],
             attractor_cov: [0.0; 9],
             stiffness: [0.0; 9],
             x: [0.0; 3],
