@@ -665,16 +665,14 @@ class Reproduction:
 
 @dataclasses.dataclass
 class Telemetry(wire.ReproducerTelemetry):
-    """One downsampled state of a reproducer's loop: the wire message's fields, with the
-    matrices shaped. The lifecycle ``state`` (:class:`~skillspring.ReproducerState`, at this
-    tick: telemetry flows in every state, with D = 0 without a model), the skill's clock ``t``,
-    the input (U,), the attractor (D,) and its covariance ``attractor_cov`` (D, D), the
-    stiffness K^P (D, D), the measured position ``x`` (D,), frame relevance (P,) and per world
-    axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the frames), a bit per
-    stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the ``effector``
-    driven. With orientation the effector's measured orientation ``q`` and the orientation
-    attractor ``q_attractor`` (4,: ``x, y, z, w``), and ``orientation_residual`` (2,: the last
-    Gauss–Newton step of the tick's product and GMR, rad); None without."""
+    """One downsampled state of a reproducer's loop: the wire message's fields, with the matrices shaped.
+    The lifecycle ``state`` (:class:`~skillspring.ReproducerState`, at this tick: telemetry flows in every
+    state, with D = 0 without a model), the skill's clock ``t``, the input (U,), the attractor (D,) and its
+    covariance ``attractor_cov`` (D, D), the stiffness K^P (D, D), the measured position ``x`` (D,), frame
+    relevance (P,) and per world axis ``relevance_axes`` (P, D: r_jd, each axis summing to 1 over the
+    frames), a bit per stale frame in ``stale_frames``, and which arm: the ``skill`` followed and the
+    ``effector`` driven. With orientation the measured ``q`` and ``q_attractor`` (4,: ``x, y, z, w``) and
+    ``orientation_residual`` (2,: the tick's last product and GMR steps, rad); else None."""
 
     q: np.ndarray | None = None
     q_attractor: np.ndarray | None = None
@@ -690,15 +688,13 @@ class Telemetry(wire.ReproducerTelemetry):
     def from_wire(cls, m: wire.ReproducerTelemetry) -> "Telemetry":
         """The matrices shaped by D, the length of ``x``, and P, the length of ``relevance`` (no
         size travels beside them); ProtocolError when ``attractor``, ``attractor_cov``,
-        ``stiffness``, ``relevance_axes``, ``q`` or ``q_attractor`` (4 or none) does not fit."""
+        ``stiffness``, ``relevance_axes``, ``q``, ``q_attractor`` or ``orientation_residual`` does not fit."""
         fields = {f.name: getattr(m, f.name) for f in dataclasses.fields(m)}
-        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size, "(x, y, z, w)": 4,
-                                      "(product, GMR)": 2})  # fmt: skip
+        sizes = _WireSizes(m.SCHEMA, {"len(x)": m.x.size, "len(relevance)": m.relevance.size, "(x, y, z, w)": 4, "(product, GMR)": 2})  # fmt: skip
         sizes.shape("attractor", m.attractor, "len(x)")
         fields["attractor_cov"] = sizes.shape("attractor_cov", m.attractor_cov, "len(x)", "len(x)")
         fields["stiffness"] = sizes.shape("stiffness", m.stiffness, "len(x)", "len(x)")
         fields["relevance_axes"] = sizes.shape("relevance_axes", m.relevance_axes, "len(relevance)", "len(x)")
-        fields["q"] = sizes.optional("q", m.q, "(x, y, z, w)")
-        fields["q_attractor"] = sizes.optional("q_attractor", m.q_attractor, "(x, y, z, w)")
-        fields["orientation_residual"] = sizes.optional("orientation_residual", m.orientation_residual, "(product, GMR)")
+        for name, size in [("q", "(x, y, z, w)"), ("q_attractor", "(x, y, z, w)"), ("orientation_residual", "(product, GMR)")]:
+            fields[name] = sizes.optional(name, getattr(m, name), size)
         return cls(**fields)

@@ -607,11 +607,7 @@ impl Core {
                 }
             }
             r.stale = stale;
-            r.orientation = orientation.is_some();
-            if let Some(o) = orientation {
-                (r.q, r.q_attractor) = (s.orientation, o.attractor);
-                r.orientation_residual = [o.product_residual, o.gmr_residual];
-            }
+            r.set_orientation(s.orientation, orientation);
             shared.telemetry.push(*r);
         }
         Ok(())

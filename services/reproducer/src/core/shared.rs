@@ -7,6 +7,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 
+use skillspring_model::orientation::OrientationCommand;
 use skillspring_proto::lifecycle::ReproducerState;
 use skillspring_proto::quat;
 
@@ -299,6 +300,18 @@ pub struct TelemetryRecord {
     pub q_attractor: [f64; 4],
     /// The last Gauss–Newton step of the tick's product and of its GMR.
     pub orientation_residual: [f64; 2],
+}
+
+impl TelemetryRecord {
+    /// The orientation part, for a model with orientation: the hand's `q`, the tick's q̂ and
+    /// its convergence residuals.
+    pub fn set_orientation(&mut self, q: [f64; 4], command: Option<&OrientationCommand>) {
+        self.orientation = command.is_some();
+        if let Some(o) = command {
+            (self.q, self.q_attractor) = (q, o.attractor);
+            self.orientation_residual = [o.product_residual, o.gmr_residual];
+        }
+    }
 }
 
 impl Default for TelemetryRecord {
