@@ -337,6 +337,19 @@ pub fn spectral_into(
     }
 }
 
+/// Weights from their logs, `out_j = exp(l_j − logsumexp l)`, summing to 1; equal when no
+/// log is finite (every candidate degenerate). The frame relevance's normalisation.
+pub fn weights_from_logs(log: &[f64], out: &mut [f64]) {
+    let lse = log_sum_exp(log);
+    for (o, l) in out.iter_mut().zip(log) {
+        *o = if lse.is_finite() {
+            (l - lse).exp()
+        } else {
+            1.0 / log.len() as f64
+        };
+    }
+}
+
 /// `log sum exp(v)`, stable for very negative entries; `-inf` for an empty or all `-inf` input.
 pub fn log_sum_exp(v: &[f64]) -> f64 {
     let max = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);

@@ -12,7 +12,7 @@ use crate::frame::Frame;
 use crate::gmm::TpGmm;
 use crate::gmr::{CovarianceForm, Gmr};
 use crate::linalg::{
-    add_scaled, cholesky_in_place, log_det_from_cholesky, log_sum_exp, NotPositiveDefinite,
+    add_scaled, cholesky_in_place, log_det_from_cholesky, weights_from_logs, NotPositiveDefinite,
     Singular,
 };
 use crate::orientation::{
@@ -472,14 +472,10 @@ impl Reproducer {
             }
             o.finish_relevance();
         }
-        let lse = log_sum_exp(&self.frame_log_precision);
-        for j in 0..p {
-            self.command.relevance[j] = if lse.is_finite() {
-                (self.frame_log_precision[j] - lse).exp()
-            } else {
-                1.0 / p as f64
-            };
-        }
+        weights_from_logs(
+            &self.frame_log_precision,
+            self.command.relevance.as_mut_slice(),
+        );
         for mut column in self.command.relevance_axes.column_iter_mut() {
             let total: f64 = column.iter().sum();
             if total > 0.0 && total.is_finite() {

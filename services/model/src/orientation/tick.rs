@@ -12,7 +12,9 @@ use super::{
     Recipe,
 };
 use crate::gmm::TpGmm;
-use crate::linalg::{cholesky_in_place, log_det_from_cholesky, log_sum_exp, NotPositiveDefinite};
+use crate::linalg::{
+    cholesky_in_place, log_det_from_cholesky, weights_from_logs, NotPositiveDefinite,
+};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
 
 /// The orientation part of one tick's command.
@@ -218,15 +220,7 @@ impl OrientationTick {
 
     /// `r_j = exp(l_j − logsumexp l)` over the frames' terms (equal when none is finite).
     pub fn finish_relevance(&mut self) {
-        let p = self.log_precision.len();
-        let lse = log_sum_exp(&self.log_precision);
-        for j in 0..p {
-            self.command.relevance[j] = if lse.is_finite() {
-                (self.log_precision[j] - lse).exp()
-            } else {
-                1.0 / p as f64
-            };
-        }
+        weights_from_logs(&self.log_precision, self.command.relevance.as_mut_slice());
     }
 
     /// The last command.
