@@ -333,6 +333,10 @@ fn a_model_with_orientation_round_trips_through_its_file() {
     file.mu_q.as_mut().unwrap()[1][0] = [0.0, 0.0, 0.0, 1.2];
     let err = TrainedModel::from_file(&file).unwrap_err().to_string();
     assert!(err.contains("mu_q of component 1, frame 0"), "{err}");
+    let mut file = model.to_file();
+    file.mu_q.as_mut().unwrap()[0][1] = [f64::NAN, 0.0, 0.0, 1.0];
+    let err = TrainedModel::from_file(&file).unwrap_err().to_string();
+    assert!(err.contains("mu_q of component 0, frame 1"), "{err}");
 }
 
 fn refusal(edit: impl FnOnce(&mut DemosFile)) -> String {
