@@ -186,9 +186,15 @@ def test_stop_all_stops_every_robot_of_the_site(trainer, tmp_path):
             services.start_robot(robot, "--pose-rate", "0")
             services.start_reproducer(robot, SKILLS[0], "--autostart")
         with ss.Client(trainer.endpoint, timeout=5) as c:
-            # Both autostarted on the model: not holding as a Stop asks.
+            # Both autostarted on the model: not holding as a Stop asks. `running` is the latched
+            # Start, set as the model is handed over; the loop takes the model a tick later, and a
+            # Stop before that answers Idle. So wait for the loop's state, not the latch.
+            def started(robot):
+                st = c.reproducer(robot).status(timeout=2)
+                return st.running and st.state not in (ReproducerState.Idle, ReproducerState.Ready)
+
             for robot in robots:
-                wait_until(lambda r=robot: c.reproducer(r).status(timeout=2).running, 30, f"{robot} did not start")
+                wait_until(lambda r=robot: started(r), 30, f"{robot} did not start")
             before = {r: c.reproducer(r).status().state for r in robots}
             stopped = c.stop_all()
             print(f"stop_all: before {before}, after {({r: [s.state.name for s in st] for r, st in stopped.items()})}")
