@@ -1,5 +1,5 @@
-//! `skill synth --orientation`: the demos gain `q` (one unit quaternion per sample) and nothing
-//! else changes; without the flag there is none; a 2-D reach cannot carry one and is refused.
+//! `skill synth --orientation`: the demos gain `q` (one unit quaternion per sample), the
+//! bimanual tasks' other-hand frame turns with that hand's q, and nothing else changes; without the flag there is none; a 2-D reach cannot carry one and is refused.
 
 mod common;
 
@@ -48,6 +48,17 @@ fn synth_orientation_adds_q_only() {
                     row.len() == 4 && (size - 1.0).abs() < 1e-9,
                     "{task}: {row:?}"
                 );
+            }
+        }
+        // Bimanual: the other hand's frame turns with that hand's q (its position stays).
+        if let Some(h) = with.frames.iter().position(|f| f == "other_hand") {
+            for (d, p) in with.demos.iter_mut().zip(&plain.demos) {
+                assert_eq!(d.frames[h].b, p.frames[h].b, "{task}");
+                assert_ne!(
+                    d.frames[h].a, p.frames[h].a,
+                    "{task}: turned with the hand's q"
+                );
+                d.frames[h].a = p.frames[h].a.clone();
             }
         }
         assert_eq!(plain, with, "{task}: the positions and frames are the same");

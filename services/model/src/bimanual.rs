@@ -22,10 +22,11 @@
 //!   hands move together horizontally (the wrists' tilt varies between demos).
 //!
 //! With orientation ([`bimanual_demos_oriented`]) a demo also carries the hand's tool
-//! orientation `q` (its local z axis the pointing axis), the same positions and frames
-//! otherwise: the mocap frame's rotation (the other arm's `other_hand` A) times a grip fixed per
-//! hand and demo, a roll about the tool axis and a slow wobble of about a degree, drawn from a
-//! generator of their own. Tracking points the tool axis from the pointing pose at the box
+//! orientation `q` (its local z axis the pointing axis): the hand's mocap rotation times a grip
+//! fixed per hand and demo, a roll about the tool axis and a slow wobble of about a degree,
+//! drawn from a generator of their own. The other hand's frame then turns with that hand's `q`
+//! (the other arm's file's), as a robot measures its other wrist and a live `effector:N` frame
+//! gives it; the positions, the inputs and the box and torso frames are those without. Tracking points the tool axis from the pointing pose at the box
 //! (both hands with the box in the centre) and holds a rest orientation in the torso frame;
 //! sweeping holds it along the broom, at the broom's angle to the floor; clapping along the
 //! fingers. Every frame's A is a rotation.
@@ -89,6 +90,16 @@ impl BimanualTask {
 pub enum Arm {
     Left,
     Right,
+}
+
+impl Arm {
+    /// The arm whose hand is this one's `other_hand` frame.
+    pub fn other(self) -> Arm {
+        match self {
+            Arm::Left => Arm::Right,
+            Arm::Right => Arm::Left,
+        }
+    }
 }
 
 /// A rigid pose: `world = rotation * local + position`.
@@ -496,13 +507,12 @@ impl Tool {
     }
 
     /// The tool's world orientation at `t` for the hand's mocap frame `hand`.
-    fn at(&self, hand: &UnitQuaternion<f64>, t: f64) -> Vec<f64> {
+    fn at(&self, hand: &UnitQuaternion<f64>, t: f64) -> [f64; 4] {
         let u = self.wobble.at(t);
         quat::mul(
             quat::mul(coords(hand), self.grip),
             quat::exp([u.x, u.y, u.z]),
         )
-        .to_vec()
     }
 }
 
@@ -566,6 +576,14 @@ fn rotation_rows(q: &UnitQuaternion<f64>) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// The rotation matrix of `[x, y, z, w]`, by rows.
+fn matrix_rows(q: [f64; 4]) -> Vec<Vec<f64>> {
+    quat::rotation_matrix(q)
+        .chunks(3)
+        .map(<[f64]>::to_vec)
+        .collect()
+}
+
 fn rows(v: &Vector3<f64>) -> Vec<f64> {
     v.iter().copied().collect()
 }
@@ -577,9 +595,10 @@ pub fn bimanual_demos(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> 
     generate(task, arm, demos, seed, false)
 }
 
-/// [`bimanual_demos`] with the hand's orientation `q` too (the same positions and frames): the
-/// tool axis (local z) points at the box in tracking while the hand points, rests otherwise,
-/// lies along the broom in sweeping, and points along the fingers in clapping.
+/// [`bimanual_demos`] with the hand's orientation `q` too, and the other hand's frame turned
+/// with that hand's `q` (the same positions): the tool axis (local z) points at the box in
+/// tracking while the hand points, rests otherwise, lies along the broom in sweeping, and
+/// points along the fingers in clapping.
 pub fn bimanual_demos_oriented(task: BimanualTask, arm: Arm, demos: usize, seed: u64) -> DemosFile {
     generate(task, arm, demos, seed, true)
 }
@@ -591,12 +610,17 @@ const ORIENTATION_SEED: u64 = 0x6f72_6965_6e74;
 fn generate(task: BimanualTask, arm: Arm, demos: usize, seed: u64, oriented: bool) -> DemosFile {
     let (dt, samples) = task.timing();
     let mut rng = Rng::seed(seed);
-    let mut tool_rng = Rng::seed(seed ^ ORIENTATION_SEED ^ (arm as u64 + 1));
+    // The other arm's tool too: its q is this arm's other-hand frame (`frames`).
+    let mut tool_rngs =
+        [arm, arm.other()].map(|a| Rng::seed(seed ^ ORIENTATION_SEED ^ (a as u64 + 1)));
     const H: f64 = 1e-3;
     let demos = (0..demos)
         .map(|_| {
             let c = Choreography::new(task, &mut rng);
-            let tool = Tool::new(&c, arm, &mut tool_rng);
+            let tools = [
+                Tool::new(&c, arm, &mut tool_rngs[0]),
+                Tool::new(&c, arm.other(), &mut tool_rngs[1]),
+            ];
             let t: Vec<f64> = (1..=samples).map(|n| n as f64 * dt).collect();
             let scenes: Vec<(Pose, [Pose; 3])> = t.iter().map(|&t| c.at(t).of(arm)).collect();
             let hand = |t: f64| c.at(t).of(arm).0.position;
@@ -606,30 +630,29 @@ fn generate(task: BimanualTask, arm: Arm, demos: usize, seed: u64, oriented: boo
                 dx.push(rows(&((after - before) / (2.0 * H))));
                 ddx.push(rows(&((after - now * 2.0 + before) / (H * H))));
             }
-            let frames = (0..FRAME_NAMES.len())
-                .map(|j| FrameSpec {
-                    a: FrameMatrix::Moving(
-                        scenes
-                            .iter()
-                            .map(|s| rotation_rows(&s.1[j].rotation))
-                            .collect(),
-                    ),
-                    b: FrameOffset::Moving(scenes.iter().map(|s| rows(&s.1[j].position)).collect()),
-                })
-                .collect();
-            let q = oriented.then(|| {
-                let hands = scenes.iter().map(|s| &s.0.rotation);
-                hands.zip(&t).map(|(h, &t)| tool.at(h, t)).collect()
-            });
+            let tool_q = |tool: &Tool, pose: fn(&(Pose, [Pose; 3])) -> &Pose| -> Vec<[f64; 4]> {
+                scenes
+                    .iter()
+                    .zip(&t)
+                    .map(|(s, &t)| tool.at(&pose(s).rotation, t))
+                    .collect()
+            };
+            let (q, other_q) = match oriented {
+                true => (
+                    Some(tool_q(&tools[0], |s| &s.0)),
+                    Some(tool_q(&tools[1], |s| &s.1[OTHER_HAND])),
+                ),
+                false => (None, None),
+            };
             Demo {
-                q,
+                q: q.map(|q| q.iter().map(|q| q.to_vec()).collect()),
                 t: Some(t),
                 x: scenes.iter().map(|s| rows(&s.0.position)).collect(),
                 dx: Some(dx),
                 ddx: Some(ddx),
                 input: (task.input() == InputKind::Task)
                     .then(|| scenes.iter().map(|s| rows(&s.1[0].position)).collect()),
-                frames,
+                frames: frames(&scenes, other_q.as_deref()),
             }
         })
         .collect();
@@ -638,4 +661,28 @@ fn generate(task: BimanualTask, arm: Arm, demos: usize, seed: u64, oriented: boo
         frames: FRAME_NAMES.iter().map(|n| n.to_string()).collect(),
         demos,
     }
+}
+
+/// The index of the other hand's frame in [`FRAME_NAMES`].
+const OTHER_HAND: usize = 2;
+
+/// The candidate frames per sample: each pose's rotation and position, except that with
+/// orientation the other hand's A is that hand's tool orientation (`other_q`), not its mocap
+/// marker's: what a robot measures of its other wrist, and what a live `effector:N` frame gives.
+fn frames(scenes: &[(Pose, [Pose; 3])], other_q: Option<&[[f64; 4]]>) -> Vec<FrameSpec> {
+    (0..FRAME_NAMES.len())
+        .map(|j| {
+            let a = match other_q {
+                Some(q) if j == OTHER_HAND => q.iter().map(|&q| matrix_rows(q)).collect(),
+                _ => scenes
+                    .iter()
+                    .map(|s| rotation_rows(&s.1[j].rotation))
+                    .collect(),
+            };
+            FrameSpec {
+                a: FrameMatrix::Moving(a),
+                b: FrameOffset::Moving(scenes.iter().map(|s| rows(&s.1[j].position)).collect()),
+            }
+        })
+        .collect()
 }

@@ -1,14 +1,15 @@
 //! The paper's tasks with the hand's orientation (`bimanual_demos_oriented`, `skill synth
 //! --orientation`), checked against geometry computed here from the files' own positions and
 //! frames:
-//! - the positions, frames and inputs are those without orientation: only `q` is added;
+//! - the positions, inputs and the box and torso frames are those without orientation: `q` is
+//!   added, and the other hand's frame turns with that hand's `q`;
 //! - tracking: while the box is on a hand's side, and for both hands while it is in the centre,
 //!   the hand's local z axis is within 15° of the direction from the hand to the box; at rest
 //!   the hand holds one orientation in the torso frame;
 //! - sweeping: both hands' z axes lie along the broom (from the left hand to the right one, the
 //!   two arms' files of one seed) and hold its angle to the floor;
 //! - every q is unit and turns by at most 0.1 rad between samples, every frame's A is a
-//!   rotation, and the other hand's frame is its q up to one fixed rotation (the grip);
+//!   rotation, and the other hand's frame is that hand's q (the other arm's file's, one seed);
 //! - reach (`reach_demos_oriented`, 3-D): the same positions, q from the start frame's
 //!   orientation to the goal frame's.
 
@@ -96,13 +97,16 @@ fn orientation_adds_q_and_changes_nothing_else() {
             let plain = bimanual_demos(task, arm, 2, 7);
             let mut with = bimanual_demos_oriented(task, arm, 2, 7);
             assert!(plain.demos.iter().all(|d| d.q.is_none()));
-            for d in &mut with.demos {
+            for (d, p) in with.demos.iter_mut().zip(&plain.demos) {
                 assert_eq!(d.q.as_ref().map(Vec::len), Some(d.x.len()), "{task:?}");
                 d.q = None;
+                // The other hand's frame is turned (the next test), its position is the same.
+                assert_eq!(d.frames[OTHER_HAND].b, p.frames[OTHER_HAND].b, "{task:?}");
+                d.frames[OTHER_HAND].a = p.frames[OTHER_HAND].a.clone();
             }
             assert_eq!(
                 plain, with,
-                "{task:?} {arm:?}: positions, frames, inputs identical"
+                "{task:?} {arm:?}: positions, inputs, the box and torso frames identical"
             );
         }
     }
@@ -146,25 +150,29 @@ fn every_q_is_unit_and_smooth_and_every_frame_a_rotation() {
 }
 
 #[test]
-fn the_other_hand_frame_is_its_q_up_to_the_grip() {
+fn the_other_hand_frame_is_that_hands_q() {
     for task in TASKS {
         for (arm, other) in [(Arm::Right, Arm::Left), (Arm::Left, Arm::Right)] {
             let (mine, theirs) = (oriented(task, arm, 5), oriented(task, other, 5));
-            for (d, o) in mine.demos.iter().zip(&theirs.demos) {
-                let grip = |n: usize| {
+            let plain = bimanual_demos(task, arm, task.default_demos(), 5);
+            let (mut worst, mut marker) = (0.0f64, f64::INFINITY);
+            for ((d, o), p) in mine.demos.iter().zip(&theirs.demos).zip(&plain.demos) {
+                for n in 0..d.x.len() {
                     let a = frame_quaternion(&frame_at(d, OTHER_HAND, n).0).unwrap();
-                    mul(conjugate(a), q(o)[n])
-                };
-                let first = grip(0);
-                let worst = (0..d.x.len())
-                    .map(|n| turn(grip(n), first))
-                    .fold(0.0, f64::max);
-                // The wobble of a degree or two, nothing more.
-                assert!(
-                    worst < 0.07,
-                    "{task:?} {arm:?}: the grip turns by {worst} rad"
-                );
+                    worst = worst.max(turn(a, q(o)[n]));
+                    // Not the mocap marker's rotation, which the frame has without orientation.
+                    let m = frame_quaternion(&frame_at(p, OTHER_HAND, n).0).unwrap();
+                    marker = marker.min(turn(m, q(o)[n]));
+                }
             }
+            assert!(
+                worst < 1e-9,
+                "{task:?} {arm:?}: {worst} rad from the other q"
+            );
+            assert!(
+                marker > 0.05,
+                "{task:?} {arm:?}: the marker within {marker} rad"
+            );
         }
     }
 }
