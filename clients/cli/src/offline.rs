@@ -234,21 +234,9 @@ impl ReproduceArgs {
                 self.model.display()
             )));
         }
-        let Ok(q) = <[f64; 4]>::try_from(q0.as_slice()) else {
-            return Err(CliError::Usage(format!(
-                "--q0 has {} numbers: a quaternion is x,y,z,w",
-                q0.len()
-            )));
-        };
-        let norm = quat::quaternion_norm(q);
-        // A zero quaternion would read as the identity (proto::quat::normalised): refused here.
-        if !(norm.is_finite() && (norm - 1.0).abs() <= quat::QUATERNION_TOLERANCE) {
-            return Err(CliError::Usage(format!(
-                "--q0 {q:?} has norm {norm:.4}: not a unit quaternion within {} %",
-                quat::QUATERNION_TOLERANCE * 100.0
-            )));
-        }
-        Ok(Some(q))
+        quat::given_quaternion(q0)
+            .map(Some)
+            .map_err(|e| CliError::Usage(format!("--q0 {e}")))
     }
 }
 
@@ -394,7 +382,8 @@ pub struct SynthArgs {
     #[arg(long)]
     no_distractor: bool,
     /// Also write the hand's orientation (`q`, unit quaternions x y z w; the positions and
-    /// frames are the same as without): track, the tool axis (the hand's local z) points at
+    /// frames are the same as without, but for the other hand's frame, which turns with that
+    /// hand's q, as a robot measures its other wrist): track, the tool axis (the hand's local z) points at
     /// the box while the hand points, a rest orientation otherwise; sweep, along the broom;
     /// clap, along the fingers; reach (3-D), from the start frame's orientation to the goal's.
     #[arg(long)]
