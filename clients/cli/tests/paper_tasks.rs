@@ -9,8 +9,9 @@
 //! - sweeping (relevance per axis): the torso frame's vertical relevance is at least 5 times
 //!   its horizontal ones, and the box's is < 0.05 on every axis, at every step;
 //! - tracking with the hands' orientations (`skill synth --orientation`), the box in the centre:
-//!   what the paper reports there (the box and other-hand frames equally relevant) and what the
-//!   data give instead (see the test).
+//!   what the paper reports there (the box and other-hand frames equally relevant) is in the
+//!   demos where both hands point, but the paper's K = 3 puts one component over the hands'
+//!   switches too, where the other hand is loose (the test measures both from the data).
 //!
 //! `cargo test --release --workspace --test paper_tasks -- --nocapture` prints the figures.
 
@@ -18,8 +19,8 @@ mod common;
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, Matrix3};
-use skillspring_proto::{DemosFile, FrameMatrix, FrameOffset, FramesFile};
+use nalgebra::DMatrix;
+use skillspring_proto::{Demo, DemosFile, FrameMatrix, FrameOffset, FramesFile};
 
 use common::{ok, s, scratch, skill};
 
@@ -43,6 +44,8 @@ struct Outcome {
     q_relevance: Option<Vec<Vec<f64>>>,
     /// The model file as written.
     model: serde_json::Value,
+    /// The demonstrations trained on.
+    demos: DemosFile,
 }
 
 fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
@@ -118,6 +121,7 @@ fn learn_and_reproduce_with(
         activations: serde_json::from_value(written["activations"].clone()).unwrap(),
         q_relevance: serde_json::from_value(written["q_relevance"].clone()).unwrap(),
         model: read(&model),
+        demos: read(&demos),
     };
     let _ = std::fs::remove_dir_all(&dir);
 
@@ -161,11 +165,15 @@ fn clapping_follows_the_other_hand_and_ignores_the_box() {
 
 /// The box's lateral coordinate (y: the robot's left) in the torso frame at every step.
 fn box_lateral(situation: &DemosFile) -> Vec<f64> {
-    let frames = &situation.demos[0].frames;
+    lateral_of(&situation.demos[0])
+}
+
+fn lateral_of(demo: &Demo) -> Vec<f64> {
+    let frames = &demo.frames;
     let (FrameOffset::Moving(box_b), FrameMatrix::Moving(torso_a), FrameOffset::Moving(torso_b)) =
         (&frames[BOX].b, &frames[TORSO].a, &frames[TORSO].b)
     else {
-        panic!("the tracking situation's box and torso move");
+        panic!("the tracking demo's box and torso move");
     };
     (0..box_b.len())
         .map(|n| {
@@ -174,6 +182,65 @@ fn box_lateral(situation: &DemosFile) -> Vec<f64> {
                 .sum()
         })
         .collect()
+}
+
+/// In the demos, over the samples whose box lateral offset passes `keep`: per frame, how
+/// tightly the attractor (eq. 1: x + (kv dx + ddx) / kp) is held in that frame's coordinates
+/// given the input, as the relevance judges it: the spread `|C|^(1/6)` (m) of what a linear
+/// regression on the input leaves, and the shares `|C_j|^-1 / sum_k |C_k|^-1`.
+fn attractor_given_input(
+    demos: &DemosFile,
+    kp: f64,
+    kv: f64,
+    keep: impl Fn(f64) -> bool,
+) -> ([f64; 3], Vec<f64>) {
+    let (mut local, mut inputs): ([Vec<[f64; 3]>; 3], Vec<Vec<f64>>) = Default::default();
+    for demo in &demos.demos {
+        let (dx, ddx, u) = (
+            demo.dx.as_ref().unwrap(),
+            demo.ddx.as_ref().unwrap(),
+            demo.input.as_ref().unwrap(),
+        );
+        for (n, lateral) in lateral_of(demo).into_iter().enumerate() {
+            if !keep(lateral) {
+                continue;
+            }
+            let y: Vec<f64> = (0..3)
+                .map(|d| demo.x[n][d] + (kv * dx[n][d] + ddx[n][d]) / kp)
+                .collect();
+            for (j, frame) in demo.frames.iter().enumerate() {
+                let (FrameMatrix::Moving(a), FrameOffset::Moving(b)) = (&frame.a, &frame.b) else {
+                    panic!("the tracking demo's frames move");
+                };
+                local[j].push(std::array::from_fn(|c| {
+                    (0..3).map(|r| a[n][r][c] * (y[r] - b[n][r])).sum()
+                }));
+            }
+            inputs.push(u[n].clone());
+        }
+    }
+    let m = inputs.len();
+    let regressors = DMatrix::from_fn(m, 1 + inputs[0].len(), |r, c| {
+        if c == 0 {
+            1.0
+        } else {
+            inputs[r][c - 1]
+        }
+    });
+    let spread = |points: &[[f64; 3]]| {
+        let p = DMatrix::from_fn(m, 3, |r, c| points[r][c]);
+        let fit = (regressors.transpose() * &regressors)
+            .try_inverse()
+            .unwrap()
+            * regressors.transpose()
+            * &p;
+        let rest = &p - &regressors * fit;
+        let c = rest.transpose() * &rest / (m - 1) as f64;
+        c.determinant().powf(1.0 / 6.0)
+    };
+    let spreads: [f64; 3] = std::array::from_fn(|j| spread(&local[j]));
+    let log_dets: Vec<f64> = spreads.iter().map(|s| 6.0 * s.ln()).collect();
+    (spreads, shares(&log_dets))
 }
 
 /// The most relevant frame at every step of `steps`, counted per frame, and the smallest margin
@@ -246,17 +313,6 @@ fn tracking_switches_hands_with_the_side_of_the_box() {
     }
 }
 
-/// The log-determinant of the block `out` (rows and columns) of `sigma` conditioned on its
-/// first `u` coordinates (the input): `S_oo - S_ou S_uu^-1 S_uo`.
-fn conditional_log_det(sigma: &[Vec<f64>], u: usize, out: usize) -> f64 {
-    let m = DMatrix::from_fn(sigma.len(), sigma.len(), |r, c| sigma[r][c]);
-    let s_uu = m.view((0, 0), (u, u)).into_owned();
-    let s_ou = m.view((out, 0), (3, u)).into_owned();
-    let s_oo = m.view((out, out), (3, 3)).into_owned();
-    let c = s_oo - &s_ou * s_uu.try_inverse().unwrap() * s_ou.transpose();
-    Matrix3::from_iterator(c.iter().copied()).determinant().ln()
-}
-
 /// Relevances `|C_j^-1| / sum_k |C_k^-1|` from the frames' `log |C_j|`.
 fn shares(log_dets: &[f64]) -> Vec<f64> {
     let least = log_dets.iter().copied().fold(f64::INFINITY, f64::min);
@@ -266,19 +322,21 @@ fn shares(log_dets: &[f64]) -> Vec<f64> {
 }
 
 #[test]
-fn tracking_with_orientation_in_the_centre_the_torso_shares_the_position_and_the_box_leads_the_orientation(
+fn tracking_with_orientation_in_the_centre_the_papers_pattern_is_in_the_data_where_both_hands_point_but_the_centre_component_spans_the_switches(
 ) {
     // The paper (Fig. 5): with the box in the centre the box and the other-hand frames are
     // equally relevant for both hands (above 0.3 each), both forearms pointing at the box. The
-    // position's relevance (item 8) is of the position given the input, the box position: in
-    // the centre component the pointing hand's position, given where the box is, is as tight in
-    // the torso frame (which barely moves) as in the box frame, so the torso keeps its share and
-    // the paper's pattern cannot appear there. The orientation's relevance (`q_relevance`)
-    // tells the frames apart: the box frame leads, the torso has next to none. Measured
-    // (box/torso/other_hand, mean over the centre): relevance 0.33/0.44/0.23 (right arm) and
-    // 0.43/0.52/0.05 (left); orientation's 0.62/0.03/0.36 (the paper's pattern, in the
-    // orientation) and 0.88/0.05/0.07 (the left arm's other hand, the right one, is loose there:
-    // log|C| -16.7 given the input, the box -18.9).
+    // relevance (item 8) is of the attractor given the input, the box position. The demos
+    // hold that pattern where both hands point (|lateral| < 0.1): given the input, the
+    // attractor is as tight in the other hand's frame as in the box's, the torso's looser
+    // (measured spreads 14.5 / 16.8 / 14.9 mm, shares 0.44 / 0.18 / 0.38 for the right arm,
+    // 0.41 / 0.11 / 0.48 for the left). With the paper's K = 3, though, the centre component
+    // also spans the switches, where the other hand goes between rest and pointing (its input
+    // reaches |y| ~ 0.2, 2 sigma); over that span (|lateral| < 0.2) the other hand's frame is
+    // loose (71-77 mm, share 0.02) and box and torso share (0.48 / 0.51 right, 0.34 / 0.64
+    // left), which is what the model's relevance shows in the centre: measured 0.33 / 0.44 /
+    // 0.23 (right) and 0.43 / 0.52 / 0.05 (left). So the pattern cannot appear with K = 3. The orientation's relevance (`q_relevance`) tells the torso
+    // apart: measured 0.62 / 0.03 / 0.35 (right, the paper's pattern) and 0.88 / 0.05 / 0.07.
     for arm in ["right", "left"] {
         let o = learn_and_reproduce_with(
             "track",
@@ -301,8 +359,7 @@ fn tracking_with_orientation_in_the_centre_the_torso_shares_the_position_and_the
             .as_ref()
             .expect("a reproduction with orientation");
         let orientation: Vec<f64> = (0..3).map(|j| mean(q_relevance, j)).collect();
-        // The centre component (the most active there) and its frames' log-determinants given
-        // the input: sigma is K x P x W x W over [input (U); position (3); orientation (3)].
+        // The centre component (the most active there) and how far its input reaches.
         let k = o.activations[0].len();
         let active: Vec<f64> = (0..k).map(|i| mean(&o.activations, i)).collect();
         let c = (0..k)
@@ -310,49 +367,50 @@ fn tracking_with_orientation_in_the_centre_the_torso_shares_the_position_and_the
             .unwrap();
         let sigma: Vec<Vec<Vec<Vec<f64>>>> =
             serde_json::from_value(o.model["sigma"].clone()).unwrap();
-        let u = o.model["input"]["dim"].as_u64().unwrap() as usize;
-        assert_eq!(sigma[c][0].len(), u + 6, "the orientation block");
-        let log_det = |out: usize| -> Vec<f64> {
-            (0..3)
-                .map(|j| conditional_log_det(&sigma[c][j], u, out))
-                .collect()
-        };
-        let (pos, ori) = (log_det(u), log_det(u + 3));
-        let f = |v: &[f64], p: usize| {
+        let mu: Vec<Vec<Vec<f64>>> = serde_json::from_value(o.model["mu"].clone()).unwrap();
+        let reach = 2.0 * sigma[c][BOX][1][1].sqrt();
+        let (kp, kv) = (
+            o.model["kp"].as_f64().unwrap(),
+            o.model["kv"].as_f64().unwrap(),
+        );
+        let (both, both_shares) = attractor_given_input(&o.demos, kp, kv, |y| y.abs() < 0.1);
+        let (span, span_shares) = attractor_given_input(&o.demos, kp, kv, |y| y.abs() < 0.2);
+        let f = |v: &[f64], scale: f64, p: usize| {
             v.iter()
-                .map(|x| format!("{x:.p$}"))
+                .map(|x| format!("{:.p$}", x * scale))
                 .collect::<Vec<_>>()
                 .join("/")
         };
-        let pattern = |r: &[f64]| {
-            if r[BOX] > 0.3 && r[OTHER_HAND] > 0.3 {
-                "seen"
-            } else {
-                "not seen"
-            }
-        };
         println!(
-            "track with orientation, {arm} arm, box in the centre ({} steps), box/torso/other_hand: relevance {} (the paper's pattern {}), orientation's relevance {} ({}); centre component {c} (mean activation {:.3}): log|C_j| given the input, position {} (shares {}), orientation {} (shares {})",
+            "track with orientation, {arm} arm, box in the centre ({} steps), box/torso/other_hand: relevance {}, orientation's {}; in the demos, the attractor given the input where both hands point (|lateral| < 0.1): spreads {} mm, shares {}; over the switches too (< 0.2): {} mm, shares {}; the centre component {c} (mean activation {:.3}) reaches y {:.2} +- {reach:.2}",
             centre.len(),
-            f(&position, 3),
-            pattern(&position),
-            f(&orientation, 3),
-            pattern(&orientation),
+            f(&position, 1.0, 3),
+            f(&orientation, 1.0, 3),
+            f(&both, 1e3, 1),
+            f(&both_shares, 1.0, 2),
+            f(&span, 1e3, 1),
+            f(&span_shares, 1.0, 2),
             active[c],
-            f(&pos, 2),
-            f(&shares(&pos), 3),
-            f(&ori, 2),
-            f(&shares(&ori), 3)
+            mu[c][BOX][1],
         );
-        // What holds: no frame owns the position in the centre, the torso's within a nat of the
-        // box's there; the orientation's relevance goes to the box frame, not the torso.
+        // The paper's pattern is in the data where both hands point...
+        assert!(
+            both_shares[BOX] > 0.3
+                && both_shares[OTHER_HAND] > 0.3
+                && both_shares[TORSO] < both_shares[BOX].min(both_shares[OTHER_HAND]),
+            "{arm}: shares where both point {both_shares:?}"
+        );
+        // ...but the centre component reaches into the switches, where the other hand is loose.
+        assert!(reach > 0.15, "{arm}: the centre component reaches {reach}");
+        assert!(
+            span_shares[OTHER_HAND] < 0.15,
+            "{arm}: shares with the switches {span_shares:?}"
+        );
+        // The model's: no frame owns the position in the centre; the orientation's relevance
+        // goes to the box frame, not the torso.
         assert!(
             position.iter().all(|&r| r < 0.7) && position[BOX] > 0.2,
             "{arm}: position relevance {position:?}"
-        );
-        assert!(
-            (pos[TORSO] - pos[BOX]).abs() < 1.0,
-            "{arm}: position log-dets {pos:?}"
         );
         assert!(
             orientation[BOX] > 0.4 && orientation[TORSO] < 0.1,
