@@ -28,10 +28,6 @@ pub enum TrainError {
     /// The gains of variable stiffness could not be computed from a model (a degenerate one).
     #[error("variable stiffness: {0}")]
     Stiffness(#[from] ReproducerError),
-    #[error(
-        "variable stiffness is not available for skills with orientation yet; train without it"
-    )]
-    OrientationStiffness,
 }
 
 /// Bytes one training takes besides the demos: the data projected into every frame (eq. 4),
@@ -69,9 +65,6 @@ pub fn prepare(file: &DemosFile, settings: &TrainingSettings) -> Result<Prepared
     let demos = check_demos_smoothed(file, settings.input(), settings.smooth())?;
     let data = demos.training_data(&preparation(&settings))?;
     let q = demos.local_orientations();
-    if q.is_some() && settings.variable_stiffness().is_some() {
-        return Err(TrainError::OrientationStiffness);
-    }
     Ok(Prepared {
         demos,
         data,
@@ -116,29 +109,29 @@ pub fn fit_prepared(
         min_iter: s.min_iter(),
         max_iter: s.max_iter(),
     };
-    if let Some(q) = &prepared.q {
-        let data = OrientedData {
-            data: &prepared.data,
-            q,
-        };
-        let (k, reg, seed) = (s.components(), s.init_reg(), s.seed());
-        let init = orientation::init(&data, s.init(), k, quat::IDENTITY, reg, seed)?;
-        return Ok(orientation::fit(
-            &data,
-            init,
-            &params,
-            &Recipe::DEFAULT,
-            progress,
-        )?);
-    }
-    let init = init(
-        &prepared.data,
-        s.init(),
-        s.components(),
-        s.init_reg(),
-        s.seed(),
-    )?;
-    let mut fitted = fit(&prepared.data, init, &params, &mut progress)?;
+    // With orientation EM fits the position and the orientation together; only the position's
+    // attractor depends on the gains, which come from the position's marginal.
+    let mut fit_data = |data: &TrainingData, init: TpGmm| -> Result<EmFit, TrainError> {
+        Ok(match &prepared.q {
+            Some(q) => {
+                let data = OrientedData { data, q };
+                orientation::fit(&data, init, &params, &Recipe::DEFAULT, &mut progress)?
+            }
+            None => fit(data, init, &params, &mut progress)?,
+        })
+    };
+    let (k, reg, seed) = (s.components(), s.init_reg(), s.seed());
+    let init = match &prepared.q {
+        Some(q) => {
+            let data = OrientedData {
+                data: &prepared.data,
+                q,
+            };
+            orientation::init(&data, s.init(), k, quat::IDENTITY, reg, seed)?
+        }
+        None => init(&prepared.data, s.init(), k, reg, seed)?,
+    };
+    let mut fitted = fit_data(&prepared.data, init)?;
     let Some(range) = s.variable_stiffness() else {
         return Ok(fitted);
     };
@@ -148,11 +141,12 @@ pub fn fit_prepared(
     };
     let prep = preparation(s);
     for _ in 0..STIFFNESS_REFITS {
-        let gains = demo_gains(&fitted.gmm, &prepared.demos, &prep, stiffness)?;
+        let position = fitted.gmm.euclidean();
+        let gains = demo_gains(&position, &prepared.demos, &prep, stiffness)?;
         let data = prepared
             .demos
             .training_data_for_gains(&prep, Some(&gains))?;
-        fitted = fit(&data, fitted.gmm, &params, &mut progress)?;
+        fitted = fit_data(&data, fitted.gmm)?;
     }
     Ok(fitted)
 }

@@ -433,3 +433,74 @@ fn rotational_stiffness_follows_the_orientations_precision() {
     let stiffest = figures.iter().max_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
     assert_eq!(surest, stiffest, "{figures:?}");
 }
+
+/// Variable stiffness (docs/method.md, item 7) trains with orientation too: the refits solve the
+/// position's attractor for the gains of the position's marginal, and EM refits position and
+/// orientation together. Reproduced with those gains in each demo's own situation, the skill
+/// follows the demo more closely than the model trained for constant gains does with them, and
+/// still ends within 3° of the demo's last orientation.
+#[test]
+fn variable_stiffness_trains_with_orientation_and_follows_the_demos() {
+    use skillspring_model::stiffness::Stiffness;
+    use skillspring_proto::KpRange;
+    let (kp_min, kp_max) = (50.0, 200.0);
+    let variable = TrainingSettings {
+        variable_stiffness: Some(KpRange { kp_min, kp_max }),
+        ..settings(0.0)
+    };
+    let file = demos(0.0, false);
+    let models = [
+        (
+            "variable",
+            train(&file, &variable, |_| ControlFlow::Continue(())).unwrap(),
+        ),
+        ("constant", trained(0.0, false)),
+    ];
+    // The demos' own situations, drawn as `demos` draws them.
+    let mut rng = Rng::seed(7);
+    let mut worst = [0.0f64; 2];
+    for case in 0..4 {
+        let start = Pose::random(&mut rng, 0.8, [0.0, 0.0, 0.0]);
+        let goal = Pose::random(&mut rng, 1.2, [0.4, 0.2, 0.1]);
+        let shown = demo(&mut rng, &start, &goal, 0.0, false);
+        assert_eq!(shown.x, file.demos[case].x, "the same draws as the file's");
+        let q = shown.q.as_ref().unwrap();
+        for (m, (name, model)) in models.iter().enumerate() {
+            let situation = Situation::fixed([start.frame(), goal.frame()]);
+            let settings = ReproduceSettings {
+                steps: shown.x.len(),
+                q0: Some(q_of(&q[0])),
+                stiffness: Stiffness::Variable { kp_min, kp_max },
+                ..ReproduceSettings::for_model(model)
+            };
+            let r = reproduce(model, &situation, &shown.x[0], &settings).unwrap();
+            let apart = (0..shown.x.len())
+                .map(|n| {
+                    (0..3)
+                        .map(|k| (r.x[n][k] - shown.x[n][k]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .fold(0.0, f64::max);
+            let turned = angle(
+                q_of(r.q.as_ref().unwrap().last().unwrap()),
+                q_of(q.last().unwrap()),
+            );
+            println!(
+                "demo {case}, trained for {name} gains, reproduced with variable ones: at most {:.1} mm from the demo, ending {:.2}° from its orientation",
+                apart * 1e3,
+                turned.to_degrees()
+            );
+            assert!(
+                turned < 3f64.to_radians(),
+                "{name}, demo {case}: {}°",
+                turned.to_degrees()
+            );
+            worst[m] = worst[m].max(apart);
+        }
+    }
+    assert!(
+        worst[0] < worst[1],
+        "largest distances (variable, constant): {worst:?}"
+    );
+}
