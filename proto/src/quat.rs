@@ -37,6 +37,28 @@ pub fn unit_quaternion(q: [f64; 4]) -> Result<[f64; 4], String> {
     })
 }
 
+/// Why a start orientation a user gives is refused; the message follows the field's name
+/// (`--q0 has 3 numbers: ...`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GivenQuaternionError {
+    #[error("has {0} numbers: a quaternion is x,y,z,w")]
+    Length(usize),
+    #[error("{q:?} has norm {norm:.4}: not a unit quaternion within {} %", QUATERNION_TOLERANCE * 100.0)]
+    NotUnit { q: [f64; 4], norm: f64 },
+}
+
+/// A quaternion a user gives (`skill reproduce --q0`, a reproduce request's `q0`), as given:
+/// four numbers within [`QUATERNION_TOLERANCE`] of unit norm. Unlike [`normalised`] the zero
+/// quaternion is refused: from a user it is a mistake, not "not filled in".
+pub fn given_quaternion(q: &[f64]) -> Result<[f64; 4], GivenQuaternionError> {
+    let q = <[f64; 4]>::try_from(q).map_err(|_| GivenQuaternionError::Length(q.len()))?;
+    let norm = quaternion_norm(q);
+    if !(norm.is_finite() && (norm - 1.0).abs() <= QUATERNION_TOLERANCE) {
+        return Err(GivenQuaternionError::NotUnit { q, norm });
+    }
+    Ok(q)
+}
+
 /// The rotation matrix (row-major) of a unit quaternion `[x, y, z, w]`.
 pub fn rotation_matrix(q: [f64; 4]) -> [f64; 9] {
     let [x, y, z, w] = q;
