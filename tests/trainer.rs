@@ -897,6 +897,7 @@ async fn reproduce_query_equals_skill_reproduce() {
         samples: 2,
         seed: 5,
         noise_correlation: Some(0.2),
+        q0: vec![],
     };
     let plan: Reproduction = ask(&session, &keys().reproduce("reach"), "", Some(&request), T)
         .await

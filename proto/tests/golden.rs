@@ -292,6 +292,7 @@ fn every_message_matches_its_golden_bytes() {
             samples: 1,
             seed: 3,
             noise_correlation: Some(0.25),
+            q0: vec![0.0, 0.0, 0.6, 0.8],
         },
     );
     check("Reproduction", &reproduction());
@@ -337,6 +338,7 @@ fn reproduction() -> Reproduction {
         ],
         q: vec![0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.28, 0.96],
         omega: vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.5],
+        q_relevance: vec![0.5, 0.5, 0.875, 0.125],
     }
 }
 
@@ -593,13 +595,15 @@ fn the_orientation_survives_the_flat_forms_and_misfits_are_refused() {
     assert_eq!(file.q_cov.as_ref().map(|c| c[0][2][2]), Some(0.125));
     assert_eq!(file.omega.as_ref().map(|w| w[1][2]), Some(0.5));
     assert_eq!(file.q_attractor.as_ref().map(|q| q[1][3]), Some(0.8));
-    for field in ["q_attractor", "q_cov", "q", "omega"] {
+    assert_eq!(file.q_relevance.as_ref().map(|r| r[1][0]), Some(0.875));
+    for field in ["q_attractor", "q_cov", "q", "omega", "q_relevance"] {
         let mut bad = r.clone();
         match field {
             "q_attractor" => bad.q_attractor.pop(),
             "q_cov" => bad.q_cov.pop(),
             "q" => bad.q.pop(),
-            _ => bad.omega.pop(),
+            "omega" => bad.omega.pop(),
+            _ => bad.q_relevance.pop(),
         };
         let e = bad.to_repro_file().unwrap_err().to_string();
         assert!(e.starts_with(&format!("{field} has")), "{field}: {e}");
@@ -615,10 +619,12 @@ fn the_orientation_survives_the_flat_forms_and_misfits_are_refused() {
         q_cov: None,
         q: None,
         omega: None,
+        q_relevance: None,
         ..file
     };
     let flat = Reproduction::from_repro_file("reach", 2, &none, &axes).unwrap();
     assert!(flat.q.is_empty() && flat.q_cov.is_empty() && flat.omega.is_empty());
+    assert!(flat.q_relevance.is_empty());
     assert_eq!(flat.to_repro_file().unwrap(), none);
 }
 

@@ -1,27 +1,14 @@
 //! Wire messages, or parts of them, that several tests build alike: reproduce requests and
 //! their frames.
 
-use skillspring_proto::wire::{CovarianceKind, ReproduceRequest, StiffnessKind, WireFrame};
+use skillspring_proto::wire::{ReproduceRequest, WireFrame};
 
 /// A plan of the latest model in `frames` from `x0`, for `steps` steps (`None`: the default),
-/// with `skill reproduce`'s defaults otherwise: the time as the input, constant stiffness,
-/// the moment-matched covariance, no stochastic samples.
+/// with `skill reproduce`'s defaults otherwise ([`ReproduceRequest::new`]).
 pub fn plan_request(frames: Vec<WireFrame>, x0: Vec<f64>, steps: Option<u64>) -> ReproduceRequest {
     ReproduceRequest {
-        version: 0,
-        frames,
-        input_dim: 0,
-        input: vec![],
-        x0,
-        dt: None,
         steps,
-        stiffness: StiffnessKind::Constant,
-        kp_min: None,
-        kp_max: None,
-        covariance: CovarianceKind::MomentMatched,
-        samples: 0,
-        seed: 0,
-        noise_correlation: None,
+        ..ReproduceRequest::new(frames, x0)
     }
 }
 

@@ -97,7 +97,7 @@ class _WireSizes:
     """The sizes that travel beside a message's flat arrays (WIRE.md), and the arrays shaped by
     them. The sizes come from the network: each length is checked against their product, in
     Python ints (no overflow), before numpy sees the shape, and a mismatch is a ProtocolError
-    naming the message and the field, e.g. ``malformed skillspring/Reproduction/3 payload: x
+    naming the message and the field, e.g. ``malformed skillspring/Reproduction/4 payload: x
     has 5 numbers but steps * dim = 6``."""
 
     def __init__(self, schema: str, sizes: dict, prefix: str = ""):
@@ -525,8 +525,9 @@ class Model:
         )  # fmt: skip
 
 
-# A reproduction's orientation fields (docs/formats.md), absent without orientation.
-_ORIENTATION = ("q_attractor", "q_cov", "q", "omega")
+# A reproduction's orientation fields (docs/formats.md), absent without orientation, and their
+# shapes after N (the wire's sizes).
+_ORIENTATION = {"q_attractor": ("4",), "q_cov": ("3", "3"), "q": ("4",), "omega": ("3",), "q_relevance": ("frames",)}
 
 
 @dataclasses.dataclass
@@ -540,7 +541,8 @@ class Reproduction:
     frame of the first step, ``world_mu`` (K, V) and ``world_sigma`` (K, V, V), input first
     (from the trainer; None when read from a file). With orientation (else None): the GMR
     orientation ``q_attractor`` (N, 4, ``x, y, z, w``), its covariance ``q_cov`` (N, 3, 3) in
-    the tangent space at it, the integrated ``q`` (N, 4) and ``omega`` (N, 3, world frame)."""
+    the tangent space at it, the integrated ``q`` (N, 4) and ``omega`` (N, 3, world frame), and
+    the frames' relevance for the orientation ``q_relevance`` (N, P, summing to 1 over them)."""
 
     # WireReproduction's fields in its order but the sizes N, D, U, P, K and S (the arrays'
     # shapes carry them); the stiffness mode as a word, no stiffness when constant.
@@ -553,7 +555,7 @@ class Reproduction:
     }  # fmt: skip
     world_mu = None
     world_sigma = None
-    q_attractor = q_cov = q = omega = None
+    q_attractor = q_cov = q = omega = q_relevance = None
 
     def far_start_warning(self, x0) -> str | None:
         """A warning when the plan's first attractor is further from ``x0`` than
@@ -603,10 +605,7 @@ class Reproduction:
             "world_mu": sizes.shape("world_mu", r.world_mu, "components", v),
             "world_sigma": sizes.shape("world_sigma", r.world_sigma, "components", v, v),
             # The orientation's, each absent (empty) without one.
-            "q_attractor": sizes.optional("q_attractor", r.q_attractor, "steps", "4"),
-            "q_cov": sizes.optional("q_cov", r.q_cov, "steps", "3", "3"),
-            "q": sizes.optional("q", r.q, "steps", "4"),
-            "omega": sizes.optional("omega", r.omega, "steps", "3"),
+            **{name: sizes.optional(name, getattr(r, name), "steps", *shape) for name, shape in _ORIENTATION.items()},
         }  # fmt: skip
         return cls(skill=r.skill, model_version=r.model_version,
                    stiffness_mode="variable" if variable else "constant", **shaped)  # fmt: skip

@@ -416,9 +416,12 @@ class LoopStats(Message):
     effector: int
 
 
-@_message("skillspring/ReproduceRequest/1")
+@_message("skillspring/ReproduceRequest/2")
 @dataclasses.dataclass
 class ReproduceRequest(Message):
+    """A plan asked of the trainer (WIRE.md); version 2 added ``q0`` (4, ``x, y, z, w``: the
+    hand's start orientation for a skill with orientation; empty for the identity)."""
+
     version: int
     frames: list[WireFrame]
     input_dim: int
@@ -433,14 +436,15 @@ class ReproduceRequest(Message):
     samples: int
     seed: int
     noise_correlation: float | None
+    q0: np.ndarray = _none()
 
 
-@_message("skillspring/Reproduction/3")
+@_message("skillspring/Reproduction/4")
 @dataclasses.dataclass
 class WireReproduction(Message):
     """A reproduce reply, flat (WIRE.md); version 2 added ``relevance_axes`` (N*P*D), version 3
     the orientation: ``q_attractor`` (N*4), ``q_cov`` (N*3*3), ``q`` (N*4), ``omega`` (N*3),
-    each empty without."""
+    version 4 its relevance ``q_relevance`` (N*P), each empty without."""
 
     skill: str
     model_version: int
@@ -470,6 +474,7 @@ class WireReproduction(Message):
     q_cov: np.ndarray = _none()
     q: np.ndarray = _none()
     omega: np.ndarray = _none()
+    q_relevance: np.ndarray = _none()
 
 
 #: Every message with a schema, by the name of its golden file.

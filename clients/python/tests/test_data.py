@@ -172,7 +172,7 @@ def empty_reproduction(**sizes) -> W.WireReproduction:
     """The golden reproduction with no steps and no samples: every per-step array empty."""
     r = golden("Reproduction")
     per_step = ["t", "input", "attractor", "attractor_cov", "x", "dx", "ddx", "relevance", "relevance_axes", "activations",
-                "q_attractor", "q_cov", "q", "omega"]  # fmt: skip
+                "q_attractor", "q_cov", "q", "omega", "q_relevance"]  # fmt: skip
     for name in per_step + ["sample_attractor", "sample_x"]:
         setattr(r, name, np.zeros(0))
     for name, value in {"steps": 0, "sample_count": 0, **sizes}.items():
@@ -189,7 +189,7 @@ def test_empty_arrays_take_their_shape_but_not_a_shape_numpy_cannot_make():
     with pytest.raises(ProtocolError) as e:
         Reproduction.from_wire(huge)
     assert str(e.value) == (
-        "malformed skillspring/Reproduction/3 payload: attractor: steps * dim = 0 * 1099511627776 "
+        "malformed skillspring/Reproduction/4 payload: attractor: steps * dim = 0 * 1099511627776 "
         "is too large a shape, even for no numbers"
     )
 

@@ -81,7 +81,7 @@ def test_a_model_keeps_mu_q_and_its_wider_sigma_through_its_file(tmp_path):
     assert Model.load(tmp_path / "plain.model.json").mu_q is None
 
 
-ORIENTATION = ("q_attractor", "q_cov", "q", "omega")
+ORIENTATION = ("q_attractor", "q_cov", "q", "omega", "q_relevance")
 
 
 def test_a_reproduction_keeps_its_orientation_through_npz_and_json(tmp_path):

@@ -95,7 +95,7 @@ EXPECTED = {
         ],
         input_dim=0, input=a(), x0=a(0.5, -0.5), dt=None, steps=2,
         stiffness=W.StiffnessKind.VARIABLE, kp_min=50.0, kp_max=None,
-        covariance=W.CovarianceKind.PAPER, samples=1, seed=3, noise_correlation=0.25,
+        covariance=W.CovarianceKind.PAPER, samples=1, seed=3, noise_correlation=0.25, q0=a(0, 0, 0.6, 0.8),
     ),  # fmt: skip
     "Reproduction": W.WireReproduction(
         skill="reach", model_version=2, steps=2, dim=1, input_dim=1, frames=2, components=1,
@@ -106,7 +106,7 @@ EXPECTED = {
         sample_x=a(0.0, 0.25), world_mu=a(0.5, 1.0), world_sigma=a(1.0, 0.5, 0.5, 2.0),
         q_attractor=a(0, 0, 0, 1, 0, 0, 0.6, 0.8),
         q_cov=a(0.5, 0, 0, 0, 0.25, 0, 0, 0, 0.125, 0.25, 0, 0, 0, 0.25, 0, 0, 0, 0.25),
-        q=a(0, 0, 0, 1, 0, 0, 0.28, 0.96), omega=a(0, 0, 0, 0, 0, 0.5),
+        q=a(0, 0, 0, 1, 0, 0, 0.28, 0.96), omega=a(0, 0, 0, 0, 0, 0.5), q_relevance=a(0.5, 0.5, 0.875, 0.125),
     ),  # fmt: skip
     "ErrorReply": W.ErrorReply(W.ErrorCode.TOO_LARGE, "demo of 104857600 bytes exceeds the limit"),
 }
@@ -178,20 +178,24 @@ def test_a_wrong_schema_truncation_or_trailing_bytes_are_refused():
 def test_the_versions_before_relevance_axes_the_arm_and_orientation_are_refused():
     # Reproduction/2 and ReproducerTelemetry/3 added relevance_axes, ReproducerTelemetry/4 the
     # skill and effector; DemoUpload/3, ModelMessage/4, Reproduction/3 and ReproducerTelemetry/5
-    # the orientation: a sender of an old layout is refused by its schema, not misread.
+    # the orientation, Reproduction/4 its relevance and ReproduceRequest/2 the start q0: a sender
+    # of an old layout is refused by its schema, not misread.
     olds = (("Reproduction", "Reproduction/1"), ("ReproducerTelemetry", "ReproducerTelemetry/2"),
             ("ReproducerTelemetry", "ReproducerTelemetry/3"), ("LoopStats", "LoopStats/1"),
             ("DemoUpload", "DemoUpload/2"), ("ModelMessage", "ModelMessage/3"),
-            ("Reproduction", "Reproduction/2"), ("ReproducerTelemetry", "ReproducerTelemetry/4"))  # fmt: skip
+            ("Reproduction", "Reproduction/2"), ("ReproducerTelemetry", "ReproducerTelemetry/4"),
+            ("Reproduction", "Reproduction/3"), ("ReproduceRequest", "ReproduceRequest/1"))  # fmt: skip
     for name, old in olds:
         cls = wire.MESSAGES[name]
         with pytest.raises(ProtocolError, match=f"expected a {cls.SCHEMA} payload"):
             wire.decode(cls, f"application/octet-stream;skillspring/{old}", bytes(golden(name)))
-    assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA, W.DemoUpload.SCHEMA, W.ModelMessage.SCHEMA) == (
-        "skillspring/Reproduction/3",
+    assert (W.WireReproduction.SCHEMA, W.ReproducerTelemetry.SCHEMA, W.DemoUpload.SCHEMA, W.ModelMessage.SCHEMA,
+            W.ReproduceRequest.SCHEMA) == (
+        "skillspring/Reproduction/4",
         "skillspring/ReproducerTelemetry/5",
         "skillspring/DemoUpload/3",
         "skillspring/ModelMessage/4",
+        "skillspring/ReproduceRequest/2",
     )
 
 

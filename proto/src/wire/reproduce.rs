@@ -49,9 +49,38 @@ pub struct ReproduceRequest {
     pub samples: u64,
     pub seed: u64,
     pub noise_correlation: Option<f64>,
+    /// The hand's start orientation at rest, `x, y, z, w` (4, a unit quaternion within 1 %),
+    /// for a model with orientation; empty for the identity.
+    pub q0: Vec<f64>,
 }
 impl Message for ReproduceRequest {
-    const SCHEMA: &'static str = "skillspring/ReproduceRequest/1";
+    /// Version 2: `q0`.
+    const SCHEMA: &'static str = "skillspring/ReproduceRequest/2";
+}
+
+impl ReproduceRequest {
+    /// A plan of the latest model in `frames` from `x0` with `skill reproduce`'s defaults: the
+    /// model's dt and steps, time as the input, constant stiffness, the moment-matched
+    /// covariance, no stochastic samples, the identity as the start orientation.
+    pub fn new(frames: Vec<WireFrame>, x0: Vec<f64>) -> Self {
+        ReproduceRequest {
+            version: 0,
+            frames,
+            input_dim: 0,
+            input: vec![],
+            x0,
+            dt: None,
+            steps: None,
+            stiffness: StiffnessKind::Constant,
+            kp_min: None,
+            kp_max: None,
+            covariance: CovarianceKind::MomentMatched,
+            samples: 0,
+            seed: 0,
+            noise_correlation: None,
+            q0: vec![],
+        }
+    }
 }
 
 /// The content of a reproduction file (`*.repro.json`), flat, with the model's components in
@@ -94,10 +123,13 @@ pub struct Reproduction {
     pub q_cov: Vec<f64>,
     pub q: Vec<f64>,
     pub omega: Vec<f64>,
+    /// With orientation N*P: each frame's relevance for the orientation, summing to 1 at every
+    /// step (docs/method.md, item 12); empty without.
+    pub q_relevance: Vec<f64>,
 }
 impl Message for Reproduction {
-    /// Version 2: `relevance_axes`; 3: `q_attractor`, `q_cov`, `q`, `omega`.
-    const SCHEMA: &'static str = "skillspring/Reproduction/3";
+    /// Version 2: `relevance_axes`; 3: `q_attractor`, `q_cov`, `q`, `omega`; 4: `q_relevance`.
+    const SCHEMA: &'static str = "skillspring/Reproduction/4";
 }
 
 impl Reproduction {
@@ -178,6 +210,7 @@ impl Reproduction {
             q_cov: optional_matrices("q_cov", &r.q_cov, n, 3)?,
             q: optional_rows("q", &r.q, n, 4)?,
             omega: optional_rows("omega", &r.omega, n, 3)?,
+            q_relevance: optional_rows("q_relevance", &r.q_relevance, n, p)?,
         })
     }
 
@@ -216,7 +249,7 @@ impl Reproduction {
             }
         };
         Ok(ReproFile {
-            q_relevance: None,
+            q_relevance: opt("q_relevance", &self.q_relevance, p)?,
             q_attractor: opt("q_attractor", &self.q_attractor, 4)?,
             q_cov: if self.q_cov.is_empty() {
                 None
