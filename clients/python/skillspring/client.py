@@ -469,6 +469,7 @@ class Client:
         samples: int = 0,
         seed: int = 0,
         noise_correlation: float | None = None,
+        q0=None,
         timeout: float | None = None,
     ) -> Reproduction:
         """Reproduces the skill in a situation, computed by the trainer as ``skill reproduce``
@@ -477,9 +478,13 @@ class Client:
         ``input`` task variables, (U,) held or (steps, U). ``steps``/``dt`` default to the
         model's. ``stiffness="variable"`` takes K^P from the attractor's variability in
         ``[kp_min, kp_max]`` (default kp/2, 2 kp); ``covariance="paper"`` uses sum h_i^2 S_i;
-        ``samples`` stochastic reproductions. Returns a :class:`Reproduction`, with the frames'
-        relevance per world axis in ``relevance_axes`` (N, P, D). A plan whose first attractor is
-        far from ``x0`` (:meth:`Reproduction.far_start_warning`) warns (``UserWarning``)."""
+        ``samples`` stochastic reproductions. ``q0`` (4,: ``x, y, z, w``, unit within 1 %) is the
+        hand's start orientation, at rest, for a skill with orientation (default the identity; the
+        trainer refuses a bad one, or one for a model without orientation, with BadRequest).
+        Returns a :class:`Reproduction`, with the frames' relevance per world axis in
+        ``relevance_axes`` (N, P, D), and with orientation ``q``, ``q_relevance`` and the rest.
+        A plan whose first attractor is far from ``x0`` (:meth:`Reproduction.far_start_warning`)
+        warns (``UserWarning``)."""
         x0 = _array("x0", x0, 1)
         model_d = None
         if isinstance(frames, Mapping):
@@ -510,6 +515,7 @@ class Client:
             covariance=_enum(wire.CovarianceKind, "moment_matched" if covariance == "moment" else covariance, "covariance"),
             samples=int(samples), seed=int(seed),
             noise_correlation=None if noise_correlation is None else float(noise_correlation),
+            q0=np.zeros(0) if q0 is None else _array("q0", q0, 1),
         )  # fmt: skip
         if request.samples < 0 or request.seed < 0 or (request.steps is not None and request.steps < 1):
             raise InvalidInput("samples and seed must be >= 0, steps >= 1")

@@ -13,7 +13,7 @@ use crate::testing::{planar_demo, temp_dir};
 /// timing asserted: the write it races stays held until the test releases it).
 const BOUND: Duration = Duration::from_secs(10);
 
-fn context(store: Store) -> Arc<Context> {
+pub(super) fn context(store: Store) -> Arc<Context> {
     let store = Arc::new(SharedStore::new(store));
     let (tx, _rx) = tokio::sync::mpsc::unbounded_channel();
     let limits = Limits::default();
@@ -38,7 +38,7 @@ fn upload(x0: f64, request_id: u64) -> DemoUpload {
     }
 }
 
-fn answer<M: Message>(reply: Reply) -> M {
+pub(super) fn answer<M: Message>(reply: Reply) -> M {
     match reply {
         Ok((bytes, enc)) => decode_payload(Some(&enc), Some(&bytes)).unwrap(),
         Err(e) => panic!("refused: {e:?}"),
