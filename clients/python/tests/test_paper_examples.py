@@ -62,15 +62,14 @@ def test_tracking_switches_hands_with_the_side_of_the_box(tmp_path):
         assert f["most_relevant"][frame] >= 0.9 * f["steps"], (arm, side, f)
 
 
-# The live bounds, with margins over what was measured on the 2-core VM (5 runs of clap, 5 of
-# track; the examples' docstrings give the same figures). Tracking, while the box is on a hand's
-# side: the hand is 20-24 mm (right) and 9.6-11 mm (left) from its plan (median), 65-69 mm from
-# where the demos point (the plan itself 48 and 55 mm); with the other hand's wrist unturned
-# (joint-sim without --wrist) it was 89 and 171 mm from its plan, 114 and 204 mm from the
-# target. The maxima (120-230 mm) are not bounded: live, each arm's other-hand frame is the
-# other live hand, up to 0.8 m from the recorded one the plans used. Clapping: 29-30 mm from the
-# plans (median); pushed 4 N for 1 s, the pushed hand moved 121-128 mm and the free one
-# 0.83-0.87 of that.
+# The live bounds, with margins over what was measured on the 2-core VM (5 runs of clap; track
+# from 5 demos, 2 runs each). Tracking, while the box is on a hand's side: the hand is 10.7 mm
+# (right) and 7.6 mm (left) from its plan (median, max 96 / 53), 34 mm from where the demos
+# point (the plan itself 29 and 25 mm); with one demo the plans missed the new situation's
+# box path (the hand resting half a metre from where it should have pointed: the input's
+# Gaussians were too narrow for it) and live they were 20-24 / 9.6-11 mm away. Clapping: 29-30
+# mm from the plans (median); pushed 4 N for 1 s, the pushed hand moved 121-128 mm and the free
+# one 0.83-0.87 of that.
 
 
 def test_tracking_live_each_hand_follows_its_plan_while_the_box_is_on_its_side(tmp_path):
@@ -86,24 +85,23 @@ def test_tracking_live_each_hand_follows_its_plan_while_the_box_is_on_its_side(t
         assert f["live_deg"]["median"] > 45, (arm, f)
 
 
-# Tracking with orientation (the issue's 15 deg), measured on the 2-core VM (3 runs): the left
-# hand's tool axis 8.7-9.0 deg from the box (median, p90 32), the right hand's 16.6-16.7 deg
-# (p90 29). The skill turns the wrists (no script): each follows its q̂ to 3.1-3.8 deg (median)
-# and the plan's axis to 1.8 deg, and from where the demos point the axis is 4.0-4.6 deg off the
-# box. The right hand misses 15 deg by its position: live it is 35 mm from its plan, which is
-# computed with the recorded left hand; planned offline with the live left hand as its
-# other-hand frame (and the fixed torso) the plan is 7.4 mm from the live right hand and
-# itself points 15.7 deg off. So the left hand is held to 15 deg and the right one, until the
-# coupling is better, to 20.
+# Tracking with orientation (the issue's 15 deg), measured on the 2-core VM (3 runs): the right
+# hand's tool axis 7.4 deg from the box (median, p90 13.5-13.8), the left hand's 4.5-4.8 (p90
+# 11). The skill turns the wrists (no script, up to 40-44 deg): each follows its q̂ to 2.3-2.7
+# deg (median) and the plan's axis to 1.3-1.4 deg; from where the demos point the axis is
+# 3.7-4.4 deg off the box, the plans themselves 5.6 and 4.3 deg; the hands 9.6-11.1 and 9.3-9.9
+# mm from their plans. With one demo instead of 5 the right hand pointed 16.5 deg off: its plan
+# missed the new box path (see above).
 def test_tracking_live_with_orientation_the_skill_turns_each_wrist_to_point_at_the_box(tmp_path):
     out = run("track", tmp_path, "--live", "--orientation", pictures=("track-live.png",))
-    bound = {"left": 15, "right": 20}
     for arm, f in figures(out, "track pointing").items():
         assert f["samples"] > 1000 and f["with_attractor"] == f["telemetry"] > 1000, (arm, f)
-        assert f["live_deg"]["median"] < bound[arm], (arm, f)
+        assert f["live_deg"]["median"] < 15, (arm, f)
         assert f["to_attractor_deg"]["median"] < 8 and f["to_plan_z_deg"]["median"] < 5, (arm, f)
         assert f["from_point_deg"]["median"] < 10 and f["plan_deg"]["median"] < 15, (arm, f)
         assert f["turned_deg"]["max"] > 30, (arm, f)
+    for arm, f in figures(out, "track live").items():
+        assert f["to_plan_mm"]["median"] < 40, (arm, f)
 
 
 def test_clapping_live_the_free_hand_follows_the_pushed_one(tmp_path):
@@ -133,10 +131,8 @@ def test_clapping_live_on_the_mujoco_arms_the_free_hand_follows_the_pushed_one(t
     assert 0.6 < f["ratio"] < 1.0, f
 
 
-# Measured on the MuJoCo arms: 32.6-34.6 mm (right) and 9.7-11.8 mm (left) from the plans,
-# 33.2 / 10.0 with a busy loop on the other core; joint-sim, with the arms' Cartesian limits,
-# 21 / 8.6. The bound is issue 24's. The joints never reach their stops (margins 0.13 / 0.38
-# rad), though the fast switches between the hands clamp thousands of periods.
+# Measured on the MuJoCo arms (5 demos): 9.4 mm (right) and 8.0 mm (left) from the plans;
+# joint-sim 10.7 / 7.6. The bound is issue 24's. The joints do not reach their stops.
 def test_tracking_live_on_the_mujoco_arms_each_hand_follows_its_plan_while_the_box_is_on_its_side(tmp_path):
     need_mujoco()
     out = run("track", tmp_path, "--live", "--robot", "mujoco", pictures=("track-live-mujoco.png",))
@@ -146,3 +142,20 @@ def test_tracking_live_on_the_mujoco_arms_each_hand_follows_its_plan_while_the_b
     assert joint["plant"] == "mujoco", joint
     for arm, a in joint["arms"].items():
         assert a["min_joint_limit_margin_rad"] > 0, (arm, a)
+
+
+# With orientation on the MuJoCo arms, measured (2 runs): the right hand's tool axis 9.0-9.5 deg
+# from the box (median; p90 19.8 and 39), the left's 4.9 (p90 9.2); each hand 2.9-3.7 deg from
+# its q̂, 16.9-18.5 (right) and 26.4-27.3 mm (left) from its plan. Turning the wrists takes the
+# arms into their joint limits (the right arm's smallest margin 0.0007 and -0.04 rad, the clamp
+# holding it there; 8 700-8 900 periods clamped by a joint's position), so the margin is
+# reported, not bounded.
+def test_tracking_live_with_orientation_on_the_mujoco_arms_the_skill_points_each_hand_at_the_box(tmp_path):
+    need_mujoco()
+    out = run("track", tmp_path, "--live", "--orientation", "--robot", "mujoco", pictures=("track-live-mujoco.png",))
+    for arm, f in figures(out, "track pointing").items():
+        assert f["samples"] > 1000 and f["with_attractor"] == f["telemetry"] > 1000, (arm, f)
+        assert f["live_deg"]["median"] < 15 and f["to_attractor_deg"]["median"] < 8, (arm, f)
+    for arm, f in figures(out, "track live").items():
+        assert f["to_plan_mm"]["median"] < 40, (arm, f)
+    assert figures(out, "track live joint side")["plant"] == "mujoco"

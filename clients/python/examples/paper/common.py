@@ -110,24 +110,8 @@ def spawn_trainer(bin_dir: Path, work: Path) -> ss.Services:
 def synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None = None,
           orientation: bool = False) -> ss.Demos:  # fmt: skip
     """`skill synth --task TASK --arm ARM` into ``out``, read back. With ``orientation`` the
-    hands' orientations ``q`` too, and the other-hand frame's A the other hand's q (its tool's
-    rotation, from the other arm's half of the same recording): what a robot measures of its
-    other wrist, and so what the live ``effector:N`` frame gives. `skill synth` gives the
-    rotation of a mocap marker on the hand, a fixed grip away from q, live a frame turned by
-    that grip (tracking: the hands 150 mm from their plans, pointing 46-81 deg off)."""
-    made = _synth(bin_dir, task, arm, seed, out, demos, orientation)
-    if not orientation:
-        return made
-    other = ARMS[1 - ARMS.index(arm)]
-    theirs = _synth(bin_dir, task, other, seed, out.with_name(f"{out.stem}.{other}.json"), demos, orientation)
-    hand = made.frame_names.index("other_hand")
-    for mine, their in zip(made.demos, theirs.demos):
-        mine.frames[hand].A = np.array([ss.rotation_from_quaternion(q) for q in their.q])
-    ss.save_demos(out, made)
-    return made
-
-
-def _synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int | None, orientation: bool) -> ss.Demos:
+    hands' orientations ``q`` too, and the other-hand frame turned with the other hand's q: what
+    a robot measures of its other wrist, and so what the live ``effector:N`` frame gives."""
     args = [str(bin_dir / "skill"), "synth", "--task", task, "--arm", arm, "--seed", str(seed), "-o", str(out)]
     if demos is not None:
         args += ["--demos", str(demos)]
@@ -139,27 +123,29 @@ def _synth(bin_dir: Path, task: str, arm: str, seed: int, out: Path, demos: int 
     return ss.load_demos(out)
 
 
-def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: int, **train) -> dict:
-    """Each arm: synth, add to the trainer's skill `paper-TASK-ARM` (with --connect, on top of
-    what it holds), train with K, plan in the new situation from that situation's first hand
-    position. Returns per arm the skill, its plan, the situation's demo and the frame names. With
-    ``args.orientation`` (a task's own flag) the demos carry the hands' orientations."""
+def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: int, demos: int | None = None,
+                   **train) -> dict:  # fmt: skip
+    """Each arm: synth (``demos`` demonstrations, default `skill synth`'s), add to the trainer's
+    skill `paper-TASK-ARM` (with --connect, on top of what it holds), train with K, plan in the
+    new situation from that situation's first hand position. Returns per arm the skill, its
+    plan, the situation's demo and the frame names. With ``args.orientation`` (a task's own
+    flag) the demos carry the hands' orientations."""
     out: dict = {}
     oriented = getattr(args, "orientation", False)
     for arm in ARMS:
         skill = f"paper-{task}-{arm}"
-        demos = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json", orientation=oriented)
+        made = synth(args.bin_dir, task, arm, args.seed, args.out / f"{task}-{arm}.demos.json", demos, oriented)
         new = synth(args.bin_dir, task, arm, args.situation_seed, work / f"{task}-{arm}.new.json", demos=1,
                     orientation=oriented)  # fmt: skip
-        client.add_demos(skill, demos)
+        client.add_demos(skill, made)
         model = client.train(skill, components=components, progress=False, **train)
         situation = new.demos[0]
         plan = client.reproduce(skill, situation.frames, situation.x[0], input=situation.input,
                                 steps=len(situation.x))  # fmt: skip
         plan.save_npz(args.out / f"{task}-{arm}.plan.npz")
-        print(f"{arm} arm: {len(demos.demos)} demos, model v{model.version} K={model.components} "
+        print(f"{arm} arm: {len(made.demos)} demos, model v{model.version} K={model.components} "
               f"({model.iterations} EM iterations); plan of {len(plan.t)} steps")  # fmt: skip
-        out[arm] = {"skill": skill, "plan": plan, "situation": situation, "names": demos.frame_names}
+        out[arm] = {"skill": skill, "plan": plan, "situation": situation, "names": made.frame_names}
     return out
 
 

@@ -1,10 +1,12 @@
-"""The paper's tracking task (Fig. 5, middle; K = 3), learned from one continuous
-demonstration: the box moves on an S path, the right hand points at it while it is on the
-right, the left hand while it is on the left; the unused hand rests in the torso frame. The box
-position is the input (`--input task`, k-means start). Trains both arms through the trainer on
-`skill synth --task track` demonstrations, plans them in a new situation and writes track.png:
-the trails of the two hands and the box, and each frame's relevance for each arm, with the
-spans where the box is on the right (R) or the left (L) shaded.
+"""The paper's tracking task (Fig. 5, middle; K = 3), learned from five continuous
+demonstrations of 40 s: the box moves on an S path, the right hand points at it while it is on
+the right, the left hand while it is on the left; the unused hand rests in the torso frame. The
+box position is the input (`--input task`, k-means start). Trains both arms through the trainer
+on `skill synth --task track --demos 5` demonstrations, plans them in a new situation and writes
+track.png: the trails of the two hands and the box, and each frame's relevance for each arm,
+with the spans where the box is on the right (R) or the left (L) shaded. Five, not one: from one
+demo the input's Gaussians are too narrow for a new box path, and in the new situation the plan
+had the resting hand follow the box half a metre from its rest.
 
     python examples/paper/track.py --spawn --out figures/
 
@@ -17,12 +19,10 @@ With --live both arms then track the box live on joint-sim along the situation's
 (40 s; common.py says how), and track-live.png draws each hand's live path against its plan,
 the box's sides shaded. Printed as `track live: {...}`: while the box is on a hand's side, that
 hand's distance to its plan and to where the demos point (POINT), median and max in mm.
-Measured on the 2-core VM: 20-24 mm (right) and 9.6-11 mm (left) from the plans, 65-69 mm from
-the target, which the plans themselves miss by 48 and 55 mm (medians); the test asks for under
-40 and 100 mm. The maxima (120-230 mm) are the coupling's: live, each arm's other-hand frame is
-the other live hand, which is up to 0.8 m from the recorded one the plans were computed with;
-planned with the live left hand as its other hand, the right plan is 10 mm from the live right
-hand (median over the run).
+Measured on the 2-core VM: 10.7 mm (right) and 7.6 mm (left) from the plans, 34 mm from the
+target, which the plans themselves miss by 29 and 25 mm (medians); the test asks for under 40
+and 100 mm. The maxima (53-96 mm) are the coupling's: live, each arm's other-hand frame is the
+other live hand, not the recorded one the plans were computed with.
 
     python examples/paper/track.py --spawn --live --robot mujoco --out figures/
 
@@ -34,9 +34,9 @@ clamped by each limit and each arm's largest |torque| / limit and smallest joint
 
 With --orientation the demos carry the hands' orientations (`skill synth --orientation`: the
 tool axis, the hand's local z, points at the box while the hand points; the other-hand frame
-the other hand's orientation, as a robot measures its wrist: common.synth says why), the skills
-learn them, and live the reproducers alone turn joint-sim's wrists (no `--wrist` script: each
-starts at its hand's first orientation). Every live run prints `track pointing: {...}`: while the box
+turns with the other hand's orientation, as a robot measures its wrist), the skills learn them,
+and live the reproducers alone turn the wrists, joint-sim's or with --robot mujoco the arms'
+(no `--wrist` script: each starts at its hand's first orientation). Every live run prints `track pointing: {...}`: while the box
 is on a hand's side, the angle between that hand's local z (its measured rotation, as joint-sim
 publishes it) and the direction from the hand to the box (the situation's box at the same time),
 median and p90 in degrees; the same angle along the situation for the wrists unturned by the
@@ -45,7 +45,8 @@ the axis's angle from where the demos point (`from_point_deg`: without the hand'
 error) and how far each wrist turned from its start over the run (`turned_deg`); and with
 orientation the angle between the measured orientation and the skill's attractor q̂ in its
 telemetry (`to_attractor_deg`), the plan's own angle (`plan_deg`) and the live axis's angle to
-the plan's (`to_plan_z_deg`). Measured on the 2-core VM: see
+the plan's (`to_plan_z_deg`). Measured on the 2-core VM: 7.4 deg (right) and 4.5-4.8 deg (left)
+on joint-sim, 9.0-9.5 and 4.9 deg on the MuJoCo arms (median; the issue's bound is 15); see
 clients/python/tests/test_paper_examples.py.
 """
 
@@ -58,6 +59,8 @@ import numpy as np
 
 import skillspring as ss
 
+# The demonstrations (40 s each) the skills learn from.
+DEMOS = 5
 # Where the box counts as on one side: its lateral coordinate in the torso frame (m; y is the
 # robot's left).
 SIDE = 0.2
@@ -205,4 +208,4 @@ def options(p) -> None:
 
 if __name__ == "__main__":
     sys.exit(common.main(__doc__, "track", 3, figures, figure_options=shading, live=live, options=options,
-                         input_frame="box", input="task", init="kmeans"))  # fmt: skip
+                         input_frame="box", input="task", init="kmeans", demos=DEMOS))  # fmt: skip
