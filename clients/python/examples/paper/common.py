@@ -140,8 +140,10 @@ def learn_and_plan(args, client: ss.Client, work: Path, task: str, components: i
         client.add_demos(skill, made)
         model = client.train(skill, components=components, progress=False, **train)
         situation = new.demos[0]
+        # With orientation from the situation's first orientation too.
+        q0 = situation.q[0] if oriented else None
         plan = client.reproduce(skill, situation.frames, situation.x[0], input=situation.input,
-                                steps=len(situation.x))  # fmt: skip
+                                steps=len(situation.x), q0=q0)  # fmt: skip
         plan.save_npz(args.out / f"{task}-{arm}.plan.npz")
         print(f"{arm} arm: {len(made.demos)} demos, model v{model.version} K={model.components} "
               f"({model.iterations} EM iterations); plan of {len(plan.t)} steps")  # fmt: skip
