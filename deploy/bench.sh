@@ -64,6 +64,8 @@ us = lambda k: round(v[k] / 1000, 2)
 print(json.dumps({"case": label, "tick_median_us": us("tick_median_ns"), "tick_p99_us": us("tick_p99_ns"),
                   "command_median_us": us("tick_command_median_ns"), "command_p99_us": us("tick_command_p99_ns"),
                   "static_median_us": us("tick_static_median_ns"), "static_p99_us": us("tick_static_p99_ns"),
+                  "path": v["tick_path"],
+                  **({f"dynamic_{k[5:-3]}_us": round(x / 1000, 2) for k, x in v["dynamic"].items()} if v["dynamic"] else {}),
                   **{k: o[k] for k in o}}))' "$label"
 }
 for _ in $(seq "$rounds"); do

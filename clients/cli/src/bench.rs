@@ -114,7 +114,13 @@ fn run(
     let (times, fit) = time_em(&prepared, repeat).map_err(train_error(demos))?;
     let em_median_s = times[times.len() / 2];
     let model = trained_model(&prepared, fit);
-    let ns = time_ticks(&prepared.demos.demos[0], &model, &moves, ticks)?;
+    let demo = &prepared.demos.demos[0];
+    let (ns, path) = time_ticks(demo, &model, &moves, ticks, false)?;
+    // The dynamic path side by side, when the model runs a fixed-size one.
+    let dynamic = match path.as_str() {
+        "dynamic" => serde_json::Value::Null,
+        _ => time_ticks(demo, &model, &moves, ticks, true)?.0.json(),
+    };
     let names = &prepared.demos.frame_names;
     let out = serde_json::json!({
         "em_median_s": em_median_s,
@@ -130,6 +136,8 @@ fn run(
         "tick_static_median_ns": percentile(&ns.unchanged, 0.5),
         "tick_static_p99_ns": percentile(&ns.unchanged, 0.99),
         "orientation": ns.orientation.as_ref().map(GaussNewton::json),
+        "tick_path": path,
+        "dynamic": dynamic,
         "points": prepared.data.samples(),
         "components": components,
         "frames": model.gmm.frames(),
@@ -189,6 +197,19 @@ struct TickTimes {
     /// The orientation's Gauss–Newton figures over the ticks with moving frames, for a model
     /// with orientation.
     orientation: Option<GaussNewton>,
+}
+
+impl TickTimes {
+    /// The medians and p99s (ns), for the dynamic path's side-by-side figures.
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "tick_median_ns": percentile(&self.tick, 0.5),
+            "tick_p99_ns": percentile(&self.tick, 0.99),
+            "tick_command_median_ns": percentile(&self.command, 0.5),
+            "tick_command_p99_ns": percentile(&self.command, 0.99),
+            "tick_static_median_ns": percentile(&self.unchanged, 0.5),
+        })
+    }
 }
 
 /// The Gauss–Newton steps and last step sizes (rad) of the orientation's product and GMR,
@@ -253,18 +274,24 @@ fn one_tick(
 }
 
 /// Times the model's real-time ticks along `demo`'s first state (and orientation, when the
-/// model has one), its times as the input.
+/// model has one), its times as the input; on the dynamic path with `dynamic`, otherwise on
+/// the one the reproducer chose (returned as `Reproducer::tick_path` names it).
 fn time_ticks(
     demo: &CheckedDemo,
     model: &TrainedModel,
     moves: &[bool],
     ticks: usize,
-) -> Result<TickTimes, CliError> {
+    dynamic: bool,
+) -> Result<(TickTimes, String), CliError> {
     let mut reproducer = Reproducer::new(
         &model.gmm,
         ReproducerOptions::constant(model.info.kp, model.info.kv),
     )
     .map_err(|e| CliError::Usage(e.to_string()))?;
+    if dynamic {
+        reproducer.use_dynamic_tick();
+    }
+    let path = reproducer.tick_path();
     let q = reproducer
         .has_orientation()
         .then(|| demo.orientation.as_ref().map(|o| o.q[0]))
@@ -309,10 +336,13 @@ fn time_ticks(
         black_box(one_tick(&mut reproducer, &u, (&x, &dx), q)?);
         Ok(start.elapsed().as_nanos() as u64)
     })?;
-    Ok(TickTimes {
-        tick,
-        command,
-        unchanged,
-        orientation: gauss_newton,
-    })
+    Ok((
+        TickTimes {
+            tick,
+            command,
+            unchanged,
+            orientation: gauss_newton,
+        },
+        path,
+    ))
 }

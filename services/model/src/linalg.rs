@@ -21,8 +21,15 @@ pub struct NotPositiveDefinite {
 pub fn cholesky_in_place(m: &mut DMatrix<f64>) -> Result<(), NotPositiveDefinite> {
     let n = m.nrows();
     debug_assert_eq!(n, m.ncols());
+    cholesky_slice(m.as_mut_slice(), n)
+}
+
+/// [`cholesky_in_place`] on an n x n column-major slice (a fixed-size matrix's storage too:
+/// inlined with a constant n, its loops unroll).
+#[inline(always)]
+pub fn cholesky_slice(a: &mut [f64], n: usize) -> Result<(), NotPositiveDefinite> {
     // Column-major storage: entry (r, c) is at c * n + r.
-    let a = m.as_mut_slice();
+    let a = &mut a[..n * n];
     for j in 0..n {
         let mut d = a[j * n + j];
         for k in 0..j {
@@ -64,8 +71,22 @@ pub fn cholesky_into(
 
 /// Solves `L z = v` in place (`v` becomes z), L lower triangular.
 pub fn solve_lower_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
-    let n = l.nrows();
-    let l = l.as_slice();
+    solve_lower_slice(l.as_slice(), l.nrows(), v);
+}
+
+/// Solves `L^T z = v` in place, L lower triangular.
+pub fn solve_lower_transpose_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
+    solve_lower_transpose_slice(l.as_slice(), l.nrows(), v);
+}
+
+/// Solves `(L L^T) z = v` in place.
+pub fn cholesky_solve_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
+    cholesky_solve_slice(l.as_slice(), l.nrows(), v);
+}
+
+/// [`solve_lower_in_place`] with L an n x n column-major slice.
+#[inline(always)]
+pub fn solve_lower_slice(l: &[f64], n: usize, v: &mut [f64]) {
     let v = &mut v[..n];
     for i in 0..n {
         let mut s = v[i];
@@ -76,10 +97,9 @@ pub fn solve_lower_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
     }
 }
 
-/// Solves `L^T z = v` in place, L lower triangular.
-pub fn solve_lower_transpose_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
-    let n = l.nrows();
-    let l = l.as_slice();
+/// [`solve_lower_transpose_in_place`] with L an n x n column-major slice.
+#[inline(always)]
+pub fn solve_lower_transpose_slice(l: &[f64], n: usize, v: &mut [f64]) {
     let v = &mut v[..n];
     for i in (0..n).rev() {
         let col = &l[i * n..(i + 1) * n];
@@ -91,10 +111,11 @@ pub fn solve_lower_transpose_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
     }
 }
 
-/// Solves `(L L^T) z = v` in place.
-pub fn cholesky_solve_in_place(l: &DMatrix<f64>, v: &mut [f64]) {
-    solve_lower_in_place(l, v);
-    solve_lower_transpose_in_place(l, v);
+/// [`cholesky_solve_in_place`] with L an n x n column-major slice.
+#[inline(always)]
+pub fn cholesky_solve_slice(l: &[f64], n: usize, v: &mut [f64]) {
+    solve_lower_slice(l, n, v);
+    solve_lower_transpose_slice(l, n, v);
 }
 
 /// `log |L L^T| = 2 sum log L_ii`.
@@ -201,8 +222,13 @@ pub fn inverse_from_cholesky(l: &DMatrix<f64>, out: &mut DMatrix<f64>) {
         symmetrize(out);
         return;
     }
-    let ls = l.as_slice();
-    let o = out.as_mut_slice();
+    inverse_from_cholesky_slice(l.as_slice(), n, out.as_mut_slice());
+}
+
+/// [`inverse_from_cholesky`] with L and `out` n x n column-major slices, n <= 16.
+#[inline(always)]
+pub fn inverse_from_cholesky_slice(ls: &[f64], n: usize, o: &mut [f64]) {
+    assert!(n <= 16, "inverse_from_cholesky_slice: n = {n} > 16");
     // Column-major: (r, c) at c * n + r.
     for j in 0..n {
         o[j * n + j] = 1.0 / ls[j * n + j];

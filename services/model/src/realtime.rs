@@ -2,8 +2,9 @@
 //! the product of Gaussians (eq. 3) only when a frame changed, and then each [`Reproducer::tick`]
 //! runs GMR (eq. 2), the gains and eq. (1) without touching the heap.
 //!
-//! Budget (K = 6, P = 3, D = 3, a frame changed every tick): a few microseconds; see
-//! `skill bench` and docs/benchmarks.md for measured figures.
+//! Budget (K = 6, P = 3, D = 3, a frame changed every tick): about a microsecond on the
+//! fixed-size path ([`fixed`], for one input and D <= 3 with constant gains), a few on the
+//! dynamic one; see `skill bench` and docs/benchmarks.md for measured figures.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -20,6 +21,9 @@ use crate::orientation::{
 };
 use crate::product::{FrameInverse, FullFrame, LocalInformation, Product};
 use crate::stiffness::{Stiffness, StiffnessWorkspace};
+
+mod fixed;
+use fixed::Fixed;
 
 /// A Gauss–Newton iteration of the orientation (product or GMR) whose last step within its
 /// budget is larger than this (rad) has not converged: the tick fails, and the loop holds.
@@ -159,6 +163,9 @@ pub struct Reproducer {
     command: Command,
     /// The orientation half of the tick, for a model with orientation (docs/method.md, item 12).
     orientation: Option<OrientationTick>,
+    /// The fixed-size tick, for a model small enough ([`Fixed::for_model`]); then the dynamic
+    /// buffers above serve the relevance and `world_gaussians` only.
+    fixed: Option<Fixed>,
 }
 
 impl Reproducer {
@@ -182,6 +189,7 @@ impl Reproducer {
         // The position's path runs on the [u; y] marginal; with orientation the product that
         // feeds it is the manifold's (update_situation).
         let gmm = &gmm.euclidean();
+        let fixed = Fixed::for_model(gmm, options.stiffness, orientation.is_some())?;
         let (k, p, v, u) = (gmm.components(), gmm.frames(), gmm.dim(), gmm.input_dim);
         let d = v - u;
         let local = (0..k)
@@ -237,7 +245,24 @@ impl Reproducer {
                 activations: DVector::zeros(k),
             },
             orientation,
+            fixed,
         })
+    }
+
+    /// Runs every later tick on the dynamic path, even for a model the fixed-size tick fits
+    /// (to compare the two, and to time them side by side).
+    pub fn use_dynamic_tick(&mut self) {
+        self.fixed = None;
+        self.frame_moved.fill(true);
+        self.situation_stale = true;
+    }
+
+    /// Which tick this reproducer runs: `"fixed V=N"` or `"dynamic"`.
+    pub fn tick_path(&self) -> String {
+        match &self.fixed {
+            Some(f) => format!("fixed V={}", f.dim()),
+            None => "dynamic".into(),
+        }
     }
 
     pub fn gmm(&self) -> &TpGmm {
@@ -324,6 +349,9 @@ impl Reproducer {
             .map_err(|source| ReproducerError::FrameSingular { frame: j, source })?;
         std::mem::swap(&mut self.frames[j], &mut self.candidate);
         std::mem::swap(&mut self.frame_inverse[j], &mut self.candidate_inverse);
+        if let Some(f) = &mut self.fixed {
+            f.set_frame(j, &self.frames[j].a, &self.frame_inverse[j]);
+        }
         if let (Some(o), Some(q_a)) = (&mut self.orientation, q_a) {
             let (u, d) = (self.gmm.input_dim, self.gmm.out_dim());
             let f = &self.frames[j];
@@ -367,6 +395,12 @@ impl Reproducer {
             }
             self.frame_moved.fill(false);
             return self.set_gmr_constants();
+        }
+        if let Some(f) = &mut self.fixed {
+            f.update_situation(&self.frame_moved)?;
+            self.frame_moved.fill(false);
+            self.situation_stale = false;
+            return Ok(());
         }
         let single_frame = self.frames.len() == 1;
         for i in 0..self.gmm.components() {
@@ -494,6 +528,15 @@ impl Reproducer {
         check_input("x", x, d)?;
         check_input("dx", dx, d)?;
         self.update_situation()?;
+        if let (Some(f), Stiffness::Constant { kp, kv }) = (&mut self.fixed, self.options.stiffness)
+        {
+            let gmr = (self.options.covariance, self.options.gmr_reg);
+            f.tick(u[0], (x, dx), gmr, (kp, kv), &mut self.command);
+            if self.options.relevance {
+                self.relevance(u);
+            }
+            return Ok(&self.command);
+        }
         let c = &mut self.command;
         self.gmr.predict(
             u,
@@ -580,6 +623,9 @@ impl Reproducer {
     /// The world-frame Gaussians `(mu_i, Sigma_i)` of the current situation (eq. 3).
     pub fn world_gaussians(&mut self) -> Result<WorldGaussians<'_>, ReproducerError> {
         self.update_situation()?;
+        if let Some(f) = &self.fixed {
+            f.world_into(&mut self.world_mu, &mut self.world_sigma);
+        }
         Ok((&self.world_mu, &self.world_sigma))
     }
 }
