@@ -55,6 +55,8 @@ mod kernels;
 
 pub(crate) use init::groups;
 pub use init::{init, init_kmeans, init_time_based};
+#[cfg(target_arch = "x86_64")]
+pub(crate) use kernels::wide_simd;
 use kernels::*;
 pub use kernels::{exp_non_positive, MAX_DIM};
 

@@ -221,9 +221,10 @@ pub(super) fn weighted_moments(
     }
 }
 
-/// Whether this CPU runs the AVX2 + FMA builds of the EM kernels (checked once, then cached by
-/// std). The portable build runs everywhere else.
+/// Whether this CPU runs the AVX2 + FMA builds of the EM kernels and of the fixed-size tick
+/// (checked once, then cached by std: an atomic load, no lock). The portable build runs
+/// everywhere else.
 #[cfg(target_arch = "x86_64")]
-pub(super) fn wide_simd() -> bool {
+pub(crate) fn wide_simd() -> bool {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }

@@ -109,8 +109,26 @@ impl<const V: usize> FixedTick<V> {
         self.b[j].copy_from_slice(inverse.b.as_slice());
     }
 
-    /// Eq. (3) for the frames that `moved`, then GMR's constants. Allocation-free.
+    /// Eq. (3) for the frames that `moved`, then GMR's constants. Allocation-free. Built twice,
+    /// as EM's kernels are: for AVX2 and FMA where the CPU has them (its 4-wide registers hold
+    /// a column of these matrices), else for the baseline.
     pub fn update_situation(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
+        #[cfg(target_arch = "x86_64")]
+        if crate::em::wide_simd() {
+            // SAFETY: the CPU was just checked to have AVX2 and FMA.
+            return unsafe { self.update_situation_wide(moved) };
+        }
+        self.update_situation_portable(moved)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn update_situation_wide(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
+        self.update_situation_portable(moved)
+    }
+
+    #[inline(always)]
+    fn update_situation_portable(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
         let p = self.p;
         for i in 0..self.world_mu.len() {
             if p == 1 {
@@ -128,6 +146,7 @@ impl<const V: usize> FixedTick<V> {
 
     /// Component i's product of its frames' Gaussians in information form
     /// (`Product::frame_terms` and `Product::combine`).
+    #[inline(always)]
     fn combine(&mut self, i: usize, moved: &[bool]) -> Result<(), ReproducerError> {
         let p = self.p;
         let (mut lambda, mut eta) = (Mat::<V>::zeros(), Vector::<V>::zeros());
@@ -156,6 +175,7 @@ impl<const V: usize> FixedTick<V> {
     }
 
     /// `Gmr::set_components` for component i with the input coordinate 0.
+    #[inline(always)]
     fn set_gmr_constants(&mut self, i: usize) -> Result<(), ReproducerError> {
         let (mu, sigma) = (&self.world_mu[i], &self.world_sigma[i]);
         let var = sigma[(0, 0)];
@@ -185,8 +205,41 @@ impl<const V: usize> FixedTick<V> {
         Ok(())
     }
 
-    /// GMR at `u` (`Gmr::predict`) and eq. (1) with constant gains into `command`.
+    /// GMR at `u` (`Gmr::predict`) and eq. (1) with constant gains into `command`; built
+    /// twice, as [`FixedTick::update_situation`].
     pub fn tick(
+        &mut self,
+        u: f64,
+        x: &[f64],
+        dx: &[f64],
+        gmr: (CovarianceForm, f64),
+        gains: (f64, f64),
+        command: &mut Command,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::em::wide_simd() {
+            // SAFETY: the CPU was just checked to have AVX2 and FMA.
+            return unsafe { self.tick_wide(u, x, dx, gmr, gains, command) };
+        }
+        self.tick_portable(u, x, dx, gmr, gains, command)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tick_wide(
+        &mut self,
+        u: f64,
+        x: &[f64],
+        dx: &[f64],
+        gmr: (CovarianceForm, f64),
+        gains: (f64, f64),
+        command: &mut Command,
+    ) {
+        self.tick_portable(u, x, dx, gmr, gains, command)
+    }
+
+    #[inline(always)]
+    fn tick_portable(
         &mut self,
         u: f64,
         x: &[f64],
@@ -277,6 +330,7 @@ fn mul_vec<const V: usize>(a: &Mat<V>, v: &Vector<V>) -> Vector<V> {
 }
 
 /// `(m + m^T) / 2`, as `linalg::symmetrize`.
+#[inline(always)]
 fn symmetric<const V: usize>(mut m: Mat<V>) -> Mat<V> {
     for c in 0..V {
         for r in (c + 1)..V {
@@ -290,6 +344,7 @@ fn symmetric<const V: usize>(mut m: Mat<V>) -> Mat<V> {
 
 /// The attractor and its covariance (rows and columns 1..V), the activations, the constant
 /// gains and eq. (1)'s acceleration into the command.
+#[inline(always)]
 fn write_command<const V: usize>(
     c: &mut Command,
     mean: &Vector<V>,
