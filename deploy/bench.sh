@@ -4,6 +4,8 @@
 # (when ../shared/data is present) and on a generated 3-D, 3-frame data set, plus the real-time
 # tick (K = 6, P = 3, D = 3, every frame changed before each tick); then the tick with the
 # hand's orientation side by side with the position-only tick (docs/benchmarks.md).
+# Every figure is printed as a JSON line and all of them are written, as one JSON list, to
+# bench.json (or $BENCH_JSON).
 # usage: deploy/bench.sh [repeat [rounds]]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +18,9 @@ if [ ! -x .venv/bin/python ]; then python3 -m venv .venv; fi
 peer=../shared/bench/np_tpgmm.py
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
+out=${BENCH_JSON:-bench.json}
+lines="$work/lines"
+: > "$lines"
 "$skill" synth --dim 3 --demos 6 --seed 1 -o "$work/synth3.demos.json" 2>/dev/null
 
 compare() { # name demos K
@@ -28,7 +33,7 @@ compare() { # name demos K
         theirs='{"median_s": null}'
         echo "numpy peer not found at $peer: skipping the comparison" >&2
     fi
-    .venv/bin/python - "$1" "$ours" "$theirs" <<'PY'
+    .venv/bin/python - "$1" "$ours" "$theirs" <<'PY' | tee -a "$lines"
 import json, sys
 name, ours, theirs = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
 peer = theirs.get("median_s")
@@ -52,10 +57,11 @@ compare synth3 "$work/synth3.demos.json" 6
 # noisy), then one round under SCHED_FIFO 50 when run as root.
 "$skill" synth --task sweep --arm right --seed 1 -o "$work/sweep.demos.json" 2>/dev/null
 "$skill" synth --task sweep --arm right --seed 1 --orientation -o "$work/sweep-q.demos.json" 2>/dev/null
-tick() { # label demos [command prefix...]
+moving=(--moving other_hand)
+tick() { # label demos [command prefix...]; the frames of "${moving[@]}" change before each tick
     local label=$1 demos=$2
     shift 2
-    "$@" "$skill" bench "$demos" --components 6 --repeat 1 --moving other_hand |
+    "$@" "$skill" bench "$demos" --components 6 --repeat 1 "${moving[@]}" |
         .venv/bin/python -c '
 import json, sys
 label, v = sys.argv[1], json.load(sys.stdin)
@@ -66,15 +72,23 @@ print(json.dumps({"case": label, "tick_median_us": us("tick_median_ns"), "tick_p
                   "static_median_us": us("tick_static_median_ns"), "static_p99_us": us("tick_static_p99_ns"),
                   "path": v["tick_path"],
                   **({f"dynamic_{k[5:-3]}_us": round(x / 1000, 2) for k, x in v["dynamic"].items()} if v["dynamic"] else {}),
-                  **{k: o[k] for k in o}}))' "$label"
+                  **{k: o[k] for k in o}}))' "$label" | tee -a "$lines"
 }
 for _ in $(seq "$rounds"); do
     tick position "$work/sweep.demos.json"
     tick orientation "$work/sweep-q.demos.json"
 done
+# The worst case: every frame set to a new pose before each tick.
+moving=()
+for _ in $(seq "$rounds"); do
+    tick "position, every frame moving" "$work/sweep.demos.json"
+done
+moving=(--moving other_hand)
 if [ "$(id -u)" = 0 ] && command -v chrt >/dev/null; then
     tick "position, chrt -f 50" "$work/sweep.demos.json" chrt -f 50
     tick "orientation, chrt -f 50" "$work/sweep-q.demos.json" chrt -f 50
 else
     echo "not root: no SCHED_FIFO round" >&2
 fi
+.venv/bin/python -c 'import json, sys; print(json.dumps([json.loads(l) for l in open(sys.argv[1])], indent=1))' "$lines" > "$out"
+echo "wrote $out" >&2

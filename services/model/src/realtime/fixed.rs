@@ -111,7 +111,7 @@ impl<const V: usize> FixedTick<V> {
 
     /// Eq. (3) for the frames that `moved`, then GMR's constants. Allocation-free. Built twice,
     /// as EM's kernels are: for AVX2 and FMA where the CPU has them (its 4-wide registers hold
-    /// a column of these matrices), else for the baseline.
+    /// a column of these matrices), else for the baseline; the same bits either way.
     pub fn update_situation(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
         #[cfg(target_arch = "x86_64")]
         if crate::em::wide_simd() {
@@ -434,5 +434,92 @@ impl Fixed {
 
     pub fn world_into(&self, mu: &mut [DVector<f64>], sigma: &mut [DMatrix<f64>]) {
         each!(self, t => t.world_into(mu, sigma))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::Frame;
+    use crate::product::FullFrame;
+
+    /// The AVX2 + FMA build and the baseline build of the fixed-size tick give the same bits
+    /// (Rust never fuses a multiply and an add by itself; where this CPU has AVX2; the dynamic
+    /// path is compared in tests/fixed_tick.rs).
+    #[test]
+    fn the_wide_and_portable_builds_agree() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !crate::em::wide_simd() {
+                println!(
+                    "this CPU has no AVX2 + FMA: only the portable build runs, nothing to compare"
+                );
+                return;
+            }
+            let gaussian = |i: usize, j: usize| {
+                let s = DMatrix::from_fn(3, 3, |r, c| ((r * 3 + c + i + j) % 5) as f64 * 0.01);
+                let mut sigma = DMatrix::<f64>::identity(3, 3) * 0.02 + &s * s.transpose();
+                sigma[(0, 0)] += 0.01;
+                (
+                    DVector::from_fn(3, |r, _| {
+                        (i + 1) as f64 * 0.2 + r as f64 * 0.1 - j as f64 * 0.05
+                    }),
+                    sigma,
+                )
+            };
+            let gmm = TpGmm {
+                priors: vec![0.3, 0.7],
+                mu: (0..2)
+                    .map(|i| (0..2).map(|j| gaussian(i, j).0).collect())
+                    .collect(),
+                sigma: (0..2)
+                    .map(|i| (0..2).map(|j| gaussian(i, j).1).collect())
+                    .collect(),
+                mu_q: None,
+                input_dim: 1,
+            };
+            let mut ticks = [
+                FixedTick::<3>::new(&gmm).unwrap(),
+                FixedTick::<3>::new(&gmm).unwrap(),
+            ];
+            let frame = Frame {
+                a: DMatrix::from_row_slice(2, 2, &[0.8, -0.6, 0.6, 0.8]) * 1.5,
+                b: DVector::from_column_slice(&[0.3, -0.2]),
+            };
+            let mut full = FullFrame::identity(1, 2);
+            full.set(&frame);
+            let mut inverse = FrameInverse::new(3);
+            inverse.set(&full).unwrap();
+            let blank = || Command {
+                attractor: DVector::zeros(2),
+                attractor_cov: DMatrix::zeros(2, 2),
+                kp: DMatrix::zeros(2, 2),
+                kv: DMatrix::zeros(2, 2),
+                ddx: DVector::zeros(2),
+                relevance: DVector::zeros(2),
+                relevance_axes: DMatrix::zeros(2, 2),
+                activations: DVector::zeros(2),
+            };
+            let mut commands = [blank(), blank()];
+            let gmr = (CovarianceForm::MomentMatched, 1e-8);
+            for (w, (t, c)) in ticks.iter_mut().zip(commands.iter_mut()).enumerate() {
+                t.set_frame(1, &full.a, &inverse);
+                if w == 0 {
+                    t.update_situation_portable(&[true, true]).unwrap();
+                    t.tick_portable(0.4, &[0.1, 0.2], &[0.0, 0.1], gmr, (100.0, 20.0), c);
+                } else {
+                    // SAFETY: the CPU was checked to have AVX2 and FMA above.
+                    unsafe {
+                        t.update_situation_wide(&[true, true]).unwrap();
+                        t.tick_wide(0.4, &[0.1, 0.2], &[0.0, 0.1], gmr, (100.0, 20.0), c);
+                    }
+                }
+            }
+            let diff = (&commands[0].attractor - &commands[1].attractor).amax()
+                + (&commands[0].attractor_cov - &commands[1].attractor_cov).amax()
+                + (&commands[0].ddx - &commands[1].ddx).amax();
+            println!("the wide and portable builds differ by {diff:.1e}");
+            assert!(diff == 0.0 && commands[0].ddx.amax() > 0.0, "{diff:e}");
+        }
     }
 }
