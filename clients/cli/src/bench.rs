@@ -14,11 +14,14 @@ use std::time::Instant;
 
 use clap::Args;
 use skillspring_model::demos::CheckedDemo;
+use skillspring_model::em::threads_for;
 use skillspring_model::em::EmFit;
 use skillspring_model::model::TrainedModel;
 use skillspring_model::orientation::OrientationCommand;
 use skillspring_model::realtime::{Reproducer, ReproducerError, ReproducerOptions};
-use skillspring_model::train::{fit_prepared, prepare, trained_model, Prepared, TrainError};
+use skillspring_model::train::{
+    fit_prepared_with_threads, prepare, trained_model, Prepared, TrainError,
+};
 use skillspring_proto::{DemosFile, TrainingSettings, DEFAULT_KP};
 
 use crate::error::CliError;
@@ -42,6 +45,10 @@ pub struct BenchArgs {
     /// every frame].
     #[arg(long, value_name = "FRAME")]
     moving: Vec<String>,
+    /// Threads the EM splits its components over (the model is the same with any) [default:
+    /// two from 100 000 samples x components x frames on, at most the machine's; else one].
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 /// Ticks run first, untimed, to warm caches up.
@@ -70,12 +77,16 @@ fn timed_ticks(
 }
 
 /// `repeat` (>= 1) full EM fits: their wall times, sorted, and the last fit.
-fn time_em(prepared: &Prepared, repeat: usize) -> Result<(Vec<f64>, EmFit), TrainError> {
+fn time_em(
+    prepared: &Prepared,
+    repeat: usize,
+    threads: usize,
+) -> Result<(Vec<f64>, EmFit), TrainError> {
     let mut times = Vec::with_capacity(repeat);
     let mut fit = None;
     for _ in 0..repeat {
         let start = Instant::now();
-        let f = fit_prepared(prepared, |_| ControlFlow::Continue(()))?;
+        let f = fit_prepared_with_threads(prepared, threads, |_| ControlFlow::Continue(()))?;
         times.push(start.elapsed().as_secs_f64());
         fit = Some(black_box(f));
     }
@@ -92,8 +103,9 @@ impl BenchArgs {
             repeat,
             ticks,
             moving,
+            threads,
         } = self;
-        run(&demos, components, kp, repeat, ticks, &moving)
+        run(&demos, components, kp, (repeat, threads), ticks, &moving)
     }
 }
 
@@ -101,7 +113,7 @@ fn run(
     demos: &Path,
     components: usize,
     kp: f64,
-    repeat: usize,
+    (repeat, threads): (usize, Option<usize>),
     ticks: usize,
     moving: &[String],
 ) -> Result<(), CliError> {
@@ -111,7 +123,14 @@ fn run(
         ));
     }
     let (prepared, moves) = prepare_bench(demos, components, kp, moving)?;
-    let (times, fit) = time_em(&prepared, repeat).map_err(train_error(demos))?;
+    let data = &prepared.data;
+    let threads = match (threads, &prepared.q) {
+        // The orientation's EM runs on one thread.
+        (_, Some(_)) => 1,
+        (Some(t), None) => t.max(1),
+        (None, None) => threads_for(data.samples(), components, data.local.len()),
+    };
+    let (times, fit) = time_em(&prepared, repeat, threads).map_err(train_error(demos))?;
     let em_median_s = times[times.len() / 2];
     let model = trained_model(&prepared, fit);
     let demo = &prepared.demos.demos[0];
@@ -145,6 +164,7 @@ fn run(
         "dim": model.gmm.out_dim(),
         "input_dim": model.gmm.input_dim,
         "repeat": repeat,
+        "threads": threads,
         "ticks": ticks,
     });
     println!("{out}");

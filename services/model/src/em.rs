@@ -3,7 +3,7 @@
 
 use std::ops::ControlFlow;
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 
 use crate::demos::TrainingData;
 use crate::gmm::{PreparedGaussian, TpGmm};
@@ -168,6 +168,113 @@ pub struct EmWorkspace {
     max: Vec<f64>,
     sum: Vec<f64>,
     inv_sum: Vec<f64>,
+    /// Threads the steps split their components over ([`threads_for`]).
+    threads: usize,
+}
+
+/// Samples x components x frames from which EM splits its components over both cores: below,
+/// starting a thread per step costs more than it saves.
+pub const PARALLEL_WORK: usize = 100_000;
+
+/// The threads EM uses for `samples` of `components` in `frames`: one, or from
+/// [`PARALLEL_WORK`] on two (at most the machine's). Each component's arithmetic is the same
+/// on any thread, so the model's bits do not depend on it.
+pub fn threads_for(samples: usize, components: usize, frames: usize) -> usize {
+    let work = samples.saturating_mul(components).saturating_mul(frames);
+    if work < PARALLEL_WORK || components < 2 {
+        return 1;
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(2))
+}
+
+/// Runs `f(i, item)` on every item, the items split into `threads` contiguous runs, each run on
+/// a thread of its own (the first on the caller's).
+fn split_over<T: Send>(items: &mut [T], threads: usize, f: impl Fn(usize, &mut T) + Sync) {
+    if threads <= 1 || items.len() < 2 {
+        items.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+        return;
+    }
+    let per = items.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let mut runs = items.chunks_mut(per).enumerate();
+        let first = runs.next();
+        for (r, run) in runs {
+            let f = &f;
+            scope.spawn(move || {
+                run.iter_mut()
+                    .enumerate()
+                    .for_each(|(i, t)| f(r * per + i, t))
+            });
+        }
+        if let Some((_, run)) = first {
+            run.iter_mut().enumerate().for_each(|(i, t)| f(i, t));
+        }
+    });
+}
+
+/// One thread's run of samples in the E-step: from sample `lo`, each component's log joint
+/// and responsibilities there, and the per-sample max, sum and reciprocal.
+struct SampleRun<'a> {
+    lo: usize,
+    log_joint: Vec<&'a mut [f64]>,
+    gamma: Vec<&'a mut [f64]>,
+    max: &'a mut [f64],
+    sum: &'a mut [f64],
+    inv: &'a mut [f64],
+    finite: bool,
+}
+
+impl SampleRun<'_> {
+    /// `log pi_i + sum_j log N(X_sj | ...)` for the run's samples (`gaussians[i * P + j]`).
+    #[inline(always)]
+    fn log_joints(
+        &mut self,
+        priors: &[f64],
+        gaussians: &[KernelGaussian],
+        local: &[Vec<f64>],
+        (v, p): (usize, usize),
+    ) {
+        let (lo, len) = (self.lo, self.max.len());
+        for (i, lj) in self.log_joint.iter_mut().enumerate() {
+            lj.fill(priors[i].ln());
+            for (j, x) in local.iter().enumerate() {
+                let x = &x[lo * v..(lo + len) * v];
+                with_const_dim!(v, accumulate_log_pdf(&gaussians[i * p + j], x, lj));
+            }
+        }
+    }
+
+    /// `gamma_is = exp(log_joint_is - max_s) / sum_s` for the run's samples; `finite` false
+    /// when a sample's max is not finite.
+    #[inline(always)]
+    fn responsibilities(&mut self) {
+        self.max.fill(f64::NEG_INFINITY);
+        for lj in &self.log_joint {
+            self.max
+                .iter_mut()
+                .zip(lj.iter())
+                .for_each(|(m, l)| *m = m.max(*l));
+        }
+        if self.max.iter().any(|m| !m.is_finite()) {
+            self.finite = false;
+            return;
+        }
+        self.sum.fill(0.0);
+        for (g, lj) in self.gamma.iter_mut().zip(&self.log_joint) {
+            let terms = g.iter_mut().zip(lj.iter());
+            for ((g, l), (m, s)) in terms.zip(self.max.iter().zip(self.sum.iter_mut())) {
+                *g = exp_non_positive(l - m);
+                *s += *g;
+            }
+        }
+        self.inv
+            .iter_mut()
+            .zip(self.sum.iter())
+            .for_each(|(r, s)| *r = 1.0 / s);
+        for g in &mut self.gamma {
+            g.iter_mut().zip(self.inv.iter()).for_each(|(g, r)| *g *= r);
+        }
+    }
 }
 
 impl EmWorkspace {
@@ -187,7 +294,18 @@ impl EmWorkspace {
             max: vec![0.0; n],
             sum: vec![0.0; n],
             inv_sum: vec![0.0; n],
+            threads: threads_for(n, components, data.local.len()),
         }
+    }
+
+    /// Uses `threads` threads from now on (at least one): the model is the same bits with any.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// The threads the steps use.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     wide_simd_step! {
@@ -202,10 +320,9 @@ impl EmWorkspace {
     #[inline(always)]
     fn e_step_portable(&mut self, gmm: &TpGmm, iteration: usize) -> Result<f64, EmError> {
         let (n, v, k) = (self.samples, self.dim, gmm.components());
+        let mut gaussians = Vec::with_capacity(k * self.local.len());
         for i in 0..k {
-            let lj = &mut self.log_joint[i * n..(i + 1) * n];
-            lj.fill(gmm.priors[i].ln());
-            for (j, x) in self.local.iter().enumerate() {
+            for j in 0..self.local.len() {
                 let g =
                     PreparedGaussian::new(&gmm.mu[i][j], &gmm.sigma[i][j]).map_err(|source| {
                         EmError::NotPositiveDefinite {
@@ -215,43 +332,57 @@ impl EmWorkspace {
                             source,
                         }
                     })?;
-                let g = KernelGaussian::new(&g);
-                with_const_dim!(v, accumulate_log_pdf(&g, x, lj));
+                gaussians.push(KernelGaussian::new(&g));
             }
         }
-        // Per sample: max over components, then gamma = exp(log_joint - max) / sum, where
-        // sum is in [1, K] since the max term contributes 1.
-        let (max, sum) = (&mut self.max, &mut self.sum);
-        max.fill(f64::NEG_INFINITY);
-        for i in 0..k {
-            max.iter_mut()
-                .zip(&self.log_joint[i * n..(i + 1) * n])
-                .for_each(|(m, l)| *m = m.max(*l));
+        // The samples split over the threads, in runs of whole lanes so that every sample
+        // takes the same path through the kernels: its arithmetic, in component and frame
+        // order, is the same on any thread.
+        let threads = self.threads.clamp(1, n.max(1));
+        let per = n.div_ceil(threads).next_multiple_of(LANES);
+        let mut parts: Vec<SampleRun> = Vec::with_capacity(threads);
+        let (mut max, mut sum, mut inv) =
+            (&mut self.max[..], &mut self.sum[..], &mut self.inv_sum[..]);
+        for t in 0..threads {
+            let lo = (t * per).min(n);
+            let len = per.min(n - lo);
+            let (m, rest_m) = max.split_at_mut(len);
+            let (s, rest_s) = sum.split_at_mut(len);
+            let (r, rest_r) = inv.split_at_mut(len);
+            (max, sum, inv) = (rest_m, rest_s, rest_r);
+            parts.push(SampleRun {
+                lo,
+                log_joint: Vec::with_capacity(k),
+                gamma: Vec::with_capacity(k),
+                max: m,
+                sum: s,
+                inv: r,
+                finite: true,
+            });
         }
-        if max.iter().any(|m| !m.is_finite()) {
+        for (row, joint) in self.gamma.chunks_mut(n).zip(self.log_joint.chunks_mut(n)) {
+            let (mut rest, mut rest_joint) = (row, joint);
+            for part in &mut parts {
+                let (g, tail) = rest.split_at_mut(part.max.len());
+                let (l, tail_joint) = rest_joint.split_at_mut(part.max.len());
+                part.gamma.push(g);
+                part.log_joint.push(l);
+                (rest, rest_joint) = (tail, tail_joint);
+            }
+        }
+        let (local, p) = (&self.local, self.local.len());
+        split_over(&mut parts, threads, |_, run| {
+            run.log_joints(&gmm.priors, &gaussians, local, (v, p));
+            run.responsibilities();
+        });
+        if parts.iter().any(|run| !run.finite) {
             return Err(EmError::NonFinite { iteration });
         }
-        sum.fill(0.0);
-        for i in 0..k {
-            let g = &mut self.gamma[i * n..(i + 1) * n];
-            let lj = &self.log_joint[i * n..(i + 1) * n];
-            for ((g, l), (m, s)) in g.iter_mut().zip(lj).zip(max.iter().zip(sum.iter_mut())) {
-                *g = exp_non_positive(l - m);
-                *s += *g;
-            }
-        }
+        drop(parts);
         // sum_n log(sum_n) through products of 64 sums (each <= K <= 256, so no overflow).
-        let mut total: f64 = max.iter().sum();
-        for chunk in sum.chunks(64) {
+        let mut total: f64 = self.max.iter().sum();
+        for chunk in self.sum.chunks(64) {
             total += chunk.iter().product::<f64>().ln();
-        }
-        let inv = &mut self.inv_sum;
-        inv.iter_mut()
-            .zip(sum.iter())
-            .for_each(|(r, s)| *r = 1.0 / s);
-        for i in 0..k {
-            let g = &mut self.gamma[i * n..(i + 1) * n];
-            g.iter_mut().zip(inv.iter()).for_each(|(g, r)| *g *= r);
         }
         if !total.is_finite() {
             return Err(EmError::NonFinite { iteration });
@@ -276,36 +407,54 @@ impl EmWorkspace {
 
     #[inline(always)]
     fn m_step_portable(&mut self, reg: f64, gmm: &mut TpGmm) -> usize {
-        let (n, v, k) = (self.samples, self.dim, gmm.components());
-        let mut s1 = [0.0; MAX_DIM];
-        let mut s2 = [0.0; MAX_DIM * MAX_DIM];
-        let mut collapsed = Vec::new();
-        for i in 0..k {
-            let w = &mut self.gamma[i * n..(i + 1) * n];
-            let sum: f64 = w.iter().sum();
-            // False for a NaN sum too, which is handled as collapsed.
-            let invertible = sum > f64::MIN_POSITIVE;
-            if !invertible {
-                // 1 / sum would overflow: every sample is explained better by another
-                // component by more than e^708. Handled after the others are estimated.
-                collapsed.push(i);
-                continue;
-            }
-            gmm.priors[i] = sum / n as f64;
-            let inv = 1.0 / sum;
-            w.iter_mut().for_each(|x| *x *= inv);
-            let w = &self.gamma[i * n..(i + 1) * n];
-            for (j, x) in self.local.iter().enumerate() {
-                let mut c = [0.0; MAX_DIM];
-                c[..v].copy_from_slice(gmm.mu[i][j].as_slice());
-                with_const_dim!(v, weighted_moments(x, w, &c, &mut s1, &mut s2));
-                let mu = &mut gmm.mu[i][j];
-                for a in 0..v {
-                    mu[a] = c[a] + s1[a];
+        let (n, v) = (self.samples, self.dim);
+        let local = &self.local;
+        // One component's weights, prior, means and covariances, and whether it collapsed; each
+        // component on one thread (the components split over `threads`).
+        type Part<'a> = (
+            &'a mut [f64],
+            &'a mut f64,
+            &'a mut Vec<DVector<f64>>,
+            &'a mut Vec<DMatrix<f64>>,
+            bool,
+        );
+        let mut parts: Vec<Part> = self
+            .gamma
+            .chunks_mut(n)
+            .zip(gmm.priors.iter_mut())
+            .zip(gmm.mu.iter_mut().zip(gmm.sigma.iter_mut()))
+            .map(|((w, prior), (mu, sigma))| (w, prior, mu, sigma, false))
+            .collect();
+        split_over(
+            &mut parts,
+            self.threads,
+            |_, (w, prior, mu, sigma, collapsed)| {
+                let sum: f64 = w.iter().sum();
+                // False for a NaN sum too, which is handled as collapsed.
+                let invertible = sum > f64::MIN_POSITIVE;
+                if !invertible {
+                    // 1 / sum would overflow: every sample is explained better by another
+                    // component by more than e^708. Handled after the others are estimated.
+                    *collapsed = true;
+                    return;
                 }
-                set_covariance(&mut gmm.sigma[i][j], v, &s1, &s2, reg);
-            }
-        }
+                **prior = sum / n as f64;
+                let inv = 1.0 / sum;
+                w.iter_mut().for_each(|x| *x *= inv);
+                let (mut s1, mut s2) = ([0.0; MAX_DIM], [0.0; MAX_DIM * MAX_DIM]);
+                for (j, x) in local.iter().enumerate() {
+                    let mut c = [0.0; MAX_DIM];
+                    c[..v].copy_from_slice(mu[j].as_slice());
+                    with_const_dim!(v, weighted_moments(x, w, &c, &mut s1, &mut s2));
+                    for a in 0..v {
+                        mu[j][a] = c[a] + s1[a];
+                    }
+                    set_covariance(&mut sigma[j], v, &s1, &s2, reg);
+                }
+            },
+        );
+        let collapsed: Vec<usize> = (0..parts.len()).filter(|&i| parts[i].4).collect();
+        drop(parts);
         if !collapsed.is_empty() {
             self.reseed(&collapsed, reg, gmm);
         }
@@ -387,9 +536,22 @@ pub fn fit(
     data: &TrainingData,
     init: TpGmm,
     params: &EmParams,
+    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<EmFit, EmError> {
+    let threads = threads_for(data.samples(), init.components(), data.local.len());
+    fit_with_threads(data, init, params, threads, progress)
+}
+
+/// [`fit`] on `threads` threads (at least one): the same model, to the bit, with any.
+pub fn fit_with_threads(
+    data: &TrainingData,
+    init: TpGmm,
+    params: &EmParams,
+    threads: usize,
     mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, EmError> {
     let mut ws = EmWorkspace::new(data, init.components());
+    ws.set_threads(threads);
     iterate(init, params, &mut progress, |gmm, iteration| {
         let ll = ws.e_step(gmm, iteration)?;
         Ok((ll, ws.m_step(params.reg, gmm)))

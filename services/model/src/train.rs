@@ -9,7 +9,7 @@ use crate::demos::{
     check_demos_smoothed, CheckedDemos, DemosError, DerivativeNoise, Preparation, SampleGains,
     TrainingData, NOISE_RATIO_LIMIT,
 };
-use crate::em::{fit, init, EmError, EmFit, EmParams, EmProgress};
+use crate::em::{fit_with_threads, init, threads_for, EmError, EmFit, EmParams, EmProgress};
 use crate::gmm::TpGmm;
 use crate::model::TrainedModel;
 use crate::orientation::{self, OrientedData, Recipe};
@@ -100,6 +100,18 @@ pub const STIFFNESS_REFITS: usize = 3;
 /// one whose reproduction with those gains follows the demos, as the constant one does with kp.
 pub fn fit_prepared(
     prepared: &Prepared,
+    progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
+) -> Result<EmFit, TrainError> {
+    let d = &prepared.data;
+    let threads = threads_for(d.samples(), prepared.settings.components(), d.local.len());
+    fit_prepared_with_threads(prepared, threads, progress)
+}
+
+/// [`fit_prepared`] with the position's EM on `threads` threads (the same model with any; the
+/// orientation's EM runs on one): what `skill bench --threads` times.
+pub fn fit_prepared_with_threads(
+    prepared: &Prepared,
+    threads: usize,
     mut progress: impl FnMut(&EmProgress) -> ControlFlow<()>,
 ) -> Result<EmFit, TrainError> {
     let s = &prepared.settings;
@@ -117,7 +129,7 @@ pub fn fit_prepared(
                 let data = OrientedData { data, q };
                 orientation::fit(&data, init, &params, &Recipe::DEFAULT, &mut progress)?
             }
-            None => fit(data, init, &params, &mut progress)?,
+            None => fit_with_threads(data, init, &params, threads, &mut progress)?,
         })
     };
     let (k, reg, seed) = (s.components(), s.init_reg(), s.seed());
