@@ -51,6 +51,19 @@ else
 fi
 compare synth3 "$work/synth3.demos.json" 6
 
+# EM on one thread and on two, alternated: 20 000 points (20 demos of 1000), K = 6, P = 3, D = 3.
+"$skill" synth --dim 3 --demos 20 --samples 1000 --seed 1 -o "$work/synth20k.demos.json" 2>/dev/null
+for _ in $(seq "$rounds"); do
+    for threads in 1 2; do
+        "$skill" bench "$work/synth20k.demos.json" --components 6 --repeat 5 --ticks 1000 --threads "$threads" |
+            .venv/bin/python -c '
+import json, sys
+v = json.load(sys.stdin)
+print(json.dumps({"case": "em threads", "points": v["points"], "K": v["components"], "P": v["frames"], "threads": v["threads"],
+                  "iterations": v["iterations"], "em_median_s": v["em_median_s"], "log_likelihood": v["log_likelihood"]}))' | tee -a "$lines"
+    done
+done
+
 # The tick with orientation (docs/method.md, item 12) side by side with the position-only tick:
 # the sweeping task's right arm with and without the hand's q (the same positions and frames),
 # K = 6, P = 3, D = 3, only the other hand's frame moving; alternated, `rounds` rounds (the VM is
