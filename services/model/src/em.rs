@@ -27,29 +27,6 @@ macro_rules! with_const_dim {
     };
 }
 
-/// Defines the step `$name`: `$avx2`, the `#[inline(always)]` method `$portable` compiled for
-/// AVX2 and FMA (same code, twice the SIMD width), where the CPU has them, else `$portable`.
-macro_rules! wide_simd_step {
-    ($(#[$doc:meta])* pub fn $name:ident(&mut self, $($arg:ident: $ty:ty),*) -> $ret:ty
-        => $avx2:ident / $portable:ident) => {
-        $(#[$doc])*
-        pub fn $name(&mut self, $($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            if wide_simd() {
-                // SAFETY: the CPU was just checked to have AVX2 and FMA.
-                return unsafe { self.$avx2($($arg),*) };
-            }
-            self.$portable($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn $avx2(&mut self, $($arg: $ty),*) -> $ret {
-            self.$portable($($arg),*)
-        }
-    };
-}
-
 mod init;
 mod kernels;
 mod parallel;

@@ -13,6 +13,9 @@
 //!    [`realtime::Reproducer`], the allocation-free real-time form; [`offline`] runs it
 //!    offline along a time grid.
 
+#[macro_use]
+mod simd;
+
 pub mod attractor;
 pub mod bimanual;
 pub mod demos;

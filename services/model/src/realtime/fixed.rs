@@ -109,22 +109,12 @@ impl<const V: usize> FixedTick<V> {
         self.b[j].copy_from_slice(inverse.b.as_slice());
     }
 
-    /// Eq. (3) for the frames that `moved`, then GMR's constants. Allocation-free. Built twice,
-    /// as EM's kernels are: for AVX2 and FMA where the CPU has them (its 4-wide registers hold
-    /// a column of these matrices), else for the baseline; the same bits either way.
-    pub fn update_situation(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
-        #[cfg(target_arch = "x86_64")]
-        if crate::em::wide_simd() {
-            // SAFETY: the CPU was just checked to have AVX2 and FMA.
-            return unsafe { self.update_situation_wide(moved) };
-        }
-        self.update_situation_portable(moved)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn update_situation_wide(&mut self, moved: &[bool]) -> Result<(), ReproducerError> {
-        self.update_situation_portable(moved)
+    wide_simd_step! {
+        /// Eq. (3) for the frames that `moved`, then GMR's constants. Allocation-free. Built
+        /// twice, as EM's kernels are (`simd`): a 4-wide AVX2 register holds a column of these
+        /// matrices.
+        pub fn update_situation(&mut self, moved: &[bool]) -> Result<(), ReproducerError>
+            => update_situation_wide / update_situation_portable
     }
 
     #[inline(always)]
@@ -205,37 +195,18 @@ impl<const V: usize> FixedTick<V> {
         Ok(())
     }
 
-    /// GMR at `u` (`Gmr::predict`) and eq. (1) with constant gains into `command`; built
-    /// twice, as [`FixedTick::update_situation`].
-    pub fn tick(
-        &mut self,
-        u: f64,
-        x: &[f64],
-        dx: &[f64],
-        gmr: (CovarianceForm, f64),
-        gains: (f64, f64),
-        command: &mut Command,
-    ) {
-        #[cfg(target_arch = "x86_64")]
-        if crate::em::wide_simd() {
-            // SAFETY: the CPU was just checked to have AVX2 and FMA.
-            return unsafe { self.tick_wide(u, x, dx, gmr, gains, command) };
-        }
-        self.tick_portable(u, x, dx, gmr, gains, command)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tick_wide(
-        &mut self,
-        u: f64,
-        x: &[f64],
-        dx: &[f64],
-        gmr: (CovarianceForm, f64),
-        gains: (f64, f64),
-        command: &mut Command,
-    ) {
-        self.tick_portable(u, x, dx, gmr, gains, command)
+    wide_simd_step! {
+        /// GMR at `u` (`Gmr::predict`) and eq. (1) with constant gains into `command`; built
+        /// twice, as [`FixedTick::update_situation`].
+        pub fn tick(
+            &mut self,
+            u: f64,
+            x: &[f64],
+            dx: &[f64],
+            gmr: (CovarianceForm, f64),
+            gains: (f64, f64),
+            command: &mut Command
+        ) => tick_wide / tick_portable
     }
 
     #[inline(always)]
