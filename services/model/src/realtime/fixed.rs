@@ -264,24 +264,21 @@ impl<const V: usize> FixedTick<V> {
     }
 }
 
-/// `a m a^T`, written out: nalgebra's generic product is not inlined at this size.
+/// `a m a^T`: two [`mul`]s.
 #[inline(always)]
 fn quadform<const V: usize>(a: &Mat<V>, m: &Mat<V>) -> Mat<V> {
-    let mut am = Mat::<V>::zeros();
-    for c in 0..V {
-        for k in 0..V {
-            let mkc = m[(k, c)];
-            for r in 0..V {
-                am[(r, c)] += a[(r, k)] * mkc;
-            }
-        }
-    }
+    mul(&mul(a, m), &a.transpose())
+}
+
+/// `a b`, written out: nalgebra's generic product is not inlined at this size.
+#[inline(always)]
+fn mul<const V: usize>(a: &Mat<V>, b: &Mat<V>) -> Mat<V> {
     let mut out = Mat::<V>::zeros();
     for c in 0..V {
         for k in 0..V {
-            let ack = a[(c, k)];
+            let bkc = b[(k, c)];
             for r in 0..V {
-                out[(r, c)] += am[(r, k)] * ack;
+                out[(r, c)] += a[(r, k)] * bkc;
             }
         }
     }
